@@ -1,0 +1,203 @@
+"""Production kernel: one transition of the N-component chain on plain arrays.
+
+Everything here is a pure function of numpy arrays with a leading batch shape
+``...``: state ``S`` is ``(..., N, m)`` (components by cells from the top),
+rates ``nu`` are ``(..., N, N)`` (strictly upper triangular), the dispersion
+``d`` is ``(..., 1, 1)`` and the displaceable mask ``lift`` is ``(..., N, 1)``.
+No m x m matrix is formed; a transition costs O(N^2 m) per scene.
+
+The rule (see docs/model.md). Across interface ``j`` (between cells ``j`` and
+``j+1``) component ``a`` sinks with probability
+
+    v[a, j] = sum_{b > a} nu[a, b] * S[b, j+1]                         (1)
+
+so stage 1 moves, per component, the net volume
+
+    G1[a, j] = d * (S[a, j] - S[a, j+1]) + v[a, j] * S[a, j]            (2)
+
+down across ``j``. Cell ``j`` is then short of ``F[j] = sum_a v[a, j] S[a, j]``
+and stage 2 lifts exactly that volume from ``j+1``, split over the
+displaceable components ``E`` in proportion to their stage-1 content there:
+
+    G[a, j] = G1[a, j] - F[j] * lift[a] S1[a, j+1] / sum_{b in E} S1[b, j+1]   (3)
+
+The new state is ``S - G`` at the upper cell and ``S + G`` at the lower one:
+a flux form, so each component's volume is conserved to rounding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: A probability or volume below ``-NEG_TOL`` is a validity violation; above it,
+#: a negative value is rounding (e.g. ``1 - 2d - v`` with ``2d + v = 1``).
+NEG_TOL = 1e-12
+
+
+def displaceable(nu: np.ndarray) -> np.ndarray:
+    """Mask of the components the upward fill may lift: ``E = {b : sum_{a<b} nu[a,b] > 0}``.
+
+    Parameters
+    ----------
+    nu : array (..., N, N)
+
+    Returns
+    -------
+    array (..., N) of bool
+    """
+    return np.asarray(nu).sum(axis=-2) > 0
+
+
+def validity_bound(nu: np.ndarray, d: float | np.ndarray) -> np.ndarray:
+    """The largest left-hand side of the sufficient validity conditions.
+
+    The transition is valid for every full state when this is ``<= 1``:
+
+    - matrices:  ``2 d + max_b nu[a, b] <= 1`` for every ``a`` (``v_a <= max_b nu[a, b]``);
+    - fill: for every displaceable ``b``,
+      ``2 d + max_c nu[b, c] + max_a nu[a, b] <= 1``: after stage 1 cell ``j+1``
+      keeps at least ``S[b, j+1] (1 - 2d - max_c nu[b, c])`` of ``b``, and the void
+      above is at most ``sum_b S[b, j+1] max_a nu[a, b]``.
+
+    Parameters
+    ----------
+    nu : array (..., N, N)
+    d : float or array (...)
+
+    Returns
+    -------
+    array (...): the bound's left-hand side (a scalar array for a single scene).
+    """
+    nu = np.asarray(nu, dtype=float)
+    d = np.asarray(d, dtype=float)
+    row = nu.max(axis=-1)  # max_c nu[b, c]
+    col = nu.max(axis=-2)  # max_a nu[a, b]
+    matrices = 2 * d + row.max(axis=-1)
+    fill = np.where(displaceable(nu), 2 * d[..., None] + row + col, 0.0).max(axis=-1)
+    return np.maximum(matrices, fill)
+
+
+def segregation_probabilities(S: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """``v[..., a, j] = sum_{b>a} nu[a, b] S[b, j+1]``, eq. (1); shape ``(..., N, m-1)``."""
+    return nu @ S[..., 1:]
+
+
+def transition_matrices(S: np.ndarray, nu: np.ndarray, d: float | np.ndarray) -> np.ndarray:
+    """The stage-1 matrices ``P_a`` of state ``S``, in banded form.
+
+    ``P_a[j, j+1] = d`` (up), ``P_a[j+1, j] = d + v_a[j]`` (down) and the
+    diagonal is one minus the rest of its column, so every ``P_a`` is
+    column-stochastic. The layout is scipy's ``solve_banded`` layout with
+    ``(l, u) = (1, 1)``: ``B[..., a, 1 + i - j, j] = P_a[i, j]``, i.e. row 0 the
+    super-diagonal (``B[..., 0, 0]`` unused), row 1 the diagonal, row 2 the
+    sub-diagonal (``B[..., 2, m-1]`` unused, both zero).
+
+    Parameters
+    ----------
+    S : array (..., N, m)
+    nu : array (..., N, N)
+    d : float or array (...)
+
+    Returns
+    -------
+    array (..., N, 3, m)
+    """
+    S = np.asarray(S, dtype=float)
+    d = np.asarray(d, dtype=float)[..., None, None]
+    m = S.shape[-1]
+    v = segregation_probabilities(S, np.asarray(nu, dtype=float))
+    B = np.zeros(S.shape[:-1] + (3, m))
+    B[..., 0, 1:] = d
+    B[..., 2, :-1] = d + v
+    B[..., 1, :] = 1.0 - B[..., 2, :]
+    B[..., 1, 1:] -= d
+    return B
+
+
+def dense(banded: np.ndarray) -> np.ndarray:
+    """Dense ``(..., m, m)`` view of banded matrices from :func:`transition_matrices`."""
+    m = banded.shape[-1]
+    P = np.zeros(banded.shape[:-2] + (m, m))
+    j = np.arange(m)
+    P[..., j, j] = banded[..., 1, :]
+    P[..., j[:-1], j[1:]] = banded[..., 0, 1:]
+    P[..., j[1:], j[:-1]] = banded[..., 2, :-1]
+    return P
+
+
+@dataclass(frozen=True)
+class Violation:
+    """Where a transition left the validity region (first offending entry)."""
+
+    batch: int
+    cell: int
+    component: int | None
+    value: float
+    what: str  # "diagonal" (stay probability) or "fill"
+
+
+def _first(mask_vals: np.ndarray) -> tuple[int, ...]:
+    return tuple(int(i) for i in np.unravel_index(int(np.argmin(mask_vals)), mask_vals.shape))
+
+
+def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
+         check: bool = False) -> tuple[np.ndarray, Violation | None]:
+    """Advance the state by one transition, eqs. (1)-(3) of this module.
+
+    Parameters
+    ----------
+    S : array (..., N, m), every cell full
+    nu : array (..., N, N)
+    d : array (..., 1, 1)
+    lift : array (..., N, 1) of 0/1 floats (:func:`displaceable`)
+    check : bool
+        Also check that every stay probability ``P_a[j, j]`` is ``>= 0`` and
+        that the cell below holds enough displaceable volume for the fill. Only
+        needed where :func:`validity_bound` exceeds 1.
+
+    Returns
+    -------
+    S_new : array (..., N, m)
+    violation : Violation or None (always None when ``check`` is False)
+    """
+    if S.shape[-1] < 2:
+        return S.copy(), None
+    upper, lower = S[..., :-1], S[..., 1:]
+    v = nu @ lower
+    down = v * upper
+    G = d * (upper - lower) + down
+    S1 = S.copy()
+    S1[..., :-1] -= G
+    S1[..., 1:] += G
+    flux = down.sum(axis=-2, keepdims=True)  # F[j], (..., 1, m-1)
+    w = lift * S1[..., 1:]
+    supply = w.sum(axis=-2, keepdims=True)
+    # supply == 0 implies flux == 0 inside the validity region (nothing coarser to sink into)
+    ratio = np.divide(flux, supply, out=np.zeros_like(flux), where=supply > 0)
+    G -= ratio * w
+    out = S.copy()
+    out[..., :-1] -= G
+    out[..., 1:] += G
+    violation = _check(S, v, d, flux, supply) if check else None
+    return out, violation
+
+
+def _check(S: np.ndarray, v: np.ndarray, d: np.ndarray, flux: np.ndarray,
+           supply: np.ndarray) -> Violation | None:
+    batch_shape = S.shape[:-2]
+    stay = np.empty(S.shape)
+    stay[..., :-1] = 1.0 - d - v
+    stay[..., -1] = 1.0
+    stay[..., 1:] -= d
+    if stay.min() < -NEG_TOL:
+        idx = _first(stay)
+        b = int(np.ravel_multi_index(idx[:-2], batch_shape)) if batch_shape else 0
+        return Violation(b, idx[-1], idx[-2], float(stay[idx]), "diagonal")
+    short = supply - flux  # displaceable volume left in cell j+1 after the fill
+    if short.size and short.min() < -NEG_TOL:
+        idx = _first(short)
+        b = int(np.ravel_multi_index(idx[:-2], batch_shape)) if batch_shape else 0
+        return Violation(b, idx[-1] + 1, None, float(short[idx]), "fill")
+    return None

@@ -1,0 +1,276 @@
+"""Scene specifications: what a user writes, validated and nothing more.
+
+A *scene* declares the components of a mixture (in segregation order), the
+segregation-rate matrix ``nu[a][b]``, the dispersion probability ``d``, the
+initial state and the default horizon. Specs only validate; :mod:`markovmix.compile`
+turns them into plain arrays for the kernel.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+)
+
+from .errors import SceneLoadError
+
+#: Each cell of the initial state must sum to 1 within this tolerance.
+CELL_SUM_TOL = 1e-9
+#: Largest scene file the loader reads (bytes); a larger file is refused.
+MAX_SCENE_BYTES = 50_000_000
+
+
+def _finite(value: float, where: str) -> None:
+    if not math.isfinite(value):
+        raise ValueError(f"{where} is {value!r}; give a finite number")
+
+
+class Component(BaseModel):
+    """One component of the mixture."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    name: str = Field(
+        min_length=1,
+        max_length=200,
+        description="Unique name used in outputs and data files.",
+        examples=["fine"],
+    )
+    description: str | None = Field(default=None, description="Free text.")
+
+    @field_validator("name")
+    @classmethod
+    def _name_is_printable(cls, v: str) -> str:
+        if v != v.strip() or not v.isprintable() or "," in v:
+            raise ValueError(
+                f"component name {v!r} has leading/trailing space, a comma or an "
+                "unprintable character; use a plain name such as 'fine'"
+            )
+        return v
+
+
+class Scene(BaseModel):
+    """An N-component mixing scene of the Markov chain cell model.
+
+    Components are ordered from the one that sinks most (index 0) to the one
+    that rises most (index N-1). ``segregation_rates[a][b]`` is the probability
+    per transition that component ``a`` sinks into *pure* ``b``; only entries
+    with ``a < b`` may be non-zero. ``initial_state[a][j]`` is the volume
+    fraction of component ``a`` in cell ``j`` (cells counted from the top).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    name: str | None = Field(default=None, max_length=200, examples=["paper-ternary"])
+    description: str | None = None
+    references: list[str] | None = None
+    components: list[Component] = Field(
+        min_length=1,
+        description="Components from the one that sinks most to the one that rises most.",
+    )
+    segregation_rates: list[list[float]] = Field(
+        description="N x N matrix; entry [a][b] is the rate of a sinking into pure b "
+        "per transition. Only a < b may be non-zero.",
+        examples=[[[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]]],
+    )
+    dispersion: float = Field(
+        ge=0.0,
+        le=0.5,
+        allow_inf_nan=False,
+        description="Probability d of a symmetric transition to each neighbouring cell.",
+        examples=[0.2],
+    )
+    initial_state: list[list[float]] = Field(
+        min_length=1,
+        description="N rows (components) by m columns (cells from the top); "
+        f"each cell sums to 1 within {CELL_SUM_TOL:g}.",
+    )
+    steps: int = Field(ge=0, le=100_000_000, description="Default number of transitions.")
+    transition_duration: float | None = Field(
+        default=None,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="Physical duration of one transition (optional); results then carry time.",
+    )
+    time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
+
+    # -- field checks; each reports at its own location so that all problems
+    #    of a file are reported at once -----------------------------------
+
+    @field_validator("components")
+    @classmethod
+    def _unique_names(cls, v: list[Component]) -> list[Component]:
+        names = [c.name for c in v]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"duplicate component names {dup}; give each component its own name")
+        return v
+
+    @field_validator("segregation_rates")
+    @classmethod
+    def _rates(cls, v: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+        problems = []
+        n = len(v)
+        comps = info.data.get("components")
+        if comps is not None and n != len(comps):
+            problems.append(
+                f"has {n} rows but there are {len(comps)} components; give an N x N matrix"
+            )
+        for a, row in enumerate(v):
+            if len(row) != n:
+                problems.append(f"row {a} has {len(row)} entries; the matrix must be {n} x {n}")
+            for b, x in enumerate(row):
+                if not math.isfinite(x):
+                    problems.append(f"[{a}][{b}] is {x!r}; give a finite rate in [0, 1]")
+                elif x < 0 or x > 1:
+                    problems.append(f"[{a}][{b}] is {x!r}; a rate is a probability in [0, 1]")
+                elif x != 0 and a >= b:
+                    names = [c.name for c in comps] if comps else None
+                    who = f" ({names[a]} into {names[b]})" if names and max(a, b) < len(names) else ""
+                    problems.append(
+                        f"[{a}][{b}]{who} is {x!r} but only entries above the diagonal (a < b) "
+                        "may be non-zero: list the components from the one that sinks most to "
+                        "the one that rises most, or set this entry to 0"
+                    )
+        if problems:
+            raise ValueError("; ".join(problems))
+        return v
+
+    @field_validator("initial_state")
+    @classmethod
+    def _state(cls, v: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+        problems = []
+        comps = info.data.get("components")
+        if comps is not None and len(v) != len(comps):
+            problems.append(
+                f"has {len(v)} rows but there are {len(comps)} components; give one row per component"
+            )
+        m = len(v[0])
+        if m == 0:
+            raise ValueError("rows are empty; give at least one cell")
+        for a, row in enumerate(v):
+            if len(row) != m:
+                problems.append(f"row {a} has {len(row)} cells but row 0 has {m}; rows must be equally long")
+        if problems:
+            raise ValueError("; ".join(problems))
+        for a, row in enumerate(v):
+            for j, x in enumerate(row):
+                if not math.isfinite(x):
+                    problems.append(f"[{a}][{j}] is {x!r}; give a finite fraction in [0, 1]")
+                elif x < 0 or x > 1:
+                    problems.append(f"[{a}][{j}] is {x!r}; a volume fraction lies in [0, 1]")
+        if not problems:
+            for j in range(m):
+                s = math.fsum(row[j] for row in v)
+                if abs(s - 1.0) > CELL_SUM_TOL:
+                    problems.append(
+                        f"cell {j} (column {j}) sums to {s!r}; the fractions of each cell must "
+                        f"sum to 1 within {CELL_SUM_TOL:g}"
+                    )
+        if len(problems) > 20:
+            problems = problems[:20] + [f"... and {len(problems) - 20} more"]
+        if problems:
+            raise ValueError("; ".join(problems))
+        return v
+
+    # -- conveniences ------------------------------------------------------
+
+    @property
+    def n_components(self) -> int:
+        return len(self.components)
+
+    @property
+    def n_cells(self) -> int:
+        return len(self.initial_state[0])
+
+    @property
+    def component_names(self) -> list[str]:
+        return [c.name for c in self.components]
+
+    def to_json(self, indent: int | None = 2) -> str:
+        """The scene as JSON in canonical form (unset optional fields omitted)."""
+        return self.model_dump_json(indent=indent, exclude_none=True, exclude_defaults=True)
+
+
+# -- loading ---------------------------------------------------------------
+
+_BUILTIN = "scenes"
+
+
+def builtin_scenes() -> list[str]:
+    """Names of the built-in scenes (``paper-ternary``, ...)."""
+    files = resources.files("markovmix").joinpath(_BUILTIN).iterdir()
+    return sorted(f.name[:-5] for f in files if f.name.endswith(".json"))
+
+
+def _read_source(source: str | Path) -> tuple[str, str]:
+    """Return (text, label) for a built-in name or a path."""
+    s = str(source)
+    if isinstance(source, str) and s in builtin_scenes():
+        text = resources.files("markovmix").joinpath(_BUILTIN, s + ".json").read_text("utf-8")
+        return text, f"built-in scene {s!r}"
+    p = Path(s)
+    if not p.exists():
+        known = ", ".join(builtin_scenes())
+        raise SceneLoadError(
+            f"{s}: no such file, and not a built-in scene name; give a path to a scene "
+            f"JSON file or one of: {known}"
+        )
+    if p.is_dir():
+        raise SceneLoadError(f"{s}: is a directory; give a scene JSON file")
+    size = p.stat().st_size
+    if size > MAX_SCENE_BYTES:
+        raise SceneLoadError(
+            f"{s}: file is {size} bytes, larger than the {MAX_SCENE_BYTES} bytes a scene may be"
+        )
+    try:
+        return p.read_text("utf-8"), s
+    except UnicodeDecodeError as exc:
+        raise SceneLoadError(f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a JSON file") from None
+    except OSError as exc:
+        raise SceneLoadError(f"{s}: cannot read ({exc.strerror})") from None
+
+
+def parse_json(text: str, label: str) -> Any:
+    """Parse JSON text strictly (no NaN/Infinity literals), with a clear error."""
+
+    def _no_constants(c: str) -> Any:
+        raise ValueError(f"{c} is not valid JSON; give finite numbers")
+
+    try:
+        return json.loads(text, parse_constant=_no_constants)
+    except json.JSONDecodeError as exc:
+        raise SceneLoadError(
+            f"{label}: not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}"
+        ) from None
+    except (ValueError, RecursionError) as exc:
+        raise SceneLoadError(f"{label}: not valid JSON: {exc}") from None
+
+
+def load_scene(source: str | Path | dict[str, Any]) -> Scene:
+    """Load and validate a scene from a built-in name, a JSON file or a dict.
+
+    Raises
+    ------
+    SceneLoadError
+        The file is missing, unreadable or not JSON.
+    pydantic.ValidationError
+        The content is not a valid scene; every problem is listed.
+    """
+    if isinstance(source, dict):
+        return Scene.model_validate(source)
+    text, label = _read_source(source)
+    data = parse_json(text, label)
+    if not isinstance(data, dict):
+        raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}")
+    return Scene.model_validate(data)
