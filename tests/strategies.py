@@ -1,0 +1,98 @@
+"""Hypothesis strategies shared by the test suite: valid scenes as arrays and as specs."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import strategies as st
+
+from markovmix import Scene
+from markovmix.kernel import validity_bound
+
+MAX_N = 8
+MAX_M = 60
+
+
+@st.composite
+def states(draw, n: int, m: int) -> np.ndarray:
+    """(n, m) full states: each cell sums to 1; many zeros, some near-empty entries."""
+    raw = draw(
+        st.lists(
+            st.lists(
+                st.one_of(st.just(0.0), st.just(1e-300), st.just(1e-12),
+                          st.floats(0.0, 1.0, allow_subnormal=False)),
+                min_size=n, max_size=n,
+            ),
+            min_size=m, max_size=m,
+        )
+    )
+    S = np.array(raw, dtype=float).T.reshape(n, m)
+    for j in range(m):
+        if S[:, j].sum() <= 0:
+            S[draw(st.integers(0, n - 1)), j] = 1.0
+    return S / S.sum(axis=0)
+
+
+@st.composite
+def layered_states(draw, n: int, m: int) -> np.ndarray:
+    """Layered start: component a fills a contiguous block of cells, in any order."""
+    cuts = sorted(draw(st.lists(st.integers(0, m), min_size=n - 1, max_size=n - 1)))
+    bounds = [0, *cuts, m]
+    order = draw(st.permutations(range(n)))
+    S = np.zeros((n, m))
+    for k, a in enumerate(order):
+        S[a, bounds[k]:bounds[k + 1]] = 1.0
+    S[:, S.sum(axis=0) == 0] = 0.0
+    empty = S.sum(axis=0) == 0
+    S[order[-1], empty] = 1.0
+    return S
+
+
+@st.composite
+def rates(draw, n: int, d: float, at_boundary: bool | None = None) -> np.ndarray:
+    """Strictly upper-triangular rates within the sufficient validity bound for ``d``."""
+    nu = np.zeros((n, n))
+    for a in range(n):
+        for b in range(a + 1, n):
+            nu[a, b] = draw(st.one_of(st.just(0.0), st.floats(0.0, 1.0, allow_subnormal=False)))
+    if not nu.any():
+        return nu
+    bound = float(validity_bound(nu, d))
+    if at_boundary is None:
+        at_boundary = draw(st.booleans())
+    if bound > 1.0 or at_boundary:
+        # scale so that 2d + c * X = 1 exactly at the boundary (X = bound - 2d)
+        X = bound - 2 * d
+        c = (1.0 - 2 * d) / X
+        nu = nu * (c if at_boundary else min(1.0, c))
+        while float(validity_bound(nu, d)) > 1.0:  # rounding can overshoot by 1 ulp
+            nu = np.nextafter(nu, 0.0)
+    return nu
+
+
+@st.composite
+def chains(draw, max_n: int = MAX_N, max_m: int = MAX_M, min_n: int = 1, layered: bool = False):
+    """(S, nu, d) for a random valid scene."""
+    n = draw(st.integers(min_n, max_n))
+    m = draw(st.integers(1, max_m))
+    d = draw(st.one_of(st.just(0.0), st.just(0.5), st.floats(0.0, 0.5, allow_subnormal=False)))
+    nu = draw(rates(n, d))
+    S = draw(layered_states(n, m) if layered else states(n, m))
+    return S, nu, d
+
+
+def scene_of(S: np.ndarray, nu: np.ndarray, d: float, steps: int = 10, names=None) -> Scene:
+    n = S.shape[0]
+    names = names or [f"c{a}" for a in range(n)]
+    return Scene(
+        components=[{"name": x} for x in names],
+        segregation_rates=nu.tolist(),
+        dispersion=float(d),
+        initial_state=S.tolist(),
+        steps=steps,
+    )
+
+
+@st.composite
+def scenes(draw, **kw) -> Scene:
+    S, nu, d = draw(chains(**kw))
+    return scene_of(S, nu, d, steps=draw(st.integers(0, 30)))
