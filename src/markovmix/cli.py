@@ -1,4 +1,4 @@
-"""Command line: ``markovmix run | validate | schema``.
+"""Command line: ``markovmix run | plot | validate | schema``.
 
 Bad input exits with status 2 and a message naming the field, the value and
 the fix; no traceback, and no output file is written.
@@ -15,7 +15,8 @@ from pydantic import ValidationError
 
 from . import __version__
 from .errors import MarkovmixError, format_validation_error
-from .export import check_output_path, write_json
+from .export import check_csv_names, check_csv_size, check_output_path, needs_states, write_result
+from .progress import progress_bar
 from .simulate import simulate
 from .spec import Scene, builtin_scenes, load_scene
 
@@ -60,11 +61,38 @@ def build_parser() -> argparse.ArgumentParser:
                        description=f"Run a scene. SCENE is a JSON file or a built-in name ({scenes}).")
     r.add_argument("scene", metavar="SCENE")
     r.add_argument("--steps", type=_nonneg, default=None, help="transitions (default: the scene's steps)")
-    r.add_argument("--output", metavar="OUT.json", default=None, help="write the result here")
+    r.add_argument("--output", metavar="OUT", default=None,
+                   help="write the result here; the extension picks the format: .json (summary, "
+                        "sigma, final state), .csv (tidy state table step,component,cell,fraction, "
+                        "and OUT.sigma.csv with the sigma curves), .npz (numpy arrays)")
     r.add_argument("--states", action="store_true", help="also store the full state history")
     r.add_argument("--substeps", type=_substeps, default=1,
                    help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
+    r.add_argument("--quiet", "-q", action="store_true",
+                   help="print nothing but errors (no summary, no progress bar)")
     r.set_defaults(func=_cmd_run)
+
+    pl = sub.add_parser(
+        "plot", help="run a scene and draw its figures (needs the plot extra)",
+        description="Run a scene and write three figures into DIR: profiles (content of each "
+                    "component per cell against transitions), snapshots (the state at four moments "
+                    "as stacked bars per cell) and sigma (non-homogeneity against transitions, "
+                    'optima marked). Needs matplotlib: pip install "markovmix[plot]". '
+                    f"SCENE is a JSON file or a built-in name ({scenes}).")
+    pl.add_argument("scene", metavar="SCENE")
+    pl.add_argument("--steps", type=_nonneg, default=None,
+                    help="transitions (default: the scene's steps); the last one is drawn as the "
+                         "asymptote, so give enough for the run to settle")
+    pl.add_argument("--output-dir", "-o", metavar="DIR", required=True,
+                    help="directory for the figures (created if missing; files there of the same "
+                         "names are replaced)")
+    pl.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
+                    help="file format (default: png)")
+    pl.add_argument("--substeps", type=_substeps, default=1,
+                    help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
+    pl.add_argument("--quiet", "-q", action="store_true",
+                    help="print nothing but errors (no summary, no progress bar)")
+    pl.set_defaults(func=_cmd_plot)
 
     v = sub.add_parser("validate", help="check a scene file")
     v.add_argument("scene", metavar="SCENE")
@@ -89,12 +117,51 @@ def _load(source: str) -> Scene:
 def _cmd_run(args: argparse.Namespace) -> int:
     out = check_output_path(args.output) if args.output else None
     scene = _load(args.scene)
-    result = simulate(scene, steps=args.steps, store_states=args.states, substeps=args.substeps)
-    if out is not None:
-        write_json(out, result.to_dict())
-    print(result.summary())
-    if out is not None:
-        print(f"wrote {out}")
+    steps = scene.steps if args.steps is None else args.steps
+    store = args.states
+    if out is not None and needs_states(out):  # the CSV table is the state history
+        check_csv_size(steps, scene.n_components, scene.n_cells)
+        check_csv_names(scene.component_names,
+                        None if scene.transition_duration is None else f"time_{scene.time_unit}")
+        store = True
+    with progress_bar(steps, quiet=args.quiet) as bar:
+        result = simulate(scene, steps=args.steps, store_states=store, substeps=args.substeps,
+                          progress=bar)
+    try:
+        written = write_result(out, result) if out is not None else []
+    except OSError as exc:
+        raise MarkovmixError(f"--output {out}: cannot write ({exc.strerror or exc}); "
+                             "nothing was written") from None
+    if not args.quiet:
+        print(result.summary())
+        for path in written:
+            print(f"wrote {path}")
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .plotting import check_plot_size, figures, require_matplotlib, save_figures
+
+    require_matplotlib()  # before any work: says how to install it
+    out = Path(args.output_dir)
+    if out.exists() and not out.is_dir():
+        raise MarkovmixError(f"--output-dir {out}: exists and is not a directory; give a directory")
+    scene = _load(args.scene)
+    steps = scene.steps if args.steps is None else args.steps
+    check_plot_size(steps, scene.n_components, scene.n_cells)
+    with progress_bar(steps, quiet=args.quiet) as bar:
+        result = simulate(scene, steps=args.steps, store_states=True, substeps=args.substeps,
+                          progress=bar)
+    try:
+        written = save_figures(figures(result), out, args.format)
+    except OSError as exc:
+        raise MarkovmixError(f"--output-dir {out}: cannot write the figures ({exc.strerror or exc})") from None
+    if not args.quiet:
+        print(result.summary())
+        for path in written:
+            print(f"wrote {path}")
     return 0
 
 

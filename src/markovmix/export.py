@@ -1,5 +1,19 @@
 """Writing results to files, atomically: a failed write leaves no partial file
-and never clobbers a good one."""
+and never clobbers a good one.
+
+Formats, chosen by the extension of the output path (:func:`write_result`):
+
+- ``.json``: :meth:`Result.to_dict` (the keys of ``markovmix run --output``);
+- ``.csv``: a tidy long table of the state history, header exactly
+  ``step,component,cell,fraction`` (component by name, cells 1..m from the
+  top), and the sigma curves in a second file beside it, ``OUT.sigma.csv``,
+  header ``step,<component names...>,mixture`` plus a last column
+  ``time_<unit>`` when the scene gives a transition duration;
+- ``.npz``: numpy arrays (loadable with ``allow_pickle=False``).
+
+``to_dataframe`` / ``to_xarray`` build pandas / xarray objects lazily; neither
+library is needed by anything else.
+"""
 
 from __future__ import annotations
 
@@ -8,12 +22,19 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any, Literal
+
+import numpy as np
 
 from .errors import MarkovmixError
 
+if TYPE_CHECKING:  # pragma: no cover
+    from .simulate import Result
+
 #: Output formats by file extension.
-FORMATS = (".json",)
+FORMATS = (".json", ".csv", ".npz")
+#: Largest number of rows (steps+1) * N * m that a CSV state table may have.
+MAX_CSV_ROWS = 10_000_000
 
 
 def check_output_path(path: str | Path, formats: tuple[str, ...] = FORMATS) -> Path:
@@ -30,7 +51,44 @@ def check_output_path(path: str | Path, formats: tuple[str, ...] = FORMATS) -> P
         raise MarkovmixError(f"--output {path}: directory {parent} does not exist; create it first")
     if not os.access(parent, os.W_OK):
         raise MarkovmixError(f"--output {path}: directory {parent} is not writable")
+    if p.suffix.lower() == ".csv" and sigma_csv_path(p).is_dir():
+        raise MarkovmixError(
+            f"--output {path}: the sigma table goes to {sigma_csv_path(p)}, which is a directory"
+        )
     return p
+
+
+def needs_states(path: str | Path) -> bool:
+    """Whether writing ``path`` needs the state history (true for ``.csv``)."""
+    return Path(path).suffix.lower() == ".csv"
+
+
+def sigma_csv_path(path: str | Path) -> Path:
+    """Where the sigma table of a CSV export goes: ``OUT.csv`` -> ``OUT.sigma.csv``."""
+    p = Path(path)
+    return p.with_name(p.stem + ".sigma" + p.suffix)
+
+
+def check_csv_size(steps: int, n_components: int, n_cells: int) -> None:
+    """Refuse (before the run) a CSV state table of more than :data:`MAX_CSV_ROWS` rows."""
+    rows = (steps + 1) * n_components * n_cells
+    if rows > MAX_CSV_ROWS:
+        raise MarkovmixError(
+            f"a CSV of {steps} transitions x {n_components} components x {n_cells} cells would "
+            f"have {rows} rows, more than {MAX_CSV_ROWS}; use fewer --steps, or write .npz or "
+            ".json (sigma only, unless --states)"
+        )
+
+
+def check_csv_names(names: tuple[str, ...] | list[str], time_column: str | None = None) -> None:
+    """Component names must not clash with the other columns of the sigma table."""
+    taken = {"step", "mixture"} | ({time_column} if time_column else set())
+    clash = sorted(taken & set(names))
+    if clash:
+        raise MarkovmixError(
+            f"component name(s) {clash} clash with the columns of the sigma table "
+            f"({', '.join(sorted(taken))}); rename the component(s) or write .json or .npz"
+        )
 
 
 def atomic_write(path: str | Path, write: Callable[[IO[Any]], None], binary: bool = False) -> None:
@@ -57,3 +115,239 @@ def write_json(path: str | Path, data: Any) -> None:
     """Atomically write ``data`` as JSON (strict: NaN or infinity is an error)."""
     text = json.dumps(data, allow_nan=False)
     atomic_write(path, lambda f: f.write(text))
+
+
+def atomic_write_many(items: list[tuple[Path, Callable[[IO[Any]], None], bool]]) -> None:
+    """Write several files all or nothing (as far as a file system allows).
+
+    Each item is ``(path, write, binary)``. Every file is first written in full
+    to a temporary file beside its target; only when all succeeded are they
+    renamed over the targets. On any error the temporary files are removed and
+    the targets are left as they were.
+    """
+    tmps: list[tuple[str, Path]] = []
+    try:
+        for path, write, binary in items:
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
+                                       dir=path.parent if str(path.parent) else ".")
+            tmps.append((tmp, path))
+            mode = "wb" if binary else "w"
+            kw: dict[str, Any] = {} if binary else {"encoding": "utf-8", "newline": ""}
+            with os.fdopen(fd, mode, **kw) as f:
+                write(f)
+                f.flush()
+                os.fsync(f.fileno())
+        for tmp, path in tmps:
+            os.replace(tmp, path)
+    except BaseException:
+        for tmp, _ in tmps:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+        raise
+
+
+def _time_column(result: Result) -> str | None:
+    return None if result.transition_duration is None else f"time_{result.time_unit}"
+
+
+def _write_states_csv(f: IO[str], result: Result) -> None:
+    """Tidy long table ``step,component,cell,fraction`` (``repr`` floats: exact round trip),
+    written step by step so that a long history is never one string in memory."""
+    states = result.states
+    assert states is not None
+    K, N, m = states.shape
+    f.write("step,component,cell,fraction\n")
+    # names have no comma or newline (the spec forbids them); quote one with a '"'
+    names = [('"' + n.replace('"', '""') + '"') if '"' in n else n for n in result.components]
+    for k in range(K):
+        Sk = states[k]
+        f.write("".join(f"{k},{names[a]},{j + 1},{float(Sk[a, j])!r}\n"
+                        for a in range(N) for j in range(m)))
+
+
+def _csv_text_sigma(result: Result) -> str:
+    tcol = _time_column(result)
+    header = ["step", *result.components, "mixture"] + ([tcol] if tcol else [])
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    t = result.time
+    for k in range(result.steps + 1):
+        row: list[Any] = [k, *(repr(float(x)) for x in result.sigma[k]),
+                          repr(float(result.sigma_mixture[k]))]
+        if t is not None:
+            row.append(repr(float(t[k])))
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def write_csv(path: str | Path, result: Result) -> list[Path]:
+    """Write the state history of ``result`` as CSV and its sigma curves beside it.
+
+    ``path`` gets the tidy long table with header exactly
+    ``step,component,cell,fraction``: one row per transition ``k`` (0 = initial),
+    component (by name) and cell ``j`` (1..m from the top), with the fraction
+    ``S_a^k[j]``. ``OUT.sigma.csv`` gets one row per step: ``step``, the
+    per-component ``sigma_a(k)``, the whole mixture ``sqrt(mean_a sigma_a^2)``
+    and, when the scene gives a transition duration, ``time_<unit>`` =
+    ``k * transition_duration``. Both files are written all or nothing.
+
+    Returns the two paths written.
+
+    Raises
+    ------
+    MarkovmixError
+        ``result`` has no state history (run with ``store_states=True``), or a
+        component name clashes with a sigma column.
+    """
+    if result.states is None:
+        raise MarkovmixError(
+            "a CSV export needs the state history; run simulate(..., store_states=True) "
+            "(the CLI does this for .csv outputs)"
+        )
+    check_csv_names(result.components, _time_column(result))
+    p = Path(path)
+    q = sigma_csv_path(p)
+    sigma_text = _csv_text_sigma(result)
+    atomic_write_many([(p, lambda f: _write_states_csv(f, result), False),
+                       (q, lambda f: f.write(sigma_text), False)])
+    return [p, q]
+
+
+def npz_arrays(result: Result) -> dict[str, np.ndarray]:
+    """The arrays of an ``.npz`` export (no object arrays: ``allow_pickle=False`` loads them).
+
+    Keys: ``scene`` (str), ``components`` (str, N), ``steps``, ``sigma`` (steps+1, N),
+    ``sigma_mixture`` (steps+1,), ``final_state`` (N, m), ``optimum_mixture``,
+    ``optimum_components`` (N,), ``substeps``, ``normalization``; ``states``
+    (steps+1, N, m) when stored; ``time`` (steps+1,), ``transition_duration`` and
+    ``time_unit`` when the scene gives a transition duration.
+    """
+    out: dict[str, np.ndarray] = {
+        "scene": np.array(result.scene),
+        "components": np.array(list(result.components), dtype=str),
+        "steps": np.array(result.steps),
+        "sigma": np.asarray(result.sigma, dtype=float),
+        "sigma_mixture": np.asarray(result.sigma_mixture, dtype=float),
+        "final_state": np.asarray(result.final_state, dtype=float),
+        "optimum_mixture": np.array(result.optimum_mixture),
+        "optimum_components": np.array(list(result.optimum_components.values()), dtype=np.int64),
+        "substeps": np.array(result.substeps),
+        "normalization": np.array(float(result.normalization)),
+    }
+    if result.states is not None:
+        out["states"] = np.asarray(result.states, dtype=float)
+    if result.transition_duration is not None:
+        out["time"] = np.asarray(result.time, dtype=float)
+        out["transition_duration"] = np.array(float(result.transition_duration))
+        out["time_unit"] = np.array(result.time_unit)
+    return out
+
+
+def write_npz(path: str | Path, result: Result) -> list[Path]:
+    """Atomically write :func:`npz_arrays` of ``result`` as an uncompressed ``.npz``."""
+    arrays = npz_arrays(result)
+    p = Path(path)
+    atomic_write(p, lambda f: np.savez(f, **arrays), binary=True)
+    return [p]
+
+
+def write_result(path: str | Path, result: Result) -> list[Path]:
+    """Write ``result`` in the format given by the extension of ``path``.
+
+    ``.json``: :meth:`Result.to_dict`; ``.csv``: :func:`write_csv` (two files);
+    ``.npz``: :func:`write_npz`. Returns the paths written.
+    """
+    p = check_output_path(path)
+    ext = p.suffix.lower()
+    if ext == ".csv":
+        return write_csv(p, result)
+    if ext == ".npz":
+        return write_npz(p, result)
+    write_json(p, result.to_dict())
+    return [p]
+
+
+def _optional(module: str) -> Any:
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MarkovmixError(
+            f"this needs {module}, which is not installed; pip install {module} "
+            "(it is optional: markovmix itself never needs it)"
+        ) from None
+
+
+def to_dataframe(result: Result, what: Literal["sigma", "states"] = "sigma") -> Any:
+    """The result as a pandas DataFrame (pandas is imported only here).
+
+    ``what="sigma"``: one row per step, columns ``step``, the component names,
+    ``mixture`` (and ``time`` when the scene gives a transition duration).
+    ``what="states"``: the tidy long table of the CSV export, columns
+    ``step, component, cell, fraction`` (needs ``store_states=True``).
+    """
+    pd = _optional("pandas")
+    if what == "sigma":
+        check_csv_names(result.components, "time" if result.transition_duration else None)
+        cols: dict[str, Any] = {"step": np.arange(result.steps + 1)}
+        for a, name in enumerate(result.components):
+            cols[name] = result.sigma[:, a]
+        cols["mixture"] = result.sigma_mixture
+        if result.transition_duration is not None:
+            cols["time"] = result.time
+        return pd.DataFrame(cols)
+    if what == "states":
+        if result.states is None:
+            raise MarkovmixError("to_dataframe('states') needs the state history; "
+                                 "run simulate(..., store_states=True)")
+        K, N, m = result.states.shape
+        step, comp, cell = np.meshgrid(np.arange(K), np.arange(N), np.arange(1, m + 1),
+                                       indexing="ij")
+        names = np.array(result.components, dtype=object)
+        return pd.DataFrame({
+            "step": step.ravel(),
+            "component": pd.Categorical(names[comp.ravel()], categories=list(result.components)),
+            "cell": cell.ravel(),
+            "fraction": result.states.ravel(),
+        })
+    raise MarkovmixError(f"to_dataframe: what is {what!r}; use 'sigma' or 'states'")
+
+
+def to_xarray(result: Result) -> Any:
+    """The result as an xarray Dataset (xarray is imported only here).
+
+    Variables ``sigma`` (step, component), ``sigma_mixture`` (step),
+    ``final_state`` (component, cell) and ``states`` (step, component, cell) when
+    stored; coordinates ``step``, ``component`` (names), ``cell`` (1..m from the
+    top) and ``time`` (along step) when the scene gives a transition duration;
+    attributes ``scene``, ``optimum_mixture``, ``substeps``, ``time_unit``.
+    """
+    xr = _optional("xarray")
+    m = result.final_state.shape[1]
+    coords: dict[str, Any] = {
+        "step": np.arange(result.steps + 1),
+        "component": list(result.components),
+        "cell": np.arange(1, m + 1),
+    }
+    if result.transition_duration is not None:
+        coords["time"] = ("step", result.time)
+    data: dict[str, Any] = {
+        "sigma": (("step", "component"), result.sigma),
+        "sigma_mixture": (("step",), result.sigma_mixture),
+        "final_state": (("component", "cell"), result.final_state),
+    }
+    if result.states is not None:
+        data["states"] = (("step", "component", "cell"), result.states)
+    attrs: dict[str, Any] = {"scene": result.scene, "optimum_mixture": result.optimum_mixture,
+                             "substeps": result.substeps}
+    if result.transition_duration is not None:
+        attrs["transition_duration"] = result.transition_duration
+        attrs["time_unit"] = result.time_unit
+    return xr.Dataset(data, coords=coords, attrs=attrs)

@@ -99,6 +99,20 @@ class Result:
             out["notes"] = list(self.notes)
         return out
 
+    def to_dataframe(self, what: Literal["sigma", "states"] = "sigma") -> Any:
+        """pandas DataFrame of the sigma curves or (``what="states"``) the tidy state
+        table; pandas is imported only here (see :func:`markovmix.export.to_dataframe`)."""
+        from .export import to_dataframe
+
+        return to_dataframe(self, what)
+
+    def to_xarray(self) -> Any:
+        """xarray Dataset of the result; xarray is imported only here
+        (see :func:`markovmix.export.to_xarray`)."""
+        from .export import to_xarray
+
+        return to_xarray(self)
+
     def summary(self) -> str:
         """A few lines for a human: optima and minimum sigma, mixture and per component."""
 

@@ -1,0 +1,333 @@
+"""Figures of a run, after the paper's Figs. 2-4 (matplotlib, an optional extra).
+
+``pip install "markovmix[plot]"`` installs matplotlib; the rest of markovmix
+never imports it. The functions here build :class:`matplotlib.figure.Figure`
+objects directly (no ``pyplot``, no global figure registry, no ``show``), so
+they work on any backend and in scripts without a display; saving uses the
+Agg renderer. In a notebook a returned figure displays as usual.
+
+- :func:`plot_profiles`: content ``S_a^k[j]`` of each component in each cell
+  against the transition number ``k`` (Fig. 2), one panel per component;
+- :func:`plot_snapshots`: stacked bars per cell, cells top to bottom as in the
+  vessel, at four moments (Fig. 3): the initial state, the perfectly mixed state
+  (every cell holds the mean content ``mean_j S_a^0[j]`` of every component),
+  the whole-mixture optimum and the last step of the run (the asymptote of a
+  long run);
+- :func:`plot_sigma`: ``sigma_a(k)`` of every component and the whole mixture
+  ``sqrt(mean_a sigma_a^2)`` with each curve's minimum marked (Fig. 4).
+
+The x axis is physical time when the scene gives a transition duration, the
+transition number otherwise.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .errors import MarkovmixError
+from .export import atomic_write_many
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.figure import Figure
+
+    from .simulate import Result
+    from .spec import Scene
+
+__all__ = [
+    "FIGURES", "FORMATS", "MAX_PLOT_ENTRIES", "PlottingUnavailable", "STEADY_TOL",
+    "check_plot_size", "figures", "plot_profiles",
+    "plot_sigma", "plot_snapshots", "require_matplotlib", "save_figures",
+]
+
+#: Names of the figures :func:`figures` makes, in order.
+FIGURES = ("profiles", "snapshots", "sigma")
+#: File formats :func:`save_figures` writes.
+FORMATS = ("png", "svg", "pdf")
+#: The last state counts as the asymptote when no fraction changed by more than
+#: this in the last transition; otherwise the panel says "last step".
+STEADY_TOL = 1e-6
+INSTALL_HINT = 'pip install "markovmix[plot]"'
+
+
+class PlottingUnavailable(MarkovmixError):
+    """matplotlib is not installed; the message says how to install it."""
+
+
+def require_matplotlib() -> Any:
+    """Import matplotlib or raise :class:`PlottingUnavailable` with the install command."""
+    try:
+        import matplotlib
+        from matplotlib.figure import Figure  # noqa: F401
+    except ImportError:
+        raise PlottingUnavailable(
+            f"plotting needs matplotlib, which is not installed; {INSTALL_HINT}"
+        ) from None
+    return matplotlib
+
+
+def _new_figure(width: float, height: float) -> Figure:
+    require_matplotlib()
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height), dpi=100, layout="constrained")
+
+
+def _colors(n: int) -> list[Any]:
+    from matplotlib import colormaps
+
+    if n <= 10:
+        return [colormaps["tab10"](i) for i in range(n)]
+    cmap = colormaps["turbo"]
+    return [cmap(x) for x in np.linspace(0.05, 0.95, n)]
+
+
+def _xaxis(result: Result) -> tuple[np.ndarray, str]:
+    t = result.time
+    if t is None:
+        return np.arange(result.steps + 1, dtype=float), "transitions k"
+    return np.asarray(t, dtype=float), f"time ({result.time_unit})"
+
+
+def _when(result: Result, k: int) -> str:
+    if result.transition_duration is None:
+        return f"k = {k}"
+    return f"k = {k}, {k * result.transition_duration:g} {result.time_unit}"
+
+
+def _x_of(result: Result, k: int) -> float:
+    return float(k if result.transition_duration is None else k * result.transition_duration)
+
+
+def _title(result: Result, what: str) -> str:
+    return f"{result.scene or 'scene'}: {what}"
+
+
+def _need_states(result: Result, what: str) -> np.ndarray:
+    if result.states is None:
+        raise MarkovmixError(
+            f"{what} needs the state history; run simulate(..., store_states=True) "
+            "or use markovmix.plotting.figures(scene)"
+        )
+    return result.states
+
+
+#: Largest state history (entries (steps+1) * N * m) that ``markovmix plot`` keeps.
+MAX_PLOT_ENTRIES = 50_000_000
+
+
+def check_plot_size(steps: int, n_components: int, n_cells: int) -> None:
+    """Refuse (before the run) a state history too large to keep for the figures."""
+    n = (steps + 1) * n_components * n_cells
+    if n > MAX_PLOT_ENTRIES:
+        raise MarkovmixError(
+            f"the figures need the state history: {steps} transitions x {n_components} "
+            f"components x {n_cells} cells = {n} values, more than {MAX_PLOT_ENTRIES} "
+            f"({8 * MAX_PLOT_ENTRIES // 10**6} MB); use fewer --steps"
+        )
+
+
+def plot_profiles(result: Result) -> Figure:
+    """Content of each component in each cell against transitions (the paper's Fig. 2).
+
+    One panel per component ``a``; in it one line per cell ``j`` (1 = top) of
+    ``S_a^k[j]`` against ``k`` (or time). A dashed vertical line marks the
+    whole-mixture optimum, a dotted one the component's own optimum.
+
+    Raises
+    ------
+    MarkovmixError
+        ``result`` has no state history (run with ``store_states=True``).
+    PlottingUnavailable
+        matplotlib is not installed.
+    """
+    states = _need_states(result, "plot_profiles")
+    N, m = states.shape[1:]
+    x, xlabel = _xaxis(result)
+    ncols = min(N, 3)
+    nrows = -(-N // ncols)
+    fig = _new_figure(4.2 * ncols + 1.4, 3.4 * nrows + 0.6)
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)).ravel()
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    cell_colors = [cmap(v) for v in np.linspace(0.0, 0.9, m)]
+    kopt = result.optimum_mixture
+    own = list(result.optimum_components.values())
+    for a, ax in enumerate(axes):
+        if a >= N:
+            ax.set_visible(False)
+            continue
+        for j in range(m):
+            ax.plot(x, states[:, a, j], color=cell_colors[j], lw=1.4,
+                    label=f"cell {j + 1}" + (" (top)" if j == 0 else " (bottom)" if j == m - 1 else ""))
+        ax.axvline(_x_of(result, kopt), color="k", ls="--", lw=1.0,
+                   label=f"mixture optimum ({_when(result, kopt)})" if a == 0 else None)
+        ax.axvline(_x_of(result, own[a]), color="0.45", ls=":", lw=1.4,
+                   label="component's own optimum" if a == 0 else None)
+        ax.set_title(f"{result.components[a]} (own optimum {_when(result, own[a])})", fontsize=10)
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_xlim(x[0], x[-1] if x[-1] > x[0] else x[0] + 1)
+        ax.grid(True, alpha=0.3)
+        if a % ncols == 0:
+            ax.set_ylabel("volume fraction in the cell")
+        if a >= N - ncols:
+            ax.set_xlabel(xlabel)
+            ax.tick_params(labelbottom=True)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", fontsize=9)
+    fig.suptitle(_title(result, "content of each component per cell"), fontsize=12)
+    return fig
+
+
+def _asymptote_label(result: Result, states: np.ndarray) -> str:
+    K = result.steps
+    sig = f"σ = {result.sigma_mixture[-1]:.3g}"
+    if K == 0:
+        return f"last step ({_when(result, K)}), {sig}"
+    change = float(np.max(np.abs(states[-1] - states[-2])))
+    if change <= STEADY_TOL:
+        return f"asymptote ({_when(result, K)}), {sig}"
+    return (f"last step ({_when(result, K)}), {sig}\n"
+            f"not yet steady: fractions change {change:.1e} per transition")
+
+
+def plot_snapshots(result: Result, *, at: int | None = None) -> Figure:
+    """The state at four moments as stacked bars per cell (the paper's Fig. 3).
+
+    Panels: initial state ``S^0``; perfectly mixed state (each cell holds the
+    mean content ``mean_j S_a^0[j]`` of every component, sigma = 0); the state
+    after ``at`` transitions (default: the whole-mixture optimum); the last step
+    of the run, labelled "asymptote" when no fraction changed by more than
+    :data:`STEADY_TOL` in the last transition. Cells are drawn top to bottom as
+    in the vessel (cell 1 at the top); each bar is split into the components'
+    volume fractions, which sum to 1.
+
+    Raises
+    ------
+    MarkovmixError
+        ``result`` has no state history, or ``at`` is outside ``0..steps``.
+    """
+    states = _need_states(result, "plot_snapshots")
+    N, m = states.shape[1:]
+    kopt = result.optimum_mixture if at is None else int(at)
+    if not 0 <= kopt <= result.steps:
+        raise MarkovmixError(f"plot_snapshots: at is {at!r}; give a step in 0..{result.steps}")
+    mixed = np.repeat(states[0].mean(axis=1, keepdims=True), m, axis=1)
+    sig = result.sigma_mixture
+    what = "whole-mixture optimum" if at is None else "after"
+    panels = [
+        (f"initial ({_when(result, 0)}), σ = {sig[0]:.3g}", states[0]),
+        ("perfectly mixed, σ = 0", mixed),
+        (f"{what} ({_when(result, kopt)}), σ = {sig[kopt]:.3g}", states[kopt]),
+        (_asymptote_label(result, states), states[-1]),
+    ]
+    fig = _new_figure(10.5, min(2.2 + 1.1 * m, 12.0))
+    axes = fig.subplots(2, 2, sharex=True, sharey=True).ravel()
+    colors = _colors(N)
+    cells = np.arange(1, m + 1)
+    for ax, (title, S) in zip(axes, panels):
+        left = np.zeros(m)
+        for a in range(N):
+            ax.barh(cells, S[a], left=left, height=0.9, color=colors[a], edgecolor="white",
+                    linewidth=0.6, label=result.components[a])
+            left = left + S[a]
+        ax.set_title(title, fontsize=10)
+        ax.set_xlim(0, 1)
+        ax.set_ylim(m + 0.5, 0.5)  # cell 1 at the top, as in the vessel
+        every = max(1, -(-m // 12))
+        ax.set_yticks(cells[::every] if every > 1 else cells)
+        ax.set_yticks(cells, minor=True)
+    for ax in axes[::2]:
+        ax.set_ylabel("cell (1 = top)")
+    for ax in axes[2:]:
+        ax.set_xlabel("volume fraction in the cell")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", title="component", fontsize=9)
+    fig.suptitle(_title(result, "state of the mixture at different moments"), fontsize=12)
+    return fig
+
+
+def plot_sigma(result: Result) -> Figure:
+    """Non-homogeneity against transitions (the paper's Fig. 4), optima marked.
+
+    One curve ``sigma_a(k)`` (population standard deviation over cells) per
+    component and the whole mixture ``sqrt(mean_a sigma_a^2)`` in black; a
+    marker and a label at each curve's minimum.
+    """
+    x, xlabel = _xaxis(result)
+    N = len(result.components)
+    fig = _new_figure(8.5, 5.0)
+    ax = fig.subplots()
+    colors = _colors(N)
+    own = result.optimum_components
+    for a, name in enumerate(result.components):
+        k = own[name]
+        ax.plot(x, result.sigma[:, a], color=colors[a], lw=1.6,
+                label=f"{name}: min {result.sigma[k, a]:.3g} at {_when(result, k)}")
+        ax.plot([_x_of(result, k)], [result.sigma[k, a]], "o", color=colors[a], ms=7,
+                mec="k", mew=0.8)
+    k = result.optimum_mixture
+    ax.plot(x, result.sigma_mixture, color="k", lw=2.4,
+            label=f"whole mixture: min {result.sigma_mixture[k]:.3g} at {_when(result, k)}")
+    ax.plot([_x_of(result, k)], [result.sigma_mixture[k]], "*", color="gold", ms=16, mec="k",
+            mew=0.8, zorder=5)
+    ax.axvline(_x_of(result, k), color="k", ls="--", lw=0.8, alpha=0.6)
+    ax.annotate(f"whole-mixture optimum, {_when(result, k)}", xy=(_x_of(result, k), 1.0),
+                xycoords=("data", "axes fraction"), xytext=(4, -14), textcoords="offset points",
+                fontsize=9)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel("σ, standard deviation from the ideal mixture")
+    ax.set_xlim(x[0], x[-1] if x[-1] > x[0] else x[0] + 1)
+    ax.set_ylim(bottom=0)
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=9, loc="upper right")
+    ax.set_title(_title(result, "non-homogeneity σ against " + xlabel.split(" (")[0]), fontsize=12)
+    return fig
+
+
+def figures(source: Result | Scene, *, steps: int | None = None, **simulate_kw: Any) -> dict[str, Figure]:
+    """All three figures, by name (:data:`FIGURES`).
+
+    ``source`` is a :class:`~markovmix.simulate.Result` with a state history or a
+    :class:`~markovmix.spec.Scene`, which is run here with ``store_states=True``
+    for ``steps`` transitions (default: the scene's) and ``simulate_kw``.
+    """
+    require_matplotlib()
+    from .simulate import Result, simulate
+
+    if isinstance(source, Result):
+        result = source
+    else:
+        result = simulate(source, steps=steps, store_states=True, **simulate_kw)
+    return {"profiles": plot_profiles(result), "snapshots": plot_snapshots(result),
+            "sigma": plot_sigma(result)}
+
+
+def save_figures(figs: dict[str, Figure], output_dir: str | Path, fmt: str = "png",
+                 *, dpi: float = 100) -> list[Path]:
+    """Write ``figs`` as ``output_dir/<name>.<fmt>``, all or nothing.
+
+    Every figure is rendered in memory first; only then is ``output_dir``
+    created (with its parents) if missing and are the files written atomically
+    (temporary file + rename), replacing existing files of the same names. PNG
+    files carry no time stamp, so the same figure gives the same bytes.
+    """
+    fmt = fmt.lower()
+    if fmt not in FORMATS:
+        raise MarkovmixError(f"format {fmt!r} is not supported; use one of {', '.join(FORMATS)}")
+    out = Path(output_dir)
+    if out.exists() and not out.is_dir():
+        raise MarkovmixError(f"--output-dir {out}: exists and is not a directory")
+    meta = {"png": {"Software": None}, "svg": {"Date": None}, "pdf": {"CreationDate": None}}[fmt]
+    rendered: list[tuple[Path, bytes]] = []
+    for name, fig in figs.items():
+        buf = io.BytesIO()
+        fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta)
+        rendered.append((out / f"{name}.{fmt}", buf.getvalue()))
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_many([(p, (lambda f, b=b: f.write(b)), True) for p, b in rendered])
+    return [p for p, _ in rendered]
