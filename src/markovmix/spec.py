@@ -266,11 +266,23 @@ def load_scene(source: str | Path | dict[str, Any]) -> Scene:
         The file is missing, unreadable or not JSON.
     pydantic.ValidationError
         The content is not a valid scene; every problem is listed.
+
+    A physical scene (an object with a ``height``, see :mod:`markovmix.physical`) is
+    validated as a :class:`~markovmix.physical.PhysicalScene` and discretised at its
+    own ``cells`` and ``dt``.
     """
     if isinstance(source, dict):
-        return Scene.model_validate(source)
+        return _validate(source)
     text, label = _read_source(source)
     data = parse_json(text, label)
     if not isinstance(data, dict):
         raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}")
+    return _validate(data)
+
+
+def _validate(data: dict[str, Any]) -> Scene:
+    if "height" in data:  # a physical scene (markovmix.physical)
+        from .physical import PhysicalScene
+
+        return PhysicalScene.model_validate(data).to_scene()
     return Scene.model_validate(data)

@@ -1,0 +1,297 @@
+"""The continuous-time limit of the chain: ``dt -> 0`` at fixed cells, an ODE system.
+
+Derivation. In one transition of duration ``dt`` the chain moves, per component ``a``,
+the net volume (see :mod:`markovmix.kernel`)
+
+    G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] lift[a] w[a, j+1] / W[j+1]
+
+down across interface ``j`` (between cells ``j`` and ``j+1``), with
+``v[a, j] = sum_{b>a} nu[a, b] S[b, j+1]``, ``F[j] = sum_a v[a, j] S[a, j]``,
+``w = S1`` the stage-1 content and ``W[j+1] = sum_{b in E} w[b, j+1]``; then
+``S[a, j] += G[a, j-1] - G[a, j]``. Write ``d = k dt`` and ``nu = A dt`` with the rates
+per unit time
+
+    k = D / dx^2,     A[a, b] = V[a, b] / dx
+
+(for a chain scene with transition duration ``tau``: ``k = d / tau``, ``A = nu / tau``).
+Then ``G = O(dt)`` and the stage-1 content is ``w = S + O(dt)``; since ``w`` enters
+``G`` only multiplied by ``F = O(dt)``, replacing ``w`` by ``S`` changes ``G`` by
+``O(dt^2)``. Dividing by ``dt`` and letting ``dt -> 0`` gives the interface rates
+
+    g[a, j] = k (S[a, j] - S[a, j+1]) + a_[a, j] S[a, j] - f[j] lift[a] S[a, j+1] / Sigma_E[j+1]
+
+    a_[a, j] = sum_{b>a} A[a, b] S[b, j+1],   f[j] = sum_a a_[a, j] S[a, j],
+    Sigma_E[j+1] = sum_{b in E} S[b, j+1]      (the fill term is 0 where Sigma_E = 0)
+
+and the ODE system, for cells ``j = 0..m-1`` with no flux through the top and bottom,
+
+    dS[a, j]/dt = g[a, j-1] - g[a, j],      g[a, -1] = g[a, m-1] = 0.
+
+The chain is a one-step method for this ODE with local error ``O(dt^2)``, so at fixed
+cells it converges to it at first order in ``dt`` (tests/test_continuous.py measures it).
+Every cell stays full (``sum_a g[a, j] = 0``) and each component's volume is conserved.
+
+The Jacobian couples cell ``j`` only to cells ``j-1``, ``j`` and ``j+1``: with the state
+laid out cell-major (``y[j N + a] = S[a, j]``) it is banded with half-bandwidth
+``2N - 1``. It is formed by grouped finite differences from that sparsity pattern
+(``jac_sparsity`` for BDF/Radau, ``lband``/``uband`` for LSODA), with the right-hand side
+vectorized so a Jacobian costs one call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import sparse
+from scipy.integrate import solve_ivp
+
+from .errors import MarkovmixError
+from .kernel import displaceable
+from .observables import optimum, sigma, sigma_mixture
+from .physical import PhysicalScene
+from .spec import Scene
+
+METHODS = ("BDF", "Radau", "LSODA")
+
+
+class ContinuousSolveError(MarkovmixError):
+    """The ODE solver failed (its status and message are in the error text)."""
+
+
+def continuous_rhs(S: np.ndarray, nu_rate: np.ndarray, d_rate: float | np.ndarray,
+                   lift: np.ndarray | None = None) -> np.ndarray:
+    """``dS/dt`` of the continuous-time chain (module docstring), on arrays.
+
+    Parameters
+    ----------
+    S : array (..., N, m)
+    nu_rate : array (..., N, N), ``A = V/dx`` (1/time), strictly upper
+    d_rate : float or array broadcastable to (..., 1, 1), ``k = D/dx^2`` (1/time)
+    lift : array (..., N, 1) of 0/1, the displaceable components; default from ``nu_rate``
+
+    Returns
+    -------
+    array (..., N, m)
+    """
+    S = np.asarray(S, dtype=float)
+    nu_rate = np.asarray(nu_rate, dtype=float)
+    if lift is None:
+        lift = displaceable(nu_rate).astype(float)[..., None]
+    out = np.zeros_like(S)
+    if S.shape[-1] < 2:
+        return out
+    upper, lower = S[..., :-1], S[..., 1:]
+    down = (nu_rate @ lower) * upper
+    g = d_rate * (upper - lower) + down
+    flux = down.sum(axis=-2, keepdims=True)
+    w = lift * lower
+    supply = w.sum(axis=-2, keepdims=True)
+    ratio = np.divide(flux, supply, out=np.zeros_like(flux), where=supply > 0)
+    g = g - ratio * w
+    out[..., :-1] -= g
+    out[..., 1:] += g
+    return out
+
+
+def jacobian_sparsity(n: int, m: int) -> sparse.csr_matrix:
+    """Sparsity of the ODE Jacobian, state cell-major (``y[j n + a] = S[a, j]``):
+    block-tridiagonal with ``n x n`` blocks, half-bandwidth ``2n - 1``."""
+    blocks = sparse.diags([1.0, 1.0, 1.0], [-1, 0, 1], shape=(m, m), format="csr", dtype=float)
+    return sparse.kron(blocks, np.ones((n, n)), format="csr")
+
+
+def _pack(S: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(S.T).reshape(-1)  # cell-major
+
+
+def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.ndarray, *,
+              method: str = "BDF", rtol: float = 1e-6, atol: float = 1e-9,
+              first_step: float | None = None, max_step: float = np.inf) -> tuple[np.ndarray, Any]:
+    """Integrate the ODE from ``S0`` (N, m) over ``[0, t_eval[-1]]``; array level.
+
+    Returns
+    -------
+    states : array (len(t_eval), N, m)
+    sol : scipy's ``OdeResult`` (status, message, nfev, njev, nlu)
+    """
+    if method not in METHODS:
+        raise MarkovmixError(f"method is {method!r}; use one of {', '.join(METHODS)} "
+                             "(stiff solvers with a banded Jacobian)")
+    for name, tol in (("rtol", rtol), ("atol", atol)):
+        if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
+            raise MarkovmixError(f"{name} is {tol!r}; give a positive tolerance")
+    S0 = np.asarray(S0, dtype=float)
+    n, m = S0.shape
+    t_eval = np.asarray(t_eval, dtype=float)
+    if t_eval.ndim != 1 or t_eval.size == 0 or t_eval[0] < 0 or np.any(np.diff(t_eval) < 0):
+        raise MarkovmixError("t_eval must be a non-empty increasing sequence of times >= 0")
+    nu_rate = np.asarray(nu_rate, dtype=float)
+    lift = displaceable(nu_rate).astype(float)[:, None]
+
+    def fun(t: float, y: np.ndarray) -> np.ndarray:
+        Y = y.reshape(m, n, -1)  # vectorized: y is (n m, k)
+        dS = continuous_rhs(Y.transpose(2, 1, 0), nu_rate, d_rate, lift)
+        return dS.transpose(2, 1, 0).reshape(y.shape)
+
+    kw: dict[str, Any] = {}
+    if method == "LSODA":
+        kw.update(lband=2 * n - 1, uband=2 * n - 1)
+    else:
+        kw.update(jac_sparsity=jacobian_sparsity(n, m))
+    if first_step is not None:
+        kw["first_step"] = first_step
+    t_end = float(t_eval[-1])
+    if t_end == 0.0:
+        states = np.repeat(S0[None], t_eval.size, axis=0)
+        return states, None
+    sol = solve_ivp(fun, (0.0, t_end), _pack(S0), method=method, t_eval=t_eval, rtol=rtol,
+                    atol=atol, vectorized=True, max_step=max_step, **kw)
+    if sol.status != 0:
+        raise ContinuousSolveError(
+            f"{method} failed: {sol.message} (status {sol.status}); try another method, looser "
+            "tolerances or check the scene")
+    states = sol.y.T.reshape(-1, m, n).transpose(0, 2, 1)
+    return states, sol
+
+
+@dataclass(frozen=True)
+class ContinuousResult:
+    """What a continuous-time run produced (cf. :class:`~markovmix.simulate.Result`).
+
+    Attributes
+    ----------
+    scene, components : names
+    time : array (T,), the output times (time unit of the scene)
+    states : array (T, N, m)
+    sigma : array (T, N); sigma_mixture : array (T,)
+    final_state : array (N, m), the state at ``time[-1]``
+    method, rtol, atol : solver settings
+    nfev, njev, nlu : right-hand-side calls, Jacobians, LU decompositions
+    """
+
+    scene: str
+    components: tuple[str, ...]
+    time: np.ndarray
+    states: np.ndarray
+    sigma: np.ndarray
+    sigma_mixture: np.ndarray
+    method: str
+    rtol: float
+    atol: float
+    nfev: int = 0
+    njev: int = 0
+    nlu: int = 0
+    time_unit: str = "s"
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def final_state(self) -> np.ndarray:
+        return self.states[-1]
+
+    @property
+    def optimum_time(self) -> float:
+        """Output time at which the whole mixture is most homogeneous (on the ``time`` grid)."""
+        return float(self.time[int(optimum(self.sigma_mixture))])
+
+    @property
+    def optimum_components(self) -> dict[str, float]:
+        return {n: float(self.time[k]) for n, k in zip(self.components, optimum(self.sigma))}
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return {
+            "scene": self.scene,
+            "components": list(self.components),
+            "time": self.time.tolist(),
+            "time_unit": self.time_unit,
+            "sigma": self.sigma.tolist(),
+            "sigma_mixture": self.sigma_mixture.tolist(),
+            "optimum_time": self.optimum_time,
+            "final_state": self.final_state.tolist(),
+            "solver": {"method": self.method, "rtol": self.rtol, "atol": self.atol,
+                       "nfev": self.nfev, "njev": self.njev, "nlu": self.nlu},
+        }
+
+    def summary(self) -> str:
+        k = int(optimum(self.sigma_mixture))
+        return (f"scene {self.scene} (continuous time, {self.method}, rtol {self.rtol:g}): "
+                f"{len(self.components)} components, {self.states.shape[2]} cells, "
+                f"t = 0..{self.time[-1]:g} {self.time_unit}\n"
+                f"  whole mixture: optimum at {self.time[k]:g} {self.time_unit}, sigma min "
+                f"{self.sigma_mixture[k]:.6g}\n"
+                f"  solver: {self.nfev} rhs calls, {self.njev} Jacobians, {self.nlu} LU")
+
+
+def continuous_problem(scene: PhysicalScene | Scene, m: int | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, float, float, str]:
+    """``(S0, nu_rate, d_rate, t_end, time_unit)`` of a scene.
+
+    A :class:`PhysicalScene` gives ``A = V/dx``, ``k = D/dx^2`` at ``m`` cells (default
+    its ``cells``) and ``t_end = duration``. A chain :class:`Scene` needs a
+    ``transition_duration`` ``tau``: ``A = nu/tau``, ``k = d/tau``, ``t_end = steps tau``
+    (``m`` must then be None).
+    """
+    if isinstance(scene, PhysicalScene):
+        nu_rate, d_rate = scene.rates(m)
+        return scene.profile(m), nu_rate, d_rate, float(scene.duration), scene.time_unit
+    if m is not None:
+        raise MarkovmixError("m can only be changed for a PhysicalScene; a chain Scene has "
+                             "its own cells")
+    tau = scene.transition_duration
+    if tau is None:
+        raise MarkovmixError(
+            f"scene {scene.name or ''!s} has no transition_duration, so its rates per unit time "
+            "are unknown; set transition_duration (or use a physical scene)")
+    S0 = np.array(scene.initial_state, dtype=float)
+    S0 = S0 / S0.sum(axis=0)
+    return (S0, np.array(scene.segregation_rates, dtype=float) / tau,
+            float(scene.dispersion) / tau, scene.steps * tau, scene.time_unit)
+
+
+def solve_continuous(scene: PhysicalScene | Scene, *, m: int | None = None,
+                     t_eval: np.ndarray | None = None, method: str = "BDF",
+                     rtol: float = 1e-6, atol: float = 1e-9,
+                     max_step: float = np.inf) -> ContinuousResult:
+    """Integrate the continuous-time chain (module docstring) with a stiff solver.
+
+    Parameters
+    ----------
+    scene : a :class:`PhysicalScene`, or a chain :class:`Scene` with a transition_duration
+    m : cells (physical scenes only; default the scene's ``cells``)
+    t_eval : output times; default: 201 equally spaced times over the duration for a
+        physical scene, the transition times ``k tau`` (``k = 0..steps``) for a chain scene
+    method : "BDF" (default), "Radau" or "LSODA"
+    rtol, atol : the solver's relative and absolute tolerances
+    max_step : largest solver step
+
+    Raises
+    ------
+    ContinuousSolveError
+        The solver did not reach the end.
+    """
+    S0, nu_rate, d_rate, t_end, unit = continuous_problem(scene, m)
+    if t_eval is None:
+        if isinstance(scene, PhysicalScene):
+            t_eval = np.linspace(0.0, t_end, 201)
+        else:
+            t_eval = np.arange(scene.steps + 1) * scene.transition_duration
+    states, sol = integrate(S0, nu_rate, d_rate, np.asarray(t_eval, dtype=float),
+                            method=method, rtol=rtol, atol=atol, max_step=max_step)
+    sig = sigma(states)
+    return ContinuousResult(
+        scene=scene.name or "scene",
+        components=tuple(scene.component_names),
+        time=np.asarray(t_eval, dtype=float),
+        states=states,
+        sigma=sig,
+        sigma_mixture=sigma_mixture(sig),
+        method=method,
+        rtol=float(rtol),
+        atol=float(atol),
+        nfev=int(sol.nfev) if sol is not None else 0,
+        njev=int(sol.njev) if sol is not None else 0,
+        nlu=int(sol.nlu) if sol is not None else 0,
+        time_unit=unit,
+    )

@@ -1,0 +1,406 @@
+"""Physical scenes: a bed of height ``H`` in ``m`` cells, with physical transport coefficients.
+
+A :class:`PhysicalScene` states the physics (dispersion coefficient ``D``, segregation
+velocities ``V[a][b]``, bed height ``H``, initial layers with thicknesses, a duration)
+and the discretisation separately (number of cells ``m``, transition duration ``dt`` or
+the rule ``dt = "auto"``). :meth:`PhysicalScene.to_scene` turns it into the chain's
+:class:`~markovmix.spec.Scene` with the paper's conversion
+
+    dx = H / m,     d = D dt / dx^2,     nu[a, b] = V[a, b] dt / dx,
+
+and ``transition_duration = dt``, so results carry physical time. Refining the grid at
+fixed physics is one argument: ``scene.to_scene(m=28)``.
+
+``dt = "auto"``: with ``d`` and ``nu`` both proportional to ``dt``, the sufficient
+validity bound :func:`~markovmix.kernel.validity_bound` is linear in ``dt``,
+
+    validity_bound(nu, d) = dt * validity_bound(V / dx, D / dx^2)
+                          = dt * max(2 D / dx^2 + (V terms) / dx)  <= 1,
+
+so the largest valid time step is ``dt_max = 1 / validity_bound(V/dx, D/dx^2)``.
+The rule uses ``dt = duration / n`` with the smallest whole ``n`` such that
+``dt <= safety * dt_max``: the largest step within the safety margin that ends exactly
+at ``duration``.
+
+Initial state: either ``initial_layers``, a list of ``(component, thickness)`` from the
+top, independent of ``m`` (a cell cut by a layer boundary holds the volume-weighted
+mix), or an explicit ``initial_state`` (N x cells). Either way the state at another
+resolution is the cell average of the piecewise-constant profile, so each
+component's volume is kept exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from .errors import MarkovmixError
+from .kernel import validity_bound
+from .spec import CELL_SUM_TOL, Component, Scene, _read_source, parse_json
+
+#: Layer thicknesses must add up to the bed height within this relative tolerance.
+HEIGHT_TOL = 1e-9
+#: An explicit ``dt`` must divide ``duration`` into whole transitions within this relative tolerance.
+STEP_TOL = 1e-9
+
+
+class PhysicalSceneError(MarkovmixError):
+    """A physical scene cannot be discretised as asked (e.g. ``dt`` too large for ``m``)."""
+
+
+class Layer(BaseModel):
+    """A layer of the initial bed: one component, a thickness (length unit of the scene).
+
+    In JSON a layer is ``{"component": "fine", "thickness": 1.0}`` or the pair
+    ``["fine", 1.0]``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    component: str = Field(min_length=1, description="Name of the component.", examples=["fine"])
+    thickness: float = Field(gt=0.0, allow_inf_nan=False, description="Layer thickness.",
+                             examples=[1.0])
+
+
+class PhysicalScene(BaseModel):
+    """A mixing scene in physical units; :meth:`to_scene` discretises it.
+
+    Components are in segregation order (index 0 sinks most).
+    ``segregation_velocities[a][b]`` (``a < b`` only) is the velocity ``V`` at which
+    ``a`` sinks into pure ``b``; ``dispersion_coefficient`` is ``D``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    name: str | None = Field(default=None, max_length=200, examples=["paper-experiment-physical"])
+    description: str | None = None
+    references: list[str] | None = None
+    components: list[Component] = Field(
+        min_length=1,
+        description="Components from the one that sinks most to the one that rises most.",
+    )
+    height: float = Field(gt=0.0, allow_inf_nan=False, description="Bed height H.", examples=[7.0])
+    cells: int = Field(ge=1, le=10_000_000, description="Number of cells m (dx = H/m).",
+                       examples=[7])
+    dispersion_coefficient: float = Field(
+        ge=0.0, allow_inf_nan=False,
+        description="Dispersion coefficient D (length^2/time); d = D dt / dx^2.", examples=[2.0])
+    segregation_velocities: list[list[float]] = Field(
+        description="N x N; [a][b] is the velocity V at which a sinks into pure b "
+        "(length/time); nu = V dt / dx. Only a < b may be non-zero.",
+        examples=[[[0, 2.1, 2.95], [0, 0, 1.1], [0, 0, 0]]],
+    )
+    dt: float | Literal["auto"] = Field(
+        default="auto",
+        description="Transition duration, or 'auto': the largest dt within safety * dt_max "
+        "that divides the duration (dt_max keeps every probability valid).",
+        examples=[0.1, "auto"],
+    )
+    safety: float | None = Field(
+        default=None, gt=0.0, le=1.0, allow_inf_nan=False,
+        description="With dt 'auto': the fraction of dt_max to use (default 0.9).",
+    )
+    initial_layers: list[Layer] | None = Field(
+        default=None,
+        description="Initial bed from the top as (component, thickness); thicknesses sum to H.",
+        examples=[[["fine", 1.0], ["middle", 2.0], ["coarse", 4.0]]],
+    )
+    initial_state: list[list[float]] | None = Field(
+        default=None,
+        description="Alternative to initial_layers: N x cells volume fractions (cells from the top).",
+    )
+    duration: float = Field(gt=0.0, allow_inf_nan=False, description="Horizon (time unit).",
+                            examples=[10.0])
+    time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
+    length_unit: str = Field(default="m", min_length=1, max_length=20, examples=["cm"])
+
+    @field_validator("initial_layers", mode="before")
+    @classmethod
+    def _pairs(cls, v: Any) -> Any:
+        if isinstance(v, list):
+            return [{"component": x[0], "thickness": x[1]}
+                    if isinstance(x, (list, tuple)) and len(x) == 2 else x for x in v]
+        return v
+
+    @field_validator("components")
+    @classmethod
+    def _unique_names(cls, v: list[Component]) -> list[Component]:
+        names = [c.name for c in v]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise ValueError(f"duplicate component names {dup}; give each component its own name")
+        return v
+
+    @model_validator(mode="after")
+    def _physics(self) -> PhysicalScene:
+        problems: list[str] = []
+        n = len(self.components)
+        names = self.component_names
+        V = self.segregation_velocities
+        if len(V) != n or any(len(row) != n for row in V):
+            problems.append(f"segregation_velocities: must be {n} x {n} (one row and column per "
+                            "component)")
+        else:
+            for a, row in enumerate(V):
+                for b, x in enumerate(row):
+                    if not math.isfinite(x) or x < 0:
+                        problems.append(f"segregation_velocities[{a}][{b}] is {x!r}; give a "
+                                        "finite velocity >= 0")
+                    elif x != 0 and a >= b:
+                        problems.append(
+                            f"segregation_velocities[{a}][{b}] ({names[a]} into {names[b]}) is "
+                            f"{x!r} but only entries above the diagonal (a < b) may be non-zero: "
+                            "list the components from the one that sinks most to the one that "
+                            "rises most, or set this entry to 0")
+        if (self.initial_layers is None) == (self.initial_state is None):
+            problems.append("give exactly one of initial_layers and initial_state")
+        if self.initial_layers is not None:
+            for i, layer in enumerate(self.initial_layers):
+                if layer.component not in names:
+                    problems.append(f"initial_layers[{i}].component is {layer.component!r}, not "
+                                    f"one of the components {names}")
+            total = math.fsum(layer.thickness for layer in self.initial_layers)
+            if abs(total - self.height) > HEIGHT_TOL * self.height:
+                problems.append(f"initial_layers: thicknesses sum to {total!r} but height is "
+                                f"{self.height!r}; make them add up to the bed height")
+        if self.initial_state is not None:
+            S = self.initial_state
+            if len(S) != n or any(len(row) != self.cells for row in S):
+                problems.append(f"initial_state: must be {n} x {self.cells} (components x cells)")
+            else:
+                arr = np.array(S, dtype=float)
+                if not np.all(np.isfinite(arr)) or arr.min() < 0 or arr.max() > 1:
+                    problems.append("initial_state: every fraction must be finite and in [0, 1]")
+                else:
+                    dev = np.abs(arr.sum(axis=0) - 1.0)
+                    bad = np.flatnonzero(dev > CELL_SUM_TOL)
+                    if bad.size:
+                        problems.append(f"initial_state: cells {bad[:10].tolist()} do not sum to 1 "
+                                        f"within {CELL_SUM_TOL:g}")
+        if self.dt == "auto":
+            if not problems and self._rate_bound(self.cells) == 0:
+                problems.append("dt is 'auto' but nothing moves (D = 0 and every V = 0), so no "
+                                "largest time step exists; give dt explicitly")
+        elif self.safety is not None:
+            problems.append("safety is only used with dt 'auto'; remove it or set dt to 'auto'")
+        elif not (math.isfinite(self.dt) and self.dt > 0):
+            problems.append(f"dt is {self.dt!r}; give a positive time step or 'auto'")
+        elif not problems:
+            try:
+                self._discretise(self.cells, None)
+            except PhysicalSceneError as exc:
+                problems.append(str(exc))
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    # -- discretisation ----------------------------------------------------
+
+    @property
+    def n_components(self) -> int:
+        return len(self.components)
+
+    @property
+    def component_names(self) -> list[str]:
+        return [c.name for c in self.components]
+
+    def dx(self, m: int | None = None) -> float:
+        """Cell height ``H / m`` (default ``m``: the scene's ``cells``)."""
+        return self.height / (self.cells if m is None else m)
+
+    def rates(self, m: int | None = None) -> tuple[np.ndarray, float]:
+        """Transition rates per unit time at ``m`` cells: ``(V / dx, D / dx^2)``.
+
+        Returns
+        -------
+        nu_rate : array (N, N), ``V[a, b] / dx`` (1/time)
+        d_rate : float, ``D / dx^2`` (1/time)
+        """
+        dx = self.dx(m)
+        return np.array(self.segregation_velocities, dtype=float) / dx, \
+            float(self.dispersion_coefficient) / dx**2
+
+    def _rate_bound(self, m: int) -> float:
+        nu_rate, d_rate = self.rates(m)
+        return float(validity_bound(nu_rate, d_rate))
+
+    def dt_max(self, m: int | None = None) -> float:
+        """Largest transition duration with ``validity_bound(nu, d) <= 1`` at ``m`` cells
+        (``inf`` when nothing moves)."""
+        b = self._rate_bound(self.cells if m is None else m)
+        return math.inf if b == 0 else 1.0 / b
+
+    def _discretise(self, m: int, dt: float | None) -> tuple[float, int]:
+        """(dt, steps) at ``m`` cells; ``dt`` None: the scene's own dt or rule."""
+        if dt is None and self.dt == "auto":
+            safety = 0.9 if self.safety is None else self.safety
+            limit = safety * self.dt_max(m)
+            steps = max(1, math.ceil(self.duration / limit * (1 - 1e-12)))
+            return self.duration / steps, steps
+        dt = float(self.dt if dt is None else dt)
+        if not (math.isfinite(dt) and dt > 0):
+            raise PhysicalSceneError(f"dt is {dt!r}; give a positive time step")
+        steps = round(self.duration / dt)
+        if steps < 1 or abs(steps * dt - self.duration) > STEP_TOL * self.duration:
+            raise PhysicalSceneError(
+                f"dt = {dt!r} does not divide duration = {self.duration!r} into whole transitions; "
+                f"use e.g. duration = {max(steps, 1) * dt!r} or dt 'auto'")
+        nu_rate, d_rate = self.rates(m)
+        d = d_rate * dt
+        nu_max = float(nu_rate.max()) * dt
+        if d > 0.5 or nu_max > 1.0:
+            raise PhysicalSceneError(
+                f"dt = {dt!r} at {m} cells gives d = {d:.4g} and largest rate {nu_max:.4g}, not "
+                f"probabilities (d <= 0.5, rate <= 1); use dt <= {self.dt_max(m):.6g} (keeps every "
+                "probability valid) or dt 'auto'")
+        return dt, steps
+
+    def transition_duration(self, m: int | None = None) -> float:
+        """The ``dt`` that :meth:`to_scene` uses at ``m`` cells."""
+        return self._discretise(self.cells if m is None else m, None)[0]
+
+    def profile(self, m: int | None = None) -> np.ndarray:
+        """Initial state ``(N, m)``: cell averages of the initial piecewise-constant profile.
+
+        With layers, cell ``j`` covers depths ``[j dx, (j+1) dx]`` from the top and
+        ``S[a, j]`` is the fraction of that interval covered by layers of ``a``. An
+        explicit ``initial_state`` is the profile on its own ``cells`` and is averaged the
+        same way (exactly the given state at ``m = cells``).
+        """
+        m = self.cells if m is None else _check_cells(m)
+        n = self.n_components
+        names = self.component_names
+        if self.initial_layers is not None:
+            tops = np.concatenate([[0.0], np.cumsum([x.thickness for x in self.initial_layers])])
+            tops *= self.height / tops[-1]  # exact height despite rounding of the sum
+            owner = [names.index(x.component) for x in self.initial_layers]
+        else:
+            arr = np.array(self.initial_state, dtype=float)
+            arr /= arr.sum(axis=0)
+            if m == self.cells:
+                return arr
+            tops = np.linspace(0.0, self.height, self.cells + 1)
+            owner = None
+        # cumulative volume of each component from the top at the breakpoints `tops`
+        widths = np.diff(tops)
+        if owner is not None:
+            seg = np.zeros((n, len(widths)))
+            seg[owner, np.arange(len(widths))] = 1.0
+        else:
+            seg = arr
+        cum = np.concatenate([np.zeros((n, 1)), np.cumsum(seg * widths, axis=1)], axis=1)
+        edges = np.linspace(0.0, self.height, m + 1)
+        at = np.stack([np.interp(edges, tops, cum[a]) for a in range(n)])
+        S = np.diff(at, axis=1) / (self.height / m)
+        S = np.clip(S, 0.0, None)
+        return S / S.sum(axis=0)
+
+    def to_scene(self, m: int | None = None, *, dt: float | None = None) -> Scene:
+        """The chain's :class:`~markovmix.spec.Scene` at ``m`` cells (default: ``cells``).
+
+        ``d = D dt/dx^2``, ``nu = V dt/dx``, ``steps = duration/dt``,
+        ``transition_duration = dt``. ``dt`` overrides the scene's ``dt`` (or rule).
+
+        Raises
+        ------
+        PhysicalSceneError
+            ``dt`` does not divide the duration, or gives ``d > 0.5`` or a rate above 1
+            at this resolution (the message gives the largest valid ``dt``).
+        """
+        m = self.cells if m is None else _check_cells(m)
+        dt_, steps = self._discretise(m, dt)
+        nu_rate, d_rate = self.rates(m)
+        nu = nu_rate * dt_
+        d = min(0.5, d_rate * dt_)
+        desc = (f"{self.name or 'physical scene'} at {m} cells: H = {self.height:g} "
+                f"{self.length_unit}, dx = {self.dx(m):g} {self.length_unit}, "
+                f"D = {self.dispersion_coefficient:g} {self.length_unit}^2/{self.time_unit}, "
+                f"dt = {dt_:g} {self.time_unit}")
+        if self.description:
+            desc = self.description + " -- " + desc
+        return Scene(
+            name=self.name,
+            description=desc,
+            references=self.references,
+            components=list(self.components),
+            segregation_rates=nu.tolist(),
+            dispersion=float(d),
+            initial_state=self.profile(m).tolist(),
+            steps=steps,
+            transition_duration=dt_,
+            time_unit=self.time_unit,
+        )
+
+    def to_json(self, indent: int | None = 2) -> str:
+        """The scene as JSON (unset optional fields omitted); loads back to an equal scene."""
+        return self.model_dump_json(indent=indent, exclude_none=True)
+
+
+def _check_cells(m: Any) -> int:
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1:
+        raise PhysicalSceneError(f"m is {m!r}; give a whole number of cells >= 1")
+    return int(m)
+
+
+def is_physical(data: Any) -> bool:
+    """Whether a parsed JSON object is a physical scene (it has a ``height``)."""
+    return isinstance(data, dict) and "height" in data
+
+
+def load_physical(source: str | Path | dict[str, Any]) -> PhysicalScene:
+    """Load and validate a :class:`PhysicalScene` from a JSON file path or a dict.
+
+    Raises
+    ------
+    SceneLoadError
+        The file is missing, unreadable or not JSON.
+    pydantic.ValidationError
+        The content is not a valid physical scene; every problem is listed.
+    """
+    if isinstance(source, dict):
+        return PhysicalScene.model_validate(source)
+    text, label = _read_source(source)
+    data = parse_json(text, label)
+    if not isinstance(data, dict):
+        from .errors import SceneLoadError
+
+        raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}")
+    return PhysicalScene.model_validate(data)
+
+
+def paper_experiment(m: int = 7, *, dt: float | Literal["auto"] | None = None,
+                     duration: float = 10.0) -> PhysicalScene:
+    """The glass-bead experiment of Mizonov et al. (2017) in physical units.
+
+    ``V12 = 2.1``, ``V13 = 2.95``, ``V23 = 1.1`` cm/min, ``H = 7`` cm, layered start
+    fine 1 cm on top of middle 2 cm on top of coarse 4 cm, ``D = 2`` cm^2/min (so that
+    ``d = 0.2`` at ``dx = 1`` cm and ``dt = 0.1`` min). ``dt`` defaults to
+    ``0.1 (7/m)^2`` min, which keeps ``d = 0.2`` at every ``m`` (``nu`` then falls as
+    ``dx``).
+    """
+    m = _check_cells(m)
+    if dt is None:
+        dt = 0.1 * (7 / m) ** 2
+    return PhysicalScene(
+        name="paper-experiment-physical",
+        description="Glass beads of 2, 4 and 6 mm in a vibrated bed (Mizonov et al. 2017); "
+        "D = 2 cm^2/min gives d = 0.2 at dx = 1 cm, dt = 0.1 min",
+        references=["V. Mizonov, I. Balagurov, H. Berthiaux, C. Gatumel, Particuology 31 "
+                    "(2017) 80-86"],
+        components=[Component(name="fine"), Component(name="middle"), Component(name="coarse")],
+        height=7.0,
+        cells=m,
+        dispersion_coefficient=2.0,
+        segregation_velocities=[[0.0, 2.1, 2.95], [0.0, 0.0, 1.1], [0.0, 0.0, 0.0]],
+        dt=dt,
+        initial_layers=[Layer(component="fine", thickness=1.0),
+                        Layer(component="middle", thickness=2.0),
+                        Layer(component="coarse", thickness=4.0)],
+        duration=duration,
+        time_unit="min",
+        length_unit="cm",
+    )

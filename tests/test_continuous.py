@@ -1,0 +1,125 @@
+"""Continuous-time limit: the ODE right-hand side, its Jacobian pattern, the solvers,
+and first-order convergence of the chain to it as dt -> 0 at fixed cells."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from strategies import chains
+
+from markovmix import MarkovmixError, load_scene, simulate
+from markovmix.continuous import (
+    continuous_rhs,
+    integrate,
+    jacobian_sparsity,
+    solve_continuous,
+)
+from markovmix.kernel import displaceable, step
+from markovmix.physical import paper_experiment
+
+
+@settings(max_examples=50)
+@given(chains(max_n=5, max_m=20))
+def test_rhs_conserves_volume_and_keeps_cells_full(chain):
+    S, nu, d = chain
+    dS = continuous_rhs(S, nu, d)
+    scale = 1.0 + nu.sum() + d
+    np.testing.assert_allclose(dS.sum(axis=1), 0.0, atol=1e-13 * scale * S.shape[1])
+    np.testing.assert_allclose(dS.sum(axis=0), 0.0, atol=1e-13 * scale * S.shape[0])
+
+
+@settings(max_examples=30)
+@given(chains(max_n=5, max_m=15))
+def test_rhs_is_the_dt_to_zero_limit_of_one_transition(chain):
+    """(step(S; d = k h, nu = A h) - S) / h = rhs(S) + O(h): the chain's local error is O(h^2)."""
+    S, A, k = chain
+    lift = displaceable(A).astype(float)[:, None]
+    rhs = continuous_rhs(S, A, k)
+    errs = []
+    for h in (1e-3, 5e-4):
+        S1, _ = step(S[None], A[None] * h, np.full((1, 1, 1), k * h), lift[None])
+        errs.append(np.abs((S1[0] - S) / h - rhs).max())
+    # the difference is h * (a bounded second-order term): halving h halves it
+    assert errs[1] <= 0.5 * errs[0] * (1 + 1e-3) + 1e-9
+
+
+def test_jacobian_pattern_covers_the_dense_jacobian(rng):
+    n, m = 3, 6
+    S = rng.random((n, m))
+    S /= S.sum(axis=0)
+    A = np.triu(rng.random((n, n)), 1)
+    k = 0.3
+    pattern = jacobian_sparsity(n, m).toarray() != 0
+    y0 = S.T.reshape(-1)
+    J = np.zeros((n * m, n * m))
+    for c in range(n * m):
+        e = np.zeros(n * m)
+        e[c] = 1e-7
+        f = lambda y: continuous_rhs(y.reshape(m, n).T, A, k).T.reshape(-1)  # noqa: E731
+        J[:, c] = (f(y0 + e) - f(y0 - e)) / 2e-7
+    assert np.all(pattern[np.abs(J) > 1e-9])
+    assert pattern.sum() == n * n * (3 * m - 2)  # block tridiagonal, bandwidth 2n - 1
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """Paper experiment at 7 cells over 2 min, integrated very tightly."""
+    p = paper_experiment(7, duration=2.0)
+    return p, solve_continuous(p, method="LSODA", rtol=1e-11, atol=1e-13, t_eval=[0.0, 1.0, 2.0])
+
+
+@pytest.mark.parametrize("method", ["BDF", "Radau", "LSODA"])
+def test_stiff_solvers_agree_and_tolerance_controls_error(reference, method):
+    p, ref = reference
+    errs = []
+    for rtol in (1e-4, 1e-8):
+        r = solve_continuous(p, method=method, rtol=rtol, atol=rtol * 1e-2, t_eval=ref.time)
+        errs.append(np.abs(r.states - ref.states).max())
+        assert r.nfev > 0 and r.states.shape == (3, 3, 7)
+    assert errs[1] < 1e-6
+    assert errs[1] < errs[0]
+    np.testing.assert_allclose(ref.states[-1].sum(axis=1), [1.0, 2.0, 4.0], rtol=1e-12)
+
+
+def test_chain_converges_to_the_ode_at_first_order_in_dt(reference):
+    """Substeps n split each 0.1 min transition into n of dt/n: error = C dt + O(dt^2).
+
+    Measured (n = 8..64): orders 1.008, 1.004, 1.002, so the observed order is 1 up to the
+    O(dt) correction of the next term; 0.05 is ten times the deviation seen at n = 16.
+    """
+    p, ref = reference
+    scene = p.to_scene()
+    errs = []
+    for n in (8, 16, 32, 64):
+        res = simulate(scene, steps=20, substeps=n)
+        errs.append(np.abs(res.final_state - ref.final_state).max())
+    order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(np.abs(order - 1.0) < 0.05), order
+    assert errs[-1] < 2e-4
+
+
+def test_chain_scene_with_transition_duration_gives_the_same_ode():
+    chain = load_scene("paper-experiment")
+    a = solve_continuous(chain, method="LSODA", rtol=1e-9, atol=1e-11)
+    b = solve_continuous(paper_experiment(7), method="LSODA", rtol=1e-9, atol=1e-11,
+                         t_eval=a.time)
+    assert a.time.size == 101 and a.time[-1] == pytest.approx(10.0)
+    np.testing.assert_allclose(a.states, b.states, atol=1e-8)
+    # the continuum optimum is near the chain's (2 min at dt = 0.1 min, an O(dt) shift)
+    assert abs(a.optimum_time - simulate(chain).time[20]) <= 0.3
+    d = a.to_dict()
+    assert d["solver"]["method"] == "LSODA" and len(d["sigma_mixture"]) == 101
+
+
+def test_bad_solver_input_is_refused():
+    chain = load_scene("paper-ternary")  # no transition duration
+    with pytest.raises(MarkovmixError, match="no transition_duration"):
+        solve_continuous(chain)
+    p = paper_experiment(7)
+    with pytest.raises(MarkovmixError, match="method is 'RK45'"):
+        solve_continuous(p, method="RK45")
+    with pytest.raises(MarkovmixError, match="rtol is -1"):
+        solve_continuous(p, rtol=-1)
+    with pytest.raises(MarkovmixError, match="increasing"):
+        integrate(p.profile(), *p.rates(), t_eval=np.array([1.0, 0.5]))
