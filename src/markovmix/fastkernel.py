@@ -1,0 +1,148 @@
+"""Optional compiled kernel (numba): the transition of :mod:`markovmix.kernel` in one pass.
+
+The numpy kernel (:func:`markovmix.kernel.step`) is the default and the oracle.
+This module computes the same transition, eqs. (1)-(3) of :mod:`markovmix.kernel`,
+
+    v[a, j]  = sum_{b > a} nu[a, b] S[b, j+1]
+    G1[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j]
+    F[j]     = sum_a v[a, j] S[a, j]
+    S1[a, j+1] = S[a, j+1] - G1[a, j+1] + G1[a, j]
+    G[a, j]  = G1[a, j] - F[j] lift[a] S1[a, j+1] / sum_b lift[b] S1[b, j+1]
+    S_new[a, j] = S[a, j] - G[a, j] + G[a, j-1]
+
+in one compiled sweep over blocks of :data:`BLOCK` cells: the block's work arrays
+stay in cache, so the state is read once and the new state written once, without
+the full-size temporaries of the numpy version. It agrees with
+the numpy kernel to rounding (~1e-16; tests/test_fastkernel.py).
+
+Install with ``pip install "markovmix[numba]"``. Without numba, :data:`AVAILABLE`
+is False and :func:`step` raises :class:`~markovmix.errors.MarkovmixError`.
+The run-time validity check is not compiled: ``check=True`` delegates to the
+numpy kernel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import kernel as _np_kernel
+from .errors import MarkovmixError
+from .kernel import Violation
+
+try:  # pragma: no cover - depends on the environment
+    import numba as _numba
+except ImportError:  # pragma: no cover
+    _numba = None
+
+#: True when numba is importable and the compiled kernel can be used.
+AVAILABLE: bool = _numba is not None
+
+
+#: Cells per block: the per-block work arrays (about 4 N K doubles) stay in L1/L2
+#: cache and every inner loop runs over contiguous cells, so it vectorizes.
+BLOCK = 512
+
+
+def _step_impl(S, nu, d, lift, out):  # pragma: no cover - compiled
+    B, N, m = S.shape
+    K = BLOCK
+    ni = m - 1  # interfaces
+    G1 = np.empty((N, K + 1))  # stage-1 flux G1[a, j0 + k]
+    V = np.empty((N, K + 1))  # v[a, j0 + k]
+    F = np.empty(K + 1)  # F[j0 + k], then the fill ratio F / supply
+    sup = np.empty(K)
+    W = np.empty((N, K))  # lift[a] S1[a, j0 + k + 1], then the final flux G
+    carry = np.empty(N)  # G[a, j0 - 1] from the previous block
+    for b in range(B):
+        db = d[b]
+        for a in range(N):
+            carry[a] = 0.0
+        for j0 in range(0, ni, K):
+            n = min(K, ni - j0)  # interfaces finished in this block
+            ne = min(n + 1, ni - j0)  # G1 also needed one interface further
+            for k in range(ne):
+                F[k] = 0.0
+            for a in range(N):
+                for k in range(ne):
+                    V[a, k] = 0.0
+                for c in range(a + 1, N):
+                    nac = nu[b, a, c]
+                    for k in range(ne):
+                        V[a, k] += nac * S[b, c, j0 + k + 1]
+                for k in range(ne):
+                    dn = V[a, k] * S[b, a, j0 + k]
+                    G1[a, k] = db * (S[b, a, j0 + k] - S[b, a, j0 + k + 1]) + dn
+                    F[k] += dn
+                for k in range(ne, n + 1):
+                    G1[a, k] = 0.0  # no interface below the bottom cell
+            for k in range(n):
+                sup[k] = 0.0
+            for a in range(N):
+                la = lift[b, a]
+                for k in range(n):
+                    wv = la * ((S[b, a, j0 + k + 1] - G1[a, k + 1]) + G1[a, k])
+                    W[a, k] = wv
+                    sup[k] += wv
+            for k in range(n):
+                s = sup[k]
+                F[k] = F[k] / s if s > 0.0 else 0.0
+            for a in range(N):
+                for k in range(n):
+                    W[a, k] = G1[a, k] - F[k] * W[a, k]
+                out[b, a, j0] = (S[b, a, j0] - W[a, 0]) + carry[a]
+                for k in range(1, n):
+                    out[b, a, j0 + k] = (S[b, a, j0 + k] - W[a, k]) + W[a, k - 1]
+                carry[a] = W[a, n - 1]
+        for a in range(N):
+            out[b, a, m - 1] = S[b, a, m - 1] + carry[a]
+
+
+if AVAILABLE:  # pragma: no branch
+    _compiled = _numba.njit(cache=False, fastmath=False, boundscheck=False)(_step_impl)
+else:  # pragma: no cover
+    _compiled = None
+
+
+def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
+         check: bool = False, out: np.ndarray | None = None) -> tuple[np.ndarray, Violation | None]:
+    """One transition, same arguments and result as :func:`markovmix.kernel.step`.
+
+    Parameters
+    ----------
+    S : array (..., N, m); nu : array (..., N, N); d : array (..., 1, 1);
+    lift : array (..., N, 1)
+        Leading batch shapes must agree (no broadcasting of the state).
+    check : bool
+        Delegates the whole step to the numpy kernel, which checks validity.
+    out : array like ``S``, optional
+        Where to write the new state (must not be ``S``); a new array if None.
+
+    Raises
+    ------
+    MarkovmixError
+        numba is not installed.
+    """
+    if not AVAILABLE:
+        raise MarkovmixError(
+            "the compiled kernel needs numba; install it with pip install 'markovmix[numba]' "
+            "or use markovmix.kernel.step"
+        )
+    if check or S.shape[-1] < 2:
+        return _np_kernel.step(S, nu, d, lift, check)
+    shape = S.shape
+    N, m = shape[-2:]
+    S3 = np.ascontiguousarray(S, dtype=float).reshape(-1, N, m)
+    B = S3.shape[0]
+    nu3 = np.ascontiguousarray(np.broadcast_to(nu, shape[:-2] + (N, N)), dtype=float).reshape(B, N, N)
+    d1 = np.ascontiguousarray(np.broadcast_to(d, shape[:-2] + (1, 1)), dtype=float).reshape(B)
+    lift2 = np.ascontiguousarray(np.broadcast_to(lift, shape[:-2] + (N, 1)), dtype=float).reshape(B, N)
+    if out is None:
+        res = np.empty((B, N, m))
+    else:
+        if out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise MarkovmixError(f"out must be a C-contiguous float64 array of shape {shape}")
+        if np.shares_memory(out, S):
+            raise MarkovmixError("out must not share memory with S")
+        res = out.reshape(B, N, m)
+    _compiled(S3, nu3, d1, lift2, res)
+    return res.reshape(shape), None
