@@ -100,6 +100,22 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("schema", help="print the JSON Schema of a scene file")
     s.set_defaults(func=_cmd_schema)
+
+    st = sub.add_parser("steady", help="solve for the asymptotic state directly (docs/continuum.md)",
+                        description="Solve for the steady state of SCENE without marching "
+                        f"(Newton on the fixed point). SCENE is a JSON file or a built-in name ({scenes}).")
+    st.add_argument("scene", metavar="SCENE")
+    st.add_argument("--output", metavar="OUT.json", default=None,
+                    help="write the state (key 'state', N x m) and solver diagnostics as JSON")
+    st.add_argument("--model", choices=("chain", "continuous"), default="chain",
+                    help="fixed point of the chain (default) or zero of the continuous-time limit")
+    st.add_argument("--substeps", type=_substeps, default=1,
+                    help="the chain with d/n, nu/n per step ('auto': as many as validity needs)")
+    st.set_defaults(func=_cmd_steady)
+
+    from .fitcli import register as _register_fit  # markovmix fit (docs/fitting.md)
+
+    _register_fit(sub)
     return p
 
 
@@ -169,6 +185,21 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     scene = _load(args.scene)
     print(f"{_label(args.scene)}: valid scene {scene.name or ''!s} with {scene.n_components} "
           f"components and {scene.n_cells} cells".replace("  ", " "))
+    return 0
+
+
+def _cmd_steady(args: argparse.Namespace) -> int:
+    from .export import write_json
+    from .steady import steady_report
+
+    out = check_output_path(args.output, (".json",)) if args.output else None
+    scene = _load(args.scene)
+    data, text = steady_report(scene, model=args.model, substeps=args.substeps)
+    if out is not None:
+        write_json(out, data)
+    print(text)
+    if out is not None:
+        print(f"wrote {out}")
     return 0
 
 

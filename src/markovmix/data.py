@@ -1,0 +1,354 @@
+"""Measured profiles: the CSV format and its loader.
+
+A measurement file is a tidy long table, the same layout as the run export
+(``markovmix run --output run.csv``): one row per measured point ::
+
+    step,component,cell,fraction[,sd][,any other columns]
+    5,fine,1,0.61,0.03
+    5,fine,2,0.27,0.03
+    ...
+
+- ``step``: the transition number ``k >= 0`` (0: the initial state), or instead
+  a ``time`` column when the scene has a ``transition_duration`` ``dt``; a time
+  must be a whole number of transitions, ``t = k dt`` within
+  :data:`TIME_REL_TOL` (relative). If both columns are present, ``step`` is used
+  and ``time`` must agree with it.
+- ``component``: the component's name, as in the scene.
+- ``cell``: 1..m, counted from the top (as in the paper).
+- ``fraction``: the measured volume fraction of that component in that cell.
+  Measurement noise may push it slightly outside [0, 1]; a value outside
+  [:data:`FRACTION_MIN`, :data:`FRACTION_MAX`] is taken as a unit mistake (percent?).
+- ``sd`` (optional): the standard deviation of the point, ``> 0``; when the
+  column is present every row must give one.
+
+Other columns (``repeat``, ``note``, ...) are ignored; the same
+(step, component, cell) may appear in several rows (repeated experiments).
+Column names are matched without regard to case or surrounding spaces.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import MarkovmixError
+from .export import atomic_write
+from .spec import Scene
+
+#: A time must equal ``k * dt`` within this relative tolerance.
+TIME_REL_TOL = 1e-9
+#: Measured fractions outside [FRACTION_MIN, FRACTION_MAX] are refused (unit mistake).
+FRACTION_MIN = -0.5
+FRACTION_MAX = 1.5
+#: Largest measurement file the loader reads (bytes).
+MAX_DATA_BYTES = 100_000_000
+#: Largest step a measurement may refer to (the scene's own limit on ``steps``).
+MAX_STEP = 100_000_000
+#: At most this many problems are listed in one error message.
+MAX_PROBLEMS = 20
+
+REQUIRED = ("component", "cell", "fraction")
+
+
+class DataError(MarkovmixError):
+    """A measurement file is missing, unreadable or does not fit the scene."""
+
+
+@dataclass(frozen=True)
+class Measurements:
+    """Measured points, checked against a scene.
+
+    Attributes
+    ----------
+    step : int array (n,), transition number of each point
+    component : int array (n,), component index (0 sinks most)
+    cell : int array (n,), cell index, **0-based** from the top (the file's ``cell - 1``)
+    fraction : float array (n,)
+    sd : float array (n,) or None (no ``sd`` column)
+    line : int array (n,), line number of each point in its file (0 when built in code)
+    names : component names of the scene
+    n_cells : number of cells of the scene
+    source : where the points came from (a path or a label)
+    time_column : True when the file gave times rather than steps
+    """
+
+    step: np.ndarray
+    component: np.ndarray
+    cell: np.ndarray
+    fraction: np.ndarray
+    sd: np.ndarray | None
+    line: np.ndarray
+    names: tuple[str, ...]
+    n_cells: int
+    source: str = "measurements"
+    time_column: bool = False
+
+    @property
+    def n(self) -> int:
+        """Number of measured points."""
+        return int(self.fraction.size)
+
+    @property
+    def steps(self) -> np.ndarray:
+        """The distinct measured steps, ascending."""
+        return np.unique(self.step)
+
+    @property
+    def max_step(self) -> int:
+        return int(self.step.max())
+
+    def to_csv_text(self, transition_duration: float | None = None) -> str:
+        """The points as CSV text in the documented format.
+
+        With ``transition_duration`` a ``time`` column (``k dt``) is written after ``step``.
+        """
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        header = ["step"] + (["time"] if transition_duration is not None else [])
+        header += ["component", "cell", "fraction"] + (["sd"] if self.sd is not None else [])
+        w.writerow(header)
+        for i in range(self.n):
+            k = int(self.step[i])
+            row: list[object] = [k]
+            if transition_duration is not None:
+                row.append(repr(k * transition_duration))
+            row += [self.names[self.component[i]], int(self.cell[i]) + 1, repr(float(self.fraction[i]))]
+            if self.sd is not None:
+                row.append(repr(float(self.sd[i])))
+            w.writerow(row)
+        return buf.getvalue()
+
+    def write_csv(self, path: str | Path, transition_duration: float | None = None) -> None:
+        """Atomically write the points to ``path`` (see :meth:`to_csv_text`)."""
+        text = self.to_csv_text(transition_duration)
+        atomic_write(path, lambda f: f.write(text))
+
+
+def make_measurements(scene: Scene, step, component, cell, fraction, sd=None, *,
+                      source: str = "measurements") -> Measurements:
+    """Measurements from arrays, with exactly the loader's checks.
+
+    Parameters
+    ----------
+    scene : the scene the points belong to
+    step : ints >= 0, one per point
+    component : component names (or indices), one per point
+    cell : cells **1..m from the top** (as in the file), one per point
+    fraction : measured fractions, one per point
+    sd : standard deviations (> 0): one per point, a scalar for all, or None
+    """
+    names = scene.component_names
+    step = np.atleast_1d(step)
+    n = step.size
+    comp = [names[c] if isinstance(c, (int, np.integer)) and 0 <= c < len(names) else str(c)
+            for c in np.atleast_1d(np.asarray(component, dtype=object))]
+    cols = [list(step), comp, list(np.atleast_1d(cell)), list(np.atleast_1d(fraction))]
+    if sd is not None:
+        cols.append(list(np.broadcast_to(np.asarray(sd, dtype=float), (n,))))
+    if any(len(c) != n for c in cols):
+        raise DataError(f"{source}: step, component, cell, fraction (and sd) need one entry per point")
+    header = ["step", "component", "cell", "fraction"] + (["sd"] if sd is not None else [])
+    rows = [(0, [x if isinstance(x, str) else repr(x.item() if hasattr(x, "item") else x)
+                 for x in r]) for r in zip(*cols)]
+    return _parse(header, rows, scene, source)
+
+
+def load_measurements(path: str | Path, scene: Scene) -> Measurements:
+    """Read and check a measurement CSV file against ``scene``.
+
+    Raises
+    ------
+    DataError
+        Missing or unreadable file, missing columns, no rows, or bad values; the
+        message names the line, the column, the value and the fix (up to
+        :data:`MAX_PROBLEMS` problems at once).
+    """
+    p = Path(path)
+    if not p.exists():
+        raise DataError(f"{path}: no such file; give the path of a measurement CSV file")
+    if p.is_dir():
+        raise DataError(f"{path}: is a directory; give a measurement CSV file")
+    size = p.stat().st_size
+    if size > MAX_DATA_BYTES:
+        raise DataError(f"{path}: file is {size} bytes, larger than the {MAX_DATA_BYTES} a data file may be")
+    try:
+        text = p.read_text("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a CSV file") from None
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read ({exc.strerror})") from None
+    return parse_measurements(text, scene, str(path))
+
+
+def parse_measurements(text: str, scene: Scene, source: str = "measurements") -> Measurements:
+    """Parse measurement CSV ``text`` (see the module docstring) against ``scene``."""
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    reader = csv.reader(io.StringIO(text, newline=""))
+    header: list[str] | None = None
+    rows: list[tuple[int, list[str]]] = []
+    try:
+        for fields in reader:
+            if not fields or all(not f.strip() for f in fields):
+                continue  # blank line
+            if header is None:
+                header = [f.strip().lower() for f in fields]
+                header_line = reader.line_num
+                continue
+            rows.append((reader.line_num, fields))
+    except csv.Error as exc:
+        raise DataError(f"{source}: line {reader.line_num}: not valid CSV ({exc})") from None
+    if header is None:
+        raise DataError(
+            f"{source}: the file is empty; give a header line 'step,component,cell,fraction' "
+            "(optionally ',sd') and one row per measured point"
+        )
+    del header_line
+    return _parse(header, rows, scene, source)
+
+
+def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
+           source: str) -> Measurements:
+    dup = sorted({h for h in header if h and header.count(h) > 1})
+    if dup:
+        raise DataError(f"{source}: line 1: column(s) {dup} appear more than once; keep one of each")
+    missing = [c for c in REQUIRED if c not in header]
+    has_step, has_time = "step" in header, "time" in header
+    if not (has_step or has_time):
+        missing.insert(0, "step (or time)")
+    if missing:
+        raise DataError(
+            f"{source}: line 1: missing column(s) {', '.join(missing)} (header is "
+            f"{','.join(header)!r}); the header must contain step (or time),component,cell,fraction"
+        )
+    dt = scene.transition_duration
+    if has_time and not has_step and dt is None:
+        raise DataError(
+            f"{source}: line 1: the file gives 'time' but the scene has no transition_duration, "
+            "so times cannot be converted to transitions; give a 'step' column instead, or add "
+            "transition_duration to the scene"
+        )
+    if not rows:
+        raise DataError(f"{source}: the file has a header but no data rows; add one row per measured point")
+    col = {h: i for i, h in enumerate(header)}
+    names = scene.component_names
+    m = scene.n_cells
+    has_sd = "sd" in col
+    problems: list[str] = []
+
+    def bad(line: int, name: str, value: str, why: str) -> None:
+        where = f"line {line}" if line else "point"
+        problems.append(f"{where}, column {name}: {value!r} {why}")
+
+    steps, comps, cells, fracs, sds, lines = [], [], [], [], [], []
+    for line, fields in rows:
+        if len(fields) != len(header):
+            problems.append(
+                f"line {line}: {len(fields)} fields but the header has {len(header)}; "
+                "give one value per column"
+            )
+            continue
+        get = {h: fields[i].strip() for h, i in col.items()}
+        ok = True
+        k: int | None = None
+        if has_step:
+            k = _int(get["step"])
+            if k is None or k < 0 or k > MAX_STEP:
+                bad(line, "step", get["step"], f"is not a transition number; give an integer 0..{MAX_STEP}")
+                ok = False
+        if has_time and dt is not None:
+            t = _float(get["time"])
+            if t is None or not math.isfinite(t) or t < 0:
+                bad(line, "time", get["time"], "is not a time; give a finite number >= 0")
+                ok = False
+            else:
+                kt = round(t / dt)
+                if abs(t - kt * dt) > TIME_REL_TOL * max(abs(t), dt) or kt > MAX_STEP:
+                    bad(line, "time", get["time"],
+                        f"is not a whole number of transitions of {dt:g} {scene.time_unit} "
+                        f"(t/dt = {t / dt:.12g}); give times k*{dt:g} or a 'step' column")
+                    ok = False
+                elif k is not None and kt != k:
+                    bad(line, "time", get["time"],
+                        f"is transition {kt} but the step column says {k}; make them agree "
+                        "or drop one column")
+                    ok = False
+                elif k is None:
+                    k = int(kt)
+        c = get["component"]
+        if c not in names:
+            bad(line, "component", c, f"is not a component of the scene; use one of {', '.join(names)}")
+            ok = False
+        j = _int(get["cell"])
+        if j is None or not 1 <= j <= m:
+            bad(line, "cell", get["cell"], f"is not a cell of the scene; give an integer 1..{m} (1 = top)")
+            ok = False
+        f = _float(get["fraction"])
+        if f is None or not math.isfinite(f):
+            bad(line, "fraction", get["fraction"], "is not a finite number; give the measured volume fraction")
+            ok = False
+        elif not FRACTION_MIN <= f <= FRACTION_MAX:
+            bad(line, "fraction", get["fraction"],
+                f"is far outside [0, 1] (allowed for noise: [{FRACTION_MIN}, {FRACTION_MAX}]); give a "
+                "volume fraction, not a percentage")
+            ok = False
+        s = None
+        if has_sd:
+            s = _float(get["sd"])
+            if s is None or not math.isfinite(s) or s <= 0:
+                bad(line, "sd", get["sd"],
+                    "is not a positive finite number; give the standard deviation of the point "
+                    "(> 0) in every row, or remove the sd column")
+                ok = False
+        if len(problems) > MAX_PROBLEMS:
+            break
+        if ok:
+            steps.append(k)
+            comps.append(names.index(c))
+            cells.append(j - 1)
+            fracs.append(f)
+            sds.append(s)
+            lines.append(line)
+    if problems:
+        more = len(problems) > MAX_PROBLEMS
+        shown = problems[:MAX_PROBLEMS]
+        msg = f"{source}: {len(shown)}{'+' if more else ''} problem(s) in the measurements:\n  "
+        msg += "\n  ".join(shown)
+        if more:
+            msg += "\n  ... (stopped after the first problems; fix these and retry)"
+        raise DataError(msg)
+    return Measurements(
+        step=np.array(steps, dtype=np.int64),
+        component=np.array(comps, dtype=np.int64),
+        cell=np.array(cells, dtype=np.int64),
+        fraction=np.array(fracs, dtype=float),
+        sd=np.array(sds, dtype=float) if has_sd else None,
+        line=np.array(lines, dtype=np.int64),
+        names=tuple(names),
+        n_cells=m,
+        source=source,
+        time_column=has_time and not has_step,
+    )
+
+
+def _float(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None
+
+
+def _int(text: str) -> int | None:
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    x = _float(text)
+    if x is not None and math.isfinite(x) and x.is_integer():
+        return int(x)
+    return None

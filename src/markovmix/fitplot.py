@@ -1,0 +1,140 @@
+"""Figure of a fit: model profiles against the measured points (like the paper's Fig. 7).
+
+Needs matplotlib (the ``plot`` extra: ``pip install markovmix[plot]``); it is
+imported only when a figure is made, so the rest of markovmix works without it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from .errors import MarkovmixError
+from .export import atomic_write
+
+if TYPE_CHECKING:  # pragma: no cover
+    from matplotlib.figure import Figure
+
+    from .fit import FitResult
+
+#: Figure formats :func:`save_fit_plot` writes, by extension.
+PLOT_FORMATS = (".png", ".svg", ".pdf")
+
+
+def require_matplotlib() -> Any:
+    """Import matplotlib (Agg backend) or explain how to install it."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise MarkovmixError(
+            "plotting needs matplotlib, which is not installed; install the plot extra: "
+            "pip install 'markovmix[plot]'"
+        ) from None
+    return plt
+
+
+def _panels(steps: np.ndarray, max_panels: int) -> np.ndarray:
+    if len(steps) <= max_panels:
+        return np.arange(len(steps))
+    return np.unique(np.round(np.linspace(0, len(steps) - 1, max_panels)).astype(int))
+
+
+def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = None) -> Figure:
+    """Model (lines) and data (points, error bars = sd) at the measured steps.
+
+    One panel per measured step (at most ``max_panels``, evenly chosen when there
+    are more); in each, the volume fraction of every component against the cell
+    number (1 = top): the fitted model's profile as a line, each measured point
+    as a marker of the same colour with its ``sd`` as an error bar (no bar when
+    the data give no ``sd``). Repeated rows are all shown.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    plt = require_matplotlib()
+    data = result.data
+    scene = result.scene
+    names = scene.component_names
+    m = scene.n_cells
+    steps = result.profile_steps
+    show = _panels(steps, max_panels)
+    n = len(show)
+    ncols = ncols or min(n, 4)
+    nrows = -(-n // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.3 * ncols + 0.6, 2.8 * nrows + 1.1),
+                             sharex=True, sharey=True, squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    cells = np.arange(1, m + 1)
+    dt, unit = scene.transition_duration, scene.time_unit
+    lo_pts = data.fraction - (0 if data.sd is None else data.sd)
+    hi_pts = data.fraction + (0 if data.sd is None else data.sd)
+    ylo, yhi = min(-0.05, float(lo_pts.min()) - 0.03), max(1.05, float(hi_pts.max()) + 0.03)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    for panel, ki in enumerate(show):
+        ax = axes.ravel()[panel]
+        k = int(steps[ki])
+        sel = data.step == k
+        for a, name in enumerate(names):
+            col = colors[a % len(colors)]
+            ax.plot(cells, result.profiles[ki, a], "-", color=col, lw=1.8,
+                    label=f"{name} (model)" if panel == 0 else None)
+            pts = sel & (data.component == a)
+            if pts.any():
+                ax.errorbar(data.cell[pts] + 1, data.fraction[pts],
+                            yerr=None if data.sd is None else data.sd[pts],
+                            fmt="o", ms=4.5, mfc=col, mec="black", mew=0.6, ecolor=col,
+                            elinewidth=0.9, capsize=2, alpha=0.85,
+                            label=f"{name} (data)" if panel == 0 else None)
+        when = f"t = {k * dt:g} {unit} (step {k})" if dt is not None else f"step {k}"
+        ax.set_title(when, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.set_xticks(cells)
+        ax.set_ylim(ylo, yhi)
+    for ax in axes[-1]:
+        ax.set_xlabel("cell (1 = top)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("volume fraction")
+    fitted = ", ".join(f"{k} = {v:.4g} ± {result.standard_errors[k]:.2g}"
+                       for k, v in result.parameters.items()) or "nothing fitted"
+    more = f" ({n} of {len(steps)} measured steps shown)" if n < len(steps) else ""
+    fig.suptitle(f"{scene.name or 'scene'}: model (lines) against data (points){more}\n{fitted}",
+                 fontsize=10)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 2 * len(names)),
+               fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0.05 if nrows > 1 else 0.1, 1, 1))
+    return fig
+
+
+def check_plot_path(path: str | Path) -> Path:
+    """Fail early (before any work) if ``path`` cannot be written as a figure."""
+    p = Path(path)
+    if p.suffix.lower() not in PLOT_FORMATS:
+        raise MarkovmixError(f"--plot {path}: unknown extension {p.suffix!r}; use one of "
+                             f"{', '.join(PLOT_FORMATS)}")
+    if p.is_dir():
+        raise MarkovmixError(f"--plot {path}: is a directory; give a file name")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise MarkovmixError(f"--plot {path}: directory {parent} does not exist; create it first")
+    return p
+
+
+def save_fit_plot(path: str | Path, result: FitResult, **kwargs: Any) -> Path:
+    """Draw :func:`plot_fit` and write it atomically to ``path`` (.png, .svg or .pdf)."""
+    p = check_plot_path(path)
+    plt = require_matplotlib()
+    fig = plot_fit(result, **kwargs)
+    try:
+        fmt = p.suffix.lower()[1:]
+        atomic_write(p, lambda f: fig.savefig(f, format=fmt, dpi=130), binary=True)
+    finally:
+        plt.close(fig)
+    return p
