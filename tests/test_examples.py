@@ -1,0 +1,89 @@
+"""Every script in examples/ runs, each in a subprocess (MPLBACKEND=Agg, a temporary
+output directory), and shows what it claims."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from markovmix import load_scene, simulate
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+CHECKED = {"paper_ternary.py", "five_components.py", "binary_reduction.py"}
+
+
+def run_example(name: str, cwd: Path, *args: str) -> str:
+    env = dict(os.environ, MPLBACKEND="Agg")
+    proc = subprocess.run([sys.executable, str(EXAMPLES / name), *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"{name} failed:\n{proc.stdout}\n{proc.stderr}"
+    return proc.stdout
+
+
+def _pngs(d: Path, names: list[str]) -> None:
+    for n in names:
+        data = (d / f"{n}.png").read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000, n
+
+
+def test_paper_ternary(tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "figs"
+    text = run_example("paper_ternary.py", tmp_path, "--output-dir", str(out))
+    assert re.search(r"whole-mixture optimum: 20 transitions", text)
+    assert "fine: optimum after 12 transitions" in text
+    assert "middle: optimum after 41 transitions" in text
+    assert "coarse: optimum after 21 transitions" in text
+    _pngs(out, ["profiles", "snapshots", "sigma"])
+    header = (out / "paper-ternary.csv").read_text().splitlines()[0]
+    assert header == "step,component,cell,fraction"
+    sig = np.loadtxt(out / "paper-ternary.sigma.csv", delimiter=",", skiprows=1)
+    assert int(sig[np.argmin(sig[:, -1]), 0]) == 20
+
+
+def test_five_components_code_and_json_agree(tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "figs"
+    text = run_example("five_components.py", tmp_path, "--output-dir", str(out))
+    assert "scene built in code equals the JSON scene: True" in text
+    assert "identical results from code and JSON: True" in text
+    assert "5 components, 10 cells" in text
+    # the printed optimum is the one of the JSON scene, computed here independently
+    r = simulate(load_scene(EXAMPLES / "five_components.json"))
+    assert f"whole mixture: optimum after {r.optimum_mixture} transitions" in text
+    assert f"component optima (transitions): {r.optimum_components}" in text
+    assert len(set(r.optimum_components.values()) | {r.optimum_mixture}) > 2  # optima differ
+    _pngs(out, ["profiles", "snapshots", "sigma"])
+
+
+def test_binary_reduction_agrees_to_rounding(tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "figs"
+    text = run_example("binary_reduction.py", tmp_path, "--output-dir", str(out))
+    m = re.search(r"over all 301 steps and cells: (\S+)", text)
+    assert m, text
+    assert float(m.group(1)) < 1e-13
+    _pngs(out, ["binary_reduction"])
+    # the table shows the same column twice
+    rows = [ln.split() for ln in text.splitlines() if re.match(r"\s+\d+\s+[\d.]+\s+[\d.]+$", ln)]
+    assert len(rows) == 7 and all(r[1] == r[2] for r in rows)
+
+
+def test_examples_run_without_figures(tmp_path):
+    for name in ("five_components.py", "binary_reduction.py"):
+        text = run_example(name, tmp_path, "--no-figures")
+        assert "wrote" not in text
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.glob("*.py")
+                                        if p.name not in CHECKED))
+def test_other_examples_run(tmp_path, name):
+    run_example(name, tmp_path)
