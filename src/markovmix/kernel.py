@@ -23,6 +23,13 @@ displaceable components ``E`` in proportion to their stage-1 content there:
 
 The new state is ``S - G`` at the upper cell and ``S + G`` at the lower one:
 a flux form, so each component's volume is conserved to rounding.
+
+Over long runs those roundings add up like a random walk (about ``sqrt(k)``
+ulps after ``k`` transitions, faster for many cells and small ``d``), so the
+loop that owns the run (:func:`markovmix.simulate.march`) calls
+:func:`rebalance` after every step: one multiplicative sweep that puts every
+component back to its initial total and every cell back to 1. The errors then
+stay at a few ulps however long the run (docs/numerics.md).
 """
 
 from __future__ import annotations
@@ -32,8 +39,8 @@ from dataclasses import dataclass
 import numpy as np
 
 #: A probability or volume below ``-NEG_TOL`` is a validity violation; above it,
-#: a negative value is rounding (e.g. ``1 - 2d - v`` with ``2d + v = 1``).
-NEG_TOL = 1e-12
+#: a negative value is rounding (e.g. ``1 - 2d - v`` with ``2d + v = 1``, a few ulps).
+NEG_TOL = 1e-14
 
 
 def displaceable(nu: np.ndarray) -> np.ndarray:
@@ -136,6 +143,10 @@ class Violation:
     component: int | None
     value: float
     what: str  # "diagonal" (stay probability) or "fill"
+    # "diagonal": value is the stay probability P_a[j, j] < 0 of component ``component``.
+    # "fill": cell ``cell`` cannot supply the void of the cell above; value is the
+    # fraction the fill would leave to ``component`` (the one going most negative),
+    # or, when the cell holds no displaceable volume at all (component None), -F.
 
 
 def _first(mask_vals: np.ndarray) -> tuple[int, ...]:
@@ -180,12 +191,36 @@ def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
     out = S.copy()
     out[..., :-1] -= G
     out[..., 1:] += G
-    violation = _check(S, v, d, flux, supply) if check else None
+    violation = _check(S, v, d, flux, supply, w) if check else None
     return out, violation
 
 
+def rebalance(S: np.ndarray, totals: np.ndarray) -> np.ndarray:
+    """Undo accumulated rounding: each component back to its total, each cell back to 1.
+
+    ``S[a, :] *= T[a] / sum_j S[a, j]`` for every component with a non-zero sum,
+    then ``S[:, j] /= sum_a S[a, j]``: one multiplicative sweep of iterative
+    proportional fitting. Both factors are ``1 + O(ulp)`` on a state that the
+    kernel produced from a rebalanced one, so it changes the state only at
+    rounding level; zeros stay exactly zero and no fraction changes sign.
+
+    Parameters
+    ----------
+    S : array (..., N, m), cells full to rounding (sums > 0)
+    totals : array (..., N, 1): the component volumes ``sum_j S0[a, j]`` to keep
+
+    Returns
+    -------
+    array (..., N, m), a new array
+    """
+    R = S.sum(axis=-1, keepdims=True)
+    S = S * np.divide(totals, R, out=np.ones_like(R), where=R > 0)
+    S /= S.sum(axis=-2, keepdims=True)
+    return S
+
+
 def _check(S: np.ndarray, v: np.ndarray, d: np.ndarray, flux: np.ndarray,
-           supply: np.ndarray) -> Violation | None:
+           supply: np.ndarray, w: np.ndarray) -> Violation | None:
     batch_shape = S.shape[:-2]
     stay = np.empty(S.shape)
     stay[..., :-1] = 1.0 - d - v
@@ -199,5 +234,11 @@ def _check(S: np.ndarray, v: np.ndarray, d: np.ndarray, flux: np.ndarray,
     if short.size and short.min() < -NEG_TOL:
         idx = _first(short)
         b = int(np.ravel_multi_index(idx[:-2], batch_shape)) if batch_shape else 0
+        # the fill leaves component c of cell j+1 with w_c (1 - F/supply) = w_c short/supply:
+        # name the one that goes most negative, and that fraction
+        wj = w[idx[:-2] + (slice(None), idx[-1])]
+        if supply[idx] > 0:
+            c = int(np.argmax(wj))
+            return Violation(b, idx[-1] + 1, c, float(wj[c] * short[idx] / supply[idx]), "fill")
         return Violation(b, idx[-1] + 1, None, float(short[idx]), "fill")
     return None

@@ -16,7 +16,7 @@ import numpy as np
 
 from .compile import Compiled, compile_scene
 from .errors import MarkovmixError, ValidityError
-from .kernel import displaceable, step, validity_bound
+from .kernel import displaceable, rebalance, step, validity_bound
 from .observables import optimum, sigma, sigma_mixture
 from .spec import Scene
 
@@ -157,8 +157,13 @@ def march(
     store_states: bool = False,
     check: bool | None = None,
     progress: Callable[[int], None] | None = None,
+    names: Sequence[str] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """March the kernel on arrays with a batch axis.
+
+    After every kernel step :func:`~markovmix.kernel.rebalance` puts each
+    component back to its initial total and each cell back to 1, so rounding
+    does not accumulate over long runs (a change at ulp level per step).
 
     Parameters
     ----------
@@ -166,6 +171,7 @@ def march(
     steps : transitions to run; each is ``substeps`` kernel steps with ``d/n``, ``nu/n``
     check : run-time validity checks; default: only where :func:`validity_bound` > 1
     progress : called with the number of transitions done, every few hundred
+    names : component names, used in the message of a :class:`ValidityError`
 
     Returns
     -------
@@ -181,7 +187,10 @@ def march(
     S = np.array(S0, dtype=float)
     nu_s = np.asarray(nu, dtype=float) / substeps
     d_s = np.asarray(d, dtype=float).reshape(-1, 1, 1) / substeps
-    lift = displaceable(nu_s).astype(float)[..., None]
+    # from the scene's own rates: nu/n may underflow to 0 for a denormal rate, and
+    # must not change which components are displaceable
+    lift = displaceable(np.asarray(nu, dtype=float)).astype(float)[..., None]
+    totals = S.sum(axis=-1, keepdims=True)
     if check is None:
         check = bool(np.any(validity_bound(nu_s, d_s[:, 0, 0]) > 1.0))
     sig = np.empty((steps + 1,) + S.shape[:-1])
@@ -195,7 +204,8 @@ def march(
         for _ in range(substeps):
             S, bad = step(S, nu_s, d_s, lift, check)
             if bad is not None:
-                raise _validity_error(bad, k, substeps)
+                raise _validity_error(bad, k, substeps, names)
+            S = rebalance(S, totals)
         sig[k] = sigma(S)
         if states is not None:
             states[k] = S
@@ -206,19 +216,31 @@ def march(
     return sig, S, states
 
 
-def _validity_error(bad: Any, k: int, substeps: int) -> ValidityError:
+def _validity_error(bad: Any, k: int, substeps: int,
+                    names: Sequence[str] | None = None) -> ValidityError:
     where = f"transition {k}, cell {bad.cell} (0 = top)"
     if bad.batch:
         where = f"scene {bad.batch} of the batch, " + where
+    who = None
+    if bad.component is not None:
+        who = f"component {bad.component}"
+        if names is not None and bad.component < len(names):
+            who += f" ({names[bad.component]})"
     if bad.what == "diagonal":
         msg = (
-            f"{where}, component {bad.component}: the stay probability P[{bad.cell},{bad.cell}] "
+            f"{where}, {who}: the stay probability P[{bad.cell},{bad.cell}] "
             f"= 1 - (up) - (down) is {bad.value:.3g} < 0"
+        )
+    elif who is not None:
+        msg = (
+            f"{where}, {who}: the upward fill into cell {bad.cell - 1} takes more displaceable "
+            f"volume than cell {bad.cell} holds after stage 1 and would leave this component "
+            f"a fraction of {bad.value:.3g} < 0"
         )
     else:
         msg = (
-            f"{where}: the upward fill needs {-bad.value:.3g} more displaceable volume than the "
-            f"cell holds after stage 1, which would make a fraction negative"
+            f"{where}: cell {bad.cell} holds no displaceable component after stage 1, so the "
+            f"void of {-bad.value:.3g} left in cell {bad.cell - 1} cannot be filled"
         )
     msg += (
         f" ({substeps} substep(s) per transition). Fix: a smaller transition duration "
@@ -284,7 +306,7 @@ def simulate(
     n = resolve_substeps(c.bound, substeps)
     sig, final, states = march(
         c.state[None], c.nu[None], np.array([c.d]), k,
-        substeps=n, store_states=store_states, progress=progress,
+        substeps=n, store_states=store_states, progress=progress, names=c.names,
     )
     return _result(c, k, sig[:, 0], final[0], None if states is None else states[:, 0], n)
 
