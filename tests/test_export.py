@@ -338,3 +338,20 @@ def test_cli_no_progress_bar_when_stderr_is_not_a_terminal(monkeypatch, capsys):
     monkeypatch.setattr(progress_mod.time, "monotonic", lambda: float(next(clock)))
     assert main(["run", "binary", "--steps", "600"]) == 0
     assert capsys.readouterr().err == ""
+
+
+def test_written_files_get_ordinary_permissions(tmp_path, ternary):
+    import os
+    import stat
+
+    mask = os.umask(0o022)
+    try:
+        for name in ("r.json", "r.csv", "r.npz"):
+            write_result(tmp_path / name, ternary)
+        modes = {p.name: stat.S_IMODE(p.stat().st_mode) for p in tmp_path.iterdir()}
+        assert modes == dict.fromkeys(["r.json", "r.csv", "r.sigma.csv", "r.npz"], 0o644)
+        os.chmod(tmp_path / "r.json", 0o600)  # a replaced file keeps its permissions
+        write_result(tmp_path / "r.json", ternary)
+        assert stat.S_IMODE((tmp_path / "r.json").stat().st_mode) == 0o600
+    finally:
+        os.umask(mask)

@@ -91,6 +91,17 @@ def check_csv_names(names: tuple[str, ...] | list[str], time_column: str | None 
         )
 
 
+def _file_mode(target: Path) -> int:
+    """Permissions for a new file at ``target``: those of the file it replaces, else
+    ``0o666`` less the umask (what ``open`` would give; ``mkstemp`` alone gives 0o600)."""
+    try:
+        return target.stat().st_mode & 0o7777
+    except OSError:
+        mask = os.umask(0)
+        os.umask(mask)
+        return 0o666 & ~mask
+
+
 def atomic_write(path: str | Path, write: Callable[[IO[Any]], None], binary: bool = False) -> None:
     """Write through ``write(fileobj)`` into a temporary file beside ``path``, then
     rename it over ``path``. On any error the temporary file is removed and an
@@ -98,6 +109,7 @@ def atomic_write(path: str | Path, write: Callable[[IO[Any]], None], binary: boo
     p = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent if str(p.parent) else ".")
     try:
+        os.chmod(tmp, _file_mode(p))
         with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as f:
             write(f)
             f.flush()
@@ -131,6 +143,7 @@ def atomic_write_many(items: list[tuple[Path, Callable[[IO[Any]], None], bool]])
             fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
                                        dir=path.parent if str(path.parent) else ".")
             tmps.append((tmp, path))
+            os.chmod(tmp, _file_mode(path))
             mode = "wb" if binary else "w"
             kw: dict[str, Any] = {} if binary else {"encoding": "utf-8", "newline": ""}
             with os.fdopen(fd, mode, **kw) as f:
