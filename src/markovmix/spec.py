@@ -220,21 +220,33 @@ def _read_source(source: str | Path) -> tuple[str, str]:
         text = resources.files("markovmix").joinpath(_BUILTIN, s + ".json").read_text("utf-8")
         return text, f"built-in scene {s!r}"
     p = Path(s)
-    if not p.exists():
+    try:
+        exists = p.exists()
+        is_dir = exists and p.is_dir()
+        is_file = exists and p.is_file()
+        size = p.stat().st_size if is_file else 0
+    except OSError as exc:  # name too long, permission denied on a parent, ...
+        raise SceneLoadError(f"{s[:200]}: cannot open ({exc.strerror})") from None
+    if not exists:
         known = ", ".join(builtin_scenes())
         raise SceneLoadError(
             f"{s}: no such file, and not a built-in scene name; give a path to a scene "
             f"JSON file or one of: {known}"
         )
-    if p.is_dir():
+    if is_dir:
         raise SceneLoadError(f"{s}: is a directory; give a scene JSON file")
-    size = p.stat().st_size
+    if not is_file:  # a FIFO or device would block or never end
+        raise SceneLoadError(f"{s}: not a regular file; give a scene JSON file")
     if size > MAX_SCENE_BYTES:
         raise SceneLoadError(
             f"{s}: file is {size} bytes, larger than the {MAX_SCENE_BYTES} bytes a scene may be"
         )
     try:
-        return p.read_text("utf-8"), s
+        with open(p, "rb") as f:
+            raw = f.read(MAX_SCENE_BYTES + 1)  # the file may have grown since stat
+        if len(raw) > MAX_SCENE_BYTES:
+            raise SceneLoadError(f"{s}: file is larger than the {MAX_SCENE_BYTES} bytes a scene may be")
+        return raw.decode("utf-8"), s
     except UnicodeDecodeError as exc:
         raise SceneLoadError(f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a JSON file") from None
     except OSError as exc:
@@ -247,8 +259,13 @@ def parse_json(text: str, label: str) -> Any:
     def _no_constants(c: str) -> Any:
         raise ValueError(f"{c} is not valid JSON; give finite numbers")
 
+    def _int(digits: str) -> int:
+        if len(digits) > 100:
+            raise ValueError(f"an integer of {len(digits)} digits is too long; give a plain number")
+        return int(digits)
+
     try:
-        return json.loads(text, parse_constant=_no_constants)
+        return json.loads(text, parse_constant=_no_constants, parse_int=_int)
     except json.JSONDecodeError as exc:
         raise SceneLoadError(
             f"{label}: not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}"
