@@ -1,0 +1,355 @@
+"""The asymptotic (steady) state of a scene, solved for directly instead of marched to.
+
+Equations. A state is a fixed point ``S = step(S)`` of the chain exactly when the net
+transfer across every interface vanishes: ``step`` adds ``G[a, j-1] - G[a, j]`` to cell
+``j`` with no flux through the ends, so ``step(S) = S`` means ``G`` is constant in ``j``
+and hence zero. With
+
+    G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] lift[a] w[a, j+1] / W[j+1]
+
+(:mod:`markovmix.kernel`: ``v = nu S[:, j+1]``, ``F = sum_a v S[:, j]``, ``w`` the
+stage-1 content), the steady state solves
+
+    G[a, j](S) = 0                      a in P \\ {e},  j = 0..m-2
+    sum_j S[a, j] = sum_j S0[a, j]      a in P \\ {e}           (total volumes)
+    S[e, j] = 1 - sum_{a != e} S[a, j]  (cells full; eliminates component e)
+
+over the present components ``P`` (positive volume; absent ones stay 0) with ``e`` the
+one of largest volume. The equations for ``e`` follow: ``sum_a G[a, j] = 0`` for full
+cells. This replaces the redundant equations of ``S = step(S)`` (each component's
+residuals sum to 0 by conservation) with the volume constraints, giving a square system
+of ``(|P| - 1) m`` unknowns. ``G[:, j]`` involves cells ``j..j+2`` only (``w`` at
+``j+1`` involves ``j+2``), so the Jacobian is sparse: it is computed exactly by
+complex-step differentiation over ``3 (|P| - 1)`` column groups and factorised with a
+sparse LU. Newton's method with a backtracking line search starts from a moderate
+march (``warmup`` transitions) and, if it fails, marches further and retries.
+
+``model="continuous"``: the steady state of the continuous-time limit
+(:mod:`markovmix.continuous`), the same equations with ``w = S``. It depends on the
+rates per unit time only through ``D/V`` ratios, while the chain's steady state depends
+(weakly, at ``O(dt)``) on the transition duration too.
+
+``d = 0``. Without dispersion the asymptote is a layered, non-smooth state and marching
+approaches it only algebraically. When every pair ``a < b`` of present components has
+``nu[a, b] > 0``, it is the sorted layering: components from the bottom in reverse
+segregation order (index 0 lowest), layer volumes kept, a cell on a layer boundary
+holding the volume-weighted mix. That state is a fixed point and is returned
+exactly. With ``d = 0`` and a zero rate between two present components, the asymptote
+depends on the whole path (the pair does not separate): :class:`SteadyStateError` is
+raised; march instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import splu
+
+from .errors import MarkovmixError
+from .kernel import displaceable, step, validity_bound
+from .observables import sigma, sigma_mixture
+from .physical import PhysicalScene
+from .spec import Scene
+
+Model = Literal["chain", "continuous"]
+
+
+class SteadyStateError(MarkovmixError):
+    """The steady state could not be found (or is not defined by the scene alone)."""
+
+
+@dataclass(frozen=True)
+class SteadyResult:
+    """A steady state and how it was found.
+
+    Attributes
+    ----------
+    state : array (N, m)
+    residual : ``max |step(S) - S|`` (chain) or ``max |dS/dt| / rate scale`` (continuous)
+    iterations : Newton iterations (0: closed form or trivial)
+    warmup : transitions marched for the initial guess
+    method : "newton", "sorted layering (d = 0)" or "trivial"
+    model : "chain" or "continuous"
+    """
+
+    state: np.ndarray
+    residual: float
+    iterations: int
+    warmup: int
+    method: str
+    model: str
+
+
+def interface_flux(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray,
+                   stage1: bool = True) -> np.ndarray:
+    """Net volume ``G[..., a, j]`` moved down across interface ``j`` in one transition.
+
+    The same arithmetic as :func:`markovmix.kernel.step` (``step(S) = S - G`` at the upper
+    cell and ``+ G`` at the lower one), written for real or complex ``S`` (complex-step
+    derivatives). ``stage1=False``: the fill proportions from ``S`` itself (the
+    continuous-time interface rate ``g`` when ``nu``, ``d`` are rates per unit time).
+
+    Parameters
+    ----------
+    S : array (..., N, m); nu : array (N, N); d : float; lift : array (N, 1) of 0/1
+
+    Returns
+    -------
+    array (..., N, m-1)
+    """
+    upper, lower = S[..., :-1], S[..., 1:]
+    down = (nu @ lower) * upper
+    G = d * (upper - lower) + down
+    flux = down.sum(axis=-2, keepdims=True)
+    if stage1:
+        S1 = S.copy()
+        S1[..., :-1] -= G
+        S1[..., 1:] += G
+        w = lift * S1[..., 1:]
+    else:
+        w = lift * lower
+    supply = w.sum(axis=-2, keepdims=True)
+    pos = supply.real > 0
+    safe = np.where(pos, supply, 1.0)
+    ratio = np.where(pos, flux / safe, 0.0)
+    return G - ratio * w
+
+
+def sorted_layering(totals: np.ndarray, m: int) -> np.ndarray:
+    """Component 0 at the bottom, then 1, ... up to N-1 on top; ``totals[a]`` cells' worth
+    of each (they sum to ``m``); boundary cells hold the volume-weighted mix. (N, m)."""
+    totals = np.asarray(totals, dtype=float)
+    n = totals.size
+    # depth from the bottom: component a occupies [c[a], c[a+1]] with c cumulative volume
+    c = np.concatenate([[0.0], np.cumsum(totals)])
+    c *= m / c[-1]
+    edges = np.arange(m + 1, dtype=float)  # from the bottom
+    S = np.empty((n, m))
+    for a in range(n):
+        cover = np.clip(np.minimum(edges[1:], c[a + 1]) - np.maximum(edges[:-1], c[a]), 0, None)
+        S[a] = cover[::-1]  # cells from the top
+    return S / S.sum(axis=0)
+
+
+def _problem(scene: Scene | PhysicalScene, model: Model, substeps: int
+             ) -> tuple[np.ndarray, np.ndarray, float]:
+    if isinstance(scene, PhysicalScene):
+        if model == "continuous":
+            nu_rate, d_rate = scene.rates()
+            return scene.profile(), nu_rate, d_rate
+        scene = scene.to_scene()
+    S0 = np.array(scene.initial_state, dtype=float)
+    S0 /= S0.sum(axis=0)
+    n = int(substeps)
+    return S0, np.array(scene.segregation_rates, dtype=float) / n, float(scene.dispersion) / n
+
+
+def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
+                 tol: float = 1e-13, max_iter: int = 60, warmup: int = 200) -> np.ndarray:
+    """The asymptotic state ``(N, m)`` of ``scene`` (see the module docstring).
+
+    Parameters
+    ----------
+    scene : a chain :class:`Scene` or a :class:`PhysicalScene` (discretised at its cells)
+    model : "chain" (fixed point of the transition, default) or "continuous"
+        (zero of the continuous-time right-hand side)
+    substeps : the chain with ``nu/n``, ``d/n`` per step (as ``simulate(substeps=n)``)
+    tol : Newton stops when the largest equation residual is below ``tol`` (in volume
+        per transition, relative to ``max(d, max nu)`` for the continuous model)
+    max_iter : Newton iterations per attempt
+    warmup : transitions marched for the first initial guess (quadrupled per retry)
+
+    Raises
+    ------
+    SteadyStateError
+        Newton did not converge, or ``d = 0`` with a zero rate between present components.
+    """
+    return solve_steady(scene, model=model, substeps=substeps, tol=tol, max_iter=max_iter,
+                        warmup=warmup).state
+
+
+def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
+                 tol: float = 1e-13, max_iter: int = 60, warmup: int = 200) -> SteadyResult:
+    """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics."""
+    if model not in ("chain", "continuous"):
+        raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
+    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
+        raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer")
+    S0, nu, d = _problem(scene, model, substeps)
+    return solve_steady_arrays(S0, nu, d, model=model, tol=tol, max_iter=max_iter,
+                               warmup=warmup)
+
+
+def _residual_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str) -> float:
+    if S.shape[1] < 2:
+        return 0.0
+    if model == "chain":
+        S1, _ = step(S[None], nu[None], np.full((1, 1, 1), d), lift[None])
+        return float(np.abs(S1[0] - S).max())
+    g = interface_flux(S, nu, d, lift, stage1=False)
+    scale = max(d, float(nu.max()), 1e-300)
+    dS = np.zeros_like(S)
+    dS[:, :-1] -= g
+    dS[:, 1:] += g
+    return float(np.abs(dS).max() / scale)
+
+
+def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Model = "chain",
+                        tol: float = 1e-13, max_iter: int = 60,
+                        warmup: int = 200) -> SteadyResult:
+    """Array-level steady state from the initial state ``S0`` (N, m), rates ``nu``, ``d``
+    (probabilities per transition; per unit time for ``model="continuous"``)."""
+    S0 = np.asarray(S0, dtype=float)
+    nu = np.asarray(nu, dtype=float)
+    n, m = S0.shape
+    lift = displaceable(nu).astype(float)[:, None]
+    totals = S0.sum(axis=1)
+    present = np.flatnonzero(totals > 0)
+    if m == 1 or present.size <= 1:
+        return SteadyResult(S0.copy(), _residual_of(S0, nu, d, lift, model), 0, 0, "trivial", model)
+    if d == 0:
+        sub = nu[np.ix_(present, present)]
+        missing = [(int(present[a]), int(present[b])) for a in range(present.size)
+                   for b in range(a + 1, present.size) if sub[a, b] <= 0]
+        if missing:
+            a, b = missing[0]
+            raise SteadyStateError(
+                f"d = 0 and the rate nu[{a}][{b}] between present components {a} and {b} is 0: "
+                "without dispersion this pair never separates, so the asymptote depends on the "
+                "whole path and not on the volumes alone; march instead (simulate with many "
+                "steps)")
+        S = sorted_layering(totals, m)
+        return SteadyResult(S, _residual_of(S, nu, d, lift, model), 0, 0,
+                            "sorted layering (d = 0)", model)
+
+    e = int(present[np.argmax(totals[present])])
+    free = np.array([a for a in present if a != e])
+    k = free.size
+    stage1 = model == "chain"
+    scale = 1.0 if stage1 else max(d, float(nu.max()))
+
+    def full(x: np.ndarray) -> np.ndarray:
+        S = np.zeros((n, m), dtype=x.dtype)
+        S[free] = x.reshape(k, m)
+        S[e] = 1.0 - S[free].sum(axis=0)
+        return S
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        G = interface_flux(full(x), nu, d, lift, stage1)[free] / scale
+        return np.concatenate([G.reshape(-1), x.reshape(k, m).sum(axis=1) - totals[free]])
+
+    # Jacobian rows: (free a, interface j) -> a * (m-1) + j, then k volume rows.
+    # Column (a, c) -> a * m + c touches interfaces c-2..c only.
+    rows_c, cols_c = [], []
+    for a_col in range(k):
+        for c in range(m):
+            for j in range(max(0, c - 2), min(m - 1, c + 1)):
+                for a_row in range(k):
+                    rows_c.append(a_row * (m - 1) + j)
+                    cols_c.append(a_col * m + c)
+    rows_c, cols_c = np.array(rows_c), np.array(cols_c)
+    vol_rows = k * (m - 1) + np.repeat(np.arange(k), m)
+    vol_cols = np.arange(k * m)
+    h = 1e-30
+
+    def jacobian(x: np.ndarray) -> sparse.csc_matrix:
+        X = np.repeat(x[None].astype(complex), 3 * k, axis=0)
+        for a in range(k):
+            for r in range(3):
+                X[3 * a + r, a * m + r:(a + 1) * m:3] += 1j * h
+        S = np.stack([full(xx) for xx in X])
+        dG = (interface_flux(S, nu, d, lift, stage1)[:, free].imag / h / scale)  # (3k, k, m-1)
+        a_col, c = cols_c // m, cols_c % m
+        vals = dG[3 * a_col + c % 3, rows_c // (m - 1), rows_c % (m - 1)]
+        return sparse.csc_matrix(
+            (np.concatenate([vals, np.ones(k * m)]),
+             (np.concatenate([rows_c, vol_rows]), np.concatenate([cols_c, vol_cols]))),
+            shape=(k * m, k * m))
+
+    S = S0.copy()
+    marched = 0
+    budget = warmup
+    # warm-up march: the chain itself, or for the continuous model the chain with the
+    # largest valid transition duration (a first-order method for the same ODE)
+    tau = 1.0 if stage1 else 0.9 / float(validity_bound(nu, d))
+    nu_w, d_w = nu[None] * tau, np.full((1, 1, 1), d * tau)
+    for attempt in range(4):
+        # march `budget` more transitions of the chain for the initial guess
+        for _ in range(budget):
+            S = step(S[None], nu_w, d_w, lift[None])[0][0]
+        marched += budget
+        x = S[free].reshape(-1).copy()
+        r = residual(x)
+        rn = float(np.abs(r).max())
+        it = 0
+        while rn > tol and it < max_iter:
+            it += 1
+            try:
+                dx = splu(jacobian(x)).solve(-r)
+            except RuntimeError:  # singular factor
+                break
+            lam, ok = 1.0, False
+            while lam > 1e-4:
+                xn = x + lam * dx
+                rn_new = float(np.abs(residual(xn)).max())
+                if np.isfinite(rn_new) and rn_new < rn * (1 - 1e-4 * lam) or rn_new <= tol:
+                    ok = True
+                    break
+                lam *= 0.5
+            if not ok:
+                break
+            x, rn = xn, rn_new
+            r = residual(x)
+        if rn <= tol:
+            Sx = full(x)
+            if Sx.min() >= -1e-12:
+                Sx = np.clip(Sx, 0.0, None)
+                Sx /= Sx.sum(axis=0)
+                return SteadyResult(Sx, _residual_of(Sx, nu, d, lift, model), it, marched,
+                                    "newton", model)
+        budget = max(4 * budget, 200)  # a root outside [0, 1] or no convergence: march on
+    raise SteadyStateError(
+        f"Newton did not converge to a steady state (residual {rn:.3g} > tol {tol:g} after "
+        f"{marched} warm-up transitions); try a larger warmup, a looser tol, or march the scene")
+
+
+def steady_report(scene: Scene, *, model: Model = "chain", substeps: int | str = 1
+                  ) -> tuple[dict, str]:
+    """What ``markovmix steady`` writes and prints: ``(json_dict, summary_text)``.
+
+    ``substeps`` may be ``"auto"`` (as many as the validity bound needs, as in
+    :func:`markovmix.simulate.simulate`). The dict has the key ``state`` (N x m).
+    """
+    from .simulate import resolve_substeps
+
+    n = resolve_substeps(float(validity_bound(np.array(scene.segregation_rates, dtype=float),
+                                              scene.dispersion)), substeps)
+    r = solve_steady(scene, model=model, substeps=n)
+    sig = sigma(r.state)
+    names = scene.component_names
+    data = {
+        "scene": scene.name or "scene",
+        "components": names,
+        "model": r.model,
+        "substeps": n,
+        "state": r.state.tolist(),
+        "sigma": sig.tolist(),
+        "sigma_mixture": float(sigma_mixture(sig)),
+        "residual": r.residual,
+        "method": r.method,
+        "iterations": r.iterations,
+        "warmup": r.warmup,
+    }
+    lines = [f"scene {data['scene']}: steady state of the {r.model} model "
+             f"({len(names)} components, {r.state.shape[1]} cells"
+             + (f", {n} substeps" if n != 1 else "") + ")",
+             f"  {r.method}: {r.iterations} iterations after {r.warmup} warm-up transitions, "
+             f"residual {r.residual:.3g}",
+             f"  whole mixture: sigma {data['sigma_mixture']:.6g}"]
+    for a, name in enumerate(names):
+        lines.append(f"  {name}: sigma {sig[a]:.6g}, top {r.state[a, 0]:.6g}, "
+                     f"bottom {r.state[a, -1]:.6g}")
+    return data, "\n".join(lines)

@@ -1,0 +1,171 @@
+"""Direct steady state: agrees with long marching, is a fixed point, keeps volumes; d = 0;
+the continuous model; the ``markovmix steady`` command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from strategies import rates, scene_of, states
+
+from markovmix import load_scene
+from markovmix.cli import main
+from markovmix.continuous import continuous_rhs
+from markovmix.kernel import displaceable, step
+from markovmix.physical import paper_experiment
+from markovmix.steady import (
+    SteadyStateError,
+    interface_flux,
+    solve_steady,
+    solve_steady_arrays,
+    sorted_layering,
+    steady_state,
+)
+
+
+def march_to_rest(S, nu, d, tol=1e-14, cap=200_000):
+    """March the production kernel until one transition changes the state by < tol."""
+    lift = displaceable(nu).astype(float)[None, :, None]
+    dd = np.full((1, 1, 1), d)
+    X = S[None].astype(float)
+    for k in range(0, cap, 250):
+        for _ in range(250):
+            X, _ = step(X, nu[None], dd, lift)
+        Y, _ = step(X, nu[None], dd, lift)
+        if np.abs(Y - X).max() < tol:
+            return X[0], k + 250
+    raise AssertionError(f"march did not come to rest in {cap} transitions")
+
+
+@st.composite
+def dispersive_chains(draw):
+    n = draw(st.integers(2, 4))
+    m = draw(st.integers(2, 10))
+    d = draw(st.floats(0.05, 0.5))
+    return draw(states(n, m)), draw(rates(n, d)), d
+
+
+@settings(max_examples=30)
+@given(dispersive_chains(), st.sampled_from([0, 200]))
+def test_steady_state_agrees_with_long_marching(chain, warmup):
+    S0, nu, d = chain
+    r = solve_steady_arrays(S0, nu, d, warmup=warmup)
+    Sm, _ = march_to_rest(S0, nu, d)
+    np.testing.assert_allclose(r.state, Sm, rtol=0, atol=1e-9)
+    # a fixed point, with each component's volume and every cell full
+    assert r.residual < 1e-12
+    np.testing.assert_allclose(r.state.sum(axis=1), S0.sum(axis=1), atol=1e-12)
+    np.testing.assert_allclose(r.state.sum(axis=0), 1.0, atol=1e-14)
+    assert r.state.min() >= 0.0
+
+
+def test_interface_flux_is_the_kernel_transfer(rng):
+    S = rng.random((4, 9))
+    S /= S.sum(axis=0)
+    nu = np.triu(rng.random((4, 4)), 1) * 0.3
+    d = 0.2
+    lift = displaceable(nu).astype(float)[:, None]
+    G = interface_flux(S, nu, d, lift)
+    new = S.copy()
+    new[:, :-1] -= G
+    new[:, 1:] += G
+    np.testing.assert_allclose(new, step(S[None], nu[None], np.full((1, 1, 1), d),
+                                         lift[None])[0][0], atol=1e-15)
+    g = interface_flux(S, nu, d, lift, stage1=False)
+    dS = np.zeros_like(S)
+    dS[:, :-1] -= g
+    dS[:, 1:] += g
+    np.testing.assert_allclose(dS, continuous_rhs(S, nu, d), atol=1e-15)
+
+
+@pytest.mark.parametrize("name", ["paper-ternary", "paper-experiment", "binary"])
+def test_builtin_scenes_match_marching(name):
+    scene = load_scene(name)
+    S = steady_state(scene)
+    Sm, k = march_to_rest(np.array(scene.initial_state, dtype=float),
+                          np.array(scene.segregation_rates), scene.dispersion)
+    np.testing.assert_allclose(S, Sm, atol=1e-12)
+    assert k >= 250  # marching needs hundreds of transitions; Newton a few iterations
+    assert solve_steady(scene).iterations <= 10
+
+
+def test_absent_component_stays_absent_and_keeps_its_lift():
+    # component 1 has no volume but is displaceable (nu[0][1] > 0): dropping it from the
+    # equations must not change who the fill lifts
+    S0 = np.array([[1, 1, 0, 0, 0], [0, 0, 0, 0, 0], [0, 0, 1, 1, 1.0]])
+    nu = np.array([[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]])
+    r = solve_steady_arrays(S0, nu, 0.2)
+    assert np.all(r.state[1] == 0)
+    Sm, _ = march_to_rest(S0, nu, 0.2)
+    np.testing.assert_allclose(r.state, Sm, atol=1e-12)
+
+
+def test_d_zero_gives_the_sorted_layering_that_marching_approaches_slowly():
+    S0 = np.array([[0.5, 0.5, 0, 0, 0, 0, 0], [0, 0.5, 1, 0.5, 0, 0, 0],
+                   [0.5, 0, 0, 0.5, 1, 1, 1]])
+    nu = np.array([[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]])
+    r = solve_steady_arrays(S0, nu, 0.0)
+    assert r.method == "sorted layering (d = 0)"
+    # volumes 1, 2, 4 cells' worth: fine at the bottom, middle above it, coarse on top
+    expect = np.zeros((3, 7))
+    expect[0, 6] = 1.0
+    expect[1, 4:6] = 1.0
+    expect[2, :4] = 1.0
+    np.testing.assert_allclose(r.state, expect, atol=1e-15)
+    assert r.residual == 0.0  # an exact fixed point
+    # marching approaches it only algebraically (measured: 0.49, 0.093, 0.024 after
+    # 10^2, 10^3, 10^4 transitions for the paper's start): never to 1e-9 in practice
+    lift = displaceable(nu).astype(float)[None, :, None]
+    X, dist = S0[None], []
+    for k in range(1, 10_001):
+        X, _ = step(X, nu[None], np.zeros((1, 1, 1)), lift)
+        if k in (100, 1000, 10_000):
+            dist.append(np.abs(X[0] - expect).max())
+    assert dist[0] > dist[1] > dist[2] > 1e-3
+
+
+def test_sorted_layering_mixes_boundary_cells():
+    S = sorted_layering(np.array([0.5, 1.25, 1.25]), 3)
+    np.testing.assert_allclose(S, [[0, 0, 0.5], [0, 0.75, 0.5], [1, 0.25, 0]], atol=1e-15)
+
+
+def test_d_zero_with_a_pair_that_does_not_separate_is_refused():
+    S0 = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    nu = np.array([[0, 0.0, 0.3], [0, 0, 0.1], [0, 0, 0]])
+    with pytest.raises(SteadyStateError, match=r"nu\[0\]\[1\] between present components 0 and 1"):
+        solve_steady_arrays(S0, nu, 0.0)
+
+
+def test_continuous_steady_state_is_a_zero_of_the_ode_and_the_chain_limit():
+    p = paper_experiment(7)
+    Sc = steady_state(p, model="continuous")
+    A, k = p.rates()
+    assert np.abs(continuous_rhs(Sc, A, k)).max() < 1e-12 * k
+    # the chain's fixed point tends to it at first order in dt (substeps n: dt/n)
+    errs = [np.abs(steady_state(p, substeps=n) - Sc).max() for n in (4, 8, 16)]
+    order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(np.abs(order - 1) < 0.1), order
+    # a chain scene with the same rates per unit time gives the same continuous steady state
+    np.testing.assert_allclose(steady_state(load_scene("paper-experiment"), model="continuous"),
+                               Sc, atol=1e-12)
+
+
+def test_cli_steady_writes_state_and_refuses_bad_input(tmp_path, capsys):
+    out = tmp_path / "s.json"
+    assert main(["steady", "paper-ternary", "--output", str(out)]) == 0
+    data = json.loads(out.read_text())
+    np.testing.assert_allclose(data["state"], steady_state(load_scene("paper-ternary")), atol=0)
+    assert np.array(data["state"]).shape == (3, 7)
+    assert "newton" in capsys.readouterr().out
+    bad = tmp_path / "bad.json"
+    bad.write_text(scene_of(np.eye(3), np.zeros((3, 3)), 0.1).to_json().replace(
+        '"dispersion": 0.1', '"dispersion": 0.7'))
+    out2 = tmp_path / "t.json"
+    assert main(["steady", str(bad), "--output", str(out2)]) == 2
+    assert "dispersion" in capsys.readouterr().err
+    assert not out2.exists()
+    assert main(["steady", "paper-ternary", "--output", str(tmp_path / "s.txt")]) == 2
+    assert not (tmp_path / "s.txt").exists()
