@@ -1,0 +1,253 @@
+"""Convergence of the chain at fixed physics as the cells are refined.
+
+A :class:`~markovmix.physical.PhysicalScene` fixes ``H``, ``D``, ``V``, the initial
+layers and the duration; level ``m`` discretises it with ``dx = H/m`` and a time step
+``dt(m)`` (by default ``dt = dt_7 (m0/m)^2``, i.e. ``dt ~ dx^2`` so that ``d = D dt/dx^2``
+is the same at every level and stays valid while ``nu = V dt/dx`` falls as ``dx``).
+For the paper's experiment (:func:`~markovmix.physical.paper_experiment`) the levels are
+``m = 7, 14, 28, 56, ...`` with ``d = 0.2``.
+
+Like with like. The whole-mixture sigma over cells depends on ``m`` itself: finer cells
+resolve more of the variance (a sharp layer has a larger standard deviation over
+0.125 cm cells than over 1 cm cells). So every level is observed on the same *coarse*
+grid of ``coarse`` cells (default: the scene's own ``cells``, 7 layers of 1 cm, the
+resolution of the experiment's sampling): the state is averaged over each coarse cell
+(``m`` must be a multiple of ``coarse``) and
+
+    sigma_c(t) = sqrt( mean_a std_j (coarse average of S[a])^2 )
+
+is the whole-mixture non-homogeneity of the coarse layers. This is a fixed functional of
+the continuum profile, so it converges as ``m`` grows. Reported per level:
+
+- ``optimum_time``: the time of the minimum of ``sigma_c`` (the vertex of the parabola
+  through the smallest sample and its two neighbours, so it is not tied to the ``dt``
+  grid),
+- ``sigma_min``: the minimum value (the same vertex),
+- ``profiles``: the coarse averages ``(N, coarse)`` at fixed ``times``.
+
+Observed order from three successive levels (no reference needed),
+``p_k = log2(|q_k - q_{k+1}| / |q_{k+1} - q_{k+2}|)`` (max-norm for profiles), and a
+Richardson-extrapolated reference from the two finest levels with the formal order 1,
+``q_R = 2 q_finest - q_next``; the error of level ``k`` is ``|q_k - q_R|``.
+
+Run ``python -m markovmix.convergence`` to print the table of docs/continuum.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time as _time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import MarkovmixError
+from .kernel import displaceable, step, validity_bound
+from .physical import PhysicalScene, paper_experiment
+
+
+@dataclass(frozen=True)
+class Level:
+    """One refinement level: its grid and what it gives."""
+
+    m: int
+    dx: float
+    dt: float
+    steps: int
+    optimum_time: float
+    sigma_min: float
+    profiles: np.ndarray  # (len(times), N, coarse)
+    seconds: float  # wall time of the run
+
+
+@dataclass(frozen=True)
+class ConvergenceStudy:
+    """Levels and the convergence analysis of their scalar and profile quantities.
+
+    ``orders[q]`` has ``len(levels) - 2`` entries (successive differences);
+    ``richardson[q]`` is the extrapolated reference and ``errors[q][k]`` the distance of
+    level ``k`` to it (max-norm for ``"profiles"``).
+    """
+
+    scene: str
+    levels: tuple[Level, ...]
+    times: tuple[float, ...]
+    coarse: int
+    time_unit: str
+    components: tuple[str, ...] = ()
+    orders: dict[str, np.ndarray] = field(default_factory=dict)
+    richardson: dict[str, np.ndarray] = field(default_factory=dict)
+    errors: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def to_markdown(self) -> str:
+        """The tables of docs/continuum.md."""
+        u = self.time_unit
+        out = [f"| m | dt ({u}) | steps | optimum time ({u}) | sigma_min | "
+               f"err t_opt | err sigma_min | err profiles | run (s) |",
+               "|---|---|---|---|---|---|---|---|---|"]
+        for k, lv in enumerate(self.levels):
+            out.append(
+                f"| {lv.m} | {lv.dt:.6g} | {lv.steps} | {lv.optimum_time:.5f} | "
+                f"{lv.sigma_min:.6f} | {self.errors['optimum_time'][k]:.2e} | "
+                f"{self.errors['sigma_min'][k]:.2e} | {self.errors['profiles'][k]:.2e} | "
+                f"{lv.seconds:.2f} |")
+        out.append(f"| Richardson | | | {float(self.richardson['optimum_time']):.5f} | "
+                   f"{float(self.richardson['sigma_min']):.6f} | | | | |")
+        out += ["", "Observed order log2(|q_k - q_k+1| / |q_k+1 - q_k+2|):", "",
+                "| levels | optimum time | sigma_min | profiles |", "|---|---|---|---|"]
+        for k in range(len(self.levels) - 2):
+            ms = "/".join(str(lv.m) for lv in self.levels[k:k + 3])
+            out.append(f"| {ms} | {self.orders['optimum_time'][k]:.3f} | "
+                       f"{self.orders['sigma_min'][k]:.3f} | {self.orders['profiles'][k]:.3f} |")
+        out += ["", f"Richardson reference profiles (coarse-cell averages, cells from the top):",
+                ""]
+        names = self.components
+        out += ["| t (" + u + ") | component | " + " | ".join(str(j) for j in range(self.coarse))
+                + " |", "|---|---|" + "---|" * self.coarse]
+        ref = np.asarray(self.richardson["profiles"])
+        for i, t in enumerate(self.times):
+            for a, name in enumerate(names):
+                out.append(f"| {t:g} | {name} | " + " | ".join(f"{x:.4f}" for x in ref[i, a])
+                           + " |")
+        return "\n".join(out)
+
+
+def coarse_average(S: np.ndarray, coarse: int) -> np.ndarray:
+    """Average ``(..., N, m)`` over blocks of ``m / coarse`` cells: ``(..., N, coarse)``."""
+    m = S.shape[-1]
+    if m % coarse:
+        raise MarkovmixError(f"m = {m} is not a multiple of the coarse grid's {coarse} cells")
+    return S.reshape(S.shape[:-1] + (coarse, m // coarse)).mean(axis=-1)
+
+
+def _vertex(y: np.ndarray, dt: float) -> tuple[float, float]:
+    """Time and value of the minimum of samples ``y`` (spacing ``dt``), refined by the
+    parabola through the smallest sample and its neighbours."""
+    k = int(np.argmin(y))
+    if k == 0 or k == y.size - 1:
+        return k * dt, float(y[k])
+    y0, y1, y2 = y[k - 1], y[k], y[k + 1]
+    curv = y0 - 2 * y1 + y2
+    if curv <= 0:
+        return k * dt, float(y1)
+    delta = 0.5 * (y0 - y2) / curv
+    return (k + delta) * dt, float(y1 - 0.25 * (y0 - y2) * delta)
+
+
+def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
+              times: Sequence[float] = (), coarse: int | None = None) -> Level:
+    """March ``scene`` at ``m`` cells (time step ``dt``: default the scene's rule at
+    ``m``) and observe ``sigma_c`` on the coarse grid every transition."""
+    coarse = scene.cells if coarse is None else coarse
+    sc = scene.to_scene(m, dt=dt)
+    dt_ = float(sc.transition_duration)
+    nu = np.array(sc.segregation_rates)[None]
+    if float(validity_bound(nu[0], sc.dispersion)) > 1:
+        raise MarkovmixError(f"level m = {m}: dt = {dt_:g} leaves the validity region; "
+                             "use a smaller dt")
+    d = np.full((1, 1, 1), sc.dispersion)
+    lift = displaceable(nu).astype(float)[..., None]
+    S = np.array(sc.initial_state)[None]
+    want = {}
+    for t in times:
+        k = round(t / dt_)
+        if abs(k * dt_ - t) > 1e-9 * max(t, 1.0) or k > sc.steps:
+            raise MarkovmixError(f"time {t} is not a transition time of level m = {m} "
+                                 f"(dt = {dt_:g}, duration {scene.duration:g})")
+        want[k] = len(want)
+    prof = np.empty((len(want), scene.n_components, coarse))
+    curve = np.empty(sc.steps + 1)
+    chunk = 512
+    buf = np.empty((chunk,) + S.shape[1:])
+    t0 = _time.perf_counter()
+    for start in range(0, sc.steps + 1, chunk):  # observe `chunk` states at once
+        n = min(chunk, sc.steps + 1 - start)
+        for i in range(n):
+            if start + i:
+                S, _ = step(S, nu, d, lift)
+            buf[i] = S[0]
+        C = coarse_average(buf[:n], coarse)  # (n, N, coarse)
+        curve[start:start + n] = np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
+        for k, row in want.items():
+            if start <= k < start + n:
+                prof[row] = C[k - start]
+    seconds = _time.perf_counter() - t0
+    t_opt, s_min = _vertex(curve, dt_)
+    return Level(m=m, dx=scene.dx(m), dt=dt_, steps=sc.steps, optimum_time=t_opt,
+                 sigma_min=s_min, profiles=prof, seconds=seconds)
+
+
+def observed_orders(values: Sequence[np.ndarray]) -> np.ndarray:
+    """``log2(|q_k - q_{k+1}| / |q_{k+1} - q_{k+2}|)`` (max-norm), for levels refined by 2."""
+    diffs = np.array([float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
+                      for a, b in zip(values[:-1], values[1:])])
+    return np.log2(diffs[:-1] / diffs[1:])
+
+
+def richardson(coarser: np.ndarray, finer: np.ndarray, order: float = 1.0,
+               ratio: float = 2.0) -> np.ndarray:
+    """Richardson extrapolation ``(r^p q_fine - q_coarse) / (r^p - 1)``."""
+    f = ratio**order
+    return (f * np.asarray(finer) - np.asarray(coarser)) / (f - 1)
+
+
+def convergence_study(scene: PhysicalScene | None = None,
+                      levels: Sequence[int] = (7, 14, 28, 56), *,
+                      times: Sequence[float] = (1.0, 2.0, 5.0, 10.0),
+                      coarse: int | None = None,
+                      dt: Callable[[int], float] | None = None,
+                      order: float = 1.0) -> ConvergenceStudy:
+    """Refine ``scene`` (default: the paper's experiment) over ``levels`` (each twice
+    the previous) and analyse the convergence (module docstring).
+
+    Parameters
+    ----------
+    scene : physical scene; default :func:`~markovmix.physical.paper_experiment`
+    levels : cells per level, successive ratios 2, multiples of ``coarse``
+    times : profile times (transition times of every level)
+    coarse : observation grid (default ``scene.cells``)
+    dt : ``m -> dt``; default ``dt(levels[0]) (levels[0]/m)^2`` with ``dt(levels[0])`` the
+        scene's own step at ``levels[0]`` (``d`` constant across levels)
+    order : the order assumed by the Richardson reference (the scheme's formal order 1)
+    """
+    scene = paper_experiment(7) if scene is None else scene
+    levels = [int(m) for m in levels]
+    if len(levels) < 3 or any(b != 2 * a for a, b in zip(levels[:-1], levels[1:])):
+        raise MarkovmixError(f"levels {levels}: give at least three, each twice the previous")
+    if dt is None:
+        dt0 = scene.transition_duration(levels[0])
+        dt = lambda m: dt0 * (levels[0] / m) ** 2  # noqa: E731
+    lv = tuple(run_level(scene, m, dt=dt(m), times=times, coarse=coarse) for m in levels)
+    study = ConvergenceStudy(scene=scene.name or "scene", levels=lv, times=tuple(times),
+                             coarse=scene.cells if coarse is None else coarse,
+                             time_unit=scene.time_unit,
+                             components=tuple(scene.component_names))
+    for q in ("optimum_time", "sigma_min", "profiles"):
+        vals = [np.asarray(getattr(x, q)) for x in lv]
+        study.orders[q] = observed_orders(vals)
+        ref = richardson(vals[-2], vals[-1], order)
+        study.richardson[q] = ref
+        study.errors[q] = np.array([float(np.max(np.abs(v - ref))) for v in vals])
+    return study
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m markovmix.convergence [--levels 7 14 28 56 112]``: print the tables."""
+    p = argparse.ArgumentParser(prog="python -m markovmix.convergence",
+                                description="Convergence study of the paper's experiment.")
+    p.add_argument("--levels", type=int, nargs="+", default=[7, 14, 28, 56, 112])
+    p.add_argument("--times", type=float, nargs="+", default=[1.0, 2.0, 5.0, 10.0])
+    args = p.parse_args(argv)
+    try:
+        study = convergence_study(levels=args.levels, times=args.times)
+    except MarkovmixError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(study.to_markdown())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Convergence of the chain at fixed physics (the paper's experiment) as m is refined."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from markovmix import MarkovmixError, load_scene, simulate
+from markovmix.convergence import (
+    coarse_average,
+    convergence_study,
+    observed_orders,
+    richardson,
+    run_level,
+)
+from markovmix.observables import sigma, sigma_mixture
+from markovmix.physical import paper_experiment
+
+
+@pytest.fixture(scope="module")
+def study():
+    return convergence_study(levels=(7, 14, 28, 56, 112))
+
+
+def test_observed_order_is_one(study):
+    """The chain is first order in dx at dt ~ dx^2 (upwind segregation flux and upwind
+    fill proportions; the O(dt) = O(dx^2) time error is of higher order).
+
+    Measured (python -m markovmix.convergence, levels 7..224): orders
+    optimum time 1.164, 1.115, 1.050, 1.019; sigma_min 0.630, 0.916, 0.981, 0.996;
+    profiles 0.623, 0.766, 0.865, 0.928. The deviation from 1 about halves per level,
+    as for an error C1 dx + C2 dx^2, so the test asserts that it shrinks and what it is at
+    the finest triple (28/56/112) with room for the next correction, not a loose band.
+    """
+    p = study.orders
+    for q in ("optimum_time", "sigma_min", "profiles"):
+        dev = np.abs(p[q] - 1.0)
+        assert np.all(np.diff(dev) < 0), (q, p[q])  # approaching order 1
+    assert abs(p["optimum_time"][-1] - 1.0) < 0.1
+    assert abs(p["sigma_min"][-1] - 1.0) < 0.05
+    assert 0.8 < p["profiles"][-1] < 1.0
+
+
+def test_richardson_reference_beats_the_finest_level(study):
+    # the reference from (28, 56) and from (56, 112) agree better than level 112 agrees
+    # with either: extrapolation removes the leading error term
+    lv = study.levels
+    for q in ("optimum_time", "sigma_min", "profiles"):
+        r_fine = np.asarray(study.richardson[q])
+        r_prev = richardson(np.asarray(getattr(lv[2], q)), np.asarray(getattr(lv[3], q)))
+        finest = np.asarray(getattr(lv[4], q))
+        assert np.max(np.abs(r_fine - r_prev)) < 0.5 * np.max(np.abs(finest - r_fine)), q
+    # errors against the reference halve per level (first order)
+    e = study.errors["sigma_min"]
+    np.testing.assert_allclose(e[1:-1] / e[2:], 2.0, rtol=0.15)
+
+
+def test_level_seven_is_the_paper_chain_observed_on_its_own_cells(study):
+    res = simulate(load_scene("paper-experiment"))
+    lv = study.levels[0]
+    assert lv.steps == 100 and lv.dt == pytest.approx(0.1)
+    assert lv.sigma_min == pytest.approx(res.sigma_mixture[20], abs=2e-3)
+    assert abs(lv.optimum_time - 2.0) < 0.1  # parabola vertex near the sample k = 20
+    np.testing.assert_allclose(lv.profiles[-1], res.final_state, atol=1e-14)  # t = 10 min
+    # every level keeps d = 0.2 (dt ~ dx^2) and conserves the volumes on the coarse grid
+    for x in study.levels:
+        assert 2.0 * x.dt / x.dx**2 == pytest.approx(0.2)
+        np.testing.assert_allclose(x.profiles.sum(axis=-1), [[1.0, 2.0, 4.0]] * 4, rtol=1e-12)
+
+
+def test_fine_cells_resolve_more_variance_than_the_coarse_layers():
+    """Why the study compares sigma on the common 7-layer grid: at m = 28 the sigma over
+    its own cells is never below the coarse-layer sigma (variance = between-layer part +
+    within-layer part), and it is markedly larger at the start (sharp layers)."""
+    sc = paper_experiment(28).to_scene()
+    res = simulate(sc, store_states=True)
+    fine = res.sigma_mixture
+    coarse = sigma_mixture(sigma(coarse_average(res.states, 7)))
+    assert np.all(fine >= coarse - 1e-15)
+    assert np.max(fine - coarse) > 0.01
+
+
+def test_helpers_and_bad_input():
+    assert coarse_average(np.arange(12.0).reshape(1, 12), 3).tolist() == [[1.5, 5.5, 9.5]]
+    np.testing.assert_allclose(observed_orders([np.array(1.0), np.array(0.5),
+                                                np.array(0.25)]), [1.0])
+    np.testing.assert_allclose(observed_orders([4.0, 2.0, 1.0, 0.5]), [1.0, 1.0])
+    np.testing.assert_allclose(observed_orders([1.0, 0.5, 0.375]), [2.0])
+    assert richardson(2.0, 1.5) == pytest.approx(1.0)
+    with pytest.raises(MarkovmixError, match="each twice the previous"):
+        convergence_study(levels=(7, 14, 21))
+    with pytest.raises(MarkovmixError, match="not a multiple"):
+        run_level(paper_experiment(7), 10, dt=0.01)
+    with pytest.raises(MarkovmixError, match="not a transition time"):
+        run_level(paper_experiment(7), 7, times=(0.25,))
