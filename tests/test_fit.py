@@ -412,3 +412,21 @@ def test_cli_fit_plot(data_csv, tmp_path, capsys):
 
 def test_data_error_is_a_markovmix_error():
     assert issubclass(DataError, MarkovmixError) and issubclass(FitError, MarkovmixError)
+
+
+def test_example_script_runs(tmp_path, capsys):
+    """examples/fit_experiment.py recovers d = 0.2 within 3 of its own standard errors."""
+    import importlib.util
+    from pathlib import Path
+
+    pytest.importorskip("matplotlib")
+    path = Path(__file__).parent.parent / "examples" / "fit_experiment.py"
+    spec = importlib.util.spec_from_file_location("fit_experiment", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main(["fit_experiment.py", str(tmp_path)]) == 0
+    res = json.loads((tmp_path / "fit.json").read_text())
+    d, se = res["parameters"]["dispersion"], res["standard_errors"]["dispersion"]
+    assert abs(d - 0.2) < 3 * se
+    assert (tmp_path / "fit.png").read_bytes()[:4] == b"\x89PNG"
+    assert "d = " in capsys.readouterr().out

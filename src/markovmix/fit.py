@@ -405,7 +405,7 @@ class FitResult:
             if mt:
                 label += f" ({names[int(mt.group(1))]} into {names[int(mt.group(2))]})"
             flag = "  [at bound]" if name in self.at_bound else ""
-            lines.append(f"  {label} = {v:.6g} +- {se:.2g}{flag}")
+            lines.append(f"  {label} = {v:.6g} +- {se:#.2g}{flag}")
         if not self.parameters:
             lines.append("  nothing free: the scene is evaluated as it is")
         chi = "chi2" if self.weighted else "sum of squares"
@@ -416,9 +416,9 @@ class FitResult:
         p = len(self.parameters)
         if p > 1:
             pn = list(self.parameters)
-            pairs = [f"{pn[i]}/{pn[j]} {self.correlation[i, j]:+.2f}"
-                     for i in range(p) for j in range(i + 1, p)]
-            lines.append("  correlations: " + ", ".join(pairs))
+            lines.append("  correlations:")
+            lines.extend(f"    {pn[i]} / {pn[j]}: {self.correlation[i, j]:+.2f}"
+                         for i in range(p) for j in range(i + 1, p))
         if self.parameters:
             lines.append(f"  {'converged' if self.success else 'NOT converged'}: {self.message} "
                          f"({self.nfev} evaluations)")

@@ -6,6 +6,7 @@ imported only when a figure is made, so the rest of markovmix works without it.
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -104,6 +105,7 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     fitted = ", ".join(f"{k} = {v:.4g} ± {result.standard_errors[k]:.2g}"
                        for k, v in result.parameters.items()) or "nothing fitted"
     more = f" ({n} of {len(steps)} measured steps shown)" if n < len(steps) else ""
+    fitted = textwrap.fill(fitted, width=40 * ncols)
     fig.suptitle(f"{scene.name or 'scene'}: model (lines) against data (points){more}\n{fitted}",
                  fontsize=10)
     handles, labels = axes[0, 0].get_legend_handles_labels()
