@@ -62,6 +62,8 @@ def rates(draw, n: int, d: float, at_boundary: bool | None = None) -> np.ndarray
     if bound > 1.0 or at_boundary:
         # scale so that 2d + c * X = 1 exactly at the boundary (X = bound - 2d)
         X = bound - 2 * d
+        if X <= 0:  # rates below the rounding of 2d: nothing valid to scale to
+            return nu if bound <= 1.0 else np.zeros((n, n))
         c = (1.0 - 2 * d) / X
         nu = nu * (c if at_boundary else min(1.0, c))
         while float(validity_bound(nu, d)) > 1.0:  # rounding can overshoot by 1 ulp

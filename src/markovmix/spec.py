@@ -139,8 +139,8 @@ class Scene(BaseModel):
                     who = f" ({names[a]} into {names[b]})" if names and max(a, b) < len(names) else ""
                     problems.append(
                         f"[{a}][{b}]{who} is {x!r} but only entries above the diagonal (a < b) "
-                        "may be non-zero: list the components from the one that sinks most to "
-                        "the one that rises most, or set this entry to 0"
+                        "may be non-zero, so the component order is wrong: list the components "
+                        "from the one that sinks most to the one that rises most, or set this entry to 0"
                     )
         if problems:
             raise ValueError("; ".join(problems))

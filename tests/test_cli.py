@@ -1,0 +1,113 @@
+"""The command line as a user runs it: outputs, and bad input that exits 2 and writes nothing."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import markovmix as mm
+from markovmix.cli import main
+
+
+def test_run_prints_summary_and_writes_json(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["run", "paper-ternary", "--steps", "60", "--output", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "optimum after 20 transitions" in text
+    data = json.loads(out.read_text())
+    assert set(data) == {"scene", "steps", "components", "sigma", "sigma_mixture", "optimum",
+                         "final_state"}
+    assert data["scene"] == "paper-ternary" and data["steps"] == 60
+    assert data["components"] == ["fine", "middle", "coarse"]
+    assert np.array(data["sigma"]).shape == (61, 3)
+    assert len(data["sigma_mixture"]) == 61
+    assert np.array(data["final_state"]).shape == (3, 7)
+    assert data["optimum"]["mixture"] == 20
+    assert set(data["optimum"]["components"]) == {"fine", "middle", "coarse"}
+    r = mm.simulate(mm.load_scene("paper-ternary"), steps=60)
+    np.testing.assert_array_equal(np.array(data["sigma"]), r.sigma)
+
+
+def test_run_states_on_request(tmp_path):
+    out = tmp_path / "r.json"
+    assert main(["run", "binary", "--steps", "5", "--states", "--output", str(out)]) == 0
+    states = np.array(json.loads(out.read_text())["states"])
+    assert states.shape == (6, 2, 7)
+    np.testing.assert_array_equal(states[0], np.array(mm.load_scene("binary").initial_state))
+
+
+def test_validate_and_schema(capsys):
+    assert main(["validate", "paper-experiment"]) == 0
+    assert "valid" in capsys.readouterr().out
+    assert main(["schema"]) == 0
+    assert json.loads(capsys.readouterr().out)["title"] == "Scene"
+
+
+def bad_scene(tmp_path):
+    f = tmp_path / "bad.json"
+    f.write_text(json.dumps({
+        "components": [{"name": "a"}, {"name": "b"}],
+        "segregation_rates": [[0, 0.2], [0.3, 0]],
+        "dispersion": 0.2,
+        "initial_state": [[1, 0.4], [0, 0.4]],
+        "steps": 10,
+    }))
+    return f
+
+
+@pytest.mark.parametrize("cmd", ["run", "validate"])
+def test_bad_scene_exits_2_with_all_problems(tmp_path, capsys, cmd):
+    out = tmp_path / "o.json"
+    args = [cmd, str(bad_scene(tmp_path))] + (["--output", str(out)] if cmd == "run" else [])
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "2 problem(s)" in err
+    assert "segregation_rates: [1][0] (b into a) is 0.3" in err and "order" in err
+    assert "initial_state: cell 1" in err and "0.8" in err
+    assert "Traceback" not in err
+    assert not out.exists()
+
+
+def test_failure_leaves_existing_output_untouched(tmp_path):
+    out = tmp_path / "o.json"
+    out.write_text("precious")
+    assert main(["run", str(bad_scene(tmp_path)), "--output", str(out)]) == 2
+    assert out.read_text() == "precious"
+
+
+@pytest.mark.parametrize(
+    "args, text",
+    [
+        (["run", "no-such-scene"], "no such file"),
+        (["run", "paper-ternary", "--output", "/nonexistent-dir/x.json"], "does not exist"),
+        (["run", "paper-ternary", "--output", "x.txt"], "unknown extension"),
+    ],
+)
+def test_error_paths(args, text, capsys):
+    assert main(args) == 2
+    assert text in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args", [["run", "paper-ternary", "--steps", "-1"],
+                                  ["run", "paper-ternary", "--steps", "ten"],
+                                  ["run", "paper-ternary", "--substeps", "0"],
+                                  ["frobnicate"]])
+def test_argument_errors_exit_2(args, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    assert info.value.code == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_console_script_end_to_end(tmp_path):
+    """What the README tells a user to run, as a real process."""
+    proc = subprocess.run([sys.executable, "-m", "markovmix", "run", "paper-ternary"],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert "whole mixture: optimum after 20 transitions" in proc.stdout
+    proc = subprocess.run([sys.executable, "-m", "markovmix", "run", str(tmp_path / "missing.json")],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and "no such file" in proc.stderr
