@@ -10,6 +10,7 @@ from markovmix.convergence import (
     coarse_average,
     convergence_study,
     observed_orders,
+    parabola_minimum,
     richardson,
     run_level,
 )
@@ -87,6 +88,11 @@ def test_helpers_and_bad_input():
     np.testing.assert_allclose(observed_orders([4.0, 2.0, 1.0, 0.5]), [1.0, 1.0])
     np.testing.assert_allclose(observed_orders([1.0, 0.5, 0.375]), [2.0])
     assert richardson(2.0, 1.5) == pytest.approx(1.0)
+    t = np.array([0.0, 1.0, 2.5, 3.0, 4.0])  # uneven spacing: exact for a parabola
+    assert parabola_minimum(t, 3 * (t - 2.2) ** 2 + 1) == pytest.approx((2.2, 1.0))
+    assert parabola_minimum(t, t) == (0.0, 0.0)  # minimum at an end: the sample itself
+    y = np.array([1.0, 2.0, 2.0, 3.0, 4.0])
+    assert parabola_minimum(t, y) == (0.0, 1.0)
     with pytest.raises(MarkovmixError, match="each twice the previous"):
         convergence_study(levels=(7, 14, 21))
     with pytest.raises(MarkovmixError, match="not a multiple"):

@@ -98,8 +98,17 @@ def continuous_rhs(S: np.ndarray, nu_rate: np.ndarray, d_rate: float | np.ndarra
 def jacobian_sparsity(n: int, m: int) -> sparse.csr_matrix:
     """Sparsity of the ODE Jacobian, state cell-major (``y[j n + a] = S[a, j]``):
     block-tridiagonal with ``n x n`` blocks, half-bandwidth ``2n - 1``."""
-    blocks = sparse.diags([1.0, 1.0, 1.0], [-1, 0, 1], shape=(m, m), format="csr", dtype=float)
-    return sparse.kron(blocks, np.ones((n, n)), format="csr")
+    i = np.arange(n * m)
+    cell = i // n
+    r, c = [], []
+    for off in (-1, 0, 1):  # cell j couples to cells j-1, j, j+1
+        ok = (cell + off >= 0) & (cell + off < m)
+        rr = np.repeat(i[ok], n)
+        cc = (np.repeat((cell[ok] + off) * n, n) + np.tile(np.arange(n), ok.sum()))
+        r.append(rr)
+        c.append(cc)
+    r, c = np.concatenate(r), np.concatenate(c)
+    return sparse.csr_matrix((np.ones(r.size), (r, c)), shape=(n * m, n * m))
 
 
 def _pack(S: np.ndarray) -> np.ndarray:
@@ -192,8 +201,12 @@ class ContinuousResult:
 
     @property
     def optimum_time(self) -> float:
-        """Output time at which the whole mixture is most homogeneous (on the ``time`` grid)."""
-        return float(self.time[int(optimum(self.sigma_mixture))])
+        """Time at which the whole mixture is most homogeneous: the vertex of the parabola
+        through the smallest sample of ``sigma_mixture`` and its neighbours
+        (:func:`markovmix.convergence.parabola_minimum`), so not tied to the output grid."""
+        from .convergence import parabola_minimum
+
+        return parabola_minimum(self.time, self.sigma_mixture)[0]
 
     @property
     def optimum_components(self) -> dict[str, float]:

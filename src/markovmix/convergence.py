@@ -122,18 +122,34 @@ def coarse_average(S: np.ndarray, coarse: int) -> np.ndarray:
     return S.reshape(S.shape[:-1] + (coarse, m // coarse)).mean(axis=-1)
 
 
-def _vertex(y: np.ndarray, dt: float) -> tuple[float, float]:
-    """Time and value of the minimum of samples ``y`` (spacing ``dt``), refined by the
-    parabola through the smallest sample and its neighbours."""
+def parabola_minimum(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Time and value of the minimum of samples ``y(t)``, refined by the parabola through
+    the smallest sample and its two neighbours (any spacing). At an end of the range, or
+    where the three points are not convex, the smallest sample itself."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
     k = int(np.argmin(y))
     if k == 0 or k == y.size - 1:
-        return k * dt, float(y[k])
-    y0, y1, y2 = y[k - 1], y[k], y[k + 1]
-    curv = y0 - 2 * y1 + y2
-    if curv <= 0:
-        return k * dt, float(y1)
-    delta = 0.5 * (y0 - y2) / curv
-    return (k + delta) * dt, float(y1 - 0.25 * (y0 - y2) * delta)
+        return float(t[k]), float(y[k])
+    (t0, t1, t2), (y0, y1, y2) = t[k - 1:k + 2], y[k - 1:k + 2]
+    s01, s12 = (y1 - y0) / (t1 - t0), (y2 - y1) / (t2 - t1)
+    a = (s12 - s01) / (t2 - t0)  # y = y1 + b (t - t1) + a (t - t1)^2
+    if not a > 0:
+        return float(t1), float(y1)
+    b = s01 + a * (t1 - t0)
+    tv = t1 - b / (2 * a)
+    return float(tv), float(y1 - b * b / (4 * a))
+
+
+def _vertex(y: np.ndarray, dt: float) -> tuple[float, float]:
+    return parabola_minimum(np.arange(y.size) * dt, y)
+
+
+def coarse_sigma(states: np.ndarray, coarse: int) -> np.ndarray:
+    """Whole-mixture sigma of the coarse-cell averages: ``(..., N, m) -> (...)``,
+    ``sqrt(mean_a var_j coarse_average(S)[a, j])`` (the study's like-with-like measure)."""
+    C = coarse_average(np.asarray(states, dtype=float), coarse)
+    return np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
 
 
 def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
@@ -169,7 +185,7 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
                 S, _ = step(S, nu, d, lift)
             buf[i] = S[0]
         C = coarse_average(buf[:n], coarse)  # (n, N, coarse)
-        curve[start:start + n] = np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
+        curve[start:start + n] = np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))  # coarse_sigma
         for k, row in want.items():
             if start <= k < start + n:
                 prof[row] = C[k - start]
