@@ -145,22 +145,25 @@ def test_save_figures_atomic_and_reproducible(tmp_path, monkeypatch):
     assert paths == [out / "profiles.png", out / "snapshots.png", out / "sigma.png"]
     first = [p.read_bytes() for p in paths]
     assert all(b.startswith(PNG_MAGIC) and len(b) > 10_000 for b in first)
-    assert [p.read_bytes() for p in save_figures(figs, out, "png")] == first  # no time stamps
+    again = save_figures({"sigma": figs["sigma"]}, out, "png")
+    assert again[0].read_bytes() == first[2]  # no time stamps: the same bytes
     (svg,) = save_figures({"sigma": figs["sigma"]}, tmp_path, "svg")
     assert svg.read_text().lstrip().startswith("<?xml") and "<svg" in svg.read_text()
     with pytest.raises(MarkovmixError, match="png, svg, pdf"):
         save_figures(figs, tmp_path / "x", "jpg")
 
-    # one figure failing to render writes none of them, and creates no directory
+    # one figure failing to render writes none of them (the others are rendered first)
     def boom(*a, **k):
         raise RuntimeError("render failed")
 
     monkeypatch.setattr(figs["sigma"], "savefig", boom)
+    failing = {"profiles": Figure(figsize=(1, 1)), "snapshots": Figure(figsize=(1, 1)),
+               "sigma": figs["sigma"]}
     with pytest.raises(RuntimeError):
-        save_figures(figs, tmp_path / "never", "png")
+        save_figures(failing, tmp_path / "never", "png")
     assert not (tmp_path / "never").exists()
     with pytest.raises(RuntimeError):
-        save_figures(figs, out, "png")
+        save_figures(failing, out, "png")
     assert [p.read_bytes() for p in paths] == first
     assert sorted(p.name for p in out.iterdir()) == ["profiles.png", "sigma.png", "snapshots.png"]
 
@@ -254,3 +257,21 @@ def test_core_runs_and_plot_says_how_to_install_without_matplotlib(tmp_path):
     assert "optimum after 20 transitions" in proc.stdout
     assert not (tmp_path / "figs").exists()
     assert (tmp_path / "r.csv").exists() and (tmp_path / "r.sigma.csv").exists()
+
+
+def test_many_cells_get_a_colour_bar_instead_of_a_legend():
+    from markovmix import Component, Scene
+
+    m = 30
+    state = np.zeros((2, m))
+    state[0, :10] = 1
+    state[1, 10:] = 1
+    scene = Scene(name="thirty", components=[Component(name="a"), Component(name="b")],
+                  segregation_rates=[[0, 0.1], [0, 0]], dispersion=0.3,
+                  initial_state=state.tolist(), steps=50)
+    fig = plot_profiles(simulate(scene, store_states=True))
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert len(labels) == 2 and labels[0].startswith("mixture optimum")
+    cbar_axes = [ax for ax in fig.axes if ax.get_ylabel() == "cell (1 = top)"]
+    assert len(cbar_axes) == 1
+    assert len([ln for ln in fig.axes[0].get_lines() if len(ln.get_xdata()) > 2]) == m

@@ -115,6 +115,8 @@ def _need_states(result: Result, what: str) -> np.ndarray:
     return result.states
 
 
+#: With more cells than this the profiles show a colour bar instead of a legend of cells.
+MAX_CELL_LEGEND = 12
 #: Largest state history (entries (steps+1) * N * m) that ``markovmix plot`` keeps.
 MAX_PLOT_ENTRIES = 50_000_000
 
@@ -178,7 +180,20 @@ def plot_profiles(result: Result) -> Figure:
             ax.set_xlabel(xlabel)
             ax.tick_params(labelbottom=True)
     handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside right upper", fontsize=9)
+    if m > MAX_CELL_LEGEND:  # a colour bar instead of m legend entries
+        from matplotlib.cm import ScalarMappable
+        from matplotlib.colors import BoundaryNorm, ListedColormap
+
+        norm = BoundaryNorm(np.arange(0.5, m + 1.5), m)
+        cbar = fig.colorbar(ScalarMappable(norm=norm, cmap=ListedColormap(cell_colors)),
+                            ax=list(axes[:N]), location="right", shrink=0.8, pad=0.02)
+        cbar.set_ticks(np.unique(np.linspace(1, m, 6).round().astype(int)))
+        cbar.set_label("cell (1 = top)")
+        cbar.ax.invert_yaxis()
+        handles, labels = handles[m:], labels[m:]
+        fig.legend(handles, labels, loc="outside lower center", fontsize=9, ncols=2)
+    else:
+        fig.legend(handles, labels, loc="outside right upper", fontsize=9)
     fig.suptitle(_title(result, "content of each component per cell"), fontsize=12)
     return fig
 
@@ -232,8 +247,9 @@ def plot_snapshots(result: Result, *, at: int | None = None) -> Figure:
     for ax, (title, S) in zip(axes, panels):
         left = np.zeros(m)
         for a in range(N):
-            ax.barh(cells, S[a], left=left, height=0.9, color=colors[a], edgecolor="white",
-                    linewidth=0.6, label=result.components[a])
+            ax.barh(cells, S[a], left=left, height=0.9 if m <= 20 else 1.0, color=colors[a],
+                    edgecolor="white", linewidth=0.6 if m <= 20 else 0.0,
+                    label=result.components[a])
             left = left + S[a]
         ax.set_title(title, fontsize=10)
         ax.set_xlim(0, 1)
