@@ -161,3 +161,11 @@ def test_cli_runs_a_physical_scene_and_rejects_a_bad_one(tmp_path, capsys):
     assert main(["run", str(bad), "--output", str(out)]) == 2
     assert "dt <= 0.138889" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_cli_schema_physical_lists_the_physical_fields(capsys):
+    assert main(["schema", "--physical"]) == 0
+    schema = json.loads(capsys.readouterr().out)
+    assert {"height", "cells", "dispersion_coefficient", "segregation_velocities", "dt",
+            "initial_layers", "duration"} <= set(schema["properties"])
+    assert schema["additionalProperties"] is False

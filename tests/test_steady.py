@@ -169,3 +169,18 @@ def test_cli_steady_writes_state_and_refuses_bad_input(tmp_path, capsys):
     assert not out2.exists()
     assert main(["steady", "paper-ternary", "--output", str(tmp_path / "s.txt")]) == 2
     assert not (tmp_path / "s.txt").exists()
+
+
+def test_cli_steady_substeps_auto_solves_the_substepped_chain(tmp_path):
+    # d = 0.45 with rates 0.3: bound 1.2 > 1, so 'auto' takes 2 substeps of d/2, nu/2
+    S0 = np.array([[1, 1, 0, 0], [0, 0, 1, 1.0]])
+    scene = scene_of(S0, np.array([[0, 0.3], [0, 0]]), 0.45)
+    f = tmp_path / "s.json"
+    f.write_text(scene.to_json())
+    out = tmp_path / "o.json"
+    assert main(["steady", str(f), "--substeps", "auto", "--output", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["substeps"] == 2
+    np.testing.assert_allclose(data["state"], steady_state(scene, substeps=2), atol=0)
+    Sm, _ = march_to_rest(S0, np.array([[0, 0.15], [0, 0]]), 0.225)
+    np.testing.assert_allclose(data["state"], Sm, atol=1e-12)

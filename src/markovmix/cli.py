@@ -99,6 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=_cmd_validate)
 
     s = sub.add_parser("schema", help="print the JSON Schema of a scene file")
+    s.add_argument("--physical", action="store_true",
+                   help="the schema of a physical scene (H, m, D, V, layers; docs/continuum.md)")
     s.set_defaults(func=_cmd_schema)
 
     st = sub.add_parser("steady", help="solve for the asymptotic state directly (docs/continuum.md)",
@@ -204,6 +206,11 @@ def _cmd_steady(args: argparse.Namespace) -> int:
 
 
 def _cmd_schema(args: argparse.Namespace) -> int:
+    if args.physical:
+        from .physical import PhysicalScene
+
+        print(json.dumps(PhysicalScene.model_json_schema(), indent=2))
+        return 0
     print(json.dumps(Scene.model_json_schema(), indent=2))
     return 0
 
