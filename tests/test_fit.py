@@ -243,6 +243,35 @@ def test_validity_box(scene):
     assert r2.bounds == {"dispersion": (0.1, 0.3)} and r2.bounds_lowered == ()
 
 
+def test_model_built_once_and_every_trial_inside_the_validity_region(scene, monkeypatch):
+    """One compile per fit; every parameter set the optimiser or the Jacobian evaluates has
+    validity_bound <= 1 and lies in the reported box (no run-time check ever needed)."""
+    import markovmix.fit as fitmod
+
+    compiles, trials = [], []
+    real_compile, real_profiles = fitmod.compile_scene, fitmod.FitModel.profiles
+
+    def counting_compile(s):
+        compiles.append(s)
+        return real_compile(s)
+
+    def recording_profiles(self, X):
+        nu, d = self.arrays(X)
+        trials.extend(validity_bound(nu, d).tolist())
+        return real_profiles(self, X)
+
+    monkeypatch.setattr(fitmod, "compile_scene", counting_compile)
+    monkeypatch.setattr(fitmod.FitModel, "profiles", recording_profiles)
+    data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(9))
+    compiles.clear()
+    start = with_values(scene, dispersion=0.1,
+                        segregation_rates=[[0, 0.15, 0.25], [0, 0, 0.15], [0, 0, 0]])
+    r = fit(start, data, ["dispersion", "segregation_rates"])
+    assert len(compiles) == 1
+    assert len(trials) > 20 and max(trials) <= 1.0
+    assert r.success and not r.at_bound
+
+
 def test_optimum_outside_the_bounds_is_reported(scene):
     data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(6))
     r = fit(scene, data, ["dispersion"], bounds={"dispersion": (0.0, 0.1)})
