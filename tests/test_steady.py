@@ -184,3 +184,28 @@ def test_cli_steady_substeps_auto_solves_the_substepped_chain(tmp_path):
     np.testing.assert_allclose(data["state"], steady_state(scene, substeps=2), atol=0)
     Sm, _ = march_to_rest(S0, np.array([[0, 0.15], [0, 0]]), 0.225)
     np.testing.assert_allclose(data["state"], Sm, atol=1e-12)
+
+
+def test_d_zero_random_scenes_approach_the_sorted_layering(rng):
+    """d = 0, all rates positive: a batch of random full states tends to the sorted layering
+    (measured for these scenes: largest distance 0.27, 0.043, 0.005 after 10^2, 10^3, 10^4
+    transitions; algebraic, not geometric, convergence)."""
+    B, n, m = 6, 4, 7
+    nu = np.triu(rng.uniform(0.05, 1.0, (B, n, n)), 1)
+    from markovmix.kernel import validity_bound
+
+    nu *= np.minimum(1.0, 0.95 / validity_bound(nu, np.zeros(B)))[:, None, None]
+    S = rng.random((B, n, m))
+    S /= S.sum(axis=1, keepdims=True)
+    target = np.stack([solve_steady_arrays(S[i], nu[i], 0.0).state for i in range(B)])
+    for i in range(B):
+        np.testing.assert_allclose(target[i], sorted_layering(S[i].sum(axis=1), m))
+    lift = displaceable(nu).astype(float)[..., None]
+    X, dist = S.copy(), []
+    for k in range(1, 10_001):
+        X, _ = step(X, nu, np.zeros((B, 1, 1)), lift)
+        if k in (100, 1000, 10_000):
+            dist.append(np.abs(X - target).max(axis=(1, 2)))
+    dist = np.array(dist)
+    assert np.all(dist[1] <= dist[0]) and np.all(dist[2] <= dist[1])
+    assert dist[2].max() < 0.25 * dist[1].max() < 0.25 * 0.25 * dist[0].max()
