@@ -8,13 +8,14 @@ scene (d = 0.2) is run, Gaussian noise of sd 0.03 is added to every fraction,
 five repeats per photograph, and the result is written as a measurement CSV.
 The fit then starts from d = 0.1 and recovers d with its standard error.
 
-Usage: python examples/fit_experiment.py [OUTPUT_DIR]   (default: a new temporary directory)
-Writes OUTPUT_DIR/measurements.csv, OUTPUT_DIR/fit.json and OUTPUT_DIR/fit.png
+Usage: python examples/fit_experiment.py [OUTPUT_DIR | --output-dir OUTPUT_DIR]
+(default: a new temporary directory). Writes OUTPUT_DIR/measurements.csv, OUTPUT_DIR/fit.json and OUTPUT_DIR/fit.png
 (the figure needs matplotlib: pip install "markovmix[plot]").
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 import tempfile
 from pathlib import Path
@@ -32,7 +33,12 @@ REPEATS = 5
 
 
 def main(argv: list[str]) -> int:
-    out = Path(argv[1]) if len(argv) > 1 else Path(tempfile.mkdtemp(prefix="markovmix-fit-"))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("output_dir", nargs="?", default=None, help="where to write (default: a temp dir)")
+    ap.add_argument("--output-dir", dest="output_dir_opt", default=None, help="the same, as an option")
+    args = ap.parse_args(argv[1:])
+    where = args.output_dir_opt or args.output_dir
+    out = Path(where) if where else Path(tempfile.mkdtemp(prefix="markovmix-fit-"))
     out.mkdir(parents=True, exist_ok=True)
 
     # 1. the rates from the thin-layer velocities: nu = V dt / dx, dt = 0.1 min, dx = 1 cm

@@ -413,6 +413,9 @@ class FitResult:
             f"  residual norm {self.residual_norm:.6g} ({chi} {self.residual_norm ** 2:.6g}, "
             f"{self.dof} dof, per dof {self.residual_norm ** 2 / max(self.dof, 1):.4g})"
         )
+        if not self.weighted and self.dof > 0:
+            lines.append(f"  estimated scatter of a point s = {math.sqrt(self.residual_variance):.4g} "
+                         "(used for the standard errors)")
         p = len(self.parameters)
         if p > 1:
             pn = list(self.parameters)
