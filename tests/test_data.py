@@ -194,3 +194,34 @@ def test_make_measurements_uses_the_same_checks(scene):
         make_measurements(scene, [1, 2], ["fine"], [1], [0.5])
     m = make_measurements(scene, [1, 2], [0, "coarse"], [1, 7], [0.5, 0.25], 0.02)
     assert m.component.tolist() == [0, 2] and m.sd.tolist() == [0.02, 0.02]
+
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_names = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters=","),
+                 min_size=1, max_size=12).filter(lambda s: s == s.strip() and s.isprintable())
+
+
+@settings(max_examples=40)
+@given(names=st.lists(_names, min_size=1, max_size=4, unique=True), m=st.integers(1, 6),
+       data=st.data())
+def test_csv_round_trip_any_names(names, m, data):
+    """Whatever names a scene allows (quotes, unicode, spaces inside), write -> read is identity."""
+    N = len(names)
+    state = [[1.0 if a == 0 else 0.0 for _ in range(m)] for a in range(N)]
+    scene = load_scene({"components": [{"name": n} for n in names],
+                        "segregation_rates": [[0.0] * N for _ in range(N)], "dispersion": 0.1,
+                        "initial_state": state, "steps": 1, "transition_duration": 0.25})
+    n = data.draw(st.integers(1, 15))
+    ints = lambda lo, hi: data.draw(st.lists(st.integers(lo, hi), min_size=n, max_size=n))  # noqa: E731
+    fr = data.draw(st.lists(st.floats(-0.5, 1.5), min_size=n, max_size=n))
+    sd = data.draw(st.one_of(st.none(), st.lists(st.floats(1e-6, 10), min_size=n, max_size=n)))
+    meas = make_measurements(scene, ints(0, 1000), ints(0, N - 1), ints(1, m), fr, sd)
+    for dt in (None, 0.25):
+        back = parse_measurements(meas.to_csv_text(dt), scene, "x.csv")
+        for f in ("step", "component", "cell", "fraction"):
+            np.testing.assert_array_equal(getattr(back, f), getattr(meas, f))
+        assert (back.sd is None) == (sd is None)
+        if sd is not None:
+            np.testing.assert_array_equal(back.sd, meas.sd)
