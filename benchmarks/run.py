@@ -1,0 +1,493 @@
+"""Speed against error, and throughput, of markovmix. One command:
+
+    python benchmarks/run.py            # full run (about 10-15 min on 2 cores)
+    python benchmarks/run.py --quick    # smaller sizes, a smoke test (about 1-2 min)
+
+Writes docs/performance.md, docs/figures/work_precision.png, docs/figures/throughput.png
+and the raw numbers to benchmarks/results.json. Not part of the test suite.
+
+What is measured
+----------------
+Work-precision, on the paper's experiment at fixed physics (``paper_experiment(m)``:
+H = 7 cm, D = 2 cm^2/min, V = 2.1, 2.95, 1.1 cm/min, layers 1/2/4 cm, dt = 0.1 (7/m)^2 min,
+10 min): the error of
+
+- ``t*``: the optimum mixing time (minimum of the whole-mixture sigma, located by a
+  parabola through the sampled minimum and its two neighbours),
+- the sigma curve: ``max_t |sigma_mix(t) - sigma_ref(t)|`` on t = 0, 0.1, ..., 10 min,
+- the profiles: ``max |P(t) - P_ref(t)|`` over components and the seven 1-cm layers
+  (cell averages) at t = 1, 2 and 5 min,
+
+against the wall time of one run, for: the discrete chain (``simulate``) at each m; the
+chain with Richardson extrapolation over (m, 2m); the continuous-time ODE
+(``solve_continuous``, BDF with banded Jacobian) at several m and tolerances, also with
+Richardson over (m, 2m); and FiPy solving the continuum PDE (benchmarks/fipy_solver.py).
+The reference is the ODE at m = 7*2^k for three fine grids with tight tolerances,
+extrapolated to dx -> 0 by two Richardson levels (orders 1 and 2).
+
+Throughput: cost of one transition against m (kernel.step, the compiled fastkernel.step
+and np.copyto of the state), against N, and against the number of scenes in a batch;
+batch of 10^4 paper-size scenes against a Python loop over scenes.
+
+Timings: time.perf_counter, the median (and min) of repeated runs; os.getloadavg() is
+recorded next to each group because the machine may be shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+sys.path.insert(0, str(HERE))
+
+import markovmix as mm  # noqa: E402
+from markovmix import fastkernel  # noqa: E402
+from markovmix.continuous import solve_continuous  # noqa: E402
+from markovmix.convergence import coarse_average, coarse_sigma, parabola_minimum  # noqa: E402
+from markovmix.kernel import displaceable, step  # noqa: E402
+from markovmix.physical import paper_experiment  # noqa: E402
+from markovmix.simulate import march  # noqa: E402
+
+T_END = 10.0
+T_GRID = np.round(np.arange(0, 101) * 0.1, 12)  # sigma-curve comparison times (min)
+T_FINE = np.round(np.arange(0, 1001) * 0.01, 12)  # ODE output times
+T_PROFILE = (1.0, 2.0, 5.0)
+LAYERS = 7  # profiles are compared as averages over the seven 1-cm layers
+
+
+# -- timing -----------------------------------------------------------------------------
+
+
+def measure(fn: Callable[[], Any], repeats: int, inner: int = 1, *, warmup: bool = True,
+            keep: bool = False) -> Any:
+    """Median and min wall time (perf_counter) of ``fn`` over ``repeats`` runs, each
+    ``inner`` calls, divided by ``inner``; plus CPU time and the load average.
+    With ``keep``, returns ``(timing, result of the last call)``."""
+    if warmup:
+        fn()  # imports, numba compilation, caches
+    wall, cpu = [], []
+    load0 = os.getloadavg()[0]
+    result = None
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        for _ in range(inner):
+            result = fn()
+        wall.append((time.perf_counter() - t0) / inner)
+        cpu.append((time.process_time() - c0) / inner)
+    timing = {"median": float(np.median(wall)), "min": float(np.min(wall)),
+              "cpu_median": float(np.median(cpu)), "repeats": repeats, "inner": inner,
+              "load": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+    return (timing, result) if keep else timing
+
+
+def machine() -> dict[str, Any]:
+    model = "unknown"
+    try:
+        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
+        for line in out.splitlines():
+            if line.startswith("Model name:"):
+                model = line.split(":", 1)[1].strip()
+    except (OSError, subprocess.CalledProcessError):
+        model = platform.processor() or "unknown"
+    info = {"cpu": model, "cores": os.cpu_count(), "python": platform.python_version(),
+            "numpy": np.__version__, "platform": platform.platform()}
+    import scipy
+
+    info["scipy"] = scipy.__version__
+    try:
+        import numba
+
+        info["numba"] = numba.__version__
+    except ImportError:
+        info["numba"] = None
+    try:
+        import fipy
+
+        info["fipy"] = fipy.__version__
+    except ImportError:
+        info["fipy"] = None
+    return info
+
+
+# -- error measures -----------------------------------------------------------------------
+
+
+def layers(S: np.ndarray) -> np.ndarray:
+    """(..., N, m) -> (..., N, 7): averages over the seven 1-cm layers (m a multiple of 7)."""
+    return coarse_average(S, LAYERS)
+
+
+def observables(t: np.ndarray, curve: np.ndarray, profiles: np.ndarray) -> dict[str, Any]:
+    """What is compared: ``t*`` (parabola vertex of the coarse sigma curve), the coarse
+    sigma on T_GRID, and the 7-layer profiles at T_PROFILE (given)."""
+    idx = [int(np.argmin(np.abs(t - s))) for s in T_GRID]
+    assert np.allclose(t[idx], T_GRID, atol=1e-9), "output times must contain T_GRID"
+    return {"t_opt": parabola_minimum(t, curve)[0], "sigma": curve[idx], "profiles": profiles}
+
+
+def observe_states(t: np.ndarray, states: np.ndarray) -> dict[str, Any]:
+    pidx = [int(np.argmin(np.abs(t - s))) for s in T_PROFILE]
+    return observables(t, coarse_sigma(states, LAYERS), layers(states[pidx]))
+
+
+def errors(obs: dict[str, Any], ref: dict[str, Any]) -> dict[str, float]:
+    return {"t_opt": abs(obs["t_opt"] - ref["t_opt"]),
+            "t_opt_signed": float(obs["t_opt"] - ref["t_opt"]),
+            "sigma": float(np.max(np.abs(obs["sigma"] - ref["sigma"]))),
+            "profiles": float(np.max(np.abs(obs["profiles"] - ref["profiles"])))}
+
+
+def richardson(fine: dict[str, Any], coarse: dict[str, Any], p: float = 1.0) -> dict[str, Any]:
+    """Extrapolate the observables of (2m, m) to dx -> 0 for an error ~ dx^p."""
+    f = 2.0**p
+    return {k: (f * np.asarray(fine[k]) - np.asarray(coarse[k])) / (f - 1) for k in fine}
+
+
+# -- the methods -------------------------------------------------------------------------
+
+
+def run_chain(m: int, compiled: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The discrete chain at m cells (kernel.step, as markovmix.convergence.run_level, or
+    fastkernel.step with ``compiled``), observing the 7-layer sigma every transition;
+    returns (times, curve, profiles)."""
+    sc = paper_experiment(m).to_scene()
+    c = mm.compile_scene(sc)
+    nu, d = c.nu[None], np.full((1, 1, 1), c.d)
+    lift = displaceable(nu).astype(float)[..., None]
+    S = c.state[None]
+    want = {int(round(tp / c.transition_duration)): i for i, tp in enumerate(T_PROFILE)}
+    prof = np.empty((len(T_PROFILE),) + c.state.shape[:1] + (LAYERS,))
+    curve = np.empty(c.steps + 1)
+    chunk = 512
+    buf = np.empty((chunk,) + c.state.shape)
+    kstep = fastkernel.step if compiled else step
+    for start in range(0, c.steps + 1, chunk):  # observe `chunk` states at once
+        n = min(chunk, c.steps + 1 - start)
+        for i in range(n):
+            if start + i:
+                S, _ = kstep(S, nu, d, lift)
+            buf[i] = S[0]
+        C = layers(buf[:n])
+        curve[start:start + n] = np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
+        for k, row in want.items():
+            if start <= k < start + n:
+                prof[row] = C[k - start]
+    return np.arange(c.steps + 1) * c.transition_duration, curve, prof
+
+
+def run_ode(m: int, rtol: float, atol: float | None = None) -> dict[str, Any]:
+    r = solve_continuous(paper_experiment(m), t_eval=T_FINE, rtol=rtol,
+                         atol=rtol * 1e-3 if atol is None else atol)
+    return {"t": r.time, "states": r.states, "nfev": r.nfev}
+
+
+def run_fipy(nx: int, dt: float, sweeps: int) -> np.ndarray:
+    from fipy_solver import solve_fipy
+
+    ps = paper_experiment(nx)
+    t_out = np.arange(round(T_END / dt) + 1) * dt
+    return t_out, solve_fipy(ps.height, ps.dispersion_coefficient, np.array(ps.segregation_velocities),
+                      ps.profile(nx), t_out, dt, sweeps=sweeps)
+
+
+def reference(ms: list[int], rtol: float) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Two-level Richardson (orders 1, 2) of the ODE at three grids ``ms``."""
+    obs, cost = [], []
+    for m in ms:
+        t0 = time.perf_counter()
+        r = run_ode(m, rtol, atol=rtol * 1e-2)
+        cost.append(time.perf_counter() - t0)
+        obs.append(observe_states(r["t"], r["states"]))
+    r1 = richardson(obs[1], obs[0], 1)
+    r2 = richardson(obs[2], obs[1], 1)
+    ref = richardson(r2, r1, 2)
+    spread = errors(r2, ref)  # how far the one-level extrapolation is from the two-level one
+    return ref, {"grids": ms, "rtol": rtol, "seconds": cost, "one_vs_two_level": spread,
+                 "finest_raw_error": errors(obs[2], ref)}
+
+
+# -- work-precision ------------------------------------------------------------------------
+
+
+def work_precision(args: argparse.Namespace) -> dict[str, Any]:
+    ref_ms = [7 * 2**k for k in ((5, 6, 7) if args.quick else (7, 8, 9))]
+    print(f"reference: ODE at m = {ref_ms}", flush=True)
+    ref, ref_info = reference(ref_ms, 1e-10)
+    rows: list[dict[str, Any]] = []
+
+    def add(method: str, label: str, timing: dict[str, Any], obs: dict[str, Any], **extra: Any) -> None:
+        e = errors(obs, ref)
+        rows.append({"method": method, "label": label, "seconds": timing["median"],
+                     "seconds_min": timing["min"], "repeats": timing["repeats"],
+                     "load": timing["load"], "errors": e, **extra})
+        print(f"  {method:18s} {label:22s} {timing['median']:9.4f} s   t* {e['t_opt']:.2e}  "
+              f"sigma {e['sigma']:.2e}  profiles {e['profiles']:.2e}", flush=True)
+
+    chain_ms = [7, 14, 28, 56] if args.quick else [7, 14, 28, 56, 112, 224]
+    chain_obs: dict[int, dict[str, Any]] = {}
+    chain_time: dict[int, dict[str, Any]] = {}
+    print("discrete chain", flush=True)
+    for m in chain_ms:
+        reps = args.repeats if m <= 56 else max(1, min(args.repeats, 3))
+        tm, (t, curve, prof) = measure(lambda m=m: run_chain(m), reps, warmup=m <= 56, keep=True)
+        chain_obs[m] = observables(t, curve, prof)
+        chain_time[m] = tm
+        add("chain", f"m={m}", tm, chain_obs[m], m=m, steps=len(t) - 1)
+        if fastkernel.AVAILABLE:
+            tm = measure(lambda m=m: run_chain(m, True), reps, warmup=True)
+            add("chain (numba)", f"m={m}", tm, chain_obs[m], m=m, steps=len(t) - 1)
+    for m in chain_ms[:-1]:
+        tm = {"median": chain_time[m]["median"] + chain_time[2 * m]["median"],
+              "min": chain_time[m]["min"] + chain_time[2 * m]["min"],
+              "repeats": chain_time[m]["repeats"], "load": chain_time[2 * m]["load"]}
+        add("chain+Richardson", f"m={m},{2 * m}", tm, richardson(chain_obs[2 * m], chain_obs[m]), m=2 * m)
+
+    print("continuous-time ODE (BDF)", flush=True)
+    ode_ms = [7, 28, 112, 448] if args.quick else [7, 14, 28, 56, 112, 224, 448, 896]
+    ode_obs: dict[tuple[int, float], dict[str, Any]] = {}
+    ode_time: dict[tuple[int, float], dict[str, Any]] = {}
+    for rtol in (1e-3, 1e-6, 1e-9):
+        for m in ode_ms:
+            tm, r = measure(lambda m=m, rtol=rtol: run_ode(m, rtol),
+                            args.repeats if m <= 224 else 3, keep=True)
+            ode_obs[m, rtol] = observe_states(r["t"], r["states"])
+            ode_time[m, rtol] = tm
+            add(f"ODE rtol={rtol:g}", f"m={m}", tm, ode_obs[m, rtol], m=m, rtol=rtol, nfev=r["nfev"])
+    for rtol in (1e-6, 1e-9):
+        for m in ode_ms:
+            if (2 * m, rtol) in ode_obs:
+                tm = {"median": ode_time[m, rtol]["median"] + ode_time[2 * m, rtol]["median"],
+                      "min": ode_time[m, rtol]["min"] + ode_time[2 * m, rtol]["min"],
+                      "repeats": ode_time[m, rtol]["repeats"], "load": ode_time[2 * m, rtol]["load"]}
+                add(f"ODE+Richardson rtol={rtol:g}", f"m={m},{2 * m}", tm,
+                    richardson(ode_obs[2 * m, rtol], ode_obs[m, rtol]), m=2 * m, rtol=rtol)
+
+    fipy_info: dict[str, Any] = {"available": False}
+    try:
+        import fipy  # noqa: F401
+
+        fipy_info = {"available": True, "version": fipy.__version__, "sweeps": args.sweeps}
+    except ImportError as exc:
+        fipy_info["reason"] = str(exc)
+    if fipy_info["available"] and not args.skip_fipy:
+        print("FiPy (continuum PDE)", flush=True)
+        configs = [(14, 0.1), (28, 0.05)] if args.quick else \
+            [(14, 0.1), (28, 0.05), (28, 0.025), (56, 0.025), (56, 0.0125)]
+        from fipy_solver import solve_fipy
+
+        solve_fipy(7.0, 2.0, np.zeros((2, 2)), np.ones((2, 7)) / 2, np.array([0.1]), 0.05)  # warm-up
+        for nx, dt in configs:
+            tm, (t_out, X) = measure(lambda nx=nx, dt=dt: run_fipy(nx, dt, args.sweeps),
+                                     args.fipy_repeats, warmup=False, keep=True)
+            obs = observe_states(t_out, X)
+            add("FiPy", f"nx={nx},dt={dt:g}", tm, obs, m=nx, dt=dt,
+                fullness=float(np.abs(X.sum(axis=1) - 1).max()),
+                volume=float(np.abs(X.mean(axis=-1) - X[0].mean(axis=-1)).max()))
+    return {"reference": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in ref.items()},
+            "reference_info": ref_info, "rows": rows, "fipy": fipy_info}
+
+
+# -- throughput ---------------------------------------------------------------------------
+
+
+def random_scenes(rng: np.random.Generator, B: int, N: int, m: int):
+    """B valid scenes (rates within the validity bound, d = 0.2 scaled) with random states."""
+    S = rng.random((B, N, m))
+    S /= S.sum(axis=-2, keepdims=True)
+    nu = np.triu(rng.uniform(0.05, 1.0, (B, N, N)), 1)
+    d = np.full((B, 1, 1), 0.2)
+    nu *= 0.25 / nu.max(axis=(-2, -1), keepdims=True)  # 2d + 2 max nu <= 0.9
+    lift = displaceable(nu).astype(float)[..., None]
+    return S, nu, d, lift
+
+
+def kernel_timer(fn: Callable, S, nu, d, lift, steps: int) -> Callable[[], None]:
+    """``steps`` transitions with ``fn`` (two ping-pong buffers for the compiled kernel)."""
+    if fn is step:
+        def run() -> None:
+            x = S
+            for _ in range(steps):
+                x, _ = step(x, nu, d, lift)
+    else:
+        bufs = [S.copy(), np.empty_like(S)]
+
+        def run() -> None:
+            for k in range(steps):
+                fastkernel.step(bufs[k % 2], nu, d, lift, out=bufs[(k + 1) % 2])
+    return run
+
+
+def throughput(args: argparse.Namespace) -> dict[str, Any]:
+    rng = np.random.default_rng(1)
+    out: dict[str, Any] = {"numba": fastkernel.AVAILABLE}
+    kernels = [("numpy", step)] + ([("numba", fastkernel.step)] if fastkernel.AVAILABLE else [])
+
+    # cost per transition against m
+    ms = [10, 100, 1000, 10**4, 10**5] + ([] if args.quick else [10**6])
+    per_m = []
+    print("cost per transition against m (N = 3)", flush=True)
+    for m in ms:
+        S, nu, d, lift = random_scenes(rng, 1, 3, m)
+        steps = max(1, int((2e5 if not args.quick else 5e4) // m))
+        row: dict[str, Any] = {"m": m}
+        buf = np.empty_like(S)
+
+        def copy(steps=steps, S=S, buf=buf) -> None:
+            for _ in range(steps):
+                np.copyto(buf, S)
+        row["copy"] = measure(copy, args.repeats, 1)
+        row["copy"]["per"] = row["copy"]["median"] / steps
+        for name, fn in kernels:
+            tm = measure(kernel_timer(fn, S, nu, d, lift, steps), args.repeats)
+            tm["per"] = tm["median"] / steps
+            tm["per_min"] = tm["min"] / steps
+            row[name] = tm
+
+        def facade(S=S, nu=nu, d=d, steps=steps) -> None:
+            march(S, nu, d[:, 0, 0], steps)
+        tm = measure(facade, args.repeats)
+        tm["per"] = tm["median"] / steps
+        row["march"] = tm
+        per_m.append(row)
+        print(f"  m={m:>8d}: copy {row['copy']['per']:.3e} s  numpy {row['numpy']['per']:.3e} s  "
+              + (f"numba {row['numba']['per']:.3e} s  " if 'numba' in row else "")
+              + f"march {row['march']['per']:.3e} s", flush=True)
+    out["per_m"] = per_m
+    fits = {}
+    for name in ["numpy", "march"] + (["numba"] if fastkernel.AVAILABLE else []) + ["copy"]:
+        mm_ = np.array([r["m"] for r in per_m], dtype=float)
+        tt = np.array([r[name]["per"] for r in per_m])
+        big = mm_ >= 1e3
+        slope = float(np.polyfit(np.log(mm_[big]), np.log(tt[big]), 1)[0])
+        fits[name] = {"loglog_slope_m_ge_1e3": slope, "overhead_s": float(tt[0]),
+                      "per_cell_s": float((tt[-1] - tt[0]) / (mm_[-1] - mm_[0]))}
+    out["fits_m"] = fits
+
+    # cost against N
+    m_n = 10**5 if not args.quick else 10**4
+    per_n = []
+    print(f"cost per transition against N (m = {m_n})", flush=True)
+    for N in (2, 3, 4, 6, 8):
+        S, nu, d, lift = random_scenes(rng, 1, N, m_n)
+        steps = 5 if not args.quick else 10
+        row = {"N": N}
+        for name, fn in kernels:
+            tm = measure(kernel_timer(fn, S, nu, d, lift, steps), args.repeats)
+            tm["per"] = tm["median"] / steps
+            row[name] = tm
+        buf = np.empty_like(S)
+        row["copy"] = measure(lambda S=S, buf=buf: np.copyto(buf, S), args.repeats, 20)
+        row["copy"]["per"] = row["copy"]["median"]
+        per_n.append(row)
+        print(f"  N={N}: numpy {row['numpy']['per']:.3e} s"
+              + (f"  numba {row['numba']['per']:.3e} s" if 'numba' in row else ""), flush=True)
+    out["per_n"] = per_n
+    out["m_for_n"] = m_n
+
+    # batches of paper-size scenes (N = 3, m = 7)
+    B = 10**4
+    T = 100
+    S, nu, d, lift = random_scenes(rng, B, 3, 7)
+    print(f"batch of {B} paper-size scenes, {T} transitions", flush=True)
+    batch: dict[str, Any] = {"B": B, "transitions": T}
+    tb = measure(lambda: march(S, nu, d[:, 0, 0], T), max(3, args.repeats // 2))
+    n_loop = 100 if args.quick else 300
+    tl = measure(lambda: [march(S[i:i + 1], nu[i:i + 1], d[i:i + 1, 0, 0], T) for i in range(n_loop)],
+                 3)
+    batch["march_batched"] = tb
+    batch["march_loop"] = tl | {"scenes_timed": n_loop}
+    batch["march_batched_rate"] = B * T / tb["median"]
+    batch["march_loop_rate"] = n_loop * T / tl["median"]
+    batch["march_speedup"] = batch["march_batched_rate"] / batch["march_loop_rate"]
+    for name, fn in kernels:
+        kb = measure(kernel_timer(fn, S, nu, d, lift, T), max(3, args.repeats // 2))
+        one = [kernel_timer(fn, S[i:i + 1], nu[i:i + 1], d[i:i + 1], lift[i:i + 1], T)
+               for i in range(n_loop)]
+        kl = measure(lambda one=one: [f() for f in one], 3)
+        batch[f"{name}_batched_rate"] = B * T / kb["median"]
+        batch[f"{name}_loop_rate"] = n_loop * T / kl["median"]
+        batch[f"{name}_speedup"] = batch[f"{name}_batched_rate"] / batch[f"{name}_loop_rate"]
+        batch[f"{name}_batched"] = kb
+        batch[f"{name}_loop"] = kl
+    print(f"  march: batched {batch['march_batched_rate']:.3g} scene-transitions/s, loop "
+          f"{batch['march_loop_rate']:.3g}/s, speedup {batch['march_speedup']:.1f}x", flush=True)
+    for name, _ in kernels:
+        print(f"  {name} kernel: batched {batch[name + '_batched_rate']:.3g}/s, loop "
+              f"{batch[name + '_loop_rate']:.3g}/s, speedup {batch[name + '_speedup']:.1f}x", flush=True)
+    out["batch"] = batch
+
+    # cost against the number of scenes
+    per_b = []
+    print("cost per scene-transition against batch size (N = 3, m = 7)", flush=True)
+    for Bs in (1, 10, 100, 1000, 10**4, 10**5):
+        S, nu, d, lift = random_scenes(rng, Bs, 3, 7)
+        T_b = max(2, int(2e5 // Bs)) if not args.quick else max(2, int(5e4 // Bs))
+        T_b = min(T_b, 200)
+        row = {"B": Bs}
+        for name, fn in kernels:
+            tm = measure(kernel_timer(fn, S, nu, d, lift, T_b), max(3, args.repeats // 2))
+            tm["per_scene_transition"] = tm["median"] / (T_b * Bs)
+            row[name] = tm
+        tm = measure(lambda S=S, nu=nu, d=d, T_b=T_b: march(S, nu, d[:, 0, 0], T_b),
+                     max(3, args.repeats // 2))
+        tm["per_scene_transition"] = tm["median"] / (T_b * Bs)
+        row["march"] = tm
+        per_b.append(row)
+        print(f"  B={Bs:>6d}: numpy {row['numpy']['per_scene_transition']:.3e} s"
+              + (f"  numba {row['numba']['per_scene_transition']:.3e} s" if 'numba' in row else "")
+              + f"  march {row['march']['per_scene_transition']:.3e} s", flush=True)
+    out["per_b"] = per_b
+    return out
+
+
+# -- report ---------------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (smoke test)")
+    ap.add_argument("--repeats", type=int, default=5, help="repeats per measurement (median)")
+    ap.add_argument("--fipy-repeats", type=int, default=3)
+    ap.add_argument("--sweeps", type=int, default=2, help="FiPy Picard sweeps per time step")
+    ap.add_argument("--skip-fipy", action="store_true")
+    ap.add_argument("--only", choices=["throughput", "precision"], default=None)
+    ap.add_argument("--results", type=Path, default=HERE / "results.json")
+    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "performance.md")
+    ap.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
+    args = ap.parse_args(argv)
+    started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
+    t0 = time.perf_counter()
+    res: dict[str, Any] = {"machine": machine(), "started": started,
+                           "command": "python benchmarks/run.py " + " ".join(argv or sys.argv[1:]),
+                           "load_start": os.getloadavg()}
+    if args.results.exists() and args.only:
+        old = json.loads(args.results.read_text())
+        res.update({k: old[k] for k in ("throughput", "precision") if k in old})
+    if args.only in (None, "throughput"):
+        res["throughput"] = throughput(args)
+    if args.only in (None, "precision"):
+        res["precision"] = work_precision(args)
+    res["load_end"] = os.getloadavg()
+    res["elapsed_s"] = time.perf_counter() - t0
+    args.results.write_text(json.dumps(res, indent=1, default=float))
+    from report import write_report
+
+    write_report(res, args.doc, args.figures)
+    print(f"wrote {args.results}, {args.doc} and figures in {args.figures} "
+          f"({res['elapsed_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
