@@ -86,4 +86,5 @@ def test_examples_run_without_figures(tmp_path):
 @pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.glob("*.py")
                                         if p.name not in CHECKED))
 def test_other_examples_run(tmp_path, name):
-    run_example(name, tmp_path)
+    # every example takes --output-dir (the convention of examples/); run as a script
+    run_example(name, tmp_path, "--output-dir", str(tmp_path / "out"))
