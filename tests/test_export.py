@@ -293,7 +293,7 @@ class _Tty(io.StringIO):
 def test_progress_bar_draws_on_a_terminal_after_the_delay():
     calls: list[int] = []
     stream = _Tty()
-    bar = ProgressBar(1000, stream=stream, delay=0.0)
+    bar = ProgressBar(1000, stream=stream, delay=0.0, interval=0.0)
 
     def spy(k: int) -> None:
         calls.append(k)
@@ -355,3 +355,16 @@ def test_written_files_get_ordinary_permissions(tmp_path, ternary):
         assert stat.S_IMODE((tmp_path / "r.json").stat().st_mode) == 0o600
     finally:
         os.umask(mask)
+
+
+def test_progress_bar_redraws_at_most_every_interval(monkeypatch):
+    now = [0.0]
+    monkeypatch.setattr(progress_mod.time, "monotonic", lambda: now[0])
+    stream = _Tty()
+    bar = ProgressBar(1000, stream=stream, delay=1.0, interval=0.5)
+    for k, t in [(100, 0.5), (200, 1.0), (300, 1.2), (400, 1.6), (500, 1.7), (1000, 1.8)]:
+        now[0] = t
+        bar(k)
+    # 0.5: within the delay; 1.0 drawn; 1.2 too soon; 1.6 drawn; 1.7 too soon; the end always
+    assert [ln.split()[3] for ln in stream.getvalue().split("\r")[1:]] == \
+        ["200/1000", "400/1000", "1000/1000"]

@@ -38,6 +38,7 @@ class ProgressBar:
     enabled : ``None`` (default): draw only when ``stream`` is a terminal;
         ``False``: never; ``True``: always (for tests and logs)
     label : text before the bar
+    interval : least seconds between two redraws (the last one is always drawn)
 
     Examples
     --------
@@ -47,13 +48,16 @@ class ProgressBar:
     """
 
     def __init__(self, total: int, *, stream: IO[Any] | None = None, delay: float = 1.0,
-                 width: int = 30, enabled: bool | None = None, label: str = "markovmix") -> None:
+                 width: int = 30, enabled: bool | None = None, label: str = "markovmix",
+                 interval: float = 0.1) -> None:
         self.total = max(int(total), 0)
         self.stream = sys.stderr if stream is None else stream
         self.delay = float(delay)
         self.width = int(width)
         self.enabled = _is_tty(self.stream) if enabled is None else bool(enabled)
         self.label = label
+        self.interval = float(interval)
+        self.last = -float("inf")
         self.start = time.monotonic()
         self.drawn = False
         self.done = 0
@@ -64,8 +68,9 @@ class ProgressBar:
         if not self.enabled:
             return
         elapsed = time.monotonic() - self.start
-        if elapsed < self.delay:
+        if elapsed < self.delay or (elapsed - self.last < self.interval and self.done < self.total):
             return
+        self.last = elapsed
         self._draw(elapsed)
 
     def _draw(self, elapsed: float) -> None:
