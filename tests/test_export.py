@@ -368,3 +368,16 @@ def test_progress_bar_redraws_at_most_every_interval(monkeypatch):
     # 0.5: within the delay; 1.0 drawn; 1.2 too soon; 1.6 drawn; 1.7 too soon; the end always
     assert [ln.split()[3] for ln in stream.getvalue().split("\r")[1:]] == \
         ["200/1000", "400/1000", "1000/1000"]
+
+
+def test_cli_bad_output_paths_exit_2_before_the_run(tmp_path, capsys):
+    (tmp_path / "r.sigma.csv").mkdir()
+    (tmp_path / "d.json").mkdir()
+    cases = [(tmp_path / "r.csv", "r.sigma.csv, which is a directory"),
+             (tmp_path / "d.json", "is a directory"),
+             (tmp_path / "missing" / "r.npz", "does not exist")]
+    for out, msg in cases:
+        assert main(["run", "paper-ternary", "--output", str(out)]) == 2
+        captured = capsys.readouterr()
+        assert msg in captured.err and captured.out == ""  # refused before the run
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.json", "r.sigma.csv"]
