@@ -49,7 +49,7 @@ from scipy.integrate import solve_ivp
 
 from .errors import MarkovmixError
 from .kernel import displaceable
-from .observables import optimum, sigma, sigma_mixture
+from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene
 from .spec import Scene
 
@@ -210,7 +210,11 @@ class ContinuousResult:
 
     @property
     def optimum_components(self) -> dict[str, float]:
-        return {n: float(self.time[k]) for n, k in zip(self.components, optimum(self.sigma))}
+        """Per component: the time of its smallest sigma (refined as :attr:`optimum_time`)."""
+        from .convergence import parabola_minimum
+
+        return {n: parabola_minimum(self.time, self.sigma[:, a])[0]
+                for a, n in enumerate(self.components)}
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
@@ -228,12 +232,14 @@ class ContinuousResult:
         }
 
     def summary(self) -> str:
-        k = int(optimum(self.sigma_mixture))
+        from .convergence import parabola_minimum
+
+        t_opt, s_min = parabola_minimum(self.time, self.sigma_mixture)
         return (f"scene {self.scene} (continuous time, {self.method}, rtol {self.rtol:g}): "
                 f"{len(self.components)} components, {self.states.shape[2]} cells, "
                 f"t = 0..{self.time[-1]:g} {self.time_unit}\n"
-                f"  whole mixture: optimum at {self.time[k]:g} {self.time_unit}, sigma min "
-                f"{self.sigma_mixture[k]:.6g}\n"
+                f"  whole mixture: optimum at {t_opt:.6g} {self.time_unit}, sigma min "
+                f"{s_min:.6g}\n"
                 f"  solver: {self.nfev} rhs calls, {self.njev} Jacobians, {self.nlu} LU")
 
 
