@@ -12,6 +12,7 @@ from markovmix.convergence import (
     observed_orders,
     parabola_minimum,
     richardson,
+    run_continuous_level,
     run_level,
 )
 from markovmix.observables import sigma, sigma_mixture
@@ -99,3 +100,26 @@ def test_helpers_and_bad_input():
         run_level(paper_experiment(7), 10, dt=0.01)
     with pytest.raises(MarkovmixError, match="not a transition time"):
         run_level(paper_experiment(7), 7, times=(0.25,))
+
+
+def test_chain_level_tends_to_the_continuous_level_at_first_order_in_dt():
+    """At fixed 7 cells, dt = 0.1/n min: optimum time, sigma_min and profiles of the chain
+    approach those of the ODE (LSODA, rtol 1e-11) at first order. Measured orders for
+    n = 2/4/8/16: optimum time 0.978, 0.991, 0.997; sigma_min 1.044, 1.019, 1.009;
+    profiles 0.993, 0.995, 0.998 (the deviation halves per level); asserted for the last
+    two triples within 0.03."""
+    p = paper_experiment(7)
+    ref = run_continuous_level(p, 7, times=(1.0, 2.0), method="LSODA", rtol=1e-11, atol=1e-13)
+    assert ref.method == "LSODA" and ref.nfev > 0 and ref.profiles.shape == (2, 3, 7)
+    errs = []
+    for n in (2, 4, 8, 16):
+        lv = run_level(p, 7, dt=0.1 / n, times=(1.0, 2.0))
+        errs.append([abs(lv.optimum_time - ref.optimum_time), abs(lv.sigma_min - ref.sigma_min),
+                     np.abs(lv.profiles - ref.profiles).max()])
+    errs = np.array(errs)
+    order = np.log2(errs[:-1] / errs[1:])
+    assert np.all(np.abs(order[1:] - 1.0) < 0.03), order
+    # the ODE's own optimum is independent of the solver tolerance to ~1e-6 min
+    loose = run_continuous_level(p, 7, method="BDF", rtol=1e-6, atol=1e-8)
+    assert abs(loose.optimum_time - ref.optimum_time) < 1e-4
+    assert abs(loose.sigma_min - ref.sigma_min) < 1e-6

@@ -117,13 +117,16 @@ def _pack(S: np.ndarray) -> np.ndarray:
 
 def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.ndarray, *,
               method: str = "BDF", rtol: float = 1e-6, atol: float = 1e-9,
-              first_step: float | None = None, max_step: float = np.inf) -> tuple[np.ndarray, Any]:
+              first_step: float | None = None, max_step: float = np.inf,
+              dense_output: bool = False) -> tuple[np.ndarray, Any]:
     """Integrate the ODE from ``S0`` (N, m) over ``[0, t_eval[-1]]``; array level.
 
     Returns
     -------
     states : array (len(t_eval), N, m)
-    sol : scipy's ``OdeResult`` (status, message, nfev, njev, nlu)
+    sol : scipy's ``OdeResult`` (status, message, nfev, njev, nlu; with ``dense_output``
+        ``sol.sol(t)`` is the interpolated state, cell-major: ``reshape(m, N).T``); None
+        when ``t_eval[-1] == 0``
     """
     if method not in METHODS:
         raise MarkovmixError(f"method is {method!r}; use one of {', '.join(METHODS)} "
@@ -156,7 +159,8 @@ def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.nda
         states = np.repeat(S0[None], t_eval.size, axis=0)
         return states, None
     sol = solve_ivp(fun, (0.0, t_end), _pack(S0), method=method, t_eval=t_eval, rtol=rtol,
-                    atol=atol, vectorized=True, max_step=max_step, **kw)
+                    atol=atol, vectorized=True, max_step=max_step, dense_output=dense_output,
+                    **kw)
     if sol.status != 0:
         raise ContinuousSolveError(
             f"{method} failed: {sol.message} (status {sol.status}); try another method, looser "

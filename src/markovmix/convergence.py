@@ -60,6 +60,8 @@ class Level:
     sigma_min: float
     profiles: np.ndarray  # (len(times), N, coarse)
     seconds: float  # wall time of the run
+    method: str = "chain"  # or the ODE solver of run_continuous_level
+    nfev: int = 0  # right-hand-side calls (ODE only)
 
 
 @dataclass(frozen=True)
@@ -193,6 +195,46 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
     t_opt, s_min = _vertex(curve, dt_)
     return Level(m=m, dx=scene.dx(m), dt=dt_, steps=sc.steps, optimum_time=t_opt,
                  sigma_min=s_min, profiles=prof, seconds=seconds)
+
+
+def run_continuous_level(scene: PhysicalScene, m: int, *, times: Sequence[float] = (),
+                         coarse: int | None = None, method: str = "BDF", rtol: float = 1e-6,
+                         atol: float = 1e-9, samples: int = 401) -> Level:
+    """The continuous-time limit (:mod:`markovmix.continuous`) at ``m`` cells, observed
+    like :func:`run_level`: ``sigma_c`` on the coarse grid, its minimum located on
+    ``samples`` equally spaced times and then refined by a bounded scalar minimisation of
+    the solver's dense output, profiles at ``times``. ``dt`` and ``steps`` are 0,
+    ``nfev`` counts the right-hand-side calls; ``seconds`` includes the observation."""
+    from scipy.optimize import minimize_scalar
+
+    from .continuous import integrate
+
+    coarse = scene.cells if coarse is None else coarse
+    S0 = scene.profile(m)
+    nu_rate, d_rate = scene.rates(m)
+    n = scene.n_components
+    t0 = _time.perf_counter()
+    grid = np.linspace(0.0, scene.duration, samples)
+    t_all = np.union1d(grid, np.asarray(times, dtype=float))
+    states, sol = integrate(S0, nu_rate, d_rate, t_all, method=method, rtol=rtol, atol=atol,
+                            dense_output=True)
+    curve = coarse_sigma(states, coarse)
+    k = int(np.argmin(curve))
+    if 0 < k < t_all.size - 1:
+        def f(t: float) -> float:
+            return float(coarse_sigma(sol.sol(t).reshape(m, n).T, coarse))
+
+        opt = minimize_scalar(f, bounds=(t_all[k - 1], t_all[k + 1]), method="bounded",
+                              options={"xatol": 1e-10 * scene.duration})
+        t_opt, s_min = float(opt.x), float(opt.fun)
+    else:
+        t_opt, s_min = float(t_all[k]), float(curve[k])
+    idx = np.searchsorted(t_all, np.asarray(times, dtype=float))
+    prof = coarse_average(states[idx], coarse) if len(times) else np.empty((0, n, coarse))
+    seconds = _time.perf_counter() - t0
+    return Level(m=m, dx=scene.dx(m), dt=0.0, steps=0, optimum_time=t_opt,
+                 sigma_min=s_min, profiles=prof, seconds=seconds, method=method,
+                 nfev=int(sol.nfev))
 
 
 def observed_orders(values: Sequence[np.ndarray]) -> np.ndarray:
