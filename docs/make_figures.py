@@ -17,9 +17,11 @@ OUT = Path(__file__).resolve().parent / "figures"
 
 
 def main() -> None:
-    # the paper's numerical case (Figs. 2-4): 300 transitions, long enough to settle
+    # the paper's numerical case (Figs. 2-4): 300 transitions, long enough to settle;
+    # the curves are shown up to k = 120 (nothing changes visibly later), the snapshot of
+    # the asymptote is the state after 300 (markovmix plot paper-ternary --xmax 120)
     r = markovmix.simulate(markovmix.load_scene("paper-ternary"), store_states=True)
-    figs = {f"paper-ternary-{name}": fig for name, fig in figures(r).items()}
+    figs = {f"paper-ternary-{name}": fig for name, fig in figures(r, xmax=120).items()}
     # the experiment's scene: physical time (dt = 0.1 min) on the axis
     e = markovmix.simulate(markovmix.load_scene("paper-experiment"), store_states=True)
     figs["paper-experiment-sigma"] = figures(e)["sigma"]

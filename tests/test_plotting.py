@@ -275,3 +275,22 @@ def test_many_cells_get_a_colour_bar_instead_of_a_legend():
     cbar_axes = [ax for ax in fig.axes if ax.get_ylabel() == "cell (1 = top)"]
     assert len(cbar_axes) == 1
     assert len([ln for ln in fig.axes[0].get_lines() if len(ln.get_xdata()) > 2]) == m
+
+
+def test_xmax_ends_the_axis_but_keeps_the_data(ternary, timed, tmp_path, capsys):
+    fig = plot_profiles(ternary, xmax=120)
+    for ax in _visible(fig):
+        assert ax.get_xlim() == (0.0, 120.0)
+        assert len(ax.get_lines()[0].get_xdata()) == 301  # the data are all there
+    assert plot_sigma(timed, xmax=2.5).axes[0].get_xlim() == (0.0, 2.5)  # time units
+    with pytest.raises(MarkovmixError, match="xmax"):
+        plot_sigma(ternary, xmax=0)
+    figs = figures(ternary, xmax=50)
+    assert figs["sigma"].axes[0].get_xlim() == (0.0, 50.0)
+    assert figs["snapshots"].axes[3].get_title().startswith("asymptote (k = 300)")
+    try:
+        rc = main(["plot", "paper-ternary", "-o", str(tmp_path / "f"), "--xmax", "-1"])
+    except SystemExit as exc:
+        rc = exc.code
+    assert rc == 2 and "positive" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == []

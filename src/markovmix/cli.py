@@ -51,6 +51,16 @@ def _nonneg(text: str) -> int:
     return n
 
 
+def _positive_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (x > 0 and x < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text} is not a positive finite number")
+    return x
+
+
 def build_parser() -> argparse.ArgumentParser:
     scenes = ", ".join(builtin_scenes())
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
@@ -86,6 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--output-dir", "-o", metavar="DIR", required=True,
                     help="directory for the figures (created if missing; files there of the same "
                          "names are replaced)")
+    pl.add_argument("--xmax", type=_positive_float, default=None, metavar="X",
+                    help="end the x axis of the profiles and sigma figures at X transitions "
+                         "(time units when the scene has a transition duration); default: the "
+                         "whole run. The snapshots still show the last step")
     pl.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
                     help="file format (default: png)")
     pl.add_argument("--substeps", type=_substeps, default=1,
@@ -173,7 +187,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         result = simulate(scene, steps=args.steps, store_states=True, substeps=args.substeps,
                           progress=bar)
     try:
-        written = save_figures(figures(result), out, args.format)
+        written = save_figures(figures(result, xmax=args.xmax), out, args.format)
     except OSError as exc:
         raise MarkovmixError(f"--output-dir {out}: cannot write the figures ({exc.strerror or exc})") from None
     if not args.quiet:

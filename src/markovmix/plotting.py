@@ -132,12 +132,22 @@ def check_plot_size(steps: int, n_components: int, n_cells: int) -> None:
         )
 
 
-def plot_profiles(result: Result) -> Figure:
+def _xlim(x: np.ndarray, xmax: float | None) -> tuple[float, float]:
+    if xmax is not None:
+        if not xmax > x[0]:
+            raise MarkovmixError(f"xmax is {xmax!r}; give a value above {x[0]:g}")
+        return float(x[0]), float(xmax)
+    return float(x[0]), float(x[-1] if x[-1] > x[0] else x[0] + 1)
+
+
+def plot_profiles(result: Result, *, xmax: float | None = None) -> Figure:
     """Content of each component in each cell against transitions (the paper's Fig. 2).
 
     One panel per component ``a``; in it one line per cell ``j`` (1 = top) of
     ``S_a^k[j]`` against ``k`` (or time). A dashed vertical line marks the
-    whole-mixture optimum, a dotted one the component's own optimum.
+    whole-mixture optimum, a dotted one the component's own optimum. ``xmax``
+    ends the x axis earlier (in transitions, or in time units when the scene
+    has a transition duration); default: the whole run.
 
     Raises
     ------
@@ -172,7 +182,7 @@ def plot_profiles(result: Result) -> Figure:
                    label="component's own optimum" if a == 0 else None)
         ax.set_title(f"{result.components[a]} (own optimum {_when(result, own[a])})", fontsize=10)
         ax.set_ylim(-0.02, 1.02)
-        ax.set_xlim(x[0], x[-1] if x[-1] > x[0] else x[0] + 1)
+        ax.set_xlim(*_xlim(x, xmax))
         ax.grid(True, alpha=0.3)
         if a % ncols == 0:
             ax.set_ylabel("volume fraction in the cell")
@@ -267,12 +277,12 @@ def plot_snapshots(result: Result, *, at: int | None = None) -> Figure:
     return fig
 
 
-def plot_sigma(result: Result) -> Figure:
+def plot_sigma(result: Result, *, xmax: float | None = None) -> Figure:
     """Non-homogeneity against transitions (the paper's Fig. 4), optima marked.
 
     One curve ``sigma_a(k)`` (population standard deviation over cells) per
     component and the whole mixture ``sqrt(mean_a sigma_a^2)`` in black; a
-    marker and a label at each curve's minimum.
+    marker and a label at each curve's minimum. ``xmax`` as in :func:`plot_profiles`.
     """
     x, xlabel = _xaxis(result)
     N = len(result.components)
@@ -294,10 +304,10 @@ def plot_sigma(result: Result) -> Figure:
     ax.axvline(_x_of(result, k), color="k", ls="--", lw=0.8, alpha=0.6)
     ax.annotate(f"whole-mixture optimum, {_when(result, k)}", xy=(_x_of(result, k), 1.0),
                 xycoords=("data", "axes fraction"), xytext=(4, -14), textcoords="offset points",
-                fontsize=9)
+                fontsize=9, annotation_clip=True)
     ax.set_xlabel(xlabel)
     ax.set_ylabel("σ, standard deviation from the ideal mixture")
-    ax.set_xlim(x[0], x[-1] if x[-1] > x[0] else x[0] + 1)
+    ax.set_xlim(*_xlim(x, xmax))
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=9, loc="upper right")
@@ -305,12 +315,15 @@ def plot_sigma(result: Result) -> Figure:
     return fig
 
 
-def figures(source: Result | Scene, *, steps: int | None = None, **simulate_kw: Any) -> dict[str, Figure]:
+def figures(source: Result | Scene, *, steps: int | None = None, xmax: float | None = None,
+            **simulate_kw: Any) -> dict[str, Figure]:
     """All three figures, by name (:data:`FIGURES`).
 
     ``source`` is a :class:`~markovmix.simulate.Result` with a state history or a
     :class:`~markovmix.spec.Scene`, which is run here with ``store_states=True``
     for ``steps`` transitions (default: the scene's) and ``simulate_kw``.
+    ``xmax`` ends the x axis of the profiles and sigma figures earlier; the
+    snapshots still show the last step of the run.
     """
     require_matplotlib()
     from .simulate import Result, simulate
@@ -319,8 +332,8 @@ def figures(source: Result | Scene, *, steps: int | None = None, **simulate_kw: 
         result = source
     else:
         result = simulate(source, steps=steps, store_states=True, **simulate_kw)
-    return {"profiles": plot_profiles(result), "snapshots": plot_snapshots(result),
-            "sigma": plot_sigma(result)}
+    return {"profiles": plot_profiles(result, xmax=xmax), "snapshots": plot_snapshots(result),
+            "sigma": plot_sigma(result, xmax=xmax)}
 
 
 def save_figures(figs: dict[str, Figure], output_dir: str | Path, fmt: str = "png",
