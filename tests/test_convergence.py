@@ -123,3 +123,13 @@ def test_chain_level_tends_to_the_continuous_level_at_first_order_in_dt():
     loose = run_continuous_level(p, 7, method="BDF", rtol=1e-6, atol=1e-8)
     assert abs(loose.optimum_time - ref.optimum_time) < 1e-4
     assert abs(loose.sigma_min - ref.sigma_min) < 1e-6
+
+
+def test_study_of_the_continuous_limit_reports_solver_columns():
+    study = convergence_study(levels=(7, 14, 28), times=(2.0,), method="LSODA", rtol=1e-8,
+                              atol=1e-10)
+    assert [lv.method for lv in study.levels] == ["LSODA"] * 3
+    assert "| rhs calls |" in study.to_markdown()
+    assert study.orders["sigma_min"].shape == (1,)
+    # measured: 0.983 (the ODE's sigma_min is in its asymptotic range already at 7/14/28)
+    assert abs(study.orders["sigma_min"][0] - 1.0) < 0.05

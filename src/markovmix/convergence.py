@@ -86,12 +86,15 @@ class ConvergenceStudy:
     def to_markdown(self) -> str:
         """The tables of docs/continuum.md."""
         u = self.time_unit
-        out = [f"| m | dt ({u}) | steps | optimum time ({u}) | sigma_min | "
+        chain = self.levels[0].method == "chain"
+        head = f"| m | dt ({u}) | steps |" if chain else "| m | solver | rhs calls |"
+        out = [f"{head} optimum time ({u}) | sigma_min | "
                f"err t_opt | err sigma_min | err profiles | run (s) |",
                "|---|---|---|---|---|---|---|---|---|"]
         for k, lv in enumerate(self.levels):
+            grid = f"{lv.dt:.6g} | {lv.steps}" if chain else f"{lv.method} | {lv.nfev}"
             out.append(
-                f"| {lv.m} | {lv.dt:.6g} | {lv.steps} | {lv.optimum_time:.5f} | "
+                f"| {lv.m} | {grid} | {lv.optimum_time:.5f} | "
                 f"{lv.sigma_min:.6f} | {self.errors['optimum_time'][k]:.2e} | "
                 f"{self.errors['sigma_min'][k]:.2e} | {self.errors['profiles'][k]:.2e} | "
                 f"{lv.seconds:.2f} |")
@@ -256,7 +259,8 @@ def convergence_study(scene: PhysicalScene | None = None,
                       times: Sequence[float] = (1.0, 2.0, 5.0, 10.0),
                       coarse: int | None = None,
                       dt: Callable[[int], float] | None = None,
-                      order: float = 1.0) -> ConvergenceStudy:
+                      order: float = 1.0, method: str = "chain", rtol: float = 1e-9,
+                      atol: float = 1e-11) -> ConvergenceStudy:
     """Refine ``scene`` (default: the paper's experiment) over ``levels`` (each twice
     the previous) and analyse the convergence (module docstring).
 
@@ -269,6 +273,9 @@ def convergence_study(scene: PhysicalScene | None = None,
     dt : ``m -> dt``; default ``dt(levels[0]) (levels[0]/m)^2`` with ``dt(levels[0])`` the
         scene's own step at ``levels[0]`` (``d`` constant across levels)
     order : the order assumed by the Richardson reference (the scheme's formal order 1)
+    method : "chain" (default), or an ODE solver ("BDF", "Radau", "LSODA"): then every
+        level is the continuous-time limit at that ``m`` (:func:`run_continuous_level`
+        with ``rtol``, ``atol``; ``dt`` is not used)
     """
     scene = paper_experiment(7) if scene is None else scene
     levels = [int(m) for m in levels]
@@ -277,7 +284,11 @@ def convergence_study(scene: PhysicalScene | None = None,
     if dt is None:
         dt0 = scene.transition_duration(levels[0])
         dt = lambda m: dt0 * (levels[0] / m) ** 2  # noqa: E731
-    lv = tuple(run_level(scene, m, dt=dt(m), times=times, coarse=coarse) for m in levels)
+    if method == "chain":
+        lv = tuple(run_level(scene, m, dt=dt(m), times=times, coarse=coarse) for m in levels)
+    else:
+        lv = tuple(run_continuous_level(scene, m, times=times, coarse=coarse, method=method,
+                                        rtol=rtol, atol=atol) for m in levels)
     study = ConvergenceStudy(scene=scene.name or "scene", levels=lv, times=tuple(times),
                              coarse=scene.cells if coarse is None else coarse,
                              time_unit=scene.time_unit,
@@ -292,14 +303,20 @@ def convergence_study(scene: PhysicalScene | None = None,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m markovmix.convergence [--levels 7 14 28 56 112]``: print the tables."""
+    """``python -m markovmix.convergence [--levels 7 14 28 56 112] [--method BDF]``: print
+    the tables."""
     p = argparse.ArgumentParser(prog="python -m markovmix.convergence",
                                 description="Convergence study of the paper's experiment.")
     p.add_argument("--levels", type=int, nargs="+", default=[7, 14, 28, 56, 112])
     p.add_argument("--times", type=float, nargs="+", default=[1.0, 2.0, 5.0, 10.0])
+    p.add_argument("--method", default="chain", choices=("chain", "BDF", "Radau", "LSODA"),
+                   help="the chain (default) or the continuous-time limit with this solver")
+    p.add_argument("--rtol", type=float, default=1e-9, help="ODE relative tolerance")
+    p.add_argument("--atol", type=float, default=1e-11, help="ODE absolute tolerance")
     args = p.parse_args(argv)
     try:
-        study = convergence_study(levels=args.levels, times=args.times)
+        study = convergence_study(levels=args.levels, times=args.times, method=args.method,
+                                  rtol=args.rtol, atol=args.atol)
     except MarkovmixError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
