@@ -11,15 +11,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("matplotlib")
-from matplotlib.figure import Figure  # noqa: E402
+import markovmix.plotting as plotting
+from markovmix import MarkovmixError, load_scene, simulate
+from markovmix.cli import main
+from markovmix.plotting import figures, plot_profiles, plot_sigma, plot_snapshots, save_figures
 
-import markovmix.plotting as plotting  # noqa: E402
-from markovmix import MarkovmixError, load_scene, simulate  # noqa: E402
-from markovmix.cli import main  # noqa: E402
-from markovmix.plotting import (  # noqa: E402
-    figures, plot_profiles, plot_sigma, plot_snapshots, save_figures,
-)
+try:
+    from matplotlib.figure import Figure
+except ImportError:  # the plot extra is not installed: only the test without it runs
+    Figure = None
+
+# every test but the last needs matplotlib; the last checks the core without it
+needs_mpl = pytest.mark.skipif(Figure is None, reason='needs matplotlib: pip install "markovmix[plot]"')
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -38,6 +41,7 @@ def _visible(fig: Figure):
     return [ax for ax in fig.axes if ax.get_visible()]
 
 
+@needs_mpl
 def test_profiles_one_panel_per_component_one_line_per_cell(ternary):
     fig = plot_profiles(ternary)
     axes = _visible(fig)
@@ -57,6 +61,7 @@ def test_profiles_one_panel_per_component_one_line_per_cell(ternary):
     assert "mixture optimum (k = 20)" in labels
 
 
+@needs_mpl
 def test_physical_time_on_the_axis(timed):
     fig = plot_profiles(timed)
     ax = _visible(fig)[0]
@@ -67,6 +72,7 @@ def test_physical_time_on_the_axis(timed):
     assert any("k = 20, 2 min" in t.get_text() for t in sig.axes[0].get_legend().get_texts())
 
 
+@needs_mpl
 def test_snapshots_four_moments_cells_top_to_bottom(ternary):
     fig = plot_snapshots(ternary)
     axes = fig.axes
@@ -93,6 +99,7 @@ def test_snapshots_four_moments_cells_top_to_bottom(ternary):
     assert [t.get_text() for t in fig.legends[0].get_texts()] == ["fine", "middle", "coarse"]
 
 
+@needs_mpl
 def test_snapshot_of_an_unsettled_run_is_not_called_asymptote():
     r = simulate(load_scene("paper-ternary"), steps=30, store_states=True)
     title = plot_snapshots(r).axes[3].get_title()
@@ -102,6 +109,7 @@ def test_snapshot_of_an_unsettled_run_is_not_called_asymptote():
         plot_snapshots(r, at=31)
 
 
+@needs_mpl
 def test_sigma_curves_and_optima_marked(ternary):
     fig = plot_sigma(ternary)
     ax = fig.axes[0]
@@ -120,6 +128,7 @@ def test_sigma_curves_and_optima_marked(ternary):
     assert legend[3].startswith("whole mixture: min 0.0814 at k = 20")
 
 
+@needs_mpl
 def test_figures_need_the_state_history():
     r = simulate(load_scene("binary"), steps=10)
     with pytest.raises(MarkovmixError, match="store_states=True"):
@@ -129,6 +138,7 @@ def test_figures_need_the_state_history():
     assert isinstance(plot_sigma(r), Figure)  # sigma is always there
 
 
+@needs_mpl
 def test_figures_of_a_scene_and_many_components():
     scene = load_scene(Path(__file__).parent.parent / "examples" / "five_components.json")
     figs = figures(scene, steps=30)
@@ -137,6 +147,7 @@ def test_figures_of_a_scene_and_many_components():
     assert all(isinstance(f, Figure) for f in figs.values())
 
 
+@needs_mpl
 def test_save_figures_atomic_and_reproducible(tmp_path, monkeypatch):
     r = simulate(load_scene("binary"), steps=40, store_states=True)
     figs = figures(r)
@@ -171,6 +182,7 @@ def test_save_figures_atomic_and_reproducible(tmp_path, monkeypatch):
 # -- markovmix plot -----------------------------------------------------------------
 
 
+@needs_mpl
 def test_cli_plot_writes_three_figures(tmp_path, capsys):
     out = tmp_path / "figs"
     assert main(["plot", "paper-ternary", "--steps", "60", "--output-dir", str(out),
@@ -181,6 +193,7 @@ def test_cli_plot_writes_three_figures(tmp_path, capsys):
     assert all(p.read_bytes().startswith(b"%PDF") for p in out.iterdir())
 
 
+@needs_mpl
 @pytest.mark.parametrize("argv, msg", [
     (["plot", "no-such-scene", "-o", "{d}"], "not a built-in scene"),
     (["plot", "paper-ternary", "-o", "{d}", "--format", "jpg"], "invalid choice"),
@@ -199,6 +212,7 @@ def test_cli_plot_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, argv, m
     assert list(tmp_path.iterdir()) == []
 
 
+@needs_mpl
 def test_cli_plot_output_dir_is_a_file(tmp_path, capsys):
     f = tmp_path / "figs"
     f.write_text("keep me")
@@ -207,6 +221,7 @@ def test_cli_plot_output_dir_is_a_file(tmp_path, capsys):
     assert f.read_text() == "keep me"
 
 
+@needs_mpl
 def test_cli_plot_scene_with_too_long_history(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(plotting, "MAX_PLOT_ENTRIES", 100)
     assert main(["plot", "paper-ternary", "-o", str(tmp_path / "f")]) == 2
@@ -259,6 +274,7 @@ def test_core_runs_and_plot_says_how_to_install_without_matplotlib(tmp_path):
     assert (tmp_path / "r.csv").exists() and (tmp_path / "r.sigma.csv").exists()
 
 
+@needs_mpl
 def test_many_cells_get_a_colour_bar_instead_of_a_legend():
     from markovmix import Component, Scene
 
@@ -277,6 +293,7 @@ def test_many_cells_get_a_colour_bar_instead_of_a_legend():
     assert len([ln for ln in fig.axes[0].get_lines() if len(ln.get_xdata()) > 2]) == m
 
 
+@needs_mpl
 def test_xmax_ends_the_axis_but_keeps_the_data(ternary, timed, tmp_path, capsys):
     fig = plot_profiles(ternary, xmax=120)
     for ax in _visible(fig):
