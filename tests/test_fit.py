@@ -227,20 +227,41 @@ def test_coverage_of_dispersion_and_rates(scene):
 
 
 def test_validity_box(scene):
-    """The search box is kept inside validity_bound <= 1 (lowered towards the start)."""
+    """Every parameter set tried is inside validity_bound <= 1: the rates' box is valid at its
+    upper corner with d at its lower bound, and d is searched up to the room the rates leave,
+    (1 - G(nu)) / 2 with validity_bound(nu, d) = 2 d + G(nu)."""
     data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(5))
     r = fit(scene, data, ["dispersion", "segregation_rates"])
     assert set(r.bounds_lowered) == set(TRUTH)
     model = FitModel(scene, data, resolve_free(scene, list(TRUTH)))
     corner = np.array([r.bounds[k][1] for k in r.parameters])
+    corner[0] = r.bounds["dispersion"][0]
     nu, d = model.arrays(corner[None])
     assert 1 - 1e-9 <= validity_bound(nu[0], d[0]) <= 1.0
+    fitted = np.array(list(r.parameters.values()))
+    fitted[0] = r.bounds["dispersion"][1]
+    nu, d = model.arrays(fitted[None])
+    assert validity_bound(nu[0], d[0]) == pytest.approx(1.0, abs=1e-12)
     # d alone: its largest valid value is (1 - 0.21 - 0.11) / 2 = 0.34 (fill of 'middle')
     r1 = fit(scene, data, ["dispersion"])
     assert r1.bounds["dispersion"][1] == pytest.approx(0.34, abs=1e-12)
     # explicit bounds inside the region are kept
     r2 = fit(scene, data, ["dispersion"], bounds={"dispersion": (0.1, 0.3)})
     assert r2.bounds == {"dispersion": (0.1, 0.3)} and r2.bounds_lowered == ()
+
+
+def test_optimum_on_the_validity_limit(scene):
+    """Exact data from d = 0.34, which puts the paper's rates on validity_bound = 1: fitting d
+    and the rates finds it on the limit, reports that, and stays valid."""
+    truth = with_values(scene, dispersion=0.34)
+    data = synthesize(truth, STEPS, sd=0.0, rng=np.random.default_rng(0), with_sd=False)
+    r = fit(scene, data, ["dispersion", "segregation_rates"])
+    assert r.success
+    for k, v in r.parameters.items():
+        want = 0.34 if k == "dispersion" else TRUTH[k]
+        assert v == pytest.approx(want, abs=1e-8)
+    assert "dispersion" in r.at_bound and "validity limit" in r.summary()
+    assert validity_bound(np.array(r.scene.segregation_rates), r.scene.dispersion) <= 1 + 1e-12
 
 
 def test_model_built_once_and_every_trial_inside_the_validity_region(scene, monkeypatch):

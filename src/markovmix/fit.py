@@ -14,17 +14,19 @@ The fit (see docs/fitting.md):
 - the scene is compiled once; each evaluation marches the kernel on plain arrays
   up to the largest measured step only and reads out the measured points. The
   Jacobian is computed by central differences as **one batched march** of
-  ``2p`` perturbed parameter sets (one-sided near a bound);
-- validity: every parameter set the optimiser may try lies inside the box, and
-  the box is chosen so that :func:`~markovmix.kernel.validity_bound` is ``<= 1``
-  on all of it (the bound is non-decreasing in ``d`` and in every rate, so it is
-  enough that it holds at the box's upper corner). Where the requested upper
-  corner would break it, the upper bounds are pulled towards the starting
-  values until it holds (``bounds_lowered``). If the optimum then lies on such
-  a lowered bound, the box is rebuilt around it and the search goes on (at
-  most :data:`MAX_BOX_ROUNDS` times), so the fit can walk anywhere inside the
-  validity region, up to its edge (which the result reports). No run is ever
-  sub-stepped and no penalty is needed;
+  ``2p + 1`` parameter sets (one-sided near a bound or the validity limit);
+- validity: every parameter set the optimiser may try has
+  :func:`~markovmix.kernel.validity_bound` ``<= 1``, so no run needs a run-time
+  check, no run is sub-stepped and no penalty is needed. Every piece of the
+  bound carries ``2 d``: ``validity_bound(nu, d) = 2 d + G(nu)``. So a free ``d``
+  is searched as its share ``u`` in [0, 1] of the room the rates leave it,
+  ``d = lo + u (min(hi, (1 - G(nu)) / 2) - lo)``; the free rates get a box whose
+  upper corner, with ``d`` at its lower bound (or fixed), is valid (``G`` is
+  non-decreasing in every rate). Where the requested corner is not, the
+  rates' upper bounds are pulled towards the current values until it is
+  (``bounds_lowered``); if the optimum lands on such a lowered bound, the box
+  is rebuilt around it and the search goes on (at most :data:`MAX_BOX_ROUNDS`
+  times). An optimum on the validity limit is reported;
 - uncertainties from the Jacobian ``J`` of the residuals at the solution:
   ``cov = s^2 (J^T J)^-1`` with ``s^2 = sum r_i^2 / (n - p)`` when the data give
   no ``sd`` (the scatter is estimated from the residuals), and
@@ -36,7 +38,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -55,6 +57,9 @@ DEFAULT_BOUNDS = {"dispersion": (0.0, 0.5), "segregation_rates": (0.0, 1.0)}
 FD_STEP = 1e-6
 #: How many times the search box may be rebuilt around the current optimum (see :func:`fit`).
 MAX_BOX_ROUNDS = 20
+#: least_squares method: "dogbox" (active-set, small problems with bounds) handles optima on a
+#: bound, e.g. d on the validity limit, far better than "trf" here.
+LSQ_METHOD = "dogbox"
 
 _RATE = re.compile(r"^segregation_rates\[\s*([^\]]+?)\s*\]\[\s*([^\]]+?)\s*\]$")
 
@@ -274,12 +279,23 @@ class FitModel:
         """``r_i = (model_i(x) - f_i) / s_i``, shape ``(n,)``."""
         return (self.predict(np.asarray(x)[None])[0] - self.fraction) * self.weights
 
-    def jacobian(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    def jacobian(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
+                 transform: Callable[[np.ndarray], np.ndarray] | None = None,
+                 valid: Callable[[np.ndarray], bool] | None = None) -> np.ndarray:
         """``dr/dx`` by second-order differences from one batched march.
 
         Central ``(r(x+h) - r(x-h)) / 2h`` inside the box; at a bound the
         one-sided ``(-3 r(x) + 4 r(x+-h) - r(x+-2h)) / (+-2h)``, so no point
         leaves the box. ``h`` is :data:`FD_STEP`.
+
+        Parameters
+        ----------
+        x, lo, hi : the point and its box
+        transform : maps a batch of vectors ``(B, p)`` to parameter vectors, when ``x``
+            lives in the optimiser's coordinates (the fit's reparametrisation of ``d``)
+        valid : a test of a parameter vector; where ``x + h e_i`` fails it, the
+            backward formula is used (the validity bound is non-decreasing, so
+            the lower side stays valid)
         """
         x = np.asarray(x, dtype=float)
         p = x.size
@@ -287,9 +303,11 @@ class FitModel:
         X = np.repeat(x[None], 2 * p + 1, axis=0)
         mode = np.zeros(p, dtype=int)  # 0 central, +1 forward, -1 backward
         for i in range(p):
+            up = x.copy()
+            up[i] += h
             if x[i] - h < lo[i]:
                 mode[i] = 1
-            elif x[i] + h > hi[i]:
+            elif x[i] + h > hi[i] or (valid is not None and not valid(up)):
                 mode[i] = -1
             if mode[i] == 0:
                 X[2 * i, i] += h
@@ -297,7 +315,7 @@ class FitModel:
             else:
                 X[2 * i, i] += mode[i] * h
                 X[2 * i + 1, i] += mode[i] * 2 * h
-        R = (self.predict(X) - self.fraction) * self.weights
+        R = (self.predict(X if transform is None else transform(X)) - self.fraction) * self.weights
         J = np.empty((R.shape[1], p))
         for i in range(p):
             if mode[i] == 0:
@@ -456,7 +474,7 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
 
     Minimises ``sum_i r_i^2`` with ``r_i = (model_i(x) - f_i) / s_i`` (``s_i`` the
     data's ``sd``, or 1) over the box ``bounds`` with
-    :func:`scipy.optimize.least_squares` (trust-region reflective), starting
+    :func:`scipy.optimize.least_squares` (method :data:`LSQ_METHOD`), starting
     from the scene's own values (clipped into the box).
 
     Parameters
@@ -519,48 +537,100 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
             "2d + rates inside the validity region (markovmix validate, docs/numerics.md), or "
             "lower the bounds"
         )
-    # the moving box: [lo, hi] with hi pulled from the requested bounds towards the current
+    jd = next((i for i, pp in enumerate(params) if not pp.is_rate), None)
+
+    def room(X: np.ndarray) -> np.ndarray:
+        """Largest allowed d for the rates of each row: min(hi_d, (1 - G(nu)) / 2), where
+        validity_bound(nu, d) = 2 d + G(nu) (every piece of the bound carries 2 d)."""
+        nu, _ = model.arrays(X)
+        g = validity_bound(nu, np.zeros(len(nu)))
+        return np.minimum(hi_req[jd], (1.0 - g) / 2)
+
+    def to_x(Y: np.ndarray) -> np.ndarray:
+        """Optimiser coordinates to parameters: d = lo_d + u (room - lo_d), rates as they are."""
+        Y = np.atleast_2d(Y)
+        if jd is None:
+            return Y
+        X = Y.copy()
+        X[:, jd] = lo[jd] + Y[:, jd] * (room(Y) - lo[jd])
+        return X
+
+    def valid(xv: np.ndarray) -> bool:
+        nu, d = model.arrays(xv[None])
+        return float(validity_bound(nu[0], d[0])) <= 1.0
+
+    def rates_only(y: np.ndarray) -> np.ndarray:
+        y = y.copy()
+        if jd is not None:
+            y[jd] = lo[jd]
+        return y
+
+    # optimiser coordinates y: the rates themselves, and d as its share u in [0, 1] of the
+    # room the rates leave it; the rates' box is kept valid with d at its lower bound
+    lo_y, hi_y_req, y0 = lo.copy(), hi_req.copy(), x0.copy()
+    if jd is not None:
+        lo_y[jd], hi_y_req[jd] = 0.0, 1.0
+        r0 = float(room(x0[None])[0])
+        y0[jd] = 0.0 if r0 <= lo[jd] else min(1.0, (x0[jd] - lo[jd]) / (r0 - lo[jd]))
+    # the moving box of the rates: hi pulled from the requested bounds towards the current
     # point until validity_bound <= 1 on the whole box; when the optimum lands on such a
     # lowered bound, the box is rebuilt around it and the search continues from there
     nfev = 0
     for _round in range(MAX_BOX_ROUNDS):
-        hi = _effective_upper(params, x0, lo, hi_req, model)
-        degenerate = [params[i].name for i in range(p) if not hi[i] > lo[i]]
+        hi_y = _effective_upper(params, rates_only(y0), lo_y, rates_only(hi_y_req), model)
+        if jd is not None:
+            hi_y[jd] = 1.0
+        degenerate = [params[i].name for i in range(p) if not hi_y[i] > lo_y[i]]
         if degenerate:
             raise FitError(
                 f"no room to fit {degenerate}: the start already sits on the validity limit "
                 "(validity_bound = 1) at the lower bound; start from smaller values"
             )
-        x0 = np.clip(x0, lo, hi)
+        y0 = np.clip(y0, lo_y, hi_y)
+        box = (lo_y, hi_y)
         sol = least_squares(
-            model.residuals, x0, jac=lambda x: model.jacobian(x, lo, hi), bounds=(lo, hi),
-            method="trf", x_scale=1.0, ftol=1e-12, xtol=1e-12, gtol=1e-12,
+            lambda y: model.residuals(to_x(y)[0]), y0,
+            jac=lambda y, box=box: model.jacobian(y, *box, transform=to_x), bounds=box,
+            method=LSQ_METHOD, x_scale=1.0, ftol=1e-12, xtol=1e-12, gtol=1e-12,
             max_nfev=None if max_nfev is None else max(1, max_nfev - nfev),
         )
         nfev += int(sol.nfev)
-        xs = np.clip(sol.x, lo, hi)
-        pinned = [i for i in range(p) if hi[i] < hi_req[i] and hi[i] - xs[i] <= 1e-9 * (hi[i] - lo[i])]
-        nu_s, d_s = model.arrays(xs[None])
-        at_limit = float(validity_bound(nu_s[0], d_s[0])) >= 1.0 - 1e-9
-        if not pinned or at_limit or (max_nfev is not None and nfev >= max_nfev):
+        ys = np.clip(sol.x, lo_y, hi_y)
+        pinned = [i for i in range(p) if hi_y[i] < hi_y_req[i]
+                  and (sol.active_mask[i] == 1 or hi_y[i] - ys[i] <= 1e-9 * (hi_y[i] - lo_y[i]))]
+        nu_s, d_s = model.arrays(rates_only(ys)[None])
+        rates_at_limit = float(validity_bound(nu_s[0], d_s[0])) >= 1.0 - 1e-9
+        if not pinned or rates_at_limit or (max_nfev is not None and nfev >= max_nfev):
             break
-        x0 = xs
+        y0 = ys
     else:
         notes.append(f"the search box was moved {MAX_BOX_ROUNDS} times and the optimum still "
                      "sits on a bound lowered for validity; the fit may not be finished")
+    x = to_x(ys)[0]
+    # the box in parameter space; d's upper bound is the room the fitted rates leave it
+    hi = hi_y.copy()
+    if jd is not None:
+        hi[jd] = float(room(x[None])[0])
+    nu_x, d_x = model.arrays(x[None])
+    at_limit = float(validity_bound(nu_x[0], d_x[0])) >= 1.0 - 1e-9
     if at_limit:
         notes.append("the fit ended on the validity limit (validity_bound = 1): the data pull "
                      "2d + rates to the edge where a probability could leave [0, 1]")
     lowered = tuple(params[i].name for i in range(p) if hi[i] < hi_req[i])
     if lowered:
         notes.append(
-            "upper bound(s) lowered to keep validity_bound <= 1 on the whole search box: "
+            "upper bound(s) lowered to keep validity_bound <= 1: "
             + ", ".join(f"{params[i].name} {hi_req[i]:g} -> {hi[i]:.4g}"
                         for i in range(p) if hi[i] < hi_req[i])
+            + (" (d: the room (1 - G(nu)) / 2 the fitted rates leave)" if jd is not None
+               and params[jd].name in lowered else "")
         )
-    x = np.clip(sol.x, lo, hi)
+    span = np.maximum(hi - lo, 1e-300)
+    at = tuple(params[i].name for i in range(p)
+               if (i != jd and sol.active_mask[i] != 0)
+               or x[i] - lo[i] <= 1e-9 * span[i] or hi[i] - x[i] <= 1e-9 * span[i])
     r = model.residuals(x)
-    J = model.jacobian(x, lo, hi)
+    J = model.jacobian(x, lo, hi_req, valid=valid)
     ss = float(r @ r)
     dof = n - p
     s2 = 1.0 if weighted else ss / dof
@@ -579,9 +649,6 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
         notes.append("the Jacobian is rank deficient: the free parameters cannot all be "
                      "determined from these data (standard errors are infinite)")
     np.fill_diagonal(corr, 1.0)
-    span = hi - lo
-    at = tuple(params[i].name for i in range(p)
-               if x[i] - lo[i] <= 1e-9 * span[i] or hi[i] - x[i] <= 1e-9 * span[i])
     if at:
         notes.append(f"{', '.join(at)} ended on a bound; the standard error assumes an interior "
                      "optimum and is not a confidence interval there")
