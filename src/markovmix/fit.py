@@ -414,8 +414,12 @@ class FitResult:
         scene = self.scene.name or "scene"
         k = len(self.profile_steps)
         w = "weighted by the data's sd" if self.weighted else "unweighted (no sd column)"
+        ks = self.profile_steps
+        dt = self.scene.transition_duration
+        span = (f", t = {ks[0] * dt:g}..{ks[-1] * dt:g} {self.scene.time_unit}" if dt is not None
+                else f", steps {ks[0]}..{ks[-1]}")
         lines = [f"fit of {scene} to {self.data.source}: {self.n_points} points at {k} "
-                 f"measured step(s), {len(self.parameters)} free parameter(s), {w}"]
+                 f"measured step(s){span}, {len(self.parameters)} free parameter(s), {w}"]
         for name, v in self.parameters.items():
             se = self.standard_errors[name]
             label = name
