@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -120,24 +121,46 @@ def test_explicit_state_is_kept_and_averaged_on_refinement():
     np.testing.assert_allclose(p.profile(2), [[0.75, 0], [0.25, 0.5], [0, 0.5]])
 
 
-@pytest.mark.parametrize("over, where", [
+@pytest.mark.parametrize("over, loc, where", [
     ({"segregation_velocities": [[0, 2.1, 2.95], [1.0, 0, 1.1], [0, 0, 0]]},
-     r"segregation_velocities\[1\]\[0\] \(middle into fine\)"),
-    ({"segregation_velocities": [[0, -1, 0], [0, 0, 0], [0, 0, 0]]}, r"\[0\]\[1\] is -1"),
-    ({"initial_layers": [["fine", 1.0], ["middle", 2.0]]}, "sum to 3.0 but height is 7.0"),
-    ({"initial_layers": [["fines", 7.0]]}, r"'fines', not one of the components"),
-    ({"initial_state": [[1] * 7, [0] * 7, [0] * 7]}, "exactly one of initial_layers"),
-    ({"dt": 0.5}, r"d = 1 and largest rate 1\.475.*dt <= 0\.1388"),
-    ({"dt": 0.03}, "does not divide duration"),
-    ({"safety": 0.5}, "safety is only used with dt 'auto'"),
+     "segregation_velocities", r"\[1\]\[0\] \(middle into fine\) is 1.0 but only entries above"),
+    ({"segregation_velocities": [[0, -1, 0], [0, 0, 0], [0, 0, 0]]},
+     "segregation_velocities", r"\[0\]\[1\] is -1.0; give a finite velocity >= 0"),
+    ({"segregation_velocities": [[0, 1], [0, 0]]}, "segregation_velocities", "must be 3 x 3"),
+    ({"initial_layers": [["fine", 1.0], ["middle", 2.0]]}, "initial_layers",
+     "sum to 3.0 but height is 7.0"),
+    ({"initial_layers": [["fines", 7.0]]}, "initial_layers",
+     r"\[0\].component is 'fines', not one of the components"),
+    ({"initial_layers": [["fine", 0.0], ["coarse", 7.0]]}, "initial_layers.0.thickness",
+     "greater than 0"),
+    ({"initial_layers": None, "initial_state": [[1] * 6, [0] * 6, [0] * 6]}, "initial_state",
+     "must be 3 x 7"),
+    ({"initial_layers": None, "initial_state": [[0.5] * 7, [0] * 7, [0] * 7]}, "initial_state",
+     r"cells \[0, 1, 2, 3, 4, 5, 6\] do not sum to 1"),
+    ({"initial_state": [[1] * 7, [0] * 7, [0] * 7]}, "", "exactly one of initial_layers"),
+    ({"dt": 0.5}, "", r"d = 1 and largest rate 1\.475.*dt <= 0\.1388"),
+    ({"dt": 0.03}, "", "does not divide duration"),
+    ({"safety": 0.5}, "", "safety is only used with dt 'auto'"),
     ({"dt": "auto", "dispersion_coefficient": 0.0,
-      "segregation_velocities": [[0, 0, 0], [0, 0, 0], [0, 0, 0]]}, "nothing moves"),
-    ({"dt": "auto", "safety": 1.5}, "less than or equal to 1"),
-    ({"heigth": 7.0}, "Extra inputs are not permitted"),
+      "segregation_velocities": [[0, 0, 0], [0, 0, 0], [0, 0, 0]]}, "", "nothing moves"),
+    ({"dt": "auto", "safety": 1.5}, "safety", "less than or equal to 1"),
+    ({"heigth": 7.0}, "heigth", "Extra inputs are not permitted"),
 ])
-def test_bad_physical_scenes_say_what_and_how_to_fix(over, where):
-    with pytest.raises(ValidationError, match=where):
+def test_bad_physical_scenes_say_where_what_and_how_to_fix(over, loc, where):
+    with pytest.raises(ValidationError) as info:
         PhysicalScene.model_validate(base(**over))
+    errs = [e for e in info.value.errors() if ".".join(map(str, e["loc"])) == loc]
+    assert errs, info.value.errors()
+    assert any(re.search(where, e["msg"]) for e in errs), errs
+
+
+def test_every_field_problem_is_reported_at_once():
+    bad = base(cells=0, initial_layers=[["fine", 1.0]],
+               segregation_velocities=[[0, 2.1, 2.95], [1.0, 0, 1.1], [0, 0, 0]])
+    with pytest.raises(ValidationError) as info:
+        PhysicalScene.model_validate(bad)
+    assert {e["loc"][0] for e in info.value.errors()} == {
+        "cells", "initial_layers", "segregation_velocities"}
 
 
 def test_json_round_trip_and_load_scene_dispatch(tmp_path):

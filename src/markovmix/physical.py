@@ -36,7 +36,14 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
 
 from .errors import MarkovmixError
 from .kernel import validity_bound
@@ -135,61 +142,85 @@ class PhysicalScene(BaseModel):
             raise ValueError(f"duplicate component names {dup}; give each component its own name")
         return v
 
+    @field_validator("segregation_velocities")
+    @classmethod
+    def _velocities(cls, V: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+        comps = info.data.get("components")
+        n = len(V) if comps is None else len(comps)
+        names = [c.name for c in comps] if comps else [str(a) for a in range(n)]
+        if len(V) != n or any(len(row) != n for row in V):
+            raise ValueError(f"must be {n} x {n} (one row and one column per component)")
+        problems = []
+        for a, row in enumerate(V):
+            for b, x in enumerate(row):
+                if not math.isfinite(x) or x < 0:
+                    problems.append(f"[{a}][{b}] is {x!r}; give a finite velocity >= 0")
+                elif x != 0 and a >= b:
+                    problems.append(
+                        f"[{a}][{b}] ({names[a]} into {names[b]}) is {x!r} but only entries "
+                        "above the diagonal (a < b) may be non-zero: list the components from "
+                        "the one that sinks most to the one that rises most, or set this entry "
+                        "to 0")
+        if problems:
+            raise ValueError("; ".join(problems))
+        return V
+
+    @field_validator("initial_layers")
+    @classmethod
+    def _layers(cls, layers: list[Layer] | None, info: ValidationInfo) -> list[Layer] | None:
+        if layers is None:
+            return layers
+        problems = []
+        comps = info.data.get("components")
+        if comps is not None:
+            names = [c.name for c in comps]
+            for i, layer in enumerate(layers):
+                if layer.component not in names:
+                    problems.append(f"[{i}].component is {layer.component!r}, not one of the "
+                                    f"components {names}")
+        height = info.data.get("height")
+        total = math.fsum(layer.thickness for layer in layers)
+        if height is not None and abs(total - height) > HEIGHT_TOL * height:
+            problems.append(f"thicknesses sum to {total!r} but height is {height!r}; make them "
+                            "add up to the bed height")
+        if problems:
+            raise ValueError("; ".join(problems))
+        return layers
+
+    @field_validator("initial_state")
+    @classmethod
+    def _state(cls, S: list[list[float]] | None, info: ValidationInfo
+               ) -> list[list[float]] | None:
+        if S is None:
+            return S
+        comps, m = info.data.get("components"), info.data.get("cells")
+        n = len(S) if comps is None else len(comps)
+        if len(S) != n or (m is not None and any(len(row) != m for row in S)) or \
+                len({len(row) for row in S}) > 1:
+            raise ValueError(f"must be {n} x {m if m is not None else 'cells'} "
+                             "(components x cells)")
+        arr = np.array(S, dtype=float)
+        if arr.size == 0 or not np.all(np.isfinite(arr)) or arr.min() < 0 or arr.max() > 1:
+            raise ValueError("every fraction must be finite and in [0, 1]")
+        bad = np.flatnonzero(np.abs(arr.sum(axis=0) - 1.0) > CELL_SUM_TOL)
+        if bad.size:
+            raise ValueError(f"cells {bad[:10].tolist()} do not sum to 1 within {CELL_SUM_TOL:g}")
+        return S
+
     @model_validator(mode="after")
     def _physics(self) -> PhysicalScene:
         problems: list[str] = []
-        n = len(self.components)
-        names = self.component_names
-        V = self.segregation_velocities
-        if len(V) != n or any(len(row) != n for row in V):
-            problems.append(f"segregation_velocities: must be {n} x {n} (one row and column per "
-                            "component)")
-        else:
-            for a, row in enumerate(V):
-                for b, x in enumerate(row):
-                    if not math.isfinite(x) or x < 0:
-                        problems.append(f"segregation_velocities[{a}][{b}] is {x!r}; give a "
-                                        "finite velocity >= 0")
-                    elif x != 0 and a >= b:
-                        problems.append(
-                            f"segregation_velocities[{a}][{b}] ({names[a]} into {names[b]}) is "
-                            f"{x!r} but only entries above the diagonal (a < b) may be non-zero: "
-                            "list the components from the one that sinks most to the one that "
-                            "rises most, or set this entry to 0")
         if (self.initial_layers is None) == (self.initial_state is None):
             problems.append("give exactly one of initial_layers and initial_state")
-        if self.initial_layers is not None:
-            for i, layer in enumerate(self.initial_layers):
-                if layer.component not in names:
-                    problems.append(f"initial_layers[{i}].component is {layer.component!r}, not "
-                                    f"one of the components {names}")
-            total = math.fsum(layer.thickness for layer in self.initial_layers)
-            if abs(total - self.height) > HEIGHT_TOL * self.height:
-                problems.append(f"initial_layers: thicknesses sum to {total!r} but height is "
-                                f"{self.height!r}; make them add up to the bed height")
-        if self.initial_state is not None:
-            S = self.initial_state
-            if len(S) != n or any(len(row) != self.cells for row in S):
-                problems.append(f"initial_state: must be {n} x {self.cells} (components x cells)")
-            else:
-                arr = np.array(S, dtype=float)
-                if not np.all(np.isfinite(arr)) or arr.min() < 0 or arr.max() > 1:
-                    problems.append("initial_state: every fraction must be finite and in [0, 1]")
-                else:
-                    dev = np.abs(arr.sum(axis=0) - 1.0)
-                    bad = np.flatnonzero(dev > CELL_SUM_TOL)
-                    if bad.size:
-                        problems.append(f"initial_state: cells {bad[:10].tolist()} do not sum to 1 "
-                                        f"within {CELL_SUM_TOL:g}")
         if self.dt == "auto":
-            if not problems and self._rate_bound(self.cells) == 0:
+            if self._rate_bound(self.cells) == 0:
                 problems.append("dt is 'auto' but nothing moves (D = 0 and every V = 0), so no "
                                 "largest time step exists; give dt explicitly")
         elif self.safety is not None:
             problems.append("safety is only used with dt 'auto'; remove it or set dt to 'auto'")
         elif not (math.isfinite(self.dt) and self.dt > 0):
             problems.append(f"dt is {self.dt!r}; give a positive time step or 'auto'")
-        elif not problems:
+        else:
             try:
                 self._discretise(self.cells, None)
             except PhysicalSceneError as exc:
