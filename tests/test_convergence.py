@@ -133,3 +133,14 @@ def test_study_of_the_continuous_limit_reports_solver_columns():
     assert study.orders["sigma_min"].shape == (1,)
     # measured: 0.983 (the ODE's sigma_min is in its asymptotic range already at 7/14/28)
     assert abs(study.orders["sigma_min"][0] - 1.0) < 0.05
+
+
+def test_orders_against_the_reference_approach_one(study):
+    # measured (levels 7..112): optimum time 1.121, 1.072, 1.025; sigma_min 0.806, 0.954,
+    # 0.990; profiles 0.755, 0.854, 0.934
+    for q in ("optimum_time", "sigma_min", "profiles"):
+        r = study.reference_orders(q)
+        assert r.shape == (3,)
+        assert np.all(np.diff(np.abs(r - 1.0)) < 0), (q, r)
+        assert abs(r[-1] - 1.0) < 0.1, (q, r)
+    assert "against the Richardson reference" in study.to_markdown()

@@ -83,6 +83,13 @@ class ConvergenceStudy:
     richardson: dict[str, np.ndarray] = field(default_factory=dict)
     errors: dict[str, np.ndarray] = field(default_factory=dict)
 
+    def reference_orders(self, q: str) -> np.ndarray:
+        """``log2(e_k / e_{k+1})`` with ``e`` the error against the Richardson reference,
+        over the levels but the finest (whose error is the reference's own correction,
+        ``|q_finest - q_next|``)."""
+        e = np.asarray(self.errors[q])[:-1]
+        return np.log2(e[:-1] / e[1:])
+
     def to_markdown(self) -> str:
         """The tables of docs/continuum.md."""
         u = self.time_unit
@@ -106,7 +113,15 @@ class ConvergenceStudy:
             ms = "/".join(str(lv.m) for lv in self.levels[k:k + 3])
             out.append(f"| {ms} | {self.orders['optimum_time'][k]:.3f} | "
                        f"{self.orders['sigma_min'][k]:.3f} | {self.orders['profiles'][k]:.3f} |")
-        out += ["", f"Richardson reference profiles (coarse-cell averages, cells from the top):",
+        out += ["", "Observed order against the Richardson reference, log2(e_k / e_k+1):", "",
+                "| levels | optimum time | sigma_min | profiles |", "|---|---|---|---|"]
+        ref_orders = {q: self.reference_orders(q) for q in ("optimum_time", "sigma_min",
+                                                             "profiles")}
+        for k in range(len(self.levels) - 2):
+            ms = "/".join(str(lv.m) for lv in self.levels[k:k + 2])
+            out.append(f"| {ms} | {ref_orders['optimum_time'][k]:.3f} | "
+                       f"{ref_orders['sigma_min'][k]:.3f} | {ref_orders['profiles'][k]:.3f} |")
+        out += ["", "Richardson reference profiles (coarse-cell averages, cells from the top):",
                 ""]
         names = self.components
         out += ["| t (" + u + ") | component | " + " | ".join(str(j) for j in range(self.coarse))
