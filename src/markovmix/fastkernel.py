@@ -103,6 +103,17 @@ else:  # pragma: no cover
     _compiled = None
 
 
+def _flat(x: np.ndarray, shape: tuple[int, ...], flat: tuple[int, ...]) -> np.ndarray:
+    """``x`` broadcast to ``shape`` as a C-contiguous float64 array, reshaped to ``flat``
+    (no copy when it already is one)."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.shape != shape:
+        x = np.broadcast_to(x, shape)
+    if not x.flags.c_contiguous:
+        x = np.ascontiguousarray(x)
+    return x.reshape(flat)
+
+
 def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
          check: bool = False, out: np.ndarray | None = None) -> tuple[np.ndarray, Violation | None]:
     """One transition, same arguments and result as :func:`markovmix.kernel.step`.
@@ -131,17 +142,17 @@ def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
         return _np_kernel.step(S, nu, d, lift, check)
     shape = S.shape
     N, m = shape[-2:]
-    S3 = np.ascontiguousarray(S, dtype=float).reshape(-1, N, m)
+    S3 = _flat(S, shape, (-1, N, m))
     B = S3.shape[0]
-    nu3 = np.ascontiguousarray(np.broadcast_to(nu, shape[:-2] + (N, N)), dtype=float).reshape(B, N, N)
-    d1 = np.ascontiguousarray(np.broadcast_to(d, shape[:-2] + (1, 1)), dtype=float).reshape(B)
-    lift2 = np.ascontiguousarray(np.broadcast_to(lift, shape[:-2] + (N, 1)), dtype=float).reshape(B, N)
+    nu3 = _flat(nu, shape[:-2] + (N, N), (B, N, N))
+    d1 = _flat(d, shape[:-2] + (1, 1), (B,))
+    lift2 = _flat(lift, shape[:-2] + (N, 1), (B, N))
     if out is None:
         res = np.empty((B, N, m))
     else:
         if out.shape != shape or out.dtype != np.float64 or not out.flags.c_contiguous:
             raise MarkovmixError(f"out must be a C-contiguous float64 array of shape {shape}")
-        if np.shares_memory(out, S):
+        if np.may_share_memory(out, S):
             raise MarkovmixError("out must not share memory with S")
         res = out.reshape(B, N, m)
     _compiled(S3, nu3, d1, lift2, res)
