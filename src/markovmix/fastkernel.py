@@ -38,9 +38,9 @@ except ImportError:  # pragma: no cover
 AVAILABLE: bool = _numba is not None
 
 
-#: Cells per block: the per-block work arrays (about 4 N K doubles) stay in L1/L2
+#: Cells per block: the per-block work arrays (about 3 N K doubles) stay in L1/L2
 #: cache and every inner loop runs over contiguous cells, so it vectorizes.
-BLOCK = 512
+BLOCK = 256
 
 
 def _step_impl(S, nu, d, lift, out):  # pragma: no cover - compiled
@@ -48,57 +48,68 @@ def _step_impl(S, nu, d, lift, out):  # pragma: no cover - compiled
     K = BLOCK
     ni = m - 1  # interfaces
     G1 = np.empty((N, K + 1))  # stage-1 flux G1[a, j0 + k]
-    V = np.empty((N, K + 1))  # v[a, j0 + k]
+    V = np.empty(K + 1)  # v[a, j0 + k] of the current component
     F = np.empty(K + 1)  # F[j0 + k], then the fill ratio F / supply
     sup = np.empty(K)
     W = np.empty((N, K))  # lift[a] S1[a, j0 + k + 1], then the final flux G
     carry = np.empty(N)  # G[a, j0 - 1] from the previous block
     for b in range(B):
+        Sb = S[b]
+        ob = out[b]
+        nub = nu[b]
         db = d[b]
         for a in range(N):
             carry[a] = 0.0
         for j0 in range(0, ni, K):
             n = min(K, ni - j0)  # interfaces finished in this block
             ne = min(n + 1, ni - j0)  # G1 also needed one interface further
-            for k in range(ne):
-                F[k] = 0.0
+            F[:ne] = 0.0
             for a in range(N):
-                for k in range(ne):
-                    V[a, k] = 0.0
+                Sa = Sb[a, j0:j0 + ne + 1]
+                V[:ne] = 0.0
                 for c in range(a + 1, N):
-                    nac = nu[b, a, c]
+                    nac = nub[a, c]
+                    Sc = Sb[c, j0 + 1:j0 + ne + 1]
                     for k in range(ne):
-                        V[a, k] += nac * S[b, c, j0 + k + 1]
+                        V[k] += nac * Sc[k]
+                G1a = G1[a]
                 for k in range(ne):
-                    dn = V[a, k] * S[b, a, j0 + k]
-                    G1[a, k] = db * (S[b, a, j0 + k] - S[b, a, j0 + k + 1]) + dn
+                    dn = V[k] * Sa[k]
+                    G1a[k] = db * (Sa[k] - Sa[k + 1]) + dn
                     F[k] += dn
                 for k in range(ne, n + 1):
-                    G1[a, k] = 0.0  # no interface below the bottom cell
-            for k in range(n):
-                sup[k] = 0.0
+                    G1a[k] = 0.0  # no interface below the bottom cell
+            sup[:n] = 0.0
             for a in range(N):
                 la = lift[b, a]
+                Sa1 = Sb[a, j0 + 1:j0 + n + 1]
+                G1a = G1[a]
+                Wa = W[a]
                 for k in range(n):
-                    wv = la * ((S[b, a, j0 + k + 1] - G1[a, k + 1]) + G1[a, k])
-                    W[a, k] = wv
+                    wv = la * ((Sa1[k] - G1a[k + 1]) + G1a[k])
+                    Wa[k] = wv
                     sup[k] += wv
             for k in range(n):
                 s = sup[k]
                 F[k] = F[k] / s if s > 0.0 else 0.0
             for a in range(N):
+                G1a = G1[a]
+                Wa = W[a]
+                Sa = Sb[a, j0:j0 + n]
+                oa = ob[a, j0:j0 + n]
                 for k in range(n):
-                    W[a, k] = G1[a, k] - F[k] * W[a, k]
-                out[b, a, j0] = (S[b, a, j0] - W[a, 0]) + carry[a]
+                    Wa[k] = G1a[k] - F[k] * Wa[k]
+                oa[0] = (Sa[0] - Wa[0]) + carry[a]
                 for k in range(1, n):
-                    out[b, a, j0 + k] = (S[b, a, j0 + k] - W[a, k]) + W[a, k - 1]
-                carry[a] = W[a, n - 1]
+                    oa[k] = (Sa[k] - Wa[k]) + Wa[k - 1]
+                carry[a] = Wa[n - 1]
         for a in range(N):
-            out[b, a, m - 1] = S[b, a, m - 1] + carry[a]
+            ob[a, m - 1] = Sb[a, m - 1] + carry[a]
 
 
 if AVAILABLE:  # pragma: no branch
-    _compiled = _numba.njit(cache=False, fastmath=False, boundscheck=False)(_step_impl)
+    # error_model="numpy": no zero-division branch in the loops (the ratio is guarded)
+    _compiled = _numba.njit(cache=False, fastmath=False, error_model="numpy")(_step_impl)
 else:  # pragma: no cover
     _compiled = None
 
