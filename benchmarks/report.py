@@ -22,7 +22,7 @@ MEASURES = (("profiles", "profiles (volume fraction, 7 layers, t = 1, 2, 5 min)"
             ("sigma", "sigma curve (max over t = 0..10 min)"),
             ("t_opt", "optimum mixing time t* (min)"))
 FAMILIES = ["chain", "chain (numba)", "chain+Richardson", "ODE rtol=0.001", "ODE rtol=1e-06", "ODE rtol=1e-09",
-            "ODE+Richardson rtol=1e-06", "ODE+Richardson rtol=1e-09", "FiPy"]
+            "ODE+Richardson rtol=1e-06", "ODE+Richardson rtol=1e-09", "FiPy", "FiPy+Richardson(dt)"]
 
 
 def fmt_t(s: float) -> str:
@@ -92,11 +92,12 @@ def figures(res: dict[str, Any], figdir: Path) -> list[str]:
                   "ODE rtol=0.001": ("C1", "v", ":"), "ODE rtol=1e-06": ("C1", "o", "-"),
                   "ODE rtol=1e-09": ("C1", "^", "-."),
                   "ODE+Richardson rtol=1e-06": ("C3", "s", "--"),
-                  "ODE+Richardson rtol=1e-09": ("C3", "D", "-."), "FiPy": ("C2", "P", "-")}
+                  "ODE+Richardson rtol=1e-09": ("C3", "D", "-."), "FiPy": ("C2", "P", "-"),
+                  "FiPy+Richardson(dt)": ("C2", "X", "none")}
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
         for ax, (key, title) in zip(axes, MEASURES):
             for fam in FAMILIES:
-                rows = sorted(_rows(res, fam), key=lambda r: r["seconds"])
+                rows = _rows(res, fam)  # in refinement order
                 if not rows:
                     continue
                 c, mk, ls = styles[fam]
@@ -168,6 +169,8 @@ def write_report(res: dict[str, Any], doc: Path, figdir: Path) -> None:
           "group of measurements lists its own load. Times are medians of repeated runs "
           "(`time.perf_counter`); the raw numbers, with minima and CPU times, are in "
           "`benchmarks/results.json`.", ""]
+    if "precision" in res and "throughput" in res:
+        L += summary_text(res)
     if "precision" in res:
         L += precision_text(res, made)
     if "throughput" in res:
@@ -201,13 +204,25 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
          f"{info['one_vs_two_level']['sigma']:.1e}, profiles "
          f"{info['one_vs_two_level']['profiles']:.1e}: errors below about that level are not "
          "resolved by this reference.", ""]
-    fipy_rows = _rows(res, "FiPy")
+    fipy_rows = _rows(res, "FiPy") + _rows(res, "FiPy+Richardson(dt)")
     if fipy_rows:
         best = min(fipy_rows, key=lambda r: r["errors"]["profiles"])
-        L += [f"The independent FiPy solution of the continuum PDE (finest: {best['label']}) "
-              f"is within {best['errors']['profiles']:.1e} (profiles) and "
-              f"{best['errors']['sigma']:.1e} (sigma) of this reference, an independent check "
-              "that the chain, the ODE and the PDE converge to the same limit.", ""]
+        raw = [r for r in _rows(res, "FiPy") if "fullness" in r]
+        full = max(r["fullness"] for r in raw) if raw else float("nan")
+        vol = max(r["volume"] for r in raw) if raw else float("nan")
+        L += [f"The independent FiPy solution of the continuum PDE (best: {best['method']} "
+              f"{best['label']}) is within {best['errors']['profiles']:.1e} (profiles), "
+              f"{best['errors']['sigma']:.1e} (sigma) and {best['errors']['t_opt']:.1e} min (t*) "
+              "of this reference" + (", and its error falls as its grid and time step are "
+              "refined: an independent check that the chain, the ODE and the PDE converge to "
+              "the same limit, down to that level" if _falls(_rows(res, "FiPy")) else
+              " (its error does not fall monotonically with refinement in this run)")
+              + ". Below it the reference is checked only by its own "
+              "consistency (the one- vs two-level spread above), and the ODE+Richardson "
+              "errors below about 1e-4 compare the ODE with finer grids of the same ODE. "
+              f"FiPy conserves each component's volume to {vol:.1e} (flux form); its cells stay "
+              f"full only to {full:.1e}, the Picard residual of the velocities lagged by one "
+              "sweep.", ""]
     L += ["**Methods.**",
           "- *chain*: the discrete Markov chain of `paper_experiment(m).to_scene()`, marched "
           "with `kernel.step` and observed on the layers every transition (as "
@@ -222,7 +237,8 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
           "the segregation velocity and the return flux) on a uniform grid of nx cells, "
           "central differences, implicit Euler with time step dt and "
           f"{P['fipy'].get('sweeps', '?')} Picard sweeps per step (velocities lagged one "
-          "sweep), the N equations solved one by one.", ""]
+          "sweep), the N equations solved one by one. *FiPy+Richardson(dt)*: 2 Q(dt/2) − Q(dt) "
+          "at fixed nx (implicit Euler is first order in dt).", ""]
     if not P["fipy"]["available"]:
         L += [f"FiPy was not available: {P['fipy'].get('reason', '')}", ""]
     if "work_precision.png" in made:
@@ -268,11 +284,15 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
             continue
         vals = [cost_per_digit(rows, k) for k, _ in MEASURES]
         L.append(f"| {fam} | " + " | ".join("—" if v is None else f"×{v:.3g}" for v in vals) + " |")
-    L += ["", "The chain's cost grows as m³ (m cells, m² transitions) while its error falls as "
-          "1/m, so each digit costs about 10³ (less at small m, where per-transition overhead "
-          "dominates). The ODE's cost grows roughly linearly in m (banded solves) at the same "
-          "first-order error, and Richardson extrapolation turns first into about second "
-          "order for the price of one extra run at half the cells.", ""]
+    L += ["", "Asymptotically the chain's cost grows as m³ (m cells × m² transitions, dt ∝ dx²) "
+          "while its error falls as 1/m: 10³ per digit. Over the measured range the fixed cost "
+          "of a transition (tens of µs, see Throughput) still dominates at small m, so the "
+          "fitted factor is smaller. The ODE's cost grows at most linearly in m (banded "
+          "solves, a step count set by the tolerance, not by m), with the same first-order "
+          "spatial error; its tolerance hardly changes the error until the spatial error "
+          "falls to the tolerance's level, so loose tolerances are the cheapest at coarse m. "
+          "Richardson extrapolation over (m, 2m) removes the first-order term for the price "
+          "of one extra run at half the cells.", ""]
     # which method
     L += ["### Which method for a given accuracy?", "",
           "Cheapest measured setting of each method that reaches a profile error (volume "
@@ -295,6 +315,70 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
         L.append(f"| {target:g} | " + " | ".join(cells) + " |")
     L += ["", _advice(res), ""]
     return L
+
+
+def summary_text(res: dict[str, Any]) -> list[str]:
+    """The four questions of issue 4, answered from the measurements."""
+    ref = res["precision"]["reference"]
+    L = ["## Answers in brief", ""]
+    m7 = [r for r in _rows(res, "chain") if r["m"] == 7]
+    if m7:
+        e = m7[0]["errors"]
+        L.append(f"1. **The paper's m = 7** is accurate to about {e['profiles']:.2f} in volume "
+                 f"fraction (layer profiles), {e['sigma']:.3f} in sigma and "
+                 f"{abs(e['t_opt_signed']):.2f} min "
+                 f"({100 * abs(e['t_opt_signed']) / ref['t_opt']:.0f} %) in the optimum mixing "
+                 f"time t* = {ref['t_opt']:.3f} min of the continuum limit.")
+    digits = []
+    for fam in ("chain", "chain+Richardson", "ODE rtol=0.001", "ODE rtol=1e-06",
+                "ODE+Richardson rtol=1e-06", "ODE+Richardson rtol=1e-09", "FiPy"):
+        rows = _rows(res, fam)
+        v = cost_per_digit(rows, "profiles") if len(rows) >= 2 else None
+        if v is not None:
+            digits.append(f"{fam} ×{v:.2g}")
+    L.append("2. **Each extra digit** (profile error ÷ 10) multiplies the wall time by: "
+             + ", ".join(digits) + " (fits over the measured settings; table below).")
+    picks = []
+    for target in (1e-1, 1e-2, 1e-3, 1e-4):
+        r = cheapest(res, "profiles", target)
+        picks.append(f"≤ {target:g}: {r['method']} {r['label']} ({fmt_t(r['seconds'])})" if r
+                     else f"≤ {target:g}: none of the measured settings")
+    L.append("3. **Which method**: the cheapest measured setting for a profile error "
+             + "; ".join(picks) + ".")
+    th = res["throughput"]
+    f = th["fits_m"]
+    big = th["per_m"][-1]
+    b = th["batch"]
+    ns = np.array([r["N"] for r in th["per_n"]], float)
+    sN = np.polyfit(np.log(ns), np.log([r["numpy"]["per"] for r in th["per_n"]]), 1)[0]
+    per_b = {r["B"]: r["numpy"]["per_scene_transition"] for r in th["per_b"]}
+    ratio_np = big["numpy"]["per"] / big["copy"]["per"]
+    txt = (f"4. **Cost growth.** One transition costs a fixed {fmt_t(f['numpy']['overhead_s'])} "
+           f"(numpy, one small scene) plus {f['numpy']['per_cell_s'] * 1e9:.3g} ns per cell; "
+           f"it is linear in m (log-log slope {f['numpy']['loglog_slope_m_ge_1e3']:.2f} for "
+           f"m ≥ 10³). Against N it grows as N^{sN:.1f} (N = 2..8). Batching scenes divides "
+           f"the cost per scene-transition from {fmt_t(per_b[min(per_b)])} (one scene) to "
+           f"{fmt_t(min(per_b.values()))}: {b['B']} paper-size scenes at once run "
+           f"{b['march_batched_rate']:.3g} scene-transitions/s through `march`, "
+           f"{b['march_speedup']:.0f}× a Python loop over scenes (goal ≥ 20×: "
+           f"{'met' if b['march_speedup'] >= 20 else 'NOT met'}). At m = {big['m']:g} a numpy "
+           f"transition costs {ratio_np:.0f} copies of the state")
+    if big.get("numba"):
+        ratio_nb = big["numba"]["per"] / big["copy"]["per"]
+        txt += (f", the optional compiled kernel {ratio_nb:.1f} (goal ≤ 5×: "
+                f"{'met' if ratio_nb <= 5 else 'NOT met'} in this run)")
+    L += [txt + ".", ""]
+    ch = _rows(res, "chain")
+    if len(ch) >= 3:
+        s = np.polyfit(np.log([r["m"] for r in ch[-3:]]), np.log([r["seconds"] for r in ch[-3:]]), 1)[0]
+        L += [f"A whole chain run at fixed physics costs ∝ m^{s:.1f} over its three finest "
+              "measured levels (m cells × m² transitions: m³ asymptotically).", ""]
+    return L
+
+
+def _falls(rows: list[dict[str, Any]]) -> bool:
+    e = [r["errors"]["profiles"] for r in rows]
+    return len(e) >= 2 and all(b < a for a, b in zip(e[:-1], e[1:]))
 
 
 def _same_m7(res: dict[str, Any]) -> str:
@@ -346,9 +430,17 @@ def throughput_text(res: dict[str, Any]) -> list[str]:
           f"{big['numpy']['per'] / big['copy']['per']:.0f} copies of the state"
           + (f", one compiled (numba) transition {big['numba']['per'] / big['copy']['per']:.1f} "
              f"copies (goal: within 5)" if big.get("numba") else "")
-          + ". The numpy kernel makes about a dozen full passes with temporaries (each a "
-          "fresh allocation that the OS must fault in); the compiled kernel works in blocks "
-          "of 512 cells that stay in cache, so it reads the state once and writes it once.", ""]
+          + ". The numpy kernel makes about fifteen full passes over state-sized arrays, most "
+          "of them into freshly allocated temporaries; the compiled kernel "
+          "(`markovmix.fastkernel`, `pip install 'markovmix[numba]'`) works in blocks of "
+          f"{th.get('block', 256)} "
+          "cells whose work arrays stay in cache, so it reads the state and writes the new "
+          "state about once. A numpy variant with in-place operations (five temporaries "
+          "instead of nine) was tried during development: 1.2-1.5× faster at m ≥ 10⁵, slower "
+          "at small m because of the extra shape checks, and still tens of copies per "
+          "transition (development measurement, not re-run here), so `kernel.step` was left "
+          "as it is and numpy stays the default and the oracle; the compiled kernel is "
+          "tested against it to 1e-14 (tests/test_fastkernel.py).", ""]
     L += [f"### Cost against N (m = {th['m_for_n']:g})", "", "| N | numpy step | numba step | copy | numpy per N·m | "
           "numba per N·m |", "|---|---|---|---|---|---|"]
     for r in th["per_n"]:

@@ -283,17 +283,27 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
     if fipy_info["available"] and not args.skip_fipy:
         print("FiPy (continuum PDE)", flush=True)
         configs = [(14, 0.1), (28, 0.05)] if args.quick else \
-            [(14, 0.1), (28, 0.05), (28, 0.025), (56, 0.025), (56, 0.0125)]
+            [(14, 0.1), (28, 0.05), (28, 0.025), (56, 0.025)]
         from fipy_solver import solve_fipy
 
         solve_fipy(7.0, 2.0, np.zeros((2, 2)), np.ones((2, 7)) / 2, np.array([0.1]), 0.05)  # warm-up
+        fipy_obs: dict[tuple[int, float], Any] = {}
         for nx, dt in configs:
             tm, (t_out, X) = measure(lambda nx=nx, dt=dt: run_fipy(nx, dt, args.sweeps),
                                      args.fipy_repeats, warmup=False, keep=True)
             obs = observe_states(t_out, X)
+            fipy_obs[nx, dt] = (tm, obs)
             add("FiPy", f"nx={nx},dt={dt:g}", tm, obs, m=nx, dt=dt,
                 fullness=float(np.abs(X.sum(axis=1) - 1).max()),
                 volume=float(np.abs(X.mean(axis=-1) - X[0].mean(axis=-1)).max()))
+        # implicit Euler is first order in dt: Richardson in time at fixed nx
+        for (nx, dt), (tm, obs) in list(fipy_obs.items()):
+            if (nx, dt / 2) in fipy_obs:
+                tm2, obs2 = fipy_obs[nx, dt / 2]
+                tmr = {"median": tm["median"] + tm2["median"], "min": tm["min"] + tm2["min"],
+                       "repeats": tm["repeats"], "load": tm2["load"]}
+                add("FiPy+Richardson(dt)", f"nx={nx},dt={dt:g},{dt / 2:g}", tmr,
+                    richardson(obs2, obs, 1), m=nx, dt=dt / 2)
     return {"reference": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in ref.items()},
             "reference_info": ref_info, "rows": rows, "fipy": fipy_info}
 
@@ -330,7 +340,7 @@ def kernel_timer(fn: Callable, S, nu, d, lift, steps: int) -> Callable[[], None]
 
 def throughput(args: argparse.Namespace) -> dict[str, Any]:
     rng = np.random.default_rng(1)
-    out: dict[str, Any] = {"numba": fastkernel.AVAILABLE}
+    out: dict[str, Any] = {"numba": fastkernel.AVAILABLE, "block": fastkernel.BLOCK}
     kernels = [("numpy", step)] + ([("numba", fastkernel.step)] if fastkernel.AVAILABLE else [])
 
     # cost per transition against m
