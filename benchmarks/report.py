@@ -79,8 +79,11 @@ def cheapest_per_family(res: dict[str, Any], key: str, target: float) -> dict[st
 
 
 def figures(res: dict[str, Any], figdir: Path) -> list[str]:
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError:  # the report is still written, without figures
+        print("matplotlib is not installed: no figures (pip install matplotlib)")
+        return []
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -154,6 +157,7 @@ def figures(res: dict[str, Any], figdir: Path) -> list[str]:
 
 def write_report(res: dict[str, Any], doc: Path, figdir: Path) -> None:
     made = figures(res, figdir)
+    res = dict(res, figures=made)
     L: list[str] = []
     mach = res["machine"]
     L += ["# Performance: speed against error, and throughput", "",
@@ -401,7 +405,7 @@ def _advice(res: dict[str, Any]) -> str:
 def throughput_text(res: dict[str, Any]) -> list[str]:
     th = res["throughput"]
     L = ["## Throughput", ""]
-    if (ROOT / "docs" / "figures" / "throughput.png").exists():
+    if res.get("figures") and "throughput.png" in res["figures"]:
         L += ["![throughput](figures/throughput.png)", ""]
     f = th["fits_m"]
     L += ["### Cost per transition against m (N = 3)", "",

@@ -1,7 +1,8 @@
 """Speed against error, and throughput, of markovmix. One command:
 
-    python benchmarks/run.py            # full run (about 10-15 min on 2 cores)
-    python benchmarks/run.py --quick    # smaller sizes, a smoke test (about 1-2 min)
+    python benchmarks/run.py            # full run (about 15 min on 2 cores)
+    python benchmarks/run.py --quick    # smaller sizes, a smoke test (a few minutes);
+                                        # writes to /tmp/markovmix-quick/, not docs/
 
 Writes docs/performance.md, docs/figures/work_precision.png, docs/figures/throughput.png
 and the raw numbers to benchmarks/results.json. Not part of the test suite.
@@ -254,7 +255,7 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
         add("chain+Richardson", f"m={m},{2 * m}", tm, richardson(chain_obs[2 * m], chain_obs[m]), m=2 * m)
 
     print("continuous-time ODE (BDF)", flush=True)
-    ode_ms = [7, 28, 112, 448] if args.quick else [7, 14, 28, 56, 112, 224, 448, 896]
+    ode_ms = [7, 14, 28, 56, 112] if args.quick else [7, 14, 28, 56, 112, 224, 448, 896]
     ode_obs: dict[tuple[int, float], dict[str, Any]] = {}
     ode_time: dict[tuple[int, float], dict[str, Any]] = {}
     for rtol in (1e-3, 1e-6, 1e-9):
@@ -472,10 +473,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweeps", type=int, default=2, help="FiPy Picard sweeps per time step")
     ap.add_argument("--skip-fipy", action="store_true")
     ap.add_argument("--only", choices=["throughput", "precision"], default=None)
-    ap.add_argument("--results", type=Path, default=HERE / "results.json")
-    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "performance.md")
-    ap.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
+    ap.add_argument("--results", type=Path, default=None,
+                    help="default benchmarks/results.json (--quick: /tmp/markovmix-quick/)")
+    ap.add_argument("--doc", type=Path, default=None, help="default docs/performance.md")
+    ap.add_argument("--figures", type=Path, default=None, help="default docs/figures")
     args = ap.parse_args(argv)
+    # a smoke test must not overwrite the committed report
+    out = Path("/tmp/markovmix-quick") if args.quick else None
+    if args.results is None:
+        args.results = out / "results.json" if out else HERE / "results.json"
+    if args.doc is None:
+        args.doc = out / "performance.md" if out else ROOT / "docs" / "performance.md"
+    if args.figures is None:
+        args.figures = out / "figures" if out else ROOT / "docs" / "figures"
+    args.results.parent.mkdir(parents=True, exist_ok=True)
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     t0 = time.perf_counter()
     res: dict[str, Any] = {"machine": machine(), "started": started,
