@@ -167,7 +167,7 @@ class Scene(BaseModel):
             for j, x in enumerate(row):
                 if not math.isfinite(x):
                     problems.append(f"[{a}][{j}] is {x!r}; give a finite fraction in [0, 1]")
-                elif x < 0 or x > 1:
+                elif x < 0 or x > 1 + CELL_SUM_TOL:  # 1 + 5e-10 is a full cell, normalised
                     problems.append(f"[{a}][{j}] is {x!r}; a volume fraction lies in [0, 1]")
         if not problems:
             for j in range(m):
