@@ -216,3 +216,11 @@ def test_non_finite_python_floats_are_validation_errors(value):
     locs = {e["loc"][0] for e in exc.value.errors()}
     assert {"initial_state", "segregation_rates"} <= locs
     assert str(exc.value).count("give a finite") == 2
+
+
+def test_cli_run_too_large_for_memory_is_exit_2(tmp_path):
+    """10^15 transitions: the sigma history alone exceeds any address space."""
+    out = tmp_path / "r.json"
+    rc, stdout, err = _cli(["run", "paper-ternary", "--steps", 10**15, "--output", out])
+    assert rc == 2 and "not enough memory" in err and "Traceback" not in err
+    assert not out.exists()

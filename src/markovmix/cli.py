@@ -238,6 +238,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MarkovmixError as exc:
         print(f"markovmix: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except MemoryError:  # e.g. --steps 10**11: the sigma history alone would not fit
+        print("markovmix: error: not enough memory for this run; use fewer --steps or cells, "
+              "and no --states", file=sys.stderr)
+        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("markovmix: interrupted", file=sys.stderr)
         return 130
