@@ -198,8 +198,8 @@ def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
 def rebalance(S: np.ndarray, totals: np.ndarray) -> np.ndarray:
     """Undo accumulated rounding: each component back to its total, each cell back to 1.
 
-    ``S[a, :] *= T[a] / sum_j S[a, j]`` for every component with a non-zero sum,
-    then ``S[:, j] /= sum_a S[a, j]``: one multiplicative sweep of iterative
+    ``S[a, :] *= T[a] / sum_j S[a, j]`` for every component (one with a zero sum
+    stays zero), then ``S[:, j] /= sum_a S[a, j]``: one multiplicative sweep of iterative
     proportional fitting. Both factors are ``1 + O(ulp)`` on a state that the
     kernel produced from a rebalanced one, so it changes the state only at
     rounding level; zeros stay exactly zero and no fraction changes sign.
@@ -213,9 +213,10 @@ def rebalance(S: np.ndarray, totals: np.ndarray) -> np.ndarray:
     -------
     array (..., N, m), a new array
     """
-    R = S.sum(axis=-1, keepdims=True)
-    S = S * np.divide(totals, R, out=np.ones_like(R), where=R > 0)
-    S /= S.sum(axis=-2, keepdims=True)
+    # a component with R == 0 has T == 0 (it is exactly zero throughout): the floor turns
+    # 0/0 into 0/5e-324 = 0 without a branch; a subnormal R >= 5e-324 is divided exactly
+    S = S * (totals / np.maximum(np.add.reduce(S, axis=-1, keepdims=True), 5e-324))
+    np.divide(S, np.add.reduce(S, axis=-2, keepdims=True), out=S)
     return S
 
 
