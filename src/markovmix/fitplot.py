@@ -102,7 +102,7 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
         ax.set_xlabel("cell (1 = top)")
     for ax in axes[:, 0]:
         ax.set_ylabel("volume fraction")
-    fitted = ", ".join(f"{k} = {v:.4g} ± {result.standard_errors[k]:.2g}"
+    fitted = ", ".join(f"{k} = {v:.4g} ± {result.standard_errors[k]:#.2g}"
                        for k, v in result.parameters.items()) or "nothing fitted"
     more = f" ({n} of {len(steps)} measured steps shown)" if n < len(steps) else ""
     fitted = textwrap.fill(fitted, width=40 * ncols)
