@@ -13,8 +13,8 @@ docs/numerics.md.
 
 from __future__ import annotations
 
-import math
 import sys
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -451,6 +451,47 @@ def hard_chains(draw):
 def test_hard_chains_keep_invariants_and_match_reference(chain, steps):
     S0, nu, d = chain
     check_case(S0, nu, d, steps, reference=S0.shape[0] * S0.shape[1] <= 60)
+
+
+def exact_step(S0, nu, d) -> np.ndarray:
+    """One transition in exact rational arithmetic (the closed form of markovmix.kernel,
+    equal to the sequential eqs. 13-18 in exact arithmetic), rounded once at the end."""
+    N, m = S0.shape
+    S = [[Fraction(float(x)) for x in row] for row in S0]
+    NU = [[Fraction(float(x)) for x in row] for row in nu]
+    D = Fraction(float(d))
+    E = [b for b in range(N) if sum(NU[a][b] for a in range(b)) > 0]
+    v = [[sum((NU[a][b] * S[b][j + 1] for b in range(a + 1, N)), Fraction(0))
+          for j in range(m - 1)] for a in range(N)]
+    G = [[D * (S[a][j] - S[a][j + 1]) + v[a][j] * S[a][j] for j in range(m - 1)] for a in range(N)]
+    S1 = [[S[a][j] - (G[a][j] if j < m - 1 else 0) + (G[a][j - 1] if j > 0 else 0)
+           for j in range(m)] for a in range(N)]
+    for j in range(m - 1):
+        F = sum(v[a][j] * S[a][j] for a in range(N))
+        supply = sum(S1[b][j + 1] for b in E)
+        if supply > 0:
+            for b in E:
+                G[b][j] -= F * S1[b][j + 1] / supply
+    return np.array([[float(S[a][j] - (G[a][j] if j < m - 1 else 0) + (G[a][j - 1] if j > 0 else 0))
+                      for j in range(m)] for a in range(N)])
+
+
+@settings(max_examples=40)
+@given(hard_chains(), st.integers(1, 3))
+def test_kernel_equals_exact_rational_arithmetic(chain, steps):
+    """An oracle without rounding: the kernel agrees with exact arithmetic to a few ulps,
+    step by step, on the hard chains (the float reference can be worse there, see
+    docs/numerics.md, known limits)."""
+    S, nu, d = chain
+    if S.shape[0] * S.shape[1] > 40:
+        S = S[:, :max(1, 40 // S.shape[0])]
+        S = S / S.sum(axis=0)
+    lift = displaceable(nu).astype(float)[:, None]
+    for _ in range(steps):
+        X = exact_step(S, nu, d)
+        S, _ = step(S, nu, np.array([[d]]), lift)
+        assert np.abs(S - X).max() <= 1e-15
+        assert S.min() >= 0.0 or np.abs(S[S < 0]).max() <= 1e-16
 
 
 # -- the figures of docs/numerics.md -------------------------------------------------
