@@ -129,6 +129,9 @@ def figures(res: dict[str, Any], figdir: Path) -> list[str]:
                           ("copy", "np.copyto of the state")):
             if name in th["per_m"][0]:
                 ax.loglog(ms, [r[name]["per"] for r in th["per_m"]], marker="o", label=lab)
+        top = th["per_m"][-1]["numpy"]["per"]
+        ax.loglog(ms, [top * m / ms[-1] for m in ms], color="grey", linestyle="--", linewidth=0.8,
+                  label="∝ m (through the largest numpy point)")
         ax.set_xlabel("cells m (N = 3)")
         ax.set_ylabel("seconds per transition (median)")
         ax.grid(True, which="both", alpha=0.3)
