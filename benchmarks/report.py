@@ -305,7 +305,7 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
           "Cheapest measured setting of each method that reaches a profile error (volume "
           "fraction, 7 layers) at or below the target; the overall cheapest is in bold:", "",
           "| target | " + " | ".join(FAMILIES) + " |", "|---|" + "---|" * len(FAMILIES)]
-    for target in (1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4):
+    for target in (2e-1, 1e-1, 3e-2, 1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5):
         per = cheapest_per_family(res, "profiles", target)
         if not per:
             L.append(f"| {target:g} | " + " | ".join("—" for _ in FAMILIES) + " |")
@@ -320,7 +320,16 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
                 s = f"{r['label']}: {fmt_t(r['seconds'])}"
                 cells.append(f"**{s}**" if r is best else s)
         L.append(f"| {target:g} | " + " | ".join(cells) + " |")
-    L += ["", _advice(res), ""]
+    L += ["", _advice(res)]
+    if "throughput" in res:
+        b = res["throughput"]["batch"]
+        ch7 = [r for r in _rows(res, "chain") if r["m"] == 7]
+        per_scene = b["transitions"] / b["march_batched_rate"]
+        L += ["", f"Many scenes at the paper's resolution: in a batch of {b['B']}, one scene of "
+              f"{b['transitions']} transitions costs {fmt_t(per_scene)} through `march`"
+              + (f", against {fmt_t(ch7[0]['seconds'])} for one m = 7 run on its own above"
+                 if ch7 else "") + " (see Throughput)."]
+    L.append("")
     return L
 
 
