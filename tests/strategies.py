@@ -47,6 +47,19 @@ def layered_states(draw, n: int, m: int) -> np.ndarray:
     return S
 
 
+def shrink_into_bound(nu: np.ndarray, d: float) -> np.ndarray:
+    """Shrink rates scaled onto the bound until rounding no longer puts them above it.
+
+    The overshoot is a few ulps of 1, which can be many ulps of small rates, so the
+    shrink factor doubles each time (at most ~50 rounds) instead of stepping by one ulp.
+    """
+    eps = 2.0**-52
+    while float(validity_bound(nu, d)) > 1.0:
+        nu = nu * (1.0 - eps)
+        eps *= 2.0
+    return nu
+
+
 @st.composite
 def rates(draw, n: int, d: float, at_boundary: bool | None = None) -> np.ndarray:
     """Strictly upper-triangular rates within the sufficient validity bound for ``d``."""
@@ -66,8 +79,7 @@ def rates(draw, n: int, d: float, at_boundary: bool | None = None) -> np.ndarray
             return nu if bound <= 1.0 else np.zeros((n, n))
         c = (1.0 - 2 * d) / X
         nu = nu * (c if at_boundary else min(1.0, c))
-        while float(validity_bound(nu, d)) > 1.0:  # rounding can overshoot by 1 ulp
-            nu = np.nextafter(nu, 0.0)
+        nu = shrink_into_bound(nu, d)
     return nu
 
 

@@ -21,7 +21,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
-from strategies import scene_of
+from strategies import scene_of, shrink_into_bound
 
 from markovmix import compile_scene, simulate, validity_bound
 from markovmix.kernel import displaceable, step
@@ -440,8 +440,7 @@ def hard_chains(draw):
         X = b - 2 * d
         # X >= max(nu), so nu / X <= 1 cannot overflow even for a subnormal X
         nu = (nu / X) * (1 - 2 * d) if X > 0 else np.zeros((n, n))
-        while float(validity_bound(nu, d)) > 1.0:
-            nu = np.nextafter(nu, 0.0)
+        nu = shrink_into_bound(nu, d)  # not ulp by ulp: that can take ~2**52 rounds
     S = draw(hard_states(n, m))
     return S, nu, d
 
