@@ -13,13 +13,19 @@ MAX_M = 60
 
 
 @st.composite
-def states(draw, n: int, m: int) -> np.ndarray:
-    """(n, m) full states: each cell sums to 1; many zeros, some near-empty entries."""
+def states(draw, n: int, m: int, tiny: bool = True) -> np.ndarray:
+    """(n, m) full states: each cell sums to 1; many zeros, some near-empty entries
+    (1e-12; with ``tiny`` also 1e-300 and any smaller normal float)."""
+    fractions = st.floats(0.0, 1.0, allow_subnormal=False)
+    if not tiny:  # nothing between 0 and 1e-12
+        fractions = fractions.map(lambda x: x if x >= 1e-12 else 0.0)
+    values = [st.just(0.0), st.just(1e-12), fractions]
+    if tiny:
+        values.append(st.just(1e-300))
     raw = draw(
         st.lists(
             st.lists(
-                st.one_of(st.just(0.0), st.just(1e-300), st.just(1e-12),
-                          st.floats(0.0, 1.0, allow_subnormal=False)),
+                st.one_of(*values),
                 min_size=n, max_size=n,
             ),
             min_size=m, max_size=m,
@@ -84,13 +90,14 @@ def rates(draw, n: int, d: float, at_boundary: bool | None = None) -> np.ndarray
 
 
 @st.composite
-def chains(draw, max_n: int = MAX_N, max_m: int = MAX_M, min_n: int = 1, layered: bool = False):
-    """(S, nu, d) for a random valid scene."""
+def chains(draw, max_n: int = MAX_N, max_m: int = MAX_M, min_n: int = 1, layered: bool = False,
+           tiny: bool = True):
+    """(S, nu, d) for a random valid scene (``tiny``: allow 1e-300 entries in the state)."""
     n = draw(st.integers(min_n, max_n))
     m = draw(st.integers(1, max_m))
     d = draw(st.one_of(st.just(0.0), st.just(0.5), st.floats(0.0, 0.5, allow_subnormal=False)))
     nu = draw(rates(n, d))
-    S = draw(layered_states(n, m) if layered else states(n, m))
+    S = draw(layered_states(n, m) if layered else states(n, m, tiny))
     return S, nu, d
 
 

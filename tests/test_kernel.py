@@ -35,7 +35,11 @@ def test_invariants_hold(chain, steps):
     assert X.max() <= 1 + 1e-15
 
 
-@given(chains(), st.integers(1, 6))
+# No 1e-300 entries here: the paper's eq. (13) computes the void as 1 - sum_a S[a, j], whose
+# rounding (~1e-16) the literal fill then takes from a displaceable supply of ~1e-300, so the
+# reference itself goes wrong by far more than the kernel there. Those near-empty cells are
+# checked against exact rational arithmetic in test_hard_cases.py instead.
+@given(chains(tiny=False), st.integers(1, 6))
 def test_production_equals_reference(chain, steps):
     S0, nu, d = chain
     if S0.shape[1] > 25:  # the reference is O(N m^2) per step in pure Python
