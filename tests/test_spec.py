@@ -134,7 +134,7 @@ def test_formatted_error_names_field_value_and_fix():
         mm.Scene.model_validate(dict(CANONICAL, dispersion=0.9, extra_key=1))
     text = mm.format_validation_error(info.value, "my.json")
     assert text.startswith("my.json: 2 problem(s)")
-    assert "dispersion" in text and "0.9" in text
+    assert "dispersion" in text and "0.9" in text and "0 <= d <= 0.5" in text
     assert "extra_key" in text and "remove it" in text
 
 

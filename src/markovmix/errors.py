@@ -38,6 +38,19 @@ def _loc(loc: tuple) -> str:
     return out or "(scene)"
 
 
+#: The fix to suggest when pydantic's own type or range check fails on a scene field
+#: (the physics checks in markovmix.spec carry their own fix in their message).
+FIELD_HINTS = {
+    "dispersion": "d is the probability of a move to each neighbouring cell: give a number "
+                  "with 0 <= d <= 0.5 (in physical units, a smaller dt lowers d = D dt/dx^2)",
+    "steps": "give a whole number of transitions, 0 <= steps <= 100000000",
+    "segregation_rates": "give an N x N list of lists of numbers in [0, 1]",
+    "initial_state": "give N rows (components) of m numbers (cells from the top) in [0, 1]",
+    "transition_duration": "give a positive, finite duration of one transition (or leave it out)",
+    "components": 'give a list of objects such as {"name": "fine"}',
+}
+
+
 def format_validation_error(exc: ValidationError, label: str = "scene") -> str:
     """One line per problem: ``label: field: message (got value)``."""
     lines = [f"{label}: {exc.error_count()} problem(s):"]
@@ -51,6 +64,9 @@ def format_validation_error(exc: ValidationError, label: str = "scene") -> str:
             if len(shown) > 60:
                 shown = shown[:57] + "..."
             line += f" (got {shown})"
+        hint = FIELD_HINTS.get(err["loc"][0]) if err["loc"] else None
+        if err["type"] not in ("value_error", "missing", "extra_forbidden") and hint:
+            line += f"; {hint}"
         if err["type"] == "extra_forbidden":
             line += "; remove it or check its spelling (markovmix schema lists the fields)"
         elif err["type"] == "missing":
