@@ -47,7 +47,15 @@ from pydantic import (
 
 from .errors import MarkovmixError
 from .kernel import validity_bound
-from .spec import CELL_SUM_TOL, Component, Scene, _read_source, parse_json
+from .spec import (
+    CELL_SUM_TOL,
+    Component,
+    Scene,
+    _read_source,
+    check_unique_names,
+    parse_json,
+    segregation_matrix_problems,
+)
 
 #: Layer thicknesses must add up to the bed height within this relative tolerance.
 HEIGHT_TOL = 1e-9
@@ -136,31 +144,14 @@ class PhysicalScene(BaseModel):
     @field_validator("components")
     @classmethod
     def _unique_names(cls, v: list[Component]) -> list[Component]:
-        names = [c.name for c in v]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise ValueError(f"duplicate component names {dup}; give each component its own name")
+        check_unique_names(v)
         return v
 
     @field_validator("segregation_velocities")
     @classmethod
     def _velocities(cls, V: list[list[float]], info: ValidationInfo) -> list[list[float]]:
-        comps = info.data.get("components")
-        n = len(V) if comps is None else len(comps)
-        names = [c.name for c in comps] if comps else [str(a) for a in range(n)]
-        if len(V) != n or any(len(row) != n for row in V):
-            raise ValueError(f"must be {n} x {n} (one row and one column per component)")
-        problems = []
-        for a, row in enumerate(V):
-            for b, x in enumerate(row):
-                if not math.isfinite(x) or x < 0:
-                    problems.append(f"[{a}][{b}] is {x!r}; give a finite velocity >= 0")
-                elif x != 0 and a >= b:
-                    problems.append(
-                        f"[{a}][{b}] ({names[a]} into {names[b]}) is {x!r} but only entries "
-                        "above the diagonal (a < b) may be non-zero: list the components from "
-                        "the one that sinks most to the one that rises most, or set this entry "
-                        "to 0")
+        problems = segregation_matrix_problems(V, info.data.get("components"), "velocity",
+                                               upper=None)
         if problems:
             raise ValueError("; ".join(problems))
         return V

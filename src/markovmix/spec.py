@@ -35,6 +35,45 @@ def _finite(value: float, where: str) -> None:
         raise ValueError(f"{where} is {value!r}; give a finite number")
 
 
+def check_unique_names(components: list[Any]) -> None:
+    """Raise ValueError naming the duplicates if two components share a name."""
+    names = [c.name for c in components]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ValueError(f"duplicate component names {dup}; give each component its own name")
+
+
+def segregation_matrix_problems(M: list[list[float]], components: list[Any] | None,
+                                what: str, upper: float | None) -> list[str]:
+    """Problems of an N x N segregation matrix (rates or velocities), one string each.
+
+    Entries must be finite, ``>= 0`` (and ``<= upper`` when given) and zero on and below
+    the diagonal: a non-zero entry ``[a][b]`` with ``a >= b`` means the components are
+    listed in the wrong order.
+    """
+    problems = []
+    n = len(M)
+    if components is not None and n != len(components):
+        k = len(components)
+        problems.append(f"has {n} rows but there are {k} components; the matrix must be {k} x {k}")
+    names = [c.name for c in components] if components else None
+    allowed = ">= 0" if upper is None else f"in [0, {upper:g}]"
+    for a, row in enumerate(M):
+        if len(row) != n:
+            problems.append(f"row {a} has {len(row)} entries; the matrix must be {n} x {n}")
+        for b, x in enumerate(row):
+            if not math.isfinite(x) or x < 0 or (upper is not None and x > upper):
+                problems.append(f"[{a}][{b}] is {x!r}; give a finite {what} {allowed}")
+            elif x != 0 and a >= b:
+                who = f" ({names[a]} into {names[b]})" if names and max(a, b) < len(names) else ""
+                problems.append(
+                    f"[{a}][{b}]{who} is {x!r} but only entries above the diagonal (a < b) "
+                    "may be non-zero, so the component order is wrong: list the components "
+                    "from the one that sinks most to the one that rises most, or set this entry to 0"
+                )
+    return problems
+
+
 class Component(BaseModel):
     """One component of the mixture."""
 
@@ -110,38 +149,13 @@ class Scene(BaseModel):
     @field_validator("components")
     @classmethod
     def _unique_names(cls, v: list[Component]) -> list[Component]:
-        names = [c.name for c in v]
-        dup = sorted({n for n in names if names.count(n) > 1})
-        if dup:
-            raise ValueError(f"duplicate component names {dup}; give each component its own name")
+        check_unique_names(v)
         return v
 
     @field_validator("segregation_rates")
     @classmethod
     def _rates(cls, v: list[list[float]], info: ValidationInfo) -> list[list[float]]:
-        problems = []
-        n = len(v)
-        comps = info.data.get("components")
-        if comps is not None and n != len(comps):
-            problems.append(
-                f"has {n} rows but there are {len(comps)} components; give an N x N matrix"
-            )
-        for a, row in enumerate(v):
-            if len(row) != n:
-                problems.append(f"row {a} has {len(row)} entries; the matrix must be {n} x {n}")
-            for b, x in enumerate(row):
-                if not math.isfinite(x):
-                    problems.append(f"[{a}][{b}] is {x!r}; give a finite rate in [0, 1]")
-                elif x < 0 or x > 1:
-                    problems.append(f"[{a}][{b}] is {x!r}; a rate is a probability in [0, 1]")
-                elif x != 0 and a >= b:
-                    names = [c.name for c in comps] if comps else None
-                    who = f" ({names[a]} into {names[b]})" if names and max(a, b) < len(names) else ""
-                    problems.append(
-                        f"[{a}][{b}]{who} is {x!r} but only entries above the diagonal (a < b) "
-                        "may be non-zero, so the component order is wrong: list the components "
-                        "from the one that sinks most to the one that rises most, or set this entry to 0"
-                    )
+        problems = segregation_matrix_problems(v, info.data.get("components"), "rate", upper=1.0)
         if problems:
             raise ValueError("; ".join(problems))
         return v
