@@ -156,8 +156,7 @@ def case_boundary_ternary():
     d = 0.2
     X = float(validity_bound(PAPER_NU, d)) - 2 * d
     nu = PAPER_NU * ((1 - 2 * d) / X)
-    while float(validity_bound(nu, d)) > 1.0:
-        nu = np.nextafter(nu, 0.0)
+    nu = shrink_into_bound(nu, d)
     return layered([1, 2, 4]), nu, d, 60
 
 
