@@ -153,3 +153,11 @@ def test_load_errors(tmp_path):
     f.write_text("[1, 2]")
     with pytest.raises(mm.SceneLoadError, match="JSON object"):
         mm.load_scene(f)
+
+
+def test_decimal_rounding_is_rescaled_without_a_note():
+    # 0.2 + 0.7 + 0.1 is 1 - 1.1e-16 in binary: rescaled and recorded, but not worth a note
+    S = [[0.2, 0, 0, 0, 0, 0, 0], [0.7, 1, 1, 0, 0, 0, 0], [0.1, 0, 0, 1, 1, 1, 1]]
+    r = mm.simulate(mm.load_scene(dict(CANONICAL, initial_state=S)), steps=3)
+    assert 0 < r.normalization < 1e-15
+    assert not r.notes

@@ -254,7 +254,9 @@ def _validity_error(bad: Any, k: int, substeps: int,
 def _result(c: Compiled, steps: int, sig: np.ndarray, final: np.ndarray,
             states: np.ndarray | None, n: int) -> Result:
     notes = []
-    if c.normalization:
+    # a decimal file such as 0.1 + 0.2 + 0.7 misses 1 by an ulp or two: rescaled, recorded in
+    # Result.normalization, but not worth a note
+    if c.normalization > 8 * np.finfo(float).eps:
         notes.append(
             f"initial state normalised: cells summed to 1 within {c.normalization:.3g} and were rescaled"
         )
