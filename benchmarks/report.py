@@ -382,7 +382,8 @@ def summary_text(res: dict[str, Any]) -> list[str]:
     if big.get("numba"):
         ratio_nb = big["numba"]["per"] / big["copy"]["per"]
         txt += (f", the optional compiled kernel {ratio_nb:.1f} (goal ≤ 5×: "
-                f"{'met' if ratio_nb <= 5 else 'NOT met'} in this run)")
+                f"{'met' if ratio_nb <= 5 else 'NOT met'} in this run; the ratio is noisy, see "
+                "Throughput)")
     L += [txt + ".", ""]
     ch = _rows(res, "chain")
     if len(ch) >= 3:
@@ -442,6 +443,17 @@ def throughput_text(res: dict[str, Any]) -> list[str]:
                  f"{fmt_t(fit['overhead_s'])} per transition, then {fit['per_cell_s'] * 1e9:.3g} "
                  "ns per cell")
     big = th["per_m"][-1]
+    cp = big["copy"]
+    spread = (f" The copy itself is noisy on a shared machine (this run: median "
+              f"{fmt_t(cp['median'] / cp['inner'] if cp.get('inner', 1) > 1 else cp['per'])}, "
+              f"minimum {fmt_t(cp['min'] * cp['per'] / cp['median'])}); with minima instead of "
+              f"medians the ratios are numpy {big['numpy']['per_min'] / (cp['min'] * cp['per'] / cp['median']):.0f}"
+              + (f", numba {big['numba']['per_min'] / (cp['min'] * cp['per'] / cp['median']):.1f}"
+                 if big.get("numba") else "")
+              + ". Between runs on this machine the numba ratio at m = 10⁶ ranged from about 2 "
+              "to 6 (a copy of the 24 MB state took 2-8 ms), so the 5× goal is met only "
+              "roughly; at m = 10⁵, where the state fits in cache and the copy is faster, "
+              "it is not.")
     L += ["", f"At m = {big['m']:g} one numpy transition costs "
           f"{big['numpy']['per'] / big['copy']['per']:.0f} copies of the state"
           + (f", one compiled (numba) transition {big['numba']['per'] / big['copy']['per']:.1f} "
@@ -456,7 +468,7 @@ def throughput_text(res: dict[str, Any]) -> list[str]:
           "at small m because of the extra shape checks, and still tens of copies per "
           "transition (development measurement, not re-run here), so `kernel.step` was left "
           "as it is and numpy stays the default and the oracle; the compiled kernel is "
-          "tested against it to 1e-14 (tests/test_fastkernel.py).", ""]
+          "tested against it to 1e-14 (tests/test_fastkernel.py)." + spread, ""]
     L += [f"### Cost against N (m = {th['m_for_n']:g})", "", "| N | numpy step | numba step | copy | numpy per N·m | "
           "numba per N·m |", "|---|---|---|---|---|---|"]
     for r in th["per_n"]:
