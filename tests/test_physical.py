@@ -177,7 +177,7 @@ def test_cli_runs_a_physical_scene_and_rejects_a_bad_one(tmp_path, capsys):
     good = tmp_path / "good.json"
     good.write_text(json.dumps(base()))
     assert main(["run", str(good)]) == 0
-    assert "optimum after 20 (2 min)" in capsys.readouterr().out
+    assert "optimum after 20 transitions (2 min)" in capsys.readouterr().out
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps(base(dt=0.5)))
     out = tmp_path / "out.json"

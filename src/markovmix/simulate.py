@@ -118,20 +118,20 @@ class Result:
 
         def when(k: int) -> str:
             if self.transition_duration is None:
-                return f"{k}"
-            return f"{k} ({k * self.transition_duration:g} {self.time_unit})"
+                return f"{k} transitions"
+            return f"{k} transitions ({k * self.transition_duration:g} {self.time_unit})"
 
         k = self.optimum_mixture
         lines = [
             f"scene {self.scene}: {len(self.components)} components, "
             f"{self.final_state.shape[1]} cells, {self.steps} transitions",
-            f"  whole mixture: optimum after {when(k)} transitions, "
+            f"  whole mixture: optimum after {when(k)}, "
             f"sigma min {self.sigma_mixture[k]:.6g} (initial {self.sigma_mixture[0]:.6g}, "
             f"final {self.sigma_mixture[-1]:.6g})",
         ]
         for a, (name, ka) in enumerate(self.optimum_components.items()):
             lines.append(
-                f"  {name}: optimum after {when(ka)} transitions, sigma min {self.sigma[ka, a]:.6g}"
+                f"  {name}: optimum after {when(ka)}, sigma min {self.sigma[ka, a]:.6g}"
             )
         lines.extend(f"  note: {n}" for n in self.notes)
         return "\n".join(lines)
