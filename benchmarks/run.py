@@ -52,10 +52,14 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-import markovmix as mm  # noqa: E402
 from markovmix import fastkernel  # noqa: E402
 from markovmix.continuous import solve_continuous  # noqa: E402
-from markovmix.convergence import coarse_average, coarse_sigma, parabola_minimum  # noqa: E402
+from markovmix.convergence import (  # noqa: E402
+    coarse_average,
+    coarse_sigma,
+    observe_chain,
+    parabola_minimum,
+)
 from markovmix.kernel import displaceable, step  # noqa: E402
 from markovmix.physical import paper_experiment  # noqa: E402
 from markovmix.simulate import march  # noqa: E402
@@ -163,28 +167,10 @@ def run_chain(m: int, compiled: bool = False) -> tuple[np.ndarray, np.ndarray, n
     fastkernel.step with ``compiled``), observing the 7-layer sigma every transition;
     returns (times, curve, profiles)."""
     sc = paper_experiment(m).to_scene()
-    c = mm.compile_scene(sc)
-    nu, d = c.nu[None], np.full((1, 1, 1), c.d)
-    lift = displaceable(nu).astype(float)[..., None]
-    S = c.state[None]
-    want = {int(round(tp / c.transition_duration)): i for i, tp in enumerate(T_PROFILE)}
-    prof = np.empty((len(T_PROFILE),) + c.state.shape[:1] + (LAYERS,))
-    curve = np.empty(c.steps + 1)
-    chunk = 512
-    buf = np.empty((chunk,) + c.state.shape)
-    kstep = fastkernel.step if compiled else step
-    for start in range(0, c.steps + 1, chunk):  # observe `chunk` states at once
-        n = min(chunk, c.steps + 1 - start)
-        for i in range(n):
-            if start + i:
-                S, _ = kstep(S, nu, d, lift)
-            buf[i] = S[0]
-        C = layers(buf[:n])
-        curve[start:start + n] = np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
-        for k, row in want.items():
-            if start <= k < start + n:
-                prof[row] = C[k - start]
-    return np.arange(c.steps + 1) * c.transition_duration, curve, prof
+    dt = sc.transition_duration
+    at = [int(round(tp / dt)) for tp in T_PROFILE]
+    curve, prof = observe_chain(sc, at, LAYERS, kernel=fastkernel.step if compiled else step)
+    return np.arange(sc.steps + 1) * dt, curve, prof
 
 
 def run_ode(m: int, rtol: float, atol: float | None = None) -> dict[str, Any]:

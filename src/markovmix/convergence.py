@@ -40,12 +40,15 @@ import sys
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from .compile import compile_scene
 from .errors import MarkovmixError
 from .kernel import displaceable, step, validity_bound
 from .physical import PhysicalScene, paper_experiment
+from .spec import Scene
 
 
 @dataclass(frozen=True)
@@ -172,6 +175,40 @@ def coarse_sigma(states: np.ndarray, coarse: int) -> np.ndarray:
     return np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
 
 
+def observe_chain(sc: Scene, at_steps: Sequence[int], coarse: int,
+                  kernel: Callable[..., tuple[np.ndarray, Any]] = step
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """March a chain scene with ``kernel`` (``kernel.step`` or ``fastkernel.step``) and observe
+    it on a coarse grid of ``coarse`` blocks every transition.
+
+    Returns
+    -------
+    curve : array (steps+1,): ``coarse_sigma`` of the block averages after each transition
+    profiles : array (len(at_steps), N, coarse): the block averages after those transitions
+    """
+    c = compile_scene(sc)
+    nu, d = c.nu[None], np.full((1, 1, 1), c.d)
+    lift = displaceable(nu).astype(float)[..., None]
+    S = c.state[None]
+    row_of = {k: i for i, k in enumerate(at_steps)}
+    prof = np.empty((len(at_steps), c.state.shape[0], coarse))
+    curve = np.empty(c.steps + 1)
+    chunk = 512
+    buf = np.empty((chunk,) + c.state.shape)
+    for start in range(0, c.steps + 1, chunk):  # observe `chunk` states at once
+        n = min(chunk, c.steps + 1 - start)
+        for i in range(n):
+            if start + i:
+                S, _ = kernel(S, nu, d, lift)
+            buf[i] = S[0]
+        C = coarse_average(buf[:n], coarse)  # (n, N, coarse)
+        curve[start:start + n] = np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))  # coarse_sigma
+        for k, row in row_of.items():
+            if start <= k < start + n:
+                prof[row] = C[k - start]
+    return curve, prof
+
+
 def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
               times: Sequence[float] = (), coarse: int | None = None) -> Level:
     """March ``scene`` at ``m`` cells (time step ``dt``: default the scene's rule at
@@ -183,9 +220,6 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
     if float(validity_bound(nu[0], sc.dispersion)) > 1:
         raise MarkovmixError(f"level m = {m}: dt = {dt_:g} leaves the validity region; "
                              "use a smaller dt")
-    d = np.full((1, 1, 1), sc.dispersion)
-    lift = displaceable(nu).astype(float)[..., None]
-    S = np.array(sc.initial_state)[None]
     want = {}
     for t in times:
         k = round(t / dt_)
@@ -193,22 +227,8 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
             raise MarkovmixError(f"time {t} is not a transition time of level m = {m} "
                                  f"(dt = {dt_:g}, duration {scene.duration:g})")
         want[k] = len(want)
-    prof = np.empty((len(want), scene.n_components, coarse))
-    curve = np.empty(sc.steps + 1)
-    chunk = 512
-    buf = np.empty((chunk,) + S.shape[1:])
     t0 = _time.perf_counter()
-    for start in range(0, sc.steps + 1, chunk):  # observe `chunk` states at once
-        n = min(chunk, sc.steps + 1 - start)
-        for i in range(n):
-            if start + i:
-                S, _ = step(S, nu, d, lift)
-            buf[i] = S[0]
-        C = coarse_average(buf[:n], coarse)  # (n, N, coarse)
-        curve[start:start + n] = np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))  # coarse_sigma
-        for k, row in want.items():
-            if start <= k < start + n:
-                prof[row] = C[k - start]
+    curve, prof = observe_chain(sc, list(want), coarse)
     seconds = _time.perf_counter() - t0
     t_opt, s_min = _vertex(curve, dt_)
     return Level(m=m, dx=scene.dx(m), dt=dt_, steps=sc.steps, optimum_time=t_opt,
