@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernel import displaceable, validity_bound
+from .kernel import validity_bound
 from .spec import Scene
 
 
@@ -28,10 +28,6 @@ class Compiled:
     normalization: float
     transition_duration: float | None
     time_unit: str
-
-    @property
-    def lift(self) -> np.ndarray:
-        return displaceable(self.nu)
 
 
 def compile_scene(scene: Scene) -> Compiled:
