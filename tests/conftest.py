@@ -25,6 +25,12 @@ def _strict_floats():
     np.seterr(**old)
 
 
+@pytest.fixture(scope="session", params=["numpy", "numba"])
+def backend(request):
+    """Each engine backend in turn: a property of the engine must hold on both."""
+    return request.param
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(20170531)

@@ -18,7 +18,8 @@ def test_run_prints_summary_and_writes_json(tmp_path, capsys):
     assert "optimum after 20 transitions" in text
     data = json.loads(out.read_text())
     assert set(data) == {"scene", "steps", "components", "sigma", "sigma_mixture", "optimum",
-                         "final_state"}
+                         "final_state", "backend"}
+    assert data["backend"] in ("numpy", "numba")
     assert data["scene"] == "paper-ternary" and data["steps"] == 60
     assert data["components"] == ["fine", "middle", "coarse"]
     assert np.array(data["sigma"]).shape == (61, 3)

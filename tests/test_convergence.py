@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from markovmix import MarkovmixError, load_scene, simulate
+from markovmix.engine import layer_average
 from markovmix.convergence import (
-    coarse_average,
     convergence_study,
     observed_orders,
     parabola_minimum,
@@ -77,13 +77,13 @@ def test_fine_cells_resolve_more_variance_than_the_coarse_layers():
     sc = paper_experiment(28).to_scene()
     res = simulate(sc, store_states=True)
     fine = res.sigma_mixture
-    coarse = sigma_mixture(sigma(coarse_average(res.states, 7)))
+    coarse = sigma_mixture(sigma(layer_average(res.states, 7)))
     assert np.all(fine >= coarse - 1e-15)
     assert np.max(fine - coarse) > 0.01
 
 
 def test_helpers_and_bad_input():
-    assert coarse_average(np.arange(12.0).reshape(1, 12), 3).tolist() == [[1.5, 5.5, 9.5]]
+    assert layer_average(np.arange(12.0).reshape(1, 12), 3).tolist() == [[1.5, 5.5, 9.5]]
     np.testing.assert_allclose(observed_orders([np.array(1.0), np.array(0.5),
                                                 np.array(0.25)]), [1.0])
     np.testing.assert_allclose(observed_orders([4.0, 2.0, 1.0, 0.5]), [1.0, 1.0])

@@ -299,12 +299,26 @@ def test_progress_bar_draws_on_a_terminal_after_the_delay():
         calls.append(k)
         bar(k)
 
-    simulate(load_scene("binary"), steps=1000, progress=spy)
+    simulate(load_scene("binary"), steps=1000, progress=spy, backend="numpy")
     bar.close()
-    assert calls == [256, 512, 768, 1000]  # every 256 transitions and at the end
+    assert calls == [256, 512, 768, 1000]  # numpy: every 256 transitions and at the end
     text = stream.getvalue()
     assert text.count("\r") == 4 and text.endswith("\n")
     assert "1000/1000 transitions" in text and "100.0%" in text
+
+
+def test_compiled_runs_report_progress_between_chunks(monkeypatch):
+    from markovmix import engine
+
+    # chunks of about 0.1 s of work; a tiny budget makes a short run take several
+    monkeypatch.setattr(engine, "_CHUNK_SECONDS", 1e-6)
+    calls: list[int] = []
+    r = simulate(load_scene("binary"), steps=1000, progress=calls.append, backend="numba")
+    assert len(calls) > 2 and calls == sorted(calls) and calls[-1] == 1000
+    plain = simulate(load_scene("binary"), steps=1000, backend="numba")
+    # chunking does not change the run
+    np.testing.assert_array_equal(r.sigma, plain.sigma)
+    np.testing.assert_array_equal(r.final_state, plain.final_state)
 
 
 def test_progress_bar_silent_when_quick_or_not_a_terminal():

@@ -1,7 +1,7 @@
 """Hard cases: the corners of the model where a naive implementation breaks.
 
-Each named case runs through the production path (:func:`markovmix.simulate.march`,
-with its per-step rebalance) *and* the bare kernel (:func:`markovmix.kernel.step`, flux
+Each named case runs through the production path (:func:`markovmix.engine.march`,
+with its per-step rebalance, on every backend) *and* the bare kernel (:func:`markovmix.kernel.step`, flux
 form only, so that the rebalance cannot hide a kernel error), and is compared with the
 paper-literal oracle :func:`markovmix.reference.reference_step` where the size allows.
 Invariants are held to ``TOL = 1e-12``: each component's volume, full cells, fractions in
@@ -26,7 +26,7 @@ from strategies import scene_of, shrink_into_bound
 from markovmix import compile_scene, simulate, validity_bound
 from markovmix.kernel import displaceable, step
 from markovmix.reference import reference_run
-from markovmix.simulate import march
+from markovmix.engine import Observe, march
 from markovmix.spec import CELL_SUM_TOL
 
 TOL = 1e-12
@@ -49,11 +49,12 @@ def kernel_run(S0, nu, d, steps):
     return np.array(out)
 
 
-def march_run(S0, nu, d, steps):
-    """States 0..steps from the production loop (step + rebalance)."""
-    _, _, states = march(np.asarray(S0, float)[None], np.asarray(nu, float)[None],
-                         np.array([d]), steps, store_states=True)
-    return states[:, 0]
+def march_run(S0, nu, d, steps, backend):
+    """States 0..steps from the engine (step + rebalance) on ``backend``."""
+    run = march(np.asarray(S0, float)[None], np.asarray(nu, float)[None], np.array([d]), steps,
+                observe=Observe(states="all"), backend=backend)
+    assert run.backend == backend
+    return run.states[:, 0]
 
 
 def worst(X, S0):
@@ -78,12 +79,12 @@ def assert_invariants(X, S0):
     assert below <= ROUND and above <= ROUND, (below, above)
 
 
-def check_case(S0, nu, d, steps, reference: bool = True) -> dict[str, float]:
+def check_case(S0, nu, d, steps, backend, reference: bool = True) -> dict[str, float]:
     """Run both paths, assert the invariants and agreement; return the measured errors."""
     S0 = np.asarray(S0, dtype=float)
     nu = np.asarray(nu, dtype=float)
     K = kernel_run(S0, nu, d, steps)
-    M = march_run(S0, nu, d, steps)
+    M = march_run(S0, nu, d, steps, backend)
     assert_invariants(K, S0)
     assert_invariants(M, S0)
     assert np.isfinite(K).all() and np.isfinite(M).all()
@@ -211,49 +212,49 @@ CASES = {
 
 
 @pytest.mark.parametrize("name", list(CASES))
-def test_named_case(name):
+def test_named_case(backend, name):
     S0, nu, d, steps = CASES[name]()
     assert float(validity_bound(nu, d)) <= 1.0
-    check_case(S0, nu, d, steps)
+    check_case(S0, nu, d, steps, backend)
 
 
-def test_single_cell_and_single_component_do_not_move():
+def test_single_cell_and_single_component_do_not_move(backend):
     for case in (case_single_cell, case_single_component):
         S0, nu, d, steps = case()
-        X = march_run(S0, nu, d, steps)
+        X = march_run(S0, nu, d, steps, backend)
         np.testing.assert_array_equal(X[-1], S0)
     r = simulate(scene_of(*case_single_cell()[:3]))
     assert (r.sigma == 0).all() and r.optimum_mixture == 0
 
 
-def test_zero_volume_component_stays_exactly_zero():
+def test_zero_volume_component_stays_exactly_zero(backend):
     S0, nu, d, steps = case_zero_volume()
-    X = march_run(S0, nu, d, steps)
+    X = march_run(S0, nu, d, steps, backend)
     assert (X[:, 1] == 0).all()
     # and it equals the binary run without it: the middle is displaceable (nu01 > 0) but
     # holds nothing, so the fill gives it nothing
-    small = march_run(S0[[0, 2]], nu[np.ix_([0, 2], [0, 2])], d, steps)
+    small = march_run(S0[[0, 2]], nu[np.ix_([0, 2], [0, 2])], d, steps, backend)
     np.testing.assert_allclose(X[:, [0, 2]], small, rtol=0, atol=1e-15)
 
 
-def test_zero_volume_is_not_absence_when_it_makes_a_component_displaceable():
+def test_zero_volume_is_not_absence_when_it_makes_a_component_displaceable(backend):
     """A component that holds nothing still counts in E = {b : sum_{a<b} nu[a,b] > 0}:
     if it is the only one sinking into some b, deleting it removes b from E and the
     result changes. A property of the model's fill rule, tested so it stays visible."""
     nu = np.array([[0, 0.3, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0.3], [0, 0, 0, 0]])
     S0 = layered([0, 2, 2, 3])  # component 0 empty; it alone makes component 1 displaceable
-    X = march_run(S0, nu, 0.2, 40)
+    X = march_run(S0, nu, 0.2, 40, backend)
     keep = [1, 2, 3]
-    Y = march_run(S0[keep], nu[np.ix_(keep, keep)], 0.2, 40)
+    Y = march_run(S0[keep], nu[np.ix_(keep, keep)], 0.2, 40, backend)
     assert (X[:, 0] == 0).all()
     assert np.abs(X[:, keep] - Y).max() > 0.01
 
 
-def test_pure_dispersion_is_the_matrix_power_of_a_linear_chain():
+def test_pure_dispersion_is_the_matrix_power_of_a_linear_chain(backend):
     S0, nu, d, steps = case_pure_dispersion()
-    check_case(S0, nu, d, steps)
+    check_case(S0, nu, d, steps, backend)
     P = dense_dispersion(S0.shape[1], d)
-    X = march_run(S0, nu, d, steps)
+    X = march_run(S0, nu, d, steps, backend)
     for k in (1, 7, 50, steps):
         np.testing.assert_allclose(X[k], S0 @ np.linalg.matrix_power(P, k).T, rtol=0, atol=TOL)
 
@@ -267,11 +268,11 @@ def dense_dispersion(m, d):
 
 @settings(max_examples=30)
 @given(st.integers(1, 4), st.integers(1, 25), st.floats(0, 0.5), st.integers(1, 120), st.data())
-def test_pure_dispersion_property(n, m, d, k, data):
+def test_pure_dispersion_property(backend, n, m, d, k, data):
     raw = np.array(data.draw(st.lists(st.floats(0, 1), min_size=n * m, max_size=n * m)))
     S0 = raw.reshape(n, m) + 1e-3
     S0 /= S0.sum(axis=0)
-    X = march_run(S0, np.zeros((n, n)), d, k)
+    X = march_run(S0, np.zeros((n, n)), d, k, backend)
     P = dense_dispersion(m, d)
     np.testing.assert_allclose(X[-1], S0 @ np.linalg.matrix_power(P, k).T, rtol=0, atol=TOL)
     assert_invariants(X, S0)
@@ -285,14 +286,14 @@ def test_boundary_stay_probability_is_zero_and_harmless():
     assert r.final_state.min() >= -ROUND
 
 
-def test_large_m_few_steps_equals_small_m_where_anything_moves():
+def test_large_m_few_steps_equals_small_m_where_anything_moves(backend):
     """m = 10^5: five transitions only change cells within five of a layer interface, and
     a pure layer with pure neighbours moves nothing; so the big run must equal, window by
     window, a small run with 20-cell layers (which fits the reference)."""
     thick_big = [30_000, 30_000, 40_000]
     big0 = layered(thick_big)
     k = 5
-    big = march_run(big0, PAPER_NU, 0.2, k)[-1]
+    big = march_run(big0, PAPER_NU, 0.2, k, backend)[-1]
     small0 = layered([20, 20, 20])
     small = reference_run(small0, PAPER_NU, 0.2, k)[-1]
     a, b = 30_000, 60_000
@@ -321,26 +322,26 @@ def lumping_ternary(eps):
     return layered([1, 2, 4]), nu, 0.2
 
 
-def test_a_tiny_rate_into_a_component_makes_the_result_jump():
+def test_a_tiny_rate_into_a_component_makes_the_result_jump(backend):
     """With nu01 = 0 the ternary run lumps exactly into the binary model; any positive
     nu01, however small (even the smallest subnormal), makes the middle component
     displaceable and the result jumps by about 0.2 in volume fraction. On either side of
     0 the result is continuous in the rate."""
     S0, nu0, d = lumping_ternary(0.0)
-    base = march_run(S0, nu0, d, 300)[-1]
-    binary = march_run(layered([3, 4]), np.array([[0, 0.3], [0, 0]]), d, 300)[-1]
+    base = march_run(S0, nu0, d, 300, backend)[-1]
+    binary = march_run(layered([3, 4]), np.array([[0, 0.3], [0, 0]]), d, 300, backend)[-1]
     lumped = np.array([base[0] + base[1], base[2]])
     np.testing.assert_allclose(lumped, binary, rtol=0, atol=TOL)
     jumps = {}
     for eps in (5e-324, 1e-300, 1e-12, 1e-6):
-        X = march_run(S0, lumping_ternary(eps)[1], d, 300)[-1]
+        X = march_run(S0, lumping_ternary(eps)[1], d, 300, backend)[-1]
         jumps[eps] = np.abs(X - base).max()
         assert jumps[eps] > 0.1, (eps, jumps[eps])
     # the jump is the same (to first order in eps) however small eps is
     assert abs(jumps[5e-324] - jumps[1e-12]) <= 1e-10
     # and beyond 0, a change of the rate by 1e-12 changes the result by O(1e-12)
-    X1 = march_run(S0, lumping_ternary(1e-12)[1], d, 300)[-1]
-    X2 = march_run(S0, lumping_ternary(2e-12)[1], d, 300)[-1]
+    X1 = march_run(S0, lumping_ternary(1e-12)[1], d, 300, backend)[-1]
+    X2 = march_run(S0, lumping_ternary(2e-12)[1], d, 300, backend)[-1]
     assert np.abs(X2 - X1).max() <= 1e-10
 
 
@@ -446,9 +447,9 @@ def hard_chains(draw):
 
 @settings(max_examples=60)
 @given(hard_chains(), st.integers(1, 6))
-def test_hard_chains_keep_invariants_and_match_reference(chain, steps):
+def test_hard_chains_keep_invariants_and_match_reference(backend, chain, steps):
     S0, nu, d = chain
-    check_case(S0, nu, d, steps, reference=S0.shape[0] * S0.shape[1] <= 60)
+    check_case(S0, nu, d, steps, backend, reference=S0.shape[0] * S0.shape[1] <= 60)
 
 
 def exact_step(S0, nu, d) -> np.ndarray:
@@ -476,41 +477,41 @@ def exact_step(S0, nu, d) -> np.ndarray:
 
 @settings(max_examples=30)
 @given(hard_chains(), st.integers(1, 2))
-def test_kernel_equals_exact_rational_arithmetic(chain, steps):
-    """An oracle without rounding: the kernel agrees with exact arithmetic to a few ulps,
-    step by step, on the hard chains (the float reference can be worse there, see
+def test_kernel_equals_exact_rational_arithmetic(backend, chain, steps):
+    """An oracle without rounding: the engine (kernel and rebalance) agrees with exact
+    arithmetic to a few ulps, step by step, on the hard chains (the float reference can be worse there, see
     docs/numerics.md, known limits)."""
     S, nu, d = chain
     if S.shape[0] * S.shape[1] > 30:  # exact arithmetic on subnormals is slow
         S = S[:, :max(1, 30 // S.shape[0])]
         S = S / S.sum(axis=0)
-    lift = displaceable(nu).astype(float)[:, None]
     for _ in range(steps):
         X = exact_step(S, nu, d)
-        S, _ = step(S, nu, np.array([[d]]), lift)
+        S = march(S[None], nu[None], np.array([d]), 1, observe=Observe(sigma=False),
+                  backend=backend).final[0]
         assert np.abs(S - X).max() <= 1e-15
         assert S.min() >= -ROUND  # e.g. -1.1e-16: one rounding of a cancelling sum
 
 
 # -- the figures of docs/numerics.md -------------------------------------------------
 
-def _table() -> None:  # pragma: no cover - a measurement script
+def _table(backend: str = "numpy") -> None:  # pragma: no cover - a measurement script
     np.seterr(all="raise", under="ignore")
     print(f"{'case':24} {'conservation':>12} {'full cells':>10} {'below 0':>8} {'above 1':>8} "
           f"{'kernel cons':>11} {'vs reference':>12}")
     for name, case in CASES.items():
         S0, nu, d, steps = case()
-        r = check_case(S0, nu, d, steps)
+        r = check_case(S0, nu, d, steps, backend)
         print(f"{name:24} {r['cons']:12.2e} {r['full']:10.2e} {r['below']:8.1e} "
               f"{r['above']:8.1e} {r['kernel_cons']:11.2e} {r['vs_reference']:12.2e}")
     big0 = layered([30_000, 30_000, 40_000])
-    X = march_run(big0, PAPER_NU, 0.2, 5)
+    X = march_run(big0, PAPER_NU, 0.2, 5, backend)
     c, f, lo, hi = worst(X, big0)
     print(f"{'m = 10^5 (5 steps)':24} {c:12.2e} {f:10.2e} {lo:8.1e} {hi:8.1e}")
     S0, nu0, d = lumping_ternary(0.0)
-    base = march_run(S0, nu0, d, 300)[-1]
+    base = march_run(S0, nu0, d, 300, backend)[-1]
     for eps in (5e-324, 1e-300, 1e-12, 1e-6, 1e-3):
-        X = march_run(S0, lumping_ternary(eps)[1], d, 300)[-1]
+        X = march_run(S0, lumping_ternary(eps)[1], d, 300, backend)[-1]
         print(f"discontinuity: nu01 = {eps:g}: max |S - S(nu01=0)| after 300 = "
               f"{np.abs(X - base).max():.4f}")
 

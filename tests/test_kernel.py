@@ -9,23 +9,20 @@ from strategies import chains, rates, scene_of
 import markovmix as mm
 from markovmix.kernel import dense, displaceable, step, transition_matrices
 from markovmix.reference import reference_matrices, reference_run, reference_step
-from markovmix.simulate import march
+from markovmix.engine import Observe, march
 
 
-def run(S, nu, d, steps):
-    """States 0..steps from the production kernel, one scene."""
-    lift = displaceable(nu).astype(float)[:, None]
-    out = [S]
-    for _ in range(steps):
-        S, _ = step(S, nu, np.array([[d]]), lift)
-        out.append(S)
-    return np.array(out)
+def run(S, nu, d, steps, backend):
+    """States 0..steps from the engine on ``backend``, one scene."""
+    r = march(S[None], nu[None], np.array([d]), steps, observe=Observe(states="all"),
+              backend=backend)
+    return r.states[:, 0]
 
 
 @given(chains(), st.integers(1, 12))
-def test_invariants_hold(chain, steps):
+def test_invariants_hold(backend, chain, steps):
     S0, nu, d = chain
-    X = run(S0, nu, d, steps)
+    X = run(S0, nu, d, steps, backend)
     # each component's total volume is conserved
     assert np.abs(X.sum(axis=-1) - S0.sum(axis=-1)).max() <= 1e-12
     # every cell stays full
@@ -40,11 +37,11 @@ def test_invariants_hold(chain, steps):
 # reference itself goes wrong by far more than the kernel there. Those near-empty cells are
 # checked against exact rational arithmetic in test_hard_cases.py instead.
 @given(chains(tiny=False), st.integers(1, 6))
-def test_production_equals_reference(chain, steps):
+def test_production_equals_reference(backend, chain, steps):
     S0, nu, d = chain
     if S0.shape[1] > 25:  # the reference is O(N m^2) per step in pure Python
         S0 = S0[:, :25] / S0[:, :25].sum(axis=0)
-    np.testing.assert_allclose(run(S0, nu, d, steps), reference_run(S0, nu, d, steps),
+    np.testing.assert_allclose(run(S0, nu, d, steps, backend), reference_run(S0, nu, d, steps),
                                rtol=0, atol=1e-12)
 
 
@@ -77,25 +74,28 @@ def test_banded_layout_is_scipys():
 
 @settings(max_examples=25)
 @given(st.integers(1, 6), st.integers(1, 30), st.integers(1, 8), st.data())
-def test_batch_equals_separate_runs(n, m, batch, data):
+def test_batch_equals_separate_runs(backend, n, m, batch, data):
     from strategies import states
 
     ds = [data.draw(st.floats(0, 0.5)) for _ in range(batch)]
     nus = [data.draw(rates(n, d)) for d in ds]
     Ss = [data.draw(states(n, m)) for _ in range(batch)]
-    sig, final, hist = march(np.stack(Ss), np.stack(nus), np.array(ds), 15, store_states=True)
+    every = Observe(states="all")
+    whole = march(np.stack(Ss), np.stack(nus), np.array(ds), 15, observe=every, backend=backend)
     for i in range(batch):
-        s1, f1, h1 = march(Ss[i][None], nus[i][None], np.array([ds[i]]), 15, store_states=True)
-        np.testing.assert_allclose(hist[:, i], h1[:, 0], rtol=0, atol=1e-15)
-        np.testing.assert_allclose(sig[:, i], s1[:, 0], rtol=0, atol=1e-15)
+        one = march(Ss[i][None], nus[i][None], np.array([ds[i]]), 15, observe=every,
+                    backend=backend)
+        np.testing.assert_allclose(whole.states[:, i], one.states[:, 0], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(whole.sigma[:, i], one.sigma[:, 0], rtol=0, atol=1e-15)
 
 
-def test_simulate_batch_matches_simulate():
+def test_simulate_batch_matches_simulate(backend):
     base = mm.load_scene("paper-ternary")
     other = base.model_copy(update={"dispersion": 0.1, "segregation_rates": [[0, .1, .2], [0, 0, .3], [0, 0, 0]]})
-    rb = mm.simulate_batch([base, other], steps=50)
+    rb = mm.simulate_batch([base, other], steps=50, backend=backend)
     for scene, r in zip([base, other], rb):
-        r1 = mm.simulate(scene, steps=50)
+        r1 = mm.simulate(scene, steps=50, backend=backend)
+        assert r.backend == r1.backend == backend
         np.testing.assert_allclose(r.sigma, r1.sigma, rtol=0, atol=1e-15)
         assert r.optimum == r1.optimum
 
@@ -110,7 +110,7 @@ def test_batch_rejects_mixed_shapes():
 
 @settings(max_examples=5)
 @given(st.integers(2, 4), st.data())
-def test_d0_inverts_layered_order(n, data):
+def test_d0_inverts_layered_order(backend, n, data):
     thick = data.draw(st.lists(st.integers(1, 3), min_size=n, max_size=n))
     m = sum(thick)
     nu = np.zeros((n, n))
@@ -125,12 +125,10 @@ def test_d0_inverts_layered_order(n, data):
     edges_inv = np.cumsum([0, *thick[::-1]])
     for k, a in enumerate(range(n - 1, -1, -1)):
         inverted[a, edges_inv[k]:edges_inv[k + 1]] = 1.0
-    lift = displaceable(nu).astype(float)[:, None]
-    X, err = S0, []
-    for k in range(1, 20_001):
-        X, _ = step(X, nu, np.zeros((1, 1)), lift)
-        if k in (300, 3_000, 20_000):
-            err.append(np.abs(X - inverted).max())
+    r = march(S0[None], nu[None], np.zeros(1), 20_000,
+              observe=Observe(sigma=False, states=(300, 3_000, 20_000)), backend=backend)
+    err = [np.abs(X - inverted).max() for X in r.states[:, 0]]
+    X = r.final[0]
     assert err[0] > err[1] > err[2]  # approaching the inversion ...
     assert err[2] < 0.1  # ... and close to it (the approach is algebraic, not geometric)
     depth = (X * np.arange(m)).sum(axis=1) / X.sum(axis=1)
@@ -159,14 +157,14 @@ def lump(X, p):
 
 
 @given(chains(max_n=6, max_m=30), st.data())
-def test_identical_neighbours_lump(chain, data):
+def test_identical_neighbours_lump(backend, chain, data):
     S_small, nu_small, d = chain
     p = data.draw(st.integers(0, S_small.shape[0] - 1))
     frac = np.array(data.draw(st.lists(st.floats(0, 1), min_size=S_small.shape[1],
                                        max_size=S_small.shape[1])))
     nu, S = split(nu_small, S_small, p, frac)
-    big = run(S, nu, d, 10)
-    small = run(S_small, nu_small, d, 10)
+    big = run(S, nu, d, 10, backend)
+    small = run(S_small, nu_small, d, 10, backend)
     np.testing.assert_allclose(lump(big, p), small, rtol=0, atol=1e-12)
 
 

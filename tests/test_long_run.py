@@ -6,14 +6,14 @@ How it is ensured (docs/numerics.md, "Long runs"):
    step changes a component's total only by rounding, and an error in a cell
    sum is spread by dispersion, never amplified.
 2. Those roundings still add up like a random walk (``~sqrt(k)`` ulps, faster
-   for many cells and small ``d``), so :func:`markovmix.simulate.march` calls
+   for many cells and small ``d``), so :func:`markovmix.engine.march` calls
    :func:`markovmix.kernel.rebalance` after every step, which puts every
    component back to its initial total and every cell back to 1. The errors then
    stay at a few ulps.
 
-Run ``python tests/test_long_run.py`` for the drift table of the docs
-(``--full`` also steps the paper case through all 10^6 transitions without the
-fixed-point shortcut; about 80 s).
+Run ``python tests/test_long_run.py`` for the drift tables of the docs
+(``--full`` also runs the paper case through all 10^6 transitions on the numpy
+backend; about 40 s).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import numpy as np
 import pytest
 
 from markovmix import compile_scene, load_scene, simulate
+from markovmix.engine import Observe, march
 from markovmix.kernel import displaceable, rebalance, step, validity_bound
 from markovmix.reference import reference_run
 
@@ -37,71 +38,38 @@ def errors(S: np.ndarray, totals: np.ndarray) -> tuple[float, float]:
             float(np.abs(S.sum(axis=-2) - 1.0).max()))
 
 
-def paper_run(steps: int, checkpoints=CHECKPOINTS, shortcut: bool = True):
-    """March paper-ternary exactly as :func:`~markovmix.simulate.march` does (step, then
-    rebalance), without sigma recording. Returns ``{k: (cons, full, min, max)}`` and the
-    transition at which the orbit closed (None if it did not).
-
-    With ``shortcut``: the step is a deterministic function of the state, so once a state
-    repeats bit for bit (a fixed point or a short cycle) every later state is known
-    exactly; the remaining checkpoints are read off the cycle instead of recomputed.
-    """
+def paper_run(steps: int, backend: str, checkpoints=CHECKPOINTS):
+    """March paper-ternary through the engine (step, then rebalance, every transition),
+    keeping only the states at ``checkpoints``. Returns ``{k: (cons, full, min, max)}``."""
     c = compile_scene(load_scene("paper-ternary"))
-    S = c.state[None].copy()
-    nu, d = c.nu[None], np.array([[[c.d]]])
-    lift = displaceable(c.nu).astype(float)[None, :, None]
-    totals = S.sum(axis=-1, keepdims=True)
-    seen: dict[bytes, int] = {}
-    history: list[np.ndarray] = []
-    out = {}
-    closed = None
-    k = 0
-    while k < steps:
-        S, _ = step(S, nu, d, lift)
-        S = rebalance(S, totals)
-        k += 1
-        if k in checkpoints:
-            out[k] = (*errors(S, totals[..., 0]), float(S.min()), float(S.max()))
-        if shortcut and len(history) < 200_000:
-            key = S.tobytes()
-            if key in seen:  # S_k == S_k0: the orbit is periodic from k0 on
-                closed = k0 = seen[key]
-                period = k - k0
-                for kc in checkpoints:
-                    if k < kc <= steps:
-                        X = history[k0 - 1 + (kc - k0) % period]
-                        out[kc] = (*errors(X, totals[..., 0]), float(X.min()), float(X.max()))
-                break
-            seen[key] = k
-            history.append(S)  # history[i] is S_{i+1}
-    return out, closed
+    at = [k for k in checkpoints if k <= steps]
+    r = march(c.state[None], c.nu[None], np.array([c.d]), steps,
+              observe=Observe(sigma=False, states=at), backend=backend)
+    totals = c.state.sum(axis=-1)
+    return {int(k): (*errors(X, totals), float(X.min()), float(X.max()))
+            for k, X in zip(r.state_steps, r.states[:, 0])}
 
 
 @pytest.mark.slow
-def test_paper_ternary_million_transitions_hold_invariants():
-    out, closed = paper_run(10**6)
-    assert sorted(out) == list(CHECKPOINTS)
+def test_paper_ternary_long_run_holds_invariants(backend):
+    # the compiled backend runs all 10^6 transitions in about a second; the numpy one,
+    # about 35 us a transition, is held to 10^4 here and to 10^6 by `python
+    # tests/test_long_run.py --full`
+    steps = 10**6 if backend == "numba" else 10**4
+    out = paper_run(steps, backend)
+    assert sorted(out) == [k for k in CHECKPOINTS if k <= steps]
     for k, (cons, full, lo, hi) in out.items():
         assert cons <= 1e-12, (k, cons)
         assert full <= 1e-12, (k, full)
         assert lo >= 0.0 and hi <= 1.0
     # no growth: the last checkpoint is no worse than the first
-    assert out[10**6][0] <= max(out[10**3][0], 4.5e-16)
-    assert out[10**6][1] <= max(out[10**3][1], 4.5e-16)
+    assert out[steps][0] <= max(out[10**3][0], 4.5e-16)
+    assert out[steps][1] <= max(out[10**3][1], 4.5e-16)
 
 
-def test_shortcut_equals_stepping_through():
-    """The fixed-point / cycle shortcut gives exactly what stepping on gives."""
-    cps = (3000, 4000, 5000)
-    fast, closed = paper_run(5000, cps)
-    slow, _ = paper_run(5000, cps, shortcut=False)
-    assert closed is not None and closed < 3000
-    assert fast == slow
-
-
-def test_simulate_long_run_matches_reference_and_holds_invariants():
+def test_simulate_long_run_matches_reference_and_holds_invariants(backend):
     sc = load_scene("paper-ternary")
-    r = simulate(sc, steps=1000, store_states=True)
+    r = simulate(sc, steps=1000, store_states=True, backend=backend)
     c = compile_scene(sc)
     ref = reference_run(c.state, c.nu, c.d, 1000)
     np.testing.assert_allclose(r.states, ref, rtol=0, atol=1e-12)
@@ -170,14 +138,14 @@ def test_rebalance_changes_a_state_only_at_rounding_level(rng):
 
 
 def _table(full: bool) -> None:  # pragma: no cover - a measurement script
-    t = time.perf_counter()
-    out, closed = paper_run(10**6, shortcut=not full)
-    dt = time.perf_counter() - t
-    how = "stepped through" if full else f"orbit closed at transition {closed}"
-    print(f"paper-ternary, step + rebalance ({how}; {dt:.1f} s)")
-    print("  transitions  conservation  full cells")
-    for k, (cons, fc, _, _) in sorted(out.items()):
-        print(f"  {k:>11}  {cons:12.2e}  {fc:10.2e}")
+    for backend in ("numba", "numpy") if full else ("numba",):
+        t = time.perf_counter()
+        out = paper_run(10**6, backend)
+        dt = time.perf_counter() - t
+        print(f"paper-ternary through the engine, backend {backend} ({dt:.1f} s)")
+        print("  transitions  conservation  full cells  min fraction  max fraction")
+        for k, (cons, fc, lo, hi) in sorted(out.items()):
+            print(f"  {k:>11}  {cons:12.2e}  {fc:10.2e}  {lo:12.4g}  {hi:12.4g}")
     cps = (10**2, 10**3, 10**4, 10**5)
     for correct in (False, True):
         t = time.perf_counter()

@@ -5,13 +5,14 @@ from .compile import Compiled, compile_scene
 from .errors import MarkovmixError, SceneLoadError, ValidityError, format_validation_error
 from .kernel import dense, displaceable, segregation_probabilities, transition_matrices, validity_bound
 from .observables import sigma, sigma_mixture
-from .simulate import Result, march, simulate, simulate_batch
+from .engine import Observe, Run, march
+from .simulate import Result, simulate, simulate_batch
 from .spec import Component, Scene, builtin_scenes, load_scene
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Component", "Compiled", "MarkovmixError", "Result", "Scene", "SceneLoadError",
+    "Component", "Compiled", "Observe", "Run", "MarkovmixError", "Result", "Scene", "SceneLoadError",
     "ValidityError", "builtin_scenes", "compile_scene", "dense", "displaceable",
     "format_validation_error", "load_scene", "march", "segregation_probabilities", "sigma",
     "sigma_mixture", "simulate", "simulate_batch", "transition_matrices", "validity_bound",

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pydantic import ValidationError
 
 from . import __version__
+from .engine import BACKENDS
 from .errors import MarkovmixError, format_validation_error
 from .export import check_csv_names, check_csv_size, check_output_path, needs_states, write_result
 from .progress import progress_bar
@@ -62,6 +63,13 @@ def _positive_float(text: str) -> float:
     return x
 
 
+def add_backend_option(parser: argparse.ArgumentParser) -> None:
+    """``--backend``, for every command that marches the chain (markovmix.engine)."""
+    parser.add_argument("--backend", choices=BACKENDS, default="auto",
+                        help="the engine's backend: numba (compiled) or numpy; auto (default) "
+                             "takes numba for runs long enough to repay loading it")
+
+
 def build_parser() -> argparse.ArgumentParser:
     scenes = ", ".join(builtin_scenes())
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
@@ -81,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
     r.add_argument("--quiet", "-q", action="store_true",
                    help="print nothing but errors (no summary, no progress bar)")
+    add_backend_option(r)
     r.set_defaults(func=_cmd_run)
 
     pl = sub.add_parser(
@@ -107,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
     pl.add_argument("--quiet", "-q", action="store_true",
                     help="print nothing but errors (no summary, no progress bar)")
+    add_backend_option(pl)
     pl.set_defaults(func=_cmd_plot)
 
     v = sub.add_parser("validate", help="check a scene file")
@@ -128,6 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="fixed point of the chain (default) or zero of the continuous-time limit")
     st.add_argument("--substeps", type=_substeps, default=1,
                     help="the chain with d/n, nu/n per step ('auto': as many as validity needs)")
+    add_backend_option(st)
     st.set_defaults(func=_cmd_steady)
 
     from .fitcli import register as _register_fit  # markovmix fit (docs/fitting.md)
@@ -159,7 +170,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         store = True
     with progress_bar(steps, quiet=args.quiet) as bar:
         result = simulate(scene, steps=args.steps, store_states=store, substeps=args.substeps,
-                          progress=bar)
+                          progress=bar, backend=args.backend)
     try:
         written = write_result(out, result) if out is not None else []
     except OSError as exc:
@@ -186,7 +197,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     check_plot_size(steps, scene.n_components, scene.n_cells)
     with progress_bar(steps, quiet=args.quiet) as bar:
         result = simulate(scene, steps=args.steps, store_states=True, substeps=args.substeps,
-                          progress=bar)
+                          progress=bar, backend=args.backend)
     try:
         written = save_figures(figures(result, xmax=args.xmax), out, args.format)
     except OSError as exc:
@@ -211,7 +222,8 @@ def _cmd_steady(args: argparse.Namespace) -> int:
 
     out = check_output_path(args.output, (".json",)) if args.output else None
     scene = _load(args.scene)
-    data, text = steady_report(scene, model=args.model, substeps=args.substeps)
+    data, text = steady_report(scene, model=args.model, substeps=args.substeps,
+                               backend=args.backend)
     if out is not None:
         write_json(out, data)
     print(text)

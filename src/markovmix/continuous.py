@@ -48,7 +48,7 @@ from scipy import sparse
 from scipy.integrate import solve_ivp
 
 from .errors import MarkovmixError
-from .kernel import displaceable
+from .kernel import apply_flux, displaceable, interface_flux
 from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene
 from .spec import Scene
@@ -79,20 +79,9 @@ def continuous_rhs(S: np.ndarray, nu_rate: np.ndarray, d_rate: float | np.ndarra
     nu_rate = np.asarray(nu_rate, dtype=float)
     if lift is None:
         lift = displaceable(nu_rate).astype(float)[..., None]
-    out = np.zeros_like(S)
     if S.shape[-1] < 2:
-        return out
-    upper, lower = S[..., :-1], S[..., 1:]
-    down = (nu_rate @ lower) * upper
-    g = d_rate * (upper - lower) + down
-    flux = down.sum(axis=-2, keepdims=True)
-    w = lift * lower
-    supply = w.sum(axis=-2, keepdims=True)
-    ratio = np.divide(flux, supply, out=np.zeros_like(flux), where=supply > 0)
-    g = g - ratio * w
-    out[..., :-1] -= g
-    out[..., 1:] += g
-    return out
+        return np.zeros_like(S)
+    return apply_flux(np.zeros_like(S), interface_flux(S, nu_rate, d_rate, lift, stage1=False))
 
 
 def jacobian_sparsity(n: int, m: int) -> sparse.csr_matrix:

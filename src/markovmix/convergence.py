@@ -40,13 +40,14 @@ import sys
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 
 from .compile import compile_scene
 from .errors import MarkovmixError
-from .kernel import displaceable, step, validity_bound
+from .engine import Observe, layer_average, march
+from .kernel import validity_bound
+from .observables import sigma_mixture
 from .physical import PhysicalScene, paper_experiment
 from .spec import Scene
 
@@ -137,14 +138,6 @@ class ConvergenceStudy:
         return "\n".join(out)
 
 
-def coarse_average(S: np.ndarray, coarse: int) -> np.ndarray:
-    """Average ``(..., N, m)`` over blocks of ``m / coarse`` cells: ``(..., N, coarse)``."""
-    m = S.shape[-1]
-    if m % coarse:
-        raise MarkovmixError(f"m = {m} is not a multiple of the coarse grid's {coarse} cells")
-    return S.reshape(S.shape[:-1] + (coarse, m // coarse)).mean(axis=-1)
-
-
 def parabola_minimum(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """Time and value of the minimum of samples ``y(t)``, refined by the parabola through
     the smallest sample and its two neighbours (any spacing). At an end of the range, or
@@ -170,49 +163,17 @@ def _vertex(y: np.ndarray, dt: float) -> tuple[float, float]:
 
 def coarse_sigma(states: np.ndarray, coarse: int) -> np.ndarray:
     """Whole-mixture sigma of the coarse-cell averages: ``(..., N, m) -> (...)``,
-    ``sqrt(mean_a var_j coarse_average(S)[a, j])`` (the study's like-with-like measure)."""
-    C = coarse_average(np.asarray(states, dtype=float), coarse)
+    ``sqrt(mean_a var_j layer_average(S)[a, j])`` (the study's like-with-like measure)."""
+    C = layer_average(np.asarray(states, dtype=float), coarse)
     return np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
 
 
-def observe_chain(sc: Scene, at_steps: Sequence[int], coarse: int,
-                  kernel: Callable[..., tuple[np.ndarray, Any]] = step
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """March a chain scene with ``kernel`` (``kernel.step`` or ``fastkernel.step``) and observe
-    it on a coarse grid of ``coarse`` blocks every transition.
-
-    Returns
-    -------
-    curve : array (steps+1,): ``coarse_sigma`` of the block averages after each transition
-    profiles : array (len(at_steps), N, coarse): the block averages after those transitions
-    """
-    c = compile_scene(sc)
-    nu, d = c.nu[None], np.full((1, 1, 1), c.d)
-    lift = displaceable(nu).astype(float)[..., None]
-    S = c.state[None]
-    row_of = {k: i for i, k in enumerate(at_steps)}
-    prof = np.empty((len(at_steps), c.state.shape[0], coarse))
-    curve = np.empty(c.steps + 1)
-    chunk = 512
-    buf = np.empty((chunk,) + c.state.shape)
-    for start in range(0, c.steps + 1, chunk):  # observe `chunk` states at once
-        n = min(chunk, c.steps + 1 - start)
-        for i in range(n):
-            if start + i:
-                S, _ = kernel(S, nu, d, lift)
-            buf[i] = S[0]
-        C = coarse_average(buf[:n], coarse)  # (n, N, coarse)
-        curve[start:start + n] = np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))  # coarse_sigma
-        for k, row in row_of.items():
-            if start <= k < start + n:
-                prof[row] = C[k - start]
-    return curve, prof
-
-
 def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
-              times: Sequence[float] = (), coarse: int | None = None) -> Level:
+              times: Sequence[float] = (), coarse: int | None = None,
+              backend: str = "auto") -> Level:
     """March ``scene`` at ``m`` cells (time step ``dt``: default the scene's rule at
-    ``m``) and observe ``sigma_c`` on the coarse grid every transition."""
+    ``m``) and observe ``sigma_c`` on the coarse grid every transition (one run of the
+    engine, :func:`markovmix.engine.march`, that keeps the coarse averages only)."""
     coarse = scene.cells if coarse is None else coarse
     sc = scene.to_scene(m, dt=dt)
     dt_ = float(sc.transition_duration)
@@ -227,9 +188,16 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
             raise MarkovmixError(f"time {t} is not a transition time of level m = {m} "
                                  f"(dt = {dt_:g}, duration {scene.duration:g})")
         want[k] = len(want)
+    c = compile_scene(sc)
     t0 = _time.perf_counter()
-    curve, prof = observe_chain(sc, list(want), coarse)
+    run = march(c.state[None], c.nu[None], np.array([c.d]), c.steps,
+                observe=Observe(states=list(want), layers=coarse), backend=backend)
     seconds = _time.perf_counter() - t0
+    assert run.sigma is not None
+    curve = sigma_mixture(run.sigma[:, 0])
+    n = c.state.shape[0]
+    prof = (run.states[np.searchsorted(run.state_steps, list(want)), 0] if want
+            else np.empty((0, n, coarse)))
     t_opt, s_min = _vertex(curve, dt_)
     return Level(m=m, dx=scene.dx(m), dt=dt_, steps=sc.steps, optimum_time=t_opt,
                  sigma_min=s_min, profiles=prof, seconds=seconds)
@@ -268,7 +236,7 @@ def run_continuous_level(scene: PhysicalScene, m: int, *, times: Sequence[float]
     else:
         t_opt, s_min = float(t_all[k]), float(curve[k])
     idx = np.searchsorted(t_all, np.asarray(times, dtype=float))
-    prof = coarse_average(states[idx], coarse) if len(times) else np.empty((0, n, coarse))
+    prof = layer_average(states[idx], coarse) if len(times) else np.empty((0, n, coarse))
     seconds = _time.perf_counter() - t0
     return Level(m=m, dx=scene.dx(m), dt=0.0, steps=0, optimum_time=t_opt,
                  sigma_min=s_min, profiles=prof, seconds=seconds, method=method,
@@ -295,7 +263,7 @@ def convergence_study(scene: PhysicalScene | None = None,
                       coarse: int | None = None,
                       dt: Callable[[int], float] | None = None,
                       order: float = 1.0, method: str = "chain", rtol: float = 1e-9,
-                      atol: float = 1e-11) -> ConvergenceStudy:
+                      atol: float = 1e-11, backend: str = "auto") -> ConvergenceStudy:
     """Refine ``scene`` (default: the paper's experiment) over ``levels`` (each twice
     the previous) and analyse the convergence (module docstring).
 
@@ -311,6 +279,7 @@ def convergence_study(scene: PhysicalScene | None = None,
     method : "chain" (default), or an ODE solver ("BDF", "Radau", "LSODA"): then every
         level is the continuous-time limit at that ``m`` (:func:`run_continuous_level`
         with ``rtol``, ``atol``; ``dt`` is not used)
+    backend : the engine's backend for the chain levels (:mod:`markovmix.engine`)
     """
     scene = paper_experiment(7) if scene is None else scene
     levels = [int(m) for m in levels]
@@ -320,7 +289,8 @@ def convergence_study(scene: PhysicalScene | None = None,
         dt0 = scene.transition_duration(levels[0])
         dt = lambda m: dt0 * (levels[0] / m) ** 2  # noqa: E731
     if method == "chain":
-        lv = tuple(run_level(scene, m, dt=dt(m), times=times, coarse=coarse) for m in levels)
+        lv = tuple(run_level(scene, m, dt=dt(m), times=times, coarse=coarse, backend=backend)
+                   for m in levels)
     else:
         lv = tuple(run_continuous_level(scene, m, times=times, coarse=coarse, method=method,
                                         rtol=rtol, atol=atol) for m in levels)

@@ -11,8 +11,9 @@ The fit (see docs/fitting.md):
 - residuals ``r_i = (model_i(x) - f_i) / s_i`` over the measured points, with
   ``s_i`` the point's ``sd`` (``s_i = 1`` when the data give no ``sd``),
   minimised by :func:`scipy.optimize.least_squares` inside box bounds;
-- the scene is compiled once; each evaluation marches the kernel on plain arrays
-  up to the largest measured step only and reads out the measured points. The
+- the scene is compiled once; each evaluation is one march of the engine on plain
+  arrays up to the largest measured step only, which keeps the states at the
+  measured steps and nothing else, and reads out the measured points. The
   Jacobian is computed by central differences as **one batched march** of
   ``2p + 1`` parameter sets (one-sided near a bound or the validity limit);
 - validity: every parameter set the optimiser may try has
@@ -47,8 +48,9 @@ from scipy.optimize import least_squares
 
 from .compile import compile_scene
 from .data import Measurements, make_measurements
-from .errors import MarkovmixError
-from .kernel import displaceable, step, validity_bound
+from .engine import Observe, march
+from .errors import MarkovmixError, ValidityError
+from .kernel import validity_bound
 from .spec import Scene
 
 #: Default bounds of the free parameters (the spec's own ranges).
@@ -175,16 +177,19 @@ def _bounds(params: list[Parameter], bounds: Mapping[str, Sequence[float]] | Non
 
 # -- the model, compiled once -------------------------------------------------
 
-def profiles(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, steps: np.ndarray) -> np.ndarray:
+def profiles(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, steps: np.ndarray, *,
+             backend: str = "auto") -> np.ndarray:
     """States after each of the sorted, distinct ``steps``, for a batch of parameter sets.
 
-    The kernel is marched to ``steps[-1]`` only; nothing else is stored.
+    One march of the engine (:func:`markovmix.engine.march`) to ``steps[-1]``, which
+    stores the states at ``steps`` and nothing else.
 
     Parameters
     ----------
     S0 : array (N, m), every cell full
     nu : array (B, N, N); d : array (B,)
     steps : sorted distinct ints >= 0
+    backend : the engine's backend
 
     Returns
     -------
@@ -197,27 +202,20 @@ def profiles(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, steps: np.ndarray) -
         region during the march (cannot happen inside a fit's box).
     """
     B = nu.shape[0]
-    S = np.broadcast_to(S0, (B,) + S0.shape).copy()
-    d3 = np.asarray(d, dtype=float).reshape(-1, 1, 1)
-    lift = displaceable(nu).astype(float)[..., None]
-    check = bool(np.any(validity_bound(nu, d3[:, 0, 0]) > 1.0))
-    out = np.empty((B, len(steps)) + S0.shape)
-    i = 0
-    while i < len(steps) and steps[i] == 0:
-        out[:, i] = S
-        i += 1
-    for k in range(1, int(steps[-1]) + 1 if len(steps) else 0):
-        S, bad = step(S, nu, d3, lift, check)
-        if bad is not None:
-            raise FitError(
-                f"parameter set {bad.batch} left the validity region at transition {k}, cell "
-                f"{bad.cell} ({bad.what}, value {bad.value:.3g}); keep 2d + rates within "
-                "validity_bound <= 1 (docs/numerics.md)"
-            )
-        if steps[i] == k:
-            out[:, i] = S
-            i += 1
-    return out
+    steps = np.asarray(steps, dtype=np.int64)
+    if steps.size == 0:
+        return np.empty((B, 0) + S0.shape)
+    try:
+        run = march(np.broadcast_to(S0, (B,) + S0.shape), nu, d, int(steps[-1]),
+                    observe=Observe(sigma=False, states=steps), backend=backend)
+    except ValidityError as exc:
+        raise FitError(
+            f"parameter set {exc.batch} left the validity region at transition "
+            f"{exc.transition}, cell {exc.cell} (value {exc.value:.3g}); keep 2d + rates "
+            "within validity_bound <= 1 (docs/numerics.md)"
+        ) from None
+    assert run.states is not None
+    return np.ascontiguousarray(run.states.transpose(1, 0, 2, 3))
 
 
 class FitModel:
@@ -228,7 +226,8 @@ class FitModel:
     :class:`~markovmix.spec.Scene` is built or validated on the way.
     """
 
-    def __init__(self, scene: Scene, data: Measurements, params: Sequence[Parameter]) -> None:
+    def __init__(self, scene: Scene, data: Measurements, params: Sequence[Parameter], *,
+                 backend: str = "auto") -> None:
         if tuple(scene.component_names) != tuple(data.names) or scene.n_cells != data.n_cells:
             raise FitError(
                 f"{data.source}: the measurements were read for components {list(data.names)} "
@@ -245,6 +244,7 @@ class FitModel:
         self.sd = data.sd
         self.weights = 1.0 / data.sd if data.sd is not None else np.ones(data.n)
         self.n_evaluations = 0
+        self.backend = backend
 
     @property
     def x0(self) -> np.ndarray:
@@ -268,7 +268,7 @@ class FitModel:
         """States at the measured steps, ``(B, K, N, m)``."""
         nu, d = self.arrays(X)
         self.n_evaluations += nu.shape[0]
-        return profiles(self.S0, nu, d, self.steps)
+        return profiles(self.S0, nu, d, self.steps, backend=self.backend)
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """Model fractions at the measured points, ``(B, n)``."""
@@ -473,7 +473,7 @@ def _effective_upper(params: list[Parameter], x0: np.ndarray, lo: np.ndarray, hi
 
 def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
         bounds: Mapping[str, Sequence[float]] | None = None,
-        max_nfev: int | None = None) -> FitResult:
+        max_nfev: int | None = None, backend: str = "auto") -> FitResult:
     """Fit the free parameters of ``scene`` to measured profiles by least squares.
 
     Minimises ``sum_i r_i^2`` with ``r_i = (model_i(x) - f_i) / s_i`` (``s_i`` the
@@ -492,6 +492,7 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
         point, as far as needed for validity_bound <= 1 on the whole box; the box
         is moved when the optimum lands on such a lowered bound (module docstring).
     max_nfev : cap on residual evaluations (least_squares' default when None)
+    backend : the engine's backend for the model evaluations (:mod:`markovmix.engine`)
 
     Returns
     -------
@@ -506,7 +507,7 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
         validity region.
     """
     params = resolve_free(scene, free)
-    model = FitModel(scene, data, params)
+    model = FitModel(scene, data, params, backend=backend)
     p, n = len(params), data.n
     weighted = data.sd is not None
     notes: list[str] = []

@@ -49,6 +49,9 @@ def register(sub: Any) -> None:
     f.add_argument("--plot", metavar="FIG.png", default=None,
                    help="draw model against data at the measured steps (.png, .svg, .pdf; "
                         "needs the plot extra)")
+    from .cli import add_backend_option  # the option every marching command shares
+
+    add_backend_option(f)
     f.set_defaults(func=cmd_fit)
 
 
@@ -69,7 +72,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         label = f"built-in scene {args.scene!r}" if args.scene in builtin_scenes() else args.scene
         raise MarkovmixError(format_validation_error(exc, label)) from None
     data = load_measurements(args.data, scene)
-    result = fit(scene, data, args.free, bounds=dict(args.bound))
+    result = fit(scene, data, args.free, bounds=dict(args.bound), backend=args.backend)
     if fig is not None:
         from .fitplot import save_fit_plot
 

@@ -35,6 +35,7 @@ stay at a few ulps however long the run (docs/numerics.md).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -153,6 +154,64 @@ def _first(mask_vals: np.ndarray) -> tuple[int, ...]:
     return tuple(int(i) for i in np.unravel_index(int(np.argmin(mask_vals)), mask_vals.shape))
 
 
+def _flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray, stage1: bool
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``G`` of eq. (3) and its parts ``v``, ``F``, the supply ``sum_E w`` and ``w``."""
+    upper, lower = S[..., :-1], S[..., 1:]
+    v = nu @ lower
+    down = v * upper
+    G = d * (upper - lower) + down
+    flux = down.sum(axis=-2, keepdims=True)  # F[j], (..., 1, m-1)
+    if stage1:
+        # stage-1 content of the lower cell: S1[j+1] = (S[j+1] - G1[j+1]) + G1[j]
+        w = lower.copy()
+        w[..., :-1] -= G[..., 1:]
+        w += G
+        w *= lift
+    else:
+        w = lift * lower
+    supply = w.sum(axis=-2, keepdims=True)
+    # supply == 0 implies flux == 0 inside the validity region (nothing coarser to sink into)
+    pos = supply.real > 0 if np.iscomplexobj(supply) else supply > 0
+    ratio = np.divide(flux, supply, out=np.zeros_like(flux), where=pos)
+    return G - ratio * w, v, flux, supply, w
+
+
+def interface_flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray,
+                   stage1: bool = True) -> np.ndarray:
+    """Net volume ``G[..., a, j]`` moved down across interface ``j`` in one transition.
+
+    The one formula of the model, eqs. (1)-(3) of this module:
+
+        G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] lift[a] w[a, j+1] / W[j+1]
+
+    with ``w`` the stage-1 content ``S1`` (``stage1=True``, the chain) or the state itself
+    (``stage1=False``: with ``nu``, ``d`` rates per unit time, the interface rate ``g`` of
+    the continuous-time limit, :mod:`markovmix.continuous`). The chain's transition is
+    ``S - G`` at the upper cell and ``+ G`` at the lower one (:func:`step`); the steady
+    state is ``G = 0`` (:mod:`markovmix.steady`). Real or complex ``S`` (complex-step
+    derivatives).
+
+    Parameters
+    ----------
+    S : array (..., N, m); nu : array (..., N, N); d : float or array (..., 1, 1);
+    lift : array (..., N, 1) of 0/1 floats (:func:`displaceable`)
+
+    Returns
+    -------
+    array (..., N, m-1)
+    """
+    return _flux(S, nu, d, lift, stage1)[0]
+
+
+def apply_flux(S: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """``S - G`` at the upper cell of every interface and ``+ G`` at the lower one."""
+    out = S.copy()
+    out[..., :-1] -= G
+    out[..., 1:] += G
+    return out
+
+
 def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
          check: bool = False) -> tuple[np.ndarray, Violation | None]:
     """Advance the state by one transition, eqs. (1)-(3) of this module.
@@ -175,24 +234,9 @@ def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
     """
     if S.shape[-1] < 2:
         return S.copy(), None
-    upper, lower = S[..., :-1], S[..., 1:]
-    v = nu @ lower
-    down = v * upper
-    G = d * (upper - lower) + down
-    S1 = S.copy()
-    S1[..., :-1] -= G
-    S1[..., 1:] += G
-    flux = down.sum(axis=-2, keepdims=True)  # F[j], (..., 1, m-1)
-    w = lift * S1[..., 1:]
-    supply = w.sum(axis=-2, keepdims=True)
-    # supply == 0 implies flux == 0 inside the validity region (nothing coarser to sink into)
-    ratio = np.divide(flux, supply, out=np.zeros_like(flux), where=supply > 0)
-    G -= ratio * w
-    out = S.copy()
-    out[..., :-1] -= G
-    out[..., 1:] += G
+    G, v, flux, supply, w = _flux(S, nu, d, lift, stage1=True)
     violation = _check(S, v, d, flux, supply, w) if check else None
-    return out, violation
+    return apply_flux(S, G), violation
 
 
 def rebalance(S: np.ndarray, totals: np.ndarray) -> np.ndarray:

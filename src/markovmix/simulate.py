@@ -2,12 +2,11 @@
 
 ``simulate(scene)`` runs one scene; ``simulate_batch(scenes)`` advances many
 scenes of one shape (N, m) together along a batch axis. Both compile the
-specs once and march the kernel on plain arrays.
+specs once and hand the arrays to the engine (:func:`markovmix.engine.march`).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -15,9 +14,9 @@ from typing import Any, Literal
 import numpy as np
 
 from .compile import Compiled, compile_scene
-from .errors import MarkovmixError, ValidityError
-from .kernel import displaceable, rebalance, step, validity_bound
-from .observables import optimum, sigma, sigma_mixture
+from .engine import Observe, Run, march, resolve_substeps
+from .errors import MarkovmixError
+from .observables import optimum, sigma_mixture
 from .spec import Scene
 
 Substeps = int | Literal["auto"]
@@ -39,6 +38,8 @@ class Result:
     normalization : largest ``|cell sum - 1|`` of the initial state before it was
         normalised (0.0: it was exact)
     transition_duration, time_unit : physical time of one transition, if the scene gives it
+    backend : the engine's backend that ran ("numpy" or "numba")
+    notes : what a user should know about how the run was made
     """
 
     scene: str
@@ -53,6 +54,7 @@ class Result:
     transition_duration: float | None = None
     time_unit: str = "s"
     notes: tuple[str, ...] = field(default_factory=tuple)
+    backend: str = "numpy"
 
     @property
     def optimum_mixture(self) -> int:
@@ -85,6 +87,7 @@ class Result:
             "sigma_mixture": self.sigma_mixture.tolist(),
             "optimum": self.optimum,
             "final_state": self.final_state.tolist(),
+            "backend": self.backend,
         }
         if self.states is not None:
             out["states"] = self.states.tolist()
@@ -137,122 +140,7 @@ class Result:
         return "\n".join(lines)
 
 
-def resolve_substeps(bound: float, substeps: Substeps) -> int:
-    """Number of substeps: an integer >= 1 as given, or for ``"auto"`` the smallest
-    ``n`` with ``bound / n <= 1`` (each substep uses ``d/n`` and ``nu/n``)."""
-    if substeps == "auto":
-        return max(1, math.ceil(bound * (1 - 1e-15)))
-    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-        raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer or 'auto'")
-    return int(substeps)
-
-
-def march(
-    S0: np.ndarray,
-    nu: np.ndarray,
-    d: np.ndarray,
-    steps: int,
-    *,
-    substeps: int = 1,
-    store_states: bool = False,
-    check: bool | None = None,
-    progress: Callable[[int], None] | None = None,
-    names: Sequence[str] | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """March the kernel on arrays with a batch axis.
-
-    After every kernel step :func:`~markovmix.kernel.rebalance` puts each
-    component back to its initial total and each cell back to 1, so rounding
-    does not accumulate over long runs (a change at ulp level per step).
-
-    Parameters
-    ----------
-    S0 : array (B, N, m); nu : array (B, N, N); d : array (B,)
-    steps : transitions to run; each is ``substeps`` kernel steps with ``d/n``, ``nu/n``
-    check : run-time validity checks; default: only where :func:`validity_bound` > 1
-    progress : called with the number of transitions done, every few hundred
-    names : component names, used in the message of a :class:`ValidityError`
-
-    Returns
-    -------
-    sigma : array (steps+1, B, N)
-    final : array (B, N, m)
-    states : array (steps+1, B, N, m) or None
-
-    Raises
-    ------
-    ValidityError
-        A probability left [0, 1] (only when checking).
-    """
-    S = np.array(S0, dtype=float)
-    nu_s = np.asarray(nu, dtype=float) / substeps
-    d_s = np.asarray(d, dtype=float).reshape(-1, 1, 1) / substeps
-    # from the scene's own rates: nu/n may underflow to 0 for a denormal rate, and
-    # must not change which components are displaceable
-    lift = displaceable(np.asarray(nu, dtype=float)).astype(float)[..., None]
-    totals = S.sum(axis=-1, keepdims=True)
-    if check is None:
-        check = bool(np.any(validity_bound(nu_s, d_s[:, 0, 0]) > 1.0))
-    sig = np.empty((steps + 1,) + S.shape[:-1])
-    sig[0] = sigma(S)
-    states = None
-    if store_states:
-        states = np.empty((steps + 1,) + S.shape)
-        states[0] = S
-    every = 256
-    for k in range(1, steps + 1):
-        for _ in range(substeps):
-            S, bad = step(S, nu_s, d_s, lift, check)
-            if bad is not None:
-                raise _validity_error(bad, k, substeps, names)
-            S = rebalance(S, totals)
-        sig[k] = sigma(S)
-        if states is not None:
-            states[k] = S
-        if progress is not None and k % every == 0:
-            progress(k)
-    if progress is not None:
-        progress(steps)
-    return sig, S, states
-
-
-def _validity_error(bad: Any, k: int, substeps: int,
-                    names: Sequence[str] | None = None) -> ValidityError:
-    where = f"transition {k}, cell {bad.cell} (0 = top)"
-    if bad.batch:
-        where = f"scene {bad.batch} of the batch, " + where
-    who = None
-    if bad.component is not None:
-        who = f"component {bad.component}"
-        if names is not None and bad.component < len(names):
-            who += f" ({names[bad.component]})"
-    if bad.what == "diagonal":
-        msg = (
-            f"{where}, {who}: the stay probability P[{bad.cell},{bad.cell}] "
-            f"= 1 - (up) - (down) is {bad.value:.3g} < 0"
-        )
-    elif who is not None:
-        msg = (
-            f"{where}, {who}: the upward fill into cell {bad.cell - 1} takes more displaceable "
-            f"volume than cell {bad.cell} holds after stage 1 and would leave this component "
-            f"a fraction of {bad.value:.3g} < 0"
-        )
-    else:
-        msg = (
-            f"{where}: cell {bad.cell} holds no displaceable component after stage 1, so the "
-            f"void of {-bad.value:.3g} left in cell {bad.cell - 1} cannot be filled"
-        )
-    msg += (
-        f" ({substeps} substep(s) per transition). Fix: a smaller transition duration "
-        "(smaller dispersion and segregation_rates), or substeps='auto' (CLI: --substeps auto), "
-        "which splits each transition into n substeps with d/n and nu/n."
-    )
-    return ValidityError(msg, transition=k, cell=bad.cell, component=bad.component,
-                         value=bad.value, batch=bad.batch)
-
-
-def _result(c: Compiled, steps: int, sig: np.ndarray, final: np.ndarray,
-            states: np.ndarray | None, n: int) -> Result:
+def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
     notes = []
     # a decimal file such as 0.1 + 0.2 + 0.7 misses 1 by an ulp or two: rescaled, recorded in
     # Result.normalization, but not worth a note
@@ -260,21 +148,26 @@ def _result(c: Compiled, steps: int, sig: np.ndarray, final: np.ndarray,
         notes.append(
             f"initial state normalised: cells summed to 1 within {c.normalization:.3g} and were rescaled"
         )
+    n = run.substeps
     if n != 1:
         notes.append(f"{n} substeps per transition with d/{n} and rates/{n}")
+    notes.extend(run.notes)
+    assert run.sigma is not None
+    sig = run.sigma[:, i]
     return Result(
         scene=c.name,
         components=c.names,
         steps=steps,
         sigma=sig,
         sigma_mixture=sigma_mixture(sig),
-        final_state=final,
-        states=states,
+        final_state=run.final[i],
+        states=None if run.states is None else run.states[:, i],
         substeps=n,
         normalization=c.normalization,
         transition_duration=c.transition_duration,
         time_unit=c.time_unit,
         notes=tuple(notes),
+        backend=run.backend,
     )
 
 
@@ -285,6 +178,7 @@ def simulate(
     store_states: bool = False,
     substeps: Substeps = 1,
     progress: Callable[[int], None] | None = None,
+    backend: str = "auto",
 ) -> Result:
     """Run a scene for ``steps`` transitions (default: the scene's ``steps``).
 
@@ -297,6 +191,8 @@ def simulate(
         transition is ``n`` kernel steps with ``d/n`` and ``nu/n``. This changes the
         model's time step and is stated in the result.
     progress : optional callback with the number of transitions done
+    backend : "auto" (default), "numpy" or "numba": the engine's backend
+        (:mod:`markovmix.engine`); ``Result.backend`` says which one ran
 
     Raises
     ------
@@ -306,11 +202,10 @@ def simulate(
     c = compile_scene(scene)
     k = c.steps if steps is None else _check_steps(steps)
     n = resolve_substeps(c.bound, substeps)
-    sig, final, states = march(
-        c.state[None], c.nu[None], np.array([c.d]), k,
-        substeps=n, store_states=store_states, progress=progress, names=c.names,
-    )
-    return _result(c, k, sig[:, 0], final[0], None if states is None else states[:, 0], n)
+    run = march(c.state[None], c.nu[None], np.array([c.d]), k, substeps=n,
+                observe=Observe(states="all" if store_states else None), progress=progress,
+                names=c.names, backend=backend)
+    return _result(c, k, run, 0)
 
 
 def simulate_batch(
@@ -320,6 +215,7 @@ def simulate_batch(
     store_states: bool = False,
     substeps: Substeps = 1,
     progress: Callable[[int], None] | None = None,
+    backend: str = "auto",
 ) -> list[Result]:
     """Advance many scenes of one shape (same N and m) together.
 
@@ -337,14 +233,11 @@ def simulate_batch(
         )
     k = max(c.steps for c in cs) if steps is None else _check_steps(steps)
     n = resolve_substeps(max(c.bound for c in cs), substeps)
-    sig, final, states = march(
-        np.stack([c.state for c in cs]), np.stack([c.nu for c in cs]),
-        np.array([c.d for c in cs]), k, substeps=n, store_states=store_states, progress=progress,
-    )
-    return [
-        _result(c, k, sig[:, i], final[i], None if states is None else states[:, i], n)
-        for i, c in enumerate(cs)
-    ]
+    run = march(np.stack([c.state for c in cs]), np.stack([c.nu for c in cs]),
+                np.array([c.d for c in cs]), k, substeps=n,
+                observe=Observe(states="all" if store_states else None), progress=progress,
+                backend=backend)
+    return [_result(c, k, run, i) for i, c in enumerate(cs)]
 
 
 def _check_steps(steps: int) -> int:

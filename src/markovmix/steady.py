@@ -48,8 +48,9 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import splu
 
+from .engine import Observe, march, resolve_substeps
 from .errors import MarkovmixError
-from .kernel import displaceable, step, validity_bound
+from .kernel import apply_flux, displaceable, interface_flux, step, validity_bound
 from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene
 from .spec import Scene
@@ -83,41 +84,6 @@ class SteadyResult:
     model: str
 
 
-def interface_flux(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray,
-                   stage1: bool = True) -> np.ndarray:
-    """Net volume ``G[..., a, j]`` moved down across interface ``j`` in one transition.
-
-    The same arithmetic as :func:`markovmix.kernel.step` (``step(S) = S - G`` at the upper
-    cell and ``+ G`` at the lower one), written for real or complex ``S`` (complex-step
-    derivatives). ``stage1=False``: the fill proportions from ``S`` itself (the
-    continuous-time interface rate ``g`` when ``nu``, ``d`` are rates per unit time).
-
-    Parameters
-    ----------
-    S : array (..., N, m); nu : array (N, N); d : float; lift : array (N, 1) of 0/1
-
-    Returns
-    -------
-    array (..., N, m-1)
-    """
-    upper, lower = S[..., :-1], S[..., 1:]
-    down = (nu @ lower) * upper
-    G = d * (upper - lower) + down
-    flux = down.sum(axis=-2, keepdims=True)
-    if stage1:
-        S1 = S.copy()
-        S1[..., :-1] -= G
-        S1[..., 1:] += G
-        w = lift * S1[..., 1:]
-    else:
-        w = lift * lower
-    supply = w.sum(axis=-2, keepdims=True)
-    pos = supply.real > 0
-    safe = np.where(pos, supply, 1.0)
-    ratio = np.where(pos, flux / safe, 0.0)
-    return G - ratio * w
-
-
 def sorted_layering(totals: np.ndarray, m: int) -> np.ndarray:
     """Component 0 at the bottom, then 1, ... up to N-1 on top; ``totals[a]`` cells' worth
     of each (they sum to ``m``); boundary cells hold the volume-weighted mix. (N, m)."""
@@ -148,7 +114,8 @@ def _problem(scene: Scene | PhysicalScene, model: Model, substeps: int
 
 
 def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
-                 tol: float = 1e-13, max_iter: int = 60, warmup: int = 200) -> np.ndarray:
+                 tol: float = 1e-13, max_iter: int = 60, warmup: int = 200,
+                 backend: str = "auto") -> np.ndarray:
     """The asymptotic state ``(N, m)`` of ``scene`` (see the module docstring).
 
     Parameters
@@ -161,6 +128,7 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
         per transition, relative to ``max(d, max nu)`` for the continuous model)
     max_iter : Newton iterations per attempt
     warmup : transitions marched for the first initial guess (quadrupled per retry)
+    backend : the engine's backend for the warm-up march (:func:`markovmix.engine.march`)
 
     Raises
     ------
@@ -168,11 +136,12 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
         Newton did not converge, or ``d = 0`` with a zero rate between present components.
     """
     return solve_steady(scene, model=model, substeps=substeps, tol=tol, max_iter=max_iter,
-                        warmup=warmup).state
+                        warmup=warmup, backend=backend).state
 
 
 def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
-                 tol: float = 1e-13, max_iter: int = 60, warmup: int = 200) -> SteadyResult:
+                 tol: float = 1e-13, max_iter: int = 60, warmup: int = 200,
+                 backend: str = "auto") -> SteadyResult:
     """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics."""
     if model not in ("chain", "continuous"):
         raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
@@ -180,7 +149,7 @@ def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
         raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer")
     S0, nu, d = _problem(scene, model, substeps)
     return solve_steady_arrays(S0, nu, d, model=model, tol=tol, max_iter=max_iter,
-                               warmup=warmup)
+                               warmup=warmup, backend=backend)
 
 
 def _residual_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str) -> float:
@@ -189,17 +158,14 @@ def _residual_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, mode
     if model == "chain":
         S1, _ = step(S[None], nu[None], np.full((1, 1, 1), d), lift[None])
         return float(np.abs(S1[0] - S).max())
-    g = interface_flux(S, nu, d, lift, stage1=False)
+    dS = apply_flux(np.zeros_like(S), interface_flux(S, nu, d, lift, stage1=False))
     scale = max(d, float(nu.max()), 1e-300)
-    dS = np.zeros_like(S)
-    dS[:, :-1] -= g
-    dS[:, 1:] += g
     return float(np.abs(dS).max() / scale)
 
 
 def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Model = "chain",
                         tol: float = 1e-13, max_iter: int = 60,
-                        warmup: int = 200) -> SteadyResult:
+                        warmup: int = 200, backend: str = "auto") -> SteadyResult:
     """Array-level steady state from the initial state ``S0`` (N, m), rates ``nu``, ``d``
     (probabilities per transition; per unit time for ``model="continuous"``)."""
     S0 = np.asarray(S0, dtype=float)
@@ -275,11 +241,11 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     # warm-up march: the chain itself, or for the continuous model the chain with the
     # largest valid transition duration (a first-order method for the same ODE)
     tau = 1.0 if stage1 else 0.9 / float(validity_bound(nu, d))
-    nu_w, d_w = nu[None] * tau, np.full((1, 1, 1), d * tau)
+    nu_w, d_w = nu[None] * tau, np.array([d * tau])
     for attempt in range(4):
         # march `budget` more transitions of the chain for the initial guess
-        for _ in range(budget):
-            S = step(S[None], nu_w, d_w, lift[None])[0][0]
+        S = march(S[None], nu_w, d_w, budget, observe=Observe(sigma=False),
+                  backend=backend).final[0]
         marched += budget
         x = S[free].reshape(-1).copy()
         r = residual(x)
@@ -316,18 +282,16 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
         f"{marched} warm-up transitions); try a larger warmup, a looser tol, or march the scene")
 
 
-def steady_report(scene: Scene, *, model: Model = "chain", substeps: int | str = 1
-                  ) -> tuple[dict, str]:
+def steady_report(scene: Scene, *, model: Model = "chain", substeps: int | str = 1,
+                  backend: str = "auto") -> tuple[dict, str]:
     """What ``markovmix steady`` writes and prints: ``(json_dict, summary_text)``.
 
     ``substeps`` may be ``"auto"`` (as many as the validity bound needs, as in
     :func:`markovmix.simulate.simulate`). The dict has the key ``state`` (N x m).
     """
-    from .simulate import resolve_substeps
-
     n = resolve_substeps(float(validity_bound(np.array(scene.segregation_rates, dtype=float),
                                               scene.dispersion)), substeps)
-    r = solve_steady(scene, model=model, substeps=n)
+    r = solve_steady(scene, model=model, substeps=n, backend=backend)
     sig = sigma(r.state)
     names = scene.component_names
     data = {

@@ -1,0 +1,433 @@
+"""The numba backend of the engine: a whole run compiled, no Python per transition.
+
+This is the second implementation of the interface flux of :mod:`markovmix.kernel`
+(the numpy one is the readable oracle; ``tests/test_engine.py`` holds the two to
+1e-13). Imported only when a run resolves to the numba backend, so that importing
+markovmix never pays for numba.
+
+One sweep down the column per (sub)step, with a window of three cells:
+
+- cell ``j+2`` is read once. The previous step's rebalance is applied to it as it is
+  read (lazily, see below), giving ``R[:, j+2]``, which is observed (sigma sums, layer
+  averages, snapshots) when the sweep is the first of a transition;
+- the stage-1 flux across interface ``j+1``,
+  ``G1[a] = d (R[a, j+1] - R[a, j+2]) + v[a] R[a, j+1]``, ``v[a] = sum_{b>a} nu[a, b] R[b, j+2]``,
+  and the void ``F[j+1] = sum_a v[a] R[a, j+1]``;
+- the stage-1 content of cell ``j+1``, ``S1 = (R[:, j+1] - G1(j+1)) + G1(j)``, the fill
+  ratio ``F[j] / sum_{b in E} S1[b]`` and the final flux
+  ``G[a, j] = G1[a, j] - ratio lift[a] S1[a]``;
+- the new cell ``out[:, j] = (R[:, j] - G(j)) + G(j-1)``, and each component's running
+  total of ``out``.
+
+Rebalance (:func:`markovmix.kernel.rebalance`) multiplies component ``a`` by
+``T_a / sum_j out[a, j]`` and then divides every cell by its sum. The factors are known
+only at the end of a sweep, so they are kept pending and applied cell by cell when the
+next sweep reads the state; a last pass applies them before the state leaves the
+engine. The state is thus read once and written once per step, and sigma of the
+rebalanced state comes out of the next read at no extra pass.
+
+Sigma uses the component means ``mu_a = T_a / m``, which the rebalance keeps
+exactly constant, so it is accumulated in one pass as ``sum (x - mu_a)^2`` with no
+cancellation. With ``layers = L < m`` it is the sigma of the averages over ``L`` equal
+blocks of cells (the observation grid of the convergence study and of fitting).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: Below ``-NEG_TOL`` a probability or a volume is a validity violation (as in the kernel).
+NEG_TOL = 1e-14
+
+#: Cells per block of a sweep: the block's work arrays (about 6 N BLOCK doubles) stay in
+#: cache, and every inner loop runs over contiguous cells, so it vectorizes.
+BLOCK = 256
+
+# rows of the per-scene work array (N columns each)
+_RSUM, _F, _T, _MU, _ACC, _SQ, _LIFT, _CARRY = range(8)
+_ROWS = 8
+
+# layout of a scene's violation record (a row of floats)
+_V_SWEEP, _V_KIND, _V_CELL, _V_COMP, _V_VALUE, _V_RAW = range(6)
+VIOLATION_FIELDS = 6
+KIND_DIAGONAL, KIND_FILL = 1.0, 2.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _load(src, j0, c0, c1, R, cs, wk, pending, observe, q, layers_out, srow, b):  # pragma: no cover
+    """Cells ``j0 + c0 .. j0 + c1 - 1`` of ``src`` into columns ``c0 .. c1 - 1`` of ``R``, with
+    the pending rebalance applied, and observed (sigma sums, layer averages, a snapshot
+    row ``srow >= 0``) when ``observe``."""
+    N = src.shape[0]
+    if pending:
+        for k in range(c0, c1):
+            cs[k] = 0.0
+        for a in range(N):
+            f = wk[_F, a]
+            for k in range(c0, c1):
+                x = src[a, j0 + k] * f
+                R[a, k] = x
+                cs[k] += x
+        for a in range(N):
+            for k in range(c0, c1):
+                R[a, k] = R[a, k] / cs[k]
+    else:
+        for a in range(N):
+            for k in range(c0, c1):
+                R[a, k] = src[a, j0 + k]
+    if not observe:
+        return
+    if q == 1:
+        for a in range(N):
+            mu = wk[_MU, a]
+            sq = wk[_SQ, a]
+            for k in range(c0, c1):
+                dev = R[a, k] - mu
+                sq += dev * dev
+            wk[_SQ, a] = sq
+            if srow >= 0:
+                for k in range(c0, c1):
+                    layers_out[srow, b, a, j0 + k] = R[a, k]
+        return
+    for a in range(N):
+        mu = wk[_MU, a]
+        acc = wk[_ACC, a]
+        sq = wk[_SQ, a]
+        for k in range(c0, c1):
+            acc += R[a, k]
+            j = j0 + k
+            if (j + 1) % q == 0:
+                avg = acc / q
+                dev = avg - mu
+                sq += dev * dev
+                acc = 0.0
+                if srow >= 0:
+                    layers_out[srow, b, a, j // q] = avg
+        wk[_ACC, a] = acc
+        wk[_SQ, a] = sq
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _note_stay(best, stay, j, a, m):  # pragma: no cover
+    # the numpy check reports the smallest stay probability, first in (component, cell)
+    # order on ties; best = [value, flat index]
+    flat = a * m + j
+    if stay < best[0] or (stay == best[0] and flat < best[1]):
+        best[0] = stay
+        best[1] = flat
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _sweep(src, dst, wk, R, G1, V, F, W, cs, nu, d, pending, observe, q, layers_out, srow, b,
+           check, stay_best, fill_best):  # pragma: no cover
+    """One step of the chain from ``src`` (pending rebalance applied as it is read) into
+    ``dst`` (not rebalanced); ``wk[_RSUM]`` gets the component totals of ``dst``.
+
+    Blocks of ``K`` interfaces ``j0 .. j0 + n - 1``: ``R`` holds the rebalanced cells
+    ``j0 .. j0 + n + 1`` (columns 0 .. n + 1), ``G1`` and ``F`` the stage-1 flux and void at
+    interfaces ``j0 .. j0 + n``, ``W`` the displaceable stage-1 content and then the final
+    flux ``G``; ``wk[_CARRY]`` is ``G`` at the interface above the block."""
+    N, m = src.shape
+    K = W.shape[1]
+    for a in range(N):
+        wk[_RSUM, a] = 0.0
+        wk[_CARRY, a] = 0.0
+        wk[_ACC, a] = 0.0
+        wk[_SQ, a] = 0.0
+    ni = m - 1  # m > SMALL: at least one full block  # interfaces
+    _load(src, 0, 0, 2, R, cs, wk, pending, observe, q, layers_out, srow, b)
+    for j0 in range(0, ni, K):
+        n = min(K, ni - j0)  # interfaces finished in this block
+        ncell = min(n + 2, m - j0)  # cells j0 .. j0 + ncell - 1 exist
+        if j0 > 0:  # the last two cells of the previous block are this block's first two
+            for a in range(N):
+                R[a, 0] = R[a, K]
+                R[a, 1] = R[a, K + 1]
+        _load(src, j0, 2, ncell, R, cs, wk, pending, observe, q, layers_out, srow, b)
+        ne = min(n + 1, ni - j0)  # stage-1 flux is needed one interface below the block
+        for k in range(ne):
+            F[k] = 0.0
+        for a in range(N):
+            for k in range(ne):
+                V[k] = 0.0
+            for c in range(a + 1, N):
+                nac = nu[a, c]
+                for k in range(ne):
+                    V[k] += nac * R[c, k + 1]
+            for k in range(ne):
+                dn = V[k] * R[a, k]
+                G1[a, k] = d * (R[a, k] - R[a, k + 1]) + dn
+                F[k] += dn
+            for k in range(ne, n + 1):
+                G1[a, k] = 0.0  # no interface below the bottom cell
+            if check:
+                for k in range(ne):
+                    stay = 1.0 - d - V[k]
+                    if j0 + k > 0:
+                        stay -= d
+                    _note_stay(stay_best, stay, j0 + k, a, m)
+        for k in range(n):
+            cs[k] = 0.0
+        for a in range(N):
+            la = wk[_LIFT, a]
+            for k in range(n):
+                x = la * ((R[a, k + 1] - G1[a, k + 1]) + G1[a, k])
+                W[a, k] = x
+                cs[k] += x
+        if check:
+            for k in range(n):
+                short = cs[k] - F[k]
+                if short < fill_best[0]:
+                    # the fill leaves component c of cell j+1 with w_c short / supply: keep
+                    # the one going most negative (the largest w_c), as the numpy check does
+                    fill_best[0] = short
+                    fill_best[1] = j0 + k + 1
+                    if cs[k] > 0.0:
+                        c = 0
+                        for a in range(1, N):
+                            if W[a, k] > W[c, k]:
+                                c = a
+                        fill_best[2] = c
+                        fill_best[3] = W[c, k] * short / cs[k]
+                    else:
+                        fill_best[2] = -1.0
+                        fill_best[3] = short
+        for k in range(n):
+            s = cs[k]
+            F[k] = F[k] / s if s > 0.0 else 0.0
+        for a in range(N):
+            rs = wk[_RSUM, a]
+            for k in range(n):
+                W[a, k] = G1[a, k] - F[k] * W[a, k]
+            y = R[a, 0] - W[a, 0] + wk[_CARRY, a]
+            dst[a, j0] = y
+            rs += y
+            for k in range(1, n):
+                y = (R[a, k] - W[a, k]) + W[a, k - 1]
+                dst[a, j0 + k] = y
+                rs += y
+            wk[_CARRY, a] = W[a, n - 1]
+            wk[_RSUM, a] = rs
+    last = m - 1 - (ni - 1) // K * K  # column of the bottom cell in the last block
+    for a in range(N):
+        y = R[a, last] + wk[_CARRY, a]
+        dst[a, m - 1] = y
+        wk[_RSUM, a] += y
+    if check:
+        # the bottom cell's stay probability, 1 - d (nothing sinks out of it)
+        for a in range(N):
+            _note_stay(stay_best, 1.0 - d, m - 1, a, m)
+
+
+#: Scenes with at most this many cells take :func:`_sweep_cells`: for a few cells the
+#: loops over cells are too short to repay vectorizing them, and a plain loop over the
+#: cells with the components inside is about three times faster (docs/performance.md).
+SMALL = 48
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _sweep_cells(src, dst, wk, R, G1, F, W, cs, nu, d, pending, observe, q, layers_out, srow,
+                 b, check, stay_best, fill_best):  # pragma: no cover
+    """:func:`_sweep` for small scenes, the same arithmetic in the same order: the whole
+    column is one block (``R``, ``G1``, ``W`` hold all ``m`` cells), and the loops run over
+    cells with the components inside."""
+    N, m = src.shape
+    for a in range(N):
+        wk[_ACC, a] = 0.0
+        wk[_SQ, a] = 0.0
+    if pending:
+        for j in range(m):
+            s = 0.0
+            for a in range(N):
+                x = src[a, j] * wk[_F, a]
+                R[a, j] = x
+                s += x
+            for a in range(N):
+                R[a, j] = R[a, j] / s
+    else:
+        for j in range(m):
+            for a in range(N):
+                R[a, j] = src[a, j]
+    if observe:
+        _load(R, 0, 0, m, R, cs, wk, False, observe, q, layers_out, srow, b)
+    for j in range(m - 1):
+        F[j] = 0.0
+    for a in range(N):
+        for j in range(m - 1):
+            v = 0.0
+            for c in range(a + 1, N):
+                v += nu[a, c] * R[c, j + 1]
+            dn = v * R[a, j]
+            G1[a, j] = d * (R[a, j] - R[a, j + 1]) + dn
+            F[j] += dn
+            if check:
+                stay = 1.0 - d - v
+                if j > 0:
+                    stay -= d
+                _note_stay(stay_best, stay, j, a, m)
+    for a in range(N):
+        G1[a, m - 1] = 0.0
+    for j in range(m - 1):
+        sup = 0.0
+        for a in range(N):
+            x = wk[_LIFT, a] * ((R[a, j + 1] - G1[a, j + 1]) + G1[a, j])
+            W[a, j] = x
+            sup += x
+        if check:
+            short = sup - F[j]
+            if short < fill_best[0]:
+                fill_best[0] = short
+                fill_best[1] = j + 1
+                if sup > 0.0:
+                    c = 0
+                    for a in range(1, N):
+                        if W[a, j] > W[c, j]:
+                            c = a
+                    fill_best[2] = c
+                    fill_best[3] = W[c, j] * short / sup
+                else:
+                    fill_best[2] = -1.0
+                    fill_best[3] = short
+        ratio = F[j] / sup if sup > 0.0 else 0.0
+        for a in range(N):
+            W[a, j] = G1[a, j] - ratio * W[a, j]
+    for a in range(N):
+        rs = 0.0
+        carry = 0.0
+        for j in range(m - 1):
+            y = (R[a, j] - W[a, j]) + carry
+            dst[a, j] = y
+            rs += y
+            carry = W[a, j]
+        y = R[a, m - 1] + carry
+        dst[a, m - 1] = y
+        wk[_RSUM, a] = rs + y
+    if check:
+        for a in range(N):
+            _note_stay(stay_best, 1.0 - d, m - 1, a, m)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _finish(src, dst, wk, R, cs, pending, observe, q, layers_out, srow, b):  # pragma: no cover
+    """Apply the pending rebalance: ``dst`` gets the rebalanced ``src`` (may be ``src``)."""
+    N, m = src.shape
+    K = R.shape[1]
+    for a in range(N):
+        wk[_ACC, a] = 0.0
+        wk[_SQ, a] = 0.0
+    for j0 in range(0, m, K):
+        c1 = min(K, m - j0)
+        _load(src, j0, 0, c1, R, cs, wk, pending, observe, q, layers_out, srow, b)
+        for a in range(N):
+            for k in range(c1):
+                dst[a, j0 + k] = R[a, k]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, layers_out,
+           layers, viol):  # pragma: no cover
+    """Transitions ``k0 .. k1`` of scene ``b`` of ``S`` (rebalanced on entry and on exit);
+    ``totals[b]`` are the component volumes that every rebalance restores."""
+    N, m = S.shape[1], S.shape[2]
+    q = m // layers
+    Sb = S[b]
+    nub = nu[b]
+    db = d[b]
+    other = np.empty((N, m))
+    wk = np.zeros((_ROWS, N))
+    K = m if m <= SMALL else BLOCK
+    R = np.empty((N, K + 2))
+    G1 = np.empty((N, K + 1))
+    V = np.empty(K + 1)
+    F = np.empty(K + 1)
+    W = np.empty((N, K))
+    cs = np.empty(K + 2)
+    stay_best = np.empty(2)
+    fill_best = np.empty(4)
+    for a in range(N):
+        t = totals[b, a]
+        wk[_T, a] = t
+        wk[_MU, a] = t / m
+        wk[_LIFT, a] = lift[b, a]
+    want_sigma = sigma_out.shape[0] > 0
+    want = want_sigma or steps_at.shape[0] > 0
+    p = 0
+    while p < steps_at.shape[0] and steps_at[p] < k0 + (1 if k0 > 0 else 0):
+        p += 1
+    X, Z = Sb, other
+    pending = False
+    for k in range(k0, k1):
+        for s in range(nsub):
+            # the state after k transitions is read by the first sweep of transition k+1;
+            # at k0 > 0 the previous chunk has observed it already
+            observe = want and s == 0 and (k == 0 or k > k0)
+            srow = -1
+            if observe and p < steps_at.shape[0] and steps_at[p] == k:
+                srow = p
+            if check:
+                stay_best[0] = np.inf
+                stay_best[1] = 0.0
+                fill_best[0] = np.inf
+            if m <= SMALL:
+                _sweep_cells(X, Z, wk, R, G1, F, W, cs, nub, db, pending, observe, q,
+                             layers_out, srow, b, check, stay_best, fill_best)
+            else:
+                _sweep(X, Z, wk, R, G1, V, F, W, cs, nub, db, pending, observe, q, layers_out,
+                       srow, b, check, stay_best, fill_best)
+            if observe:
+                if want_sigma:
+                    for a in range(N):
+                        sigma_out[k, b, a] = math.sqrt(wk[_SQ, a] / layers)
+                if srow >= 0:
+                    p += 1
+            if check and (stay_best[0] < -NEG_TOL or fill_best[0] < -NEG_TOL):
+                v = viol[b]
+                v[_V_SWEEP] = k * nsub + s
+                if stay_best[0] < -NEG_TOL:
+                    v[_V_KIND] = KIND_DIAGONAL
+                    flat = int(stay_best[1])
+                    v[_V_CELL] = flat % m
+                    v[_V_COMP] = flat // m
+                    v[_V_VALUE] = stay_best[0]
+                    v[_V_RAW] = stay_best[0]
+                else:
+                    v[_V_KIND] = KIND_FILL
+                    v[_V_CELL] = fill_best[1]
+                    v[_V_COMP] = fill_best[2]
+                    v[_V_VALUE] = fill_best[3]
+                    v[_V_RAW] = fill_best[0]
+                return
+            for a in range(N):
+                r = wk[_RSUM, a]
+                wk[_F, a] = wk[_T, a] / (r if r > 5e-324 else 5e-324)
+            pending = True
+            X, Z = Z, X
+    observe = want and (k1 == 0 or k1 > k0)
+    srow = -1
+    if observe and p < steps_at.shape[0] and steps_at[p] == k1:
+        srow = p
+    _finish(X, Sb, wk, R, cs, pending, observe, q, layers_out, srow, b)
+    if observe and want_sigma:
+        for a in range(N):
+            sigma_out[k1, b, a] = math.sqrt(wk[_SQ, a] / layers)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def run_serial(S, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, layers_out,
+               layers, viol):  # pragma: no cover
+    """Scenes one after the other (small batches, and one large scene)."""
+    for b in range(S.shape[0]):
+        _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check[b], sigma_out, steps_at,
+               layers_out, layers, viol)
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def run_parallel(S, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at,
+                 layers_out, layers, viol):  # pragma: no cover
+    """Scenes in parallel over the machine's threads (large batches)."""
+    for b in numba.prange(S.shape[0]):
+        _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check[b], sigma_out, steps_at,
+               layers_out, layers, viol)
