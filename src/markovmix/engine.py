@@ -113,7 +113,12 @@ def numba_available() -> bool:
     """Whether numba can be used, without importing it unless it was tried before."""
     if _NUMBA_NOTE is not None:
         return False
-    return "markovmix._compiled" in sys.modules or importlib.util.find_spec("numba") is not None
+    if "markovmix._compiled" in sys.modules:
+        return True
+    try:
+        return importlib.util.find_spec("numba") is not None
+    except (ImportError, ValueError):  # a blocked or half-installed package
+        return False
 
 
 def _load_compiled() -> Any:
