@@ -5,14 +5,14 @@ This is the second implementation of the interface flux of :mod:`markovmix.kerne
 1e-13). Imported only when a run resolves to the numba backend, so that importing
 markovmix never pays for numba.
 
-One sweep down the column per (sub)step, with a window of three cells:
+One sweep down the column per (sub)step, in blocks of :data:`BLOCK` interfaces whose
+work arrays stay in cache. For the interfaces ``j`` of a block:
 
-- cell ``j+2`` is read once. The previous step's rebalance is applied to it as it is
-  read (lazily, see below), giving ``R[:, j+2]``, which is observed (sigma sums, layer
-  averages, snapshots) when the sweep is the first of a transition;
-- the stage-1 flux across interface ``j+1``,
-  ``G1[a] = d (R[a, j+1] - R[a, j+2]) + v[a] R[a, j+1]``, ``v[a] = sum_{b>a} nu[a, b] R[b, j+2]``,
-  and the void ``F[j+1] = sum_a v[a] R[a, j+1]``;
+- the cells are read once. The previous step's rebalance is applied to them as they are
+  read (lazily, see below), giving ``R``, which is observed (sigma sums, layer averages,
+  snapshots) when the sweep is the first of a transition;
+- the stage-1 flux ``G1[a, j] = d (R[a, j] - R[a, j+1]) + v[a, j] R[a, j]`` with
+  ``v[a, j] = sum_{b>a} nu[a, b] R[b, j+1]``, and the void ``F[j] = sum_a v[a, j] R[a, j]``;
 - the stage-1 content of cell ``j+1``, ``S1 = (R[:, j+1] - G1(j+1)) + G1(j)``, the fill
   ratio ``F[j] / sum_{b in E} S1[b]`` and the final flux
   ``G[a, j] = G1[a, j] - ratio lift[a] S1[a]``;
@@ -30,6 +30,10 @@ Sigma uses the component means ``mu_a = T_a / m``, which the rebalance keeps
 exactly constant, so it is accumulated in one pass as ``sum (x - mu_a)^2`` with no
 cancellation. With ``layers = L < m`` it is the sigma of the averages over ``L`` equal
 blocks of cells (the observation grid of the convergence study and of fitting).
+
+Rounding differs from the numpy backend only in the order of sums (running and
+per-column partial sums here, pairwise sums there) and in one reciprocal per cell in
+the normalisation: a few ulps per step, which the rebalance keeps from accumulating.
 """
 
 from __future__ import annotations
@@ -42,12 +46,17 @@ import numpy as np
 #: Below ``-NEG_TOL`` a probability or a volume is a validity violation (as in the kernel).
 NEG_TOL = 1e-14
 
-#: Cells per block of a sweep: the block's work arrays (about 6 N BLOCK doubles) stay in
-#: cache, and every inner loop runs over contiguous cells, so it vectorizes.
+#: Interfaces per block of a sweep: the block's work arrays (about 8 N BLOCK doubles) stay
+#: in cache, and every inner loop runs over contiguous cells, so it vectorizes.
 BLOCK = 256
 
+#: Scenes with at most this many cells take :func:`_sweep_cells`: for a few cells the
+#: loops over cells are too short to repay vectorizing them, and a plain loop over the
+#: cells with the components inside is faster (docs/performance.md).
+SMALL = 48
+
 # rows of the per-scene work array (N columns each)
-_RSUM, _F, _T, _MU, _ACC, _SQ, _LIFT, _CARRY = range(8)
+_F, _T, _MU, _ACC, _LIFT, _CARRY, _SQ, _RSUM = range(8)
 _ROWS = 8
 
 # layout of a scene's violation record (a row of floats)
@@ -55,40 +64,48 @@ _V_SWEEP, _V_KIND, _V_CELL, _V_COMP, _V_VALUE, _V_RAW = range(6)
 VIOLATION_FIELDS = 6
 KIND_DIAGONAL, KIND_FILL = 1.0, 2.0
 
+_jit = numba.njit(cache=True, error_model="numpy")
 
-@numba.njit(cache=True, error_model="numpy")
-def _load(src, j0, c0, c1, R, cs, wk, pending, observe, q, layers_out, srow, b):  # pragma: no cover
-    """Cells ``j0 + c0 .. j0 + c1 - 1`` of ``src`` into columns ``c0 .. c1 - 1`` of ``R``, with
-    the pending rebalance applied, and observed (sigma sums, layer averages, a snapshot
-    row ``srow >= 0``) when ``observe``."""
+
+@_jit
+def _load(src, j0, c0, c1, R, cs, wk, pending):  # pragma: no cover
+    """Cells ``j0 + c0 .. j0 + c1 - 1`` of ``src`` into columns ``c0 .. c1 - 1`` of ``R``,
+    with the pending rebalance applied: ``x_a = src[a] f_a``, then ``x / sum_a x``."""
     N = src.shape[0]
-    if pending:
-        for k in range(c0, c1):
-            cs[k] = 0.0
-        for a in range(N):
-            f = wk[_F, a]
-            for k in range(c0, c1):
-                x = src[a, j0 + k] * f
-                R[a, k] = x
-                cs[k] += x
-        for a in range(N):
-            for k in range(c0, c1):
-                R[a, k] = R[a, k] / cs[k]
-    else:
+    if not pending:
         for a in range(N):
             for k in range(c0, c1):
                 R[a, k] = src[a, j0 + k]
-    if not observe:
         return
+    for k in range(c0, c1):
+        cs[k] = 0.0
+    for a in range(N):
+        f = wk[_F, a]
+        for k in range(c0, c1):
+            x = src[a, j0 + k] * f
+            R[a, k] = x
+            cs[k] += x
+    for k in range(c0, c1):
+        cs[k] = 1.0 / cs[k]
+    for a in range(N):
+        for k in range(c0, c1):
+            R[a, k] *= cs[k]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b):  # pragma: no cover
+    """Add columns ``c0 .. c1 - 1`` of ``R`` (cells ``j0 + c0 ..``) to the observation:
+    ``(x - mu)^2`` into the per-column partial sums ``SQc`` (layers of one cell), or
+    layer averages into ``wk[_ACC]`` and their squared deviations into ``wk[_SQ]``."""
+    N = R.shape[0]
     if q == 1:
         for a in range(N):
             mu = wk[_MU, a]
-            sq = wk[_SQ, a]
             for k in range(c0, c1):
                 dev = R[a, k] - mu
-                sq += dev * dev
-            wk[_SQ, a] = sq
-            if srow >= 0:
+                SQc[a, k] += dev * dev
+        if srow >= 0:
+            for a in range(N):
                 for k in range(c0, c1):
                     layers_out[srow, b, a, j0 + k] = R[a, k]
         return
@@ -110,7 +127,26 @@ def _load(src, j0, c0, c1, R, cs, wk, pending, observe, q, layers_out, srow, b):
         wk[_SQ, a] = sq
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _begin(wk, SQc, N):  # pragma: no cover
+    for a in range(N):
+        wk[_ACC, a] = 0.0
+        wk[_SQ, a] = 0.0
+        for k in range(SQc.shape[1]):
+            SQc[a, k] = 0.0
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _sigma_sums(wk, SQc, N):  # pragma: no cover
+    """``wk[_SQ]``: the sums of squared deviations of the observation just made."""
+    for a in range(N):
+        s = wk[_SQ, a]
+        for k in range(SQc.shape[1]):
+            s += SQc[a, k]
+        wk[_SQ, a] = s
+
+
+@_jit
 def _note_stay(best, stay, j, a, m):  # pragma: no cover
     # the numpy check reports the smallest stay probability, first in (component, cell)
     # order on ties; best = [value, flat index]
@@ -120,25 +156,46 @@ def _note_stay(best, stay, j, a, m):  # pragma: no cover
         best[1] = flat
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _sweep(src, dst, wk, R, G1, V, F, W, cs, nu, d, pending, observe, q, layers_out, srow, b,
-           check, stay_best, fill_best):  # pragma: no cover
+@_jit
+def _note_fill(best, short, sup, W, N, k, cell):  # pragma: no cover
+    # the fill leaves component c of the cell with w_c short / supply: keep the one going
+    # most negative (the largest w_c), as the numpy check does; best = [short, cell, c, value]
+    if short < best[0]:
+        best[0] = short
+        best[1] = cell
+        if sup > 0.0:
+            c = 0
+            for a in range(1, N):
+                if W[a, k] > W[c, k]:
+                    c = a
+            best[2] = c
+            best[3] = W[c, k] * short / sup
+        else:
+            best[2] = -1.0
+            best[3] = short
+
+
+@_jit
+def _sweep(src, dst, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q,
+           layers_out, srow, b, check, stay_best, fill_best):  # pragma: no cover
     """One step of the chain from ``src`` (pending rebalance applied as it is read) into
     ``dst`` (not rebalanced); ``wk[_RSUM]`` gets the component totals of ``dst``.
 
     Blocks of ``K`` interfaces ``j0 .. j0 + n - 1``: ``R`` holds the rebalanced cells
     ``j0 .. j0 + n + 1`` (columns 0 .. n + 1), ``G1`` and ``F`` the stage-1 flux and void at
     interfaces ``j0 .. j0 + n``, ``W`` the displaceable stage-1 content and then the final
-    flux ``G``; ``wk[_CARRY]`` is ``G`` at the interface above the block."""
+    flux ``G``; ``wk[_CARRY]`` is ``G`` at the interface above the block. Totals go into
+    per-column partial sums ``RSc``, so that the loops over cells vectorize."""
     N, m = src.shape
     K = W.shape[1]
     for a in range(N):
-        wk[_RSUM, a] = 0.0
         wk[_CARRY, a] = 0.0
-        wk[_ACC, a] = 0.0
-        wk[_SQ, a] = 0.0
-    ni = m - 1  # m > SMALL: at least one full block  # interfaces
-    _load(src, 0, 0, 2, R, cs, wk, pending, observe, q, layers_out, srow, b)
+        for k in range(K):
+            RSc[a, k] = 0.0
+    ni = m - 1  # interfaces; m > SMALL, so at least one full block
+    _load(src, 0, 0, 2, R, cs, wk, pending)
+    if observe:
+        _observe(R, 0, 0, 2, wk, SQc, q, layers_out, srow, b)
     for j0 in range(0, ni, K):
         n = min(K, ni - j0)  # interfaces finished in this block
         ncell = min(n + 2, m - j0)  # cells j0 .. j0 + ncell - 1 exist
@@ -146,7 +203,9 @@ def _sweep(src, dst, wk, R, G1, V, F, W, cs, nu, d, pending, observe, q, layers_
             for a in range(N):
                 R[a, 0] = R[a, K]
                 R[a, 1] = R[a, K + 1]
-        _load(src, j0, 2, ncell, R, cs, wk, pending, observe, q, layers_out, srow, b)
+        _load(src, j0, 2, ncell, R, cs, wk, pending)
+        if observe:
+            _observe(R, j0, 2, ncell, wk, SQc, q, layers_out, srow, b)
         ne = min(n + 1, ni - j0)  # stage-1 flux is needed one interface below the block
         for k in range(ne):
             F[k] = 0.0
@@ -179,65 +238,40 @@ def _sweep(src, dst, wk, R, G1, V, F, W, cs, nu, d, pending, observe, q, layers_
                 cs[k] += x
         if check:
             for k in range(n):
-                short = cs[k] - F[k]
-                if short < fill_best[0]:
-                    # the fill leaves component c of cell j+1 with w_c short / supply: keep
-                    # the one going most negative (the largest w_c), as the numpy check does
-                    fill_best[0] = short
-                    fill_best[1] = j0 + k + 1
-                    if cs[k] > 0.0:
-                        c = 0
-                        for a in range(1, N):
-                            if W[a, k] > W[c, k]:
-                                c = a
-                        fill_best[2] = c
-                        fill_best[3] = W[c, k] * short / cs[k]
-                    else:
-                        fill_best[2] = -1.0
-                        fill_best[3] = short
+                _note_fill(fill_best, cs[k] - F[k], cs[k], W, N, k, j0 + k + 1)
         for k in range(n):
             s = cs[k]
             F[k] = F[k] / s if s > 0.0 else 0.0
         for a in range(N):
-            rs = wk[_RSUM, a]
             for k in range(n):
                 W[a, k] = G1[a, k] - F[k] * W[a, k]
-            y = R[a, 0] - W[a, 0] + wk[_CARRY, a]
+            y = (R[a, 0] - W[a, 0]) + wk[_CARRY, a]
             dst[a, j0] = y
-            rs += y
+            RSc[a, 0] += y
             for k in range(1, n):
                 y = (R[a, k] - W[a, k]) + W[a, k - 1]
                 dst[a, j0 + k] = y
-                rs += y
+                RSc[a, k] += y
             wk[_CARRY, a] = W[a, n - 1]
-            wk[_RSUM, a] = rs
     last = m - 1 - (ni - 1) // K * K  # column of the bottom cell in the last block
     for a in range(N):
-        y = R[a, last] + wk[_CARRY, a]
-        dst[a, m - 1] = y
-        wk[_RSUM, a] += y
+        s = R[a, last] + wk[_CARRY, a]
+        dst[a, m - 1] = s
+        for k in range(K):
+            s += RSc[a, k]
+        wk[_RSUM, a] = s
     if check:
         # the bottom cell's stay probability, 1 - d (nothing sinks out of it)
         for a in range(N):
             _note_stay(stay_best, 1.0 - d, m - 1, a, m)
 
 
-#: Scenes with at most this many cells take :func:`_sweep_cells`: for a few cells the
-#: loops over cells are too short to repay vectorizing them, and a plain loop over the
-#: cells with the components inside is about three times faster (docs/performance.md).
-SMALL = 48
-
-
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _sweep_cells(src, dst, wk, R, G1, F, W, cs, nu, d, pending, observe, q, layers_out, srow,
+def _sweep_cells(src, dst, wk, R, G1, W, SQc, nu, d, pending, observe, q, layers_out, srow,
                  b, check, stay_best, fill_best):  # pragma: no cover
-    """:func:`_sweep` for small scenes, the same arithmetic in the same order: the whole
-    column is one block (``R``, ``G1``, ``W`` hold all ``m`` cells), and the loops run over
-    cells with the components inside."""
+    """:func:`_sweep` for small scenes: the whole column is one block, and the loops run
+    over cells with the components inside (same arithmetic, same order)."""
     N, m = src.shape
-    for a in range(N):
-        wk[_ACC, a] = 0.0
-        wk[_SQ, a] = 0.0
     if pending:
         for j in range(m):
             s = 0.0
@@ -245,29 +279,30 @@ def _sweep_cells(src, dst, wk, R, G1, F, W, cs, nu, d, pending, observe, q, laye
                 x = src[a, j] * wk[_F, a]
                 R[a, j] = x
                 s += x
+            r = 1.0 / s
             for a in range(N):
-                R[a, j] = R[a, j] / s
+                R[a, j] *= r
     else:
         for j in range(m):
             for a in range(N):
                 R[a, j] = src[a, j]
     if observe:
-        _load(R, 0, 0, m, R, cs, wk, False, observe, q, layers_out, srow, b)
+        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b)
     for j in range(m - 1):
-        F[j] = 0.0
-    for a in range(N):
-        for j in range(m - 1):
+        Fj = 0.0
+        for a in range(N):
             v = 0.0
             for c in range(a + 1, N):
                 v += nu[a, c] * R[c, j + 1]
             dn = v * R[a, j]
             G1[a, j] = d * (R[a, j] - R[a, j + 1]) + dn
-            F[j] += dn
+            Fj += dn
             if check:
                 stay = 1.0 - d - v
                 if j > 0:
                     stay -= d
                 _note_stay(stay_best, stay, j, a, m)
+        W[N, j] = Fj
     for a in range(N):
         G1[a, m - 1] = 0.0
     for j in range(m - 1):
@@ -277,21 +312,8 @@ def _sweep_cells(src, dst, wk, R, G1, F, W, cs, nu, d, pending, observe, q, laye
             W[a, j] = x
             sup += x
         if check:
-            short = sup - F[j]
-            if short < fill_best[0]:
-                fill_best[0] = short
-                fill_best[1] = j + 1
-                if sup > 0.0:
-                    c = 0
-                    for a in range(1, N):
-                        if W[a, j] > W[c, j]:
-                            c = a
-                    fill_best[2] = c
-                    fill_best[3] = W[c, j] * short / sup
-                else:
-                    fill_best[2] = -1.0
-                    fill_best[3] = short
-        ratio = F[j] / sup if sup > 0.0 else 0.0
+            _note_fill(fill_best, sup - W[N, j], sup, W, N, j, j + 1)
+        ratio = W[N, j] / sup if sup > 0.0 else 0.0
         for a in range(N):
             W[a, j] = G1[a, j] - ratio * W[a, j]
     for a in range(N):
@@ -310,41 +332,44 @@ def _sweep_cells(src, dst, wk, R, G1, F, W, cs, nu, d, pending, observe, q, laye
             _note_stay(stay_best, 1.0 - d, m - 1, a, m)
 
 
-@numba.njit(cache=True, error_model="numpy")
-def _finish(src, dst, wk, R, cs, pending, observe, q, layers_out, srow, b):  # pragma: no cover
+@_jit
+def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow,
+            b):  # pragma: no cover
     """Apply the pending rebalance: ``dst`` gets the rebalanced ``src`` (may be ``src``)."""
     N, m = src.shape
     K = R.shape[1]
-    for a in range(N):
-        wk[_ACC, a] = 0.0
-        wk[_SQ, a] = 0.0
     for j0 in range(0, m, K):
         c1 = min(K, m - j0)
-        _load(src, j0, 0, c1, R, cs, wk, pending, observe, q, layers_out, srow, b)
+        _load(src, j0, 0, c1, R, cs, wk, pending)
+        if observe:
+            _observe(R, j0, 0, c1, wk, SQc, q, layers_out, srow, b)
         for a in range(N):
             for k in range(c1):
                 dst[a, j0 + k] = R[a, k]
 
 
-@numba.njit(cache=True, error_model="numpy")
+@_jit
 def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, layers_out,
            layers, viol):  # pragma: no cover
     """Transitions ``k0 .. k1`` of scene ``b`` of ``S`` (rebalanced on entry and on exit);
     ``totals[b]`` are the component volumes that every rebalance restores."""
     N, m = S.shape[1], S.shape[2]
     q = m // layers
+    small = m <= SMALL
     Sb = S[b]
     nub = nu[b]
     db = d[b]
     other = np.empty((N, m))
     wk = np.zeros((_ROWS, N))
-    K = m if m <= SMALL else BLOCK
+    K = m if small else BLOCK
     R = np.empty((N, K + 2))
     G1 = np.empty((N, K + 1))
     V = np.empty(K + 1)
     F = np.empty(K + 1)
-    W = np.empty((N, K))
+    W = np.empty((N + 1, K))  # the small sweep keeps the voids F in its last row
     cs = np.empty(K + 2)
+    RSc = np.empty((N, K))
+    SQc = np.empty((N, K + 2))
     stay_best = np.empty(2)
     fill_best = np.empty(4)
     for a in range(N):
@@ -365,40 +390,29 @@ def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, 
             # at k0 > 0 the previous chunk has observed it already
             observe = want and s == 0 and (k == 0 or k > k0)
             srow = -1
-            if observe and p < steps_at.shape[0] and steps_at[p] == k:
-                srow = p
+            if observe:
+                _begin(wk, SQc, N)
+                if p < steps_at.shape[0] and steps_at[p] == k:
+                    srow = p
             if check:
                 stay_best[0] = np.inf
                 stay_best[1] = 0.0
                 fill_best[0] = np.inf
-            if m <= SMALL:
-                _sweep_cells(X, Z, wk, R, G1, F, W, cs, nub, db, pending, observe, q,
+            if small:
+                _sweep_cells(X, Z, wk, R, G1, W, SQc, nub, db, pending, observe, q,
                              layers_out, srow, b, check, stay_best, fill_best)
             else:
-                _sweep(X, Z, wk, R, G1, V, F, W, cs, nub, db, pending, observe, q, layers_out,
-                       srow, b, check, stay_best, fill_best)
+                _sweep(X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nub, db, pending, observe, q,
+                       layers_out, srow, b, check, stay_best, fill_best)
             if observe:
                 if want_sigma:
+                    _sigma_sums(wk, SQc, N)
                     for a in range(N):
                         sigma_out[k, b, a] = math.sqrt(wk[_SQ, a] / layers)
                 if srow >= 0:
                     p += 1
             if check and (stay_best[0] < -NEG_TOL or fill_best[0] < -NEG_TOL):
-                v = viol[b]
-                v[_V_SWEEP] = k * nsub + s
-                if stay_best[0] < -NEG_TOL:
-                    v[_V_KIND] = KIND_DIAGONAL
-                    flat = int(stay_best[1])
-                    v[_V_CELL] = flat % m
-                    v[_V_COMP] = flat // m
-                    v[_V_VALUE] = stay_best[0]
-                    v[_V_RAW] = stay_best[0]
-                else:
-                    v[_V_KIND] = KIND_FILL
-                    v[_V_CELL] = fill_best[1]
-                    v[_V_COMP] = fill_best[2]
-                    v[_V_VALUE] = fill_best[3]
-                    v[_V_RAW] = fill_best[0]
+                _record(viol, b, k * nsub + s, m, stay_best, fill_best)
                 return
             for a in range(N):
                 r = wk[_RSUM, a]
@@ -407,15 +421,37 @@ def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, 
             X, Z = Z, X
     observe = want and (k1 == 0 or k1 > k0)
     srow = -1
-    if observe and p < steps_at.shape[0] and steps_at[p] == k1:
-        srow = p
-    _finish(X, Sb, wk, R, cs, pending, observe, q, layers_out, srow, b)
+    if observe:
+        _begin(wk, SQc, N)
+        if p < steps_at.shape[0] and steps_at[p] == k1:
+            srow = p
+    _finish(X, Sb, wk, R, cs, SQc, pending, observe, q, layers_out, srow, b)
     if observe and want_sigma:
+        _sigma_sums(wk, SQc, N)
         for a in range(N):
             sigma_out[k1, b, a] = math.sqrt(wk[_SQ, a] / layers)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@_jit
+def _record(viol, b, sweep, m, stay_best, fill_best):  # pragma: no cover
+    """The first violation of scene ``b``: a stay probability before a fill shortage."""
+    viol[b, _V_SWEEP] = sweep
+    if stay_best[0] < -NEG_TOL:
+        flat = int(stay_best[1])
+        viol[b, _V_KIND] = KIND_DIAGONAL
+        viol[b, _V_CELL] = flat % m
+        viol[b, _V_COMP] = flat // m
+        viol[b, _V_VALUE] = stay_best[0]
+        viol[b, _V_RAW] = stay_best[0]
+    else:
+        viol[b, _V_KIND] = KIND_FILL
+        viol[b, _V_CELL] = fill_best[1]
+        viol[b, _V_COMP] = fill_best[2]
+        viol[b, _V_VALUE] = fill_best[3]
+        viol[b, _V_RAW] = fill_best[0]
+
+
+@_jit
 def run_serial(S, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, layers_out,
                layers, viol):  # pragma: no cover
     """Scenes one after the other (small batches, and one large scene)."""
