@@ -18,7 +18,10 @@ def test_run_prints_summary_and_writes_json(tmp_path, capsys):
     assert "optimum after 20 transitions" in text
     data = json.loads(out.read_text())
     assert set(data) == {"scene", "steps", "components", "sigma", "sigma_mixture", "optimum",
-                         "final_state"}
+                         "final_state", "measure", "measure_values", "measure_mixture",
+                         "optimum_details", "tolerance"}
+    assert data["measure"] == "sigma"
+    assert data["measure_values"] == data["sigma"]  # the default measure is the paper's sigma
     assert data["scene"] == "paper-ternary" and data["steps"] == 60
     assert data["components"] == ["fine", "middle", "coarse"]
     assert np.array(data["sigma"]).shape == (61, 3)

@@ -28,6 +28,8 @@ class Compiled:
     normalization: float
     transition_duration: float | None
     time_unit: str
+    height: float | None = None  # bed height, when the scene gives it (physical scenes)
+    length_unit: str | None = None
 
 
 def compile_scene(scene: Scene) -> Compiled:
@@ -49,4 +51,6 @@ def compile_scene(scene: Scene) -> Compiled:
         normalization=dev,
         transition_duration=scene.transition_duration,
         time_unit=scene.time_unit,
+        height=scene.bed_height,
+        length_unit=scene.length_unit if scene.bed_height is not None else None,
     )

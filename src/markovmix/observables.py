@@ -37,3 +37,277 @@ def sigma_mixture(sig: np.ndarray) -> np.ndarray:
 def optimum(curve: np.ndarray) -> np.ndarray:
     """Step of the minimum of a sigma curve (first one on ties); axis 0 is the step."""
     return np.argmin(curve, axis=0)
+
+
+# -- relative measures of mixing quality -------------------------------------
+#
+# Every component's mean content p_a = mean_j S[a, j] is constant in time (the chain
+# conserves each component's volume), so every measure below follows from the sigma
+# curve and the means alone.
+
+#: Measures of mixing quality, by name. ``lacey`` is the only one for which higher is
+#: better (1 = random mixture); for the others 0 is perfect and lower is better.
+MEASURES = ("sigma", "rsd", "intensity", "lacey")
+#: Measures for which a larger value means a better mixture.
+HIGHER_IS_BETTER = frozenset({"lacey"})
+
+
+def _segregated_variance(means: np.ndarray) -> np.ndarray:
+    """``p_a (1 - p_a)``: the variance over cells of component ``a`` when every cell is pure."""
+    p = np.asarray(means, dtype=float)
+    return p * (1.0 - p)
+
+
+def _safe_ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    """``num / den`` where ``den > 0``, else 0 (a component that is absent or alone has
+    ``num = 0`` too: nothing of it can be unevenly spread)."""
+    num, den = np.broadcast_arrays(np.asarray(num, dtype=float), np.asarray(den, dtype=float))
+    out = np.zeros(num.shape)
+    ok = den > 0
+    with np.errstate(over="ignore"):
+        np.divide(num, den, out=out, where=ok)
+    return out
+
+
+def check_particles(particles: float | None) -> float | None:
+    """Validate Lacey's number of particles per cell: ``None`` or a finite number ``> 1``."""
+    if particles is None:
+        return None
+    if isinstance(particles, bool) or not isinstance(particles, (int, float, np.number)) \
+            or not np.isfinite(particles) or particles <= 1:
+        raise ValueError(f"particles is {particles!r}; give the number of particles per cell, "
+                         "a finite number > 1 (or None for a random-mixture variance of 0)")
+    return float(particles)
+
+
+def measure_components(name: str, sig: np.ndarray, means: np.ndarray,
+                       particles: float | None = None) -> np.ndarray:
+    """A measure of mixing quality per component, from its sigma curve and mean content.
+
+    With ``p_a`` the mean fraction of component ``a`` and ``sigma_a`` its standard
+    deviation over cells (:func:`sigma`):
+
+    - ``sigma``: ``sigma_a`` itself;
+    - ``rsd``: the relative standard deviation ``sigma_a / p_a``;
+    - ``intensity``: Danckwerts' intensity of segregation ``I_a = sigma_a^2 / (p_a (1 - p_a))``,
+      1 when every cell is pure, 0 when perfectly mixed;
+    - ``lacey``: Lacey's index ``M_a = (s0^2 - sigma_a^2) / (s0^2 - sr^2)`` with
+      ``s0^2 = p_a (1 - p_a)`` (fully segregated) and ``sr^2 = s0^2 / n`` (random mixture of
+      ``n = particles`` particles per cell; 0 when ``particles`` is None, so that
+      ``M_a = 1 - I_a``). 0 when fully segregated, 1 at a random mixture.
+
+    A component with ``p_a`` = 0 or 1 (absent, or alone in the bed) has ``sigma_a = 0`` at
+    every step; its ``rsd`` and ``intensity`` are then taken as 0 and its ``lacey`` as 1
+    (perfectly mixed), never NaN.
+
+    Parameters
+    ----------
+    name : one of :data:`MEASURES`
+    sig : array (..., N), the per-component sigma
+    means : array (N,), the mean fraction of each component
+    particles : Lacey's number of particles per cell (> 1), or None
+
+    Returns
+    -------
+    array of the shape of ``sig``
+    """
+    sig = np.asarray(sig, dtype=float)
+    if name == "sigma":
+        return sig
+    p = np.asarray(means, dtype=float)
+    if name == "rsd":
+        return _safe_ratio(sig, p)
+    s0 = _segregated_variance(p)
+    intensity = _safe_ratio(np.square(sig), s0)
+    if name == "intensity":
+        return intensity
+    if name == "lacey":
+        n = check_particles(particles)
+        scale = 1.0 if n is None else 1.0 - 1.0 / n
+        # components with s0 = 0 have intensity 0 by the convention above: M = 1
+        return (1.0 - intensity) / scale if n is not None else 1.0 - intensity
+    raise ValueError(f"measure is {name!r}; use one of {', '.join(MEASURES)}")
+
+
+def measure_mixture(name: str, sig: np.ndarray, means: np.ndarray,
+                    particles: float | None = None) -> np.ndarray:
+    """The whole-mixture version of a measure (docs/model.md gives the reasons).
+
+    - ``sigma``: ``sqrt(mean_a sigma_a^2)``, the standard deviation of all ``N m`` entries
+      around their ideals (:func:`sigma_mixture`; unchanged);
+    - ``rsd``: ``sqrt(mean_a rsd_a^2)`` over the components present (``0 < p_a``), the
+      root mean square of the components' relative deviations, so that a minor component
+      weighs as much as a major one;
+    - ``intensity``: ``sum_a sigma_a^2 / sum_a p_a (1 - p_a)``, the total variance over the
+      total variance of the fully segregated bed: 1 when every cell is pure, 0 when
+      perfectly mixed, and for N = 2 equal to each component's intensity;
+    - ``lacey``: ``(sum_a s0_a^2 - sum_a sigma_a^2) / (sum_a s0_a^2 - sum_a sr_a^2)``, Lacey's
+      index of the total variance; ``1 - intensity`` without ``particles``.
+
+    With no component whose ``p_a (1 - p_a) > 0`` (a bed of one component) every relative
+    measure is that of a perfect mixture (0, or 1 for ``lacey``).
+
+    Parameters
+    ----------
+    sig : array (..., N); means : array (N,); particles : as in :func:`measure_components`
+
+    Returns
+    -------
+    array (...)
+    """
+    sig = np.asarray(sig, dtype=float)
+    p = np.asarray(means, dtype=float)
+    if name == "sigma":
+        return sigma_mixture(sig)
+    if name == "rsd":
+        present = p > 0
+        if not np.any(present):
+            return np.zeros(sig.shape[:-1])
+        r = measure_components("rsd", sig, p)[..., present]
+        return np.sqrt(np.mean(np.square(r), axis=-1))
+    s0 = _segregated_variance(p).sum()
+    intensity = _safe_ratio(np.square(sig).sum(axis=-1), np.full(sig.shape[:-1], s0))
+    if name == "intensity":
+        return intensity
+    if name == "lacey":
+        n = check_particles(particles)
+        return 1.0 - intensity if n is None else (1.0 - intensity) / (1.0 - 1.0 / n)
+    raise ValueError(f"measure is {name!r}; use one of {', '.join(MEASURES)}")
+
+
+# -- optimum, robustness window, specification, compromise --------------------
+
+#: A rise or fall of a curve counts only when larger than this fraction of the curve's
+#: range: the rebalance after every step leaves ulp-level wiggles in a settled tail,
+#: which must not make a spurious minimum.
+NOISE = 1e-10
+
+
+def _badness(curve: np.ndarray, higher_is_better: bool) -> np.ndarray:
+    c = np.asarray(curve, dtype=float)
+    if c.ndim != 1 or c.size == 0:
+        raise ValueError(f"a curve is a non-empty 1-d array; got shape {c.shape}")
+    return -c if higher_is_better else c
+
+
+def optimum_details(curve: np.ndarray, tolerance: float = 0.05, *,
+                    higher_is_better: bool = False) -> dict[str, object]:
+    """Where a curve of mixing quality (row ``k`` after ``k`` transitions) is best, and how robustly.
+
+    With ``b = curve`` (``-curve`` when higher is better), ``b* = min_k b`` and the noise
+    floor ``e = NOISE (max b - min b)``:
+
+    - ``global``: the first ``k`` with ``b[k] <= b* + e`` (the global optimum; ties and
+      ulp-level wiggles go to the earliest step);
+    - ``first_local``: the first local optimum: for the first ``k`` after which the curve
+      rises above its running minimum by more than ``e`` (``b[k+1] > min b[0..k] + e``),
+      the first step of ``0..k`` within ``e`` of ``min b[0..k]``; equal to ``global`` when
+      the curve never rises;
+    - ``window``: ``[k0, k1]``, the longest run of consecutive steps containing
+      ``global`` in which ``|b[k] - b*| <= tolerance |b*|``, i.e. the measure stays
+      within ``tolerance`` (relative) of its optimum;
+    - ``at_end``: whether ``global`` is the last step of a run of at least one
+      transition (the curve may still be improving: run longer).
+
+    Parameters
+    ----------
+    curve : array (K,), finite
+    tolerance : relative tolerance of the window, in [0, 1)
+    higher_is_better : True for a measure such as Lacey's index
+
+    Returns
+    -------
+    dict with keys ``global``, ``first_local`` (ints), ``window`` (list of two ints),
+    ``at_end`` (bool)
+    """
+    check_tolerance(tolerance)
+    b = _badness(curve, higher_is_better)
+    lo = float(b.min())
+    eps = NOISE * (float(b.max()) - lo)
+    g = int(np.flatnonzero(b <= lo + eps)[0])
+    run_min = np.minimum.accumulate(b)
+    rises = np.flatnonzero(b[1:] > run_min[:-1] + eps)
+    if rises.size == 0:
+        first = g
+    else:
+        head = b[:rises[0] + 1]
+        first = int(np.flatnonzero(head <= head.min() + eps)[0])
+    inside = np.abs(b - lo) <= tolerance * abs(lo) + eps
+    k0 = g
+    while k0 > 0 and inside[k0 - 1]:
+        k0 -= 1
+    k1 = g
+    while k1 < b.size - 1 and inside[k1 + 1]:
+        k1 += 1
+    return {"global": g, "first_local": first, "window": [k0, k1],
+            "at_end": bool(b.size > 1 and g == b.size - 1)}
+
+
+def check_tolerance(tolerance: float) -> float:
+    """Validate a relative tolerance: a finite number in [0, 1)."""
+    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float, np.number)) \
+            or not 0 <= tolerance < 1:
+        raise ValueError(f"tolerance is {tolerance!r}; give a fraction in [0, 1), "
+                         "such as 0.05 for 5 %")
+    return float(tolerance)
+
+
+def spec_ratios(values: np.ndarray, thresholds: np.ndarray, *,
+                higher_is_better: bool = False) -> np.ndarray:
+    """Each component's measure relative to its threshold; ``<= 1`` meets the specification.
+
+    ``r[k, a] = values[k, a] / thresholds[a]`` (lower is better), or
+    ``thresholds[a] / values[k, a]`` when higher is better (``inf`` where the value is not
+    positive: a Lacey index of 0 is infinitely far from any positive threshold).
+
+    Parameters
+    ----------
+    values : array (K, n) of the specified components; thresholds : array (n,), > 0
+    """
+    v = np.asarray(values, dtype=float)
+    t = np.asarray(thresholds, dtype=float)
+    if np.any(~(t > 0)) or not np.all(np.isfinite(t)):
+        raise ValueError(f"thresholds {t.tolist()} must be finite and > 0")
+    if not higher_is_better:
+        return v / t
+    out = np.full(v.shape, np.inf)
+    np.divide(np.broadcast_to(t, v.shape), v, out=out, where=v > 0)
+    return out
+
+
+def windows(ok: np.ndarray) -> list[list[int]]:
+    """Maximal runs of consecutive ``True`` in a boolean curve, as inclusive ``[k0, k1]``."""
+    ok = np.asarray(ok, dtype=bool)
+    edges = np.diff(np.concatenate([[0], ok.astype(np.int8), [0]]))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1) - 1
+    return [[int(a), int(b)] for a, b in zip(starts, ends)]
+
+
+def spec_windows(ratios: np.ndarray) -> list[list[int]]:
+    """Transitions at which every specified component meets its threshold:
+    the runs of ``max_a r[k, a] <= 1`` (:func:`spec_ratios`), inclusive ``[k0, k1]``."""
+    r = np.asarray(ratios, dtype=float)
+    return windows(np.max(r, axis=-1) <= 1.0)
+
+
+def compromise(ratios: np.ndarray) -> int:
+    """The minimax compromise: ``argmin_k max_a r[k, a]`` (first on ties), the step at
+    which the component furthest from its threshold is closest to it."""
+    return int(np.argmin(np.max(np.asarray(ratios, dtype=float), axis=-1)))
+
+
+def weighted_compromise(values: np.ndarray, weights: np.ndarray, *,
+                        higher_is_better: bool = False) -> int:
+    """The weighted compromise: ``argmin_k sum_a w_a m_a(k)`` (``argmax`` when higher is
+    better), first on ties.
+
+    Parameters
+    ----------
+    values : array (K, N); weights : array (N,), >= 0, not all 0
+    """
+    w = np.asarray(weights, dtype=float)
+    if np.any(~(w >= 0)) or not np.all(np.isfinite(w)) or not np.any(w > 0):
+        raise ValueError(f"weights {w.tolist()} must be finite, >= 0 and not all 0")
+    score = np.asarray(values, dtype=float) @ (w / w.sum())
+    return int(np.argmax(score) if higher_is_better else np.argmin(score))

@@ -355,6 +355,8 @@ class PhysicalScene(BaseModel):
             steps=steps,
             transition_duration=dt_,
             time_unit=self.time_unit,
+            bed_height=self.height,
+            length_unit=self.length_unit,
         )
 
     def to_json(self, indent: int | None = 2) -> str:

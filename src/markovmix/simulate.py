@@ -8,7 +8,7 @@ specs once and march the kernel on plain arrays.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -17,13 +17,14 @@ import numpy as np
 from .compile import Compiled, compile_scene
 from .errors import MarkovmixError, ValidityError
 from .kernel import displaceable, rebalance, step, validity_bound
-from .observables import optimum, sigma, sigma_mixture
+from .observables import optimum_details, sigma, sigma_mixture
+from .quality import DEFAULT_TOLERANCE, Quality, quality
 from .spec import Scene
 
 Substeps = int | Literal["auto"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class Result:
     """What a run produced.
 
@@ -39,6 +40,11 @@ class Result:
     normalization : largest ``|cell sum - 1|`` of the initial state before it was
         normalised (0.0: it was exact)
     transition_duration, time_unit : physical time of one transition, if the scene gives it
+    means : array (N,), each component's mean fraction over the cells (constant in time:
+        the chain conserves every component's volume); None: taken from ``final_state``
+    depth : array (m,), the depth of each cell's centre below the top of the bed, when the
+        scene gives its height (a physical scene); else None
+    length_unit : the unit of ``depth``, or None
     """
 
     scene: str
@@ -53,16 +59,54 @@ class Result:
     transition_duration: float | None = None
     time_unit: str = "s"
     notes: tuple[str, ...] = field(default_factory=tuple)
+    means: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    length_unit: str | None = None
+
+    @property
+    def mean_fractions(self) -> np.ndarray:
+        """Array (N,): each component's mean fraction ``p_a = mean_j S[a, j]``."""
+        if self.means is not None:
+            return np.asarray(self.means, dtype=float)
+        return np.asarray(self.final_state, dtype=float).mean(axis=1)
+
+    def measure(self, name: str = "sigma", *, tolerance: float = DEFAULT_TOLERANCE,
+                spec: Mapping[str, float] | None = None,
+                weights: Mapping[str, float] | None = None,
+                particles: float | None = None) -> Quality:
+        """The run seen through a measure of mixing quality, with its optima.
+
+        Parameters
+        ----------
+        name : ``"sigma"`` (the default, the paper's), ``"rsd"``, ``"intensity"``
+            (Danckwerts) or ``"lacey"``; see :func:`markovmix.observables.measure_components`
+        tolerance : relative width of the window around each optimum (default 5 %)
+        spec : thresholds by component name on this measure; the result then has the
+            windows in which all specified components meet them and the minimax compromise
+        weights : without ``spec``, weights by component name for a weighted compromise
+            (components not named weigh 0)
+        particles : Lacey's number of particles per cell (> 1); None: random variance 0
+
+        Raises
+        ------
+        MarkovmixError
+            An unknown measure or component, or a value out of range.
+        """
+        return quality(self.sigma, self.mean_fractions, self.components, name,
+                       tolerance=tolerance, spec=spec, weights=weights, particles=particles,
+                       transition_duration=self.transition_duration, time_unit=self.time_unit)
 
     @property
     def optimum_mixture(self) -> int:
-        """Transitions after which the whole mixture is most homogeneous (argmin sigma)."""
-        return int(optimum(self.sigma_mixture))
+        """Transitions after which the whole mixture is most homogeneous (min sigma; the
+        first one on ties, see :func:`markovmix.observables.optimum_details`)."""
+        return int(optimum_details(self.sigma_mixture)["global"])
 
     @property
     def optimum_components(self) -> dict[str, int]:
         """Per component: transitions after which its own sigma is smallest."""
-        return {n: int(k) for n, k in zip(self.components, optimum(self.sigma))}
+        return {n: int(optimum_details(self.sigma[:, a])["global"])
+                for a, n in enumerate(self.components)}
 
     @property
     def optimum(self) -> dict[str, Any]:
@@ -75,17 +119,38 @@ class Result:
             return None
         return np.arange(self.steps + 1) * self.transition_duration
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict with the keys of ``markovmix run --output``."""
+    def step_at(self, t: float) -> int:
+        """The transition nearest to time ``t`` (in ``time_unit``; a transition number when
+        the scene has no transition duration).
+
+        Raises
+        ------
+        MarkovmixError
+            ``t`` is not a finite number in ``[0, steps]`` transitions.
+        """
+        dt = 1.0 if self.transition_duration is None else self.transition_duration
+        k = round(t / dt) if math.isfinite(t) else -1
+        if not 0 <= k <= self.steps:
+            unit = "transitions" if self.transition_duration is None else self.time_unit
+            raise MarkovmixError(f"time {t!r} is outside the run (0 to {self.steps * dt:g} "
+                                 f"{unit}); give a time inside it or run longer")
+        return int(k)
+
+    def to_dict(self, quality: Quality | None = None) -> dict[str, Any]:
+        """JSON-ready dict with the keys of ``markovmix run --output``; ``quality``
+        (default: ``self.measure()``, sigma) adds ``measure``, ``measure_values``,
+        ``measure_mixture``, ``optimum_details`` and, with a spec or weights, the windows
+        and the compromise; ``optimum`` is on that measure."""
+        q = self.measure() if quality is None else quality
         out: dict[str, Any] = {
             "scene": self.scene,
             "steps": self.steps,
             "components": list(self.components),
             "sigma": self.sigma.tolist(),
             "sigma_mixture": self.sigma_mixture.tolist(),
-            "optimum": self.optimum,
             "final_state": self.final_state.tolist(),
         }
+        out.update(q.to_dict())
         if self.states is not None:
             out["states"] = self.states.tolist()
         if self.substeps != 1:
@@ -95,8 +160,11 @@ class Result:
         if self.transition_duration is not None:
             out["transition_duration"] = self.transition_duration
             out["time_unit"] = self.time_unit
-        if self.notes:
-            out["notes"] = list(self.notes)
+        if self.depth is not None:
+            out["depth"] = self.depth.tolist()
+            out["length_unit"] = self.length_unit
+        if self.notes or q.notes:
+            out["notes"] = list(self.notes + q.notes)
         return out
 
     def to_dataframe(self, what: Literal["sigma", "states"] = "sigma") -> Any:
@@ -113,28 +181,30 @@ class Result:
 
         return to_xarray(self)
 
-    def summary(self) -> str:
-        """A few lines for a human: optima and minimum sigma, mixture and per component."""
+    def _header(self) -> str:
+        return (f"scene {self.scene}: {len(self.components)} components, "
+                f"{self.final_state.shape[1]} cells, {self.steps} transitions")
 
-        def when(k: int) -> str:
-            if self.transition_duration is None:
-                return f"{k} transitions"
-            return f"{k} transitions ({k * self.transition_duration:g} {self.time_unit})"
-
-        k = self.optimum_mixture
-        lines = [
-            f"scene {self.scene}: {len(self.components)} components, "
-            f"{self.final_state.shape[1]} cells, {self.steps} transitions",
-            f"  whole mixture: optimum after {when(k)}, "
-            f"sigma min {self.sigma_mixture[k]:.6g} (initial {self.sigma_mixture[0]:.6g}, "
-            f"final {self.sigma_mixture[-1]:.6g})",
-        ]
-        for a, (name, ka) in enumerate(self.optimum_components.items()):
-            lines.append(
-                f"  {name}: optimum after {when(ka)}, sigma min {self.sigma[ka, a]:.6g}"
-            )
+    def summary(self, quality: Quality | None = None) -> str:
+        """A few lines for a human: on ``quality``'s measure (default: sigma), the optimum
+        of the whole mixture and of each component, the first local optimum where it
+        differs, the window within the tolerance, a spec and its compromise, and notes."""
+        q = self.measure() if quality is None else quality
+        lines = [self._header(), *q.lines()]
         lines.extend(f"  note: {n}" for n in self.notes)
         return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return (f"<Result {self.scene!r}: {len(self.components)} components, "
+                f"{self.final_state.shape[1]} cells, {self.steps} transitions, "
+                f"optimum {self.optimum_mixture}>")
+
+    def _repr_html_(self) -> str:
+        import html
+
+        notes = "".join(f"<br>note: {html.escape(n)}" for n in self.notes)
+        return (f"<p><b>{html.escape(self._header())}</b>{notes}</p>"
+                + self.measure()._repr_html_())
 
 
 def resolve_substeps(bound: float, substeps: Substeps) -> int:
@@ -275,6 +345,11 @@ def _result(c: Compiled, steps: int, sig: np.ndarray, final: np.ndarray,
         transition_duration=c.transition_duration,
         time_unit=c.time_unit,
         notes=tuple(notes),
+        # the chain keeps each component's volume, so the initial means are the means
+        means=c.state.mean(axis=1),
+        depth=None if c.height is None else
+        (np.arange(final.shape[-1]) + 0.5) * (c.height / final.shape[-1]),
+        length_unit=c.length_unit,
     )
 
 

@@ -142,6 +142,15 @@ class Scene(BaseModel):
         description="Physical duration of one transition (optional); results then carry time.",
     )
     time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
+    bed_height: float | None = Field(
+        default=None,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="Height of the bed (optional; a physical scene sets it); results then "
+        "carry the depth of each cell's centre.",
+    )
+    length_unit: str = Field(default="m", min_length=1, max_length=20, examples=["cm"],
+                             description="Unit of bed_height.")
 
     # -- field checks; each reports at its own location so that all problems
     #    of a file are reported at once -----------------------------------
