@@ -71,12 +71,14 @@ def test_csv_sigma_table_beside_it(tmp_path, ternary, timed):
     # with a transition duration the physical time is the last column
     write_result(tmp_path / "b.csv", timed)
     header, rows = _read_csv(tmp_path / "b.sigma.csv")
-    assert header == ["step", "fine", "middle", "coarse", "mixture", "time_min"]
+    assert header == ["step", "fine", "middle", "coarse", "mixture", "time"]
     arr = np.array(rows, dtype=float)
     np.testing.assert_array_equal(arr[:, -1], timed.time)
     np.testing.assert_allclose(arr[:, -1], arr[:, 0] * 0.1, rtol=1e-15)
-    # the state table keeps its fixed header
-    assert _read_csv(tmp_path / "b.csv")[0] == ["step", "component", "cell", "fraction"]
+    # the state table carries the time too, under the same name, after the step
+    header, rows = _read_csv(tmp_path / "b.csv")
+    assert header == ["step", "time", "component", "cell", "depth", "fraction"]
+    assert [float(r[1]) for r in rows[::21]] == list(timed.time)
 
 
 def test_sigma_csv_path():

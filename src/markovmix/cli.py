@@ -11,14 +11,17 @@ import json
 import os
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from pydantic import ValidationError
 
 from . import __version__
 from .errors import MarkovmixError, format_validation_error
 from .export import check_csv_names, check_csv_size, check_output_path, needs_states, write_result
+from .observables import MEASURES
 from .progress import progress_bar
-from .simulate import simulate
+from .quality import DEFAULT_TOLERANCE, Quality, check_spec, check_weights, parse_assignments
+from .simulate import Result, simulate
 from .spec import Scene, builtin_scenes, load_scene
 
 EXIT_BAD_INPUT = 2
@@ -62,6 +65,97 @@ def _positive_float(text: str) -> float:
     return x
 
 
+def _tolerance(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number; give a fraction in [0, 1), "
+                                         "such as 0.05 for 5 %") from None
+    if not 0 <= x < 1:
+        raise argparse.ArgumentTypeError(f"{text} is outside [0, 1); give a fraction such as "
+                                         "0.05 for 5 %")
+    return x
+
+
+def _particles(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number; give the number of "
+                                         "particles per cell, > 1") from None
+    if not (x > 1 and x < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text} is not a finite number > 1; give the number "
+                                         "of particles per cell")
+    return x
+
+
+def _assignments(option: str) -> Any:
+    def parse(text: str) -> dict[str, float]:
+        try:
+            return parse_assignments(text, option)
+        except MarkovmixError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return parse
+
+
+def _times(text: str) -> list[float]:
+    out = []
+    for item in text.split(","):
+        try:
+            t = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {item.strip()!r} is not a number; give times such as 1,2,5") from None
+        if not (t >= 0 and t < float("inf")):
+            raise argparse.ArgumentTypeError(f"{text!r}: {item.strip()} is not a time >= 0; "
+                                             "give times such as 1,2,5")
+        out.append(t)
+    return out
+
+
+def _add_measure_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("mixing quality (docs/model.md, Measures of mixing quality)")
+    g.add_argument("--measure", choices=MEASURES, default="sigma",
+                   help="the measure of the optima, the spec and the sigma figure: sigma (the "
+                        "paper's, default), rsd (sigma/mean), intensity (Danckwerts), lacey "
+                        "(Lacey's index; higher is better)")
+    g.add_argument("--tolerance", type=_tolerance, default=DEFAULT_TOLERANCE, metavar="T",
+                   help="report the window in which each curve stays within T (relative) of "
+                        "its optimum (default 0.05)")
+    g.add_argument("--spec", type=_assignments("--spec"), default=None, metavar="NAME=X,...",
+                   help="a threshold per component on the measure (a minimum for lacey, else "
+                        "a maximum): report when all of them are met, and the compromise "
+                        "that minimises the worst ratio of measure to threshold")
+    g.add_argument("--weights", type=_assignments("--weights"), default=None,
+                   metavar="NAME=W,...",
+                   help="without --spec: the compromise minimising the weighted mean of the "
+                        "measure (components not named weigh 0)")
+    g.add_argument("--particles", type=_particles, default=None, metavar="N",
+                   help="with --measure lacey: particles per cell, for the random-mixture "
+                        "variance p(1-p)/N (default: 0)")
+
+
+def _check_measure_args(args: argparse.Namespace, scene: Scene) -> None:
+    """The measure options against the scene, before the run."""
+    names = scene.component_names
+    if args.spec is not None and args.weights is not None:
+        raise MarkovmixError("--spec and --weights were both given; the compromise is on the "
+                             "spec when there is one, so give only one of them")
+    if args.particles is not None and args.measure != "lacey":
+        raise MarkovmixError(f"--particles {args.particles:g} is used only with --measure "
+                             f"lacey (the measure is {args.measure}); drop it or add "
+                             "--measure lacey")
+    if args.spec is not None:
+        check_spec(args.spec, names, "--spec")
+    if args.weights is not None:
+        check_weights(args.weights, names, "--weights")
+
+
+def _quality(args: argparse.Namespace, result: Result) -> Quality:
+    return result.measure(args.measure, tolerance=args.tolerance, spec=args.spec,
+                          weights=args.weights, particles=args.particles)
+
+
 def build_parser() -> argparse.ArgumentParser:
     scenes = ", ".join(builtin_scenes())
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
@@ -81,6 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
     r.add_argument("--quiet", "-q", action="store_true",
                    help="print nothing but errors (no summary, no progress bar)")
+    _add_measure_options(r)
     r.set_defaults(func=_cmd_run)
 
     pl = sub.add_parser(
@@ -107,6 +202,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
     pl.add_argument("--quiet", "-q", action="store_true",
                     help="print nothing but errors (no summary, no progress bar)")
+    pl.add_argument("--times", type=_times, default=None, metavar="T1,T2,...",
+                    help="also draw depth.<fmt>: the content of each component against depth "
+                         "at these times (time units when the scene has a transition "
+                         "duration, else transitions), one panel per component")
+    _add_measure_options(pl)
     pl.set_defaults(func=_cmd_plot)
 
     v = sub.add_parser("validate", help="check a scene file")
@@ -150,23 +250,25 @@ def _load(source: str) -> Scene:
 def _cmd_run(args: argparse.Namespace) -> int:
     out = check_output_path(args.output) if args.output else None
     scene = _load(args.scene)
+    _check_measure_args(args, scene)
     steps = scene.steps if args.steps is None else args.steps
     store = args.states
     if out is not None and needs_states(out):  # the CSV table is the state history
         check_csv_size(steps, scene.n_components, scene.n_cells)
         check_csv_names(scene.component_names,
-                        None if scene.transition_duration is None else f"time_{scene.time_unit}")
+                        None if scene.transition_duration is None else "time")
         store = True
     with progress_bar(steps, quiet=args.quiet) as bar:
         result = simulate(scene, steps=args.steps, store_states=store, substeps=args.substeps,
                           progress=bar)
+    q = _quality(args, result)
     try:
-        written = write_result(out, result) if out is not None else []
+        written = write_result(out, result, q) if out is not None else []
     except OSError as exc:
         raise MarkovmixError(f"--output {out}: cannot write ({exc.strerror or exc}); "
                              "nothing was written") from None
     if not args.quiet:
-        print(result.summary())
+        print(result.summary(q))
         for path in written:
             print(f"wrote {path}")
     return 0
@@ -182,17 +284,28 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise MarkovmixError(f"--output-dir {out}: exists and is not a directory; give a directory")
     scene = _load(args.scene)
+    _check_measure_args(args, scene)
     steps = scene.steps if args.steps is None else args.steps
+    if args.times is not None:
+        dt = scene.transition_duration
+        end = steps * (1.0 if dt is None else dt)
+        late = [t for t in args.times if round(t / (1.0 if dt is None else dt)) > steps]
+        if late:
+            unit = "transitions" if dt is None else scene.time_unit
+            raise MarkovmixError(f"--times: {late[0]:g} is after the end of the run ({end:g} "
+                                 f"{unit}); give times up to {end:g} or more --steps")
     check_plot_size(steps, scene.n_components, scene.n_cells)
     with progress_bar(steps, quiet=args.quiet) as bar:
         result = simulate(scene, steps=args.steps, store_states=True, substeps=args.substeps,
                           progress=bar)
+    q = _quality(args, result)
     try:
-        written = save_figures(figures(result, xmax=args.xmax), out, args.format)
+        written = save_figures(figures(result, xmax=args.xmax, quality=q, times=args.times),
+                               out, args.format)
     except OSError as exc:
         raise MarkovmixError(f"--output-dir {out}: cannot write the figures ({exc.strerror or exc})") from None
     if not args.quiet:
-        print(result.summary())
+        print(result.summary(q))
         for path in written:
             print(f"wrote {path}")
     return 0

@@ -4,11 +4,14 @@ and never clobbers a good one.
 Formats, chosen by the extension of the output path (:func:`write_result`):
 
 - ``.json``: :meth:`Result.to_dict` (the keys of ``markovmix run --output``);
-- ``.csv``: a tidy long table of the state history, header exactly
+- ``.csv``: a tidy long table of the state history, header
   ``step,component,cell,fraction`` (component by name, cells 1..m from the
-  top), and the sigma curves in a second file beside it, ``OUT.sigma.csv``,
-  header ``step,<component names...>,mixture`` plus a last column
-  ``time_<unit>`` when the scene gives a transition duration;
+  top), with a ``time`` column after ``step`` when the scene gives a transition
+  duration and a ``depth`` column after ``cell`` when it gives a bed height
+  (in the scene's ``time_unit`` and ``length_unit``), and the sigma curves in a
+  second file beside it, ``OUT.sigma.csv``, header
+  ``step,<component names...>,mixture`` plus a last column ``time`` when the
+  scene gives a transition duration;
 - ``.npz``: numpy arrays (loadable with ``allow_pickle=False``).
 
 ``to_dataframe`` / ``to_xarray`` build pandas / xarray objects lazily; neither
@@ -29,6 +32,7 @@ import numpy as np
 from .errors import MarkovmixError
 
 if TYPE_CHECKING:  # pragma: no cover
+    from .quality import Quality
     from .simulate import Result
 
 #: Output formats by file extension.
@@ -162,21 +166,30 @@ def atomic_write_many(items: list[tuple[Path, Callable[[IO[Any]], None], bool]])
 
 
 def _time_column(result: Result) -> str | None:
-    return None if result.transition_duration is None else f"time_{result.time_unit}"
+    # time is called ``time`` in every output; its unit is the scene's time_unit, which the
+    # JSON, npz and xarray outputs carry alongside
+    return None if result.transition_duration is None else "time"
 
 
 def _write_states_csv(f: IO[str], result: Result) -> None:
-    """Tidy long table ``step,component,cell,fraction`` (``repr`` floats: exact round trip),
-    written step by step so that a long history is never one string in memory."""
+    """Tidy long table ``step[,time],component,cell[,depth],fraction`` (``repr`` floats:
+    exact round trip), written step by step so that a long history is never one string in
+    memory."""
     states = result.states
     assert states is not None
     K, N, m = states.shape
-    f.write("step,component,cell,fraction\n")
+    timed = result.transition_duration is not None
+    f.write("step," + ("time," if timed else "") + "component,cell,"
+            + ("depth," if result.depth is not None else "") + "fraction\n")
     # names have no comma or newline (the spec forbids them); quote one with a '"'
     names = [('"' + n.replace('"', '""') + '"') if '"' in n else n for n in result.components]
+    cells = [f"{j + 1}," for j in range(m)] if result.depth is None else \
+        [f"{j + 1},{float(z)!r}," for j, z in enumerate(result.depth)]
+    t = result.time
     for k in range(K):
         Sk = states[k]
-        f.write("".join(f"{k},{names[a]},{j + 1},{float(Sk[a, j])!r}\n"
+        head = f"{k},{float(t[k])!r}," if t is not None else f"{k},"
+        f.write("".join(f"{head}{names[a]},{cells[j]}{float(Sk[a, j])!r}\n"
                         for a in range(N) for j in range(m)))
 
 
@@ -202,13 +215,15 @@ def _csv_text_sigma(result: Result) -> str:
 def write_csv(path: str | Path, result: Result) -> list[Path]:
     """Write the state history of ``result`` as CSV and its sigma curves beside it.
 
-    ``path`` gets the tidy long table with header exactly
-    ``step,component,cell,fraction``: one row per transition ``k`` (0 = initial),
-    component (by name) and cell ``j`` (1..m from the top), with the fraction
-    ``S_a^k[j]``. ``OUT.sigma.csv`` gets one row per step: ``step``, the
-    per-component ``sigma_a(k)``, the whole mixture ``sqrt(mean_a sigma_a^2)``
-    and, when the scene gives a transition duration, ``time_<unit>`` =
-    ``k * transition_duration``. Both files are written all or nothing.
+    ``path`` gets the tidy long table with header ``step,component,cell,fraction``:
+    one row per transition ``k`` (0 = initial), component (by name) and cell ``j``
+    (1..m from the top), with the fraction ``S_a^k[j]``; a ``time`` column
+    (``k * transition_duration``) follows ``step`` when the scene gives a transition
+    duration, and a ``depth`` column (the cell centre's depth) follows ``cell`` when it
+    gives a bed height. ``OUT.sigma.csv`` gets one row per step: ``step``, the
+    per-component ``sigma_a(k)``, the whole mixture ``sqrt(mean_a sigma_a^2)`` and,
+    when the scene gives a transition duration, ``time``. Both files are written all
+    or nothing.
 
     Returns the two paths written.
 
@@ -232,15 +247,18 @@ def write_csv(path: str | Path, result: Result) -> list[Path]:
     return [p, q]
 
 
-def npz_arrays(result: Result) -> dict[str, np.ndarray]:
+def npz_arrays(result: Result, quality: Quality | None = None) -> dict[str, np.ndarray]:
     """The arrays of an ``.npz`` export (no object arrays: ``allow_pickle=False`` loads them).
 
     Keys: ``scene`` (str), ``components`` (str, N), ``steps``, ``sigma`` (steps+1, N),
     ``sigma_mixture`` (steps+1,), ``final_state`` (N, m), ``optimum_mixture``,
-    ``optimum_components`` (N,), ``substeps``, ``normalization``; ``states``
-    (steps+1, N, m) when stored; ``time`` (steps+1,), ``transition_duration`` and
-    ``time_unit`` when the scene gives a transition duration.
+    ``optimum_components`` (N,) (both on sigma), ``substeps``, ``normalization``,
+    ``measure`` (str), ``measure_values`` (steps+1, N), ``measure_mixture`` (steps+1,)
+    (``quality``'s measure, default sigma); ``states`` (steps+1, N, m) when stored;
+    ``time`` (steps+1,), ``transition_duration`` and ``time_unit`` when the scene gives a
+    transition duration; ``depth`` (m,) and ``length_unit`` when it gives a bed height.
     """
+    q = result.measure() if quality is None else quality
     out: dict[str, np.ndarray] = {
         "scene": np.array(result.scene),
         "components": np.array(list(result.components), dtype=str),
@@ -252,6 +270,9 @@ def npz_arrays(result: Result) -> dict[str, np.ndarray]:
         "optimum_components": np.array(list(result.optimum_components.values()), dtype=np.int64),
         "substeps": np.array(result.substeps),
         "normalization": np.array(float(result.normalization)),
+        "measure": np.array(q.measure),
+        "measure_values": np.asarray(q.values, dtype=float),
+        "measure_mixture": np.asarray(q.mixture, dtype=float),
     }
     if result.states is not None:
         out["states"] = np.asarray(result.states, dtype=float)
@@ -259,30 +280,34 @@ def npz_arrays(result: Result) -> dict[str, np.ndarray]:
         out["time"] = np.asarray(result.time, dtype=float)
         out["transition_duration"] = np.array(float(result.transition_duration))
         out["time_unit"] = np.array(result.time_unit)
+    if result.depth is not None:
+        out["depth"] = np.asarray(result.depth, dtype=float)
+        out["length_unit"] = np.array(result.length_unit)
     return out
 
 
-def write_npz(path: str | Path, result: Result) -> list[Path]:
+def write_npz(path: str | Path, result: Result, quality: Quality | None = None) -> list[Path]:
     """Atomically write :func:`npz_arrays` of ``result`` as an uncompressed ``.npz``."""
-    arrays = npz_arrays(result)
+    arrays = npz_arrays(result, quality)
     p = Path(path)
     atomic_write(p, lambda f: np.savez(f, **arrays), binary=True)
     return [p]
 
 
-def write_result(path: str | Path, result: Result) -> list[Path]:
+def write_result(path: str | Path, result: Result, quality: Quality | None = None) -> list[Path]:
     """Write ``result`` in the format given by the extension of ``path``.
 
-    ``.json``: :meth:`Result.to_dict`; ``.csv``: :func:`write_csv` (two files);
-    ``.npz``: :func:`write_npz`. Returns the paths written.
+    ``.json``: :meth:`Result.to_dict` (with the measure, optima and spec of ``quality``,
+    default sigma); ``.csv``: :func:`write_csv` (two files); ``.npz``: :func:`write_npz`
+    (with the measure's curves). Returns the paths written.
     """
     p = check_output_path(path)
     ext = p.suffix.lower()
     if ext == ".csv":
         return write_csv(p, result)
     if ext == ".npz":
-        return write_npz(p, result)
-    write_json(p, result.to_dict())
+        return write_npz(p, result, quality)
+    write_json(p, result.to_dict(quality))
     return [p]
 
 
@@ -304,9 +329,20 @@ def to_dataframe(result: Result, what: Literal["sigma", "states"] = "sigma") -> 
     ``what="sigma"``: one row per step, columns ``step``, the component names,
     ``mixture`` (and ``time`` when the scene gives a transition duration).
     ``what="states"``: the tidy long table of the CSV export, columns
-    ``step, component, cell, fraction`` (needs ``store_states=True``).
+    ``step, component, cell, fraction``, with ``time`` and ``depth`` as in the CSV
+    export (needs ``store_states=True``). ``DataFrame.attrs`` holds ``time_unit`` and
+    ``length_unit`` when they apply.
     """
     pd = _optional("pandas")
+    df = _dataframe(pd, result, what)
+    if result.transition_duration is not None:
+        df.attrs["time_unit"] = result.time_unit
+    if result.depth is not None:
+        df.attrs["length_unit"] = result.length_unit
+    return df
+
+
+def _dataframe(pd: Any, result: Result, what: str) -> Any:
     if what == "sigma":
         check_csv_names(result.components, "time" if result.transition_duration else None)
         cols: dict[str, Any] = {"step": np.arange(result.steps + 1)}
@@ -324,12 +360,16 @@ def to_dataframe(result: Result, what: Literal["sigma", "states"] = "sigma") -> 
         step, comp, cell = np.meshgrid(np.arange(K), np.arange(N), np.arange(1, m + 1),
                                        indexing="ij")
         names = np.array(result.components, dtype=object)
-        return pd.DataFrame({
-            "step": step.ravel(),
-            "component": pd.Categorical(names[comp.ravel()], categories=list(result.components)),
-            "cell": cell.ravel(),
-            "fraction": result.states.ravel(),
-        })
+        table: dict[str, Any] = {"step": step.ravel()}
+        if result.transition_duration is not None:
+            table["time"] = step.ravel() * result.transition_duration
+        table["component"] = pd.Categorical(names[comp.ravel()],
+                                           categories=list(result.components))
+        table["cell"] = cell.ravel()
+        if result.depth is not None:
+            table["depth"] = np.asarray(result.depth)[cell.ravel() - 1]
+        table["fraction"] = result.states.ravel()
+        return pd.DataFrame(table)
     raise MarkovmixError(f"to_dataframe: what is {what!r}; use 'sigma' or 'states'")
 
 
@@ -339,8 +379,10 @@ def to_xarray(result: Result) -> Any:
     Variables ``sigma`` (step, component), ``sigma_mixture`` (step),
     ``final_state`` (component, cell) and ``states`` (step, component, cell) when
     stored; coordinates ``step``, ``component`` (names), ``cell`` (1..m from the
-    top) and ``time`` (along step) when the scene gives a transition duration;
-    attributes ``scene``, ``optimum_mixture``, ``substeps``, ``time_unit``.
+    top), ``time`` (along step) when the scene gives a transition duration and
+    ``depth`` (along cell, the cell centres) when it gives a bed height, each with its
+    unit in the attribute ``units``; attributes ``scene``, ``optimum_mixture``,
+    ``substeps``, ``time_unit``, ``length_unit``.
     """
     xr = _optional("xarray")
     m = result.final_state.shape[1]
@@ -350,7 +392,9 @@ def to_xarray(result: Result) -> Any:
         "cell": np.arange(1, m + 1),
     }
     if result.transition_duration is not None:
-        coords["time"] = ("step", result.time)
+        coords["time"] = ("step", result.time, {"units": result.time_unit})
+    if result.depth is not None:
+        coords["depth"] = ("cell", result.depth, {"units": result.length_unit})
     data: dict[str, Any] = {
         "sigma": (("step", "component"), result.sigma),
         "sigma_mixture": (("step",), result.sigma_mixture),
@@ -363,4 +407,6 @@ def to_xarray(result: Result) -> Any:
     if result.transition_duration is not None:
         attrs["transition_duration"] = result.transition_duration
         attrs["time_unit"] = result.time_unit
+    if result.depth is not None:
+        attrs["length_unit"] = result.length_unit
     return xr.Dataset(data, coords=coords, attrs=attrs)

@@ -14,10 +14,19 @@ Agg renderer. In a notebook a returned figure displays as usual.
   the whole-mixture optimum and the last step of the run (the asymptote of a
   long run);
 - :func:`plot_sigma`: ``sigma_a(k)`` of every component and the whole mixture
-  ``sqrt(mean_a sigma_a^2)`` with each curve's minimum marked (Fig. 4).
+  ``sqrt(mean_a sigma_a^2)`` with each curve's minimum marked (Fig. 4), or any
+  other measure of :meth:`Result.measure`, with a specification's windows shaded
+  and the compromise marked;
+- :func:`plot_depth`: the content of each component against depth at chosen
+  times, one panel per component, as in the segregation literature.
 
 The x axis is physical time when the scene gives a transition duration, the
-transition number otherwise.
+transition number otherwise; depth is the cell centre's depth in the scene's
+length unit when it gives a bed height, the cell number otherwise.
+
+Figures are instances of a subclass of :class:`matplotlib.figure.Figure` with a
+``_repr_png_``: a notebook displays a returned figure even though nothing here
+touches ``pyplot`` (which is what normally registers the inline display).
 """
 
 from __future__ import annotations
@@ -34,12 +43,13 @@ from .export import atomic_write_many
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
+    from .quality import Quality
     from .simulate import Result
     from .spec import Scene
 
 __all__ = [
     "FIGURES", "FORMATS", "MAX_PLOT_ENTRIES", "PlottingUnavailable", "STEADY_TOL",
-    "check_plot_size", "figures", "plot_profiles",
+    "check_plot_size", "figures", "plot_depth", "plot_profiles",
     "plot_sigma", "plot_snapshots", "require_matplotlib", "save_figures",
 ]
 
@@ -69,11 +79,30 @@ def require_matplotlib() -> Any:
     return matplotlib
 
 
+_FIGURE_CLASS: Any = None
+
+
+def _figure_class() -> Any:
+    """A Figure that renders itself for a notebook (``_repr_png_``). IPython registers its
+    own display of figures only once ``pyplot`` or ``%matplotlib`` set up the inline
+    backend; a figure built without them would otherwise show as ``<Figure size ...>``."""
+    global _FIGURE_CLASS
+    if _FIGURE_CLASS is None:
+        from matplotlib.figure import Figure
+
+        class MarkovmixFigure(Figure):
+            def _repr_png_(self) -> bytes:
+                buf = io.BytesIO()
+                self.savefig(buf, format="png", dpi=100, metadata={"Software": None})
+                return buf.getvalue()
+
+        _FIGURE_CLASS = MarkovmixFigure
+    return _FIGURE_CLASS
+
+
 def _new_figure(width: float, height: float) -> Figure:
     require_matplotlib()
-    from matplotlib.figure import Figure
-
-    return Figure(figsize=(width, height), dpi=100, layout="constrained")
+    return _figure_class()(figsize=(width, height), dpi=100, layout="constrained")
 
 
 def _colors(n: int) -> list[Any]:
@@ -175,7 +204,9 @@ def plot_profiles(result: Result, *, xmax: float | None = None) -> Figure:
             continue
         for j in range(m):
             ax.plot(x, states[:, a, j], color=cell_colors[j], lw=1.4,
-                    label=f"cell {j + 1}" + (" (top)" if j == 0 else " (bottom)" if j == m - 1 else ""))
+                    label=f"cell {j + 1}" + (" (top)" if j == 0 else " (bottom)" if j == m - 1 else "")
+                    + ("" if result.depth is None
+                       else f", depth {result.depth[j]:.3g} {result.length_unit}"))
         ax.axvline(_x_of(result, kopt), color="k", ls="--", lw=1.0,
                    label=f"mixture optimum ({_when(result, kopt)})" if a == 0 else None)
         ax.axvline(_x_of(result, own[a]), color="0.45", ls=":", lw=1.4,
@@ -198,7 +229,7 @@ def plot_profiles(result: Result, *, xmax: float | None = None) -> Figure:
         cbar = fig.colorbar(ScalarMappable(norm=norm, cmap=ListedColormap(cell_colors)),
                             ax=list(axes[:N]), location="right", shrink=0.8, pad=0.02)
         cbar.set_ticks(np.unique(np.linspace(1, m, 6).round().astype(int)))
-        cbar.set_label("cell (1 = top)")
+        cbar.set_label(_cell_label(result))
         cbar.ax.invert_yaxis()
         handles, labels = handles[m:], labels[m:]
         fig.legend(handles, labels, loc="outside lower center", fontsize=9, ncols=2)
@@ -268,7 +299,7 @@ def plot_snapshots(result: Result, *, at: int | None = None) -> Figure:
         ax.set_yticks(cells[::every] if every > 1 else cells)
         ax.set_yticks(cells, minor=True)
     for ax in axes[::2]:
-        ax.set_ylabel("cell (1 = top)")
+        ax.set_ylabel(_cell_label(result))
     for ax in axes[2:]:
         ax.set_xlabel("volume fraction in the cell")
     handles, labels = axes[0].get_legend_handles_labels()
@@ -277,53 +308,152 @@ def plot_snapshots(result: Result, *, at: int | None = None) -> Figure:
     return fig
 
 
-def plot_sigma(result: Result, *, xmax: float | None = None) -> Figure:
+#: Axis labels of the measures of mixing quality.
+MEASURE_LABELS = {
+    "sigma": "σ, standard deviation from the ideal mixture",
+    "rsd": "RSD = σ / mean fraction",
+    "intensity": "Danckwerts' intensity of segregation σ² / (p (1 − p))",
+    "lacey": "Lacey's index M (1 = random mixture)",
+}
+
+
+def _cell_label(result: Result) -> str:
+    if result.depth is None:
+        return "cell (1 = top)"
+    dx = 2 * float(result.depth[0])
+    return f"cell (1 = top; cell j spans {dx:g} {result.length_unit} from depth (j − 1) × {dx:g})"
+
+
+def plot_sigma(result: Result, *, xmax: float | None = None,
+               quality: Quality | str | None = None) -> Figure:
     """Non-homogeneity against transitions (the paper's Fig. 4), optima marked.
 
-    One curve ``sigma_a(k)`` (population standard deviation over cells) per
-    component and the whole mixture ``sqrt(mean_a sigma_a^2)`` in black; a
-    marker and a label at each curve's minimum. ``xmax`` as in :func:`plot_profiles`.
+    One curve per component and the whole mixture in black of the measure of
+    ``quality`` (a :class:`~markovmix.quality.Quality` from :meth:`Result.measure`, or a
+    measure's name; default: ``sigma_a(k)``, the population standard deviation over
+    cells, and ``sqrt(mean_a sigma_a^2)``); a marker and a label at each curve's optimum.
+    With a specification, the windows in which every specified component meets it are
+    shaded, each threshold is a dashed line in its component's colour and the compromise
+    is marked; with weights, the weighted compromise is marked. ``xmax`` as in
+    :func:`plot_profiles`.
     """
+    q = result.measure() if quality is None else \
+        result.measure(quality) if isinstance(quality, str) else quality
     x, xlabel = _xaxis(result)
     N = len(result.components)
     fig = _new_figure(8.5, 5.0)
     ax = fig.subplots()
     colors = _colors(N)
-    own = result.optimum_components
-    for a, name in enumerate(result.components):
-        k = own[name]
-        ax.plot(x, result.sigma[:, a], color=colors[a], lw=1.6,
-                label=f"{name}: min {result.sigma[k, a]:.3g} at {_when(result, k)}")
-        ax.plot([_x_of(result, k)], [result.sigma[k, a]], "o", color=colors[a], ms=7,
+    own = q.optimum["components"]
+    name = q.measure
+    sym = "σ" if name == "sigma" else name
+    for a, comp in enumerate(result.components):
+        k = own[comp]
+        ax.plot(x, q.values[:, a], color=colors[a], lw=1.6,
+                label=f"{comp}: {'max' if q.higher_is_better else 'min'} {q.values[k, a]:.3g} "
+                      f"at {_when(result, k)}")
+        ax.plot([_x_of(result, k)], [q.values[k, a]], "o", color=colors[a], ms=7,
                 mec="k", mew=0.8)
-    k = result.optimum_mixture
-    ax.plot(x, result.sigma_mixture, color="k", lw=2.4,
-            label=f"whole mixture: min {result.sigma_mixture[k]:.3g} at {_when(result, k)}")
-    ax.plot([_x_of(result, k)], [result.sigma_mixture[k]], "*", color="gold", ms=16, mec="k",
+    k = q.optimum["mixture"]
+    ax.plot(x, q.mixture, color="k", lw=2.4,
+            label=f"whole mixture: {'max' if q.higher_is_better else 'min'} {q.mixture[k]:.3g} "
+                  f"at {_when(result, k)}")
+    ax.plot([_x_of(result, k)], [q.mixture[k]], "*", color="gold", ms=16, mec="k",
             mew=0.8, zorder=5)
     ax.axvline(_x_of(result, k), color="k", ls="--", lw=0.8, alpha=0.6)
     ax.annotate(f"whole-mixture optimum, {_when(result, k)}", xy=(_x_of(result, k), 1.0),
                 xycoords=("data", "axes fraction"), xytext=(4, -14), textcoords="offset points",
                 fontsize=9, annotation_clip=True)
+    if q.spec is not None:
+        for i, (k0, k1) in enumerate(q.spec_windows or []):
+            ax.axvspan(_x_of(result, k0), _x_of(result, k1), color="tab:green", alpha=0.15,
+                       label="every component meets the spec" if i == 0 else None)
+        for comp, thr in q.spec.items():
+            ax.axhline(thr, color=colors[result.components.index(comp)], ls="--", lw=1.0)
+    if q.compromise is not None:
+        kc = q.compromise
+        what = "compromise" if q.spec is not None else "weighted compromise"
+        ax.axvline(_x_of(result, kc), color="tab:green", ls="-.", lw=1.4,
+                   label=f"{what}, {_when(result, kc)}")
     ax.set_xlabel(xlabel)
-    ax.set_ylabel("σ, standard deviation from the ideal mixture")
+    ax.set_ylabel(MEASURE_LABELS[name])
     ax.set_xlim(*_xlim(x, xmax))
     ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=9, loc="upper right")
-    ax.set_title(_title(result, "non-homogeneity σ against " + xlabel.split(" (")[0]), fontsize=12)
+    ax.legend(fontsize=9, loc="lower right" if q.higher_is_better else "upper right")
+    what = "non-homogeneity σ" if name == "sigma" else f"mixing quality ({sym})"
+    ax.set_title(_title(result, f"{what} against " + xlabel.split(" (")[0]), fontsize=12)
+    return fig
+
+
+def plot_depth(result: Result, times: list[float]) -> Figure:
+    """The content of each component against depth at the given times, one panel per component.
+
+    ``times`` are in the scene's time unit when it gives a transition duration, in
+    transitions otherwise; each is drawn at the nearest transition
+    (:meth:`Result.step_at`). Depth runs downwards (the top of the bed at the top); each
+    point is a cell's content at its centre's depth (``Result.depth``, in the scene's
+    length unit), or at its number when the scene gives no bed height.
+
+    Raises
+    ------
+    MarkovmixError
+        ``result`` has no state history, ``times`` is empty, or a time is outside the run.
+    """
+    states = _need_states(result, "plot_depth")
+    if not len(times):
+        raise MarkovmixError("plot_depth: times is empty; give at least one time, e.g. [1, 2, 5]")
+    ks = [result.step_at(float(t)) for t in times]
+    N, m = states.shape[1:]
+    if result.depth is None:
+        z, zlabel = np.arange(1, m + 1, dtype=float), "cell (1 = top)"
+    else:
+        z, zlabel = np.asarray(result.depth, dtype=float), f"depth ({result.length_unit})"
+    ncols = min(N, 3)
+    nrows = -(-N // ncols)
+    fig = _new_figure(3.6 * ncols + 1.6, 3.8 * nrows + 0.6)
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, sharey=True, squeeze=False)).ravel()
+    from matplotlib import colormaps
+
+    cmap = colormaps["plasma"]
+    shades = [cmap(v) for v in np.linspace(0.0, 0.85, len(ks))]
+    for a, ax in enumerate(axes):
+        if a >= N:
+            ax.set_visible(False)
+            continue
+        ax.axvline(float(states[0, a].mean()), color="0.6", ls=":", lw=1.2,
+                   label="perfectly mixed" if a == 0 else None)
+        for k, t, c in zip(ks, times, shades):
+            label = (f"t = {t:g} {result.time_unit} (k = {k})"
+                     if result.transition_duration is not None else f"k = {k}")
+            ax.plot(states[k, a], z, "o-", color=c, lw=1.4, ms=4,
+                    label=label if a == 0 else None)
+        ax.set_title(result.components[a], fontsize=10)
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_xlabel("volume fraction")
+        ax.grid(True, alpha=0.3)
+        if a % ncols == 0:
+            ax.set_ylabel(zlabel)
+    # the whole bed, depth growing downwards: 0 to H = last centre + half a cell
+    half = 0.5 if result.depth is None else float(z[0])
+    axes[0].set_ylim(float(z[-1]) + half, float(z[0]) - half)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside right upper", fontsize=9)
+    fig.suptitle(_title(result, "content of each component against depth"), fontsize=12)
     return fig
 
 
 def figures(source: Result | Scene, *, steps: int | None = None, xmax: float | None = None,
+            quality: Quality | str | None = None, times: list[float] | None = None,
             **simulate_kw: Any) -> dict[str, Figure]:
-    """All three figures, by name (:data:`FIGURES`).
+    """All three figures, by name (:data:`FIGURES`), and ``"depth"`` with ``times``.
 
     ``source`` is a :class:`~markovmix.simulate.Result` with a state history or a
     :class:`~markovmix.spec.Scene`, which is run here with ``store_states=True``
     for ``steps`` transitions (default: the scene's) and ``simulate_kw``.
     ``xmax`` ends the x axis of the profiles and sigma figures earlier; the
-    snapshots still show the last step of the run.
+    snapshots still show the last step of the run. ``quality`` is the measure (and
+    spec) of the sigma figure (:func:`plot_sigma`); ``times`` adds :func:`plot_depth`.
     """
     require_matplotlib()
     from .simulate import Result, simulate
@@ -332,8 +462,11 @@ def figures(source: Result | Scene, *, steps: int | None = None, xmax: float | N
         result = source
     else:
         result = simulate(source, steps=steps, store_states=True, **simulate_kw)
-    return {"profiles": plot_profiles(result, xmax=xmax), "snapshots": plot_snapshots(result),
-            "sigma": plot_sigma(result, xmax=xmax)}
+    figs = {"profiles": plot_profiles(result, xmax=xmax), "snapshots": plot_snapshots(result),
+            "sigma": plot_sigma(result, xmax=xmax, quality=quality)}
+    if times is not None:
+        figs["depth"] = plot_depth(result, times)
+    return figs
 
 
 def save_figures(figs: dict[str, Figure], output_dir: str | Path, fmt: str = "png",

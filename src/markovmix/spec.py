@@ -20,6 +20,7 @@ from pydantic import (
     Field,
     ValidationInfo,
     field_validator,
+    model_validator,
 )
 
 from .errors import SceneLoadError
@@ -205,6 +206,13 @@ class Scene(BaseModel):
         if problems:
             raise ValueError("; ".join(problems))
         return v
+
+    @model_validator(mode="after")
+    def _geometry(self) -> Scene:
+        if self.bed_height is None and "length_unit" in self.model_fields_set:
+            raise ValueError("length_unit is only used with bed_height; give the bed height "
+                             "or remove length_unit")
+        return self
 
     # -- conveniences ------------------------------------------------------
 
