@@ -68,7 +68,7 @@ def test_bad_scene_exits_2_with_all_problems(tmp_path, capsys, cmd):
     err = capsys.readouterr().err
     assert "2 problem(s)" in err
     assert "segregation_rates: [1][0] (b into a) is 0.3" in err and "order" in err
-    assert "initial_state: cell 1" in err and "0.8" in err
+    assert "initial_state: cell 2 (column [1])" in err and "0.8" in err
     assert "Traceback" not in err
     assert not out.exists()
 

@@ -388,9 +388,9 @@ def test_cells_outside_the_tolerance_are_rejected():
         scene_of(S, PAPER_NU, 0.2)
     msg = str(exc.value)
     assert "[2][3] is 1.000000002; a volume fraction lies in [0, 1]" in msg
-    assert "cell 1" not in msg  # sums are checked once every fraction is in range
+    assert "sums to" not in msg  # sums are checked once every fraction is in range
     S[2, 3] = 1.0
-    with pytest.raises(ValidationError, match=r"cell 1 \(column 1\) sums to 0.5"):
+    with pytest.raises(ValidationError, match=r"cell 2 \(column \[1\]\) sums to 0.5"):
         scene_of(S, PAPER_NU, 0.2)
 
 

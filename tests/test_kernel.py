@@ -92,7 +92,7 @@ def test_batch_equals_separate_runs(n, m, batch, data):
 
 def test_simulate_batch_matches_simulate():
     base = mm.load_scene("paper-ternary")
-    other = base.model_copy(update={"dispersion": 0.1, "segregation_rates": [[0, .1, .2], [0, 0, .3], [0, 0, 0]]})
+    other = base.replace(dispersion=0.1, segregation_rates=[[0, .1, .2], [0, 0, .3], [0, 0, 0]])
     rb = mm.simulate_batch([base, other], steps=50)
     for scene, r in zip([base, other], rb):
         r1 = mm.simulate(scene, steps=50)

@@ -136,7 +136,7 @@ def test_explicit_state_is_kept_and_averaged_on_refinement():
     ({"initial_layers": None, "initial_state": [[1] * 6, [0] * 6, [0] * 6]}, "initial_state",
      "must be 3 x 7"),
     ({"initial_layers": None, "initial_state": [[0.5] * 7, [0] * 7, [0] * 7]}, "initial_state",
-     r"cells \[0, 1, 2, 3, 4, 5, 6\] do not sum to 1"),
+     r"cells \[1, 2, 3, 4, 5, 6, 7\] \(1 = top\) do not sum to 1"),
     ({"initial_state": [[1] * 7, [0] * 7, [0] * 7]}, "", "exactly one of initial_layers"),
     ({"dt": 0.5}, "", r"d = 1 and largest rate 1\.475.*dt <= 0\.1388"),
     ({"dt": 0.03}, "", "does not divide duration"),

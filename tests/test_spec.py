@@ -90,7 +90,7 @@ def test_all_problems_are_reported_at_once():
     errs = errors(bad)
     assert set(errs) == {"components", "dispersion", "initial_state", "steps", "colour"}
     assert "duplicate" in errs["components"] and "'fine'" in errs["components"]
-    assert "cell 1" in errs["initial_state"] and "0.7" in errs["initial_state"]
+    assert "cell 2 (column [1])" in errs["initial_state"] and "0.7" in errs["initial_state"]
 
 
 @pytest.mark.parametrize(

@@ -162,11 +162,12 @@ def test_outside_the_bound_is_an_error_naming_where_and_the_fix():
     with pytest.raises(ValidityError) as exc:
         simulate(sc)
     e = exc.value
-    # cell 2 is the last fine cell, above coarse: stay probability 1 - d - (d + v)
+    # cell index 2 (cell 3 from the top) is the last fine cell, above coarse: stay
+    # probability 1 - d - (d + v); messages number cells from 1
     assert (e.transition, e.cell, e.component) == (1, 2, 0)
     assert e.value == pytest.approx(1 - 2 * 0.5 - 0.3)
     msg = str(e)
-    for part in ("transition 1", "cell 2", "component 0 (fine)", f"{e.value:.3g}",
+    for part in ("transition 1", "cell 3 (1 = top)", "component 0 (fine)", f"{e.value:.3g}",
                  "substeps='auto'", "--substeps auto", "smaller transition duration"):
         assert part in msg
 
@@ -231,7 +232,8 @@ def test_cli_outside_the_bound_exit_2_and_nothing_written(tmp_path):
     assert rc == 2
     assert "Traceback" not in err
     assert err.count("\n") == 1  # one problem, one line
-    for part in ("transition 1", "cell 2", "component 0 (fine)", "-0.3", "--substeps auto"):
+    for part in ("transition 1", "cell 3 (1 = top)", "component 0 (fine)", "-0.3",
+                 "--substeps auto"):
         assert part in err
     assert not out.exists() and stdout == ""
     out.write_text("keep me")

@@ -52,5 +52,5 @@ def compile_scene(scene: Scene) -> Compiled:
         transition_duration=scene.transition_duration,
         time_unit=scene.time_unit,
         height=scene.bed_height,
-        length_unit=scene.length_unit if scene.bed_height is not None else None,
+        length_unit=(scene.length_unit or "m") if scene.bed_height is not None else None,
     )

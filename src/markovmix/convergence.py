@@ -124,10 +124,10 @@ class ConvergenceStudy:
             ms = "/".join(str(lv.m) for lv in self.levels[k:k + 2])
             out.append(f"| {ms} | {ref_orders['optimum_time'][k]:.3f} | "
                        f"{ref_orders['sigma_min'][k]:.3f} | {ref_orders['profiles'][k]:.3f} |")
-        out += ["", "Richardson reference profiles (coarse-cell averages, cells from the top):",
+        out += ["", "Richardson reference profiles (coarse-cell averages, cells 1.. from the top):",
                 ""]
         names = self.components
-        out += ["| t (" + u + ") | component | " + " | ".join(str(j) for j in range(self.coarse))
+        out += ["| t (" + u + ") | component | " + " | ".join(str(j + 1) for j in range(self.coarse))
                 + " |", "|---|---|" + "---|" * self.coarse]
         ref = np.asarray(self.richardson["profiles"])
         for i, t in enumerate(self.times):

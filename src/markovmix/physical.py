@@ -53,8 +53,11 @@ from .spec import (
     Scene,
     _read_source,
     check_unique_names,
+    html_table,
     parse_json,
+    replace_validated,
     segregation_matrix_problems,
+    short_repr,
 )
 
 #: Layer thicknesses must add up to the bed height within this relative tolerance.
@@ -195,7 +198,8 @@ class PhysicalScene(BaseModel):
             raise ValueError("every fraction must be finite and in [0, 1]")
         bad = np.flatnonzero(np.abs(arr.sum(axis=0) - 1.0) > CELL_SUM_TOL)
         if bad.size:
-            raise ValueError(f"cells {bad[:10].tolist()} do not sum to 1 within {CELL_SUM_TOL:g}")
+            raise ValueError(f"cells {(bad[:10] + 1).tolist()} (1 = top) do not sum to 1 "
+                             f"within {CELL_SUM_TOL:g}")
         return S
 
     @model_validator(mode="after")
@@ -362,6 +366,32 @@ class PhysicalScene(BaseModel):
     def to_json(self, indent: int | None = 2) -> str:
         """The scene as JSON (unset optional fields omitted); loads back to an equal scene."""
         return self.model_dump_json(indent=indent, exclude_none=True)
+
+    def replace(self, **changes: Any) -> PhysicalScene:
+        """A copy with ``changes`` applied, validated like a new scene (for instance
+        ``scene.replace(cells=28)`` or ``scene.replace(dispersion_coefficient=1.5)``);
+        ``model_copy(update=...)`` would skip validation.
+
+        Raises
+        ------
+        pydantic.ValidationError
+            The changed scene is not valid; every problem is listed.
+        """
+        return replace_validated(self, changes)
+
+    def __repr__(self) -> str:
+        return short_repr(self, f"height={self.height:g} {self.length_unit}, "
+                                f"cells={self.cells}, duration={self.duration:g} "
+                                f"{self.time_unit}")
+
+    def _repr_html_(self) -> str:
+        u, t = self.length_unit, self.time_unit
+        rows = [("components", ", ".join(self.component_names)),
+                ("bed height", f"{self.height:g} {u}"), ("cells", str(self.cells)),
+                ("dispersion coefficient D", f"{self.dispersion_coefficient:g} {u}^2/{t}"),
+                ("dt", self.dt if isinstance(self.dt, str) else f"{self.dt:g} {t}"),
+                ("duration", f"{self.duration:g} {t}")]
+        return html_table(f"PhysicalScene {self.name or ''}".strip(), rows)
 
 
 def _check_cells(m: Any) -> int:

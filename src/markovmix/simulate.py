@@ -288,7 +288,10 @@ def march(
 
 def _validity_error(bad: Any, k: int, substeps: int,
                     names: Sequence[str] | None = None) -> ValidityError:
-    where = f"transition {k}, cell {bad.cell} (0 = top)"
+    # messages number cells from 1 (top), as the paper, the tables and the files do;
+    # the error's ``cell`` attribute stays the array index
+    c = bad.cell + 1
+    where = f"transition {k}, cell {c} (1 = top)"
     if bad.batch:
         where = f"scene {bad.batch} of the batch, " + where
     who = None
@@ -298,19 +301,19 @@ def _validity_error(bad: Any, k: int, substeps: int,
             who += f" ({names[bad.component]})"
     if bad.what == "diagonal":
         msg = (
-            f"{where}, {who}: the stay probability P[{bad.cell},{bad.cell}] "
-            f"= 1 - (up) - (down) is {bad.value:.3g} < 0"
+            f"{where}, {who}: the probability of staying in cell {c}, "
+            f"1 - (up) - (down), is {bad.value:.3g} < 0"
         )
     elif who is not None:
         msg = (
-            f"{where}, {who}: the upward fill into cell {bad.cell - 1} takes more displaceable "
-            f"volume than cell {bad.cell} holds after stage 1 and would leave this component "
+            f"{where}, {who}: the upward fill into cell {c - 1} takes more displaceable "
+            f"volume than cell {c} holds after stage 1 and would leave this component "
             f"a fraction of {bad.value:.3g} < 0"
         )
     else:
         msg = (
-            f"{where}: cell {bad.cell} holds no displaceable component after stage 1, so the "
-            f"void of {-bad.value:.3g} left in cell {bad.cell - 1} cannot be filled"
+            f"{where}: cell {c} holds no displaceable component after stage 1, so the "
+            f"void of {-bad.value:.3g} left in cell {c - 1} cannot be filled"
         )
     msg += (
         f" ({substeps} substep(s) per transition). Fix: a smaller transition duration "

@@ -150,8 +150,10 @@ class Scene(BaseModel):
         description="Height of the bed (optional; a physical scene sets it); results then "
         "carry the depth of each cell's centre.",
     )
-    length_unit: str = Field(default="m", min_length=1, max_length=20, examples=["cm"],
-                             description="Unit of bed_height.")
+    length_unit: str | None = Field(default=None, min_length=1, max_length=20,
+                                    examples=["cm"],
+                                    description="Unit of bed_height (default with a bed "
+                                    "height: m).")
 
     # -- field checks; each reports at its own location so that all problems
     #    of a file are reported at once -----------------------------------
@@ -198,7 +200,7 @@ class Scene(BaseModel):
                 s = math.fsum(row[j] for row in v)
                 if abs(s - 1.0) > CELL_SUM_TOL:
                     problems.append(
-                        f"cell {j} (column {j}) sums to {s!r}; the fractions of each cell must "
+                        f"cell {j + 1} (column [{j}]) sums to {s!r}; the fractions of each cell must "
                         f"sum to 1 within {CELL_SUM_TOL:g}"
                     )
         if len(problems) > 20:
@@ -209,7 +211,7 @@ class Scene(BaseModel):
 
     @model_validator(mode="after")
     def _geometry(self) -> Scene:
-        if self.bed_height is None and "length_unit" in self.model_fields_set:
+        if self.bed_height is None and self.length_unit is not None:
             raise ValueError("length_unit is only used with bed_height; give the bed height "
                              "or remove length_unit")
         return self
@@ -231,6 +233,60 @@ class Scene(BaseModel):
     def to_json(self, indent: int | None = 2) -> str:
         """The scene as JSON in canonical form (unset optional fields omitted)."""
         return self.model_dump_json(indent=indent, exclude_none=True, exclude_defaults=True)
+
+    def replace(self, **changes: Any) -> Scene:
+        """A copy with ``changes`` applied, validated like a new scene.
+
+        ``scene.replace(dispersion=0.1)`` is the safe way to make a variant:
+        pydantic's ``model_copy(update=...)`` skips validation, so a variant with,
+        say, a negative dispersion would run to NaN instead of being refused.
+
+        Raises
+        ------
+        pydantic.ValidationError
+            The changed scene is not valid (or a change names no field); every problem
+            is listed.
+        """
+        return replace_validated(self, changes)
+
+    def __repr__(self) -> str:
+        return short_repr(self, f"cells={self.n_cells}, dispersion={self.dispersion:g}, "
+                                f"steps={self.steps}")
+
+    def _repr_html_(self) -> str:
+        rows = [("components", ", ".join(self.component_names)), ("cells", str(self.n_cells)),
+                ("dispersion d", f"{self.dispersion:g}"),
+                ("segregation rates", "; ".join(
+                    f"{a} into {b}: {self.segregation_rates[i][j]:g}"
+                    for i, a in enumerate(self.component_names)
+                    for j, b in enumerate(self.component_names)
+                    if self.segregation_rates[i][j] != 0) or "none"),
+                ("steps", str(self.steps))]
+        if self.transition_duration is not None:
+            rows.append(("transition duration", f"{self.transition_duration:g} {self.time_unit}"))
+        if self.bed_height is not None:
+            rows.append(("bed height", f"{self.bed_height:g} {self.length_unit or 'm'}"))
+        return html_table(f"Scene {self.name or ''}".strip(), rows)
+
+
+def replace_validated(model: BaseModel, changes: dict[str, Any]) -> Any:
+    """``model`` with ``changes``, through full validation (unknown fields are errors)."""
+    return type(model).model_validate({**model.model_dump(exclude_unset=True), **changes})
+
+
+def short_repr(model: Any, rest: str) -> str:
+    """``Scene('name', components=[...], ...)``: a line, not the whole state."""
+    return (f"{type(model).__name__}({model.name!r}, components={model.component_names}, "
+            f"{rest})")
+
+
+def html_table(title: str, rows: list[tuple[str, str]]) -> str:
+    """A small two-column HTML table for a notebook, values escaped."""
+    import html
+
+    body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
+                   f"<td style='text-align:left'>{html.escape(v)}</td></tr>" for k, v in rows)
+    return f"<b>{html.escape(title)}</b><table>{body}</table>"
 
 
 # -- loading ---------------------------------------------------------------
