@@ -138,3 +138,11 @@ def test_printed_example_output_is_what_the_cli_prints(capsys, doc):
     assert m, f"{doc.name} lost its example"
     assert main(["run", "paper-ternary"]) == 0
     assert capsys.readouterr().out == m.group(1)
+
+
+def test_usage_example_output_is_what_the_cli_prints(capsys):
+    usage = (README.parent / "docs" / "usage.md").read_text()
+    m = re.search(r"```\n\$ markovmix (run paper-experiment [^\n]*)\n(.*?)```", usage, re.S)
+    assert m, "usage.md lost its example"
+    assert main(m.group(1).split()) == 0
+    assert capsys.readouterr().out == m.group(2)
