@@ -107,3 +107,17 @@ def test_plot_depth_and_notebook_display(physical):
     assert any(lab.startswith(f"compromise, k = {q.compromise}") for lab in labels)
     with pytest.raises(mm.MarkovmixError, match="outside the run"):
         plot_depth(physical, [5.0])
+
+
+def test_cells_are_labelled_with_depth(physical):
+    pytest.importorskip("matplotlib")
+    from markovmix.plotting import plot_profiles, plot_snapshots
+
+    fig = plot_snapshots(physical)
+    right = [c for ax in fig.axes for c in ax.child_axes]
+    assert [c.get_ylabel() for c in right] == ["depth (cm)", "depth (cm)"]
+    fig._repr_png_()  # a secondary axis takes its limits when drawn
+    # cells 1..14 of 0.5 cm, drawn from 0.5 to 14.5: the whole bed, 0 to 7 cm
+    assert right[0].get_ylim() == pytest.approx((7.0, 0.0))
+    labels = plot_profiles(physical).axes[0].get_legend_handles_labels()[1]
+    assert labels[0] == "cell 1 (top), depth 0.25 cm"

@@ -241,3 +241,20 @@ def test_bad_measure_arguments(ternary, kw, match):
     name = kw.pop("name", "sigma")
     with pytest.raises(MarkovmixError, match=match):
         ternary.measure(name, **kw)
+
+
+def test_absent_component_in_a_run_is_noted_not_nan():
+    scene = mm.load_scene("paper-ternary").replace(
+        initial_state=[[1, 0, 0, 0, 0, 0, 0], [0] * 7, [0, 1, 1, 1, 1, 1, 1]])
+    r = mm.simulate(scene, steps=30)
+    for name in ("rsd", "intensity", "lacey"):
+        q = r.measure(name)
+        assert np.all(np.isfinite(q.values)) and np.all(np.isfinite(q.mixture))
+        assert np.all(q.values[:, 1] == (1.0 if name == "lacey" else 0.0))
+        assert f"middle is absent (mean fraction 0): its {name} is that of a perfect mixture" \
+            in r.summary(q)
+    # the mixture's relative measures are those of the two components present
+    np.testing.assert_allclose(r.measure("rsd").mixture,
+                               np.sqrt(np.mean(np.square(r.measure("rsd").values[:, [0, 2]]),
+                                               axis=1)))
+    assert "absent" not in r.summary()  # sigma needs no convention

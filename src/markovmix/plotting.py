@@ -229,7 +229,7 @@ def plot_profiles(result: Result, *, xmax: float | None = None) -> Figure:
         cbar = fig.colorbar(ScalarMappable(norm=norm, cmap=ListedColormap(cell_colors)),
                             ax=list(axes[:N]), location="right", shrink=0.8, pad=0.02)
         cbar.set_ticks(np.unique(np.linspace(1, m, 6).round().astype(int)))
-        cbar.set_label(_cell_label(result))
+        cbar.set_label("cell (1 = top)")
         cbar.ax.invert_yaxis()
         handles, labels = handles[m:], labels[m:]
         fig.legend(handles, labels, loc="outside lower center", fontsize=9, ncols=2)
@@ -299,7 +299,13 @@ def plot_snapshots(result: Result, *, at: int | None = None) -> Figure:
         ax.set_yticks(cells[::every] if every > 1 else cells)
         ax.set_yticks(cells, minor=True)
     for ax in axes[::2]:
-        ax.set_ylabel(_cell_label(result))
+        ax.set_ylabel("cell (1 = top)")
+    if result.depth is not None:  # the bed's own depth scale beside the cell numbers
+        dx = 2 * float(result.depth[0])
+        for ax in axes[1::2]:
+            sec = ax.secondary_yaxis("right", functions=(lambda c: (c - 0.5) * dx,
+                                                         lambda z: z / dx + 0.5))
+            sec.set_ylabel(f"depth ({result.length_unit})")
     for ax in axes[2:]:
         ax.set_xlabel("volume fraction in the cell")
     handles, labels = axes[0].get_legend_handles_labels()
@@ -315,13 +321,6 @@ MEASURE_LABELS = {
     "intensity": "Danckwerts' intensity of segregation σ² / (p (1 − p))",
     "lacey": "Lacey's index M (1 = random mixture)",
 }
-
-
-def _cell_label(result: Result) -> str:
-    if result.depth is None:
-        return "cell (1 = top)"
-    dx = 2 * float(result.depth[0])
-    return f"cell (1 = top; cell j spans {dx:g} {result.length_unit} from depth (j − 1) × {dx:g})"
 
 
 def plot_sigma(result: Result, *, xmax: float | None = None,
