@@ -258,3 +258,22 @@ def test_absent_component_in_a_run_is_noted_not_nan():
                                np.sqrt(np.mean(np.square(r.measure("rsd").values[:, [0, 2]]),
                                                axis=1)))
     assert "absent" not in r.summary()  # sigma needs no convention
+
+
+def test_two_dips_first_local_is_stable_and_a_short_run_says_so():
+    # a component whose sigma has two dips (found by a random search): the global minimum
+    # moves with the run length, as users saw; the first local one does not, and a run that
+    # ends on the way down to the second dip says to run longer
+    S = np.zeros((4, 8))
+    S[2, 0] = S[1, 4] = 1
+    S[0, 1:4] = S[3, 5:] = 1
+    scene = mm.Scene(
+        name="two-dips", components=[mm.Component(name=f"c{a}") for a in range(4)],
+        segregation_rates=[[0, 0.089, 0.103, 0.066], [0, 0, 0.062, 0.149], [0, 0, 0, 0.123],
+                           [0, 0, 0, 0]],
+        dispersion=0.08, initial_state=S.tolist(), steps=100)
+    seen = {}
+    for steps in (30, 60, 100):
+        d = mm.simulate(scene, steps=steps).measure().details["components"]["c1"]
+        seen[steps] = (d["global"], d["first_local"], d["at_end"])
+    assert seen == {30: (15, 15, False), 60: (60, 15, True), 100: (68, 15, False)}

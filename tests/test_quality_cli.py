@@ -146,3 +146,14 @@ def test_usage_example_output_is_what_the_cli_prints(capsys):
     assert m, "usage.md lost its example"
     assert main(m.group(1).split()) == 0
     assert capsys.readouterr().out == m.group(2)
+
+
+@pytest.mark.parametrize("cmd", ["run", "plot"])
+def test_help_lists_the_measure_options(cmd, capsys):
+    with pytest.raises(SystemExit) as info:
+        main([cmd, "--help"])
+    assert info.value.code == 0
+    text = capsys.readouterr().out
+    for opt in ("--measure", "--tolerance", "--spec", "--weights", "--particles"):
+        assert opt in text
+    assert ("--times" in text) == (cmd == "plot")

@@ -168,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--steps", type=_nonneg, default=None, help="transitions (default: the scene's steps)")
     r.add_argument("--output", metavar="OUT", default=None,
                    help="write the result here; the extension picks the format: .json (summary, "
-                        "sigma, final state), .csv (tidy state table step,component,cell,fraction, "
+                        "sigma, the measure and its optima, final state), .csv (tidy state table step,component,cell,fraction, "
                         "and OUT.sigma.csv with the sigma curves), .npz (numpy arrays)")
     r.add_argument("--states", action="store_true", help="also store the full state history")
     r.add_argument("--substeps", type=_substeps, default=1,

@@ -54,8 +54,7 @@ def parse_assignments(text: str, option: str) -> dict[str, float]:
     and the expected form.
     """
     out: dict[str, float] = {}
-    items = [s for s in text.split(",")]
-    for item in items:
+    for item in text.split(","):
         name, eq, value = item.strip().rpartition("=")
         name = name.strip()
         if not eq or not name:
