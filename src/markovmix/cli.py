@@ -16,6 +16,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from . import __version__
+from .engine import BACKENDS
 from .errors import MarkovmixError, format_validation_error
 from .export import check_csv_names, check_csv_size, check_output_path, needs_states, write_result
 from .observables import MEASURES
@@ -156,6 +157,13 @@ def _quality(args: argparse.Namespace, result: Result) -> Quality:
                           weights=args.weights, particles=args.particles)
 
 
+def add_backend_option(parser: argparse.ArgumentParser) -> None:
+    """``--backend``, for every command that marches the chain (markovmix.engine)."""
+    parser.add_argument("--backend", choices=BACKENDS, default="auto",
+                        help="the engine's backend: numba (compiled) or numpy; auto (default) "
+                             "takes numba for runs long enough to repay loading it")
+
+
 def build_parser() -> argparse.ArgumentParser:
     scenes = ", ".join(builtin_scenes())
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
@@ -176,6 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quiet", "-q", action="store_true",
                    help="print nothing but errors (no summary, no progress bar)")
     _add_measure_options(r)
+    add_backend_option(r)
     r.set_defaults(func=_cmd_run)
 
     pl = sub.add_parser(
@@ -207,6 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "at these times (time units when the scene has a transition "
                          "duration, else transitions), one panel per component")
     _add_measure_options(pl)
+    add_backend_option(pl)
     pl.set_defaults(func=_cmd_plot)
 
     v = sub.add_parser("validate", help="check a scene file")
@@ -228,6 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="fixed point of the chain (default) or zero of the continuous-time limit")
     st.add_argument("--substeps", type=_substeps, default=1,
                     help="the chain with d/n, nu/n per step ('auto': as many as validity needs)")
+    add_backend_option(st)
     st.set_defaults(func=_cmd_steady)
 
     from .fitcli import register as _register_fit  # markovmix fit (docs/fitting.md)
@@ -260,7 +271,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         store = True
     with progress_bar(steps, quiet=args.quiet) as bar:
         result = simulate(scene, steps=args.steps, store_states=store, substeps=args.substeps,
-                          progress=bar)
+                          progress=bar, backend=args.backend)
     q = _quality(args, result)
     try:
         written = write_result(out, result, q) if out is not None else []
@@ -297,7 +308,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     check_plot_size(steps, scene.n_components, scene.n_cells)
     with progress_bar(steps, quiet=args.quiet) as bar:
         result = simulate(scene, steps=args.steps, store_states=True, substeps=args.substeps,
-                          progress=bar)
+                          progress=bar, backend=args.backend)
     q = _quality(args, result)
     try:
         written = save_figures(figures(result, xmax=args.xmax, quality=q, times=args.times),
@@ -324,7 +335,8 @@ def _cmd_steady(args: argparse.Namespace) -> int:
 
     out = check_output_path(args.output, (".json",)) if args.output else None
     scene = _load(args.scene)
-    data, text = steady_report(scene, model=args.model, substeps=args.substeps)
+    data, text = steady_report(scene, model=args.model, substeps=args.substeps,
+                               backend=args.backend)
     if out is not None:
         write_json(out, data)
     print(text)
