@@ -301,7 +301,7 @@ def _validity_error(bad: Any, k: int, substeps: int,
             who += f" ({names[bad.component]})"
     if bad.what == "diagonal":
         msg = (
-            f"{where}, {who}: the probability of staying in cell {c}, "
+            f"{where}, {who}: the stay probability of cell {c}, "
             f"1 - (up) - (down), is {bad.value:.3g} < 0"
         )
     elif who is not None:
