@@ -121,3 +121,20 @@ def test_cells_are_labelled_with_depth(physical):
     assert right[0].get_ylim() == pytest.approx((7.0, 0.0))
     labels = plot_profiles(physical).axes[0].get_legend_handles_labels()[1]
     assert labels[0] == "cell 1 (top), depth 0.25 cm"
+
+
+def test_profiles_and_snapshots_mark_the_optimum_of_the_chosen_measure():
+    pytest.importorskip("matplotlib")
+    from markovmix.plotting import figures
+
+    r = mm.simulate(mm.load_scene("paper-ternary"), steps=60, store_states=True)
+    figs = figures(r, quality="rsd")
+    k = r.measure("rsd").optimum["mixture"]
+    assert k == 14 != r.optimum_mixture
+    labels = figs["profiles"].axes[0].get_legend_handles_labels()[1]
+    assert "mixture optimum on rsd (k = 14)" in labels
+    titles = [ax.get_title() for ax in figs["snapshots"].axes]
+    assert any(t.startswith("whole-mixture optimum on rsd (k = 14)") for t in titles)
+    # sigma, the default, keeps the paper's figures as they were
+    titles = [ax.get_title() for ax in figures(r)["snapshots"].axes]
+    assert any(t.startswith("whole-mixture optimum (k = 20)") for t in titles)

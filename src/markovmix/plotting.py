@@ -169,12 +169,25 @@ def _xlim(x: np.ndarray, xmax: float | None) -> tuple[float, float]:
     return float(x[0]), float(x[-1] if x[-1] > x[0] else x[0] + 1)
 
 
-def plot_profiles(result: Result, *, xmax: float | None = None) -> Figure:
+def _quality_of(result: Result, quality: Quality | str | None) -> Quality:
+    if quality is None:
+        return result.measure()
+    return result.measure(quality) if isinstance(quality, str) else quality
+
+
+def _on(q: Quality) -> str:
+    """``""`` for sigma (the paper's figures), else ``" on rsd"``: which measure an optimum is of."""
+    return "" if q.measure == "sigma" else f" on {q.measure}"
+
+
+def plot_profiles(result: Result, *, xmax: float | None = None,
+                  quality: Quality | str | None = None) -> Figure:
     """Content of each component in each cell against transitions (the paper's Fig. 2).
 
     One panel per component ``a``; in it one line per cell ``j`` (1 = top) of
     ``S_a^k[j]`` against ``k`` (or time). A dashed vertical line marks the
-    whole-mixture optimum, a dotted one the component's own optimum. ``xmax``
+    whole-mixture optimum, a dotted one the component's own optimum (on the measure of
+    ``quality``, as in :func:`plot_sigma`; default sigma). ``xmax``
     ends the x axis earlier (in transitions, or in time units when the scene
     has a transition duration); default: the whole run.
 
@@ -196,8 +209,9 @@ def plot_profiles(result: Result, *, xmax: float | None = None) -> Figure:
 
     cmap = colormaps["viridis"]
     cell_colors = [cmap(v) for v in np.linspace(0.0, 0.9, m)]
-    kopt = result.optimum_mixture
-    own = list(result.optimum_components.values())
+    q = _quality_of(result, quality)
+    kopt = q.optimum["mixture"]
+    own = list(q.optimum["components"].values())
     for a, ax in enumerate(axes):
         if a >= N:
             ax.set_visible(False)
@@ -208,9 +222,9 @@ def plot_profiles(result: Result, *, xmax: float | None = None) -> Figure:
                     + ("" if result.depth is None
                        else f", depth {result.depth[j]:.3g} {result.length_unit}"))
         ax.axvline(_x_of(result, kopt), color="k", ls="--", lw=1.0,
-                   label=f"mixture optimum ({_when(result, kopt)})" if a == 0 else None)
+                   label=f"mixture optimum{_on(q)} ({_when(result, kopt)})" if a == 0 else None)
         ax.axvline(_x_of(result, own[a]), color="0.45", ls=":", lw=1.4,
-                   label="component's own optimum" if a == 0 else None)
+                   label=f"component's own optimum{_on(q)}" if a == 0 else None)
         ax.set_title(f"{result.components[a]} (own optimum {_when(result, own[a])})", fontsize=10)
         ax.set_ylim(-0.02, 1.02)
         ax.set_xlim(*_xlim(x, xmax))
@@ -251,12 +265,14 @@ def _asymptote_label(result: Result, states: np.ndarray) -> str:
             f"not yet steady: fractions change {change:.1e} per transition")
 
 
-def plot_snapshots(result: Result, *, at: int | None = None) -> Figure:
+def plot_snapshots(result: Result, *, at: int | None = None,
+                   quality: Quality | str | None = None) -> Figure:
     """The state at four moments as stacked bars per cell (the paper's Fig. 3).
 
     Panels: initial state ``S^0``; perfectly mixed state (each cell holds the
     mean content ``mean_j S_a^0[j]`` of every component, sigma = 0); the state
-    after ``at`` transitions (default: the whole-mixture optimum); the last step
+    after ``at`` transitions (default: the whole-mixture optimum, on the measure of
+    ``quality``, default sigma); the last step
     of the run, labelled "asymptote" when no fraction changed by more than
     :data:`STEADY_TOL` in the last transition. Cells are drawn top to bottom as
     in the vessel (cell 1 at the top); each bar is split into the components'
@@ -269,12 +285,13 @@ def plot_snapshots(result: Result, *, at: int | None = None) -> Figure:
     """
     states = _need_states(result, "plot_snapshots")
     N, m = states.shape[1:]
-    kopt = result.optimum_mixture if at is None else int(at)
+    q = _quality_of(result, quality)
+    kopt = q.optimum["mixture"] if at is None else int(at)
     if not 0 <= kopt <= result.steps:
         raise MarkovmixError(f"plot_snapshots: at is {at!r}; give a step in 0..{result.steps}")
     mixed = np.repeat(states[0].mean(axis=1, keepdims=True), m, axis=1)
     sig = result.sigma_mixture
-    what = "whole-mixture optimum" if at is None else "after"
+    what = f"whole-mixture optimum{_on(q)}" if at is None else "after"
     panels = [
         (f"initial ({_when(result, 0)}), σ = {sig[0]:.3g}", states[0]),
         ("perfectly mixed, σ = 0", mixed),
@@ -336,8 +353,7 @@ def plot_sigma(result: Result, *, xmax: float | None = None,
     is marked; with weights, the weighted compromise is marked. ``xmax`` as in
     :func:`plot_profiles`.
     """
-    q = result.measure() if quality is None else \
-        result.measure(quality) if isinstance(quality, str) else quality
+    q = _quality_of(result, quality)
     x, xlabel = _xaxis(result)
     N = len(result.components)
     fig = _new_figure(8.5, 5.0)
@@ -461,8 +477,10 @@ def figures(source: Result | Scene, *, steps: int | None = None, xmax: float | N
         result = source
     else:
         result = simulate(source, steps=steps, store_states=True, **simulate_kw)
-    figs = {"profiles": plot_profiles(result, xmax=xmax), "snapshots": plot_snapshots(result),
-            "sigma": plot_sigma(result, xmax=xmax, quality=quality)}
+    q = _quality_of(result, quality)
+    figs = {"profiles": plot_profiles(result, xmax=xmax, quality=q),
+            "snapshots": plot_snapshots(result, quality=q),
+            "sigma": plot_sigma(result, xmax=xmax, quality=q)}
     if times is not None:
         figs["depth"] = plot_depth(result, times)
     return figs
