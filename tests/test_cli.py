@@ -18,8 +18,11 @@ def test_run_prints_summary_and_writes_json(tmp_path, capsys):
     assert "optimum after 20 transitions" in text
     data = json.loads(out.read_text())
     assert set(data) == {"scene", "steps", "components", "sigma", "sigma_mixture", "optimum",
-                         "final_state", "backend"}
+                         "final_state", "backend", "measure", "measure_values",
+                         "measure_mixture", "optimum_details", "tolerance"}
     assert data["backend"] in ("numpy", "numba")
+    assert data["measure"] == "sigma"
+    assert data["measure_values"] == data["sigma"]  # the default measure is the paper's sigma
     assert data["scene"] == "paper-ternary" and data["steps"] == 60
     assert data["components"] == ["fine", "middle", "coarse"]
     assert np.array(data["sigma"]).shape == (61, 3)
@@ -66,7 +69,7 @@ def test_bad_scene_exits_2_with_all_problems(tmp_path, capsys, cmd):
     err = capsys.readouterr().err
     assert "2 problem(s)" in err
     assert "segregation_rates: [1][0] (b into a) is 0.3" in err and "order" in err
-    assert "initial_state: cell 1" in err and "0.8" in err
+    assert "initial_state: cell 2 (column [1])" in err and "0.8" in err
     assert "Traceback" not in err
     assert not out.exists()
 
