@@ -209,3 +209,40 @@ def test_d_zero_random_scenes_approach_the_sorted_layering(rng):
     dist = np.array(dist)
     assert np.all(dist[1] <= dist[0]) and np.all(dist[2] <= dist[1])
     assert dist[2].max() < 0.25 * dist[1].max() < 0.25 * 0.25 * dist[0].max()
+
+
+# -- slow scenes: the tolerance is relative to the size of the moves --------------------
+
+def _binary_exact(d: float, nu: float, m: int = 7, volume: float = 3.0) -> np.ndarray:
+    """Exact steady fine profile of the binary scene. Only the coarse component is
+    displaceable, so the fine one's flux is d (a_j - a_{j+1}) + nu a_j (1 - a_{j+1}) with no
+    fill term, in the chain and its continuous limit alike; zero flux gives a_j from
+    a_{j+1}, and the bottom value is fixed by the fine volume."""
+    from scipy.optimize import brentq
+
+    def profile(bottom: float) -> np.ndarray:
+        a = [bottom]
+        for _ in range(m - 1):
+            a.insert(0, d * a[0] / (d + nu * (1 - a[0])))
+        return np.array(a)
+
+    return profile(brentq(lambda x: profile(x).sum() - volume, 0.0, 1.0, xtol=1e-17, rtol=1e-15))
+
+
+@pytest.mark.parametrize("d, nu", [(1e-14, 1e-14), (1e-12, 1e-12), (1e-14, 3e-14), (0.2, 0.3)])
+def test_slow_binary_scene_is_solved_not_returned_as_it_started(d, nu):
+    """With an absolute tolerance, d = nu = 1e-14 came back as the initial state after 0
+    iterations (0.9 away) and 1e-12 was 7.5e-4 off."""
+    base = json.loads(load_scene("binary").to_json())
+    scene = load_scene(dict(base, dispersion=d, segregation_rates=[[0, nu], [0, 0]]))
+    r = solve_steady(scene)
+    assert r.method == "newton" and r.iterations > 0
+    np.testing.assert_allclose(r.state[0], _binary_exact(d, nu), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(r.state.sum(axis=0), 1.0, rtol=0, atol=1e-15)
+
+
+def test_moves_too_small_to_certify_raise():
+    base = json.loads(load_scene("binary").to_json())
+    scene = load_scene(dict(base, dispersion=1e-300, segregation_rates=[[0, 1e-300], [0, 0]]))
+    with pytest.raises(SteadyStateError, match="cannot|certified"):
+        solve_steady(scene)

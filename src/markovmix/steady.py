@@ -57,6 +57,11 @@ from .spec import Scene
 Model = Literal["chain", "continuous"]
 
 
+#: Below this move size (``max(d, max nu)``) the fluxes, down to ``tol`` times it, would be
+#: subnormal numbers with few significant digits, so Newton's residual cannot certify a root.
+MIN_CERTIFIABLE_RATE = 1e-250
+
+
 class SteadyStateError(MarkovmixError):
     """The steady state could not be found (or is not defined by the scene alone)."""
 
@@ -157,15 +162,18 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
     model : "chain" (fixed point of the transition, default) or "continuous"
         (zero of the continuous-time right-hand side)
     substeps : the chain with ``nu/n``, ``d/n`` per step (as ``simulate(substeps=n)``)
-    tol : Newton stops when the largest equation residual is below ``tol`` (in volume
-        per transition, relative to ``max(d, max nu)`` for the continuous model)
+    tol : Newton stops when the largest equation residual is below ``tol``, relative
+        to the size ``max(d, max nu)`` of a transition's moves (per unit time for the
+        continuous model), so that it means the same for slow and fast scenes
     max_iter : Newton iterations per attempt
     warmup : transitions marched for the first initial guess (quadrupled per retry)
 
     Raises
     ------
     SteadyStateError
-        Newton did not converge, or ``d = 0`` with a zero rate between present components.
+        Newton did not converge, ``d = 0`` with a zero rate between present components,
+        or ``d`` and the rates are too small (below :data:`MIN_CERTIFIABLE_RATE`) for a
+        residual to certify the answer.
     """
     return solve_steady(scene, model=model, substeps=substeps, tol=tol, max_iter=max_iter,
                         warmup=warmup).state
@@ -229,7 +237,16 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     free = np.array([a for a in present if a != e])
     k = free.size
     stage1 = model == "chain"
-    scale = 1.0 if stage1 else max(d, float(nu.max()))
+    # The residual is measured relative to the largest move of a transition: the fluxes
+    # scale with d and nu, so an absolute tolerance would accept any state once d and nu
+    # are small (d = nu = 1e-14 passed at the initial state, 0.9 from the answer).
+    scale = max(d, float(nu.max()))
+    if scale < MIN_CERTIFIABLE_RATE:
+        raise SteadyStateError(
+            f"d and the largest segregation rate are at most {scale:.3g}, below "
+            f"{MIN_CERTIFIABLE_RATE:g}: the fluxes are then too close to underflow for a "
+            "steady state to be certified; use rates per a longer transition (or per unit "
+            "time with model='continuous' and a larger time unit), or march the scene")
 
     def full(x: np.ndarray) -> np.ndarray:
         S = np.zeros((n, m), dtype=x.dtype)
