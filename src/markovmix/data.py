@@ -31,14 +31,15 @@ from __future__ import annotations
 import csv
 import io
 import math
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import MarkovmixError
+from .errors import MarkovmixError, shorten
 from .export import atomic_write
-from .spec import Scene
+from .spec import Scene, read_regular_file
 
 #: A time must equal ``k * dt`` within this relative tolerance.
 TIME_REL_TOL = 1e-9
@@ -168,20 +169,14 @@ def load_measurements(path: str | Path, scene: Scene) -> Measurements:
         message names the line, the column, the value and the fix (up to
         :data:`MAX_PROBLEMS` problems at once).
     """
-    p = Path(path)
-    if not p.exists():
-        raise DataError(f"{path}: no such file; give the path of a measurement CSV file")
-    if p.is_dir():
-        raise DataError(f"{path}: is a directory; give a measurement CSV file")
-    size = p.stat().st_size
-    if size > MAX_DATA_BYTES:
-        raise DataError(f"{path}: file is {size} bytes, larger than the {MAX_DATA_BYTES} a data file may be")
     try:
-        text = p.read_text("utf-8-sig")
+        raw = read_regular_file(path, MAX_DATA_BYTES, kind="a measurement CSV file", error=DataError)
+    except FileNotFoundError:
+        raise DataError(f"{str(path)[:200]}: no such file; give the path of a measurement CSV file") from None
+    try:
+        text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise DataError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a CSV file") from None
-    except OSError as exc:
-        raise DataError(f"{path}: cannot read ({exc.strerror})") from None
     return parse_measurements(text, scene, str(path))
 
 
@@ -214,7 +209,7 @@ def parse_measurements(text: str, scene: Scene, source: str = "measurements") ->
 
 def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
            source: str) -> Measurements:
-    dup = sorted({h for h in header if h and header.count(h) > 1})
+    dup = sorted(h for h, k in Counter(header).items() if h and k > 1)
     if dup:
         raise DataError(f"{source}: line 1: column(s) {dup} appear more than once; keep one of each")
     missing = [c for c in REQUIRED if c not in header]
@@ -237,6 +232,7 @@ def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
         raise DataError(f"{source}: the file has a header but no data rows; add one row per measured point")
     col = {h: i for i, h in enumerate(header)}
     names = scene.component_names
+    index_of = {name: a for a, name in enumerate(names)}  # a row's lookup must not scan N names
     m = scene.n_cells
     has_sd = "sd" in col
     problems: list[str] = []
@@ -281,8 +277,9 @@ def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
                 elif k is None:
                     k = int(kt)
         c = get["component"]
-        if c not in names:
-            bad(line, "component", c, f"is not a component of the scene; use one of {', '.join(names)}")
+        if c not in index_of:
+            bad(line, "component", c, "is not a component of the scene; use one of "
+                + shorten(", ".join(names), 300))
             ok = False
         j = _int(get["cell"])
         if j is None or not 1 <= j <= m:
@@ -309,7 +306,7 @@ def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
             break
         if ok:
             steps.append(k)
-            comps.append(names.index(c))
+            comps.append(index_of[c])
             cells.append(j - 1)
             fracs.append(f)
             sds.append(s)

@@ -13,6 +13,39 @@ class SceneLoadError(MarkovmixError):
     """A scene source could not be read: missing file, directory, not JSON."""
 
 
+class ResourceError(MarkovmixError):
+    """A run or an output would need more memory (or a larger number) than there is."""
+
+
+#: At most this many problems are listed in one error message; the rest are counted.
+MAX_PROBLEMS = 20
+#: A single problem is cut to this many characters (a value may be shown in it).
+MAX_PROBLEM_CHARS = 500
+#: A line of an error listing (one field's problems, joined) is cut to this many characters.
+MAX_LINE_CHARS = 4000
+
+
+def shorten(text: str, limit: int = MAX_PROBLEM_CHARS) -> str:
+    """``text`` cut to ``limit`` characters, saying how much was left out."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit]}... ({len(text) - limit} more characters)"
+
+
+def cap_problems(problems: list[str], total: int | None = None,
+                 limit: int = MAX_PROBLEMS) -> list[str]:
+    """The first ``limit`` problems (each shortened) and a line counting the rest.
+
+    ``total`` is the number of problems found when the caller stopped collecting the
+    texts early (it still counts them, so that the count is exact).
+    """
+    total = len(problems) if total is None else total
+    shown = [shorten(p) for p in problems[:limit]]
+    if total > len(shown):
+        shown.append(f"... and {total - len(shown)} more")
+    return shown
+
+
 class ValidityError(MarkovmixError):
     """A transition probability left [0, 1] during a run.
 
@@ -51,10 +84,37 @@ FIELD_HINTS = {
 }
 
 
+class Problems:
+    """Collects problem texts, keeping only the first :data:`MAX_PROBLEMS` but counting all,
+    so that a huge bad input costs time linear in its size and a message of bounded size."""
+
+    def __init__(self) -> None:
+        self.texts: list[str] = []
+        self.count = 0
+
+    def add(self, text: str) -> None:
+        self.count += 1
+        if len(self.texts) < MAX_PROBLEMS:
+            self.texts.append(text)
+
+    def __bool__(self) -> bool:
+        return self.count > 0
+
+    def capped(self) -> list[str]:
+        """The texts kept, each shortened, and ``... and K more`` for the rest."""
+        return cap_problems(self.texts, self.count)
+
+
 def format_validation_error(exc: ValidationError, label: str = "scene") -> str:
-    """One line per problem: ``label: field: message (got value)``."""
-    lines = [f"{label}: {exc.error_count()} problem(s):"]
-    for err in exc.errors(include_url=False):
+    """One line per problem: ``label: field: message (got value)``.
+
+    At most :data:`MAX_PROBLEMS` problems are listed, each line at most
+    :data:`MAX_LINE_CHARS` long, then a count of the rest: a huge malformed
+    file must not produce a message larger than itself.
+    """
+    count = exc.error_count()
+    lines = [f"{label}: {count} problem(s):"]
+    for err in exc.errors(include_url=False)[:MAX_PROBLEMS]:
         msg = err["msg"]
         if msg.startswith("Value error, "):
             msg = msg[len("Value error, "):]
@@ -71,5 +131,7 @@ def format_validation_error(exc: ValidationError, label: str = "scene") -> str:
             line += "; remove it or check its spelling (markovmix schema lists the fields)"
         elif err["type"] == "missing":
             line += "; add this field (markovmix schema lists the fields)"
-        lines.append(line)
+        lines.append(shorten(line, MAX_LINE_CHARS))
+    if count > MAX_PROBLEMS:
+        lines.append(f"  ... and {count - MAX_PROBLEMS} more")
     return "\n".join(lines)

@@ -45,15 +45,17 @@ from pydantic import (
     model_validator,
 )
 
-from .errors import MarkovmixError
+from .errors import MarkovmixError, cap_problems, shorten
 from .kernel import validity_bound
 from .spec import (
     CELL_SUM_TOL,
+    MAX_STEPS,
     Component,
     Scene,
     _read_source,
     check_unique_names,
     parse_json,
+    plain_values,
     segregation_matrix_problems,
 )
 
@@ -133,6 +135,11 @@ class PhysicalScene(BaseModel):
     time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
     length_unit: str = Field(default="m", min_length=1, max_length=20, examples=["cm"])
 
+    @model_validator(mode="before")
+    @classmethod
+    def _numpy_to_plain(cls, data: Any) -> Any:
+        return plain_values(data)
+
     @field_validator("initial_layers", mode="before")
     @classmethod
     def _pairs(cls, v: Any) -> Any:
@@ -164,18 +171,18 @@ class PhysicalScene(BaseModel):
         problems = []
         comps = info.data.get("components")
         if comps is not None:
-            names = [c.name for c in comps]
+            names = {c.name for c in comps}
             for i, layer in enumerate(layers):
                 if layer.component not in names:
                     problems.append(f"[{i}].component is {layer.component!r}, not one of the "
-                                    f"components {names}")
+                                    f"components {shorten(str([c.name for c in comps]), 300)}")
         height = info.data.get("height")
         total = math.fsum(layer.thickness for layer in layers)
         if height is not None and abs(total - height) > HEIGHT_TOL * height:
             problems.append(f"thicknesses sum to {total!r} but height is {height!r}; make them "
                             "add up to the bed height")
         if problems:
-            raise ValueError("; ".join(problems))
+            raise ValueError("; ".join(cap_problems(problems)))
         return layers
 
     @field_validator("initial_state")
@@ -203,15 +210,11 @@ class PhysicalScene(BaseModel):
         problems: list[str] = []
         if (self.initial_layers is None) == (self.initial_state is None):
             problems.append("give exactly one of initial_layers and initial_state")
-        if self.dt == "auto":
-            if self._rate_bound(self.cells) == 0:
-                problems.append("dt is 'auto' but nothing moves (D = 0 and every V = 0), so no "
-                                "largest time step exists; give dt explicitly")
-        elif self.safety is not None:
+        if self.dt != "auto" and self.safety is not None:
             problems.append("safety is only used with dt 'auto'; remove it or set dt to 'auto'")
-        elif not (math.isfinite(self.dt) and self.dt > 0):
+        elif self.dt != "auto" and not (math.isfinite(self.dt) and self.dt > 0):
             problems.append(f"dt is {self.dt!r}; give a positive time step or 'auto'")
-        else:
+        else:  # the conversion itself, so that an overflow is reported here, by field
             try:
                 self._discretise(self.cells, None)
             except PhysicalSceneError as exc:
@@ -231,8 +234,20 @@ class PhysicalScene(BaseModel):
         return [c.name for c in self.components]
 
     def dx(self, m: int | None = None) -> float:
-        """Cell height ``H / m`` (default ``m``: the scene's ``cells``)."""
-        return self.height / (self.cells if m is None else m)
+        """Cell height ``H / m`` (default ``m``: the scene's ``cells``).
+
+        Raises
+        ------
+        PhysicalSceneError
+            ``m`` is not a whole number >= 1, or ``H / m`` underflows to 0.
+        """
+        m = self.cells if m is None else _check_cells(m)
+        dx = self.height / m
+        if not dx > 0:
+            raise PhysicalSceneError(
+                f"height = {self.height!r} over {m} cells gives a cell height dx that underflows "
+                "to 0; give the height in a smaller length unit (a larger number)")
+        return dx
 
     def rates(self, m: int | None = None) -> tuple[np.ndarray, float]:
         """Transition rates per unit time at ``m`` cells: ``(V / dx, D / dx^2)``.
@@ -241,42 +256,115 @@ class PhysicalScene(BaseModel):
         -------
         nu_rate : array (N, N), ``V[a, b] / dx`` (1/time)
         d_rate : float, ``D / dx^2`` (1/time)
+
+        Raises
+        ------
+        PhysicalSceneError
+            A rate overflows to infinity or a non-zero one underflows to 0 (the message
+            names the field).
         """
         dx = self.dx(m)
-        return np.array(self.segregation_velocities, dtype=float) / dx, \
-            float(self.dispersion_coefficient) / dx**2
+        cells = self.cells if m is None else m
+        V = np.array(self.segregation_velocities, dtype=float)
+        D = float(self.dispersion_coefficient)
+        with np.errstate(over="ignore", under="ignore"):
+            nu_rate = V / dx
+            d_rate = float(np.float64(D) / dx / dx)  # dx**2 alone may underflow to 0
+        where = f"at height {self.height!r} over {cells} cells (dx = {dx:.3g})"
+        fix = ("give height, velocities and D in units that keep the numbers moderate "
+               "(e.g. cm instead of km)")
+        for bad, what in ((~np.isfinite(nu_rate), "overflows to infinity"),
+                          ((V > 0) & (nu_rate == 0), "underflows to 0")):
+            if bad.any():
+                a, b = (int(i) for i in np.argwhere(bad)[0])
+                raise PhysicalSceneError(
+                    f"segregation_velocities[{a}][{b}] = {V[a, b]!r}: the rate V/dx {what} "
+                    f"{where}; {fix}")
+        if not math.isfinite(d_rate) or (D > 0 and d_rate == 0):
+            what = "underflows to 0" if math.isfinite(d_rate) else "overflows to infinity"
+            raise PhysicalSceneError(
+                f"dispersion_coefficient = {D!r}: the rate D/dx^2 {what} {where}; {fix}")
+        return nu_rate, d_rate
 
     def _rate_bound(self, m: int) -> float:
         nu_rate, d_rate = self.rates(m)
-        return float(validity_bound(nu_rate, d_rate))
+        with np.errstate(over="ignore"):
+            b = float(validity_bound(nu_rate, d_rate))
+        if not math.isfinite(b):
+            raise PhysicalSceneError(
+                f"segregation_velocities and dispersion_coefficient at {m} cells give a total "
+                "rate that overflows to infinity, so no valid time step exists; give them in "
+                "units that keep the numbers moderate")
+        return b
 
     def dt_max(self, m: int | None = None) -> float:
         """Largest transition duration with ``validity_bound(nu, d) <= 1`` at ``m`` cells
-        (``inf`` when nothing moves)."""
-        b = self._rate_bound(self.cells if m is None else m)
+        (``inf`` when nothing moves).
+
+        Raises
+        ------
+        PhysicalSceneError
+            ``m`` is not a whole number >= 1, or the rates overflow or underflow.
+        """
+        b = self._rate_bound(self.cells if m is None else _check_cells(m))
         return math.inf if b == 0 else 1.0 / b
+
+    def _steps_for(self, ratio: float, what: str) -> None:
+        if not ratio <= MAX_STEPS:  # also catches inf and nan
+            raise PhysicalSceneError(
+                f"{what} gives duration / dt = {ratio:.3g} transitions, more than the "
+                f"{MAX_STEPS} a run may have; give a shorter duration or a larger dt (fewer "
+                "cells, or smaller D and V, allow a larger dt)")
 
     def _discretise(self, m: int, dt: float | None) -> tuple[float, int]:
         """(dt, steps) at ``m`` cells; ``dt`` None: the scene's own dt or rule."""
         if dt is None and self.dt == "auto":
             safety = 0.9 if self.safety is None else self.safety
             limit = safety * self.dt_max(m)
-            steps = max(1, math.ceil(self.duration / limit * (1 - 1e-12)))
+            if math.isinf(limit):
+                raise PhysicalSceneError(
+                    "dt is 'auto' but nothing moves (D = 0 and every V = 0), so no largest "
+                    "time step exists; give dt explicitly")
+            ratio = self.duration / limit
+            if not ratio <= MAX_STEPS:
+                nu_rate, d_rate = self.rates(m)
+                a, b = (int(i) for i in np.unravel_index(np.argmax(nu_rate), nu_rate.shape))
+                by = ("dispersion_coefficient" if 2 * d_rate >= nu_rate[a, b]
+                      else f"segregation_velocities[{a}][{b}]")
+                self._steps_for(ratio, f"duration = {self.duration!r} with dt 'auto' (dt_max = "
+                                      f"{limit / safety:.3g} at {m} cells, set by {by})")
+            steps = max(1, math.ceil(ratio * (1 - 1e-12)))
             return self.duration / steps, steps
         dt = float(self.dt if dt is None else dt)
         if not (math.isfinite(dt) and dt > 0):
             raise PhysicalSceneError(f"dt is {dt!r}; give a positive time step")
-        steps = round(self.duration / dt)
+        ratio = self.duration / dt
+        self._steps_for(ratio, f"duration = {self.duration!r} with dt = {dt!r}")
+        steps = round(ratio)
         if steps < 1 or abs(steps * dt - self.duration) > STEP_TOL * self.duration:
             raise PhysicalSceneError(
                 f"dt = {dt!r} does not divide duration = {self.duration!r} into whole transitions; "
                 f"use e.g. duration = {max(steps, 1) * dt!r} or dt 'auto'")
         nu_rate, d_rate = self.rates(m)
-        d = d_rate * dt
-        nu_max = float(nu_rate.max()) * dt
-        if d > 0.5 or nu_max > 1.0:
+        with np.errstate(under="ignore"):
+            nu = nu_rate * dt
+            d = d_rate * dt
+        if d_rate > 0 and d == 0:
             raise PhysicalSceneError(
-                f"dt = {dt!r} at {m} cells gives d = {d:.4g} and largest rate {nu_max:.4g}, not "
+                f"dispersion_coefficient: d = D dt/dx^2 underflows to 0 at dt = {dt!r} and {m} "
+                "cells; give a larger D or dt, or D = 0 for no dispersion")
+        lost = (nu_rate > 0) & (nu == 0)
+        if lost.any():
+            a, b = (int(i) for i in np.argwhere(lost)[0])
+            raise PhysicalSceneError(
+                f"segregation_velocities[{a}][{b}]: nu = V dt/dx underflows to 0 at dt = {dt!r} "
+                f"and {m} cells; give a larger velocity or dt, or 0 for no segregation")
+        nu_max = float(nu.max())
+        if d > 0.5 or nu_max > 1.0:
+            a, b = (int(i) for i in np.unravel_index(np.argmax(nu), nu.shape))
+            raise PhysicalSceneError(
+                f"dt = {dt!r} at {m} cells gives d = {d:.4g} and largest rate {nu_max:.4g} "
+                f"(from dispersion_coefficient and segregation_velocities[{a}][{b}]), not "
                 f"probabilities (d <= 0.5, rate <= 1); use dt <= {self.dt_max(m):.6g} (keeps every "
                 "probability valid) or dt 'auto'")
         return dt, steps
@@ -299,7 +387,8 @@ class PhysicalScene(BaseModel):
         if self.initial_layers is not None:
             tops = np.concatenate([[0.0], np.cumsum([x.thickness for x in self.initial_layers])])
             tops *= self.height / tops[-1]  # exact height despite rounding of the sum
-            owner = [names.index(x.component) for x in self.initial_layers]
+            index_of = {name: a for a, name in enumerate(names)}
+            owner = [index_of[x.component] for x in self.initial_layers]
         else:
             arr = np.array(self.initial_state, dtype=float)
             arr /= arr.sum(axis=0)

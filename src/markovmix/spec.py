@@ -10,24 +10,31 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import stat
+from collections import Counter
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
     ValidationInfo,
     field_validator,
+    model_validator,
 )
 
-from .errors import SceneLoadError
+from .errors import MarkovmixError, Problems, SceneLoadError, cap_problems, shorten
 
 #: Each cell of the initial state must sum to 1 within this tolerance.
 CELL_SUM_TOL = 1e-9
 #: Largest scene file the loader reads (bytes); a larger file is refused.
 MAX_SCENE_BYTES = 50_000_000
+#: Largest number of transitions a scene may give as its default horizon.
+MAX_STEPS = 100_000_000
 
 
 def _finite(value: float, where: str) -> None:
@@ -36,11 +43,32 @@ def _finite(value: float, where: str) -> None:
 
 
 def check_unique_names(components: list[Any]) -> None:
-    """Raise ValueError naming the duplicates if two components share a name."""
-    names = [c.name for c in components]
-    dup = sorted({n for n in names if names.count(n) > 1})
+    """Raise ValueError naming the duplicates if two components share a name.
+
+    Counting by hashing keeps this linear in the number of components (a scene may
+    have tens of thousands).
+    """
+    counts = Counter(c.name for c in components)
+    dup = sorted(n for n, k in counts.items() if k > 1)
     if dup:
-        raise ValueError(f"duplicate component names {dup}; give each component its own name")
+        shown = ", ".join(cap_problems([repr(n) for n in dup]))
+        raise ValueError(f"duplicate component names [{shown}]; give each component its own name")
+
+
+def plain_values(data: Any) -> Any:
+    """``data`` with numpy arrays and scalars (top-level values and list entries of a
+    dict) turned into Python lists and numbers, which the strict fields accept."""
+    if not isinstance(data, dict):
+        return data
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, (np.ndarray, np.generic)):
+            return v.tolist()
+        if isinstance(v, (list, tuple)) and any(isinstance(x, (np.ndarray, np.generic)) for x in v):
+            return [x.tolist() if isinstance(x, (np.ndarray, np.generic)) else x for x in v]
+        return v
+
+    return {k: plain(v) for k, v in data.items()}
 
 
 def segregation_matrix_problems(M: list[list[float]], components: list[Any] | None,
@@ -51,27 +79,27 @@ def segregation_matrix_problems(M: list[list[float]], components: list[Any] | No
     the diagonal: a non-zero entry ``[a][b]`` with ``a >= b`` means the components are
     listed in the wrong order.
     """
-    problems = []
+    problems = Problems()  # the first few texts, all counted: a 1000 x 1000 bad matrix
     n = len(M)
     if components is not None and n != len(components):
         k = len(components)
-        problems.append(f"has {n} rows but there are {k} components; the matrix must be {k} x {k}")
+        problems.add(f"has {n} rows but there are {k} components; the matrix must be {k} x {k}")
     names = [c.name for c in components] if components else None
     allowed = ">= 0" if upper is None else f"in [0, {upper:g}]"
     for a, row in enumerate(M):
         if len(row) != n:
-            problems.append(f"row {a} has {len(row)} entries; the matrix must be {n} x {n}")
+            problems.add(f"row {a} has {len(row)} entries; the matrix must be {n} x {n}")
         for b, x in enumerate(row):
             if not math.isfinite(x) or x < 0 or (upper is not None and x > upper):
-                problems.append(f"[{a}][{b}] is {x!r}; give a finite {what} {allowed}")
+                problems.add(f"[{a}][{b}] is {x!r}; give a finite {what} {allowed}")
             elif x != 0 and a >= b:
                 who = f" ({names[a]} into {names[b]})" if names and max(a, b) < len(names) else ""
-                problems.append(
+                problems.add(
                     f"[{a}][{b}]{who} is {x!r} but only entries above the diagonal (a < b) "
                     "may be non-zero, so the component order is wrong: list the components "
                     "from the one that sinks most to the one that rises most, or set this entry to 0"
                 )
-    return problems
+    return problems.capped() if problems else []
 
 
 class Component(BaseModel):
@@ -96,6 +124,10 @@ class Component(BaseModel):
                 "unprintable character; use a plain name such as 'fine'"
             )
         return v
+
+
+#: Largest transition duration whose times stay finite up to :data:`MAX_STEPS` transitions.
+_MAX_DURATION = float(np.finfo(float).max) / MAX_STEPS
 
 
 class Scene(BaseModel):
@@ -134,7 +166,7 @@ class Scene(BaseModel):
         description="N rows (components) by m columns (cells from the top); "
         f"each cell sums to 1 within {CELL_SUM_TOL:g}.",
     )
-    steps: int = Field(ge=0, le=100_000_000, description="Default number of transitions.")
+    steps: int = Field(ge=0, le=MAX_STEPS, description="Default number of transitions.")
     transition_duration: float | None = Field(
         default=None,
         gt=0.0,
@@ -146,10 +178,25 @@ class Scene(BaseModel):
     # -- field checks; each reports at its own location so that all problems
     #    of a file are reported at once -----------------------------------
 
+    @model_validator(mode="before")
+    @classmethod
+    def _numpy_to_plain(cls, data: Any) -> Any:
+        return plain_values(data)
+
     @field_validator("components")
     @classmethod
     def _unique_names(cls, v: list[Component]) -> list[Component]:
         check_unique_names(v)
+        return v
+
+    @field_validator("transition_duration")
+    @classmethod
+    def _duration(cls, v: float | None) -> float | None:
+        if v is not None and not math.isfinite(v * MAX_STEPS):
+            raise ValueError(
+                f"transition_duration is {v!r}: the time of transition {MAX_STEPS} would "
+                f"overflow to infinity; give a duration below {_MAX_DURATION:.3g} (a larger "
+                "time_unit makes the number smaller)")
         return v
 
     @field_validator("segregation_rates")
@@ -176,25 +223,24 @@ class Scene(BaseModel):
             if len(row) != m:
                 problems.append(f"row {a} has {len(row)} cells but row 0 has {m}; rows must be equally long")
         if problems:
-            raise ValueError("; ".join(problems))
+            raise ValueError("; ".join(cap_problems(problems)))
+        found = Problems()
         for a, row in enumerate(v):
             for j, x in enumerate(row):
                 if not math.isfinite(x):
-                    problems.append(f"[{a}][{j}] is {x!r}; give a finite fraction in [0, 1]")
+                    found.add(f"[{a}][{j}] is {x!r}; give a finite fraction in [0, 1]")
                 elif x < 0 or x > 1 + CELL_SUM_TOL:  # 1 + 5e-10 is a full cell, normalised
-                    problems.append(f"[{a}][{j}] is {x!r}; a volume fraction lies in [0, 1]")
-        if not problems:
+                    found.add(f"[{a}][{j}] is {x!r}; a volume fraction lies in [0, 1]")
+        if not found:
             for j in range(m):
                 s = math.fsum(row[j] for row in v)
                 if abs(s - 1.0) > CELL_SUM_TOL:
-                    problems.append(
+                    found.add(
                         f"cell {j} (column {j}) sums to {s!r}; the fractions of each cell must "
                         f"sum to 1 within {CELL_SUM_TOL:g}"
                     )
-        if len(problems) > 20:
-            problems = problems[:20] + [f"... and {len(problems) - 20} more"]
-        if problems:
-            raise ValueError("; ".join(problems))
+        if found:
+            raise ValueError("; ".join(found.capped()))
         return v
 
     # -- conveniences ------------------------------------------------------
@@ -227,44 +273,74 @@ def builtin_scenes() -> list[str]:
     return sorted(f.name[:-5] for f in files if f.name.endswith(".json"))
 
 
+def read_regular_file(path: str | Path, limit: int, *, kind: str,
+                      error: type[MarkovmixError] = SceneLoadError) -> bytes:
+    """The bytes of the regular file ``path``, at most ``limit`` of them.
+
+    The file is opened without blocking and checked on the open descriptor, so that a
+    FIFO (which would hang), a device (``/dev/zero`` never ends) or a directory is
+    refused even if it replaced a regular file after a check by name. ``kind`` names
+    what the file should be in the messages ("a scene JSON file").
+
+    Raises
+    ------
+    error
+        Missing (``FileNotFoundError`` is raised as such for the caller to word), not a
+        regular file, larger than ``limit`` bytes, or unreadable.
+    """
+    s = str(path)
+    shown = s if len(s) <= 200 else s[:200] + "..."
+    try:
+        fd = os.open(s, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise
+    except IsADirectoryError:
+        raise error(f"{shown}: is a directory; give {kind}") from None
+    except (OSError, ValueError) as exc:  # name too long, permission denied, NUL in the name
+        raise error(f"{shown}: cannot open ({getattr(exc, 'strerror', None) or exc})") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise error(f"{shown}: is a directory; give {kind}")
+        if not stat.S_ISREG(st.st_mode):
+            raise error(f"{shown}: not a regular file; give {kind}")
+        if st.st_size > limit:
+            raise error(f"{shown}: file is {st.st_size} bytes, larger than the {limit} bytes "
+                        f"{kind} may be")
+        chunks, total = [], 0
+        while total <= limit:  # bounded even if the file grows while it is read
+            chunk = os.read(fd, min(1 << 20, limit + 1 - total))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            total += len(chunk)
+        if total > limit:
+            raise error(f"{shown}: file is larger than the {limit} bytes {kind} may be")
+        return b"".join(chunks)
+    except OSError as exc:
+        raise error(f"{shown}: cannot read ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+
+
 def _read_source(source: str | Path) -> tuple[str, str]:
     """Return (text, label) for a built-in name or a path."""
     s = str(source)
     if isinstance(source, str) and s in builtin_scenes():
         text = resources.files("markovmix").joinpath(_BUILTIN, s + ".json").read_text("utf-8")
         return text, f"built-in scene {s!r}"
-    p = Path(s)
     try:
-        exists = p.exists()
-        is_dir = exists and p.is_dir()
-        is_file = exists and p.is_file()
-        size = p.stat().st_size if is_file else 0
-    except OSError as exc:  # name too long, permission denied on a parent, ...
-        raise SceneLoadError(f"{s[:200]}: cannot open ({exc.strerror})") from None
-    if not exists:
+        raw = read_regular_file(s, MAX_SCENE_BYTES, kind="a scene JSON file")
+    except FileNotFoundError:
         known = ", ".join(builtin_scenes())
         raise SceneLoadError(
-            f"{s}: no such file, and not a built-in scene name; give a path to a scene "
+            f"{s[:200]}: no such file, and not a built-in scene name; give a path to a scene "
             f"JSON file or one of: {known}"
-        )
-    if is_dir:
-        raise SceneLoadError(f"{s}: is a directory; give a scene JSON file")
-    if not is_file:  # a FIFO or device would block or never end
-        raise SceneLoadError(f"{s}: not a regular file; give a scene JSON file")
-    if size > MAX_SCENE_BYTES:
-        raise SceneLoadError(
-            f"{s}: file is {size} bytes, larger than the {MAX_SCENE_BYTES} bytes a scene may be"
-        )
+        ) from None
     try:
-        with open(p, "rb") as f:
-            raw = f.read(MAX_SCENE_BYTES + 1)  # the file may have grown since stat
-        if len(raw) > MAX_SCENE_BYTES:
-            raise SceneLoadError(f"{s}: file is larger than the {MAX_SCENE_BYTES} bytes a scene may be")
         return raw.decode("utf-8"), s
     except UnicodeDecodeError as exc:
         raise SceneLoadError(f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a JSON file") from None
-    except OSError as exc:
-        raise SceneLoadError(f"{s}: cannot read ({exc.strerror})") from None
 
 
 def parse_json(text: str, label: str) -> Any:
@@ -309,6 +385,40 @@ def load_scene(source: str | Path | dict[str, Any]) -> Scene:
     if not isinstance(data, dict):
         raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}")
     return _validate(data)
+
+
+def as_scene(obj: Any) -> Scene:
+    """``obj`` as a :class:`Scene`: a scene as it is, a physical scene discretised at its
+    own cells and ``dt``, or a built-in name, a path or a dict loaded by :func:`load_scene`.
+
+    Raises
+    ------
+    MarkovmixError
+        ``obj`` is none of these (the message says what was given).
+    SceneLoadError, pydantic.ValidationError
+        As :func:`load_scene`.
+    """
+    if isinstance(obj, Scene):
+        return obj
+    if isinstance(obj, (str, Path, dict)):
+        return load_scene(obj)
+    to_scene = getattr(obj, "to_scene", None)  # PhysicalScene, without importing it here
+    if callable(to_scene):
+        return to_scene()
+    raise MarkovmixError(
+        f"scene is {type(obj).__name__} {shorten(repr(obj), 60)}; give a Scene, a built-in "
+        f"scene name ({', '.join(builtin_scenes())}), a path to a scene JSON file or a dict"
+    )
+
+
+def as_scenes(objs: Any) -> list[Scene]:
+    """A list of scenes from a sequence of what :func:`as_scene` takes (one scene alone is
+    refused: iterating a name would give its letters)."""
+    if isinstance(objs, (str, Path, dict, Scene)) or not hasattr(objs, "__iter__"):
+        raise MarkovmixError(
+            f"scenes is {type(objs).__name__}, not a list of scenes; give a list such as "
+            "[scene1, scene2] (simulate runs a single scene)")
+    return [as_scene(x) for x in objs]
 
 
 def _validate(data: dict[str, Any]) -> Scene:
