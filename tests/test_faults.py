@@ -32,6 +32,7 @@ import markovmix as mm
 from markovmix import cli, spec
 from markovmix.data import DataError, load_measurements
 from markovmix.errors import MAX_PROBLEMS, ResourceError
+from markovmix.export import atomic_write, atomic_write_many
 from markovmix.physical import PhysicalScene, PhysicalSceneError, paper_experiment
 
 # -- helpers ------------------------------------------------------------------------
@@ -192,12 +193,20 @@ def _disk_full(*args, **kwargs):
     raise OSError(errno.ENOSPC, "No space left on device")
 
 
+def test_special_file_as_output_is_refused(files):
+    scene, _, _ = files
+    fifo_dir = files[2]
+    if hasattr(os, "mkfifo"):
+        os.mkfifo(fifo_dir / "r.json")
+        _bad_input(["run", scene, "--output", fifo_dir / "r.json"], "not a regular file")
+
+
 # -- 4. signals and racing writers ----------------------------------------------------
 
 CHILD = textwrap.dedent("""
     import os, sys, time
     from pathlib import Path
-    _many
+    from markovmix.export import atomic_write_many
     d = Path(sys.argv[1])
     def slow(f):
         f.write("partial")
@@ -206,6 +215,97 @@ CHILD = textwrap.dedent("""
         time.sleep(30)
     atomic_write_many([(d / "r.csv", slow, False), (d / "r.sigma.csv", lambda f: f.write("s"), False)])
 """)
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGINT"])
+def test_signal_during_a_write_leaves_no_temporary_and_the_old_files(tmp_path, sig):
+    signum = getattr(signal, sig, None)
+    if signum is None:
+        pytest.skip(f"no {sig} here")
+    (tmp_path / "r.csv").write_text("old")
+    (tmp_path / "r.sigma.csv").write_text("old sigma")
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path)],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 20
+        while not (tmp_path / "ready").exists():
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "child never started writing"
+            time.sleep(0.02)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        proc.kill()
+    # the signal keeps its usual effect: killed by it (for SIGINT through KeyboardInterrupt,
+    # after which the interpreter ends by the signal too)
+    assert proc.returncode == -signum, err
+    if sig == "SIGINT":
+        assert "KeyboardInterrupt" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.sigma.csv", "ready"]
+    assert (tmp_path / "r.csv").read_text() == "old"
+    assert (tmp_path / "r.sigma.csv").read_text() == "old sigma"
+
+
+def test_writer_restores_signal_handlers_and_keeps_ignored_signals_ignored(tmp_path):
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    old = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        seen = {}
+
+        def write(f):
+            seen.update({s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)})
+            os.kill(os.getpid(), signal.SIGHUP)  # ignored before the write: ignored during it
+            f.write("done")
+
+        atomic_write(tmp_path / "x.json", write)
+        assert (tmp_path / "x.json").read_text() == "done"
+        assert seen[signal.SIGHUP] is signal.SIG_IGN and seen[signal.SIGTERM] not in before.values()
+        assert {s: signal.getsignal(s) for s in before} == before
+    finally:
+        signal.signal(signal.SIGHUP, old)
+
+
+def test_sigint_in_process_removes_the_temporaries_and_raises_keyboardinterrupt(tmp_path):
+    target = tmp_path / "r.json"
+    target.write_text("old")
+
+    def write(f):
+        f.write("partial")
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(5)  # the handler interrupts this
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(target, write)
+    assert [p.name for p in tmp_path.iterdir()] == ["r.json"] and target.read_text() == "old"
+
+
+def test_racing_writers_cannot_mix_their_pairs(tmp_path, monkeypatch):
+    """Writer B starts its pair while writer A is between its two renames: without the lock
+    the pair ends up as B's table with A's sigma file."""
+    real_replace = os.replace
+    halfway = threading.Event()
+
+    def slow_replace(src, dst):
+        real_replace(src, dst)
+        if threading.current_thread().name == "A" and str(dst).endswith("r.csv"):
+            halfway.set()
+            time.sleep(0.3)  # between the two renames of A's pair
+
+    monkeypatch.setattr(os, "replace", slow_replace)
+    a, b = tmp_path / "r.csv", tmp_path / "r.sigma.csv"
+
+    def writer(tag):
+        if tag == "B":
+            assert halfway.wait(10)
+        atomic_write_many([(a, lambda f: f.write(tag), False), (b, lambda f: f.write(tag), False)])
+
+    threads = [threading.Thread(target=writer, args=(t,), name=t) for t in "AB"]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert (a.read_text(), b.read_text()) == ("B", "B")  # B waited for A's pair, then wrote its own
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.csv", "r.sigma.csv"]
 
 
 # -- 5. resources ------------------------------------------------------------------

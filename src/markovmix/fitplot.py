@@ -7,13 +7,14 @@ imported only when a figure is made, so the rest of markovmix works without it.
 from __future__ import annotations
 
 import textwrap
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .errors import MarkovmixError
-from .export import atomic_write
+from .export import atomic_write, check_output_path
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -115,18 +116,10 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     return fig
 
 
-def check_plot_path(path: str | Path) -> Path:
-    """Fail early (before any work) if ``path`` cannot be written as a figure."""
-    p = Path(path)
-    if p.suffix.lower() not in PLOT_FORMATS:
-        raise MarkovmixError(f"--plot {path}: unknown extension {p.suffix!r}; use one of "
-                             f"{', '.join(PLOT_FORMATS)}")
-    if p.is_dir():
-        raise MarkovmixError(f"--plot {path}: is a directory; give a file name")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.is_dir():
-        raise MarkovmixError(f"--plot {path}: directory {parent} does not exist; create it first")
-    return p
+def check_plot_path(path: str | Path, *, inputs: Sequence[str | Path] = ()) -> Path:
+    """Fail early (before any work) if ``path`` cannot be written as a figure (the checks
+    of :func:`~markovmix.export.check_output_path`, with the figure extensions)."""
+    return check_output_path(path, PLOT_FORMATS, inputs=inputs, option="--plot")
 
 
 def save_fit_plot(path: str | Path, result: FitResult, **kwargs: Any) -> Path:
