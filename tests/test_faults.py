@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import copy
 import errno
 import io
 import json
@@ -29,10 +28,11 @@ import pytest
 from pydantic import ValidationError
 
 import markovmix as mm
-from markovmix import cli, spec
+from markovmix import cli, limits, spec
 from markovmix.data import DataError, load_measurements
-from markovmix.errors import MAX_PROBLEMS, ResourceError
+from markovmix.errors import MAX_LINE_CHARS, MAX_PROBLEMS, ResourceError
 from markovmix.export import atomic_write, atomic_write_many
+from markovmix.fit import FitError, fit
 from markovmix.physical import PhysicalScene, PhysicalSceneError, paper_experiment
 
 # -- helpers ------------------------------------------------------------------------
@@ -123,6 +123,54 @@ FAULTS = [
 ]
 
 
+@pytest.mark.parametrize("cmd", _subcommands())
+@pytest.mark.parametrize("exc, status, text", FAULTS, ids=[type(f[0]).__name__ for f in FAULTS])
+def test_boundary_maps_every_failure_of_every_command(monkeypatch, files, cmd, exc, status, text):
+    real = cli.build_parser
+
+    def raising(args):
+        raise exc
+
+    def build():
+        p = real()
+        sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+        for sp in sub.choices.values():
+            sp.set_defaults(func=raising)
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", build)
+    argv = _valid_args(cmd, *files)
+    rc, _, err = _cli(argv)
+    assert rc == status
+    assert "Traceback" not in err and err.startswith("markovmix: error: ")
+    assert text in err
+    if status == 1:
+        assert err.count("\n") == 1 and "--debug" in err  # one line, and how to see more
+        rc, _, err = _cli(["--debug", *argv])
+        assert rc == 1 and "Traceback" in err and text in err
+        rc, _, err = _cli([*argv, "--debug"])  # also after the command
+        assert rc == 1 and "Traceback" in err
+
+
+def test_error_output_is_capped_in_lines_and_length(monkeypatch, files):
+    monkeypatch.setattr(cli, "_cmd_validate",
+                        lambda args: (_ for _ in ()).throw(mm.MarkovmixError("x" * 10**6 + "\n" + "y\n" * 10**5)))
+    real = cli.build_parser
+
+    def build():
+        p = real()
+        sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
+        sub.choices["validate"].set_defaults(func=cli._cmd_validate)
+        return p
+
+    monkeypatch.setattr(cli, "build_parser", build)
+    rc, _, err = _cli(["validate", files[0]])
+    assert rc == 2
+    lines = err.splitlines()
+    assert len(lines) <= MAX_PROBLEMS + 6 and "more lines" in lines[-1]
+    assert max(map(len, lines)) <= MAX_LINE_CHARS + 40
+
+
 # -- 2. paths: too long, not permitted, special files ----------------------------------
 
 LONG = "d" * 300  # longer than a file name may be (255)
@@ -147,6 +195,34 @@ def _path_probes(scene, data, out):
                    (["fit", scene, data, "--plot", str(bad)[:-5] + ".png"], text)]
     probes += [(["plot", scene, "-o", out / LONG], "File name too long")]
     return probes
+
+
+def test_bad_paths_in_every_path_argument_exit_2(files):
+    scene, data, out = files
+    probes = _path_probes(*files)
+    covered = {argv[0] for argv, _ in probes}
+    assert covered == set(_subcommands()) - {"schema"}  # schema takes no path
+    for argv, text in probes:
+        _bad_input(argv, text)
+    assert sorted(p.name for p in out.iterdir()) == [], "nothing written on bad input"
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root may write anywhere")
+def test_unwritable_and_unreadable_paths_exit_2(files):
+    scene, data, out = files
+    locked = out / "locked"
+    locked.mkdir()
+    secret = out / "secret.csv"
+    secret.write_text(data.read_text())
+    os.chmod(locked, 0o500)
+    os.chmod(secret, 0)
+    try:
+        _bad_input(["run", scene, "--output", locked / "r.json"], "not writable")
+        _bad_input(["steady", scene, "--output", locked / "r.json"], "not writable")
+        _bad_input(["fit", scene, secret], "Permission denied")
+    finally:
+        os.chmod(locked, 0o700)
+        os.chmod(secret, 0o600)
 
 
 @contextlib.contextmanager
@@ -191,6 +267,59 @@ def test_fit_data_size_is_capped(files, monkeypatch):
 
 def _disk_full(*args, **kwargs):
     raise OSError(errno.ENOSPC, "No space left on device")
+
+
+def test_write_failures_exit_2_and_keep_old_outputs(files, monkeypatch):
+    scene, data, out = files
+    argvs = {cmd: _valid_args(cmd, *files) for cmd in ("run", "steady", "fit")}
+    argvs["fit"] = argvs["fit"] + ["--plot", out / "fig.png"]
+    argvs["run_csv"] = ["run", scene, "--steps", 5, "--output", out / "r.csv", "-q"]
+    for name, argv in argvs.items():
+        assert _cli(argv)[0] == 0, name
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    monkeypatch.setattr(os, "fsync", _disk_full)
+    for name, argv in argvs.items():
+        _bad_input(argv, "No space left on device")
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    _bad_input(_valid_args("plot", *files), "No space left on device")
+    assert not (out / "figs").exists() or not any((out / "figs").iterdir())
+
+
+def test_output_naming_an_input_is_refused(files):
+    scene, data, out = files
+    precious = {p: p.read_bytes() for p in (scene, data)}
+    link = out / "alias.json"
+    os.link(scene, link)  # another name for the same file
+    as_json = out / "data.json"
+    as_json.write_text(data.read_text())  # a measurement file with a .json name
+    sigma_named = out / "r.sigma.csv"
+    sigma_named.write_text(scene.read_text())  # a scene named like a CSV export's sigma table
+    _bad_input(["run", scene, "--output", scene], "is the input file")
+    _bad_input(["run", scene, "--output", link], "is the input file")
+    _bad_input(["run", sigma_named, "--output", out / "r.csv"], "is the input file")
+    _bad_input(["steady", scene, "--output", scene], "is the input file")
+    _bad_input(["fit", scene, as_json, "--output", as_json], "is the input file")
+    _bad_input(["fit", scene, data, "--output", scene], "is the input file")
+    fig_scene = out / "figs"
+    fig_scene.mkdir()
+    (fig_scene / "sigma.png").write_text(scene.read_text())
+    _bad_input(["plot", fig_scene / "sigma.png", "-o", fig_scene], "is the input file")
+    assert {p: p.read_bytes() for p in (scene, data)} == precious
+    assert link.read_bytes() == precious[scene]
+
+
+@pytest.mark.parametrize("argv_tail, text", [
+    (["fit", "{scene}", "{data}", "--output", "{out}/x.npz"], "unknown extension '.npz'"),
+    (["fit", "{scene}", "{data}", "--output", "{out}/x.csv"], "unknown extension '.csv'"),
+    (["fit", "{scene}", "{data}", "--plot", "{out}/x.json"], "unknown extension '.json'"),
+    (["steady", "{scene}", "--output", "{out}/x.npz"], "unknown extension '.npz'"),
+    (["run", "{scene}", "--output", "{out}/x.txt"], "unknown extension '.txt'"),
+])
+def test_format_follows_the_extension_or_is_refused(files, argv_tail, text):
+    scene, data, out = files
+    argv = [a.format(scene=scene, data=data, out=out) for a in argv_tail]
+    _bad_input(argv, text)
+    assert not any(out.iterdir())
 
 
 def test_special_file_as_output_is_refused(files):
@@ -310,6 +439,38 @@ def test_racing_writers_cannot_mix_their_pairs(tmp_path, monkeypatch):
 
 # -- 5. resources ------------------------------------------------------------------
 
+def test_steps_beyond_any_memory_are_refused_before_work(files, monkeypatch):
+    scene, _, out = files
+    monkeypatch.setattr(cli, "simulate", lambda *a, **k: pytest.fail("marched"))
+    for steps in (10**18, 10**19, 2**63):
+        _bad_input(["run", scene, "--steps", steps], "not enough memory")
+        _bad_input(["plot", scene, "--steps", steps, "-o", out / "f"], "")
+    with pytest.raises(ResourceError, match="not enough memory"):
+        mm.simulate(mm.load_scene(scene), steps=10**18)
+
+
+@pytest.mark.parametrize("ext, store, refused", [
+    (".json", True, True),   # the JSON export peaks at ~16 times the state array
+    (".json", False, False),
+    (".npz", True, False),
+    (".csv", True, False),
+])
+def test_memory_for_states_and_each_format_is_checked_before_marching(
+        files, monkeypatch, ext, store, refused):
+    scene, _, out = files
+    steps = 50_000  # states: 50001 x 2 x 7 x 8 B = 5.6 MB; as JSON ~90 MB
+    monkeypatch.setattr(limits, "available_memory", lambda: 40_000_000)
+    marched = []
+    real = cli.simulate
+    monkeypatch.setattr(cli, "simulate", lambda *a, **k: marched.append(1) or real(*a, **k))
+    argv = ["run", scene, "--steps", steps, "--output", out / f"r{ext}", "-q"] + \
+        (["--states"] if store else [])
+    if refused:
+        _bad_input(argv, "not enough memory", ext, "GB")
+        assert not marched and not any(out.iterdir())
+    else:
+        assert _cli(argv)[0] == 0 and marched
+
 
 def test_huge_bad_matrix_gives_a_short_message(tmp_path):
     n = 400  # 160 000 bad entries; the listing once was one 115 MB line for 1000 x 1000
@@ -402,7 +563,58 @@ def test_dt_max_and_dx_of_a_bad_cell_count_are_clear_errors():
             p.dx(m)
 
 
+def test_times_that_would_overflow_are_refused(tmp_path):
+    data = json.loads(mm.load_scene("binary").to_json())
+    with pytest.raises(ValidationError, match="transition_duration is 1e\\+308.*overflow"):
+        mm.Scene.model_validate(dict(data, transition_duration=1e308))
+    f = tmp_path / "s.json"
+    f.write_text(json.dumps(dict(data, transition_duration=1e308)))
+    _bad_input(["run", f, "--output", tmp_path / "r.csv"], "transition_duration")
+    assert not (tmp_path / "r.csv").exists()
+    # a valid duration, but a --steps override that would carry the times to infinity
+    f.write_text(json.dumps(dict(data, transition_duration=1e300)))
+    _bad_input(["run", f, "--steps", 10**9], "overflows to infinity")
+    s = mm.load_scene(f)
+    with pytest.raises(ResourceError, match="overflows"):
+        mm.simulate(s, steps=10**9)
+    assert np.isfinite(mm.simulate(s, steps=5).time).all()
+
+
 # -- 7. the Python API ------------------------------------------------------------
+
+def test_simulate_accepts_a_name_a_dict_a_path_and_a_physical_scene(tmp_path):
+    scene = mm.load_scene("paper-ternary")
+    ref = mm.simulate(scene, steps=10)
+    f = tmp_path / "s.json"
+    f.write_text(scene.to_json())
+    for src in ("paper-ternary", json.loads(scene.to_json()), f, str(f)):
+        np.testing.assert_array_equal(mm.simulate(src, steps=10).sigma, ref.sigma)
+    p = paper_experiment()
+    np.testing.assert_array_equal(mm.simulate(p, steps=3).sigma,
+                                  mm.simulate(p.to_scene(), steps=3).sigma)
+    batch = mm.simulate_batch(["paper-ternary", scene], steps=10)
+    np.testing.assert_array_equal(batch[0].sigma, ref.sigma)
+
+
+@pytest.mark.parametrize("bad, text", [(42, "scene is int"), (None, "scene is NoneType"),
+                                       (["paper-ternary"], "scene is list"),
+                                       ("no-such-scene", "no such file")])
+def test_simulate_refuses_what_is_not_a_scene(bad, text):
+    with pytest.raises(mm.MarkovmixError, match=text):
+        mm.simulate(bad)
+
+
+def test_simulate_batch_refuses_a_single_scene():
+    for bad in ("paper-ternary", mm.load_scene("binary"), 3):
+        with pytest.raises(mm.MarkovmixError, match="not a list of scenes"):
+            mm.simulate_batch(bad)
+
+
+def test_fit_refuses_missing_data():
+    scene = mm.load_scene("binary")
+    for bad in (None, "data.csv", [1, 2]):
+        with pytest.raises(FitError, match="not measurements"):
+            fit(scene, bad, ["dispersion"])
 
 
 def test_numpy_arrays_are_accepted_in_scene_fields():

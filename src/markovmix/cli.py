@@ -1,7 +1,10 @@
-"""Command line: ``markovmix run | plot | validate | schema``.
+"""Command line: ``markovmix run | plot | validate | schema | steady | fit``.
 
-Bad input exits with status 2 and a message naming the field, the value and
-the fix; no traceback, and no output file is written.
+One error boundary, :func:`main`, serves every command: bad input of any kind (a
+scene, a path, a number too large, a run too large for memory, a failed write)
+exits with status 2 and a short message naming the field, the value and the fix;
+no traceback, and no output file is written. An unexpected internal error exits
+with status 1 and one line; ``--debug`` shows its traceback.
 """
 
 from __future__ import annotations
@@ -10,18 +13,29 @@ import argparse
 import json
 import os
 import sys
+import traceback
 from collections.abc import Sequence
 
 from pydantic import ValidationError
 
 from . import __version__
-from .errors import MarkovmixError, format_validation_error
-from .export import check_csv_names, check_csv_size, check_output_path, needs_states, write_result
+from .errors import MAX_LINE_CHARS, MAX_PROBLEMS, MarkovmixError, format_validation_error, shorten
+from .export import (
+    check_csv_names,
+    check_csv_size,
+    check_output_path,
+    needs_states,
+    refuse_inputs,
+    write_result,
+)
+from .limits import check_run
 from .progress import progress_bar
 from .simulate import simulate
 from .spec import Scene, builtin_scenes, load_scene
 
 EXIT_BAD_INPUT = 2
+#: Exit status of an unexpected internal error (a bug, not bad input).
+EXIT_INTERNAL = 1
 
 
 class _Parser(argparse.ArgumentParser):
@@ -66,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     scenes = ", ".join(builtin_scenes())
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
     p.add_argument("--version", action="version", version=f"markovmix {__version__}")
+    p.add_argument("--debug", action="store_true",
+                   help="on an unexpected internal error, show the traceback")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="run a scene and print a summary",
@@ -133,6 +149,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .fitcli import register as _register_fit  # markovmix fit (docs/fitting.md)
 
     _register_fit(sub)
+    for cmd in sub.choices.values():  # also after the command: markovmix run x --debug
+        cmd.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                         help="on an unexpected internal error, show the traceback")
     return p
 
 
@@ -148,7 +167,7 @@ def _load(source: str) -> Scene:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    out = check_output_path(args.output) if args.output else None
+    out = check_output_path(args.output, inputs=[args.scene]) if args.output else None
     scene = _load(args.scene)
     steps = scene.steps if args.steps is None else args.steps
     store = args.states
@@ -157,6 +176,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         check_csv_names(scene.component_names,
                         None if scene.transition_duration is None else f"time_{scene.time_unit}")
         store = True
+    check_run(steps, scene.n_components, scene.n_cells, store_states=store,
+              transition_duration=scene.transition_duration,
+              output=None if out is None else out.suffix.lower())
     with progress_bar(steps, quiet=args.quiet) as bar:
         result = simulate(scene, steps=args.steps, store_states=store, substeps=args.substeps,
                           progress=bar)
@@ -175,15 +197,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .plotting import check_plot_size, figures, require_matplotlib, save_figures
+    from .plotting import FIGURES, check_plot_size, figures, require_matplotlib, save_figures
 
     require_matplotlib()  # before any work: says how to install it
     out = Path(args.output_dir)
     if out.exists() and not out.is_dir():
         raise MarkovmixError(f"--output-dir {out}: exists and is not a directory; give a directory")
+    refuse_inputs([out / f"{name}.{args.format}" for name in FIGURES], [args.scene], "--output-dir")
     scene = _load(args.scene)
     steps = scene.steps if args.steps is None else args.steps
     check_plot_size(steps, scene.n_components, scene.n_cells)
+    check_run(steps, scene.n_components, scene.n_cells, store_states=True,
+              transition_duration=scene.transition_duration)
     with progress_bar(steps, quiet=args.quiet) as bar:
         result = simulate(scene, steps=args.steps, store_states=True, substeps=args.substeps,
                           progress=bar)
@@ -209,11 +234,15 @@ def _cmd_steady(args: argparse.Namespace) -> int:
     from .export import write_json
     from .steady import steady_report
 
-    out = check_output_path(args.output, (".json",)) if args.output else None
+    out = check_output_path(args.output, (".json",), inputs=[args.scene]) if args.output else None
     scene = _load(args.scene)
     data, text = steady_report(scene, model=args.model, substeps=args.substeps)
     if out is not None:
-        write_json(out, data)
+        try:
+            write_json(out, data)
+        except OSError as exc:
+            raise MarkovmixError(f"--output {out}: cannot write ({exc.strerror or exc}); "
+                                 "nothing was written") from None
     print(text)
     if out is not None:
         print(f"wrote {out}")
@@ -230,18 +259,52 @@ def _cmd_schema(args: argparse.Namespace) -> int:
     return 0
 
 
+def _emit(message: str) -> None:
+    """Print an error message to stderr, bounded in lines and line length: a message
+    built from a huge input must not be huge itself."""
+    lines = message.splitlines() or [""]
+    keep = MAX_PROBLEMS + 5
+    if len(lines) > keep:
+        lines = lines[:keep] + [f"  ... and {len(lines) - keep} more lines"]
+    print("\n".join(shorten(line, MAX_LINE_CHARS) for line in lines), file=sys.stderr)
+
+
+def _os_error_message(exc: OSError) -> str:
+    what = exc.strerror or str(exc) or type(exc).__name__
+    name = exc.filename if exc.filename is not None else None
+    where = f"{shorten(str(name), 200)}: " if name is not None else ""
+    return f"{where}cannot read or write ({what}); nothing was written"
+
+
+def _failure(exc: BaseException) -> tuple[int, str]:
+    """Exit status and message for an exception that ended a command."""
+    if isinstance(exc, MarkovmixError):
+        return EXIT_BAD_INPUT, str(exc)
+    if isinstance(exc, ValidationError):
+        return EXIT_BAD_INPUT, format_validation_error(exc, exc.title)
+    if isinstance(exc, OSError):  # any path: too long, not permitted, disk full, ...
+        return EXIT_BAD_INPUT, _os_error_message(exc)
+    if isinstance(exc, MemoryError):  # e.g. --steps 10**11: the sigma history alone would not fit
+        return EXIT_BAD_INPUT, ("not enough memory for this run; use fewer --steps or cells, "
+                                "and no --states")
+    if isinstance(exc, (OverflowError, ZeroDivisionError, FloatingPointError)):
+        return EXIT_BAD_INPUT, (f"a number is out of range ({exc or type(exc).__name__}): a value "
+                                "of the scene is too large or too small for floating point; give "
+                                "it in units that keep the numbers moderate")
+    one_line = shorten(" ".join(str(exc).split()), 300)
+    return EXIT_INTERNAL, (f"internal error: {type(exc).__name__}: {one_line} (this is a bug in "
+                           "markovmix, not in the input; rerun with --debug for the traceback)")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``markovmix`` command; returns the exit status."""
+    """Entry point of the ``markovmix`` command; returns the exit status.
+
+    Every command runs inside this one boundary (see the module docstring).
+    """
     args = build_parser().parse_args(argv)
+    debug = bool(getattr(args, "debug", False))
     try:
         return args.func(args)
-    except MarkovmixError as exc:
-        print(f"markovmix: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except MemoryError:  # e.g. --steps 10**11: the sigma history alone would not fit
-        print("markovmix: error: not enough memory for this run; use fewer --steps or cells, "
-              "and no --states", file=sys.stderr)
-        return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("markovmix: interrupted", file=sys.stderr)
         return 130
@@ -251,6 +314,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 1
+    except Exception as exc:  # noqa: BLE001 - the boundary: every failure becomes a message
+        status, message = _failure(exc)
+        if debug:
+            traceback.print_exc(file=sys.stderr)
+        _emit(f"markovmix: error: {message}")
+        return status
 
 
 if __name__ == "__main__":

@@ -49,7 +49,7 @@ from .compile import compile_scene
 from .data import Measurements, make_measurements
 from .errors import MarkovmixError
 from .kernel import displaceable, step, validity_bound
-from .spec import Scene
+from .spec import Scene, as_scene
 
 #: Default bounds of the free parameters (the spec's own ranges).
 DEFAULT_BOUNDS = {"dispersion": (0.0, 0.5), "segregation_rates": (0.0, 1.0)}
@@ -505,6 +505,11 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
         Unknown parameter, bad bounds, too few points, or a start outside the
         validity region.
     """
+    scene = as_scene(scene)
+    if not isinstance(data, Measurements):
+        raise FitError(
+            f"data is {type(data).__name__}, not measurements; give load_measurements(path, "
+            "scene) or make_measurements(scene, step, component, cell, fraction)")
     params = resolve_free(scene, free)
     model = FitModel(scene, data, params)
     p, n = len(params), data.n

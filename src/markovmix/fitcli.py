@@ -56,12 +56,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
     """Run ``markovmix fit``; every check happens before anything is written."""
     from .fit import fit  # scipy.optimize only when fitting
 
-    out = check_output_path(args.output) if args.output else None
+    inputs = [args.scene, args.data]
+    # the format follows the extension: the fit is written as JSON only
+    out = check_output_path(args.output, (".json",), inputs=inputs) if args.output else None
     fig = None
     if args.plot:
         from .fitplot import check_plot_path, require_matplotlib
 
-        fig = check_plot_path(args.plot)
+        fig = check_plot_path(args.plot, inputs=inputs)
         require_matplotlib()
     try:
         scene = load_scene(args.scene)
@@ -70,12 +72,16 @@ def cmd_fit(args: argparse.Namespace) -> int:
         raise MarkovmixError(format_validation_error(exc, label)) from None
     data = load_measurements(args.data, scene)
     result = fit(scene, data, args.free, bounds=dict(args.bound))
-    if fig is not None:
-        from .fitplot import save_fit_plot
+    try:
+        if fig is not None:
+            from .fitplot import save_fit_plot
 
-        save_fit_plot(fig, result)
-    if out is not None:
-        write_json(out, result.to_dict())
+            save_fit_plot(fig, result)
+        if out is not None:
+            write_json(out, result.to_dict())
+    except OSError as exc:
+        raise MarkovmixError(f"{exc.filename or 'output'}: cannot write ({exc.strerror or exc}); "
+                             "nothing was written there") from None
     print(result.summary())
     for path in (fig, out):
         if path is not None:

@@ -18,7 +18,8 @@ from .compile import Compiled, compile_scene
 from .errors import MarkovmixError, ValidityError
 from .kernel import displaceable, rebalance, step, validity_bound
 from .observables import optimum, sigma, sigma_mixture
-from .spec import Scene
+from .limits import check_run
+from .spec import Scene, as_scene, as_scenes
 
 Substeps = int | Literal["auto"]
 
@@ -290,7 +291,8 @@ def simulate(
 
     Parameters
     ----------
-    scene : a validated :class:`~markovmix.spec.Scene`
+    scene : a validated :class:`~markovmix.spec.Scene`, or what
+        :func:`~markovmix.spec.as_scene` takes (a built-in name, a path, a dict)
     steps : horizon; ``None`` uses ``scene.steps``
     store_states : keep the full state history (``Result.states``); off by default
     substeps : ``1`` (the scene's time step), an integer ``n`` or ``"auto"``: each
@@ -302,9 +304,12 @@ def simulate(
     ------
     ValidityError
         The scene leaves the validity region during the run (see docs/numerics.md).
+    ResourceError
+        The run would not fit in memory, or its times would overflow (checked first).
     """
-    c = compile_scene(scene)
+    c = compile_scene(as_scene(scene))
     k = c.steps if steps is None else _check_steps(steps)
+    check_run(k, *c.state.shape, store_states=store_states, transition_duration=c.transition_duration)
     n = resolve_substeps(c.bound, substeps)
     sig, final, states = march(
         c.state[None], c.nu[None], np.array([c.d]), k,
@@ -327,15 +332,17 @@ def simulate_batch(
     the largest of the scenes' horizons and is shared by all. One substep count
     serves the whole batch (``"auto"``: enough for the hardest scene).
     """
-    if not scenes:
+    cs = [compile_scene(s) for s in as_scenes(scenes)]
+    if not cs:
         raise MarkovmixError("simulate_batch got no scenes; give at least one")
-    cs = [compile_scene(s) for s in scenes]
     shapes = {c.state.shape for c in cs}
     if len(shapes) != 1:
         raise MarkovmixError(
             f"a batch needs scenes of one shape (N components, m cells); got shapes {sorted(shapes)}"
         )
     k = max(c.steps for c in cs) if steps is None else _check_steps(steps)
+    check_run(k, *cs[0].state.shape, batch=len(cs), store_states=store_states,
+              transition_duration=max(c.transition_duration or 0.0 for c in cs) or None)
     n = resolve_substeps(max(c.bound for c in cs), substeps)
     sig, final, states = march(
         np.stack([c.state for c in cs]), np.stack([c.nu for c in cs]),
