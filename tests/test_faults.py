@@ -193,7 +193,8 @@ def _path_probes(scene, data, out):
                    (["steady", scene, "--output", bad], text),
                    (["fit", scene, data, "--output", bad], text),
                    (["fit", scene, data, "--plot", str(bad)[:-5] + ".png"], text)]
-    probes += [(["plot", scene, "-o", out / LONG], "File name too long")]
+    probes += [(["plot", scene, "-o", out / LONG], "File name too long"),
+               (["plot", scene, "-o", nul], "null")]
     return probes
 
 
@@ -458,8 +459,8 @@ def test_steps_beyond_any_memory_are_refused_before_work(files, monkeypatch):
 def test_memory_for_states_and_each_format_is_checked_before_marching(
         files, monkeypatch, ext, store, refused):
     scene, _, out = files
-    steps = 50_000  # states: 50001 x 2 x 7 x 8 B = 5.6 MB; as JSON ~90 MB
-    monkeypatch.setattr(limits, "available_memory", lambda: 40_000_000)
+    steps = 5000  # states: 5001 x 2 x 7 x 8 B = 0.56 MB; as JSON ~11 MB
+    monkeypatch.setattr(limits, "available_memory", lambda: 4_000_000)
     marched = []
     real = cli.simulate
     monkeypatch.setattr(cli, "simulate", lambda *a, **k: marched.append(1) or real(*a, **k))
@@ -608,6 +609,15 @@ def test_simulate_batch_refuses_a_single_scene():
     for bad in ("paper-ternary", mm.load_scene("binary"), 3):
         with pytest.raises(mm.MarkovmixError, match="not a list of scenes"):
             mm.simulate_batch(bad)
+
+
+def test_steady_accepts_a_name_and_refuses_what_is_not_a_scene():
+    from markovmix.steady import solve_steady
+
+    np.testing.assert_array_equal(solve_steady("binary").state,
+                                  solve_steady(mm.load_scene("binary")).state)
+    with pytest.raises(mm.MarkovmixError, match="scene is int"):
+        solve_steady(7)
 
 
 def test_fit_refuses_missing_data():

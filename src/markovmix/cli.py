@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import stat
 import sys
 import traceback
 from collections.abc import Sequence
@@ -201,8 +202,14 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
     require_matplotlib()  # before any work: says how to install it
     out = Path(args.output_dir)
-    if out.exists() and not out.is_dir():
-        raise MarkovmixError(f"--output-dir {out}: exists and is not a directory; give a directory")
+    try:
+        if not stat.S_ISDIR(os.stat(out).st_mode):
+            raise MarkovmixError(f"--output-dir {out}: exists and is not a directory; give a directory")
+    except FileNotFoundError:
+        pass  # created after the run
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        raise MarkovmixError(f"--output-dir {shorten(str(out), 200)}: cannot use it "
+                             f"({getattr(exc, 'strerror', None) or exc})") from None
     refuse_inputs([out / f"{name}.{args.format}" for name in FIGURES], [args.scene], "--output-dir")
     scene = _load(args.scene)
     steps = scene.steps if args.steps is None else args.steps
@@ -271,9 +278,9 @@ def _emit(message: str) -> None:
 
 def _os_error_message(exc: OSError) -> str:
     what = exc.strerror or str(exc) or type(exc).__name__
-    name = exc.filename if exc.filename is not None else None
-    where = f"{shorten(str(name), 200)}: " if name is not None else ""
-    return f"{where}cannot read or write ({what}); nothing was written"
+    if exc.filename is None:  # e.g. stdout on a full disk
+        return f"input or output failed ({what})"
+    return f"{shorten(str(exc.filename), 200)}: cannot read or write ({what}); nothing was written"
 
 
 def _failure(exc: BaseException) -> tuple[int, str]:

@@ -52,7 +52,7 @@ from .errors import MarkovmixError
 from .kernel import displaceable, step, validity_bound
 from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene
-from .spec import Scene
+from .spec import Scene, as_scene
 
 Model = Literal["chain", "continuous"]
 
@@ -181,11 +181,16 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
 
 def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
                  tol: float = 1e-13, max_iter: int = 60, warmup: int = 200) -> SteadyResult:
-    """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics."""
+    """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics.
+
+    ``scene`` may also be what :func:`~markovmix.spec.as_scene` takes (a built-in name, a
+    path, a dict)."""
     if model not in ("chain", "continuous"):
         raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer")
+    if not isinstance(scene, PhysicalScene):  # a physical scene keeps its rates per unit time
+        scene = as_scene(scene)
     S0, nu, d = _problem(scene, model, substeps)
     return solve_steady_arrays(S0, nu, d, model=model, tol=tol, max_iter=max_iter,
                                warmup=warmup)
