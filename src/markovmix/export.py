@@ -290,7 +290,8 @@ def atomic_write_many(items: Sequence[tuple[Path, Callable[[IO[Any]], None], boo
     renamed over the targets, with signals held back and, for several files, the target
     directories locked against another writer doing the same. On any error, and on
     SIGTERM, SIGHUP or SIGINT, the temporary files are removed and the targets are left as
-    they were (then the signal takes its usual effect).
+    they were (then the signal takes its usual effect). Signal handlers can only be set in
+    the main thread; a write from another thread is atomic but not guarded against signals.
 
     Raises
     ------
