@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pydantic import ValidationError
 
 import markovmix as mm
@@ -169,6 +171,69 @@ def test_error_output_is_capped_in_lines_and_length(monkeypatch, files):
     lines = err.splitlines()
     assert len(lines) <= MAX_PROBLEMS + 6 and "more lines" in lines[-1]
     assert max(map(len, lines)) <= MAX_LINE_CHARS + 40
+
+
+# the slots of each command that take a path or a number, for the fuzz below; each slot
+# names its valid value, used half of the time so that the fuzz also reaches deep paths
+SLOTS = {
+    "run": ["run", "<in:scene>", "--steps", "<num:3>", "--output", "<out:r.json>", "-q"],
+    "plot": ["plot", "<in:scene>", "--steps", "<num:3>", "-o", "<out:figs>", "--format", "svg",
+             "-q"],
+    "validate": ["validate", "<in:scene>"],
+    "schema": ["schema", "--physical"],
+    "steady": ["steady", "<in:scene>", "--output", "<out:s.json>", "--substeps", "<num:1>"],
+    "fit": ["fit", "<in:scene>", "<in:data>", "--free", "dispersion", "--output", "<out:f.json>",
+            "--bound", "dispersion=0,<num:0.3>"],
+}
+
+
+def _hostile_paths(scene: Path, data: Path, out: Path) -> list[str]:
+    return [str(scene), str(data), "", "/", "/dev/zero", "/dev/null", str(out / "fifo"),
+            str(out / LONG), str(out / (LONG + ".json")), "/proc/self/mem", str(out),
+            str(out / "a\0b.json"), str(out / "missing" / "x.json"), str(scene / "x.json"),
+            str(out / "r.json"), str(out / "r.csv"), str(out / "r.npz"), str(out / "f.svg"),
+            "paper-ternary", "../" * 2000 + "x.json", str(out / "\udcff.json")]
+
+
+NUMBERS = ["0", "3", "-1", "nan", "inf", "", "auto", "9" * 400, str(10**18), "1e-320"]
+
+
+def _fill(slot: str, pick: int, scene: Path, data: Path, out: Path) -> str:
+    if "<" not in slot:
+        return slot
+    head, _, rest = slot.partition("<")
+    kind, _, valid = rest.rstrip(">").partition(":")
+    if pick % 2 == 0:
+        value = {"scene": str(scene), "data": str(data)}.get(valid, str(out / valid)) \
+            if kind != "num" else valid
+    else:
+        ins = _hostile_paths(scene, data, out)
+        pool = {"in": ins, "out": ins[2:], "num": NUMBERS}[kind]  # another command may
+        value = pool[pick // 2 % len(pool)]  # legitimately replace the scene; these may not
+    return head + value
+
+
+@settings(max_examples=100, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+@given(cmd=st.sampled_from(sorted(SLOTS)),
+       picks=st.lists(st.integers(0, 10**6), min_size=10, max_size=10))
+def test_fuzz_hostile_paths_and_numbers_in_every_slot(files, cmd, picks):
+    scene, data, out = files
+    if hasattr(os, "mkfifo") and not (out / "fifo").exists():
+        os.mkfifo(out / "fifo")
+    argv = [_fill(slot, pick, *files) for slot, pick in zip(SLOTS[cmd], picks)]
+    precious = scene.read_bytes(), data.read_bytes()
+    with _no_hang(60):
+        rc, _, err = _cli(argv)
+    assert rc in (0, 2), err
+    assert "Traceback" not in err
+    assert rc == 0 or err.strip()
+    assert (scene.read_bytes(), data.read_bytes()) == precious, "an input was overwritten"
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")], "a temporary was left"
+
+
+def test_every_command_has_fuzz_slots():
+    assert sorted(SLOTS) == _subcommands()
 
 
 # -- 2. paths: too long, not permitted, special files ----------------------------------
