@@ -332,9 +332,9 @@ def simulate_batch(
     the largest of the scenes' horizons and is shared by all. One substep count
     serves the whole batch (``"auto"``: enough for the hardest scene).
     """
-    cs = [compile_scene(s) for s in as_scenes(scenes)]
-    if not cs:
+    if not scenes:
         raise MarkovmixError("simulate_batch got no scenes; give at least one")
+    cs = [compile_scene(s) for s in as_scenes(scenes)]
     shapes = {c.state.shape for c in cs}
     if len(shapes) != 1:
         raise MarkovmixError(
