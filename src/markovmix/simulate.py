@@ -17,9 +17,10 @@ import numpy as np
 from .compile import Compiled, compile_scene
 from .engine import Observe, Run, march, resolve_substeps
 from .errors import MarkovmixError
+from .limits import check_run
 from .observables import optimum_details, sigma_mixture
 from .quality import DEFAULT_TOLERANCE, Quality, quality
-from .spec import Scene
+from .spec import Scene, as_scene, as_scenes
 
 Substeps = int | Literal["auto"]
 
@@ -260,7 +261,8 @@ def simulate(
 
     Parameters
     ----------
-    scene : a validated :class:`~markovmix.spec.Scene`
+    scene : a validated :class:`~markovmix.spec.Scene`, or what
+        :func:`~markovmix.spec.as_scene` takes (a built-in name, a path, a dict)
     steps : horizon; ``None`` uses ``scene.steps``
     store_states : keep the full state history (``Result.states``); off by default
     substeps : ``1`` (the scene's time step), an integer ``n`` or ``"auto"``: each
@@ -274,9 +276,12 @@ def simulate(
     ------
     ValidityError
         The scene leaves the validity region during the run (see docs/numerics.md).
+    ResourceError
+        The run would not fit in memory, or its times would overflow (checked first).
     """
-    c = compile_scene(scene)
+    c = compile_scene(as_scene(scene))
     k = c.steps if steps is None else _check_steps(steps)
+    check_run(k, *c.state.shape, store_states=store_states, transition_duration=c.transition_duration)
     n = resolve_substeps(c.bound, substeps)
     run = march(c.state[None], c.nu[None], np.array([c.d]), k, substeps=n,
                 observe=Observe(states="all" if store_states else None), progress=progress,
@@ -301,13 +306,15 @@ def simulate_batch(
     """
     if not scenes:
         raise MarkovmixError("simulate_batch got no scenes; give at least one")
-    cs = [compile_scene(s) for s in scenes]
+    cs = [compile_scene(s) for s in as_scenes(scenes)]
     shapes = {c.state.shape for c in cs}
     if len(shapes) != 1:
         raise MarkovmixError(
             f"a batch needs scenes of one shape (N components, m cells); got shapes {sorted(shapes)}"
         )
     k = max(c.steps for c in cs) if steps is None else _check_steps(steps)
+    check_run(k, *cs[0].state.shape, batch=len(cs), store_states=store_states,
+              transition_duration=max(c.transition_duration or 0.0 for c in cs) or None)
     n = resolve_substeps(max(c.bound for c in cs), substeps)
     run = march(np.stack([c.state for c in cs]), np.stack([c.nu for c in cs]),
                 np.array([c.d for c in cs]), k, substeps=n,

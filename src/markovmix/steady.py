@@ -53,9 +53,14 @@ from .errors import MarkovmixError
 from .kernel import apply_flux, displaceable, interface_flux, step, validity_bound
 from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene
-from .spec import Scene
+from .spec import Scene, as_scene
 
 Model = Literal["chain", "continuous"]
+
+
+#: Below this move size (``max(d, max nu)``) the fluxes, down to ``tol`` times it, would be
+#: subnormal numbers with few significant digits, so Newton's residual cannot certify a root.
+MIN_CERTIFIABLE_RATE = 1e-250
 
 
 class SteadyStateError(MarkovmixError):
@@ -124,8 +129,9 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
     model : "chain" (fixed point of the transition, default) or "continuous"
         (zero of the continuous-time right-hand side)
     substeps : the chain with ``nu/n``, ``d/n`` per step (as ``simulate(substeps=n)``)
-    tol : Newton stops when the largest equation residual is below ``tol`` (in volume
-        per transition, relative to ``max(d, max nu)`` for the continuous model)
+    tol : Newton stops when the largest equation residual is below ``tol``, relative
+        to the size ``max(d, max nu)`` of a transition's moves (per unit time for the
+        continuous model), so that it means the same for slow and fast scenes
     max_iter : Newton iterations per attempt
     warmup : transitions marched for the first initial guess (quadrupled per retry)
     backend : the engine's backend for the warm-up march (:func:`markovmix.engine.march`)
@@ -133,7 +139,9 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
     Raises
     ------
     SteadyStateError
-        Newton did not converge, or ``d = 0`` with a zero rate between present components.
+        Newton did not converge, ``d = 0`` with a zero rate between present components,
+        or ``d`` and the rates are too small (below :data:`MIN_CERTIFIABLE_RATE`) for a
+        residual to certify the answer.
     """
     return solve_steady(scene, model=model, substeps=substeps, tol=tol, max_iter=max_iter,
                         warmup=warmup, backend=backend).state
@@ -142,11 +150,16 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
 def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
                  tol: float = 1e-13, max_iter: int = 60, warmup: int = 200,
                  backend: str = "auto") -> SteadyResult:
-    """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics."""
+    """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics.
+
+    ``scene`` may also be what :func:`~markovmix.spec.as_scene` takes (a built-in name, a
+    path, a dict)."""
     if model not in ("chain", "continuous"):
         raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer")
+    if not isinstance(scene, PhysicalScene):  # a physical scene keeps its rates per unit time
+        scene = as_scene(scene)
     S0, nu, d = _problem(scene, model, substeps)
     return solve_steady_arrays(S0, nu, d, model=model, tol=tol, max_iter=max_iter,
                                warmup=warmup, backend=backend)
@@ -195,7 +208,16 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     free = np.array([a for a in present if a != e])
     k = free.size
     stage1 = model == "chain"
-    scale = 1.0 if stage1 else max(d, float(nu.max()))
+    # The residual is measured relative to the largest move of a transition: the fluxes
+    # scale with d and nu, so an absolute tolerance would accept any state once d and nu
+    # are small (d = nu = 1e-14 passed at the initial state, 0.9 from the answer).
+    scale = max(d, float(nu.max()))
+    if scale < MIN_CERTIFIABLE_RATE:
+        raise SteadyStateError(
+            f"d and the largest segregation rate are at most {scale:.3g}, below "
+            f"{MIN_CERTIFIABLE_RATE:g}: the fluxes are then too close to underflow for a "
+            "steady state to be certified; use rates per a longer transition (or per unit "
+            "time with model='continuous' and a larger time unit), or march the scene")
 
     def full(x: np.ndarray) -> np.ndarray:
         S = np.zeros((n, m), dtype=x.dtype)
