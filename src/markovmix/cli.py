@@ -35,7 +35,7 @@ from .limits import check_run
 from .observables import MEASURES
 from .progress import progress_bar
 from .quality import DEFAULT_TOLERANCE, Quality, check_spec, check_weights, parse_assignments
-from .simulate import Result, simulate
+from .simulate import Result, settling_steps, simulate
 from .spec import Scene, builtin_scenes, load_scene
 
 EXIT_BAD_INPUT = 2
@@ -59,6 +59,24 @@ def _substeps(text: str) -> int | str:
     if n < 1:
         raise argparse.ArgumentTypeError(f"{n} is not a positive integer; give n >= 1 or 'auto'")
     return n
+
+
+def _steps(text: str) -> int | str:
+    if text == "auto":
+        return "auto"
+    try:
+        return _nonneg(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{exc}, or 'auto' (run until settled)") from None
+
+
+def _resolve_steps(args: argparse.Namespace, scene: Scene) -> tuple[int, tuple[bool, str] | None]:
+    """The transitions to run: ``--steps``, the scene's, or with ``--steps auto`` as many as
+    the scene needs to settle (and how that was decided)."""
+    if args.steps == "auto":
+        k, ok, note = settling_steps(scene, substeps=args.substeps, backend=args.backend)
+        return k, (ok, note)
+    return (scene.steps if args.steps is None else args.steps), None
 
 
 def _nonneg(text: str) -> int:
@@ -190,7 +208,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a scene and print a summary",
                        description=f"Run a scene. SCENE is a JSON file or a built-in name ({scenes}).")
     r.add_argument("scene", metavar="SCENE")
-    r.add_argument("--steps", type=_nonneg, default=None, help="transitions (default: the scene's steps)")
+    r.add_argument("--steps", type=_steps, default=None,
+                   help="transitions (default: the scene's steps); 'auto': until the state has "
+                        "settled (every fraction within 1e-6 of the steady state)")
     r.add_argument("--output", metavar="OUT", default=None,
                    help="write the result here; the extension picks the format: .json (summary, "
                         "sigma, the measure and its optima, final state), .csv (tidy state table step,component,cell,fraction, "
@@ -212,7 +232,7 @@ def build_parser() -> argparse.ArgumentParser:
                     'optima marked). Needs matplotlib: pip install "markovmix[plot]". '
                     f"SCENE is a JSON file or a built-in name ({scenes}).")
     pl.add_argument("scene", metavar="SCENE")
-    pl.add_argument("--steps", type=_nonneg, default=None,
+    pl.add_argument("--steps", type=_steps, default=None,
                     help="transitions (default: the scene's steps); the last one is drawn as the "
                          "asymptote, so give enough for the run to settle")
     pl.add_argument("--output-dir", "-o", metavar="DIR", required=True,
@@ -282,7 +302,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     out = check_output_path(args.output, inputs=[args.scene]) if args.output else None
     scene = _load(args.scene)
     _check_measure_args(args, scene)
-    steps = scene.steps if args.steps is None else args.steps
+    steps, settled = _resolve_steps(args, scene)
     store = args.states
     if out is not None and needs_states(out):  # the CSV table is the state history
         check_csv_size(steps, scene.n_components, scene.n_cells)
@@ -293,8 +313,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
               transition_duration=scene.transition_duration,
               output=None if out is None else out.suffix.lower())
     with progress_bar(steps, quiet=args.quiet) as bar:
-        result = simulate(scene, steps=args.steps, store_states=store, substeps=args.substeps,
+        result = simulate(scene, steps=steps, store_states=store, substeps=args.substeps,
                           progress=bar, backend=args.backend)
+    if settled is not None:
+        result = result.with_settling(*settled)
     q = _quality(args, result)
     try:
         written = write_result(out, result, q) if out is not None else []
@@ -326,7 +348,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     refuse_inputs([out / f"{name}.{args.format}" for name in FIGURES], [args.scene], "--output-dir")
     scene = _load(args.scene)
     _check_measure_args(args, scene)
-    steps = scene.steps if args.steps is None else args.steps
+    steps, settled = _resolve_steps(args, scene)
     if args.times is not None:
         dt = scene.transition_duration
         end = steps * (1.0 if dt is None else dt)
@@ -339,8 +361,10 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     check_run(steps, scene.n_components, scene.n_cells, store_states=True,
               transition_duration=scene.transition_duration)
     with progress_bar(steps, quiet=args.quiet) as bar:
-        result = simulate(scene, steps=args.steps, store_states=True, substeps=args.substeps,
+        result = simulate(scene, steps=steps, store_states=True, substeps=args.substeps,
                           progress=bar, backend=args.backend)
+    if settled is not None:
+        result = result.with_settling(*settled)
     q = _quality(args, result)
     try:
         written = save_figures(figures(result, xmax=args.xmax, quality=q, times=args.times),

@@ -265,6 +265,49 @@ def march(
                substeps=nsub, notes=notes)
 
 
+#: ``steps="auto"`` stops once every fraction is within this of the steady state.
+SETTLE_TOL = 1e-6
+#: ... or after this many transitions, with a note, where it has not settled by then.
+SETTLE_MAX = 10**6
+
+
+def settle(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, target: np.ndarray | None, *,
+           tol: float = SETTLE_TOL, substeps: int = 1, max_steps: int | None = None,
+           backend: str = "auto") -> tuple[int, bool]:
+    """How many transitions the scenes of a batch need to settle.
+
+    Marches in chunks that grow by a quarter of the transitions done so far (so the count
+    is at most about 25 % above the first transition that would do) and stops at the
+    first chunk end ``k`` where every scene has ``max |S_k - target| <= tol``. With
+    ``target=None`` (no steady state known) the criterion is that the chunk changed no
+    fraction by more than ``tol``.
+
+    Parameters
+    ----------
+    S0, nu, d : as for :func:`march`
+    target : array (B, N, m), the steady states, or None
+    tol : the settling tolerance in volume fraction
+    max_steps : where to give up (default :data:`SETTLE_MAX`)
+
+    Returns
+    -------
+    (k, settled) : transitions, and whether the criterion was met within ``max_steps``
+    """
+    S = np.array(S0, dtype=np.float64)
+    max_steps = SETTLE_MAX if max_steps is None else int(max_steps)
+    done = 0
+    while done < max_steps:
+        chunk = min(max(64, done // 4), max_steps - done)
+        final = march(S, nu, d, chunk, substeps=substeps, observe=Observe(sigma=False),
+                      backend=backend).final
+        done += chunk
+        ref = S if target is None else target
+        if float(np.abs(final - ref).max()) <= tol:
+            return done, True
+        S = final
+    return done, False
+
+
 def layer_average(S: np.ndarray, layers: int) -> np.ndarray:
     """Average ``(..., N, m)`` over ``layers`` equal blocks of cells: ``(..., N, layers)``."""
     m = S.shape[-1]

@@ -36,6 +36,8 @@ from .observables import (
 DEFAULT_TOLERANCE = 0.05
 #: The note of a curve whose optimum is its last step.
 AT_END_NOTE = "still improving at the end of the run: run longer"
+#: The same case in a run that went on until the state settled (``steps="auto"``).
+SETTLED_NOTE = "best at the end: it improves until the state settles (no earlier optimum)"
 
 
 def check_measure(name: str) -> str:
@@ -144,6 +146,7 @@ class Quality:
     time_unit: str = "s"
     particles: float | None = None
     notes: tuple[str, ...] = field(default_factory=tuple)
+    settled: bool = False
 
     @property
     def optimum(self) -> dict[str, Any]:
@@ -194,7 +197,7 @@ class Quality:
         def tail(d: dict[str, Any]) -> str:
             s = f"; within {tol} during {self._span(d['window'])}"
             if d["at_end"]:
-                s += f"; {AT_END_NOTE}"
+                s += f"; {SETTLED_NOTE if self.settled else AT_END_NOTE}"
             return s
 
         dm = self.details["mixture"]
@@ -259,7 +262,7 @@ def quality(sigma: np.ndarray, means: np.ndarray, components: Sequence[str],
             measure: str = "sigma", *, tolerance: float = DEFAULT_TOLERANCE,
             spec: Mapping[str, float] | None = None, weights: Mapping[str, float] | None = None,
             particles: float | None = None, transition_duration: float | None = None,
-            time_unit: str = "s") -> Quality:
+            time_unit: str = "s", settled: bool = False) -> Quality:
     """Build a :class:`Quality` from a sigma curve ``(steps+1, N)`` and the mean contents ``(N,)``.
 
     Raises
@@ -312,7 +315,7 @@ def quality(sigma: np.ndarray, means: np.ndarray, components: Sequence[str],
                    higher_is_better=hib, tolerance=tol, details=details, spec=sp, weights=wt,
                    spec_windows=windows, compromise=comp,
                    transition_duration=transition_duration, time_unit=time_unit,
-                   particles=n, notes=tuple(notes))
+                   particles=n, notes=tuple(notes), settled=settled)
 
 
 def _html_table(q: Quality) -> str:
@@ -328,7 +331,8 @@ def _html_table(q: Quality) -> str:
             f"<tr><td>{e(name)}</td><td>{e(q.when(d['global']))}</td>"
             f"<td>{e(q.when(d['first_local']))}</td><td>{float(c[d['global']]):.6g}</td>"
             f"<td>{e(q._span(d['window']))}</td>"
-            f"<td>{e(AT_END_NOTE) if d['at_end'] else ''}</td></tr>")
+            f"<td>{e(SETTLED_NOTE if q.settled else AT_END_NOTE) if d['at_end'] else ''}"
+            "</td></tr>")
     table = "<table>" + "".join(rows) + "</table>"
     extra = [line.strip() for line in q.lines()[1 + len(q.components):]]
     if extra:

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
 
 from .compile import Compiled, compile_scene
-from .engine import Observe, Run, march, resolve_substeps
+from .engine import SETTLE_TOL, Observe, Run, march, resolve_substeps, settle
 from .errors import MarkovmixError
 from .limits import check_run
 from .observables import optimum_details, sigma_mixture
@@ -66,6 +66,11 @@ class Result:
     means: np.ndarray | None = None
     depth: np.ndarray | None = None
     length_unit: str | None = None
+    settled: bool = False
+
+    def with_settling(self, settled: bool, note: str) -> Result:
+        """This result as the run of ``steps="auto"``: ``settled`` and how it was decided."""
+        return replace(self, settled=settled, notes=self.notes + (note,))
 
     @property
     def mean_fractions(self) -> np.ndarray:
@@ -98,7 +103,8 @@ class Result:
         """
         return quality(self.sigma, self.mean_fractions, self.components, name,
                        tolerance=tolerance, spec=spec, weights=weights, particles=particles,
-                       transition_duration=self.transition_duration, time_unit=self.time_unit)
+                       transition_duration=self.transition_duration, time_unit=self.time_unit,
+                       settled=self.settled)
 
     @property
     def optimum_mixture(self) -> int:
@@ -248,10 +254,42 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
     )
 
 
+def settling_steps(scene: Scene, *, substeps: Substeps = 1, tol: float = SETTLE_TOL,
+                   backend: str = "auto") -> tuple[int, bool, str]:
+    """Transitions after which ``scene`` has settled: what ``steps="auto"`` runs.
+
+    The target is the chain's steady state (:func:`markovmix.steady.solve_steady`, at the
+    same substeps); the scene is marched until every fraction is within ``tol`` of it
+    (:func:`markovmix.engine.settle`). Without a steady state (``d = 0`` with a pair of
+    components that never separates, or Newton failing) the run stops when one chunk of
+    transitions changes no fraction by more than ``tol``.
+
+    Returns
+    -------
+    (steps, settled, note) : the number of transitions, whether the scene settled within
+        :data:`markovmix.engine.SETTLE_MAX` of them, and a note saying how it was decided
+    """
+    from .steady import SteadyStateError, solve_steady
+
+    c = compile_scene(as_scene(scene))
+    n = resolve_substeps(c.bound, substeps)
+    try:
+        target = solve_steady(as_scene(scene), substeps=n, backend=backend).state[None]
+        how = f"within {tol:g} of the steady state"
+    except SteadyStateError:
+        target = None
+        how = f"changing by less than {tol:g} over a chunk of transitions (no steady state)"
+    k, ok = settle(c.state[None], c.nu[None], np.array([c.d]), target, tol=tol, substeps=n,
+                   backend=backend)
+    if not ok:
+        return k, False, f"steps auto: not settled after {k} transitions; the run stops there"
+    return k, True, f"steps auto: {k} transitions, every fraction {how}"
+
+
 def simulate(
     scene: Scene,
     *,
-    steps: int | None = None,
+    steps: int | Literal["auto"] | None = None,
     store_states: bool = False,
     substeps: Substeps = 1,
     progress: Callable[[int], None] | None = None,
@@ -263,7 +301,8 @@ def simulate(
     ----------
     scene : a validated :class:`~markovmix.spec.Scene`, or what
         :func:`~markovmix.spec.as_scene` takes (a built-in name, a path, a dict)
-    steps : horizon; ``None`` uses ``scene.steps``
+    steps : horizon; ``None`` uses ``scene.steps``; ``"auto"`` runs until the state has
+        settled (:func:`settling_steps`), so every minimum of the curves lies inside the run
     store_states : keep the full state history (``Result.states``); off by default
     substeps : ``1`` (the scene's time step), an integer ``n`` or ``"auto"``: each
         transition is ``n`` kernel steps with ``d/n`` and ``nu/n``. This changes the
@@ -279,14 +318,20 @@ def simulate(
     ResourceError
         The run would not fit in memory, or its times would overflow (checked first).
     """
-    c = compile_scene(as_scene(scene))
+    scene = as_scene(scene)
+    c = compile_scene(scene)
+    settled = None
+    if isinstance(steps, str) and steps == "auto":
+        steps, ok, note = settling_steps(scene, substeps=substeps, backend=backend)
+        settled = (ok, note)
     k = c.steps if steps is None else _check_steps(steps)
     check_run(k, *c.state.shape, store_states=store_states, transition_duration=c.transition_duration)
     n = resolve_substeps(c.bound, substeps)
     run = march(c.state[None], c.nu[None], np.array([c.d]), k, substeps=n,
                 observe=Observe(states="all" if store_states else None), progress=progress,
                 names=c.names, backend=backend)
-    return _result(c, k, run, 0)
+    result = _result(c, k, run, 0)
+    return result if settled is None else result.with_settling(*settled)
 
 
 def simulate_batch(
