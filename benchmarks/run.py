@@ -1,10 +1,10 @@
-"""Speed against error, and throughput, of markovmix. One command:
+"""Speed against error, and the engine's cost, of markovmix. One command:
 
     python benchmarks/run.py            # full run (about 15 min on 2 cores)
     python benchmarks/run.py --quick    # smaller sizes, a smoke test (a few minutes);
                                         # writes to /tmp/markovmix-quick/, not docs/
 
-Writes docs/performance.md, docs/figures/work_precision.png, docs/figures/throughput.png
+Writes docs/performance.md, docs/figures/work_precision.png, docs/figures/engine.png
 and the raw numbers to benchmarks/results.json. Not part of the test suite.
 
 What is measured
@@ -19,16 +19,17 @@ H = 7 cm, D = 2 cm^2/min, V = 2.1, 2.95, 1.1 cm/min, layers 1/2/4 cm, dt = 0.1 (
 - the profiles: ``max |P(t) - P_ref(t)|`` over components and the seven 1-cm layers
   (cell averages) at t = 1, 2 and 5 min,
 
-against the wall time of one run, for: the discrete chain (``simulate``) at each m; the
-chain with Richardson extrapolation over (m, 2m); the continuous-time ODE
+against the wall time of one run, for: the discrete chain (``simulate`` itself, on each
+backend) at each m; the chain with Richardson extrapolation over (m, 2m); the continuous-time ODE
 (``solve_continuous``, BDF with banded Jacobian) at several m and tolerances, also with
 Richardson over (m, 2m); and FiPy solving the continuum PDE (benchmarks/fipy_solver.py).
 The reference is the ODE at m = 7*2^k for three fine grids with tight tolerances,
 extrapolated to dx -> 0 by two Richardson levels (orders 1 and 2).
 
-Throughput: cost of one transition against m (kernel.step, the compiled fastkernel.step
-and np.copyto of the state), against N, and against the number of scenes in a batch;
-batch of 10^4 paper-size scenes against a Python loop over scenes.
+The engine (benchmarks/engine_bench.py): for each backend, the paper's case in-process, the
+cost of one transition against m (with np.copyto of the state as the unit), against N and
+against the number of scenes in a batch, 10^4 paper-size scenes in one batch, where
+``auto`` switches, the first-call compile time, and ``markovmix run`` as a whole process.
 
 Timings: time.perf_counter, the median (and min) of repeated runs; os.getloadavg() is
 recorded next to each group because the machine may be shared.
@@ -52,17 +53,14 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 sys.path.insert(0, str(HERE))
 
-from markovmix import fastkernel  # noqa: E402
+from engine_bench import engine_benchmarks  # noqa: E402
+
+from markovmix import compile_scene, simulate  # noqa: E402
 from markovmix.continuous import solve_continuous  # noqa: E402
-from markovmix.convergence import (  # noqa: E402
-    coarse_average,
-    coarse_sigma,
-    observe_chain,
-    parabola_minimum,
-)
-from markovmix.kernel import displaceable, step  # noqa: E402
+from markovmix.convergence import coarse_sigma, parabola_minimum  # noqa: E402
+from markovmix.engine import Observe, layer_average, march  # noqa: E402
+from markovmix.observables import sigma_mixture  # noqa: E402
 from markovmix.physical import paper_experiment  # noqa: E402
-from markovmix.simulate import march  # noqa: E402
 
 T_END = 10.0
 T_GRID = np.round(np.arange(0, 101) * 0.1, 12)  # sigma-curve comparison times (min)
@@ -130,7 +128,7 @@ def machine() -> dict[str, Any]:
 
 def layers(S: np.ndarray) -> np.ndarray:
     """(..., N, m) -> (..., N, 7): averages over the seven 1-cm layers (m a multiple of 7)."""
-    return coarse_average(S, LAYERS)
+    return layer_average(S, LAYERS)
 
 
 def observables(t: np.ndarray, curve: np.ndarray, profiles: np.ndarray) -> dict[str, Any]:
@@ -162,15 +160,23 @@ def richardson(fine: dict[str, Any], coarse: dict[str, Any], p: float = 1.0) -> 
 # -- the methods -------------------------------------------------------------------------
 
 
-def run_chain(m: int, compiled: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The discrete chain at m cells (kernel.step, as markovmix.convergence.run_level, or
-    fastkernel.step with ``compiled``), observing the 7-layer sigma every transition;
-    returns (times, curve, profiles)."""
+def run_chain(m: int, backend: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The discrete chain at m cells through the engine on ``backend``, observed on the
+    seven layers (the sigma of the layer averages every transition, the layer averages at
+    T_PROFILE); returns (times, curve, profiles)."""
     sc = paper_experiment(m).to_scene()
+    c = compile_scene(sc)
     dt = sc.transition_duration
     at = [int(round(tp / dt)) for tp in T_PROFILE]
-    curve, prof = observe_chain(sc, at, LAYERS, kernel=fastkernel.step if compiled else step)
-    return np.arange(sc.steps + 1) * dt, curve, prof
+    run = march(c.state[None], c.nu[None], np.array([c.d]), c.steps,
+                observe=Observe(states=at, layers=LAYERS), backend=backend)
+    return np.arange(sc.steps + 1) * dt, sigma_mixture(run.sigma[:, 0]), run.states[:, 0]
+
+
+def time_chain(m: int, backend: str, repeats: int) -> dict[str, Any]:
+    """Wall time of ``simulate`` itself (sigma every transition) at m cells on ``backend``."""
+    sc = paper_experiment(m).to_scene()
+    return measure(lambda: simulate(sc, backend=backend), repeats)
 
 
 def run_ode(m: int, rtol: float, atol: float | None = None) -> dict[str, Any]:
@@ -224,16 +230,18 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
     chain_ms = [7, 14, 28, 56] if args.quick else [7, 14, 28, 56, 112, 224]
     chain_obs: dict[int, dict[str, Any]] = {}
     chain_time: dict[int, dict[str, Any]] = {}
-    print("discrete chain", flush=True)
+    print("discrete chain (simulate, each backend)", flush=True)
     for m in chain_ms:
-        reps = args.repeats if m <= 56 else max(1, min(args.repeats, 3))
-        tm, (t, curve, prof) = measure(lambda m=m: run_chain(m), reps, warmup=m <= 56, keep=True)
-        chain_obs[m] = observables(t, curve, prof)
-        chain_time[m] = tm
-        add("chain", f"m={m}", tm, chain_obs[m], m=m, steps=len(t) - 1)
-        if fastkernel.AVAILABLE:
-            tm = measure(lambda m=m: run_chain(m, True), reps, warmup=True)
-            add("chain (numba)", f"m={m}", tm, chain_obs[m], m=m, steps=len(t) - 1)
+        for backend, family in (("numpy", "chain"), ("numba", "chain (numba)")):
+            if backend == "numpy" and m > 112:
+                continue  # about 20 min a run at m = 224: the numba row stands for it
+            reps = args.repeats if m <= 56 else max(1, min(args.repeats, 3))
+            t, curve, prof = run_chain(m, backend)
+            obs = observables(t, curve, prof)
+            tm = time_chain(m, backend, reps)
+            add(family, f"m={m}", tm, obs, m=m, steps=len(t) - 1)
+            if backend == "numba":
+                chain_obs[m], chain_time[m] = obs, tm
     for m in chain_ms[:-1]:
         tm = {"median": chain_time[m]["median"] + chain_time[2 * m]["median"],
               "min": chain_time[m]["min"] + chain_time[2 * m]["min"],
@@ -295,159 +303,6 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
             "reference_info": ref_info, "rows": rows, "fipy": fipy_info}
 
 
-# -- throughput ---------------------------------------------------------------------------
-
-
-def random_scenes(rng: np.random.Generator, B: int, N: int, m: int):
-    """B valid scenes (rates within the validity bound, d = 0.2 scaled) with random states."""
-    S = rng.random((B, N, m))
-    S /= S.sum(axis=-2, keepdims=True)
-    nu = np.triu(rng.uniform(0.05, 1.0, (B, N, N)), 1)
-    d = np.full((B, 1, 1), 0.2)
-    nu *= 0.25 / nu.max(axis=(-2, -1), keepdims=True)  # 2d + 2 max nu <= 0.9
-    lift = displaceable(nu).astype(float)[..., None]
-    return S, nu, d, lift
-
-
-def kernel_timer(fn: Callable, S, nu, d, lift, steps: int) -> Callable[[], None]:
-    """``steps`` transitions with ``fn`` (two ping-pong buffers for the compiled kernel)."""
-    if fn is step:
-        def run() -> None:
-            x = S
-            for _ in range(steps):
-                x, _ = step(x, nu, d, lift)
-    else:
-        bufs = [S.copy(), np.empty_like(S)]
-
-        def run() -> None:
-            for k in range(steps):
-                fastkernel.step(bufs[k % 2], nu, d, lift, out=bufs[(k + 1) % 2])
-    return run
-
-
-def throughput(args: argparse.Namespace) -> dict[str, Any]:
-    rng = np.random.default_rng(1)
-    out: dict[str, Any] = {"numba": fastkernel.AVAILABLE, "block": fastkernel.BLOCK}
-    kernels = [("numpy", step)] + ([("numba", fastkernel.step)] if fastkernel.AVAILABLE else [])
-
-    # cost per transition against m
-    ms = [10, 100, 1000, 10**4, 10**5] + ([] if args.quick else [10**6])
-    per_m = []
-    print("cost per transition against m (N = 3)", flush=True)
-    for m in ms:
-        S, nu, d, lift = random_scenes(rng, 1, 3, m)
-        steps = max(1, int((2e5 if not args.quick else 5e4) // m))
-        row: dict[str, Any] = {"m": m}
-        buf = np.empty_like(S)
-
-        def copy(steps=steps, S=S, buf=buf) -> None:
-            for _ in range(steps):
-                np.copyto(buf, S)
-        row["copy"] = measure(copy, args.repeats, 1)
-        row["copy"]["per"] = row["copy"]["median"] / steps
-        for name, fn in kernels:
-            tm = measure(kernel_timer(fn, S, nu, d, lift, steps), args.repeats)
-            tm["per"] = tm["median"] / steps
-            tm["per_min"] = tm["min"] / steps
-            row[name] = tm
-
-        def facade(S=S, nu=nu, d=d, steps=steps) -> None:
-            march(S, nu, d[:, 0, 0], steps)
-        tm = measure(facade, args.repeats)
-        tm["per"] = tm["median"] / steps
-        row["march"] = tm
-        per_m.append(row)
-        print(f"  m={m:>8d}: copy {row['copy']['per']:.3e} s  numpy {row['numpy']['per']:.3e} s  "
-              + (f"numba {row['numba']['per']:.3e} s  " if 'numba' in row else "")
-              + f"march {row['march']['per']:.3e} s", flush=True)
-    out["per_m"] = per_m
-    fits = {}
-    for name in ["numpy", "march"] + (["numba"] if fastkernel.AVAILABLE else []) + ["copy"]:
-        mm_ = np.array([r["m"] for r in per_m], dtype=float)
-        tt = np.array([r[name]["per"] for r in per_m])
-        big = mm_ >= 1e3
-        slope = float(np.polyfit(np.log(mm_[big]), np.log(tt[big]), 1)[0])
-        fits[name] = {"loglog_slope_m_ge_1e3": slope, "overhead_s": float(tt[0]),
-                      "per_cell_s": float((tt[-1] - tt[0]) / (mm_[-1] - mm_[0]))}
-    out["fits_m"] = fits
-
-    # cost against N
-    m_n = 10**5 if not args.quick else 10**4
-    per_n = []
-    print(f"cost per transition against N (m = {m_n})", flush=True)
-    for N in (2, 3, 4, 6, 8):
-        S, nu, d, lift = random_scenes(rng, 1, N, m_n)
-        steps = 5 if not args.quick else 10
-        row = {"N": N}
-        for name, fn in kernels:
-            tm = measure(kernel_timer(fn, S, nu, d, lift, steps), args.repeats)
-            tm["per"] = tm["median"] / steps
-            row[name] = tm
-        buf = np.empty_like(S)
-        row["copy"] = measure(lambda S=S, buf=buf: np.copyto(buf, S), args.repeats, 20)
-        row["copy"]["per"] = row["copy"]["median"]
-        per_n.append(row)
-        print(f"  N={N}: numpy {row['numpy']['per']:.3e} s"
-              + (f"  numba {row['numba']['per']:.3e} s" if 'numba' in row else ""), flush=True)
-    out["per_n"] = per_n
-    out["m_for_n"] = m_n
-
-    # batches of paper-size scenes (N = 3, m = 7)
-    B = 10**4
-    T = 100
-    S, nu, d, lift = random_scenes(rng, B, 3, 7)
-    print(f"batch of {B} paper-size scenes, {T} transitions", flush=True)
-    batch: dict[str, Any] = {"B": B, "transitions": T}
-    tb = measure(lambda: march(S, nu, d[:, 0, 0], T), max(3, args.repeats // 2))
-    n_loop = 100 if args.quick else 300
-    tl = measure(lambda: [march(S[i:i + 1], nu[i:i + 1], d[i:i + 1, 0, 0], T) for i in range(n_loop)],
-                 3)
-    batch["march_batched"] = tb
-    batch["march_loop"] = tl | {"scenes_timed": n_loop}
-    batch["march_batched_rate"] = B * T / tb["median"]
-    batch["march_loop_rate"] = n_loop * T / tl["median"]
-    batch["march_speedup"] = batch["march_batched_rate"] / batch["march_loop_rate"]
-    for name, fn in kernels:
-        kb = measure(kernel_timer(fn, S, nu, d, lift, T), max(3, args.repeats // 2))
-        one = [kernel_timer(fn, S[i:i + 1], nu[i:i + 1], d[i:i + 1], lift[i:i + 1], T)
-               for i in range(n_loop)]
-        kl = measure(lambda one=one: [f() for f in one], 3)
-        batch[f"{name}_batched_rate"] = B * T / kb["median"]
-        batch[f"{name}_loop_rate"] = n_loop * T / kl["median"]
-        batch[f"{name}_speedup"] = batch[f"{name}_batched_rate"] / batch[f"{name}_loop_rate"]
-        batch[f"{name}_batched"] = kb
-        batch[f"{name}_loop"] = kl
-    print(f"  march: batched {batch['march_batched_rate']:.3g} scene-transitions/s, loop "
-          f"{batch['march_loop_rate']:.3g}/s, speedup {batch['march_speedup']:.1f}x", flush=True)
-    for name, _ in kernels:
-        print(f"  {name} kernel: batched {batch[name + '_batched_rate']:.3g}/s, loop "
-              f"{batch[name + '_loop_rate']:.3g}/s, speedup {batch[name + '_speedup']:.1f}x", flush=True)
-    out["batch"] = batch
-
-    # cost against the number of scenes
-    per_b = []
-    print("cost per scene-transition against batch size (N = 3, m = 7)", flush=True)
-    for Bs in (1, 10, 100, 1000, 10**4, 10**5):
-        S, nu, d, lift = random_scenes(rng, Bs, 3, 7)
-        T_b = max(2, int(2e5 // Bs)) if not args.quick else max(2, int(5e4 // Bs))
-        T_b = min(T_b, 200)
-        row = {"B": Bs}
-        for name, fn in kernels:
-            tm = measure(kernel_timer(fn, S, nu, d, lift, T_b), max(3, args.repeats // 2))
-            tm["per_scene_transition"] = tm["median"] / (T_b * Bs)
-            row[name] = tm
-        tm = measure(lambda S=S, nu=nu, d=d, T_b=T_b: march(S, nu, d[:, 0, 0], T_b),
-                     max(3, args.repeats // 2))
-        tm["per_scene_transition"] = tm["median"] / (T_b * Bs)
-        row["march"] = tm
-        per_b.append(row)
-        print(f"  B={Bs:>6d}: numpy {row['numpy']['per_scene_transition']:.3e} s"
-              + (f"  numba {row['numba']['per_scene_transition']:.3e} s" if 'numba' in row else "")
-              + f"  march {row['march']['per_scene_transition']:.3e} s", flush=True)
-    out["per_b"] = per_b
-    return out
-
-
 # -- report ---------------------------------------------------------------------------------
 
 
@@ -458,7 +313,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fipy-repeats", type=int, default=3)
     ap.add_argument("--sweeps", type=int, default=2, help="FiPy Picard sweeps per time step")
     ap.add_argument("--skip-fipy", action="store_true")
-    ap.add_argument("--only", choices=["throughput", "precision"], default=None)
+    ap.add_argument("--only", choices=["engine", "precision"], default=None)
     ap.add_argument("--results", type=Path, default=None,
                     help="default benchmarks/results.json (--quick: /tmp/markovmix-quick/)")
     ap.add_argument("--doc", type=Path, default=None, help="default docs/performance.md")
@@ -480,9 +335,9 @@ def main(argv: list[str] | None = None) -> int:
                            "load_start": os.getloadavg()}
     if args.results.exists() and args.only:
         old = json.loads(args.results.read_text())
-        res.update({k: old[k] for k in ("throughput", "precision") if k in old})
-    if args.only in (None, "throughput"):
-        res["throughput"] = throughput(args)
+        res.update({k: old[k] for k in ("engine", "precision") if k in old})
+    if args.only in (None, "engine"):
+        res["engine"] = engine_benchmarks(args.quick, args.repeats)
     if args.only in (None, "precision"):
         res["precision"] = work_precision(args)
     res["load_end"] = os.getloadavg()
