@@ -526,6 +526,7 @@ def test_memory_for_states_and_each_format_is_checked_before_marching(
     scene, _, out = files
     steps = 5000  # states: 5001 x 2 x 7 x 8 B = 0.56 MB; as JSON ~11 MB
     monkeypatch.setattr(limits, "available_memory", lambda: 4_000_000)
+    monkeypatch.setattr(limits, "SMALL_BYTES", 0)  # needs this small are not checked
     marched = []
     real = cli.simulate
     monkeypatch.setattr(cli, "simulate", lambda *a, **k: marched.append(1) or real(*a, **k))
@@ -536,6 +537,17 @@ def test_memory_for_states_and_each_format_is_checked_before_marching(
         assert not marched and not any(out.iterdir())
     else:
         assert _cli(argv)[0] == 0 and marched
+
+
+def test_small_needs_do_not_read_the_available_memory(monkeypatch):
+    def unknown():
+        raise AssertionError("read the available memory for a small run")
+
+    monkeypatch.setattr(limits, "available_memory", unknown)
+    mm.simulate(mm.load_scene("paper-ternary"))  # a few kB
+    monkeypatch.setattr(limits, "available_memory", lambda: 4_000_000)
+    with pytest.raises(mm.MarkovmixError, match="not enough memory"):
+        limits.check_memory(limits.SMALL_BYTES + 1, "this", "less")
 
 
 def test_huge_bad_matrix_gives_a_short_message(tmp_path):

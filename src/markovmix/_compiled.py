@@ -31,6 +31,10 @@ exactly constant, so it is accumulated in one pass as ``sum (x - mu_a)^2`` with 
 cancellation. With ``layers = L < m`` it is the sigma of the averages over ``L`` equal
 blocks of cells (the observation grid of the convergence study and of fitting).
 
+Observations are written scene-major (``sigma_out[b, k, a]``, ``layers_out[b, i, a, l]``):
+each scene's rows are contiguous, which keeps the threads of a large batch out of each
+other's cache lines; the engine hands them out as transposed views.
+
 Rounding differs from the numpy backend only in the order of sums (running and
 per-column partial sums here, pairwise sums there) and in one reciprocal per cell in
 the normalisation: a few ulps per step, which the rebalance keeps from accumulating.
@@ -107,7 +111,7 @@ def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b):  # pragma: no cove
         if srow >= 0:
             for a in range(N):
                 for k in range(c0, c1):
-                    layers_out[srow, b, a, j0 + k] = R[a, k]
+                    layers_out[b, srow, a, j0 + k] = R[a, k]
         return
     for a in range(N):
         mu = wk[_MU, a]
@@ -122,7 +126,7 @@ def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b):  # pragma: no cove
                 sq += dev * dev
                 acc = 0.0
                 if srow >= 0:
-                    layers_out[srow, b, a, j // q] = avg
+                    layers_out[b, srow, a, j // q] = avg
         wk[_ACC, a] = acc
         wk[_SQ, a] = sq
 
@@ -377,7 +381,7 @@ def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, 
         wk[_T, a] = t
         wk[_MU, a] = t / m
         wk[_LIFT, a] = lift[b, a]
-    want_sigma = sigma_out.shape[0] > 0
+    want_sigma = sigma_out.shape[1] > 0
     want = want_sigma or steps_at.shape[0] > 0
     p = 0
     while p < steps_at.shape[0] and steps_at[p] < k0 + (1 if k0 > 0 else 0):
@@ -408,7 +412,7 @@ def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, 
                 if want_sigma:
                     _sigma_sums(wk, SQc, N)
                     for a in range(N):
-                        sigma_out[k, b, a] = math.sqrt(wk[_SQ, a] / layers)
+                        sigma_out[b, k, a] = math.sqrt(wk[_SQ, a] / layers)
                 if srow >= 0:
                     p += 1
             if check and (stay_best[0] < -NEG_TOL or fill_best[0] < -NEG_TOL):
@@ -429,7 +433,7 @@ def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, 
     if observe and want_sigma:
         _sigma_sums(wk, SQc, N)
         for a in range(N):
-            sigma_out[k1, b, a] = math.sqrt(wk[_SQ, a] / layers)
+            sigma_out[b, k1, a] = math.sqrt(wk[_SQ, a] / layers)
 
 
 @_jit

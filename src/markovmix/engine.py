@@ -251,12 +251,17 @@ def march(
     checks = (validity_bound(nu_s, d_s) > 1.0) if check is None else np.full(B, bool(check))
     checks = np.asarray(checks, dtype=np.bool_).reshape(B)
     name, notes = resolve_backend(backend, B, n, m, steps * nsub)
-    sig = np.empty((steps + 1, B, n)) if observe.sigma else None
-    states = np.empty((at.size, B, n, layers)) if at.size else None
     if name == "numba":
-        final = _march_numba(S, nu_s, d_s, lift, steps, nsub, checks, sig, at, states, layers,
-                             progress, names)
+        # scene-major buffers (see markovmix._compiled), returned as transposed views
+        sig_b = np.empty((B, steps + 1 if observe.sigma else 0, n))
+        states_b = np.empty((B, at.size, n, layers))
+        final = _march_numba(S, nu_s, d_s, lift, steps, nsub, checks, sig_b, at, states_b,
+                             layers, progress, names)
+        sig = sig_b.transpose(1, 0, 2) if observe.sigma else None
+        states = states_b.transpose(1, 0, 2, 3) if at.size else None
     else:
+        sig = np.empty((steps + 1, B, n)) if observe.sigma else None
+        states = np.empty((at.size, B, n, layers)) if at.size else None
         final = _march_numpy(S, nu_s, d_s, lift, steps, nsub, bool(checks.any()), sig, at,
                              states, layers, progress, names)
     if progress is not None:
@@ -353,15 +358,13 @@ def _march_numpy(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
 
 
 def _march_numba(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray, steps: int,
-                 nsub: int, checks: np.ndarray, sig: np.ndarray | None, at: np.ndarray,
-                 states: np.ndarray | None, layers: int,
+                 nsub: int, checks: np.ndarray, sig: np.ndarray, at: np.ndarray,
+                 states: np.ndarray, layers: int,
                  progress: Callable[[int], None] | None,
                  names: Sequence[str] | None) -> np.ndarray:
     cm = _load_compiled()
     B, n, m = S.shape
     nu = np.ascontiguousarray(nu)
-    sig_arr = sig if sig is not None else np.empty((0, B, n))
-    st_arr = states if states is not None else np.empty((0, B, n, layers))
     # the volumes every rebalance restores: the initial ones, summed as the numpy backend does
     totals = S.sum(axis=-1)
     viol = np.zeros((B, cm.VIOLATION_FIELDS))
@@ -369,12 +372,15 @@ def _march_numba(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
     per_step = _NUMBA_ENTRY_SECONDS * B * n * m * nsub
     chunk = steps if progress is None else max(1, int(_CHUNK_SECONDS / max(per_step, 1e-12)))
     # threads pay off for many scenes; one large scene is a serial sweep
-    threads = numba_threads()
-    run = cm.run_parallel if B >= 2 * threads and threads > 1 and B * n * m >= 4096 else cm.run_serial
+    run = cm.run_serial
+    if B > 1 and B * n * m >= 4096:
+        threads = numba_threads()
+        if threads > 1 and B >= 2 * threads:
+            run = cm.run_parallel
     k0 = 0
     while True:
         k1 = min(steps, k0 + chunk)
-        run(S, nu, d, lift, totals, k0, k1, nsub, checks, sig_arr, at, st_arr, layers, viol)
+        run(S, nu, d, lift, totals, k0, k1, nsub, checks, sig, at, states, layers, viol)
         bad = viol[:, cm._V_SWEEP] >= 0
         if bad.any():
             raise _compiled_violation(cm, viol, bad, nsub, names)

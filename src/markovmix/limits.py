@@ -20,6 +20,10 @@ JSON_BYTES_PER_VALUE = 16 * 8
 CSV_SIGMA_BYTES_PER_VALUE = 6 * 8
 #: Extra memory of an ``.npz`` export per float value (written in chunks).
 NPZ_BYTES_PER_VALUE = 8
+#: Needs below this are not compared with the available memory: reading it costs about
+#: 50 us (three files), which is most of what a small run costs on the compiled backend,
+#: and no machine that runs Python lacks 64 MB.
+SMALL_BYTES = 64 * 2**20
 
 
 def _read_int(path: str) -> int | None:
@@ -96,6 +100,8 @@ def check_memory(needed: int, what: str, fix: str) -> None:
     if needed > sys.maxsize:
         raise ResourceError(f"not enough memory: {what} would need {needed:.3g} bytes, more than "
                             f"any array can hold; {fix}")
+    if needed < SMALL_BYTES:
+        return
     avail = available_memory()
     if avail is not None and needed > avail:
         raise ResourceError(f"not enough memory: {what} would need about {_gb(needed)}, but "

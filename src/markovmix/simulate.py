@@ -247,7 +247,7 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
         notes=tuple(notes),
         backend=run.backend,
         # the chain keeps each component's volume, so the initial means are the means
-        means=c.state.mean(axis=1),
+        means=c.state.sum(axis=1) / c.state.shape[1],
         depth=None if c.height is None else
         (np.arange(c.state.shape[-1]) + 0.5) * (c.height / c.state.shape[-1]),
         length_unit=c.length_unit,
@@ -328,8 +328,8 @@ def simulate(
     check_run(k, *c.state.shape, store_states=store_states, transition_duration=c.transition_duration)
     n = resolve_substeps(c.bound, substeps)
     run = march(c.state[None], c.nu[None], np.array([c.d]), k, substeps=n,
-                observe=Observe(states="all" if store_states else None), progress=progress,
-                names=c.names, backend=backend)
+                observe=Observe(states="all" if store_states else None),
+                check=c.bound / n > 1.0, progress=progress, names=c.names, backend=backend)
     result = _result(c, k, run, 0)
     return result if settled is None else result.with_settling(*settled)
 
