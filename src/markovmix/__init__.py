@@ -1,6 +1,8 @@
 """markovmix: a nonlinear Markov chain cell model of mixing and segregation of
 N-component particulate solids (after Mizonov et al., Particuology 31, 2017)."""
 
+from importlib import metadata as _metadata
+
 from .compile import Compiled, compile_scene
 from .errors import MarkovmixError, SceneLoadError, ValidityError, format_validation_error
 from .kernel import dense, displaceable, segregation_probabilities, transition_matrices, validity_bound
@@ -9,7 +11,10 @@ from .engine import Observe, Run, march
 from .simulate import Result, simulate, simulate_batch
 from .spec import Component, Scene, builtin_scenes, load_scene
 
-__version__ = "0.1.0"
+try:  # one place for the version: the package metadata, written from pyproject.toml
+    __version__ = _metadata.version("markovmix")
+except _metadata.PackageNotFoundError:  # pragma: no cover - a source tree that was not installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "Component", "Compiled", "Observe", "Run", "MarkovmixError", "Result", "Scene", "SceneLoadError",
