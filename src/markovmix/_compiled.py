@@ -75,25 +75,31 @@ _jit = numba.njit(cache=True, error_model="numpy")
 def _load(src, j0, c0, c1, R, cs, wk, pending):  # pragma: no cover
     """Cells ``j0 + c0 .. j0 + c1 - 1`` of ``src`` into columns ``c0 .. c1 - 1`` of ``R``,
     with the pending rebalance applied: ``x_a = src[a] f_a``, then ``x / sum_a x``."""
+    # rows are taken as 1-d views once per block: unit stride, so the loops vectorize
     N = src.shape[0]
     if not pending:
         for a in range(N):
+            sa = src[a]
+            Ra = R[a]
             for k in range(c0, c1):
-                R[a, k] = src[a, j0 + k]
+                Ra[k] = sa[j0 + k]
         return
     for k in range(c0, c1):
         cs[k] = 0.0
     for a in range(N):
         f = wk[_F, a]
+        sa = src[a]
+        Ra = R[a]
         for k in range(c0, c1):
-            x = src[a, j0 + k] * f
-            R[a, k] = x
+            x = sa[j0 + k] * f
+            Ra[k] = x
             cs[k] += x
     for k in range(c0, c1):
         cs[k] = 1.0 / cs[k]
     for a in range(N):
+        Ra = R[a]
         for k in range(c0, c1):
-            R[a, k] *= cs[k]
+            Ra[k] *= cs[k]
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -105,9 +111,11 @@ def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b):  # pragma: no cove
     if q == 1:
         for a in range(N):
             mu = wk[_MU, a]
+            Ra = R[a]
+            Qa = SQc[a]
             for k in range(c0, c1):
-                dev = R[a, k] - mu
-                SQc[a, k] += dev * dev
+                dev = Ra[k] - mu
+                Qa[k] += dev * dev
         if srow >= 0:
             for a in range(N):
                 for k in range(c0, c1):
@@ -214,18 +222,21 @@ def _sweep(src, dst, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, 
         for k in range(ne):
             F[k] = 0.0
         for a in range(N):
+            Ra = R[a]
+            G1a = G1[a]
             for k in range(ne):
                 V[k] = 0.0
             for c in range(a + 1, N):
                 nac = nu[a, c]
+                Rc = R[c]
                 for k in range(ne):
-                    V[k] += nac * R[c, k + 1]
+                    V[k] += nac * Rc[k + 1]
             for k in range(ne):
-                dn = V[k] * R[a, k]
-                G1[a, k] = d * (R[a, k] - R[a, k + 1]) + dn
+                dn = V[k] * Ra[k]
+                G1a[k] = d * (Ra[k] - Ra[k + 1]) + dn
                 F[k] += dn
             for k in range(ne, n + 1):
-                G1[a, k] = 0.0  # no interface below the bottom cell
+                G1a[k] = 0.0  # no interface below the bottom cell
             if check:
                 for k in range(ne):
                     stay = 1.0 - d - V[k]
@@ -236,9 +247,12 @@ def _sweep(src, dst, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, 
             cs[k] = 0.0
         for a in range(N):
             la = wk[_LIFT, a]
+            Ra = R[a]
+            G1a = G1[a]
+            Wa = W[a]
             for k in range(n):
-                x = la * ((R[a, k + 1] - G1[a, k + 1]) + G1[a, k])
-                W[a, k] = x
+                x = la * ((Ra[k + 1] - G1a[k + 1]) + G1a[k])
+                Wa[k] = x
                 cs[k] += x
         if check:
             for k in range(n):
@@ -247,16 +261,21 @@ def _sweep(src, dst, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, 
             s = cs[k]
             F[k] = F[k] / s if s > 0.0 else 0.0
         for a in range(N):
+            Ra = R[a]
+            G1a = G1[a]
+            Wa = W[a]
+            da = dst[a]
+            RSa = RSc[a]
             for k in range(n):
-                W[a, k] = G1[a, k] - F[k] * W[a, k]
-            y = (R[a, 0] - W[a, 0]) + wk[_CARRY, a]
-            dst[a, j0] = y
-            RSc[a, 0] += y
+                Wa[k] = G1a[k] - F[k] * Wa[k]
+            y = (Ra[0] - Wa[0]) + wk[_CARRY, a]
+            da[j0] = y
+            RSa[0] += y
             for k in range(1, n):
-                y = (R[a, k] - W[a, k]) + W[a, k - 1]
-                dst[a, j0 + k] = y
-                RSc[a, k] += y
-            wk[_CARRY, a] = W[a, n - 1]
+                y = (Ra[k] - Wa[k]) + Wa[k - 1]
+                da[j0 + k] = y
+                RSa[k] += y
+            wk[_CARRY, a] = Wa[n - 1]
     last = m - 1 - (ni - 1) // K * K  # column of the bottom cell in the last block
     for a in range(N):
         s = R[a, last] + wk[_CARRY, a]
