@@ -108,8 +108,19 @@ def engine_benchmarks(quick: bool, repeats: int) -> dict[str, Any]:
         paper[backend] = timed(lambda b=backend: mm.simulate(scene, backend=b), repeats, inner)
     paper["auto"] = timed(lambda: mm.simulate(scene), repeats, 200)
     paper["auto_backend"] = mm.simulate(scene).backend
+    # where the time of the numba case goes: march on arrays, and the compiled run alone
+    c = mm.compile_scene(scene)
+    S0, nu0, d0 = c.state[None], c.nu[None], np.array([c.d])
+    paper["march"] = timed(lambda: march(S0, nu0, d0, 300, backend="numba"), repeats, 200)
+    from markovmix import _compiled as cm
+
+    lift = engine.displaceable(nu0).astype(float)
+    sig_b = np.empty((1, 301, 3))
+    args = (nu0, d0, lift, S0.sum(axis=-1), 0, 300, 1, np.zeros(1, bool), sig_b,
+            np.empty(0, np.int64), np.empty((1, 0, 3, 7)), 7, np.zeros((1, 6)))
+    paper["compiled"] = timed(lambda: cm.run_serial(S0.copy(), *args), repeats, 200)
     out["paper"] = paper
-    for k in ("numpy", "numba", "auto"):
+    for k in ("numpy", "numba", "auto", "march", "compiled"):
         print(f"  {k}: {paper[k]['median'] * 1e3:.3f} ms", flush=True)
 
     print("engine: cost per transition against m (N = 3), sigma every transition", flush=True)
@@ -227,7 +238,10 @@ def engine_text(res: dict[str, Any]) -> list[str]:
          f"| the paper's case (300 transitions with sigma) in-process after the first call, "
          f"≤ 0.1 ms | numba {fmt_t(p['numba']['median'])} (min {fmt_t(p['numba']['min'])}); "
          f"auto ({p['auto_backend']}) {fmt_t(p['auto']['median'])}; numpy "
-         f"{fmt_t(p['numpy']['median'])} | {_verdict(p['numba']['median'] <= 1e-4)} |",
+         f"{fmt_t(p['numpy']['median'])}. Of the numba time, `march` on the compiled arrays "
+         f"takes {fmt_t(p['march']['median'])} and the compiled run itself "
+         f"{fmt_t(p['compiled']['median'])}; the rest is the facade (compiling the scene, "
+         f"checks, the result) | {_verdict(p['numba']['median'] <= 1e-4)} |",
          f"| one transition at m = {big['m']:g}, N = 3, rebalance and sigma included, ≤ 3 "
          f"copies of the state | numba {fmt_t(big['numba']['per'])} = {copies:.1f} copies "
          f"(copy {fmt_t(big['copy'])}); numpy {big['numpy']['per'] / big['copy']:.0f} copies "

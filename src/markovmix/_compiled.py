@@ -109,13 +109,13 @@ def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b):  # pragma: no cove
     layer averages into ``wk[_ACC]`` and their squared deviations into ``wk[_SQ]``."""
     N = R.shape[0]
     if q == 1:
+        # 2-d indexing, no row views: this runs every transition of a small scene, where
+        # the reference counting of a view costs as much as the arithmetic
         for a in range(N):
             mu = wk[_MU, a]
-            Ra = R[a]
-            Qa = SQc[a]
             for k in range(c0, c1):
-                dev = Ra[k] - mu
-                Qa[k] += dev * dev
+                dev = R[a, k] - mu
+                SQc[a, k] += dev * dev
         if srow >= 0:
             for a in range(N):
                 for k in range(c0, c1):
