@@ -18,6 +18,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from report import fmt_t
+
 import markovmix as mm
 from markovmix import engine
 from markovmix.engine import Observe, march
@@ -205,14 +207,6 @@ def engine_benchmarks(quick: bool, repeats: int) -> dict[str, Any]:
 
 
 # -- the report -----------------------------------------------------------------------
-
-
-def fmt_t(s: float) -> str:
-    if s < 1e-3:
-        return f"{s * 1e6:.3g} µs"
-    if s < 1:
-        return f"{s * 1e3:.3g} ms"
-    return f"{s:.3g} s"
 
 
 def _verdict(ok: bool) -> str:
