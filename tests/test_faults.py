@@ -91,6 +91,10 @@ def _valid_args(cmd: str, scene: Path, data: Path, out: Path) -> list:
         "schema": ["schema"],
         "steady": ["steady", scene, "--output", out / "s.json"],
         "fit": ["fit", scene, data, "--free", "dispersion", "--output", out / "f.json"],
+        "sweep": ["sweep", scene, "--vary", "dispersion=0.1,0.2", "--output", out / "t.csv",
+                  "-q"],
+        "design": ["design", scene, "--repeats", 2, "--output", out / "d.json",
+                   "--scene-output", out / "b.json", "-q"],
     }[cmd]
 
 
@@ -184,6 +188,10 @@ SLOTS = {
     "steady": ["steady", "<in:scene>", "--output", "<out:s.json>", "--substeps", "<num:1>"],
     "fit": ["fit", "<in:scene>", "<in:data>", "--free", "dispersion", "--output", "<out:f.json>",
             "--bound", "dispersion=0,<num:0.3>"],
+    "sweep": ["sweep", "<in:scene>", "--vary", "dispersion=0.1:0.3:<num:3>", "--output",
+              "<out:t.csv>", "--chunk", "<num:2>", "-q"],
+    "design": ["design", "<in:scene>", "--repeats", "<num:2>", "--output", "<out:d.json>",
+               "--scene-output", "<out:b.json>", "-q"],
 }
 
 
@@ -251,13 +259,19 @@ def _path_probes(scene, data, out):
     for bad, text in [(long_in, "File name too long"), (nul, "null"), (under_file, "Not a directory")]:
         probes += [(["run", bad], text), (["plot", bad, "-o", out / "f"], text),
                    (["validate", bad], text), (["steady", bad], text),
-                   (["fit", bad, data], text), (["fit", scene, bad], text)]
+                   (["fit", bad, data], text), (["fit", scene, bad], text),
+                   (["sweep", bad, "--vary", "dispersion=0.1"], text),
+                   (["design", bad], text)]
     for bad, text in [(long_out, "File name too long"), (nul, "null"),
                       (under_file, "Not a directory")]:
         probes += [(["run", scene, "--output", bad], text),
                    (["steady", scene, "--output", bad], text),
                    (["fit", scene, data, "--output", bad], text),
-                   (["fit", scene, data, "--plot", str(bad)[:-5] + ".png"], text)]
+                   (["fit", scene, data, "--plot", str(bad)[:-5] + ".png"], text),
+                   (["sweep", scene, "--vary", "dispersion=0.1", "--output", bad], text),
+                   (["design", scene, "--output", bad], text),
+                   (["design", scene, "--scene-output", bad], text),
+                   (["design", scene, "--figure", str(bad)[:-5] + ".png"], text)]
     probes += [(["plot", scene, "-o", out / LONG], "File name too long"),
                (["plot", scene, "-o", nul], "null")]
     return probes
@@ -337,7 +351,7 @@ def _disk_full(*args, **kwargs):
 
 def test_write_failures_exit_2_and_keep_old_outputs(files, monkeypatch):
     scene, data, out = files
-    argvs = {cmd: _valid_args(cmd, *files) for cmd in ("run", "steady", "fit")}
+    argvs = {cmd: _valid_args(cmd, *files) for cmd in ("run", "steady", "fit", "sweep", "design")}
     argvs["fit"] = argvs["fit"] + ["--plot", out / "fig.png"]
     argvs["run_csv"] = ["run", scene, "--steps", 5, "--output", out / "r.csv", "-q"]
     for name, argv in argvs.items():
@@ -366,6 +380,10 @@ def test_output_naming_an_input_is_refused(files):
     _bad_input(["steady", scene, "--output", scene], "is the input file")
     _bad_input(["fit", scene, as_json, "--output", as_json], "is the input file")
     _bad_input(["fit", scene, data, "--output", scene], "is the input file")
+    _bad_input(["sweep", scene, "--vary", "dispersion=0.1", "--output", link], "is the input file")
+    _bad_input(["design", scene, "--scene-output", link], "is the input file")
+    _bad_input(["design", scene, "--output", out / "x.json", "--scene-output", out / "x.json"],
+               "both name")
     fig_scene = out / "figs"
     fig_scene.mkdir()
     (fig_scene / "sigma.png").write_text(scene.read_text())
@@ -380,6 +398,10 @@ def test_output_naming_an_input_is_refused(files):
     (["fit", "{scene}", "{data}", "--plot", "{out}/x.json"], "unknown extension '.json'"),
     (["steady", "{scene}", "--output", "{out}/x.npz"], "unknown extension '.npz'"),
     (["run", "{scene}", "--output", "{out}/x.txt"], "unknown extension '.txt'"),
+    (["sweep", "{scene}", "--vary", "dispersion=0.1", "--output", "{out}/x.npz"],
+     "unknown extension '.npz'"),
+    (["design", "{scene}", "--output", "{out}/x.csv"], "unknown extension '.csv'"),
+    (["design", "{scene}", "--figure", "{out}/x.json"], "unknown extension '.json'"),
 ])
 def test_format_follows_the_extension_or_is_refused(files, argv_tail, text):
     scene, data, out = files

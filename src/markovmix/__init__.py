@@ -8,11 +8,15 @@ from .observables import sigma, sigma_mixture
 from .engine import Observe, Run, march
 from .simulate import Result, simulate, simulate_batch
 from .spec import Component, Scene, builtin_scenes, load_scene
+from .sweeps import SweepResult, sweep
+from .designs import DesignResult, design
+from .uncertainty import Prediction, predict
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Component", "Compiled", "Observe", "Run", "MarkovmixError", "Result", "Scene", "SceneLoadError",
+    "Component", "Compiled", "DesignResult", "Prediction", "SweepResult", "design", "predict",
+    "sweep", "Observe", "Run", "MarkovmixError", "Result", "Scene", "SceneLoadError",
     "ValidityError", "builtin_scenes", "compile_scene", "dense", "displaceable",
     "format_validation_error", "load_scene", "march", "segregation_probabilities", "sigma",
     "sigma_mixture", "simulate", "simulate_batch", "transition_matrices", "validity_bound",

@@ -1,4 +1,4 @@
-"""Command line: ``markovmix run | plot | validate | schema | steady | fit``.
+"""Command line: ``markovmix run | plot | validate | schema | steady | fit | sweep | design``.
 
 One error boundary, :func:`main`, serves every command: bad input of any kind (a
 scene, a path, a number too large, a run too large for memory, a failed write)
@@ -261,6 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .fitcli import register as _register_fit  # markovmix fit (docs/fitting.md)
 
     _register_fit(sub)
+    from .sweepcli import register as _register_sweeps  # markovmix sweep, design (docs/design.md)
+
+    _register_sweeps(sub)
     for cmd in sub.choices.values():  # also after the command: markovmix run x --debug
         cmd.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
                          help="on an unexpected internal error, show the traceback")

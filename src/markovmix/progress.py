@@ -39,6 +39,7 @@ class ProgressBar:
         ``False``: never; ``True``: always (for tests and logs)
     label : text before the bar
     interval : least seconds between two redraws (the last one is always drawn)
+    unit : what is counted ("transitions"; a sweep counts "members")
 
     Examples
     --------
@@ -49,7 +50,7 @@ class ProgressBar:
 
     def __init__(self, total: int, *, stream: IO[Any] | None = None, delay: float = 1.0,
                  width: int = 30, enabled: bool | None = None, label: str = "markovmix",
-                 interval: float = 0.1) -> None:
+                 interval: float = 0.1, unit: str = "transitions") -> None:
         self.total = max(int(total), 0)
         self.stream = sys.stderr if stream is None else stream
         self.delay = float(delay)
@@ -57,6 +58,7 @@ class ProgressBar:
         self.enabled = _is_tty(self.stream) if enabled is None else bool(enabled)
         self.label = label
         self.interval = float(interval)
+        self.unit = unit
         self.last = -float("inf")
         self.start = time.monotonic()
         self.drawn = False
@@ -83,7 +85,7 @@ class ProgressBar:
         else:
             tail = f"{elapsed:5.1f} s"
         self.stream.write(
-            f"\r{self.label} [{bar}] {100 * frac:5.1f}% {self.done}/{self.total} transitions, {tail}"
+            f"\r{self.label} [{bar}] {100 * frac:5.1f}% {self.done}/{self.total} {self.unit}, {tail}"
         )
         self.stream.flush()
         self.drawn = True

@@ -1,0 +1,765 @@
+"""Sweeps: many variants of one scene, each a row of optima and best values.
+
+:func:`sweep` varies numeric fields of a scene (a Cartesian grid of given values, or random
+points in given ranges), runs every variant ("member") through the engine and returns a
+:class:`SweepResult`, one row per member in a fixed column order:
+
+1. one column per varied field, named as given (``dispersion``, ``segregation_rates[0][2]``);
+2. ``status``: ``"ok"``, or the member's own validation or validity message;
+3. ``optimum_mixture`` and ``optimum_<component>``: the transition of the optimum on the
+   chosen measure (:func:`markovmix.observables.optimum_details`, ``global``);
+4. ``min_mixture`` and ``min_<component>``: the measure's best value there (the minimum;
+   the maximum for ``lacey``, where higher is better);
+5. for scenes with a transition duration, ``optimum_time_mixture`` and
+   ``optimum_time_<component>``;
+6. ``compromise`` (the minimax transition of :func:`markovmix.observables.compromise`),
+   when a spec is given.
+
+An invalid member (a value the scene refuses, a run that leaves the validity region) is a
+row with its message; it never stops the sweep.
+
+How members run: every valid member is compiled in the calling process, members are grouped
+by shape (components, cells, substeps), sorted by their own number of steps and cut into
+chunks; each chunk is one call of :func:`markovmix.engine.march` on a batch, run to the
+largest horizon in the chunk, and each member's curves are cut at its own ``steps``. The
+backend is resolved once, here, and passed to every chunk, so every chunk (in this
+process, a process pool or a dask cluster) runs on the same one. On the numba backend each
+scene of a batch is marched by its own loop, so a member's numbers do not depend on which
+members share its chunk: the table is the same, bit for bit, whichever executor ran it.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import math
+import re
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from .compile import Compiled, compile_scene
+from .engine import Observe, march, resolve_backend, resolve_substeps
+from .errors import MarkovmixError, ValidityError, format_validation_error, shorten
+from .export import atomic_write, check_output_path
+from .limits import check_run
+from .quality import DEFAULT_TOLERANCE, check_measure, check_spec, quality
+from .spec import Scene, _read_source, as_scene, parse_json
+
+__all__ = ["Member", "SweepResult", "Vary", "columns", "executor_for", "grid_points", "load_base",
+           "parse_vary", "sample_points", "sweep", "vary_scene", "write_table"]
+
+#: Members per task: large enough that a task's overhead (pickling, scheduling) is small
+#: against its run, small enough that a few tasks keep every worker busy.
+DEFAULT_CHUNK = 256
+#: Largest number of members one sweep may have.
+MAX_MEMBERS = 10_000_000
+
+Base = Any  # a Scene or a PhysicalScene
+
+_PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[[^\[\]]+\])*)(?:\.([A-Za-z_]+))?$")
+
+
+# -- what may vary ---------------------------------------------------------------------
+
+
+def load_base(source: Any) -> Base:
+    """The scene a sweep varies: a physical scene stays physical (so that its physical
+    fields can vary), everything else is read as :func:`markovmix.spec.as_scene` reads it.
+
+    Raises
+    ------
+    SceneLoadError, pydantic.ValidationError, MarkovmixError
+        As :func:`markovmix.spec.load_scene`.
+    """
+    from .physical import PhysicalScene, is_physical
+
+    if isinstance(source, (Scene, PhysicalScene)):
+        return source
+    if isinstance(source, dict):
+        data = source
+    elif isinstance(source, (str, Path)):
+        text, label = _read_source(source)
+        data = parse_json(text, label)
+        if not isinstance(data, dict):
+            from .errors import SceneLoadError
+
+            raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got "
+                                 f"{type(data).__name__}")
+    else:
+        return as_scene(source)
+    if is_physical(data):
+        return PhysicalScene.model_validate(data)
+    return Scene.model_validate(data)
+
+
+def _is_physical(base: Base) -> bool:
+    return hasattr(base, "to_scene")
+
+
+def _numeric_fields(base: Base) -> list[str]:
+    if _is_physical(base):
+        return ["height", "cells", "dispersion_coefficient", "segregation_velocities[a][b]",
+                "initial_layers[i] (a thickness)", "duration", "dt", "safety"]
+    return ["dispersion", "segregation_rates[a][b]", "steps", "transition_duration",
+            "bed_height", "initial_state[a][j]"]
+
+
+def _index(token: str, size: int, names: Sequence[str] | None, name: str) -> int:
+    if names is not None and token in names:
+        return list(names).index(token)
+    try:
+        i = int(token)
+    except ValueError:
+        who = f" or a component name ({', '.join(names)})" if names is not None else ""
+        raise MarkovmixError(f"--vary {name}: index [{token}] is not a whole number{who}") from None
+    if not 0 <= i < size:
+        raise MarkovmixError(f"--vary {name}: index [{i}] is out of range; give 0 to {size - 1}")
+    return i
+
+
+def resolve_field(base: Base, name: str) -> tuple[str, tuple[int, ...]]:
+    """``(field, indices)`` of a varied field such as ``segregation_rates[0][2]``,
+    ``segregation_rates[fine][coarse]`` or ``initial_layers[1]`` (a layer's thickness).
+
+    Raises
+    ------
+    MarkovmixError
+        The field is not a numeric field of this kind of scene, or an index is out of range
+        (the message lists what may vary).
+    """
+    what = "physical scene" if _is_physical(base) else "scene"
+    listed = ", ".join(_numeric_fields(base))
+    m = _PATH.match(name.strip())
+    if m is None:
+        raise MarkovmixError(f"--vary {name!r} is not a field name such as dispersion or "
+                             f"segregation_rates[0][2]; a {what} may vary: {listed}")
+    head, brackets, attr = m.group(1), m.group(2), m.group(3)
+    tokens = re.findall(r"\[([^\[\]]+)\]", brackets)
+    names = list(base.component_names)
+    matrices = {"segregation_rates", "segregation_velocities"}
+    scalars = ({"height", "cells", "dispersion_coefficient", "duration", "dt", "safety"}
+               if _is_physical(base) else
+               {"dispersion", "steps", "transition_duration", "bed_height"})
+    if head in scalars and not tokens and attr is None:
+        return head, ()
+    if head in matrices and hasattr(base, head) and len(tokens) == 2 and attr is None:
+        n = len(names)
+        return head, (_index(tokens[0], n, names, name), _index(tokens[1], n, names, name))
+    if head == "initial_state" and not _is_physical(base) and len(tokens) == 2 and attr is None:
+        return head, (_index(tokens[0], len(names), names, name),
+                      _index(tokens[1], base.n_cells, None, name))
+    if head == "initial_layers" and _is_physical(base) and len(tokens) == 1 and \
+            attr in (None, "thickness"):
+        layers = base.initial_layers
+        if layers is None:
+            raise MarkovmixError(f"--vary {name}: the scene gives initial_state, not "
+                                 "initial_layers; vary the layers of a scene that has them")
+        return head, (_index(tokens[0], len(layers), None, name),)
+    raise MarkovmixError(f"--vary {name!r}: not a numeric field of a {what}; a {what} may "
+                         f"vary: {listed}")
+
+
+def _whole(x: float) -> Any:
+    return int(x) if float(x).is_integer() and abs(x) < 2**62 else x
+
+
+def vary_scene(base: Base, values: Mapping[str, float]) -> Scene:
+    """The chain scene of ``base`` with the fields in ``values`` set, validated.
+
+    A physical scene is changed in physical units and then discretised. Changing one
+    layer's thickness changes the bed height by as much (the other layers stay); changing
+    ``height`` scales every layer to the new height (after any thickness change).
+
+    Raises
+    ------
+    pydantic.ValidationError, MarkovmixError
+        The varied scene is not valid.
+    """
+    data = base.model_dump(exclude_unset=True)
+    data = {k: v for k, v in data.items()}
+    integer = {"cells", "steps"}
+    height_given = False
+    for name, x in values.items():
+        head, idx = resolve_field(base, name)
+        x = float(x)
+        if head in integer:
+            x = _whole(x)
+        if not idx:
+            data[head] = x
+            height_given = height_given or head == "height"
+        elif head == "initial_layers":
+            layers = [dict(layer) if isinstance(layer, dict) else
+                      {"component": layer.component, "thickness": layer.thickness}
+                      for layer in data["initial_layers"]]
+            old = float(layers[idx[0]]["thickness"])
+            layers[idx[0]]["thickness"] = x
+            data["initial_layers"] = layers
+            if not height_given and math.isfinite(x):
+                data["height"] = float(data["height"]) + (x - old)
+        else:
+            matrix = [list(map(float, row)) for row in data[head]]
+            matrix[idx[0]][idx[1]] = x
+            data[head] = matrix
+    if height_given and data.get("initial_layers") and math.isfinite(data["height"]):
+        layers = [dict(layer) if isinstance(layer, dict) else
+                  {"component": layer.component, "thickness": layer.thickness}
+                  for layer in data["initial_layers"]]
+        total = math.fsum(float(layer["thickness"]) for layer in layers)
+        data["initial_layers"] = [{**layer, "thickness": float(layer["thickness"]) *
+                                   data["height"] / total} for layer in layers]
+    varied = type(base).model_validate(data)
+    return varied.to_scene() if _is_physical(varied) else varied
+
+
+# -- the points ------------------------------------------------------------------------
+
+
+def _number(text: str, name: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise MarkovmixError(f"--vary {name}: {text.strip()!r} is not a number; give e.g. "
+                             f"{name}=0.1:0.3:5 or {name}=0.1,0.2,0.3") from None
+    if not math.isfinite(x):
+        raise MarkovmixError(f"--vary {name}: {text.strip()} is not a finite number")
+    return x
+
+
+@dataclass(frozen=True)
+class Vary:
+    """A varied field: its name and either explicit ``values`` or a range
+    ``start:stop:count`` (``count`` evenly spaced values, both ends included)."""
+
+    name: str
+    values: tuple[float, ...]
+    span: tuple[float, float] | None = None  # (start, stop) when given as a range
+
+
+def parse_vary(text: str) -> Vary:
+    """``"FIELD=START:STOP:COUNT"`` or ``"FIELD=a,b,c"`` as a :class:`Vary`.
+
+    Raises
+    ------
+    MarkovmixError
+        Not of these forms, a value that is not a finite number, or a count below 1.
+    """
+    name, eq, rest = text.partition("=")
+    name = name.strip()
+    if not eq or not name or not rest.strip():
+        raise MarkovmixError(f"--vary {text!r} is not FIELD=START:STOP:COUNT or FIELD=a,b,c; "
+                             "give e.g. --vary dispersion=0.1:0.3:5")
+    if ":" in rest:
+        parts = rest.split(":")
+        if len(parts) != 3:
+            raise MarkovmixError(f"--vary {text!r}: a range is START:STOP:COUNT (three parts); "
+                                 f"give e.g. {name}=0.1:0.3:5")
+        lo, hi = _number(parts[0], name), _number(parts[1], name)
+        try:
+            count = int(parts[2])
+        except ValueError:
+            raise MarkovmixError(f"--vary {text!r}: COUNT {parts[2].strip()!r} is not a whole "
+                                 f"number; give e.g. {name}=0.1:0.3:5") from None
+        if not 1 <= count <= MAX_MEMBERS:
+            raise MarkovmixError(f"--vary {text!r}: COUNT is {count}; give 1 to {MAX_MEMBERS}")
+        if count == 1 and lo != hi:
+            raise MarkovmixError(f"--vary {text!r}: one value cannot span {lo:g} to {hi:g}; "
+                                 "give COUNT >= 2 or START = STOP")
+        return Vary(name, tuple(float(x) for x in np.linspace(lo, hi, count)), (lo, hi))
+    values = tuple(_number(x, name) for x in rest.split(","))
+    return Vary(name, values)
+
+
+def _as_vary(vary: Mapping[str, Any] | Sequence[Vary]) -> list[Vary]:
+    if isinstance(vary, Mapping):
+        out = []
+        for name, v in vary.items():
+            if isinstance(v, str):
+                out.append(parse_vary(f"{name}={v}"))
+            elif isinstance(v, tuple) and len(v) == 2 and all(
+                    isinstance(x, (int, float)) for x in v):
+                lo, hi = float(v[0]), float(v[1])
+                out.append(Vary(name, (lo, hi), (lo, hi)))
+            else:
+                vals = np.atleast_1d(np.asarray(v, dtype=float)).ravel()
+                if vals.size == 0 or not np.all(np.isfinite(vals)):
+                    raise MarkovmixError(f"vary[{name!r}] is {shorten(repr(v), 80)}; give a "
+                                         "non-empty list of finite numbers")
+                out.append(Vary(name, tuple(float(x) for x in vals)))
+        return out
+    return list(vary)
+
+
+def grid_points(vary: Sequence[Vary]) -> list[dict[str, float]]:
+    """Every combination of the values (the first field varies slowest)."""
+    return [dict(zip([v.name for v in vary], combo))
+            for combo in itertools.product(*[v.values for v in vary])]
+
+
+def sample_points(vary: Sequence[Vary], samples: int, seed: int | None) -> list[dict[str, float]]:
+    """``samples`` random points: a field given as a range is uniform on it (whole numbers,
+    uniform among them, for ``cells`` and ``steps``); a field given as values takes one of
+    them with equal probability. The same ``seed`` gives the same points."""
+    rng = np.random.default_rng(seed)
+    cols: dict[str, np.ndarray] = {}
+    for v in vary:
+        if v.span is not None:
+            lo, hi = min(v.span), max(v.span)
+            if v.name.strip() in ("cells", "steps"):
+                cols[v.name] = rng.integers(math.ceil(lo), math.floor(hi) + 1, size=samples)
+            else:
+                cols[v.name] = rng.uniform(lo, hi, size=samples)
+        else:
+            cols[v.name] = np.asarray(v.values)[rng.integers(0, len(v.values), size=samples)]
+    return [{k: float(c[i]) for k, c in cols.items()} for i in range(samples)]
+
+
+# -- members and the table ---------------------------------------------------------------
+
+
+@dataclass
+class Member:
+    """One variant: its varied ``values``, the compiled scene or the ``error`` it made."""
+
+    index: int
+    values: dict[str, Any]
+    compiled: Compiled | None = None
+    substeps: int = 1
+    error: str | None = None
+
+
+def columns(varied: Sequence[str], components: Sequence[str], *, timed: bool,
+            spec: bool) -> list[str]:
+    """The table's columns, in their fixed order (module docstring)."""
+    cols = list(varied) + ["status", "optimum_mixture"]
+    cols += [f"optimum_{n}" for n in components]
+    cols += ["min_mixture"] + [f"min_{n}" for n in components]
+    if timed:
+        cols += ["optimum_time_mixture"] + [f"optimum_time_{n}" for n in components]
+    if spec:
+        cols.append("compromise")
+    return cols
+
+
+def _message(exc: BaseException, label: str) -> str:
+    if isinstance(exc, ValidationError):
+        text = format_validation_error(exc, label).replace(" (scene): ", " ")
+    else:
+        text = str(exc)
+    return " ".join(text.split())
+
+
+def make_members(base: Base, points: Sequence[Mapping[str, Any]],
+                 build: Callable[[Mapping[str, Any]], Scene] | None = None,
+                 substeps: int | str = 1) -> list[Member]:
+    """Build and compile every member; a member that cannot be built keeps its error."""
+    build = build or (lambda p: vary_scene(base, p))
+    out = []
+    for i, p in enumerate(points):
+        try:
+            c = compile_scene(build(p))
+            n = resolve_substeps(c.bound, substeps)
+            out.append(Member(i, dict(p), c, n))
+        except (ValidationError, MarkovmixError, ValueError, OverflowError) as exc:
+            out.append(Member(i, dict(p), error=_message(exc, "the varied scene")))
+    return out
+
+
+@dataclass(frozen=True)
+class _Task:
+    """What one chunk needs: plain arrays, so it pickles small and the same everywhere."""
+
+    indices: tuple[int, ...]
+    state: np.ndarray  # (B, N, m)
+    nu: np.ndarray  # (B, N, N)
+    d: np.ndarray  # (B,)
+    steps: tuple[int, ...]
+    substeps: int
+    names: tuple[str, ...]
+    durations: tuple[float | None, ...]
+    backend: str
+    measure: str
+    tolerance: float
+    spec: dict[str, float] | None
+    particles: float | None
+    at_time: float | None
+
+
+def _evaluate(sig: np.ndarray, means: np.ndarray, names: tuple[str, ...], dt: float | None,
+              t: _Task) -> dict[str, Any]:
+    q = quality(sig, means, names, t.measure, tolerance=t.tolerance, spec=t.spec,
+                particles=t.particles, transition_duration=dt)
+    opt = q.optimum
+    row: dict[str, Any] = {"status": "ok", "optimum_mixture": int(opt["mixture"])}
+    for a, n in enumerate(names):
+        row[f"optimum_{n}"] = int(opt["components"][n])
+    row["min_mixture"] = float(q.mixture[opt["mixture"]])
+    for a, n in enumerate(names):
+        row[f"min_{n}"] = float(q.values[opt["components"][n], a])
+    if dt is not None:
+        row["optimum_time_mixture"] = opt["mixture"] * dt
+        for n in names:
+            row[f"optimum_time_{n}"] = opt["components"][n] * dt
+    extra: dict[str, Any] = {"at_end": bool(q.details["mixture"]["at_end"])}
+    if q.compromise is not None:
+        row["compromise"] = int(q.compromise)
+        r = q.spec_ratios
+        assert r is not None
+        extra["compromise_ratio"] = float(np.max(r[q.compromise]))
+    if t.at_time is not None:
+        k = round(t.at_time / (1.0 if dt is None else dt))
+        extra["at_time"] = float(q.mixture[k]) if 0 <= k < q.mixture.size else None
+    row["_extra"] = extra
+    return row
+
+
+def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
+    """Run one chunk and evaluate each member; a member that leaves the validity region
+    gets its message and the chunk runs again without it (the others' numbers do not
+    change: see the module docstring)."""
+    keep = list(range(len(t.indices)))
+    out: list[tuple[int, dict[str, Any]]] = []
+    while keep:
+        k = max(t.steps[i] for i in keep)
+        try:
+            run = march(t.state[keep], t.nu[keep], t.d[keep], k, substeps=t.substeps,
+                        observe=Observe(sigma=True), backend=t.backend, names=t.names)
+        except ValidityError as exc:
+            b = 0 if exc.batch is None else int(exc.batch)
+            msg = re.sub(r"^scene \d+ of the batch, ", "", str(exc))
+            out.append((t.indices[keep[b]], {"status": " ".join(msg.split())}))
+            del keep[b]
+            continue
+        assert run.sigma is not None
+        for j, i in enumerate(keep):
+            sig = run.sigma[: t.steps[i] + 1, j]
+            means = t.state[i].mean(axis=1)
+            out.append((t.indices[i], _evaluate(sig, means, t.names, t.durations[i], t)))
+        break
+    return out
+
+
+def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> list[_Task]:
+    groups: dict[tuple[int, int, int], list[Member]] = {}
+    for mb in members:
+        if mb.compiled is not None:
+            groups.setdefault((*mb.compiled.state.shape, mb.substeps), []).append(mb)
+    tasks = []
+    for (n, m, nsub), mbs in sorted(groups.items()):
+        # similar horizons together: a chunk runs to its longest member
+        mbs = sorted(mbs, key=lambda x: (x.compiled.steps, x.index))  # type: ignore[union-attr]
+        for s in range(0, len(mbs), chunk):
+            part = mbs[s:s + chunk]
+            cs = [x.compiled for x in part]
+            tasks.append(_Task(
+                indices=tuple(x.index for x in part),
+                state=np.stack([c.state for c in cs]), nu=np.stack([c.nu for c in cs]),
+                d=np.array([c.d for c in cs]), steps=tuple(c.steps for c in cs),
+                substeps=nsub, names=cs[0].names,
+                durations=tuple(c.transition_duration for c in cs), backend=backend, **kw))
+    return tasks
+
+
+def resolve_sweep_backend(backend: str, members: Sequence[Member]) -> tuple[str, tuple[str, ...]]:
+    """The one backend every chunk of the sweep uses (its choice made once, for the whole
+    sweep's work)."""
+    ok = [mb for mb in members if mb.compiled is not None]
+    if not ok:
+        return resolve_backend(backend, 1, 1, 1, 0)
+    n, m = ok[0].compiled.state.shape  # type: ignore[union-attr]
+    work = sum(mb.compiled.steps * mb.substeps for mb in ok)  # type: ignore[union-attr]
+    return resolve_backend(backend, 1, n, m, work)
+
+
+def run_members(members: Sequence[Member], *, measure: str = "sigma",
+                tolerance: float = DEFAULT_TOLERANCE, spec: Mapping[str, float] | None = None,
+                particles: float | None = None, at_time: float | None = None,
+                executor: Executor | None = None, chunk: int = DEFAULT_CHUNK,
+                backend: str = "auto", progress: Callable[[int], None] | None = None,
+                ) -> tuple[list[dict[str, Any]], str, tuple[str, ...]]:
+    """Evaluate the members (chunked, on ``executor`` or here); rows in member order, the
+    backend that ran, and notes."""
+    if chunk < 1:
+        raise MarkovmixError(f"chunk is {chunk!r}; give a number of members per task >= 1")
+    name, notes = resolve_sweep_backend(backend, members)
+    tasks = _tasks(members, chunk, name, measure=measure, tolerance=float(tolerance),
+                   spec=None if spec is None else dict(spec), particles=particles,
+                   at_time=at_time)
+    rows: dict[int, dict[str, Any]] = {mb.index: {"status": mb.error}
+                                       for mb in members if mb.error is not None}
+    done = len(rows)
+    if progress is not None:
+        progress(done)
+    if executor is None:
+        for t in tasks:
+            for i, row in run_task(t):
+                rows[i] = row
+            done += len(t.indices)
+            if progress is not None:
+                progress(done)
+    else:
+        pending: set[Future[Any]] = {executor.submit(run_task, t) for t in tasks}
+        try:
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    got = f.result()
+                    for i, row in got:
+                        rows[i] = row
+                    done += len(got)
+                if progress is not None:
+                    progress(done)
+        finally:
+            for f in pending:
+                f.cancel()
+    return [rows[mb.index] for mb in members], name, notes
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """The table of a sweep: one row per member, columns in :attr:`columns` order.
+
+    Attributes
+    ----------
+    columns : column names (module docstring)
+    rows : one dict per member (a missing key is an empty cell: an invalid member)
+    varied : the varied fields, as named
+    components : component names
+    measure : the measure of the optima and best values
+    backend : the engine's backend that ran every chunk
+    notes : what a user should know about how the sweep was made
+    """
+
+    columns: list[str]
+    rows: list[dict[str, Any]]
+    varied: list[str]
+    components: list[str]
+    measure: str
+    backend: str
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def ok(self) -> list[bool]:
+        """Per row: whether the member ran."""
+        return [r["status"] == "ok" for r in self.rows]
+
+    def column(self, name: str) -> np.ndarray:
+        """A numeric column as floats (NaN for an invalid member)."""
+        if name not in self.columns:
+            raise MarkovmixError(f"no column {name!r}; the columns are {self.columns}")
+        return np.array([np.nan if r.get(name) is None else r[name] for r in self.rows],
+                        dtype=float)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: ``columns``, ``rows`` (lists of dicts in column order), ``measure``,
+        ``backend``, ``notes``."""
+        return {"columns": list(self.columns),
+                "rows": [{c: r.get(c) for c in self.columns} for r in self.rows],
+                "measure": self.measure, "backend": self.backend, "notes": list(self.notes)}
+
+    def to_csv(self) -> str:
+        """The table as CSV text (an invalid member's numbers are empty cells)."""
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(self.columns)
+        for r in self.rows:
+            w.writerow(["" if r.get(c) is None else
+                        (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in self.columns])
+        return buf.getvalue()
+
+    def to_dataframe(self) -> Any:
+        """The same table as a pandas DataFrame; pandas is imported only here."""
+        from .export import _optional
+
+        pd = _optional("pandas")
+        return pd.DataFrame([{c: r.get(c) for c in self.columns} for r in self.rows],
+                            columns=self.columns)
+
+    def __repr__(self) -> str:
+        bad = len(self.rows) - sum(self.ok)
+        return (f"<SweepResult: {len(self.rows)} members ({bad} invalid), varied "
+                f"{self.varied}, measure {self.measure!r}>")
+
+
+def write_table(path: str | Path, result: SweepResult) -> None:
+    """Write the table atomically: ``.csv`` or ``.json`` (the rows under ``rows``)."""
+    import json
+
+    p = Path(path)
+    if p.suffix.lower() == ".json":
+        text = json.dumps(result.to_dict(), allow_nan=False)
+    else:
+        text = result.to_csv()
+    atomic_write(p, lambda f: f.write(text))
+
+
+def _check_size(n: int) -> None:
+    if n > MAX_MEMBERS:
+        raise MarkovmixError(f"the sweep has {n} members, more than {MAX_MEMBERS}; give fewer "
+                             "values or --samples")
+
+
+def points_for(vary: Sequence[Vary], samples: int | None, seed: int | None
+               ) -> list[dict[str, float]]:
+    """The grid of ``vary``, or ``samples`` random points in it."""
+    names = [v.name for v in vary]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise MarkovmixError(f"--vary {dup[0]} is given twice; give each field once")
+    if samples is not None:
+        if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
+            raise MarkovmixError(f"samples is {samples!r}; give a number of points >= 1")
+        _check_size(int(samples))
+        return sample_points(vary, int(samples), seed)
+    _check_size(math.prod(len(v.values) for v in vary))
+    return grid_points(vary)
+
+
+def sweep(scene: Any, vary: Mapping[str, Any] | Sequence[Vary], *, measure: str = "sigma",
+          executor: Executor | None = None, samples: int | None = None, seed: int | None = None,
+          spec: Mapping[str, float] | None = None, tolerance: float = DEFAULT_TOLERANCE,
+          particles: float | None = None, substeps: int | str = 1,
+          chunk: int = DEFAULT_CHUNK, backend: str = "auto",
+          progress: Callable[[int], None] | None = None) -> SweepResult:
+    """Run every variant of ``scene`` over ``vary`` and tabulate optima and best values.
+
+    Parameters
+    ----------
+    scene : a Scene, a PhysicalScene (its physical fields may vary), a built-in name, a path
+        or a dict
+    vary : ``{field: values}``: a list of values, a ``"start:stop:count"`` or ``"a,b,c"``
+        string, or with ``samples`` a ``(lo, hi)`` range; fields as in
+        :func:`resolve_field`
+    measure : "sigma", "rsd", "intensity" or "lacey"
+    executor : a :class:`concurrent.futures.Executor` to run the chunks on (a process
+        pool, or a dask ``Client.get_executor()``); None: in this process
+    samples, seed : instead of the grid, this many random points (:func:`sample_points`)
+    spec : thresholds by component: adds the ``compromise`` column
+    tolerance, particles : as in :meth:`markovmix.simulate.Result.measure`
+    substeps : per member, an integer or ``"auto"`` (as many as its validity needs)
+    chunk : members per task
+    backend : the engine's backend, resolved once for the whole sweep
+    progress : called with the number of members done
+
+    Returns
+    -------
+    SweepResult
+
+    Raises
+    ------
+    MarkovmixError
+        A field that cannot vary, a bad value list, measure or spec; never for one member
+        (its row says what went wrong).
+    """
+    base = load_base(scene)
+    check_measure(measure)
+    vs = _as_vary(vary)
+    if not vs:
+        raise MarkovmixError("vary is empty; give at least one field to vary, e.g. "
+                             "{'dispersion': [0.1, 0.2]}")
+    for v in vs:
+        resolve_field(base, v.name)
+    names = list(base.component_names)
+    if spec is not None:
+        spec = check_spec(spec, names, "spec")
+    return sweep_points(base, [v.name for v in vs], points_for(vs, samples, seed),
+                        measure=measure, executor=executor, spec=spec, tolerance=tolerance,
+                        particles=particles, substeps=substeps, chunk=chunk, backend=backend,
+                        progress=progress)
+
+
+def sweep_points(base: Base, varied: Sequence[str], points: Sequence[Mapping[str, float]], *,
+                 measure: str = "sigma", executor: Executor | None = None,
+                 spec: Mapping[str, float] | None = None,
+                 tolerance: float = DEFAULT_TOLERANCE, particles: float | None = None,
+                 substeps: int | str = 1, chunk: int = DEFAULT_CHUNK, backend: str = "auto",
+                 progress: Callable[[int], None] | None = None) -> SweepResult:
+    """The table of :func:`sweep` for explicit ``points`` (``{field: value}`` each) of the
+    fields ``varied``, already checked against ``base``."""
+    names = list(base.component_names)
+    points = [{k: _whole(x) if resolve_field(base, k)[0] in ("cells", "steps") else x
+               for k, x in p.items()} for p in points]
+    members = make_members(base, points, substeps=substeps)
+    _check_memory(members, chunk)
+    rows, used, notes = run_members(members, measure=measure, tolerance=tolerance, spec=spec,
+                                    particles=particles, executor=executor, chunk=chunk,
+                                    backend=backend, progress=progress)
+    timed = _is_physical(base) or base.transition_duration is not None or any(
+        mb.compiled is not None and mb.compiled.transition_duration is not None for mb in members)
+    cols = columns(list(varied), names, timed=timed, spec=spec is not None)
+    table = []
+    for mb, r in zip(members, rows):
+        table.append({**mb.values, **{k: v for k, v in r.items() if k != "_extra"}})
+    return SweepResult(columns=cols, rows=table, varied=list(varied), components=names,
+                       measure=measure, backend=used, notes=notes)
+
+
+def _check_memory(members: Sequence[Member], chunk: int) -> None:
+    """The largest chunk's sigma history must fit (checked before any run)."""
+    ok = [mb for mb in members if mb.compiled is not None]
+    if not ok:
+        return
+    longest = max(ok, key=lambda mb: mb.compiled.steps)  # type: ignore[union-attr]
+    n, m = longest.compiled.state.shape  # type: ignore[union-attr]
+    check_run(longest.compiled.steps, n, m, batch=min(chunk, len(ok)))  # type: ignore[union-attr]
+
+
+# -- executors -------------------------------------------------------------------------
+
+
+@contextmanager
+def executor_for(workers: int | None = None, scheduler: str | None = None
+                 ) -> Iterator[Executor | None]:
+    """The executor of ``--workers N`` (a process pool) or ``--scheduler ADDRESS`` (a
+    dask.distributed cluster, through ``Client.get_executor()``), shut down on exit;
+    ``None`` (run in this process) when neither is given.
+
+    Raises
+    ------
+    MarkovmixError
+        Both given, a bad number, dask.distributed not installed, or no scheduler at the
+        address.
+    """
+    if workers is not None and scheduler is not None:
+        raise MarkovmixError("--workers and --scheduler were both given; the process pool and "
+                             "the dask cluster are two ways to run the chunks, so give one")
+    if scheduler is not None:
+        try:
+            from distributed import Client
+        except ImportError:
+            raise MarkovmixError("--scheduler needs dask.distributed, which is not installed; "
+                                 "pip install 'markovmix[dask]'") from None
+        try:
+            client = Client(scheduler, timeout=10, set_as_default=False)
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            raise MarkovmixError(f"--scheduler {shorten(scheduler, 200)}: cannot connect "
+                                 f"({type(exc).__name__}: {shorten(str(exc), 200)}); give the "
+                                 "address of a running dask scheduler, e.g. "
+                                 "tcp://127.0.0.1:8786") from None
+        try:
+            yield client.get_executor()
+        finally:
+            client.close()
+        return
+    if workers is None:
+        yield None
+        return
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise MarkovmixError(f"--workers is {workers!r}; give a number of processes >= 1")
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # a fresh interpreter per worker: forking a process that has numba's threads running
+    # can deadlock the child
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        yield pool
+    finally:
+        pool.shutdown(cancel_futures=True)

@@ -1,0 +1,380 @@
+"""Sweeps, design search, executors and uncertainty: each row is what a single run of that
+member gives, invalid members never stop a sweep, and the table is the same bit for bit on
+every executor."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import itertools
+import json
+import math
+from concurrent.futures import ThreadPoolExecutor
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import markovmix as mm
+from markovmix import cli
+from markovmix.designs import MAX_ALL_ORDERS, heuristic_orders, layered_state
+from markovmix.physical import paper_experiment
+from markovmix.sweeps import executor_for, parse_vary, vary_scene
+
+NAMES = ["fine", "middle", "coarse"]
+
+
+def _cli(argv) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = cli.main([str(a) for a in argv])
+        except SystemExit as exc:
+            rc = exc.code
+    return rc, out.getvalue(), err.getvalue()
+
+
+# -- the values -------------------------------------------------------------------------
+
+def test_parse_vary_range_and_list():
+    v = parse_vary("dispersion=0.1:0.3:3")
+    assert v.name == "dispersion" and v.values == pytest.approx((0.1, 0.2, 0.3), abs=1e-15)
+    assert v.span == (0.1, 0.3)
+    v = parse_vary("segregation_rates[0][2]=0.1,0.5")
+    assert v.name == "segregation_rates[0][2]" and v.values == (0.1, 0.5) and v.span is None
+
+
+@pytest.mark.parametrize("text, message", [
+    ("dispersion", "not FIELD=START:STOP:COUNT"),
+    ("dispersion=0.1:0.2", "three parts"),
+    ("dispersion=0.1:0.2:x", "COUNT"),
+    ("dispersion=0.1:0.2:0", "COUNT is 0"),
+    ("dispersion=a,b", "'a' is not a number"),
+    ("dispersion=nan", "not a finite number"),
+])
+def test_parse_vary_refuses_bad_text(text, message):
+    with pytest.raises(mm.MarkovmixError, match=message):
+        parse_vary(text)
+
+
+def test_unknown_field_and_index_are_refused_before_any_run():
+    with pytest.raises(mm.MarkovmixError, match="may vary: dispersion"):
+        mm.sweep("paper-experiment", vary={"colour": [1, 2]})
+    with pytest.raises(mm.MarkovmixError, match="out of range"):
+        mm.sweep("paper-experiment", vary={"segregation_rates[0][3]": [0.1]})
+    with pytest.raises(mm.MarkovmixError, match="physical scene may vary"):
+        mm.sweep(paper_experiment(), vary={"dispersion": [0.1]})
+
+
+# -- rows are single runs ------------------------------------------------------------------
+
+def test_each_row_is_the_single_run_of_its_member():
+    vary = {"dispersion": [0.1, 0.25], "segregation_rates[fine][coarse]": [0.2, 0.4]}
+    spec = {"fine": 0.3, "coarse": 0.3}
+    r = mm.sweep("paper-experiment", vary=vary, measure="rsd", spec=spec, backend="numpy")
+    assert r.columns == [
+        "dispersion", "segregation_rates[fine][coarse]", "status", "optimum_mixture",
+        *[f"optimum_{n}" for n in NAMES], "min_mixture", *[f"min_{n}" for n in NAMES],
+        "optimum_time_mixture", *[f"optimum_time_{n}" for n in NAMES], "compromise"]
+    base = mm.load_scene("paper-experiment")
+    assert len(r.rows) == 4
+    for row, (d, nu) in zip(r.rows, itertools.product(*vary.values())):
+        assert (row["dispersion"], row["segregation_rates[fine][coarse]"]) == (d, nu)
+        rates = [list(x) for x in base.segregation_rates]
+        rates[0][2] = nu
+        q = mm.simulate(base.replace(dispersion=d, segregation_rates=rates),
+                        backend="numpy").measure("rsd", spec=spec)
+        assert row["status"] == "ok"
+        assert row["optimum_mixture"] == q.optimum["mixture"]
+        assert row["min_mixture"] == float(q.mixture[q.optimum["mixture"]])
+        for a, n in enumerate(NAMES):
+            k = q.optimum["components"][n]
+            assert row[f"optimum_{n}"] == k
+            assert row[f"min_{n}"] == float(q.values[k, a])
+            assert row[f"optimum_time_{n}"] == pytest.approx(k * 0.1, rel=1e-15)
+        assert row["compromise"] == q.compromise
+
+
+def test_invalid_members_are_rows_with_their_message_and_never_stop_the_sweep():
+    r = mm.sweep("paper-experiment", vary={"dispersion": [0.2, 0.7, 0.1],
+                                           "segregation_rates[0][2]": [0.295, 0.9]})
+    status = {(row["dispersion"], row["segregation_rates[0][2]"]): row["status"]
+              for row in r.rows}
+    assert "dispersion" in status[(0.7, 0.295)] and "0.5" in status[(0.7, 0.295)]
+    # the validity check of the run: 1 - 2d - nu < 0 for d = 0.1 and nu = 0.9
+    assert "stay probability" in status[(0.1, 0.9)]
+    assert status[(0.2, 0.295)] == "ok" and status[(0.1, 0.295)] == "ok"
+    bad = [row for row in r.rows if row["status"] != "ok"]
+    assert bad and all(row.get("optimum_mixture") is None for row in bad)
+    alone = mm.sweep("paper-experiment", vary={"dispersion": [0.2]})
+    same = next(row for row in r.rows if (row["dispersion"], row["segregation_rates[0][2]"])
+                == (0.2, 0.295))
+    assert same["min_mixture"] == alone.rows[0]["min_mixture"]
+
+
+def test_substeps_auto_rescues_members_outside_the_validity_region():
+    r = mm.sweep("paper-experiment", vary={"segregation_rates[0][2]": [0.9]}, substeps="auto")
+    assert r.rows[0]["status"] == "ok"
+
+
+def test_every_member_runs_its_own_steps():
+    r = mm.sweep("paper-experiment", vary={"steps": [5, 100, 12]}, chunk=3, backend="numpy")
+    base = mm.load_scene("paper-experiment")
+    for row in r.rows:
+        q = mm.simulate(base, steps=row["steps"], backend="numpy").measure()
+        assert isinstance(row["steps"], int)
+        assert row["optimum_mixture"] == q.optimum["mixture"]
+        assert row["min_mixture"] == float(q.mixture[q.optimum["mixture"]])
+    assert r.rows[0]["optimum_mixture"] == 5  # still improving when its own run ends
+
+
+def test_samples_are_reproducible_and_inside_the_ranges():
+    a = mm.sweep("paper-experiment", vary={"dispersion": "0.1:0.3:2", "steps": "20:40:2"},
+                 samples=12, seed=3)
+    b = mm.sweep("paper-experiment", vary={"dispersion": (0.1, 0.3), "steps": (20, 40)},
+                 samples=12, seed=3)
+    assert a.rows == b.rows and len(a.rows) == 12
+    d = a.column("dispersion")
+    assert np.all((d >= 0.1) & (d <= 0.3)) and len(set(d)) == 12
+    assert all(isinstance(row["steps"], int) and 20 <= row["steps"] <= 40 for row in a.rows)
+    c = mm.sweep("paper-experiment", vary={"dispersion": (0.1, 0.3)}, samples=12, seed=4)
+    assert c.column("dispersion").tolist() != d.tolist()
+
+
+def test_physical_fields_vary_in_physical_units():
+    p = paper_experiment(dt="auto")
+    s = vary_scene(p, {"height": 14.0})  # every layer scaled: the bed keeps its proportions
+    assert s.bed_height == 14.0
+    assert np.allclose(np.array(s.initial_state).mean(axis=1), [1 / 7, 2 / 7, 4 / 7])
+    s = vary_scene(p, {"initial_layers[0]": 2.0})  # a thicker top layer makes a taller bed
+    assert s.bed_height == 8.0
+    assert np.allclose(np.array(s.initial_state).mean(axis=1), [2 / 8, 2 / 8, 4 / 8])
+    r = mm.sweep(p, vary={"cells": [7, 14], "dispersion_coefficient": [1.0, 2.0],
+                          "segregation_velocities[0][1]": [2.1]})
+    assert all(row["status"] == "ok" for row in r.rows)
+    one = mm.simulate(p.replace(cells=14, dispersion_coefficient=1.0).to_scene()).measure()
+    row = r.rows[2]
+    assert (row["cells"], row["dispersion_coefficient"]) == (14, 1.0)
+    assert row["optimum_time_mixture"] == one.optimum["mixture"] * one.transition_duration
+
+
+def test_to_dataframe_is_the_same_table():
+    pd = pytest.importorskip("pandas")
+    r = mm.sweep("paper-experiment", vary={"dispersion": [0.2, 0.9]})
+    df = r.to_dataframe()
+    assert isinstance(df, pd.DataFrame) and list(df.columns) == r.columns
+    assert df["status"].tolist()[0] == "ok" and df["status"].tolist()[1] != "ok"
+    assert df["min_mixture"].iloc[0] == r.rows[0]["min_mixture"]
+
+
+# -- executors: the same table, bit for bit ----------------------------------------------
+
+VARY = {"dispersion": "0.05:0.3:6", "segregation_rates[0][2]": [0.2, 0.295, 0.9]}
+
+
+def _table(**kw):
+    return mm.sweep("paper-experiment", vary=VARY, backend="numba", **kw).to_dict()
+
+
+def test_results_are_bit_identical_on_every_executor_and_chunking():
+    here = _table()
+    assert here["backend"] == "numba"
+    assert any(row["status"] != "ok" for row in here["rows"])  # a failing chunk reruns
+    assert _table(chunk=1) == here
+    assert _table(chunk=5) == here
+    with ThreadPoolExecutor(3) as ex:
+        assert _table(executor=ex, chunk=4) == here
+    with executor_for(workers=2) as ex:
+        assert _table(executor=ex, chunk=4) == here
+
+
+def test_dask_local_cluster_runs_a_sweep_on_loopback():
+    distributed = pytest.importorskip("distributed")
+    here = _table()
+    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                       host="127.0.0.1", protocol="tcp",
+                                       dashboard_address=None)
+    try:
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        with executor_for(scheduler=cluster.scheduler_address) as ex:
+            assert _table(executor=ex, chunk=4) == here
+        rc, out, err = _cli(["sweep", "paper-experiment", "--vary", "dispersion=0.1,0.2",
+                             "--scheduler", cluster.scheduler_address, "--backend", "numba"])
+        assert rc == 0, err
+        assert out.splitlines()[1:] == mm.sweep(
+            "paper-experiment", vary={"dispersion": [0.1, 0.2]},
+            backend="numba").to_csv().splitlines()
+    finally:
+        cluster.close()
+
+
+def test_no_scheduler_at_the_address_is_bad_input(monkeypatch):
+    pytest.importorskip("distributed")
+    with pytest.raises(mm.MarkovmixError, match="--workers and --scheduler"):
+        with executor_for(workers=2, scheduler="tcp://127.0.0.1:1"):
+            pass
+    rc, _, err = _cli(["sweep", "paper-experiment", "--vary", "dispersion=0.1",
+                       "--scheduler", "not-an-address://x"])
+    assert rc == 2 and "cannot connect" in err and "Traceback" not in err
+
+
+def test_progress_counts_members():
+    seen = []
+    mm.sweep("paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2, 0.3]}, chunk=2,
+             progress=seen.append)
+    assert seen[0] == 1 and seen[-1] == 4 and seen == sorted(seen)  # the invalid one first
+
+
+# -- output -----------------------------------------------------------------------------
+
+def test_cli_sweep_writes_csv_and_json_with_the_contract(tmp_path):
+    out = tmp_path / "t.csv"
+    rc, _, err = _cli(["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.2:2",
+                       "--vary", "segregation_rates[0][2]=0.295,0.95", "--spec", "fine=0.3",
+                       "-o", out, "-q"])
+    assert rc == 0, err
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0])[:4] == ["dispersion", "segregation_rates[0][2]", "status",
+                                 "optimum_mixture"]
+    assert list(rows[0])[-1] == "compromise" and len(rows) == 4
+    assert rows[0]["status"] == "ok" and rows[1]["status"] != "ok" and rows[1]["min_fine"] == ""
+    js = tmp_path / "t.json"
+    rc, _, err = _cli(["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.2:2",
+                       "--vary", "segregation_rates[0][2]=0.295,0.95", "--spec", "fine=0.3",
+                       "-o", js, "-q"])
+    data = json.loads(js.read_text())
+    assert list(data["rows"][0]) == data["columns"] == list(rows[0])
+    assert data["rows"][0]["min_mixture"] == float(rows[0]["min_mixture"])
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--vary", "colour=1"], "not a numeric field"),
+    (["--vary", "dispersion=0.1", "--spec", "sand=0.1"], "unknown component"),
+    (["--vary", "dispersion=0.1", "--seed", "3"], "--seed is used only with --samples"),
+    (["--vary", "dispersion=0.1", "--workers", "0"], "below 1"),
+    (["--vary", "dispersion=0.1:0.2:99999999999"], "COUNT"),
+])
+def test_cli_sweep_bad_options_exit_2_and_write_nothing(tmp_path, argv, message):
+    rc, _, err = _cli(["sweep", "paper-experiment", *argv, "-o", tmp_path / "t.csv"])
+    assert rc == 2 and message in err and "Traceback" not in err
+    assert not any(tmp_path.iterdir())
+
+
+# -- design -----------------------------------------------------------------------------
+
+@settings(max_examples=40, deadline=None)
+@given(vols=st.lists(st.floats(0.05, 5), min_size=2, max_size=5), k=st.integers(1, 4),
+       cells=st.integers(1, 30), seed=st.integers(0, 1000))
+def test_layered_state_keeps_every_volume_and_fills_every_cell(vols, k, cells, seed):
+    v = np.array(vols) / sum(vols) * cells
+    order = np.random.default_rng(seed).permutation(len(v))
+    S = layered_state(order, v, k, cells)
+    assert S.shape == (len(v), cells)
+    assert np.allclose(S.sum(axis=0), 1, atol=1e-12)
+    assert np.allclose(S.sum(axis=1), v, rtol=1e-9, atol=1e-9)
+
+
+def test_layered_state_is_the_paper_layering():
+    S = layered_state([0, 1, 2], [1, 2, 4], 1, 7)
+    assert S.tolist() == mm.load_scene("paper-experiment").initial_state
+    S2 = layered_state([0, 1, 2], [1, 2, 4], 2, 14)
+    assert S2[:, :7].tolist() == [[1, 0, 0, 0, 0, 0, 0], [0, 1, 1, 0, 0, 0, 0],
+                                  [0, 0, 0, 1, 1, 1, 1]]
+
+
+def test_heuristic_orders_beyond_six_components():
+    for n in (2, 7, 12):
+        orders = heuristic_orders(n)
+        assert len(orders) == len(set(orders)) <= 4 + 2 * (n - 1)
+        assert all(sorted(o) == list(range(n)) for o in orders)
+        assert tuple(range(n)) in orders and tuple(range(n))[::-1] in orders
+    assert MAX_ALL_ORDERS == 6
+
+
+def test_design_ranks_every_order_and_repeat():
+    r = mm.design("paper-experiment", repeats=2, vary={"dispersion": [0.1, 0.2]})
+    assert len(r.designs) == 6 * 2 * 2
+    assert {tuple(d["order"]) for d in r.designs} == set(itertools.permutations(NAMES))
+    obj = [d["objective"] for d in r.designs]
+    assert obj == sorted(obj)
+    best = r.best
+    # the best scene is a loadable scene whose own run gives the best design's numbers
+    scene = mm.load_scene(json.loads(r.best_scene.to_json()))
+    q = mm.simulate(scene, backend=r.backend).measure()
+    assert q.optimum["mixture"] == best["optimum"]
+    assert float(q.mixture[best["optimum"]]) == best["min_mixture"] == best["objective"]
+    assert scene.dispersion == best["dispersion"]
+    # the Pareto front: by increasing time, strictly better measure, and nothing dominates it
+    fr = [r.designs[i] for i in r.pareto]
+    assert [d["optimum_time"] for d in fr] == sorted(d["optimum_time"] for d in fr)
+    assert all(a["min_mixture"] > b["min_mixture"] for a, b in zip(fr, fr[1:]))
+    for d in r.designs:
+        for f in fr:
+            assert not (d["optimum_time"] <= f["optimum_time"] and
+                        d["min_mixture"] < f["min_mixture"])
+    assert r.pareto[-1] == 0 or r.designs[r.pareto[-1]]["min_mixture"] == best["min_mixture"]
+
+
+def test_design_objectives_time_and_spec():
+    r = mm.design("paper-experiment", orders="fine,middle,coarse;coarse,middle,fine",
+                  repeats=[1, 3], objective="time", time=2.0)
+    for d in r.designs:
+        s = mm.load_scene("paper-experiment")
+        q = mm.simulate(r.scene_of(r.designs.index(d)), backend=r.backend).measure()
+        assert d["objective"] == float(q.mixture[20])
+        assert s.n_cells == 7
+    spec = {"fine": 0.3, "middle": 0.3, "coarse": 0.3}
+    r = mm.design("paper-experiment", repeats=2, objective="spec", spec=spec)
+    for i, d in enumerate(r.designs):
+        q = mm.simulate(r.scene_of(i), backend=r.backend).measure(spec=spec)
+        assert d["compromise"] == q.compromise
+        assert d["objective"] == float(np.max(q.spec_ratios[q.compromise]))
+    with pytest.raises(mm.MarkovmixError, match="needs a time"):
+        mm.design("paper-experiment", objective="time")
+    with pytest.raises(mm.MarkovmixError, match="not an order of the components"):
+        mm.design("paper-experiment", orders="fine,coarse")
+
+
+def test_design_of_a_physical_scene_keeps_it_physical():
+    r = mm.design(paper_experiment(dt="auto"), orders="fine,middle,coarse", repeats=2)
+    assert hasattr(r.best_scene, "height")
+    assert [x.component for x in r.best_scene.initial_layers] == NAMES * r.best["repeats"]
+    assert math.isclose(sum(x.thickness for x in r.best_scene.initial_layers), 7.0)
+
+
+def test_cli_design_writes_all_outputs(tmp_path):
+    pytest.importorskip("matplotlib")
+    d, b, f = tmp_path / "d.json", tmp_path / "b.json", tmp_path / "f.png"
+    rc, out, err = _cli(["design", "paper-experiment", "--repeats", "2", "--vary",
+                         "dispersion=0.1,0.2", "-o", d, "--scene-output", b, "--figure", f])
+    assert rc == 0, err
+    data = json.loads(d.read_text())
+    assert set(data) >= {"designs", "best_scene", "pareto"}
+    assert set(data["designs"][0]) >= {"order", "repeats", "objective", "optimum", "dispersion"}
+    assert mm.load_scene(json.loads(b.read_text())) == mm.load_scene(data["best_scene"])
+    assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "Pareto front" in out
+
+
+# -- uncertainty --------------------------------------------------------------------------
+
+def test_predict_from_ranges_and_from_a_covariance():
+    p = mm.predict("paper-experiment", ranges={"dispersion": (0.15, 0.25)}, samples=60, seed=1)
+    assert p.valid == 60 and p.unit == "min"
+    t = p.table.column("optimum_time_mixture")
+    assert p.optimum_time.median == float(np.median(t))
+    assert p.optimum_time.low == float(np.quantile(t, 0.025))
+    assert p.optimum_time.low <= p.optimum_time.median <= p.optimum_time.high
+    # no uncertainty: every draw is the scene itself
+    z = mm.predict("paper-experiment", mean={"dispersion": 0.2}, covariance=[[0.0]],
+                   samples=5)
+    q = mm.simulate("paper-experiment").measure()
+    assert z.optimum_time.low == z.optimum_time.high == q.optimum["mixture"] * 0.1
+    assert z.minimum.median == pytest.approx(float(q.mixture.min()), rel=1e-13)
+    with pytest.raises(mm.MarkovmixError, match="positive semi-definite"):
+        mm.predict("paper-experiment", mean={"dispersion": 0.2, "segregation_rates[0][1]": 0.2},
+                   covariance=[[1e-4, 1e-3], [1e-3, 1e-4]])
+    with pytest.raises(mm.MarkovmixError, match="exactly one"):
+        mm.predict("paper-experiment")
