@@ -378,3 +378,19 @@ def test_predict_from_ranges_and_from_a_covariance():
                    covariance=[[1e-4, 1e-3], [1e-3, 1e-4]])
     with pytest.raises(mm.MarkovmixError, match="exactly one"):
         mm.predict("paper-experiment")
+
+
+@settings(max_examples=60, deadline=None)
+@given(curves=st.lists(st.lists(st.floats(0, 1), min_size=3, max_size=3), min_size=1,
+                       max_size=30),
+       hib=st.booleans(), plateau=st.booleans())
+def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, plateau):
+    from markovmix.observables import optimum_details
+    from markovmix.sweeps import global_optima
+
+    c = np.array(curves)
+    if plateau:  # ulp-level wiggles on a settled tail must not move the optimum
+        c = np.vstack([c, np.repeat(c[-1:], 5, axis=0) * (1 + 1e-15 * np.arange(5))[:, None]])
+    g = global_optima(c, hib)
+    assert g.tolist() == [optimum_details(c[:, j], higher_is_better=hib)["global"]
+                          for j in range(c.shape[1])]

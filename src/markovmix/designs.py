@@ -31,14 +31,13 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .errors import MarkovmixError
 from .observables import HIGHER_IS_BETTER
-from .quality import DEFAULT_TOLERANCE, check_measure, check_spec
+from .quality import check_spec
 from .spec import Scene
 from .sweeps import (
     DEFAULT_CHUNK,
@@ -47,6 +46,7 @@ from .sweeps import (
     _as_vary,
     _is_physical,
     _whole,
+    check_measure_options,
     load_base,
     make_members,
     points_for,
@@ -255,7 +255,7 @@ def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
            repeats: int | Sequence[int] = 1, vary: Mapping[str, Any] | None = None,
            objective: str = "best", time: float | None = None,
            spec: Mapping[str, float] | None = None, measure: str = "sigma",
-           tolerance: float = DEFAULT_TOLERANCE, particles: float | None = None,
+           particles: float | None = None,
            substeps: int | str = 1, executor: Executor | None = None,
            chunk: int = DEFAULT_CHUNK, backend: str = "auto",
            progress: Callable[[int], None] | None = None) -> DesignResult:
@@ -274,7 +274,7 @@ def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
         see the module docstring
     time : with ``"time"``, when the measure is read (scene time units, or transitions)
     spec : thresholds by component
-    measure, tolerance, particles, substeps, executor, chunk, backend, progress : as in
+    measure, particles, substeps, executor, chunk, backend, progress : as in
         :func:`markovmix.sweeps.sweep`
 
     Raises
@@ -283,7 +283,7 @@ def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
         A bad option; never for one design (it is ranked last with its message).
     """
     base = load_base(scene)
-    check_measure(measure)
+    check_measure_options(measure, particles)
     if objective not in OBJECTIVES:
         raise MarkovmixError(f"objective is {objective!r}; use one of {', '.join(OBJECTIVES)}")
     names = list(base.component_names)
@@ -321,7 +321,7 @@ def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
         return b.to_scene() if _is_physical(b) else b
 
     members: list[Member] = make_members(base, points, build=build, substeps=substeps)
-    rows, used, notes = run_members(members, measure=measure, tolerance=tolerance, spec=spec,
+    rows, used, notes = run_members(members, measure=measure, spec=spec,
                                     particles=particles,
                                     at_time=time if objective == "time" else None,
                                     executor=executor, chunk=chunk, backend=backend,

@@ -13,7 +13,7 @@ from .errors import MarkovmixError, format_validation_error
 from .export import _same_file, atomic_write_many, check_output_path
 from .observables import MEASURES
 from .progress import ProgressBar
-from .quality import DEFAULT_TOLERANCE, check_spec, parse_assignments
+from .quality import check_spec, parse_assignments
 from .spec import builtin_scenes
 from .sweeps import DEFAULT_CHUNK, Vary, executor_for, load_base, parse_vary, resolve_field
 
@@ -96,7 +96,7 @@ def _time(text: str) -> float:
 
 
 def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
-    from .cli import _particles, _tolerance, add_backend_option
+    from .cli import _particles, add_backend_option
 
     p.add_argument("scene", metavar="SCENE")
     p.add_argument("--vary", action="append", type=_type(parse_vary), default=[],
@@ -108,8 +108,6 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
                         "initial_layers[i] (a layer's thickness), duration, dt")
     p.add_argument("--measure", choices=MEASURES, default="sigma",
                    help="the measure of the optima and best values (default sigma)")
-    p.add_argument("--tolerance", type=_tolerance, default=DEFAULT_TOLERANCE, metavar="T",
-                   help="relative width of the window around an optimum (default 0.05)")
     p.add_argument("--spec", type=_type(lambda t: parse_assignments(t, "--spec")), default=None,
                    metavar="NAME=X,...", help="thresholds per component on the measure; "
                    "adds the compromise")
@@ -217,7 +215,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     points = points_for(vs, args.samples, args.seed)
     with executor_for(args.workers, args.scheduler) as ex, _bar(len(points), args.quiet) as bar:
         result = sweep_points(base, [v.name for v in vs], points, measure=args.measure,
-                              executor=ex, spec=args.spec, tolerance=args.tolerance,
+                              executor=ex, spec=args.spec,
                               particles=args.particles, substeps=args.substeps,
                               chunk=args.chunk, backend=args.backend, progress=bar)
     if out is not None:
@@ -274,7 +272,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     with executor_for(args.workers, args.scheduler) as ex, _bar(total, args.quiet) as bar:
         result = design(base, orders=args.orders, repeats=args.repeats, vary=vary,
                         objective=args.objective, time=args.time, spec=args.spec,
-                        measure=args.measure, tolerance=args.tolerance,
+                        measure=args.measure,
                         particles=args.particles, substeps=args.substeps, executor=ex,
                         chunk=args.chunk, backend=args.backend, progress=bar)
     items = []

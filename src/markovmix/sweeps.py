@@ -38,7 +38,7 @@ import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -48,9 +48,19 @@ from pydantic import ValidationError
 from .compile import Compiled, compile_scene
 from .engine import Observe, march, resolve_backend, resolve_substeps
 from .errors import MarkovmixError, ValidityError, format_validation_error, shorten
-from .export import atomic_write, check_output_path
+from .export import atomic_write
+from .kernel import validity_bound
 from .limits import check_run
-from .quality import DEFAULT_TOLERANCE, check_measure, check_spec, quality
+from .observables import (
+    HIGHER_IS_BETTER,
+    NOISE,
+    check_particles,
+    compromise,
+    measure_components,
+    measure_mixture,
+    spec_ratios,
+)
+from .quality import check_measure, check_spec
 from .spec import Scene, _read_source, as_scene, parse_json
 
 __all__ = ["Member", "SweepResult", "Vary", "columns", "executor_for", "grid_points", "load_base",
@@ -101,7 +111,9 @@ def load_base(source: Any) -> Base:
 
 
 def _is_physical(base: Base) -> bool:
-    return hasattr(base, "to_scene")
+    from .physical import PhysicalScene
+
+    return isinstance(base, PhysicalScene)
 
 
 def _numeric_fields(base: Base) -> list[str]:
@@ -126,6 +138,22 @@ def _index(token: str, size: int, names: Sequence[str] | None, name: str) -> int
 
 
 def resolve_field(base: Base, name: str) -> tuple[str, tuple[int, ...]]:
+    """See :func:`_resolve_field`; cached per scene and name (a sweep asks once per member)."""
+    key = (id(base), name)
+    hit = _RESOLVED.get(key)
+    if hit is not None and hit[0] is base:
+        return hit[1]
+    out = _resolve_field(base, name)
+    if len(_RESOLVED) > 1024:
+        _RESOLVED.clear()
+    _RESOLVED[key] = (base, out)
+    return out
+
+
+_RESOLVED: dict[tuple[int, str], tuple[Any, tuple[str, tuple[int, ...]]]] = {}
+
+
+def _resolve_field(base: Base, name: str) -> tuple[str, tuple[int, ...]]:
     """``(field, indices)`` of a varied field such as ``segregation_rates[0][2]``,
     ``segregation_rates[fine][coarse]`` or ``initial_layers[1]`` (a layer's thickness).
 
@@ -356,13 +384,48 @@ def _message(exc: BaseException, label: str) -> str:
     return " ".join(text.split())
 
 
+def _fast_compiled(base_c: Compiled, base: Scene, values: Mapping[str, Any]) -> Compiled | None:
+    """The compiled member of a chain scene whose varied fields are only ``dispersion`` and
+    ``segregation_rates[a][b]``, without building a Scene: the same arrays
+    :func:`compile_scene` makes of the validated scene. None when a value is one the
+    scene's own validators would refuse (the slow path then gives their message)."""
+    d = base_c.d
+    nu = None
+    for name, x in values.items():
+        head, idx = resolve_field(base, name)
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            return None
+        x = float(x)
+        if head == "dispersion" and 0.0 <= x <= 0.5:
+            d = x
+        elif head == "segregation_rates" and 0.0 <= x <= 1.0 and (idx[0] < idx[1] or x == 0):
+            if nu is None:
+                nu = base_c.nu.copy()
+            nu[idx] = x
+        else:
+            return None
+    nu = base_c.nu if nu is None else nu
+    return replace(base_c, d=d, nu=nu, bound=float(validity_bound(nu, d)))
+
+
 def make_members(base: Base, points: Sequence[Mapping[str, Any]],
                  build: Callable[[Mapping[str, Any]], Scene] | None = None,
                  substeps: int | str = 1) -> list[Member]:
     """Build and compile every member; a member that cannot be built keeps its error."""
+    fast = None
+    if build is None and not _is_physical(base) and points and all(
+            resolve_field(base, k)[0] in ("dispersion", "segregation_rates")
+            for k in points[0]):
+        fast = compile_scene(base)
     build = build or (lambda p: vary_scene(base, p))
     out = []
     for i, p in enumerate(points):
+        if fast is not None and (c := _fast_compiled(fast, base, p)) is not None:
+            try:
+                out.append(Member(i, dict(p), c, resolve_substeps(c.bound, substeps)))
+                continue
+            except MarkovmixError:
+                pass
         try:
             c = compile_scene(build(p))
             n = resolve_substeps(c.bound, substeps)
@@ -386,36 +449,47 @@ class _Task:
     durations: tuple[float | None, ...]
     backend: str
     measure: str
-    tolerance: float
     spec: dict[str, float] | None
     particles: float | None
     at_time: float | None
 
 
+def global_optima(curves: np.ndarray, higher_is_better: bool = False) -> np.ndarray:
+    """The ``global`` optimum of :func:`markovmix.observables.optimum_details` of every
+    column of ``curves`` (K, C) at once: the first step within the noise floor
+    ``NOISE (max - min)`` of the best value (a sweep needs only this, for many curves)."""
+    b = -curves if higher_is_better else curves
+    lo = b.min(axis=0)
+    eps = NOISE * (b.max(axis=0) - lo)
+    return np.argmax(b <= lo + eps, axis=0)
+
+
 def _evaluate(sig: np.ndarray, means: np.ndarray, names: tuple[str, ...], dt: float | None,
               t: _Task) -> dict[str, Any]:
-    q = quality(sig, means, names, t.measure, tolerance=t.tolerance, spec=t.spec,
-                particles=t.particles, transition_duration=dt)
-    opt = q.optimum
-    row: dict[str, Any] = {"status": "ok", "optimum_mixture": int(opt["mixture"])}
+    values = measure_components(t.measure, sig, means, t.particles)
+    mixture = measure_mixture(t.measure, sig, means, t.particles)
+    hib = t.measure in HIGHER_IS_BETTER
+    g = global_optima(np.column_stack([mixture, values]), hib).tolist()
+    row: dict[str, Any] = {"status": "ok", "optimum_mixture": g[0]}
     for a, n in enumerate(names):
-        row[f"optimum_{n}"] = int(opt["components"][n])
-    row["min_mixture"] = float(q.mixture[opt["mixture"]])
+        row[f"optimum_{n}"] = g[a + 1]
+    row["min_mixture"] = float(mixture[g[0]])
     for a, n in enumerate(names):
-        row[f"min_{n}"] = float(q.values[opt["components"][n], a])
+        row[f"min_{n}"] = float(values[g[a + 1], a])
     if dt is not None:
-        row["optimum_time_mixture"] = opt["mixture"] * dt
-        for n in names:
-            row[f"optimum_time_{n}"] = opt["components"][n] * dt
-    extra: dict[str, Any] = {"at_end": bool(q.details["mixture"]["at_end"])}
-    if q.compromise is not None:
-        row["compromise"] = int(q.compromise)
-        r = q.spec_ratios
-        assert r is not None
-        extra["compromise_ratio"] = float(np.max(r[q.compromise]))
+        row["optimum_time_mixture"] = g[0] * dt
+        for a, n in enumerate(names):
+            row[f"optimum_time_{n}"] = g[a + 1] * dt
+    extra: dict[str, Any] = {"at_end": bool(mixture.size > 1 and g[0] == mixture.size - 1)}
+    if t.spec is not None:
+        idx = [names.index(n) for n in t.spec]
+        r = spec_ratios(values[:, idx], np.array(list(t.spec.values())), higher_is_better=hib)
+        k = compromise(r)
+        row["compromise"] = k
+        extra["compromise_ratio"] = float(np.max(r[k]))
     if t.at_time is not None:
         k = round(t.at_time / (1.0 if dt is None else dt))
-        extra["at_time"] = float(q.mixture[k]) if 0 <= k < q.mixture.size else None
+        extra["at_time"] = float(mixture[k]) if 0 <= k < mixture.size else None
     row["_extra"] = extra
     return row
 
@@ -479,7 +553,7 @@ def resolve_sweep_backend(backend: str, members: Sequence[Member]) -> tuple[str,
 
 
 def run_members(members: Sequence[Member], *, measure: str = "sigma",
-                tolerance: float = DEFAULT_TOLERANCE, spec: Mapping[str, float] | None = None,
+                spec: Mapping[str, float] | None = None,
                 particles: float | None = None, at_time: float | None = None,
                 executor: Executor | None = None, chunk: int = DEFAULT_CHUNK,
                 backend: str = "auto", progress: Callable[[int], None] | None = None,
@@ -489,7 +563,7 @@ def run_members(members: Sequence[Member], *, measure: str = "sigma",
     if chunk < 1:
         raise MarkovmixError(f"chunk is {chunk!r}; give a number of members per task >= 1")
     name, notes = resolve_sweep_backend(backend, members)
-    tasks = _tasks(members, chunk, name, measure=measure, tolerance=float(tolerance),
+    tasks = _tasks(members, chunk, name, measure=measure,
                    spec=None if spec is None else dict(spec), particles=particles,
                    at_time=at_time)
     rows: dict[int, dict[str, Any]] = {mb.index: {"status": mb.error}
@@ -624,7 +698,7 @@ def points_for(vary: Sequence[Vary], samples: int | None, seed: int | None
 
 def sweep(scene: Any, vary: Mapping[str, Any] | Sequence[Vary], *, measure: str = "sigma",
           executor: Executor | None = None, samples: int | None = None, seed: int | None = None,
-          spec: Mapping[str, float] | None = None, tolerance: float = DEFAULT_TOLERANCE,
+          spec: Mapping[str, float] | None = None,
           particles: float | None = None, substeps: int | str = 1,
           chunk: int = DEFAULT_CHUNK, backend: str = "auto",
           progress: Callable[[int], None] | None = None) -> SweepResult:
@@ -642,7 +716,7 @@ def sweep(scene: Any, vary: Mapping[str, Any] | Sequence[Vary], *, measure: str 
         pool, or a dask ``Client.get_executor()``); None: in this process
     samples, seed : instead of the grid, this many random points (:func:`sample_points`)
     spec : thresholds by component: adds the ``compromise`` column
-    tolerance, particles : as in :meth:`markovmix.simulate.Result.measure`
+    particles : Lacey's particles per cell, as in :meth:`markovmix.simulate.Result.measure`
     substeps : per member, an integer or ``"auto"`` (as many as its validity needs)
     chunk : members per task
     backend : the engine's backend, resolved once for the whole sweep
@@ -670,7 +744,7 @@ def sweep(scene: Any, vary: Mapping[str, Any] | Sequence[Vary], *, measure: str 
     if spec is not None:
         spec = check_spec(spec, names, "spec")
     return sweep_points(base, [v.name for v in vs], points_for(vs, samples, seed),
-                        measure=measure, executor=executor, spec=spec, tolerance=tolerance,
+                        measure=measure, executor=executor, spec=spec,
                         particles=particles, substeps=substeps, chunk=chunk, backend=backend,
                         progress=progress)
 
@@ -678,17 +752,18 @@ def sweep(scene: Any, vary: Mapping[str, Any] | Sequence[Vary], *, measure: str 
 def sweep_points(base: Base, varied: Sequence[str], points: Sequence[Mapping[str, float]], *,
                  measure: str = "sigma", executor: Executor | None = None,
                  spec: Mapping[str, float] | None = None,
-                 tolerance: float = DEFAULT_TOLERANCE, particles: float | None = None,
+                 particles: float | None = None,
                  substeps: int | str = 1, chunk: int = DEFAULT_CHUNK, backend: str = "auto",
                  progress: Callable[[int], None] | None = None) -> SweepResult:
     """The table of :func:`sweep` for explicit ``points`` (``{field: value}`` each) of the
     fields ``varied``, already checked against ``base``."""
     names = list(base.component_names)
+    check_measure_options(measure, particles)
     points = [{k: _whole(x) if resolve_field(base, k)[0] in ("cells", "steps") else x
                for k, x in p.items()} for p in points]
     members = make_members(base, points, substeps=substeps)
     _check_memory(members, chunk)
-    rows, used, notes = run_members(members, measure=measure, tolerance=tolerance, spec=spec,
+    rows, used, notes = run_members(members, measure=measure, spec=spec,
                                     particles=particles, executor=executor, chunk=chunk,
                                     backend=backend, progress=progress)
     timed = _is_physical(base) or base.transition_duration is not None or any(
@@ -699,6 +774,18 @@ def sweep_points(base: Base, varied: Sequence[str], points: Sequence[Mapping[str
         table.append({**mb.values, **{k: v for k, v in r.items() if k != "_extra"}})
     return SweepResult(columns=cols, rows=table, varied=list(varied), components=names,
                        measure=measure, backend=used, notes=notes)
+
+
+def check_measure_options(measure: str, particles: float | None) -> None:
+    """The measure and Lacey's particles, checked once before any member runs."""
+    check_measure(measure)
+    try:
+        n = check_particles(particles)
+    except ValueError as exc:
+        raise MarkovmixError(str(exc)) from None
+    if n is not None and measure != "lacey":
+        raise MarkovmixError(f"particles is {particles!r} but the measure is {measure!r}; "
+                             "particles is used only by the measure 'lacey'")
 
 
 def _check_memory(members: Sequence[Member], chunk: int) -> None:
