@@ -16,7 +16,8 @@ from markovmix import load_scene, simulate
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-CHECKED = {"paper_ternary.py", "five_components.py", "binary_reduction.py"}
+CHECKED = {"paper_ternary.py", "five_components.py", "binary_reduction.py",
+           "design_paper_experiment.py"}
 
 
 def run_example(name: str, cwd: Path, *args: str) -> str:
@@ -88,3 +89,17 @@ def test_examples_run_without_figures(tmp_path):
 def test_other_examples_run(tmp_path, name):
     # every example takes --output-dir (the convention of examples/); run as a script
     run_example(name, tmp_path, "--output-dir", str(tmp_path / "out"))
+
+
+def test_design_paper_experiment(tmp_path):
+    pytest.importorskip("matplotlib")
+    import markovmix as mm
+    from markovmix.physical import paper_experiment
+
+    text = run_example("design_paper_experiment.py", tmp_path, "--output-dir", str(tmp_path))
+    fig = tmp_path / "design-paper-experiment.png"
+    best = mm.design(paper_experiment(28), repeats=4).best
+    assert (f"best: {' / '.join(best['order'])} x{best['repeats']}, sigma "
+            f"{best['min_mixture']:.4g} at {best['optimum_time']:g} min") in text
+    assert "(200 of 200 draws of dispersion_coefficient valid)" in text
+    assert fig.read_bytes().startswith(PNG_MAGIC)
