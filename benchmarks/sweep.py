@@ -1,0 +1,114 @@
+"""Throughput of a sweep: 10^5 paper-size members in process, and on a local dask cluster.
+
+    python benchmarks/sweep.py                  # 10^5 members (minutes; run on a quiet machine)
+    python benchmarks/sweep.py --members 2000   # a smoke test
+    python benchmarks/sweep.py --output results-sweep.json
+
+Not part of the test suite. Each member is the paper's experiment (3 components, 7 cells,
+100 transitions) with its own ``dispersion`` and ``segregation_rates[0][2]``, drawn at random
+inside the validity region; the sweep is ``markovmix.sweep(..., backend="numba")``. Timed:
+
+- ``in_process``: no executor (one chunk after the other in this process; numba's own
+  threads work across the scenes of a chunk);
+- ``dask_2_workers``: a ``distributed.LocalCluster`` on 127.0.0.1 with 2 worker processes
+  of 1 thread each, started and warmed up (numba loaded in each worker) before the clock
+  starts.
+
+For each: the wall time, the throughput in scene-transitions per second (members x 100 /
+wall time, the whole sweep: building and compiling members, running, evaluating the
+optima), and ``os.getloadavg()`` before and after, since the machine may be shared. The
+scale-out efficiency is ``speedup / workers`` with ``speedup = t_in_process / t_dask``; on a
+machine with 2 cores the in-process run already uses both through numba's threads, so the
+efficiency measures the cost of the cluster (pickling, scheduling) rather than the gain of
+cores. The tables are compared: they must be identical, bit for bit.
+
+Needs numba and distributed: pip install -e ".[dask]".
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from markovmix.sweeps import DEFAULT_CHUNK, executor_for
+
+
+def points(members: int, seed: int) -> dict[str, np.ndarray]:
+    """Random (d, nu13) with 2 d + nu12 + nu13 <= 1 (no run-time check needed)."""
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(0.05, 0.3, members)
+    nu = rng.uniform(0.05, 1.0 - 0.21 - 2 * d)
+    return {"dispersion": d, "segregation_rates[0][2]": nu}
+
+
+def run(members: int, chunk: int, seed: int) -> dict[str, object]:
+    from markovmix.sweeps import load_base, sweep_points
+
+    base = load_base("paper-experiment")
+    p = points(members, seed)
+    names = list(p)
+    pts = [dict(zip(names, map(float, row))) for row in zip(*p.values())]
+    steps = base.steps
+    out: dict[str, object] = {"members": members, "steps": steps, "chunk": chunk,
+                              "cells": base.n_cells, "components": base.n_components,
+                              "machine": platform.platform(), "cpus": os.cpu_count()}
+
+    def timed(label: str, executor: object) -> object:
+        load0 = os.getloadavg()
+        t0 = time.perf_counter()
+        r = sweep_points(base, names, pts, backend="numba", executor=executor, chunk=chunk)
+        t = time.perf_counter() - t0
+        out[label] = {"seconds": t, "scene_transitions_per_second": members * steps / t,
+                      "loadavg_before": load0, "loadavg_after": os.getloadavg()}
+        print(f"{label}: {t:.2f} s, {members * steps / t:.3g} scene-transitions/s "
+              f"(load {load0[0]:.2f} -> {os.getloadavg()[0]:.2f})")
+        return r
+
+    # warm up: numba loaded and its machine code in memory before the clock starts
+    sweep_points(base, names, pts[:10], backend="numba")
+    here = timed("in_process", None)
+
+    from distributed import LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=None)
+    try:
+        with executor_for(scheduler=cluster.scheduler_address) as ex:
+            sweep_points(base, names, pts[:4 * chunk], backend="numba", executor=ex,
+                         chunk=chunk)  # warm up every worker
+            there = timed("dask_2_workers", ex)
+    finally:
+        cluster.close()
+    a, b = out["in_process"], out["dask_2_workers"]
+    speedup = a["seconds"] / b["seconds"]  # type: ignore[index]
+    out["speedup"] = speedup
+    out["efficiency"] = speedup / 2
+    out["identical"] = here.to_dict() == there.to_dict()  # type: ignore[attr-defined]
+    print(f"speedup {speedup:.2f} on 2 workers, efficiency {speedup / 2:.2f}; tables "
+          f"identical: {out['identical']}")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--members", type=int, default=100_000)
+    ap.add_argument("--chunk", type=int, default=4 * DEFAULT_CHUNK)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--output", type=Path, default=None,
+                    help="write the numbers as JSON here")
+    args = ap.parse_args()
+    out = run(args.members, args.chunk, args.seed)
+    if args.output is not None:
+        from markovmix.export import write_json
+
+        write_json(args.output, out)
+        print(f"wrote {args.output}")
+
+
+if __name__ == "__main__":
+    main()
