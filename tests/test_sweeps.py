@@ -190,6 +190,22 @@ def test_results_are_bit_identical_on_every_executor_and_chunking():
         assert _table(executor=ex, chunk=4) == here
 
 
+def test_threaded_and_serial_batches_give_the_same_bits(monkeypatch):
+    # a chunk of 250 paper-size scenes is large enough for the engine's threaded loop over
+    # scenes; chunks of 7 run serially: each scene must still get the same numbers
+    from markovmix import _compiled
+    from markovmix.engine import numba_threads
+
+    calls = []
+    real = _compiled.run_parallel
+    monkeypatch.setattr(_compiled, "run_parallel", lambda *a: calls.append(1) or real(*a))
+    kw = dict(vary={"dispersion": (0.05, 0.3), "segregation_rates[0][2]": (0.1, 0.4)},
+              samples=250, seed=5, backend="numba")
+    big = mm.sweep("paper-experiment", chunk=250, **kw)
+    assert bool(calls) == (numba_threads() > 1)
+    assert big.to_dict() == mm.sweep("paper-experiment", chunk=7, **kw).to_dict()
+
+
 def test_dask_local_cluster_runs_a_sweep_on_loopback():
     distributed = pytest.importorskip("distributed")
     here = _table()
