@@ -70,10 +70,13 @@ def test_unknown_field_and_index_are_refused_before_any_run():
 
 # -- rows are single runs ------------------------------------------------------------------
 
-def test_each_row_is_the_single_run_of_its_member():
+@pytest.mark.parametrize("measure, particles", [("sigma", None), ("rsd", None),
+                                                ("intensity", None), ("lacey", 50.0)])
+def test_each_row_is_the_single_run_of_its_member(measure, particles):
     vary = {"dispersion": [0.1, 0.25], "segregation_rates[fine][coarse]": [0.2, 0.4]}
     spec = {"fine": 0.3, "coarse": 0.3}
-    r = mm.sweep("paper-experiment", vary=vary, measure="rsd", spec=spec, backend="numpy")
+    r = mm.sweep("paper-experiment", vary=vary, measure=measure, spec=spec, backend="numpy",
+                 particles=particles)
     assert r.columns == [
         "dispersion", "segregation_rates[fine][coarse]", "status", "optimum_mixture",
         *[f"optimum_{n}" for n in NAMES], "min_mixture", *[f"min_{n}" for n in NAMES],
@@ -85,7 +88,7 @@ def test_each_row_is_the_single_run_of_its_member():
         rates = [list(x) for x in base.segregation_rates]
         rates[0][2] = nu
         q = mm.simulate(base.replace(dispersion=d, segregation_rates=rates),
-                        backend="numpy").measure("rsd", spec=spec)
+                        backend="numpy").measure(measure, spec=spec, particles=particles)
         assert row["status"] == "ok"
         assert row["optimum_mixture"] == q.optimum["mixture"]
         assert row["min_mixture"] == float(q.mixture[q.optimum["mixture"]])

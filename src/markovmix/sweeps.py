@@ -55,9 +55,9 @@ from .observables import (
     HIGHER_IS_BETTER,
     NOISE,
     check_particles,
-    compromise,
     measure_components,
     measure_mixture,
+    sigma_mixture,
     spec_ratios,
 )
 from .quality import check_measure, check_spec
@@ -384,43 +384,51 @@ def _message(exc: BaseException, label: str) -> str:
     return " ".join(text.split())
 
 
-def _fast_compiled(base_c: Compiled, base: Scene, values: Mapping[str, Any]) -> Compiled | None:
-    """The compiled member of a chain scene whose varied fields are only ``dispersion`` and
-    ``segregation_rates[a][b]``, without building a Scene: the same arrays
-    :func:`compile_scene` makes of the validated scene. None when a value is one the
-    scene's own validators would refuse (the slow path then gives their message)."""
-    d = base_c.d
-    nu = None
-    for name, x in values.items():
-        head, idx = resolve_field(base, name)
-        if isinstance(x, bool) or not isinstance(x, (int, float)):
+def _fast_compiled(base: Scene, points: Sequence[Mapping[str, Any]]
+                   ) -> list[Compiled | None] | None:
+    """The compiled members of a chain scene whose varied fields are only ``dispersion``
+    and ``segregation_rates[a][b]``, built as arrays for all points at once instead of one
+    Scene each: the arrays :func:`compile_scene` makes of each validated member. A member
+    with a value the scene's own validators would refuse is None (the full validation
+    then gives their message). None when the fields are others."""
+    if _is_physical(base) or not points:
+        return None
+    keys = list(points[0])
+    where = [resolve_field(base, k) for k in keys]
+    if any(head not in ("dispersion", "segregation_rates") for head, _ in where) or \
+            any(list(p) != keys for p in points):
+        return None
+    c0 = compile_scene(base)
+    P = len(points)
+    d = np.full(P, c0.d)
+    nu = np.repeat(c0.nu[None], P, axis=0)
+    ok = np.ones(P, dtype=bool)
+    for key, (head, idx) in zip(keys, where):
+        raw = [p[key] for p in points]
+        if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in raw):
             return None
-        x = float(x)
-        if head == "dispersion" and 0.0 <= x <= 0.5:
+        x = np.array(raw, dtype=float)
+        if head == "dispersion":
+            ok &= (x >= 0) & (x <= 0.5)
             d = x
-        elif head == "segregation_rates" and 0.0 <= x <= 1.0 and (idx[0] < idx[1] or x == 0):
-            if nu is None:
-                nu = base_c.nu.copy()
-            nu[idx] = x
         else:
-            return None
-    nu = base_c.nu if nu is None else nu
-    return replace(base_c, d=d, nu=nu, bound=float(validity_bound(nu, d)))
+            ok &= (x >= 0) & (x <= 1) & ((idx[0] < idx[1]) | (x == 0))
+            nu[:, idx[0], idx[1]] = x
+    bounds = validity_bound(nu, d).tolist()
+    dl = d.tolist()
+    return [replace(c0, d=dl[i], nu=nu[i], bound=bounds[i]) if ok[i] else None
+            for i in range(P)]
 
 
 def make_members(base: Base, points: Sequence[Mapping[str, Any]],
                  build: Callable[[Mapping[str, Any]], Scene] | None = None,
                  substeps: int | str = 1) -> list[Member]:
     """Build and compile every member; a member that cannot be built keeps its error."""
-    fast = None
-    if build is None and not _is_physical(base) and points and all(
-            resolve_field(base, k)[0] in ("dispersion", "segregation_rates")
-            for k in points[0]):
-        fast = compile_scene(base)
+    fast = _fast_compiled(base, points) if build is None else None
     build = build or (lambda p: vary_scene(base, p))
     out = []
     for i, p in enumerate(points):
-        if fast is not None and (c := _fast_compiled(fast, base, p)) is not None:
+        if fast is not None and (c := fast[i]) is not None:
             try:
                 out.append(Member(i, dict(p), c, resolve_substeps(c.bound, substeps)))
                 continue
@@ -464,34 +472,58 @@ def global_optima(curves: np.ndarray, higher_is_better: bool = False) -> np.ndar
     return np.argmax(b <= lo + eps, axis=0)
 
 
-def _evaluate(sig: np.ndarray, means: np.ndarray, names: tuple[str, ...], dt: float | None,
-              t: _Task) -> dict[str, Any]:
-    values = measure_components(t.measure, sig, means, t.particles)
-    mixture = measure_mixture(t.measure, sig, means, t.particles)
+def _evaluate(sig: np.ndarray, means: np.ndarray, durations: Sequence[float | None],
+              t: _Task) -> list[dict[str, Any]]:
+    """The rows of a group of members with the same number of steps: ``sig`` (K, G, N),
+    ``means`` (G, N). Every measure is elementwise in the members, so the group is
+    evaluated at once; a row holds what :func:`markovmix.quality.quality` gives that
+    member alone (``tests/test_sweeps.py``)."""
+    names = t.names
+    n = len(names)
+    G = sig.shape[1]
+    values = measure_components(t.measure, sig, means, t.particles)  # (K, G, N)
+    if t.measure == "sigma":
+        mixture = sigma_mixture(sig)  # (K, G)
+    else:  # the components present differ between members
+        mixture = np.stack([measure_mixture(t.measure, sig[:, g], means[g], t.particles)
+                            for g in range(G)], axis=1)
     hib = t.measure in HIGHER_IS_BETTER
-    g = global_optima(np.column_stack([mixture, values]), hib).tolist()
-    row: dict[str, Any] = {"status": "ok", "optimum_mixture": g[0]}
-    for a, n in enumerate(names):
-        row[f"optimum_{n}"] = g[a + 1]
-    row["min_mixture"] = float(mixture[g[0]])
-    for a, n in enumerate(names):
-        row[f"min_{n}"] = float(values[g[a + 1], a])
-    if dt is not None:
-        row["optimum_time_mixture"] = g[0] * dt
-        for a, n in enumerate(names):
-            row[f"optimum_time_{n}"] = g[a + 1] * dt
-    extra: dict[str, Any] = {"at_end": bool(mixture.size > 1 and g[0] == mixture.size - 1)}
+    curves = np.concatenate([mixture[:, :, None], values], axis=2)  # (K, G, N+1)
+    g = global_optima(curves, hib)  # (G, N+1)
+    best = np.take_along_axis(curves, g[None], axis=0)[0]  # (G, N+1)
+    K = curves.shape[0]
+    comp = ratio = None
     if t.spec is not None:
-        idx = [names.index(n) for n in t.spec]
-        r = spec_ratios(values[:, idx], np.array(list(t.spec.values())), higher_is_better=hib)
-        k = compromise(r)
-        row["compromise"] = k
-        extra["compromise_ratio"] = float(np.max(r[k]))
-    if t.at_time is not None:
-        k = round(t.at_time / (1.0 if dt is None else dt))
-        extra["at_time"] = float(mixture[k]) if 0 <= k < mixture.size else None
-    row["_extra"] = extra
-    return row
+        idx = [names.index(x) for x in t.spec]
+        r = spec_ratios(values[:, :, idx], np.array(list(t.spec.values())),
+                        higher_is_better=hib)
+        worst = np.max(r, axis=-1)  # (K, G)
+        comp = np.argmin(worst, axis=0)  # the minimax step, first on ties, as compromise()
+        ratio = worst[comp, np.arange(G)]
+    gl, bl = g.tolist(), best.tolist()
+    rows = []
+    for j in range(G):
+        gj, bj, dt = gl[j], bl[j], durations[j]
+        row: dict[str, Any] = {"status": "ok", "optimum_mixture": gj[0]}
+        for a in range(n):
+            row[f"optimum_{names[a]}"] = gj[a + 1]
+        row["min_mixture"] = bj[0]
+        for a in range(n):
+            row[f"min_{names[a]}"] = bj[a + 1]
+        if dt is not None:
+            row["optimum_time_mixture"] = gj[0] * dt
+            for a in range(n):
+                row[f"optimum_time_{names[a]}"] = gj[a + 1] * dt
+        extra: dict[str, Any] = {"at_end": bool(K > 1 and gj[0] == K - 1)}
+        if comp is not None and ratio is not None:
+            row["compromise"] = int(comp[j])
+            extra["compromise_ratio"] = float(ratio[j])
+        if t.at_time is not None:
+            k = round(t.at_time / (1.0 if dt is None else dt))
+            extra["at_time"] = float(mixture[k, j]) if 0 <= k < K else None
+        row["_extra"] = extra
+        rows.append(row)
+    return rows
 
 
 def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
@@ -512,10 +544,14 @@ def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
             del keep[b]
             continue
         assert run.sigma is not None
+        groups: dict[int, list[int]] = {}
         for j, i in enumerate(keep):
-            sig = run.sigma[: t.steps[i] + 1, j]
-            means = t.state[i].mean(axis=1)
-            out.append((t.indices[i], _evaluate(sig, means, t.names, t.durations[i], t)))
+            groups.setdefault(t.steps[i], []).append(j)
+        for steps, js in groups.items():
+            members = [keep[j] for j in js]
+            rows = _evaluate(run.sigma[: steps + 1, js], t.state[members].mean(axis=2),
+                             [t.durations[i] for i in members], t)
+            out.extend((t.indices[i], row) for i, row in zip(members, rows))
         break
     return out
 
