@@ -244,6 +244,13 @@ def test_progress_counts_members():
     mm.sweep("paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2, 0.3]}, chunk=2,
              progress=seen.append)
     assert seen[0] == 1 and seen[-1] == 4 and seen == sorted(seen)  # the invalid one first
+    from markovmix.progress import ProgressBar
+
+    stream = io.StringIO()
+    with ProgressBar(4, stream=stream, delay=0, enabled=True, unit="members") as bar:
+        mm.sweep("paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2, 0.3]}, chunk=2,
+                 progress=bar)
+    assert "4/4 members" in stream.getvalue()
 
 
 # -- output -----------------------------------------------------------------------------
