@@ -420,3 +420,27 @@ def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, pla
     g = global_optima(c, hib)
     assert g.tolist() == [optimum_details(c[:, j], higher_is_better=hib)["global"]
                           for j in range(c.shape[1])]
+
+
+def test_predict_from_a_fit_uses_its_parameters_and_covariance(tmp_path):
+    from markovmix.data import load_measurements
+    from markovmix.fit import fit
+
+    scene = mm.load_scene("paper-experiment")
+    r = mm.simulate(scene, steps=30, store_states=True)
+    noise = np.random.default_rng(0).normal(0, 0.01, r.states.shape)
+    rows = ["step,component,cell,fraction"] + [
+        f"{k},{n},{j + 1},{float(r.states[k, a, j] + noise[k, a, j])!r}"
+        for k in (5, 15, 30) for a, n in enumerate(r.components) for j in range(7)]
+    path = tmp_path / "data.csv"
+    path.write_text("\n".join(rows) + "\n")
+    res = fit(scene, load_measurements(path, scene), ["dispersion"])
+    p = mm.predict(fit=res, samples=300, seed=2)
+    assert p.parameters == ["dispersion"] and p.valid == 300
+    d = p.table.column("dispersion")
+    se = res.standard_errors["dispersion"]
+    assert 0 < se < 0.05
+    assert abs(d.mean() - res.parameters["dispersion"]) < 4 * se / np.sqrt(300)
+    assert abs(d.std() / se - 1) < 0.2
+    t0 = mm.simulate(res.scene).measure().optimum["mixture"] * 0.1
+    assert p.optimum_time.low <= t0 <= p.optimum_time.high
