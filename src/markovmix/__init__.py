@@ -10,6 +10,9 @@ from .observables import sigma, sigma_mixture
 from .engine import Observe, Run, march
 from .simulate import Result, simulate, simulate_batch
 from .spec import Component, Scene, builtin_scenes, load_scene
+from .sweeps import SweepResult, sweep
+from .designs import DesignResult, design
+from .uncertainty import Prediction, predict
 
 try:  # one place for the version: the package metadata, written from pyproject.toml
     __version__ = _metadata.version("markovmix")
@@ -17,7 +20,8 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - a source tree that 
     __version__ = "0+unknown"
 
 __all__ = [
-    "Component", "Compiled", "Observe", "Run", "MarkovmixError", "Result", "Scene", "SceneLoadError",
+    "Component", "Compiled", "DesignResult", "Prediction", "SweepResult", "design", "predict",
+    "sweep", "Observe", "Run", "MarkovmixError", "Result", "Scene", "SceneLoadError",
     "ValidityError", "builtin_scenes", "compile_scene", "dense", "displaceable",
     "format_validation_error", "load_scene", "march", "segregation_probabilities", "sigma",
     "sigma_mixture", "simulate", "simulate_batch", "transition_matrices", "validity_bound",
