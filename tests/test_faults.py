@@ -181,7 +181,8 @@ SLOTS = {
              "-q"],
     "validate": ["validate", "<in:scene>"],
     "schema": ["schema", "--physical"],
-    "steady": ["steady", "<in:scene>", "--output", "<out:s.json>", "--substeps", "<num:1>"],
+    "steady": ["steady", "<in:scene>", "--output", "<out:s.json>", "--substeps", "<num:1>",
+               "--model", "continuous", "--scheme", "muscl"],
     "fit": ["fit", "<in:scene>", "<in:data>", "--free", "dispersion", "--output", "<out:f.json>",
             "--bound", "dispersion=0,<num:0.3>"],
 }
@@ -707,3 +708,34 @@ def test_numpy_arrays_are_accepted_in_scene_fields():
     p = json.loads(paper_experiment().to_json())
     v = np.array(p["segregation_velocities"])
     assert PhysicalScene.model_validate(dict(p, segregation_velocities=v)) == paper_experiment()
+
+
+@pytest.mark.parametrize("argv_tail, text", [
+    (["--scheme", "weno"], "invalid choice: 'weno'"),
+    (["--scheme", ""], "invalid choice: ''"),
+    (["--scheme", "muscl"], "scheme is 'muscl' with model 'chain'"),
+    (["--model", "continuous", "--scheme", "MUSCL"], "invalid choice: 'MUSCL'"),
+])
+def test_steady_scheme_option_refuses_bad_values(files, argv_tail, text):
+    scene, _, out = files
+    _bad_input(["steady", scene, *argv_tail], text)
+
+
+def test_steady_scheme_option_runs_and_is_recorded(files):
+    scene, _, out = files
+    rc, text, err = _cli(["steady", scene, "--model", "continuous", "--scheme", "muscl",
+                          "--output", out / "s.json"])
+    assert rc == 0, err
+    assert "muscl scheme" in text
+    data = json.loads((out / "s.json").read_text())
+    assert (data["scheme"], data["rule"]) == ("muscl", "proportional")
+
+
+@pytest.mark.parametrize("rule", ["both", "", "Pairwise", 1, None])
+def test_bad_rule_in_a_scene_names_the_field_and_the_choices(tmp_path, rule):
+    d = json.loads(mm.load_scene("binary").to_json())
+    d["rule"] = rule
+    path = tmp_path / "s.json"
+    path.write_text(json.dumps(d))
+    for cmd in (["validate", path], ["run", path, "-q"], ["steady", path]):
+        _bad_input(cmd, "rule")

@@ -64,6 +64,10 @@ _V_SWEEP, _V_KIND, _V_CELL, _V_COMP, _V_VALUE, _V_RAW = range(6)
 VIOLATION_FIELDS = 6
 KIND_DIAGONAL, KIND_FILL = 1.0, 2.0
 
+#: The exchange rule as the compiled functions take it (``markovmix.kernel.RULES``).
+RULE_PROPORTIONAL, RULE_PAIRWISE = 0, 1
+RULE_CODES = {"proportional": RULE_PROPORTIONAL, "pairwise": RULE_PAIRWISE}
+
 _jit = numba.njit(cache=True, error_model="numpy")
 
 
@@ -333,6 +337,68 @@ def _sweep_cells(src, dst, wk, R, G1, W, SQc, nu, d, pending, observe, q, layers
 
 
 @_jit
+def _sweep_pairwise(src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, layers_out,
+                    srow, b, check, stay_best):  # pragma: no cover
+    """One step of the pairwise rule (eq. (4) of :mod:`markovmix.kernel`), whole column:
+
+    ``G[c, j] = d (R[c, j] - R[c, j+1]) + v R[c, j] - u R[c, j+1]`` with
+    ``v = sum_{b>c} nu[c, b] R[b, j+1]`` and ``u = sum_{a<c} nu[a, c] R[a, j]``; one stage,
+    so no fill. When checking, ``W`` and ``U`` keep ``v`` and ``u`` for the stay
+    probability ``1 - (d + v[c, j]) - (d + u[c, j-1])``, subtracted in the numpy check's
+    order so that ties name the same component. The pending rebalance is applied as the cells are read, as in
+    :func:`_sweep_cells`."""
+    N, m = src.shape
+    if pending:
+        for j in range(m):
+            s = 0.0
+            for a in range(N):
+                x = src[a, j] * wk[_F, a]
+                R[a, j] = x
+                s += x
+            r = 1.0 / s
+            for a in range(N):
+                R[a, j] *= r
+    else:
+        for j in range(m):
+            for a in range(N):
+                R[a, j] = src[a, j]
+    if observe:
+        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b)
+    for j in range(m - 1):
+        for c in range(N):
+            v = 0.0
+            for e in range(c + 1, N):
+                v += nu[c, e] * R[e, j + 1]
+            u = 0.0
+            for a in range(c):
+                u += nu[a, c] * R[a, j]
+            G[c, j] = d * (R[c, j] - R[c, j + 1]) + v * R[c, j] - u * R[c, j + 1]
+            if check:
+                W[c, j] = v
+                U[c, j] = u
+    if check:
+        for c in range(N):
+            for j in range(m):
+                stay = 1.0
+                if j < m - 1:
+                    stay -= d + W[c, j]
+                if j > 0:
+                    stay -= d + U[c, j - 1]
+                _note_stay(stay_best, stay, j, c, m)
+    for c in range(N):
+        rs = 0.0
+        carry = 0.0
+        for j in range(m - 1):
+            y = (R[c, j] - G[c, j]) + carry
+            dst[c, j] = y
+            rs += y
+            carry = G[c, j]
+        y = R[c, m - 1] + carry
+        dst[c, m - 1] = y
+        wk[_RSUM, c] = rs + y
+
+
+@_jit
 def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow,
             b):  # pragma: no cover
     """Apply the pending rebalance: ``dst`` gets the rebalanced ``src`` (may be ``src``)."""
@@ -350,12 +416,15 @@ def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow,
 
 @_jit
 def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, layers_out,
-           layers, viol):  # pragma: no cover
+           layers, viol, rule=RULE_PROPORTIONAL):  # pragma: no cover
     """Transitions ``k0 .. k1`` of scene ``b`` of ``S`` (rebalanced on entry and on exit);
-    ``totals[b]`` are the component volumes that every rebalance restores."""
+    ``totals[b]`` are the component volumes that every rebalance restores. ``rule``:
+    :data:`RULE_PROPORTIONAL` or :data:`RULE_PAIRWISE` (:func:`_sweep_pairwise`, whose
+    work arrays span the whole column)."""
     N, m = S.shape[1], S.shape[2]
     q = m // layers
-    small = m <= SMALL
+    pairwise = rule == RULE_PAIRWISE
+    small = m <= SMALL or pairwise
     Sb = S[b]
     nub = nu[b]
     db = d[b]
@@ -398,7 +467,10 @@ def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, 
                 stay_best[0] = np.inf
                 stay_best[1] = 0.0
                 fill_best[0] = np.inf
-            if small:
+            if pairwise:
+                _sweep_pairwise(X, Z, wk, R, G1, W, RSc, SQc, nub, db, pending, observe, q,
+                                layers_out, srow, b, check, stay_best)
+            elif small:
                 _sweep_cells(X, Z, wk, R, G1, W, SQc, nub, db, pending, observe, q,
                              layers_out, srow, b, check, stay_best, fill_best)
             else:
@@ -453,17 +525,17 @@ def _record(viol, b, sweep, m, stay_best, fill_best):  # pragma: no cover
 
 @_jit
 def run_serial(S, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, layers_out,
-               layers, viol):  # pragma: no cover
+               layers, viol, rule=RULE_PROPORTIONAL):  # pragma: no cover
     """Scenes one after the other (small batches, and one large scene)."""
     for b in range(S.shape[0]):
         _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check[b], sigma_out, steps_at,
-               layers_out, layers, viol)
+               layers_out, layers, viol, rule)
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def run_parallel(S, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at,
-                 layers_out, layers, viol):  # pragma: no cover
+                 layers_out, layers, viol, rule=RULE_PROPORTIONAL):  # pragma: no cover
     """Scenes in parallel over the machine's threads (large batches)."""
     for b in numba.prange(S.shape[0]):
         _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check[b], sigma_out, steps_at,
-               layers_out, layers, viol)
+               layers_out, layers, viol, rule)

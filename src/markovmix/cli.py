@@ -253,6 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="write the state (key 'state', N x m) and solver diagnostics as JSON")
     st.add_argument("--model", choices=("chain", "continuous"), default="chain",
                     help="fixed point of the chain (default) or zero of the continuous-time limit")
+    st.add_argument("--scheme", choices=("upwind", "muscl"), default="upwind",
+                    help="finite-volume scheme of --model continuous: upwind (default, the "
+                    "chain's limit) or muscl (second order in the cell size)")
     st.add_argument("--substeps", type=_substeps, default=1,
                     help="the chain with d/n, nu/n per step ('auto': as many as validity needs)")
     add_backend_option(st)
@@ -368,7 +371,7 @@ def _cmd_steady(args: argparse.Namespace) -> int:
     out = check_output_path(args.output, (".json",), inputs=[args.scene]) if args.output else None
     scene = _load(args.scene)
     data, text = steady_report(scene, model=args.model, substeps=args.substeps,
-                               backend=args.backend)
+                               backend=args.backend, scheme=args.scheme)
     if out is not None:
         try:
             write_json(out, data)

@@ -30,6 +30,7 @@ class Compiled:
     time_unit: str
     height: float | None = None  # bed height, when the scene gives it (physical scenes)
     length_unit: str | None = None
+    rule: str = "proportional"  # the exchange rule (markovmix.kernel.RULES)
 
 
 def compile_scene(scene: Scene) -> Compiled:
@@ -53,4 +54,5 @@ def compile_scene(scene: Scene) -> Compiled:
         time_unit=scene.time_unit,
         height=scene.bed_height,
         length_unit=(scene.length_unit or "m") if scene.bed_height is not None else None,
+        rule=scene.rule,
     )

@@ -31,9 +31,26 @@ The chain is a one-step method for this ODE with local error ``O(dt^2)``, so at 
 cells it converges to it at first order in ``dt`` (tests/test_continuous.py measures it).
 Every cell stays full (``sum_a g[a, j] = 0``) and each component's volume is conserved.
 
-The Jacobian couples cell ``j`` only to cells ``j-1``, ``j`` and ``j+1``: with the state
-laid out cell-major (``y[j N + a] = S[a, j]``) it is banded with half-bandwidth
-``2N - 1``. It is formed by grouped finite differences from that sparsity pattern
+Named theory. For two components (``S`` the fraction of the sinking one, ``z`` depth)
+this is the finite-volume form of the segregation-diffusion equation
+``dS/dt + dq/dz = 0``, ``q = -D dS/dz + V S (1 - S)`` (Dolgunin & Ukolov 1995; Gray &
+Thornton 2005; with diffusive remixing Gray & Chugunov 2006), with the segregation flux
+upwinded: the fraction above an interface times the free space below it. For ``N``
+components the proportional fill is the paper's closure; ``rule="pairwise"`` gives
+``q_c = -D dS_c/dz + S_c sum_{b>c} V[c, b] S_b - S_c sum_{a<c} V[a, c] S_a``, the pairwise
+(Gray & Ancey 2011 type) flux. docs/continuum.md.
+
+Schemes. ``scheme="upwind"`` (default) is the chain's limit above: first order in
+``dx``, with a numerical diffusion of about ``V dx / 2``. ``scheme="muscl"`` evaluates
+the same segregation flux between the face values of a piecewise-linear reconstruction
+with van Leer's limiter (:func:`muscl_faces`), keeping the central dispersion term:
+second order where the profile is smooth, conservative, and the faces lie between
+neighbouring cell values, so no new extrema. Either rule's flux sums to zero over the
+components for any face values, so the cells stay exactly full.
+
+The Jacobian couples cell ``j`` only to cells ``j-1``, ``j`` and ``j+1`` (``j-2 .. j+2``
+with ``muscl``): with the state laid out cell-major (``y[j N + a] = S[a, j]``) it is
+banded with half-bandwidth ``2N - 1`` (``3N - 1``). It is formed by grouped finite differences from that sparsity pattern
 (``jac_sparsity`` for BDF/Radau, ``lband``/``uband`` for LSODA), with the right-hand side
 vectorized so a Jacobian costs one call.
 """
@@ -48,21 +65,73 @@ from scipy import sparse
 from scipy.integrate import solve_ivp
 
 from .errors import MarkovmixError
-from .kernel import apply_flux, displaceable, interface_flux
+from .kernel import apply_flux, check_rule, displaceable, interface_flux
 from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene
 from .spec import Scene
 
 METHODS = ("BDF", "Radau", "LSODA")
 
+#: Finite-volume schemes of the continuous model (module docstring).
+SCHEMES: tuple[str, ...] = ("upwind", "muscl")
+
+
+def check_scheme(scheme: str) -> str:
+    """``scheme`` itself if it is one of :data:`SCHEMES`; otherwise a clear error."""
+    if scheme not in SCHEMES:
+        raise MarkovmixError(f"scheme is {scheme!r}; use one of {', '.join(SCHEMES)} "
+                             "(upwind is the chain's limit, muscl second order)")
+    return scheme
+
 
 class ContinuousSolveError(MarkovmixError):
     """The ODE solver failed (its status and message are in the error text)."""
 
 
+def muscl_faces(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Face values of the van Leer-limited linear reconstruction, ``(..., N, m-1)`` each.
+
+    Slope of cell ``j``: ``s_j = 2 p / (D- + D+)`` where ``p = D- D+ > 0`` and 0 otherwise,
+    with ``D- = S_j - S_{j-1}``, ``D+ = S_{j+1} - S_j`` (the harmonic mean of the two
+    differences; 0 in the end cells). Above interface ``j`` the face value is
+    ``S_j + s_j / 2``, below it ``S_{j+1} - s_{j+1} / 2``. ``|s_j| <= 2 min(|D-|, |D+|)``,
+    so every face value lies between the cell's value and its neighbour's. The branch is
+    taken on the real part, so complex-step derivatives pass through.
+    """
+    dm = S[..., 1:-1] - S[..., :-2]
+    dp = S[..., 2:] - S[..., 1:-1]
+    p = dm * dp
+    pos = p.real > 0
+    slope = np.zeros_like(S)
+    # a Newton trial state may be far outside [0, 1] (overflowing differences): its
+    # residual is then not finite and the line search rejects it, so no warning is due
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        slope[..., 1:-1] = np.where(pos, 2 * p / np.where(pos, dm + dp, 1.0), 0.0)
+        return S[..., :-1] + 0.5 * slope[..., :-1], S[..., 1:] - 0.5 * slope[..., 1:]
+
+
+def interface_rate(S: np.ndarray, nu_rate: np.ndarray, d_rate: Any, lift: np.ndarray,
+                   rule: str = "proportional", scheme: str = "upwind") -> np.ndarray:
+    """Interface rates ``g[..., a, j]`` of the continuous model (module docstring).
+
+    ``g = k (S_j - S_{j+1}) + seg(U_j, L_j)`` with the segregation flux ``seg`` of
+    ``rule`` (:func:`markovmix.kernel.interface_flux`, ``stage1=False``) evaluated between
+    ``U = S_j``, ``L = S_{j+1}`` (``upwind``) or the faces of :func:`muscl_faces`
+    (``muscl``). The right-hand side and the steady state both use it.
+
+    Returns
+    -------
+    array (..., N, m-1)
+    """
+    faces = muscl_faces(S) if check_scheme(scheme) == "muscl" and S.shape[-1] > 2 else None
+    return interface_flux(S, nu_rate, d_rate, lift, stage1=False, rule=rule, faces=faces)
+
+
 def continuous_rhs(S: np.ndarray, nu_rate: np.ndarray, d_rate: float | np.ndarray,
-                   lift: np.ndarray | None = None) -> np.ndarray:
-    """``dS/dt`` of the continuous-time chain (module docstring), on arrays.
+                   lift: np.ndarray | None = None, *, rule: str = "proportional",
+                   scheme: str = "upwind") -> np.ndarray:
+    """``dS/dt`` of the continuous-time chain (module docstring), on arrays:
+    ``dS[a, j]/dt = g[a, j-1] - g[a, j]`` with ``g`` of :func:`interface_rate`.
 
     Parameters
     ----------
@@ -70,6 +139,8 @@ def continuous_rhs(S: np.ndarray, nu_rate: np.ndarray, d_rate: float | np.ndarra
     nu_rate : array (..., N, N), ``A = V/dx`` (1/time), strictly upper
     d_rate : float or array broadcastable to (..., 1, 1), ``k = D/dx^2`` (1/time)
     lift : array (..., N, 1) of 0/1, the displaceable components; default from ``nu_rate``
+    rule : "proportional" (the paper's) or "pairwise"
+    scheme : "upwind" (the chain's limit) or "muscl" (second order)
 
     Returns
     -------
@@ -81,16 +152,17 @@ def continuous_rhs(S: np.ndarray, nu_rate: np.ndarray, d_rate: float | np.ndarra
         lift = displaceable(nu_rate).astype(float)[..., None]
     if S.shape[-1] < 2:
         return np.zeros_like(S)
-    return apply_flux(np.zeros_like(S), interface_flux(S, nu_rate, d_rate, lift, stage1=False))
+    return apply_flux(np.zeros_like(S), interface_rate(S, nu_rate, d_rate, lift, rule, scheme))
 
 
-def jacobian_sparsity(n: int, m: int) -> sparse.csr_matrix:
-    """Sparsity of the ODE Jacobian, state cell-major (``y[j n + a] = S[a, j]``):
-    block-tridiagonal with ``n x n`` blocks, half-bandwidth ``2n - 1``."""
+def jacobian_sparsity(n: int, m: int, reach: int = 1) -> sparse.csr_matrix:
+    """Sparsity of the ODE Jacobian, state cell-major (``y[j n + a] = S[a, j]``): cell
+    ``j`` couples to cells ``j - reach .. j + reach`` (1: upwind, block-tridiagonal with
+    ``n x n`` blocks, half-bandwidth ``2n - 1``; 2: muscl, ``3n - 1``)."""
     i = np.arange(n * m)
     cell = i // n
     r, c = [], []
-    for off in (-1, 0, 1):  # cell j couples to cells j-1, j, j+1
+    for off in range(-reach, reach + 1):
         ok = (cell + off >= 0) & (cell + off < m)
         rr = np.repeat(i[ok], n)
         cc = (np.repeat((cell[ok] + off) * n, n) + np.tile(np.arange(n), ok.sum()))
@@ -107,8 +179,10 @@ def _pack(S: np.ndarray) -> np.ndarray:
 def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.ndarray, *,
               method: str = "BDF", rtol: float = 1e-6, atol: float = 1e-9,
               first_step: float | None = None, max_step: float = np.inf,
-              dense_output: bool = False) -> tuple[np.ndarray, Any]:
-    """Integrate the ODE from ``S0`` (N, m) over ``[0, t_eval[-1]]``; array level.
+              dense_output: bool = False, rule: str = "proportional",
+              scheme: str = "upwind") -> tuple[np.ndarray, Any]:
+    """Integrate the ODE from ``S0`` (N, m) over ``[0, t_eval[-1]]``; array level
+    (``rule`` and ``scheme`` as in :func:`continuous_rhs`).
 
     Returns
     -------
@@ -123,6 +197,8 @@ def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.nda
     for name, tol in (("rtol", rtol), ("atol", atol)):
         if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
             raise MarkovmixError(f"{name} is {tol!r}; give a positive tolerance")
+    check_rule(rule)
+    reach = 2 if check_scheme(scheme) == "muscl" else 1
     S0 = np.asarray(S0, dtype=float)
     n, m = S0.shape
     t_eval = np.asarray(t_eval, dtype=float)
@@ -133,14 +209,15 @@ def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.nda
 
     def fun(t: float, y: np.ndarray) -> np.ndarray:
         Y = y.reshape(m, n, -1)  # vectorized: y is (n m, k)
-        dS = continuous_rhs(Y.transpose(2, 1, 0), nu_rate, d_rate, lift)
+        dS = continuous_rhs(Y.transpose(2, 1, 0), nu_rate, d_rate, lift, rule=rule,
+                            scheme=scheme)
         return dS.transpose(2, 1, 0).reshape(y.shape)
 
     kw: dict[str, Any] = {}
     if method == "LSODA":
-        kw.update(lband=2 * n - 1, uband=2 * n - 1)
+        kw.update(lband=(reach + 1) * n - 1, uband=(reach + 1) * n - 1)
     else:
-        kw.update(jac_sparsity=jacobian_sparsity(n, m))
+        kw.update(jac_sparsity=jacobian_sparsity(n, m, reach))
     if first_step is not None:
         kw["first_step"] = first_step
     t_end = float(t_eval[-1])
@@ -187,6 +264,8 @@ class ContinuousResult:
     nlu: int = 0
     time_unit: str = "s"
     notes: tuple[str, ...] = field(default_factory=tuple)
+    scheme: str = "upwind"
+    rule: str = "proportional"
 
     @property
     def final_state(self) -> np.ndarray:
@@ -221,14 +300,17 @@ class ContinuousResult:
             "optimum_time": self.optimum_time,
             "final_state": self.final_state.tolist(),
             "solver": {"method": self.method, "rtol": self.rtol, "atol": self.atol,
-                       "nfev": self.nfev, "njev": self.njev, "nlu": self.nlu},
+                       "nfev": self.nfev, "njev": self.njev, "nlu": self.nlu,
+                       "scheme": self.scheme},
+            "rule": self.rule,
         }
 
     def summary(self) -> str:
         from .convergence import parabola_minimum
 
         t_opt, s_min = parabola_minimum(self.time, self.sigma_mixture)
-        return (f"scene {self.scene} (continuous time, {self.method}, rtol {self.rtol:g}): "
+        return (f"scene {self.scene} (continuous time, {self.scheme} scheme, {self.rule} rule, "
+                f"{self.method}, rtol {self.rtol:g}): "
                 f"{len(self.components)} components, {self.states.shape[2]} cells, "
                 f"t = 0..{self.time[-1]:g} {self.time_unit}\n"
                 f"  whole mixture: optimum at {t_opt:.6g} {self.time_unit}, sigma min "
@@ -265,7 +347,7 @@ def continuous_problem(scene: PhysicalScene | Scene, m: int | None = None
 def solve_continuous(scene: PhysicalScene | Scene, *, m: int | None = None,
                      t_eval: np.ndarray | None = None, method: str = "BDF",
                      rtol: float = 1e-6, atol: float = 1e-9,
-                     max_step: float = np.inf) -> ContinuousResult:
+                     max_step: float = np.inf, scheme: str = "upwind") -> ContinuousResult:
     """Integrate the continuous-time chain (module docstring) with a stiff solver.
 
     Parameters
@@ -277,12 +359,15 @@ def solve_continuous(scene: PhysicalScene | Scene, *, m: int | None = None,
     method : "BDF" (default), "Radau" or "LSODA"
     rtol, atol : the solver's relative and absolute tolerances
     max_step : largest solver step
+    scheme : "upwind" (default, the chain's limit) or "muscl" (second order in ``dx``);
+        the exchange rule is the scene's ``rule``
 
     Raises
     ------
     ContinuousSolveError
         The solver did not reach the end.
     """
+    check_scheme(scheme)
     S0, nu_rate, d_rate, t_end, unit = continuous_problem(scene, m)
     if t_eval is None:
         if isinstance(scene, PhysicalScene):
@@ -290,7 +375,8 @@ def solve_continuous(scene: PhysicalScene | Scene, *, m: int | None = None,
         else:
             t_eval = np.arange(scene.steps + 1) * scene.transition_duration
     states, sol = integrate(S0, nu_rate, d_rate, np.asarray(t_eval, dtype=float),
-                            method=method, rtol=rtol, atol=atol, max_step=max_step)
+                            method=method, rtol=rtol, atol=atol, max_step=max_step,
+                            rule=scene.rule, scheme=scheme)
     sig = sigma(states)
     return ContinuousResult(
         scene=scene.name or "scene",
@@ -306,4 +392,6 @@ def solve_continuous(scene: PhysicalScene | Scene, *, m: int | None = None,
         njev=int(sol.njev) if sol is not None else 0,
         nlu=int(sol.nlu) if sol is not None else 0,
         time_unit=unit,
+        scheme=scheme,
+        rule=scene.rule,
     )

@@ -66,6 +66,7 @@ class Level:
     seconds: float  # wall time of the run
     method: str = "chain"  # or the ODE solver of run_continuous_level
     nfev: int = 0  # right-hand-side calls (ODE only)
+    scheme: str = "upwind"  # the continuous model's finite-volume scheme (ODE only)
 
 
 @dataclass(frozen=True)
@@ -191,7 +192,7 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
     c = compile_scene(sc)
     t0 = _time.perf_counter()
     run = march(c.state[None], c.nu[None], np.array([c.d]), c.steps,
-                observe=Observe(states=list(want), layers=coarse), backend=backend)
+                observe=Observe(states=list(want), layers=coarse), backend=backend, rule=c.rule)
     seconds = _time.perf_counter() - t0
     assert run.sigma is not None
     curve = sigma_mixture(run.sigma[:, 0])
@@ -205,8 +206,10 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
 
 def run_continuous_level(scene: PhysicalScene, m: int, *, times: Sequence[float] = (),
                          coarse: int | None = None, method: str = "BDF", rtol: float = 1e-6,
-                         atol: float = 1e-9, samples: int = 401) -> Level:
-    """The continuous-time limit (:mod:`markovmix.continuous`) at ``m`` cells, observed
+                         atol: float = 1e-9, samples: int = 401,
+                         scheme: str = "upwind") -> Level:
+    """The continuous-time limit (:mod:`markovmix.continuous`) at ``m`` cells with the
+    finite-volume ``scheme`` ("upwind" or "muscl") and the scene's rule, observed
     like :func:`run_level`: ``sigma_c`` on the coarse grid, its minimum located on
     ``samples`` equally spaced times and then refined by a bounded scalar minimisation of
     the solver's dense output, profiles at ``times``. ``dt`` and ``steps`` are 0,
@@ -223,7 +226,7 @@ def run_continuous_level(scene: PhysicalScene, m: int, *, times: Sequence[float]
     grid = np.linspace(0.0, scene.duration, samples)
     t_all = np.union1d(grid, np.asarray(times, dtype=float))
     states, sol = integrate(S0, nu_rate, d_rate, t_all, method=method, rtol=rtol, atol=atol,
-                            dense_output=True)
+                            dense_output=True, rule=scene.rule, scheme=scheme)
     curve = coarse_sigma(states, coarse)
     k = int(np.argmin(curve))
     if 0 < k < t_all.size - 1:
@@ -240,7 +243,7 @@ def run_continuous_level(scene: PhysicalScene, m: int, *, times: Sequence[float]
     seconds = _time.perf_counter() - t0
     return Level(m=m, dx=scene.dx(m), dt=0.0, steps=0, optimum_time=t_opt,
                  sigma_min=s_min, profiles=prof, seconds=seconds, method=method,
-                 nfev=int(sol.nfev))
+                 nfev=int(sol.nfev), scheme=scheme)
 
 
 def observed_orders(values: Sequence[np.ndarray]) -> np.ndarray:
@@ -263,7 +266,8 @@ def convergence_study(scene: PhysicalScene | None = None,
                       coarse: int | None = None,
                       dt: Callable[[int], float] | None = None,
                       order: float = 1.0, method: str = "chain", rtol: float = 1e-9,
-                      atol: float = 1e-11, backend: str = "auto") -> ConvergenceStudy:
+                      atol: float = 1e-11, backend: str = "auto",
+                      scheme: str = "upwind") -> ConvergenceStudy:
     """Refine ``scene`` (default: the paper's experiment) over ``levels`` (each twice
     the previous) and analyse the convergence (module docstring).
 
@@ -280,7 +284,15 @@ def convergence_study(scene: PhysicalScene | None = None,
         level is the continuous-time limit at that ``m`` (:func:`run_continuous_level`
         with ``rtol``, ``atol``; ``dt`` is not used)
     backend : the engine's backend for the chain levels (:mod:`markovmix.engine`)
+    scheme : the continuous levels' finite-volume scheme, "upwind" (default) or "muscl"
+        (then give ``order=2`` for the Richardson reference); the chain is upwind only
     """
+    from .continuous import check_scheme
+
+    check_scheme(scheme)
+    if scheme != "upwind" and method == "chain":
+        raise MarkovmixError(f"scheme is {scheme!r} with method 'chain': the chain is its own "
+                             "scheme (upwind); give an ODE method for another scheme")
     scene = paper_experiment(7) if scene is None else scene
     levels = [int(m) for m in levels]
     if len(levels) < 3 or any(b != 2 * a for a, b in zip(levels[:-1], levels[1:])):
@@ -293,7 +305,7 @@ def convergence_study(scene: PhysicalScene | None = None,
                    for m in levels)
     else:
         lv = tuple(run_continuous_level(scene, m, times=times, coarse=coarse, method=method,
-                                        rtol=rtol, atol=atol) for m in levels)
+                                        rtol=rtol, atol=atol, scheme=scheme) for m in levels)
     study = ConvergenceStudy(scene=scene.name or "scene", levels=lv, times=tuple(times),
                              coarse=scene.cells if coarse is None else coarse,
                              time_unit=scene.time_unit,
@@ -318,10 +330,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="the chain (default) or the continuous-time limit with this solver")
     p.add_argument("--rtol", type=float, default=1e-9, help="ODE relative tolerance")
     p.add_argument("--atol", type=float, default=1e-11, help="ODE absolute tolerance")
+    p.add_argument("--scheme", default="upwind", choices=("upwind", "muscl"),
+                   help="finite-volume scheme of the continuous model (with --method BDF, "
+                   "Radau or LSODA); muscl is second order, so its Richardson reference "
+                   "assumes order 2")
     args = p.parse_args(argv)
     try:
         study = convergence_study(levels=args.levels, times=args.times, method=args.method,
-                                  rtol=args.rtol, atol=args.atol)
+                                  rtol=args.rtol, atol=args.atol, scheme=args.scheme,
+                                  order=2.0 if args.scheme == "muscl" else 1.0)
     except MarkovmixError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -43,7 +43,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .errors import MarkovmixError, ValidityError
-from .kernel import Violation, displaceable, rebalance, step, validity_bound
+from .kernel import Violation, check_rule, displaceable, rebalance, step, validity_bound
 
 Backend = Literal["auto", "numpy", "numba"]
 BACKENDS: tuple[str, ...] = ("auto", "numpy", "numba")
@@ -203,6 +203,7 @@ def march(
     progress: Callable[[int], None] | None = None,
     names: Sequence[str] | None = None,
     backend: str = "auto",
+    rule: str = "proportional",
 ) -> Run:
     """March a batch of scenes for ``steps`` transitions and observe what ``observe`` asks.
 
@@ -221,6 +222,8 @@ def march(
         0.1 s of work, and once at the end
     names : component names, used in the message of a :class:`ValidityError`
     backend : "auto", "numpy" or "numba" (module docstring)
+    rule : the exchange rule, "proportional" (the paper's two-stage fill, default) or
+        "pairwise" (:mod:`markovmix.kernel`, eq. (4))
 
     Returns
     -------
@@ -237,6 +240,7 @@ def march(
     B, n, m = S.shape
     nu = np.asarray(nu, dtype=np.float64)
     d = np.asarray(d, dtype=np.float64).reshape(-1)
+    check_rule(rule)
     steps = int(steps)
     nsub = int(substeps)
     layers = m if observe.layers is None else int(observe.layers)
@@ -248,17 +252,17 @@ def march(
     # not change which components are displaceable
     lift = displaceable(nu).astype(np.float64)
     nu_s, d_s = nu / nsub, d / nsub
-    checks = (validity_bound(nu_s, d_s) > 1.0) if check is None else np.full(B, bool(check))
+    checks = (validity_bound(nu_s, d_s, rule) > 1.0) if check is None else np.full(B, bool(check))
     checks = np.asarray(checks, dtype=np.bool_).reshape(B)
     name, notes = resolve_backend(backend, B, n, m, steps * nsub)
     sig = np.empty((steps + 1, B, n)) if observe.sigma else None
     states = np.empty((at.size, B, n, layers)) if at.size else None
     if name == "numba":
         final = _march_numba(S, nu_s, d_s, lift, steps, nsub, checks, sig, at, states, layers,
-                             progress, names)
+                             progress, names, rule)
     else:
         final = _march_numpy(S, nu_s, d_s, lift, steps, nsub, bool(checks.any()), sig, at,
-                             states, layers, progress, names)
+                             states, layers, progress, names, rule)
     if progress is not None:
         progress(steps)
     return Run(sigma=sig, final=final, states=states, state_steps=at, backend=name,
@@ -291,7 +295,7 @@ def _march_numpy(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
                  nsub: int, check: bool, sig: np.ndarray | None, at: np.ndarray,
                  states: np.ndarray | None, layers: int,
                  progress: Callable[[int], None] | None,
-                 names: Sequence[str] | None) -> np.ndarray:
+                 names: Sequence[str] | None, rule: str = "proportional") -> np.ndarray:
     d3 = d.reshape(-1, 1, 1)
     lift3 = lift[..., None]
     totals = S.sum(axis=-1, keepdims=True)
@@ -299,7 +303,7 @@ def _march_numpy(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
     every = 256
     for k in range(1, steps + 1):
         for _ in range(nsub):
-            S, bad = step(S, nu, d3, lift3, check)
+            S, bad = step(S, nu, d3, lift3, check, rule)
             if bad is not None:
                 raise validity_error(bad, k, nsub, names)
             S = rebalance(S, totals)
@@ -313,7 +317,7 @@ def _march_numba(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
                  nsub: int, checks: np.ndarray, sig: np.ndarray | None, at: np.ndarray,
                  states: np.ndarray | None, layers: int,
                  progress: Callable[[int], None] | None,
-                 names: Sequence[str] | None) -> np.ndarray:
+                 names: Sequence[str] | None, rule: str = "proportional") -> np.ndarray:
     cm = _load_compiled()
     B, n, m = S.shape
     nu = np.ascontiguousarray(nu)
@@ -331,7 +335,8 @@ def _march_numba(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
     k0 = 0
     while True:
         k1 = min(steps, k0 + chunk)
-        run(S, nu, d, lift, totals, k0, k1, nsub, checks, sig_arr, at, st_arr, layers, viol)
+        run(S, nu, d, lift, totals, k0, k1, nsub, checks, sig_arr, at, st_arr, layers, viol,
+            cm.RULE_CODES[rule])
         bad = viol[:, cm._V_SWEEP] >= 0
         if bad.any():
             raise _compiled_violation(cm, viol, bad, nsub, names)

@@ -24,6 +24,16 @@ displaceable components ``E`` in proportion to their stage-1 content there:
 The new state is ``S - G`` at the upper cell and ``S + G`` at the lower one:
 a flux form, so each component's volume is conserved to rounding.
 
+The pairwise rule (``rule="pairwise"``, not the paper's; docs/model.md). For every pair
+``a < b`` the volume ``nu[a, b] S[a, j] S[b, j+1]`` of ``a`` moves down across ``j`` and
+the same volume of ``b`` moves up, in one stage:
+
+    G[c, j] = d (S[c, j] - S[c, j+1]) + S[c, j] sum_{b>c} nu[c, b] S[b, j+1]
+                                      - S[c, j+1] sum_{a<c} nu[a, c] S[a, j]   (4)
+
+``sum_c G[c, j] = 0`` term by term, so the cells stay full with no second stage, and
+``G`` is a polynomial in the rates (continuous where a rate leaves 0).
+
 Over long runs those roundings add up like a random walk (about ``sqrt(k)``
 ulps after ``k`` transitions, faster for many cells and small ``d``), so the
 loop that owns the run (:func:`markovmix.simulate.march`) calls
@@ -39,9 +49,23 @@ from typing import Any
 
 import numpy as np
 
+from .errors import MarkovmixError
+
 #: A probability or volume below ``-NEG_TOL`` is a validity violation; above it,
 #: a negative value is rounding (e.g. ``1 - 2d - v`` with ``2d + v = 1``, a few ulps).
 NEG_TOL = 1e-14
+
+#: The exchange rules: the paper's proportional fill, eqs. (1)-(3), and the pairwise
+#: exchange, eq. (4).
+RULES: tuple[str, ...] = ("proportional", "pairwise")
+
+
+def check_rule(rule: str) -> str:
+    """``rule`` itself if it is one of :data:`RULES`; otherwise a clear error."""
+    if rule not in RULES:
+        raise MarkovmixError(f"rule is {rule!r}; use one of {', '.join(RULES)} "
+                             "(proportional is the paper's)")
+    return rule
 
 
 def displaceable(nu: np.ndarray) -> np.ndarray:
@@ -58,10 +82,21 @@ def displaceable(nu: np.ndarray) -> np.ndarray:
     return np.asarray(nu).sum(axis=-2) > 0
 
 
-def validity_bound(nu: np.ndarray, d: float | np.ndarray) -> np.ndarray:
+def validity_bound(nu: np.ndarray, d: float | np.ndarray,
+                   rule: str = "proportional") -> np.ndarray:
     """The largest left-hand side of the sufficient validity conditions.
 
-    The transition is valid for every full state when this is ``<= 1``:
+    The transition is valid for every full state when this is ``<= 1``.
+
+    Pairwise rule, eq. (4): cell ``j`` loses ``S[c, j] (2 d + v[c, j] + u[c, j-1])`` of
+    ``c`` and gains only non-negative volumes, with ``v[c, j] = sum_{b>c} nu[c, b]
+    S[b, j+1] <= max_b nu[c, b]`` and ``u[c, j-1] = sum_{a<c} nu[a, c] S[a, j-1] <= max_a
+    nu[a, c]``. So ``2 d + max_b nu[c, b] + max_a nu[a, c] <= 1`` for every ``c`` keeps every
+    fraction in ``[0, 1]``; it is sharp for ``m >= 3`` (cells ``j-1`` and ``j+1`` pure in the
+    maximising partners). It equals the proportional rule's bound below: for a ``c`` that
+    nothing sinks into, ``max_a nu[a, c] = 0`` and the term is the matrices' one.
+
+    Proportional rule:
 
     - matrices:  ``2 d + max_b nu[a, b] <= 1`` for every ``a`` (``v_a <= max_b nu[a, b]``);
     - fill: for every displaceable ``b``,
@@ -73,11 +108,13 @@ def validity_bound(nu: np.ndarray, d: float | np.ndarray) -> np.ndarray:
     ----------
     nu : array (..., N, N)
     d : float or array (...)
+    rule : "proportional" or "pairwise"
 
     Returns
     -------
     array (...): the bound's left-hand side (a scalar array for a single scene).
     """
+    check_rule(rule)  # both rules have the same bound (docstring)
     nu = np.asarray(nu, dtype=float)
     d = np.asarray(d, dtype=float)
     row = nu.max(axis=-1)  # max_c nu[b, c]
@@ -154,12 +191,16 @@ def _first(mask_vals: np.ndarray) -> tuple[int, ...]:
     return tuple(int(i) for i in np.unravel_index(int(np.argmin(mask_vals)), mask_vals.shape))
 
 
-def _flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray, stage1: bool
+def _flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray, stage1: bool,
+          faces: tuple[np.ndarray, np.ndarray] | None = None
           ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``G`` of eq. (3) and its parts ``v``, ``F``, the supply ``sum_E w`` and ``w``."""
+    """``G`` of eq. (3) and its parts ``v``, ``F``, the supply ``sum_E w`` and ``w``;
+    ``faces``: the states either side of each interface in the segregation terms (the
+    cells' own by default), see :func:`interface_flux`."""
     upper, lower = S[..., :-1], S[..., 1:]
-    v = nu @ lower
-    down = v * upper
+    fu, fl = (upper, lower) if faces is None else faces
+    v = nu @ fl
+    down = v * fu
     G = d * (upper - lower) + down
     flux = down.sum(axis=-2, keepdims=True)  # F[j], (..., 1, m-1)
     if stage1:
@@ -169,7 +210,7 @@ def _flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray, stage1: bool
         w += G
         w *= lift
     else:
-        w = lift * lower
+        w = lift * fl
     supply = w.sum(axis=-2, keepdims=True)
     # supply == 0 implies flux == 0 inside the validity region (nothing coarser to sink into)
     pos = supply.real > 0 if np.iscomplexobj(supply) else supply > 0
@@ -177,8 +218,21 @@ def _flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray, stage1: bool
     return G - ratio * w, v, flux, supply, w
 
 
+def _pairwise_flux(upper: np.ndarray, lower: np.ndarray, nu: np.ndarray, d: Any,
+                   faces: tuple[np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``G`` of eq. (4) between the states ``upper`` (above the interfaces) and ``lower``
+    (below), with its parts ``v = nu lower`` (down) and ``u = nu^T upper`` (up); ``faces``
+    as in :func:`_flux`."""
+    fu, fl = (upper, lower) if faces is None else faces
+    v = nu @ fl  # v[c] = sum_{b>c} nu[c, b] lower[b]
+    u = np.swapaxes(nu, -1, -2) @ fu  # u[c] = sum_{a<c} nu[a, c] upper[a]
+    return d * (upper - lower) + v * fu - u * fl, v, u
+
+
 def interface_flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray,
-                   stage1: bool = True) -> np.ndarray:
+                   stage1: bool = True, rule: str = "proportional",
+                   faces: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Net volume ``G[..., a, j]`` moved down across interface ``j`` in one transition.
 
     The one formula of the model, eqs. (1)-(3) of this module:
@@ -192,16 +246,32 @@ def interface_flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray,
     state is ``G = 0`` (:mod:`markovmix.steady`). Real or complex ``S`` (complex-step
     derivatives).
 
+    With ``rule="pairwise"`` it is eq. (4), one stage, the same formula for the chain and
+    the continuous-time limit (``stage1`` and ``lift`` are not used).
+
+    ``faces = (upper, lower)``, each ``(..., N, m-1)``: the states just above and just
+    below every interface, used in the segregation terms (``v``, ``F``, ``w``) in place of
+    the cells' own; the dispersion term keeps the cell values. This is how a
+    reconstructing finite-volume scheme evaluates the same flux
+    (:func:`markovmix.continuous.interface_rate`, ``scheme="muscl"``); continuous model
+    only (``stage1=False``).
+
     Parameters
     ----------
     S : array (..., N, m); nu : array (..., N, N); d : float or array (..., 1, 1);
     lift : array (..., N, 1) of 0/1 floats (:func:`displaceable`)
+    rule : "proportional" (eqs. (1)-(3), the paper's) or "pairwise" (eq. (4))
 
     Returns
     -------
     array (..., N, m-1)
     """
-    return _flux(S, nu, d, lift, stage1)[0]
+    if faces is not None and stage1 and rule == "proportional":
+        raise MarkovmixError("faces are for the continuous model (stage1=False)")
+    if rule == "pairwise":
+        return _pairwise_flux(S[..., :-1], S[..., 1:], nu, d, faces)[0]
+    check_rule(rule)
+    return _flux(S, nu, d, lift, stage1, faces)[0]
 
 
 def apply_flux(S: np.ndarray, G: np.ndarray) -> np.ndarray:
@@ -213,8 +283,9 @@ def apply_flux(S: np.ndarray, G: np.ndarray) -> np.ndarray:
 
 
 def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
-         check: bool = False) -> tuple[np.ndarray, Violation | None]:
-    """Advance the state by one transition, eqs. (1)-(3) of this module.
+         check: bool = False, rule: str = "proportional") -> tuple[np.ndarray, Violation | None]:
+    """Advance the state by one transition, eqs. (1)-(3) of this module (eq. (4) for
+    ``rule="pairwise"``).
 
     Parameters
     ----------
@@ -234,6 +305,11 @@ def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
     """
     if S.shape[-1] < 2:
         return S.copy(), None
+    if rule == "pairwise":
+        G, v, u = _pairwise_flux(S[..., :-1], S[..., 1:], nu, d)
+        violation = _check_pairwise(S, v, u, d) if check else None
+        return apply_flux(S, G), violation
+    check_rule(rule)
     G, v, flux, supply, w = _flux(S, nu, d, lift, stage1=True)
     violation = _check(S, v, d, flux, supply, w) if check else None
     return apply_flux(S, G), violation
@@ -262,6 +338,20 @@ def rebalance(S: np.ndarray, totals: np.ndarray) -> np.ndarray:
     S = S * (totals / np.maximum(np.add.reduce(S, axis=-1, keepdims=True), 5e-324))
     np.divide(S, np.add.reduce(S, axis=-2, keepdims=True), out=S)
     return S
+
+
+def _check_pairwise(S: np.ndarray, v: np.ndarray, u: np.ndarray, d: np.ndarray
+                    ) -> Violation | None:
+    # cell j keeps the fraction 1 - (d + v[c, j]) down - (d + u[c, j-1]) up of component c
+    batch_shape = S.shape[:-2]
+    stay = np.ones(S.shape)
+    stay[..., :-1] -= d + v
+    stay[..., 1:] -= d + u
+    if stay.min() < -NEG_TOL:
+        idx = _first(stay)
+        b = int(np.ravel_multi_index(idx[:-2], batch_shape)) if batch_shape else 0
+        return Violation(b, idx[-1], idx[-2], float(stay[idx]), "diagonal")
+    return None
 
 
 def _check(S: np.ndarray, v: np.ndarray, d: np.ndarray, flux: np.ndarray,

@@ -137,6 +137,10 @@ class PhysicalScene(BaseModel):
                             examples=[10.0])
     time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
     length_unit: str = Field(default="m", min_length=1, max_length=20, examples=["cm"])
+    rule: Literal["proportional", "pairwise"] = Field(
+        default="proportional",
+        description="Exchange rule of the chain and of its continuum limit: 'proportional' "
+        "(the paper's, default) or 'pairwise' (docs/model.md).")
 
     @model_validator(mode="before")
     @classmethod
@@ -450,6 +454,7 @@ class PhysicalScene(BaseModel):
             time_unit=self.time_unit,
             bed_height=self.height,
             length_unit=self.length_unit,
+            rule=self.rule,
         )
 
     def to_json(self, indent: int | None = 2) -> str:

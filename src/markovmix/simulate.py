@@ -285,7 +285,7 @@ def simulate(
     n = resolve_substeps(c.bound, substeps)
     run = march(c.state[None], c.nu[None], np.array([c.d]), k, substeps=n,
                 observe=Observe(states="all" if store_states else None), progress=progress,
-                names=c.names, backend=backend)
+                names=c.names, backend=backend, rule=c.rule)
     return _result(c, k, run, 0)
 
 
@@ -312,6 +312,10 @@ def simulate_batch(
         raise MarkovmixError(
             f"a batch needs scenes of one shape (N components, m cells); got shapes {sorted(shapes)}"
         )
+    rules = sorted({c.rule for c in cs})
+    if len(rules) != 1:
+        raise MarkovmixError(f"a batch needs scenes of one rule; got rules {rules}: run each "
+                             "rule as its own batch")
     k = max(c.steps for c in cs) if steps is None else _check_steps(steps)
     check_run(k, *cs[0].state.shape, batch=len(cs), store_states=store_states,
               transition_duration=max(c.transition_duration or 0.0 for c in cs) or None)
@@ -319,7 +323,7 @@ def simulate_batch(
     run = march(np.stack([c.state for c in cs]), np.stack([c.nu for c in cs]),
                 np.array([c.d for c in cs]), k, substeps=n,
                 observe=Observe(states="all" if store_states else None), progress=progress,
-                backend=backend)
+                backend=backend, rule=rules[0])
     return [_result(c, k, run, i) for i, c in enumerate(cs)]
 
 

@@ -15,7 +15,7 @@ import stat
 from collections import Counter
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import (
@@ -185,6 +185,12 @@ class Scene(BaseModel):
                                     examples=["cm"],
                                     description="Unit of bed_height (default with a bed "
                                     "height: m).")
+    rule: Literal["proportional", "pairwise"] = Field(
+        default="proportional",
+        description="Exchange rule: 'proportional' (the paper's two-stage fill, default) or "
+        "'pairwise' (each volume of a sinking into b lifts the same volume of b; "
+        "docs/model.md).",
+        examples=["proportional"])
 
     # -- field checks; each reports at its own location so that all problems
     #    of a file are reported at once -----------------------------------

@@ -25,7 +25,13 @@ sparse LU. Newton's method with a backtracking line search starts from a moderat
 march (``warmup`` transitions) and, if it fails, marches further and retries.
 
 ``model="continuous"``: the steady state of the continuous-time limit
-(:mod:`markovmix.continuous`), the same equations with ``w = S``. It depends on the
+(:mod:`markovmix.continuous`), the same equations with ``w = S``; with
+``scheme="muscl"`` the segregation terms are evaluated between reconstructed face
+values, so ``G[:, j]`` involves cells ``j-1..j+2`` and the Jacobian takes four column
+groups instead of three.
+
+``rule="pairwise"`` (the scene's ``rule``): the same equations with the pairwise flux
+(:mod:`markovmix.kernel`, eq. (4)), for the chain and the continuous model alike. It depends on the
 rates per unit time only through ``D/V`` ratios, while the chain's steady state depends
 (weakly, at ``O(dt)``) on the transition duration too.
 
@@ -50,7 +56,7 @@ from scipy.sparse.linalg import splu
 
 from .engine import Observe, march, resolve_substeps
 from .errors import MarkovmixError
-from .kernel import apply_flux, displaceable, interface_flux, step, validity_bound
+from .kernel import apply_flux, check_rule, displaceable, interface_flux, step, validity_bound
 from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene
 from .spec import Scene, as_scene
@@ -107,6 +113,7 @@ def sorted_layering(totals: np.ndarray, m: int) -> np.ndarray:
 
 def _problem(scene: Scene | PhysicalScene, model: Model, substeps: int
              ) -> tuple[np.ndarray, np.ndarray, float]:
+    # a physical scene's rule goes to the chain's Scene in to_scene, so it is read there
     if isinstance(scene, PhysicalScene):
         if model == "continuous":
             nu_rate, d_rate = scene.rates()
@@ -120,7 +127,7 @@ def _problem(scene: Scene | PhysicalScene, model: Model, substeps: int
 
 def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
                  tol: float = 1e-13, max_iter: int = 60, warmup: int = 200,
-                 backend: str = "auto") -> np.ndarray:
+                 backend: str = "auto", scheme: str = "upwind") -> np.ndarray:
     """The asymptotic state ``(N, m)`` of ``scene`` (see the module docstring).
 
     Parameters
@@ -135,6 +142,9 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
     max_iter : Newton iterations per attempt
     warmup : transitions marched for the first initial guess (quadrupled per retry)
     backend : the engine's backend for the warm-up march (:func:`markovmix.engine.march`)
+    scheme : the continuous model's finite-volume scheme, "upwind" (default) or "muscl"
+        (:mod:`markovmix.continuous`); only with ``model="continuous"``. The exchange rule
+        is the scene's ``rule``.
 
     Raises
     ------
@@ -144,12 +154,12 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
         residual to certify the answer.
     """
     return solve_steady(scene, model=model, substeps=substeps, tol=tol, max_iter=max_iter,
-                        warmup=warmup, backend=backend).state
+                        warmup=warmup, backend=backend, scheme=scheme).state
 
 
 def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
                  tol: float = 1e-13, max_iter: int = 60, warmup: int = 200,
-                 backend: str = "auto") -> SteadyResult:
+                 backend: str = "auto", scheme: str = "upwind") -> SteadyResult:
     """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics.
 
     ``scene`` may also be what :func:`~markovmix.spec.as_scene` takes (a built-in name, a
@@ -158,29 +168,54 @@ def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
         raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer")
+    _check_scheme(scheme, model)
     if not isinstance(scene, PhysicalScene):  # a physical scene keeps its rates per unit time
         scene = as_scene(scene)
     S0, nu, d = _problem(scene, model, substeps)
     return solve_steady_arrays(S0, nu, d, model=model, tol=tol, max_iter=max_iter,
-                               warmup=warmup, backend=backend)
+                               warmup=warmup, backend=backend, rule=scene.rule, scheme=scheme)
 
 
-def _residual_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str) -> float:
+def _check_scheme(scheme: str, model: str) -> None:
+    from .continuous import check_scheme
+
+    check_scheme(scheme)
+    if scheme != "upwind" and model != "continuous":
+        raise MarkovmixError(f"scheme is {scheme!r} with model {model!r}: the chain is its own "
+                             "scheme (upwind); use model 'continuous' for another scheme")
+
+
+def _residual_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str,
+                 rule: str = "proportional", scheme: str = "upwind") -> float:
     if S.shape[1] < 2:
         return 0.0
     if model == "chain":
-        S1, _ = step(S[None], nu[None], np.full((1, 1, 1), d), lift[None])
+        S1, _ = step(S[None], nu[None], np.full((1, 1, 1), d), lift[None], rule=rule)
         return float(np.abs(S1[0] - S).max())
-    dS = apply_flux(np.zeros_like(S), interface_flux(S, nu, d, lift, stage1=False))
+    dS = apply_flux(np.zeros_like(S), _flux_of(S, nu, d, lift, model, rule, scheme))
     scale = max(d, float(nu.max()), 1e-300)
     return float(np.abs(dS).max() / scale)
 
 
+def _flux_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str,
+             rule: str, scheme: str) -> np.ndarray:
+    """``G`` whose zero is the steady state: the chain's transfer or the continuous rate."""
+    if model == "chain":
+        return interface_flux(S, nu, d, lift, True, rule)
+    from .continuous import interface_rate
+
+    return interface_rate(S, nu, d, lift, rule, scheme)
+
+
 def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Model = "chain",
                         tol: float = 1e-13, max_iter: int = 60,
-                        warmup: int = 200, backend: str = "auto") -> SteadyResult:
+                        warmup: int = 200, backend: str = "auto",
+                        rule: str = "proportional", scheme: str = "upwind") -> SteadyResult:
     """Array-level steady state from the initial state ``S0`` (N, m), rates ``nu``, ``d``
-    (probabilities per transition; per unit time for ``model="continuous"``)."""
+    (probabilities per transition; per unit time for ``model="continuous"``), exchange
+    ``rule`` and (continuous model) ``scheme``."""
+    check_rule(rule)
+    _check_scheme(scheme, model)
     S0 = np.asarray(S0, dtype=float)
     nu = np.asarray(nu, dtype=float)
     n, m = S0.shape
@@ -188,7 +223,8 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     totals = S0.sum(axis=1)
     present = np.flatnonzero(totals > 0)
     if m == 1 or present.size <= 1:
-        return SteadyResult(S0.copy(), _residual_of(S0, nu, d, lift, model), 0, 0, "trivial", model)
+        return SteadyResult(S0.copy(), _residual_of(S0, nu, d, lift, model, rule, scheme), 0, 0,
+                            "trivial", model)
     if d == 0:
         sub = nu[np.ix_(present, present)]
         missing = [(int(present[a]), int(present[b])) for a in range(present.size)
@@ -201,7 +237,7 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
                 "whole path and not on the volumes alone; march instead (simulate with many "
                 "steps)")
         S = sorted_layering(totals, m)
-        return SteadyResult(S, _residual_of(S, nu, d, lift, model), 0, 0,
+        return SteadyResult(S, _residual_of(S, nu, d, lift, model, rule, scheme), 0, 0,
                             "sorted layering (d = 0)", model)
 
     e = int(present[np.argmax(totals[present])])
@@ -226,15 +262,18 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
         return S
 
     def residual(x: np.ndarray) -> np.ndarray:
-        G = interface_flux(full(x), nu, d, lift, stage1)[free] / scale
+        G = _flux_of(full(x), nu, d, lift, model, rule, scheme)[free] / scale
         return np.concatenate([G.reshape(-1), x.reshape(k, m).sum(axis=1) - totals[free]])
 
     # Jacobian rows: (free a, interface j) -> a * (m-1) + j, then k volume rows.
-    # Column (a, c) -> a * m + c touches interfaces c-2..c only.
+    # Column (a, c) -> a * m + c touches interfaces c-2..c only (c-2..c+1 with muscl,
+    # whose face below cell c+1 uses the slope of cell c+2 down to c-1's).
+    groups = 4 if scheme == "muscl" and not stage1 else 3
+    below = groups - 3
     rows_c, cols_c = [], []
     for a_col in range(k):
         for c in range(m):
-            for j in range(max(0, c - 2), min(m - 1, c + 1)):
+            for j in range(max(0, c - 2), min(m - 1, c + 1 + below)):
                 for a_row in range(k):
                     rows_c.append(a_row * (m - 1) + j)
                     cols_c.append(a_col * m + c)
@@ -244,14 +283,15 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     h = 1e-30
 
     def jacobian(x: np.ndarray) -> sparse.csc_matrix:
-        X = np.repeat(x[None].astype(complex), 3 * k, axis=0)
+        X = np.repeat(x[None].astype(complex), groups * k, axis=0)
         for a in range(k):
-            for r in range(3):
-                X[3 * a + r, a * m + r:(a + 1) * m:3] += 1j * h
+            for r in range(groups):
+                X[groups * a + r, a * m + r:(a + 1) * m:groups] += 1j * h
         S = np.stack([full(xx) for xx in X])
-        dG = (interface_flux(S, nu, d, lift, stage1)[:, free].imag / h / scale)  # (3k, k, m-1)
+        # (groups k, k, m-1)
+        dG = _flux_of(S, nu, d, lift, model, rule, scheme)[:, free].imag / h / scale
         a_col, c = cols_c // m, cols_c % m
-        vals = dG[3 * a_col + c % 3, rows_c // (m - 1), rows_c % (m - 1)]
+        vals = dG[groups * a_col + c % groups, rows_c // (m - 1), rows_c % (m - 1)]
         return sparse.csc_matrix(
             (np.concatenate([vals, np.ones(k * m)]),
              (np.concatenate([rows_c, vol_rows]), np.concatenate([cols_c, vol_cols]))),
@@ -262,12 +302,12 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     budget = warmup
     # warm-up march: the chain itself, or for the continuous model the chain with the
     # largest valid transition duration (a first-order method for the same ODE)
-    tau = 1.0 if stage1 else 0.9 / float(validity_bound(nu, d))
+    tau = 1.0 if stage1 else 0.9 / float(validity_bound(nu, d, rule))
     nu_w, d_w = nu[None] * tau, np.array([d * tau])
     for attempt in range(4):
         # march `budget` more transitions of the chain for the initial guess
         S = march(S[None], nu_w, d_w, budget, observe=Observe(sigma=False),
-                  backend=backend).final[0]
+                  backend=backend, rule=rule).final[0]
         marched += budget
         x = S[free].reshape(-1).copy()
         r = residual(x)
@@ -296,8 +336,8 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
             if Sx.min() >= -1e-12:
                 Sx = np.clip(Sx, 0.0, None)
                 Sx /= Sx.sum(axis=0)
-                return SteadyResult(Sx, _residual_of(Sx, nu, d, lift, model), it, marched,
-                                    "newton", model)
+                return SteadyResult(Sx, _residual_of(Sx, nu, d, lift, model, rule, scheme), it,
+                                    marched, "newton", model)
         budget = max(4 * budget, 200)  # a root outside [0, 1] or no convergence: march on
     raise SteadyStateError(
         f"Newton did not converge to a steady state (residual {rn:.3g} > tol {tol:g} after "
@@ -305,7 +345,7 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
 
 
 def steady_report(scene: Scene, *, model: Model = "chain", substeps: int | str = 1,
-                  backend: str = "auto") -> tuple[dict, str]:
+                  backend: str = "auto", scheme: str = "upwind") -> tuple[dict, str]:
     """What ``markovmix steady`` writes and prints: ``(json_dict, summary_text)``.
 
     ``substeps`` may be ``"auto"`` (as many as the validity bound needs, as in
@@ -313,13 +353,15 @@ def steady_report(scene: Scene, *, model: Model = "chain", substeps: int | str =
     """
     n = resolve_substeps(float(validity_bound(np.array(scene.segregation_rates, dtype=float),
                                               scene.dispersion)), substeps)
-    r = solve_steady(scene, model=model, substeps=n, backend=backend)
+    r = solve_steady(scene, model=model, substeps=n, backend=backend, scheme=scheme)
     sig = sigma(r.state)
     names = scene.component_names
     data = {
         "scene": scene.name or "scene",
         "components": names,
         "model": r.model,
+        "rule": scene.rule,
+        "scheme": scheme,
         "substeps": n,
         "state": r.state.tolist(),
         "sigma": sig.tolist(),
@@ -330,7 +372,9 @@ def steady_report(scene: Scene, *, model: Model = "chain", substeps: int | str =
         "warmup": r.warmup,
     }
     lines = [f"scene {data['scene']}: steady state of the {r.model} model "
-             f"({len(names)} components, {r.state.shape[1]} cells"
+             + (f"({scheme} scheme) " if r.model == "continuous" else "")
+             + f"({len(names)} components, {r.state.shape[1]} cells"
+             + (", pairwise rule" if scene.rule == "pairwise" else "")
              + (f", {n} substeps" if n != 1 else "") + ")",
              f"  {r.method}: {r.iterations} iterations after {r.warmup} warm-up transitions, "
              f"residual {r.residual:.3g}",
