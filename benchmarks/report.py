@@ -22,7 +22,8 @@ MEASURES = (("profiles", "profiles (volume fraction, 7 layers, t = 1, 2, 5 min)"
             ("sigma", "sigma curve (max over t = 0..10 min)"),
             ("t_opt", "optimum mixing time t* (min)"))
 FAMILIES = ["chain", "chain (numba)", "chain+Richardson", "ODE rtol=0.001", "ODE rtol=1e-06", "ODE rtol=1e-09",
-            "ODE+Richardson rtol=1e-06", "ODE+Richardson rtol=1e-09", "FiPy", "FiPy+Richardson(dt)"]
+            "ODE+Richardson rtol=1e-06", "ODE+Richardson rtol=1e-09", "ODE muscl rtol=1e-06",
+            "ODE muscl rtol=1e-09", "FiPy", "FiPy+Richardson(dt)"]
 
 
 def fmt_t(s: float) -> str:
@@ -95,7 +96,9 @@ def figures(res: dict[str, Any], figdir: Path) -> list[str]:
                   "ODE rtol=0.001": ("C1", "v", ":"), "ODE rtol=1e-06": ("C1", "o", "-"),
                   "ODE rtol=1e-09": ("C1", "^", "-."),
                   "ODE+Richardson rtol=1e-06": ("C3", "s", "--"),
-                  "ODE+Richardson rtol=1e-09": ("C3", "D", "-."), "FiPy": ("C2", "P", "-"),
+                  "ODE+Richardson rtol=1e-09": ("C3", "D", "-."),
+                  "ODE muscl rtol=1e-06": ("C5", "o", "-"), "ODE muscl rtol=1e-09": ("C5", "^", "-."),
+                  "FiPy": ("C2", "P", "-"),
                   "FiPy+Richardson(dt)": ("C2", "X", "none")}
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
         for ax, (key, title) in zip(axes, MEASURES):
@@ -106,7 +109,7 @@ def figures(res: dict[str, Any], figdir: Path) -> list[str]:
                 c, mk, ls = styles[fam]
                 ax.loglog([r["seconds"] for r in rows], [max(r["errors"][key], 1e-16) for r in rows],
                           color=c, marker=mk, linestyle=ls, label=fam)
-                if fam in ("chain", "ODE rtol=1e-06", "FiPy"):
+                if fam in ("chain", "ODE rtol=1e-06", "ODE muscl rtol=1e-06", "FiPy"):
                     for r in rows:
                         ax.annotate(r["label"].replace("m=", ""), (r["seconds"], r["errors"][key]),
                                     fontsize=6, xytext=(3, 3), textcoords="offset points")
@@ -240,6 +243,8 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
           "- *ODE rtol=…*: `solve_continuous(paper_experiment(m), rtol=…, atol=rtol·1e-3)`, "
           "BDF with a banded (block-tridiagonal) Jacobian, 1001 output times.",
           "- *ODE+Richardson*: 2 Q(2m) − Q(m) from the ODE at m and 2m.",
+          "- *ODE muscl rtol=…*: the same with `scheme=\"muscl\"` (van Leer-limited "
+          "second-order segregation flux, central dispersion; docs/continuum.md).",
           "- *FiPy*: benchmarks/fipy_solver.py, the continuum PDE (advection-diffusion with "
           "the segregation velocity and the return flux) on a uniform grid of nx cells, "
           "central differences, implicit Euler with time step dt and "

@@ -22,7 +22,8 @@ H = 7 cm, D = 2 cm^2/min, V = 2.1, 2.95, 1.1 cm/min, layers 1/2/4 cm, dt = 0.1 (
 against the wall time of one run, for: the discrete chain (``simulate``) at each m; the
 chain with Richardson extrapolation over (m, 2m); the continuous-time ODE
 (``solve_continuous``, BDF with banded Jacobian) at several m and tolerances, also with
-Richardson over (m, 2m); and FiPy solving the continuum PDE (benchmarks/fipy_solver.py).
+Richardson over (m, 2m); the same ODE with the second-order ``scheme="muscl"``; and FiPy
+solving the continuum PDE (benchmarks/fipy_solver.py).
 The reference is the ODE at m = 7*2^k for three fine grids with tight tolerances,
 extrapolated to dx -> 0 by two Richardson levels (orders 1 and 2).
 
@@ -173,9 +174,10 @@ def run_chain(m: int, compiled: bool = False) -> tuple[np.ndarray, np.ndarray, n
     return np.arange(sc.steps + 1) * dt, curve, prof
 
 
-def run_ode(m: int, rtol: float, atol: float | None = None) -> dict[str, Any]:
+def run_ode(m: int, rtol: float, atol: float | None = None,
+            scheme: str = "upwind") -> dict[str, Any]:
     r = solve_continuous(paper_experiment(m), t_eval=T_FINE, rtol=rtol,
-                         atol=rtol * 1e-3 if atol is None else atol)
+                         atol=rtol * 1e-3 if atol is None else atol, scheme=scheme)
     return {"t": r.time, "states": r.states, "nfev": r.nfev}
 
 
@@ -259,6 +261,15 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
                       "repeats": ode_time[m, rtol]["repeats"], "load": ode_time[2 * m, rtol]["load"]}
                 add(f"ODE+Richardson rtol={rtol:g}", f"m={m},{2 * m}", tm,
                     richardson(ode_obs[2 * m, rtol], ode_obs[m, rtol]), m=2 * m, rtol=rtol)
+
+    print("continuous-time ODE, muscl scheme (BDF)", flush=True)
+    muscl_ms = [7, 14, 28, 56] if args.quick else [7, 14, 28, 56, 112, 224]
+    for rtol in (1e-6, 1e-9):
+        for m in muscl_ms:
+            tm, r = measure(lambda m=m, rtol=rtol: run_ode(m, rtol, scheme="muscl"),
+                            args.repeats if m <= 56 else 3, keep=True)
+            add(f"ODE muscl rtol={rtol:g}", f"m={m}", tm, observe_states(r["t"], r["states"]),
+                m=m, rtol=rtol, nfev=r["nfev"], scheme="muscl")
 
     fipy_info: dict[str, Any] = {"available": False}
     try:

@@ -150,3 +150,26 @@ def test_profile_table_numbers_cells_from_1(study):
     # the coarse cells of the table are numbered like the CSV files, 1 = top
     head = "| t (min) | component | " + " | ".join(str(j) for j in range(1, study.coarse + 1)) + " |"
     assert head in study.to_markdown().splitlines()
+
+
+def test_study_with_the_muscl_scheme_converges_at_second_order():
+    # measured at 14/28/56 (rtol 1e-8): optimum time 1.85, sigma_min 2.12, profiles at
+    # t = 2 min 1.62 (still pre-asymptotic: 2.2 to 2.4 against a fine reference, docs)
+    study = convergence_study(levels=(14, 28, 56), times=(2.0,), method="BDF", rtol=1e-8,
+                              atol=1e-10, scheme="muscl", order=2)
+    assert [lv.scheme for lv in study.levels] == ["muscl"] * 3
+    assert study.orders["optimum_time"][0] > 1.8 and study.orders["sigma_min"][0] > 1.8
+    assert study.orders["profiles"][0] > 1.5
+    # at 28 cells the optimum time is within 0.3 % (upwind: 1.3 %, docs/continuum.md)
+    assert study.errors["optimum_time"][1] / float(study.richardson["optimum_time"]) < 3e-3
+
+
+def test_scheme_errors_name_the_value_and_the_fix():
+    with pytest.raises(MarkovmixError, match="scheme is 'weno'; use one of upwind, muscl"):
+        convergence_study(levels=(7, 14, 28), method="BDF", scheme="weno")
+    with pytest.raises(MarkovmixError, match="with method 'chain'"):
+        convergence_study(levels=(7, 14, 28), scheme="muscl")
+    from markovmix.continuous import solve_continuous
+
+    with pytest.raises(MarkovmixError, match="scheme is 'MUSCL'"):
+        solve_continuous(paper_experiment(7), scheme="MUSCL")

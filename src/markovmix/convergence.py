@@ -104,7 +104,8 @@ class ConvergenceStudy:
                f"err t_opt | err sigma_min | err profiles | run (s) |",
                "|---|---|---|---|---|---|---|---|---|"]
         for k, lv in enumerate(self.levels):
-            grid = f"{lv.dt:.6g} | {lv.steps}" if chain else f"{lv.method} | {lv.nfev}"
+            solver = lv.method if lv.scheme == "upwind" else f"{lv.method}, {lv.scheme}"
+            grid = f"{lv.dt:.6g} | {lv.steps}" if chain else f"{solver} | {lv.nfev}"
             out.append(
                 f"| {lv.m} | {grid} | {lv.optimum_time:.5f} | "
                 f"{lv.sigma_min:.6f} | {self.errors['optimum_time'][k]:.2e} | "
@@ -297,7 +298,7 @@ def convergence_study(scene: PhysicalScene | None = None,
     levels = [int(m) for m in levels]
     if len(levels) < 3 or any(b != 2 * a for a, b in zip(levels[:-1], levels[1:])):
         raise MarkovmixError(f"levels {levels}: give at least three, each twice the previous")
-    if dt is None:
+    if dt is None and method == "chain":  # the ODE levels have no time step
         dt0 = scene.transition_duration(levels[0])
         dt = lambda m: dt0 * (levels[0] / m) ** 2  # noqa: E731
     if method == "chain":
