@@ -228,3 +228,23 @@ def test_rule_field_and_bad_rules():
     # a physical scene carries its rule to the chain
     ph = mm.physical.paper_experiment(7).replace(rule="pairwise")
     assert ph.to_scene().rule == "pairwise"
+
+
+def test_fitting_uses_the_scenes_rule():
+    # noiseless synthetic profiles of the pairwise rule (paper's experiment, 10..100
+    # transitions): the pairwise model recovers the rates, the proportional one cannot
+    # (measured rms misfit 0.0113 in volume fraction; 0.0061 the other way round)
+    from markovmix.fit import fit, synthesize
+
+    base = mm.load_scene("paper-experiment")
+    truth = base.replace(rule="pairwise")
+    data = synthesize(truth, [10, 20, 50, 100], sd=0.0, rng=np.random.default_rng(7),
+                      with_sd=False)
+    free = ["dispersion", "segregation_rates"]
+    same = fit(truth, data, free)
+    for name, value in same.parameters.items():
+        assert value == pytest.approx(dict(dispersion=0.2, **{
+            "segregation_rates[0][1]": 0.21, "segregation_rates[0][2]": 0.295,
+            "segregation_rates[1][2]": 0.11})[name], abs=1e-8)
+    other = fit(base, data, free)
+    assert 0.009 < other.residual_norm / np.sqrt(other.n_points) < 0.014

@@ -178,7 +178,7 @@ def _bounds(params: list[Parameter], bounds: Mapping[str, Sequence[float]] | Non
 # -- the model, compiled once -------------------------------------------------
 
 def profiles(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, steps: np.ndarray, *,
-             backend: str = "auto") -> np.ndarray:
+             backend: str = "auto", rule: str = "proportional") -> np.ndarray:
     """States after each of the sorted, distinct ``steps``, for a batch of parameter sets.
 
     One march of the engine (:func:`markovmix.engine.march`) to ``steps[-1]``, which
@@ -190,6 +190,7 @@ def profiles(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, steps: np.ndarray, *
     nu : array (B, N, N); d : array (B,)
     steps : sorted distinct ints >= 0
     backend : the engine's backend
+    rule : the exchange rule (the scene's ``rule``)
 
     Returns
     -------
@@ -207,7 +208,7 @@ def profiles(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, steps: np.ndarray, *
         return np.empty((B, 0) + S0.shape)
     try:
         run = march(np.broadcast_to(S0, (B,) + S0.shape), nu, d, int(steps[-1]),
-                    observe=Observe(sigma=False, states=steps), backend=backend)
+                    observe=Observe(sigma=False, states=steps), backend=backend, rule=rule)
     except ValidityError as exc:
         raise FitError(
             f"parameter set {exc.batch} left the validity region at transition "
@@ -245,6 +246,7 @@ class FitModel:
         self.weights = 1.0 / data.sd if data.sd is not None else np.ones(data.n)
         self.n_evaluations = 0
         self.backend = backend
+        self.rule = scene.rule
 
     @property
     def x0(self) -> np.ndarray:
@@ -268,7 +270,7 @@ class FitModel:
         """States at the measured steps, ``(B, K, N, m)``."""
         nu, d = self.arrays(X)
         self.n_evaluations += nu.shape[0]
-        return profiles(self.S0, nu, d, self.steps, backend=self.backend)
+        return profiles(self.S0, nu, d, self.steps, backend=self.backend, rule=self.rule)
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """Model fractions at the measured points, ``(B, n)``."""
@@ -710,7 +712,7 @@ def synthesize(scene: Scene, steps: Sequence[int], *, sd: float, rng: np.random.
     """
     ks = np.unique(np.asarray(steps, dtype=np.int64))
     c = compile_scene(scene)
-    P = profiles(c.state, c.nu[None], np.array([c.d]), ks)[0]  # (K, N, m)
+    P = profiles(c.state, c.nu[None], np.array([c.d]), ks, rule=c.rule)[0]  # (K, N, m)
     K, N, m = P.shape
     kk, aa, jj = (g.ravel() for g in np.meshgrid(np.arange(K), np.arange(N), np.arange(m), indexing="ij"))
     kk, aa, jj = (np.tile(g, repeats) for g in (kk, aa, jj))
