@@ -194,6 +194,23 @@ def test_d0_inverts_a_layered_start(backend):
     np.testing.assert_allclose(X, sorted_layering(np.array(thick, float), m), atol=0.05)
 
 
+def test_muscl_steady_state_of_the_pairwise_rule():
+    # the second-order scheme with the pairwise flux: a zero of its rate, volumes kept,
+    # close to the upwind one at 7 cells (measured 0.060 apart; the upwind numerical
+    # diffusion V dx / 2 is comparable with D there) and within [0, 1]
+    from markovmix.continuous import interface_rate
+
+    sc = mm.load_scene("paper-ternary").replace(rule="pairwise")
+    r = solve_steady(sc, model="continuous", scheme="muscl")
+    nu = np.array(sc.segregation_rates)
+    g = interface_rate(r.state, nu, sc.dispersion, lift_of(nu), "pairwise", "muscl")
+    assert np.abs(g).max() < 1e-14 and r.state.min() >= 0
+    np.testing.assert_allclose(r.state.sum(axis=1), np.array(sc.initial_state).sum(axis=1),
+                               atol=1e-12)
+    up = solve_steady(sc, model="continuous").state
+    assert 0.01 < np.abs(r.state - up).max() < 0.1
+
+
 @pytest.mark.parametrize("model", ["chain", "continuous"])
 def test_steady_state_is_a_zero_of_the_pairwise_flux(model):
     sc = mm.load_scene("paper-ternary").replace(rule="pairwise")
@@ -212,6 +229,13 @@ def test_steady_state_is_a_zero_of_the_pairwise_flux(model):
     # different from the proportional rule's
     assert np.abs(r.state - solve_steady(mm.load_scene("paper-ternary"), model=model).state
                   ).max() > 1e-2
+
+
+def test_a_pairwise_result_says_so():
+    sc = mm.load_scene("binary")
+    assert not any("rule" in n for n in mm.simulate(sc, steps=3).notes)
+    r = mm.simulate(sc.replace(rule="pairwise"), steps=3)
+    assert "pairwise exchange rule, not the paper's" in r.summary()
 
 
 def test_rule_field_and_bad_rules():

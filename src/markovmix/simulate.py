@@ -223,6 +223,8 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
     n = run.substeps
     if n != 1:
         notes.append(f"{n} substeps per transition with d/{n} and rates/{n}")
+    if c.rule != "proportional":  # results of the paper's rule say nothing new
+        notes.append(f"{c.rule} exchange rule, not the paper's proportional fill (docs/model.md)")
     notes.extend(run.notes)
     assert run.sigma is not None
     sig = run.sigma[:, i]
