@@ -14,7 +14,8 @@ solutions serve as oracles, both as exact cell averages:
   (Gray & Chugunov 2006): ``S = 1/2 + (D / V) phi_z / phi`` with ``phi`` a decaying heat
   equation with end values fixed in time, summed as a sine series.
 
-The bed of the tests: ``H = 10``, the rising component 3 on top, ``D = 1``, ``V = 2``.
+The chain, the continuous model with either scheme and both exchange rules (the same
+equation for two components) are checked against them. The bed of the tests: ``H = 10``, the rising component 3 on top, ``D = 1``, ``V = 2``.
 """
 
 from __future__ import annotations
@@ -179,3 +180,23 @@ def test_muscl_is_exact_on_linear_profiles_inside():
     # interior faces: both sides reconstruct the face value of the line
     np.testing.assert_allclose(up[0, 1:], mid[1:], atol=1e-15)
     np.testing.assert_allclose(low[0, :-1], mid[:-1], atol=1e-15)
+
+
+@pytest.mark.parametrize("rule", ["proportional", "pairwise"])
+def test_the_chain_converges_to_the_exact_solution_at_first_order(backend, rule):
+    # the chain itself at d = D dt / dx^2 = 0.25 on every level (dt ~ dx^2): measured
+    # errors 0.092, 0.069, 0.042, 0.023, 0.012 at 10 .. 160 cells, orders 0.41, 0.71,
+    # 0.85, 0.92 (the same for both rules: for two components they are one transition)
+    import markovmix as mm
+
+    errors = []
+    for m in (20, 40, 80, 160):
+        dt = 0.25 * (H / m) ** 2 / D
+        sc = bed(m, rule=rule, duration=2.0).replace(dt=dt).to_scene()
+        k = [round(0.5 / dt), round(2.0 / dt)]
+        X = mm.simulate(sc, store_states=True, backend=backend).states
+        errors.append(max(np.abs(X[kk, 0] - cole_hopf_cell_averages(m, t)).max()
+                          for kk, t in zip(k, (0.5, 2.0))))
+    p = orders(errors)
+    assert np.all(np.diff(p) > 0) and 0.88 < p[-1] < 1.02, p
+    assert errors[-1] < 0.013
