@@ -31,6 +31,10 @@ exactly constant, so it is accumulated in one pass as ``sum (x - mu_a)^2`` with 
 cancellation. With ``layers = L < m`` it is the sigma of the averages over ``L`` equal
 blocks of cells (the observation grid of the convergence study and of fitting).
 
+The pairwise rule (``rule`` code :data:`RULE_PAIRWISE`, eq. (4) of the kernel) has one
+stage and no fill; :func:`_sweep_pairwise` runs it over the whole column, with the same
+lazy rebalance and observation. The proportional sweeps above are not touched by it.
+
 Rounding differs from the numpy backend only in the order of sums (running and
 per-column partial sums here, pairwise sums there) and in one reciprocal per cell in
 the normalisation: a few ulps per step, which the rebalance keeps from accumulating.

@@ -54,6 +54,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import splu
 
+from .continuous import check_scheme, interface_rate
 from .engine import Observe, march, resolve_substeps
 from .errors import MarkovmixError
 from .kernel import apply_flux, check_rule, displaceable, interface_flux, step, validity_bound
@@ -177,8 +178,6 @@ def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
 
 
 def _check_scheme(scheme: str, model: str) -> None:
-    from .continuous import check_scheme
-
     check_scheme(scheme)
     if scheme != "upwind" and model != "continuous":
         raise MarkovmixError(f"scheme is {scheme!r} with model {model!r}: the chain is its own "
@@ -202,8 +201,6 @@ def _flux_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: s
     """``G`` whose zero is the steady state: the chain's transfer or the continuous rate."""
     if model == "chain":
         return interface_flux(S, nu, d, lift, True, rule)
-    from .continuous import interface_rate
-
     return interface_rate(S, nu, d, lift, rule, scheme)
 
 
