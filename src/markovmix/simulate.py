@@ -229,6 +229,8 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
     n = run.substeps
     if n != 1:
         notes.append(f"{n} substeps per transition with d/{n} and rates/{n}")
+    if c.rule != "proportional":  # results of the paper's rule say nothing new
+        notes.append(f"{c.rule} exchange rule, not the paper's proportional fill (docs/model.md)")
     notes.extend(run.notes)
     assert run.sigma is not None
     sig = run.sigma[:, i]
@@ -329,7 +331,8 @@ def simulate(
     n = resolve_substeps(c.bound, substeps)
     run = march(c.state[None], c.nu[None], np.array([c.d]), k, substeps=n,
                 observe=Observe(states="all" if store_states else None),
-                check=c.bound / n > 1.0, progress=progress, names=c.names, backend=backend)
+                check=c.bound / n > 1.0, progress=progress, names=c.names, backend=backend,
+                rule=c.rule)
     result = _result(c, k, run, 0)
     return result if settled is None else result.with_settling(*settled)
 
@@ -357,6 +360,10 @@ def simulate_batch(
         raise MarkovmixError(
             f"a batch needs scenes of one shape (N components, m cells); got shapes {sorted(shapes)}"
         )
+    rules = sorted({c.rule for c in cs})
+    if len(rules) != 1:
+        raise MarkovmixError(f"a batch needs scenes of one rule; got rules {rules}: run each "
+                             "rule as its own batch")
     k = max(c.steps for c in cs) if steps is None else _check_steps(steps)
     check_run(k, *cs[0].state.shape, batch=len(cs), store_states=store_states,
               transition_duration=max(c.transition_duration or 0.0 for c in cs) or None)
@@ -364,7 +371,7 @@ def simulate_batch(
     run = march(np.stack([c.state for c in cs]), np.stack([c.nu for c in cs]),
                 np.array([c.d for c in cs]), k, substeps=n,
                 observe=Observe(states="all" if store_states else None), progress=progress,
-                backend=backend)
+                backend=backend, rule=rules[0])
     return [_result(c, k, run, i) for i, c in enumerate(cs)]
 
 
