@@ -111,14 +111,28 @@ def _load(src, j0, c0, c1, R, cs, wk, pending):  # pragma: no cover
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b):  # pragma: no cover
+def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b, scalar):  # pragma: no cover
     """Add columns ``c0 .. c1 - 1`` of ``R`` (cells ``j0 + c0 ..``) to the observation:
     ``(x - mu)^2`` into the per-column partial sums ``SQc`` (layers of one cell), or
-    layer averages into ``wk[_ACC]`` and their squared deviations into ``wk[_SQ]``."""
+    layer averages into ``wk[_ACC]`` and their squared deviations into ``wk[_SQ]``. With
+    ``scalar`` (small scenes, which have no ``SQc``), every sum goes into ``wk[_SQ]``."""
     N = R.shape[0]
+    if q == 1 and scalar:
+        for a in range(N):
+            mu = wk[_MU, a]
+            sq = wk[_SQ, a]
+            for k in range(c0, c1):
+                dev = R[a, k] - mu
+                sq += dev * dev
+            wk[_SQ, a] = sq
+        if srow >= 0:
+            for a in range(N):
+                for k in range(c0, c1):
+                    layers_out[b, srow, a, j0 + k] = R[a, k]
+        return
     if q == 1:
-        # 2-d indexing, no row views: this runs every transition of a small scene, where
-        # the reference counting of a view costs as much as the arithmetic
+        # 2-d indexing, no row views: the reference counting of a view costs about as much
+        # as the arithmetic of a short block
         for a in range(N):
             mu = wk[_MU, a]
             for k in range(c0, c1):
@@ -215,7 +229,7 @@ def _sweep(src, dst, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, 
     ni = m - 1  # interfaces; m > SMALL, so at least one full block
     _load(src, 0, 0, 2, R, cs, wk, pending)
     if observe:
-        _observe(R, 0, 0, 2, wk, SQc, q, layers_out, srow, b)
+        _observe(R, 0, 0, 2, wk, SQc, q, layers_out, srow, b, False)
     for j0 in range(0, ni, K):
         n = min(K, ni - j0)  # interfaces finished in this block
         ncell = min(n + 2, m - j0)  # cells j0 .. j0 + ncell - 1 exist
@@ -225,7 +239,7 @@ def _sweep(src, dst, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, 
                 R[a, 1] = R[a, K + 1]
         _load(src, j0, 2, ncell, R, cs, wk, pending)
         if observe:
-            _observe(R, j0, 2, ncell, wk, SQc, q, layers_out, srow, b)
+            _observe(R, j0, 2, ncell, wk, SQc, q, layers_out, srow, b, False)
         ne = min(n + 1, ni - j0)  # stage-1 flux is needed one interface below the block
         for k in range(ne):
             F[k] = 0.0
@@ -318,7 +332,7 @@ def _sweep_cells(src, dst, wk, R, G1, W, SQc, nu, d, pending, observe, q, layers
             for a in range(N):
                 R[a, j] = src[a, j]
     if observe:
-        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b)
+        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
     for j in range(m - 1):
         Fj = 0.0
         for a in range(N):
@@ -390,7 +404,7 @@ def _sweep_pairwise(src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, l
             for a in range(N):
                 R[a, j] = src[a, j]
     if observe:
-        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b)
+        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
     for j in range(m - 1):
         for c in range(N):
             v = 0.0
@@ -435,7 +449,7 @@ def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow,
         c1 = min(K, m - j0)
         _load(src, j0, 0, c1, R, cs, wk, pending)
         if observe:
-            _observe(R, j0, 0, c1, wk, SQc, q, layers_out, srow, b)
+            _observe(R, j0, 0, c1, wk, SQc, q, layers_out, srow, b, SQc.shape[1] == 0)
         for a in range(N):
             for k in range(c1):
                 dst[a, j0 + k] = R[a, k]
@@ -465,7 +479,8 @@ def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, 
     W = np.empty((N + 1, K))  # the small sweep keeps the voids F in its last row
     cs = np.empty(K + 2)
     RSc = np.empty((N, K))
-    SQc = np.empty((N, K + 2))
+    # per-column partial sums of sigma, for the blocked sweep only
+    SQc = np.empty((N, 0 if small else K + 2))
     stay_best = np.empty(2)
     fill_best = np.empty(4)
     for a in range(N):
