@@ -27,7 +27,7 @@ from strategies import chains, rates, scene_of
 from markovmix import ValidityError, cli, simulate, validity_bound
 from markovmix.kernel import NEG_TOL, displaceable, step
 from markovmix.reference import reference_step
-from markovmix.simulate import march, resolve_substeps
+from markovmix.engine import march, resolve_substeps
 
 
 def kstep(S, nu, d, check=True):

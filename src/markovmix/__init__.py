@@ -8,7 +8,8 @@ from .errors import MarkovmixError, SceneLoadError, ValidityError, format_valida
 from .kernel import dense, displaceable, segregation_probabilities, transition_matrices, validity_bound
 from .observables import sigma, sigma_mixture
 from .engine import Observe, Run, march
-from .simulate import Result, simulate, simulate_batch
+from .result import Result
+from .simulate import simulate, simulate_batch
 from .spec import Component, Scene, builtin_scenes, load_scene
 from .sweeps import SweepResult, sweep
 from .designs import DesignResult, design

@@ -21,7 +21,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from . import __version__
-from .engine import BACKENDS
+from .cliargs import add_backend_option, nonneg_arg, particles_arg, positive_float_arg, substeps_arg
 from .errors import MAX_LINE_CHARS, MAX_PROBLEMS, MarkovmixError, format_validation_error, shorten
 from .export import (
     check_csv_names,
@@ -35,7 +35,8 @@ from .limits import check_run
 from .observables import MEASURES
 from .progress import progress_bar
 from .quality import DEFAULT_TOLERANCE, Quality, check_spec, check_weights, parse_assignments
-from .simulate import Result, settling_steps, simulate
+from .result import Result
+from .simulate import settling_steps, simulate
 from .spec import Scene, builtin_scenes, load_scene
 
 EXIT_BAD_INPUT = 2
@@ -49,23 +50,11 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
-def _substeps(text: str) -> int | str:
-    if text == "auto":
-        return "auto"
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive integer or 'auto'") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{n} is not a positive integer; give n >= 1 or 'auto'")
-    return n
-
-
 def _steps(text: str) -> int | str:
     if text == "auto":
         return "auto"
     try:
-        return _nonneg(text)
+        return nonneg_arg(text)
     except argparse.ArgumentTypeError as exc:
         raise argparse.ArgumentTypeError(f"{exc}, or 'auto' (run until settled)") from None
 
@@ -79,26 +68,6 @@ def _resolve_steps(args: argparse.Namespace, scene: Scene) -> tuple[int, tuple[b
     return (scene.steps if args.steps is None else args.steps), None
 
 
-def _nonneg(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"{n} is negative; give a number of transitions >= 0")
-    return n
-
-
-def _positive_float(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (x > 0 and x < float("inf")):
-        raise argparse.ArgumentTypeError(f"{text} is not a positive finite number")
-    return x
-
-
 def _tolerance(text: str) -> float:
     try:
         x = float(text)
@@ -108,18 +77,6 @@ def _tolerance(text: str) -> float:
     if not 0 <= x < 1:
         raise argparse.ArgumentTypeError(f"{text} is outside [0, 1); give a fraction such as "
                                          "0.05 for 5 %")
-    return x
-
-
-def _particles(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number; give the number of "
-                                         "particles per cell, > 1") from None
-    if not (x > 1 and x < float("inf")):
-        raise argparse.ArgumentTypeError(f"{text} is not a finite number > 1; give the number "
-                                         "of particles per cell")
     return x
 
 
@@ -164,7 +121,7 @@ def _add_measure_options(p: argparse.ArgumentParser) -> None:
                    metavar="NAME=W,...",
                    help="without --spec: the compromise minimising the weighted mean of the "
                         "measure (components not named weigh 0)")
-    g.add_argument("--particles", type=_particles, default=None, metavar="N",
+    g.add_argument("--particles", type=particles_arg, default=None, metavar="N",
                    help="with --measure lacey: particles per cell, for the random-mixture "
                         "variance p(1-p)/N (default: 0)")
 
@@ -190,13 +147,6 @@ def _quality(args: argparse.Namespace, result: Result) -> Quality:
                           weights=args.weights, particles=args.particles)
 
 
-def add_backend_option(parser: argparse.ArgumentParser) -> None:
-    """``--backend``, for every command that marches the chain (markovmix.engine)."""
-    parser.add_argument("--backend", choices=BACKENDS, default="auto",
-                        help="the engine's backend: numba (compiled) or numpy; auto (default) "
-                             "takes numba for runs long enough to repay loading it")
-
-
 def build_parser() -> argparse.ArgumentParser:
     scenes = ", ".join(builtin_scenes())
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
@@ -216,7 +166,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "sigma, the measure and its optima, final state), .csv (tidy state table step,component,cell,fraction, "
                         "and OUT.sigma.csv with the sigma curves), .npz (numpy arrays)")
     r.add_argument("--states", action="store_true", help="also store the full state history")
-    r.add_argument("--substeps", type=_substeps, default=1,
+    r.add_argument("--substeps", type=substeps_arg, default=1,
                    help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
     r.add_argument("--quiet", "-q", action="store_true",
                    help="print nothing but errors (no summary, no progress bar)")
@@ -238,13 +188,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--output-dir", "-o", metavar="DIR", required=True,
                     help="directory for the figures (created if missing; files there of the same "
                          "names are replaced)")
-    pl.add_argument("--xmax", type=_positive_float, default=None, metavar="X",
+    pl.add_argument("--xmax", type=positive_float_arg, default=None, metavar="X",
                     help="end the x axis of the profiles and sigma figures at X transitions "
                          "(time units when the scene has a transition duration); default: the "
                          "whole run. The snapshots still show the last step")
     pl.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
                     help="file format (default: png)")
-    pl.add_argument("--substeps", type=_substeps, default=1,
+    pl.add_argument("--substeps", type=substeps_arg, default=1,
                     help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
     pl.add_argument("--quiet", "-q", action="store_true",
                     help="print nothing but errors (no summary, no progress bar)")
@@ -276,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--scheme", choices=("upwind", "muscl"), default="upwind",
                     help="finite-volume scheme of --model continuous: upwind (default, the "
                     "chain's limit) or muscl (second order in the cell size)")
-    st.add_argument("--substeps", type=_substeps, default=1,
+    st.add_argument("--substeps", type=substeps_arg, default=1,
                     help="the chain with d/n, nu/n per step ('auto': as many as validity needs)")
     add_backend_option(st)
     st.set_defaults(func=_cmd_steady)

@@ -66,7 +66,7 @@ from scipy.integrate import solve_ivp
 
 from .errors import MarkovmixError
 from .kernel import apply_flux, check_rule, displaceable, interface_flux
-from .observables import sigma, sigma_mixture
+from .observables import parabola_minimum, sigma, sigma_mixture
 from .physical import PhysicalScene
 from .spec import Scene
 
@@ -237,7 +237,7 @@ def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.nda
 
 @dataclass(frozen=True)
 class ContinuousResult:
-    """What a continuous-time run produced (cf. :class:`~markovmix.simulate.Result`).
+    """What a continuous-time run produced (cf. :class:`~markovmix.result.Result`).
 
     Attributes
     ----------
@@ -276,15 +276,11 @@ class ContinuousResult:
         """Time at which the whole mixture is most homogeneous: the vertex of the parabola
         through the smallest sample of ``sigma_mixture`` and its neighbours
         (:func:`markovmix.convergence.parabola_minimum`), so not tied to the output grid."""
-        from .convergence import parabola_minimum
-
         return parabola_minimum(self.time, self.sigma_mixture)[0]
 
     @property
     def optimum_components(self) -> dict[str, float]:
         """Per component: the time of its smallest sigma (refined as :attr:`optimum_time`)."""
-        from .convergence import parabola_minimum
-
         return {n: parabola_minimum(self.time, self.sigma[:, a])[0]
                 for a, n in enumerate(self.components)}
 
@@ -306,8 +302,6 @@ class ContinuousResult:
         }
 
     def summary(self) -> str:
-        from .convergence import parabola_minimum
-
         t_opt, s_min = parabola_minimum(self.time, self.sigma_mixture)
         return (f"scene {self.scene} (continuous time, {self.scheme} scheme, {self.rule} rule, "
                 f"{self.method}, rtol {self.rtol:g}): "

@@ -47,9 +47,8 @@ from .compile import compile_scene
 from .errors import MarkovmixError
 from .engine import Observe, layer_average, march
 from .kernel import validity_bound
-from .observables import sigma_mixture
+from .observables import parabola_minimum, sigma_mixture
 from .physical import PhysicalScene, paper_experiment
-from .spec import Scene
 
 
 @dataclass(frozen=True)
@@ -138,25 +137,6 @@ class ConvergenceStudy:
                 out.append(f"| {t:g} | {name} | " + " | ".join(f"{x:.4f}" for x in ref[i, a])
                            + " |")
         return "\n".join(out)
-
-
-def parabola_minimum(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
-    """Time and value of the minimum of samples ``y(t)``, refined by the parabola through
-    the smallest sample and its two neighbours (any spacing). At an end of the range, or
-    where the three points are not convex, the smallest sample itself."""
-    t = np.asarray(t, dtype=float)
-    y = np.asarray(y, dtype=float)
-    k = int(np.argmin(y))
-    if k == 0 or k == y.size - 1:
-        return float(t[k]), float(y[k])
-    (t0, t1, t2), (y0, y1, y2) = t[k - 1:k + 2], y[k - 1:k + 2]
-    s01, s12 = (y1 - y0) / (t1 - t0), (y2 - y1) / (t2 - t1)
-    a = (s12 - s01) / (t2 - t0)  # y = y1 + b (t - t1) + a (t - t1)^2
-    if not a > 0:
-        return float(t1), float(y1)
-    b = s01 + a * (t1 - t0)
-    tv = t1 - b / (2 * a)
-    return float(tv), float(y1 - b * b / (4 * a))
 
 
 def _vertex(y: np.ndarray, dt: float) -> tuple[float, float]:

@@ -43,7 +43,7 @@ except ImportError:  # pragma: no cover - not POSIX: renames go ahead unlocked
 
 if TYPE_CHECKING:  # pragma: no cover
     from .quality import Quality
-    from .simulate import Result
+    from .result import Result
 
 #: Output formats by file extension.
 FORMATS = (".json", ".csv", ".npz")

@@ -7,6 +7,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from .cliargs import add_backend_option
 from .data import load_measurements
 from .errors import MarkovmixError, format_validation_error
 from .export import check_output_path, write_json
@@ -49,8 +50,6 @@ def register(sub: Any) -> None:
     f.add_argument("--plot", metavar="FIG.png", default=None,
                    help="draw model against data at the measured steps (.png, .svg, .pdf; "
                         "needs the plot extra)")
-    from .cli import add_backend_option  # the option every marching command shares
-
     add_backend_option(f)
     f.set_defaults(func=cmd_fit)
 

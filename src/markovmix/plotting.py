@@ -44,7 +44,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
     from .quality import Quality
-    from .simulate import Result
+    from .result import Result
     from .spec import Scene
 
 __all__ = [
@@ -463,7 +463,7 @@ def figures(source: Result | Scene, *, steps: int | None = None, xmax: float | N
             **simulate_kw: Any) -> dict[str, Figure]:
     """All three figures, by name (:data:`FIGURES`), and ``"depth"`` with ``times``.
 
-    ``source`` is a :class:`~markovmix.simulate.Result` with a state history or a
+    ``source`` is a :class:`~markovmix.result.Result` with a state history or a
     :class:`~markovmix.spec.Scene`, which is run here with ``store_states=True``
     for ``steps`` transitions (default: the scene's) and ``simulate_kw``.
     ``xmax`` ends the x axis of the profiles and sigma figures earlier; the
@@ -471,7 +471,8 @@ def figures(source: Result | Scene, *, steps: int | None = None, xmax: float | N
     spec) of the sigma figure (:func:`plot_sigma`); ``times`` adds :func:`plot_depth`.
     """
     require_matplotlib()
-    from .simulate import Result, simulate
+    from .result import Result
+    from .simulate import simulate
 
     if isinstance(source, Result):
         result = source

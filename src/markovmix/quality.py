@@ -1,7 +1,7 @@
 """Mixing quality of a run on a chosen measure: optima, their robustness, a specification
 and the compromise time.
 
-:meth:`markovmix.simulate.Result.measure` builds a :class:`Quality` from a result; the
+:meth:`markovmix.result.Result.measure` builds a :class:`Quality` from a result; the
 equations are the pure functions of :mod:`markovmix.observables`. Nothing here marches
 the chain: every measure follows from the sigma curve and the components' mean
 contents, which the chain keeps constant.

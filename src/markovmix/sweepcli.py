@@ -9,6 +9,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from .cliargs import add_backend_option, particles_arg, substeps_arg
 from .errors import MarkovmixError, format_validation_error
 from .export import _same_file, atomic_write_many, check_output_path
 from .observables import MEASURES
@@ -53,12 +54,6 @@ def _seed(text: str) -> int:
     return n
 
 
-def _substeps(text: str) -> int | str:
-    from .cli import _substeps as parse
-
-    return parse(text)
-
-
 def _repeats(text: str) -> list[int]:
     """``3`` (1..3), ``1..4`` or ``1,2,4``."""
     from .designs import MAX_REPEATS
@@ -96,7 +91,6 @@ def _time(text: str) -> float:
 
 
 def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
-    from .cli import _particles, add_backend_option
 
     p.add_argument("scene", metavar="SCENE")
     p.add_argument("--vary", action="append", type=_type(parse_vary), default=[],
@@ -111,9 +105,9 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
     p.add_argument("--spec", type=_type(lambda t: parse_assignments(t, "--spec")), default=None,
                    metavar="NAME=X,...", help="thresholds per component on the measure; "
                    "adds the compromise")
-    p.add_argument("--particles", type=_particles, default=None, metavar="N",
+    p.add_argument("--particles", type=particles_arg, default=None, metavar="N",
                    help="with --measure lacey: particles per cell")
-    p.add_argument("--substeps", type=_substeps, default=1,
+    p.add_argument("--substeps", type=substeps_arg, default=1,
                    help="substeps per transition for every member ('auto': as many as each "
                         "member's validity needs)")
     g = p.add_argument_group("where the members run")

@@ -752,7 +752,7 @@ def sweep(scene: Any, vary: Mapping[str, Any] | Sequence[Vary], *, measure: str 
         pool, or a dask ``Client.get_executor()``); None: in this process
     samples, seed : instead of the grid, this many random points (:func:`sample_points`)
     spec : thresholds by component: adds the ``compromise`` column
-    particles : Lacey's particles per cell, as in :meth:`markovmix.simulate.Result.measure`
+    particles : Lacey's particles per cell, as in :meth:`markovmix.result.Result.measure`
     substeps : per member, an integer or ``"auto"`` (as many as its validity needs)
     chunk : members per task
     backend : the engine's backend, resolved once for the whole sweep
