@@ -14,10 +14,10 @@ import subprocess
 import sys
 import tempfile
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
-
 from report import fmt_t
 
 import markovmix as mm

@@ -9,7 +9,6 @@ an existing benchmarks/results.json without measuring again.
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 from typing import Any

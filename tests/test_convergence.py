@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from markovmix import MarkovmixError, load_scene, simulate
-from markovmix.engine import layer_average
 from markovmix.convergence import (
     convergence_study,
     observed_orders,
@@ -15,6 +14,7 @@ from markovmix.convergence import (
     run_continuous_level,
     run_level,
 )
+from markovmix.engine import layer_average
 from markovmix.observables import sigma, sigma_mixture
 from markovmix.physical import paper_experiment
 

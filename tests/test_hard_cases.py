@@ -24,9 +24,9 @@ from pydantic import ValidationError
 from strategies import scene_of, shrink_into_bound
 
 from markovmix import compile_scene, simulate, validity_bound
+from markovmix.engine import Observe, march
 from markovmix.kernel import displaceable, step
 from markovmix.reference import reference_run
-from markovmix.engine import Observe, march
 from markovmix.spec import CELL_SUM_TOL
 
 TOL = 1e-12

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from strategies import chains, rates, scene_of
+from strategies import chains, rates
 
 import markovmix as mm
-from markovmix.kernel import dense, displaceable, step, transition_matrices
-from markovmix.reference import reference_matrices, reference_run, reference_step
 from markovmix.engine import Observe, march
+from markovmix.kernel import dense, step, transition_matrices
+from markovmix.reference import reference_matrices, reference_run, reference_step
 
 
 def run(S, nu, d, steps, backend):

@@ -25,9 +25,9 @@ from hypothesis import strategies as st
 from strategies import chains, rates, scene_of
 
 from markovmix import ValidityError, cli, simulate, validity_bound
+from markovmix.engine import march, resolve_substeps
 from markovmix.kernel import NEG_TOL, displaceable, step
 from markovmix.reference import reference_step
-from markovmix.engine import march, resolve_substeps
 
 
 def kstep(S, nu, d, check=True):

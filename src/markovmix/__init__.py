@@ -4,15 +4,21 @@ N-component particulate solids (after Mizonov et al., Particuology 31, 2017)."""
 from importlib import metadata as _metadata
 
 from .compile import Compiled, compile_scene
-from .errors import MarkovmixError, SceneLoadError, ValidityError, format_validation_error
-from .kernel import dense, displaceable, segregation_probabilities, transition_matrices, validity_bound
-from .observables import sigma, sigma_mixture
+from .designs import DesignResult, design
 from .engine import Observe, Run, march
+from .errors import MarkovmixError, SceneLoadError, ValidityError, format_validation_error
+from .kernel import (
+    dense,
+    displaceable,
+    segregation_probabilities,
+    transition_matrices,
+    validity_bound,
+)
+from .observables import sigma, sigma_mixture
 from .result import Result
 from .simulate import simulate, simulate_batch
 from .spec import Component, Scene, builtin_scenes, load_scene
 from .sweeps import SweepResult, sweep
-from .designs import DesignResult, design
 from .uncertainty import Prediction, predict
 
 try:  # one place for the version: the package metadata, written from pyproject.toml

@@ -44,8 +44,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .compile import compile_scene
-from .errors import MarkovmixError
 from .engine import Observe, layer_average, march
+from .errors import MarkovmixError
 from .kernel import validity_bound
 from .observables import parabola_minimum, sigma_mixture
 from .physical import PhysicalScene, paper_experiment
