@@ -90,7 +90,8 @@ def _valid_args(cmd: str, scene: Path, data: Path, out: Path) -> list:
         "validate": ["validate", scene],
         "schema": ["schema"],
         "steady": ["steady", scene, "--output", out / "s.json"],
-        "fit": ["fit", scene, data, "--free", "dispersion", "--output", out / "f.json"],
+        "fit": ["fit", scene, data, "--free", "dispersion", "--output", out / "f.json",
+                "--scene-output", out / "fs.json"],
     }[cmd]
 
 
@@ -183,7 +184,7 @@ SLOTS = {
     "schema": ["schema", "--physical"],
     "steady": ["steady", "<in:scene>", "--output", "<out:s.json>", "--substeps", "<num:1>"],
     "fit": ["fit", "<in:scene>", "<in:data>", "--free", "dispersion", "--output", "<out:f.json>",
-            "--bound", "dispersion=0,<num:0.3>"],
+            "--bound", "dispersion=0,<num:0.3>", "--scene-output", "<out:fs.json>"],
 }
 
 
@@ -257,6 +258,7 @@ def _path_probes(scene, data, out):
         probes += [(["run", scene, "--output", bad], text),
                    (["steady", scene, "--output", bad], text),
                    (["fit", scene, data, "--output", bad], text),
+                   (["fit", scene, data, "--scene-output", bad], text),
                    (["fit", scene, data, "--plot", str(bad)[:-5] + ".png"], text)]
     probes += [(["plot", scene, "-o", out / LONG], "File name too long"),
                (["plot", scene, "-o", nul], "null")]

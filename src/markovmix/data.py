@@ -169,19 +169,28 @@ def load_measurements(path: str | Path, scene: Scene) -> Measurements:
         message names the line, the column, the value and the fix (up to
         :data:`MAX_PROBLEMS` problems at once).
     """
+    return parse_measurements(_read_text(path), scene, str(path))
+
+
+def _read_text(path: str | Path) -> str:
     try:
         raw = read_regular_file(path, MAX_DATA_BYTES, kind="a measurement CSV file", error=DataError)
     except FileNotFoundError:
         raise DataError(f"{str(path)[:200]}: no such file; give the path of a measurement CSV file") from None
     try:
-        text = raw.decode("utf-8-sig")
+        return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise DataError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a CSV file") from None
-    return parse_measurements(text, scene, str(path))
 
 
 def parse_measurements(text: str, scene: Scene, source: str = "measurements") -> Measurements:
     """Parse measurement CSV ``text`` (see the module docstring) against ``scene``."""
+    header, rows = _csv_rows(text, source)
+    return _parse(header, rows, scene, source)
+
+
+def _csv_rows(text: str, source: str) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """The lower-cased header and the (line number, fields) of every non-blank row."""
     if text.startswith("\ufeff"):
         text = text[1:]
     reader = csv.reader(io.StringIO(text, newline=""))
@@ -204,7 +213,7 @@ def parse_measurements(text: str, scene: Scene, source: str = "measurements") ->
             "(optionally ',sd') and one row per measured point"
         )
     del header_line
-    return _parse(header, rows, scene, source)
+    return header, rows
 
 
 def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
@@ -349,3 +358,228 @@ def _int(text: str) -> int | None:
     if x is not None and math.isfinite(x) and x.is_integer():
         return int(x)
     return None
+
+
+# -- measurements as taken: times and depth intervals of a physical scene ------------
+
+#: A depth or time may pass the bed's height or the duration by this relative amount (rounding).
+DEPTH_REL_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class DepthMeasurements:
+    """Measured points of a physical scene, at any times, over depth intervals.
+
+    The CSV layout is that of :class:`Measurements` with ``time`` (required, the scene's
+    time unit, ``0 <= t <= duration``) instead of ``step``, and either ``cell``
+    (1..``cells`` of the scene: the depth interval ``[(cell - 1) dx, cell dx]`` with
+    ``dx = height / cells``) or the two columns ``depth_top,depth_bottom`` (length unit
+    of the scene, measured from the top, ``0 <= top < bottom <= height``) ::
+
+        time,component,depth_top,depth_bottom,fraction[,sd]
+        0.5,fine,0.0,1.0,0.61,0.03
+
+    Attributes
+    ----------
+    time : float array (n,); component : int array (n,)
+    top, bottom : float arrays (n,), the measured layer of each point
+    fraction : float array (n,); sd : float array (n,) or None
+    line : int array (n,), line number in the file (0 when built in code)
+    names : component names; height, duration : the scene's; source : path or label
+    """
+
+    time: np.ndarray
+    component: np.ndarray
+    top: np.ndarray
+    bottom: np.ndarray
+    fraction: np.ndarray
+    sd: np.ndarray | None
+    line: np.ndarray
+    names: tuple[str, ...]
+    height: float
+    duration: float
+    source: str = "measurements"
+
+    @property
+    def n(self) -> int:
+        """Number of measured points."""
+        return int(self.fraction.size)
+
+    @property
+    def times(self) -> np.ndarray:
+        """The distinct measured times, ascending."""
+        return np.unique(self.time)
+
+    def to_csv_text(self) -> str:
+        """The points as CSV text with ``time`` and ``depth_top,depth_bottom`` columns."""
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(["time", "component", "depth_top", "depth_bottom", "fraction"]
+                   + (["sd"] if self.sd is not None else []))
+        for i in range(self.n):
+            row: list[object] = [repr(float(self.time[i])), self.names[self.component[i]],
+                                 repr(float(self.top[i])), repr(float(self.bottom[i])),
+                                 repr(float(self.fraction[i]))]
+            if self.sd is not None:
+                row.append(repr(float(self.sd[i])))
+            w.writerow(row)
+        return buf.getvalue()
+
+    def write_csv(self, path: str | Path) -> None:
+        """Atomically write the points to ``path`` (see :meth:`to_csv_text`)."""
+        text = self.to_csv_text()
+        atomic_write(path, lambda f: f.write(text))
+
+
+def load_depth_measurements(path: str | Path, scene) -> DepthMeasurements:
+    """Read and check a measurement CSV of a physical scene (:class:`DepthMeasurements`).
+
+    Raises
+    ------
+    DataError
+        Missing or unreadable file, missing columns, or bad values (line, column,
+        value and fix; up to :data:`MAX_PROBLEMS` at once).
+    """
+    return parse_depth_measurements(_read_text(path), scene, str(path))
+
+
+def make_depth_measurements(scene, time, component, top, bottom, fraction, sd=None, *,
+                            source: str = "measurements") -> DepthMeasurements:
+    """:class:`DepthMeasurements` from arrays, with exactly the loader's checks."""
+    names = scene.component_names
+    time = np.atleast_1d(time)
+    n = time.size
+    comp = [names[c] if isinstance(c, (int, np.integer)) and 0 <= c < len(names) else str(c)
+            for c in np.atleast_1d(np.asarray(component, dtype=object))]
+    cols = [list(time), comp, list(np.atleast_1d(top)), list(np.atleast_1d(bottom)),
+            list(np.atleast_1d(fraction))]
+    if sd is not None:
+        cols.append(list(np.broadcast_to(np.asarray(sd, dtype=float), (n,))))
+    if any(len(c) != n for c in cols):
+        raise DataError(f"{source}: time, component, top, bottom, fraction (and sd) need one "
+                        "entry per point")
+    header = ["time", "component", "depth_top", "depth_bottom", "fraction"] + \
+        (["sd"] if sd is not None else [])
+    rows = [(0, [x if isinstance(x, str) else repr(float(x)) for x in r]) for r in zip(*cols)]
+    return _parse_depth(header, rows, scene, source)
+
+
+def parse_depth_measurements(text: str, scene, source: str = "measurements") -> DepthMeasurements:
+    """Parse measurement CSV ``text`` of a physical scene (see :class:`DepthMeasurements`)."""
+    header, rows = _csv_rows(text, source)
+    return _parse_depth(header, rows, scene, source)
+
+
+def _parse_depth(header: list[str], rows: list[tuple[int, list[str]]], scene,
+                 source: str) -> DepthMeasurements:
+    dup = sorted(h for h, k in Counter(header).items() if h and k > 1)
+    if dup:
+        raise DataError(f"{source}: line 1: column(s) {dup} appear more than once; keep one of each")
+    has_cell = "cell" in header
+    has_depth = "depth_top" in header or "depth_bottom" in header
+    missing = [c for c in ("time", "component", "fraction") if c not in header]
+    if has_cell and has_depth:
+        raise DataError(f"{source}: line 1: give either 'cell' or 'depth_top,depth_bottom', "
+                        "not both")
+    if has_depth:
+        missing += [c for c in ("depth_top", "depth_bottom") if c not in header]
+    elif not has_cell:
+        missing.append("cell (or depth_top,depth_bottom)")
+    if missing:
+        hint = (" (a physical scene is fitted at any times: give 'time' in "
+                f"{scene.time_unit}, not 'step')" if "step" in header and "time" not in header
+                else "")
+        raise DataError(
+            f"{source}: line 1: missing column(s) {', '.join(missing)} (header is "
+            f"{','.join(header)!r}); a physical scene's measurements need time,component,"
+            f"cell,fraction or time,component,depth_top,depth_bottom,fraction{hint}")
+    if not rows:
+        raise DataError(f"{source}: the file has a header but no data rows; add one row per measured point")
+    col = {h: i for i, h in enumerate(header)}
+    names = scene.component_names
+    index_of = {name: a for a, name in enumerate(names)}
+    H, T, cells = float(scene.height), float(scene.duration), int(scene.cells)
+    dx = H / cells
+    L, U = scene.length_unit, scene.time_unit
+    has_sd = "sd" in col
+    problems: list[str] = []
+
+    def bad(line: int, name: str, value: str, why: str) -> None:
+        where = f"line {line}" if line else "point"
+        problems.append(f"{where}, column {name}: {value!r} {why}")
+
+    out: dict[str, list] = {k: [] for k in ("t", "a", "top", "bot", "f", "s", "line")}
+    for line, fields in rows:
+        if len(fields) != len(header):
+            problems.append(f"line {line}: {len(fields)} fields but the header has "
+                            f"{len(header)}; give one value per column")
+            continue
+        get = {h: fields[i].strip() for h, i in col.items()}
+        ok = True
+        t = _float(get["time"])
+        if t is None or not math.isfinite(t) or t < 0 or t > T * (1 + DEPTH_REL_TOL):
+            bad(line, "time", get["time"], f"is not a time within the scene's duration; give a "
+                f"number 0..{T:g} ({U}), or lengthen the scene's duration")
+            ok = False
+        c = get["component"]
+        if c not in index_of:
+            bad(line, "component", c, "is not a component of the scene; use one of "
+                + shorten(", ".join(names), 300))
+            ok = False
+        top = bot = None
+        if has_cell:
+            j = _int(get["cell"])
+            if j is None or not 1 <= j <= cells:
+                bad(line, "cell", get["cell"], f"is not a cell of the scene; give an integer "
+                    f"1..{cells} (1 = top), or depth_top,depth_bottom in {L}")
+                ok = False
+            else:
+                top, bot = (j - 1) * dx, j * dx
+        else:
+            top, bot = _float(get["depth_top"]), _float(get["depth_bottom"])
+            for name, v in (("depth_top", top), ("depth_bottom", bot)):
+                if v is None or not math.isfinite(v) or v < 0 or v > H * (1 + DEPTH_REL_TOL):
+                    bad(line, name, get[name], f"is not a depth in the bed; give a number "
+                        f"0..{H:g} ({L}, from the top)")
+                    ok = False
+            if ok and not top < bot:
+                bad(line, "depth_bottom", get["depth_bottom"], f"is not below depth_top "
+                    f"{get['depth_top']}; give the layer as top < bottom (depths from the top)")
+                ok = False
+        f = _float(get["fraction"])
+        if f is None or not math.isfinite(f):
+            bad(line, "fraction", get["fraction"], "is not a finite number; give the measured volume fraction")
+            ok = False
+        elif not FRACTION_MIN <= f <= FRACTION_MAX:
+            bad(line, "fraction", get["fraction"],
+                f"is far outside [0, 1] (allowed for noise: [{FRACTION_MIN}, {FRACTION_MAX}]); give a "
+                "volume fraction, not a percentage")
+            ok = False
+        s = None
+        if has_sd:
+            s = _float(get["sd"])
+            if s is None or not math.isfinite(s) or s <= 0:
+                bad(line, "sd", get["sd"],
+                    "is not a positive finite number; give the standard deviation of the point "
+                    "(> 0) in every row, or remove the sd column")
+                ok = False
+        if len(problems) > MAX_PROBLEMS:
+            break
+        if ok:
+            for k, v in zip(("t", "a", "top", "bot", "f", "s", "line"),
+                            (min(t, T), index_of[c], top, min(bot, H), f, s, line)):
+                out[k].append(v)
+    if problems:
+        more = len(problems) > MAX_PROBLEMS
+        msg = (f"{source}: {min(len(problems), MAX_PROBLEMS)}{'+' if more else ''} problem(s) "
+               "in the measurements:\n  " + "\n  ".join(problems[:MAX_PROBLEMS]))
+        if more:
+            msg += "\n  ... (stopped after the first problems; fix these and retry)"
+        raise DataError(msg)
+    return DepthMeasurements(
+        time=np.array(out["t"], dtype=float), component=np.array(out["a"], dtype=np.int64),
+        top=np.array(out["top"], dtype=float), bottom=np.array(out["bot"], dtype=float),
+        fraction=np.array(out["f"], dtype=float),
+        sd=np.array(out["s"], dtype=float) if has_sd else None,
+        line=np.array(out["line"], dtype=np.int64), names=tuple(names), height=H, duration=T,
+        source=source)
