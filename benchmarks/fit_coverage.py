@@ -1,11 +1,27 @@
-"""Coverage of the fit's standard errors over many noise seeds (docs/fitting.md).
+"""Coverage of the fit's uncertainties over many noise seeds, and the physical fit's
+model figures (docs/fitting.md).
 
-The paper-experiment scene, synthetic photographs every 30 s (5 transitions) for 6 min, noise
-sd 0.03; for each seed the fit's (fitted - true) / se is recorded. Prints, per setup, the share
-of seeds whose +-1 se and +-1.96 se intervals cover the truth, and the mean and standard
-deviation of (fitted - true) / se (0 and 1 if the errors are honest).
+``chain`` (default): the paper-experiment scene, synthetic photographs every 30 s (5
+transitions) for 6 min, noise sd 0.03; for each seed the fit's (fitted - true) / se is
+recorded. Prints, per setup, the share of seeds whose +-1 se and +-1.96 se intervals cover
+the truth, and the mean and standard deviation of (fitted - true) / se (0 and 1 if the
+errors are honest).
 
-Usage: python benchmarks/fit_coverage.py [N_SEEDS]   (default 100, seeds 1000..)
+``physical``: the physical fit of a 10 cm bed of fine over coarse (D = 1.2 cm^2/min, V =
+2.0 cm/min) photographed every 30 s for 5 min as 10 layers, noise sd 0.03, D and V free,
+with and without an sd column, and a small-data setup (4 photographs, 3 layers, sd 0.06)
+where the model is less linear in its parameters. Prints the share of seeds whose 95 %
+linearised and 95 % profile-likelihood intervals contain the truth (0.95 if honest; with
+N seeds the share itself has a standard error of about sqrt(0.05 0.95 / N)).
+
+``models``: on the paper's experiment (physical scene, 7 cells, dt 0.1 min, D = 2
+cm^2/min; the chain's photographs every 30 s for 6 min, 5 repeats, sd 0.03, seed 2017, and
+noise-free) the fitted D with the chain at 7 cells, the continuous model at 7 cells and at
+28 cells; and the error linear interpolation between transitions adds (off-grid times
+against the continuum, next to the chain's own error at its transitions).
+
+Usage: python benchmarks/fit_coverage.py [chain|physical|models] [N_SEEDS]
+(default chain 100, seeds 1000..)
 """
 
 import sys
@@ -39,5 +55,94 @@ def main(n_seeds: int) -> None:
                   f"{np.mean(abs(z[:, i]) < 1.96):.2f}, z mean {z[:, i].mean():+.2f} sd {z[:, i].std():.2f}")
 
 
+def physical(n_seeds: int) -> None:
+    from markovmix.physical import Layer, PhysicalScene
+    from markovmix.physfit import fit_physical, synthesize_physical
+    from markovmix.spec import Component
+
+    def bed(D: float, V: float) -> PhysicalScene:
+        return PhysicalScene(
+            name="bed", components=[Component(name="fine"), Component(name="coarse")],
+            height=10.0, cells=10, dispersion_coefficient=D,
+            segregation_velocities=[[0.0, V], [0.0, 0.0]], dt=0.05,
+            initial_layers=[Layer(component="fine", thickness=3.0),
+                            Layer(component="coarse", thickness=7.0)],
+            duration=5.0, time_unit="min", length_unit="cm")
+
+    truth, start = bed(1.2, 2.0), bed(0.6, 1.2)
+    true = {"dispersion_coefficient": 1.2, "segregation_velocities[0][1]": 2.0}
+    setups = [("10 photographs x 10 layers, sd 0.03, sd column", np.arange(1, 11) * 0.5, None,
+               0.03, True),
+              ("10 photographs x 10 layers, sd 0.03, no sd column", np.arange(1, 11) * 0.5,
+               None, 0.03, False),
+              ("4 photographs x 3 layers, sd 0.06, sd column", [0.5, 1.0, 2.0, 4.0],
+               [(0, 2), (2, 5), (5, 10)], 0.06, True)]
+    for label, times, layers, sd, with_sd in setups:
+        lin, pro = [], []
+        t0 = time.perf_counter()
+        for s in range(n_seeds):
+            data = synthesize_physical(truth, times, layers, sd=sd,
+                                       rng=np.random.default_rng(1000 + s), with_sd=with_sd)
+            r = fit_physical([(start, data)], list(true), n_samples=2)
+            lin.append([r.linear_intervals[k][0] <= v <= r.linear_intervals[k][1]
+                        for k, v in true.items()])
+            pro.append([r.intervals[k][0] <= v <= r.intervals[k][1] for k, v in true.items()])
+        dt = (time.perf_counter() - t0) / n_seeds
+        lin, pro = np.array(lin), np.array(pro)
+        print(f"{label}: {n_seeds} seeds, {dt:.2f} s per fit")
+        for i, k in enumerate(true):
+            print(f"  {k}: 95 % linearised coverage {lin[:, i].mean():.2f}, 95 % profile "
+                  f"coverage {pro[:, i].mean():.2f}")
+
+
+def models() -> None:
+    from markovmix.continuous import integrate
+    from markovmix.physical import paper_experiment
+    from markovmix.physfit import fit_physical, synthesize_physical
+
+    truth = paper_experiment(7, duration=6.0)  # dt 0.1 min: d = 0.2 (the built-in scene)
+    photos = np.arange(1, 13) * 0.5
+    start = truth.replace(dispersion_coefficient=1.0)
+    for label, sd in (("noise-free", 1e-6), ("sd 0.03, 5 repeats, seed 2017", 0.03)):
+        data = synthesize_physical(truth, photos, sd=sd, rng=np.random.default_rng(2017),
+                                   repeats=1 if sd < 1e-3 else 5)
+        print(f"paper experiment, {label}: fitted D (cm^2/min), truth the chain's D = 2")
+        for model, cells in (("chain", 7), ("continuous", 7), ("continuous", 28)):
+            t0 = time.perf_counter()
+            r = fit_physical([(start, data)], ["dispersion_coefficient"], model=model,
+                             cells=cells, n_samples=20)
+            D, se = r.parameters["dispersion_coefficient"], r.standard_errors["dispersion_coefficient"]
+            lo, hi = r.intervals["dispersion_coefficient"]
+            print(f"  {model:10s} {cells:2d} cells: D = {D:.4f} +- {se:.2g} (95 % [{lo:.4f}, "
+                  f"{hi:.4f}]), optimum {r.optimum_time['value']:.3f} min; "
+                  f"{time.perf_counter() - t0:.1f} s")
+    # interpolation between transitions, on the model's own continuous path (the continuum
+    # at the same cells): |linear interpolation of C at k dt, (k+1) dt - C(t)| half-way
+    # between transitions, beside the chain's own error |chain(k dt) - C(k dt)|
+    nu_rate, d_rate = truth.rates()
+    for dt in (0.1, 0.05):
+        grid = np.arange(0, int(round(6.0 / dt)) + 1) * dt
+        mid = grid[:-1] + 0.5 * dt
+        C, _ = integrate(truth.profile(), nu_rate, d_rate, np.sort(np.r_[grid, mid]),
+                         rtol=1e-10, atol=1e-12)
+        Cg, Cm = C[0::2], C[1::2]
+        interp = np.abs(0.5 * (Cg[:-1] + Cg[1:]) - Cm)
+        sc = truth.replace(dt=dt)
+        c = sc.to_scene()
+        from markovmix.engine import Observe, march
+
+        run = march(np.array(c.initial_state)[None], np.array(c.segregation_rates)[None],
+                    np.array([c.dispersion]), grid.size - 1, observe=Observe(sigma=False,
+                                                                              states="all"))
+        chain = np.abs(run.states[:, 0] - Cg)
+        late = grid[:-1] >= 1.0
+        print(f"dt {dt} min: max |chain - continuum| at the transitions {chain.max():.4f} "
+              f"(after 1 min {chain[1:][late].max():.4f}); interpolation error half-way "
+              f"{interp.max():.4f} (after 1 min {interp[late].max():.4f})")
+
+
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 100)
+    mode = sys.argv[1] if len(sys.argv) > 1 and not sys.argv[1].isdigit() else "chain"
+    rest = [a for a in sys.argv[1:] if a.isdigit()]
+    n = int(rest[0]) if rest else 100
+    {"chain": lambda: main(n), "physical": lambda: physical(n), "models": models}[mode]()

@@ -16,12 +16,12 @@ scene and the fit's JSON there; also runnable as ``markovmix fit MANIFEST.json .
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
+from markovmix.export import atomic_write, write_json
 from markovmix.physical import Layer, PhysicalScene
 from markovmix.physfit import fit_physical, synthesize_physical
 from markovmix.spec import Component
@@ -68,12 +68,14 @@ def main(argv: list[str]) -> int:
         out.mkdir(parents=True, exist_ok=True)
         entries = []
         for i, ((sc, data), (sc0, _)) in enumerate(zip(experiments, start)):
-            (out / f"scene{i}.json").write_text(sc0.to_json())
+            text = sc0.to_json()
+            atomic_write(out / f"scene{i}.json", lambda f, t=text: f.write(t))
             data.write_csv(out / f"data{i}.csv")
             entries.append({"scene": f"scene{i}.json", "data": f"data{i}.csv"})
-        (out / "manifest.json").write_text(json.dumps({"experiments": entries}, indent=2))
-        (out / "fit.json").write_text(json.dumps(r.to_dict(), indent=2))
-        (out / "fitted.json").write_text(r.scene.to_json())
+        write_json(out / "manifest.json", {"experiments": entries})
+        write_json(out / "fit.json", r.to_dict())
+        fitted = r.scene.to_json()
+        atomic_write(out / "fitted.json", lambda f: f.write(fitted))
         print(f"wrote {out}/manifest.json, data0..3.csv, fit.json, fitted.json; the same fit: "
               f"markovmix fit {out}/manifest.json --free dispersion_coefficient "
               "--free segregation_velocities[0][1]")

@@ -3,6 +3,7 @@ output directory), and shows what it claims."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -16,7 +17,7 @@ from markovmix import load_scene, simulate
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-CHECKED = {"paper_ternary.py", "five_components.py", "binary_reduction.py"}
+CHECKED = {"paper_ternary.py", "five_components.py", "binary_reduction.py", "fit_physical.py"}
 
 
 def run_example(name: str, cwd: Path, *args: str) -> str:
@@ -74,6 +75,22 @@ def test_binary_reduction_agrees_to_rounding(tmp_path):
     # the table shows the same column twice
     rows = [ln.split() for ln in text.splitlines() if re.match(r"\s+\d+\s+[\d.]+\s+[\d.]+$", ln)]
     assert len(rows) == 7 and all(r[1] == r[2] for r in rows)
+
+
+def test_fit_physical_recovers_its_truth_and_writes_a_runnable_fit(tmp_path):
+    from markovmix.physical import load_physical
+
+    out = tmp_path / "out"
+    text = run_example("fit_physical.py", tmp_path, "--output-dir", str(out))
+    assert ("truth inside the 95 % profile-likelihood intervals: dispersion_coefficient True, "
+            "segregation_velocities[0][1] True") in text
+    m = re.search(r"optimum mixing time (\S+) min, 95 % \[(\S+), (\S+)\] min", text)
+    assert m and float(m.group(2)) < float(m.group(1)) < float(m.group(3))
+    fitted = load_physical(out / "fitted.json")
+    assert (fitted.cells, fitted.height, fitted.length_unit) == (20, 10.0, "cm")
+    fit = json.loads((out / "fit.json").read_text())
+    assert fit["units"]["dispersion_coefficient"] == "cm^2/min"
+    assert len(json.loads((out / "manifest.json").read_text())["experiments"]) == 4
 
 
 def test_examples_run_without_figures(tmp_path):
