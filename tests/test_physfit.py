@@ -252,6 +252,21 @@ def test_an_explicit_dt_lowers_the_box_and_says_so():
     assert r.experiments[0]["dt"] == 0.1
 
 
+def test_an_interval_that_reaches_the_box_is_open_and_says_so():
+    truth = bed(D=0.02)
+    data = synthesize_physical(truth, [0.5, 1.0], [(0, 5), (5, 10)], sd=0.05,
+                               rng=np.random.default_rng(7))
+    r = fit_physical([(truth, data)], ["dispersion_coefficient"],
+                     bounds={"dispersion_coefficient": (0.0, 3.0)}, n_samples=20)
+    lo, hi = r.intervals["dispersion_coefficient"]
+    assert "dispersion_coefficient" in r.open_intervals
+    assert lo == 0.0 and 0.02 < hi < 3.0
+    assert any("stays below the 95 % level up to a bound" in n for n in r.notes)
+    # the linearised interval is symmetric and so reaches below the physical range
+    assert r.linear_intervals["dispersion_coefficient"][0] < 0 or \
+        "dispersion_coefficient" in r.at_bound
+
+
 # -- the command line ------------------------------------------------------------------------
 
 def _cli(argv, capsys):
@@ -297,6 +312,7 @@ def test_cli_bad_physical_inputs_exit_2_and_write_nothing(tmp_path, capsys):
     truth = bed()
     (tmp_path / "bed.json").write_text(truth.to_json())
     (tmp_path / "chain.json").write_text(truth.to_scene().to_json())
+    (tmp_path / "auto.json").write_text(bed(dt="auto").to_json())
     synthesize_physical(truth, PHOTOS, sd=0.02,
                         rng=np.random.default_rng(5)).write_csv(tmp_path / "d.csv")
     (tmp_path / "late.csv").write_text("time,component,cell,fraction\n9,fine,1,0.5\n")
@@ -315,6 +331,8 @@ def test_cli_bad_physical_inputs_exit_2_and_write_nothing(tmp_path, capsys):
         ([b, d, "--plot", tmp_path / "f.png"] + free, "--plot draws chain fits only"),
         ([b, d, "--output", out, "--scene-output", out] + free, "two different files"),
         ([b, d, "--scene-output", tmp_path / "x.csv"] + free, "unknown extension"),
+        ([tmp_path / "auto.json", d, "--bound", "dispersion_coefficient=0,1e18"] + free,
+         "lower the upper bounds"),
     ]:
         rc, cap = _cli(["fit", *argv, "--output", out] if "--output" not in argv else
                        ["fit", *argv], capsys)

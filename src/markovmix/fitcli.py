@@ -33,9 +33,9 @@ def _cells(text: str) -> int:
         m = int(text)
     except ValueError:
         m = 0
-    if not 1 <= m <= 100_000:
+    if not 1 <= m <= 10_000:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number of cells; give a whole "
-                                         "number 1..100000")
+                                         "number 1..10000")
     return m
 
 

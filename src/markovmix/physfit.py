@@ -74,6 +74,10 @@ ODE_RTOL, ODE_ATOL = 1e-9, 1e-11
 GRID_TOL = 1e-9
 #: Confidence level of the intervals.
 LEVEL = 0.95
+#: Most transitions a chain fit may march over a scene's duration (each evaluation does).
+MAX_FIT_STEPS = 1_000_000
+#: Largest sigma history one batch of the optimum-time sampling may hold (bytes).
+SIGMA_BYTES = 50_000_000
 #: Parameter sets drawn for the optimum time's interval (per model).
 N_SAMPLES = {"chain": 400, "continuous": 60}
 
@@ -230,9 +234,16 @@ def chain_dt(scene: PhysicalScene, m: int, corner: tuple[float, np.ndarray],
     if scene.dt != "auto" and m == scene.cells and scene.dt <= dt:
         dt = float(scene.dt)
     g = common_spacing(times)
-    if g is None:
-        return dt, "interpolate"
-    return g / math.ceil(g / dt * (1 - 1e-12)), "hit"
+    mode = "interpolate"
+    if g is not None:
+        dt, mode = g / math.ceil(g / dt * (1 - 1e-12)), "hit"
+    if not scene.duration / dt <= MAX_FIT_STEPS:
+        raise FitError(
+            f"{scene.name or 'scene'}: the box's upper corner (D = {D:.3g}, largest V = "
+            f"{float(np.max(V)):.3g}) at {m} cells needs dt = {dt:.3g}, i.e. "
+            f"{scene.duration / dt:.3g} transitions over the duration, more than the "
+            f"{MAX_FIT_STEPS} a fit may march; lower the upper bounds (--bound) or the cells")
+    return dt, mode
 
 
 class Experiment:
@@ -811,8 +822,11 @@ def _optimum_time(e: Experiment, x: np.ndarray, cov: np.ndarray, lo: np.ndarray,
         out["method"] = "not computed (samples outside the box)"
         return out
     Y = np.array(keep[:n_samples])
-    _, sig = e.sigma_curve(Y, duration)
-    topt = np.array([parabola_minimum(t, s)[0] for s in sig])
+    # in batches, so that the sigma history (steps x batch x N) stays small
+    per = max(1, int(SIGMA_BYTES // (8 * t.size * max(1, e.S0.shape[0]))))
+    topt = np.concatenate([[parabola_minimum(t, s)[0] for s in e.sigma_curve(Y[i:i + per],
+                                                                               duration)[1]]
+                           for i in range(0, len(Y), per)])
     a, b = np.percentile(topt, [100 * (1 - LEVEL) / 2, 100 * (1 + LEVEL) / 2])
     out["interval"] = [float(a), float(b)]
     return out
