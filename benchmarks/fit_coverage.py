@@ -20,7 +20,13 @@ noise-free) the fitted D with the chain at 7 cells, the continuous model at 7 ce
 28 cells; and the error linear interpolation between transitions adds (off-grid times
 against the continuum, next to the chain's own error at its transitions).
 
-Usage: python benchmarks/fit_coverage.py [chain|physical|models] [N_SEEDS]
+``physical-linear [N_SEEDS [FIRST_SEED]]``: the first physical setup, linearised intervals
+only, seeds FIRST_SEED.. (default 2000)
+
+``paper-rates``: the paper's experiment (as in ``models``, with noise) with D and the three
+velocities free: both kinds of interval where V12 and V13 are strongly correlated.
+
+Usage: python benchmarks/fit_coverage.py [chain|physical|physical-linear|paper-rates|models] [N_SEEDS]
 (default chain 100, seeds 1000..)
 """
 
@@ -55,7 +61,14 @@ def main(n_seeds: int) -> None:
                   f"{np.mean(abs(z[:, i]) < 1.96):.2f}, z mean {z[:, i].mean():+.2f} sd {z[:, i].std():.2f}")
 
 
-def physical(n_seeds: int) -> None:
+def physical_linear(n_seeds: int, first: int = 2000) -> None:
+    """The first physical setup with linearised errors only (no profiles: cheap enough for
+    many seeds), seeds first.., the fit started away from the truth."""
+    physical(n_seeds, first=first, profile=False, n_setups=1)
+
+
+def physical(n_seeds: int, *, first: int = 1000, profile: bool = True,
+             n_setups: int = 3) -> None:
     from markovmix.physical import Layer, PhysicalScene
     from markovmix.physfit import fit_physical, synthesize_physical
     from markovmix.spec import Component
@@ -77,22 +90,24 @@ def physical(n_seeds: int) -> None:
                None, 0.03, False),
               ("4 photographs x 3 layers, sd 0.06, sd column", [0.5, 1.0, 2.0, 4.0],
                [(0, 2), (2, 5), (5, 10)], 0.06, True)]
-    for label, times, layers, sd, with_sd in setups:
-        lin, pro = [], []
+    for label, times, layers, sd, with_sd in setups[:n_setups]:
+        lin, pro, z = [], [], []
         t0 = time.perf_counter()
         for s in range(n_seeds):
             data = synthesize_physical(truth, times, layers, sd=sd,
-                                       rng=np.random.default_rng(1000 + s), with_sd=with_sd)
-            r = fit_physical([(start, data)], list(true), n_samples=2)
+                                       rng=np.random.default_rng(first + s), with_sd=with_sd)
+            r = fit_physical([(start, data)], list(true), n_samples=2, intervals=profile)
             lin.append([r.linear_intervals[k][0] <= v <= r.linear_intervals[k][1]
                         for k, v in true.items()])
             pro.append([r.intervals[k][0] <= v <= r.intervals[k][1] for k, v in true.items()])
+            z.append([(r.parameters[k] - v) / r.standard_errors[k] for k, v in true.items()])
         dt = (time.perf_counter() - t0) / n_seeds
-        lin, pro = np.array(lin), np.array(pro)
-        print(f"{label}: {n_seeds} seeds, {dt:.2f} s per fit")
+        lin, pro, z = np.array(lin), np.array(pro), np.array(z)
+        print(f"{label}: {n_seeds} seeds from {first}, {dt:.2f} s per fit")
         for i, k in enumerate(true):
-            print(f"  {k}: 95 % linearised coverage {lin[:, i].mean():.2f}, 95 % profile "
-                  f"coverage {pro[:, i].mean():.2f}")
+            print(f"  {k}: 95 % linearised coverage {lin[:, i].mean():.3f}"
+                  + (f", 95 % profile coverage {pro[:, i].mean():.3f}" if profile else "")
+                  + f"; (fitted - true) / se mean {z[:, i].mean():+.3f} sd {z[:, i].std():.3f}")
 
 
 def models() -> None:
@@ -141,8 +156,28 @@ def models() -> None:
               f"{interp.max():.4f} (after 1 min {interp[late].max():.4f})")
 
 
+def paper_rates() -> None:
+    """The paper's experiment with D and the three velocities free (started away from the
+    truth): the profile intervals beside the linearised ones where V12 and V13 correlate."""
+    from markovmix.physical import paper_experiment
+    from markovmix.physfit import fit_physical, synthesize_physical
+
+    truth = paper_experiment(7, duration=6.0)
+    data = synthesize_physical(truth, np.arange(1, 13) * 0.5, sd=0.03,
+                               rng=np.random.default_rng(2017), repeats=5)
+    start = truth.replace(dispersion_coefficient=1.0,
+                          segregation_velocities=[[0, 1.5, 2.0], [0, 0, 0.8], [0, 0, 0]])
+    t0 = time.perf_counter()
+    r = fit_physical([(start, data)], ["dispersion_coefficient", "segregation_velocities"],
+                     n_samples=100)
+    print(r.summary())
+    print(f"{time.perf_counter() - t0:.1f} s")
+
+
 if __name__ == "__main__":
     mode = sys.argv[1] if len(sys.argv) > 1 and not sys.argv[1].isdigit() else "chain"
     rest = [a for a in sys.argv[1:] if a.isdigit()]
     n = int(rest[0]) if rest else 100
-    {"chain": lambda: main(n), "physical": lambda: physical(n), "models": models}[mode]()
+    first = int(rest[1]) if len(rest) > 1 else 2000
+    {"chain": lambda: main(n), "physical": lambda: physical(n), "paper-rates": paper_rates,
+     "physical-linear": lambda: physical_linear(n, first), "models": models}[mode]()

@@ -34,12 +34,16 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .errors import MarkovmixError, shorten
 from .export import atomic_write
 from .spec import Scene, read_regular_file
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .physical import PhysicalScene
 
 #: A time must equal ``k * dt`` within this relative tolerance.
 TIME_REL_TOL = 1e-9
@@ -431,7 +435,7 @@ class DepthMeasurements:
         atomic_write(path, lambda f: f.write(text))
 
 
-def load_depth_measurements(path: str | Path, scene) -> DepthMeasurements:
+def load_depth_measurements(path: str | Path, scene: PhysicalScene) -> DepthMeasurements:
     """Read and check a measurement CSV of a physical scene (:class:`DepthMeasurements`).
 
     Raises
@@ -443,7 +447,8 @@ def load_depth_measurements(path: str | Path, scene) -> DepthMeasurements:
     return parse_depth_measurements(_read_text(path), scene, str(path))
 
 
-def make_depth_measurements(scene, time, component, top, bottom, fraction, sd=None, *,
+def make_depth_measurements(scene: PhysicalScene, time, component, top, bottom, fraction,
+                            sd=None, *,
                             source: str = "measurements") -> DepthMeasurements:
     """:class:`DepthMeasurements` from arrays, with exactly the loader's checks."""
     names = scene.component_names
@@ -464,13 +469,14 @@ def make_depth_measurements(scene, time, component, top, bottom, fraction, sd=No
     return _parse_depth(header, rows, scene, source)
 
 
-def parse_depth_measurements(text: str, scene, source: str = "measurements") -> DepthMeasurements:
+def parse_depth_measurements(text: str, scene: PhysicalScene,
+                             source: str = "measurements") -> DepthMeasurements:
     """Parse measurement CSV ``text`` of a physical scene (see :class:`DepthMeasurements`)."""
     header, rows = _csv_rows(text, source)
     return _parse_depth(header, rows, scene, source)
 
 
-def _parse_depth(header: list[str], rows: list[tuple[int, list[str]]], scene,
+def _parse_depth(header: list[str], rows: list[tuple[int, list[str]]], scene: PhysicalScene,
                  source: str) -> DepthMeasurements:
     dup = sorted(h for h, k in Counter(header).items() if h and k > 1)
     if dup:

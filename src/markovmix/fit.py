@@ -4,7 +4,10 @@ The paper (Mizonov et al. 2017) measured the segregation velocities in separate
 thin-layer experiments and then fitted the dispersion probability ``d`` by least
 squares to photographed fraction profiles. :func:`fit` does the second step for
 any set of free parameters; :func:`half_arrival_time`,
-:func:`segregation_velocity` and :func:`segregation_rate` do the first.
+:func:`segregation_velocity` and :func:`segregation_rate` do the first. Physical scenes
+with physical free parameters (D, V), measurements at any times over depth intervals and
+several experiments at once are fitted by :mod:`markovmix.physfit`, which reuses
+:func:`profiles` for the chain.
 
 The fit (see docs/fitting.md):
 

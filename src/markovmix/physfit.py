@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -440,6 +440,7 @@ class PhysicalFitResult:
     scenes : the fitted physical scenes, one per experiment (``scenes[0]`` is ``scene``)
     experiments : per experiment: scene name, data source, points, residual norm,
         dt and time handling
+    nfev : parameter sets evaluated per experiment (the fit, its Jacobians, the profiles)
     """
 
     parameters: dict[str, float]
@@ -561,7 +562,7 @@ class PhysicalFitResult:
 
 # -- the fit ---------------------------------------------------------------------
 
-def _scale_down(x0: np.ndarray, hi: np.ndarray, ok) -> np.ndarray:
+def _scale_down(x0: np.ndarray, hi: np.ndarray, ok: Callable[[np.ndarray], bool]) -> np.ndarray:
     """Largest ``x0 + t (hi - x0)``, ``t`` in [0, 1], that passes ``ok``."""
     if ok(hi):
         return hi
