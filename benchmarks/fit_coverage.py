@@ -70,7 +70,7 @@ def physical_linear(n_seeds: int, first: int = 2000) -> None:
 def physical(n_seeds: int, *, first: int = 1000, profile: bool = True,
              n_setups: int = 3) -> None:
     from markovmix.physical import Layer, PhysicalScene
-    from markovmix.physfit import fit_physical, synthesize_physical
+    from markovmix.physfit import Experiment, fit_physical, smooth_minimum, synthesize_physical
     from markovmix.spec import Component
 
     def bed(D: float, V: float) -> PhysicalScene:
@@ -91,12 +91,21 @@ def physical(n_seeds: int, *, first: int = 1000, profile: bool = True,
               ("4 photographs x 3 layers, sd 0.06, sd column", [0.5, 1.0, 2.0, 4.0],
                [(0, 2), (2, 5), (5, 10)], 0.06, True)]
     for label, times, layers, sd, with_sd in setups[:n_setups]:
-        lin, pro, z = [], [], []
+        lin, pro, z, opt = [], [], [], []
+        probe = synthesize_physical(truth, times, layers, sd=sd, rng=np.random.default_rng(0))
+        e = Experiment(truth, probe, [], m=truth.cells, model="chain",
+                       corner=(1.2, np.array(truth.segregation_velocities)))
+        tt, ss = e.sigma_curve(np.empty((1, 0)), truth.duration)
+        t_true = smooth_minimum(tt, ss[0])
         t0 = time.perf_counter()
         for s in range(n_seeds):
             data = synthesize_physical(truth, times, layers, sd=sd,
                                        rng=np.random.default_rng(first + s), with_sd=with_sd)
-            r = fit_physical([(start, data)], list(true), n_samples=2, intervals=profile)
+            r = fit_physical([(start, data)], list(true), intervals=profile,
+                             n_samples=2 if profile else 400)
+            if not profile:
+                a, b = r.optimum_time["interval"]
+                opt.append(a <= t_true <= b)
             lin.append([r.linear_intervals[k][0] <= v <= r.linear_intervals[k][1]
                         for k, v in true.items()])
             pro.append([r.intervals[k][0] <= v <= r.intervals[k][1] for k, v in true.items()])
@@ -108,6 +117,9 @@ def physical(n_seeds: int, *, first: int = 1000, profile: bool = True,
             print(f"  {k}: 95 % linearised coverage {lin[:, i].mean():.3f}"
                   + (f", 95 % profile coverage {pro[:, i].mean():.3f}" if profile else "")
                   + f"; (fitted - true) / se mean {z[:, i].mean():+.3f} sd {z[:, i].std():.3f}")
+        if opt:
+            print(f"  optimum time {t_true:.4f} min (truth): inside the 95 % interval from "
+                  f"400 sampled parameter sets in {np.mean(opt):.3f} of the seeds")
 
 
 def models() -> None:

@@ -25,6 +25,7 @@ from markovmix.physfit import (
     common_spacing,
     fit_physical,
     layer_weights,
+    smooth_minimum,
     synthesize_physical,
 )
 from markovmix.spec import Component
@@ -135,6 +136,14 @@ def test_photographs_every_30s_are_hit_exactly():
     assert e.dt <= 0.9 / (2 * D_TRUE + V_TRUE)  # valid at the box's corner (dx = 1 cm)
 
 
+def test_smooth_minimum_finds_the_vertex_between_samples():
+    t = np.arange(0.0, 2.0, 0.1)
+    for t0 in (0.73, 0.75, 1.01):
+        y = np.cosh(3 * (t - t0))  # smooth, not a parabola
+        assert smooth_minimum(t, y) == pytest.approx(t0, abs=2e-4)
+    assert smooth_minimum(t, t) == 0.0  # at an end: the end
+
+
 # -- the fit -------------------------------------------------------------------------------
 
 def test_fit_recovers_d_and_v_in_physical_units_within_their_intervals():
@@ -170,10 +179,8 @@ def test_optimum_time_interval_contains_the_truths_optimum():
     r = fit_physical([(start_of(truth, velocity=False), data)], ["dispersion_coefficient"])
     e = Experiment(truth, data, [PhysParameter("dispersion_coefficient")], m=10, model="chain",
                    corner=(4 * 0.6, np.array(truth.segregation_velocities)))
-    from markovmix.convergence import parabola_minimum
-
     t, s = e.sigma_curve(np.array([[D_TRUE]]), truth.duration)
-    t_true = parabola_minimum(t, s[0])[0]
+    t_true = smooth_minimum(t, s[0])
     a, b = r.optimum_time["interval"]
     assert a < t_true < b
 

@@ -34,7 +34,7 @@ Uncertainties:
   ``S_min + chi2_1(0.95)`` (with ``sd``: a likelihood-ratio interval), or
   ``S_min (1 + F_{1, n-p}(0.95) / (n - p))`` without ``sd`` (the scatter estimated);
 - the optimum mixing time (the minimum of the whole-mixture sigma of the first
-  experiment's scene, :func:`markovmix.convergence.parabola_minimum`) at the fitted
+  experiment's scene, refined by :func:`smooth_minimum`) at the fitted
   values, and its 95 % interval from the 2.5 and 97.5 percentiles over parameter sets
   drawn from ``N(x_hat, cov)`` (kept inside the box).
 """
@@ -53,7 +53,6 @@ from scipy import stats
 from scipy.optimize import brentq, least_squares
 
 from .continuous import integrate
-from .convergence import parabola_minimum
 from .data import DepthMeasurements
 from .engine import Observe, march
 from .fit import FitError, profiles
@@ -591,8 +590,9 @@ def fit_physical(experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
     bounds : {name or 'segregation_velocities': (lo, hi)}; default ``[0, 4 x start]``
     cells : the model's cells ``m`` for every experiment (default: each scene's ``cells``)
     model : "chain" or "continuous"
-    intervals : compute the profile-likelihood intervals and the optimum time's interval
-    n_samples, seed : parameter sets drawn for the optimum time's interval
+    intervals : compute the profile-likelihood intervals (else they are NaN)
+    n_samples, seed : parameter sets drawn for the optimum time's interval (default
+        :data:`N_SAMPLES`; below 2: no interval)
     max_nfev : cap on the main fit's evaluations
     backend : the engine's backend
 
@@ -728,8 +728,9 @@ def fit_physical(experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
                          "--bound to see further)")
     else:
         prof = {k: (math.nan, math.nan) for k in linear}
-    optimum = _optimum_time(gm.experiments[0], x, cov, lo, hi, first.duration, intervals,
-                            N_SAMPLES[model] if n_samples is None else n_samples, seed, notes)
+    n_draw = N_SAMPLES[model] if n_samples is None else int(n_samples)
+    optimum = _optimum_time(gm.experiments[0], x, cov, lo, hi, first.duration, n_draw >= 2,
+                            n_draw, seed, notes)
     scenes = tuple(_fitted_scene(sc, e, params, x, notes) for (sc, _), e in zip(experiments, exps))
     per = []
     start = 0
@@ -793,12 +794,32 @@ def _profile_interval(gm: GlobalModel, x: np.ndarray, i: int, se: float,
     return (ends[0], ends[1]), was_open
 
 
+def smooth_minimum(t: np.ndarray, y: np.ndarray) -> float:
+    """Time of the minimum of samples ``y(t)``: the minimum of the cubic spline through the
+    seven samples around the smallest one, between that sample's neighbours.
+
+    A parabola through three samples moves with the parameters in steps tied to the
+    sampling grid; the spline's minimum moves smoothly, which the sampled interval of
+    the optimum time needs. At an end of the range: the end.
+    """
+    from scipy.interpolate import CubicSpline
+
+    k = int(np.argmin(y))
+    if k == 0 or k == y.size - 1:
+        return float(t[k])
+    a, b = max(0, k - 3), min(y.size, k + 4)
+    cs = CubicSpline(t[a:b], y[a:b])
+    roots = cs.derivative().roots(extrapolate=False)
+    cand = [float(r) for r in np.atleast_1d(roots) if t[k - 1] <= r <= t[k + 1]] + [float(t[k])]
+    return min(cand, key=lambda r: float(cs(r)))
+
+
 def _optimum_time(e: Experiment, x: np.ndarray, cov: np.ndarray, lo: np.ndarray,
                   hi: np.ndarray, duration: float, with_interval: bool, n_samples: int,
                   seed: int, notes: list[str]) -> dict[str, Any]:
     """The optimum mixing time at ``x`` and its 95 % interval over ``N(x, cov)`` samples."""
     t, sig = e.sigma_curve(x[None], duration)
-    value, _ = parabola_minimum(t, sig[0])
+    value = smooth_minimum(t, sig[0])
     out: dict[str, Any] = {"value": float(value), "interval": [math.nan, math.nan],
                            "method": f"2.5..97.5 percentiles over {n_samples} parameter sets "
                                      "drawn from N(fit, covariance)"}
@@ -825,8 +846,8 @@ def _optimum_time(e: Experiment, x: np.ndarray, cov: np.ndarray, lo: np.ndarray,
     Y = np.array(keep[:n_samples])
     # in batches, so that the sigma history (steps x batch x N) stays small
     per = max(1, int(SIGMA_BYTES // (8 * t.size * max(1, e.S0.shape[0]))))
-    topt = np.concatenate([[parabola_minimum(t, s)[0] for s in e.sigma_curve(Y[i:i + per],
-                                                                               duration)[1]]
+    topt = np.concatenate([[smooth_minimum(t, s) for s in e.sigma_curve(Y[i:i + per],
+                                                                         duration)[1]]
                            for i in range(0, len(Y), per)])
     a, b = np.percentile(topt, [100 * (1 - LEVEL) / 2, 100 * (1 + LEVEL) / 2])
     out["interval"] = [float(a), float(b)]
