@@ -23,10 +23,13 @@ against the continuum, next to the chain's own error at its transitions).
 ``physical-linear [N_SEEDS [FIRST_SEED]]``: the first physical setup, linearised intervals
 only, seeds FIRST_SEED.. (default 2000)
 
+``physical-spread [N_SEEDS [FIRST_SEED]]``: the first physical setup fitted from the truth:
+the estimates' scatter over the seeds against the reported errors.
+
 ``paper-rates``: the paper's experiment (as in ``models``, with noise) with D and the three
 velocities free: both kinds of interval where V12 and V13 are strongly correlated.
 
-Usage: python benchmarks/fit_coverage.py [chain|physical|physical-linear|paper-rates|models] [N_SEEDS]
+Usage: python benchmarks/fit_coverage.py [chain|physical|physical-linear|physical-spread|paper-rates|models] [N_SEEDS]
 (default chain 100, seeds 1000..)
 """
 
@@ -65,6 +68,39 @@ def physical_linear(n_seeds: int, first: int = 2000) -> None:
     """The first physical setup with linearised errors only (no profiles: cheap enough for
     many seeds), seeds first.., the fit started away from the truth."""
     physical(n_seeds, first=first, profile=False, n_setups=1)
+
+
+def physical_spread(n_seeds: int, first: int = 2000) -> None:
+    """The first physical setup fitted from the truth: the scatter of the estimates over the
+    seeds against the reported standard errors, correlation and optimum-time spread."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "t", Path(__file__).resolve().parent.parent / "tests" / "test_physfit.py")
+    t = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(t)  # the tests' scene, so both measure the same thing
+    from markovmix.physfit import fit_physical, synthesize_physical
+
+    truth = t.bed()
+    est, cors, ses, tops = [], [], [], []
+    for s in range(first, first + n_seeds):
+        data = synthesize_physical(truth, np.arange(1, 11) * 0.5, sd=0.03,
+                                   rng=np.random.default_rng(s))
+        r = fit_physical([(truth, data)], t.FREE, n_samples=400, intervals=False)
+        est.append(list(r.parameters.values()))
+        cors.append(r.correlation[0, 1])
+        ses.append(list(r.standard_errors.values()))
+        iv = r.optimum_time["interval"]
+        tops.append([r.optimum_time["value"], (iv[1] - iv[0]) / 3.92])
+    est, tops = np.array(est), np.array(tops)
+    print(f"{n_seeds} seeds from {first}, fits started at the truth (D 1.2, V 2.0):")
+    print(f"  sd of the estimates over the seeds {est.std(0).round(4)}, mean reported standard "
+          f"error {np.mean(ses, 0).round(4)}")
+    print(f"  correlation of the estimates over the seeds {np.corrcoef(est.T)[0, 1]:+.3f}, mean "
+          f"reported {np.mean(cors):+.3f}")
+    print(f"  optimum time: sd over the seeds {tops[:, 0].std():.4f} min, mean sampled "
+          f"half-width / 1.96 {tops[:, 1].mean():.4f} min")
 
 
 def physical(n_seeds: int, *, first: int = 1000, profile: bool = True,
@@ -192,4 +228,5 @@ if __name__ == "__main__":
     n = int(rest[0]) if rest else 100
     first = int(rest[1]) if len(rest) > 1 else 2000
     {"chain": lambda: main(n), "physical": lambda: physical(n), "paper-rates": paper_rates,
-     "physical-linear": lambda: physical_linear(n, first), "models": models}[mode]()
+     "physical-linear": lambda: physical_linear(n, first),
+     "physical-spread": lambda: physical_spread(n, first), "models": models}[mode]()
