@@ -783,8 +783,11 @@ def _profile_interval(gm: GlobalModel, x: np.ndarray, i: int, se: float,
         for _ in range(30):
             v = float(np.clip(x[i] + s * k, lo, hi))
             if profile(v) >= crit:
-                end = brentq(lambda u: profile(u) - crit, min(inner, v), max(inner, v),
-                             xtol=1e-4 * step0, rtol=1e-8, maxiter=50)
+                try:
+                    end = brentq(lambda u: profile(u) - crit, min(inner, v), max(inner, v),
+                                 xtol=1e-4 * step0, rtol=1e-8, maxiter=50)
+                except ValueError:  # the nested fits' warm starts moved the profile at
+                    end = v  # the inner end above the level: keep the outer, wider end
                 break
             if v in (lo, hi):
                 end, was_open = v, True
