@@ -160,6 +160,7 @@ def test_fit_recovers_d_and_v_in_physical_units_within_their_intervals():
         la, lb = r.linear_intervals[name]
         assert abs((hi - lo) / (lb - la) - 1) < 0.2
         assert r.standard_errors[name] > 0
+    assert r.profiles.shape == (len(PHOTOS), 2, 10) and r.data is data
     fitted = r.scene
     assert isinstance(fitted, PhysicalScene)
     assert (fitted.height, fitted.cells, fitted.length_unit, fitted.time_unit) == (10.0, 10, "cm", "min")
@@ -300,6 +301,19 @@ def test_cli_physical_fit_writes_json_and_physical_scene(tmp_path, capsys):
     assert fitted.dispersion_coefficient == out["parameters"]["dispersion_coefficient"]
 
 
+def test_cli_physical_fit_draws_its_first_experiment(tmp_path, capsys):
+    pytest.importorskip("matplotlib")
+    truth = bed()
+    (tmp_path / "bed.json").write_text(truth.to_json())
+    synthesize_physical(truth, [1.0, 2.0], [(0, 4), (4, 10)], sd=0.02,
+                        rng=np.random.default_rng(5)).write_csv(tmp_path / "d.csv")
+    rc, cap = _cli(["fit", tmp_path / "bed.json", tmp_path / "d.csv", "--free",
+                    "dispersion_coefficient", "--cells", "20", "--plot", tmp_path / "f.png"],
+                   capsys)
+    assert rc == 0, cap.err
+    assert (tmp_path / "f.png").read_bytes().startswith(b"\x89PNG")
+
+
 def test_cli_manifest_is_a_global_fit(tmp_path, capsys):
     rng = np.random.default_rng(4)
     entries = []
@@ -335,7 +349,6 @@ def test_cli_bad_physical_inputs_exit_2_and_write_nothing(tmp_path, capsys):
         ([b, d, "--cells", "20", "--free", "dispersion"], "--cells applies to physical fits"),
         ([b, d, "--model", "continuous", "--free", "dispersion"], "--model applies"),
         ([b, d, b, d, "--free", "dispersion"], "a global fit shares physical parameters"),
-        ([b, d, "--plot", tmp_path / "f.png"] + free, "--plot draws chain fits only"),
         ([b, d, "--output", out, "--scene-output", out] + free, "two different files"),
         ([b, d, "--scene-output", tmp_path / "x.csv"] + free, "unknown extension"),
         ([tmp_path / "auto.json", d, "--bound", "dispersion_coefficient=0,1e18"] + free,

@@ -82,8 +82,8 @@ def register(sub: Any) -> None:
                    help="write the fitted scene (for a physical fit: the first experiment's "
                         "physical scene with the fitted values) as JSON")
     f.add_argument("--plot", metavar="FIG.png", default=None,
-                   help="draw model against data at the measured steps (.png, .svg, .pdf; "
-                        "needs the plot extra; chain fits only)")
+                   help="draw model against data at the measured steps or times (.png, "
+                        ".svg, .pdf; needs the plot extra; a physical fit: its first experiment)")
     from .cli import add_backend_option  # the option every marching command shares
 
     add_backend_option(f)
@@ -154,9 +154,6 @@ def cmd_fit(args: argparse.Namespace) -> int:
             if bad:
                 raise MarkovmixError(f"{opt} applies to physical fits: give a physical scene and "
                                      "--free dispersion_coefficient (or a velocity)")
-    elif args.plot:
-        raise MarkovmixError("--plot draws chain fits only; for a physical fit write --output "
-                             "and plot from its JSON")
     # the format follows the extension: the fit is written as JSON only
     out = check_output_path(args.output, (".json",), inputs=inputs) if args.output else None
     scene_out = (check_output_path(args.scene_output, (".json",), inputs=inputs,

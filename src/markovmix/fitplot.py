@@ -59,6 +59,8 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     -------
     matplotlib.figure.Figure
     """
+    if getattr(result, "profile_times", None) is not None:
+        return _plot_physical(result, max_panels=max_panels, ncols=ncols)
     plt = require_matplotlib()
     data = result.data
     scene = result.scene
@@ -108,6 +110,59 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     more = f" ({n} of {len(steps)} measured steps shown)" if n < len(steps) else ""
     fitted = textwrap.fill(fitted, width=40 * ncols)
     fig.suptitle(f"{scene.name or 'scene'}: model (lines) against data (points){more}\n{fitted}",
+                 fontsize=10)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 2 * len(names)),
+               fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0.05 if nrows > 1 else 0.1, 1, 1))
+    return fig
+
+
+def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure:
+    """A physical fit's first experiment: per measured time, the fitted model's cell
+    profile against depth (steps) and each measured layer as a bar over its depths at the
+    measured fraction (error bar = sd)."""
+    plt = require_matplotlib()
+    data, scene = result.data, result.scene
+    names = scene.component_names
+    times = result.profile_times
+    P = result.profiles  # (T, N, m)
+    m = P.shape[-1]
+    edges = np.linspace(0.0, scene.height, m + 1)
+    show = _panels(times, max_panels)
+    n = len(show)
+    ncols = ncols or min(n, 4)
+    nrows = -(-n // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.3 * ncols + 0.6, 2.8 * nrows + 1.1),
+                             sharex=True, sharey=True, squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    for panel, ti in enumerate(show):
+        ax = axes.ravel()[panel]
+        sel = data.time == times[ti]
+        for a, name in enumerate(names):
+            col = colors[a % len(colors)]
+            ax.stairs(P[ti, a], edges, baseline=None, color=col, lw=1.6,
+                      label=f"{name} (model)" if panel == 0 else None)
+            pts = sel & (data.component == a)
+            if pts.any():
+                mid = 0.5 * (data.top[pts] + data.bottom[pts])
+                ax.errorbar(mid, data.fraction[pts], xerr=0.5 * (data.bottom[pts] - data.top[pts]),
+                            yerr=None if data.sd is None else data.sd[pts], fmt="o", ms=4,
+                            mfc=col, mec="black", mew=0.6, ecolor=col, elinewidth=0.9,
+                            capsize=2, alpha=0.85, label=f"{name} (data)" if panel == 0 else None)
+        ax.set_title(f"t = {times[ti]:g} {scene.time_unit}", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.set_ylim(-0.05, 1.05)
+    for ax in axes[-1]:
+        ax.set_xlabel(f"depth from the top ({scene.length_unit})")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("volume fraction")
+    fitted = ", ".join(f"{k} = {v:.4g} ± {result.standard_errors[k]:#.2g} {result.units[k]}"
+                       for k, v in result.parameters.items())
+    fig.suptitle(f"{scene.name or 'scene'} ({data.source}): model at {m} cells (lines) against "
+                 f"data (bars over each measured layer)\n{textwrap.fill(fitted, width=40 * ncols)}",
                  fontsize=10)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 2 * len(names)),

@@ -468,6 +468,10 @@ class PhysicalFitResult:
     message: str
     nfev: int
     notes: tuple[str, ...] = field(default_factory=tuple)
+    #: the first experiment's data, and the fitted model's states (T, N, m) at its times
+    data: DepthMeasurements | None = None
+    profile_times: np.ndarray | None = None
+    profiles: np.ndarray | None = None
 
     @property
     def scene(self) -> PhysicalScene:
@@ -754,7 +758,8 @@ def fit_physical(experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
         model=model, cells=cells or first.cells, scenes=scenes, experiments=tuple(per),
         bounds={pp.name: (float(lo[i]), float(hi[i])) for i, pp in enumerate(params)},
         bounds_lowered=lowered, at_bound=at, success=bool(sol.success), message=str(sol.message),
-        nfev=int(sum(e.n_evaluations for e in exps) / len(exps)), notes=tuple(notes))
+        nfev=int(sum(e.n_evaluations for e in exps) / len(exps)), notes=tuple(notes),
+        data=experiments[0][1], profile_times=exps[0].times, profiles=exps[0].states(x[None])[0])
 
 
 def _profile_interval(gm: GlobalModel, x: np.ndarray, i: int, se: float,
