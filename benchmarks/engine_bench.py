@@ -62,6 +62,22 @@ def per_transition(S, nu, d, backend: str, steps: int, repeats: int,
     return {"per": per, "call_1": one, "call_n": many, "steps": steps}
 
 
+def rebalance_pass(S: np.ndarray, repeats: int) -> float:
+    """Seconds of one compiled pass that reads every cell, applies a rebalance to it and
+    writes it back (``_compiled._finish``): the memory traffic of a sweep without its
+    arithmetic, to set the sweep's cost against."""
+    from markovmix import _compiled as cm
+
+    X = S[0].copy()
+    N, m = X.shape
+    wk = np.zeros((8, N))
+    wk[cm._F] = 1.0
+    R, cs = np.empty((N, cm.BLOCK + 2)), np.empty(cm.BLOCK + 2)
+    empty = np.empty((1, 0, N, m))
+    return timed(lambda: cm._finish(X, X, wk, R, cs, np.empty((N, 0)), True, False, 1, empty,
+                                    -1, 0), repeats)["min"]
+
+
 def copy_time(S: np.ndarray, repeats: int) -> float:
     buf = np.empty_like(S)
     return timed(lambda: np.copyto(buf, S), repeats, 5)["min"]
@@ -137,6 +153,7 @@ def engine_benchmarks(quick: bool, repeats: int) -> dict[str, Any]:
             row[backend] = per_transition(S, nu, d, backend, steps, max(3, repeats // 2))
         row["numba_no_sigma"] = per_transition(S, nu, d, "numba", row["numba"]["steps"],
                                                max(3, repeats // 2), Observe(sigma=False))
+        row["rebalance_pass"] = rebalance_pass(S, max(3, repeats // 2))
         per_m.append(row)
         print(f"  m={m:>8d}: copy {row['copy']:.3e}  numpy {row['numpy']['per']:.3e}  "
               f"numba {row['numba']['per']:.3e} s  ({row['numba']['per'] / row['copy']:.2f} "
@@ -255,12 +272,18 @@ def engine_text(res: dict[str, Any]) -> list[str]:
           "Seconds per transition of `march` with sigma every transition (as `simulate`), from "
           "the difference of a long and a one-transition run; *copies* is that over "
           "`np.copyto` of the state.", "",
-          "| m | copy | numpy | numba | numba, no sigma | numpy / copy | numba / copy |",
-          "|---|---|---|---|---|---|---|"]
+          "| m | copy | rebalance pass | numpy | numba | numba, no sigma | numpy / copy | "
+          "numba / copy |", "|---|---|---|---|---|---|---|---|"]
     for r in E["per_m"]:
-        L.append(f"| {r['m']:g} | {fmt_t(r['copy'])} | {fmt_t(r['numpy']['per'])} | "
+        L.append(f"| {r['m']:g} | {fmt_t(r['copy'])} | {fmt_t(r['rebalance_pass'])} | "
+                 f"{fmt_t(r['numpy']['per'])} | "
                  f"{fmt_t(r['numba']['per'])} | {fmt_t(r['numba_no_sigma']['per'])} | "
                  f"{r['numpy']['per'] / r['copy']:.0f} | {r['numba']['per'] / r['copy']:.1f} |")
+    L += ["", "*Rebalance pass*: one compiled pass that reads each cell, applies the "
+          "rebalance and writes it back (`_compiled._finish`): the memory traffic of a sweep "
+          "without its arithmetic. Where the numba transition costs many times that pass, "
+          "the sweep is bound by its arithmetic (about a dozen short vectorized loops over "
+          "each block of cells), not by memory."]
     L += ["", f"### Cost against N (m = {E['m_for_n']:g})", "",
           "| N | numpy | numba | numba per entry |", "|---|---|---|---|"]
     for r in E["per_n"]:
