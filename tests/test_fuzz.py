@@ -25,7 +25,7 @@ from pydantic import ValidationError
 from strategies import scenes
 
 from markovmix import MarkovmixError, Scene, builtin_scenes, cli, load_scene
-from markovmix.spec import parse_json
+from markovmix.files import parse_json
 
 FUZZ = settings(max_examples=200, deadline=None,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])

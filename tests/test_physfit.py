@@ -18,7 +18,6 @@ from markovmix.data import (
 )
 from markovmix.engine import Observe, march
 from markovmix.fit import FitError
-from markovmix.physical import Layer, PhysicalScene, load_physical
 from markovmix.physfit import (
     Experiment,
     PhysParameter,
@@ -28,6 +27,7 @@ from markovmix.physfit import (
     smooth_minimum,
     synthesize_physical,
 )
+from markovmix.physical import Layer, PhysicalScene, load_physical
 from markovmix.spec import Component
 
 D_TRUE, V_TRUE = 1.2, 2.0

@@ -7,6 +7,7 @@ from .compile import Compiled, compile_scene
 from .designs import DesignResult, design
 from .engine import Observe, Run, march
 from .errors import MarkovmixError, SceneLoadError, ValidityError, format_validation_error
+from .files import builtin_scenes
 from .kernel import (
     dense,
     displaceable,
@@ -14,10 +15,11 @@ from .kernel import (
     transition_matrices,
     validity_bound,
 )
+from .loaders import load_scene
 from .observables import sigma, sigma_mixture
 from .result import Result
 from .simulate import simulate, simulate_batch
-from .spec import Component, Scene, builtin_scenes, load_scene
+from .spec import Component, Scene
 from .sweeps import SweepResult, sweep
 from .uncertainty import Prediction, predict
 

@@ -31,13 +31,15 @@ from .export import (
     refuse_inputs,
     write_result,
 )
+from .files import builtin_scenes
 from .limits import check_run
+from .loaders import load_scene
 from .observables import MEASURES
 from .progress import progress_bar
 from .quality import DEFAULT_TOLERANCE, Quality, check_spec, check_weights, parse_assignments
 from .result import Result
 from .simulate import settling_steps, simulate
-from .spec import Scene, builtin_scenes, load_scene
+from .spec import Scene
 
 EXIT_BAD_INPUT = 2
 #: Exit status of an unexpected internal error (a bug, not bad input).

@@ -40,7 +40,8 @@ import numpy as np
 
 from .errors import MarkovmixError, shorten
 from .export import atomic_write
-from .spec import Scene, read_regular_file
+from .files import read_regular_file
+from .spec import Scene
 
 if TYPE_CHECKING:  # pragma: no cover
     from .physical import PhysicalScene

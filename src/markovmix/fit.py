@@ -54,7 +54,8 @@ from .data import Measurements, make_measurements
 from .engine import Observe, march
 from .errors import MarkovmixError, ValidityError
 from .kernel import validity_bound
-from .spec import Scene, as_scene
+from .loaders import as_scene
+from .spec import Scene
 
 #: Default bounds of the free parameters (the spec's own ranges).
 DEFAULT_BOUNDS = {"dispersion": (0.0, 0.5), "segregation_rates": (0.0, 1.0)}

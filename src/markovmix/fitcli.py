@@ -13,8 +13,10 @@ from .cliargs import add_backend_option
 from .data import load_measurements
 from .errors import MarkovmixError, format_validation_error
 from .export import atomic_write_many, check_output_path
+from .files import builtin_scenes, parse_json, read_source
+from .loaders import load_scene
 from .physical import PhysicalScene, is_physical, load_physical
-from .spec import Scene, _read_source, builtin_scenes, load_scene, parse_json
+from .spec import Scene
 
 
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
@@ -102,7 +104,7 @@ def _pairs(inputs: list[str]) -> tuple[list[tuple[str, str]], list[str]]:
 
 
 def _manifest(path: str) -> tuple[list[tuple[str, str]], list[str]]:
-    text, label = _read_source(path)
+    text, label = read_source(path)
     data = parse_json(text, label)
     exps = data.get("experiments") if isinstance(data, dict) else None
     if not isinstance(exps, list) or not exps or set(data) != {"experiments"} or not all(
@@ -123,7 +125,7 @@ def _load_any(source: str) -> Scene | PhysicalScene:
     try:
         if source in builtin_scenes():
             return load_scene(source)
-        text, label = _read_source(source)
+        text, label = read_source(source)
         raw = parse_json(text, label)
         if is_physical(raw):
             return load_physical(raw)

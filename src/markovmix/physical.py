@@ -46,16 +46,15 @@ from pydantic import (
 )
 
 from .errors import MarkovmixError, cap_problems, shorten
+from .files import parse_json, read_source
 from .kernel import validity_bound
 from .spec import (
     CELL_SUM_TOL,
     MAX_STEPS,
     Component,
     Scene,
-    _read_source,
     check_unique_names,
     html_table,
-    parse_json,
     plain_values,
     replace_validated,
     segregation_matrix_problems,
@@ -511,7 +510,7 @@ def load_physical(source: str | Path | dict[str, Any]) -> PhysicalScene:
     """
     if isinstance(source, dict):
         return PhysicalScene.model_validate(source)
-    text, label = _read_source(source)
+    text, label = read_source(source)
     data = parse_json(text, label)
     if not isinstance(data, dict):
         from .errors import SceneLoadError

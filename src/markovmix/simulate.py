@@ -16,9 +16,10 @@ from .compile import Compiled, compile_scene
 from .engine import SETTLE_TOL, Observe, Run, march, resolve_substeps, settle
 from .errors import MarkovmixError
 from .limits import check_run
+from .loaders import as_scene, as_scenes
 from .observables import sigma_mixture
 from .result import Result
-from .spec import Scene, as_scene, as_scenes
+from .spec import Scene
 
 Substeps = int | Literal["auto"]
 
@@ -107,7 +108,7 @@ def simulate(
     Parameters
     ----------
     scene : a validated :class:`~markovmix.spec.Scene`, or what
-        :func:`~markovmix.spec.as_scene` takes (a built-in name, a path, a dict)
+        :func:`~markovmix.loaders.as_scene` takes (a built-in name, a path, a dict)
     steps : horizon; ``None`` uses ``scene.steps``; ``"auto"`` runs until the state has
         settled (:func:`settling_steps`), so every minimum of the curves lies inside the run
     store_states : keep the full state history (``Result.states``); off by default

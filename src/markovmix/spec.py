@@ -8,13 +8,8 @@ turns them into plain arrays for the kernel.
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import stat
 from collections import Counter
-from importlib import resources
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -27,12 +22,10 @@ from pydantic import (
     model_validator,
 )
 
-from .errors import MarkovmixError, Problems, SceneLoadError, cap_problems, shorten
+from .errors import Problems, cap_problems
 
 #: Each cell of the initial state must sum to 1 within this tolerance.
 CELL_SUM_TOL = 1e-9
-#: Largest scene file the loader reads (bytes); a larger file is refused.
-MAX_SCENE_BYTES = 50_000_000
 #: Largest number of transitions a scene may give as its default horizon.
 MAX_STEPS = 100_000_000
 
@@ -338,170 +331,3 @@ def html_table(title: str, rows: list[tuple[str, str]]) -> str:
     body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
                    f"<td style='text-align:left'>{html.escape(v)}</td></tr>" for k, v in rows)
     return f"<b>{html.escape(title)}</b><table>{body}</table>"
-
-
-# -- loading ---------------------------------------------------------------
-
-_BUILTIN = "scenes"
-
-
-def builtin_scenes() -> list[str]:
-    """Names of the built-in scenes (``paper-ternary``, ...)."""
-    files = resources.files("markovmix").joinpath(_BUILTIN).iterdir()
-    return sorted(f.name[:-5] for f in files if f.name.endswith(".json"))
-
-
-def read_regular_file(path: str | Path, limit: int, *, kind: str,
-                      error: type[MarkovmixError] = SceneLoadError) -> bytes:
-    """The bytes of the regular file ``path``, at most ``limit`` of them.
-
-    The file is opened without blocking and checked on the open descriptor, so that a
-    FIFO (which would hang), a device (``/dev/zero`` never ends) or a directory is
-    refused even if it replaced a regular file after a check by name. ``kind`` names
-    what the file should be in the messages ("a scene JSON file").
-
-    Raises
-    ------
-    error
-        Missing (``FileNotFoundError`` is raised as such for the caller to word), not a
-        regular file, larger than ``limit`` bytes, or unreadable.
-    """
-    s = str(path)
-    shown = s if len(s) <= 200 else s[:200] + "..."
-    try:
-        fd = os.open(s, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
-    except FileNotFoundError:
-        raise
-    except IsADirectoryError:
-        raise error(f"{shown}: is a directory; give {kind}") from None
-    except (OSError, ValueError) as exc:  # name too long, permission denied, NUL in the name
-        raise error(f"{shown}: cannot open ({getattr(exc, 'strerror', None) or exc})") from None
-    try:
-        st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise error(f"{shown}: is a directory; give {kind}")
-        if not stat.S_ISREG(st.st_mode):
-            raise error(f"{shown}: not a regular file; give {kind}")
-        if st.st_size > limit:
-            raise error(f"{shown}: file is {st.st_size} bytes, larger than the {limit} bytes "
-                        f"{kind} may be")
-        chunks, total = [], 0
-        while total <= limit:  # bounded even if the file grows while it is read
-            chunk = os.read(fd, min(1 << 20, limit + 1 - total))
-            if not chunk:
-                break
-            chunks.append(chunk)
-            total += len(chunk)
-        if total > limit:
-            raise error(f"{shown}: file is larger than the {limit} bytes {kind} may be")
-        return b"".join(chunks)
-    except OSError as exc:
-        raise error(f"{shown}: cannot read ({exc.strerror or exc})") from None
-    finally:
-        os.close(fd)
-
-
-def _read_source(source: str | Path) -> tuple[str, str]:
-    """Return (text, label) for a built-in name or a path."""
-    s = str(source)
-    if isinstance(source, str) and s in builtin_scenes():
-        text = resources.files("markovmix").joinpath(_BUILTIN, s + ".json").read_text("utf-8")
-        return text, f"built-in scene {s!r}"
-    try:
-        raw = read_regular_file(s, MAX_SCENE_BYTES, kind="a scene JSON file")
-    except FileNotFoundError:
-        known = ", ".join(builtin_scenes())
-        raise SceneLoadError(
-            f"{s[:200]}: no such file, and not a built-in scene name; give a path to a scene "
-            f"JSON file or one of: {known}"
-        ) from None
-    try:
-        return raw.decode("utf-8"), s
-    except UnicodeDecodeError as exc:
-        raise SceneLoadError(f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a JSON file") from None
-
-
-def parse_json(text: str, label: str) -> Any:
-    """Parse JSON text strictly (no NaN/Infinity literals), with a clear error."""
-
-    def _no_constants(c: str) -> Any:
-        raise ValueError(f"{c} is not valid JSON; give finite numbers")
-
-    def _int(digits: str) -> int:
-        if len(digits) > 100:
-            raise ValueError(f"an integer of {len(digits)} digits is too long; give a plain number")
-        return int(digits)
-
-    try:
-        return json.loads(text, parse_constant=_no_constants, parse_int=_int)
-    except json.JSONDecodeError as exc:
-        raise SceneLoadError(
-            f"{label}: not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}"
-        ) from None
-    except (ValueError, RecursionError) as exc:
-        raise SceneLoadError(f"{label}: not valid JSON: {exc}") from None
-
-
-def load_scene(source: str | Path | dict[str, Any]) -> Scene:
-    """Load and validate a scene from a built-in name, a JSON file or a dict.
-
-    Raises
-    ------
-    SceneLoadError
-        The file is missing, unreadable or not JSON.
-    pydantic.ValidationError
-        The content is not a valid scene; every problem is listed.
-
-    A physical scene (an object with a ``height``, see :mod:`markovmix.physical`) is
-    validated as a :class:`~markovmix.physical.PhysicalScene` and discretised at its
-    own ``cells`` and ``dt``.
-    """
-    if isinstance(source, dict):
-        return _validate(source)
-    text, label = _read_source(source)
-    data = parse_json(text, label)
-    if not isinstance(data, dict):
-        raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}")
-    return _validate(data)
-
-
-def as_scene(obj: Any) -> Scene:
-    """``obj`` as a :class:`Scene`: a scene as it is, a physical scene discretised at its
-    own cells and ``dt``, or a built-in name, a path or a dict loaded by :func:`load_scene`.
-
-    Raises
-    ------
-    MarkovmixError
-        ``obj`` is none of these (the message says what was given).
-    SceneLoadError, pydantic.ValidationError
-        As :func:`load_scene`.
-    """
-    if isinstance(obj, Scene):
-        return obj
-    if isinstance(obj, (str, Path, dict)):
-        return load_scene(obj)
-    to_scene = getattr(obj, "to_scene", None)  # PhysicalScene, without importing it here
-    if callable(to_scene):
-        return to_scene()
-    raise MarkovmixError(
-        f"scene is {type(obj).__name__} {shorten(repr(obj), 60)}; give a Scene, a built-in "
-        f"scene name ({', '.join(builtin_scenes())}), a path to a scene JSON file or a dict"
-    )
-
-
-def as_scenes(objs: Any) -> list[Scene]:
-    """A list of scenes from a sequence of what :func:`as_scene` takes (one scene alone is
-    refused: iterating a name would give its letters)."""
-    if isinstance(objs, (str, Path, dict, Scene)) or not hasattr(objs, "__iter__"):
-        raise MarkovmixError(
-            f"scenes is {type(objs).__name__}, not a list of scenes; give a list such as "
-            "[scene1, scene2] (simulate runs a single scene)")
-    return [as_scene(x) for x in objs]
-
-
-def _validate(data: dict[str, Any]) -> Scene:
-    if "height" in data:  # a physical scene (markovmix.physical)
-        from .physical import PhysicalScene
-
-        return PhysicalScene.model_validate(data).to_scene()
-    return Scene.model_validate(data)

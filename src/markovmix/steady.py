@@ -58,9 +58,10 @@ from .continuous import check_scheme, interface_rate
 from .engine import Observe, march, resolve_substeps
 from .errors import MarkovmixError
 from .kernel import apply_flux, check_rule, displaceable, interface_flux, step, validity_bound
+from .loaders import as_scene
 from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene
-from .spec import Scene, as_scene
+from .spec import Scene
 
 Model = Literal["chain", "continuous"]
 
@@ -163,7 +164,7 @@ def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
                  backend: str = "auto", scheme: str = "upwind") -> SteadyResult:
     """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics.
 
-    ``scene`` may also be what :func:`~markovmix.spec.as_scene` takes (a built-in name, a
+    ``scene`` may also be what :func:`~markovmix.loaders.as_scene` takes (a built-in name, a
     path, a dict)."""
     if model not in ("chain", "continuous"):
         raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")

@@ -12,10 +12,10 @@ from pydantic import ValidationError
 from .cliargs import add_backend_option, particles_arg, substeps_arg
 from .errors import MarkovmixError, format_validation_error
 from .export import _same_file, atomic_write_many, check_output_path
+from .files import builtin_scenes
 from .observables import MEASURES
 from .progress import ProgressBar
 from .quality import check_spec, parse_assignments
-from .spec import builtin_scenes
 from .sweeps import DEFAULT_CHUNK, Vary, executor_for, load_base, parse_vary, resolve_field
 
 TABLE_FORMATS = (".csv", ".json")

@@ -49,8 +49,10 @@ from .compile import Compiled, compile_scene
 from .engine import Observe, march, resolve_backend, resolve_substeps
 from .errors import MarkovmixError, ValidityError, format_validation_error, shorten
 from .export import atomic_write
+from .files import parse_json, read_source
 from .kernel import validity_bound
 from .limits import check_run
+from .loaders import as_scene
 from .observables import (
     HIGHER_IS_BETTER,
     NOISE,
@@ -61,7 +63,7 @@ from .observables import (
     spec_ratios,
 )
 from .quality import check_measure, check_spec
-from .spec import Scene, _read_source, as_scene, parse_json
+from .spec import Scene
 
 __all__ = ["Member", "SweepResult", "Vary", "columns", "executor_for", "grid_points", "load_base",
            "parse_vary", "sample_points", "sweep", "vary_scene", "write_table"]
@@ -82,12 +84,12 @@ _PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[[^\[\]]+\])*)(?:\.([A-Za-z_]
 
 def load_base(source: Any) -> Base:
     """The scene a sweep varies: a physical scene stays physical (so that its physical
-    fields can vary), everything else is read as :func:`markovmix.spec.as_scene` reads it.
+    fields can vary), everything else is read as :func:`markovmix.loaders.as_scene` reads it.
 
     Raises
     ------
     SceneLoadError, pydantic.ValidationError, MarkovmixError
-        As :func:`markovmix.spec.load_scene`.
+        As :func:`markovmix.loaders.load_scene`.
     """
     from .physical import PhysicalScene, is_physical
 
@@ -96,7 +98,7 @@ def load_base(source: Any) -> Base:
     if isinstance(source, dict):
         data = source
     elif isinstance(source, (str, Path)):
-        text, label = _read_source(source)
+        text, label = read_source(source)
         data = parse_json(text, label)
         if not isinstance(data, dict):
             from .errors import SceneLoadError
