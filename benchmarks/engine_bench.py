@@ -165,7 +165,7 @@ def engine_benchmarks(quick: bool, repeats: int) -> dict[str, Any]:
         row = {"B": B}
         for backend in BACKENDS:
             T = int(max(2, min(300, (3e4 if backend == "numpy" else 3e6) // B)))
-            tm = timed(lambda b=backend, T=T: march(S, nu, d, T, backend=b),
+            tm = timed(lambda S=S, nu=nu, d=d, b=backend, T=T: march(S, nu, d, T, backend=b),
                        max(3, repeats // 2))
             row[backend] = tm | {"transitions": T, "per_scene_transition": tm["min"] / (T * B)}
         per_b.append(row)

@@ -36,7 +36,8 @@ def main(n_seeds: int) -> None:
         print(f"free {free}, sd column {with_sd}: {dt * 1e3:.0f} ms per fit")
         for i, name in enumerate(r.parameters):
             print(f"  {name}: 1-se coverage {np.mean(abs(z[:, i]) < 1):.2f}, 1.96-se coverage "
-                  f"{np.mean(abs(z[:, i]) < 1.96):.2f}, z mean {z[:, i].mean():+.2f} sd {z[:, i].std():.2f}")
+                  f"{np.mean(abs(z[:, i]) < 1.96):.2f}, z mean {z[:, i].mean():+.2f} "
+                  f"sd {z[:, i].std():.2f}")
 
 
 if __name__ == "__main__":

@@ -20,9 +20,9 @@ ROOT = HERE.parent
 MEASURES = (("profiles", "profiles (volume fraction, 7 layers, t = 1, 2, 5 min)"),
             ("sigma", "sigma curve (max over t = 0..10 min)"),
             ("t_opt", "optimum mixing time t* (min)"))
-FAMILIES = ["chain", "chain (numba)", "chain+Richardson", "ODE rtol=0.001", "ODE rtol=1e-06", "ODE rtol=1e-09",
-            "ODE+Richardson rtol=1e-06", "ODE+Richardson rtol=1e-09", "ODE muscl rtol=1e-06",
-            "ODE muscl rtol=1e-09", "FiPy", "FiPy+Richardson(dt)"]
+FAMILIES = ["chain", "chain (numba)", "chain+Richardson", "ODE rtol=0.001", "ODE rtol=1e-06",
+            "ODE rtol=1e-09", "ODE+Richardson rtol=1e-06", "ODE+Richardson rtol=1e-09",
+            "ODE muscl rtol=1e-06", "ODE muscl rtol=1e-09", "FiPy", "FiPy+Richardson(dt)"]
 
 
 def fmt_t(s: float) -> str:
@@ -96,7 +96,8 @@ def figures(res: dict[str, Any], figdir: Path) -> list[str]:
                   "ODE rtol=1e-09": ("C1", "^", "-."),
                   "ODE+Richardson rtol=1e-06": ("C3", "s", "--"),
                   "ODE+Richardson rtol=1e-09": ("C3", "D", "-."),
-                  "ODE muscl rtol=1e-06": ("C5", "o", "-"), "ODE muscl rtol=1e-09": ("C5", "^", "-."),
+                  "ODE muscl rtol=1e-06": ("C5", "o", "-"),
+                  "ODE muscl rtol=1e-09": ("C5", "^", "-."),
                   "FiPy": ("C2", "P", "-"),
                   "FiPy+Richardson(dt)": ("C2", "X", "none")}
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.8), constrained_layout=True)
@@ -106,7 +107,8 @@ def figures(res: dict[str, Any], figdir: Path) -> list[str]:
                 if not rows:
                     continue
                 c, mk, ls = styles[fam]
-                ax.loglog([r["seconds"] for r in rows], [max(r["errors"][key], 1e-16) for r in rows],
+                ax.loglog([r["seconds"] for r in rows],
+                          [max(r["errors"][key], 1e-16) for r in rows],
                           color=c, marker=mk, linestyle=ls, label=fam)
                 if fam in ("chain", "ODE rtol=1e-06", "ODE muscl rtol=1e-06", "FiPy"):
                     for r in rows:
@@ -359,7 +361,8 @@ def summary_text(res: dict[str, Any]) -> list[str]:
           "m, N and the batch size.", ""]
     ch = _rows(res, "chain")
     if len(ch) >= 3:
-        s = np.polyfit(np.log([r["m"] for r in ch[-3:]]), np.log([r["seconds"] for r in ch[-3:]]), 1)[0]
+        s = np.polyfit(np.log([r["m"] for r in ch[-3:]]),
+                       np.log([r["seconds"] for r in ch[-3:]]), 1)[0]
         L += [f"A whole chain run at fixed physics costs ∝ m^{s:.1f} over its three finest "
               "measured levels (m cells × m² transitions: m³ asymptotically).", ""]
     return L

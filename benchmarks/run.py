@@ -193,8 +193,9 @@ def run_fipy(nx: int, dt: float, sweeps: int) -> np.ndarray:
 
     ps = paper_experiment(nx)
     t_out = np.arange(round(T_END / dt) + 1) * dt
-    return t_out, solve_fipy(ps.height, ps.dispersion_coefficient, np.array(ps.segregation_velocities),
-                      ps.profile(nx), t_out, dt, sweeps=sweeps)
+    return t_out, solve_fipy(ps.height, ps.dispersion_coefficient,
+                             np.array(ps.segregation_velocities), ps.profile(nx), t_out, dt,
+                             sweeps=sweeps)
 
 
 def reference(ms: list[int], rtol: float) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -222,7 +223,8 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
     ref, ref_info = reference(ref_ms, 1e-10)
     rows: list[dict[str, Any]] = []
 
-    def add(method: str, label: str, timing: dict[str, Any], obs: dict[str, Any], **extra: Any) -> None:
+    def add(method: str, label: str, timing: dict[str, Any], obs: dict[str, Any],
+            **extra: Any) -> None:
         e = errors(obs, ref)
         rows.append({"method": method, "label": label, "seconds": timing["median"],
                      "seconds_min": timing["min"], "repeats": timing["repeats"],
@@ -249,7 +251,8 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
         tm = {"median": chain_time[m]["median"] + chain_time[2 * m]["median"],
               "min": chain_time[m]["min"] + chain_time[2 * m]["min"],
               "repeats": chain_time[m]["repeats"], "load": chain_time[2 * m]["load"]}
-        add("chain+Richardson", f"m={m},{2 * m}", tm, richardson(chain_obs[2 * m], chain_obs[m]), m=2 * m)
+        add("chain+Richardson", f"m={m},{2 * m}", tm, richardson(chain_obs[2 * m], chain_obs[m]),
+            m=2 * m)
 
     print("continuous-time ODE (BDF)", flush=True)
     ode_ms = [7, 14, 28, 56, 112] if args.quick else [7, 14, 28, 56, 112, 224, 448, 896]
@@ -261,13 +264,15 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
                             args.repeats if m <= 224 else 3, keep=True)
             ode_obs[m, rtol] = observe_states(r["t"], r["states"])
             ode_time[m, rtol] = tm
-            add(f"ODE rtol={rtol:g}", f"m={m}", tm, ode_obs[m, rtol], m=m, rtol=rtol, nfev=r["nfev"])
+            add(f"ODE rtol={rtol:g}", f"m={m}", tm, ode_obs[m, rtol], m=m, rtol=rtol,
+                nfev=r["nfev"])
     for rtol in (1e-6, 1e-9):
         for m in ode_ms:
             if (2 * m, rtol) in ode_obs:
                 tm = {"median": ode_time[m, rtol]["median"] + ode_time[2 * m, rtol]["median"],
                       "min": ode_time[m, rtol]["min"] + ode_time[2 * m, rtol]["min"],
-                      "repeats": ode_time[m, rtol]["repeats"], "load": ode_time[2 * m, rtol]["load"]}
+                      "repeats": ode_time[m, rtol]["repeats"],
+                      "load": ode_time[2 * m, rtol]["load"]}
                 add(f"ODE+Richardson rtol={rtol:g}", f"m={m},{2 * m}", tm,
                     richardson(ode_obs[2 * m, rtol], ode_obs[m, rtol]), m=2 * m, rtol=rtol)
 
@@ -293,7 +298,8 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
             [(14, 0.1), (28, 0.05), (28, 0.025), (56, 0.025)]
         from fipy_solver import solve_fipy
 
-        solve_fipy(7.0, 2.0, np.zeros((2, 2)), np.ones((2, 7)) / 2, np.array([0.1]), 0.05)  # warm-up
+        # warm-up
+        solve_fipy(7.0, 2.0, np.zeros((2, 2)), np.ones((2, 7)) / 2, np.array([0.1]), 0.05)
         fipy_obs: dict[tuple[int, float], Any] = {}
         for nx, dt in configs:
             tm, (t_out, X) = measure(lambda nx=nx, dt=dt: run_fipy(nx, dt, args.sweeps),
@@ -311,7 +317,8 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
                        "repeats": tm["repeats"], "load": tm2["load"]}
                 add("FiPy+Richardson(dt)", f"nx={nx},dt={dt:g},{dt / 2:g}", tmr,
                     richardson(obs2, obs, 1), m=nx, dt=dt / 2)
-    return {"reference": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in ref.items()},
+    return {"reference": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                          for k, v in ref.items()},
             "reference_info": ref_info, "rows": rows, "fipy": fipy_info}
 
 

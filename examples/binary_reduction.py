@@ -44,7 +44,8 @@ def main(argv: list[str] | None = None) -> None:
     diff = float(np.max(np.abs(lumped - binary.states)))
 
     m = binary.final_state.shape[1]
-    print(f"{'cell':>4}  {'binary fine':>12} {'ternary fine+middle':>20}   (after {binary.steps} transitions)")
+    print(f"{'cell':>4}  {'binary fine':>12} {'ternary fine+middle':>20}   "
+          f"(after {binary.steps} transitions)")
     for j in range(m):
         print(f"{j + 1:>4}  {binary.final_state[0, j]:12.6f} {lumped[-1, 0, j]:20.6f}")
     print(f"binary whole-mixture optimum: {binary.optimum_mixture} transitions")

@@ -9,8 +9,8 @@ five repeats per photograph, and the result is written as a measurement CSV.
 The fit then starts from d = 0.1 and recovers d with its standard error.
 
 Usage: python examples/fit_experiment.py [OUTPUT_DIR | --output-dir OUTPUT_DIR]
-(default: a new temporary directory). Writes OUTPUT_DIR/measurements.csv, OUTPUT_DIR/fit.json and OUTPUT_DIR/fit.png
-(the figure needs matplotlib: pip install "markovmix[plot]").
+(default: a new temporary directory). Writes OUTPUT_DIR/measurements.csv, OUTPUT_DIR/fit.json
+and OUTPUT_DIR/fit.png (the figure needs matplotlib: pip install "markovmix[plot]").
 """
 
 from __future__ import annotations
@@ -34,8 +34,10 @@ REPEATS = 5
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("output_dir", nargs="?", default=None, help="where to write (default: a temp dir)")
-    ap.add_argument("--output-dir", dest="output_dir_opt", default=None, help="the same, as an option")
+    ap.add_argument("output_dir", nargs="?", default=None,
+                    help="where to write (default: a temp dir)")
+    ap.add_argument("--output-dir", dest="output_dir_opt", default=None,
+                    help="the same, as an option")
     args = ap.parse_args(argv[1:])
     where = args.output_dir_opt or args.output_dir
     out = Path(where) if where else Path(tempfile.mkdtemp(prefix="markovmix-fit-"))

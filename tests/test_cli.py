@@ -111,7 +111,8 @@ def test_console_script_end_to_end(tmp_path):
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
     assert "whole mixture: optimum after 20 transitions" in proc.stdout
-    proc = subprocess.run([sys.executable, "-m", "markovmix", "run", str(tmp_path / "missing.json")],
+    proc = subprocess.run([sys.executable, "-m", "markovmix", "run",
+                           str(tmp_path / "missing.json")],
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "no such file" in proc.stderr

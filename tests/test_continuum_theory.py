@@ -15,7 +15,8 @@ solutions serve as oracles, both as exact cell averages:
   equation with end values fixed in time, summed as a sine series.
 
 The chain, the continuous model with either scheme and both exchange rules (the same
-equation for two components) are checked against them. The bed of the tests: ``H = 10``, the rising component 3 on top, ``D = 1``, ``V = 2``.
+equation for two components) are checked against them. The bed of the tests: ``H = 10``,
+the rising component 3 on top, ``D = 1``, ``V = 2``.
 """
 
 from __future__ import annotations
@@ -75,7 +76,8 @@ def cole_hopf_cell_averages(m: int, t: float, terms: int = 200) -> np.ndarray:
 
     def sine_integral(c, r, a, b):  # int_a^b c e^{r z} sin(kn z) dz
         def F(z):
-            return c * np.exp(r * z) * (r * np.sin(kn * z) - kn * np.cos(kn * z)) / (r * r + kn * kn)
+            return (c * np.exp(r * z) * (r * np.sin(kn * z) - kn * np.cos(kn * z))
+                    / (r * r + kn * kn))
         return F(b) - F(a)
 
     bn = sum(sine_integral(c, r, a, b) - sine_integral(A, k, a, b) - sine_integral(B, -k, a, b)

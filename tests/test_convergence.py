@@ -148,7 +148,8 @@ def test_orders_against_the_reference_approach_one(study):
 
 def test_profile_table_numbers_cells_from_1(study):
     # the coarse cells of the table are numbered like the CSV files, 1 = top
-    head = "| t (min) | component | " + " | ".join(str(j) for j in range(1, study.coarse + 1)) + " |"
+    head = ("| t (min) | component | "
+            + " | ".join(str(j) for j in range(1, study.coarse + 1)) + " |")
     assert head in study.to_markdown().splitlines()
 
 

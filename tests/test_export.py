@@ -223,7 +223,8 @@ def test_cli_csv_output(tmp_path, capsys):
 
 def test_cli_csv_output_refuses_a_huge_table_before_the_run(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(export, "MAX_CSV_ROWS", 1000)
-    assert main(["run", "paper-ternary", "--steps", "100", "--output", str(tmp_path / "r.csv")]) == 2
+    assert main(["run", "paper-ternary", "--steps", "100",
+                 "--output", str(tmp_path / "r.csv")]) == 2
     assert "rows" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
 

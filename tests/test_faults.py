@@ -160,7 +160,8 @@ def test_boundary_maps_every_failure_of_every_command(monkeypatch, files, cmd, e
 
 def test_error_output_is_capped_in_lines_and_length(monkeypatch, files):
     monkeypatch.setattr(cli, "_cmd_validate",
-                        lambda args: (_ for _ in ()).throw(mm.MarkovmixError("x" * 10**6 + "\n" + "y\n" * 10**5)))
+                        lambda args: (_ for _ in ()).throw(
+                            mm.MarkovmixError("x" * 10**6 + "\n" + "y\n" * 10**5)))
     real = cli.build_parser
 
     def build():
@@ -257,7 +258,8 @@ def _path_probes(scene, data, out):
     nul = str(out / "a\0b.json")
     under_file = scene / "x.json"  # a path through a regular file: ENOTDIR
     probes = []
-    for bad, text in [(long_in, "File name too long"), (nul, "null"), (under_file, "Not a directory")]:
+    for bad, text in [(long_in, "File name too long"), (nul, "null"),
+                      (under_file, "Not a directory")]:
         probes += [(["run", bad], text), (["plot", bad, "-o", out / "f"], text),
                    (["validate", bad], text), (["steady", bad], text),
                    (["fit", bad, data], text), (["fit", scene, bad], text),
@@ -359,7 +361,7 @@ def test_write_failures_exit_2_and_keep_old_outputs(files, monkeypatch):
         assert _cli(argv)[0] == 0, name
     before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
     monkeypatch.setattr(os, "fsync", _disk_full)
-    for name, argv in argvs.items():
+    for argv in argvs.values():
         _bad_input(argv, "No space left on device")
     assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
     _bad_input(_valid_args("plot", *files), "No space left on device")
@@ -431,7 +433,8 @@ CHILD = textwrap.dedent("""
         f.flush()
         (d / "ready").write_text("x")
         time.sleep(30)
-    atomic_write_many([(d / "r.csv", slow, False), (d / "r.sigma.csv", lambda f: f.write("s"), False)])
+    atomic_write_many([(d / "r.csv", slow, False),
+                       (d / "r.sigma.csv", lambda f: f.write("s"), False)])
 """)
 
 

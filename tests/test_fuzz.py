@@ -95,7 +95,8 @@ def mutated_scenes(draw):
                 and not isinstance(parent[key], bool):
             x = parent[key]
             parent[key] = (x * draw(st.sampled_from([-1, 0, 2, 1e300, 1e-300]))
-                           if op == "scale" else x + draw(st.sampled_from([1e-17, 1e-10, 1e-8, -1e-8, 0.5])))
+                           if op == "scale"
+                           else x + draw(st.sampled_from([1e-17, 1e-10, 1e-8, -1e-8, 0.5])))
     return data
 
 

@@ -1,9 +1,10 @@
 """Hard cases: the corners of the model where a naive implementation breaks.
 
 Each named case runs through the production path (:func:`markovmix.engine.march`,
-with its per-step rebalance, on every backend) *and* the bare kernel (:func:`markovmix.kernel.step`, flux
-form only, so that the rebalance cannot hide a kernel error), and is compared with the
-paper-literal oracle :func:`markovmix.reference.reference_step` where the size allows.
+with its per-step rebalance, on every backend) *and* the bare kernel
+(:func:`markovmix.kernel.step`, flux form only, so that the rebalance cannot hide a kernel
+error), and is compared with the paper-literal oracle
+:func:`markovmix.reference.reference_step` where the size allows.
 Invariants are held to ``TOL = 1e-12``: each component's volume, full cells, fractions in
 [0, 1] to rounding. Hypothesis strategies below aim at the same corners.
 
@@ -479,8 +480,8 @@ def exact_step(S0, nu, d) -> np.ndarray:
 @given(hard_chains(), st.integers(1, 2))
 def test_kernel_equals_exact_rational_arithmetic(backend, chain, steps):
     """An oracle without rounding: the engine (kernel and rebalance) agrees with exact
-    arithmetic to a few ulps, step by step, on the hard chains (the float reference can be worse there, see
-    docs/numerics.md, known limits)."""
+    arithmetic to a few ulps, step by step, on the hard chains (the float reference can be
+    worse there, see docs/numerics.md, known limits)."""
     S, nu, d = chain
     if S.shape[0] * S.shape[1] > 30:  # exact arithmetic on subnormals is slow
         S = S[:, :max(1, 30 // S.shape[0])]

@@ -183,7 +183,8 @@ def test_ternary_with_identical_fine_and_middle_is_the_binary_model():
     rt = mm.simulate(ternary, store_states=True)
     np.testing.assert_allclose(lump(rt.states, 0), rb.states, rtol=0, atol=1e-12)
     # the same holds for the literal reference (which uses the same displaceable set)
-    ref = reference_run(np.array(ternary.initial_state, float), np.array(ternary.segregation_rates), 0.2, 40)
+    ref = reference_run(np.array(ternary.initial_state, float),
+                        np.array(ternary.segregation_rates), 0.2, 40)
     np.testing.assert_allclose(lump(ref, 0), rb.states[:41], rtol=0, atol=1e-12)
 
 

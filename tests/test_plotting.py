@@ -22,7 +22,8 @@ except ImportError:  # the plot extra is not installed: only the test without it
     Figure = None
 
 # every test but the last needs matplotlib; the last checks the core without it
-needs_mpl = pytest.mark.skipif(Figure is None, reason='needs matplotlib: pip install "markovmix[plot]"')
+needs_mpl = pytest.mark.skipif(Figure is None,
+                               reason='needs matplotlib: pip install "markovmix[plot]"')
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

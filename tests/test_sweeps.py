@@ -343,6 +343,13 @@ def test_design_ranks_every_order_and_repeat():
     assert r.pareto[-1] == 0 or r.designs[r.pareto[-1]]["min_mixture"] == best["min_mixture"]
 
 
+def test_design_refuses_a_bool_for_repeats():
+    # a bool is not a count, alone as in a list
+    for bad in (True, [True]):
+        with pytest.raises(mm.MarkovmixError, match="repeats: True is not a whole number"):
+            mm.design("paper-experiment", repeats=bad)
+
+
 def test_design_objectives_time_and_spec():
     r = mm.design("paper-experiment", orders="fine,middle,coarse;coarse,middle,fine",
                   repeats=[1, 3], objective="time", time=2.0)

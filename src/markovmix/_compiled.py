@@ -386,8 +386,8 @@ def _sweep_pairwise(src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, l
     ``v = sum_{b>c} nu[c, b] R[b, j+1]`` and ``u = sum_{a<c} nu[a, c] R[a, j]``; one stage,
     so no fill. When checking, ``W`` and ``U`` keep ``v`` and ``u`` for the stay
     probability ``1 - (d + v[c, j]) - (d + u[c, j-1])``, subtracted in the numpy check's
-    order so that ties name the same component. The pending rebalance is applied as the cells are read, as in
-    :func:`_sweep_cells`."""
+    order so that ties name the same component. The pending rebalance is applied as the cells
+    are read, as in :func:`_sweep_cells`."""
     N, m = src.shape
     if pending:
         for j in range(m):

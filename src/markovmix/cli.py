@@ -16,7 +16,7 @@ import stat
 import sys
 import traceback
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from pydantic import ValidationError
 
@@ -45,7 +45,7 @@ EXIT_INTERNAL = 1
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # argparse's own: status 2, usage, no traceback
+    def error(self, message: str) -> NoReturn:  # argparse's own: status 2, usage, no traceback
         self.print_usage(sys.stderr)
         self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
@@ -156,14 +156,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     r = sub.add_parser("run", help="run a scene and print a summary",
-                       description=f"Run a scene. SCENE is a JSON file or a built-in name ({scenes}).")
+                       description="Run a scene. SCENE is a JSON file or a built-in name "
+                                   f"({scenes}).")
     r.add_argument("scene", metavar="SCENE")
     r.add_argument("--steps", type=_steps, default=None,
                    help="transitions (default: the scene's steps); 'auto': until the state has "
                         "settled (every fraction within 1e-6 of the steady state)")
     r.add_argument("--output", metavar="OUT", default=None,
                    help="write the result here; the extension picks the format: .json (summary, "
-                        "sigma, the measure and its optima, final state), .csv (tidy state table step,component,cell,fraction, "
+                        "sigma, the measure and its optima, final state), .csv (tidy state table "
+                        "step,component,cell,fraction, "
                         "and OUT.sigma.csv with the sigma curves), .npz (numpy arrays)")
     r.add_argument("--states", action="store_true", help="also store the full state history")
     r.add_argument("--substeps", type=substeps_arg, default=1,
@@ -215,9 +217,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the schema of a physical scene (H, m, D, V, layers; docs/continuum.md)")
     s.set_defaults(func=_cmd_schema)
 
-    st = sub.add_parser("steady", help="solve for the asymptotic state directly (docs/continuum.md)",
+    st = sub.add_parser("steady",
+                        help="solve for the asymptotic state directly (docs/continuum.md)",
                         description="Solve for the steady state of SCENE without marching "
-                        f"(Newton on the fixed point). SCENE is a JSON file or a built-in name ({scenes}).")
+                        "(Newton on the fixed point). SCENE is a JSON file or a built-in name "
+                        f"({scenes}).")
     st.add_argument("scene", metavar="SCENE")
     st.add_argument("--output", metavar="OUT.json", default=None,
                     help="write the state (key 'state', N x m) and solver diagnostics as JSON")
@@ -295,7 +299,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     out = Path(args.output_dir)
     try:
         if not stat.S_ISDIR(os.stat(out).st_mode):
-            raise MarkovmixError(f"--output-dir {out}: exists and is not a directory; give a directory")
+            raise MarkovmixError(f"--output-dir {out}: exists and is not a directory; "
+                                 "give a directory")
     except FileNotFoundError:
         pass  # created after the run
     except (OSError, ValueError) as exc:  # a name too long, a NUL byte
@@ -326,7 +331,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         written = save_figures(figures(result, xmax=args.xmax, quality=q, times=args.times),
                                out, args.format)
     except OSError as exc:
-        raise MarkovmixError(f"--output-dir {out}: cannot write the figures ({exc.strerror or exc})") from None
+        raise MarkovmixError(f"--output-dir {out}: cannot write the figures "
+                             f"({exc.strerror or exc})") from None
     if not args.quiet:
         print(result.summary(q))
         for path in written:

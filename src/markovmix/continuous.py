@@ -50,9 +50,9 @@ components for any face values, so the cells stay exactly full.
 
 The Jacobian couples cell ``j`` only to cells ``j-1``, ``j`` and ``j+1`` (``j-2 .. j+2``
 with ``muscl``): with the state laid out cell-major (``y[j N + a] = S[a, j]``) it is
-banded with half-bandwidth ``2N - 1`` (``3N - 1``). It is formed by grouped finite differences from that sparsity pattern
-(``jac_sparsity`` for BDF/Radau, ``lband``/``uband`` for LSODA), with the right-hand side
-vectorized so a Jacobian costs one call.
+banded with half-bandwidth ``2N - 1`` (``3N - 1``). It is formed by grouped finite
+differences from that sparsity pattern (``jac_sparsity`` for BDF/Radau, ``lband``/``uband``
+for LSODA), with the right-hand side vectorized so a Jacobian costs one call.
 """
 
 from __future__ import annotations
@@ -161,14 +161,15 @@ def jacobian_sparsity(n: int, m: int, reach: int = 1) -> sparse.csr_matrix:
     ``n x n`` blocks, half-bandwidth ``2n - 1``; 2: muscl, ``3n - 1``)."""
     i = np.arange(n * m)
     cell = i // n
-    r, c = [], []
+    rs: list[np.ndarray] = []
+    cs: list[np.ndarray] = []
     for off in range(-reach, reach + 1):
         ok = (cell + off >= 0) & (cell + off < m)
         rr = np.repeat(i[ok], n)
         cc = (np.repeat((cell[ok] + off) * n, n) + np.tile(np.arange(n), ok.sum()))
-        r.append(rr)
-        c.append(cc)
-    r, c = np.concatenate(r), np.concatenate(c)
+        rs.append(rr)
+        cs.append(cc)
+    r, c = np.concatenate(rs), np.concatenate(cs)
     return sparse.csr_matrix((np.ones(r.size), (r, c)), shape=(n * m, n * m))
 
 
@@ -367,6 +368,7 @@ def solve_continuous(scene: PhysicalScene | Scene, *, m: int | None = None,
         if isinstance(scene, PhysicalScene):
             t_eval = np.linspace(0.0, t_end, 201)
         else:
+            assert scene.transition_duration is not None  # continuous_problem checked it
             t_eval = np.arange(scene.steps + 1) * scene.transition_duration
     states, sol = integrate(S0, nu_rate, d_rate, np.asarray(t_eval, dtype=float),
                             method=method, rtol=rtol, atol=atol, max_step=max_step,

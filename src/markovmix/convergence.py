@@ -129,8 +129,9 @@ class ConvergenceStudy:
         out += ["", "Richardson reference profiles (coarse-cell averages, cells 1.. from the top):",
                 ""]
         names = self.components
-        out += ["| t (" + u + ") | component | " + " | ".join(str(j + 1) for j in range(self.coarse))
-                + " |", "|---|---|" + "---|" * self.coarse]
+        out += ["| t (" + u + ") | component | "
+                + " | ".join(str(j + 1) for j in range(self.coarse)) + " |",
+                "|---|---|" + "---|" * self.coarse]
         ref = np.asarray(self.richardson["profiles"])
         for i, t in enumerate(self.times):
             for a, name in enumerate(names):
@@ -158,12 +159,13 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
     engine, :func:`markovmix.engine.march`, that keeps the coarse averages only)."""
     coarse = scene.cells if coarse is None else coarse
     sc = scene.to_scene(m, dt=dt)
+    assert sc.transition_duration is not None  # to_scene always sets it
     dt_ = float(sc.transition_duration)
     nu = np.array(sc.segregation_rates)[None]
     if float(validity_bound(nu[0], sc.dispersion)) > 1:
         raise MarkovmixError(f"level m = {m}: dt = {dt_:g} leaves the validity region; "
                              "use a smaller dt")
-    want = {}
+    want: dict[int, int] = {}  # transition -> row of the observed states
     for t in times:
         k = round(t / dt_)
         if abs(k * dt_ - t) > 1e-9 * max(t, 1.0) or k > sc.steps:
@@ -178,8 +180,11 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
     assert run.sigma is not None
     curve = sigma_mixture(run.sigma[:, 0])
     n = c.state.shape[0]
-    prof = (run.states[np.searchsorted(run.state_steps, list(want)), 0] if want
-            else np.empty((0, n, coarse)))
+    if want:
+        assert run.states is not None  # observed: Observe(states=list(want))
+        prof = run.states[np.searchsorted(run.state_steps, list(want)), 0]
+    else:
+        prof = np.empty((0, n, coarse))
     t_opt, s_min = _vertex(curve, dt_)
     return Level(m=m, dx=scene.dx(m), dt=dt_, steps=sc.steps, optimum_time=t_opt,
                  sigma_min=s_min, profiles=prof, seconds=seconds)
@@ -278,10 +283,10 @@ def convergence_study(scene: PhysicalScene | None = None,
     levels = [int(m) for m in levels]
     if len(levels) < 3 or any(b != 2 * a for a, b in zip(levels[:-1], levels[1:])):
         raise MarkovmixError(f"levels {levels}: give at least three, each twice the previous")
-    if dt is None and method == "chain":  # the ODE levels have no time step
-        dt0 = scene.transition_duration(levels[0])
-        dt = lambda m: dt0 * (levels[0] / m) ** 2  # noqa: E731
-    if method == "chain":
+    if method == "chain":  # the ODE levels have no time step
+        if dt is None:
+            dt0 = scene.transition_duration(levels[0])
+            dt = lambda m: dt0 * (levels[0] / m) ** 2  # noqa: E731
         lv = tuple(run_level(scene, m, dt=dt(m), times=times, coarse=coarse, backend=backend)
                    for m in levels)
     else:

@@ -93,7 +93,7 @@ def heuristic_orders(n: int) -> list[tuple[int, ...]]:
     return found
 
 
-def layered_state(order: Sequence[int], volumes: Sequence[float], repeats: int,
+def layered_state(order: Sequence[int], volumes: Sequence[float] | np.ndarray, repeats: int,
                   cells: int) -> np.ndarray:
     """Initial state ``(N, cells)`` of layers from the top: ``repeats`` sets of the
     components in ``order``, component ``a`` in layers of ``volumes[a] / repeats`` cells
@@ -155,8 +155,12 @@ def _orders(orders: str | Sequence[Sequence[str]], names: Sequence[str]) -> list
 
 
 def _repeats(repeats: int | Sequence[int]) -> list[int]:
-    ks = list(range(1, int(repeats) + 1)) if isinstance(repeats, (int, np.integer)) \
-        and not isinstance(repeats, bool) else list(repeats)
+    if isinstance(repeats, bool):  # not a count: rejected below, as a bool in a list is
+        ks: list[int] = [repeats]
+    elif isinstance(repeats, (int, np.integer)):
+        ks = list(range(1, int(repeats) + 1))
+    else:
+        ks = list(repeats)
     for k in ks:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_REPEATS:
             raise MarkovmixError(f"repeats: {k!r} is not a whole number of layer sets in 1.."
@@ -405,7 +409,7 @@ def _pareto(designs: Sequence[dict[str, Any]], higher_is_better: bool) -> list[i
         pts.append((float(t), -d["min_mixture"] if higher_is_better else d["min_mixture"], i))
     pts.sort()
     front, best = [], math.inf
-    for t, v, i in pts:
+    for _t, v, i in pts:
         if v < best:
             front.append(i)
             best = v

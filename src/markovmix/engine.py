@@ -158,7 +158,8 @@ def resolve_backend(backend: str, batch: int, n: int, m: int,
                                  "(pip install numba) or use backend 'auto' or 'numpy'")
         return "numba", ()
     if not numba_available():
-        return "numpy", ((_NUMBA_NOTE,) if _NUMBA_NOTE else ("numba is not installed; ran on numpy",))
+        return "numpy", ((_NUMBA_NOTE,) if _NUMBA_NOTE
+                         else ("numba is not installed; ran on numpy",))
     loaded = "markovmix._compiled" in sys.modules
     if loaded or estimated_numpy_seconds(batch, n, m, kernel_steps) >= AUTO_SECONDS:
         if _load_compiled() is None:
@@ -186,7 +187,8 @@ def _state_steps(states: Sequence[int] | str | None, steps: int) -> np.ndarray:
         return np.arange(steps + 1, dtype=np.int64)
     ks = np.unique(np.asarray(list(states), dtype=np.int64))
     if ks.size and (ks[0] < 0 or ks[-1] > steps):
-        raise MarkovmixError(f"Observe.states asks for transition {int(ks[0] if ks[0] < 0 else ks[-1])}"
+        bad = int(ks[0] if ks[0] < 0 else ks[-1])
+        raise MarkovmixError(f"Observe.states asks for transition {bad}"
                              f"; give transitions between 0 and steps = {steps}")
     return ks
 

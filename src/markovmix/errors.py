@@ -124,7 +124,9 @@ def format_validation_error(exc: ValidationError, label: str = "scene") -> str:
             if len(shown) > 60:
                 shown = shown[:57] + "..."
             line += f" (got {shown})"
-        hint = FIELD_HINTS.get(err["loc"][0]) if err["loc"] else None
+        loc = err["loc"]
+        # loc[0] is a field name, or a list index (an int) when the input is a list
+        hint = FIELD_HINTS.get(loc[0]) if loc and isinstance(loc[0], str) else None
         if err["type"] not in ("value_error", "missing", "extra_forbidden") and hint:
             line += f"; {hint}"
         if err["type"] == "extra_forbidden":

@@ -109,12 +109,14 @@ def check_output_path(path: str | Path, formats: tuple[str, ...] = FORMATS, *,
         raise MarkovmixError(f"{option} {shown}: cannot write there "
                              f"({getattr(exc, 'strerror', None) or exc})") from None
     if not os.access(parent, os.W_OK):
-        raise MarkovmixError(f"{option} {shown}: directory {shorten(str(parent), 200)} is not writable")
+        raise MarkovmixError(f"{option} {shown}: directory {shorten(str(parent), 200)} "
+                             "is not writable")
     targets = [p]
     if p.suffix.lower() == ".csv":
         q = sigma_csv_path(p)
         if q.is_dir():
-            raise MarkovmixError(f"{option} {shown}: the sigma table goes to {q}, which is a directory")
+            raise MarkovmixError(f"{option} {shown}: the sigma table goes to {q}, "
+                                 "which is a directory")
         targets.append(q)
     refuse_inputs(targets, inputs, option)
     return p
@@ -274,7 +276,8 @@ def _directory_lock(directories: Sequence[Path]) -> Iterator[None]:
             os.close(fd)  # closing releases the lock
 
 
-def atomic_write(path: str | Path, write: Callable[[IO[Any]], None], binary: bool = False) -> None:
+def atomic_write(path: str | Path, write: Callable[[IO[Any]], object],
+                 binary: bool = False) -> None:
     """Write through ``write(fileobj)`` into a temporary file beside ``path``, then
     rename it over ``path`` (:func:`atomic_write_many` with one file)."""
     atomic_write_many([(Path(path), write, binary)])
@@ -286,7 +289,7 @@ def write_json(path: str | Path, data: Any) -> None:
     atomic_write(path, lambda f: f.write(text))
 
 
-def atomic_write_many(items: Sequence[tuple[Path, Callable[[IO[Any]], None], bool]]) -> None:
+def atomic_write_many(items: Sequence[tuple[Path, Callable[[IO[Any]], object], bool]]) -> None:
     """Write one or several files, all or nothing: the one writer every output goes through.
 
     Each item is ``(path, write, binary)``. Every file is first written in full (and
@@ -471,7 +474,8 @@ def write_npz(path: str | Path, result: Result, quality: Quality | None = None) 
     """Atomically write :func:`npz_arrays` of ``result`` as an uncompressed ``.npz``."""
     arrays = npz_arrays(result, quality)
     p = Path(path)
-    atomic_write(p, lambda f: np.savez(f, **arrays), binary=True)
+    # allow_pickle is numpy's default, given so that it cannot be taken from **arrays
+    atomic_write(p, lambda f: np.savez(f, allow_pickle=True, **arrays), binary=True)
     return [p]
 
 

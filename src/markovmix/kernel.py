@@ -371,7 +371,8 @@ def _check(S: np.ndarray, v: np.ndarray, d: np.ndarray, flux: np.ndarray,
         b = int(np.ravel_multi_index(idx[:-2], batch_shape)) if batch_shape else 0
         # the fill leaves component c of cell j+1 with w_c (1 - F/supply) = w_c short/supply:
         # name the one that goes most negative, and that fraction
-        wj = w[idx[:-2] + (slice(None), idx[-1])]
+        key: tuple[int | slice, ...] = (*idx[:-2], slice(None), idx[-1])
+        wj = w[key]
         if supply[idx] > 0:
             c = int(np.argmax(wj))
             return Violation(b, idx[-1] + 1, c, float(wj[c] * short[idx] / supply[idx]), "fill")

@@ -48,7 +48,8 @@ def available_memory() -> int | None:
                     break
     except (OSError, ValueError, IndexError):
         pass
-    cg_max, cg_use = _read_int("/sys/fs/cgroup/memory.max"), _read_int("/sys/fs/cgroup/memory.current")
+    cg_max = _read_int("/sys/fs/cgroup/memory.max")
+    cg_use = _read_int("/sys/fs/cgroup/memory.current")
     if cg_max is not None and cg_use is not None:
         limits.append(max(cg_max - cg_use, 0))
     try:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TypedDict
+
 import numpy as np
 
 
@@ -190,9 +192,16 @@ def _badness(curve: np.ndarray, higher_is_better: bool) -> np.ndarray:
     return -c if higher_is_better else c
 
 
+#: What :func:`optimum_details` returns (a plain dict at run time); the functional form
+#: because ``global`` is a keyword.
+OptimumDetails = TypedDict("OptimumDetails", {
+    "global": int, "first_local": int, "window": list[int], "at_end": bool})
+
+
 def optimum_details(curve: np.ndarray, tolerance: float = 0.05, *,
-                    higher_is_better: bool = False) -> dict[str, object]:
-    """Where a curve of mixing quality (row ``k`` after ``k`` transitions) is best, and how robustly.
+                    higher_is_better: bool = False) -> OptimumDetails:
+    """Where a curve of mixing quality (row ``k`` after ``k`` transitions) is best, and how
+    robustly.
 
     With ``b = curve`` (``-curve`` when higher is better), ``b* = min_k b`` and the noise
     floor ``e = NOISE (max b - min b)``:

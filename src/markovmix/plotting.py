@@ -32,8 +32,9 @@ touches ``pyplot`` (which is what normally registers the inline display).
 from __future__ import annotations
 
 import io
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -176,7 +177,8 @@ def _quality_of(result: Result, quality: Quality | str | None) -> Quality:
 
 
 def _on(q: Quality) -> str:
-    """``""`` for sigma (the paper's figures), else ``" on rsd"``: which measure an optimum is of."""
+    """``""`` for sigma (the paper's figures), else ``" on rsd"``: which measure an optimum
+    is of."""
     return "" if q.measure == "sigma" else f" on {q.measure}"
 
 
@@ -204,7 +206,8 @@ def plot_profiles(result: Result, *, xmax: float | None = None,
     ncols = min(N, 3)
     nrows = -(-N // ncols)
     fig = _new_figure(4.2 * ncols + 1.4, 3.4 * nrows + 0.6)
-    axes = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)).ravel()
+    axes = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, sharey=True,
+                                      squeeze=False)).ravel()
     from matplotlib import colormaps
 
     cmap = colormaps["viridis"]
@@ -218,7 +221,8 @@ def plot_profiles(result: Result, *, xmax: float | None = None,
             continue
         for j in range(m):
             ax.plot(x, states[:, a, j], color=cell_colors[j], lw=1.4,
-                    label=f"cell {j + 1}" + (" (top)" if j == 0 else " (bottom)" if j == m - 1 else "")
+                    label=f"cell {j + 1}"
+                    + (" (top)" if j == 0 else " (bottom)" if j == m - 1 else "")
                     + ("" if result.depth is None
                        else f", depth {result.depth[j]:.3g} {result.length_unit}"))
         ax.axvline(_x_of(result, kopt), color="k", ls="--", lw=1.0,
@@ -242,7 +246,7 @@ def plot_profiles(result: Result, *, xmax: float | None = None,
         norm = BoundaryNorm(np.arange(0.5, m + 1.5), m)
         cbar = fig.colorbar(ScalarMappable(norm=norm, cmap=ListedColormap(cell_colors)),
                             ax=list(axes[:N]), location="right", shrink=0.8, pad=0.02)
-        cbar.set_ticks(np.unique(np.linspace(1, m, 6).round().astype(int)))
+        cbar.set_ticks(np.unique(np.linspace(1, m, 6).round().astype(int)).tolist())
         cbar.set_label("cell (1 = top)")
         cbar.ax.invert_yaxis()
         handles, labels = handles[m:], labels[m:]
@@ -487,6 +491,11 @@ def figures(source: Result | Scene, *, steps: int | None = None, xmax: float | N
     return figs
 
 
+def _bytes_writer(data: bytes) -> Callable[[IO[Any]], object]:
+    """A writer for :func:`~markovmix.export.atomic_write_many` of ``data``."""
+    return lambda f: f.write(data)
+
+
 def save_figures(figs: dict[str, Figure], output_dir: str | Path, fmt: str = "png",
                  *, dpi: float = 100) -> list[Path]:
     """Write ``figs`` as ``output_dir/<name>.<fmt>``, all or nothing.
@@ -509,5 +518,5 @@ def save_figures(figs: dict[str, Figure], output_dir: str | Path, fmt: str = "pn
         fig.savefig(buf, format=fmt, dpi=dpi, metadata=meta)
         rendered.append((out / f"{name}.{fmt}", buf.getvalue()))
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_many([(p, (lambda f, b=b: f.write(b)), True) for p, b in rendered])
+    atomic_write_many([(p, _bytes_writer(b), True) for p, b in rendered])
     return [p for p, _ in rendered]

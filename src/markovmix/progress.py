@@ -85,7 +85,8 @@ class ProgressBar:
         else:
             tail = f"{elapsed:5.1f} s"
         self.stream.write(
-            f"\r{self.label} [{bar}] {100 * frac:5.1f}% {self.done}/{self.total} {self.unit}, {tail}"
+            f"\r{self.label} [{bar}] {100 * frac:5.1f}% {self.done}/{self.total} {self.unit}, "
+            f"{tail}"
         )
         self.stream.flush()
         self.drawn = True

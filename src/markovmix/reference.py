@@ -16,7 +16,8 @@ def reference_matrices(S: np.ndarray, nu: np.ndarray, d: float) -> list[np.ndarr
 
     Eq. (7) generalized: the downward probability of ``a`` from cell ``j`` is
 
-        P_a[j+1, j] = d + (1 - sum_{c<=a} S[c, j+1]) * sum_{b>a} nu[a,b] S[b,j+1] / sum_{b>a} S[b,j+1]
+        P_a[j+1, j] = d + (1 - sum_{c<=a} S[c, j+1])
+                          * sum_{b>a} nu[a,b] S[b,j+1] / sum_{b>a} S[b,j+1]
 
     (eq. (9) is the case a = 1, eq. (11) the last component, with no
     segregation); a cell below with nothing coarser (0/0) gives no segregation.

@@ -29,7 +29,8 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
     # Result.normalization, but not worth a note
     if c.normalization > 8 * np.finfo(float).eps:
         notes.append(
-            f"initial state normalised: cells summed to 1 within {c.normalization:.3g} and were rescaled"
+            f"initial state normalised: cells summed to 1 within {c.normalization:.3g} "
+            "and were rescaled"
         )
     n = run.substeps
     if n != 1:
@@ -132,7 +133,8 @@ def simulate(
         steps, ok, note = settling_steps(scene, substeps=substeps, backend=backend)
         settled = (ok, note)
     k = c.steps if steps is None else _check_steps(steps)
-    check_run(k, *c.state.shape, store_states=store_states, transition_duration=c.transition_duration)
+    check_run(k, *c.state.shape, store_states=store_states,
+              transition_duration=c.transition_duration)
     n = resolve_substeps(c.bound, substeps)
     run = march(c.state[None], c.nu[None], np.array([c.d]), k, substeps=n,
                 observe=Observe(states="all" if store_states else None),
@@ -163,7 +165,8 @@ def simulate_batch(
     shapes = {c.state.shape for c in cs}
     if len(shapes) != 1:
         raise MarkovmixError(
-            f"a batch needs scenes of one shape (N components, m cells); got shapes {sorted(shapes)}"
+            "a batch needs scenes of one shape (N components, m cells); "
+            f"got shapes {sorted(shapes)}"
         )
     rules = sorted({c.rule for c in cs})
     if len(rules) != 1:

@@ -97,7 +97,8 @@ def segregation_matrix_problems(M: list[list[float]], components: list[Any] | No
                 problems.add(
                     f"[{a}][{b}]{who} is {x!r} but only entries above the diagonal (a < b) "
                     "may be non-zero, so the component order is wrong: list the components "
-                    "from the one that sinks most to the one that rises most, or set this entry to 0"
+                    "from the one that sinks most to the one that rises most, "
+                    "or set this entry to 0"
                 )
     return problems.capped() if problems else []
 
@@ -231,14 +232,16 @@ class Scene(BaseModel):
         comps = info.data.get("components")
         if comps is not None and len(v) != len(comps):
             problems.append(
-                f"has {len(v)} rows but there are {len(comps)} components; give one row per component"
+                f"has {len(v)} rows but there are {len(comps)} components; "
+                "give one row per component"
             )
         m = len(v[0])
         if m == 0:
             raise ValueError("rows are empty; give at least one cell")
         for a, row in enumerate(v):
             if len(row) != m:
-                problems.append(f"row {a} has {len(row)} cells but row 0 has {m}; rows must be equally long")
+                problems.append(f"row {a} has {len(row)} cells but row 0 has {m}; "
+                                "rows must be equally long")
         if problems:
             raise ValueError("; ".join(cap_problems(problems)))
         found = Problems()
@@ -253,8 +256,8 @@ class Scene(BaseModel):
                 s = math.fsum(row[j] for row in v)
                 if abs(s - 1.0) > CELL_SUM_TOL:
                     found.add(
-                        f"cell {j + 1} (column [{j}]) sums to {s!r}; the fractions of each cell must "
-                        f"sum to 1 within {CELL_SUM_TOL:g}"
+                        f"cell {j + 1} (column [{j}]) sums to {s!r}; the fractions of each "
+                        f"cell must sum to 1 within {CELL_SUM_TOL:g}"
                     )
         if found:
             raise ValueError("; ".join(found.capped()))
@@ -405,7 +408,10 @@ def _read_source(source: str | Path) -> tuple[str, str]:
     """Return (text, label) for a built-in name or a path."""
     s = str(source)
     if isinstance(source, str) and s in builtin_scenes():
-        text = resources.files("markovmix").joinpath(_BUILTIN, s + ".json").read_text("utf-8")
+        # one segment per joinpath: importlib.resources.abc.Traversable takes only one
+        # before Python 3.11
+        path = resources.files("markovmix").joinpath(_BUILTIN).joinpath(s + ".json")
+        text = path.read_text("utf-8")
         return text, f"built-in scene {s!r}"
     try:
         raw = read_regular_file(s, MAX_SCENE_BYTES, kind="a scene JSON file")
@@ -418,7 +424,8 @@ def _read_source(source: str | Path) -> tuple[str, str]:
     try:
         return raw.decode("utf-8"), s
     except UnicodeDecodeError as exc:
-        raise SceneLoadError(f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a JSON file") from None
+        raise SceneLoadError(f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                             "give a JSON file") from None
 
 
 def parse_json(text: str, label: str) -> Any:
@@ -461,7 +468,8 @@ def load_scene(source: str | Path | dict[str, Any]) -> Scene:
     text, label = _read_source(source)
     data = parse_json(text, label)
     if not isinstance(data, dict):
-        raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}")
+        raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, "
+                             f"got {type(data).__name__}")
     return _validate(data)
 
 

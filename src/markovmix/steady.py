@@ -267,14 +267,15 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     # whose face below cell c+1 uses the slope of cell c+2 down to c-1's).
     groups = 4 if scheme == "muscl" and not stage1 else 3
     below = groups - 3
-    rows_c, cols_c = [], []
+    rows_l: list[int] = []
+    cols_l: list[int] = []
     for a_col in range(k):
         for c in range(m):
             for j in range(max(0, c - 2), min(m - 1, c + 1 + below)):
                 for a_row in range(k):
-                    rows_c.append(a_row * (m - 1) + j)
-                    cols_c.append(a_col * m + c)
-    rows_c, cols_c = np.array(rows_c), np.array(cols_c)
+                    rows_l.append(a_row * (m - 1) + j)
+                    cols_l.append(a_col * m + c)
+    rows_c, cols_c = np.array(rows_l), np.array(cols_l)
     vol_rows = k * (m - 1) + np.repeat(np.arange(k), m)
     vol_cols = np.arange(k * m)
     h = 1e-30
@@ -301,7 +302,7 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     # largest valid transition duration (a first-order method for the same ODE)
     tau = 1.0 if stage1 else 0.9 / float(validity_bound(nu, d, rule))
     nu_w, d_w = nu[None] * tau, np.array([d * tau])
-    for attempt in range(4):
+    for _attempt in range(4):
         # march `budget` more transitions of the chain for the initial guess
         S = march(S[None], nu_w, d_w, budget, observe=Observe(sigma=False),
                   backend=backend, rule=rule).final[0]

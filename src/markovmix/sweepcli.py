@@ -36,7 +36,8 @@ def _count(what: str, low: int = 1) -> Any:
         try:
             n = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number; give {what}") from None
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not a whole number; give {what}") from None
         if n < low:
             raise argparse.ArgumentTypeError(f"{n} is below {low}; give {what}")
         return n

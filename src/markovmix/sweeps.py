@@ -557,19 +557,21 @@ def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
 
 
 def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> list[_Task]:
-    groups: dict[tuple[int, int, int], list[Member]] = {}
+    # each member with its compiled scene (not None: members that failed to compile are left out)
+    groups: dict[tuple[int, int, int], list[tuple[Member, Compiled]]] = {}
     for mb in members:
         if mb.compiled is not None:
-            groups.setdefault((*mb.compiled.state.shape, mb.substeps), []).append(mb)
+            groups.setdefault((*mb.compiled.state.shape, mb.substeps), []).append(
+                (mb, mb.compiled))
     tasks = []
-    for (n, m, nsub), mbs in sorted(groups.items()):
+    for (_n, _m, nsub), pairs in sorted(groups.items()):
         # similar horizons together: a chunk runs to its longest member
-        mbs = sorted(mbs, key=lambda x: (x.compiled.steps, x.index))  # type: ignore[union-attr]
-        for s in range(0, len(mbs), chunk):
-            part = mbs[s:s + chunk]
-            cs = [x.compiled for x in part]
+        pairs = sorted(pairs, key=lambda x: (x[1].steps, x[0].index))
+        for s in range(0, len(pairs), chunk):
+            part = pairs[s:s + chunk]
+            cs = [c for _, c in part]
             tasks.append(_Task(
-                indices=tuple(x.index for x in part),
+                indices=tuple(x.index for x, _ in part),
                 state=np.stack([c.state for c in cs]), nu=np.stack([c.nu for c in cs]),
                 d=np.array([c.d for c in cs]), steps=tuple(c.steps for c in cs),
                 substeps=nsub, names=cs[0].names,
@@ -580,11 +582,11 @@ def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> li
 def resolve_sweep_backend(backend: str, members: Sequence[Member]) -> tuple[str, tuple[str, ...]]:
     """The one backend every chunk of the sweep uses (its choice made once, for the whole
     sweep's work)."""
-    ok = [mb for mb in members if mb.compiled is not None]
+    ok = [(mb.compiled, mb.substeps) for mb in members if mb.compiled is not None]
     if not ok:
         return resolve_backend(backend, 1, 1, 1, 0)
-    n, m = ok[0].compiled.state.shape  # type: ignore[union-attr]
-    work = sum(mb.compiled.steps * mb.substeps for mb in ok)  # type: ignore[union-attr]
+    n, m = ok[0][0].state.shape
+    work = sum(c.steps * substeps for c, substeps in ok)
     return resolve_backend(backend, 1, n, m, work)
 
 

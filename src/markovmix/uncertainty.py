@@ -44,7 +44,8 @@ class Interval:
     level: float
 
     def __str__(self) -> str:
-        return f"{self.median:.4g} ({100 * self.level:g} % interval {self.low:.4g} to {self.high:.4g})"
+        return (f"{self.median:.4g} ({100 * self.level:g} % interval {self.low:.4g} "
+                f"to {self.high:.4g})")
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,8 @@ def predict(scene: Any = None, *, ranges: Mapping[str, tuple[float, float]] | No
     check_measure(measure)
     if not (isinstance(level, (int, float)) and 0 < level < 1):
         raise MarkovmixError(f"level is {level!r}; give a probability in (0, 1), e.g. 0.95")
-    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < MIN_VALID:
+    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) \
+            or samples < MIN_VALID:
         raise MarkovmixError(f"samples is {samples!r}; give a whole number >= {MIN_VALID}")
     given = [x is not None for x in (ranges, mean if mean is not None else covariance, fit)]
     if sum(given) != 1:
