@@ -81,7 +81,10 @@ def read_source(source: str | Path) -> tuple[str, str]:
     """Return (text, label) for a built-in name or a path."""
     s = str(source)
     if isinstance(source, str) and s in builtin_scenes():
-        text = resources.files("markovmix").joinpath(_BUILTIN, s + ".json").read_text("utf-8")
+        # one segment per joinpath: importlib.resources.abc.Traversable takes only one
+        # before Python 3.11
+        path = resources.files("markovmix").joinpath(_BUILTIN).joinpath(s + ".json")
+        text = path.read_text("utf-8")
         return text, f"built-in scene {s!r}"
     try:
         raw = read_regular_file(s, MAX_SCENE_BYTES, kind="a scene JSON file")
@@ -94,7 +97,8 @@ def read_source(source: str | Path) -> tuple[str, str]:
     try:
         return raw.decode("utf-8"), s
     except UnicodeDecodeError as exc:
-        raise SceneLoadError(f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a JSON file") from None
+        raise SceneLoadError(f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                             "give a JSON file") from None
 
 
 def parse_json(text: str, label: str) -> Any:

@@ -35,7 +35,8 @@ def load_scene(source: str | Path | dict[str, Any]) -> Scene:
     text, label = read_source(source)
     data = parse_json(text, label)
     if not isinstance(data, dict):
-        raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}")
+        raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, "
+                             f"got {type(data).__name__}")
     return _validate(data)
 
 

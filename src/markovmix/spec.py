@@ -90,7 +90,8 @@ def segregation_matrix_problems(M: list[list[float]], components: list[Any] | No
                 problems.add(
                     f"[{a}][{b}]{who} is {x!r} but only entries above the diagonal (a < b) "
                     "may be non-zero, so the component order is wrong: list the components "
-                    "from the one that sinks most to the one that rises most, or set this entry to 0"
+                    "from the one that sinks most to the one that rises most, "
+                    "or set this entry to 0"
                 )
     return problems.capped() if problems else []
 
@@ -224,14 +225,16 @@ class Scene(BaseModel):
         comps = info.data.get("components")
         if comps is not None and len(v) != len(comps):
             problems.append(
-                f"has {len(v)} rows but there are {len(comps)} components; give one row per component"
+                f"has {len(v)} rows but there are {len(comps)} components; "
+                "give one row per component"
             )
         m = len(v[0])
         if m == 0:
             raise ValueError("rows are empty; give at least one cell")
         for a, row in enumerate(v):
             if len(row) != m:
-                problems.append(f"row {a} has {len(row)} cells but row 0 has {m}; rows must be equally long")
+                problems.append(f"row {a} has {len(row)} cells but row 0 has {m}; "
+                                "rows must be equally long")
         if problems:
             raise ValueError("; ".join(cap_problems(problems)))
         found = Problems()
@@ -246,8 +249,8 @@ class Scene(BaseModel):
                 s = math.fsum(row[j] for row in v)
                 if abs(s - 1.0) > CELL_SUM_TOL:
                     found.add(
-                        f"cell {j + 1} (column [{j}]) sums to {s!r}; the fractions of each cell must "
-                        f"sum to 1 within {CELL_SUM_TOL:g}"
+                        f"cell {j + 1} (column [{j}]) sums to {s!r}; the fractions of each "
+                        f"cell must sum to 1 within {CELL_SUM_TOL:g}"
                     )
         if found:
             raise ValueError("; ".join(found.capped()))
