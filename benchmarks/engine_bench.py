@@ -268,6 +268,7 @@ def engine_text(res: dict[str, Any]) -> list[str]:
          f"module), {E['compile']['cached_first_call_s']:.2f} s when the cache is there "
          "(importing numba and loading the machine code). That load is why `auto` stays on "
          "numpy for short runs in a process that has not loaded numba yet.", ""]
+    L += ["### What bounds the goals that are missed", ""] + bounds_text(E) + [""]
     L += ["### Cost per transition against m (N = 3)", "",
           "Seconds per transition of `march` with sigma every transition (as `simulate`), from "
           "the difference of a long and a one-transition run; *copies* is that over "
@@ -305,6 +306,49 @@ def engine_text(res: dict[str, Any]) -> list[str]:
                  f"{r['picks']} |")
     L.append("")
     return L
+
+
+def bounds_text(E: dict[str, Any]) -> list[str]:
+    """Where the time of each engine goal goes, from the measurements (a profile by parts:
+    the facade against march against the compiled run, sigma against no sigma, the
+    rebalance pass against the whole transition, one thread against two)."""
+    p = E["paper"]
+    big = E["per_m"][-1]
+    n_entries = 3 * big["m"]
+    per_entry = big["numba"]["per"] / n_entries * 1e9
+    small = E["per_m"][0]
+    serial = min(r["numba"]["per_scene_transition"] for r in E["per_b"] if r["B"] <= 100)
+    batch = E["batch"]["numba"]["min"] / (E["batch"]["B"] * E["batch"]["transitions"])
+    out = [
+        f"- **The paper's case** ({fmt_t(p['numba']['median'])} against 0.1 ms): the compiled "
+        f"run itself takes {fmt_t(p['compiled']['median'])}, "
+        f"{small['numba']['per'] * 1e9:.0f} ns a transition of 21 entries; `march` adds "
+        f"{fmt_t(p['march']['median'] - p['compiled']['median'])} of Python (the validity "
+        "bound, the displaceable mask, buffers, the call) and `simulate` another "
+        f"{fmt_t(p['numba']['median'] - p['march']['median'])} (compiling the scene from its "
+        "spec, the memory check, the result). "
+        + (f"The Python around the run, {fmt_t(p['numba']['median'] - p['compiled']['median'])}"
+           ", is itself more than the goal: it needs the compiled arrays kept with the scene "
+           "and a thinner path into the compiled code, besides a faster small-scene sweep."
+           if p["numba"]["median"] - p["compiled"]["median"] >= 1e-4 else
+           "The compiled run fits in the goal; the Python around it does not."),
+        f"- **One transition at m = {big['m']:g}** ({big['numba']['per'] / big['copy']:.1f} "
+        f"copies against 3): {per_entry:.1f} ns per entry. Without sigma it costs "
+        f"{big['numba_no_sigma']['per'] / big['copy']:.1f} copies, so the observation is "
+        f"{100 * (1 - big['numba_no_sigma']['per'] / big['numba']['per']):.0f} % of it; the "
+        "rebalance pass alone (read, rebalance and write every cell, no flux) costs "
+        f"{big['rebalance_pass'] / big['copy']:.1f} copies. The sweep reads and writes the "
+        "state once, as designed, but its arithmetic (a dozen vectorized loops over each "
+        "block of 256 cells: the rebalance, the stage-1 flux, the fill, the final flux, "
+        "the totals) costs several times the memory traffic: the goal needs the block's "
+        "loops fused, which for a general N means code specialised to N.",
+        f"- **10⁴ paper-size scenes** ({E['batch']['rate']:.3g}/s against 10⁷/s): "
+        f"{batch * 1e9:.0f} ns per scene-transition on {E['numba_threads']} threads against "
+        f"{serial * 1e9:.0f} ns on one (batches of up to 100 scenes), so the threads scale; "
+        "what is missing is the cost of one small transition, the same bound as the paper's "
+        "case.",
+    ]
+    return out
 
 
 def engine_figure(res: dict[str, Any], ax_m: Any, ax_b: Any) -> None:

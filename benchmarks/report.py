@@ -147,6 +147,10 @@ def write_report(res: dict[str, Any], doc: Path, figdir: Path) -> None:
           "command re-derives the text. Do not edit by hand.", "",
           f"- command: `{res['command'].strip()}` (started {res['started']}, took "
           f"{res['elapsed_s'] / 60:.1f} min)",
+          *[f"- the {name} section: measured by `{v['command'].strip()}` (started "
+            f"{v['started']}" + (f", load {v['load_start']:.2f})" if v.get("load_start")
+                                   is not None else ")")
+            for name, v in sorted(res.get("parts", {}).items())],
           f"- machine: {mach['cpu']}, {mach['cores']} cores; {mach['platform']}",
           f"- Python {mach['python']}, numpy {mach['numpy']}, scipy {mach['scipy']}, "
           f"numba {mach['numba']}, FiPy {mach['fipy']}",

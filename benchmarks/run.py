@@ -352,12 +352,21 @@ def main(argv: list[str] | None = None) -> int:
     res: dict[str, Any] = {"machine": machine(), "started": started,
                            "command": "python benchmarks/run.py " + " ".join(argv or sys.argv[1:]),
                            "load_start": os.getloadavg()}
+    res["parts"] = {}
     if args.results.exists() and args.only:
         old = json.loads(args.results.read_text())
         res.update({k: old[k] for k in ("engine", "precision") if k in old})
+        res["parts"] = {k: v for k, v in old.get("parts", {}).items() if k in old}
+
+    def part(name: str) -> None:  # what measured each half, for the report's header
+        res["parts"][name] = {"command": res["command"], "started": time.strftime(
+            "%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "load_start": os.getloadavg()[0]}
+
     if args.only in (None, "engine"):
+        part("engine")
         res["engine"] = engine_benchmarks(args.quick, args.repeats)
     if args.only in (None, "precision"):
+        part("precision")
         res["precision"] = work_precision(args)
     res["load_end"] = os.getloadavg()
     res["elapsed_s"] = time.perf_counter() - t0

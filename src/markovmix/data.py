@@ -549,7 +549,7 @@ def _parse_depth(header: list[str], rows: list[tuple[int, list[str]]], scene: Ph
                     bad(line, name, get[name], f"is not a depth in the bed; give a number "
                         f"0..{H:g} ({L}, from the top)")
                     ok = False
-            if ok and not top < bot:
+            if ok and top is not None and bot is not None and not top < bot:
                 bad(line, "depth_bottom", get["depth_bottom"], f"is not below depth_top "
                     f"{get['depth_top']}; give the layer as top < bottom (depths from the top)")
                 ok = False
@@ -573,6 +573,8 @@ def _parse_depth(header: list[str], rows: list[tuple[int, list[str]]], scene: Ph
         if len(problems) > MAX_PROBLEMS:
             break
         if ok:
+            # every value was checked above; ok is False wherever one is missing
+            assert t is not None and top is not None and bot is not None
             for k, v in zip(("t", "a", "top", "bot", "f", "s", "line"),
                             (min(t, T), index_of[c], top, min(bot, H), f, s, line)):
                 out[k].append(v)

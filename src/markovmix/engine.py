@@ -77,7 +77,7 @@ class Observe:
     """
 
     sigma: bool = True
-    states: Sequence[int] | Literal["all"] | None = None
+    states: Sequence[int] | np.ndarray | Literal["all"] | None = None
     layers: int | None = None
 
 
@@ -178,7 +178,7 @@ def resolve_substeps(bound: float, substeps: int | str) -> int:
     return int(substeps)
 
 
-def _state_steps(states: Sequence[int] | str | None, steps: int) -> np.ndarray:
+def _state_steps(states: Sequence[int] | np.ndarray | str | None, steps: int) -> np.ndarray:
     if states is None:
         return np.empty(0, dtype=np.int64)
     if isinstance(states, str):
