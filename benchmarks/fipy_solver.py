@@ -40,8 +40,15 @@ from __future__ import annotations
 import numpy as np
 
 
-def solve_fipy(height: float, D: float, V: np.ndarray, S0: np.ndarray, t_out: np.ndarray,
-               dt: float, sweeps: int = 2) -> np.ndarray:
+def solve_fipy(
+    height: float,
+    D: float,
+    V: np.ndarray,
+    S0: np.ndarray,
+    t_out: np.ndarray,
+    dt: float,
+    sweeps: int = 2,
+) -> np.ndarray:
     """Integrate the continuum equations (module docstring) with FiPy.
 
     Parameters
@@ -79,8 +86,12 @@ def solve_fipy(height: float, D: float, V: np.ndarray, S0: np.ndarray, t_out: np
         for a in range(N):
             U[a].setValue(u[a][None, :])
 
-    eqs = [fp.TransientTerm(var=S[a]) == fp.DiffusionTerm(coeff=D, var=S[a])
-           - fp.CentralDifferenceConvectionTerm(coeff=U[a], var=S[a]) for a in range(N)]
+    eqs = [
+        fp.TransientTerm(var=S[a])
+        == fp.DiffusionTerm(coeff=D, var=S[a])
+        - fp.CentralDifferenceConvectionTerm(coeff=U[a], var=S[a])
+        for a in range(N)
+    ]
     solver = fp.LinearLUSolver(tolerance=1e-12)
     t_out = np.asarray(t_out, dtype=float)
     marks = np.rint(t_out / dt).astype(int)

@@ -29,7 +29,9 @@ the estimates' scatter over the seeds against the reported errors.
 ``paper-rates``: the paper's experiment (as in ``models``, with noise) with D and the three
 velocities free: both kinds of interval where V12 and V13 are strongly correlated.
 
-Usage: python benchmarks/fit_coverage.py [chain|physical|physical-linear|physical-spread|paper-rates|models] [N_SEEDS]
+Usage:
+    python benchmarks/fit_coverage.py \
+        [chain|physical|physical-linear|physical-spread|paper-rates|models] [N_SEEDS]
 (default chain 100, seeds 1000..)
 """
 
@@ -41,28 +43,42 @@ import numpy as np
 from markovmix import load_scene
 from markovmix.fit import fit, synthesize
 
-TRUTH = {"dispersion": 0.2, "segregation_rates[0][1]": 0.21,
-         "segregation_rates[0][2]": 0.295, "segregation_rates[1][2]": 0.11}
+TRUTH = {
+    "dispersion": 0.2,
+    "segregation_rates[0][1]": 0.21,
+    "segregation_rates[0][2]": 0.295,
+    "segregation_rates[1][2]": 0.11,
+}
 
 
 def main(n_seeds: int) -> None:
     scene = load_scene("paper-experiment")
-    for free, with_sd in [(["dispersion"], True), (["dispersion"], False),
-                          (["dispersion", "segregation_rates"], True)]:
+    for free, with_sd in [
+        (["dispersion"], True),
+        (["dispersion"], False),
+        (["dispersion", "segregation_rates"], True),
+    ]:
         z = []
         t0 = time.perf_counter()
         for s in range(n_seeds):
-            data = synthesize(scene, range(5, 61, 5), sd=0.03, rng=np.random.default_rng(1000 + s),
-                              with_sd=with_sd)
+            data = synthesize(
+                scene,
+                range(5, 61, 5),
+                sd=0.03,
+                rng=np.random.default_rng(1000 + s),
+                with_sd=with_sd,
+            )
             r = fit(scene, data, free)
             z.append([(r.parameters[k] - TRUTH[k]) / r.standard_errors[k] for k in r.parameters])
         z = np.array(z)
         dt = (time.perf_counter() - t0) / n_seeds
         print(f"free {free}, sd column {with_sd}: {dt * 1e3:.0f} ms per fit")
         for i, name in enumerate(r.parameters):
-            print(f"  {name}: 1-se coverage {np.mean(abs(z[:, i]) < 1):.2f}, 1.96-se coverage "
-                  f"{np.mean(abs(z[:, i]) < 1.96):.2f}, z mean {z[:, i].mean():+.2f} "
-                  f"sd {z[:, i].std():.2f}")
+            print(
+                f"  {name}: 1-se coverage {np.mean(abs(z[:, i]) < 1):.2f}, 1.96-se coverage "
+                f"{np.mean(abs(z[:, i]) < 1.96):.2f}, z mean {z[:, i].mean():+.2f} "
+                f"sd {z[:, i].std():.2f}"
+            )
 
 
 def physical_linear(n_seeds: int, first: int = 2000) -> None:
@@ -78,7 +94,8 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
     from pathlib import Path
 
     spec = importlib.util.spec_from_file_location(
-        "t", Path(__file__).resolve().parent.parent / "tests" / "test_physfit.py")
+        "t", Path(__file__).resolve().parent.parent / "tests" / "test_physfit.py"
+    )
     t = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(t)  # the tests' scene, so both measure the same thing
     from markovmix.physfit import fit_physical, synthesize_physical
@@ -86,8 +103,9 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
     truth = t.bed()
     est, cors, ses, tops = [], [], [], []
     for s in range(first, first + n_seeds):
-        data = synthesize_physical(truth, np.arange(1, 11) * 0.5, sd=0.03,
-                                   rng=np.random.default_rng(s))
+        data = synthesize_physical(
+            truth, np.arange(1, 11) * 0.5, sd=0.03, rng=np.random.default_rng(s)
+        )
         r = fit_physical([(truth, data)], t.FREE, n_samples=400, intervals=False)
         est.append(list(r.parameters.values()))
         cors.append(r.correlation[0, 1])
@@ -96,90 +114,141 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
         tops.append([r.optimum_time["value"], (iv[1] - iv[0]) / 3.92])
     est, tops = np.array(est), np.array(tops)
     print(f"{n_seeds} seeds from {first}, fits started at the truth (D 1.2, V 2.0):")
-    print(f"  sd of the estimates over the seeds {est.std(0).round(4)}, mean reported standard "
-          f"error {np.mean(ses, 0).round(4)}")
-    print(f"  correlation of the estimates over the seeds {np.corrcoef(est.T)[0, 1]:+.3f}, mean "
-          f"reported {np.mean(cors):+.3f}")
-    print(f"  optimum time: sd over the seeds {tops[:, 0].std():.4f} min, mean sampled "
-          f"half-width / 1.96 {tops[:, 1].mean():.4f} min")
+    print(
+        f"  sd of the estimates over the seeds {est.std(0).round(4)}, mean reported standard "
+        f"error {np.mean(ses, 0).round(4)}"
+    )
+    print(
+        f"  correlation of the estimates over the seeds {np.corrcoef(est.T)[0, 1]:+.3f}, mean "
+        f"reported {np.mean(cors):+.3f}"
+    )
+    print(
+        f"  optimum time: sd over the seeds {tops[:, 0].std():.4f} min, mean sampled "
+        f"half-width / 1.96 {tops[:, 1].mean():.4f} min"
+    )
 
 
-def physical(n_seeds: int, *, first: int = 1000, profile: bool = True,
-             n_setups: int = 3) -> None:
-    from markovmix.physical import Layer, PhysicalScene
+def physical(n_seeds: int, *, first: int = 1000, profile: bool = True, n_setups: int = 3) -> None:
     from markovmix.physfit import Experiment, fit_physical, smooth_minimum, synthesize_physical
+    from markovmix.physical import Layer, PhysicalScene
     from markovmix.spec import Component
 
     def bed(D: float, V: float) -> PhysicalScene:
         return PhysicalScene(
-            name="bed", components=[Component(name="fine"), Component(name="coarse")],
-            height=10.0, cells=10, dispersion_coefficient=D,
-            segregation_velocities=[[0.0, V], [0.0, 0.0]], dt=0.05,
-            initial_layers=[Layer(component="fine", thickness=3.0),
-                            Layer(component="coarse", thickness=7.0)],
-            duration=5.0, time_unit="min", length_unit="cm")
+            name="bed",
+            components=[Component(name="fine"), Component(name="coarse")],
+            height=10.0,
+            cells=10,
+            dispersion_coefficient=D,
+            segregation_velocities=[[0.0, V], [0.0, 0.0]],
+            dt=0.05,
+            initial_layers=[
+                Layer(component="fine", thickness=3.0),
+                Layer(component="coarse", thickness=7.0),
+            ],
+            duration=5.0,
+            time_unit="min",
+            length_unit="cm",
+        )
 
     truth, start = bed(1.2, 2.0), bed(0.6, 1.2)
     true = {"dispersion_coefficient": 1.2, "segregation_velocities[0][1]": 2.0}
-    setups = [("10 photographs x 10 layers, sd 0.03, sd column", np.arange(1, 11) * 0.5, None,
-               0.03, True),
-              ("10 photographs x 10 layers, sd 0.03, no sd column", np.arange(1, 11) * 0.5,
-               None, 0.03, False),
-              ("4 photographs x 3 layers, sd 0.06, sd column", [0.5, 1.0, 2.0, 4.0],
-               [(0, 2), (2, 5), (5, 10)], 0.06, True)]
+    setups = [
+        (
+            "10 photographs x 10 layers, sd 0.03, sd column",
+            np.arange(1, 11) * 0.5,
+            None,
+            0.03,
+            True,
+        ),
+        (
+            "10 photographs x 10 layers, sd 0.03, no sd column",
+            np.arange(1, 11) * 0.5,
+            None,
+            0.03,
+            False,
+        ),
+        (
+            "4 photographs x 3 layers, sd 0.06, sd column",
+            [0.5, 1.0, 2.0, 4.0],
+            [(0, 2), (2, 5), (5, 10)],
+            0.06,
+            True,
+        ),
+    ]
     for label, times, layers, sd, with_sd in setups[:n_setups]:
         lin, pro, z, opt = [], [], [], []
         probe = synthesize_physical(truth, times, layers, sd=sd, rng=np.random.default_rng(0))
-        e = Experiment(truth, probe, [], m=truth.cells, model="chain",
-                       corner=(1.2, np.array(truth.segregation_velocities)))
+        e = Experiment(
+            truth,
+            probe,
+            [],
+            m=truth.cells,
+            model="chain",
+            corner=(1.2, np.array(truth.segregation_velocities)),
+        )
         tt, ss = e.sigma_curve(np.empty((1, 0)), truth.duration)
         t_true = smooth_minimum(tt, ss[0])
         t0 = time.perf_counter()
         for s in range(n_seeds):
-            data = synthesize_physical(truth, times, layers, sd=sd,
-                                       rng=np.random.default_rng(first + s), with_sd=with_sd)
-            r = fit_physical([(start, data)], list(true), intervals=profile,
-                             n_samples=2 if profile else 400)
+            data = synthesize_physical(
+                truth, times, layers, sd=sd, rng=np.random.default_rng(first + s), with_sd=with_sd
+            )
+            r = fit_physical(
+                [(start, data)], list(true), intervals=profile, n_samples=2 if profile else 400
+            )
             if not profile:
                 a, b = r.optimum_time["interval"]
                 opt.append(a <= t_true <= b)
-            lin.append([r.linear_intervals[k][0] <= v <= r.linear_intervals[k][1]
-                        for k, v in true.items()])
+            lin.append(
+                [r.linear_intervals[k][0] <= v <= r.linear_intervals[k][1] for k, v in true.items()]
+            )
             pro.append([r.intervals[k][0] <= v <= r.intervals[k][1] for k, v in true.items()])
             z.append([(r.parameters[k] - v) / r.standard_errors[k] for k, v in true.items()])
         dt = (time.perf_counter() - t0) / n_seeds
         lin, pro, z = np.array(lin), np.array(pro), np.array(z)
         print(f"{label}: {n_seeds} seeds from {first}, {dt:.2f} s per fit")
         for i, k in enumerate(true):
-            print(f"  {k}: 95 % linearised coverage {lin[:, i].mean():.3f}"
-                  + (f", 95 % profile coverage {pro[:, i].mean():.3f}" if profile else "")
-                  + f"; (fitted - true) / se mean {z[:, i].mean():+.3f} sd {z[:, i].std():.3f}")
+            print(
+                f"  {k}: 95 % linearised coverage {lin[:, i].mean():.3f}"
+                + (f", 95 % profile coverage {pro[:, i].mean():.3f}" if profile else "")
+                + f"; (fitted - true) / se mean {z[:, i].mean():+.3f} sd {z[:, i].std():.3f}"
+            )
         if opt:
-            print(f"  optimum time {t_true:.4f} min (truth): inside the 95 % interval from "
-                  f"400 sampled parameter sets in {np.mean(opt):.3f} of the seeds")
+            print(
+                f"  optimum time {t_true:.4f} min (truth): inside the 95 % interval from "
+                f"400 sampled parameter sets in {np.mean(opt):.3f} of the seeds"
+            )
 
 
 def models() -> None:
     from markovmix.continuous import integrate
-    from markovmix.physical import paper_experiment
     from markovmix.physfit import fit_physical, synthesize_physical
+    from markovmix.physical import paper_experiment
 
     truth = paper_experiment(7, duration=6.0)  # dt 0.1 min: d = 0.2 (the built-in scene)
     photos = np.arange(1, 13) * 0.5
     start = truth.replace(dispersion_coefficient=1.0)
     for label, sd in (("noise-free", 1e-6), ("sd 0.03, 5 repeats, seed 2017", 0.03)):
-        data = synthesize_physical(truth, photos, sd=sd, rng=np.random.default_rng(2017),
-                                   repeats=1 if sd < 1e-3 else 5)
+        data = synthesize_physical(
+            truth, photos, sd=sd, rng=np.random.default_rng(2017), repeats=1 if sd < 1e-3 else 5
+        )
         print(f"paper experiment, {label}: fitted D (cm^2/min), truth the chain's D = 2")
         for model, cells in (("chain", 7), ("continuous", 7), ("continuous", 28)):
             t0 = time.perf_counter()
-            r = fit_physical([(start, data)], ["dispersion_coefficient"], model=model,
-                             cells=cells, n_samples=20)
-            D, se = r.parameters["dispersion_coefficient"], r.standard_errors["dispersion_coefficient"]
+            r = fit_physical(
+                [(start, data)], ["dispersion_coefficient"], model=model, cells=cells, n_samples=20
+            )
+            D, se = (
+                r.parameters["dispersion_coefficient"],
+                r.standard_errors["dispersion_coefficient"],
+            )
             lo, hi = r.intervals["dispersion_coefficient"]
-            print(f"  {model:10s} {cells:2d} cells: D = {D:.4f} +- {se:.2g} (95 % [{lo:.4f}, "
-                  f"{hi:.4f}]), optimum {r.optimum_time['value']:.3f} min; "
-                  f"{time.perf_counter() - t0:.1f} s")
+            print(
+                f"  {model:10s} {cells:2d} cells: D = {D:.4f} +- {se:.2g} (95 % [{lo:.4f}, "
+                f"{hi:.4f}]), optimum {r.optimum_time['value']:.3f} min; "
+                f"{time.perf_counter() - t0:.1f} s"
+            )
     # interpolation between transitions, on the model's own continuous path (the continuum
     # at the same cells): |linear interpolation of C at k dt, (k+1) dt - C(t)| half-way
     # between transitions, beside the chain's own error |chain(k dt) - C(k dt)|
@@ -187,38 +256,48 @@ def models() -> None:
     for dt in (0.1, 0.05):
         grid = np.arange(0, int(round(6.0 / dt)) + 1) * dt
         mid = grid[:-1] + 0.5 * dt
-        C, _ = integrate(truth.profile(), nu_rate, d_rate, np.sort(np.r_[grid, mid]),
-                         rtol=1e-10, atol=1e-12)
+        C, _ = integrate(
+            truth.profile(), nu_rate, d_rate, np.sort(np.r_[grid, mid]), rtol=1e-10, atol=1e-12
+        )
         Cg, Cm = C[0::2], C[1::2]
         interp = np.abs(0.5 * (Cg[:-1] + Cg[1:]) - Cm)
         sc = truth.replace(dt=dt)
         c = sc.to_scene()
         from markovmix.engine import Observe, march
 
-        run = march(np.array(c.initial_state)[None], np.array(c.segregation_rates)[None],
-                    np.array([c.dispersion]), grid.size - 1, observe=Observe(sigma=False,
-                                                                              states="all"))
+        run = march(
+            np.array(c.initial_state)[None],
+            np.array(c.segregation_rates)[None],
+            np.array([c.dispersion]),
+            grid.size - 1,
+            observe=Observe(sigma=False, states="all"),
+        )
         chain = np.abs(run.states[:, 0] - Cg)
         late = grid[:-1] >= 1.0
-        print(f"dt {dt} min: max |chain - continuum| at the transitions {chain.max():.4f} "
-              f"(after 1 min {chain[1:][late].max():.4f}); interpolation error half-way "
-              f"{interp.max():.4f} (after 1 min {interp[late].max():.4f})")
+        print(
+            f"dt {dt} min: max |chain - continuum| at the transitions {chain.max():.4f} "
+            f"(after 1 min {chain[1:][late].max():.4f}); interpolation error half-way "
+            f"{interp.max():.4f} (after 1 min {interp[late].max():.4f})"
+        )
 
 
 def paper_rates() -> None:
     """The paper's experiment with D and the three velocities free (started away from the
     truth): the profile intervals beside the linearised ones where V12 and V13 correlate."""
-    from markovmix.physical import paper_experiment
     from markovmix.physfit import fit_physical, synthesize_physical
+    from markovmix.physical import paper_experiment
 
     truth = paper_experiment(7, duration=6.0)
-    data = synthesize_physical(truth, np.arange(1, 13) * 0.5, sd=0.03,
-                               rng=np.random.default_rng(2017), repeats=5)
-    start = truth.replace(dispersion_coefficient=1.0,
-                          segregation_velocities=[[0, 1.5, 2.0], [0, 0, 0.8], [0, 0, 0]])
+    data = synthesize_physical(
+        truth, np.arange(1, 13) * 0.5, sd=0.03, rng=np.random.default_rng(2017), repeats=5
+    )
+    start = truth.replace(
+        dispersion_coefficient=1.0, segregation_velocities=[[0, 1.5, 2.0], [0, 0, 0.8], [0, 0, 0]]
+    )
     t0 = time.perf_counter()
-    r = fit_physical([(start, data)], ["dispersion_coefficient", "segregation_velocities"],
-                     n_samples=100)
+    r = fit_physical(
+        [(start, data)], ["dispersion_coefficient", "segregation_velocities"], n_samples=100
+    )
     print(r.summary())
     print(f"{time.perf_counter() - t0:.1f} s")
 
@@ -228,6 +307,11 @@ if __name__ == "__main__":
     rest = [a for a in sys.argv[1:] if a.isdigit()]
     n = int(rest[0]) if rest else 100
     first = int(rest[1]) if len(rest) > 1 else 2000
-    {"chain": lambda: main(n), "physical": lambda: physical(n), "paper-rates": paper_rates,
-     "physical-linear": lambda: physical_linear(n, first),
-     "physical-spread": lambda: physical_spread(n, first), "models": models}[mode]()
+    {
+        "chain": lambda: main(n),
+        "physical": lambda: physical(n),
+        "paper-rates": paper_rates,
+        "physical-linear": lambda: physical_linear(n, first),
+        "physical-spread": lambda: physical_spread(n, first),
+        "models": models,
+    }[mode]()

@@ -74,8 +74,9 @@ LAYERS = 7  # profiles are compared as averages over the seven 1-cm layers
 # -- timing -----------------------------------------------------------------------------
 
 
-def measure(fn: Callable[[], Any], repeats: int, inner: int = 1, *, warmup: bool = True,
-            keep: bool = False) -> Any:
+def measure(
+    fn: Callable[[], Any], repeats: int, inner: int = 1, *, warmup: bool = True, keep: bool = False
+) -> Any:
     """Median and min wall time (perf_counter) of ``fn`` over ``repeats`` runs, each
     ``inner`` calls, divided by ``inner``; plus CPU time and the load average.
     With ``keep``, returns ``(timing, result of the last call)``."""
@@ -90,9 +91,14 @@ def measure(fn: Callable[[], Any], repeats: int, inner: int = 1, *, warmup: bool
             result = fn()
         wall.append((time.perf_counter() - t0) / inner)
         cpu.append((time.process_time() - c0) / inner)
-    timing = {"median": float(np.median(wall)), "min": float(np.min(wall)),
-              "cpu_median": float(np.median(cpu)), "repeats": repeats, "inner": inner,
-              "load": [round(load0, 2), round(os.getloadavg()[0], 2)]}
+    timing = {
+        "median": float(np.median(wall)),
+        "min": float(np.min(wall)),
+        "cpu_median": float(np.median(cpu)),
+        "repeats": repeats,
+        "inner": inner,
+        "load": [round(load0, 2), round(os.getloadavg()[0], 2)],
+    }
     return (timing, result) if keep else timing
 
 
@@ -105,8 +111,13 @@ def machine() -> dict[str, Any]:
                 model = line.split(":", 1)[1].strip()
     except (OSError, subprocess.CalledProcessError):
         model = platform.processor() or "unknown"
-    info = {"cpu": model, "cores": os.cpu_count(), "python": platform.python_version(),
-            "numpy": np.__version__, "platform": platform.platform()}
+    info = {
+        "cpu": model,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+    }
     import scipy
 
     info["scipy"] = scipy.__version__
@@ -147,10 +158,12 @@ def observe_states(t: np.ndarray, states: np.ndarray) -> dict[str, Any]:
 
 
 def errors(obs: dict[str, Any], ref: dict[str, Any]) -> dict[str, float]:
-    return {"t_opt": abs(obs["t_opt"] - ref["t_opt"]),
-            "t_opt_signed": float(obs["t_opt"] - ref["t_opt"]),
-            "sigma": float(np.max(np.abs(obs["sigma"] - ref["sigma"]))),
-            "profiles": float(np.max(np.abs(obs["profiles"] - ref["profiles"])))}
+    return {
+        "t_opt": abs(obs["t_opt"] - ref["t_opt"]),
+        "t_opt_signed": float(obs["t_opt"] - ref["t_opt"]),
+        "sigma": float(np.max(np.abs(obs["sigma"] - ref["sigma"]))),
+        "profiles": float(np.max(np.abs(obs["profiles"] - ref["profiles"]))),
+    }
 
 
 def richardson(fine: dict[str, Any], coarse: dict[str, Any], p: float = 1.0) -> dict[str, Any]:
@@ -170,8 +183,14 @@ def run_chain(m: int, backend: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]
     c = compile_scene(sc)
     dt = sc.transition_duration
     at = [int(round(tp / dt)) for tp in T_PROFILE]
-    run = march(c.state[None], c.nu[None], np.array([c.d]), c.steps,
-                observe=Observe(states=at, layers=LAYERS), backend=backend)
+    run = march(
+        c.state[None],
+        c.nu[None],
+        np.array([c.d]),
+        c.steps,
+        observe=Observe(states=at, layers=LAYERS),
+        backend=backend,
+    )
     return np.arange(sc.steps + 1) * dt, sigma_mixture(run.sigma[:, 0]), run.states[:, 0]
 
 
@@ -181,10 +200,16 @@ def time_chain(m: int, backend: str, repeats: int) -> dict[str, Any]:
     return measure(lambda: simulate(sc, backend=backend), repeats)
 
 
-def run_ode(m: int, rtol: float, atol: float | None = None,
-            scheme: str = "upwind") -> dict[str, Any]:
-    r = solve_continuous(paper_experiment(m), t_eval=T_FINE, rtol=rtol,
-                         atol=rtol * 1e-3 if atol is None else atol, scheme=scheme)
+def run_ode(
+    m: int, rtol: float, atol: float | None = None, scheme: str = "upwind"
+) -> dict[str, Any]:
+    r = solve_continuous(
+        paper_experiment(m),
+        t_eval=T_FINE,
+        rtol=rtol,
+        atol=rtol * 1e-3 if atol is None else atol,
+        scheme=scheme,
+    )
     return {"t": r.time, "states": r.states, "nfev": r.nfev}
 
 
@@ -193,9 +218,15 @@ def run_fipy(nx: int, dt: float, sweeps: int) -> np.ndarray:
 
     ps = paper_experiment(nx)
     t_out = np.arange(round(T_END / dt) + 1) * dt
-    return t_out, solve_fipy(ps.height, ps.dispersion_coefficient,
-                             np.array(ps.segregation_velocities), ps.profile(nx), t_out, dt,
-                             sweeps=sweeps)
+    return t_out, solve_fipy(
+        ps.height,
+        ps.dispersion_coefficient,
+        np.array(ps.segregation_velocities),
+        ps.profile(nx),
+        t_out,
+        dt,
+        sweeps=sweeps,
+    )
 
 
 def reference(ms: list[int], rtol: float) -> tuple[dict[str, Any], dict[str, Any]]:
@@ -210,8 +241,13 @@ def reference(ms: list[int], rtol: float) -> tuple[dict[str, Any], dict[str, Any
     r2 = richardson(obs[2], obs[1], 1)
     ref = richardson(r2, r1, 2)
     spread = errors(r2, ref)  # how far the one-level extrapolation is from the two-level one
-    return ref, {"grids": ms, "rtol": rtol, "seconds": cost, "one_vs_two_level": spread,
-                 "finest_raw_error": errors(obs[2], ref)}
+    return ref, {
+        "grids": ms,
+        "rtol": rtol,
+        "seconds": cost,
+        "one_vs_two_level": spread,
+        "finest_raw_error": errors(obs[2], ref),
+    }
 
 
 # -- work-precision ------------------------------------------------------------------------
@@ -223,14 +259,27 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
     ref, ref_info = reference(ref_ms, 1e-10)
     rows: list[dict[str, Any]] = []
 
-    def add(method: str, label: str, timing: dict[str, Any], obs: dict[str, Any],
-            **extra: Any) -> None:
+    def add(
+        method: str, label: str, timing: dict[str, Any], obs: dict[str, Any], **extra: Any
+    ) -> None:
         e = errors(obs, ref)
-        rows.append({"method": method, "label": label, "seconds": timing["median"],
-                     "seconds_min": timing["min"], "repeats": timing["repeats"],
-                     "load": timing["load"], "errors": e, **extra})
-        print(f"  {method:18s} {label:22s} {timing['median']:9.4f} s   t* {e['t_opt']:.2e}  "
-              f"sigma {e['sigma']:.2e}  profiles {e['profiles']:.2e}", flush=True)
+        rows.append(
+            {
+                "method": method,
+                "label": label,
+                "seconds": timing["median"],
+                "seconds_min": timing["min"],
+                "repeats": timing["repeats"],
+                "load": timing["load"],
+                "errors": e,
+                **extra,
+            }
+        )
+        print(
+            f"  {method:18s} {label:22s} {timing['median']:9.4f} s   t* {e['t_opt']:.2e}  "
+            f"sigma {e['sigma']:.2e}  profiles {e['profiles']:.2e}",
+            flush=True,
+        )
 
     chain_ms = [7, 14, 28, 56] if args.quick else [7, 14, 28, 56, 112, 224]
     chain_obs: dict[int, dict[str, Any]] = {}
@@ -248,11 +297,19 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
             if backend == "numba":
                 chain_obs[m], chain_time[m] = obs, tm
     for m in chain_ms[:-1]:
-        tm = {"median": chain_time[m]["median"] + chain_time[2 * m]["median"],
-              "min": chain_time[m]["min"] + chain_time[2 * m]["min"],
-              "repeats": chain_time[m]["repeats"], "load": chain_time[2 * m]["load"]}
-        add("chain+Richardson", f"m={m},{2 * m}", tm, richardson(chain_obs[2 * m], chain_obs[m]),
-            m=2 * m)
+        tm = {
+            "median": chain_time[m]["median"] + chain_time[2 * m]["median"],
+            "min": chain_time[m]["min"] + chain_time[2 * m]["min"],
+            "repeats": chain_time[m]["repeats"],
+            "load": chain_time[2 * m]["load"],
+        }
+        add(
+            "chain+Richardson",
+            f"m={m},{2 * m}",
+            tm,
+            richardson(chain_obs[2 * m], chain_obs[m]),
+            m=2 * m,
+        )
 
     print("continuous-time ODE (BDF)", flush=True)
     ode_ms = [7, 14, 28, 56, 112] if args.quick else [7, 14, 28, 56, 112, 224, 448, 896]
@@ -260,30 +317,51 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
     ode_time: dict[tuple[int, float], dict[str, Any]] = {}
     for rtol in (1e-3, 1e-6, 1e-9):
         for m in ode_ms:
-            tm, r = measure(lambda m=m, rtol=rtol: run_ode(m, rtol),
-                            args.repeats if m <= 224 else 3, keep=True)
+            tm, r = measure(
+                lambda m=m, rtol=rtol: run_ode(m, rtol), args.repeats if m <= 224 else 3, keep=True
+            )
             ode_obs[m, rtol] = observe_states(r["t"], r["states"])
             ode_time[m, rtol] = tm
-            add(f"ODE rtol={rtol:g}", f"m={m}", tm, ode_obs[m, rtol], m=m, rtol=rtol,
-                nfev=r["nfev"])
+            add(
+                f"ODE rtol={rtol:g}", f"m={m}", tm, ode_obs[m, rtol], m=m, rtol=rtol, nfev=r["nfev"]
+            )
     for rtol in (1e-6, 1e-9):
         for m in ode_ms:
             if (2 * m, rtol) in ode_obs:
-                tm = {"median": ode_time[m, rtol]["median"] + ode_time[2 * m, rtol]["median"],
-                      "min": ode_time[m, rtol]["min"] + ode_time[2 * m, rtol]["min"],
-                      "repeats": ode_time[m, rtol]["repeats"],
-                      "load": ode_time[2 * m, rtol]["load"]}
-                add(f"ODE+Richardson rtol={rtol:g}", f"m={m},{2 * m}", tm,
-                    richardson(ode_obs[2 * m, rtol], ode_obs[m, rtol]), m=2 * m, rtol=rtol)
+                tm = {
+                    "median": ode_time[m, rtol]["median"] + ode_time[2 * m, rtol]["median"],
+                    "min": ode_time[m, rtol]["min"] + ode_time[2 * m, rtol]["min"],
+                    "repeats": ode_time[m, rtol]["repeats"],
+                    "load": ode_time[2 * m, rtol]["load"],
+                }
+                add(
+                    f"ODE+Richardson rtol={rtol:g}",
+                    f"m={m},{2 * m}",
+                    tm,
+                    richardson(ode_obs[2 * m, rtol], ode_obs[m, rtol]),
+                    m=2 * m,
+                    rtol=rtol,
+                )
 
     print("continuous-time ODE, muscl scheme (BDF)", flush=True)
     muscl_ms = [7, 14, 28, 56] if args.quick else [7, 14, 28, 56, 112, 224]
     for rtol in (1e-6, 1e-9):
         for m in muscl_ms:
-            tm, r = measure(lambda m=m, rtol=rtol: run_ode(m, rtol, scheme="muscl"),
-                            args.repeats if m <= 56 else 3, keep=True)
-            add(f"ODE muscl rtol={rtol:g}", f"m={m}", tm, observe_states(r["t"], r["states"]),
-                m=m, rtol=rtol, nfev=r["nfev"], scheme="muscl")
+            tm, r = measure(
+                lambda m=m, rtol=rtol: run_ode(m, rtol, scheme="muscl"),
+                args.repeats if m <= 56 else 3,
+                keep=True,
+            )
+            add(
+                f"ODE muscl rtol={rtol:g}",
+                f"m={m}",
+                tm,
+                observe_states(r["t"], r["states"]),
+                m=m,
+                rtol=rtol,
+                nfev=r["nfev"],
+                scheme="muscl",
+            )
 
     fipy_info: dict[str, Any] = {"available": False}
     try:
@@ -294,32 +372,59 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
         fipy_info["reason"] = str(exc)
     if fipy_info["available"] and not args.skip_fipy:
         print("FiPy (continuum PDE)", flush=True)
-        configs = [(14, 0.1), (28, 0.05)] if args.quick else \
-            [(14, 0.1), (28, 0.05), (28, 0.025), (56, 0.025)]
+        configs = (
+            [(14, 0.1), (28, 0.05)]
+            if args.quick
+            else [(14, 0.1), (28, 0.05), (28, 0.025), (56, 0.025)]
+        )
         from fipy_solver import solve_fipy
 
         # warm-up
         solve_fipy(7.0, 2.0, np.zeros((2, 2)), np.ones((2, 7)) / 2, np.array([0.1]), 0.05)
         fipy_obs: dict[tuple[int, float], Any] = {}
         for nx, dt in configs:
-            tm, (t_out, X) = measure(lambda nx=nx, dt=dt: run_fipy(nx, dt, args.sweeps),
-                                     args.fipy_repeats, warmup=False, keep=True)
+            tm, (t_out, X) = measure(
+                lambda nx=nx, dt=dt: run_fipy(nx, dt, args.sweeps),
+                args.fipy_repeats,
+                warmup=False,
+                keep=True,
+            )
             obs = observe_states(t_out, X)
             fipy_obs[nx, dt] = (tm, obs)
-            add("FiPy", f"nx={nx},dt={dt:g}", tm, obs, m=nx, dt=dt,
+            add(
+                "FiPy",
+                f"nx={nx},dt={dt:g}",
+                tm,
+                obs,
+                m=nx,
+                dt=dt,
                 fullness=float(np.abs(X.sum(axis=1) - 1).max()),
-                volume=float(np.abs(X.mean(axis=-1) - X[0].mean(axis=-1)).max()))
+                volume=float(np.abs(X.mean(axis=-1) - X[0].mean(axis=-1)).max()),
+            )
         # implicit Euler is first order in dt: Richardson in time at fixed nx
         for (nx, dt), (tm, obs) in list(fipy_obs.items()):
             if (nx, dt / 2) in fipy_obs:
                 tm2, obs2 = fipy_obs[nx, dt / 2]
-                tmr = {"median": tm["median"] + tm2["median"], "min": tm["min"] + tm2["min"],
-                       "repeats": tm["repeats"], "load": tm2["load"]}
-                add("FiPy+Richardson(dt)", f"nx={nx},dt={dt:g},{dt / 2:g}", tmr,
-                    richardson(obs2, obs, 1), m=nx, dt=dt / 2)
-    return {"reference": {k: (v.tolist() if isinstance(v, np.ndarray) else v)
-                          for k, v in ref.items()},
-            "reference_info": ref_info, "rows": rows, "fipy": fipy_info}
+                tmr = {
+                    "median": tm["median"] + tm2["median"],
+                    "min": tm["min"] + tm2["min"],
+                    "repeats": tm["repeats"],
+                    "load": tm2["load"],
+                }
+                add(
+                    "FiPy+Richardson(dt)",
+                    f"nx={nx},dt={dt:g},{dt / 2:g}",
+                    tmr,
+                    richardson(obs2, obs, 1),
+                    m=nx,
+                    dt=dt / 2,
+                )
+    return {
+        "reference": {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in ref.items()},
+        "reference_info": ref_info,
+        "rows": rows,
+        "fipy": fipy_info,
+    }
 
 
 # -- report ---------------------------------------------------------------------------------
@@ -333,8 +438,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweeps", type=int, default=2, help="FiPy Picard sweeps per time step")
     ap.add_argument("--skip-fipy", action="store_true")
     ap.add_argument("--only", choices=["engine", "precision"], default=None)
-    ap.add_argument("--results", type=Path, default=None,
-                    help="default benchmarks/results.json (--quick: /tmp/markovmix-quick/)")
+    ap.add_argument(
+        "--results",
+        type=Path,
+        default=None,
+        help="default benchmarks/results.json (--quick: /tmp/markovmix-quick/)",
+    )
     ap.add_argument("--doc", type=Path, default=None, help="default docs/performance.md")
     ap.add_argument("--figures", type=Path, default=None, help="default docs/figures")
     args = ap.parse_args(argv)
@@ -349,9 +458,12 @@ def main(argv: list[str] | None = None) -> int:
     args.results.parent.mkdir(parents=True, exist_ok=True)
     started = time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime())
     t0 = time.perf_counter()
-    res: dict[str, Any] = {"machine": machine(), "started": started,
-                           "command": "python benchmarks/run.py " + " ".join(argv or sys.argv[1:]),
-                           "load_start": os.getloadavg()}
+    res: dict[str, Any] = {
+        "machine": machine(),
+        "started": started,
+        "command": "python benchmarks/run.py " + " ".join(argv or sys.argv[1:]),
+        "load_start": os.getloadavg(),
+    }
     res["parts"] = {}
     if args.results.exists() and args.only:
         old = json.loads(args.results.read_text())
@@ -359,8 +471,11 @@ def main(argv: list[str] | None = None) -> int:
         res["parts"] = {k: v for k, v in old.get("parts", {}).items() if k in old}
 
     def part(name: str) -> None:  # what measured each half, for the report's header
-        res["parts"][name] = {"command": res["command"], "started": time.strftime(
-            "%Y-%m-%d %H:%M:%S UTC", time.gmtime()), "load_start": os.getloadavg()[0]}
+        res["parts"][name] = {
+            "command": res["command"],
+            "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
+            "load_start": os.getloadavg()[0],
+        }
 
     if args.only in (None, "engine"):
         part("engine")
@@ -374,8 +489,9 @@ def main(argv: list[str] | None = None) -> int:
     from report import write_report
 
     write_report(res, args.doc, args.figures)
-    print(f"wrote {args.results}, {args.doc} and figures in {args.figures} "
-          f"({res['elapsed_s']:.0f} s)")
+    print(
+        f"wrote {args.results}, {args.doc} and figures in {args.figures} ({res['elapsed_s']:.0f} s)"
+    )
     return 0
 
 

@@ -54,19 +54,31 @@ def run(members: int, chunk: int, seed: int) -> dict[str, object]:
     names = list(p)
     pts = [dict(zip(names, map(float, row))) for row in zip(*p.values())]
     steps = base.steps
-    out: dict[str, object] = {"members": members, "steps": steps, "chunk": chunk,
-                              "cells": base.n_cells, "components": base.n_components,
-                              "machine": platform.platform(), "cpus": os.cpu_count()}
+    out: dict[str, object] = {
+        "members": members,
+        "steps": steps,
+        "chunk": chunk,
+        "cells": base.n_cells,
+        "components": base.n_components,
+        "machine": platform.platform(),
+        "cpus": os.cpu_count(),
+    }
 
     def timed(label: str, executor: object) -> object:
         load0 = os.getloadavg()
         t0 = time.perf_counter()
         r = sweep_points(base, names, pts, backend="numba", executor=executor, chunk=chunk)
         t = time.perf_counter() - t0
-        out[label] = {"seconds": t, "scene_transitions_per_second": members * steps / t,
-                      "loadavg_before": load0, "loadavg_after": os.getloadavg()}
-        print(f"{label}: {t:.2f} s, {members * steps / t:.3g} scene-transitions/s "
-              f"(load {load0[0]:.2f} -> {os.getloadavg()[0]:.2f})")
+        out[label] = {
+            "seconds": t,
+            "scene_transitions_per_second": members * steps / t,
+            "loadavg_before": load0,
+            "loadavg_after": os.getloadavg(),
+        }
+        print(
+            f"{label}: {t:.2f} s, {members * steps / t:.3g} scene-transitions/s "
+            f"(load {load0[0]:.2f} -> {os.getloadavg()[0]:.2f})"
+        )
         return r
 
     # warm up: numba loaded and its machine code in memory before the clock starts
@@ -75,12 +87,14 @@ def run(members: int, chunk: int, seed: int) -> dict[str, object]:
 
     from distributed import LocalCluster
 
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None)
+    cluster = LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    )
     try:
         with executor_for(scheduler=cluster.scheduler_address) as ex:
-            sweep_points(base, names, pts[:4 * chunk], backend="numba", executor=ex,
-                         chunk=chunk)  # warm up every worker
+            sweep_points(
+                base, names, pts[: 4 * chunk], backend="numba", executor=ex, chunk=chunk
+            )  # warm up every worker
             there = timed("dask_2_workers", ex)
     finally:
         cluster.close()
@@ -89,8 +103,10 @@ def run(members: int, chunk: int, seed: int) -> dict[str, object]:
     out["speedup"] = speedup
     out["efficiency"] = speedup / 2
     out["identical"] = here.to_dict() == there.to_dict()  # type: ignore[attr-defined]
-    print(f"speedup {speedup:.2f} on 2 workers, efficiency {speedup / 2:.2f}; tables "
-          f"identical: {out['identical']}")
+    print(
+        f"speedup {speedup:.2f} on 2 workers, efficiency {speedup / 2:.2f}; tables "
+        f"identical: {out['identical']}"
+    )
     return out
 
 
@@ -99,8 +115,7 @@ def main() -> None:
     ap.add_argument("--members", type=int, default=100_000)
     ap.add_argument("--chunk", type=int, default=4 * DEFAULT_CHUNK)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--output", type=Path, default=None,
-                    help="write the numbers as JSON here")
+    ap.add_argument("--output", type=Path, default=None, help="write the numbers as JSON here")
     args = ap.parse_args()
     out = run(args.members, args.chunk, args.seed)
     if args.output is not None:

@@ -37,8 +37,12 @@ def rules_comparison(out: Path = OUT) -> dict:
     # the continuum limit of each rule: the second-order scheme at 56 cells (profile error
     # about 5e-4, docs/continuum.md), observed on the seven 1-cm layers
     t = np.linspace(0.0, 10.0, 401)
-    limit = {r: solve_continuous(paper_experiment(56).replace(rule=r), t_eval=t, scheme="muscl",
-                                 rtol=1e-9, atol=1e-11) for r in rules}
+    limit = {
+        r: solve_continuous(
+            paper_experiment(56).replace(rule=r), t_eval=t, scheme="muscl", rtol=1e-9, atol=1e-11
+        )
+        for r in rules
+    }
     numbers: dict = {"chain": {}, "continuum": {}}
     fig, ax = plt.subplots(1, 3, figsize=(15, 4.4), constrained_layout=True)
     colours = {"proportional": "C0", "pairwise": "C3"}
@@ -52,9 +56,11 @@ def rules_comparison(out: Path = OUT) -> dict:
         layers = L.states.reshape(t.size, 3, 7, 8).mean(axis=-1)
         curve = np.sqrt(np.mean(np.var(layers, axis=-1), axis=-1))
         tl, sl = parabola_minimum(t, curve)
-        numbers["chain"][r] = {"optimum_time": t_opt, "sigma_min": s_min,
-                               "optimum_components": {n: v * tau for n, v in
-                                                      c.optimum_components.items()}}
+        numbers["chain"][r] = {
+            "optimum_time": t_opt,
+            "sigma_min": s_min,
+            "optimum_components": {n: v * tau for n, v in c.optimum_components.items()},
+        }
         numbers["continuum"][r] = {"optimum_time": tl, "sigma_min": sl}
         ax[0].plot(k * tau, c.sigma_mixture, color=colours[r], label=f"{r}, chain (7 cells)")
         ax[0].plot(t, curve, color=colours[r], linestyle="--", label=f"{r}, continuum limit")
@@ -62,10 +68,22 @@ def rules_comparison(out: Path = OUT) -> dict:
         i2 = int(round(2.0 / tau))
         for a, n in enumerate(names):
             ls = ("-", "--", ":")[a]
-            ax[1].plot(c.states[i2, a], depth, color=colours[r], linestyle=ls,
-                       marker="o", label=f"{n} ({r})")
-            ax[2].plot(c.states[-1, a], depth, color=colours[r], linestyle=ls,
-                       marker="o", label=f"{n} ({r})")
+            ax[1].plot(
+                c.states[i2, a],
+                depth,
+                color=colours[r],
+                linestyle=ls,
+                marker="o",
+                label=f"{n} ({r})",
+            )
+            ax[2].plot(
+                c.states[-1, a],
+                depth,
+                color=colours[r],
+                linestyle=ls,
+                marker="o",
+                label=f"{n} ({r})",
+            )
     a, b = (chain[r].states for r in rules)
     numbers["chain"]["max_profile_difference"] = float(np.abs(a - b).max())
     numbers["chain"]["final_profile_difference"] = float(np.abs(a[-1] - b[-1]).max())
@@ -73,8 +91,10 @@ def rules_comparison(out: Path = OUT) -> dict:
     ax[0].set_ylabel("whole-mixture sigma")
     ax[0].set_title("sigma; dots: optimum of the chain")
     ax[0].legend(fontsize=7)
-    for axis, title in ((ax[1], "profiles at t = 2 min (near the optimum)"),
-                        (ax[2], "profiles at t = 10 min")):
+    for axis, title in (
+        (ax[1], "profiles at t = 2 min (near the optimum)"),
+        (ax[2], "profiles at t = 10 min"),
+    ):
         axis.set_xlabel("volume fraction")
         axis.set_ylabel("depth (cm)")
         axis.invert_yaxis()
@@ -94,14 +114,17 @@ def rules_comparison(out: Path = OUT) -> dict:
     fits = {}
     for truth in rules:
         for sd in (0.0, 0.01):
-            data = synthesize(base.replace(rule=truth), steps, sd=sd,
-                              rng=np.random.default_rng(7), with_sd=sd > 0)
+            data = synthesize(
+                base.replace(rule=truth), steps, sd=sd, rng=np.random.default_rng(7), with_sd=sd > 0
+            )
             for model in rules:
                 f = fit(base.replace(rule=model), data, free)
                 fits[f"{truth} data (sd {sd:g}), {model} model"] = {
                     "parameters": f.parameters,
                     "rms_residual": f.residual_norm / np.sqrt(f.n_points),
-                    "chi2": f.residual_norm ** 2 if sd > 0 else None, "dof": f.dof}
+                    "chi2": f.residual_norm**2 if sd > 0 else None,
+                    "dof": f.dof,
+                }
     numbers["fits"] = fits
     return numbers
 

@@ -44,13 +44,17 @@ def main(argv: list[str] | None = None) -> None:
     diff = float(np.max(np.abs(lumped - binary.states)))
 
     m = binary.final_state.shape[1]
-    print(f"{'cell':>4}  {'binary fine':>12} {'ternary fine+middle':>20}   "
-          f"(after {binary.steps} transitions)")
+    print(
+        f"{'cell':>4}  {'binary fine':>12} {'ternary fine+middle':>20}   "
+        f"(after {binary.steps} transitions)"
+    )
     for j in range(m):
         print(f"{j + 1:>4}  {binary.final_state[0, j]:12.6f} {lumped[-1, 0, j]:20.6f}")
     print(f"binary whole-mixture optimum: {binary.optimum_mixture} transitions")
-    print(f"max |ternary (fine+middle, coarse) - binary (fine, coarse)| over all "
-          f"{binary.steps + 1} steps and cells: {diff:.3g}")
+    print(
+        f"max |ternary (fine+middle, coarse) - binary (fine, coarse)| over all "
+        f"{binary.steps + 1} steps and cells: {diff:.3g}"
+    )
 
     if not args.no_figures:
         from markovmix.plotting import require_matplotlib, save_figures
@@ -64,9 +68,10 @@ def main(argv: list[str] | None = None) -> None:
         shown = min(binary.steps, 100)  # the first 100 transitions; later nothing changes
         k = np.arange(shown + 1)
         colors = [colormaps["viridis"](v) for v in np.linspace(0, 0.9, m)]
-        for ax, data, title in [(axes[0], binary.states[:, 0], "binary model: fine"),
-                                (axes[1], lumped[:, 0], "ternary model: fine + middle\n"
-                                 "(nu12 = 0, nu13 = nu23 = 0.3)")]:
+        for ax, data, title in [
+            (axes[0], binary.states[:, 0], "binary model: fine"),
+            (axes[1], lumped[:, 0], "ternary model: fine + middle\n(nu12 = 0, nu13 = nu23 = 0.3)"),
+        ]:
             for j in range(m):
                 ax.plot(k, data[: shown + 1, j], color=colors[j], label=f"cell {j + 1}")
             ax.set_title(title, fontsize=10)

@@ -35,19 +35,23 @@ def main() -> None:
     scene = paper_experiment(28)
     r = mm.design(scene, orders="all", repeats=4)
     print(r.summary(top=6))
-    given = next(d for d in r.designs
-                 if d["order"] == ["fine", "middle", "coarse"] and d["repeats"] == 1)
-    print(f"the paper's loading (fine / middle / coarse x1): rank "
-          f"{r.designs.index(given) + 1} of {len(r.designs)}, best sigma "
-          f"{given['min_mixture']:.4g} at {given['optimum_time']:g} min")
+    given = next(
+        d for d in r.designs if d["order"] == ["fine", "middle", "coarse"] and d["repeats"] == 1
+    )
+    print(
+        f"the paper's loading (fine / middle / coarse x1): rank "
+        f"{r.designs.index(given) + 1} of {len(r.designs)}, best sigma "
+        f"{given['min_mixture']:.4g} at {given['optimum_time']:g} min"
+    )
     best = r.best
-    print(f"best: {' / '.join(best['order'])} x{best['repeats']}, sigma "
-          f"{best['min_mixture']:.4g} at {best['optimum_time']:g} min "
-          f"({best['optimum']} transitions)")
+    print(
+        f"best: {' / '.join(best['order'])} x{best['repeats']}, sigma "
+        f"{best['min_mixture']:.4g} at {best['optimum_time']:g} min "
+        f"({best['optimum']} transitions)"
+    )
 
     # how sure is the best design's optimum time if D is known only to +-25 %?
-    p = mm.predict(r.best_scene, ranges={"dispersion_coefficient": (1.5, 2.5)}, samples=200,
-                   seed=1)
+    p = mm.predict(r.best_scene, ranges={"dispersion_coefficient": (1.5, 2.5)}, samples=200, seed=1)
     print("best design with D in [1.5, 2.5] cm^2/min:")
     print("  " + p.summary().replace("\n", "\n  "))
 

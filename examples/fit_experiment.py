@@ -34,30 +34,39 @@ REPEATS = 5
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("output_dir", nargs="?", default=None,
-                    help="where to write (default: a temp dir)")
-    ap.add_argument("--output-dir", dest="output_dir_opt", default=None,
-                    help="the same, as an option")
+    ap.add_argument(
+        "output_dir", nargs="?", default=None, help="where to write (default: a temp dir)"
+    )
+    ap.add_argument(
+        "--output-dir", dest="output_dir_opt", default=None, help="the same, as an option"
+    )
     args = ap.parse_args(argv[1:])
     where = args.output_dir_opt or args.output_dir
     out = Path(where) if where else Path(tempfile.mkdtemp(prefix="markovmix-fit-"))
     out.mkdir(parents=True, exist_ok=True)
 
     # 1. the rates from the thin-layer velocities: nu = V dt / dx, dt = 0.1 min, dx = 1 cm
-    rates = {pair: segregation_rate(V, 0.1, 1.0)
-             for pair, V in {"12": 2.1, "13": 2.95, "23": 1.1}.items()}
-    print("rates from the thin-layer velocities: "
-          + ", ".join(f"nu{k} = {v:.3g}" for k, v in rates.items()))
+    rates = {
+        pair: segregation_rate(V, 0.1, 1.0)
+        for pair, V in {"12": 2.1, "13": 2.95, "23": 1.1}.items()
+    }
+    print(
+        "rates from the thin-layer velocities: "
+        + ", ".join(f"nu{k} = {v:.3g}" for k, v in rates.items())
+    )
 
     # 2. synthetic photographs every 30 s (5 transitions) for 10 min, 5 repeats each
     truth = load_scene("paper-experiment")
     dt = truth.transition_duration
-    data = synthesize(truth, range(5, 101, 5), sd=SD, rng=np.random.default_rng(SEED),
-                      repeats=REPEATS)
+    data = synthesize(
+        truth, range(5, 101, 5), sd=SD, rng=np.random.default_rng(SEED), repeats=REPEATS
+    )
     csv_path = out / "measurements.csv"
     data.write_csv(csv_path, transition_duration=dt)
-    print(f"wrote {csv_path}: {data.n} points (sd {SD}) at {len(data.steps)} times, "
-          f"{REPEATS} repeats, true d = {truth.dispersion}")
+    print(
+        f"wrote {csv_path}: {data.n} points (sd {SD}) at {len(data.steps)} times, "
+        f"{REPEATS} repeats, true d = {truth.dispersion}"
+    )
 
     # 3. fit d from a wrong start, reading the CSV back as a user would
     start = load_scene({**truth.model_dump(), "dispersion": 0.1})
@@ -65,8 +74,10 @@ def main(argv: list[str]) -> int:
     result = fit(start, measured, ["dispersion"])
     print(result.summary())
     d, se = result.parameters["dispersion"], result.standard_errors["dispersion"]
-    print(f"d = {d:.4f} +- {se:.4f} (95 % interval {d - 1.96 * se:.4f} .. {d + 1.96 * se:.4f}; "
-          f"true {truth.dispersion}, off by {(d - truth.dispersion) / se:+.2f} standard errors)")
+    print(
+        f"d = {d:.4f} +- {se:.4f} (95 % interval {d - 1.96 * se:.4f} .. {d + 1.96 * se:.4f}; "
+        f"true {truth.dispersion}, off by {(d - truth.dispersion) / se:+.2f} standard errors)"
+    )
     write_json(out / "fit.json", result.to_dict())
     print(f"wrote {out / 'fit.json'}")
 

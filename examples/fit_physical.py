@@ -22,8 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from markovmix.export import atomic_write, write_json
-from markovmix.physical import Layer, PhysicalScene
 from markovmix.physfit import fit_physical, synthesize_physical
+from markovmix.physical import Layer, PhysicalScene
 from markovmix.spec import Component
 
 TRUTH = {"dispersion_coefficient": 1.2, "segregation_velocities[0][1]": 2.0}
@@ -32,12 +32,21 @@ TRUTH = {"dispersion_coefficient": 1.2, "segregation_velocities[0][1]": 2.0}
 def bed(name: str, fine_cm: float, D: float, V: float) -> PhysicalScene:
     """A 10 cm bed, fine_cm of fine on top of coarse, at 20 cells, dt 0.025 min."""
     return PhysicalScene(
-        name=name, components=[Component(name="fine"), Component(name="coarse")],
-        height=10.0, cells=20, dispersion_coefficient=D,
-        segregation_velocities=[[0.0, V], [0.0, 0.0]], dt=0.025,
-        initial_layers=[Layer(component="fine", thickness=fine_cm),
-                        Layer(component="coarse", thickness=10.0 - fine_cm)],
-        duration=10.0, time_unit="min", length_unit="cm")
+        name=name,
+        components=[Component(name="fine"), Component(name="coarse")],
+        height=10.0,
+        cells=20,
+        dispersion_coefficient=D,
+        segregation_velocities=[[0.0, V], [0.0, 0.0]],
+        dt=0.025,
+        initial_layers=[
+            Layer(component="fine", thickness=fine_cm),
+            Layer(component="coarse", thickness=10.0 - fine_cm),
+        ],
+        duration=10.0,
+        time_unit="min",
+        length_unit="cm",
+    )
 
 
 def main(argv: list[str]) -> int:
@@ -50,24 +59,32 @@ def main(argv: list[str]) -> int:
     D, V = TRUTH.values()
     runs = [(bed("mixing", 3.0, D, V), f"repeat {r + 1}") for r in range(3)]
     runs.append((bed("thin-layer", 1.0, D, V), "thin layer"))
-    experiments = [(sc, synthesize_physical(sc, photos, layers, sd=0.03, rng=rng, source=label))
-                   for sc, label in runs]
+    experiments = [
+        (sc, synthesize_physical(sc, photos, layers, sd=0.03, rng=rng, source=label))
+        for sc, label in runs
+    ]
     # start the fit away from the truth: the scenes the user would write before fitting
-    start = [(sc.replace(dispersion_coefficient=0.5, segregation_velocities=[[0, 1.0], [0, 0]]),
-              data) for sc, data in experiments]
+    start = [
+        (sc.replace(dispersion_coefficient=0.5, segregation_velocities=[[0, 1.0], [0, 0]]), data)
+        for sc, data in experiments
+    ]
     r = fit_physical(start, ["dispersion_coefficient", "segregation_velocities[0][1]"])
     print(r.summary())
     inside = {k: r.intervals[k][0] <= TRUTH[k] <= r.intervals[k][1] for k in TRUTH}
-    print("truth inside the 95 % profile-likelihood intervals: "
-          + ", ".join(f"{k} {v}" for k, v in inside.items()))
+    print(
+        "truth inside the 95 % profile-likelihood intervals: "
+        + ", ".join(f"{k} {v}" for k, v in inside.items())
+    )
     ot = r.optimum_time
-    print(f"predicted optimum mixing time {ot['value']:.3f} min, 95 % "
-          f"[{ot['interval'][0]:.3f}, {ot['interval'][1]:.3f}] min")
+    print(
+        f"predicted optimum mixing time {ot['value']:.3f} min, 95 % "
+        f"[{ot['interval'][0]:.3f}, {ot['interval'][1]:.3f}] min"
+    )
     if args.output_dir:
         out = Path(args.output_dir)
         out.mkdir(parents=True, exist_ok=True)
         entries = []
-        for i, ((sc, data), (sc0, _)) in enumerate(zip(experiments, start)):
+        for i, ((_, data), (sc0, _)) in enumerate(zip(experiments, start)):
             text = sc0.to_json()
             atomic_write(out / f"scene{i}.json", lambda f, t=text: f.write(t))
             data.write_csv(out / f"data{i}.csv")
@@ -76,9 +93,11 @@ def main(argv: list[str]) -> int:
         write_json(out / "fit.json", r.to_dict())
         fitted = r.scene.to_json()
         atomic_write(out / "fitted.json", lambda f: f.write(fitted))
-        print(f"wrote {out}/manifest.json, data0..3.csv, fit.json, fitted.json; the same fit: "
-              f"markovmix fit {out}/manifest.json --free dispersion_coefficient "
-              "--free segregation_velocities[0][1]")
+        print(
+            f"wrote {out}/manifest.json, data0..3.csv, fit.json, fitted.json; the same fit: "
+            f"markovmix fit {out}/manifest.json --free dispersion_coefficient "
+            "--free segregation_velocities[0][1]"
+        )
     return 0
 
 

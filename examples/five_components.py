@@ -55,8 +55,11 @@ def main(argv: list[str] | None = None) -> None:
 
     a = simulate(in_code, store_states=True)
     b = simulate(from_json, store_states=True)
-    same = (np.array_equal(a.states, b.states) and np.array_equal(a.sigma, b.sigma)
-            and a.optimum == b.optimum)
+    same = (
+        np.array_equal(a.states, b.states)
+        and np.array_equal(a.sigma, b.sigma)
+        and a.optimum == b.optimum
+    )
     print(f"identical results from code and JSON: {same}")
     print(a.summary())
     print(f"component optima (transitions): {a.optimum_components}")

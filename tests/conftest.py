@@ -10,12 +10,18 @@ sys.path.insert(0, os.path.dirname(__file__))  # tests/strategies.py
 settings.register_profile(
     "default", max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
 )
-settings.register_profile("ci", max_examples=60, deadline=None,
-                          suppress_health_check=[HealthCheck.too_slow], derandomize=True)
+settings.register_profile(
+    "ci",
+    max_examples=60,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+    derandomize=True,
+)
 # CI (CI=true) replays the same derandomized examples on every run, so a landing never hangs on
 # a lucky draw; local runs keep exploring new examples. HYPOTHESIS_PROFILE overrides both.
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE",
-                                    "ci" if os.environ.get("CI") else "default"))
+settings.load_profile(
+    os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "default")
+)
 
 
 @pytest.fixture(autouse=True)

@@ -26,9 +26,11 @@ def states(draw, n: int, m: int, tiny: bool = True) -> np.ndarray:
         st.lists(
             st.lists(
                 st.one_of(*values),
-                min_size=n, max_size=n,
+                min_size=n,
+                max_size=n,
             ),
-            min_size=m, max_size=m,
+            min_size=m,
+            max_size=m,
         )
     )
     S = np.array(raw, dtype=float).T.reshape(n, m)
@@ -46,7 +48,7 @@ def layered_states(draw, n: int, m: int) -> np.ndarray:
     order = draw(st.permutations(range(n)))
     S = np.zeros((n, m))
     for k, a in enumerate(order):
-        S[a, bounds[k]:bounds[k + 1]] = 1.0
+        S[a, bounds[k] : bounds[k + 1]] = 1.0
     S[:, S.sum(axis=0) == 0] = 0.0
     empty = S.sum(axis=0) == 0
     S[order[-1], empty] = 1.0
@@ -90,8 +92,14 @@ def rates(draw, n: int, d: float, at_boundary: bool | None = None) -> np.ndarray
 
 
 @st.composite
-def chains(draw, max_n: int = MAX_N, max_m: int = MAX_M, min_n: int = 1, layered: bool = False,
-           tiny: bool = True):
+def chains(
+    draw,
+    max_n: int = MAX_N,
+    max_m: int = MAX_M,
+    min_n: int = 1,
+    layered: bool = False,
+    tiny: bool = True,
+):
     """(S, nu, d) for a random valid scene (``tiny``: allow 1e-300 entries in the state)."""
     n = draw(st.integers(min_n, max_n))
     m = draw(st.integers(1, max_m))

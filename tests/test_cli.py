@@ -17,9 +17,21 @@ def test_run_prints_summary_and_writes_json(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "optimum after 20 transitions" in text
     data = json.loads(out.read_text())
-    assert set(data) == {"scene", "steps", "components", "sigma", "sigma_mixture", "optimum",
-                         "final_state", "backend", "measure", "measure_values",
-                         "measure_mixture", "optimum_details", "tolerance"}
+    assert set(data) == {
+        "scene",
+        "steps",
+        "components",
+        "sigma",
+        "sigma_mixture",
+        "optimum",
+        "final_state",
+        "backend",
+        "measure",
+        "measure_values",
+        "measure_mixture",
+        "optimum_details",
+        "tolerance",
+    }
     assert data["backend"] in ("numpy", "numba")
     assert data["measure"] == "sigma"
     assert data["measure_values"] == data["sigma"]  # the default measure is the paper's sigma
@@ -51,13 +63,17 @@ def test_validate_and_schema(capsys):
 
 def bad_scene(tmp_path):
     f = tmp_path / "bad.json"
-    f.write_text(json.dumps({
-        "components": [{"name": "a"}, {"name": "b"}],
-        "segregation_rates": [[0, 0.2], [0.3, 0]],
-        "dispersion": 0.2,
-        "initial_state": [[1, 0.4], [0, 0.4]],
-        "steps": 10,
-    }))
+    f.write_text(
+        json.dumps(
+            {
+                "components": [{"name": "a"}, {"name": "b"}],
+                "segregation_rates": [[0, 0.2], [0.3, 0]],
+                "dispersion": 0.2,
+                "initial_state": [[1, 0.4], [0, 0.4]],
+                "steps": 10,
+            }
+        )
+    )
     return f
 
 
@@ -94,10 +110,15 @@ def test_error_paths(args, text, capsys):
     assert text in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("args", [["run", "paper-ternary", "--steps", "-1"],
-                                  ["run", "paper-ternary", "--steps", "ten"],
-                                  ["run", "paper-ternary", "--substeps", "0"],
-                                  ["frobnicate"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["run", "paper-ternary", "--steps", "-1"],
+        ["run", "paper-ternary", "--steps", "ten"],
+        ["run", "paper-ternary", "--substeps", "0"],
+        ["frobnicate"],
+    ],
+)
 def test_argument_errors_exit_2(args, capsys):
     with pytest.raises(SystemExit) as info:
         main(args)
@@ -107,12 +128,19 @@ def test_argument_errors_exit_2(args, capsys):
 
 def test_console_script_end_to_end(tmp_path):
     """What the README tells a user to run, as a real process."""
-    proc = subprocess.run([sys.executable, "-m", "markovmix", "run", "paper-ternary"],
-                          capture_output=True, text=True, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "markovmix", "run", "paper-ternary"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "whole mixture: optimum after 20 transitions" in proc.stdout
-    proc = subprocess.run([sys.executable, "-m", "markovmix", "run",
-                           str(tmp_path / "missing.json")],
-                          capture_output=True, text=True, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "markovmix", "run", str(tmp_path / "missing.json")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "no such file" in proc.stderr

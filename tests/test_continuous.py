@@ -116,8 +116,7 @@ def test_chain_converges_to_the_ode_at_first_order_in_dt(reference):
 def test_chain_scene_with_transition_duration_gives_the_same_ode():
     chain = load_scene("paper-experiment")
     a = solve_continuous(chain, method="LSODA", rtol=1e-9, atol=1e-11)
-    b = solve_continuous(paper_experiment(7), method="LSODA", rtol=1e-9, atol=1e-11,
-                         t_eval=a.time)
+    b = solve_continuous(paper_experiment(7), method="LSODA", rtol=1e-9, atol=1e-11, t_eval=a.time)
     assert a.time.size == 101 and a.time[-1] == pytest.approx(10.0)
     np.testing.assert_allclose(a.states, b.states, atol=1e-8)
     # the continuum optimum is near the chain's (2 min at dt = 0.1 min, an O(dt) shift)

@@ -35,10 +35,16 @@ H, D, V, TOP = 10.0, 1.0, 2.0, 3.0
 
 
 def bed(m: int, rule: str = "proportional", duration: float = 1.0) -> PhysicalScene:
-    return PhysicalScene(components=[{"name": "coarse"}, {"name": "fine"}], height=H,
-                         cells=m, dispersion_coefficient=D, segregation_velocities=[[0, V], [0, 0]],
-                         initial_layers=[["fine", TOP], ["coarse", H - TOP]], duration=duration,
-                         rule=rule)
+    return PhysicalScene(
+        components=[{"name": "coarse"}, {"name": "fine"}],
+        height=H,
+        cells=m,
+        dispersion_coefficient=D,
+        segregation_velocities=[[0, V], [0, 0]],
+        initial_layers=[["fine", TOP], ["coarse", H - TOP]],
+        duration=duration,
+        rule=rule,
+    )
 
 
 def logistic_cell_averages(m: int) -> np.ndarray:
@@ -70,18 +76,23 @@ def cole_hopf_cell_averages(m: int, t: float, terms: int = 200) -> np.ndarray:
     """
     k = V / (2 * D)
     pieces = [(0.0, TOP, 1.0, -k), (TOP, H, np.exp(-2 * k * TOP), k)]  # c e^{r z} on [a, b]
-    A, B = np.linalg.solve([[1.0, 1.0], [np.exp(k * H), np.exp(-k * H)]],
-                           [1.0, np.exp(k * (H - 2 * TOP))])
+    A, B = np.linalg.solve(
+        [[1.0, 1.0], [np.exp(k * H), np.exp(-k * H)]], [1.0, np.exp(k * (H - 2 * TOP))]
+    )
     kn = np.arange(1, terms + 1) * np.pi / H
 
     def sine_integral(c, r, a, b):  # int_a^b c e^{r z} sin(kn z) dz
         def F(z):
-            return (c * np.exp(r * z) * (r * np.sin(kn * z) - kn * np.cos(kn * z))
-                    / (r * r + kn * kn))
+            return (
+                c * np.exp(r * z) * (r * np.sin(kn * z) - kn * np.cos(kn * z)) / (r * r + kn * kn)
+            )
+
         return F(b) - F(a)
 
-    bn = sum(sine_integral(c, r, a, b) - sine_integral(A, k, a, b) - sine_integral(B, -k, a, b)
-             for a, b, c, r in pieces) * (2 / H)
+    bn = sum(
+        sine_integral(c, r, a, b) - sine_integral(A, k, a, b) - sine_integral(B, -k, a, b)
+        for a, b, c, r in pieces
+    ) * (2 / H)
     z = np.linspace(0.0, H, m + 1)
     decay = np.exp(-D * (k * k + kn * kn) * t)
     phi = A * np.exp(k * z) + B * np.exp(-k * z) + np.sin(np.outer(z, kn)) @ (bn * decay)
@@ -97,8 +108,15 @@ LEVELS = (10, 20, 40, 80, 160, 320)
 
 
 def steady_errors(scheme: str, rule: str = "proportional") -> np.ndarray:
-    return np.array([np.abs(solve_steady(bed(m, rule), model="continuous", scheme=scheme)
-                            .state[0] - logistic_cell_averages(m)).max() for m in LEVELS])
+    return np.array(
+        [
+            np.abs(
+                solve_steady(bed(m, rule), model="continuous", scheme=scheme).state[0]
+                - logistic_cell_averages(m)
+            ).max()
+            for m in LEVELS
+        ]
+    )
 
 
 def test_the_oracles_agree_with_each_other_and_keep_the_volume():
@@ -115,15 +133,15 @@ def test_the_oracles_agree_with_each_other_and_keep_the_volume():
     np.testing.assert_allclose(np.delete(X, [2, 3]), [0, 0] + [1] * 6, atol=1e-12)
     assert X[2] + X[3] == pytest.approx(1.0, abs=1e-12) and 0.04 < X[2] < 0.07
     # the slowest mode decays at D (k^2 + (pi/H)^2) = 1.1: 1e-9 of it is left at t = 20
-    np.testing.assert_allclose(cole_hopf_cell_averages(40, 20.0), logistic_cell_averages(40),
-                               atol=1e-8)
+    np.testing.assert_allclose(
+        cole_hopf_cell_averages(40, 20.0), logistic_cell_averages(40), atol=1e-8
+    )
 
 
 def test_upwind_steady_state_converges_at_first_order_to_the_logistic_profile():
     e = steady_errors("upwind")
     # an independent script measured 0.112, 0.077, 0.047, 0.026, 0.013, 0.0069
-    np.testing.assert_allclose(e, [0.1117, 0.07748, 0.04672, 0.02556, 0.01342, 0.006886],
-                               rtol=2e-3)
+    np.testing.assert_allclose(e, [0.1117, 0.07748, 0.04672, 0.02556, 0.01342, 0.006886], rtol=2e-3)
     p = orders(e)  # measured 0.53, 0.73, 0.87, 0.93, 0.96: first order, pre-asymptotic at first
     assert np.all(np.diff(p) > 0) and 0.95 < p[-1] < 1.05
 
@@ -137,17 +155,29 @@ def test_muscl_steady_state_converges_at_second_order_to_the_logistic_profile():
     np.testing.assert_allclose(steady_errors("muscl", "pairwise"), e, rtol=1e-9)
 
 
-@pytest.mark.parametrize("scheme, levels, low, high", [
-    ("upwind", (40, 80, 160, 320), 0.84, 1.02),  # measured 0.85, 0.92, 0.96
-    ("muscl", (20, 40, 80, 160, 320), 1.75, 2.25),  # measured 1.93, 2.13, 1.92, 1.80
-])
+@pytest.mark.parametrize(
+    "scheme, levels, low, high",
+    [
+        ("upwind", (40, 80, 160, 320), 0.84, 1.02),  # measured 0.85, 0.92, 0.96
+        ("muscl", (20, 40, 80, 160, 320), 1.75, 2.25),  # measured 1.93, 2.13, 1.92, 1.80
+    ],
+)
 def test_time_dependent_solution_converges_at_the_scheme_order(scheme, levels, low, high):
     errors = []
     for m in levels:
-        r = solve_continuous(bed(m, duration=2.0), t_eval=np.array([0.0, 0.5, 2.0]),
-                             scheme=scheme, rtol=1e-10, atol=1e-12)
-        errors.append(max(np.abs(r.states[i, 0] - cole_hopf_cell_averages(m, t)).max()
-                          for i, t in ((1, 0.5), (2, 2.0))))
+        r = solve_continuous(
+            bed(m, duration=2.0),
+            t_eval=np.array([0.0, 0.5, 2.0]),
+            scheme=scheme,
+            rtol=1e-10,
+            atol=1e-12,
+        )
+        errors.append(
+            max(
+                np.abs(r.states[i, 0] - cole_hopf_cell_averages(m, t)).max()
+                for i, t in ((1, 0.5), (2, 2.0))
+            )
+        )
     p = orders(errors)
     assert np.all(p >= low) and np.all(p <= high), p
 
@@ -155,12 +185,14 @@ def test_time_dependent_solution_converges_at_the_scheme_order(scheme, levels, l
 def test_muscl_keeps_cells_full_volumes_and_bounds_on_the_ternary_experiment():
     for rule in ("proportional", "pairwise"):
         sc = paper_experiment(14).replace(rule=rule)
-        r = solve_continuous(sc, scheme="muscl", t_eval=np.linspace(0, 10, 41), rtol=1e-8,
-                             atol=1e-11)
+        r = solve_continuous(
+            sc, scheme="muscl", t_eval=np.linspace(0, 10, 41), rtol=1e-8, atol=1e-11
+        )
         X = r.states
         np.testing.assert_allclose(X.sum(axis=1), 1.0, atol=1e-13)  # full: exactly, by the flux
-        np.testing.assert_allclose(X.sum(axis=2), np.broadcast_to(X[0].sum(axis=1), X.shape[:2]),
-                                   atol=1e-10)
+        np.testing.assert_allclose(
+            X.sum(axis=2), np.broadcast_to(X[0].sum(axis=1), X.shape[:2]), atol=1e-10
+        )
         # in [0, 1] to the solver's absolute tolerance (no new extrema from the faces)
         assert X.min() > -1e-10 and X.max() < 1 + 1e-10
 
@@ -197,8 +229,12 @@ def test_the_chain_converges_to_the_exact_solution_at_first_order(backend, rule)
         sc = bed(m, rule=rule, duration=2.0).replace(dt=dt).to_scene()
         k = [round(0.5 / dt), round(2.0 / dt)]
         X = mm.simulate(sc, store_states=True, backend=backend).states
-        errors.append(max(np.abs(X[kk, 0] - cole_hopf_cell_averages(m, t)).max()
-                          for kk, t in zip(k, (0.5, 2.0))))
+        errors.append(
+            max(
+                np.abs(X[kk, 0] - cole_hopf_cell_averages(m, t)).max()
+                for kk, t in zip(k, (0.5, 2.0))
+            )
+        )
     p = orders(errors)
     assert np.all(np.diff(p) > 0) and 0.88 < p[-1] < 1.02, p
     assert errors[-1] < 0.013

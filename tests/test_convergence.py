@@ -84,8 +84,9 @@ def test_fine_cells_resolve_more_variance_than_the_coarse_layers():
 
 def test_helpers_and_bad_input():
     assert layer_average(np.arange(12.0).reshape(1, 12), 3).tolist() == [[1.5, 5.5, 9.5]]
-    np.testing.assert_allclose(observed_orders([np.array(1.0), np.array(0.5),
-                                                np.array(0.25)]), [1.0])
+    np.testing.assert_allclose(
+        observed_orders([np.array(1.0), np.array(0.5), np.array(0.25)]), [1.0]
+    )
     np.testing.assert_allclose(observed_orders([4.0, 2.0, 1.0, 0.5]), [1.0, 1.0])
     np.testing.assert_allclose(observed_orders([1.0, 0.5, 0.375]), [2.0])
     assert richardson(2.0, 1.5) == pytest.approx(1.0)
@@ -114,8 +115,13 @@ def test_chain_level_tends_to_the_continuous_level_at_first_order_in_dt():
     errs = []
     for n in (2, 4, 8, 16):
         lv = run_level(p, 7, dt=0.1 / n, times=(1.0, 2.0))
-        errs.append([abs(lv.optimum_time - ref.optimum_time), abs(lv.sigma_min - ref.sigma_min),
-                     np.abs(lv.profiles - ref.profiles).max()])
+        errs.append(
+            [
+                abs(lv.optimum_time - ref.optimum_time),
+                abs(lv.sigma_min - ref.sigma_min),
+                np.abs(lv.profiles - ref.profiles).max(),
+            ]
+        )
     errs = np.array(errs)
     order = np.log2(errs[:-1] / errs[1:])
     assert np.all(np.abs(order[1:] - 1.0) < 0.03), order
@@ -126,8 +132,9 @@ def test_chain_level_tends_to_the_continuous_level_at_first_order_in_dt():
 
 
 def test_study_of_the_continuous_limit_reports_solver_columns():
-    study = convergence_study(levels=(7, 14, 28), times=(2.0,), method="LSODA", rtol=1e-8,
-                              atol=1e-10)
+    study = convergence_study(
+        levels=(7, 14, 28), times=(2.0,), method="LSODA", rtol=1e-8, atol=1e-10
+    )
     assert [lv.method for lv in study.levels] == ["LSODA"] * 3
     assert "| rhs calls |" in study.to_markdown()
     assert study.orders["sigma_min"].shape == (1,)
@@ -148,16 +155,24 @@ def test_orders_against_the_reference_approach_one(study):
 
 def test_profile_table_numbers_cells_from_1(study):
     # the coarse cells of the table are numbered like the CSV files, 1 = top
-    head = ("| t (min) | component | "
-            + " | ".join(str(j) for j in range(1, study.coarse + 1)) + " |")
+    head = (
+        "| t (min) | component | " + " | ".join(str(j) for j in range(1, study.coarse + 1)) + " |"
+    )
     assert head in study.to_markdown().splitlines()
 
 
 def test_study_with_the_muscl_scheme_converges_at_second_order():
     # measured at 14/28/56 (rtol 1e-8): optimum time 1.85, sigma_min 2.12, profiles at
     # t = 2 min 1.62 (still pre-asymptotic: 2.2 to 2.4 against a fine reference, docs)
-    study = convergence_study(levels=(14, 28, 56), times=(2.0,), method="BDF", rtol=1e-8,
-                              atol=1e-10, scheme="muscl", order=2)
+    study = convergence_study(
+        levels=(14, 28, 56),
+        times=(2.0,),
+        method="BDF",
+        rtol=1e-8,
+        atol=1e-10,
+        scheme="muscl",
+        order=2,
+    )
     assert [lv.scheme for lv in study.levels] == ["muscl"] * 3
     assert study.orders["optimum_time"][0] > 1.8 and study.orders["sigma_min"][0] > 1.8
     assert study.orders["profiles"][0] > 1.5

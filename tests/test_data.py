@@ -36,8 +36,14 @@ def error(text, scene):
 
 def test_round_trip_through_a_file(scene, tmp_path, rng):
     n = 30
-    m = make_measurements(scene, rng.integers(0, 50, n), rng.integers(0, 3, n),
-                          rng.integers(1, 8, n), rng.random(n), rng.random(n) + 0.01)
+    m = make_measurements(
+        scene,
+        rng.integers(0, 50, n),
+        rng.integers(0, 3, n),
+        rng.integers(1, 8, n),
+        rng.random(n),
+        rng.random(n) + 0.01,
+    )
     path = tmp_path / "d.csv"
     m.write_csv(path)
     back = load_measurements(path, scene)
@@ -85,10 +91,12 @@ def test_time_and_step_must_agree(scene):
 
 
 def test_extra_columns_repeats_case_spaces_bom_blank_lines(scene):
-    text = ("\ufeff Step , Component,CELL,Fraction,repeat,note\n"
-            "5, fine ,1,0.5,1,first\n\n"
-            "5,fine,1,0.52,2,second\n"
-            "5.0,coarse,7,0.4,1,\n")
+    text = (
+        "\ufeff Step , Component,CELL,Fraction,repeat,note\n"
+        "5, fine ,1,0.5,1,first\n\n"
+        "5,fine,1,0.52,2,second\n"
+        "5.0,coarse,7,0.4,1,\n"
+    )
     m = parse(text, scene)
     assert m.step.tolist() == [5, 5, 5]
     assert m.component.tolist() == [0, 0, 2]
@@ -199,20 +207,29 @@ def test_make_measurements_uses_the_same_checks(scene):
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-_names = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters=","),
-                 min_size=1, max_size=12).filter(lambda s: s == s.strip() and s.isprintable())
+_names = st.text(
+    st.characters(blacklist_categories=("Cs",), blacklist_characters=","), min_size=1, max_size=12
+).filter(lambda s: s == s.strip() and s.isprintable())
 
 
 @settings(max_examples=40)
-@given(names=st.lists(_names, min_size=1, max_size=4, unique=True), m=st.integers(1, 6),
-       data=st.data())
+@given(
+    names=st.lists(_names, min_size=1, max_size=4, unique=True), m=st.integers(1, 6), data=st.data()
+)
 def test_csv_round_trip_any_names(names, m, data):
     """Whatever names a scene allows (quotes, unicode, spaces inside), write -> read is identity."""
     N = len(names)
     state = [[1.0 if a == 0 else 0.0 for _ in range(m)] for a in range(N)]
-    scene = load_scene({"components": [{"name": n} for n in names],
-                        "segregation_rates": [[0.0] * N for _ in range(N)], "dispersion": 0.1,
-                        "initial_state": state, "steps": 1, "transition_duration": 0.25})
+    scene = load_scene(
+        {
+            "components": [{"name": n} for n in names],
+            "segregation_rates": [[0.0] * N for _ in range(N)],
+            "dispersion": 0.1,
+            "initial_state": state,
+            "steps": 1,
+            "transition_duration": 0.25,
+        }
+    )
     n = data.draw(st.integers(1, 15))
     ints = lambda lo, hi: data.draw(st.lists(st.integers(lo, hi), min_size=n, max_size=n))  # noqa: E731
     fr = data.draw(st.lists(st.floats(-0.5, 1.5), min_size=n, max_size=n))

@@ -46,8 +46,9 @@ def assert_agree(a, b):
 @given(chains(), st.integers(0, 40), st.integers(1, 3))
 def test_backends_agree_on_random_scenes(chain, steps, substeps):
     S0, nu, d = chain
-    a, b = both(S0[None], nu[None], np.array([d]), steps, substeps=substeps,
-                observe=Observe(states="all"))
+    a, b = both(
+        S0[None], nu[None], np.array([d]), steps, substeps=substeps, observe=Observe(states="all")
+    )
     assert_agree(a, b)
 
 
@@ -73,14 +74,15 @@ def test_backends_agree_on_a_threaded_batch(rng):
     assert_agree(a, b)
 
 
-@pytest.mark.parametrize("m", [SMALL, SMALL + 1, BLOCK, BLOCK + 1, BLOCK + 2, BLOCK + 3,
-                               3 * BLOCK + 7])
+@pytest.mark.parametrize(
+    "m", [SMALL, SMALL + 1, BLOCK, BLOCK + 1, BLOCK + 2, BLOCK + 3, 3 * BLOCK + 7]
+)
 def test_blocked_sweep_agrees_at_block_edges(m, rng):
     """Scenes above SMALL cells take the blocked sweep: every block boundary must carry the
     flux and the rebalance exactly as the one-block path does."""
     n = 4
     S0 = rng.random((1, n, m)) ** 3
-    S0[0, 1, m // 3:m // 2] = 0.0  # a zero stretch crossing blocks
+    S0[0, 1, m // 3 : m // 2] = 0.0  # a zero stretch crossing blocks
     S0 /= S0.sum(axis=1, keepdims=True)
     nu = np.triu(rng.random((1, n, n)), 1) * 0.25
     a, b = both(S0, nu, np.array([0.2]), 30, observe=Observe(states=(0, 1, 29, 30)))
@@ -97,23 +99,35 @@ def test_layer_observation_agrees_and_averages_the_cells(layers, rng):
     a, b = both(S0, nu, np.array([0.1, 0.3]), 40, observe=obs)
     assert_agree(a, b)
     assert a.states.shape == (3, 2, 3, layers)
-    full = march(S0, nu, np.array([0.1, 0.3]), 40, backend="numpy",
-                 observe=Observe(states=(0, 5, 40)))
+    full = march(
+        S0, nu, np.array([0.1, 0.3]), 40, backend="numpy", observe=Observe(states=(0, 5, 40))
+    )
     blocks = engine.layer_average(full.states, layers)
     np.testing.assert_allclose(a.states, blocks, rtol=0, atol=1e-15)
     # sigma of the layer averages: the sigma of the averaged states
-    np.testing.assert_allclose(a.sigma[[0, 5, 40]], np.std(blocks, axis=-1), rtol=0,
-                               atol=1e-15)
+    np.testing.assert_allclose(a.sigma[[0, 5, 40]], np.std(blocks, axis=-1), rtol=0, atol=1e-15)
 
 
 def test_nothing_is_stored_that_was_not_asked_for():
     c = mm.compile_scene(mm.load_scene("paper-ternary"))
     for backend in ("numpy", "numba"):
-        r = march(c.state[None], c.nu[None], np.array([c.d]), 50,
-                  observe=Observe(sigma=False), backend=backend)
+        r = march(
+            c.state[None],
+            c.nu[None],
+            np.array([c.d]),
+            50,
+            observe=Observe(sigma=False),
+            backend=backend,
+        )
         assert r.sigma is None and r.states is None and r.state_steps.size == 0
-        r = march(c.state[None], c.nu[None], np.array([c.d]), 50,
-                  observe=Observe(sigma=False, states=[50, 10, 10]), backend=backend)
+        r = march(
+            c.state[None],
+            c.nu[None],
+            np.array([c.d]),
+            50,
+            observe=Observe(sigma=False, states=[50, 10, 10]),
+            backend=backend,
+        )
         assert r.sigma is None
         assert r.state_steps.tolist() == [10, 50] and r.states.shape == (2, 1, 3, 7)
         np.testing.assert_array_equal(r.states[-1], r.final)
@@ -140,8 +154,15 @@ def outside(rng, n, m, d, scale):
 
 def first_violation(S, nu, d, backend):
     try:
-        march(S[None], nu[None], np.array([d]), 200, check=True, backend=backend,
-              names=[f"c{a}" for a in range(S.shape[0])])
+        march(
+            S[None],
+            nu[None],
+            np.array([d]),
+            200,
+            check=True,
+            backend=backend,
+            names=[f"c{a}" for a in range(S.shape[0])],
+        )
     except mm.ValidityError as exc:
         return exc
     return None
@@ -172,11 +193,17 @@ def test_validity_errors_are_the_same_on_both_backends(kind):
             continue
         raised += 1
         assert b is not None, seed
-        assert (a.transition, a.cell, a.component, a.batch) == (b.transition, b.cell,
-                                                               b.component, b.batch), seed
+        assert (a.transition, a.cell, a.component, a.batch) == (
+            b.transition,
+            b.cell,
+            b.component,
+            b.batch,
+        ), seed
         assert b.value == pytest.approx(a.value, abs=1e-12)
-        assert str(a).split(" is ")[0].split(" a fraction of ")[0] == \
-            str(b).split(" is ")[0].split(" a fraction of ")[0]
+        assert (
+            str(a).split(" is ")[0].split(" a fraction of ")[0]
+            == str(b).split(" is ")[0].split(" a fraction of ")[0]
+        )
         assert kind in str(a) or (kind == "diagonal" and "stay probability" in str(a))
     assert raised >= 5  # the comparison was made, not skipped
 
@@ -197,11 +224,14 @@ def test_validity_error_names_the_scene_of_a_batch(rng):
 
 
 def test_auto_takes_numpy_for_a_short_run_in_a_fresh_process():
-    code = ("import markovmix as mm; r = mm.simulate(mm.load_scene('paper-ternary')); "
-            "import sys; print(r.backend, 'markovmix._compiled' in sys.modules, "
-            "'numba' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.split()
+    code = (
+        "import markovmix as mm; r = mm.simulate(mm.load_scene('paper-ternary')); "
+        "import sys; print(r.backend, 'markovmix._compiled' in sys.modules, "
+        "'numba' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout.split()
     assert out == ["numpy", "False", "False"]  # numba is not even imported
 
 
@@ -224,21 +254,23 @@ try:
 except mm.MarkovmixError as exc:
     print("refused:", exc)
 """
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.splitlines()
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout.splitlines()
     assert out[0] == "numpy 20 1"
     assert out[1].startswith("refused: backend 'numba'") and "install numba" in out[1]
 
 
 def test_compiled_code_is_cached_for_the_next_process():
-    code = ("import markovmix as mm; from markovmix import _compiled as c; "
-            "mm.simulate(mm.load_scene('binary'), backend='numba'); "
-            "print(sum(c.run_serial.stats.cache_hits.values()), "
-            "sum(c.run_serial.stats.cache_misses.values()))")
+    code = (
+        "import markovmix as mm; from markovmix import _compiled as c; "
+        "mm.simulate(mm.load_scene('binary'), backend='numba'); "
+        "print(sum(c.run_serial.stats.cache_hits.values()), "
+        "sum(c.run_serial.stats.cache_misses.values()))"
+    )
     run = [sys.executable, "-c", code]
     subprocess.run(run, capture_output=True, check=True)  # compiles if nothing was cached
-    hits, misses = subprocess.run(run, capture_output=True, text=True,
-                                  check=True).stdout.split()
+    hits, misses = subprocess.run(run, capture_output=True, text=True, check=True).stdout.split()
     assert (hits, misses) == ("1", "0")
 
 
@@ -247,8 +279,10 @@ def test_result_and_json_record_the_backend(tmp_path):
 
     for backend in ("numpy", "numba"):
         out = tmp_path / f"{backend}.json"
-        assert main(["run", "paper-ternary", "--backend", backend, "--output", str(out),
-                     "--quiet"]) == 0
+        assert (
+            main(["run", "paper-ternary", "--backend", backend, "--output", str(out), "--quiet"])
+            == 0
+        )
         import json
 
         assert json.loads(out.read_text())["backend"] == backend
@@ -260,5 +294,8 @@ def test_simulate_agrees_across_backends_on_the_paper_case():
     b = mm.simulate(scene, backend="numba", store_states=True)
     np.testing.assert_allclose(b.states, a.states, rtol=0, atol=AGREE)
     np.testing.assert_allclose(b.sigma, a.sigma, rtol=0, atol=AGREE)
-    assert a.optimum == b.optimum == {"mixture": 20,
-                                      "components": {"fine": 12, "middle": 41, "coarse": 21}}
+    assert (
+        a.optimum
+        == b.optimum
+        == {"mixture": 20, "components": {"fine": 12, "middle": 41, "coarse": 21}}
+    )

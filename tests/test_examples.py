@@ -17,14 +17,25 @@ from markovmix import load_scene, simulate
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-CHECKED = {"paper_ternary.py", "five_components.py", "binary_reduction.py",
-           "design_paper_experiment.py", "fit_physical.py"}
+CHECKED = {
+    "paper_ternary.py",
+    "five_components.py",
+    "binary_reduction.py",
+    "design_paper_experiment.py",
+    "fit_physical.py",
+}
 
 
 def run_example(name: str, cwd: Path, *args: str) -> str:
     env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.run([sys.executable, str(EXAMPLES / name), *args], cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, str(EXAMPLES / name), *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, f"{name} failed:\n{proc.stdout}\n{proc.stderr}"
     return proc.stdout
 
@@ -83,8 +94,10 @@ def test_fit_physical_recovers_its_truth_and_writes_a_runnable_fit(tmp_path):
 
     out = tmp_path / "out"
     text = run_example("fit_physical.py", tmp_path, "--output-dir", str(out))
-    assert ("truth inside the 95 % profile-likelihood intervals: dispersion_coefficient True, "
-            "segregation_velocities[0][1] True") in text
+    assert (
+        "truth inside the 95 % profile-likelihood intervals: dispersion_coefficient True, "
+        "segregation_velocities[0][1] True"
+    ) in text
     m = re.search(r"optimum mixing time (\S+) min, 95 % \[(\S+), (\S+)\] min", text)
     assert m and float(m.group(2)) < float(m.group(1)) < float(m.group(3))
     fitted = load_physical(out / "fitted.json")
@@ -101,8 +114,9 @@ def test_examples_run_without_figures(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-@pytest.mark.parametrize("name", sorted(p.name for p in EXAMPLES.glob("*.py")
-                                        if p.name not in CHECKED))
+@pytest.mark.parametrize(
+    "name", sorted(p.name for p in EXAMPLES.glob("*.py") if p.name not in CHECKED)
+)
 def test_other_examples_run(tmp_path, name):
     # every example takes --output-dir (the convention of examples/); run as a script
     run_example(name, tmp_path, "--output-dir", str(tmp_path / "out"))
@@ -116,7 +130,9 @@ def test_design_paper_experiment(tmp_path):
     text = run_example("design_paper_experiment.py", tmp_path, "--output-dir", str(tmp_path))
     fig = tmp_path / "design-paper-experiment.png"
     best = mm.design(paper_experiment(28), repeats=4).best
-    assert (f"best: {' / '.join(best['order'])} x{best['repeats']}, sigma "
-            f"{best['min_mixture']:.4g} at {best['optimum_time']:g} min") in text
+    assert (
+        f"best: {' / '.join(best['order'])} x{best['repeats']}, sigma "
+        f"{best['min_mixture']:.4g} at {best['optimum_time']:g} min"
+    ) in text
     assert "(200 of 200 draws of dispersion_coefficient valid)" in text
     assert fig.read_bytes().startswith(PNG_MAGIC)

@@ -54,8 +54,9 @@ def test_csv_state_table_is_tidy_and_round_trips_exactly(tmp_path, ternary):
     np.testing.assert_array_equal(back, ternary.states)  # repr floats: bit-exact
     # cells are numbered 1..m from the top: the fine component starts in cell 1 only
     first = [r for r in rows if r[0] == "0" and r[1] == "fine"]
-    assert [(r[2], float(r[3])) for r in first] == [(str(j), 1.0 if j == 1 else 0.0)
-                                                    for j in range(1, m + 1)]
+    assert [(r[2], float(r[3])) for r in first] == [
+        (str(j), 1.0 if j == 1 else 0.0) for j in range(1, m + 1)
+    ]
 
 
 def test_csv_sigma_table_beside_it(tmp_path, ternary, timed):
@@ -94,11 +95,16 @@ def test_csv_needs_states(tmp_path):
 
 
 def _scene_named(names: list[str]) -> Scene:
-    return Scene.model_validate({
-        "name": "clash", "components": [{"name": n} for n in names],
-        "segregation_rates": [[0, 0.2], [0, 0]], "dispersion": 0.1,
-        "initial_state": [[1, 0, 0], [0, 1, 1]], "steps": 10,
-    })
+    return Scene.model_validate(
+        {
+            "name": "clash",
+            "components": [{"name": n} for n in names],
+            "segregation_rates": [[0, 0.2], [0, 0]],
+            "dispersion": 0.1,
+            "initial_state": [[1, 0, 0], [0, 1, 1]],
+            "steps": 10,
+        }
+    )
 
 
 def test_component_name_clashing_with_a_sigma_column(tmp_path, capsys):
@@ -223,8 +229,9 @@ def test_cli_csv_output(tmp_path, capsys):
 
 def test_cli_csv_output_refuses_a_huge_table_before_the_run(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(export, "MAX_CSV_ROWS", 1000)
-    assert main(["run", "paper-ternary", "--steps", "100",
-                 "--output", str(tmp_path / "r.csv")]) == 2
+    assert (
+        main(["run", "paper-ternary", "--steps", "100", "--output", str(tmp_path / "r.csv")]) == 2
+    )
     assert "rows" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
 
@@ -269,8 +276,9 @@ def test_to_xarray(timed):
     ds = timed.to_xarray()
     assert list(ds["component"].values) == ["fine", "middle", "coarse"]
     assert list(ds["cell"].values) == list(range(1, 8))
-    np.testing.assert_array_equal(ds["states"].sel(component="coarse", cell=7).values,
-                                  timed.states[:, 2, 6])
+    np.testing.assert_array_equal(
+        ds["states"].sel(component="coarse", cell=7).values, timed.states[:, 2, 6]
+    )
     np.testing.assert_array_equal(ds["time"].values, timed.time)
     assert ds.attrs["time_unit"] == "min" and ds.attrs["optimum_mixture"] == 20
     assert int(ds["sigma_mixture"].argmin(dim="step")) == 20
@@ -383,16 +391,21 @@ def test_progress_bar_redraws_at_most_every_interval(monkeypatch):
         now[0] = t
         bar(k)
     # 0.5: within the delay; 1.0 drawn; 1.2 too soon; 1.6 drawn; 1.7 too soon; the end always
-    assert [ln.split()[3] for ln in stream.getvalue().split("\r")[1:]] == \
-        ["200/1000", "400/1000", "1000/1000"]
+    assert [ln.split()[3] for ln in stream.getvalue().split("\r")[1:]] == [
+        "200/1000",
+        "400/1000",
+        "1000/1000",
+    ]
 
 
 def test_cli_bad_output_paths_exit_2_before_the_run(tmp_path, capsys):
     (tmp_path / "r.sigma.csv").mkdir()
     (tmp_path / "d.json").mkdir()
-    cases = [(tmp_path / "r.csv", "r.sigma.csv, which is a directory"),
-             (tmp_path / "d.json", "is a directory"),
-             (tmp_path / "missing" / "r.npz", "does not exist")]
+    cases = [
+        (tmp_path / "r.csv", "r.sigma.csv, which is a directory"),
+        (tmp_path / "d.json", "is a directory"),
+        (tmp_path / "missing" / "r.npz", "does not exist"),
+    ]
     for out, msg in cases:
         assert main(["run", "paper-ternary", "--output", str(out)]) == 2
         captured = capsys.readouterr()

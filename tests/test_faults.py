@@ -74,7 +74,10 @@ def files(tmp_path):
     r = mm.simulate(mm.load_scene("binary"), steps=20, store_states=True)
     rows = ["step,component,cell,fraction"] + [
         f"{k},{name},{j + 1},{float(r.states[k, a, j])!r}"
-        for k in (5, 20) for a, name in enumerate(r.components) for j in range(7)]
+        for k in (5, 20)
+        for a, name in enumerate(r.components)
+        for j in range(7)
+    ]
     data = tmp_path / "data.csv"
     data.write_text("\n".join(rows) + "\n")
     out = tmp_path / "out"
@@ -90,12 +93,29 @@ def _valid_args(cmd: str, scene: Path, data: Path, out: Path) -> list:
         "validate": ["validate", scene],
         "schema": ["schema"],
         "steady": ["steady", scene, "--output", out / "s.json"],
-        "fit": ["fit", scene, data, "--free", "dispersion", "--output", out / "f.json",
-                "--scene-output", out / "fs.json"],
-        "sweep": ["sweep", scene, "--vary", "dispersion=0.1,0.2", "--output", out / "t.csv",
-                  "-q"],
-        "design": ["design", scene, "--repeats", 2, "--output", out / "d.json",
-                   "--scene-output", out / "b.json", "-q"],
+        "fit": [
+            "fit",
+            scene,
+            data,
+            "--free",
+            "dispersion",
+            "--output",
+            out / "f.json",
+            "--scene-output",
+            out / "fs.json",
+        ],
+        "sweep": ["sweep", scene, "--vary", "dispersion=0.1,0.2", "--output", out / "t.csv", "-q"],
+        "design": [
+            "design",
+            scene,
+            "--repeats",
+            2,
+            "--output",
+            out / "d.json",
+            "--scene-output",
+            out / "b.json",
+            "-q",
+        ],
     }[cmd]
 
 
@@ -106,6 +126,7 @@ def test_every_command_has_probes(files):
 
 
 # -- 1. one error boundary for every command ------------------------------------------
+
 
 def _validation_error() -> ValidationError:
     try:
@@ -160,9 +181,11 @@ def test_boundary_maps_every_failure_of_every_command(monkeypatch, files, cmd, e
 
 
 def test_error_output_is_capped_in_lines_and_length(monkeypatch, files):
-    monkeypatch.setattr(cli, "_cmd_validate",
-                        lambda args: (_ for _ in ()).throw(
-                            mm.MarkovmixError("x" * 10**6 + "\n" + "y\n" * 10**5)))
+    monkeypatch.setattr(
+        cli,
+        "_cmd_validate",
+        lambda args: (_ for _ in ()).throw(mm.MarkovmixError("x" * 10**6 + "\n" + "y\n" * 10**5)),
+    )
     real = cli.build_parser
 
     def build():
@@ -183,27 +206,93 @@ def test_error_output_is_capped_in_lines_and_length(monkeypatch, files):
 # names its valid value, used half of the time so that the fuzz also reaches deep paths
 SLOTS = {
     "run": ["run", "<in:scene>", "--steps", "<num:3>", "--output", "<out:r.json>", "-q"],
-    "plot": ["plot", "<in:scene>", "--steps", "<num:3>", "-o", "<out:figs>", "--format", "svg",
-             "-q"],
+    "plot": [
+        "plot",
+        "<in:scene>",
+        "--steps",
+        "<num:3>",
+        "-o",
+        "<out:figs>",
+        "--format",
+        "svg",
+        "-q",
+    ],
     "validate": ["validate", "<in:scene>"],
     "schema": ["schema", "--physical"],
-    "steady": ["steady", "<in:scene>", "--output", "<out:s.json>", "--substeps", "<num:1>",
-               "--model", "continuous", "--scheme", "muscl"],
-    "fit": ["fit", "<in:scene>", "<in:data>", "--free", "dispersion", "--output", "<out:f.json>",
-            "--bound", "dispersion=0,<num:0.3>", "--scene-output", "<out:fs.json>"],
-    "sweep": ["sweep", "<in:scene>", "--vary", "dispersion=0.1:0.3:<num:3>", "--output",
-              "<out:t.csv>", "--chunk", "<num:2>", "-q"],
-    "design": ["design", "<in:scene>", "--repeats", "<num:2>", "--output", "<out:d.json>",
-               "--scene-output", "<out:b.json>", "-q"],
+    "steady": [
+        "steady",
+        "<in:scene>",
+        "--output",
+        "<out:s.json>",
+        "--substeps",
+        "<num:1>",
+        "--model",
+        "continuous",
+        "--scheme",
+        "muscl",
+    ],
+    "fit": [
+        "fit",
+        "<in:scene>",
+        "<in:data>",
+        "--free",
+        "dispersion",
+        "--output",
+        "<out:f.json>",
+        "--bound",
+        "dispersion=0,<num:0.3>",
+        "--scene-output",
+        "<out:fs.json>",
+    ],
+    "sweep": [
+        "sweep",
+        "<in:scene>",
+        "--vary",
+        "dispersion=0.1:0.3:<num:3>",
+        "--output",
+        "<out:t.csv>",
+        "--chunk",
+        "<num:2>",
+        "-q",
+    ],
+    "design": [
+        "design",
+        "<in:scene>",
+        "--repeats",
+        "<num:2>",
+        "--output",
+        "<out:d.json>",
+        "--scene-output",
+        "<out:b.json>",
+        "-q",
+    ],
 }
 
 
 def _hostile_paths(scene: Path, data: Path, out: Path) -> list[str]:
-    return [str(scene), str(data), "", "/", "/dev/zero", "/dev/null", str(out / "fifo"),
-            str(out / LONG), str(out / (LONG + ".json")), "/proc/self/mem", str(out),
-            str(out / "a\0b.json"), str(out / "missing" / "x.json"), str(scene / "x.json"),
-            str(out / "r.json"), str(out / "r.csv"), str(out / "r.npz"), str(out / "f.svg"),
-            "paper-ternary", "../" * 2000 + "x.json", str(out / "\udcff.json")]
+    return [
+        str(scene),
+        str(data),
+        "",
+        "/",
+        "/dev/zero",
+        "/dev/null",
+        str(out / "fifo"),
+        str(out / LONG),
+        str(out / (LONG + ".json")),
+        "/proc/self/mem",
+        str(out),
+        str(out / "a\0b.json"),
+        str(out / "missing" / "x.json"),
+        str(scene / "x.json"),
+        str(out / "r.json"),
+        str(out / "r.csv"),
+        str(out / "r.npz"),
+        str(out / "f.svg"),
+        "paper-ternary",
+        "../" * 2000 + "x.json",
+        str(out / "\udcff.json"),
+    ]
 
 
 NUMBERS = ["0", "3", "-1", "nan", "inf", "", "auto", "9" * 400, str(10**18), "1e-320"]
@@ -215,8 +304,11 @@ def _fill(slot: str, pick: int, scene: Path, data: Path, out: Path) -> str:
     head, _, rest = slot.partition("<")
     kind, _, valid = rest.rstrip(">").partition(":")
     if pick % 2 == 0:
-        value = {"scene": str(scene), "data": str(data)}.get(valid, str(out / valid)) \
-            if kind != "num" else valid
+        value = (
+            {"scene": str(scene), "data": str(data)}.get(valid, str(out / valid))
+            if kind != "num"
+            else valid
+        )
     else:
         ins = _hostile_paths(scene, data, out)
         pool = {"in": ins, "out": ins[2:], "num": NUMBERS}[kind]  # another command may
@@ -224,10 +316,15 @@ def _fill(slot: str, pick: int, scene: Path, data: Path, out: Path) -> str:
     return head + value
 
 
-@settings(max_examples=100, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(cmd=st.sampled_from(sorted(SLOTS)),
-       picks=st.lists(st.integers(0, 10**6), min_size=10, max_size=10))
+@settings(
+    max_examples=100,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(
+    cmd=st.sampled_from(sorted(SLOTS)),
+    picks=st.lists(st.integers(0, 10**6), min_size=10, max_size=10),
+)
 def test_fuzz_hostile_paths_and_numbers_in_every_slot(files, cmd, picks):
     scene, data, out = files
     if hasattr(os, "mkfifo") and not (out / "fifo").exists():
@@ -259,26 +356,41 @@ def _path_probes(scene, data, out):
     nul = str(out / "a\0b.json")
     under_file = scene / "x.json"  # a path through a regular file: ENOTDIR
     probes = []
-    for bad, text in [(long_in, "File name too long"), (nul, "null"),
-                      (under_file, "Not a directory")]:
-        probes += [(["run", bad], text), (["plot", bad, "-o", out / "f"], text),
-                   (["validate", bad], text), (["steady", bad], text),
-                   (["fit", bad, data], text), (["fit", scene, bad], text),
-                   (["sweep", bad, "--vary", "dispersion=0.1"], text),
-                   (["design", bad], text)]
-    for bad, text in [(long_out, "File name too long"), (nul, "null"),
-                      (under_file, "Not a directory")]:
-        probes += [(["run", scene, "--output", bad], text),
-                   (["steady", scene, "--output", bad], text),
-                   (["fit", scene, data, "--output", bad], text),
-                   (["fit", scene, data, "--scene-output", bad], text),
-                   (["fit", scene, data, "--plot", str(bad)[:-5] + ".png"], text),
-                   (["sweep", scene, "--vary", "dispersion=0.1", "--output", bad], text),
-                   (["design", scene, "--output", bad], text),
-                   (["design", scene, "--scene-output", bad], text),
-                   (["design", scene, "--figure", str(bad)[:-5] + ".png"], text)]
-    probes += [(["plot", scene, "-o", out / LONG], "File name too long"),
-               (["plot", scene, "-o", nul], "null")]
+    for bad, text in [
+        (long_in, "File name too long"),
+        (nul, "null"),
+        (under_file, "Not a directory"),
+    ]:
+        probes += [
+            (["run", bad], text),
+            (["plot", bad, "-o", out / "f"], text),
+            (["validate", bad], text),
+            (["steady", bad], text),
+            (["fit", bad, data], text),
+            (["fit", scene, bad], text),
+            (["sweep", bad, "--vary", "dispersion=0.1"], text),
+            (["design", bad], text),
+        ]
+    for bad, text in [
+        (long_out, "File name too long"),
+        (nul, "null"),
+        (under_file, "Not a directory"),
+    ]:
+        probes += [
+            (["run", scene, "--output", bad], text),
+            (["steady", scene, "--output", bad], text),
+            (["fit", scene, data, "--output", bad], text),
+            (["fit", scene, data, "--scene-output", bad], text),
+            (["fit", scene, data, "--plot", str(bad)[:-5] + ".png"], text),
+            (["sweep", scene, "--vary", "dispersion=0.1", "--output", bad], text),
+            (["design", scene, "--output", bad], text),
+            (["design", scene, "--scene-output", bad], text),
+            (["design", scene, "--figure", str(bad)[:-5] + ".png"], text),
+        ]
+    probes += [
+        (["plot", scene, "-o", out / LONG], "File name too long"),
+        (["plot", scene, "-o", nul], "null"),
+    ]
     return probes
 
 
@@ -313,6 +425,7 @@ def test_unwritable_and_unreadable_paths_exit_2(files):
 @contextlib.contextmanager
 def _no_hang(seconds: int = 10):
     """Fail instead of hanging the suite (a FIFO read would block for ever)."""
+
     def alarm(signum, frame):
         raise AssertionError(f"hung for {seconds} s")
 
@@ -349,6 +462,7 @@ def test_fit_data_size_is_capped(files, monkeypatch):
 
 
 # -- 3. writes: failures, outputs naming inputs, extensions -----------------------------
+
 
 def _disk_full(*args, **kwargs):
     raise OSError(errno.ENOSPC, "No space left on device")
@@ -387,8 +501,9 @@ def test_output_naming_an_input_is_refused(files):
     _bad_input(["fit", scene, data, "--output", scene], "is the input file")
     _bad_input(["sweep", scene, "--vary", "dispersion=0.1", "--output", link], "is the input file")
     _bad_input(["design", scene, "--scene-output", link], "is the input file")
-    _bad_input(["design", scene, "--output", out / "x.json", "--scene-output", out / "x.json"],
-               "both name")
+    _bad_input(
+        ["design", scene, "--output", out / "x.json", "--scene-output", out / "x.json"], "both name"
+    )
     fig_scene = out / "figs"
     fig_scene.mkdir()
     (fig_scene / "sigma.png").write_text(scene.read_text())
@@ -397,17 +512,22 @@ def test_output_naming_an_input_is_refused(files):
     assert link.read_bytes() == precious[scene]
 
 
-@pytest.mark.parametrize("argv_tail, text", [
-    (["fit", "{scene}", "{data}", "--output", "{out}/x.npz"], "unknown extension '.npz'"),
-    (["fit", "{scene}", "{data}", "--output", "{out}/x.csv"], "unknown extension '.csv'"),
-    (["fit", "{scene}", "{data}", "--plot", "{out}/x.json"], "unknown extension '.json'"),
-    (["steady", "{scene}", "--output", "{out}/x.npz"], "unknown extension '.npz'"),
-    (["run", "{scene}", "--output", "{out}/x.txt"], "unknown extension '.txt'"),
-    (["sweep", "{scene}", "--vary", "dispersion=0.1", "--output", "{out}/x.npz"],
-     "unknown extension '.npz'"),
-    (["design", "{scene}", "--output", "{out}/x.csv"], "unknown extension '.csv'"),
-    (["design", "{scene}", "--figure", "{out}/x.json"], "unknown extension '.json'"),
-])
+@pytest.mark.parametrize(
+    "argv_tail, text",
+    [
+        (["fit", "{scene}", "{data}", "--output", "{out}/x.npz"], "unknown extension '.npz'"),
+        (["fit", "{scene}", "{data}", "--output", "{out}/x.csv"], "unknown extension '.csv'"),
+        (["fit", "{scene}", "{data}", "--plot", "{out}/x.json"], "unknown extension '.json'"),
+        (["steady", "{scene}", "--output", "{out}/x.npz"], "unknown extension '.npz'"),
+        (["run", "{scene}", "--output", "{out}/x.txt"], "unknown extension '.txt'"),
+        (
+            ["sweep", "{scene}", "--vary", "dispersion=0.1", "--output", "{out}/x.npz"],
+            "unknown extension '.npz'",
+        ),
+        (["design", "{scene}", "--output", "{out}/x.csv"], "unknown extension '.csv'"),
+        (["design", "{scene}", "--figure", "{out}/x.json"], "unknown extension '.json'"),
+    ],
+)
 def test_format_follows_the_extension_or_is_refused(files, argv_tail, text):
     scene, data, out = files
     argv = [a.format(scene=scene, data=data, out=out) for a in argv_tail]
@@ -447,8 +567,9 @@ def test_signal_during_a_write_leaves_no_temporary_and_the_old_files(tmp_path, s
         pytest.skip(f"no {sig} here")
     (tmp_path / "r.csv").write_text("old")
     (tmp_path / "r.sigma.csv").write_text("old sigma")
-    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path)],
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(tmp_path)], stderr=subprocess.PIPE, text=True
+    )
     try:
         deadline = time.monotonic() + 20
         while not (tmp_path / "ready").exists():
@@ -533,6 +654,7 @@ def test_racing_writers_cannot_mix_their_pairs(tmp_path, monkeypatch):
 
 # -- 5. resources ------------------------------------------------------------------
 
+
 def test_steps_beyond_any_memory_are_refused_before_work(files, monkeypatch):
     scene, _, out = files
     monkeypatch.setattr(cli, "simulate", lambda *a, **k: pytest.fail("marched"))
@@ -543,14 +665,18 @@ def test_steps_beyond_any_memory_are_refused_before_work(files, monkeypatch):
         mm.simulate(mm.load_scene(scene), steps=10**18)
 
 
-@pytest.mark.parametrize("ext, store, refused", [
-    (".json", True, True),   # the JSON export peaks at ~16 times the state array
-    (".json", False, False),
-    (".npz", True, False),
-    (".csv", True, False),
-])
+@pytest.mark.parametrize(
+    "ext, store, refused",
+    [
+        (".json", True, True),  # the JSON export peaks at ~16 times the state array
+        (".json", False, False),
+        (".npz", True, False),
+        (".csv", True, False),
+    ],
+)
 def test_memory_for_states_and_each_format_is_checked_before_marching(
-        files, monkeypatch, ext, store, refused):
+    files, monkeypatch, ext, store, refused
+):
     scene, _, out = files
     steps = 5000  # states: 5001 x 2 x 7 x 8 B = 0.56 MB; as JSON ~11 MB
     monkeypatch.setattr(limits, "available_memory", lambda: 4_000_000)
@@ -558,8 +684,9 @@ def test_memory_for_states_and_each_format_is_checked_before_marching(
     marched = []
     real = cli.simulate
     monkeypatch.setattr(cli, "simulate", lambda *a, **k: marched.append(1) or real(*a, **k))
-    argv = ["run", scene, "--steps", steps, "--output", out / f"r{ext}", "-q"] + \
-        (["--states"] if store else [])
+    argv = ["run", scene, "--steps", steps, "--output", out / f"r{ext}", "-q"] + (
+        ["--states"] if store else []
+    )
     if refused:
         _bad_input(argv, "not enough memory", ext, "GB")
         assert not marched and not any(out.iterdir())
@@ -592,9 +719,13 @@ def test_huge_bad_matrix_gives_a_short_message(tmp_path):
 
 
 def test_many_duplicates_and_errors_give_a_short_message(tmp_path):
-    data = {"components": [{"name": "same"}] * 50_000 + [{"name": f"c{i}"} for i in range(50_000)],
-            "segregation_rates": ["x"] * 5000, "dispersion": 0.1,
-            "initial_state": [[1.0]], "steps": 1}
+    data = {
+        "components": [{"name": "same"}] * 50_000 + [{"name": f"c{i}"} for i in range(50_000)],
+        "segregation_rates": ["x"] * 5000,
+        "dispersion": 0.1,
+        "initial_state": [[1.0]],
+        "steps": 1,
+    }
     f = tmp_path / "dups.json"
     f.write_text(json.dumps(data))
     err = _bad_input(["validate", f], "duplicate component names ['same']", "... and")
@@ -613,6 +744,7 @@ class _CountingStr(str):
 
 def test_duplicate_name_check_is_linear():
     """Counted comparisons, not time: the old check compared every pair (N^2 / 2)."""
+
     class C:
         def __init__(self, name):
             self.name = name
@@ -627,6 +759,7 @@ def test_duplicate_name_check_is_linear():
 
 # -- 6. physical conversions ----------------------------------------------------------
 
+
 def _physical(**changes) -> dict:
     data = json.loads(paper_experiment().to_json())
     data.update(changes)
@@ -634,17 +767,32 @@ def _physical(**changes) -> dict:
 
 
 PHYSICAL = [
-    (dict(segregation_velocities=[[0, 1e308, 2.95], [0, 0, 1.1], [0, 0, 0]], dt="auto"),
-     "segregation_velocities"),
-    (dict(segregation_velocities=[[0, 1e308, 2.95], [0, 0, 1.1], [0, 0, 0]]),
-     "segregation_velocities[0][1]"),
-    (dict(height=1e-200, initial_layers=[["fine", 1e-200 / 7], ["middle", 2e-200 / 7],
-                                         ["coarse", 4e-200 / 7]]), "dispersion_coefficient"),
+    (
+        dict(segregation_velocities=[[0, 1e308, 2.95], [0, 0, 1.1], [0, 0, 0]], dt="auto"),
+        "segregation_velocities",
+    ),
+    (
+        dict(segregation_velocities=[[0, 1e308, 2.95], [0, 0, 1.1], [0, 0, 0]]),
+        "segregation_velocities[0][1]",
+    ),
+    (
+        dict(
+            height=1e-200,
+            initial_layers=[["fine", 1e-200 / 7], ["middle", 2e-200 / 7], ["coarse", 4e-200 / 7]],
+        ),
+        "dispersion_coefficient",
+    ),
     (dict(dt=5e-324), "dt = 5e-324"),
     (dict(duration=1e308), "duration = 1e+308"),
     (dict(dispersion_coefficient=5e-324), "dispersion_coefficient: d = D dt/dx^2 underflows"),
-    (dict(height=1e300, initial_layers=[["fine", 1e300 / 7], ["middle", 2e300 / 7],
-                                        ["coarse", 4e300 / 7]], dt=0.1), "underflows to 0"),
+    (
+        dict(
+            height=1e300,
+            initial_layers=[["fine", 1e300 / 7], ["middle", 2e300 / 7], ["coarse", 4e300 / 7]],
+            dt=0.1,
+        ),
+        "underflows to 0",
+    ),
 ]
 
 
@@ -688,6 +836,7 @@ def test_times_that_would_overflow_are_refused(tmp_path):
 
 # -- 7. the Python API ------------------------------------------------------------
 
+
 def test_simulate_accepts_a_name_a_dict_a_path_and_a_physical_scene(tmp_path):
     scene = mm.load_scene("paper-ternary")
     ref = mm.simulate(scene, steps=10)
@@ -696,15 +845,22 @@ def test_simulate_accepts_a_name_a_dict_a_path_and_a_physical_scene(tmp_path):
     for src in ("paper-ternary", json.loads(scene.to_json()), f, str(f)):
         np.testing.assert_array_equal(mm.simulate(src, steps=10).sigma, ref.sigma)
     p = paper_experiment()
-    np.testing.assert_array_equal(mm.simulate(p, steps=3).sigma,
-                                  mm.simulate(p.to_scene(), steps=3).sigma)
+    np.testing.assert_array_equal(
+        mm.simulate(p, steps=3).sigma, mm.simulate(p.to_scene(), steps=3).sigma
+    )
     batch = mm.simulate_batch(["paper-ternary", scene], steps=10)
     np.testing.assert_array_equal(batch[0].sigma, ref.sigma)
 
 
-@pytest.mark.parametrize("bad, text", [(42, "scene is int"), (None, "scene is NoneType"),
-                                       (["paper-ternary"], "scene is list"),
-                                       ("no-such-scene", "no such file")])
+@pytest.mark.parametrize(
+    "bad, text",
+    [
+        (42, "scene is int"),
+        (None, "scene is NoneType"),
+        (["paper-ternary"], "scene is list"),
+        ("no-such-scene", "no such file"),
+    ],
+)
 def test_simulate_refuses_what_is_not_a_scene(bad, text):
     with pytest.raises(mm.MarkovmixError, match=text):
         mm.simulate(bad)
@@ -719,8 +875,9 @@ def test_simulate_batch_refuses_a_single_scene():
 def test_steady_accepts_a_name_and_refuses_what_is_not_a_scene():
     from markovmix.steady import solve_steady
 
-    np.testing.assert_array_equal(solve_steady("binary").state,
-                                  solve_steady(mm.load_scene("binary")).state)
+    np.testing.assert_array_equal(
+        solve_steady("binary").state, solve_steady(mm.load_scene("binary")).state
+    )
     with pytest.raises(mm.MarkovmixError, match="scene is int"):
         solve_steady(7)
 
@@ -735,9 +892,13 @@ def test_fit_refuses_missing_data():
 def test_numpy_arrays_are_accepted_in_scene_fields():
     data = json.loads(mm.load_scene("paper-ternary").to_json())
     ref = mm.Scene.model_validate(data)
-    arr = dict(data, initial_state=np.array(data["initial_state"]),
-               segregation_rates=np.array(data["segregation_rates"]),
-               dispersion=np.float64(data["dispersion"]), steps=np.int64(data["steps"]))
+    arr = dict(
+        data,
+        initial_state=np.array(data["initial_state"]),
+        segregation_rates=np.array(data["segregation_rates"]),
+        dispersion=np.float64(data["dispersion"]),
+        steps=np.int64(data["steps"]),
+    )
     assert mm.Scene.model_validate(arr) == ref
     rows = dict(data, initial_state=[np.array(r) for r in data["initial_state"]])
     assert mm.Scene(**rows) == ref
@@ -749,12 +910,15 @@ def test_numpy_arrays_are_accepted_in_scene_fields():
     assert PhysicalScene.model_validate(dict(p, segregation_velocities=v)) == paper_experiment()
 
 
-@pytest.mark.parametrize("argv_tail, text", [
-    (["--scheme", "weno"], "invalid choice: 'weno'"),
-    (["--scheme", ""], "invalid choice: ''"),
-    (["--scheme", "muscl"], "scheme is 'muscl' with model 'chain'"),
-    (["--model", "continuous", "--scheme", "MUSCL"], "invalid choice: 'MUSCL'"),
-])
+@pytest.mark.parametrize(
+    "argv_tail, text",
+    [
+        (["--scheme", "weno"], "invalid choice: 'weno'"),
+        (["--scheme", ""], "invalid choice: ''"),
+        (["--scheme", "muscl"], "scheme is 'muscl' with model 'chain'"),
+        (["--model", "continuous", "--scheme", "MUSCL"], "invalid choice: 'MUSCL'"),
+    ],
+)
 def test_steady_scheme_option_refuses_bad_values(files, argv_tail, text):
     scene, _, out = files
     _bad_input(["steady", scene, *argv_tail], text)
@@ -762,8 +926,9 @@ def test_steady_scheme_option_refuses_bad_values(files, argv_tail, text):
 
 def test_steady_scheme_option_runs_and_is_recorded(files):
     scene, _, out = files
-    rc, text, err = _cli(["steady", scene, "--model", "continuous", "--scheme", "muscl",
-                          "--output", out / "s.json"])
+    rc, text, err = _cli(
+        ["steady", scene, "--model", "continuous", "--scheme", "muscl", "--output", out / "s.json"]
+    )
     assert rc == 0, err
     assert "muscl scheme" in text
     data = json.loads((out / "s.json").read_text())

@@ -21,8 +21,12 @@ from markovmix.fit import (
     synthesize,
 )
 
-TRUTH = {"dispersion": 0.2, "segregation_rates[0][1]": 0.21,
-         "segregation_rates[0][2]": 0.295, "segregation_rates[1][2]": 0.11}
+TRUTH = {
+    "dispersion": 0.2,
+    "segregation_rates[0][1]": 0.21,
+    "segregation_rates[0][2]": 0.295,
+    "segregation_rates[1][2]": 0.11,
+}
 #: photographed every 30 s = 5 transitions of 0.1 min, for 6 min
 STEPS = list(range(5, 61, 5))
 SD = 0.03
@@ -39,45 +43,69 @@ def with_values(scene, **kw):
 
 # -- parameters ---------------------------------------------------------------
 
+
 def test_resolve_free_names(scene):
     names = [p.name for p in resolve_free(scene, ["dispersion", "segregation_rates"])]
-    assert names == ["dispersion", "segregation_rates[0][1]", "segregation_rates[0][2]",
-                     "segregation_rates[1][2]"]
-    same = resolve_free(scene, ["segregation_rates[fine][coarse]", "segregation_rates[ 0 ][2]",
-                                "segregation_rates"])
-    assert [p.name for p in same] == ["segregation_rates[0][2]", "segregation_rates[0][1]",
-                                      "segregation_rates[1][2]"]
+    assert names == [
+        "dispersion",
+        "segregation_rates[0][1]",
+        "segregation_rates[0][2]",
+        "segregation_rates[1][2]",
+    ]
+    same = resolve_free(
+        scene, ["segregation_rates[fine][coarse]", "segregation_rates[ 0 ][2]", "segregation_rates"]
+    )
+    assert [p.name for p in same] == [
+        "segregation_rates[0][2]",
+        "segregation_rates[0][1]",
+        "segregation_rates[1][2]",
+    ]
     only_nonzero = with_values(scene, segregation_rates=[[0, 0.0, 0.3], [0, 0, 0.1], [0, 0, 0]])
     assert [p.name for p in resolve_free(only_nonzero, "segregation_rates")] == [
-        "segregation_rates[0][2]", "segregation_rates[1][2]"]
+        "segregation_rates[0][2]",
+        "segregation_rates[1][2]",
+    ]
 
 
-@pytest.mark.parametrize("name, match", [
-    ("d", "unknown free parameter 'd'"),
-    ("segregation_rates[2][0]", "only entries above the diagonal"),
-    ("segregation_rates[1][1]", "only entries above the diagonal"),
-    ("segregation_rates[0][5]", "out of range 0..2"),
-    ("segregation_rates[sand][coarse]", "neither a component"),
-])
+@pytest.mark.parametrize(
+    "name, match",
+    [
+        ("d", "unknown free parameter 'd'"),
+        ("segregation_rates[2][0]", "only entries above the diagonal"),
+        ("segregation_rates[1][1]", "only entries above the diagonal"),
+        ("segregation_rates[0][5]", "out of range 0..2"),
+        ("segregation_rates[sand][coarse]", "neither a component"),
+    ],
+)
 def test_resolve_free_errors(scene, name, match):
     with pytest.raises(FitError, match=match):
         resolve_free(scene, [name])
 
 
 def test_no_rates_to_free():
-    s = load_scene({"components": [{"name": "a"}, {"name": "b"}], "segregation_rates": [[0, 0], [0, 0]],
-                    "dispersion": 0.1, "initial_state": [[1, 0], [0, 1]], "steps": 1})
+    s = load_scene(
+        {
+            "components": [{"name": "a"}, {"name": "b"}],
+            "segregation_rates": [[0, 0], [0, 0]],
+            "dispersion": 0.1,
+            "initial_state": [[1, 0], [0, 1]],
+            "steps": 1,
+        }
+    )
     with pytest.raises(FitError, match="no non-zero rate"):
         resolve_free(s, ["segregation_rates"])
 
 
-@pytest.mark.parametrize("bounds, match", [
-    ({"dispersion": (0.3, 0.1)}, "lo < hi"),
-    ({"dispersion": (0, 0.7)}, "<= 0.5"),
-    ({"dispersion": (0.1, float("nan"))}, "lo < hi"),
-    ({"dispersion": "ab"}, "not a pair"),
-    ({"segregation_rates": (0, 1)}, "not free parameters"),
-])
+@pytest.mark.parametrize(
+    "bounds, match",
+    [
+        ({"dispersion": (0.3, 0.1)}, "lo < hi"),
+        ({"dispersion": (0, 0.7)}, "<= 0.5"),
+        ({"dispersion": (0.1, float("nan"))}, "lo < hi"),
+        ({"dispersion": "ab"}, "not a pair"),
+        ({"segregation_rates": (0, 1)}, "not free parameters"),
+    ],
+)
 def test_bad_bounds(scene, bounds, match):
     data = synthesize(scene, [10], sd=SD, rng=np.random.default_rng(0))
     with pytest.raises(FitError, match=match):
@@ -86,15 +114,20 @@ def test_bad_bounds(scene, bounds, match):
 
 # -- the compiled model -------------------------------------------------------
 
+
 def test_model_predictions_equal_simulate(scene, rng):
-    data = make_measurements(scene, [0, 7, 7, 30, 3], [0, 1, 2, 0, 2], [1, 3, 7, 5, 2],
-                             rng.random(5))
+    data = make_measurements(
+        scene, [0, 7, 7, 30, 3], [0, 1, 2, 0, 2], [1, 3, 7, 5, 2], rng.random(5)
+    )
     model = FitModel(scene, data, resolve_free(scene, ["dispersion", "segregation_rates[0][2]"]))
     X = np.array([[0.2, 0.295], [0.15, 0.25], [0.05, 0.0]])
     pred = model.predict(X)
     for row, (d, r) in zip(pred, X):
-        s = with_values(scene, dispersion=float(d),
-                        segregation_rates=[[0, 0.21, float(r)], [0, 0, 0.11], [0, 0, 0]])
+        s = with_values(
+            scene,
+            dispersion=float(d),
+            segregation_rates=[[0, 0.21, float(r)], [0, 0, 0.11], [0, 0, 0]],
+        )
         states = simulate(s, steps=30, store_states=True).states
         want = states[data.step, data.component, data.cell]
         np.testing.assert_allclose(row, want, rtol=0, atol=1e-14)
@@ -105,8 +138,10 @@ def test_batched_jacobian_matches_plain_differences(scene):
     params = resolve_free(scene, ["dispersion", "segregation_rates"])
     model = FitModel(scene, data, params)
     lo, hi = np.zeros(4), np.array([0.3, 0.3, 0.4, 0.2])
-    for x in (np.array([0.2, 0.21, 0.295, 0.11]),    # interior: central differences
-              np.array([0.0, 0.21, 0.4, 0.11])):     # on bounds: one-sided
+    for x in (
+        np.array([0.2, 0.21, 0.295, 0.11]),  # interior: central differences
+        np.array([0.0, 0.21, 0.4, 0.11]),
+    ):  # on bounds: one-sided
         J = model.jacobian(x, lo, hi)
         for i in range(4):
             h = 1e-5 * (1 if x[i] < hi[i] else -1)
@@ -118,6 +153,7 @@ def test_batched_jacobian_matches_plain_differences(scene):
 
 
 # -- fits ---------------------------------------------------------------------
+
 
 def test_nothing_free_returns_the_scene_unchanged(scene):
     data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(2))
@@ -134,8 +170,9 @@ def test_nothing_free_returns_the_scene_unchanged(scene):
 @pytest.mark.parametrize("free", [["dispersion"], ["dispersion", "segregation_rates"]])
 def test_exact_data_are_recovered_from_a_distant_start(scene, free):
     data = synthesize(scene, STEPS, sd=0.0, rng=np.random.default_rng(0), with_sd=False)
-    start = with_values(scene, dispersion=0.1,
-                        segregation_rates=[[0, 0.15, 0.25], [0, 0, 0.15], [0, 0, 0]])
+    start = with_values(
+        scene, dispersion=0.1, segregation_rates=[[0, 0.15, 0.25], [0, 0, 0.15], [0, 0, 0]]
+    )
     if free == ["dispersion"]:
         start = with_values(scene, dispersion=0.1)
     r = fit(start, data, free)
@@ -285,8 +322,9 @@ def test_model_built_once_and_every_trial_inside_the_validity_region(scene, monk
     monkeypatch.setattr(fitmod.FitModel, "profiles", recording_profiles)
     data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(9))
     compiles.clear()
-    start = with_values(scene, dispersion=0.1,
-                        segregation_rates=[[0, 0.15, 0.25], [0, 0, 0.15], [0, 0, 0]])
+    start = with_values(
+        scene, dispersion=0.1, segregation_rates=[[0, 0.15, 0.25], [0, 0, 0.15], [0, 0, 0]]
+    )
     r = fit(start, data, ["dispersion", "segregation_rates"])
     assert len(compiles) == 1
     assert len(trials) > 20 and max(trials) <= 1.0
@@ -302,8 +340,15 @@ def test_optimum_outside_the_bounds_is_reported(scene):
 
 
 def test_start_outside_validity_region_is_refused():
-    s = load_scene({"components": [{"name": "a"}, {"name": "b"}], "segregation_rates": [[0, 0.5], [0, 0]],
-                    "dispersion": 0.4, "initial_state": [[1, 0], [0, 1]], "steps": 1})
+    s = load_scene(
+        {
+            "components": [{"name": "a"}, {"name": "b"}],
+            "segregation_rates": [[0, 0.5], [0, 0]],
+            "dispersion": 0.4,
+            "initial_state": [[1, 0], [0, 1]],
+            "steps": 1,
+        }
+    )
     data = make_measurements(s, [1, 1], ["a", "a"], [1, 2], [0.5, 0.5])
     with pytest.raises(FitError, match="validity_bound 1.3 > 1"):
         fit(s, data, ["dispersion"])
@@ -328,6 +373,7 @@ def test_too_few_points_and_wrong_scene(scene):
 
 # -- thin-layer velocity -------------------------------------------------------
 
+
 def test_half_arrival_time_interpolates():
     t = [0, 1, 2, 3, 4]
     q = [0, 0.1, 0.4, 0.8, 0.9]
@@ -338,13 +384,16 @@ def test_half_arrival_time_interpolates():
     assert half_arrival_time([0, 1, 2, 3], [0, 0.6, 0.45, 0.7]) == pytest.approx(0.5 / 0.6)
 
 
-@pytest.mark.parametrize("t, q, match", [
-    ([0, 1, 2], [0, 0.2, 0.4], "never reaches 0.5"),
-    ([0, 1, 2], [0.6, 0.7, 0.8], "already 0.6"),
-    ([0, 2, 1], [0, 0.4, 0.8], "strictly increasing"),
-    ([0, 1], [0, float("nan")], "finite"),
-    ([0], [0], "at least 2"),
-])
+@pytest.mark.parametrize(
+    "t, q, match",
+    [
+        ([0, 1, 2], [0, 0.2, 0.4], "never reaches 0.5"),
+        ([0, 1, 2], [0.6, 0.7, 0.8], "already 0.6"),
+        ([0, 2, 1], [0, 0.4, 0.8], "strictly increasing"),
+        ([0, 1], [0, float("nan")], "finite"),
+        ([0], [0], "at least 2"),
+    ],
+)
 def test_half_arrival_time_errors(t, q, match):
     with pytest.raises(MarkovmixError, match=match):
         half_arrival_time(t, q)
@@ -355,8 +404,9 @@ def test_paper_velocities_give_the_paper_rates():
     for V, nu in ((2.1, 0.21), (2.95, 0.295), (1.1, 0.11)):
         assert segregation_rate(V, 0.1, 1.0) == pytest.approx(nu)
     assert segregation_velocity(6.0, 2.0) == 3.0
-    assert segregation_velocity(6.0, times=[0, 1, 2, 3], fractions=[0, 0.2, 0.4, 0.6]) == \
-        pytest.approx(6.0 / 2.5)
+    assert segregation_velocity(
+        6.0, times=[0, 1, 2, 3], fractions=[0, 0.2, 0.4, 0.6]
+    ) == pytest.approx(6.0 / 2.5)
     with pytest.raises(MarkovmixError, match="not a probability"):
         segregation_rate(20, 0.1, 1.0)
     with pytest.raises(MarkovmixError, match="either t50"):
@@ -378,10 +428,17 @@ def test_thin_layer_procedure_on_the_model(nu):
     S = np.zeros((2, m))
     S[1] = 1
     S[0, 0], S[1, 0] = eps, 1 - eps
-    s = load_scene({"components": [{"name": "fine"}, {"name": "coarse"}],
-                    "segregation_rates": [[0, nu], [0, 0]], "dispersion": 0.0,
-                    "initial_state": S.tolist(), "steps": int(4 * (m - 1) / nu),
-                    "transition_duration": 0.1, "time_unit": "min"})
+    s = load_scene(
+        {
+            "components": [{"name": "fine"}, {"name": "coarse"}],
+            "segregation_rates": [[0, nu], [0, 0]],
+            "dispersion": 0.0,
+            "initial_state": S.tolist(),
+            "steps": int(4 * (m - 1) / nu),
+            "transition_duration": 0.1,
+            "time_unit": "min",
+        }
+    )
     res = simulate(s, store_states=True)
     share = res.states[:, 0, -1] / eps
     k = np.arange(len(share))
@@ -392,6 +449,7 @@ def test_thin_layer_procedure_on_the_model(nu):
 
 # -- CLI ----------------------------------------------------------------------
 
+
 @pytest.fixture
 def data_csv(scene, tmp_path):
     path = tmp_path / "data.csv"
@@ -401,8 +459,12 @@ def data_csv(scene, tmp_path):
 
 def test_cli_fit_writes_json(data_csv, tmp_path, capsys):
     out = tmp_path / "fit.json"
-    assert main(["fit", "paper-experiment", str(data_csv), "--free", "dispersion",
-                 "--output", str(out)]) == 0
+    assert (
+        main(
+            ["fit", "paper-experiment", str(data_csv), "--free", "dispersion", "--output", str(out)]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "dispersion = 0.2" in text and "+-" in text and f"wrote {out}" in text
     res = json.loads(out.read_text())
@@ -412,19 +474,36 @@ def test_cli_fit_writes_json(data_csv, tmp_path, capsys):
 
 
 def test_cli_fit_bound_and_names(data_csv, capsys):
-    assert main(["fit", "paper-experiment", str(data_csv), "--free", "dispersion",
-                 "--free", "segregation_rates[middle][coarse]", "--bound", "dispersion=0.1,0.3"]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                "paper-experiment",
+                str(data_csv),
+                "--free",
+                "dispersion",
+                "--free",
+                "segregation_rates[middle][coarse]",
+                "--bound",
+                "dispersion=0.1,0.3",
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "segregation_rates[1][2] (middle into coarse)" in text
 
 
-@pytest.mark.parametrize("args, match", [
-    (["--free", "d"], "unknown free parameter"),
-    (["--bound", "dispersion=0.3"], "NAME=LO,HI"),
-    (["--bound", "dispersion=0.3,0.1"], "lo < hi"),
-    (["--output", "x.txt"], "unknown extension"),
-    (["--plot", "x.bmp"], "unknown extension"),
-])
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (["--free", "d"], "unknown free parameter"),
+        (["--bound", "dispersion=0.3"], "NAME=LO,HI"),
+        (["--bound", "dispersion=0.3,0.1"], "lo < hi"),
+        (["--output", "x.txt"], "unknown extension"),
+        (["--plot", "x.bmp"], "unknown extension"),
+    ],
+)
 def test_cli_fit_bad_options_exit_2(data_csv, tmp_path, capsys, args, match):
     args = [a.replace("x.", str(tmp_path / "x.")) for a in args]
     try:
@@ -440,8 +519,19 @@ def test_cli_fit_bad_data_exit_2_nothing_written(tmp_path, capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("step,component,cell,fraction\n5,fine,1,0.5\n5,sand,9,nan\n")
     out, fig = tmp_path / "o.json", tmp_path / "o.png"
-    code = main(["fit", "paper-experiment", str(bad), "--free", "dispersion",
-                 "--output", str(out), "--plot", str(fig)])
+    code = main(
+        [
+            "fit",
+            "paper-experiment",
+            str(bad),
+            "--free",
+            "dispersion",
+            "--output",
+            str(out),
+            "--plot",
+            str(fig),
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err
     assert "line 3, column component: 'sand'" in err and "line 3, column cell: '9'" in err
@@ -454,8 +544,10 @@ def test_cli_fit_bad_data_exit_2_nothing_written(tmp_path, capsys):
 def test_cli_fit_plot(data_csv, tmp_path, capsys):
     pytest.importorskip("matplotlib")
     fig = tmp_path / "fit.png"
-    assert main(["fit", "paper-experiment", str(data_csv), "--free", "dispersion",
-                 "--plot", str(fig)]) == 0
+    assert (
+        main(["fit", "paper-experiment", str(data_csv), "--free", "dispersion", "--plot", str(fig)])
+        == 0
+    )
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert f"wrote {fig}" in capsys.readouterr().out
 

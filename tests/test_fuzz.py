@@ -27,8 +27,11 @@ from strategies import scenes
 from markovmix import MarkovmixError, Scene, builtin_scenes, cli, load_scene
 from markovmix.files import parse_json
 
-FUZZ = settings(max_examples=200, deadline=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+FUZZ = settings(
+    max_examples=200,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 
 # -- strategies -------------------------------------------------------------------
 
@@ -42,9 +45,12 @@ scalars = (
 )
 json_values = st.recursive(
     scalars,
-    lambda children: st.lists(children, max_size=6)
-    | st.dictionaries(st.text(max_size=10) | st.sampled_from(sorted(Scene.model_fields)),
-                      children, max_size=6),
+    lambda children: (
+        st.lists(children, max_size=6)
+        | st.dictionaries(
+            st.text(max_size=10) | st.sampled_from(sorted(Scene.model_fields)), children, max_size=6
+        )
+    ),
     max_leaves=40,
 )
 
@@ -91,16 +97,22 @@ def mutated_scenes(draw):
             parent.insert(key, copy.deepcopy(parent[key]))
         elif op == "add_key" and isinstance(parent, dict):
             parent[draw(st.text(min_size=1, max_size=8))] = draw(scalars)
-        elif op in ("scale", "nudge") and isinstance(parent[key], (int, float)) \
-                and not isinstance(parent[key], bool):
+        elif (
+            op in ("scale", "nudge")
+            and isinstance(parent[key], (int, float))
+            and not isinstance(parent[key], bool)
+        ):
             x = parent[key]
-            parent[key] = (x * draw(st.sampled_from([-1, 0, 2, 1e300, 1e-300]))
-                           if op == "scale"
-                           else x + draw(st.sampled_from([1e-17, 1e-10, 1e-8, -1e-8, 0.5])))
+            parent[key] = (
+                x * draw(st.sampled_from([-1, 0, 2, 1e300, 1e-300]))
+                if op == "scale"
+                else x + draw(st.sampled_from([1e-17, 1e-10, 1e-8, -1e-8, 0.5]))
+            )
     return data
 
 
 # -- helpers ------------------------------------------------------------------------
+
 
 def _python_api_outcome(data) -> str:
     try:
@@ -150,11 +162,13 @@ def _run_cli_on_file(tmp: Path, payload: bytes) -> None:
     else:
         assert rc_run == 0 and rc == 0, err_run
         assert json.loads(out.read_text())["steps"] == 3
-    assert sorted(p.name for p in tmp.iterdir()) == ["result.json", "scene.json"], \
+    assert sorted(p.name for p in tmp.iterdir()) == ["result.json", "scene.json"], (
         "no temporary or partial files left behind"
+    )
 
 
 # -- the Python API -------------------------------------------------------------
+
 
 @FUZZ
 @given(json_values)
@@ -182,6 +196,7 @@ def test_parse_json_of_arbitrary_text(text):
 
 # -- the CLI, in-process ----------------------------------------------------------
 
+
 @settings(FUZZ, max_examples=120)
 @given(mutated_scenes())
 def test_cli_on_mutated_scenes(tmp_path_factory, data):
@@ -194,9 +209,11 @@ def test_cli_on_mutated_scenes(tmp_path_factory, data):
 
 
 @settings(FUZZ, max_examples=100)
-@given(json_values.map(lambda v: json.dumps(v).encode())
-       | st.binary(max_size=300)
-       | st.text(max_size=300).map(str.encode))
+@given(
+    json_values.map(lambda v: json.dumps(v).encode())
+    | st.binary(max_size=300)
+    | st.text(max_size=300).map(str.encode)
+)
 def test_cli_on_arbitrary_bytes(tmp_path_factory, payload):
     tmp = tmp_path_factory.mktemp("fuzz")
     _run_cli_on_file(tmp, payload)

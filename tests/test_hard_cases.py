@@ -38,6 +38,7 @@ PAPER_NU = np.array([[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]])
 
 # -- running and measuring ---------------------------------------------------------
 
+
 def kernel_run(S0, nu, d, steps):
     """States 0..steps from the bare kernel (no rebalance), shape (steps+1, N, m)."""
     lift = displaceable(nu).astype(float)[:, None]
@@ -52,8 +53,14 @@ def kernel_run(S0, nu, d, steps):
 
 def march_run(S0, nu, d, steps, backend):
     """States 0..steps from the engine (step + rebalance) on ``backend``."""
-    run = march(np.asarray(S0, float)[None], np.asarray(nu, float)[None], np.array([d]), steps,
-                observe=Observe(states="all"), backend=backend)
+    run = march(
+        np.asarray(S0, float)[None],
+        np.asarray(nu, float)[None],
+        np.array([d]),
+        steps,
+        observe=Observe(states="all"),
+        backend=backend,
+    )
     assert run.backend == backend
     return run.states[:, 0]
 
@@ -67,10 +74,12 @@ def worst(X, S0):
     """
     S0 = np.asarray(S0, dtype=float)
     T0 = S0.sum(axis=-1)
-    return (float((np.abs(X.sum(axis=-1) - T0) / np.maximum(1.0, T0)).max()),
-            float(np.abs(X.sum(axis=-2) - 1.0).max()),
-            float(max(0.0, -X.min())),
-            float(max(0.0, X.max() - 1.0)))
+    return (
+        float((np.abs(X.sum(axis=-1) - T0) / np.maximum(1.0, T0)).max()),
+        float(np.abs(X.sum(axis=-2) - 1.0).max()),
+        float(max(0.0, -X.min())),
+        float(max(0.0, X.max() - 1.0)),
+    )
 
 
 def assert_invariants(X, S0):
@@ -107,7 +116,7 @@ def layered(thick, order=None):
     S = np.zeros((n, sum(thick)))
     edges = np.cumsum([0, *thick])
     for k, a in enumerate(order):
-        S[a, edges[k]:edges[k + 1]] = 1.0
+        S[a, edges[k] : edges[k + 1]] = 1.0
     return S
 
 
@@ -118,6 +127,7 @@ def random_rates_within(rng, n, d):
 
 
 # -- the named regression cases ----------------------------------------------------
+
 
 def case_pure_cells():
     """Every cell holds one component: 0/0 in the paper's eqs. (7), (9)."""
@@ -180,18 +190,26 @@ def case_pure_dispersion():
 def case_extreme_ratios():
     """A rate of 1e-12 next to 0.5, fractions of 1e-12 next to 0.5."""
     nu = np.array([[0, 1e-12, 0.5], [0, 0, 0.5], [0, 0, 0]])
-    S = np.array([[0.5, 1e-12, 0.0, 0.5, 1e-12, 0.0],
-                  [1e-12, 0.5, 1.0, 0.5 - 1e-12, 0.0, 1e-12],
-                  [0.5 - 1e-12, 0.5 - 1e-12, 0.0, 0.0, 1 - 1e-12, 1 - 1e-12]])
+    S = np.array(
+        [
+            [0.5, 1e-12, 0.0, 0.5, 1e-12, 0.0],
+            [1e-12, 0.5, 1.0, 0.5 - 1e-12, 0.0, 1e-12],
+            [0.5 - 1e-12, 0.5 - 1e-12, 0.0, 0.0, 1 - 1e-12, 1 - 1e-12],
+        ]
+    )
     return S / S.sum(axis=0), nu, 0.2, 60
 
 
 def case_denormals():
     """Subnormal fractions and rates, and 1 - 1e-17 (which is 1.0 in binary64)."""
     tiny = 5e-324
-    S = np.array([[tiny, 1e-310, 0.0, 1 - 1e-17, 0.0],
-                  [1.0, 1 - 1e-17, 1e-310, 0.0, tiny],
-                  [0.0, 0.0, 1.0, 1e-300, 1.0]])
+    S = np.array(
+        [
+            [tiny, 1e-310, 0.0, 1 - 1e-17, 0.0],
+            [1.0, 1 - 1e-17, 1e-310, 0.0, tiny],
+            [0.0, 0.0, 1.0, 1e-300, 1.0],
+        ]
+    )
     nu = np.array([[0, tiny, 0.3], [0, 0, 1e-310], [0, 0, 0]])
     return S, nu, 0.2, 60
 
@@ -299,10 +317,10 @@ def test_large_m_few_steps_equals_small_m_where_anything_moves(backend):
     small = reference_run(small0, PAPER_NU, 0.2, k)[-1]
     a, b = 30_000, 60_000
     # a disturbance travels at most one cell per transition: windows of +-10 cells
-    np.testing.assert_allclose(big[:, a - 10:a + 10], small[:, 10:30], rtol=0, atol=TOL)
-    np.testing.assert_allclose(big[:, b - 10:b + 10], small[:, 30:50], rtol=0, atol=TOL)
+    np.testing.assert_allclose(big[:, a - 10 : a + 10], small[:, 10:30], rtol=0, atol=TOL)
+    np.testing.assert_allclose(big[:, b - 10 : b + 10], small[:, 30:50], rtol=0, atol=TOL)
     moved = np.zeros(big.shape[1], bool)
-    moved[a - 10:a + 10] = moved[b - 10:b + 10] = True
+    moved[a - 10 : a + 10] = moved[b - 10 : b + 10] = True
     np.testing.assert_array_equal(big[:, ~moved], big0[:, ~moved])
     assert_invariants(big[None], big0)
 
@@ -316,6 +334,7 @@ def test_large_m_kernel_invariants_random_state(rng):
 
 
 # -- the discontinuity -------------------------------------------------------------
+
 
 def lumping_ternary(eps):
     """Fine and middle identical except for a rate eps of fine into middle."""
@@ -353,11 +372,16 @@ def test_discontinuity_survives_substeps():
     assert (nu / 2)[0, 1] == 0.0
     sc = scene_of(S0, nu, d, steps=100)
     ref = scene_of(*lumping_ternary(1e-12), steps=100)
-    np.testing.assert_allclose(simulate(sc, substeps=2).final_state,
-                               simulate(ref, substeps=2).final_state, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(
+        simulate(sc, substeps=2).final_state,
+        simulate(ref, substeps=2).final_state,
+        rtol=0,
+        atol=1e-9,
+    )
 
 
 # -- near-normalised input -----------------------------------------------------------
+
 
 def test_cells_summing_to_one_within_tolerance_are_normalised_and_said_so():
     S = layered([1, 2, 4])
@@ -461,19 +485,30 @@ def exact_step(S0, nu, d) -> np.ndarray:
     NU = [[Fraction(float(x)) for x in row] for row in nu]
     D = Fraction(float(d))
     E = [b for b in range(N) if sum(NU[a][b] for a in range(b)) > 0]
-    v = [[sum((NU[a][b] * S[b][j + 1] for b in range(a + 1, N)), Fraction(0))
-          for j in range(m - 1)] for a in range(N)]
+    v = [
+        [sum((NU[a][b] * S[b][j + 1] for b in range(a + 1, N)), Fraction(0)) for j in range(m - 1)]
+        for a in range(N)
+    ]
     G = [[D * (S[a][j] - S[a][j + 1]) + v[a][j] * S[a][j] for j in range(m - 1)] for a in range(N)]
-    S1 = [[S[a][j] - (G[a][j] if j < m - 1 else 0) + (G[a][j - 1] if j > 0 else 0)
-           for j in range(m)] for a in range(N)]
+    S1 = [
+        [S[a][j] - (G[a][j] if j < m - 1 else 0) + (G[a][j - 1] if j > 0 else 0) for j in range(m)]
+        for a in range(N)
+    ]
     for j in range(m - 1):
         F = sum(v[a][j] * S[a][j] for a in range(N))
         supply = sum(S1[b][j + 1] for b in E)
         if supply > 0:
             for b in E:
                 G[b][j] -= F * S1[b][j + 1] / supply
-    return np.array([[float(S[a][j] - (G[a][j] if j < m - 1 else 0) + (G[a][j - 1] if j > 0 else 0))
-                      for j in range(m)] for a in range(N)])
+    return np.array(
+        [
+            [
+                float(S[a][j] - (G[a][j] if j < m - 1 else 0) + (G[a][j - 1] if j > 0 else 0))
+                for j in range(m)
+            ]
+            for a in range(N)
+        ]
+    )
 
 
 @settings(max_examples=30)
@@ -484,27 +519,33 @@ def test_kernel_equals_exact_rational_arithmetic(backend, chain, steps):
     worse there, see docs/numerics.md, known limits)."""
     S, nu, d = chain
     if S.shape[0] * S.shape[1] > 30:  # exact arithmetic on subnormals is slow
-        S = S[:, :max(1, 30 // S.shape[0])]
+        S = S[:, : max(1, 30 // S.shape[0])]
         S = S / S.sum(axis=0)
     for _ in range(steps):
         X = exact_step(S, nu, d)
-        S = march(S[None], nu[None], np.array([d]), 1, observe=Observe(sigma=False),
-                  backend=backend).final[0]
+        S = march(
+            S[None], nu[None], np.array([d]), 1, observe=Observe(sigma=False), backend=backend
+        ).final[0]
         assert np.abs(S - X).max() <= 1e-15
         assert S.min() >= -ROUND  # e.g. -1.1e-16: one rounding of a cancelling sum
 
 
 # -- the figures of docs/numerics.md -------------------------------------------------
 
+
 def _table(backend: str = "numpy") -> None:  # pragma: no cover - a measurement script
     np.seterr(all="raise", under="ignore")
-    print(f"{'case':24} {'conservation':>12} {'full cells':>10} {'below 0':>8} {'above 1':>8} "
-          f"{'kernel cons':>11} {'vs reference':>12}")
+    print(
+        f"{'case':24} {'conservation':>12} {'full cells':>10} {'below 0':>8} {'above 1':>8} "
+        f"{'kernel cons':>11} {'vs reference':>12}"
+    )
     for name, case in CASES.items():
         S0, nu, d, steps = case()
         r = check_case(S0, nu, d, steps, backend)
-        print(f"{name:24} {r['cons']:12.2e} {r['full']:10.2e} {r['below']:8.1e} "
-              f"{r['above']:8.1e} {r['kernel_cons']:11.2e} {r['vs_reference']:12.2e}")
+        print(
+            f"{name:24} {r['cons']:12.2e} {r['full']:10.2e} {r['below']:8.1e} "
+            f"{r['above']:8.1e} {r['kernel_cons']:11.2e} {r['vs_reference']:12.2e}"
+        )
     big0 = layered([30_000, 30_000, 40_000])
     X = march_run(big0, PAPER_NU, 0.2, 5, backend)
     c, f, lo, hi = worst(X, big0)
@@ -513,8 +554,10 @@ def _table(backend: str = "numpy") -> None:  # pragma: no cover - a measurement 
     base = march_run(S0, nu0, d, 300, backend)[-1]
     for eps in (5e-324, 1e-300, 1e-12, 1e-6, 1e-3):
         X = march_run(S0, lumping_ternary(eps)[1], d, 300, backend)[-1]
-        print(f"discontinuity: nu01 = {eps:g}: max |S - S(nu01=0)| after 300 = "
-              f"{np.abs(X - base).max():.4f}")
+        print(
+            f"discontinuity: nu01 = {eps:g}: max |S - S(nu01=0)| after 300 = "
+            f"{np.abs(X - base).max():.4f}"
+        )
 
 
 if __name__ == "__main__":  # pragma: no cover

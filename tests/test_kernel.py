@@ -14,8 +14,9 @@ from markovmix.reference import reference_matrices, reference_run, reference_ste
 
 def run(S, nu, d, steps, backend):
     """States 0..steps from the engine on ``backend``, one scene."""
-    r = march(S[None], nu[None], np.array([d]), steps, observe=Observe(states="all"),
-              backend=backend)
+    r = march(
+        S[None], nu[None], np.array([d]), steps, observe=Observe(states="all"), backend=backend
+    )
     return r.states[:, 0]
 
 
@@ -41,8 +42,9 @@ def test_production_equals_reference(backend, chain, steps):
     S0, nu, d = chain
     if S0.shape[1] > 25:  # the reference is O(N m^2) per step in pure Python
         S0 = S0[:, :25] / S0[:, :25].sum(axis=0)
-    np.testing.assert_allclose(run(S0, nu, d, steps, backend), reference_run(S0, nu, d, steps),
-                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        run(S0, nu, d, steps, backend), reference_run(S0, nu, d, steps), rtol=0, atol=1e-12
+    )
 
 
 @given(chains())
@@ -83,15 +85,16 @@ def test_batch_equals_separate_runs(backend, n, m, batch, data):
     every = Observe(states="all")
     whole = march(np.stack(Ss), np.stack(nus), np.array(ds), 15, observe=every, backend=backend)
     for i in range(batch):
-        one = march(Ss[i][None], nus[i][None], np.array([ds[i]]), 15, observe=every,
-                    backend=backend)
+        one = march(
+            Ss[i][None], nus[i][None], np.array([ds[i]]), 15, observe=every, backend=backend
+        )
         np.testing.assert_allclose(whole.states[:, i], one.states[:, 0], rtol=0, atol=1e-15)
         np.testing.assert_allclose(whole.sigma[:, i], one.sigma[:, 0], rtol=0, atol=1e-15)
 
 
 def test_simulate_batch_matches_simulate(backend):
     base = mm.load_scene("paper-ternary")
-    other = base.replace(dispersion=0.1, segregation_rates=[[0, .1, .2], [0, 0, .3], [0, 0, 0]])
+    other = base.replace(dispersion=0.1, segregation_rates=[[0, 0.1, 0.2], [0, 0, 0.3], [0, 0, 0]])
     rb = mm.simulate_batch([base, other], steps=50, backend=backend)
     for scene, r in zip([base, other], rb):
         r1 = mm.simulate(scene, steps=50, backend=backend)
@@ -120,13 +123,19 @@ def test_d0_inverts_layered_order(backend, n, data):
     S0 = np.zeros((n, m))
     edges = np.cumsum([0, *thick])
     for a in range(n):  # component 0 (sinks most) on top
-        S0[a, edges[a]:edges[a + 1]] = 1.0
+        S0[a, edges[a] : edges[a + 1]] = 1.0
     inverted = np.zeros((n, m))
     edges_inv = np.cumsum([0, *thick[::-1]])
     for k, a in enumerate(range(n - 1, -1, -1)):
-        inverted[a, edges_inv[k]:edges_inv[k + 1]] = 1.0
-    r = march(S0[None], nu[None], np.zeros(1), 20_000,
-              observe=Observe(sigma=False, states=(300, 3_000, 20_000)), backend=backend)
+        inverted[a, edges_inv[k] : edges_inv[k + 1]] = 1.0
+    r = march(
+        S0[None],
+        nu[None],
+        np.zeros(1),
+        20_000,
+        observe=Observe(sigma=False, states=(300, 3_000, 20_000)),
+        backend=backend,
+    )
     err = [np.abs(X - inverted).max() for X in r.states[:, 0]]
     X = r.final[0]
     assert err[0] > err[1] > err[2]  # approaching the inversion ...
@@ -152,16 +161,19 @@ def split(nu_small, S_small, p, frac):
 
 
 def lump(X, p):
-    return np.concatenate([X[..., :p, :], X[..., p:p + 1, :] + X[..., p + 1:p + 2, :],
-                           X[..., p + 2:, :]], axis=-2)
+    return np.concatenate(
+        [X[..., :p, :], X[..., p : p + 1, :] + X[..., p + 1 : p + 2, :], X[..., p + 2 :, :]],
+        axis=-2,
+    )
 
 
 @given(chains(max_n=6, max_m=30), st.data())
 def test_identical_neighbours_lump(backend, chain, data):
     S_small, nu_small, d = chain
     p = data.draw(st.integers(0, S_small.shape[0] - 1))
-    frac = np.array(data.draw(st.lists(st.floats(0, 1), min_size=S_small.shape[1],
-                                       max_size=S_small.shape[1])))
+    frac = np.array(
+        data.draw(st.lists(st.floats(0, 1), min_size=S_small.shape[1], max_size=S_small.shape[1]))
+    )
     nu, S = split(nu_small, S_small, p, frac)
     big = run(S, nu, d, 10, backend)
     small = run(S_small, nu_small, d, 10, backend)
@@ -183,16 +195,17 @@ def test_ternary_with_identical_fine_and_middle_is_the_binary_model():
     rt = mm.simulate(ternary, store_states=True)
     np.testing.assert_allclose(lump(rt.states, 0), rb.states, rtol=0, atol=1e-12)
     # the same holds for the literal reference (which uses the same displaceable set)
-    ref = reference_run(np.array(ternary.initial_state, float),
-                        np.array(ternary.segregation_rates), 0.2, 40)
+    ref = reference_run(
+        np.array(ternary.initial_state, float), np.array(ternary.segregation_rates), 0.2, 40
+    )
     np.testing.assert_allclose(lump(ref, 0), rb.states[:41], rtol=0, atol=1e-12)
 
 
 def test_literal_fill_set_would_break_the_reduction():
     """Why the fill uses E = {b : sum_{a<b} nu[a,b] > 0}: lifting the middle component too (the
     literal reading of eqs. 14-17) makes the ternary result differ from the binary model."""
-    S0 = np.array([[1, 0, 0, 0, 0, 0, 0], [0, 1, 1, 0, 0, 0, 0], [0, 0, 0, 1, 1, 1, 1.]])
-    nu = np.array([[0, 0, 0.3], [0, 0, 0.3], [0, 0, 0.]])
+    S0 = np.array([[1, 0, 0, 0, 0, 0, 0], [0, 1, 1, 0, 0, 0, 0], [0, 0, 0, 1, 1, 1, 1.0]])
+    nu = np.array([[0, 0, 0.3], [0, 0, 0.3], [0, 0, 0.0]])
     literal = np.array([[0.0], [1.0], [1.0]])  # lift middle and coarse
     X = S0.copy()
     for _ in range(300):

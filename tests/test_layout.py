@@ -51,7 +51,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
         path.append(n)
         for m in sorted(graph.get(n, ())):
             if state.get(m) == 1:
-                return path[path.index(m):] + [m]
+                return path[path.index(m) :] + [m]
             if m not in state and (c := visit(m)):
                 return c
         path.pop()
@@ -78,7 +78,19 @@ def test_the_layers_point_one_way():
     g = import_graph()
     # the core never reaches up to the facade, the CLI or the optional layers
     core = ("kernel", "engine", "_compiled", "spec", "compile", "observables", "files")
-    upper = {"simulate", "cli", "cliargs", "fitcli", "sweepcli", "plotting", "fitplot",
-             "export", "sweeps", "designs", "fit", "physfit"}
+    upper = {
+        "simulate",
+        "cli",
+        "cliargs",
+        "fitcli",
+        "sweepcli",
+        "plotting",
+        "fitplot",
+        "export",
+        "sweeps",
+        "designs",
+        "fit",
+        "physfit",
+    }
     for name in core:
         assert not g[name] & upper, (name, g[name] & upper)

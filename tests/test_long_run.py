@@ -34,8 +34,7 @@ CHECKPOINTS = (10**3, 10**4, 10**5, 10**6)
 
 def errors(S: np.ndarray, totals: np.ndarray) -> tuple[float, float]:
     """(worst |component total - initial|, worst |cell sum - 1|)."""
-    return (float(np.abs(S.sum(axis=-1) - totals).max()),
-            float(np.abs(S.sum(axis=-2) - 1.0).max()))
+    return (float(np.abs(S.sum(axis=-1) - totals).max()), float(np.abs(S.sum(axis=-2) - 1.0).max()))
 
 
 def paper_run(steps: int, backend: str, checkpoints=CHECKPOINTS):
@@ -43,11 +42,19 @@ def paper_run(steps: int, backend: str, checkpoints=CHECKPOINTS):
     keeping only the states at ``checkpoints``. Returns ``{k: (cons, full, min, max)}``."""
     c = compile_scene(load_scene("paper-ternary"))
     at = [k for k in checkpoints if k <= steps]
-    r = march(c.state[None], c.nu[None], np.array([c.d]), steps,
-              observe=Observe(sigma=False, states=at), backend=backend)
+    r = march(
+        c.state[None],
+        c.nu[None],
+        np.array([c.d]),
+        steps,
+        observe=Observe(sigma=False, states=at),
+        backend=backend,
+    )
     totals = c.state.sum(axis=-1)
-    return {int(k): (*errors(X, totals), float(X.min()), float(X.max()))
-            for k, X in zip(r.state_steps, r.states[:, 0])}
+    return {
+        int(k): (*errors(X, totals), float(X.min()), float(X.max()))
+        for k, X in zip(r.state_steps, r.states[:, 0])
+    }
 
 
 @pytest.mark.slow
@@ -78,8 +85,17 @@ def test_simulate_long_run_matches_reference_and_holds_invariants(backend):
     assert np.abs(X.sum(axis=-2) - 1).max() <= 1e-12
 
 
-def moving_rates_run(steps: int, checkpoints, *, correct: bool = True, B: int = 8,
-                     N: int = 4, m: int = 40, dmax: float = 0.01, seed: int = 2):
+def moving_rates_run(
+    steps: int,
+    checkpoints,
+    *,
+    correct: bool = True,
+    B: int = 8,
+    N: int = 4,
+    m: int = 40,
+    dmax: float = 0.01,
+    seed: int = 2,
+):
     """A batch whose rates change every transition (drawn from 64 valid sets), so the
     state never settles and every step adds fresh rounding: the hard case for drift.
     Returns ``{k: (cons, full)}``."""
@@ -151,8 +167,10 @@ def _table(full: bool) -> None:  # pragma: no cover - a measurement script
         t = time.perf_counter()
         o = moving_rates_run(10**5, cps, correct=correct)
         dt = time.perf_counter() - t
-        print(f"moving rates, B=8 N=4 m=40 d<=0.01, {'with' if correct else 'without'} "
-              f"rebalance ({dt:.1f} s)")
+        print(
+            f"moving rates, B=8 N=4 m=40 d<=0.01, {'with' if correct else 'without'} "
+            f"rebalance ({dt:.1f} s)"
+        )
         for k, (cons, fc) in sorted(o.items()):
             print(f"  {k:>11}  {cons:12.2e}  {fc:10.2e}")
 

@@ -31,16 +31,17 @@ def test_measures_by_hand():
     sig, p = sigma(S), S.mean(axis=1)
     np.testing.assert_allclose(sig, [0.2, 0.2])
     np.testing.assert_allclose(measure_components("rsd", sig, p), [0.2 / 0.3, 0.2 / 0.7])
-    np.testing.assert_allclose(measure_mixture("rsd", sig, p),
-                               math.sqrt(((0.2 / 0.3) ** 2 + (0.2 / 0.7) ** 2) / 2))
+    np.testing.assert_allclose(
+        measure_mixture("rsd", sig, p), math.sqrt(((0.2 / 0.3) ** 2 + (0.2 / 0.7) ** 2) / 2)
+    )
     np.testing.assert_allclose(measure_components("intensity", sig, p), [0.04 / 0.21] * 2)
     np.testing.assert_allclose(measure_mixture("intensity", sig, p), 0.08 / 0.42)
     np.testing.assert_allclose(measure_components("lacey", sig, p), [1 - 0.04 / 0.21] * 2)
     # with 10 particles per cell the random-mixture variance is p(1-p)/10
-    np.testing.assert_allclose(measure_components("lacey", sig, p, 10),
-                               [(0.21 - 0.04) / (0.21 - 0.021)] * 2)
-    np.testing.assert_allclose(measure_mixture("lacey", sig, p, 10),
-                               (0.42 - 0.08) / (0.42 - 0.042))
+    np.testing.assert_allclose(
+        measure_components("lacey", sig, p, 10), [(0.21 - 0.04) / (0.21 - 0.021)] * 2
+    )
+    np.testing.assert_allclose(measure_mixture("lacey", sig, p, 10), (0.42 - 0.08) / (0.42 - 0.042))
     np.testing.assert_array_equal(measure_components("sigma", sig, p), sig)
     np.testing.assert_array_equal(measure_mixture("sigma", sig, p), mm.sigma_mixture(sig))
 
@@ -69,8 +70,9 @@ def test_absent_or_lone_component_is_perfectly_mixed_without_warnings():
         assert v == (1.0 if name == "lacey" else 0.0)
 
 
-full_states = arrays(float, st.tuples(st.integers(2, 4), st.integers(1, 6)),
-                     elements=st.floats(0.01, 1.0)).map(lambda a: a / a.sum(axis=0))
+full_states = arrays(
+    float, st.tuples(st.integers(2, 4), st.integers(1, 6)), elements=st.floats(0.01, 1.0)
+).map(lambda a: a / a.sum(axis=0))
 
 
 @given(full_states)
@@ -93,13 +95,21 @@ def test_optimum_details_by_hand():
     assert d == {"global": 4, "first_local": 2, "window": [4, 5], "at_end": False}
     assert optimum_details(c, 0.0)["window"] == [4, 4]
     falling = np.array([3.0, 2.0, 1.0, 0.5])
-    assert optimum_details(falling) == {"global": 3, "first_local": 3, "window": [3, 3],
-                                        "at_end": True}
+    assert optimum_details(falling) == {
+        "global": 3,
+        "first_local": 3,
+        "window": [3, 3],
+        "at_end": True,
+    }
     assert optimum_details(np.array([1.0]))["at_end"] is False  # no transition run
     # ties and a flat tail go to the earliest step, and are not "at the end"
     flat = np.array([2.0, 1.0, 1.0, 1.0])
-    assert optimum_details(flat) == {"global": 1, "first_local": 1, "window": [1, 3],
-                                     "at_end": False}
+    assert optimum_details(flat) == {
+        "global": 1,
+        "first_local": 1,
+        "window": [1, 3],
+        "at_end": False,
+    }
     # higher is better: Lacey's index
     lacey = np.array([0.0, 0.5, 0.9, 0.8, 0.95, 0.96])
     d = optimum_details(lacey, 0.05, higher_is_better=True)
@@ -123,10 +133,10 @@ def test_optimum_details_properties(c, tol, hib):
     g, first, (k0, k1) = d["global"], d["first_local"], d["window"]
     eps = 1e-10 * (b.max() - b.min())
     assert b[g] <= b.min() + eps and np.all(b[:g] > b.min() + eps)
-    assert first <= g and b[first] <= b[:first + 1].min() + eps
+    assert first <= g and b[first] <= b[: first + 1].min() + eps
     assert k0 <= g <= k1
     within = np.abs(b - b.min()) <= tol * abs(b.min()) + eps
-    assert np.all(within[k0:k1 + 1])
+    assert np.all(within[k0 : k1 + 1])
     assert (k0 == 0 or not within[k0 - 1]) and (k1 == len(c) - 1 or not within[k1 + 1])
     assert d["at_end"] == (len(c) > 1 and g == len(c) - 1)
     assert d == optimum_details(-c, tol, higher_is_better=not hib)
@@ -153,14 +163,13 @@ def test_windows_and_spec():
         weighted_compromise(values, np.array([0.0, 0.0]))
 
 
-@given(arrays(float, st.tuples(st.integers(1, 30), st.integers(1, 3)),
-              elements=st.floats(0, 2)))
+@given(arrays(float, st.tuples(st.integers(1, 30), st.integers(1, 3)), elements=st.floats(0, 2)))
 def test_spec_windows_and_compromise_properties(values):
     r = spec_ratios(values, np.ones(values.shape[1]))
     ok = np.max(r, axis=1) <= 1
     covered = np.zeros(len(ok), bool)
     for k0, k1 in spec_windows(r):
-        covered[k0:k1 + 1] = True
+        covered[k0 : k1 + 1] = True
     np.testing.assert_array_equal(covered, ok)
     k = compromise(r)
     assert np.max(r[k]) <= np.min(np.max(r, axis=1))
@@ -179,10 +188,17 @@ def test_default_measure_is_sigma_with_the_paper_optima(ternary):
     assert q.measure == "sigma"
     np.testing.assert_array_equal(q.values, ternary.sigma)
     np.testing.assert_array_equal(q.mixture, ternary.sigma_mixture)
-    assert q.optimum == ternary.optimum == {
-        "mixture": 20, "components": {"fine": 12, "middle": 41, "coarse": 21}}
-    assert q.details["mixture"] == {"global": 20, "first_local": 20, "window": [18, 23],
-                                    "at_end": False}
+    assert (
+        q.optimum
+        == ternary.optimum
+        == {"mixture": 20, "components": {"fine": 12, "middle": 41, "coarse": 21}}
+    )
+    assert q.details["mixture"] == {
+        "global": 20,
+        "first_local": 20,
+        "window": [18, 23],
+        "at_end": False,
+    }
 
 
 def test_measures_on_a_run(ternary):
@@ -211,7 +227,7 @@ def test_spec_and_compromise_on_a_run(ternary):
     assert r.shape == (101, 3)
     assert q.spec_windows == spec_windows(r) == [[14, 17]]
     for k0, k1 in q.spec_windows:
-        assert np.all(q.values[k0:k1 + 1] <= [0.5, 0.5, 0.2])
+        assert np.all(q.values[k0 : k1 + 1] <= [0.5, 0.5, 0.2])
     assert q.compromise == compromise(r)
     text = ternary.summary(q)
     assert "spec on rsd (fine <= 0.5, middle <= 0.5, coarse <= 0.2): met during 14-17" in text
@@ -226,17 +242,20 @@ def test_spec_and_compromise_on_a_run(ternary):
     assert w.compromise == w.optimum["components"]["coarse"]
 
 
-@pytest.mark.parametrize("kw, match", [
-    ({"name": "homogeneity"}, "measure is 'homogeneity'; use one of sigma, rsd"),
-    ({"tolerance": 1.5}, r"tolerance is 1.5; give a fraction in \[0, 1\)"),
-    ({"tolerance": -0.1}, "tolerance is -0.1"),
-    ({"name": "lacey", "particles": 1}, "particles is 1; give the number of particles"),
-    ({"name": "rsd", "particles": 10}, "particles is used only by the measure 'lacey'"),
-    ({"spec": {"dust": 0.1}}, r"unknown component\(s\) \['dust'\]"),
-    ({"spec": {"fine": 0}}, "the threshold of fine is 0"),
-    ({"spec": {"fine": 0.1}, "weights": {"fine": 1}}, "give only one of them"),
-    ({"weights": {"fine": -1}}, "the weight of fine is -1"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"name": "homogeneity"}, "measure is 'homogeneity'; use one of sigma, rsd"),
+        ({"tolerance": 1.5}, r"tolerance is 1.5; give a fraction in \[0, 1\)"),
+        ({"tolerance": -0.1}, "tolerance is -0.1"),
+        ({"name": "lacey", "particles": 1}, "particles is 1; give the number of particles"),
+        ({"name": "rsd", "particles": 10}, "particles is used only by the measure 'lacey'"),
+        ({"spec": {"dust": 0.1}}, r"unknown component\(s\) \['dust'\]"),
+        ({"spec": {"fine": 0}}, "the threshold of fine is 0"),
+        ({"spec": {"fine": 0.1}, "weights": {"fine": 1}}, "give only one of them"),
+        ({"weights": {"fine": -1}}, "the weight of fine is -1"),
+    ],
+)
 def test_bad_measure_arguments(ternary, kw, match):
     name = kw.pop("name", "sigma")
     with pytest.raises(MarkovmixError, match=match):
@@ -245,18 +264,22 @@ def test_bad_measure_arguments(ternary, kw, match):
 
 def test_absent_component_in_a_run_is_noted_not_nan():
     scene = mm.load_scene("paper-ternary").replace(
-        initial_state=[[1, 0, 0, 0, 0, 0, 0], [0] * 7, [0, 1, 1, 1, 1, 1, 1]])
+        initial_state=[[1, 0, 0, 0, 0, 0, 0], [0] * 7, [0, 1, 1, 1, 1, 1, 1]]
+    )
     r = mm.simulate(scene, steps=30)
     for name in ("rsd", "intensity", "lacey"):
         q = r.measure(name)
         assert np.all(np.isfinite(q.values)) and np.all(np.isfinite(q.mixture))
         assert np.all(q.values[:, 1] == (1.0 if name == "lacey" else 0.0))
-        assert f"middle is absent (mean fraction 0): its {name} is that of a perfect mixture" \
+        assert (
+            f"middle is absent (mean fraction 0): its {name} is that of a perfect mixture"
             in r.summary(q)
+        )
     # the mixture's relative measures are those of the two components present
-    np.testing.assert_allclose(r.measure("rsd").mixture,
-                               np.sqrt(np.mean(np.square(r.measure("rsd").values[:, [0, 2]]),
-                                               axis=1)))
+    np.testing.assert_allclose(
+        r.measure("rsd").mixture,
+        np.sqrt(np.mean(np.square(r.measure("rsd").values[:, [0, 2]]), axis=1)),
+    )
     assert "absent" not in r.summary()  # sigma needs no convention
 
 
@@ -268,10 +291,18 @@ def test_two_dips_first_local_is_stable_and_a_short_run_says_so():
     S[2, 0] = S[1, 4] = 1
     S[0, 1:4] = S[3, 5:] = 1
     scene = mm.Scene(
-        name="two-dips", components=[mm.Component(name=f"c{a}") for a in range(4)],
-        segregation_rates=[[0, 0.089, 0.103, 0.066], [0, 0, 0.062, 0.149], [0, 0, 0, 0.123],
-                           [0, 0, 0, 0]],
-        dispersion=0.08, initial_state=S.tolist(), steps=100)
+        name="two-dips",
+        components=[mm.Component(name=f"c{a}") for a in range(4)],
+        segregation_rates=[
+            [0, 0.089, 0.103, 0.066],
+            [0, 0, 0.062, 0.149],
+            [0, 0, 0, 0.123],
+            [0, 0, 0, 0],
+        ],
+        dispersion=0.08,
+        initial_state=S.tolist(),
+        steps=100,
+    )
     seen = {}
     for steps in (30, 60, 100):
         d = mm.simulate(scene, steps=steps).measure().details["components"]["c1"]

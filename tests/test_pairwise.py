@@ -24,8 +24,15 @@ from markovmix.steady import solve_steady, solve_steady_arrays, sorted_layering
 
 
 def run(S, nu, d, steps, backend, rule="pairwise"):
-    r = march(S[None], nu[None], np.array([d]), steps, observe=Observe(states="all"),
-              backend=backend, rule=rule)
+    r = march(
+        S[None],
+        nu[None],
+        np.array([d]),
+        steps,
+        observe=Observe(states="all"),
+        backend=backend,
+        rule=rule,
+    )
     return r.states[:, 0]
 
 
@@ -59,21 +66,40 @@ def test_one_stage_flux_sums_to_zero_for_any_faces(rng):
 def test_identical_neighbours_lump(backend, chain, data):
     S_small, nu_small, d = chain
     p = data.draw(st.integers(0, S_small.shape[0] - 1))
-    frac = np.array(data.draw(st.lists(st.floats(0, 1), min_size=S_small.shape[1],
-                                       max_size=S_small.shape[1])))
+    frac = np.array(
+        data.draw(st.lists(st.floats(0, 1), min_size=S_small.shape[1], max_size=S_small.shape[1]))
+    )
     nu, S = split(nu_small, S_small, p, frac)
-    np.testing.assert_allclose(lump(run(S, nu, d, 10, backend), p),
-                               run(S_small, nu_small, d, 10, backend), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(
+        lump(run(S, nu, d, 10, backend), p),
+        run(S_small, nu_small, d, 10, backend),
+        rtol=0,
+        atol=1e-12,
+    )
 
 
 @settings(max_examples=20)
 @given(chains(min_n=2, max_n=6, max_m=80), st.integers(1, 30))
 def test_backends_agree(chain, steps):
     S0, nu, d = chain
-    a = march(S0[None], nu[None], np.array([d]), steps, backend="numpy", rule="pairwise",
-              observe=Observe(states=[0, steps // 2, steps]))
-    b = march(S0[None], nu[None], np.array([d]), steps, backend="numba", rule="pairwise",
-              observe=Observe(states=[0, steps // 2, steps]))
+    a = march(
+        S0[None],
+        nu[None],
+        np.array([d]),
+        steps,
+        backend="numpy",
+        rule="pairwise",
+        observe=Observe(states=[0, steps // 2, steps]),
+    )
+    b = march(
+        S0[None],
+        nu[None],
+        np.array([d]),
+        steps,
+        backend="numba",
+        rule="pairwise",
+        observe=Observe(states=[0, steps // 2, steps]),
+    )
     for x, y in ((a.final, b.final), (a.sigma, b.sigma), (a.states, b.states)):
         np.testing.assert_allclose(y, x, rtol=0, atol=1e-13)
 
@@ -162,8 +188,16 @@ def test_continuous_in_the_rates(pair):
         for eps in (0.0, 1e-12):
             nu = np.array(sc.segregation_rates)
             nu[pair] = eps
-            X.append(march(S0[None], nu[None], np.array([sc.dispersion]), sc.steps,
-                           observe=Observe(sigma=False), rule=rule).final[0])
+            X.append(
+                march(
+                    S0[None],
+                    nu[None],
+                    np.array([sc.dispersion]),
+                    sc.steps,
+                    observe=Observe(sigma=False),
+                    rule=rule,
+                ).final[0]
+            )
         out[rule] = float(np.abs(X[0] - X[1]).max())
     assert out["pairwise"] < 1e-11
     if pair == (0, 1):
@@ -189,7 +223,7 @@ def test_d0_inverts_a_layered_start(backend):
     S0 = np.zeros((n, m))
     edges = np.cumsum([0, *thick])
     for a in range(n):  # component 0 (sinks most) on top
-        S0[a, edges[a]:edges[a + 1]] = 1.0
+        S0[a, edges[a] : edges[a + 1]] = 1.0
     X = run(S0, nu, 0.0, 3000, backend)[-1]
     np.testing.assert_allclose(X, sorted_layering(np.array(thick, float), m), atol=0.05)
 
@@ -205,8 +239,9 @@ def test_muscl_steady_state_of_the_pairwise_rule():
     nu = np.array(sc.segregation_rates)
     g = interface_rate(r.state, nu, sc.dispersion, lift_of(nu), "pairwise", "muscl")
     assert np.abs(g).max() < 1e-14 and r.state.min() >= 0
-    np.testing.assert_allclose(r.state.sum(axis=1), np.array(sc.initial_state).sum(axis=1),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        r.state.sum(axis=1), np.array(sc.initial_state).sum(axis=1), atol=1e-12
+    )
     up = solve_steady(sc, model="continuous").state
     assert 0.01 < np.abs(r.state - up).max() < 0.1
 
@@ -216,19 +251,29 @@ def test_steady_state_is_a_zero_of_the_pairwise_flux(model):
     sc = mm.load_scene("paper-ternary").replace(rule="pairwise")
     r = solve_steady(sc, model=model)
     nu = np.array(sc.segregation_rates)
-    G = interface_flux(r.state, nu, sc.dispersion, lift_of(nu), stage1=model == "chain",
-                       rule="pairwise")
+    G = interface_flux(
+        r.state, nu, sc.dispersion, lift_of(nu), stage1=model == "chain", rule="pairwise"
+    )
     assert np.abs(G).max() < 1e-14
-    np.testing.assert_allclose(r.state.sum(axis=1), np.array(sc.initial_state).sum(axis=1),
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        r.state.sum(axis=1), np.array(sc.initial_state).sum(axis=1), atol=1e-12
+    )
     # and it is where the march goes (slowest mode: 1e-10 after 20 000 transitions)
     if model == "chain":
-        X = march(np.array(sc.initial_state)[None], nu[None], np.array([sc.dispersion]),
-                  20_000, observe=Observe(sigma=False), rule="pairwise").final[0]
+        X = march(
+            np.array(sc.initial_state)[None],
+            nu[None],
+            np.array([sc.dispersion]),
+            20_000,
+            observe=Observe(sigma=False),
+            rule="pairwise",
+        ).final[0]
         np.testing.assert_allclose(X, r.state, atol=1e-9)
     # different from the proportional rule's
-    assert np.abs(r.state - solve_steady(mm.load_scene("paper-ternary"), model=model).state
-                  ).max() > 1e-2
+    assert (
+        np.abs(r.state - solve_steady(mm.load_scene("paper-ternary"), model=model).state).max()
+        > 1e-2
+    )
 
 
 def test_a_pairwise_result_says_so():
@@ -262,13 +307,20 @@ def test_fitting_uses_the_scenes_rule():
 
     base = mm.load_scene("paper-experiment")
     truth = base.replace(rule="pairwise")
-    data = synthesize(truth, [10, 20, 50, 100], sd=0.0, rng=np.random.default_rng(7),
-                      with_sd=False)
+    data = synthesize(truth, [10, 20, 50, 100], sd=0.0, rng=np.random.default_rng(7), with_sd=False)
     free = ["dispersion", "segregation_rates"]
     same = fit(truth, data, free)
     for name, value in same.parameters.items():
-        assert value == pytest.approx(dict(dispersion=0.2, **{
-            "segregation_rates[0][1]": 0.21, "segregation_rates[0][2]": 0.295,
-            "segregation_rates[1][2]": 0.11})[name], abs=1e-8)
+        assert value == pytest.approx(
+            dict(
+                dispersion=0.2,
+                **{
+                    "segregation_rates[0][1]": 0.21,
+                    "segregation_rates[0][2]": 0.295,
+                    "segregation_rates[1][2]": 0.11,
+                },
+            )[name],
+            abs=1e-8,
+        )
     other = fit(base, data, free)
     assert 0.009 < other.residual_norm / np.sqrt(other.n_points) < 0.014

@@ -34,15 +34,31 @@ D_TRUE, V_TRUE = 1.2, 2.0
 FREE = ["dispersion_coefficient", "segregation_velocities[0][1]"]
 
 
-def bed(fine: float = 3.0, D: float = D_TRUE, V: float = V_TRUE, *, cells: int = 10,
-        dt: float | str = 0.05, duration: float = 5.0) -> PhysicalScene:
+def bed(
+    fine: float = 3.0,
+    D: float = D_TRUE,
+    V: float = V_TRUE,
+    *,
+    cells: int = 10,
+    dt: float | str = 0.05,
+    duration: float = 5.0,
+) -> PhysicalScene:
     return PhysicalScene(
-        name=f"bed{fine:g}", components=[Component(name="fine"), Component(name="coarse")],
-        height=10.0, cells=cells, dispersion_coefficient=D,
-        segregation_velocities=[[0.0, V], [0.0, 0.0]], dt=dt,
-        initial_layers=[Layer(component="fine", thickness=fine),
-                        Layer(component="coarse", thickness=10.0 - fine)],
-        duration=duration, time_unit="min", length_unit="cm")
+        name=f"bed{fine:g}",
+        components=[Component(name="fine"), Component(name="coarse")],
+        height=10.0,
+        cells=cells,
+        dispersion_coefficient=D,
+        segregation_velocities=[[0.0, V], [0.0, 0.0]],
+        dt=dt,
+        initial_layers=[
+            Layer(component="fine", thickness=fine),
+            Layer(component="coarse", thickness=10.0 - fine),
+        ],
+        duration=duration,
+        time_unit="min",
+        length_unit="cm",
+    )
 
 
 PHOTOS = np.arange(1, 11) * 0.5
@@ -56,27 +72,32 @@ def start_of(sc: PhysicalScene, *, velocity: bool = True) -> PhysicalScene:
 
 # -- measurements as taken -----------------------------------------------------------------
 
+
 def test_depth_csv_round_trip_and_cells_as_depths(tmp_path):
     sc = bed()
     text = "time,component,cell,fraction\n0.5,fine,2,0.4\n"
     m = parse_depth_measurements(text, sc)
     assert (m.top[0], m.bottom[0]) == (1.0, 2.0)
-    data = synthesize_physical(sc, [0.5, 1.25], [(0.0, 2.5), (2.5, 10.0)], sd=0.01,
-                               rng=np.random.default_rng(0))
+    data = synthesize_physical(
+        sc, [0.5, 1.25], [(0.0, 2.5), (2.5, 10.0)], sd=0.01, rng=np.random.default_rng(0)
+    )
     data.write_csv(tmp_path / "d.csv")
     back = load_depth_measurements(tmp_path / "d.csv", sc)
     for k in ("time", "component", "top", "bottom", "fraction", "sd"):
         np.testing.assert_array_equal(getattr(back, k), getattr(data, k))
 
 
-@pytest.mark.parametrize("row, text", [
-    ("6.0,fine,0,1,0.5", "within the scene's duration"),
-    ("-1,fine,0,1,0.5", "within the scene's duration"),
-    ("1.0,fine,2,1,0.5", "is not below depth_top"),
-    ("1.0,fine,0,11,0.5", "is not a depth in the bed"),
-    ("1.0,sand,0,1,0.5", "is not a component"),
-    ("1.0,fine,0,1,50", "not a percentage"),
-])
+@pytest.mark.parametrize(
+    "row, text",
+    [
+        ("6.0,fine,0,1,0.5", "within the scene's duration"),
+        ("-1,fine,0,1,0.5", "within the scene's duration"),
+        ("1.0,fine,2,1,0.5", "is not below depth_top"),
+        ("1.0,fine,0,11,0.5", "is not a depth in the bed"),
+        ("1.0,sand,0,1,0.5", "is not a component"),
+        ("1.0,fine,0,1,50", "not a percentage"),
+    ],
+)
 def test_bad_depth_rows_name_line_column_value_and_fix(row, text):
     with pytest.raises(DataError, match="line 2") as exc:
         parse_depth_measurements("time,component,depth_top,depth_bottom,fraction\n" + row, bed())
@@ -108,14 +129,20 @@ def test_times_between_transitions_are_interpolated_from_the_engines_states():
     sc = bed(dt="auto")
     times = np.array([0.31, 0.97, 1.4])
     data = make_depth_measurements(sc, times, [0, 0, 1], [0, 2, 5], [1, 3, 10], [0.5] * 3)
-    e = Experiment(sc, data, [], m=10, model="chain",
-                   corner=(D_TRUE, np.array(sc.segregation_velocities)))
+    e = Experiment(
+        sc, data, [], m=10, model="chain", corner=(D_TRUE, np.array(sc.segregation_velocities))
+    )
     assert e.time_mode == "interpolate"
     got = e.predict(np.empty((1, 0)))[0]
     nu = np.array(sc.segregation_velocities)[None] * e.dt / 1.0
     d = np.array([D_TRUE * e.dt])
-    run = march(sc.profile(10)[None], nu, d, int(times[-1] / e.dt) + 2,
-                observe=Observe(sigma=False, states="all"))
+    run = march(
+        sc.profile(10)[None],
+        nu,
+        d,
+        int(times[-1] / e.dt) + 2,
+        observe=Observe(sigma=False, states="all"),
+    )
     S = run.states[:, 0]
     for i, (t, a, lo, hi) in enumerate(zip(times, [0, 0, 1], [0, 2, 5], [1, 3, 10])):
         k = int(np.floor(t / e.dt))
@@ -128,8 +155,9 @@ def test_times_between_transitions_are_interpolated_from_the_engines_states():
 def test_photographs_every_30s_are_hit_exactly():
     sc = bed(dt="auto")
     data = synthesize_physical(sc, PHOTOS, sd=0.01, rng=np.random.default_rng(0))
-    e = Experiment(sc, data, [], m=10, model="chain",
-                   corner=(D_TRUE, np.array(sc.segregation_velocities)))
+    e = Experiment(
+        sc, data, [], m=10, model="chain", corner=(D_TRUE, np.array(sc.segregation_velocities))
+    )
     assert e.time_mode == "hit"
     q = PHOTOS / e.dt
     np.testing.assert_allclose(q, np.round(q), rtol=0, atol=1e-9)
@@ -146,12 +174,15 @@ def test_smooth_minimum_finds_the_vertex_between_samples():
 
 # -- the fit -------------------------------------------------------------------------------
 
+
 def test_fit_recovers_d_and_v_in_physical_units_within_their_intervals():
     truth = bed()
     data = synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(5))
     r = fit_physical([(start_of(truth), data)], FREE)
-    assert r.units == {"dispersion_coefficient": "cm^2/min",
-                       "segregation_velocities[0][1]": "cm/min"}
+    assert r.units == {
+        "dispersion_coefficient": "cm^2/min",
+        "segregation_velocities[0][1]": "cm/min",
+    }
     for name, true in zip(FREE, (D_TRUE, V_TRUE)):
         lo, hi = r.intervals[name]
         assert lo < true < hi, (name, r.intervals)
@@ -163,14 +194,29 @@ def test_fit_recovers_d_and_v_in_physical_units_within_their_intervals():
     assert r.profiles.shape == (len(PHOTOS), 2, 10) and r.data is data
     fitted = r.scene
     assert isinstance(fitted, PhysicalScene)
-    assert (fitted.height, fitted.cells, fitted.length_unit, fitted.time_unit) == (10.0, 10, "cm", "min")
+    assert (fitted.height, fitted.cells, fitted.length_unit, fitted.time_unit) == (
+        10.0,
+        10,
+        "cm",
+        "min",
+    )
     assert fitted.dispersion_coefficient == r.parameters["dispersion_coefficient"]
     ot = r.optimum_time
     assert ot["interval"][0] < ot["value"] < ot["interval"][1]
     d = r.to_dict()
     json.dumps(d, allow_nan=False)
-    for key in ("parameters", "standard_errors", "intervals", "units", "optimum_time",
-                "residual_norm", "scene", "correlation", "notes", "bounds"):
+    for key in (
+        "parameters",
+        "standard_errors",
+        "intervals",
+        "units",
+        "optimum_time",
+        "residual_norm",
+        "scene",
+        "correlation",
+        "notes",
+        "bounds",
+    ):
         assert key in d
 
 
@@ -178,8 +224,14 @@ def test_optimum_time_interval_contains_the_truths_optimum():
     truth = bed()
     data = synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(5))
     r = fit_physical([(start_of(truth, velocity=False), data)], ["dispersion_coefficient"])
-    e = Experiment(truth, data, [PhysParameter("dispersion_coefficient")], m=10, model="chain",
-                   corner=(4 * 0.6, np.array(truth.segregation_velocities)))
+    e = Experiment(
+        truth,
+        data,
+        [PhysParameter("dispersion_coefficient")],
+        m=10,
+        model="chain",
+        corner=(4 * 0.6, np.array(truth.segregation_velocities)),
+    )
     t, s = e.sigma_curve(np.array([[D_TRUE]]), truth.duration)
     t_true = smooth_minimum(t, s[0])
     a, b = r.optimum_time["interval"]
@@ -214,24 +266,36 @@ def test_global_fit_of_repeats_and_a_thin_layer_run():
 def test_continuous_model_recovers_its_own_truth():
     truth = bed(duration=3.0)
     times = [0.5, 1.0, 2.0, 3.0]
-    data = synthesize_physical(truth, times, [(0, 2), (2, 5), (5, 10)], sd=0.01,
-                               rng=np.random.default_rng(2), model="continuous")
-    r = fit_physical([(start_of(truth, velocity=False), data)], ["dispersion_coefficient"],
-                     model="continuous",
-                     n_samples=8)
+    data = synthesize_physical(
+        truth,
+        times,
+        [(0, 2), (2, 5), (5, 10)],
+        sd=0.01,
+        rng=np.random.default_rng(2),
+        model="continuous",
+    )
+    r = fit_physical(
+        [(start_of(truth, velocity=False), data)],
+        ["dispersion_coefficient"],
+        model="continuous",
+        n_samples=8,
+    )
     lo, hi = r.intervals["dispersion_coefficient"]
     assert lo < D_TRUE < hi
     assert r.experiments[0]["times"] == "exact" and r.experiments[0]["dt"] is None
 
 
-@pytest.mark.parametrize("kwargs, text", [
-    ({"free": ["dispersion"]}, "dispersion_coefficient"),
-    ({"free": ["segregation_velocities[1][0]"]}, "above the diagonal"),
-    ({"free": FREE, "bounds": {"dispersion_coefficient": (2, 1)}}, "0 <= lo < hi"),
-    ({"free": FREE, "bounds": {"dispersion": (0, 1)}}, "not free parameters"),
-    ({"free": FREE, "model": "pde"}, "chain, continuous"),
-    ({"free": FREE, "cells": 0}, "whole number of cells"),
-])
+@pytest.mark.parametrize(
+    "kwargs, text",
+    [
+        ({"free": ["dispersion"]}, "dispersion_coefficient"),
+        ({"free": ["segregation_velocities[1][0]"]}, "above the diagonal"),
+        ({"free": FREE, "bounds": {"dispersion_coefficient": (2, 1)}}, "0 <= lo < hi"),
+        ({"free": FREE, "bounds": {"dispersion": (0, 1)}}, "not free parameters"),
+        ({"free": FREE, "model": "pde"}, "chain, continuous"),
+        ({"free": FREE, "cells": 0}, "whole number of cells"),
+    ],
+)
 def test_bad_fit_arguments_are_clear_errors(kwargs, text):
     truth = bed()
     data = synthesize_physical(truth, [1.0], sd=0.02, rng=np.random.default_rng(0))
@@ -262,20 +326,28 @@ def test_an_explicit_dt_lowers_the_box_and_says_so():
 
 def test_an_interval_that_reaches_the_box_is_open_and_says_so():
     truth = bed(D=0.02)
-    data = synthesize_physical(truth, [0.5, 1.0], [(0, 5), (5, 10)], sd=0.05,
-                               rng=np.random.default_rng(7))
-    r = fit_physical([(truth, data)], ["dispersion_coefficient"],
-                     bounds={"dispersion_coefficient": (0.0, 3.0)}, n_samples=20)
+    data = synthesize_physical(
+        truth, [0.5, 1.0], [(0, 5), (5, 10)], sd=0.05, rng=np.random.default_rng(7)
+    )
+    r = fit_physical(
+        [(truth, data)],
+        ["dispersion_coefficient"],
+        bounds={"dispersion_coefficient": (0.0, 3.0)},
+        n_samples=20,
+    )
     lo, hi = r.intervals["dispersion_coefficient"]
     assert "dispersion_coefficient" in r.open_intervals
     assert lo == 0.0 and 0.02 < hi < 3.0
     assert any("stays below the 95 % level up to a bound" in n for n in r.notes)
     # the linearised interval is symmetric and so reaches below the physical range
-    assert r.linear_intervals["dispersion_coefficient"][0] < 0 or \
-        "dispersion_coefficient" in r.at_bound
+    assert (
+        r.linear_intervals["dispersion_coefficient"][0] < 0
+        or "dispersion_coefficient" in r.at_bound
+    )
 
 
 # -- the command line ------------------------------------------------------------------------
+
 
 def _cli(argv, capsys):
     rc = cli.main([str(a) for a in argv])
@@ -285,11 +357,25 @@ def _cli(argv, capsys):
 def test_cli_physical_fit_writes_json_and_physical_scene(tmp_path, capsys):
     truth = bed()
     (tmp_path / "bed.json").write_text(start_of(truth, velocity=False).to_json())
-    synthesize_physical(truth, PHOTOS, sd=0.02,
-                        rng=np.random.default_rng(5)).write_csv(tmp_path / "d.csv")
-    rc, cap = _cli(["fit", tmp_path / "bed.json", tmp_path / "d.csv", "--free",
-                    "dispersion_coefficient", "--output", tmp_path / "f.json",
-                    "--scene-output", tmp_path / "fitted.json", "--cells", "10"], capsys)
+    synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(5)).write_csv(
+        tmp_path / "d.csv"
+    )
+    rc, cap = _cli(
+        [
+            "fit",
+            tmp_path / "bed.json",
+            tmp_path / "d.csv",
+            "--free",
+            "dispersion_coefficient",
+            "--output",
+            tmp_path / "f.json",
+            "--scene-output",
+            tmp_path / "fitted.json",
+            "--cells",
+            "10",
+        ],
+        capsys,
+    )
     assert rc == 0, cap.err
     assert "profile-likelihood" in cap.out and "optimum mixing time" in cap.out
     out = json.loads((tmp_path / "f.json").read_text())
@@ -305,11 +391,23 @@ def test_cli_physical_fit_draws_its_first_experiment(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     truth = bed()
     (tmp_path / "bed.json").write_text(truth.to_json())
-    synthesize_physical(truth, [1.0, 2.0], [(0, 4), (4, 10)], sd=0.02,
-                        rng=np.random.default_rng(5)).write_csv(tmp_path / "d.csv")
-    rc, cap = _cli(["fit", tmp_path / "bed.json", tmp_path / "d.csv", "--free",
-                    "dispersion_coefficient", "--cells", "20", "--plot", tmp_path / "f.png"],
-                   capsys)
+    synthesize_physical(
+        truth, [1.0, 2.0], [(0, 4), (4, 10)], sd=0.02, rng=np.random.default_rng(5)
+    ).write_csv(tmp_path / "d.csv")
+    rc, cap = _cli(
+        [
+            "fit",
+            tmp_path / "bed.json",
+            tmp_path / "d.csv",
+            "--free",
+            "dispersion_coefficient",
+            "--cells",
+            "20",
+            "--plot",
+            tmp_path / "f.png",
+        ],
+        capsys,
+    )
     assert rc == 0, cap.err
     assert (tmp_path / "f.png").read_bytes().startswith(b"\x89PNG")
 
@@ -323,8 +421,17 @@ def test_cli_manifest_is_a_global_fit(tmp_path, capsys):
         synthesize_physical(sc, PHOTOS, sd=0.02, rng=rng).write_csv(tmp_path / f"d{i}.csv")
         entries.append({"scene": f"s{i}.json", "data": f"d{i}.csv"})
     (tmp_path / "m.json").write_text(json.dumps({"experiments": entries}))
-    rc, cap = _cli(["fit", tmp_path / "m.json", "--free", "dispersion_coefficient",
-                    "--output", tmp_path / "f.json"], capsys)
+    rc, cap = _cli(
+        [
+            "fit",
+            tmp_path / "m.json",
+            "--free",
+            "dispersion_coefficient",
+            "--output",
+            tmp_path / "f.json",
+        ],
+        capsys,
+    )
     assert rc == 0, cap.err
     assert json.loads((tmp_path / "f.json").read_text())["n_points"] == 400
 
@@ -334,8 +441,9 @@ def test_cli_bad_physical_inputs_exit_2_and_write_nothing(tmp_path, capsys):
     (tmp_path / "bed.json").write_text(truth.to_json())
     (tmp_path / "chain.json").write_text(truth.to_scene().to_json())
     (tmp_path / "auto.json").write_text(bed(dt="auto").to_json())
-    synthesize_physical(truth, PHOTOS, sd=0.02,
-                        rng=np.random.default_rng(5)).write_csv(tmp_path / "d.csv")
+    synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(5)).write_csv(
+        tmp_path / "d.csv"
+    )
     (tmp_path / "late.csv").write_text("time,component,cell,fraction\n9,fine,1,0.5\n")
     (tmp_path / "bad.json").write_text('{"experiments": [{"scene": "bed.json"}]}')
     b, d = tmp_path / "bed.json", tmp_path / "d.csv"
@@ -344,18 +452,24 @@ def test_cli_bad_physical_inputs_exit_2_and_write_nothing(tmp_path, capsys):
     for argv, text in [
         ([b, d, b], "give SCENE DATA.csv pairs"),
         ([tmp_path / "bad.json"], "manifest"),
-        ([tmp_path / "chain.json", d] + free, "a chain scene, but the free parameters are physical"),
+        (
+            [tmp_path / "chain.json", d] + free,
+            "a chain scene, but the free parameters are physical",
+        ),
         ([b, tmp_path / "late.csv"] + free, "within the scene's duration"),
         ([b, d, "--cells", "20", "--free", "dispersion"], "--cells applies to physical fits"),
         ([b, d, "--model", "continuous", "--free", "dispersion"], "--model applies"),
         ([b, d, b, d, "--free", "dispersion"], "a global fit shares physical parameters"),
         ([b, d, "--output", out, "--scene-output", out] + free, "two different files"),
         ([b, d, "--scene-output", tmp_path / "x.csv"] + free, "unknown extension"),
-        ([tmp_path / "auto.json", d, "--bound", "dispersion_coefficient=0,1e18"] + free,
-         "lower the upper bounds"),
+        (
+            [tmp_path / "auto.json", d, "--bound", "dispersion_coefficient=0,1e18"] + free,
+            "lower the upper bounds",
+        ),
     ]:
-        rc, cap = _cli(["fit", *argv, "--output", out] if "--output" not in argv else
-                       ["fit", *argv], capsys)
+        rc, cap = _cli(
+            ["fit", *argv, "--output", out] if "--output" not in argv else ["fit", *argv], capsys
+        )
         assert rc == 2, (argv, cap.err)
         assert text in cap.err, (argv, cap.err)
         assert not out.exists()
@@ -367,11 +481,22 @@ def test_cli_bad_physical_inputs_exit_2_and_write_nothing(tmp_path, capsys):
 def test_cli_chain_fit_can_write_the_fitted_scene(tmp_path, capsys):
     sc = bed().to_scene()
     (tmp_path / "s.json").write_text(sc.to_json())
-    rows = ["time,component,cell,fraction"] + [f"1.0,fine,{j + 1},{0.3 if j < 3 else 0.0}"
-                                               for j in range(10)]
+    rows = ["time,component,cell,fraction"] + [
+        f"1.0,fine,{j + 1},{0.3 if j < 3 else 0.0}" for j in range(10)
+    ]
     (tmp_path / "d.csv").write_text("\n".join(rows) + "\n")
-    rc, cap = _cli(["fit", tmp_path / "s.json", tmp_path / "d.csv", "--free", "dispersion",
-                    "--scene-output", tmp_path / "fs.json"], capsys)
+    rc, cap = _cli(
+        [
+            "fit",
+            tmp_path / "s.json",
+            tmp_path / "d.csv",
+            "--free",
+            "dispersion",
+            "--scene-output",
+            tmp_path / "fs.json",
+        ],
+        capsys,
+    )
     assert rc == 0, cap.err
     assert "segregation_rates" in (tmp_path / "fs.json").read_text()
 
@@ -379,21 +504,48 @@ def test_cli_chain_fit_can_write_the_fitted_scene(tmp_path, capsys):
 NUMBERS = ["0", "3", "-1", "nan", "inf", "", "auto", "9" * 400, str(10**18), "1e-320", "20"]
 
 
-@settings(max_examples=25, deadline=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-@given(cells=st.sampled_from(NUMBERS), model=st.sampled_from(["chain", "continuous", "pde", ""]),
-       hi=st.sampled_from(NUMBERS), free=st.sampled_from(
-           ["dispersion_coefficient", "segregation_velocities", "segregation_velocities[0][0]",
-            "segregation_velocities[fine][coarse]", "dispersion_coefficient[0]"]))
+@settings(
+    max_examples=25,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
+@given(
+    cells=st.sampled_from(NUMBERS),
+    model=st.sampled_from(["chain", "continuous", "pde", ""]),
+    hi=st.sampled_from(NUMBERS),
+    free=st.sampled_from(
+        [
+            "dispersion_coefficient",
+            "segregation_velocities",
+            "segregation_velocities[0][0]",
+            "segregation_velocities[fine][coarse]",
+            "dispersion_coefficient[0]",
+        ]
+    ),
+)
 def test_fuzz_physical_options_exit_0_or_2(tmp_path, cells, model, hi, free):
     truth = bed(duration=1.0)
     b, d = tmp_path / "bed.json", tmp_path / "d.csv"
     if not b.exists():
         b.write_text(truth.to_json())
-        synthesize_physical(truth, [0.5, 1.0], [(0, 5), (5, 10)], sd=0.02,
-                            rng=np.random.default_rng(0)).write_csv(d)
-    argv = ["fit", str(b), str(d), "--free", free, "--cells", cells, "--model", model,
-            "--bound", f"{free}=0,{hi}", "--output", str(tmp_path / "f.json")]
+        synthesize_physical(
+            truth, [0.5, 1.0], [(0, 5), (5, 10)], sd=0.02, rng=np.random.default_rng(0)
+        ).write_csv(d)
+    argv = [
+        "fit",
+        str(b),
+        str(d),
+        "--free",
+        free,
+        "--cells",
+        cells,
+        "--model",
+        model,
+        "--bound",
+        f"{free}=0,{hi}",
+        "--output",
+        str(tmp_path / "f.json"),
+    ]
     try:
         rc = cli.main(argv)
     except SystemExit as exc:  # argparse refuses an option's value

@@ -60,8 +60,9 @@ def test_conversion_at_other_resolutions(m):
     s = p.to_scene(m)
     dx, dt = 7.0 / m, s.transition_duration
     assert s.dispersion == pytest.approx(2.0 * dt / dx**2, rel=1e-14)
-    np.testing.assert_allclose(s.segregation_rates,
-                               np.array(p.segregation_velocities) * dt / dx, rtol=1e-14)
+    np.testing.assert_allclose(
+        s.segregation_rates, np.array(p.segregation_velocities) * dt / dx, rtol=1e-14
+    )
     assert s.steps * dt == pytest.approx(10.0, rel=1e-12)
     assert s.n_cells == m
 
@@ -97,13 +98,16 @@ def test_layers_cut_cells_get_volume_weighted_mix():
 
 
 @settings(max_examples=40)
-@given(st.lists(st.tuples(st.integers(0, 2), st.floats(0.01, 5.0)), min_size=1, max_size=6),
-       st.integers(1, 80))
+@given(
+    st.lists(st.tuples(st.integers(0, 2), st.floats(0.01, 5.0)), min_size=1, max_size=6),
+    st.integers(1, 80),
+)
 def test_layers_are_resolution_independent(layers, m):
     names = ["fine", "middle", "coarse"]
     H = math.fsum(t for _, t in layers)
     p = PhysicalScene.model_validate(
-        base(height=H, dt="auto", initial_layers=[[names[a], t] for a, t in layers]))
+        base(height=H, dt="auto", initial_layers=[[names[a], t] for a, t in layers])
+    )
     S = p.profile(m)
     assert S.shape == (3, m)
     np.testing.assert_allclose(S.sum(axis=0), 1.0, atol=1e-14)
@@ -114,38 +118,70 @@ def test_layers_are_resolution_independent(layers, m):
 
 def test_explicit_state_is_kept_and_averaged_on_refinement():
     S = [[1, 0.5, 0, 0], [0, 0.5, 1, 0], [0, 0, 0, 1]]
-    p = PhysicalScene.model_validate(base(cells=4, height=4.0, initial_layers=None,
-                                          initial_state=S, dt="auto"))
+    p = PhysicalScene.model_validate(
+        base(cells=4, height=4.0, initial_layers=None, initial_state=S, dt="auto")
+    )
     np.testing.assert_array_equal(p.profile(), np.array(S, dtype=float))
     np.testing.assert_allclose(p.profile(8), np.repeat(np.array(S, dtype=float), 2, axis=1))
     np.testing.assert_allclose(p.profile(2), [[0.75, 0], [0.25, 0.5], [0, 0.5]])
 
 
-@pytest.mark.parametrize("over, loc, where", [
-    ({"segregation_velocities": [[0, 2.1, 2.95], [1.0, 0, 1.1], [0, 0, 0]]},
-     "segregation_velocities", r"\[1\]\[0\] \(middle into fine\) is 1.0 but only entries above"),
-    ({"segregation_velocities": [[0, -1, 0], [0, 0, 0], [0, 0, 0]]},
-     "segregation_velocities", r"\[0\]\[1\] is -1.0; give a finite velocity >= 0"),
-    ({"segregation_velocities": [[0, 1], [0, 0]]}, "segregation_velocities", "must be 3 x 3"),
-    ({"initial_layers": [["fine", 1.0], ["middle", 2.0]]}, "initial_layers",
-     "sum to 3.0 but height is 7.0"),
-    ({"initial_layers": [["fines", 7.0]]}, "initial_layers",
-     r"\[0\].component is 'fines', not one of the components"),
-    ({"initial_layers": [["fine", 0.0], ["coarse", 7.0]]}, "initial_layers.0.thickness",
-     "greater than 0"),
-    ({"initial_layers": None, "initial_state": [[1] * 6, [0] * 6, [0] * 6]}, "initial_state",
-     "must be 3 x 7"),
-    ({"initial_layers": None, "initial_state": [[0.5] * 7, [0] * 7, [0] * 7]}, "initial_state",
-     r"cells \[1, 2, 3, 4, 5, 6, 7\] \(1 = top\) do not sum to 1"),
-    ({"initial_state": [[1] * 7, [0] * 7, [0] * 7]}, "", "exactly one of initial_layers"),
-    ({"dt": 0.5}, "", r"d = 1 and largest rate 1\.475.*dt <= 0\.1388"),
-    ({"dt": 0.03}, "", "does not divide duration"),
-    ({"safety": 0.5}, "", "safety is only used with dt 'auto'"),
-    ({"dt": "auto", "dispersion_coefficient": 0.0,
-      "segregation_velocities": [[0, 0, 0], [0, 0, 0], [0, 0, 0]]}, "", "nothing moves"),
-    ({"dt": "auto", "safety": 1.5}, "safety", "less than or equal to 1"),
-    ({"heigth": 7.0}, "heigth", "Extra inputs are not permitted"),
-])
+@pytest.mark.parametrize(
+    "over, loc, where",
+    [
+        (
+            {"segregation_velocities": [[0, 2.1, 2.95], [1.0, 0, 1.1], [0, 0, 0]]},
+            "segregation_velocities",
+            r"\[1\]\[0\] \(middle into fine\) is 1.0 but only entries above",
+        ),
+        (
+            {"segregation_velocities": [[0, -1, 0], [0, 0, 0], [0, 0, 0]]},
+            "segregation_velocities",
+            r"\[0\]\[1\] is -1.0; give a finite velocity >= 0",
+        ),
+        ({"segregation_velocities": [[0, 1], [0, 0]]}, "segregation_velocities", "must be 3 x 3"),
+        (
+            {"initial_layers": [["fine", 1.0], ["middle", 2.0]]},
+            "initial_layers",
+            "sum to 3.0 but height is 7.0",
+        ),
+        (
+            {"initial_layers": [["fines", 7.0]]},
+            "initial_layers",
+            r"\[0\].component is 'fines', not one of the components",
+        ),
+        (
+            {"initial_layers": [["fine", 0.0], ["coarse", 7.0]]},
+            "initial_layers.0.thickness",
+            "greater than 0",
+        ),
+        (
+            {"initial_layers": None, "initial_state": [[1] * 6, [0] * 6, [0] * 6]},
+            "initial_state",
+            "must be 3 x 7",
+        ),
+        (
+            {"initial_layers": None, "initial_state": [[0.5] * 7, [0] * 7, [0] * 7]},
+            "initial_state",
+            r"cells \[1, 2, 3, 4, 5, 6, 7\] \(1 = top\) do not sum to 1",
+        ),
+        ({"initial_state": [[1] * 7, [0] * 7, [0] * 7]}, "", "exactly one of initial_layers"),
+        ({"dt": 0.5}, "", r"d = 1 and largest rate 1\.475.*dt <= 0\.1388"),
+        ({"dt": 0.03}, "", "does not divide duration"),
+        ({"safety": 0.5}, "", "safety is only used with dt 'auto'"),
+        (
+            {
+                "dt": "auto",
+                "dispersion_coefficient": 0.0,
+                "segregation_velocities": [[0, 0, 0], [0, 0, 0], [0, 0, 0]],
+            },
+            "",
+            "nothing moves",
+        ),
+        ({"dt": "auto", "safety": 1.5}, "safety", "less than or equal to 1"),
+        ({"heigth": 7.0}, "heigth", "Extra inputs are not permitted"),
+    ],
+)
 def test_bad_physical_scenes_say_where_what_and_how_to_fix(over, loc, where):
     with pytest.raises(ValidationError) as info:
         PhysicalScene.model_validate(base(**over))
@@ -155,12 +191,18 @@ def test_bad_physical_scenes_say_where_what_and_how_to_fix(over, loc, where):
 
 
 def test_every_field_problem_is_reported_at_once():
-    bad = base(cells=0, initial_layers=[["fine", 1.0]],
-               segregation_velocities=[[0, 2.1, 2.95], [1.0, 0, 1.1], [0, 0, 0]])
+    bad = base(
+        cells=0,
+        initial_layers=[["fine", 1.0]],
+        segregation_velocities=[[0, 2.1, 2.95], [1.0, 0, 1.1], [0, 0, 0]],
+    )
     with pytest.raises(ValidationError) as info:
         PhysicalScene.model_validate(bad)
     assert {e["loc"][0] for e in info.value.errors()} == {
-        "cells", "initial_layers", "segregation_velocities"}
+        "cells",
+        "initial_layers",
+        "segregation_velocities",
+    }
 
 
 def test_json_round_trip_and_load_scene_dispatch(tmp_path):
@@ -189,6 +231,13 @@ def test_cli_runs_a_physical_scene_and_rejects_a_bad_one(tmp_path, capsys):
 def test_cli_schema_physical_lists_the_physical_fields(capsys):
     assert main(["schema", "--physical"]) == 0
     schema = json.loads(capsys.readouterr().out)
-    assert {"height", "cells", "dispersion_coefficient", "segregation_velocities", "dt",
-            "initial_layers", "duration"} <= set(schema["properties"])
+    assert {
+        "height",
+        "cells",
+        "dispersion_coefficient",
+        "segregation_velocities",
+        "dt",
+        "initial_layers",
+        "duration",
+    } <= set(schema["properties"])
     assert schema["additionalProperties"] is False

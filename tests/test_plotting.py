@@ -22,8 +22,9 @@ except ImportError:  # the plot extra is not installed: only the test without it
     Figure = None
 
 # every test but the last needs matplotlib; the last checks the core without it
-needs_mpl = pytest.mark.skipif(Figure is None,
-                               reason='needs matplotlib: pip install "markovmix[plot]"')
+needs_mpl = pytest.mark.skipif(
+    Figure is None, reason='needs matplotlib: pip install "markovmix[plot]"'
+)
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -83,8 +84,12 @@ def test_snapshots_four_moments_cells_top_to_bottom(ternary):
     assert titles[1].startswith("perfectly mixed")
     assert titles[2].startswith("whole-mixture optimum (k = 20)")
     assert titles[3].startswith("asymptote (k = 300)")  # settled: changes < STEADY_TOL
-    expected = [ternary.states[0], np.repeat(ternary.states[0].mean(axis=1, keepdims=True), 7, 1),
-                ternary.states[20], ternary.states[300]]
+    expected = [
+        ternary.states[0],
+        np.repeat(ternary.states[0].mean(axis=1, keepdims=True), 7, 1),
+        ternary.states[20],
+        ternary.states[300],
+    ]
     for ax, S in zip(axes, expected):
         lo, hi = ax.get_ylim()
         assert lo > hi  # inverted: cell 1 is drawn at the top
@@ -119,10 +124,17 @@ def test_sigma_curves_and_optima_marked(ternary):
     for a in range(3):
         np.testing.assert_array_equal(curves[a].get_ydata(), ternary.sigma[:, a])
     np.testing.assert_array_equal(curves[3].get_ydata(), ternary.sigma_mixture)
-    marks = {(float(ln.get_xdata()[0]), float(ln.get_ydata()[0]))
-             for ln in ax.get_lines() if len(ln.get_xdata()) == 1}
-    expected = {(12, ternary.sigma[12, 0]), (41, ternary.sigma[41, 1]),
-                (21, ternary.sigma[21, 2]), (20, ternary.sigma_mixture[20])}
+    marks = {
+        (float(ln.get_xdata()[0]), float(ln.get_ydata()[0]))
+        for ln in ax.get_lines()
+        if len(ln.get_xdata()) == 1
+    }
+    expected = {
+        (12, ternary.sigma[12, 0]),
+        (41, ternary.sigma[41, 1]),
+        (21, ternary.sigma[21, 2]),
+        (20, ternary.sigma_mixture[20]),
+    }
     assert marks == {(float(x), float(y)) for x, y in expected}
     legend = [t.get_text() for t in ax.get_legend().get_texts()]
     assert legend[0].startswith("fine: min 0.0221 at k = 12")
@@ -169,8 +181,11 @@ def test_save_figures_atomic_and_reproducible(tmp_path, monkeypatch):
         raise RuntimeError("render failed")
 
     monkeypatch.setattr(figs["sigma"], "savefig", boom)
-    failing = {"profiles": Figure(figsize=(1, 1)), "snapshots": Figure(figsize=(1, 1)),
-               "sigma": figs["sigma"]}
+    failing = {
+        "profiles": Figure(figsize=(1, 1)),
+        "snapshots": Figure(figsize=(1, 1)),
+        "sigma": figs["sigma"],
+    }
     with pytest.raises(RuntimeError):
         save_figures(failing, tmp_path / "never", "png")
     assert not (tmp_path / "never").exists()
@@ -186,8 +201,12 @@ def test_save_figures_atomic_and_reproducible(tmp_path, monkeypatch):
 @needs_mpl
 def test_cli_plot_writes_three_figures(tmp_path, capsys):
     out = tmp_path / "figs"
-    assert main(["plot", "paper-ternary", "--steps", "60", "--output-dir", str(out),
-                 "--format", "pdf"]) == 0
+    assert (
+        main(
+            ["plot", "paper-ternary", "--steps", "60", "--output-dir", str(out), "--format", "pdf"]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "optimum after 20 transitions" in text
     assert sorted(p.name for p in out.iterdir()) == ["profiles.pdf", "sigma.pdf", "snapshots.pdf"]
@@ -195,12 +214,15 @@ def test_cli_plot_writes_three_figures(tmp_path, capsys):
 
 
 @needs_mpl
-@pytest.mark.parametrize("argv, msg", [
-    (["plot", "no-such-scene", "-o", "{d}"], "not a built-in scene"),
-    (["plot", "paper-ternary", "-o", "{d}", "--format", "jpg"], "invalid choice"),
-    (["plot", "paper-ternary", "-o", "{d}", "--steps", "-3"], "negative"),
-    (["plot", "paper-ternary"], "--output-dir"),
-])
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["plot", "no-such-scene", "-o", "{d}"], "not a built-in scene"),
+        (["plot", "paper-ternary", "-o", "{d}", "--format", "jpg"], "invalid choice"),
+        (["plot", "paper-ternary", "-o", "{d}", "--steps", "-3"], "negative"),
+        (["plot", "paper-ternary"], "--output-dir"),
+    ],
+)
 def test_cli_plot_bad_input_exits_2_and_writes_nothing(tmp_path, capsys, argv, msg):
     d = tmp_path / "figs"
     argv = [a.format(d=d) for a in argv]
@@ -265,8 +287,9 @@ def test_core_runs_and_plot_says_how_to_install_without_matplotlib(tmp_path):
         sys.exit(markovmix.cli.main(["plot", "paper-ternary", "-o", {str(tmp_path / "figs")!r}]))
     """)
     env = {k: v for k, v in os.environ.items() if k != "MPLBACKEND"}
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                          timeout=120, env=env)
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, env=env
+    )
     assert proc.returncode == 2, proc.stderr
     assert 'pip install "markovmix[plot]"' in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -283,9 +306,14 @@ def test_many_cells_get_a_colour_bar_instead_of_a_legend():
     state = np.zeros((2, m))
     state[0, :10] = 1
     state[1, 10:] = 1
-    scene = Scene(name="thirty", components=[Component(name="a"), Component(name="b")],
-                  segregation_rates=[[0, 0.1], [0, 0]], dispersion=0.3,
-                  initial_state=state.tolist(), steps=50)
+    scene = Scene(
+        name="thirty",
+        components=[Component(name="a"), Component(name="b")],
+        segregation_rates=[[0, 0.1], [0, 0]],
+        dispersion=0.3,
+        initial_state=state.tolist(),
+        steps=50,
+    )
     fig = plot_profiles(simulate(scene, store_states=True))
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert len(labels) == 2 and labels[0].startswith("mixture optimum")

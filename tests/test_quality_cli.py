@@ -17,11 +17,28 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 def test_run_json_with_measure_spec_and_physical_time(tmp_path, capsys):
     out = tmp_path / "r.json"
-    assert main(["run", "paper-experiment", "--measure", "rsd", "--tolerance", "0.1",
-                 "--spec", "fine=0.6,middle=0.6,coarse=0.3", "--output", str(out)]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "paper-experiment",
+                "--measure",
+                "rsd",
+                "--tolerance",
+                "0.1",
+                "--spec",
+                "fine=0.6,middle=0.6,coarse=0.3",
+                "--output",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
-    assert "spec on rsd (fine <= 0.6, middle <= 0.6, coarse <= 0.3): met during 11-18 " \
-           "(1.1-1.8 min)" in text
+    assert (
+        "spec on rsd (fine <= 0.6, middle <= 0.6, coarse <= 0.3): met during 11-18 "
+        "(1.1-1.8 min)" in text
+    )
     assert "compromise: after 16 transitions (1.6 min)" in text
     data = json.loads(out.read_text())
     r = mm.simulate(mm.load_scene("paper-experiment"))
@@ -30,8 +47,11 @@ def test_run_json_with_measure_spec_and_physical_time(tmp_path, capsys):
     np.testing.assert_array_equal(data["measure_values"], q.values)
     np.testing.assert_array_equal(data["measure_mixture"], q.mixture)
     assert np.array(data["measure_values"]).shape == (101, 3)
-    assert data["optimum"] == q.optimum == {"mixture": 14, "components":
-                                            {"fine": 12, "middle": 38, "coarse": 20}}
+    assert (
+        data["optimum"]
+        == q.optimum
+        == {"mixture": 14, "components": {"fine": 12, "middle": 38, "coarse": 20}}
+    )
     d = data["optimum_details"]
     assert set(d) == {"mixture", "components"}
     assert set(d["components"]) == {"fine", "middle", "coarse"}
@@ -58,8 +78,21 @@ def test_physical_scene_file_keeps_its_geometry(tmp_path):
 
 def test_weights_give_a_weighted_compromise(tmp_path, capsys):
     out = tmp_path / "r.json"
-    assert main(["run", "paper-ternary", "--steps", "100", "--weights", "coarse=1",
-                 "--output", str(out)]) == 0
+    assert (
+        main(
+            [
+                "run",
+                "paper-ternary",
+                "--steps",
+                "100",
+                "--weights",
+                "coarse=1",
+                "--output",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "weighted compromise (coarse 1): after 21 transitions" in capsys.readouterr().out
     data = json.loads(out.read_text())
     assert data["compromise"] == 21 and "spec_windows" not in data
@@ -73,21 +106,24 @@ def test_short_run_says_run_longer(capsys):
     assert "still improving at the end of the run: run longer" in text
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--measure", "homogeneity"], ["--measure", "'homogeneity'", "sigma", "lacey"]),
-    (["--spec", "fine"], ["--spec", "'fine'", "NAME=VALUE", "fine=0.05"]),
-    (["--spec", "fine=abc"], ["--spec", "'abc'", "not a number"]),
-    (["--spec", "dust=0.1"], ["--spec", "'dust'", "the components are ['fine', 'middle'"]),
-    (["--spec", "fine=-1"], ["--spec", "threshold of fine is -1", "> 0"]),
-    (["--spec", "fine=0.1,fine=0.2"], ["--spec", "fine is given twice"]),
-    (["--weights", "fine=-2"], ["--weights", "weight of fine is -2", ">= 0"]),
-    (["--weights", "fine=0"], ["--weights", "every weight is 0"]),
-    (["--tolerance", "1.5"], ["--tolerance", "1.5", "[0, 1)", "0.05"]),
-    (["--tolerance", "five"], ["--tolerance", "'five'", "0.05"]),
-    (["--particles", "1"], ["--particles", "1", "> 1"]),
-    (["--particles", "50"], ["--particles 50", "--measure lacey"]),
-    (["--spec", "fine=0.1", "--weights", "fine=1"], ["--spec and --weights", "only one"]),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--measure", "homogeneity"], ["--measure", "'homogeneity'", "sigma", "lacey"]),
+        (["--spec", "fine"], ["--spec", "'fine'", "NAME=VALUE", "fine=0.05"]),
+        (["--spec", "fine=abc"], ["--spec", "'abc'", "not a number"]),
+        (["--spec", "dust=0.1"], ["--spec", "'dust'", "the components are ['fine', 'middle'"]),
+        (["--spec", "fine=-1"], ["--spec", "threshold of fine is -1", "> 0"]),
+        (["--spec", "fine=0.1,fine=0.2"], ["--spec", "fine is given twice"]),
+        (["--weights", "fine=-2"], ["--weights", "weight of fine is -2", ">= 0"]),
+        (["--weights", "fine=0"], ["--weights", "every weight is 0"]),
+        (["--tolerance", "1.5"], ["--tolerance", "1.5", "[0, 1)", "0.05"]),
+        (["--tolerance", "five"], ["--tolerance", "'five'", "0.05"]),
+        (["--particles", "1"], ["--particles", "1", "> 1"]),
+        (["--particles", "50"], ["--particles 50", "--measure lacey"]),
+        (["--spec", "fine=0.1", "--weights", "fine=1"], ["--spec and --weights", "only one"]),
+    ],
+)
 @pytest.mark.parametrize("cmd", ["run", "plot"])
 def test_bad_measure_options_exit_2_and_write_nothing(tmp_path, capsys, args, words, cmd):
     out = tmp_path / ("r.json" if cmd == "run" else "figs")
@@ -107,8 +143,23 @@ def test_bad_measure_options_exit_2_and_write_nothing(tmp_path, capsys, args, wo
 def test_plot_depth_at_times_and_measure(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     out = tmp_path / "figs"
-    assert main(["plot", "paper-experiment", "-o", str(out), "--times", "1,2,5",
-                 "--measure", "intensity", "--spec", "fine=0.2,coarse=0.2"]) == 0
+    assert (
+        main(
+            [
+                "plot",
+                "paper-experiment",
+                "-o",
+                str(out),
+                "--times",
+                "1,2,5",
+                "--measure",
+                "intensity",
+                "--spec",
+                "fine=0.2,coarse=0.2",
+            ]
+        )
+        == 0
+    )
     names = sorted(p.name for p in out.iterdir())
     assert names == ["depth.png", "profiles.png", "sigma.png", "snapshots.png"]
     text = capsys.readouterr().out
@@ -116,9 +167,14 @@ def test_plot_depth_at_times_and_measure(tmp_path, capsys):
     assert f"wrote {out / 'depth.png'}" in text
 
 
-@pytest.mark.parametrize("times, words", [("1,x", ["--times", "'x'", "1,2,5"]),
-                                          ("-1", ["--times", "-1", ">= 0"]),
-                                          ("2,50", ["--times", "50", "after the end", "10 min"])])
+@pytest.mark.parametrize(
+    "times, words",
+    [
+        ("1,x", ["--times", "'x'", "1,2,5"]),
+        ("-1", ["--times", "-1", ">= 0"]),
+        ("2,50", ["--times", "50", "after the end", "10 min"]),
+    ],
+)
 def test_plot_bad_times(tmp_path, capsys, times, words):
     out = tmp_path / "figs"
     try:

@@ -39,9 +39,13 @@ def test_auto_optima_agree_with_a_much_longer_run():
 def test_a_curve_that_only_falls_is_best_when_settled_not_still_improving():
     # the fine component starts at the bottom, more segregated than the steady state
     # that dispersion sets against segregation: sigma falls all the way to its asymptote
-    scene = mm.Scene(components=[{"name": "fine"}, {"name": "coarse"}],
-                     segregation_rates=[[0, 0.1], [0, 0]], dispersion=0.3,
-                     initial_state=[[0, 0, 1, 1], [1, 1, 0, 0]], steps=10)
+    scene = mm.Scene(
+        components=[{"name": "fine"}, {"name": "coarse"}],
+        segregation_rates=[[0, 0.1], [0, 0]],
+        dispersion=0.3,
+        initial_state=[[0, 0, 1, 1], [1, 1, 0, 0]],
+        steps=10,
+    )
     r = mm.simulate(scene, steps="auto")
     q = r.measure()
     assert r.settled and q.details["mixture"]["at_end"]

@@ -97,8 +97,11 @@ def test_all_problems_are_reported_at_once():
     "change, field, text",
     [
         ({"segregation_rates": [[0, 0.2], [0, 0]]}, "segregation_rates", "3 components"),
-        ({"segregation_rates": [[0, 0.2, 1.5], [0, 0, 0.1], [0, 0, 0]]}, "segregation_rates",
-         "[0][2] is 1.5"),
+        (
+            {"segregation_rates": [[0, 0.2, 1.5], [0, 0, 0.1], [0, 0, 0]]},
+            "segregation_rates",
+            "[0][2] is 1.5",
+        ),
         ({"initial_state": [[1, 0], [0, 1]]}, "initial_state", "2 rows but there are 3"),
         ({"initial_state": [[1, 0, 0], [0, 1], [0, 0, 1]]}, "initial_state", "row 1 has 2 cells"),
         ({"initial_state": [[1.2, 0], [-0.2, 1], [0, 0]]}, "initial_state", "[0][0] is 1.2"),

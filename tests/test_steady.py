@@ -72,8 +72,9 @@ def test_interface_flux_is_the_kernel_transfer(rng):
     new = S.copy()
     new[:, :-1] -= G
     new[:, 1:] += G
-    np.testing.assert_allclose(new, step(S[None], nu[None], np.full((1, 1, 1), d),
-                                         lift[None])[0][0], atol=1e-15)
+    np.testing.assert_allclose(
+        new, step(S[None], nu[None], np.full((1, 1, 1), d), lift[None])[0][0], atol=1e-15
+    )
     g = interface_flux(S, nu, d, lift, stage1=False)
     dS = np.zeros_like(S)
     dS[:, :-1] -= g
@@ -85,8 +86,11 @@ def test_interface_flux_is_the_kernel_transfer(rng):
 def test_builtin_scenes_match_marching(name):
     scene = load_scene(name)
     S = steady_state(scene)
-    Sm, k = march_to_rest(np.array(scene.initial_state, dtype=float),
-                          np.array(scene.segregation_rates), scene.dispersion)
+    Sm, k = march_to_rest(
+        np.array(scene.initial_state, dtype=float),
+        np.array(scene.segregation_rates),
+        scene.dispersion,
+    )
     np.testing.assert_allclose(S, Sm, atol=1e-12)
     assert k >= 250  # marching needs hundreds of transitions; Newton a few iterations
     assert solve_steady(scene).iterations <= 10
@@ -104,8 +108,7 @@ def test_absent_component_stays_absent_and_keeps_its_lift():
 
 
 def test_d_zero_gives_the_sorted_layering_that_marching_approaches_slowly():
-    S0 = np.array([[0.5, 0.5, 0, 0, 0, 0, 0], [0, 0.5, 1, 0.5, 0, 0, 0],
-                   [0.5, 0, 0, 0.5, 1, 1, 1]])
+    S0 = np.array([[0.5, 0.5, 0, 0, 0, 0, 0], [0, 0.5, 1, 0.5, 0, 0, 0], [0.5, 0, 0, 0.5, 1, 1, 1]])
     nu = np.array([[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]])
     r = solve_steady_arrays(S0, nu, 0.0)
     assert r.method == "sorted layering (d = 0)"
@@ -149,8 +152,9 @@ def test_continuous_steady_state_is_a_zero_of_the_ode_and_the_chain_limit():
     order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(np.abs(order - 1) < 0.1), order
     # a chain scene with the same rates per unit time gives the same continuous steady state
-    np.testing.assert_allclose(steady_state(load_scene("paper-experiment"), model="continuous"),
-                               Sc, atol=1e-12)
+    np.testing.assert_allclose(
+        steady_state(load_scene("paper-experiment"), model="continuous"), Sc, atol=1e-12
+    )
 
 
 def test_cli_steady_writes_state_and_refuses_bad_input(tmp_path, capsys):
@@ -161,8 +165,11 @@ def test_cli_steady_writes_state_and_refuses_bad_input(tmp_path, capsys):
     assert np.array(data["state"]).shape == (3, 7)
     assert "newton" in capsys.readouterr().out
     bad = tmp_path / "bad.json"
-    bad.write_text(scene_of(np.eye(3), np.zeros((3, 3)), 0.1).to_json().replace(
-        '"dispersion": 0.1', '"dispersion": 0.7'))
+    bad.write_text(
+        scene_of(np.eye(3), np.zeros((3, 3)), 0.1)
+        .to_json()
+        .replace('"dispersion": 0.1', '"dispersion": 0.7')
+    )
     out2 = tmp_path / "t.json"
     assert main(["steady", str(bad), "--output", str(out2)]) == 2
     assert "dispersion" in capsys.readouterr().err
@@ -212,6 +219,7 @@ def test_d_zero_random_scenes_approach_the_sorted_layering(rng):
 
 
 # -- slow scenes: the tolerance is relative to the size of the moves --------------------
+
 
 def _binary_exact(d: float, nu: float, m: int = 7, volume: float = 3.0) -> np.ndarray:
     """Exact steady fine profile of the binary scene. Only the coarse component is

@@ -38,6 +38,7 @@ def _cli(argv) -> tuple[int, str, str]:
 
 # -- the values -------------------------------------------------------------------------
 
+
 def test_parse_vary_range_and_list():
     v = parse_vary("dispersion=0.1:0.3:3")
     assert v.name == "dispersion" and v.values == pytest.approx((0.1, 0.2, 0.3), abs=1e-15)
@@ -46,14 +47,17 @@ def test_parse_vary_range_and_list():
     assert v.name == "segregation_rates[0][2]" and v.values == (0.1, 0.5) and v.span is None
 
 
-@pytest.mark.parametrize("text, message", [
-    ("dispersion", "not FIELD=START:STOP:COUNT"),
-    ("dispersion=0.1:0.2", "three parts"),
-    ("dispersion=0.1:0.2:x", "COUNT"),
-    ("dispersion=0.1:0.2:0", "COUNT is 0"),
-    ("dispersion=a,b", "'a' is not a number"),
-    ("dispersion=nan", "not a finite number"),
-])
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("dispersion", "not FIELD=START:STOP:COUNT"),
+        ("dispersion=0.1:0.2", "three parts"),
+        ("dispersion=0.1:0.2:x", "COUNT"),
+        ("dispersion=0.1:0.2:0", "COUNT is 0"),
+        ("dispersion=a,b", "'a' is not a number"),
+        ("dispersion=nan", "not a finite number"),
+    ],
+)
 def test_parse_vary_refuses_bad_text(text, message):
     with pytest.raises(mm.MarkovmixError, match=message):
         parse_vary(text)
@@ -70,25 +74,42 @@ def test_unknown_field_and_index_are_refused_before_any_run():
 
 # -- rows are single runs ------------------------------------------------------------------
 
-@pytest.mark.parametrize("measure, particles", [("sigma", None), ("rsd", None),
-                                                ("intensity", None), ("lacey", 50.0)])
+
+@pytest.mark.parametrize(
+    "measure, particles", [("sigma", None), ("rsd", None), ("intensity", None), ("lacey", 50.0)]
+)
 def test_each_row_is_the_single_run_of_its_member(measure, particles):
     vary = {"dispersion": [0.1, 0.25], "segregation_rates[fine][coarse]": [0.2, 0.4]}
     spec = {"fine": 0.3, "coarse": 0.3}
-    r = mm.sweep("paper-experiment", vary=vary, measure=measure, spec=spec, backend="numpy",
-                 particles=particles)
+    r = mm.sweep(
+        "paper-experiment",
+        vary=vary,
+        measure=measure,
+        spec=spec,
+        backend="numpy",
+        particles=particles,
+    )
     assert r.columns == [
-        "dispersion", "segregation_rates[fine][coarse]", "status", "optimum_mixture",
-        *[f"optimum_{n}" for n in NAMES], "min_mixture", *[f"min_{n}" for n in NAMES],
-        "optimum_time_mixture", *[f"optimum_time_{n}" for n in NAMES], "compromise"]
+        "dispersion",
+        "segregation_rates[fine][coarse]",
+        "status",
+        "optimum_mixture",
+        *[f"optimum_{n}" for n in NAMES],
+        "min_mixture",
+        *[f"min_{n}" for n in NAMES],
+        "optimum_time_mixture",
+        *[f"optimum_time_{n}" for n in NAMES],
+        "compromise",
+    ]
     base = mm.load_scene("paper-experiment")
     assert len(r.rows) == 4
     for row, (d, nu) in zip(r.rows, itertools.product(*vary.values())):
         assert (row["dispersion"], row["segregation_rates[fine][coarse]"]) == (d, nu)
         rates = [list(x) for x in base.segregation_rates]
         rates[0][2] = nu
-        q = mm.simulate(base.replace(dispersion=d, segregation_rates=rates),
-                        backend="numpy").measure(measure, spec=spec, particles=particles)
+        q = mm.simulate(
+            base.replace(dispersion=d, segregation_rates=rates), backend="numpy"
+        ).measure(measure, spec=spec, particles=particles)
         assert row["status"] == "ok"
         assert row["optimum_mixture"] == q.optimum["mixture"]
         assert row["min_mixture"] == float(q.mixture[q.optimum["mixture"]])
@@ -101,10 +122,11 @@ def test_each_row_is_the_single_run_of_its_member(measure, particles):
 
 
 def test_invalid_members_are_rows_with_their_message_and_never_stop_the_sweep():
-    r = mm.sweep("paper-experiment", vary={"dispersion": [0.2, 0.7, 0.1],
-                                           "segregation_rates[0][2]": [0.295, 0.9]})
-    status = {(row["dispersion"], row["segregation_rates[0][2]"]): row["status"]
-              for row in r.rows}
+    r = mm.sweep(
+        "paper-experiment",
+        vary={"dispersion": [0.2, 0.7, 0.1], "segregation_rates[0][2]": [0.295, 0.9]},
+    )
+    status = {(row["dispersion"], row["segregation_rates[0][2]"]): row["status"] for row in r.rows}
     assert "dispersion" in status[(0.7, 0.295)] and "0.5" in status[(0.7, 0.295)]
     # the validity check of the run: 1 - 2d - nu < 0 for d = 0.1 and nu = 0.9
     assert "stay probability" in status[(0.1, 0.9)]
@@ -112,8 +134,9 @@ def test_invalid_members_are_rows_with_their_message_and_never_stop_the_sweep():
     bad = [row for row in r.rows if row["status"] != "ok"]
     assert bad and all(row.get("optimum_mixture") is None for row in bad)
     alone = mm.sweep("paper-experiment", vary={"dispersion": [0.2]})
-    same = next(row for row in r.rows if (row["dispersion"], row["segregation_rates[0][2]"])
-                == (0.2, 0.295))
+    same = next(
+        row for row in r.rows if (row["dispersion"], row["segregation_rates[0][2]"]) == (0.2, 0.295)
+    )
     assert same["min_mixture"] == alone.rows[0]["min_mixture"]
 
 
@@ -134,10 +157,12 @@ def test_every_member_runs_its_own_steps():
 
 
 def test_samples_are_reproducible_and_inside_the_ranges():
-    a = mm.sweep("paper-experiment", vary={"dispersion": "0.1:0.3:2", "steps": "20:40:2"},
-                 samples=12, seed=3)
-    b = mm.sweep("paper-experiment", vary={"dispersion": (0.1, 0.3), "steps": (20, 40)},
-                 samples=12, seed=3)
+    a = mm.sweep(
+        "paper-experiment", vary={"dispersion": "0.1:0.3:2", "steps": "20:40:2"}, samples=12, seed=3
+    )
+    b = mm.sweep(
+        "paper-experiment", vary={"dispersion": (0.1, 0.3), "steps": (20, 40)}, samples=12, seed=3
+    )
     assert a.rows == b.rows and len(a.rows) == 12
     d = a.column("dispersion")
     assert np.all((d >= 0.1) & (d <= 0.3)) and len(set(d)) == 12
@@ -154,8 +179,14 @@ def test_physical_fields_vary_in_physical_units():
     s = vary_scene(p, {"initial_layers[0]": 2.0})  # a thicker top layer makes a taller bed
     assert s.bed_height == 8.0
     assert np.allclose(np.array(s.initial_state).mean(axis=1), [2 / 8, 2 / 8, 4 / 8])
-    r = mm.sweep(p, vary={"cells": [7, 14], "dispersion_coefficient": [1.0, 2.0],
-                          "segregation_velocities[0][1]": [2.1]})
+    r = mm.sweep(
+        p,
+        vary={
+            "cells": [7, 14],
+            "dispersion_coefficient": [1.0, 2.0],
+            "segregation_velocities[0][1]": [2.1],
+        },
+    )
     assert all(row["status"] == "ok" for row in r.rows)
     one = mm.simulate(p.replace(cells=14, dispersion_coefficient=1.0).to_scene()).measure()
     row = r.rows[2]
@@ -202,8 +233,12 @@ def test_threaded_and_serial_batches_give_the_same_bits(monkeypatch):
     calls = []
     real = _compiled.run_parallel
     monkeypatch.setattr(_compiled, "run_parallel", lambda *a: calls.append(1) or real(*a))
-    kw = dict(vary={"dispersion": (0.05, 0.3), "segregation_rates[0][2]": (0.1, 0.4)},
-              samples=250, seed=5, backend="numba")
+    kw = dict(
+        vary={"dispersion": (0.05, 0.3), "segregation_rates[0][2]": (0.1, 0.4)},
+        samples=250,
+        seed=5,
+        backend="numba",
+    )
     big = mm.sweep("paper-experiment", chunk=250, **kw)
     assert bool(calls) == (numba_threads() > 1)
     assert big.to_dict() == mm.sweep("paper-experiment", chunk=7, **kw).to_dict()
@@ -212,19 +247,37 @@ def test_threaded_and_serial_batches_give_the_same_bits(monkeypatch):
 def test_dask_local_cluster_runs_a_sweep_on_loopback():
     distributed = pytest.importorskip("distributed")
     here = _table()
-    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
-                                       host="127.0.0.1", protocol="tcp",
-                                       dashboard_address=None)
+    cluster = distributed.LocalCluster(
+        n_workers=1,
+        threads_per_worker=2,
+        processes=False,
+        host="127.0.0.1",
+        protocol="tcp",
+        dashboard_address=None,
+    )
     try:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         with executor_for(scheduler=cluster.scheduler_address) as ex:
             assert _table(executor=ex, chunk=4) == here
-        rc, out, err = _cli(["sweep", "paper-experiment", "--vary", "dispersion=0.1,0.2",
-                             "--scheduler", cluster.scheduler_address, "--backend", "numba"])
+        rc, out, err = _cli(
+            [
+                "sweep",
+                "paper-experiment",
+                "--vary",
+                "dispersion=0.1,0.2",
+                "--scheduler",
+                cluster.scheduler_address,
+                "--backend",
+                "numba",
+            ]
+        )
         assert rc == 0, err
-        assert out.splitlines()[1:] == mm.sweep(
-            "paper-experiment", vary={"dispersion": [0.1, 0.2]},
-            backend="numba").to_csv().splitlines()
+        assert (
+            out.splitlines()[1:]
+            == mm.sweep("paper-experiment", vary={"dispersion": [0.1, 0.2]}, backend="numba")
+            .to_csv()
+            .splitlines()
+        )
     finally:
         cluster.close()
 
@@ -234,54 +287,96 @@ def test_no_scheduler_at_the_address_is_bad_input(monkeypatch):
     with pytest.raises(mm.MarkovmixError, match="--workers and --scheduler"):
         with executor_for(workers=2, scheduler="tcp://127.0.0.1:1"):
             pass
-    rc, _, err = _cli(["sweep", "paper-experiment", "--vary", "dispersion=0.1",
-                       "--scheduler", "not-an-address://x"])
+    rc, _, err = _cli(
+        [
+            "sweep",
+            "paper-experiment",
+            "--vary",
+            "dispersion=0.1",
+            "--scheduler",
+            "not-an-address://x",
+        ]
+    )
     assert rc == 2 and "cannot connect" in err and "Traceback" not in err
 
 
 def test_progress_counts_members():
     seen = []
-    mm.sweep("paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2, 0.3]}, chunk=2,
-             progress=seen.append)
+    mm.sweep(
+        "paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2, 0.3]}, chunk=2, progress=seen.append
+    )
     assert seen[0] == 1 and seen[-1] == 4 and seen == sorted(seen)  # the invalid one first
     from markovmix.progress import ProgressBar
 
     stream = io.StringIO()
     with ProgressBar(4, stream=stream, delay=0, enabled=True, unit="members") as bar:
-        mm.sweep("paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2, 0.3]}, chunk=2,
-                 progress=bar)
+        mm.sweep(
+            "paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2, 0.3]}, chunk=2, progress=bar
+        )
     assert "4/4 members" in stream.getvalue()
 
 
 # -- output -----------------------------------------------------------------------------
 
+
 def test_cli_sweep_writes_csv_and_json_with_the_contract(tmp_path):
     out = tmp_path / "t.csv"
-    rc, _, err = _cli(["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.2:2",
-                       "--vary", "segregation_rates[0][2]=0.295,0.95", "--spec", "fine=0.3",
-                       "-o", out, "-q"])
+    rc, _, err = _cli(
+        [
+            "sweep",
+            "paper-experiment",
+            "--vary",
+            "dispersion=0.1:0.2:2",
+            "--vary",
+            "segregation_rates[0][2]=0.295,0.95",
+            "--spec",
+            "fine=0.3",
+            "-o",
+            out,
+            "-q",
+        ]
+    )
     assert rc == 0, err
     rows = list(csv.DictReader(out.open()))
-    assert list(rows[0])[:4] == ["dispersion", "segregation_rates[0][2]", "status",
-                                 "optimum_mixture"]
+    assert list(rows[0])[:4] == [
+        "dispersion",
+        "segregation_rates[0][2]",
+        "status",
+        "optimum_mixture",
+    ]
     assert list(rows[0])[-1] == "compromise" and len(rows) == 4
     assert rows[0]["status"] == "ok" and rows[1]["status"] != "ok" and rows[1]["min_fine"] == ""
     js = tmp_path / "t.json"
-    rc, _, err = _cli(["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.2:2",
-                       "--vary", "segregation_rates[0][2]=0.295,0.95", "--spec", "fine=0.3",
-                       "-o", js, "-q"])
+    rc, _, err = _cli(
+        [
+            "sweep",
+            "paper-experiment",
+            "--vary",
+            "dispersion=0.1:0.2:2",
+            "--vary",
+            "segregation_rates[0][2]=0.295,0.95",
+            "--spec",
+            "fine=0.3",
+            "-o",
+            js,
+            "-q",
+        ]
+    )
     data = json.loads(js.read_text())
     assert list(data["rows"][0]) == data["columns"] == list(rows[0])
     assert data["rows"][0]["min_mixture"] == float(rows[0]["min_mixture"])
 
 
-@pytest.mark.parametrize("argv, message", [
-    (["--vary", "colour=1"], "not a numeric field"),
-    (["--vary", "dispersion=0.1", "--spec", "sand=0.1"], "unknown component"),
-    (["--vary", "dispersion=0.1", "--seed", "3"], "--seed is used only with --samples"),
-    (["--vary", "dispersion=0.1", "--workers", "0"], "below 1"),
-    (["--vary", "dispersion=0.1:0.2:99999999999"], "COUNT"),
-])
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--vary", "colour=1"], "not a numeric field"),
+        (["--vary", "dispersion=0.1", "--spec", "sand=0.1"], "unknown component"),
+        (["--vary", "dispersion=0.1", "--seed", "3"], "--seed is used only with --samples"),
+        (["--vary", "dispersion=0.1", "--workers", "0"], "below 1"),
+        (["--vary", "dispersion=0.1:0.2:99999999999"], "COUNT"),
+    ],
+)
 def test_cli_sweep_bad_options_exit_2_and_write_nothing(tmp_path, argv, message):
     rc, _, err = _cli(["sweep", "paper-experiment", *argv, "-o", tmp_path / "t.csv"])
     assert rc == 2 and message in err and "Traceback" not in err
@@ -290,9 +385,14 @@ def test_cli_sweep_bad_options_exit_2_and_write_nothing(tmp_path, argv, message)
 
 # -- design -----------------------------------------------------------------------------
 
+
 @settings(max_examples=40, deadline=None)
-@given(vols=st.lists(st.floats(0.05, 5), min_size=2, max_size=5), k=st.integers(1, 4),
-       cells=st.integers(1, 30), seed=st.integers(0, 1000))
+@given(
+    vols=st.lists(st.floats(0.05, 5), min_size=2, max_size=5),
+    k=st.integers(1, 4),
+    cells=st.integers(1, 30),
+    seed=st.integers(0, 1000),
+)
 def test_layered_state_keeps_every_volume_and_fills_every_cell(vols, k, cells, seed):
     v = np.array(vols) / sum(vols) * cells
     order = np.random.default_rng(seed).permutation(len(v))
@@ -306,8 +406,11 @@ def test_layered_state_is_the_paper_layering():
     S = layered_state([0, 1, 2], [1, 2, 4], 1, 7)
     assert S.tolist() == mm.load_scene("paper-experiment").initial_state
     S2 = layered_state([0, 1, 2], [1, 2, 4], 2, 14)
-    assert S2[:, :7].tolist() == [[1, 0, 0, 0, 0, 0, 0], [0, 1, 1, 0, 0, 0, 0],
-                                  [0, 0, 0, 1, 1, 1, 1]]
+    assert S2[:, :7].tolist() == [
+        [1, 0, 0, 0, 0, 0, 0],
+        [0, 1, 1, 0, 0, 0, 0],
+        [0, 0, 0, 1, 1, 1, 1],
+    ]
 
 
 def test_heuristic_orders_beyond_six_components():
@@ -338,8 +441,9 @@ def test_design_ranks_every_order_and_repeat():
     assert all(a["min_mixture"] > b["min_mixture"] for a, b in zip(fr, fr[1:]))
     for d in r.designs:
         for f in fr:
-            assert not (d["optimum_time"] <= f["optimum_time"] and
-                        d["min_mixture"] < f["min_mixture"])
+            assert not (
+                d["optimum_time"] <= f["optimum_time"] and d["min_mixture"] < f["min_mixture"]
+            )
     assert r.pareto[-1] == 0 or r.designs[r.pareto[-1]]["min_mixture"] == best["min_mixture"]
 
 
@@ -351,8 +455,13 @@ def test_design_refuses_a_bool_for_repeats():
 
 
 def test_design_objectives_time_and_spec():
-    r = mm.design("paper-experiment", orders="fine,middle,coarse;coarse,middle,fine",
-                  repeats=[1, 3], objective="time", time=2.0)
+    r = mm.design(
+        "paper-experiment",
+        orders="fine,middle,coarse;coarse,middle,fine",
+        repeats=[1, 3],
+        objective="time",
+        time=2.0,
+    )
     for d in r.designs:
         s = mm.load_scene("paper-experiment")
         q = mm.simulate(r.scene_of(r.designs.index(d)), backend=r.backend).measure()
@@ -380,8 +489,22 @@ def test_design_of_a_physical_scene_keeps_it_physical():
 def test_cli_design_writes_all_outputs(tmp_path):
     pytest.importorskip("matplotlib")
     d, b, f = tmp_path / "d.json", tmp_path / "b.json", tmp_path / "f.png"
-    rc, out, err = _cli(["design", "paper-experiment", "--repeats", "2", "--vary",
-                         "dispersion=0.1,0.2", "-o", d, "--scene-output", b, "--figure", f])
+    rc, out, err = _cli(
+        [
+            "design",
+            "paper-experiment",
+            "--repeats",
+            "2",
+            "--vary",
+            "dispersion=0.1,0.2",
+            "-o",
+            d,
+            "--scene-output",
+            b,
+            "--figure",
+            f,
+        ]
+    )
     assert rc == 0, err
     data = json.loads(d.read_text())
     assert set(data) >= {"designs", "best_scene", "pareto"}
@@ -393,6 +516,7 @@ def test_cli_design_writes_all_outputs(tmp_path):
 
 # -- uncertainty --------------------------------------------------------------------------
 
+
 def test_predict_from_ranges_and_from_a_covariance():
     p = mm.predict("paper-experiment", ranges={"dispersion": (0.15, 0.25)}, samples=60, seed=1)
     assert p.valid == 60 and p.unit == "min"
@@ -401,22 +525,26 @@ def test_predict_from_ranges_and_from_a_covariance():
     assert p.optimum_time.low == float(np.quantile(t, 0.025))
     assert p.optimum_time.low <= p.optimum_time.median <= p.optimum_time.high
     # no uncertainty: every draw is the scene itself
-    z = mm.predict("paper-experiment", mean={"dispersion": 0.2}, covariance=[[0.0]],
-                   samples=5)
+    z = mm.predict("paper-experiment", mean={"dispersion": 0.2}, covariance=[[0.0]], samples=5)
     q = mm.simulate("paper-experiment").measure()
     assert z.optimum_time.low == z.optimum_time.high == q.optimum["mixture"] * 0.1
     assert z.minimum.median == pytest.approx(float(q.mixture.min()), rel=1e-13)
     with pytest.raises(mm.MarkovmixError, match="positive semi-definite"):
-        mm.predict("paper-experiment", mean={"dispersion": 0.2, "segregation_rates[0][1]": 0.2},
-                   covariance=[[1e-4, 1e-3], [1e-3, 1e-4]])
+        mm.predict(
+            "paper-experiment",
+            mean={"dispersion": 0.2, "segregation_rates[0][1]": 0.2},
+            covariance=[[1e-4, 1e-3], [1e-3, 1e-4]],
+        )
     with pytest.raises(mm.MarkovmixError, match="exactly one"):
         mm.predict("paper-experiment")
 
 
 @settings(max_examples=60, deadline=None)
-@given(curves=st.lists(st.lists(st.floats(0, 1), min_size=3, max_size=3), min_size=1,
-                       max_size=30),
-       hib=st.booleans(), plateau=st.booleans())
+@given(
+    curves=st.lists(st.lists(st.floats(0, 1), min_size=3, max_size=3), min_size=1, max_size=30),
+    hib=st.booleans(),
+    plateau=st.booleans(),
+)
 def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, plateau):
     from markovmix.observables import optimum_details
     from markovmix.sweeps import global_optima
@@ -425,8 +553,9 @@ def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, pla
     if plateau:  # ulp-level wiggles on a settled tail must not move the optimum
         c = np.vstack([c, np.repeat(c[-1:], 5, axis=0) * (1 + 1e-15 * np.arange(5))[:, None]])
     g = global_optima(c, hib)
-    assert g.tolist() == [optimum_details(c[:, j], higher_is_better=hib)["global"]
-                          for j in range(c.shape[1])]
+    assert g.tolist() == [
+        optimum_details(c[:, j], higher_is_better=hib)["global"] for j in range(c.shape[1])
+    ]
 
 
 def test_predict_from_a_fit_uses_its_parameters_and_covariance(tmp_path):
@@ -438,7 +567,10 @@ def test_predict_from_a_fit_uses_its_parameters_and_covariance(tmp_path):
     noise = np.random.default_rng(0).normal(0, 0.01, r.states.shape)
     rows = ["step,component,cell,fraction"] + [
         f"{k},{n},{j + 1},{float(r.states[k, a, j] + noise[k, a, j])!r}"
-        for k in (5, 15, 30) for a, n in enumerate(r.components) for j in range(7)]
+        for k in (5, 15, 30)
+        for a, n in enumerate(r.components)
+        for j in range(7)
+    ]
     path = tmp_path / "data.csv"
     path.write_text("\n".join(rows) + "\n")
     res = fit(scene, load_measurements(path, scene), ["dispersion"])

@@ -51,6 +51,7 @@ def issue_bound(nu, d):
 
 # -- the bound itself --------------------------------------------------------------
 
+
 def test_bound_is_the_max_of_the_matrix_and_fill_conditions():
     nu = np.array([[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]])
     d = 0.2
@@ -149,6 +150,7 @@ def test_outside_the_bound_only_real_violations_stop_a_run():
 
 # -- outside the bound: the error, and substeps ------------------------------------
 
+
 def binary_outside(d=0.5, v=0.3, m=7):
     S = np.zeros((2, m))
     S[0, :3] = 1
@@ -167,8 +169,15 @@ def test_outside_the_bound_is_an_error_naming_where_and_the_fix():
     assert (e.transition, e.cell, e.component) == (1, 2, 0)
     assert e.value == pytest.approx(1 - 2 * 0.5 - 0.3)
     msg = str(e)
-    for part in ("transition 1", "cell 3 (1 = top)", "component 0 (fine)", f"{e.value:.3g}",
-                 "substeps='auto'", "--substeps auto", "smaller transition duration"):
+    for part in (
+        "transition 1",
+        "cell 3 (1 = top)",
+        "component 0 (fine)",
+        f"{e.value:.3g}",
+        "substeps='auto'",
+        "--substeps auto",
+        "smaller transition duration",
+    ):
         assert part in msg
 
 
@@ -194,8 +203,9 @@ def test_substeps_auto_runs_and_says_so():
     X = r.final_state
     assert X.min() >= -1e-15
     np.testing.assert_allclose(X.sum(axis=0), 1.0, rtol=0, atol=1e-14)
-    np.testing.assert_allclose(X.sum(axis=1), np.array(sc.initial_state).sum(axis=1),
-                               rtol=0, atol=1e-13)
+    np.testing.assert_allclose(
+        X.sum(axis=1), np.array(sc.initial_state).sum(axis=1), rtol=0, atol=1e-13
+    )
 
 
 def test_substeps_are_the_scene_with_d_and_nu_divided():
@@ -232,8 +242,13 @@ def test_cli_outside_the_bound_exit_2_and_nothing_written(tmp_path):
     assert rc == 2
     assert "Traceback" not in err
     assert err.count("\n") == 1  # one problem, one line
-    for part in ("transition 1", "cell 3 (1 = top)", "component 0 (fine)", "-0.3",
-                 "--substeps auto"):
+    for part in (
+        "transition 1",
+        "cell 3 (1 = top)",
+        "component 0 (fine)",
+        "-0.3",
+        "--substeps auto",
+    ):
         assert part in err
     assert not out.exists() and stdout == ""
     out.write_text("keep me")

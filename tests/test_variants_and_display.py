@@ -36,11 +36,14 @@ def test_replace_on_a_physical_scene():
 
 def test_short_reprs():
     scene = mm.load_scene("paper-ternary")
-    assert repr(scene) == ("Scene('paper-ternary', components=['fine', 'middle', 'coarse'], "
-                           "cells=7, dispersion=0.2, steps=300)")
+    assert repr(scene) == (
+        "Scene('paper-ternary', components=['fine', 'middle', 'coarse'], "
+        "cells=7, dispersion=0.2, steps=300)"
+    )
     r = mm.simulate(scene)
-    assert repr(r) == ("<Result 'paper-ternary': 3 components, 7 cells, 300 transitions, "
-                       "optimum 20>")
+    assert repr(r) == (
+        "<Result 'paper-ternary': 3 components, 7 cells, 300 transitions, optimum 20>"
+    )
     assert len(repr(paper_experiment(m=700, dt="auto"))) < 200
     assert repr(r.measure("rsd")).startswith("Quality(measure='rsd', optimum={'mixture': 14")
 

@@ -210,8 +210,30 @@ def _note_fill(best, short, sup, W, N, k, cell):  # pragma: no cover
 
 
 @_jit
-def _sweep(src, dst, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q,
-           layers_out, srow, b, check, stay_best, fill_best):  # pragma: no cover
+def _sweep(
+    src,
+    dst,
+    wk,
+    R,
+    G1,
+    V,
+    F,
+    W,
+    cs,
+    RSc,
+    SQc,
+    nu,
+    d,
+    pending,
+    observe,
+    q,
+    layers_out,
+    srow,
+    b,
+    check,
+    stay_best,
+    fill_best,
+):  # pragma: no cover
     """One step of the chain from ``src`` (pending rebalance applied as it is read) into
     ``dst`` (not rebalanced); ``wk[_RSUM]`` gets the component totals of ``dst``.
 
@@ -312,8 +334,26 @@ def _sweep(src, dst, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, 
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _sweep_cells(src, dst, wk, R, G1, W, SQc, nu, d, pending, observe, q, layers_out, srow,
-                 b, check, stay_best, fill_best):  # pragma: no cover
+def _sweep_cells(
+    src,
+    dst,
+    wk,
+    R,
+    G1,
+    W,
+    SQc,
+    nu,
+    d,
+    pending,
+    observe,
+    q,
+    layers_out,
+    srow,
+    b,
+    check,
+    stay_best,
+    fill_best,
+):  # pragma: no cover
     """:func:`_sweep` for small scenes: the whole column is one block, and the loops run
     over cells with the components inside (same arithmetic, same order)."""
     N, m = src.shape
@@ -378,8 +418,9 @@ def _sweep_cells(src, dst, wk, R, G1, W, SQc, nu, d, pending, observe, q, layers
 
 
 @_jit
-def _sweep_pairwise(src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, layers_out,
-                    srow, b, check, stay_best):  # pragma: no cover
+def _sweep_pairwise(
+    src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, layers_out, srow, b, check, stay_best
+):  # pragma: no cover
     """One step of the pairwise rule (eq. (4) of :mod:`markovmix.kernel`), whole column:
 
     ``G[c, j] = d (R[c, j] - R[c, j+1]) + v R[c, j] - u R[c, j+1]`` with
@@ -440,8 +481,7 @@ def _sweep_pairwise(src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, l
 
 
 @_jit
-def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow,
-            b):  # pragma: no cover
+def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow, b):  # pragma: no cover
     """Apply the pending rebalance: ``dst`` gets the rebalanced ``src`` (may be ``src``)."""
     N, m = src.shape
     K = R.shape[1]
@@ -456,8 +496,24 @@ def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow,
 
 
 @_jit
-def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, layers_out,
-           layers, viol, rule=RULE_PROPORTIONAL):  # pragma: no cover
+def _scene(
+    S,
+    b,
+    nu,
+    d,
+    lift,
+    totals,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    rule=RULE_PROPORTIONAL,
+):  # pragma: no cover
     """Transitions ``k0 .. k1`` of scene ``b`` of ``S`` (rebalanced on entry and on exit);
     ``totals[b]`` are the component volumes that every rebalance restores. ``rule``:
     :data:`RULE_PROPORTIONAL` or :data:`RULE_PAIRWISE` (:func:`_sweep_pairwise`, whose
@@ -510,14 +566,72 @@ def _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, 
                 stay_best[1] = 0.0
                 fill_best[0] = np.inf
             if pairwise:
-                _sweep_pairwise(X, Z, wk, R, G1, W, RSc, SQc, nub, db, pending, observe, q,
-                                layers_out, srow, b, check, stay_best)
+                _sweep_pairwise(
+                    X,
+                    Z,
+                    wk,
+                    R,
+                    G1,
+                    W,
+                    RSc,
+                    SQc,
+                    nub,
+                    db,
+                    pending,
+                    observe,
+                    q,
+                    layers_out,
+                    srow,
+                    b,
+                    check,
+                    stay_best,
+                )
             elif small:
-                _sweep_cells(X, Z, wk, R, G1, W, SQc, nub, db, pending, observe, q,
-                             layers_out, srow, b, check, stay_best, fill_best)
+                _sweep_cells(
+                    X,
+                    Z,
+                    wk,
+                    R,
+                    G1,
+                    W,
+                    SQc,
+                    nub,
+                    db,
+                    pending,
+                    observe,
+                    q,
+                    layers_out,
+                    srow,
+                    b,
+                    check,
+                    stay_best,
+                    fill_best,
+                )
             else:
-                _sweep(X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nub, db, pending, observe, q,
-                       layers_out, srow, b, check, stay_best, fill_best)
+                _sweep(
+                    X,
+                    Z,
+                    wk,
+                    R,
+                    G1,
+                    V,
+                    F,
+                    W,
+                    cs,
+                    RSc,
+                    SQc,
+                    nub,
+                    db,
+                    pending,
+                    observe,
+                    q,
+                    layers_out,
+                    srow,
+                    b,
+                    check,
+                    stay_best,
+                    fill_best,
+                )
             if observe:
                 if want_sigma:
                     _sigma_sums(wk, SQc, N)
@@ -566,18 +680,80 @@ def _record(viol, b, sweep, m, stay_best, fill_best):  # pragma: no cover
 
 
 @_jit
-def run_serial(S, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at, layers_out,
-               layers, viol, rule=RULE_PROPORTIONAL):  # pragma: no cover
+def run_serial(
+    S,
+    nu,
+    d,
+    lift,
+    totals,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    rule=RULE_PROPORTIONAL,
+):  # pragma: no cover
     """Scenes one after the other (small batches, and one large scene)."""
     for b in range(S.shape[0]):
-        _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check[b], sigma_out, steps_at,
-               layers_out, layers, viol, rule)
+        _scene(
+            S,
+            b,
+            nu,
+            d,
+            lift,
+            totals,
+            k0,
+            k1,
+            nsub,
+            check[b],
+            sigma_out,
+            steps_at,
+            layers_out,
+            layers,
+            viol,
+            rule,
+        )
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
-def run_parallel(S, nu, d, lift, totals, k0, k1, nsub, check, sigma_out, steps_at,
-                 layers_out, layers, viol, rule=RULE_PROPORTIONAL):  # pragma: no cover
+def run_parallel(
+    S,
+    nu,
+    d,
+    lift,
+    totals,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    rule=RULE_PROPORTIONAL,
+):  # pragma: no cover
     """Scenes in parallel over the machine's threads (large batches)."""
     for b in numba.prange(S.shape[0]):
-        _scene(S, b, nu, d, lift, totals, k0, k1, nsub, check[b], sigma_out, steps_at,
-               layers_out, layers, viol, rule)
+        _scene(
+            S,
+            b,
+            nu,
+            d,
+            lift,
+            totals,
+            k0,
+            k1,
+            nsub,
+            check[b],
+            sigma_out,
+            steps_at,
+            layers_out,
+            layers,
+            viol,
+            rule,
+        )

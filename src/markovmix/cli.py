@@ -74,11 +74,13 @@ def _tolerance(text: str) -> float:
     try:
         x = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number; give a fraction in [0, 1), "
-                                         "such as 0.05 for 5 %") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a number; give a fraction in [0, 1), such as 0.05 for 5 %"
+        ) from None
     if not 0 <= x < 1:
-        raise argparse.ArgumentTypeError(f"{text} is outside [0, 1); give a fraction such as "
-                                         "0.05 for 5 %")
+        raise argparse.ArgumentTypeError(
+            f"{text} is outside [0, 1); give a fraction such as 0.05 for 5 %"
+        )
     return x
 
 
@@ -88,6 +90,7 @@ def _assignments(option: str) -> Any:
             return parse_assignments(text, option)
         except MarkovmixError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
+
     return parse
 
 
@@ -98,46 +101,75 @@ def _times(text: str) -> list[float]:
             t = float(item)
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"{text!r}: {item.strip()!r} is not a number; give times such as 1,2,5") from None
+                f"{text!r}: {item.strip()!r} is not a number; give times such as 1,2,5"
+            ) from None
         if not (t >= 0 and t < float("inf")):
-            raise argparse.ArgumentTypeError(f"{text!r}: {item.strip()} is not a time >= 0; "
-                                             "give times such as 1,2,5")
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {item.strip()} is not a time >= 0; give times such as 1,2,5"
+            )
         out.append(t)
     return out
 
 
 def _add_measure_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("mixing quality (docs/model.md, Measures of mixing quality)")
-    g.add_argument("--measure", choices=MEASURES, default="sigma",
-                   help="the measure of the optima, the spec and the sigma figure: sigma (the "
-                        "paper's, default), rsd (sigma/mean), intensity (Danckwerts), lacey "
-                        "(Lacey's index; higher is better)")
-    g.add_argument("--tolerance", type=_tolerance, default=DEFAULT_TOLERANCE, metavar="T",
-                   help="report the window in which each curve stays within T (relative) of "
-                        "its optimum (default 0.05)")
-    g.add_argument("--spec", type=_assignments("--spec"), default=None, metavar="NAME=X,...",
-                   help="a threshold per component on the measure (a minimum for lacey, else "
-                        "a maximum): report when all of them are met, and the compromise "
-                        "that minimises the worst ratio of measure to threshold")
-    g.add_argument("--weights", type=_assignments("--weights"), default=None,
-                   metavar="NAME=W,...",
-                   help="without --spec: the compromise minimising the weighted mean of the "
-                        "measure (components not named weigh 0)")
-    g.add_argument("--particles", type=particles_arg, default=None, metavar="N",
-                   help="with --measure lacey: particles per cell, for the random-mixture "
-                        "variance p(1-p)/N (default: 0)")
+    g.add_argument(
+        "--measure",
+        choices=MEASURES,
+        default="sigma",
+        help="the measure of the optima, the spec and the sigma figure: sigma (the "
+        "paper's, default), rsd (sigma/mean), intensity (Danckwerts), lacey "
+        "(Lacey's index; higher is better)",
+    )
+    g.add_argument(
+        "--tolerance",
+        type=_tolerance,
+        default=DEFAULT_TOLERANCE,
+        metavar="T",
+        help="report the window in which each curve stays within T (relative) of "
+        "its optimum (default 0.05)",
+    )
+    g.add_argument(
+        "--spec",
+        type=_assignments("--spec"),
+        default=None,
+        metavar="NAME=X,...",
+        help="a threshold per component on the measure (a minimum for lacey, else "
+        "a maximum): report when all of them are met, and the compromise "
+        "that minimises the worst ratio of measure to threshold",
+    )
+    g.add_argument(
+        "--weights",
+        type=_assignments("--weights"),
+        default=None,
+        metavar="NAME=W,...",
+        help="without --spec: the compromise minimising the weighted mean of the "
+        "measure (components not named weigh 0)",
+    )
+    g.add_argument(
+        "--particles",
+        type=particles_arg,
+        default=None,
+        metavar="N",
+        help="with --measure lacey: particles per cell, for the random-mixture "
+        "variance p(1-p)/N (default: 0)",
+    )
 
 
 def _check_measure_args(args: argparse.Namespace, scene: Scene) -> None:
     """The measure options against the scene, before the run."""
     names = scene.component_names
     if args.spec is not None and args.weights is not None:
-        raise MarkovmixError("--spec and --weights were both given; the compromise is on the "
-                             "spec when there is one, so give only one of them")
+        raise MarkovmixError(
+            "--spec and --weights were both given; the compromise is on the "
+            "spec when there is one, so give only one of them"
+        )
     if args.particles is not None and args.measure != "lacey":
-        raise MarkovmixError(f"--particles {args.particles:g} is used only with --measure "
-                             f"lacey (the measure is {args.measure}); drop it or add "
-                             "--measure lacey")
+        raise MarkovmixError(
+            f"--particles {args.particles:g} is used only with --measure "
+            f"lacey (the measure is {args.measure}); drop it or add "
+            "--measure lacey"
+        )
     if args.spec is not None:
         check_spec(args.spec, names, "--spec")
     if args.weights is not None:
@@ -145,67 +177,121 @@ def _check_measure_args(args: argparse.Namespace, scene: Scene) -> None:
 
 
 def _quality(args: argparse.Namespace, result: Result) -> Quality:
-    return result.measure(args.measure, tolerance=args.tolerance, spec=args.spec,
-                          weights=args.weights, particles=args.particles)
+    return result.measure(
+        args.measure,
+        tolerance=args.tolerance,
+        spec=args.spec,
+        weights=args.weights,
+        particles=args.particles,
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
     scenes = ", ".join(builtin_scenes())
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
     p.add_argument("--version", action="version", version=f"markovmix {__version__}")
-    p.add_argument("--debug", action="store_true",
-                   help="on an unexpected internal error, show the traceback")
+    p.add_argument(
+        "--debug", action="store_true", help="on an unexpected internal error, show the traceback"
+    )
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    r = sub.add_parser("run", help="run a scene and print a summary",
-                       description="Run a scene. SCENE is a JSON file or a built-in name "
-                                   f"({scenes}).")
+    r = sub.add_parser(
+        "run",
+        help="run a scene and print a summary",
+        description=f"Run a scene. SCENE is a JSON file or a built-in name ({scenes}).",
+    )
     r.add_argument("scene", metavar="SCENE")
-    r.add_argument("--steps", type=_steps, default=None,
-                   help="transitions (default: the scene's steps); 'auto': until the state has "
-                        "settled (every fraction within 1e-6 of the steady state)")
-    r.add_argument("--output", metavar="OUT", default=None,
-                   help="write the result here; the extension picks the format: .json (summary, "
-                        "sigma, the measure and its optima, final state), .csv (tidy state table "
-                        "step,component,cell,fraction, "
-                        "and OUT.sigma.csv with the sigma curves), .npz (numpy arrays)")
+    r.add_argument(
+        "--steps",
+        type=_steps,
+        default=None,
+        help="transitions (default: the scene's steps); 'auto': until the state has "
+        "settled (every fraction within 1e-6 of the steady state)",
+    )
+    r.add_argument(
+        "--output",
+        metavar="OUT",
+        default=None,
+        help="write the result here; the extension picks the format: .json (summary, "
+        "sigma, the measure and its optima, final state), .csv (tidy state table "
+        "step,component,cell,fraction, "
+        "and OUT.sigma.csv with the sigma curves), .npz (numpy arrays)",
+    )
     r.add_argument("--states", action="store_true", help="also store the full state history")
-    r.add_argument("--substeps", type=substeps_arg, default=1,
-                   help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
-    r.add_argument("--quiet", "-q", action="store_true",
-                   help="print nothing but errors (no summary, no progress bar)")
+    r.add_argument(
+        "--substeps",
+        type=substeps_arg,
+        default=1,
+        help="split each transition into n substeps with d/n, nu/n ('auto': as needed)",
+    )
+    r.add_argument(
+        "--quiet",
+        "-q",
+        action="store_true",
+        help="print nothing but errors (no summary, no progress bar)",
+    )
     _add_measure_options(r)
     add_backend_option(r)
     r.set_defaults(func=_cmd_run)
 
     pl = sub.add_parser(
-        "plot", help="run a scene and draw its figures (needs the plot extra)",
+        "plot",
+        help="run a scene and draw its figures (needs the plot extra)",
         description="Run a scene and write three figures into DIR: profiles (content of each "
-                    "component per cell against transitions), snapshots (the state at four moments "
-                    "as stacked bars per cell) and sigma (non-homogeneity against transitions, "
-                    'optima marked). Needs matplotlib: pip install "markovmix[plot]". '
-                    f"SCENE is a JSON file or a built-in name ({scenes}).")
+        "component per cell against transitions), snapshots (the state at four moments "
+        "as stacked bars per cell) and sigma (non-homogeneity against transitions, "
+        'optima marked). Needs matplotlib: pip install "markovmix[plot]". '
+        f"SCENE is a JSON file or a built-in name ({scenes}).",
+    )
     pl.add_argument("scene", metavar="SCENE")
-    pl.add_argument("--steps", type=_steps, default=None,
-                    help="transitions (default: the scene's steps); the last one is drawn as the "
-                         "asymptote, so give enough for the run to settle")
-    pl.add_argument("--output-dir", "-o", metavar="DIR", required=True,
-                    help="directory for the figures (created if missing; files there of the same "
-                         "names are replaced)")
-    pl.add_argument("--xmax", type=positive_float_arg, default=None, metavar="X",
-                    help="end the x axis of the profiles and sigma figures at X transitions "
-                         "(time units when the scene has a transition duration); default: the "
-                         "whole run. The snapshots still show the last step")
-    pl.add_argument("--format", choices=("png", "svg", "pdf"), default="png",
-                    help="file format (default: png)")
-    pl.add_argument("--substeps", type=substeps_arg, default=1,
-                    help="split each transition into n substeps with d/n, nu/n ('auto': as needed)")
-    pl.add_argument("--quiet", "-q", action="store_true",
-                    help="print nothing but errors (no summary, no progress bar)")
-    pl.add_argument("--times", type=_times, default=None, metavar="T1,T2,...",
-                    help="also draw depth.<fmt>: the content of each component against depth "
-                         "at these times (time units when the scene has a transition "
-                         "duration, else transitions), one panel per component")
+    pl.add_argument(
+        "--steps",
+        type=_steps,
+        default=None,
+        help="transitions (default: the scene's steps); the last one is drawn as the "
+        "asymptote, so give enough for the run to settle",
+    )
+    pl.add_argument(
+        "--output-dir",
+        "-o",
+        metavar="DIR",
+        required=True,
+        help="directory for the figures (created if missing; files there of the same "
+        "names are replaced)",
+    )
+    pl.add_argument(
+        "--xmax",
+        type=positive_float_arg,
+        default=None,
+        metavar="X",
+        help="end the x axis of the profiles and sigma figures at X transitions "
+        "(time units when the scene has a transition duration); default: the "
+        "whole run. The snapshots still show the last step",
+    )
+    pl.add_argument(
+        "--format", choices=("png", "svg", "pdf"), default="png", help="file format (default: png)"
+    )
+    pl.add_argument(
+        "--substeps",
+        type=substeps_arg,
+        default=1,
+        help="split each transition into n substeps with d/n, nu/n ('auto': as needed)",
+    )
+    pl.add_argument(
+        "--quiet",
+        "-q",
+        action="store_true",
+        help="print nothing but errors (no summary, no progress bar)",
+    )
+    pl.add_argument(
+        "--times",
+        type=_times,
+        default=None,
+        metavar="T1,T2,...",
+        help="also draw depth.<fmt>: the content of each component against depth "
+        "at these times (time units when the scene has a transition "
+        "duration, else transitions), one panel per component",
+    )
     _add_measure_options(pl)
     add_backend_option(pl)
     pl.set_defaults(func=_cmd_plot)
@@ -215,25 +301,46 @@ def build_parser() -> argparse.ArgumentParser:
     v.set_defaults(func=_cmd_validate)
 
     s = sub.add_parser("schema", help="print the JSON Schema of a scene file")
-    s.add_argument("--physical", action="store_true",
-                   help="the schema of a physical scene (H, m, D, V, layers; docs/continuum.md)")
+    s.add_argument(
+        "--physical",
+        action="store_true",
+        help="the schema of a physical scene (H, m, D, V, layers; docs/continuum.md)",
+    )
     s.set_defaults(func=_cmd_schema)
 
-    st = sub.add_parser("steady",
-                        help="solve for the asymptotic state directly (docs/continuum.md)",
-                        description="Solve for the steady state of SCENE without marching "
-                        "(Newton on the fixed point). SCENE is a JSON file or a built-in name "
-                        f"({scenes}).")
+    st = sub.add_parser(
+        "steady",
+        help="solve for the asymptotic state directly (docs/continuum.md)",
+        description="Solve for the steady state of SCENE without marching "
+        "(Newton on the fixed point). SCENE is a JSON file or a built-in name "
+        f"({scenes}).",
+    )
     st.add_argument("scene", metavar="SCENE")
-    st.add_argument("--output", metavar="OUT.json", default=None,
-                    help="write the state (key 'state', N x m) and solver diagnostics as JSON")
-    st.add_argument("--model", choices=("chain", "continuous"), default="chain",
-                    help="fixed point of the chain (default) or zero of the continuous-time limit")
-    st.add_argument("--scheme", choices=("upwind", "muscl"), default="upwind",
-                    help="finite-volume scheme of --model continuous: upwind (default, the "
-                    "chain's limit) or muscl (second order in the cell size)")
-    st.add_argument("--substeps", type=substeps_arg, default=1,
-                    help="the chain with d/n, nu/n per step ('auto': as many as validity needs)")
+    st.add_argument(
+        "--output",
+        metavar="OUT.json",
+        default=None,
+        help="write the state (key 'state', N x m) and solver diagnostics as JSON",
+    )
+    st.add_argument(
+        "--model",
+        choices=("chain", "continuous"),
+        default="chain",
+        help="fixed point of the chain (default) or zero of the continuous-time limit",
+    )
+    st.add_argument(
+        "--scheme",
+        choices=("upwind", "muscl"),
+        default="upwind",
+        help="finite-volume scheme of --model continuous: upwind (default, the "
+        "chain's limit) or muscl (second order in the cell size)",
+    )
+    st.add_argument(
+        "--substeps",
+        type=substeps_arg,
+        default=1,
+        help="the chain with d/n, nu/n per step ('auto': as many as validity needs)",
+    )
     add_backend_option(st)
     st.set_defaults(func=_cmd_steady)
 
@@ -244,8 +351,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     _register_sweeps(sub)
     for cmd in sub.choices.values():  # also after the command: markovmix run x --debug
-        cmd.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
-                         help="on an unexpected internal error, show the traceback")
+        cmd.add_argument(
+            "--debug",
+            action="store_true",
+            default=argparse.SUPPRESS,
+            help="on an unexpected internal error, show the traceback",
+        )
     return p
 
 
@@ -268,23 +379,36 @@ def _cmd_run(args: argparse.Namespace) -> int:
     store = args.states
     if out is not None and needs_states(out):  # the CSV table is the state history
         check_csv_size(steps, scene.n_components, scene.n_cells)
-        check_csv_names(scene.component_names,
-                        None if scene.transition_duration is None else "time")
+        check_csv_names(
+            scene.component_names, None if scene.transition_duration is None else "time"
+        )
         store = True
-    check_run(steps, scene.n_components, scene.n_cells, store_states=store,
-              transition_duration=scene.transition_duration,
-              output=None if out is None else out.suffix.lower())
+    check_run(
+        steps,
+        scene.n_components,
+        scene.n_cells,
+        store_states=store,
+        transition_duration=scene.transition_duration,
+        output=None if out is None else out.suffix.lower(),
+    )
     with progress_bar(steps, quiet=args.quiet) as bar:
-        result = simulate(scene, steps=steps, store_states=store, substeps=args.substeps,
-                          progress=bar, backend=args.backend)
+        result = simulate(
+            scene,
+            steps=steps,
+            store_states=store,
+            substeps=args.substeps,
+            progress=bar,
+            backend=args.backend,
+        )
     if settled is not None:
         result = result.with_settling(*settled)
     q = _quality(args, result)
     try:
         written = write_result(out, result, q) if out is not None else []
     except OSError as exc:
-        raise MarkovmixError(f"--output {out}: cannot write ({exc.strerror or exc}); "
-                             "nothing was written") from None
+        raise MarkovmixError(
+            f"--output {out}: cannot write ({exc.strerror or exc}); nothing was written"
+        ) from None
     if not args.quiet:
         print(result.summary(q))
         for path in written:
@@ -301,13 +425,16 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     out = Path(args.output_dir)
     try:
         if not stat.S_ISDIR(os.stat(out).st_mode):
-            raise MarkovmixError(f"--output-dir {out}: exists and is not a directory; "
-                                 "give a directory")
+            raise MarkovmixError(
+                f"--output-dir {out}: exists and is not a directory; give a directory"
+            )
     except FileNotFoundError:
         pass  # created after the run
     except (OSError, ValueError) as exc:  # a name too long, a NUL byte
-        raise MarkovmixError(f"--output-dir {shorten(str(out), 200)}: cannot use it "
-                             f"({getattr(exc, 'strerror', None) or exc})") from None
+        raise MarkovmixError(
+            f"--output-dir {shorten(str(out), 200)}: cannot use it "
+            f"({getattr(exc, 'strerror', None) or exc})"
+        ) from None
     refuse_inputs([out / f"{name}.{args.format}" for name in FIGURES], [args.scene], "--output-dir")
     scene = _load(args.scene)
     _check_measure_args(args, scene)
@@ -318,23 +445,38 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         late = [t for t in args.times if round(t / (1.0 if dt is None else dt)) > steps]
         if late:
             unit = "transitions" if dt is None else scene.time_unit
-            raise MarkovmixError(f"--times: {late[0]:g} is after the end of the run ({end:g} "
-                                 f"{unit}); give times up to {end:g} or more --steps")
+            raise MarkovmixError(
+                f"--times: {late[0]:g} is after the end of the run ({end:g} "
+                f"{unit}); give times up to {end:g} or more --steps"
+            )
     check_plot_size(steps, scene.n_components, scene.n_cells)
-    check_run(steps, scene.n_components, scene.n_cells, store_states=True,
-              transition_duration=scene.transition_duration)
+    check_run(
+        steps,
+        scene.n_components,
+        scene.n_cells,
+        store_states=True,
+        transition_duration=scene.transition_duration,
+    )
     with progress_bar(steps, quiet=args.quiet) as bar:
-        result = simulate(scene, steps=steps, store_states=True, substeps=args.substeps,
-                          progress=bar, backend=args.backend)
+        result = simulate(
+            scene,
+            steps=steps,
+            store_states=True,
+            substeps=args.substeps,
+            progress=bar,
+            backend=args.backend,
+        )
     if settled is not None:
         result = result.with_settling(*settled)
     q = _quality(args, result)
     try:
-        written = save_figures(figures(result, xmax=args.xmax, quality=q, times=args.times),
-                               out, args.format)
+        written = save_figures(
+            figures(result, xmax=args.xmax, quality=q, times=args.times), out, args.format
+        )
     except OSError as exc:
-        raise MarkovmixError(f"--output-dir {out}: cannot write the figures "
-                             f"({exc.strerror or exc})") from None
+        raise MarkovmixError(
+            f"--output-dir {out}: cannot write the figures ({exc.strerror or exc})"
+        ) from None
     if not args.quiet:
         print(result.summary(q))
         for path in written:
@@ -344,8 +486,10 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     scene = _load(args.scene)
-    print(f"{_label(args.scene)}: valid scene {scene.name or ''!s} with {scene.n_components} "
-          f"components and {scene.n_cells} cells".replace("  ", " "))
+    print(
+        f"{_label(args.scene)}: valid scene {scene.name or ''!s} with {scene.n_components} "
+        f"components and {scene.n_cells} cells".replace("  ", " ")
+    )
     return 0
 
 
@@ -355,14 +499,16 @@ def _cmd_steady(args: argparse.Namespace) -> int:
 
     out = check_output_path(args.output, (".json",), inputs=[args.scene]) if args.output else None
     scene = _load(args.scene)
-    data, text = steady_report(scene, model=args.model, substeps=args.substeps,
-                               backend=args.backend, scheme=args.scheme)
+    data, text = steady_report(
+        scene, model=args.model, substeps=args.substeps, backend=args.backend, scheme=args.scheme
+    )
     if out is not None:
         try:
             write_json(out, data)
         except OSError as exc:
-            raise MarkovmixError(f"--output {out}: cannot write ({exc.strerror or exc}); "
-                                 "nothing was written") from None
+            raise MarkovmixError(
+                f"--output {out}: cannot write ({exc.strerror or exc}); nothing was written"
+            ) from None
     print(text)
     if out is not None:
         print(f"wrote {out}")
@@ -405,15 +551,20 @@ def _failure(exc: BaseException) -> tuple[int, str]:
     if isinstance(exc, OSError):  # any path: too long, not permitted, disk full, ...
         return EXIT_BAD_INPUT, _os_error_message(exc)
     if isinstance(exc, MemoryError):  # e.g. --steps 10**11: the sigma history alone would not fit
-        return EXIT_BAD_INPUT, ("not enough memory for this run; use fewer --steps or cells, "
-                                "and no --states")
+        return EXIT_BAD_INPUT, (
+            "not enough memory for this run; use fewer --steps or cells, and no --states"
+        )
     if isinstance(exc, (OverflowError, ZeroDivisionError, FloatingPointError)):
-        return EXIT_BAD_INPUT, (f"a number is out of range ({exc or type(exc).__name__}): a value "
-                                "of the scene is too large or too small for floating point; give "
-                                "it in units that keep the numbers moderate")
+        return EXIT_BAD_INPUT, (
+            f"a number is out of range ({exc or type(exc).__name__}): a value "
+            "of the scene is too large or too small for floating point; give "
+            "it in units that keep the numbers moderate"
+        )
     one_line = shorten(" ".join(str(exc).split()), 300)
-    return EXIT_INTERNAL, (f"internal error: {type(exc).__name__}: {one_line} (this is a bug in "
-                           "markovmix, not in the input; rerun with --debug for the traceback)")
+    return EXIT_INTERNAL, (
+        f"internal error: {type(exc).__name__}: {one_line} (this is a bug in "
+        "markovmix, not in the input; rerun with --debug for the traceback)"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -45,16 +45,22 @@ def particles_arg(text: str) -> float:
     try:
         x = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number; give the number of "
-                                         "particles per cell, > 1") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a number; give the number of particles per cell, > 1"
+        ) from None
     if not (x > 1 and x < float("inf")):
-        raise argparse.ArgumentTypeError(f"{text} is not a finite number > 1; give the number "
-                                         "of particles per cell")
+        raise argparse.ArgumentTypeError(
+            f"{text} is not a finite number > 1; give the number of particles per cell"
+        )
     return x
 
 
 def add_backend_option(parser: argparse.ArgumentParser) -> None:
     """``--backend``, for every command that marches the chain (markovmix.engine)."""
-    parser.add_argument("--backend", choices=BACKENDS, default="auto",
-                        help="the engine's backend: numba (compiled) or numpy; auto (default) "
-                             "takes numba for runs long enough to repay loading it")
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="auto",
+        help="the engine's backend: numba (compiled) or numpy; auto (default) "
+        "takes numba for runs long enough to repay loading it",
+    )

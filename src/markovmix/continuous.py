@@ -79,8 +79,10 @@ SCHEMES: tuple[str, ...] = ("upwind", "muscl")
 def check_scheme(scheme: str) -> str:
     """``scheme`` itself if it is one of :data:`SCHEMES`; otherwise a clear error."""
     if scheme not in SCHEMES:
-        raise MarkovmixError(f"scheme is {scheme!r}; use one of {', '.join(SCHEMES)} "
-                             "(upwind is the chain's limit, muscl second order)")
+        raise MarkovmixError(
+            f"scheme is {scheme!r}; use one of {', '.join(SCHEMES)} "
+            "(upwind is the chain's limit, muscl second order)"
+        )
     return scheme
 
 
@@ -110,8 +112,14 @@ def muscl_faces(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return S[..., :-1] + 0.5 * slope[..., :-1], S[..., 1:] - 0.5 * slope[..., 1:]
 
 
-def interface_rate(S: np.ndarray, nu_rate: np.ndarray, d_rate: Any, lift: np.ndarray,
-                   rule: str = "proportional", scheme: str = "upwind") -> np.ndarray:
+def interface_rate(
+    S: np.ndarray,
+    nu_rate: np.ndarray,
+    d_rate: Any,
+    lift: np.ndarray,
+    rule: str = "proportional",
+    scheme: str = "upwind",
+) -> np.ndarray:
     """Interface rates ``g[..., a, j]`` of the continuous model (module docstring).
 
     ``g = k (S_j - S_{j+1}) + seg(U_j, L_j)`` with the segregation flux ``seg`` of
@@ -127,9 +135,15 @@ def interface_rate(S: np.ndarray, nu_rate: np.ndarray, d_rate: Any, lift: np.nda
     return interface_flux(S, nu_rate, d_rate, lift, stage1=False, rule=rule, faces=faces)
 
 
-def continuous_rhs(S: np.ndarray, nu_rate: np.ndarray, d_rate: float | np.ndarray,
-                   lift: np.ndarray | None = None, *, rule: str = "proportional",
-                   scheme: str = "upwind") -> np.ndarray:
+def continuous_rhs(
+    S: np.ndarray,
+    nu_rate: np.ndarray,
+    d_rate: float | np.ndarray,
+    lift: np.ndarray | None = None,
+    *,
+    rule: str = "proportional",
+    scheme: str = "upwind",
+) -> np.ndarray:
     """``dS/dt`` of the continuous-time chain (module docstring), on arrays:
     ``dS[a, j]/dt = g[a, j-1] - g[a, j]`` with ``g`` of :func:`interface_rate`.
 
@@ -166,7 +180,7 @@ def jacobian_sparsity(n: int, m: int, reach: int = 1) -> sparse.csr_matrix:
     for off in range(-reach, reach + 1):
         ok = (cell + off >= 0) & (cell + off < m)
         rr = np.repeat(i[ok], n)
-        cc = (np.repeat((cell[ok] + off) * n, n) + np.tile(np.arange(n), ok.sum()))
+        cc = np.repeat((cell[ok] + off) * n, n) + np.tile(np.arange(n), ok.sum())
         rs.append(rr)
         cs.append(cc)
     r, c = np.concatenate(rs), np.concatenate(cs)
@@ -177,11 +191,21 @@ def _pack(S: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(S.T).reshape(-1)  # cell-major
 
 
-def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.ndarray, *,
-              method: str = "BDF", rtol: float = 1e-6, atol: float = 1e-9,
-              first_step: float | None = None, max_step: float = np.inf,
-              dense_output: bool = False, rule: str = "proportional",
-              scheme: str = "upwind") -> tuple[np.ndarray, Any]:
+def integrate(
+    S0: np.ndarray,
+    nu_rate: np.ndarray,
+    d_rate: float,
+    t_eval: np.ndarray,
+    *,
+    method: str = "BDF",
+    rtol: float = 1e-6,
+    atol: float = 1e-9,
+    first_step: float | None = None,
+    max_step: float = np.inf,
+    dense_output: bool = False,
+    rule: str = "proportional",
+    scheme: str = "upwind",
+) -> tuple[np.ndarray, Any]:
     """Integrate the ODE from ``S0`` (N, m) over ``[0, t_eval[-1]]``; array level
     (``rule`` and ``scheme`` as in :func:`continuous_rhs`).
 
@@ -193,8 +217,10 @@ def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.nda
         when ``t_eval[-1] == 0``
     """
     if method not in METHODS:
-        raise MarkovmixError(f"method is {method!r}; use one of {', '.join(METHODS)} "
-                             "(stiff solvers with a banded Jacobian)")
+        raise MarkovmixError(
+            f"method is {method!r}; use one of {', '.join(METHODS)} "
+            "(stiff solvers with a banded Jacobian)"
+        )
     for name, tol in (("rtol", rtol), ("atol", atol)):
         if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
             raise MarkovmixError(f"{name} is {tol!r}; give a positive tolerance")
@@ -210,8 +236,7 @@ def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.nda
 
     def fun(t: float, y: np.ndarray) -> np.ndarray:
         Y = y.reshape(m, n, -1)  # vectorized: y is (n m, k)
-        dS = continuous_rhs(Y.transpose(2, 1, 0), nu_rate, d_rate, lift, rule=rule,
-                            scheme=scheme)
+        dS = continuous_rhs(Y.transpose(2, 1, 0), nu_rate, d_rate, lift, rule=rule, scheme=scheme)
         return dS.transpose(2, 1, 0).reshape(y.shape)
 
     kw: dict[str, Any] = {}
@@ -225,13 +250,24 @@ def integrate(S0: np.ndarray, nu_rate: np.ndarray, d_rate: float, t_eval: np.nda
     if t_end == 0.0:
         states = np.repeat(S0[None], t_eval.size, axis=0)
         return states, None
-    sol = solve_ivp(fun, (0.0, t_end), _pack(S0), method=method, t_eval=t_eval, rtol=rtol,
-                    atol=atol, vectorized=True, max_step=max_step, dense_output=dense_output,
-                    **kw)
+    sol = solve_ivp(
+        fun,
+        (0.0, t_end),
+        _pack(S0),
+        method=method,
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+        vectorized=True,
+        max_step=max_step,
+        dense_output=dense_output,
+        **kw,
+    )
     if sol.status != 0:
         raise ContinuousSolveError(
             f"{method} failed: {sol.message} (status {sol.status}); try another method, looser "
-            "tolerances or check the scene")
+            "tolerances or check the scene"
+        )
     states = sol.y.T.reshape(-1, m, n).transpose(0, 2, 1)
     return states, sol
 
@@ -282,8 +318,10 @@ class ContinuousResult:
     @property
     def optimum_components(self) -> dict[str, float]:
         """Per component: the time of its smallest sigma (refined as :attr:`optimum_time`)."""
-        return {n: parabola_minimum(self.time, self.sigma[:, a])[0]
-                for a, n in enumerate(self.components)}
+        return {
+            n: parabola_minimum(self.time, self.sigma[:, a])[0]
+            for a, n in enumerate(self.components)
+        }
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
@@ -296,25 +334,34 @@ class ContinuousResult:
             "sigma_mixture": self.sigma_mixture.tolist(),
             "optimum_time": self.optimum_time,
             "final_state": self.final_state.tolist(),
-            "solver": {"method": self.method, "rtol": self.rtol, "atol": self.atol,
-                       "nfev": self.nfev, "njev": self.njev, "nlu": self.nlu,
-                       "scheme": self.scheme},
+            "solver": {
+                "method": self.method,
+                "rtol": self.rtol,
+                "atol": self.atol,
+                "nfev": self.nfev,
+                "njev": self.njev,
+                "nlu": self.nlu,
+                "scheme": self.scheme,
+            },
             "rule": self.rule,
         }
 
     def summary(self) -> str:
         t_opt, s_min = parabola_minimum(self.time, self.sigma_mixture)
-        return (f"scene {self.scene} (continuous time, {self.scheme} scheme, {self.rule} rule, "
-                f"{self.method}, rtol {self.rtol:g}): "
-                f"{len(self.components)} components, {self.states.shape[2]} cells, "
-                f"t = 0..{self.time[-1]:g} {self.time_unit}\n"
-                f"  whole mixture: optimum at {t_opt:.6g} {self.time_unit}, sigma min "
-                f"{s_min:.6g}\n"
-                f"  solver: {self.nfev} rhs calls, {self.njev} Jacobians, {self.nlu} LU")
+        return (
+            f"scene {self.scene} (continuous time, {self.scheme} scheme, {self.rule} rule, "
+            f"{self.method}, rtol {self.rtol:g}): "
+            f"{len(self.components)} components, {self.states.shape[2]} cells, "
+            f"t = 0..{self.time[-1]:g} {self.time_unit}\n"
+            f"  whole mixture: optimum at {t_opt:.6g} {self.time_unit}, sigma min "
+            f"{s_min:.6g}\n"
+            f"  solver: {self.nfev} rhs calls, {self.njev} Jacobians, {self.nlu} LU"
+        )
 
 
-def continuous_problem(scene: PhysicalScene | Scene, m: int | None = None
-                       ) -> tuple[np.ndarray, np.ndarray, float, float, str]:
+def continuous_problem(
+    scene: PhysicalScene | Scene, m: int | None = None
+) -> tuple[np.ndarray, np.ndarray, float, float, str]:
     """``(S0, nu_rate, d_rate, t_end, time_unit)`` of a scene.
 
     A :class:`PhysicalScene` gives ``A = V/dx``, ``k = D/dx^2`` at ``m`` cells (default
@@ -326,23 +373,37 @@ def continuous_problem(scene: PhysicalScene | Scene, m: int | None = None
         nu_rate, d_rate = scene.rates(m)
         return scene.profile(m), nu_rate, d_rate, float(scene.duration), scene.time_unit
     if m is not None:
-        raise MarkovmixError("m can only be changed for a PhysicalScene; a chain Scene has "
-                             "its own cells")
+        raise MarkovmixError(
+            "m can only be changed for a PhysicalScene; a chain Scene has its own cells"
+        )
     tau = scene.transition_duration
     if tau is None:
         raise MarkovmixError(
             f"scene {scene.name or ''!s} has no transition_duration, so its rates per unit time "
-            "are unknown; set transition_duration (or use a physical scene)")
+            "are unknown; set transition_duration (or use a physical scene)"
+        )
     S0 = np.array(scene.initial_state, dtype=float)
     S0 = S0 / S0.sum(axis=0)
-    return (S0, np.array(scene.segregation_rates, dtype=float) / tau,
-            float(scene.dispersion) / tau, scene.steps * tau, scene.time_unit)
+    return (
+        S0,
+        np.array(scene.segregation_rates, dtype=float) / tau,
+        float(scene.dispersion) / tau,
+        scene.steps * tau,
+        scene.time_unit,
+    )
 
 
-def solve_continuous(scene: PhysicalScene | Scene, *, m: int | None = None,
-                     t_eval: np.ndarray | None = None, method: str = "BDF",
-                     rtol: float = 1e-6, atol: float = 1e-9,
-                     max_step: float = np.inf, scheme: str = "upwind") -> ContinuousResult:
+def solve_continuous(
+    scene: PhysicalScene | Scene,
+    *,
+    m: int | None = None,
+    t_eval: np.ndarray | None = None,
+    method: str = "BDF",
+    rtol: float = 1e-6,
+    atol: float = 1e-9,
+    max_step: float = np.inf,
+    scheme: str = "upwind",
+) -> ContinuousResult:
     """Integrate the continuous-time chain (module docstring) with a stiff solver.
 
     Parameters
@@ -370,9 +431,18 @@ def solve_continuous(scene: PhysicalScene | Scene, *, m: int | None = None,
         else:
             assert scene.transition_duration is not None  # continuous_problem checked it
             t_eval = np.arange(scene.steps + 1) * scene.transition_duration
-    states, sol = integrate(S0, nu_rate, d_rate, np.asarray(t_eval, dtype=float),
-                            method=method, rtol=rtol, atol=atol, max_step=max_step,
-                            rule=scene.rule, scheme=scheme)
+    states, sol = integrate(
+        S0,
+        nu_rate,
+        d_rate,
+        np.asarray(t_eval, dtype=float),
+        method=method,
+        rtol=rtol,
+        atol=atol,
+        max_step=max_step,
+        rule=scene.rule,
+        scheme=scheme,
+    )
     sig = sigma(states)
     return ContinuousResult(
         scene=scene.name or "scene",

@@ -99,9 +99,11 @@ class ConvergenceStudy:
         u = self.time_unit
         chain = self.levels[0].method == "chain"
         head = f"| m | dt ({u}) | steps |" if chain else "| m | solver | rhs calls |"
-        out = [f"{head} optimum time ({u}) | sigma_min | "
-               f"err t_opt | err sigma_min | err profiles | run (s) |",
-               "|---|---|---|---|---|---|---|---|---|"]
+        out = [
+            f"{head} optimum time ({u}) | sigma_min | "
+            f"err t_opt | err sigma_min | err profiles | run (s) |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for k, lv in enumerate(self.levels):
             solver = lv.method if lv.scheme == "upwind" else f"{lv.method}, {lv.scheme}"
             grid = f"{lv.dt:.6g} | {lv.steps}" if chain else f"{solver} | {lv.nfev}"
@@ -109,34 +111,61 @@ class ConvergenceStudy:
                 f"| {lv.m} | {grid} | {lv.optimum_time:.5f} | "
                 f"{lv.sigma_min:.6f} | {self.errors['optimum_time'][k]:.2e} | "
                 f"{self.errors['sigma_min'][k]:.2e} | {self.errors['profiles'][k]:.2e} | "
-                f"{lv.seconds:.2f} |")
-        out.append(f"| Richardson | | | {float(self.richardson['optimum_time']):.5f} | "
-                   f"{float(self.richardson['sigma_min']):.6f} | | | | |")
-        out += ["", "Observed order log2(|q_k - q_k+1| / |q_k+1 - q_k+2|):", "",
-                "| levels | optimum time | sigma_min | profiles |", "|---|---|---|---|"]
+                f"{lv.seconds:.2f} |"
+            )
+        out.append(
+            f"| Richardson | | | {float(self.richardson['optimum_time']):.5f} | "
+            f"{float(self.richardson['sigma_min']):.6f} | | | | |"
+        )
+        out += [
+            "",
+            "Observed order log2(|q_k - q_k+1| / |q_k+1 - q_k+2|):",
+            "",
+            "| levels | optimum time | sigma_min | profiles |",
+            "|---|---|---|---|",
+        ]
         for k in range(len(self.levels) - 2):
-            ms = "/".join(str(lv.m) for lv in self.levels[k:k + 3])
-            out.append(f"| {ms} | {self.orders['optimum_time'][k]:.3f} | "
-                       f"{self.orders['sigma_min'][k]:.3f} | {self.orders['profiles'][k]:.3f} |")
-        out += ["", "Observed order against the Richardson reference, log2(e_k / e_k+1):", "",
-                "| levels | optimum time | sigma_min | profiles |", "|---|---|---|---|"]
-        ref_orders = {q: self.reference_orders(q) for q in ("optimum_time", "sigma_min",
-                                                             "profiles")}
+            ms = "/".join(str(lv.m) for lv in self.levels[k : k + 3])
+            out.append(
+                f"| {ms} | {self.orders['optimum_time'][k]:.3f} | "
+                f"{self.orders['sigma_min'][k]:.3f} | {self.orders['profiles'][k]:.3f} |"
+            )
+        out += [
+            "",
+            "Observed order against the Richardson reference, log2(e_k / e_k+1):",
+            "",
+            "| levels | optimum time | sigma_min | profiles |",
+            "|---|---|---|---|",
+        ]
+        ref_orders = {
+            q: self.reference_orders(q) for q in ("optimum_time", "sigma_min", "profiles")
+        }
         for k in range(len(self.levels) - 2):
-            ms = "/".join(str(lv.m) for lv in self.levels[k:k + 2])
-            out.append(f"| {ms} | {ref_orders['optimum_time'][k]:.3f} | "
-                       f"{ref_orders['sigma_min'][k]:.3f} | {ref_orders['profiles'][k]:.3f} |")
-        out += ["", "Richardson reference profiles (coarse-cell averages, cells 1.. from the top):",
-                ""]
+            ms = "/".join(str(lv.m) for lv in self.levels[k : k + 2])
+            out.append(
+                f"| {ms} | {ref_orders['optimum_time'][k]:.3f} | "
+                f"{ref_orders['sigma_min'][k]:.3f} | {ref_orders['profiles'][k]:.3f} |"
+            )
+        out += [
+            "",
+            "Richardson reference profiles (coarse-cell averages, cells 1.. from the top):",
+            "",
+        ]
         names = self.components
-        out += ["| t (" + u + ") | component | "
-                + " | ".join(str(j + 1) for j in range(self.coarse)) + " |",
-                "|---|---|" + "---|" * self.coarse]
+        out += [
+            "| t ("
+            + u
+            + ") | component | "
+            + " | ".join(str(j + 1) for j in range(self.coarse))
+            + " |",
+            "|---|---|" + "---|" * self.coarse,
+        ]
         ref = np.asarray(self.richardson["profiles"])
         for i, t in enumerate(self.times):
             for a, name in enumerate(names):
-                out.append(f"| {t:g} | {name} | " + " | ".join(f"{x:.4f}" for x in ref[i, a])
-                           + " |")
+                out.append(
+                    f"| {t:g} | {name} | " + " | ".join(f"{x:.4f}" for x in ref[i, a]) + " |"
+                )
         return "\n".join(out)
 
 
@@ -151,9 +180,15 @@ def coarse_sigma(states: np.ndarray, coarse: int) -> np.ndarray:
     return np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
 
 
-def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
-              times: Sequence[float] = (), coarse: int | None = None,
-              backend: str = "auto") -> Level:
+def run_level(
+    scene: PhysicalScene,
+    m: int,
+    *,
+    dt: float | None = None,
+    times: Sequence[float] = (),
+    coarse: int | None = None,
+    backend: str = "auto",
+) -> Level:
     """March ``scene`` at ``m`` cells (time step ``dt``: default the scene's rule at
     ``m``) and observe ``sigma_c`` on the coarse grid every transition (one run of the
     engine, :func:`markovmix.engine.march`, that keeps the coarse averages only)."""
@@ -163,19 +198,29 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
     dt_ = float(sc.transition_duration)
     nu = np.array(sc.segregation_rates)[None]
     if float(validity_bound(nu[0], sc.dispersion)) > 1:
-        raise MarkovmixError(f"level m = {m}: dt = {dt_:g} leaves the validity region; "
-                             "use a smaller dt")
+        raise MarkovmixError(
+            f"level m = {m}: dt = {dt_:g} leaves the validity region; use a smaller dt"
+        )
     want: dict[int, int] = {}  # transition -> row of the observed states
     for t in times:
         k = round(t / dt_)
         if abs(k * dt_ - t) > 1e-9 * max(t, 1.0) or k > sc.steps:
-            raise MarkovmixError(f"time {t} is not a transition time of level m = {m} "
-                                 f"(dt = {dt_:g}, duration {scene.duration:g})")
+            raise MarkovmixError(
+                f"time {t} is not a transition time of level m = {m} "
+                f"(dt = {dt_:g}, duration {scene.duration:g})"
+            )
         want[k] = len(want)
     c = compile_scene(sc)
     t0 = _time.perf_counter()
-    run = march(c.state[None], c.nu[None], np.array([c.d]), c.steps,
-                observe=Observe(states=list(want), layers=coarse), backend=backend, rule=c.rule)
+    run = march(
+        c.state[None],
+        c.nu[None],
+        np.array([c.d]),
+        c.steps,
+        observe=Observe(states=list(want), layers=coarse),
+        backend=backend,
+        rule=c.rule,
+    )
     seconds = _time.perf_counter() - t0
     assert run.sigma is not None
     curve = sigma_mixture(run.sigma[:, 0])
@@ -186,14 +231,30 @@ def run_level(scene: PhysicalScene, m: int, *, dt: float | None = None,
     else:
         prof = np.empty((0, n, coarse))
     t_opt, s_min = _vertex(curve, dt_)
-    return Level(m=m, dx=scene.dx(m), dt=dt_, steps=sc.steps, optimum_time=t_opt,
-                 sigma_min=s_min, profiles=prof, seconds=seconds)
+    return Level(
+        m=m,
+        dx=scene.dx(m),
+        dt=dt_,
+        steps=sc.steps,
+        optimum_time=t_opt,
+        sigma_min=s_min,
+        profiles=prof,
+        seconds=seconds,
+    )
 
 
-def run_continuous_level(scene: PhysicalScene, m: int, *, times: Sequence[float] = (),
-                         coarse: int | None = None, method: str = "BDF", rtol: float = 1e-6,
-                         atol: float = 1e-9, samples: int = 401,
-                         scheme: str = "upwind") -> Level:
+def run_continuous_level(
+    scene: PhysicalScene,
+    m: int,
+    *,
+    times: Sequence[float] = (),
+    coarse: int | None = None,
+    method: str = "BDF",
+    rtol: float = 1e-6,
+    atol: float = 1e-9,
+    samples: int = 401,
+    scheme: str = "upwind",
+) -> Level:
     """The continuous-time limit (:mod:`markovmix.continuous`) at ``m`` cells with the
     finite-volume ``scheme`` ("upwind" or "muscl") and the scene's rule, observed
     like :func:`run_level`: ``sigma_c`` on the coarse grid, its minimum located on
@@ -211,49 +272,85 @@ def run_continuous_level(scene: PhysicalScene, m: int, *, times: Sequence[float]
     t0 = _time.perf_counter()
     grid = np.linspace(0.0, scene.duration, samples)
     t_all = np.union1d(grid, np.asarray(times, dtype=float))
-    states, sol = integrate(S0, nu_rate, d_rate, t_all, method=method, rtol=rtol, atol=atol,
-                            dense_output=True, rule=scene.rule, scheme=scheme)
+    states, sol = integrate(
+        S0,
+        nu_rate,
+        d_rate,
+        t_all,
+        method=method,
+        rtol=rtol,
+        atol=atol,
+        dense_output=True,
+        rule=scene.rule,
+        scheme=scheme,
+    )
     curve = coarse_sigma(states, coarse)
     k = int(np.argmin(curve))
     if 0 < k < t_all.size - 1:
+
         def f(t: float) -> float:
             return float(coarse_sigma(sol.sol(t).reshape(m, n).T, coarse))
 
-        opt = minimize_scalar(f, bounds=(t_all[k - 1], t_all[k + 1]), method="bounded",
-                              options={"xatol": 1e-10 * scene.duration})
+        opt = minimize_scalar(
+            f,
+            bounds=(t_all[k - 1], t_all[k + 1]),
+            method="bounded",
+            options={"xatol": 1e-10 * scene.duration},
+        )
         t_opt, s_min = float(opt.x), float(opt.fun)
     else:
         t_opt, s_min = float(t_all[k]), float(curve[k])
     idx = np.searchsorted(t_all, np.asarray(times, dtype=float))
     prof = layer_average(states[idx], coarse) if len(times) else np.empty((0, n, coarse))
     seconds = _time.perf_counter() - t0
-    return Level(m=m, dx=scene.dx(m), dt=0.0, steps=0, optimum_time=t_opt,
-                 sigma_min=s_min, profiles=prof, seconds=seconds, method=method,
-                 nfev=int(sol.nfev), scheme=scheme)
+    return Level(
+        m=m,
+        dx=scene.dx(m),
+        dt=0.0,
+        steps=0,
+        optimum_time=t_opt,
+        sigma_min=s_min,
+        profiles=prof,
+        seconds=seconds,
+        method=method,
+        nfev=int(sol.nfev),
+        scheme=scheme,
+    )
 
 
 def observed_orders(values: Sequence[np.ndarray]) -> np.ndarray:
     """``log2(|q_k - q_{k+1}| / |q_{k+1} - q_{k+2}|)`` (max-norm), for levels refined by 2."""
-    diffs = np.array([float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
-                      for a, b in zip(values[:-1], values[1:])])
+    diffs = np.array(
+        [
+            float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
+            for a, b in zip(values[:-1], values[1:])
+        ]
+    )
     return np.log2(diffs[:-1] / diffs[1:])
 
 
-def richardson(coarser: np.ndarray, finer: np.ndarray, order: float = 1.0,
-               ratio: float = 2.0) -> np.ndarray:
+def richardson(
+    coarser: np.ndarray, finer: np.ndarray, order: float = 1.0, ratio: float = 2.0
+) -> np.ndarray:
     """Richardson extrapolation ``(r^p q_fine - q_coarse) / (r^p - 1)``."""
     f = ratio**order
     return (f * np.asarray(finer) - np.asarray(coarser)) / (f - 1)
 
 
-def convergence_study(scene: PhysicalScene | None = None,
-                      levels: Sequence[int] = (7, 14, 28, 56), *,
-                      times: Sequence[float] = (1.0, 2.0, 5.0, 10.0),
-                      coarse: int | None = None,
-                      dt: Callable[[int], float] | None = None,
-                      order: float = 1.0, method: str = "chain", rtol: float = 1e-9,
-                      atol: float = 1e-11, backend: str = "auto",
-                      scheme: str = "upwind") -> ConvergenceStudy:
+def convergence_study(
+    scene: PhysicalScene | None = None,
+    levels: Sequence[int] = (7, 14, 28, 56),
+    *,
+    times: Sequence[float] = (1.0, 2.0, 5.0, 10.0),
+    coarse: int | None = None,
+    dt: Callable[[int], float] | None = None,
+    order: float = 1.0,
+    method: str = "chain",
+    rtol: float = 1e-9,
+    atol: float = 1e-11,
+    backend: str = "auto",
+    scheme: str = "upwind",
+) -> ConvergenceStudy:
     """Refine ``scene`` (default: the paper's experiment) over ``levels`` (each twice
     the previous) and analyse the convergence (module docstring).
 
@@ -277,8 +374,10 @@ def convergence_study(scene: PhysicalScene | None = None,
 
     check_scheme(scheme)
     if scheme != "upwind" and method == "chain":
-        raise MarkovmixError(f"scheme is {scheme!r} with method 'chain': the chain is its own "
-                             "scheme (upwind); give an ODE method for another scheme")
+        raise MarkovmixError(
+            f"scheme is {scheme!r} with method 'chain': the chain is its own "
+            "scheme (upwind); give an ODE method for another scheme"
+        )
     scene = paper_experiment(7) if scene is None else scene
     levels = [int(m) for m in levels]
     if len(levels) < 3 or any(b != 2 * a for a, b in zip(levels[:-1], levels[1:])):
@@ -287,15 +386,32 @@ def convergence_study(scene: PhysicalScene | None = None,
         if dt is None:
             dt0 = scene.transition_duration(levels[0])
             dt = lambda m: dt0 * (levels[0] / m) ** 2  # noqa: E731
-        lv = tuple(run_level(scene, m, dt=dt(m), times=times, coarse=coarse, backend=backend)
-                   for m in levels)
+        lv = tuple(
+            run_level(scene, m, dt=dt(m), times=times, coarse=coarse, backend=backend)
+            for m in levels
+        )
     else:
-        lv = tuple(run_continuous_level(scene, m, times=times, coarse=coarse, method=method,
-                                        rtol=rtol, atol=atol, scheme=scheme) for m in levels)
-    study = ConvergenceStudy(scene=scene.name or "scene", levels=lv, times=tuple(times),
-                             coarse=scene.cells if coarse is None else coarse,
-                             time_unit=scene.time_unit,
-                             components=tuple(scene.component_names))
+        lv = tuple(
+            run_continuous_level(
+                scene,
+                m,
+                times=times,
+                coarse=coarse,
+                method=method,
+                rtol=rtol,
+                atol=atol,
+                scheme=scheme,
+            )
+            for m in levels
+        )
+    study = ConvergenceStudy(
+        scene=scene.name or "scene",
+        levels=lv,
+        times=tuple(times),
+        coarse=scene.cells if coarse is None else coarse,
+        time_unit=scene.time_unit,
+        components=tuple(scene.component_names),
+    )
     for q in ("optimum_time", "sigma_min", "profiles"):
         vals = [np.asarray(getattr(x, q)) for x in lv]
         study.orders[q] = observed_orders(vals)
@@ -308,23 +424,39 @@ def convergence_study(scene: PhysicalScene | None = None,
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m markovmix.convergence [--levels 7 14 28 56 112] [--method BDF]``: print
     the tables."""
-    p = argparse.ArgumentParser(prog="python -m markovmix.convergence",
-                                description="Convergence study of the paper's experiment.")
+    p = argparse.ArgumentParser(
+        prog="python -m markovmix.convergence",
+        description="Convergence study of the paper's experiment.",
+    )
     p.add_argument("--levels", type=int, nargs="+", default=[7, 14, 28, 56, 112])
     p.add_argument("--times", type=float, nargs="+", default=[1.0, 2.0, 5.0, 10.0])
-    p.add_argument("--method", default="chain", choices=("chain", "BDF", "Radau", "LSODA"),
-                   help="the chain (default) or the continuous-time limit with this solver")
+    p.add_argument(
+        "--method",
+        default="chain",
+        choices=("chain", "BDF", "Radau", "LSODA"),
+        help="the chain (default) or the continuous-time limit with this solver",
+    )
     p.add_argument("--rtol", type=float, default=1e-9, help="ODE relative tolerance")
     p.add_argument("--atol", type=float, default=1e-11, help="ODE absolute tolerance")
-    p.add_argument("--scheme", default="upwind", choices=("upwind", "muscl"),
-                   help="finite-volume scheme of the continuous model (with --method BDF, "
-                   "Radau or LSODA); muscl is second order, so its Richardson reference "
-                   "assumes order 2")
+    p.add_argument(
+        "--scheme",
+        default="upwind",
+        choices=("upwind", "muscl"),
+        help="finite-volume scheme of the continuous model (with --method BDF, "
+        "Radau or LSODA); muscl is second order, so its Richardson reference "
+        "assumes order 2",
+    )
     args = p.parse_args(argv)
     try:
-        study = convergence_study(levels=args.levels, times=args.times, method=args.method,
-                                  rtol=args.rtol, atol=args.atol, scheme=args.scheme,
-                                  order=2.0 if args.scheme == "muscl" else 1.0)
+        study = convergence_study(
+            levels=args.levels,
+            times=args.times,
+            method=args.method,
+            rtol=args.rtol,
+            atol=args.atol,
+            scheme=args.scheme,
+            order=2.0 if args.scheme == "muscl" else 1.0,
+        )
     except MarkovmixError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -123,7 +123,11 @@ class Measurements:
             row: list[object] = [k]
             if transition_duration is not None:
                 row.append(repr(k * transition_duration))
-            row += [self.names[self.component[i]], int(self.cell[i]) + 1, repr(float(self.fraction[i]))]
+            row += [
+                self.names[self.component[i]],
+                int(self.cell[i]) + 1,
+                repr(float(self.fraction[i])),
+            ]
             if self.sd is not None:
                 row.append(repr(float(self.sd[i])))
             w.writerow(row)
@@ -135,8 +139,9 @@ class Measurements:
         atomic_write(path, lambda f: f.write(text))
 
 
-def make_measurements(scene: Scene, step, component, cell, fraction, sd=None, *,
-                      source: str = "measurements") -> Measurements:
+def make_measurements(
+    scene: Scene, step, component, cell, fraction, sd=None, *, source: str = "measurements"
+) -> Measurements:
     """Measurements from arrays, with exactly the loader's checks.
 
     Parameters
@@ -151,16 +156,22 @@ def make_measurements(scene: Scene, step, component, cell, fraction, sd=None, *,
     names = scene.component_names
     step = np.atleast_1d(step)
     n = step.size
-    comp = [names[c] if isinstance(c, (int, np.integer)) and 0 <= c < len(names) else str(c)
-            for c in np.atleast_1d(np.asarray(component, dtype=object))]
+    comp = [
+        names[c] if isinstance(c, (int, np.integer)) and 0 <= c < len(names) else str(c)
+        for c in np.atleast_1d(np.asarray(component, dtype=object))
+    ]
     cols = [list(step), comp, list(np.atleast_1d(cell)), list(np.atleast_1d(fraction))]
     if sd is not None:
         cols.append(list(np.broadcast_to(np.asarray(sd, dtype=float), (n,))))
     if any(len(c) != n for c in cols):
-        raise DataError(f"{source}: step, component, cell, fraction (and sd) need one entry per point")
+        raise DataError(
+            f"{source}: step, component, cell, fraction (and sd) need one entry per point"
+        )
     header = ["step", "component", "cell", "fraction"] + (["sd"] if sd is not None else [])
-    rows = [(0, [x if isinstance(x, str) else repr(x.item() if hasattr(x, "item") else x)
-                 for x in r]) for r in zip(*cols)]
+    rows = [
+        (0, [x if isinstance(x, str) else repr(x.item() if hasattr(x, "item") else x) for x in r])
+        for r in zip(*cols)
+    ]
     return _parse(header, rows, scene, source)
 
 
@@ -179,13 +190,19 @@ def load_measurements(path: str | Path, scene: Scene) -> Measurements:
 
 def _read_text(path: str | Path) -> str:
     try:
-        raw = read_regular_file(path, MAX_DATA_BYTES, kind="a measurement CSV file", error=DataError)
+        raw = read_regular_file(
+            path, MAX_DATA_BYTES, kind="a measurement CSV file", error=DataError
+        )
     except FileNotFoundError:
-        raise DataError(f"{str(path)[:200]}: no such file; give the path of a measurement CSV file") from None
+        raise DataError(
+            f"{str(path)[:200]}: no such file; give the path of a measurement CSV file"
+        ) from None
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise DataError(f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a CSV file") from None
+        raise DataError(
+            f"{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a CSV file"
+        ) from None
 
 
 def parse_measurements(text: str, scene: Scene, source: str = "measurements") -> Measurements:
@@ -221,11 +238,14 @@ def _csv_rows(text: str, source: str) -> tuple[list[str], list[tuple[int, list[s
     return header, rows
 
 
-def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
-           source: str) -> Measurements:
+def _parse(
+    header: list[str], rows: list[tuple[int, list[str]]], scene: Scene, source: str
+) -> Measurements:
     dup = sorted(h for h, k in Counter(header).items() if h and k > 1)
     if dup:
-        raise DataError(f"{source}: line 1: column(s) {dup} appear more than once; keep one of each")
+        raise DataError(
+            f"{source}: line 1: column(s) {dup} appear more than once; keep one of each"
+        )
     missing = [c for c in REQUIRED if c not in header]
     has_step, has_time = "step" in header, "time" in header
     if not (has_step or has_time):
@@ -243,7 +263,9 @@ def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
             "transition_duration to the scene"
         )
     if not rows:
-        raise DataError(f"{source}: the file has a header but no data rows; add one row per measured point")
+        raise DataError(
+            f"{source}: the file has a header but no data rows; add one row per measured point"
+        )
     col = {h: i for i, h in enumerate(header)}
     names = scene.component_names
     index_of = {name: a for a, name in enumerate(names)}  # a row's lookup must not scan N names
@@ -269,7 +291,12 @@ def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
         if has_step:
             k = _int(get["step"])
             if k is None or k < 0 or k > MAX_STEP:
-                bad(line, "step", get["step"], f"is not a transition number; give an integer 0..{MAX_STEP}")
+                bad(
+                    line,
+                    "step",
+                    get["step"],
+                    f"is not a transition number; give an integer 0..{MAX_STEP}",
+                )
                 ok = False
         if has_time and dt is not None:
             t = _float(get["time"])
@@ -279,46 +306,77 @@ def _parse(header: list[str], rows: list[tuple[int, list[str]]], scene: Scene,
             else:
                 kt = round(t / dt)
                 if abs(t - kt * dt) > TIME_REL_TOL * max(abs(t), dt) or kt > MAX_STEP:
-                    bad(line, "time", get["time"],
+                    bad(
+                        line,
+                        "time",
+                        get["time"],
                         f"is not a whole number of transitions of {dt:g} {scene.time_unit} "
-                        f"(t/dt = {t / dt:.12g}); give times k*{dt:g} or a 'step' column")
+                        f"(t/dt = {t / dt:.12g}); give times k*{dt:g} or a 'step' column",
+                    )
                     ok = False
                 elif k is not None and kt != k:
-                    bad(line, "time", get["time"],
+                    bad(
+                        line,
+                        "time",
+                        get["time"],
                         f"is transition {kt} but the step column says {k}; make them agree "
-                        "or drop one column")
+                        "or drop one column",
+                    )
                     ok = False
                 elif k is None:
                     k = int(kt)
         c = get["component"]
         if c not in index_of:
-            bad(line, "component", c, "is not a component of the scene; use one of "
-                + shorten(", ".join(names), 300))
+            bad(
+                line,
+                "component",
+                c,
+                "is not a component of the scene; use one of " + shorten(", ".join(names), 300),
+            )
             ok = False
         j = _int(get["cell"])
         if j is None or not 1 <= j <= m:
-            bad(line, "cell", get["cell"], f"is not a cell of the scene; give an integer 1..{m} (1 = top)")
+            bad(
+                line,
+                "cell",
+                get["cell"],
+                f"is not a cell of the scene; give an integer 1..{m} (1 = top)",
+            )
             ok = False
         f = _float(get["fraction"])
         if f is None or not math.isfinite(f):
-            bad(line, "fraction", get["fraction"], "is not a finite number; give the measured volume fraction")
+            bad(
+                line,
+                "fraction",
+                get["fraction"],
+                "is not a finite number; give the measured volume fraction",
+            )
             ok = False
         elif not FRACTION_MIN <= f <= FRACTION_MAX:
-            bad(line, "fraction", get["fraction"],
-                f"is far outside [0, 1] (allowed for noise: [{FRACTION_MIN}, {FRACTION_MAX}]); give a "
-                "volume fraction, not a percentage")
+            bad(
+                line,
+                "fraction",
+                get["fraction"],
+                f"is far outside [0, 1] (allowed for noise: [{FRACTION_MIN}, {FRACTION_MAX}]); "
+                "give a volume fraction, not a percentage",
+            )
             ok = False
         s = None
         if has_sd:
             s = _float(get["sd"])
             if s is None or not math.isfinite(s) or s <= 0:
-                bad(line, "sd", get["sd"],
+                bad(
+                    line,
+                    "sd",
+                    get["sd"],
                     "is not a positive finite number; give the standard deviation of the point "
-                    "(> 0) in every row, or remove the sd column")
+                    "(> 0) in every row, or remove the sd column",
+                )
                 ok = False
         if len(problems) > MAX_PROBLEMS:
             break
         if ok:
+            assert j is not None  # ok is False wherever the cell was missing or bad
             steps.append(k)
             comps.append(index_of[c])
             cells.append(j - 1)
@@ -419,12 +477,18 @@ class DepthMeasurements:
         """The points as CSV text with ``time`` and ``depth_top,depth_bottom`` columns."""
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
-        w.writerow(["time", "component", "depth_top", "depth_bottom", "fraction"]
-                   + (["sd"] if self.sd is not None else []))
+        w.writerow(
+            ["time", "component", "depth_top", "depth_bottom", "fraction"]
+            + (["sd"] if self.sd is not None else [])
+        )
         for i in range(self.n):
-            row: list[object] = [repr(float(self.time[i])), self.names[self.component[i]],
-                                 repr(float(self.top[i])), repr(float(self.bottom[i])),
-                                 repr(float(self.fraction[i]))]
+            row: list[object] = [
+                repr(float(self.time[i])),
+                self.names[self.component[i]],
+                repr(float(self.top[i])),
+                repr(float(self.bottom[i])),
+                repr(float(self.fraction[i])),
+            ]
             if self.sd is not None:
                 row.append(repr(float(self.sd[i])))
             w.writerow(row)
@@ -448,60 +512,88 @@ def load_depth_measurements(path: str | Path, scene: PhysicalScene) -> DepthMeas
     return parse_depth_measurements(_read_text(path), scene, str(path))
 
 
-def make_depth_measurements(scene: PhysicalScene, time, component, top, bottom, fraction,
-                            sd=None, *,
-                            source: str = "measurements") -> DepthMeasurements:
+def make_depth_measurements(
+    scene: PhysicalScene,
+    time,
+    component,
+    top,
+    bottom,
+    fraction,
+    sd=None,
+    *,
+    source: str = "measurements",
+) -> DepthMeasurements:
     """:class:`DepthMeasurements` from arrays, with exactly the loader's checks."""
     names = scene.component_names
     time = np.atleast_1d(time)
     n = time.size
-    comp = [names[c] if isinstance(c, (int, np.integer)) and 0 <= c < len(names) else str(c)
-            for c in np.atleast_1d(np.asarray(component, dtype=object))]
-    cols = [list(time), comp, list(np.atleast_1d(top)), list(np.atleast_1d(bottom)),
-            list(np.atleast_1d(fraction))]
+    comp = [
+        names[c] if isinstance(c, (int, np.integer)) and 0 <= c < len(names) else str(c)
+        for c in np.atleast_1d(np.asarray(component, dtype=object))
+    ]
+    cols = [
+        list(time),
+        comp,
+        list(np.atleast_1d(top)),
+        list(np.atleast_1d(bottom)),
+        list(np.atleast_1d(fraction)),
+    ]
     if sd is not None:
         cols.append(list(np.broadcast_to(np.asarray(sd, dtype=float), (n,))))
     if any(len(c) != n for c in cols):
-        raise DataError(f"{source}: time, component, top, bottom, fraction (and sd) need one "
-                        "entry per point")
-    header = ["time", "component", "depth_top", "depth_bottom", "fraction"] + \
-        (["sd"] if sd is not None else [])
+        raise DataError(
+            f"{source}: time, component, top, bottom, fraction (and sd) need one entry per point"
+        )
+    header = ["time", "component", "depth_top", "depth_bottom", "fraction"] + (
+        ["sd"] if sd is not None else []
+    )
     rows = [(0, [x if isinstance(x, str) else repr(float(x)) for x in r]) for r in zip(*cols)]
     return _parse_depth(header, rows, scene, source)
 
 
-def parse_depth_measurements(text: str, scene: PhysicalScene,
-                             source: str = "measurements") -> DepthMeasurements:
+def parse_depth_measurements(
+    text: str, scene: PhysicalScene, source: str = "measurements"
+) -> DepthMeasurements:
     """Parse measurement CSV ``text`` of a physical scene (see :class:`DepthMeasurements`)."""
     header, rows = _csv_rows(text, source)
     return _parse_depth(header, rows, scene, source)
 
 
-def _parse_depth(header: list[str], rows: list[tuple[int, list[str]]], scene: PhysicalScene,
-                 source: str) -> DepthMeasurements:
+def _parse_depth(
+    header: list[str], rows: list[tuple[int, list[str]]], scene: PhysicalScene, source: str
+) -> DepthMeasurements:
     dup = sorted(h for h, k in Counter(header).items() if h and k > 1)
     if dup:
-        raise DataError(f"{source}: line 1: column(s) {dup} appear more than once; keep one of each")
+        raise DataError(
+            f"{source}: line 1: column(s) {dup} appear more than once; keep one of each"
+        )
     has_cell = "cell" in header
     has_depth = "depth_top" in header or "depth_bottom" in header
     missing = [c for c in ("time", "component", "fraction") if c not in header]
     if has_cell and has_depth:
-        raise DataError(f"{source}: line 1: give either 'cell' or 'depth_top,depth_bottom', "
-                        "not both")
+        raise DataError(
+            f"{source}: line 1: give either 'cell' or 'depth_top,depth_bottom', not both"
+        )
     if has_depth:
         missing += [c for c in ("depth_top", "depth_bottom") if c not in header]
     elif not has_cell:
         missing.append("cell (or depth_top,depth_bottom)")
     if missing:
-        hint = (" (a physical scene is fitted at any times: give 'time' in "
-                f"{scene.time_unit}, not 'step')" if "step" in header and "time" not in header
-                else "")
+        hint = (
+            " (a physical scene is fitted at any times: give 'time' in "
+            f"{scene.time_unit}, not 'step')"
+            if "step" in header and "time" not in header
+            else ""
+        )
         raise DataError(
             f"{source}: line 1: missing column(s) {', '.join(missing)} (header is "
             f"{','.join(header)!r}); a physical scene's measurements need time,component,"
-            f"cell,fraction or time,component,depth_top,depth_bottom,fraction{hint}")
+            f"cell,fraction or time,component,depth_top,depth_bottom,fraction{hint}"
+        )
     if not rows:
-        raise DataError(f"{source}: the file has a header but no data rows; add one row per measured point")
+        raise DataError(
+            f"{source}: the file has a header but no data rows; add one row per measured point"
+        )
     col = {h: i for i, h in enumerate(header)}
     names = scene.component_names
     index_of = {name: a for a, name in enumerate(names)}
@@ -518,27 +610,43 @@ def _parse_depth(header: list[str], rows: list[tuple[int, list[str]]], scene: Ph
     out: dict[str, list] = {k: [] for k in ("t", "a", "top", "bot", "f", "s", "line")}
     for line, fields in rows:
         if len(fields) != len(header):
-            problems.append(f"line {line}: {len(fields)} fields but the header has "
-                            f"{len(header)}; give one value per column")
+            problems.append(
+                f"line {line}: {len(fields)} fields but the header has "
+                f"{len(header)}; give one value per column"
+            )
             continue
         get = {h: fields[i].strip() for h, i in col.items()}
         ok = True
         t = _float(get["time"])
         if t is None or not math.isfinite(t) or t < 0 or t > T * (1 + DEPTH_REL_TOL):
-            bad(line, "time", get["time"], f"is not a time within the scene's duration; give a "
-                f"number 0..{T:g} ({U}), or lengthen the scene's duration")
+            bad(
+                line,
+                "time",
+                get["time"],
+                f"is not a time within the scene's duration; give a "
+                f"number 0..{T:g} ({U}), or lengthen the scene's duration",
+            )
             ok = False
         c = get["component"]
         if c not in index_of:
-            bad(line, "component", c, "is not a component of the scene; use one of "
-                + shorten(", ".join(names), 300))
+            bad(
+                line,
+                "component",
+                c,
+                "is not a component of the scene; use one of " + shorten(", ".join(names), 300),
+            )
             ok = False
         top = bot = None
         if has_cell:
             j = _int(get["cell"])
             if j is None or not 1 <= j <= cells:
-                bad(line, "cell", get["cell"], f"is not a cell of the scene; give an integer "
-                    f"1..{cells} (1 = top), or depth_top,depth_bottom in {L}")
+                bad(
+                    line,
+                    "cell",
+                    get["cell"],
+                    f"is not a cell of the scene; give an integer "
+                    f"1..{cells} (1 = top), or depth_top,depth_bottom in {L}",
+                )
                 ok = False
             else:
                 top, bot = (j - 1) * dx, j * dx
@@ -546,49 +654,81 @@ def _parse_depth(header: list[str], rows: list[tuple[int, list[str]]], scene: Ph
             top, bot = _float(get["depth_top"]), _float(get["depth_bottom"])
             for name, v in (("depth_top", top), ("depth_bottom", bot)):
                 if v is None or not math.isfinite(v) or v < 0 or v > H * (1 + DEPTH_REL_TOL):
-                    bad(line, name, get[name], f"is not a depth in the bed; give a number "
-                        f"0..{H:g} ({L}, from the top)")
+                    bad(
+                        line,
+                        name,
+                        get[name],
+                        f"is not a depth in the bed; give a number 0..{H:g} ({L}, from the top)",
+                    )
                     ok = False
             if ok and top is not None and bot is not None and not top < bot:
-                bad(line, "depth_bottom", get["depth_bottom"], f"is not below depth_top "
-                    f"{get['depth_top']}; give the layer as top < bottom (depths from the top)")
+                bad(
+                    line,
+                    "depth_bottom",
+                    get["depth_bottom"],
+                    f"is not below depth_top "
+                    f"{get['depth_top']}; give the layer as top < bottom (depths from the top)",
+                )
                 ok = False
         f = _float(get["fraction"])
         if f is None or not math.isfinite(f):
-            bad(line, "fraction", get["fraction"], "is not a finite number; give the measured volume fraction")
+            bad(
+                line,
+                "fraction",
+                get["fraction"],
+                "is not a finite number; give the measured volume fraction",
+            )
             ok = False
         elif not FRACTION_MIN <= f <= FRACTION_MAX:
-            bad(line, "fraction", get["fraction"],
-                f"is far outside [0, 1] (allowed for noise: [{FRACTION_MIN}, {FRACTION_MAX}]); give a "
-                "volume fraction, not a percentage")
+            bad(
+                line,
+                "fraction",
+                get["fraction"],
+                f"is far outside [0, 1] (allowed for noise: [{FRACTION_MIN}, {FRACTION_MAX}]); "
+                "give a volume fraction, not a percentage",
+            )
             ok = False
         s = None
         if has_sd:
             s = _float(get["sd"])
             if s is None or not math.isfinite(s) or s <= 0:
-                bad(line, "sd", get["sd"],
+                bad(
+                    line,
+                    "sd",
+                    get["sd"],
                     "is not a positive finite number; give the standard deviation of the point "
-                    "(> 0) in every row, or remove the sd column")
+                    "(> 0) in every row, or remove the sd column",
+                )
                 ok = False
         if len(problems) > MAX_PROBLEMS:
             break
         if ok:
             # every value was checked above; ok is False wherever one is missing
             assert t is not None and top is not None and bot is not None
-            for k, v in zip(("t", "a", "top", "bot", "f", "s", "line"),
-                            (min(t, T), index_of[c], top, min(bot, H), f, s, line)):
+            for k, v in zip(
+                ("t", "a", "top", "bot", "f", "s", "line"),
+                (min(t, T), index_of[c], top, min(bot, H), f, s, line),
+            ):
                 out[k].append(v)
     if problems:
         more = len(problems) > MAX_PROBLEMS
-        msg = (f"{source}: {min(len(problems), MAX_PROBLEMS)}{'+' if more else ''} problem(s) "
-               "in the measurements:\n  " + "\n  ".join(problems[:MAX_PROBLEMS]))
+        msg = (
+            f"{source}: {min(len(problems), MAX_PROBLEMS)}{'+' if more else ''} problem(s) "
+            "in the measurements:\n  " + "\n  ".join(problems[:MAX_PROBLEMS])
+        )
         if more:
             msg += "\n  ... (stopped after the first problems; fix these and retry)"
         raise DataError(msg)
     return DepthMeasurements(
-        time=np.array(out["t"], dtype=float), component=np.array(out["a"], dtype=np.int64),
-        top=np.array(out["top"], dtype=float), bottom=np.array(out["bot"], dtype=float),
+        time=np.array(out["t"], dtype=float),
+        component=np.array(out["a"], dtype=np.int64),
+        top=np.array(out["top"], dtype=float),
+        bottom=np.array(out["bot"], dtype=float),
         fraction=np.array(out["f"], dtype=float),
         sd=np.array(out["s"], dtype=float) if has_sd else None,
-        line=np.array(out["line"], dtype=np.int64), names=tuple(names), height=H, duration=T,
-        source=source)
+        line=np.array(out["line"], dtype=np.int64),
+        names=tuple(names),
+        height=H,
+        duration=T,
+        source=source,
+    )

@@ -77,8 +77,12 @@ def heuristic_orders(n: int) -> list[tuple[int, ...]]:
     linear in ``n`` instead of ``n!``.
     """
     base = list(range(n))
-    out_in = [x for pair in itertools.zip_longest(base[: (n + 1) // 2], base[::-1][: n // 2])
-              for x in pair if x is not None]
+    out_in = [
+        x
+        for pair in itertools.zip_longest(base[: (n + 1) // 2], base[::-1][: n // 2])
+        for x in pair
+        if x is not None
+    ]
     seeds = [tuple(base), tuple(base[::-1]), tuple(out_in), tuple(out_in[::-1])]
     found: list[tuple[int, ...]] = []
     for o in seeds:
@@ -93,8 +97,9 @@ def heuristic_orders(n: int) -> list[tuple[int, ...]]:
     return found
 
 
-def layered_state(order: Sequence[int], volumes: Sequence[float] | np.ndarray, repeats: int,
-                  cells: int) -> np.ndarray:
+def layered_state(
+    order: Sequence[int], volumes: Sequence[float] | np.ndarray, repeats: int, cells: int
+) -> np.ndarray:
     """Initial state ``(N, cells)`` of layers from the top: ``repeats`` sets of the
     components in ``order``, component ``a`` in layers of ``volumes[a] / repeats`` cells
     each; a cell cut by a layer boundary holds the volume-weighted mix.
@@ -142,15 +147,18 @@ def _orders(orders: str | Sequence[Sequence[str]], names: Sequence[str]) -> list
     for o in orders:
         o = [x.strip() for x in o]
         if sorted(o) != sorted(names):
-            raise MarkovmixError(f"orders: {','.join(o)} is not an order of the components; "
-                                 f"give each of {', '.join(names)} once, e.g. "
-                                 f"{','.join(names)}")
+            raise MarkovmixError(
+                f"orders: {','.join(o)} is not an order of the components; "
+                f"give each of {', '.join(names)} once, e.g. "
+                f"{','.join(names)}"
+            )
         t = tuple(list(names).index(x) for x in o)
         if t not in out:
             out.append(t)
     if not out:
-        raise MarkovmixError("orders is empty; give 'all', 'heuristic' or orders such as "
-                             f"{','.join(names)}")
+        raise MarkovmixError(
+            f"orders is empty; give 'all', 'heuristic' or orders such as {','.join(names)}"
+        )
     return out
 
 
@@ -163,8 +171,10 @@ def _repeats(repeats: int | Sequence[int]) -> list[int]:
         ks = list(repeats)
     for k in ks:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_REPEATS:
-            raise MarkovmixError(f"repeats: {k!r} is not a whole number of layer sets in 1.."
-                                 f"{MAX_REPEATS}; give e.g. 3 (for 1, 2, 3)")
+            raise MarkovmixError(
+                f"repeats: {k!r} is not a whole number of layer sets in 1.."
+                f"{MAX_REPEATS}; give e.g. 3 (for 1, 2, 3)"
+            )
     if not ks:
         raise MarkovmixError("repeats is empty; give e.g. 3 (for 1, 2, 3)")
     return sorted(set(int(k) for k in ks))
@@ -174,8 +184,12 @@ def _loaded(base: Base, order: Sequence[int], k: int, volumes: np.ndarray) -> Ba
     """``base`` with its bed loaded in ``order`` and ``k`` repeats, validated."""
     names = base.component_names
     if _is_physical(base):
-        layers = [{"component": names[a], "thickness": float(volumes[a]) / k}
-                  for _ in range(k) for a in order if volumes[a] > 0]
+        layers = [
+            {"component": names[a], "thickness": float(volumes[a]) / k}
+            for _ in range(k)
+            for a in order
+            if volumes[a] > 0
+        ]
         data = base.model_dump(exclude_unset=True)
         data.pop("initial_state", None)
         data["initial_layers"] = layers
@@ -225,44 +239,68 @@ class DesignResult:
         ``pareto``, ``objective``, ``measure``, ``backend``, ``notes``."""
         import json
 
-        return {"designs": self.designs,
-                "best_scene": None if self.best_scene is None else
-                json.loads(self.best_scene.to_json()),
-                "pareto": list(self.pareto), "objective": self.objective,
-                "measure": self.measure, "higher_is_better": self.higher_is_better,
-                "backend": self.backend, "notes": list(self.notes)}
+        return {
+            "designs": self.designs,
+            "best_scene": None
+            if self.best_scene is None
+            else json.loads(self.best_scene.to_json()),
+            "pareto": list(self.pareto),
+            "objective": self.objective,
+            "measure": self.measure,
+            "higher_is_better": self.higher_is_better,
+            "backend": self.backend,
+            "notes": list(self.notes),
+        }
 
     def summary(self, top: int = 5) -> str:
         """A few lines: the best designs and the Pareto front."""
         ok = [d for d in self.designs if d["status"] == "ok"]
-        lines = [f"{len(self.designs)} designs ({len(self.designs) - len(ok)} invalid), "
-                 f"objective {self.objective} on {self.measure}"]
+        lines = [
+            f"{len(self.designs)} designs ({len(self.designs) - len(ok)} invalid), "
+            f"objective {self.objective} on {self.measure}"
+        ]
         for i, d in enumerate(ok[:top]):
             lines.append(f"  {i + 1}. {self.describe(d)}")
-        lines.append("  Pareto front (best measure against mixing time): " + "; ".join(
-            self.describe(self.designs[i], short=True) for i in self.pareto))
+        lines.append(
+            "  Pareto front (best measure against mixing time): "
+            + "; ".join(self.describe(self.designs[i], short=True) for i in self.pareto)
+        )
         return "\n".join(lines)
 
     def describe(self, d: dict[str, Any], short: bool = False) -> str:
         """One design in words."""
-        when = (f"{d['optimum_time']:g}" if d.get("optimum_time") is not None
-                else f"{d['optimum']} transitions")
+        when = (
+            f"{d['optimum_time']:g}"
+            if d.get("optimum_time") is not None
+            else f"{d['optimum']} transitions"
+        )
         s = f"{' / '.join(d['order'])} x{d['repeats']}"
         extra = "".join(f", {k} = {d[k]:g}" for k in self.varied)
         if short:
             return f"{s}{extra}: {d['min_mixture']:.4g} at {when}"
-        return (f"{s}{extra}: objective {d['objective']:.6g}, optimum at {when}, "
-                f"best {self.measure} {d['min_mixture']:.6g}")
+        return (
+            f"{s}{extra}: objective {d['objective']:.6g}, optimum at {when}, "
+            f"best {self.measure} {d['min_mixture']:.6g}"
+        )
 
 
-def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
-           repeats: int | Sequence[int] = 1, vary: Mapping[str, Any] | None = None,
-           objective: str = "best", time: float | None = None,
-           spec: Mapping[str, float] | None = None, measure: str = "sigma",
-           particles: float | None = None,
-           substeps: int | str = 1, executor: Executor | None = None,
-           chunk: int = DEFAULT_CHUNK, backend: str = "auto",
-           progress: Callable[[int], None] | None = None) -> DesignResult:
+def design(
+    scene: Any,
+    *,
+    orders: str | Sequence[Sequence[str]] = "all",
+    repeats: int | Sequence[int] = 1,
+    vary: Mapping[str, Any] | None = None,
+    objective: str = "best",
+    time: float | None = None,
+    spec: Mapping[str, float] | None = None,
+    measure: str = "sigma",
+    particles: float | None = None,
+    substeps: int | str = 1,
+    executor: Executor | None = None,
+    chunk: int = DEFAULT_CHUNK,
+    backend: str = "auto",
+    progress: Callable[[int], None] | None = None,
+) -> DesignResult:
     """Search loading orders, layer repeats and varied fields for the best mixture.
 
     Parameters
@@ -294,8 +332,9 @@ def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
     if objective == "time" and (time is None or not (math.isfinite(time) and time >= 0)):
         raise MarkovmixError(f"objective 'time' needs a time >= 0 (CLI: --time T); got {time!r}")
     if objective != "time" and time is not None:
-        raise MarkovmixError("a time is only used with objective 'time'; drop it or give "
-                             "--objective time")
+        raise MarkovmixError(
+            "a time is only used with objective 'time'; drop it or give --objective time"
+        )
     if objective == "spec" and spec is None:
         raise MarkovmixError("objective 'spec' needs a spec (CLI: --spec fine=0.05,...)")
     if spec is not None:
@@ -306,10 +345,21 @@ def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
     for v in vs:
         head, _ = resolve_field(base, v.name)
         if head in ("initial_layers", "initial_state"):
-            raise MarkovmixError(f"--vary {v.name}: the design sets the initial bed itself; "
-                                 "vary other fields (dispersion, ...)")
-    grid = [{k: _whole(x) if resolve_field(base, k)[0] in ("cells", "steps") else x
-             for k, x in p.items()} for p in points_for(vs, None, None)] if vs else [{}]
+            raise MarkovmixError(
+                f"--vary {v.name}: the design sets the initial bed itself; "
+                "vary other fields (dispersion, ...)"
+            )
+    grid = (
+        [
+            {
+                k: _whole(x) if resolve_field(base, k)[0] in ("cells", "steps") else x
+                for k, x in p.items()
+            }
+            for p in points_for(vs, None, None)
+        ]
+        if vs
+        else [{}]
+    )
     volumes = _volumes(base)
     points = [{"order": o, "repeats": k, **p} for o in order_list for k in ks for p in grid]
     loaded: dict[tuple[tuple[int, ...], int], Base] = {}
@@ -325,23 +375,34 @@ def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
         return b.to_scene() if _is_physical(b) else b
 
     members: list[Member] = make_members(base, points, build=build, substeps=substeps)
-    rows, used, notes = run_members(members, measure=measure, spec=spec,
-                                    particles=particles,
-                                    at_time=time if objective == "time" else None,
-                                    executor=executor, chunk=chunk, backend=backend,
-                                    progress=progress)
+    rows, used, notes = run_members(
+        members,
+        measure=measure,
+        spec=spec,
+        particles=particles,
+        at_time=time if objective == "time" else None,
+        executor=executor,
+        chunk=chunk,
+        backend=backend,
+        progress=progress,
+    )
     hib = measure in HIGHER_IS_BETTER and objective != "spec"
     designs = []
     for mb, r in zip(members, rows):
         ex = r.get("_extra", {})
-        d: dict[str, Any] = {"order": [names[a] for a in mb.values["order"]],
-                             "repeats": mb.values["repeats"]}
+        d: dict[str, Any] = {
+            "order": [names[a] for a in mb.values["order"]],
+            "repeats": mb.values["repeats"],
+        }
         d.update({v.name: mb.values[v.name] for v in vs})
         ok = r["status"] == "ok"
         value = None
         if ok:
-            value = {"best": r["min_mixture"], "time": ex.get("at_time"),
-                     "spec": ex.get("compromise_ratio")}[objective]
+            value = {
+                "best": r["min_mixture"],
+                "time": ex.get("at_time"),
+                "spec": ex.get("compromise_ratio"),
+            }[objective]
         d["objective"] = value
         d["optimum"] = r.get("optimum_mixture")
         d["optimum_time"] = r.get("optimum_time_mixture")
@@ -349,8 +410,11 @@ def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
         if r.get("compromise") is not None:
             d["compromise"] = r["compromise"]
         d["still_improving"] = ex.get("at_end") if ok else None
-        d["status"] = r["status"] if (not ok or value is not None) else \
-            f"the run ends before time {time:g}; run longer (a larger steps or duration)"
+        d["status"] = (
+            r["status"]
+            if (not ok or value is not None)
+            else f"the run ends before time {time:g}; run longer (a larger steps or duration)"
+        )
         d["_member"] = mb.index
         designs.append(d)
 
@@ -373,10 +437,18 @@ def design(scene: Any, *, orders: str | Sequence[Sequence[str]] = "all",
     def scene_of(i: int) -> Scene:
         return build(points[order_of[i]])
 
-    return DesignResult(designs=designs, pareto=pareto, best_scene=best_scene,
-                        objective=objective, measure=measure, higher_is_better=hib,
-                        varied=[v.name for v in vs], backend=used, notes=notes,
-                        scene_of=scene_of)
+    return DesignResult(
+        designs=designs,
+        pareto=pareto,
+        best_scene=best_scene,
+        objective=objective,
+        measure=measure,
+        higher_is_better=hib,
+        varied=[v.name for v in vs],
+        backend=used,
+        notes=notes,
+        scene_of=scene_of,
+    )
 
 
 def _varied_base(b: Base, values: Mapping[str, Any]) -> Base:
@@ -394,8 +466,10 @@ def _varied_base(b: Base, values: Mapping[str, Any]) -> Base:
             data[head] = x
     if "height" in values and data.get("initial_layers"):
         total = math.fsum(float(x["thickness"]) for x in data["initial_layers"])
-        data["initial_layers"] = [{**x, "thickness": float(x["thickness"]) * data["height"] / total}
-                                  for x in data["initial_layers"]]
+        data["initial_layers"] = [
+            {**x, "thickness": float(x["thickness"]) * data["height"] / total}
+            for x in data["initial_layers"]
+        ]
     return type(b).model_validate(data)
 
 
@@ -437,17 +511,32 @@ def design_figure(result: DesignResult, fmt: str = "png", *, curves: int = 3) ->
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     try:
-        ax1.scatter([t_of(result.designs[i]) for i in ok],
-                    [result.designs[i]["min_mixture"] for i in ok], s=12, c="0.6",
-                    label="designs")
+        ax1.scatter(
+            [t_of(result.designs[i]) for i in ok],
+            [result.designs[i]["min_mixture"] for i in ok],
+            s=12,
+            c="0.6",
+            label="designs",
+        )
         fr = result.pareto
-        ax1.plot([t_of(result.designs[i]) for i in fr],
-                 [result.designs[i]["min_mixture"] for i in fr], "o-", color="C3", ms=5,
-                 label="Pareto front")
+        ax1.plot(
+            [t_of(result.designs[i]) for i in fr],
+            [result.designs[i]["min_mixture"] for i in fr],
+            "o-",
+            color="C3",
+            ms=5,
+            label="Pareto front",
+        )
         if ok:
             b = result.designs[0]
-            ax1.plot([t_of(b)], [b["min_mixture"]], "*", color="C0", ms=14,
-                     label=f"best ({result.objective})")
+            ax1.plot(
+                [t_of(b)],
+                [b["min_mixture"]],
+                "*",
+                color="C0",
+                ms=14,
+                label=f"best ({result.objective})",
+            )
         unit = "transitions"
         shown = 0
         for i in ok[:curves]:

@@ -139,8 +139,9 @@ def estimated_numpy_seconds(batch: int, n: int, m: int, kernel_steps: int) -> fl
     return kernel_steps * (_NUMPY_STEP_SECONDS + _NUMPY_ENTRY_SECONDS * batch * n * m)
 
 
-def resolve_backend(backend: str, batch: int, n: int, m: int,
-                    kernel_steps: int) -> tuple[str, tuple[str, ...]]:
+def resolve_backend(
+    backend: str, batch: int, n: int, m: int, kernel_steps: int
+) -> tuple[str, tuple[str, ...]]:
     """The backend a run of this size uses, and any note about the choice.
 
     Raises
@@ -154,12 +155,15 @@ def resolve_backend(backend: str, batch: int, n: int, m: int,
         return "numpy", ()
     if backend == "numba":
         if _load_compiled() is None:
-            raise MarkovmixError(f"backend 'numba': {_NUMBA_NOTE}; install numba "
-                                 "(pip install numba) or use backend 'auto' or 'numpy'")
+            raise MarkovmixError(
+                f"backend 'numba': {_NUMBA_NOTE}; install numba "
+                "(pip install numba) or use backend 'auto' or 'numpy'"
+            )
         return "numba", ()
     if not numba_available():
-        return "numpy", ((_NUMBA_NOTE,) if _NUMBA_NOTE
-                         else ("numba is not installed; ran on numpy",))
+        return "numpy", (
+            (_NUMBA_NOTE,) if _NUMBA_NOTE else ("numba is not installed; ran on numpy",)
+        )
     loaded = "markovmix._compiled" in sys.modules
     if loaded or estimated_numpy_seconds(batch, n, m, kernel_steps) >= AUTO_SECONDS:
         if _load_compiled() is None:
@@ -188,8 +192,10 @@ def _state_steps(states: Sequence[int] | np.ndarray | str | None, steps: int) ->
     ks = np.unique(np.asarray(list(states), dtype=np.int64))
     if ks.size and (ks[0] < 0 or ks[-1] > steps):
         bad = int(ks[0] if ks[0] < 0 else ks[-1])
-        raise MarkovmixError(f"Observe.states asks for transition {bad}"
-                             f"; give transitions between 0 and steps = {steps}")
+        raise MarkovmixError(
+            f"Observe.states asks for transition {bad}"
+            f"; give transitions between 0 and steps = {steps}"
+        )
     return ks
 
 
@@ -247,8 +253,10 @@ def march(
     nsub = int(substeps)
     layers = m if observe.layers is None else int(observe.layers)
     if layers < 1 or m % layers:
-        raise MarkovmixError(f"Observe.layers = {observe.layers}: m = {m} cells is not a "
-                             "multiple of it; give a divisor of m")
+        raise MarkovmixError(
+            f"Observe.layers = {observe.layers}: m = {m} cells is not a "
+            "multiple of it; give a divisor of m"
+        )
     at = _state_steps(observe.states, steps)
     # from the scene's own rates: nu/n may underflow to 0 for a denormal rate, and must
     # not change which components are displaceable
@@ -261,19 +269,54 @@ def march(
         # scene-major buffers (see markovmix._compiled), returned as transposed views
         sig_b = np.empty((B, steps + 1 if observe.sigma else 0, n))
         states_b = np.empty((B, at.size, n, layers))
-        final = _march_numba(S, nu_s, d_s, lift, steps, nsub, checks, sig_b, at, states_b,
-                             layers, progress, names, rule)
+        final = _march_numba(
+            S,
+            nu_s,
+            d_s,
+            lift,
+            steps,
+            nsub,
+            checks,
+            sig_b,
+            at,
+            states_b,
+            layers,
+            progress,
+            names,
+            rule,
+        )
         sig = sig_b.transpose(1, 0, 2) if observe.sigma else None
         states = states_b.transpose(1, 0, 2, 3) if at.size else None
     else:
         sig = np.empty((steps + 1, B, n)) if observe.sigma else None
         states = np.empty((at.size, B, n, layers)) if at.size else None
-        final = _march_numpy(S, nu_s, d_s, lift, steps, nsub, bool(checks.any()), sig, at,
-                             states, layers, progress, names, rule)
+        final = _march_numpy(
+            S,
+            nu_s,
+            d_s,
+            lift,
+            steps,
+            nsub,
+            bool(checks.any()),
+            sig,
+            at,
+            states,
+            layers,
+            progress,
+            names,
+            rule,
+        )
     if progress is not None:
         progress(steps)
-    return Run(sigma=sig, final=final, states=states, state_steps=at, backend=name,
-               substeps=nsub, notes=notes)
+    return Run(
+        sigma=sig,
+        final=final,
+        states=states,
+        state_steps=at,
+        backend=name,
+        substeps=nsub,
+        notes=notes,
+    )
 
 
 #: ``steps="auto"`` stops once every fraction is within this of the steady state.
@@ -282,9 +325,17 @@ SETTLE_TOL = 1e-6
 SETTLE_MAX = 10**6
 
 
-def settle(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, target: np.ndarray | None, *,
-           tol: float = SETTLE_TOL, substeps: int = 1, max_steps: int | None = None,
-           backend: str = "auto") -> tuple[int, bool]:
+def settle(
+    S0: np.ndarray,
+    nu: np.ndarray,
+    d: np.ndarray,
+    target: np.ndarray | None,
+    *,
+    tol: float = SETTLE_TOL,
+    substeps: int = 1,
+    max_steps: int | None = None,
+    backend: str = "auto",
+) -> tuple[int, bool]:
     """How many transitions the scenes of a batch need to settle.
 
     Marches in chunks that grow by a quarter of the transitions done so far (so the count
@@ -309,8 +360,9 @@ def settle(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, target: np.ndarray | N
     done = 0
     while done < max_steps:
         chunk = min(max(64, done // 4), max_steps - done)
-        final = march(S, nu, d, chunk, substeps=substeps, observe=Observe(sigma=False),
-                      backend=backend).final
+        final = march(
+            S, nu, d, chunk, substeps=substeps, observe=Observe(sigma=False), backend=backend
+        ).final
         done += chunk
         ref = S if target is None else target
         if float(np.abs(final - ref).max()) <= tol:
@@ -327,8 +379,15 @@ def layer_average(S: np.ndarray, layers: int) -> np.ndarray:
     return S.reshape(S.shape[:-1] + (layers, m // layers)).mean(axis=-1)
 
 
-def _observe_numpy(S: np.ndarray, k: int, sig: np.ndarray | None, at: np.ndarray,
-                   states: np.ndarray | None, row: int, layers: int) -> int:
+def _observe_numpy(
+    S: np.ndarray,
+    k: int,
+    sig: np.ndarray | None,
+    at: np.ndarray,
+    states: np.ndarray | None,
+    row: int,
+    layers: int,
+) -> int:
     if sig is None and (row >= at.size or at[row] != k):
         return row
     L = S if layers == S.shape[-1] else layer_average(S, layers)
@@ -341,11 +400,22 @@ def _observe_numpy(S: np.ndarray, k: int, sig: np.ndarray | None, at: np.ndarray
     return row
 
 
-def _march_numpy(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray, steps: int,
-                 nsub: int, check: bool, sig: np.ndarray | None, at: np.ndarray,
-                 states: np.ndarray | None, layers: int,
-                 progress: Callable[[int], None] | None,
-                 names: Sequence[str] | None, rule: str = "proportional") -> np.ndarray:
+def _march_numpy(
+    S: np.ndarray,
+    nu: np.ndarray,
+    d: np.ndarray,
+    lift: np.ndarray,
+    steps: int,
+    nsub: int,
+    check: bool,
+    sig: np.ndarray | None,
+    at: np.ndarray,
+    states: np.ndarray | None,
+    layers: int,
+    progress: Callable[[int], None] | None,
+    names: Sequence[str] | None,
+    rule: str = "proportional",
+) -> np.ndarray:
     d3 = d.reshape(-1, 1, 1)
     lift3 = lift[..., None]
     totals = S.sum(axis=-1, keepdims=True)
@@ -363,11 +433,22 @@ def _march_numpy(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
     return S
 
 
-def _march_numba(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray, steps: int,
-                 nsub: int, checks: np.ndarray, sig: np.ndarray, at: np.ndarray,
-                 states: np.ndarray, layers: int,
-                 progress: Callable[[int], None] | None,
-                 names: Sequence[str] | None, rule: str = "proportional") -> np.ndarray:
+def _march_numba(
+    S: np.ndarray,
+    nu: np.ndarray,
+    d: np.ndarray,
+    lift: np.ndarray,
+    steps: int,
+    nsub: int,
+    checks: np.ndarray,
+    sig: np.ndarray,
+    at: np.ndarray,
+    states: np.ndarray,
+    layers: int,
+    progress: Callable[[int], None] | None,
+    names: Sequence[str] | None,
+    rule: str = "proportional",
+) -> np.ndarray:
     cm = _load_compiled()
     B, n, m = S.shape
     nu = np.ascontiguousarray(nu)
@@ -386,8 +467,23 @@ def _march_numba(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
     k0 = 0
     while True:
         k1 = min(steps, k0 + chunk)
-        run(S, nu, d, lift, totals, k0, k1, nsub, checks, sig, at, states, layers, viol,
-            cm.RULE_CODES[rule])
+        run(
+            S,
+            nu,
+            d,
+            lift,
+            totals,
+            k0,
+            k1,
+            nsub,
+            checks,
+            sig,
+            at,
+            states,
+            layers,
+            viol,
+            cm.RULE_CODES[rule],
+        )
         bad = viol[:, cm._V_SWEEP] >= 0
         if bad.any():
             raise _compiled_violation(cm, viol, bad, nsub, names)
@@ -405,8 +501,9 @@ def numba_threads() -> int:
     return int(numba.get_num_threads())
 
 
-def _compiled_violation(cm: Any, viol: np.ndarray, bad: np.ndarray, nsub: int,
-                        names: Sequence[str] | None) -> ValidityError:
+def _compiled_violation(
+    cm: Any, viol: np.ndarray, bad: np.ndarray, nsub: int, names: Sequence[str] | None
+) -> ValidityError:
     # report what the numpy backend reports: the earliest step at which any scene fails,
     # a stay probability before a fill shortage, and the most negative value among them
     first = viol[bad, cm._V_SWEEP].min()
@@ -418,12 +515,17 @@ def _compiled_violation(cm: Any, viol: np.ndarray, bad: np.ndarray, nsub: int,
     comp = int(v[cm._V_COMP])
     what = "diagonal" if v[cm._V_KIND] == cm.KIND_DIAGONAL else "fill"
     k = int(first) // nsub + 1
-    return validity_error(Violation(b, int(v[cm._V_CELL]), None if comp < 0 else comp,
-                                    float(v[cm._V_VALUE]), what), k, nsub, names)
+    return validity_error(
+        Violation(b, int(v[cm._V_CELL]), None if comp < 0 else comp, float(v[cm._V_VALUE]), what),
+        k,
+        nsub,
+        names,
+    )
 
 
-def validity_error(bad: Violation, k: int, substeps: int,
-                   names: Sequence[str] | None = None) -> ValidityError:
+def validity_error(
+    bad: Violation, k: int, substeps: int, names: Sequence[str] | None = None
+) -> ValidityError:
     """The :class:`ValidityError` for violation ``bad`` at transition ``k``."""
     # messages number cells from 1 (top), as the paper, the tables and the files do;
     # the error's ``cell`` attribute stays the array index
@@ -457,5 +559,6 @@ def validity_error(bad: Violation, k: int, substeps: int,
         "(smaller dispersion and segregation_rates), or substeps='auto' (CLI: --substeps auto), "
         "which splits each transition into n substeps with d/n and nu/n."
     )
-    return ValidityError(msg, transition=k, cell=bad.cell, component=bad.component,
-                         value=bad.value, batch=bad.batch)
+    return ValidityError(
+        msg, transition=k, cell=bad.cell, component=bad.component, value=bad.value, batch=bad.batch
+    )

@@ -32,8 +32,9 @@ def shorten(text: str, limit: int = MAX_PROBLEM_CHARS) -> str:
     return f"{text[:limit]}... ({len(text) - limit} more characters)"
 
 
-def cap_problems(problems: list[str], total: int | None = None,
-                 limit: int = MAX_PROBLEMS) -> list[str]:
+def cap_problems(
+    problems: list[str], total: int | None = None, limit: int = MAX_PROBLEMS
+) -> list[str]:
     """The first ``limit`` problems (each shortened) and a line counting the rest.
 
     ``total`` is the number of problems found when the caller stopped collecting the
@@ -54,8 +55,16 @@ class ValidityError(MarkovmixError):
     (the offending probability or volume) and ``batch`` (index in a batch run).
     """
 
-    def __init__(self, message: str, *, transition: int, cell: int, component: int | None,
-                 value: float, batch: int = 0) -> None:
+    def __init__(
+        self,
+        message: str,
+        *,
+        transition: int,
+        cell: int,
+        component: int | None,
+        value: float,
+        batch: int = 0,
+    ) -> None:
         super().__init__(message)
         self.transition = transition
         self.cell = cell
@@ -75,7 +84,7 @@ def _loc(loc: tuple) -> str:
 #: (the physics checks in markovmix.spec carry their own fix in their message).
 FIELD_HINTS = {
     "dispersion": "d is the probability of a move to each neighbouring cell: give a number "
-                  "with 0 <= d <= 0.5 (in physical units, a smaller dt lowers d = D dt/dx^2)",
+    "with 0 <= d <= 0.5 (in physical units, a smaller dt lowers d = D dt/dx^2)",
     "steps": "give a whole number of transitions, 0 <= steps <= 100000000",
     "segregation_rates": "give an N x N list of lists of numbers in [0, 1]",
     "initial_state": "give N rows (components) of m numbers (cells from the top) in [0, 1]",
@@ -117,7 +126,7 @@ def format_validation_error(exc: ValidationError, label: str = "scene") -> str:
     for err in exc.errors(include_url=False)[:MAX_PROBLEMS]:
         msg = err["msg"]
         if msg.startswith("Value error, "):
-            msg = msg[len("Value error, "):]
+            msg = msg[len("Value error, ") :]
         line = f"  {_loc(err['loc'])}: {msg}"
         if err["type"] not in ("value_error", "missing") and "input" in err:
             shown = repr(err["input"])

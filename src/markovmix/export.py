@@ -63,8 +63,9 @@ def _same_file(a: str | Path, b: str | Path) -> bool:
         return False
 
 
-def refuse_inputs(outputs: Sequence[str | Path], inputs: Sequence[str | Path],
-                  option: str = "--output") -> None:
+def refuse_inputs(
+    outputs: Sequence[str | Path], inputs: Sequence[str | Path], option: str = "--output"
+) -> None:
     """Refuse an output that is one of the command's input files: writing it would destroy
     the input (a scene or a measurement file) before anyone noticed."""
     for out in outputs:
@@ -72,11 +73,17 @@ def refuse_inputs(outputs: Sequence[str | Path], inputs: Sequence[str | Path],
             if inp is not None and _same_file(out, inp):
                 raise MarkovmixError(
                     f"{option} {out}: is the input file {inp}; writing it would replace the "
-                    "input, so give another output name")
+                    "input, so give another output name"
+                )
 
 
-def check_output_path(path: str | Path, formats: tuple[str, ...] = FORMATS, *,
-                      inputs: Sequence[str | Path] = (), option: str = "--output") -> Path:
+def check_output_path(
+    path: str | Path,
+    formats: tuple[str, ...] = FORMATS,
+    *,
+    inputs: Sequence[str | Path] = (),
+    option: str = "--output",
+) -> Path:
     """Fail early (before any work) if ``path`` cannot be written as a result file.
 
     The extension must be one of ``formats`` (the format follows it), the directory must
@@ -94,29 +101,36 @@ def check_output_path(path: str | Path, formats: tuple[str, ...] = FORMATS, *,
     try:
         if not os.path.isdir(parent):
             where = shorten(str(parent), 200)
-            why = (f"{where} is not a directory" if os.path.lexists(parent)
-                   else f"directory {where} does not exist; create it first")
+            why = (
+                f"{where} is not a directory"
+                if os.path.lexists(parent)
+                else f"directory {where} does not exist; create it first"
+            )
             raise MarkovmixError(f"{option} {shown}: {why}")
         mode = os.stat(p).st_mode  # a name the file system refuses fails here, not after the run
         if stat.S_ISDIR(mode):
             raise MarkovmixError(f"{option} {shown}: is a directory; give a file name")
         if not stat.S_ISREG(mode):  # renaming over a device or FIFO would replace it
-            raise MarkovmixError(f"{option} {shown}: exists and is not a regular file; give "
-                                 "the name of a file")
+            raise MarkovmixError(
+                f"{option} {shown}: exists and is not a regular file; give the name of a file"
+            )
     except FileNotFoundError:
         pass
     except (OSError, ValueError) as exc:  # name too long, NUL byte, permission denied on a parent
-        raise MarkovmixError(f"{option} {shown}: cannot write there "
-                             f"({getattr(exc, 'strerror', None) or exc})") from None
+        raise MarkovmixError(
+            f"{option} {shown}: cannot write there ({getattr(exc, 'strerror', None) or exc})"
+        ) from None
     if not os.access(parent, os.W_OK):
-        raise MarkovmixError(f"{option} {shown}: directory {shorten(str(parent), 200)} "
-                             "is not writable")
+        raise MarkovmixError(
+            f"{option} {shown}: directory {shorten(str(parent), 200)} is not writable"
+        )
     targets = [p]
     if p.suffix.lower() == ".csv":
         q = sigma_csv_path(p)
         if q.is_dir():
-            raise MarkovmixError(f"{option} {shown}: the sigma table goes to {q}, "
-                                 "which is a directory")
+            raise MarkovmixError(
+                f"{option} {shown}: the sigma table goes to {q}, which is a directory"
+            )
         targets.append(q)
     refuse_inputs(targets, inputs, option)
     return p
@@ -230,8 +244,9 @@ def _signals_abort_write() -> Iterator[None]:
     if interrupted is not None:
         os.kill(os.getpid(), interrupted)  # the previous disposition acts now
         # a previous handler that returned: the write was still abandoned
-        raise InterruptedError(errno.EINTR, f"interrupted by signal {interrupted}; the output "
-                               "was not written")
+        raise InterruptedError(
+            errno.EINTR, f"interrupted by signal {interrupted}; the output was not written"
+        )
 
 
 @contextmanager
@@ -276,8 +291,9 @@ def _directory_lock(directories: Sequence[Path]) -> Iterator[None]:
             os.close(fd)  # closing releases the lock
 
 
-def atomic_write(path: str | Path, write: Callable[[IO[Any]], object],
-                 binary: bool = False) -> None:
+def atomic_write(
+    path: str | Path, write: Callable[[IO[Any]], object], binary: bool = False
+) -> None:
     """Write through ``write(fileobj)`` into a temporary file beside ``path``, then
     rename it over ``path`` (:func:`atomic_write_many` with one file)."""
     atomic_write_many([(Path(path), write, binary)])
@@ -314,8 +330,9 @@ def atomic_write_many(items: Sequence[tuple[Path, Callable[[IO[Any]], object], b
                     target = Path(path)
                     parent = target.parent if str(target.parent) else Path(".")
                     with _signals_held():
-                        fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(target), suffix=".tmp",
-                                                   dir=parent)
+                        fd, tmp = tempfile.mkstemp(
+                            prefix=_temp_prefix(target), suffix=".tmp", dir=parent
+                        )
                         tmps.append((tmp, target))
                     os.chmod(tmp, _file_mode(target))
                     mode = "wb" if binary else "w"
@@ -325,8 +342,11 @@ def atomic_write_many(items: Sequence[tuple[Path, Callable[[IO[Any]], object], b
                         f.flush()
                         os.fsync(f.fileno())
                 with _signals_held():
-                    lock = _directory_lock([t.parent if str(t.parent) else Path(".")
-                                            for _, t in tmps]) if len(tmps) > 1 else nullcontext()
+                    lock = (
+                        _directory_lock([t.parent if str(t.parent) else Path(".") for _, t in tmps])
+                        if len(tmps) > 1
+                        else nullcontext()
+                    )
                     with lock:
                         for tmp, target in tmps:
                             os.replace(tmp, target)
@@ -363,18 +383,31 @@ def _write_states_csv(f: IO[str], result: Result) -> None:
     assert states is not None
     K, N, m = states.shape
     timed = result.transition_duration is not None
-    f.write("step," + ("time," if timed else "") + "component,cell,"
-            + ("depth," if result.depth is not None else "") + "fraction\n")
+    f.write(
+        "step,"
+        + ("time," if timed else "")
+        + "component,cell,"
+        + ("depth," if result.depth is not None else "")
+        + "fraction\n"
+    )
     # names have no comma or newline (the spec forbids them); quote one with a '"'
     names = [('"' + n.replace('"', '""') + '"') if '"' in n else n for n in result.components]
-    cells = [f"{j + 1}," for j in range(m)] if result.depth is None else \
-        [f"{j + 1},{float(z)!r}," for j, z in enumerate(result.depth)]
+    cells = (
+        [f"{j + 1}," for j in range(m)]
+        if result.depth is None
+        else [f"{j + 1},{float(z)!r}," for j, z in enumerate(result.depth)]
+    )
     t = result.time
     for k in range(K):
         Sk = states[k]
         head = f"{k},{float(t[k])!r}," if t is not None else f"{k},"
-        f.write("".join(f"{head}{names[a]},{cells[j]}{float(Sk[a, j])!r}\n"
-                        for a in range(N) for j in range(m)))
+        f.write(
+            "".join(
+                f"{head}{names[a]},{cells[j]}{float(Sk[a, j])!r}\n"
+                for a in range(N)
+                for j in range(m)
+            )
+        )
 
 
 def _csv_text_sigma(result: Result) -> str:
@@ -388,8 +421,11 @@ def _csv_text_sigma(result: Result) -> str:
     w.writerow(header)
     t = result.time
     for k in range(result.steps + 1):
-        row: list[Any] = [k, *(repr(float(x)) for x in result.sigma[k]),
-                          repr(float(result.sigma_mixture[k]))]
+        row: list[Any] = [
+            k,
+            *(repr(float(x)) for x in result.sigma[k]),
+            repr(float(result.sigma_mixture[k])),
+        ]
         if t is not None:
             row.append(repr(float(t[k])))
         w.writerow(row)
@@ -426,8 +462,12 @@ def write_csv(path: str | Path, result: Result) -> list[Path]:
     p = Path(path)
     q = sigma_csv_path(p)
     sigma_text = _csv_text_sigma(result)
-    atomic_write_many([(p, lambda f: _write_states_csv(f, result), False),
-                       (q, lambda f: f.write(sigma_text), False)])
+    atomic_write_many(
+        [
+            (p, lambda f: _write_states_csv(f, result), False),
+            (q, lambda f: f.write(sigma_text), False),
+        ]
+    )
     return [p, q]
 
 
@@ -539,17 +579,19 @@ def _dataframe(pd: Any, result: Result, what: str) -> Any:
         return pd.DataFrame(cols)
     if what == "states":
         if result.states is None:
-            raise MarkovmixError("to_dataframe('states') needs the state history; "
-                                 "run simulate(..., store_states=True)")
+            raise MarkovmixError(
+                "to_dataframe('states') needs the state history; "
+                "run simulate(..., store_states=True)"
+            )
         K, N, m = result.states.shape
-        step, comp, cell = np.meshgrid(np.arange(K), np.arange(N), np.arange(1, m + 1),
-                                       indexing="ij")
+        step, comp, cell = np.meshgrid(
+            np.arange(K), np.arange(N), np.arange(1, m + 1), indexing="ij"
+        )
         names = np.array(result.components, dtype=object)
         table: dict[str, Any] = {"step": step.ravel()}
         if result.transition_duration is not None:
             table["time"] = step.ravel() * result.transition_duration
-        table["component"] = pd.Categorical(names[comp.ravel()],
-                                           categories=list(result.components))
+        table["component"] = pd.Categorical(names[comp.ravel()], categories=list(result.components))
         table["cell"] = cell.ravel()
         if result.depth is not None:
             table["depth"] = np.asarray(result.depth)[cell.ravel() - 1]
@@ -587,8 +629,11 @@ def to_xarray(result: Result) -> Any:
     }
     if result.states is not None:
         data["states"] = (("step", "component", "cell"), result.states)
-    attrs: dict[str, Any] = {"scene": result.scene, "optimum_mixture": result.optimum_mixture,
-                             "substeps": result.substeps}
+    attrs: dict[str, Any] = {
+        "scene": result.scene,
+        "optimum_mixture": result.optimum_mixture,
+        "substeps": result.substeps,
+    }
     if result.transition_duration is not None:
         attrs["transition_duration"] = result.transition_duration
         attrs["time_unit"] = result.time_unit

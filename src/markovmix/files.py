@@ -27,8 +27,9 @@ def builtin_scenes() -> list[str]:
     return sorted(f.name[:-5] for f in files if f.name.endswith(".json"))
 
 
-def read_regular_file(path: str | Path, limit: int, *, kind: str,
-                      error: type[MarkovmixError] = SceneLoadError) -> bytes:
+def read_regular_file(
+    path: str | Path, limit: int, *, kind: str, error: type[MarkovmixError] = SceneLoadError
+) -> bytes:
     """The bytes of the regular file ``path``, at most ``limit`` of them.
 
     The file is opened without blocking and checked on the open descriptor, so that a
@@ -59,8 +60,9 @@ def read_regular_file(path: str | Path, limit: int, *, kind: str,
         if not stat.S_ISREG(st.st_mode):
             raise error(f"{shown}: not a regular file; give {kind}")
         if st.st_size > limit:
-            raise error(f"{shown}: file is {st.st_size} bytes, larger than the {limit} bytes "
-                        f"{kind} may be")
+            raise error(
+                f"{shown}: file is {st.st_size} bytes, larger than the {limit} bytes {kind} may be"
+            )
         chunks, total = [], 0
         while total <= limit:  # bounded even if the file grows while it is read
             chunk = os.read(fd, min(1 << 20, limit + 1 - total))
@@ -97,8 +99,9 @@ def read_source(source: str | Path) -> tuple[str, str]:
     try:
         return raw.decode("utf-8"), s
     except UnicodeDecodeError as exc:
-        raise SceneLoadError(f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); "
-                             "give a JSON file") from None
+        raise SceneLoadError(
+            f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a JSON file"
+        ) from None
 
 
 def parse_json(text: str, label: str) -> Any:

@@ -120,8 +120,10 @@ def resolve_free(scene: Scene, free: Sequence[str]) -> list[Parameter]:
         try:
             i = int(tok)
         except ValueError:
-            raise FitError(f"free parameter {whole!r}: {tok!r} is neither a component "
-                           f"({', '.join(names)}) nor an index 0..{n - 1}") from None
+            raise FitError(
+                f"free parameter {whole!r}: {tok!r} is neither a component "
+                f"({', '.join(names)}) nor an index 0..{n - 1}"
+            ) from None
         if not 0 <= i < n:
             raise FitError(f"free parameter {whole!r}: index {i} is out of range 0..{n - 1}")
         return i
@@ -131,11 +133,17 @@ def resolve_free(scene: Scene, free: Sequence[str]) -> list[Parameter]:
         if name == "dispersion":
             new = [Parameter("dispersion")]
         elif name == "segregation_rates":
-            new = [_rate(a, b) for a in range(n) for b in range(a + 1, n)
-                   if scene.segregation_rates[a][b] != 0]
+            new = [
+                _rate(a, b)
+                for a in range(n)
+                for b in range(a + 1, n)
+                if scene.segregation_rates[a][b] != 0
+            ]
             if not new:
-                raise FitError("free parameter 'segregation_rates': the scene has no non-zero rate; "
-                               "name the entries to free, e.g. segregation_rates[0][1]")
+                raise FitError(
+                    "free parameter 'segregation_rates': the scene has no non-zero rate; "
+                    "name the entries to free, e.g. segregation_rates[0][1]"
+                )
         else:
             mt = _RATE.match(name)
             if not mt:
@@ -155,13 +163,17 @@ def resolve_free(scene: Scene, free: Sequence[str]) -> list[Parameter]:
     return out
 
 
-def _bounds(params: list[Parameter], bounds: Mapping[str, Sequence[float]] | None) -> tuple[np.ndarray, np.ndarray]:
+def _bounds(
+    params: list[Parameter], bounds: Mapping[str, Sequence[float]] | None
+) -> tuple[np.ndarray, np.ndarray]:
     bounds = dict(bounds or {})
     known = {p.name for p in params} | {p.group for p in params}
     unknown = sorted(set(bounds) - known)
     if unknown:
-        raise FitError(f"bounds given for {unknown}, which are not free parameters; "
-                       f"free ones: {', '.join(p.name for p in params) or 'none'}")
+        raise FitError(
+            f"bounds given for {unknown}, which are not free parameters; "
+            f"free ones: {', '.join(p.name for p in params) or 'none'}"
+        )
     lo, hi = np.empty(len(params)), np.empty(len(params))
     for i, p in enumerate(params):
         limit = DEFAULT_BOUNDS[p.group]
@@ -169,7 +181,9 @@ def _bounds(params: list[Parameter], bounds: Mapping[str, Sequence[float]] | Non
         try:
             a, b = (float(x) for x in pair)
         except (TypeError, ValueError):
-            raise FitError(f"bounds of {p.name}: {pair!r} is not a pair of numbers (lo, hi)") from None
+            raise FitError(
+                f"bounds of {p.name}: {pair!r} is not a pair of numbers (lo, hi)"
+            ) from None
         if not (math.isfinite(a) and math.isfinite(b) and limit[0] <= a < b <= limit[1]):
             raise FitError(
                 f"bounds of {p.name}: ({a:g}, {b:g}) must satisfy {limit[0]:g} <= lo < hi <= "
@@ -181,8 +195,16 @@ def _bounds(params: list[Parameter], bounds: Mapping[str, Sequence[float]] | Non
 
 # -- the model, compiled once -------------------------------------------------
 
-def profiles(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, steps: np.ndarray, *,
-             backend: str = "auto", rule: str = "proportional") -> np.ndarray:
+
+def profiles(
+    S0: np.ndarray,
+    nu: np.ndarray,
+    d: np.ndarray,
+    steps: np.ndarray,
+    *,
+    backend: str = "auto",
+    rule: str = "proportional",
+) -> np.ndarray:
     """States after each of the sorted, distinct ``steps``, for a batch of parameter sets.
 
     One march of the engine (:func:`markovmix.engine.march`) to ``steps[-1]``, which
@@ -211,8 +233,15 @@ def profiles(S0: np.ndarray, nu: np.ndarray, d: np.ndarray, steps: np.ndarray, *
     if steps.size == 0:
         return np.empty((B, 0) + S0.shape)
     try:
-        run = march(np.broadcast_to(S0, (B,) + S0.shape), nu, d, int(steps[-1]),
-                    observe=Observe(sigma=False, states=steps), backend=backend, rule=rule)
+        run = march(
+            np.broadcast_to(S0, (B,) + S0.shape),
+            nu,
+            d,
+            int(steps[-1]),
+            observe=Observe(sigma=False, states=steps),
+            backend=backend,
+            rule=rule,
+        )
     except ValidityError as exc:
         raise FitError(
             f"parameter set {exc.batch} left the validity region at transition "
@@ -231,8 +260,14 @@ class FitModel:
     :class:`~markovmix.spec.Scene` is built or validated on the way.
     """
 
-    def __init__(self, scene: Scene, data: Measurements, params: Sequence[Parameter], *,
-                 backend: str = "auto") -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        data: Measurements,
+        params: Sequence[Parameter],
+        *,
+        backend: str = "auto",
+    ) -> None:
         if tuple(scene.component_names) != tuple(data.names) or scene.n_cells != data.n_cells:
             raise FitError(
                 f"{data.source}: the measurements were read for components {list(data.names)} "
@@ -285,9 +320,15 @@ class FitModel:
         """``r_i = (model_i(x) - f_i) / s_i``, shape ``(n,)``."""
         return (self.predict(np.asarray(x)[None])[0] - self.fraction) * self.weights
 
-    def jacobian(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, *,
-                 transform: Callable[[np.ndarray], np.ndarray] | None = None,
-                 valid: Callable[[np.ndarray], bool] | None = None) -> np.ndarray:
+    def jacobian(
+        self,
+        x: np.ndarray,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        *,
+        transform: Callable[[np.ndarray], np.ndarray] | None = None,
+        valid: Callable[[np.ndarray], bool] | None = None,
+    ) -> np.ndarray:
         """``dr/dx`` by second-order differences from one batched march.
 
         Central ``(r(x+h) - r(x-h)) / 2h`` inside the box; at a bound the
@@ -332,6 +373,7 @@ class FitModel:
 
 
 # -- the fit -----------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class FitResult:
@@ -398,8 +440,10 @@ class FitResult:
             "standard_errors": {k: num(v) for k, v in self.standard_errors.items()},
             "residual_norm": float(self.residual_norm),
             "scene": self.scene.model_dump(mode="json", exclude_none=True, exclude_defaults=True),
-            "correlation": {"names": names,
-                            "matrix": [[num(x) for x in row] for row in self.correlation]},
+            "correlation": {
+                "names": names,
+                "matrix": [[num(x) for x in row] for row in self.correlation],
+            },
             "weighted": self.weighted,
             "residual_variance": float(self.residual_variance),
             "n_points": self.n_points,
@@ -422,10 +466,15 @@ class FitResult:
         w = "weighted by the data's sd" if self.weighted else "unweighted (no sd column)"
         ks = self.profile_steps
         dt = self.scene.transition_duration
-        span = (f", t = {ks[0] * dt:g}..{ks[-1] * dt:g} {self.scene.time_unit}" if dt is not None
-                else f", steps {ks[0]}..{ks[-1]}")
-        lines = [f"fit of {scene} to {self.data.source}: {self.n_points} points at {k} "
-                 f"measured step(s){span}, {len(self.parameters)} free parameter(s), {w}"]
+        span = (
+            f", t = {ks[0] * dt:g}..{ks[-1] * dt:g} {self.scene.time_unit}"
+            if dt is not None
+            else f", steps {ks[0]}..{ks[-1]}"
+        )
+        lines = [
+            f"fit of {scene} to {self.data.source}: {self.n_points} points at {k} "
+            f"measured step(s){span}, {len(self.parameters)} free parameter(s), {w}"
+        ]
         for name, v in self.parameters.items():
             se = self.standard_errors[name]
             label = name
@@ -438,27 +487,35 @@ class FitResult:
             lines.append("  nothing free: the scene is evaluated as it is")
         chi = "chi2" if self.weighted else "sum of squares"
         lines.append(
-            f"  residual norm {self.residual_norm:.6g} ({chi} {self.residual_norm ** 2:.6g}, "
-            f"{self.dof} dof, per dof {self.residual_norm ** 2 / max(self.dof, 1):.4g})"
+            f"  residual norm {self.residual_norm:.6g} ({chi} {self.residual_norm**2:.6g}, "
+            f"{self.dof} dof, per dof {self.residual_norm**2 / max(self.dof, 1):.4g})"
         )
         if not self.weighted and self.dof > 0:
-            lines.append(f"  estimated scatter of a point s = {math.sqrt(self.residual_variance):.4g} "
-                         "(used for the standard errors)")
+            lines.append(
+                f"  estimated scatter of a point s = {math.sqrt(self.residual_variance):.4g} "
+                "(used for the standard errors)"
+            )
         p = len(self.parameters)
         if p > 1:
             pn = list(self.parameters)
             lines.append("  correlations:")
-            lines.extend(f"    {pn[i]} / {pn[j]}: {self.correlation[i, j]:+.2f}"
-                         for i in range(p) for j in range(i + 1, p))
+            lines.extend(
+                f"    {pn[i]} / {pn[j]}: {self.correlation[i, j]:+.2f}"
+                for i in range(p)
+                for j in range(i + 1, p)
+            )
         if self.parameters:
-            lines.append(f"  {'converged' if self.success else 'NOT converged'}: {self.message} "
-                         f"({self.nfev} evaluations)")
+            lines.append(
+                f"  {'converged' if self.success else 'NOT converged'}: {self.message} "
+                f"({self.nfev} evaluations)"
+            )
         lines.extend(f"  note: {n}" for n in self.notes)
         return "\n".join(lines)
 
 
-def _effective_upper(params: list[Parameter], x0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                     model: FitModel) -> np.ndarray:
+def _effective_upper(
+    params: list[Parameter], x0: np.ndarray, lo: np.ndarray, hi: np.ndarray, model: FitModel
+) -> np.ndarray:
     """Largest ``hi(t) = x0 + t (hi - x0)``, ``t`` in [0, 1], with validity_bound(hi(t)) <= 1."""
 
     def bound(x: np.ndarray) -> float:
@@ -477,9 +534,15 @@ def _effective_upper(params: list[Parameter], x0: np.ndarray, lo: np.ndarray, hi
     return x0 + a * (hi - x0)
 
 
-def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
-        bounds: Mapping[str, Sequence[float]] | None = None,
-        max_nfev: int | None = None, backend: str = "auto") -> FitResult:
+def fit(
+    scene: Scene,
+    data: Measurements,
+    free: Sequence[str] = (),
+    *,
+    bounds: Mapping[str, Sequence[float]] | None = None,
+    max_nfev: int | None = None,
+    backend: str = "auto",
+) -> FitResult:
     """Fit the free parameters of ``scene`` to measured profiles by least squares.
 
     Minimises ``sum_i r_i^2`` with ``r_i = (model_i(x) - f_i) / s_i`` (``s_i`` the
@@ -516,7 +579,8 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
     if not isinstance(data, Measurements):
         raise FitError(
             f"data is {type(data).__name__}, not measurements; give load_measurements(path, "
-            "scene) or make_measurements(scene, step, component, cell, fraction)")
+            "scene) or make_measurements(scene, step, component, cell, fraction)"
+        )
     params = resolve_free(scene, free)
     model = FitModel(scene, data, params, backend=backend)
     p, n = len(params), data.n
@@ -527,20 +591,40 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
         P = model.profiles(np.empty((1, 0)))[0]
         norm = float(np.sqrt(r @ r))
         return FitResult(
-            parameters={}, standard_errors={}, covariance=np.empty((0, 0)),
-            correlation=np.empty((0, 0)), residual_norm=norm, residuals=r,
+            parameters={},
+            standard_errors={},
+            covariance=np.empty((0, 0)),
+            correlation=np.empty((0, 0)),
+            residual_norm=norm,
+            residuals=r,
             predicted=r / model.weights + model.fraction,
-            residual_variance=1.0 if weighted else float(r @ r / max(n, 1)), weighted=weighted,
-            n_points=n, dof=n, scene=scene, initial=scene, bounds={}, bounds_lowered=(),
-            at_bound=(), success=True, message="nothing free", nfev=1, data=data,
-            profile_steps=model.steps, profiles=P, notes=(),
+            residual_variance=1.0 if weighted else float(r @ r / max(n, 1)),
+            weighted=weighted,
+            n_points=n,
+            dof=n,
+            scene=scene,
+            initial=scene,
+            bounds={},
+            bounds_lowered=(),
+            at_bound=(),
+            success=True,
+            message="nothing free",
+            nfev=1,
+            data=data,
+            profile_steps=model.steps,
+            profiles=P,
+            notes=(),
         )
     need = p if weighted else p + 1
     if n < need:
         raise FitError(
             f"{data.source}: {n} point(s) for {p} free parameter(s); need at least {need}"
-            + ("" if weighted else " (without an sd column the scatter is estimated from the "
-               "residuals, which takes one more point)")
+            + (
+                ""
+                if weighted
+                else " (without an sd column the scatter is estimated from the "
+                "residuals, which takes one more point)"
+            )
         )
     lo, hi_req = _bounds(params, bounds)
     x0 = np.clip(model.x0, lo, hi_req)
@@ -605,23 +689,35 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
         y0 = np.clip(y0, lo_y, hi_y)
         box = (lo_y, hi_y)
         sol = least_squares(
-            lambda y: model.residuals(to_x(y)[0]), y0,
-            jac=lambda y, box=box: model.jacobian(y, *box, transform=to_x), bounds=box,
-            method=LSQ_METHOD, x_scale=1.0, ftol=1e-12, xtol=1e-12, gtol=1e-12,
+            lambda y: model.residuals(to_x(y)[0]),
+            y0,
+            jac=lambda y, box=box: model.jacobian(y, *box, transform=to_x),
+            bounds=box,
+            method=LSQ_METHOD,
+            x_scale=1.0,
+            ftol=1e-12,
+            xtol=1e-12,
+            gtol=1e-12,
             max_nfev=None if max_nfev is None else max(1, max_nfev - nfev),
         )
         nfev += int(sol.nfev)
         ys = np.clip(sol.x, lo_y, hi_y)
-        pinned = [i for i in range(p) if hi_y[i] < hi_y_req[i]
-                  and (sol.active_mask[i] == 1 or hi_y[i] - ys[i] <= 1e-9 * (hi_y[i] - lo_y[i]))]
+        pinned = [
+            i
+            for i in range(p)
+            if hi_y[i] < hi_y_req[i]
+            and (sol.active_mask[i] == 1 or hi_y[i] - ys[i] <= 1e-9 * (hi_y[i] - lo_y[i]))
+        ]
         nu_s, d_s = model.arrays(rates_only(ys)[None])
         rates_at_limit = float(validity_bound(nu_s[0], d_s[0])) >= 1.0 - 1e-9
         if not pinned or rates_at_limit or (max_nfev is not None and nfev >= max_nfev):
             break
         y0 = ys
     else:
-        notes.append(f"the search box was moved {MAX_BOX_ROUNDS} times and the optimum still "
-                     "sits on a bound lowered for validity; the fit may not be finished")
+        notes.append(
+            f"the search box was moved {MAX_BOX_ROUNDS} times and the optimum still "
+            "sits on a bound lowered for validity; the fit may not be finished"
+        )
     x = to_x(ys)[0]
     # the box in parameter space; d's upper bound is the room the fitted rates leave it
     hi = hi_y.copy()
@@ -630,21 +726,33 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
     nu_x, d_x = model.arrays(x[None])
     at_limit = float(validity_bound(nu_x[0], d_x[0])) >= 1.0 - 1e-9
     if at_limit:
-        notes.append("the fit ended on the validity limit (validity_bound = 1): the data pull "
-                     "2d + rates to the edge where a probability could leave [0, 1]")
+        notes.append(
+            "the fit ended on the validity limit (validity_bound = 1): the data pull "
+            "2d + rates to the edge where a probability could leave [0, 1]"
+        )
     lowered = tuple(params[i].name for i in range(p) if hi[i] < hi_req[i])
     if lowered:
         notes.append(
             "upper bound(s) lowered to keep validity_bound <= 1: "
-            + ", ".join(f"{params[i].name} {hi_req[i]:g} -> {hi[i]:.4g}"
-                        for i in range(p) if hi[i] < hi_req[i])
-            + (" (d: the room (1 - G(nu)) / 2 the fitted rates leave)" if jd is not None
-               and params[jd].name in lowered else "")
+            + ", ".join(
+                f"{params[i].name} {hi_req[i]:g} -> {hi[i]:.4g}"
+                for i in range(p)
+                if hi[i] < hi_req[i]
+            )
+            + (
+                " (d: the room (1 - G(nu)) / 2 the fitted rates leave)"
+                if jd is not None and params[jd].name in lowered
+                else ""
+            )
         )
     span = np.maximum(hi - lo, 1e-300)
-    at = tuple(params[i].name for i in range(p)
-               if (i != jd and sol.active_mask[i] != 0)
-               or x[i] - lo[i] <= 1e-9 * span[i] or hi[i] - x[i] <= 1e-9 * span[i])
+    at = tuple(
+        params[i].name
+        for i in range(p)
+        if (i != jd and sol.active_mask[i] != 0)
+        or x[i] - lo[i] <= 1e-9 * span[i]
+        or hi[i] - x[i] <= 1e-9 * span[i]
+    )
     r = model.residuals(x)
     J = model.jacobian(x, lo, hi_req, valid=valid)
     ss = float(r @ r)
@@ -662,26 +770,47 @@ def fit(scene: Scene, data: Measurements, free: Sequence[str] = (), *,
         cov = np.full((p, p), np.inf)
         se = np.full(p, np.inf)
         corr = np.full((p, p), np.nan)
-        notes.append("the Jacobian is rank deficient: the free parameters cannot all be "
-                     "determined from these data (standard errors are infinite)")
+        notes.append(
+            "the Jacobian is rank deficient: the free parameters cannot all be "
+            "determined from these data (standard errors are infinite)"
+        )
     np.fill_diagonal(corr, 1.0)
     if at:
-        notes.append(f"{', '.join(at)} ended on a bound; the standard error assumes an interior "
-                     "optimum and is not a confidence interval there")
+        notes.append(
+            f"{', '.join(at)} ended on a bound; the standard error assumes an interior "
+            "optimum and is not a confidence interval there"
+        )
     if any(pp.is_rate and scene.segregation_rates[pp.a][pp.b] == 0 for pp in params):
-        notes.append("a rate that is 0 in the scene was freed: the model jumps where it leaves 0 "
-                     "(the set of displaceable components changes)")
+        notes.append(
+            "a rate that is 0 in the scene was freed: the model jumps where it leaves 0 "
+            "(the set of displaceable components changes)"
+        )
     fitted = _with_values(scene, params, x)
     P = model.profiles(x[None])[0]
     return FitResult(
         parameters={pp.name: float(x[i]) for i, pp in enumerate(params)},
         standard_errors={pp.name: float(se[i]) for i, pp in enumerate(params)},
-        covariance=cov, correlation=corr, residual_norm=math.sqrt(ss), residuals=r,
-        predicted=r / model.weights + model.fraction, residual_variance=s2, weighted=weighted,
-        n_points=n, dof=dof, scene=fitted, initial=scene,
+        covariance=cov,
+        correlation=corr,
+        residual_norm=math.sqrt(ss),
+        residuals=r,
+        predicted=r / model.weights + model.fraction,
+        residual_variance=s2,
+        weighted=weighted,
+        n_points=n,
+        dof=dof,
+        scene=fitted,
+        initial=scene,
         bounds={pp.name: (float(lo[i]), float(hi[i])) for i, pp in enumerate(params)},
-        bounds_lowered=lowered, at_bound=at, success=bool(sol.success), message=str(sol.message),
-        nfev=nfev, data=data, profile_steps=model.steps, profiles=P, notes=tuple(notes),
+        bounds_lowered=lowered,
+        at_bound=at,
+        success=bool(sol.success),
+        message=str(sol.message),
+        nfev=nfev,
+        data=data,
+        profile_steps=model.steps,
+        profiles=P,
+        notes=tuple(notes),
     )
 
 
@@ -698,8 +827,15 @@ def _with_values(scene: Scene, params: Sequence[Parameter], x: np.ndarray) -> Sc
     return Scene.model_validate(spec)
 
 
-def synthesize(scene: Scene, steps: Sequence[int], *, sd: float, rng: np.random.Generator,
-               repeats: int = 1, with_sd: bool = True) -> Measurements:
+def synthesize(
+    scene: Scene,
+    steps: Sequence[int],
+    *,
+    sd: float,
+    rng: np.random.Generator,
+    repeats: int = 1,
+    with_sd: bool = True,
+) -> Measurements:
     """Synthetic measurements: the scene's profiles at ``steps`` plus Gaussian noise.
 
     ``f = S_k[a, j] + e`` with ``e ~ N(0, sd^2)`` independently for every
@@ -718,17 +854,28 @@ def synthesize(scene: Scene, steps: Sequence[int], *, sd: float, rng: np.random.
     c = compile_scene(scene)
     P = profiles(c.state, c.nu[None], np.array([c.d]), ks, rule=c.rule)[0]  # (K, N, m)
     K, N, m = P.shape
-    kk, aa, jj = (g.ravel() for g in np.meshgrid(np.arange(K), np.arange(N), np.arange(m), indexing="ij"))
+    kk, aa, jj = (
+        g.ravel() for g in np.meshgrid(np.arange(K), np.arange(N), np.arange(m), indexing="ij")
+    )
     kk, aa, jj = (np.tile(g, repeats) for g in (kk, aa, jj))
     f = P[kk, aa, jj] + rng.normal(0.0, sd, size=kk.size)
-    return make_measurements(scene, ks[kk], aa, jj + 1, f, sd if with_sd else None,
-                             source=f"synthetic ({scene.name or 'scene'}, sd {sd:g})")
+    return make_measurements(
+        scene,
+        ks[kk],
+        aa,
+        jj + 1,
+        f,
+        sd if with_sd else None,
+        source=f"synthetic ({scene.name or 'scene'}, sd {sd:g})",
+    )
 
 
 # -- thin-layer segregation velocity (the paper's procedure) -----------------
 
-def half_arrival_time(times: Sequence[float], fractions: Sequence[float], *,
-                      level: float = 0.5, total: float = 1.0) -> float:
+
+def half_arrival_time(
+    times: Sequence[float], fractions: Sequence[float], *, level: float = 0.5, total: float = 1.0
+) -> float:
     """Time at which ``level`` (50 %) of the tested material has reached the bottom cell.
 
     ``fractions[i] / total`` is the share of the thin layer found in the bottom
@@ -756,15 +903,18 @@ def half_arrival_time(times: Sequence[float], fractions: Sequence[float], *,
     t = np.asarray(times, dtype=float)
     q = np.asarray(fractions, dtype=float)
     if t.ndim != 1 or q.shape != t.shape or t.size < 2:
-        raise MarkovmixError("half_arrival_time: give times and fractions as two 1-d sequences of "
-                             "equal length, at least 2 samples")
+        raise MarkovmixError(
+            "half_arrival_time: give times and fractions as two 1-d sequences of "
+            "equal length, at least 2 samples"
+        )
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(q))):
         raise MarkovmixError("half_arrival_time: times and fractions must be finite numbers")
     if np.any(np.diff(t) <= 0):
         raise MarkovmixError("half_arrival_time: times must be strictly increasing")
     if not (0 < level < 1) or not (math.isfinite(total) and total > 0):
-        raise MarkovmixError(f"half_arrival_time: level {level!r} must be in (0, 1) and total "
-                             f"{total!r} > 0")
+        raise MarkovmixError(
+            f"half_arrival_time: level {level!r} must be in (0, 1) and total {total!r} > 0"
+        )
     q = q / total
     above = np.nonzero(q >= level)[0]
     if above.size == 0:
@@ -781,9 +931,14 @@ def half_arrival_time(times: Sequence[float], fractions: Sequence[float], *,
     return float(t[i - 1] + (level - q[i - 1]) * (t[i] - t[i - 1]) / (q[i] - q[i - 1]))
 
 
-def segregation_velocity(distance: float, t50: float | None = None, *,
-                         times: Sequence[float] | None = None,
-                         fractions: Sequence[float] | None = None, total: float = 1.0) -> float:
+def segregation_velocity(
+    distance: float,
+    t50: float | None = None,
+    *,
+    times: Sequence[float] | None = None,
+    fractions: Sequence[float] | None = None,
+    total: float = 1.0,
+) -> float:
     """Segregation velocity from a thin-layer experiment: ``V = distance / t50``.
 
     ``distance`` is the distance between the coarse bed's top and bottom cells
@@ -796,7 +951,9 @@ def segregation_velocity(distance: float, t50: float | None = None, *,
     if t50 is None:
         t50 = half_arrival_time(times, fractions, total=total)  # type: ignore[arg-type]
     if not (math.isfinite(distance) and distance > 0):
-        raise MarkovmixError(f"segregation_velocity: distance {distance!r} must be a positive number")
+        raise MarkovmixError(
+            f"segregation_velocity: distance {distance!r} must be a positive number"
+        )
     if not (math.isfinite(t50) and t50 > 0):
         raise MarkovmixError(f"segregation_velocity: t50 {t50!r} must be a positive time")
     return float(distance / t50)
@@ -813,6 +970,8 @@ def segregation_rate(velocity: float, dt: float, dx: float) -> float:
             raise MarkovmixError(f"segregation_rate: {name} {v!r} must be a finite number > 0")
     nu = velocity * dt / dx
     if nu > 1:
-        raise MarkovmixError(f"segregation_rate: V dt / dx = {nu:.4g} > 1 is not a probability; "
-                             "choose a shorter transition duration dt or larger cells dx")
+        raise MarkovmixError(
+            f"segregation_rate: V dt / dx = {nu:.4g} > 1 is not a probability; "
+            "choose a shorter transition duration dt or larger cells dx"
+        )
     return float(nu)

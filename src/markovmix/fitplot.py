@@ -71,8 +71,14 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     n = len(show)
     ncols = ncols or min(n, 4)
     nrows = -(-n // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(3.3 * ncols + 0.6, 2.8 * nrows + 1.1),
-                             sharex=True, sharey=True, squeeze=False)
+    fig, axes = plt.subplots(
+        nrows,
+        ncols,
+        figsize=(3.3 * ncols + 0.6, 2.8 * nrows + 1.1),
+        sharex=True,
+        sharey=True,
+        squeeze=False,
+    )
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     cells = np.arange(1, m + 1)
     dt, unit = scene.transition_duration, scene.time_unit
@@ -87,15 +93,31 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
         sel = data.step == k
         for a, name in enumerate(names):
             col = colors[a % len(colors)]
-            ax.plot(cells, result.profiles[ki, a], "-", color=col, lw=1.8,
-                    label=f"{name} (model)" if panel == 0 else None)
+            ax.plot(
+                cells,
+                result.profiles[ki, a],
+                "-",
+                color=col,
+                lw=1.8,
+                label=f"{name} (model)" if panel == 0 else None,
+            )
             pts = sel & (data.component == a)
             if pts.any():
-                ax.errorbar(data.cell[pts] + 1, data.fraction[pts],
-                            yerr=None if data.sd is None else data.sd[pts],
-                            fmt="o", ms=4.5, mfc=col, mec="black", mew=0.6, ecolor=col,
-                            elinewidth=0.9, capsize=2, alpha=0.85,
-                            label=f"{name} (data)" if panel == 0 else None)
+                ax.errorbar(
+                    data.cell[pts] + 1,
+                    data.fraction[pts],
+                    yerr=None if data.sd is None else data.sd[pts],
+                    fmt="o",
+                    ms=4.5,
+                    mfc=col,
+                    mec="black",
+                    mew=0.6,
+                    ecolor=col,
+                    elinewidth=0.9,
+                    capsize=2,
+                    alpha=0.85,
+                    label=f"{name} (data)" if panel == 0 else None,
+                )
         when = f"t = {k * dt:g} {unit} (step {k})" if dt is not None else f"step {k}"
         ax.set_title(when, fontsize=10)
         ax.grid(alpha=0.3)
@@ -105,15 +127,27 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
         ax.set_xlabel("cell (1 = top)")
     for ax in axes[:, 0]:
         ax.set_ylabel("volume fraction")
-    fitted = ", ".join(f"{k} = {v:.4g} ± {result.standard_errors[k]:#.2g}"
-                       for k, v in result.parameters.items()) or "nothing fitted"
+    fitted = (
+        ", ".join(
+            f"{k} = {v:.4g} ± {result.standard_errors[k]:#.2g}"
+            for k, v in result.parameters.items()
+        )
+        or "nothing fitted"
+    )
     more = f" ({n} of {len(steps)} measured steps shown)" if n < len(steps) else ""
     fitted = textwrap.fill(fitted, width=40 * ncols)
-    fig.suptitle(f"{scene.name or 'scene'}: model (lines) against data (points){more}\n{fitted}",
-                 fontsize=10)
+    fig.suptitle(
+        f"{scene.name or 'scene'}: model (lines) against data (points){more}\n{fitted}", fontsize=10
+    )
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 2 * len(names)),
-               fontsize=9, frameon=False)
+    fig.legend(
+        handles,
+        labels,
+        loc="lower center",
+        ncol=min(len(labels), 2 * len(names)),
+        fontsize=9,
+        frameon=False,
+    )
     fig.tight_layout(rect=(0, 0.05 if nrows > 1 else 0.1, 1, 1))
     return fig
 
@@ -133,8 +167,14 @@ def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure
     n = len(show)
     ncols = ncols or min(n, 4)
     nrows = -(-n // ncols)
-    fig, axes = plt.subplots(nrows, ncols, figsize=(3.3 * ncols + 0.6, 2.8 * nrows + 1.1),
-                             sharex=True, sharey=True, squeeze=False)
+    fig, axes = plt.subplots(
+        nrows,
+        ncols,
+        figsize=(3.3 * ncols + 0.6, 2.8 * nrows + 1.1),
+        sharex=True,
+        sharey=True,
+        squeeze=False,
+    )
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax in axes.ravel()[n:]:
         ax.set_visible(False)
@@ -143,15 +183,33 @@ def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure
         sel = data.time == times[ti]
         for a, name in enumerate(names):
             col = colors[a % len(colors)]
-            ax.stairs(P[ti, a], edges, baseline=None, color=col, lw=1.6,
-                      label=f"{name} (model)" if panel == 0 else None)
+            ax.stairs(
+                P[ti, a],
+                edges,
+                baseline=None,
+                color=col,
+                lw=1.6,
+                label=f"{name} (model)" if panel == 0 else None,
+            )
             pts = sel & (data.component == a)
             if pts.any():
                 mid = 0.5 * (data.top[pts] + data.bottom[pts])
-                ax.errorbar(mid, data.fraction[pts], xerr=0.5 * (data.bottom[pts] - data.top[pts]),
-                            yerr=None if data.sd is None else data.sd[pts], fmt="o", ms=4,
-                            mfc=col, mec="black", mew=0.6, ecolor=col, elinewidth=0.9,
-                            capsize=2, alpha=0.85, label=f"{name} (data)" if panel == 0 else None)
+                ax.errorbar(
+                    mid,
+                    data.fraction[pts],
+                    xerr=0.5 * (data.bottom[pts] - data.top[pts]),
+                    yerr=None if data.sd is None else data.sd[pts],
+                    fmt="o",
+                    ms=4,
+                    mfc=col,
+                    mec="black",
+                    mew=0.6,
+                    ecolor=col,
+                    elinewidth=0.9,
+                    capsize=2,
+                    alpha=0.85,
+                    label=f"{name} (data)" if panel == 0 else None,
+                )
         ax.set_title(f"t = {times[ti]:g} {scene.time_unit}", fontsize=10)
         ax.grid(alpha=0.3)
         ax.set_ylim(-0.05, 1.05)
@@ -159,14 +217,24 @@ def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure
         ax.set_xlabel(f"depth from the top ({scene.length_unit})")
     for ax in axes[:, 0]:
         ax.set_ylabel("volume fraction")
-    fitted = ", ".join(f"{k} = {v:.4g} ± {result.standard_errors[k]:#.2g} {result.units[k]}"
-                       for k, v in result.parameters.items())
-    fig.suptitle(f"{scene.name or 'scene'} ({data.source}): model at {m} cells (lines) against "
-                 f"data (bars over each measured layer)\n{textwrap.fill(fitted, width=40 * ncols)}",
-                 fontsize=10)
+    fitted = ", ".join(
+        f"{k} = {v:.4g} ± {result.standard_errors[k]:#.2g} {result.units[k]}"
+        for k, v in result.parameters.items()
+    )
+    fig.suptitle(
+        f"{scene.name or 'scene'} ({data.source}): model at {m} cells (lines) against "
+        f"data (bars over each measured layer)\n{textwrap.fill(fitted, width=40 * ncols)}",
+        fontsize=10,
+    )
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 2 * len(names)),
-               fontsize=9, frameon=False)
+    fig.legend(
+        handles,
+        labels,
+        loc="lower center",
+        ncol=min(len(labels), 2 * len(names)),
+        fontsize=9,
+        frameon=False,
+    )
     fig.tight_layout(rect=(0, 0.05 if nrows > 1 else 0.1, 1, 1))
     return fig
 

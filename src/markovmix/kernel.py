@@ -63,8 +63,9 @@ RULES: tuple[str, ...] = ("proportional", "pairwise")
 def check_rule(rule: str) -> str:
     """``rule`` itself if it is one of :data:`RULES`; otherwise a clear error."""
     if rule not in RULES:
-        raise MarkovmixError(f"rule is {rule!r}; use one of {', '.join(RULES)} "
-                             "(proportional is the paper's)")
+        raise MarkovmixError(
+            f"rule is {rule!r}; use one of {', '.join(RULES)} (proportional is the paper's)"
+        )
     return rule
 
 
@@ -82,8 +83,7 @@ def displaceable(nu: np.ndarray) -> np.ndarray:
     return np.asarray(nu).sum(axis=-2) > 0
 
 
-def validity_bound(nu: np.ndarray, d: float | np.ndarray,
-                   rule: str = "proportional") -> np.ndarray:
+def validity_bound(nu: np.ndarray, d: float | np.ndarray, rule: str = "proportional") -> np.ndarray:
     """The largest left-hand side of the sufficient validity conditions.
 
     The transition is valid for every full state when this is ``<= 1``.
@@ -191,9 +191,14 @@ def _first(mask_vals: np.ndarray) -> tuple[int, ...]:
     return tuple(int(i) for i in np.unravel_index(int(np.argmin(mask_vals)), mask_vals.shape))
 
 
-def _flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray, stage1: bool,
-          faces: tuple[np.ndarray, np.ndarray] | None = None
-          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _flux(
+    S: np.ndarray,
+    nu: np.ndarray,
+    d: Any,
+    lift: np.ndarray,
+    stage1: bool,
+    faces: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``G`` of eq. (3) and its parts ``v``, ``F``, the supply ``sum_E w`` and ``w``;
     ``faces``: the states either side of each interface in the segregation terms (the
     cells' own by default), see :func:`interface_flux`."""
@@ -218,9 +223,13 @@ def _flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray, stage1: bool,
     return G - ratio * w, v, flux, supply, w
 
 
-def _pairwise_flux(upper: np.ndarray, lower: np.ndarray, nu: np.ndarray, d: Any,
-                   faces: tuple[np.ndarray, np.ndarray] | None = None
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _pairwise_flux(
+    upper: np.ndarray,
+    lower: np.ndarray,
+    nu: np.ndarray,
+    d: Any,
+    faces: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``G`` of eq. (4) between the states ``upper`` (above the interfaces) and ``lower``
     (below), with its parts ``v = nu lower`` (down) and ``u = nu^T upper`` (up); ``faces``
     as in :func:`_flux`."""
@@ -230,9 +239,15 @@ def _pairwise_flux(upper: np.ndarray, lower: np.ndarray, nu: np.ndarray, d: Any,
     return d * (upper - lower) + v * fu - u * fl, v, u
 
 
-def interface_flux(S: np.ndarray, nu: np.ndarray, d: Any, lift: np.ndarray,
-                   stage1: bool = True, rule: str = "proportional",
-                   faces: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+def interface_flux(
+    S: np.ndarray,
+    nu: np.ndarray,
+    d: Any,
+    lift: np.ndarray,
+    stage1: bool = True,
+    rule: str = "proportional",
+    faces: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """Net volume ``G[..., a, j]`` moved down across interface ``j`` in one transition.
 
     The one formula of the model, eqs. (1)-(3) of this module:
@@ -282,8 +297,14 @@ def apply_flux(S: np.ndarray, G: np.ndarray) -> np.ndarray:
     return out
 
 
-def step(S: np.ndarray, nu: np.ndarray, d: np.ndarray, lift: np.ndarray,
-         check: bool = False, rule: str = "proportional") -> tuple[np.ndarray, Violation | None]:
+def step(
+    S: np.ndarray,
+    nu: np.ndarray,
+    d: np.ndarray,
+    lift: np.ndarray,
+    check: bool = False,
+    rule: str = "proportional",
+) -> tuple[np.ndarray, Violation | None]:
     """Advance the state by one transition, eqs. (1)-(3) of this module (eq. (4) for
     ``rule="pairwise"``).
 
@@ -340,8 +361,7 @@ def rebalance(S: np.ndarray, totals: np.ndarray) -> np.ndarray:
     return S
 
 
-def _check_pairwise(S: np.ndarray, v: np.ndarray, u: np.ndarray, d: np.ndarray
-                    ) -> Violation | None:
+def _check_pairwise(S: np.ndarray, v: np.ndarray, u: np.ndarray, d: np.ndarray) -> Violation | None:
     # cell j keeps the fraction 1 - (d + v[c, j]) down - (d + u[c, j-1]) up of component c
     batch_shape = S.shape[:-2]
     stay = np.ones(S.shape)
@@ -354,8 +374,9 @@ def _check_pairwise(S: np.ndarray, v: np.ndarray, u: np.ndarray, d: np.ndarray
     return None
 
 
-def _check(S: np.ndarray, v: np.ndarray, d: np.ndarray, flux: np.ndarray,
-           supply: np.ndarray, w: np.ndarray) -> Violation | None:
+def _check(
+    S: np.ndarray, v: np.ndarray, d: np.ndarray, flux: np.ndarray, supply: np.ndarray, w: np.ndarray
+) -> Violation | None:
     batch_shape = S.shape[:-2]
     stay = np.empty(S.shape)
     stay[..., :-1] = 1.0 - d - v

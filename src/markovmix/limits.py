@@ -63,8 +63,9 @@ def available_memory() -> int | None:
     return min(limits) if limits else None
 
 
-def run_bytes(steps: int, n_components: int, n_cells: int, *, batch: int = 1,
-              store_states: bool = False) -> int:
+def run_bytes(
+    steps: int, n_components: int, n_cells: int, *, batch: int = 1, store_states: bool = False
+) -> int:
     """Memory a march of ``steps`` transitions keeps: the sigma history (per component and
     for the mixture) and, with ``store_states``, the state history."""
     rows = steps + 1
@@ -74,8 +75,9 @@ def run_bytes(steps: int, n_components: int, n_cells: int, *, batch: int = 1,
     return 8 * values
 
 
-def output_bytes(fmt: str, steps: int, n_components: int, n_cells: int, *,
-                 store_states: bool = False) -> int:
+def output_bytes(
+    fmt: str, steps: int, n_components: int, n_cells: int, *, store_states: bool = False
+) -> int:
     """Extra memory needed to write a result of ``steps`` transitions as ``fmt``
     (``.json``, ``.csv`` or ``.npz``) on top of the result itself."""
     rows = steps + 1
@@ -99,19 +101,30 @@ def check_memory(needed: int, what: str, fix: str) -> None:
     array can index are refused even when the available memory is unknown.
     """
     if needed > sys.maxsize:
-        raise ResourceError(f"not enough memory: {what} would need {needed:.3g} bytes, more than "
-                            f"any array can hold; {fix}")
+        raise ResourceError(
+            f"not enough memory: {what} would need {needed:.3g} bytes, more than "
+            f"any array can hold; {fix}"
+        )
     if needed < SMALL_BYTES:
         return
     avail = available_memory()
     if avail is not None and needed > avail:
-        raise ResourceError(f"not enough memory: {what} would need about {_gb(needed)}, but "
-                            f"only {_gb(avail)} are available; {fix}")
+        raise ResourceError(
+            f"not enough memory: {what} would need about {_gb(needed)}, but "
+            f"only {_gb(avail)} are available; {fix}"
+        )
 
 
-def check_run(steps: int, n_components: int, n_cells: int, *, batch: int = 1,
-              store_states: bool = False, transition_duration: float | None = None,
-              output: str | None = None) -> None:
+def check_run(
+    steps: int,
+    n_components: int,
+    n_cells: int,
+    *,
+    batch: int = 1,
+    store_states: bool = False,
+    transition_duration: float | None = None,
+    output: str | None = None,
+) -> None:
     """Everything a run of ``steps`` transitions needs, checked before it starts.
 
     Memory for the march and (``output``: an extension) for writing the result, and, with
@@ -125,14 +138,15 @@ def check_run(steps: int, n_components: int, n_cells: int, *, batch: int = 1,
     if transition_duration is not None and not math.isfinite(steps * transition_duration):
         raise ResourceError(
             f"{steps} transitions of {transition_duration!r} would end at a time that "
-            "overflows to infinity; use fewer steps or a larger time unit")
+            "overflows to infinity; use fewer steps or a larger time unit"
+        )
     need = run_bytes(steps, n_components, n_cells, batch=batch, store_states=store_states)
     what = f"{steps} transitions of {n_components} components x {n_cells} cells"
     fix = "use fewer steps or cells" + (", and no state history" if store_states else "")
     if output is not None:
         need += output_bytes(output, steps, n_components, n_cells, store_states=store_states)
         what += f" written as {output}"
-        fix += (", or write .npz (the most compact)" if output != ".npz" else "")
+        fix += ", or write .npz (the most compact)" if output != ".npz" else ""
     if store_states:
         what += " with the state history"
     check_memory(need, what, fix)

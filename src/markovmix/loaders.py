@@ -35,8 +35,9 @@ def load_scene(source: str | Path | dict[str, Any]) -> Scene:
     text, label = read_source(source)
     data = parse_json(text, label)
     if not isinstance(data, dict):
-        raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, "
-                             f"got {type(data).__name__}")
+        raise SceneLoadError(
+            f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"
+        )
     return _validate(data)
 
 
@@ -69,7 +70,8 @@ def as_scenes(objs: Any) -> list[Scene]:
     if isinstance(objs, (str, Path, dict, Scene)) or not hasattr(objs, "__iter__"):
         raise MarkovmixError(
             f"scenes is {type(objs).__name__}, not a list of scenes; give a list such as "
-            "[scene1, scene2] (simulate runs a single scene)")
+            "[scene1, scene2] (simulate runs a single scene)"
+        )
     return [as_scene(x) for x in objs]
 
 

@@ -75,15 +75,22 @@ def check_particles(particles: float | None) -> float | None:
     """Validate Lacey's number of particles per cell: ``None`` or a finite number ``> 1``."""
     if particles is None:
         return None
-    if isinstance(particles, bool) or not isinstance(particles, (int, float, np.number)) \
-            or not np.isfinite(particles) or particles <= 1:
-        raise ValueError(f"particles is {particles!r}; give the number of particles per cell, "
-                         "a finite number > 1 (or None for a random-mixture variance of 0)")
+    if (
+        isinstance(particles, bool)
+        or not isinstance(particles, (int, float, np.number))
+        or not np.isfinite(particles)
+        or particles <= 1
+    ):
+        raise ValueError(
+            f"particles is {particles!r}; give the number of particles per cell, "
+            "a finite number > 1 (or None for a random-mixture variance of 0)"
+        )
     return float(particles)
 
 
-def measure_components(name: str, sig: np.ndarray, means: np.ndarray,
-                       particles: float | None = None) -> np.ndarray:
+def measure_components(
+    name: str, sig: np.ndarray, means: np.ndarray, particles: float | None = None
+) -> np.ndarray:
     """A measure of mixing quality per component, from its sigma curve and mean content.
 
     With ``p_a`` the mean fraction of component ``a`` and ``sigma_a`` its standard
@@ -131,8 +138,9 @@ def measure_components(name: str, sig: np.ndarray, means: np.ndarray,
     raise ValueError(f"measure is {name!r}; use one of {', '.join(MEASURES)}")
 
 
-def measure_mixture(name: str, sig: np.ndarray, means: np.ndarray,
-                    particles: float | None = None) -> np.ndarray:
+def measure_mixture(
+    name: str, sig: np.ndarray, means: np.ndarray, particles: float | None = None
+) -> np.ndarray:
     """The whole-mixture version of a measure (docs/model.md gives the reasons).
 
     - ``sigma``: ``sqrt(mean_a sigma_a^2)``, the standard deviation of all ``N m`` entries
@@ -194,12 +202,14 @@ def _badness(curve: np.ndarray, higher_is_better: bool) -> np.ndarray:
 
 #: What :func:`optimum_details` returns (a plain dict at run time); the functional form
 #: because ``global`` is a keyword.
-OptimumDetails = TypedDict("OptimumDetails", {
-    "global": int, "first_local": int, "window": list[int], "at_end": bool})
+OptimumDetails = TypedDict(
+    "OptimumDetails", {"global": int, "first_local": int, "window": list[int], "at_end": bool}
+)
 
 
-def optimum_details(curve: np.ndarray, tolerance: float = 0.05, *,
-                    higher_is_better: bool = False) -> OptimumDetails:
+def optimum_details(
+    curve: np.ndarray, tolerance: float = 0.05, *, higher_is_better: bool = False
+) -> OptimumDetails:
     """Where a curve of mixing quality (row ``k`` after ``k`` transitions) is best, and how
     robustly.
 
@@ -239,7 +249,7 @@ def optimum_details(curve: np.ndarray, tolerance: float = 0.05, *,
     if rises.size == 0:
         first = g
     else:
-        head = b[:rises[0] + 1]
+        head = b[: rises[0] + 1]
         first = int(np.flatnonzero(head <= head.min() + eps)[0])
     inside = np.abs(b - lo) <= tolerance * abs(lo) + eps
     k0 = g
@@ -248,21 +258,30 @@ def optimum_details(curve: np.ndarray, tolerance: float = 0.05, *,
     k1 = g
     while k1 < b.size - 1 and inside[k1 + 1]:
         k1 += 1
-    return {"global": g, "first_local": first, "window": [k0, k1],
-            "at_end": bool(b.size > 1 and g == b.size - 1)}
+    return {
+        "global": g,
+        "first_local": first,
+        "window": [k0, k1],
+        "at_end": bool(b.size > 1 and g == b.size - 1),
+    }
 
 
 def check_tolerance(tolerance: float) -> float:
     """Validate a relative tolerance: a finite number in [0, 1)."""
-    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float, np.number)) \
-            or not 0 <= tolerance < 1:
-        raise ValueError(f"tolerance is {tolerance!r}; give a fraction in [0, 1), "
-                         "such as 0.05 for 5 %")
+    if (
+        isinstance(tolerance, bool)
+        or not isinstance(tolerance, (int, float, np.number))
+        or not 0 <= tolerance < 1
+    ):
+        raise ValueError(
+            f"tolerance is {tolerance!r}; give a fraction in [0, 1), such as 0.05 for 5 %"
+        )
     return float(tolerance)
 
 
-def spec_ratios(values: np.ndarray, thresholds: np.ndarray, *,
-                higher_is_better: bool = False) -> np.ndarray:
+def spec_ratios(
+    values: np.ndarray, thresholds: np.ndarray, *, higher_is_better: bool = False
+) -> np.ndarray:
     """Each component's measure relative to its threshold; ``<= 1`` meets the specification.
 
     ``r[k, a] = values[k, a] / thresholds[a]`` (lower is better), or
@@ -306,8 +325,9 @@ def compromise(ratios: np.ndarray) -> int:
     return int(np.argmin(np.max(np.asarray(ratios, dtype=float), axis=-1)))
 
 
-def weighted_compromise(values: np.ndarray, weights: np.ndarray, *,
-                        higher_is_better: bool = False) -> int:
+def weighted_compromise(
+    values: np.ndarray, weights: np.ndarray, *, higher_is_better: bool = False
+) -> int:
     """The weighted compromise: ``argmin_k sum_a w_a m_a(k)`` (``argmax`` when higher is
     better), first on ties.
 
@@ -331,7 +351,7 @@ def parabola_minimum(t: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     k = int(np.argmin(y))
     if k == 0 or k == y.size - 1:
         return float(t[k]), float(y[k])
-    (t0, t1, t2), (y0, y1, y2) = t[k - 1:k + 2], y[k - 1:k + 2]
+    (t0, t1, t2), (y0, y1, y2) = t[k - 1 : k + 2], y[k - 1 : k + 2]
     s01, s12 = (y1 - y0) / (t1 - t0), (y2 - y1) / (t2 - t1)
     a = (s12 - s01) / (t2 - t0)  # y = y1 + b (t - t1) + a (t - t1)^2
     if not a > 0:

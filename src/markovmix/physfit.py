@@ -96,8 +96,11 @@ class PhysParameter:
         return self.a >= 0
 
     def value(self, scene: PhysicalScene) -> float:
-        return float(scene.segregation_velocities[self.a][self.b] if self.is_velocity
-                     else scene.dispersion_coefficient)
+        return float(
+            scene.segregation_velocities[self.a][self.b]
+            if self.is_velocity
+            else scene.dispersion_coefficient
+        )
 
     def unit(self, scene: PhysicalScene) -> str:
         L, T = scene.length_unit, scene.time_unit
@@ -121,8 +124,10 @@ def resolve_physical_free(scene: PhysicalScene, free: Sequence[str]) -> list[Phy
         try:
             i = int(tok)
         except ValueError:
-            raise FitError(f"free parameter {whole!r}: {tok!r} is neither a component "
-                           f"({', '.join(names)}) nor an index 0..{n - 1}") from None
+            raise FitError(
+                f"free parameter {whole!r}: {tok!r} is neither a component "
+                f"({', '.join(names)}) nor an index 0..{n - 1}"
+            ) from None
         if not 0 <= i < n:
             raise FitError(f"free parameter {whole!r}: index {i} is out of range 0..{n - 1}")
         return i
@@ -132,13 +137,18 @@ def resolve_physical_free(scene: PhysicalScene, free: Sequence[str]) -> list[Phy
         if name == "dispersion_coefficient":
             new = [PhysParameter(name)]
         elif name == "segregation_velocities":
-            new = [PhysParameter(f"segregation_velocities[{a}][{b}]", a, b)
-                   for a in range(n) for b in range(a + 1, n)
-                   if scene.segregation_velocities[a][b] != 0]
+            new = [
+                PhysParameter(f"segregation_velocities[{a}][{b}]", a, b)
+                for a in range(n)
+                for b in range(a + 1, n)
+                if scene.segregation_velocities[a][b] != 0
+            ]
             if not new:
-                raise FitError("free parameter 'segregation_velocities': the scene has no "
-                               "non-zero velocity; name the entries, e.g. "
-                               "segregation_velocities[0][1]")
+                raise FitError(
+                    "free parameter 'segregation_velocities': the scene has no "
+                    "non-zero velocity; name the entries, e.g. "
+                    "segregation_velocities[0][1]"
+                )
         else:
             mt = _VEL.match(name)
             if not mt:
@@ -147,42 +157,56 @@ def resolve_physical_free(scene: PhysicalScene, free: Sequence[str]) -> list[Phy
                     f"unknown free parameter {raw!r} for a physical scene; use "
                     "'dispersion_coefficient', 'segregation_velocities' (all non-zero) or one "
                     "entry such as 'segregation_velocities[0][2]'"
-                    + (" (the chain's dispersion and rates follow from these)" if chain else ""))
+                    + (" (the chain's dispersion and rates follow from these)" if chain else "")
+                )
             a, b = index(mt.group(1), raw), index(mt.group(2), raw)
             if a >= b:
-                raise FitError(f"free parameter {raw!r}: only entries above the diagonal "
-                               "(a < b) are velocities; list components from the one that "
-                               "sinks most")
+                raise FitError(
+                    f"free parameter {raw!r}: only entries above the diagonal "
+                    "(a < b) are velocities; list components from the one that "
+                    "sinks most"
+                )
             new = [PhysParameter(f"segregation_velocities[{a}][{b}]", a, b)]
         out.extend(p for p in new if p not in out)
     return out
 
 
-def _physical_bounds(params: Sequence[PhysParameter], scene: PhysicalScene,
-                     bounds: Mapping[str, Sequence[float]] | None) -> tuple[np.ndarray, np.ndarray]:
+def _physical_bounds(
+    params: Sequence[PhysParameter],
+    scene: PhysicalScene,
+    bounds: Mapping[str, Sequence[float]] | None,
+) -> tuple[np.ndarray, np.ndarray]:
     bounds = dict(bounds or {})
     groups = {"segregation_velocities"} if any(p.is_velocity for p in params) else set()
     unknown = sorted(set(bounds) - {p.name for p in params} - groups)
     if unknown:
-        raise FitError(f"bounds given for {unknown}, which are not free parameters; free ones: "
-                       f"{', '.join(p.name for p in params)}")
+        raise FitError(
+            f"bounds given for {unknown}, which are not free parameters; free ones: "
+            f"{', '.join(p.name for p in params)}"
+        )
     lo, hi = np.empty(len(params)), np.empty(len(params))
     for i, p in enumerate(params):
         pair = bounds.get(p.name, bounds.get("segregation_velocities") if p.is_velocity else None)
         if pair is None:
             v = p.value(scene)
             if not v > 0:
-                raise FitError(f"{p.name} starts at {v:g}, so no default range [0, "
-                               f"{DEFAULT_SPAN:g} x start] exists; give --bound "
-                               f"{p.name}=LO,HI or a positive start value in the scene")
+                raise FitError(
+                    f"{p.name} starts at {v:g}, so no default range [0, "
+                    f"{DEFAULT_SPAN:g} x start] exists; give --bound "
+                    f"{p.name}=LO,HI or a positive start value in the scene"
+                )
             pair = (0.0, DEFAULT_SPAN * v)
         try:
             a, b = (float(x) for x in pair)
         except (TypeError, ValueError):
-            raise FitError(f"bounds of {p.name}: {pair!r} is not a pair of numbers (lo, hi)") from None
+            raise FitError(
+                f"bounds of {p.name}: {pair!r} is not a pair of numbers (lo, hi)"
+            ) from None
         if not (math.isfinite(a) and math.isfinite(b) and 0 <= a < b):
-            raise FitError(f"bounds of {p.name}: ({a:g}, {b:g}) must satisfy 0 <= lo < hi, "
-                           f"finite ({p.unit(scene)})")
+            raise FitError(
+                f"bounds of {p.name}: ({a:g}, {b:g}) must satisfy 0 <= lo < hi, "
+                f"finite ({p.unit(scene)})"
+            )
         lo[i], hi[i] = a, b
     return lo, hi
 
@@ -213,8 +237,9 @@ def common_spacing(times: np.ndarray) -> float | None:
     return None
 
 
-def chain_dt(scene: PhysicalScene, m: int, corner: tuple[float, np.ndarray],
-             times: np.ndarray) -> tuple[float, str]:
+def chain_dt(
+    scene: PhysicalScene, m: int, corner: tuple[float, np.ndarray], times: np.ndarray
+) -> tuple[float, str]:
     """The chain's fixed ``dt`` for a fit and how the measured times are met.
 
     ``dt_lim = SAFETY / validity_bound(V/dx, D/dx^2)`` at the box's upper corner
@@ -227,8 +252,10 @@ def chain_dt(scene: PhysicalScene, m: int, corner: tuple[float, np.ndarray],
     dx = scene.dx(m)
     b = float(validity_bound(np.asarray(V) / dx, D / dx / dx))
     if not (math.isfinite(b) and b > 0):
-        raise FitError(f"{scene.name or 'scene'}: the box's upper corner gives no finite "
-                       "time step (nothing moves or the rates overflow); check the bounds")
+        raise FitError(
+            f"{scene.name or 'scene'}: the box's upper corner gives no finite "
+            "time step (nothing moves or the rates overflow); check the bounds"
+        )
     dt = SAFETY / b
     if scene.dt != "auto" and m == scene.cells and scene.dt <= dt:
         dt = float(scene.dt)
@@ -241,7 +268,8 @@ def chain_dt(scene: PhysicalScene, m: int, corner: tuple[float, np.ndarray],
             f"{scene.name or 'scene'}: the box's upper corner (D = {D:.3g}, largest V = "
             f"{float(np.max(V)):.3g}) at {m} cells needs dt = {dt:.3g}, i.e. "
             f"{scene.duration / dt:.3g} transitions over the duration, more than the "
-            f"{MAX_FIT_STEPS} a fit may march; lower the upper bounds (--bound) or the cells")
+            f"{MAX_FIT_STEPS} a fit may march; lower the upper bounds (--bound) or the cells"
+        )
     return dt, mode
 
 
@@ -249,12 +277,22 @@ class Experiment:
     """One physical scene and its measurements at the fit's resolution: predictions for
     batches of parameter vectors (``predict(X)``, ``X (B, p)`` -> ``(B, n)``)."""
 
-    def __init__(self, scene: PhysicalScene, data: DepthMeasurements,
-                 params: Sequence[PhysParameter], *, m: int, model: str,
-                 corner: tuple[float, np.ndarray] | None = None, backend: str = "auto") -> None:
+    def __init__(
+        self,
+        scene: PhysicalScene,
+        data: DepthMeasurements,
+        params: Sequence[PhysParameter],
+        *,
+        m: int,
+        model: str,
+        corner: tuple[float, np.ndarray] | None = None,
+        backend: str = "auto",
+    ) -> None:
         if tuple(scene.component_names) != tuple(data.names) or data.height != scene.height:
-            raise FitError(f"{data.source}: the measurements were read for another scene; load "
-                           "them with the scene they belong to")
+            raise FitError(
+                f"{data.source}: the measurements were read for another scene; load "
+                "them with the scene they belong to"
+            )
         self.scene, self.data, self.params, self.m, self.model = scene, data, list(params), m, model
         self.backend = backend
         self.dx = scene.dx(m)
@@ -300,7 +338,7 @@ class Experiment:
         self.n_evaluations += B
         if self.model == "chain":
             assert self.dt is not None
-            nu, d = V * (self.dt / self.dx), D * (self.dt / self.dx ** 2)
+            nu, d = V * (self.dt / self.dx), D * (self.dt / self.dx**2)
             P = profiles(self.S0, nu, d, self.steps, backend=self.backend)  # (B, K, N, m)
             i0 = np.searchsorted(self.steps, self._k0)
             i1 = np.searchsorted(self.steps, self._k1)
@@ -308,8 +346,9 @@ class Experiment:
             return (1.0 - w) * P[:, i0] + w * P[:, i1]
         out = np.empty((B, self.times.size) + self.S0.shape)
         for b in range(B):  # one ODE solve per parameter set (no chain loop here)
-            out[b], _ = integrate(self.S0, V[b] / self.dx, D[b] / self.dx ** 2, self.times,
-                                  rtol=ODE_RTOL, atol=ODE_ATOL)
+            out[b], _ = integrate(
+                self.S0, V[b] / self.dx, D[b] / self.dx**2, self.times, rtol=ODE_RTOL, atol=ODE_ATOL
+            )
         return out
 
     def predict(self, X: np.ndarray) -> np.ndarray:
@@ -325,16 +364,23 @@ class Experiment:
         if self.model == "chain":
             assert self.dt is not None
             steps = max(2, math.ceil(duration / self.dt))
-            nu, d = V * (self.dt / self.dx), D * (self.dt / self.dx ** 2)
-            run = march(np.broadcast_to(self.S0, (V.shape[0],) + self.S0.shape), nu, d, steps,
-                        observe=Observe(sigma=True, states=None), backend=self.backend)
+            nu, d = V * (self.dt / self.dx), D * (self.dt / self.dx**2)
+            run = march(
+                np.broadcast_to(self.S0, (V.shape[0],) + self.S0.shape),
+                nu,
+                d,
+                steps,
+                observe=Observe(sigma=True, states=None),
+                backend=self.backend,
+            )
             assert run.sigma is not None
             return np.arange(steps + 1) * self.dt, sigma_mixture(run.sigma).T
         t = np.linspace(0.0, duration, 401)
         out = np.empty((V.shape[0], t.size))
         for b in range(V.shape[0]):
-            S, _ = integrate(self.S0, V[b] / self.dx, D[b] / self.dx ** 2, t,
-                             rtol=ODE_RTOL, atol=ODE_ATOL)
+            S, _ = integrate(
+                self.S0, V[b] / self.dx, D[b] / self.dx**2, t, rtol=ODE_RTOL, atol=ODE_ATOL
+            )
             out[b] = sigma_mixture(sigma(S))
         return t, out
 
@@ -396,8 +442,9 @@ class GlobalModel:
             J[:, c] = (ra - rb) / (2 * h) if s == 0 else (-3 * R[0] + 4 * ra - rb) / (2 * s * h)
         return J
 
-    def solve(self, x0: np.ndarray, fixed: Mapping[int, float] | None = None,
-              max_nfev: int | None = None) -> tuple[np.ndarray, Any]:
+    def solve(
+        self, x0: np.ndarray, fixed: Mapping[int, float] | None = None, max_nfev: int | None = None
+    ) -> tuple[np.ndarray, Any]:
         """Least squares over the parameters not in ``fixed`` (index -> value), from ``x0``."""
         fixed = dict(fixed or {})
         x0 = np.clip(np.asarray(x0, dtype=float), self.lo, self.hi)
@@ -414,14 +461,23 @@ class GlobalModel:
 
         lo, hi = self.lo[free], self.hi[free]
         scale = np.maximum(np.abs(x0[free]), 1e-3 * (hi - lo))
-        sol = least_squares(lambda y: self.residuals(full(y)), x0[free],
-                            jac=lambda y: self.jacobian(full(y), free), bounds=(lo, hi),
-                            method="trf", x_scale=scale, ftol=1e-12, xtol=1e-10, gtol=1e-12,
-                            max_nfev=max_nfev)
+        sol = least_squares(
+            lambda y: self.residuals(full(y)),
+            x0[free],
+            jac=lambda y: self.jacobian(full(y), free),
+            bounds=(lo, hi),
+            method="trf",
+            x_scale=scale,
+            ftol=1e-12,
+            xtol=1e-10,
+            gtol=1e-12,
+            max_nfev=max_nfev,
+        )
         return full(np.clip(sol.x, lo, hi)), sol
 
 
 # -- the result ------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class PhysicalFitResult:
@@ -490,17 +546,28 @@ class PhysicalFitResult:
             "standard_errors": {k: num(v) for k, v in self.standard_errors.items()},
             "intervals": {k: [num(a), num(b)] for k, (a, b) in self.intervals.items()},
             "interval_method": "profile likelihood",
-            "linear_intervals": {k: [num(a), num(b)] for k, (a, b) in self.linear_intervals.items()},
+            "linear_intervals": {
+                k: [num(a), num(b)] for k, (a, b) in self.linear_intervals.items()
+            },
             "open_intervals": list(self.open_intervals),
             "units": dict(self.units),
-            "optimum_time": {k: (num(v) if isinstance(v, float) else
-                                 [num(x) for x in v] if isinstance(v, list) else v)
-                             for k, v in self.optimum_time.items()},
+            "optimum_time": {
+                k: (
+                    num(v)
+                    if isinstance(v, float)
+                    else [num(x) for x in v]
+                    if isinstance(v, list)
+                    else v
+                )
+                for k, v in self.optimum_time.items()
+            },
             "residual_norm": float(self.residual_norm),
             "scene": self.scene.model_dump(mode="json", exclude_none=True),
             "scenes": [s.model_dump(mode="json", exclude_none=True) for s in self.scenes],
-            "correlation": {"names": names,
-                            "matrix": [[num(x) for x in row] for row in self.correlation]},
+            "correlation": {
+                "names": names,
+                "matrix": [[num(x) for x in row] for row in self.correlation],
+            },
             "weighted": self.weighted,
             "residual_variance": float(self.residual_variance),
             "n_points": self.n_points,
@@ -522,48 +589,71 @@ class PhysicalFitResult:
         """A few lines for a human: values, both intervals, correlations, optimum time."""
         sc = self.scene
         w = "weighted by the data's sd" if self.weighted else "unweighted (no sd column)"
-        lines = [f"physical fit ({self.model} model, {self.cells} cells) of "
-                 f"{len(self.experiments)} experiment(s), {self.n_points} points, "
-                 f"{len(self.parameters)} free parameter(s), {w}"]
+        lines = [
+            f"physical fit ({self.model} model, {self.cells} cells) of "
+            f"{len(self.experiments)} experiment(s), {self.n_points} points, "
+            f"{len(self.parameters)} free parameter(s), {w}"
+        ]
         for e in self.experiments:
-            how = (f"dt {e['dt']:.4g} {sc.time_unit}, times {e['times']}" if e["dt"] is not None
-                   else "times exact")
-            lines.append(f"  {e['scene']} / {e['data']}: {e['n_points']} points, residual norm "
-                         f"{e['residual_norm']:.4g} ({how})")
+            how = (
+                f"dt {e['dt']:.4g} {sc.time_unit}, times {e['times']}"
+                if e["dt"] is not None
+                else "times exact"
+            )
+            lines.append(
+                f"  {e['scene']} / {e['data']}: {e['n_points']} points, residual norm "
+                f"{e['residual_norm']:.4g} ({how})"
+            )
         for k, v in self.parameters.items():
             lo, hi = self.intervals[k]
             la, lb = self.linear_intervals[k]
             flag = "  [at bound]" if k in self.at_bound else ""
             opn = " (open: reaches the box)" if k in self.open_intervals else ""
-            lines.append(f"  {k} = {v:.6g} +- {self.standard_errors[k]:#.2g} {self.units[k]}"
-                         f"{flag}")
-            lines.append(f"    95 % profile-likelihood [{lo:.5g}, {hi:.5g}]{opn}; linearised "
-                         f"[{la:.5g}, {lb:.5g}]")
+            lines.append(f"  {k} = {v:.6g} +- {self.standard_errors[k]:#.2g} {self.units[k]}{flag}")
+            lines.append(
+                f"    95 % profile-likelihood [{lo:.5g}, {hi:.5g}]{opn}; linearised "
+                f"[{la:.5g}, {lb:.5g}]"
+            )
         chi = "chi2" if self.weighted else "sum of squares"
-        lines.append(f"  residual norm {self.residual_norm:.6g} ({chi} "
-                     f"{self.residual_norm ** 2:.6g}, {self.dof} dof)")
+        lines.append(
+            f"  residual norm {self.residual_norm:.6g} ({chi} "
+            f"{self.residual_norm**2:.6g}, {self.dof} dof)"
+        )
         if not self.weighted and self.dof > 0:
-            lines.append(f"  estimated scatter of a point s = {math.sqrt(self.residual_variance):.4g}")
+            lines.append(
+                f"  estimated scatter of a point s = {math.sqrt(self.residual_variance):.4g}"
+            )
         p = len(self.parameters)
         if p > 1:
             pn = list(self.parameters)
             lines.append("  correlations:")
-            lines.extend(f"    {pn[i]} / {pn[j]}: {self.correlation[i, j]:+.2f}"
-                         for i in range(p) for j in range(i + 1, p))
+            lines.extend(
+                f"    {pn[i]} / {pn[j]}: {self.correlation[i, j]:+.2f}"
+                for i in range(p)
+                for j in range(i + 1, p)
+            )
         ot = self.optimum_time
         if ot.get("value") is not None:
             iv = ot.get("interval")
-            ivs = (f", 95 % [{iv[0]:.4g}, {iv[1]:.4g}]" if iv and None not in iv
-                   and all(math.isfinite(x) for x in iv) else "")
-            lines.append(f"  optimum mixing time of {sc.name or 'the first scene'}: "
-                         f"{ot['value']:.4g} {sc.time_unit}{ivs} ({ot.get('method', '')})")
-        lines.append(f"  {'converged' if self.success else 'NOT converged'}: {self.message} "
-                     f"({self.nfev} evaluations)")
+            ivs = (
+                f", 95 % [{iv[0]:.4g}, {iv[1]:.4g}]"
+                if iv and None not in iv and all(math.isfinite(x) for x in iv)
+                else ""
+            )
+            lines.append(
+                f"  optimum mixing time of {sc.name or 'the first scene'}: "
+                f"{ot['value']:.4g} {sc.time_unit}{ivs} ({ot.get('method', '')})"
+            )
+        lines.append(
+            f"  {'converged' if self.success else 'NOT converged'}: {self.message} "
+            f"({self.nfev} evaluations)"
+        )
         lines.extend(f"  note: {n}" for n in self.notes)
         return "\n".join(lines)
 
 
 # -- the fit ---------------------------------------------------------------------
+
 
 def _scale_down(x0: np.ndarray, hi: np.ndarray, ok: Callable[[np.ndarray], bool]) -> np.ndarray:
     """Largest ``x0 + t (hi - x0)``, ``t`` in [0, 1], that passes ``ok``."""
@@ -579,11 +669,19 @@ def _scale_down(x0: np.ndarray, hi: np.ndarray, ok: Callable[[np.ndarray], bool]
     return x0 + a * (hi - x0)
 
 
-def fit_physical(experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
-                 free: Sequence[str], *, bounds: Mapping[str, Sequence[float]] | None = None,
-                 cells: int | None = None, model: str = "chain", intervals: bool = True,
-                 n_samples: int | None = None, seed: int = 0,
-                 max_nfev: int | None = None, backend: str = "auto") -> PhysicalFitResult:
+def fit_physical(
+    experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
+    free: Sequence[str],
+    *,
+    bounds: Mapping[str, Sequence[float]] | None = None,
+    cells: int | None = None,
+    model: str = "chain",
+    intervals: bool = True,
+    n_samples: int | None = None,
+    seed: int = 0,
+    max_nfev: int | None = None,
+    backend: str = "auto",
+) -> PhysicalFitResult:
     """Fit shared physical parameters to several experiments at once (module docstring).
 
     Parameters
@@ -613,25 +711,33 @@ def fit_physical(experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
     first = experiments[0][0]
     for sc, data in experiments:
         if not isinstance(sc, PhysicalScene) or not isinstance(data, DepthMeasurements):
-            raise FitError("every experiment must be a physical scene and its depth "
-                           "measurements (load_depth_measurements)")
-        if sc.component_names != first.component_names or (sc.length_unit, sc.time_unit) != \
-                (first.length_unit, first.time_unit):
+            raise FitError(
+                "every experiment must be a physical scene and its depth "
+                "measurements (load_depth_measurements)"
+            )
+        if sc.component_names != first.component_names or (sc.length_unit, sc.time_unit) != (
+            first.length_unit,
+            first.time_unit,
+        ):
             raise FitError(
                 f"scene {sc.name or '?'} has components {sc.component_names} in "
                 f"{sc.length_unit}, {sc.time_unit}, but the first scene has "
                 f"{first.component_names} in {first.length_unit}, {first.time_unit}; a global "
-                "fit shares its parameters, so give every scene the same components and units")
-    if cells is not None and (isinstance(cells, bool) or not isinstance(cells, (int, np.integer))
-                              or cells < 1):
+                "fit shares its parameters, so give every scene the same components and units"
+            )
+    if cells is not None and (
+        isinstance(cells, bool) or not isinstance(cells, (int, np.integer)) or cells < 1
+    ):
         raise FitError(f"cells is {cells!r}; give a whole number of cells >= 1")
     params = resolve_physical_free(first, free)
     if not params:
         raise FitError("nothing free; give --free dispersion_coefficient and/or velocities")
     has_sd = {data.sd is not None for _, data in experiments}
     if len(has_sd) > 1:
-        raise FitError("some measurement files have an sd column and some do not; give sd in "
-                       "every file (absolute errors) or in none (one scatter is estimated)")
+        raise FitError(
+            "some measurement files have an sd column and some do not; give sd in "
+            "every file (absolute errors) or in none (one scatter is estimated)"
+        )
     weighted = has_sd.pop()
     lo, hi_req = _physical_bounds(params, first, bounds)
     x0 = np.array([p.value(first) for p in params])
@@ -660,33 +766,55 @@ def fit_physical(experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
                 def ok(x: np.ndarray, sc=sc, dx=dx) -> bool:
                     D, V = corner(sc, x)
                     return float(sc.dt) * float(validity_bound(V / dx, D / dx / dx)) <= SAFETY
+
                 if not ok(x0):
-                    raise FitError(f"{sc.name or 'scene'}: dt = {sc.dt:g} is already too large "
-                                   "for the start values; use dt 'auto' or a smaller dt")
+                    raise FitError(
+                        f"{sc.name or 'scene'}: dt = {sc.dt:g} is already too large "
+                        "for the start values; use dt 'auto' or a smaller dt"
+                    )
                 hi = np.minimum(hi, _scale_down(x0, hi, ok))
         lowered = tuple(p.name for i, p in enumerate(params) if hi[i] < hi_req[i])
         if lowered:
-            notes.append("upper bound(s) lowered to keep the explicit dt valid: " + ", ".join(
-                f"{params[i].name} {hi_req[i]:g} -> {hi[i]:.4g}" for i in range(len(params))
-                if hi[i] < hi_req[i]) + " (use dt 'auto' to keep the requested box)")
+            notes.append(
+                "upper bound(s) lowered to keep the explicit dt valid: "
+                + ", ".join(
+                    f"{params[i].name} {hi_req[i]:g} -> {hi[i]:.4g}"
+                    for i in range(len(params))
+                    if hi[i] < hi_req[i]
+                )
+                + " (use dt 'auto' to keep the requested box)"
+            )
     else:
         lowered = ()
     exps = []
     for sc, data in experiments:
         m = cells or sc.cells
         try:
-            exps.append(Experiment(sc, data, params, m=m, model=model,
-                                   corner=corner(sc, hi) if model == "chain" else None,
-                                   backend=backend))
+            exps.append(
+                Experiment(
+                    sc,
+                    data,
+                    params,
+                    m=m,
+                    model=model,
+                    corner=corner(sc, hi) if model == "chain" else None,
+                    backend=backend,
+                )
+            )
         except PhysicalSceneError as exc:
             raise FitError(f"{sc.name or 'scene'} at {m} cells: {exc}") from None
     gm = GlobalModel(exps, lo, hi)
     n, p = gm.fraction.size, len(params)
     need = p if weighted else p + 1
     if n < need:
-        raise FitError(f"{n} point(s) for {p} free parameter(s); need at least {need}"
-                       + ("" if weighted else " (without sd the scatter is estimated, which "
-                          "takes one more point)"))
+        raise FitError(
+            f"{n} point(s) for {p} free parameter(s); need at least {need}"
+            + (
+                ""
+                if weighted
+                else " (without sd the scatter is estimated, which takes one more point)"
+            )
+        )
     x, sol = gm.solve(x0, max_nfev=max_nfev)
     assert sol is not None
     r = gm.residuals(x)
@@ -697,73 +825,118 @@ def fit_physical(experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
     _, sv, Vt = np.linalg.svd(J, full_matrices=False)
     tol = np.finfo(float).eps * max(J.shape) * (sv[0] if sv.size else 0.0)
     if sv.size == p and sv[-1] > tol and math.isfinite(s2):
-        cov = (Vt.T / sv ** 2) @ Vt * s2
+        cov = (Vt.T / sv**2) @ Vt * s2
         se = np.sqrt(np.diag(cov))
         corr = cov / np.outer(se, se)
     else:
         cov = np.full((p, p), np.inf)
         se = np.full(p, np.inf)
         corr = np.full((p, p), np.nan)
-        notes.append("the Jacobian is rank deficient: these data do not determine every free "
-                     "parameter (standard errors are infinite)")
+        notes.append(
+            "the Jacobian is rank deficient: these data do not determine every free "
+            "parameter (standard errors are infinite)"
+        )
     np.fill_diagonal(corr, 1.0)
     span = hi - lo
-    at = tuple(params[i].name for i in range(p)
-               if x[i] - lo[i] <= 1e-7 * span[i] or hi[i] - x[i] <= 1e-7 * span[i])
+    at = tuple(
+        params[i].name
+        for i in range(p)
+        if x[i] - lo[i] <= 1e-7 * span[i] or hi[i] - x[i] <= 1e-7 * span[i]
+    )
     if at:
-        notes.append(f"{', '.join(at)} ended on a bound of the box; the linearised error assumes "
-                     "an interior optimum")
+        notes.append(
+            f"{', '.join(at)} ended on a bound of the box; the linearised error assumes "
+            "an interior optimum"
+        )
     z = stats.norm.ppf(0.5 + LEVEL / 2) if weighted else stats.t.ppf(0.5 + LEVEL / 2, max(dof, 1))
-    linear = {pp.name: (float(x[i] - z * se[i]), float(x[i] + z * se[i]))
-              for i, pp in enumerate(params)}
+    linear = {
+        pp.name: (float(x[i] - z * se[i]), float(x[i] + z * se[i])) for i, pp in enumerate(params)
+    }
     prof: dict[str, tuple[float, float]] = {}
     opened: list[str] = []
     if intervals:
-        crit = (ss + stats.chi2.ppf(LEVEL, 1) if weighted
-                else ss * (1 + stats.f.ppf(LEVEL, 1, max(dof, 1)) / max(dof, 1)))
+        crit = (
+            ss + stats.chi2.ppf(LEVEL, 1)
+            if weighted
+            else ss * (1 + stats.f.ppf(LEVEL, 1, max(dof, 1)) / max(dof, 1))
+        )
         for i, pp in enumerate(params):
             (a, b), was_open = _profile_interval(gm, x, i, se[i], crit)
             prof[pp.name] = (a, b)
             if was_open:
                 opened.append(pp.name)
         if opened:
-            notes.append(f"the profile of {', '.join(opened)} stays below the 95 % level up to "
-                         "a bound of the box: that side of the interval is the bound (widen "
-                         "--bound to see further)")
+            notes.append(
+                f"the profile of {', '.join(opened)} stays below the 95 % level up to "
+                "a bound of the box: that side of the interval is the bound (widen "
+                "--bound to see further)"
+            )
     else:
         prof = {k: (math.nan, math.nan) for k in linear}
     n_draw = N_SAMPLES[model] if n_samples is None else int(n_samples)
-    optimum = _optimum_time(gm.experiments[0], x, cov, lo, hi, first.duration, n_draw >= 2,
-                            n_draw, seed, notes)
+    optimum = _optimum_time(
+        gm.experiments[0], x, cov, lo, hi, first.duration, n_draw >= 2, n_draw, seed, notes
+    )
     scenes = tuple(_fitted_scene(sc, e, params, x, notes) for (sc, _), e in zip(experiments, exps))
     per = []
     start = 0
     for (sc, data), e in zip(experiments, exps):
-        re_ = r[start:start + data.n]
+        re_ = r[start : start + data.n]
         start += data.n
-        per.append({"scene": sc.name or "scene", "data": data.source, "n_points": data.n,
-                    "residual_norm": float(np.sqrt(re_ @ re_)), "cells": e.m,
-                    "dt": e.dt, "times": e.time_mode})
+        per.append(
+            {
+                "scene": sc.name or "scene",
+                "data": data.source,
+                "n_points": data.n,
+                "residual_norm": float(np.sqrt(re_ @ re_)),
+                "cells": e.m,
+                "dt": e.dt,
+                "times": e.time_mode,
+            }
+        )
     if any(e.time_mode == "interpolate" for e in exps):
-        notes.append("some measured times are not whole transitions: the chain's states are "
-                     "interpolated linearly between the transitions around them "
-                     "(docs/fitting.md gives the error this adds)")
+        notes.append(
+            "some measured times are not whole transitions: the chain's states are "
+            "interpolated linearly between the transitions around them "
+            "(docs/fitting.md gives the error this adds)"
+        )
     units = {pp.name: pp.unit(first) for pp in params}
     return PhysicalFitResult(
         parameters={pp.name: float(x[i]) for i, pp in enumerate(params)},
         standard_errors={pp.name: float(se[i]) for i, pp in enumerate(params)},
-        intervals=prof, linear_intervals=linear, open_intervals=tuple(opened), units=units,
-        covariance=cov, correlation=corr, optimum_time=optimum, residual_norm=math.sqrt(ss),
-        residuals=r, residual_variance=float(s2), weighted=weighted, n_points=n, dof=dof,
-        model=model, cells=cells or first.cells, scenes=scenes, experiments=tuple(per),
+        intervals=prof,
+        linear_intervals=linear,
+        open_intervals=tuple(opened),
+        units=units,
+        covariance=cov,
+        correlation=corr,
+        optimum_time=optimum,
+        residual_norm=math.sqrt(ss),
+        residuals=r,
+        residual_variance=float(s2),
+        weighted=weighted,
+        n_points=n,
+        dof=dof,
+        model=model,
+        cells=cells or first.cells,
+        scenes=scenes,
+        experiments=tuple(per),
         bounds={pp.name: (float(lo[i]), float(hi[i])) for i, pp in enumerate(params)},
-        bounds_lowered=lowered, at_bound=at, success=bool(sol.success), message=str(sol.message),
-        nfev=int(sum(e.n_evaluations for e in exps) / len(exps)), notes=tuple(notes),
-        data=experiments[0][1], profile_times=exps[0].times, profiles=exps[0].states(x[None])[0])
+        bounds_lowered=lowered,
+        at_bound=at,
+        success=bool(sol.success),
+        message=str(sol.message),
+        nfev=int(sum(e.n_evaluations for e in exps) / len(exps)),
+        notes=tuple(notes),
+        data=experiments[0][1],
+        profile_times=exps[0].times,
+        profiles=exps[0].states(x[None])[0],
+    )
 
 
-def _profile_interval(gm: GlobalModel, x: np.ndarray, i: int, se: float,
-                      crit: float) -> tuple[tuple[float, float], bool]:
+def _profile_interval(
+    gm: GlobalModel, x: np.ndarray, i: int, se: float, crit: float
+) -> tuple[tuple[float, float], bool]:
     """Where the profile ``S_p(v)`` of parameter ``i`` crosses ``crit`` on each side of
     the optimum: steps of 1, 2, 4, ... standard errors outwards until it is above,
     then Brent's method on ``S_p(v) - crit``; the box's bound where it never is."""
@@ -789,8 +962,14 @@ def _profile_interval(gm: GlobalModel, x: np.ndarray, i: int, se: float,
             v = float(np.clip(x[i] + s * k, lo, hi))
             if profile(v) >= crit:
                 try:
-                    end = brentq(lambda u: profile(u) - crit, min(inner, v), max(inner, v),
-                                 xtol=1e-4 * step0, rtol=1e-8, maxiter=50)
+                    end = brentq(
+                        lambda u: profile(u) - crit,
+                        min(inner, v),
+                        max(inner, v),
+                        xtol=1e-4 * step0,
+                        rtol=1e-8,
+                        maxiter=50,
+                    )
                 except ValueError:  # the nested fits' warm starts moved the profile at
                     end = v  # the inner end above the level: keep the outer, wider end
                 break
@@ -822,19 +1001,33 @@ def smooth_minimum(t: np.ndarray, y: np.ndarray) -> float:
     return min(cand, key=lambda r: float(cs(r)))
 
 
-def _optimum_time(e: Experiment, x: np.ndarray, cov: np.ndarray, lo: np.ndarray,
-                  hi: np.ndarray, duration: float, with_interval: bool, n_samples: int,
-                  seed: int, notes: list[str]) -> dict[str, Any]:
+def _optimum_time(
+    e: Experiment,
+    x: np.ndarray,
+    cov: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    duration: float,
+    with_interval: bool,
+    n_samples: int,
+    seed: int,
+    notes: list[str],
+) -> dict[str, Any]:
     """The optimum mixing time at ``x`` and its 95 % interval over ``N(x, cov)`` samples."""
     t, sig = e.sigma_curve(x[None], duration)
     value = smooth_minimum(t, sig[0])
-    out: dict[str, Any] = {"value": float(value), "interval": [math.nan, math.nan],
-                           "method": f"2.5..97.5 percentiles over {n_samples} parameter sets "
-                                     "drawn from N(fit, covariance)"}
+    out: dict[str, Any] = {
+        "value": float(value),
+        "interval": [math.nan, math.nan],
+        "method": f"2.5..97.5 percentiles over {n_samples} parameter sets "
+        "drawn from N(fit, covariance)",
+    }
     if value >= t[-1]:
-        notes.append(f"the whole-mixture sigma still falls at the end of the duration "
-                     f"({duration:g}): the optimum lies later; lengthen the first scene's "
-                     "duration")
+        notes.append(
+            f"the whole-mixture sigma still falls at the end of the duration "
+            f"({duration:g}): the optimum lies later; lengthen the first scene's "
+            "duration"
+        )
     if not with_interval or n_samples < 2 or not np.all(np.isfinite(cov)):
         out["method"] = "not computed"
         return out
@@ -846,24 +1039,34 @@ def _optimum_time(e: Experiment, x: np.ndarray, cov: np.ndarray, lo: np.ndarray,
         if len(keep) >= n_samples:
             break
     if len(keep) < n_samples:
-        notes.append(f"only {len(keep)} of the drawn parameter sets fall inside the box; the "
-                     "optimum time's interval uses those")
+        notes.append(
+            f"only {len(keep)} of the drawn parameter sets fall inside the box; the "
+            "optimum time's interval uses those"
+        )
     if len(keep) < 2:
         out["method"] = "not computed (samples outside the box)"
         return out
     Y = np.array(keep[:n_samples])
     # in batches, so that the sigma history (steps x batch x N) stays small
     per = max(1, int(SIGMA_BYTES // (8 * t.size * max(1, e.S0.shape[0]))))
-    topt = np.concatenate([[smooth_minimum(t, s) for s in e.sigma_curve(Y[i:i + per],
-                                                                         duration)[1]]
-                           for i in range(0, len(Y), per)])
+    topt = np.concatenate(
+        [
+            [smooth_minimum(t, s) for s in e.sigma_curve(Y[i : i + per], duration)[1]]
+            for i in range(0, len(Y), per)
+        ]
+    )
     a, b = np.percentile(topt, [100 * (1 - LEVEL) / 2, 100 * (1 + LEVEL) / 2])
     out["interval"] = [float(a), float(b)]
     return out
 
 
-def _fitted_scene(sc: PhysicalScene, e: Experiment, params: Sequence[PhysParameter],
-                  x: np.ndarray, notes: list[str]) -> PhysicalScene:
+def _fitted_scene(
+    sc: PhysicalScene,
+    e: Experiment,
+    params: Sequence[PhysParameter],
+    x: np.ndarray,
+    notes: list[str],
+) -> PhysicalScene:
     """``sc`` with the fitted values at the fit's cells; its dt is the fit's when that
     divides the duration (so that the scene runs exactly the fitted chain), else kept."""
     V = [list(row) for row in sc.segregation_velocities]
@@ -873,8 +1076,11 @@ def _fitted_scene(sc: PhysicalScene, e: Experiment, params: Sequence[PhysParamet
             V[pp.a][pp.b] = float(v)
         else:
             D = float(v)
-    changes: dict[str, Any] = {"dispersion_coefficient": D, "segregation_velocities": V,
-                               "cells": e.m}
+    changes: dict[str, Any] = {
+        "dispersion_coefficient": D,
+        "segregation_velocities": V,
+        "cells": e.m,
+    }
     if e.m != sc.cells and sc.initial_state is not None:
         changes["initial_state"] = e.S0.tolist()
     if e.dt is not None:
@@ -889,15 +1095,24 @@ def _fitted_scene(sc: PhysicalScene, e: Experiment, params: Sequence[PhysParamet
         try:
             return sc.replace(**changes, dt="auto")
         except ValidationError as exc:
-            raise FitError(f"the fitted values do not make a valid scene of {sc.name or '?'}: "
-                           f"{exc}") from None
+            raise FitError(
+                f"the fitted values do not make a valid scene of {sc.name or '?'}: {exc}"
+            ) from None
 
 
-def synthesize_physical(scene: PhysicalScene, times: Sequence[float],
-                        layers: Sequence[tuple[float, float]] | None = None, *, sd: float,
-                        rng: np.random.Generator, model: str = "chain", cells: int | None = None,
-                        repeats: int = 1, with_sd: bool = True,
-                        source: str | None = None) -> DepthMeasurements:
+def synthesize_physical(
+    scene: PhysicalScene,
+    times: Sequence[float],
+    layers: Sequence[tuple[float, float]] | None = None,
+    *,
+    sd: float,
+    rng: np.random.Generator,
+    model: str = "chain",
+    cells: int | None = None,
+    repeats: int = 1,
+    with_sd: bool = True,
+    source: str | None = None,
+) -> DepthMeasurements:
     """Synthetic measurements of a physical scene: layer averages plus Gaussian noise.
 
     ``f = sum_j W_j S(t)[a, j] + e``, ``e ~ N(0, sd^2)`` independently for every time,
@@ -921,15 +1136,25 @@ def synthesize_physical(scene: PhysicalScene, times: Sequence[float],
     t = np.asarray(times, dtype=float)
     lay = np.asarray(layers, dtype=float).reshape(-1, 2)
     N = scene.n_components
-    tt, aa, ll = (g.ravel() for g in np.meshgrid(t, np.arange(N), np.arange(len(lay)),
-                                                   indexing="ij"))
+    tt, aa, ll = (
+        g.ravel() for g in np.meshgrid(t, np.arange(N), np.arange(len(lay)), indexing="ij")
+    )
     tt, aa, ll = (np.tile(g, repeats) for g in (tt, aa, ll))
     label = source or f"synthetic ({scene.name or 'scene'}, sd {sd:g})"
-    probe = make_depth_measurements(scene, tt, aa, lay[ll, 0], lay[ll, 1], np.zeros(tt.size),
-                                    source=label)
+    probe = make_depth_measurements(
+        scene, tt, aa, lay[ll, 0], lay[ll, 1], np.zeros(tt.size), source=label
+    )
     V = np.array(scene.segregation_velocities, dtype=float)
-    e = Experiment(scene, probe, [], m=cells or scene.cells, model=model,
-                   corner=(float(scene.dispersion_coefficient), V), backend="auto")
+    e = Experiment(
+        scene,
+        probe,
+        [],
+        m=cells or scene.cells,
+        model=model,
+        corner=(float(scene.dispersion_coefficient), V),
+        backend="auto",
+    )
     f = e.predict(np.empty((1, 0)))[0] + rng.normal(0.0, sd, size=tt.size)
-    return make_depth_measurements(scene, tt, aa, lay[ll, 0], lay[ll, 1], f,
-                                   sd if with_sd else None, source=label)
+    return make_depth_measurements(
+        scene, tt, aa, lay[ll, 0], lay[ll, 1], f, sd if with_sd else None, source=label
+    )

@@ -63,7 +63,8 @@ from .spec import (
 
 #: Layer thicknesses must add up to the bed height within this relative tolerance.
 HEIGHT_TOL = 1e-9
-#: An explicit ``dt`` must divide ``duration`` into whole transitions within this relative tolerance.
+#: An explicit ``dt`` must divide ``duration`` into whole transitions within this relative
+#: tolerance.
 STEP_TOL = 1e-9
 
 
@@ -81,8 +82,9 @@ class Layer(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     component: str = Field(min_length=1, description="Name of the component.", examples=["fine"])
-    thickness: float = Field(gt=0.0, allow_inf_nan=False, description="Layer thickness.",
-                             examples=[1.0])
+    thickness: float = Field(
+        gt=0.0, allow_inf_nan=False, description="Layer thickness.", examples=[1.0]
+    )
 
 
 class PhysicalScene(BaseModel):
@@ -103,11 +105,15 @@ class PhysicalScene(BaseModel):
         description="Components from the one that sinks most to the one that rises most.",
     )
     height: float = Field(gt=0.0, allow_inf_nan=False, description="Bed height H.", examples=[7.0])
-    cells: int = Field(ge=1, le=10_000_000, description="Number of cells m (dx = H/m).",
-                       examples=[7])
+    cells: int = Field(
+        ge=1, le=10_000_000, description="Number of cells m (dx = H/m).", examples=[7]
+    )
     dispersion_coefficient: float = Field(
-        ge=0.0, allow_inf_nan=False,
-        description="Dispersion coefficient D (length^2/time); d = D dt / dx^2.", examples=[2.0])
+        ge=0.0,
+        allow_inf_nan=False,
+        description="Dispersion coefficient D (length^2/time); d = D dt / dx^2.",
+        examples=[2.0],
+    )
     segregation_velocities: list[list[float]] = Field(
         description="N x N; [a][b] is the velocity V at which a sinks into pure b "
         "(length/time); nu = V dt / dx. Only a < b may be non-zero.",
@@ -120,7 +126,10 @@ class PhysicalScene(BaseModel):
         examples=[0.1, "auto"],
     )
     safety: float | None = Field(
-        default=None, gt=0.0, le=1.0, allow_inf_nan=False,
+        default=None,
+        gt=0.0,
+        le=1.0,
+        allow_inf_nan=False,
         description="With dt 'auto': the fraction of dt_max to use (default 0.9).",
     )
     initial_layers: list[Layer] | None = Field(
@@ -130,16 +139,19 @@ class PhysicalScene(BaseModel):
     )
     initial_state: list[list[float]] | None = Field(
         default=None,
-        description="Alternative to initial_layers: N x cells volume fractions (cells from the top).",
+        description="Alternative to initial_layers: N x cells volume fractions "
+        "(cells from the top).",
     )
-    duration: float = Field(gt=0.0, allow_inf_nan=False, description="Horizon (time unit).",
-                            examples=[10.0])
+    duration: float = Field(
+        gt=0.0, allow_inf_nan=False, description="Horizon (time unit).", examples=[10.0]
+    )
     time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
     length_unit: str = Field(default="m", min_length=1, max_length=20, examples=["cm"])
     rule: Literal["proportional", "pairwise"] = Field(
         default="proportional",
         description="Exchange rule of the chain and of its continuum limit: 'proportional' "
-        "(the paper's, default) or 'pairwise' (docs/model.md).")
+        "(the paper's, default) or 'pairwise' (docs/model.md).",
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -150,8 +162,12 @@ class PhysicalScene(BaseModel):
     @classmethod
     def _pairs(cls, v: Any) -> Any:
         if isinstance(v, list):
-            return [{"component": x[0], "thickness": x[1]}
-                    if isinstance(x, (list, tuple)) and len(x) == 2 else x for x in v]
+            return [
+                {"component": x[0], "thickness": x[1]}
+                if isinstance(x, (list, tuple)) and len(x) == 2
+                else x
+                for x in v
+            ]
         return v
 
     @field_validator("components")
@@ -163,8 +179,9 @@ class PhysicalScene(BaseModel):
     @field_validator("segregation_velocities")
     @classmethod
     def _velocities(cls, V: list[list[float]], info: ValidationInfo) -> list[list[float]]:
-        problems = segregation_matrix_problems(V, info.data.get("components"), "velocity",
-                                               upper=None)
+        problems = segregation_matrix_problems(
+            V, info.data.get("components"), "velocity", upper=None
+        )
         if problems:
             raise ValueError("; ".join(problems))
         return V
@@ -180,36 +197,44 @@ class PhysicalScene(BaseModel):
             names = {c.name for c in comps}
             for i, layer in enumerate(layers):
                 if layer.component not in names:
-                    problems.append(f"[{i}].component is {layer.component!r}, not one of the "
-                                    f"components {shorten(str([c.name for c in comps]), 300)}")
+                    problems.append(
+                        f"[{i}].component is {layer.component!r}, not one of the "
+                        f"components {shorten(str([c.name for c in comps]), 300)}"
+                    )
         height = info.data.get("height")
         total = math.fsum(layer.thickness for layer in layers)
         if height is not None and abs(total - height) > HEIGHT_TOL * height:
-            problems.append(f"thicknesses sum to {total!r} but height is {height!r}; make them "
-                            "add up to the bed height")
+            problems.append(
+                f"thicknesses sum to {total!r} but height is {height!r}; make them "
+                "add up to the bed height"
+            )
         if problems:
             raise ValueError("; ".join(cap_problems(problems)))
         return layers
 
     @field_validator("initial_state")
     @classmethod
-    def _state(cls, S: list[list[float]] | None, info: ValidationInfo
-               ) -> list[list[float]] | None:
+    def _state(cls, S: list[list[float]] | None, info: ValidationInfo) -> list[list[float]] | None:
         if S is None:
             return S
         comps, m = info.data.get("components"), info.data.get("cells")
         n = len(S) if comps is None else len(comps)
-        if len(S) != n or (m is not None and any(len(row) != m for row in S)) or \
-                len({len(row) for row in S}) > 1:
-            raise ValueError(f"must be {n} x {m if m is not None else 'cells'} "
-                             "(components x cells)")
+        if (
+            len(S) != n
+            or (m is not None and any(len(row) != m for row in S))
+            or len({len(row) for row in S}) > 1
+        ):
+            raise ValueError(
+                f"must be {n} x {m if m is not None else 'cells'} (components x cells)"
+            )
         arr = np.array(S, dtype=float)
         if arr.size == 0 or not np.all(np.isfinite(arr)) or arr.min() < 0 or arr.max() > 1:
             raise ValueError("every fraction must be finite and in [0, 1]")
         bad = np.flatnonzero(np.abs(arr.sum(axis=0) - 1.0) > CELL_SUM_TOL)
         if bad.size:
-            raise ValueError(f"cells {(bad[:10] + 1).tolist()} (1 = top) do not sum to 1 "
-                             f"within {CELL_SUM_TOL:g}")
+            raise ValueError(
+                f"cells {(bad[:10] + 1).tolist()} (1 = top) do not sum to 1 within {CELL_SUM_TOL:g}"
+            )
         return S
 
     @model_validator(mode="after")
@@ -253,7 +278,8 @@ class PhysicalScene(BaseModel):
         if not dx > 0:
             raise PhysicalSceneError(
                 f"height = {self.height!r} over {m} cells gives a cell height dx that underflows "
-                "to 0; give the height in a smaller length unit (a larger number)")
+                "to 0; give the height in a smaller length unit (a larger number)"
+            )
         return dx
 
     def rates(self, m: int | None = None) -> tuple[np.ndarray, float]:
@@ -278,19 +304,25 @@ class PhysicalScene(BaseModel):
             nu_rate = V / dx
             d_rate = float(np.float64(D) / dx / dx)  # dx**2 alone may underflow to 0
         where = f"at height {self.height!r} over {cells} cells (dx = {dx:.3g})"
-        fix = ("give height, velocities and D in units that keep the numbers moderate "
-               "(e.g. cm instead of km)")
-        for bad, what in ((~np.isfinite(nu_rate), "overflows to infinity"),
-                          ((V > 0) & (nu_rate == 0), "underflows to 0")):
+        fix = (
+            "give height, velocities and D in units that keep the numbers moderate "
+            "(e.g. cm instead of km)"
+        )
+        for bad, what in (
+            (~np.isfinite(nu_rate), "overflows to infinity"),
+            ((V > 0) & (nu_rate == 0), "underflows to 0"),
+        ):
             if bad.any():
                 a, b = (int(i) for i in np.argwhere(bad)[0])
                 raise PhysicalSceneError(
                     f"segregation_velocities[{a}][{b}] = {V[a, b]!r}: the rate V/dx {what} "
-                    f"{where}; {fix}")
+                    f"{where}; {fix}"
+                )
         if not math.isfinite(d_rate) or (D > 0 and d_rate == 0):
             what = "underflows to 0" if math.isfinite(d_rate) else "overflows to infinity"
             raise PhysicalSceneError(
-                f"dispersion_coefficient = {D!r}: the rate D/dx^2 {what} {where}; {fix}")
+                f"dispersion_coefficient = {D!r}: the rate D/dx^2 {what} {where}; {fix}"
+            )
         return nu_rate, d_rate
 
     def _rate_bound(self, m: int) -> float:
@@ -301,7 +333,8 @@ class PhysicalScene(BaseModel):
             raise PhysicalSceneError(
                 f"segregation_velocities and dispersion_coefficient at {m} cells give a total "
                 "rate that overflows to infinity, so no valid time step exists; give them in "
-                "units that keep the numbers moderate")
+                "units that keep the numbers moderate"
+            )
         return b
 
     def dt_max(self, m: int | None = None) -> float:
@@ -321,7 +354,8 @@ class PhysicalScene(BaseModel):
             raise PhysicalSceneError(
                 f"{what} gives duration / dt = {ratio:.3g} transitions, more than the "
                 f"{MAX_STEPS} a run may have; give a shorter duration or a larger dt (fewer "
-                "cells, or smaller D and V, allow a larger dt)")
+                "cells, or smaller D and V, allow a larger dt)"
+            )
 
     def _discretise(self, m: int, dt: float | None) -> tuple[float, int]:
         """(dt, steps) at ``m`` cells; ``dt`` None: the scene's own dt or rule."""
@@ -331,15 +365,22 @@ class PhysicalScene(BaseModel):
             if math.isinf(limit):
                 raise PhysicalSceneError(
                     "dt is 'auto' but nothing moves (D = 0 and every V = 0), so no largest "
-                    "time step exists; give dt explicitly")
+                    "time step exists; give dt explicitly"
+                )
             ratio = self.duration / limit
             if not ratio <= MAX_STEPS:
                 nu_rate, d_rate = self.rates(m)
                 a, b = (int(i) for i in np.unravel_index(np.argmax(nu_rate), nu_rate.shape))
-                by = ("dispersion_coefficient" if 2 * d_rate >= nu_rate[a, b]
-                      else f"segregation_velocities[{a}][{b}]")
-                self._steps_for(ratio, f"duration = {self.duration!r} with dt 'auto' (dt_max = "
-                                      f"{limit / safety:.3g} at {m} cells, set by {by})")
+                by = (
+                    "dispersion_coefficient"
+                    if 2 * d_rate >= nu_rate[a, b]
+                    else f"segregation_velocities[{a}][{b}]"
+                )
+                self._steps_for(
+                    ratio,
+                    f"duration = {self.duration!r} with dt 'auto' (dt_max = "
+                    f"{limit / safety:.3g} at {m} cells, set by {by})",
+                )
             steps = max(1, math.ceil(ratio * (1 - 1e-12)))
             return self.duration / steps, steps
         dt = float(self.dt if dt is None else dt)
@@ -351,7 +392,8 @@ class PhysicalScene(BaseModel):
         if steps < 1 or abs(steps * dt - self.duration) > STEP_TOL * self.duration:
             raise PhysicalSceneError(
                 f"dt = {dt!r} does not divide duration = {self.duration!r} into whole transitions; "
-                f"use e.g. duration = {max(steps, 1) * dt!r} or dt 'auto'")
+                f"use e.g. duration = {max(steps, 1) * dt!r} or dt 'auto'"
+            )
         nu_rate, d_rate = self.rates(m)
         with np.errstate(under="ignore"):
             nu = nu_rate * dt
@@ -359,13 +401,15 @@ class PhysicalScene(BaseModel):
         if d_rate > 0 and d == 0:
             raise PhysicalSceneError(
                 f"dispersion_coefficient: d = D dt/dx^2 underflows to 0 at dt = {dt!r} and {m} "
-                "cells; give a larger D or dt, or D = 0 for no dispersion")
+                "cells; give a larger D or dt, or D = 0 for no dispersion"
+            )
         lost = (nu_rate > 0) & (nu == 0)
         if lost.any():
             a, b = (int(i) for i in np.argwhere(lost)[0])
             raise PhysicalSceneError(
                 f"segregation_velocities[{a}][{b}]: nu = V dt/dx underflows to 0 at dt = {dt!r} "
-                f"and {m} cells; give a larger velocity or dt, or 0 for no segregation")
+                f"and {m} cells; give a larger velocity or dt, or 0 for no segregation"
+            )
         nu_max = float(nu.max())
         if d > 0.5 or nu_max > 1.0:
             a, b = (int(i) for i in np.unravel_index(np.argmax(nu), nu.shape))
@@ -373,7 +417,8 @@ class PhysicalScene(BaseModel):
                 f"dt = {dt!r} at {m} cells gives d = {d:.4g} and largest rate {nu_max:.4g} "
                 f"(from dispersion_coefficient and segregation_velocities[{a}][{b}]), not "
                 f"probabilities (d <= 0.5, rate <= 1); use dt <= {self.dt_max(m):.6g} (keeps every "
-                "probability valid) or dt 'auto'")
+                "probability valid) or dt 'auto'"
+            )
         return dt, steps
 
     def transition_duration(self, m: int | None = None) -> float:
@@ -434,10 +479,12 @@ class PhysicalScene(BaseModel):
         nu_rate, d_rate = self.rates(m)
         nu = nu_rate * dt_
         d = min(0.5, d_rate * dt_)
-        desc = (f"{self.name or 'physical scene'} at {m} cells: H = {self.height:g} "
-                f"{self.length_unit}, dx = {self.dx(m):g} {self.length_unit}, "
-                f"D = {self.dispersion_coefficient:g} {self.length_unit}^2/{self.time_unit}, "
-                f"dt = {dt_:g} {self.time_unit}")
+        desc = (
+            f"{self.name or 'physical scene'} at {m} cells: H = {self.height:g} "
+            f"{self.length_unit}, dx = {self.dx(m):g} {self.length_unit}, "
+            f"D = {self.dispersion_coefficient:g} {self.length_unit}^2/{self.time_unit}, "
+            f"dt = {dt_:g} {self.time_unit}"
+        )
         if self.description:
             desc = self.description + " -- " + desc
         return Scene(
@@ -473,17 +520,23 @@ class PhysicalScene(BaseModel):
         return replace_validated(self, changes)
 
     def __repr__(self) -> str:
-        return short_repr(self, f"height={self.height:g} {self.length_unit}, "
-                                f"cells={self.cells}, duration={self.duration:g} "
-                                f"{self.time_unit}")
+        return short_repr(
+            self,
+            f"height={self.height:g} {self.length_unit}, "
+            f"cells={self.cells}, duration={self.duration:g} "
+            f"{self.time_unit}",
+        )
 
     def _repr_html_(self) -> str:
         u, t = self.length_unit, self.time_unit
-        rows = [("components", ", ".join(self.component_names)),
-                ("bed height", f"{self.height:g} {u}"), ("cells", str(self.cells)),
-                ("dispersion coefficient D", f"{self.dispersion_coefficient:g} {u}^2/{t}"),
-                ("dt", self.dt if isinstance(self.dt, str) else f"{self.dt:g} {t}"),
-                ("duration", f"{self.duration:g} {t}")]
+        rows = [
+            ("components", ", ".join(self.component_names)),
+            ("bed height", f"{self.height:g} {u}"),
+            ("cells", str(self.cells)),
+            ("dispersion coefficient D", f"{self.dispersion_coefficient:g} {u}^2/{t}"),
+            ("dt", self.dt if isinstance(self.dt, str) else f"{self.dt:g} {t}"),
+            ("duration", f"{self.duration:g} {t}"),
+        ]
         return html_table(f"PhysicalScene {self.name or ''}".strip(), rows)
 
 
@@ -515,12 +568,15 @@ def load_physical(source: str | Path | dict[str, Any]) -> PhysicalScene:
     if not isinstance(data, dict):
         from .errors import SceneLoadError
 
-        raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}")
+        raise SceneLoadError(
+            f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"
+        )
     return PhysicalScene.model_validate(data)
 
 
-def paper_experiment(m: int = 7, *, dt: float | Literal["auto"] | None = None,
-                     duration: float = 10.0) -> PhysicalScene:
+def paper_experiment(
+    m: int = 7, *, dt: float | Literal["auto"] | None = None, duration: float = 10.0
+) -> PhysicalScene:
     """The glass-bead experiment of Mizonov et al. (2017) in physical units.
 
     ``V12 = 2.1``, ``V13 = 2.95``, ``V23 = 1.1`` cm/min, ``H = 7`` cm, layered start
@@ -536,17 +592,20 @@ def paper_experiment(m: int = 7, *, dt: float | Literal["auto"] | None = None,
         name="paper-experiment-physical",
         description="Glass beads of 2, 4 and 6 mm in a vibrated bed (Mizonov et al. 2017); "
         "D = 2 cm^2/min gives d = 0.2 at dx = 1 cm, dt = 0.1 min",
-        references=["V. Mizonov, I. Balagurov, H. Berthiaux, C. Gatumel, Particuology 31 "
-                    "(2017) 80-86"],
+        references=[
+            "V. Mizonov, I. Balagurov, H. Berthiaux, C. Gatumel, Particuology 31 (2017) 80-86"
+        ],
         components=[Component(name="fine"), Component(name="middle"), Component(name="coarse")],
         height=7.0,
         cells=m,
         dispersion_coefficient=2.0,
         segregation_velocities=[[0.0, 2.1, 2.95], [0.0, 0.0, 1.1], [0.0, 0.0, 0.0]],
         dt=dt,
-        initial_layers=[Layer(component="fine", thickness=1.0),
-                        Layer(component="middle", thickness=2.0),
-                        Layer(component="coarse", thickness=4.0)],
+        initial_layers=[
+            Layer(component="fine", thickness=1.0),
+            Layer(component="middle", thickness=2.0),
+            Layer(component="coarse", thickness=4.0),
+        ],
         duration=duration,
         time_unit="min",
         length_unit="cm",

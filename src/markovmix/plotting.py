@@ -49,9 +49,19 @@ if TYPE_CHECKING:  # pragma: no cover
     from .spec import Scene
 
 __all__ = [
-    "FIGURES", "FORMATS", "MAX_PLOT_ENTRIES", "PlottingUnavailable", "STEADY_TOL",
-    "check_plot_size", "figures", "plot_depth", "plot_profiles",
-    "plot_sigma", "plot_snapshots", "require_matplotlib", "save_figures",
+    "FIGURES",
+    "FORMATS",
+    "MAX_PLOT_ENTRIES",
+    "PlottingUnavailable",
+    "STEADY_TOL",
+    "check_plot_size",
+    "figures",
+    "plot_depth",
+    "plot_profiles",
+    "plot_sigma",
+    "plot_snapshots",
+    "require_matplotlib",
+    "save_figures",
 ]
 
 #: Names of the figures :func:`figures` makes, in order.
@@ -182,8 +192,9 @@ def _on(q: Quality) -> str:
     return "" if q.measure == "sigma" else f" on {q.measure}"
 
 
-def plot_profiles(result: Result, *, xmax: float | None = None,
-                  quality: Quality | str | None = None) -> Figure:
+def plot_profiles(
+    result: Result, *, xmax: float | None = None, quality: Quality | str | None = None
+) -> Figure:
     """Content of each component in each cell against transitions (the paper's Fig. 2).
 
     One panel per component ``a``; in it one line per cell ``j`` (1 = top) of
@@ -206,8 +217,9 @@ def plot_profiles(result: Result, *, xmax: float | None = None,
     ncols = min(N, 3)
     nrows = -(-N // ncols)
     fig = _new_figure(4.2 * ncols + 1.4, 3.4 * nrows + 0.6)
-    axes = np.atleast_1d(fig.subplots(nrows, ncols, sharex=True, sharey=True,
-                                      squeeze=False)).ravel()
+    axes = np.atleast_1d(
+        fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
+    ).ravel()
     from matplotlib import colormaps
 
     cmap = colormaps["viridis"]
@@ -220,15 +232,33 @@ def plot_profiles(result: Result, *, xmax: float | None = None,
             ax.set_visible(False)
             continue
         for j in range(m):
-            ax.plot(x, states[:, a, j], color=cell_colors[j], lw=1.4,
-                    label=f"cell {j + 1}"
-                    + (" (top)" if j == 0 else " (bottom)" if j == m - 1 else "")
-                    + ("" if result.depth is None
-                       else f", depth {result.depth[j]:.3g} {result.length_unit}"))
-        ax.axvline(_x_of(result, kopt), color="k", ls="--", lw=1.0,
-                   label=f"mixture optimum{_on(q)} ({_when(result, kopt)})" if a == 0 else None)
-        ax.axvline(_x_of(result, own[a]), color="0.45", ls=":", lw=1.4,
-                   label=f"component's own optimum{_on(q)}" if a == 0 else None)
+            ax.plot(
+                x,
+                states[:, a, j],
+                color=cell_colors[j],
+                lw=1.4,
+                label=f"cell {j + 1}"
+                + (" (top)" if j == 0 else " (bottom)" if j == m - 1 else "")
+                + (
+                    ""
+                    if result.depth is None
+                    else f", depth {result.depth[j]:.3g} {result.length_unit}"
+                ),
+            )
+        ax.axvline(
+            _x_of(result, kopt),
+            color="k",
+            ls="--",
+            lw=1.0,
+            label=f"mixture optimum{_on(q)} ({_when(result, kopt)})" if a == 0 else None,
+        )
+        ax.axvline(
+            _x_of(result, own[a]),
+            color="0.45",
+            ls=":",
+            lw=1.4,
+            label=f"component's own optimum{_on(q)}" if a == 0 else None,
+        )
         ax.set_title(f"{result.components[a]} (own optimum {_when(result, own[a])})", fontsize=10)
         ax.set_ylim(-0.02, 1.02)
         ax.set_xlim(*_xlim(x, xmax))
@@ -244,8 +274,13 @@ def plot_profiles(result: Result, *, xmax: float | None = None,
         from matplotlib.colors import BoundaryNorm, ListedColormap
 
         norm = BoundaryNorm(np.arange(0.5, m + 1.5), m)
-        cbar = fig.colorbar(ScalarMappable(norm=norm, cmap=ListedColormap(cell_colors)),
-                            ax=list(axes[:N]), location="right", shrink=0.8, pad=0.02)
+        cbar = fig.colorbar(
+            ScalarMappable(norm=norm, cmap=ListedColormap(cell_colors)),
+            ax=list(axes[:N]),
+            location="right",
+            shrink=0.8,
+            pad=0.02,
+        )
         cbar.set_ticks(np.unique(np.linspace(1, m, 6).round().astype(int)).tolist())
         cbar.set_label("cell (1 = top)")
         cbar.ax.invert_yaxis()
@@ -265,12 +300,15 @@ def _asymptote_label(result: Result, states: np.ndarray) -> str:
     change = float(np.max(np.abs(states[-1] - states[-2])))
     if change <= STEADY_TOL:
         return f"asymptote ({_when(result, K)}), {sig}"
-    return (f"last step ({_when(result, K)}), {sig}\n"
-            f"not yet steady: fractions change {change:.1e} per transition")
+    return (
+        f"last step ({_when(result, K)}), {sig}\n"
+        f"not yet steady: fractions change {change:.1e} per transition"
+    )
 
 
-def plot_snapshots(result: Result, *, at: int | None = None,
-                   quality: Quality | str | None = None) -> Figure:
+def plot_snapshots(
+    result: Result, *, at: int | None = None, quality: Quality | str | None = None
+) -> Figure:
     """The state at four moments as stacked bars per cell (the paper's Fig. 3).
 
     Panels: initial state ``S^0``; perfectly mixed state (each cell holds the
@@ -309,9 +347,16 @@ def plot_snapshots(result: Result, *, at: int | None = None,
     for ax, (title, S) in zip(axes, panels):
         left = np.zeros(m)
         for a in range(N):
-            ax.barh(cells, S[a], left=left, height=0.9 if m <= 20 else 1.0, color=colors[a],
-                    edgecolor="white", linewidth=0.6 if m <= 20 else 0.0,
-                    label=result.components[a])
+            ax.barh(
+                cells,
+                S[a],
+                left=left,
+                height=0.9 if m <= 20 else 1.0,
+                color=colors[a],
+                edgecolor="white",
+                linewidth=0.6 if m <= 20 else 0.0,
+                label=result.components[a],
+            )
             left = left + S[a]
         ax.set_title(title, fontsize=10)
         ax.set_xlim(0, 1)
@@ -324,8 +369,9 @@ def plot_snapshots(result: Result, *, at: int | None = None,
     if result.depth is not None:  # the bed's own depth scale beside the cell numbers
         dx = 2 * float(result.depth[0])
         for ax in axes[1::2]:
-            sec = ax.secondary_yaxis("right", functions=(lambda c: (c - 0.5) * dx,
-                                                         lambda z: z / dx + 0.5))
+            sec = ax.secondary_yaxis(
+                "right", functions=(lambda c: (c - 0.5) * dx, lambda z: z / dx + 0.5)
+            )
             sec.set_ylabel(f"depth ({result.length_unit})")
     for ax in axes[2:]:
         ax.set_xlabel("volume fraction in the cell")
@@ -344,8 +390,9 @@ MEASURE_LABELS = {
 }
 
 
-def plot_sigma(result: Result, *, xmax: float | None = None,
-               quality: Quality | str | None = None) -> Figure:
+def plot_sigma(
+    result: Result, *, xmax: float | None = None, quality: Quality | str | None = None
+) -> Figure:
     """Non-homogeneity against transitions (the paper's Fig. 4), optima marked.
 
     One curve per component and the whole mixture in black of the measure of
@@ -368,32 +415,58 @@ def plot_sigma(result: Result, *, xmax: float | None = None,
     sym = "σ" if name == "sigma" else name
     for a, comp in enumerate(result.components):
         k = own[comp]
-        ax.plot(x, q.values[:, a], color=colors[a], lw=1.6,
-                label=f"{comp}: {'max' if q.higher_is_better else 'min'} {q.values[k, a]:.3g} "
-                      f"at {_when(result, k)}")
-        ax.plot([_x_of(result, k)], [q.values[k, a]], "o", color=colors[a], ms=7,
-                mec="k", mew=0.8)
+        ax.plot(
+            x,
+            q.values[:, a],
+            color=colors[a],
+            lw=1.6,
+            label=f"{comp}: {'max' if q.higher_is_better else 'min'} {q.values[k, a]:.3g} "
+            f"at {_when(result, k)}",
+        )
+        ax.plot([_x_of(result, k)], [q.values[k, a]], "o", color=colors[a], ms=7, mec="k", mew=0.8)
     k = q.optimum["mixture"]
-    ax.plot(x, q.mixture, color="k", lw=2.4,
-            label=f"whole mixture: {'max' if q.higher_is_better else 'min'} {q.mixture[k]:.3g} "
-                  f"at {_when(result, k)}")
-    ax.plot([_x_of(result, k)], [q.mixture[k]], "*", color="gold", ms=16, mec="k",
-            mew=0.8, zorder=5)
+    ax.plot(
+        x,
+        q.mixture,
+        color="k",
+        lw=2.4,
+        label=f"whole mixture: {'max' if q.higher_is_better else 'min'} {q.mixture[k]:.3g} "
+        f"at {_when(result, k)}",
+    )
+    ax.plot(
+        [_x_of(result, k)], [q.mixture[k]], "*", color="gold", ms=16, mec="k", mew=0.8, zorder=5
+    )
     ax.axvline(_x_of(result, k), color="k", ls="--", lw=0.8, alpha=0.6)
-    ax.annotate(f"whole-mixture optimum, {_when(result, k)}", xy=(_x_of(result, k), 1.0),
-                xycoords=("data", "axes fraction"), xytext=(4, -14), textcoords="offset points",
-                fontsize=9, annotation_clip=True)
+    ax.annotate(
+        f"whole-mixture optimum, {_when(result, k)}",
+        xy=(_x_of(result, k), 1.0),
+        xycoords=("data", "axes fraction"),
+        xytext=(4, -14),
+        textcoords="offset points",
+        fontsize=9,
+        annotation_clip=True,
+    )
     if q.spec is not None:
         for i, (k0, k1) in enumerate(q.spec_windows or []):
-            ax.axvspan(_x_of(result, k0), _x_of(result, k1), color="tab:green", alpha=0.15,
-                       label="every component meets the spec" if i == 0 else None)
+            ax.axvspan(
+                _x_of(result, k0),
+                _x_of(result, k1),
+                color="tab:green",
+                alpha=0.15,
+                label="every component meets the spec" if i == 0 else None,
+            )
         for comp, thr in q.spec.items():
             ax.axhline(thr, color=colors[result.components.index(comp)], ls="--", lw=1.0)
     if q.compromise is not None:
         kc = q.compromise
         what = "compromise" if q.spec is not None else "weighted compromise"
-        ax.axvline(_x_of(result, kc), color="tab:green", ls="-.", lw=1.4,
-                   label=f"{what}, {_when(result, kc)}")
+        ax.axvline(
+            _x_of(result, kc),
+            color="tab:green",
+            ls="-.",
+            lw=1.4,
+            label=f"{what}, {_when(result, kc)}",
+        )
     ax.set_xlabel(xlabel)
     ax.set_ylabel(MEASURE_LABELS[name])
     ax.set_xlim(*_xlim(x, xmax))
@@ -440,13 +513,20 @@ def plot_depth(result: Result, times: list[float]) -> Figure:
         if a >= N:
             ax.set_visible(False)
             continue
-        ax.axvline(float(states[0, a].mean()), color="0.6", ls=":", lw=1.2,
-                   label="perfectly mixed" if a == 0 else None)
+        ax.axvline(
+            float(states[0, a].mean()),
+            color="0.6",
+            ls=":",
+            lw=1.2,
+            label="perfectly mixed" if a == 0 else None,
+        )
         for k, t, c in zip(ks, times, shades):
-            label = (f"t = {t:g} {result.time_unit} (k = {k})"
-                     if result.transition_duration is not None else f"k = {k}")
-            ax.plot(states[k, a], z, "o-", color=c, lw=1.4, ms=4,
-                    label=label if a == 0 else None)
+            label = (
+                f"t = {t:g} {result.time_unit} (k = {k})"
+                if result.transition_duration is not None
+                else f"k = {k}"
+            )
+            ax.plot(states[k, a], z, "o-", color=c, lw=1.4, ms=4, label=label if a == 0 else None)
         ax.set_title(result.components[a], fontsize=10)
         ax.set_xlim(-0.02, 1.02)
         ax.set_xlabel("volume fraction")
@@ -462,9 +542,15 @@ def plot_depth(result: Result, times: list[float]) -> Figure:
     return fig
 
 
-def figures(source: Result | Scene, *, steps: int | None = None, xmax: float | None = None,
-            quality: Quality | str | None = None, times: list[float] | None = None,
-            **simulate_kw: Any) -> dict[str, Figure]:
+def figures(
+    source: Result | Scene,
+    *,
+    steps: int | None = None,
+    xmax: float | None = None,
+    quality: Quality | str | None = None,
+    times: list[float] | None = None,
+    **simulate_kw: Any,
+) -> dict[str, Figure]:
     """All three figures, by name (:data:`FIGURES`), and ``"depth"`` with ``times``.
 
     ``source`` is a :class:`~markovmix.result.Result` with a state history or a
@@ -483,9 +569,11 @@ def figures(source: Result | Scene, *, steps: int | None = None, xmax: float | N
     else:
         result = simulate(source, steps=steps, store_states=True, **simulate_kw)
     q = _quality_of(result, quality)
-    figs = {"profiles": plot_profiles(result, xmax=xmax, quality=q),
-            "snapshots": plot_snapshots(result, quality=q),
-            "sigma": plot_sigma(result, xmax=xmax, quality=q)}
+    figs = {
+        "profiles": plot_profiles(result, xmax=xmax, quality=q),
+        "snapshots": plot_snapshots(result, quality=q),
+        "sigma": plot_sigma(result, xmax=xmax, quality=q),
+    }
     if times is not None:
         figs["depth"] = plot_depth(result, times)
     return figs
@@ -496,8 +584,9 @@ def _bytes_writer(data: bytes) -> Callable[[IO[Any]], object]:
     return lambda f: f.write(data)
 
 
-def save_figures(figs: dict[str, Figure], output_dir: str | Path, fmt: str = "png",
-                 *, dpi: float = 100) -> list[Path]:
+def save_figures(
+    figs: dict[str, Figure], output_dir: str | Path, fmt: str = "png", *, dpi: float = 100
+) -> list[Path]:
     """Write ``figs`` as ``output_dir/<name>.<fmt>``, all or nothing.
 
     Every figure is rendered in memory first; only then is ``output_dir``

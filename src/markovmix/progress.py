@@ -48,9 +48,18 @@ class ProgressBar:
     >>> bar.close()
     """
 
-    def __init__(self, total: int, *, stream: IO[Any] | None = None, delay: float = 1.0,
-                 width: int = 30, enabled: bool | None = None, label: str = "markovmix",
-                 interval: float = 0.1, unit: str = "transitions") -> None:
+    def __init__(
+        self,
+        total: int,
+        *,
+        stream: IO[Any] | None = None,
+        delay: float = 1.0,
+        width: int = 30,
+        enabled: bool | None = None,
+        label: str = "markovmix",
+        interval: float = 0.1,
+        unit: str = "transitions",
+    ) -> None:
         self.total = max(int(total), 0)
         self.stream = sys.stderr if stream is None else stream
         self.delay = float(delay)
@@ -105,7 +114,8 @@ class ProgressBar:
         self.close()
 
 
-def progress_bar(total: int, *, quiet: bool = False, stream: IO[Any] | None = None,
-                 delay: float = 1.0) -> ProgressBar:
+def progress_bar(
+    total: int, *, quiet: bool = False, stream: IO[Any] | None = None, delay: float = 1.0
+) -> ProgressBar:
     """The bar the CLI uses: off with ``quiet``, otherwise on only for a terminal."""
     return ProgressBar(total, stream=stream, delay=delay, enabled=False if quiet else None)

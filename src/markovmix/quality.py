@@ -60,13 +60,17 @@ def parse_assignments(text: str, option: str) -> dict[str, float]:
         name, eq, value = item.strip().rpartition("=")
         name = name.strip()
         if not eq or not name:
-            raise MarkovmixError(f"{option} {text!r}: item {item.strip()!r} is not NAME=VALUE; "
-                                 f"give e.g. {option} fine=0.05,middle=0.08")
+            raise MarkovmixError(
+                f"{option} {text!r}: item {item.strip()!r} is not NAME=VALUE; "
+                f"give e.g. {option} fine=0.05,middle=0.08"
+            )
         try:
             x = float(value)
         except ValueError:
-            raise MarkovmixError(f"{option} {text!r}: {value.strip()!r} (for {name}) is not a "
-                                 f"number; give e.g. {option} {name}=0.05") from None
+            raise MarkovmixError(
+                f"{option} {text!r}: {value.strip()!r} (for {name}) is not a "
+                f"number; give e.g. {option} {name}=0.05"
+            ) from None
         if name in out:
             raise MarkovmixError(f"{option} {text!r}: {name} is given twice; give it once")
         out[name] = x
@@ -76,33 +80,45 @@ def parse_assignments(text: str, option: str) -> dict[str, float]:
 def _check_names(values: Mapping[str, float], components: Sequence[str], option: str) -> None:
     unknown = [n for n in values if n not in components]
     if unknown:
-        raise MarkovmixError(f"{option}: unknown component(s) {unknown}; the components are "
-                             f"{list(components)}")
+        raise MarkovmixError(
+            f"{option}: unknown component(s) {unknown}; the components are {list(components)}"
+        )
 
 
-def check_spec(spec: Mapping[str, float], components: Sequence[str],
-               option: str = "spec") -> dict[str, float]:
+def check_spec(
+    spec: Mapping[str, float], components: Sequence[str], option: str = "spec"
+) -> dict[str, float]:
     """Thresholds by component name: known names, finite and ``> 0``."""
     _check_names(spec, components, option)
     if not spec:
         raise MarkovmixError(f"{option} is empty; give a threshold for at least one component")
     for name, x in spec.items():
-        if isinstance(x, bool) or not isinstance(x, (int, float, np.number)) or \
-                not (math.isfinite(x) and x > 0):
-            raise MarkovmixError(f"{option}: the threshold of {name} is {x!r}; give a finite "
-                                 f"number > 0, e.g. {name}=0.05")
+        if (
+            isinstance(x, bool)
+            or not isinstance(x, (int, float, np.number))
+            or not (math.isfinite(x) and x > 0)
+        ):
+            raise MarkovmixError(
+                f"{option}: the threshold of {name} is {x!r}; give a finite "
+                f"number > 0, e.g. {name}=0.05"
+            )
     return {n: float(spec[n]) for n in components if n in spec}
 
 
-def check_weights(weights: Mapping[str, float], components: Sequence[str],
-                  option: str = "weights") -> dict[str, float]:
+def check_weights(
+    weights: Mapping[str, float], components: Sequence[str], option: str = "weights"
+) -> dict[str, float]:
     """Weights by component name: known names, finite, ``>= 0``, not all 0."""
     _check_names(weights, components, option)
     for name, x in weights.items():
-        if isinstance(x, bool) or not isinstance(x, (int, float, np.number)) or \
-                not (math.isfinite(x) and x >= 0):
-            raise MarkovmixError(f"{option}: the weight of {name} is {x!r}; give a finite "
-                                 f"number >= 0, e.g. {name}=1")
+        if (
+            isinstance(x, bool)
+            or not isinstance(x, (int, float, np.number))
+            or not (math.isfinite(x) and x >= 0)
+        ):
+            raise MarkovmixError(
+                f"{option}: the weight of {name} is {x!r}; give a finite number >= 0, e.g. {name}=1"
+            )
     if not any(x > 0 for x in weights.values()):
         raise MarkovmixError(f"{option}: every weight is 0; give at least one positive weight")
     return {n: float(weights[n]) for n in components if n in weights}
@@ -151,8 +167,10 @@ class Quality:
     @property
     def optimum(self) -> dict[str, Any]:
         """The global optima, ``{"mixture": k, "components": {name: k}}``."""
-        return {"mixture": self.details["mixture"]["global"],
-                "components": {n: d["global"] for n, d in self.details["components"].items()}}
+        return {
+            "mixture": self.details["mixture"]["global"],
+            "components": {n: d["global"] for n, d in self.details["components"].items()},
+        }
 
     @property
     def steps(self) -> int:
@@ -178,8 +196,11 @@ class Quality:
         if self.spec is None:
             return None
         idx = [self.components.index(n) for n in self.spec]
-        return spec_ratios(self.values[:, idx], np.array(list(self.spec.values())),
-                           higher_is_better=self.higher_is_better)
+        return spec_ratios(
+            self.values[:, idx],
+            np.array(list(self.spec.values())),
+            higher_is_better=self.higher_is_better,
+        )
 
     def lines(self) -> list[str]:
         """The summary lines of this measure (see :meth:`Result.summary`)."""
@@ -201,8 +222,10 @@ class Quality:
             return s
 
         dm = self.details["mixture"]
-        out = [f"  whole mixture: {describe(dm, float(self.mixture[dm['global']]))} "
-               f"(initial {self.mixture[0]:.6g}, final {self.mixture[-1]:.6g}){tail(dm)}"]
+        out = [
+            f"  whole mixture: {describe(dm, float(self.mixture[dm['global']]))} "
+            f"(initial {self.mixture[0]:.6g}, final {self.mixture[-1]:.6g}){tail(dm)}"
+        ]
         for a, n in enumerate(self.components):
             d = self.details["components"][n]
             out.append(f"  {n}: {describe(d, float(self.values[d['global'], a]))}{tail(d)}")
@@ -217,8 +240,10 @@ class Quality:
             r = self.spec_ratios
             assert r is not None and self.compromise is not None
             worst = int(np.argmax(r[self.compromise]))
-            out.append(f"  compromise: after {self.when(self.compromise)}, worst ratio to spec "
-                       f"{r[self.compromise, worst]:.3g} ({list(self.spec)[worst]})")
+            out.append(
+                f"  compromise: after {self.when(self.compromise)}, worst ratio to spec "
+                f"{r[self.compromise, worst]:.3g} ({list(self.spec)[worst]})"
+            )
         elif self.weights is not None:
             w = ", ".join(f"{n} {x:g}" for n, x in self.weights.items())
             out.append(f"  weighted compromise ({w}): after {self.when(self.compromise or 0)}")
@@ -252,17 +277,28 @@ class Quality:
         return _html_table(self)
 
     def __repr__(self) -> str:
-        return (f"Quality(measure={self.measure!r}, optimum={self.optimum}, "
-                f"tolerance={self.tolerance:g}"
-                + (f", compromise={self.compromise}" if self.compromise is not None else "")
-                + ")")
+        return (
+            f"Quality(measure={self.measure!r}, optimum={self.optimum}, "
+            f"tolerance={self.tolerance:g}"
+            + (f", compromise={self.compromise}" if self.compromise is not None else "")
+            + ")"
+        )
 
 
-def quality(sigma: np.ndarray, means: np.ndarray, components: Sequence[str],
-            measure: str = "sigma", *, tolerance: float = DEFAULT_TOLERANCE,
-            spec: Mapping[str, float] | None = None, weights: Mapping[str, float] | None = None,
-            particles: float | None = None, transition_duration: float | None = None,
-            time_unit: str = "s", settled: bool = False) -> Quality:
+def quality(
+    sigma: np.ndarray,
+    means: np.ndarray,
+    components: Sequence[str],
+    measure: str = "sigma",
+    *,
+    tolerance: float = DEFAULT_TOLERANCE,
+    spec: Mapping[str, float] | None = None,
+    weights: Mapping[str, float] | None = None,
+    particles: float | None = None,
+    transition_duration: float | None = None,
+    time_unit: str = "s",
+    settled: bool = False,
+) -> Quality:
     """Build a :class:`Quality` from a sigma curve ``(steps+1, N)`` and the mean contents ``(N,)``.
 
     Raises
@@ -278,19 +314,25 @@ def quality(sigma: np.ndarray, means: np.ndarray, components: Sequence[str],
     except ValueError as exc:
         raise MarkovmixError(str(exc)) from None
     if n is not None and measure != "lacey":
-        raise MarkovmixError(f"particles is {particles!r} but the measure is {measure!r}; "
-                             "particles is used only by the measure 'lacey'")
+        raise MarkovmixError(
+            f"particles is {particles!r} but the measure is {measure!r}; "
+            "particles is used only by the measure 'lacey'"
+        )
     if spec is not None and weights is not None:
-        raise MarkovmixError("spec and weights were both given; the compromise is on the spec "
-                             "when there is one, so give only one of them")
+        raise MarkovmixError(
+            "spec and weights were both given; the compromise is on the spec "
+            "when there is one, so give only one of them"
+        )
     names = tuple(components)
     hib = measure in HIGHER_IS_BETTER
     values = measure_components(measure, sigma, means, n)
     mixture = measure_mixture(measure, sigma, means, n)
     details = {
         "mixture": optimum_details(mixture, tol, higher_is_better=hib),
-        "components": {nm: optimum_details(values[:, a], tol, higher_is_better=hib)
-                       for a, nm in enumerate(names)},
+        "components": {
+            nm: optimum_details(values[:, a], tol, higher_is_better=hib)
+            for a, nm in enumerate(names)
+        },
     }
     notes = []
     if measure != "sigma":
@@ -298,8 +340,10 @@ def quality(sigma: np.ndarray, means: np.ndarray, components: Sequence[str],
         for a, nm in enumerate(names):
             if len(names) > 1 and not 0 < p[a] < 1:
                 what = "absent (mean fraction 0)" if p[a] <= 0 else "alone (mean fraction 1)"
-                notes.append(f"{nm} is {what}: its {measure} is that of a perfect mixture "
-                             f"({1 if hib else 0}) at every step")
+                notes.append(
+                    f"{nm} is {what}: its {measure} is that of a perfect mixture "
+                    f"({1 if hib else 0}) at every step"
+                )
     sp = wt = windows = comp = None
     if spec is not None:
         sp = check_spec(spec, names)
@@ -311,19 +355,34 @@ def quality(sigma: np.ndarray, means: np.ndarray, components: Sequence[str],
         wt = check_weights(weights, names)
         w = np.array([wt.get(nm, 0.0) for nm in names])
         comp = weighted_compromise(values, w, higher_is_better=hib)
-    return Quality(measure=measure, components=names, values=values, mixture=mixture,
-                   higher_is_better=hib, tolerance=tol, details=details, spec=sp, weights=wt,
-                   spec_windows=windows, compromise=comp,
-                   transition_duration=transition_duration, time_unit=time_unit,
-                   particles=n, notes=tuple(notes), settled=settled)
+    return Quality(
+        measure=measure,
+        components=names,
+        values=values,
+        mixture=mixture,
+        higher_is_better=hib,
+        tolerance=tol,
+        details=details,
+        spec=sp,
+        weights=wt,
+        spec_windows=windows,
+        compromise=comp,
+        transition_duration=transition_duration,
+        time_unit=time_unit,
+        particles=n,
+        notes=tuple(notes),
+        settled=settled,
+    )
 
 
 def _html_table(q: Quality) -> str:
     """An HTML table of the optima of ``q`` (one row per curve)."""
     e = html.escape
     best = "max" if q.higher_is_better else "min"
-    rows = [f"<tr><th>curve</th><th>optimum</th><th>first local</th><th>{e(q.measure)} {best}"
-            f"</th><th>within {100 * q.tolerance:g} %</th><th></th></tr>"]
+    rows = [
+        f"<tr><th>curve</th><th>optimum</th><th>first local</th><th>{e(q.measure)} {best}"
+        f"</th><th>within {100 * q.tolerance:g} %</th><th></th></tr>"
+    ]
     curves = [("whole mixture", q.details["mixture"], q.mixture)]
     curves += [(n, q.details["components"][n], q.values[:, a]) for a, n in enumerate(q.components)]
     for name, d, c in curves:
@@ -332,9 +391,10 @@ def _html_table(q: Quality) -> str:
             f"<td>{e(q.when(d['first_local']))}</td><td>{float(c[d['global']]):.6g}</td>"
             f"<td>{e(q._span(d['window']))}</td>"
             f"<td>{e(SETTLED_NOTE if q.settled else AT_END_NOTE) if d['at_end'] else ''}"
-            "</td></tr>")
+            "</td></tr>"
+        )
     table = "<table>" + "".join(rows) + "</table>"
-    extra = [line.strip() for line in q.lines()[1 + len(q.components):]]
+    extra = [line.strip() for line in q.lines()[1 + len(q.components) :]]
     if extra:
         table += "<p>" + "<br>".join(e(x) for x in extra) + "</p>"
     return table

@@ -73,10 +73,15 @@ class Result:
             return np.asarray(self.means, dtype=float)
         return np.asarray(self.final_state, dtype=float).mean(axis=1)
 
-    def measure(self, name: str = "sigma", *, tolerance: float = DEFAULT_TOLERANCE,
-                spec: Mapping[str, float] | None = None,
-                weights: Mapping[str, float] | None = None,
-                particles: float | None = None) -> Quality:
+    def measure(
+        self,
+        name: str = "sigma",
+        *,
+        tolerance: float = DEFAULT_TOLERANCE,
+        spec: Mapping[str, float] | None = None,
+        weights: Mapping[str, float] | None = None,
+        particles: float | None = None,
+    ) -> Quality:
         """The run seen through a measure of mixing quality, with its optima.
 
         Parameters
@@ -95,10 +100,19 @@ class Result:
         MarkovmixError
             An unknown measure or component, or a value out of range.
         """
-        return quality(self.sigma, self.mean_fractions, self.components, name,
-                       tolerance=tolerance, spec=spec, weights=weights, particles=particles,
-                       transition_duration=self.transition_duration, time_unit=self.time_unit,
-                       settled=self.settled)
+        return quality(
+            self.sigma,
+            self.mean_fractions,
+            self.components,
+            name,
+            tolerance=tolerance,
+            spec=spec,
+            weights=weights,
+            particles=particles,
+            transition_duration=self.transition_duration,
+            time_unit=self.time_unit,
+            settled=self.settled,
+        )
 
     @property
     def optimum_mixture(self) -> int:
@@ -109,8 +123,10 @@ class Result:
     @property
     def optimum_components(self) -> dict[str, int]:
         """Per component: transitions after which its own sigma is smallest."""
-        return {n: int(optimum_details(self.sigma[:, a])["global"])
-                for a, n in enumerate(self.components)}
+        return {
+            n: int(optimum_details(self.sigma[:, a])["global"])
+            for a, n in enumerate(self.components)
+        }
 
     @property
     def optimum(self) -> dict[str, Any]:
@@ -136,8 +152,10 @@ class Result:
         k = round(t / dt) if math.isfinite(t) else -1
         if not 0 <= k <= self.steps:
             unit = "transitions" if self.transition_duration is None else self.time_unit
-            raise MarkovmixError(f"time {t!r} is outside the run (0 to {self.steps * dt:g} "
-                                 f"{unit}); give a time inside it or run longer")
+            raise MarkovmixError(
+                f"time {t!r} is outside the run (0 to {self.steps * dt:g} "
+                f"{unit}); give a time inside it or run longer"
+            )
         return int(k)
 
     def to_dict(self, quality: Quality | None = None) -> dict[str, Any]:
@@ -187,8 +205,10 @@ class Result:
         return to_xarray(self)
 
     def _header(self) -> str:
-        return (f"scene {self.scene}: {len(self.components)} components, "
-                f"{self.final_state.shape[1]} cells, {self.steps} transitions")
+        return (
+            f"scene {self.scene}: {len(self.components)} components, "
+            f"{self.final_state.shape[1]} cells, {self.steps} transitions"
+        )
 
     def summary(self, quality: Quality | None = None) -> str:
         """A few lines for a human: on ``quality``'s measure (default: sigma), the optimum
@@ -200,13 +220,14 @@ class Result:
         return "\n".join(lines)
 
     def __repr__(self) -> str:
-        return (f"<Result {self.scene!r}: {len(self.components)} components, "
-                f"{self.final_state.shape[1]} cells, {self.steps} transitions, "
-                f"optimum {self.optimum_mixture}>")
+        return (
+            f"<Result {self.scene!r}: {len(self.components)} components, "
+            f"{self.final_state.shape[1]} cells, {self.steps} transitions, "
+            f"optimum {self.optimum_mixture}>"
+        )
 
     def _repr_html_(self) -> str:
         import html
 
         notes = "".join(f"<br>note: {html.escape(n)}" for n in self.notes)
-        return (f"<p><b>{html.escape(self._header())}</b>{notes}</p>"
-                + self.measure()._repr_html_())
+        return f"<p><b>{html.escape(self._header())}</b>{notes}</p>" + self.measure()._repr_html_()

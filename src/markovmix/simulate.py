@@ -57,14 +57,16 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
         backend=run.backend,
         # the chain keeps each component's volume, so the initial means are the means
         means=c.state.sum(axis=1) / c.state.shape[1],
-        depth=None if c.height is None else
-        (np.arange(c.state.shape[-1]) + 0.5) * (c.height / c.state.shape[-1]),
+        depth=None
+        if c.height is None
+        else (np.arange(c.state.shape[-1]) + 0.5) * (c.height / c.state.shape[-1]),
         length_unit=c.length_unit,
     )
 
 
-def settling_steps(scene: Scene, *, substeps: Substeps = 1, tol: float = SETTLE_TOL,
-                   backend: str = "auto") -> tuple[int, bool, str]:
+def settling_steps(
+    scene: Scene, *, substeps: Substeps = 1, tol: float = SETTLE_TOL, backend: str = "auto"
+) -> tuple[int, bool, str]:
     """Transitions after which ``scene`` has settled: what ``steps="auto"`` runs.
 
     The target is the chain's steady state (:func:`markovmix.steady.solve_steady`, at the
@@ -88,8 +90,9 @@ def settling_steps(scene: Scene, *, substeps: Substeps = 1, tol: float = SETTLE_
     except SteadyStateError:
         target = None
         how = f"changing by less than {tol:g} over a chunk of transitions (no steady state)"
-    k, ok = settle(c.state[None], c.nu[None], np.array([c.d]), target, tol=tol, substeps=n,
-                   backend=backend)
+    k, ok = settle(
+        c.state[None], c.nu[None], np.array([c.d]), target, tol=tol, substeps=n, backend=backend
+    )
     if not ok:
         return k, False, f"steps auto: not settled after {k} transitions; the run stops there"
     return k, True, f"steps auto: {k} transitions, every fraction {how}"
@@ -134,13 +137,23 @@ def simulate(
         steps, ok, note = settling_steps(scene, substeps=substeps, backend=backend)
         settled = (ok, note)
     k = c.steps if steps is None else _check_steps(steps)
-    check_run(k, *c.state.shape, store_states=store_states,
-              transition_duration=c.transition_duration)
+    check_run(
+        k, *c.state.shape, store_states=store_states, transition_duration=c.transition_duration
+    )
     n = resolve_substeps(c.bound, substeps)
-    run = march(c.state[None], c.nu[None], np.array([c.d]), k, substeps=n,
-                observe=Observe(states="all" if store_states else None),
-                check=c.bound / n > 1.0, progress=progress, names=c.names, backend=backend,
-                rule=c.rule)
+    run = march(
+        c.state[None],
+        c.nu[None],
+        np.array([c.d]),
+        k,
+        substeps=n,
+        observe=Observe(states="all" if store_states else None),
+        check=c.bound / n > 1.0,
+        progress=progress,
+        names=c.names,
+        backend=backend,
+        rule=c.rule,
+    )
     result = _result(c, k, run, 0)
     return result if settled is None else result.with_settling(*settled)
 
@@ -171,16 +184,29 @@ def simulate_batch(
         )
     rules = sorted({c.rule for c in cs})
     if len(rules) != 1:
-        raise MarkovmixError(f"a batch needs scenes of one rule; got rules {rules}: run each "
-                             "rule as its own batch")
+        raise MarkovmixError(
+            f"a batch needs scenes of one rule; got rules {rules}: run each rule as its own batch"
+        )
     k = max(c.steps for c in cs) if steps is None else _check_steps(steps)
-    check_run(k, *cs[0].state.shape, batch=len(cs), store_states=store_states,
-              transition_duration=max(c.transition_duration or 0.0 for c in cs) or None)
+    check_run(
+        k,
+        *cs[0].state.shape,
+        batch=len(cs),
+        store_states=store_states,
+        transition_duration=max(c.transition_duration or 0.0 for c in cs) or None,
+    )
     n = resolve_substeps(max(c.bound for c in cs), substeps)
-    run = march(np.stack([c.state for c in cs]), np.stack([c.nu for c in cs]),
-                np.array([c.d for c in cs]), k, substeps=n,
-                observe=Observe(states="all" if store_states else None), progress=progress,
-                backend=backend, rule=rules[0])
+    run = march(
+        np.stack([c.state for c in cs]),
+        np.stack([c.nu for c in cs]),
+        np.array([c.d for c in cs]),
+        k,
+        substeps=n,
+        observe=Observe(states="all" if store_states else None),
+        progress=progress,
+        backend=backend,
+        rule=rules[0],
+    )
     return [_result(c, k, run, i) for i, c in enumerate(cs)]
 
 

@@ -64,8 +64,9 @@ def plain_values(data: Any) -> Any:
     return {k: plain(v) for k, v in data.items()}
 
 
-def segregation_matrix_problems(M: list[list[float]], components: list[Any] | None,
-                                what: str, upper: float | None) -> list[str]:
+def segregation_matrix_problems(
+    M: list[list[float]], components: list[Any] | None, what: str, upper: float | None
+) -> list[str]:
     """Problems of an N x N segregation matrix (rates or velocities), one string each.
 
     Entries must be finite, ``>= 0`` (and ``<= upper`` when given) and zero on and below
@@ -175,16 +176,20 @@ class Scene(BaseModel):
         description="Height of the bed (optional; a physical scene sets it); results then "
         "carry the depth of each cell's centre.",
     )
-    length_unit: str | None = Field(default=None, min_length=1, max_length=20,
-                                    examples=["cm"],
-                                    description="Unit of bed_height (default with a bed "
-                                    "height: m).")
+    length_unit: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=20,
+        examples=["cm"],
+        description="Unit of bed_height (default with a bed height: m).",
+    )
     rule: Literal["proportional", "pairwise"] = Field(
         default="proportional",
         description="Exchange rule: 'proportional' (the paper's two-stage fill, default) or "
         "'pairwise' (each volume of a sinking into b lifts the same volume of b; "
         "docs/model.md).",
-        examples=["proportional"])
+        examples=["proportional"],
+    )
 
     # -- field checks; each reports at its own location so that all problems
     #    of a file are reported at once -----------------------------------
@@ -207,7 +212,8 @@ class Scene(BaseModel):
             raise ValueError(
                 f"transition_duration is {v!r}: the time of transition {MAX_STEPS} would "
                 f"overflow to infinity; give a duration below {_MAX_DURATION:.3g} (a larger "
-                "time_unit makes the number smaller)")
+                "time_unit makes the number smaller)"
+            )
         return v
 
     @field_validator("segregation_rates")
@@ -233,8 +239,9 @@ class Scene(BaseModel):
             raise ValueError("rows are empty; give at least one cell")
         for a, row in enumerate(v):
             if len(row) != m:
-                problems.append(f"row {a} has {len(row)} cells but row 0 has {m}; "
-                                "rows must be equally long")
+                problems.append(
+                    f"row {a} has {len(row)} cells but row 0 has {m}; rows must be equally long"
+                )
         if problems:
             raise ValueError("; ".join(cap_problems(problems)))
         found = Problems()
@@ -259,8 +266,10 @@ class Scene(BaseModel):
     @model_validator(mode="after")
     def _geometry(self) -> Scene:
         if self.bed_height is None and self.length_unit is not None:
-            raise ValueError("length_unit is only used with bed_height; give the bed height "
-                             "or remove length_unit")
+            raise ValueError(
+                "length_unit is only used with bed_height; give the bed height "
+                "or remove length_unit"
+            )
         return self
 
     # -- conveniences ------------------------------------------------------
@@ -297,18 +306,27 @@ class Scene(BaseModel):
         return replace_validated(self, changes)
 
     def __repr__(self) -> str:
-        return short_repr(self, f"cells={self.n_cells}, dispersion={self.dispersion:g}, "
-                                f"steps={self.steps}")
+        return short_repr(
+            self, f"cells={self.n_cells}, dispersion={self.dispersion:g}, steps={self.steps}"
+        )
 
     def _repr_html_(self) -> str:
-        rows = [("components", ", ".join(self.component_names)), ("cells", str(self.n_cells)),
-                ("dispersion d", f"{self.dispersion:g}"),
-                ("segregation rates", "; ".join(
+        rows = [
+            ("components", ", ".join(self.component_names)),
+            ("cells", str(self.n_cells)),
+            ("dispersion d", f"{self.dispersion:g}"),
+            (
+                "segregation rates",
+                "; ".join(
                     f"{a} into {b}: {self.segregation_rates[i][j]:g}"
                     for i, a in enumerate(self.component_names)
                     for j, b in enumerate(self.component_names)
-                    if self.segregation_rates[i][j] != 0) or "none"),
-                ("steps", str(self.steps))]
+                    if self.segregation_rates[i][j] != 0
+                )
+                or "none",
+            ),
+            ("steps", str(self.steps)),
+        ]
         if self.transition_duration is not None:
             rows.append(("transition duration", f"{self.transition_duration:g} {self.time_unit}"))
         if self.bed_height is not None:
@@ -323,14 +341,16 @@ def replace_validated(model: BaseModel, changes: dict[str, Any]) -> Any:
 
 def short_repr(model: Any, rest: str) -> str:
     """``Scene('name', components=[...], ...)``: a line, not the whole state."""
-    return (f"{type(model).__name__}({model.name!r}, components={model.component_names}, "
-            f"{rest})")
+    return f"{type(model).__name__}({model.name!r}, components={model.component_names}, {rest})"
 
 
 def html_table(title: str, rows: list[tuple[str, str]]) -> str:
     """A small two-column HTML table for a notebook, values escaped."""
     import html
 
-    body = "".join(f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
-                   f"<td style='text-align:left'>{html.escape(v)}</td></tr>" for k, v in rows)
+    body = "".join(
+        f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
+        f"<td style='text-align:left'>{html.escape(v)}</td></tr>"
+        for k, v in rows
+    )
     return f"<b>{html.escape(title)}</b><table>{body}</table>"

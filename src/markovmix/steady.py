@@ -113,8 +113,9 @@ def sorted_layering(totals: np.ndarray, m: int) -> np.ndarray:
     return S / S.sum(axis=0)
 
 
-def _problem(scene: Scene | PhysicalScene, model: Model, substeps: int
-             ) -> tuple[np.ndarray, np.ndarray, float]:
+def _problem(
+    scene: Scene | PhysicalScene, model: Model, substeps: int
+) -> tuple[np.ndarray, np.ndarray, float]:
     # a physical scene's rule goes to the chain's Scene in to_scene, so it is read there
     if isinstance(scene, PhysicalScene):
         if model == "continuous":
@@ -127,9 +128,17 @@ def _problem(scene: Scene | PhysicalScene, model: Model, substeps: int
     return S0, np.array(scene.segregation_rates, dtype=float) / n, float(scene.dispersion) / n
 
 
-def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
-                 tol: float = 1e-13, max_iter: int = 60, warmup: int = 200,
-                 backend: str = "auto", scheme: str = "upwind") -> np.ndarray:
+def steady_state(
+    scene: Scene | PhysicalScene,
+    *,
+    model: Model = "chain",
+    substeps: int = 1,
+    tol: float = 1e-13,
+    max_iter: int = 60,
+    warmup: int = 200,
+    backend: str = "auto",
+    scheme: str = "upwind",
+) -> np.ndarray:
     """The asymptotic state ``(N, m)`` of ``scene`` (see the module docstring).
 
     Parameters
@@ -155,13 +164,29 @@ def steady_state(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
         or ``d`` and the rates are too small (below :data:`MIN_CERTIFIABLE_RATE`) for a
         residual to certify the answer.
     """
-    return solve_steady(scene, model=model, substeps=substeps, tol=tol, max_iter=max_iter,
-                        warmup=warmup, backend=backend, scheme=scheme).state
+    return solve_steady(
+        scene,
+        model=model,
+        substeps=substeps,
+        tol=tol,
+        max_iter=max_iter,
+        warmup=warmup,
+        backend=backend,
+        scheme=scheme,
+    ).state
 
 
-def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", substeps: int = 1,
-                 tol: float = 1e-13, max_iter: int = 60, warmup: int = 200,
-                 backend: str = "auto", scheme: str = "upwind") -> SteadyResult:
+def solve_steady(
+    scene: Scene | PhysicalScene,
+    *,
+    model: Model = "chain",
+    substeps: int = 1,
+    tol: float = 1e-13,
+    max_iter: int = 60,
+    warmup: int = 200,
+    backend: str = "auto",
+    scheme: str = "upwind",
+) -> SteadyResult:
     """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics.
 
     ``scene`` may also be what :func:`~markovmix.loaders.as_scene` takes (a built-in name, a
@@ -174,19 +199,38 @@ def solve_steady(scene: Scene | PhysicalScene, *, model: Model = "chain", subste
     if not isinstance(scene, PhysicalScene):  # a physical scene keeps its rates per unit time
         scene = as_scene(scene)
     S0, nu, d = _problem(scene, model, substeps)
-    return solve_steady_arrays(S0, nu, d, model=model, tol=tol, max_iter=max_iter,
-                               warmup=warmup, backend=backend, rule=scene.rule, scheme=scheme)
+    return solve_steady_arrays(
+        S0,
+        nu,
+        d,
+        model=model,
+        tol=tol,
+        max_iter=max_iter,
+        warmup=warmup,
+        backend=backend,
+        rule=scene.rule,
+        scheme=scheme,
+    )
 
 
 def _check_scheme(scheme: str, model: str) -> None:
     check_scheme(scheme)
     if scheme != "upwind" and model != "continuous":
-        raise MarkovmixError(f"scheme is {scheme!r} with model {model!r}: the chain is its own "
-                             "scheme (upwind); use model 'continuous' for another scheme")
+        raise MarkovmixError(
+            f"scheme is {scheme!r} with model {model!r}: the chain is its own "
+            "scheme (upwind); use model 'continuous' for another scheme"
+        )
 
 
-def _residual_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str,
-                 rule: str = "proportional", scheme: str = "upwind") -> float:
+def _residual_of(
+    S: np.ndarray,
+    nu: np.ndarray,
+    d: float,
+    lift: np.ndarray,
+    model: str,
+    rule: str = "proportional",
+    scheme: str = "upwind",
+) -> float:
     if S.shape[1] < 2:
         return 0.0
     if model == "chain":
@@ -197,18 +241,28 @@ def _residual_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, mode
     return float(np.abs(dS).max() / scale)
 
 
-def _flux_of(S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str,
-             rule: str, scheme: str) -> np.ndarray:
+def _flux_of(
+    S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str, rule: str, scheme: str
+) -> np.ndarray:
     """``G`` whose zero is the steady state: the chain's transfer or the continuous rate."""
     if model == "chain":
         return interface_flux(S, nu, d, lift, True, rule)
     return interface_rate(S, nu, d, lift, rule, scheme)
 
 
-def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Model = "chain",
-                        tol: float = 1e-13, max_iter: int = 60,
-                        warmup: int = 200, backend: str = "auto",
-                        rule: str = "proportional", scheme: str = "upwind") -> SteadyResult:
+def solve_steady_arrays(
+    S0: np.ndarray,
+    nu: np.ndarray,
+    d: float,
+    *,
+    model: Model = "chain",
+    tol: float = 1e-13,
+    max_iter: int = 60,
+    warmup: int = 200,
+    backend: str = "auto",
+    rule: str = "proportional",
+    scheme: str = "upwind",
+) -> SteadyResult:
     """Array-level steady state from the initial state ``S0`` (N, m), rates ``nu``, ``d``
     (probabilities per transition; per unit time for ``model="continuous"``), exchange
     ``rule`` and (continuous model) ``scheme``."""
@@ -221,22 +275,34 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     totals = S0.sum(axis=1)
     present = np.flatnonzero(totals > 0)
     if m == 1 or present.size <= 1:
-        return SteadyResult(S0.copy(), _residual_of(S0, nu, d, lift, model, rule, scheme), 0, 0,
-                            "trivial", model)
+        return SteadyResult(
+            S0.copy(), _residual_of(S0, nu, d, lift, model, rule, scheme), 0, 0, "trivial", model
+        )
     if d == 0:
         sub = nu[np.ix_(present, present)]
-        missing = [(int(present[a]), int(present[b])) for a in range(present.size)
-                   for b in range(a + 1, present.size) if sub[a, b] <= 0]
+        missing = [
+            (int(present[a]), int(present[b]))
+            for a in range(present.size)
+            for b in range(a + 1, present.size)
+            if sub[a, b] <= 0
+        ]
         if missing:
             a, b = missing[0]
             raise SteadyStateError(
                 f"d = 0 and the rate nu[{a}][{b}] between present components {a} and {b} is 0: "
                 "without dispersion this pair never separates, so the asymptote depends on the "
                 "whole path and not on the volumes alone; march instead (simulate with many "
-                "steps)")
+                "steps)"
+            )
         S = sorted_layering(totals, m)
-        return SteadyResult(S, _residual_of(S, nu, d, lift, model, rule, scheme), 0, 0,
-                            "sorted layering (d = 0)", model)
+        return SteadyResult(
+            S,
+            _residual_of(S, nu, d, lift, model, rule, scheme),
+            0,
+            0,
+            "sorted layering (d = 0)",
+            model,
+        )
 
     e = int(present[np.argmax(totals[present])])
     free = np.array([a for a in present if a != e])
@@ -251,7 +317,8 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
             f"d and the largest segregation rate are at most {scale:.3g}, below "
             f"{MIN_CERTIFIABLE_RATE:g}: the fluxes are then too close to underflow for a "
             "steady state to be certified; use rates per a longer transition (or per unit "
-            "time with model='continuous' and a larger time unit), or march the scene")
+            "time with model='continuous' and a larger time unit), or march the scene"
+        )
 
     def full(x: np.ndarray) -> np.ndarray:
         S = np.zeros((n, m), dtype=x.dtype)
@@ -285,16 +352,19 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
         X = np.repeat(x[None].astype(complex), groups * k, axis=0)
         for a in range(k):
             for r in range(groups):
-                X[groups * a + r, a * m + r:(a + 1) * m:groups] += 1j * h
+                X[groups * a + r, a * m + r : (a + 1) * m : groups] += 1j * h
         S = np.stack([full(xx) for xx in X])
         # (groups k, k, m-1)
         dG = _flux_of(S, nu, d, lift, model, rule, scheme)[:, free].imag / h / scale
         a_col, c = cols_c // m, cols_c % m
         vals = dG[groups * a_col + c % groups, rows_c // (m - 1), rows_c % (m - 1)]
         return sparse.csc_matrix(
-            (np.concatenate([vals, np.ones(k * m)]),
-             (np.concatenate([rows_c, vol_rows]), np.concatenate([cols_c, vol_cols]))),
-            shape=(k * m, k * m))
+            (
+                np.concatenate([vals, np.ones(k * m)]),
+                (np.concatenate([rows_c, vol_rows]), np.concatenate([cols_c, vol_cols])),
+            ),
+            shape=(k * m, k * m),
+        )
 
     S = S0.copy()
     marched = 0
@@ -305,8 +375,9 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
     nu_w, d_w = nu[None] * tau, np.array([d * tau])
     for _attempt in range(4):
         # march `budget` more transitions of the chain for the initial guess
-        S = march(S[None], nu_w, d_w, budget, observe=Observe(sigma=False),
-                  backend=backend, rule=rule).final[0]
+        S = march(
+            S[None], nu_w, d_w, budget, observe=Observe(sigma=False), backend=backend, rule=rule
+        ).final[0]
         marched += budget
         x = S[free].reshape(-1).copy()
         r = residual(x)
@@ -335,23 +406,38 @@ def solve_steady_arrays(S0: np.ndarray, nu: np.ndarray, d: float, *, model: Mode
             if Sx.min() >= -1e-12:
                 Sx = np.clip(Sx, 0.0, None)
                 Sx /= Sx.sum(axis=0)
-                return SteadyResult(Sx, _residual_of(Sx, nu, d, lift, model, rule, scheme), it,
-                                    marched, "newton", model)
+                return SteadyResult(
+                    Sx,
+                    _residual_of(Sx, nu, d, lift, model, rule, scheme),
+                    it,
+                    marched,
+                    "newton",
+                    model,
+                )
         budget = max(4 * budget, 200)  # a root outside [0, 1] or no convergence: march on
     raise SteadyStateError(
         f"Newton did not converge to a steady state (residual {rn:.3g} > tol {tol:g} after "
-        f"{marched} warm-up transitions); try a larger warmup, a looser tol, or march the scene")
+        f"{marched} warm-up transitions); try a larger warmup, a looser tol, or march the scene"
+    )
 
 
-def steady_report(scene: Scene, *, model: Model = "chain", substeps: int | str = 1,
-                  backend: str = "auto", scheme: str = "upwind") -> tuple[dict, str]:
+def steady_report(
+    scene: Scene,
+    *,
+    model: Model = "chain",
+    substeps: int | str = 1,
+    backend: str = "auto",
+    scheme: str = "upwind",
+) -> tuple[dict, str]:
     """What ``markovmix steady`` writes and prints: ``(json_dict, summary_text)``.
 
     ``substeps`` may be ``"auto"`` (as many as the validity bound needs, as in
     :func:`markovmix.simulate.simulate`). The dict has the key ``state`` (N x m).
     """
-    n = resolve_substeps(float(validity_bound(np.array(scene.segregation_rates, dtype=float),
-                                              scene.dispersion)), substeps)
+    n = resolve_substeps(
+        float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion)),
+        substeps,
+    )
     r = solve_steady(scene, model=model, substeps=n, backend=backend, scheme=scheme)
     sig = sigma(r.state)
     names = scene.component_names
@@ -370,15 +456,19 @@ def steady_report(scene: Scene, *, model: Model = "chain", substeps: int | str =
         "iterations": r.iterations,
         "warmup": r.warmup,
     }
-    lines = [f"scene {data['scene']}: steady state of the {r.model} model "
-             + (f"({scheme} scheme) " if r.model == "continuous" else "")
-             + f"({len(names)} components, {r.state.shape[1]} cells"
-             + (", pairwise rule" if scene.rule == "pairwise" else "")
-             + (f", {n} substeps" if n != 1 else "") + ")",
-             f"  {r.method}: {r.iterations} iterations after {r.warmup} warm-up transitions, "
-             f"residual {r.residual:.3g}",
-             f"  whole mixture: sigma {data['sigma_mixture']:.6g}"]
+    lines = [
+        f"scene {data['scene']}: steady state of the {r.model} model "
+        + (f"({scheme} scheme) " if r.model == "continuous" else "")
+        + f"({len(names)} components, {r.state.shape[1]} cells"
+        + (", pairwise rule" if scene.rule == "pairwise" else "")
+        + (f", {n} substeps" if n != 1 else "")
+        + ")",
+        f"  {r.method}: {r.iterations} iterations after {r.warmup} warm-up transitions, "
+        f"residual {r.residual:.3g}",
+        f"  whole mixture: sigma {data['sigma_mixture']:.6g}",
+    ]
     for a, name in enumerate(names):
-        lines.append(f"  {name}: sigma {sig[a]:.6g}, top {r.state[a, 0]:.6g}, "
-                     f"bottom {r.state[a, -1]:.6g}")
+        lines.append(
+            f"  {name}: sigma {sig[a]:.6g}, top {r.state[a, 0]:.6g}, bottom {r.state[a, -1]:.6g}"
+        )
     return data, "\n".join(lines)

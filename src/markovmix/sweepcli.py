@@ -28,6 +28,7 @@ def _type(parse: Any) -> Any:
             return parse(text)
         except MarkovmixError as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
+
     return f
 
 
@@ -37,10 +38,12 @@ def _count(what: str, low: int = 1) -> Any:
             n = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"{text!r} is not a whole number; give {what}") from None
+                f"{text!r} is not a whole number; give {what}"
+            ) from None
         if n < low:
             raise argparse.ArgumentTypeError(f"{n} is below {low}; give {what}")
         return n
+
     return parse
 
 
@@ -48,8 +51,9 @@ def _seed(text: str) -> int:
     try:
         n = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number; give a seed "
-                                         "such as 1") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a whole number; give a seed such as 1"
+        ) from None
     if not 0 <= n < 2**63:
         raise argparse.ArgumentTypeError(f"{n} is not a seed in 0 to 2^63 - 1")
     return n
@@ -69,12 +73,14 @@ def _repeats(text: str) -> list[int]:
             a, b = 1, int(text)
             ends = [b]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not K, A..B or a,b,c (whole numbers); "
-                                         "give e.g. 3 for 1, 2, 3") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not K, A..B or a,b,c (whole numbers); give e.g. 3 for 1, 2, 3"
+        ) from None
     # bounds before the list is built: 10**18 repeats must be refused, not allocated
     if not ends or min(ends) < 1 or max(ends) > MAX_REPEATS:
-        raise argparse.ArgumentTypeError(f"{text!r}: repeats must be whole numbers in 1.."
-                                         f"{MAX_REPEATS}; give e.g. 3 for 1, 2, 3")
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: repeats must be whole numbers in 1..{MAX_REPEATS}; give e.g. 3 for 1, 2, 3"
+        )
     ks = ends if "," in text else list(range(a, b + 1))
     if not ks:
         raise argparse.ArgumentTypeError(f"{text!r} is an empty range; give A..B with A <= B")
@@ -94,33 +100,74 @@ def _time(text: str) -> float:
 def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
 
     p.add_argument("scene", metavar="SCENE")
-    p.add_argument("--vary", action="append", type=_type(parse_vary), default=[],
-                   required=vary_required, metavar="FIELD=START:STOP:COUNT|FIELD=a,b,c",
-                   help="a numeric field and its values (repeatable; several span a grid): "
-                        "dispersion, segregation_rates[0][2] (or [fine][coarse]), steps, "
-                        "transition_duration; for a physical scene height, cells, "
-                        "dispersion_coefficient, segregation_velocities[a][b], "
-                        "initial_layers[i] (a layer's thickness), duration, dt")
-    p.add_argument("--measure", choices=MEASURES, default="sigma",
-                   help="the measure of the optima and best values (default sigma)")
-    p.add_argument("--spec", type=_type(lambda t: parse_assignments(t, "--spec")), default=None,
-                   metavar="NAME=X,...", help="thresholds per component on the measure; "
-                   "adds the compromise")
-    p.add_argument("--particles", type=particles_arg, default=None, metavar="N",
-                   help="with --measure lacey: particles per cell")
-    p.add_argument("--substeps", type=substeps_arg, default=1,
-                   help="substeps per transition for every member ('auto': as many as each "
-                        "member's validity needs)")
+    p.add_argument(
+        "--vary",
+        action="append",
+        type=_type(parse_vary),
+        default=[],
+        required=vary_required,
+        metavar="FIELD=START:STOP:COUNT|FIELD=a,b,c",
+        help="a numeric field and its values (repeatable; several span a grid): "
+        "dispersion, segregation_rates[0][2] (or [fine][coarse]), steps, "
+        "transition_duration; for a physical scene height, cells, "
+        "dispersion_coefficient, segregation_velocities[a][b], "
+        "initial_layers[i] (a layer's thickness), duration, dt",
+    )
+    p.add_argument(
+        "--measure",
+        choices=MEASURES,
+        default="sigma",
+        help="the measure of the optima and best values (default sigma)",
+    )
+    p.add_argument(
+        "--spec",
+        type=_type(lambda t: parse_assignments(t, "--spec")),
+        default=None,
+        metavar="NAME=X,...",
+        help="thresholds per component on the measure; adds the compromise",
+    )
+    p.add_argument(
+        "--particles",
+        type=particles_arg,
+        default=None,
+        metavar="N",
+        help="with --measure lacey: particles per cell",
+    )
+    p.add_argument(
+        "--substeps",
+        type=substeps_arg,
+        default=1,
+        help="substeps per transition for every member ('auto': as many as each "
+        "member's validity needs)",
+    )
     g = p.add_argument_group("where the members run")
-    g.add_argument("--workers", type=_count("a number of processes >= 1"), default=None,
-                   metavar="N", help="run the chunks on a pool of N processes")
-    g.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                   help="run the chunks on the dask.distributed cluster at ADDRESS (e.g. "
-                        "tcp://10.0.0.5:8786; needs pip install 'markovmix[dask]')")
-    g.add_argument("--chunk", type=_count("members per task >= 1"), default=DEFAULT_CHUNK,
-                   metavar="M", help=f"members per task (default {DEFAULT_CHUNK})")
-    p.add_argument("--quiet", "-q", action="store_true",
-                   help="print nothing but errors (no summary, no progress bar)")
+    g.add_argument(
+        "--workers",
+        type=_count("a number of processes >= 1"),
+        default=None,
+        metavar="N",
+        help="run the chunks on a pool of N processes",
+    )
+    g.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the chunks on the dask.distributed cluster at ADDRESS (e.g. "
+        "tcp://10.0.0.5:8786; needs pip install 'markovmix[dask]')",
+    )
+    g.add_argument(
+        "--chunk",
+        type=_count("members per task >= 1"),
+        default=DEFAULT_CHUNK,
+        metavar="M",
+        help=f"members per task (default {DEFAULT_CHUNK})",
+    )
+    p.add_argument(
+        "--quiet",
+        "-q",
+        action="store_true",
+        help="print nothing but errors (no summary, no progress bar)",
+    )
     add_backend_option(p)
 
 
@@ -128,48 +175,103 @@ def register(sub: Any) -> None:
     """Add ``sweep`` and ``design`` to the subparsers ``sub`` of the markovmix parser."""
     scenes = ", ".join(builtin_scenes())
     s = sub.add_parser(
-        "sweep", help="run a scene over a grid or random sample of field values",
+        "sweep",
+        help="run a scene over a grid or random sample of field values",
         description="Run every variant of SCENE over the --vary values (a Cartesian grid, or "
-                    "--samples random points in the ranges) and write one row per variant: "
-                    "the varied values, status, optimum and best value of the whole mixture "
-                    "and each component (docs/design.md). An invalid variant is a row with "
-                    f"its message. SCENE is a JSON file or a built-in name ({scenes}).")
+        "--samples random points in the ranges) and write one row per variant: "
+        "the varied values, status, optimum and best value of the whole mixture "
+        "and each component (docs/design.md). An invalid variant is a row with "
+        f"its message. SCENE is a JSON file or a built-in name ({scenes}).",
+    )
     _common(s, vary_required=True)
-    s.add_argument("--samples", type=_count("a number of points >= 1"), default=None,
-                   metavar="N", help="N random points in the --vary ranges instead of the grid")
-    s.add_argument("--seed", type=_seed, default=None, metavar="S",
-                   help="seed of --samples (the same seed gives the same points)")
-    s.add_argument("--output", "-o", metavar="TABLE", default=None,
-                   help="write the table: .csv, or .json (rows under the key 'rows')")
+    s.add_argument(
+        "--samples",
+        type=_count("a number of points >= 1"),
+        default=None,
+        metavar="N",
+        help="N random points in the --vary ranges instead of the grid",
+    )
+    s.add_argument(
+        "--seed",
+        type=_seed,
+        default=None,
+        metavar="S",
+        help="seed of --samples (the same seed gives the same points)",
+    )
+    s.add_argument(
+        "--output",
+        "-o",
+        metavar="TABLE",
+        default=None,
+        help="write the table: .csv, or .json (rows under the key 'rows')",
+    )
     s.set_defaults(func=cmd_sweep)
 
     d = sub.add_parser(
-        "design", help="search loading orders, layer repeats and field values for the best mix",
+        "design",
+        help="search loading orders, layer repeats and field values for the best mix",
         description="Search how to load the bed of SCENE (its component volumes): the order "
-                    "of the layers, k alternating thinner layer sets, and any --vary values; "
-                    "rank the designs by --objective and give the Pareto front of best measure "
-                    f"against mixing time (docs/design.md). SCENE: a file or {scenes}.")
+        "of the layers, k alternating thinner layer sets, and any --vary values; "
+        "rank the designs by --objective and give the Pareto front of best measure "
+        f"against mixing time (docs/design.md). SCENE: a file or {scenes}.",
+    )
     _common(d, vary_required=False)
-    d.add_argument("--orders", default="all", metavar="all|heuristic|a,b,c;c,b,a",
-                   help="layer orders from the top: all (every permutation up to 6 "
-                        "components, the heuristic set beyond), heuristic, or orders of "
-                        "component names separated by ';'")
-    d.add_argument("--repeats", type=_repeats, default=[1], metavar="K|A..B|a,b",
-                   help="numbers of repeated layer sets: K means 1..K (default 1)")
-    d.add_argument("--objective", choices=("best", "time", "spec"), default="best",
-                   help="best: the best whole-mixture measure; time: the measure at --time; "
-                        "spec: the compromise of --spec (worst ratio to the thresholds)")
-    d.add_argument("--time", type=_time, default=None, metavar="T",
-                   help="with --objective time: the time (scene time unit, else transitions)")
-    d.add_argument("--output", "-o", metavar="D.json", default=None,
-                   help="write designs (best first), best_scene and pareto as JSON")
-    d.add_argument("--scene-output", metavar="BEST.json", default=None,
-                   help="write the best design as a scene file")
-    d.add_argument("--figure", metavar="FIG.png", default=None,
-                   help="draw the designs, the Pareto front and the best curves (.png, .svg, "
-                        ".pdf; needs the plot extra)")
-    d.add_argument("--top", type=_count("a number of designs >= 1"), default=5, metavar="N",
-                   help="designs to print (default 5)")
+    d.add_argument(
+        "--orders",
+        default="all",
+        metavar="all|heuristic|a,b,c;c,b,a",
+        help="layer orders from the top: all (every permutation up to 6 "
+        "components, the heuristic set beyond), heuristic, or orders of "
+        "component names separated by ';'",
+    )
+    d.add_argument(
+        "--repeats",
+        type=_repeats,
+        default=[1],
+        metavar="K|A..B|a,b",
+        help="numbers of repeated layer sets: K means 1..K (default 1)",
+    )
+    d.add_argument(
+        "--objective",
+        choices=("best", "time", "spec"),
+        default="best",
+        help="best: the best whole-mixture measure; time: the measure at --time; "
+        "spec: the compromise of --spec (worst ratio to the thresholds)",
+    )
+    d.add_argument(
+        "--time",
+        type=_time,
+        default=None,
+        metavar="T",
+        help="with --objective time: the time (scene time unit, else transitions)",
+    )
+    d.add_argument(
+        "--output",
+        "-o",
+        metavar="D.json",
+        default=None,
+        help="write designs (best first), best_scene and pareto as JSON",
+    )
+    d.add_argument(
+        "--scene-output",
+        metavar="BEST.json",
+        default=None,
+        help="write the best design as a scene file",
+    )
+    d.add_argument(
+        "--figure",
+        metavar="FIG.png",
+        default=None,
+        help="draw the designs, the Pareto front and the best curves (.png, .svg, "
+        ".pdf; needs the plot extra)",
+    )
+    d.add_argument(
+        "--top",
+        type=_count("a number of designs >= 1"),
+        default=5,
+        metavar="N",
+        help="designs to print (default 5)",
+    )
     d.set_defaults(func=cmd_design)
 
 
@@ -188,8 +290,10 @@ def _check(args: argparse.Namespace, base: Any) -> None:
     if args.spec is not None:
         check_spec(args.spec, names, "--spec")
     if args.particles is not None and args.measure != "lacey":
-        raise MarkovmixError(f"--particles {args.particles:g} is used only with --measure lacey; "
-                             "drop it or add --measure lacey")
+        raise MarkovmixError(
+            f"--particles {args.particles:g} is used only with --measure lacey; "
+            "drop it or add --measure lacey"
+        )
 
 
 def _bar(total: int, quiet: bool) -> ProgressBar:
@@ -200,8 +304,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """Run ``markovmix sweep``; every check happens before any member runs."""
     from .sweeps import points_for, sweep_points, write_table
 
-    out = check_output_path(args.output, TABLE_FORMATS, inputs=[args.scene]) \
-        if args.output else None
+    out = (
+        check_output_path(args.output, TABLE_FORMATS, inputs=[args.scene]) if args.output else None
+    )
     base = _load(args.scene)
     _check(args, base)
     if args.seed is not None and args.samples is None:
@@ -209,20 +314,32 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     vs: list[Vary] = args.vary
     points = points_for(vs, args.samples, args.seed)
     with executor_for(args.workers, args.scheduler) as ex, _bar(len(points), args.quiet) as bar:
-        result = sweep_points(base, [v.name for v in vs], points, measure=args.measure,
-                              executor=ex, spec=args.spec,
-                              particles=args.particles, substeps=args.substeps,
-                              chunk=args.chunk, backend=args.backend, progress=bar)
+        result = sweep_points(
+            base,
+            [v.name for v in vs],
+            points,
+            measure=args.measure,
+            executor=ex,
+            spec=args.spec,
+            particles=args.particles,
+            substeps=args.substeps,
+            chunk=args.chunk,
+            backend=args.backend,
+            progress=bar,
+        )
     if out is not None:
         try:
             write_table(out, result)
         except OSError as exc:
-            raise MarkovmixError(f"--output {out}: cannot write ({exc.strerror or exc}); "
-                                 "nothing was written") from None
+            raise MarkovmixError(
+                f"--output {out}: cannot write ({exc.strerror or exc}); nothing was written"
+            ) from None
     if not args.quiet:
         bad = len(result.rows) - sum(result.ok)
-        print(f"{len(result.rows)} members ({bad} invalid), measure {result.measure}, "
-              f"backend {result.backend}")
+        print(
+            f"{len(result.rows)} members ({bad} invalid), measure {result.measure}, "
+            f"backend {result.backend}"
+        )
         if out is None:
             print(result.to_csv(), end="")
         else:
@@ -239,17 +356,25 @@ def cmd_design(args: argparse.Namespace) -> int:
 
     inputs = [args.scene]
     out = check_output_path(args.output, (".json",), inputs=inputs) if args.output else None
-    scene_out = (check_output_path(args.scene_output, (".json",), inputs=inputs,
-                                   option="--scene-output") if args.scene_output else None)
-    fig = (check_output_path(args.figure, FIGURE_FORMATS, inputs=inputs, option="--figure")
-           if args.figure else None)
-    named = [(o, p) for o, p in (("--output", out), ("--scene-output", scene_out),
-                                 ("--figure", fig)) if p is not None]
+    scene_out = (
+        check_output_path(args.scene_output, (".json",), inputs=inputs, option="--scene-output")
+        if args.scene_output
+        else None
+    )
+    fig = (
+        check_output_path(args.figure, FIGURE_FORMATS, inputs=inputs, option="--figure")
+        if args.figure
+        else None
+    )
+    named = [
+        (o, p)
+        for o, p in (("--output", out), ("--scene-output", scene_out), ("--figure", fig))
+        if p is not None
+    ]
     for i, (oa, a) in enumerate(named):
-        for ob, b in named[i + 1:]:
+        for ob, b in named[i + 1 :]:
             if _same_file(a, b):
-                raise MarkovmixError(f"{oa} and {ob} both name {a}; give each output its own "
-                                     "file")
+                raise MarkovmixError(f"{oa} and {ob} both name {a}; give each output its own file")
     paths = [p for _, p in named]
     if fig is not None:
         from .fitplot import require_matplotlib
@@ -265,19 +390,32 @@ def cmd_design(args: argparse.Namespace) -> int:
 
     total = n_orders * len(args.repeats) * math.prod(len(v) for v in vary.values())
     with executor_for(args.workers, args.scheduler) as ex, _bar(total, args.quiet) as bar:
-        result = design(base, orders=args.orders, repeats=args.repeats, vary=vary,
-                        objective=args.objective, time=args.time, spec=args.spec,
-                        measure=args.measure,
-                        particles=args.particles, substeps=args.substeps, executor=ex,
-                        chunk=args.chunk, backend=args.backend, progress=bar)
+        result = design(
+            base,
+            orders=args.orders,
+            repeats=args.repeats,
+            vary=vary,
+            objective=args.objective,
+            time=args.time,
+            spec=args.spec,
+            measure=args.measure,
+            particles=args.particles,
+            substeps=args.substeps,
+            executor=ex,
+            chunk=args.chunk,
+            backend=args.backend,
+            progress=bar,
+        )
     items = []
     if out is not None:
         text = json.dumps(result.to_dict(), allow_nan=False)
         items.append((Path(out), lambda f, t=text: f.write(t), False))
     if scene_out is not None:
         if result.best_scene is None:
-            raise MarkovmixError("no design gave a valid run, so there is no best scene to "
-                                 "write; nothing was written (see the designs' status)")
+            raise MarkovmixError(
+                "no design gave a valid run, so there is no best scene to "
+                "write; nothing was written (see the designs' status)"
+            )
         text = result.best_scene.to_json()
         items.append((Path(scene_out), lambda f, t=text: f.write(t), False))
     if fig is not None:
@@ -286,8 +424,9 @@ def cmd_design(args: argparse.Namespace) -> int:
     try:
         atomic_write_many(items)
     except OSError as exc:
-        raise MarkovmixError(f"{exc.filename or 'output'}: cannot write "
-                             f"({exc.strerror or exc}); nothing was written") from None
+        raise MarkovmixError(
+            f"{exc.filename or 'output'}: cannot write ({exc.strerror or exc}); nothing was written"
+        ) from None
     if not args.quiet:
         print(result.summary(args.top))
         for p in paths:

@@ -65,8 +65,20 @@ from .observables import (
 from .quality import check_measure, check_spec
 from .spec import Scene
 
-__all__ = ["Member", "SweepResult", "Vary", "columns", "executor_for", "grid_points", "load_base",
-           "parse_vary", "sample_points", "sweep", "vary_scene", "write_table"]
+__all__ = [
+    "Member",
+    "SweepResult",
+    "Vary",
+    "columns",
+    "executor_for",
+    "grid_points",
+    "load_base",
+    "parse_vary",
+    "sample_points",
+    "sweep",
+    "vary_scene",
+    "write_table",
+]
 
 #: Members per task: large enough that a task's overhead (pickling, scheduling) is small
 #: against its run, small enough that a few tasks keep every worker busy.
@@ -103,8 +115,9 @@ def load_base(source: Any) -> Base:
         if not isinstance(data, dict):
             from .errors import SceneLoadError
 
-            raise SceneLoadError(f"{label}: a scene is a JSON object {{...}}, got "
-                                 f"{type(data).__name__}")
+            raise SceneLoadError(
+                f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"
+            )
     else:
         return as_scene(source)
     if is_physical(data):
@@ -120,10 +133,24 @@ def _is_physical(base: Base) -> bool:
 
 def _numeric_fields(base: Base) -> list[str]:
     if _is_physical(base):
-        return ["height", "cells", "dispersion_coefficient", "segregation_velocities[a][b]",
-                "initial_layers[i] (a thickness)", "duration", "dt", "safety"]
-    return ["dispersion", "segregation_rates[a][b]", "steps", "transition_duration",
-            "bed_height", "initial_state[a][j]"]
+        return [
+            "height",
+            "cells",
+            "dispersion_coefficient",
+            "segregation_velocities[a][b]",
+            "initial_layers[i] (a thickness)",
+            "duration",
+            "dt",
+            "safety",
+        ]
+    return [
+        "dispersion",
+        "segregation_rates[a][b]",
+        "steps",
+        "transition_duration",
+        "bed_height",
+        "initial_state[a][j]",
+    ]
 
 
 def _index(token: str, size: int, names: Sequence[str] | None, name: str) -> int:
@@ -169,32 +196,45 @@ def _resolve_field(base: Base, name: str) -> tuple[str, tuple[int, ...]]:
     listed = ", ".join(_numeric_fields(base))
     m = _PATH.match(name.strip())
     if m is None:
-        raise MarkovmixError(f"--vary {name!r} is not a field name such as dispersion or "
-                             f"segregation_rates[0][2]; a {what} may vary: {listed}")
+        raise MarkovmixError(
+            f"--vary {name!r} is not a field name such as dispersion or "
+            f"segregation_rates[0][2]; a {what} may vary: {listed}"
+        )
     head, brackets, attr = m.group(1), m.group(2), m.group(3)
     tokens = re.findall(r"\[([^\[\]]+)\]", brackets)
     names = list(base.component_names)
     matrices = {"segregation_rates", "segregation_velocities"}
-    scalars = ({"height", "cells", "dispersion_coefficient", "duration", "dt", "safety"}
-               if _is_physical(base) else
-               {"dispersion", "steps", "transition_duration", "bed_height"})
+    scalars = (
+        {"height", "cells", "dispersion_coefficient", "duration", "dt", "safety"}
+        if _is_physical(base)
+        else {"dispersion", "steps", "transition_duration", "bed_height"}
+    )
     if head in scalars and not tokens and attr is None:
         return head, ()
     if head in matrices and hasattr(base, head) and len(tokens) == 2 and attr is None:
         n = len(names)
         return head, (_index(tokens[0], n, names, name), _index(tokens[1], n, names, name))
     if head == "initial_state" and not _is_physical(base) and len(tokens) == 2 and attr is None:
-        return head, (_index(tokens[0], len(names), names, name),
-                      _index(tokens[1], base.n_cells, None, name))
-    if head == "initial_layers" and _is_physical(base) and len(tokens) == 1 and \
-            attr in (None, "thickness"):
+        return head, (
+            _index(tokens[0], len(names), names, name),
+            _index(tokens[1], base.n_cells, None, name),
+        )
+    if (
+        head == "initial_layers"
+        and _is_physical(base)
+        and len(tokens) == 1
+        and attr in (None, "thickness")
+    ):
         layers = base.initial_layers
         if layers is None:
-            raise MarkovmixError(f"--vary {name}: the scene gives initial_state, not "
-                                 "initial_layers; vary the layers of a scene that has them")
+            raise MarkovmixError(
+                f"--vary {name}: the scene gives initial_state, not "
+                "initial_layers; vary the layers of a scene that has them"
+            )
         return head, (_index(tokens[0], len(layers), None, name),)
-    raise MarkovmixError(f"--vary {name!r}: not a numeric field of a {what}; a {what} may "
-                         f"vary: {listed}")
+    raise MarkovmixError(
+        f"--vary {name!r}: not a numeric field of a {what}; a {what} may vary: {listed}"
+    )
 
 
 def _whole(x: float) -> Any:
@@ -226,9 +266,12 @@ def vary_scene(base: Base, values: Mapping[str, float]) -> Scene:
             data[head] = x
             height_given = height_given or head == "height"
         elif head == "initial_layers":
-            layers = [dict(layer) if isinstance(layer, dict) else
-                      {"component": layer.component, "thickness": layer.thickness}
-                      for layer in data["initial_layers"]]
+            layers = [
+                dict(layer)
+                if isinstance(layer, dict)
+                else {"component": layer.component, "thickness": layer.thickness}
+                for layer in data["initial_layers"]
+            ]
             old = float(layers[idx[0]]["thickness"])
             layers[idx[0]]["thickness"] = x
             data["initial_layers"] = layers
@@ -239,12 +282,17 @@ def vary_scene(base: Base, values: Mapping[str, float]) -> Scene:
             matrix[idx[0]][idx[1]] = x
             data[head] = matrix
     if height_given and data.get("initial_layers") and math.isfinite(data["height"]):
-        layers = [dict(layer) if isinstance(layer, dict) else
-                  {"component": layer.component, "thickness": layer.thickness}
-                  for layer in data["initial_layers"]]
+        layers = [
+            dict(layer)
+            if isinstance(layer, dict)
+            else {"component": layer.component, "thickness": layer.thickness}
+            for layer in data["initial_layers"]
+        ]
         total = math.fsum(float(layer["thickness"]) for layer in layers)
-        data["initial_layers"] = [{**layer, "thickness": float(layer["thickness"]) *
-                                   data["height"] / total} for layer in layers]
+        data["initial_layers"] = [
+            {**layer, "thickness": float(layer["thickness"]) * data["height"] / total}
+            for layer in layers
+        ]
     varied = type(base).model_validate(data)
     return varied.to_scene() if _is_physical(varied) else varied
 
@@ -256,8 +304,10 @@ def _number(text: str, name: str) -> float:
     try:
         x = float(text)
     except ValueError:
-        raise MarkovmixError(f"--vary {name}: {text.strip()!r} is not a number; give e.g. "
-                             f"{name}=0.1:0.3:5 or {name}=0.1,0.2,0.3") from None
+        raise MarkovmixError(
+            f"--vary {name}: {text.strip()!r} is not a number; give e.g. "
+            f"{name}=0.1:0.3:5 or {name}=0.1,0.2,0.3"
+        ) from None
     if not math.isfinite(x):
         raise MarkovmixError(f"--vary {name}: {text.strip()} is not a finite number")
     return x
@@ -284,24 +334,32 @@ def parse_vary(text: str) -> Vary:
     name, eq, rest = text.partition("=")
     name = name.strip()
     if not eq or not name or not rest.strip():
-        raise MarkovmixError(f"--vary {text!r} is not FIELD=START:STOP:COUNT or FIELD=a,b,c; "
-                             "give e.g. --vary dispersion=0.1:0.3:5")
+        raise MarkovmixError(
+            f"--vary {text!r} is not FIELD=START:STOP:COUNT or FIELD=a,b,c; "
+            "give e.g. --vary dispersion=0.1:0.3:5"
+        )
     if ":" in rest:
         parts = rest.split(":")
         if len(parts) != 3:
-            raise MarkovmixError(f"--vary {text!r}: a range is START:STOP:COUNT (three parts); "
-                                 f"give e.g. {name}=0.1:0.3:5")
+            raise MarkovmixError(
+                f"--vary {text!r}: a range is START:STOP:COUNT (three parts); "
+                f"give e.g. {name}=0.1:0.3:5"
+            )
         lo, hi = _number(parts[0], name), _number(parts[1], name)
         try:
             count = int(parts[2])
         except ValueError:
-            raise MarkovmixError(f"--vary {text!r}: COUNT {parts[2].strip()!r} is not a whole "
-                                 f"number; give e.g. {name}=0.1:0.3:5") from None
+            raise MarkovmixError(
+                f"--vary {text!r}: COUNT {parts[2].strip()!r} is not a whole "
+                f"number; give e.g. {name}=0.1:0.3:5"
+            ) from None
         if not 1 <= count <= MAX_MEMBERS:
             raise MarkovmixError(f"--vary {text!r}: COUNT is {count}; give 1 to {MAX_MEMBERS}")
         if count == 1 and lo != hi:
-            raise MarkovmixError(f"--vary {text!r}: one value cannot span {lo:g} to {hi:g}; "
-                                 "give COUNT >= 2 or START = STOP")
+            raise MarkovmixError(
+                f"--vary {text!r}: one value cannot span {lo:g} to {hi:g}; "
+                "give COUNT >= 2 or START = STOP"
+            )
         return Vary(name, tuple(float(x) for x in np.linspace(lo, hi, count)), (lo, hi))
     values = tuple(_number(x, name) for x in rest.split(","))
     return Vary(name, values)
@@ -313,15 +371,18 @@ def _as_vary(vary: Mapping[str, Any] | Sequence[Vary]) -> list[Vary]:
         for name, v in vary.items():
             if isinstance(v, str):
                 out.append(parse_vary(f"{name}={v}"))
-            elif isinstance(v, tuple) and len(v) == 2 and all(
-                    isinstance(x, (int, float)) for x in v):
+            elif (
+                isinstance(v, tuple) and len(v) == 2 and all(isinstance(x, (int, float)) for x in v)
+            ):
                 lo, hi = float(v[0]), float(v[1])
                 out.append(Vary(name, (lo, hi), (lo, hi)))
             else:
                 vals = np.atleast_1d(np.asarray(v, dtype=float)).ravel()
                 if vals.size == 0 or not np.all(np.isfinite(vals)):
-                    raise MarkovmixError(f"vary[{name!r}] is {shorten(repr(v), 80)}; give a "
-                                         "non-empty list of finite numbers")
+                    raise MarkovmixError(
+                        f"vary[{name!r}] is {shorten(repr(v), 80)}; give a "
+                        "non-empty list of finite numbers"
+                    )
                 out.append(Vary(name, tuple(float(x) for x in vals)))
         return out
     return list(vary)
@@ -329,8 +390,10 @@ def _as_vary(vary: Mapping[str, Any] | Sequence[Vary]) -> list[Vary]:
 
 def grid_points(vary: Sequence[Vary]) -> list[dict[str, float]]:
     """Every combination of the values (the first field varies slowest)."""
-    return [dict(zip([v.name for v in vary], combo))
-            for combo in itertools.product(*[v.values for v in vary])]
+    return [
+        dict(zip([v.name for v in vary], combo))
+        for combo in itertools.product(*[v.values for v in vary])
+    ]
 
 
 def sample_points(vary: Sequence[Vary], samples: int, seed: int | None) -> list[dict[str, float]]:
@@ -365,8 +428,9 @@ class Member:
     error: str | None = None
 
 
-def columns(varied: Sequence[str], components: Sequence[str], *, timed: bool,
-            spec: bool) -> list[str]:
+def columns(
+    varied: Sequence[str], components: Sequence[str], *, timed: bool, spec: bool
+) -> list[str]:
     """The table's columns, in their fixed order (module docstring)."""
     cols = list(varied) + ["status", "optimum_mixture"]
     cols += [f"optimum_{n}" for n in components]
@@ -386,8 +450,9 @@ def _message(exc: BaseException, label: str) -> str:
     return " ".join(text.split())
 
 
-def _fast_compiled(base: Scene, points: Sequence[Mapping[str, Any]]
-                   ) -> list[Compiled | None] | None:
+def _fast_compiled(
+    base: Scene, points: Sequence[Mapping[str, Any]]
+) -> list[Compiled | None] | None:
     """The compiled members of a chain scene whose varied fields are only ``dispersion``
     and ``segregation_rates[a][b]``, built as arrays for all points at once instead of one
     Scene each: the arrays :func:`compile_scene` makes of each validated member. A member
@@ -397,8 +462,9 @@ def _fast_compiled(base: Scene, points: Sequence[Mapping[str, Any]]
         return None
     keys = list(points[0])
     where = [resolve_field(base, k) for k in keys]
-    if any(head not in ("dispersion", "segregation_rates") for head, _ in where) or \
-            any(list(p) != keys for p in points):
+    if any(head not in ("dispersion", "segregation_rates") for head, _ in where) or any(
+        list(p) != keys for p in points
+    ):
         return None
     c0 = compile_scene(base)
     P = len(points)
@@ -418,13 +484,15 @@ def _fast_compiled(base: Scene, points: Sequence[Mapping[str, Any]]
             nu[:, idx[0], idx[1]] = x
     bounds = validity_bound(nu, d).tolist()
     dl = d.tolist()
-    return [replace(c0, d=dl[i], nu=nu[i], bound=bounds[i]) if ok[i] else None
-            for i in range(P)]
+    return [replace(c0, d=dl[i], nu=nu[i], bound=bounds[i]) if ok[i] else None for i in range(P)]
 
 
-def make_members(base: Base, points: Sequence[Mapping[str, Any]],
-                 build: Callable[[Mapping[str, Any]], Scene] | None = None,
-                 substeps: int | str = 1) -> list[Member]:
+def make_members(
+    base: Base,
+    points: Sequence[Mapping[str, Any]],
+    build: Callable[[Mapping[str, Any]], Scene] | None = None,
+    substeps: int | str = 1,
+) -> list[Member]:
     """Build and compile every member; a member that cannot be built keeps its error."""
     fast = _fast_compiled(base, points) if build is None else None
     build = build or (lambda p: vary_scene(base, p))
@@ -474,8 +542,9 @@ def global_optima(curves: np.ndarray, higher_is_better: bool = False) -> np.ndar
     return np.argmax(b <= lo + eps, axis=0)
 
 
-def _evaluate(sig: np.ndarray, means: np.ndarray, durations: Sequence[float | None],
-              t: _Task) -> list[dict[str, Any]]:
+def _evaluate(
+    sig: np.ndarray, means: np.ndarray, durations: Sequence[float | None], t: _Task
+) -> list[dict[str, Any]]:
     """The rows of a group of members with the same number of steps: ``sig`` (K, G, N),
     ``means`` (G, N). Every measure is elementwise in the members, so the group is
     evaluated at once; a row holds what :func:`markovmix.quality.quality` gives that
@@ -487,8 +556,9 @@ def _evaluate(sig: np.ndarray, means: np.ndarray, durations: Sequence[float | No
     if t.measure == "sigma":
         mixture = sigma_mixture(sig)  # (K, G)
     else:  # the components present differ between members
-        mixture = np.stack([measure_mixture(t.measure, sig[:, g], means[g], t.particles)
-                            for g in range(G)], axis=1)
+        mixture = np.stack(
+            [measure_mixture(t.measure, sig[:, g], means[g], t.particles) for g in range(G)], axis=1
+        )
     hib = t.measure in HIGHER_IS_BETTER
     curves = np.concatenate([mixture[:, :, None], values], axis=2)  # (K, G, N+1)
     g = global_optima(curves, hib)  # (G, N+1)
@@ -497,8 +567,7 @@ def _evaluate(sig: np.ndarray, means: np.ndarray, durations: Sequence[float | No
     comp = ratio = None
     if t.spec is not None:
         idx = [names.index(x) for x in t.spec]
-        r = spec_ratios(values[:, :, idx], np.array(list(t.spec.values())),
-                        higher_is_better=hib)
+        r = spec_ratios(values[:, :, idx], np.array(list(t.spec.values())), higher_is_better=hib)
         worst = np.max(r, axis=-1)  # (K, G)
         comp = np.argmin(worst, axis=0)  # the minimax step, first on ties, as compromise()
         ratio = worst[comp, np.arange(G)]
@@ -537,8 +606,16 @@ def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
     while keep:
         k = max(t.steps[i] for i in keep)
         try:
-            run = march(t.state[keep], t.nu[keep], t.d[keep], k, substeps=t.substeps,
-                        observe=Observe(sigma=True), backend=t.backend, names=t.names)
+            run = march(
+                t.state[keep],
+                t.nu[keep],
+                t.d[keep],
+                k,
+                substeps=t.substeps,
+                observe=Observe(sigma=True),
+                backend=t.backend,
+                names=t.names,
+            )
         except ValidityError as exc:
             b = 0 if exc.batch is None else int(exc.batch)
             msg = re.sub(r"^scene \d+ of the batch, ", "", str(exc))
@@ -551,8 +628,12 @@ def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
             groups.setdefault(t.steps[i], []).append(j)
         for steps, js in groups.items():
             members = [keep[j] for j in js]
-            rows = _evaluate(run.sigma[: steps + 1, js], t.state[members].mean(axis=2),
-                             [t.durations[i] for i in members], t)
+            rows = _evaluate(
+                run.sigma[: steps + 1, js],
+                t.state[members].mean(axis=2),
+                [t.durations[i] for i in members],
+                t,
+            )
             out.extend((t.indices[i], row) for i, row in zip(members, rows))
         break
     return out
@@ -563,21 +644,28 @@ def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> li
     groups: dict[tuple[int, int, int], list[tuple[Member, Compiled]]] = {}
     for mb in members:
         if mb.compiled is not None:
-            groups.setdefault((*mb.compiled.state.shape, mb.substeps), []).append(
-                (mb, mb.compiled))
+            groups.setdefault((*mb.compiled.state.shape, mb.substeps), []).append((mb, mb.compiled))
     tasks = []
     for (_n, _m, nsub), pairs in sorted(groups.items()):
         # similar horizons together: a chunk runs to its longest member
         pairs = sorted(pairs, key=lambda x: (x[1].steps, x[0].index))
         for s in range(0, len(pairs), chunk):
-            part = pairs[s:s + chunk]
+            part = pairs[s : s + chunk]
             cs = [c for _, c in part]
-            tasks.append(_Task(
-                indices=tuple(x.index for x, _ in part),
-                state=np.stack([c.state for c in cs]), nu=np.stack([c.nu for c in cs]),
-                d=np.array([c.d for c in cs]), steps=tuple(c.steps for c in cs),
-                substeps=nsub, names=cs[0].names,
-                durations=tuple(c.transition_duration for c in cs), backend=backend, **kw))
+            tasks.append(
+                _Task(
+                    indices=tuple(x.index for x, _ in part),
+                    state=np.stack([c.state for c in cs]),
+                    nu=np.stack([c.nu for c in cs]),
+                    d=np.array([c.d for c in cs]),
+                    steps=tuple(c.steps for c in cs),
+                    substeps=nsub,
+                    names=cs[0].names,
+                    durations=tuple(c.transition_duration for c in cs),
+                    backend=backend,
+                    **kw,
+                )
+            )
     return tasks
 
 
@@ -592,22 +680,35 @@ def resolve_sweep_backend(backend: str, members: Sequence[Member]) -> tuple[str,
     return resolve_backend(backend, 1, n, m, work)
 
 
-def run_members(members: Sequence[Member], *, measure: str = "sigma",
-                spec: Mapping[str, float] | None = None,
-                particles: float | None = None, at_time: float | None = None,
-                executor: Executor | None = None, chunk: int = DEFAULT_CHUNK,
-                backend: str = "auto", progress: Callable[[int], None] | None = None,
-                ) -> tuple[list[dict[str, Any]], str, tuple[str, ...]]:
+def run_members(
+    members: Sequence[Member],
+    *,
+    measure: str = "sigma",
+    spec: Mapping[str, float] | None = None,
+    particles: float | None = None,
+    at_time: float | None = None,
+    executor: Executor | None = None,
+    chunk: int = DEFAULT_CHUNK,
+    backend: str = "auto",
+    progress: Callable[[int], None] | None = None,
+) -> tuple[list[dict[str, Any]], str, tuple[str, ...]]:
     """Evaluate the members (chunked, on ``executor`` or here); rows in member order, the
     backend that ran, and notes."""
     if chunk < 1:
         raise MarkovmixError(f"chunk is {chunk!r}; give a number of members per task >= 1")
     name, notes = resolve_sweep_backend(backend, members)
-    tasks = _tasks(members, chunk, name, measure=measure,
-                   spec=None if spec is None else dict(spec), particles=particles,
-                   at_time=at_time)
-    rows: dict[int, dict[str, Any]] = {mb.index: {"status": mb.error}
-                                       for mb in members if mb.error is not None}
+    tasks = _tasks(
+        members,
+        chunk,
+        name,
+        measure=measure,
+        spec=None if spec is None else dict(spec),
+        particles=particles,
+        at_time=at_time,
+    )
+    rows: dict[int, dict[str, Any]] = {
+        mb.index: {"status": mb.error} for mb in members if mb.error is not None
+    }
     done = len(rows)
     if progress is not None:
         progress(done)
@@ -668,15 +769,20 @@ class SweepResult:
         """A numeric column as floats (NaN for an invalid member)."""
         if name not in self.columns:
             raise MarkovmixError(f"no column {name!r}; the columns are {self.columns}")
-        return np.array([np.nan if r.get(name) is None else r[name] for r in self.rows],
-                        dtype=float)
+        return np.array(
+            [np.nan if r.get(name) is None else r[name] for r in self.rows], dtype=float
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready: ``columns``, ``rows`` (lists of dicts in column order), ``measure``,
         ``backend``, ``notes``."""
-        return {"columns": list(self.columns),
-                "rows": [{c: r.get(c) for c in self.columns} for r in self.rows],
-                "measure": self.measure, "backend": self.backend, "notes": list(self.notes)}
+        return {
+            "columns": list(self.columns),
+            "rows": [{c: r.get(c) for c in self.columns} for r in self.rows],
+            "measure": self.measure,
+            "backend": self.backend,
+            "notes": list(self.notes),
+        }
 
     def to_csv(self) -> str:
         """The table as CSV text (an invalid member's numbers are empty cells)."""
@@ -684,8 +790,12 @@ class SweepResult:
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(self.columns)
         for r in self.rows:
-            w.writerow(["" if r.get(c) is None else
-                        (repr(r[c]) if isinstance(r[c], float) else r[c]) for c in self.columns])
+            w.writerow(
+                [
+                    "" if r.get(c) is None else (repr(r[c]) if isinstance(r[c], float) else r[c])
+                    for c in self.columns
+                ]
+            )
         return buf.getvalue()
 
     def to_dataframe(self) -> Any:
@@ -693,13 +803,16 @@ class SweepResult:
         from .export import _optional
 
         pd = _optional("pandas")
-        return pd.DataFrame([{c: r.get(c) for c in self.columns} for r in self.rows],
-                            columns=self.columns)
+        return pd.DataFrame(
+            [{c: r.get(c) for c in self.columns} for r in self.rows], columns=self.columns
+        )
 
     def __repr__(self) -> str:
         bad = len(self.rows) - sum(self.ok)
-        return (f"<SweepResult: {len(self.rows)} members ({bad} invalid), varied "
-                f"{self.varied}, measure {self.measure!r}>")
+        return (
+            f"<SweepResult: {len(self.rows)} members ({bad} invalid), varied "
+            f"{self.varied}, measure {self.measure!r}>"
+        )
 
 
 def write_table(path: str | Path, result: SweepResult) -> None:
@@ -716,12 +829,14 @@ def write_table(path: str | Path, result: SweepResult) -> None:
 
 def _check_size(n: int) -> None:
     if n > MAX_MEMBERS:
-        raise MarkovmixError(f"the sweep has {n} members, more than {MAX_MEMBERS}; give fewer "
-                             "values or --samples")
+        raise MarkovmixError(
+            f"the sweep has {n} members, more than {MAX_MEMBERS}; give fewer values or --samples"
+        )
 
 
-def points_for(vary: Sequence[Vary], samples: int | None, seed: int | None
-               ) -> list[dict[str, float]]:
+def points_for(
+    vary: Sequence[Vary], samples: int | None, seed: int | None
+) -> list[dict[str, float]]:
     """The grid of ``vary``, or ``samples`` random points in it."""
     names = [v.name for v in vary]
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -736,12 +851,21 @@ def points_for(vary: Sequence[Vary], samples: int | None, seed: int | None
     return grid_points(vary)
 
 
-def sweep(scene: Any, vary: Mapping[str, Any] | Sequence[Vary], *, measure: str = "sigma",
-          executor: Executor | None = None, samples: int | None = None, seed: int | None = None,
-          spec: Mapping[str, float] | None = None,
-          particles: float | None = None, substeps: int | str = 1,
-          chunk: int = DEFAULT_CHUNK, backend: str = "auto",
-          progress: Callable[[int], None] | None = None) -> SweepResult:
+def sweep(
+    scene: Any,
+    vary: Mapping[str, Any] | Sequence[Vary],
+    *,
+    measure: str = "sigma",
+    executor: Executor | None = None,
+    samples: int | None = None,
+    seed: int | None = None,
+    spec: Mapping[str, float] | None = None,
+    particles: float | None = None,
+    substeps: int | str = 1,
+    chunk: int = DEFAULT_CHUNK,
+    backend: str = "auto",
+    progress: Callable[[int], None] | None = None,
+) -> SweepResult:
     """Run every variant of ``scene`` over ``vary`` and tabulate optima and best values.
 
     Parameters
@@ -776,44 +900,87 @@ def sweep(scene: Any, vary: Mapping[str, Any] | Sequence[Vary], *, measure: str 
     check_measure(measure)
     vs = _as_vary(vary)
     if not vs:
-        raise MarkovmixError("vary is empty; give at least one field to vary, e.g. "
-                             "{'dispersion': [0.1, 0.2]}")
+        raise MarkovmixError(
+            "vary is empty; give at least one field to vary, e.g. {'dispersion': [0.1, 0.2]}"
+        )
     for v in vs:
         resolve_field(base, v.name)
     names = list(base.component_names)
     if spec is not None:
         spec = check_spec(spec, names, "spec")
-    return sweep_points(base, [v.name for v in vs], points_for(vs, samples, seed),
-                        measure=measure, executor=executor, spec=spec,
-                        particles=particles, substeps=substeps, chunk=chunk, backend=backend,
-                        progress=progress)
+    return sweep_points(
+        base,
+        [v.name for v in vs],
+        points_for(vs, samples, seed),
+        measure=measure,
+        executor=executor,
+        spec=spec,
+        particles=particles,
+        substeps=substeps,
+        chunk=chunk,
+        backend=backend,
+        progress=progress,
+    )
 
 
-def sweep_points(base: Base, varied: Sequence[str], points: Sequence[Mapping[str, float]], *,
-                 measure: str = "sigma", executor: Executor | None = None,
-                 spec: Mapping[str, float] | None = None,
-                 particles: float | None = None,
-                 substeps: int | str = 1, chunk: int = DEFAULT_CHUNK, backend: str = "auto",
-                 progress: Callable[[int], None] | None = None) -> SweepResult:
+def sweep_points(
+    base: Base,
+    varied: Sequence[str],
+    points: Sequence[Mapping[str, float]],
+    *,
+    measure: str = "sigma",
+    executor: Executor | None = None,
+    spec: Mapping[str, float] | None = None,
+    particles: float | None = None,
+    substeps: int | str = 1,
+    chunk: int = DEFAULT_CHUNK,
+    backend: str = "auto",
+    progress: Callable[[int], None] | None = None,
+) -> SweepResult:
     """The table of :func:`sweep` for explicit ``points`` (``{field: value}`` each) of the
     fields ``varied``, already checked against ``base``."""
     names = list(base.component_names)
     check_measure_options(measure, particles)
-    points = [{k: _whole(x) if resolve_field(base, k)[0] in ("cells", "steps") else x
-               for k, x in p.items()} for p in points]
+    points = [
+        {
+            k: _whole(x) if resolve_field(base, k)[0] in ("cells", "steps") else x
+            for k, x in p.items()
+        }
+        for p in points
+    ]
     members = make_members(base, points, substeps=substeps)
     _check_memory(members, chunk)
-    rows, used, notes = run_members(members, measure=measure, spec=spec,
-                                    particles=particles, executor=executor, chunk=chunk,
-                                    backend=backend, progress=progress)
-    timed = _is_physical(base) or base.transition_duration is not None or any(
-        mb.compiled is not None and mb.compiled.transition_duration is not None for mb in members)
+    rows, used, notes = run_members(
+        members,
+        measure=measure,
+        spec=spec,
+        particles=particles,
+        executor=executor,
+        chunk=chunk,
+        backend=backend,
+        progress=progress,
+    )
+    timed = (
+        _is_physical(base)
+        or base.transition_duration is not None
+        or any(
+            mb.compiled is not None and mb.compiled.transition_duration is not None
+            for mb in members
+        )
+    )
     cols = columns(list(varied), names, timed=timed, spec=spec is not None)
     table = []
     for mb, r in zip(members, rows):
         table.append({**mb.values, **{k: v for k, v in r.items() if k != "_extra"}})
-    return SweepResult(columns=cols, rows=table, varied=list(varied), components=names,
-                       measure=measure, backend=used, notes=notes)
+    return SweepResult(
+        columns=cols,
+        rows=table,
+        varied=list(varied),
+        components=names,
+        measure=measure,
+        backend=used,
+        notes=notes,
+    )
 
 
 def check_measure_options(measure: str, particles: float | None) -> None:
@@ -824,8 +991,10 @@ def check_measure_options(measure: str, particles: float | None) -> None:
     except ValueError as exc:
         raise MarkovmixError(str(exc)) from None
     if n is not None and measure != "lacey":
-        raise MarkovmixError(f"particles is {particles!r} but the measure is {measure!r}; "
-                             "particles is used only by the measure 'lacey'")
+        raise MarkovmixError(
+            f"particles is {particles!r} but the measure is {measure!r}; "
+            "particles is used only by the measure 'lacey'"
+        )
 
 
 def _check_memory(members: Sequence[Member], chunk: int) -> None:
@@ -842,8 +1011,9 @@ def _check_memory(members: Sequence[Member], chunk: int) -> None:
 
 
 @contextmanager
-def executor_for(workers: int | None = None, scheduler: str | None = None
-                 ) -> Iterator[Executor | None]:
+def executor_for(
+    workers: int | None = None, scheduler: str | None = None
+) -> Iterator[Executor | None]:
     """The executor of ``--workers N`` (a process pool) or ``--scheduler ADDRESS`` (a
     dask.distributed cluster, through ``Client.get_executor()``), shut down on exit;
     ``None`` (run in this process) when neither is given.
@@ -855,21 +1025,27 @@ def executor_for(workers: int | None = None, scheduler: str | None = None
         address.
     """
     if workers is not None and scheduler is not None:
-        raise MarkovmixError("--workers and --scheduler were both given; the process pool and "
-                             "the dask cluster are two ways to run the chunks, so give one")
+        raise MarkovmixError(
+            "--workers and --scheduler were both given; the process pool and "
+            "the dask cluster are two ways to run the chunks, so give one"
+        )
     if scheduler is not None:
         try:
             from distributed import Client
         except ImportError:
-            raise MarkovmixError("--scheduler needs dask.distributed, which is not installed; "
-                                 "pip install 'markovmix[dask]'") from None
+            raise MarkovmixError(
+                "--scheduler needs dask.distributed, which is not installed; "
+                "pip install 'markovmix[dask]'"
+            ) from None
         try:
             client = Client(scheduler, timeout=10, set_as_default=False)
         except (OSError, TimeoutError, ValueError, TypeError) as exc:
-            raise MarkovmixError(f"--scheduler {shorten(scheduler, 200)}: cannot connect "
-                                 f"({type(exc).__name__}: {shorten(str(exc), 200)}); give the "
-                                 "address of a running dask scheduler, e.g. "
-                                 "tcp://127.0.0.1:8786") from None
+            raise MarkovmixError(
+                f"--scheduler {shorten(scheduler, 200)}: cannot connect "
+                f"({type(exc).__name__}: {shorten(str(exc), 200)}); give the "
+                "address of a running dask scheduler, e.g. "
+                "tcp://127.0.0.1:8786"
+            ) from None
         try:
             yield client.get_executor()
         finally:

@@ -44,8 +44,9 @@ class Interval:
     level: float
 
     def __str__(self) -> str:
-        return (f"{self.median:.4g} ({100 * self.level:g} % interval {self.low:.4g} "
-                f"to {self.high:.4g})")
+        return (
+            f"{self.median:.4g} ({100 * self.level:g} % interval {self.low:.4g} to {self.high:.4g})"
+        )
 
 
 @dataclass(frozen=True)
@@ -74,18 +75,27 @@ class Prediction:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (without the table)."""
+
         def iv(x: Interval) -> dict[str, float]:
             return {"median": x.median, "low": x.low, "high": x.high, "level": x.level}
 
-        return {"parameters": self.parameters, "samples": self.samples, "valid": self.valid,
-                "optimum_time": iv(self.optimum_time), "minimum": iv(self.minimum),
-                "unit": self.unit, "measure": self.measure}
+        return {
+            "parameters": self.parameters,
+            "samples": self.samples,
+            "valid": self.valid,
+            "optimum_time": iv(self.optimum_time),
+            "minimum": iv(self.minimum),
+            "unit": self.unit,
+            "measure": self.measure,
+        }
 
     def summary(self) -> str:
         """Two lines for a human."""
-        return (f"optimum mixing time: {self.optimum_time} {self.unit}\n"
-                f"best whole-mixture {self.measure}: {self.minimum}\n"
-                f"({self.valid} of {self.samples} draws of {', '.join(self.parameters)} valid)")
+        return (
+            f"optimum mixing time: {self.optimum_time} {self.unit}\n"
+            f"best whole-mixture {self.measure}: {self.minimum}\n"
+            f"({self.valid} of {self.samples} draws of {', '.join(self.parameters)} valid)"
+        )
 
 
 def _interval(x: np.ndarray, level: float) -> Interval:
@@ -93,13 +103,23 @@ def _interval(x: np.ndarray, level: float) -> Interval:
     return Interval(float(med), float(lo), float(hi), level)
 
 
-def predict(scene: Any = None, *, ranges: Mapping[str, tuple[float, float]] | None = None,
-            mean: Mapping[str, float] | None = None, covariance: Any = None,
-            fit: Any = None, samples: int = 1000, seed: int | None = 0,
-            measure: str = "sigma", level: float = 0.95, substeps: int | str = 1,
-            executor: Executor | None = None, chunk: int = DEFAULT_CHUNK,
-            backend: str = "auto", progress: Callable[[int], None] | None = None
-            ) -> Prediction:
+def predict(
+    scene: Any = None,
+    *,
+    ranges: Mapping[str, tuple[float, float]] | None = None,
+    mean: Mapping[str, float] | None = None,
+    covariance: Any = None,
+    fit: Any = None,
+    samples: int = 1000,
+    seed: int | None = 0,
+    measure: str = "sigma",
+    level: float = 0.95,
+    substeps: int | str = 1,
+    executor: Executor | None = None,
+    chunk: int = DEFAULT_CHUNK,
+    backend: str = "auto",
+    progress: Callable[[int], None] | None = None,
+) -> Prediction:
     """Propagate parameter uncertainty to the optimum mixing time and the best measure.
 
     Give exactly one of
@@ -129,8 +149,11 @@ def predict(scene: Any = None, *, ranges: Mapping[str, tuple[float, float]] | No
     check_measure(measure)
     if not (isinstance(level, (int, float)) and 0 < level < 1):
         raise MarkovmixError(f"level is {level!r}; give a probability in (0, 1), e.g. 0.95")
-    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) \
-            or samples < MIN_VALID:
+    if (
+        isinstance(samples, bool)
+        or not isinstance(samples, (int, np.integer))
+        or samples < MIN_VALID
+    ):
         raise MarkovmixError(f"samples is {samples!r}; give a whole number >= {MIN_VALID}")
     given = [x is not None for x in (ranges, mean if mean is not None else covariance, fit)]
     if sum(given) != 1:
@@ -149,8 +172,9 @@ def predict(scene: Any = None, *, ranges: Mapping[str, tuple[float, float]] | No
         for name in names:
             lo, hi = (float(x) for x in ranges[name])
             if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-                raise MarkovmixError(f"ranges[{name!r}] is {ranges[name]!r}; give (lo, hi) with "
-                                     "finite lo <= hi")
+                raise MarkovmixError(
+                    f"ranges[{name!r}] is {ranges[name]!r}; give (lo, hi) with finite lo <= hi"
+                )
             cols.append(rng.uniform(lo, hi, size=samples))
         draws = np.stack(cols, axis=1) if cols else np.empty((samples, 0))
     else:
@@ -161,17 +185,23 @@ def predict(scene: Any = None, *, ranges: Mapping[str, tuple[float, float]] | No
         cov = np.asarray(covariance, dtype=float)
         p = len(names)
         if cov.shape != (p, p):
-            raise MarkovmixError(f"covariance has shape {cov.shape}; give a {p} x {p} matrix in "
-                                 f"the order of the parameters {names}")
+            raise MarkovmixError(
+                f"covariance has shape {cov.shape}; give a {p} x {p} matrix in "
+                f"the order of the parameters {names}"
+            )
         if not np.all(np.isfinite(cov)) or not np.all(np.isfinite(mu)):
-            raise MarkovmixError("covariance or mean is not finite (a parameter that is not "
-                                 "identifiable has an infinite standard error); fix or drop it")
+            raise MarkovmixError(
+                "covariance or mean is not finite (a parameter that is not "
+                "identifiable has an infinite standard error); fix or drop it"
+            )
         if not np.allclose(cov, cov.T, rtol=1e-10, atol=0):
             raise MarkovmixError("covariance is not symmetric; give a symmetric matrix")
         w, v = np.linalg.eigh(cov)
         if w.min() < -1e-12 * max(1.0, float(w.max())):
-            raise MarkovmixError(f"covariance is not positive semi-definite (eigenvalue "
-                                 f"{w.min():.3g}); give a valid covariance")
+            raise MarkovmixError(
+                f"covariance is not positive semi-definite (eigenvalue "
+                f"{w.min():.3g}); give a valid covariance"
+            )
         # draws through the eigen-decomposition: valid for a singular covariance too
         z = rng.standard_normal((samples, p))
         draws = mu + (z * np.sqrt(np.clip(w, 0, None))) @ v.T
@@ -180,17 +210,35 @@ def predict(scene: Any = None, *, ranges: Mapping[str, tuple[float, float]] | No
     for name in names:
         resolve_field(base, name)
     points = [dict(zip(names, map(float, row))) for row in draws]
-    table = sweep_points(base, names, points, measure=measure, substeps=substeps,
-                         executor=executor, chunk=chunk, backend=backend, progress=progress)
+    table = sweep_points(
+        base,
+        names,
+        points,
+        measure=measure,
+        substeps=substeps,
+        executor=executor,
+        chunk=chunk,
+        backend=backend,
+        progress=progress,
+    )
     ok = np.array(table.ok)
     if ok.sum() < MIN_VALID:
         first = next((r["status"] for r in table.rows if r["status"] != "ok"), "")
-        raise MarkovmixError(f"only {int(ok.sum())} of {samples} draws gave a valid run (the "
-                             f"first failure: {first}); narrow the ranges or the covariance")
+        raise MarkovmixError(
+            f"only {int(ok.sum())} of {samples} draws gave a valid run (the "
+            f"first failure: {first}); narrow the ranges or the covariance"
+        )
     timed = "optimum_time_mixture" in table.columns
     t = table.column("optimum_time_mixture" if timed else "optimum_mixture")[ok]
     best = table.column("min_mixture")[ok]
     unit = base.time_unit if timed else "transitions"
-    return Prediction(parameters=names, samples=int(samples), valid=int(ok.sum()),
-                      optimum_time=_interval(t, level), minimum=_interval(best, level),
-                      unit=unit, measure=measure, table=table)
+    return Prediction(
+        parameters=names,
+        samples=int(samples),
+        valid=int(ok.sum()),
+        optimum_time=_interval(t, level),
+        minimum=_interval(best, level),
+        unit=unit,
+        measure=measure,
+        table=table,
+    )
