@@ -41,7 +41,7 @@ import time
 import numpy as np
 
 from markovmix import load_scene
-from markovmix.fit import fit, synthesize
+from markovmix.fitting import fit, synthesize
 
 TRUTH = {
     "dispersion": 0.2,

@@ -27,7 +27,7 @@ def rules_comparison(out: Path = OUT) -> dict:
 
     from markovmix.continuous import solve_continuous
     from markovmix.convergence import parabola_minimum
-    from markovmix.fit import fit, synthesize
+    from markovmix.fitting import fit, synthesize
     from markovmix.physical import paper_experiment
 
     rules = ("proportional", "pairwise")

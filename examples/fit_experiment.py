@@ -25,7 +25,7 @@ import numpy as np
 from markovmix import load_scene
 from markovmix.data import load_measurements
 from markovmix.export import write_json
-from markovmix.fit import fit, segregation_rate, synthesize
+from markovmix.fitting import fit, segregation_rate, synthesize
 
 SEED = 2017
 SD = 0.03

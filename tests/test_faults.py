@@ -34,7 +34,7 @@ from markovmix import cli, limits, spec
 from markovmix.data import DataError, load_measurements
 from markovmix.errors import MAX_LINE_CHARS, MAX_PROBLEMS, ResourceError
 from markovmix.export import atomic_write, atomic_write_many
-from markovmix.fit import FitError, fit
+from markovmix.fitting import FitError, fit
 from markovmix.physical import PhysicalScene, PhysicalSceneError, paper_experiment
 
 # -- helpers ------------------------------------------------------------------------

@@ -89,8 +89,21 @@ def test_the_layers_point_one_way():
         "export",
         "sweeps",
         "designs",
-        "fit",
+        "fitting",
         "physfit",
     }
     for name in core:
         assert not g[name] & upper, (name, g[name] & upper)
+
+
+def test_the_top_level_is_the_user_api():
+    import markovmix as mm
+
+    for name in mm.__all__:
+        assert getattr(mm, name) is not None, name
+    # the heavy layers load on first use, and a function is not shadowed by its module
+    assert callable(mm.fit) and callable(mm.solve_steady) and callable(mm.solve_continuous)
+    assert {"simulate", "Scene", "PhysicalScene", "march", "sweep", "fit_physical"} <= set(
+        mm.__all__
+    )
+    assert "transition_matrices" not in mm.__all__  # kernel internals stay out of it

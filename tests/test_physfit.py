@@ -17,7 +17,7 @@ from markovmix.data import (
     parse_depth_measurements,
 )
 from markovmix.engine import Observe, march
-from markovmix.fit import FitError
+from markovmix.fitting import FitError
 from markovmix.physfit import (
     Experiment,
     PhysParameter,

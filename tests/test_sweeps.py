@@ -560,7 +560,7 @@ def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, pla
 
 def test_predict_from_a_fit_uses_its_parameters_and_covariance(tmp_path):
     from markovmix.data import load_measurements
-    from markovmix.fit import fit
+    from markovmix.fitting import fit
 
     scene = mm.load_scene("paper-experiment")
     r = mm.simulate(scene, steps=30, store_states=True)

@@ -198,7 +198,7 @@ def _is_physical_fit(free: list[str]) -> bool:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     """Run ``markovmix fit``; every check happens before anything is written."""
-    from .fit import fit  # scipy.optimize only when fitting
+    from .fitting import fit  # scipy.optimize only when fitting
 
     pairs, inputs = _pairs(list(args.inputs))
     physical = _is_physical_fit(args.free)

@@ -19,7 +19,7 @@ from .export import atomic_write, check_output_path
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
-    from .fit import FitResult
+    from .fitting import FitResult
 
 #: Figure formats :func:`save_fit_plot` writes, by extension.
 PLOT_FORMATS = (".png", ".svg", ".pdf")

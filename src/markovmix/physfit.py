@@ -55,7 +55,7 @@ from scipy.optimize import brentq, least_squares
 from .continuous import integrate
 from .data import DepthMeasurements
 from .engine import Observe, march
-from .fit import FitError, profiles
+from .fitting import FitError, profiles
 from .kernel import validity_bound
 from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene, PhysicalSceneError

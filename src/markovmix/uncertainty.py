@@ -127,7 +127,7 @@ def predict(
     - ``ranges``: ``{field: (lo, hi)}``, each field uniform and independent;
     - ``mean`` and ``covariance``: ``{field: value}`` and a ``(p, p)`` covariance in that
       order, drawn from the multivariate normal;
-    - ``fit``: a :class:`markovmix.fit.FitResult`: its parameters and covariance, and by
+    - ``fit``: a :class:`markovmix.fitting.FitResult`: its parameters and covariance, and by
       default its fitted scene.
 
     Parameters
