@@ -499,17 +499,18 @@ def design_figure(result: DesignResult, fmt: str = "png", *, curves: int = 3) ->
     """
     import io
 
-    from .fitplot import require_matplotlib
+    from .plotting import new_figure
     from .simulate import simulate
 
-    plt = require_matplotlib()
     ok = [i for i, d in enumerate(result.designs) if d["status"] == "ok"]
     timed = any(result.designs[i]["optimum_time"] is not None for i in ok)
 
     def t_of(d: dict[str, Any]) -> float:
         return d["optimum_time"] if d["optimum_time"] is not None else d["optimum"]
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    # a Figure of its own, not pyplot's (markovmix.plotting): no global state to close
+    fig = new_figure(11, 4.2)
+    ax1, ax2 = fig.subplots(1, 2)
     try:
         ax1.scatter(
             [t_of(result.designs[i]) for i in ok],
@@ -557,9 +558,8 @@ def design_figure(result: DesignResult, fmt: str = "png", *, curves: int = 3) ->
         if shown:
             ax2.legend(fontsize=7)
         ax2.set_title(f"the {shown} best designs", fontsize=10)
-        fig.tight_layout()
         buf = io.BytesIO()
         fig.savefig(buf, format=fmt, dpi=110)
         return buf.getvalue()
     finally:
-        plt.close(fig)
+        fig.clear()

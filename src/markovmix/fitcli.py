@@ -227,7 +227,8 @@ def cmd_fit(args: argparse.Namespace) -> int:
         )
     fig = None
     if args.plot:
-        from .fitplot import check_plot_path, require_matplotlib
+        from .fitplot import check_plot_path
+        from .plotting import require_matplotlib
 
         fig = check_plot_path(args.plot, inputs=inputs)
         require_matplotlib()

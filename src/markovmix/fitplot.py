@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .errors import MarkovmixError
 from .export import atomic_write, check_output_path
+from .plotting import new_figure, require_matplotlib
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -23,21 +23,6 @@ if TYPE_CHECKING:  # pragma: no cover
 
 #: Figure formats :func:`save_fit_plot` writes, by extension.
 PLOT_FORMATS = (".png", ".svg", ".pdf")
-
-
-def require_matplotlib() -> Any:
-    """Import matplotlib (Agg backend) or explain how to install it."""
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise MarkovmixError(
-            "plotting needs matplotlib, which is not installed; install the plot extra: "
-            "pip install 'markovmix[plot]'"
-        ) from None
-    return plt
 
 
 def _panels(steps: np.ndarray, max_panels: int) -> np.ndarray:
@@ -61,7 +46,7 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     """
     if getattr(result, "profile_times", None) is not None:
         return _plot_physical(result, max_panels=max_panels, ncols=ncols)
-    plt = require_matplotlib()
+    mpl = require_matplotlib()
     data = result.data
     scene = result.scene
     names = scene.component_names
@@ -71,15 +56,11 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     n = len(show)
     ncols = ncols or min(n, 4)
     nrows = -(-n // ncols)
-    fig, axes = plt.subplots(
-        nrows,
-        ncols,
-        figsize=(3.3 * ncols + 0.6, 2.8 * nrows + 1.1),
-        sharex=True,
-        sharey=True,
-        squeeze=False,
-    )
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    # a Figure of its own, not pyplot's: no global backend or state is touched, and the
+    # figure shows itself in a notebook (markovmix.plotting)
+    fig = new_figure(3.3 * ncols + 0.6, 2.8 * nrows + 1.1, layout=None)
+    axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
+    colors = mpl.rcParams["axes.prop_cycle"].by_key()["color"]
     cells = np.arange(1, m + 1)
     dt, unit = scene.transition_duration, scene.time_unit
     lo_pts = data.fraction - (0 if data.sd is None else data.sd)
@@ -156,7 +137,7 @@ def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure
     """A physical fit's first experiment: per measured time, the fitted model's cell
     profile against depth (steps) and each measured layer as a bar over its depths at the
     measured fraction (error bar = sd)."""
-    plt = require_matplotlib()
+    mpl = require_matplotlib()
     data, scene = result.data, result.scene
     names = scene.component_names
     times = result.profile_times
@@ -167,15 +148,11 @@ def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure
     n = len(show)
     ncols = ncols or min(n, 4)
     nrows = -(-n // ncols)
-    fig, axes = plt.subplots(
-        nrows,
-        ncols,
-        figsize=(3.3 * ncols + 0.6, 2.8 * nrows + 1.1),
-        sharex=True,
-        sharey=True,
-        squeeze=False,
-    )
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    # a Figure of its own, not pyplot's: no global backend or state is touched, and the
+    # figure shows itself in a notebook (markovmix.plotting)
+    fig = new_figure(3.3 * ncols + 0.6, 2.8 * nrows + 1.1, layout=None)
+    axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
+    colors = mpl.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax in axes.ravel()[n:]:
         ax.set_visible(False)
     for panel, ti in enumerate(show):
@@ -248,11 +225,8 @@ def check_plot_path(path: str | Path, *, inputs: Sequence[str | Path] = ()) -> P
 def save_fit_plot(path: str | Path, result: FitResult, **kwargs: Any) -> Path:
     """Draw :func:`plot_fit` and write it atomically to ``path`` (.png, .svg or .pdf)."""
     p = check_plot_path(path)
-    plt = require_matplotlib()
+    require_matplotlib()
     fig = plot_fit(result, **kwargs)
-    try:
-        fmt = p.suffix.lower()[1:]
-        atomic_write(p, lambda f: fig.savefig(f, format=fmt, dpi=130), binary=True)
-    finally:
-        plt.close(fig)
+    fmt = p.suffix.lower()[1:]
+    atomic_write(p, lambda f: fig.savefig(f, format=fmt, dpi=130), binary=True)
     return p

@@ -283,7 +283,6 @@ class FitModel:
         self.fraction = data.fraction
         self.sd = data.sd
         self.weights = 1.0 / data.sd if data.sd is not None else np.ones(data.n)
-        self.n_evaluations = 0
         self.backend = backend
         self.rule = scene.rule
 
@@ -308,7 +307,6 @@ class FitModel:
     def profiles(self, X: np.ndarray) -> np.ndarray:
         """States at the measured steps, ``(B, K, N, m)``."""
         nu, d = self.arrays(X)
-        self.n_evaluations += nu.shape[0]
         return profiles(self.S0, nu, d, self.steps, backend=self.backend, rule=self.rule)
 
     def predict(self, X: np.ndarray) -> np.ndarray:

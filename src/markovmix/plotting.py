@@ -111,9 +111,12 @@ def _figure_class() -> Any:
     return _FIGURE_CLASS
 
 
-def _new_figure(width: float, height: float) -> Figure:
+def new_figure(width: float, height: float, layout: str | None = "constrained") -> Figure:
+    """A figure of ``width`` x ``height`` inches that displays itself in a notebook; made
+    without pyplot, so no backend or global state changes. ``layout``: matplotlib's layout
+    engine (None for a figure that calls ``tight_layout`` itself)."""
     require_matplotlib()
-    return _figure_class()(figsize=(width, height), dpi=100, layout="constrained")
+    return _figure_class()(figsize=(width, height), dpi=100, layout=layout)
 
 
 def _colors(n: int) -> list[Any]:
@@ -216,7 +219,7 @@ def plot_profiles(
     x, xlabel = _xaxis(result)
     ncols = min(N, 3)
     nrows = -(-N // ncols)
-    fig = _new_figure(4.2 * ncols + 1.4, 3.4 * nrows + 0.6)
+    fig = new_figure(4.2 * ncols + 1.4, 3.4 * nrows + 0.6)
     axes = np.atleast_1d(
         fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
     ).ravel()
@@ -340,7 +343,7 @@ def plot_snapshots(
         (f"{what} ({_when(result, kopt)}), σ = {sig[kopt]:.3g}", states[kopt]),
         (_asymptote_label(result, states), states[-1]),
     ]
-    fig = _new_figure(10.5, min(2.2 + 1.1 * m, 12.0))
+    fig = new_figure(10.5, min(2.2 + 1.1 * m, 12.0))
     axes = fig.subplots(2, 2, sharex=True, sharey=True).ravel()
     colors = _colors(N)
     cells = np.arange(1, m + 1)
@@ -407,7 +410,7 @@ def plot_sigma(
     q = _quality_of(result, quality)
     x, xlabel = _xaxis(result)
     N = len(result.components)
-    fig = _new_figure(8.5, 5.0)
+    fig = new_figure(8.5, 5.0)
     ax = fig.subplots()
     colors = _colors(N)
     own = q.optimum["components"]
@@ -503,7 +506,7 @@ def plot_depth(result: Result, times: list[float]) -> Figure:
         z, zlabel = np.asarray(result.depth, dtype=float), f"depth ({result.length_unit})"
     ncols = min(N, 3)
     nrows = -(-N // ncols)
-    fig = _new_figure(3.6 * ncols + 1.6, 3.8 * nrows + 0.6)
+    fig = new_figure(3.6 * ncols + 1.6, 3.8 * nrows + 0.6)
     axes = np.atleast_1d(fig.subplots(nrows, ncols, sharey=True, squeeze=False)).ravel()
     from matplotlib import colormaps
 

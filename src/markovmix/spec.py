@@ -30,11 +30,6 @@ CELL_SUM_TOL = 1e-9
 MAX_STEPS = 100_000_000
 
 
-def _finite(value: float, where: str) -> None:
-    if not math.isfinite(value):
-        raise ValueError(f"{where} is {value!r}; give a finite number")
-
-
 def check_unique_names(components: list[Any]) -> None:
     """Raise ValueError naming the duplicates if two components share a name.
 

@@ -377,7 +377,7 @@ def cmd_design(args: argparse.Namespace) -> int:
                 raise MarkovmixError(f"{oa} and {ob} both name {a}; give each output its own file")
     paths = [p for _, p in named]
     if fig is not None:
-        from .fitplot import require_matplotlib
+        from .plotting import require_matplotlib
 
         require_matplotlib()
     base = _load(args.scene)
