@@ -36,15 +36,27 @@ def test_invariants_hold(backend, chain, steps):
 # No 1e-300 entries here: the paper's eq. (13) computes the void as 1 - sum_a S[a, j], whose
 # rounding (~1e-16) the literal fill then takes from a displaceable supply of ~1e-300, so the
 # reference itself goes wrong by far more than the kernel there. Those near-empty cells are
-# checked against exact rational arithmetic in test_hard_cases.py instead.
+# checked against exact rational arithmetic in test_hard_cases.py instead. They also arise
+# during a run at the validity bound, where a stay probability is exactly 0 and a cell gives
+# away all of a component (measured: the reference 5.4e-7 off after 3 transitions, the
+# engine 4.4e-16 off the exact arithmetic); there exact arithmetic decides.
 @given(chains(tiny=False), st.integers(1, 6))
 def test_production_equals_reference(backend, chain, steps):
     S0, nu, d = chain
     if S0.shape[1] > 25:  # the reference is O(N m^2) per step in pure Python
         S0 = S0[:, :25] / S0[:, :25].sum(axis=0)
-    np.testing.assert_allclose(
-        run(S0, nu, d, steps, backend), reference_run(S0, nu, d, steps), rtol=0, atol=1e-12
-    )
+    X = run(S0, nu, d, steps, backend)
+    R = reference_run(S0, nu, d, steps)
+    if np.abs(X - R).max() <= 1e-12:
+        return
+    from test_hard_cases import exact_step
+
+    exact = [S0]
+    for _ in range(steps):
+        exact.append(exact_step(exact[-1], nu, d))
+    exact = np.array(exact)
+    np.testing.assert_allclose(X, exact, rtol=0, atol=1e-14)
+    assert np.abs(R - exact).max() > 1e-12  # the reference, not the engine, was off
 
 
 @given(chains())
