@@ -334,6 +334,27 @@ def _sweep(
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
+def _read_column(src, R, wk, pending):  # pragma: no cover
+    """The whole column of a small scene into ``R``, with the pending rebalance applied
+    (:func:`_load` in one block, its loops over cells with the components inside)."""
+    N, m = src.shape
+    if pending:
+        for j in range(m):
+            s = 0.0
+            for a in range(N):
+                x = src[a, j] * wk[_F, a]
+                R[a, j] = x
+                s += x
+            r = 1.0 / s
+            for a in range(N):
+                R[a, j] *= r
+    else:
+        for j in range(m):
+            for a in range(N):
+                R[a, j] = src[a, j]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
 def _sweep_cells(
     src,
     dst,
@@ -357,20 +378,7 @@ def _sweep_cells(
     """:func:`_sweep` for small scenes: the whole column is one block, and the loops run
     over cells with the components inside (same arithmetic, same order)."""
     N, m = src.shape
-    if pending:
-        for j in range(m):
-            s = 0.0
-            for a in range(N):
-                x = src[a, j] * wk[_F, a]
-                R[a, j] = x
-                s += x
-            r = 1.0 / s
-            for a in range(N):
-                R[a, j] *= r
-    else:
-        for j in range(m):
-            for a in range(N):
-                R[a, j] = src[a, j]
+    _read_column(src, R, wk, pending)
     if observe:
         _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
     for j in range(m - 1):
@@ -430,20 +438,7 @@ def _sweep_pairwise(
     order so that ties name the same component. The pending rebalance is applied as the cells
     are read, as in :func:`_sweep_cells`."""
     N, m = src.shape
-    if pending:
-        for j in range(m):
-            s = 0.0
-            for a in range(N):
-                x = src[a, j] * wk[_F, a]
-                R[a, j] = x
-                s += x
-            r = 1.0 / s
-            for a in range(N):
-                R[a, j] *= r
-    else:
-        for j in range(m):
-            for a in range(N):
-                R[a, j] = src[a, j]
+    _read_column(src, R, wk, pending)
     if observe:
         _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
     for j in range(m - 1):
