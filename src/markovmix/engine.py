@@ -49,9 +49,9 @@ Backend = Literal["auto", "numpy", "numba"]
 BACKENDS: tuple[str, ...] = ("auto", "numpy", "numba")
 
 #: ``"auto"`` loads numba for a run whose estimated numpy time is at least this many
-#: seconds: about what importing numba and loading the cached machine code cost
-#: (docs/performance.md measures both).
-AUTO_SECONDS = 0.3
+#: seconds: what importing numba and loading the cached machine code cost in a new process
+#: (0.4 to 0.5 s measured, docs/performance.md), so that the first run pays for the load.
+AUTO_SECONDS = 0.5
 
 # numpy backend cost model, fitted to docs/performance.md: a fixed cost per step
 # (numpy call overhead) plus a cost per entry of the state
