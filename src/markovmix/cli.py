@@ -16,12 +16,14 @@ import stat
 import sys
 import traceback
 from collections.abc import Sequence
-from typing import Any, NoReturn
+from typing import Any, Literal, NoReturn
 
+import numpy as np
 from pydantic import ValidationError
 
 from . import __version__
 from .cliargs import add_backend_option, nonneg_arg, particles_arg, positive_float_arg, substeps_arg
+from .engine import resolve_substeps
 from .errors import MAX_LINE_CHARS, MAX_PROBLEMS, MarkovmixError, format_validation_error, shorten
 from .export import (
     check_csv_names,
@@ -32,9 +34,10 @@ from .export import (
     write_result,
 )
 from .files import builtin_scenes
+from .kernel import validity_bound
 from .limits import check_run
 from .loaders import load_scene
-from .observables import MEASURES
+from .observables import MEASURES, sigma, sigma_mixture
 from .progress import progress_bar
 from .quality import DEFAULT_TOLERANCE, Quality, check_spec, check_weights, parse_assignments
 from .result import Result
@@ -493,13 +496,67 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _steady_report(
+    scene: Scene,
+    *,
+    model: Literal["chain", "continuous"] = "chain",
+    substeps: int | str = 1,
+    backend: str = "auto",
+    scheme: str = "upwind",
+) -> tuple[dict, str]:
+    """What ``markovmix steady`` writes and prints: ``(json_dict, summary_text)``.
+
+    ``substeps`` may be ``"auto"`` (as many as the validity bound needs, as in
+    :func:`markovmix.simulate.simulate`). The dict has the key ``state`` (N x m).
+    """
+    from .steady import solve_steady  # scipy's sparse solvers only for this command
+
+    n = resolve_substeps(
+        float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion)),
+        substeps,
+    )
+    r = solve_steady(scene, model=model, substeps=n, backend=backend, scheme=scheme)
+    sig = sigma(r.state)
+    names = scene.component_names
+    data = {
+        "scene": scene.name or "scene",
+        "components": names,
+        "model": r.model,
+        "rule": scene.rule,
+        "scheme": scheme,
+        "substeps": n,
+        "state": r.state.tolist(),
+        "sigma": sig.tolist(),
+        "sigma_mixture": float(sigma_mixture(sig)),
+        "residual": r.residual,
+        "method": r.method,
+        "iterations": r.iterations,
+        "warmup": r.warmup,
+    }
+    lines = [
+        f"scene {data['scene']}: steady state of the {r.model} model "
+        + (f"({scheme} scheme) " if r.model == "continuous" else "")
+        + f"({len(names)} components, {r.state.shape[1]} cells"
+        + (", pairwise rule" if scene.rule == "pairwise" else "")
+        + (f", {n} substeps" if n != 1 else "")
+        + ")",
+        f"  {r.method}: {r.iterations} iterations after {r.warmup} warm-up transitions, "
+        f"residual {r.residual:.3g}",
+        f"  whole mixture: sigma {data['sigma_mixture']:.6g}",
+    ]
+    for a, name in enumerate(names):
+        lines.append(
+            f"  {name}: sigma {sig[a]:.6g}, top {r.state[a, 0]:.6g}, bottom {r.state[a, -1]:.6g}"
+        )
+    return data, "\n".join(lines)
+
+
 def _cmd_steady(args: argparse.Namespace) -> int:
     from .export import write_json
-    from .steady import steady_report
 
     out = check_output_path(args.output, (".json",), inputs=[args.scene]) if args.output else None
     scene = _load(args.scene)
-    data, text = steady_report(
+    data, text = _steady_report(
         scene, model=args.model, substeps=args.substeps, backend=args.backend, scheme=args.scheme
     )
     if out is not None:

@@ -55,11 +55,10 @@ from scipy import sparse
 from scipy.sparse.linalg import splu
 
 from .continuous import check_scheme, interface_rate
-from .engine import Observe, march, resolve_substeps
+from .engine import Observe, march
 from .errors import MarkovmixError
 from .kernel import apply_flux, check_rule, displaceable, interface_flux, step, validity_bound
 from .loaders import as_scene
-from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene
 from .spec import Scene
 
@@ -419,56 +418,3 @@ def solve_steady_arrays(
         f"Newton did not converge to a steady state (residual {rn:.3g} > tol {tol:g} after "
         f"{marched} warm-up transitions); try a larger warmup, a looser tol, or march the scene"
     )
-
-
-def steady_report(
-    scene: Scene,
-    *,
-    model: Model = "chain",
-    substeps: int | str = 1,
-    backend: str = "auto",
-    scheme: str = "upwind",
-) -> tuple[dict, str]:
-    """What ``markovmix steady`` writes and prints: ``(json_dict, summary_text)``.
-
-    ``substeps`` may be ``"auto"`` (as many as the validity bound needs, as in
-    :func:`markovmix.simulate.simulate`). The dict has the key ``state`` (N x m).
-    """
-    n = resolve_substeps(
-        float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion)),
-        substeps,
-    )
-    r = solve_steady(scene, model=model, substeps=n, backend=backend, scheme=scheme)
-    sig = sigma(r.state)
-    names = scene.component_names
-    data = {
-        "scene": scene.name or "scene",
-        "components": names,
-        "model": r.model,
-        "rule": scene.rule,
-        "scheme": scheme,
-        "substeps": n,
-        "state": r.state.tolist(),
-        "sigma": sig.tolist(),
-        "sigma_mixture": float(sigma_mixture(sig)),
-        "residual": r.residual,
-        "method": r.method,
-        "iterations": r.iterations,
-        "warmup": r.warmup,
-    }
-    lines = [
-        f"scene {data['scene']}: steady state of the {r.model} model "
-        + (f"({scheme} scheme) " if r.model == "continuous" else "")
-        + f"({len(names)} components, {r.state.shape[1]} cells"
-        + (", pairwise rule" if scene.rule == "pairwise" else "")
-        + (f", {n} substeps" if n != 1 else "")
-        + ")",
-        f"  {r.method}: {r.iterations} iterations after {r.warmup} warm-up transitions, "
-        f"residual {r.residual:.3g}",
-        f"  whole mixture: sigma {data['sigma_mixture']:.6g}",
-    ]
-    for a, name in enumerate(names):
-        lines.append(
-            f"  {name}: sigma {sig[a]:.6g}, top {r.state[a, 0]:.6g}, bottom {r.state[a, -1]:.6g}"
-        )
-    return data, "\n".join(lines)
