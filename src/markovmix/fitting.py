@@ -98,6 +98,29 @@ def _rate(a: int, b: int) -> Parameter:
     return Parameter(f"segregation_rates[{a}][{b}]", a, b)
 
 
+def component_index(tok: str, whole: str, names: Sequence[str]) -> int:
+    """The component named or numbered ``tok`` in the free parameter ``whole``.
+
+    Raises
+    ------
+    FitError
+        ``tok`` is neither one of ``names`` nor an index into them.
+    """
+    n = len(names)
+    if tok in names:
+        return list(names).index(tok)
+    try:
+        i = int(tok)
+    except ValueError:
+        raise FitError(
+            f"free parameter {whole!r}: {tok!r} is neither a component "
+            f"({', '.join(names)}) nor an index 0..{n - 1}"
+        ) from None
+    if not 0 <= i < n:
+        raise FitError(f"free parameter {whole!r}: index {i} is out of range 0..{n - 1}")
+    return i
+
+
 def resolve_free(scene: Scene, free: Sequence[str]) -> list[Parameter]:
     """The free parameters named by ``free``, in order, without repeats.
 
@@ -113,20 +136,6 @@ def resolve_free(scene: Scene, free: Sequence[str]) -> list[Parameter]:
     names = scene.component_names
     n = scene.n_components
     out: list[Parameter] = []
-
-    def index(tok: str, whole: str) -> int:
-        if tok in names:
-            return names.index(tok)
-        try:
-            i = int(tok)
-        except ValueError:
-            raise FitError(
-                f"free parameter {whole!r}: {tok!r} is neither a component "
-                f"({', '.join(names)}) nor an index 0..{n - 1}"
-            ) from None
-        if not 0 <= i < n:
-            raise FitError(f"free parameter {whole!r}: index {i} is out of range 0..{n - 1}")
-        return i
 
     for raw in free:
         name = raw.strip()
@@ -151,7 +160,10 @@ def resolve_free(scene: Scene, free: Sequence[str]) -> list[Parameter]:
                     f"unknown free parameter {raw!r}; use 'dispersion', 'segregation_rates' "
                     "(all non-zero rates) or one entry such as 'segregation_rates[0][1]'"
                 )
-            a, b = index(mt.group(1), raw), index(mt.group(2), raw)
+            a, b = (
+                component_index(mt.group(1), raw, names),
+                component_index(mt.group(2), raw, names),
+            )
             if a >= b:
                 raise FitError(
                     f"free parameter {raw!r}: only entries above the diagonal (a < b) are rates; "

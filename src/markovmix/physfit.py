@@ -55,7 +55,7 @@ from scipy.optimize import brentq, least_squares
 from .continuous import integrate
 from .data import DepthMeasurements
 from .engine import Observe, march
-from .fitting import FitError, profiles
+from .fitting import FitError, component_index, profiles
 from .kernel import validity_bound
 from .observables import sigma, sigma_mixture
 from .physical import PhysicalScene, PhysicalSceneError
@@ -118,20 +118,6 @@ def resolve_physical_free(scene: PhysicalScene, free: Sequence[str]) -> list[Phy
     names, n = scene.component_names, scene.n_components
     out: list[PhysParameter] = []
 
-    def index(tok: str, whole: str) -> int:
-        if tok in names:
-            return names.index(tok)
-        try:
-            i = int(tok)
-        except ValueError:
-            raise FitError(
-                f"free parameter {whole!r}: {tok!r} is neither a component "
-                f"({', '.join(names)}) nor an index 0..{n - 1}"
-            ) from None
-        if not 0 <= i < n:
-            raise FitError(f"free parameter {whole!r}: index {i} is out of range 0..{n - 1}")
-        return i
-
     for raw in free:
         name = raw.strip()
         if name == "dispersion_coefficient":
@@ -159,7 +145,10 @@ def resolve_physical_free(scene: PhysicalScene, free: Sequence[str]) -> list[Phy
                     "entry such as 'segregation_velocities[0][2]'"
                     + (" (the chain's dispersion and rates follow from these)" if chain else "")
                 )
-            a, b = index(mt.group(1), raw), index(mt.group(2), raw)
+            a, b = (
+                component_index(mt.group(1), raw, names),
+                component_index(mt.group(2), raw, names),
+            )
             if a >= b:
                 raise FitError(
                     f"free parameter {raw!r}: only entries above the diagonal "
