@@ -374,6 +374,28 @@ def _load(source: str) -> Scene:
         raise MarkovmixError(format_validation_error(exc, _label(source))) from None
 
 
+def _run_and_measure(
+    args: argparse.Namespace,
+    scene: Scene,
+    steps: int,
+    settled: tuple[bool, str] | None,
+    store: bool,
+) -> tuple[Result, Quality]:
+    """The run of ``run`` and ``plot`` (with its progress bar) and its chosen measure."""
+    with progress_bar(steps, quiet=args.quiet) as bar:
+        result = simulate(
+            scene,
+            steps=steps,
+            store_states=store,
+            substeps=args.substeps,
+            progress=bar,
+            backend=args.backend,
+        )
+    if settled is not None:
+        result = result.with_settling(*settled)
+    return result, _quality(args, result)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     out = check_output_path(args.output, inputs=[args.scene]) if args.output else None
     scene = _load(args.scene)
@@ -394,18 +416,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         transition_duration=scene.transition_duration,
         output=None if out is None else out.suffix.lower(),
     )
-    with progress_bar(steps, quiet=args.quiet) as bar:
-        result = simulate(
-            scene,
-            steps=steps,
-            store_states=store,
-            substeps=args.substeps,
-            progress=bar,
-            backend=args.backend,
-        )
-    if settled is not None:
-        result = result.with_settling(*settled)
-    q = _quality(args, result)
+    result, q = _run_and_measure(args, scene, steps, settled, store)
     try:
         written = write_result(out, result, q) if out is not None else []
     except OSError as exc:
@@ -460,18 +471,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         store_states=True,
         transition_duration=scene.transition_duration,
     )
-    with progress_bar(steps, quiet=args.quiet) as bar:
-        result = simulate(
-            scene,
-            steps=steps,
-            store_states=True,
-            substeps=args.substeps,
-            progress=bar,
-            backend=args.backend,
-        )
-    if settled is not None:
-        result = result.with_settling(*settled)
-    q = _quality(args, result)
+    result, q = _run_and_measure(args, scene, steps, settled, True)
     try:
         written = save_figures(
             figures(result, xmax=args.xmax, quality=q, times=args.times), out, args.format
