@@ -331,8 +331,13 @@ def test_fuzz_hostile_paths_and_numbers_in_every_slot(files, cmd, picks):
         os.mkfifo(out / "fifo")
     argv = [_fill(slot, pick, *files) for slot, pick in zip(SLOTS[cmd], picks)]
     precious = scene.read_bytes(), data.read_bytes()
-    with _no_hang(60):
-        rc, _, err = _cli(argv)
+    here = os.getcwd()
+    os.chdir(out)  # relative hostile paths ("paper-ternary") then land in the scratch directory
+    try:
+        with _no_hang(60):
+            rc, _, err = _cli(argv)
+    finally:
+        os.chdir(here)
     assert rc in (0, 2), err
     assert "Traceback" not in err
     assert rc == 0 or err.strip()
@@ -390,6 +395,20 @@ def _path_probes(scene, data, out):
     probes += [
         (["plot", scene, "-o", out / LONG], "File name too long"),
         (["plot", scene, "-o", nul], "null"),
+    ]
+    # an empty path would otherwise read as "not given" (nothing written) or as the cwd
+    empty = "the path is empty"
+    probes += [
+        (["run", scene, "--output", ""], empty),
+        (["plot", scene, "-o", ""], empty),
+        (["steady", scene, "--output", ""], empty),
+        (["fit", scene, data, "--output", ""], empty),
+        (["fit", scene, data, "--scene-output", ""], empty),
+        (["fit", scene, data, "--plot", ""], empty),
+        (["sweep", scene, "--vary", "dispersion=0.1", "--output", ""], empty),
+        (["design", scene, "--output", ""], empty),
+        (["design", scene, "--scene-output", ""], empty),
+        (["design", scene, "--figure", ""], empty),
     ]
     return probes
 

@@ -22,7 +22,14 @@ import numpy as np
 from pydantic import ValidationError
 
 from . import __version__
-from .cliargs import add_backend_option, nonneg_arg, particles_arg, positive_float_arg, substeps_arg
+from .cliargs import (
+    add_backend_option,
+    nonneg_arg,
+    particles_arg,
+    path_arg,
+    positive_float_arg,
+    substeps_arg,
+)
 from .engine import resolve_substeps
 from .errors import MAX_LINE_CHARS, MAX_PROBLEMS, MarkovmixError, format_validation_error, shorten
 from .export import (
@@ -213,6 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--output",
+        type=path_arg,
         metavar="OUT",
         default=None,
         help="write the result here; the extension picks the format: .json (summary, "
@@ -257,6 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument(
         "--output-dir",
         "-o",
+        type=path_arg,
         metavar="DIR",
         required=True,
         help="directory for the figures (created if missing; files there of the same "
@@ -321,6 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("scene", metavar="SCENE")
     st.add_argument(
         "--output",
+        type=path_arg,
         metavar="OUT.json",
         default=None,
         help="write the state (key 'state', N x m) and solver diagnostics as JSON",

@@ -55,6 +55,14 @@ def particles_arg(text: str) -> float:
     return x
 
 
+def path_arg(text: str) -> str:
+    """A path given on the command line; an empty one is refused, because argparse would
+    otherwise take it as "not given" (no file written) or as the working directory."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("the path is empty; give a file or directory name")
+    return text
+
+
 def add_backend_option(parser: argparse.ArgumentParser) -> None:
     """``--backend``, for every command that marches the chain (markovmix.engine)."""
     parser.add_argument(

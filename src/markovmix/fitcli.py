@@ -9,7 +9,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .cliargs import add_backend_option
+from .cliargs import add_backend_option, path_arg
 from .data import load_measurements
 from .errors import MarkovmixError, format_validation_error
 from .export import atomic_write_many, check_output_path
@@ -107,6 +107,7 @@ def register(sub: Any) -> None:
     )
     f.add_argument(
         "--output",
+        type=path_arg,
         metavar="OUT.json",
         default=None,
         help="write parameters, standard_errors, residual_norm, scene (the fitted "
@@ -115,6 +116,7 @@ def register(sub: Any) -> None:
     )
     f.add_argument(
         "--scene-output",
+        type=path_arg,
         metavar="FITTED.json",
         default=None,
         help="write the fitted scene (for a physical fit: the first experiment's "
@@ -122,6 +124,7 @@ def register(sub: Any) -> None:
     )
     f.add_argument(
         "--plot",
+        type=path_arg,
         metavar="FIG.png",
         default=None,
         help="draw model against data at the measured steps or times (.png, "

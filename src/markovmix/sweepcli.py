@@ -9,7 +9,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .cliargs import add_backend_option, particles_arg, substeps_arg
+from .cliargs import add_backend_option, particles_arg, path_arg, substeps_arg
 from .errors import MarkovmixError, format_validation_error
 from .export import _same_file, atomic_write_many, check_output_path
 from .files import builtin_scenes
@@ -201,6 +201,7 @@ def register(sub: Any) -> None:
     s.add_argument(
         "--output",
         "-o",
+        type=path_arg,
         metavar="TABLE",
         default=None,
         help="write the table: .csv, or .json (rows under the key 'rows')",
@@ -248,18 +249,21 @@ def register(sub: Any) -> None:
     d.add_argument(
         "--output",
         "-o",
+        type=path_arg,
         metavar="D.json",
         default=None,
         help="write designs (best first), best_scene and pareto as JSON",
     )
     d.add_argument(
         "--scene-output",
+        type=path_arg,
         metavar="BEST.json",
         default=None,
         help="write the best design as a scene file",
     )
     d.add_argument(
         "--figure",
+        type=path_arg,
         metavar="FIG.png",
         default=None,
         help="draw the designs, the Pareto front and the best curves (.png, .svg, "
