@@ -1,4 +1,4 @@
-"""Measurements of the engine (markovmix.engine.march) for each backend, and their report.
+"""Measurements of the engine (markovmix._engine.march) for each backend, and their report.
 
 Everything is timed through the public entry points a user calls: ``simulate`` for one
 scene, ``march`` (what ``simulate`` and ``simulate_batch`` call) for arrays, and the
@@ -21,8 +21,8 @@ import numpy as np
 from report import fmt_t
 
 import markovmix as mm
-from markovmix import engine
-from markovmix.engine import Observe, march
+from markovmix import _engine as engine
+from markovmix._engine import Observe, march
 
 BACKENDS = ("numpy", "numba")
 
@@ -309,7 +309,7 @@ def engine_text(res: dict[str, Any]) -> list[str]:
     L = [
         "## The engine: backends, goals and where time goes",
         "",
-        'Every run goes through `markovmix.engine.march`; `backend="numpy"` is the '
+        'Every run goes through `markovmix._engine.march`; `backend="numpy"` is the '
         'vectorized kernel (the readable oracle), `backend="numba"` the whole run compiled '
         f"(one sweep of the state per step, scenes on {E['numba_threads']} threads for "
         'large batches), `"auto"` picks numba where it is loaded or the run\'s estimated numpy '

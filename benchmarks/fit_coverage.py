@@ -41,7 +41,7 @@ import time
 import numpy as np
 
 from markovmix import load_scene
-from markovmix.fitting import fit, synthesize
+from markovmix._fitting import fit, synthesize
 
 TRUTH = {
     "dispersion": 0.2,
@@ -98,7 +98,7 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
     )
     t = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(t)  # the tests' scene, so both measure the same thing
-    from markovmix.physfit import fit_physical, synthesize_physical
+    from markovmix._physfit import fit_physical, synthesize_physical
 
     truth = t.bed()
     est, cors, ses, tops = [], [], [], []
@@ -129,9 +129,9 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
 
 
 def physical(n_seeds: int, *, first: int = 1000, profile: bool = True, n_setups: int = 3) -> None:
-    from markovmix.physfit import Experiment, fit_physical, smooth_minimum, synthesize_physical
-    from markovmix.physical import Layer, PhysicalScene
-    from markovmix.spec import Component
+    from markovmix._physfit import Experiment, fit_physical, smooth_minimum, synthesize_physical
+    from markovmix._physical import Layer, PhysicalScene
+    from markovmix._spec import Component
 
     def bed(D: float, V: float) -> PhysicalScene:
         return PhysicalScene(
@@ -222,9 +222,9 @@ def physical(n_seeds: int, *, first: int = 1000, profile: bool = True, n_setups:
 
 
 def models() -> None:
-    from markovmix.continuous import integrate
-    from markovmix.physfit import fit_physical, synthesize_physical
-    from markovmix.physical import paper_experiment
+    from markovmix._continuous import integrate
+    from markovmix._physfit import fit_physical, synthesize_physical
+    from markovmix._physical import paper_experiment
 
     truth = paper_experiment(7, duration=6.0)  # dt 0.1 min: d = 0.2 (the built-in scene)
     photos = np.arange(1, 13) * 0.5
@@ -263,7 +263,7 @@ def models() -> None:
         interp = np.abs(0.5 * (Cg[:-1] + Cg[1:]) - Cm)
         sc = truth.replace(dt=dt)
         c = sc.to_scene()
-        from markovmix.engine import Observe, march
+        from markovmix._engine import Observe, march
 
         run = march(
             np.array(c.initial_state)[None],
@@ -284,8 +284,8 @@ def models() -> None:
 def paper_rates() -> None:
     """The paper's experiment with D and the three velocities free (started away from the
     truth): the profile intervals beside the linearised ones where V12 and V13 correlate."""
-    from markovmix.physfit import fit_physical, synthesize_physical
-    from markovmix.physical import paper_experiment
+    from markovmix._physfit import fit_physical, synthesize_physical
+    from markovmix._physical import paper_experiment
 
     truth = paper_experiment(7, duration=6.0)
     data = synthesize_physical(

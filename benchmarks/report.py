@@ -217,13 +217,13 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
     L = [
         "## Speed against error",
         "",
-        "**Problem.** The paper's experiment at fixed physics (`markovmix.physical."
+        "**Problem.** The paper's experiment at fixed physics (`markovmix._physical."
         "paper_experiment(m)`): H = 7 cm, D = 2 cm²/min, V12 = 2.1, V13 = 2.95, "
         "V23 = 1.1 cm/min, layers fine 1 cm / middle 2 cm / coarse 4 cm from the top, "
         "10 min, dt = 0.1 (7/m)² min (d = 0.2 at every m; m = 7 is the paper's chain).",
         "",
         "**Errors** against the converged reference, like with like on the seven 1-cm layers "
-        "(as `markovmix.convergence`: every method's state is averaged over each layer, and "
+        "(as `markovmix._convergence`: every method's state is averaged over each layer, and "
         "sigma is the whole-mixture sigma of those seven layer averages, `coarse_sigma`): the "
         "optimum mixing time t* (minimum of that sigma, the vertex of the parabola through the "
         "smallest sample and its neighbours, `parabola_minimum`), the sigma curve (largest "

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import markovmix
-from markovmix.plotting import figures, save_figures
+from markovmix.plot._figures import figures, save_figures
 
 OUT = Path(__file__).resolve().parent / "figures"
 
@@ -25,10 +25,10 @@ def rules_comparison(out: Path = OUT) -> dict:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from markovmix.continuous import solve_continuous
-    from markovmix.convergence import parabola_minimum
-    from markovmix.fitting import fit, synthesize
-    from markovmix.physical import paper_experiment
+    from markovmix._continuous import solve_continuous
+    from markovmix._convergence import parabola_minimum
+    from markovmix._fitting import fit, synthesize
+    from markovmix._physical import paper_experiment
 
     rules = ("proportional", "pairwise")
     base = markovmix.load_scene("paper-experiment")

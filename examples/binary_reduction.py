@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> None:
     )
 
     if not args.no_figures:
-        from markovmix.plotting import require_matplotlib, save_figures
+        from markovmix.plot import require_matplotlib, save_figures
 
         require_matplotlib()
         from matplotlib import colormaps

@@ -20,9 +20,8 @@ import json
 from pathlib import Path
 
 import markovmix as mm
-from markovmix.designs import design_figure
-from markovmix.export import atomic_write
-from markovmix.physical import paper_experiment
+from markovmix import paper_experiment
+from markovmix.plot import design_figure
 
 DEFAULT = Path(__file__).resolve().parent.parent / "docs" / "figures"
 
@@ -58,7 +57,7 @@ def main() -> None:
     data = design_figure(r, "png")
     args.output_dir.mkdir(parents=True, exist_ok=True)
     out = args.output_dir / "design-paper-experiment.png"
-    atomic_write(out, lambda f: f.write(data), binary=True)
+    out.write_bytes(data)
     print(f"wrote {out}")
     print(json.dumps({"best_order": best["order"], "best_repeats": best["repeats"]}))
 

@@ -16,16 +16,14 @@ and OUTPUT_DIR/fit.png (the figure needs matplotlib: pip install "markovmix[plot
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from markovmix import load_scene
-from markovmix.data import load_measurements
-from markovmix.export import write_json
-from markovmix.fitting import fit, segregation_rate, synthesize
+from markovmix import fit, load_measurements, load_scene, segregation_rate, synthesize
 
 SEED = 2017
 SD = 0.03
@@ -78,12 +76,12 @@ def main(argv: list[str]) -> int:
         f"d = {d:.4f} +- {se:.4f} (95 % interval {d - 1.96 * se:.4f} .. {d + 1.96 * se:.4f}; "
         f"true {truth.dispersion}, off by {(d - truth.dispersion) / se:+.2f} standard errors)"
     )
-    write_json(out / "fit.json", result.to_dict())
+    (out / "fit.json").write_text(json.dumps(result.to_dict(), allow_nan=False))
     print(f"wrote {out / 'fit.json'}")
 
     # 4. the figure: model against data at the measured times (the paper's Fig. 7)
     try:
-        from markovmix.fitplot import save_fit_plot
+        from markovmix.plot import save_fit_plot
 
         fig = save_fit_plot(out / "fit.png", result, max_panels=8)
         print(f"wrote {fig}")

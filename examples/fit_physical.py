@@ -16,15 +16,13 @@ scene and the fit's JSON there; also runnable as ``markovmix fit MANIFEST.json .
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from markovmix.export import atomic_write, write_json
-from markovmix.physfit import fit_physical, synthesize_physical
-from markovmix.physical import Layer, PhysicalScene
-from markovmix.spec import Component
+from markovmix import Component, Layer, PhysicalScene, fit_physical, synthesize_physical
 
 TRUTH = {"dispersion_coefficient": 1.2, "segregation_velocities[0][1]": 2.0}
 
@@ -86,13 +84,12 @@ def main(argv: list[str]) -> int:
         entries = []
         for i, ((_, data), (sc0, _)) in enumerate(zip(experiments, start)):
             text = sc0.to_json()
-            atomic_write(out / f"scene{i}.json", lambda f, t=text: f.write(t))
+            (out / f"scene{i}.json").write_text(text)
             data.write_csv(out / f"data{i}.csv")
             entries.append({"scene": f"scene{i}.json", "data": f"data{i}.csv"})
-        write_json(out / "manifest.json", {"experiments": entries})
-        write_json(out / "fit.json", r.to_dict())
-        fitted = r.scene.to_json()
-        atomic_write(out / "fitted.json", lambda f: f.write(fitted))
+        (out / "manifest.json").write_text(json.dumps({"experiments": entries}))
+        (out / "fit.json").write_text(json.dumps(r.to_dict(), allow_nan=False))
+        (out / "fitted.json").write_text(r.scene.to_json())
         print(
             f"wrote {out}/manifest.json, data0..3.csv, fit.json, fitted.json; the same fit: "
             f"markovmix fit {out}/manifest.json --free dispersion_coefficient "

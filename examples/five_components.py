@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"component optima (transitions): {a.optimum_components}")
 
     if not args.no_figures:
-        from markovmix.plotting import figures, save_figures
+        from markovmix.plot import figures, save_figures
 
         args.output_dir.mkdir(parents=True, exist_ok=True)
         for path in save_figures(figures(a), args.output_dir, "png"):

@@ -15,8 +15,8 @@ import argparse
 from pathlib import Path
 
 import markovmix
-from markovmix.export import write_result
-from markovmix.plotting import figures, save_figures
+from markovmix import write_result
+from markovmix.plot import figures, save_figures
 
 
 def main(argv: list[str] | None = None) -> None:

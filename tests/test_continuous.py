@@ -9,14 +9,14 @@ from hypothesis import given, settings
 from strategies import chains
 
 from markovmix import MarkovmixError, load_scene, simulate
-from markovmix.continuous import (
+from markovmix._continuous import (
     continuous_rhs,
     integrate,
     jacobian_sparsity,
     solve_continuous,
 )
-from markovmix.kernel import displaceable, step
-from markovmix.physical import paper_experiment
+from markovmix._kernel import displaceable, step
+from markovmix._physical import paper_experiment
 
 
 @settings(max_examples=50)

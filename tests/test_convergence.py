@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from markovmix import MarkovmixError, load_scene, simulate
-from markovmix.convergence import (
+from markovmix._convergence import (
     convergence_study,
     observed_orders,
     parabola_minimum,
@@ -14,9 +14,9 @@ from markovmix.convergence import (
     run_continuous_level,
     run_level,
 )
-from markovmix.engine import layer_average
-from markovmix.observables import sigma, sigma_mixture
-from markovmix.physical import paper_experiment
+from markovmix._engine import layer_average
+from markovmix._observables import sigma, sigma_mixture
+from markovmix._physical import paper_experiment
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,7 @@ def test_observed_order_is_one(study):
     """The chain is first order in dx at dt ~ dx^2 (upwind segregation flux and upwind
     fill proportions; the O(dt) = O(dx^2) time error is of higher order).
 
-    Measured (python -m markovmix.convergence, levels 7..224): orders
+    Measured (python -m markovmix._convergence, levels 7..224): orders
     optimum time 1.164, 1.115, 1.050, 1.019; sigma_min 0.630, 0.916, 0.981, 0.996;
     profiles 0.623, 0.766, 0.865, 0.928. The deviation from 1 about halves per level,
     as for an error C1 dx + C2 dx^2, so the test asserts that it shrinks and what it is at
@@ -185,7 +185,7 @@ def test_scheme_errors_name_the_value_and_the_fix():
         convergence_study(levels=(7, 14, 28), method="BDF", scheme="weno")
     with pytest.raises(MarkovmixError, match="with method 'chain'"):
         convergence_study(levels=(7, 14, 28), scheme="muscl")
-    from markovmix.continuous import solve_continuous
+    from markovmix._continuous import solve_continuous
 
     with pytest.raises(MarkovmixError, match="scheme is 'MUSCL'"):
         solve_continuous(paper_experiment(7), scheme="MUSCL")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from markovmix import load_scene
-from markovmix.data import (
+from markovmix._data import (
     DataError,
     load_measurements,
     make_measurements,

@@ -19,9 +19,9 @@ from hypothesis import strategies as st
 from strategies import chains, rates, states
 
 import markovmix as mm
-from markovmix import engine
+from markovmix import _engine as engine
 from markovmix._compiled import BLOCK, SMALL
-from markovmix.engine import Observe, march
+from markovmix._engine import Observe, march
 
 AGREE = 1e-13
 

@@ -90,7 +90,7 @@ def test_binary_reduction_agrees_to_rounding(tmp_path):
 
 
 def test_fit_physical_recovers_its_truth_and_writes_a_runnable_fit(tmp_path):
-    from markovmix.physical import load_physical
+    from markovmix._physical import load_physical
 
     out = tmp_path / "out"
     text = run_example("fit_physical.py", tmp_path, "--output-dir", str(out))
@@ -125,7 +125,7 @@ def test_other_examples_run(tmp_path, name):
 def test_design_paper_experiment(tmp_path):
     pytest.importorskip("matplotlib")
     import markovmix as mm
-    from markovmix.physical import paper_experiment
+    from markovmix._physical import paper_experiment
 
     text = run_example("design_paper_experiment.py", tmp_path, "--output-dir", str(tmp_path))
     fig = tmp_path / "design-paper-experiment.png"

@@ -7,10 +7,9 @@ import pytest
 from scipy.stats import binom
 
 from markovmix import load_scene, simulate, validity_bound
-from markovmix.cli import main
-from markovmix.data import DataError, make_measurements
-from markovmix.errors import MarkovmixError
-from markovmix.fitting import (
+from markovmix._data import DataError, make_measurements
+from markovmix._errors import MarkovmixError
+from markovmix._fitting import (
     FitError,
     FitModel,
     fit,
@@ -20,6 +19,7 @@ from markovmix.fitting import (
     segregation_velocity,
     synthesize,
 )
+from markovmix.cli import main
 
 TRUTH = {
     "dispersion": 0.2,
@@ -304,7 +304,7 @@ def test_optimum_on_the_validity_limit(scene):
 def test_model_built_once_and_every_trial_inside_the_validity_region(scene, monkeypatch):
     """One compile per fit; every parameter set the optimiser or the Jacobian evaluates has
     validity_bound <= 1 and lies in the reported box (no run-time check ever needed)."""
-    import markovmix.fitting as fitmod
+    import markovmix._fitting as fitmod
 
     compiles, trials = [], []
     real_compile, real_profiles = fitmod.compile_scene, fitmod.FitModel.profiles

@@ -1,4 +1,5 @@
-"""The package's layers: no module imports another that (directly or not) imports it back.
+"""The package's layers: no module imports another that (directly or not) imports it back,
+every import points down the layers, and the top level is the user API and nothing else.
 
 Every import between markovmix's modules counts, at module level or inside a function (a
 lazy import still ties the two modules together), except those under ``if
@@ -8,11 +9,45 @@ TYPE_CHECKING:``, which only annotations see.
 from __future__ import annotations
 
 import ast
+import pydoc
+import re
 from pathlib import Path
 
 import markovmix
 
 PACKAGE = Path(markovmix.__file__).parent
+
+# bottom to top; a module may import from its own layer and the layers below it
+LAYERS: list[tuple[str, set[str]]] = [
+    ("ground", {"_errors", "_progress", "_observables", "_compiled", "_reference"}),
+    ("files and resources", {"_files", "_export", "_limits"}),
+    ("the transition", {"_kernel"}),
+    ("scenes", {"_spec", "_physical", "_loaders", "_compile"}),
+    ("the engine", {"_engine"}),
+    ("measures and results", {"_quality", "_result"}),
+    ("continuous model and steady state", {"_continuous", "_steady", "_convergence"}),
+    ("running scenes", {"_simulate"}),
+    (
+        "fits and studies",
+        {"_data", "_fitting", "_physfit", "_sweeps", "_designs", "_uncertainty"},
+    ),
+    (
+        "leaves: figures, the command line, the namespace",
+        {
+            "plot",
+            "plot._figures",
+            "plot._fit",
+            "plot._design",
+            "cli",
+            "cli._main",
+            "cli._args",
+            "cli._fit",
+            "cli._sweep",
+            "__init__",
+            "__main__",
+        },
+    ),
+]
 
 
 def _type_checking_only(tree: ast.Module) -> set[int]:
@@ -24,21 +59,46 @@ def _type_checking_only(tree: ast.Module) -> set[int]:
     return out
 
 
+def _name(path: Path) -> str:
+    """``_engine``, ``cli._main``, ``plot`` (a package's ``__init__``), ``__init__``."""
+    rel = path.relative_to(PACKAGE).with_suffix("")
+    parts = list(rel.parts)
+    if parts[-1] == "__init__" and len(parts) > 1:
+        parts.pop()
+    return ".".join(parts)
+
+
 def import_graph() -> dict[str, set[str]]:
-    modules = {p.stem for p in PACKAGE.glob("*.py")}
+    paths = [p for p in PACKAGE.rglob("*.py") if "__pycache__" not in p.parts]
+    modules = {_name(p) for p in paths}
     graph: dict[str, set[str]] = {}
-    for path in PACKAGE.glob("*.py"):
+    for path in paths:
         tree = ast.parse(path.read_text(encoding="utf-8"))
         skip = _type_checking_only(tree)
         deps: set[str] = set()
         for node in ast.walk(tree):
-            if id(node) in skip or not isinstance(node, ast.ImportFrom) or node.level != 1:
+            if id(node) in skip:
                 continue
-            if node.module:
-                deps.add(node.module.split(".")[0])
-            else:  # from . import x
-                deps.update(a.name for a in node.names)
-        graph[path.stem] = (deps & modules) - {path.stem, "__init__"}
+            if isinstance(node, ast.ImportFrom):
+                assert node.level == 0, f"{path.name}: relative import (the code uses absolute)"
+                mod = node.module or ""
+                if mod == "markovmix":
+                    deps.update(a.name for a in node.names)
+                elif mod.startswith("markovmix."):
+                    sub = mod.removeprefix("markovmix.")
+                    deps.add(sub)
+                    deps.update(f"{sub}.{a.name}" for a in node.names)
+            elif isinstance(node, ast.Import):
+                deps.update(
+                    a.name.removeprefix("markovmix.")
+                    for a in node.names
+                    if a.name.startswith("markovmix.")
+                )
+        me = _name(path)
+        graph[me] = (deps & modules) - {me}
+        if "__version__" in deps:  # the version lives in the package's namespace
+            graph[me].add("__init__")
+        graph[me].discard(me)
     return graph
 
 
@@ -65,7 +125,10 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 
 def test_no_import_cycles():
-    cycle = find_cycle(import_graph())
+    g = import_graph()
+    # the CLI reads the version from the namespace, which never imports the CLI back
+    g = {k: v - {"__init__"} for k, v in g.items()}
+    cycle = find_cycle(g)
     assert cycle is None, " -> ".join(cycle or [])
 
 
@@ -74,26 +137,35 @@ def test_the_cycle_finder_finds_a_cycle():
     assert find_cycle({"a": {"b"}, "b": set()}) is None
 
 
+def test_every_module_has_a_layer():
+    placed = [m for _, mods in LAYERS for m in mods]
+    assert len(placed) == len(set(placed)), "a module in two layers"
+    assert set(placed) == set(import_graph()), "a module without a layer, or a layer entry gone"
+
+
 def test_the_layers_point_one_way():
-    g = import_graph()
-    # the core never reaches up to the facade, the CLI or the optional layers
-    core = ("kernel", "engine", "_compiled", "spec", "compile", "observables", "files")
-    upper = {
-        "simulate",
-        "cli",
-        "cliargs",
-        "fitcli",
-        "sweepcli",
-        "plotting",
-        "fitplot",
-        "export",
-        "sweeps",
-        "designs",
-        "fitting",
-        "physfit",
+    level = {m: i for i, (_, mods) in enumerate(LAYERS) for m in mods}
+    up = [
+        f"{m} ({LAYERS[level[m]][0]}) imports {d} ({LAYERS[level[d]][0]})"
+        for m, deps in import_graph().items()
+        for d in sorted(deps)
+        if level[d] > level[m] and not (m.startswith("cli") and d == "__init__")
+    ]
+    assert not up, "\n".join(up)
+
+
+def test_only_the_leaves_are_public_and_only_the_cli_reaches_the_figures():
+    names = {p.stem for p in PACKAGE.glob("*.py")} | {
+        p.name for p in PACKAGE.iterdir() if (p / "__init__.py").exists()
     }
-    for name in core:
-        assert not g[name] & upper, (name, g[name] & upper)
+    assert {n for n in names if not n.startswith("_")} == {"cli", "plot"}
+    for sub in ("cli", "plot"):
+        inner = {p.stem for p in (PACKAGE / sub).glob("*.py")} - {"__init__"}
+        assert all(n.startswith("_") for n in inner), (sub, inner)
+    g = import_graph()
+    for m, deps in g.items():
+        if not (m.startswith(("plot", "cli")) or m in ("__init__", "__main__")):
+            assert not {d for d in deps if d.startswith(("plot", "cli"))}, m
 
 
 def test_the_top_level_is_the_user_api():
@@ -107,3 +179,12 @@ def test_the_top_level_is_the_user_api():
         mm.__all__
     )
     assert "transition_matrices" not in mm.__all__  # kernel internals stay out of it
+
+
+def test_help_shows_the_api_and_no_public_internals():
+    text = pydoc.render_doc(markovmix, renderer=pydoc.plaintext)
+    contents = text.split("PACKAGE CONTENTS")[1].split("\n\n")[0].split()
+    public = [c for c in contents if not c.startswith("_") and c != "(package)"]
+    assert public == ["cli", "plot"], public  # the rest is underscored: internal
+    for name in markovmix.__all__:  # each documented as an entry of its own
+        assert re.search(rf"^    (class )?{name}\b", text, re.M), name

@@ -2,7 +2,7 @@
 paper's proportional fill and where not, continuity in the rates, validity, steady state.
 
 For every pair ``a < b`` the volume ``nu[a, b] S[a, j] S[b, j+1]`` of ``a`` moves down
-across interface ``j`` and the same volume of ``b`` moves up (markovmix.kernel, eq. (4)).
+across interface ``j`` and the same volume of ``b`` moves up (markovmix._kernel, eq. (4)).
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ from strategies import chains
 from test_kernel import lump, split
 
 import markovmix as mm
-from markovmix.continuous import continuous_rhs
-from markovmix.engine import Observe, march
-from markovmix.errors import MarkovmixError, ValidityError
-from markovmix.kernel import displaceable, interface_flux, step, validity_bound
-from markovmix.steady import solve_steady, solve_steady_arrays, sorted_layering
+from markovmix._continuous import continuous_rhs
+from markovmix._engine import Observe, march
+from markovmix._errors import MarkovmixError, ValidityError
+from markovmix._kernel import displaceable, interface_flux, step, validity_bound
+from markovmix._steady import solve_steady, solve_steady_arrays, sorted_layering
 
 
 def run(S, nu, d, steps, backend, rule="pairwise"):
@@ -232,7 +232,7 @@ def test_muscl_steady_state_of_the_pairwise_rule():
     # the second-order scheme with the pairwise flux: a zero of its rate, volumes kept,
     # close to the upwind one at 7 cells (measured 0.060 apart; the upwind numerical
     # diffusion V dx / 2 is comparable with D there) and within [0, 1]
-    from markovmix.continuous import interface_rate
+    from markovmix._continuous import interface_rate
 
     sc = mm.load_scene("paper-ternary").replace(rule="pairwise")
     r = solve_steady(sc, model="continuous", scheme="muscl")
@@ -295,7 +295,7 @@ def test_rule_field_and_bad_rules():
     with pytest.raises(MarkovmixError, match="rule is 'x'"):
         solve_steady_arrays(np.ones((1, 3)), np.zeros((1, 1)), 0.1, rule="x")
     # a physical scene carries its rule to the chain
-    ph = mm.physical.paper_experiment(7).replace(rule="pairwise")
+    ph = mm.paper_experiment(7).replace(rule="pairwise")
     assert ph.to_scene().rule == "pairwise"
 
 
@@ -303,7 +303,7 @@ def test_fitting_uses_the_scenes_rule():
     # noiseless synthetic profiles of the pairwise rule (paper's experiment, 10..100
     # transitions): the pairwise model recovers the rates, the proportional one cannot
     # (measured rms misfit 0.0113 in volume fraction; 0.0061 the other way round)
-    from markovmix.fitting import fit, synthesize
+    from markovmix._fitting import fit, synthesize
 
     base = mm.load_scene("paper-experiment")
     truth = base.replace(rule="pairwise")

@@ -10,15 +10,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from markovmix import cli
-from markovmix.data import (
+from markovmix._data import (
     DataError,
     load_depth_measurements,
     make_depth_measurements,
     parse_depth_measurements,
 )
-from markovmix.engine import Observe, march
-from markovmix.fitting import FitError
-from markovmix.physfit import (
+from markovmix._engine import Observe, march
+from markovmix._fitting import FitError
+from markovmix._physfit import (
     Experiment,
     PhysParameter,
     common_spacing,
@@ -27,8 +27,8 @@ from markovmix.physfit import (
     smooth_minimum,
     synthesize_physical,
 )
-from markovmix.physical import Layer, PhysicalScene, load_physical
-from markovmix.spec import Component
+from markovmix._physical import Layer, PhysicalScene, load_physical
+from markovmix._spec import Component
 
 D_TRUE, V_TRUE = 1.2, 2.0
 FREE = ["dispersion_coefficient", "segregation_velocities[0][1]"]

@@ -13,14 +13,14 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from markovmix import load_scene, simulate
-from markovmix.cli import main
-from markovmix.kernel import validity_bound
-from markovmix.physical import (
+from markovmix._kernel import validity_bound
+from markovmix._physical import (
     PhysicalScene,
     PhysicalSceneError,
     load_physical,
     paper_experiment,
 )
+from markovmix.cli import main
 
 
 def base(**over) -> dict:

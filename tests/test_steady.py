@@ -12,18 +12,17 @@ from hypothesis import strategies as st
 from strategies import rates, scene_of, states
 
 from markovmix import load_scene
-from markovmix.cli import main
-from markovmix.continuous import continuous_rhs
-from markovmix.kernel import displaceable, step
-from markovmix.physical import paper_experiment
-from markovmix.steady import (
+from markovmix._continuous import continuous_rhs
+from markovmix._kernel import displaceable, step
+from markovmix._physical import paper_experiment
+from markovmix._steady import (
     SteadyStateError,
     interface_flux,
     solve_steady,
     solve_steady_arrays,
     sorted_layering,
-    steady_state,
 )
+from markovmix.cli import main
 
 
 def march_to_rest(S, nu, d, tol=1e-14, cap=200_000):
@@ -85,7 +84,7 @@ def test_interface_flux_is_the_kernel_transfer(rng):
 @pytest.mark.parametrize("name", ["paper-ternary", "paper-experiment", "binary"])
 def test_builtin_scenes_match_marching(name):
     scene = load_scene(name)
-    S = steady_state(scene)
+    S = solve_steady(scene).state
     Sm, k = march_to_rest(
         np.array(scene.initial_state, dtype=float),
         np.array(scene.segregation_rates),
@@ -144,16 +143,16 @@ def test_d_zero_with_a_pair_that_does_not_separate_is_refused():
 
 def test_continuous_steady_state_is_a_zero_of_the_ode_and_the_chain_limit():
     p = paper_experiment(7)
-    Sc = steady_state(p, model="continuous")
+    Sc = solve_steady(p, model="continuous").state
     A, k = p.rates()
     assert np.abs(continuous_rhs(Sc, A, k)).max() < 1e-12 * k
     # the chain's fixed point tends to it at first order in dt (substeps n: dt/n)
-    errs = [np.abs(steady_state(p, substeps=n) - Sc).max() for n in (4, 8, 16)]
+    errs = [np.abs(solve_steady(p, substeps=n).state - Sc).max() for n in (4, 8, 16)]
     order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(np.abs(order - 1) < 0.1), order
     # a chain scene with the same rates per unit time gives the same continuous steady state
     np.testing.assert_allclose(
-        steady_state(load_scene("paper-experiment"), model="continuous"), Sc, atol=1e-12
+        solve_steady(load_scene("paper-experiment"), model="continuous").state, Sc, atol=1e-12
     )
 
 
@@ -161,7 +160,9 @@ def test_cli_steady_writes_state_and_refuses_bad_input(tmp_path, capsys):
     out = tmp_path / "s.json"
     assert main(["steady", "paper-ternary", "--output", str(out)]) == 0
     data = json.loads(out.read_text())
-    np.testing.assert_allclose(data["state"], steady_state(load_scene("paper-ternary")), atol=0)
+    np.testing.assert_allclose(
+        data["state"], solve_steady(load_scene("paper-ternary")).state, atol=0
+    )
     assert np.array(data["state"]).shape == (3, 7)
     assert "newton" in capsys.readouterr().out
     bad = tmp_path / "bad.json"
@@ -188,7 +189,7 @@ def test_cli_steady_substeps_auto_solves_the_substepped_chain(tmp_path):
     assert main(["steady", str(f), "--substeps", "auto", "--output", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["substeps"] == 2
-    np.testing.assert_allclose(data["state"], steady_state(scene, substeps=2), atol=0)
+    np.testing.assert_allclose(data["state"], solve_steady(scene, substeps=2).state, atol=0)
     Sm, _ = march_to_rest(S0, np.array([[0, 0.15], [0, 0]]), 0.225)
     np.testing.assert_allclose(data["state"], Sm, atol=1e-12)
 
@@ -199,7 +200,7 @@ def test_d_zero_random_scenes_approach_the_sorted_layering(rng):
     transitions; algebraic, not geometric, convergence)."""
     B, n, m = 6, 4, 7
     nu = np.triu(rng.uniform(0.05, 1.0, (B, n, n)), 1)
-    from markovmix.kernel import validity_bound
+    from markovmix._kernel import validity_bound
 
     nu *= np.minimum(1.0, 0.95 / validity_bound(nu, np.zeros(B)))[:, None, None]
     S = rng.random((B, n, m))

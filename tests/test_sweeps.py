@@ -19,9 +19,9 @@ from hypothesis import strategies as st
 
 import markovmix as mm
 from markovmix import cli
-from markovmix.designs import MAX_ALL_ORDERS, heuristic_orders, layered_state
-from markovmix.physical import paper_experiment
-from markovmix.sweeps import executor_for, parse_vary, vary_scene
+from markovmix._designs import MAX_ALL_ORDERS, heuristic_orders, layered_state
+from markovmix._physical import paper_experiment
+from markovmix._sweeps import executor_for, parse_vary, vary_scene
 
 NAMES = ["fine", "middle", "coarse"]
 
@@ -228,7 +228,7 @@ def test_threaded_and_serial_batches_give_the_same_bits(monkeypatch):
     # a chunk of 250 paper-size scenes is large enough for the engine's threaded loop over
     # scenes; chunks of 7 run serially: each scene must still get the same numbers
     from markovmix import _compiled
-    from markovmix.engine import numba_threads
+    from markovmix._engine import numba_threads
 
     calls = []
     real = _compiled.run_parallel
@@ -306,7 +306,7 @@ def test_progress_counts_members():
         "paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2, 0.3]}, chunk=2, progress=seen.append
     )
     assert seen[0] == 1 and seen[-1] == 4 and seen == sorted(seen)  # the invalid one first
-    from markovmix.progress import ProgressBar
+    from markovmix._progress import ProgressBar
 
     stream = io.StringIO()
     with ProgressBar(4, stream=stream, delay=0, enabled=True, unit="members") as bar:
@@ -546,8 +546,8 @@ def test_predict_from_ranges_and_from_a_covariance():
     plateau=st.booleans(),
 )
 def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, plateau):
-    from markovmix.observables import optimum_details
-    from markovmix.sweeps import global_optima
+    from markovmix._observables import optimum_details
+    from markovmix._sweeps import global_optima
 
     c = np.array(curves)
     if plateau:  # ulp-level wiggles on a settled tail must not move the optimum
@@ -559,8 +559,8 @@ def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, pla
 
 
 def test_predict_from_a_fit_uses_its_parameters_and_covariance(tmp_path):
-    from markovmix.data import load_measurements
-    from markovmix.fitting import fit
+    from markovmix._data import load_measurements
+    from markovmix._fitting import fit
 
     scene = mm.load_scene("paper-experiment")
     r = mm.simulate(scene, steps=30, store_states=True)

@@ -24,10 +24,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import chains, rates, scene_of
 
-from markovmix import ValidityError, cli, simulate, validity_bound
-from markovmix.engine import march, resolve_substeps
-from markovmix.kernel import NEG_TOL, displaceable, step
-from markovmix.reference import reference_step
+from markovmix import ValidityError, simulate, validity_bound
+from markovmix._engine import march, resolve_substeps
+from markovmix._kernel import NEG_TOL, displaceable, step
+from markovmix._reference import reference_step
+from markovmix.cli import _main as cli
 
 
 def kstep(S, nu, d, check=True):

@@ -3,20 +3,24 @@ N-component particulate solids (after Mizonov et al., Particuology 31, 2017).
 
 The user API, by layer:
 
-- scenes: :class:`Scene`, :class:`Component`, :class:`PhysicalScene`, :func:`load_scene`,
-  :func:`builtin_scenes`;
+- scenes: :class:`Scene`, :class:`Component`, :class:`PhysicalScene` with its
+  :class:`Layer`, :func:`paper_experiment`, :func:`load_scene`, :func:`builtin_scenes`;
 - running: :func:`simulate`, :func:`simulate_batch`, :class:`Result`; the engine's own entry
   point on arrays, :func:`march` with :class:`Observe` and :class:`Run`,
-  :func:`compile_scene`, :func:`validity_bound`;
+  :func:`compile_scene`, :func:`validity_bound`; :func:`write_result` and
+  :class:`ProgressBar`;
 - mixing quality: :func:`sigma`, :func:`sigma_mixture`, :func:`measure_components`,
-  :func:`measure_mixture`, :func:`optimum_details`;
+  :func:`measure_mixture`, :func:`optimum_details`, :class:`Quality`;
 - the continuous-time model and the steady state: :func:`solve_continuous`,
-  :func:`solve_steady`;
-- fitting: :func:`fit` (chain scenes), :func:`fit_physical` (physical units);
+  :func:`solve_steady`; the convergence study, :func:`convergence_study`;
+- fitting: :func:`fit` (chain scenes), :func:`fit_physical` (physical units), the
+  measurements (:func:`load_measurements`, :func:`load_depth_measurements`), synthetic data
+  (:func:`synthesize`, :func:`synthesize_physical`) and the thin-layer helpers
+  (:func:`half_arrival_time`, :func:`segregation_velocity`, :func:`segregation_rate`);
 - many scenes: :func:`sweep`, :func:`design`, :func:`predict`;
 - errors: :class:`MarkovmixError` and its kinds.
 
-Everything else (``markovmix.kernel``, ``markovmix.engine``, ``markovmix.export``, ...) is
+Everything else (``markovmix._kernel``, ``markovmix._engine``, ``markovmix._export``, ...) is
 internal: importable, documented, but not promised to stay where it is.
 """
 
@@ -24,26 +28,41 @@ from importlib import import_module as _import_module
 from importlib import metadata as _metadata
 from typing import Any as _Any
 
-from .compile import Compiled, compile_scene
-from .designs import DesignResult, design
-from .engine import Observe, Run, march
-from .errors import MarkovmixError, SceneLoadError, ValidityError, format_validation_error
-from .files import builtin_scenes
-from .kernel import (  # noqa: F401 - kernel functions kept importable from here
+from markovmix._compile import Compiled, compile_scene
+from markovmix._data import (
+    DepthMeasurements,
+    Measurements,
+    load_depth_measurements,
+    load_measurements,
+)
+from markovmix._designs import DesignResult, design
+from markovmix._engine import Observe, Run, march
+from markovmix._errors import MarkovmixError, SceneLoadError, ValidityError, format_validation_error
+from markovmix._export import write_result
+from markovmix._files import builtin_scenes
+from markovmix._kernel import (  # noqa: F401 - kernel functions kept importable from here
     dense,
     displaceable,
     segregation_probabilities,
     transition_matrices,
     validity_bound,
 )
-from .loaders import load_scene
-from .observables import measure_components, measure_mixture, optimum_details, sigma, sigma_mixture
-from .physical import PhysicalScene
-from .result import Result
-from .simulate import simulate, simulate_batch
-from .spec import Component, Scene
-from .sweeps import SweepResult, sweep
-from .uncertainty import Prediction, predict
+from markovmix._loaders import load_scene
+from markovmix._observables import (
+    measure_components,
+    measure_mixture,
+    optimum_details,
+    sigma,
+    sigma_mixture,
+)
+from markovmix._physical import Layer, PhysicalScene, paper_experiment
+from markovmix._progress import ProgressBar
+from markovmix._quality import Quality
+from markovmix._result import Result
+from markovmix._simulate import simulate, simulate_batch
+from markovmix._spec import Component, Scene
+from markovmix._sweeps import SweepResult, sweep
+from markovmix._uncertainty import Prediction, predict
 
 try:  # one place for the version: the package metadata, written from pyproject.toml
     __version__ = _metadata.version("markovmix")
@@ -53,16 +72,23 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - a source tree that 
 # the ODE, steady-state and fitting layers import scipy's integrators and optimisers, which
 # a plain run never needs: they load on first use, so that `markovmix run` stays quick
 _LAZY = {
-    "solve_continuous": "continuous",
-    "ContinuousResult": "continuous",
-    "solve_steady": "steady",
-    "SteadyResult": "steady",
-    "SteadyStateError": "steady",
-    "fit": "fitting",
-    "FitResult": "fitting",
-    "FitError": "fitting",
-    "fit_physical": "physfit",
-    "PhysicalFitResult": "physfit",
+    "solve_continuous": "_continuous",
+    "ContinuousResult": "_continuous",
+    "solve_steady": "_steady",
+    "SteadyResult": "_steady",
+    "SteadyStateError": "_steady",
+    "fit": "_fitting",
+    "FitResult": "_fitting",
+    "FitError": "_fitting",
+    "synthesize": "_fitting",
+    "half_arrival_time": "_fitting",
+    "segregation_velocity": "_fitting",
+    "segregation_rate": "_fitting",
+    "fit_physical": "_physfit",
+    "PhysicalFitResult": "_physfit",
+    "synthesize_physical": "_physfit",
+    "convergence_study": "_convergence",
+    "ConvergenceStudy": "_convergence",
 }
 
 
@@ -74,16 +100,24 @@ def __getattr__(name: str) -> _Any:
     raise AttributeError(f"module 'markovmix' has no attribute {name!r}")
 
 
+def __dir__() -> list[str]:
+    # the lazy names too, so that help() and completion show the whole API
+    return sorted(set(globals()) | set(__all__))
+
+
 __all__ = [
     # scenes
     "Component",
+    "Layer",
     "PhysicalScene",
     "Scene",
     "builtin_scenes",
     "load_scene",
+    "paper_experiment",
     # running
     "Compiled",
     "Observe",
+    "ProgressBar",
     "Result",
     "Run",
     "compile_scene",
@@ -91,22 +125,35 @@ __all__ = [
     "simulate",
     "simulate_batch",
     "validity_bound",
+    "write_result",
     # mixing quality
     "measure_components",
     "measure_mixture",
     "optimum_details",
+    "Quality",
     "sigma",
     "sigma_mixture",
     # continuous model, steady state
     "ContinuousResult",
+    "ConvergenceStudy",
     "SteadyResult",
+    "convergence_study",
     "solve_continuous",
     "solve_steady",
     # fitting
+    "DepthMeasurements",
     "FitResult",
+    "Measurements",
     "PhysicalFitResult",
     "fit",
     "fit_physical",
+    "half_arrival_time",
+    "load_depth_measurements",
+    "load_measurements",
+    "segregation_rate",
+    "segregation_velocity",
+    "synthesize",
+    "synthesize_physical",
     # many scenes
     "DesignResult",
     "Prediction",

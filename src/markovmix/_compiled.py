@@ -1,6 +1,6 @@
 """The numba backend of the engine: a whole run compiled, no Python per transition.
 
-This is the second implementation of the interface flux of :mod:`markovmix.kernel`
+This is the second implementation of the interface flux of :mod:`markovmix._kernel`
 (the numpy one is the readable oracle; ``tests/test_engine.py`` holds the two to
 1e-13). Imported only when a run resolves to the numba backend, so that importing
 markovmix never pays for numba.
@@ -19,7 +19,7 @@ work arrays stay in cache. For the interfaces ``j`` of a block:
 - the new cell ``out[:, j] = (R[:, j] - G(j)) + G(j-1)``, and each component's running
   total of ``out``.
 
-Rebalance (:func:`markovmix.kernel.rebalance`) multiplies component ``a`` by
+Rebalance (:func:`markovmix._kernel.rebalance`) multiplies component ``a`` by
 ``T_a / sum_j out[a, j]`` and then divides every cell by its sum. The factors are known
 only at the end of a sweep, so they are kept pending and applied cell by cell when the
 next sweep reads the state; a last pass applies them before the state leaves the
@@ -72,7 +72,7 @@ _V_SWEEP, _V_KIND, _V_CELL, _V_COMP, _V_VALUE, _V_RAW = range(6)
 VIOLATION_FIELDS = 6
 KIND_DIAGONAL, KIND_FILL = 1.0, 2.0
 
-#: The exchange rule as the compiled functions take it (``markovmix.kernel.RULES``).
+#: The exchange rule as the compiled functions take it (``markovmix._kernel.RULES``).
 RULE_PROPORTIONAL, RULE_PAIRWISE = 0, 1
 RULE_CODES = {"proportional": RULE_PROPORTIONAL, "pairwise": RULE_PAIRWISE}
 
@@ -429,7 +429,7 @@ def _sweep_cells(
 def _sweep_pairwise(
     src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, layers_out, srow, b, check, stay_best
 ):  # pragma: no cover
-    """One step of the pairwise rule (eq. (4) of :mod:`markovmix.kernel`), whole column:
+    """One step of the pairwise rule (eq. (4) of :mod:`markovmix._kernel`), whole column:
 
     ``G[c, j] = d (R[c, j] - R[c, j+1]) + v R[c, j] - u R[c, j+1]`` with
     ``v = sum_{b>c} nu[c, b] R[b, j+1]`` and ``u = sum_{a<c} nu[a, c] R[a, j]``; one stage,

@@ -5,9 +5,9 @@ fitting's model evaluations, the convergence study, the steady-state warm-up and
 benchmarks. It owns what a run needs besides the kernel:
 
 - **substeps**: each transition is ``n`` kernel steps with ``d/n`` and ``nu/n``;
-- **validity**: where :func:`~markovmix.kernel.validity_bound` exceeds 1 every step is
-  checked and the first violation raises :class:`~markovmix.errors.ValidityError`;
-- **rebalance** after every step (:func:`~markovmix.kernel.rebalance`), so rounding does
+- **validity**: where :func:`~markovmix._kernel.validity_bound` exceeds 1 every step is
+  checked and the first violation raises :class:`~markovmix._errors.ValidityError`;
+- **rebalance** after every step (:func:`~markovmix._kernel.rebalance`), so rounding does
   not accumulate over long runs;
 - **observation**, declared up front by an :class:`Observe`: the sigma curves every
   transition, the states at chosen transitions, or both on a coarser grid of layers.
@@ -17,7 +17,7 @@ benchmarks. It owns what a run needs besides the kernel:
 
 Backends (``backend=``):
 
-- ``"numpy"``: :func:`markovmix.kernel.step` and :func:`~markovmix.kernel.rebalance`,
+- ``"numpy"``: :func:`markovmix._kernel.step` and :func:`~markovmix._kernel.rebalance`,
   vectorized over the batch axis. The readable oracle.
 - ``"numba"``: the whole run compiled (:mod:`markovmix._compiled`): step, rebalance,
   observations and the validity check in one sweep of the state per step, no Python
@@ -42,8 +42,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .errors import MarkovmixError, ValidityError
-from .kernel import Violation, check_rule, displaceable, rebalance, step, validity_bound
+from markovmix._errors import MarkovmixError, ValidityError
+from markovmix._kernel import Violation, check_rule, displaceable, rebalance, step, validity_bound
 
 Backend = Literal["auto", "numpy", "numba"]
 BACKENDS: tuple[str, ...] = ("auto", "numpy", "numba")
@@ -127,7 +127,7 @@ def _load_compiled() -> Any:
     if _NUMBA_NOTE is not None:
         return None
     try:
-        from . import _compiled
+        from markovmix import _compiled
     except Exception as exc:  # ImportError, or a broken numba / llvmlite install
         _NUMBA_NOTE = f"numba could not be imported ({type(exc).__name__}: {exc}); ran on numpy"
         return None
@@ -231,7 +231,7 @@ def march(
     names : component names, used in the message of a :class:`ValidityError`
     backend : "auto", "numpy" or "numba" (module docstring)
     rule : the exchange rule, "proportional" (the paper's two-stage fill, default) or
-        "pairwise" (:mod:`markovmix.kernel`, eq. (4))
+        "pairwise" (:mod:`markovmix._kernel`, eq. (4))
 
     Returns
     -------

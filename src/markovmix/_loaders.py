@@ -1,8 +1,8 @@
 """Loading scenes: from a built-in name, a JSON file or a dict, chain or physical.
 
 The one place that knows both kinds of scene file: a file with a ``height`` is a
-:class:`~markovmix.physical.PhysicalScene` and is discretised at its own cells and ``dt``;
-any other is a chain :class:`~markovmix.spec.Scene`.
+:class:`~markovmix._physical.PhysicalScene` and is discretised at its own cells and ``dt``;
+any other is a chain :class:`~markovmix._spec.Scene`.
 """
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from .errors import MarkovmixError, SceneLoadError, shorten
-from .files import builtin_scenes, parse_json, read_source
-from .physical import PhysicalScene
-from .spec import Scene
+from markovmix._errors import MarkovmixError, SceneLoadError, shorten
+from markovmix._files import builtin_scenes, parse_json, read_source
+from markovmix._physical import PhysicalScene
+from markovmix._spec import Scene
 
 
 def load_scene(source: str | Path | dict[str, Any]) -> Scene:
@@ -26,8 +26,8 @@ def load_scene(source: str | Path | dict[str, Any]) -> Scene:
     pydantic.ValidationError
         The content is not a valid scene; every problem is listed.
 
-    A physical scene (an object with a ``height``, see :mod:`markovmix.physical`) is
-    validated as a :class:`~markovmix.physical.PhysicalScene` and discretised at its
+    A physical scene (an object with a ``height``, see :mod:`markovmix._physical`) is
+    validated as a :class:`~markovmix._physical.PhysicalScene` and discretised at its
     own ``cells`` and ``dt``.
     """
     if isinstance(source, dict):
@@ -76,6 +76,6 @@ def as_scenes(objs: Any) -> list[Scene]:
 
 
 def _validate(data: dict[str, Any]) -> Scene:
-    if "height" in data:  # a physical scene (markovmix.physical)
+    if "height" in data:  # a physical scene (markovmix._physical)
         return PhysicalScene.model_validate(data).to_scene()
     return Scene.model_validate(data)

@@ -13,7 +13,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from .errors import MarkovmixError, SceneLoadError
+from markovmix._errors import MarkovmixError, SceneLoadError
 
 #: Largest scene file read (50 MB: a scene of ~10^6 cells as JSON text).
 MAX_SCENE_BYTES = 50_000_000

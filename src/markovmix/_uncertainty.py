@@ -3,7 +3,7 @@ the best measure, by sampling.
 
 :func:`predict` draws parameter sets (uniform in given ranges, or normal with a given mean
 and covariance, for instance a fit's), runs each as a member of a sweep
-(:func:`markovmix.sweeps.sweep_points`) and reports the median and the central interval
+(:func:`markovmix._sweeps.sweep_points`) and reports the median and the central interval
 (95 % by default: the 2.5 and 97.5 percentiles) of
 
 - the optimum mixing time of the whole mixture (in the scene's time unit, or transitions);
@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import MarkovmixError
-from .quality import check_measure
-from .sweeps import DEFAULT_CHUNK, SweepResult, load_base, resolve_field, sweep_points
+from markovmix._errors import MarkovmixError
+from markovmix._quality import check_measure
+from markovmix._sweeps import DEFAULT_CHUNK, SweepResult, load_base, resolve_field, sweep_points
 
 __all__ = ["Interval", "Prediction", "predict"]
 
@@ -127,18 +127,18 @@ def predict(
     - ``ranges``: ``{field: (lo, hi)}``, each field uniform and independent;
     - ``mean`` and ``covariance``: ``{field: value}`` and a ``(p, p)`` covariance in that
       order, drawn from the multivariate normal;
-    - ``fit``: a :class:`markovmix.fitting.FitResult`: its parameters and covariance, and by
+    - ``fit``: a :class:`markovmix._fitting.FitResult`: its parameters and covariance, and by
       default its fitted scene.
 
     Parameters
     ----------
     scene : the scene (default with ``fit``: ``fit.scene``); fields as in
-        :func:`markovmix.sweeps.resolve_field`
+        :func:`markovmix._sweeps.resolve_field`
     samples, seed : number of draws and the seed of the generator (the same seed gives
         the same draws)
     measure : the measure of the optimum and the minimum
     level : probability of the central interval (default 0.95)
-    substeps, executor, chunk, backend, progress : as in :func:`markovmix.sweeps.sweep`
+    substeps, executor, chunk, backend, progress : as in :func:`markovmix._sweeps.sweep`
 
     Raises
     ------

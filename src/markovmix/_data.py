@@ -38,13 +38,13 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .errors import MarkovmixError, shorten
-from .export import atomic_write
-from .files import read_regular_file
-from .spec import Scene
+from markovmix._errors import MarkovmixError, shorten
+from markovmix._export import atomic_write
+from markovmix._files import read_regular_file
+from markovmix._spec import Scene
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .physical import PhysicalScene
+    from markovmix._physical import PhysicalScene
 
 #: A time must equal ``k * dt`` within this relative tolerance.
 TIME_REL_TOL = 1e-9

@@ -14,9 +14,9 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .errors import MarkovmixError
-from .observables import optimum_details
-from .quality import DEFAULT_TOLERANCE, Quality, quality
+from markovmix._errors import MarkovmixError
+from markovmix._observables import optimum_details
+from markovmix._quality import DEFAULT_TOLERANCE, Quality, quality
 
 
 @dataclass(frozen=True, repr=False)
@@ -87,7 +87,7 @@ class Result:
         Parameters
         ----------
         name : ``"sigma"`` (the default, the paper's), ``"rsd"``, ``"intensity"``
-            (Danckwerts) or ``"lacey"``; see :func:`markovmix.observables.measure_components`
+            (Danckwerts) or ``"lacey"``; see :func:`markovmix._observables.measure_components`
         tolerance : relative width of the window around each optimum (default 5 %)
         spec : thresholds by component name on this measure; the result then has the
             windows in which all specified components meet them and the minimax compromise
@@ -117,7 +117,7 @@ class Result:
     @property
     def optimum_mixture(self) -> int:
         """Transitions after which the whole mixture is most homogeneous (min sigma; the
-        first one on ties, see :func:`markovmix.observables.optimum_details`)."""
+        first one on ties, see :func:`markovmix._observables.optimum_details`)."""
         return int(optimum_details(self.sigma_mixture)["global"])
 
     @property
@@ -192,15 +192,15 @@ class Result:
 
     def to_dataframe(self, what: Literal["sigma", "states"] = "sigma") -> Any:
         """pandas DataFrame of the sigma curves or (``what="states"``) the tidy state
-        table; pandas is imported only here (see :func:`markovmix.export.to_dataframe`)."""
-        from .export import to_dataframe
+        table; pandas is imported only here (see :func:`markovmix._export.to_dataframe`)."""
+        from markovmix._export import to_dataframe
 
         return to_dataframe(self, what)
 
     def to_xarray(self) -> Any:
         """xarray Dataset of the result; xarray is imported only here
-        (see :func:`markovmix.export.to_xarray`)."""
-        from .export import to_xarray
+        (see :func:`markovmix._export.to_xarray`)."""
+        from markovmix._export import to_xarray
 
         return to_xarray(self)
 

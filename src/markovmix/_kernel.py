@@ -36,7 +36,7 @@ the same volume of ``b`` moves up, in one stage:
 
 Over long runs those roundings add up like a random walk (about ``sqrt(k)``
 ulps after ``k`` transitions, faster for many cells and small ``d``), so the
-loop that owns the run (:func:`markovmix.simulate.march`) calls
+loop that owns the run (:func:`markovmix._simulate.march`) calls
 :func:`rebalance` after every step: one multiplicative sweep that puts every
 component back to its initial total and every cell back to 1. The errors then
 stay at a few ulps however long the run (docs/numerics.md).
@@ -49,7 +49,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import MarkovmixError
+from markovmix._errors import MarkovmixError
 
 #: A probability or volume below ``-NEG_TOL`` is a validity violation; above it,
 #: a negative value is rounding (e.g. ``1 - 2d - v`` with ``2d + v = 1``, a few ulps).
@@ -256,9 +256,9 @@ def interface_flux(
 
     with ``w`` the stage-1 content ``S1`` (``stage1=True``, the chain) or the state itself
     (``stage1=False``: with ``nu``, ``d`` rates per unit time, the interface rate ``g`` of
-    the continuous-time limit, :mod:`markovmix.continuous`). The chain's transition is
+    the continuous-time limit, :mod:`markovmix._continuous`). The chain's transition is
     ``S - G`` at the upper cell and ``+ G`` at the lower one (:func:`step`); the steady
-    state is ``G = 0`` (:mod:`markovmix.steady`). Real or complex ``S`` (complex-step
+    state is ``G = 0`` (:mod:`markovmix._steady`). Real or complex ``S`` (complex-step
     derivatives).
 
     With ``rule="pairwise"`` it is eq. (4), one stage, the same formula for the chain and
@@ -268,7 +268,7 @@ def interface_flux(
     below every interface, used in the segregation terms (``v``, ``F``, ``w``) in place of
     the cells' own; the dispersion term keeps the cell values. This is how a
     reconstructing finite-volume scheme evaluates the same flux
-    (:func:`markovmix.continuous.interface_rate`, ``scheme="muscl"``); continuous model
+    (:func:`markovmix._continuous.interface_rate`, ``scheme="muscl"``); continuous model
     only (``stage1=False``).
 
     Parameters

@@ -21,18 +21,16 @@ from typing import Any, Literal, NoReturn
 import numpy as np
 from pydantic import ValidationError
 
-from . import __version__
-from .cliargs import (
-    add_backend_option,
-    nonneg_arg,
-    particles_arg,
-    path_arg,
-    positive_float_arg,
-    substeps_arg,
+from markovmix import __version__
+from markovmix._engine import resolve_substeps
+from markovmix._errors import (
+    MAX_LINE_CHARS,
+    MAX_PROBLEMS,
+    MarkovmixError,
+    format_validation_error,
+    shorten,
 )
-from .engine import resolve_substeps
-from .errors import MAX_LINE_CHARS, MAX_PROBLEMS, MarkovmixError, format_validation_error, shorten
-from .export import (
+from markovmix._export import (
     check_csv_names,
     check_csv_size,
     check_output_path,
@@ -40,16 +38,30 @@ from .export import (
     refuse_inputs,
     write_result,
 )
-from .files import builtin_scenes
-from .kernel import validity_bound
-from .limits import check_run
-from .loaders import load_scene
-from .observables import MEASURES, sigma, sigma_mixture
-from .progress import progress_bar
-from .quality import DEFAULT_TOLERANCE, Quality, check_spec, check_weights, parse_assignments
-from .result import Result
-from .simulate import settling_steps, simulate
-from .spec import Scene
+from markovmix._files import builtin_scenes
+from markovmix._kernel import validity_bound
+from markovmix._limits import check_run
+from markovmix._loaders import load_scene
+from markovmix._observables import MEASURES, sigma, sigma_mixture
+from markovmix._progress import progress_bar
+from markovmix._quality import (
+    DEFAULT_TOLERANCE,
+    Quality,
+    check_spec,
+    check_weights,
+    parse_assignments,
+)
+from markovmix._result import Result
+from markovmix._simulate import settling_steps, simulate
+from markovmix._spec import Scene
+from markovmix.cli._args import (
+    add_backend_option,
+    nonneg_arg,
+    particles_arg,
+    path_arg,
+    positive_float_arg,
+    substeps_arg,
+)
 
 EXIT_BAD_INPUT = 2
 #: Exit status of an unexpected internal error (a bug, not bad input).
@@ -357,10 +369,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_backend_option(st)
     st.set_defaults(func=_cmd_steady)
 
-    from .fitcli import register as _register_fit  # markovmix fit (docs/fitting.md)
+    from markovmix.cli._fit import register as _register_fit  # markovmix fit (docs/fitting.md)
 
     _register_fit(sub)
-    from .sweepcli import register as _register_sweeps  # markovmix sweep, design (docs/design.md)
+    from markovmix.cli._sweep import (
+        register as _register_sweeps,  # markovmix sweep, design (docs/design.md)
+    )
 
     _register_sweeps(sub)
     for cmd in sub.choices.values():  # also after the command: markovmix run x --debug
@@ -443,7 +457,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_plot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from .plotting import FIGURES, check_plot_size, figures, require_matplotlib, save_figures
+    from markovmix.plot._figures import (
+        FIGURES,
+        check_plot_size,
+        figures,
+        require_matplotlib,
+        save_figures,
+    )
 
     require_matplotlib()  # before any work: says how to install it
     out = Path(args.output_dir)
@@ -517,9 +537,9 @@ def _steady_report(
     """What ``markovmix steady`` writes and prints: ``(json_dict, summary_text)``.
 
     ``substeps`` may be ``"auto"`` (as many as the validity bound needs, as in
-    :func:`markovmix.simulate.simulate`). The dict has the key ``state`` (N x m).
+    :func:`markovmix._simulate.simulate`). The dict has the key ``state`` (N x m).
     """
-    from .steady import solve_steady  # scipy's sparse solvers only for this command
+    from markovmix._steady import solve_steady  # scipy's sparse solvers only for this command
 
     n = resolve_substeps(
         float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion)),
@@ -562,7 +582,7 @@ def _steady_report(
 
 
 def _cmd_steady(args: argparse.Namespace) -> int:
-    from .export import write_json
+    from markovmix._export import write_json
 
     out = check_output_path(args.output, (".json",), inputs=[args.scene]) if args.output else None
     scene = _load(args.scene)
@@ -584,7 +604,7 @@ def _cmd_steady(args: argparse.Namespace) -> int:
 
 def _cmd_schema(args: argparse.Namespace) -> int:
     if args.physical:
-        from .physical import PhysicalScene
+        from markovmix._physical import PhysicalScene
 
         print(json.dumps(PhysicalScene.model_json_schema(), indent=2))
         return 0

@@ -1,12 +1,12 @@
 """Option types and options shared by the subcommands of ``markovmix`` (markovmix.cli,
-markovmix.fitcli, markovmix.sweepcli): each parses one kind of value and says what is wrong
+markovmix.cli._fit, markovmix.cli._sweep): each parses one kind of value and says what is wrong
 with a bad one, so that argparse exits with status 2 and that message."""
 
 from __future__ import annotations
 
 import argparse
 
-from .engine import BACKENDS
+from markovmix._engine import BACKENDS
 
 
 def substeps_arg(text: str) -> int | str:
@@ -64,7 +64,7 @@ def path_arg(text: str) -> str:
 
 
 def add_backend_option(parser: argparse.ArgumentParser) -> None:
-    """``--backend``, for every command that marches the chain (markovmix.engine)."""
+    """``--backend``, for every command that marches the chain (markovmix._engine)."""
     parser.add_argument(
         "--backend",
         choices=BACKENDS,

@@ -38,15 +38,15 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from .errors import MarkovmixError
-from .export import atomic_write_many
+from markovmix._errors import MarkovmixError
+from markovmix._export import atomic_write_many
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
-    from .quality import Quality
-    from .result import Result
-    from .spec import Scene
+    from markovmix._quality import Quality
+    from markovmix._result import Result
+    from markovmix._spec import Scene
 
 __all__ = [
     "FIGURES",
@@ -153,7 +153,7 @@ def _need_states(result: Result, what: str) -> np.ndarray:
     if result.states is None:
         raise MarkovmixError(
             f"{what} needs the state history; run simulate(..., store_states=True) "
-            "or use markovmix.plotting.figures(scene)"
+            "or use markovmix.plot._figures.figures(scene)"
         )
     return result.states
 
@@ -399,7 +399,7 @@ def plot_sigma(
     """Non-homogeneity against transitions (the paper's Fig. 4), optima marked.
 
     One curve per component and the whole mixture in black of the measure of
-    ``quality`` (a :class:`~markovmix.quality.Quality` from :meth:`Result.measure`, or a
+    ``quality`` (a :class:`~markovmix._quality.Quality` from :meth:`Result.measure`, or a
     measure's name; default: ``sigma_a(k)``, the population standard deviation over
     cells, and ``sqrt(mean_a sigma_a^2)``); a marker and a label at each curve's optimum.
     With a specification, the windows in which every specified component meets it are
@@ -556,16 +556,16 @@ def figures(
 ) -> dict[str, Figure]:
     """All three figures, by name (:data:`FIGURES`), and ``"depth"`` with ``times``.
 
-    ``source`` is a :class:`~markovmix.result.Result` with a state history or a
-    :class:`~markovmix.spec.Scene`, which is run here with ``store_states=True``
+    ``source`` is a :class:`~markovmix._result.Result` with a state history or a
+    :class:`~markovmix._spec.Scene`, which is run here with ``store_states=True``
     for ``steps`` transitions (default: the scene's) and ``simulate_kw``.
     ``xmax`` ends the x axis of the profiles and sigma figures earlier; the
     snapshots still show the last step of the run. ``quality`` is the measure (and
     spec) of the sigma figure (:func:`plot_sigma`); ``times`` adds :func:`plot_depth`.
     """
     require_matplotlib()
-    from .result import Result
-    from .simulate import simulate
+    from markovmix._result import Result
+    from markovmix._simulate import simulate
 
     if isinstance(source, Result):
         result = source
@@ -583,7 +583,7 @@ def figures(
 
 
 def _bytes_writer(data: bytes) -> Callable[[IO[Any]], object]:
-    """A writer for :func:`~markovmix.export.atomic_write_many` of ``data``."""
+    """A writer for :func:`~markovmix._export.atomic_write_many` of ``data``."""
     return lambda f: f.write(data)
 
 

@@ -7,12 +7,12 @@ points in given ranges), runs every variant ("member") through the engine and re
 1. one column per varied field, named as given (``dispersion``, ``segregation_rates[0][2]``);
 2. ``status``: ``"ok"``, or the member's own validation or validity message;
 3. ``optimum_mixture`` and ``optimum_<component>``: the transition of the optimum on the
-   chosen measure (:func:`markovmix.observables.optimum_details`, ``global``);
+   chosen measure (:func:`markovmix._observables.optimum_details`, ``global``);
 4. ``min_mixture`` and ``min_<component>``: the measure's best value there (the minimum;
    the maximum for ``lacey``, where higher is better);
 5. for scenes with a transition duration, ``optimum_time_mixture`` and
    ``optimum_time_<component>``;
-6. ``compromise`` (the minimax transition of :func:`markovmix.observables.compromise`),
+6. ``compromise`` (the minimax transition of :func:`markovmix._observables.compromise`),
    when a spec is given.
 
 An invalid member (a value the scene refuses, a run that leaves the validity region) is a
@@ -20,7 +20,7 @@ row with its message; it never stops the sweep.
 
 How members run: every valid member is compiled in the calling process, members are grouped
 by shape (components, cells, substeps), sorted by their own number of steps and cut into
-chunks; each chunk is one call of :func:`markovmix.engine.march` on a batch, run to the
+chunks; each chunk is one call of :func:`markovmix._engine.march` on a batch, run to the
 largest horizon in the chunk, and each member's curves are cut at its own ``steps``. The
 backend is resolved once, here, and passed to every chunk, so every chunk (in this
 process, a process pool or a dask cluster) runs on the same one. On the numba backend each
@@ -45,15 +45,15 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from .compile import Compiled, compile_scene
-from .engine import Observe, march, resolve_backend, resolve_substeps
-from .errors import MarkovmixError, ValidityError, format_validation_error, shorten
-from .export import atomic_write
-from .files import parse_json, read_source
-from .kernel import validity_bound
-from .limits import check_run
-from .loaders import as_scene
-from .observables import (
+from markovmix._compile import Compiled, compile_scene
+from markovmix._engine import Observe, march, resolve_backend, resolve_substeps
+from markovmix._errors import MarkovmixError, ValidityError, format_validation_error, shorten
+from markovmix._export import atomic_write
+from markovmix._files import parse_json, read_source
+from markovmix._kernel import validity_bound
+from markovmix._limits import check_run
+from markovmix._loaders import as_scene
+from markovmix._observables import (
     HIGHER_IS_BETTER,
     NOISE,
     check_particles,
@@ -62,8 +62,8 @@ from .observables import (
     sigma_mixture,
     spec_ratios,
 )
-from .quality import check_measure, check_spec
-from .spec import Scene
+from markovmix._quality import check_measure, check_spec
+from markovmix._spec import Scene
 
 __all__ = [
     "Member",
@@ -96,14 +96,14 @@ _PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[[^\[\]]+\])*)(?:\.([A-Za-z_]
 
 def load_base(source: Any) -> Base:
     """The scene a sweep varies: a physical scene stays physical (so that its physical
-    fields can vary), everything else is read as :func:`markovmix.loaders.as_scene` reads it.
+    fields can vary), everything else is read as :func:`markovmix._loaders.as_scene` reads it.
 
     Raises
     ------
     SceneLoadError, pydantic.ValidationError, MarkovmixError
-        As :func:`markovmix.loaders.load_scene`.
+        As :func:`markovmix._loaders.load_scene`.
     """
-    from .physical import PhysicalScene, is_physical
+    from markovmix._physical import PhysicalScene, is_physical
 
     if isinstance(source, (Scene, PhysicalScene)):
         return source
@@ -113,7 +113,7 @@ def load_base(source: Any) -> Base:
         text, label = read_source(source)
         data = parse_json(text, label)
         if not isinstance(data, dict):
-            from .errors import SceneLoadError
+            from markovmix._errors import SceneLoadError
 
             raise SceneLoadError(
                 f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"
@@ -126,7 +126,7 @@ def load_base(source: Any) -> Base:
 
 
 def _is_physical(base: Base) -> bool:
-    from .physical import PhysicalScene
+    from markovmix._physical import PhysicalScene
 
     return isinstance(base, PhysicalScene)
 
@@ -533,7 +533,7 @@ class _Task:
 
 
 def global_optima(curves: np.ndarray, higher_is_better: bool = False) -> np.ndarray:
-    """The ``global`` optimum of :func:`markovmix.observables.optimum_details` of every
+    """The ``global`` optimum of :func:`markovmix._observables.optimum_details` of every
     column of ``curves`` (K, C) at once: the first step within the noise floor
     ``NOISE (max - min)`` of the best value (a sweep needs only this, for many curves)."""
     b = -curves if higher_is_better else curves
@@ -547,7 +547,7 @@ def _evaluate(
 ) -> list[dict[str, Any]]:
     """The rows of a group of members with the same number of steps: ``sig`` (K, G, N),
     ``means`` (G, N). Every measure is elementwise in the members, so the group is
-    evaluated at once; a row holds what :func:`markovmix.quality.quality` gives that
+    evaluated at once; a row holds what :func:`markovmix._quality.quality` gives that
     member alone (``tests/test_sweeps.py``)."""
     names = t.names
     n = len(names)
@@ -800,7 +800,7 @@ class SweepResult:
 
     def to_dataframe(self) -> Any:
         """The same table as a pandas DataFrame; pandas is imported only here."""
-        from .export import _optional
+        from markovmix._export import _optional
 
         pd = _optional("pandas")
         return pd.DataFrame(
@@ -880,7 +880,7 @@ def sweep(
         pool, or a dask ``Client.get_executor()``); None: in this process
     samples, seed : instead of the grid, this many random points (:func:`sample_points`)
     spec : thresholds by component: adds the ``compromise`` column
-    particles : Lacey's particles per cell, as in :meth:`markovmix.result.Result.measure`
+    particles : Lacey's particles per cell, as in :meth:`markovmix._result.Result.measure`
     substeps : per member, an integer or ``"auto"`` (as many as its validity needs)
     chunk : members per task
     backend : the engine's backend, resolved once for the whole sweep

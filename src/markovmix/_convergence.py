@@ -1,10 +1,10 @@
 """Convergence of the chain at fixed physics as the cells are refined.
 
-A :class:`~markovmix.physical.PhysicalScene` fixes ``H``, ``D``, ``V``, the initial
+A :class:`~markovmix._physical.PhysicalScene` fixes ``H``, ``D``, ``V``, the initial
 layers and the duration; level ``m`` discretises it with ``dx = H/m`` and a time step
 ``dt(m)`` (by default ``dt = dt_7 (m0/m)^2``, i.e. ``dt ~ dx^2`` so that ``d = D dt/dx^2``
 is the same at every level and stays valid while ``nu = V dt/dx`` falls as ``dx``).
-For the paper's experiment (:func:`~markovmix.physical.paper_experiment`) the levels are
+For the paper's experiment (:func:`~markovmix._physical.paper_experiment`) the levels are
 ``m = 7, 14, 28, 56, ...`` with ``d = 0.2``.
 
 Like with like. The whole-mixture sigma over cells depends on ``m`` itself: finer cells
@@ -30,7 +30,7 @@ Observed order from three successive levels (no reference needed),
 Richardson-extrapolated reference from the two finest levels with the formal order 1,
 ``q_R = 2 q_finest - q_next``; the error of level ``k`` is ``|q_k - q_R|``.
 
-Run ``python -m markovmix.convergence`` to print the table of docs/continuum.md.
+Run ``python -m markovmix._convergence`` to print the table of docs/continuum.md.
 """
 
 from __future__ import annotations
@@ -43,12 +43,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .compile import compile_scene
-from .engine import Observe, layer_average, march
-from .errors import MarkovmixError
-from .kernel import validity_bound
-from .observables import parabola_minimum, sigma_mixture
-from .physical import PhysicalScene, paper_experiment
+from markovmix._compile import compile_scene
+from markovmix._engine import Observe, layer_average, march
+from markovmix._errors import MarkovmixError
+from markovmix._kernel import validity_bound
+from markovmix._observables import parabola_minimum, sigma_mixture
+from markovmix._physical import PhysicalScene, paper_experiment
 
 
 @dataclass(frozen=True)
@@ -191,7 +191,7 @@ def run_level(
 ) -> Level:
     """March ``scene`` at ``m`` cells (time step ``dt``: default the scene's rule at
     ``m``) and observe ``sigma_c`` on the coarse grid every transition (one run of the
-    engine, :func:`markovmix.engine.march`, that keeps the coarse averages only)."""
+    engine, :func:`markovmix._engine.march`, that keeps the coarse averages only)."""
     coarse = scene.cells if coarse is None else coarse
     sc = scene.to_scene(m, dt=dt)
     assert sc.transition_duration is not None  # to_scene always sets it
@@ -255,7 +255,7 @@ def run_continuous_level(
     samples: int = 401,
     scheme: str = "upwind",
 ) -> Level:
-    """The continuous-time limit (:mod:`markovmix.continuous`) at ``m`` cells with the
+    """The continuous-time limit (:mod:`markovmix._continuous`) at ``m`` cells with the
     finite-volume ``scheme`` ("upwind" or "muscl") and the scene's rule, observed
     like :func:`run_level`: ``sigma_c`` on the coarse grid, its minimum located on
     ``samples`` equally spaced times and then refined by a bounded scalar minimisation of
@@ -263,7 +263,7 @@ def run_continuous_level(
     ``nfev`` counts the right-hand-side calls; ``seconds`` includes the observation."""
     from scipy.optimize import minimize_scalar
 
-    from .continuous import integrate
+    from markovmix._continuous import integrate
 
     coarse = scene.cells if coarse is None else coarse
     S0 = scene.profile(m)
@@ -356,7 +356,7 @@ def convergence_study(
 
     Parameters
     ----------
-    scene : physical scene; default :func:`~markovmix.physical.paper_experiment`
+    scene : physical scene; default :func:`~markovmix._physical.paper_experiment`
     levels : cells per level, successive ratios 2, multiples of ``coarse``
     times : profile times (transition times of every level)
     coarse : observation grid (default ``scene.cells``)
@@ -366,11 +366,11 @@ def convergence_study(
     method : "chain" (default), or an ODE solver ("BDF", "Radau", "LSODA"): then every
         level is the continuous-time limit at that ``m`` (:func:`run_continuous_level`
         with ``rtol``, ``atol``; ``dt`` is not used)
-    backend : the engine's backend for the chain levels (:mod:`markovmix.engine`)
+    backend : the engine's backend for the chain levels (:mod:`markovmix._engine`)
     scheme : the continuous levels' finite-volume scheme, "upwind" (default) or "muscl"
         (then give ``order=2`` for the Richardson reference); the chain is upwind only
     """
-    from .continuous import check_scheme
+    from markovmix._continuous import check_scheme
 
     check_scheme(scheme)
     if scheme != "upwind" and method == "chain":
@@ -422,10 +422,10 @@ def convergence_study(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m markovmix.convergence [--levels 7 14 28 56 112] [--method BDF]``: print
+    """``python -m markovmix._convergence [--levels 7 14 28 56 112] [--method BDF]``: print
     the tables."""
     p = argparse.ArgumentParser(
-        prog="python -m markovmix.convergence",
+        prog="python -m markovmix._convergence",
         description="Convergence study of the paper's experiment.",
     )
     p.add_argument("--levels", type=int, nargs="+", default=[7, 14, 28, 56, 112])

@@ -34,7 +34,7 @@ from typing import IO, TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from .errors import MarkovmixError, shorten
+from markovmix._errors import MarkovmixError, shorten
 
 try:
     import fcntl
@@ -42,8 +42,8 @@ except ImportError:  # pragma: no cover - not POSIX: renames go ahead unlocked
     fcntl = None  # type: ignore[assignment]
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .quality import Quality
-    from .result import Result
+    from markovmix._quality import Quality
+    from markovmix._result import Result
 
 #: Output formats by file extension.
 FORMATS = (".json", ".csv", ".npz")

@@ -9,14 +9,21 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .cliargs import add_backend_option, particles_arg, path_arg, substeps_arg
-from .errors import MarkovmixError, format_validation_error
-from .export import _same_file, atomic_write_many, check_output_path
-from .files import builtin_scenes
-from .observables import MEASURES
-from .progress import ProgressBar
-from .quality import check_spec, parse_assignments
-from .sweeps import DEFAULT_CHUNK, Vary, executor_for, load_base, parse_vary, resolve_field
+from markovmix._errors import MarkovmixError, format_validation_error
+from markovmix._export import _same_file, atomic_write_many, check_output_path
+from markovmix._files import builtin_scenes
+from markovmix._observables import MEASURES
+from markovmix._progress import ProgressBar
+from markovmix._quality import check_spec, parse_assignments
+from markovmix._sweeps import (
+    DEFAULT_CHUNK,
+    Vary,
+    executor_for,
+    load_base,
+    parse_vary,
+    resolve_field,
+)
+from markovmix.cli._args import add_backend_option, particles_arg, path_arg, substeps_arg
 
 TABLE_FORMATS = (".csv", ".json")
 FIGURE_FORMATS = (".png", ".svg", ".pdf")
@@ -61,7 +68,7 @@ def _seed(text: str) -> int:
 
 def _repeats(text: str) -> list[int]:
     """``3`` (1..3), ``1..4`` or ``1,2,4``."""
-    from .designs import MAX_REPEATS
+    from markovmix._designs import MAX_REPEATS
 
     try:
         if ".." in text:
@@ -306,7 +313,7 @@ def _bar(total: int, quiet: bool) -> ProgressBar:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Run ``markovmix sweep``; every check happens before any member runs."""
-    from .sweeps import points_for, sweep_points, write_table
+    from markovmix._sweeps import points_for, sweep_points, write_table
 
     out = (
         check_output_path(args.output, TABLE_FORMATS, inputs=[args.scene]) if args.output else None
@@ -356,7 +363,8 @@ def cmd_design(args: argparse.Namespace) -> int:
     are written together or not at all."""
     from pathlib import Path
 
-    from .designs import design, design_figure
+    from markovmix._designs import design
+    from markovmix.plot import design_figure
 
     inputs = [args.scene]
     out = check_output_path(args.output, (".json",), inputs=inputs) if args.output else None
@@ -381,13 +389,13 @@ def cmd_design(args: argparse.Namespace) -> int:
                 raise MarkovmixError(f"{oa} and {ob} both name {a}; give each output its own file")
     paths = [p for _, p in named]
     if fig is not None:
-        from .plotting import require_matplotlib
+        from markovmix.plot._figures import require_matplotlib
 
         require_matplotlib()
     base = _load(args.scene)
     _check(args, base)
     vary = {v.name: list(v.values) for v in args.vary}
-    from .designs import _orders
+    from markovmix._designs import _orders
 
     n_orders = len(_orders(args.orders, base.component_names))
     import math

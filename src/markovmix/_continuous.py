@@ -1,7 +1,7 @@
 """The continuous-time limit of the chain: ``dt -> 0`` at fixed cells, an ODE system.
 
 Derivation. In one transition of duration ``dt`` the chain moves, per component ``a``,
-the net volume (see :mod:`markovmix.kernel`)
+the net volume (see :mod:`markovmix._kernel`)
 
     G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] lift[a] w[a, j+1] / W[j+1]
 
@@ -64,11 +64,11 @@ import numpy as np
 from scipy import sparse
 from scipy.integrate import solve_ivp
 
-from .errors import MarkovmixError
-from .kernel import apply_flux, check_rule, displaceable, interface_flux
-from .observables import parabola_minimum, sigma, sigma_mixture
-from .physical import PhysicalScene
-from .spec import Scene
+from markovmix._errors import MarkovmixError
+from markovmix._kernel import apply_flux, check_rule, displaceable, interface_flux
+from markovmix._observables import parabola_minimum, sigma, sigma_mixture
+from markovmix._physical import PhysicalScene
+from markovmix._spec import Scene
 
 METHODS = ("BDF", "Radau", "LSODA")
 
@@ -123,7 +123,7 @@ def interface_rate(
     """Interface rates ``g[..., a, j]`` of the continuous model (module docstring).
 
     ``g = k (S_j - S_{j+1}) + seg(U_j, L_j)`` with the segregation flux ``seg`` of
-    ``rule`` (:func:`markovmix.kernel.interface_flux`, ``stage1=False``) evaluated between
+    ``rule`` (:func:`markovmix._kernel.interface_flux`, ``stage1=False``) evaluated between
     ``U = S_j``, ``L = S_{j+1}`` (``upwind``) or the faces of :func:`muscl_faces`
     (``muscl``). The right-hand side and the steady state both use it.
 
@@ -274,7 +274,7 @@ def integrate(
 
 @dataclass(frozen=True)
 class ContinuousResult:
-    """What a continuous-time run produced (cf. :class:`~markovmix.result.Result`).
+    """What a continuous-time run produced (cf. :class:`~markovmix._result.Result`).
 
     Attributes
     ----------
@@ -312,7 +312,7 @@ class ContinuousResult:
     def optimum_time(self) -> float:
         """Time at which the whole mixture is most homogeneous: the vertex of the parabola
         through the smallest sample of ``sigma_mixture`` and its neighbours
-        (:func:`markovmix.convergence.parabola_minimum`), so not tied to the output grid."""
+        (:func:`markovmix._convergence.parabola_minimum`), so not tied to the output grid."""
         return parabola_minimum(self.time, self.sigma_mixture)[0]
 
     @property

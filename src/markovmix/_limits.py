@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import sys
 
-from .errors import ResourceError
+from markovmix._errors import ResourceError
 
 #: Peak memory of a JSON export per float value (``tolist`` boxes each value, then
 #: ``json.dumps`` builds the text); measured at about 11, rounded up.

@@ -13,13 +13,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .export import atomic_write, check_output_path
-from .plotting import new_figure, require_matplotlib
+from markovmix._export import atomic_write, check_output_path
+from markovmix.plot._figures import new_figure, require_matplotlib
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
 
-    from .fitting import FitResult
+    from markovmix._fitting import FitResult
 
 #: Figure formats :func:`save_fit_plot` writes, by extension.
 PLOT_FORMATS = (".png", ".svg", ".pdf")
@@ -57,7 +57,7 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     ncols = ncols or min(n, 4)
     nrows = -(-n // ncols)
     # a Figure of its own, not pyplot's: no global backend or state is touched, and the
-    # figure shows itself in a notebook (markovmix.plotting)
+    # figure shows itself in a notebook (markovmix.plot._figures)
     fig = new_figure(3.3 * ncols + 0.6, 2.8 * nrows + 1.1, layout=None)
     axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
     colors = mpl.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -149,7 +149,7 @@ def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure
     ncols = ncols or min(n, 4)
     nrows = -(-n // ncols)
     # a Figure of its own, not pyplot's: no global backend or state is touched, and the
-    # figure shows itself in a notebook (markovmix.plotting)
+    # figure shows itself in a notebook (markovmix.plot._figures)
     fig = new_figure(3.3 * ncols + 0.6, 2.8 * nrows + 1.1, layout=None)
     axes = fig.subplots(nrows, ncols, sharex=True, sharey=True, squeeze=False)
     colors = mpl.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -218,7 +218,7 @@ def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure
 
 def check_plot_path(path: str | Path, *, inputs: Sequence[str | Path] = ()) -> Path:
     """Fail early (before any work) if ``path`` cannot be written as a figure (the checks
-    of :func:`~markovmix.export.check_output_path`, with the figure extensions)."""
+    of :func:`~markovmix._export.check_output_path`, with the figure extensions)."""
     return check_output_path(path, PLOT_FORMATS, inputs=inputs, option="--plot")
 
 

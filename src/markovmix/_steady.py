@@ -7,7 +7,7 @@ and hence zero. With
 
     G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] lift[a] w[a, j+1] / W[j+1]
 
-(:mod:`markovmix.kernel`: ``v = nu S[:, j+1]``, ``F = sum_a v S[:, j]``, ``w`` the
+(:mod:`markovmix._kernel`: ``v = nu S[:, j+1]``, ``F = sum_a v S[:, j]``, ``w`` the
 stage-1 content), the steady state solves
 
     G[a, j](S) = 0                      a in P \\ {e},  j = 0..m-2
@@ -25,13 +25,13 @@ sparse LU. Newton's method with a backtracking line search starts from a moderat
 march (``warmup`` transitions) and, if it fails, marches further and retries.
 
 ``model="continuous"``: the steady state of the continuous-time limit
-(:mod:`markovmix.continuous`), the same equations with ``w = S``; with
+(:mod:`markovmix._continuous`), the same equations with ``w = S``; with
 ``scheme="muscl"`` the segregation terms are evaluated between reconstructed face
 values, so ``G[:, j]`` involves cells ``j-1..j+2`` and the Jacobian takes four column
 groups instead of three.
 
 ``rule="pairwise"`` (the scene's ``rule``): the same equations with the pairwise flux
-(:mod:`markovmix.kernel`, eq. (4)), for the chain and the continuous model alike. It depends on the
+(:mod:`markovmix._kernel`, eq. (4)), for the chain and the continuous model alike. It depends on the
 rates per unit time only through ``D/V`` ratios, while the chain's steady state depends
 (weakly, at ``O(dt)``) on the transition duration too.
 
@@ -54,13 +54,20 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import splu
 
-from .continuous import check_scheme, interface_rate
-from .engine import Observe, march
-from .errors import MarkovmixError
-from .kernel import apply_flux, check_rule, displaceable, interface_flux, step, validity_bound
-from .loaders import as_scene
-from .physical import PhysicalScene
-from .spec import Scene
+from markovmix._continuous import check_scheme, interface_rate
+from markovmix._engine import Observe, march
+from markovmix._errors import MarkovmixError
+from markovmix._kernel import (
+    apply_flux,
+    check_rule,
+    displaceable,
+    interface_flux,
+    step,
+    validity_bound,
+)
+from markovmix._loaders import as_scene
+from markovmix._physical import PhysicalScene
+from markovmix._spec import Scene
 
 Model = Literal["chain", "continuous"]
 
@@ -127,54 +134,6 @@ def _problem(
     return S0, np.array(scene.segregation_rates, dtype=float) / n, float(scene.dispersion) / n
 
 
-def steady_state(
-    scene: Scene | PhysicalScene,
-    *,
-    model: Model = "chain",
-    substeps: int = 1,
-    tol: float = 1e-13,
-    max_iter: int = 60,
-    warmup: int = 200,
-    backend: str = "auto",
-    scheme: str = "upwind",
-) -> np.ndarray:
-    """The asymptotic state ``(N, m)`` of ``scene`` (see the module docstring).
-
-    Parameters
-    ----------
-    scene : a chain :class:`Scene` or a :class:`PhysicalScene` (discretised at its cells)
-    model : "chain" (fixed point of the transition, default) or "continuous"
-        (zero of the continuous-time right-hand side)
-    substeps : the chain with ``nu/n``, ``d/n`` per step (as ``simulate(substeps=n)``)
-    tol : Newton stops when the largest equation residual is below ``tol``, relative
-        to the size ``max(d, max nu)`` of a transition's moves (per unit time for the
-        continuous model), so that it means the same for slow and fast scenes
-    max_iter : Newton iterations per attempt
-    warmup : transitions marched for the first initial guess (quadrupled per retry)
-    backend : the engine's backend for the warm-up march (:func:`markovmix.engine.march`)
-    scheme : the continuous model's finite-volume scheme, "upwind" (default) or "muscl"
-        (:mod:`markovmix.continuous`); only with ``model="continuous"``. The exchange rule
-        is the scene's ``rule``.
-
-    Raises
-    ------
-    SteadyStateError
-        Newton did not converge, ``d = 0`` with a zero rate between present components,
-        or ``d`` and the rates are too small (below :data:`MIN_CERTIFIABLE_RATE`) for a
-        residual to certify the answer.
-    """
-    return solve_steady(
-        scene,
-        model=model,
-        substeps=substeps,
-        tol=tol,
-        max_iter=max_iter,
-        warmup=warmup,
-        backend=backend,
-        scheme=scheme,
-    ).state
-
-
 def solve_steady(
     scene: Scene | PhysicalScene,
     *,
@@ -186,10 +145,33 @@ def solve_steady(
     backend: str = "auto",
     scheme: str = "upwind",
 ) -> SteadyResult:
-    """As :func:`steady_state`, returning a :class:`SteadyResult` with diagnostics.
+    """The asymptotic state of ``scene`` (see the module docstring), as a :class:`SteadyResult`:
+    ``.state`` ``(N, m)`` and the solver's diagnostics.
 
-    ``scene`` may also be what :func:`~markovmix.loaders.as_scene` takes (a built-in name, a
-    path, a dict)."""
+    Parameters
+    ----------
+    scene : a chain :class:`Scene` or a :class:`PhysicalScene` (discretised at its cells), or
+        what :func:`~markovmix._loaders.as_scene` takes (a built-in name, a path, a dict)
+    model : "chain" (fixed point of the transition, default) or "continuous"
+        (zero of the continuous-time right-hand side)
+    substeps : the chain with ``nu/n``, ``d/n`` per step (as ``simulate(substeps=n)``)
+    tol : Newton stops when the largest equation residual is below ``tol``, relative
+        to the size ``max(d, max nu)`` of a transition's moves (per unit time for the
+        continuous model), so that it means the same for slow and fast scenes
+    max_iter : Newton iterations per attempt
+    warmup : transitions marched for the first initial guess (quadrupled per retry)
+    backend : the engine's backend for the warm-up march (:func:`markovmix._engine.march`)
+    scheme : the continuous model's finite-volume scheme, "upwind" (default) or "muscl"
+        (:mod:`markovmix._continuous`); only with ``model="continuous"``. The exchange rule
+        is the scene's ``rule``.
+
+    Raises
+    ------
+    SteadyStateError
+        Newton did not converge, ``d = 0`` with a zero rate between present components,
+        or ``d`` and the rates are too small (below :data:`MIN_CERTIFIABLE_RATE`) for a
+        residual to certify the answer.
+    """
     if model not in ("chain", "continuous"):
         raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:

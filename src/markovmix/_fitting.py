@@ -6,7 +6,7 @@ squares to photographed fraction profiles. :func:`fit` does the second step for
 any set of free parameters; :func:`half_arrival_time`,
 :func:`segregation_velocity` and :func:`segregation_rate` do the first. Physical scenes
 with physical free parameters (D, V), measurements at any times over depth intervals and
-several experiments at once are fitted by :mod:`markovmix.physfit`, which reuses
+several experiments at once are fitted by :mod:`markovmix._physfit`, which reuses
 :func:`profiles` for the chain.
 
 The fit (see docs/fitting.md):
@@ -20,7 +20,7 @@ The fit (see docs/fitting.md):
   Jacobian is computed by central differences as **one batched march** of
   ``2p + 1`` parameter sets (one-sided near a bound or the validity limit);
 - validity: every parameter set the optimiser may try has
-  :func:`~markovmix.kernel.validity_bound` ``<= 1``, so no run needs a run-time
+  :func:`~markovmix._kernel.validity_bound` ``<= 1``, so no run needs a run-time
   check, no run is sub-stepped and no penalty is needed. Every piece of the
   bound carries ``2 d``: ``validity_bound(nu, d) = 2 d + G(nu)``. So a free ``d``
   is searched as its share ``u`` in [0, 1] of the room the rates leave it,
@@ -49,13 +49,13 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
-from .compile import compile_scene
-from .data import Measurements, make_measurements
-from .engine import Observe, march
-from .errors import MarkovmixError, ValidityError
-from .kernel import validity_bound
-from .loaders import as_scene
-from .spec import Scene
+from markovmix._compile import compile_scene
+from markovmix._data import Measurements, make_measurements
+from markovmix._engine import Observe, march
+from markovmix._errors import MarkovmixError, ValidityError
+from markovmix._kernel import validity_bound
+from markovmix._loaders import as_scene
+from markovmix._spec import Scene
 
 #: Default bounds of the free parameters (the spec's own ranges).
 DEFAULT_BOUNDS = {"dispersion": (0.0, 0.5), "segregation_rates": (0.0, 1.0)}
@@ -219,7 +219,7 @@ def profiles(
 ) -> np.ndarray:
     """States after each of the sorted, distinct ``steps``, for a batch of parameter sets.
 
-    One march of the engine (:func:`markovmix.engine.march`) to ``steps[-1]``, which
+    One march of the engine (:func:`markovmix._engine.march`) to ``steps[-1]``, which
     stores the states at ``steps`` and nothing else.
 
     Parameters
@@ -269,7 +269,7 @@ class FitModel:
 
     ``predict(X)`` with ``X`` of shape ``(B, p)`` (values of the free parameters)
     returns the model's fractions at the measured points, ``(B, n)``; no
-    :class:`~markovmix.spec.Scene` is built or validated on the way.
+    :class:`~markovmix._spec.Scene` is built or validated on the way.
     """
 
     def __init__(
@@ -563,7 +563,7 @@ def fit(
     Parameters
     ----------
     scene : the scene: initial state, fixed parameters and starting values
-    data : measurements loaded for this scene (:func:`~markovmix.data.load_measurements`)
+    data : measurements loaded for this scene (:func:`~markovmix._data.load_measurements`)
     free : parameter names (see :func:`resolve_free`); empty: nothing is fitted and the
         scene is returned unchanged with its residual norm
     bounds : {name or group: (lo, hi)}; defaults ``dispersion`` (0, 0.5) and
@@ -571,7 +571,7 @@ def fit(
         point, as far as needed for validity_bound <= 1 on the whole box; the box
         is moved when the optimum lands on such a lowered bound (module docstring).
     max_nfev : cap on residual evaluations (least_squares' default when None)
-    backend : the engine's backend for the model evaluations (:mod:`markovmix.engine`)
+    backend : the engine's backend for the model evaluations (:mod:`markovmix._engine`)
 
     Returns
     -------

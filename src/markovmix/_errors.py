@@ -81,7 +81,7 @@ def _loc(loc: tuple) -> str:
 
 
 #: The fix to suggest when pydantic's own type or range check fails on a scene field
-#: (the physics checks in markovmix.spec carry their own fix in their message).
+#: (the physics checks in markovmix._spec carry their own fix in their message).
 FIELD_HINTS = {
     "dispersion": "d is the probability of a move to each neighbouring cell: give a number "
     "with 0 <= d <= 0.5 (in physical units, a smaller dt lowers d = D dt/dx^2)",

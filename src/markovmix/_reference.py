@@ -1,6 +1,6 @@
 """Reference implementation: the paper's equations term by term, generalized to N.
 
-This is the test oracle for :mod:`markovmix.kernel`. It is deliberately slow
+This is the test oracle for :mod:`markovmix._kernel`. It is deliberately slow
 and literal: dense m x m matrices built entry by entry from eqs. (7)-(12) and
 the sequential, cell-by-cell upward fill of eqs. (13)-(18) (Mizonov et al.,
 Particuology 31, 2017). Do not optimise it.

@@ -2,7 +2,7 @@
 
 A *scene* declares the components of a mixture (in segregation order), the
 segregation-rate matrix ``nu[a][b]``, the dispersion probability ``d``, the
-initial state and the default horizon. Specs only validate; :mod:`markovmix.compile`
+initial state and the default horizon. Specs only validate; :mod:`markovmix._compile`
 turns them into plain arrays for the kernel.
 """
 
@@ -22,7 +22,7 @@ from pydantic import (
     model_validator,
 )
 
-from .errors import Problems, cap_problems
+from markovmix._errors import Problems, cap_problems
 
 #: Each cell of the initial state must sum to 1 within this tolerance.
 CELL_SUM_TOL = 1e-9

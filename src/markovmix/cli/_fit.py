@@ -9,14 +9,14 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .cliargs import add_backend_option, path_arg
-from .data import load_measurements
-from .errors import MarkovmixError, format_validation_error
-from .export import atomic_write_many, check_output_path
-from .files import builtin_scenes, parse_json, read_source
-from .loaders import load_scene
-from .physical import PhysicalScene, is_physical, load_physical
-from .spec import Scene
+from markovmix._data import load_measurements
+from markovmix._errors import MarkovmixError, format_validation_error
+from markovmix._export import atomic_write_many, check_output_path
+from markovmix._files import builtin_scenes, parse_json, read_source
+from markovmix._loaders import load_scene
+from markovmix._physical import PhysicalScene, is_physical, load_physical
+from markovmix._spec import Scene
+from markovmix.cli._args import add_backend_option, path_arg
 
 
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
@@ -201,7 +201,7 @@ def _is_physical_fit(free: list[str]) -> bool:
 
 def cmd_fit(args: argparse.Namespace) -> int:
     """Run ``markovmix fit``; every check happens before anything is written."""
-    from .fitting import fit  # scipy.optimize only when fitting
+    from markovmix._fitting import fit  # scipy.optimize only when fitting
 
     pairs, inputs = _pairs(list(args.inputs))
     physical = _is_physical_fit(args.free)
@@ -230,14 +230,14 @@ def cmd_fit(args: argparse.Namespace) -> int:
         )
     fig = None
     if args.plot:
-        from .fitplot import check_plot_path
-        from .plotting import require_matplotlib
+        from markovmix.plot._figures import require_matplotlib
+        from markovmix.plot._fit import check_plot_path
 
         fig = check_plot_path(args.plot, inputs=inputs)
         require_matplotlib()
     if physical:
-        from .data import load_depth_measurements
-        from .physfit import fit_physical
+        from markovmix._data import load_depth_measurements
+        from markovmix._physfit import fit_physical
 
         exps = []
         for scene_path, data_path in pairs:
@@ -271,7 +271,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         items.append((scene_out, lambda fo, t=scene_text: fo.write(t), False))
     try:
         if fig is not None:
-            from .fitplot import save_fit_plot
+            from markovmix.plot._fit import save_fit_plot
 
             save_fit_plot(fig, result)
         if items:

@@ -4,7 +4,7 @@ A :class:`PhysicalScene` states the physics (dispersion coefficient ``D``, segre
 velocities ``V[a][b]``, bed height ``H``, initial layers with thicknesses, a duration)
 and the discretisation separately (number of cells ``m``, transition duration ``dt`` or
 the rule ``dt = "auto"``). :meth:`PhysicalScene.to_scene` turns it into the chain's
-:class:`~markovmix.spec.Scene` with the paper's conversion
+:class:`~markovmix._spec.Scene` with the paper's conversion
 
     dx = H / m,     d = D dt / dx^2,     nu[a, b] = V[a, b] dt / dx,
 
@@ -12,7 +12,7 @@ and ``transition_duration = dt``, so results carry physical time. Refining the g
 fixed physics is one argument: ``scene.to_scene(m=28)``.
 
 ``dt = "auto"``: with ``d`` and ``nu`` both proportional to ``dt``, the sufficient
-validity bound :func:`~markovmix.kernel.validity_bound` is linear in ``dt``,
+validity bound :func:`~markovmix._kernel.validity_bound` is linear in ``dt``,
 
     validity_bound(nu, d) = dt * validity_bound(V / dx, D / dx^2)
                           = dt * max(2 D / dx^2 + (V terms) / dx)  <= 1,
@@ -45,10 +45,10 @@ from pydantic import (
     model_validator,
 )
 
-from .errors import MarkovmixError, cap_problems, shorten
-from .files import parse_json, read_source
-from .kernel import validity_bound
-from .spec import (
+from markovmix._errors import MarkovmixError, cap_problems, shorten
+from markovmix._files import parse_json, read_source
+from markovmix._kernel import validity_bound
+from markovmix._spec import (
     CELL_SUM_TOL,
     MAX_STEPS,
     Component,
@@ -463,7 +463,7 @@ class PhysicalScene(BaseModel):
         return S / S.sum(axis=0)
 
     def to_scene(self, m: int | None = None, *, dt: float | None = None) -> Scene:
-        """The chain's :class:`~markovmix.spec.Scene` at ``m`` cells (default: ``cells``).
+        """The chain's :class:`~markovmix._spec.Scene` at ``m`` cells (default: ``cells``).
 
         ``d = D dt/dx^2``, ``nu = V dt/dx``, ``steps = duration/dt``,
         ``transition_duration = dt``. ``dt`` overrides the scene's ``dt`` (or rule).
@@ -566,7 +566,7 @@ def load_physical(source: str | Path | dict[str, Any]) -> PhysicalScene:
     text, label = read_source(source)
     data = parse_json(text, label)
     if not isinstance(data, dict):
-        from .errors import SceneLoadError
+        from markovmix._errors import SceneLoadError
 
         raise SceneLoadError(
             f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"

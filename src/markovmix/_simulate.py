@@ -2,7 +2,7 @@
 
 ``simulate(scene)`` runs one scene; ``simulate_batch(scenes)`` advances many
 scenes of one shape (N, m) together along a batch axis. Both compile the
-specs once and hand the arrays to the engine (:func:`markovmix.engine.march`).
+specs once and hand the arrays to the engine (:func:`markovmix._engine.march`).
 """
 
 from __future__ import annotations
@@ -12,14 +12,14 @@ from typing import Literal
 
 import numpy as np
 
-from .compile import Compiled, compile_scene
-from .engine import SETTLE_TOL, Observe, Run, march, resolve_substeps, settle
-from .errors import MarkovmixError
-from .limits import check_run
-from .loaders import as_scene, as_scenes
-from .observables import sigma_mixture
-from .result import Result
-from .spec import Scene
+from markovmix._compile import Compiled, compile_scene
+from markovmix._engine import SETTLE_TOL, Observe, Run, march, resolve_substeps, settle
+from markovmix._errors import MarkovmixError
+from markovmix._limits import check_run
+from markovmix._loaders import as_scene, as_scenes
+from markovmix._observables import sigma_mixture
+from markovmix._result import Result
+from markovmix._spec import Scene
 
 Substeps = int | Literal["auto"]
 
@@ -69,18 +69,18 @@ def settling_steps(
 ) -> tuple[int, bool, str]:
     """Transitions after which ``scene`` has settled: what ``steps="auto"`` runs.
 
-    The target is the chain's steady state (:func:`markovmix.steady.solve_steady`, at the
+    The target is the chain's steady state (:func:`markovmix._steady.solve_steady`, at the
     same substeps); the scene is marched until every fraction is within ``tol`` of it
-    (:func:`markovmix.engine.settle`). Without a steady state (``d = 0`` with a pair of
+    (:func:`markovmix._engine.settle`). Without a steady state (``d = 0`` with a pair of
     components that never separates, or Newton failing) the run stops when one chunk of
     transitions changes no fraction by more than ``tol``.
 
     Returns
     -------
     (steps, settled, note) : the number of transitions, whether the scene settled within
-        :data:`markovmix.engine.SETTLE_MAX` of them, and a note saying how it was decided
+        :data:`markovmix._engine.SETTLE_MAX` of them, and a note saying how it was decided
     """
-    from .steady import SteadyStateError, solve_steady
+    from markovmix._steady import SteadyStateError, solve_steady
 
     c = compile_scene(as_scene(scene))
     n = resolve_substeps(c.bound, substeps)
@@ -111,8 +111,8 @@ def simulate(
 
     Parameters
     ----------
-    scene : a validated :class:`~markovmix.spec.Scene`, or what
-        :func:`~markovmix.loaders.as_scene` takes (a built-in name, a path, a dict)
+    scene : a validated :class:`~markovmix._spec.Scene`, or what
+        :func:`~markovmix._loaders.as_scene` takes (a built-in name, a path, a dict)
     steps : horizon; ``None`` uses ``scene.steps``; ``"auto"`` runs until the state has
         settled (:func:`settling_steps`), so every minimum of the curves lies inside the run
     store_states : keep the full state history (``Result.states``); off by default
@@ -121,7 +121,7 @@ def simulate(
         model's time step and is stated in the result.
     progress : optional callback with the number of transitions done
     backend : "auto" (default), "numpy" or "numba": the engine's backend
-        (:mod:`markovmix.engine`); ``Result.backend`` says which one ran
+        (:mod:`markovmix._engine`); ``Result.backend`` says which one ran
 
     Raises
     ------

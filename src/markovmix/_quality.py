@@ -1,8 +1,8 @@
 """Mixing quality of a run on a chosen measure: optima, their robustness, a specification
 and the compromise time.
 
-:meth:`markovmix.result.Result.measure` builds a :class:`Quality` from a result; the
-equations are the pure functions of :mod:`markovmix.observables`. Nothing here marches
+:meth:`markovmix._result.Result.measure` builds a :class:`Quality` from a result; the
+equations are the pure functions of :mod:`markovmix._observables`. Nothing here marches
 the chain: every measure follows from the sigma curve and the components' mean
 contents, which the chain keeps constant.
 """
@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import MarkovmixError
-from .observables import (
+from markovmix._errors import MarkovmixError
+from markovmix._observables import (
     HIGHER_IS_BETTER,
     MEASURES,
     check_particles,
@@ -41,7 +41,7 @@ SETTLED_NOTE = "best at the end: it improves until the state settles (no earlier
 
 
 def check_measure(name: str) -> str:
-    """``name`` if it is one of :data:`~markovmix.observables.MEASURES`, else a
+    """``name`` if it is one of :data:`~markovmix._observables.MEASURES`, else a
     :class:`MarkovmixError` that lists them."""
     if name not in MEASURES:
         raise MarkovmixError(f"measure is {name!r}; use one of {', '.join(MEASURES)}")
@@ -130,14 +130,14 @@ class Quality:
 
     Attributes
     ----------
-    measure : the measure's name (:data:`~markovmix.observables.MEASURES`)
+    measure : the measure's name (:data:`~markovmix._observables.MEASURES`)
     components : component names
     values : array (steps+1, N), the measure of each component
     mixture : array (steps+1,), the whole-mixture measure
     higher_is_better : True for ``lacey``
     tolerance : relative tolerance of the windows
     details : ``{"mixture": D, "components": {name: D}}``, ``D`` as returned by
-        :func:`~markovmix.observables.optimum_details`
+        :func:`~markovmix._observables.optimum_details`
     spec : thresholds by component (only the specified components), or None
     weights : weights by component, or None
     spec_windows : with a spec, the inclusive runs of transitions in which every specified

@@ -8,7 +8,7 @@ For the component volumes of a scene, :func:`design` tries
 - **repeats** ``k``: the same volumes loaded as ``k`` alternating sets of layers, each
   ``1/k`` as thick (``k = 1`` is one layer per component);
 - any **varied fields** (for instance ``dispersion``, the intensity of mixing), on a grid
-  as in :func:`markovmix.sweeps.sweep`;
+  as in :func:`markovmix._sweeps.sweep`;
 
 runs every design through the sweep machinery (same chunks, executors and engine) and
 ranks them by an objective:
@@ -35,11 +35,11 @@ from typing import Any
 
 import numpy as np
 
-from .errors import MarkovmixError
-from .observables import HIGHER_IS_BETTER
-from .quality import check_spec
-from .spec import Scene
-from .sweeps import (
+from markovmix._errors import MarkovmixError
+from markovmix._observables import HIGHER_IS_BETTER
+from markovmix._quality import check_spec
+from markovmix._spec import Scene
+from markovmix._sweeps import (
     DEFAULT_CHUNK,
     Base,
     Member,
@@ -311,13 +311,13 @@ def design(
         beyond), ``"heuristic"``, ``"a,b,c;c,b,a"`` or a list of lists of component names
         (from the top)
     repeats : ``K`` (tries ``1..K``) or a list of repeat counts
-    vary : more fields to vary, as in :func:`markovmix.sweeps.sweep` (a grid)
+    vary : more fields to vary, as in :func:`markovmix._sweeps.sweep` (a grid)
     objective : ``"best"``, ``"time"`` (needs ``time``) or ``"spec"`` (needs ``spec``);
         see the module docstring
     time : with ``"time"``, when the measure is read (scene time units, or transitions)
     spec : thresholds by component
     measure, particles, substeps, executor, chunk, backend, progress : as in
-        :func:`markovmix.sweeps.sweep`
+        :func:`markovmix._sweeps.sweep`
 
     Raises
     ------
@@ -488,78 +488,3 @@ def _pareto(designs: Sequence[dict[str, Any]], higher_is_better: bool) -> list[i
             front.append(i)
             best = v
     return front
-
-
-def design_figure(result: DesignResult, fmt: str = "png", *, curves: int = 3) -> bytes:
-    """The figure of a design search as ``fmt`` bytes (png, svg or pdf): the designs (best
-    measure against optimum mixing time, the Pareto front joined, the best marked) and the
-    whole-mixture measure of the ``curves`` best designs against time.
-
-    Needs matplotlib (``pip install "markovmix[plot]"``).
-    """
-    import io
-
-    from .plotting import new_figure
-    from .simulate import simulate
-
-    ok = [i for i, d in enumerate(result.designs) if d["status"] == "ok"]
-    timed = any(result.designs[i]["optimum_time"] is not None for i in ok)
-
-    def t_of(d: dict[str, Any]) -> float:
-        return d["optimum_time"] if d["optimum_time"] is not None else d["optimum"]
-
-    # a Figure of its own, not pyplot's (markovmix.plotting): no global state to close
-    fig = new_figure(11, 4.2)
-    ax1, ax2 = fig.subplots(1, 2)
-    try:
-        ax1.scatter(
-            [t_of(result.designs[i]) for i in ok],
-            [result.designs[i]["min_mixture"] for i in ok],
-            s=12,
-            c="0.6",
-            label="designs",
-        )
-        fr = result.pareto
-        ax1.plot(
-            [t_of(result.designs[i]) for i in fr],
-            [result.designs[i]["min_mixture"] for i in fr],
-            "o-",
-            color="C3",
-            ms=5,
-            label="Pareto front",
-        )
-        if ok:
-            b = result.designs[0]
-            ax1.plot(
-                [t_of(b)],
-                [b["min_mixture"]],
-                "*",
-                color="C0",
-                ms=14,
-                label=f"best ({result.objective})",
-            )
-        unit = "transitions"
-        shown = 0
-        for i in ok[:curves]:
-            if result.scene_of is None:
-                break
-            r = simulate(result.scene_of(i), backend=result.backend)
-            q = r.measure(result.measure)
-            x = r.time if r.time is not None else np.arange(r.steps + 1)
-            unit = r.time_unit if r.time is not None else "transitions"
-            ax2.plot(x, q.mixture, label=result.describe(result.designs[i], short=True))
-            shown += 1
-        ax1.set_xlabel(f"optimum mixing time ({unit})" if timed else "optimum (transitions)")
-        ax1.set_ylabel(f"best whole-mixture {result.measure}")
-        ax1.legend(fontsize=8)
-        ax1.set_title("designs: best measure against mixing time", fontsize=10)
-        ax2.set_xlabel(f"time ({unit})" if timed else "transitions")
-        ax2.set_ylabel(f"whole-mixture {result.measure}")
-        if shown:
-            ax2.legend(fontsize=7)
-        ax2.set_title(f"the {shown} best designs", fontsize=10)
-        buf = io.BytesIO()
-        fig.savefig(buf, format=fmt, dpi=110)
-        return buf.getvalue()
-    finally:
-        fig.clear()

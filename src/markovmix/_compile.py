@@ -1,4 +1,4 @@
-"""From a validated :class:`~markovmix.spec.Scene` to the plain arrays the kernel uses."""
+"""From a validated :class:`~markovmix._spec.Scene` to the plain arrays the kernel uses."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernel import validity_bound
-from .spec import Scene
+from markovmix._kernel import validity_bound
+from markovmix._spec import Scene
 
 
 @dataclass(frozen=True)
@@ -30,7 +30,7 @@ class Compiled:
     time_unit: str
     height: float | None = None  # bed height, when the scene gives it (physical scenes)
     length_unit: str | None = None
-    rule: str = "proportional"  # the exchange rule (markovmix.kernel.RULES)
+    rule: str = "proportional"  # the exchange rule (markovmix._kernel.RULES)
 
 
 def compile_scene(scene: Scene) -> Compiled:

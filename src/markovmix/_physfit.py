@@ -4,8 +4,8 @@ The free parameters are physical: ``dispersion_coefficient`` ``D`` (length^2/tim
 velocities ``segregation_velocities[a][b]`` ``V`` (length/time), shared by every
 experiment of the fit (repeats, other loadings, thin-layer runs). See docs/fitting.md.
 
-Model of one experiment (a :class:`~markovmix.physical.PhysicalScene` and its
-:class:`~markovmix.data.DepthMeasurements`) at ``m`` cells, ``dx = H / m``:
+Model of one experiment (a :class:`~markovmix._physical.PhysicalScene` and its
+:class:`~markovmix._data.DepthMeasurements`) at ``m`` cells, ``dx = H / m``:
 
 - ``model="chain"``: the chain with ``d = D dt / dx^2``, ``nu = V dt / dx`` and a
   ``dt`` fixed for the whole fit (:func:`chain_dt`), marched by the engine, which
@@ -14,7 +14,7 @@ Model of one experiment (a :class:`~markovmix.physical.PhysicalScene` and its
   n`` (the times are hit exactly); otherwise the state at ``t`` in ``[k dt, (k+1) dt]``
   is interpolated linearly, ``S(t) = (1 - w) S_k + w S_{k+1}``, ``w = t / dt - k``.
 - ``model="continuous"``: the converged continuum of the chain at ``m`` cells (the ODE
-  of :mod:`markovmix.continuous`), evaluated at exactly the measured times.
+  of :mod:`markovmix._continuous`), evaluated at exactly the measured times.
 
 A measured layer ``[top, bottom]`` is compared with the model's volume average over it,
 ``f_model = sum_j W_j S[a, j]``, ``W_j = |[top, bottom] & cell j| / (bottom - top)``, so
@@ -52,13 +52,13 @@ from pydantic import ValidationError
 from scipy import stats
 from scipy.optimize import brentq, least_squares
 
-from .continuous import integrate
-from .data import DepthMeasurements
-from .engine import Observe, march
-from .fitting import FitError, component_index, profiles
-from .kernel import validity_bound
-from .observables import sigma, sigma_mixture
-from .physical import PhysicalScene, PhysicalSceneError
+from markovmix._continuous import integrate
+from markovmix._data import DepthMeasurements
+from markovmix._engine import Observe, march
+from markovmix._fitting import FitError, component_index, profiles
+from markovmix._kernel import validity_bound
+from markovmix._observables import sigma, sigma_mixture
+from markovmix._physical import PhysicalScene, PhysicalSceneError
 
 MODELS = ("chain", "continuous")
 #: Default box of a free parameter: ``[0, DEFAULT_SPAN * start]``.
@@ -1117,7 +1117,7 @@ def synthesize_physical(
     sd, rng, repeats, with_sd : the noise, the generator, rows per point, write an sd column
     model, cells : the model that generates the data and its cells (default the scene's)
     """
-    from .data import make_depth_measurements
+    from markovmix._data import make_depth_measurements
 
     if layers is None:
         dx = scene.dx()

@@ -1,0 +1,9 @@
+"""The command line, ``markovmix``: run, plot, validate, schema, steady, fit, sweep, design.
+
+Its modules are internal; :func:`main` is the entry point (``markovmix ARGS`` and
+``python -m markovmix ARGS`` call it).
+"""
+
+from markovmix.cli._main import main
+
+__all__ = ["main"]
