@@ -105,7 +105,17 @@ def check_case(S0, nu, d, steps, backend, reference: bool = True) -> dict[str, f
     if reference:
         R = reference_run(S0, nu, d, steps)
         out["vs_reference"] = float(np.abs(M - R).max())
-        assert out["vs_reference"] <= TOL, out
+        if out["vs_reference"] > TOL:
+            # the paper-literal sequential fill cancels catastrophically where a stay
+            # probability is 0 to rounding and a cell empties (docs/numerics.md): there the
+            # judge is exact arithmetic, and it must be the reference that was off
+            exact = [S0]
+            for _ in range(steps):
+                exact.append(exact_step(exact[-1], nu, d))
+            X = np.array(exact)
+            out["vs_exact"] = float(np.abs(M - X).max())
+            assert out["vs_exact"] <= 1e-14, out
+            assert np.abs(R - X).max() > TOL, out
     return out
 
 
