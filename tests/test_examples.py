@@ -90,7 +90,7 @@ def test_binary_reduction_agrees_to_rounding(tmp_path):
 
 
 def test_fit_physical_recovers_its_truth_and_writes_a_runnable_fit(tmp_path):
-    from markovmix._physical import load_physical
+    from markovmix import load_physical
 
     out = tmp_path / "out"
     text = run_example("fit_physical.py", tmp_path, "--output-dir", str(out))

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from markovmix import cli
+from markovmix import cli, load_physical
 from markovmix._data import (
     DataError,
     load_depth_measurements,
@@ -27,7 +27,7 @@ from markovmix._physfit import (
     smooth_minimum,
     synthesize_physical,
 )
-from markovmix._physical import Layer, PhysicalScene, load_physical
+from markovmix._physical import Layer, PhysicalScene
 from markovmix._spec import Component
 
 D_TRUE, V_TRUE = 1.2, 2.0

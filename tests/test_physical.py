@@ -12,14 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from markovmix import load_scene, simulate
+from markovmix import load_physical, load_scene, simulate
 from markovmix._kernel import validity_bound
-from markovmix._physical import (
-    PhysicalScene,
-    PhysicalSceneError,
-    load_physical,
-    paper_experiment,
-)
+from markovmix._physical import PhysicalScene, PhysicalSceneError, paper_experiment
 from markovmix.cli import main
 
 

@@ -4,7 +4,8 @@ N-component particulate solids (after Mizonov et al., Particuology 31, 2017).
 The user API, by layer:
 
 - scenes: :class:`Scene`, :class:`Component`, :class:`PhysicalScene` with its
-  :class:`Layer`, :func:`paper_experiment`, :func:`load_scene`, :func:`builtin_scenes`;
+  :class:`Layer`, :func:`paper_experiment`, :func:`load_scene`, :func:`load_physical`,
+  :func:`builtin_scenes`;
 - running: :func:`simulate`, :func:`simulate_batch`, :class:`Result`; the engine's own entry
   point on arrays, :func:`march` with :class:`Observe` and :class:`Run`,
   :func:`compile_scene`, :func:`validity_bound`; :func:`write_result` and
@@ -47,7 +48,7 @@ from markovmix._kernel import (  # noqa: F401 - kernel functions kept importable
     transition_matrices,
     validity_bound,
 )
-from markovmix._loaders import load_scene
+from markovmix._loaders import load_physical, load_scene
 from markovmix._observables import (
     measure_components,
     measure_mixture,
@@ -112,6 +113,7 @@ __all__ = [
     "PhysicalScene",
     "Scene",
     "builtin_scenes",
+    "load_physical",
     "load_scene",
     "paper_experiment",
     # running

@@ -16,6 +16,19 @@ from markovmix._physical import PhysicalScene
 from markovmix._spec import Scene
 
 
+def _object(source: str | Path | dict[str, Any]) -> dict[str, Any]:
+    """The JSON object of a scene: a dict as it is, else a built-in name or a file, read."""
+    if isinstance(source, dict):
+        return source
+    text, label = read_source(source)
+    data = parse_json(text, label)
+    if not isinstance(data, dict):
+        raise SceneLoadError(
+            f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"
+        )
+    return data
+
+
 def load_scene(source: str | Path | dict[str, Any]) -> Scene:
     """Load and validate a scene from a built-in name, a JSON file or a dict.
 
@@ -28,17 +41,34 @@ def load_scene(source: str | Path | dict[str, Any]) -> Scene:
 
     A physical scene (an object with a ``height``, see :mod:`markovmix._physical`) is
     validated as a :class:`~markovmix._physical.PhysicalScene` and discretised at its
-    own ``cells`` and ``dt``.
+    own ``cells`` and ``dt``; :func:`load_physical` keeps it physical.
     """
-    if isinstance(source, dict):
-        return _validate(source)
-    text, label = read_source(source)
-    data = parse_json(text, label)
-    if not isinstance(data, dict):
-        raise SceneLoadError(
-            f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"
-        )
-    return _validate(data)
+    scene = load_any(source)
+    return scene.to_scene() if isinstance(scene, PhysicalScene) else scene
+
+
+def load_physical(source: str | Path | dict[str, Any]) -> PhysicalScene:
+    """Load and validate a :class:`~markovmix._physical.PhysicalScene` (heights, layers,
+    transport coefficients in physical units) from a JSON file, a built-in name or a dict.
+
+    Raises
+    ------
+    SceneLoadError
+        The file is missing, unreadable or not JSON.
+    pydantic.ValidationError
+        The content is not a valid physical scene; every problem is listed.
+    """
+    return PhysicalScene.model_validate(_object(source))
+
+
+def load_any(source: str | Path | dict[str, Any]) -> Scene | PhysicalScene:
+    """A scene as its file declares it: a :class:`PhysicalScene` where the object has a
+    ``height`` (so that its physical fields can be varied or fitted), else a chain
+    :class:`Scene`. Raises as :func:`load_scene`."""
+    data = _object(source)
+    if "height" in data:
+        return PhysicalScene.model_validate(data)
+    return Scene.model_validate(data)
 
 
 def as_scene(obj: Any) -> Scene:
@@ -73,9 +103,3 @@ def as_scenes(objs: Any) -> list[Scene]:
             "[scene1, scene2] (simulate runs a single scene)"
         )
     return [as_scene(x) for x in objs]
-
-
-def _validate(data: dict[str, Any]) -> Scene:
-    if "height" in data:  # a physical scene (markovmix._physical)
-        return PhysicalScene.model_validate(data).to_scene()
-    return Scene.model_validate(data)

@@ -32,7 +32,6 @@ component's volume is kept exactly.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -46,7 +45,6 @@ from pydantic import (
 )
 
 from markovmix._errors import MarkovmixError, cap_problems, shorten
-from markovmix._files import parse_json, read_source
 from markovmix._kernel import validity_bound
 from markovmix._spec import (
     CELL_SUM_TOL,
@@ -544,34 +542,6 @@ def _check_cells(m: Any) -> int:
     if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1:
         raise PhysicalSceneError(f"m is {m!r}; give a whole number of cells >= 1")
     return int(m)
-
-
-def is_physical(data: Any) -> bool:
-    """Whether a parsed JSON object is a physical scene (it has a ``height``)."""
-    return isinstance(data, dict) and "height" in data
-
-
-def load_physical(source: str | Path | dict[str, Any]) -> PhysicalScene:
-    """Load and validate a :class:`PhysicalScene` from a JSON file path or a dict.
-
-    Raises
-    ------
-    SceneLoadError
-        The file is missing, unreadable or not JSON.
-    pydantic.ValidationError
-        The content is not a valid physical scene; every problem is listed.
-    """
-    if isinstance(source, dict):
-        return PhysicalScene.model_validate(source)
-    text, label = read_source(source)
-    data = parse_json(text, label)
-    if not isinstance(data, dict):
-        from markovmix._errors import SceneLoadError
-
-        raise SceneLoadError(
-            f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"
-        )
-    return PhysicalScene.model_validate(data)
 
 
 def paper_experiment(

@@ -49,10 +49,9 @@ from markovmix._compile import Compiled, compile_scene
 from markovmix._engine import Observe, march, resolve_backend, resolve_substeps
 from markovmix._errors import MarkovmixError, ValidityError, format_validation_error, shorten
 from markovmix._export import atomic_write
-from markovmix._files import parse_json, read_source
 from markovmix._kernel import validity_bound
 from markovmix._limits import check_run
-from markovmix._loaders import as_scene
+from markovmix._loaders import as_scene, load_any
 from markovmix._observables import (
     HIGHER_IS_BETTER,
     NOISE,
@@ -62,6 +61,7 @@ from markovmix._observables import (
     sigma_mixture,
     spec_ratios,
 )
+from markovmix._physical import PhysicalScene
 from markovmix._quality import check_measure, check_spec
 from markovmix._spec import Scene
 
@@ -103,31 +103,14 @@ def load_base(source: Any) -> Base:
     SceneLoadError, pydantic.ValidationError, MarkovmixError
         As :func:`markovmix._loaders.load_scene`.
     """
-    from markovmix._physical import PhysicalScene, is_physical
-
     if isinstance(source, (Scene, PhysicalScene)):
         return source
-    if isinstance(source, dict):
-        data = source
-    elif isinstance(source, (str, Path)):
-        text, label = read_source(source)
-        data = parse_json(text, label)
-        if not isinstance(data, dict):
-            from markovmix._errors import SceneLoadError
-
-            raise SceneLoadError(
-                f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"
-            )
-    else:
-        return as_scene(source)
-    if is_physical(data):
-        return PhysicalScene.model_validate(data)
-    return Scene.model_validate(data)
+    if isinstance(source, (str, Path, dict)):
+        return load_any(source)
+    return as_scene(source)
 
 
 def _is_physical(base: Base) -> bool:
-    from markovmix._physical import PhysicalScene
-
     return isinstance(base, PhysicalScene)
 
 

@@ -5,8 +5,14 @@ with a bad one, so that argparse exits with status 2 and that message."""
 from __future__ import annotations
 
 import argparse
+from typing import Any
+
+from pydantic import ValidationError
 
 from markovmix._engine import BACKENDS
+from markovmix._errors import MarkovmixError, format_validation_error
+from markovmix._files import builtin_scenes
+from markovmix._loaders import load_any, load_scene
 
 
 def substeps_arg(text: str) -> int | str:
@@ -72,3 +78,18 @@ def add_backend_option(parser: argparse.ArgumentParser) -> None:
         help="the engine's backend: numba (compiled) or numpy; auto (default) "
         "takes numba for runs long enough to repay loading it",
     )
+
+
+def scene_label(source: str) -> str:
+    """How a message names the scene ``source``: a built-in by name, else its path."""
+    return f"built-in scene {source!r}" if source in builtin_scenes() else source
+
+
+def load_cli_scene(source: str, *, keep_physical: bool = False) -> Any:
+    """The scene of a command: a chain scene (a physical one discretised at its cells), or
+    with ``keep_physical`` as its file declares it; an invalid one is a
+    :class:`MarkovmixError` that lists every problem under the scene's name."""
+    try:
+        return load_any(source) if keep_physical else load_scene(source)
+    except ValidationError as exc:
+        raise MarkovmixError(format_validation_error(exc, scene_label(source))) from None

@@ -7,16 +7,13 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pydantic import ValidationError
-
 from markovmix._data import load_measurements
-from markovmix._errors import MarkovmixError, format_validation_error
+from markovmix._errors import MarkovmixError
 from markovmix._export import atomic_write_many, check_output_path
 from markovmix._files import builtin_scenes, parse_json, read_source
-from markovmix._loaders import load_scene
-from markovmix._physical import PhysicalScene, is_physical, load_physical
+from markovmix._physical import PhysicalScene
 from markovmix._spec import Scene
-from markovmix.cli._args import add_backend_option, path_arg
+from markovmix.cli._args import add_backend_option, load_cli_scene, path_arg
 
 
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
@@ -179,18 +176,9 @@ def _manifest(path: str) -> tuple[list[tuple[str, str]], list[str]]:
 
 
 def _load_any(source: str) -> Scene | PhysicalScene:
-    """A scene file or name as it is: a physical scene stays physical."""
-    try:
-        if source in builtin_scenes():
-            return load_scene(source)
-        text, label = read_source(source)
-        raw = parse_json(text, label)
-        if is_physical(raw):
-            return load_physical(raw)
-        return load_scene(raw if isinstance(raw, dict) else source)
-    except ValidationError as exc:
-        label = f"built-in scene {source!r}" if source in builtin_scenes() else source
-        raise MarkovmixError(format_validation_error(exc, label)) from None
+    """A scene file as it is (a physical scene stays physical); a built-in scene is fitted
+    as the chain it names."""
+    return load_cli_scene(source, keep_physical=source not in builtin_scenes())
 
 
 def _is_physical_fit(free: list[str]) -> bool:

@@ -41,7 +41,6 @@ from markovmix._export import (
 from markovmix._files import builtin_scenes
 from markovmix._kernel import validity_bound
 from markovmix._limits import check_run
-from markovmix._loaders import load_scene
 from markovmix._observables import MEASURES, sigma, sigma_mixture
 from markovmix._progress import progress_bar
 from markovmix._quality import (
@@ -56,10 +55,12 @@ from markovmix._simulate import settling_steps, simulate
 from markovmix._spec import Scene
 from markovmix.cli._args import (
     add_backend_option,
+    load_cli_scene,
     nonneg_arg,
     particles_arg,
     path_arg,
     positive_float_arg,
+    scene_label,
     substeps_arg,
 )
 
@@ -387,17 +388,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _label(source: str) -> str:
-    return f"built-in scene {source!r}" if source in builtin_scenes() else source
-
-
-def _load(source: str) -> Scene:
-    try:
-        return load_scene(source)
-    except ValidationError as exc:
-        raise MarkovmixError(format_validation_error(exc, _label(source))) from None
-
-
 def _run_and_measure(
     args: argparse.Namespace,
     scene: Scene,
@@ -422,7 +412,7 @@ def _run_and_measure(
 
 def _cmd_run(args: argparse.Namespace) -> int:
     out = check_output_path(args.output, inputs=[args.scene]) if args.output else None
-    scene = _load(args.scene)
+    scene = load_cli_scene(args.scene)
     _check_measure_args(args, scene)
     steps, settled = _resolve_steps(args, scene)
     store = args.states
@@ -480,7 +470,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
             f"({getattr(exc, 'strerror', None) or exc})"
         ) from None
     refuse_inputs([out / f"{name}.{args.format}" for name in FIGURES], [args.scene], "--output-dir")
-    scene = _load(args.scene)
+    scene = load_cli_scene(args.scene)
     _check_measure_args(args, scene)
     steps, settled = _resolve_steps(args, scene)
     if args.times is not None:
@@ -518,9 +508,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
-    scene = _load(args.scene)
+    scene = load_cli_scene(args.scene)
     print(
-        f"{_label(args.scene)}: valid scene {scene.name or ''!s} with {scene.n_components} "
+        f"{scene_label(args.scene)}: valid scene {scene.name or ''!s} with {scene.n_components} "
         f"components and {scene.n_cells} cells".replace("  ", " ")
     )
     return 0
@@ -585,7 +575,7 @@ def _cmd_steady(args: argparse.Namespace) -> int:
     from markovmix._export import write_json
 
     out = check_output_path(args.output, (".json",), inputs=[args.scene]) if args.output else None
-    scene = _load(args.scene)
+    scene = load_cli_scene(args.scene)
     data, text = _steady_report(
         scene, model=args.model, substeps=args.substeps, backend=args.backend, scheme=args.scheme
     )

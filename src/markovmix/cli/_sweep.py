@@ -7,9 +7,7 @@ import argparse
 import json
 from typing import Any
 
-from pydantic import ValidationError
-
-from markovmix._errors import MarkovmixError, format_validation_error
+from markovmix._errors import MarkovmixError
 from markovmix._export import _same_file, atomic_write_many, check_output_path
 from markovmix._files import builtin_scenes
 from markovmix._observables import MEASURES
@@ -19,11 +17,16 @@ from markovmix._sweeps import (
     DEFAULT_CHUNK,
     Vary,
     executor_for,
-    load_base,
     parse_vary,
     resolve_field,
 )
-from markovmix.cli._args import add_backend_option, particles_arg, path_arg, substeps_arg
+from markovmix.cli._args import (
+    add_backend_option,
+    load_cli_scene,
+    particles_arg,
+    path_arg,
+    substeps_arg,
+)
 
 TABLE_FORMATS = (".csv", ".json")
 FIGURE_FORMATS = (".png", ".svg", ".pdf")
@@ -286,14 +289,6 @@ def register(sub: Any) -> None:
     d.set_defaults(func=cmd_design)
 
 
-def _load(source: str) -> Any:
-    try:
-        return load_base(source)
-    except ValidationError as exc:
-        label = f"built-in scene {source!r}" if source in builtin_scenes() else source
-        raise MarkovmixError(format_validation_error(exc, label)) from None
-
-
 def _check(args: argparse.Namespace, base: Any) -> None:
     names = base.component_names
     for v in args.vary:
@@ -318,7 +313,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out = (
         check_output_path(args.output, TABLE_FORMATS, inputs=[args.scene]) if args.output else None
     )
-    base = _load(args.scene)
+    base = load_cli_scene(args.scene, keep_physical=True)
     _check(args, base)
     if args.seed is not None and args.samples is None:
         raise MarkovmixError("--seed is used only with --samples; drop it or add --samples N")
@@ -392,7 +387,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         from markovmix.plot._figures import require_matplotlib
 
         require_matplotlib()
-    base = _load(args.scene)
+    base = load_cli_scene(args.scene, keep_physical=True)
     _check(args, base)
     vary = {v.name: list(v.values) for v in args.vary}
     from markovmix._designs import _orders
