@@ -165,3 +165,23 @@ def test_decimal_rounding_is_rescaled_without_a_note():
     r = mm.simulate(mm.load_scene(dict(CANONICAL, initial_state=S)), steps=3)
     assert 0 < r.normalization < 1e-15
     assert not r.notes
+
+
+def test_chain_and_physical_scenes_share_one_base():
+
+    from markovmix._spec import SceneBase
+
+    chain, phys = mm.load_scene("paper-ternary"), mm.paper_experiment(7)
+    for scene in (chain, phys):
+        assert isinstance(scene, SceneBase)
+        assert scene.component_names == ["fine", "middle", "coarse"]
+        assert scene.n_components == 3
+        renamed = scene.replace(name="variant")
+        assert type(renamed) is type(scene) and renamed.name == "variant"
+        assert repr(renamed).startswith(f"{type(scene).__name__}('variant', components=[")
+        twice = [c.model_dump() for c in scene.components]
+        twice[1]["name"] = "fine"
+        with pytest.raises(ValidationError, match="duplicate component names"):
+            scene.replace(components=twice)
+        with pytest.raises(ValidationError, match="rule"):
+            scene.replace(rule="gravity")

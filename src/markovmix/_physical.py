@@ -51,12 +51,9 @@ from markovmix._spec import (
     MAX_STEPS,
     Component,
     Scene,
-    check_unique_names,
+    SceneBase,
     html_table,
-    plain_values,
-    replace_validated,
     segregation_matrix_problems,
-    short_repr,
 )
 
 #: Layer thicknesses must add up to the bed height within this relative tolerance.
@@ -85,7 +82,7 @@ class Layer(BaseModel):
     )
 
 
-class PhysicalScene(BaseModel):
+class PhysicalScene(SceneBase):
     """A mixing scene in physical units; :meth:`to_scene` discretises it.
 
     Components are in segregation order (index 0 sinks most).
@@ -93,15 +90,6 @@ class PhysicalScene(BaseModel):
     ``a`` sinks into pure ``b``; ``dispersion_coefficient`` is ``D``.
     """
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-    name: str | None = Field(default=None, max_length=200, examples=["paper-experiment-physical"])
-    description: str | None = None
-    references: list[str] | None = None
-    components: list[Component] = Field(
-        min_length=1,
-        description="Components from the one that sinks most to the one that rises most.",
-    )
     height: float = Field(gt=0.0, allow_inf_nan=False, description="Bed height H.", examples=[7.0])
     cells: int = Field(
         ge=1, le=10_000_000, description="Number of cells m (dx = H/m).", examples=[7]
@@ -145,16 +133,6 @@ class PhysicalScene(BaseModel):
     )
     time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
     length_unit: str = Field(default="m", min_length=1, max_length=20, examples=["cm"])
-    rule: Literal["proportional", "pairwise"] = Field(
-        default="proportional",
-        description="Exchange rule of the chain and of its continuum limit: 'proportional' "
-        "(the paper's, default) or 'pairwise' (docs/model.md).",
-    )
-
-    @model_validator(mode="before")
-    @classmethod
-    def _numpy_to_plain(cls, data: Any) -> Any:
-        return plain_values(data)
 
     @field_validator("initial_layers", mode="before")
     @classmethod
@@ -166,12 +144,6 @@ class PhysicalScene(BaseModel):
                 else x
                 for x in v
             ]
-        return v
-
-    @field_validator("components")
-    @classmethod
-    def _unique_names(cls, v: list[Component]) -> list[Component]:
-        check_unique_names(v)
         return v
 
     @field_validator("segregation_velocities")
@@ -254,14 +226,6 @@ class PhysicalScene(BaseModel):
         return self
 
     # -- discretisation ----------------------------------------------------
-
-    @property
-    def n_components(self) -> int:
-        return len(self.components)
-
-    @property
-    def component_names(self) -> list[str]:
-        return [c.name for c in self.components]
 
     def dx(self, m: int | None = None) -> float:
         """Cell height ``H / m`` (default ``m``: the scene's ``cells``).
@@ -505,24 +469,10 @@ class PhysicalScene(BaseModel):
         """The scene as JSON (unset optional fields omitted); loads back to an equal scene."""
         return self.model_dump_json(indent=indent, exclude_none=True)
 
-    def replace(self, **changes: Any) -> PhysicalScene:
-        """A copy with ``changes`` applied, validated like a new scene (for instance
-        ``scene.replace(cells=28)`` or ``scene.replace(dispersion_coefficient=1.5)``);
-        ``model_copy(update=...)`` would skip validation.
-
-        Raises
-        ------
-        pydantic.ValidationError
-            The changed scene is not valid; every problem is listed.
-        """
-        return replace_validated(self, changes)
-
-    def __repr__(self) -> str:
-        return short_repr(
-            self,
-            f"height={self.height:g} {self.length_unit}, "
-            f"cells={self.cells}, duration={self.duration:g} "
-            f"{self.time_unit}",
+    def _summary(self) -> str:
+        return (
+            f"height={self.height:g} {self.length_unit}, cells={self.cells}, "
+            f"duration={self.duration:g} {self.time_unit}"
         )
 
     def _repr_html_(self) -> str:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import (
@@ -23,6 +23,9 @@ from pydantic import (
 )
 
 from markovmix._errors import Problems, cap_problems
+
+if TYPE_CHECKING:  # typing.Self is Python 3.11+
+    from typing_extensions import Self
 
 #: Each cell of the initial state must sum to 1 within this tolerance.
 CELL_SUM_TOL = 1e-9
@@ -120,15 +123,11 @@ class Component(BaseModel):
 _MAX_DURATION = float(np.finfo(float).max) / MAX_STEPS
 
 
-class Scene(BaseModel):
-    """An N-component mixing scene of the Markov chain cell model.
-
-    Components are ordered from the one that sinks most (index 0) to the one
-    that rises most (index N-1). ``segregation_rates[a][b]`` is the probability
-    per transition that component ``a`` sinks into *pure* ``b``; only entries
-    with ``a < b`` may be non-zero. ``initial_state[a][j]`` is the volume
-    fraction of component ``a`` in cell ``j`` (cells counted from the top).
-    """
+class SceneBase(BaseModel):
+    """What every scene has, chain (:class:`Scene`) or physical
+    (:class:`~markovmix._physical.PhysicalScene`): a name and notes, the components in
+    segregation order (index 0 sinks most) and the exchange rule; validated strictly
+    (no unknown fields, no coercion), frozen, and changed only through :meth:`replace`."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
@@ -139,6 +138,71 @@ class Scene(BaseModel):
         min_length=1,
         description="Components from the one that sinks most to the one that rises most.",
     )
+    rule: Literal["proportional", "pairwise"] = Field(
+        default="proportional",
+        description="Exchange rule of the chain and of its continuum limit: 'proportional' "
+        "(the paper's two-stage fill, default) or 'pairwise' (each volume of a sinking into "
+        "b lifts the same volume of b; docs/model.md).",
+        examples=["proportional"],
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _numpy_to_plain(cls, data: Any) -> Any:
+        return plain_values(data)
+
+    @field_validator("components")
+    @classmethod
+    def _unique_names(cls, v: list[Component]) -> list[Component]:
+        check_unique_names(v)
+        return v
+
+    @property
+    def n_components(self) -> int:
+        return len(self.components)
+
+    @property
+    def component_names(self) -> list[str]:
+        return [c.name for c in self.components]
+
+    def replace(self, **changes: Any) -> Self:
+        """A copy with ``changes`` applied, validated like a new scene.
+
+        ``scene.replace(dispersion=0.1)`` (or, for a physical scene, ``cells=28``) is the
+        safe way to make a variant: pydantic's ``model_copy(update=...)`` skips validation,
+        so a variant with, say, a negative dispersion would run to NaN instead of being
+        refused.
+
+        Raises
+        ------
+        pydantic.ValidationError
+            The changed scene is not valid (or a change names no field); every problem
+            is listed.
+        """
+        return type(self).model_validate({**self.model_dump(exclude_unset=True), **changes})
+
+    def _summary(self) -> str:
+        """The fields that ``repr`` shows after the name and components."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        # a line, not the whole state
+        return (
+            f"{type(self).__name__}({self.name!r}, components={self.component_names}, "
+            f"{self._summary()})"
+        )
+
+
+class Scene(SceneBase):
+    """An N-component mixing scene of the Markov chain cell model.
+
+    Components are ordered from the one that sinks most (index 0) to the one
+    that rises most (index N-1). ``segregation_rates[a][b]`` is the probability
+    per transition that component ``a`` sinks into *pure* ``b``; only entries
+    with ``a < b`` may be non-zero. ``initial_state[a][j]`` is the volume
+    fraction of component ``a`` in cell ``j`` (cells counted from the top).
+    """
+
     segregation_rates: list[list[float]] = Field(
         description="N x N matrix; entry [a][b] is the rate of a sinking into pure b "
         "per transition. Only a < b may be non-zero.",
@@ -178,27 +242,8 @@ class Scene(BaseModel):
         examples=["cm"],
         description="Unit of bed_height (default with a bed height: m).",
     )
-    rule: Literal["proportional", "pairwise"] = Field(
-        default="proportional",
-        description="Exchange rule: 'proportional' (the paper's two-stage fill, default) or "
-        "'pairwise' (each volume of a sinking into b lifts the same volume of b; "
-        "docs/model.md).",
-        examples=["proportional"],
-    )
-
     # -- field checks; each reports at its own location so that all problems
     #    of a file are reported at once -----------------------------------
-
-    @model_validator(mode="before")
-    @classmethod
-    def _numpy_to_plain(cls, data: Any) -> Any:
-        return plain_values(data)
-
-    @field_validator("components")
-    @classmethod
-    def _unique_names(cls, v: list[Component]) -> list[Component]:
-        check_unique_names(v)
-        return v
 
     @field_validator("transition_duration")
     @classmethod
@@ -270,40 +315,15 @@ class Scene(BaseModel):
     # -- conveniences ------------------------------------------------------
 
     @property
-    def n_components(self) -> int:
-        return len(self.components)
-
-    @property
     def n_cells(self) -> int:
         return len(self.initial_state[0])
-
-    @property
-    def component_names(self) -> list[str]:
-        return [c.name for c in self.components]
 
     def to_json(self, indent: int | None = 2) -> str:
         """The scene as JSON in canonical form (unset optional fields omitted)."""
         return self.model_dump_json(indent=indent, exclude_none=True, exclude_defaults=True)
 
-    def replace(self, **changes: Any) -> Scene:
-        """A copy with ``changes`` applied, validated like a new scene.
-
-        ``scene.replace(dispersion=0.1)`` is the safe way to make a variant:
-        pydantic's ``model_copy(update=...)`` skips validation, so a variant with,
-        say, a negative dispersion would run to NaN instead of being refused.
-
-        Raises
-        ------
-        pydantic.ValidationError
-            The changed scene is not valid (or a change names no field); every problem
-            is listed.
-        """
-        return replace_validated(self, changes)
-
-    def __repr__(self) -> str:
-        return short_repr(
-            self, f"cells={self.n_cells}, dispersion={self.dispersion:g}, steps={self.steps}"
-        )
+    def _summary(self) -> str:
+        return f"cells={self.n_cells}, dispersion={self.dispersion:g}, steps={self.steps}"
 
     def _repr_html_(self) -> str:
         rows = [
@@ -327,16 +347,6 @@ class Scene(BaseModel):
         if self.bed_height is not None:
             rows.append(("bed height", f"{self.bed_height:g} {self.length_unit or 'm'}"))
         return html_table(f"Scene {self.name or ''}".strip(), rows)
-
-
-def replace_validated(model: BaseModel, changes: dict[str, Any]) -> Any:
-    """``model`` with ``changes``, through full validation (unknown fields are errors)."""
-    return type(model).model_validate({**model.model_dump(exclude_unset=True), **changes})
-
-
-def short_repr(model: Any, rest: str) -> str:
-    """``Scene('name', components=[...], ...)``: a line, not the whole state."""
-    return f"{type(model).__name__}({model.name!r}, components={model.component_names}, {rest})"
 
 
 def html_table(title: str, rows: list[tuple[str, str]]) -> str:
