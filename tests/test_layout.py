@@ -188,3 +188,12 @@ def test_help_shows_the_api_and_no_public_internals():
     assert public == ["cli", "plot"], public  # the rest is underscored: internal
     for name in markovmix.__all__:  # each documented as an entry of its own
         assert re.search(rf"^    (class )?{name}\b", text, re.M), name
+
+
+def test_the_api_reference_lists_every_public_name():
+    import markovmix.plot
+
+    rst = (PACKAGE.parents[1] / "docs" / "api" / "index.rst").read_text(encoding="utf-8")
+    listed = set(re.findall(r"^\.\. auto(?:function|class|exception):: (\w+)$", rst, re.M))
+    missing = (set(markovmix.__all__) | set(markovmix.plot.__all__) | {"main"}) - listed
+    assert not missing, f"add to docs/api/index.rst: {sorted(missing)}"

@@ -278,7 +278,8 @@ class ContinuousResult:
 
     Attributes
     ----------
-    scene, components : names
+    scene : str, the scene's name
+    components : tuple of str, the component names
     time : array (T,), the output times (time unit of the scene)
     states : array (T, N, m)
     sigma : array (T, N); sigma_mixture : array (T,)

@@ -32,16 +32,16 @@ def _object(source: str | Path | dict[str, Any]) -> dict[str, Any]:
 def load_scene(source: str | Path | dict[str, Any]) -> Scene:
     """Load and validate a scene from a built-in name, a JSON file or a dict.
 
+    A physical scene (an object with a ``height``, see :mod:`markovmix._physical`) is
+    validated as a :class:`~markovmix._physical.PhysicalScene` and discretised at its
+    own ``cells`` and ``dt``; :func:`load_physical` keeps it physical.
+
     Raises
     ------
     SceneLoadError
         The file is missing, unreadable or not JSON.
     pydantic.ValidationError
         The content is not a valid scene; every problem is listed.
-
-    A physical scene (an object with a ``height``, see :mod:`markovmix._physical`) is
-    validated as a :class:`~markovmix._physical.PhysicalScene` and discretised at its
-    own ``cells`` and ``dt``; :func:`load_physical` keeps it physical.
     """
     scene = load_any(source)
     return scene.to_scene() if isinstance(scene, PhysicalScene) else scene
