@@ -32,6 +32,7 @@ import csv
 import io
 import math
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -153,26 +154,37 @@ def make_measurements(
     fraction : measured fractions, one per point
     sd : standard deviations (> 0): one per point, a scalar for all, or None
     """
-    names = scene.component_names
-    step = np.atleast_1d(step)
-    n = step.size
-    comp = [
+    header, rows = _rows_of_arrays(
+        ["step", "component", "cell", "fraction"],
+        [step, component, cell, fraction],
+        sd,
+        scene.component_names,
+        source,
+    )
+    return _parse(header, rows, scene, source)
+
+
+def _rows_of_arrays(
+    header: list[str], columns: list, sd, names: list[str], source: str
+) -> tuple[list[str], list[tuple[int, list[str]]]]:
+    """Arrays given in code as the rows of a file (line 0), so that they pass exactly the
+    loader's checks. The component column may hold indices; ``sd`` may be a scalar."""
+    cols = [list(np.atleast_1d(c)) for c in columns]
+    n = len(cols[0])
+    a = header.index("component")
+    cols[a] = [
         names[c] if isinstance(c, (int, np.integer)) and 0 <= c < len(names) else str(c)
-        for c in np.atleast_1d(np.asarray(component, dtype=object))
+        for c in np.atleast_1d(np.asarray(columns[a], dtype=object))
     ]
-    cols = [list(step), comp, list(np.atleast_1d(cell)), list(np.atleast_1d(fraction))]
     if sd is not None:
         cols.append(list(np.broadcast_to(np.asarray(sd, dtype=float), (n,))))
     if any(len(c) != n for c in cols):
-        raise DataError(
-            f"{source}: step, component, cell, fraction (and sd) need one entry per point"
-        )
-    header = ["step", "component", "cell", "fraction"] + (["sd"] if sd is not None else [])
+        raise DataError(f"{source}: {', '.join(header)} (and sd) need one entry per point")
     rows = [
         (0, [x if isinstance(x, str) else repr(x.item() if hasattr(x, "item") else x) for x in r])
         for r in zip(*cols)
     ]
-    return _parse(header, rows, scene, source)
+    return header + (["sd"] if sd is not None else []), rows
 
 
 def load_measurements(path: str | Path, scene: Scene) -> Measurements:
@@ -238,14 +250,128 @@ def _csv_rows(text: str, source: str) -> tuple[list[str], list[tuple[int, list[s
     return header, rows
 
 
+class _Table:
+    """The rows of a measurement table, checked column by column: every problem names its
+    line, column, value and fix; after :data:`MAX_PROBLEMS` the rows stop."""
+
+    def __init__(
+        self, header: list[str], rows: list[tuple[int, list[str]]], source: str, names: list[str]
+    ) -> None:
+        dup = sorted(h for h, k in Counter(header).items() if h and k > 1)
+        if dup:
+            raise DataError(
+                f"{source}: line 1: column(s) {dup} appear more than once; keep one of each"
+            )
+        self.header, self.rows, self.source, self.names = header, rows, source, names
+        self.index_of = {name: a for a, name in enumerate(names)}  # not a scan of N names
+        self.has_sd = "sd" in header
+        self.problems: list[str] = []
+
+    def require_rows(self) -> None:
+        if not self.rows:
+            raise DataError(
+                f"{self.source}: the file has a header but no data rows; add one row per "
+                "measured point"
+            )
+
+    def bad(self, line: int, name: str, value: str, why: str) -> None:
+        where = f"line {line}" if line else "point"
+        self.problems.append(f"{where}, column {name}: {value!r} {why}")
+
+    def __iter__(self) -> Iterator[tuple[int, dict[str, str]]]:
+        """(line, {column: stripped value}) of every row with one value per column."""
+        col = {h: i for i, h in enumerate(self.header)}
+        for line, fields in self.rows:
+            if len(self.problems) > MAX_PROBLEMS:
+                return
+            if len(fields) != len(self.header):
+                self.problems.append(
+                    f"line {line}: {len(fields)} fields but the header has "
+                    f"{len(self.header)}; give one value per column"
+                )
+                continue
+            yield line, {h: fields[i].strip() for h, i in col.items()}
+
+    def component(self, line: int, get: dict[str, str]) -> int | None:
+        c = get["component"]
+        if c not in self.index_of:
+            self.bad(
+                line,
+                "component",
+                c,
+                "is not a component of the scene; use one of "
+                + shorten(", ".join(self.names), 300),
+            )
+            return None
+        return self.index_of[c]
+
+    def cell(self, line: int, get: dict[str, str], m: int, other: str = "") -> int | None:
+        """The 1-based cell of the row, or None (``other``: another way to give it)."""
+        j = _int(get["cell"])
+        if j is None or not 1 <= j <= m:
+            self.bad(
+                line,
+                "cell",
+                get["cell"],
+                f"is not a cell of the scene; give an integer 1..{m} (1 = top){other}",
+            )
+            return None
+        return j
+
+    def fraction(self, line: int, get: dict[str, str]) -> float | None:
+        f = _float(get["fraction"])
+        if f is None or not math.isfinite(f):
+            self.bad(
+                line,
+                "fraction",
+                get["fraction"],
+                "is not a finite number; give the measured volume fraction",
+            )
+            return None
+        if not FRACTION_MIN <= f <= FRACTION_MAX:
+            self.bad(
+                line,
+                "fraction",
+                get["fraction"],
+                f"is far outside [0, 1] (allowed for noise: [{FRACTION_MIN}, {FRACTION_MAX}]); "
+                "give a volume fraction, not a percentage",
+            )
+            return None
+        return f
+
+    def sd(self, line: int, get: dict[str, str]) -> tuple[bool, float | None]:
+        """(ok, the point's sd): (True, None) when the table has no sd column."""
+        if not self.has_sd:
+            return True, None
+        s = _float(get["sd"])
+        if s is None or not math.isfinite(s) or s <= 0:
+            self.bad(
+                line,
+                "sd",
+                get["sd"],
+                "is not a positive finite number; give the standard deviation of the point "
+                "(> 0) in every row, or remove the sd column",
+            )
+            return False, None
+        return True, s
+
+    def raise_problems(self) -> None:
+        if not self.problems:
+            return
+        more = len(self.problems) > MAX_PROBLEMS
+        msg = (
+            f"{self.source}: {min(len(self.problems), MAX_PROBLEMS)}{'+' if more else ''} "
+            "problem(s) in the measurements:\n  " + "\n  ".join(self.problems[:MAX_PROBLEMS])
+        )
+        if more:
+            msg += "\n  ... (stopped after the first problems; fix these and retry)"
+        raise DataError(msg)
+
+
 def _parse(
     header: list[str], rows: list[tuple[int, list[str]]], scene: Scene, source: str
 ) -> Measurements:
-    dup = sorted(h for h, k in Counter(header).items() if h and k > 1)
-    if dup:
-        raise DataError(
-            f"{source}: line 1: column(s) {dup} appear more than once; keep one of each"
-        )
+    table = _Table(header, rows, source, scene.component_names)
     missing = [c for c in REQUIRED if c not in header]
     has_step, has_time = "step" in header, "time" in header
     if not (has_step or has_time):
@@ -262,147 +388,80 @@ def _parse(
             "so times cannot be converted to transitions; give a 'step' column instead, or add "
             "transition_duration to the scene"
         )
-    if not rows:
-        raise DataError(
-            f"{source}: the file has a header but no data rows; add one row per measured point"
-        )
-    col = {h: i for i, h in enumerate(header)}
-    names = scene.component_names
-    index_of = {name: a for a, name in enumerate(names)}  # a row's lookup must not scan N names
+    table.require_rows()
     m = scene.n_cells
-    has_sd = "sd" in col
-    problems: list[str] = []
-
-    def bad(line: int, name: str, value: str, why: str) -> None:
-        where = f"line {line}" if line else "point"
-        problems.append(f"{where}, column {name}: {value!r} {why}")
-
-    steps, comps, cells, fracs, sds, lines = [], [], [], [], [], []
-    for line, fields in rows:
-        if len(fields) != len(header):
-            problems.append(
-                f"line {line}: {len(fields)} fields but the header has {len(header)}; "
-                "give one value per column"
-            )
-            continue
-        get = {h: fields[i].strip() for h, i in col.items()}
-        ok = True
-        k: int | None = None
-        if has_step:
-            k = _int(get["step"])
-            if k is None or k < 0 or k > MAX_STEP:
-                bad(
-                    line,
-                    "step",
-                    get["step"],
-                    f"is not a transition number; give an integer 0..{MAX_STEP}",
-                )
-                ok = False
-        if has_time and dt is not None:
-            t = _float(get["time"])
-            if t is None or not math.isfinite(t) or t < 0:
-                bad(line, "time", get["time"], "is not a time; give a finite number >= 0")
-                ok = False
-            else:
-                kt = round(t / dt)
-                if abs(t - kt * dt) > TIME_REL_TOL * max(abs(t), dt) or kt > MAX_STEP:
-                    bad(
-                        line,
-                        "time",
-                        get["time"],
-                        f"is not a whole number of transitions of {dt:g} {scene.time_unit} "
-                        f"(t/dt = {t / dt:.12g}); give times k*{dt:g} or a 'step' column",
-                    )
-                    ok = False
-                elif k is not None and kt != k:
-                    bad(
-                        line,
-                        "time",
-                        get["time"],
-                        f"is transition {kt} but the step column says {k}; make them agree "
-                        "or drop one column",
-                    )
-                    ok = False
-                elif k is None:
-                    k = int(kt)
-        c = get["component"]
-        if c not in index_of:
-            bad(
-                line,
-                "component",
-                c,
-                "is not a component of the scene; use one of " + shorten(", ".join(names), 300),
-            )
-            ok = False
-        j = _int(get["cell"])
-        if j is None or not 1 <= j <= m:
-            bad(
-                line,
-                "cell",
-                get["cell"],
-                f"is not a cell of the scene; give an integer 1..{m} (1 = top)",
-            )
-            ok = False
-        f = _float(get["fraction"])
-        if f is None or not math.isfinite(f):
-            bad(
-                line,
-                "fraction",
-                get["fraction"],
-                "is not a finite number; give the measured volume fraction",
-            )
-            ok = False
-        elif not FRACTION_MIN <= f <= FRACTION_MAX:
-            bad(
-                line,
-                "fraction",
-                get["fraction"],
-                f"is far outside [0, 1] (allowed for noise: [{FRACTION_MIN}, {FRACTION_MAX}]); "
-                "give a volume fraction, not a percentage",
-            )
-            ok = False
-        s = None
-        if has_sd:
-            s = _float(get["sd"])
-            if s is None or not math.isfinite(s) or s <= 0:
-                bad(
-                    line,
-                    "sd",
-                    get["sd"],
-                    "is not a positive finite number; give the standard deviation of the point "
-                    "(> 0) in every row, or remove the sd column",
-                )
-                ok = False
-        if len(problems) > MAX_PROBLEMS:
-            break
-        if ok:
-            assert j is not None  # ok is False wherever the cell was missing or bad
-            steps.append(k)
-            comps.append(index_of[c])
-            cells.append(j - 1)
-            fracs.append(f)
-            sds.append(s)
-            lines.append(line)
-    if problems:
-        more = len(problems) > MAX_PROBLEMS
-        shown = problems[:MAX_PROBLEMS]
-        msg = f"{source}: {len(shown)}{'+' if more else ''} problem(s) in the measurements:\n  "
-        msg += "\n  ".join(shown)
-        if more:
-            msg += "\n  ... (stopped after the first problems; fix these and retry)"
-        raise DataError(msg)
+    out: dict[str, list] = {k: [] for k in ("k", "a", "j", "f", "s", "line")}
+    for line, get in table:
+        k = _step_of(table, line, get, has_step, has_time, dt, scene.time_unit)
+        a = table.component(line, get)
+        j = table.cell(line, get, m)
+        f = table.fraction(line, get)
+        sd_ok, s = table.sd(line, get)
+        if k is not None and a is not None and j is not None and f is not None and sd_ok:
+            for key, v in zip(out, (k, a, j - 1, f, s, line)):
+                out[key].append(v)
+    table.raise_problems()
     return Measurements(
-        step=np.array(steps, dtype=np.int64),
-        component=np.array(comps, dtype=np.int64),
-        cell=np.array(cells, dtype=np.int64),
-        fraction=np.array(fracs, dtype=float),
-        sd=np.array(sds, dtype=float) if has_sd else None,
-        line=np.array(lines, dtype=np.int64),
-        names=tuple(names),
+        step=np.array(out["k"], dtype=np.int64),
+        component=np.array(out["a"], dtype=np.int64),
+        cell=np.array(out["j"], dtype=np.int64),
+        fraction=np.array(out["f"], dtype=float),
+        sd=np.array(out["s"], dtype=float) if table.has_sd else None,
+        line=np.array(out["line"], dtype=np.int64),
+        names=tuple(scene.component_names),
         n_cells=m,
         source=source,
         time_column=has_time and not has_step,
     )
+
+
+def _step_of(
+    table: _Table,
+    line: int,
+    get: dict[str, str],
+    has_step: bool,
+    has_time: bool,
+    dt: float | None,
+    unit: str,
+) -> int | None:
+    """The transition of a row: its step, or its time as a whole number of transitions
+    (both, when given, must agree); None, with the problem noted, when it is neither."""
+    k: int | None = None
+    if has_step:
+        k = _int(get["step"])
+        if k is None or k < 0 or k > MAX_STEP:
+            table.bad(
+                line,
+                "step",
+                get["step"],
+                f"is not a transition number; give an integer 0..{MAX_STEP}",
+            )
+            return None
+    if not (has_time and dt is not None):
+        return k
+    t = _float(get["time"])
+    if t is None or not math.isfinite(t) or t < 0:
+        table.bad(line, "time", get["time"], "is not a time; give a finite number >= 0")
+        return None
+    kt = round(t / dt)
+    if abs(t - kt * dt) > TIME_REL_TOL * max(abs(t), dt) or kt > MAX_STEP:
+        table.bad(
+            line,
+            "time",
+            get["time"],
+            f"is not a whole number of transitions of {dt:g} {unit} "
+            f"(t/dt = {t / dt:.12g}); give times k*{dt:g} or a 'step' column",
+        )
+        return None
+    if k is not None and kt != k:
+        table.bad(
+            line,
+            "time",
+            get["time"],
+            f"is transition {kt} but the step column says {k}; make them agree or drop one column",
+        )
+        return None
+    return int(kt)
 
 
 def _float(text: str) -> float | None:
@@ -524,30 +583,13 @@ def make_depth_measurements(
     source: str = "measurements",
 ) -> DepthMeasurements:
     """:class:`DepthMeasurements` from arrays, with exactly the loader's checks."""
-    names = scene.component_names
-    time = np.atleast_1d(time)
-    n = time.size
-    comp = [
-        names[c] if isinstance(c, (int, np.integer)) and 0 <= c < len(names) else str(c)
-        for c in np.atleast_1d(np.asarray(component, dtype=object))
-    ]
-    cols = [
-        list(time),
-        comp,
-        list(np.atleast_1d(top)),
-        list(np.atleast_1d(bottom)),
-        list(np.atleast_1d(fraction)),
-    ]
-    if sd is not None:
-        cols.append(list(np.broadcast_to(np.asarray(sd, dtype=float), (n,))))
-    if any(len(c) != n for c in cols):
-        raise DataError(
-            f"{source}: time, component, top, bottom, fraction (and sd) need one entry per point"
-        )
-    header = ["time", "component", "depth_top", "depth_bottom", "fraction"] + (
-        ["sd"] if sd is not None else []
+    header, rows = _rows_of_arrays(
+        ["time", "component", "depth_top", "depth_bottom", "fraction"],
+        [time, component, top, bottom, fraction],
+        sd,
+        scene.component_names,
+        source,
     )
-    rows = [(0, [x if isinstance(x, str) else repr(float(x)) for x in r]) for r in zip(*cols)]
     return _parse_depth(header, rows, scene, source)
 
 
@@ -562,11 +604,7 @@ def parse_depth_measurements(
 def _parse_depth(
     header: list[str], rows: list[tuple[int, list[str]]], scene: PhysicalScene, source: str
 ) -> DepthMeasurements:
-    dup = sorted(h for h, k in Counter(header).items() if h and k > 1)
-    if dup:
-        raise DataError(
-            f"{source}: line 1: column(s) {dup} appear more than once; keep one of each"
-        )
+    table = _Table(header, rows, source, scene.component_names)
     has_cell = "cell" in header
     has_depth = "depth_top" in header or "depth_bottom" in header
     missing = [c for c in ("time", "component", "fraction") if c not in header]
@@ -590,145 +628,75 @@ def _parse_depth(
             f"{','.join(header)!r}); a physical scene's measurements need time,component,"
             f"cell,fraction or time,component,depth_top,depth_bottom,fraction{hint}"
         )
-    if not rows:
-        raise DataError(
-            f"{source}: the file has a header but no data rows; add one row per measured point"
-        )
-    col = {h: i for i, h in enumerate(header)}
-    names = scene.component_names
-    index_of = {name: a for a, name in enumerate(names)}
-    H, T, cells = float(scene.height), float(scene.duration), int(scene.cells)
-    dx = H / cells
-    L, U = scene.length_unit, scene.time_unit
-    has_sd = "sd" in col
-    problems: list[str] = []
-
-    def bad(line: int, name: str, value: str, why: str) -> None:
-        where = f"line {line}" if line else "point"
-        problems.append(f"{where}, column {name}: {value!r} {why}")
-
+    table.require_rows()
+    H, T = float(scene.height), float(scene.duration)
     out: dict[str, list] = {k: [] for k in ("t", "a", "top", "bot", "f", "s", "line")}
-    for line, fields in rows:
-        if len(fields) != len(header):
-            problems.append(
-                f"line {line}: {len(fields)} fields but the header has "
-                f"{len(header)}; give one value per column"
-            )
-            continue
-        get = {h: fields[i].strip() for h, i in col.items()}
-        ok = True
+    for line, get in table:
         t = _float(get["time"])
         if t is None or not math.isfinite(t) or t < 0 or t > T * (1 + DEPTH_REL_TOL):
-            bad(
+            table.bad(
                 line,
                 "time",
                 get["time"],
                 f"is not a time within the scene's duration; give a "
-                f"number 0..{T:g} ({U}), or lengthen the scene's duration",
+                f"number 0..{T:g} ({scene.time_unit}), or lengthen the scene's duration",
             )
-            ok = False
-        c = get["component"]
-        if c not in index_of:
-            bad(
-                line,
-                "component",
-                c,
-                "is not a component of the scene; use one of " + shorten(", ".join(names), 300),
-            )
-            ok = False
-        top = bot = None
+            t = None
+        a = table.component(line, get)
         if has_cell:
-            j = _int(get["cell"])
-            if j is None or not 1 <= j <= cells:
-                bad(
-                    line,
-                    "cell",
-                    get["cell"],
-                    f"is not a cell of the scene; give an integer "
-                    f"1..{cells} (1 = top), or depth_top,depth_bottom in {L}",
-                )
-                ok = False
-            else:
-                top, bot = (j - 1) * dx, j * dx
+            other = f", or depth_top,depth_bottom in {scene.length_unit}"
+            j = table.cell(line, get, scene.cells, other)
+            dx = H / scene.cells
+            layer = None if j is None else ((j - 1) * dx, j * dx)
         else:
-            top, bot = _float(get["depth_top"]), _float(get["depth_bottom"])
-            for name, v in (("depth_top", top), ("depth_bottom", bot)):
-                if v is None or not math.isfinite(v) or v < 0 or v > H * (1 + DEPTH_REL_TOL):
-                    bad(
-                        line,
-                        name,
-                        get[name],
-                        f"is not a depth in the bed; give a number 0..{H:g} ({L}, from the top)",
-                    )
-                    ok = False
-            if ok and top is not None and bot is not None and not top < bot:
-                bad(
-                    line,
-                    "depth_bottom",
-                    get["depth_bottom"],
-                    f"is not below depth_top "
-                    f"{get['depth_top']}; give the layer as top < bottom (depths from the top)",
-                )
-                ok = False
-        f = _float(get["fraction"])
-        if f is None or not math.isfinite(f):
-            bad(
-                line,
-                "fraction",
-                get["fraction"],
-                "is not a finite number; give the measured volume fraction",
-            )
-            ok = False
-        elif not FRACTION_MIN <= f <= FRACTION_MAX:
-            bad(
-                line,
-                "fraction",
-                get["fraction"],
-                f"is far outside [0, 1] (allowed for noise: [{FRACTION_MIN}, {FRACTION_MAX}]); "
-                "give a volume fraction, not a percentage",
-            )
-            ok = False
-        s = None
-        if has_sd:
-            s = _float(get["sd"])
-            if s is None or not math.isfinite(s) or s <= 0:
-                bad(
-                    line,
-                    "sd",
-                    get["sd"],
-                    "is not a positive finite number; give the standard deviation of the point "
-                    "(> 0) in every row, or remove the sd column",
-                )
-                ok = False
-        if len(problems) > MAX_PROBLEMS:
-            break
-        if ok:
-            # every value was checked above; ok is False wherever one is missing
-            assert t is not None and top is not None and bot is not None
-            for k, v in zip(
-                ("t", "a", "top", "bot", "f", "s", "line"),
-                (min(t, T), index_of[c], top, min(bot, H), f, s, line),
-            ):
-                out[k].append(v)
-    if problems:
-        more = len(problems) > MAX_PROBLEMS
-        msg = (
-            f"{source}: {min(len(problems), MAX_PROBLEMS)}{'+' if more else ''} problem(s) "
-            "in the measurements:\n  " + "\n  ".join(problems[:MAX_PROBLEMS])
-        )
-        if more:
-            msg += "\n  ... (stopped after the first problems; fix these and retry)"
-        raise DataError(msg)
+            layer = _layer_of(table, line, get, scene)
+        f = table.fraction(line, get)
+        sd_ok, s = table.sd(line, get)
+        if t is not None and a is not None and layer is not None and f is not None and sd_ok:
+            top, bot = layer
+            for key, v in zip(out, (min(t, T), a, top, min(bot, H), f, s, line)):
+                out[key].append(v)
+    table.raise_problems()
     return DepthMeasurements(
         time=np.array(out["t"], dtype=float),
         component=np.array(out["a"], dtype=np.int64),
         top=np.array(out["top"], dtype=float),
         bottom=np.array(out["bot"], dtype=float),
         fraction=np.array(out["f"], dtype=float),
-        sd=np.array(out["s"], dtype=float) if has_sd else None,
+        sd=np.array(out["s"], dtype=float) if table.has_sd else None,
         line=np.array(out["line"], dtype=np.int64),
-        names=tuple(names),
+        names=tuple(scene.component_names),
         height=H,
         duration=T,
         source=source,
     )
+
+
+def _layer_of(
+    table: _Table, line: int, get: dict[str, str], scene: PhysicalScene
+) -> tuple[float, float] | None:
+    """The measured layer ``(depth_top, depth_bottom)`` of a row, or None (noted)."""
+    H, L = float(scene.height), scene.length_unit
+    top, bot = _float(get["depth_top"]), _float(get["depth_bottom"])
+    ok = True
+    for name, v in (("depth_top", top), ("depth_bottom", bot)):
+        if v is None or not math.isfinite(v) or v < 0 or v > H * (1 + DEPTH_REL_TOL):
+            table.bad(
+                line,
+                name,
+                get[name],
+                f"is not a depth in the bed; give a number 0..{H:g} ({L}, from the top)",
+            )
+            ok = False
+    if not ok or top is None or bot is None:
+        return None
+    if not top < bot:
+        table.bad(
+            line,
+            "depth_bottom",
+            get["depth_bottom"],
+            f"is not below depth_top {get['depth_top']}; give the layer as top < bottom "
+            "(depths from the top)",
+        )
+        return None
+    return top, bot
