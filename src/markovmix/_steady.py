@@ -246,157 +246,195 @@ def solve_steady_arrays(
 ) -> SteadyResult:
     """Array-level steady state from the initial state ``S0`` (N, m), rates ``nu``, ``d``
     (probabilities per transition; per unit time for ``model="continuous"``), exchange
-    ``rule`` and (continuous model) ``scheme``."""
+    ``rule`` and (continuous model) ``scheme``.
+
+    Newton's method on :class:`_Reduced` from a warm-up march; where it fails or its root
+    leaves ``[0, 1]``, the march goes on (four times longer) and Newton starts again."""
     check_rule(rule)
     _check_scheme(scheme, model)
     S0 = np.asarray(S0, dtype=float)
     nu = np.asarray(nu, dtype=float)
-    n, m = S0.shape
     lift = displaceable(nu).astype(float)[:, None]
+    known = _without_newton(S0, nu, d, lift, model, rule, scheme)
+    if known is not None:
+        return known
+    p = _Reduced(S0.sum(axis=1), nu, d, lift, model, rule, scheme, S0.shape[1])
+    S, marched, budget = S0.copy(), 0, warmup
+    # warm-up march: the chain itself, or for the continuous model the chain with the
+    # largest valid transition duration (a first-order method for the same ODE)
+    tau = 1.0 if model == "chain" else 0.9 / float(validity_bound(nu, d, rule))
+    nu_w, d_w = nu[None] * tau, np.array([d * tau])
+    for _attempt in range(4):
+        S = march(
+            S[None], nu_w, d_w, budget, observe=Observe(sigma=False), backend=backend, rule=rule
+        ).final[0]
+        marched += budget
+        x, rn, it = _newton(p, S[p.free].reshape(-1).copy(), tol, max_iter)
+        if rn <= tol:
+            Sx = p.full(x)
+            if Sx.min() >= -1e-12:
+                Sx = np.clip(Sx, 0.0, None)
+                Sx /= Sx.sum(axis=0)
+                residual = _residual_of(Sx, nu, d, lift, model, rule, scheme)
+                return SteadyResult(Sx, residual, it, marched, "newton", model)
+        budget = max(4 * budget, 200)  # a root outside [0, 1] or no convergence: march on
+    raise SteadyStateError(
+        f"Newton did not converge to a steady state (residual {rn:.3g} > tol {tol:g} after "
+        f"{marched} warm-up transitions); try a larger warmup, a looser tol, or march the scene"
+    )
+
+
+def _without_newton(
+    S0: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str, rule: str, scheme: str
+) -> SteadyResult | None:
+    """The steady states known without solving: one cell or one present component (the
+    state itself), and ``d = 0`` (the components sorted into layers, when every present
+    pair separates); None otherwise."""
+    n, m = S0.shape
     totals = S0.sum(axis=1)
     present = np.flatnonzero(totals > 0)
     if m == 1 or present.size <= 1:
         return SteadyResult(
             S0.copy(), _residual_of(S0, nu, d, lift, model, rule, scheme), 0, 0, "trivial", model
         )
-    if d == 0:
-        sub = nu[np.ix_(present, present)]
-        missing = [
-            (int(present[a]), int(present[b]))
-            for a in range(present.size)
-            for b in range(a + 1, present.size)
-            if sub[a, b] <= 0
-        ]
-        if missing:
-            a, b = missing[0]
-            raise SteadyStateError(
-                f"d = 0 and the rate nu[{a}][{b}] between present components {a} and {b} is 0: "
-                "without dispersion this pair never separates, so the asymptote depends on the "
-                "whole path and not on the volumes alone; march instead (simulate with many "
-                "steps)"
-            )
-        S = sorted_layering(totals, m)
-        return SteadyResult(
-            S,
-            _residual_of(S, nu, d, lift, model, rule, scheme),
-            0,
-            0,
-            "sorted layering (d = 0)",
-            model,
-        )
-
-    e = int(present[np.argmax(totals[present])])
-    free = np.array([a for a in present if a != e])
-    k = free.size
-    stage1 = model == "chain"
-    # The residual is measured relative to the largest move of a transition: the fluxes
-    # scale with d and nu, so an absolute tolerance would accept any state once d and nu
-    # are small (d = nu = 1e-14 passed at the initial state, 0.9 from the answer).
-    scale = max(d, float(nu.max()))
-    if scale < MIN_CERTIFIABLE_RATE:
+    if d != 0:
+        return None
+    sub = nu[np.ix_(present, present)]
+    missing = [
+        (int(present[a]), int(present[b]))
+        for a in range(present.size)
+        for b in range(a + 1, present.size)
+        if sub[a, b] <= 0
+    ]
+    if missing:
+        a, b = missing[0]
         raise SteadyStateError(
-            f"d and the largest segregation rate are at most {scale:.3g}, below "
-            f"{MIN_CERTIFIABLE_RATE:g}: the fluxes are then too close to underflow for a "
-            "steady state to be certified; use rates per a longer transition (or per unit "
-            "time with model='continuous' and a larger time unit), or march the scene"
+            f"d = 0 and the rate nu[{a}][{b}] between present components {a} and {b} is 0: "
+            "without dispersion this pair never separates, so the asymptote depends on the "
+            "whole path and not on the volumes alone; march instead (simulate with many "
+            "steps)"
         )
+    S = sorted_layering(totals, m)
+    residual = _residual_of(S, nu, d, lift, model, rule, scheme)
+    return SteadyResult(S, residual, 0, 0, "sorted layering (d = 0)", model)
 
-    def full(x: np.ndarray) -> np.ndarray:
-        S = np.zeros((n, m), dtype=x.dtype)
-        S[free] = x.reshape(k, m)
-        S[e] = 1.0 - S[free].sum(axis=0)
+
+class _Reduced:
+    """The steady state as a square system in the fractions of the *free* components
+    (every present one but the most abundant, ``e``, which fills each cell):
+    ``G[a, j] / scale = 0`` at every interface and ``sum_j S[a, j] = T_a`` for each free
+    ``a``. The residual is relative to ``scale = max(d, max nu)``, the largest move of a
+    transition: the fluxes scale with d and nu, so an absolute tolerance would accept any
+    state once they are small (d = nu = 1e-14 passed at the initial state, 0.9 from the
+    answer).
+    """
+
+    def __init__(
+        self,
+        totals: np.ndarray,
+        nu: np.ndarray,
+        d: float,
+        lift: np.ndarray,
+        model: str,
+        rule: str,
+        scheme: str,
+        m: int,
+    ) -> None:
+        present = np.flatnonzero(totals > 0)
+        self.e = int(present[np.argmax(totals[present])])
+        self.free = np.array([a for a in present if a != self.e])
+        self.totals, self.nu, self.d, self.lift = totals, nu, d, lift
+        self.model, self.rule, self.scheme = model, rule, scheme
+        self.n, self.m, self.k = totals.size, m, self.free.size
+        self.scale = max(d, float(nu.max()))
+        if self.scale < MIN_CERTIFIABLE_RATE:
+            raise SteadyStateError(
+                f"d and the largest segregation rate are at most {self.scale:.3g}, below "
+                f"{MIN_CERTIFIABLE_RATE:g}: the fluxes are then too close to underflow for a "
+                "steady state to be certified; use rates per a longer transition (or per unit "
+                "time with model='continuous' and a larger time unit), or march the scene"
+            )
+        self._pattern()
+
+    def full(self, x: np.ndarray) -> np.ndarray:
+        """The whole state (N, m) of the unknowns ``x`` (k m,), or of a stack of them."""
+        S = np.zeros((self.n, self.m), dtype=x.dtype)
+        S[self.free] = x.reshape(self.k, self.m)
+        S[self.e] = 1.0 - S[self.free].sum(axis=0)
         return S
 
-    def residual(x: np.ndarray) -> np.ndarray:
-        G = _flux_of(full(x), nu, d, lift, model, rule, scheme)[free] / scale
-        return np.concatenate([G.reshape(-1), x.reshape(k, m).sum(axis=1) - totals[free]])
+    def _flux(self, S: np.ndarray) -> np.ndarray:
+        return _flux_of(S, self.nu, self.d, self.lift, self.model, self.rule, self.scheme)
 
-    # Jacobian rows: (free a, interface j) -> a * (m-1) + j, then k volume rows.
-    # Column (a, c) -> a * m + c touches interfaces c-2..c only (c-2..c+1 with muscl,
-    # whose face below cell c+1 uses the slope of cell c+2 down to c-1's).
-    groups = 4 if scheme == "muscl" and not stage1 else 3
-    below = groups - 3
-    rows_l: list[int] = []
-    cols_l: list[int] = []
-    for a_col in range(k):
-        for c in range(m):
-            for j in range(max(0, c - 2), min(m - 1, c + 1 + below)):
-                for a_row in range(k):
-                    rows_l.append(a_row * (m - 1) + j)
-                    cols_l.append(a_col * m + c)
-    rows_c, cols_c = np.array(rows_l), np.array(cols_l)
-    vol_rows = k * (m - 1) + np.repeat(np.arange(k), m)
-    vol_cols = np.arange(k * m)
-    h = 1e-30
+    def residual(self, x: np.ndarray) -> np.ndarray:
+        G = self._flux(self.full(x))[self.free] / self.scale
+        volumes = x.reshape(self.k, self.m).sum(axis=1) - self.totals[self.free]
+        return np.concatenate([G.reshape(-1), volumes])
 
-    def jacobian(x: np.ndarray) -> sparse.csc_matrix:
-        X = np.repeat(x[None].astype(complex), groups * k, axis=0)
+    def _pattern(self) -> None:
+        # Jacobian rows: (free a, interface j) -> a * (m-1) + j, then k volume rows.
+        # Column (a, c) -> a * m + c touches interfaces c-2..c only (c-2..c+1 with muscl,
+        # whose face below cell c+1 uses the slope of cell c+2 down to c-1's), so columns
+        # ``groups`` apart can share one complex-step evaluation.
+        k, m = self.k, self.m
+        self.groups = 4 if self.scheme == "muscl" and self.model != "chain" else 3
+        below = self.groups - 3
+        rows: list[int] = []
+        cols: list[int] = []
+        for a_col in range(k):
+            for c in range(m):
+                for j in range(max(0, c - 2), min(m - 1, c + 1 + below)):
+                    for a_row in range(k):
+                        rows.append(a_row * (m - 1) + j)
+                        cols.append(a_col * m + c)
+        self.rows, self.cols = np.array(rows), np.array(cols)
+        self.vol_rows = k * (m - 1) + np.repeat(np.arange(k), m)
+
+    def jacobian(self, x: np.ndarray, h: float = 1e-30) -> sparse.csc_matrix:
+        """The exact Jacobian of :meth:`residual`, by complex steps of size ``h`` over
+        ``groups k`` column groups."""
+        k, m, g = self.k, self.m, self.groups
+        X = np.repeat(x[None].astype(complex), g * k, axis=0)
         for a in range(k):
-            for r in range(groups):
-                X[groups * a + r, a * m + r : (a + 1) * m : groups] += 1j * h
-        S = np.stack([full(xx) for xx in X])
-        # (groups k, k, m-1)
-        dG = _flux_of(S, nu, d, lift, model, rule, scheme)[:, free].imag / h / scale
-        a_col, c = cols_c // m, cols_c % m
-        vals = dG[groups * a_col + c % groups, rows_c // (m - 1), rows_c % (m - 1)]
+            for r in range(g):
+                X[g * a + r, a * m + r : (a + 1) * m : g] += 1j * h
+        S = np.stack([self.full(xx) for xx in X])
+        dG = self._flux(S)[:, self.free].imag / h / self.scale  # (g k, k, m-1)
+        a_col, c = self.cols // m, self.cols % m
+        vals = dG[g * a_col + c % g, self.rows // (m - 1), self.rows % (m - 1)]
         return sparse.csc_matrix(
             (
                 np.concatenate([vals, np.ones(k * m)]),
-                (np.concatenate([rows_c, vol_rows]), np.concatenate([cols_c, vol_cols])),
+                (
+                    np.concatenate([self.rows, self.vol_rows]),
+                    np.concatenate([self.cols, np.arange(k * m)]),
+                ),
             ),
             shape=(k * m, k * m),
         )
 
-    S = S0.copy()
-    marched = 0
-    budget = warmup
-    # warm-up march: the chain itself, or for the continuous model the chain with the
-    # largest valid transition duration (a first-order method for the same ODE)
-    tau = 1.0 if stage1 else 0.9 / float(validity_bound(nu, d, rule))
-    nu_w, d_w = nu[None] * tau, np.array([d * tau])
-    for _attempt in range(4):
-        # march `budget` more transitions of the chain for the initial guess
-        S = march(
-            S[None], nu_w, d_w, budget, observe=Observe(sigma=False), backend=backend, rule=rule
-        ).final[0]
-        marched += budget
-        x = S[free].reshape(-1).copy()
-        r = residual(x)
-        rn = float(np.abs(r).max())
-        it = 0
-        while rn > tol and it < max_iter:
-            it += 1
-            try:
-                dx = splu(jacobian(x)).solve(-r)
-            except RuntimeError:  # singular factor
+
+def _newton(p: _Reduced, x: np.ndarray, tol: float, max_iter: int) -> tuple[np.ndarray, float, int]:
+    """Newton's method with a backtracking line search (Armijo, halving the step down to
+    1e-4) from ``x``: the last iterate, its largest residual and the iterations made."""
+    r = p.residual(x)
+    rn = float(np.abs(r).max())
+    it = 0
+    while rn > tol and it < max_iter:
+        it += 1
+        try:
+            dx = splu(p.jacobian(x)).solve(-r)
+        except RuntimeError:  # singular factor
+            break
+        lam = 1.0
+        while lam > 1e-4:
+            xn = x + lam * dx
+            rn_new = float(np.abs(p.residual(xn)).max())
+            if np.isfinite(rn_new) and rn_new < rn * (1 - 1e-4 * lam) or rn_new <= tol:
                 break
-            lam, ok = 1.0, False
-            while lam > 1e-4:
-                xn = x + lam * dx
-                rn_new = float(np.abs(residual(xn)).max())
-                if np.isfinite(rn_new) and rn_new < rn * (1 - 1e-4 * lam) or rn_new <= tol:
-                    ok = True
-                    break
-                lam *= 0.5
-            if not ok:
-                break
-            x, rn = xn, rn_new
-            r = residual(x)
-        if rn <= tol:
-            Sx = full(x)
-            if Sx.min() >= -1e-12:
-                Sx = np.clip(Sx, 0.0, None)
-                Sx /= Sx.sum(axis=0)
-                return SteadyResult(
-                    Sx,
-                    _residual_of(Sx, nu, d, lift, model, rule, scheme),
-                    it,
-                    marched,
-                    "newton",
-                    model,
-                )
-        budget = max(4 * budget, 200)  # a root outside [0, 1] or no convergence: march on
-    raise SteadyStateError(
-        f"Newton did not converge to a steady state (residual {rn:.3g} > tol {tol:g} after "
-        f"{marched} warm-up transitions); try a larger warmup, a looser tol, or march the scene"
-    )
+            lam *= 0.5
+        else:
+            break
+        x, rn = xn, rn_new
+        r = p.residual(x)
+    return x, rn, it
