@@ -326,40 +326,11 @@ def design(
     """
     base = load_base(scene)
     check_measure_options(measure, particles)
-    if objective not in OBJECTIVES:
-        raise MarkovmixError(f"objective is {objective!r}; use one of {', '.join(OBJECTIVES)}")
     names = list(base.component_names)
-    if objective == "time" and (time is None or not (math.isfinite(time) and time >= 0)):
-        raise MarkovmixError(f"objective 'time' needs a time >= 0 (CLI: --time T); got {time!r}")
-    if objective != "time" and time is not None:
-        raise MarkovmixError(
-            "a time is only used with objective 'time'; drop it or give --objective time"
-        )
-    if objective == "spec" and spec is None:
-        raise MarkovmixError("objective 'spec' needs a spec (CLI: --spec fine=0.05,...)")
-    if spec is not None:
-        spec = check_spec(spec, names, "spec")
+    spec = _check_objective(objective, time, spec, names)
     order_list = _orders(orders, names)
     ks = _repeats(repeats)
-    vs = _as_vary(vary or {})
-    for v in vs:
-        head, _ = resolve_field(base, v.name)
-        if head in ("initial_layers", "initial_state"):
-            raise MarkovmixError(
-                f"--vary {v.name}: the design sets the initial bed itself; "
-                "vary other fields (dispersion, ...)"
-            )
-    grid = (
-        [
-            {
-                k: _whole(x) if resolve_field(base, k)[0] in ("cells", "steps") else x
-                for k, x in p.items()
-            }
-            for p in points_for(vs, None, None)
-        ]
-        if vs
-        else [{}]
-    )
+    vs, grid = _varied_grid(base, vary or {})
     volumes = _volumes(base)
     points = [{"order": o, "repeats": k, **p} for o in order_list for k in ks for p in grid]
     loaded: dict[tuple[tuple[int, ...], int], Base] = {}
@@ -387,44 +358,11 @@ def design(
         progress=progress,
     )
     hib = measure in HIGHER_IS_BETTER and objective != "spec"
-    designs = []
-    for mb, r in zip(members, rows):
-        ex = r.get("_extra", {})
-        d: dict[str, Any] = {
-            "order": [names[a] for a in mb.values["order"]],
-            "repeats": mb.values["repeats"],
-        }
-        d.update({v.name: mb.values[v.name] for v in vs})
-        ok = r["status"] == "ok"
-        value = None
-        if ok:
-            value = {
-                "best": r["min_mixture"],
-                "time": ex.get("at_time"),
-                "spec": ex.get("compromise_ratio"),
-            }[objective]
-        d["objective"] = value
-        d["optimum"] = r.get("optimum_mixture")
-        d["optimum_time"] = r.get("optimum_time_mixture")
-        d["min_mixture"] = r.get("min_mixture")
-        if r.get("compromise") is not None:
-            d["compromise"] = r["compromise"]
-        d["still_improving"] = ex.get("at_end") if ok else None
-        d["status"] = (
-            r["status"]
-            if (not ok or value is not None)
-            else f"the run ends before time {time:g}; run longer (a larger steps or duration)"
-        )
-        d["_member"] = mb.index
-        designs.append(d)
-
-    def key(d: dict[str, Any]) -> tuple[Any, ...]:
-        if d["status"] != "ok":
-            return (1, 0.0, 0.0, d["_member"])
-        t = d["optimum_time"] if d["optimum_time"] is not None else d["optimum"]
-        return (0, -d["objective"] if hib else d["objective"], t, d["_member"])
-
-    designs.sort(key=key)
+    designs = [
+        _design_row(mb, r, names, [v.name for v in vs], objective, time)
+        for mb, r in zip(members, rows)
+    ]
+    designs.sort(key=lambda d: _rank(d, hib))
     pareto = _pareto(designs, measure in HIGHER_IS_BETTER)
     best_scene = None
     order_of = [d.pop("_member") for d in designs]
@@ -449,6 +387,92 @@ def design(
         notes=notes,
         scene_of=scene_of,
     )
+
+
+def _check_objective(
+    objective: str, time: float | None, spec: Mapping[str, float] | None, names: list[str]
+) -> dict[str, float] | None:
+    """Refuse an objective without what it needs (or a time without its objective); the
+    checked spec."""
+    if objective not in OBJECTIVES:
+        raise MarkovmixError(f"objective is {objective!r}; use one of {', '.join(OBJECTIVES)}")
+    if objective == "time" and (time is None or not (math.isfinite(time) and time >= 0)):
+        raise MarkovmixError(f"objective 'time' needs a time >= 0 (CLI: --time T); got {time!r}")
+    if objective != "time" and time is not None:
+        raise MarkovmixError(
+            "a time is only used with objective 'time'; drop it or give --objective time"
+        )
+    if objective == "spec" and spec is None:
+        raise MarkovmixError("objective 'spec' needs a spec (CLI: --spec fine=0.05,...)")
+    return None if spec is None else check_spec(spec, names, "spec")
+
+
+def _varied_grid(base: Base, vary: Mapping[str, Any]) -> tuple[list[Any], list[dict[str, Any]]]:
+    """The ``--vary`` ranges and their grid points (one empty point without any); the
+    initial bed may not vary, since each design sets it."""
+    vs = _as_vary(vary)
+    for v in vs:
+        head, _ = resolve_field(base, v.name)
+        if head in ("initial_layers", "initial_state"):
+            raise MarkovmixError(
+                f"--vary {v.name}: the design sets the initial bed itself; "
+                "vary other fields (dispersion, ...)"
+            )
+    if not vs:
+        return vs, [{}]
+    whole = {v.name for v in vs if resolve_field(base, v.name)[0] in ("cells", "steps")}
+    grid = [
+        {k: _whole(x) if k in whole else x for k, x in p.items()}
+        for p in points_for(vs, None, None)
+    ]
+    return vs, grid
+
+
+def _design_row(
+    mb: Member,
+    r: Mapping[str, Any],
+    names: list[str],
+    varied: list[str],
+    objective: str,
+    time: float | None,
+) -> dict[str, Any]:
+    """One design of the output (see the module docstring) from its member's sweep row."""
+    ex = r.get("_extra", {})
+    ok = r["status"] == "ok"
+    value = None
+    if ok:
+        value = {
+            "best": r["min_mixture"],
+            "time": ex.get("at_time"),
+            "spec": ex.get("compromise_ratio"),
+        }[objective]
+    d: dict[str, Any] = {
+        "order": [names[a] for a in mb.values["order"]],
+        "repeats": mb.values["repeats"],
+        **{name: mb.values[name] for name in varied},
+        "objective": value,
+        "optimum": r.get("optimum_mixture"),
+        "optimum_time": r.get("optimum_time_mixture"),
+        "min_mixture": r.get("min_mixture"),
+    }
+    if r.get("compromise") is not None:
+        d["compromise"] = r["compromise"]
+    d["still_improving"] = ex.get("at_end") if ok else None
+    d["status"] = (
+        r["status"]
+        if (not ok or value is not None)
+        else f"the run ends before time {time:g}; run longer (a larger steps or duration)"
+    )
+    d["_member"] = mb.index
+    return d
+
+
+def _rank(d: dict[str, Any], higher_is_better: bool) -> tuple[Any, ...]:
+    """Sort key: valid designs first, by objective, then by the earlier optimum."""
+    if d["status"] != "ok":
+        return (1, 0.0, 0.0, d["_member"])
+    t = d["optimum_time"] if d["optimum_time"] is not None else d["optimum"]
+    return (0, -d["objective"] if higher_is_better else d["objective"], t, d["_member"])
 
 
 def _varied_base(b: Base, values: Mapping[str, Any]) -> Base:
