@@ -103,6 +103,54 @@ def _interval(x: np.ndarray, level: float) -> Interval:
     return Interval(float(med), float(lo), float(hi), level)
 
 
+def _uniform_draws(
+    ranges: Mapping[str, tuple[float, float]], samples: int, rng: np.random.Generator
+) -> tuple[list[str], np.ndarray]:
+    """``samples`` draws (samples, p), each field uniform on its ``(lo, hi)``."""
+    names = list(ranges)
+    cols = []
+    for name in names:
+        lo, hi = (float(x) for x in ranges[name])
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise MarkovmixError(
+                f"ranges[{name!r}] is {ranges[name]!r}; give (lo, hi) with finite lo <= hi"
+            )
+        cols.append(rng.uniform(lo, hi, size=samples))
+    return names, np.stack(cols, axis=1) if cols else np.empty((samples, 0))
+
+
+def _normal_draws(
+    mean: Mapping[str, float], covariance: Any, samples: int, rng: np.random.Generator
+) -> tuple[list[str], np.ndarray]:
+    """``samples`` draws (samples, p) of ``N(mean, covariance)``, taken through the
+    eigen-decomposition ``C = V diag(w) V^T`` (``x = mu + V sqrt(w) z``), which is valid
+    for a singular covariance too."""
+    names = list(mean)
+    mu = np.array([float(mean[n]) for n in names])
+    cov = np.asarray(covariance, dtype=float)
+    p = len(names)
+    if cov.shape != (p, p):
+        raise MarkovmixError(
+            f"covariance has shape {cov.shape}; give a {p} x {p} matrix in "
+            f"the order of the parameters {names}"
+        )
+    if not np.all(np.isfinite(cov)) or not np.all(np.isfinite(mu)):
+        raise MarkovmixError(
+            "covariance or mean is not finite (a parameter that is not "
+            "identifiable has an infinite standard error); fix or drop it"
+        )
+    if not np.allclose(cov, cov.T, rtol=1e-10, atol=0):
+        raise MarkovmixError("covariance is not symmetric; give a symmetric matrix")
+    w, v = np.linalg.eigh(cov)
+    if w.min() < -1e-12 * max(1.0, float(w.max())):
+        raise MarkovmixError(
+            f"covariance is not positive semi-definite (eigenvalue "
+            f"{w.min():.3g}); give a valid covariance"
+        )
+    z = rng.standard_normal((samples, p))
+    return names, mu + (z * np.sqrt(np.clip(w, 0, None))) @ v.T
+
+
 def predict(
     scene: Any = None,
     *,
@@ -167,44 +215,11 @@ def predict(
     base = load_base(scene)
     rng = np.random.default_rng(seed)
     if ranges is not None:
-        names = list(ranges)
-        cols = []
-        for name in names:
-            lo, hi = (float(x) for x in ranges[name])
-            if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-                raise MarkovmixError(
-                    f"ranges[{name!r}] is {ranges[name]!r}; give (lo, hi) with finite lo <= hi"
-                )
-            cols.append(rng.uniform(lo, hi, size=samples))
-        draws = np.stack(cols, axis=1) if cols else np.empty((samples, 0))
+        names, draws = _uniform_draws(ranges, samples, rng)
     else:
         if mean is None or covariance is None:
             raise MarkovmixError("mean and covariance go together; give both")
-        names = list(mean)
-        mu = np.array([float(mean[n]) for n in names])
-        cov = np.asarray(covariance, dtype=float)
-        p = len(names)
-        if cov.shape != (p, p):
-            raise MarkovmixError(
-                f"covariance has shape {cov.shape}; give a {p} x {p} matrix in "
-                f"the order of the parameters {names}"
-            )
-        if not np.all(np.isfinite(cov)) or not np.all(np.isfinite(mu)):
-            raise MarkovmixError(
-                "covariance or mean is not finite (a parameter that is not "
-                "identifiable has an infinite standard error); fix or drop it"
-            )
-        if not np.allclose(cov, cov.T, rtol=1e-10, atol=0):
-            raise MarkovmixError("covariance is not symmetric; give a symmetric matrix")
-        w, v = np.linalg.eigh(cov)
-        if w.min() < -1e-12 * max(1.0, float(w.max())):
-            raise MarkovmixError(
-                f"covariance is not positive semi-definite (eigenvalue "
-                f"{w.min():.3g}); give a valid covariance"
-            )
-        # draws through the eigen-decomposition: valid for a singular covariance too
-        z = rng.standard_normal((samples, p))
-        draws = mu + (z * np.sqrt(np.clip(w, 0, None))) @ v.T
+        names, draws = _normal_draws(mean, covariance, samples, rng)
     if not names:
         raise MarkovmixError("no parameters to sample; give at least one")
     for name in names:
