@@ -334,16 +334,7 @@ def quality(
             for a, nm in enumerate(names)
         },
     }
-    notes = []
-    if measure != "sigma":
-        p = np.asarray(means, dtype=float)
-        for a, nm in enumerate(names):
-            if len(names) > 1 and not 0 < p[a] < 1:
-                what = "absent (mean fraction 0)" if p[a] <= 0 else "alone (mean fraction 1)"
-                notes.append(
-                    f"{nm} is {what}: its {measure} is that of a perfect mixture "
-                    f"({1 if hib else 0}) at every step"
-                )
+    notes = _trivial_notes(measure, means, names, hib)
     sp = wt = windows = comp = None
     if spec is not None:
         sp = check_spec(spec, names)
@@ -373,6 +364,25 @@ def quality(
         notes=tuple(notes),
         settled=settled,
     )
+
+
+def _trivial_notes(
+    measure: str, means: np.ndarray, names: tuple[str, ...], higher_is_better: bool
+) -> list[str]:
+    """A note for each component that is absent or alone: a normalised measure then reads
+    as a perfect mixture at every step, which is true but says nothing."""
+    if measure == "sigma" or len(names) < 2:
+        return []
+    p = np.asarray(means, dtype=float)
+    notes = []
+    for a, nm in enumerate(names):
+        if not 0 < p[a] < 1:
+            what = "absent (mean fraction 0)" if p[a] <= 0 else "alone (mean fraction 1)"
+            notes.append(
+                f"{nm} is {what}: its {measure} is that of a perfect mixture "
+                f"({1 if higher_is_better else 0}) at every step"
+            )
+    return notes
 
 
 def _html_table(q: Quality) -> str:
