@@ -63,6 +63,8 @@ from markovmix.cli._args import (
     scene_label,
     substeps_arg,
 )
+from markovmix.cli._fit import register as register_fit
+from markovmix.cli._sweep import register as register_sweeps
 
 EXIT_BAD_INPUT = 2
 #: Exit status of an unexpected internal error (a bug, not bad input).
@@ -210,14 +212,38 @@ def _quality(args: argparse.Namespace, result: Result) -> Quality:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    scenes = ", ".join(builtin_scenes())
+    """The parser of ``markovmix``: one subcommand per registration function (run, plot,
+    validate, schema and steady here; fit in :mod:`markovmix.cli._fit`; sweep and design in
+    :mod:`markovmix.cli._sweep`)."""
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
     p.add_argument("--version", action="version", version=f"markovmix {__version__}")
     p.add_argument(
         "--debug", action="store_true", help="on an unexpected internal error, show the traceback"
     )
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for register in (
+        _register_run,
+        _register_plot,
+        _register_validate,
+        _register_schema,
+        _register_steady,
+        register_fit,  # docs/fitting.md
+        register_sweeps,  # sweep and design, docs/design.md
+    ):
+        register(sub)
+    for cmd in sub.choices.values():  # also after the command: markovmix run x --debug
+        cmd.add_argument(
+            "--debug",
+            action="store_true",
+            default=argparse.SUPPRESS,
+            help="on an unexpected internal error, show the traceback",
+        )
+    return p
 
+
+def _register_run(sub: Any) -> None:
+    """``markovmix run``: run a scene and print or write its summary."""
+    scenes = ", ".join(builtin_scenes())
     r = sub.add_parser(
         "run",
         help="run a scene and print a summary",
@@ -258,6 +284,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_backend_option(r)
     r.set_defaults(func=_cmd_run)
 
+
+def _register_plot(sub: Any) -> None:
+    """``markovmix plot``: the paper's figures of a run."""
+    scenes = ", ".join(builtin_scenes())
     pl = sub.add_parser(
         "plot",
         help="run a scene and draw its figures (needs the plot extra)",
@@ -321,10 +351,16 @@ def build_parser() -> argparse.ArgumentParser:
     add_backend_option(pl)
     pl.set_defaults(func=_cmd_plot)
 
+
+def _register_validate(sub: Any) -> None:
+    """``markovmix validate``: check a scene file."""
     v = sub.add_parser("validate", help="check a scene file")
     v.add_argument("scene", metavar="SCENE")
     v.set_defaults(func=_cmd_validate)
 
+
+def _register_schema(sub: Any) -> None:
+    """``markovmix schema``: the JSON Schema of a scene file."""
     s = sub.add_parser("schema", help="print the JSON Schema of a scene file")
     s.add_argument(
         "--physical",
@@ -333,6 +369,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     s.set_defaults(func=_cmd_schema)
 
+
+def _register_steady(sub: Any) -> None:
+    """``markovmix steady``: the asymptotic state, solved for directly."""
+    scenes = ", ".join(builtin_scenes())
     st = sub.add_parser(
         "steady",
         help="solve for the asymptotic state directly (docs/continuum.md)",
@@ -369,23 +409,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     add_backend_option(st)
     st.set_defaults(func=_cmd_steady)
-
-    from markovmix.cli._fit import register as _register_fit  # markovmix fit (docs/fitting.md)
-
-    _register_fit(sub)
-    from markovmix.cli._sweep import (
-        register as _register_sweeps,  # markovmix sweep, design (docs/design.md)
-    )
-
-    _register_sweeps(sub)
-    for cmd in sub.choices.values():  # also after the command: markovmix run x --debug
-        cmd.add_argument(
-            "--debug",
-            action="store_true",
-            default=argparse.SUPPRESS,
-            help="on an unexpected internal error, show the traceback",
-        )
-    return p
 
 
 def _run_and_measure(
