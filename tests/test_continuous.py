@@ -6,16 +6,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hypothesis import given, settings
-from strategies import chains
+from hypothesis import strategies as st
+from strategies import chains, states
 
 from markovmix import MarkovmixError, load_scene, simulate
 from markovmix._continuous import (
     continuous_rhs,
     integrate,
+    interval_average,
     jacobian_sparsity,
     solve_continuous,
 )
+from markovmix._engine import layer_average
 from markovmix._kernel import displaceable, step
+from markovmix._physfit import layer_weights
 from markovmix._physical import paper_experiment
 
 
@@ -136,3 +140,87 @@ def test_bad_solver_input_is_refused():
         solve_continuous(p, rtol=-1)
     with pytest.raises(MarkovmixError, match="increasing"):
         integrate(p.profile(), *p.rates(), t_eval=np.array([1.0, 0.5]))
+
+
+# -- averages over depth intervals that need not fall on cell faces --------------------
+
+
+@st.composite
+def profile_and_partition(draw):
+    """A full state of 1-4 components on 1-40 cells and a partition of the bed (height
+    0.5-20) into 1-8 intervals cut at arbitrary depths."""
+    n, m = draw(st.integers(1, 4)), draw(st.integers(1, 40))
+    S = draw(states(n, m, tiny=False))
+    H = draw(st.floats(0.5, 20.0))
+    cuts = draw(st.lists(st.floats(0.001, 0.999), max_size=7, unique=True))
+    edges = np.concatenate([[0.0], np.sort(cuts), [1.0]]) * H
+    edges = edges[np.concatenate([[True], np.diff(edges) > 1e-9 * H])]
+    edges[-1] = H
+    return S, H, edges
+
+
+@settings(max_examples=200)
+@given(profile_and_partition())
+def test_interval_averages_keep_volumes_full_intervals_and_bounds(case):
+    S, H, edges = case
+    dx = H / S.shape[1]
+    avg = interval_average(S, H, edges[:-1], edges[1:])
+    # intervals that partition the bed hold each component's volume: each cell's linear
+    # profile integrates to its fraction (rounding only: a few ulp per cell)
+    np.testing.assert_allclose(avg @ np.diff(edges), S.sum(axis=1) * dx, atol=1e-13 * H)
+    # the slopes of a cell sum to 0 over its components, so every interval is full
+    np.testing.assert_allclose(avg.sum(axis=0), 1.0, atol=1e-13)
+    # the common slope factor keeps each cell's profile, hence every average, in [0, 1]
+    # (to rounding)
+    assert avg.min() >= -1e-15 and avg.max() <= 1 + 1e-15
+
+
+def test_interval_averages_on_cell_faces_are_block_averages():
+    rng = np.random.default_rng(7)
+    S = rng.dirichlet(np.ones(3), size=(2, 35)).transpose(0, 2, 1)  # (2, 3, 35)
+    e = np.arange(8.0)
+    np.testing.assert_allclose(interval_average(S, 7.0, e[:-1], e[1:]), layer_average(S, 7))
+
+
+def test_interval_averages_are_exact_for_a_linear_profile():
+    # cell averages of 0.2 + 0.06 z are its values at the centres; the central (and
+    # one-sided, at the ends) differences give its slope exactly, in any cut cell
+    m, H = 13, 10.0
+    z = (np.arange(m) + 0.5) * H / m
+    S = np.stack([0.2 + 0.06 * z, 0.8 - 0.06 * z])
+    top, bottom = np.array([0.0, 0.31, 2.5, 7.77, 9.9]), np.array([0.4, 5.0, 2.6, 10.0, 10.0])
+    np.testing.assert_allclose(
+        interval_average(S, H, top, bottom)[0], 0.2 + 0.03 * (top + bottom), rtol=1e-14
+    )
+
+
+def test_interval_averages_are_third_order_where_the_cell_average_is_second():
+    # exact cell averages of 0.5 + 0.3 sin z on 9 .. 144 cells (no face on the 1 cm
+    # layers' inner boundaries but at 36, 72 and 144 cells), averaged over 1 cm layers:
+    # measured error / dx^3 = 0.0063, 0.0054, 0.0027, 0.0032, 0.0040 with the linear
+    # profile; a cut cell's fraction times its part (the fits' layer_weights) gives
+    # 0.017 .. 8e-5 (error / dx^2 about 0.03), 5.7, 17, 62, 100 and 182 times larger
+    H = 7.0
+    top = np.arange(7.0)
+    bottom = top + 1
+
+    def primitive(z):
+        return 0.5 * z - 0.3 * np.cos(z)
+
+    exact = primitive(bottom) - primitive(top)
+    for m in (9, 18, 36, 72, 144):
+        e = np.linspace(0.0, H, m + 1)
+        s = (primitive(e[1:]) - primitive(e[:-1])) / (H / m)
+        S = np.stack([s, 1 - s])
+        dx = H / m
+        err = np.abs(interval_average(S, H, top, bottom)[0] - exact).max()
+        piecewise = np.abs(s @ layer_weights(top, bottom, H, m).T - exact).max()
+        assert err < 0.01 * dx**3
+        assert piecewise > 5 * err
+
+
+def test_interval_average_refuses_bad_intervals():
+    S = np.full((2, 4), 0.5)
+    for top, bottom in (([0.0], [5.0]), ([1.0], [1.0]), ([-0.1], [1.0]), ([0.0, 1.0], [1.0])):
+        with pytest.raises(MarkovmixError, match="0 <= top < bottom <= height"):
+            interval_average(S, 4.0, top, bottom)

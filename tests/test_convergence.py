@@ -7,6 +7,8 @@ import pytest
 
 from markovmix import MarkovmixError, load_scene, simulate
 from markovmix._convergence import (
+    coarse_layers,
+    coarse_sigma,
     convergence_study,
     observed_orders,
     parabola_minimum,
@@ -189,3 +191,48 @@ def test_scheme_errors_name_the_value_and_the_fix():
 
     with pytest.raises(MarkovmixError, match="scheme is 'MUSCL'"):
         solve_continuous(paper_experiment(7), scheme="MUSCL")
+
+
+def test_continuous_level_on_cells_that_cut_the_layers_meets_1e_3_at_40_cells():
+    # 40 cells of 0.175 cm: only the bed's ends are faces of both grids. The initial
+    # cells are the exact averages of the loading and the 1 cm layers are observed by
+    # the cells' linear profiles, so the profile error is second order on this grid too.
+    # Measured against the muscl reference at 56/112 cells (order 2; it differs from the
+    # 224/448 one by 2.8e-5): 6.1e-4 at 40 cells (9.1e-4 at 36; 1.22e-3 at 35, where the
+    # faces are the loading's boundaries)
+    sc = paper_experiment(7)
+    kw = dict(times=(1.0, 2.0, 5.0, 10.0), rtol=1e-9, atol=1e-11, scheme="muscl")
+    lv = run_continuous_level(sc, 40, **kw)
+    P = lv.profiles
+    # full, in [0, 1], and each component's volume that of its layers: 1, 2 and 4 cm of
+    # 7 (to the solver's tolerance; the layers partition the bed)
+    np.testing.assert_allclose(P.sum(axis=1), 1.0, atol=1e-11)
+    np.testing.assert_allclose(
+        P.mean(axis=2), np.broadcast_to([1 / 7, 2 / 7, 4 / 7], (4, 3)), atol=1e-11
+    )
+    assert P.min() >= 0 and P.max() <= 1
+    ref = richardson(
+        run_continuous_level(sc, 56, **kw).profiles,
+        run_continuous_level(sc, 112, **kw).profiles,
+        order=2,
+    )
+    assert np.abs(P - ref).max() < 1e-3
+
+
+def test_coarse_layers_of_a_cut_grid_keep_volumes_and_agree_with_whole_cells():
+    rng = np.random.default_rng(3)
+    S = rng.dirichlet(np.ones(3), size=(5, 38)).transpose(0, 2, 1)  # (5, 3, 38)
+    C = coarse_layers(S, 7)
+    np.testing.assert_allclose(C.mean(axis=-1), S.mean(axis=-1), atol=1e-15)  # volumes
+    np.testing.assert_allclose(C.sum(axis=-2), 1.0, atol=1e-15)
+    np.testing.assert_allclose(coarse_sigma(S, 7), np.sqrt(np.var(C, axis=-1).mean(axis=-1)))
+    # on 35 cells the layers are blocks of 5 cells
+    S35 = S[..., :35] / S[..., :35].sum(axis=-2, keepdims=True)
+    np.testing.assert_array_equal(coarse_layers(S35, 7), layer_average(S35, 7))
+
+
+def test_chain_levels_must_observe_whole_cells():
+    with pytest.raises(
+        MarkovmixError, match="not a multiple of the 7 coarse layers, which the chain"
+    ):
+        run_level(paper_experiment(7), 38)

@@ -48,6 +48,12 @@ second order where the profile is smooth, conservative, and the faces lie betwee
 neighbouring cell values, so no new extrema. Either rule's flux sums to zero over the
 components for any face values, so the cells stay exactly full.
 
+Observation. :func:`interval_average` averages a cell profile over depth intervals
+that need not fall on cell faces (measured layers, a coarse grid), second order and
+conserving each component's volume, so the model runs on any number of cells: a
+physical scene's initial cells are the exact cell averages of its layers
+(:meth:`~markovmix._physical.PhysicalScene.profile`) wherever their boundaries fall.
+
 The Jacobian couples cell ``j`` only to cells ``j-1``, ``j`` and ``j+1`` (``j-2 .. j+2``
 with ``muscl``): with the state laid out cell-major (``y[j N + a] = S[a, j]``) it is
 banded with half-bandwidth ``2N - 1`` (``3N - 1``). It is formed by grouped finite
@@ -462,3 +468,74 @@ def solve_continuous(
         scheme=scheme,
         rule=scene.rule,
     )
+
+
+def interval_average(S: np.ndarray, height: float, top: Any, bottom: Any) -> np.ndarray:
+    """Averages of a cell profile over depth intervals that need not fall on cell faces.
+
+    Cell ``j`` of ``m`` (from the top) covers depths ``[j dx, (j+1) dx]``, ``dx = H / m``,
+    centre ``c_j``, and carries the linear profile ``S_j + s_j (z - c_j) / dx`` with
+
+        s_j = theta_j (S_{j+1} - S_{j-1}) / 2      (S_1 - S_0 and S_{m-1} - S_{m-2} in
+                                                     the end cells)
+
+    where ``theta_j`` in ``[0, 1]`` is the largest factor, common to the cell's
+    components, that keeps every component's profile in ``[0, 1]`` across the cell.
+    Interval ``i``, ``[top_i, bottom_i]``, gets
+
+        avg_i = sum_j |I_ij| (S_j + s_j (z_ij - c_j) / dx) / (bottom_i - top_i)
+
+    with ``I_ij`` its part in cell ``j`` and ``z_ij`` the centre of that part.
+
+    Why a slope: the volume of a cell's part, taken as ``S_j |I_ij|``, misses the
+    profile's gradient, an error of order ``dx^2`` in the interval's average with a
+    larger constant than the second-order scheme's own error; the linear profile leaves
+    ``dx^3`` (the curvature). Each cell's profile integrates to ``S_j dx``, so
+    intervals that partition the bed hold each component's volume exactly; the slopes
+    of a cell sum to 0 over the components, so the averages of an interval sum to 1;
+    ``theta`` keeps them in ``[0, 1]``. Where the interval ends are cell faces only
+    whole cells take part: the block average.
+
+    Parameters
+    ----------
+    S : array (..., N, m), volume fractions, cells from the top
+    height : bed height ``H``
+    top, bottom : arrays (k,), the intervals' depths from the top,
+        ``0 <= top < bottom <= H``
+
+    Returns
+    -------
+    array (..., N, k)
+    """
+    S = np.asarray(S, dtype=float)
+    top = np.atleast_1d(np.asarray(top, dtype=float))
+    bottom = np.atleast_1d(np.asarray(bottom, dtype=float))
+    if (
+        top.ndim != 1
+        or top.shape != bottom.shape
+        or not (np.all(top >= 0) and np.all(bottom <= height) and np.all(top < bottom))
+    ):
+        raise MarkovmixError(
+            f"depth intervals top={top.tolist()!r}, bottom={bottom.tolist()!r}: give two "
+            f"sequences of the same length with 0 <= top < bottom <= height ({height:g})"
+        )
+    m = S.shape[-1]
+    dx = height / m
+    slope = np.zeros_like(S)
+    if m > 1:
+        slope[..., 1:-1] = 0.5 * (S[..., 2:] - S[..., :-2])
+        slope[..., 0] = S[..., 1] - S[..., 0]
+        slope[..., -1] = S[..., -1] - S[..., -2]
+    half = 0.5 * np.abs(slope)
+    room = np.clip(np.minimum(S, 1.0 - S), 0.0, None)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        theta = np.where(half > room, room / half, 1.0)
+    # one factor per cell for all components: their slopes keep summing to 0
+    slope *= theta.min(axis=-2, keepdims=True)
+    edges = np.linspace(0.0, height, m + 1)
+    lo = np.maximum(top[:, None], edges[None, :-1])
+    hi = np.minimum(bottom[:, None], edges[None, 1:])
+    part = np.clip(hi - lo, 0.0, None)
+    offset = np.where(part > 0, 0.5 * (lo + hi) - 0.5 * (edges[:-1] + edges[1:]), 0.0) / dx
+    W = part / (bottom - top)[:, None]  # (k, m)
+    return S @ W.T + slope @ (W * offset).T

@@ -12,7 +12,8 @@ resolve more of the variance (a sharp layer has a larger standard deviation over
 0.125 cm cells than over 1 cm cells). So every level is observed on the same *coarse*
 grid of ``coarse`` cells (default: the scene's own ``cells``, 7 layers of 1 cm, the
 resolution of the experiment's sampling): the state is averaged over each coarse cell
-(``m`` must be a multiple of ``coarse``) and
+(:func:`coarse_layers`; the chain's levels need ``m`` a multiple of ``coarse``, the
+continuous model's take any ``m``) and
 
     sigma_c(t) = sqrt( mean_a std_j (coarse average of S[a])^2 )
 
@@ -173,10 +174,33 @@ def _vertex(y: np.ndarray, dt: float) -> tuple[float, float]:
     return parabola_minimum(np.arange(y.size) * dt, y)
 
 
+def coarse_layers(states: np.ndarray, coarse: int) -> np.ndarray:
+    """Averages of ``(..., N, m)`` states over ``coarse`` equal layers of the bed:
+    ``(..., N, coarse)``.
+
+    When ``m`` is a multiple of ``coarse`` this is the block average of the cells
+    (:func:`markovmix._engine.layer_average`); otherwise a layer boundary cuts a cell and
+    the average is :func:`markovmix._continuous.interval_average`, which integrates the
+    cell's linear profile over its part: a cut cell's fraction times the part's width
+    would be an error of order ``dx^2`` with the profile's gradient, larger than the
+    second-order scheme's own. Either way the layers hold each component's volume
+    exactly.
+    """
+    S = np.asarray(states, dtype=float)
+    m = S.shape[-1]
+    if m % coarse == 0:
+        return layer_average(S, coarse)
+    from markovmix._continuous import interval_average
+
+    edges = np.linspace(0.0, 1.0, coarse + 1)  # in units of the bed height
+    return interval_average(S, 1.0, edges[:-1], edges[1:])
+
+
 def coarse_sigma(states: np.ndarray, coarse: int) -> np.ndarray:
     """Whole-mixture sigma of the coarse-cell averages: ``(..., N, m) -> (...)``,
-    ``sqrt(mean_a var_j layer_average(S)[a, j])`` (the study's like-with-like measure)."""
-    C = layer_average(np.asarray(states, dtype=float), coarse)
+    ``sqrt(mean_a var_j coarse_layers(S)[a, j])`` (the study's like-with-like measure;
+    any ``m``)."""
+    C = coarse_layers(states, coarse)
     return np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
 
 
@@ -193,6 +217,13 @@ def run_level(
     ``m``) and observe ``sigma_c`` on the coarse grid every transition (one run of the
     engine, :func:`markovmix._engine.march`, that keeps the coarse averages only)."""
     coarse = scene.cells if coarse is None else coarse
+    if m % coarse:
+        # the engine observes the coarse grid inside its loop, by whole cells
+        raise MarkovmixError(
+            f"level m = {m} is not a multiple of the {coarse} coarse layers, which the "
+            "chain observes by whole cells; give a multiple, or use the continuous model "
+            "(run_continuous_level), which takes any m"
+        )
     sc = scene.to_scene(m, dt=dt)
     assert sc.transition_duration is not None  # to_scene always sets it
     dt_ = float(sc.transition_duration)
@@ -259,8 +290,11 @@ def run_continuous_level(
     finite-volume ``scheme`` ("upwind" or "muscl") and the scene's rule, observed
     like :func:`run_level`: ``sigma_c`` on the coarse grid, its minimum located on
     ``samples`` equally spaced times and then refined by a bounded scalar minimisation of
-    the solver's dense output, profiles at ``times``. ``dt`` and ``steps`` are 0,
-    ``nfev`` counts the right-hand-side calls; ``seconds`` includes the observation."""
+    the solver's dense output, profiles at ``times``. ``m`` need not be a multiple of
+    ``coarse``: the initial cells are the exact cell averages of the layers
+    (:meth:`~markovmix._physical.PhysicalScene.profile`) and the coarse layers are
+    observed by :func:`coarse_layers`. ``dt`` and ``steps`` are 0, ``nfev`` counts the
+    right-hand-side calls; ``seconds`` includes the observation."""
     from scipy.optimize import minimize_scalar
 
     from markovmix._continuous import integrate
@@ -301,7 +335,7 @@ def run_continuous_level(
     else:
         t_opt, s_min = float(t_all[k]), float(curve[k])
     idx = np.searchsorted(t_all, np.asarray(times, dtype=float))
-    prof = layer_average(states[idx], coarse) if len(times) else np.empty((0, n, coarse))
+    prof = coarse_layers(states[idx], coarse) if len(times) else np.empty((0, n, coarse))
     seconds = _time.perf_counter() - t0
     return Level(
         m=m,
@@ -357,7 +391,8 @@ def convergence_study(
     Parameters
     ----------
     scene : physical scene; default :func:`~markovmix._physical.paper_experiment`
-    levels : cells per level, successive ratios 2, multiples of ``coarse``
+    levels : cells per level, successive ratios 2; multiples of ``coarse`` for the chain
+        (any for an ODE ``method``)
     times : profile times (transition times of every level)
     coarse : observation grid (default ``scene.cells``)
     dt : ``m -> dt``; default ``dt(levels[0]) (levels[0]/m)^2`` with ``dt(levels[0])`` the
