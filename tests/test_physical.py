@@ -236,3 +236,18 @@ def test_cli_schema_physical_lists_the_physical_fields(capsys):
         "duration",
     } <= set(schema["properties"])
     assert schema["additionalProperties"] is False
+
+
+def test_paper_experiment_at_any_cells_divides_its_duration():
+    # d = 0.2 exactly where dt = 0.1 (7/m)^2 min divides the 10 minutes (m a multiple of
+    # 7); elsewhere the largest dt below it that does, so that d stays just below 0.2
+    for m in (7, 14, 28):
+        s = paper_experiment(m).to_scene()
+        assert s.dispersion == pytest.approx(0.2, rel=1e-12)
+        assert s.steps == round(10 / (0.1 * (7 / m) ** 2))
+    for m in (13, 36, 40):
+        s = paper_experiment(m).to_scene()
+        dt0 = 0.1 * (7 / m) ** 2
+        assert s.steps == math.ceil(10 / dt0)
+        assert s.steps * s.transition_duration == pytest.approx(10.0, rel=1e-12)
+        assert 0.2 * (1 - 1 / s.steps) < s.dispersion < 0.2

@@ -502,12 +502,17 @@ def paper_experiment(
     ``V12 = 2.1``, ``V13 = 2.95``, ``V23 = 1.1`` cm/min, ``H = 7`` cm, layered start
     fine 1 cm on top of middle 2 cm on top of coarse 4 cm, ``D = 2`` cm^2/min (so that
     ``d = 0.2`` at ``dx = 1`` cm and ``dt = 0.1`` min). ``dt`` defaults to
-    ``0.1 (7/m)^2`` min, which keeps ``d = 0.2`` at every ``m`` (``nu`` then falls as
-    ``dx``).
+    ``dt_0 = 0.1 (7/m)^2`` min, which keeps ``d = 0.2`` at every ``m`` (``nu`` then falls
+    as ``dx``), where it divides ``duration`` into whole transitions (``m`` a multiple of
+    7 for the 10 minutes); otherwise to the largest ``dt <= dt_0`` that does,
+    ``duration / ceil(duration / dt_0)``, with ``d`` just below 0.2.
     """
     m = _check_cells(m)
     if dt is None:
         dt = 0.1 * (7 / m) ** 2
+        n = duration / dt
+        if abs(n - round(n)) > STEP_TOL * n:
+            dt = duration / math.ceil(n)
     return PhysicalScene(
         name="paper-experiment-physical",
         description="Glass beads of 2, 4 and 6 mm in a vibrated bed (Mizonov et al. 2017); "
