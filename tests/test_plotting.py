@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import markovmix as mm
 import markovmix.plot._figures as plotting
 from markovmix import MarkovmixError, load_scene, simulate
 from markovmix.cli import main
@@ -61,6 +62,18 @@ def test_profiles_one_panel_per_component_one_line_per_cell(ternary):
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
     assert labels[0] == "cell 1 (top)" and labels[6] == "cell 7 (bottom)"
     assert "mixture optimum (k = 20)" in labels
+
+
+@needs_mpl
+def test_many_cells_get_a_colour_bar_instead_of_a_legend_entry_each():
+    m = plotting.MAX_CELL_LEGEND + 1
+    r = simulate(mm.paper_experiment(m).to_scene(), steps=30, store_states=True)
+    fig = plot_profiles(r)
+    bar = [ax for ax in fig.axes if ax.get_ylabel() == "cell (1 = top)"]
+    assert len(bar) == 1 and len(_visible(fig)) == 3 + 1
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    assert len(labels) == 2 and labels[0].startswith("mixture optimum")
+    assert not any(t.startswith("cell ") for t in labels)
 
 
 @needs_mpl

@@ -240,13 +240,7 @@ def plot_profiles(
                 states[:, a, j],
                 color=cell_colors[j],
                 lw=1.4,
-                label=f"cell {j + 1}"
-                + (" (top)" if j == 0 else " (bottom)" if j == m - 1 else "")
-                + (
-                    ""
-                    if result.depth is None
-                    else f", depth {result.depth[j]:.3g} {result.length_unit}"
-                ),
+                label=_cell_label(result, j, m),
             )
         ax.axvline(
             _x_of(result, kopt),
@@ -271,28 +265,41 @@ def plot_profiles(
         if a >= N - ncols:
             ax.set_xlabel(xlabel)
             ax.tick_params(labelbottom=True)
-    handles, labels = axes[0].get_legend_handles_labels()
-    if m > MAX_CELL_LEGEND:  # a colour bar instead of m legend entries
-        from matplotlib.cm import ScalarMappable
-        from matplotlib.colors import BoundaryNorm, ListedColormap
-
-        norm = BoundaryNorm(np.arange(0.5, m + 1.5), m)
-        cbar = fig.colorbar(
-            ScalarMappable(norm=norm, cmap=ListedColormap(cell_colors)),
-            ax=list(axes[:N]),
-            location="right",
-            shrink=0.8,
-            pad=0.02,
-        )
-        cbar.set_ticks(np.unique(np.linspace(1, m, 6).round().astype(int)).tolist())
-        cbar.set_label("cell (1 = top)")
-        cbar.ax.invert_yaxis()
-        handles, labels = handles[m:], labels[m:]
-        fig.legend(handles, labels, loc="outside lower center", fontsize=9, ncols=2)
-    else:
-        fig.legend(handles, labels, loc="outside right upper", fontsize=9)
+    _cell_legend(fig, axes[:N], cell_colors)
     fig.suptitle(_title(result, "content of each component per cell"), fontsize=12)
     return fig
+
+
+def _cell_label(result: Result, j: int, m: int) -> str:
+    where = " (top)" if j == 0 else " (bottom)" if j == m - 1 else ""
+    if result.depth is not None:
+        where += f", depth {result.depth[j]:.3g} {result.length_unit}"
+    return f"cell {j + 1}{where}"
+
+
+def _cell_legend(fig: Figure, axes: Any, cell_colors: list[Any]) -> None:
+    """The legend of per-cell lines: one entry per cell, or for more than
+    :data:`MAX_CELL_LEGEND` cells a colour bar of the cells and a legend of the rest."""
+    m = len(cell_colors)
+    handles, labels = axes[0].get_legend_handles_labels()
+    if m <= MAX_CELL_LEGEND:
+        fig.legend(handles, labels, loc="outside right upper", fontsize=9)
+        return
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    norm = BoundaryNorm(np.arange(0.5, m + 1.5), m)
+    cbar = fig.colorbar(
+        ScalarMappable(norm=norm, cmap=ListedColormap(cell_colors)),
+        ax=list(axes),
+        location="right",
+        shrink=0.8,
+        pad=0.02,
+    )
+    cbar.set_ticks(np.unique(np.linspace(1, m, 6).round().astype(int)).tolist())
+    cbar.set_label("cell (1 = top)")
+    cbar.ax.invert_yaxis()
+    fig.legend(handles[m:], labels[m:], loc="outside lower center", fontsize=9, ncols=2)
 
 
 def _asymptote_label(result: Result, states: np.ndarray) -> str:
