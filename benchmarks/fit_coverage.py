@@ -40,8 +40,7 @@ import time
 
 import numpy as np
 
-from markovmix import load_scene
-from markovmix._fitting import fit, synthesize
+from markovmix import fit, load_scene, synthesize
 
 TRUTH = {
     "dispersion": 0.2,

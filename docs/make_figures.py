@@ -25,9 +25,9 @@ def rules_comparison(out: Path = OUT) -> dict:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    from markovmix import fit, synthesize
     from markovmix._continuous import solve_continuous
     from markovmix._convergence import parabola_minimum
-    from markovmix._fitting import fit, synthesize
     from markovmix._physical import paper_experiment
 
     rules = ("proportional", "pairwise")

@@ -33,9 +33,9 @@ import markovmix as mm
 from markovmix import _limits as limits
 from markovmix import _spec as spec
 from markovmix._data import DataError, load_measurements
-from markovmix._errors import MAX_LINE_CHARS, MAX_PROBLEMS, ResourceError
+from markovmix._errors import MAX_LINE_CHARS, MAX_PROBLEMS, FitError, ResourceError
 from markovmix._export import atomic_write, atomic_write_many
-from markovmix._fitting import FitError, fit
+from markovmix._fitting import fit
 from markovmix._physical import PhysicalScene, PhysicalSceneError, paper_experiment
 from markovmix.cli import _main as cli
 

@@ -8,17 +8,12 @@ from scipy.stats import binom
 
 from markovmix import load_scene, simulate, validity_bound
 from markovmix._data import DataError, make_measurements
-from markovmix._errors import MarkovmixError
-from markovmix._fitting import (
-    FitError,
-    FitModel,
-    fit,
-    half_arrival_time,
-    resolve_free,
-    segregation_rate,
-    segregation_velocity,
-    synthesize,
-)
+from markovmix._errors import FitError, MarkovmixError
+from markovmix._fit_model import FitModel
+from markovmix._fit_parameters import resolve_free
+from markovmix._fitting import fit
+from markovmix._synthetic import synthesize
+from markovmix._thin_layer import half_arrival_time, segregation_rate, segregation_velocity
 from markovmix.cli import main
 
 TRUTH = {
@@ -304,7 +299,7 @@ def test_optimum_on_the_validity_limit(scene):
 def test_model_built_once_and_every_trial_inside_the_validity_region(scene, monkeypatch):
     """One compile per fit; every parameter set the optimiser or the Jacobian evaluates has
     validity_bound <= 1 and lies in the reported box (no run-time check ever needed)."""
-    import markovmix._fitting as fitmod
+    import markovmix._fit_model as fitmod
 
     compiles, trials = [], []
     real_compile, real_profiles = fitmod.compile_scene, fitmod.FitModel.profiles

@@ -29,7 +29,18 @@ LAYERS: list[tuple[str, set[str]]] = [
     ("running scenes", {"_simulate"}),
     (
         "fits and studies",
-        {"_data", "_fitting", "_physfit", "_sweeps", "_designs", "_uncertainty"},
+        {
+            "_data",
+            "_thin_layer",
+            "_fit_parameters",
+            "_fit_model",
+            "_synthetic",
+            "_fitting",
+            "_physfit",
+            "_sweeps",
+            "_designs",
+            "_uncertainty",
+        },
     ),
     (
         "leaves: figures, the command line, the namespace",

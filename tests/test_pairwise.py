@@ -303,7 +303,7 @@ def test_fitting_uses_the_scenes_rule():
     # noiseless synthetic profiles of the pairwise rule (paper's experiment, 10..100
     # transitions): the pairwise model recovers the rates, the proportional one cannot
     # (measured rms misfit 0.0113 in volume fraction; 0.0061 the other way round)
-    from markovmix._fitting import fit, synthesize
+    from markovmix import fit, synthesize
 
     base = mm.load_scene("paper-experiment")
     truth = base.replace(rule="pairwise")

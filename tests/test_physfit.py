@@ -17,7 +17,7 @@ from markovmix._data import (
     parse_depth_measurements,
 )
 from markovmix._engine import Observe, march
-from markovmix._fitting import FitError
+from markovmix._errors import FitError
 from markovmix._physfit import (
     Experiment,
     PhysParameter,

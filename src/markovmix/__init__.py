@@ -38,7 +38,13 @@ from markovmix._data import (
 )
 from markovmix._designs import DesignResult, design
 from markovmix._engine import Observe, Run, march
-from markovmix._errors import MarkovmixError, SceneLoadError, ValidityError, format_validation_error
+from markovmix._errors import (
+    FitError,
+    MarkovmixError,
+    SceneLoadError,
+    ValidityError,
+    format_validation_error,
+)
 from markovmix._export import write_result
 from markovmix._files import builtin_scenes
 from markovmix._kernel import (  # noqa: F401 - kernel functions kept importable from here
@@ -63,6 +69,7 @@ from markovmix._result import Result
 from markovmix._simulate import simulate, simulate_batch
 from markovmix._spec import Component, Scene
 from markovmix._sweeps import SweepResult, sweep
+from markovmix._thin_layer import half_arrival_time, segregation_rate, segregation_velocity
 from markovmix._uncertainty import Prediction, predict
 
 try:  # one place for the version: the package metadata, written from pyproject.toml
@@ -80,11 +87,7 @@ _LAZY = {
     "SteadyStateError": "_steady",
     "fit": "_fitting",
     "FitResult": "_fitting",
-    "FitError": "_fitting",
-    "synthesize": "_fitting",
-    "half_arrival_time": "_fitting",
-    "segregation_velocity": "_fitting",
-    "segregation_rate": "_fitting",
+    "synthesize": "_synthetic",
     "fit_physical": "_physfit",
     "PhysicalFitResult": "_physfit",
     "synthesize_physical": "_physfit",

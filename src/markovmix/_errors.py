@@ -146,3 +146,7 @@ def format_validation_error(exc: ValidationError, label: str = "scene") -> str:
     if count > MAX_PROBLEMS:
         lines.append(f"  ... and {count - MAX_PROBLEMS} more")
     return "\n".join(lines)
+
+
+class FitError(MarkovmixError):
+    """A fit cannot be set up or run: unknown parameter, bad bounds, too few points."""

@@ -55,7 +55,9 @@ from scipy.optimize import brentq, least_squares
 from markovmix._continuous import integrate
 from markovmix._data import DepthMeasurements
 from markovmix._engine import Observe, march
-from markovmix._fitting import FitError, component_index, profiles
+from markovmix._errors import FitError
+from markovmix._fit_model import profiles
+from markovmix._fit_parameters import component_index
 from markovmix._kernel import validity_bound
 from markovmix._observables import sigma, sigma_mixture
 from markovmix._physical import PhysicalScene, PhysicalSceneError

@@ -1,0 +1,167 @@
+"""The free parameters of a chain fit: their names, their values in a scene, their boxes.
+
+``dispersion`` and the rates ``segregation_rates[a][b]`` (by index or component name),
+each a probability with the spec's own range as its default box (:data:`DEFAULT_BOUNDS`).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from markovmix._errors import FitError
+from markovmix._spec import Scene
+
+#: Default bounds of the free parameters (the spec's own ranges).
+DEFAULT_BOUNDS = {"dispersion": (0.0, 0.5), "segregation_rates": (0.0, 1.0)}
+
+#: A rate's name, ``segregation_rates[a][b]``; the groups are its two indices or names.
+RATE_NAME = re.compile(r"^segregation_rates\[\s*([^\]]+?)\s*\]\[\s*([^\]]+?)\s*\]$")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """A free parameter: ``dispersion`` or one rate ``segregation_rates[a][b]``."""
+
+    name: str
+    a: int = -1  # rate entry (row, column); -1 for the dispersion
+    b: int = -1
+
+    @property
+    def is_rate(self) -> bool:
+        return self.a >= 0
+
+    @property
+    def group(self) -> str:
+        return "segregation_rates" if self.is_rate else "dispersion"
+
+    def value(self, scene: Scene) -> float:
+        return float(scene.segregation_rates[self.a][self.b] if self.is_rate else scene.dispersion)
+
+
+def _rate(a: int, b: int) -> Parameter:
+    return Parameter(f"segregation_rates[{a}][{b}]", a, b)
+
+
+def component_index(tok: str, whole: str, names: Sequence[str]) -> int:
+    """The component named or numbered ``tok`` in the free parameter ``whole``.
+
+    Raises
+    ------
+    FitError
+        ``tok`` is neither one of ``names`` nor an index into them.
+    """
+    n = len(names)
+    if tok in names:
+        return list(names).index(tok)
+    try:
+        i = int(tok)
+    except ValueError:
+        raise FitError(
+            f"free parameter {whole!r}: {tok!r} is neither a component "
+            f"({', '.join(names)}) nor an index 0..{n - 1}"
+        ) from None
+    if not 0 <= i < n:
+        raise FitError(f"free parameter {whole!r}: index {i} is out of range 0..{n - 1}")
+    return i
+
+
+def resolve_free(scene: Scene, free: Sequence[str]) -> list[Parameter]:
+    """The free parameters named by ``free``, in order, without repeats.
+
+    Accepted names: ``dispersion``; ``segregation_rates`` (every entry ``a < b``
+    that is non-zero in the scene); ``segregation_rates[a][b]`` with indices or
+    component names, e.g. ``segregation_rates[0][2]`` or
+    ``segregation_rates[fine][coarse]`` (``a < b``; a zero entry may be freed,
+    but note that the model jumps where a rate into a component leaves 0, see
+    docs/model.md).
+    """
+    if isinstance(free, str):
+        free = [free]
+    names = scene.component_names
+    n = scene.n_components
+    out: list[Parameter] = []
+
+    for raw in free:
+        name = raw.strip()
+        if name == "dispersion":
+            new = [Parameter("dispersion")]
+        elif name == "segregation_rates":
+            new = [
+                _rate(a, b)
+                for a in range(n)
+                for b in range(a + 1, n)
+                if scene.segregation_rates[a][b] != 0
+            ]
+            if not new:
+                raise FitError(
+                    "free parameter 'segregation_rates': the scene has no non-zero rate; "
+                    "name the entries to free, e.g. segregation_rates[0][1]"
+                )
+        else:
+            mt = RATE_NAME.match(name)
+            if not mt:
+                raise FitError(
+                    f"unknown free parameter {raw!r}; use 'dispersion', 'segregation_rates' "
+                    "(all non-zero rates) or one entry such as 'segregation_rates[0][1]'"
+                )
+            a, b = (
+                component_index(mt.group(1), raw, names),
+                component_index(mt.group(2), raw, names),
+            )
+            if a >= b:
+                raise FitError(
+                    f"free parameter {raw!r}: only entries above the diagonal (a < b) are rates; "
+                    f"'{names[a]}' into '{names[b]}' is not one (list components from the one "
+                    "that sinks most)"
+                )
+            new = [_rate(a, b)]
+        out.extend(p for p in new if p not in out)
+    return out
+
+
+def bounds_of(
+    params: list[Parameter], bounds: Mapping[str, Sequence[float]] | None
+) -> tuple[np.ndarray, np.ndarray]:
+    bounds = dict(bounds or {})
+    known = {p.name for p in params} | {p.group for p in params}
+    unknown = sorted(set(bounds) - known)
+    if unknown:
+        raise FitError(
+            f"bounds given for {unknown}, which are not free parameters; "
+            f"free ones: {', '.join(p.name for p in params) or 'none'}"
+        )
+    lo, hi = np.empty(len(params)), np.empty(len(params))
+    for i, p in enumerate(params):
+        limit = DEFAULT_BOUNDS[p.group]
+        pair = bounds.get(p.name, bounds.get(p.group, limit))
+        try:
+            a, b = (float(x) for x in pair)
+        except (TypeError, ValueError):
+            raise FitError(
+                f"bounds of {p.name}: {pair!r} is not a pair of numbers (lo, hi)"
+            ) from None
+        if not (math.isfinite(a) and math.isfinite(b) and limit[0] <= a < b <= limit[1]):
+            raise FitError(
+                f"bounds of {p.name}: ({a:g}, {b:g}) must satisfy {limit[0]:g} <= lo < hi <= "
+                f"{limit[1]:g} ({p.group} is a probability in that range)"
+            )
+        lo[i], hi[i] = a, b
+    return lo, hi
+
+
+def with_values(scene: Scene, params: Sequence[Parameter], x: np.ndarray) -> Scene:
+    """A validated copy of ``scene`` with the parameters set to ``x``."""
+    spec = scene.model_dump()
+    rates = [list(row) for row in spec["segregation_rates"]]
+    for pp, v in zip(params, x):
+        if pp.is_rate:
+            rates[pp.a][pp.b] = float(v)
+        else:
+            spec["dispersion"] = float(v)
+    spec["segregation_rates"] = rates
+    return Scene.model_validate(spec)
