@@ -215,6 +215,9 @@ def integrate(
     """Integrate the ODE from ``S0`` (N, m) over ``[0, t_eval[-1]]``; array level
     (``rule`` and ``scheme`` as in :func:`continuous_rhs`).
 
+    Long only by its argument checks and the solver's set-up (the banded Jacobian's
+    pattern); the work is one call of ``solve_ivp``.
+
     Returns
     -------
     states : array (len(t_eval), N, m)

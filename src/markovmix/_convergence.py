@@ -96,7 +96,11 @@ class ConvergenceStudy:
         return np.log2(e[:-1] / e[1:])
 
     def to_markdown(self) -> str:
-        """The tables of docs/continuum.md."""
+        """The tables of docs/continuum.md.
+
+        One table row after another, in the order of the page; splitting it would only
+        scatter the table's columns.
+        """
         u = self.time_unit
         chain = self.levels[0].method == "chain"
         head = f"| m | dt ({u}) | steps |" if chain else "| m | solver | rhs calls |"
@@ -215,7 +219,11 @@ def run_level(
 ) -> Level:
     """March ``scene`` at ``m`` cells (time step ``dt``: default the scene's rule at
     ``m``) and observe ``sigma_c`` on the coarse grid every transition (one run of the
-    engine, :func:`markovmix._engine.march`, that keeps the coarse averages only)."""
+    engine, :func:`markovmix._engine.march`, that keeps the coarse averages only).
+
+    Long only by its checks of ``m`` and the times and by the fields of the :class:`Level`;
+    the run is one call of the engine.
+    """
     coarse = scene.cells if coarse is None else coarse
     if m % coarse:
         # the engine observes the coarse grid inside its loop, by whole cells
@@ -294,7 +302,11 @@ def run_continuous_level(
     ``coarse``: the initial cells are the exact cell averages of the layers
     (:meth:`~markovmix._physical.PhysicalScene.profile`) and the coarse layers are
     observed by :func:`coarse_layers`. ``dt`` and ``steps`` are 0, ``nfev`` counts the
-    right-hand-side calls; ``seconds`` includes the observation."""
+    right-hand-side calls; ``seconds`` includes the observation.
+
+    Long only by its checks and the fields of the :class:`Level`; the run is one call of
+    :func:`~markovmix._continuous.integrate`.
+    """
     from scipy.optimize import minimize_scalar
 
     from markovmix._continuous import integrate
@@ -387,6 +399,9 @@ def convergence_study(
 ) -> ConvergenceStudy:
     """Refine ``scene`` (default: the paper's experiment) over ``levels`` (each twice
     the previous) and analyse the convergence (module docstring).
+
+    Long only by its argument checks and the study's fields; each level is one call of
+    :func:`run_level` or :func:`run_continuous_level`.
 
     Parameters
     ----------

@@ -604,6 +604,9 @@ def parse_depth_measurements(
 def _parse_depth(
     header: list[str], rows: list[tuple[int, list[str]]], scene: PhysicalScene, source: str
 ) -> DepthMeasurements:
+    """Long by its header checks, each with its own message; the rows go through
+    :class:`_Table` and :func:`_layer_of`.
+    """
     table = _Table(header, rows, source, scene.component_names)
     has_cell = "cell" in header
     has_depth = "depth_top" in header or "depth_bottom" in header

@@ -303,6 +303,10 @@ def design(
 ) -> DesignResult:
     """Search loading orders, layer repeats and varied fields for the best mixture.
 
+    Long by its options (each checked by a helper) and the fields of the
+    :class:`DesignResult`; the search is the sweep's members, run by
+    :func:`~markovmix._sweeps.run_members`.
+
     Parameters
     ----------
     scene : the scene whose component volumes are loaded (Scene, PhysicalScene, name,

@@ -431,6 +431,10 @@ def fit(
     :func:`scipy.optimize.least_squares` (method :data:`LSQ_METHOD`), starting
     from the scene's own values (clipped into the box).
 
+    Long by its set-up checks and the fields of the :class:`FitResult`; the search is
+    :func:`_search`, its end :func:`_where_it_ended`, the errors
+    :func:`~markovmix._fit_model.linear_covariance`.
+
     Parameters
     ----------
     scene : the scene: initial state, fixed parameters and starting values

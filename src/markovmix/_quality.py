@@ -301,6 +301,9 @@ def quality(
 ) -> Quality:
     """Build a :class:`Quality` from a sigma curve ``(steps+1, N)`` and the mean contents ``(N,)``.
 
+    Long by its argument checks, each with its own message, and the fields of the
+    :class:`Quality`; the measures come from :mod:`markovmix._observables`.
+
     Raises
     ------
     MarkovmixError

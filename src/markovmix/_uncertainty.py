@@ -178,6 +178,9 @@ def predict(
     - ``fit``: a :class:`markovmix._fitting.FitResult`: its parameters and covariance, and by
       default its fitted scene.
 
+    Long by its argument checks and the fields of the :class:`Prediction`; the draws are
+    :func:`_uniform_draws` or :func:`_normal_draws`, the runs one sweep.
+
     Parameters
     ----------
     scene : the scene (default with ``fit``: ``fit.scene``); fields as in

@@ -42,7 +42,10 @@ def _cells(text: str) -> int:
 
 
 def register(sub: Any) -> None:
-    """Add ``fit`` to the subparsers ``sub`` of the markovmix parser."""
+    """Add ``fit`` to the subparsers ``sub`` of the markovmix parser.
+
+    Declarative: one ``add_argument`` per option of the command, in the order of its help.
+    """
     scenes = ", ".join(builtin_scenes())
     f = sub.add_parser(
         "fit",
@@ -188,7 +191,11 @@ def _is_physical_fit(free: list[str]) -> bool:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    """Run ``markovmix fit``; every check happens before anything is written."""
+    """Run ``markovmix fit``; every check happens before anything is written.
+
+    Every check of the command's options comes before the first write, which keeps them in
+    one function: a chain fit and a physical fit take different options.
+    """
     from markovmix._fitting import fit  # scipy.optimize only when fitting
 
     pairs, inputs = _pairs(list(args.inputs))

@@ -286,7 +286,10 @@ def _register_run(sub: Any) -> None:
 
 
 def _register_plot(sub: Any) -> None:
-    """``markovmix plot``: the paper's figures of a run."""
+    """``markovmix plot``: the paper's figures of a run.
+
+    Declarative: one ``add_argument`` per option of the command, in the order of its help.
+    """
     scenes = ", ".join(builtin_scenes())
     pl = sub.add_parser(
         "plot",
@@ -468,6 +471,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
+    """Every check (the output directory, the figure sizes) comes before the run and the run
+    before any write, which keeps them in one function.
+    """
     from pathlib import Path
 
     from markovmix.plot._figures import (

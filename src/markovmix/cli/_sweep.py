@@ -108,7 +108,9 @@ def _time(text: str) -> float:
 
 
 def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
-
+    """Declarative: one ``add_argument`` per option that sweep and design share, in the order
+    of their help.
+    """
     p.add_argument("scene", metavar="SCENE")
     p.add_argument(
         "--vary",
@@ -182,7 +184,11 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
 
 
 def register(sub: Any) -> None:
-    """Add ``sweep`` and ``design`` to the subparsers ``sub`` of the markovmix parser."""
+    """Add ``sweep`` and ``design`` to the subparsers ``sub`` of the markovmix parser.
+
+    Declarative: one ``add_argument`` per option of the two commands, in the order of their
+    help.
+    """
     scenes = ", ".join(builtin_scenes())
     s = sub.add_parser(
         "sweep",
@@ -355,7 +361,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 def cmd_design(args: argparse.Namespace) -> int:
     """Run ``markovmix design``; every check happens before any design runs, and the outputs
-    are written together or not at all."""
+    are written together or not at all.
+
+    Every output path is checked before the first design runs, and all outputs are written
+    together, which keeps the steps in one function.
+    """
     from pathlib import Path
 
     from markovmix._designs import design
