@@ -63,7 +63,7 @@ for LSODA), with the right-hand side vectorized so a Jacobian costs one call.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -310,7 +310,6 @@ class ContinuousResult:
     njev: int = 0
     nlu: int = 0
     time_unit: str = "s"
-    notes: tuple[str, ...] = field(default_factory=tuple)
     scheme: str = "upwind"
     rule: str = "proportional"
 

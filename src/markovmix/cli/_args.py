@@ -5,6 +5,7 @@ with a bad one, so that argparse exits with status 2 and that message."""
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from typing import Any
 
 from pydantic import ValidationError
@@ -15,26 +16,35 @@ from markovmix._files import builtin_scenes
 from markovmix._loaders import load_any, load_scene
 
 
+def count_arg(what: str, low: int = 1, high: int | None = None) -> Callable[[str], int]:
+    """The type of an option that takes a whole number in ``[low, high]``; a bad value is
+    refused with what to give (``what``, e.g. "a number of processes >= 1")."""
+
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not a whole number; give {what}"
+            ) from None
+        if n < low:
+            raise argparse.ArgumentTypeError(f"{n} is below {low}; give {what}")
+        if high is not None and n > high:
+            raise argparse.ArgumentTypeError(f"{n} is above {high}; give {what}")
+        return n
+
+    return parse
+
+
+#: ``--steps``-like options: a number of transitions.
+nonneg_arg = count_arg("a number of transitions >= 0", low=0)
+
+
 def substeps_arg(text: str) -> int | str:
+    """``--substeps``: ``auto`` or a whole number >= 1."""
     if text == "auto":
         return "auto"
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a positive integer or 'auto'") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{n} is not a positive integer; give n >= 1 or 'auto'")
-    return n
-
-
-def nonneg_arg(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a non-negative integer") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"{n} is negative; give a number of transitions >= 0")
-    return n
+    return count_arg("a number of substeps >= 1 or 'auto'")(text)
 
 
 def positive_float_arg(text: str) -> float:

@@ -13,7 +13,7 @@ from markovmix._export import atomic_write_many, check_output_path
 from markovmix._files import builtin_scenes, parse_json, read_source
 from markovmix._physical import PhysicalScene
 from markovmix._spec import Scene
-from markovmix.cli._args import add_backend_option, load_cli_scene, path_arg
+from markovmix.cli._args import add_backend_option, count_arg, load_cli_scene, path_arg
 
 
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
@@ -27,18 +27,6 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
         raise argparse.ArgumentTypeError(
             f"{text!r} is not NAME=LO,HI (e.g. dispersion=0,0.3)"
         ) from None
-
-
-def _cells(text: str) -> int:
-    try:
-        m = int(text)
-    except ValueError:
-        m = 0
-    if not 1 <= m <= 10_000:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not a number of cells; give a whole number 1..10000"
-        )
-    return m
 
 
 def register(sub: Any) -> None:
@@ -92,7 +80,7 @@ def register(sub: Any) -> None:
     )
     f.add_argument(
         "--cells",
-        type=_cells,
+        type=count_arg("a number of cells 1..10000", 1, 10_000),
         default=None,
         metavar="M",
         help="physical fit: the model's number of cells (default: each scene's "

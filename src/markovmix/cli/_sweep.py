@@ -22,6 +22,7 @@ from markovmix._sweeps import (
 )
 from markovmix.cli._args import (
     add_backend_option,
+    count_arg,
     load_cli_scene,
     particles_arg,
     path_arg,
@@ -40,21 +41,6 @@ def _type(parse: Any) -> Any:
             raise argparse.ArgumentTypeError(str(exc)) from None
 
     return f
-
-
-def _count(what: str, low: int = 1) -> Any:
-    def parse(text: str) -> int:
-        try:
-            n = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{text!r} is not a whole number; give {what}"
-            ) from None
-        if n < low:
-            raise argparse.ArgumentTypeError(f"{n} is below {low}; give {what}")
-        return n
-
-    return parse
 
 
 def _seed(text: str) -> int:
@@ -155,7 +141,7 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
     g = p.add_argument_group("where the members run")
     g.add_argument(
         "--workers",
-        type=_count("a number of processes >= 1"),
+        type=count_arg("a number of processes >= 1"),
         default=None,
         metavar="N",
         help="run the chunks on a pool of N processes",
@@ -169,7 +155,7 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
     )
     g.add_argument(
         "--chunk",
-        type=_count("members per task >= 1"),
+        type=count_arg("members per task >= 1"),
         default=DEFAULT_CHUNK,
         metavar="M",
         help=f"members per task (default {DEFAULT_CHUNK})",
@@ -202,7 +188,7 @@ def register(sub: Any) -> None:
     _common(s, vary_required=True)
     s.add_argument(
         "--samples",
-        type=_count("a number of points >= 1"),
+        type=count_arg("a number of points >= 1"),
         default=None,
         metavar="N",
         help="N random points in the --vary ranges instead of the grid",
@@ -287,7 +273,7 @@ def register(sub: Any) -> None:
     )
     d.add_argument(
         "--top",
-        type=_count("a number of designs >= 1"),
+        type=count_arg("a number of designs >= 1"),
         default=5,
         metavar="N",
         help="designs to print (default 5)",
