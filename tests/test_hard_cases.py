@@ -401,11 +401,11 @@ def test_cells_summing_to_one_within_tolerance_are_normalised_and_said_so():
     sc = scene_of(S, PAPER_NU, 0.2, steps=10)
     c = compile_scene(sc)
     np.testing.assert_allclose(c.state.sum(axis=0), 1.0, rtol=0, atol=2.3e-16)
-    assert c.normalization == pytest.approx(5e-10, rel=1e-6)
+    assert c.cell_sum_deviation == pytest.approx(5e-10, rel=1e-6)
     r = simulate(sc)
-    assert r.normalization == c.normalization
+    assert r.cell_sum_deviation == c.cell_sum_deviation
     assert any("normalised" in n for n in r.notes)
-    assert r.to_dict()["normalization"] == c.normalization
+    assert r.to_dict()["cell_sum_deviation"] == c.cell_sum_deviation
     assert "normalised" in r.summary()
     assert c.state.max() <= 1.0
     assert_invariants(np.array([r.final_state]), c.state)
@@ -413,7 +413,7 @@ def test_cells_summing_to_one_within_tolerance_are_normalised_and_said_so():
 
 def test_exact_input_is_not_reported_as_normalised():
     r = simulate(scene_of(layered([1, 2, 4]), PAPER_NU, 0.2, steps=3))
-    assert r.normalization == 0.0 and not r.notes and "normalization" not in r.to_dict()
+    assert r.cell_sum_deviation == 0.0 and not r.notes and "cell_sum_deviation" not in r.to_dict()
 
 
 def test_cells_outside_the_tolerance_are_rejected():
@@ -433,7 +433,7 @@ def test_cells_outside_the_tolerance_are_rejected():
 def test_one_minus_1e17_is_exactly_one():
     assert 1 - 1e-17 == 1.0  # so such a state is exact, not "normalised"
     S0, nu, d, _ = case_denormals()
-    assert compile_scene(scene_of(S0, nu, d)).normalization == 0.0
+    assert compile_scene(scene_of(S0, nu, d)).cell_sum_deviation == 0.0
 
 
 # -- hypothesis strategies aimed at the corners --------------------------------------

@@ -232,7 +232,7 @@ def test_cli_plot_writes_three_figures(tmp_path, capsys):
     [
         (["plot", "no-such-scene", "-o", "{d}"], "not a built-in scene"),
         (["plot", "paper-ternary", "-o", "{d}", "--format", "jpg"], "invalid choice"),
-        (["plot", "paper-ternary", "-o", "{d}", "--steps", "-3"], "negative"),
+        (["plot", "paper-ternary", "-o", "{d}", "--steps", "-3"], "-3 is below 0"),
         (["plot", "paper-ternary"], "--output-dir"),
     ],
 )

@@ -127,10 +127,10 @@ def test_cell_sums_within_tolerance_are_accepted_and_normalised():
     S = [[1, 0, 0, 0, 0, 0, 0], [0, 1, 1, 0, 0, 0, 0], [0, 0, 0, 1, 1, 1, 1 - 5e-10]]
     s = mm.load_scene(dict(CANONICAL, initial_state=S))
     c = mm.compile_scene(s)
-    assert c.normalization == pytest.approx(5e-10, rel=1e-3)
+    assert c.cell_sum_deviation == pytest.approx(5e-10, rel=1e-3)
     assert abs(c.state.sum(axis=0) - 1).max() <= 1e-15
     r = mm.simulate(s, steps=3)
-    assert r.normalization > 0 and any("normalised" in n for n in r.notes)
+    assert r.cell_sum_deviation > 0 and any("normalised" in n for n in r.notes)
 
 
 def test_formatted_error_names_field_value_and_fix():
@@ -163,7 +163,7 @@ def test_decimal_rounding_is_rescaled_without_a_note():
     # 0.2 + 0.7 + 0.1 is 1 - 1.1e-16 in binary: rescaled and recorded, but not worth a note
     S = [[0.2, 0, 0, 0, 0, 0, 0], [0.7, 1, 1, 0, 0, 0, 0], [0.1, 0, 0, 1, 1, 1, 1]]
     r = mm.simulate(mm.load_scene(dict(CANONICAL, initial_state=S)), steps=3)
-    assert 0 < r.normalization < 1e-15
+    assert 0 < r.cell_sum_deviation < 1e-15
     assert not r.notes
 
 

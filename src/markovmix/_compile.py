@@ -14,7 +14,7 @@ from markovmix._spec import Scene
 class Compiled:
     """A scene as arrays. ``state`` is normalised so that every cell sums to 1.
 
-    ``normalization`` is the largest ``|sum_a S[a, j] - 1|`` of the scene's
+    ``cell_sum_deviation`` is the largest ``|sum_a S[a, j] - 1|`` of the scene's
     initial state before normalising (0.0 when it was exact to rounding).
     """
 
@@ -25,7 +25,7 @@ class Compiled:
     state: np.ndarray  # (N, m)
     steps: int
     bound: float  # validity_bound(nu, d); <= 1 means no run-time check is needed
-    normalization: float
+    cell_sum_deviation: float
     transition_duration: float | None
     time_unit: str
     height: float | None = None  # bed height, when the scene gives it (physical scenes)
@@ -49,7 +49,7 @@ def compile_scene(scene: Scene) -> Compiled:
         state=S,
         steps=scene.steps,
         bound=float(validity_bound(nu, scene.dispersion)),
-        normalization=dev,
+        cell_sum_deviation=dev,
         transition_duration=scene.transition_duration,
         time_unit=scene.time_unit,
         height=scene.bed_height,

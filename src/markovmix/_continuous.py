@@ -287,7 +287,7 @@ class ContinuousResult:
 
     Attributes
     ----------
-    scene : str, the scene's name
+    scene_name : str, the scene's name
     components : tuple of str, the component names
     time : array (T,), the output times (time unit of the scene)
     states : array (T, N, m)
@@ -297,7 +297,7 @@ class ContinuousResult:
     nfev, njev, nlu : right-hand-side calls, Jacobians, LU decompositions
     """
 
-    scene: str
+    scene_name: str
     components: tuple[str, ...]
     time: np.ndarray
     states: np.ndarray
@@ -335,7 +335,7 @@ class ContinuousResult:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         return {
-            "scene": self.scene,
+            "scene": self.scene_name,
             "components": list(self.components),
             "time": self.time.tolist(),
             "time_unit": self.time_unit,
@@ -358,7 +358,7 @@ class ContinuousResult:
     def summary(self) -> str:
         t_opt, s_min = parabola_minimum(self.time, self.sigma_mixture)
         return (
-            f"scene {self.scene} (continuous time, {self.scheme} scheme, {self.rule} rule, "
+            f"scene {self.scene_name} (continuous time, {self.scheme} scheme, {self.rule} rule, "
             f"{self.method}, rtol {self.rtol:g}): "
             f"{len(self.components)} components, {self.states.shape[2]} cells, "
             f"t = 0..{self.time[-1]:g} {self.time_unit}\n"
@@ -454,7 +454,7 @@ def solve_continuous(
     )
     sig = sigma(states)
     return ContinuousResult(
-        scene=scene.name or "scene",
+        scene_name=scene.name or "scene",
         components=tuple(scene.component_names),
         time=np.asarray(t_eval, dtype=float),
         states=states,

@@ -78,7 +78,7 @@ class ConvergenceStudy:
     level ``k`` to it (max-norm for ``"profiles"``).
     """
 
-    scene: str
+    scene_name: str
     levels: tuple[Level, ...]
     times: tuple[float, ...]
     coarse: int
@@ -455,7 +455,7 @@ def convergence_study(
             for m in levels
         )
     study = ConvergenceStudy(
-        scene=scene.name or "scene",
+        scene_name=scene.name or "scene",
         levels=lv,
         times=tuple(times),
         coarse=scene.cells if coarse is None else coarse,

@@ -476,7 +476,7 @@ def npz_arrays(result: Result, quality: Quality | None = None) -> dict[str, np.n
 
     Keys: ``scene`` (str), ``components`` (str, N), ``steps``, ``sigma`` (steps+1, N),
     ``sigma_mixture`` (steps+1,), ``final_state`` (N, m), ``optimum_mixture``,
-    ``optimum_components`` (N,) (both on sigma), ``substeps``, ``normalization``,
+    ``optimum_components`` (N,) (both on sigma), ``substeps``, ``cell_sum_deviation``,
     ``measure`` (str), ``measure_values`` (steps+1, N), ``measure_mixture`` (steps+1,)
     (``quality``'s measure, default sigma); ``states`` (steps+1, N, m) when stored;
     ``time`` (steps+1,), ``transition_duration`` and ``time_unit`` when the scene gives a
@@ -484,7 +484,7 @@ def npz_arrays(result: Result, quality: Quality | None = None) -> dict[str, np.n
     """
     q = result.measure() if quality is None else quality
     out: dict[str, np.ndarray] = {
-        "scene": np.array(result.scene),
+        "scene": np.array(result.scene_name),
         "components": np.array(list(result.components), dtype=str),
         "steps": np.array(result.steps),
         "sigma": np.asarray(result.sigma, dtype=float),
@@ -493,7 +493,7 @@ def npz_arrays(result: Result, quality: Quality | None = None) -> dict[str, np.n
         "optimum_mixture": np.array(result.optimum_mixture),
         "optimum_components": np.array(list(result.optimum_components.values()), dtype=np.int64),
         "substeps": np.array(result.substeps),
-        "normalization": np.array(float(result.normalization)),
+        "cell_sum_deviation": np.array(float(result.cell_sum_deviation)),
         "measure": np.array(q.measure),
         "measure_values": np.asarray(q.values, dtype=float),
         "measure_mixture": np.asarray(q.mixture, dtype=float),
@@ -630,7 +630,7 @@ def to_xarray(result: Result) -> Any:
     if result.states is not None:
         data["states"] = (("step", "component", "cell"), result.states)
     attrs: dict[str, Any] = {
-        "scene": result.scene,
+        "scene": result.scene_name,
         "optimum_mixture": result.optimum_mixture,
         "substeps": result.substeps,
     }

@@ -25,14 +25,14 @@ class Result:
 
     Attributes
     ----------
-    scene, components : the scene's name and its component names
+    scene_name, components : the scene's name and its component names
     steps : number of transitions run
     sigma : array (steps+1, N); row ``k`` is after ``k`` transitions (row 0: initial)
     sigma_mixture : array (steps+1,)
     final_state : array (N, m)
     states : array (steps+1, N, m) or None (only when asked for)
     substeps : substeps per transition (1: the scene's own time step)
-    normalization : largest ``|cell sum - 1|`` of the initial state before it was
+    cell_sum_deviation : largest ``|cell sum - 1|`` of the initial state before it was
         normalised (0.0: it was exact)
     transition_duration, time_unit : physical time of one transition, if the scene gives it
     means : array (N,), each component's mean fraction over the cells (constant in time:
@@ -44,7 +44,7 @@ class Result:
     notes : what a user should know about how the run was made
     """
 
-    scene: str
+    scene_name: str
     components: tuple[str, ...]
     steps: int
     sigma: np.ndarray
@@ -52,7 +52,7 @@ class Result:
     final_state: np.ndarray
     states: np.ndarray | None = None
     substeps: int = 1
-    normalization: float = 0.0
+    cell_sum_deviation: float = 0.0
     transition_duration: float | None = None
     time_unit: str = "s"
     notes: tuple[str, ...] = field(default_factory=tuple)
@@ -165,7 +165,7 @@ class Result:
         and the compromise; ``optimum`` is on that measure."""
         q = self.measure() if quality is None else quality
         out: dict[str, Any] = {
-            "scene": self.scene,
+            "scene": self.scene_name,
             "steps": self.steps,
             "components": list(self.components),
             "sigma": self.sigma.tolist(),
@@ -178,8 +178,8 @@ class Result:
             out["states"] = self.states.tolist()
         if self.substeps != 1:
             out["substeps"] = self.substeps
-        if self.normalization:
-            out["normalization"] = self.normalization
+        if self.cell_sum_deviation:
+            out["cell_sum_deviation"] = self.cell_sum_deviation
         if self.transition_duration is not None:
             out["transition_duration"] = self.transition_duration
             out["time_unit"] = self.time_unit
@@ -206,7 +206,7 @@ class Result:
 
     def _header(self) -> str:
         return (
-            f"scene {self.scene}: {len(self.components)} components, "
+            f"scene {self.scene_name}: {len(self.components)} components, "
             f"{self.final_state.shape[1]} cells, {self.steps} transitions"
         )
 
@@ -221,7 +221,7 @@ class Result:
 
     def __repr__(self) -> str:
         return (
-            f"<Result {self.scene!r}: {len(self.components)} components, "
+            f"<Result {self.scene_name!r}: {len(self.components)} components, "
             f"{self.final_state.shape[1]} cells, {self.steps} transitions, "
             f"optimum {self.optimum_mixture}>"
         )

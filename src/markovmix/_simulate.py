@@ -27,10 +27,10 @@ Substeps = int | Literal["auto"]
 def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
     notes = []
     # a decimal file such as 0.1 + 0.2 + 0.7 misses 1 by an ulp or two: rescaled, recorded in
-    # Result.normalization, but not worth a note
-    if c.normalization > 8 * np.finfo(float).eps:
+    # Result.cell_sum_deviation, but not worth a note
+    if c.cell_sum_deviation > 8 * np.finfo(float).eps:
         notes.append(
-            f"initial state normalised: cells summed to 1 within {c.normalization:.3g} "
+            f"initial state normalised: cells summed to 1 within {c.cell_sum_deviation:.3g} "
             "and were rescaled"
         )
     n = run.substeps
@@ -42,7 +42,7 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
     assert run.sigma is not None
     sig = run.sigma[:, i]
     return Result(
-        scene=c.name,
+        scene_name=c.name,
         components=c.names,
         steps=steps,
         sigma=sig,
@@ -50,7 +50,7 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
         final_state=run.final[i],
         states=None if run.states is None else run.states[:, i],
         substeps=n,
-        normalization=c.normalization,
+        cell_sum_deviation=c.cell_sum_deviation,
         transition_duration=c.transition_duration,
         time_unit=c.time_unit,
         notes=tuple(notes),

@@ -146,7 +146,7 @@ def _x_of(result: Result, k: int) -> float:
 
 
 def _title(result: Result, what: str) -> str:
-    return f"{result.scene or 'scene'}: {what}"
+    return f"{result.scene_name or 'scene'}: {what}"
 
 
 def _need_states(result: Result, what: str) -> np.ndarray:
