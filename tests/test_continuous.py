@@ -50,11 +50,11 @@ def _no_near_empty(chain, floor=1e-2):
 def test_rhs_is_the_dt_to_zero_limit_of_one_transition(chain):
     """(step(S; d = k h, nu = A h) - S) / h = rhs(S) + O(h): the chain's local error is O(h^2)."""
     S, A, k = chain
-    lift = displaceable(A).astype(float)[:, None]
+    E = displaceable(A).astype(float)[:, None]
     rhs = continuous_rhs(S, A, k)
     errs = []
     for h in (1e-4, 5e-5):
-        S1, _ = step(S[None], A[None] * h, np.full((1, 1, 1), k * h), lift[None])
+        S1, _ = step(S[None], A[None] * h, np.full((1, 1, 1), k * h), E[None])
         errs.append(np.abs((S1[0] - S) / h - rhs).max())
     # the difference is c2 h + c3 h^2 (+ rounding ~1e-16/h, far below the 1e-9 slack): halving h
     # halves it up to a relative c3 h / (4 c2). The slack of 1 % at h = 1e-4 admits |c3/c2| up

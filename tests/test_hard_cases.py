@@ -41,11 +41,11 @@ PAPER_NU = np.array([[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]])
 
 def kernel_run(S0, nu, d, steps):
     """States 0..steps from the bare kernel (no rebalance), shape (steps+1, N, m)."""
-    lift = displaceable(nu).astype(float)[:, None]
+    E = displaceable(nu).astype(float)[:, None]
     out = [np.array(S0, dtype=float)]
     S = out[0]
     for _ in range(steps):
-        S, bad = step(S, nu, np.array([[d]]), lift, check=True)
+        S, bad = step(S, nu, np.array([[d]]), E, check=True)
         assert bad is None, bad
         out.append(S)
     return np.array(out)

@@ -114,8 +114,8 @@ def moving_rates_run(
     seq = rng.integers(64, size=steps + 1)
     out = {}
     for k in range(1, steps + 1):
-        nu, d, lift = pool[seq[k]]
-        S, _ = step(S, nu, d, lift)
+        nu, d, E = pool[seq[k]]
+        S, _ = step(S, nu, d, E)
         if correct:
             S = rebalance(S, totals)
         if k in checkpoints:

@@ -27,13 +27,13 @@ from markovmix.cli import main
 
 def march_to_rest(S, nu, d, tol=1e-14, cap=200_000):
     """March the production kernel until one transition changes the state by < tol."""
-    lift = displaceable(nu).astype(float)[None, :, None]
+    E = displaceable(nu).astype(float)[None, :, None]
     dd = np.full((1, 1, 1), d)
     X = S[None].astype(float)
     for k in range(0, cap, 250):
         for _ in range(250):
-            X, _ = step(X, nu[None], dd, lift)
-        Y, _ = step(X, nu[None], dd, lift)
+            X, _ = step(X, nu[None], dd, E)
+        Y, _ = step(X, nu[None], dd, E)
         if np.abs(Y - X).max() < tol:
             return X[0], k + 250
     raise AssertionError(f"march did not come to rest in {cap} transitions")
@@ -66,15 +66,15 @@ def test_interface_flux_is_the_kernel_transfer(rng):
     S /= S.sum(axis=0)
     nu = np.triu(rng.random((4, 4)), 1) * 0.3
     d = 0.2
-    lift = displaceable(nu).astype(float)[:, None]
-    G = interface_flux(S, nu, d, lift)
+    E = displaceable(nu).astype(float)[:, None]
+    G = interface_flux(S, nu, d, E)
     new = S.copy()
     new[:, :-1] -= G
     new[:, 1:] += G
     np.testing.assert_allclose(
-        new, step(S[None], nu[None], np.full((1, 1, 1), d), lift[None])[0][0], atol=1e-15
+        new, step(S[None], nu[None], np.full((1, 1, 1), d), E[None])[0][0], atol=1e-15
     )
-    g = interface_flux(S, nu, d, lift, stage1=False)
+    g = interface_flux(S, nu, d, E, stage1=False)
     dS = np.zeros_like(S)
     dS[:, :-1] -= g
     dS[:, 1:] += g
@@ -120,10 +120,10 @@ def test_d_zero_gives_the_sorted_layering_that_marching_approaches_slowly():
     assert r.residual == 0.0  # an exact fixed point
     # marching approaches it only algebraically (measured: 0.49, 0.093, 0.024 after
     # 10^2, 10^3, 10^4 transitions for the paper's start): never to 1e-9 in practice
-    lift = displaceable(nu).astype(float)[None, :, None]
+    E = displaceable(nu).astype(float)[None, :, None]
     X, dist = S0[None], []
     for k in range(1, 10_001):
-        X, _ = step(X, nu[None], np.zeros((1, 1, 1)), lift)
+        X, _ = step(X, nu[None], np.zeros((1, 1, 1)), E)
         if k in (100, 1000, 10_000):
             dist.append(np.abs(X[0] - expect).max())
     assert dist[0] > dist[1] > dist[2] > 1e-3
@@ -208,10 +208,10 @@ def test_d_zero_random_scenes_approach_the_sorted_layering(rng):
     target = np.stack([solve_steady_arrays(S[i], nu[i], 0.0).state for i in range(B)])
     for i in range(B):
         np.testing.assert_allclose(target[i], sorted_layering(S[i].sum(axis=1), m))
-    lift = displaceable(nu).astype(float)[..., None]
+    E = displaceable(nu).astype(float)[..., None]
     X, dist = S.copy(), []
     for k in range(1, 10_001):
-        X, _ = step(X, nu, np.zeros((B, 1, 1)), lift)
+        X, _ = step(X, nu, np.zeros((B, 1, 1)), E)
         if k in (100, 1000, 10_000):
             dist.append(np.abs(X - target).max(axis=(1, 2)))
     dist = np.array(dist)

@@ -33,8 +33,8 @@ from markovmix.cli import _main as cli
 
 def kstep(S, nu, d, check=True):
     """One checked kernel step of a single scene."""
-    lift = displaceable(nu).astype(float)[:, None]
-    return step(S, nu, np.array([[d]]), lift, check)
+    E = displaceable(nu).astype(float)[:, None]
+    return step(S, nu, np.array([[d]]), E, check)
 
 
 def pure_cells(n: int, m: int):

@@ -3,7 +3,7 @@
 Derivation. In one transition of duration ``dt`` the chain moves, per component ``a``,
 the net volume (see :mod:`markovmix._kernel`)
 
-    G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] lift[a] w[a, j+1] / W[j+1]
+    G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] E[a] w[a, j+1] / W[j+1]
 
 down across interface ``j`` (between cells ``j`` and ``j+1``), with
 ``v[a, j] = sum_{b>a} nu[a, b] S[b, j+1]``, ``F[j] = sum_a v[a, j] S[a, j]``,
@@ -18,7 +18,7 @@ Then ``G = O(dt)`` and the stage-1 content is ``w = S + O(dt)``; since ``w`` ent
 ``G`` only multiplied by ``F = O(dt)``, replacing ``w`` by ``S`` changes ``G`` by
 ``O(dt^2)``. Dividing by ``dt`` and letting ``dt -> 0`` gives the interface rates
 
-    g[a, j] = k (S[a, j] - S[a, j+1]) + a_[a, j] S[a, j] - f[j] lift[a] S[a, j+1] / Sigma_E[j+1]
+    g[a, j] = k (S[a, j] - S[a, j+1]) + a_[a, j] S[a, j] - f[j] E[a] S[a, j+1] / Sigma_E[j+1]
 
     a_[a, j] = sum_{b>a} A[a, b] S[b, j+1],   f[j] = sum_a a_[a, j] S[a, j],
     Sigma_E[j+1] = sum_{b in E} S[b, j+1]      (the fill term is 0 where Sigma_E = 0)
@@ -122,7 +122,7 @@ def interface_rate(
     S: np.ndarray,
     nu_rate: np.ndarray,
     d_rate: Any,
-    lift: np.ndarray,
+    E: np.ndarray,
     rule: str = "proportional",
     scheme: str = "upwind",
 ) -> np.ndarray:
@@ -138,14 +138,14 @@ def interface_rate(
     array (..., N, m-1)
     """
     faces = muscl_faces(S) if check_scheme(scheme) == "muscl" and S.shape[-1] > 2 else None
-    return interface_flux(S, nu_rate, d_rate, lift, stage1=False, rule=rule, faces=faces)
+    return interface_flux(S, nu_rate, d_rate, E, stage1=False, rule=rule, faces=faces)
 
 
 def continuous_rhs(
     S: np.ndarray,
     nu_rate: np.ndarray,
     d_rate: float | np.ndarray,
-    lift: np.ndarray | None = None,
+    E: np.ndarray | None = None,
     *,
     rule: str = "proportional",
     scheme: str = "upwind",
@@ -158,7 +158,7 @@ def continuous_rhs(
     S : array (..., N, m)
     nu_rate : array (..., N, N), ``A = V/dx`` (1/time), strictly upper
     d_rate : float or array broadcastable to (..., 1, 1), ``k = D/dx^2`` (1/time)
-    lift : array (..., N, 1) of 0/1, the displaceable components; default from ``nu_rate``
+    E : array (..., N, 1) of 0/1, the displaceable components; default from ``nu_rate``
     rule : "proportional" (the paper's) or "pairwise"
     scheme : "upwind" (the chain's limit) or "muscl" (second order)
 
@@ -168,11 +168,11 @@ def continuous_rhs(
     """
     S = np.asarray(S, dtype=float)
     nu_rate = np.asarray(nu_rate, dtype=float)
-    if lift is None:
-        lift = displaceable(nu_rate).astype(float)[..., None]
+    if E is None:
+        E = displaceable(nu_rate).astype(float)[..., None]
     if S.shape[-1] < 2:
         return np.zeros_like(S)
-    return apply_flux(np.zeros_like(S), interface_rate(S, nu_rate, d_rate, lift, rule, scheme))
+    return apply_flux(np.zeros_like(S), interface_rate(S, nu_rate, d_rate, E, rule, scheme))
 
 
 def jacobian_sparsity(n: int, m: int, reach: int = 1) -> sparse.csr_matrix:
@@ -241,11 +241,11 @@ def integrate(
     if t_eval.ndim != 1 or t_eval.size == 0 or t_eval[0] < 0 or np.any(np.diff(t_eval) < 0):
         raise MarkovmixError("t_eval must be a non-empty increasing sequence of times >= 0")
     nu_rate = np.asarray(nu_rate, dtype=float)
-    lift = displaceable(nu_rate).astype(float)[:, None]
+    E = displaceable(nu_rate).astype(float)[:, None]
 
     def fun(t: float, y: np.ndarray) -> np.ndarray:
         Y = y.reshape(m, n, -1)  # vectorized: y is (n m, k)
-        dS = continuous_rhs(Y.transpose(2, 1, 0), nu_rate, d_rate, lift, rule=rule, scheme=scheme)
+        dS = continuous_rhs(Y.transpose(2, 1, 0), nu_rate, d_rate, E, rule=rule, scheme=scheme)
         return dS.transpose(2, 1, 0).reshape(y.shape)
 
     kw: dict[str, Any] = {}

@@ -3,7 +3,7 @@
 Everything here is a pure function of numpy arrays with a leading batch shape
 ``...``: state ``S`` is ``(..., N, m)`` (components by cells from the top),
 rates ``nu`` are ``(..., N, N)`` (strictly upper triangular), the dispersion
-``d`` is ``(..., 1, 1)`` and the displaceable mask ``lift`` is ``(..., N, 1)``.
+``d`` is ``(..., 1, 1)`` and the displaceable mask ``E`` is ``(..., N, 1)``.
 No m x m matrix is formed; a transition costs O(N^2 m) per scene.
 
 The rule (see docs/model.md). Across interface ``j`` (between cells ``j`` and
@@ -19,7 +19,7 @@ down across ``j``. Cell ``j`` is then short of ``F[j] = sum_a v[a, j] S[a, j]``
 and stage 2 lifts exactly that volume from ``j+1``, split over the
 displaceable components ``E`` in proportion to their stage-1 content there:
 
-    G[a, j] = G1[a, j] - F[j] * lift[a] S1[a, j+1] / sum_{b in E} S1[b, j+1]   (3)
+    G[a, j] = G1[a, j] - F[j] * E[a] S1[a, j+1] / sum_{b in E} S1[b, j+1]   (3)
 
 The new state is ``S - G`` at the upper cell and ``S + G`` at the lower one:
 a flux form, so each component's volume is conserved to rounding.
@@ -195,7 +195,7 @@ def _flux(
     S: np.ndarray,
     nu: np.ndarray,
     d: Any,
-    lift: np.ndarray,
+    E: np.ndarray,
     stage1: bool,
     faces: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -213,9 +213,9 @@ def _flux(
         w = lower.copy()
         w[..., :-1] -= G[..., 1:]
         w += G
-        w *= lift
+        w *= E
     else:
-        w = lift * fl
+        w = E * fl
     supply = w.sum(axis=-2, keepdims=True)
     # supply == 0 implies flux == 0 inside the validity region (nothing coarser to sink into)
     pos = supply.real > 0 if np.iscomplexobj(supply) else supply > 0
@@ -243,7 +243,7 @@ def interface_flux(
     S: np.ndarray,
     nu: np.ndarray,
     d: Any,
-    lift: np.ndarray,
+    E: np.ndarray,
     stage1: bool = True,
     rule: str = "proportional",
     faces: tuple[np.ndarray, np.ndarray] | None = None,
@@ -252,7 +252,7 @@ def interface_flux(
 
     The one formula of the model, eqs. (1)-(3) of this module:
 
-        G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] lift[a] w[a, j+1] / W[j+1]
+        G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] E[a] w[a, j+1] / W[j+1]
 
     with ``w`` the stage-1 content ``S1`` (``stage1=True``, the chain) or the state itself
     (``stage1=False``: with ``nu``, ``d`` rates per unit time, the interface rate ``g`` of
@@ -262,7 +262,7 @@ def interface_flux(
     derivatives).
 
     With ``rule="pairwise"`` it is eq. (4), one stage, the same formula for the chain and
-    the continuous-time limit (``stage1`` and ``lift`` are not used).
+    the continuous-time limit (``stage1`` and ``E`` are not used).
 
     ``faces = (upper, lower)``, each ``(..., N, m-1)``: the states just above and just
     below every interface, used in the segregation terms (``v``, ``F``, ``w``) in place of
@@ -274,7 +274,7 @@ def interface_flux(
     Parameters
     ----------
     S : array (..., N, m); nu : array (..., N, N); d : float or array (..., 1, 1);
-    lift : array (..., N, 1) of 0/1 floats (:func:`displaceable`)
+    E : array (..., N, 1) of 0/1 floats (:func:`displaceable`)
     rule : "proportional" (eqs. (1)-(3), the paper's) or "pairwise" (eq. (4))
 
     Returns
@@ -286,7 +286,7 @@ def interface_flux(
     if rule == "pairwise":
         return _pairwise_flux(S[..., :-1], S[..., 1:], nu, d, faces)[0]
     check_rule(rule)
-    return _flux(S, nu, d, lift, stage1, faces)[0]
+    return _flux(S, nu, d, E, stage1, faces)[0]
 
 
 def apply_flux(S: np.ndarray, G: np.ndarray) -> np.ndarray:
@@ -301,7 +301,7 @@ def step(
     S: np.ndarray,
     nu: np.ndarray,
     d: np.ndarray,
-    lift: np.ndarray,
+    E: np.ndarray,
     check: bool = False,
     rule: str = "proportional",
 ) -> tuple[np.ndarray, Violation | None]:
@@ -313,7 +313,7 @@ def step(
     S : array (..., N, m), every cell full
     nu : array (..., N, N)
     d : array (..., 1, 1)
-    lift : array (..., N, 1) of 0/1 floats (:func:`displaceable`)
+    E : array (..., N, 1) of 0/1 floats (:func:`displaceable`)
     check : bool
         Also check that every stay probability ``P_a[j, j]`` is ``>= 0`` and
         that the cell below holds enough displaceable volume for the fill. Only
@@ -331,7 +331,7 @@ def step(
         violation = _check_pairwise(S, v, u, d) if check else None
         return apply_flux(S, G), violation
     check_rule(rule)
-    G, v, flux, supply, w = _flux(S, nu, d, lift, stage1=True)
+    G, v, flux, supply, w = _flux(S, nu, d, E, stage1=True)
     violation = _check(S, v, d, flux, supply, w) if check else None
     return apply_flux(S, G), violation
 

@@ -5,7 +5,7 @@ transfer across every interface vanishes: ``step`` adds ``G[a, j-1] - G[a, j]`` 
 ``j`` with no flux through the ends, so ``step(S) = S`` means ``G`` is constant in ``j``
 and hence zero. With
 
-    G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] lift[a] w[a, j+1] / W[j+1]
+    G[a, j] = d (S[a, j] - S[a, j+1]) + v[a, j] S[a, j] - F[j] E[a] w[a, j+1] / W[j+1]
 
 (:mod:`markovmix._kernel`: ``v = nu S[:, j+1]``, ``F = sum_a v S[:, j]``, ``w`` the
 stage-1 content), the steady state solves
@@ -207,7 +207,7 @@ def _residual_of(
     S: np.ndarray,
     nu: np.ndarray,
     d: float,
-    lift: np.ndarray,
+    E: np.ndarray,
     model: str,
     rule: str = "proportional",
     scheme: str = "upwind",
@@ -215,20 +215,20 @@ def _residual_of(
     if S.shape[1] < 2:
         return 0.0
     if model == "chain":
-        S1, _ = step(S[None], nu[None], np.full((1, 1, 1), d), lift[None], rule=rule)
+        S1, _ = step(S[None], nu[None], np.full((1, 1, 1), d), E[None], rule=rule)
         return float(np.abs(S1[0] - S).max())
-    dS = apply_flux(np.zeros_like(S), _flux_of(S, nu, d, lift, model, rule, scheme))
+    dS = apply_flux(np.zeros_like(S), _flux_of(S, nu, d, E, model, rule, scheme))
     scale = max(d, float(nu.max()), 1e-300)
     return float(np.abs(dS).max() / scale)
 
 
 def _flux_of(
-    S: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str, rule: str, scheme: str
+    S: np.ndarray, nu: np.ndarray, d: float, E: np.ndarray, model: str, rule: str, scheme: str
 ) -> np.ndarray:
     """``G`` whose zero is the steady state: the chain's transfer or the continuous rate."""
     if model == "chain":
-        return interface_flux(S, nu, d, lift, True, rule)
-    return interface_rate(S, nu, d, lift, rule, scheme)
+        return interface_flux(S, nu, d, E, True, rule)
+    return interface_rate(S, nu, d, E, rule, scheme)
 
 
 def solve_steady_arrays(
@@ -254,11 +254,11 @@ def solve_steady_arrays(
     _check_scheme(scheme, model)
     S0 = np.asarray(S0, dtype=float)
     nu = np.asarray(nu, dtype=float)
-    lift = displaceable(nu).astype(float)[:, None]
-    known = _without_newton(S0, nu, d, lift, model, rule, scheme)
+    E = displaceable(nu).astype(float)[:, None]
+    known = _without_newton(S0, nu, d, E, model, rule, scheme)
     if known is not None:
         return known
-    p = _Reduced(S0.sum(axis=1), nu, d, lift, model, rule, scheme, S0.shape[1])
+    p = _Reduced(S0.sum(axis=1), nu, d, E, model, rule, scheme, S0.shape[1])
     S, marched, budget = S0.copy(), 0, warmup
     # warm-up march: the chain itself, or for the continuous model the chain with the
     # largest valid transition duration (a first-order method for the same ODE)
@@ -275,7 +275,7 @@ def solve_steady_arrays(
             if Sx.min() >= -1e-12:
                 Sx = np.clip(Sx, 0.0, None)
                 Sx /= Sx.sum(axis=0)
-                residual = _residual_of(Sx, nu, d, lift, model, rule, scheme)
+                residual = _residual_of(Sx, nu, d, E, model, rule, scheme)
                 return SteadyResult(Sx, residual, it, marched, "newton", model)
         budget = max(4 * budget, 200)  # a root outside [0, 1] or no convergence: march on
     raise SteadyStateError(
@@ -285,7 +285,7 @@ def solve_steady_arrays(
 
 
 def _without_newton(
-    S0: np.ndarray, nu: np.ndarray, d: float, lift: np.ndarray, model: str, rule: str, scheme: str
+    S0: np.ndarray, nu: np.ndarray, d: float, E: np.ndarray, model: str, rule: str, scheme: str
 ) -> SteadyResult | None:
     """The steady states known without solving: one cell or one present component (the
     state itself), and ``d = 0`` (the components sorted into layers, when every present
@@ -295,7 +295,7 @@ def _without_newton(
     present = np.flatnonzero(totals > 0)
     if m == 1 or present.size <= 1:
         return SteadyResult(
-            S0.copy(), _residual_of(S0, nu, d, lift, model, rule, scheme), 0, 0, "trivial", model
+            S0.copy(), _residual_of(S0, nu, d, E, model, rule, scheme), 0, 0, "trivial", model
         )
     if d != 0:
         return None
@@ -315,7 +315,7 @@ def _without_newton(
             "steps)"
         )
     S = sorted_layering(totals, m)
-    residual = _residual_of(S, nu, d, lift, model, rule, scheme)
+    residual = _residual_of(S, nu, d, E, model, rule, scheme)
     return SteadyResult(S, residual, 0, 0, "sorted layering (d = 0)", model)
 
 
@@ -334,7 +334,7 @@ class _Reduced:
         totals: np.ndarray,
         nu: np.ndarray,
         d: float,
-        lift: np.ndarray,
+        E: np.ndarray,
         model: str,
         rule: str,
         scheme: str,
@@ -343,7 +343,7 @@ class _Reduced:
         present = np.flatnonzero(totals > 0)
         self.e = int(present[np.argmax(totals[present])])
         self.free = np.array([a for a in present if a != self.e])
-        self.totals, self.nu, self.d, self.lift = totals, nu, d, lift
+        self.totals, self.nu, self.d, self.E = totals, nu, d, E
         self.model, self.rule, self.scheme = model, rule, scheme
         self.n, self.m, self.k = totals.size, m, self.free.size
         self.scale = max(d, float(nu.max()))
@@ -364,7 +364,7 @@ class _Reduced:
         return S
 
     def _flux(self, S: np.ndarray) -> np.ndarray:
-        return _flux_of(S, self.nu, self.d, self.lift, self.model, self.rule, self.scheme)
+        return _flux_of(S, self.nu, self.d, self.E, self.model, self.rule, self.scheme)
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         G = self._flux(self.full(x))[self.free] / self.scale
