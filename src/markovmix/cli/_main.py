@@ -463,6 +463,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         raise MarkovmixError(
             f"--output {out}: cannot write ({exc.strerror or exc}); nothing was written"
         ) from None
+    return _report(args, result, q, written)
+
+
+def _report(args: argparse.Namespace, result: Result, q: Quality, written: list[Any]) -> int:
+    """The summary of ``run`` and ``plot`` and the files they wrote (none with --quiet)."""
     if not args.quiet:
         print(result.summary(q))
         for path in written:
@@ -529,11 +534,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         raise MarkovmixError(
             f"--output-dir {out}: cannot write the figures ({exc.strerror or exc})"
         ) from None
-    if not args.quiet:
-        print(result.summary(q))
-        for path in written:
-            print(f"wrote {path}")
-    return 0
+    return _report(args, result, q, written)
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
