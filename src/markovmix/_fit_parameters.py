@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
@@ -18,6 +19,8 @@ from markovmix._spec import Scene
 
 #: Default bounds of the free parameters (the spec's own ranges).
 DEFAULT_BOUNDS = {"dispersion": (0.0, 0.5), "segregation_rates": (0.0, 1.0)}
+
+T = TypeVar("T")
 
 #: A rate's name, ``segregation_rates[a][b]``; the groups are its two indices or names.
 RATE_NAME = re.compile(r"^segregation_rates\[\s*([^\]]+?)\s*\]\[\s*([^\]]+?)\s*\]$")
@@ -41,10 +44,6 @@ class Parameter:
 
     def value(self, scene: Scene) -> float:
         return float(scene.segregation_rates[self.a][self.b] if self.is_rate else scene.dispersion)
-
-
-def _rate(a: int, b: int) -> Parameter:
-    return Parameter(f"segregation_rates[{a}][{b}]", a, b)
 
 
 def component_index(tok: str, whole: str, names: Sequence[str]) -> int:
@@ -80,46 +79,73 @@ def resolve_free(scene: Scene, free: Sequence[str]) -> list[Parameter]:
     but note that the model jumps where a rate into a component leaves 0, see
     docs/model.md).
     """
+    return resolve_entries(
+        free,
+        scalar="dispersion",
+        matrix="segregation_rates",
+        values=scene.segregation_rates,
+        names=scene.component_names,
+        make=lambda name, a, b: Parameter(name, a, b),
+        what=("rate", "rates"),
+        unknown=lambda raw: (
+            f"unknown free parameter {raw!r}; use 'dispersion', 'segregation_rates' "
+            "(all non-zero rates) or one entry such as 'segregation_rates[0][1]'"
+        ),
+    )
+
+
+def resolve_entries(
+    free: Sequence[str] | str,
+    *,
+    scalar: str,
+    matrix: str,
+    values: Sequence[Sequence[float]],
+    names: Sequence[str],
+    make: Callable[[str, int, int], T],
+    what: tuple[str, str],
+    unknown: Callable[[str], str],
+) -> list[T]:
+    """The free parameters named by ``free``, in order, without repeats, for a scene with
+    one scalar (``scalar``) and one segregation matrix (``matrix``, entries ``values``):
+    ``scalar``; ``matrix`` (every entry ``a < b`` that is non-zero); or one entry
+    ``matrix[a][b]`` by index or component name. ``make(name, a, b)`` builds a parameter
+    (``a = b = -1`` for the scalar); ``what`` names an entry (singular, plural) in messages
+    and ``unknown(raw)`` is the message for any other name.
+    """
     if isinstance(free, str):
         free = [free]
-    names = scene.component_names
-    n = scene.n_components
-    out: list[Parameter] = []
-
+    n = len(names)
+    entry = re.compile(rf"^{matrix}\[\s*([^\]]+?)\s*\]\[\s*([^\]]+?)\s*\]$")
+    out: list[T] = []
     for raw in free:
         name = raw.strip()
-        if name == "dispersion":
-            new = [Parameter("dispersion")]
-        elif name == "segregation_rates":
+        if name == scalar:
+            new = [make(name, -1, -1)]
+        elif name == matrix:
             new = [
-                _rate(a, b)
+                make(f"{matrix}[{a}][{b}]", a, b)
                 for a in range(n)
                 for b in range(a + 1, n)
-                if scene.segregation_rates[a][b] != 0
+                if values[a][b] != 0
             ]
             if not new:
                 raise FitError(
-                    "free parameter 'segregation_rates': the scene has no non-zero rate; "
-                    "name the entries to free, e.g. segregation_rates[0][1]"
+                    f"free parameter {matrix!r}: the scene has no non-zero {what[0]}; "
+                    f"name the entries to free, e.g. {matrix}[0][1]"
                 )
         else:
-            mt = RATE_NAME.match(name)
+            mt = entry.match(name)
             if not mt:
-                raise FitError(
-                    f"unknown free parameter {raw!r}; use 'dispersion', 'segregation_rates' "
-                    "(all non-zero rates) or one entry such as 'segregation_rates[0][1]'"
-                )
-            a, b = (
-                component_index(mt.group(1), raw, names),
-                component_index(mt.group(2), raw, names),
-            )
+                raise FitError(unknown(raw))
+            a = component_index(mt.group(1), raw, names)
+            b = component_index(mt.group(2), raw, names)
             if a >= b:
                 raise FitError(
-                    f"free parameter {raw!r}: only entries above the diagonal (a < b) are rates; "
-                    f"'{names[a]}' into '{names[b]}' is not one (list components from the one "
-                    "that sinks most)"
+                    f"free parameter {raw!r}: only entries above the diagonal (a < b) are "
+                    f"{what[1]}; '{names[a]}' into '{names[b]}' is not one (list components "
+                    "from the one that sinks most)"
                 )
-            new = [_rate(a, b)]
+            new = [make(f"{matrix}[{a}][{b}]", a, b)]
         out.extend(p for p in new if p not in out)
     return out
 

@@ -42,7 +42,6 @@ Uncertainties:
 from __future__ import annotations
 
 import math
-import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -57,7 +56,7 @@ from markovmix._data import DepthMeasurements
 from markovmix._engine import Observe, march
 from markovmix._errors import FitError
 from markovmix._fit_model import profiles
-from markovmix._fit_parameters import component_index
+from markovmix._fit_parameters import resolve_entries
 from markovmix._kernel import validity_bound
 from markovmix._observables import sigma, sigma_mixture
 from markovmix._physical import PhysicalScene, PhysicalSceneError
@@ -82,7 +81,6 @@ SIGMA_BYTES = 50_000_000
 #: Parameter sets drawn for the optimum time's interval (per model).
 N_SAMPLES = {"chain": 400, "continuous": 60}
 
-_VEL = re.compile(r"^segregation_velocities\[\s*([^\]]+?)\s*\]\[\s*([^\]]+?)\s*\]$")
 
 
 @dataclass(frozen=True)
@@ -115,51 +113,27 @@ def resolve_physical_free(scene: PhysicalScene, free: Sequence[str]) -> list[Phy
     Accepted: ``dispersion_coefficient``; ``segregation_velocities`` (every non-zero
     entry ``a < b``); ``segregation_velocities[a][b]`` by index or component name.
     """
-    if isinstance(free, str):
-        free = [free]
-    names, n = scene.component_names, scene.n_components
-    out: list[PhysParameter] = []
 
-    for raw in free:
+    def unknown(raw: str) -> str:
         name = raw.strip()
-        if name == "dispersion_coefficient":
-            new = [PhysParameter(name)]
-        elif name == "segregation_velocities":
-            new = [
-                PhysParameter(f"segregation_velocities[{a}][{b}]", a, b)
-                for a in range(n)
-                for b in range(a + 1, n)
-                if scene.segregation_velocities[a][b] != 0
-            ]
-            if not new:
-                raise FitError(
-                    "free parameter 'segregation_velocities': the scene has no "
-                    "non-zero velocity; name the entries, e.g. "
-                    "segregation_velocities[0][1]"
-                )
-        else:
-            mt = _VEL.match(name)
-            if not mt:
-                chain = name == "dispersion" or name.startswith("segregation_rates")
-                raise FitError(
-                    f"unknown free parameter {raw!r} for a physical scene; use "
-                    "'dispersion_coefficient', 'segregation_velocities' (all non-zero) or one "
-                    "entry such as 'segregation_velocities[0][2]'"
-                    + (" (the chain's dispersion and rates follow from these)" if chain else "")
-                )
-            a, b = (
-                component_index(mt.group(1), raw, names),
-                component_index(mt.group(2), raw, names),
-            )
-            if a >= b:
-                raise FitError(
-                    f"free parameter {raw!r}: only entries above the diagonal "
-                    "(a < b) are velocities; list components from the one that "
-                    "sinks most"
-                )
-            new = [PhysParameter(f"segregation_velocities[{a}][{b}]", a, b)]
-        out.extend(p for p in new if p not in out)
-    return out
+        chain = name == "dispersion" or name.startswith("segregation_rates")
+        return (
+            f"unknown free parameter {raw!r} for a physical scene; use "
+            "'dispersion_coefficient', 'segregation_velocities' (all non-zero) or one "
+            "entry such as 'segregation_velocities[0][2]'"
+            + (" (the chain's dispersion and rates follow from these)" if chain else "")
+        )
+
+    return resolve_entries(
+        free,
+        scalar="dispersion_coefficient",
+        matrix="segregation_velocities",
+        values=scene.segregation_velocities,
+        names=scene.component_names,
+        make=lambda name, a, b: PhysParameter(name, a, b),
+        what=("velocity", "velocities"),
+        unknown=unknown,
+    )
 
 
 def _physical_bounds(
