@@ -55,7 +55,7 @@ from markovmix._continuous import integrate
 from markovmix._data import DepthMeasurements
 from markovmix._engine import Observe, march
 from markovmix._errors import FitError
-from markovmix._fit_model import profiles
+from markovmix._fit_model import linear_covariance, profiles
 from markovmix._fit_parameters import resolve_entries
 from markovmix._kernel import validity_bound
 from markovmix._observables import sigma, sigma_mixture
@@ -786,22 +786,12 @@ def fit_physical(
     ss = float(r @ r)
     dof = n - p
     s2 = 1.0 if weighted else (ss / dof if dof > 0 else math.inf)
-    J = gm.jacobian(x)
-    _, sv, Vt = np.linalg.svd(J, full_matrices=False)
-    tol = np.finfo(float).eps * max(J.shape) * (sv[0] if sv.size else 0.0)
-    if sv.size == p and sv[-1] > tol and math.isfinite(s2):
-        cov = (Vt.T / sv**2) @ Vt * s2
-        se = np.sqrt(np.diag(cov))
-        corr = cov / np.outer(se, se)
-    else:
-        cov = np.full((p, p), np.inf)
-        se = np.full(p, np.inf)
-        corr = np.full((p, p), np.nan)
+    cov, se, corr, determined = linear_covariance(gm.jacobian(x), s2)
+    if not determined:
         notes.append(
             "the Jacobian is rank deficient: these data do not determine every free "
             "parameter (standard errors are infinite)"
         )
-    np.fill_diagonal(corr, 1.0)
     span = hi - lo
     at = tuple(
         params[i].name
