@@ -24,6 +24,7 @@ from markovmix.physfit import (
     common_spacing,
     fit_physical,
     layer_weights,
+    parameter_draws,
     smooth_minimum,
     synthesize_physical,
 )
@@ -236,6 +237,58 @@ def test_optimum_time_interval_contains_the_truths_optimum():
     t_true = smooth_minimum(t, s[0])
     a, b = r.optimum_time["interval"]
     assert a < t_true < b
+
+
+def test_parameter_draws_have_the_normal_quantiles_in_every_direction():
+    # a covariance as correlated as the fitted D and V (-0.70): the percentile interval of
+    # every projection u.x must be +-1.96 sd(u.x); independent draws (400) miss by about
+    # 5 % (sd over seeds), and with the fit's fixed seed that miss is the same in every fit
+    cov = np.array([[0.073**2, -0.7 * 0.073 * 0.022], [-0.7 * 0.073 * 0.022, 0.022**2]])
+    x = np.array([1.2, 2.0])
+    Y = parameter_draws(x, cov, 512, seed=0)
+    L = np.linalg.cholesky(cov)
+    for a in np.linspace(0, np.pi, 12, endpoint=False):
+        u = np.linalg.solve(L.T, [np.cos(a), np.sin(a)])  # all directions in whitened space
+        lo, hi = np.percentile((Y - x) @ u, [2.5, 97.5], method="hazen")
+        # measured over 50 scrambling seeds: sd 1.2 %, worst 4 %; seed 0 within 2.5 %
+        assert (hi - lo) / (2 * 1.959964 * np.sqrt(u @ cov @ u)) == pytest.approx(1, abs=0.025)
+    np.testing.assert_allclose(np.cov(Y.T), cov, rtol=0.05)
+
+
+@pytest.mark.parametrize("with_sd", [True, False])
+def test_one_parameter_optimum_interval_is_the_image_of_the_linear_interval(with_sd):
+    # with one free parameter the optimum time is a monotone function of it, so the
+    # percentiles of t_opt(D) over N(D_hat, se^2) are t_opt at D_hat -+ 1.96 se, and without
+    # sd (24 points, 23 dof) at D_hat -+ t_23 se: the linearised interval's ends, mapped
+    truth = bed()
+    data = synthesize_physical(
+        truth,
+        [0.5, 1.0, 2.0, 4.0],
+        [(0, 2), (2, 5), (5, 10)],
+        sd=0.06,
+        rng=np.random.default_rng(8),
+        with_sd=with_sd,
+    )
+    r = fit_physical(
+        [(start_of(truth, velocity=False), data)], ["dispersion_coefficient"], intervals=False
+    )
+    e = Experiment(
+        truth,
+        data,
+        [PhysParameter("dispersion_coefficient")],
+        m=10,
+        model="chain",
+        corner=(4 * 0.6, np.array(truth.segregation_velocities)),
+    )
+    la, lb = r.linear_intervals["dispersion_coefficient"]
+    t, s = e.sigma_curve(np.array([[lb], [la]]), truth.duration)  # t_opt falls with D
+    image = [smooth_minimum(t, s[0]), smooth_minimum(t, s[1])]
+    a, b = r.optimum_time["interval"]
+    # 512 stratified draws put a quantile within half a stratum (0.5 / 512) of its place,
+    # 0.017 sd at the 2.5 % point (0.9 % of the half-width; measured 1.2 % and 0.5 %);
+    # 400 independent draws missed by 6 % here, and normal quantiles without sd by 10 %
+    half = (image[1] - image[0]) / 2
+    assert abs(a - image[0]) < 0.02 * half and abs(b - image[1]) < 0.02 * half
 
 
 def test_more_cells_than_photographed_layers():

@@ -36,7 +36,10 @@ Uncertainties:
 - the optimum mixing time (the minimum of the whole-mixture sigma of the first
   experiment's scene, refined by :func:`smooth_minimum`) at the fitted
   values, and its 95 % interval from the 2.5 and 97.5 percentiles over parameter sets
-  drawn from ``N(x_hat, cov)`` (kept inside the box).
+  spread as ``N(x_hat, c^2 cov)`` (quasi-random, :func:`parameter_draws`; kept inside
+  the box), ``c = 1`` with ``sd`` and ``c = t_{n-p}(0.975) / z(0.975)`` without, so that
+  where the optimum time is linear in the parameters the interval is
+  ``t_hat +- c z se(t_hat)``, as the linearised intervals are.
 """
 
 from __future__ import annotations
@@ -78,7 +81,7 @@ MAX_FIT_STEPS = 1_000_000
 #: Largest sigma history one batch of the optimum-time sampling may hold (bytes).
 SIGMA_BYTES = 50_000_000
 #: Parameter sets drawn for the optimum time's interval (per model).
-N_SAMPLES = {"chain": 400, "continuous": 60}
+N_SAMPLES = {"chain": 512, "continuous": 64}
 
 _VEL = re.compile(r"^segregation_velocities\[\s*([^\]]+?)\s*\]\[\s*([^\]]+?)\s*\]$")
 
@@ -863,8 +866,20 @@ def fit_physical(
     else:
         prof = {k: (math.nan, math.nan) for k in linear}
     n_draw = N_SAMPLES[model] if n_samples is None else int(n_samples)
+    # without sd the linear intervals take Student's t; the sampled one must agree with them
+    q = stats.norm.ppf(0.5 + LEVEL / 2)
+    widen = 1.0 if weighted else float(z / q)
     optimum = _optimum_time(
-        gm.experiments[0], x, cov, lo, hi, first.duration, n_draw >= 2, n_draw, seed, notes
+        gm.experiments[0],
+        x,
+        cov * widen**2,
+        lo,
+        hi,
+        first.duration,
+        n_draw >= 2,
+        n_draw,
+        seed,
+        notes,
     )
     scenes = tuple(_fitted_scene(sc, e, params, x, notes) for (sc, _), e in zip(experiments, exps))
     per = []
@@ -990,6 +1005,28 @@ def smooth_minimum(t: np.ndarray, y: np.ndarray) -> float:
     return min(cand, key=lambda r: float(cs(r)))
 
 
+def parameter_draws(x: np.ndarray, cov: np.ndarray, n: int, seed: int) -> np.ndarray:
+    """``n`` parameter sets spread as ``N(x, cov)``: ``x + L z`` with ``L L^T = cov`` and
+    ``z`` a scrambled Sobol sequence mapped through the normal quantile function.
+
+    Independent draws put a sampling error of about 5 % (400 draws) into the width of a
+    95 % percentile interval, and with a fixed seed that error is the same in every fit,
+    so it does not average out over fits: the intervals come out systematically too
+    narrow or too wide. The quasi-random points fill each direction's quantiles evenly
+    (width within about 1 % at 512 points).
+    """
+    from scipy.stats import qmc
+
+    p = x.size
+    w, U = np.linalg.eigh(0.5 * (cov + cov.T))  # cov may be singular: no Cholesky
+    root = U * np.sqrt(np.clip(w, 0.0, None))
+    engine = qmc.Sobol(p, scramble=True, seed=seed)
+    m = max(1, math.ceil(math.log2(max(n, 2))))
+    u = engine.random_base2(m)[:n]
+    z = stats.norm.ppf(np.clip(u, 1e-12, 1 - 1e-12))
+    return x + z @ root.T
+
+
 def _optimum_time(
     e: Experiment,
     x: np.ndarray,
@@ -1002,14 +1039,21 @@ def _optimum_time(
     seed: int,
     notes: list[str],
 ) -> dict[str, Any]:
-    """The optimum mixing time at ``x`` and its 95 % interval over ``N(x, cov)`` samples."""
+    """The optimum mixing time at ``x`` and its 95 % interval over ``N(x, cov)``.
+
+    The interval is ``[Q(0.025), Q(0.975)]`` of ``t_opt(x_k)`` over the parameter sets
+    :func:`parameter_draws` gives that fall inside the box, ``Q`` the empirical quantile
+    at plotting positions ``(i - 1/2) / n`` (the centre of the share ``1/n`` each
+    quasi-random point stands for; linear interpolation between order statistics
+    narrows a 95 % interval by about 1 %).
+    """
     t, sig = e.sigma_curve(x[None], duration)
     value = smooth_minimum(t, sig[0])
     out: dict[str, Any] = {
         "value": float(value),
         "interval": [math.nan, math.nan],
         "method": f"2.5..97.5 percentiles over {n_samples} parameter sets "
-        "drawn from N(fit, covariance)",
+        "spread as N(fit, covariance) (quasi-random)",
     }
     if value >= t[-1]:
         notes.append(
@@ -1020,22 +1064,19 @@ def _optimum_time(
     if not with_interval or n_samples < 2 or not np.all(np.isfinite(cov)):
         out["method"] = "not computed"
         return out
-    rng = np.random.default_rng(seed)
-    keep: list[np.ndarray] = []
-    for _ in range(20):
-        Y = rng.multivariate_normal(x, cov, size=n_samples, method="svd")
-        keep.extend(Y[np.all((Y >= lo) & (Y <= hi), axis=1)])
-        if len(keep) >= n_samples:
+    for k in range(6):  # draw more where the box cuts the distribution, as far as 32 n
+        Y = parameter_draws(x, cov, n_samples * 2**k, seed)
+        Y = Y[np.all((Y >= lo) & (Y <= hi), axis=1)][:n_samples]
+        if len(Y) == n_samples:
             break
-    if len(keep) < n_samples:
+    if len(Y) < n_samples:
         notes.append(
-            f"only {len(keep)} of the drawn parameter sets fall inside the box; the "
+            f"only {len(Y)} of the {n_samples} parameter sets fall inside the box; the "
             "optimum time's interval uses those"
         )
-    if len(keep) < 2:
+    if len(Y) < 2:
         out["method"] = "not computed (samples outside the box)"
         return out
-    Y = np.array(keep[:n_samples])
     # in batches, so that the sigma history (steps x batch x N) stays small
     per = max(1, int(SIGMA_BYTES // (8 * t.size * max(1, e.S0.shape[0]))))
     topt = np.concatenate(
@@ -1044,7 +1085,7 @@ def _optimum_time(
             for i in range(0, len(Y), per)
         ]
     )
-    a, b = np.percentile(topt, [100 * (1 - LEVEL) / 2, 100 * (1 + LEVEL) / 2])
+    a, b = np.percentile(topt, [100 * (1 - LEVEL) / 2, 100 * (1 + LEVEL) / 2], method="hazen")
     out["interval"] = [float(a), float(b)]
     return out
 
