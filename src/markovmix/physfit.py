@@ -881,6 +881,8 @@ def fit_physical(
         seed,
         notes,
     )
+    if widen != 1.0 and optimum["method"].startswith("2.5"):
+        optimum["method"] += f" x (t_{dof} / z)^2 = {widen**2:.4f}"
     scenes = tuple(_fitted_scene(sc, e, params, x, notes) for (sc, _), e in zip(experiments, exps))
     per = []
     start = 0
@@ -1052,8 +1054,8 @@ def _optimum_time(
     out: dict[str, Any] = {
         "value": float(value),
         "interval": [math.nan, math.nan],
-        "method": f"2.5..97.5 percentiles over {n_samples} parameter sets "
-        "spread as N(fit, covariance) (quasi-random)",
+        "method": f"2.5..97.5 percentiles over {n_samples} quasi-random parameter sets "
+        "spread as N(fit, covariance)",
     }
     if value >= t[-1]:
         notes.append(
