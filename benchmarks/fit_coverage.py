@@ -21,7 +21,20 @@ noise-free) the fitted D with the chain at 7 cells, the continuous model at 7 ce
 against the continuum, next to the chain's own error at its transitions).
 
 ``physical-linear [N_SEEDS [FIRST_SEED]]``: the first physical setup, linearised intervals
-only, seeds FIRST_SEED.. (default 2000)
+and the optimum time's sampled interval only, seeds FIRST_SEED.. (default 2000)
+
+``physical-profile [N_SEEDS [FIRST_SEED]]``: the first physical setup with both kinds of
+interval (about 1.5 s per seed).
+
+``physical-check [N_SEEDS [FIRST_SEED]]``: the first physical setup against the exact
+linear-regression answer (the Jacobian at the truth): the estimates' scatter over the seeds
+against their standard errors, how far the fit is from the linear estimate, the gradient at
+its end, chi2 at the truth and at the fit, and the optimum time's interval from the delta
+method beside the sampled one.
+
+``physical-small [N_SEEDS [FIRST_SEED]]``: the same for the small-data setup (4
+photographs, 3 layers, 24 points) with and without an sd column: without one the
+intervals take Student's t with 22 dof, 5.8 % wider than the normal quantile.
 
 ``physical-spread [N_SEEDS [FIRST_SEED]]``: the first physical setup fitted from the truth:
 the estimates' scatter over the seeds against the reported errors.
@@ -31,7 +44,10 @@ velocities free: both kinds of interval where V12 and V13 are strongly correlate
 
 Usage:
     python benchmarks/fit_coverage.py \
-        [chain|physical|physical-linear|physical-spread|paper-rates|models] [N_SEEDS]
+        [chain|physical|physical-linear|physical-profile|physical-check|physical-small|
+         physical-spread|
+         paper-rates|models] \
+        [N_SEEDS [FIRST_SEED]]
 (default chain 100, seeds 1000..)
 """
 
@@ -84,7 +100,90 @@ def main(n_seeds: int) -> None:
 def physical_linear(n_seeds: int, first: int = 2000) -> None:
     """The first physical setup with linearised errors only (no profiles: cheap enough for
     many seeds), seeds first.., the fit started away from the truth."""
-    physical(n_seeds, first=first, profile=False, n_setups=1)
+    physical(n_seeds, first=first, profile=False, setups=(0,))
+
+
+def physical_profile(n_seeds: int, first: int = 2000) -> None:
+    """The first physical setup with profile-likelihood and linearised intervals."""
+    physical(n_seeds, first=first, profile=True, setups=(0,))
+
+
+def physical_check(n_seeds: int, first: int = 2000) -> None:
+    """The first physical setup against the linear-regression estimate
+    ``x_lin = x_true - (J^T J)^-1 J^T r(x_true)``, exact for a model linear in D and V."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "t", Path(__file__).resolve().parent.parent / "tests" / "test_physfit.py"
+    )
+    t = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(t)
+    from markovmix.physfit import (
+        Experiment,
+        GlobalModel,
+        fit_physical,
+        resolve_physical_free,
+        smooth_minimum,
+        synthesize_physical,
+    )
+
+    truth, start = t.bed(), t.bed(D=0.6, V=1.2)
+    xt = np.array([1.2, 2.0])
+    times = np.arange(1, 11) * 0.5
+    params = resolve_physical_free(start, t.FREE)
+    rows = []
+    for s in range(first, first + n_seeds):
+        data = synthesize_physical(truth, times, sd=0.03, rng=np.random.default_rng(s))
+        r = fit_physical([(start, data)], t.FREE, intervals=False)
+        e = Experiment(
+            start, data, params, m=10, model="chain", corner=(2.4, np.array([[0, 4.8], [0, 0]]))
+        )
+        gm = GlobalModel([e], np.zeros(2), np.array([2.4, 4.8]))
+        if s == first:
+            J = gm.jacobian(xt)
+            C = np.linalg.inv(J.T @ J)
+            tt, ss = e.sigma_curve(xt[None], truth.duration)
+            t_true = smooth_minimum(tt, ss[0])
+        r0 = gm.residuals(xt)
+        x = np.array(list(r.parameters.values()))
+        grad = gm.jacobian(x).T @ gm.residuals(x)
+        h = 1e-3  # t_opt is smooth in D and V (the spline minimum): its gradient by differences
+        tt, S = e.sigma_curve(x + np.array([[h, 0], [-h, 0], [0, h], [0, -h]]), truth.duration)
+        to = [smooth_minimum(tt, q) for q in S]
+        g = np.array([to[0] - to[1], to[2] - to[3]]) / (2 * h)
+        a, b = r.optimum_time["interval"]
+        rows.append(
+            [*x, *(xt - C @ (J.T @ r0)), *r.standard_errors.values(), r0 @ r0]
+            + [r.residual_norm**2, *np.abs(grad), r.optimum_time["value"]]
+            + [np.sqrt(g @ r.covariance @ g), a <= t_true <= b]
+        )
+    R = np.array(rows)
+    x, xl, se = R[:, 0:2], R[:, 2:4], R[:, 4:6]
+    z = (x - xt) / se
+    print(f"{n_seeds} seeds from {first}, 200 points, sd column (D, V):")
+    print(f"  95 % linearised coverage {np.mean(abs(z) < 1.96, 0).round(3)}")
+    print(
+        f"  (fitted - true) / se: sd {z.std(0).round(3)}; the linear estimate's "
+        f"{((xl - xt) / se).std(0).round(3)}"
+    )
+    print(f"  sd(fitted - linear estimate) / se {((x - xl) / se).std(0).round(3)}")
+    print(f"  largest |gradient| at the fit's end {R[:, 8:10].max(0)}")
+    print(
+        f"  chi2 at the truth {R[:, 6].mean():.2f} (200 expected), at the fit "
+        f"{R[:, 7].mean():.2f} (198)"
+    )
+    v, sdd = R[:, 10], R[:, 11]
+    print(
+        f"  optimum time {t_true:.4f} min: sd over the seeds {v.std():.4f}, delta-method sd "
+        f"{sdd.mean():.4f}; coverage sampled {R[:, 12].mean():.3f}, t_hat +- 1.96 sd "
+        f"{np.mean(abs(v - t_true) <= 1.96 * sdd):.3f}"
+    )
+
+
+def physical_small(n_seeds: int, first: int = 2000) -> None:
+    """The small-data setup with and without an sd column, linearised errors only."""
+    physical(n_seeds, first=first, profile=False, setups=(2, 3))
 
 
 def physical_spread(n_seeds: int, first: int = 2000) -> None:
@@ -106,7 +205,7 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
         data = synthesize_physical(
             truth, np.arange(1, 11) * 0.5, sd=0.03, rng=np.random.default_rng(s)
         )
-        r = fit_physical([(truth, data)], t.FREE, n_samples=400, intervals=False)
+        r = fit_physical([(truth, data)], t.FREE, intervals=False)
         est.append(list(r.parameters.values()))
         cors.append(r.correlation[0, 1])
         ses.append(list(r.standard_errors.values()))
@@ -128,8 +227,16 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
     )
 
 
-def physical(n_seeds: int, *, first: int = 1000, profile: bool = True, n_setups: int = 3) -> None:
-    from markovmix.physfit import Experiment, fit_physical, smooth_minimum, synthesize_physical
+def physical(
+    n_seeds: int, *, first: int = 1000, profile: bool = True, setups: tuple[int, ...] = (0, 1, 2)
+) -> None:
+    from markovmix.physfit import (
+        N_SAMPLES,
+        Experiment,
+        fit_physical,
+        smooth_minimum,
+        synthesize_physical,
+    )
     from markovmix.physical import Layer, PhysicalScene
     from markovmix.spec import Component
 
@@ -153,7 +260,7 @@ def physical(n_seeds: int, *, first: int = 1000, profile: bool = True, n_setups:
 
     truth, start = bed(1.2, 2.0), bed(0.6, 1.2)
     true = {"dispersion_coefficient": 1.2, "segregation_velocities[0][1]": 2.0}
-    setups = [
+    table = [
         (
             "10 photographs x 10 layers, sd 0.03, sd column",
             np.arange(1, 11) * 0.5,
@@ -175,8 +282,15 @@ def physical(n_seeds: int, *, first: int = 1000, profile: bool = True, n_setups:
             0.06,
             True,
         ),
+        (
+            "4 photographs x 3 layers, sd 0.06, no sd column",
+            [0.5, 1.0, 2.0, 4.0],
+            [(0, 2), (2, 5), (5, 10)],
+            0.06,
+            False,
+        ),
     ]
-    for label, times, layers, sd, with_sd in setups[:n_setups]:
+    for label, times, layers, sd, with_sd in (table[i] for i in setups):
         lin, pro, z, opt = [], [], [], []
         probe = synthesize_physical(truth, times, layers, sd=sd, rng=np.random.default_rng(0))
         e = Experiment(
@@ -195,11 +309,11 @@ def physical(n_seeds: int, *, first: int = 1000, profile: bool = True, n_setups:
                 truth, times, layers, sd=sd, rng=np.random.default_rng(first + s), with_sd=with_sd
             )
             r = fit_physical(
-                [(start, data)], list(true), intervals=profile, n_samples=2 if profile else 400
+                [(start, data)], list(true), intervals=profile, n_samples=2 if profile else None
             )
             if not profile:
                 a, b = r.optimum_time["interval"]
-                opt.append(a <= t_true <= b)
+                opt.append([a <= t_true <= b, r.optimum_time["value"], (b - a) / 3.92])
             lin.append(
                 [r.linear_intervals[k][0] <= v <= r.linear_intervals[k][1] for k, v in true.items()]
             )
@@ -215,9 +329,12 @@ def physical(n_seeds: int, *, first: int = 1000, profile: bool = True, n_setups:
                 + f"; (fitted - true) / se mean {z[:, i].mean():+.3f} sd {z[:, i].std():.3f}"
             )
         if opt:
+            o = np.array(opt)
             print(
                 f"  optimum time {t_true:.4f} min (truth): inside the 95 % interval from "
-                f"400 sampled parameter sets in {np.mean(opt):.3f} of the seeds"
+                f"{N_SAMPLES['chain']} sampled parameter sets in {o[:, 0].mean():.3f} of the "
+                f"seeds; estimates' sd over the seeds {o[:, 1].std():.4f} min, mean "
+                f"half-width / 1.96 {o[:, 2].mean():.4f} min"
             )
 
 
@@ -312,6 +429,9 @@ if __name__ == "__main__":
         "physical": lambda: physical(n),
         "paper-rates": paper_rates,
         "physical-linear": lambda: physical_linear(n, first),
+        "physical-small": lambda: physical_small(n, first),
+        "physical-check": lambda: physical_check(n, first),
+        "physical-profile": lambda: physical_profile(n, first),
         "physical-spread": lambda: physical_spread(n, first),
         "models": models,
     }[mode]()
