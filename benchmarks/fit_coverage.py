@@ -32,6 +32,10 @@ against their standard errors, how far the fit is from the linear estimate, the 
 its end, chi2 at the truth and at the fit, and the optimum time's interval from the delta
 method beside the sampled one.
 
+``physical-normalised [N_SEEDS [FIRST_SEED]]``: the first setup with every layer normalised
+to sum to 1 (coarse = 1 - fine), fitted with both components' rows and with the fine rows
+only: what data with N - 1 independent rows per layer do to the linearised intervals.
+
 ``physical-small [N_SEEDS [FIRST_SEED]]``: the same for the small-data setup (4
 photographs, 3 layers, 24 points) with and without an sd column: without one the
 intervals take Student's t with 22 dof, 5.8 % wider than the normal quantile.
@@ -45,7 +49,7 @@ velocities free: both kinds of interval where V12 and V13 are strongly correlate
 Usage:
     python benchmarks/fit_coverage.py \
         [chain|physical|physical-linear|physical-profile|physical-check|physical-small|
-         physical-spread|
+         physical-normalised|physical-spread|
          paper-rates|models] \
         [N_SEEDS [FIRST_SEED]]
 (default chain 100, seeds 1000..)
@@ -179,6 +183,46 @@ def physical_check(n_seeds: int, first: int = 2000) -> None:
         f"{sdd.mean():.4f}; coverage sampled {R[:, 12].mean():.3f}, t_hat +- 1.96 sd "
         f"{np.mean(abs(v - t_true) <= 1.96 * sdd):.3f}"
     )
+
+
+def physical_normalised(n_seeds: int, first: int = 2000) -> None:
+    """Layers normalised to sum to 1: both rows of a layer, or one component's rows."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "t", Path(__file__).resolve().parent.parent / "tests" / "test_physfit.py"
+    )
+    t = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(t)
+    from markovmix.data import make_depth_measurements
+    from markovmix.physfit import fit_physical, synthesize_physical
+
+    truth, start = t.bed(), t.bed(D=0.6, V=1.2)
+    xt = np.array([1.2, 2.0])
+    res: dict[str, list[np.ndarray]] = {"both components' rows": [], "fine rows only": []}
+    for s in range(first, first + n_seeds):
+        d = synthesize_physical(
+            truth, np.arange(1, 11) * 0.5, sd=0.03, rng=np.random.default_rng(s)
+        )
+        i0, i1 = np.flatnonzero(d.component == 0), np.flatnonzero(d.component == 1)
+        f = d.fraction.copy()
+        f[i1] = 1 - f[i0]  # the rows come in the same (time, layer) order per component
+        both = make_depth_measurements(truth, d.time, d.component, d.top, d.bottom, f, d.sd)
+        fine = make_depth_measurements(
+            truth, d.time[i0], d.component[i0], d.top[i0], d.bottom[i0], f[i0], d.sd[i0]
+        )
+        for key, data in (("both components' rows", both), ("fine rows only", fine)):
+            r = fit_physical([(start, data)], t.FREE, intervals=False, n_samples=0)
+            x = np.array(list(r.parameters.values()))
+            res[key].append((x - xt) / np.array(list(r.standard_errors.values())))
+    print(f"{n_seeds} seeds from {first}, layers normalised to sum to 1 (D, V):")
+    for key, zs in res.items():
+        z = np.array(zs)
+        print(
+            f"  {key}: 95 % linearised coverage {np.mean(abs(z) < 1.96, 0).round(3)}, "
+            f"(fitted - true) / se sd {z.std(0).round(3)}"
+        )
 
 
 def physical_small(n_seeds: int, first: int = 2000) -> None:
@@ -431,6 +475,7 @@ if __name__ == "__main__":
         "physical-linear": lambda: physical_linear(n, first),
         "physical-small": lambda: physical_small(n, first),
         "physical-check": lambda: physical_check(n, first),
+        "physical-normalised": lambda: physical_normalised(n, first),
         "physical-profile": lambda: physical_profile(n, first),
         "physical-spread": lambda: physical_spread(n, first),
         "models": models,
