@@ -566,9 +566,12 @@ def test_special_file_as_output_is_refused(files):
 
 # -- 4. signals and racing writers ----------------------------------------------------
 
+# the child starts with SIGINT as a foreground process has it: a shell that runs the suite
+# as a background job hands its children SIGINT ignored, and an ignored signal stays ignored
 CHILD = textwrap.dedent("""
-    import os, sys, time
+    import os, signal, sys, time
     from pathlib import Path
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from markovmix._export import atomic_write_many
     d = Path(sys.argv[1])
     def slow(f):
