@@ -553,7 +553,11 @@ class PhysicalFitResult:
         }
 
     def summary(self) -> str:
-        """A few lines for a human: values, both intervals, correlations, optimum time."""
+        """A few lines for a human: values, both intervals, correlations, optimum time.
+
+        One statement per line of the report, in its order; splitting it would only scatter
+        the report.
+        """
         sc = self.scene
         w = "weighted by the data's sd" if self.weighted else "unweighted (no sd column)"
         lines = [
@@ -669,33 +673,11 @@ def fit_physical(
     ------
     FitError
         Bad names, bounds, model or cells; scenes that do not go together; too few points.
+
+    Long by its checks and the fields of the :class:`PhysicalFitResult`; the box, the
+    models, the search, the intervals and the optimum time are each a call.
     """
-    if model not in MODELS:
-        raise FitError(f"model is {model!r}; use one of {', '.join(MODELS)}")
-    experiments = list(experiments)
-    if not experiments:
-        raise FitError("no experiments to fit; give at least one scene and its measurements")
-    first = experiments[0][0]
-    for sc, data in experiments:
-        if not isinstance(sc, PhysicalScene) or not isinstance(data, DepthMeasurements):
-            raise FitError(
-                "every experiment must be a physical scene and its depth "
-                "measurements (load_depth_measurements)"
-            )
-        if sc.component_names != first.component_names or (sc.length_unit, sc.time_unit) != (
-            first.length_unit,
-            first.time_unit,
-        ):
-            raise FitError(
-                f"scene {sc.name or '?'} has components {sc.component_names} in "
-                f"{sc.length_unit}, {sc.time_unit}, but the first scene has "
-                f"{first.component_names} in {first.length_unit}, {first.time_unit}; a global "
-                "fit shares its parameters, so give every scene the same components and units"
-            )
-    if cells is not None and (
-        isinstance(cells, bool) or not isinstance(cells, (int, np.integer)) or cells < 1
-    ):
-        raise FitError(f"cells is {cells!r}; give a whole number of cells >= 1")
+    experiments, first = _check_experiments(experiments, model, cells)
     params = resolve_physical_free(first, free)
     if not params:
         raise FitError("nothing free; give --free dispersion_coefficient and/or velocities")
@@ -707,69 +689,10 @@ def fit_physical(
         )
     weighted = has_sd.pop()
     lo, hi_req = _physical_bounds(params, first, bounds)
-    x0 = np.array([p.value(first) for p in params])
-    x0 = np.clip(x0, lo, hi_req)
+    x0 = np.clip(np.array([p.value(first) for p in params]), lo, hi_req)
     notes: list[str] = []
-    hi = hi_req.copy()
-
-    def corner(sc: PhysicalScene, x: np.ndarray) -> tuple[float, np.ndarray]:
-        V = np.array(sc.segregation_velocities, dtype=float)
-        D = float(sc.dispersion_coefficient)
-        for i, p in enumerate(params):
-            if p.is_velocity:
-                V[p.a, p.b] = x[i]
-            else:
-                D = float(x[i])
-        return D, V
-
-    # an explicit dt is kept only where it is valid at the upper corner: lower the box
-    # towards the start until it is (the chain must stay valid for every set of the box)
-    if model == "chain":
-        for sc, _ in experiments:
-            m = cells or sc.cells
-            if sc.dt != "auto" and m == sc.cells:
-                dx = sc.dx(m)
-
-                def ok(x: np.ndarray, sc=sc, dx=dx) -> bool:
-                    D, V = corner(sc, x)
-                    return float(sc.dt) * float(validity_bound(V / dx, D / dx / dx)) <= SAFETY
-
-                if not ok(x0):
-                    raise FitError(
-                        f"{sc.name or 'scene'}: dt = {sc.dt:g} is already too large "
-                        "for the start values; use dt 'auto' or a smaller dt"
-                    )
-                hi = np.minimum(hi, _scale_down(x0, hi, ok))
-        lowered = tuple(p.name for i, p in enumerate(params) if hi[i] < hi_req[i])
-        if lowered:
-            notes.append(
-                "upper bound(s) lowered to keep the explicit dt valid: "
-                + ", ".join(
-                    f"{params[i].name} {hi_req[i]:g} -> {hi[i]:.4g}"
-                    for i in range(len(params))
-                    if hi[i] < hi_req[i]
-                )
-                + " (use dt 'auto' to keep the requested box)"
-            )
-    else:
-        lowered = ()
-    exps = []
-    for sc, data in experiments:
-        m = cells or sc.cells
-        try:
-            exps.append(
-                Experiment(
-                    sc,
-                    data,
-                    params,
-                    m=m,
-                    model=model,
-                    corner=corner(sc, hi) if model == "chain" else None,
-                    backend=backend,
-                )
-            )
-        except PhysicalSceneError as exc:
-            raise FitError(f"{sc.name or 'scene'} at {m} cells: {exc}") from None
+    hi, lowered = _box_for_dt(experiments, params, cells, model, x0, hi_req, notes)
+    exps = _experiments(experiments, params, cells, model, hi, backend)
     gm = GlobalModel(exps, lo, hi)
     n, p = gm.fraction.size, len(params)
     need = p if weighted else p + 1
@@ -809,31 +732,10 @@ def fit_physical(
     linear = {
         pp.name: (float(x[i] - z * se[i]), float(x[i] + z * se[i])) for i, pp in enumerate(params)
     }
-    prof: dict[str, tuple[float, float]] = {}
-    opened: list[str] = []
-    if intervals:
-        crit = (
-            ss + stats.chi2.ppf(LEVEL, 1)
-            if weighted
-            else ss * (1 + stats.f.ppf(LEVEL, 1, max(dof, 1)) / max(dof, 1))
-        )
-        for i, pp in enumerate(params):
-            (a, b), was_open = _profile_interval(gm, x, i, se[i], crit)
-            prof[pp.name] = (a, b)
-            if was_open:
-                opened.append(pp.name)
-        if opened:
-            notes.append(
-                f"the profile of {', '.join(opened)} stays below the 95 % level up to "
-                "a bound of the box: that side of the interval is the bound (widen "
-                "--bound to see further)"
-            )
-    else:
-        prof = {k: (math.nan, math.nan) for k in linear}
+    prof, opened = _profile_intervals(gm, x, params, se, ss, dof, weighted, intervals, notes)
     n_draw = N_SAMPLES[model] if n_samples is None else int(n_samples)
     # without sd the linear intervals take Student's t; the sampled one must agree with them
-    q = stats.norm.ppf(0.5 + LEVEL / 2)
-    widen = 1.0 if weighted else float(z / q)
+    widen = 1.0 if weighted else float(z / stats.norm.ppf(0.5 + LEVEL / 2))
     optimum = _optimum_time(
         gm.experiments[0],
         x,
@@ -849,6 +751,211 @@ def fit_physical(
     if widen != 1.0 and optimum["method"].startswith("2.5"):
         optimum["method"] += f" x (t_{dof} / z)^2 = {widen**2:.4f}"
     scenes = tuple(_fitted_scene(sc, e, params, x, notes) for (sc, _), e in zip(experiments, exps))
+    if any(e.time_mode == "interpolate" for e in exps):
+        notes.append(
+            "some measured times are not whole transitions: the chain's states are "
+            "interpolated linearly between the transitions around them "
+            "(docs/fitting.md gives the error this adds)"
+        )
+    return PhysicalFitResult(
+        parameters={pp.name: float(x[i]) for i, pp in enumerate(params)},
+        standard_errors={pp.name: float(se[i]) for i, pp in enumerate(params)},
+        intervals=prof,
+        linear_intervals=linear,
+        open_intervals=tuple(opened),
+        units={pp.name: pp.unit(first) for pp in params},
+        covariance=cov,
+        correlation=corr,
+        optimum_time=optimum,
+        residual_norm=math.sqrt(ss),
+        residuals=r,
+        residual_variance=float(s2),
+        weighted=weighted,
+        n_points=n,
+        dof=dof,
+        model=model,
+        cells=cells or first.cells,
+        scenes=scenes,
+        experiments=_per_experiment(experiments, exps, r),
+        bounds={pp.name: (float(lo[i]), float(hi[i])) for i, pp in enumerate(params)},
+        bounds_lowered=lowered,
+        at_bound=at,
+        success=bool(sol.success),
+        message=str(sol.message),
+        nfev=int(sum(e.n_evaluations for e in exps) / len(exps)),
+        notes=tuple(notes),
+        data=experiments[0][1],
+        profile_times=exps[0].times,
+        profiles=exps[0].states(x[None])[0],
+    )
+
+
+def _check_experiments(
+    experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]], model: str, cells: Any
+) -> tuple[list[tuple[PhysicalScene, DepthMeasurements]], PhysicalScene]:
+    """The experiments as a list and the first scene, after the checks that they go
+    together (physical scenes with depth measurements, the same components and units)."""
+    if model not in MODELS:
+        raise FitError(f"model is {model!r}; use one of {', '.join(MODELS)}")
+    experiments = list(experiments)
+    if not experiments:
+        raise FitError("no experiments to fit; give at least one scene and its measurements")
+    first = experiments[0][0]
+    for sc, data in experiments:
+        if not isinstance(sc, PhysicalScene) or not isinstance(data, DepthMeasurements):
+            raise FitError(
+                "every experiment must be a physical scene and its depth "
+                "measurements (load_depth_measurements)"
+            )
+        if sc.component_names != first.component_names or (sc.length_unit, sc.time_unit) != (
+            first.length_unit,
+            first.time_unit,
+        ):
+            raise FitError(
+                f"scene {sc.name or '?'} has components {sc.component_names} in "
+                f"{sc.length_unit}, {sc.time_unit}, but the first scene has "
+                f"{first.component_names} in {first.length_unit}, {first.time_unit}; a global "
+                "fit shares its parameters, so give every scene the same components and units"
+            )
+    if cells is not None and (
+        isinstance(cells, bool) or not isinstance(cells, (int, np.integer)) or cells < 1
+    ):
+        raise FitError(f"cells is {cells!r}; give a whole number of cells >= 1")
+    return experiments, first
+
+
+def _corner(
+    sc: PhysicalScene, params: Sequence[PhysParameter], x: np.ndarray
+) -> tuple[float, np.ndarray]:
+    """(D, V) of ``sc`` with the free parameters set to ``x``."""
+    V = np.array(sc.segregation_velocities, dtype=float)
+    D = float(sc.dispersion_coefficient)
+    for i, p in enumerate(params):
+        if p.is_velocity:
+            V[p.a, p.b] = x[i]
+        else:
+            D = float(x[i])
+    return D, V
+
+
+def _box_for_dt(
+    experiments: list[tuple[PhysicalScene, DepthMeasurements]],
+    params: list[PhysParameter],
+    cells: int | None,
+    model: str,
+    x0: np.ndarray,
+    hi_req: np.ndarray,
+    notes: list[str],
+) -> tuple[np.ndarray, tuple[str, ...]]:
+    """The box's upper corner and the names whose bound was lowered: an explicit ``dt`` is
+    kept only where the chain is valid at the upper corner, so the box is pulled towards
+    the start until it is (every set of the box must give a valid chain)."""
+    hi = hi_req.copy()
+    if model != "chain":
+        return hi, ()
+    for sc, _ in experiments:
+        m = cells or sc.cells
+        if sc.dt != "auto" and m == sc.cells:
+            dx = sc.dx(m)
+
+            def ok(x: np.ndarray, sc: PhysicalScene = sc, dx: float = dx) -> bool:
+                D, V = _corner(sc, params, x)
+                return float(sc.dt) * float(validity_bound(V / dx, D / dx / dx)) <= SAFETY
+
+            if not ok(x0):
+                raise FitError(
+                    f"{sc.name or 'scene'}: dt = {sc.dt:g} is already too large "
+                    "for the start values; use dt 'auto' or a smaller dt"
+                )
+            hi = np.minimum(hi, _scale_down(x0, hi, ok))
+    lowered = tuple(p.name for i, p in enumerate(params) if hi[i] < hi_req[i])
+    if lowered:
+        notes.append(
+            "upper bound(s) lowered to keep the explicit dt valid: "
+            + ", ".join(
+                f"{params[i].name} {hi_req[i]:g} -> {hi[i]:.4g}"
+                for i in range(len(params))
+                if hi[i] < hi_req[i]
+            )
+            + " (use dt 'auto' to keep the requested box)"
+        )
+    return hi, lowered
+
+
+def _experiments(
+    experiments: list[tuple[PhysicalScene, DepthMeasurements]],
+    params: list[PhysParameter],
+    cells: int | None,
+    model: str,
+    hi: np.ndarray,
+    backend: str,
+) -> list[Experiment]:
+    """Each experiment's model at its cells (the chain's ``dt`` chosen for the box's upper
+    corner)."""
+    exps = []
+    for sc, data in experiments:
+        m = cells or sc.cells
+        try:
+            exps.append(
+                Experiment(
+                    sc,
+                    data,
+                    params,
+                    m=m,
+                    model=model,
+                    corner=_corner(sc, params, hi) if model == "chain" else None,
+                    backend=backend,
+                )
+            )
+        except PhysicalSceneError as exc:
+            raise FitError(f"{sc.name or 'scene'} at {m} cells: {exc}") from None
+    return exps
+
+
+def _profile_intervals(
+    gm: GlobalModel,
+    x: np.ndarray,
+    params: list[PhysParameter],
+    se: np.ndarray,
+    ss: float,
+    dof: int,
+    weighted: bool,
+    wanted: bool,
+    notes: list[str],
+) -> tuple[dict[str, tuple[float, float]], list[str]]:
+    """The 95 % profile-likelihood interval of each parameter (NaN when not ``wanted``)
+    and the names whose profile stays below the level up to a bound of the box. The level
+    is ``S_min + chi2_1(0.95)`` with ``sd``, ``S_min (1 + F_{1,n-p}(0.95) / (n - p))``
+    without."""
+    if not wanted:
+        return {pp.name: (math.nan, math.nan) for pp in params}, []
+    crit = (
+        ss + stats.chi2.ppf(LEVEL, 1)
+        if weighted
+        else ss * (1 + stats.f.ppf(LEVEL, 1, max(dof, 1)) / max(dof, 1))
+    )
+    prof: dict[str, tuple[float, float]] = {}
+    opened: list[str] = []
+    for i, pp in enumerate(params):
+        (a, b), was_open = _profile_interval(gm, x, i, se[i], crit)
+        prof[pp.name] = (a, b)
+        if was_open:
+            opened.append(pp.name)
+    if opened:
+        notes.append(
+            f"the profile of {', '.join(opened)} stays below the 95 % level up to "
+            "a bound of the box: that side of the interval is the bound (widen "
+            "--bound to see further)"
+        )
+    return prof, opened
+
+
+def _per_experiment(
+    experiments: list[tuple[PhysicalScene, DepthMeasurements]],
+    exps: list[Experiment],
+    r: np.ndarray,
+) -> tuple[dict[str, Any], ...]:
+    """Each experiment's share of the fit: its points, residual norm, cells, dt, times."""
     per = []
     start = 0
     for (sc, data), e in zip(experiments, exps):
@@ -865,44 +972,7 @@ def fit_physical(
                 "times": e.time_mode,
             }
         )
-    if any(e.time_mode == "interpolate" for e in exps):
-        notes.append(
-            "some measured times are not whole transitions: the chain's states are "
-            "interpolated linearly between the transitions around them "
-            "(docs/fitting.md gives the error this adds)"
-        )
-    units = {pp.name: pp.unit(first) for pp in params}
-    return PhysicalFitResult(
-        parameters={pp.name: float(x[i]) for i, pp in enumerate(params)},
-        standard_errors={pp.name: float(se[i]) for i, pp in enumerate(params)},
-        intervals=prof,
-        linear_intervals=linear,
-        open_intervals=tuple(opened),
-        units=units,
-        covariance=cov,
-        correlation=corr,
-        optimum_time=optimum,
-        residual_norm=math.sqrt(ss),
-        residuals=r,
-        residual_variance=float(s2),
-        weighted=weighted,
-        n_points=n,
-        dof=dof,
-        model=model,
-        cells=cells or first.cells,
-        scenes=scenes,
-        experiments=tuple(per),
-        bounds={pp.name: (float(lo[i]), float(hi[i])) for i, pp in enumerate(params)},
-        bounds_lowered=lowered,
-        at_bound=at,
-        success=bool(sol.success),
-        message=str(sol.message),
-        nfev=int(sum(e.n_evaluations for e in exps) / len(exps)),
-        notes=tuple(notes),
-        data=experiments[0][1],
-        profile_times=exps[0].times,
-        profiles=exps[0].states(x[None])[0],
-    )
+    return tuple(per)
 
 
 def _profile_interval(
