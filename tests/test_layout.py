@@ -208,3 +208,18 @@ def test_the_api_reference_lists_every_public_name():
     listed = set(re.findall(r"^\.\. auto(?:function|class|exception):: (\w+)$", rst, re.M))
     missing = (set(markovmix.__all__) | set(markovmix.plot.__all__) | {"main"}) - listed
     assert not missing, f"add to docs/api/index.rst: {sorted(missing)}"
+
+
+def test_importing_markovmix_loads_no_scipy_solver_or_statistics():
+    """`markovmix run` starts in a fraction of a second: the ODE, optimisation and
+    statistics layers of scipy load only when a feature needs them."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, markovmix; "
+        "print(sorted(m for m in ('scipy.stats', 'scipy.optimize', 'scipy.integrate') "
+        "if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

@@ -24,12 +24,12 @@ from markovmix._physfit import (
     common_spacing,
     fit_physical,
     layer_weights,
-    parameter_draws,
     smooth_minimum,
     synthesize_physical,
 )
 from markovmix._physical import Layer, PhysicalScene
 from markovmix._spec import Component
+from markovmix._uncertainty import normal_draws
 
 D_TRUE, V_TRUE = 1.2, 2.0
 FREE = ["dispersion_coefficient", "segregation_velocities[0][1]"]
@@ -245,7 +245,7 @@ def test_parameter_draws_have_the_normal_quantiles_in_every_direction():
     # 5 % (sd over seeds), and with the fit's fixed seed that miss is the same in every fit
     cov = np.array([[0.073**2, -0.7 * 0.073 * 0.022], [-0.7 * 0.073 * 0.022, 0.022**2]])
     x = np.array([1.2, 2.0])
-    Y = parameter_draws(x, cov, 512, seed=0)
+    Y = normal_draws(x, cov, 512, seed=0)
     L = np.linalg.cholesky(cov)
     for a in np.linspace(0, np.pi, 12, endpoint=False):
         u = np.linalg.solve(L.T, [np.cos(a), np.sin(a)])  # all directions in whitened space

@@ -36,8 +36,8 @@ Uncertainties:
 - the optimum mixing time (the minimum of the whole-mixture sigma of the first
   experiment's scene, refined by :func:`smooth_minimum`) at the fitted
   values, and its 95 % interval from the 2.5 and 97.5 percentiles over parameter sets
-  spread as ``N(x_hat, c^2 cov)`` (quasi-random, :func:`parameter_draws`; kept inside
-  the box), ``c = 1`` with ``sd`` and ``c = t_{n-p}(0.975) / z(0.975)`` without, so that
+  spread as ``N(x_hat, c^2 cov)`` (quasi-random, :func:`~markovmix._uncertainty.normal_draws`; kept
+  inside the box), ``c = 1`` with ``sd`` and ``c = t_{n-p}(0.975) / z(0.975)`` without, so that
   where the optimum time is linear in the parameters the interval is
   ``t_hat +- c z se(t_hat)``, as the linearised intervals are.
 """
@@ -63,6 +63,7 @@ from markovmix._fit_parameters import resolve_entries
 from markovmix._kernel import validity_bound
 from markovmix._observables import sigma, sigma_mixture
 from markovmix._physical import PhysicalScene, PhysicalSceneError
+from markovmix._uncertainty import normal_draws
 
 MODELS = ("chain", "continuous")
 #: Default box of a free parameter: ``[0, DEFAULT_SPAN * start]``.
@@ -1042,28 +1043,6 @@ def smooth_minimum(t: np.ndarray, y: np.ndarray) -> float:
     return min(cand, key=lambda r: float(cs(r)))
 
 
-def parameter_draws(x: np.ndarray, cov: np.ndarray, n: int, seed: int) -> np.ndarray:
-    """``n`` parameter sets spread as ``N(x, cov)``: ``x + L z`` with ``L L^T = cov`` and
-    ``z`` a scrambled Sobol sequence mapped through the normal quantile function.
-
-    Independent draws put a sampling error of about 5 % (400 draws) into the width of a
-    95 % percentile interval, and with a fixed seed that error is the same in every fit,
-    so it does not average out over fits: the intervals come out systematically too
-    narrow or too wide. The quasi-random points fill each direction's quantiles evenly
-    (width within about 1 % at 512 points).
-    """
-    from scipy.stats import qmc
-
-    p = x.size
-    w, U = np.linalg.eigh(0.5 * (cov + cov.T))  # cov may be singular: no Cholesky
-    root = U * np.sqrt(np.clip(w, 0.0, None))
-    engine = qmc.Sobol(p, scramble=True, seed=seed)
-    m = max(1, math.ceil(math.log2(max(n, 2))))
-    u = engine.random_base2(m)[:n]
-    z = stats.norm.ppf(np.clip(u, 1e-12, 1 - 1e-12))
-    return x + z @ root.T
-
-
 def _optimum_time(
     e: Experiment,
     x: np.ndarray,
@@ -1079,8 +1058,8 @@ def _optimum_time(
     """The optimum mixing time at ``x`` and its 95 % interval over ``N(x, cov)``.
 
     The interval is ``[Q(0.025), Q(0.975)]`` of ``t_opt(x_k)`` over the parameter sets
-    :func:`parameter_draws` gives that fall inside the box, ``Q`` the empirical quantile
-    at plotting positions ``(i - 1/2) / n`` (the centre of the share ``1/n`` each
+    :func:`~markovmix._uncertainty.normal_draws` gives that fall inside the box, ``Q`` the
+    empirical quantile at plotting positions ``(i - 1/2) / n`` (the centre of the share ``1/n`` each
     quasi-random point stands for; linear interpolation between order statistics
     narrows a 95 % interval by about 1 %).
     """
@@ -1102,7 +1081,7 @@ def _optimum_time(
         out["method"] = "not computed"
         return out
     for k in range(6):  # draw more where the box cuts the distribution, as far as 32 n
-        Y = parameter_draws(x, cov, n_samples * 2**k, seed)
+        Y = normal_draws(x, cov, n_samples * 2**k, seed)
         Y = Y[np.all((Y >= lo) & (Y <= hi), axis=1)][:n_samples]
         if len(Y) == n_samples:
             break

@@ -103,28 +103,58 @@ def _interval(x: np.ndarray, level: float) -> Interval:
     return Interval(float(med), float(lo), float(hi), level)
 
 
+def normal_draws(x: np.ndarray, cov: np.ndarray, n: int, seed: int | None) -> np.ndarray:
+    """``n`` parameter sets (n, p) spread as ``N(x, cov)``: ``x + L z`` with ``L L^T = cov``
+    (``L = V sqrt(w)`` from the eigen-decomposition, valid for a singular ``cov`` too) and
+    ``z`` a scrambled Sobol sequence mapped through the normal quantile function.
+
+    Independent draws put a sampling error of about 5 % (400 draws) into the width of a
+    95 % percentile interval, and with a fixed seed that error is the same in every use,
+    so it does not average out: the intervals come out systematically too narrow or too
+    wide. The quasi-random points fill each direction's quantiles evenly (width within
+    about 1 % at 512 points).
+    """
+    from scipy import stats  # scipy.stats on first use: `import markovmix` stays quick
+
+    w, U = np.linalg.eigh(0.5 * (cov + cov.T))
+    root = U * np.sqrt(np.clip(w, 0.0, None))
+    z = stats.norm.ppf(np.clip(_sobol(x.size, n, seed), 1e-12, 1 - 1e-12))
+    return x + z @ root.T
+
+
+def _sobol(p: int, n: int, seed: int | None) -> np.ndarray:
+    """The first ``n`` points (n, p) of a scrambled Sobol sequence in ``[0, 1)^p``."""
+    from scipy.stats import qmc
+
+    m = max(1, math.ceil(math.log2(max(n, 2))))
+    return qmc.Sobol(max(p, 1), scramble=True, seed=seed).random_base2(m)[:n, :p]
+
+
 def _uniform_draws(
-    ranges: Mapping[str, tuple[float, float]], samples: int, rng: np.random.Generator
+    ranges: Mapping[str, tuple[float, float]], samples: int, seed: int | None
 ) -> tuple[list[str], np.ndarray]:
-    """``samples`` draws (samples, p), each field uniform on its ``(lo, hi)``."""
+    """``samples`` draws (samples, p), each field uniform on its ``(lo, hi)``
+    (quasi-random, as :func:`normal_draws`)."""
     names = list(ranges)
-    cols = []
+    bounds = []
     for name in names:
         lo, hi = (float(x) for x in ranges[name])
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
             raise MarkovmixError(
                 f"ranges[{name!r}] is {ranges[name]!r}; give (lo, hi) with finite lo <= hi"
             )
-        cols.append(rng.uniform(lo, hi, size=samples))
-    return names, np.stack(cols, axis=1) if cols else np.empty((samples, 0))
+        bounds.append((lo, hi))
+    if not names:
+        return names, np.empty((samples, 0))
+    lo_, hi_ = np.array(bounds).T
+    return names, lo_ + (hi_ - lo_) * _sobol(len(names), samples, seed)
 
 
 def _normal_draws(
-    mean: Mapping[str, float], covariance: Any, samples: int, rng: np.random.Generator
+    mean: Mapping[str, float], covariance: Any, samples: int, seed: int | None
 ) -> tuple[list[str], np.ndarray]:
-    """``samples`` draws (samples, p) of ``N(mean, covariance)``, taken through the
-    eigen-decomposition ``C = V diag(w) V^T`` (``x = mu + V sqrt(w) z``), which is valid
-    for a singular covariance too."""
+    """``samples`` draws (samples, p) of ``N(mean, covariance)`` (:func:`normal_draws`),
+    after the checks that the covariance is one."""
     names = list(mean)
     mu = np.array([float(mean[n]) for n in names])
     cov = np.asarray(covariance, dtype=float)
@@ -141,14 +171,15 @@ def _normal_draws(
         )
     if not np.allclose(cov, cov.T, rtol=1e-10, atol=0):
         raise MarkovmixError("covariance is not symmetric; give a symmetric matrix")
-    w, v = np.linalg.eigh(cov)
-    if w.min() < -1e-12 * max(1.0, float(w.max())):
+    w = np.linalg.eigvalsh(cov)
+    if w.size and w.min() < -1e-12 * max(1.0, float(w.max())):
         raise MarkovmixError(
             f"covariance is not positive semi-definite (eigenvalue "
             f"{w.min():.3g}); give a valid covariance"
         )
-    z = rng.standard_normal((samples, p))
-    return names, mu + (z * np.sqrt(np.clip(w, 0, None))) @ v.T
+    if not names:
+        return names, np.empty((samples, 0))
+    return names, normal_draws(mu, cov, samples, seed)
 
 
 def predict(
@@ -216,13 +247,12 @@ def predict(
     if scene is None:
         raise MarkovmixError("no scene given; give the scene whose parameters are uncertain")
     base = load_base(scene)
-    rng = np.random.default_rng(seed)
     if ranges is not None:
-        names, draws = _uniform_draws(ranges, samples, rng)
+        names, draws = _uniform_draws(ranges, samples, seed)
     else:
         if mean is None or covariance is None:
             raise MarkovmixError("mean and covariance go together; give both")
-        names, draws = _normal_draws(mean, covariance, samples, rng)
+        names, draws = _normal_draws(mean, covariance, samples, seed)
     if not names:
         raise MarkovmixError("no parameters to sample; give at least one")
     for name in names:
