@@ -299,3 +299,19 @@ def test_simulate_agrees_across_backends_on_the_paper_case():
         == b.optimum
         == {"mixture": 20, "components": {"fine": 12, "middle": 41, "coarse": 21}}
     )
+
+
+def test_the_loop_over_transitions_counts_no_references():
+    # Reference counting in the loop over transitions cost half the time of a paper-size
+    # run; only the functions that allocate (the scene's work arrays, the batch loops) may
+    # count references. Structural, not timed: a speed regression would otherwise be silent.
+    from numba.core.registry import CPUDispatcher
+
+    from markovmix import _compiled as c
+
+    counting = {"_scene", "run_serial", "run_parallel"}
+    compiled = {n: f for n, f in vars(c).items() if isinstance(f, CPUDispatcher)}
+    assert {"_transitions", "_sweep", "_sweep_pairwise", "_finish"} <= set(compiled)
+    for name, f in compiled.items():
+        if f.targetoptions.get("inline") != "always":  # inlined: counts as its caller does
+            assert f.targetoptions.get("_nrt", True) == (name in counting), name

@@ -78,8 +78,17 @@ RULE_CODES = {"proportional": RULE_PROPORTIONAL, "pairwise": RULE_PAIRWISE}
 
 _jit = numba.njit(cache=True, error_model="numpy")
 
+# Functions that allocate nothing run without reference counting. Each array a function
+# binds (an argument, an inlined helper's parameter, the swapped X and Z) costs an atomic
+# increment and decrement of its owner's count; numba prunes those pairs only where no
+# branch lies between them, and in the loop over transitions the branches on observe,
+# check and the stored steps left about 20 such calls per transition: for a paper-size
+# scene (21 entries) half the run's time. Here the callers own every array, so the
+# counts are never needed. (numba compiles its own string helpers the same way.)
+_borrow = numba.njit(cache=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
 
-@_jit
+
+@_borrow
 def _load(src, j0, c0, c1, R, cs, wk, pending):  # pragma: no cover
     """Cells ``j0 + c0 .. j0 + c1 - 1`` of ``src`` into columns ``c0 .. c1 - 1`` of ``R``,
     with the pending rebalance applied: ``x_a = src[a] f_a``, then ``x / sum_a x``."""
@@ -180,7 +189,7 @@ def _sigma_sums(wk, SQc, N):  # pragma: no cover
         wk[_SQ, a] = s
 
 
-@_jit
+@_borrow
 def _note_stay(best, stay, j, a, m):  # pragma: no cover
     # the numpy check reports the smallest stay probability, first in (component, cell)
     # order on ties; best = [value, flat index]
@@ -190,7 +199,7 @@ def _note_stay(best, stay, j, a, m):  # pragma: no cover
         best[1] = flat
 
 
-@_jit
+@_borrow
 def _note_fill(best, short, sup, W, N, k, cell):  # pragma: no cover
     # the fill leaves component c of the cell with w_c short / supply: keep the one going
     # most negative (the largest w_c), as the numpy check does; best = [short, cell, c, value]
@@ -209,7 +218,7 @@ def _note_fill(best, short, sup, W, N, k, cell):  # pragma: no cover
             best[3] = short
 
 
-@_jit
+@_borrow
 def _sweep(
     src,
     dst,
@@ -425,7 +434,7 @@ def _sweep_cells(
             _note_stay(stay_best, 1.0 - d, m - 1, a, m)
 
 
-@_jit
+@_borrow
 def _sweep_pairwise(
     src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, layers_out, srow, b, check, stay_best
 ):  # pragma: no cover
@@ -475,7 +484,7 @@ def _sweep_pairwise(
         wk[_RSUM, c] = rs + y
 
 
-@_jit
+@_borrow
 def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow, b):  # pragma: no cover
     """Apply the pending rebalance: ``dst`` gets the rebalanced ``src`` (may be ``src``)."""
     N, m = src.shape
@@ -512,14 +521,10 @@ def _scene(
     """Transitions ``k0 .. k1`` of scene ``b`` of ``S`` (rebalanced on entry and on exit);
     ``totals[b]`` are the component volumes that every rebalance restores. ``rule``:
     :data:`RULE_PROPORTIONAL` or :data:`RULE_PAIRWISE` (:func:`_sweep_pairwise`, whose
-    work arrays span the whole column)."""
+    work arrays span the whole column). Allocates the scene's work arrays; the transitions
+    run in :func:`_transitions`."""
     N, m = S.shape[1], S.shape[2]
-    q = m // layers
-    pairwise = rule == RULE_PAIRWISE
-    small = m <= SMALL or pairwise
-    Sb = S[b]
-    nub = nu[b]
-    db = d[b]
+    small = m <= SMALL or rule == RULE_PAIRWISE
     other = np.empty((N, m))
     wk = np.zeros((_ROWS, N))
     K = m if small else BLOCK
@@ -539,6 +544,70 @@ def _scene(
         wk[_T, a] = t
         wk[_MU, a] = t / m
         wk[_LIFT, a] = lift[b, a]
+    _transitions(
+        S[b],
+        other,
+        wk,
+        R,
+        G1,
+        V,
+        F,
+        W,
+        cs,
+        RSc,
+        SQc,
+        stay_best,
+        fill_best,
+        nu[b],
+        d[b],
+        k0,
+        k1,
+        nsub,
+        check,
+        sigma_out,
+        steps_at,
+        layers_out,
+        layers,
+        viol,
+        b,
+        rule,
+    )
+
+
+@_borrow
+def _transitions(
+    Sb,
+    other,
+    wk,
+    R,
+    G1,
+    V,
+    F,
+    W,
+    cs,
+    RSc,
+    SQc,
+    stay_best,
+    fill_best,
+    nub,
+    db,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    b,
+    rule,
+):  # pragma: no cover
+    """The loop over transitions of :func:`_scene`, on the work arrays it allocated."""
+    N, m = Sb.shape
+    q = m // layers
+    pairwise = rule == RULE_PAIRWISE
+    small = m <= SMALL or pairwise
     want_sigma = sigma_out.shape[1] > 0
     want = want_sigma or steps_at.shape[0] > 0
     p = 0
@@ -655,7 +724,7 @@ def _scene(
             sigma_out[b, k1, a] = math.sqrt(wk[_SQ, a] / layers)
 
 
-@_jit
+@_borrow
 def _record(viol, b, sweep, m, stay_best, fill_best):  # pragma: no cover
     """The first violation of scene ``b``: a stay probability before a fill shortage."""
     viol[b, _V_SWEEP] = sweep
