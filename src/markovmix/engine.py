@@ -121,9 +121,14 @@ def numba_available() -> bool:
         return False
 
 
+_COMPILED: Any = None  # the compiled backend module, once imported
+
+
 def _load_compiled() -> Any:
     """The compiled backend module, or None (and the reason kept) if numba fails to import."""
-    global _NUMBA_NOTE
+    global _NUMBA_NOTE, _COMPILED
+    if _COMPILED is not None:  # an import statement costs microseconds, a run of m = 7 about 60
+        return _COMPILED
     if _NUMBA_NOTE is not None:
         return None
     try:
@@ -131,6 +136,7 @@ def _load_compiled() -> Any:
     except Exception as exc:  # ImportError, or a broken numba / llvmlite install
         _NUMBA_NOTE = f"numba could not be imported ({type(exc).__name__}: {exc}); ran on numpy"
         return None
+    _COMPILED = _compiled
     return _compiled
 
 
@@ -261,9 +267,12 @@ def march(
     # from the scene's own rates: nu/n may underflow to 0 for a denormal rate, and must
     # not change which components are displaceable
     lift = displaceable(nu).astype(np.float64)
-    nu_s, d_s = nu / nsub, d / nsub
-    checks = (validity_bound(nu_s, d_s, rule) > 1.0) if check is None else np.full(B, bool(check))
-    checks = np.asarray(checks, dtype=np.bool_).reshape(B)
+    # x / 1 is x: one substep needs no scaled copies
+    nu_s, d_s = (nu, d) if nsub == 1 else (nu / nsub, d / nsub)
+    if check is None:
+        checks = np.asarray(validity_bound(nu_s, d_s, rule) > 1.0, dtype=np.bool_).reshape(B)
+    else:
+        checks = np.ones(B, dtype=np.bool_) if check else np.zeros(B, dtype=np.bool_)
     name, notes = resolve_backend(backend, B, n, m, steps * nsub)
     if name == "numba":
         # scene-major buffers (see markovmix._compiled), returned as transposed views
@@ -454,8 +463,9 @@ def _march_numba(
     nu = np.ascontiguousarray(nu)
     # the volumes every rebalance restores: the initial ones, summed as the numpy backend does
     totals = S.sum(axis=-1)
-    viol = np.zeros((B, cm.VIOLATION_FIELDS))
-    viol[:, cm._V_SWEEP] = -1.0
+    viol = np.empty((B, cm.VIOLATION_FIELDS))
+    viol.fill(-1.0)  # a sweep of -1: no violation (np.full costs microseconds more)
+    checking = bool(checks.any())  # only a checked scene can record one
     per_step = _NUMBA_ENTRY_SECONDS * B * n * m * nsub
     chunk = steps if progress is None else max(1, int(_CHUNK_SECONDS / max(per_step, 1e-12)))
     # threads pay off for many scenes; one large scene is a serial sweep
@@ -484,9 +494,10 @@ def _march_numba(
             viol,
             cm.RULE_CODES[rule],
         )
-        bad = viol[:, cm._V_SWEEP] >= 0
-        if bad.any():
-            raise _compiled_violation(cm, viol, bad, nsub, names)
+        if checking:
+            bad = viol[:, cm._V_SWEEP] >= 0
+            if bad.any():
+                raise _compiled_violation(cm, viol, bad, nsub, names)
         if k1 >= steps:
             return S
         if progress is not None:
