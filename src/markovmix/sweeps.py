@@ -38,7 +38,7 @@ import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from contextlib import contextmanager
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -484,7 +484,19 @@ def _fast_compiled(
             nu[:, idx[0], idx[1]] = x
     bounds = validity_bound(nu, d).tolist()
     dl = d.tolist()
-    return [replace(c0, d=dl[i], nu=nu[i], bound=bounds[i]) if ok[i] else None for i in range(P)]
+    fields = dict(c0.__dict__)
+    oks = ok.tolist()
+    out: list[Compiled | None] = []
+    for i in range(P):
+        if oks[i]:
+            # c0 with three fields changed, as dataclasses.replace would give it for several
+            # times the cost (it runs __init__ field by field), which counts at 10^5 members
+            c = object.__new__(Compiled)
+            c.__dict__.update(fields, d=dl[i], nu=nu[i], bound=bounds[i])
+            out.append(c)
+        else:
+            out.append(None)
+    return out
 
 
 def make_members(
@@ -534,12 +546,16 @@ class _Task:
 
 def global_optima(curves: np.ndarray, higher_is_better: bool = False) -> np.ndarray:
     """The ``global`` optimum of :func:`markovmix.observables.optimum_details` of every
-    column of ``curves`` (K, C) at once: the first step within the noise floor
+    column of ``curves`` (K, ...) at once: the first step within the noise floor
     ``NOISE (max - min)`` of the best value (a sweep needs only this, for many curves)."""
     b = -curves if higher_is_better else curves
-    lo = b.min(axis=0)
-    eps = NOISE * (b.max(axis=0) - lo)
-    return np.argmax(b <= lo + eps, axis=0)
+    # the steps on a contiguous last axis: numpy's reductions along axis 0 of a wide
+    # array are several times slower than the copy (min, max and the first match are
+    # exact, so the result is the same)
+    b = np.ascontiguousarray(np.moveaxis(b, 0, -1))
+    lo = b.min(axis=-1)
+    eps = NOISE * (b.max(axis=-1) - lo)
+    return np.argmax(b <= (lo + eps)[..., None], axis=-1)
 
 
 def _evaluate(
@@ -550,7 +566,6 @@ def _evaluate(
     evaluated at once; a row holds what :func:`markovmix.quality.quality` gives that
     member alone (``tests/test_sweeps.py``)."""
     names = t.names
-    n = len(names)
     G = sig.shape[1]
     values = measure_components(t.measure, sig, means, t.particles)  # (K, G, N)
     if t.measure == "sigma":
@@ -569,26 +584,32 @@ def _evaluate(
         idx = [names.index(x) for x in t.spec]
         r = spec_ratios(values[:, :, idx], np.array(list(t.spec.values())), higher_is_better=hib)
         worst = np.max(r, axis=-1)  # (K, G)
-        comp = np.argmin(worst, axis=0)  # the minimax step, first on ties, as compromise()
-        ratio = worst[comp, np.arange(G)]
+        c = np.argmin(worst, axis=0)  # the minimax step, first on ties, as compromise()
+        comp, ratio = c.tolist(), worst[c, np.arange(G)].tolist()
+    # the row of each member is built from lists of plain numbers and fixed keys: a
+    # sweep has one per member, so the dict building is most of its Python
+    keys = ["status", "optimum_mixture", *(f"optimum_{x}" for x in names)]
+    keys += ["min_mixture", *(f"min_{x}" for x in names)]
+    time_keys = ["optimum_time_mixture", *(f"optimum_time_{x}" for x in names)]
     gl, bl = g.tolist(), best.tolist()
+    # optimum times as numpy products where every duration is a float: the same
+    # rounding as int * float, one operation for the group
+    times = None
+    if all(type(dt) is float for dt in durations):
+        times = (g * np.array(durations)[:, None]).tolist()
+    last = K - 1 if K > 1 else -1  # at_end: the mixture's optimum on the last of 2+ steps
     rows = []
     for j in range(G):
-        gj, bj, dt = gl[j], bl[j], durations[j]
-        row: dict[str, Any] = {"status": "ok", "optimum_mixture": gj[0]}
-        for a in range(n):
-            row[f"optimum_{names[a]}"] = gj[a + 1]
-        row["min_mixture"] = bj[0]
-        for a in range(n):
-            row[f"min_{names[a]}"] = bj[a + 1]
-        if dt is not None:
-            row["optimum_time_mixture"] = gj[0] * dt
-            for a in range(n):
-                row[f"optimum_time_{names[a]}"] = gj[a + 1] * dt
-        extra: dict[str, Any] = {"at_end": bool(K > 1 and gj[0] == K - 1)}
+        gj, dt = gl[j], durations[j]
+        row: dict[str, Any] = dict(zip(keys, ["ok", *gj, *bl[j]]))
+        if times is not None:
+            row.update(zip(time_keys, times[j]))
+        elif dt is not None:
+            row.update(zip(time_keys, [x * dt for x in gj]))
+        extra: dict[str, Any] = {"at_end": gj[0] == last}
         if comp is not None and ratio is not None:
-            row["compromise"] = int(comp[j])
-            extra["compromise_ratio"] = float(ratio[j])
+            row["compromise"] = comp[j]
+            extra["compromise_ratio"] = ratio[j]
         if t.at_time is not None:
             k = round(t.at_time / (1.0 if dt is None else dt))
             extra["at_time"] = float(mixture[k, j]) if 0 <= k < K else None
@@ -623,18 +644,26 @@ def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
             del keep[b]
             continue
         assert run.sigma is not None
-        groups: dict[int, list[int]] = {}
-        for j, i in enumerate(keep):
-            groups.setdefault(t.steps[i], []).append(j)
-        for steps, js in groups.items():
-            members = [keep[j] for j in js]
+        # each run of neighbours with one horizon is evaluated as a group, through slices
+        # (views) of the run; _tasks sorts a chunk by steps, so there is one run per
+        # horizon (and a horizon split over several runs gives the same rows)
+        st = [t.steps[i] for i in keep]
+        whole = len(keep) == len(t.indices)  # nobody dropped: positions are members
+        j0 = 0
+        while j0 < len(keep):
+            steps = st[j0]
+            j1 = j0 + 1
+            while j1 < len(keep) and st[j1] == steps:
+                j1 += 1
+            members = keep[j0:j1]
             rows = _evaluate(
-                run.sigma[: steps + 1, js],
-                t.state[members].mean(axis=2),
-                [t.durations[i] for i in members],
+                run.sigma[: steps + 1, j0:j1],
+                (t.state[j0:j1] if whole else t.state[members]).mean(axis=2),
+                t.durations[j0:j1] if whole else [t.durations[i] for i in members],
                 t,
             )
             out.extend((t.indices[i], row) for i, row in zip(members, rows))
+            j0 = j1
         break
     return out
 
@@ -941,13 +970,10 @@ def sweep_points(
     fields ``varied``, already checked against ``base``."""
     names = list(base.component_names)
     check_measure_options(measure, particles)
-    points = [
-        {
-            k: _whole(x) if resolve_field(base, k)[0] in ("cells", "steps") else x
-            for k, x in p.items()
-        }
-        for p in points
-    ]
+    keys = {k for p in points for k in p}
+    whole = {k for k in keys if resolve_field(base, k)[0] in ("cells", "steps")}
+    if whole:  # make_members copies every point, so the others are taken as they are
+        points = [{k: _whole(x) if k in whole else x for k, x in p.items()} for p in points]
     members = make_members(base, points, substeps=substeps)
     _check_memory(members, chunk)
     rows, used, notes = run_members(
@@ -971,7 +997,9 @@ def sweep_points(
     cols = columns(list(varied), names, timed=timed, spec=spec is not None)
     table = []
     for mb, r in zip(members, rows):
-        table.append({**mb.values, **{k: v for k, v in r.items() if k != "_extra"}})
+        row = {**mb.values, **r}
+        row.pop("_extra", None)
+        table.append(row)
     return SweepResult(
         columns=cols,
         rows=table,
