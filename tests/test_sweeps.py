@@ -583,3 +583,17 @@ def test_predict_from_a_fit_uses_its_parameters_and_covariance(tmp_path):
     assert abs(d.std() / se - 1) < 0.2
     t0 = mm.simulate(res.scene).measure().optimum["mixture"] * 0.1
     assert p.optimum_time.low <= t0 <= p.optimum_time.high
+
+
+def test_a_sweep_leaves_the_garbage_collector_as_it_was():
+    # the sweep pauses the collector while it builds its rows (sweeps._collection_paused)
+    import gc
+
+    was = gc.isenabled()
+    try:
+        for enabled in (True, False):
+            (gc.enable if enabled else gc.disable)()
+            mm.sweep("binary", vary={"dispersion": [0.1, 0.2]}, backend="numpy")
+            assert gc.isenabled() is enabled
+    finally:
+        (gc.enable if was else gc.disable)()
