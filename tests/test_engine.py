@@ -315,3 +315,15 @@ def test_the_loop_over_transitions_counts_no_references():
     for name, f in compiled.items():
         if f.targetoptions.get("inline") != "always":  # inlined: counts as its caller does
             assert f.targetoptions.get("_nrt", True) == (name in counting), name
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+@pytest.mark.parametrize("check", [False, True])
+def test_every_component_count_of_the_small_sweep_agrees(n, check, rng):
+    # the small sweep is compiled apart for N = 2 and N = 3 (constants, so that its loops
+    # over components unroll) and for any other N; a checked run takes other branches
+    S = rng.dirichlet(np.ones(n), size=(4, 7)).transpose(0, 2, 1)
+    nu = np.triu(rng.uniform(0, 0.2, (4, n, n)), 1)
+    d = rng.uniform(0, 0.3, 4)
+    a, b = both(S, nu, d, 30, check=check, observe=Observe(states=(0, 3, 30)))
+    assert_agree(a, b)

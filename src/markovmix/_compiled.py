@@ -343,10 +343,11 @@ def _sweep(
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _read_column(src, R, wk, pending):  # pragma: no cover
+def _read_column(src, R, wk, pending, N):  # pragma: no cover
     """The whole column of a small scene into ``R``, with the pending rebalance applied
-    (:func:`_load` in one block, its loops over cells with the components inside)."""
-    N, m = src.shape
+    (:func:`_load` in one block, its loops over cells with the components inside); ``N``
+    the number of components (a constant where the caller knows it, see :func:`_sweep_cells`)."""
+    m = src.shape[1]
     if pending:
         for j in range(m):
             s = 0.0
@@ -365,6 +366,7 @@ def _read_column(src, R, wk, pending):  # pragma: no cover
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _sweep_cells(
+    N,
     src,
     dst,
     wk,
@@ -385,9 +387,10 @@ def _sweep_cells(
     fill_best,
 ):  # pragma: no cover
     """:func:`_sweep` for small scenes: the whole column is one block, and the loops run
-    over cells with the components inside (same arithmetic, same order)."""
-    N, m = src.shape
-    _read_column(src, R, wk, pending)
+    over cells with the components inside (same arithmetic, same order). ``N`` is the
+    number of components, passed so that a caller can make it a constant."""
+    m = src.shape[1]
+    _read_column(src, R, wk, pending, N)
     if observe:
         _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
     for j in range(m - 1):
@@ -447,7 +450,7 @@ def _sweep_pairwise(
     order so that ties name the same component. The pending rebalance is applied as the cells
     are read, as in :func:`_sweep_cells`."""
     N, m = src.shape
-    _read_column(src, R, wk, pending)
+    _read_column(src, R, wk, pending, N)
     if observe:
         _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
     for j in range(m - 1):
@@ -651,26 +654,75 @@ def _transitions(
                     stay_best,
                 )
             elif small:
-                _sweep_cells(
-                    X,
-                    Z,
-                    wk,
-                    R,
-                    G1,
-                    W,
-                    SQc,
-                    nub,
-                    db,
-                    pending,
-                    observe,
-                    q,
-                    layers_out,
-                    srow,
-                    b,
-                    check,
-                    stay_best,
-                    fill_best,
-                )
+                # the paper's component counts as constants: numba inlines the small sweep,
+                # and LLVM then unrolls its loops over components, which halves a
+                # paper-size transition (same arithmetic, same order, same numbers)
+                if N == 3:
+                    _sweep_cells(
+                        3,
+                        X,
+                        Z,
+                        wk,
+                        R,
+                        G1,
+                        W,
+                        SQc,
+                        nub,
+                        db,
+                        pending,
+                        observe,
+                        q,
+                        layers_out,
+                        srow,
+                        b,
+                        check,
+                        stay_best,
+                        fill_best,
+                    )
+                elif N == 2:
+                    _sweep_cells(
+                        2,
+                        X,
+                        Z,
+                        wk,
+                        R,
+                        G1,
+                        W,
+                        SQc,
+                        nub,
+                        db,
+                        pending,
+                        observe,
+                        q,
+                        layers_out,
+                        srow,
+                        b,
+                        check,
+                        stay_best,
+                        fill_best,
+                    )
+                else:
+                    _sweep_cells(
+                        N,
+                        X,
+                        Z,
+                        wk,
+                        R,
+                        G1,
+                        W,
+                        SQc,
+                        nub,
+                        db,
+                        pending,
+                        observe,
+                        q,
+                        layers_out,
+                        srow,
+                        b,
+                        check,
+                        stay_best,
+                        fill_best,
+                    )
             else:
                 _sweep(
                     X,
