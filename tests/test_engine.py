@@ -299,3 +299,31 @@ def test_simulate_agrees_across_backends_on_the_paper_case():
         == b.optimum
         == {"mixture": 20, "components": {"fine": 12, "middle": 41, "coarse": 21}}
     )
+
+
+def test_the_loop_over_transitions_counts_no_references():
+    # Reference counting in the loop over transitions cost half the time of a paper-size
+    # run; only the functions that allocate (the scene's work arrays, the batch loops) may
+    # count references. Structural, not timed: a speed regression would otherwise be silent.
+    from numba.core.registry import CPUDispatcher
+
+    from markovmix import _compiled as c
+
+    counting = {"_scene", "run_serial", "run_parallel"}
+    compiled = {n: f for n, f in vars(c).items() if isinstance(f, CPUDispatcher)}
+    assert {"_transitions", "_sweep", "_sweep_pairwise", "_finish"} <= set(compiled)
+    for name, f in compiled.items():
+        if f.targetoptions.get("inline") != "always":  # inlined: counts as its caller does
+            assert f.targetoptions.get("_nrt", True) == (name in counting), name
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 4])
+@pytest.mark.parametrize("check", [False, True])
+def test_every_component_count_of_the_small_sweep_agrees(n, check, rng):
+    # the small sweep is compiled apart for N = 2 and N = 3 (constants, so that its loops
+    # over components unroll) and for any other N; a checked run takes other branches
+    S = rng.dirichlet(np.ones(n), size=(4, 7)).transpose(0, 2, 1)
+    nu = np.triu(rng.uniform(0, 0.2, (4, n, n)), 1)
+    d = rng.uniform(0, 0.3, 4)
+    a, b = both(S, nu, d, 30, check=check, observe=Observe(states=(0, 3, 30)))
+    assert_agree(a, b)
