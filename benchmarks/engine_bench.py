@@ -161,12 +161,12 @@ def engine_benchmarks(quick: bool, repeats: int) -> dict[str, Any]:
     paper["march"] = timed(lambda: march(S0, nu0, d0, 300, backend="numba"), repeats, 200)
     from markovmix import _compiled as cm
 
-    lift = engine.displaceable(nu0).astype(float)
+    E = engine.displaceable(nu0).astype(float)
     sig_b = np.empty((1, 301, 3))
     args = (
         nu0,
         d0,
-        lift,
+        E,
         S0.sum(axis=-1),
         0,
         300,

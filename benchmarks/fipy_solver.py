@@ -69,7 +69,7 @@ def solve_fipy(
 
     V = np.asarray(V, dtype=float)
     N, nx = S0.shape
-    lift = (V.sum(axis=0) > 0).astype(float)
+    E = (V.sum(axis=0) > 0).astype(float)
     mesh = fp.Grid1D(nx=nx, dx=height / nx)
     S = [fp.CellVariable(mesh=mesh, value=S0[a], hasOld=True) for a in range(N)]
     U = [fp.FaceVariable(mesh=mesh, rank=1, value=0.0) for _ in range(N)]
@@ -79,9 +79,9 @@ def solve_fipy(
         Sf = np.array([np.asarray(s.arithmeticFaceValue) for s in S])  # (N, faces)
         w = V @ Sf
         F = (w * Sf).sum(axis=0)
-        sigma_e = (lift[:, None] * Sf).sum(axis=0)
+        sigma_e = (E[:, None] * Sf).sum(axis=0)
         ratio = np.divide(F, sigma_e, out=np.zeros_like(F), where=sigma_e > 0)
-        u = w - lift[:, None] * ratio
+        u = w - E[:, None] * ratio
         u[:, exterior] = 0.0
         for a in range(N):
             U[a].setValue(u[a][None, :])

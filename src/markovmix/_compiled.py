@@ -15,7 +15,7 @@ work arrays stay in cache. For the interfaces ``j`` of a block:
   ``v[a, j] = sum_{b>a} nu[a, b] R[b, j+1]``, and the void ``F[j] = sum_a v[a, j] R[a, j]``;
 - the stage-1 content of cell ``j+1``, ``S1 = (R[:, j+1] - G1(j+1)) + G1(j)``, the fill
   ratio ``F[j] / sum_{b in E} S1[b]`` and the final flux
-  ``G[a, j] = G1[a, j] - ratio lift[a] S1[a]``;
+  ``G[a, j] = G1[a, j] - ratio E[a] S1[a]``;
 - the new cell ``out[:, j] = (R[:, j] - G(j)) + G(j-1)``, and each component's running
   total of ``out``.
 
@@ -64,7 +64,7 @@ BLOCK = 256
 SMALL = 48
 
 # rows of the per-scene work array (N columns each)
-_F, _T, _MU, _ACC, _LIFT, _CARRY, _SQ, _RSUM = range(8)
+_F, _T, _MU, _ACC, _E, _CARRY, _SQ, _RSUM = range(8)
 _ROWS = 8
 
 # layout of a scene's violation record (a row of floats)
@@ -299,7 +299,7 @@ def _sweep(
         for k in range(n):
             cs[k] = 0.0
         for a in range(N):
-            la = wk[_LIFT, a]
+            la = wk[_E, a]
             Ra = R[a]
             G1a = G1[a]
             Wa = W[a]
@@ -413,7 +413,7 @@ def _sweep_cells(
     for j in range(m - 1):
         sup = 0.0
         for a in range(N):
-            x = wk[_LIFT, a] * ((R[a, j + 1] - G1[a, j + 1]) + G1[a, j])
+            x = wk[_E, a] * ((R[a, j + 1] - G1[a, j + 1]) + G1[a, j])
             W[a, j] = x
             sup += x
         if check:
@@ -508,7 +508,7 @@ def _scene(
     b,
     nu,
     d,
-    lift,
+    E,
     totals,
     k0,
     k1,
@@ -546,7 +546,7 @@ def _scene(
         t = totals[b, a]
         wk[_T, a] = t
         wk[_MU, a] = t / m
-        wk[_LIFT, a] = lift[b, a]
+        wk[_E, a] = E[b, a]
     _transitions(
         S[b],
         other,
@@ -800,7 +800,7 @@ def run_serial(
     S,
     nu,
     d,
-    lift,
+    E,
     totals,
     k0,
     k1,
@@ -820,7 +820,7 @@ def run_serial(
             b,
             nu,
             d,
-            lift,
+            E,
             totals,
             k0,
             k1,
@@ -840,7 +840,7 @@ def run_parallel(
     S,
     nu,
     d,
-    lift,
+    E,
     totals,
     k0,
     k1,
@@ -860,7 +860,7 @@ def run_parallel(
             b,
             nu,
             d,
-            lift,
+            E,
             totals,
             k0,
             k1,

@@ -266,7 +266,7 @@ def march(
     at = _state_steps(observe.states, steps)
     # from the scene's own rates: nu/n may underflow to 0 for a denormal rate, and must
     # not change which components are displaceable
-    lift = displaceable(nu).astype(np.float64)
+    E = displaceable(nu).astype(np.float64)
     # x / 1 is x: one substep needs no scaled copies
     nu_s, d_s = (nu, d) if nsub == 1 else (nu / nsub, d / nsub)
     if check is None:
@@ -282,7 +282,7 @@ def march(
             S,
             nu_s,
             d_s,
-            lift,
+            E,
             steps,
             nsub,
             checks,
@@ -303,7 +303,7 @@ def march(
             S,
             nu_s,
             d_s,
-            lift,
+            E,
             steps,
             nsub,
             bool(checks.any()),
@@ -413,7 +413,7 @@ def _march_numpy(
     S: np.ndarray,
     nu: np.ndarray,
     d: np.ndarray,
-    lift: np.ndarray,
+    E: np.ndarray,
     steps: int,
     nsub: int,
     check: bool,
@@ -426,13 +426,13 @@ def _march_numpy(
     rule: str = "proportional",
 ) -> np.ndarray:
     d3 = d.reshape(-1, 1, 1)
-    lift3 = lift[..., None]
+    E3 = E[..., None]
     totals = S.sum(axis=-1, keepdims=True)
     row = _observe_numpy(S, 0, sig, at, states, 0, layers)
     every = 256
     for k in range(1, steps + 1):
         for _ in range(nsub):
-            S, bad = step(S, nu, d3, lift3, check, rule)
+            S, bad = step(S, nu, d3, E3, check, rule)
             if bad is not None:
                 raise validity_error(bad, k, nsub, names)
             S = rebalance(S, totals)
@@ -446,7 +446,7 @@ def _march_numba(
     S: np.ndarray,
     nu: np.ndarray,
     d: np.ndarray,
-    lift: np.ndarray,
+    E: np.ndarray,
     steps: int,
     nsub: int,
     checks: np.ndarray,
@@ -481,7 +481,7 @@ def _march_numba(
             S,
             nu,
             d,
-            lift,
+            E,
             totals,
             k0,
             k1,
