@@ -309,7 +309,7 @@ def engine_text(res: dict[str, Any]) -> list[str]:
     L = [
         "## The engine: backends, goals and where time goes",
         "",
-        'Every run goes through `markovmix._engine.march`; `backend="numpy"` is the '
+        'Every run goes through `markovmix.march`; `backend="numpy"` is the '
         'vectorized kernel (the readable oracle), `backend="numba"` the whole run compiled '
         f"(one sweep of the state per step, scenes on {E['numba_threads']} threads for "
         'large batches), `"auto"` picks numba where it is loaded or the run\'s estimated numpy '
@@ -426,38 +426,47 @@ def bounds_text(E: dict[str, Any]) -> list[str]:
     small = E["per_m"][0]
     serial = min(r["numba"]["per_scene_transition"] for r in E["per_b"] if r["B"] <= 100)
     batch = E["batch"]["numba"]["min"] / (E["batch"]["B"] * E["batch"]["transitions"])
-    out = [
-        f"- **The paper's case** ({fmt_t(p['numba']['median'])} against 0.1 ms): the compiled "
-        f"run itself takes {fmt_t(p['compiled']['median'])}, "
-        f"{small['numba']['per'] * 1e9:.0f} ns a transition of 21 entries; `march` adds "
-        f"{fmt_t(p['march']['median'] - p['compiled']['median'])} of Python (the validity "
-        "bound, the displaceable mask, buffers, the call) and `simulate` another "
-        f"{fmt_t(p['numba']['median'] - p['march']['median'])} (compiling the scene from its "
-        "spec, the memory check, the result). "
-        + (
-            f"The Python around the run, {fmt_t(p['numba']['median'] - p['compiled']['median'])}"
-            ", is itself more than the goal: it needs the compiled arrays kept with the scene "
-            "and a thinner path into the compiled code, besides a faster small-scene sweep."
-            if p["numba"]["median"] - p["compiled"]["median"] >= 1e-4
-            else "The compiled run fits in the goal; the Python around it does not."
-        ),
-        f"- **One transition at m = {big['m']:g}** ({big['numba']['per'] / big['copy']:.1f} "
-        f"copies against 3): {per_entry:.1f} ns per entry. Without sigma it costs "
-        f"{big['numba_no_sigma']['per'] / big['copy']:.1f} copies, so the observation is "
-        f"{100 * (1 - big['numba_no_sigma']['per'] / big['numba']['per']):.0f} % of it; the "
-        "rebalance pass alone (read, rebalance and write every cell, no flux) costs "
-        f"{big['rebalance_pass'] / big['copy']:.1f} copies. The sweep reads and writes the "
-        "state once, as designed, but its arithmetic (a dozen vectorized loops over each "
-        "block of 256 cells: the rebalance, the stage-1 flux, the fill, the final flux, "
-        "the totals) costs several times the memory traffic: the goal needs the block's "
-        "loops fused, which for a general N means code specialised to N.",
-        f"- **10⁴ paper-size scenes** ({E['batch']['rate']:.3g}/s against 10⁷/s): "
-        f"{batch * 1e9:.0f} ns per scene-transition on {E['numba_threads']} threads against "
-        f"{serial * 1e9:.0f} ns on one (batches of up to 100 scenes), so the threads scale; "
-        "what is missing is the cost of one small transition, the same bound as the paper's "
-        "case.",
-    ]
-    return out
+    out = []
+    if p["numba"]["median"] > 1e-4:
+        out.append(
+            f"- **The paper's case** ({fmt_t(p['numba']['median'])} against 0.1 ms): the compiled "
+            f"run itself takes {fmt_t(p['compiled']['median'])}, "
+            f"{small['numba']['per'] * 1e9:.0f} ns a transition of 21 entries; `march` adds "
+            f"{fmt_t(p['march']['median'] - p['compiled']['median'])} of Python (the validity "
+            "bound, the displaceable mask, buffers, the call) and `simulate` another "
+            f"{fmt_t(p['numba']['median'] - p['march']['median'])} (compiling the scene from its "
+            "spec, the memory check, the result). "
+            + (
+                "The Python around the run, "
+                f"{fmt_t(p['numba']['median'] - p['compiled']['median'])}, is itself more "
+                "than the goal: it needs the compiled arrays kept with the scene "
+                "and a thinner path into the compiled code, besides a faster small-scene sweep."
+                if p["numba"]["median"] - p["compiled"]["median"] >= 1e-4
+                else "The compiled run fits in the goal; the Python around it does not."
+            )
+        )
+    if big["numba"]["per"] / big["copy"] > 3:
+        out.append(
+            f"- **One transition at m = {big['m']:g}** ({big['numba']['per'] / big['copy']:.1f} "
+            f"copies against 3): {per_entry:.1f} ns per entry. Without sigma it costs "
+            f"{big['numba_no_sigma']['per'] / big['copy']:.1f} copies, so the observation is "
+            f"{100 * (1 - big['numba_no_sigma']['per'] / big['numba']['per']):.0f} % of it; the "
+            "rebalance pass alone (read, rebalance and write every cell, no flux) costs "
+            f"{big['rebalance_pass'] / big['copy']:.1f} copies. The sweep reads and writes the "
+            "state once, as designed, but its arithmetic (a dozen vectorized loops over each "
+            "block of 256 cells: the rebalance, the stage-1 flux, the fill, the final flux, "
+            "the totals) costs several times the memory traffic: the goal needs the block's "
+            "loops fused, which for a general N means code specialised to N."
+        )
+    if E["batch"]["rate"] < 1e7:
+        out.append(
+            f"- **10⁴ paper-size scenes** ({E['batch']['rate']:.3g}/s against 10⁷/s): "
+            f"{batch * 1e9:.0f} ns per scene-transition on {E['numba_threads']} threads against "
+            f"{serial * 1e9:.0f} ns on one (batches of up to 100 scenes), so the threads scale; "
+            "what is missing is the cost of one small transition, the same bound as the paper's "
+            "case."
+        )
+    return out or ["Every goal above is met."]
 
 
 def engine_figure(res: dict[str, Any], ax_m: Any, ax_b: Any) -> None:

@@ -217,7 +217,7 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
     L = [
         "## Speed against error",
         "",
-        "**Problem.** The paper's experiment at fixed physics (`markovmix._physical."
+        "**Problem.** The paper's experiment at fixed physics (`markovmix."
         "paper_experiment(m)`): H = 7 cm, D = 2 cm²/min, V12 = 2.1, V13 = 2.95, "
         "V23 = 1.1 cm/min, layers fine 1 cm / middle 2 cm / coarse 4 cm from the top, "
         "10 min, dt = 0.1 (7/m)² min (d = 0.2 at every m; m = 7 is the paper's chain).",
