@@ -656,6 +656,9 @@ def fit_physical(
 ) -> PhysicalFitResult:
     """Fit shared physical parameters to several experiments at once (module docstring).
 
+    Long by its checks and the fields of the :class:`PhysicalFitResult`; the box, the
+    models, the search, the intervals and the optimum time are each a call.
+
     Parameters
     ----------
     experiments : (physical scene, its measurements) pairs; the scenes must have the same
@@ -674,9 +677,6 @@ def fit_physical(
     ------
     FitError
         Bad names, bounds, model or cells; scenes that do not go together; too few points.
-
-    Long by its checks and the fields of the :class:`PhysicalFitResult`; the box, the
-    models, the search, the intervals and the optimum time are each a call.
     """
     experiments, first = _check_experiments(experiments, model, cells)
     params = resolve_physical_free(first, free)
