@@ -37,7 +37,7 @@ import numpy as np
 
 from markovmix._errors import MarkovmixError
 from markovmix._observables import HIGHER_IS_BETTER
-from markovmix._quality import check_spec
+from markovmix._quality import check_measure_options, check_spec
 from markovmix._spec import Scene
 from markovmix._sweeps import (
     DEFAULT_CHUNK,
@@ -46,7 +46,6 @@ from markovmix._sweeps import (
     _as_vary,
     _is_physical,
     _whole,
-    check_measure_options,
     load_base,
     make_members,
     points_for,

@@ -285,6 +285,22 @@ class Quality:
         )
 
 
+def check_measure_options(measure: str, particles: float | None) -> float | None:
+    """The measure and Lacey's particles checked together (``particles`` only with
+    ``lacey``); the checked number of particles."""
+    check_measure(measure)
+    try:
+        n = check_particles(particles)
+    except ValueError as exc:
+        raise MarkovmixError(str(exc)) from None
+    if n is not None and measure != "lacey":
+        raise MarkovmixError(
+            f"particles is {particles!r} but the measure is {measure!r}; "
+            "particles is used only by the measure 'lacey'"
+        )
+    return n
+
+
 def quality(
     sigma: np.ndarray,
     means: np.ndarray,
@@ -310,17 +326,11 @@ def quality(
         Unknown measure, tolerance outside [0, 1), bad ``particles``, an unknown component
         or a bad value in ``spec`` or ``weights``, or both ``spec`` and ``weights``.
     """
-    check_measure(measure)
+    n = check_measure_options(measure, particles)
     try:
         tol = check_tolerance(tolerance)
-        n = check_particles(particles)
     except ValueError as exc:
         raise MarkovmixError(str(exc)) from None
-    if n is not None and measure != "lacey":
-        raise MarkovmixError(
-            f"particles is {particles!r} but the measure is {measure!r}; "
-            "particles is used only by the measure 'lacey'"
-        )
     if spec is not None and weights is not None:
         raise MarkovmixError(
             "spec and weights were both given; the compromise is on the spec "

@@ -56,14 +56,13 @@ from markovmix._loaders import as_scene, load_any
 from markovmix._observables import (
     HIGHER_IS_BETTER,
     NOISE,
-    check_particles,
     measure_components,
     measure_mixture,
     sigma_mixture,
     spec_ratios,
 )
 from markovmix._physical import PhysicalScene
-from markovmix._quality import check_measure, check_spec
+from markovmix._quality import check_measure, check_measure_options, check_spec
 from markovmix._spec import Scene
 
 __all__ = [
@@ -1015,20 +1014,6 @@ def _collection_paused(pause: bool = True) -> Iterator[None]:
     finally:
         if pause and was:
             gc.enable()
-
-
-def check_measure_options(measure: str, particles: float | None) -> None:
-    """The measure and Lacey's particles, checked once before any member runs."""
-    check_measure(measure)
-    try:
-        n = check_particles(particles)
-    except ValueError as exc:
-        raise MarkovmixError(str(exc)) from None
-    if n is not None and measure != "lacey":
-        raise MarkovmixError(
-            f"particles is {particles!r} but the measure is {measure!r}; "
-            "particles is used only by the measure 'lacey'"
-        )
 
 
 def _check_memory(members: Sequence[Member], chunk: int) -> None:
