@@ -388,7 +388,12 @@ def _sweep_cells(
 ):  # pragma: no cover
     """:func:`_sweep` for small scenes: the whole column is one block, and the loops run
     over cells with the components inside (same arithmetic, same order). ``N`` is the
-    number of components, passed so that a caller can make it a constant."""
+    number of components, passed so that a caller can make it a constant.
+
+    One loop nest on purpose: numba inlines it into its caller for small scenes, where a
+    call between its stages would cost more than the stage (a paper-size transition takes
+    about 90 ns).
+    """
     m = src.shape[1]
     _read_column(src, R, wk, pending, N)
     if observe:
@@ -525,7 +530,11 @@ def _scene(
     ``totals[b]`` are the component volumes that every rebalance restores. ``rule``:
     :data:`RULE_PROPORTIONAL` or :data:`RULE_PAIRWISE` (:func:`_sweep_pairwise`, whose
     work arrays span the whole column). Allocates the scene's work arrays; the transitions
-    run in :func:`_transitions`."""
+    run in :func:`_transitions`.
+
+    Long by the work arrays it allocates, one per quantity and sized once per scene; the
+    transitions run in :func:`_transitions`.
+    """
     N, m = S.shape[1], S.shape[2]
     small = m <= SMALL or rule == RULE_PAIRWISE
     other = np.empty((N, m))
@@ -606,7 +615,13 @@ def _transitions(
     b,
     rule,
 ):  # pragma: no cover
-    """The loop over transitions of :func:`_scene`, on the work arrays it allocated."""
+    """The loop over transitions of :func:`_scene`, on the work arrays it allocated.
+
+    Long mostly by the argument lists of the sweeps it calls (the small sweep three times,
+    with the component count a constant for 2 and 3); the loop itself is the transitions,
+    their observation and their checks, kept in one function so that it runs without
+    reference counting.
+    """
     N, m = Sb.shape
     q = m // layers
     pairwise = rule == RULE_PAIRWISE

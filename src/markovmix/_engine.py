@@ -225,6 +225,9 @@ def march(
     followed by the rebalance, which puts each component back to its initial total and
     each cell back to 1 (a change at ulp level per step).
 
+    Long by its argument checks and the preparation of a run (validity, substeps, backend,
+    what to observe); the loop over transitions is in the backends.
+
     Parameters
     ----------
     S0 : array (B, N, m), every cell full; nu : array (B, N, N); d : array (B,)
@@ -458,6 +461,9 @@ def _march_numba(
     names: Sequence[str] | None,
     rule: str = "proportional",
 ) -> np.ndarray:
+    """Long by the arrays it prepares for the compiled run and reads back (the observation
+    buffers, the violation record); the run is one call.
+    """
     cm = _load_compiled()
     B, n, m = S.shape
     nu = np.ascontiguousarray(nu)
