@@ -434,14 +434,15 @@ def _message(exc: BaseException, label: str) -> str:
     return " ".join(text.split())
 
 
-def _fast_compiled(
-    base: Scene, points: Sequence[Mapping[str, Any]]
-) -> list[Compiled | None] | None:
-    """The compiled members of a chain scene whose varied fields are only ``dispersion``
-    and ``segregation_rates[a][b]``, built as arrays for all points at once instead of one
-    Scene each: the arrays :func:`compile_scene` makes of each validated member. A member
-    with a value the scene's own validators would refuse is None (the full validation
-    then gives their message). None when the fields are others."""
+def _fast_arrays(
+    base: Base, points: Sequence[Mapping[str, Any]]
+) -> tuple[Compiled, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """The members of a chain scene whose varied fields are only ``dispersion`` and
+    ``segregation_rates[a][b]``, as arrays for all points at once instead of one Scene
+    each: ``(c0, d, nu, ok, bound)``, the base compiled and per member the arrays
+    :func:`compile_scene` makes of it once validated. ``ok`` is False for a member with a
+    value the scene's own validators would refuse (the full validation then gives the
+    message). None when the fields are others."""
     if _is_physical(base) or not points:
         return None
     keys = list(points[0])
@@ -466,12 +467,23 @@ def _fast_compiled(
         else:
             ok &= (x >= 0) & (x <= 1) & ((idx[0] < idx[1]) | (x == 0))
             nu[:, idx[0], idx[1]] = x
-    bounds = validity_bound(nu, d).tolist()
+    return c0, d, nu, ok, np.asarray(validity_bound(nu, d), dtype=float)
+
+
+def _fast_compiled(
+    base: Scene, points: Sequence[Mapping[str, Any]]
+) -> list[Compiled | None] | None:
+    """:func:`_fast_arrays` as one :class:`Compiled` per member (None where not ``ok``)."""
+    got = _fast_arrays(base, points)
+    if got is None:
+        return None
+    c0, d, nu, ok, bound = got
+    bounds = bound.tolist()
     dl = d.tolist()
     fields = dict(c0.__dict__)
     oks = ok.tolist()
     out: list[Compiled | None] = []
-    for i in range(P):
+    for i in range(len(points)):
         if oks[i]:
             # c0 with three fields changed, as dataclasses.replace would give it for several
             # times the cost (it runs __init__ field by field), which counts at 10^5 members
@@ -526,6 +538,21 @@ class _Task:
     spec: dict[str, float] | None
     particles: float | None
     at_time: float | None
+    extras: bool = True  # what a design ranks by; a sweep's table has no use for them
+
+
+@dataclass(frozen=True)
+class _Group:
+    """Rows of a chunk as lists of values under one tuple of ``keys`` (a row per member
+    costs a dict; the table makes one per member once, from these). ``timeless``: rows
+    whose member has no transition duration, and so no ``optimum_time_*`` cells, where
+    ``keys`` has them."""
+
+    keys: tuple[str, ...]
+    indices: list[int]
+    values: list[list[Any]]
+    extras: list[dict[str, Any]] | None = None
+    timeless: frozenset[int] = frozenset()
 
 
 def global_optima(curves: np.ndarray, higher_is_better: bool = False) -> np.ndarray:
@@ -544,11 +571,13 @@ def global_optima(curves: np.ndarray, higher_is_better: bool = False) -> np.ndar
 
 def _evaluate(
     sig: np.ndarray, means: np.ndarray, durations: Sequence[float | None], t: _Task
-) -> list[dict[str, Any]]:
+) -> tuple[tuple[str, ...], list[list[Any]], list[dict[str, Any]] | None, frozenset[int]]:
     """The rows of a group of members with the same number of steps: ``sig`` (K, G, N),
     ``means`` (G, N). Every measure is elementwise in the members, so the group is
     evaluated at once; a row holds what :func:`markovmix._quality.quality` gives that
-    member alone (``tests/test_sweeps.py``)."""
+    member alone (``tests/test_sweeps.py``). Returns the keys, each member's values
+    under them, its extras (when the task asks for them) and the positions of members
+    without a transition duration."""
     names = t.names
     G = sig.shape[1]
     values = measure_components(t.measure, sig, means, t.particles)  # (K, G, N)
@@ -570,44 +599,58 @@ def _evaluate(
         worst = np.max(r, axis=-1)  # (K, G)
         c = np.argmin(worst, axis=0)  # the minimax step, first on ties, as compromise()
         comp, ratio = c.tolist(), worst[c, np.arange(G)].tolist()
-    # the row of each member is built from lists of plain numbers and fixed keys: a
-    # sweep has one per member, so the dict building is most of its Python
     keys = ["status", "optimum_mixture", *(f"optimum_{x}" for x in names)]
     keys += ["min_mixture", *(f"min_{x}" for x in names)]
-    time_keys = ["optimum_time_mixture", *(f"optimum_time_{x}" for x in names)]
-    gl, bl = g.tolist(), best.tolist()
-    # optimum times as numpy products where every duration is a float: the same
-    # rounding as int * float, one operation for the group
-    times = None
-    if all(type(dt) is float for dt in durations):
-        times = (g * np.array(durations)[:, None]).tolist()
-    last = K - 1 if K > 1 else -1  # at_end: the mixture's optimum on the last of 2+ steps
-    rows = []
-    for j in range(G):
-        gj, dt = gl[j], durations[j]
-        row: dict[str, Any] = dict(zip(keys, ["ok", *gj, *bl[j]]))
-        if times is not None:
-            row.update(zip(time_keys, times[j]))
-        elif dt is not None:
-            row.update(zip(time_keys, [x * dt for x in gj]))
-        extra: dict[str, Any] = {"at_end": gj[0] == last}
-        if comp is not None and ratio is not None:
-            row["compromise"] = comp[j]
-            extra["compromise_ratio"] = ratio[j]
-        if t.at_time is not None:
-            k = round(t.at_time / (1.0 if dt is None else dt))
-            extra["at_time"] = float(mixture[k, j]) if 0 <= k < K else None
-        row["_extra"] = extra
-        rows.append(row)
-    return rows
+    # each row is one list of plain numbers: a sweep has one per member, so this is
+    # most of its Python
+    ok = np.full((G, 1), "ok", dtype=object)
+    parts = [ok, g.astype(object), best.astype(object)]
+    timed = [j for j in range(G) if durations[j] is not None]
+    timeless = frozenset(j for j in range(G) if durations[j] is None)
+    if timed:
+        keys += ["optimum_time_mixture", *(f"optimum_time_{x}" for x in names)]
+        if all(type(dt) is float for dt in durations):
+            # numpy products where every duration is a float: the same rounding as
+            # int * float, one operation for the group
+            times = (g * np.array(durations)[:, None]).astype(object)
+        else:
+            gl = g.tolist()
+            times = np.array(
+                [
+                    [None] * g.shape[1] if dt is None else [x * dt for x in gl[j]]
+                    for j, dt in enumerate(durations)
+                ],
+                dtype=object,
+            )
+        parts.append(times)
+    if comp is not None:
+        keys.append("compromise")
+        parts.append(np.array(comp, dtype=object)[:, None])
+    # object arrays hold Python ints and floats, the very numbers tolist() gives
+    rows = np.concatenate(parts, axis=1).tolist()
+    extras = None
+    if t.extras:
+        last = K - 1 if K > 1 else -1  # at_end: the mixture's optimum on the last of 2+ steps
+        extras = []
+        g0 = g[:, 0].tolist()
+        for j in range(G):
+            extra: dict[str, Any] = {"at_end": g0[j] == last}
+            if ratio is not None:
+                extra["compromise_ratio"] = ratio[j]
+            if t.at_time is not None:
+                dt = durations[j]
+                k = round(t.at_time / (1.0 if dt is None else dt))
+                extra["at_time"] = float(mixture[k, j]) if 0 <= k < K else None
+            extras.append(extra)
+    return tuple(keys), rows, extras, timeless
 
 
-def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
+def run_task(t: _Task) -> list[_Group]:
     """Run one chunk and evaluate each member; a member that leaves the validity region
     gets its message and the chunk runs again without it (the others' numbers do not
     change: see the module docstring)."""
     keep = list(range(len(t.indices)))
-    out: list[tuple[int, dict[str, Any]]] = []
+    out: list[_Group] = []
     while keep:
         k = max(t.steps[i] for i in keep)
         try:
@@ -624,7 +667,7 @@ def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
         except ValidityError as exc:
             b = 0 if exc.batch is None else int(exc.batch)
             msg = re.sub(r"^scene \d+ of the batch, ", "", str(exc))
-            out.append((t.indices[keep[b]], {"status": " ".join(msg.split())}))
+            out.append(_Group(("status",), [t.indices[keep[b]]], [[" ".join(msg.split())]]))
             del keep[b]
             continue
         assert run.sigma is not None
@@ -640,16 +683,29 @@ def run_task(t: _Task) -> list[tuple[int, dict[str, Any]]]:
             while j1 < len(keep) and st[j1] == steps:
                 j1 += 1
             members = keep[j0:j1]
-            rows = _evaluate(
+            keys, rows, extras, timeless = _evaluate(
                 run.sigma[: steps + 1, j0:j1],
                 (t.state[j0:j1] if whole else t.state[members]).mean(axis=2),
                 t.durations[j0:j1] if whole else [t.durations[i] for i in members],
                 t,
             )
-            out.extend((t.indices[i], row) for i, row in zip(members, rows))
+            out.append(_Group(keys, [t.indices[i] for i in members], rows, extras, timeless))
             j0 = j1
         break
     return out
+
+
+def _group_rows(group: _Group) -> Iterator[tuple[int, dict[str, Any]]]:
+    """``(member, row)`` of each row of ``group``, its extras under ``_extra``."""
+    drop = [k for k in group.keys if k.startswith("optimum_time_")]
+    for j, (i, vals) in enumerate(zip(group.indices, group.values)):
+        row = dict(zip(group.keys, vals))
+        if j in group.timeless:
+            for k in drop:
+                del row[k]
+        if group.extras is not None:
+            row["_extra"] = group.extras[j]
+        yield i, row
 
 
 def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> list[_Task]:
@@ -722,32 +778,42 @@ def run_members(
     rows: dict[int, dict[str, Any]] = {
         mb.index: {"status": mb.error} for mb in members if mb.error is not None
     }
-    done = len(rows)
+    for group in _run_tasks(tasks, executor, progress, len(rows)):
+        rows.update(_group_rows(group))
+    return [rows[mb.index] for mb in members], name, notes
+
+
+def _run_tasks(
+    tasks: Sequence[_Task],
+    executor: Executor | None,
+    progress: Callable[[int], None] | None,
+    done: int,
+) -> Iterator[_Group]:
+    """The groups of every task (on ``executor`` or here), in the order they finish;
+    ``progress`` is called with ``done`` (the members already settled) and then with the
+    members done after each task."""
     if progress is not None:
         progress(done)
     if executor is None:
         for t in tasks:
-            for i, row in run_task(t):
-                rows[i] = row
+            yield from run_task(t)
             done += len(t.indices)
             if progress is not None:
                 progress(done)
-    else:
-        pending: set[Future[Any]] = {executor.submit(run_task, t) for t in tasks}
-        try:
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    got = f.result()
-                    for i, row in got:
-                        rows[i] = row
-                    done += len(got)
-                if progress is not None:
-                    progress(done)
-        finally:
-            for f in pending:
-                f.cancel()
-    return [rows[mb.index] for mb in members], name, notes
+        return
+    pending: set[Future[Any]] = {executor.submit(run_task, t) for t in tasks}
+    try:
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                got = f.result()
+                yield from got
+                done += sum(len(g.indices) for g in got)
+            if progress is not None:
+                progress(done)
+    finally:
+        for f in pending:
+            f.cancel()
 
 
 @dataclass(frozen=True)
@@ -958,33 +1024,37 @@ def sweep_points(
     whole = {k for k in keys if resolve_field(base, k)[0] in ("cells", "steps")}
     if whole:  # make_members copies every point, so the others are taken as they are
         points = [{k: _whole(x) if k in whole else x for k, x in p.items()} for p in points]
+    kw: dict[str, Any] = dict(
+        measure=measure, spec=None if spec is None else dict(spec), particles=particles
+    )
     with _collection_paused(executor is None):
-        members = make_members(base, points, substeps=substeps)
-        _check_memory(members, chunk)
-        rows, used, notes = run_members(
-            members,
-            measure=measure,
-            spec=spec,
-            particles=particles,
-            executor=executor,
-            chunk=chunk,
-            backend=backend,
-            progress=progress,
-        )
-        timed = (
-            _is_physical(base)
-            or base.transition_duration is not None
-            or any(
+        fast = _fast_sweep(base, points, substeps, chunk, backend, kw)
+        if fast is not None:
+            table, used, notes, timed = _run_fast(fast, points, executor, progress)
+        else:
+            members = make_members(base, points, substeps=substeps)
+            _check_memory(members, chunk)
+            rows, used, notes = run_members(
+                members,
+                measure=measure,
+                spec=spec,
+                particles=particles,
+                executor=executor,
+                chunk=chunk,
+                backend=backend,
+                progress=progress,
+            )
+            timed = any(
                 mb.compiled is not None and mb.compiled.transition_duration is not None
                 for mb in members
             )
-        )
+            table = []
+            for mb, r in zip(members, rows):
+                row = {**mb.values, **r}
+                row.pop("_extra", None)
+                table.append(row)
+        timed = timed or _is_physical(base) or base.transition_duration is not None
         cols = columns(list(varied), names, timed=timed, spec=spec is not None)
-        table = []
-        for mb, r in zip(members, rows):
-            row = {**mb.values, **r}
-            row.pop("_extra", None)
-            table.append(row)
     return SweepResult(
         columns=cols,
         rows=table,
@@ -994,6 +1064,114 @@ def sweep_points(
         backend=used,
         notes=notes,
     )
+
+
+@dataclass(frozen=True)
+class _FastSweep:
+    """A sweep of :func:`_fast_arrays` members: the tasks of the members built as arrays,
+    and the members the arrays refused, built one by one (with their errors)."""
+
+    tasks: list[_Task]
+    slow: list[Member]
+    backend: str
+    notes: tuple[str, ...]
+    timed: bool
+
+
+def _fast_sweep(
+    base: Base,
+    points: Sequence[Mapping[str, Any]],
+    substeps: int | str,
+    chunk: int,
+    backend: str,
+    kw: dict[str, Any],
+) -> _FastSweep | None:
+    """The tasks of a sweep whose members :func:`_fast_arrays` builds, without an object
+    per member: the same members, substeps, checks and backend as :func:`make_members`,
+    :func:`_check_memory` and :func:`run_members` give (None: not such a sweep)."""
+    if chunk < 1:
+        return None  # run_members says why
+    got = _fast_arrays(base, points)
+    if got is None:
+        return None
+    c0, d, nu, ok, bound = got
+    if substeps == "auto":
+        if not np.all(np.isfinite(bound[ok])):
+            return None
+        # resolve_substeps of every member: ceil of a double is exact in numpy as in math
+        nsub = np.maximum(1, np.ceil(bound * (1 - 1e-15))).astype(np.int64)
+    else:
+        try:
+            nsub = np.full(len(points), resolve_substeps(1.0, substeps), dtype=np.int64)
+        except MarkovmixError:
+            return None  # every member's row carries the message: make_members writes it
+    refused = np.flatnonzero(~ok).tolist()
+    slow = make_members(base, [points[i] for i in refused], substeps=substeps)
+    for mb, i in zip(slow, refused):
+        mb.index = i
+    done = np.flatnonzero(ok)
+    n, m = c0.state.shape
+    ready = [(mb.compiled, mb.substeps) for mb in slow if mb.compiled is not None]
+    count = done.size + len(ready)
+    work = c0.steps * int(nsub[done].sum()) + sum(c.steps * k for c, k in ready)
+    if count:  # as _check_memory, before the backend is chosen
+        steps = max([c0.steps, *(c.steps for c, _ in ready)])
+        check_run(steps, n, m, batch=min(chunk, count))
+    name, notes = (
+        resolve_backend(backend, 1, n, m, work) if count else resolve_backend(backend, 1, 1, 1, 0)
+    )
+    tasks = []
+    for k in np.unique(nsub[done]).tolist():
+        sel = done[nsub[done] == k]
+        for s in range(0, sel.size, chunk):
+            part = sel[s : s + chunk]
+            B = part.size
+            tasks.append(
+                _Task(
+                    indices=tuple(part.tolist()),
+                    state=np.repeat(c0.state[None], B, axis=0),
+                    nu=nu[part],
+                    d=d[part],
+                    steps=(c0.steps,) * B,
+                    substeps=int(k),
+                    names=c0.names,
+                    durations=(c0.transition_duration,) * B,
+                    backend=name,
+                    at_time=None,
+                    extras=False,
+                    **kw,
+                )
+            )
+    tasks += _tasks(slow, chunk, name, at_time=None, extras=False, **kw)
+    timed = (done.size > 0 and c0.transition_duration is not None) or any(
+        c.transition_duration is not None for c, _ in ready
+    )
+    return _FastSweep(tasks, slow, name, notes, timed)
+
+
+def _run_fast(
+    fast: _FastSweep,
+    points: Sequence[Mapping[str, Any]],
+    executor: Executor | None,
+    progress: Callable[[int], None] | None,
+) -> tuple[list[dict[str, Any]], str, tuple[str, ...], bool]:
+    """Run the tasks of :func:`_fast_sweep`; the table's rows (one dict per member, made
+    once), the backend, the notes and whether any member has a transition duration."""
+    table: list[Any] = [None] * len(points)
+    errors = [mb for mb in fast.slow if mb.error is not None]
+    for mb in errors:
+        table[mb.index] = {**points[mb.index], "status": mb.error}
+    for group in _run_tasks(fast.tasks, executor, progress, len(errors)):
+        drop = [k for k in group.keys if k.startswith("optimum_time_")]
+        keys = group.keys
+        for j, (i, vals) in enumerate(zip(group.indices, group.values)):
+            row = dict(points[i])
+            row.update(zip(keys, vals))
+            if j in group.timeless:
+                for k in drop:
+                    del row[k]
+            table[i] = row
+    return table, fast.backend, fast.notes, fast.timed
 
 
 @contextmanager
