@@ -447,8 +447,9 @@ def _fast_arrays(
         return None
     keys = list(points[0])
     where = [resolve_field(base, k) for k in keys]
+    # every point has these keys and no other: as many, and each found below
     if any(head not in ("dispersion", "segregation_rates") for head, _ in where) or any(
-        list(p) != keys for p in points
+        len(p) != len(keys) for p in points
     ):
         return None
     c0 = compile_scene(base)
@@ -457,8 +458,15 @@ def _fast_arrays(
     nu = np.repeat(c0.nu[None], P, axis=0)
     ok = np.ones(P, dtype=bool)
     for key, (head, idx) in zip(keys, where):
-        raw = [p[key] for p in points]
-        if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in raw):
+        try:
+            raw = [p[key] for p in points]
+        except KeyError:
+            return None
+        # plain floats and ints (the common case, checked by type at once), or else
+        # any number but a bool
+        if not {type(x) for x in raw} <= {float, int} and any(
+            isinstance(x, bool) or not isinstance(x, (int, float)) for x in raw
+        ):
             return None
         x = np.array(raw, dtype=float)
         if head == "dispersion":
@@ -559,11 +567,15 @@ def global_optima(curves: np.ndarray, higher_is_better: bool = False) -> np.ndar
     """The ``global`` optimum of :func:`markovmix._observables.optimum_details` of every
     column of ``curves`` (K, ...) at once: the first step within the noise floor
     ``NOISE (max - min)`` of the best value (a sweep needs only this, for many curves)."""
-    b = -curves if higher_is_better else curves
     # the steps on a contiguous last axis: numpy's reductions along axis 0 of a wide
     # array are several times slower than the copy (min, max and the first match are
     # exact, so the result is the same)
-    b = np.ascontiguousarray(np.moveaxis(b, 0, -1))
+    return _first_best(np.ascontiguousarray(np.moveaxis(curves, 0, -1)), higher_is_better)
+
+
+def _first_best(curves: np.ndarray, higher_is_better: bool = False) -> np.ndarray:
+    """:func:`global_optima` of ``curves`` (..., K), the steps on the last axis."""
+    b = -curves if higher_is_better else curves
     lo = b.min(axis=-1)
     eps = NOISE * (b.max(axis=-1) - lo)
     return np.argmax(b <= (lo + eps)[..., None], axis=-1)
@@ -588,10 +600,13 @@ def _evaluate(
             [measure_mixture(t.measure, sig[:, g], means[g], t.particles) for g in range(G)], axis=1
         )
     hib = t.measure in HIGHER_IS_BETTER
-    curves = np.concatenate([mixture[:, :, None], values], axis=2)  # (K, G, N+1)
-    g = global_optima(curves, hib)  # (G, N+1)
-    best = np.take_along_axis(curves, g[None], axis=0)[0]  # (G, N+1)
-    K = curves.shape[0]
+    # the curves with their steps on the last axis, as global_optima would copy them
+    K, _, N = values.shape
+    curves = np.empty((G, N + 1, K))
+    curves[:, 0] = mixture.T
+    curves[:, 1:] = values.transpose(1, 2, 0)
+    g = _first_best(curves, hib)  # (G, N+1)
+    best = np.take_along_axis(curves, g[:, :, None], axis=2)[:, :, 0]  # (G, N+1)
     comp = ratio = None
     if t.spec is not None:
         idx = [names.index(x) for x in t.spec]
