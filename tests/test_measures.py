@@ -18,6 +18,7 @@ from markovmix._observables import (
     measure_mixture,
     optimum_details,
     sigma,
+    sigma_mixture,
     spec_ratios,
     spec_windows,
     weighted_compromise,
@@ -308,3 +309,21 @@ def test_two_dips_first_local_is_stable_and_a_short_run_says_so():
         d = mm.simulate(scene, steps=steps).measure().details["components"]["c1"]
         seen[steps] = (d["global"], d["first_local"], d["at_end"])
     assert seen == {30: (15, 15, False), 60: (60, 15, True), 100: (68, 15, False)}
+
+
+@given(
+    st.integers(1, 12),
+    st.integers(0, 40),
+    st.integers(0, 2**32 - 1),
+    st.booleans(),
+)
+def test_sigma_mixture_is_bit_for_bit_the_mean_of_the_squares(n, rows, seed, wide):
+    # the column-wise sum below 8 components must give numpy's own mean to the last bit
+    # (a sweep's table is compared bit for bit), and 8 or more go through numpy's mean
+    rng = np.random.default_rng(seed)
+    sig = rng.random((rows, n)) * 10.0 ** rng.integers(-150, 150, size=(rows, 1))
+    if wide:  # rows far apart in memory, as a view of the engine's scene-major sigma
+        sig = np.repeat(sig[:, None], 3, axis=1)[:, 1]
+    expected = np.sqrt(np.mean(np.square(sig), axis=-1))
+    np.testing.assert_array_equal(sigma_mixture(sig), expected)
+    assert sigma_mixture(sig).shape == (rows,)

@@ -33,7 +33,23 @@ def sigma_mixture(sig: np.ndarray) -> np.ndarray:
     ----------
     sig : array (..., N), as returned by :func:`sigma`
     """
-    return np.sqrt(np.mean(np.square(sig), axis=-1))
+    sq = np.square(sig)
+    n = sq.shape[-1]
+    if sq.dtype == np.float64 and 1 <= n < _SEQUENTIAL:
+        # the sum np.mean makes, term by term from the first: numpy adds fewer than 8
+        # terms of its fast axis one after the other. Adding whole columns instead costs
+        # one vectorised add per component rather than one reduction per row, which
+        # counts where a sweep evaluates 10^7 rows.
+        total = sq[..., 0].copy()
+        for a in range(1, n):
+            total += sq[..., a]
+        return np.sqrt(total / n)
+    return np.sqrt(np.mean(sq, axis=-1))
+
+
+#: Below this many terms numpy's sum along the fast axis is sequential (its pairwise
+#: summation starts at 8).
+_SEQUENTIAL = 8
 
 
 def optimum(curve: np.ndarray) -> np.ndarray:
