@@ -667,7 +667,7 @@ def run_task(t: _Task) -> list[_Group]:
     keep = list(range(len(t.indices)))
     out: list[_Group] = []
     while keep:
-        k = max(t.steps[i] for i in keep)
+        k = max(t.steps) if len(keep) == len(t.indices) else max(t.steps[i] for i in keep)
         try:
             run = march(
                 t.state[keep],
@@ -689,23 +689,21 @@ def run_task(t: _Task) -> list[_Group]:
         # each run of neighbours with one horizon is evaluated as a group, through slices
         # (views) of the run; _tasks sorts a chunk by steps, so there is one run per
         # horizon (and a horizon split over several runs gives the same rows)
-        st = [t.steps[i] for i in keep]
         whole = len(keep) == len(t.indices)  # nobody dropped: positions are members
-        j0 = 0
-        while j0 < len(keep):
-            steps = st[j0]
-            j1 = j0 + 1
-            while j1 < len(keep) and st[j1] == steps:
-                j1 += 1
-            members = keep[j0:j1]
+        st = np.asarray(t.steps if whole else [t.steps[i] for i in keep])
+        # the runs of equal neighbours, found at once (a chunk has a member per row)
+        cuts = [0, *(np.flatnonzero(st[1:] != st[:-1]) + 1).tolist(), len(keep)]
+        for j0, j1 in zip(cuts[:-1], cuts[1:]):
+            steps = int(st[j0])
+            members = range(j0, j1) if whole else keep[j0:j1]
             keys, rows, extras, timeless = _evaluate(
                 run.sigma[: steps + 1, j0:j1],
                 (t.state[j0:j1] if whole else t.state[members]).mean(axis=2),
                 t.durations[j0:j1] if whole else [t.durations[i] for i in members],
                 t,
             )
-            out.append(_Group(keys, [t.indices[i] for i in members], rows, extras, timeless))
-            j0 = j1
+            who = list(t.indices[j0:j1]) if whole else [t.indices[i] for i in members]
+            out.append(_Group(keys, who, rows, extras, timeless))
         break
     return out
 
@@ -1177,15 +1175,15 @@ def _run_fast(
     for mb in errors:
         table[mb.index] = {**points[mb.index], "status": mb.error}
     for group in _run_tasks(fast.tasks, executor, progress, len(errors)):
-        drop = [k for k in group.keys if k.startswith("optimum_time_")]
         keys = group.keys
-        for j, (i, vals) in enumerate(zip(group.indices, group.values)):
+        for i, vals in zip(group.indices, group.values):
             row = dict(points[i])
             row.update(zip(keys, vals))
-            if j in group.timeless:
-                for k in drop:
-                    del row[k]
             table[i] = row
+        drop = [k for k in keys if k.startswith("optimum_time_")]
+        for j in group.timeless if drop else ():
+            for k in drop:
+                del table[group.indices[j]][k]
     return table, fast.backend, fast.notes, fast.timed
 
 
