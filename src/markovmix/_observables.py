@@ -33,18 +33,18 @@ def sigma_mixture(sig: np.ndarray) -> np.ndarray:
     ----------
     sig : array (..., N), as returned by :func:`sigma`
     """
-    sq = np.square(sig)
-    n = sq.shape[-1]
-    if sq.dtype == np.float64 and 1 <= n < _SEQUENTIAL:
+    sig = np.asarray(sig)
+    n = sig.shape[-1]
+    if sig.dtype == np.float64 and 1 <= n < _SEQUENTIAL:
         # the sum np.mean makes, term by term from the first: numpy adds fewer than 8
         # terms of its fast axis one after the other. Adding whole columns instead costs
         # one vectorised add per component rather than one reduction per row, which
         # counts where a sweep evaluates 10^7 rows.
-        total = sq[..., 0].copy()
+        total = np.square(sig[..., 0])
         for a in range(1, n):
-            total += sq[..., a]
+            total += np.square(sig[..., a])
         return np.sqrt(total / n)
-    return np.sqrt(np.mean(sq, axis=-1))
+    return np.sqrt(np.mean(np.square(sig), axis=-1))
 
 
 #: Below this many terms numpy's sum along the fast axis is sequential (its pairwise

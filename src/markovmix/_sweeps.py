@@ -620,9 +620,8 @@ def _evaluate(
     # most of its Python
     ok = np.full((G, 1), "ok", dtype=object)
     parts = [ok, g.astype(object), best.astype(object)]
-    timed = [j for j in range(G) if durations[j] is not None]
-    timeless = frozenset(j for j in range(G) if durations[j] is None)
-    if timed:
+    timeless = frozenset([j for j, dt in enumerate(durations) if dt is None])
+    if len(timeless) < G:
         keys += ["optimum_time_mixture", *(f"optimum_time_{x}" for x in names)]
         if all(type(dt) is float for dt in durations):
             # numpy products where every duration is a float: the same rounding as
