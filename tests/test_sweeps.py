@@ -224,6 +224,36 @@ def test_results_are_bit_identical_on_every_executor_and_chunking():
         assert _table(executor=ex, chunk=4) == here
 
 
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"substeps": "auto"},
+        {"substeps": 0},
+        {"measure": "rsd", "spec": {"fine": 0.6, "middle": 0.6, "coarse": 0.3}},
+        {"measure": "lacey", "particles": 1000.0},
+    ],
+)
+def test_members_built_as_arrays_give_the_table_of_members_built_one_by_one(monkeypatch, options):
+    # dispersion and segregation rates of a chain scene are built as arrays for all
+    # members at once; every member validated and compiled on its own must give the same
+    # table, invalid members (refused values, runs that leave the validity region) and
+    # their messages included
+    from markovmix import _sweeps
+
+    vary = {
+        "dispersion": [0.2, 0.7, 0.1, -0.1, 0.0, 0.45],
+        "segregation_rates[0][2]": [0.295, 0.9, 1.2, 0.0, 0.6],
+        "segregation_rates[coarse][fine]": [0.0, 0.1],
+    }
+    fast = mm.sweep("paper-experiment", vary=vary, chunk=7, **options).to_dict()
+    monkeypatch.setattr(_sweeps, "_fast_arrays", lambda base, points: None)
+    slow = mm.sweep("paper-experiment", vary=vary, chunk=7, **options).to_dict()
+    assert json.dumps(fast) == json.dumps(slow)
+    # several kinds of message (substeps 0: every member's row says so, none runs)
+    assert len({row["status"] for row in fast["rows"]}) > 2
+
+
 def test_threaded_and_serial_batches_give_the_same_bits(monkeypatch):
     # a chunk of 250 paper-size scenes is large enough for the engine's threaded loop over
     # scenes; chunks of 7 run serially: each scene must still get the same numbers
