@@ -81,8 +81,10 @@ def run(members: int, chunk: int, seed: int) -> dict[str, object]:
         )
         return r
 
-    # warm up: numba loaded and its machine code in memory before the clock starts
-    sweep_points(base, names, pts[:10], backend="numba")
+    # warm up: numba loaded and its machine code in memory before the clock starts; one
+    # whole chunk, so that the threaded loop a chunk runs is loaded too, not only the
+    # serial one of a few scenes
+    sweep_points(base, names, pts[:chunk], backend="numba", chunk=chunk)
     here = timed("in_process", None)
 
     from distributed import LocalCluster
