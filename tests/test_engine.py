@@ -220,6 +220,29 @@ def test_validity_error_names_the_scene_of_a_batch(rng):
         assert exc.value.batch == 2
 
 
+def test_per_scene_check_flags_check_the_flagged_scenes(rng):
+    # a caller that knows each scene's bound passes the flags itself; the scenes flagged
+    # are checked as the engine's own bound would have them checked
+    good = outside(rng, 3, 7, 0.1, 0.1)
+    bad = outside(rng, 3, 7, 0.4, 1.0)
+    S = np.stack([good[0], good[0], bad[0]])
+    nu = np.stack([good[1], good[1], bad[1]])
+    d = np.array([good[2], good[2], bad[2]])
+    for backend in ("numpy", "numba"):
+        with pytest.raises(mm.ValidityError, match="scene 2 of the batch"):
+            march(S, nu, d, 50, check=np.array([False, False, True]), backend=backend)
+        # flagged nowhere: run unchecked, as check=False runs it (one transition: the
+        # bad scene's fractions leave [0, 1] but stay finite)
+        with pytest.raises(mm.ValidityError):
+            march(S, nu, d, 1, check=True, backend=backend)
+        unchecked = march(S, nu, d, 1, check=np.zeros(3, dtype=bool), backend=backend)
+        same = march(S, nu, d, 1, check=False, backend=backend)
+        assert unchecked.final.min() < 0
+        np.testing.assert_array_equal(unchecked.final, same.final)
+        with pytest.raises(mm.MarkovmixError, match="2 flags for a batch of 3"):
+            march(S, nu, d, 5, check=np.array([True, False]), backend=backend)
+
+
 # -- choosing a backend ---------------------------------------------------------------------
 
 
@@ -309,7 +332,7 @@ def test_the_loop_over_transitions_counts_no_references():
 
     from markovmix import _compiled as c
 
-    counting = {"_scene", "run_serial", "run_parallel"}
+    counting = {"_scene", "run_serial", "run_parallel", "measure_optima"}
     compiled = {n: f for n, f in vars(c).items() if isinstance(f, CPUDispatcher)}
     assert {"_transitions", "_sweep", "_sweep_pairwise", "_finish"} <= set(compiled)
     for name, f in compiled.items():

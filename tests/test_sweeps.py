@@ -75,10 +75,14 @@ def test_unknown_field_and_index_are_refused_before_any_run():
 # -- rows are single runs ------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
 @pytest.mark.parametrize(
-    "measure, particles", [("sigma", None), ("rsd", None), ("intensity", None), ("lacey", 50.0)]
+    "measure, particles",
+    [("sigma", None), ("rsd", None), ("intensity", None), ("lacey", 50.0), ("lacey", None)],
 )
-def test_each_row_is_the_single_run_of_its_member(measure, particles):
+def test_each_row_is_the_single_run_of_its_member(measure, particles, backend):
+    # on numba the optima of the rows come from one compiled pass over the curves, on
+    # numpy from the measures' own functions: both must be what the member's run says
     vary = {"dispersion": [0.1, 0.25], "segregation_rates[fine][coarse]": [0.2, 0.4]}
     spec = {"fine": 0.3, "coarse": 0.3}
     r = mm.sweep(
@@ -86,7 +90,7 @@ def test_each_row_is_the_single_run_of_its_member(measure, particles):
         vary=vary,
         measure=measure,
         spec=spec,
-        backend="numpy",
+        backend=backend,
         particles=particles,
     )
     assert r.columns == [
@@ -108,7 +112,7 @@ def test_each_row_is_the_single_run_of_its_member(measure, particles):
         rates = [list(x) for x in base.segregation_rates]
         rates[0][2] = nu
         q = mm.simulate(
-            base.replace(dispersion=d, segregation_rates=rates), backend="numpy"
+            base.replace(dispersion=d, segregation_rates=rates), backend=backend
         ).measure(measure, spec=spec, particles=particles)
         assert row["status"] == "ok"
         assert row["optimum_mixture"] == q.optimum["mixture"]
@@ -234,12 +238,18 @@ def test_results_are_bit_identical_on_every_executor_and_chunking():
         {"measure": "lacey", "particles": 1000.0},
     ],
 )
-def test_members_built_as_arrays_give_the_table_of_members_built_one_by_one(monkeypatch, options):
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_members_built_as_arrays_give_the_table_of_members_built_one_by_one(
+    monkeypatch, options, backend
+):
     # dispersion and segregation rates of a chain scene are built as arrays for all
-    # members at once; every member validated and compiled on its own must give the same
+    # members at once, and the runs are checked by the bounds found then; every member
+    # validated and compiled on its own, and checked by the engine, must give the same
     # table, invalid members (refused values, runs that leave the validity region) and
     # their messages included
     from markovmix import _sweeps
+
+    options = {**options, "backend": backend}
 
     vary = {
         "dispersion": [0.2, 0.7, 0.1, -0.1, 0.0, 0.45],
@@ -586,6 +596,53 @@ def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, pla
     assert g.tolist() == [
         optimum_details(c[:, j], higher_is_better=hib)["global"] for j in range(c.shape[1])
     ]
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    n=st.integers(1, 7),
+    k=st.integers(1, 40),
+    members=st.integers(1, 4),
+    measure=st.sampled_from(["sigma", "rsd", "intensity", "lacey"]),
+    particles=st.sampled_from([None, 1.5, 50.0]),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_compiled_optima_are_the_bits_of_the_numpy_measures(
+    n, k, members, measure, particles, seed
+):
+    # the compiled pass a sweep makes over its members' sigma curves must give the steps
+    # and values the numpy measures and the noise floor of optimum_details give: absent
+    # and lone components (p = 0 or 1), ulp-level plateaus and exact ties included
+    pytest.importorskip("numba")
+    from markovmix._compiled import MEASURE_CODES, measure_optima
+    from markovmix._observables import HIGHER_IS_BETTER, NOISE, optimum_details
+    from markovmix._sweeps import _first_best
+
+    rng = np.random.default_rng(seed)
+    sig = rng.uniform(0, 0.5, (members, k, n)) * 10.0 ** rng.integers(-12, 1, (members, 1, n))
+    if k > 3:  # a settled tail: ulp-level wiggles, then an exact tie with the minimum
+        sig[:, -3:] = sig[:, -4:-3] * (1 + 1e-16 * rng.integers(-2, 3, (members, 3, n)))
+    p = rng.dirichlet(np.ones(n), members)
+    p[rng.random((members, n)) < 0.25] = 0.0
+    if n > 1 and rng.random() < 0.3:
+        p[0] = 0.0
+        p[0, 0] = 1.0  # a component alone in the bed: the others absent
+    sig *= ((p > 0) & (p < 1))[:, None, :]  # nothing of such a component is uneven
+    hib = measure in HIGHER_IS_BETTER
+    g = np.empty((members, n + 1), dtype=np.int64)
+    best = np.empty((members, n + 1))
+    measure_optima(
+        sig, p, MEASURE_CODES[measure], 0.0 if particles is None else particles, hib, NOISE, g, best
+    )
+    for b in range(members):
+        values = mm.measure_components(measure, sig[b], p[b], particles)
+        mixture = mm.measure_mixture(measure, sig[b], p[b], particles)
+        curves = np.column_stack([mixture, values]).T  # (n + 1, k)
+        want = _first_best(curves, hib)
+        assert g[b].tolist() == want.tolist()
+        assert g[b].tolist() == [optimum_details(c, higher_is_better=hib)["global"] for c in curves]
+        got = best[b].tolist()
+        assert got == curves[np.arange(n + 1), want].tolist()
 
 
 def test_predict_from_a_fit_uses_its_parameters_and_covariance(tmp_path):

@@ -888,3 +888,113 @@ def run_parallel(
             viol,
             rule,
         )
+
+
+# -- the optima of many sigma curves -------------------------------------------------
+#
+# A sweep reduces each member's sigma curve to the step and value of the best measure,
+# for the mixture and every component. These are the formulas of
+# markovmix._observables (measure_components, measure_mixture and the noise floor of
+# optimum_details) in the same order of operations, so the numbers are the same bits:
+# numpy's sums over fewer than 8 terms are sequential, which is why the callers keep
+# this for N < 8 (tests/test_sweeps.py holds the two equal).
+
+#: The measures as :func:`measure_optima` takes them (``markovmix._observables.MEASURES``).
+MEASURE_CODES = {"sigma": 0, "rsd": 1, "intensity": 2, "lacey": 3}
+
+
+@_borrow
+def _scene_optima(
+    sig, means, b, code, particles, higher_is_better, noise, vals, optimum_out, best_out
+):  # pragma: no cover
+    """:func:`measure_optima` of scene ``b``, with the work array ``vals`` (N + 1, K)."""
+    K, N = sig.shape[1], sig.shape[2]
+    scaled = particles > 0
+    scale = 1.0 - 1.0 / particles if scaled else 1.0
+    s0_total = 0.0
+    present = 0
+    for a in range(N):
+        p = means[b, a]
+        s0_total += p * (1.0 - p)
+        if p > 0:
+            present += 1
+    for k in range(K):
+        tot = 0.0
+        for a in range(N):
+            s = sig[b, k, a]
+            p = means[b, a]
+            if code == 0:
+                vals[1 + a, k] = s
+                tot += s * s
+            elif code == 1:
+                r = s / p if p > 0 else 0.0
+                vals[1 + a, k] = r
+                if p > 0:
+                    tot += r * r
+            else:
+                sq = s * s
+                tot += sq
+                s0 = p * (1.0 - p)
+                i = sq / s0 if s0 > 0 else 0.0
+                if code == 2:
+                    vals[1 + a, k] = i
+                elif scaled:
+                    vals[1 + a, k] = (1.0 - i) / scale
+                else:
+                    vals[1 + a, k] = 1.0 - i
+        if code == 0:
+            vals[0, k] = math.sqrt(tot / N)
+        elif code == 1:
+            vals[0, k] = math.sqrt(tot / present) if present > 0 else 0.0
+        else:
+            i = tot / s0_total if s0_total > 0 else 0.0
+            if code == 2:
+                vals[0, k] = i
+            elif scaled:
+                vals[0, k] = (1.0 - i) / scale
+            else:
+                vals[0, k] = 1.0 - i
+    for i in range(N + 1):
+        row = vals[i]
+        lo = np.inf
+        hi = -np.inf
+        for k in range(K):
+            x = -row[k] if higher_is_better else row[k]
+            if x < lo:
+                lo = x
+            if x > hi:
+                hi = x
+        limit = lo + noise * (hi - lo)
+        for k in range(K):
+            x = -row[k] if higher_is_better else row[k]
+            if x <= limit:
+                optimum_out[b, i] = k
+                best_out[b, i] = row[k]
+                break
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def measure_optima(
+    sig, means, code, particles, higher_is_better, noise, optimum_out, best_out
+):  # pragma: no cover
+    """The global optimum of every curve of a batch of sigma histories.
+
+    For scene ``b`` with measure curves ``c_0`` (the mixture) and ``c_{1+a}`` (component
+    ``a``), badness ``x = c`` (``-c`` when higher is better), ``lo = min_k x[k]`` and
+    ``e = noise (max_k x[k] - lo)``: ``optimum_out[b, i]`` is the first ``k`` with
+    ``x[k] <= lo + e`` and ``best_out[b, i] = c_i[k]`` there.
+
+    Parameters
+    ----------
+    sig : (B, K, N) per-component sigma, row ``k`` after ``k`` transitions
+    means : (B, N) mean content of each component
+    code : :data:`MEASURE_CODES` of the measure
+    particles : Lacey's particles per cell (> 1), or 0 for none
+    optimum_out : (B, N + 1) int64; best_out : (B, N + 1) float64
+    """
+    B, K, N = sig.shape
+    for b in numba.prange(B):
+        vals = np.empty((N + 1, K))
+        _scene_optima(
+            sig, means, b, code, particles, higher_is_better, noise, vals, optimum_out, best_out
+        )

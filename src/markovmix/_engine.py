@@ -140,6 +140,12 @@ def _load_compiled() -> Any:
     return _compiled
 
 
+def load_compiled() -> Any:
+    """The compiled backend module (:mod:`markovmix._compiled`), or None where numba
+    cannot be imported; for callers that reduce what a compiled run observed."""
+    return _load_compiled()
+
+
 def estimated_numpy_seconds(batch: int, n: int, m: int, kernel_steps: int) -> float:
     """A rough estimate of the numpy backend's time for a run (the ``auto`` rule's input)."""
     return kernel_steps * (_NUMPY_STEP_SECONDS + _NUMPY_ENTRY_SECONDS * batch * n * m)
@@ -213,7 +219,7 @@ def march(
     *,
     substeps: int = 1,
     observe: Observe = Observe(),
-    check: bool | None = None,
+    check: bool | np.ndarray | None = None,
     progress: Callable[[int], None] | None = None,
     names: Sequence[str] | None = None,
     backend: str = "auto",
@@ -234,7 +240,11 @@ def march(
     steps : transitions to run
     substeps : kernel steps per transition (an integer; see :func:`resolve_substeps`)
     observe : what to record (:class:`Observe`); the final state is always returned
-    check : run-time validity checks; default: only where :func:`validity_bound` > 1
+    check : run-time validity checks: True or False for every scene, an array (B,) of
+        flags per scene (a caller that has the bounds already, such as a sweep), or by
+        default only where :func:`validity_bound` of the (sub)step's rates is > 1. The
+        numba backend checks the scenes flagged, the numpy backend the whole batch when
+        any is flagged (a scene inside the bound never fails a check).
     progress : called with the number of transitions done, between chunks of about
         0.1 s of work, and once at the end
     names : component names, used in the message of a :class:`ValidityError`
@@ -274,6 +284,10 @@ def march(
     nu_s, d_s = (nu, d) if nsub == 1 else (nu / nsub, d / nsub)
     if check is None:
         checks = np.asarray(validity_bound(nu_s, d_s, rule) > 1.0, dtype=np.bool_).reshape(B)
+    elif isinstance(check, np.ndarray):
+        checks = np.array(check, dtype=np.bool_).reshape(-1)
+        if checks.size != B:
+            raise MarkovmixError(f"check has {checks.size} flags for a batch of {B} scenes")
     else:
         checks = np.ones(B, dtype=np.bool_) if check else np.zeros(B, dtype=np.bool_)
     name, notes = resolve_backend(backend, B, n, m, steps * nsub)

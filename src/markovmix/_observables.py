@@ -35,7 +35,7 @@ def sigma_mixture(sig: np.ndarray) -> np.ndarray:
     """
     sig = np.asarray(sig)
     n = sig.shape[-1]
-    if sig.dtype == np.float64 and 1 <= n < _SEQUENTIAL:
+    if sig.dtype == np.float64 and 1 <= n < SEQUENTIAL:
         # the sum np.mean makes, term by term from the first: numpy adds fewer than 8
         # terms of its fast axis one after the other. Adding whole columns instead costs
         # one vectorised add per component rather than one reduction per row, which
@@ -49,7 +49,7 @@ def sigma_mixture(sig: np.ndarray) -> np.ndarray:
 
 #: Below this many terms numpy's sum along the fast axis is sequential (its pairwise
 #: summation starts at 8).
-_SEQUENTIAL = 8
+SEQUENTIAL = 8
 
 
 def optimum(curve: np.ndarray) -> np.ndarray:

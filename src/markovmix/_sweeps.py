@@ -47,7 +47,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from markovmix._compile import Compiled, compile_scene
-from markovmix._engine import Observe, march, resolve_backend, resolve_substeps
+from markovmix._engine import Observe, load_compiled, march, resolve_backend, resolve_substeps
 from markovmix._errors import MarkovmixError, ValidityError, format_validation_error, shorten
 from markovmix._export import atomic_write
 from markovmix._kernel import validity_bound
@@ -56,6 +56,7 @@ from markovmix._loaders import as_scene, load_any
 from markovmix._observables import (
     HIGHER_IS_BETTER,
     NOISE,
+    SEQUENTIAL,
     measure_components,
     measure_mixture,
     sigma_mixture,
@@ -546,6 +547,9 @@ class _Task:
     particles: float | None
     at_time: float | None
     extras: bool = True  # what a design ranks by; a sweep's table has no use for them
+    # per member, whether its run is checked (validity_bound of its step's rates > 1),
+    # where the sweep has the bounds already; None: the engine finds out
+    check: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -580,6 +584,19 @@ def _first_best(curves: np.ndarray, higher_is_better: bool = False) -> np.ndarra
     return np.argmax(b <= (lo + eps)[..., None], axis=-1)
 
 
+def _measure_curves(sig: np.ndarray, means: np.ndarray, t: _Task) -> tuple[np.ndarray, np.ndarray]:
+    """The measure's curves of a group: per component (K, G, N) and of the mixture (K, G)."""
+    values = measure_components(t.measure, sig, means, t.particles)
+    if t.measure == "sigma":
+        return values, sigma_mixture(sig)
+    # the components present differ between members
+    G = sig.shape[1]
+    mixture = np.stack(
+        [measure_mixture(t.measure, sig[:, g], means[g], t.particles) for g in range(G)], axis=1
+    )
+    return values, mixture
+
+
 def _evaluate(
     sig: np.ndarray, means: np.ndarray, durations: Sequence[float | None], t: _Task
 ) -> tuple[tuple[str, ...], list[list[Any]], list[dict[str, Any]] | None, frozenset[int]]:
@@ -590,24 +607,39 @@ def _evaluate(
     under them, its extras (when the task asks for them) and the positions of members
     without a transition duration."""
     names = t.names
-    G = sig.shape[1]
-    values = measure_components(t.measure, sig, means, t.particles)  # (K, G, N)
-    if t.measure == "sigma":
-        mixture = sigma_mixture(sig)  # (K, G)
-    else:  # the components present differ between members
-        mixture = np.stack(
-            [measure_mixture(t.measure, sig[:, g], means[g], t.particles) for g in range(G)], axis=1
-        )
+    K, G, N = sig.shape
     hib = t.measure in HIGHER_IS_BETTER
-    # the curves with their steps on the last axis, as global_optima would copy them
-    K, _, N = values.shape
-    curves = np.empty((G, N + 1, K))
-    curves[:, 0] = mixture.T
-    curves[:, 1:] = values.transpose(1, 2, 0)
-    g = _first_best(curves, hib)  # (G, N+1)
-    best = np.take_along_axis(curves, g[:, :, None], axis=2)[:, :, 0]  # (G, N+1)
+    cm = load_compiled() if t.backend == "numba" and N < SEQUENTIAL else None
+    values: np.ndarray | None = None
+    mixture: np.ndarray | None = None
+    if cm is not None:
+        # one compiled pass over the curves, the same bits as the numpy below (its sums
+        # over fewer than 8 components are sequential); the evaluation in numpy took a
+        # quarter of a sweep of paper-size members
+        g = np.empty((G, N + 1), dtype=np.int64)
+        best = np.empty((G, N + 1))
+        cm.measure_optima(
+            np.ascontiguousarray(sig.transpose(1, 0, 2)),
+            np.ascontiguousarray(means, dtype=float),
+            cm.MEASURE_CODES[t.measure],
+            0.0 if t.particles is None else float(t.particles),
+            hib,
+            NOISE,
+            g,
+            best,
+        )
+    else:
+        values, mixture = _measure_curves(sig, means, t)
+        # the curves with their steps on the last axis, as global_optima would copy them
+        curves = np.empty((G, N + 1, K))
+        curves[:, 0] = mixture.T
+        curves[:, 1:] = values.transpose(1, 2, 0)
+        g = _first_best(curves, hib)  # (G, N+1)
+        best = np.take_along_axis(curves, g[:, :, None], axis=2)[:, :, 0]  # (G, N+1)
     comp = ratio = None
     if t.spec is not None:
+        if values is None:
+            values, mixture = _measure_curves(sig, means, t)
         idx = [names.index(x) for x in t.spec]
         r = spec_ratios(values[:, :, idx], np.array(list(t.spec.values())), higher_is_better=hib)
         worst = np.max(r, axis=-1)  # (K, G)
@@ -651,6 +683,8 @@ def _evaluate(
             if ratio is not None:
                 extra["compromise_ratio"] = ratio[j]
             if t.at_time is not None:
+                if mixture is None:
+                    values, mixture = _measure_curves(sig, means, t)
                 dt = durations[j]
                 k = round(t.at_time / (1.0 if dt is None else dt))
                 extra["at_time"] = float(mixture[k, j]) if 0 <= k < K else None
@@ -674,6 +708,7 @@ def run_task(t: _Task) -> list[_Group]:
                 k,
                 substeps=t.substeps,
                 observe=Observe(sigma=True),
+                check=None if t.check is None else t.check[keep],
                 backend=t.backend,
                 names=t.names,
             )
@@ -1150,6 +1185,9 @@ def _fast_sweep(
                     backend=name,
                     at_time=None,
                     extras=False,
+                    # the engine's own test, on the same rates (with one substep
+                    # they are the members' own, whose bounds are known)
+                    check=bound[part] > 1.0 if k == 1 else None,
                     **kw,
                 )
             )
