@@ -494,21 +494,26 @@ def test_design_refuses_a_bool_for_repeats():
             mm.design("paper-experiment", repeats=bad)
 
 
-def test_design_objectives_time_and_spec():
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_design_objectives_time_and_spec(backend):
+    # on numba the optima come from the compiled pass and the curves a time or a spec
+    # needs from numpy: each design must still be what its own run gives
     r = mm.design(
         "paper-experiment",
         orders="fine,middle,coarse;coarse,middle,fine",
         repeats=[1, 3],
         objective="time",
         time=2.0,
+        backend=backend,
     )
+    assert r.backend == backend
     for d in r.designs:
         s = mm.load_scene("paper-experiment")
         q = mm.simulate(r.scene_of(r.designs.index(d)), backend=r.backend).measure()
         assert d["objective"] == float(q.mixture[20])
         assert s.n_cells == 7
     spec = {"fine": 0.3, "middle": 0.3, "coarse": 0.3}
-    r = mm.design("paper-experiment", repeats=2, objective="spec", spec=spec)
+    r = mm.design("paper-experiment", repeats=2, objective="spec", spec=spec, backend=backend)
     for i, d in enumerate(r.designs):
         q = mm.simulate(r.scene_of(i), backend=r.backend).measure(spec=spec)
         assert d["compromise"] == q.compromise
