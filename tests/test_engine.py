@@ -208,12 +208,15 @@ def test_validity_errors_are_the_same_on_both_backends(kind):
     assert raised >= 5  # the comparison was made, not skipped
 
 
-def test_validity_error_names_the_scene_of_a_batch(rng):
+def batch_with_a_bad_last_scene(rng):
+    """Two scenes inside the validity bound and, last, one that leaves the region."""
     good = outside(rng, 3, 7, 0.1, 0.1)
     bad = outside(rng, 3, 7, 0.4, 1.0)
-    S = np.stack([good[0], good[0], bad[0]])
-    nu = np.stack([good[1], good[1], bad[1]])
-    d = np.array([good[2], good[2], bad[2]])
+    return tuple(np.stack([good[i], good[i], bad[i]]) for i in range(3))
+
+
+def test_validity_error_names_the_scene_of_a_batch(rng):
+    S, nu, d = batch_with_a_bad_last_scene(rng)
     for backend in ("numpy", "numba"):
         with pytest.raises(mm.ValidityError, match="scene 2 of the batch") as exc:
             march(S, nu, d, 50, backend=backend)
@@ -223,11 +226,7 @@ def test_validity_error_names_the_scene_of_a_batch(rng):
 def test_per_scene_check_flags_check_the_flagged_scenes(rng):
     # a caller that knows each scene's bound passes the flags itself; the scenes flagged
     # are checked as the engine's own bound would have them checked
-    good = outside(rng, 3, 7, 0.1, 0.1)
-    bad = outside(rng, 3, 7, 0.4, 1.0)
-    S = np.stack([good[0], good[0], bad[0]])
-    nu = np.stack([good[1], good[1], bad[1]])
-    d = np.array([good[2], good[2], bad[2]])
+    S, nu, d = batch_with_a_bad_last_scene(rng)
     for backend in ("numpy", "numba"):
         with pytest.raises(mm.ValidityError, match="scene 2 of the batch"):
             march(S, nu, d, 50, check=np.array([False, False, True]), backend=backend)
