@@ -35,17 +35,21 @@ from typing import Any
 
 import numpy as np
 
+from markovmix._compile import compile_scene
 from markovmix._errors import MarkovmixError
 from markovmix._observables import HIGHER_IS_BETTER
 from markovmix._quality import check_measure_options, check_spec
 from markovmix._spec import Scene
 from markovmix._sweeps import (
     DEFAULT_CHUNK,
+    MAX_MEMBERS,
     Base,
     Member,
+    Vary,
     _as_vary,
     _is_physical,
     _whole,
+    check_fields,
     load_base,
     make_members,
     points_for,
@@ -288,7 +292,7 @@ def design(
     *,
     orders: str | Sequence[Sequence[str]] = "all",
     repeats: int | Sequence[int] = 1,
-    vary: Mapping[str, Any] | None = None,
+    vary: Mapping[str, Any] | Sequence[Vary] | None = None,
     objective: str = "best",
     time: float | None = None,
     spec: Mapping[str, float] | None = None,
@@ -314,7 +318,8 @@ def design(
         beyond), ``"heuristic"``, ``"a,b,c;c,b,a"`` or a list of lists of component names
         (from the top)
     repeats : ``K`` (tries ``1..K``) or a list of repeat counts
-    vary : more fields to vary, as in :func:`markovmix._sweeps.sweep` (a grid)
+    vary : more fields to vary, as in :func:`markovmix._sweeps.sweep` (a grid; a
+        ``{field: values}`` mapping or a list of :class:`~markovmix._sweeps.Vary`)
     objective : ``"best"``, ``"time"`` (needs ``time``) or ``"spec"`` (needs ``spec``);
         see the module docstring
     time : with ``"time"``, when the measure is read (scene time units, or transitions)
@@ -334,6 +339,15 @@ def design(
     order_list = _orders(orders, names)
     ks = _repeats(repeats)
     vs, grid = _varied_grid(base, vary or {})
+    if objective == "time":
+        _check_time_in_run(base, time, [v.name for v in vs])
+    n = len(order_list) * len(ks) * len(grid)
+    if n > MAX_MEMBERS:
+        raise MarkovmixError(
+            f"the design search has {n} designs ({len(order_list)} orders x {len(ks)} "
+            f"repeats x {len(grid)} varied points), more than {MAX_MEMBERS}; give fewer "
+            "orders, repeats or values"
+        )
     volumes = _volumes(base)
     points = [{"order": o, "repeats": k, **p} for o in order_list for k in ks for p in grid]
     loaded: dict[tuple[tuple[int, ...], int], Base] = {}
@@ -355,6 +369,7 @@ def design(
         spec=spec,
         particles=particles,
         at_time=time if objective == "time" else None,
+        what="designs",
         executor=executor,
         chunk=chunk,
         backend=backend,
@@ -387,7 +402,7 @@ def design(
         higher_is_better=hib,
         varied=[v.name for v in vs],
         backend=used,
-        notes=notes,
+        notes=notes + _thin_layer_notes(base, volumes, ks),
         scene_of=scene_of,
     )
 
@@ -410,10 +425,51 @@ def _check_objective(
     return None if spec is None else check_spec(spec, names, "spec")
 
 
-def _varied_grid(base: Base, vary: Mapping[str, Any]) -> tuple[list[Any], list[dict[str, Any]]]:
+def _thin_layer_notes(base: Base, volumes: np.ndarray, ks: Sequence[int]) -> tuple[str, ...]:
+    """The note that some repeats make layers thinner than a cell of the scene's grid."""
+    cell = base.height / base.cells if _is_physical(base) else 1.0
+    present = volumes[volumes > 0]
+    if present.size == 0:
+        return ()
+    thin = [k for k in ks if present.min() / k < cell * (1 - 1e-9)]
+    if not thin:
+        return ()
+    width = present.min() / thin[0] / cell
+    return (
+        f"with {thin[0]} or more repeats the thinnest layer is {width:.3g} cells thick: "
+        "a cell cut by a layer boundary holds the mix, so these designs start partly "
+        "mixed by the grid itself and rank better than the loading would; give the "
+        "scene more cells to compare them (docs/design.md, section 2)",
+    )
+
+
+#: Fields whose values change when a run ends.
+_HORIZON = frozenset({"steps", "transition_duration", "duration", "dt", "cells"})
+
+
+def _check_time_in_run(base: Base, time: float | None, varied: Sequence[str]) -> None:
+    """Refuse a time after the end of the run where every design ends together (nothing
+    that sets the horizon varies): every design would be ranked out, for one reason."""
+    if time is None or any(resolve_field(base, n)[0] in _HORIZON for n in varied):
+        return
+    c = compile_scene(base.to_scene() if _is_physical(base) else base)
+    dt = 1.0 if c.transition_duration is None else c.transition_duration
+    if round(time / dt) > c.steps:
+        unit = "transitions" if c.transition_duration is None else c.time_unit
+        raise MarkovmixError(
+            f"time {time:g} is after the end of the run ({c.steps * dt:g} {unit}, "
+            f"{c.steps} transitions); give a time up to that (CLI: --time), or run longer "
+            "(a larger steps or duration)"
+        )
+
+
+def _varied_grid(
+    base: Base, vary: Mapping[str, Any] | Sequence[Vary]
+) -> tuple[list[Any], list[dict[str, Any]]]:
     """The ``--vary`` ranges and their grid points (one empty point without any); the
     initial bed may not vary, since each design sets it."""
     vs = _as_vary(vary)
+    check_fields(base, vs)
     for v in vs:
         head, _ = resolve_field(base, v.name)
         if head in ("initial_layers", "initial_state"):

@@ -7,7 +7,7 @@ specs once and hand the arrays to the engine (:func:`markovmix._engine.march`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Literal
 
 import numpy as np
@@ -24,6 +24,15 @@ from markovmix._spec import Scene
 Substeps = int | Literal["auto"]
 
 
+def rule_notes(rules: Iterable[str]) -> list[str]:
+    """The note of each exchange rule other than the paper's (whose results say nothing new)."""
+    return [
+        f"{r} exchange rule, not the paper's proportional fill (docs/model.md)"
+        for r in sorted(set(rules))
+        if r != "proportional"
+    ]
+
+
 def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
     notes = []
     # a decimal file such as 0.1 + 0.2 + 0.7 misses 1 by an ulp or two: rescaled, recorded in
@@ -36,8 +45,7 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
     n = run.substeps
     if n != 1:
         notes.append(f"{n} substeps per transition with d/{n} and rates/{n}")
-    if c.rule != "proportional":  # results of the paper's rule say nothing new
-        notes.append(f"{c.rule} exchange rule, not the paper's proportional fill (docs/model.md)")
+    notes.extend(rule_notes([c.rule]))
     notes.extend(run.notes)
     assert run.sigma is not None
     sig = run.sigma[:, i]

@@ -64,6 +64,7 @@ from markovmix._observables import (
 )
 from markovmix._physical import PhysicalScene
 from markovmix._quality import check_measure, check_measure_options, check_spec
+from markovmix._simulate import rule_notes
 from markovmix._spec import Scene
 
 __all__ = [
@@ -349,7 +350,25 @@ def parse_vary(text: str) -> Vary:
     return Vary(name, values)
 
 
+def check_fields(base: Base, vary: Sequence[Vary]) -> None:
+    """Every varied field is one ``base`` has, and no field is varied twice, under one
+    name or two (``segregation_rates[0][2]`` and ``segregation_rates[fine][coarse]``):
+    the second would silently override the first, under the first's label."""
+    seen: dict[tuple[str, tuple[int, ...]], str] = {}
+    for v in vary:
+        key = resolve_field(base, v.name)
+        if key in seen:
+            first = seen[key]
+            same = "is given twice" if first == v.name else f"and --vary {first} are one field"
+            raise MarkovmixError(f"--vary {v.name} {same}; give each field once")
+        seen[key] = v.name
+
+
 def _as_vary(vary: Mapping[str, Any] | Sequence[Vary]) -> list[Vary]:
+    if vary is None or isinstance(vary, (str, bytes)):
+        raise MarkovmixError(
+            f"vary is {vary!r}; give {{field: values}}, e.g. {{'dispersion': [0.1, 0.2]}}"
+        )
     if isinstance(vary, Mapping):
         out = []
         for name, v in vary.items():
@@ -361,7 +380,16 @@ def _as_vary(vary: Mapping[str, Any] | Sequence[Vary]) -> list[Vary]:
                 lo, hi = float(v[0]), float(v[1])
                 out.append(Vary(name, (lo, hi), (lo, hi)))
             else:
-                vals = np.atleast_1d(np.asarray(v, dtype=float)).ravel()
+                flat = list(np.atleast_1d(np.asarray(v, dtype=object)).ravel())
+                if any(isinstance(x, (bool, np.bool_)) for x in flat):
+                    raise MarkovmixError(
+                        f"vary[{name!r}] is {shorten(repr(v), 80)}: True and False are not "
+                        "values of a field; give numbers"
+                    )
+                try:
+                    vals = np.array(flat, dtype=float)
+                except (TypeError, ValueError):
+                    vals = np.array([np.nan])
                 if vals.size == 0 or not np.all(np.isfinite(vals)):
                     raise MarkovmixError(
                         f"vary[{name!r}] is {shorten(repr(v), 80)}; give a "
@@ -424,6 +452,21 @@ def columns(
     if spec:
         cols.append("compromise")
     return cols
+
+
+def check_columns(varied: Sequence[str], components: Sequence[str]) -> None:
+    """No two columns of the table share a name: a component named ``mixture`` (or
+    ``time_x``, beside a component ``x``) would put its cells under the whole mixture's
+    column (or another's time), and every row would be wrong without a word."""
+    cols = columns(varied, components, timed=True, spec=True)
+    dup = sorted({c for c in cols if cols.count(c) > 1})
+    if dup:
+        who = sorted(n for n in components if any(c.endswith(f"_{n}") or c == n for c in dup))
+        raise MarkovmixError(
+            f"component name(s) {who} make the table's column(s) {dup} twice "
+            "(optimum_<component>, min_<component>, optimum_time_<component> beside "
+            "optimum_mixture, ...); rename the component(s) in the scene"
+        )
 
 
 def _message(exc: BaseException, label: str) -> str:
@@ -550,6 +593,7 @@ class _Task:
     # per member, whether its run is checked (validity_bound of its step's rates > 1),
     # where the sweep has the bounds already; None: the engine finds out
     check: np.ndarray | None = None
+    rule: str = "proportional"  # the exchange rule of every member of the chunk
 
 
 @dataclass(frozen=True)
@@ -564,6 +608,7 @@ class _Group:
     values: list[list[Any]]
     extras: list[dict[str, Any]] | None = None
     timeless: frozenset[int] = frozenset()
+    at_end: int = 0  # members whose mixture is best at their last transition
 
 
 def global_optima(curves: np.ndarray, higher_is_better: bool = False) -> np.ndarray:
@@ -599,13 +644,13 @@ def _measure_curves(sig: np.ndarray, means: np.ndarray, t: _Task) -> tuple[np.nd
 
 def _evaluate(
     sig: np.ndarray, means: np.ndarray, durations: Sequence[float | None], t: _Task
-) -> tuple[tuple[str, ...], list[list[Any]], list[dict[str, Any]] | None, frozenset[int]]:
+) -> tuple[tuple[str, ...], list[list[Any]], list[dict[str, Any]] | None, frozenset[int], int]:
     """The rows of a group of members with the same number of steps: ``sig`` (K, G, N),
     ``means`` (G, N). Every measure is elementwise in the members, so the group is
     evaluated at once; a row holds what :func:`markovmix._quality.quality` gives that
     member alone (``tests/test_sweeps.py``). Returns the keys, each member's values
-    under them, its extras (when the task asks for them) and the positions of members
-    without a transition duration."""
+    under them, its extras (when the task asks for them), the positions of members
+    without a transition duration and how many members are best at their last step."""
     names = t.names
     K, G, N = sig.shape
     hib = t.measure in HIGHER_IS_BETTER
@@ -689,7 +734,9 @@ def _evaluate(
                 k = round(t.at_time / (1.0 if dt is None else dt))
                 extra["at_time"] = float(mixture[k, j]) if 0 <= k < K else None
             extras.append(extra)
-    return tuple(keys), rows, extras, timeless
+    # members whose mixture is best at the last of 2+ transitions: it may still improve
+    at_end = int(np.count_nonzero(g[:, 0] == K - 1)) if K > 1 else 0
+    return tuple(keys), rows, extras, timeless, at_end
 
 
 def run_task(t: _Task) -> list[_Group]:
@@ -711,6 +758,7 @@ def run_task(t: _Task) -> list[_Group]:
                 check=None if t.check is None else t.check[keep],
                 backend=t.backend,
                 names=t.names,
+                rule=t.rule,
             )
         except ValidityError as exc:
             b = 0 if exc.batch is None else int(exc.batch)
@@ -729,14 +777,14 @@ def run_task(t: _Task) -> list[_Group]:
         for j0, j1 in zip(cuts[:-1], cuts[1:]):
             steps = int(st[j0])
             members = range(j0, j1) if whole else keep[j0:j1]
-            keys, rows, extras, timeless = _evaluate(
+            keys, rows, extras, timeless, at_end = _evaluate(
                 run.sigma[: steps + 1, j0:j1],
                 (t.state[j0:j1] if whole else t.state[members]).mean(axis=2),
                 t.durations[j0:j1] if whole else [t.durations[i] for i in members],
                 t,
             )
             who = list(t.indices[j0:j1]) if whole else [t.indices[i] for i in members]
-            out.append(_Group(keys, who, rows, extras, timeless))
+            out.append(_Group(keys, who, rows, extras, timeless, at_end))
         break
     return out
 
@@ -756,12 +804,14 @@ def _group_rows(group: _Group) -> Iterator[tuple[int, dict[str, Any]]]:
 
 def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> list[_Task]:
     # each member with its compiled scene (not None: members that failed to compile are left out)
-    groups: dict[tuple[int, int, int], list[tuple[Member, Compiled]]] = {}
+    # one chunk runs one batch: members of one shape, substeps and exchange rule
+    groups: dict[tuple[int, int, int, str], list[tuple[Member, Compiled]]] = {}
     for mb in members:
         if mb.compiled is not None:
-            groups.setdefault((*mb.compiled.state.shape, mb.substeps), []).append((mb, mb.compiled))
+            key = (*mb.compiled.state.shape, mb.substeps, mb.compiled.rule)
+            groups.setdefault(key, []).append((mb, mb.compiled))
     tasks = []
-    for (_n, _m, nsub), pairs in sorted(groups.items()):
+    for (_n, _m, nsub, rule), pairs in sorted(groups.items()):
         # similar horizons together: a chunk runs to its longest member
         pairs = sorted(pairs, key=lambda x: (x[1].steps, x[0].index))
         for s in range(0, len(pairs), chunk):
@@ -778,6 +828,7 @@ def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> li
                     names=cs[0].names,
                     durations=tuple(c.transition_duration for c in cs),
                     backend=backend,
+                    rule=rule,
                     **kw,
                 )
             )
@@ -802,16 +853,21 @@ def run_members(
     spec: Mapping[str, float] | None = None,
     particles: float | None = None,
     at_time: float | None = None,
+    what: str = "members",
     executor: Executor | None = None,
     chunk: int = DEFAULT_CHUNK,
     backend: str = "auto",
     progress: Callable[[int], None] | None = None,
 ) -> tuple[list[dict[str, Any]], str, tuple[str, ...]]:
     """Evaluate the members (chunked, on ``executor`` or here); rows in member order, the
-    backend that ran, and notes."""
+    backend that ran, and notes (which call the members ``what``)."""
     if chunk < 1:
         raise MarkovmixError(f"chunk is {chunk!r}; give a number of members per task >= 1")
+    ok = [mb.compiled for mb in members if mb.compiled is not None]
+    if ok:  # the rows are dicts under these keys
+        check_columns([], ok[0].names)
     name, notes = resolve_sweep_backend(backend, members)
+    notes += tuple(rule_notes(mb.compiled.rule for mb in members if mb.compiled is not None))
     tasks = _tasks(
         members,
         chunk,
@@ -824,9 +880,23 @@ def run_members(
     rows: dict[int, dict[str, Any]] = {
         mb.index: {"status": mb.error} for mb in members if mb.error is not None
     }
+    at_end = 0
     for group in _run_tasks(tasks, executor, progress, len(rows)):
         rows.update(_group_rows(group))
+        at_end += group.at_end
+    notes += _at_end_notes(at_end, len(members), what)
     return [rows[mb.index] for mb in members], name, notes
+
+
+def _at_end_notes(at_end: int, members: int, what: str = "members") -> tuple[str, ...]:
+    """The note that some members are best at their last transition (none: no note)."""
+    if not at_end:
+        return ()
+    return (
+        f"{at_end} of {members} {what} have the mixture's optimum at their last "
+        "transition: it may still be improving there; run longer (a larger steps or "
+        "duration) to find its optimum",
+    )
 
 
 def _run_tasks(
@@ -1028,8 +1098,12 @@ def sweep(
         raise MarkovmixError(
             "vary is empty; give at least one field to vary, e.g. {'dispersion': [0.1, 0.2]}"
         )
-    for v in vs:
-        resolve_field(base, v.name)
+    check_fields(base, vs)
+    if seed is not None and samples is None:
+        raise MarkovmixError(
+            f"seed is {seed!r} but samples is not given; the seed draws random points, "
+            "so give samples too (or drop the seed for the grid)"
+        )
     names = list(base.component_names)
     if spec is not None:
         spec = check_spec(spec, names, "spec")
@@ -1066,6 +1140,7 @@ def sweep_points(
     fields ``varied``, already checked against ``base``."""
     names = list(base.component_names)
     check_measure_options(measure, particles)
+    check_columns(varied, names)
     keys = {k for p in points for k in p}
     whole = {k for k in keys if resolve_field(base, k)[0] in ("cells", "steps")}
     if whole:  # make_members copies every point, so the others are taken as they are
@@ -1188,6 +1263,7 @@ def _fast_sweep(
                     # the engine's own test, on the same rates (with one substep
                     # they are the members' own, whose bounds are known)
                     check=bound[part] > 1.0 if k == 1 else None,
+                    rule=c0.rule,
                     **kw,
                 )
             )
@@ -1195,7 +1271,8 @@ def _fast_sweep(
     timed = (done.size > 0 and c0.transition_duration is not None) or any(
         c.transition_duration is not None for c, _ in ready
     )
-    return _FastSweep(tasks, slow, name, notes, timed)
+    rules = ([c0.rule] if done.size else []) + [c.rule for c, _ in ready]
+    return _FastSweep(tasks, slow, name, notes + tuple(rule_notes(rules)), timed)
 
 
 def _run_fast(
@@ -1210,7 +1287,9 @@ def _run_fast(
     errors = [mb for mb in fast.slow if mb.error is not None]
     for mb in errors:
         table[mb.index] = {**points[mb.index], "status": mb.error}
+    at_end = 0
     for group in _run_tasks(fast.tasks, executor, progress, len(errors)):
+        at_end += group.at_end
         keys = group.keys
         for i, vals in zip(group.indices, group.values):
             row = dict(points[i])
@@ -1220,7 +1299,7 @@ def _run_fast(
         for j in group.timeless if drop else ():
             for k in drop:
                 del table[group.indices[j]][k]
-    return table, fast.backend, fast.notes, fast.timed
+    return table, fast.backend, fast.notes + _at_end_notes(at_end, len(points)), fast.timed
 
 
 @contextmanager

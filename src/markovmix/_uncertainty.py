@@ -215,7 +215,8 @@ def predict(
     Parameters
     ----------
     scene : the scene (default with ``fit``: ``fit.scene``); fields as in
-        :func:`markovmix._sweeps.resolve_field`
+        :func:`markovmix._sweeps.resolve_field`. A draw of a whole-number field
+        (``steps``, ``cells``) is rounded to the nearest whole number.
     samples, seed : number of draws and the seed of the generator (the same seed gives
         the same draws)
     measure : the measure of the optimum and the minimum
@@ -255,8 +256,11 @@ def predict(
         names, draws = _normal_draws(mean, covariance, samples, seed)
     if not names:
         raise MarkovmixError("no parameters to sample; give at least one")
-    for name in names:
-        resolve_field(base, name)
+    heads = [resolve_field(base, name)[0] for name in names]
+    draws = np.array(draws, dtype=float)
+    for j, head in enumerate(heads):
+        if head in ("cells", "steps"):  # whole numbers: each draw to the nearest one
+            draws[:, j] = np.rint(draws[:, j])
     points = [dict(zip(names, map(float, row))) for row in draws]
     table = sweep_points(
         base,

@@ -16,9 +16,9 @@ from markovmix._quality import check_spec, parse_assignments
 from markovmix._sweeps import (
     DEFAULT_CHUNK,
     Vary,
+    check_fields,
     executor_for,
     parse_vary,
-    resolve_field,
 )
 from markovmix.cli._args import (
     add_backend_option,
@@ -283,8 +283,7 @@ def register(sub: Any) -> None:
 
 def _check(args: argparse.Namespace, base: Any) -> None:
     names = base.component_names
-    for v in args.vary:
-        resolve_field(base, v.name)
+    check_fields(base, args.vary)
     if args.spec is not None:
         check_spec(args.spec, names, "--spec")
     if args.particles is not None and args.measure != "lacey":
@@ -385,13 +384,13 @@ def cmd_design(args: argparse.Namespace) -> int:
         require_matplotlib()
     base = load_cli_scene(args.scene, keep_physical=True)
     _check(args, base)
-    vary = {v.name: list(v.values) for v in args.vary}
+    vary = list(args.vary)  # as given: a field given twice is refused, not overridden
     from markovmix._designs import _orders
 
     n_orders = len(_orders(args.orders, base.component_names))
     import math
 
-    total = n_orders * len(args.repeats) * math.prod(len(v) for v in vary.values())
+    total = n_orders * len(args.repeats) * math.prod(len(v.values) for v in vary)
     with executor_for(args.workers, args.scheduler) as ex, _bar(total, args.quiet) as bar:
         result = design(
             base,
