@@ -208,3 +208,27 @@ def test_designs_with_layers_thinner_than_a_cell_say_so():
     assert not any(
         "thinnest layer" in n for n in mm.design(mm.paper_experiment(28), repeats=4).notes
     )
+
+
+# -- counts and columns ----------------------------------------------------------------------
+
+
+def test_count_says_one_range_of_counts():
+    from markovmix._sweeps import parse_vary
+
+    # a range of two different ends needs two values; one value is a range of equal ends
+    for text in ("dispersion=0.1:0.3:0", "dispersion=0.1:0.3:1"):
+        with pytest.raises(mm.MarkovmixError, match="give 2 to 10000000 values from 0.1 to 0.3"):
+            parse_vary(text)
+    assert parse_vary("dispersion=0.2:0.2:1").values == (0.2,)
+    # a whole number written as a float is a whole number
+    assert len(parse_vary("dispersion=0.1:0.3:1e3").values) == 1000
+    with pytest.raises(mm.MarkovmixError, match="COUNT '2.5' is not a whole number"):
+        parse_vary("dispersion=0.1:0.3:2.5")
+
+
+def test_the_status_column_is_text_and_says_so():
+    r = mm.sweep("paper-experiment", vary={"dispersion": [0.1, 0.7]})
+    with pytest.raises(mm.MarkovmixError, match="status is a column of text"):
+        r.column("status")
+    assert r.ok == [True, False]

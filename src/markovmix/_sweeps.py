@@ -332,18 +332,21 @@ def parse_vary(text: str) -> Vary:
             )
         lo, hi = _number(parts[0], name), _number(parts[1], name)
         try:
-            count = int(parts[2])
+            x = float(parts[2])  # 1e3 is a whole number too
         except ValueError:
+            x = math.nan
+        if not (math.isfinite(x) and x.is_integer()):
             raise MarkovmixError(
                 f"--vary {text!r}: COUNT {parts[2].strip()!r} is not a whole "
                 f"number; give e.g. {name}=0.1:0.3:5"
-            ) from None
-        if not 1 <= count <= MAX_MEMBERS:
-            raise MarkovmixError(f"--vary {text!r}: COUNT is {count}; give 1 to {MAX_MEMBERS}")
-        if count == 1 and lo != hi:
+            )
+        count = int(x)
+        # one value spans no range: START = STOP is the only use of COUNT 1
+        least = 1 if lo == hi else 2
+        if not least <= count <= MAX_MEMBERS:
             raise MarkovmixError(
-                f"--vary {text!r}: one value cannot span {lo:g} to {hi:g}; "
-                "give COUNT >= 2 or START = STOP"
+                f"--vary {text!r}: COUNT is {count}; give {least} to {MAX_MEMBERS}"
+                + ("" if least == 1 else f" values from {lo:g} to {hi:g}")
             )
         return Vary(name, tuple(float(x) for x in np.linspace(lo, hi, count)), (lo, hi))
     values = tuple(_number(x, name) for x in rest.split(","))
@@ -964,6 +967,10 @@ class SweepResult:
         """A numeric column as floats (NaN for an invalid member)."""
         if name not in self.columns:
             raise MarkovmixError(f"no column {name!r}; the columns are {self.columns}")
+        if name == "status":
+            raise MarkovmixError(
+                "status is a column of text, not numbers; read it from rows, or use .ok"
+            )
         return np.array(
             [np.nan if r.get(name) is None else r[name] for r in self.rows], dtype=float
         )
