@@ -334,7 +334,9 @@ def test_no_scheduler_at_the_address_is_bad_input(monkeypatch):
             "--vary",
             "dispersion=0.1",
             "--scheduler",
-            "not-an-address://x",
+            "tcp://127.0.0.1:1",
+            "--chunk",
+            "1",
         ]
     )
     assert rc == 2 and "cannot connect" in err and "Traceback" not in err
@@ -689,3 +691,30 @@ def test_a_sweep_leaves_the_garbage_collector_as_it_was():
             assert gc.isenabled() is enabled
     finally:
         (gc.enable if was else gc.disable)()
+
+
+@pytest.mark.parametrize(
+    "address", ["bogus", "not-an-address://x", "tcp://host:port", "tcp://[::1", "inproc://x"]
+)
+def test_a_scheduler_address_that_is_not_one_fails_fast_with_one_line(address):
+    # as a real process: a half-built dask Client would print its traceback at exit, after
+    # a 20 s wait to close, and only a process of its own shows that
+    pytest.importorskip("distributed")
+    import subprocess
+    import sys
+    import time
+
+    argv = ["sweep", "paper-experiment", "--vary", "dispersion=0.2", "--scheduler", address]
+    start = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "markovmix", *argv],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert time.monotonic() - start < 15
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.startswith(f"markovmix: error: --scheduler {address}: not an address")
+    assert len(proc.stderr.splitlines()) == 1, proc.stderr
+    assert "tcp://127.0.0.1:8786" in proc.stderr

@@ -1268,8 +1268,8 @@ def executor_for(
     Raises
     ------
     MarkovmixError
-        Both given, a bad number, dask.distributed not installed, or no scheduler at the
-        address.
+        Both given, a bad number, dask.distributed not installed, an address that is not
+        one (refused before connecting), or no scheduler at the address.
     """
     if workers is not None and scheduler is not None:
         raise MarkovmixError(
@@ -1283,6 +1283,24 @@ def executor_for(
             raise MarkovmixError(
                 "--scheduler needs dask.distributed, which is not installed; "
                 "pip install 'markovmix[dask]'"
+            ) from None
+        from distributed.comm import registry
+        from distributed.comm.addressing import parse_address
+
+        # a Client that fails on an address it cannot parse is left half built, and its
+        # __del__ then waits 20 s to close it and prints a traceback: check the form first
+        try:
+            scheme, loc = parse_address(scheduler)
+            backend = registry.get_backend(scheme)
+            try:
+                backend.get_address_host_port(loc)
+            except NotImplementedError:  # a scheme without a port (inproc://): its own check
+                backend.get_address_host(loc)
+        except (ValueError, TypeError) as exc:
+            raise MarkovmixError(
+                f"--scheduler {shorten(scheduler, 200)}: not an address "
+                f"({shorten(str(exc), 200)}); give the address of a running dask "
+                "scheduler as tcp://HOST:PORT or HOST:PORT, e.g. tcp://127.0.0.1:8786"
             ) from None
         try:
             client = Client(scheduler, timeout=10, set_as_default=False)
