@@ -126,6 +126,26 @@ def test_argument_errors_exit_2(args, capsys):
     assert "error" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "args, prog, text",
+    [
+        (["sweep", "paper-experiment", "--vary", "dispersion=nan,0.2"], "markovmix sweep", "nan"),
+        (["run", "paper-ternary", "--steps", "ten"], "markovmix run", "'ten'"),
+        (["design", "paper-experiment", "--frobnicate"], "markovmix", "--frobnicate"),
+        (["frobnicate"], "markovmix", "frobnicate"),
+    ],
+)
+def test_argument_errors_are_one_line_and_a_pointer_to_help(args, prog, text, capsys):
+    with pytest.raises(SystemExit) as info:
+        main(args)
+    assert info.value.code == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    first, hint = captured.err.splitlines()  # exactly two lines: no usage block
+    assert first.startswith(f"{prog}: error: ") and text in first
+    assert hint == f"({prog} --help shows the options)"
+
+
 def test_console_script_end_to_end(tmp_path):
     """What the README tells a user to run, as a real process."""
     proc = subprocess.run(

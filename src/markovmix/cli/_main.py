@@ -72,9 +72,16 @@ EXIT_INTERNAL = 1
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> NoReturn:  # argparse's own: status 2, usage, no traceback
-        self.print_usage(sys.stderr)
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+    def error(self, message: str) -> NoReturn:
+        """Exit with status 2 and the one line of the problem, and a pointer to ``--help``.
+
+        argparse's own would print the whole usage block first: nine lines that bury the one
+        line saying what is wrong.
+        """
+        self.exit(
+            EXIT_BAD_INPUT,
+            f"{self.prog}: error: {message}\n({self.prog} --help shows the options)\n",
+        )
 
 
 def _steps(text: str) -> int | str:
