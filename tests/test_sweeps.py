@@ -313,10 +313,10 @@ def test_dask_local_cluster_runs_a_sweep_on_loopback():
         )
         assert rc == 0, err
         assert (
-            out.splitlines()[1:]
-            == mm.sweep("paper-experiment", vary={"dispersion": [0.1, 0.2]}, backend="numba")
-            .to_csv()
-            .splitlines()
+            out
+            == mm.sweep(
+                "paper-experiment", vary={"dispersion": [0.1, 0.2]}, backend="numba"
+            ).to_csv()
         )
     finally:
         cluster.close()
@@ -718,3 +718,63 @@ def test_a_scheduler_address_that_is_not_one_fails_fast_with_one_line(address):
     assert proc.stderr.startswith(f"markovmix: error: --scheduler {address}: not an address")
     assert len(proc.stderr.splitlines()) == 1, proc.stderr
     assert "tcp://127.0.0.1:8786" in proc.stderr
+
+
+def test_cli_sweep_without_output_prints_the_csv_alone_on_stdout():
+    argv = ["sweep", "paper-experiment", "--vary", "dispersion=0.1,0.9,0.2", "--backend", "numpy"]
+    table = mm.sweep(
+        "paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2]}, backend="numpy"
+    ).to_csv()
+    rc, out, err = _cli(argv)
+    assert rc == 0, err
+    assert out == table  # `markovmix sweep ... > t.csv` is a clean CSV file
+    assert err.splitlines() == ["3 members (1 invalid), measure sigma, backend numpy"]
+    rc, out, err = _cli([*argv, "-q"])
+    assert rc == 0 and out == table and err == ""  # --quiet drops the summary, not the table
+
+
+def test_cli_sweep_with_output_keeps_the_summary_on_stdout(tmp_path):
+    out_csv = tmp_path / "t.csv"
+    argv = ["sweep", "paper-experiment", "--vary", "dispersion=0.2", "--backend", "numpy"]
+    rc, out, err = _cli([*argv, "-o", out_csv])
+    assert rc == 0 and err == ""
+    assert out.splitlines() == [
+        "1 member (0 invalid), measure sigma, backend numpy",
+        f"wrote {out_csv}",
+    ]
+    rc, out, err = _cli([*argv, "-o", out_csv, "-q"])
+    assert rc == 0 and out == "" and err == ""
+
+
+def test_cli_sweep_samples_without_seed_show_and_record_the_seed_that_repeats_them(tmp_path):
+    import re
+
+    argv = ["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.3:5", "--samples", "4"]
+    first = tmp_path / "a.json"
+    rc, out, err = _cli([*argv, "-o", first])
+    assert rc == 0, err
+    m = re.search(r"; seed (\d+) \(give --seed (\d+) to repeat\)$", out.splitlines()[0])
+    assert m and m.group(1) == m.group(2), out
+    seed = int(m.group(1))
+    data = json.loads(first.read_text())
+    assert f"4 random points drawn with seed {seed}" in data["notes"]
+    again = tmp_path / "b.json"
+    rc, out, err = _cli([*argv, "--seed", seed, "-o", again])
+    assert rc == 0, err
+    assert "give --seed" not in out  # a seed the user gave is not shown back
+    assert json.loads(again.read_text()) == data
+    # to stdout, the seed goes with the summary to stderr and the table stays a clean CSV
+    rc, out, err = _cli(argv)
+    assert rc == 0 and "give --seed" in err and out.startswith("dispersion,status,")
+
+
+def test_cli_design_without_outputs_prints_its_ranking_even_quiet(tmp_path):
+    argv = ["design", "paper-experiment", "--orders", "fine,middle,coarse", "--backend", "numpy"]
+    rc, loud, err = _cli(argv)
+    assert rc == 0 and err == ""
+    assert "(0 invalid), objective best on sigma" in loud.splitlines()[0]
+    assert loud.splitlines()[1].startswith("  1. fine / middle / coarse x1: objective ")
+    rc, quiet, err = _cli([*argv, "-q"])
+    assert rc == 0 and err == "" and quiet == loud  # the ranking is the only result here
+    rc, out, err = _cli([*argv, "-q", "-o", tmp_path / "d.json"])
+    assert rc == 0 and out == "" and err == "" and (tmp_path / "d.json").exists()

@@ -4,7 +4,10 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import secrets
+import sys
 from typing import Any
 
 from markovmix._errors import MarkovmixError
@@ -164,7 +167,8 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
         "--quiet",
         "-q",
         action="store_true",
-        help="print nothing but errors (no summary, no progress bar)",
+        help="no summary and no progress bar; a result that has no file to go to is "
+        "still printed (the table of sweep, the ranking of design)",
     )
     add_backend_option(p)
 
@@ -198,7 +202,8 @@ def register(sub: Any) -> None:
         type=_seed,
         default=None,
         metavar="S",
-        help="seed of --samples (the same seed gives the same points)",
+        help="seed of --samples (the same seed gives the same points); without it a "
+        "seed is drawn and shown in the summary",
     )
     s.add_argument(
         "--output",
@@ -310,7 +315,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.seed is not None and args.samples is None:
         raise MarkovmixError("--seed is used only with --samples; drop it or add --samples N")
     vs: list[Vary] = args.vary
-    points = points_for(vs, args.samples, args.seed)
+    seed = args.seed
+    if args.samples is not None and seed is None:
+        # drawn here, not left to numpy, so that it can be shown and the points repeated
+        seed = secrets.randbelow(2**32)
+    points = points_for(vs, args.samples, seed)
     with executor_for(args.workers, args.scheduler) as ex, _bar(len(points), args.quiet) as bar:
         result = sweep_points(
             base,
@@ -325,6 +334,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             backend=args.backend,
             progress=bar,
         )
+    if args.samples is not None:
+        result = dataclasses.replace(
+            result, notes=(*result.notes, f"{args.samples} random points drawn with seed {seed}")
+        )
     if out is not None:
         try:
             write_table(out, result)
@@ -332,17 +345,30 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             raise MarkovmixError(
                 f"--output {out}: cannot write ({exc.strerror or exc}); nothing was written"
             ) from None
+    # without --output stdout is the table alone, so that `sweep ... > t.csv` is a CSV file;
+    # the summary then goes to stderr, and --quiet never drops the table
+    summary = sys.stdout if out is not None else sys.stderr
     if not args.quiet:
-        bad = len(result.rows) - sum(result.ok)
-        print(
-            f"{len(result.rows)} members ({bad} invalid), measure {result.measure}, "
-            f"backend {result.backend}"
-        )
-        if out is None:
-            print(result.to_csv(), end="")
-        else:
-            print(f"wrote {out}")
+        print(_sweep_summary(result, seed if args.seed is None else None), file=summary)
+    if out is None:
+        print(result.to_csv(), end="")
+    elif not args.quiet:
+        print(f"wrote {out}")
     return 0
+
+
+def _sweep_summary(result: Any, drawn_seed: int | None) -> str:
+    """The one-line summary of a sweep, with the seed of its points when it was drawn (a
+    user who did not give ``--seed`` has no other way to repeat them)."""
+    n = len(result.rows)
+    bad = n - sum(result.ok)
+    line = (
+        f"{n} member{'' if n == 1 else 's'} ({bad} invalid), measure {result.measure}, "
+        f"backend {result.backend}"
+    )
+    if drawn_seed is not None:
+        line += f"; seed {drawn_seed} (give --seed {drawn_seed} to repeat)"
+    return line
 
 
 def cmd_design(args: argparse.Namespace) -> int:
@@ -430,8 +456,10 @@ def cmd_design(args: argparse.Namespace) -> int:
         raise MarkovmixError(
             f"{exc.filename or 'output'}: cannot write ({exc.strerror or exc}); nothing was written"
         ) from None
-    if not args.quiet:
+    # with no file to write, the ranking is the result, and --quiet must not drop it
+    if not args.quiet or not paths:
         print(result.summary(args.top))
+    if not args.quiet:
         for p in paths:
             print(f"wrote {p}")
     return 0
