@@ -146,6 +146,31 @@ def test_argument_errors_are_one_line_and_a_pointer_to_help(args, prog, text, ca
     assert hint == f"({prog} --help shows the options)"
 
 
+@pytest.mark.parametrize(
+    "args, option, name",
+    [
+        (["sweep", "paper-experiment", "--vary", "dispersion=0.2", "-o"], "--output", "table.csv"),
+        (["design", "paper-experiment", "-o"], "--output", "designs.json"),
+        (["design", "paper-experiment", "--scene-output"], "--scene-output", "best.json"),
+        (["design", "paper-experiment", "--figure"], "--figure", "designs.png"),
+        (["run", "paper-ternary", "--output"], "--output", "result.json"),
+        (["steady", "paper-ternary", "--output"], "--output", "steady.json"),
+    ],
+)
+def test_an_output_that_is_a_directory_is_named_so_with_a_file_to_give(
+    tmp_path, capsys, args, option, name
+):
+    target = tmp_path / "adir"
+    target.mkdir()
+    assert main([*args, str(target)]) == 2
+    err = capsys.readouterr().err
+    assert err == (
+        f"markovmix: error: {option} {target}: is a directory; give a file name, "
+        f"e.g. {target / name}\n"
+    )
+    assert list(target.iterdir()) == []
+
+
 def test_console_script_end_to_end(tmp_path):
     """What the README tells a user to run, as a real process."""
     proc = subprocess.run(

@@ -5,13 +5,16 @@ with a bad one, so that argparse exits with status 2 and that message."""
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
 from markovmix._engine import BACKENDS
-from markovmix._errors import MarkovmixError, format_validation_error
+from markovmix._errors import MarkovmixError, format_validation_error, shorten
+from markovmix._export import FORMATS, check_output_path
 from markovmix._files import builtin_scenes
 from markovmix._loaders import load_any, load_scene
 
@@ -77,6 +80,34 @@ def path_arg(text: str) -> str:
     if not text.strip():
         raise argparse.ArgumentTypeError("the path is empty; give a file or directory name")
     return text
+
+
+def output_file(
+    path: str,
+    formats: tuple[str, ...] = FORMATS,
+    *,
+    inputs: Sequence[str | Path] = (),
+    option: str = "--output",
+    stem: str = "result",
+) -> Path:
+    """:func:`markovmix._export.check_output_path`, but an existing directory is named as
+    such, with a file name in it to give (``stem`` and the first of ``formats``).
+
+    A directory has no extension, so the extension check would otherwise answer first, with
+    "unknown extension ''", which sends the user looking for the wrong fix.
+
+    Raises
+    ------
+    MarkovmixError
+        As :func:`markovmix._export.check_output_path`, or ``path`` is a directory.
+    """
+    if os.path.isdir(path):  # False, not an error, for a name the file system refuses
+        example = Path(path) / f"{stem}{formats[0]}"
+        raise MarkovmixError(
+            f"{option} {shorten(path, 200)}: is a directory; give a file name, "
+            f"e.g. {shorten(str(example), 220)}"
+        )
+    return check_output_path(path, formats, inputs=inputs, option=option)
 
 
 def add_backend_option(parser: argparse.ArgumentParser) -> None:

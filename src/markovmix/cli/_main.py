@@ -33,7 +33,6 @@ from markovmix._errors import (
 from markovmix._export import (
     check_csv_names,
     check_csv_size,
-    check_output_path,
     needs_states,
     refuse_inputs,
     write_result,
@@ -57,6 +56,7 @@ from markovmix.cli._args import (
     add_backend_option,
     load_cli_scene,
     nonneg_arg,
+    output_file,
     particles_arg,
     path_arg,
     positive_float_arg,
@@ -444,7 +444,7 @@ def _run_and_measure(
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    out = check_output_path(args.output, inputs=[args.scene]) if args.output else None
+    out = output_file(args.output, inputs=[args.scene]) if args.output else None
     scene = load_cli_scene(args.scene)
     _check_measure_args(args, scene)
     steps, settled = _resolve_steps(args, scene)
@@ -611,7 +611,11 @@ def _steady_report(
 def _cmd_steady(args: argparse.Namespace) -> int:
     from markovmix._export import write_json
 
-    out = check_output_path(args.output, (".json",), inputs=[args.scene]) if args.output else None
+    out = (
+        output_file(args.output, (".json",), inputs=[args.scene], stem="steady")
+        if args.output
+        else None
+    )
     scene = load_cli_scene(args.scene)
     data, text = _steady_report(
         scene, model=args.model, substeps=args.substeps, backend=args.backend, scheme=args.scheme

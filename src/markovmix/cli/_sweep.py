@@ -11,7 +11,7 @@ import sys
 from typing import Any
 
 from markovmix._errors import MarkovmixError
-from markovmix._export import _same_file, atomic_write_many, check_output_path
+from markovmix._export import _same_file, atomic_write_many
 from markovmix._files import builtin_scenes
 from markovmix._observables import MEASURES
 from markovmix._progress import ProgressBar
@@ -27,6 +27,7 @@ from markovmix.cli._args import (
     add_backend_option,
     count_arg,
     load_cli_scene,
+    output_file,
     particles_arg,
     path_arg,
     substeps_arg,
@@ -308,7 +309,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from markovmix._sweeps import points_for, sweep_points, write_table
 
     out = (
-        check_output_path(args.output, TABLE_FORMATS, inputs=[args.scene]) if args.output else None
+        output_file(args.output, TABLE_FORMATS, inputs=[args.scene], stem="table")
+        if args.output
+        else None
     )
     base = load_cli_scene(args.scene, keep_physical=True)
     _check(args, base)
@@ -384,14 +387,18 @@ def cmd_design(args: argparse.Namespace) -> int:
     from markovmix.plot import design_figure
 
     inputs = [args.scene]
-    out = check_output_path(args.output, (".json",), inputs=inputs) if args.output else None
+    out = (
+        output_file(args.output, (".json",), inputs=inputs, stem="designs") if args.output else None
+    )
     scene_out = (
-        check_output_path(args.scene_output, (".json",), inputs=inputs, option="--scene-output")
+        output_file(
+            args.scene_output, (".json",), inputs=inputs, option="--scene-output", stem="best"
+        )
         if args.scene_output
         else None
     )
     fig = (
-        check_output_path(args.figure, FIGURE_FORMATS, inputs=inputs, option="--figure")
+        output_file(args.figure, FIGURE_FORMATS, inputs=inputs, option="--figure", stem="designs")
         if args.figure
         else None
     )
