@@ -778,3 +778,25 @@ def test_cli_design_without_outputs_prints_its_ranking_even_quiet(tmp_path):
     assert rc == 0 and err == "" and quiet == loud  # the ranking is the only result here
     rc, out, err = _cli([*argv, "-q", "-o", tmp_path / "d.json"])
     assert rc == 0 and out == "" and err == "" and (tmp_path / "d.json").exists()
+
+
+@pytest.mark.parametrize("command", ["sweep", "design"])
+def test_vary_help_lists_every_field_that_may_usefully_vary(command):
+    import argparse
+
+    from markovmix._sweeps import _numeric_fields
+    from markovmix.cli._main import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    vary = next(a for a in sub.choices[command]._actions if "--vary" in a.option_strings)
+    listed = set()
+    for base in (mm.load_scene("paper-experiment"), paper_experiment()):
+        for entry in _numeric_fields(base):
+            listed.add(entry.split("[")[0])
+    # one entry of initial_state alone breaks its cell's sum of 1: no member could be valid
+    assert "initial_state" in listed and "initial_state" not in vary.help
+    import re
+
+    for head in sorted(listed - {"initial_state"}):
+        assert re.search(rf"(^|[ ,:;]){head}\b", vary.help), head

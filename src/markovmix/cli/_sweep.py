@@ -109,11 +109,13 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
         default=[],
         required=vary_required,
         metavar="FIELD=START:STOP:COUNT|FIELD=a,b,c",
+        # initial_state[a][j] may vary too, but is left out here: one entry alone breaks
+        # its cell's sum of 1, so no member of such a sweep is valid
         help="a numeric field and its values (repeatable; several span a grid): "
         "dispersion, segregation_rates[0][2] (or [fine][coarse]), steps, "
-        "transition_duration; for a physical scene height, cells, "
+        "transition_duration, bed_height; for a physical scene height, cells, "
         "dispersion_coefficient, segregation_velocities[a][b], "
-        "initial_layers[i] (a layer's thickness), duration, dt",
+        "initial_layers[i] (a layer's thickness), duration, dt, safety",
     )
     p.add_argument(
         "--measure",
