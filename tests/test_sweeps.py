@@ -800,3 +800,23 @@ def test_vary_help_lists_every_field_that_may_usefully_vary(command):
 
     for head in sorted(listed - {"initial_state"}):
         assert re.search(rf"(^|[ ,:;]){head}\b", vary.help), head
+
+
+@pytest.mark.parametrize(
+    "kw, label",
+    [
+        (dict(), "best sigma"),
+        (dict(measure="lacey"), "best lacey"),
+        (dict(objective="time", time=1.0), "best sigma at the given time"),
+        (dict(objective="spec", spec={"fine": 0.05}), "best compromise on the spec"),
+    ],
+)
+def test_design_figure_legend_says_what_the_best_design_is_best_at(kw, label):
+    matplotlib = pytest.importorskip("matplotlib")
+    from markovmix.plot import design_figure
+
+    r = mm.design("paper-experiment", orders="fine,middle,coarse;coarse,middle,fine", **kw)
+    with matplotlib.rc_context({"svg.fonttype": "none"}):  # legend text as text, not paths
+        svg = design_figure(r, "svg", curves=1).decode()
+    assert f">{label}<" in svg
+    assert "best (" not in svg

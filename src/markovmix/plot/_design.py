@@ -57,7 +57,7 @@ def design_figure(result: DesignResult, fmt: str = "png", *, curves: int = 3) ->
                 "*",
                 color="C0",
                 ms=14,
-                label=f"best ({result.objective})",
+                label=_best_label(result.objective, result.measure),
             )
         unit = "transitions"
         shown = 0
@@ -84,3 +84,13 @@ def design_figure(result: DesignResult, fmt: str = "png", *, curves: int = 3) ->
         return buf.getvalue()
     finally:
         fig.clear()
+
+
+def _best_label(objective: str, measure: str) -> str:
+    """The legend of the best design: what it is best at, in words (the objective's name
+    alone would read "best (best)")."""
+    return {
+        "best": f"best {measure}",
+        "time": f"best {measure} at the given time",
+        "spec": "best compromise on the spec",
+    }.get(objective, f"best by {objective}")
