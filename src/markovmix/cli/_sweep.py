@@ -4,11 +4,14 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import secrets
+import sys
 from typing import Any
 
 from markovmix._errors import MarkovmixError
-from markovmix._export import _same_file, atomic_write_many, check_output_path
+from markovmix._export import _same_file, atomic_write_many
 from markovmix._files import builtin_scenes
 from markovmix._observables import MEASURES
 from markovmix._progress import ProgressBar
@@ -24,6 +27,7 @@ from markovmix.cli._args import (
     add_backend_option,
     count_arg,
     load_cli_scene,
+    output_file,
     particles_arg,
     path_arg,
     substeps_arg,
@@ -105,11 +109,13 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
         default=[],
         required=vary_required,
         metavar="FIELD=START:STOP:COUNT|FIELD=a,b,c",
+        # initial_state[a][j] may vary too, but is left out here: one entry alone breaks
+        # its cell's sum of 1, so no member of such a sweep is valid
         help="a numeric field and its values (repeatable; several span a grid): "
         "dispersion, segregation_rates[0][2] (or [fine][coarse]), steps, "
-        "transition_duration; for a physical scene height, cells, "
+        "transition_duration, bed_height; for a physical scene height, cells, "
         "dispersion_coefficient, segregation_velocities[a][b], "
-        "initial_layers[i] (a layer's thickness), duration, dt",
+        "initial_layers[i] (a layer's thickness), duration, dt, safety",
     )
     p.add_argument(
         "--measure",
@@ -164,7 +170,8 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
         "--quiet",
         "-q",
         action="store_true",
-        help="print nothing but errors (no summary, no progress bar)",
+        help="no summary and no progress bar; a result that has no file to go to is "
+        "still printed (the table of sweep, the ranking of design)",
     )
     add_backend_option(p)
 
@@ -198,7 +205,8 @@ def register(sub: Any) -> None:
         type=_seed,
         default=None,
         metavar="S",
-        help="seed of --samples (the same seed gives the same points)",
+        help="seed of --samples (the same seed gives the same points); without it a "
+        "seed is drawn and shown in the summary",
     )
     s.add_argument(
         "--output",
@@ -302,14 +310,20 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from markovmix._sweeps import points_for, sweep_points, write_table
 
     out = (
-        check_output_path(args.output, TABLE_FORMATS, inputs=[args.scene]) if args.output else None
+        output_file(args.output, TABLE_FORMATS, inputs=[args.scene], stem="table")
+        if args.output
+        else None
     )
     base = load_cli_scene(args.scene, keep_physical=True)
     _check(args, base)
     if args.seed is not None and args.samples is None:
         raise MarkovmixError("--seed is used only with --samples; drop it or add --samples N")
     vs: list[Vary] = args.vary
-    points = points_for(vs, args.samples, args.seed)
+    seed = args.seed
+    if args.samples is not None and seed is None:
+        # drawn here, not left to numpy, so that it can be shown and the points repeated
+        seed = secrets.randbelow(2**32)
+    points = points_for(vs, args.samples, seed)
     with executor_for(args.workers, args.scheduler) as ex, _bar(len(points), args.quiet) as bar:
         result = sweep_points(
             base,
@@ -324,6 +338,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             backend=args.backend,
             progress=bar,
         )
+    if args.samples is not None:
+        result = dataclasses.replace(
+            result, notes=(*result.notes, f"{args.samples} random points drawn with seed {seed}")
+        )
     if out is not None:
         try:
             write_table(out, result)
@@ -331,17 +349,30 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             raise MarkovmixError(
                 f"--output {out}: cannot write ({exc.strerror or exc}); nothing was written"
             ) from None
+    # without --output stdout is the table alone, so that `sweep ... > t.csv` is a CSV file;
+    # the summary then goes to stderr, and --quiet never drops the table
+    summary = sys.stdout if out is not None else sys.stderr
     if not args.quiet:
-        bad = len(result.rows) - sum(result.ok)
-        print(
-            f"{len(result.rows)} members ({bad} invalid), measure {result.measure}, "
-            f"backend {result.backend}"
-        )
-        if out is None:
-            print(result.to_csv(), end="")
-        else:
-            print(f"wrote {out}")
+        print(_sweep_summary(result, seed if args.seed is None else None), file=summary)
+    if out is None:
+        print(result.to_csv(), end="")
+    elif not args.quiet:
+        print(f"wrote {out}")
     return 0
+
+
+def _sweep_summary(result: Any, drawn_seed: int | None) -> str:
+    """The one-line summary of a sweep, with the seed of its points when it was drawn (a
+    user who did not give ``--seed`` has no other way to repeat them)."""
+    n = len(result.rows)
+    bad = n - sum(result.ok)
+    line = (
+        f"{n} member{'' if n == 1 else 's'} ({bad} invalid), measure {result.measure}, "
+        f"backend {result.backend}"
+    )
+    if drawn_seed is not None:
+        line += f"; seed {drawn_seed} (give --seed {drawn_seed} to repeat)"
+    return line
 
 
 def cmd_design(args: argparse.Namespace) -> int:
@@ -357,14 +388,18 @@ def cmd_design(args: argparse.Namespace) -> int:
     from markovmix.plot import design_figure
 
     inputs = [args.scene]
-    out = check_output_path(args.output, (".json",), inputs=inputs) if args.output else None
+    out = (
+        output_file(args.output, (".json",), inputs=inputs, stem="designs") if args.output else None
+    )
     scene_out = (
-        check_output_path(args.scene_output, (".json",), inputs=inputs, option="--scene-output")
+        output_file(
+            args.scene_output, (".json",), inputs=inputs, option="--scene-output", stem="best"
+        )
         if args.scene_output
         else None
     )
     fig = (
-        check_output_path(args.figure, FIGURE_FORMATS, inputs=inputs, option="--figure")
+        output_file(args.figure, FIGURE_FORMATS, inputs=inputs, option="--figure", stem="designs")
         if args.figure
         else None
     )
@@ -429,8 +464,10 @@ def cmd_design(args: argparse.Namespace) -> int:
         raise MarkovmixError(
             f"{exc.filename or 'output'}: cannot write ({exc.strerror or exc}); nothing was written"
         ) from None
-    if not args.quiet:
+    # with no file to write, the ranking is the result, and --quiet must not drop it
+    if not args.quiet or not paths:
         print(result.summary(args.top))
+    if not args.quiet:
         for p in paths:
             print(f"wrote {p}")
     return 0
