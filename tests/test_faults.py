@@ -967,3 +967,16 @@ def test_bad_rule_in_a_scene_names_the_field_and_the_choices(tmp_path, rule):
     path.write_text(json.dumps(d))
     for cmd in (["validate", path], ["run", path, "-q"], ["steady", path]):
         _bad_input(cmd, "rule")
+
+
+def test_fit_outputs_that_are_directories_are_named_so(files):
+    # a directory has no extension: the message must say what it is, not "unknown extension"
+    scene, data, out = files
+    for option, name in (
+        ("--output", "fit.json"),
+        ("--scene-output", "scene.json"),
+        ("--plot", "fit.png"),
+    ):
+        err = _bad_input(["fit", scene, data, option, out], "is a directory")
+        assert f"e.g. {out / name}" in err and "unknown extension" not in err
+    assert list(out.iterdir()) == []

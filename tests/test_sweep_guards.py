@@ -232,3 +232,14 @@ def test_the_status_column_is_text_and_says_so():
     with pytest.raises(mm.MarkovmixError, match="status is a column of text"):
         r.column("status")
     assert r.ok == [True, False]
+
+
+def test_the_commands_print_the_notes_with_their_summary():
+    rc, out, err = _cli(["sweep", "paper-ternary", "--vary", "steps=10,400"])
+    assert rc == 0 and out.startswith("steps,status,")  # stdout is the table alone
+    assert "  note: 1 of 2 members have the mixture's optimum at their last" in err
+    rc, out, _ = _cli(
+        ["design", "paper-experiment", "--orders", "fine,middle,coarse", "--repeats", "2..2"]
+    )
+    assert rc == 0 and out.startswith("1 design (0 invalid)")
+    assert "  note: with 2 or more repeats the thinnest layer is 0.5 cells thick" in out

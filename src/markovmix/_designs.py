@@ -256,10 +256,11 @@ class DesignResult:
         }
 
     def summary(self, top: int = 5) -> str:
-        """A few lines: the best designs and the Pareto front."""
+        """A few lines: the best designs, the Pareto front and the notes."""
         ok = [d for d in self.designs if d["status"] == "ok"]
+        n = len(self.designs)
         lines = [
-            f"{len(self.designs)} designs ({len(self.designs) - len(ok)} invalid), "
+            f"{n} design{'' if n == 1 else 's'} ({n - len(ok)} invalid), "
             f"objective {self.objective} on {self.measure}"
         ]
         for i, d in enumerate(ok[:top]):
@@ -268,6 +269,7 @@ class DesignResult:
             "  Pareto front (best measure against mixing time): "
             + "; ".join(self.describe(self.designs[i], short=True) for i in self.pareto)
         )
+        lines.extend(f"  note: {n}" for n in self.notes)
         return "\n".join(lines)
 
     def describe(self, d: dict[str, Any], short: bool = False) -> str:

@@ -9,11 +9,17 @@ from typing import Any
 
 from markovmix._data import load_measurements
 from markovmix._errors import MarkovmixError
-from markovmix._export import atomic_write_many, check_output_path
+from markovmix._export import atomic_write_many
 from markovmix._files import builtin_scenes, parse_json, read_source
 from markovmix._physical import PhysicalScene
 from markovmix._spec import Scene
-from markovmix.cli._args import add_backend_option, count_arg, load_cli_scene, path_arg
+from markovmix.cli._args import (
+    add_backend_option,
+    count_arg,
+    load_cli_scene,
+    output_file,
+    path_arg,
+)
 
 
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
@@ -201,9 +207,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
                     "--free dispersion_coefficient (or a velocity)"
                 )
     # the format follows the extension: the fit is written as JSON only
-    out = check_output_path(args.output, (".json",), inputs=inputs) if args.output else None
+    out = output_file(args.output, (".json",), inputs=inputs, stem="fit") if args.output else None
     scene_out = (
-        check_output_path(args.scene_output, (".json",), inputs=inputs, option="--scene-output")
+        output_file(
+            args.scene_output, (".json",), inputs=inputs, option="--scene-output", stem="scene"
+        )
         if args.scene_output
         else None
     )
@@ -214,9 +222,9 @@ def cmd_fit(args: argparse.Namespace) -> int:
     fig = None
     if args.plot:
         from markovmix.plot._figures import require_matplotlib
-        from markovmix.plot._fit import check_plot_path
+        from markovmix.plot._fit import PLOT_FORMATS
 
-        fig = check_plot_path(args.plot, inputs=inputs)
+        fig = output_file(args.plot, PLOT_FORMATS, inputs=inputs, option="--plot", stem="fit")
         require_matplotlib()
     if physical:
         from markovmix._data import load_depth_measurements

@@ -338,6 +338,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             backend=args.backend,
             progress=bar,
         )
+    notes = result.notes  # what the summary says; the files also record the seed
     if args.samples is not None:
         result = dataclasses.replace(
             result, notes=(*result.notes, f"{args.samples} random points drawn with seed {seed}")
@@ -354,6 +355,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     summary = sys.stdout if out is not None else sys.stderr
     if not args.quiet:
         print(_sweep_summary(result, seed if args.seed is None else None), file=summary)
+        for n in notes:
+            print(f"  note: {n}", file=summary)
     if out is None:
         print(result.to_csv(), end="")
     elif not args.quiet:
