@@ -47,6 +47,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from fractions import Fraction
 from typing import Any
 
 import numpy as np
@@ -205,6 +206,20 @@ def common_spacing(times: np.ndarray) -> float | None:
     return None
 
 
+def _shared_with(g: float, duration: float) -> float | None:
+    """The largest spacing of which both ``g`` and ``duration`` are whole multiples, when
+    both are ratios of whole numbers up to 10^6 (within :data:`GRID_TOL`); else None."""
+    a = Fraction(g).limit_denominator(10**6)
+    b = Fraction(duration).limit_denominator(10**6)
+    if a <= 0 or b <= 0 or abs(float(a) - g) > GRID_TOL * g:
+        return None
+    if abs(float(b) - duration) > GRID_TOL * duration:
+        return None
+    den = a.denominator * b.denominator // math.gcd(a.denominator, b.denominator)
+    num = math.gcd(a.numerator * (den // a.denominator), b.numerator * (den // b.denominator))
+    return num / den
+
+
 def chain_dt(
     scene: PhysicalScene, m: int, corner: tuple[float, np.ndarray], times: np.ndarray
 ) -> tuple[float, str]:
@@ -212,9 +227,19 @@ def chain_dt(
 
     ``dt_lim = SAFETY / validity_bound(V/dx, D/dx^2)`` at the box's upper corner
     ``corner = (D, V)`` (validity is linear in ``dt`` and non-decreasing in ``D`` and
-    ``V``, so every parameter set of the box is then valid). An explicit ``dt`` of the
-    scene is used at the scene's own cells when it is below ``dt_lim``. Then, when the
-    times share a spacing ``g``: ``dt = g / ceil(g / dt)`` ("hit"); else "interpolate".
+    ``V``, so every parameter set of the box is then valid).
+
+    - An explicit ``dt`` of the scene, at the scene's own cells and below ``dt_lim``, is
+      the model the user chose and is kept as it is: the times "hit" where each is a whole
+      number of transitions, else they "interpolate".
+    - Otherwise, when the times share a spacing ``g``: ``dt = g / ceil(g / dt_lim)``
+      ("hit"; from the spacing ``g`` shares with the duration where that costs at most 4
+      times the transitions, so that ``dt`` divides the duration); else
+      ``dt = duration / ceil(duration / dt_lim)`` ("interpolate"), which divides the
+      duration too. A ``dt`` that divides the duration lets the fitted scene carry it
+      and run the fitted chain.
+
+    Measurements at ``t = 0`` only "hit" (transition 0).
     """
     D, V = corner
     dx = scene.dx(m)
@@ -224,13 +249,29 @@ def chain_dt(
             f"{scene.name or 'scene'}: the box's upper corner gives no finite "
             "time step (nothing moves or the rates overflow); check the bounds"
         )
-    dt = SAFETY / b
-    if scene.dt != "auto" and m == scene.cells and scene.dt <= dt:
+    dt_lim = SAFETY / b
+    positive = times[times > 0]
+    if scene.dt != "auto" and m == scene.cells and scene.dt <= dt_lim:
         dt = float(scene.dt)
-    g = common_spacing(times)
-    mode = "interpolate"
-    if g is not None:
-        dt, mode = g / math.ceil(g / dt * (1 - 1e-12)), "hit"
+        q = positive / dt
+        whole = np.all(np.abs(q - np.round(q)) <= GRID_TOL * np.maximum(q, 1.0))
+        mode = "hit" if whole else "interpolate"
+    else:
+        g = common_spacing(times)
+        if g is not None:
+            dt, mode = g / math.ceil(g / dt_lim * (1 - 1e-12)), "hit"
+            # a spacing the duration shares too makes a dt that divides the duration, so
+            # that the fitted scene can carry it: worth up to 4 times the transitions
+            h = _shared_with(g, scene.duration)
+            if h is not None:
+                dt_h = h / math.ceil(h / dt_lim * (1 - 1e-12))
+                if dt_h >= dt / 4:
+                    dt = dt_h
+        else:
+            n = math.ceil(scene.duration / dt_lim * (1 - 1e-12))
+            dt, mode = scene.duration / n, "interpolate"
+    if positive.size == 0:
+        mode = "hit"
     if not scene.duration / dt <= MAX_FIT_STEPS:
         raise FitError(
             f"{scene.name or 'scene'}: the box's upper corner (D = {D:.3g}, largest V = "
@@ -729,6 +770,31 @@ def fit_physical(
             f"{', '.join(at)} ended on a bound of the box; the linearised error assumes "
             "an interior optimum"
         )
+    pinned = [i for i in range(p) if params[i].name in lowered and hi[i] - x[i] <= 1e-7 * span[i]]
+    if pinned:
+        # a wider --bound does not help here: the explicit dt is what lowered the bound
+        notes.append(
+            "; ".join(f"{params[i].name} ended on {hi[i]:.4g}" for i in pinned)
+            + ", an upper bound lowered (from "
+            + ", ".join(f"{hi_req[i]:g}" for i in pinned)
+            + ") to keep the scene's explicit dt valid: the best value may lie above it; "
+            "give a smaller dt, or dt 'auto', to search further"
+        )
+    chosen = sorted(
+        {
+            f"{e.dt:.4g} {sc.time_unit}"
+            for (sc, _), e in zip(experiments, exps)
+            if e.dt is not None and not (sc.dt != "auto" and e.m == sc.cells and e.dt == sc.dt)
+        }
+    )
+    if chosen:
+        notes.append(
+            f"dt {', '.join(chosen)} was chosen for the box's upper corner, so that every "
+            "parameter set in the box is valid; the fitted values belong to this dt (the "
+            "chain's d absorbs its numerical diffusion), so another --bound can move them "
+            "a little: for values that do not depend on the box, give the scene an "
+            "explicit dt, or use --model continuous"
+        )
     z = stats.norm.ppf(0.5 + LEVEL / 2) if weighted else stats.t.ppf(0.5 + LEVEL / 2, max(dof, 1))
     linear = {
         pp.name: (float(x[i] - z * se[i]), float(x[i] + z * se[i])) for i, pp in enumerate(params)
@@ -946,7 +1012,8 @@ def _profile_intervals(
         notes.append(
             f"the profile of {', '.join(opened)} stays below the 95 % level up to "
             "a bound of the box: that side of the interval is the bound (widen "
-            "--bound to see further)"
+            "--bound to see further; where the bound was lowered for an explicit dt, give "
+            "a smaller dt)"
         )
     return prof, opened
 
@@ -1129,21 +1196,31 @@ def _fitted_scene(
     }
     if e.m != sc.cells and sc.initial_state is not None:
         changes["initial_state"] = e.S0.tolist()
+    carried = e.dt is None
     if e.dt is not None:
         k = round(sc.duration / e.dt)
         if k >= 1 and abs(k * e.dt - sc.duration) <= 1e-9 * sc.duration:
             changes.update(dt=e.dt, safety=None)
+            carried = True
     try:
-        return sc.replace(**changes)
+        out = sc.replace(**changes)
     except ValidationError:  # the fit's dt may not suit the scene: keep the scene's own rule
         changes.pop("dt", None)
         changes.pop("safety", None)
+        carried = e.dt is None
         try:
-            return sc.replace(**changes, dt="auto")
+            out = sc.replace(**changes, dt="auto")
         except ValidationError as exc:
             raise FitError(
                 f"the fitted values do not make a valid scene of {sc.name or '?'}: {exc}"
             ) from None
+    if not carried and out.dt != e.dt:
+        notes.append(
+            f"the fitted scene of {sc.name or '?'} runs at its own dt {out.dt!r}, not the "
+            f"fit's {e.dt:.4g} (which does not divide the duration): its states differ from "
+            "the fitted chain's by the chain's time-step error"
+        )
+    return out
 
 
 def synthesize_physical(
@@ -1164,7 +1241,9 @@ def synthesize_physical(
     ``f = sum_j W_j S(t)[a, j] + e``, ``e ~ N(0, sd^2)`` independently for every time,
     component, layer and repeat (no clipping). The model is that of a fit with the same
     ``model`` and ``cells`` whose box is the scene's own values (so a chain scene with an
-    explicit ``dt`` is marched with that ``dt``).
+    explicit ``dt`` is marched with that ``dt``). With ``dt = "auto"`` that is the ``dt``
+    of the truth's own corner, which a fit chooses for its box instead: to fit synthetic
+    chain data back without a ``dt`` mismatch, give the scene an explicit ``dt``.
 
     Parameters
     ----------
