@@ -191,7 +191,18 @@ def resolve_substeps(bound: float, substeps: int | str) -> int:
         return max(1, math.ceil(bound * (1 - 1e-15)))
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer or 'auto'")
+    if substeps > MAX_SUBSTEPS:
+        raise MarkovmixError(
+            f"substeps is {substeps}, more than {MAX_SUBSTEPS}; a transition needs as many "
+            "as its validity bound (substeps 'auto' takes that), and a scene's rates keep "
+            "the bound at 3 or below"
+        )
     return int(substeps)
+
+
+#: Most substeps per transition: a chain scene's validity bound is at most 2 d + 2 max nu
+#: <= 3, so more only multiply the work (10^9 of them made a run of 10 transitions hang).
+MAX_SUBSTEPS = 10**6
 
 
 def _state_steps(states: Sequence[int] | np.ndarray | str | None, steps: int) -> np.ndarray:
@@ -361,18 +372,20 @@ def settle(
     substeps: int = 1,
     max_steps: int | None = None,
     backend: str = "auto",
+    rule: str = "proportional",
 ) -> tuple[int, bool]:
     """How many transitions the scenes of a batch need to settle.
 
-    Marches in chunks that grow by a quarter of the transitions done so far (so the count
-    is at most about 25 % above the first transition that would do) and stops at the
+    Marches in chunks of at least 64 transitions that grow by a quarter of the transitions
+    done so far (so the count is at most about 25 % above the first transition that would
+    do, or 64 when fewer would do) and stops at the
     first chunk end ``k`` where every scene has ``max |S_k - target| <= tol``. With
     ``target=None`` (no steady state known) the criterion is that the chunk changed no
     fraction by more than ``tol``.
 
     Parameters
     ----------
-    S0, nu, d : as for :func:`march`
+    S0, nu, d, rule : as for :func:`march` (the target must be the steady state of that rule)
     target : array (B, N, m), the steady states, or None
     tol : the settling tolerance in volume fraction
     max_steps : where to give up (default :data:`SETTLE_MAX`)
@@ -387,7 +400,14 @@ def settle(
     while done < max_steps:
         chunk = min(max(64, done // 4), max_steps - done)
         final = march(
-            S, nu, d, chunk, substeps=substeps, observe=Observe(sigma=False), backend=backend
+            S,
+            nu,
+            d,
+            chunk,
+            substeps=substeps,
+            observe=Observe(sigma=False),
+            backend=backend,
+            rule=rule,
         ).final
         done += chunk
         ref = S if target is None else target

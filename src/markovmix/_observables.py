@@ -354,6 +354,7 @@ def weighted_compromise(
     w = np.asarray(weights, dtype=float)
     if np.any(~(w >= 0)) or not np.all(np.isfinite(w)) or not np.any(w > 0):
         raise ValueError(f"weights {w.tolist()} must be finite, >= 0 and not all 0")
+    w = w / w.max()  # so that the sum cannot overflow (1e308 + 1e308 is inf)
     score = np.asarray(values, dtype=float) @ (w / w.sum())
     return int(np.argmax(score) if higher_is_better else np.argmin(score))
 

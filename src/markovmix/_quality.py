@@ -85,6 +85,10 @@ def _check_names(values: Mapping[str, float], components: Sequence[str], option:
         )
 
 
+#: Smallest threshold of a spec: a measure of order 1 over it stays finite.
+MIN_THRESHOLD = 1e-300
+
+
 def check_spec(
     spec: Mapping[str, float], components: Sequence[str], option: str = "spec"
 ) -> dict[str, float]:
@@ -101,6 +105,13 @@ def check_spec(
             raise MarkovmixError(
                 f"{option}: the threshold of {name} is {x!r}; give a finite "
                 f"number > 0, e.g. {name}=0.05"
+            )
+        if x < MIN_THRESHOLD:
+            # a measure over a threshold this small overflows to inf at every step, and
+            # the compromise would be the first step whatever the curves
+            raise MarkovmixError(
+                f"{option}: the threshold of {name} is {x!r}, below {MIN_THRESHOLD:g}, where "
+                f"the ratios of the measure to it overflow; give e.g. {name}=0.05"
             )
     return {n: float(spec[n]) for n in components if n in spec}
 

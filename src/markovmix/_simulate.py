@@ -99,7 +99,14 @@ def settling_steps(
         target = None
         how = f"changing by less than {tol:g} over a chunk of transitions (no steady state)"
     k, ok = settle(
-        c.state[None], c.nu[None], np.array([c.d]), target, tol=tol, substeps=n, backend=backend
+        c.state[None],
+        c.nu[None],
+        np.array([c.d]),
+        target,
+        tol=tol,
+        substeps=n,
+        backend=backend,
+        rule=c.rule,
     )
     if not ok:
         return k, False, f"steps auto: not settled after {k} transitions; the run stops there"

@@ -176,6 +176,12 @@ def solve_steady(
         raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
     if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
         raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer")
+    if substeps != 1 and model == "continuous":
+        # the continuous model has no transition to split: the option would be ignored
+        raise MarkovmixError(
+            f"substeps is {substeps} with model 'continuous', which has no transitions to "
+            "split; drop --substeps, or use --model chain"
+        )
     _check_scheme(scheme, model)
     if not isinstance(scene, PhysicalScene):  # a physical scene keeps its rates per unit time
         scene = as_scene(scene)

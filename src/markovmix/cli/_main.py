@@ -546,10 +546,19 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     scene = load_cli_scene(args.scene)
+    n, m = scene.n_components, scene.n_cells
     print(
-        f"{scene_label(args.scene)}: valid scene {scene.name or ''!s} with {scene.n_components} "
-        f"components and {scene.n_cells} cells".replace("  ", " ")
+        f"{scene_label(args.scene)}: valid scene {scene.name or ''!s} with {n} "
+        f"component{'' if n == 1 else 's'} and {m} cell{'' if m == 1 else 's'}".replace("  ", " ")
     )
+    bound = float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion))
+    if bound > 1:
+        # a valid file, but its runs are checked and may stop: say so before a run does
+        print(
+            f"  note: the validity bound 2d + max rates is {bound:.3g} > 1, so a probability "
+            "may leave [0, 1] and a run may stop with a validity error; --substeps auto "
+            f"splits each transition into {resolve_substeps(bound, 'auto')}"
+        )
     return 0
 
 
@@ -568,10 +577,13 @@ def _steady_report(
     """
     from markovmix._steady import solve_steady  # scipy's sparse solvers only for this command
 
-    n = resolve_substeps(
-        float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion)),
-        substeps,
-    )
+    if model == "continuous" and substeps == "auto":
+        n = 1  # as many as the continuous model needs: it has no transitions to split
+    else:
+        n = resolve_substeps(
+            float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion)),
+            substeps,
+        )
     r = solve_steady(scene, model=model, substeps=n, backend=backend, scheme=scheme)
     sig = sigma(r.state)
     names = scene.component_names
