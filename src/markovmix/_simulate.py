@@ -219,6 +219,8 @@ def simulate_batch(
         substeps=n,
         observe=Observe(states="all" if store_states else None),
         progress=progress,
+        # a validity error names the component where every scene calls it the same
+        names=cs[0].names if len({c.names for c in cs}) == 1 else None,
         backend=backend,
         rule=rules[0],
     )
