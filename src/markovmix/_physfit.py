@@ -307,7 +307,9 @@ class Experiment:
         if self.model == "chain":
             assert self.dt is not None
             nu, d = V * (self.dt / self.dx), D * (self.dt / self.dx**2)
-            P = profiles(self.S0, nu, d, self.steps, backend=self.backend)  # (B, K, N, m)
+            P = profiles(
+                self.S0, nu, d, self.steps, backend=self.backend, rule=self.scene.rule
+            )  # (B, K, N, m)
             i0 = np.searchsorted(self.steps, self._k0)
             i1 = np.searchsorted(self.steps, self._k1)
             w = self._w[None, :, None, None]
@@ -315,7 +317,13 @@ class Experiment:
         out = np.empty((B, self.times.size) + self.S0.shape)
         for b in range(B):  # one ODE solve per parameter set (no chain loop here)
             out[b], _ = integrate(
-                self.S0, V[b] / self.dx, D[b] / self.dx**2, self.times, rtol=ODE_RTOL, atol=ODE_ATOL
+                self.S0,
+                V[b] / self.dx,
+                D[b] / self.dx**2,
+                self.times,
+                rtol=ODE_RTOL,
+                atol=ODE_ATOL,
+                rule=self.scene.rule,
             )
         return out
 
@@ -340,6 +348,7 @@ class Experiment:
                 steps,
                 observe=Observe(sigma=True, states=None),
                 backend=self.backend,
+                rule=self.scene.rule,
             )
             assert run.sigma is not None
             return np.arange(steps + 1) * self.dt, sigma_mixture(run.sigma).T
@@ -347,7 +356,13 @@ class Experiment:
         out = np.empty((V.shape[0], t.size))
         for b in range(V.shape[0]):
             S, _ = integrate(
-                self.S0, V[b] / self.dx, D[b] / self.dx**2, t, rtol=ODE_RTOL, atol=ODE_ATOL
+                self.S0,
+                V[b] / self.dx,
+                D[b] / self.dx**2,
+                t,
+                rtol=ODE_RTOL,
+                atol=ODE_ATOL,
+                rule=self.scene.rule,
             )
             out[b] = sigma_mixture(sigma(S))
         return t, out

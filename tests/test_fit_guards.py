@@ -1,0 +1,123 @@
+"""Fits that must not give a wrong answer silently: the exchange rule, the horizon, bound
+names, step columns of physical data, the explicit-dt message, the API's type checks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from markovmix import simulate
+from markovmix._compile import compile_scene
+from markovmix._continuous import solve_continuous
+from markovmix._data import make_depth_measurements
+from markovmix._fit_model import profiles
+from markovmix._physfit import Experiment, fit_physical, synthesize_physical
+from markovmix._physical import paper_experiment
+
+#: photographs of the paper's bed (dt 0.1 min): whole transitions, so the chain hits them
+TIMES = np.array([0.5, 1.0, 1.5, 2.0, 3.0])
+
+
+def _depth_data(ps, S):
+    """Every cell of every component at :data:`TIMES` from the states ``S (T, N, m)``."""
+    N, m = S.shape[1:]
+    t, a, j = (g.ravel() for g in np.meshgrid(TIMES, np.arange(N), np.arange(m), indexing="ij"))
+    return make_depth_measurements(
+        ps, t, a, j * ps.dx(), (j + 1) * ps.dx(), S[np.searchsorted(TIMES, t), a, j]
+    )
+
+
+@pytest.fixture(scope="module")
+def pairwise():
+    return paper_experiment(duration=3.0).replace(rule="pairwise")
+
+
+@pytest.fixture(scope="module")
+def pairwise_chain_data(pairwise):
+    """Exact data from the scene's own chain (the engine with the scene's rule)."""
+    c = compile_scene(pairwise.to_scene())
+    steps = np.rint(TIMES / c.transition_duration).astype(np.int64)
+    S = profiles(c.state, c.nu[None], np.array([c.d]), steps, rule=c.rule)[0]
+    return _depth_data(pairwise, S)
+
+
+# -- the exchange rule -----------------------------------------------------------
+
+
+def test_a_pairwise_physical_fit_recovers_its_truth_with_the_chain(pairwise, pairwise_chain_data):
+    # exact data of the model itself: the optimum is the truth, up to the optimiser's
+    # tolerances (xtol 1e-10, ftol 1e-12); 1e-8 leaves room for them and is far below the
+    # 30 % the proportional rule moves D (next test)
+    start = pairwise.replace(
+        dispersion_coefficient=1.0, segregation_velocities=[[0, 2.1, 2.0], [0, 0, 1.1], [0, 0, 0]]
+    )
+    r = fit_physical(
+        [(start, pairwise_chain_data)],
+        ["dispersion_coefficient", "segregation_velocities[fine][coarse]"],
+        intervals=False,
+        n_samples=0,
+    )
+    assert r.experiments[0]["dt"] == pytest.approx(0.1)
+    assert r.parameters["dispersion_coefficient"] == pytest.approx(2.0, rel=1e-8)
+    assert r.parameters["segregation_velocities[0][2]"] == pytest.approx(2.95, rel=1e-8)
+    assert r.residual_norm < 1e-9
+    assert r.scene.rule == "pairwise"
+
+
+def test_the_rule_changes_the_fit(pairwise, pairwise_chain_data):
+    """The same pairwise data fitted with the proportional rule need another D: the rule
+    reaches the model."""
+    fits = {
+        rule: fit_physical(
+            [(pairwise.replace(rule=rule, dispersion_coefficient=1.0), pairwise_chain_data)],
+            ["dispersion_coefficient"],
+            intervals=False,
+            n_samples=0,
+        )
+        for rule in ("pairwise", "proportional")
+    }
+    assert fits["pairwise"].parameters["dispersion_coefficient"] == pytest.approx(2.0, rel=1e-8)
+    proportional = fits["proportional"].parameters["dispersion_coefficient"]
+    assert abs(proportional - 2.0) > 0.3  # measured 2.73: the rule is not a detail
+    assert fits["proportional"].residual_norm > 1e3 * fits["pairwise"].residual_norm
+
+
+def test_a_pairwise_continuous_fit_recovers_its_truth(pairwise):
+    # data from solve_continuous (which takes the scene's rule) at the fit's own ODE
+    # tolerances (rtol 1e-9, atol 1e-11): the same solve, so the truth is the optimum up
+    # to the solver's noise, which a relative 1e-6 in D covers with margin
+    S = solve_continuous(pairwise, t_eval=TIMES, rtol=1e-9, atol=1e-11).states
+    data = _depth_data(pairwise, S)
+    r = fit_physical(
+        [(pairwise.replace(dispersion_coefficient=1.0), data)],
+        ["dispersion_coefficient"],
+        model="continuous",
+        intervals=False,
+        n_samples=0,
+    )
+    assert r.parameters["dispersion_coefficient"] == pytest.approx(2.0, rel=1e-6)
+
+
+def test_synthesize_physical_uses_the_scenes_rule(pairwise, pairwise_chain_data):
+    syn = synthesize_physical(pairwise, TIMES, sd=0.0, rng=np.random.default_rng(0), with_sd=False)
+    np.testing.assert_allclose(syn.fraction, pairwise_chain_data.fraction, rtol=0, atol=1e-13)
+    cont = synthesize_physical(
+        pairwise, TIMES, sd=0.0, rng=np.random.default_rng(0), with_sd=False, model="continuous"
+    )
+    S = solve_continuous(pairwise, t_eval=TIMES, rtol=1e-9, atol=1e-11).states
+    np.testing.assert_allclose(cont.fraction, _depth_data(pairwise, S).fraction, atol=1e-9)
+
+
+def test_the_sigma_curve_of_the_optimum_time_follows_the_rule(pairwise, pairwise_chain_data):
+    """The optimum mixing time comes from :meth:`Experiment.sigma_curve`: it is the
+    pairwise scene's own sigma, as its run and its continuum give it."""
+    V = np.array(pairwise.segregation_velocities)
+    chain = Experiment(pairwise, pairwise_chain_data, [], m=7, model="chain", corner=(2.0, V))
+    t, sig = chain.sigma_curve(np.empty((1, 0)), 3.0)
+    run = simulate(pairwise.to_scene(), steps=30)
+    np.testing.assert_allclose(t, run.time)
+    np.testing.assert_allclose(sig[0], run.sigma_mixture, rtol=1e-12, atol=1e-14)
+    cont = Experiment(pairwise, pairwise_chain_data, [], m=7, model="continuous")
+    t, sig = cont.sigma_curve(np.empty((1, 0)), 3.0)
+    ref = solve_continuous(pairwise, t_eval=t, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(sig[0], ref.sigma_mixture, rtol=1e-9, atol=1e-12)
