@@ -226,7 +226,7 @@ def test_csv_round_trip_any_names(names, m, data):
             "segregation_rates": [[0.0] * N for _ in range(N)],
             "dispersion": 0.1,
             "initial_state": state,
-            "steps": 1,
+            "steps": 1000,
             "transition_duration": 0.25,
         }
     )

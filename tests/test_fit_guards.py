@@ -6,10 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from markovmix import simulate
+from markovmix import load_scene, simulate
 from markovmix._compile import compile_scene
 from markovmix._continuous import solve_continuous
-from markovmix._data import make_depth_measurements
+from markovmix._data import (
+    DataError,
+    make_depth_measurements,
+    make_measurements,
+    parse_measurements,
+)
 from markovmix._fit_model import profiles
 from markovmix._physfit import Experiment, fit_physical, synthesize_physical
 from markovmix._physical import paper_experiment
@@ -121,3 +126,35 @@ def test_the_sigma_curve_of_the_optimum_time_follows_the_rule(pairwise, pairwise
     t, sig = cont.sigma_curve(np.empty((1, 0)), 3.0)
     ref = solve_continuous(pairwise, t_eval=t, rtol=1e-9, atol=1e-11)
     np.testing.assert_allclose(sig[0], ref.sigma_mixture, rtol=1e-9, atol=1e-12)
+
+
+# -- the horizon of chain data ---------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return load_scene("paper-experiment")  # 100 transitions of 0.1 min
+
+
+def test_times_in_seconds_are_refused_with_the_unit(paper):
+    text = "time,component,cell,fraction\n0.5,fine,1,0.3\n30,fine,1,0.3\n"
+    with pytest.raises(DataError) as exc:
+        parse_measurements(text, paper, "secs.csv")
+    msg = str(exc.value)
+    assert "line 3, column time: '30'" in msg and "1 problem(s)" in msg
+    assert "transition 300, beyond the scene's last transition 100" in msg
+    assert "times in seconds? the scene's time unit is min" in msg
+    assert "raise the scene's steps" in msg
+
+
+def test_a_step_beyond_the_horizon_is_refused_before_any_march(paper):
+    with pytest.raises(
+        DataError,
+        match=r"point, column step: '1000000' is beyond the scene's "
+        r"last transition 100 .*give steps 0\.\.100",
+    ):
+        make_measurements(paper, [5, 1000000], ["fine", "fine"], [1, 1], [0.3, 0.3])
+    last = make_measurements(paper, [100], ["fine"], [1], [0.3])  # the last transition is fine
+    assert last.max_step == 100
+    longer = paper.model_copy(update={"steps": 1000000})
+    assert make_measurements(longer, [1000000], ["fine"], [1], [0.3]).max_step == 1000000

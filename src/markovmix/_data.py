@@ -12,7 +12,8 @@ A measurement file is a tidy long table, the same layout as the run export
   a ``time`` column when the scene has a ``transition_duration`` ``dt``; a time
   must be a whole number of transitions, ``t = k dt`` within
   :data:`TIME_REL_TOL` (relative). If both columns are present, ``step`` is used
-  and ``time`` must agree with it.
+  and ``time`` must agree with it. No step may pass the scene's ``steps``: the fit
+  takes its horizon from the scene.
 - ``component``: the component's name, as in the scene.
 - ``cell``: 1..m, counted from the top (as in the paper).
 - ``fraction``: the measured volume fraction of that component in that cell.
@@ -393,6 +394,9 @@ def _parse(
     out: dict[str, list] = {k: [] for k in ("k", "a", "j", "f", "s", "line")}
     for line, get in table:
         k = _step_of(table, line, get, has_step, has_time, dt, scene.time_unit)
+        if k is not None and k > scene.steps:
+            _beyond_horizon(table, line, get, k, has_step, scene)
+            k = None
         a = table.component(line, get)
         j = table.cell(line, get, m)
         f = table.fraction(line, get)
@@ -462,6 +466,33 @@ def _step_of(
         )
         return None
     return int(kt)
+
+
+def _beyond_horizon(
+    table: _Table, line: int, get: dict[str, str], k: int, has_step: bool, scene: Scene
+) -> None:
+    """Note a row past the scene's last transition: the fit takes its horizon from the
+    scene, and such a row is nearly always a unit mistake or a typo that would make
+    every evaluation march that far."""
+    dt = scene.transition_duration
+    if has_step or dt is None:
+        table.bad(
+            line,
+            "step",
+            get["step"],
+            f"is beyond the scene's last transition {scene.steps} (its steps); give steps "
+            f"0..{scene.steps}, or raise the scene's steps if the run was that long",
+        )
+    else:
+        table.bad(
+            line,
+            "time",
+            get["time"],
+            f"is transition {k}, beyond the scene's last transition {scene.steps} "
+            f"(t = {scene.steps * dt:g} {scene.time_unit}); times in seconds? the scene's "
+            f"time unit is {scene.time_unit}: give times 0..{scene.steps * dt:g} "
+            f"{scene.time_unit}, or raise the scene's steps if the run was that long",
+        )
 
 
 def _float(text: str) -> float | None:
