@@ -15,9 +15,13 @@ from markovmix._data import (
     make_measurements,
     parse_measurements,
 )
+from markovmix._errors import FitError
 from markovmix._fit_model import profiles
+from markovmix._fitting import fit
 from markovmix._physfit import Experiment, fit_physical, synthesize_physical
 from markovmix._physical import paper_experiment
+from markovmix._synthetic import synthesize
+from markovmix.cli import main
 
 #: photographs of the paper's bed (dt 0.1 min): whole transitions, so the chain hits them
 TIMES = np.array([0.5, 1.0, 1.5, 2.0, 3.0])
@@ -158,3 +162,82 @@ def test_a_step_beyond_the_horizon_is_refused_before_any_march(paper):
     assert last.max_step == 100
     longer = paper.model_copy(update={"steps": 1000000})
     assert make_measurements(longer, [1000000], ["fine"], [1], [0.3]).max_step == 1000000
+
+
+# -- bound names -----------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def paper_data(paper):
+    return synthesize(paper, [5, 10, 20, 40], sd=0.03, rng=np.random.default_rng(3))
+
+
+def test_a_bound_takes_the_names_free_takes(paper, paper_data):
+    free = ["segregation_rates[fine][coarse]"]
+    by_name = fit(paper, paper_data, free, bounds={"segregation_rates[fine][coarse]": (0, 0.2)})
+    by_index = fit(paper, paper_data, free, bounds={"segregation_rates[ 0 ][2]": (0, 0.2)})
+    assert by_name.bounds == by_index.bounds == {"segregation_rates[0][2]": (0.0, 0.2)}
+    assert by_name.parameters == by_index.parameters
+
+
+def test_a_parameter_bounded_twice_is_refused(paper, paper_data):
+    free = ["dispersion", "segregation_rates"]
+    twice = [("segregation_rates[fine][coarse]", (0, 0.5)), ("segregation_rates[0][2]", (0, 0.4))]
+    with pytest.raises(
+        FitError,
+        match=r"segregation_rates\[0\]\[2\] is bounded twice: segregation_rates\[fine\]\[coarse\]"
+        r"=0,0.5 and segregation_rates\[0\]\[2\]=0,0.4; give one bound",
+    ):
+        fit(paper, paper_data, free, bounds=twice)
+    with pytest.raises(FitError, match="dispersion is bounded twice"):
+        fit(paper, paper_data, free, bounds=[("dispersion", (0, 0.3)), (" dispersion", (0, 0.4))])
+    # a group and one of its entries are two bounds: the entry's wins for that entry
+    r = fit(
+        paper,
+        paper_data,
+        free,
+        bounds=[("segregation_rates", (0, 0.45)), ("segregation_rates[fine][middle]", (0, 0.3))],
+    )
+    assert r.bounds["segregation_rates[0][1]"][1] <= 0.3
+    assert r.bounds["segregation_rates[1][2]"][1] <= 0.45
+
+
+def test_the_command_line_resolves_and_refuses_bounds_as_the_api(tmp_path, paper, capsys):
+    data = tmp_path / "d.csv"
+    synthesize(paper, [5, 10, 20], sd=0.03, rng=np.random.default_rng(4)).write_csv(data)
+    free = ["--free", "segregation_rates[fine][coarse]"]
+    args = ["fit", "paper-experiment", str(data), *free]
+    assert main([*args, "--bound", "segregation_rates[fine][coarse]=0,0.5"]) == 0
+    capsys.readouterr()
+    twice = ["--bound", "segregation_rates[0][2]=0,0.5", "--bound", "segregation_rates[0][2]=0,0.4"]
+    code = main([*args, *twice])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert "segregation_rates[0][2] is bounded twice" in err
+
+
+def test_a_physical_bound_takes_component_names(pairwise, pairwise_chain_data):
+    free = ["dispersion_coefficient", "segregation_velocities[fine][coarse]"]
+    r = fit_physical(
+        [(pairwise, pairwise_chain_data)],
+        free,
+        bounds={"segregation_velocities[fine][coarse]": (2.5, 3.5)},
+        model="continuous",
+        intervals=False,
+        n_samples=0,
+        max_nfev=1,
+    )
+    assert r.bounds["segregation_velocities[0][2]"] == (2.5, 3.5)
+    with pytest.raises(FitError, match=r"segregation_velocities\[0\]\[2\] is bounded twice"):
+        fit_physical(
+            [(pairwise, pairwise_chain_data)],
+            free,
+            bounds=[
+                ("segregation_velocities[fine][coarse]", (2.5, 3.5)),
+                ("segregation_velocities[0][2]", (2.0, 3.5)),
+            ],
+        )
+    with pytest.raises(FitError, match=r"bounds given for \['segregation_rates\[0\]\[2\]'\]"):
+        fit_physical(
+            [(pairwise, pairwise_chain_data)], free, bounds={"segregation_rates[0][2]": (0, 1)}
+        )

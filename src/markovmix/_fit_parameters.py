@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -150,17 +150,76 @@ def resolve_entries(
     return out
 
 
-def bounds_of(
-    params: list[Parameter], bounds: Mapping[str, Sequence[float]] | None
-) -> tuple[np.ndarray, np.ndarray]:
-    bounds = dict(bounds or {})
-    known = {p.name for p in params} | {p.group for p in params}
-    unknown = sorted(set(bounds) - known)
+#: Bounds as a mapping ``{name: (lo, hi)}`` or as ``(name, (lo, hi))`` pairs (the command
+#: line's repeated ``--bound``, where a repeat must not vanish into a dict).
+Bounds = Mapping[str, Sequence[float]] | Iterable[tuple[str, Sequence[float]]]
+
+
+def named_bounds(
+    bounds: Bounds | None,
+    free: Sequence[str],
+    groups: Collection[str],
+    resolve: Callable[[str], list[str]],
+) -> dict[str, Sequence[float]]:
+    """``bounds`` keyed by the names of the free parameters (or a group of them).
+
+    A key is resolved exactly as a free parameter is (``resolve``: the names one ``--free``
+    entry gives), so ``segregation_rates[fine][coarse]`` bounds ``segregation_rates[0][2]``;
+    a group name is kept. Two bounds of one parameter or group, under one spelling or two,
+    are refused: one of them would silently win.
+
+    Raises
+    ------
+    FitError
+        A key that names no free parameter, or a parameter bounded twice.
+    """
+    items = list(bounds.items() if isinstance(bounds, Mapping) else bounds or ())
+    out: dict[str, Sequence[float]] = {}
+    spelled: dict[str, str] = {}
+    unknown = []
+    for raw, pair in items:
+        name = str(raw).strip()
+        if name not in groups:
+            try:
+                names = resolve(name)
+            except FitError:
+                names = []
+            if len(names) != 1 or names[0] not in free:
+                unknown.append(str(raw))
+                continue
+            name = names[0]
+        if name in out:
+            raise FitError(
+                f"{name} is bounded twice: {spelled[name]}={_pair_text(out[name])} and "
+                f"{raw}={_pair_text(pair)}; give one bound per parameter or group"
+            )
+        out[name], spelled[name] = pair, str(raw)
     if unknown:
         raise FitError(
-            f"bounds given for {unknown}, which are not free parameters; "
-            f"free ones: {', '.join(p.name for p in params) or 'none'}"
+            f"bounds given for {sorted(unknown)}, which are not free parameters; "
+            f"free ones: {', '.join(free) or 'none'}"
         )
+    return out
+
+
+def _pair_text(pair: object) -> str:
+    try:
+        return ",".join(f"{float(x):g}" for x in pair)  # type: ignore[attr-defined]
+    except (TypeError, ValueError):
+        return repr(pair)
+
+
+def bounds_of(
+    scene: Scene, params: list[Parameter], bounds: Bounds | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The box ``(lo, hi)`` of the free parameters: ``bounds`` by parameter or group
+    (:func:`named_bounds`), else :data:`DEFAULT_BOUNDS`."""
+    bounds = named_bounds(
+        bounds,
+        [p.name for p in params],
+        {p.group for p in params},
+        lambda name: [p.name for p in resolve_free(scene, [name])],
+    )
     lo, hi = np.empty(len(params)), np.empty(len(params))
     for i, p in enumerate(params):
         limit = DEFAULT_BOUNDS[p.group]

@@ -40,7 +40,7 @@ The fit (see docs/fitting.md):
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -52,6 +52,7 @@ from markovmix._errors import FitError
 from markovmix._fit_model import FitModel, linear_covariance
 from markovmix._fit_parameters import (
     RATE_NAME,
+    Bounds,
     Parameter,
     bounds_of,
     resolve_free,
@@ -420,7 +421,7 @@ def fit(
     data: Measurements,
     free: Sequence[str] = (),
     *,
-    bounds: Mapping[str, Sequence[float]] | None = None,
+    bounds: Bounds | None = None,
     max_nfev: int | None = None,
     backend: str = "auto",
 ) -> FitResult:
@@ -441,7 +442,9 @@ def fit(
     data : measurements loaded for this scene (:func:`~markovmix._data.load_measurements`)
     free : parameter names (see :func:`resolve_free`); empty: nothing is fitted and the
         scene is returned unchanged with its residual norm
-    bounds : {name or group: (lo, hi)}; defaults ``dispersion`` (0, 0.5) and
+    bounds : {name or group: (lo, hi)}, or (name, (lo, hi)) pairs; names as in ``free``
+        (``segregation_rates[fine][coarse]`` too), each parameter or group at most once
+        (an entry's bound overrides its group's); defaults ``dispersion`` (0, 0.5) and
         ``segregation_rates`` (0, 1). Upper bounds are lowered, towards the current
         point, as far as needed for validity_bound <= 1 on the whole box; the box
         is moved when the optimum lands on such a lowered bound (module docstring).
@@ -483,7 +486,7 @@ def fit(
                 "residuals, which takes one more point)"
             )
         )
-    lo, hi_req = bounds_of(params, bounds)
+    lo, hi_req = bounds_of(scene, params, bounds)
     c = _Coordinates(model, params, lo, hi_req)
     x0 = np.clip(model.x0, lo, hi_req)
     if not c.valid(x0):

@@ -59,7 +59,7 @@ from markovmix._data import DepthMeasurements
 from markovmix._engine import Observe, march
 from markovmix._errors import FitError
 from markovmix._fit_model import linear_covariance, profiles
-from markovmix._fit_parameters import resolve_entries
+from markovmix._fit_parameters import Bounds, named_bounds, resolve_entries
 from markovmix._kernel import validity_bound
 from markovmix._observables import sigma, sigma_mixture
 from markovmix._physical import PhysicalScene, PhysicalSceneError
@@ -142,16 +142,15 @@ def resolve_physical_free(scene: PhysicalScene, free: Sequence[str]) -> list[Phy
 def _physical_bounds(
     params: Sequence[PhysParameter],
     scene: PhysicalScene,
-    bounds: Mapping[str, Sequence[float]] | None,
+    bounds: Bounds | None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    bounds = dict(bounds or {})
     groups = {"segregation_velocities"} if any(p.is_velocity for p in params) else set()
-    unknown = sorted(set(bounds) - {p.name for p in params} - groups)
-    if unknown:
-        raise FitError(
-            f"bounds given for {unknown}, which are not free parameters; free ones: "
-            f"{', '.join(p.name for p in params)}"
-        )
+    bounds = named_bounds(
+        bounds,
+        [p.name for p in params],
+        groups,
+        lambda name: [p.name for p in resolve_physical_free(scene, [name])],
+    )
     lo, hi = np.empty(len(params)), np.empty(len(params))
     for i, p in enumerate(params):
         pair = bounds.get(p.name, bounds.get("segregation_velocities") if p.is_velocity else None)
@@ -660,7 +659,7 @@ def fit_physical(
     experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
     free: Sequence[str],
     *,
-    bounds: Mapping[str, Sequence[float]] | None = None,
+    bounds: Bounds | None = None,
     cells: int | None = None,
     model: str = "chain",
     intervals: bool = True,
@@ -679,7 +678,8 @@ def fit_physical(
     experiments : (physical scene, its measurements) pairs; the scenes must have the same
         components and units; the first one starts the fit and is the one predicted
     free : names (:func:`resolve_physical_free`), at least one
-    bounds : {name or 'segregation_velocities': (lo, hi)}; default ``[0, 4 x start]``
+    bounds : {name or 'segregation_velocities': (lo, hi)}, or (name, (lo, hi)) pairs; names
+        as in ``free`` (component names too), each at most once; default ``[0, 4 x start]``
     cells : the model's cells ``m`` for every experiment (default: each scene's ``cells``)
     model : "chain" or "continuous"
     intervals : compute the profile-likelihood intervals (else they are NaN)

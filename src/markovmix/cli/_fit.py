@@ -80,9 +80,10 @@ def register(sub: Any) -> None:
         default=[],
         type=_bound,
         metavar="NAME=LO,HI",
-        help="bounds of a free parameter or group (repeatable); default dispersion "
-        "0,0.5 and rates 0,1, lowered where needed to keep the run valid; "
-        "physical parameters 0 to 4 x the scene's value",
+        help="bounds of a free parameter or group (repeatable, once per parameter; "
+        "names as in --free, e.g. segregation_rates[fine][coarse]=0,0.5; an entry's "
+        "bound overrides its group's); default dispersion 0,0.5 and rates 0,1, lowered "
+        "where needed to keep the run valid; physical parameters 0 to 4 x the scene's value",
     )
     f.add_argument(
         "--cells",
@@ -243,7 +244,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         result: Any = fit_physical(
             exps,
             args.free,
-            bounds=dict(args.bound),
+            bounds=args.bound,
             cells=args.cells,
             model=args.model,
             backend=args.backend,
@@ -252,7 +253,7 @@ def cmd_fit(args: argparse.Namespace) -> int:
         sc = _load_any(pairs[0][0])
         scene = sc.to_scene() if isinstance(sc, PhysicalScene) else sc
         data = load_measurements(pairs[0][1], scene)
-        result = fit(scene, data, args.free, bounds=dict(args.bound), backend=args.backend)
+        result = fit(scene, data, args.free, bounds=args.bound, backend=args.backend)
     items: list[tuple[Path, Any, bool]] = []
     if out is not None:
         text = json.dumps(result.to_dict(), allow_nan=False)
