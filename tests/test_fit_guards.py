@@ -11,11 +11,14 @@ from markovmix._compile import compile_scene
 from markovmix._continuous import solve_continuous
 from markovmix._data import (
     DataError,
+    load_depth_measurements,
     make_depth_measurements,
     make_measurements,
+    parse_depth_measurements,
     parse_measurements,
 )
 from markovmix._errors import FitError
+from markovmix._export import write_result
 from markovmix._fit_model import profiles
 from markovmix._fitting import fit
 from markovmix._physfit import Experiment, fit_physical, synthesize_physical
@@ -241,3 +244,40 @@ def test_a_physical_bound_takes_component_names(pairwise, pairwise_chain_data):
         fit_physical(
             [(pairwise, pairwise_chain_data)], free, bounds={"segregation_rates[0][2]": (0, 1)}
         )
+
+
+# -- a step column in physical data ----------------------------------------------
+
+
+def test_a_step_that_contradicts_the_time_is_refused(pairwise):
+    text = "step,time,component,cell,fraction\n5,0.5,fine,1,0.3\n999,0.5,fine,2,0.3\n"
+    with pytest.raises(DataError) as exc:
+        parse_depth_measurements(text, pairwise, "p.csv")
+    msg = str(exc.value)
+    assert "1 problem(s)" in msg and "line 3, column step: '999'" in msg
+    assert "t = 99.9 min at the scene's dt 0.1 min, but the time column says 0.5" in msg
+    assert "drop the step column" in msg
+    ok = parse_depth_measurements(text.replace("999", "5"), pairwise, "p.csv")
+    np.testing.assert_array_equal(ok.time, [0.5, 0.5])
+
+
+def test_a_run_export_of_the_physical_scene_is_its_data(tmp_path, pairwise):
+    """``markovmix run`` writes step and time: they agree, and the fit reads the times;
+    the same file with its steps shifted by one is refused."""
+    run = simulate(pairwise.to_scene(), steps=30, store_states=True)
+    write_result(tmp_path / "run.csv", run)
+    data = load_depth_measurements(tmp_path / "run.csv", pairwise)
+    assert data.n == 31 * 3 * 7 and data.times[-1] == pytest.approx(3.0)
+    r = fit_physical(
+        [(pairwise.replace(dispersion_coefficient=1.0), data)],
+        ["dispersion_coefficient"],
+        intervals=False,
+        n_samples=0,
+    )
+    assert r.parameters["dispersion_coefficient"] == pytest.approx(2.0, rel=1e-8)
+    lines = (tmp_path / "run.csv").read_text().splitlines()
+    shifted = [lines[0]] + [
+        str(int(x.split(",", 1)[0]) + 1) + "," + x.split(",", 1)[1] for x in lines[1:]
+    ]
+    with pytest.raises(DataError, match="line 2, column step: '1' is t = 0.1 min"):
+        parse_depth_measurements("\n".join(shifted), pairwise, "shifted.csv")

@@ -524,7 +524,9 @@ class DepthMeasurements:
     """Measured points of a physical scene, at any times, over depth intervals.
 
     The CSV layout is that of :class:`Measurements` with ``time`` (required, the scene's
-    time unit, ``0 <= t <= duration``) instead of ``step``, and either ``cell``
+    time unit, ``0 <= t <= duration``) instead of ``step`` (a ``step`` column beside it, as a
+    run export of the scene writes, must agree with it at the scene's own ``dt``), and
+    either ``cell``
     (1..``cells`` of the scene: the depth interval ``[(cell - 1) dx, cell dx]`` with
     ``dx = height / cells``) or the two columns ``depth_top,depth_bottom`` (length unit
     of the scene, measured from the top, ``0 <= top < bottom <= height``) ::
@@ -663,6 +665,7 @@ def _parse_depth(
             f"cell,fraction or time,component,depth_top,depth_bottom,fraction{hint}"
         )
     table.require_rows()
+    step_dt = _step_dt(scene, source) if "step" in header else None
     H, T = float(scene.height), float(scene.duration)
     out: dict[str, list] = {k: [] for k in ("t", "a", "top", "bot", "f", "s", "line")}
     for line, get in table:
@@ -675,6 +678,8 @@ def _parse_depth(
                 f"is not a time within the scene's duration; give a "
                 f"number 0..{T:g} ({scene.time_unit}), or lengthen the scene's duration",
             )
+            t = None
+        elif step_dt is not None and not _step_agrees(table, line, get, t, step_dt, scene):
             t = None
         a = table.component(line, get)
         if has_cell:
@@ -704,6 +709,49 @@ def _parse_depth(
         duration=T,
         source=source,
     )
+
+
+def _step_dt(scene: PhysicalScene, source: str) -> float:
+    """The scene's own ``dt``, against which a ``step`` column beside ``time`` is checked
+    (a run export of the scene carries both; the fit reads only the time)."""
+    from markovmix._physical import PhysicalSceneError
+
+    try:
+        return float(scene.transition_duration())
+    except PhysicalSceneError as exc:
+        raise DataError(
+            f"{source}: line 1: a 'step' column beside 'time', but the scene has no dt at its "
+            f"own cells to check it against ({exc}); drop the step column (a physical fit "
+            "reads the time)"
+        ) from None
+
+
+def _step_agrees(
+    table: _Table, line: int, get: dict[str, str], t: float, dt: float, scene: PhysicalScene
+) -> bool:
+    """Whether the row's step is its time at the scene's ``dt``; the problem noted if not:
+    a step that contradicts the time is a file mixed up with another one."""
+    k = _int(get["step"])
+    if k is None or k < 0:
+        table.bad(
+            line,
+            "step",
+            get["step"],
+            "is not a transition number; give an integer >= 0 or drop the step column "
+            "(a physical fit reads the time)",
+        )
+        return False
+    if abs(t - k * dt) > TIME_REL_TOL * max(t, dt):
+        table.bad(
+            line,
+            "step",
+            get["step"],
+            f"is t = {k * dt:.12g} {scene.time_unit} at the scene's dt {dt:g} "
+            f"{scene.time_unit}, but the time column says {get['time']}; make them agree or "
+            "drop the step column (a physical fit reads the time)",
+        )
+        return False
+    return True
 
 
 def _layer_of(
