@@ -281,3 +281,24 @@ def test_a_run_export_of_the_physical_scene_is_its_data(tmp_path, pairwise):
     ]
     with pytest.raises(DataError, match="line 2, column step: '1' is t = 0.1 min"):
         parse_depth_measurements("\n".join(shifted), pairwise, "shifted.csv")
+
+
+# -- an explicit dt at the edge ----------------------------------------------------
+
+
+def test_an_explicit_dt_refused_for_the_fits_margin_says_so(pairwise, pairwise_chain_data):
+    start = pairwise.replace(dispersion_coefficient=3.0)  # 2 d + ... = 0.92 at dt 0.1
+    start.to_scene()  # a valid scene: its chain runs
+    with pytest.raises(FitError) as exc:
+        fit_physical([(start, pairwise_chain_data)], ["dispersion_coefficient"])
+    msg = str(exc.value)
+    assert "dt = 0.1 min gives validity bound 0.92 at the start values (valid as a scene" in msg
+    assert "keeps the bound under SAFETY = 0.9" in msg
+    assert "at most duration / 31 = 0.0967742 min), or dt 'auto'" in msg
+    r = fit_physical(  # the advice is taken (the times then set the fit's own dt)
+        [(start.replace(dt=3.0 / 31), pairwise_chain_data)],
+        ["dispersion_coefficient"],
+        intervals=False,
+        n_samples=0,
+    )
+    assert r.experiments[0]["dt"] <= 3.0 / 31

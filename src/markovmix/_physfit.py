@@ -879,10 +879,7 @@ def _box_for_dt(
                 return float(sc.dt) * float(validity_bound(V / dx, D / dx / dx)) <= SAFETY
 
             if not ok(x0):
-                raise FitError(
-                    f"{sc.name or 'scene'}: dt = {sc.dt:g} is already too large "
-                    "for the start values; use dt 'auto' or a smaller dt"
-                )
+                raise FitError(_dt_too_large_at_start(sc, params, x0))
             hi = np.minimum(hi, _scale_down(x0, hi, ok))
     lowered = tuple(p.name for i, p in enumerate(params) if hi[i] < hi_req[i])
     if lowered:
@@ -896,6 +893,24 @@ def _box_for_dt(
             + " (use dt 'auto' to keep the requested box)"
         )
     return hi, lowered
+
+
+def _dt_too_large_at_start(
+    sc: PhysicalScene, params: Sequence[PhysParameter], x0: np.ndarray
+) -> str:
+    """Why an explicit ``dt`` that passes ``markovmix validate`` (bound <= 1) may still be
+    refused: the fit keeps the bound under :data:`SAFETY` so that the search has room."""
+    dx = sc.dx()
+    D, V = _corner(sc, params, x0)
+    b = float(sc.dt) * float(validity_bound(V / dx, D / dx / dx))
+    n = math.ceil(sc.duration / (SAFETY * float(sc.dt) / b))  # a dt must divide the duration
+    return (
+        f"{sc.name or 'scene'}: dt = {sc.dt:g} {sc.time_unit} gives validity bound {b:.3g} at "
+        f"the start values ({'valid' if b <= 1 else 'not valid'} as a scene, which needs "
+        f"<= 1), but a fit keeps the bound under SAFETY = {SAFETY:g} on its whole box so "
+        f"that the search has room; give a smaller dt (at most duration / {n} = "
+        f"{sc.duration / n:.6g} {sc.time_unit}), or dt 'auto'"
+    )
 
 
 def _experiments(
