@@ -12,12 +12,13 @@ from markovmix._continuous import solve_continuous
 from markovmix._data import (
     DataError,
     load_depth_measurements,
+    load_measurements,
     make_depth_measurements,
     make_measurements,
     parse_depth_measurements,
     parse_measurements,
 )
-from markovmix._errors import FitError
+from markovmix._errors import FitError, MarkovmixError
 from markovmix._export import write_result
 from markovmix._fit_model import profiles
 from markovmix._fitting import fit
@@ -302,3 +303,51 @@ def test_an_explicit_dt_refused_for_the_fits_margin_says_so(pairwise, pairwise_c
         n_samples=0,
     )
     assert r.experiments[0]["dt"] <= 3.0 / 31
+
+
+# -- the Python API's checks of its arguments ----------------------------------------
+
+
+def test_each_loader_names_the_other_for_the_other_kind_of_scene(tmp_path, paper, pairwise):
+    csv = tmp_path / "d.csv"
+    csv.write_text("step,component,cell,fraction\n5,fine,1,0.3\n")
+    with pytest.raises(DataError, match="not a chain Scene.*use load_depth_measurements"):
+        load_measurements(csv, pairwise)
+    with pytest.raises(DataError, match=r"or give scene\.to_scene\(\)"):
+        make_measurements(pairwise, [5], ["fine"], [1], [0.3])
+    with pytest.raises(DataError, match="not a PhysicalScene.*use load_measurements"):
+        load_depth_measurements(csv, paper)
+    with pytest.raises(DataError, match="not a PhysicalScene"):
+        make_depth_measurements(paper, [0.5], ["fine"], [0.0], [1.0], [0.3])
+    assert load_measurements(csv, pairwise.to_scene()).n == 1  # the fix the message names
+
+
+def test_each_synthesizer_names_the_other_for_the_other_kind_of_scene(paper, pairwise):
+    rng = np.random.default_rng(0)
+    with pytest.raises(MarkovmixError, match="a physical scene: use synthesize_physical"):
+        synthesize(pairwise, [5], sd=0.03, rng=rng)
+    with pytest.raises(MarkovmixError, match=r"a chain scene: use synthesize\(scene, steps"):
+        synthesize_physical(paper, [0.5], sd=0.03, rng=rng)
+
+
+@pytest.mark.parametrize("sd", [-0.03, float("nan"), float("inf"), "0.03", None, True])
+def test_a_bad_noise_sd_is_refused_by_name(paper, pairwise, sd):
+    rng = np.random.default_rng(0)
+    with pytest.raises(MarkovmixError, match=r"sd is .*; give the noise's standard deviation"):
+        synthesize(paper, [5], sd=sd, rng=rng)
+    with pytest.raises(MarkovmixError, match=r"sd is .*; give the noise's standard deviation"):
+        synthesize_physical(pairwise, [0.5], sd=sd, rng=rng)
+
+
+def test_sd_zero_gives_exact_data_without_an_sd_column(paper, pairwise):
+    rng = np.random.default_rng(0)
+    for make, when in ((synthesize, [5]), (synthesize_physical, [0.5])):
+        scene = paper if make is synthesize else pairwise
+        with pytest.raises(MarkovmixError, match="sd is 0 .*pass with_sd=False"):
+            make(scene, when, sd=0.0, rng=rng)
+        exact = make(scene, when, sd=0.0, rng=rng, with_sd=False)
+        assert exact.sd is None and exact.n > 0
+    exact = synthesize(paper, [5, 10], sd=0, rng=rng, with_sd=False)
+    c = compile_scene(paper)
+    P = profiles(c.state, c.nu[None], np.array([c.d]), np.array([5, 10]), rule=c.rule)[0]
+    np.testing.assert_array_equal(exact.fraction, P.ravel())

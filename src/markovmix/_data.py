@@ -155,6 +155,7 @@ def make_measurements(
     fraction : measured fractions, one per point
     sd : standard deviations (> 0): one per point, a scalar for all, or None
     """
+    _check_scene(scene, physical=False)
     header, rows = _rows_of_arrays(
         ["step", "component", "cell", "fraction"],
         [step, component, cell, fraction],
@@ -369,9 +370,33 @@ class _Table:
         raise DataError(msg)
 
 
+def _check_scene(scene: object, physical: bool) -> None:
+    """Refuse the other kind of scene before its missing fields fail deep inside."""
+    from markovmix._physical import PhysicalScene
+
+    if physical and not isinstance(scene, PhysicalScene):
+        raise DataError(
+            f"scene is {type(scene).__name__}, not a PhysicalScene; depth measurements "
+            "(times, depth intervals) belong to a physical scene: for a chain Scene use "
+            "load_measurements / make_measurements (steps and cells)"
+        )
+    if not physical and not isinstance(scene, Scene):
+        hint = (
+            "; for a physical fit use load_depth_measurements / make_depth_measurements, "
+            "or give scene.to_scene() for the chain it discretises to"
+            if isinstance(scene, PhysicalScene)
+            else "; give the chain Scene the data belong to (load_scene)"
+        )
+        raise DataError(
+            f"scene is {type(scene).__name__}, not a chain Scene; measurements by step and "
+            f"cell belong to a chain scene{hint}"
+        )
+
+
 def _parse(
     header: list[str], rows: list[tuple[int, list[str]]], scene: Scene, source: str
 ) -> Measurements:
+    _check_scene(scene, physical=False)
     table = _Table(header, rows, source, scene.component_names)
     missing = [c for c in REQUIRED if c not in header]
     has_step, has_time = "step" in header, "time" in header
@@ -616,6 +641,7 @@ def make_depth_measurements(
     source: str = "measurements",
 ) -> DepthMeasurements:
     """:class:`DepthMeasurements` from arrays, with exactly the loader's checks."""
+    _check_scene(scene, physical=True)
     header, rows = _rows_of_arrays(
         ["time", "component", "depth_top", "depth_bottom", "fraction"],
         [time, component, top, bottom, fraction],
@@ -640,6 +666,7 @@ def _parse_depth(
     """Long by its header checks, each with its own message; the rows go through
     :class:`_Table` and :func:`_layer_of`.
     """
+    _check_scene(scene, physical=True)
     table = _Table(header, rows, source, scene.component_names)
     has_cell = "cell" in header
     has_depth = "depth_top" in header or "depth_bottom" in header

@@ -63,6 +63,7 @@ from markovmix._fit_parameters import Bounds, named_bounds, resolve_entries
 from markovmix._kernel import validity_bound
 from markovmix._observables import sigma, sigma_mixture
 from markovmix._physical import PhysicalScene, PhysicalSceneError
+from markovmix._spec import Scene
 from markovmix._uncertainty import normal_draws
 
 MODELS = ("chain", "continuous")
@@ -1201,11 +1202,23 @@ def synthesize_physical(
     scene : the truth
     times : measurement times (0..duration)
     layers : measured layers ``(top, bottom)``; default the scene's cells
-    sd, rng, repeats, with_sd : the noise, the generator, rows per point, write an sd column
+    sd, rng, repeats, with_sd : the noise (sd >= 0; 0 gives exact data and needs
+        ``with_sd=False``), the generator, rows per point, write an sd column
     model, cells : the model that generates the data and its cells (default the scene's)
     """
     from markovmix._data import make_depth_measurements
+    from markovmix._synthetic import noise_sd
 
+    if not isinstance(scene, PhysicalScene):
+        raise FitError(
+            f"scene is {type(scene).__name__}, not a PhysicalScene; "
+            + (
+                "a chain scene: use synthesize(scene, steps, ...)"
+                if isinstance(scene, Scene)
+                else "give the physical scene that is the truth (load_physical)"
+            )
+        )
+    noise_sd(sd, with_sd)
     if layers is None:
         dx = scene.dx()
         layers = [(j * dx, (j + 1) * dx) for j in range(scene.cells)]
