@@ -351,3 +351,25 @@ def test_sd_zero_gives_exact_data_without_an_sd_column(paper, pairwise):
     c = compile_scene(paper)
     P = profiles(c.state, c.nu[None], np.array([c.d]), np.array([5, 10]), rule=c.rule)[0]
     np.testing.assert_array_equal(exact.fraction, P.ravel())
+
+
+# -- how the times are met ---------------------------------------------------------
+
+
+def test_data_at_t0_alone_are_transition_0_not_interpolated(pairwise):
+    def fitted(times):
+        S = np.repeat(pairwise.profile()[None], len(times), axis=0)
+        N, m = S.shape[1:]
+        t, a, j = (g.ravel() for g in np.meshgrid(times, np.arange(N), np.arange(m), indexing="ij"))
+        data = make_depth_measurements(pairwise, t, a, j * 1.0, j + 1.0, S[0, a, j], 0.03)
+        return fit_physical(
+            [(pairwise, data)], ["dispersion_coefficient"], intervals=False, n_samples=0
+        )
+
+    note = "some measured times are not whole transitions"
+    at0 = fitted([0.0])
+    assert at0.experiments[0]["times"] == "hit"
+    assert not any(note in n for n in at0.notes)
+    between = fitted([0.25, 0.55])  # no common spacing, and between transitions
+    assert between.experiments[0]["times"] == "interpolate"
+    assert any(note in n for n in between.notes)

@@ -282,6 +282,8 @@ class Experiment:
             k0 = np.floor(q * (1 + 1e-12)).astype(np.int64)
             self._w = np.clip(q - k0, 0.0, 1.0)
             self._w[self._w < 1e-9] = 0.0
+            if not np.any(self._w > 0):  # e.g. t = 0 alone: no spacing, but nothing between
+                self.time_mode = "hit"
             self._k0 = k0
             self._k1 = k0 + (self._w > 0)
             self.steps = np.unique(np.concatenate([k0, self._k1]))
