@@ -373,3 +373,11 @@ def test_data_at_t0_alone_are_transition_0_not_interpolated(pairwise):
     between = fitted([0.25, 0.55])  # no common spacing, and between transitions
     assert between.experiments[0]["times"] == "interpolate"
     assert any(note in n for n in between.notes)
+
+
+def test_data_loaded_for_a_longer_scene_do_not_pass_the_fits_horizon(paper):
+    longer = paper.model_copy(update={"steps": 1000000})
+    data = make_measurements(longer, [5, 1000000], ["fine", "fine"], [1, 1], [0.3, 0.3], 0.03)
+    past = "reach transition 1000000, past the scene's last transition 100"
+    with pytest.raises(FitError, match=past):
+        fit(paper, data, ["dispersion"])

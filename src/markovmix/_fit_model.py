@@ -98,6 +98,13 @@ class FitModel:
                 f"and {data.n_cells} cells, but the scene has {scene.component_names} and "
                 f"{scene.n_cells}; load the data with the scene you fit"
             )
+        if data.n and data.max_step > scene.steps:  # the loader checked another scene
+            raise FitError(
+                f"{data.source}: the measurements reach transition {data.max_step}, past the "
+                f"scene's last transition {scene.steps} (its steps), and a fit takes its "
+                "horizon from the scene; load the data with the scene you fit, or raise "
+                "its steps if the run was that long"
+            )
         c = compile_scene(scene)
         self.S0, self.nu0, self.d0 = c.state, c.nu, c.d
         self.params = list(params)
