@@ -381,3 +381,17 @@ def test_data_loaded_for_a_longer_scene_do_not_pass_the_fits_horizon(paper):
     past = "reach transition 1000000, past the scene's last transition 100"
     with pytest.raises(FitError, match=past):
         fit(paper, data, ["dispersion"])
+
+
+def test_the_command_line_refuses_seconds_and_a_tight_dt_with_exit_2(tmp_path, pairwise, capsys):
+    secs = tmp_path / "secs.csv"
+    secs.write_text("time,component,cell,fraction\n30,fine,1,0.3\n")
+    assert main(["fit", "paper-experiment", str(secs), "--free", "dispersion"]) == 2
+    err = capsys.readouterr().err
+    assert "times in seconds? the scene's time unit is min" in err and "Traceback" not in err
+    scene, data = tmp_path / "bed.json", tmp_path / "bed.csv"
+    scene.write_text(pairwise.replace(dispersion_coefficient=3.0).to_json())
+    synthesize_physical(pairwise, TIMES, sd=0.03, rng=np.random.default_rng(5)).write_csv(data)
+    assert main(["fit", str(scene), str(data), "--free", "dispersion_coefficient"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "SAFETY = 0.9" in err and "Traceback" not in err
