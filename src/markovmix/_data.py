@@ -12,7 +12,8 @@ A measurement file is a tidy long table, the same layout as the run export
   a ``time`` column when the scene has a ``transition_duration`` ``dt``; a time
   must be a whole number of transitions, ``t = k dt`` within
   :data:`TIME_REL_TOL` (relative). If both columns are present, ``step`` is used
-  and ``time`` must agree with it.
+  and ``time`` must agree with it. No step may pass the scene's ``steps``: the fit
+  takes its horizon from the scene.
 - ``component``: the component's name, as in the scene.
 - ``cell``: 1..m, counted from the top (as in the paper).
 - ``fraction``: the measured volume fraction of that component in that cell.
@@ -154,6 +155,7 @@ def make_measurements(
     fraction : measured fractions, one per point
     sd : standard deviations (> 0): one per point, a scalar for all, or None
     """
+    _check_scene(scene, physical=False)
     header, rows = _rows_of_arrays(
         ["step", "component", "cell", "fraction"],
         [step, component, cell, fraction],
@@ -368,9 +370,33 @@ class _Table:
         raise DataError(msg)
 
 
+def _check_scene(scene: object, physical: bool) -> None:
+    """Refuse the other kind of scene before its missing fields fail deep inside."""
+    from markovmix._physical import PhysicalScene
+
+    if physical and not isinstance(scene, PhysicalScene):
+        raise DataError(
+            f"scene is {type(scene).__name__}, not a PhysicalScene; depth measurements "
+            "(times, depth intervals) belong to a physical scene: for a chain Scene use "
+            "load_measurements / make_measurements (steps and cells)"
+        )
+    if not physical and not isinstance(scene, Scene):
+        hint = (
+            "; for a physical fit use load_depth_measurements / make_depth_measurements, "
+            "or give scene.to_scene() for the chain it discretises to"
+            if isinstance(scene, PhysicalScene)
+            else "; give the chain Scene the data belong to (load_scene)"
+        )
+        raise DataError(
+            f"scene is {type(scene).__name__}, not a chain Scene; measurements by step and "
+            f"cell belong to a chain scene{hint}"
+        )
+
+
 def _parse(
     header: list[str], rows: list[tuple[int, list[str]]], scene: Scene, source: str
 ) -> Measurements:
+    _check_scene(scene, physical=False)
     table = _Table(header, rows, source, scene.component_names)
     missing = [c for c in REQUIRED if c not in header]
     has_step, has_time = "step" in header, "time" in header
@@ -393,6 +419,9 @@ def _parse(
     out: dict[str, list] = {k: [] for k in ("k", "a", "j", "f", "s", "line")}
     for line, get in table:
         k = _step_of(table, line, get, has_step, has_time, dt, scene.time_unit)
+        if k is not None and k > scene.steps:
+            _beyond_horizon(table, line, get, k, has_step, scene)
+            k = None
         a = table.component(line, get)
         j = table.cell(line, get, m)
         f = table.fraction(line, get)
@@ -464,6 +493,33 @@ def _step_of(
     return int(kt)
 
 
+def _beyond_horizon(
+    table: _Table, line: int, get: dict[str, str], k: int, has_step: bool, scene: Scene
+) -> None:
+    """Note a row past the scene's last transition: the fit takes its horizon from the
+    scene, and such a row is nearly always a unit mistake or a typo that would make
+    every evaluation march that far."""
+    dt = scene.transition_duration
+    if has_step or dt is None:
+        table.bad(
+            line,
+            "step",
+            get["step"],
+            f"is beyond the scene's last transition {scene.steps} (its steps); give steps "
+            f"0..{scene.steps}, or raise the scene's steps if the run was that long",
+        )
+    else:
+        table.bad(
+            line,
+            "time",
+            get["time"],
+            f"is transition {k}, beyond the scene's last transition {scene.steps} "
+            f"(t = {scene.steps * dt:g} {scene.time_unit}); times in seconds? the scene's "
+            f"time unit is {scene.time_unit}: give times 0..{scene.steps * dt:g} "
+            f"{scene.time_unit}, or raise the scene's steps if the run was that long",
+        )
+
+
 def _float(text: str) -> float | None:
     try:
         return float(text)
@@ -493,7 +549,9 @@ class DepthMeasurements:
     """Measured points of a physical scene, at any times, over depth intervals.
 
     The CSV layout is that of :class:`Measurements` with ``time`` (required, the scene's
-    time unit, ``0 <= t <= duration``) instead of ``step``, and either ``cell``
+    time unit, ``0 <= t <= duration``) instead of ``step`` (a ``step`` column beside it, as a
+    run export of the scene writes, must agree with it at the scene's own ``dt``), and
+    either ``cell``
     (1..``cells`` of the scene: the depth interval ``[(cell - 1) dx, cell dx]`` with
     ``dx = height / cells``) or the two columns ``depth_top,depth_bottom`` (length unit
     of the scene, measured from the top, ``0 <= top < bottom <= height``) ::
@@ -583,6 +641,7 @@ def make_depth_measurements(
     source: str = "measurements",
 ) -> DepthMeasurements:
     """:class:`DepthMeasurements` from arrays, with exactly the loader's checks."""
+    _check_scene(scene, physical=True)
     header, rows = _rows_of_arrays(
         ["time", "component", "depth_top", "depth_bottom", "fraction"],
         [time, component, top, bottom, fraction],
@@ -607,6 +666,7 @@ def _parse_depth(
     """Long by its header checks, each with its own message; the rows go through
     :class:`_Table` and :func:`_layer_of`.
     """
+    _check_scene(scene, physical=True)
     table = _Table(header, rows, source, scene.component_names)
     has_cell = "cell" in header
     has_depth = "depth_top" in header or "depth_bottom" in header
@@ -632,6 +692,7 @@ def _parse_depth(
             f"cell,fraction or time,component,depth_top,depth_bottom,fraction{hint}"
         )
     table.require_rows()
+    step_dt = _step_dt(scene, source) if "step" in header else None
     H, T = float(scene.height), float(scene.duration)
     out: dict[str, list] = {k: [] for k in ("t", "a", "top", "bot", "f", "s", "line")}
     for line, get in table:
@@ -644,6 +705,8 @@ def _parse_depth(
                 f"is not a time within the scene's duration; give a "
                 f"number 0..{T:g} ({scene.time_unit}), or lengthen the scene's duration",
             )
+            t = None
+        elif step_dt is not None and not _step_agrees(table, line, get, t, step_dt, scene):
             t = None
         a = table.component(line, get)
         if has_cell:
@@ -673,6 +736,49 @@ def _parse_depth(
         duration=T,
         source=source,
     )
+
+
+def _step_dt(scene: PhysicalScene, source: str) -> float:
+    """The scene's own ``dt``, against which a ``step`` column beside ``time`` is checked
+    (a run export of the scene carries both; the fit reads only the time)."""
+    from markovmix._physical import PhysicalSceneError
+
+    try:
+        return float(scene.transition_duration())
+    except PhysicalSceneError as exc:
+        raise DataError(
+            f"{source}: line 1: a 'step' column beside 'time', but the scene has no dt at its "
+            f"own cells to check it against ({exc}); drop the step column (a physical fit "
+            "reads the time)"
+        ) from None
+
+
+def _step_agrees(
+    table: _Table, line: int, get: dict[str, str], t: float, dt: float, scene: PhysicalScene
+) -> bool:
+    """Whether the row's step is its time at the scene's ``dt``; the problem noted if not:
+    a step that contradicts the time is a file mixed up with another one."""
+    k = _int(get["step"])
+    if k is None or k < 0:
+        table.bad(
+            line,
+            "step",
+            get["step"],
+            "is not a transition number; give an integer >= 0 or drop the step column "
+            "(a physical fit reads the time)",
+        )
+        return False
+    if abs(t - k * dt) > TIME_REL_TOL * max(t, dt):
+        table.bad(
+            line,
+            "step",
+            get["step"],
+            f"is t = {k * dt:.12g} {scene.time_unit} at the scene's dt {dt:g} "
+            f"{scene.time_unit}, but the time column says {get['time']}; make them agree or "
+            "drop the step column (a physical fit reads the time)",
+        )
+        return False
+    return True
 
 
 def _layer_of(

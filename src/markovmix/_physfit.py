@@ -60,10 +60,11 @@ from markovmix._data import DepthMeasurements
 from markovmix._engine import Observe, march
 from markovmix._errors import FitError
 from markovmix._fit_model import linear_covariance, profiles
-from markovmix._fit_parameters import resolve_entries
+from markovmix._fit_parameters import Bounds, named_bounds, resolve_entries
 from markovmix._kernel import validity_bound
 from markovmix._observables import sigma, sigma_mixture
 from markovmix._physical import PhysicalScene, PhysicalSceneError
+from markovmix._spec import Scene
 from markovmix._uncertainty import normal_draws
 
 MODELS = ("chain", "continuous")
@@ -143,16 +144,15 @@ def resolve_physical_free(scene: PhysicalScene, free: Sequence[str]) -> list[Phy
 def _physical_bounds(
     params: Sequence[PhysParameter],
     scene: PhysicalScene,
-    bounds: Mapping[str, Sequence[float]] | None,
+    bounds: Bounds | None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    bounds = dict(bounds or {})
     groups = {"segregation_velocities"} if any(p.is_velocity for p in params) else set()
-    unknown = sorted(set(bounds) - {p.name for p in params} - groups)
-    if unknown:
-        raise FitError(
-            f"bounds given for {unknown}, which are not free parameters; free ones: "
-            f"{', '.join(p.name for p in params)}"
-        )
+    bounds = named_bounds(
+        bounds,
+        [p.name for p in params],
+        groups,
+        lambda name: [p.name for p in resolve_physical_free(scene, [name])],
+    )
     lo, hi = np.empty(len(params)), np.empty(len(params))
     for i, p in enumerate(params):
         pair = bounds.get(p.name, bounds.get("segregation_velocities") if p.is_velocity else None)
@@ -323,6 +323,8 @@ class Experiment:
             k0 = np.floor(q * (1 + 1e-12)).astype(np.int64)
             self._w = np.clip(q - k0, 0.0, 1.0)
             self._w[self._w < 1e-9] = 0.0
+            if not np.any(self._w > 0):  # e.g. t = 0 alone: no spacing, but nothing between
+                self.time_mode = "hit"
             self._k0 = k0
             self._k1 = k0 + (self._w > 0)
             self.steps = np.unique(np.concatenate([k0, self._k1]))
@@ -348,7 +350,9 @@ class Experiment:
         if self.model == "chain":
             assert self.dt is not None
             nu, d = V * (self.dt / self.dx), D * (self.dt / self.dx**2)
-            P = profiles(self.S0, nu, d, self.steps, backend=self.backend)  # (B, K, N, m)
+            P = profiles(
+                self.S0, nu, d, self.steps, backend=self.backend, rule=self.scene.rule
+            )  # (B, K, N, m)
             i0 = np.searchsorted(self.steps, self._k0)
             i1 = np.searchsorted(self.steps, self._k1)
             w = self._w[None, :, None, None]
@@ -356,7 +360,13 @@ class Experiment:
         out = np.empty((B, self.times.size) + self.S0.shape)
         for b in range(B):  # one ODE solve per parameter set (no chain loop here)
             out[b], _ = integrate(
-                self.S0, V[b] / self.dx, D[b] / self.dx**2, self.times, rtol=ODE_RTOL, atol=ODE_ATOL
+                self.S0,
+                V[b] / self.dx,
+                D[b] / self.dx**2,
+                self.times,
+                rtol=ODE_RTOL,
+                atol=ODE_ATOL,
+                rule=self.scene.rule,
             )
         return out
 
@@ -381,6 +391,7 @@ class Experiment:
                 steps,
                 observe=Observe(sigma=True, states=None),
                 backend=self.backend,
+                rule=self.scene.rule,
             )
             assert run.sigma is not None
             return np.arange(steps + 1) * self.dt, sigma_mixture(run.sigma).T
@@ -388,7 +399,13 @@ class Experiment:
         out = np.empty((V.shape[0], t.size))
         for b in range(V.shape[0]):
             S, _ = integrate(
-                self.S0, V[b] / self.dx, D[b] / self.dx**2, t, rtol=ODE_RTOL, atol=ODE_ATOL
+                self.S0,
+                V[b] / self.dx,
+                D[b] / self.dx**2,
+                t,
+                rtol=ODE_RTOL,
+                atol=ODE_ATOL,
+                rule=self.scene.rule,
             )
             out[b] = sigma_mixture(sigma(S))
         return t, out
@@ -686,7 +703,7 @@ def fit_physical(
     experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
     free: Sequence[str],
     *,
-    bounds: Mapping[str, Sequence[float]] | None = None,
+    bounds: Bounds | None = None,
     cells: int | None = None,
     model: str = "chain",
     intervals: bool = True,
@@ -705,7 +722,8 @@ def fit_physical(
     experiments : (physical scene, its measurements) pairs; the scenes must have the same
         components and units; the first one starts the fit and is the one predicted
     free : names (:func:`resolve_physical_free`), at least one
-    bounds : {name or 'segregation_velocities': (lo, hi)}; default ``[0, 4 x start]``
+    bounds : {name or 'segregation_velocities': (lo, hi)}, or (name, (lo, hi)) pairs; names
+        as in ``free`` (component names too), each at most once; default ``[0, 4 x start]``
     cells : the model's cells ``m`` for every experiment (default: each scene's ``cells``)
     model : "chain" or "continuous"
     intervals : compute the profile-likelihood intervals (else they are NaN)
@@ -930,10 +948,7 @@ def _box_for_dt(
                 return float(sc.dt) * float(validity_bound(V / dx, D / dx / dx)) <= SAFETY
 
             if not ok(x0):
-                raise FitError(
-                    f"{sc.name or 'scene'}: dt = {sc.dt:g} is already too large "
-                    "for the start values; use dt 'auto' or a smaller dt"
-                )
+                raise FitError(_dt_too_large_at_start(sc, params, x0))
             hi = np.minimum(hi, _scale_down(x0, hi, ok))
     lowered = tuple(p.name for i, p in enumerate(params) if hi[i] < hi_req[i])
     if lowered:
@@ -947,6 +962,24 @@ def _box_for_dt(
             + " (use dt 'auto' to keep the requested box)"
         )
     return hi, lowered
+
+
+def _dt_too_large_at_start(
+    sc: PhysicalScene, params: Sequence[PhysParameter], x0: np.ndarray
+) -> str:
+    """Why an explicit ``dt`` that passes ``markovmix validate`` (bound <= 1) may still be
+    refused: the fit keeps the bound under :data:`SAFETY` so that the search has room."""
+    dx = sc.dx()
+    D, V = _corner(sc, params, x0)
+    b = float(sc.dt) * float(validity_bound(V / dx, D / dx / dx))
+    n = math.ceil(sc.duration / (SAFETY * float(sc.dt) / b))  # a dt must divide the duration
+    return (
+        f"{sc.name or 'scene'}: dt = {sc.dt:g} {sc.time_unit} gives validity bound {b:.3g} at "
+        f"the start values ({'valid' if b <= 1 else 'not valid'} as a scene, which needs "
+        f"<= 1), but a fit keeps the bound under SAFETY = {SAFETY:g} on its whole box so "
+        f"that the search has room; give a smaller dt (at most duration / {n} = "
+        f"{sc.duration / n:.6g} {sc.time_unit}), or dt 'auto'"
+    )
 
 
 def _experiments(
@@ -1250,11 +1283,23 @@ def synthesize_physical(
     scene : the truth
     times : measurement times (0..duration)
     layers : measured layers ``(top, bottom)``; default the scene's cells
-    sd, rng, repeats, with_sd : the noise, the generator, rows per point, write an sd column
+    sd, rng, repeats, with_sd : the noise (sd >= 0; 0 gives exact data and needs
+        ``with_sd=False``), the generator, rows per point, write an sd column
     model, cells : the model that generates the data and its cells (default the scene's)
     """
     from markovmix._data import make_depth_measurements
+    from markovmix._synthetic import noise_sd
 
+    if not isinstance(scene, PhysicalScene):
+        raise FitError(
+            f"scene is {type(scene).__name__}, not a PhysicalScene; "
+            + (
+                "a chain scene: use synthesize(scene, steps, ...)"
+                if isinstance(scene, Scene)
+                else "give the physical scene that is the truth (load_physical)"
+            )
+        )
+    noise_sd(sd, with_sd)
     if layers is None:
         dx = scene.dx()
         layers = [(j * dx, (j + 1) * dx) for j in range(scene.cells)]
