@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
-import io
 import json
 import os
 import signal
@@ -25,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_run import run_cli as _cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
@@ -40,16 +40,6 @@ from markovmix._physical import PhysicalScene, PhysicalSceneError, paper_experim
 from markovmix.cli import _main as cli
 
 # -- helpers ------------------------------------------------------------------------
-
-
-def _cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = cli.main([str(a) for a in argv])
-        except SystemExit as exc:  # argparse's own errors
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _bad_input(argv, *texts: str) -> str:

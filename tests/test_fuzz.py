@@ -11,20 +11,19 @@ no output file written (an existing one left untouched) on bad input.
 
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
 import json
 import math
 from pathlib import Path
 
 import pytest
+from cli_run import run_cli as _cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 from strategies import scenes
 
-from markovmix import MarkovmixError, Scene, builtin_scenes, cli, load_scene
+from markovmix import MarkovmixError, Scene, builtin_scenes, load_scene
 from markovmix._files import parse_json
 
 FUZZ = settings(
@@ -124,16 +123,6 @@ def _python_api_outcome(data) -> str:
         assert str(exc)
         return "error"
     return "valid"
-
-
-def _cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = cli.main([str(a) for a in argv])
-        except SystemExit as exc:  # argparse's own errors
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _assert_cli_bad_input(rc, err):

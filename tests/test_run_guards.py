@@ -4,24 +4,11 @@ compromise right, and validate warns of a scene whose runs may stop."""
 
 from __future__ import annotations
 
-import contextlib
-import io
-
 import numpy as np
 import pytest
+from cli_run import run_cli as _cli
 
 import markovmix as mm
-from markovmix import cli
-
-
-def _cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = cli.main([str(a) for a in argv])
-        except SystemExit as exc:
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 def test_steps_auto_settles_a_pairwise_scene_of_three_components():

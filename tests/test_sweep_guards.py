@@ -5,24 +5,12 @@ should know about the runs (optimum at the end, layers thinner than a cell) is a
 
 from __future__ import annotations
 
-import contextlib
-import io
 import time
 
 import pytest
+from cli_run import run_cli as _cli
 
 import markovmix as mm
-from markovmix import cli
-
-
-def _cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = cli.main([str(a) for a in argv])
-        except SystemExit as exc:
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 def _renamed(scene: mm.Scene, first: str) -> mm.Scene:

@@ -4,7 +4,6 @@ every executor."""
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import io
 import itertools
@@ -14,26 +13,16 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+from cli_run import run_cli as _cli
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import markovmix as mm
-from markovmix import cli
 from markovmix._designs import MAX_ALL_ORDERS, heuristic_orders, layered_state
 from markovmix._physical import paper_experiment
 from markovmix._sweeps import executor_for, parse_vary, vary_scene
 
 NAMES = ["fine", "middle", "coarse"]
-
-
-def _cli(argv) -> tuple[int, str, str]:
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            rc = cli.main([str(a) for a in argv])
-        except SystemExit as exc:
-            rc = exc.code
-    return rc, out.getvalue(), err.getvalue()
 
 
 # -- the values -------------------------------------------------------------------------
