@@ -72,6 +72,7 @@ from scipy.integrate import solve_ivp
 
 from markovmix._errors import MarkovmixError
 from markovmix._kernel import apply_flux, check_rule, displaceable, interface_flux
+from markovmix._limits import check_memory
 from markovmix._observables import parabola_minimum, sigma, sigma_mixture
 from markovmix._physical import PhysicalScene
 from markovmix._spec import Scene
@@ -197,6 +198,29 @@ def _pack(S: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(S.T).reshape(-1)  # cell-major
 
 
+def output_times(t_eval: Any) -> np.ndarray:
+    """``t_eval`` as floats: a non-empty, strictly increasing sequence of finite times >= 0
+    (what the solver needs; it would otherwise fail with a message about its own internals).
+    """
+    try:
+        t = np.asarray(t_eval, dtype=float)
+    except (TypeError, ValueError):
+        raise MarkovmixError(
+            f"t_eval is {str(t_eval)[:80]!r}; give the output times as numbers"
+        ) from None
+    if (
+        t.ndim != 1
+        or t.size == 0
+        or not np.all(np.isfinite(t))
+        or t[0] < 0
+        or np.any(np.diff(t) <= 0)
+    ):
+        raise MarkovmixError(
+            "t_eval must be a non-empty, strictly increasing sequence of finite times >= 0"
+        )
+    return t
+
+
 def integrate(
     S0: np.ndarray,
     nu_rate: np.ndarray,
@@ -231,15 +255,29 @@ def integrate(
             "(stiff solvers with a banded Jacobian)"
         )
     for name, tol in (("rtol", rtol), ("atol", atol)):
-        if not (isinstance(tol, (int, float)) and np.isfinite(tol) and tol > 0):
-            raise MarkovmixError(f"{name} is {tol!r}; give a positive tolerance")
+        if (
+            isinstance(tol, bool)
+            or not isinstance(tol, (int, float, np.integer, np.floating))
+            or not (np.isfinite(tol) and tol > 0)
+        ):
+            raise MarkovmixError(f"{name} is {tol!r}; give a finite tolerance > 0, e.g. 1e-6")
+    if isinstance(max_step, bool) or not (
+        isinstance(max_step, (int, float, np.integer, np.floating)) and max_step > 0
+    ):
+        raise MarkovmixError(f"max_step is {max_step!r}; give a step > 0 (or inf: no limit)")
     check_rule(rule)
     reach = 2 if check_scheme(scheme) == "muscl" else 1
     S0 = np.asarray(S0, dtype=float)
     n, m = S0.shape
-    t_eval = np.asarray(t_eval, dtype=float)
-    if t_eval.ndim != 1 or t_eval.size == 0 or t_eval[0] < 0 or np.any(np.diff(t_eval) < 0):
-        raise MarkovmixError("t_eval must be a non-empty increasing sequence of times >= 0")
+    t_eval = output_times(t_eval)
+    # the output, the solver's history and the Jacobian's pattern, checked before they
+    # are allocated (a generous estimate: BDF keeps a few states per order, the sparse
+    # Jacobian some entries per unknown and neighbour)
+    check_memory(
+        8 * n * m * (t_eval.size + 40 + 12 * (reach + 1) * n),
+        f"the continuous model at {m} cells x {n} components with {t_eval.size} output times",
+        "use fewer cells or output times",
+    )
     nu_rate = np.asarray(nu_rate, dtype=float)
     E = displaceable(nu_rate).astype(float)[:, None]
 
@@ -381,6 +419,11 @@ def continuous_problem(
     if isinstance(scene, PhysicalScene):
         nu_rate, d_rate = scene.rates(m)
         return scene.profile(m), nu_rate, d_rate, float(scene.duration), scene.time_unit
+    if not isinstance(scene, Scene):
+        raise MarkovmixError(
+            f"scene is {str(scene)[:80]!r}; give a Scene or PhysicalScene (load a file or a "
+            "built-in name with markovmix.load_scene or load_physical)"
+        )
     if m is not None:
         raise MarkovmixError(
             "m can only be changed for a PhysicalScene; a chain Scene has its own cells"
@@ -440,11 +483,12 @@ def solve_continuous(
         else:
             assert scene.transition_duration is not None  # continuous_problem checked it
             t_eval = np.arange(scene.steps + 1) * scene.transition_duration
+    t_eval = output_times(t_eval)
     states, sol = integrate(
         S0,
         nu_rate,
         d_rate,
-        np.asarray(t_eval, dtype=float),
+        t_eval,
         method=method,
         rtol=rtol,
         atol=atol,

@@ -37,6 +37,7 @@ Run ``python -m markovmix._convergence`` to print the table of docs/continuum.md
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time as _time
 from collections.abc import Callable, Sequence
@@ -390,7 +391,7 @@ def convergence_study(
     times: Sequence[float] = (1.0, 2.0, 5.0, 10.0),
     coarse: int | None = None,
     dt: Callable[[int], float] | None = None,
-    order: float = 1.0,
+    order: float | None = None,
     method: str = "chain",
     rtol: float = 1e-9,
     atol: float = 1e-11,
@@ -412,17 +413,41 @@ def convergence_study(
     coarse : observation grid (default ``scene.cells``)
     dt : ``m -> dt``; default ``dt(levels[0]) (levels[0]/m)^2`` with ``dt(levels[0])`` the
         scene's own step at ``levels[0]`` (``d`` constant across levels)
-    order : the order assumed by the Richardson reference (the scheme's formal order 1)
+    order : the order assumed by the Richardson reference, > 0; default the scheme's
+        formal order (1 for the chain and upwind, 2 for muscl)
     method : "chain" (default), or an ODE solver ("BDF", "Radau", "LSODA"): then every
         level is the continuous-time limit at that ``m`` (:func:`run_continuous_level`
         with ``rtol``, ``atol``; ``dt`` is not used)
     backend : the engine's backend for the chain levels (:mod:`markovmix._engine`)
-    scheme : the continuous levels' finite-volume scheme, "upwind" (default) or "muscl"
-        (then give ``order=2`` for the Richardson reference); the chain is upwind only
+    scheme : the continuous levels' finite-volume scheme, "upwind" (default) or "muscl";
+        the chain is upwind only
     """
     from markovmix._continuous import check_scheme
 
     check_scheme(scheme)
+    if order is None:
+        order = 2.0 if scheme == "muscl" else 1.0
+    if isinstance(order, bool) or not (
+        isinstance(order, (int, float, np.integer, np.floating))
+        and math.isfinite(order)
+        and order > 0
+    ):
+        # order 0 divides by zero and a negative one extrapolates the wrong way
+        raise MarkovmixError(f"order is {order!r}; give the scheme's order > 0, e.g. 1 or 2")
+    if scene is not None and not isinstance(scene, PhysicalScene):
+        raise MarkovmixError(
+            f"scene is {str(scene)[:80]!r}; a convergence study refines a PhysicalScene "
+            "(markovmix.load_physical, or paper_experiment())"
+        )
+    if coarse is not None and (
+        isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 1
+    ):
+        raise MarkovmixError(f"coarse is {coarse!r}; give the cells of the observation grid >= 1")
+    t = np.asarray(times, dtype=float)
+    if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)) or np.any(t <= 0):
+        raise MarkovmixError(f"times are {list(times)!r}; give profile times > 0")
+    if np.unique(t).size != t.size:
+        raise MarkovmixError(f"times are {list(times)!r}; give each profile time once")
     if scheme != "upwind" and method == "chain":
         raise MarkovmixError(
             f"scheme is {scheme!r} with method 'chain': the chain is its own "
@@ -505,7 +530,6 @@ def main(argv: Sequence[str] | None = None) -> int:
             rtol=args.rtol,
             atol=args.atol,
             scheme=args.scheme,
-            order=2.0 if args.scheme == "muscl" else 1.0,
         )
     except MarkovmixError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -1,0 +1,84 @@
+"""The continuous model and the convergence study refuse what their solvers cannot take,
+with the field, the value and the fix, before any memory or time is spent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import markovmix as mm
+from markovmix._convergence import convergence_study, main
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        ({"t_eval": [0.0, np.nan]}, "finite times"),
+        ({"t_eval": [0.0, np.inf]}, "finite times"),
+        ({"t_eval": [0.0, 0.0, 1.0]}, "strictly increasing"),
+        ({"t_eval": "abc"}, "give the output times as numbers"),
+        ({"max_step": 0}, "max_step is 0"),
+        ({"max_step": -1.0}, "max_step is -1.0"),
+        ({"rtol": np.nan}, "rtol is nan"),
+    ],
+)
+def test_bad_solver_arguments_are_clear_errors(kw, message):
+    with pytest.raises(mm.MarkovmixError, match=message):
+        mm.solve_continuous(mm.paper_experiment(7), **kw)
+
+
+def test_a_numpy_float_tolerance_is_a_tolerance():
+    r = mm.solve_continuous(mm.paper_experiment(7), rtol=np.float32(1e-6))
+    assert r.rtol == pytest.approx(1e-6)
+
+
+@pytest.mark.parametrize("scene", ["paper-experiment", None])
+def test_a_scene_that_is_not_a_scene_is_named(scene):
+    with pytest.raises(mm.MarkovmixError, match="give a Scene or PhysicalScene"):
+        mm.solve_continuous(scene)
+
+
+def test_a_continuous_model_too_large_for_memory_is_refused_before_it_allocates():
+    # 10^7 cells: the Jacobian's pattern alone took 687 MB, and the solver's history more
+    with pytest.raises(mm.MarkovmixError, match="not enough memory: the continuous model"):
+        mm.solve_continuous(mm.paper_experiment(7), m=10**7)
+
+
+def test_the_study_orders_default_to_the_schemes_own():
+    kw = dict(levels=(14, 28, 56), times=(1.0, 2.0), method="BDF", rtol=1e-8, atol=1e-10)
+    # muscl is second order: its Richardson reference assumes 2 unless told otherwise
+    ref = convergence_study(scheme="muscl", **kw).richardson
+    two = convergence_study(scheme="muscl", order=2, **kw).richardson
+    one = convergence_study(scheme="muscl", order=1, **kw).richardson
+    assert ref.keys() == two.keys()
+    for q in ref:
+        np.testing.assert_array_equal(ref[q], two[q])
+    assert any(not np.array_equal(ref[q], one[q]) for q in ref)
+
+
+@pytest.mark.parametrize("order", [0, -1.0, np.nan, True])
+def test_a_meaningless_order_is_refused(order):
+    with pytest.raises(mm.MarkovmixError, match="give the scheme's order > 0"):
+        convergence_study(order=order)
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        ({"scene": mm.load_scene("paper-experiment")}, "refines a PhysicalScene"),
+        ({"coarse": 0}, "coarse is 0"),
+        ({"times": (float("nan"),)}, "give profile times > 0"),
+        ({"times": (1.0, 1.0)}, "give each profile time once"),
+        ({"times": (-1.0,)}, "give profile times > 0"),
+    ],
+)
+def test_bad_study_arguments_are_clear_errors(kw, message):
+    with pytest.raises(mm.MarkovmixError, match=message):
+        convergence_study(**kw)
+
+
+@pytest.mark.parametrize("times", [["nan"], ["1", "1"], ["-1"]])
+def test_the_study_command_exits_2_on_bad_times(times, capsys):
+    assert main(["--times", *times]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: times are") and "Traceback" not in err
