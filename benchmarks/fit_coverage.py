@@ -417,7 +417,13 @@ def models() -> None:
         grid = np.arange(0, int(round(6.0 / dt)) + 1) * dt
         mid = grid[:-1] + 0.5 * dt
         C, _ = integrate(
-            truth.profile(), nu_rate, d_rate, np.sort(np.r_[grid, mid]), rtol=1e-10, atol=1e-12
+            truth.profile(),
+            nu_rate,
+            d_rate,
+            np.sort(np.r_[grid, mid]),
+            rtol=1e-10,
+            atol=1e-12,
+            rule=truth.rule,
         )
         Cg, Cm = C[0::2], C[1::2]
         interp = np.abs(0.5 * (Cg[:-1] + Cg[1:]) - Cm)

@@ -139,7 +139,7 @@ def test_bad_solver_input_is_refused():
     with pytest.raises(MarkovmixError, match="rtol is -1"):
         solve_continuous(p, rtol=-1)
     with pytest.raises(MarkovmixError, match="increasing"):
-        integrate(p.profile(), *p.rates(), t_eval=np.array([1.0, 0.5]))
+        integrate(p.profile(), *p.rates(), t_eval=np.array([1.0, 0.5]), rule=p.rule)
 
 
 # -- averages over depth intervals that need not fall on cell faces --------------------

@@ -233,11 +233,12 @@ def integrate(
     first_step: float | None = None,
     max_step: float = np.inf,
     dense_output: bool = False,
-    rule: str = "proportional",
+    rule: str,
     scheme: str = "upwind",
 ) -> tuple[np.ndarray, Any]:
     """Integrate the ODE from ``S0`` (N, m) over ``[0, t_eval[-1]]``; array level
-    (``rule`` and ``scheme`` as in :func:`continuous_rhs`).
+    (``rule`` and ``scheme`` as in :func:`continuous_rhs`). ``rule`` has no default: a
+    caller that forgot the scene's rule ran the paper's fill without a word.
 
     Long only by its argument checks and the solver's set-up (the banded Jacobian's
     pattern); the work is one call of ``solve_ivp``.

@@ -372,7 +372,7 @@ def settle(
     substeps: int = 1,
     max_steps: int | None = None,
     backend: str = "auto",
-    rule: str = "proportional",
+    rule: str,
 ) -> tuple[int, bool]:
     """How many transitions the scenes of a batch need to settle.
 
@@ -385,7 +385,8 @@ def settle(
 
     Parameters
     ----------
-    S0, nu, d, rule : as for :func:`march` (the target must be the steady state of that rule)
+    S0, nu, d, rule : as for :func:`march` (the target must be the steady state of that
+        rule; no default, so that a caller cannot march another rule than its target's)
     target : array (B, N, m), the steady states, or None
     tol : the settling tolerance in volume fraction
     max_steps : where to give up (default :data:`SETTLE_MAX`)

@@ -27,9 +27,10 @@ def profiles(
     steps: np.ndarray,
     *,
     backend: str = "auto",
-    rule: str = "proportional",
+    rule: str,
 ) -> np.ndarray:
-    """States after each of the sorted, distinct ``steps``, for a batch of parameter sets.
+    """States after each of the sorted, distinct ``steps``, for a batch of parameter sets
+    under the exchange ``rule`` (no default: a caller must pass the scene's own).
 
     One march of the engine (:func:`markovmix._engine.march`) to ``steps[-1]``, which
     stores the states at ``steps`` and nothing else.

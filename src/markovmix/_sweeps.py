@@ -592,11 +592,11 @@ class _Task:
     spec: dict[str, float] | None
     particles: float | None
     at_time: float | None
+    rule: str  # the exchange rule of every member of the chunk (no default: the scene's own)
     extras: bool = True  # what a design ranks by; a sweep's table has no use for them
     # per member, whether its run is checked (validity_bound of its step's rates > 1),
     # where the sweep has the bounds already; None: the engine finds out
     check: np.ndarray | None = None
-    rule: str = "proportional"  # the exchange rule of every member of the chunk
 
 
 @dataclass(frozen=True)
