@@ -43,12 +43,14 @@ from markovmix._spec import Scene
 from markovmix._sweeps import (
     DEFAULT_CHUNK,
     MAX_MEMBERS,
+    WHOLE_FIELDS,
     Base,
     Member,
     Vary,
     _as_vary,
     _is_physical,
     _whole,
+    check_columns,
     check_fields,
     load_base,
     make_members,
@@ -269,7 +271,7 @@ class DesignResult:
             "  Pareto front (best measure against mixing time): "
             + "; ".join(self.describe(self.designs[i], short=True) for i in self.pareto)
         )
-        lines.extend(f"  note: {n}" for n in self.notes)
+        lines.extend(f"  note: {note}" for note in self.notes)
         return "\n".join(lines)
 
     def describe(self, d: dict[str, Any], short: bool = False) -> str:
@@ -338,6 +340,7 @@ def design(
     check_measure_options(measure, particles)
     names = list(base.component_names)
     spec = _check_objective(objective, time, spec, names)
+    check_columns([], names)  # each design's row is a dict under the sweep's keys
     order_list = _orders(orders, names)
     ks = _repeats(repeats)
     vs, grid = _varied_grid(base, vary or {})
@@ -481,7 +484,7 @@ def _varied_grid(
             )
     if not vs:
         return vs, [{}]
-    whole = {v.name for v in vs if resolve_field(base, v.name)[0] in ("cells", "steps")}
+    whole = {v.name for v in vs if resolve_field(base, v.name)[0] in WHOLE_FIELDS}
     grid = [
         {k: _whole(x) if k in whole else x for k, x in p.items()}
         for p in points_for(vs, None, None)

@@ -238,8 +238,6 @@ def chain_dt(
       ``dt = duration / ceil(duration / dt_lim)`` ("interpolate"), which divides the
       duration too. A ``dt`` that divides the duration lets the fitted scene carry it
       and run the fitted chain.
-
-    Measurements at ``t = 0`` only "hit" (transition 0).
     """
     D, V = corner
     dx = scene.dx(m)
@@ -250,10 +248,9 @@ def chain_dt(
             "time step (nothing moves or the rates overflow); check the bounds"
         )
     dt_lim = SAFETY / b
-    positive = times[times > 0]
     if scene.dt != "auto" and m == scene.cells and scene.dt <= dt_lim:
         dt = float(scene.dt)
-        q = positive / dt
+        q = times[times > 0] / dt
         whole = np.all(np.abs(q - np.round(q)) <= GRID_TOL * np.maximum(q, 1.0))
         mode = "hit" if whole else "interpolate"
     else:
@@ -270,8 +267,6 @@ def chain_dt(
         else:
             n = math.ceil(scene.duration / dt_lim * (1 - 1e-12))
             dt, mode = scene.duration / n, "interpolate"
-    if positive.size == 0:
-        mode = "hit"
     if not scene.duration / dt <= MAX_FIT_STEPS:
         raise FitError(
             f"{scene.name or 'scene'}: the box's upper corner (D = {D:.3g}, largest V = "
@@ -802,7 +797,7 @@ def fit_physical(
         {
             f"{e.dt:.4g} {sc.time_unit}"
             for (sc, _), e in zip(experiments, exps)
-            if e.dt is not None and not (sc.dt != "auto" and e.m == sc.cells and e.dt == sc.dt)
+            if e.dt is not None and e.dt != sc.dt  # an explicit dt kept is the user's
         }
     )
     if chosen:
@@ -1229,25 +1224,22 @@ def _fitted_scene(
     }
     if e.m != sc.cells and sc.initial_state is not None:
         changes["initial_state"] = e.S0.tolist()
-    carried = e.dt is None
     if e.dt is not None:
         k = round(sc.duration / e.dt)
         if k >= 1 and abs(k * e.dt - sc.duration) <= 1e-9 * sc.duration:
             changes.update(dt=e.dt, safety=None)
-            carried = True
     try:
         out = sc.replace(**changes)
     except ValidationError:  # the fit's dt may not suit the scene: keep the scene's own rule
         changes.pop("dt", None)
         changes.pop("safety", None)
-        carried = e.dt is None
         try:
             out = sc.replace(**changes, dt="auto")
         except ValidationError as exc:
             raise FitError(
                 f"the fitted values do not make a valid scene of {sc.name or '?'}: {exc}"
             ) from None
-    if not carried and out.dt != e.dt:
+    if e.dt is not None and out.dt != e.dt:
         notes.append(
             f"the fitted scene of {sc.name or '?'} runs at its own dt {out.dt!r}, not the "
             f"fit's {e.dt:.4g} (which does not divide the duration): its states differ from "

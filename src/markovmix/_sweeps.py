@@ -87,6 +87,8 @@ __all__ = [
 DEFAULT_CHUNK = 256
 #: Largest number of members one sweep may have.
 MAX_MEMBERS = 10_000_000
+#: Fields that take whole numbers: a drawn or computed value is made one.
+WHOLE_FIELDS = frozenset({"cells", "steps"})
 
 Base = Any  # a Scene or a PhysicalScene
 
@@ -420,7 +422,7 @@ def sample_points(vary: Sequence[Vary], samples: int, seed: int | None) -> list[
     for v in vary:
         if v.span is not None:
             lo, hi = min(v.span), max(v.span)
-            if v.name.strip() in ("cells", "steps"):
+            if v.name.strip() in WHOLE_FIELDS:
                 cols[v.name] = rng.integers(math.ceil(lo), math.floor(hi) + 1, size=samples)
             else:
                 cols[v.name] = rng.uniform(lo, hi, size=samples)
@@ -866,9 +868,6 @@ def run_members(
     backend that ran, and notes (which call the members ``what``)."""
     if chunk < 1:
         raise MarkovmixError(f"chunk is {chunk!r}; give a number of members per task >= 1")
-    ok = [mb.compiled for mb in members if mb.compiled is not None]
-    if ok:  # the rows are dicts under these keys
-        check_columns([], ok[0].names)
     name, notes = resolve_sweep_backend(backend, members)
     notes += tuple(rule_notes(mb.compiled.rule for mb in members if mb.compiled is not None))
     tasks = _tasks(
@@ -1149,7 +1148,7 @@ def sweep_points(
     check_measure_options(measure, particles)
     check_columns(varied, names)
     keys = {k for p in points for k in p}
-    whole = {k for k in keys if resolve_field(base, k)[0] in ("cells", "steps")}
+    whole = {k for k in keys if resolve_field(base, k)[0] in WHOLE_FIELDS}
     if whole:  # make_members copies every point, so the others are taken as they are
         points = [{k: _whole(x) if k in whole else x for k, x in p.items()} for p in points]
     kw: dict[str, Any] = dict(

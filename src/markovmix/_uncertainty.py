@@ -26,7 +26,14 @@ import numpy as np
 
 from markovmix._errors import MarkovmixError
 from markovmix._quality import check_measure
-from markovmix._sweeps import DEFAULT_CHUNK, SweepResult, load_base, resolve_field, sweep_points
+from markovmix._sweeps import (
+    DEFAULT_CHUNK,
+    WHOLE_FIELDS,
+    SweepResult,
+    load_base,
+    resolve_field,
+    sweep_points,
+)
 
 __all__ = ["Interval", "Prediction", "predict"]
 
@@ -259,7 +266,7 @@ def predict(
     heads = [resolve_field(base, name)[0] for name in names]
     draws = np.array(draws, dtype=float)
     for j, head in enumerate(heads):
-        if head in ("cells", "steps"):  # whole numbers: each draw to the nearest one
+        if head in WHOLE_FIELDS:  # whole numbers: each draw to the nearest one
             draws[:, j] = np.rint(draws[:, j])
     points = [dict(zip(names, map(float, row))) for row in draws]
     table = sweep_points(

@@ -22,6 +22,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from markovmix import __version__
+from markovmix._compile import compile_scene
 from markovmix._engine import resolve_substeps
 from markovmix._errors import (
     MAX_LINE_CHARS,
@@ -551,7 +552,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         f"{scene_label(args.scene)}: valid scene {scene.name or ''!s} with {n} "
         f"component{'' if n == 1 else 's'} and {m} cell{'' if m == 1 else 's'}".replace("  ", " ")
     )
-    bound = float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion))
+    bound = compile_scene(scene).bound
     if bound > 1:
         # a valid file, but its runs are checked and may stop: say so before a run does
         print(
