@@ -85,7 +85,7 @@ _jit = numba.njit(cache=True, error_model="numpy")
 # check and the stored steps left about 20 such calls per transition: for a paper-size
 # scene (21 entries) half the run's time. Here the callers own every array, so the
 # counts are never needed. (numba compiles its own string helpers the same way.)
-_borrow = numba.njit(cache=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
+_borrow = numba.njit(cache=True, error_model="numpy", _nrt=False)
 
 
 @_borrow

@@ -813,7 +813,8 @@ def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> li
     groups: dict[tuple[int, int, int, str], list[tuple[Member, Compiled]]] = {}
     for mb in members:
         if mb.compiled is not None:
-            key = (*mb.compiled.state.shape, mb.substeps, mb.compiled.rule)
+            n, m = mb.compiled.state.shape
+            key = (n, m, mb.substeps, mb.compiled.rule)
             groups.setdefault(key, []).append((mb, mb.compiled))
     tasks = []
     for (_n, _m, nsub, rule), pairs in sorted(groups.items()):
