@@ -1,4 +1,4 @@
-"""Measurements of the engine (markovmix._engine.march) for each backend, and their report.
+"""Measurements of the engine (markovmix.engine.march.march) for each backend, and their report.
 
 Everything is timed through the public entry points a user calls: ``simulate`` for one
 scene, ``march`` (what ``simulate`` and ``simulate_batch`` call) for arrays, and the
@@ -21,8 +21,8 @@ import numpy as np
 from report import fmt_t
 
 import markovmix as mm
-from markovmix import _engine as engine
-from markovmix._engine import Observe, march
+from markovmix.engine import march as engine
+from markovmix.engine.march import Observe, march
 
 BACKENDS = ("numpy", "numba")
 
@@ -72,7 +72,7 @@ def rebalance_pass(S: np.ndarray, repeats: int) -> float:
     """Seconds of one compiled pass that reads every cell, applies a rebalance to it and
     writes it back (``_compiled._finish``): the memory traffic of a sweep without its
     arithmetic, to set the sweep's cost against."""
-    from markovmix import _compiled as cm
+    from markovmix.engine import compiled as cm
 
     X = S[0].copy()
     N, m = X.shape
@@ -159,7 +159,7 @@ def engine_benchmarks(quick: bool, repeats: int) -> dict[str, Any]:
     c = mm.compile_scene(scene)
     S0, nu0, d0 = c.state[None], c.nu[None], np.array([c.d])
     paper["march"] = timed(lambda: march(S0, nu0, d0, 300, backend="numba"), repeats, 200)
-    from markovmix import _compiled as cm
+    from markovmix.engine import compiled as cm
 
     E = engine.displaceable(nu0).astype(float)
     sig_b = np.empty((1, 301, 3))

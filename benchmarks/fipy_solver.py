@@ -2,7 +2,7 @@
 
 The continuum equations. Let ``x`` be the depth from the top of the bed (``0 <= x <= H``)
 and ``S_a(x, t)`` the volume fraction of component ``a`` (``sum_a S_a = 1``). Taking
-``dx -> 0`` in the continuous-time chain of :mod:`markovmix._continuous` (interface rates
+``dx -> 0`` in the continuous-time chain of :mod:`markovmix.solvers.continuous` (interface rates
 ``g = k (S_j - S_{j+1}) + ...`` with ``k = D/dx^2``, ``A = V/dx``) gives the conservation laws
 
     dS_a/dt + d/dx ( u_a S_a ) = d/dx ( D dS_a/dx ),        a = 0..N-1,

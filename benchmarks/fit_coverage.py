@@ -122,7 +122,7 @@ def physical_check(n_seeds: int, first: int = 2000) -> None:
     )
     t = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(t)
-    from markovmix._physfit import (
+    from markovmix.fitting.physical import (
         Experiment,
         GlobalModel,
         fit_physical,
@@ -194,8 +194,8 @@ def physical_normalised(n_seeds: int, first: int = 2000) -> None:
     )
     t = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(t)
-    from markovmix._data import make_depth_measurements
-    from markovmix._physfit import fit_physical, synthesize_physical
+    from markovmix.fitting.data import make_depth_measurements
+    from markovmix.fitting.physical import fit_physical, synthesize_physical
 
     truth, start = t.bed(), t.bed(D=0.6, V=1.2)
     xt = np.array([1.2, 2.0])
@@ -240,7 +240,7 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
     )
     t = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(t)  # the tests' scene, so both measure the same thing
-    from markovmix._physfit import fit_physical, synthesize_physical
+    from markovmix.fitting.physical import fit_physical, synthesize_physical
 
     truth = t.bed()
     est, cors, ses, tops = [], [], [], []
@@ -273,15 +273,15 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
 def physical(
     n_seeds: int, *, first: int = 1000, profile: bool = True, setups: tuple[int, ...] = (0, 1, 2)
 ) -> None:
-    from markovmix._physfit import (
+    from markovmix.fitting.physical import (
         N_SAMPLES,
         Experiment,
         fit_physical,
         smooth_minimum,
         synthesize_physical,
     )
-    from markovmix._physical import Layer, PhysicalScene
-    from markovmix._spec import Component
+    from markovmix.scene.physical import Layer, PhysicalScene
+    from markovmix.scene.spec import Component
 
     def bed(D: float, V: float) -> PhysicalScene:
         return PhysicalScene(
@@ -382,9 +382,9 @@ def physical(
 
 
 def models() -> None:
-    from markovmix._continuous import integrate
-    from markovmix._physfit import fit_physical, synthesize_physical
-    from markovmix._physical import paper_experiment
+    from markovmix.fitting.physical import fit_physical, synthesize_physical
+    from markovmix.scene.physical import paper_experiment
+    from markovmix.solvers.continuous import integrate
 
     truth = paper_experiment(7, duration=6.0)  # dt 0.1 min: d = 0.2 (the built-in scene)
     photos = np.arange(1, 13) * 0.5
@@ -429,7 +429,7 @@ def models() -> None:
         interp = np.abs(0.5 * (Cg[:-1] + Cg[1:]) - Cm)
         sc = truth.replace(dt=dt)
         c = sc.to_scene()
-        from markovmix._engine import Observe, march
+        from markovmix.engine.march import Observe, march
 
         run = march(
             np.array(c.initial_state)[None],
@@ -450,8 +450,8 @@ def models() -> None:
 def paper_rates() -> None:
     """The paper's experiment with D and the three velocities free (started away from the
     truth): the profile intervals beside the linearised ones where V12 and V13 correlate."""
-    from markovmix._physfit import fit_physical, synthesize_physical
-    from markovmix._physical import paper_experiment
+    from markovmix.fitting.physical import fit_physical, synthesize_physical
+    from markovmix.scene.physical import paper_experiment
 
     truth = paper_experiment(7, duration=6.0)
     data = synthesize_physical(

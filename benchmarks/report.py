@@ -223,7 +223,8 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
         "10 min, dt = 0.1 (7/m)² min (d = 0.2 at every m; m = 7 is the paper's chain).",
         "",
         "**Errors** against the converged reference, like with like on the seven 1-cm layers "
-        "(as `markovmix._convergence`: every method's state is averaged over each layer, and "
+        "(as `markovmix.solvers.convergence`: every method's state is averaged over each layer, "
+        "and "
         "sigma is the whole-mixture sigma of those seven layer averages, `coarse_sigma`): the "
         "optimum mixing time t* (minimum of that sigma, the vertex of the parabola through the "
         "smallest sample and its neighbours, `parabola_minimum`), the sigma curve (largest "

@@ -58,11 +58,11 @@ sys.path.insert(0, str(HERE))
 from engine_bench import engine_benchmarks  # noqa: E402
 
 from markovmix import compile_scene, simulate  # noqa: E402
-from markovmix._continuous import solve_continuous  # noqa: E402
-from markovmix._convergence import coarse_sigma, parabola_minimum  # noqa: E402
-from markovmix._engine import Observe, layer_average, march  # noqa: E402
-from markovmix._observables import sigma_mixture  # noqa: E402
-from markovmix._physical import paper_experiment  # noqa: E402
+from markovmix.engine.march import Observe, layer_average, march  # noqa: E402
+from markovmix.measures.observables import sigma_mixture  # noqa: E402
+from markovmix.scene.physical import paper_experiment  # noqa: E402
+from markovmix.solvers.continuous import solve_continuous  # noqa: E402
+from markovmix.solvers.convergence import coarse_sigma, parabola_minimum  # noqa: E402
 
 T_END = 10.0
 T_GRID = np.round(np.arange(0, 101) * 0.1, 12)  # sigma-curve comparison times (min)

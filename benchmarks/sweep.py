@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from markovmix._sweeps import DEFAULT_CHUNK, executor_for
+from markovmix.studies.sweep import DEFAULT_CHUNK, executor_for
 
 
 def points(members: int, seed: int) -> dict[str, np.ndarray]:
@@ -47,7 +47,7 @@ def points(members: int, seed: int) -> dict[str, np.ndarray]:
 
 
 def run(members: int, chunk: int, seed: int) -> dict[str, object]:
-    from markovmix._sweeps import load_base, sweep_points
+    from markovmix.studies.sweep import load_base, sweep_points
 
     base = load_base("paper-experiment")
     p = points(members, seed)
@@ -121,7 +121,7 @@ def main() -> None:
     args = ap.parse_args()
     out = run(args.members, args.chunk, args.seed)
     if args.output is not None:
-        from markovmix._export import write_json
+        from markovmix.results.export import write_json
 
         write_json(args.output, out)
         print(f"wrote {args.output}")

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import markovmix
-from markovmix.plot._figures import figures, save_figures
+from markovmix.plot.run import figures, save_figures
 
 OUT = Path(__file__).resolve().parent / "figures"
 
@@ -26,9 +26,9 @@ def rules_comparison(out: Path = OUT) -> dict:
     import numpy as np
 
     from markovmix import fit, synthesize
-    from markovmix._continuous import solve_continuous
-    from markovmix._convergence import parabola_minimum
-    from markovmix._physical import paper_experiment
+    from markovmix.scene.physical import paper_experiment
+    from markovmix.solvers.continuous import solve_continuous
+    from markovmix.solvers.convergence import parabola_minimum
 
     rules = ("proportional", "pairwise")
     base = markovmix.load_scene("paper-experiment")

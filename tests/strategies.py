@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import strategies as st
 
 from markovmix import Scene
-from markovmix._kernel import validity_bound
+from markovmix.engine.kernel import validity_bound
 
 MAX_N = 8
 MAX_M = 60

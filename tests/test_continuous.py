@@ -10,17 +10,17 @@ from hypothesis import strategies as st
 from strategies import chains, states
 
 from markovmix import MarkovmixError, load_scene, simulate
-from markovmix._continuous import (
+from markovmix.engine.kernel import displaceable, step
+from markovmix.engine.march import layer_average
+from markovmix.fitting.physical import layer_weights
+from markovmix.scene.physical import paper_experiment
+from markovmix.solvers.continuous import (
     continuous_rhs,
     integrate,
     interval_average,
     jacobian_sparsity,
     solve_continuous,
 )
-from markovmix._engine import layer_average
-from markovmix._kernel import displaceable, step
-from markovmix._physfit import layer_weights
-from markovmix._physical import paper_experiment
 
 
 @settings(max_examples=50)

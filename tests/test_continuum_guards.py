@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import markovmix as mm
-from markovmix._convergence import convergence_study, main
+from markovmix.solvers.convergence import convergence_study, main
 
 
 @pytest.mark.parametrize(

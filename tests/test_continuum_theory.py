@@ -27,9 +27,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.optimize import brentq
 
-from markovmix._continuous import muscl_faces, solve_continuous
-from markovmix._physical import PhysicalScene, paper_experiment
-from markovmix._steady import solve_steady
+from markovmix.scene.physical import PhysicalScene, paper_experiment
+from markovmix.solvers.continuous import muscl_faces, solve_continuous
+from markovmix.solvers.steady import solve_steady
 
 H, D, V, TOP = 10.0, 1.0, 2.0, 3.0
 

@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from markovmix import MarkovmixError, load_scene, simulate
-from markovmix._convergence import (
+from markovmix.engine.march import layer_average
+from markovmix.measures.observables import sigma, sigma_mixture
+from markovmix.scene.physical import paper_experiment
+from markovmix.solvers.convergence import (
     coarse_layers,
     coarse_sigma,
     convergence_study,
@@ -16,9 +19,6 @@ from markovmix._convergence import (
     run_continuous_level,
     run_level,
 )
-from markovmix._engine import layer_average
-from markovmix._observables import sigma, sigma_mixture
-from markovmix._physical import paper_experiment
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,7 @@ def test_observed_order_is_one(study):
     """The chain is first order in dx at dt ~ dx^2 (upwind segregation flux and upwind
     fill proportions; the O(dt) = O(dx^2) time error is of higher order).
 
-    Measured (python -m markovmix._convergence, levels 7..224): orders
+    Measured (python -m markovmix.solvers.convergence, levels 7..224): orders
     optimum time 1.164, 1.115, 1.050, 1.019; sigma_min 0.630, 0.916, 0.981, 0.996;
     profiles 0.623, 0.766, 0.865, 0.928. The deviation from 1 about halves per level,
     as for an error C1 dx + C2 dx^2, so the test asserts that it shrinks and what it is at
@@ -187,7 +187,7 @@ def test_scheme_errors_name_the_value_and_the_fix():
         convergence_study(levels=(7, 14, 28), method="BDF", scheme="weno")
     with pytest.raises(MarkovmixError, match="with method 'chain'"):
         convergence_study(levels=(7, 14, 28), scheme="muscl")
-    from markovmix._continuous import solve_continuous
+    from markovmix.solvers.continuous import solve_continuous
 
     with pytest.raises(MarkovmixError, match="scheme is 'MUSCL'"):
         solve_continuous(paper_experiment(7), scheme="MUSCL")

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from markovmix import load_scene
-from markovmix._data import (
+from markovmix.fitting.data import (
     DataError,
     load_measurements,
     make_measurements,

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 import markovmix as mm
-from markovmix._data import load_measurements
-from markovmix._export import write_result
-from markovmix._physical import paper_experiment
+from markovmix.fitting.data import load_measurements
+from markovmix.results.export import write_result
+from markovmix.scene.physical import paper_experiment
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +84,7 @@ def test_plot_depth_and_notebook_display(physical):
     pytest.importorskip("matplotlib")
     from matplotlib.figure import Figure
 
-    from markovmix.plot._figures import plot_depth, plot_sigma
+    from markovmix.plot.run import plot_depth, plot_sigma
 
     fig = plot_depth(physical, [0, 0.5, 1.0])
     assert isinstance(fig, Figure)
@@ -111,7 +111,7 @@ def test_plot_depth_and_notebook_display(physical):
 
 def test_cells_are_labelled_with_depth(physical):
     pytest.importorskip("matplotlib")
-    from markovmix.plot._figures import plot_profiles, plot_snapshots
+    from markovmix.plot.run import plot_profiles, plot_snapshots
 
     fig = plot_snapshots(physical)
     right = [c for ax in fig.axes for c in ax.child_axes]
@@ -125,7 +125,7 @@ def test_cells_are_labelled_with_depth(physical):
 
 def test_profiles_and_snapshots_mark_the_optimum_of_the_chosen_measure():
     pytest.importorskip("matplotlib")
-    from markovmix.plot._figures import figures
+    from markovmix.plot.run import figures
 
     r = mm.simulate(mm.load_scene("paper-ternary"), steps=60, store_states=True)
     figs = figures(r, quality="rsd")

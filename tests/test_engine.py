@@ -1,7 +1,7 @@
 """The engine: the compiled backend against the numpy oracle, observation, backend choice.
 
 The numba backend is a second implementation of the transition (a blocked sweep that
-applies the rebalance lazily, :mod:`markovmix._compiled`); the numpy backend is the
+applies the rebalance lazily, :mod:`markovmix.engine.compiled`); the numpy backend is the
 readable one. They must agree to 1e-13 on everything a run returns. The property tests of
 the model itself (conservation, full cells, bounds, the literal reference, lumping,
 d = 0, long runs, hard cases) run on both backends through the ``backend`` fixture.
@@ -19,9 +19,9 @@ from hypothesis import strategies as st
 from strategies import chains, rates, states
 
 import markovmix as mm
-from markovmix import _engine as engine
-from markovmix._compiled import BLOCK, SMALL
-from markovmix._engine import Observe, march
+from markovmix.engine import march as engine
+from markovmix.engine.compiled import BLOCK, SMALL
+from markovmix.engine.march import Observe, march
 
 AGREE = 1e-13
 
@@ -248,7 +248,7 @@ def test_per_scene_check_flags_check_the_flagged_scenes(rng):
 def test_auto_takes_numpy_for_a_short_run_in_a_fresh_process():
     code = (
         "import markovmix as mm; r = mm.simulate(mm.load_scene('paper-ternary')); "
-        "import sys; print(r.backend, 'markovmix._compiled' in sys.modules, "
+        "import sys; print(r.backend, 'markovmix.engine.compiled' in sys.modules, "
         "'numba' in sys.modules)"
     )
     out = subprocess.run(
@@ -285,7 +285,7 @@ except mm.MarkovmixError as exc:
 
 def test_compiled_code_is_cached_for_the_next_process():
     code = (
-        "import markovmix as mm; from markovmix import _compiled as c; "
+        "import markovmix as mm; from markovmix.engine import compiled as c; "
         "mm.simulate(mm.load_scene('binary'), backend='numba'); "
         "print(sum(c.run_serial.stats.cache_hits.values()), "
         "sum(c.run_serial.stats.cache_misses.values()))"
@@ -329,7 +329,7 @@ def test_the_loop_over_transitions_counts_no_references():
     # count references. Structural, not timed: a speed regression would otherwise be silent.
     from numba.core.registry import CPUDispatcher
 
-    from markovmix import _compiled as c
+    from markovmix.engine import compiled as c
 
     counting = {"_scene", "run_serial", "run_parallel", "measure_optima"}
     compiled = {n: f for n, f in vars(c).items() if isinstance(f, CPUDispatcher)}

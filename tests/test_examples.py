@@ -125,7 +125,7 @@ def test_other_examples_run(tmp_path, name):
 def test_design_paper_experiment(tmp_path):
     pytest.importorskip("matplotlib")
     import markovmix as mm
-    from markovmix._physical import paper_experiment
+    from markovmix.scene.physical import paper_experiment
 
     text = run_example("design_paper_experiment.py", tmp_path, "--output-dir", str(tmp_path))
     fig = tmp_path / "design-paper-experiment.png"

@@ -12,12 +12,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import markovmix._export as export
-import markovmix._progress as progress_mod
+import markovmix.io.progress as progress_mod
+import markovmix.results.export as export
 from markovmix import MarkovmixError, Scene, load_scene, simulate
-from markovmix._export import sigma_csv_path, write_result
-from markovmix._progress import ProgressBar
 from markovmix.cli import main
+from markovmix.io.progress import ProgressBar
+from markovmix.results.export import sigma_csv_path, write_result
 
 
 @pytest.fixture(scope="module")
@@ -319,7 +319,7 @@ def test_progress_bar_draws_on_a_terminal_after_the_delay():
 
 
 def test_compiled_runs_report_progress_between_chunks(monkeypatch):
-    from markovmix import _engine as engine
+    from markovmix.engine import march as engine
 
     # chunks of about 0.1 s of work; a tiny budget makes a short run take several
     monkeypatch.setattr(engine, "_CHUNK_SECONDS", 1e-6)

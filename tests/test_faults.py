@@ -30,14 +30,14 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 import markovmix as mm
-from markovmix import _limits as limits
-from markovmix import _spec as spec
-from markovmix._data import DataError, load_measurements
-from markovmix._errors import MAX_LINE_CHARS, MAX_PROBLEMS, FitError, ResourceError
-from markovmix._export import atomic_write, atomic_write_many
-from markovmix._fitting import fit
-from markovmix._physical import PhysicalScene, PhysicalSceneError, paper_experiment
-from markovmix.cli import _main as cli
+from markovmix.cli import app as cli
+from markovmix.errors import MAX_LINE_CHARS, MAX_PROBLEMS, FitError, ResourceError
+from markovmix.fitting.chain import fit
+from markovmix.fitting.data import DataError, load_measurements
+from markovmix.io import limits
+from markovmix.results.export import atomic_write, atomic_write_many
+from markovmix.scene import spec
+from markovmix.scene.physical import PhysicalScene, PhysicalSceneError, paper_experiment
 
 # -- helpers ------------------------------------------------------------------------
 
@@ -466,7 +466,7 @@ def test_fit_data_fifo_and_device_are_refused_without_reading(files):
 
 def test_fit_data_size_is_capped(files, monkeypatch):
     scene, data, _ = files
-    import markovmix._data as data_module
+    import markovmix.fitting.data as data_module
 
     monkeypatch.setattr(data_module, "MAX_DATA_BYTES", 100)
     _bad_input(["fit", scene, data], "larger than the 100 bytes")
@@ -562,7 +562,7 @@ CHILD = textwrap.dedent("""
     import os, signal, sys, time
     from pathlib import Path
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    from markovmix._export import atomic_write_many
+    from markovmix.results.export import atomic_write_many
     d = Path(sys.argv[1])
     def slow(f):
         f.write("partial")
@@ -887,7 +887,7 @@ def test_simulate_batch_refuses_a_single_scene():
 
 
 def test_steady_accepts_a_name_and_refuses_what_is_not_a_scene():
-    from markovmix._steady import solve_steady
+    from markovmix.solvers.steady import solve_steady
 
     np.testing.assert_array_equal(
         solve_steady("binary").state, solve_steady(mm.load_scene("binary")).state

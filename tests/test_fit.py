@@ -7,14 +7,14 @@ import pytest
 from scipy.stats import binom
 
 from markovmix import load_scene, simulate, validity_bound
-from markovmix._data import DataError, make_measurements
-from markovmix._errors import FitError, MarkovmixError
-from markovmix._fit_model import FitModel
-from markovmix._fit_parameters import resolve_free
-from markovmix._fitting import fit
-from markovmix._synthetic import synthesize
-from markovmix._thin_layer import half_arrival_time, segregation_rate, segregation_velocity
 from markovmix.cli import main
+from markovmix.errors import FitError, MarkovmixError
+from markovmix.fitting.chain import fit
+from markovmix.fitting.data import DataError, make_measurements
+from markovmix.fitting.model import FitModel
+from markovmix.fitting.parameters import resolve_free
+from markovmix.fitting.synthetic import synthesize
+from markovmix.fitting.thin_layer import half_arrival_time, segregation_rate, segregation_velocity
 
 TRUTH = {
     "dispersion": 0.2,
@@ -299,7 +299,7 @@ def test_optimum_on_the_validity_limit(scene):
 def test_model_built_once_and_every_trial_inside_the_validity_region(scene, monkeypatch):
     """One compile per fit; every parameter set the optimiser or the Jacobian evaluates has
     validity_bound <= 1 and lies in the reported box (no run-time check ever needed)."""
-    import markovmix._fit_model as fitmod
+    import markovmix.fitting.model as fitmod
 
     compiles, trials = [], []
     real_compile, real_profiles = fitmod.compile_scene, fitmod.FitModel.profiles

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 from test_physfit import D_TRUE, PHOTOS, bed, start_of
 
-from markovmix._physfit import Experiment, fit_physical, synthesize_physical
+from markovmix.fitting.physical import Experiment, fit_physical, synthesize_physical
 
 
 def _experiment(sc, times):

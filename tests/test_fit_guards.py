@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from markovmix import load_scene, simulate
-from markovmix._compile import compile_scene
-from markovmix._continuous import solve_continuous
-from markovmix._data import (
+from markovmix.cli import main
+from markovmix.errors import FitError, MarkovmixError
+from markovmix.fitting.chain import fit
+from markovmix.fitting.data import (
     DataError,
     load_depth_measurements,
     load_measurements,
@@ -18,14 +19,13 @@ from markovmix._data import (
     parse_depth_measurements,
     parse_measurements,
 )
-from markovmix._errors import FitError, MarkovmixError
-from markovmix._export import write_result
-from markovmix._fit_model import profiles
-from markovmix._fitting import fit
-from markovmix._physfit import Experiment, fit_physical, synthesize_physical
-from markovmix._physical import paper_experiment
-from markovmix._synthetic import synthesize
-from markovmix.cli import main
+from markovmix.fitting.model import profiles
+from markovmix.fitting.physical import Experiment, fit_physical, synthesize_physical
+from markovmix.fitting.synthetic import synthesize
+from markovmix.results.export import write_result
+from markovmix.scene.compile import compile_scene
+from markovmix.scene.physical import paper_experiment
+from markovmix.solvers.continuous import solve_continuous
 
 #: photographs of the paper's bed (dt 0.1 min): whole transitions, so the chain hits them
 TIMES = np.array([0.5, 1.0, 1.5, 2.0, 3.0])

@@ -4,7 +4,7 @@ Arbitrary JSON values (``st.recursive``), arbitrary text and bytes, and
 mutations of valid scenes are fed to :func:`markovmix.load_scene`,
 :meth:`markovmix.Scene.model_validate` and ``markovmix.cli.main`` (in-process).
 The only outcomes allowed are the documented ones: a valid scene, a pydantic
-``ValidationError`` or a :class:`~markovmix._errors.MarkovmixError`; from the CLI,
+``ValidationError`` or a :class:`~markovmix.errors.MarkovmixError`; from the CLI,
 exit status 0 or 2 with a one-line-per-problem message, never a traceback, and
 no output file written (an existing one left untouched) on bad input.
 """
@@ -24,7 +24,7 @@ from pydantic import ValidationError
 from strategies import scenes
 
 from markovmix import MarkovmixError, Scene, builtin_scenes, load_scene
-from markovmix._files import parse_json
+from markovmix.io.files import parse_json
 
 FUZZ = settings(
     max_examples=200,

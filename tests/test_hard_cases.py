@@ -1,10 +1,10 @@
 """Hard cases: the corners of the model where a naive implementation breaks.
 
-Each named case runs through the production path (:func:`markovmix._engine.march`,
+Each named case runs through the production path (:func:`markovmix.engine.march.march`,
 with its per-step rebalance, on every backend) *and* the bare kernel
-(:func:`markovmix._kernel.step`, flux form only, so that the rebalance cannot hide a kernel
+(:func:`markovmix.engine.kernel.step`, flux form only, so that the rebalance cannot hide a kernel
 error), and is compared with the paper-literal oracle
-:func:`markovmix._reference.reference_step` where the size allows.
+:func:`markovmix.engine.reference.reference_step` where the size allows.
 Invariants are held to ``TOL = 1e-12``: each component's volume, full cells, fractions in
 [0, 1] to rounding. Hypothesis strategies below aim at the same corners.
 
@@ -25,10 +25,10 @@ from pydantic import ValidationError
 from strategies import scene_of, shrink_into_bound
 
 from markovmix import compile_scene, simulate, validity_bound
-from markovmix._engine import Observe, march
-from markovmix._kernel import displaceable, step
-from markovmix._reference import reference_run
-from markovmix._spec import CELL_SUM_TOL
+from markovmix.engine.kernel import displaceable, step
+from markovmix.engine.march import Observe, march
+from markovmix.engine.reference import reference_run
+from markovmix.scene.spec import CELL_SUM_TOL
 
 TOL = 1e-12
 #: fractions may leave [0, 1] by rounding only (a few ulps)
@@ -488,7 +488,7 @@ def test_hard_chains_keep_invariants_and_match_reference(backend, chain, steps):
 
 
 def exact_step(S0, nu, d) -> np.ndarray:
-    """One transition in exact rational arithmetic (the closed form of markovmix._kernel,
+    """One transition in exact rational arithmetic (the closed form of markovmix.engine.kernel,
     equal to the sequential eqs. 13-18 in exact arithmetic), rounded once at the end."""
     N, m = S0.shape
     S = [[Fraction(float(x)) for x in row] for row in S0]

@@ -7,9 +7,9 @@ from hypothesis import strategies as st
 from strategies import chains, rates
 
 import markovmix as mm
-from markovmix._engine import Observe, march
-from markovmix._kernel import dense, step, transition_matrices
-from markovmix._reference import reference_matrices, reference_run, reference_step
+from markovmix.engine.kernel import dense, step, transition_matrices
+from markovmix.engine.march import Observe, march
+from markovmix.engine.reference import reference_matrices, reference_run, reference_step
 
 
 def run(S, nu, d, steps, backend):

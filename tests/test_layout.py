@@ -1,5 +1,6 @@
 """The package's layers: no module imports another that (directly or not) imports it back,
-every import points down the layers, and the top level is the user API and nothing else.
+every import points down the layers, the folders are the layers, and the top level is the
+user API.
 
 Every import between markovmix's modules counts, at module level or inside a function (a
 lazy import still ties the two modules together), except those under ``if
@@ -17,48 +18,28 @@ import markovmix
 
 PACKAGE = Path(markovmix.__file__).parent
 
-# bottom to top; a module may import from its own layer and the layers below it
-LAYERS: list[tuple[str, set[str]]] = [
-    ("ground", {"_errors", "_progress", "_observables", "_compiled", "_reference"}),
-    ("files and resources", {"_files", "_export", "_limits"}),
-    ("the transition", {"_kernel"}),
-    ("scenes", {"_spec", "_physical", "_loaders", "_compile"}),
-    ("the engine", {"_engine"}),
-    ("measures and results", {"_quality", "_result"}),
-    ("continuous model and steady state", {"_continuous", "_steady", "_convergence"}),
-    ("running scenes", {"_simulate"}),
-    (
-        "fits and studies",
-        {
-            "_data",
-            "_thin_layer",
-            "_fit_parameters",
-            "_fit_model",
-            "_synthetic",
-            "_fitting",
-            "_physfit",
-            "_sweeps",
-            "_designs",
-            "_uncertainty",
-        },
-    ),
-    (
-        "leaves: figures, the command line, the namespace",
-        {
-            "plot",
-            "plot._figures",
-            "plot._fit",
-            "plot._design",
-            "cli",
-            "cli._main",
-            "cli._args",
-            "cli._fit",
-            "cli._sweep",
-            "__init__",
-            "__main__",
-        },
-    ),
+#: The layers, bottom to top: a module may import from its own package and from the
+#: packages of the layers below; CONTRIBUTING.md says what each holds.
+LAYERS: list[str] = [
+    "errors",  # every error a user can meet, and how it is shown
+    "io",  # reading files, the one atomic writer, resource limits, progress
+    "measures",  # pure measures of mixing quality and their optima
+    "engine",  # the transition (numpy oracle, compiled backend) and the one loop, march
+    "scene",  # specs users write, loaded, compiled to arrays
+    "results",  # the common result shape, the chain's result, its file formats
+    "solvers",  # simulate, the continuous-time model, the steady state, convergence
+    "studies",  # sweeps, designs, the uncertainty of a prediction
+    "fitting",  # measurements, chain and physical fits
+    "plot",  # figures (the plot extra)
+    "cli",  # the command line
+    "__init__",  # the namespace: the user API
 ]
+
+
+def layer_of(module: str) -> str:
+    """The layer of a module: its package (``engine`` for ``engine.march``), or itself."""
+    head = module.split(".")[0]
+    return "__init__" if head == "__main__" else head
 
 
 def _type_checking_only(tree: ast.Module) -> set[int]:
@@ -149,34 +130,41 @@ def test_the_cycle_finder_finds_a_cycle():
 
 
 def test_every_module_has_a_layer():
-    placed = [m for _, mods in LAYERS for m in mods]
-    assert len(placed) == len(set(placed)), "a module in two layers"
-    assert set(placed) == set(import_graph()), "a module without a layer, or a layer entry gone"
+    unplaced = sorted(m for m in import_graph() if layer_of(m) not in LAYERS)
+    assert not unplaced, f"modules outside every layer: {unplaced}"
 
 
 def test_the_layers_point_one_way():
-    level = {m: i for i, (_, mods) in enumerate(LAYERS) for m in mods}
+    level = {name: i for i, name in enumerate(LAYERS)}
     up = [
-        f"{m} ({LAYERS[level[m]][0]}) imports {d} ({LAYERS[level[d]][0]})"
+        f"{m} ({layer_of(m)}) imports {d} ({layer_of(d)})"
         for m, deps in import_graph().items()
         for d in sorted(deps)
-        if level[d] > level[m] and not (m.startswith("cli") and d == "__init__")
+        if level[layer_of(d)] > level[layer_of(m)]
+        and not (layer_of(m) == "cli" and d == "__init__")  # the version, for --version
     ]
     assert not up, "\n".join(up)
 
 
-def test_only_the_leaves_are_public_and_only_the_cli_reaches_the_figures():
-    names = {p.stem for p in PACKAGE.glob("*.py")} | {
+def test_the_package_reads_as_its_layers():
+    """``src/markovmix/`` holds the layers and nothing else, and CONTRIBUTING.md describes
+    each one, so that the folders and the text that explains them cannot drift apart."""
+    entries = {p.stem for p in PACKAGE.glob("*.py")} | {
         p.name for p in PACKAGE.iterdir() if (p / "__init__.py").exists()
     }
-    assert {n for n in names if not n.startswith("_")} == {"cli", "plot"}
-    for sub in ("cli", "plot"):
-        inner = {p.stem for p in (PACKAGE / sub).glob("*.py")} - {"__init__"}
-        assert all(n.startswith("_") for n in inner), (sub, inner)
+    assert entries == set(LAYERS) | {"__main__"}
+    for name in LAYERS[:-1]:
+        if (PACKAGE / name).is_dir():
+            doc = ast.get_docstring(ast.parse((PACKAGE / name / "__init__.py").read_text()))
+            assert doc, f"{name}/__init__.py says what the layer holds"
+    guide = (PACKAGE.parents[1] / "CONTRIBUTING.md").read_text(encoding="utf-8")
+    for name in LAYERS[:-1]:
+        shown = f"`{name}/`" if (PACKAGE / name).is_dir() else f"`{name}`"
+        assert shown in guide, f"CONTRIBUTING.md does not describe the layer {shown}"
     g = import_graph()
-    for m, deps in g.items():
-        if not (m.startswith(("plot", "cli")) or m in ("__init__", "__main__")):
-            assert not {d for d in deps if d.startswith(("plot", "cli"))}, m
+    for m, deps in g.items():  # the figures are reached only from the command line
+        if layer_of(m) not in ("plot", "cli") and m != "__main__":
+            assert not {d for d in deps if layer_of(d) in ("plot", "cli")}, m
 
 
 def test_the_top_level_is_the_user_api():
@@ -192,11 +180,11 @@ def test_the_top_level_is_the_user_api():
     assert "transition_matrices" not in mm.__all__  # kernel internals stay out of it
 
 
-def test_help_shows_the_api_and_no_public_internals():
+def test_help_shows_the_api_and_the_layers():
     text = pydoc.render_doc(markovmix, renderer=pydoc.plaintext)
     contents = text.split("PACKAGE CONTENTS")[1].split("\n\n")[0].split()
-    public = [c for c in contents if not c.startswith("_") and c != "(package)"]
-    assert public == ["cli", "plot"], public  # the rest is underscored: internal
+    shown = sorted(c for c in contents if c != "(package)")
+    assert shown == sorted(set(LAYERS[:-1]) | {"__main__"}), shown
     for name in markovmix.__all__:  # each documented as an entry of its own
         assert re.search(rf"^    (class )?{name}\b", text, re.M), name
 

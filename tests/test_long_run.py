@@ -6,8 +6,8 @@ How it is ensured (docs/numerics.md, "Long runs"):
    step changes a component's total only by rounding, and an error in a cell
    sum is spread by dispersion, never amplified.
 2. Those roundings still add up like a random walk (``~sqrt(k)`` ulps, faster
-   for many cells and small ``d``), so :func:`markovmix._engine.march` calls
-   :func:`markovmix._kernel.rebalance` after every step, which puts every
+   for many cells and small ``d``), so :func:`markovmix.engine.march.march` calls
+   :func:`markovmix.engine.kernel.rebalance` after every step, which puts every
    component back to its initial total and every cell back to 1. The errors then
    stay at a few ulps.
 
@@ -25,9 +25,9 @@ import numpy as np
 import pytest
 
 from markovmix import compile_scene, load_scene, simulate
-from markovmix._engine import Observe, march
-from markovmix._kernel import displaceable, rebalance, step, validity_bound
-from markovmix._reference import reference_run
+from markovmix.engine.kernel import displaceable, rebalance, step, validity_bound
+from markovmix.engine.march import Observe, march
+from markovmix.engine.reference import reference_run
 
 CHECKPOINTS = (10**3, 10**4, 10**5, 10**6)
 

@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import markovmix as mm
-from markovmix._errors import MarkovmixError
-from markovmix._observables import (
+from markovmix.errors import MarkovmixError
+from markovmix.measures.observables import (
     MEASURES,
     compromise,
     measure_components,

@@ -2,7 +2,7 @@
 paper's proportional fill and where not, continuity in the rates, validity, steady state.
 
 For every pair ``a < b`` the volume ``nu[a, b] S[a, j] S[b, j+1]`` of ``a`` moves down
-across interface ``j`` and the same volume of ``b`` moves up (markovmix._kernel, eq. (4)).
+across interface ``j`` and the same volume of ``b`` moves up (markovmix.engine.kernel, eq. (4)).
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ from strategies import chains
 from test_kernel import lump, split
 
 import markovmix as mm
-from markovmix._continuous import continuous_rhs
-from markovmix._engine import Observe, march
-from markovmix._errors import MarkovmixError, ValidityError
-from markovmix._kernel import displaceable, interface_flux, step, validity_bound
-from markovmix._steady import solve_steady, solve_steady_arrays, sorted_layering
+from markovmix.engine.kernel import displaceable, interface_flux, step, validity_bound
+from markovmix.engine.march import Observe, march
+from markovmix.errors import MarkovmixError, ValidityError
+from markovmix.solvers.continuous import continuous_rhs
+from markovmix.solvers.steady import solve_steady, solve_steady_arrays, sorted_layering
 
 
 def run(S, nu, d, steps, backend, rule="pairwise"):
@@ -232,7 +232,7 @@ def test_muscl_steady_state_of_the_pairwise_rule():
     # the second-order scheme with the pairwise flux: a zero of its rate, volumes kept,
     # close to the upwind one at 7 cells (measured 0.060 apart; the upwind numerical
     # diffusion V dx / 2 is comparable with D there) and within [0, 1]
-    from markovmix._continuous import interface_rate
+    from markovmix.solvers.continuous import interface_rate
 
     sc = mm.load_scene("paper-ternary").replace(rule="pairwise")
     r = solve_steady(sc, model="continuous", scheme="muscl")

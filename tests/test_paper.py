@@ -3,7 +3,7 @@
 import numpy as np
 
 import markovmix as mm
-from markovmix._reference import reference_run
+from markovmix.engine.reference import reference_run
 
 
 def test_whole_mixture_optimum_is_20_transitions():

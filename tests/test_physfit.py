@@ -10,15 +10,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from markovmix import cli, load_physical
-from markovmix._data import (
+from markovmix.engine.march import Observe, march
+from markovmix.errors import FitError
+from markovmix.fitting.data import (
     DataError,
     load_depth_measurements,
     make_depth_measurements,
     parse_depth_measurements,
 )
-from markovmix._engine import Observe, march
-from markovmix._errors import FitError
-from markovmix._physfit import (
+from markovmix.fitting.physical import (
     Experiment,
     PhysParameter,
     common_spacing,
@@ -27,9 +27,9 @@ from markovmix._physfit import (
     smooth_minimum,
     synthesize_physical,
 )
-from markovmix._physical import Layer, PhysicalScene
-from markovmix._spec import Component
-from markovmix._uncertainty import normal_draws
+from markovmix.scene.physical import Layer, PhysicalScene
+from markovmix.scene.spec import Component
+from markovmix.studies.uncertainty import normal_draws
 
 D_TRUE, V_TRUE = 1.2, 2.0
 FREE = ["dispersion_coefficient", "segregation_velocities[0][1]"]

@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from markovmix import load_physical, load_scene, simulate
-from markovmix._kernel import validity_bound
-from markovmix._physical import PhysicalScene, PhysicalSceneError, paper_experiment
 from markovmix.cli import main
+from markovmix.engine.kernel import validity_bound
+from markovmix.scene.physical import PhysicalScene, PhysicalSceneError, paper_experiment
 
 
 def base(**over) -> dict:

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import markovmix as mm
-import markovmix.plot._figures as plotting
+import markovmix.plot.run as plotting
 from markovmix import MarkovmixError, load_scene, simulate
 from markovmix.cli import main
-from markovmix.plot._figures import figures, plot_profiles, plot_sigma, plot_snapshots, save_figures
+from markovmix.plot.run import figures, plot_profiles, plot_sigma, plot_snapshots, save_figures
 
 try:
     from matplotlib.figure import Figure
@@ -282,15 +282,16 @@ _BLOCK = textwrap.dedent("""
 
 def test_core_runs_and_plot_says_how_to_install_without_matplotlib(tmp_path):
     script = _BLOCK + textwrap.dedent(f"""
-        import markovmix, markovmix.cli, markovmix.plot, markovmix._export, markovmix._progress
+        import markovmix, markovmix.cli, markovmix.plot
+        import markovmix.results.export, markovmix.io.progress
         r = markovmix.simulate(markovmix.load_scene("paper-ternary"))
         assert r.optimum_mixture == 20, r.optimum_mixture
-        from markovmix._export import write_result
+        from markovmix.results.export import write_result
         write_result({str(tmp_path / "r.csv")!r}, markovmix.simulate(
             markovmix.load_scene("binary"), steps=5, store_states=True))
         assert "matplotlib" not in sys.modules
         try:
-            markovmix.plot._figures.plot_sigma(r)
+            markovmix.plot.run.plot_sigma(r)
         except markovmix.MarkovmixError as exc:
             assert 'pip install "markovmix[plot]"' in str(exc), exc
         else:

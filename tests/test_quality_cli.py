@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import markovmix as mm
-from markovmix._physical import paper_experiment
 from markovmix.cli import main
+from markovmix.scene.physical import paper_experiment
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 import markovmix as mm
-from markovmix import _engine as engine
-from markovmix._quality import AT_END_NOTE, SETTLED_NOTE
-from markovmix._simulate import settling_steps
-from markovmix._steady import solve_steady
 from markovmix.cli import main
+from markovmix.engine import march as engine
+from markovmix.measures.quality import AT_END_NOTE, SETTLED_NOTE
+from markovmix.solvers.chain import settling_steps
+from markovmix.solvers.steady import solve_steady
 
 
 def test_auto_runs_until_every_fraction_is_near_the_steady_state():

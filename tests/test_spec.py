@@ -169,7 +169,7 @@ def test_decimal_rounding_is_rescaled_without_a_note():
 
 def test_chain_and_physical_scenes_share_one_base():
 
-    from markovmix._spec import SceneBase
+    from markovmix.scene.spec import SceneBase
 
     chain, phys = mm.load_scene("paper-ternary"), mm.paper_experiment(7)
     for scene in (chain, phys):

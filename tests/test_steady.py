@@ -12,17 +12,17 @@ from hypothesis import strategies as st
 from strategies import rates, scene_of, states
 
 from markovmix import load_scene
-from markovmix._continuous import continuous_rhs
-from markovmix._kernel import displaceable, step
-from markovmix._physical import paper_experiment
-from markovmix._steady import (
+from markovmix.cli import main
+from markovmix.engine.kernel import displaceable, step
+from markovmix.scene.physical import paper_experiment
+from markovmix.solvers.continuous import continuous_rhs
+from markovmix.solvers.steady import (
     SteadyStateError,
     interface_flux,
     solve_steady,
     solve_steady_arrays,
     sorted_layering,
 )
-from markovmix.cli import main
 
 
 def march_to_rest(S, nu, d, tol=1e-14, cap=200_000):
@@ -200,7 +200,7 @@ def test_d_zero_random_scenes_approach_the_sorted_layering(rng):
     transitions; algebraic, not geometric, convergence)."""
     B, n, m = 6, 4, 7
     nu = np.triu(rng.uniform(0.05, 1.0, (B, n, n)), 1)
-    from markovmix._kernel import validity_bound
+    from markovmix.engine.kernel import validity_bound
 
     nu *= np.minimum(1.0, 0.95 / validity_bound(nu, np.zeros(B)))[:, None, None]
     S = rng.random((B, n, m))

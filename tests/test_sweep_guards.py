@@ -202,7 +202,7 @@ def test_designs_with_layers_thinner_than_a_cell_say_so():
 
 
 def test_count_says_one_range_of_counts():
-    from markovmix._sweeps import parse_vary
+    from markovmix.studies.sweep import parse_vary
 
     # a range of two different ends needs two values; one value is a range of equal ends
     for text in ("dispersion=0.1:0.3:0", "dispersion=0.1:0.3:1"):

@@ -18,9 +18,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import markovmix as mm
-from markovmix._designs import MAX_ALL_ORDERS, heuristic_orders, layered_state
-from markovmix._physical import paper_experiment
-from markovmix._sweeps import executor_for, parse_vary, vary_scene
+from markovmix.scene.physical import paper_experiment
+from markovmix.studies.design import MAX_ALL_ORDERS, heuristic_orders, layered_state
+from markovmix.studies.sweep import executor_for, parse_vary, vary_scene
 
 NAMES = ["fine", "middle", "coarse"]
 
@@ -236,7 +236,7 @@ def test_members_built_as_arrays_give_the_table_of_members_built_one_by_one(
     # validated and compiled on its own, and checked by the engine, must give the same
     # table, invalid members (refused values, runs that leave the validity region) and
     # their messages included
-    from markovmix import _sweeps
+    from markovmix.studies import sweep as _sweeps
 
     options = {**options, "backend": backend}
 
@@ -256,8 +256,8 @@ def test_members_built_as_arrays_give_the_table_of_members_built_one_by_one(
 def test_threaded_and_serial_batches_give_the_same_bits(monkeypatch):
     # a chunk of 250 paper-size scenes is large enough for the engine's threaded loop over
     # scenes; chunks of 7 run serially: each scene must still get the same numbers
-    from markovmix import _compiled
-    from markovmix._engine import numba_threads
+    from markovmix.engine import compiled as _compiled
+    from markovmix.engine.march import numba_threads
 
     calls = []
     real = _compiled.run_parallel
@@ -337,7 +337,7 @@ def test_progress_counts_members():
         "paper-experiment", vary={"dispersion": [0.1, 0.9, 0.2, 0.3]}, chunk=2, progress=seen.append
     )
     assert seen[0] == 1 and seen[-1] == 4 and seen == sorted(seen)  # the invalid one first
-    from markovmix._progress import ProgressBar
+    from markovmix.io.progress import ProgressBar
 
     stream = io.StringIO()
     with ProgressBar(4, stream=stream, delay=0, enabled=True, unit="members") as bar:
@@ -582,8 +582,8 @@ def test_predict_from_ranges_and_from_a_covariance():
     plateau=st.booleans(),
 )
 def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, plateau):
-    from markovmix._observables import optimum_details
-    from markovmix._sweeps import global_optima
+    from markovmix.measures.observables import optimum_details
+    from markovmix.studies.sweep import global_optima
 
     c = np.array(curves)
     if plateau:  # ulp-level wiggles on a settled tail must not move the optimum
@@ -610,9 +610,9 @@ def test_compiled_optima_are_the_bits_of_the_numpy_measures(
     # and values the numpy measures and the noise floor of optimum_details give: absent
     # and lone components (p = 0 or 1), ulp-level plateaus and exact ties included
     pytest.importorskip("numba")
-    from markovmix._compiled import MEASURE_CODES, measure_optima
-    from markovmix._observables import HIGHER_IS_BETTER, NOISE, optimum_details
-    from markovmix._sweeps import _first_best
+    from markovmix.engine.compiled import MEASURE_CODES, measure_optima
+    from markovmix.measures.observables import HIGHER_IS_BETTER, NOISE, optimum_details
+    from markovmix.studies.sweep import _first_best
 
     rng = np.random.default_rng(seed)
     sig = rng.uniform(0, 0.5, (members, k, n)) * 10.0 ** rng.integers(-12, 1, (members, 1, n))
@@ -642,8 +642,8 @@ def test_compiled_optima_are_the_bits_of_the_numpy_measures(
 
 
 def test_predict_from_a_fit_uses_its_parameters_and_covariance(tmp_path):
-    from markovmix._data import load_measurements
-    from markovmix._fitting import fit
+    from markovmix.fitting.chain import fit
+    from markovmix.fitting.data import load_measurements
 
     scene = mm.load_scene("paper-experiment")
     r = mm.simulate(scene, steps=30, store_states=True)
@@ -773,8 +773,8 @@ def test_cli_design_without_outputs_prints_its_ranking_even_quiet(tmp_path):
 def test_vary_help_lists_every_field_that_may_usefully_vary(command):
     import argparse
 
-    from markovmix._sweeps import _numeric_fields
-    from markovmix.cli._main import build_parser
+    from markovmix.cli.app import build_parser
+    from markovmix.studies.sweep import _numeric_fields
 
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))

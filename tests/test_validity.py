@@ -25,10 +25,10 @@ from hypothesis import strategies as st
 from strategies import chains, rates, scene_of
 
 from markovmix import ValidityError, simulate, validity_bound
-from markovmix._engine import march, resolve_substeps
-from markovmix._kernel import NEG_TOL, displaceable, step
-from markovmix._reference import reference_step
-from markovmix.cli import _main as cli
+from markovmix.cli import app as cli
+from markovmix.engine.kernel import NEG_TOL, displaceable, step
+from markovmix.engine.march import march, resolve_substeps
+from markovmix.engine.reference import reference_step
 
 
 def kstep(S, nu, d, check=True):

@@ -5,7 +5,7 @@ import pytest
 from pydantic import ValidationError
 
 import markovmix as mm
-from markovmix._physical import paper_experiment
+from markovmix.scene.physical import paper_experiment
 
 
 def test_replace_validates_where_model_copy_does_not():

@@ -21,56 +21,57 @@ The user API, by layer:
 - many scenes: :func:`sweep`, :func:`design`, :func:`predict`;
 - errors: :class:`MarkovmixError` and its kinds.
 
-Everything else (``markovmix._kernel``, ``markovmix._engine``, ``markovmix._export``, ...) is
-internal: importable, documented, but not promised to stay where it is.
+The subpackages are the layers (``markovmix.engine``, ``markovmix.scene``, ...,
+CONTRIBUTING.md): importable and documented, but where a name lives inside them is not a
+promise; the names above are.
 """
 
 from importlib import import_module as _import_module
 from importlib import metadata as _metadata
 from typing import Any as _Any
 
-from markovmix._compile import Compiled, compile_scene
-from markovmix._data import (
-    DepthMeasurements,
-    Measurements,
-    load_depth_measurements,
-    load_measurements,
-)
-from markovmix._designs import DesignResult, design
-from markovmix._engine import Observe, Run, march
-from markovmix._errors import (
-    FitError,
-    MarkovmixError,
-    SceneLoadError,
-    ValidityError,
-    format_validation_error,
-)
-from markovmix._export import write_result
-from markovmix._files import builtin_scenes
-from markovmix._kernel import (  # noqa: F401 - kernel functions kept importable from here
+from markovmix.engine.kernel import (  # noqa: F401 - kernel functions kept importable from here
     dense,
     displaceable,
     segregation_probabilities,
     transition_matrices,
     validity_bound,
 )
-from markovmix._loaders import load_physical, load_scene
-from markovmix._observables import (
+from markovmix.engine.march import Observe, Run, march
+from markovmix.errors import (
+    FitError,
+    MarkovmixError,
+    SceneLoadError,
+    ValidityError,
+    format_validation_error,
+)
+from markovmix.fitting.data import (
+    DepthMeasurements,
+    Measurements,
+    load_depth_measurements,
+    load_measurements,
+)
+from markovmix.fitting.thin_layer import half_arrival_time, segregation_rate, segregation_velocity
+from markovmix.io.files import builtin_scenes
+from markovmix.io.progress import ProgressBar
+from markovmix.measures.observables import (
     measure_components,
     measure_mixture,
     optimum_details,
     sigma,
     sigma_mixture,
 )
-from markovmix._physical import Layer, PhysicalScene, paper_experiment
-from markovmix._progress import ProgressBar
-from markovmix._quality import Quality
-from markovmix._result import Result
-from markovmix._simulate import simulate, simulate_batch
-from markovmix._spec import Component, Scene
-from markovmix._sweeps import SweepResult, sweep
-from markovmix._thin_layer import half_arrival_time, segregation_rate, segregation_velocity
-from markovmix._uncertainty import Prediction, predict
+from markovmix.measures.quality import Quality
+from markovmix.results.chain import Result
+from markovmix.results.export import write_result
+from markovmix.scene.compile import Compiled, compile_scene
+from markovmix.scene.loaders import load_physical, load_scene
+from markovmix.scene.physical import Layer, PhysicalScene, paper_experiment
+from markovmix.scene.spec import Component, Scene
+from markovmix.solvers.chain import simulate, simulate_batch
+from markovmix.studies.design import DesignResult, design
+from markovmix.studies.sweep import SweepResult, sweep
+from markovmix.studies.uncertainty import Prediction, predict
 
 try:  # one place for the version: the package metadata, written from pyproject.toml
     __version__ = _metadata.version("markovmix")
@@ -80,19 +81,19 @@ except _metadata.PackageNotFoundError:  # pragma: no cover - a source tree that 
 # the ODE, steady-state and fitting layers import scipy's integrators and optimisers, which
 # a plain run never needs: they load on first use, so that `markovmix run` stays quick
 _LAZY = {
-    "solve_continuous": "_continuous",
-    "ContinuousResult": "_continuous",
-    "solve_steady": "_steady",
-    "SteadyResult": "_steady",
-    "SteadyStateError": "_steady",
-    "fit": "_fitting",
-    "FitResult": "_fitting",
-    "synthesize": "_synthetic",
-    "fit_physical": "_physfit",
-    "PhysicalFitResult": "_physfit",
-    "synthesize_physical": "_physfit",
-    "convergence_study": "_convergence",
-    "ConvergenceStudy": "_convergence",
+    "solve_continuous": "solvers.continuous",
+    "ContinuousResult": "solvers.continuous",
+    "solve_steady": "solvers.steady",
+    "SteadyResult": "solvers.steady",
+    "SteadyStateError": "solvers.steady",
+    "fit": "fitting.chain",
+    "FitResult": "fitting.chain",
+    "synthesize": "fitting.synthetic",
+    "fit_physical": "fitting.physical",
+    "PhysicalFitResult": "fitting.physical",
+    "synthesize_physical": "fitting.physical",
+    "convergence_study": "solvers.convergence",
+    "ConvergenceStudy": "solvers.convergence",
 }
 
 

@@ -1,5 +1,5 @@
 import sys
 
-from markovmix.cli._main import main
+from markovmix.cli.app import main
 
 sys.exit(main())

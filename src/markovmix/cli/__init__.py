@@ -4,6 +4,6 @@ Its modules are internal; :func:`main` is the entry point (``markovmix ARGS`` an
 ``python -m markovmix ARGS`` call it).
 """
 
-from markovmix.cli._main import main
+from markovmix.cli.app import main
 
 __all__ = ["main"]

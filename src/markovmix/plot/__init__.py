@@ -6,8 +6,9 @@ hint. Every figure is a ``matplotlib.figure.Figure`` of its own (pyplot's global
 never touched), so a notebook's backend and open figures are left alone.
 """
 
-from markovmix.plot._design import design_figure
-from markovmix.plot._figures import (
+from markovmix.plot.design import design_figure
+from markovmix.plot.fit import plot_fit, save_fit_plot
+from markovmix.plot.run import (
     PlottingUnavailable,
     figures,
     plot_depth,
@@ -17,7 +18,6 @@ from markovmix.plot._figures import (
     require_matplotlib,
     save_figures,
 )
-from markovmix.plot._fit import plot_fit, save_fit_plot
 
 __all__ = [
     "PlottingUnavailable",

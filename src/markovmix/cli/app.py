@@ -1,0 +1,730 @@
+"""Command line: ``markovmix run | plot | validate | schema | steady | fit | sweep | design``.
+
+One error boundary, :func:`main`, serves every command: bad input of any kind (a
+scene, a path, a number too large, a run too large for memory, a failed write)
+exits with status 2 and a short message naming the field, the value and the fix;
+no traceback, and no output file is written. An unexpected internal error exits
+with status 1 and one line; ``--debug`` shows its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import stat
+import sys
+import traceback
+from collections.abc import Sequence
+from typing import Any, Literal, NoReturn
+
+import numpy as np
+from pydantic import ValidationError
+
+from markovmix import __version__
+from markovmix.cli.fit import register as register_fit
+from markovmix.cli.options import (
+    add_backend_option,
+    load_cli_scene,
+    nonneg_arg,
+    output_file,
+    particles_arg,
+    path_arg,
+    positive_float_arg,
+    scene_label,
+    substeps_arg,
+)
+from markovmix.cli.studies import register as register_sweeps
+from markovmix.engine.kernel import validity_bound
+from markovmix.engine.march import resolve_substeps
+from markovmix.errors import (
+    MAX_LINE_CHARS,
+    MAX_PROBLEMS,
+    MarkovmixError,
+    format_validation_error,
+    shorten,
+)
+from markovmix.io.files import builtin_scenes
+from markovmix.io.limits import check_run
+from markovmix.io.progress import progress_bar
+from markovmix.measures.observables import MEASURES, sigma, sigma_mixture
+from markovmix.measures.quality import (
+    DEFAULT_TOLERANCE,
+    Quality,
+    check_spec,
+    check_weights,
+    parse_assignments,
+)
+from markovmix.results.chain import Result
+from markovmix.results.export import (
+    check_csv_names,
+    check_csv_size,
+    needs_states,
+    refuse_inputs,
+    write_result,
+)
+from markovmix.scene.compile import compile_scene
+from markovmix.scene.spec import Scene
+from markovmix.solvers.chain import settling_steps, simulate
+
+EXIT_BAD_INPUT = 2
+#: Exit status of an unexpected internal error (a bug, not bad input).
+EXIT_INTERNAL = 1
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        """Exit with status 2 and the one line of the problem, and a pointer to ``--help``.
+
+        argparse's own would print the whole usage block first: nine lines that bury the one
+        line saying what is wrong.
+        """
+        self.exit(
+            EXIT_BAD_INPUT,
+            f"{self.prog}: error: {message}\n({self.prog} --help shows the options)\n",
+        )
+
+
+def _steps(text: str) -> int | str:
+    if text == "auto":
+        return "auto"
+    try:
+        return nonneg_arg(text)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"{exc}, or 'auto' (run until settled)") from None
+
+
+def _resolve_steps(args: argparse.Namespace, scene: Scene) -> tuple[int, tuple[bool, str] | None]:
+    """The transitions to run: ``--steps``, the scene's, or with ``--steps auto`` as many as
+    the scene needs to settle (and how that was decided)."""
+    if args.steps == "auto":
+        k, ok, note = settling_steps(scene, substeps=args.substeps, backend=args.backend)
+        return k, (ok, note)
+    return (scene.steps if args.steps is None else args.steps), None
+
+
+def _tolerance(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a number; give a fraction in [0, 1), such as 0.05 for 5 %"
+        ) from None
+    if not 0 <= x < 1:
+        raise argparse.ArgumentTypeError(
+            f"{text} is outside [0, 1); give a fraction such as 0.05 for 5 %"
+        )
+    return x
+
+
+def _assignments(option: str) -> Any:
+    def parse(text: str) -> dict[str, float]:
+        try:
+            return parse_assignments(text, option)
+        except MarkovmixError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return parse
+
+
+def _times(text: str) -> list[float]:
+    out = []
+    for item in text.split(","):
+        try:
+            t = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {item.strip()!r} is not a number; give times such as 1,2,5"
+            ) from None
+        if not (t >= 0 and t < float("inf")):
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {item.strip()} is not a time >= 0; give times such as 1,2,5"
+            )
+        out.append(t)
+    return out
+
+
+def _add_measure_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("mixing quality (docs/model.md, Measures of mixing quality)")
+    g.add_argument(
+        "--measure",
+        choices=MEASURES,
+        default="sigma",
+        help="the measure of the optima, the spec and the sigma figure: sigma (the "
+        "paper's, default), rsd (sigma/mean), intensity (Danckwerts), lacey "
+        "(Lacey's index; higher is better)",
+    )
+    g.add_argument(
+        "--tolerance",
+        type=_tolerance,
+        default=DEFAULT_TOLERANCE,
+        metavar="T",
+        help="report the window in which each curve stays within T (relative) of "
+        "its optimum (default 0.05)",
+    )
+    g.add_argument(
+        "--spec",
+        type=_assignments("--spec"),
+        default=None,
+        metavar="NAME=X,...",
+        help="a threshold per component on the measure (a minimum for lacey, else "
+        "a maximum): report when all of them are met, and the compromise "
+        "that minimises the worst ratio of measure to threshold",
+    )
+    g.add_argument(
+        "--weights",
+        type=_assignments("--weights"),
+        default=None,
+        metavar="NAME=W,...",
+        help="without --spec: the compromise minimising the weighted mean of the "
+        "measure (components not named weigh 0)",
+    )
+    g.add_argument(
+        "--particles",
+        type=particles_arg,
+        default=None,
+        metavar="N",
+        help="with --measure lacey: particles per cell, for the random-mixture "
+        "variance p(1-p)/N (default: 0)",
+    )
+
+
+def _check_measure_args(args: argparse.Namespace, scene: Scene) -> None:
+    """The measure options against the scene, before the run."""
+    names = scene.component_names
+    if args.spec is not None and args.weights is not None:
+        raise MarkovmixError(
+            "--spec and --weights were both given; the compromise is on the "
+            "spec when there is one, so give only one of them"
+        )
+    if args.particles is not None and args.measure != "lacey":
+        raise MarkovmixError(
+            f"--particles {args.particles:g} is used only with --measure "
+            f"lacey (the measure is {args.measure}); drop it or add "
+            "--measure lacey"
+        )
+    if args.spec is not None:
+        check_spec(args.spec, names, "--spec")
+    if args.weights is not None:
+        check_weights(args.weights, names, "--weights")
+
+
+def _quality(args: argparse.Namespace, result: Result) -> Quality:
+    return result.measure(
+        args.measure,
+        tolerance=args.tolerance,
+        spec=args.spec,
+        weights=args.weights,
+        particles=args.particles,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``markovmix``: one subcommand per registration function (run, plot,
+    validate, schema and steady here; fit in :mod:`markovmix.cli.fit`; sweep and design in
+    :mod:`markovmix.cli.studies`)."""
+    p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
+    p.add_argument("--version", action="version", version=f"markovmix {__version__}")
+    p.add_argument(
+        "--debug", action="store_true", help="on an unexpected internal error, show the traceback"
+    )
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for register in (
+        _register_run,
+        _register_plot,
+        _register_validate,
+        _register_schema,
+        _register_steady,
+        register_fit,  # docs/fitting.md
+        register_sweeps,  # sweep and design, docs/design.md
+    ):
+        register(sub)
+    for cmd in sub.choices.values():  # also after the command: markovmix run x --debug
+        cmd.add_argument(
+            "--debug",
+            action="store_true",
+            default=argparse.SUPPRESS,
+            help="on an unexpected internal error, show the traceback",
+        )
+    return p
+
+
+def _register_run(sub: Any) -> None:
+    """``markovmix run``: run a scene and print or write its summary."""
+    scenes = ", ".join(builtin_scenes())
+    r = sub.add_parser(
+        "run",
+        help="run a scene and print a summary",
+        description=f"Run a scene. SCENE is a JSON file or a built-in name ({scenes}).",
+    )
+    r.add_argument("scene", metavar="SCENE")
+    r.add_argument(
+        "--steps",
+        type=_steps,
+        default=None,
+        help="transitions (default: the scene's steps); 'auto': until the state has "
+        "settled (every fraction within 1e-6 of the steady state)",
+    )
+    r.add_argument(
+        "--output",
+        type=path_arg,
+        metavar="OUT",
+        default=None,
+        help="write the result here; the extension picks the format: .json (summary, "
+        "sigma, the measure and its optima, final state), .csv (tidy state table "
+        "step,component,cell,fraction, "
+        "and OUT.sigma.csv with the sigma curves), .npz (numpy arrays)",
+    )
+    r.add_argument("--states", action="store_true", help="also store the full state history")
+    r.add_argument(
+        "--substeps",
+        type=substeps_arg,
+        default=1,
+        help="split each transition into n substeps with d/n, nu/n ('auto': as needed)",
+    )
+    r.add_argument(
+        "--quiet",
+        "-q",
+        action="store_true",
+        help="print nothing but errors (no summary, no progress bar)",
+    )
+    _add_measure_options(r)
+    add_backend_option(r)
+    r.set_defaults(func=_cmd_run)
+
+
+def _register_plot(sub: Any) -> None:
+    """``markovmix plot``: the paper's figures of a run.
+
+    Declarative: one ``add_argument`` per option of the command, in the order of its help.
+    """
+    scenes = ", ".join(builtin_scenes())
+    pl = sub.add_parser(
+        "plot",
+        help="run a scene and draw its figures (needs the plot extra)",
+        description="Run a scene and write three figures into DIR: profiles (content of each "
+        "component per cell against transitions), snapshots (the state at four moments "
+        "as stacked bars per cell) and sigma (non-homogeneity against transitions, "
+        'optima marked). Needs matplotlib: pip install "markovmix[plot]". '
+        f"SCENE is a JSON file or a built-in name ({scenes}).",
+    )
+    pl.add_argument("scene", metavar="SCENE")
+    pl.add_argument(
+        "--steps",
+        type=_steps,
+        default=None,
+        help="transitions (default: the scene's steps); the last one is drawn as the "
+        "asymptote, so give enough for the run to settle",
+    )
+    pl.add_argument(
+        "--output-dir",
+        "-o",
+        type=path_arg,
+        metavar="DIR",
+        required=True,
+        help="directory for the figures (created if missing; files there of the same "
+        "names are replaced)",
+    )
+    pl.add_argument(
+        "--xmax",
+        type=positive_float_arg,
+        default=None,
+        metavar="X",
+        help="end the x axis of the profiles and sigma figures at X transitions "
+        "(time units when the scene has a transition duration); default: the "
+        "whole run. The snapshots still show the last step",
+    )
+    pl.add_argument(
+        "--format", choices=("png", "svg", "pdf"), default="png", help="file format (default: png)"
+    )
+    pl.add_argument(
+        "--substeps",
+        type=substeps_arg,
+        default=1,
+        help="split each transition into n substeps with d/n, nu/n ('auto': as needed)",
+    )
+    pl.add_argument(
+        "--quiet",
+        "-q",
+        action="store_true",
+        help="print nothing but errors (no summary, no progress bar)",
+    )
+    pl.add_argument(
+        "--times",
+        type=_times,
+        default=None,
+        metavar="T1,T2,...",
+        help="also draw depth.<fmt>: the content of each component against depth "
+        "at these times (time units when the scene has a transition "
+        "duration, else transitions), one panel per component",
+    )
+    _add_measure_options(pl)
+    add_backend_option(pl)
+    pl.set_defaults(func=_cmd_plot)
+
+
+def _register_validate(sub: Any) -> None:
+    """``markovmix validate``: check a scene file."""
+    v = sub.add_parser("validate", help="check a scene file")
+    v.add_argument("scene", metavar="SCENE")
+    v.set_defaults(func=_cmd_validate)
+
+
+def _register_schema(sub: Any) -> None:
+    """``markovmix schema``: the JSON Schema of a scene file."""
+    s = sub.add_parser("schema", help="print the JSON Schema of a scene file")
+    s.add_argument(
+        "--physical",
+        action="store_true",
+        help="the schema of a physical scene (H, m, D, V, layers; docs/continuum.md)",
+    )
+    s.set_defaults(func=_cmd_schema)
+
+
+def _register_steady(sub: Any) -> None:
+    """``markovmix steady``: the asymptotic state, solved for directly."""
+    scenes = ", ".join(builtin_scenes())
+    st = sub.add_parser(
+        "steady",
+        help="solve for the asymptotic state directly (docs/continuum.md)",
+        description="Solve for the steady state of SCENE without marching "
+        "(Newton on the fixed point). SCENE is a JSON file or a built-in name "
+        f"({scenes}).",
+    )
+    st.add_argument("scene", metavar="SCENE")
+    st.add_argument(
+        "--output",
+        type=path_arg,
+        metavar="OUT.json",
+        default=None,
+        help="write the state (key 'state', N x m) and solver diagnostics as JSON",
+    )
+    st.add_argument(
+        "--model",
+        choices=("chain", "continuous"),
+        default="chain",
+        help="fixed point of the chain (default) or zero of the continuous-time limit",
+    )
+    st.add_argument(
+        "--scheme",
+        choices=("upwind", "muscl"),
+        default="upwind",
+        help="finite-volume scheme of --model continuous: upwind (default, the "
+        "chain's limit) or muscl (second order in the cell size)",
+    )
+    st.add_argument(
+        "--substeps",
+        type=substeps_arg,
+        default=1,
+        help="the chain with d/n, nu/n per step ('auto': as many as validity needs)",
+    )
+    add_backend_option(st)
+    st.set_defaults(func=_cmd_steady)
+
+
+def _run_and_measure(
+    args: argparse.Namespace,
+    scene: Scene,
+    steps: int,
+    settled: tuple[bool, str] | None,
+    store: bool,
+) -> tuple[Result, Quality]:
+    """The run of ``run`` and ``plot`` (with its progress bar) and its chosen measure."""
+    with progress_bar(steps, quiet=args.quiet) as bar:
+        result = simulate(
+            scene,
+            steps=steps,
+            store_states=store,
+            substeps=args.substeps,
+            progress=bar,
+            backend=args.backend,
+        )
+    if settled is not None:
+        result = result.with_settling(*settled)
+    return result, _quality(args, result)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    out = output_file(args.output, inputs=[args.scene]) if args.output else None
+    scene = load_cli_scene(args.scene)
+    _check_measure_args(args, scene)
+    steps, settled = _resolve_steps(args, scene)
+    store = args.states
+    if out is not None and needs_states(out):  # the CSV table is the state history
+        check_csv_size(steps, scene.n_components, scene.n_cells)
+        check_csv_names(
+            scene.component_names, None if scene.transition_duration is None else "time"
+        )
+        store = True
+    check_run(
+        steps,
+        scene.n_components,
+        scene.n_cells,
+        store_states=store,
+        transition_duration=scene.transition_duration,
+        output=None if out is None else out.suffix.lower(),
+    )
+    result, q = _run_and_measure(args, scene, steps, settled, store)
+    try:
+        written = write_result(out, result, q) if out is not None else []
+    except OSError as exc:
+        raise MarkovmixError(
+            f"--output {out}: cannot write ({exc.strerror or exc}); nothing was written"
+        ) from None
+    return _report(args, result, q, written)
+
+
+def _report(args: argparse.Namespace, result: Result, q: Quality, written: list[Any]) -> int:
+    """The summary of ``run`` and ``plot`` and the files they wrote (none with --quiet)."""
+    if not args.quiet:
+        print(result.summary(q))
+        for path in written:
+            print(f"wrote {path}")
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    """Every check (the output directory, the figure sizes) comes before the run and the run
+    before any write, which keeps them in one function.
+    """
+    from pathlib import Path
+
+    from markovmix.plot.run import (
+        FIGURES,
+        check_plot_size,
+        figures,
+        require_matplotlib,
+        save_figures,
+    )
+
+    require_matplotlib()  # before any work: says how to install it
+    out = Path(args.output_dir)
+    try:
+        if not stat.S_ISDIR(os.stat(out).st_mode):
+            raise MarkovmixError(
+                f"--output-dir {out}: exists and is not a directory; give a directory"
+            )
+    except FileNotFoundError:
+        pass  # created after the run
+    except (OSError, ValueError) as exc:  # a name too long, a NUL byte
+        raise MarkovmixError(
+            f"--output-dir {shorten(str(out), 200)}: cannot use it "
+            f"({getattr(exc, 'strerror', None) or exc})"
+        ) from None
+    refuse_inputs([out / f"{name}.{args.format}" for name in FIGURES], [args.scene], "--output-dir")
+    scene = load_cli_scene(args.scene)
+    _check_measure_args(args, scene)
+    steps, settled = _resolve_steps(args, scene)
+    if args.times is not None:
+        dt = scene.transition_duration
+        end = steps * (1.0 if dt is None else dt)
+        late = [t for t in args.times if round(t / (1.0 if dt is None else dt)) > steps]
+        if late:
+            unit = "transitions" if dt is None else scene.time_unit
+            raise MarkovmixError(
+                f"--times: {late[0]:g} is after the end of the run ({end:g} "
+                f"{unit}); give times up to {end:g} or more --steps"
+            )
+    check_plot_size(steps, scene.n_components, scene.n_cells)
+    check_run(
+        steps,
+        scene.n_components,
+        scene.n_cells,
+        store_states=True,
+        transition_duration=scene.transition_duration,
+    )
+    result, q = _run_and_measure(args, scene, steps, settled, True)
+    try:
+        written = save_figures(
+            figures(result, xmax=args.xmax, quality=q, times=args.times), out, args.format
+        )
+    except OSError as exc:
+        raise MarkovmixError(
+            f"--output-dir {out}: cannot write the figures ({exc.strerror or exc})"
+        ) from None
+    return _report(args, result, q, written)
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    scene = load_cli_scene(args.scene)
+    n, m = scene.n_components, scene.n_cells
+    print(
+        f"{scene_label(args.scene)}: valid scene {scene.name or ''!s} with {n} "
+        f"component{'' if n == 1 else 's'} and {m} cell{'' if m == 1 else 's'}".replace("  ", " ")
+    )
+    bound = compile_scene(scene).bound
+    if bound > 1:
+        # a valid file, but its runs are checked and may stop: say so before a run does
+        print(
+            f"  note: the validity bound 2d + max rates is {bound:.3g} > 1, so a probability "
+            "may leave [0, 1] and a run may stop with a validity error; --substeps auto "
+            f"splits each transition into {resolve_substeps(bound, 'auto')}"
+        )
+    return 0
+
+
+def _steady_report(
+    scene: Scene,
+    *,
+    model: Literal["chain", "continuous"] = "chain",
+    substeps: int | str = 1,
+    backend: str = "auto",
+    scheme: str = "upwind",
+) -> tuple[dict, str]:
+    """What ``markovmix steady`` writes and prints: ``(json_dict, summary_text)``.
+
+    ``substeps`` may be ``"auto"`` (as many as the validity bound needs, as in
+    :func:`markovmix.solvers.chain.simulate`). The dict has the key ``state`` (N x m).
+    """
+    from markovmix.solvers.steady import (
+        solve_steady,  # scipy's sparse solvers only for this command
+    )
+
+    if model == "continuous" and substeps == "auto":
+        n = 1  # as many as the continuous model needs: it has no transitions to split
+    else:
+        n = resolve_substeps(
+            float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion)),
+            substeps,
+        )
+    r = solve_steady(scene, model=model, substeps=n, backend=backend, scheme=scheme)
+    sig = sigma(r.state)
+    names = scene.component_names
+    data = {
+        "scene": scene.name or "scene",
+        "components": names,
+        "model": r.model,
+        "rule": scene.rule,
+        "scheme": scheme,
+        "substeps": n,
+        "state": r.state.tolist(),
+        "sigma": sig.tolist(),
+        "sigma_mixture": float(sigma_mixture(sig)),
+        "residual": r.residual,
+        "method": r.method,
+        "iterations": r.iterations,
+        "warmup": r.warmup,
+    }
+    lines = [
+        f"scene {data['scene']}: steady state of the {r.model} model "
+        + (f"({scheme} scheme) " if r.model == "continuous" else "")
+        + f"({len(names)} components, {r.state.shape[1]} cells"
+        + (", pairwise rule" if scene.rule == "pairwise" else "")
+        + (f", {n} substeps" if n != 1 else "")
+        + ")",
+        f"  {r.method}: {r.iterations} iterations after {r.warmup} warm-up transitions, "
+        f"residual {r.residual:.3g}",
+        f"  whole mixture: sigma {data['sigma_mixture']:.6g}",
+    ]
+    for a, name in enumerate(names):
+        lines.append(
+            f"  {name}: sigma {sig[a]:.6g}, top {r.state[a, 0]:.6g}, bottom {r.state[a, -1]:.6g}"
+        )
+    return data, "\n".join(lines)
+
+
+def _cmd_steady(args: argparse.Namespace) -> int:
+    from markovmix.results.export import write_json
+
+    out = (
+        output_file(args.output, (".json",), inputs=[args.scene], stem="steady")
+        if args.output
+        else None
+    )
+    scene = load_cli_scene(args.scene)
+    data, text = _steady_report(
+        scene, model=args.model, substeps=args.substeps, backend=args.backend, scheme=args.scheme
+    )
+    if out is not None:
+        try:
+            write_json(out, data)
+        except OSError as exc:
+            raise MarkovmixError(
+                f"--output {out}: cannot write ({exc.strerror or exc}); nothing was written"
+            ) from None
+    print(text)
+    if out is not None:
+        print(f"wrote {out}")
+    return 0
+
+
+def _cmd_schema(args: argparse.Namespace) -> int:
+    if args.physical:
+        from markovmix.scene.physical import PhysicalScene
+
+        print(json.dumps(PhysicalScene.model_json_schema(), indent=2))
+        return 0
+    print(json.dumps(Scene.model_json_schema(), indent=2))
+    return 0
+
+
+def _emit(message: str) -> None:
+    """Print an error message to stderr, bounded in lines and line length: a message
+    built from a huge input must not be huge itself."""
+    lines = message.splitlines() or [""]
+    keep = MAX_PROBLEMS + 5
+    if len(lines) > keep:
+        lines = lines[:keep] + [f"  ... and {len(lines) - keep} more lines"]
+    print("\n".join(shorten(line, MAX_LINE_CHARS) for line in lines), file=sys.stderr)
+
+
+def _os_error_message(exc: OSError) -> str:
+    what = exc.strerror or str(exc) or type(exc).__name__
+    if exc.filename is None:  # e.g. stdout on a full disk
+        return f"input or output failed ({what})"
+    return f"{shorten(str(exc.filename), 200)}: cannot read or write ({what}); nothing was written"
+
+
+def _failure(exc: BaseException) -> tuple[int, str]:
+    """Exit status and message for an exception that ended a command."""
+    if isinstance(exc, MarkovmixError):
+        return EXIT_BAD_INPUT, str(exc)
+    if isinstance(exc, ValidationError):
+        return EXIT_BAD_INPUT, format_validation_error(exc, exc.title)
+    if isinstance(exc, OSError):  # any path: too long, not permitted, disk full, ...
+        return EXIT_BAD_INPUT, _os_error_message(exc)
+    if isinstance(exc, MemoryError):  # e.g. --steps 10**11: the sigma history alone would not fit
+        return EXIT_BAD_INPUT, (
+            "not enough memory for this run; use fewer --steps or cells, and no --states"
+        )
+    if isinstance(exc, (OverflowError, ZeroDivisionError, FloatingPointError)):
+        return EXIT_BAD_INPUT, (
+            f"a number is out of range ({exc or type(exc).__name__}): a value "
+            "of the scene is too large or too small for floating point; give "
+            "it in units that keep the numbers moderate"
+        )
+    one_line = shorten(" ".join(str(exc).split()), 300)
+    return EXIT_INTERNAL, (
+        f"internal error: {type(exc).__name__}: {one_line} (this is a bug in "
+        "markovmix, not in the input; rerun with --debug for the traceback)"
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``markovmix`` command; returns the exit status.
+
+    Every command runs inside this one boundary (see the module docstring).
+    """
+    args = build_parser().parse_args(argv)
+    debug = bool(getattr(args, "debug", False))
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("markovmix: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # the reader went away (``markovmix schema | head``): stop quietly, as a filter should;
+        # point stdout at devnull so the interpreter's final flush cannot raise again
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 1
+    except Exception as exc:  # noqa: BLE001 - the boundary: every failure becomes a message
+        status, message = _failure(exc)
+        if debug:
+            traceback.print_exc(file=sys.stderr)
+        _emit(f"markovmix: error: {message}")
+        return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,136 @@
+"""Option types and options shared by the subcommands of ``markovmix`` (markovmix.cli,
+markovmix.cli.fit, markovmix.cli.studies): each parses one kind of value and says what is wrong
+with a bad one, so that argparse exits with status 2 and that message."""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from markovmix.engine.march import BACKENDS
+from markovmix.errors import MarkovmixError, format_validation_error, shorten
+from markovmix.io.files import builtin_scenes
+from markovmix.results.export import FORMATS, check_output_path
+from markovmix.scene.loaders import load_any, load_scene
+
+
+def count_arg(what: str, low: int = 1, high: int | None = None) -> Callable[[str], int]:
+    """The type of an option that takes a whole number in ``[low, high]``; a bad value is
+    refused with what to give (``what``, e.g. "a number of processes >= 1")."""
+
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not a whole number; give {what}"
+            ) from None
+        if n < low:
+            raise argparse.ArgumentTypeError(f"{n} is below {low}; give {what}")
+        if high is not None and n > high:
+            raise argparse.ArgumentTypeError(f"{n} is above {high}; give {what}")
+        return n
+
+    return parse
+
+
+#: ``--steps``-like options: a number of transitions.
+nonneg_arg = count_arg("a number of transitions >= 0", low=0)
+
+
+def substeps_arg(text: str) -> int | str:
+    """``--substeps``: ``auto`` or a whole number >= 1."""
+    if text == "auto":
+        return "auto"
+    return count_arg("a number of substeps >= 1 or 'auto'")(text)
+
+
+def positive_float_arg(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (x > 0 and x < float("inf")):
+        raise argparse.ArgumentTypeError(f"{text} is not a positive finite number")
+    return x
+
+
+def particles_arg(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a number; give the number of particles per cell, > 1"
+        ) from None
+    if not (x > 1 and x < float("inf")):
+        raise argparse.ArgumentTypeError(
+            f"{text} is not a finite number > 1; give the number of particles per cell"
+        )
+    return x
+
+
+def path_arg(text: str) -> str:
+    """A path given on the command line; an empty one is refused, because argparse would
+    otherwise take it as "not given" (no file written) or as the working directory."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("the path is empty; give a file or directory name")
+    return text
+
+
+def output_file(
+    path: str,
+    formats: tuple[str, ...] = FORMATS,
+    *,
+    inputs: Sequence[str | Path] = (),
+    option: str = "--output",
+    stem: str = "result",
+) -> Path:
+    """:func:`markovmix.results.export.check_output_path`, but an existing directory is named as
+    such, with a file name in it to give (``stem`` and the first of ``formats``).
+
+    A directory has no extension, so the extension check would otherwise answer first, with
+    "unknown extension ''", which sends the user looking for the wrong fix.
+
+    Raises
+    ------
+    MarkovmixError
+        As :func:`markovmix.results.export.check_output_path`, or ``path`` is a directory.
+    """
+    if os.path.isdir(path):  # False, not an error, for a name the file system refuses
+        example = Path(path) / f"{stem}{formats[0]}"
+        raise MarkovmixError(
+            f"{option} {shorten(path, 200)}: is a directory; give a file name, "
+            f"e.g. {shorten(str(example), 220)}"
+        )
+    return check_output_path(path, formats, inputs=inputs, option=option)
+
+
+def add_backend_option(parser: argparse.ArgumentParser) -> None:
+    """``--backend``, for every command that marches the chain (markovmix.engine.march)."""
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="auto",
+        help="the engine's backend: numba (compiled) or numpy; auto (default) "
+        "takes numba for runs long enough to repay loading it",
+    )
+
+
+def scene_label(source: str) -> str:
+    """How a message names the scene ``source``: a built-in by name, else its path."""
+    return f"built-in scene {source!r}" if source in builtin_scenes() else source
+
+
+def load_cli_scene(source: str, *, keep_physical: bool = False) -> Any:
+    """The scene of a command: a chain scene (a physical one discretised at its cells), or
+    with ``keep_physical`` as its file declares it; an invalid one is a
+    :class:`MarkovmixError` that lists every problem under the scene's name."""
+    try:
+        return load_any(source) if keep_physical else load_scene(source)
+    except ValidationError as exc:
+        raise MarkovmixError(format_validation_error(exc, scene_label(source))) from None

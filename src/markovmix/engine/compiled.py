@@ -1,0 +1,1000 @@
+"""The numba backend of the engine: a whole run compiled, no Python per transition.
+
+This is the second implementation of the interface flux of :mod:`markovmix.engine.kernel`
+(the numpy one is the readable oracle; ``tests/test_engine.py`` holds the two to
+1e-13). Imported only when a run resolves to the numba backend, so that importing
+markovmix never pays for numba.
+
+One sweep down the column per (sub)step, in blocks of :data:`BLOCK` interfaces whose
+work arrays stay in cache. For the interfaces ``j`` of a block:
+
+- the cells are read once. The previous step's rebalance is applied to them as they are
+  read (lazily, see below), giving ``R``, which is observed (sigma sums, layer averages,
+  snapshots) when the sweep is the first of a transition;
+- the stage-1 flux ``G1[a, j] = d (R[a, j] - R[a, j+1]) + v[a, j] R[a, j]`` with
+  ``v[a, j] = sum_{b>a} nu[a, b] R[b, j+1]``, and the void ``F[j] = sum_a v[a, j] R[a, j]``;
+- the stage-1 content of cell ``j+1``, ``S1 = (R[:, j+1] - G1(j+1)) + G1(j)``, the fill
+  ratio ``F[j] / sum_{b in E} S1[b]`` and the final flux
+  ``G[a, j] = G1[a, j] - ratio E[a] S1[a]``;
+- the new cell ``out[:, j] = (R[:, j] - G(j)) + G(j-1)``, and each component's running
+  total of ``out``.
+
+Rebalance (:func:`markovmix.engine.kernel.rebalance`) multiplies component ``a`` by
+``T_a / sum_j out[a, j]`` and then divides every cell by its sum. The factors are known
+only at the end of a sweep, so they are kept pending and applied cell by cell when the
+next sweep reads the state; a last pass applies them before the state leaves the
+engine. The state is thus read once and written once per step, and sigma of the
+rebalanced state comes out of the next read at no extra pass.
+
+Sigma uses the component means ``mu_a = T_a / m``, which the rebalance keeps
+exactly constant, so it is accumulated in one pass as ``sum (x - mu_a)^2`` with no
+cancellation. With ``layers = L < m`` it is the sigma of the averages over ``L`` equal
+blocks of cells (the observation grid of the convergence study and of fitting).
+
+Observations are written scene-major (``sigma_out[b, k, a]``, ``layers_out[b, i, a, l]``):
+each scene's rows are contiguous, which keeps the threads of a large batch out of each
+other's cache lines; the engine hands them out as transposed views.
+
+The pairwise rule (``rule`` code :data:`RULE_PAIRWISE`, eq. (4) of the kernel) has one
+stage and no fill; :func:`_sweep_pairwise` runs it over the whole column, with the same
+lazy rebalance and observation. The proportional sweeps above are not touched by it.
+
+Rounding differs from the numpy backend only in the order of sums (running and
+per-column partial sums here, pairwise sums there) and in one reciprocal per cell in
+the normalisation: a few ulps per step, which the rebalance keeps from accumulating.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+#: Below ``-NEG_TOL`` a probability or a volume is a validity violation (as in the kernel).
+NEG_TOL = 1e-14
+
+#: Interfaces per block of a sweep: the block's work arrays (about 8 N BLOCK doubles) stay
+#: in cache, and every inner loop runs over contiguous cells, so it vectorizes.
+BLOCK = 256
+
+#: Scenes with at most this many cells take :func:`_sweep_cells`: for a few cells the
+#: loops over cells are too short to repay vectorizing them, and a plain loop over the
+#: cells with the components inside is faster (docs/performance.md).
+SMALL = 48
+
+# rows of the per-scene work array (N columns each)
+_F, _T, _MU, _ACC, _E, _CARRY, _SQ, _RSUM = range(8)
+_ROWS = 8
+
+# layout of a scene's violation record (a row of floats)
+_V_SWEEP, _V_KIND, _V_CELL, _V_COMP, _V_VALUE, _V_RAW = range(6)
+VIOLATION_FIELDS = 6
+KIND_DIAGONAL, KIND_FILL = 1.0, 2.0
+
+#: The exchange rule as the compiled functions take it (``markovmix.engine.kernel.RULES``).
+RULE_PROPORTIONAL, RULE_PAIRWISE = 0, 1
+RULE_CODES = {"proportional": RULE_PROPORTIONAL, "pairwise": RULE_PAIRWISE}
+
+_jit = numba.njit(cache=True, error_model="numpy")
+
+# Functions that allocate nothing run without reference counting. Each array a function
+# binds (an argument, an inlined helper's parameter, the swapped X and Z) costs an atomic
+# increment and decrement of its owner's count; numba prunes those pairs only where no
+# branch lies between them, and in the loop over transitions the branches on observe,
+# check and the stored steps left about 20 such calls per transition: for a paper-size
+# scene (21 entries) half the run's time. Here the callers own every array, so the
+# counts are never needed. (numba compiles its own string helpers the same way.)
+_borrow = numba.njit(cache=True, error_model="numpy", _nrt=False)
+
+
+@_borrow
+def _load(src, j0, c0, c1, R, cs, wk, pending):  # pragma: no cover
+    """Cells ``j0 + c0 .. j0 + c1 - 1`` of ``src`` into columns ``c0 .. c1 - 1`` of ``R``,
+    with the pending rebalance applied: ``x_a = src[a] f_a``, then ``x / sum_a x``."""
+    # rows are taken as 1-d views once per block: unit stride, so the loops vectorize
+    N = src.shape[0]
+    if not pending:
+        for a in range(N):
+            sa = src[a]
+            Ra = R[a]
+            for k in range(c0, c1):
+                Ra[k] = sa[j0 + k]
+        return
+    for k in range(c0, c1):
+        cs[k] = 0.0
+    for a in range(N):
+        f = wk[_F, a]
+        sa = src[a]
+        Ra = R[a]
+        for k in range(c0, c1):
+            x = sa[j0 + k] * f
+            Ra[k] = x
+            cs[k] += x
+    for k in range(c0, c1):
+        cs[k] = 1.0 / cs[k]
+    for a in range(N):
+        Ra = R[a]
+        for k in range(c0, c1):
+            Ra[k] *= cs[k]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b, scalar):  # pragma: no cover
+    """Add columns ``c0 .. c1 - 1`` of ``R`` (cells ``j0 + c0 ..``) to the observation:
+    ``(x - mu)^2`` into the per-column partial sums ``SQc`` (layers of one cell), or
+    layer averages into ``wk[_ACC]`` and their squared deviations into ``wk[_SQ]``. With
+    ``scalar`` (small scenes, which have no ``SQc``), every sum goes into ``wk[_SQ]``."""
+    N = R.shape[0]
+    if q == 1 and scalar:
+        for a in range(N):
+            mu = wk[_MU, a]
+            sq = wk[_SQ, a]
+            for k in range(c0, c1):
+                dev = R[a, k] - mu
+                sq += dev * dev
+            wk[_SQ, a] = sq
+        if srow >= 0:
+            for a in range(N):
+                for k in range(c0, c1):
+                    layers_out[b, srow, a, j0 + k] = R[a, k]
+        return
+    if q == 1:
+        # 2-d indexing, no row views: the reference counting of a view costs about as much
+        # as the arithmetic of a short block
+        for a in range(N):
+            mu = wk[_MU, a]
+            for k in range(c0, c1):
+                dev = R[a, k] - mu
+                SQc[a, k] += dev * dev
+        if srow >= 0:
+            for a in range(N):
+                for k in range(c0, c1):
+                    layers_out[b, srow, a, j0 + k] = R[a, k]
+        return
+    for a in range(N):
+        mu = wk[_MU, a]
+        acc = wk[_ACC, a]
+        sq = wk[_SQ, a]
+        for k in range(c0, c1):
+            acc += R[a, k]
+            j = j0 + k
+            if (j + 1) % q == 0:
+                avg = acc / q
+                dev = avg - mu
+                sq += dev * dev
+                acc = 0.0
+                if srow >= 0:
+                    layers_out[b, srow, a, j // q] = avg
+        wk[_ACC, a] = acc
+        wk[_SQ, a] = sq
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _begin(wk, SQc, N):  # pragma: no cover
+    for a in range(N):
+        wk[_ACC, a] = 0.0
+        wk[_SQ, a] = 0.0
+        for k in range(SQc.shape[1]):
+            SQc[a, k] = 0.0
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _sigma_sums(wk, SQc, N):  # pragma: no cover
+    """``wk[_SQ]``: the sums of squared deviations of the observation just made."""
+    for a in range(N):
+        s = wk[_SQ, a]
+        for k in range(SQc.shape[1]):
+            s += SQc[a, k]
+        wk[_SQ, a] = s
+
+
+@_borrow
+def _note_stay(best, stay, j, a, m):  # pragma: no cover
+    # the numpy check reports the smallest stay probability, first in (component, cell)
+    # order on ties; best = [value, flat index]
+    flat = a * m + j
+    if stay < best[0] or (stay == best[0] and flat < best[1]):
+        best[0] = stay
+        best[1] = flat
+
+
+@_borrow
+def _note_fill(best, short, sup, W, N, k, cell):  # pragma: no cover
+    # the fill leaves component c of the cell with w_c short / supply: keep the one going
+    # most negative (the largest w_c), as the numpy check does; best = [short, cell, c, value]
+    if short < best[0]:
+        best[0] = short
+        best[1] = cell
+        if sup > 0.0:
+            c = 0
+            for a in range(1, N):
+                if W[a, k] > W[c, k]:
+                    c = a
+            best[2] = c
+            best[3] = W[c, k] * short / sup
+        else:
+            best[2] = -1.0
+            best[3] = short
+
+
+@_borrow
+def _sweep(
+    src,
+    dst,
+    wk,
+    R,
+    G1,
+    V,
+    F,
+    W,
+    cs,
+    RSc,
+    SQc,
+    nu,
+    d,
+    pending,
+    observe,
+    q,
+    layers_out,
+    srow,
+    b,
+    check,
+    stay_best,
+    fill_best,
+):  # pragma: no cover
+    """One step of the chain from ``src`` (pending rebalance applied as it is read) into
+    ``dst`` (not rebalanced); ``wk[_RSUM]`` gets the component totals of ``dst``.
+
+    Blocks of ``K`` interfaces ``j0 .. j0 + n - 1``: ``R`` holds the rebalanced cells
+    ``j0 .. j0 + n + 1`` (columns 0 .. n + 1), ``G1`` and ``F`` the stage-1 flux and void at
+    interfaces ``j0 .. j0 + n``, ``W`` the displaceable stage-1 content and then the final
+    flux ``G``; ``wk[_CARRY]`` is ``G`` at the interface above the block. Totals go into
+    per-column partial sums ``RSc``, so that the loops over cells vectorize."""
+    N, m = src.shape
+    K = W.shape[1]
+    for a in range(N):
+        wk[_CARRY, a] = 0.0
+        for k in range(K):
+            RSc[a, k] = 0.0
+    ni = m - 1  # interfaces; m > SMALL, so at least one full block
+    _load(src, 0, 0, 2, R, cs, wk, pending)
+    if observe:
+        _observe(R, 0, 0, 2, wk, SQc, q, layers_out, srow, b, False)
+    for j0 in range(0, ni, K):
+        n = min(K, ni - j0)  # interfaces finished in this block
+        ncell = min(n + 2, m - j0)  # cells j0 .. j0 + ncell - 1 exist
+        if j0 > 0:  # the last two cells of the previous block are this block's first two
+            for a in range(N):
+                R[a, 0] = R[a, K]
+                R[a, 1] = R[a, K + 1]
+        _load(src, j0, 2, ncell, R, cs, wk, pending)
+        if observe:
+            _observe(R, j0, 2, ncell, wk, SQc, q, layers_out, srow, b, False)
+        ne = min(n + 1, ni - j0)  # stage-1 flux is needed one interface below the block
+        for k in range(ne):
+            F[k] = 0.0
+        for a in range(N):
+            Ra = R[a]
+            G1a = G1[a]
+            for k in range(ne):
+                V[k] = 0.0
+            for c in range(a + 1, N):
+                nac = nu[a, c]
+                Rc = R[c]
+                for k in range(ne):
+                    V[k] += nac * Rc[k + 1]
+            for k in range(ne):
+                dn = V[k] * Ra[k]
+                G1a[k] = d * (Ra[k] - Ra[k + 1]) + dn
+                F[k] += dn
+            for k in range(ne, n + 1):
+                G1a[k] = 0.0  # no interface below the bottom cell
+            if check:
+                for k in range(ne):
+                    stay = 1.0 - d - V[k]
+                    if j0 + k > 0:
+                        stay -= d
+                    _note_stay(stay_best, stay, j0 + k, a, m)
+        for k in range(n):
+            cs[k] = 0.0
+        for a in range(N):
+            la = wk[_E, a]
+            Ra = R[a]
+            G1a = G1[a]
+            Wa = W[a]
+            for k in range(n):
+                x = la * ((Ra[k + 1] - G1a[k + 1]) + G1a[k])
+                Wa[k] = x
+                cs[k] += x
+        if check:
+            for k in range(n):
+                _note_fill(fill_best, cs[k] - F[k], cs[k], W, N, k, j0 + k + 1)
+        for k in range(n):
+            s = cs[k]
+            F[k] = F[k] / s if s > 0.0 else 0.0
+        for a in range(N):
+            Ra = R[a]
+            G1a = G1[a]
+            Wa = W[a]
+            da = dst[a]
+            RSa = RSc[a]
+            for k in range(n):
+                Wa[k] = G1a[k] - F[k] * Wa[k]
+            y = (Ra[0] - Wa[0]) + wk[_CARRY, a]
+            da[j0] = y
+            RSa[0] += y
+            for k in range(1, n):
+                y = (Ra[k] - Wa[k]) + Wa[k - 1]
+                da[j0 + k] = y
+                RSa[k] += y
+            wk[_CARRY, a] = Wa[n - 1]
+    last = m - 1 - (ni - 1) // K * K  # column of the bottom cell in the last block
+    for a in range(N):
+        s = R[a, last] + wk[_CARRY, a]
+        dst[a, m - 1] = s
+        for k in range(K):
+            s += RSc[a, k]
+        wk[_RSUM, a] = s
+    if check:
+        # the bottom cell's stay probability, 1 - d (nothing sinks out of it)
+        for a in range(N):
+            _note_stay(stay_best, 1.0 - d, m - 1, a, m)
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _read_column(src, R, wk, pending, N):  # pragma: no cover
+    """The whole column of a small scene into ``R``, with the pending rebalance applied
+    (:func:`_load` in one block, its loops over cells with the components inside); ``N``
+    the number of components (a constant where the caller knows it, see :func:`_sweep_cells`)."""
+    m = src.shape[1]
+    if pending:
+        for j in range(m):
+            s = 0.0
+            for a in range(N):
+                x = src[a, j] * wk[_F, a]
+                R[a, j] = x
+                s += x
+            r = 1.0 / s
+            for a in range(N):
+                R[a, j] *= r
+    else:
+        for j in range(m):
+            for a in range(N):
+                R[a, j] = src[a, j]
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _sweep_cells(
+    N,
+    src,
+    dst,
+    wk,
+    R,
+    G1,
+    W,
+    SQc,
+    nu,
+    d,
+    pending,
+    observe,
+    q,
+    layers_out,
+    srow,
+    b,
+    check,
+    stay_best,
+    fill_best,
+):  # pragma: no cover
+    """:func:`_sweep` for small scenes: the whole column is one block, and the loops run
+    over cells with the components inside (same arithmetic, same order). ``N`` is the
+    number of components, passed so that a caller can make it a constant.
+
+    One loop nest on purpose: numba inlines it into its caller for small scenes, where a
+    call between its stages would cost more than the stage (a paper-size transition takes
+    about 90 ns).
+    """
+    m = src.shape[1]
+    _read_column(src, R, wk, pending, N)
+    if observe:
+        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
+    for j in range(m - 1):
+        Fj = 0.0
+        for a in range(N):
+            v = 0.0
+            for c in range(a + 1, N):
+                v += nu[a, c] * R[c, j + 1]
+            dn = v * R[a, j]
+            G1[a, j] = d * (R[a, j] - R[a, j + 1]) + dn
+            Fj += dn
+            if check:
+                stay = 1.0 - d - v
+                if j > 0:
+                    stay -= d
+                _note_stay(stay_best, stay, j, a, m)
+        W[N, j] = Fj
+    for a in range(N):
+        G1[a, m - 1] = 0.0
+    for j in range(m - 1):
+        sup = 0.0
+        for a in range(N):
+            x = wk[_E, a] * ((R[a, j + 1] - G1[a, j + 1]) + G1[a, j])
+            W[a, j] = x
+            sup += x
+        if check:
+            _note_fill(fill_best, sup - W[N, j], sup, W, N, j, j + 1)
+        ratio = W[N, j] / sup if sup > 0.0 else 0.0
+        for a in range(N):
+            W[a, j] = G1[a, j] - ratio * W[a, j]
+    for a in range(N):
+        rs = 0.0
+        carry = 0.0
+        for j in range(m - 1):
+            y = (R[a, j] - W[a, j]) + carry
+            dst[a, j] = y
+            rs += y
+            carry = W[a, j]
+        y = R[a, m - 1] + carry
+        dst[a, m - 1] = y
+        wk[_RSUM, a] = rs + y
+    if check:
+        for a in range(N):
+            _note_stay(stay_best, 1.0 - d, m - 1, a, m)
+
+
+@_borrow
+def _sweep_pairwise(
+    src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, layers_out, srow, b, check, stay_best
+):  # pragma: no cover
+    """One step of the pairwise rule (eq. (4) of :mod:`markovmix.engine.kernel`), whole column:
+
+    ``G[c, j] = d (R[c, j] - R[c, j+1]) + v R[c, j] - u R[c, j+1]`` with
+    ``v = sum_{b>c} nu[c, b] R[b, j+1]`` and ``u = sum_{a<c} nu[a, c] R[a, j]``; one stage,
+    so no fill. When checking, ``W`` and ``U`` keep ``v`` and ``u`` for the stay
+    probability ``1 - (d + v[c, j]) - (d + u[c, j-1])``, subtracted in the numpy check's
+    order so that ties name the same component. The pending rebalance is applied as the cells
+    are read, as in :func:`_sweep_cells`."""
+    N, m = src.shape
+    _read_column(src, R, wk, pending, N)
+    if observe:
+        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
+    for j in range(m - 1):
+        for c in range(N):
+            v = 0.0
+            for e in range(c + 1, N):
+                v += nu[c, e] * R[e, j + 1]
+            u = 0.0
+            for a in range(c):
+                u += nu[a, c] * R[a, j]
+            G[c, j] = d * (R[c, j] - R[c, j + 1]) + v * R[c, j] - u * R[c, j + 1]
+            if check:
+                W[c, j] = v
+                U[c, j] = u
+    if check:
+        for c in range(N):
+            for j in range(m):
+                stay = 1.0
+                if j < m - 1:
+                    stay -= d + W[c, j]
+                if j > 0:
+                    stay -= d + U[c, j - 1]
+                _note_stay(stay_best, stay, j, c, m)
+    for c in range(N):
+        rs = 0.0
+        carry = 0.0
+        for j in range(m - 1):
+            y = (R[c, j] - G[c, j]) + carry
+            dst[c, j] = y
+            rs += y
+            carry = G[c, j]
+        y = R[c, m - 1] + carry
+        dst[c, m - 1] = y
+        wk[_RSUM, c] = rs + y
+
+
+@_borrow
+def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow, b):  # pragma: no cover
+    """Apply the pending rebalance: ``dst`` gets the rebalanced ``src`` (may be ``src``)."""
+    N, m = src.shape
+    K = R.shape[1]
+    for j0 in range(0, m, K):
+        c1 = min(K, m - j0)
+        _load(src, j0, 0, c1, R, cs, wk, pending)
+        if observe:
+            _observe(R, j0, 0, c1, wk, SQc, q, layers_out, srow, b, SQc.shape[1] == 0)
+        for a in range(N):
+            for k in range(c1):
+                dst[a, j0 + k] = R[a, k]
+
+
+@_jit
+def _scene(
+    S,
+    b,
+    nu,
+    d,
+    E,
+    totals,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    rule=RULE_PROPORTIONAL,
+):  # pragma: no cover
+    """Transitions ``k0 .. k1`` of scene ``b`` of ``S`` (rebalanced on entry and on exit);
+    ``totals[b]`` are the component volumes that every rebalance restores. ``rule``:
+    :data:`RULE_PROPORTIONAL` or :data:`RULE_PAIRWISE` (:func:`_sweep_pairwise`, whose
+    work arrays span the whole column). Allocates the scene's work arrays; the transitions
+    run in :func:`_transitions`.
+
+    Long by the work arrays it allocates, one per quantity and sized once per scene; the
+    transitions run in :func:`_transitions`.
+    """
+    N, m = S.shape[1], S.shape[2]
+    small = m <= SMALL or rule == RULE_PAIRWISE
+    other = np.empty((N, m))
+    wk = np.zeros((_ROWS, N))
+    K = m if small else BLOCK
+    R = np.empty((N, K + 2))
+    G1 = np.empty((N, K + 1))
+    V = np.empty(K + 1)
+    F = np.empty(K + 1)
+    W = np.empty((N + 1, K))  # the small sweep keeps the voids F in its last row
+    cs = np.empty(K + 2)
+    RSc = np.empty((N, K))
+    # per-column partial sums of sigma, for the blocked sweep only
+    SQc = np.empty((N, 0 if small else K + 2))
+    stay_best = np.empty(2)
+    fill_best = np.empty(4)
+    for a in range(N):
+        t = totals[b, a]
+        wk[_T, a] = t
+        wk[_MU, a] = t / m
+        wk[_E, a] = E[b, a]
+    _transitions(
+        S[b],
+        other,
+        wk,
+        R,
+        G1,
+        V,
+        F,
+        W,
+        cs,
+        RSc,
+        SQc,
+        stay_best,
+        fill_best,
+        nu[b],
+        d[b],
+        k0,
+        k1,
+        nsub,
+        check,
+        sigma_out,
+        steps_at,
+        layers_out,
+        layers,
+        viol,
+        b,
+        rule,
+    )
+
+
+@_borrow
+def _transitions(
+    Sb,
+    other,
+    wk,
+    R,
+    G1,
+    V,
+    F,
+    W,
+    cs,
+    RSc,
+    SQc,
+    stay_best,
+    fill_best,
+    nub,
+    db,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    b,
+    rule,
+):  # pragma: no cover
+    """The loop over transitions of :func:`_scene`, on the work arrays it allocated.
+
+    Long mostly by the argument lists of the sweeps it calls (the small sweep three times,
+    with the component count a constant for 2 and 3); the loop itself is the transitions,
+    their observation and their checks, kept in one function so that it runs without
+    reference counting.
+    """
+    N, m = Sb.shape
+    q = m // layers
+    pairwise = rule == RULE_PAIRWISE
+    small = m <= SMALL or pairwise
+    want_sigma = sigma_out.shape[1] > 0
+    want = want_sigma or steps_at.shape[0] > 0
+    p = 0
+    while p < steps_at.shape[0] and steps_at[p] < k0 + (1 if k0 > 0 else 0):
+        p += 1
+    X, Z = Sb, other
+    pending = False
+    for k in range(k0, k1):
+        for s in range(nsub):
+            # the state after k transitions is read by the first sweep of transition k+1;
+            # at k0 > 0 the previous chunk has observed it already
+            observe = want and s == 0 and (k == 0 or k > k0)
+            srow = -1
+            if observe:
+                _begin(wk, SQc, N)
+                if p < steps_at.shape[0] and steps_at[p] == k:
+                    srow = p
+            if check:
+                stay_best[0] = np.inf
+                stay_best[1] = 0.0
+                fill_best[0] = np.inf
+            if pairwise:
+                _sweep_pairwise(
+                    X,
+                    Z,
+                    wk,
+                    R,
+                    G1,
+                    W,
+                    RSc,
+                    SQc,
+                    nub,
+                    db,
+                    pending,
+                    observe,
+                    q,
+                    layers_out,
+                    srow,
+                    b,
+                    check,
+                    stay_best,
+                )
+            elif small:
+                # the paper's component counts as constants: numba inlines the small sweep,
+                # and LLVM then unrolls its loops over components, which halves a
+                # paper-size transition (same arithmetic, same order, same numbers)
+                if N == 3:
+                    _sweep_cells(
+                        3,
+                        X,
+                        Z,
+                        wk,
+                        R,
+                        G1,
+                        W,
+                        SQc,
+                        nub,
+                        db,
+                        pending,
+                        observe,
+                        q,
+                        layers_out,
+                        srow,
+                        b,
+                        check,
+                        stay_best,
+                        fill_best,
+                    )
+                elif N == 2:
+                    _sweep_cells(
+                        2,
+                        X,
+                        Z,
+                        wk,
+                        R,
+                        G1,
+                        W,
+                        SQc,
+                        nub,
+                        db,
+                        pending,
+                        observe,
+                        q,
+                        layers_out,
+                        srow,
+                        b,
+                        check,
+                        stay_best,
+                        fill_best,
+                    )
+                else:
+                    _sweep_cells(
+                        N,
+                        X,
+                        Z,
+                        wk,
+                        R,
+                        G1,
+                        W,
+                        SQc,
+                        nub,
+                        db,
+                        pending,
+                        observe,
+                        q,
+                        layers_out,
+                        srow,
+                        b,
+                        check,
+                        stay_best,
+                        fill_best,
+                    )
+            else:
+                _sweep(
+                    X,
+                    Z,
+                    wk,
+                    R,
+                    G1,
+                    V,
+                    F,
+                    W,
+                    cs,
+                    RSc,
+                    SQc,
+                    nub,
+                    db,
+                    pending,
+                    observe,
+                    q,
+                    layers_out,
+                    srow,
+                    b,
+                    check,
+                    stay_best,
+                    fill_best,
+                )
+            if observe:
+                if want_sigma:
+                    _sigma_sums(wk, SQc, N)
+                    for a in range(N):
+                        sigma_out[b, k, a] = math.sqrt(wk[_SQ, a] / layers)
+                if srow >= 0:
+                    p += 1
+            if check and (stay_best[0] < -NEG_TOL or fill_best[0] < -NEG_TOL):
+                _record(viol, b, k * nsub + s, m, stay_best, fill_best)
+                return
+            for a in range(N):
+                r = wk[_RSUM, a]
+                wk[_F, a] = wk[_T, a] / (r if r > 5e-324 else 5e-324)
+            pending = True
+            X, Z = Z, X
+    observe = want and (k1 == 0 or k1 > k0)
+    srow = -1
+    if observe:
+        _begin(wk, SQc, N)
+        if p < steps_at.shape[0] and steps_at[p] == k1:
+            srow = p
+    _finish(X, Sb, wk, R, cs, SQc, pending, observe, q, layers_out, srow, b)
+    if observe and want_sigma:
+        _sigma_sums(wk, SQc, N)
+        for a in range(N):
+            sigma_out[b, k1, a] = math.sqrt(wk[_SQ, a] / layers)
+
+
+@_borrow
+def _record(viol, b, sweep, m, stay_best, fill_best):  # pragma: no cover
+    """The first violation of scene ``b``: a stay probability before a fill shortage."""
+    viol[b, _V_SWEEP] = sweep
+    if stay_best[0] < -NEG_TOL:
+        flat = int(stay_best[1])
+        viol[b, _V_KIND] = KIND_DIAGONAL
+        viol[b, _V_CELL] = flat % m
+        viol[b, _V_COMP] = flat // m
+        viol[b, _V_VALUE] = stay_best[0]
+        viol[b, _V_RAW] = stay_best[0]
+    else:
+        viol[b, _V_KIND] = KIND_FILL
+        viol[b, _V_CELL] = fill_best[1]
+        viol[b, _V_COMP] = fill_best[2]
+        viol[b, _V_VALUE] = fill_best[3]
+        viol[b, _V_RAW] = fill_best[0]
+
+
+@_jit
+def run_serial(
+    S,
+    nu,
+    d,
+    E,
+    totals,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    rule=RULE_PROPORTIONAL,
+):  # pragma: no cover
+    """Scenes one after the other (small batches, and one large scene)."""
+    for b in range(S.shape[0]):
+        _scene(
+            S,
+            b,
+            nu,
+            d,
+            E,
+            totals,
+            k0,
+            k1,
+            nsub,
+            check[b],
+            sigma_out,
+            steps_at,
+            layers_out,
+            layers,
+            viol,
+            rule,
+        )
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def run_parallel(
+    S,
+    nu,
+    d,
+    E,
+    totals,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    rule=RULE_PROPORTIONAL,
+):  # pragma: no cover
+    """Scenes in parallel over the machine's threads (large batches)."""
+    for b in numba.prange(S.shape[0]):
+        _scene(
+            S,
+            b,
+            nu,
+            d,
+            E,
+            totals,
+            k0,
+            k1,
+            nsub,
+            check[b],
+            sigma_out,
+            steps_at,
+            layers_out,
+            layers,
+            viol,
+            rule,
+        )
+
+
+# -- the optima of many sigma curves -------------------------------------------------
+#
+# A sweep reduces each member's sigma curve to the step and value of the best measure,
+# for the mixture and every component. These are the formulas of
+# markovmix.measures.observables (measure_components, measure_mixture and the noise floor of
+# optimum_details) in the same order of operations, so the numbers are the same bits:
+# numpy's sums over fewer than 8 terms are sequential, which is why the callers keep
+# this for N < 8 (tests/test_sweeps.py holds the two equal).
+
+#: The measures as :func:`measure_optima` takes them (``markovmix.measures.observables.MEASURES``).
+MEASURE_CODES = {"sigma": 0, "rsd": 1, "intensity": 2, "lacey": 3}
+
+
+@_borrow
+def _scene_optima(
+    sig, means, b, code, particles, higher_is_better, noise, vals, optimum_out, best_out
+):  # pragma: no cover
+    """:func:`measure_optima` of scene ``b``, with the work array ``vals`` (N + 1, K)."""
+    K, N = sig.shape[1], sig.shape[2]
+    scaled = particles > 0
+    scale = 1.0 - 1.0 / particles if scaled else 1.0
+    s0_total = 0.0
+    present = 0
+    for a in range(N):
+        p = means[b, a]
+        s0_total += p * (1.0 - p)
+        if p > 0:
+            present += 1
+    for k in range(K):
+        tot = 0.0
+        for a in range(N):
+            s = sig[b, k, a]
+            p = means[b, a]
+            if code == 0:
+                vals[1 + a, k] = s
+                tot += s * s
+            elif code == 1:
+                r = s / p if p > 0 else 0.0
+                vals[1 + a, k] = r
+                if p > 0:
+                    tot += r * r
+            else:
+                sq = s * s
+                tot += sq
+                s0 = p * (1.0 - p)
+                i = sq / s0 if s0 > 0 else 0.0
+                if code == 2:
+                    vals[1 + a, k] = i
+                elif scaled:
+                    vals[1 + a, k] = (1.0 - i) / scale
+                else:
+                    vals[1 + a, k] = 1.0 - i
+        if code == 0:
+            vals[0, k] = math.sqrt(tot / N)
+        elif code == 1:
+            vals[0, k] = math.sqrt(tot / present) if present > 0 else 0.0
+        else:
+            i = tot / s0_total if s0_total > 0 else 0.0
+            if code == 2:
+                vals[0, k] = i
+            elif scaled:
+                vals[0, k] = (1.0 - i) / scale
+            else:
+                vals[0, k] = 1.0 - i
+    for i in range(N + 1):
+        row = vals[i]
+        lo = np.inf
+        hi = -np.inf
+        for k in range(K):
+            x = -row[k] if higher_is_better else row[k]
+            if x < lo:
+                lo = x
+            if x > hi:
+                hi = x
+        limit = lo + noise * (hi - lo)
+        for k in range(K):
+            x = -row[k] if higher_is_better else row[k]
+            if x <= limit:
+                optimum_out[b, i] = k
+                best_out[b, i] = row[k]
+                break
+
+
+@numba.njit(cache=True, parallel=True, error_model="numpy")
+def measure_optima(
+    sig, means, code, particles, higher_is_better, noise, optimum_out, best_out
+):  # pragma: no cover
+    """The global optimum of every curve of a batch of sigma histories.
+
+    For scene ``b`` with measure curves ``c_0`` (the mixture) and ``c_{1+a}`` (component
+    ``a``), badness ``x = c`` (``-c`` when higher is better), ``lo = min_k x[k]`` and
+    ``e = noise (max_k x[k] - lo)``: ``optimum_out[b, i]`` is the first ``k`` with
+    ``x[k] <= lo + e`` and ``best_out[b, i] = c_i[k]`` there.
+
+    Parameters
+    ----------
+    sig : (B, K, N) per-component sigma, row ``k`` after ``k`` transitions
+    means : (B, N) mean content of each component
+    code : :data:`MEASURE_CODES` of the measure
+    particles : Lacey's particles per cell (> 1), or 0 for none
+    optimum_out : (B, N + 1) int64; best_out : (B, N + 1) float64
+    """
+    B, K, N = sig.shape
+    for b in numba.prange(B):
+        vals = np.empty((N + 1, K))
+        _scene_optima(
+            sig, means, b, code, particles, higher_is_better, noise, vals, optimum_out, best_out
+        )

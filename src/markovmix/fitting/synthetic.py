@@ -1,0 +1,94 @@
+"""Synthetic measurements with known truth: a chain scene's profiles plus Gaussian noise,
+for testing fits and measuring the coverage of their intervals."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from numbers import Real
+
+import numpy as np
+
+from markovmix.errors import MarkovmixError
+from markovmix.fitting.data import Measurements, make_measurements
+from markovmix.fitting.model import profiles
+from markovmix.scene.compile import compile_scene
+from markovmix.scene.physical import PhysicalScene
+from markovmix.scene.spec import Scene
+
+
+def noise_sd(sd: object, with_sd: bool) -> float:
+    """``sd`` as the noise's standard deviation, checked: a finite number ``>= 0``; 0 gives
+    exact data, which an ``sd`` column cannot carry (the fit weighs by ``1 / sd``).
+
+    Raises
+    ------
+    MarkovmixError
+        ``sd`` negative, not finite or not a number; ``sd = 0`` with ``with_sd``.
+    """
+    s = float(sd) if isinstance(sd, Real) and not isinstance(sd, bool) else math.nan
+    if not (math.isfinite(s) and s >= 0):
+        raise MarkovmixError(
+            f"sd is {sd!r}; give the noise's standard deviation, a finite number >= 0 "
+            "(0 for exact data)"
+        )
+    if s == 0 and with_sd:
+        raise MarkovmixError(
+            "sd is 0 (exact data) but with_sd is True, and an sd column must be > 0 (the "
+            "fit weighs each point by 1 / sd); pass with_sd=False, or a positive sd"
+        )
+    return s
+
+
+def synthesize(
+    scene: Scene,
+    steps: Sequence[int],
+    *,
+    sd: float,
+    rng: np.random.Generator,
+    repeats: int = 1,
+    with_sd: bool = True,
+) -> Measurements:
+    """Synthetic measurements: the scene's profiles at ``steps`` plus Gaussian noise.
+
+    ``f = S_k[a, j] + e`` with ``e ~ N(0, sd^2)`` independently for every
+    component, cell, step and repeat (no clipping, so the noise model is exact).
+
+    Parameters
+    ----------
+    scene : the "true" scene
+    steps : measured transitions (distinct, >= 0)
+    sd : noise standard deviation (>= 0; 0 gives exact data and needs ``with_sd=False``)
+    rng : the random generator (explicit: no hidden seed)
+    repeats : rows per (step, component, cell)
+    with_sd : write the ``sd`` column (else the fit must estimate the scatter)
+    """
+    if not isinstance(scene, Scene):
+        raise MarkovmixError(
+            f"scene is {type(scene).__name__}, not a chain Scene; "
+            + (
+                "a physical scene: use synthesize_physical(scene, times, ...), or "
+                "synthesize(scene.to_scene(), ...) for the chain it discretises to"
+                if isinstance(scene, PhysicalScene)
+                else "give the Scene whose profiles are the truth (load_scene)"
+            )
+        )
+    noise_sd(sd, with_sd)
+    ks = np.unique(np.asarray(steps, dtype=np.int64))
+    c = compile_scene(scene)
+    P = profiles(c.state, c.nu[None], np.array([c.d]), ks, rule=c.rule)[0]  # (K, N, m)
+    K, N, m = P.shape
+    kk, aa, jj = (
+        g.ravel() for g in np.meshgrid(np.arange(K), np.arange(N), np.arange(m), indexing="ij")
+    )
+    kk, aa, jj = (np.tile(g, repeats) for g in (kk, aa, jj))
+    f = P[kk, aa, jj] + rng.normal(0.0, sd, size=kk.size)
+    return make_measurements(
+        scene,
+        ks[kk],
+        aa,
+        jj + 1,
+        f,
+        sd if with_sd else None,
+        source=f"synthetic ({scene.name or 'scene'}, sd {sd:g})",
+    )

@@ -1,0 +1,234 @@
+"""What a run of the chain produced: :class:`Result`.
+
+A result holds the curves and states the engine observed, with the scene's names, units
+and geometry; everything else (measures, optima, summaries, exports) is derived from
+those on demand.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+import numpy as np
+
+from markovmix.errors import MarkovmixError
+from markovmix.measures.observables import optimum_details
+from markovmix.measures.quality import DEFAULT_TOLERANCE, Quality, quality
+
+
+@dataclass(frozen=True, repr=False)
+class Result:
+    """What a run produced.
+
+    Attributes
+    ----------
+    scene_name, components : the scene's name and its component names
+    steps : number of transitions run
+    sigma : array (steps+1, N); row ``k`` is after ``k`` transitions (row 0: initial)
+    sigma_mixture : array (steps+1,)
+    final_state : array (N, m)
+    states : array (steps+1, N, m) or None (only when asked for)
+    substeps : substeps per transition (1: the scene's own time step)
+    cell_sum_deviation : largest ``|cell sum - 1|`` of the initial state before it was
+        normalised (0.0: it was exact)
+    transition_duration, time_unit : physical time of one transition, if the scene gives it
+    means : array (N,), each component's mean fraction over the cells (constant in time:
+        the chain conserves every component's volume); None: taken from ``final_state``
+    depth : array (m,), the depth of each cell's centre below the top of the bed, when the
+        scene gives its height (a physical scene); else None
+    length_unit : the unit of ``depth``, or None
+    backend : the engine's backend that ran ("numpy" or "numba")
+    notes : what a user should know about how the run was made
+    """
+
+    scene_name: str
+    components: tuple[str, ...]
+    steps: int
+    sigma: np.ndarray
+    sigma_mixture: np.ndarray
+    final_state: np.ndarray
+    states: np.ndarray | None = None
+    substeps: int = 1
+    cell_sum_deviation: float = 0.0
+    transition_duration: float | None = None
+    time_unit: str = "s"
+    notes: tuple[str, ...] = field(default_factory=tuple)
+    backend: str = "numpy"
+    means: np.ndarray | None = None
+    depth: np.ndarray | None = None
+    length_unit: str | None = None
+    settled: bool = False
+
+    def with_settling(self, settled: bool, note: str) -> Result:
+        """This result as the run of ``steps="auto"``: ``settled`` and how it was decided."""
+        return replace(self, settled=settled, notes=self.notes + (note,))
+
+    @property
+    def mean_fractions(self) -> np.ndarray:
+        """Array (N,): each component's mean fraction ``p_a = mean_j S[a, j]``."""
+        if self.means is not None:
+            return np.asarray(self.means, dtype=float)
+        return np.asarray(self.final_state, dtype=float).mean(axis=1)
+
+    def measure(
+        self,
+        name: str = "sigma",
+        *,
+        tolerance: float = DEFAULT_TOLERANCE,
+        spec: Mapping[str, float] | None = None,
+        weights: Mapping[str, float] | None = None,
+        particles: float | None = None,
+    ) -> Quality:
+        """The run seen through a measure of mixing quality, with its optima.
+
+        Parameters
+        ----------
+        name : ``"sigma"`` (the default, the paper's), ``"rsd"``, ``"intensity"``
+            (Danckwerts) or ``"lacey"``; see
+            :func:`markovmix.measures.observables.measure_components`
+        tolerance : relative width of the window around each optimum (default 5 %)
+        spec : thresholds by component name on this measure; the result then has the
+            windows in which all specified components meet them and the minimax compromise
+        weights : without ``spec``, weights by component name for a weighted compromise
+            (components not named weigh 0)
+        particles : Lacey's number of particles per cell (> 1); None: random variance 0
+
+        Raises
+        ------
+        MarkovmixError
+            An unknown measure or component, or a value out of range.
+        """
+        return quality(
+            self.sigma,
+            self.mean_fractions,
+            self.components,
+            name,
+            tolerance=tolerance,
+            spec=spec,
+            weights=weights,
+            particles=particles,
+            transition_duration=self.transition_duration,
+            time_unit=self.time_unit,
+            settled=self.settled,
+        )
+
+    @property
+    def optimum_mixture(self) -> int:
+        """Transitions after which the whole mixture is most homogeneous (min sigma; the
+        first one on ties, see :func:`markovmix.measures.observables.optimum_details`)."""
+        return int(optimum_details(self.sigma_mixture)["global"])
+
+    @property
+    def optimum_components(self) -> dict[str, int]:
+        """Per component: transitions after which its own sigma is smallest."""
+        return {
+            n: int(optimum_details(self.sigma[:, a])["global"])
+            for a, n in enumerate(self.components)
+        }
+
+    @property
+    def optimum(self) -> dict[str, Any]:
+        return {"mixture": self.optimum_mixture, "components": self.optimum_components}
+
+    @property
+    def time(self) -> np.ndarray | None:
+        """Physical time of rows 0..steps, or None when the scene has no transition duration."""
+        if self.transition_duration is None:
+            return None
+        return np.arange(self.steps + 1) * self.transition_duration
+
+    def step_at(self, t: float) -> int:
+        """The transition nearest to time ``t`` (in ``time_unit``; a transition number when
+        the scene has no transition duration).
+
+        Raises
+        ------
+        MarkovmixError
+            ``t`` is not a finite number in ``[0, steps]`` transitions.
+        """
+        dt = 1.0 if self.transition_duration is None else self.transition_duration
+        k = round(t / dt) if math.isfinite(t) else -1
+        if not 0 <= k <= self.steps:
+            unit = "transitions" if self.transition_duration is None else self.time_unit
+            raise MarkovmixError(
+                f"time {t!r} is outside the run (0 to {self.steps * dt:g} "
+                f"{unit}); give a time inside it or run longer"
+            )
+        return int(k)
+
+    def to_dict(self, quality: Quality | None = None) -> dict[str, Any]:
+        """JSON-ready dict with the keys of ``markovmix run --output``; ``quality``
+        (default: ``self.measure()``, sigma) adds ``measure``, ``measure_values``,
+        ``measure_mixture``, ``optimum_details`` and, with a spec or weights, the windows
+        and the compromise; ``optimum`` is on that measure."""
+        q = self.measure() if quality is None else quality
+        out: dict[str, Any] = {
+            "scene": self.scene_name,
+            "steps": self.steps,
+            "components": list(self.components),
+            "sigma": self.sigma.tolist(),
+            "sigma_mixture": self.sigma_mixture.tolist(),
+            "final_state": self.final_state.tolist(),
+            "backend": self.backend,
+        }
+        out.update(q.to_dict())
+        if self.states is not None:
+            out["states"] = self.states.tolist()
+        if self.substeps != 1:
+            out["substeps"] = self.substeps
+        if self.cell_sum_deviation:
+            out["cell_sum_deviation"] = self.cell_sum_deviation
+        if self.transition_duration is not None:
+            out["transition_duration"] = self.transition_duration
+            out["time_unit"] = self.time_unit
+        if self.depth is not None:
+            out["depth"] = self.depth.tolist()
+            out["length_unit"] = self.length_unit
+        if self.notes or q.notes:
+            out["notes"] = list(self.notes + q.notes)
+        return out
+
+    def to_dataframe(self, what: Literal["sigma", "states"] = "sigma") -> Any:
+        """pandas DataFrame of the sigma curves or (``what="states"``) the tidy state
+        table; pandas is imported only here (see :func:`markovmix.results.export.to_dataframe`)."""
+        from markovmix.results.export import to_dataframe
+
+        return to_dataframe(self, what)
+
+    def to_xarray(self) -> Any:
+        """xarray Dataset of the result; xarray is imported only here
+        (see :func:`markovmix.results.export.to_xarray`)."""
+        from markovmix.results.export import to_xarray
+
+        return to_xarray(self)
+
+    def _header(self) -> str:
+        return (
+            f"scene {self.scene_name}: {len(self.components)} components, "
+            f"{self.final_state.shape[1]} cells, {self.steps} transitions"
+        )
+
+    def summary(self, quality: Quality | None = None) -> str:
+        """A few lines for a human: on ``quality``'s measure (default: sigma), the optimum
+        of the whole mixture and of each component, the first local optimum where it
+        differs, the window within the tolerance, a spec and its compromise, and notes."""
+        q = self.measure() if quality is None else quality
+        lines = [self._header(), *q.lines()]
+        lines.extend(f"  note: {n}" for n in self.notes)
+        return "\n".join(lines)
+
+    def __repr__(self) -> str:
+        return (
+            f"<Result {self.scene_name!r}: {len(self.components)} components, "
+            f"{self.final_state.shape[1]} cells, {self.steps} transitions, "
+            f"optimum {self.optimum_mixture}>"
+        )
+
+    def _repr_html_(self) -> str:
+        import html
+
+        notes = "".join(f"<br>note: {html.escape(n)}" for n in self.notes)
+        return f"<p><b>{html.escape(self._header())}</b>{notes}</p>" + self.measure()._repr_html_()

@@ -1,0 +1,105 @@
+"""Loading scenes: from a built-in name, a JSON file or a dict, chain or physical.
+
+The one place that knows both kinds of scene file: a file with a ``height`` is a
+:class:`~markovmix.scene.physical.PhysicalScene` and is discretised at its own cells and ``dt``;
+any other is a chain :class:`~markovmix.scene.spec.Scene`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from markovmix.errors import MarkovmixError, SceneLoadError, shorten
+from markovmix.io.files import builtin_scenes, parse_json, read_source
+from markovmix.scene.physical import PhysicalScene
+from markovmix.scene.spec import Scene
+
+
+def _object(source: str | Path | dict[str, Any]) -> dict[str, Any]:
+    """The JSON object of a scene: a dict as it is, else a built-in name or a file, read."""
+    if isinstance(source, dict):
+        return source
+    text, label = read_source(source)
+    data = parse_json(text, label)
+    if not isinstance(data, dict):
+        raise SceneLoadError(
+            f"{label}: a scene is a JSON object {{...}}, got {type(data).__name__}"
+        )
+    return data
+
+
+def load_scene(source: str | Path | dict[str, Any]) -> Scene:
+    """Load and validate a scene from a built-in name, a JSON file or a dict.
+
+    A physical scene (an object with a ``height``, see :mod:`markovmix.scene.physical`) is
+    validated as a :class:`~markovmix.scene.physical.PhysicalScene` and discretised at its
+    own ``cells`` and ``dt``; :func:`load_physical` keeps it physical.
+
+    Raises
+    ------
+    SceneLoadError
+        The file is missing, unreadable or not JSON.
+    pydantic.ValidationError
+        The content is not a valid scene; every problem is listed.
+    """
+    scene = load_any(source)
+    return scene.to_scene() if isinstance(scene, PhysicalScene) else scene
+
+
+def load_physical(source: str | Path | dict[str, Any]) -> PhysicalScene:
+    """Load and validate a :class:`~markovmix.scene.physical.PhysicalScene` (heights, layers,
+    transport coefficients in physical units) from a JSON file, a built-in name or a dict.
+
+    Raises
+    ------
+    SceneLoadError
+        The file is missing, unreadable or not JSON.
+    pydantic.ValidationError
+        The content is not a valid physical scene; every problem is listed.
+    """
+    return PhysicalScene.model_validate(_object(source))
+
+
+def load_any(source: str | Path | dict[str, Any]) -> Scene | PhysicalScene:
+    """A scene as its file declares it: a :class:`PhysicalScene` where the object has a
+    ``height`` (so that its physical fields can be varied or fitted), else a chain
+    :class:`Scene`. Raises as :func:`load_scene`."""
+    data = _object(source)
+    if "height" in data:
+        return PhysicalScene.model_validate(data)
+    return Scene.model_validate(data)
+
+
+def as_scene(obj: Any) -> Scene:
+    """``obj`` as a :class:`Scene`: a scene as it is, a physical scene discretised at its
+    own cells and ``dt``, or a built-in name, a path or a dict loaded by :func:`load_scene`.
+
+    Raises
+    ------
+    MarkovmixError
+        ``obj`` is none of these (the message says what was given).
+    SceneLoadError, pydantic.ValidationError
+        As :func:`load_scene`.
+    """
+    if isinstance(obj, Scene):
+        return obj
+    if isinstance(obj, (str, Path, dict)):
+        return load_scene(obj)
+    if isinstance(obj, PhysicalScene):
+        return obj.to_scene()
+    raise MarkovmixError(
+        f"scene is {type(obj).__name__} {shorten(repr(obj), 60)}; give a Scene, a built-in "
+        f"scene name ({', '.join(builtin_scenes())}), a path to a scene JSON file or a dict"
+    )
+
+
+def as_scenes(objs: Any) -> list[Scene]:
+    """A list of scenes from a sequence of what :func:`as_scene` takes (one scene alone is
+    refused: iterating a name would give its letters)."""
+    if isinstance(objs, (str, Path, dict, Scene)) or not hasattr(objs, "__iter__"):
+        raise MarkovmixError(
+            f"scenes is {type(objs).__name__}, not a list of scenes; give a list such as "
+            "[scene1, scene2] (simulate runs a single scene)"
+        )
+    return [as_scene(x) for x in objs]

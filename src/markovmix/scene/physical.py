@@ -1,0 +1,541 @@
+"""Physical scenes: a bed of height ``H`` in ``m`` cells, with physical transport coefficients.
+
+A :class:`PhysicalScene` states the physics (dispersion coefficient ``D``, segregation
+velocities ``V[a][b]``, bed height ``H``, initial layers with thicknesses, a duration)
+and the discretisation separately (number of cells ``m``, transition duration ``dt`` or
+the rule ``dt = "auto"``). :meth:`PhysicalScene.to_scene` turns it into the chain's
+:class:`~markovmix.scene.spec.Scene` with the paper's conversion
+
+    dx = H / m,     d = D dt / dx^2,     nu[a, b] = V[a, b] dt / dx,
+
+and ``transition_duration = dt``, so results carry physical time. Refining the grid at
+fixed physics is one argument: ``scene.to_scene(m=28)``.
+
+``dt = "auto"``: with ``d`` and ``nu`` both proportional to ``dt``, the sufficient
+validity bound :func:`~markovmix.engine.kernel.validity_bound` is linear in ``dt``,
+
+    validity_bound(nu, d) = dt * validity_bound(V / dx, D / dx^2)
+                          = dt * max(2 D / dx^2 + (V terms) / dx)  <= 1,
+
+so the largest valid time step is ``dt_max = 1 / validity_bound(V/dx, D/dx^2)``.
+The rule uses ``dt = duration / n`` with the smallest whole ``n`` such that
+``dt <= safety * dt_max``: the largest step within the safety margin that ends exactly
+at ``duration``.
+
+Initial state: either ``initial_layers``, a list of ``(component, thickness)`` from the
+top, independent of ``m`` (a cell cut by a layer boundary holds the volume-weighted
+mix), or an explicit ``initial_state`` (N x cells). Either way the state at another
+resolution is the cell average of the piecewise-constant profile, so each
+component's volume is kept exactly.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from markovmix.engine.kernel import validity_bound
+from markovmix.errors import MarkovmixError, cap_problems, shorten
+from markovmix.scene.spec import (
+    CELL_SUM_TOL,
+    MAX_STEPS,
+    Component,
+    Scene,
+    SceneBase,
+    html_table,
+    segregation_matrix_problems,
+)
+
+#: Layer thicknesses must add up to the bed height within this relative tolerance.
+HEIGHT_TOL = 1e-9
+#: An explicit ``dt`` must divide ``duration`` into whole transitions within this relative
+#: tolerance.
+STEP_TOL = 1e-9
+
+
+class PhysicalSceneError(MarkovmixError):
+    """A physical scene cannot be discretised as asked (e.g. ``dt`` too large for ``m``)."""
+
+
+class Layer(BaseModel):
+    """A layer of the initial bed: one component, a thickness (length unit of the scene).
+
+    In JSON a layer is ``{"component": "fine", "thickness": 1.0}`` or the pair
+    ``["fine", 1.0]``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    component: str = Field(min_length=1, description="Name of the component.", examples=["fine"])
+    thickness: float = Field(
+        gt=0.0, allow_inf_nan=False, description="Layer thickness.", examples=[1.0]
+    )
+
+
+class PhysicalScene(SceneBase):
+    """A mixing scene in physical units; :meth:`to_scene` discretises it.
+
+    Components are in segregation order (index 0 sinks most).
+    ``segregation_velocities[a][b]`` (``a < b`` only) is the velocity ``V`` at which
+    ``a`` sinks into pure ``b``; ``dispersion_coefficient`` is ``D``.
+    """
+
+    height: float = Field(gt=0.0, allow_inf_nan=False, description="Bed height H.", examples=[7.0])
+    cells: int = Field(
+        ge=1, le=10_000_000, description="Number of cells m (dx = H/m).", examples=[7]
+    )
+    dispersion_coefficient: float = Field(
+        ge=0.0,
+        allow_inf_nan=False,
+        description="Dispersion coefficient D (length^2/time); d = D dt / dx^2.",
+        examples=[2.0],
+    )
+    segregation_velocities: list[list[float]] = Field(
+        description="N x N; [a][b] is the velocity V at which a sinks into pure b "
+        "(length/time); nu = V dt / dx. Only a < b may be non-zero.",
+        examples=[[[0, 2.1, 2.95], [0, 0, 1.1], [0, 0, 0]]],
+    )
+    dt: float | Literal["auto"] = Field(
+        default="auto",
+        description="Transition duration, or 'auto': the largest dt within safety * dt_max "
+        "that divides the duration (dt_max keeps every probability valid).",
+        examples=[0.1, "auto"],
+    )
+    safety: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=1.0,
+        allow_inf_nan=False,
+        description="With dt 'auto': the fraction of dt_max to use (default 0.9).",
+    )
+    initial_layers: list[Layer] | None = Field(
+        default=None,
+        description="Initial bed from the top as (component, thickness); thicknesses sum to H.",
+        examples=[[["fine", 1.0], ["middle", 2.0], ["coarse", 4.0]]],
+    )
+    initial_state: list[list[float]] | None = Field(
+        default=None,
+        description="Alternative to initial_layers: N x cells volume fractions "
+        "(cells from the top).",
+    )
+    duration: float = Field(
+        gt=0.0, allow_inf_nan=False, description="Horizon (time unit).", examples=[10.0]
+    )
+    time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
+    length_unit: str = Field(default="m", min_length=1, max_length=20, examples=["cm"])
+
+    @field_validator("initial_layers", mode="before")
+    @classmethod
+    def _pairs(cls, v: Any) -> Any:
+        if isinstance(v, list):
+            return [
+                {"component": x[0], "thickness": x[1]}
+                if isinstance(x, (list, tuple)) and len(x) == 2
+                else x
+                for x in v
+            ]
+        return v
+
+    @field_validator("segregation_velocities")
+    @classmethod
+    def _velocities(cls, V: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+        problems = segregation_matrix_problems(
+            V, info.data.get("components"), "velocity", upper=None
+        )
+        if problems:
+            raise ValueError("; ".join(problems))
+        return V
+
+    @field_validator("initial_layers")
+    @classmethod
+    def _layers(cls, layers: list[Layer] | None, info: ValidationInfo) -> list[Layer] | None:
+        if layers is None:
+            return layers
+        problems = []
+        comps = info.data.get("components")
+        if comps is not None:
+            names = {c.name for c in comps}
+            for i, layer in enumerate(layers):
+                if layer.component not in names:
+                    problems.append(
+                        f"[{i}].component is {layer.component!r}, not one of the "
+                        f"components {shorten(str([c.name for c in comps]), 300)}"
+                    )
+        height = info.data.get("height")
+        total = math.fsum(layer.thickness for layer in layers)
+        if height is not None and abs(total - height) > HEIGHT_TOL * height:
+            problems.append(
+                f"thicknesses sum to {total!r} but height is {height!r}; make them "
+                "add up to the bed height"
+            )
+        if problems:
+            raise ValueError("; ".join(cap_problems(problems)))
+        return layers
+
+    @field_validator("initial_state")
+    @classmethod
+    def _state(cls, S: list[list[float]] | None, info: ValidationInfo) -> list[list[float]] | None:
+        if S is None:
+            return S
+        comps, m = info.data.get("components"), info.data.get("cells")
+        n = len(S) if comps is None else len(comps)
+        if (
+            len(S) != n
+            or (m is not None and any(len(row) != m for row in S))
+            or len({len(row) for row in S}) > 1
+        ):
+            raise ValueError(
+                f"must be {n} x {m if m is not None else 'cells'} (components x cells)"
+            )
+        arr = np.array(S, dtype=float)
+        if arr.size == 0 or not np.all(np.isfinite(arr)) or arr.min() < 0 or arr.max() > 1:
+            raise ValueError("every fraction must be finite and in [0, 1]")
+        bad = np.flatnonzero(np.abs(arr.sum(axis=0) - 1.0) > CELL_SUM_TOL)
+        if bad.size:
+            raise ValueError(
+                f"cells {(bad[:10] + 1).tolist()} (1 = top) do not sum to 1 within {CELL_SUM_TOL:g}"
+            )
+        return S
+
+    @model_validator(mode="after")
+    def _physics(self) -> PhysicalScene:
+        problems: list[str] = []
+        if (self.initial_layers is None) == (self.initial_state is None):
+            problems.append("give exactly one of initial_layers and initial_state")
+        if self.dt != "auto" and self.safety is not None:
+            problems.append("safety is only used with dt 'auto'; remove it or set dt to 'auto'")
+        elif self.dt != "auto" and not (math.isfinite(self.dt) and self.dt > 0):
+            problems.append(f"dt is {self.dt!r}; give a positive time step or 'auto'")
+        else:  # the conversion itself, so that an overflow is reported here, by field
+            try:
+                self._discretise(self.cells, None)
+            except PhysicalSceneError as exc:
+                problems.append(str(exc))
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
+
+    # -- discretisation ----------------------------------------------------
+
+    def dx(self, m: int | None = None) -> float:
+        """Cell height ``H / m`` (default ``m``: the scene's ``cells``).
+
+        Raises
+        ------
+        PhysicalSceneError
+            ``m`` is not a whole number >= 1, or ``H / m`` underflows to 0.
+        """
+        m = self.cells if m is None else _check_cells(m)
+        dx = self.height / m
+        if not dx > 0:
+            raise PhysicalSceneError(
+                f"height = {self.height!r} over {m} cells gives a cell height dx that underflows "
+                "to 0; give the height in a smaller length unit (a larger number)"
+            )
+        return dx
+
+    def rates(self, m: int | None = None) -> tuple[np.ndarray, float]:
+        """Transition rates per unit time at ``m`` cells: ``(V / dx, D / dx^2)``.
+
+        Returns
+        -------
+        nu_rate : array (N, N), ``V[a, b] / dx`` (1/time)
+        d_rate : float, ``D / dx^2`` (1/time)
+
+        Raises
+        ------
+        PhysicalSceneError
+            A rate overflows to infinity or a non-zero one underflows to 0 (the message
+            names the field).
+        """
+        dx = self.dx(m)
+        cells = self.cells if m is None else m
+        V = np.array(self.segregation_velocities, dtype=float)
+        D = float(self.dispersion_coefficient)
+        with np.errstate(over="ignore", under="ignore"):
+            nu_rate = V / dx
+            d_rate = float(np.float64(D) / dx / dx)  # dx**2 alone may underflow to 0
+        where = f"at height {self.height!r} over {cells} cells (dx = {dx:.3g})"
+        fix = (
+            "give height, velocities and D in units that keep the numbers moderate "
+            "(e.g. cm instead of km)"
+        )
+        for bad, what in (
+            (~np.isfinite(nu_rate), "overflows to infinity"),
+            ((V > 0) & (nu_rate == 0), "underflows to 0"),
+        ):
+            if bad.any():
+                a, b = (int(i) for i in np.argwhere(bad)[0])
+                raise PhysicalSceneError(
+                    f"segregation_velocities[{a}][{b}] = {V[a, b]!r}: the rate V/dx {what} "
+                    f"{where}; {fix}"
+                )
+        if not math.isfinite(d_rate) or (D > 0 and d_rate == 0):
+            what = "underflows to 0" if math.isfinite(d_rate) else "overflows to infinity"
+            raise PhysicalSceneError(
+                f"dispersion_coefficient = {D!r}: the rate D/dx^2 {what} {where}; {fix}"
+            )
+        return nu_rate, d_rate
+
+    def _rate_bound(self, m: int) -> float:
+        nu_rate, d_rate = self.rates(m)
+        with np.errstate(over="ignore"):
+            b = float(validity_bound(nu_rate, d_rate))
+        if not math.isfinite(b):
+            raise PhysicalSceneError(
+                f"segregation_velocities and dispersion_coefficient at {m} cells give a total "
+                "rate that overflows to infinity, so no valid time step exists; give them in "
+                "units that keep the numbers moderate"
+            )
+        return b
+
+    def dt_max(self, m: int | None = None) -> float:
+        """Largest transition duration with ``validity_bound(nu, d) <= 1`` at ``m`` cells
+        (``inf`` when nothing moves).
+
+        Raises
+        ------
+        PhysicalSceneError
+            ``m`` is not a whole number >= 1, or the rates overflow or underflow.
+        """
+        b = self._rate_bound(self.cells if m is None else _check_cells(m))
+        return math.inf if b == 0 else 1.0 / b
+
+    def _steps_for(self, ratio: float, what: str) -> None:
+        if not ratio <= MAX_STEPS:  # also catches inf and nan
+            raise PhysicalSceneError(
+                f"{what} gives duration / dt = {ratio:.3g} transitions, more than the "
+                f"{MAX_STEPS} a run may have; give a shorter duration or a larger dt (fewer "
+                "cells, or smaller D and V, allow a larger dt)"
+            )
+
+    def _discretise(self, m: int, dt: float | None) -> tuple[float, int]:
+        """(dt, steps) at ``m`` cells; ``dt`` None: the scene's own dt or rule.
+
+        One case per way of giving ``dt`` (auto, explicit, none), each with its own message;
+        kept together so that the rule reads in one place.
+        """
+        if dt is None and self.dt == "auto":
+            safety = 0.9 if self.safety is None else self.safety
+            limit = safety * self.dt_max(m)
+            if math.isinf(limit):
+                raise PhysicalSceneError(
+                    "dt is 'auto' but nothing moves (D = 0 and every V = 0), so no largest "
+                    "time step exists; give dt explicitly"
+                )
+            ratio = self.duration / limit
+            if not ratio <= MAX_STEPS:
+                nu_rate, d_rate = self.rates(m)
+                a, b = (int(i) for i in np.unravel_index(np.argmax(nu_rate), nu_rate.shape))
+                by = (
+                    "dispersion_coefficient"
+                    if 2 * d_rate >= nu_rate[a, b]
+                    else f"segregation_velocities[{a}][{b}]"
+                )
+                self._steps_for(
+                    ratio,
+                    f"duration = {self.duration!r} with dt 'auto' (dt_max = "
+                    f"{limit / safety:.3g} at {m} cells, set by {by})",
+                )
+            steps = max(1, math.ceil(ratio * (1 - 1e-12)))
+            return self.duration / steps, steps
+        dt = float(self.dt if dt is None else dt)
+        if not (math.isfinite(dt) and dt > 0):
+            raise PhysicalSceneError(f"dt is {dt!r}; give a positive time step")
+        ratio = self.duration / dt
+        self._steps_for(ratio, f"duration = {self.duration!r} with dt = {dt!r}")
+        steps = round(ratio)
+        if steps < 1 or abs(steps * dt - self.duration) > STEP_TOL * self.duration:
+            raise PhysicalSceneError(
+                f"dt = {dt!r} does not divide duration = {self.duration!r} into whole transitions; "
+                f"use e.g. duration = {max(steps, 1) * dt!r} or dt 'auto'"
+            )
+        nu_rate, d_rate = self.rates(m)
+        with np.errstate(under="ignore"):
+            nu = nu_rate * dt
+            d = d_rate * dt
+        if d_rate > 0 and d == 0:
+            raise PhysicalSceneError(
+                f"dispersion_coefficient: d = D dt/dx^2 underflows to 0 at dt = {dt!r} and {m} "
+                "cells; give a larger D or dt, or D = 0 for no dispersion"
+            )
+        lost = (nu_rate > 0) & (nu == 0)
+        if lost.any():
+            a, b = (int(i) for i in np.argwhere(lost)[0])
+            raise PhysicalSceneError(
+                f"segregation_velocities[{a}][{b}]: nu = V dt/dx underflows to 0 at dt = {dt!r} "
+                f"and {m} cells; give a larger velocity or dt, or 0 for no segregation"
+            )
+        nu_max = float(nu.max())
+        if d > 0.5 or nu_max > 1.0:
+            a, b = (int(i) for i in np.unravel_index(np.argmax(nu), nu.shape))
+            raise PhysicalSceneError(
+                f"dt = {dt!r} at {m} cells gives d = {d:.4g} and largest rate {nu_max:.4g} "
+                f"(from dispersion_coefficient and segregation_velocities[{a}][{b}]), not "
+                f"probabilities (d <= 0.5, rate <= 1); use dt <= {self.dt_max(m):.6g} (keeps every "
+                "probability valid) or dt 'auto'"
+            )
+        return dt, steps
+
+    def transition_duration(self, m: int | None = None) -> float:
+        """The ``dt`` that :meth:`to_scene` uses at ``m`` cells."""
+        return self._discretise(self.cells if m is None else m, None)[0]
+
+    def profile(self, m: int | None = None) -> np.ndarray:
+        """Initial state ``(N, m)``: cell averages of the initial piecewise-constant profile.
+
+        With layers, cell ``j`` covers depths ``[j dx, (j+1) dx]`` from the top and
+        ``S[a, j]`` is the fraction of that interval covered by layers of ``a``. An
+        explicit ``initial_state`` is the profile on its own ``cells`` and is averaged the
+        same way (exactly the given state at ``m = cells``).
+        """
+        m = self.cells if m is None else _check_cells(m)
+        n = self.n_components
+        names = self.component_names
+        if self.initial_layers is not None:
+            tops = np.concatenate([[0.0], np.cumsum([x.thickness for x in self.initial_layers])])
+            tops *= self.height / tops[-1]  # exact height despite rounding of the sum
+            index_of = {name: a for a, name in enumerate(names)}
+            owner = [index_of[x.component] for x in self.initial_layers]
+        else:
+            arr = np.array(self.initial_state, dtype=float)
+            arr /= arr.sum(axis=0)
+            if m == self.cells:
+                return arr
+            tops = np.linspace(0.0, self.height, self.cells + 1)
+            owner = None
+        # cumulative volume of each component from the top at the breakpoints `tops`
+        widths = np.diff(tops)
+        if owner is not None:
+            seg = np.zeros((n, len(widths)))
+            seg[owner, np.arange(len(widths))] = 1.0
+        else:
+            seg = arr
+        cum = np.concatenate([np.zeros((n, 1)), np.cumsum(seg * widths, axis=1)], axis=1)
+        edges = np.linspace(0.0, self.height, m + 1)
+        at = np.stack([np.interp(edges, tops, cum[a]) for a in range(n)])
+        S = np.diff(at, axis=1) / (self.height / m)
+        S = np.clip(S, 0.0, None)
+        return S / S.sum(axis=0)
+
+    def to_scene(self, m: int | None = None, *, dt: float | None = None) -> Scene:
+        """The chain's :class:`~markovmix.scene.spec.Scene` at ``m`` cells (default: ``cells``).
+
+        ``d = D dt/dx^2``, ``nu = V dt/dx``, ``steps = duration/dt``,
+        ``transition_duration = dt``. ``dt`` overrides the scene's ``dt`` (or rule).
+
+        Raises
+        ------
+        PhysicalSceneError
+            ``dt`` does not divide the duration, or gives ``d > 0.5`` or a rate above 1
+            at this resolution (the message gives the largest valid ``dt``).
+        """
+        m = self.cells if m is None else _check_cells(m)
+        dt_, steps = self._discretise(m, dt)
+        nu_rate, d_rate = self.rates(m)
+        nu = nu_rate * dt_
+        d = min(0.5, d_rate * dt_)
+        desc = (
+            f"{self.name or 'physical scene'} at {m} cells: H = {self.height:g} "
+            f"{self.length_unit}, dx = {self.dx(m):g} {self.length_unit}, "
+            f"D = {self.dispersion_coefficient:g} {self.length_unit}^2/{self.time_unit}, "
+            f"dt = {dt_:g} {self.time_unit}"
+        )
+        if self.description:
+            desc = self.description + " -- " + desc
+        return Scene(
+            name=self.name,
+            description=desc,
+            references=self.references,
+            components=list(self.components),
+            segregation_rates=nu.tolist(),
+            dispersion=float(d),
+            initial_state=self.profile(m).tolist(),
+            steps=steps,
+            transition_duration=dt_,
+            time_unit=self.time_unit,
+            bed_height=self.height,
+            length_unit=self.length_unit,
+            rule=self.rule,
+        )
+
+    def to_json(self, indent: int | None = 2) -> str:
+        """The scene as JSON (unset optional fields omitted); loads back to an equal scene."""
+        return self.model_dump_json(indent=indent, exclude_none=True)
+
+    def _summary(self) -> str:
+        return (
+            f"height={self.height:g} {self.length_unit}, cells={self.cells}, "
+            f"duration={self.duration:g} {self.time_unit}"
+        )
+
+    def _repr_html_(self) -> str:
+        u, t = self.length_unit, self.time_unit
+        rows = [
+            ("components", ", ".join(self.component_names)),
+            ("bed height", f"{self.height:g} {u}"),
+            ("cells", str(self.cells)),
+            ("dispersion coefficient D", f"{self.dispersion_coefficient:g} {u}^2/{t}"),
+            ("dt", self.dt if isinstance(self.dt, str) else f"{self.dt:g} {t}"),
+            ("duration", f"{self.duration:g} {t}"),
+        ]
+        return html_table(f"PhysicalScene {self.name or ''}".strip(), rows)
+
+
+def _check_cells(m: Any) -> int:
+    if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1:
+        raise PhysicalSceneError(f"m is {m!r}; give a whole number of cells >= 1")
+    return int(m)
+
+
+def paper_experiment(
+    m: int = 7, *, dt: float | Literal["auto"] | None = None, duration: float = 10.0
+) -> PhysicalScene:
+    """The glass-bead experiment of Mizonov et al. (2017) in physical units.
+
+    ``V12 = 2.1``, ``V13 = 2.95``, ``V23 = 1.1`` cm/min, ``H = 7`` cm, layered start
+    fine 1 cm on top of middle 2 cm on top of coarse 4 cm, ``D = 2`` cm^2/min (so that
+    ``d = 0.2`` at ``dx = 1`` cm and ``dt = 0.1`` min). ``dt`` defaults to
+    ``dt_0 = 0.1 (7/m)^2`` min, which keeps ``d = 0.2`` at every ``m`` (``nu`` then falls
+    as ``dx``), where it divides ``duration`` into whole transitions (``m`` a multiple of
+    7 for the 10 minutes); otherwise to the largest ``dt <= dt_0`` that does,
+    ``duration / ceil(duration / dt_0)``, with ``d`` just below 0.2.
+    """
+    m = _check_cells(m)
+    if dt is None:
+        dt = 0.1 * (7 / m) ** 2
+        n = duration / dt
+        if abs(n - round(n)) > STEP_TOL * n:
+            dt = duration / math.ceil(n)
+    return PhysicalScene(
+        name="paper-experiment-physical",
+        description="Glass beads of 2, 4 and 6 mm in a vibrated bed (Mizonov et al. 2017); "
+        "D = 2 cm^2/min gives d = 0.2 at dx = 1 cm, dt = 0.1 min",
+        references=[
+            "V. Mizonov, I. Balagurov, H. Berthiaux, C. Gatumel, Particuology 31 (2017) 80-86"
+        ],
+        components=[Component(name="fine"), Component(name="middle"), Component(name="coarse")],
+        height=7.0,
+        cells=m,
+        dispersion_coefficient=2.0,
+        segregation_velocities=[[0.0, 2.1, 2.95], [0.0, 0.0, 1.1], [0.0, 0.0, 0.0]],
+        dt=dt,
+        initial_layers=[
+            Layer(component="fine", thickness=1.0),
+            Layer(component="middle", thickness=2.0),
+            Layer(component="coarse", thickness=4.0),
+        ],
+        duration=duration,
+        time_unit="min",
+        length_unit="cm",
+    )

@@ -1,0 +1,361 @@
+"""Scene specifications: what a user writes, validated and nothing more.
+
+A *scene* declares the components of a mixture (in segregation order), the
+segregation-rate matrix ``nu[a][b]``, the dispersion probability ``d``, the
+initial state and the default horizon. Specs only validate; :mod:`markovmix.scene.compile`
+turns them into plain arrays for the kernel.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationInfo,
+    field_validator,
+    model_validator,
+)
+
+from markovmix.errors import Problems, cap_problems
+
+if TYPE_CHECKING:  # typing.Self is Python 3.11+
+    from typing_extensions import Self
+
+#: Each cell of the initial state must sum to 1 within this tolerance.
+CELL_SUM_TOL = 1e-9
+#: Largest number of transitions a scene may give as its default horizon.
+MAX_STEPS = 100_000_000
+
+
+def check_unique_names(components: list[Any]) -> None:
+    """Raise ValueError naming the duplicates if two components share a name.
+
+    Counting by hashing keeps this linear in the number of components (a scene may
+    have tens of thousands).
+    """
+    counts = Counter(c.name for c in components)
+    dup = sorted(n for n, k in counts.items() if k > 1)
+    if dup:
+        shown = ", ".join(cap_problems([repr(n) for n in dup]))
+        raise ValueError(f"duplicate component names [{shown}]; give each component its own name")
+
+
+def plain_values(data: Any) -> Any:
+    """``data`` with numpy arrays and scalars (top-level values and list entries of a
+    dict) turned into Python lists and numbers, which the strict fields accept."""
+    if not isinstance(data, dict):
+        return data
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, (np.ndarray, np.generic)):
+            return v.tolist()
+        if isinstance(v, (list, tuple)) and any(isinstance(x, (np.ndarray, np.generic)) for x in v):
+            return [x.tolist() if isinstance(x, (np.ndarray, np.generic)) else x for x in v]
+        return v
+
+    return {k: plain(v) for k, v in data.items()}
+
+
+def segregation_matrix_problems(
+    M: list[list[float]], components: list[Any] | None, what: str, upper: float | None
+) -> list[str]:
+    """Problems of an N x N segregation matrix (rates or velocities), one string each.
+
+    Entries must be finite, ``>= 0`` (and ``<= upper`` when given) and zero on and below
+    the diagonal: a non-zero entry ``[a][b]`` with ``a >= b`` means the components are
+    listed in the wrong order.
+    """
+    problems = Problems()  # the first few texts, all counted: a 1000 x 1000 bad matrix
+    n = len(M)
+    if components is not None and n != len(components):
+        k = len(components)
+        problems.add(f"has {n} rows but there are {k} components; the matrix must be {k} x {k}")
+    names = [c.name for c in components] if components else None
+    allowed = ">= 0" if upper is None else f"in [0, {upper:g}]"
+    for a, row in enumerate(M):
+        if len(row) != n:
+            problems.add(f"row {a} has {len(row)} entries; the matrix must be {n} x {n}")
+        for b, x in enumerate(row):
+            if not math.isfinite(x) or x < 0 or (upper is not None and x > upper):
+                problems.add(f"[{a}][{b}] is {x!r}; give a finite {what} {allowed}")
+            elif x != 0 and a >= b:
+                who = f" ({names[a]} into {names[b]})" if names and max(a, b) < len(names) else ""
+                problems.add(
+                    f"[{a}][{b}]{who} is {x!r} but only entries above the diagonal (a < b) "
+                    "may be non-zero, so the component order is wrong: list the components "
+                    "from the one that sinks most to the one that rises most, "
+                    "or set this entry to 0"
+                )
+    return problems.capped() if problems else []
+
+
+class Component(BaseModel):
+    """One component of the mixture."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    name: str = Field(
+        min_length=1,
+        max_length=200,
+        description="Unique name used in outputs and data files.",
+        examples=["fine"],
+    )
+    description: str | None = Field(default=None, description="Free text.")
+
+    @field_validator("name")
+    @classmethod
+    def _name_is_printable(cls, v: str) -> str:
+        if v != v.strip() or not v.isprintable() or "," in v:
+            raise ValueError(
+                f"component name {v!r} has leading/trailing space, a comma or an "
+                "unprintable character; use a plain name such as 'fine'"
+            )
+        return v
+
+
+#: Largest transition duration whose times stay finite up to :data:`MAX_STEPS` transitions.
+_MAX_DURATION = float(np.finfo(float).max) / MAX_STEPS
+
+
+class SceneBase(BaseModel):
+    """What every scene has, chain (:class:`Scene`) or physical
+    (:class:`~markovmix.scene.physical.PhysicalScene`): a name and notes, the components in
+    segregation order (index 0 sinks most) and the exchange rule; validated strictly
+    (no unknown fields, no coercion), frozen, and changed only through :meth:`replace`."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    name: str | None = Field(default=None, max_length=200, examples=["paper-ternary"])
+    description: str | None = None
+    references: list[str] | None = None
+    components: list[Component] = Field(
+        min_length=1,
+        description="Components from the one that sinks most to the one that rises most.",
+    )
+    rule: Literal["proportional", "pairwise"] = Field(
+        default="proportional",
+        description="Exchange rule of the chain and of its continuum limit: 'proportional' "
+        "(the paper's two-stage fill, default) or 'pairwise' (each volume of a sinking into "
+        "b lifts the same volume of b; docs/model.md).",
+        examples=["proportional"],
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _numpy_to_plain(cls, data: Any) -> Any:
+        return plain_values(data)
+
+    @field_validator("components")
+    @classmethod
+    def _unique_names(cls, v: list[Component]) -> list[Component]:
+        check_unique_names(v)
+        return v
+
+    @property
+    def n_components(self) -> int:
+        return len(self.components)
+
+    @property
+    def component_names(self) -> list[str]:
+        return [c.name for c in self.components]
+
+    def replace(self, **changes: Any) -> Self:
+        """A copy with ``changes`` applied, validated like a new scene.
+
+        ``scene.replace(dispersion=0.1)`` (or, for a physical scene, ``cells=28``) is the
+        safe way to make a variant: pydantic's ``model_copy(update=...)`` skips validation,
+        so a variant with, say, a negative dispersion would run to NaN instead of being
+        refused.
+
+        Raises
+        ------
+        pydantic.ValidationError
+            The changed scene is not valid (or a change names no field); every problem
+            is listed.
+        """
+        return type(self).model_validate({**self.model_dump(exclude_unset=True), **changes})
+
+    def _summary(self) -> str:
+        """The fields that ``repr`` shows after the name and components."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        # a line, not the whole state
+        return (
+            f"{type(self).__name__}({self.name!r}, components={self.component_names}, "
+            f"{self._summary()})"
+        )
+
+
+class Scene(SceneBase):
+    """An N-component mixing scene of the Markov chain cell model.
+
+    Components are ordered from the one that sinks most (index 0) to the one
+    that rises most (index N-1). ``segregation_rates[a][b]`` is the probability
+    per transition that component ``a`` sinks into *pure* ``b``; only entries
+    with ``a < b`` may be non-zero. ``initial_state[a][j]`` is the volume
+    fraction of component ``a`` in cell ``j`` (cells counted from the top).
+    """
+
+    segregation_rates: list[list[float]] = Field(
+        description="N x N matrix; entry [a][b] is the rate of a sinking into pure b "
+        "per transition. Only a < b may be non-zero.",
+        examples=[[[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]]],
+    )
+    dispersion: float = Field(
+        ge=0.0,
+        le=0.5,
+        allow_inf_nan=False,
+        description="Probability d of a symmetric transition to each neighbouring cell.",
+        examples=[0.2],
+    )
+    initial_state: list[list[float]] = Field(
+        min_length=1,
+        description="N rows (components) by m columns (cells from the top); "
+        f"each cell sums to 1 within {CELL_SUM_TOL:g}.",
+    )
+    steps: int = Field(ge=0, le=MAX_STEPS, description="Default number of transitions.")
+    transition_duration: float | None = Field(
+        default=None,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="Physical duration of one transition (optional); results then carry time.",
+    )
+    time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
+    bed_height: float | None = Field(
+        default=None,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="Height of the bed (optional; a physical scene sets it); results then "
+        "carry the depth of each cell's centre.",
+    )
+    length_unit: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=20,
+        examples=["cm"],
+        description="Unit of bed_height (default with a bed height: m).",
+    )
+    # -- field checks; each reports at its own location so that all problems
+    #    of a file are reported at once -----------------------------------
+
+    @field_validator("transition_duration")
+    @classmethod
+    def _duration(cls, v: float | None) -> float | None:
+        if v is not None and not math.isfinite(v * MAX_STEPS):
+            raise ValueError(
+                f"transition_duration is {v!r}: the time of transition {MAX_STEPS} would "
+                f"overflow to infinity; give a duration below {_MAX_DURATION:.3g} (a larger "
+                "time_unit makes the number smaller)"
+            )
+        return v
+
+    @field_validator("segregation_rates")
+    @classmethod
+    def _rates(cls, v: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+        problems = segregation_matrix_problems(v, info.data.get("components"), "rate", upper=1.0)
+        if problems:
+            raise ValueError("; ".join(problems))
+        return v
+
+    @field_validator("initial_state")
+    @classmethod
+    def _state(cls, v: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+        problems = []
+        comps = info.data.get("components")
+        if comps is not None and len(v) != len(comps):
+            problems.append(
+                f"has {len(v)} rows but there are {len(comps)} components; "
+                "give one row per component"
+            )
+        m = len(v[0])
+        if m == 0:
+            raise ValueError("rows are empty; give at least one cell")
+        for a, row in enumerate(v):
+            if len(row) != m:
+                problems.append(
+                    f"row {a} has {len(row)} cells but row 0 has {m}; rows must be equally long"
+                )
+        if problems:
+            raise ValueError("; ".join(cap_problems(problems)))
+        found = Problems()
+        for a, row in enumerate(v):
+            for j, x in enumerate(row):
+                if not math.isfinite(x):
+                    found.add(f"[{a}][{j}] is {x!r}; give a finite fraction in [0, 1]")
+                elif x < 0 or x > 1 + CELL_SUM_TOL:  # 1 + 5e-10 is a full cell, normalised
+                    found.add(f"[{a}][{j}] is {x!r}; a volume fraction lies in [0, 1]")
+        if not found:
+            for j in range(m):
+                s = math.fsum(row[j] for row in v)
+                if abs(s - 1.0) > CELL_SUM_TOL:
+                    found.add(
+                        f"cell {j + 1} (column [{j}]) sums to {s!r}; the fractions of each "
+                        f"cell must sum to 1 within {CELL_SUM_TOL:g}"
+                    )
+        if found:
+            raise ValueError("; ".join(found.capped()))
+        return v
+
+    @model_validator(mode="after")
+    def _geometry(self) -> Scene:
+        if self.bed_height is None and self.length_unit is not None:
+            raise ValueError(
+                "length_unit is only used with bed_height; give the bed height "
+                "or remove length_unit"
+            )
+        return self
+
+    # -- conveniences ------------------------------------------------------
+
+    @property
+    def n_cells(self) -> int:
+        return len(self.initial_state[0])
+
+    def to_json(self, indent: int | None = 2) -> str:
+        """The scene as JSON in canonical form (unset optional fields omitted)."""
+        return self.model_dump_json(indent=indent, exclude_none=True, exclude_defaults=True)
+
+    def _summary(self) -> str:
+        return f"cells={self.n_cells}, dispersion={self.dispersion:g}, steps={self.steps}"
+
+    def _repr_html_(self) -> str:
+        rows = [
+            ("components", ", ".join(self.component_names)),
+            ("cells", str(self.n_cells)),
+            ("dispersion d", f"{self.dispersion:g}"),
+            (
+                "segregation rates",
+                "; ".join(
+                    f"{a} into {b}: {self.segregation_rates[i][j]:g}"
+                    for i, a in enumerate(self.component_names)
+                    for j, b in enumerate(self.component_names)
+                    if self.segregation_rates[i][j] != 0
+                )
+                or "none",
+            ),
+            ("steps", str(self.steps)),
+        ]
+        if self.transition_duration is not None:
+            rows.append(("transition duration", f"{self.transition_duration:g} {self.time_unit}"))
+        if self.bed_height is not None:
+            rows.append(("bed height", f"{self.bed_height:g} {self.length_unit or 'm'}"))
+        return html_table(f"Scene {self.name or ''}".strip(), rows)
+
+
+def html_table(title: str, rows: list[tuple[str, str]]) -> str:
+    """A small two-column HTML table for a notebook, values escaped."""
+    import html
+
+    body = "".join(
+        f"<tr><th style='text-align:left'>{html.escape(k)}</th>"
+        f"<td style='text-align:left'>{html.escape(v)}</td></tr>"
+        for k, v in rows
+    )
+    return f"<b>{html.escape(title)}</b><table>{body}</table>"

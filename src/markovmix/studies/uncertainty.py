@@ -1,0 +1,303 @@
+"""Uncertainty of a prediction: from uncertain parameters to the optimum mixing time and
+the best measure, by sampling.
+
+:func:`predict` draws parameter sets (uniform in given ranges, or normal with a given mean
+and covariance, for instance a fit's), runs each as a member of a sweep
+(:func:`markovmix.studies.sweep.sweep_points`) and reports the median and the central interval
+(95 % by default: the 2.5 and 97.5 percentiles) of
+
+- the optimum mixing time of the whole mixture (in the scene's time unit, or transitions);
+- the best whole-mixture measure reached there.
+
+A drawn parameter set that is not a valid scene (a normal draw of ``d`` below 0, say) or
+whose run leaves the validity region is counted and left out of the percentiles; the
+result says how many.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from concurrent.futures import Executor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from markovmix.errors import MarkovmixError
+from markovmix.measures.quality import check_measure
+from markovmix.studies.sweep import (
+    DEFAULT_CHUNK,
+    WHOLE_FIELDS,
+    SweepResult,
+    load_base,
+    resolve_field,
+    sweep_points,
+)
+
+__all__ = ["Interval", "Prediction", "predict"]
+
+#: Fewest valid samples for an interval.
+MIN_VALID = 2
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A median and a central interval ``[low, high]`` holding ``level`` of the samples."""
+
+    median: float
+    low: float
+    high: float
+    level: float
+
+    def __str__(self) -> str:
+        return (
+            f"{self.median:.4g} ({100 * self.level:g} % interval {self.low:.4g} to {self.high:.4g})"
+        )
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What :func:`predict` found.
+
+    Attributes
+    ----------
+    parameters : the sampled fields
+    samples, valid : draws made, and how many gave a valid run
+    optimum_time : :class:`Interval` of the whole mixture's optimum (in ``unit``)
+    minimum : :class:`Interval` of the best whole-mixture measure
+    unit : time unit of ``optimum_time`` ("transitions" when the scene has no time)
+    measure : the measure
+    table : the sweep of every draw (its rows say why a draw was invalid)
+    """
+
+    parameters: list[str]
+    samples: int
+    valid: int
+    optimum_time: Interval
+    minimum: Interval
+    unit: str
+    measure: str
+    table: SweepResult
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (without the table)."""
+
+        def iv(x: Interval) -> dict[str, float]:
+            return {"median": x.median, "low": x.low, "high": x.high, "level": x.level}
+
+        return {
+            "parameters": self.parameters,
+            "samples": self.samples,
+            "valid": self.valid,
+            "optimum_time": iv(self.optimum_time),
+            "minimum": iv(self.minimum),
+            "unit": self.unit,
+            "measure": self.measure,
+        }
+
+    def summary(self) -> str:
+        """Two lines for a human."""
+        return (
+            f"optimum mixing time: {self.optimum_time} {self.unit}\n"
+            f"best whole-mixture {self.measure}: {self.minimum}\n"
+            f"({self.valid} of {self.samples} draws of {', '.join(self.parameters)} valid)"
+        )
+
+
+def _interval(x: np.ndarray, level: float) -> Interval:
+    lo, med, hi = np.quantile(x, [(1 - level) / 2, 0.5, (1 + level) / 2])
+    return Interval(float(med), float(lo), float(hi), level)
+
+
+def normal_draws(x: np.ndarray, cov: np.ndarray, n: int, seed: int | None) -> np.ndarray:
+    """``n`` parameter sets (n, p) spread as ``N(x, cov)``: ``x + L z`` with ``L L^T = cov``
+    (``L = V sqrt(w)`` from the eigen-decomposition, valid for a singular ``cov`` too) and
+    ``z`` a scrambled Sobol sequence mapped through the normal quantile function.
+
+    Independent draws put a sampling error of about 5 % (400 draws) into the width of a
+    95 % percentile interval, and with a fixed seed that error is the same in every use,
+    so it does not average out: the intervals come out systematically too narrow or too
+    wide. The quasi-random points fill each direction's quantiles evenly (width within
+    about 1 % at 512 points).
+    """
+    from scipy import stats  # scipy.stats on first use: `import markovmix` stays quick
+
+    w, U = np.linalg.eigh(0.5 * (cov + cov.T))
+    root = U * np.sqrt(np.clip(w, 0.0, None))
+    z = stats.norm.ppf(np.clip(_sobol(x.size, n, seed), 1e-12, 1 - 1e-12))
+    return x + z @ root.T
+
+
+def _sobol(p: int, n: int, seed: int | None) -> np.ndarray:
+    """The first ``n`` points (n, p) of a scrambled Sobol sequence in ``[0, 1)^p``."""
+    from scipy.stats import qmc
+
+    m = max(1, math.ceil(math.log2(max(n, 2))))
+    return qmc.Sobol(max(p, 1), scramble=True, seed=seed).random_base2(m)[:n, :p]
+
+
+def _uniform_draws(
+    ranges: Mapping[str, tuple[float, float]], samples: int, seed: int | None
+) -> tuple[list[str], np.ndarray]:
+    """``samples`` draws (samples, p), each field uniform on its ``(lo, hi)``
+    (quasi-random, as :func:`normal_draws`)."""
+    names = list(ranges)
+    bounds = []
+    for name in names:
+        lo, hi = (float(x) for x in ranges[name])
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise MarkovmixError(
+                f"ranges[{name!r}] is {ranges[name]!r}; give (lo, hi) with finite lo <= hi"
+            )
+        bounds.append((lo, hi))
+    if not names:
+        return names, np.empty((samples, 0))
+    lo_, hi_ = np.array(bounds).T
+    return names, lo_ + (hi_ - lo_) * _sobol(len(names), samples, seed)
+
+
+def _normal_draws(
+    mean: Mapping[str, float], covariance: Any, samples: int, seed: int | None
+) -> tuple[list[str], np.ndarray]:
+    """``samples`` draws (samples, p) of ``N(mean, covariance)`` (:func:`normal_draws`),
+    after the checks that the covariance is one."""
+    names = list(mean)
+    mu = np.array([float(mean[n]) for n in names])
+    cov = np.asarray(covariance, dtype=float)
+    p = len(names)
+    if cov.shape != (p, p):
+        raise MarkovmixError(
+            f"covariance has shape {cov.shape}; give a {p} x {p} matrix in "
+            f"the order of the parameters {names}"
+        )
+    if not np.all(np.isfinite(cov)) or not np.all(np.isfinite(mu)):
+        raise MarkovmixError(
+            "covariance or mean is not finite (a parameter that is not "
+            "identifiable has an infinite standard error); fix or drop it"
+        )
+    if not np.allclose(cov, cov.T, rtol=1e-10, atol=0):
+        raise MarkovmixError("covariance is not symmetric; give a symmetric matrix")
+    w = np.linalg.eigvalsh(cov)
+    if w.size and w.min() < -1e-12 * max(1.0, float(w.max())):
+        raise MarkovmixError(
+            f"covariance is not positive semi-definite (eigenvalue "
+            f"{w.min():.3g}); give a valid covariance"
+        )
+    if not names:
+        return names, np.empty((samples, 0))
+    return names, normal_draws(mu, cov, samples, seed)
+
+
+def predict(
+    scene: Any = None,
+    *,
+    ranges: Mapping[str, tuple[float, float]] | None = None,
+    mean: Mapping[str, float] | None = None,
+    covariance: Any = None,
+    fit: Any = None,
+    samples: int = 1000,
+    seed: int | None = 0,
+    measure: str = "sigma",
+    level: float = 0.95,
+    substeps: int | str = 1,
+    executor: Executor | None = None,
+    chunk: int = DEFAULT_CHUNK,
+    backend: str = "auto",
+    progress: Callable[[int], None] | None = None,
+) -> Prediction:
+    """Propagate parameter uncertainty to the optimum mixing time and the best measure.
+
+    Give exactly one of
+
+    - ``ranges``: ``{field: (lo, hi)}``, each field uniform and independent;
+    - ``mean`` and ``covariance``: ``{field: value}`` and a ``(p, p)`` covariance in that
+      order, drawn from the multivariate normal;
+    - ``fit``: a :class:`markovmix.fitting.chain.FitResult`: its parameters and covariance, and by
+      default its fitted scene.
+
+    Long by its argument checks and the fields of the :class:`Prediction`; the draws are
+    :func:`_uniform_draws` or :func:`_normal_draws`, the runs one sweep.
+
+    Parameters
+    ----------
+    scene : the scene (default with ``fit``: ``fit.scene``); fields as in
+        :func:`markovmix.studies.sweep.resolve_field`. A draw of a whole-number field
+        (``steps``, ``cells``) is rounded to the nearest whole number.
+    samples, seed : number of draws and the seed of the generator (the same seed gives
+        the same draws)
+    measure : the measure of the optimum and the minimum
+    level : probability of the central interval (default 0.95)
+    substeps, executor, chunk, backend, progress : as in :func:`markovmix.studies.sweep.sweep`
+
+    Raises
+    ------
+    MarkovmixError
+        Not exactly one source of uncertainty, a covariance that is not symmetric positive
+        semi-definite or not finite, a bad range, or fewer than two valid draws.
+    """
+    check_measure(measure)
+    if not (isinstance(level, (int, float)) and 0 < level < 1):
+        raise MarkovmixError(f"level is {level!r}; give a probability in (0, 1), e.g. 0.95")
+    if (
+        isinstance(samples, bool)
+        or not isinstance(samples, (int, np.integer))
+        or samples < MIN_VALID
+    ):
+        raise MarkovmixError(f"samples is {samples!r}; give a whole number >= {MIN_VALID}")
+    given = [x is not None for x in (ranges, mean if mean is not None else covariance, fit)]
+    if sum(given) != 1:
+        raise MarkovmixError("give exactly one of ranges, mean with covariance, or fit")
+    if fit is not None:
+        mean = dict(fit.parameters)
+        covariance = fit.covariance
+        scene = fit.scene if scene is None else scene
+    if scene is None:
+        raise MarkovmixError("no scene given; give the scene whose parameters are uncertain")
+    base = load_base(scene)
+    if ranges is not None:
+        names, draws = _uniform_draws(ranges, samples, seed)
+    else:
+        if mean is None or covariance is None:
+            raise MarkovmixError("mean and covariance go together; give both")
+        names, draws = _normal_draws(mean, covariance, samples, seed)
+    if not names:
+        raise MarkovmixError("no parameters to sample; give at least one")
+    heads = [resolve_field(base, name)[0] for name in names]
+    draws = np.array(draws, dtype=float)
+    for j, head in enumerate(heads):
+        if head in WHOLE_FIELDS:  # whole numbers: each draw to the nearest one
+            draws[:, j] = np.rint(draws[:, j])
+    points = [dict(zip(names, map(float, row))) for row in draws]
+    table = sweep_points(
+        base,
+        names,
+        points,
+        measure=measure,
+        substeps=substeps,
+        executor=executor,
+        chunk=chunk,
+        backend=backend,
+        progress=progress,
+    )
+    ok = np.array(table.ok)
+    if ok.sum() < MIN_VALID:
+        first = next((r["status"] for r in table.rows if r["status"] != "ok"), "")
+        raise MarkovmixError(
+            f"only {int(ok.sum())} of {samples} draws gave a valid run (the "
+            f"first failure: {first}); narrow the ranges or the covariance"
+        )
+    timed = "optimum_time_mixture" in table.columns
+    t = table.column("optimum_time_mixture" if timed else "optimum_mixture")[ok]
+    best = table.column("min_mixture")[ok]
+    unit = base.time_unit if timed else "transitions"
+    return Prediction(
+        parameters=names,
+        samples=int(samples),
+        valid=int(ok.sum()),
+        optimum_time=_interval(t, level),
+        minimum=_interval(best, level),
+        unit=unit,
+        measure=measure,
+        table=table,
+    )
