@@ -121,7 +121,7 @@ def main() -> None:
     args = ap.parse_args()
     out = run(args.members, args.chunk, args.seed)
     if args.output is not None:
-        from markovmix.results.export import write_json
+        from markovmix.io.atomic import write_json
 
         write_json(args.output, out)
         print(f"wrote {args.output}")

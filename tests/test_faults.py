@@ -31,13 +31,20 @@ from pydantic import ValidationError
 
 import markovmix as mm
 from markovmix.cli import app as cli
-from markovmix.errors import MAX_LINE_CHARS, MAX_PROBLEMS, FitError, ResourceError
+from markovmix.errors import (
+    MAX_LINE_CHARS,
+    MAX_PROBLEMS,
+    DataError,
+    FitError,
+    PhysicalSceneError,
+    ResourceError,
+)
 from markovmix.fitting.chain import fit
-from markovmix.fitting.data import DataError, load_measurements
+from markovmix.fitting.data import load_measurements
 from markovmix.io import limits
-from markovmix.results.export import atomic_write, atomic_write_many
+from markovmix.io.atomic import atomic_write, atomic_write_many
 from markovmix.scene import spec
-from markovmix.scene.physical import PhysicalScene, PhysicalSceneError, paper_experiment
+from markovmix.scene.physical import PhysicalScene, paper_experiment
 
 # -- helpers ------------------------------------------------------------------------
 
@@ -562,7 +569,7 @@ CHILD = textwrap.dedent("""
     import os, signal, sys, time
     from pathlib import Path
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    from markovmix.results.export import atomic_write_many
+    from markovmix.io.atomic import atomic_write_many
     d = Path(sys.argv[1])
     def slow(f):
         f.write("partial")

@@ -8,9 +8,9 @@ from scipy.stats import binom
 
 from markovmix import load_scene, simulate, validity_bound
 from markovmix.cli import main
-from markovmix.errors import FitError, MarkovmixError
+from markovmix.errors import DataError, FitError, MarkovmixError
 from markovmix.fitting.chain import fit
-from markovmix.fitting.data import DataError, make_measurements
+from markovmix.fitting.data import make_measurements
 from markovmix.fitting.model import FitModel
 from markovmix.fitting.parameters import resolve_free
 from markovmix.fitting.synthetic import synthesize

@@ -211,3 +211,26 @@ def test_importing_markovmix_loads_no_scipy_solver_or_statistics():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_every_error_a_user_can_meet_is_importable_from_the_top_level():
+    """Errors live in one module, and each one is a name of the API (and so of the API
+    reference, by the test above)."""
+    import inspect
+
+    import markovmix.errors as errors
+
+    defined = {
+        n
+        for n, obj in vars(errors).items()
+        if inspect.isclass(obj) and issubclass(obj, errors.MarkovmixError)
+    }
+    assert defined <= set(markovmix.__all__), sorted(defined - set(markovmix.__all__))
+    for path in PACKAGE.rglob("*.py"):  # and no error class is defined anywhere else
+        if path.name == "errors.py":
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ClassDef):
+                bases = {getattr(b, "id", getattr(b, "attr", "")) for b in node.bases}
+                assert not bases & (defined | {"Exception"}), f"{path.name}: {node.name}"

@@ -15,7 +15,8 @@ from pydantic import ValidationError
 from markovmix import load_physical, load_scene, simulate
 from markovmix.cli import main
 from markovmix.engine.kernel import validity_bound
-from markovmix.scene.physical import PhysicalScene, PhysicalSceneError, paper_experiment
+from markovmix.errors import PhysicalSceneError
+from markovmix.scene.physical import PhysicalScene, paper_experiment
 
 
 def base(**over) -> dict:

@@ -39,9 +39,15 @@ from markovmix.engine.kernel import (  # noqa: F401 - kernel functions kept impo
 )
 from markovmix.engine.march import Observe, Run, march
 from markovmix.errors import (
+    ContinuousSolveError,
+    DataError,
     FitError,
     MarkovmixError,
+    PhysicalSceneError,
+    PlottingUnavailable,
+    ResourceError,
     SceneLoadError,
+    SteadyStateError,
     ValidityError,
     format_validation_error,
 )
@@ -85,7 +91,6 @@ _LAZY = {
     "ContinuousResult": "solvers.continuous",
     "solve_steady": "solvers.steady",
     "SteadyResult": "solvers.steady",
-    "SteadyStateError": "solvers.steady",
     "fit": "fitting.chain",
     "FitResult": "fitting.chain",
     "synthesize": "fitting.synthetic",
@@ -167,9 +172,14 @@ __all__ = [
     "design",
     "predict",
     "sweep",
-    # errors
-    "FitError",
+    # errors (markovmix.errors)
     "MarkovmixError",
+    "ContinuousSolveError",
+    "DataError",
+    "FitError",
+    "PhysicalSceneError",
+    "PlottingUnavailable",
+    "ResourceError",
     "SceneLoadError",
     "SteadyStateError",
     "ValidityError",

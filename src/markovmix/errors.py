@@ -1,4 +1,20 @@
-"""Errors markovmix raises on purpose, and how they are shown to a user."""
+"""Every error markovmix raises on purpose, and how problems are shown to a user.
+
+All derive from :class:`MarkovmixError` and are importable from ``markovmix``:
+
+- :class:`SceneLoadError`: a scene source could not be read;
+- :class:`PhysicalSceneError`: a physical scene cannot be discretised as asked;
+- :class:`ValidityError`: a transition probability left [0, 1] during a run;
+- :class:`ResourceError`: a run or an output would not fit in memory or in floating point;
+- :class:`ContinuousSolveError`: the ODE solver of the continuous-time model failed;
+- :class:`SteadyStateError`: the steady state could not be found;
+- :class:`DataError`: a measurement file is missing, unreadable or does not fit the scene;
+- :class:`FitError`: a fit cannot be set up or run;
+- :class:`PlottingUnavailable`: a figure was asked for where matplotlib is not installed.
+
+An invalid scene raises pydantic's ``ValidationError``, listing every problem;
+:func:`format_validation_error` turns it into the lines the command line prints.
+"""
 
 from __future__ import annotations
 
@@ -150,3 +166,23 @@ def format_validation_error(exc: ValidationError, label: str = "scene") -> str:
 
 class FitError(MarkovmixError):
     """A fit cannot be set up or run: unknown parameter, bad bounds, too few points."""
+
+
+class PhysicalSceneError(MarkovmixError):
+    """A physical scene cannot be discretised as asked (e.g. ``dt`` too large for ``m``)."""
+
+
+class ContinuousSolveError(MarkovmixError):
+    """The ODE solver failed (its status and message are in the error text)."""
+
+
+class SteadyStateError(MarkovmixError):
+    """The steady state could not be found (or is not defined by the scene alone)."""
+
+
+class DataError(MarkovmixError):
+    """A measurement file is missing, unreadable or does not fit the scene."""
+
+
+class PlottingUnavailable(MarkovmixError):
+    """matplotlib is not installed; the message says how to install it."""

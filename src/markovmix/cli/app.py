@@ -44,6 +44,7 @@ from markovmix.errors import (
     format_validation_error,
     shorten,
 )
+from markovmix.io.atomic import refuse_inputs
 from markovmix.io.files import builtin_scenes
 from markovmix.io.limits import check_run
 from markovmix.io.progress import progress_bar
@@ -60,7 +61,6 @@ from markovmix.results.export import (
     check_csv_names,
     check_csv_size,
     needs_states,
-    refuse_inputs,
     write_result,
 )
 from markovmix.scene.compile import compile_scene
@@ -624,7 +624,7 @@ def _steady_report(
 
 
 def _cmd_steady(args: argparse.Namespace) -> int:
-    from markovmix.results.export import write_json
+    from markovmix.io.atomic import write_json
 
     out = (
         output_file(args.output, (".json",), inputs=[args.scene], stem="steady")

@@ -16,8 +16,8 @@ from markovmix.cli.options import (
 )
 from markovmix.errors import MarkovmixError
 from markovmix.fitting.data import load_measurements
+from markovmix.io.atomic import atomic_write_many
 from markovmix.io.files import builtin_scenes, parse_json, read_source
-from markovmix.results.export import atomic_write_many
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
 

@@ -20,11 +20,11 @@ from markovmix.cli.options import (
     substeps_arg,
 )
 from markovmix.errors import MarkovmixError
+from markovmix.io.atomic import atomic_write_many, same_file
 from markovmix.io.files import builtin_scenes
 from markovmix.io.progress import ProgressBar
 from markovmix.measures.observables import MEASURES
 from markovmix.measures.quality import check_spec, parse_assignments
-from markovmix.results.export import _same_file, atomic_write_many
 from markovmix.studies.sweep import (
     DEFAULT_CHUNK,
     Vary,
@@ -413,7 +413,7 @@ def cmd_design(args: argparse.Namespace) -> int:
     ]
     for i, (oa, a) in enumerate(named):
         for ob, b in named[i + 1 :]:
-            if _same_file(a, b):
+            if same_file(a, b):
                 raise MarkovmixError(f"{oa} and {ob} both name {a}; give each output its own file")
     paths = [p for _, p in named]
     if fig is not None:

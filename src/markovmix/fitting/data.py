@@ -40,9 +40,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from markovmix.errors import MarkovmixError, shorten
+from markovmix.errors import DataError, shorten
+from markovmix.io.atomic import atomic_write
 from markovmix.io.files import read_regular_file
-from markovmix.results.export import atomic_write
 from markovmix.scene.spec import Scene
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -61,10 +61,6 @@ MAX_STEP = 100_000_000
 MAX_PROBLEMS = 20
 
 REQUIRED = ("component", "cell", "fraction")
-
-
-class DataError(MarkovmixError):
-    """A measurement file is missing, unreadable or does not fit the scene."""
 
 
 @dataclass(frozen=True)
@@ -741,7 +737,7 @@ def _parse_depth(
 def _step_dt(scene: PhysicalScene, source: str) -> float:
     """The scene's own ``dt``, against which a ``step`` column beside ``time`` is checked
     (a run export of the scene carries both; the fit reads only the time)."""
-    from markovmix.scene.physical import PhysicalSceneError
+    from markovmix.errors import PhysicalSceneError
 
     try:
         return float(scene.transition_duration())

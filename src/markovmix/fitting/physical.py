@@ -58,12 +58,12 @@ from scipy.optimize import brentq, least_squares
 
 from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import Observe, march
-from markovmix.errors import FitError
+from markovmix.errors import FitError, PhysicalSceneError
 from markovmix.fitting.data import DepthMeasurements
 from markovmix.fitting.model import linear_covariance, profiles
 from markovmix.fitting.parameters import Bounds, named_bounds, resolve_entries
 from markovmix.measures.observables import sigma, sigma_mixture
-from markovmix.scene.physical import PhysicalScene, PhysicalSceneError
+from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
 from markovmix.solvers.continuous import integrate
 from markovmix.studies.uncertainty import normal_draws

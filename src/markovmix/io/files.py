@@ -124,3 +124,17 @@ def parse_json(text: str, label: str) -> Any:
         ) from None
     except (ValueError, RecursionError) as exc:
         raise SceneLoadError(f"{label}: not valid JSON: {exc}") from None
+
+
+def optional_module(module: str) -> Any:
+    """The optional package ``module`` (pandas, xarray), or a clear error saying how to
+    install it."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MarkovmixError(
+            f"this needs {module}, which is not installed; pip install {module} "
+            "(it is optional: markovmix itself never needs it)"
+        ) from None

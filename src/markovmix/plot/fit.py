@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from markovmix.io.atomic import atomic_write, check_writable
 from markovmix.plot.run import new_figure, require_matplotlib
-from markovmix.results.export import atomic_write, check_output_path
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -211,8 +211,8 @@ def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure
 
 def check_plot_path(path: str | Path, *, inputs: Sequence[str | Path] = ()) -> Path:
     """Fail early (before any work) if ``path`` cannot be written as a figure (the checks
-    of :func:`~markovmix.results.export.check_output_path`, with the figure extensions)."""
-    return check_output_path(path, PLOT_FORMATS, inputs=inputs, option="--plot")
+    of :func:`~markovmix.io.atomic.check_writable`, with the figure extensions)."""
+    return check_writable(path, PLOT_FORMATS, inputs=inputs, option="--plot")
 
 
 def save_fit_plot(path: str | Path, result: FitResult, **kwargs: Any) -> Path:

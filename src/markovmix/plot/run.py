@@ -38,8 +38,8 @@ from typing import IO, TYPE_CHECKING, Any
 
 import numpy as np
 
-from markovmix.errors import MarkovmixError
-from markovmix.results.export import atomic_write_many
+from markovmix.errors import MarkovmixError, PlottingUnavailable
+from markovmix.io.atomic import atomic_write_many
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -72,10 +72,6 @@ FORMATS = ("png", "svg", "pdf")
 #: this in the last transition; otherwise the panel says "last step".
 STEADY_TOL = 1e-6
 INSTALL_HINT = 'pip install "markovmix[plot]"'
-
-
-class PlottingUnavailable(MarkovmixError):
-    """matplotlib is not installed; the message says how to install it."""
 
 
 def require_matplotlib() -> Any:
@@ -593,7 +589,7 @@ def figures(
 
 
 def _bytes_writer(data: bytes) -> Callable[[IO[Any]], object]:
-    """A writer for :func:`~markovmix.results.export.atomic_write_many` of ``data``."""
+    """A writer for :func:`~markovmix.io.atomic.atomic_write_many` of ``data``."""
     return lambda f: f.write(data)
 
 

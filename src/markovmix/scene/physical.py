@@ -45,7 +45,7 @@ from pydantic import (
 )
 
 from markovmix.engine.kernel import validity_bound
-from markovmix.errors import MarkovmixError, cap_problems, shorten
+from markovmix.errors import PhysicalSceneError, cap_problems, shorten
 from markovmix.scene.spec import (
     CELL_SUM_TOL,
     MAX_STEPS,
@@ -61,10 +61,6 @@ HEIGHT_TOL = 1e-9
 #: An explicit ``dt`` must divide ``duration`` into whole transitions within this relative
 #: tolerance.
 STEP_TOL = 1e-9
-
-
-class PhysicalSceneError(MarkovmixError):
-    """A physical scene cannot be discretised as asked (e.g. ``dt`` too large for ``m``)."""
 
 
 class Layer(BaseModel):

@@ -88,7 +88,8 @@ def settling_steps(
     (steps, settled, note) : the number of transitions, whether the scene settled within
         :data:`markovmix.engine.march.SETTLE_MAX` of them, and a note saying how it was decided
     """
-    from markovmix.solvers.steady import SteadyStateError, solve_steady
+    from markovmix.errors import SteadyStateError
+    from markovmix.solvers.steady import solve_steady
 
     c = compile_scene(as_scene(scene))
     n = resolve_substeps(c.bound, substeps)

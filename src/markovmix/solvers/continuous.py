@@ -71,7 +71,7 @@ from scipy import sparse
 from scipy.integrate import solve_ivp
 
 from markovmix.engine.kernel import apply_flux, check_rule, displaceable, interface_flux
-from markovmix.errors import MarkovmixError
+from markovmix.errors import ContinuousSolveError, MarkovmixError
 from markovmix.io.limits import check_memory
 from markovmix.measures.observables import parabola_minimum, sigma, sigma_mixture
 from markovmix.scene.physical import PhysicalScene
@@ -91,10 +91,6 @@ def check_scheme(scheme: str) -> str:
             "(upwind is the chain's limit, muscl second order)"
         )
     return scheme
-
-
-class ContinuousSolveError(MarkovmixError):
-    """The ODE solver failed (its status and message are in the error text)."""
 
 
 def muscl_faces(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

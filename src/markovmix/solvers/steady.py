@@ -63,7 +63,7 @@ from markovmix.engine.kernel import (
     validity_bound,
 )
 from markovmix.engine.march import Observe, march
-from markovmix.errors import MarkovmixError
+from markovmix.errors import MarkovmixError, SteadyStateError
 from markovmix.scene.loaders import as_scene
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
@@ -75,10 +75,6 @@ Model = Literal["chain", "continuous"]
 #: Below this move size (``max(d, max nu)``) the fluxes, down to ``tol`` times it, would be
 #: subnormal numbers with few significant digits, so Newton's residual cannot certify a root.
 MIN_CERTIFIABLE_RATE = 1e-250
-
-
-class SteadyStateError(MarkovmixError):
-    """The steady state could not be found (or is not defined by the scene alone)."""
 
 
 @dataclass(frozen=True)

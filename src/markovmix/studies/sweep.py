@@ -49,6 +49,7 @@ from pydantic import ValidationError
 from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import Observe, load_compiled, march, resolve_backend, resolve_substeps
 from markovmix.errors import MarkovmixError, ValidityError, format_validation_error, shorten
+from markovmix.io.atomic import atomic_write
 from markovmix.io.limits import check_run
 from markovmix.measures.observables import (
     HIGHER_IS_BETTER,
@@ -60,7 +61,6 @@ from markovmix.measures.observables import (
     spec_ratios,
 )
 from markovmix.measures.quality import check_measure, check_measure_options, check_spec
-from markovmix.results.export import atomic_write
 from markovmix.scene.compile import Compiled, compile_scene
 from markovmix.scene.loaders import as_scene, load_any
 from markovmix.scene.physical import PhysicalScene
@@ -1002,9 +1002,9 @@ class SweepResult:
 
     def to_dataframe(self) -> Any:
         """The same table as a pandas DataFrame; pandas is imported only here."""
-        from markovmix.results.export import _optional
+        from markovmix.io.files import optional_module
 
-        pd = _optional("pandas")
+        pd = optional_module("pandas")
         return pd.DataFrame(
             [{c: r.get(c) for c in self.columns} for r in self.rows], columns=self.columns
         )
