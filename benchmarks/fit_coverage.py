@@ -84,7 +84,7 @@ def main(n_seeds: int) -> None:
                 scene,
                 range(5, 61, 5),
                 sd=0.03,
-                rng=np.random.default_rng(1000 + s),
+                seed=1000 + s,
                 with_sd=with_sd,
             )
             r = fit(scene, data, free)
@@ -137,7 +137,7 @@ def physical_check(n_seeds: int, first: int = 2000) -> None:
     params = resolve_physical_free(start, t.FREE)
     rows = []
     for s in range(first, first + n_seeds):
-        data = synthesize_physical(truth, times, sd=0.03, rng=np.random.default_rng(s))
+        data = synthesize_physical(truth, times, sd=0.03, seed=np.random.default_rng(s))
         r = fit_physical([(start, data)], t.FREE, intervals=False)
         e = Experiment(
             start, data, params, m=10, model="chain", corner=(2.4, np.array([[0, 4.8], [0, 0]]))
@@ -201,9 +201,7 @@ def physical_normalised(n_seeds: int, first: int = 2000) -> None:
     xt = np.array([1.2, 2.0])
     res: dict[str, list[np.ndarray]] = {"both components' rows": [], "fine rows only": []}
     for s in range(first, first + n_seeds):
-        d = synthesize_physical(
-            truth, np.arange(1, 11) * 0.5, sd=0.03, rng=np.random.default_rng(s)
-        )
+        d = synthesize_physical(truth, np.arange(1, 11) * 0.5, sd=0.03, seed=s)
         i0, i1 = np.flatnonzero(d.component == 0), np.flatnonzero(d.component == 1)
         f = d.fraction.copy()
         f[i1] = 1 - f[i0]  # the rows come in the same (time, layer) order per component
@@ -245,9 +243,7 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
     truth = t.bed()
     est, cors, ses, tops = [], [], [], []
     for s in range(first, first + n_seeds):
-        data = synthesize_physical(
-            truth, np.arange(1, 11) * 0.5, sd=0.03, rng=np.random.default_rng(s)
-        )
+        data = synthesize_physical(truth, np.arange(1, 11) * 0.5, sd=0.03, seed=s)
         r = fit_physical([(truth, data)], t.FREE, intervals=False)
         est.append(list(r.parameters.values()))
         cors.append(r.correlation[0, 1])
@@ -335,7 +331,7 @@ def physical(
     ]
     for label, times, layers, sd, with_sd in (table[i] for i in setups):
         lin, pro, z, opt = [], [], [], []
-        probe = synthesize_physical(truth, times, layers, sd=sd, rng=np.random.default_rng(0))
+        probe = synthesize_physical(truth, times, layers, sd=sd, seed=np.random.default_rng(0))
         e = Experiment(
             truth,
             probe,
@@ -348,9 +344,7 @@ def physical(
         t_true = smooth_minimum(tt, ss[0])
         t0 = time.perf_counter()
         for s in range(n_seeds):
-            data = synthesize_physical(
-                truth, times, layers, sd=sd, rng=np.random.default_rng(first + s), with_sd=with_sd
-            )
+            data = synthesize_physical(truth, times, layers, sd=sd, seed=first + s, with_sd=with_sd)
             r = fit_physical(
                 [(start, data)], list(true), intervals=profile, n_samples=2 if profile else None
             )
@@ -390,9 +384,7 @@ def models() -> None:
     photos = np.arange(1, 13) * 0.5
     start = truth.replace(dispersion_coefficient=1.0)
     for label, sd in (("noise-free", 1e-6), ("sd 0.03, 5 repeats, seed 2017", 0.03)):
-        data = synthesize_physical(
-            truth, photos, sd=sd, rng=np.random.default_rng(2017), repeats=1 if sd < 1e-3 else 5
-        )
+        data = synthesize_physical(truth, photos, sd=sd, seed=2017, repeats=1 if sd < 1e-3 else 5)
         print(f"paper experiment, {label}: fitted D (cm^2/min), truth the chain's D = 2")
         for model, cells in (("chain", 7), ("continuous", 7), ("continuous", 28)):
             t0 = time.perf_counter()
@@ -454,9 +446,7 @@ def paper_rates() -> None:
     from markovmix.scene.physical import paper_experiment
 
     truth = paper_experiment(7, duration=6.0)
-    data = synthesize_physical(
-        truth, np.arange(1, 13) * 0.5, sd=0.03, rng=np.random.default_rng(2017), repeats=5
-    )
+    data = synthesize_physical(truth, np.arange(1, 13) * 0.5, sd=0.03, seed=2017, repeats=5)
     start = truth.replace(
         dispersion_coefficient=1.0, segregation_velocities=[[0, 1.5, 2.0], [0, 0, 0.8], [0, 0, 0]]
     )

@@ -58,7 +58,7 @@ def run(members: int, chunk: int, seed: int) -> dict[str, object]:
         "members": members,
         "steps": steps,
         "chunk": chunk,
-        "cells": base.n_cells,
+        "cells": base.cells,
         "components": base.n_components,
         "machine": platform.platform(),
         "cpus": os.cpu_count(),

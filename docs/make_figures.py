@@ -114,9 +114,7 @@ def rules_comparison(out: Path = OUT) -> dict:
     fits = {}
     for truth in rules:
         for sd in (0.0, 0.01):
-            data = synthesize(
-                base.replace(rule=truth), steps, sd=sd, rng=np.random.default_rng(7), with_sd=sd > 0
-            )
+            data = synthesize(base.replace(rule=truth), steps, sd=sd, seed=7, with_sd=sd > 0)
             for model in rules:
                 f = fit(base.replace(rule=model), data, free)
                 fits[f"{truth} data (sd {sd:g}), {model} model"] = {

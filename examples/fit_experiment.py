@@ -56,9 +56,7 @@ def main(argv: list[str]) -> int:
     # 2. synthetic photographs every 30 s (5 transitions) for 10 min, 5 repeats each
     truth = load_scene("paper-experiment")
     dt = truth.transition_duration
-    data = synthesize(
-        truth, range(5, 101, 5), sd=SD, rng=np.random.default_rng(SEED), repeats=REPEATS
-    )
+    data = synthesize(truth, range(5, 101, 5), sd=SD, seed=SEED, repeats=REPEATS)
     csv_path = out / "measurements.csv"
     data.write_csv(csv_path, transition_duration=dt)
     print(

@@ -58,7 +58,7 @@ def main(argv: list[str]) -> int:
     runs = [(bed("mixing", 3.0, D, V), f"repeat {r + 1}") for r in range(3)]
     runs.append((bed("thin-layer", 1.0, D, V), "thin layer"))
     experiments = [
-        (sc, synthesize_physical(sc, photos, layers, sd=0.03, rng=rng, source=label))
+        (sc, synthesize_physical(sc, photos, layers, sd=0.03, seed=rng, source=label))
         for sc, label in runs
     ]
     # start the fit away from the truth: the scenes the user would write before fitting

@@ -18,6 +18,9 @@ def test_run_prints_summary_and_writes_json(tmp_path, capsys):
     assert "optimum after 20 transitions" in text
     data = json.loads(out.read_text())
     assert set(data) == {
+        "kind",
+        "status",
+        "message",
         "scene",
         "steps",
         "components",
@@ -33,6 +36,7 @@ def test_run_prints_summary_and_writes_json(tmp_path, capsys):
         "tolerance",
     }
     assert data["backend"] in ("numpy", "numba")
+    assert (data["kind"], data["status"], data["message"]) == ("chain run", "ok", "")
     assert data["measure"] == "sigma"
     assert data["measure_values"] == data["sigma"]  # the default measure is the paper's sigma
     assert data["scene"] == "paper-ternary" and data["steps"] == 60

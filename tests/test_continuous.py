@@ -84,15 +84,17 @@ def test_jacobian_pattern_covers_the_dense_jacobian(rng):
 def reference():
     """Paper experiment at 7 cells over 2 min, integrated very tightly."""
     p = paper_experiment(7, duration=2.0)
-    return p, solve_continuous(p, method="LSODA", rtol=1e-11, atol=1e-13, t_eval=[0.0, 1.0, 2.0])
+    return p, solve_continuous(
+        p, integrator="LSODA", rtol=1e-11, atol=1e-13, t_eval=[0.0, 1.0, 2.0]
+    )
 
 
-@pytest.mark.parametrize("method", ["BDF", "Radau", "LSODA"])
-def test_stiff_solvers_agree_and_tolerance_controls_error(reference, method):
+@pytest.mark.parametrize("integrator", ["BDF", "Radau", "LSODA"])
+def test_stiff_solvers_agree_and_tolerance_controls_error(reference, integrator):
     p, ref = reference
     errs = []
     for rtol in (1e-4, 1e-8):
-        r = solve_continuous(p, method=method, rtol=rtol, atol=rtol * 1e-2, t_eval=ref.time)
+        r = solve_continuous(p, integrator=integrator, rtol=rtol, atol=rtol * 1e-2, t_eval=ref.time)
         errs.append(np.abs(r.states - ref.states).max())
         assert r.nfev > 0 and r.states.shape == (3, 3, 7)
     assert errs[1] < 1e-6
@@ -119,14 +121,20 @@ def test_chain_converges_to_the_ode_at_first_order_in_dt(reference):
 
 def test_chain_scene_with_transition_duration_gives_the_same_ode():
     chain = load_scene("paper-experiment")
-    a = solve_continuous(chain, method="LSODA", rtol=1e-9, atol=1e-11)
-    b = solve_continuous(paper_experiment(7), method="LSODA", rtol=1e-9, atol=1e-11, t_eval=a.time)
+    a = solve_continuous(chain, integrator="LSODA", rtol=1e-9, atol=1e-11)
+    b = solve_continuous(
+        paper_experiment(7), integrator="LSODA", rtol=1e-9, atol=1e-11, t_eval=a.time
+    )
     assert a.time.size == 101 and a.time[-1] == pytest.approx(10.0)
     np.testing.assert_allclose(a.states, b.states, atol=1e-8)
     # the continuum optimum is near the chain's (2 min at dt = 0.1 min, an O(dt) shift)
-    assert abs(a.optimum_time - simulate(chain).time[20]) <= 0.3
+    chain_run = simulate(chain)
+    assert abs(a.optimum_time["mixture"] - chain_run.optimum_time["mixture"]) <= 0.3
+    assert chain_run.optimum_time["mixture"] == chain_run.time[20]  # optimum after 20
+    assert set(a.optimum_time["components"]) == {"fine", "middle", "coarse"}
     d = a.to_dict()
-    assert d["solver"]["method"] == "LSODA" and len(d["sigma_mixture"]) == 101
+    assert d["solver"]["integrator"] == "LSODA" and len(d["sigma_mixture"]) == 101
+    assert (d["kind"], d["status"], d["optimum_method"]) == ("continuous run", "ok", "parabola")
 
 
 def test_bad_solver_input_is_refused():
@@ -134,8 +142,8 @@ def test_bad_solver_input_is_refused():
     with pytest.raises(MarkovmixError, match="no transition_duration"):
         solve_continuous(chain)
     p = paper_experiment(7)
-    with pytest.raises(MarkovmixError, match="method is 'RK45'"):
-        solve_continuous(p, method="RK45")
+    with pytest.raises(MarkovmixError, match="integrator is 'RK45'"):
+        solve_continuous(p, integrator="RK45")
     with pytest.raises(MarkovmixError, match="rtol is -1"):
         solve_continuous(p, rtol=-1)
     with pytest.raises(MarkovmixError, match="increasing"):

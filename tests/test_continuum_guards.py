@@ -41,11 +41,11 @@ def test_a_scene_that_is_not_a_scene_is_named(scene):
 def test_a_continuous_model_too_large_for_memory_is_refused_before_it_allocates():
     # 10^7 cells: the Jacobian's pattern alone took 687 MB, and the solver's history more
     with pytest.raises(mm.MarkovmixError, match="not enough memory: the continuous model"):
-        mm.solve_continuous(mm.paper_experiment(7), m=10**7)
+        mm.solve_continuous(mm.paper_experiment(7), cells=10**7)
 
 
 def test_the_study_orders_default_to_the_schemes_own():
-    kw = dict(levels=(14, 28, 56), times=(1.0, 2.0), method="BDF", rtol=1e-8, atol=1e-10)
+    kw = dict(levels=(14, 28, 56), times=(1.0, 2.0), model="continuous", rtol=1e-8, atol=1e-10)
     # muscl is second order: its Richardson reference assumes 2 unless told otherwise
     ref = convergence_study(scheme="muscl", **kw).richardson
     two = convergence_study(scheme="muscl", order=2, **kw).richardson

@@ -112,8 +112,8 @@ def test_chain_level_tends_to_the_continuous_level_at_first_order_in_dt():
     profiles 0.993, 0.995, 0.998 (the deviation halves per level); asserted for the last
     two triples within 0.03."""
     p = paper_experiment(7)
-    ref = run_continuous_level(p, 7, times=(1.0, 2.0), method="LSODA", rtol=1e-11, atol=1e-13)
-    assert ref.method == "LSODA" and ref.nfev > 0 and ref.profiles.shape == (2, 3, 7)
+    ref = run_continuous_level(p, 7, times=(1.0, 2.0), integrator="LSODA", rtol=1e-11, atol=1e-13)
+    assert ref.integrator == "LSODA" and ref.nfev > 0 and ref.profiles.shape == (2, 3, 7)
     errs = []
     for n in (2, 4, 8, 16):
         lv = run_level(p, 7, dt=0.1 / n, times=(1.0, 2.0))
@@ -128,16 +128,21 @@ def test_chain_level_tends_to_the_continuous_level_at_first_order_in_dt():
     order = np.log2(errs[:-1] / errs[1:])
     assert np.all(np.abs(order[1:] - 1.0) < 0.03), order
     # the ODE's own optimum is independent of the solver tolerance to ~1e-6 min
-    loose = run_continuous_level(p, 7, method="BDF", rtol=1e-6, atol=1e-8)
+    loose = run_continuous_level(p, 7, integrator="BDF", rtol=1e-6, atol=1e-8)
     assert abs(loose.optimum_time - ref.optimum_time) < 1e-4
     assert abs(loose.sigma_min - ref.sigma_min) < 1e-6
 
 
 def test_study_of_the_continuous_limit_reports_solver_columns():
     study = convergence_study(
-        levels=(7, 14, 28), times=(2.0,), method="LSODA", rtol=1e-8, atol=1e-10
+        levels=(7, 14, 28),
+        times=(2.0,),
+        model="continuous",
+        integrator="LSODA",
+        rtol=1e-8,
+        atol=1e-10,
     )
-    assert [lv.method for lv in study.levels] == ["LSODA"] * 3
+    assert [lv.integrator for lv in study.levels] == ["LSODA"] * 3
     assert "| rhs calls |" in study.to_markdown()
     assert study.orders["sigma_min"].shape == (1,)
     # measured: 0.983 (the ODE's sigma_min is in its asymptotic range already at 7/14/28)
@@ -169,7 +174,7 @@ def test_study_with_the_muscl_scheme_converges_at_second_order():
     study = convergence_study(
         levels=(14, 28, 56),
         times=(2.0,),
-        method="BDF",
+        model="continuous",
         rtol=1e-8,
         atol=1e-10,
         scheme="muscl",
@@ -184,8 +189,8 @@ def test_study_with_the_muscl_scheme_converges_at_second_order():
 
 def test_scheme_errors_name_the_value_and_the_fix():
     with pytest.raises(MarkovmixError, match="scheme is 'weno'; use one of upwind, muscl"):
-        convergence_study(levels=(7, 14, 28), method="BDF", scheme="weno")
-    with pytest.raises(MarkovmixError, match="with method 'chain'"):
+        convergence_study(levels=(7, 14, 28), model="continuous", scheme="weno")
+    with pytest.raises(MarkovmixError, match="with model 'chain'"):
         convergence_study(levels=(7, 14, 28), scheme="muscl")
     from markovmix.solvers.continuous import solve_continuous
 

@@ -15,11 +15,11 @@ from markovmix.scene.physical import paper_experiment
 @pytest.fixture(scope="module")
 def physical():
     # 14 cells of 0.5 cm in a bed of 7 cm, dt = 0.025 min
-    return mm.simulate(paper_experiment(m=14, duration=1.0).to_scene(), store_states=True)
+    return mm.simulate(paper_experiment(cells=14, duration=1.0).to_scene(), store_states=True)
 
 
 def test_physical_scene_keeps_height_and_unit(physical):
-    scene = paper_experiment(m=14).to_scene()
+    scene = paper_experiment(cells=14).to_scene()
     assert scene.bed_height == 7.0 and scene.length_unit == "cm"
     again = mm.load_scene(__import__("json").loads(scene.to_json()))
     assert again == scene  # the chain scene's JSON keeps the geometry too
@@ -50,7 +50,9 @@ def test_csv_carries_time_and_depth_and_reads_back_as_measurements(tmp_path, phy
     with open(tmp_path / "r.sigma.csv", newline="") as f:
         assert next(csv.reader(f))[-1] == "time"
     # a run's export is a valid measurement file for its own scene (time agrees with step)
-    data = load_measurements(tmp_path / "r.csv", paper_experiment(m=14, duration=1.0).to_scene())
+    data = load_measurements(
+        tmp_path / "r.csv", paper_experiment(cells=14, duration=1.0).to_scene()
+    )
     assert data.n == (physical.steps + 1) * 3 * m
 
 

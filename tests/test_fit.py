@@ -102,7 +102,7 @@ def test_no_rates_to_free():
     ],
 )
 def test_bad_bounds(scene, bounds, match):
-    data = synthesize(scene, [10], sd=SD, rng=np.random.default_rng(0))
+    data = synthesize(scene, [10], sd=SD, seed=np.random.default_rng(0))
     with pytest.raises(FitError, match=match):
         fit(scene, data, ["dispersion"], bounds=bounds)
 
@@ -129,7 +129,7 @@ def test_model_predictions_equal_simulate(scene, rng):
 
 
 def test_batched_jacobian_matches_plain_differences(scene):
-    data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(1))
+    data = synthesize(scene, STEPS, sd=SD, seed=np.random.default_rng(1))
     params = resolve_free(scene, ["dispersion", "segregation_rates"])
     model = FitModel(scene, data, params)
     lo, hi = np.zeros(4), np.array([0.3, 0.3, 0.4, 0.2])
@@ -151,7 +151,7 @@ def test_batched_jacobian_matches_plain_differences(scene):
 
 
 def test_nothing_free_returns_the_scene_unchanged(scene):
-    data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(2))
+    data = synthesize(scene, STEPS, sd=SD, seed=np.random.default_rng(2))
     r = fit(scene, data, [])
     assert r.scene is scene
     assert r.parameters == {} and r.standard_errors == {}
@@ -164,7 +164,7 @@ def test_nothing_free_returns_the_scene_unchanged(scene):
 
 @pytest.mark.parametrize("free", [["dispersion"], ["dispersion", "segregation_rates"]])
 def test_exact_data_are_recovered_from_a_distant_start(scene, free):
-    data = synthesize(scene, STEPS, sd=0.0, rng=np.random.default_rng(0), with_sd=False)
+    data = synthesize(scene, STEPS, sd=0.0, seed=np.random.default_rng(0), with_sd=False)
     start = with_values(
         scene, dispersion=0.1, segregation_rates=[[0, 0.15, 0.25], [0, 0, 0.15], [0, 0, 0]]
     )
@@ -178,7 +178,7 @@ def test_exact_data_are_recovered_from_a_distant_start(scene, free):
 
 
 def test_fitted_scene_is_valid_and_round_trips(scene):
-    data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(3))
+    data = synthesize(scene, STEPS, sd=SD, seed=np.random.default_rng(3))
     r = fit(scene, data, ["dispersion", "segregation_rates[1][2]"])
     assert r.scene.dispersion == r.parameters["dispersion"]
     assert r.scene.segregation_rates[1][2] == r.parameters["segregation_rates[1][2]"]
@@ -192,7 +192,7 @@ def test_fitted_scene_is_valid_and_round_trips(scene):
 
 def test_covariance_formulas(scene):
     """cov = (J^T J)^-1 with sd, s^2 (J^T J)^-1 without, J recomputed independently here."""
-    data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(4))
+    data = synthesize(scene, STEPS, sd=SD, seed=np.random.default_rng(4))
     free = ["dispersion", "segregation_rates[0][2]"]
     weighted = fit(scene, data, free)
     plain_data = make_measurements(scene, data.step, data.component, data.cell + 1, data.fraction)
@@ -221,7 +221,7 @@ def test_covariance_formulas(scene):
 def _coverage(scene, free, seeds, with_sd=True):
     z = []
     for seed in seeds:
-        data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(seed), with_sd=with_sd)
+        data = synthesize(scene, STEPS, sd=SD, seed=np.random.default_rng(seed), with_sd=with_sd)
         r = fit(scene, data, free)
         assert r.success and not r.at_bound
         z.append([(r.parameters[k] - TRUTH[k]) / r.standard_errors[k] for k in r.parameters])
@@ -262,7 +262,7 @@ def test_validity_box(scene):
     """Every parameter set tried is inside validity_bound <= 1: the rates' box is valid at its
     upper corner with d at its lower bound, and d is searched up to the room the rates leave,
     (1 - G(nu)) / 2 with validity_bound(nu, d) = 2 d + G(nu)."""
-    data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(5))
+    data = synthesize(scene, STEPS, sd=SD, seed=np.random.default_rng(5))
     r = fit(scene, data, ["dispersion", "segregation_rates"])
     assert set(r.bounds_lowered) == set(TRUTH)
     model = FitModel(scene, data, resolve_free(scene, list(TRUTH)))
@@ -286,7 +286,7 @@ def test_optimum_on_the_validity_limit(scene):
     """Exact data from d = 0.34, which puts the paper's rates on validity_bound = 1: fitting d
     and the rates finds it on the limit, reports that, and stays valid."""
     truth = with_values(scene, dispersion=0.34)
-    data = synthesize(truth, STEPS, sd=0.0, rng=np.random.default_rng(0), with_sd=False)
+    data = synthesize(truth, STEPS, sd=0.0, seed=np.random.default_rng(0), with_sd=False)
     r = fit(scene, data, ["dispersion", "segregation_rates"])
     assert r.success
     for k, v in r.parameters.items():
@@ -315,7 +315,7 @@ def test_model_built_once_and_every_trial_inside_the_validity_region(scene, monk
 
     monkeypatch.setattr(fitmod, "compile_scene", counting_compile)
     monkeypatch.setattr(fitmod.FitModel, "profiles", recording_profiles)
-    data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(9))
+    data = synthesize(scene, STEPS, sd=SD, seed=np.random.default_rng(9))
     compiles.clear()
     start = with_values(
         scene, dispersion=0.1, segregation_rates=[[0, 0.15, 0.25], [0, 0, 0.15], [0, 0, 0]]
@@ -327,7 +327,7 @@ def test_model_built_once_and_every_trial_inside_the_validity_region(scene, monk
 
 
 def test_optimum_outside_the_bounds_is_reported(scene):
-    data = synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(6))
+    data = synthesize(scene, STEPS, sd=SD, seed=np.random.default_rng(6))
     r = fit(scene, data, ["dispersion"], bounds={"dispersion": (0.0, 0.1)})
     assert r.parameters["dispersion"] == pytest.approx(0.1)
     assert r.at_bound == ("dispersion",)
@@ -350,7 +350,7 @@ def test_start_outside_validity_region_is_refused():
 
 
 def test_unidentifiable_parameter(scene):
-    data = synthesize(scene, [0], sd=SD, rng=np.random.default_rng(7))  # initial state only
+    data = synthesize(scene, [0], sd=SD, seed=np.random.default_rng(7))  # initial state only
     r = fit(scene, data, ["dispersion"])
     assert r.standard_errors["dispersion"] == np.inf
     assert "rank deficient" in r.summary()
@@ -448,7 +448,7 @@ def test_thin_layer_procedure_on_the_model(nu):
 @pytest.fixture
 def data_csv(scene, tmp_path):
     path = tmp_path / "data.csv"
-    synthesize(scene, STEPS, sd=SD, rng=np.random.default_rng(8)).write_csv(path)
+    synthesize(scene, STEPS, sd=SD, seed=np.random.default_rng(8)).write_csv(path)
     return path
 
 

@@ -11,7 +11,7 @@ from markovmix.fitting.physical import Experiment, fit_physical, synthesize_phys
 
 
 def _experiment(sc, times):
-    data = synthesize_physical(bed(dt=0.05), times, sd=0.01, rng=np.random.default_rng(0))
+    data = synthesize_physical(bed(dt=0.05), times, sd=0.01, seed=np.random.default_rng(0))
     return Experiment(
         sc,
         data,
@@ -53,7 +53,7 @@ def test_measurements_at_time_zero_only_are_transition_zero():
 def test_the_fitted_scene_carries_the_dt_the_fit_ran():
     truth = bed(dt=0.1)
     times = np.arange(1, 11) * 0.35
-    data = synthesize_physical(truth, times, sd=0.02, rng=np.random.default_rng(2))
+    data = synthesize_physical(truth, times, sd=0.02, seed=np.random.default_rng(2))
     r = fit_physical(
         [(start_of(truth, velocity=False), data)], ["dispersion_coefficient"], intervals=False
     )
@@ -69,14 +69,14 @@ def test_the_fitted_scene_carries_the_dt_the_fit_ran():
 
 def test_an_automatic_dt_says_the_estimates_belong_to_it():
     truth = bed(dt="auto")
-    data = synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(3))
+    data = synthesize_physical(truth, PHOTOS, sd=0.02, seed=np.random.default_rng(3))
     r = fit_physical(
         [(start_of(truth, velocity=False), data)], ["dispersion_coefficient"], intervals=False
     )
     assert any("was chosen for the box's upper corner" in n for n in r.notes)
     # an explicit dt is the user's: no such note
     truth = bed(dt=0.05)
-    data = synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(3))
+    data = synthesize_physical(truth, PHOTOS, sd=0.02, seed=np.random.default_rng(3))
     r = fit_physical(
         [(start_of(truth, velocity=False), data)], ["dispersion_coefficient"], intervals=False
     )
@@ -87,7 +87,7 @@ def test_an_estimate_on_a_bound_the_explicit_dt_lowered_says_to_give_a_smaller_d
     # D = 2.4 with dt 0.1 on this bed: the start (0.6) leaves room, but keeping dt 0.1 valid
     # over the box lowers D's upper bound below the truth, and the fit ends on it
     truth = bed(D=2.4, V=1.0, dt=0.1)
-    data = synthesize_physical(truth, PHOTOS, sd=0.005, rng=np.random.default_rng(4))
+    data = synthesize_physical(truth, PHOTOS, sd=0.005, seed=np.random.default_rng(4))
     start = start_of(truth)
     r = fit_physical([(start, data)], ["dispersion_coefficient", "segregation_velocities[0][1]"])
     hi = r.bounds["dispersion_coefficient"][1]

@@ -112,11 +112,9 @@ def test_a_pairwise_continuous_fit_recovers_its_truth(pairwise):
 
 
 def test_synthesize_physical_uses_the_scenes_rule(pairwise, pairwise_chain_data):
-    syn = synthesize_physical(pairwise, TIMES, sd=0.0, rng=np.random.default_rng(0), with_sd=False)
+    syn = synthesize_physical(pairwise, TIMES, sd=0.0, seed=np.random.default_rng(0), with_sd=False)
     np.testing.assert_allclose(syn.fraction, pairwise_chain_data.fraction, rtol=0, atol=1e-13)
-    cont = synthesize_physical(
-        pairwise, TIMES, sd=0.0, rng=np.random.default_rng(0), with_sd=False, model="continuous"
-    )
+    cont = synthesize_physical(pairwise, TIMES, sd=0.0, seed=0, with_sd=False, model="continuous")
     S = solve_continuous(pairwise, t_eval=TIMES, rtol=1e-9, atol=1e-11).states
     np.testing.assert_allclose(cont.fraction, _depth_data(pairwise, S).fraction, atol=1e-9)
 
@@ -173,7 +171,7 @@ def test_a_step_beyond_the_horizon_is_refused_before_any_march(paper):
 
 @pytest.fixture(scope="module")
 def paper_data(paper):
-    return synthesize(paper, [5, 10, 20, 40], sd=0.03, rng=np.random.default_rng(3))
+    return synthesize(paper, [5, 10, 20, 40], sd=0.03, seed=np.random.default_rng(3))
 
 
 def test_a_bound_takes_the_names_free_takes(paper, paper_data):
@@ -208,7 +206,7 @@ def test_a_parameter_bounded_twice_is_refused(paper, paper_data):
 
 def test_the_command_line_resolves_and_refuses_bounds_as_the_api(tmp_path, paper, capsys):
     data = tmp_path / "d.csv"
-    synthesize(paper, [5, 10, 20], sd=0.03, rng=np.random.default_rng(4)).write_csv(data)
+    synthesize(paper, [5, 10, 20], sd=0.03, seed=np.random.default_rng(4)).write_csv(data)
     free = ["--free", "segregation_rates[fine][coarse]"]
     args = ["fit", "paper-experiment", str(data), *free]
     assert main([*args, "--bound", "segregation_rates[fine][coarse]=0,0.5"]) == 0
@@ -325,18 +323,18 @@ def test_each_loader_names_the_other_for_the_other_kind_of_scene(tmp_path, paper
 def test_each_synthesizer_names_the_other_for_the_other_kind_of_scene(paper, pairwise):
     rng = np.random.default_rng(0)
     with pytest.raises(MarkovmixError, match="a physical scene: use synthesize_physical"):
-        synthesize(pairwise, [5], sd=0.03, rng=rng)
+        synthesize(pairwise, [5], sd=0.03, seed=rng)
     with pytest.raises(MarkovmixError, match=r"a chain scene: use synthesize\(scene, steps"):
-        synthesize_physical(paper, [0.5], sd=0.03, rng=rng)
+        synthesize_physical(paper, [0.5], sd=0.03, seed=rng)
 
 
 @pytest.mark.parametrize("sd", [-0.03, float("nan"), float("inf"), "0.03", None, True])
 def test_a_bad_noise_sd_is_refused_by_name(paper, pairwise, sd):
     rng = np.random.default_rng(0)
     with pytest.raises(MarkovmixError, match=r"sd is .*; give the noise's standard deviation"):
-        synthesize(paper, [5], sd=sd, rng=rng)
+        synthesize(paper, [5], sd=sd, seed=rng)
     with pytest.raises(MarkovmixError, match=r"sd is .*; give the noise's standard deviation"):
-        synthesize_physical(pairwise, [0.5], sd=sd, rng=rng)
+        synthesize_physical(pairwise, [0.5], sd=sd, seed=rng)
 
 
 def test_sd_zero_gives_exact_data_without_an_sd_column(paper, pairwise):
@@ -344,10 +342,10 @@ def test_sd_zero_gives_exact_data_without_an_sd_column(paper, pairwise):
     for make, when in ((synthesize, [5]), (synthesize_physical, [0.5])):
         scene = paper if make is synthesize else pairwise
         with pytest.raises(MarkovmixError, match="sd is 0 .*pass with_sd=False"):
-            make(scene, when, sd=0.0, rng=rng)
-        exact = make(scene, when, sd=0.0, rng=rng, with_sd=False)
+            make(scene, when, sd=0.0, seed=rng)
+        exact = make(scene, when, sd=0.0, seed=rng, with_sd=False)
         assert exact.sd is None and exact.n > 0
-    exact = synthesize(paper, [5, 10], sd=0, rng=rng, with_sd=False)
+    exact = synthesize(paper, [5, 10], sd=0, seed=rng, with_sd=False)
     c = compile_scene(paper)
     P = profiles(c.state, c.nu[None], np.array([c.d]), np.array([5, 10]), rule=c.rule)[0]
     np.testing.assert_array_equal(exact.fraction, P.ravel())
@@ -391,7 +389,7 @@ def test_the_command_line_refuses_seconds_and_a_tight_dt_with_exit_2(tmp_path, p
     assert "times in seconds? the scene's time unit is min" in err and "Traceback" not in err
     scene, data = tmp_path / "bed.json", tmp_path / "bed.csv"
     scene.write_text(pairwise.replace(dispersion_coefficient=3.0).to_json())
-    synthesize_physical(pairwise, TIMES, sd=0.03, rng=np.random.default_rng(5)).write_csv(data)
+    synthesize_physical(pairwise, TIMES, sd=0.03, seed=np.random.default_rng(5)).write_csv(data)
     assert main(["fit", str(scene), str(data), "--free", "dispersion_coefficient"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "SAFETY = 0.9" in err and "Traceback" not in err

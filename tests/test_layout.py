@@ -22,6 +22,7 @@ PACKAGE = Path(markovmix.__file__).parent
 #: packages of the layers below; CONTRIBUTING.md says what each holds.
 LAYERS: list[str] = [
     "errors",  # every error a user can meet, and how it is shown
+    "arguments",  # the public entry points' arguments, checked in one place per kind
     "io",  # reading files, the one atomic writer, resource limits, progress
     "measures",  # pure measures of mixing quality and their optima
     "engine",  # the transition (numpy oracle, compiled backend) and the one loop, march

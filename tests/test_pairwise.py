@@ -307,7 +307,9 @@ def test_fitting_uses_the_scenes_rule():
 
     base = mm.load_scene("paper-experiment")
     truth = base.replace(rule="pairwise")
-    data = synthesize(truth, [10, 20, 50, 100], sd=0.0, rng=np.random.default_rng(7), with_sd=False)
+    data = synthesize(
+        truth, [10, 20, 50, 100], sd=0.0, seed=np.random.default_rng(7), with_sd=False
+    )
     free = ["dispersion", "segregation_rates"]
     same = fit(truth, data, free)
     for name, value in same.parameters.items():

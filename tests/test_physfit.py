@@ -79,9 +79,7 @@ def test_depth_csv_round_trip_and_cells_as_depths(tmp_path):
     text = "time,component,cell,fraction\n0.5,fine,2,0.4\n"
     m = parse_depth_measurements(text, sc)
     assert (m.top[0], m.bottom[0]) == (1.0, 2.0)
-    data = synthesize_physical(
-        sc, [0.5, 1.25], [(0.0, 2.5), (2.5, 10.0)], sd=0.01, rng=np.random.default_rng(0)
-    )
+    data = synthesize_physical(sc, [0.5, 1.25], [(0.0, 2.5), (2.5, 10.0)], sd=0.01, seed=0)
     data.write_csv(tmp_path / "d.csv")
     back = load_depth_measurements(tmp_path / "d.csv", sc)
     for k in ("time", "component", "top", "bottom", "fraction", "sd"):
@@ -155,7 +153,7 @@ def test_times_between_transitions_are_interpolated_from_the_engines_states():
 
 def test_photographs_every_30s_are_hit_exactly():
     sc = bed(dt="auto")
-    data = synthesize_physical(sc, PHOTOS, sd=0.01, rng=np.random.default_rng(0))
+    data = synthesize_physical(sc, PHOTOS, sd=0.01, seed=np.random.default_rng(0))
     e = Experiment(
         sc, data, [], m=10, model="chain", corner=(D_TRUE, np.array(sc.segregation_velocities))
     )
@@ -178,7 +176,7 @@ def test_smooth_minimum_finds_the_vertex_between_samples():
 
 def test_fit_recovers_d_and_v_in_physical_units_within_their_intervals():
     truth = bed()
-    data = synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(5))
+    data = synthesize_physical(truth, PHOTOS, sd=0.02, seed=np.random.default_rng(5))
     r = fit_physical([(start_of(truth), data)], FREE)
     assert r.units == {
         "dispersion_coefficient": "cm^2/min",
@@ -223,7 +221,7 @@ def test_fit_recovers_d_and_v_in_physical_units_within_their_intervals():
 
 def test_optimum_time_interval_contains_the_truths_optimum():
     truth = bed()
-    data = synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(5))
+    data = synthesize_physical(truth, PHOTOS, sd=0.02, seed=np.random.default_rng(5))
     r = fit_physical([(start_of(truth, velocity=False), data)], ["dispersion_coefficient"])
     e = Experiment(
         truth,
@@ -266,7 +264,7 @@ def test_one_parameter_optimum_interval_is_the_image_of_the_linear_interval(with
         [0.5, 1.0, 2.0, 4.0],
         [(0, 2), (2, 5), (5, 10)],
         sd=0.06,
-        rng=np.random.default_rng(8),
+        seed=8,
         with_sd=with_sd,
     )
     r = fit_physical(
@@ -294,7 +292,7 @@ def test_one_parameter_optimum_interval_is_the_image_of_the_linear_interval(with
 def test_more_cells_than_photographed_layers():
     truth = bed(cells=20, dt=0.025)
     layers = [(2.0 * j, 2.0 * (j + 1)) for j in range(5)]  # five 2 cm layers
-    data = synthesize_physical(truth, PHOTOS, layers, sd=0.02, rng=np.random.default_rng(3))
+    data = synthesize_physical(truth, PHOTOS, layers, sd=0.02, seed=np.random.default_rng(3))
     r = fit_physical([(start_of(truth, velocity=False), data)], ["dispersion_coefficient"])
     lo, hi = r.intervals["dispersion_coefficient"]
     assert lo < D_TRUE < hi
@@ -304,7 +302,7 @@ def test_more_cells_than_photographed_layers():
 def test_global_fit_of_repeats_and_a_thin_layer_run():
     rng = np.random.default_rng(11)
     runs = [bed(3.0), bed(3.0), bed(1.0)]
-    exps = [(start_of(sc), synthesize_physical(sc, PHOTOS, sd=0.03, rng=rng)) for sc in runs]
+    exps = [(start_of(sc), synthesize_physical(sc, PHOTOS, sd=0.03, seed=rng)) for sc in runs]
     r = fit_physical(exps, FREE)
     alone = fit_physical(exps[:1], FREE)
     for name, true in zip(FREE, (D_TRUE, V_TRUE)):
@@ -324,7 +322,7 @@ def test_continuous_model_recovers_its_own_truth():
         times,
         [(0, 2), (2, 5), (5, 10)],
         sd=0.01,
-        rng=np.random.default_rng(2),
+        seed=2,
         model="continuous",
     )
     r = fit_physical(
@@ -351,7 +349,7 @@ def test_continuous_model_recovers_its_own_truth():
 )
 def test_bad_fit_arguments_are_clear_errors(kwargs, text):
     truth = bed()
-    data = synthesize_physical(truth, [1.0], sd=0.02, rng=np.random.default_rng(0))
+    data = synthesize_physical(truth, [1.0], sd=0.02, seed=np.random.default_rng(0))
     free = kwargs.pop("free")
     with pytest.raises(FitError, match=text):
         fit_physical([(truth, data)], free, **kwargs)
@@ -359,8 +357,8 @@ def test_bad_fit_arguments_are_clear_errors(kwargs, text):
 
 def test_mixed_sd_and_mismatched_scenes_are_refused():
     rng = np.random.default_rng(0)
-    a = synthesize_physical(bed(), [1.0], sd=0.02, rng=rng)
-    b = synthesize_physical(bed(), [1.0], sd=0.02, rng=rng, with_sd=False)
+    a = synthesize_physical(bed(), [1.0], sd=0.02, seed=rng)
+    b = synthesize_physical(bed(), [1.0], sd=0.02, seed=rng, with_sd=False)
     with pytest.raises(FitError, match="some measurement files have an sd column"):
         fit_physical([(bed(), a), (bed(), b)], FREE)
     other = bed().replace(time_unit="s")
@@ -370,7 +368,7 @@ def test_mixed_sd_and_mismatched_scenes_are_refused():
 
 def test_an_explicit_dt_lowers_the_box_and_says_so():
     truth = bed(dt=0.1)
-    data = synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(1))
+    data = synthesize_physical(truth, PHOTOS, sd=0.02, seed=np.random.default_rng(1))
     r = fit_physical([(truth, data)], ["dispersion_coefficient"], intervals=False)
     assert r.bounds["dispersion_coefficient"][1] < 4 * D_TRUE
     assert any("lowered to keep the explicit dt valid" in n for n in r.notes)
@@ -379,9 +377,7 @@ def test_an_explicit_dt_lowers_the_box_and_says_so():
 
 def test_an_interval_that_reaches_the_box_is_open_and_says_so():
     truth = bed(D=0.02)
-    data = synthesize_physical(
-        truth, [0.5, 1.0], [(0, 5), (5, 10)], sd=0.05, rng=np.random.default_rng(7)
-    )
+    data = synthesize_physical(truth, [0.5, 1.0], [(0, 5), (5, 10)], sd=0.05, seed=7)
     r = fit_physical(
         [(truth, data)],
         ["dispersion_coefficient"],
@@ -410,7 +406,7 @@ def _cli(argv, capsys):
 def test_cli_physical_fit_writes_json_and_physical_scene(tmp_path, capsys):
     truth = bed()
     (tmp_path / "bed.json").write_text(start_of(truth, velocity=False).to_json())
-    synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(5)).write_csv(
+    synthesize_physical(truth, PHOTOS, sd=0.02, seed=np.random.default_rng(5)).write_csv(
         tmp_path / "d.csv"
     )
     rc, cap = _cli(
@@ -444,9 +440,9 @@ def test_cli_physical_fit_draws_its_first_experiment(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     truth = bed()
     (tmp_path / "bed.json").write_text(truth.to_json())
-    synthesize_physical(
-        truth, [1.0, 2.0], [(0, 4), (4, 10)], sd=0.02, rng=np.random.default_rng(5)
-    ).write_csv(tmp_path / "d.csv")
+    synthesize_physical(truth, [1.0, 2.0], [(0, 4), (4, 10)], sd=0.02, seed=5).write_csv(
+        tmp_path / "d.csv"
+    )
     rc, cap = _cli(
         [
             "fit",
@@ -471,7 +467,7 @@ def test_cli_manifest_is_a_global_fit(tmp_path, capsys):
     for i, fine in enumerate((3.0, 1.0)):
         sc = bed(fine)
         (tmp_path / f"s{i}.json").write_text(start_of(sc, velocity=False).to_json())
-        synthesize_physical(sc, PHOTOS, sd=0.02, rng=rng).write_csv(tmp_path / f"d{i}.csv")
+        synthesize_physical(sc, PHOTOS, sd=0.02, seed=rng).write_csv(tmp_path / f"d{i}.csv")
         entries.append({"scene": f"s{i}.json", "data": f"d{i}.csv"})
     (tmp_path / "m.json").write_text(json.dumps({"experiments": entries}))
     rc, cap = _cli(
@@ -494,7 +490,7 @@ def test_cli_bad_physical_inputs_exit_2_and_write_nothing(tmp_path, capsys):
     (tmp_path / "bed.json").write_text(truth.to_json())
     (tmp_path / "chain.json").write_text(truth.to_scene().to_json())
     (tmp_path / "auto.json").write_text(bed(dt="auto").to_json())
-    synthesize_physical(truth, PHOTOS, sd=0.02, rng=np.random.default_rng(5)).write_csv(
+    synthesize_physical(truth, PHOTOS, sd=0.02, seed=np.random.default_rng(5)).write_csv(
         tmp_path / "d.csv"
     )
     (tmp_path / "late.csv").write_text("time,component,cell,fraction\n9,fine,1,0.5\n")
@@ -581,9 +577,7 @@ def test_fuzz_physical_options_exit_0_or_2(tmp_path, cells, model, hi, free):
     b, d = tmp_path / "bed.json", tmp_path / "d.csv"
     if not b.exists():
         b.write_text(truth.to_json())
-        synthesize_physical(
-            truth, [0.5, 1.0], [(0, 5), (5, 10)], sd=0.02, rng=np.random.default_rng(0)
-        ).write_csv(d)
+        synthesize_physical(truth, [0.5, 1.0], [(0, 5), (5, 10)], sd=0.02, seed=0).write_csv(d)
     argv = [
         "fit",
         str(b),

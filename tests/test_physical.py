@@ -60,7 +60,7 @@ def test_conversion_at_other_resolutions(m):
         s.segregation_rates, np.array(p.segregation_velocities) * dt / dx, rtol=1e-14
     )
     assert s.steps * dt == pytest.approx(10.0, rel=1e-12)
-    assert s.n_cells == m
+    assert s.cells == m
 
 
 @pytest.mark.parametrize("safety", [1.0, 0.5, 0.9])

@@ -68,7 +68,7 @@ def test_run_json_with_measure_spec_and_physical_time(tmp_path, capsys):
 
 def test_physical_scene_file_keeps_its_geometry(tmp_path):
     f = tmp_path / "phys.json"
-    f.write_text(paper_experiment(m=14).to_json())
+    f.write_text(paper_experiment(cells=14).to_json())
     out = tmp_path / "r.json"
     assert main(["run", str(f), "--quiet", "--output", str(out)]) == 0
     data = json.loads(out.read_text())

@@ -37,12 +37,12 @@ def user_files(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "my-scene.json").write_text(mm.load_scene("paper-ternary").to_json())
     chain = mm.load_scene("paper-experiment")
-    mm.synthesize(chain, [10, 20, 40], sd=0.02, rng=np.random.default_rng(1)).write_csv(
+    mm.synthesize(chain, [10, 20, 40], sd=0.02, seed=np.random.default_rng(1)).write_csv(
         tmp_path / "data.csv", chain.transition_duration
     )
     bed = mm.paper_experiment(7)
     (tmp_path / "bed.json").write_text(bed.to_json())
-    photos = mm.synthesize_physical(bed, [1.0, 2.0, 5.0], sd=0.02, rng=np.random.default_rng(2))
+    photos = mm.synthesize_physical(bed, [1.0, 2.0, 5.0], sd=0.02, seed=np.random.default_rng(2))
     photos.write_csv(tmp_path / "photos.csv")
     return tmp_path
 

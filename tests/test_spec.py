@@ -22,7 +22,7 @@ CANONICAL = {
 def test_canonical_form_loads():
     s = mm.load_scene(CANONICAL)
     assert s.component_names == ["fine", "middle", "coarse"]
-    assert (s.n_components, s.n_cells, s.steps, s.dispersion) == (3, 7, 300, 0.2)
+    assert (s.n_components, s.cells, s.steps, s.dispersion) == (3, 7, 300, 0.2)
 
 
 def test_builtin_paper_ternary_is_the_canonical_case():

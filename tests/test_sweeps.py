@@ -502,7 +502,7 @@ def test_design_objectives_time_and_spec(backend):
         s = mm.load_scene("paper-experiment")
         q = mm.simulate(r.scene_of(r.designs.index(d)), backend=r.backend).measure()
         assert d["objective"] == float(q.mixture[20])
-        assert s.n_cells == 7
+        assert s.cells == 7
     spec = {"fine": 0.3, "middle": 0.3, "coarse": 0.3}
     r = mm.design("paper-experiment", repeats=2, objective="spec", spec=spec, backend=backend)
     for i, d in enumerate(r.designs):

@@ -27,7 +27,7 @@ def test_replace_validates_where_model_copy_does_not():
 def test_replace_on_a_physical_scene():
     p = paper_experiment()
     finer = p.replace(cells=14, dt="auto")
-    assert finer.cells == 14 and finer.to_scene().n_cells == 14 and p.cells == 7
+    assert finer.cells == 14 and finer.to_scene().cells == 14 and p.cells == 7
     with pytest.raises(ValidationError, match="height"):
         p.replace(height=-1.0)
     with pytest.raises(ValidationError, match="does not divide duration"):
@@ -44,7 +44,7 @@ def test_short_reprs():
     assert repr(r) == (
         "<Result 'paper-ternary': 3 components, 7 cells, 300 transitions, optimum 20>"
     )
-    assert len(repr(paper_experiment(m=700, dt="auto"))) < 200
+    assert len(repr(paper_experiment(cells=700, dt="auto"))) < 200
     assert repr(r.measure("rsd")).startswith("Quality(measure='rsd', optimum={'mixture': 14")
 
 

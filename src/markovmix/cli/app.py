@@ -22,6 +22,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from markovmix import __version__
+from markovmix.arguments import Backend
 from markovmix.cli.fit import register as register_fit
 from markovmix.cli.options import (
     add_backend_option,
@@ -48,7 +49,7 @@ from markovmix.io.atomic import refuse_inputs
 from markovmix.io.files import builtin_scenes
 from markovmix.io.limits import check_run
 from markovmix.io.progress import progress_bar
-from markovmix.measures.observables import MEASURES, sigma, sigma_mixture
+from markovmix.measures.observables import MEASURES
 from markovmix.measures.quality import (
     DEFAULT_TOLERANCE,
     Quality,
@@ -451,7 +452,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     steps, settled = _resolve_steps(args, scene)
     store = args.states
     if out is not None and needs_states(out):  # the CSV table is the state history
-        check_csv_size(steps, scene.n_components, scene.n_cells)
+        check_csv_size(steps, scene.n_components, scene.cells)
         check_csv_names(
             scene.component_names, None if scene.transition_duration is None else "time"
         )
@@ -459,7 +460,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     check_run(
         steps,
         scene.n_components,
-        scene.n_cells,
+        scene.cells,
         store_states=store,
         transition_duration=scene.transition_duration,
         output=None if out is None else out.suffix.lower(),
@@ -525,11 +526,11 @@ def _cmd_plot(args: argparse.Namespace) -> int:
                 f"--times: {late[0]:g} is after the end of the run ({end:g} "
                 f"{unit}); give times up to {end:g} or more --steps"
             )
-    check_plot_size(steps, scene.n_components, scene.n_cells)
+    check_plot_size(steps, scene.n_components, scene.cells)
     check_run(
         steps,
         scene.n_components,
-        scene.n_cells,
+        scene.cells,
         store_states=True,
         transition_duration=scene.transition_duration,
     )
@@ -547,7 +548,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     scene = load_cli_scene(args.scene)
-    n, m = scene.n_components, scene.n_cells
+    n, m = scene.n_components, scene.cells
     print(
         f"{scene_label(args.scene)}: valid scene {scene.name or ''!s} with {n} "
         f"component{'' if n == 1 else 's'} and {m} cell{'' if m == 1 else 's'}".replace("  ", " ")
@@ -568,7 +569,7 @@ def _steady_report(
     *,
     model: Literal["chain", "continuous"] = "chain",
     substeps: int | str = 1,
-    backend: str = "auto",
+    backend: Backend = "auto",
     scheme: str = "upwind",
 ) -> tuple[dict, str]:
     """What ``markovmix steady`` writes and prints: ``(json_dict, summary_text)``.
@@ -588,39 +589,7 @@ def _steady_report(
             substeps,
         )
     r = solve_steady(scene, model=model, substeps=n, backend=backend, scheme=scheme)
-    sig = sigma(r.state)
-    names = scene.component_names
-    data = {
-        "scene": scene.name or "scene",
-        "components": names,
-        "model": r.model,
-        "rule": scene.rule,
-        "scheme": scheme,
-        "substeps": n,
-        "state": r.state.tolist(),
-        "sigma": sig.tolist(),
-        "sigma_mixture": float(sigma_mixture(sig)),
-        "residual": r.residual,
-        "method": r.method,
-        "iterations": r.iterations,
-        "warmup": r.warmup,
-    }
-    lines = [
-        f"scene {data['scene']}: steady state of the {r.model} model "
-        + (f"({scheme} scheme) " if r.model == "continuous" else "")
-        + f"({len(names)} components, {r.state.shape[1]} cells"
-        + (", pairwise rule" if scene.rule == "pairwise" else "")
-        + (f", {n} substeps" if n != 1 else "")
-        + ")",
-        f"  {r.method}: {r.iterations} iterations after {r.warmup} warm-up transitions, "
-        f"residual {r.residual:.3g}",
-        f"  whole mixture: sigma {data['sigma_mixture']:.6g}",
-    ]
-    for a, name in enumerate(names):
-        lines.append(
-            f"  {name}: sigma {sig[a]:.6g}, top {r.state[a, 0]:.6g}, bottom {r.state[a, -1]:.6g}"
-        )
-    return data, "\n".join(lines)
+    return r.to_dict(), r.summary()
 
 
 def _cmd_steady(args: argparse.Namespace) -> int:

@@ -12,7 +12,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from markovmix.engine.march import BACKENDS
+from markovmix.arguments import BACKENDS
 from markovmix.errors import MarkovmixError, format_validation_error, shorten
 from markovmix.io.files import builtin_scenes
 from markovmix.results.export import FORMATS, check_output_path

@@ -42,6 +42,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from markovmix.arguments import Backend, check_backend
 from markovmix.engine.kernel import (
     Violation,
     check_rule,
@@ -51,9 +52,6 @@ from markovmix.engine.kernel import (
     validity_bound,
 )
 from markovmix.errors import MarkovmixError, ValidityError
-
-Backend = Literal["auto", "numpy", "numba"]
-BACKENDS: tuple[str, ...] = ("auto", "numpy", "numba")
 
 #: ``"auto"`` loads numba for a run whose estimated numpy time is at least this many
 #: seconds: what importing numba and loading the cached machine code cost in a new process
@@ -108,7 +106,7 @@ class Run:
     final: np.ndarray
     states: np.ndarray | None
     state_steps: np.ndarray
-    backend: str
+    backend: Backend
     substeps: int = 1
     notes: tuple[str, ...] = ()
 
@@ -159,8 +157,8 @@ def estimated_numpy_seconds(batch: int, n: int, m: int, kernel_steps: int) -> fl
 
 
 def resolve_backend(
-    backend: str, batch: int, n: int, m: int, kernel_steps: int
-) -> tuple[str, tuple[str, ...]]:
+    backend: Backend, batch: int, n: int, m: int, kernel_steps: int
+) -> tuple[Backend, tuple[str, ...]]:
     """The backend a run of this size uses, and any note about the choice.
 
     Raises
@@ -168,8 +166,7 @@ def resolve_backend(
     MarkovmixError
         An unknown backend, or ``"numba"`` asked for where numba cannot be imported.
     """
-    if backend not in BACKENDS:
-        raise MarkovmixError(f"backend is {backend!r}; use one of {', '.join(BACKENDS)}")
+    check_backend(backend)
     if backend == "numpy":
         return "numpy", ()
     if backend == "numba":
@@ -240,7 +237,7 @@ def march(
     check: bool | np.ndarray | None = None,
     progress: Callable[[int], None] | None = None,
     names: Sequence[str] | None = None,
-    backend: str = "auto",
+    backend: Backend = "auto",
     rule: str = "proportional",
 ) -> Run:
     """March a batch of scenes for ``steps`` transitions and observe what ``observe`` asks.
@@ -378,7 +375,7 @@ def settle(
     tol: float = SETTLE_TOL,
     substeps: int = 1,
     max_steps: int | None = None,
-    backend: str = "auto",
+    backend: Backend = "auto",
     rule: str,
 ) -> tuple[int, bool]:
     """How many transitions the scenes of a batch need to settle.

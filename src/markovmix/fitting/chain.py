@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 from scipy.optimize import least_squares
 
+from markovmix.arguments import Backend
 from markovmix.engine.kernel import validity_bound
 from markovmix.errors import FitError
 from markovmix.fitting.data import Measurements
@@ -423,7 +424,7 @@ def fit(
     *,
     bounds: Bounds | None = None,
     max_nfev: int | None = None,
-    backend: str = "auto",
+    backend: Backend = "auto",
 ) -> FitResult:
     """Fit the free parameters of ``scene`` to measured profiles by least squares.
 

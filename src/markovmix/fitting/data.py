@@ -76,7 +76,7 @@ class Measurements:
     sd : float array (n,) or None (no ``sd`` column)
     line : int array (n,), line number of each point in its file (0 when built in code)
     names : component names of the scene
-    n_cells : number of cells of the scene
+    cells : number of cells of the scene
     source : where the points came from (a path or a label)
     time_column : True when the file gave times rather than steps
     """
@@ -88,7 +88,7 @@ class Measurements:
     sd: np.ndarray | None
     line: np.ndarray
     names: tuple[str, ...]
-    n_cells: int
+    cells: int
     source: str = "measurements"
     time_column: bool = False
 
@@ -411,7 +411,7 @@ def _parse(
             "transition_duration to the scene"
         )
     table.require_rows()
-    m = scene.n_cells
+    m = scene.cells
     out: dict[str, list] = {k: [] for k in ("k", "a", "j", "f", "s", "line")}
     for line, get in table:
         k = _step_of(table, line, get, has_step, has_time, dt, scene.time_unit)
@@ -434,7 +434,7 @@ def _parse(
         sd=np.array(out["s"], dtype=float) if table.has_sd else None,
         line=np.array(out["line"], dtype=np.int64),
         names=tuple(scene.component_names),
-        n_cells=m,
+        cells=m,
         source=source,
         time_column=has_time and not has_step,
     )

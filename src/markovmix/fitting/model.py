@@ -9,6 +9,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from markovmix.arguments import Backend
 from markovmix.engine.march import Observe, march
 from markovmix.errors import FitError, ValidityError
 from markovmix.fitting.data import Measurements
@@ -26,7 +27,7 @@ def profiles(
     d: np.ndarray,
     steps: np.ndarray,
     *,
-    backend: str = "auto",
+    backend: Backend = "auto",
     rule: str,
 ) -> np.ndarray:
     """States after each of the sorted, distinct ``steps``, for a batch of parameter sets
@@ -91,13 +92,13 @@ class FitModel:
         data: Measurements,
         params: Sequence[Parameter],
         *,
-        backend: str = "auto",
+        backend: Backend = "auto",
     ) -> None:
-        if tuple(scene.component_names) != tuple(data.names) or scene.n_cells != data.n_cells:
+        if tuple(scene.component_names) != tuple(data.names) or scene.cells != data.cells:
             raise FitError(
                 f"{data.source}: the measurements were read for components {list(data.names)} "
-                f"and {data.n_cells} cells, but the scene has {scene.component_names} and "
-                f"{scene.n_cells}; load the data with the scene you fit"
+                f"and {data.cells} cells, but the scene has {scene.component_names} and "
+                f"{scene.cells}; load the data with the scene you fit"
             )
         if data.n and data.max_step > scene.steps:  # the loader checked another scene
             raise FitError(

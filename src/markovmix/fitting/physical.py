@@ -56,6 +56,7 @@ from pydantic import ValidationError
 from scipy import stats
 from scipy.optimize import brentq, least_squares
 
+from markovmix.arguments import Backend, check_seed
 from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import Observe, march
 from markovmix.errors import FitError, PhysicalSceneError
@@ -291,7 +292,7 @@ class Experiment:
         m: int,
         model: str,
         corner: tuple[float, np.ndarray] | None = None,
-        backend: str = "auto",
+        backend: Backend = "auto",
     ) -> None:
         if tuple(scene.component_names) != tuple(data.names) or data.height != scene.height:
             raise FitError(
@@ -706,7 +707,7 @@ def fit_physical(
     n_samples: int | None = None,
     seed: int = 0,
     max_nfev: int | None = None,
-    backend: str = "auto",
+    backend: Backend = "auto",
 ) -> PhysicalFitResult:
     """Fit shared physical parameters to several experiments at once (module docstring).
 
@@ -984,7 +985,7 @@ def _experiments(
     cells: int | None,
     model: str,
     hi: np.ndarray,
-    backend: str,
+    backend: Backend,
 ) -> list[Experiment]:
     """Each experiment's model at its cells (the chain's ``dt`` chosen for the box's upper
     corner)."""
@@ -1255,7 +1256,7 @@ def synthesize_physical(
     layers: Sequence[tuple[float, float]] | None = None,
     *,
     sd: float,
-    rng: np.random.Generator,
+    seed: int | np.random.Generator | None,
     model: str = "chain",
     cells: int | None = None,
     repeats: int = 1,
@@ -1276,7 +1277,7 @@ def synthesize_physical(
     scene : the truth
     times : measurement times (0..duration)
     layers : measured layers ``(top, bottom)``; default the scene's cells
-    sd, rng, repeats, with_sd : the noise (sd >= 0; 0 gives exact data and needs
+    sd, seed, repeats, with_sd : the noise (sd >= 0; 0 gives exact data and needs
         ``with_sd=False``), the generator, rows per point, write an sd column
     model, cells : the model that generates the data and its cells (default the scene's)
     """
@@ -1317,7 +1318,7 @@ def synthesize_physical(
         corner=(float(scene.dispersion_coefficient), V),
         backend="auto",
     )
-    f = e.predict(np.empty((1, 0)))[0] + rng.normal(0.0, sd, size=tt.size)
+    f = e.predict(np.empty((1, 0)))[0] + check_seed(seed).normal(0.0, sd, size=tt.size)
     return make_depth_measurements(
         scene, tt, aa, lay[ll, 0], lay[ll, 1], f, sd if with_sd else None, source=label
     )

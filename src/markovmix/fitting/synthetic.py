@@ -9,6 +9,7 @@ from numbers import Real
 
 import numpy as np
 
+from markovmix.arguments import check_seed
 from markovmix.errors import MarkovmixError
 from markovmix.fitting.data import Measurements, make_measurements
 from markovmix.fitting.model import profiles
@@ -45,7 +46,7 @@ def synthesize(
     steps: Sequence[int],
     *,
     sd: float,
-    rng: np.random.Generator,
+    seed: int | np.random.Generator | None,
     repeats: int = 1,
     with_sd: bool = True,
 ) -> Measurements:
@@ -59,7 +60,7 @@ def synthesize(
     scene : the "true" scene
     steps : measured transitions (distinct, >= 0)
     sd : noise standard deviation (>= 0; 0 gives exact data and needs ``with_sd=False``)
-    rng : the random generator (explicit: no hidden seed)
+    seed : the noise's seed, or a ``numpy.random.Generator`` (explicit: no hidden seed)
     repeats : rows per (step, component, cell)
     with_sd : write the ``sd`` column (else the fit must estimate the scatter)
     """
@@ -82,7 +83,7 @@ def synthesize(
         g.ravel() for g in np.meshgrid(np.arange(K), np.arange(N), np.arange(m), indexing="ij")
     )
     kk, aa, jj = (np.tile(g, repeats) for g in (kk, aa, jj))
-    f = P[kk, aa, jj] + rng.normal(0.0, sd, size=kk.size)
+    f = P[kk, aa, jj] + check_seed(seed).normal(0.0, sd, size=kk.size)
     return make_measurements(
         scene,
         ks[kk],

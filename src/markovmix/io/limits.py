@@ -64,27 +64,27 @@ def available_memory() -> int | None:
 
 
 def run_bytes(
-    steps: int, n_components: int, n_cells: int, *, batch: int = 1, store_states: bool = False
+    steps: int, n_components: int, cells: int, *, batch: int = 1, store_states: bool = False
 ) -> int:
     """Memory a march of ``steps`` transitions keeps: the sigma history (per component and
     for the mixture) and, with ``store_states``, the state history."""
     rows = steps + 1
-    values = rows * batch * (n_components + 1) + 4 * batch * n_components * n_cells
+    values = rows * batch * (n_components + 1) + 4 * batch * n_components * cells
     if store_states:
-        values += rows * batch * n_components * n_cells
+        values += rows * batch * n_components * cells
     return 8 * values
 
 
 def output_bytes(
-    fmt: str, steps: int, n_components: int, n_cells: int, *, store_states: bool = False
+    fmt: str, steps: int, n_components: int, cells: int, *, store_states: bool = False
 ) -> int:
     """Extra memory needed to write a result of ``steps`` transitions as ``fmt``
     (``.json``, ``.csv`` or ``.npz``) on top of the result itself."""
     rows = steps + 1
     sig = rows * (n_components + 1)
-    states = rows * n_components * n_cells if store_states else 0
+    states = rows * n_components * cells if store_states else 0
     if fmt == ".json":
-        return JSON_BYTES_PER_VALUE * (sig + states + n_components * n_cells)
+        return JSON_BYTES_PER_VALUE * (sig + states + n_components * cells)
     if fmt == ".csv":
         return CSV_SIGMA_BYTES_PER_VALUE * sig
     return NPZ_BYTES_PER_VALUE * (sig + states) // 8
@@ -118,7 +118,7 @@ def check_memory(needed: int, what: str, fix: str) -> None:
 def check_run(
     steps: int,
     n_components: int,
-    n_cells: int,
+    cells: int,
     *,
     batch: int = 1,
     store_states: bool = False,
@@ -140,11 +140,11 @@ def check_run(
             f"{steps} transitions of {transition_duration!r} would end at a time that "
             "overflows to infinity; use fewer steps or a larger time unit"
         )
-    need = run_bytes(steps, n_components, n_cells, batch=batch, store_states=store_states)
-    what = f"{steps} transitions of {n_components} components x {n_cells} cells"
+    need = run_bytes(steps, n_components, cells, batch=batch, store_states=store_states)
+    what = f"{steps} transitions of {n_components} components x {cells} cells"
     fix = "use fewer steps or cells" + (", and no state history" if store_states else "")
     if output is not None:
-        need += output_bytes(output, steps, n_components, n_cells, store_states=store_states)
+        need += output_bytes(output, steps, n_components, cells, store_states=store_states)
         what += f" written as {output}"
         fix += ", or write .npz (the most compact)" if output != ".npz" else ""
     if store_states:

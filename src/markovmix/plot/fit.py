@@ -107,7 +107,7 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     names = scene.component_names
     steps = result.profile_steps
     show, fig, axes, colors = _grid(len(steps), max_panels, ncols)
-    cells = np.arange(1, scene.n_cells + 1)
+    cells = np.arange(1, scene.cells + 1)
     dt, unit = scene.transition_duration, scene.time_unit
     sd = 0 if data.sd is None else data.sd
     ylo = min(-0.05, float((data.fraction - sd).min()) - 0.03)

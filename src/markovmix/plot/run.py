@@ -160,13 +160,13 @@ MAX_CELL_LEGEND = 12
 MAX_PLOT_ENTRIES = 50_000_000
 
 
-def check_plot_size(steps: int, n_components: int, n_cells: int) -> None:
+def check_plot_size(steps: int, n_components: int, cells: int) -> None:
     """Refuse (before the run) a state history too large to keep for the figures."""
-    n = (steps + 1) * n_components * n_cells
+    n = (steps + 1) * n_components * cells
     if n > MAX_PLOT_ENTRIES:
         raise MarkovmixError(
             f"the figures need the state history: {steps} transitions x {n_components} "
-            f"components x {n_cells} cells = {n} values, more than {MAX_PLOT_ENTRIES} "
+            f"components x {cells} cells = {n} values, more than {MAX_PLOT_ENTRIES} "
             f"({8 * MAX_PLOT_ENTRIES // 10**6} MB); use fewer --steps"
         )
 

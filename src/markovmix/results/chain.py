@@ -14,14 +14,18 @@ from typing import Any, Literal
 
 import numpy as np
 
+from markovmix.arguments import Backend
 from markovmix.errors import MarkovmixError
 from markovmix.measures.observables import optimum_details
 from markovmix.measures.quality import DEFAULT_TOLERANCE, Quality, quality
+from markovmix.results.base import ResultBase, timed
+from markovmix.results.export import to_dataframe, to_xarray
 
 
 @dataclass(frozen=True, repr=False)
-class Result:
-    """What a run produced.
+class Result(ResultBase):
+    """What a run of the chain produced (the shape of every result:
+    :mod:`markovmix.results.base`).
 
     Attributes
     ----------
@@ -42,7 +46,11 @@ class Result:
     length_unit : the unit of ``depth``, or None
     backend : the engine's backend that ran ("numpy" or "numba")
     notes : what a user should know about how the run was made
+    settled : with ``steps="auto"``, whether the state settled within the run
+    status, message : ``"ok"``, or ``"not settled"`` (``steps="auto"`` gave up) and what to do
     """
+
+    kind = "chain run"
 
     scene_name: str
     components: tuple[str, ...]
@@ -56,15 +64,26 @@ class Result:
     transition_duration: float | None = None
     time_unit: str = "s"
     notes: tuple[str, ...] = field(default_factory=tuple)
-    backend: str = "numpy"
+    backend: Backend = "numpy"
     means: np.ndarray | None = None
     depth: np.ndarray | None = None
     length_unit: str | None = None
     settled: bool = False
+    status: str = "ok"
+    message: str = ""
 
     def with_settling(self, settled: bool, note: str) -> Result:
         """This result as the run of ``steps="auto"``: ``settled`` and how it was decided."""
-        return replace(self, settled=settled, notes=self.notes + (note,))
+        if settled:
+            return replace(self, settled=True, notes=self.notes + (note,))
+        return replace(
+            self,
+            settled=False,
+            notes=self.notes + (note,),
+            status="not settled",
+            message=f"the state had not settled after {self.steps} transitions; the curves "
+            "may still change after the run: give a number of steps",
+        )
 
     @property
     def mean_fractions(self) -> np.ndarray:
@@ -131,7 +150,16 @@ class Result:
 
     @property
     def optimum(self) -> dict[str, Any]:
+        """The optima on sigma in transitions, ``{"mixture": k, "components": {name: k}}``."""
         return {"mixture": self.optimum_mixture, "components": self.optimum_components}
+
+    @property
+    def optimum_time(self) -> dict[str, Any] | None:
+        """:attr:`optimum` in time units (``None`` without a transition duration)."""
+        return timed(self.optimum, self.transition_duration)
+
+    #: How :attr:`optimum_time` is found (:data:`markovmix.results.base.OPTIMUM_METHODS`).
+    optimum_method = "transition"
 
     @property
     def time(self) -> np.ndarray | None:
@@ -160,15 +188,17 @@ class Result:
         return int(k)
 
     def to_dict(self, quality: Quality | None = None) -> dict[str, Any]:
-        """JSON-ready dict with the keys of ``markovmix run --output``; ``quality``
+        """JSON-ready dict with the keys of ``markovmix run --output`` (the shared keys of
+        :class:`~markovmix.results.base.ResultBase`, then the run's); ``quality``
         (default: ``self.measure()``, sigma) adds ``measure``, ``measure_values``,
         ``measure_mixture``, ``optimum_details`` and, with a spec or weights, the windows
         and the compromise; ``optimum`` is on that measure."""
+        return self._compose(self._own_dict(quality))
+
+    def _own_dict(self, quality: Quality | None = None) -> dict[str, Any]:
         q = self.measure() if quality is None else quality
         out: dict[str, Any] = {
-            "scene": self.scene_name,
             "steps": self.steps,
-            "components": list(self.components),
             "sigma": self.sigma.tolist(),
             "sigma_mixture": self.sigma_mixture.tolist(),
             "final_state": self.final_state.tolist(),
@@ -194,15 +224,11 @@ class Result:
     def to_dataframe(self, what: Literal["sigma", "states"] = "sigma") -> Any:
         """pandas DataFrame of the sigma curves or (``what="states"``) the tidy state
         table; pandas is imported only here (see :func:`markovmix.results.export.to_dataframe`)."""
-        from markovmix.results.export import to_dataframe
-
         return to_dataframe(self, what)
 
     def to_xarray(self) -> Any:
         """xarray Dataset of the result; xarray is imported only here
         (see :func:`markovmix.results.export.to_xarray`)."""
-        from markovmix.results.export import to_xarray
-
         return to_xarray(self)
 
     def _header(self) -> str:
@@ -216,9 +242,10 @@ class Result:
         of the whole mixture and of each component, the first local optimum where it
         differs, the window within the tolerance, a spec and its compromise, and notes."""
         q = self.measure() if quality is None else quality
-        lines = [self._header(), *q.lines()]
-        lines.extend(f"  note: {n}" for n in self.notes)
-        return "\n".join(lines)
+        return self._summarize(q.lines())
+
+    def _lines(self) -> list[str]:
+        return self.measure().lines()
 
     def __repr__(self) -> str:
         return (

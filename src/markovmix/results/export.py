@@ -66,12 +66,12 @@ def sigma_csv_path(path: str | Path) -> Path:
     return p.with_name(p.stem + ".sigma" + p.suffix)
 
 
-def check_csv_size(steps: int, n_components: int, n_cells: int) -> None:
+def check_csv_size(steps: int, n_components: int, cells: int) -> None:
     """Refuse (before the run) a CSV state table of more than :data:`MAX_CSV_ROWS` rows."""
-    rows = (steps + 1) * n_components * n_cells
+    rows = (steps + 1) * n_components * cells
     if rows > MAX_CSV_ROWS:
         raise MarkovmixError(
-            f"a CSV of {steps} transitions x {n_components} components x {n_cells} cells would "
+            f"a CSV of {steps} transitions x {n_components} components x {cells} cells would "
             f"have {rows} rows, more than {MAX_CSV_ROWS}; use fewer --steps, or write .npz or "
             ".json (sigma only, unless --states)"
         )

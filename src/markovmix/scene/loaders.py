@@ -7,13 +7,18 @@ any other is a chain :class:`~markovmix.scene.spec.Scene`.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias
 
 from markovmix.errors import MarkovmixError, SceneLoadError, shorten
 from markovmix.io.files import builtin_scenes, parse_json, read_source
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
+
+#: What the entry points take as a scene: a :class:`Scene` or :class:`PhysicalScene`, the
+#: name of a built-in scene, the path of a scene JSON file, or its object as a dict.
+SceneLike: TypeAlias = Scene | PhysicalScene | str | os.PathLike[str] | dict[str, Any]
 
 
 def _object(source: str | Path | dict[str, Any]) -> dict[str, Any]:
@@ -84,7 +89,7 @@ def as_scene(obj: Any) -> Scene:
     """
     if isinstance(obj, Scene):
         return obj
-    if isinstance(obj, (str, Path, dict)):
+    if isinstance(obj, (str, os.PathLike, dict)):
         return load_scene(obj)
     if isinstance(obj, PhysicalScene):
         return obj.to_scene()
@@ -97,7 +102,9 @@ def as_scene(obj: Any) -> Scene:
 def as_scenes(objs: Any) -> list[Scene]:
     """A list of scenes from a sequence of what :func:`as_scene` takes (one scene alone is
     refused: iterating a name would give its letters)."""
-    if isinstance(objs, (str, Path, dict, Scene)) or not hasattr(objs, "__iter__"):
+    if isinstance(objs, (str, os.PathLike, dict, Scene, PhysicalScene)) or not hasattr(
+        objs, "__iter__"
+    ):
         raise MarkovmixError(
             f"scenes is {type(objs).__name__}, not a list of scenes; give a list such as "
             "[scene1, scene2] (simulate runs a single scene)"

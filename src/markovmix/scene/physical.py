@@ -9,7 +9,7 @@ the rule ``dt = "auto"``). :meth:`PhysicalScene.to_scene` turns it into the chai
     dx = H / m,     d = D dt / dx^2,     nu[a, b] = V[a, b] dt / dx,
 
 and ``transition_duration = dt``, so results carry physical time. Refining the grid at
-fixed physics is one argument: ``scene.to_scene(m=28)``.
+fixed physics is one argument: ``scene.to_scene(cells=28)``.
 
 ``dt = "auto"``: with ``d`` and ``nu`` both proportional to ``dt``, the sufficient
 validity bound :func:`~markovmix.engine.kernel.validity_bound` is linear in ``dt``,
@@ -223,15 +223,15 @@ class PhysicalScene(SceneBase):
 
     # -- discretisation ----------------------------------------------------
 
-    def dx(self, m: int | None = None) -> float:
-        """Cell height ``H / m`` (default ``m``: the scene's ``cells``).
+    def dx(self, cells: int | None = None) -> float:
+        """Cell height ``H / m`` at ``m = cells`` (default: the scene's ``cells``).
 
         Raises
         ------
         PhysicalSceneError
             ``m`` is not a whole number >= 1, or ``H / m`` underflows to 0.
         """
-        m = self.cells if m is None else _check_cells(m)
+        m = self.cells if cells is None else _check_cells(cells)
         dx = self.height / m
         if not dx > 0:
             raise PhysicalSceneError(
@@ -240,8 +240,8 @@ class PhysicalScene(SceneBase):
             )
         return dx
 
-    def rates(self, m: int | None = None) -> tuple[np.ndarray, float]:
-        """Transition rates per unit time at ``m`` cells: ``(V / dx, D / dx^2)``.
+    def rates(self, cells: int | None = None) -> tuple[np.ndarray, float]:
+        """Transition rates per unit time at ``cells`` cells: ``(V / dx, D / dx^2)``.
 
         Returns
         -------
@@ -254,8 +254,8 @@ class PhysicalScene(SceneBase):
             A rate overflows to infinity or a non-zero one underflows to 0 (the message
             names the field).
         """
-        dx = self.dx(m)
-        cells = self.cells if m is None else m
+        dx = self.dx(cells)
+        cells = self.cells if cells is None else cells
         V = np.array(self.segregation_velocities, dtype=float)
         D = float(self.dispersion_coefficient)
         with np.errstate(over="ignore", under="ignore"):
@@ -295,8 +295,8 @@ class PhysicalScene(SceneBase):
             )
         return b
 
-    def dt_max(self, m: int | None = None) -> float:
-        """Largest transition duration with ``validity_bound(nu, d) <= 1`` at ``m`` cells
+    def dt_max(self, cells: int | None = None) -> float:
+        """Largest transition duration with ``validity_bound(nu, d) <= 1`` at ``cells`` cells
         (``inf`` when nothing moves).
 
         Raises
@@ -304,7 +304,7 @@ class PhysicalScene(SceneBase):
         PhysicalSceneError
             ``m`` is not a whole number >= 1, or the rates overflow or underflow.
         """
-        b = self._rate_bound(self.cells if m is None else _check_cells(m))
+        b = self._rate_bound(self.cells if cells is None else _check_cells(cells))
         return math.inf if b == 0 else 1.0 / b
 
     def _steps_for(self, ratio: float, what: str) -> None:
@@ -383,19 +383,20 @@ class PhysicalScene(SceneBase):
             )
         return dt, steps
 
-    def transition_duration(self, m: int | None = None) -> float:
-        """The ``dt`` that :meth:`to_scene` uses at ``m`` cells."""
-        return self._discretise(self.cells if m is None else m, None)[0]
+    def transition_duration(self, cells: int | None = None) -> float:
+        """The ``dt`` that :meth:`to_scene` uses at ``cells`` cells."""
+        return self._discretise(self.cells if cells is None else cells, None)[0]
 
-    def profile(self, m: int | None = None) -> np.ndarray:
-        """Initial state ``(N, m)``: cell averages of the initial piecewise-constant profile.
+    def profile(self, cells: int | None = None) -> np.ndarray:
+        """Initial state ``(N, m)`` at ``m = cells``: cell averages of the initial
+        piecewise-constant profile.
 
         With layers, cell ``j`` covers depths ``[j dx, (j+1) dx]`` from the top and
         ``S[a, j]`` is the fraction of that interval covered by layers of ``a``. An
         explicit ``initial_state`` is the profile on its own ``cells`` and is averaged the
         same way (exactly the given state at ``m = cells``).
         """
-        m = self.cells if m is None else _check_cells(m)
+        m = self.cells if cells is None else _check_cells(cells)
         n = self.n_components
         names = self.component_names
         if self.initial_layers is not None:
@@ -424,8 +425,9 @@ class PhysicalScene(SceneBase):
         S = np.clip(S, 0.0, None)
         return S / S.sum(axis=0)
 
-    def to_scene(self, m: int | None = None, *, dt: float | None = None) -> Scene:
-        """The chain's :class:`~markovmix.scene.spec.Scene` at ``m`` cells (default: ``cells``).
+    def to_scene(self, cells: int | None = None, *, dt: float | None = None) -> Scene:
+        """The chain's :class:`~markovmix.scene.spec.Scene` at ``cells`` cells (default: the
+        scene's ``cells``).
 
         ``d = D dt/dx^2``, ``nu = V dt/dx``, ``steps = duration/dt``,
         ``transition_duration = dt``. ``dt`` overrides the scene's ``dt`` (or rule).
@@ -436,7 +438,7 @@ class PhysicalScene(SceneBase):
             ``dt`` does not divide the duration, or gives ``d > 0.5`` or a rate above 1
             at this resolution (the message gives the largest valid ``dt``).
         """
-        m = self.cells if m is None else _check_cells(m)
+        m = self.cells if cells is None else _check_cells(cells)
         dt_, steps = self._discretise(m, dt)
         nu_rate, d_rate = self.rates(m)
         nu = nu_rate * dt_
@@ -490,12 +492,12 @@ class PhysicalScene(SceneBase):
 
 def _check_cells(m: Any) -> int:
     if isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 1:
-        raise PhysicalSceneError(f"m is {m!r}; give a whole number of cells >= 1")
+        raise PhysicalSceneError(f"cells is {m!r}; give a whole number of cells >= 1")
     return int(m)
 
 
 def paper_experiment(
-    m: int = 7, *, dt: float | Literal["auto"] | None = None, duration: float = 10.0
+    cells: int = 7, *, dt: float | Literal["auto"] | None = None, duration: float = 10.0
 ) -> PhysicalScene:
     """The glass-bead experiment of Mizonov et al. (2017) in physical units.
 
@@ -507,7 +509,7 @@ def paper_experiment(
     7 for the 10 minutes); otherwise to the largest ``dt <= dt_0`` that does,
     ``duration / ceil(duration / dt_0)``, with ``d`` just below 0.2.
     """
-    m = _check_cells(m)
+    m = _check_cells(cells)
     if dt is None:
         dt = 0.1 * (7 / m) ** 2
         n = duration / dt

@@ -315,7 +315,8 @@ class Scene(SceneBase):
     # -- conveniences ------------------------------------------------------
 
     @property
-    def n_cells(self) -> int:
+    def cells(self) -> int:
+        """The number of cells ``m`` (the length of the initial state's rows)."""
         return len(self.initial_state[0])
 
     def to_json(self, indent: int | None = 2) -> str:
@@ -323,12 +324,12 @@ class Scene(SceneBase):
         return self.model_dump_json(indent=indent, exclude_none=True, exclude_defaults=True)
 
     def _summary(self) -> str:
-        return f"cells={self.n_cells}, dispersion={self.dispersion:g}, steps={self.steps}"
+        return f"cells={self.cells}, dispersion={self.dispersion:g}, steps={self.steps}"
 
     def _repr_html_(self) -> str:
         rows = [
             ("components", ", ".join(self.component_names)),
-            ("cells", str(self.n_cells)),
+            ("cells", str(self.cells)),
             ("dispersion d", f"{self.dispersion:g}"),
             (
                 "segregation rates",

@@ -12,14 +12,14 @@ from typing import Literal
 
 import numpy as np
 
+from markovmix.arguments import Backend
 from markovmix.engine.march import SETTLE_TOL, Observe, Run, march, resolve_substeps, settle
 from markovmix.errors import MarkovmixError
 from markovmix.io.limits import check_run
 from markovmix.measures.observables import sigma_mixture
 from markovmix.results.chain import Result
 from markovmix.scene.compile import Compiled, compile_scene
-from markovmix.scene.loaders import as_scene, as_scenes
-from markovmix.scene.spec import Scene
+from markovmix.scene.loaders import SceneLike, as_scene, as_scenes
 
 Substeps = int | Literal["auto"]
 
@@ -73,7 +73,7 @@ def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
 
 
 def settling_steps(
-    scene: Scene, *, substeps: Substeps = 1, tol: float = SETTLE_TOL, backend: str = "auto"
+    scene: SceneLike, *, substeps: Substeps = 1, tol: float = SETTLE_TOL, backend: Backend = "auto"
 ) -> tuple[int, bool, str]:
     """Transitions after which ``scene`` has settled: what ``steps="auto"`` runs.
 
@@ -115,13 +115,13 @@ def settling_steps(
 
 
 def simulate(
-    scene: Scene,
+    scene: SceneLike,
     *,
     steps: int | Literal["auto"] | None = None,
     store_states: bool = False,
     substeps: Substeps = 1,
     progress: Callable[[int], None] | None = None,
-    backend: str = "auto",
+    backend: Backend = "auto",
 ) -> Result:
     """Run a scene for ``steps`` transitions (default: the scene's ``steps``).
 
@@ -175,13 +175,13 @@ def simulate(
 
 
 def simulate_batch(
-    scenes: Sequence[Scene],
+    scenes: Sequence[SceneLike],
     *,
     steps: int | None = None,
     store_states: bool = False,
     substeps: Substeps = 1,
     progress: Callable[[int], None] | None = None,
-    backend: str = "auto",
+    backend: Backend = "auto",
 ) -> list[Result]:
     """Advance many scenes of one shape (same N and m) together.
 

@@ -74,10 +74,11 @@ from markovmix.engine.kernel import apply_flux, check_rule, displaceable, interf
 from markovmix.errors import ContinuousSolveError, MarkovmixError
 from markovmix.io.limits import check_memory
 from markovmix.measures.observables import parabola_minimum, sigma, sigma_mixture
+from markovmix.results.base import ResultBase
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
 
-METHODS = ("BDF", "Radau", "LSODA")
+INTEGRATORS = ("BDF", "Radau", "LSODA")
 
 #: Finite-volume schemes of the continuous model (module docstring).
 SCHEMES: tuple[str, ...] = ("upwind", "muscl")
@@ -223,7 +224,7 @@ def integrate(
     d_rate: float,
     t_eval: np.ndarray,
     *,
-    method: str = "BDF",
+    integrator: str = "BDF",
     rtol: float = 1e-6,
     atol: float = 1e-9,
     first_step: float | None = None,
@@ -246,9 +247,9 @@ def integrate(
         ``sol.sol(t)`` is the interpolated state, cell-major: ``reshape(m, N).T``); None
         when ``t_eval[-1] == 0``
     """
-    if method not in METHODS:
+    if integrator not in INTEGRATORS:
         raise MarkovmixError(
-            f"method is {method!r}; use one of {', '.join(METHODS)} "
+            f"integrator is {integrator!r}; use one of {', '.join(INTEGRATORS)} "
             "(stiff solvers with a banded Jacobian)"
         )
     for name, tol in (("rtol", rtol), ("atol", atol)):
@@ -284,7 +285,7 @@ def integrate(
         return dS.transpose(2, 1, 0).reshape(y.shape)
 
     kw: dict[str, Any] = {}
-    if method == "LSODA":
+    if integrator == "LSODA":
         kw.update(lband=(reach + 1) * n - 1, uband=(reach + 1) * n - 1)
     else:
         kw.update(jac_sparsity=jacobian_sparsity(n, m, reach))
@@ -298,7 +299,7 @@ def integrate(
         fun,
         (0.0, t_end),
         _pack(S0),
-        method=method,
+        method=integrator,
         t_eval=t_eval,
         rtol=rtol,
         atol=atol,
@@ -309,16 +310,17 @@ def integrate(
     )
     if sol.status != 0:
         raise ContinuousSolveError(
-            f"{method} failed: {sol.message} (status {sol.status}); try another method, looser "
-            "tolerances or check the scene"
+            f"{integrator} failed: {sol.message} (status {sol.status}); try another integrator, "
+            "looser tolerances or check the scene"
         )
     states = sol.y.T.reshape(-1, m, n).transpose(0, 2, 1)
     return states, sol
 
 
-@dataclass(frozen=True)
-class ContinuousResult:
-    """What a continuous-time run produced (cf. :class:`~markovmix.results.chain.Result`).
+@dataclass(frozen=True, repr=False)
+class ContinuousResult(ResultBase):
+    """What a continuous-time run produced (the shape of every result:
+    :mod:`markovmix.results.base`).
 
     Attributes
     ----------
@@ -328,9 +330,14 @@ class ContinuousResult:
     states : array (T, N, m)
     sigma : array (T, N); sigma_mixture : array (T,)
     final_state : array (N, m), the state at ``time[-1]``
-    method, rtol, atol : solver settings
+    integrator, rtol, atol : the ODE solver and its tolerances
     nfev, njev, nlu : right-hand-side calls, Jacobians, LU decompositions
+    scheme, rule : the finite-volume scheme and the exchange rule
     """
+
+    kind = "continuous run"
+    #: How :attr:`optimum_time` is found (:data:`markovmix.results.base.OPTIMUM_METHODS`).
+    optimum_method = "parabola"
 
     scene_name: str
     components: tuple[str, ...]
@@ -338,7 +345,7 @@ class ContinuousResult:
     states: np.ndarray
     sigma: np.ndarray
     sigma_mixture: np.ndarray
-    method: str
+    integrator: str
     rtol: float
     atol: float
     nfev: int = 0
@@ -347,39 +354,40 @@ class ContinuousResult:
     time_unit: str = "s"
     scheme: str = "upwind"
     rule: str = "proportional"
+    notes: tuple[str, ...] = ()
+    status: str = "ok"
+    message: str = ""
 
     @property
     def final_state(self) -> np.ndarray:
         return self.states[-1]
 
     @property
-    def optimum_time(self) -> float:
-        """Time at which the whole mixture is most homogeneous: the vertex of the parabola
-        through the smallest sample of ``sigma_mixture`` and its neighbours
-        (:func:`markovmix.solvers.convergence.parabola_minimum`), so not tied to the output grid."""
-        return parabola_minimum(self.time, self.sigma_mixture)[0]
-
-    @property
-    def optimum_components(self) -> dict[str, float]:
-        """Per component: the time of its smallest sigma (refined as :attr:`optimum_time`)."""
+    def optimum_time(self) -> dict[str, Any]:
+        """When the whole mixture and each component are most homogeneous (smallest sigma),
+        in time units: ``{"mixture": t, "components": {name: t}}``, each the vertex of the
+        parabola through the smallest sample and its neighbours
+        (:func:`markovmix.measures.observables.parabola_minimum`), so not tied to the
+        output times."""
         return {
-            n: parabola_minimum(self.time, self.sigma[:, a])[0]
-            for a, n in enumerate(self.components)
+            "mixture": parabola_minimum(self.time, self.sigma_mixture)[0],
+            "components": {
+                n: parabola_minimum(self.time, self.sigma[:, a])[0]
+                for a, n in enumerate(self.components)
+            },
         }
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict."""
+    def _own_dict(self) -> dict[str, Any]:
         return {
-            "scene": self.scene_name,
-            "components": list(self.components),
             "time": self.time.tolist(),
             "time_unit": self.time_unit,
             "sigma": self.sigma.tolist(),
             "sigma_mixture": self.sigma_mixture.tolist(),
             "optimum_time": self.optimum_time,
+            "optimum_method": self.optimum_method,
             "final_state": self.final_state.tolist(),
             "solver": {
-                "method": self.method,
+                "integrator": self.integrator,
                 "rtol": self.rtol,
                 "atol": self.atol,
                 "nfev": self.nfev,
@@ -390,40 +398,43 @@ class ContinuousResult:
             "rule": self.rule,
         }
 
-    def summary(self) -> str:
-        t_opt, s_min = parabola_minimum(self.time, self.sigma_mixture)
+    def _header(self) -> str:
         return (
             f"scene {self.scene_name} (continuous time, {self.scheme} scheme, {self.rule} rule, "
-            f"{self.method}, rtol {self.rtol:g}): "
+            f"{self.integrator}, rtol {self.rtol:g}): "
             f"{len(self.components)} components, {self.states.shape[2]} cells, "
-            f"t = 0..{self.time[-1]:g} {self.time_unit}\n"
-            f"  whole mixture: optimum at {t_opt:.6g} {self.time_unit}, sigma min "
-            f"{s_min:.6g}\n"
-            f"  solver: {self.nfev} rhs calls, {self.njev} Jacobians, {self.nlu} LU"
+            f"t = 0..{self.time[-1]:g} {self.time_unit}"
         )
+
+    def _lines(self) -> list[str]:
+        t_opt, s_min = parabola_minimum(self.time, self.sigma_mixture)
+        return [
+            f"  whole mixture: optimum at {t_opt:.6g} {self.time_unit}, sigma min {s_min:.6g}",
+            f"  solver: {self.nfev} rhs calls, {self.njev} Jacobians, {self.nlu} LU",
+        ]
 
 
 def continuous_problem(
-    scene: PhysicalScene | Scene, m: int | None = None
+    scene: PhysicalScene | Scene, cells: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, float, float, str]:
     """``(S0, nu_rate, d_rate, t_end, time_unit)`` of a scene.
 
-    A :class:`PhysicalScene` gives ``A = V/dx``, ``k = D/dx^2`` at ``m`` cells (default
+    A :class:`PhysicalScene` gives ``A = V/dx``, ``k = D/dx^2`` at ``cells`` cells (default
     its ``cells``) and ``t_end = duration``. A chain :class:`Scene` needs a
     ``transition_duration`` ``tau``: ``A = nu/tau``, ``k = d/tau``, ``t_end = steps tau``
-    (``m`` must then be None).
+    (``cells`` must then be None).
     """
     if isinstance(scene, PhysicalScene):
-        nu_rate, d_rate = scene.rates(m)
-        return scene.profile(m), nu_rate, d_rate, float(scene.duration), scene.time_unit
+        nu_rate, d_rate = scene.rates(cells)
+        return scene.profile(cells), nu_rate, d_rate, float(scene.duration), scene.time_unit
     if not isinstance(scene, Scene):
         raise MarkovmixError(
             f"scene is {str(scene)[:80]!r}; give a Scene or PhysicalScene (load a file or a "
             "built-in name with markovmix.load_scene or load_physical)"
         )
-    if m is not None:
+    if cells is not None:
         raise MarkovmixError(
-            "m can only be changed for a PhysicalScene; a chain Scene has its own cells"
+            "cells can only be changed for a PhysicalScene; a chain Scene has its own cells"
         )
     tau = scene.transition_duration
     if tau is None:
@@ -445,9 +456,9 @@ def continuous_problem(
 def solve_continuous(
     scene: PhysicalScene | Scene,
     *,
-    m: int | None = None,
+    cells: int | None = None,
     t_eval: np.ndarray | None = None,
-    method: str = "BDF",
+    integrator: str = "BDF",
     rtol: float = 1e-6,
     atol: float = 1e-9,
     max_step: float = np.inf,
@@ -458,10 +469,10 @@ def solve_continuous(
     Parameters
     ----------
     scene : a :class:`PhysicalScene`, or a chain :class:`Scene` with a transition_duration
-    m : cells (physical scenes only; default the scene's ``cells``)
+    cells : the number of cells (physical scenes only; default the scene's ``cells``)
     t_eval : output times; default: 201 equally spaced times over the duration for a
         physical scene, the transition times ``k tau`` (``k = 0..steps``) for a chain scene
-    method : "BDF" (default), "Radau" or "LSODA"
+    integrator : the ODE solver, "BDF" (default), "Radau" or "LSODA"
     rtol, atol : the solver's relative and absolute tolerances
     max_step : largest solver step
     scheme : "upwind" (default, the chain's limit) or "muscl" (second order in ``dx``);
@@ -473,7 +484,7 @@ def solve_continuous(
         The solver did not reach the end.
     """
     check_scheme(scheme)
-    S0, nu_rate, d_rate, t_end, unit = continuous_problem(scene, m)
+    S0, nu_rate, d_rate, t_end, unit = continuous_problem(scene, cells)
     if t_eval is None:
         if isinstance(scene, PhysicalScene):
             t_eval = np.linspace(0.0, t_end, 201)
@@ -486,7 +497,7 @@ def solve_continuous(
         nu_rate,
         d_rate,
         t_eval,
-        method=method,
+        integrator=integrator,
         rtol=rtol,
         atol=atol,
         max_step=max_step,
@@ -501,7 +512,7 @@ def solve_continuous(
         states=states,
         sigma=sig,
         sigma_mixture=sigma_mixture(sig),
-        method=method,
+        integrator=integrator,
         rtol=float(rtol),
         atol=float(atol),
         nfev=int(sol.nfev) if sol is not None else 0,

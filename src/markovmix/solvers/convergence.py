@@ -42,9 +42,11 @@ import sys
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
+from markovmix.arguments import Backend
 from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import Observe, layer_average, march
 from markovmix.errors import MarkovmixError
@@ -57,7 +59,7 @@ from markovmix.scene.physical import PhysicalScene, paper_experiment
 class Level:
     """One refinement level: its grid and what it gives."""
 
-    m: int
+    cells: int
     dx: float
     dt: float
     steps: int
@@ -65,9 +67,10 @@ class Level:
     sigma_min: float
     profiles: np.ndarray  # (len(times), N, coarse)
     seconds: float  # wall time of the run
-    method: str = "chain"  # or the ODE solver of run_continuous_level
-    nfev: int = 0  # right-hand-side calls (ODE only)
-    scheme: str = "upwind"  # the continuous model's finite-volume scheme (ODE only)
+    model: str = "chain"  # or "continuous" (run_continuous_level)
+    integrator: str = ""  # the ODE solver of the continuous model
+    nfev: int = 0  # right-hand-side calls (continuous model only)
+    scheme: str = "upwind"  # the continuous model's finite-volume scheme
 
 
 @dataclass(frozen=True)
@@ -103,7 +106,7 @@ class ConvergenceStudy:
         scatter the table's columns.
         """
         u = self.time_unit
-        chain = self.levels[0].method == "chain"
+        chain = self.levels[0].model == "chain"
         head = f"| m | dt ({u}) | steps |" if chain else "| m | solver | rhs calls |"
         out = [
             f"{head} optimum time ({u}) | sigma_min | "
@@ -111,10 +114,10 @@ class ConvergenceStudy:
             "|---|---|---|---|---|---|---|---|---|",
         ]
         for k, lv in enumerate(self.levels):
-            solver = lv.method if lv.scheme == "upwind" else f"{lv.method}, {lv.scheme}"
+            solver = lv.integrator if lv.scheme == "upwind" else f"{lv.integrator}, {lv.scheme}"
             grid = f"{lv.dt:.6g} | {lv.steps}" if chain else f"{solver} | {lv.nfev}"
             out.append(
-                f"| {lv.m} | {grid} | {lv.optimum_time:.5f} | "
+                f"| {lv.cells} | {grid} | {lv.optimum_time:.5f} | "
                 f"{lv.sigma_min:.6f} | {self.errors['optimum_time'][k]:.2e} | "
                 f"{self.errors['sigma_min'][k]:.2e} | {self.errors['profiles'][k]:.2e} | "
                 f"{lv.seconds:.2f} |"
@@ -131,7 +134,7 @@ class ConvergenceStudy:
             "|---|---|---|---|",
         ]
         for k in range(len(self.levels) - 2):
-            ms = "/".join(str(lv.m) for lv in self.levels[k : k + 3])
+            ms = "/".join(str(lv.cells) for lv in self.levels[k : k + 3])
             out.append(
                 f"| {ms} | {self.orders['optimum_time'][k]:.3f} | "
                 f"{self.orders['sigma_min'][k]:.3f} | {self.orders['profiles'][k]:.3f} |"
@@ -147,7 +150,7 @@ class ConvergenceStudy:
             q: self.reference_orders(q) for q in ("optimum_time", "sigma_min", "profiles")
         }
         for k in range(len(self.levels) - 2):
-            ms = "/".join(str(lv.m) for lv in self.levels[k : k + 2])
+            ms = "/".join(str(lv.cells) for lv in self.levels[k : k + 2])
             out.append(
                 f"| {ms} | {ref_orders['optimum_time'][k]:.3f} | "
                 f"{ref_orders['sigma_min'][k]:.3f} | {ref_orders['profiles'][k]:.3f} |"
@@ -211,20 +214,21 @@ def coarse_sigma(states: np.ndarray, coarse: int) -> np.ndarray:
 
 def run_level(
     scene: PhysicalScene,
-    m: int,
+    cells: int,
     *,
     dt: float | None = None,
     times: Sequence[float] = (),
     coarse: int | None = None,
-    backend: str = "auto",
+    backend: Backend = "auto",
 ) -> Level:
-    """March ``scene`` at ``m`` cells (time step ``dt``: default the scene's rule at
+    """March ``scene`` at ``m = cells`` cells (time step ``dt``: default the scene's rule at
     ``m``) and observe ``sigma_c`` on the coarse grid every transition (one run of the
     engine, :func:`markovmix.engine.march.march`, that keeps the coarse averages only).
 
     Long only by its checks of ``m`` and the times and by the fields of the :class:`Level`;
     the run is one call of the engine.
     """
+    m = cells
     coarse = scene.cells if coarse is None else coarse
     if m % coarse:
         # the engine observes the coarse grid inside its loop, by whole cells
@@ -272,7 +276,7 @@ def run_level(
         prof = np.empty((0, n, coarse))
     t_opt, s_min = _vertex(curve, dt_)
     return Level(
-        m=m,
+        cells=m,
         dx=scene.dx(m),
         dt=dt_,
         steps=sc.steps,
@@ -285,17 +289,17 @@ def run_level(
 
 def run_continuous_level(
     scene: PhysicalScene,
-    m: int,
+    cells: int,
     *,
     times: Sequence[float] = (),
     coarse: int | None = None,
-    method: str = "BDF",
+    integrator: str = "BDF",
     rtol: float = 1e-6,
     atol: float = 1e-9,
     samples: int = 401,
     scheme: str = "upwind",
 ) -> Level:
-    """The continuous-time limit (:mod:`markovmix.solvers.continuous`) at ``m`` cells with the
+    """The continuous-time limit (:mod:`markovmix.solvers.continuous`) at ``m = cells`` with the
     finite-volume ``scheme`` ("upwind" or "muscl") and the scene's rule, observed
     like :func:`run_level`: ``sigma_c`` on the coarse grid, its minimum located on
     ``samples`` equally spaced times and then refined by a bounded scalar minimisation of
@@ -312,6 +316,7 @@ def run_continuous_level(
 
     from markovmix.solvers.continuous import integrate
 
+    m = cells
     coarse = scene.cells if coarse is None else coarse
     S0 = scene.profile(m)
     nu_rate, d_rate = scene.rates(m)
@@ -324,7 +329,7 @@ def run_continuous_level(
         nu_rate,
         d_rate,
         t_all,
-        method=method,
+        integrator=integrator,
         rtol=rtol,
         atol=atol,
         dense_output=True,
@@ -351,7 +356,7 @@ def run_continuous_level(
     prof = coarse_layers(states[idx], coarse) if len(times) else np.empty((0, n, coarse))
     seconds = _time.perf_counter() - t0
     return Level(
-        m=m,
+        cells=m,
         dx=scene.dx(m),
         dt=0.0,
         steps=0,
@@ -359,7 +364,8 @@ def run_continuous_level(
         sigma_min=s_min,
         profiles=prof,
         seconds=seconds,
-        method=method,
+        model="continuous",
+        integrator=integrator,
         nfev=int(sol.nfev),
         scheme=scheme,
     )
@@ -392,10 +398,11 @@ def convergence_study(
     coarse: int | None = None,
     dt: Callable[[int], float] | None = None,
     order: float | None = None,
-    method: str = "chain",
+    model: Literal["chain", "continuous"] = "chain",
+    integrator: str = "BDF",
     rtol: float = 1e-9,
     atol: float = 1e-11,
-    backend: str = "auto",
+    backend: Backend = "auto",
     scheme: str = "upwind",
 ) -> ConvergenceStudy:
     """Refine ``scene`` (default: the paper's experiment) over ``levels`` (each twice
@@ -408,16 +415,18 @@ def convergence_study(
     ----------
     scene : physical scene; default :func:`~markovmix.scene.physical.paper_experiment`
     levels : cells per level, successive ratios 2; multiples of ``coarse`` for the chain
-        (any for an ODE ``method``)
+        (any for the continuous model)
     times : profile times (transition times of every level)
     coarse : observation grid (default ``scene.cells``)
     dt : ``m -> dt``; default ``dt(levels[0]) (levels[0]/m)^2`` with ``dt(levels[0])`` the
         scene's own step at ``levels[0]`` (``d`` constant across levels)
     order : the order assumed by the Richardson reference, > 0; default the scheme's
         formal order (1 for the chain and upwind, 2 for muscl)
-    method : "chain" (default), or an ODE solver ("BDF", "Radau", "LSODA"): then every
-        level is the continuous-time limit at that ``m`` (:func:`run_continuous_level`
-        with ``rtol``, ``atol``; ``dt`` is not used)
+    model : "chain" (default), or "continuous": then every level is the continuous-time
+        limit at that many cells (:func:`run_continuous_level` with ``integrator``,
+        ``rtol``, ``atol``; ``dt`` is not used)
+    integrator : the ODE solver of the continuous model: "BDF" (default), "Radau" or
+        "LSODA"
     backend : the engine's backend for the chain levels (:mod:`markovmix.engine.march`)
     scheme : the continuous levels' finite-volume scheme, "upwind" (default) or "muscl";
         the chain is upwind only
@@ -448,16 +457,18 @@ def convergence_study(
         raise MarkovmixError(f"times are {list(times)!r}; give profile times > 0")
     if np.unique(t).size != t.size:
         raise MarkovmixError(f"times are {list(times)!r}; give each profile time once")
-    if scheme != "upwind" and method == "chain":
+    if model not in ("chain", "continuous"):
+        raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
+    if scheme != "upwind" and model == "chain":
         raise MarkovmixError(
-            f"scheme is {scheme!r} with method 'chain': the chain is its own "
-            "scheme (upwind); give an ODE method for another scheme"
+            f"scheme is {scheme!r} with model 'chain': the chain is its own "
+            "scheme (upwind); give model 'continuous' for another scheme"
         )
     scene = paper_experiment(7) if scene is None else scene
     levels = [int(m) for m in levels]
     if len(levels) < 3 or any(b != 2 * a for a, b in zip(levels[:-1], levels[1:])):
         raise MarkovmixError(f"levels {levels}: give at least three, each twice the previous")
-    if method == "chain":  # the ODE levels have no time step
+    if model == "chain":  # the ODE levels have no time step
         if dt is None:
             dt0 = scene.transition_duration(levels[0])
             dt = lambda m: dt0 * (levels[0] / m) ** 2  # noqa: E731
@@ -472,7 +483,7 @@ def convergence_study(
                 m,
                 times=times,
                 coarse=coarse,
-                method=method,
+                integrator=integrator,
                 rtol=rtol,
                 atol=atol,
                 scheme=scheme,
@@ -497,8 +508,8 @@ def convergence_study(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m markovmix.solvers.convergence [--levels 7 14 28 56 112] [--method BDF]``: print
-    the tables."""
+    """``python -m markovmix.solvers.convergence [--levels 7 14 28 56 112]
+    [--model continuous]``: print the tables."""
     p = argparse.ArgumentParser(
         prog="python -m markovmix.solvers.convergence",
         description="Convergence study of the paper's experiment.",
@@ -506,10 +517,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--levels", type=int, nargs="+", default=[7, 14, 28, 56, 112])
     p.add_argument("--times", type=float, nargs="+", default=[1.0, 2.0, 5.0, 10.0])
     p.add_argument(
-        "--method",
+        "--model",
         default="chain",
-        choices=("chain", "BDF", "Radau", "LSODA"),
-        help="the chain (default) or the continuous-time limit with this solver",
+        choices=("chain", "continuous"),
+        help="the chain (default) or the continuous-time limit",
+    )
+    p.add_argument(
+        "--integrator",
+        default="BDF",
+        choices=("BDF", "Radau", "LSODA"),
+        help="the ODE solver of --model continuous (default BDF)",
     )
     p.add_argument("--rtol", type=float, default=1e-9, help="ODE relative tolerance")
     p.add_argument("--atol", type=float, default=1e-11, help="ODE absolute tolerance")
@@ -517,16 +534,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--scheme",
         default="upwind",
         choices=("upwind", "muscl"),
-        help="finite-volume scheme of the continuous model (with --method BDF, "
-        "Radau or LSODA); muscl is second order, so its Richardson reference "
-        "assumes order 2",
+        help="finite-volume scheme of --model continuous; muscl is second order, so "
+        "its Richardson reference assumes order 2",
     )
     args = p.parse_args(argv)
     try:
         study = convergence_study(
             levels=args.levels,
             times=args.times,
-            method=args.method,
+            model=args.model,
+            integrator=args.integrator,
             rtol=args.rtol,
             atol=args.atol,
             scheme=args.scheme,

@@ -47,13 +47,14 @@ raised; march instead.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, replace
+from typing import Any, Literal
 
 import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import splu
 
+from markovmix.arguments import Backend
 from markovmix.engine.kernel import (
     apply_flux,
     check_rule,
@@ -64,7 +65,9 @@ from markovmix.engine.kernel import (
 )
 from markovmix.engine.march import Observe, march
 from markovmix.errors import MarkovmixError, SteadyStateError
-from markovmix.scene.loaders import as_scene
+from markovmix.measures.observables import sigma, sigma_mixture
+from markovmix.results.base import ResultBase
+from markovmix.scene.loaders import SceneLike, as_scene
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
 from markovmix.solvers.continuous import check_scheme, interface_rate
@@ -77,19 +80,23 @@ Model = Literal["chain", "continuous"]
 MIN_CERTIFIABLE_RATE = 1e-250
 
 
-@dataclass(frozen=True)
-class SteadyResult:
-    """A steady state and how it was found.
+@dataclass(frozen=True, repr=False)
+class SteadyResult(ResultBase):
+    """A steady state and how it was found (the shape of every result:
+    :mod:`markovmix.results.base`; a steady state has no time axis and no history).
 
     Attributes
     ----------
-    state : array (N, m)
+    state : array (N, m), also ``final_state``
     residual : ``max |step(S) - S|`` (chain) or ``max |dS/dt| / rate scale`` (continuous)
     iterations : Newton iterations (0: closed form or trivial)
     warmup : transitions marched for the initial guess
-    method : "newton", "sorted layering (d = 0)" or "trivial"
+    method : how it was found: "newton", "sorted layering (d = 0)" or "trivial"
     model : "chain" or "continuous"
+    scene_name, components, rule, scheme, substeps : the scene and how it was solved
     """
+
+    kind = "steady state"
 
     state: np.ndarray
     residual: float
@@ -97,6 +104,67 @@ class SteadyResult:
     warmup: int
     method: str
     model: str
+    scene_name: str = "scene"
+    components: tuple[str, ...] = ()
+    rule: str = "proportional"
+    scheme: str = "upwind"
+    substeps: int = 1
+    notes: tuple[str, ...] = ()
+    status: str = "ok"
+    message: str = ""
+    time = None  # a steady state has no time axis
+    states = None  # and no history
+
+    @property
+    def final_state(self) -> np.ndarray:
+        return self.state
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """Array (N,): each component's sigma over the cells at the steady state."""
+        return sigma(self.state)
+
+    def _own_dict(self) -> dict[str, Any]:
+        sig = self.sigma
+        return {
+            "model": self.model,
+            "rule": self.rule,
+            "scheme": self.scheme,
+            "substeps": self.substeps,
+            "state": self.state.tolist(),
+            "sigma": sig.tolist(),
+            "sigma_mixture": float(sigma_mixture(sig)),
+            "residual": self.residual,
+            "method": self.method,
+            "iterations": self.iterations,
+            "warmup": self.warmup,
+        }
+
+    def _header(self) -> str:
+        n, m = self.state.shape
+        return (
+            f"scene {self.scene_name}: steady state of the {self.model} model "
+            + (f"({self.scheme} scheme) " if self.model == "continuous" else "")
+            + f"({n} components, {m} cells"
+            + (", pairwise rule" if self.rule == "pairwise" else "")
+            + (f", {self.substeps} substeps" if self.substeps != 1 else "")
+            + ")"
+        )
+
+    def _lines(self) -> list[str]:
+        sig = self.sigma
+        lines = [
+            f"  {self.method}: {self.iterations} iterations after {self.warmup} warm-up "
+            f"transitions, residual {self.residual:.3g}",
+            f"  whole mixture: sigma {float(sigma_mixture(sig)):.6g}",
+        ]
+        names = self.components or tuple(str(a) for a in range(self.state.shape[0]))
+        for a, name in enumerate(names):
+            lines.append(
+                f"  {name}: sigma {sig[a]:.6g}, top {self.state[a, 0]:.6g}, "
+                f"bottom {self.state[a, -1]:.6g}"
+            )
+        return lines
 
 
 def sorted_layering(totals: np.ndarray, m: int) -> np.ndarray:
@@ -131,14 +199,14 @@ def _problem(
 
 
 def solve_steady(
-    scene: Scene | PhysicalScene,
+    scene: SceneLike,
     *,
     model: Model = "chain",
     substeps: int = 1,
     tol: float = 1e-13,
     max_iter: int = 60,
     warmup: int = 200,
-    backend: str = "auto",
+    backend: Backend = "auto",
     scheme: str = "upwind",
 ) -> SteadyResult:
     """The asymptotic state of ``scene`` (see the module docstring), as a :class:`SteadyResult`:
@@ -182,7 +250,7 @@ def solve_steady(
     if not isinstance(scene, PhysicalScene):  # a physical scene keeps its rates per unit time
         scene = as_scene(scene)
     S0, nu, d = _problem(scene, model, substeps)
-    return solve_steady_arrays(
+    found = solve_steady_arrays(
         S0,
         nu,
         d,
@@ -193,6 +261,14 @@ def solve_steady(
         backend=backend,
         rule=scene.rule,
         scheme=scheme,
+    )
+    return replace(
+        found,
+        scene_name=scene.name or "scene",
+        components=tuple(scene.component_names),
+        rule=scene.rule,
+        scheme=scheme,
+        substeps=int(substeps),
     )
 
 
@@ -242,7 +318,7 @@ def solve_steady_arrays(
     tol: float = 1e-13,
     max_iter: int = 60,
     warmup: int = 200,
-    backend: str = "auto",
+    backend: Backend = "auto",
     rule: str = "proportional",
     scheme: str = "upwind",
 ) -> SteadyResult:

@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from markovmix.arguments import Backend
 from markovmix.errors import MarkovmixError
 from markovmix.measures.observables import HIGHER_IS_BETTER
 from markovmix.measures.quality import check_measure_options, check_spec
@@ -199,7 +200,7 @@ def _loaded(base: Base, order: Sequence[int], k: int, volumes: np.ndarray) -> Ba
         data.pop("initial_state", None)
         data["initial_layers"] = layers
         return type(base).model_validate(data)
-    S = layered_state(order, volumes, k, base.n_cells)
+    S = layered_state(order, volumes, k, base.cells)
     return base.replace(initial_state=S.tolist())
 
 
@@ -230,7 +231,7 @@ class DesignResult:
     measure: str
     higher_is_better: bool
     varied: list[str]
-    backend: str
+    backend: Backend
     notes: tuple[str, ...] = ()
     scene_of: Callable[[int], Scene] | None = field(default=None, compare=False, repr=False)
 
@@ -305,7 +306,7 @@ def design(
     substeps: int | str = 1,
     executor: Executor | None = None,
     chunk: int = DEFAULT_CHUNK,
-    backend: str = "auto",
+    backend: Backend = "auto",
     progress: Callable[[int], None] | None = None,
 ) -> DesignResult:
     """Search loading orders, layer repeats and varied fields for the best mixture.

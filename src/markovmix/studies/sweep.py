@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
+from markovmix.arguments import Backend
 from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import Observe, load_compiled, march, resolve_backend, resolve_substeps
 from markovmix.errors import MarkovmixError, ValidityError, format_validation_error, shorten
@@ -204,7 +205,7 @@ def _resolve_field(base: Base, name: str) -> tuple[str, tuple[int, ...]]:
     if head == "initial_state" and not _is_physical(base) and len(tokens) == 2 and attr is None:
         return head, (
             _index(tokens[0], len(names), names, name),
-            _index(tokens[1], base.n_cells, None, name),
+            _index(tokens[1], base.cells, None, name),
         )
     if (
         head == "initial_layers"
@@ -589,7 +590,7 @@ class _Task:
     substeps: int
     names: tuple[str, ...]
     durations: tuple[float | None, ...]
-    backend: str
+    backend: Backend
     measure: str
     spec: dict[str, float] | None
     particles: float | None
@@ -807,7 +808,7 @@ def _group_rows(group: _Group) -> Iterator[tuple[int, dict[str, Any]]]:
         yield i, row
 
 
-def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> list[_Task]:
+def _tasks(members: Sequence[Member], chunk: int, backend: Backend, **kw: Any) -> list[_Task]:
     # each member with its compiled scene (not None: members that failed to compile are left out)
     # one chunk runs one batch: members of one shape, substeps and exchange rule
     groups: dict[tuple[int, int, int, str], list[tuple[Member, Compiled]]] = {}
@@ -841,7 +842,9 @@ def _tasks(members: Sequence[Member], chunk: int, backend: str, **kw: Any) -> li
     return tasks
 
 
-def resolve_sweep_backend(backend: str, members: Sequence[Member]) -> tuple[str, tuple[str, ...]]:
+def resolve_sweep_backend(
+    backend: Backend, members: Sequence[Member]
+) -> tuple[Backend, tuple[str, ...]]:
     """The one backend every chunk of the sweep uses (its choice made once, for the whole
     sweep's work)."""
     ok = [(mb.compiled, mb.substeps) for mb in members if mb.compiled is not None]
@@ -862,9 +865,9 @@ def run_members(
     what: str = "members",
     executor: Executor | None = None,
     chunk: int = DEFAULT_CHUNK,
-    backend: str = "auto",
+    backend: Backend = "auto",
     progress: Callable[[int], None] | None = None,
-) -> tuple[list[dict[str, Any]], str, tuple[str, ...]]:
+) -> tuple[list[dict[str, Any]], Backend, tuple[str, ...]]:
     """Evaluate the members (chunked, on ``executor`` or here); rows in member order, the
     backend that ran, and notes (which call the members ``what``)."""
     if chunk < 1:
@@ -955,7 +958,7 @@ class SweepResult:
     varied: list[str]
     components: list[str]
     measure: str
-    backend: str
+    backend: Backend
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     @property
@@ -1065,7 +1068,7 @@ def sweep(
     particles: float | None = None,
     substeps: int | str = 1,
     chunk: int = DEFAULT_CHUNK,
-    backend: str = "auto",
+    backend: Backend = "auto",
     progress: Callable[[int], None] | None = None,
 ) -> SweepResult:
     """Run every variant of ``scene`` over ``vary`` and tabulate optima and best values.
@@ -1140,7 +1143,7 @@ def sweep_points(
     particles: float | None = None,
     substeps: int | str = 1,
     chunk: int = DEFAULT_CHUNK,
-    backend: str = "auto",
+    backend: Backend = "auto",
     progress: Callable[[int], None] | None = None,
 ) -> SweepResult:
     """The table of :func:`sweep` for explicit ``points`` (``{field: value}`` each) of the
@@ -1201,7 +1204,7 @@ class _FastSweep:
 
     tasks: list[_Task]
     slow: list[Member]
-    backend: str
+    backend: Backend
     notes: tuple[str, ...]
     timed: bool
 
@@ -1211,7 +1214,7 @@ def _fast_sweep(
     points: Sequence[Mapping[str, Any]],
     substeps: int | str,
     chunk: int,
-    backend: str,
+    backend: Backend,
     kw: dict[str, Any],
 ) -> _FastSweep | None:
     """The tasks of a sweep whose members :func:`_fast_arrays` builds, without an object
@@ -1287,7 +1290,7 @@ def _run_fast(
     points: Sequence[Mapping[str, Any]],
     executor: Executor | None,
     progress: Callable[[int], None] | None,
-) -> tuple[list[dict[str, Any]], str, tuple[str, ...], bool]:
+) -> tuple[list[dict[str, Any]], Backend, tuple[str, ...], bool]:
     """Run the tasks of :func:`_fast_sweep`; the table's rows (one dict per member, made
     once), the backend, the notes and whether any member has a transition duration."""
     table: list[Any] = [None] * len(points)

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from markovmix.arguments import Backend
 from markovmix.errors import MarkovmixError
 from markovmix.measures.quality import check_measure
 from markovmix.studies.sweep import (
@@ -203,7 +204,7 @@ def predict(
     substeps: int | str = 1,
     executor: Executor | None = None,
     chunk: int = DEFAULT_CHUNK,
-    backend: str = "auto",
+    backend: Backend = "auto",
     progress: Callable[[int], None] | None = None,
 ) -> Prediction:
     """Propagate parameter uncertainty to the optimum mixing time and the best measure.
