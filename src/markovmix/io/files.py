@@ -80,9 +80,9 @@ def read_regular_file(
         os.close(fd)
 
 
-def read_source(source: str | Path) -> tuple[str, str]:
+def read_source(source: str | os.PathLike[str]) -> tuple[str, str]:
     """Return (text, label) for a built-in name or a path."""
-    s = str(source)
+    s = os.fspath(source)
     if isinstance(source, str) and s in builtin_scenes():
         # one segment per joinpath: importlib.resources.abc.Traversable takes only one
         # before Python 3.11

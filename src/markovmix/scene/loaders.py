@@ -8,7 +8,6 @@ any other is a chain :class:`~markovmix.scene.spec.Scene`.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 from typing import Any, TypeAlias
 
 from markovmix.errors import MarkovmixError, SceneLoadError, shorten
@@ -21,7 +20,7 @@ from markovmix.scene.spec import Scene
 SceneLike: TypeAlias = Scene | PhysicalScene | str | os.PathLike[str] | dict[str, Any]
 
 
-def _object(source: str | Path | dict[str, Any]) -> dict[str, Any]:
+def _object(source: str | os.PathLike[str] | dict[str, Any]) -> dict[str, Any]:
     """The JSON object of a scene: a dict as it is, else a built-in name or a file, read."""
     if isinstance(source, dict):
         return source
@@ -34,7 +33,7 @@ def _object(source: str | Path | dict[str, Any]) -> dict[str, Any]:
     return data
 
 
-def load_scene(source: str | Path | dict[str, Any]) -> Scene:
+def load_scene(source: str | os.PathLike[str] | dict[str, Any]) -> Scene:
     """Load and validate a scene from a built-in name, a JSON file or a dict.
 
     A physical scene (an object with a ``height``, see :mod:`markovmix.scene.physical`) is
@@ -52,7 +51,7 @@ def load_scene(source: str | Path | dict[str, Any]) -> Scene:
     return scene.to_scene() if isinstance(scene, PhysicalScene) else scene
 
 
-def load_physical(source: str | Path | dict[str, Any]) -> PhysicalScene:
+def load_physical(source: str | os.PathLike[str] | dict[str, Any]) -> PhysicalScene:
     """Load and validate a :class:`~markovmix.scene.physical.PhysicalScene` (heights, layers,
     transport coefficients in physical units) from a JSON file, a built-in name or a dict.
 
@@ -66,7 +65,7 @@ def load_physical(source: str | Path | dict[str, Any]) -> PhysicalScene:
     return PhysicalScene.model_validate(_object(source))
 
 
-def load_any(source: str | Path | dict[str, Any]) -> Scene | PhysicalScene:
+def load_any(source: str | os.PathLike[str] | dict[str, Any]) -> Scene | PhysicalScene:
     """A scene as its file declares it: a :class:`PhysicalScene` where the object has a
     ``height`` (so that its physical fields can be varied or fitted), else a chain
     :class:`Scene`. Raises as :func:`load_scene`."""
