@@ -258,9 +258,11 @@ def test_auto_takes_numpy_for_a_short_run_in_a_fresh_process():
 
 
 def test_auto_takes_numba_for_a_long_run():
+    from markovmix.engine import backend as _backend
+
     r = mm.simulate(mm.load_scene("paper-ternary"), steps=20_000)
     assert r.backend == "numba"
-    assert engine.estimated_numpy_seconds(1, 3, 7, 20_000) >= engine.AUTO_SECONDS
+    assert _backend.estimated_numpy_seconds(1, 3, 7, 20_000) >= _backend.LOAD_SECONDS
 
 
 def test_without_numba_everything_runs_on_numpy_with_one_note():
@@ -331,7 +333,7 @@ def test_the_loop_over_transitions_counts_no_references():
 
     from markovmix.engine import compiled as c
 
-    counting = {"_scene", "run_serial", "run_parallel", "measure_optima"}
+    counting = {"_work", "run_serial", "run_parallel", "measure_optima"}
     compiled = {n: f for n, f in vars(c).items() if isinstance(f, CPUDispatcher)}
     assert {"_transitions", "_sweep", "_sweep_pairwise", "_finish"} <= set(compiled)
     for name, f in compiled.items():

@@ -68,7 +68,8 @@ class ValidityError(MarkovmixError):
 
     Attributes give where: ``transition`` (1-based: the transition being
     computed), ``cell`` (0-based from the top), ``component`` (index), ``value``
-    (the offending probability or volume) and ``batch`` (index in a batch run).
+    (the offending probability or volume), ``batch`` (index in a batch run) and
+    ``column`` (0-based from the feed end, in a grid).
     """
 
     def __init__(
@@ -80,10 +81,12 @@ class ValidityError(MarkovmixError):
         component: int | None,
         value: float,
         batch: int = 0,
+        column: int = 0,
     ) -> None:
         super().__init__(message)
         self.transition = transition
         self.cell = cell
+        self.column = column
         self.component = component
         self.value = value
         self.batch = batch

@@ -50,6 +50,8 @@ import math
 
 import numba
 import numpy as np
+from numba import types
+from numba.extending import overload
 
 #: Below ``-NEG_TOL`` a probability or a volume is a validity violation (as in the kernel).
 NEG_TOL = 1e-14
@@ -68,13 +70,10 @@ _F, _T, _MU, _ACC, _E, _CARRY, _SQ, _RSUM = range(8)
 _ROWS = 8
 
 # layout of a scene's violation record (a row of floats)
-_V_SWEEP, _V_KIND, _V_CELL, _V_COMP, _V_VALUE, _V_RAW = range(6)
-VIOLATION_FIELDS = 6
+_V_SWEEP, _V_KIND, _V_CELL, _V_COMP, _V_VALUE, _V_RAW, _V_COL = range(7)
+VIOLATION_FIELDS = 7
 KIND_DIAGONAL, KIND_FILL = 1.0, 2.0
 
-#: The exchange rule as the compiled functions take it (``markovmix.engine.kernel.RULES``).
-RULE_PROPORTIONAL, RULE_PAIRWISE = 0, 1
-RULE_CODES = {"proportional": RULE_PROPORTIONAL, "pairwise": RULE_PAIRWISE}
 
 _jit = numba.njit(cache=True, error_model="numpy")
 
@@ -86,6 +85,12 @@ _jit = numba.njit(cache=True, error_model="numpy")
 # scene (21 entries) half the run's time. Here the callers own every array, so the
 # counts are never needed. (numba compiles its own string helpers the same way.)
 _borrow = numba.njit(cache=True, error_model="numpy", _nrt=False)
+
+# Helpers of the loop over transitions are inlined into it (numba's IR inlining, before
+# typing), so that the loop is one function for LLVM to optimise: a call between two
+# compiled functions links the callee's module into the caller's and optimises the whole
+# again, which multiplied the time of a cold compile by the depth of the calls.
+_inline = numba.njit(cache=True, error_model="numpy", inline="always")
 
 
 @_borrow
@@ -120,12 +125,15 @@ def _load(src, j0, c0, c1, R, cs, wk, pending):  # pragma: no cover
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
-def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b, scalar):  # pragma: no cover
-    """Add columns ``c0 .. c1 - 1`` of ``R`` (cells ``j0 + c0 ..``) to the observation:
+def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b, col, scalar):  # pragma: no cover
+    """Add columns ``c0 .. c1 - 1`` of ``R`` (cells ``j0 + c0 ..`` of grid column ``col``)
+    to the observation:
     ``(x - mu)^2`` into the per-column partial sums ``SQc`` (layers of one cell), or
     layer averages into ``wk[_ACC]`` and their squared deviations into ``wk[_SQ]``. With
-    ``scalar`` (small scenes, which have no ``SQc``), every sum goes into ``wk[_SQ]``."""
+    ``scalar`` (small scenes, which have no ``SQc``), every sum goes into ``wk[_SQ]``.
+    Stored states go to rows ``col N .. col N + N - 1`` of ``layers_out[b, srow]``."""
     N = R.shape[0]
+    aoff = col * N
     if q == 1 and scalar:
         for a in range(N):
             mu = wk[_MU, a]
@@ -137,7 +145,7 @@ def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b, scalar):  # pragma:
         if srow >= 0:
             for a in range(N):
                 for k in range(c0, c1):
-                    layers_out[b, srow, a, j0 + k] = R[a, k]
+                    layers_out[b, srow, aoff + a, j0 + k] = R[a, k]
         return
     if q == 1:
         # 2-d indexing, no row views: the reference counting of a view costs about as much
@@ -150,7 +158,7 @@ def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b, scalar):  # pragma:
         if srow >= 0:
             for a in range(N):
                 for k in range(c0, c1):
-                    layers_out[b, srow, a, j0 + k] = R[a, k]
+                    layers_out[b, srow, aoff + a, j0 + k] = R[a, k]
         return
     for a in range(N):
         mu = wk[_MU, a]
@@ -165,7 +173,7 @@ def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b, scalar):  # pragma:
                 sq += dev * dev
                 acc = 0.0
                 if srow >= 0:
-                    layers_out[b, srow, a, j // q] = avg
+                    layers_out[b, srow, aoff + a, j // q] = avg
         wk[_ACC, a] = acc
         wk[_SQ, a] = sq
 
@@ -239,6 +247,7 @@ def _sweep(
     layers_out,
     srow,
     b,
+    col,
     check,
     stay_best,
     fill_best,
@@ -253,6 +262,7 @@ def _sweep(
     per-column partial sums ``RSc``, so that the loops over cells vectorize."""
     N, m = src.shape
     K = W.shape[1]
+    aoff = col * N  # the grid column's offset in the flat (column, component, cell) index
     for a in range(N):
         wk[_CARRY, a] = 0.0
         for k in range(K):
@@ -260,7 +270,7 @@ def _sweep(
     ni = m - 1  # interfaces; m > SMALL, so at least one full block
     _load(src, 0, 0, 2, R, cs, wk, pending)
     if observe:
-        _observe(R, 0, 0, 2, wk, SQc, q, layers_out, srow, b, False)
+        _observe(R, 0, 0, 2, wk, SQc, q, layers_out, srow, b, col, False)
     for j0 in range(0, ni, K):
         n = min(K, ni - j0)  # interfaces finished in this block
         ncell = min(n + 2, m - j0)  # cells j0 .. j0 + ncell - 1 exist
@@ -270,7 +280,7 @@ def _sweep(
                 R[a, 1] = R[a, K + 1]
         _load(src, j0, 2, ncell, R, cs, wk, pending)
         if observe:
-            _observe(R, j0, 2, ncell, wk, SQc, q, layers_out, srow, b, False)
+            _observe(R, j0, 2, ncell, wk, SQc, q, layers_out, srow, b, col, False)
         ne = min(n + 1, ni - j0)  # stage-1 flux is needed one interface below the block
         for k in range(ne):
             F[k] = 0.0
@@ -295,7 +305,7 @@ def _sweep(
                     stay = 1.0 - d - V[k]
                     if j0 + k > 0:
                         stay -= d
-                    _note_stay(stay_best, stay, j0 + k, a, m)
+                    _note_stay(stay_best, stay, j0 + k, aoff + a, m)
         for k in range(n):
             cs[k] = 0.0
         for a in range(N):
@@ -309,7 +319,7 @@ def _sweep(
                 cs[k] += x
         if check:
             for k in range(n):
-                _note_fill(fill_best, cs[k] - F[k], cs[k], W, N, k, j0 + k + 1)
+                _note_fill(fill_best, cs[k] - F[k], cs[k], W, N, k, col * m + j0 + k + 1)
         for k in range(n):
             s = cs[k]
             F[k] = F[k] / s if s > 0.0 else 0.0
@@ -335,11 +345,11 @@ def _sweep(
         dst[a, m - 1] = s
         for k in range(K):
             s += RSc[a, k]
-        wk[_RSUM, a] = s
+        wk[_RSUM, a] += s
     if check:
         # the bottom cell's stay probability, 1 - d (nothing sinks out of it)
         for a in range(N):
-            _note_stay(stay_best, 1.0 - d, m - 1, a, m)
+            _note_stay(stay_best, 1.0 - d, m - 1, aoff + a, m)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -382,6 +392,7 @@ def _sweep_cells(
     layers_out,
     srow,
     b,
+    col,
     check,
     stay_best,
     fill_best,
@@ -395,9 +406,10 @@ def _sweep_cells(
     about 90 ns).
     """
     m = src.shape[1]
+    aoff = col * N
     _read_column(src, R, wk, pending, N)
     if observe:
-        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
+        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, col, True)
     for j in range(m - 1):
         Fj = 0.0
         for a in range(N):
@@ -411,7 +423,7 @@ def _sweep_cells(
                 stay = 1.0 - d - v
                 if j > 0:
                     stay -= d
-                _note_stay(stay_best, stay, j, a, m)
+                _note_stay(stay_best, stay, j, aoff + a, m)
         W[N, j] = Fj
     for a in range(N):
         G1[a, m - 1] = 0.0
@@ -422,7 +434,7 @@ def _sweep_cells(
             W[a, j] = x
             sup += x
         if check:
-            _note_fill(fill_best, sup - W[N, j], sup, W, N, j, j + 1)
+            _note_fill(fill_best, sup - W[N, j], sup, W, N, j, col * m + j + 1)
         ratio = W[N, j] / sup if sup > 0.0 else 0.0
         for a in range(N):
             W[a, j] = G1[a, j] - ratio * W[a, j]
@@ -436,15 +448,33 @@ def _sweep_cells(
             carry = W[a, j]
         y = R[a, m - 1] + carry
         dst[a, m - 1] = y
-        wk[_RSUM, a] = rs + y
+        wk[_RSUM, a] += rs + y
     if check:
         for a in range(N):
-            _note_stay(stay_best, 1.0 - d, m - 1, a, m)
+            _note_stay(stay_best, 1.0 - d, m - 1, aoff + a, m)
 
 
 @_borrow
 def _sweep_pairwise(
-    src, dst, wk, R, G, W, U, SQc, nu, d, pending, observe, q, layers_out, srow, b, check, stay_best
+    src,
+    dst,
+    wk,
+    R,
+    G,
+    W,
+    U,
+    SQc,
+    nu,
+    d,
+    pending,
+    observe,
+    q,
+    layers_out,
+    srow,
+    b,
+    col,
+    check,
+    stay_best,
 ):  # pragma: no cover
     """One step of the pairwise rule (eq. (4) of :mod:`markovmix.engine.kernel`), whole column:
 
@@ -455,9 +485,10 @@ def _sweep_pairwise(
     order so that ties name the same component. The pending rebalance is applied as the cells
     are read, as in :func:`_sweep_cells`."""
     N, m = src.shape
+    aoff = col * N
     _read_column(src, R, wk, pending, N)
     if observe:
-        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, True)
+        _observe(R, 0, 0, m, wk, SQc, q, layers_out, srow, b, col, True)
     for j in range(m - 1):
         for c in range(N):
             v = 0.0
@@ -478,7 +509,7 @@ def _sweep_pairwise(
                     stay -= d + W[c, j]
                 if j > 0:
                     stay -= d + U[c, j - 1]
-                _note_stay(stay_best, stay, j, c, m)
+                _note_stay(stay_best, stay, j, aoff + c, m)
     for c in range(N):
         rs = 0.0
         carry = 0.0
@@ -489,76 +520,267 @@ def _sweep_pairwise(
             carry = G[c, j]
         y = R[c, m - 1] + carry
         dst[c, m - 1] = y
-        wk[_RSUM, c] = rs + y
+        wk[_RSUM, c] += rs + y
 
 
 @_borrow
-def _finish(src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow, b):  # pragma: no cover
-    """Apply the pending rebalance: ``dst`` gets the rebalanced ``src`` (may be ``src``)."""
+def _finish(
+    src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow, b, col
+):  # pragma: no cover
+    """Apply the pending rebalance to one grid column: ``dst`` gets the rebalanced ``src``
+    (may be ``src``), observed on the way."""
     N, m = src.shape
     K = R.shape[1]
     for j0 in range(0, m, K):
         c1 = min(K, m - j0)
         _load(src, j0, 0, c1, R, cs, wk, pending)
         if observe:
-            _observe(R, j0, 0, c1, wk, SQc, q, layers_out, srow, b, SQc.shape[1] == 0)
+            _observe(R, j0, 0, c1, wk, SQc, q, layers_out, srow, b, col, SQc.shape[1] == 0)
         for a in range(N):
             for k in range(c1):
                 dst[a, j0 + k] = R[a, k]
 
 
-@_jit
-def _scene(
-    S,
-    b,
+# -- the column step, chosen when the engine is compiled -----------------------------
+#
+# Each run needs one column sweep: the small-scene sweep with two or three components
+# as constants (LLVM then unrolls the loops over components, which halves a paper-size
+# transition), the small sweep for any number of components, the blocked sweep of large
+# columns, or the pairwise rule. The loop over transitions is written once
+# (_transitions); which sweep it calls is decided by the *type* of a marker argument, a
+# zero-length array whose dtype names the sweep (VARIANTS). numba compiles and caches one
+# specialisation of the loop per marker type and only the sweep that it calls, so a run
+# compiles what it needs and nothing else.
+
+
+def column_step(
+    marker,
+    X,
+    Z,
+    wk,
+    R,
+    G1,
+    V,
+    F,
+    W,
+    cs,
+    RSc,
+    SQc,
     nu,
     d,
-    E,
-    totals,
-    k0,
-    k1,
-    nsub,
+    pending,
+    observe,
+    q,
+    lo,
+    srow,
+    b,
+    col,
     check,
-    sigma_out,
-    steps_at,
-    layers_out,
-    layers,
-    viol,
-    rule=RULE_PROPORTIONAL,
+    stay_best,
+    fill_best,
 ):  # pragma: no cover
-    """Transitions ``k0 .. k1`` of scene ``b`` of ``S`` (rebalanced on entry and on exit);
-    ``totals[b]`` are the component volumes that every rebalance restores. ``rule``:
-    :data:`RULE_PROPORTIONAL` or :data:`RULE_PAIRWISE` (:func:`_sweep_pairwise`, whose
-    work arrays span the whole column). Allocates the scene's work arrays; the transitions
-    run in :func:`_transitions`.
+    """One column step of grid column ``col`` from ``X[col]`` into ``Z[col]``; the sweep is
+    chosen by the dtype of ``marker`` at compile time (:data:`VARIANTS`)."""
+    raise NotImplementedError("compiled only")
 
-    Long by the work arrays it allocates, one per quantity and sized once per scene; the
-    transitions run in :func:`_transitions`.
-    """
-    N, m = S.shape[1], S.shape[2]
-    small = m <= SMALL or rule == RULE_PAIRWISE
-    other = np.empty((N, m))
-    wk = np.zeros((_ROWS, N))
-    K = m if small else BLOCK
-    R = np.empty((N, K + 2))
-    G1 = np.empty((N, K + 1))
-    V = np.empty(K + 1)
-    F = np.empty(K + 1)
-    W = np.empty((N + 1, K))  # the small sweep keeps the voids F in its last row
-    cs = np.empty(K + 2)
-    RSc = np.empty((N, K))
-    # per-column partial sums of sigma, for the blocked sweep only
-    SQc = np.empty((N, 0 if small else K + 2))
-    stay_best = np.empty(2)
-    fill_best = np.empty(4)
-    for a in range(N):
-        t = totals[b, a]
-        wk[_T, a] = t
-        wk[_MU, a] = t / m
-        wk[_E, a] = E[b, a]
-    _transitions(
-        S[b],
-        other,
+
+@overload(
+    column_step,
+    inline="always",
+    jit_options={"cache": True, "error_model": "numpy", "_nrt": False},
+)
+def _column_step(
+    marker,
+    X,
+    Z,
+    wk,
+    R,
+    G1,
+    V,
+    F,
+    W,
+    cs,
+    RSc,
+    SQc,
+    nu,
+    d,
+    pending,
+    observe,
+    q,
+    lo,
+    srow,
+    b,
+    col,
+    check,
+    stay_best,
+    fill_best,
+):  # pragma: no cover
+    kind = marker.dtype
+    if kind == types.int8 or kind == types.int16:
+        n = 2 if kind == types.int8 else 3
+
+        def small_const(
+            marker,
+            X,
+            Z,
+            wk,
+            R,
+            G1,
+            V,
+            F,
+            W,
+            cs,
+            RSc,
+            SQc,
+            nu,
+            d,
+            pending,
+            observe,
+            q,
+            lo,
+            srow,
+            b,
+            col,
+            check,
+            stay_best,
+            fill_best,
+        ):
+            _sweep_cells(
+                n,
+                X[col],
+                Z[col],
+                wk,
+                R,
+                G1,
+                W,
+                SQc,
+                nu,
+                d,
+                pending,
+                observe,
+                q,
+                lo,
+                srow,
+                b,
+                col,
+                check,
+                stay_best,
+                fill_best,
+            )
+
+        return small_const
+    if kind == types.int32:
+
+        def small(
+            marker,
+            X,
+            Z,
+            wk,
+            R,
+            G1,
+            V,
+            F,
+            W,
+            cs,
+            RSc,
+            SQc,
+            nu,
+            d,
+            pending,
+            observe,
+            q,
+            lo,
+            srow,
+            b,
+            col,
+            check,
+            stay_best,
+            fill_best,
+        ):
+            _sweep_cells(
+                X.shape[1],
+                X[col],
+                Z[col],
+                wk,
+                R,
+                G1,
+                W,
+                SQc,
+                nu,
+                d,
+                pending,
+                observe,
+                q,
+                lo,
+                srow,
+                b,
+                col,
+                check,
+                stay_best,
+                fill_best,
+            )
+
+        return small
+    if kind == types.int64:
+
+        def blocked(
+            marker,
+            X,
+            Z,
+            wk,
+            R,
+            G1,
+            V,
+            F,
+            W,
+            cs,
+            RSc,
+            SQc,
+            nu,
+            d,
+            pending,
+            observe,
+            q,
+            lo,
+            srow,
+            b,
+            col,
+            check,
+            stay_best,
+            fill_best,
+        ):
+            _sweep(
+                X[col],
+                Z[col],
+                wk,
+                R,
+                G1,
+                V,
+                F,
+                W,
+                cs,
+                RSc,
+                SQc,
+                nu,
+                d,
+                pending,
+                observe,
+                q,
+                lo,
+                srow,
+                b,
+                col,
+                check,
+                stay_best,
+                fill_best,
+            )
+
+        return blocked
+
+    def pairwise(
+        marker,
+        X,
+        Z,
         wk,
         R,
         G1,
@@ -568,26 +790,196 @@ def _scene(
         cs,
         RSc,
         SQc,
+        nu,
+        d,
+        pending,
+        observe,
+        q,
+        lo,
+        srow,
+        b,
+        col,
+        check,
         stay_best,
         fill_best,
-        nu[b],
-        d[b],
-        k0,
-        k1,
-        nsub,
-        check,
-        sigma_out,
-        steps_at,
-        layers_out,
-        layers,
-        viol,
-        b,
-        rule,
-    )
+    ):
+        # the pairwise sweep keeps v and u of the check in W and cs (whole-column arrays)
+        _sweep_pairwise(
+            X[col],
+            Z[col],
+            wk,
+            R,
+            G1,
+            W,
+            RSc,
+            SQc,
+            nu,
+            d,
+            pending,
+            observe,
+            q,
+            lo,
+            srow,
+            b,
+            col,
+            check,
+            stay_best,
+        )
+
+    return pairwise
+
+
+#: The column sweeps, by the dtype of their marker (see :func:`column_step`).
+VARIANTS = {
+    "cells2": np.int8,  # small columns, 2 components as a constant
+    "cells3": np.int16,  # small columns, 3 components as a constant
+    "cells": np.int32,  # small columns, any number of components
+    "blocked": np.int64,  # large columns, blocks of BLOCK interfaces
+    "pairwise": np.uint8,  # the pairwise rule, whole columns
+}
+
+
+def variant(rule: str, n: int, m: int) -> str:
+    """The column sweep of a run of the ``rule`` with ``n`` components and ``m`` cells."""
+    if rule == "pairwise":
+        return "pairwise"
+    if m > SMALL:
+        return "blocked"
+    return {2: "cells2", 3: "cells3"}.get(n, "cells")
+
+
+def marker(name: str) -> np.ndarray:
+    """The marker array that selects the column sweep ``name`` (:data:`VARIANTS`)."""
+    return np.empty(0, dtype=VARIANTS[name])
+
+
+# -- the grid's lateral exchange and transport ----------------------------------------
+
+
+@_borrow
+def _rebalanced_column(src, dst, wk, pending):  # pragma: no cover
+    """``dst`` = grid column ``src`` with the pending rebalance applied (cell by cell)."""
+    N, m = src.shape
+    for j in range(m):
+        if pending:
+            s = 0.0
+            for a in range(N):
+                x = src[a, j] * wk[_F, a]
+                dst[a, j] = x
+                s += x
+            r = 1.0 / s
+            for a in range(N):
+                dst[a, j] *= r
+        else:
+            for a in range(N):
+                dst[a, j] = src[a, j]
+
+
+@_borrow
+def _grid_pass(X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):  # pragma: no cover
+    """Lateral exchange and transport of one transition, from the column steps' output
+    ``X`` (pending rebalance applied as it is read) into ``Z``; the operators of
+    :func:`markovmix.engine.kernel.lateral_exchange` and :func:`~markovmix.engine.kernel.transport`
+    in their order of operations.
+
+    ``A`` is a ring of three rebalanced columns (previous, current, next) and ``L`` a ring of
+    two laterally exchanged ones, so every column is read once. ``wk[_RSUM]`` gets the
+    component totals of ``Z``; with flow (``f >= 0``) ``wk[_T]`` (the totals every rebalance
+    restores) loses what the last column discharged and gains the feed, and
+    ``outflow[b, k]`` gets the mean over levels of the last column's exchanged content."""
+    w, N, m = X.shape
+    flow = f >= 0.0
+    for a in range(N):
+        wk[_RSUM, a] = 0.0
+    _rebalanced_column(X[0], A[0], wk, pending)
+    for col in range(w):
+        cur = A[col % 3]
+        prv = A[(col + 2) % 3]
+        nxt = A[(col + 1) % 3]
+        if col + 1 < w:
+            _rebalanced_column(X[col + 1], nxt, wk, pending)
+        Lc = L[col % 2]
+        Lp = L[(col + 1) % 2]
+        out = Z[col]
+        for a in range(N):
+            rs = 0.0
+            for j in range(m):
+                x = cur[a, j]
+                y = x
+                if col > 0:
+                    y += dh * (prv[a, j] - x)
+                if col + 1 < w:
+                    y += dh * (nxt[a, j] - x)
+                Lc[a, j] = y
+                if flow:
+                    inflow = Lp[a, j] if col > 0 else feed[a]
+                    y = y + f * (inflow - y)
+                out[a, j] = y
+                rs += y
+            wk[_RSUM, a] += rs
+    if flow:
+        last = L[(w - 1) % 2]
+        for a in range(N):
+            s = 0.0
+            for j in range(m):
+                s += last[a, j]
+            outflow[b, k, a] = s / m
+            wk[_T, a] += f * (m * feed[a] - s)
+            wk[_MU, a] = wk[_T, a] / (m * w)
+
+
+def grid_step(gridmark, X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):  # pragma: no cover
+    """:func:`_grid_pass` where ``gridmark`` (a zero-length array) is float64; nothing
+    where it is float32, so that a chain's run does not compile the grid's operators."""
+    raise NotImplementedError("compiled only")
+
+
+@overload(grid_step, jit_options={"cache": True, "error_model": "numpy", "_nrt": False})
+def _grid_step(gridmark, X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):  # pragma: no cover
+    if gridmark.dtype == types.float32:
+        return lambda gridmark, X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k: None
+
+    def impl(gridmark, X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):
+        _grid_pass(X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k)
+
+    return impl
+
+
+def grid_marker(grid: bool) -> np.ndarray:
+    """The marker of :func:`grid_step`: whether the run has grid operators."""
+    return np.empty(0, dtype=np.float64 if grid else np.float32)
+
+
+# -- the run ----------------------------------------------------------------------------
+
+
+@_jit
+def _work(w, N, m, block, grid):  # pragma: no cover
+    """A scene's work arrays, sized for one column of ``m`` cells: blocks of ``block``
+    interfaces for the blocked sweep, the whole column (``block = 0``) for the others."""
+    K = block if block > 0 else m
+    other = np.empty((w, N, m))
+    wk = np.zeros((_ROWS, N))
+    R = np.empty((N, K + 2))
+    G1 = np.empty((N, K + 1))
+    V = np.empty(K + 1)
+    F = np.empty(K + 1)
+    W = np.empty((N + 1, K))  # the small sweep keeps the voids F in its last row
+    cs = np.empty(K + 2)
+    RSc = np.empty((N, K))
+    # per-column partial sums of sigma, for the blocked sweep only
+    SQc = np.empty((N, K + 2 if block > 0 else 0))
+    stay_best = np.empty(2)
+    fill_best = np.empty(4)
+    A = np.empty((3 if grid else 0, N, m))
+    L = np.empty((2 if grid else 0, N, m))
+    return other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L
 
 
 @_borrow
 def _transitions(
+    marker,
+    gridmark,
     Sb,
     other,
     wk,
@@ -601,6 +993,8 @@ def _transitions(
     SQc,
     stay_best,
     fill_best,
+    A,
+    L,
     nub,
     db,
     k0,
@@ -613,21 +1007,28 @@ def _transitions(
     layers,
     viol,
     b,
-    rule,
+    dh,
+    f,
+    feed,
+    outflow,
 ):  # pragma: no cover
     """The loop over transitions of :func:`_scene`, on the work arrays it allocated.
 
-    Long mostly by the argument lists of the sweeps it calls (the small sweep three times,
-    with the component count a constant for 2 and 3); the loop itself is the transitions,
-    their observation and their checks, kept in one function so that it runs without
-    reference counting.
+    One transition: ``nsub`` column steps of every grid column (each followed, lazily, by
+    the rebalance), then for a grid the lateral exchange and the transport
+    (:func:`_grid_pass`). The state after ``k`` transitions is observed as the first
+    column step of transition ``k+1`` reads it.
+
+    Long by the argument lists it passes on; the loop is kept in one function so that it
+    runs without reference counting.
     """
-    N, m = Sb.shape
+    w, N, m = Sb.shape
     q = m // layers
-    pairwise = rule == RULE_PAIRWISE
-    small = m <= SMALL or pairwise
+    cells = layers * w  # the observation's cells over the whole grid
     want_sigma = sigma_out.shape[1] > 0
     want = want_sigma or steps_at.shape[0] > 0
+    grid = A.shape[0] > 0
+    nfeed = feed.shape[0]
     p = 0
     while p < steps_at.shape[0] and steps_at[p] < k0 + (1 if k0 > 0 else 0):
         p += 1
@@ -647,99 +1048,11 @@ def _transitions(
                 stay_best[0] = np.inf
                 stay_best[1] = 0.0
                 fill_best[0] = np.inf
-            if pairwise:
-                _sweep_pairwise(
-                    X,
-                    Z,
-                    wk,
-                    R,
-                    G1,
-                    W,
-                    RSc,
-                    SQc,
-                    nub,
-                    db,
-                    pending,
-                    observe,
-                    q,
-                    layers_out,
-                    srow,
-                    b,
-                    check,
-                    stay_best,
-                )
-            elif small:
-                # the paper's component counts as constants: numba inlines the small sweep,
-                # and LLVM then unrolls its loops over components, which halves a
-                # paper-size transition (same arithmetic, same order, same numbers)
-                if N == 3:
-                    _sweep_cells(
-                        3,
-                        X,
-                        Z,
-                        wk,
-                        R,
-                        G1,
-                        W,
-                        SQc,
-                        nub,
-                        db,
-                        pending,
-                        observe,
-                        q,
-                        layers_out,
-                        srow,
-                        b,
-                        check,
-                        stay_best,
-                        fill_best,
-                    )
-                elif N == 2:
-                    _sweep_cells(
-                        2,
-                        X,
-                        Z,
-                        wk,
-                        R,
-                        G1,
-                        W,
-                        SQc,
-                        nub,
-                        db,
-                        pending,
-                        observe,
-                        q,
-                        layers_out,
-                        srow,
-                        b,
-                        check,
-                        stay_best,
-                        fill_best,
-                    )
-                else:
-                    _sweep_cells(
-                        N,
-                        X,
-                        Z,
-                        wk,
-                        R,
-                        G1,
-                        W,
-                        SQc,
-                        nub,
-                        db,
-                        pending,
-                        observe,
-                        q,
-                        layers_out,
-                        srow,
-                        b,
-                        check,
-                        stay_best,
-                        fill_best,
-                    )
-            else:
-                _sweep(
+            for a in range(N):
+                wk[_RSUM, a] = 0.0
+            for col in range(w):
+                column_step(
+                    marker,
                     X,
                     Z,
                     wk,
@@ -759,6 +1072,7 @@ def _transitions(
                     layers_out,
                     srow,
                     b,
+                    col,
                     check,
                     stay_best,
                     fill_best,
@@ -767,16 +1081,19 @@ def _transitions(
                 if want_sigma:
                     _sigma_sums(wk, SQc, N)
                     for a in range(N):
-                        sigma_out[b, k, a] = math.sqrt(wk[_SQ, a] / layers)
+                        sigma_out[b, k, a] = math.sqrt(wk[_SQ, a] / cells)
                 if srow >= 0:
                     p += 1
             if check and (stay_best[0] < -NEG_TOL or fill_best[0] < -NEG_TOL):
-                _record(viol, b, k * nsub + s, m, stay_best, fill_best)
+                _record(viol, b, k * nsub + s, N, m, stay_best, fill_best)
                 return
-            for a in range(N):
-                r = wk[_RSUM, a]
-                wk[_F, a] = wk[_T, a] / (r if r > 5e-324 else 5e-324)
+            _pending_factors(wk, N)
             pending = True
+            X, Z = Z, X
+        if grid:
+            fk = feed[min(k, nfeed - 1)]
+            grid_step(gridmark, X, Z, wk, A, L, pending, dh, f, fk, outflow, b, k)
+            _pending_factors(wk, N)
             X, Z = Z, X
     observe = want and (k1 == 0 or k1 > k0)
     srow = -1
@@ -784,27 +1101,39 @@ def _transitions(
         _begin(wk, SQc, N)
         if p < steps_at.shape[0] and steps_at[p] == k1:
             srow = p
-    _finish(X, Sb, wk, R, cs, SQc, pending, observe, q, layers_out, srow, b)
+    for col in range(w):
+        _finish(X[col], Sb[col], wk, R, cs, SQc, pending, observe, q, layers_out, srow, b, col)
     if observe and want_sigma:
         _sigma_sums(wk, SQc, N)
         for a in range(N):
-            sigma_out[b, k1, a] = math.sqrt(wk[_SQ, a] / layers)
+            sigma_out[b, k1, a] = math.sqrt(wk[_SQ, a] / cells)
 
 
 @_borrow
-def _record(viol, b, sweep, m, stay_best, fill_best):  # pragma: no cover
+def _pending_factors(wk, N):  # pragma: no cover
+    """The rebalance's component factors ``T_a / sum(state_a)``, applied at the next read."""
+    for a in range(N):
+        r = wk[_RSUM, a]
+        wk[_F, a] = wk[_T, a] / (r if r > 5e-324 else 5e-324)
+
+
+@_borrow
+def _record(viol, b, sweep, N, m, stay_best, fill_best):  # pragma: no cover
     """The first violation of scene ``b``: a stay probability before a fill shortage."""
     viol[b, _V_SWEEP] = sweep
     if stay_best[0] < -NEG_TOL:
-        flat = int(stay_best[1])
+        flat = int(stay_best[1])  # (column, component, cell), C order
         viol[b, _V_KIND] = KIND_DIAGONAL
+        viol[b, _V_COL] = flat // (N * m)
         viol[b, _V_CELL] = flat % m
-        viol[b, _V_COMP] = flat // m
+        viol[b, _V_COMP] = (flat // m) % N
         viol[b, _V_VALUE] = stay_best[0]
         viol[b, _V_RAW] = stay_best[0]
     else:
+        cell = int(fill_best[1])  # column m + cell
         viol[b, _V_KIND] = KIND_FILL
-        viol[b, _V_CELL] = fill_best[1]
+        viol[b, _V_COL] = cell // m
+        viol[b, _V_CELL] = cell % m
         viol[b, _V_COMP] = fill_best[2]
         viol[b, _V_VALUE] = fill_best[3]
         viol[b, _V_RAW] = fill_best[0]
@@ -812,6 +1141,8 @@ def _record(viol, b, sweep, m, stay_best, fill_best):  # pragma: no cover
 
 @_jit
 def run_serial(
+    marker,
+    gridmark,
     S,
     nu,
     d,
@@ -826,32 +1157,36 @@ def run_serial(
     layers_out,
     layers,
     viol,
-    rule=RULE_PROPORTIONAL,
+    dh,
+    f,
+    feed,
+    outflow,
+    block,
 ):  # pragma: no cover
-    """Scenes one after the other (small batches, and one large scene)."""
+    """Scenes one after the other (small batches, and one large scene); ``block`` is the
+    blocked sweep's :data:`BLOCK` (0 for the other sweeps)."""
     for b in range(S.shape[0]):
-        _scene(
-            S,
-            b,
-            nu,
-            d,
-            E,
-            totals,
-            k0,
-            k1,
-            nsub,
-            check[b],
-            sigma_out,
-            steps_at,
-            layers_out,
-            layers,
-            viol,
-            rule,
+        w, N, m = S.shape[1], S.shape[2], S.shape[3]
+        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L = _work(
+            w, N, m, block, w > 1 or f[b] >= 0.0
         )
+        for a in range(N):
+            wk[_T, a] = totals[b, a]
+            wk[_MU, a] = totals[b, a] / (m * w)
+            wk[_E, a] = E[b, a]
+        _transitions(
+            marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
+            fill_best, A, L, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
+            layers_out, layers, viol, b, dh[b], f[b], feed[b], outflow,
+        )  # fmt: skip
+        for a in range(N):
+            totals[b, a] = wk[_T, a]
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def run_parallel(
+    marker,
+    gridmark,
     S,
     nu,
     d,
@@ -866,28 +1201,30 @@ def run_parallel(
     layers_out,
     layers,
     viol,
-    rule=RULE_PROPORTIONAL,
+    dh,
+    f,
+    feed,
+    outflow,
+    block,
 ):  # pragma: no cover
-    """Scenes in parallel over the machine's threads (large batches)."""
+    """Scenes in parallel over the machine's threads (large batches); ``block`` as in
+    :func:`run_serial`."""
     for b in numba.prange(S.shape[0]):
-        _scene(
-            S,
-            b,
-            nu,
-            d,
-            E,
-            totals,
-            k0,
-            k1,
-            nsub,
-            check[b],
-            sigma_out,
-            steps_at,
-            layers_out,
-            layers,
-            viol,
-            rule,
+        w, N, m = S.shape[1], S.shape[2], S.shape[3]
+        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L = _work(
+            w, N, m, block, w > 1 or f[b] >= 0.0
         )
+        for a in range(N):
+            wk[_T, a] = totals[b, a]
+            wk[_MU, a] = totals[b, a] / (m * w)
+            wk[_E, a] = E[b, a]
+        _transitions(
+            marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
+            fill_best, A, L, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
+            layers_out, layers, viol, b, dh[b], f[b], feed[b], outflow,
+        )  # fmt: skip
+        for a in range(N):
+            totals[b, a] = wk[_T, a]
 
 
 # -- the optima of many sigma curves -------------------------------------------------
@@ -998,3 +1335,25 @@ def measure_optima(
         _scene_optima(
             sig, means, b, code, particles, higher_is_better, noise, vals, optimum_out, best_out
         )
+
+
+def warm(name: str, parallel: bool = False) -> None:
+    """Run a tiny scene through the column sweep ``name`` (and with ``parallel`` the
+    parallel loop over scenes), so that numba compiles it, or loads it from the cache,
+    with the argument types :func:`markovmix.engine.march.march` passes."""
+    n = {"cells2": 2, "cells3": 3}.get(name, 4)
+    m = BLOCK + 9 if name == "blocked" else 5
+    B = 2
+    S = np.full((B, 1, n, m), 1.0 / n)
+    nu = np.zeros((B, n, n))
+    nu[:, 0, n - 1] = 0.1
+    d = np.full(B, 0.1)
+    E = (nu.sum(axis=1) > 0).astype(np.float64)
+    totals = np.ascontiguousarray(S.sum(axis=-1).sum(axis=1))
+    args = (
+        marker(name), grid_marker(False), S, nu, d, E, totals, 0, 2, 1, np.zeros(B, np.bool_),
+        np.empty((B, 3, n)), np.empty(0, np.int64), np.empty((B, 0, n, m)), m,
+        np.full((B, VIOLATION_FIELDS), -1.0), np.zeros(B), np.full(B, -1.0),
+        np.zeros((B, 1, n)), np.empty((B, 0, n)), BLOCK if name == "blocked" else 0,
+    )  # fmt: skip
+    (run_parallel if parallel else run_serial)(*args)

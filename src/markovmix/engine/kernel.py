@@ -181,6 +181,7 @@ class Violation:
     component: int | None
     value: float
     what: str  # "diagonal" (stay probability) or "fill"
+    column: int = 0  # the grid column (0: the feed end; a chain has one)
     # "diagonal": value is the stay probability P_a[j, j] < 0 of component ``component``.
     # "fill": cell ``cell`` cannot supply the void of the cell above; value is the
     # fraction the fill would leave to ``component`` (the one going most negative),
@@ -399,3 +400,71 @@ def _check(
             return Violation(b, idx[-1] + 1, c, float(wj[c] * short[idx] / supply[idx]), "fill")
         return Violation(b, idx[-1] + 1, None, float(short[idx]), "fill")
     return None
+
+
+# -- the grid of cells: lateral exchange and transport --------------------------------
+#
+# A grid state is (..., w, N, m): w columns side by side (column 0 at the feed end), each a
+# chain of m cells. One transition is the column step above in every column, then these
+# two operators, in this order (docs/model.md, "The grid of cells"). Both are linear and
+# move each component in proportion to its amount in a cell, so they keep cells full and
+# each component's volume (but for what the flow feeds and discharges).
+
+
+def lateral_exchange(A: np.ndarray, dh: np.ndarray | float) -> np.ndarray:
+    """Every cell exchanges the fraction ``dh`` of its content with each horizontal
+    neighbour at its level, from the state ``A`` (..., w, N, m) after the column step:
+
+        L[k] = A[k] + dh (A[k-1] - A[k]) + dh (A[k+1] - A[k])
+
+    with one neighbour for the end columns (nothing crosses the walls). In ``[0, 1]`` for
+    ``2 dh <= 1``. ``dh``: a number or an array broadcasting against ``(..., 1, 1, 1)``.
+    """
+    A = np.asarray(A, dtype=float)
+    L = A.copy()
+    if A.shape[-3] < 2:
+        return L
+    dh = np.asarray(dh, dtype=float)
+    L[..., 1:, :, :] += dh * (A[..., :-1, :, :] - A[..., 1:, :, :])
+    L[..., :-1, :, :] += dh * (A[..., 1:, :, :] - A[..., :-1, :, :])
+    return L
+
+
+def transport(
+    L: np.ndarray, f: np.ndarray | float, feed: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Every cell of column ``k`` passes the fraction ``f`` of its content to the same level
+    of column ``k+1``; the last column discharges ``f`` of each cell and the first receives a
+    volume ``f`` of ``feed`` at each level:
+
+        S[k] = L[k] + f (L[k-1] - L[k]),     S[0] = L[0] + f (feed - L[0])
+
+    Parameters
+    ----------
+    L : array (..., w, N, m), after the lateral exchange
+    f : the throughput, a number or an array broadcasting against ``(..., 1, 1, 1)``
+    feed : array (..., N), the feed's composition (fractions summing to 1)
+
+    Returns
+    -------
+    S : array (..., w, N, m), cells full, in ``[0, 1]`` for ``0 <= f <= 1``
+    outflow : array (..., N), the composition of what the last column discharged: the mean
+        over levels of ``L[w-1]`` (the discharge ``f L[w-1]`` divided by ``f``)
+    """
+    L = np.asarray(L, dtype=float)
+    f = np.asarray(f, dtype=float)
+    inflow = np.empty_like(L)
+    inflow[..., 1:, :, :] = L[..., :-1, :, :]
+    inflow[..., 0, :, :] = np.asarray(feed, dtype=float)[..., :, None]
+    S = L + f * (inflow - L)
+    return S, L[..., -1, :, :].mean(axis=-1)
+
+
+def rebalance_grid(S: np.ndarray, totals: np.ndarray) -> np.ndarray:
+    """:func:`rebalance` of grid states ``S`` (..., w, N, m): each component back to its
+    total ``totals`` (..., N) over the whole grid, then each cell back to 1."""
+    sums = np.add.reduce(np.add.reduce(S, axis=-1), axis=-2)  # (..., N)
+    factor = totals / np.maximum(sums, 5e-324)
+    S = S * factor[..., None, :, None]
+    np.divide(S, np.add.reduce(S, axis=-2, keepdims=True), out=S)
+    return S

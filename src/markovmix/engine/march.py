@@ -1,67 +1,62 @@
-"""The engine: the one loop that marches the chain, on a numpy or a numba backend.
+"""The engine: the one loop that marches the chain or the grid, on a numpy or a numba backend.
 
 Every run in markovmix goes through :func:`march`: :func:`~markovmix.simulate`, batches,
-fitting's model evaluations, the convergence study, the steady-state warm-up and the
-benchmarks. It owns what a run needs besides the kernel:
+fitting's model evaluations, the convergence study, the steady-state warm-up, the
+residence time and the benchmarks. It owns what a run needs besides the kernel:
 
-- **substeps**: each transition is ``n`` kernel steps with ``d/n`` and ``nu/n``;
+- **the grid**: a state is a chain ``(B, N, m)`` or a grid ``(B, w, N, m)`` of ``w``
+  columns; a transition is the column step in every column, then, for a grid, the lateral
+  exchange and the transport of its :class:`Grid` (:mod:`markovmix.engine.kernel`);
+- **substeps**: each column step is ``n`` kernel steps with ``d/n`` and ``nu/n``;
 - **validity**: where :func:`~markovmix.engine.kernel.validity_bound` exceeds 1 every step is
   checked and the first violation raises :class:`~markovmix.errors.ValidityError`;
 - **rebalance** after every step (:func:`~markovmix.engine.kernel.rebalance`), so rounding does
-  not accumulate over long runs;
+  not accumulate over long runs; with flow, to the totals that the feed and the discharge
+  leave;
 - **observation**, declared up front by an :class:`Observe`: the sigma curves every
-  transition, the states at chosen transitions, or both on a coarser grid of layers.
-  Only what is asked for is stored, so memory is O(observations), never
-  O(steps x N x m) unless every state was asked for;
+  transition, the states at chosen transitions (or their averages over coarser layers),
+  the outflow's composition. Only what is asked for is stored, so memory is
+  O(observations), never O(steps x N x m) unless every state was asked for;
 - **progress**, called between chunks of transitions.
 
 Backends (``backend=``):
 
-- ``"numpy"``: :func:`markovmix.engine.kernel.step` and :func:`~markovmix.engine.kernel.rebalance`,
-  vectorized over the batch axis. The readable oracle.
+- ``"numpy"``: :func:`markovmix.engine.kernel.step` and the grid operators, vectorized over
+  the batch axis. The readable oracle.
 - ``"numba"``: the whole run compiled (:mod:`markovmix.engine.compiled`): step, rebalance,
-  observations and the validity check in one sweep of the state per step, no Python
-  per transition, scenes in parallel when the batch is large. The machine code is
-  cached on disk, so a new process loads it instead of compiling again.
-- ``"auto"`` (default): numba when it is importable and either already loaded in this
-  process or the run is long enough to repay loading it (:data:`AUTO_SECONDS` of
-  estimated numpy time); numpy otherwise. Where numba cannot be imported, ``"auto"``
-  runs on numpy and says so in one note.
+  grid operators, observations and the validity check, no Python per transition, scenes
+  in parallel when the batch is large. The machine code is cached on disk.
+- ``"auto"`` (default): the rule of :mod:`markovmix.engine.backend`: numba as soon as
+  loading (or compiling) it is repaid, in this run or by this process's runs so far.
 
 Both backends give the same numbers to rounding (``tests/test_engine.py``: 1e-13).
 """
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 
-from markovmix.arguments import Backend, check_backend
+from markovmix.arguments import Backend
+from markovmix.engine import backend as _backend
 from markovmix.engine.kernel import (
     Violation,
     check_rule,
     displaceable,
+    lateral_exchange,
     rebalance,
+    rebalance_grid,
     step,
+    transport,
     validity_bound,
 )
 from markovmix.errors import MarkovmixError, ValidityError
 
-#: ``"auto"`` loads numba for a run whose estimated numpy time is at least this many
-#: seconds: what importing numba and loading the cached machine code cost in a new process
-#: (0.4 to 0.5 s measured, docs/performance.md), so that the first run pays for the load.
-AUTO_SECONDS = 0.5
-
-# numpy backend cost model, fitted to docs/performance.md: a fixed cost per step
-# (numpy call overhead) plus a cost per entry of the state
-_NUMPY_STEP_SECONDS = 4e-5
-_NUMPY_ENTRY_SECONDS = 3e-8
 # numba: seconds per entry per step (one sweep), for chunking the run for progress
 _NUMBA_ENTRY_SECONDS = 4e-9
 _CHUNK_SECONDS = 0.1
@@ -73,17 +68,41 @@ class Observe:
 
     Parameters
     ----------
-    sigma : record the per-component sigma after every transition (``Run.sigma``)
+    sigma : record the per-component sigma after every transition (``Run.sigma``), over
+        every cell of the grid
     states : ``None`` (only the final state), ``"all"`` (after every transition) or the
         transitions after which to store the state (any order, repeats ignored)
-    layers : observe on ``layers`` equal blocks of cells instead of the cells: sigma is
-        then that of the block averages, and the stored states are the block averages
-        ``(N, layers)``. ``m`` must be a multiple of ``layers``. ``None``: the cells.
+    layers : observe on ``layers`` equal blocks of cells of every column instead of the
+        cells: sigma is then that of the block averages, and the stored states are the
+        block averages. ``m`` must be a multiple of ``layers``. ``None``: the cells.
+    outflow : with flow, record the composition of what the last column discharges in
+        every transition (``Run.outflow``)
     """
 
     sigma: bool = True
     states: Sequence[int] | np.ndarray | Literal["all"] | None = None
     layers: int | None = None
+    outflow: bool = False
+
+
+@dataclass(frozen=True)
+class Grid:
+    """The operators of a grid after the column step (:mod:`markovmix.engine.kernel`),
+    per scene of a batch.
+
+    Parameters
+    ----------
+    lateral : array (B,), the lateral dispersion ``d_h``: the fraction a cell exchanges with
+        each horizontal neighbour (``2 d_h <= 1``)
+    throughput : array (B,) or None, the fraction ``f`` of every cell passed to the next
+        column (``0 <= f <= 1``); None: a closed vessel, no flow
+    feed : array (B, K, N) with flow: the feed's composition in transition ``k + 1`` is
+        row ``min(k, K - 1)`` (``K = 1``: a constant feed); rows sum to 1
+    """
+
+    lateral: np.ndarray
+    throughput: np.ndarray | None = None
+    feed: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -93,13 +112,15 @@ class Run:
     Attributes
     ----------
     sigma : array (steps+1, B, N) or None; row ``k`` is after ``k`` transitions
-    final : array (B, N, m), the state after the last transition
-    states : array (K, B, N, L) or None: the states (or layer averages) after the
-        transitions ``state_steps``
+    final : array (B, N, m) (a grid: (B, w, N, m)), the state after the last transition
+    states : array (K, B, N, L) (a grid: (K, B, w, N, L)) or None: the states (or layer
+        averages) after the transitions ``state_steps``
     state_steps : array (K,) of int, sorted
     backend : "numpy" or "numba", the backend that ran
     substeps : kernel steps per transition
     notes : what a user should know about how the run was made
+    outflow : array (steps, B, N) or None: row ``k`` is the outflow's composition in
+        transition ``k + 1``
     """
 
     sigma: np.ndarray | None
@@ -109,83 +130,23 @@ class Run:
     backend: Backend
     substeps: int = 1
     notes: tuple[str, ...] = ()
-
-
-_NUMBA_NOTE: str | None = None  # why numba could not be loaded, once known
-
-
-def numba_available() -> bool:
-    """Whether numba can be used, without importing it unless it was tried before."""
-    if _NUMBA_NOTE is not None:
-        return False
-    if "markovmix.engine.compiled" in sys.modules:
-        return True
-    try:
-        return importlib.util.find_spec("numba") is not None
-    except (ImportError, ValueError):  # a blocked or half-installed package
-        return False
-
-
-_COMPILED: Any = None  # the compiled backend module, once imported
-
-
-def _load_compiled() -> Any:
-    """The compiled backend module, or None (and the reason kept) if numba fails to import."""
-    global _NUMBA_NOTE, _COMPILED
-    if _COMPILED is not None:  # an import statement costs microseconds, a run of m = 7 about 60
-        return _COMPILED
-    if _NUMBA_NOTE is not None:
-        return None
-    try:
-        from markovmix.engine import compiled
-    except Exception as exc:  # ImportError, or a broken numba / llvmlite install
-        _NUMBA_NOTE = f"numba could not be imported ({type(exc).__name__}: {exc}); ran on numpy"
-        return None
-    _COMPILED = compiled
-    return compiled
+    outflow: np.ndarray | None = None
 
 
 def load_compiled() -> Any:
     """The compiled backend module (:mod:`markovmix.engine.compiled`), or None where numba
     cannot be imported; for callers that reduce what a compiled run observed."""
-    return _load_compiled()
-
-
-def estimated_numpy_seconds(batch: int, n: int, m: int, kernel_steps: int) -> float:
-    """A rough estimate of the numpy backend's time for a run (the ``auto`` rule's input)."""
-    return kernel_steps * (_NUMPY_STEP_SECONDS + _NUMPY_ENTRY_SECONDS * batch * n * m)
+    return _backend.load_compiled()
 
 
 def resolve_backend(
-    backend: Backend, batch: int, n: int, m: int, kernel_steps: int
+    backend: Backend, batch: int, n: int, m: int, kernel_steps: int, rule: str = "proportional"
 ) -> tuple[Backend, tuple[str, ...]]:
-    """The backend a run of this size uses, and any note about the choice.
-
-    Raises
-    ------
-    MarkovmixError
-        An unknown backend, or ``"numba"`` asked for where numba cannot be imported.
-    """
-    check_backend(backend)
-    if backend == "numpy":
-        return "numpy", ()
-    if backend == "numba":
-        if _load_compiled() is None:
-            raise MarkovmixError(
-                f"backend 'numba': {_NUMBA_NOTE}; install numba "
-                "(pip install numba) or use backend 'auto' or 'numpy'"
-            )
-        return "numba", ()
-    if not numba_available():
-        return "numpy", (
-            (_NUMBA_NOTE,) if _NUMBA_NOTE else ("numba is not installed; ran on numpy",)
-        )
-    loaded = "markovmix.engine.compiled" in sys.modules
-    if loaded or estimated_numpy_seconds(batch, n, m, kernel_steps) >= AUTO_SECONDS:
-        if _load_compiled() is None:
-            return "numpy", (str(_NUMBA_NOTE),)
-        return "numba", ()
-    return "numpy", ()
+    """The backend that ``kernel_steps`` column steps of ``batch`` scenes of ``n`` x ``m``
+    would take, for a caller that chooses once for many marches (a sweep's chunks): the rule
+    of :func:`markovmix.engine.backend.resolve_backend`."""
+    estimate = _backend.estimated_numpy_seconds(batch, n, m, kernel_steps)
+    return _backend.resolve_backend(backend, estimate, _variant(rule, n, m))
 
 
 def resolve_substeps(bound: float, substeps: int | str) -> int:
@@ -226,12 +187,41 @@ def _state_steps(states: Sequence[int] | np.ndarray | str | None, steps: int) ->
     return ks
 
 
+def _grid_arrays(
+    grid: Grid | None, B: int, n: int, w: int, steps: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(dh, f, feed)`` of a grid as the backends take them (``f = -1``: no flow), or None
+    for a closed chain (one column, no flow)."""
+    if grid is None:
+        if w > 1:
+            raise MarkovmixError(f"a state of {w} columns needs a Grid (its lateral dispersion)")
+        return None
+    dh = np.ascontiguousarray(np.broadcast_to(np.asarray(grid.lateral, float), (B,)))
+    if grid.throughput is None:
+        f = np.full(B, -1.0)
+        feed = np.zeros((B, 1, n))
+    else:
+        f = np.ascontiguousarray(np.broadcast_to(np.asarray(grid.throughput, float), (B,)))
+        if grid.feed is None:
+            raise MarkovmixError("a Grid with a throughput needs a feed (B, K, N)")
+        feed = np.asarray(grid.feed, dtype=float)
+        if feed.ndim != 3 or feed.shape[0] != B or feed.shape[2] != n or feed.shape[1] < 1:
+            raise MarkovmixError(f"Grid.feed must be (B, K, N) = ({B}, K, {n}); got {feed.shape}")
+        feed = np.ascontiguousarray(feed[:, :steps] if feed.shape[1] > steps >= 1 else feed)
+    if not (np.all((dh >= 0) & (2 * dh <= 1))):
+        raise MarkovmixError("lateral dispersion must satisfy 0 <= 2 d_h <= 1 (lateral exchange)")
+    if grid.throughput is not None and not np.all((f >= 0) & (f <= 1)):
+        raise MarkovmixError("throughput must satisfy 0 <= f <= 1 (transport)")
+    return dh, f, feed
+
+
 def march(
     S0: np.ndarray,
     nu: np.ndarray,
     d: np.ndarray,
     steps: int,
     *,
+    grid: Grid | None = None,
     substeps: int = 1,
     observe: Observe = Observe(),
     check: bool | np.ndarray | None = None,
@@ -242,18 +232,22 @@ def march(
 ) -> Run:
     """March a batch of scenes for ``steps`` transitions and observe what ``observe`` asks.
 
-    Each transition is ``substeps`` steps of the kernel with ``d/n`` and ``nu/n``, each
-    followed by the rebalance, which puts each component back to its initial total and
-    each cell back to 1 (a change at ulp level per step).
+    Each transition is, in every column, ``substeps`` steps of the kernel with ``d/n`` and
+    ``nu/n``, each followed by the rebalance (which puts each component back to its total
+    and each cell back to 1, a change at ulp level per step); then, for a grid, the
+    lateral exchange and the transport, and the rebalance again.
 
     Long by its argument checks and the preparation of a run (validity, substeps, backend,
     what to observe); the loop over transitions is in the backends.
 
     Parameters
     ----------
-    S0 : array (B, N, m), every cell full; nu : array (B, N, N); d : array (B,)
+    S0 : array (B, N, m) (a chain) or (B, w, N, m) (a grid of w columns, column 0 at the feed
+        end), every cell full; nu : array (B, N, N); d : array (B,)
     steps : transitions to run
-    substeps : kernel steps per transition (an integer; see :func:`resolve_substeps`)
+    grid : the lateral exchange and transport (:class:`Grid`); needed for a grid state, and
+        for a chain with flow
+    substeps : kernel steps per column step (an integer; see :func:`resolve_substeps`)
     observe : what to record (:class:`Observe`); the final state is always returned
     check : run-time validity checks: True or False for every scene, an array (B,) of
         flags per scene (a caller that has the bounds already, such as a sweep), or by
@@ -277,11 +271,13 @@ def march(
         A probability left [0, 1] (only when checking).
     """
     S = np.array(S0, dtype=np.float64, order="C")
-    if S.ndim != 3:
-        raise MarkovmixError(f"S0 must be (B, N, m); got shape {S.shape}")
-    B, n, m = S.shape
-    nu = np.asarray(nu, dtype=np.float64)
-    d = np.asarray(d, dtype=np.float64).reshape(-1)
+    if S.ndim not in (3, 4):
+        raise MarkovmixError(f"S0 must be (B, N, m) or (B, w, N, m); got shape {S.shape}")
+    chain = S.ndim == 3
+    S4 = S[:, None] if chain else S
+    B, w, n, m = S4.shape
+    nu = np.ascontiguousarray(nu, dtype=np.float64)
+    d = np.ascontiguousarray(np.asarray(d, dtype=np.float64).reshape(-1))
     check_rule(rule)
     steps = int(steps)
     nsub = int(substeps)
@@ -292,6 +288,10 @@ def march(
             "multiple of it; give a divisor of m"
         )
     at = _state_steps(observe.states, steps)
+    ops = _grid_arrays(grid, B, n, w, steps)
+    flow = ops is not None and bool(ops[1][0] >= 0)
+    if observe.outflow and not flow:
+        raise MarkovmixError("Observe.outflow needs a flow (a Grid with a throughput)")
     # from the scene's own rates: nu/n may underflow to 0 for a denormal rate, and must
     # not change which components are displaceable
     E = displaceable(nu).astype(np.float64)
@@ -305,59 +305,85 @@ def march(
             raise MarkovmixError(f"check has {checks.size} flags for a batch of {B} scenes")
     else:
         checks = np.ones(B, dtype=np.bool_) if check else np.zeros(B, dtype=np.bool_)
-    name, notes = resolve_backend(backend, B, n, m, steps * nsub)
+    cm_variant = _variant(rule, n, m)
+    parallel = _parallel(B, w * n * m)
+    estimate = _backend.estimated_numpy_seconds(
+        B * w, n, m, steps * nsub, steps if ops is not None else 0
+    )
+    name, notes = _backend.resolve_backend(backend, estimate, cm_variant, parallel)
+    out = np.empty((steps if observe.outflow else 0, B, n))
     if name == "numba":
         # scene-major buffers (see markovmix.engine.compiled), returned as transposed views
         sig_b = np.empty((B, steps + 1 if observe.sigma else 0, n))
-        states_b = np.empty((B, at.size, n, layers))
-        final = _march_numba(
-            S,
-            nu_s,
-            d_s,
-            E,
-            steps,
-            nsub,
-            checks,
-            sig_b,
-            at,
-            states_b,
-            layers,
-            progress,
-            names,
-            rule,
-        )
+        states_b = np.empty((B, at.size, w * n, layers))
+        out_b = np.empty((B, steps if flow else 0, n))
+        final4 = _march_numba(
+            S4, nu_s, d_s, E, steps, nsub, checks, sig_b, at, states_b, layers, progress,
+            names, rule, ops, out_b, cm_variant, parallel,
+        )  # fmt: skip
         sig = sig_b.transpose(1, 0, 2) if observe.sigma else None
-        states = states_b.transpose(1, 0, 2, 3) if at.size else None
+        states4 = states_b.reshape(B, at.size, w, n, layers).transpose(1, 0, 2, 3, 4)
+        outflow = out_b.transpose(1, 0, 2) if observe.outflow else None
     else:
         sig = np.empty((steps + 1, B, n)) if observe.sigma else None
-        states = np.empty((at.size, B, n, layers)) if at.size else None
-        final = _march_numpy(
-            S,
-            nu_s,
-            d_s,
-            E,
-            steps,
-            nsub,
-            bool(checks.any()),
-            sig,
-            at,
-            states,
-            layers,
-            progress,
-            names,
-            rule,
-        )
+        states4 = np.empty((at.size, B, w, n, layers))
+        t0 = time.perf_counter()
+        final4 = _march_numpy(
+            S4, nu_s, d_s, E, steps, nsub, bool(checks.any()), sig, at, states4, layers,
+            progress, names, rule, ops, out,
+        )  # fmt: skip
+        _backend.record_numpy_seconds(time.perf_counter() - t0)
+        outflow = out if observe.outflow else None
     if progress is not None:
         progress(steps)
+    states = None
+    if at.size:
+        states = states4[:, :, 0] if chain else states4
     return Run(
         sigma=sig,
-        final=final,
+        final=final4[:, 0] if chain else final4,
         states=states,
         state_steps=at,
         backend=name,
         substeps=nsub,
         notes=notes,
+        outflow=outflow,
     )
+
+
+def _variant(rule: str, n: int, m: int) -> str:
+    """The compiled column sweep a run needs (``markovmix.engine.compiled.variant``, written
+    here too so that choosing a backend never imports numba)."""
+    if rule == "pairwise":
+        return "pairwise"
+    if m > 48:  # markovmix.engine.compiled.SMALL
+        return "blocked"
+    return {2: "cells2", 3: "cells3"}.get(n, "cells")
+
+
+def _parallel(B: int, entries: int) -> bool:
+    """Whether the compiled run takes the parallel loop over scenes: many scenes of some
+    size (threads pay off for many scenes; one large scene is a serial sweep)."""
+    return B > 1 and B * entries >= 4096 and B >= 2 * _threads()
+
+
+def _threads() -> int:
+    """Threads a parallel loop would use: numba's setting where numba is loaded, else the
+    machine's processors (what numba takes by default), without importing numba."""
+    import os
+    import sys
+
+    if "numba" in sys.modules:
+        return numba_threads()
+    env = os.environ.get("NUMBA_NUM_THREADS")
+    return int(env) if env and env.isdigit() else (os.cpu_count() or 1)
+
+
+def numba_threads() -> int:
+    """Threads the numba backend uses for batches (numba's own setting)."""
+    import numba
+
+    return int(numba.get_num_threads())
 
 
 #: ``steps="auto"`` stops once every fraction is within this of the steady state.
@@ -435,17 +461,19 @@ def _observe_numpy(
     k: int,
     sig: np.ndarray | None,
     at: np.ndarray,
-    states: np.ndarray | None,
+    states: np.ndarray,
     row: int,
     layers: int,
 ) -> int:
+    """Observe the grid state ``S`` (B, w, N, m) after ``k`` transitions: sigma over every
+    cell of the grid (of the layer averages), and the state when ``k`` is asked for."""
     if sig is None and (row >= at.size or at[row] != k):
         return row
     L = S if layers == S.shape[-1] else layer_average(S, layers)
     if sig is not None:
-        sig[k] = np.std(L, axis=-1)
+        # over the cells of one column as np.std takes them; over the grid's cells for a grid
+        sig[k] = np.std(L[:, 0], axis=-1) if L.shape[1] == 1 else np.std(L, axis=(1, 3))
     if row < at.size and at[row] == k:
-        assert states is not None
         states[row] = L
         row += 1
     return row
@@ -461,23 +489,57 @@ def _march_numpy(
     check: bool,
     sig: np.ndarray | None,
     at: np.ndarray,
-    states: np.ndarray | None,
+    states: np.ndarray,
     layers: int,
     progress: Callable[[int], None] | None,
     names: Sequence[str] | None,
-    rule: str = "proportional",
+    rule: str,
+    ops: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    outflow: np.ndarray,
 ) -> np.ndarray:
-    d3 = d.reshape(-1, 1, 1)
-    E3 = E[..., None]
-    totals = S.sum(axis=-1, keepdims=True)
+    """The numpy backend on grid states ``S`` (B, w, N, m). A closed chain (one column,
+    no grid operators) runs the chain's own loop on (B, N, m), as it always has."""
+    B, w, n, m = S.shape
     row = _observe_numpy(S, 0, sig, at, states, 0, layers)
     every = 256
+    if ops is None:
+        S3 = S[:, 0]
+        d3 = d.reshape(-1, 1, 1)
+        E3 = E[..., None]
+        totals = S3.sum(axis=-1, keepdims=True)
+        for k in range(1, steps + 1):
+            for _ in range(nsub):
+                S3, bad = step(S3, nu, d3, E3, check, rule)
+                if bad is not None:
+                    raise validity_error(bad, k, nsub, names)
+                S3 = rebalance(S3, totals)
+            row = _observe_numpy(S3[:, None], k, sig, at, states, row, layers)
+            if progress is not None and k % every == 0:
+                progress(k)
+        return S3[:, None]
+    dh, f, feed = ops
+    nu4, d4, E4 = nu[:, None], d.reshape(-1, 1, 1, 1), E[:, None, :, None]
+    dh4, f4 = dh.reshape(-1, 1, 1, 1), f.reshape(-1, 1, 1, 1)
+    flow = bool(f[0] >= 0)
+    totals = S.sum(axis=(1, 3))  # (B, N): each component over the whole grid
     for k in range(1, steps + 1):
         for _ in range(nsub):
-            S, bad = step(S, nu, d3, E3, check, rule)
+            S, bad = step(S, nu4, d4, E4, check, rule)
             if bad is not None:
-                raise validity_error(bad, k, nsub, names)
-            S = rebalance(S, totals)
+                b, col = divmod(bad.batch, w)
+                bad = Violation(b, bad.cell, bad.component, bad.value, bad.what, col)
+                raise validity_error(bad, k, nsub, names, columns=w)
+            S = rebalance_grid(S, totals)
+        L = lateral_exchange(S, dh4)
+        if flow:
+            fk = feed[:, min(k - 1, feed.shape[1] - 1)]  # (B, N)
+            S, out = transport(L, f4, fk)
+            if outflow.shape[0]:
+                outflow[k - 1] = out
+            totals = totals + f[:, None] * (m * fk - L[:, -1].sum(axis=-1))
+        else:
+            S = L
+        S = rebalance_grid(S, totals)
         row = _observe_numpy(S, k, sig, at, states, row, layers)
         if progress is not None and k % every == 0:
             progress(k)
@@ -498,51 +560,48 @@ def _march_numba(
     layers: int,
     progress: Callable[[int], None] | None,
     names: Sequence[str] | None,
-    rule: str = "proportional",
+    rule: str,
+    ops: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    outflow: np.ndarray,
+    variant: str,
+    parallel: bool,
 ) -> np.ndarray:
-    """Long by the arrays it prepares for the compiled run and reads back (the observation
-    buffers, the violation record); the run is one call.
+    """The compiled run on grid states ``S`` (B, w, N, m), in chunks of transitions for
+    progress.
+
+    Long by the arrays it prepares for the compiled run and reads back (the observation
+    buffers, the violation record); the run is one call per chunk.
     """
-    cm = _load_compiled()
-    B, n, m = S.shape
-    nu = np.ascontiguousarray(nu)
-    # the volumes every rebalance restores: the initial ones, summed as the numpy backend does
-    totals = S.sum(axis=-1)
+    cm = _backend.load_compiled()
+    B, w, n, m = S.shape
+    # the volumes every rebalance restores: the initial ones (with flow they change)
+    totals = np.ascontiguousarray(S.sum(axis=-1).sum(axis=1))
     viol = np.empty((B, cm.VIOLATION_FIELDS))
     viol.fill(-1.0)  # a sweep of -1: no violation (np.full costs microseconds more)
     checking = bool(checks.any())  # only a checked scene can record one
-    per_step = _NUMBA_ENTRY_SECONDS * B * n * m * nsub
+    if ops is None:
+        dh, f, feed = np.zeros(B), np.full(B, -1.0), np.zeros((B, 1, n))
+    else:
+        dh, f, feed = ops
+    per_step = _NUMBA_ENTRY_SECONDS * B * w * n * m * nsub
     chunk = steps if progress is None else max(1, int(_CHUNK_SECONDS / max(per_step, 1e-12)))
-    # threads pay off for many scenes; one large scene is a serial sweep
-    run = cm.run_serial
-    if B > 1 and B * n * m >= 4096:
-        threads = numba_threads()
-        if threads > 1 and B >= 2 * threads:
-            run = cm.run_parallel
+    run = cm.run_parallel if parallel else cm.run_serial
+    mark = cm.marker(variant)
+    block = cm.BLOCK if variant == "blocked" else 0
+    gmark = cm.grid_marker(ops is not None)
+    _backend.prepare(variant, parallel)
     k0 = 0
     while True:
         k1 = min(steps, k0 + chunk)
         run(
-            S,
-            nu,
-            d,
-            E,
-            totals,
-            k0,
-            k1,
-            nsub,
-            checks,
-            sig,
-            at,
-            states,
-            layers,
-            viol,
-            cm.RULE_CODES[rule],
-        )
+            mark, gmark, S, nu, d, E, totals, k0, k1, nsub, checks, sig, at, states, layers,
+            viol, dh, f, feed, outflow, block,
+        )  # fmt: skip
+        _backend.mark_ready(variant, parallel)
         if checking:
             bad = viol[:, cm._V_SWEEP] >= 0
             if bad.any():
-                raise _compiled_violation(cm, viol, bad, nsub, names)
+                raise _compiled_violation(cm, viol, bad, nsub, names, w)
         if k1 >= steps:
             return S
         if progress is not None:
@@ -550,15 +609,8 @@ def _march_numba(
         k0 = k1
 
 
-def numba_threads() -> int:
-    """Threads the numba backend uses for batches (numba's own setting)."""
-    import numba
-
-    return int(numba.get_num_threads())
-
-
 def _compiled_violation(
-    cm: Any, viol: np.ndarray, bad: np.ndarray, nsub: int, names: Sequence[str] | None
+    cm: Any, viol: np.ndarray, bad: np.ndarray, nsub: int, names: Sequence[str] | None, w: int
 ) -> ValidityError:
     # report what the numpy backend reports: the earliest step at which any scene fails,
     # a stay probability before a fill shortage, and the most negative value among them
@@ -572,21 +624,36 @@ def _compiled_violation(
     what = "diagonal" if v[cm._V_KIND] == cm.KIND_DIAGONAL else "fill"
     k = int(first) // nsub + 1
     return validity_error(
-        Violation(b, int(v[cm._V_CELL]), None if comp < 0 else comp, float(v[cm._V_VALUE]), what),
+        Violation(
+            b,
+            int(v[cm._V_CELL]),
+            None if comp < 0 else comp,
+            float(v[cm._V_VALUE]),
+            what,
+            int(v[cm._V_COL]),
+        ),
         k,
         nsub,
         names,
+        columns=w,
     )
 
 
 def validity_error(
-    bad: Violation, k: int, substeps: int, names: Sequence[str] | None = None
+    bad: Violation,
+    k: int,
+    substeps: int,
+    names: Sequence[str] | None = None,
+    columns: int = 1,
 ) -> ValidityError:
-    """The :class:`ValidityError` for violation ``bad`` at transition ``k``."""
-    # messages number cells from 1 (top), as the paper, the tables and the files do;
-    # the error's ``cell`` attribute stays the array index
+    """The :class:`ValidityError` for violation ``bad`` at transition ``k`` (of a scene of
+    ``columns`` columns)."""
+    # messages number cells from 1 (top) and columns from 1 (the feed end), as the paper,
+    # the tables and the files do; the error's ``cell`` attribute stays the array index
     c = bad.cell + 1
     where = f"transition {k}, cell {c} (1 = top)"
+    if columns > 1:
+        where = f"transition {k}, column {bad.column + 1} (1 = feed end), cell {c} (1 = top)"
     if bad.batch:
         where = f"scene {bad.batch} of the batch, " + where
     who = None
@@ -616,5 +683,11 @@ def validity_error(
         "which splits each transition into n substeps with d/n and nu/n."
     )
     return ValidityError(
-        msg, transition=k, cell=bad.cell, component=bad.component, value=bad.value, batch=bad.batch
+        msg,
+        transition=k,
+        cell=bad.cell,
+        component=bad.component,
+        value=bad.value,
+        batch=bad.batch,
+        column=bad.column,
     )
