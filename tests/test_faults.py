@@ -91,6 +91,7 @@ def _valid_args(cmd: str, scene: Path, data: Path, out: Path) -> list:
         "plot": ["plot", scene, "--steps", 5, "--output-dir", out / "figs", "-q"],
         "validate": ["validate", scene],
         "schema": ["schema"],
+        "compile": ["compile", "--check"],
         "steady": ["steady", scene, "--output", out / "s.json"],
         "fit": [
             "fit",
@@ -218,6 +219,7 @@ SLOTS = {
     ],
     "validate": ["validate", "<in:scene>"],
     "schema": ["schema", "--physical"],
+    "compile": ["compile", "--check", "--serial-only"],
     "steady": [
         "steady",
         "<in:scene>",
@@ -416,7 +418,7 @@ def test_bad_paths_in_every_path_argument_exit_2(files):
     scene, data, out = files
     probes = _path_probes(*files)
     covered = {argv[0] for argv, _ in probes}
-    assert covered == set(_subcommands()) - {"schema"}  # schema takes no path
+    assert covered == set(_subcommands()) - {"schema", "compile"}  # they take no path
     for argv, text in probes:
         _bad_input(argv, text)
     assert sorted(p.name for p in out.iterdir()) == [], "nothing written on bad input"

@@ -23,6 +23,7 @@ from pydantic import ValidationError
 
 from markovmix import __version__
 from markovmix.arguments import Backend
+from markovmix.cli.engine import register as register_compile
 from markovmix.cli.fit import register as register_fit
 from markovmix.cli.options import (
     add_backend_option,
@@ -238,6 +239,7 @@ def build_parser() -> argparse.ArgumentParser:
         _register_steady,
         register_fit,  # docs/fitting.md
         register_sweeps,  # sweep and design, docs/design.md
+        register_compile,  # the compiled engine's cache, docs/usage.md
     ):
         register(sub)
     for cmd in sub.choices.values():  # also after the command: markovmix run x --debug
