@@ -1011,8 +1011,9 @@ def _transitions(
     f,
     feed,
     outflow,
+    means_out,
 ):  # pragma: no cover
-    """The loop over transitions of :func:`_scene`, on the work arrays it allocated.
+    """The loop over transitions of :func:`run_serial`, on the work arrays it allocated.
 
     One transition: ``nsub`` column steps of every grid column (each followed, lazily, by
     the rebalance), then for a grid the lateral exchange and the transport
@@ -1082,6 +1083,9 @@ def _transitions(
                     _sigma_sums(wk, SQc, N)
                     for a in range(N):
                         sigma_out[b, k, a] = math.sqrt(wk[_SQ, a] / cells)
+                    if means_out.shape[1] > 0:  # with flow the mean content changes
+                        for a in range(N):
+                            means_out[b, k, a] = wk[_MU, a]
                 if srow >= 0:
                     p += 1
             if check and (stay_best[0] < -NEG_TOL or fill_best[0] < -NEG_TOL):
@@ -1107,6 +1111,9 @@ def _transitions(
         _sigma_sums(wk, SQc, N)
         for a in range(N):
             sigma_out[b, k1, a] = math.sqrt(wk[_SQ, a] / cells)
+        if means_out.shape[1] > 0:
+            for a in range(N):
+                means_out[b, k1, a] = wk[_MU, a]
 
 
 @_borrow
@@ -1161,6 +1168,7 @@ def run_serial(
     f,
     feed,
     outflow,
+    means_out,
     block,
 ):  # pragma: no cover
     """Scenes one after the other (small batches, and one large scene); ``block`` is the
@@ -1177,7 +1185,7 @@ def run_serial(
         _transitions(
             marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
             fill_best, A, L, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
-            layers_out, layers, viol, b, dh[b], f[b], feed[b], outflow,
+            layers_out, layers, viol, b, dh[b], f[b], feed[b], outflow, means_out,
         )  # fmt: skip
         for a in range(N):
             totals[b, a] = wk[_T, a]
@@ -1205,6 +1213,7 @@ def run_parallel(
     f,
     feed,
     outflow,
+    means_out,
     block,
 ):  # pragma: no cover
     """Scenes in parallel over the machine's threads (large batches); ``block`` as in
@@ -1221,7 +1230,7 @@ def run_parallel(
         _transitions(
             marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
             fill_best, A, L, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
-            layers_out, layers, viol, b, dh[b], f[b], feed[b], outflow,
+            layers_out, layers, viol, b, dh[b], f[b], feed[b], outflow, means_out,
         )  # fmt: skip
         for a in range(N):
             totals[b, a] = wk[_T, a]
@@ -1354,6 +1363,7 @@ def warm(name: str, parallel: bool = False) -> None:
         marker(name), grid_marker(False), S, nu, d, E, totals, 0, 2, 1, np.zeros(B, np.bool_),
         np.empty((B, 3, n)), np.empty(0, np.int64), np.empty((B, 0, n, m)), m,
         np.full((B, VIOLATION_FIELDS), -1.0), np.zeros(B), np.full(B, -1.0),
-        np.zeros((B, 1, n)), np.empty((B, 0, n)), BLOCK if name == "blocked" else 0,
+        np.zeros((B, 1, n)), np.empty((B, 0, n)), np.empty((B, 0, n)),
+        BLOCK if name == "blocked" else 0,
     )  # fmt: skip
     (run_parallel if parallel else run_serial)(*args)

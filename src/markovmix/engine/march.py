@@ -121,6 +121,8 @@ class Run:
     notes : what a user should know about how the run was made
     outflow : array (steps, B, N) or None: row ``k`` is the outflow's composition in
         transition ``k + 1``
+    means : array (steps+1, B, N) or None: with flow and sigma, each component's mean
+        content over the grid after ``k`` transitions (without flow it never changes)
     """
 
     sigma: np.ndarray | None
@@ -131,6 +133,7 @@ class Run:
     substeps: int = 1
     notes: tuple[str, ...] = ()
     outflow: np.ndarray | None = None
+    means: np.ndarray | None = None
 
 
 def load_compiled() -> Any:
@@ -317,19 +320,22 @@ def march(
         sig_b = np.empty((B, steps + 1 if observe.sigma else 0, n))
         states_b = np.empty((B, at.size, w * n, layers))
         out_b = np.empty((B, steps if flow else 0, n))
+        mean_b = np.empty((B, steps + 1 if flow and observe.sigma else 0, n))
         final4 = _march_numba(
             S4, nu_s, d_s, E, steps, nsub, checks, sig_b, at, states_b, layers, progress,
-            names, rule, ops, out_b, cm_variant, parallel,
+            names, rule, ops, out_b, mean_b, cm_variant, parallel,
         )  # fmt: skip
         sig = sig_b.transpose(1, 0, 2) if observe.sigma else None
+        means = mean_b.transpose(1, 0, 2) if mean_b.shape[1] else None
         states4 = states_b.reshape(B, at.size, w, n, layers).transpose(1, 0, 2, 3, 4)
         outflow = out_b.transpose(1, 0, 2) if observe.outflow else None
     else:
         sig = np.empty((steps + 1, B, n)) if observe.sigma else None
+        means = np.empty((steps + 1, B, n)) if flow and observe.sigma else None
         states4 = np.empty((at.size, B, w, n, layers))
         t0 = time.perf_counter()
         final4 = _march_numpy(
-            S4, nu_s, d_s, E, steps, nsub, bool(checks.any()), sig, at, states4, layers,
+            S4, nu_s, d_s, E, steps, nsub, bool(checks.any()), sig, means, at, states4, layers,
             progress, names, rule, ops, out,
         )  # fmt: skip
         _backend.record_numpy_seconds(time.perf_counter() - t0)
@@ -348,6 +354,7 @@ def march(
         substeps=nsub,
         notes=notes,
         outflow=outflow,
+        means=means,
     )
 
 
@@ -464,6 +471,7 @@ def _observe_numpy(
     states: np.ndarray,
     row: int,
     layers: int,
+    means: np.ndarray | None = None,
 ) -> int:
     """Observe the grid state ``S`` (B, w, N, m) after ``k`` transitions: sigma over every
     cell of the grid (of the layer averages), and the state when ``k`` is asked for."""
@@ -473,6 +481,8 @@ def _observe_numpy(
     if sig is not None:
         # over the cells of one column as np.std takes them; over the grid's cells for a grid
         sig[k] = np.std(L[:, 0], axis=-1) if L.shape[1] == 1 else np.std(L, axis=(1, 3))
+        if means is not None:
+            means[k] = L.mean(axis=(1, 3))
     if row < at.size and at[row] == k:
         states[row] = L
         row += 1
@@ -488,6 +498,7 @@ def _march_numpy(
     nsub: int,
     check: bool,
     sig: np.ndarray | None,
+    means: np.ndarray | None,
     at: np.ndarray,
     states: np.ndarray,
     layers: int,
@@ -500,7 +511,7 @@ def _march_numpy(
     """The numpy backend on grid states ``S`` (B, w, N, m). A closed chain (one column,
     no grid operators) runs the chain's own loop on (B, N, m), as it always has."""
     B, w, n, m = S.shape
-    row = _observe_numpy(S, 0, sig, at, states, 0, layers)
+    row = _observe_numpy(S, 0, sig, at, states, 0, layers, means)
     every = 256
     if ops is None:
         S3 = S[:, 0]
@@ -540,7 +551,7 @@ def _march_numpy(
         else:
             S = L
         S = rebalance_grid(S, totals)
-        row = _observe_numpy(S, k, sig, at, states, row, layers)
+        row = _observe_numpy(S, k, sig, at, states, row, layers, means)
         if progress is not None and k % every == 0:
             progress(k)
     return S
@@ -563,6 +574,7 @@ def _march_numba(
     rule: str,
     ops: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
     outflow: np.ndarray,
+    means: np.ndarray,
     variant: str,
     parallel: bool,
 ) -> np.ndarray:
@@ -595,7 +607,7 @@ def _march_numba(
         k1 = min(steps, k0 + chunk)
         run(
             mark, gmark, S, nu, d, E, totals, k0, k1, nsub, checks, sig, at, states, layers,
-            viol, dh, f, feed, outflow, block,
+            viol, dh, f, feed, outflow, means, block,
         )  # fmt: skip
         _backend.mark_ready(variant, parallel)
         if checking:
