@@ -175,7 +175,8 @@ def measure_mixture(
 
     Parameters
     ----------
-    sig : array (..., N); means : array (N,); particles : as in :func:`measure_components`
+    sig : array (..., N); means : array (N,), or (..., N) where they change (a scene with
+        flow); particles : as in :func:`measure_components`
 
     Returns
     -------
@@ -187,12 +188,17 @@ def measure_mixture(
         return sigma_mixture(sig)
     if name == "rsd":
         present = p > 0
-        if not np.any(present):
-            return np.zeros(sig.shape[:-1])
-        r = measure_components("rsd", sig, p)[..., present]
-        return np.sqrt(np.mean(np.square(r), axis=-1))
-    s0 = _segregated_variance(p).sum()
-    intensity = _safe_ratio(np.square(sig).sum(axis=-1), np.full(sig.shape[:-1], s0))
+        if p.ndim == 1:
+            if not np.any(present):
+                return np.zeros(sig.shape[:-1])
+            r = measure_components("rsd", sig, p)[..., present]
+            return np.sqrt(np.mean(np.square(r), axis=-1))
+        # means per row (a scene with flow): the components present in each row
+        r2 = np.where(present, np.square(measure_components("rsd", sig, p)), 0.0)
+        count = present.sum(axis=-1)
+        return np.sqrt(_safe_ratio(r2.sum(axis=-1), count))
+    s0 = _segregated_variance(p).sum(axis=-1)
+    intensity = _safe_ratio(np.square(sig).sum(axis=-1), np.broadcast_to(s0, sig.shape[:-1]))
     if name == "intensity":
         return intensity
     if name == "lacey":

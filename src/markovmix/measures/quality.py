@@ -398,6 +398,8 @@ def _trivial_notes(
     if measure == "sigma" or len(names) < 2:
         return []
     p = np.asarray(means, dtype=float)
+    if p.ndim > 1:  # means that change (flow): a component absent or alone throughout
+        p = np.where(np.all(p <= 0, axis=0), 0.0, np.where(np.all(p >= 1, axis=0), 1.0, 0.5))
     notes = []
     for a, nm in enumerate(names):
         if not 0 < p[a] < 1:

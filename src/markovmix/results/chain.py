@@ -31,16 +31,20 @@ class Result(ResultBase):
     ----------
     scene_name, components : the scene's name and its component names
     steps : number of transitions run
-    sigma : array (steps+1, N); row ``k`` is after ``k`` transitions (row 0: initial)
+    sigma : array (steps+1, N); row ``k`` is after ``k`` transitions (row 0: initial), over
+        every cell (of every column of a grid)
     sigma_mixture : array (steps+1,)
-    final_state : array (N, m)
-    states : array (steps+1, N, m) or None (only when asked for)
+    final_state : array (N, m), or (N, m, w) for a grid of ``w`` columns (level from the
+        top, column from the feed end)
+    states : array (steps+1, N, m) (a grid: (steps+1, N, m, w)) or None (only when asked
+        for)
     substeps : substeps per transition (1: the scene's own time step)
     cell_sum_deviation : largest ``|cell sum - 1|`` of the initial state before it was
         normalised (0.0: it was exact)
     transition_duration, time_unit : physical time of one transition, if the scene gives it
     means : array (N,), each component's mean fraction over the cells (constant in time:
-        the chain conserves every component's volume); None: taken from ``final_state``
+        the chain conserves every component's volume), or (steps+1, N) where a flow changes
+        it; None: taken from ``final_state``
     depth : array (m,), the depth of each cell's centre below the top of the bed, when the
         scene gives its height (a physical scene); else None
     length_unit : the unit of ``depth``, or None
@@ -48,6 +52,12 @@ class Result(ResultBase):
     notes : what a user should know about how the run was made
     settled : with ``steps="auto"``, whether the state settled within the run
     status, message : ``"ok"``, or ``"not settled"`` (``steps="auto"`` gave up) and what to do
+    columns : ``w``, the grid's columns (1: the chain)
+    outflow : array (steps, N) or None: with flow, row ``k`` is the composition of what the
+        last column discharged in transition ``k + 1`` (docs/continuous.md)
+    position : array (w,) or None: the axial position of each column's centre from the feed
+        end, when the scene gives its length (a physical scene), in ``length_unit``
+    peclet : the axial Peclet number ``u L / D_ax`` of a physical scene with flow, or None
     """
 
     kind = "chain run"
@@ -71,6 +81,10 @@ class Result(ResultBase):
     settled: bool = False
     status: str = "ok"
     message: str = ""
+    columns: int = 1
+    outflow: np.ndarray | None = None
+    position: np.ndarray | None = None
+    peclet: float | None = None
 
     def with_settling(self, settled: bool, note: str) -> Result:
         """This result as the run of ``steps="auto"``: ``settled`` and how it was decided."""
@@ -86,11 +100,57 @@ class Result(ResultBase):
         )
 
     @property
+    def cells(self) -> int:
+        """The levels ``m`` of every column (the cells of a chain)."""
+        return int(self.final_state.shape[1])
+
+    @property
     def mean_fractions(self) -> np.ndarray:
-        """Array (N,): each component's mean fraction ``p_a = mean_j S[a, j]``."""
+        """Each component's mean fraction ``p_a`` over every cell: array (N,), or
+        (steps+1, N) where a flow changes it."""
         if self.means is not None:
             return np.asarray(self.means, dtype=float)
-        return np.asarray(self.final_state, dtype=float).mean(axis=1)
+        S = np.asarray(self.final_state, dtype=float)
+        return S.reshape(S.shape[0], -1).mean(axis=1)
+
+    @property
+    def outflow_time(self) -> np.ndarray | None:
+        """The time (or, without a transition duration, the transition) of each row of
+        :attr:`outflow`: transition ``k + 1`` for row ``k``."""
+        if self.outflow is None:
+            return None
+        k = np.arange(1, self.steps + 1, dtype=float)
+        return k if self.transition_duration is None else k * self.transition_duration
+
+    def outflow_rsd(self, start: int | None = None, end: int | None = None) -> dict[str, float]:
+        """The relative standard deviation of each component's outflow composition over the
+        transitions ``start + 1 .. end`` (rows ``start .. end - 1`` of :attr:`outflow`):
+        ``std_k x_a(k) / mean_k x_a(k)``, what an on-line probe at the outlet measures.
+
+        ``start`` defaults to half the run (after the start-up), ``end`` to its end.
+
+        Raises
+        ------
+        MarkovmixError
+            The scene has no flow, or the window is empty.
+        """
+        if self.outflow is None:
+            raise MarkovmixError(
+                "this run has no outflow: give the scene a flow (docs/continuous.md)"
+            )
+        k0 = self.steps // 2 if start is None else int(start)
+        k1 = self.steps if end is None else int(end)
+        if not 0 <= k0 < k1 <= self.steps:
+            raise MarkovmixError(
+                f"the outflow window {k0}..{k1} is not inside the run's {self.steps} "
+                "transitions; give 0 <= start < end <= steps"
+            )
+        x = np.asarray(self.outflow[k0:k1], dtype=float)
+        mean = x.mean(axis=0)
+        sd = x.std(axis=0)
+        return {
+            n: float(sd[a] / mean[a]) if mean[a] > 0 else 0.0 for a, n in enumerate(self.components)
+        }
 
     def measure(
         self,
@@ -217,6 +277,16 @@ class Result(ResultBase):
         if self.depth is not None:
             out["depth"] = self.depth.tolist()
             out["length_unit"] = self.length_unit
+        if self.columns > 1 or self.outflow is not None:
+            out["columns"] = self.columns
+        if self.position is not None:
+            out["position"] = self.position.tolist()
+            out["length_unit"] = self.length_unit
+        if self.outflow is not None:
+            out["outflow"] = self.outflow.tolist()
+            out["outflow_rsd"] = self.outflow_rsd()
+            if self.peclet is not None:
+                out["peclet"] = self.peclet
         if self.notes or q.notes:
             out["notes"] = list(self.notes + q.notes)
         return out
@@ -232,9 +302,15 @@ class Result(ResultBase):
         return to_xarray(self)
 
     def _header(self) -> str:
+        grid = (
+            f"{self.cells} levels x {self.columns} columns"
+            if self.columns > 1
+            else (f"{self.cells} cells")
+        )
+        flow = ", with flow" if self.outflow is not None else ""
         return (
             f"scene {self.scene_name}: {len(self.components)} components, "
-            f"{self.final_state.shape[1]} cells, {self.steps} transitions"
+            f"{grid}{flow}, {self.steps} transitions"
         )
 
     def summary(self, quality: Quality | None = None) -> str:
@@ -242,15 +318,32 @@ class Result(ResultBase):
         of the whole mixture and of each component, the first local optimum where it
         differs, the window within the tolerance, a spec and its compromise, and notes."""
         q = self.measure() if quality is None else quality
-        return self._summarize(q.lines())
+        return self._summarize(q.lines() + self._flow_lines())
 
     def _lines(self) -> list[str]:
-        return self.measure().lines()
+        return self.measure().lines() + self._flow_lines()
+
+    def _flow_lines(self) -> list[str]:
+        """The outflow's composition and RSD after the start-up, with flow."""
+        if self.outflow is None:
+            return []
+        k0 = self.steps // 2
+        rsd = self.outflow_rsd()
+        last = self.outflow[-1] if self.steps else np.zeros(len(self.components))
+        comp = ", ".join(f"{n} {x:.4g}" for n, x in zip(self.components, last))
+        spread = ", ".join(f"{n} {x:.3g}" for n, x in rsd.items())
+        lines = [
+            f"  outflow at the end: {comp}",
+            f"  outflow RSD over transitions {k0 + 1}-{self.steps}: {spread}",
+        ]
+        if self.peclet is not None:
+            lines.append(f"  axial Peclet number u L / D_ax = {self.peclet:.4g}")
+        return lines
 
     def __repr__(self) -> str:
         return (
             f"<Result {self.scene_name!r}: {len(self.components)} components, "
-            f"{self.final_state.shape[1]} cells, {self.steps} transitions, "
+            f"{self.cells} cells, {self.steps} transitions, "
             f"optimum {self.optimum_mixture}>"
         )
 

@@ -94,18 +94,28 @@ def _time_column(result: Result) -> str | None:
     return None if result.transition_duration is None else "time"
 
 
-def _write_states_csv(f: IO[str], result: Result) -> None:
-    """Tidy long table ``step[,time],component,cell[,depth],fraction`` (``repr`` floats:
-    exact round trip), written step by step so that a long history is never one string in
-    memory."""
+def _grid_states(result: Result) -> np.ndarray:
+    """The stored states as (steps+1, N, m, w): a chain's with one column."""
     states = result.states
     assert states is not None
-    K, N, m = states.shape
+    return states if states.ndim == 4 else states[..., None]
+
+
+def _write_states_csv(f: IO[str], result: Result) -> None:
+    """Tidy long table ``step[,time],component[,column[,position]],cell[,depth],fraction``
+    (``repr`` floats: exact round trip), written step by step so that a long history is
+    never one string in memory; the column (1 = the feed end) only for a grid."""
+    states = _grid_states(result)
+    K, N, m, w = states.shape
+    grid = result.columns > 1
     timed = result.transition_duration is not None
     f.write(
         "step,"
         + ("time," if timed else "")
-        + "component,cell,"
+        + "component,"
+        + ("column," if grid else "")
+        + ("position," if grid and result.position is not None else "")
+        + "cell,"
         + ("depth," if result.depth is not None else "")
         + "fraction\n"
     )
@@ -116,14 +126,21 @@ def _write_states_csv(f: IO[str], result: Result) -> None:
         if result.depth is None
         else [f"{j + 1},{float(z)!r}," for j, z in enumerate(result.depth)]
     )
+    if not grid:
+        cols = [""]
+    elif result.position is None:
+        cols = [f"{c + 1}," for c in range(w)]
+    else:
+        cols = [f"{c + 1},{float(x)!r}," for c, x in enumerate(result.position)]
     t = result.time
     for k in range(K):
         Sk = states[k]
         head = f"{k},{float(t[k])!r}," if t is not None else f"{k},"
         f.write(
             "".join(
-                f"{head}{names[a]},{cells[j]}{float(Sk[a, j])!r}\n"
+                f"{head}{names[a]},{cols[c]}{cells[j]}{float(Sk[a, j, c])!r}\n"
                 for a in range(N)
+                for c in range(w)
                 for j in range(m)
             )
         )
@@ -199,7 +216,9 @@ def npz_arrays(result: Result, quality: Quality | None = None) -> dict[str, np.n
     ``measure`` (str), ``measure_values`` (steps+1, N), ``measure_mixture`` (steps+1,)
     (``quality``'s measure, default sigma); ``states`` (steps+1, N, m) when stored;
     ``time`` (steps+1,), ``transition_duration`` and ``time_unit`` when the scene gives a
-    transition duration; ``depth`` (m,) and ``length_unit`` when it gives a bed height.
+    transition duration; ``depth`` (m,) and ``length_unit`` when it gives a bed height;
+    for a grid ``columns``, the states (steps+1, N, m, w) and ``final_state`` (N, m, w),
+    and ``position`` (w,) when the scene gives its length; with flow ``outflow`` (steps, N).
     """
     q = result.measure() if quality is None else quality
     out: dict[str, np.ndarray] = {
@@ -226,6 +245,13 @@ def npz_arrays(result: Result, quality: Quality | None = None) -> dict[str, np.n
     if result.depth is not None:
         out["depth"] = np.asarray(result.depth, dtype=float)
         out["length_unit"] = np.array(result.length_unit)
+    if result.columns > 1 or result.outflow is not None:
+        out["columns"] = np.array(result.columns)
+    if result.position is not None:
+        out["position"] = np.asarray(result.position, dtype=float)
+        out["length_unit"] = np.array(result.length_unit)
+    if result.outflow is not None:
+        out["outflow"] = np.asarray(result.outflow, dtype=float)
     return out
 
 
@@ -290,19 +316,24 @@ def _dataframe(pd: Any, result: Result, what: str) -> Any:
                 "to_dataframe('states') needs the state history; "
                 "run simulate(..., store_states=True)"
             )
-        K, N, m = result.states.shape
-        step, comp, cell = np.meshgrid(
-            np.arange(K), np.arange(N), np.arange(1, m + 1), indexing="ij"
+        states = _grid_states(result)  # (K, N, m, w), rows in the CSV export's order
+        K, N, m, w = states.shape
+        step, comp, col, cell = np.meshgrid(
+            np.arange(K), np.arange(N), np.arange(1, w + 1), np.arange(1, m + 1), indexing="ij"
         )
         names = np.array(result.components, dtype=object)
         table: dict[str, Any] = {"step": step.ravel()}
         if result.transition_duration is not None:
             table["time"] = step.ravel() * result.transition_duration
         table["component"] = pd.Categorical(names[comp.ravel()], categories=list(result.components))
+        if result.columns > 1:
+            table["column"] = col.ravel()
+            if result.position is not None:
+                table["position"] = np.asarray(result.position)[col.ravel() - 1]
         table["cell"] = cell.ravel()
         if result.depth is not None:
             table["depth"] = np.asarray(result.depth)[cell.ravel() - 1]
-        table["fraction"] = result.states.ravel()
+        table["fraction"] = states.transpose(0, 1, 3, 2).ravel()
         return pd.DataFrame(table)
     raise MarkovmixError(f"to_dataframe: what is {what!r}; use 'sigma' or 'states'")
 
@@ -320,22 +351,31 @@ def to_xarray(result: Result) -> Any:
     """
     xr = optional_module("xarray")
     m = result.final_state.shape[1]
+    grid = result.columns > 1
     coords: dict[str, Any] = {
         "step": np.arange(result.steps + 1),
         "component": list(result.components),
         "cell": np.arange(1, m + 1),
     }
+    if grid:
+        coords["column"] = np.arange(1, result.columns + 1)
+        if result.position is not None:
+            coords["position"] = ("column", result.position, {"units": result.length_unit})
     if result.transition_duration is not None:
         coords["time"] = ("step", result.time, {"units": result.time_unit})
     if result.depth is not None:
         coords["depth"] = ("cell", result.depth, {"units": result.length_unit})
+    space = ("cell", "column") if grid else ("cell",)
     data: dict[str, Any] = {
         "sigma": (("step", "component"), result.sigma),
         "sigma_mixture": (("step",), result.sigma_mixture),
-        "final_state": (("component", "cell"), result.final_state),
+        "final_state": (("component", *space), result.final_state),
     }
     if result.states is not None:
-        data["states"] = (("step", "component", "cell"), result.states)
+        data["states"] = (("step", "component", *space), result.states)
+    if result.outflow is not None:
+        coords["outflow_step"] = np.arange(1, result.steps + 1)
+        data["outflow"] = (("outflow_step", "component"), result.outflow)
     attrs: dict[str, Any] = {
         "scene": result.scene_name,
         "optimum_mixture": result.optimum_mixture,
