@@ -272,7 +272,8 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
         "**Methods.**",
         "- *chain*: the discrete Markov chain of `paper_experiment(m).to_scene()`; the time "
         "is that of `simulate` itself on the numpy backend, and the errors come from the "
-        "same march observed on the layers every transition (as `markovmix.solvers.convergence.run_level`); "
+        "same march observed on the layers every transition (as "
+        "`markovmix.solvers.convergence.run_level`); "
         "dt ∝ dx², so the number of transitions grows as m² and the cost as m³. *chain "
         "(numba)*: the same on the numba backend (the same results to 1e-13, so the same "
         "errors).",

@@ -21,8 +21,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 from markovmix import fit, load_measurements, load_scene, segregation_rate, synthesize
 
 SEED = 2017
