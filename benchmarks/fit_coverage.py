@@ -122,14 +122,12 @@ def physical_check(n_seeds: int, first: int = 2000) -> None:
     )
     t = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(t)
-    from markovmix.fitting.physical import (
-        Experiment,
-        GlobalModel,
-        fit_physical,
-        resolve_physical_free,
-        smooth_minimum,
-        synthesize_physical,
-    )
+    from markovmix.fitting.experiments import Experiment
+    from markovmix.fitting.global_model import GlobalModel
+    from markovmix.fitting.optimum import smooth_minimum
+    from markovmix.fitting.physical import fit_physical
+    from markovmix.fitting.physical_parameters import resolve_physical_free
+    from markovmix.fitting.synthetic import synthesize_physical
 
     truth, start = t.bed(), t.bed(D=0.6, V=1.2)
     xt = np.array([1.2, 2.0])
@@ -158,7 +156,7 @@ def physical_check(n_seeds: int, first: int = 2000) -> None:
         a, b = r.optimum_time["interval"]
         rows.append(
             [*x, *(xt - C @ (J.T @ r0)), *r.standard_errors.values(), r0 @ r0]
-            + [r.residual_norm**2, *np.abs(grad), r.optimum_time["value"]]
+            + [r.residual_norm**2, *np.abs(grad), r.optimum_time["mixture"]]
             + [np.sqrt(g @ r.covariance @ g), a <= t_true <= b]
         )
     R = np.array(rows)
@@ -195,7 +193,8 @@ def physical_normalised(n_seeds: int, first: int = 2000) -> None:
     t = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(t)
     from markovmix.fitting.data import make_depth_measurements
-    from markovmix.fitting.physical import fit_physical, synthesize_physical
+    from markovmix.fitting.physical import fit_physical
+    from markovmix.fitting.synthetic import synthesize_physical
 
     truth, start = t.bed(), t.bed(D=0.6, V=1.2)
     xt = np.array([1.2, 2.0])
@@ -238,7 +237,8 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
     )
     t = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(t)  # the tests' scene, so both measure the same thing
-    from markovmix.fitting.physical import fit_physical, synthesize_physical
+    from markovmix.fitting.physical import fit_physical
+    from markovmix.fitting.synthetic import synthesize_physical
 
     truth = t.bed()
     est, cors, ses, tops = [], [], [], []
@@ -249,7 +249,7 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
         cors.append(r.correlation[0, 1])
         ses.append(list(r.standard_errors.values()))
         iv = r.optimum_time["interval"]
-        tops.append([r.optimum_time["value"], (iv[1] - iv[0]) / 3.92])
+        tops.append([r.optimum_time["mixture"], (iv[1] - iv[0]) / 3.92])
     est, tops = np.array(est), np.array(tops)
     print(f"{n_seeds} seeds from {first}, fits started at the truth (D 1.2, V 2.0):")
     print(
@@ -269,13 +269,10 @@ def physical_spread(n_seeds: int, first: int = 2000) -> None:
 def physical(
     n_seeds: int, *, first: int = 1000, profile: bool = True, setups: tuple[int, ...] = (0, 1, 2)
 ) -> None:
-    from markovmix.fitting.physical import (
-        N_SAMPLES,
-        Experiment,
-        fit_physical,
-        smooth_minimum,
-        synthesize_physical,
-    )
+    from markovmix.fitting.experiments import Experiment
+    from markovmix.fitting.optimum import N_SAMPLES, smooth_minimum
+    from markovmix.fitting.physical import fit_physical
+    from markovmix.fitting.synthetic import synthesize_physical
     from markovmix.scene.physical import Layer, PhysicalScene
     from markovmix.scene.spec import Component
 
@@ -350,7 +347,7 @@ def physical(
             )
             if not profile:
                 a, b = r.optimum_time["interval"]
-                opt.append([a <= t_true <= b, r.optimum_time["value"], (b - a) / 3.92])
+                opt.append([a <= t_true <= b, r.optimum_time["mixture"], (b - a) / 3.92])
             lin.append(
                 [r.linear_intervals[k][0] <= v <= r.linear_intervals[k][1] for k, v in true.items()]
             )
@@ -376,7 +373,8 @@ def physical(
 
 
 def models() -> None:
-    from markovmix.fitting.physical import fit_physical, synthesize_physical
+    from markovmix.fitting.physical import fit_physical
+    from markovmix.fitting.synthetic import synthesize_physical
     from markovmix.scene.physical import paper_experiment
     from markovmix.solvers.continuous import integrate
 
@@ -398,7 +396,7 @@ def models() -> None:
             lo, hi = r.intervals["dispersion_coefficient"]
             print(
                 f"  {model:10s} {cells:2d} cells: D = {D:.4f} +- {se:.2g} (95 % [{lo:.4f}, "
-                f"{hi:.4f}]), optimum {r.optimum_time['value']:.3f} min; "
+                f"{hi:.4f}]), optimum {r.optimum_time['mixture']:.3f} min; "
                 f"{time.perf_counter() - t0:.1f} s"
             )
     # interpolation between transitions, on the model's own continuous path (the continuum
@@ -442,7 +440,8 @@ def models() -> None:
 def paper_rates() -> None:
     """The paper's experiment with D and the three velocities free (started away from the
     truth): the profile intervals beside the linearised ones where V12 and V13 correlate."""
-    from markovmix.fitting.physical import fit_physical, synthesize_physical
+    from markovmix.fitting.physical import fit_physical
+    from markovmix.fitting.synthetic import synthesize_physical
     from markovmix.scene.physical import paper_experiment
 
     truth = paper_experiment(7, duration=6.0)

@@ -75,7 +75,7 @@ def main(argv: list[str]) -> int:
     )
     ot = r.optimum_time
     print(
-        f"predicted optimum mixing time {ot['value']:.3f} min, 95 % "
+        f"predicted optimum mixing time {ot['mixture']:.3f} min, 95 % "
         f"[{ot['interval'][0]:.3f}, {ot['interval'][1]:.3f}] min"
     )
     if args.output_dir:

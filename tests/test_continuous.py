@@ -12,7 +12,7 @@ from strategies import chains, states
 from markovmix import MarkovmixError, load_scene, simulate
 from markovmix.engine.kernel import displaceable, step
 from markovmix.engine.march import layer_average
-from markovmix.fitting.physical import layer_weights
+from markovmix.fitting.experiments import layer_weights
 from markovmix.scene.physical import paper_experiment
 from markovmix.solvers.continuous import (
     continuous_rhs,

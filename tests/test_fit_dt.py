@@ -7,7 +7,9 @@ from __future__ import annotations
 import numpy as np
 from test_physfit import D_TRUE, PHOTOS, bed, start_of
 
-from markovmix.fitting.physical import Experiment, fit_physical, synthesize_physical
+from markovmix.fitting.experiments import Experiment
+from markovmix.fitting.physical import fit_physical
+from markovmix.fitting.synthetic import synthesize_physical
 
 
 def _experiment(sc, times):

@@ -19,9 +19,10 @@ from markovmix.fitting.data import (
     parse_depth_measurements,
     parse_measurements,
 )
+from markovmix.fitting.experiments import Experiment
 from markovmix.fitting.model import profiles
-from markovmix.fitting.physical import Experiment, fit_physical, synthesize_physical
-from markovmix.fitting.synthetic import synthesize
+from markovmix.fitting.physical import fit_physical
+from markovmix.fitting.synthetic import synthesize, synthesize_physical
 from markovmix.results.export import write_result
 from markovmix.scene.compile import compile_scene
 from markovmix.scene.physical import paper_experiment

@@ -18,15 +18,11 @@ from markovmix.fitting.data import (
     make_depth_measurements,
     parse_depth_measurements,
 )
-from markovmix.fitting.physical import (
-    Experiment,
-    PhysParameter,
-    common_spacing,
-    fit_physical,
-    layer_weights,
-    smooth_minimum,
-    synthesize_physical,
-)
+from markovmix.fitting.experiments import Experiment, common_spacing, layer_weights
+from markovmix.fitting.optimum import smooth_minimum
+from markovmix.fitting.physical import fit_physical
+from markovmix.fitting.physical_parameters import PhysParameter
+from markovmix.fitting.synthetic import synthesize_physical
 from markovmix.scene.physical import Layer, PhysicalScene
 from markovmix.scene.spec import Component
 from markovmix.studies.uncertainty import normal_draws
@@ -201,7 +197,7 @@ def test_fit_recovers_d_and_v_in_physical_units_within_their_intervals():
     )
     assert fitted.dispersion_coefficient == r.parameters["dispersion_coefficient"]
     ot = r.optimum_time
-    assert ot["interval"][0] < ot["value"] < ot["interval"][1]
+    assert ot["interval"][0] < ot["mixture"] < ot["interval"][1]
     d = r.to_dict()
     json.dumps(d, allow_nan=False)
     for key in (
@@ -431,7 +427,7 @@ def test_cli_physical_fit_writes_json_and_physical_scene(tmp_path, capsys):
     assert out["units"] == {"dispersion_coefficient": "cm^2/min"}
     lo, hi = out["intervals"]["dispersion_coefficient"]
     assert lo < D_TRUE < hi
-    assert set(out["optimum_time"]) >= {"value", "interval"}
+    assert set(out["optimum_time"]) >= {"mixture", "interval"}
     fitted = load_physical(tmp_path / "fitted.json")
     assert fitted.dispersion_coefficient == out["parameters"]["dispersion_coefficient"]
 

@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -53,13 +52,13 @@ from markovmix.errors import FitError
 from markovmix.fitting.data import Measurements
 from markovmix.fitting.model import FitModel, linear_covariance
 from markovmix.fitting.parameters import (
-    RATE_NAME,
     Bounds,
     Parameter,
     bounds_of,
     resolve_free,
     with_values,
 )
+from markovmix.fitting.result import FitResult
 from markovmix.scene.loaders import as_scene
 from markovmix.scene.spec import Scene
 
@@ -68,144 +67,6 @@ MAX_BOX_ROUNDS = 20
 #: least_squares method: "dogbox" (active-set, small problems with bounds) handles optima on a
 #: bound, e.g. d on the validity limit, far better than "trf" here.
 LSQ_METHOD = "dogbox"
-
-
-@dataclass(frozen=True)
-class FitResult:
-    """What :func:`fit` found.
-
-    Attributes
-    ----------
-    parameters : {name: fitted value}
-    standard_errors : {name: standard error} (``inf`` when not identifiable)
-    covariance, correlation : arrays (p, p) in the order of ``parameters``
-    residual_norm : ``sqrt(sum r_i^2)`` of the (weighted) residuals at the solution
-    residuals : array (n,) of ``r_i``; predicted : array (n,) model fractions
-    residual_variance : ``s^2`` used in the covariance (1.0 when weighted)
-    weighted : True when the data gave ``sd`` (cov = (J^T J)^-1), else cov = s^2 (J^T J)^-1
-    n_points, dof : number of points and ``n - p``
-    scene : the fitted :class:`Scene` (valid; ``scene.to_json()`` writes it)
-    initial : the scene fitted from
-    bounds : {name: (lo, hi)} the (last) box the optimiser used
-    bounds_lowered : names whose upper bound in that box was lowered to stay inside
-        validity_bound <= 1
-    at_bound : names that ended on a bound (their standard errors assume an interior optimum)
-    success, message, nfev : from least_squares (nfev counts residual evaluations)
-    data : the measurements; profile_steps, profiles : model states (K, N, m) at the
-        measured steps, at the fitted values (for plots)
-    """
-
-    parameters: dict[str, float]
-    standard_errors: dict[str, float]
-    covariance: np.ndarray
-    correlation: np.ndarray
-    residual_norm: float
-    residuals: np.ndarray
-    predicted: np.ndarray
-    residual_variance: float
-    weighted: bool
-    n_points: int
-    dof: int
-    scene: Scene
-    initial: Scene
-    bounds: dict[str, tuple[float, float]]
-    bounds_lowered: tuple[str, ...]
-    at_bound: tuple[str, ...]
-    success: bool
-    message: str
-    nfev: int
-    data: Measurements
-    profile_steps: np.ndarray
-    profiles: np.ndarray
-    notes: tuple[str, ...] = field(default_factory=tuple)
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict: ``parameters``, ``standard_errors``, ``residual_norm``, ``scene``, ...
-
-        Non-finite numbers (a standard error of a non-identifiable parameter)
-        are written as ``null``.
-        """
-
-        def num(x: float) -> float | None:
-            return float(x) if math.isfinite(x) else None
-
-        names = list(self.parameters)
-        return {
-            "parameters": {k: float(v) for k, v in self.parameters.items()},
-            "standard_errors": {k: num(v) for k, v in self.standard_errors.items()},
-            "residual_norm": float(self.residual_norm),
-            "scene": self.scene.model_dump(mode="json", exclude_none=True, exclude_defaults=True),
-            "correlation": {
-                "names": names,
-                "matrix": [[num(x) for x in row] for row in self.correlation],
-            },
-            "weighted": self.weighted,
-            "residual_variance": float(self.residual_variance),
-            "n_points": self.n_points,
-            "dof": self.dof,
-            "bounds": {k: list(v) for k, v in self.bounds.items()},
-            "bounds_lowered": list(self.bounds_lowered),
-            "at_bound": list(self.at_bound),
-            "success": self.success,
-            "message": self.message,
-            "nfev": self.nfev,
-            "data": self.data.source,
-            "notes": list(self.notes),
-        }
-
-    def summary(self) -> str:
-        """A few lines for a human: values with standard errors, residuals, correlations."""
-        names = self.scene.component_names
-        scene = self.scene.name or "scene"
-        k = len(self.profile_steps)
-        w = "weighted by the data's sd" if self.weighted else "unweighted (no sd column)"
-        ks = self.profile_steps
-        dt = self.scene.transition_duration
-        span = (
-            f", t = {ks[0] * dt:g}..{ks[-1] * dt:g} {self.scene.time_unit}"
-            if dt is not None
-            else f", steps {ks[0]}..{ks[-1]}"
-        )
-        lines = [
-            f"fit of {scene} to {self.data.source}: {self.n_points} points at {k} "
-            f"measured step(s){span}, {len(self.parameters)} free parameter(s), {w}"
-        ]
-        for name, v in self.parameters.items():
-            se = self.standard_errors[name]
-            label = name
-            mt = RATE_NAME.match(name)
-            if mt:
-                label += f" ({names[int(mt.group(1))]} into {names[int(mt.group(2))]})"
-            flag = "  [at bound]" if name in self.at_bound else ""
-            lines.append(f"  {label} = {v:.6g} +- {se:#.2g}{flag}")
-        if not self.parameters:
-            lines.append("  nothing free: the scene is evaluated as it is")
-        chi = "chi2" if self.weighted else "sum of squares"
-        lines.append(
-            f"  residual norm {self.residual_norm:.6g} ({chi} {self.residual_norm**2:.6g}, "
-            f"{self.dof} dof, per dof {self.residual_norm**2 / max(self.dof, 1):.4g})"
-        )
-        if not self.weighted and self.dof > 0:
-            lines.append(
-                f"  estimated scatter of a point s = {math.sqrt(self.residual_variance):.4g} "
-                "(used for the standard errors)"
-            )
-        p = len(self.parameters)
-        if p > 1:
-            pn = list(self.parameters)
-            lines.append("  correlations:")
-            lines.extend(
-                f"    {pn[i]} / {pn[j]}: {self.correlation[i, j]:+.2f}"
-                for i in range(p)
-                for j in range(i + 1, p)
-            )
-        if self.parameters:
-            lines.append(
-                f"  {'converged' if self.success else 'NOT converged'}: {self.message} "
-                f"({self.nfev} evaluations)"
-            )
-        lines.extend(f"  note: {n}" for n in self.notes)
-        return "\n".join(lines)
 
 
 def _effective_upper(x0: np.ndarray, hi: np.ndarray, model: FitModel) -> np.ndarray:
@@ -366,7 +227,7 @@ def _nothing_free(scene: Scene, data: Measurements, model: FitModel) -> FitResul
         bounds_lowered=(),
         at_bound=(),
         success=True,
-        message="nothing free",
+        solver_message="nothing free",
         nfev=1,
         data=data,
         profile_steps=model.steps,
@@ -431,11 +292,8 @@ def fit(
     Minimises ``sum_i r_i^2`` with ``r_i = (model_i(x) - f_i) / s_i`` (``s_i`` the
     data's ``sd``, or 1) over the box ``bounds`` with
     :func:`scipy.optimize.least_squares` (method :data:`LSQ_METHOD`), starting
-    from the scene's own values (clipped into the box).
-
-    Long by its set-up checks and the fields of the :class:`FitResult`; the search is
-    :func:`_search`, its end :func:`_where_it_ended`, the errors
-    :func:`~markovmix.fitting.model.linear_covariance`.
+    from the scene's own values (clipped into the box). The search is :func:`_search`,
+    its end :func:`_where_it_ended`, the errors :func:`_fitted`.
 
     Parameters
     ----------
@@ -472,14 +330,25 @@ def fit(
         )
     params = resolve_free(scene, free)
     model = FitModel(scene, data, params, backend=backend)
-    p, n = len(params), data.n
-    weighted = data.sd is not None
-    if p == 0:
+    if not params:
         return _nothing_free(scene, data, model)
+    _check_points(data, len(params))
+    lo, hi_req = bounds_of(scene, params, bounds)
+    c = _Coordinates(model, params, lo, hi_req)
+    x0 = _start(c)
+    sol, ys, hi_y, nfev, notes = _search(c, c.of(x0), max_nfev)
+    x, hi, lowered, at, end_notes = _where_it_ended(c, sol, ys, hi_y)
+    return _fitted(scene, data, c, x, (hi, lowered, at), sol, nfev, notes + end_notes)
+
+
+def _check_points(data: Measurements, p: int) -> None:
+    """Refuse fewer points than free parameters (one more without ``sd``: the scatter is
+    estimated from the residuals)."""
+    weighted = data.sd is not None
     need = p if weighted else p + 1
-    if n < need:
+    if data.n < need:
         raise FitError(
-            f"{data.source}: {n} point(s) for {p} free parameter(s); need at least {need}"
+            f"{data.source}: {data.n} point(s) for {p} free parameter(s); need at least {need}"
             + (
                 ""
                 if weighted
@@ -487,25 +356,42 @@ def fit(
                 "residuals, which takes one more point)"
             )
         )
-    lo, hi_req = bounds_of(scene, params, bounds)
-    c = _Coordinates(model, params, lo, hi_req)
-    x0 = np.clip(model.x0, lo, hi_req)
+
+
+def _start(c: _Coordinates) -> np.ndarray:
+    """The scene's values clipped into the box, refused outside the validity region."""
+    x0 = np.clip(c.model.x0, c.lo, c.hi)
     if not c.valid(x0):
-        nu0, d0 = model.arrays(x0[None])
+        nu0, d0 = c.model.arrays(x0[None])
         raise FitError(
             f"the start (the scene's values clipped into the bounds) has validity_bound "
             f"{float(validity_bound(nu0[0], d0[0])):.4g} > 1: some transition probability "
             "could leave [0, 1]. Start from a scene with 2d + rates inside the validity "
             "region (markovmix validate, docs/numerics.md), or lower the bounds"
         )
-    sol, ys, hi_y, nfev, notes = _search(c, c.of(x0), max_nfev)
-    x, hi, lowered, at, end_notes = _where_it_ended(c, sol, ys, hi_y)
-    notes += end_notes
+    return x0
+
+
+def _fitted(
+    scene: Scene,
+    data: Measurements,
+    c: _Coordinates,
+    x: np.ndarray,
+    box: tuple[np.ndarray, tuple[str, ...], tuple[str, ...]],
+    sol: Any,
+    nfev: int,
+    notes: list[str],
+) -> FitResult:
+    """The result at the fitted ``x``: residuals, the linearised errors ``cov = s^2 (J^T
+    J)^-1`` (``s^2 = 1`` with ``sd``, ``S / (n - p)`` without), and the notes on what they
+    assume. ``box`` is the last box's upper corner, the lowered and the at-bound names."""
+    model, params, lo = c.model, c.params, c.lo
+    hi, lowered, at = box
+    n, p, weighted = data.n, len(params), data.sd is not None
     r = model.residuals(x)
     ss = float(r @ r)
-    dof = n - p
-    s2 = 1.0 if weighted else ss / dof
-    cov, se, corr, determined = linear_covariance(model.jacobian(x, lo, hi_req, valid=c.valid), s2)
+    s2 = 1.0 if weighted else ss / (n - p)
+    cov, se, corr, determined = linear_covariance(model.jacobian(x, lo, c.hi, valid=c.valid), s2)
     if not determined:
         notes.append(
             "the Jacobian is rank deficient: the free parameters cannot all be "
@@ -532,14 +418,14 @@ def fit(
         residual_variance=s2,
         weighted=weighted,
         n_points=n,
-        dof=dof,
+        dof=n - p,
         scene=with_values(scene, params, x),
         initial=scene,
         bounds={pp.name: (float(lo[i]), float(hi[i])) for i, pp in enumerate(params)},
         bounds_lowered=lowered,
         at_bound=at,
         success=bool(sol.success),
-        message=str(sol.message),
+        solver_message=str(sol.message),
         nfev=nfev,
         data=data,
         profile_steps=model.steps,

@@ -13,13 +13,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from markovmix.errors import MarkovmixError
+from markovmix.fitting.result import FitResult, FitResultBase, PhysicalFitResult
 from markovmix.io.atomic import atomic_write, check_writable
 from markovmix.plot.run import new_figure, require_matplotlib
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
-
-    from markovmix.fitting.chain import FitResult
 
 #: Figure formats :func:`save_fit_plot` writes, by extension.
 PLOT_FORMATS = (".png", ".svg", ".pdf")
@@ -87,7 +87,7 @@ def _finish(fig: Figure, axes: Any, xlabel: str, title: str, n_names: int) -> Fi
     return fig
 
 
-def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = None) -> Figure:
+def plot_fit(result: FitResultBase, *, max_panels: int = 12, ncols: int | None = None) -> Figure:
     """Model (lines) and data (points, error bars = sd) at the measured steps.
 
     One panel per measured step (at most ``max_panels``, evenly chosen when there
@@ -101,8 +101,19 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     -------
     matplotlib.figure.Figure
     """
-    if getattr(result, "profile_times", None) is not None:
+    if isinstance(result, PhysicalFitResult):
         return _plot_physical(result, max_panels=max_panels, ncols=ncols)
+    if isinstance(result, FitResult):
+        return _plot_chain(result, max_panels=max_panels, ncols=ncols)
+    raise MarkovmixError(
+        f"result is {type(result).__name__}, not a fit's result; give what fit(...) or "
+        "fit_physical(...) returned"
+    )
+
+
+def _plot_chain(result: FitResult, *, max_panels: int, ncols: int | None) -> Figure:
+    """A chain fit: per measured step, the fitted profile against the cell number and the
+    measured points with their ``sd``."""
     data, scene = result.data, result.scene
     names = scene.component_names
     steps = result.profile_steps
@@ -159,7 +170,7 @@ def plot_fit(result: FitResult, *, max_panels: int = 12, ncols: int | None = Non
     return _finish(fig, axes, "cell (1 = top)", title, len(names))
 
 
-def _plot_physical(result: Any, *, max_panels: int, ncols: int | None) -> Figure:
+def _plot_physical(result: PhysicalFitResult, *, max_panels: int, ncols: int | None) -> Figure:
     """A physical fit's first experiment: per measured time, the fitted model's cell
     profile against depth (steps) and each measured layer as a bar over its depths at the
     measured fraction (error bar = sd)."""
@@ -215,7 +226,7 @@ def check_plot_path(path: str | Path, *, inputs: Sequence[str | Path] = ()) -> P
     return check_writable(path, PLOT_FORMATS, inputs=inputs, option="--plot")
 
 
-def save_fit_plot(path: str | Path, result: FitResult, **kwargs: Any) -> Path:
+def save_fit_plot(path: str | Path, result: FitResultBase, **kwargs: Any) -> Path:
     """Draw :func:`plot_fit` and write it atomically to ``path`` (.png, .svg or .pdf)."""
     p = check_plot_path(path)
     require_matplotlib()
