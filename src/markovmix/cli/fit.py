@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from markovmix.cli.options import (
     add_backend_option,
@@ -20,6 +20,9 @@ from markovmix.io.atomic import atomic_write_many
 from markovmix.io.files import builtin_scenes, parse_json, read_source
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
+
+if TYPE_CHECKING:  # pragma: no cover
+    from markovmix.fitting.result import FitResult, PhysicalFitResult
 
 
 def _bound(text: str) -> tuple[str, tuple[float, float]]:
@@ -38,7 +41,8 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
 def register(sub: Any) -> None:
     """Add ``fit`` to the subparsers ``sub`` of the markovmix parser.
 
-    Declarative: one ``add_argument`` per option of the command, in the order of its help.
+    Long by being declarative: one ``add_argument`` per option of the command, in the order
+    of its help.
     """
     scenes = ", ".join(builtin_scenes())
     f = sub.add_parser(
@@ -186,27 +190,42 @@ def _is_physical_fit(free: list[str]) -> bool:
 
 
 def cmd_fit(args: argparse.Namespace) -> int:
-    """Run ``markovmix fit``; every check happens before anything is written.
-
-    Every check of the command's options comes before the first write, which keeps them in
-    one function: a chain fit and a physical fit take different options.
-    """
-    from markovmix.fitting.chain import fit  # scipy.optimize only when fitting
-
+    """Run ``markovmix fit``; every check of the options and every output path comes
+    before the fit, and the fit before the first write."""
     pairs, inputs = _pairs(list(args.inputs))
     physical = _is_physical_fit(args.free)
     if not physical:
-        if len(pairs) > 1:
+        _check_chain_options(args, pairs)
+    out, scene_out, fig = _outputs(args, inputs)
+    result = _fit_physical(args, pairs) if physical else _fit_chain(args, pairs)
+    _write(result, out, scene_out, fig)
+    print(result.summary())
+    for path in (fig, out, scene_out):
+        if path is not None:
+            print(f"wrote {path}")
+    return 0
+
+
+def _check_chain_options(args: argparse.Namespace, pairs: list[tuple[str, str]]) -> None:
+    """A chain fit takes one experiment and none of the physical fit's options."""
+    if len(pairs) > 1:
+        raise MarkovmixError(
+            f"{len(pairs)} experiments: a global fit shares physical parameters; give "
+            "physical scenes and --free dispersion_coefficient / segregation_velocities[a][b]"
+        )
+    for opt, bad in (("--cells", args.cells is not None), ("--model", args.model != "chain")):
+        if bad:
             raise MarkovmixError(
-                f"{len(pairs)} experiments: a global fit shares physical parameters; give "
-                "physical scenes and --free dispersion_coefficient / segregation_velocities[a][b]"
+                f"{opt} applies to physical fits: give a physical scene and "
+                "--free dispersion_coefficient (or a velocity)"
             )
-        for opt, bad in (("--cells", args.cells is not None), ("--model", args.model != "chain")):
-            if bad:
-                raise MarkovmixError(
-                    f"{opt} applies to physical fits: give a physical scene and "
-                    "--free dispersion_coefficient (or a velocity)"
-                )
+
+
+def _outputs(
+    args: argparse.Namespace, inputs: list[str]
+) -> tuple[Path | None, Path | None, Path | None]:
+    """The checked paths of ``--output``, ``--scene-output`` and ``--plot`` (None where not
+    given); the figure also needs matplotlib, checked here."""
     # the format follows the extension: the fit is written as JSON only
     out = output_file(args.output, (".json",), inputs=inputs, stem="fit") if args.output else None
     scene_out = (
@@ -227,33 +246,41 @@ def cmd_fit(args: argparse.Namespace) -> int:
 
         fig = output_file(args.plot, PLOT_FORMATS, inputs=inputs, option="--plot", stem="fit")
         require_matplotlib()
-    if physical:
-        from markovmix.fitting.data import load_depth_measurements
-        from markovmix.fitting.physical import fit_physical
+    return out, scene_out, fig
 
-        exps = []
-        for scene_path, data_path in pairs:
-            sc = _load_any(scene_path)
-            if not isinstance(sc, PhysicalScene):
-                raise MarkovmixError(
-                    f"{scene_path}: a chain scene, but the free parameters are physical; give "
-                    "a physical scene (with height, cells, dispersion_coefficient) or free "
-                    "dispersion / segregation_rates"
-                )
-            exps.append((sc, load_depth_measurements(data_path, sc)))
-        result: Any = fit_physical(
-            exps,
-            args.free,
-            bounds=args.bound,
-            cells=args.cells,
-            model=args.model,
-            backend=args.backend,
-        )
-    else:
-        sc = _load_any(pairs[0][0])
-        scene = sc.to_scene() if isinstance(sc, PhysicalScene) else sc
-        data = load_measurements(pairs[0][1], scene)
-        result = fit(scene, data, args.free, bounds=args.bound, backend=args.backend)
+
+def _fit_physical(args: argparse.Namespace, pairs: list[tuple[str, str]]) -> PhysicalFitResult:
+    """The physical fit of every (scene, data) pair, the scenes physical."""
+    from markovmix.fitting.data import load_depth_measurements
+    from markovmix.fitting.physical import fit_physical  # scipy.optimize only when fitting
+
+    exps = []
+    for scene_path, data_path in pairs:
+        sc = _load_any(scene_path)
+        if not isinstance(sc, PhysicalScene):
+            raise MarkovmixError(
+                f"{scene_path}: a chain scene, but the free parameters are physical; give "
+                "a physical scene (with height, cells, dispersion_coefficient) or free "
+                "dispersion / segregation_rates"
+            )
+        exps.append((sc, load_depth_measurements(data_path, sc)))
+    return fit_physical(
+        exps, args.free, bounds=args.bound, cells=args.cells, model=args.model, backend=args.backend
+    )
+
+
+def _fit_chain(args: argparse.Namespace, pairs: list[tuple[str, str]]) -> FitResult:
+    """The chain fit of the one pair (a physical scene fitted as the chain it names)."""
+    from markovmix.fitting.chain import fit  # scipy.optimize only when fitting
+
+    sc = _load_any(pairs[0][0])
+    scene = sc.to_scene() if isinstance(sc, PhysicalScene) else sc
+    data = load_measurements(pairs[0][1], scene)
+    return fit(scene, data, args.free, bounds=args.bound, backend=args.backend)
+
+
+def _write(result: Any, out: Path | None, scene_out: Path | None, fig: Path | None) -> None:
+    """The figure, then the JSON files all or nothing (atomically)."""
     items: list[tuple[Path, Any, bool]] = []
     if out is not None:
         text = json.dumps(result.to_dict(), allow_nan=False)
@@ -273,8 +300,3 @@ def cmd_fit(args: argparse.Namespace) -> int:
             f"{exc.filename or 'output'}: cannot write ({exc.strerror or exc}); "
             "nothing was written there"
         ) from None
-    print(result.summary())
-    for path in (fig, out, scene_out):
-        if path is not None:
-            print(f"wrote {path}")
-    return 0
