@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import markovmix as mm
-from markovmix.solvers.convergence import convergence_study, main
+from markovmix.solvers.convergence import convergence_study
 
 
 @pytest.mark.parametrize(
@@ -70,15 +70,15 @@ def test_a_meaningless_order_is_refused(order):
         ({"times": (float("nan"),)}, "give profile times > 0"),
         ({"times": (1.0, 1.0)}, "give each profile time once"),
         ({"times": (-1.0,)}, "give profile times > 0"),
+        # after the end the continuous model would integrate on, for as long as asked
+        ({"times": (11.0,), "model": "continuous"}, "11 is after the end of the scene"),
+        ({"times": "abc"}, "give profile times as numbers"),
+        ({"levels": (7.5, 15, 30)}, "give whole numbers of cells"),
+        ({"levels": (0, 0, 0)}, "three cell counts >= 1, each twice the previous"),
+        ({"coarse": 14}, "more layers than the 7 cells of the first level"),
+        ({"coarse": 3}, "level m = 7 is not a multiple of the 3 coarse layers"),
     ],
 )
 def test_bad_study_arguments_are_clear_errors(kw, message):
     with pytest.raises(mm.MarkovmixError, match=message):
         convergence_study(**kw)
-
-
-@pytest.mark.parametrize("times", [["nan"], ["1", "1"], ["-1"]])
-def test_the_study_command_exits_2_on_bad_times(times, capsys):
-    assert main(["--times", *times]) == 2
-    err = capsys.readouterr().err
-    assert err.startswith("error: times are") and "Traceback" not in err

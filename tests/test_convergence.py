@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -241,3 +243,48 @@ def test_chain_levels_must_observe_whole_cells():
         MarkovmixError, match="not a multiple of the 7 coarse layers, which the chain"
     ):
         run_level(paper_experiment(7), 38)
+
+
+def test_a_study_has_the_shape_of_every_result(study):
+    """kind, status, summary and a strict-JSON dict, as every result of markovmix
+    (markovmix.results.base)."""
+    d = study.to_dict()
+    assert (d["kind"], d["status"], d["message"]) == ("convergence study", "ok", "")
+    assert d["scene"] == "paper-experiment-physical"
+    assert d["components"] == ["fine", "middle", "coarse"]
+    json.dumps(d, allow_nan=False)  # strict JSON: no NaN anywhere
+    assert [lv["cells"] for lv in d["levels"]] == [7, 14, 28, 56, 112]
+    np.testing.assert_array_equal(d["orders"]["profiles"], study.orders["profiles"])
+    np.testing.assert_array_equal(d["richardson"]["profiles"], study.richardson["profiles"])
+    assert d["reference_orders"]["sigma_min"] == study.reference_orders("sigma_min").tolist()
+    text = study.summary()
+    assert text.splitlines()[0] == (
+        "scene paper-experiment-physical: convergence of the chain over m = 7/14/28/56/112, "
+        "observed on 7 layers"
+    )
+    assert f"observed order at m = 28/56/112: {study.orders['sigma_min'][-1]:.3f}" in text
+    assert repr(study).startswith("<ConvergenceStudy scene paper-experiment-physical")
+
+
+def test_a_wrongly_assumed_order_is_reported_as_not_converged():
+    """The chain is first order (observed 1.16, 0.63, 0.62 at 7/14/28): assuming order 3
+    puts every observed order outside half of it, so the study says it has not converged
+    and what to add."""
+    study = convergence_study(levels=(7, 14, 28), times=(2.0,), order=3)
+    assert study.status == "not converged"
+    assert "add a finer level (56 cells)" in study.message
+    assert study.to_dict()["status"] == "not converged"
+    assert "status: not converged" in study.summary()
+    assert convergence_study(levels=(7, 14, 28), times=(2.0,)).status == "ok"
+
+
+def test_two_levels_that_agree_give_orders_that_are_not_numbers_in_json():
+    """No segregation and no dispersion: nothing moves, every level gives the same numbers,
+    the orders are 0/0 and the JSON holds null for them (strict JSON has no NaN)."""
+    still = paper_experiment(7).replace(
+        dispersion_coefficient=0.0, segregation_velocities=[[0, 0, 0], [0, 0, 0], [0, 0, 0]], dt=0.1
+    )
+    study = convergence_study(still, levels=(7, 14, 28), times=(1.0,))
+    assert np.all(np.isnan(study.orders["sigma_min"]))
+    assert study.status == "not converged"
+    assert json.loads(json.dumps(study.to_dict(), allow_nan=False))["orders"]["sigma_min"] == [None]

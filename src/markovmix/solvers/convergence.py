@@ -31,18 +31,18 @@ Observed order from three successive levels (no reference needed),
 Richardson-extrapolated reference from the two finest levels with the formal order 1,
 ``q_R = 2 q_finest - q_next``; the error of level ``k`` is ``|q_k - q_R|``.
 
-Run ``python -m markovmix.solvers.convergence`` to print the table of docs/continuum.md.
+``markovmix converge`` prints the tables of docs/continuum.md (:meth:`ConvergenceStudy.to_markdown`)
+and writes the study as JSON (:meth:`ConvergenceStudy.to_dict`).
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-import sys
+import operator
 import time as _time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
@@ -50,7 +50,9 @@ from markovmix.arguments import Backend
 from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import Observe, layer_average, march
 from markovmix.errors import MarkovmixError
+from markovmix.io.limits import check_run
 from markovmix.measures.observables import parabola_minimum, sigma_mixture
+from markovmix.results.base import ResultBase, json_number
 from markovmix.scene.compile import compile_scene
 from markovmix.scene.physical import PhysicalScene, paper_experiment
 
@@ -73,14 +75,41 @@ class Level:
     scheme: str = "upwind"  # the continuous model's finite-volume scheme
 
 
-@dataclass(frozen=True)
-class ConvergenceStudy:
-    """Levels and the convergence analysis of their scalar and profile quantities.
+#: How far an observed order at the finest levels may be from the order the Richardson
+#: reference assumes, relative to it, before the study says it has not converged: with
+#: an error ``C h^p'`` instead of ``C h^p``, the reference's own error is about
+#: ``|1 - 2^(p' - p)|`` times the finest level's correction, which at half the order off
+#: is as large as the correction itself (the reference is then no better than the level).
+ORDER_SLACK = 0.5
+
+#: The quantities a study compares across levels, with their names in a summary.
+QUANTITIES = {"optimum_time": "optimum time", "sigma_min": "sigma_min", "profiles": "profiles"}
+
+
+def _json_array(x: Any) -> Any:
+    """``x`` as nested lists of JSON numbers (``None`` where not finite: an order of
+    ``log2(0/0)`` when two levels agree exactly)."""
+    a = np.asarray(x, dtype=float)
+    if a.ndim == 0:
+        return json_number(float(a))
+    return [_json_array(v) for v in a]
+
+
+@dataclass(frozen=True, repr=False)
+class ConvergenceStudy(ResultBase):
+    """Levels and the convergence analysis of their scalar and profile quantities (the
+    shape of every result: :mod:`markovmix.results.base`; a study has no time axis of its
+    own, only its levels).
 
     ``orders[q]`` has ``len(levels) - 2`` entries (successive differences);
-    ``richardson[q]`` is the extrapolated reference and ``errors[q][k]`` the distance of
-    level ``k`` to it (max-norm for ``"profiles"``).
+    ``richardson[q]`` is the extrapolated reference (assuming ``order``) and
+    ``errors[q][k]`` the distance of level ``k`` to it (max-norm for ``"profiles"``).
+    ``status`` is ``"not converged"`` when an observed order of the finest three levels
+    is not within :data:`ORDER_SLACK` (relative) of ``order``: the levels are not yet in
+    the asymptotic range, and the reference is no better than the finest level.
     """
+
+    kind = "convergence study"
 
     scene_name: str
     levels: tuple[Level, ...]
@@ -91,22 +120,108 @@ class ConvergenceStudy:
     orders: dict[str, np.ndarray] = field(default_factory=dict)
     richardson: dict[str, np.ndarray] = field(default_factory=dict)
     errors: dict[str, np.ndarray] = field(default_factory=dict)
+    order: float = 1.0
+    notes: tuple[str, ...] = ()
+    status: str = "ok"
+    message: str = ""
+    time = None  # the levels have their own time steps; the study has no time axis
+    states = None
+    final_state = None
+
+    @property
+    def model(self) -> str:
+        """``"chain"`` or ``"continuous"``: the model of every level."""
+        return self.levels[0].model
 
     def reference_orders(self, q: str) -> np.ndarray:
         """``log2(e_k / e_{k+1})`` with ``e`` the error against the Richardson reference,
         over the levels but the finest (whose error is the reference's own correction,
         ``|q_finest - q_next|``)."""
         e = np.asarray(self.errors[q])[:-1]
-        return np.log2(e[:-1] / e[1:])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.log2(e[:-1] / e[1:])
+
+    # -- the result's shape (markovmix.results.base) -----------------------------------
+
+    def _header(self) -> str:
+        lv = self.levels[0]
+        how = (
+            "chain"
+            if lv.model == "chain"
+            else f"continuous model ({lv.integrator}, {lv.scheme} scheme)"
+        )
+        cells = "/".join(str(x.cells) for x in self.levels)
+        return (
+            f"scene {self.scene_name}: convergence of the {how} over m = {cells}, "
+            f"observed on {self.coarse} layers"
+        )
+
+    def _lines(self) -> list[str]:
+        u = self.time_unit
+        ms = "/".join(str(x.cells) for x in self.levels[-3:])
+        times = ", ".join(f"{t:g}" for t in self.times)
+        out = []
+        for q, name in QUANTITIES.items():
+            ref = self.richardson[q]
+            head = (
+                f"{name}: Richardson reference {float(ref):.6g}"
+                + (f" {u}" if q == "optimum_time" else "")
+                if np.ndim(ref) == 0
+                else f"profiles of the {self.coarse} layers at t = {times} {u}"
+            )
+            out.append(
+                f"  {head}; error of the finest level (m = {self.levels[-1].cells}) "
+                f"{self.errors[q][-1]:.3g}; observed order at m = {ms}: "
+                f"{self.orders[q][-1]:.3f} (order {self.order:g} assumed)"
+            )
+        return out
+
+    def _own_dict(self) -> dict[str, Any]:
+        return {
+            "model": self.model,
+            "scheme": self.levels[0].scheme,
+            "integrator": self.levels[0].integrator or None,
+            "order": self.order,
+            "coarse": self.coarse,
+            "time_unit": self.time_unit,
+            "times": list(self.times),
+            "levels": [
+                {
+                    "cells": lv.cells,
+                    "dx": lv.dx,
+                    "dt": lv.dt if lv.model == "chain" else None,
+                    "steps": lv.steps if lv.model == "chain" else None,
+                    "nfev": lv.nfev if lv.model == "continuous" else None,
+                    "optimum_time": json_number(lv.optimum_time),
+                    "sigma_min": json_number(lv.sigma_min),
+                    "profiles": _json_array(lv.profiles),
+                    "seconds": lv.seconds,
+                }
+                for lv in self.levels
+            ],
+            "orders": {q: _json_array(v) for q, v in self.orders.items()},
+            "reference_orders": {q: _json_array(self.reference_orders(q)) for q in QUANTITIES},
+            "richardson": {q: _json_array(v) for q, v in self.richardson.items()},
+            "errors": {q: _json_array(v) for q, v in self.errors.items()},
+        }
+
+    # -- the tables of docs/continuum.md -------------------------------------------------
 
     def to_markdown(self) -> str:
-        """The tables of docs/continuum.md.
+        """The tables of docs/continuum.md: the levels with their errors against the
+        Richardson reference, the observed orders of successive levels and against the
+        reference, and the reference profiles."""
+        return "\n".join(
+            self._level_table()
+            + self._order_tables()
+            + ["", "Richardson reference profiles (coarse-cell averages, cells 1.. from the top):"]
+            + [""]
+            + self._profile_table()
+        )
 
-        One table row after another, in the order of the page; splitting it would only
-        scatter the table's columns.
-        """
+    def _level_table(self) -> list[str]:
         u = self.time_unit
-        chain = self.levels[0].model == "chain"
+        chain = self.model == "chain"
         head = f"| m | dt ({u}) | steps |" if chain else "| m | solver | rhs calls |"
         out = [
             f"{head} optimum time ({u}) | sigma_min | "
@@ -126,56 +241,49 @@ class ConvergenceStudy:
             f"| Richardson | | | {float(self.richardson['optimum_time']):.5f} | "
             f"{float(self.richardson['sigma_min']):.6f} | | | | |"
         )
-        out += [
-            "",
-            "Observed order log2(|q_k - q_k+1| / |q_k+1 - q_k+2|):",
-            "",
-            "| levels | optimum time | sigma_min | profiles |",
-            "|---|---|---|---|",
-        ]
-        for k in range(len(self.levels) - 2):
-            ms = "/".join(str(lv.cells) for lv in self.levels[k : k + 3])
-            out.append(
-                f"| {ms} | {self.orders['optimum_time'][k]:.3f} | "
-                f"{self.orders['sigma_min'][k]:.3f} | {self.orders['profiles'][k]:.3f} |"
-            )
-        out += [
-            "",
-            "Observed order against the Richardson reference, log2(e_k / e_k+1):",
-            "",
-            "| levels | optimum time | sigma_min | profiles |",
-            "|---|---|---|---|",
-        ]
-        ref_orders = {
-            q: self.reference_orders(q) for q in ("optimum_time", "sigma_min", "profiles")
-        }
-        for k in range(len(self.levels) - 2):
-            ms = "/".join(str(lv.cells) for lv in self.levels[k : k + 2])
-            out.append(
-                f"| {ms} | {ref_orders['optimum_time'][k]:.3f} | "
-                f"{ref_orders['sigma_min'][k]:.3f} | {ref_orders['profiles'][k]:.3f} |"
-            )
-        out += [
-            "",
-            "Richardson reference profiles (coarse-cell averages, cells 1.. from the top):",
-            "",
-        ]
-        names = self.components
-        out += [
-            "| t ("
-            + u
-            + ") | component | "
+        return out
+
+    def _order_tables(self) -> list[str]:
+        """Observed orders of successive levels, then against the Richardson reference."""
+        out = []
+        tables = (
+            ("Observed order log2(|q_k - q_k+1| / |q_k+1 - q_k+2|):", self.orders, 3),
+            (
+                "Observed order against the Richardson reference, log2(e_k / e_k+1):",
+                {q: self.reference_orders(q) for q in QUANTITIES},
+                2,
+            ),
+        )
+        for title, orders, span in tables:
+            out += [
+                "",
+                title,
+                "",
+                "| levels | optimum time | sigma_min | profiles |",
+                "|---|---|---|---|",
+            ]
+            for k in range(len(self.levels) - 2):
+                ms = "/".join(str(lv.cells) for lv in self.levels[k : k + span])
+                out.append(
+                    f"| {ms} | {orders['optimum_time'][k]:.3f} | "
+                    f"{orders['sigma_min'][k]:.3f} | {orders['profiles'][k]:.3f} |"
+                )
+        return out
+
+    def _profile_table(self) -> list[str]:
+        out = [
+            f"| t ({self.time_unit}) | component | "
             + " | ".join(str(j + 1) for j in range(self.coarse))
             + " |",
             "|---|---|" + "---|" * self.coarse,
         ]
         ref = np.asarray(self.richardson["profiles"])
         for i, t in enumerate(self.times):
-            for a, name in enumerate(names):
+            for a, name in enumerate(self.components):
                 out.append(
                     f"| {t:g} | {name} | " + " | ".join(f"{x:.4f}" for x in ref[i, a]) + " |"
                 )
-        return "\n".join(out)
+        return out
 
 
 def _vertex(y: np.ndarray, dt: float) -> tuple[float, float]:
@@ -212,6 +320,14 @@ def coarse_sigma(states: np.ndarray, coarse: int) -> np.ndarray:
     return np.sqrt(np.mean(np.var(C, axis=-1), axis=-1))
 
 
+def _not_a_multiple(m: int, coarse: int) -> str:
+    return (
+        f"level m = {m} is not a multiple of the {coarse} coarse layers, which the "
+        "chain observes by whole cells; give a multiple, or use the continuous model, "
+        "which takes any m"
+    )
+
+
 def run_level(
     scene: PhysicalScene,
     cells: int,
@@ -232,11 +348,7 @@ def run_level(
     coarse = scene.cells if coarse is None else coarse
     if m % coarse:
         # the engine observes the coarse grid inside its loop, by whole cells
-        raise MarkovmixError(
-            f"level m = {m} is not a multiple of the {coarse} coarse layers, which the "
-            "chain observes by whole cells; give a multiple, or use the continuous model "
-            "(run_continuous_level), which takes any m"
-        )
+        raise MarkovmixError(_not_a_multiple(m, coarse))
     sc = scene.to_scene(m, dt=dt)
     assert sc.transition_duration is not None  # to_scene always sets it
     dt_ = float(sc.transition_duration)
@@ -390,52 +502,36 @@ def richardson(
     return (f * np.asarray(finer) - np.asarray(coarser)) / (f - 1)
 
 
-def convergence_study(
-    scene: PhysicalScene | None = None,
-    levels: Sequence[int] = (7, 14, 28, 56),
-    *,
-    times: Sequence[float] = (1.0, 2.0, 5.0, 10.0),
-    coarse: int | None = None,
-    dt: Callable[[int], float] | None = None,
-    order: float | None = None,
-    model: Literal["chain", "continuous"] = "chain",
-    integrator: str = "BDF",
-    rtol: float = 1e-9,
-    atol: float = 1e-11,
-    backend: Backend = "auto",
-    scheme: str = "upwind",
-) -> ConvergenceStudy:
-    """Refine ``scene`` (default: the paper's experiment) over ``levels`` (each twice
-    the previous) and analyse the convergence (module docstring).
+#: Default profile times as fractions of the duration (the paper's 1, 2, 5 and 10 min).
+TIME_FRACTIONS = (0.1, 0.2, 0.5, 1.0)
 
-    Long only by its argument checks and the study's fields; each level is one call of
-    :func:`run_level` or :func:`run_continuous_level`.
 
-    Parameters
-    ----------
-    scene : physical scene; default :func:`~markovmix.scene.physical.paper_experiment`
-    levels : cells per level, successive ratios 2; multiples of ``coarse`` for the chain
-        (any for the continuous model)
-    times : profile times (transition times of every level)
-    coarse : observation grid (default ``scene.cells``)
-    dt : ``m -> dt``; default ``dt(levels[0]) (levels[0]/m)^2`` with ``dt(levels[0])`` the
-        scene's own step at ``levels[0]`` (``d`` constant across levels)
-    order : the order assumed by the Richardson reference, > 0; default the scheme's
-        formal order (1 for the chain and upwind, 2 for muscl)
-    model : "chain" (default), or "continuous": then every level is the continuous-time
-        limit at that many cells (:func:`run_continuous_level` with ``integrator``,
-        ``rtol``, ``atol``; ``dt`` is not used)
-    integrator : the ODE solver of the continuous model: "BDF" (default), "Radau" or
-        "LSODA"
-    backend : the engine's backend for the chain levels (:mod:`markovmix.engine.march`)
-    scheme : the continuous levels' finite-volume scheme, "upwind" (default) or "muscl";
-        the chain is upwind only
-    """
+def default_times(scene: PhysicalScene, first: int, model: str = "chain") -> tuple[float, ...]:
+    """:data:`TIME_FRACTIONS` of the duration; for the chain, the transition times of the
+    level of ``first`` cells nearest to them, which every finer level of a study has too
+    (its ``dt`` divides the first level's by 4 per level)."""
+    if model != "chain":
+        return tuple(f * scene.duration for f in TIME_FRACTIONS)
+    steps = scene.to_scene(first).steps
+    return tuple(
+        sorted({max(1, round(f * steps)) * scene.duration / steps for f in TIME_FRACTIONS})
+    )
+
+
+def _check_study(
+    scene: PhysicalScene | None,
+    levels: Sequence[int],
+    times: Sequence[float] | None,
+    coarse: int | None,
+    order: float,
+    model: str,
+    scheme: str,
+) -> tuple[PhysicalScene, list[int], tuple[float, ...], int]:
+    """The arguments of :func:`convergence_study`, checked before any level runs; returns
+    the scene, the levels as integers, the profile times and the coarse grid."""
     from markovmix.solvers.continuous import check_scheme
 
     check_scheme(scheme)
-    if order is None:
-        order = 2.0 if scheme == "muscl" else 1.0
     if isinstance(order, bool) or not (
         isinstance(order, (int, float, np.integer, np.floating))
         and math.isfinite(order)
@@ -449,14 +545,9 @@ def convergence_study(
             "(markovmix.load_physical, or paper_experiment())"
         )
     if coarse is not None and (
-        isinstance(coarse, bool) or not isinstance(coarse, int) or coarse < 1
+        isinstance(coarse, bool) or not isinstance(coarse, (int, np.integer)) or coarse < 1
     ):
         raise MarkovmixError(f"coarse is {coarse!r}; give the cells of the observation grid >= 1")
-    t = np.asarray(times, dtype=float)
-    if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)) or np.any(t <= 0):
-        raise MarkovmixError(f"times are {list(times)!r}; give profile times > 0")
-    if np.unique(t).size != t.size:
-        raise MarkovmixError(f"times are {list(times)!r}; give each profile time once")
     if model not in ("chain", "continuous"):
         raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
     if scheme != "upwind" and model == "chain":
@@ -465,16 +556,100 @@ def convergence_study(
             "scheme (upwind); give model 'continuous' for another scheme"
         )
     scene = paper_experiment(7) if scene is None else scene
-    levels = [int(m) for m in levels]
-    if len(levels) < 3 or any(b != 2 * a for a, b in zip(levels[:-1], levels[1:])):
-        raise MarkovmixError(f"levels {levels}: give at least three, each twice the previous")
+    try:
+        ms = [operator.index(m) for m in levels]
+    except TypeError:
+        raise MarkovmixError(
+            f"levels are {list(levels)!r}; give whole numbers of cells, e.g. (7, 14, 28)"
+        ) from None
+    if len(ms) < 3 or ms[0] < 1 or any(b != 2 * a for a, b in zip(ms[:-1], ms[1:])):
+        raise MarkovmixError(
+            f"levels {ms}: give at least three cell counts >= 1, each twice the previous"
+        )
+    if times is None:
+        times = default_times(scene, ms[0], model)
+    try:
+        t = np.asarray(times, dtype=float)
+    except (TypeError, ValueError):
+        raise MarkovmixError(f"times are {times!r}; give profile times as numbers") from None
+    if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)) or np.any(t <= 0):
+        raise MarkovmixError(f"times are {list(times)!r}; give profile times > 0")
+    if np.unique(t).size != t.size:
+        raise MarkovmixError(f"times are {list(times)!r}; give each profile time once")
+    late = t[t > scene.duration * (1 + 1e-12)]
+    if late.size:
+        raise MarkovmixError(
+            f"times are {list(times)!r}: {late[0]:g} is after the end of the scene "
+            f"(duration {scene.duration:g} {scene.time_unit}); give times up to "
+            f"{scene.duration:g}"
+        )
+    coarse = scene.cells if coarse is None else int(coarse)
+    if coarse > ms[0]:
+        raise MarkovmixError(
+            f"coarse is {coarse}, more layers than the {ms[0]} cells of the first level; "
+            f"give at most {ms[0]} layers or a first level of at least {coarse} cells"
+        )
+    if model == "chain" and ms[0] % coarse:  # then every level is one (they double)
+        raise MarkovmixError(_not_a_multiple(ms[0], coarse))
+    return scene, ms, tuple(float(x) for x in t), coarse
+
+
+def convergence_study(
+    scene: PhysicalScene | None = None,
+    levels: Sequence[int] = (7, 14, 28, 56),
+    *,
+    times: Sequence[float] | None = None,
+    coarse: int | None = None,
+    dt: Callable[[int], float] | None = None,
+    order: float | None = None,
+    model: Literal["chain", "continuous"] = "chain",
+    integrator: str = "BDF",
+    rtol: float = 1e-9,
+    atol: float = 1e-11,
+    backend: Backend = "auto",
+    scheme: str = "upwind",
+) -> ConvergenceStudy:
+    """Refine ``scene`` (default: the paper's experiment) over ``levels`` (each twice
+    the previous) and analyse the convergence (module docstring).
+
+    Every argument is checked, and the memory of every chain level, before the first
+    level runs; each level is one call of :func:`run_level` or
+    :func:`run_continuous_level`.
+
+    Parameters
+    ----------
+    scene : physical scene; default :func:`~markovmix.scene.physical.paper_experiment`
+    levels : cells per level, successive ratios 2; multiples of ``coarse`` for the chain
+        (any for the continuous model)
+    times : profile times, within the scene's duration (transition times of every level
+        for the chain); default :func:`default_times` (1, 2, 5 and 10 min for the paper's
+        experiment)
+    coarse : observation grid (default ``scene.cells``), at most ``levels[0]`` layers
+    dt : ``m -> dt``; default ``dt(levels[0]) (levels[0]/m)^2`` with ``dt(levels[0])`` the
+        scene's own step at ``levels[0]`` (``d`` constant across levels)
+    order : the order assumed by the Richardson reference, > 0; default the scheme's
+        formal order (1 for the chain and upwind, 2 for muscl)
+    model : "chain" (default), or "continuous": then every level is the continuous-time
+        limit at that many cells (:func:`run_continuous_level` with ``integrator``,
+        ``rtol``, ``atol``; ``dt`` is not used)
+    integrator : the ODE solver of the continuous model: "BDF" (default), "Radau" or
+        "LSODA"
+    backend : the engine's backend for the chain levels (:mod:`markovmix.engine.march`)
+    scheme : the continuous levels' finite-volume scheme, "upwind" (default) or "muscl";
+        the chain is upwind only
+    """
+    if order is None:
+        order = 2.0 if scheme == "muscl" else 1.0
+    scene, ms, times, coarse = _check_study(scene, levels, times, coarse, order, model, scheme)
     if model == "chain":  # the ODE levels have no time step
         if dt is None:
-            dt0 = scene.transition_duration(levels[0])
-            dt = lambda m: dt0 * (levels[0] / m) ** 2  # noqa: E731
+            dt0 = scene.transition_duration(ms[0])
+            dt = lambda m: dt0 * (ms[0] / m) ** 2  # noqa: E731
+        for m in ms:  # the sigma history of each level, before the first one runs
+            sc = scene.to_scene(m, dt=dt(m))
+            check_run(sc.steps, sc.n_components, m, transition_duration=sc.transition_duration)
         lv = tuple(
-            run_level(scene, m, dt=dt(m), times=times, coarse=coarse, backend=backend)
-            for m in levels
+            run_level(scene, m, dt=dt(m), times=times, coarse=coarse, backend=backend) for m in ms
         )
     else:
         lv = tuple(
@@ -488,72 +663,46 @@ def convergence_study(
                 atol=atol,
                 scheme=scheme,
             )
-            for m in levels
+            for m in ms
         )
-    study = ConvergenceStudy(
+    orders, refs, errs = {}, {}, {}
+    for q in QUANTITIES:
+        vals = [np.asarray(getattr(x, q)) for x in lv]
+        with np.errstate(divide="ignore", invalid="ignore"):  # two levels may agree exactly
+            orders[q] = observed_orders(vals)
+        refs[q] = richardson(vals[-2], vals[-1], order)
+        errs[q] = np.array([float(np.max(np.abs(v - refs[q]))) for v in vals])
+    status, message = _convergence_status(orders, float(order), ms)
+    return ConvergenceStudy(
         scene_name=scene.name or "scene",
         levels=lv,
-        times=tuple(times),
-        coarse=scene.cells if coarse is None else coarse,
+        times=times,
+        coarse=coarse,
         time_unit=scene.time_unit,
         components=tuple(scene.component_names),
+        orders=orders,
+        richardson=refs,
+        errors=errs,
+        order=float(order),
+        status=status,
+        message=message,
     )
-    for q in ("optimum_time", "sigma_min", "profiles"):
-        vals = [np.asarray(getattr(x, q)) for x in lv]
-        study.orders[q] = observed_orders(vals)
-        ref = richardson(vals[-2], vals[-1], order)
-        study.richardson[q] = ref
-        study.errors[q] = np.array([float(np.max(np.abs(v - ref))) for v in vals])
-    return study
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m markovmix.solvers.convergence [--levels 7 14 28 56 112]
-    [--model continuous]``: print the tables."""
-    p = argparse.ArgumentParser(
-        prog="python -m markovmix.solvers.convergence",
-        description="Convergence study of the paper's experiment.",
-    )
-    p.add_argument("--levels", type=int, nargs="+", default=[7, 14, 28, 56, 112])
-    p.add_argument("--times", type=float, nargs="+", default=[1.0, 2.0, 5.0, 10.0])
-    p.add_argument(
-        "--model",
-        default="chain",
-        choices=("chain", "continuous"),
-        help="the chain (default) or the continuous-time limit",
-    )
-    p.add_argument(
-        "--integrator",
-        default="BDF",
-        choices=("BDF", "Radau", "LSODA"),
-        help="the ODE solver of --model continuous (default BDF)",
-    )
-    p.add_argument("--rtol", type=float, default=1e-9, help="ODE relative tolerance")
-    p.add_argument("--atol", type=float, default=1e-11, help="ODE absolute tolerance")
-    p.add_argument(
-        "--scheme",
-        default="upwind",
-        choices=("upwind", "muscl"),
-        help="finite-volume scheme of --model continuous; muscl is second order, so "
-        "its Richardson reference assumes order 2",
-    )
-    args = p.parse_args(argv)
-    try:
-        study = convergence_study(
-            levels=args.levels,
-            times=args.times,
-            model=args.model,
-            integrator=args.integrator,
-            rtol=args.rtol,
-            atol=args.atol,
-            scheme=args.scheme,
-        )
-    except MarkovmixError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(study.to_markdown())
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+def _convergence_status(
+    orders: dict[str, np.ndarray], order: float, levels: Sequence[int]
+) -> tuple[str, str]:
+    """``("ok", "")``, or ``("not converged", what to do)`` when an observed order of the
+    finest three levels is not within :data:`ORDER_SLACK` of ``order`` (the class
+    docstring of :class:`ConvergenceStudy`)."""
+    for q, name in QUANTITIES.items():
+        p = float(orders[q][-1])
+        if not (math.isfinite(p) and abs(p - order) <= ORDER_SLACK * order):
+            ms = "/".join(str(m) for m in levels[-3:])
+            return "not converged", (
+                f"the observed order of the {name} at m = {ms} is {p:.3g}, not near the "
+                f"assumed {order:g}: the levels are not yet in the asymptotic range and the "
+                f"Richardson reference is no better than the finest level; add a finer level "
+                f"({2 * levels[-1]} cells)"
+            )
+    return "ok", ""
