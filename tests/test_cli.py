@@ -193,3 +193,106 @@ def test_console_script_end_to_end(tmp_path):
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "no such file" in proc.stderr
+
+
+# -- markovmix converge ---------------------------------------------------------------
+
+
+def _without_seconds(study: dict) -> dict:
+    """A study's JSON without the wall times of its levels (the one thing two runs differ in)."""
+    return {
+        **study,
+        "levels": [{k: v for k, v in lv.items() if k != "seconds"} for lv in study["levels"]],
+    }
+
+
+def test_converge_prints_and_writes_the_library_study(tmp_path, capsys):
+    out = tmp_path / "c.json"
+    argv = ["converge", "--levels", "7,14,28", "--times", "1,2", "--backend", "numpy"]
+    assert main([*argv, "--output", str(out)]) == 0
+    printed = capsys.readouterr().out
+    study = mm.convergence_study(levels=(7, 14, 28), times=(1.0, 2.0), backend="numpy")
+    data = json.loads(out.read_text())
+    assert data["kind"] == "convergence study" and data["status"] == "ok"
+    # the same numbers bit for bit: one backend, one engine, the same levels
+    assert _without_seconds(data) == _without_seconds(study.to_dict())
+    # the printed tables are the library's, but for the run-time column
+    ours, theirs = (
+        printed.split("\nwrote ")[0].strip().splitlines(),
+        study.to_markdown().splitlines(),
+    )
+    assert len(ours) == len(theirs)
+    for a, b in zip(ours, theirs):
+        assert a.rsplit("|", 2)[0] == b.rsplit("|", 2)[0] or a == b
+    assert printed.strip().endswith(f"wrote {out}")
+
+
+def test_converge_writes_the_printed_tables_as_markdown(tmp_path, capsys):
+    out = tmp_path / "c.md"
+    assert main(["converge", "--levels", "7,14,28", "--output", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith(out.read_text())
+    assert "| Richardson |" in out.read_text()
+
+
+def test_converge_defaults_are_the_papers_experiment_at_7_to_112_cells(tmp_path, capsys):
+    """The default scene is the paper's experiment in physical units (a physical scene file
+    of it gives the same study), its levels 7..112 and its profile times 1, 2, 5, 10 min."""
+    scene = tmp_path / "bed.json"
+    scene.write_text(mm.paper_experiment(7).to_json())
+    outs = []
+    for source in ([], ["paper-experiment"], [str(scene)]):
+        out = tmp_path / f"c{len(outs)}.json"
+        assert main(["converge", *source, "--backend", "numpy", "--output", str(out)]) == 0
+        outs.append(_without_seconds(json.loads(out.read_text())))
+    capsys.readouterr()
+    assert outs[0] == outs[1] == outs[2]
+    assert [lv["cells"] for lv in outs[0]["levels"]] == [7, 14, 28, 56, 112]
+    assert outs[0]["times"] == [1.0, 2.0, 5.0, 10.0]
+
+
+def test_converge_runs_the_continuous_model_with_its_solver_options(tmp_path, capsys):
+    out = tmp_path / "c.json"
+    argv = ["converge", "--model", "continuous", "--integrator", "LSODA", "--scheme", "muscl"]
+    argv += ["--rtol", "1e-6", "--atol", "1e-9", "--levels", "7,14,28", "--times", "2"]
+    assert main([*argv, "--coarse", "7", "--output", str(out)]) == 0
+    assert "| LSODA, muscl |" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert (data["model"], data["integrator"], data["scheme"], data["order"]) == (
+        "continuous",
+        "LSODA",
+        "muscl",
+        2.0,
+    )
+    assert [lv["steps"] for lv in data["levels"]] == [None] * 3  # the ODE has no transitions
+
+
+@pytest.mark.parametrize(
+    "args, text",
+    [
+        (["paper-ternary"], "is a chain scene (no height)"),
+        (["--levels", "7,14,21"], "each twice the previous"),
+        (["--levels", "7,x,28"], "'x' is not a whole number"),
+        (["--times", "nan"], "nan is not a time >= 0"),
+        (["--times", "1,1"], "give each profile time once"),
+        (["--times", "0"], "give profile times > 0"),
+        (["--times", "11"], "11 is after the end of the scene (duration 10 min)"),
+        (["--coarse", "3"], "not a multiple of the 3 coarse layers"),
+        (["--coarse", "8"], "more layers than the 7 cells of the first level"),
+        (["--rtol", "1e-6"], "--rtol is used only with --model continuous"),
+        (["--integrator", "Radau"], "--integrator is used only with --model continuous"),
+        (["--model", "continuous", "--backend", "numba"], "--backend is used only with"),
+        (["--model", "continuous", "--rtol", "1e-20"], "outside [2.2e-14, 1)"),
+        (["--model", "continuous", "--atol", "0"], "0 is not a positive finite number"),
+        (["--scheme", "muscl"], "with model 'chain': the chain is its own scheme"),
+        (["--scheme", "weno"], "invalid choice: 'weno'"),
+    ],
+)
+def test_converge_refuses_bad_input_in_one_line_and_writes_nothing(tmp_path, args, text):
+    from cli_run import run_cli
+
+    out = tmp_path / "c.json"
+    rc, stdout, err = run_cli(["converge", *args, "--output", out])
+    assert rc == 2 and stdout == "" and "Traceback" not in err
+    assert text in err.splitlines()[0], err  # one line (argparse adds its pointer to --help)
+    assert not out.exists()

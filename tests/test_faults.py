@@ -92,6 +92,16 @@ def _valid_args(cmd: str, scene: Path, data: Path, out: Path) -> list:
         "validate": ["validate", scene],
         "schema": ["schema"],
         "steady": ["steady", scene, "--output", out / "s.json"],
+        # the paper's experiment (the default scene): the fixture's scene has no physics
+        "converge": [
+            "converge",
+            "--levels",
+            "7,14,28",
+            "--times",
+            "1,2",
+            "--output",
+            out / "c.json",
+        ],
         "fit": [
             "fit",
             scene,
@@ -229,6 +239,19 @@ SLOTS = {
         "continuous",
         "--scheme",
         "muscl",
+    ],
+    "converge": [
+        "converge",
+        "--levels",
+        "<num:7>,14,28",
+        "--times",
+        "<num:1>,2",
+        "--coarse",
+        "<num:7>",
+        "--output",
+        "<out:c.json>",
+        "--backend",
+        "numpy",
     ],
     "fit": [
         "fit",
@@ -370,6 +393,7 @@ def _path_probes(scene, data, out):
             (["plot", bad, "-o", out / "f"], text),
             (["validate", bad], text),
             (["steady", bad], text),
+            (["converge", bad], text),
             (["fit", bad, data], text),
             (["fit", scene, bad], text),
             (["sweep", bad, "--vary", "dispersion=0.1"], text),
@@ -383,6 +407,7 @@ def _path_probes(scene, data, out):
         probes += [
             (["run", scene, "--output", bad], text),
             (["steady", scene, "--output", bad], text),
+            (["converge", "--output", bad], text),
             (["fit", scene, data, "--output", bad], text),
             (["fit", scene, data, "--scene-output", bad], text),
             (["fit", scene, data, "--plot", str(bad)[:-5] + ".png"], text),
@@ -401,6 +426,7 @@ def _path_probes(scene, data, out):
         (["run", scene, "--output", ""], empty),
         (["plot", scene, "-o", ""], empty),
         (["steady", scene, "--output", ""], empty),
+        (["converge", "--output", ""], empty),
         (["fit", scene, data, "--output", ""], empty),
         (["fit", scene, data, "--scene-output", ""], empty),
         (["fit", scene, data, "--plot", ""], empty),
@@ -488,7 +514,10 @@ def _disk_full(*args, **kwargs):
 
 def test_write_failures_exit_2_and_keep_old_outputs(files, monkeypatch):
     scene, data, out = files
-    argvs = {cmd: _valid_args(cmd, *files) for cmd in ("run", "steady", "fit", "sweep", "design")}
+    argvs = {
+        cmd: _valid_args(cmd, *files)
+        for cmd in ("run", "steady", "converge", "fit", "sweep", "design")
+    }
     argvs["fit"] = argvs["fit"] + ["--plot", out / "fig.png"]
     argvs["run_csv"] = ["run", scene, "--steps", 5, "--output", out / "r.csv", "-q"]
     for name, argv in argvs.items():
@@ -515,6 +544,7 @@ def test_output_naming_an_input_is_refused(files):
     _bad_input(["run", scene, "--output", link], "is the input file")
     _bad_input(["run", sigma_named, "--output", out / "r.csv"], "is the input file")
     _bad_input(["steady", scene, "--output", scene], "is the input file")
+    _bad_input(["converge", scene, "--output", link], "is the input file")
     _bad_input(["fit", scene, as_json, "--output", as_json], "is the input file")
     _bad_input(["fit", scene, data, "--output", scene], "is the input file")
     _bad_input(["sweep", scene, "--vary", "dispersion=0.1", "--output", link], "is the input file")
@@ -537,6 +567,7 @@ def test_output_naming_an_input_is_refused(files):
         (["fit", "{scene}", "{data}", "--output", "{out}/x.csv"], "unknown extension '.csv'"),
         (["fit", "{scene}", "{data}", "--plot", "{out}/x.json"], "unknown extension '.json'"),
         (["steady", "{scene}", "--output", "{out}/x.npz"], "unknown extension '.npz'"),
+        (["converge", "--output", "{out}/x.csv"], "unknown extension '.csv'"),
         (["run", "{scene}", "--output", "{out}/x.txt"], "unknown extension '.txt'"),
         (
             ["sweep", "{scene}", "--vary", "dispersion=0.1", "--output", "{out}/x.npz"],

@@ -1,4 +1,5 @@
-"""The command line, ``markovmix``: run, plot, validate, schema, steady, fit, sweep, design.
+"""The command line, ``markovmix``: run, plot, validate, schema, steady, converge, fit, sweep,
+design.
 
 Its modules are internal; :func:`main` is the entry point (``markovmix ARGS`` and
 ``python -m markovmix ARGS`` call it).

@@ -1,4 +1,5 @@
-"""Command line: ``markovmix run | plot | validate | schema | steady | fit | sweep | design``.
+"""Command line: ``markovmix run | plot | validate | schema | steady | converge | fit | sweep |
+design``.
 
 One error boundary, :func:`main`, serves every command: bad input of any kind (a
 scene, a path, a number too large, a run too large for memory, a failed write)
@@ -16,6 +17,7 @@ import stat
 import sys
 import traceback
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, Literal, NoReturn
 
 import numpy as np
@@ -23,6 +25,7 @@ from pydantic import ValidationError
 
 from markovmix import __version__
 from markovmix.arguments import Backend
+from markovmix.cli.converge import register as register_converge
 from markovmix.cli.fit import register as register_fit
 from markovmix.cli.options import (
     add_backend_option,
@@ -34,6 +37,7 @@ from markovmix.cli.options import (
     positive_float_arg,
     scene_label,
     substeps_arg,
+    times_arg,
 )
 from markovmix.cli.studies import register as register_sweeps
 from markovmix.engine.kernel import validity_bound
@@ -128,23 +132,6 @@ def _assignments(option: str) -> Any:
     return parse
 
 
-def _times(text: str) -> list[float]:
-    out = []
-    for item in text.split(","):
-        try:
-            t = float(item)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"{text!r}: {item.strip()!r} is not a number; give times such as 1,2,5"
-            ) from None
-        if not (t >= 0 and t < float("inf")):
-            raise argparse.ArgumentTypeError(
-                f"{text!r}: {item.strip()} is not a time >= 0; give times such as 1,2,5"
-            )
-        out.append(t)
-    return out
-
-
 def _add_measure_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("mixing quality (docs/model.md, Measures of mixing quality)")
     g.add_argument(
@@ -222,8 +209,8 @@ def _quality(args: argparse.Namespace, result: Result) -> Quality:
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``markovmix``: one subcommand per registration function (run, plot,
-    validate, schema and steady here; fit in :mod:`markovmix.cli.fit`; sweep and design in
-    :mod:`markovmix.cli.studies`)."""
+    validate, schema and steady here; converge in :mod:`markovmix.cli.converge`; fit in
+    :mod:`markovmix.cli.fit`; sweep and design in :mod:`markovmix.cli.studies`)."""
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
     p.add_argument("--version", action="version", version=f"markovmix {__version__}")
     p.add_argument(
@@ -236,6 +223,7 @@ def build_parser() -> argparse.ArgumentParser:
         _register_validate,
         _register_schema,
         _register_steady,
+        register_converge,  # docs/continuum.md
         register_fit,  # docs/fitting.md
         register_sweeps,  # sweep and design, docs/design.md
     ):
@@ -250,6 +238,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _add_run_options(p: argparse.ArgumentParser, steps_help: str) -> None:
+    """The options of every command that marches one scene (``run`` and ``plot``):
+    ``--steps`` (with the command's own help), ``--substeps`` and ``--quiet``."""
+    p.add_argument("--steps", type=_steps, default=None, help=steps_help)
+    p.add_argument(
+        "--substeps",
+        type=substeps_arg,
+        default=1,
+        help="split each transition into n substeps with d/n, nu/n ('auto': as needed)",
+    )
+    p.add_argument(
+        "--quiet",
+        "-q",
+        action="store_true",
+        help="print nothing but errors (no summary, no progress bar)",
+    )
+
+
 def _register_run(sub: Any) -> None:
     """``markovmix run``: run a scene and print or write its summary."""
     scenes = ", ".join(builtin_scenes())
@@ -259,11 +265,9 @@ def _register_run(sub: Any) -> None:
         description=f"Run a scene. SCENE is a JSON file or a built-in name ({scenes}).",
     )
     r.add_argument("scene", metavar="SCENE")
-    r.add_argument(
-        "--steps",
-        type=_steps,
-        default=None,
-        help="transitions (default: the scene's steps); 'auto': until the state has "
+    _add_run_options(
+        r,
+        "transitions (default: the scene's steps); 'auto': until the state has "
         "settled (every fraction within 1e-6 of the steady state)",
     )
     r.add_argument(
@@ -277,28 +281,13 @@ def _register_run(sub: Any) -> None:
         "and OUT.sigma.csv with the sigma curves), .npz (numpy arrays)",
     )
     r.add_argument("--states", action="store_true", help="also store the full state history")
-    r.add_argument(
-        "--substeps",
-        type=substeps_arg,
-        default=1,
-        help="split each transition into n substeps with d/n, nu/n ('auto': as needed)",
-    )
-    r.add_argument(
-        "--quiet",
-        "-q",
-        action="store_true",
-        help="print nothing but errors (no summary, no progress bar)",
-    )
     _add_measure_options(r)
     add_backend_option(r)
     r.set_defaults(func=_cmd_run)
 
 
 def _register_plot(sub: Any) -> None:
-    """``markovmix plot``: the paper's figures of a run.
-
-    Declarative: one ``add_argument`` per option of the command, in the order of its help.
-    """
+    """``markovmix plot``: the paper's figures of a run."""
     scenes = ", ".join(builtin_scenes())
     pl = sub.add_parser(
         "plot",
@@ -310,11 +299,9 @@ def _register_plot(sub: Any) -> None:
         f"SCENE is a JSON file or a built-in name ({scenes}).",
     )
     pl.add_argument("scene", metavar="SCENE")
-    pl.add_argument(
-        "--steps",
-        type=_steps,
-        default=None,
-        help="transitions (default: the scene's steps); the last one is drawn as the "
+    _add_run_options(
+        pl,
+        "transitions (default: the scene's steps); the last one is drawn as the "
         "asymptote, so give enough for the run to settle",
     )
     pl.add_argument(
@@ -339,20 +326,8 @@ def _register_plot(sub: Any) -> None:
         "--format", choices=("png", "svg", "pdf"), default="png", help="file format (default: png)"
     )
     pl.add_argument(
-        "--substeps",
-        type=substeps_arg,
-        default=1,
-        help="split each transition into n substeps with d/n, nu/n ('auto': as needed)",
-    )
-    pl.add_argument(
-        "--quiet",
-        "-q",
-        action="store_true",
-        help="print nothing but errors (no summary, no progress bar)",
-    )
-    pl.add_argument(
         "--times",
-        type=_times,
+        type=times_arg,
         default=None,
         metavar="T1,T2,...",
         help="also draw depth.<fmt>: the content of each component against depth "
@@ -484,22 +459,8 @@ def _report(args: argparse.Namespace, result: Result, q: Quality, written: list[
     return 0
 
 
-def _cmd_plot(args: argparse.Namespace) -> int:
-    """Every check (the output directory, the figure sizes) comes before the run and the run
-    before any write, which keeps them in one function.
-    """
-    from pathlib import Path
-
-    from markovmix.plot.run import (
-        FIGURES,
-        check_plot_size,
-        figures,
-        require_matplotlib,
-        save_figures,
-    )
-
-    require_matplotlib()  # before any work: says how to install it
-    out = Path(args.output_dir)
+def _check_output_dir(out: Path) -> None:
+    """``--output-dir``: a directory or nothing yet (it is created after the run)."""
     try:
         if not stat.S_ISDIR(os.stat(out).st_mode):
             raise MarkovmixError(
@@ -512,20 +473,43 @@ def _cmd_plot(args: argparse.Namespace) -> int:
             f"--output-dir {shorten(str(out), 200)}: cannot use it "
             f"({getattr(exc, 'strerror', None) or exc})"
         ) from None
+
+
+def _check_plot_times(times: list[float] | None, scene: Scene, steps: int) -> None:
+    """``--times`` of ``plot``: none after the end of the run (each is drawn at the nearest
+    transition)."""
+    if times is None:
+        return
+    dt = scene.transition_duration
+    end = steps * (1.0 if dt is None else dt)
+    late = [t for t in times if round(t / (1.0 if dt is None else dt)) > steps]
+    if late:
+        unit = "transitions" if dt is None else scene.time_unit
+        raise MarkovmixError(
+            f"--times: {late[0]:g} is after the end of the run ({end:g} "
+            f"{unit}); give times up to {end:g} or more --steps"
+        )
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    """Every check (the output directory, the times, the figure sizes) comes before the run
+    and the run before any write."""
+    from markovmix.plot.run import (
+        FIGURES,
+        check_plot_size,
+        figures,
+        require_matplotlib,
+        save_figures,
+    )
+
+    require_matplotlib()  # before any work: says how to install it
+    out = Path(args.output_dir)
+    _check_output_dir(out)
     refuse_inputs([out / f"{name}.{args.format}" for name in FIGURES], [args.scene], "--output-dir")
     scene = load_cli_scene(args.scene)
     _check_measure_args(args, scene)
     steps, settled = _resolve_steps(args, scene)
-    if args.times is not None:
-        dt = scene.transition_duration
-        end = steps * (1.0 if dt is None else dt)
-        late = [t for t in args.times if round(t / (1.0 if dt is None else dt)) > steps]
-        if late:
-            unit = "transitions" if dt is None else scene.time_unit
-            raise MarkovmixError(
-                f"--times: {late[0]:g} is after the end of the run ({end:g} "
-                f"{unit}); give times up to {end:g} or more --steps"
-            )
+    _check_plot_times(args.times, scene, steps)
     check_plot_size(steps, scene.n_components, scene.cells)
     check_run(
         steps,

@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from pydantic import ValidationError
 
 from markovmix.arguments import BACKENDS
@@ -57,6 +58,64 @@ def positive_float_arg(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not (x > 0 and x < float("inf")):
         raise argparse.ArgumentTypeError(f"{text} is not a positive finite number")
+    return x
+
+
+def times_arg(text: str) -> list[float]:
+    """``--times T1,T2,...``: times >= 0, comma-separated."""
+    out = []
+    for item in text.split(","):
+        try:
+            t = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {item.strip()!r} is not a number; give times such as 1,2,5"
+            ) from None
+        if not (t >= 0 and t < float("inf")):
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {item.strip()} is not a time >= 0; give times such as 1,2,5"
+            )
+        out.append(t)
+    return out
+
+
+def cells_list_arg(text: str) -> list[int]:
+    """``--levels M1,M2,...``: whole numbers of cells >= 1, comma-separated."""
+    out = []
+    for item in text.split(","):
+        try:
+            m = int(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {item.strip()!r} is not a whole number; give cell counts such as "
+                "7,14,28"
+            ) from None
+        if m < 1:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {m} is not a number of cells >= 1; give cell counts such as 7,14,28"
+            )
+        out.append(m)
+    return out
+
+
+#: The smallest relative tolerance an ODE solver of scipy meets (100 machine epsilons;
+#: below it scipy raises it to this with a warning, so a smaller one would be ignored).
+RTOL_MIN = 100 * float(np.finfo(float).eps)
+
+
+def rtol_arg(text: str) -> float:
+    """``--rtol``: a relative tolerance in [:data:`RTOL_MIN`, 1)."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a number; give a relative tolerance such as 1e-9"
+        ) from None
+    if not RTOL_MIN <= x < 1:
+        raise argparse.ArgumentTypeError(
+            f"{text} is outside [{RTOL_MIN:.2g}, 1): below it the solver cannot meet it, "
+            "above it nothing is resolved; give a relative tolerance such as 1e-9"
+        )
     return x
 
 
