@@ -20,8 +20,8 @@ def design_figure(result: DesignResult, fmt: str = "png", *, curves: int = 3) ->
 
     Needs matplotlib (``pip install "markovmix[plot]"``).
 
-    Two panels drawn top to bottom, each call a line of matplotlib; splitting would only
-    pass the axes around.
+    Long because it is two panels drawn top to bottom, each call a line of matplotlib;
+    splitting would only pass the axes around.
     """
     ok = [i for i, d in enumerate(result.designs) if d["status"] == "ok"]
     timed = any(result.designs[i]["optimum_time"] is not None for i in ok)

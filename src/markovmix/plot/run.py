@@ -410,8 +410,8 @@ def plot_sigma(
     is marked; with weights, the weighted compromise is marked. ``xmax`` as in
     :func:`plot_profiles`.
 
-    One figure drawn top to bottom (curves, optima, thresholds, windows, compromise), each
-    call a line of matplotlib; splitting would only pass the axes around.
+    Long because it is one figure drawn top to bottom (curves, optima, thresholds, windows,
+    compromise), each call a line of matplotlib; splitting would only pass the axes around.
     """
     q = _quality_of(result, quality)
     x, xlabel = _xaxis(result)

@@ -318,8 +318,8 @@ class PhysicalScene(SceneBase):
     def _discretise(self, m: int, dt: float | None) -> tuple[float, int]:
         """(dt, steps) at ``m`` cells; ``dt`` None: the scene's own dt or rule.
 
-        One case per way of giving ``dt`` (auto, explicit, none), each with its own message;
-        kept together so that the rule reads in one place.
+        Long because it has one case per way of giving ``dt`` (auto, explicit, none), each
+        with its own message; kept together so that the rule reads in one place.
         """
         if dt is None and self.dt == "auto":
             safety = 0.9 if self.safety is None else self.safety
