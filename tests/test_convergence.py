@@ -32,7 +32,7 @@ def test_observed_order_is_one(study):
     """The chain is first order in dx at dt ~ dx^2 (upwind segregation flux and upwind
     fill proportions; the O(dt) = O(dx^2) time error is of higher order).
 
-    Measured (python -m markovmix.solvers.convergence, levels 7..224): orders
+    Measured (markovmix converge --levels 7,14,28,56,112,224): orders
     optimum time 1.164, 1.115, 1.050, 1.019; sigma_min 0.630, 0.916, 0.981, 0.996;
     profiles 0.623, 0.766, 0.865, 0.928. The deviation from 1 about halves per level,
     as for an error C1 dx + C2 dx^2, so the test asserts that it shrinks and what it is at

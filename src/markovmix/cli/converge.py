@@ -72,39 +72,6 @@ def register(sub: Any) -> None:
         "duration; 1,2,5,10 min for the paper's experiment)",
     )
     c.add_argument(
-        "--model",
-        choices=("chain", "continuous"),
-        default="chain",
-        help="refine the chain (default) or the continuous-time limit",
-    )
-    c.add_argument(
-        "--integrator",
-        choices=("BDF", "Radau", "LSODA"),
-        default=None,
-        help="the ODE solver of --model continuous (default BDF)",
-    )
-    c.add_argument(
-        "--scheme",
-        choices=("upwind", "muscl"),
-        default="upwind",
-        help="finite-volume scheme of --model continuous: upwind (default, the chain's "
-        "limit) or muscl (second order, so its Richardson reference assumes order 2)",
-    )
-    c.add_argument(
-        "--rtol",
-        type=rtol_arg,
-        default=None,
-        metavar="R",
-        help="relative tolerance of --model continuous (default 1e-9)",
-    )
-    c.add_argument(
-        "--atol",
-        type=positive_float_arg,
-        default=None,
-        metavar="A",
-        help="absolute tolerance of --model continuous (default 1e-11)",
-    )
-    c.add_argument(
         "--coarse",
         type=count_arg("a number of observation layers >= 1"),
         default=None,
@@ -112,8 +79,6 @@ def register(sub: Any) -> None:
         help="observe every level on K equal layers (default: the scene's cells, 7 layers "
         "of 1 cm for the paper's experiment); at most the first level's cells",
     )
-    add_backend_option(c)
-    c.set_defaults(backend=None)  # to tell "not given" from auto, which the ODE cannot use
     c.add_argument(
         "--output",
         type=path_arg,
@@ -122,7 +87,48 @@ def register(sub: Any) -> None:
         help="also write the study: .json (every level, order and error; the keys of "
         "ConvergenceStudy.to_dict) or .md (the tables printed)",
     )
+    _add_model_options(c)
     c.set_defaults(func=cmd_converge)
+
+
+def _add_model_options(c: argparse.ArgumentParser) -> None:
+    """The model refined and how it is solved: the ODE's options and the chain's backend."""
+    g = c.add_argument_group("the model and its solver (docs/continuum.md)")
+    g.add_argument(
+        "--model",
+        choices=("chain", "continuous"),
+        default="chain",
+        help="refine the chain (default) or the continuous-time limit",
+    )
+    g.add_argument(
+        "--integrator",
+        choices=("BDF", "Radau", "LSODA"),
+        default=None,
+        help="the ODE solver of --model continuous (default BDF)",
+    )
+    g.add_argument(
+        "--scheme",
+        choices=("upwind", "muscl"),
+        default="upwind",
+        help="finite-volume scheme of --model continuous: upwind (default, the chain's "
+        "limit) or muscl (second order, so its Richardson reference assumes order 2)",
+    )
+    g.add_argument(
+        "--rtol",
+        type=rtol_arg,
+        default=None,
+        metavar="R",
+        help="relative tolerance of --model continuous (default 1e-9)",
+    )
+    g.add_argument(
+        "--atol",
+        type=positive_float_arg,
+        default=None,
+        metavar="A",
+        help="absolute tolerance of --model continuous (default 1e-11)",
+    )
+    add_backend_option(g)
+    g.set_defaults(backend=None)  # to tell "not given" from auto, which the ODE cannot use
 
 
 def converge_scene(source: str) -> PhysicalScene:

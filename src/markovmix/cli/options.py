@@ -169,7 +169,7 @@ def output_file(
     return check_output_path(path, formats, inputs=inputs, option=option)
 
 
-def add_backend_option(parser: argparse.ArgumentParser) -> None:
+def add_backend_option(parser: argparse._ActionsContainer) -> None:
     """``--backend``, for every command that marches the chain (markovmix.engine.march)."""
     parser.add_argument(
         "--backend",

@@ -73,6 +73,7 @@ class Level:
     integrator: str = ""  # the ODE solver of the continuous model
     nfev: int = 0  # right-hand-side calls (continuous model only)
     scheme: str = "upwind"  # the continuous model's finite-volume scheme
+    backend: str = ""  # the engine's backend that ran a chain level (numpy or numba)
 
 
 #: How far an observed order at the finest levels may be from the order the Richardson
@@ -196,6 +197,7 @@ class ConvergenceStudy(ResultBase):
                     "sigma_min": json_number(lv.sigma_min),
                     "profiles": _json_array(lv.profiles),
                     "seconds": lv.seconds,
+                    "backend": lv.backend or None,
                 }
                 for lv in self.levels
             ],
@@ -225,7 +227,7 @@ class ConvergenceStudy(ResultBase):
         head = f"| m | dt ({u}) | steps |" if chain else "| m | solver | rhs calls |"
         out = [
             f"{head} optimum time ({u}) | sigma_min | "
-            f"err t_opt | err sigma_min | err profiles | run (s) |",
+            f"err t_opt | err sigma_min | err profiles | run (s){', backend' if chain else ''} |",
             "|---|---|---|---|---|---|---|---|---|",
         ]
         for k, lv in enumerate(self.levels):
@@ -235,7 +237,7 @@ class ConvergenceStudy(ResultBase):
                 f"| {lv.cells} | {grid} | {lv.optimum_time:.5f} | "
                 f"{lv.sigma_min:.6f} | {self.errors['optimum_time'][k]:.2e} | "
                 f"{self.errors['sigma_min'][k]:.2e} | {self.errors['profiles'][k]:.2e} | "
-                f"{lv.seconds:.2f} |"
+                f"{lv.seconds:.2f}{f', {lv.backend}' if lv.backend else ''} |"
             )
         out.append(
             f"| Richardson | | | {float(self.richardson['optimum_time']):.5f} | "
@@ -396,6 +398,7 @@ def run_level(
         sigma_min=s_min,
         profiles=prof,
         seconds=seconds,
+        backend=run.backend,
     )
 
 
@@ -556,6 +559,21 @@ def _check_study(
             "scheme (upwind); give model 'continuous' for another scheme"
         )
     scene = paper_experiment(7) if scene is None else scene
+    ms = _check_levels(levels)
+    t = _check_times(scene, ms[0], times, model)
+    coarse = scene.cells if coarse is None else int(coarse)
+    if coarse > ms[0]:
+        raise MarkovmixError(
+            f"coarse is {coarse}, more layers than the {ms[0]} cells of the first level; "
+            f"give at most {ms[0]} layers or a first level of at least {coarse} cells"
+        )
+    if model == "chain" and ms[0] % coarse:  # then every level is one (they double)
+        raise MarkovmixError(_not_a_multiple(ms[0], coarse))
+    return scene, ms, t, coarse
+
+
+def _check_levels(levels: Sequence[int]) -> list[int]:
+    """Whole numbers of cells >= 1, at least three, each twice the previous."""
     try:
         ms = [operator.index(m) for m in levels]
     except TypeError:
@@ -566,8 +584,16 @@ def _check_study(
         raise MarkovmixError(
             f"levels {ms}: give at least three cell counts >= 1, each twice the previous"
         )
+    return ms
+
+
+def _check_times(
+    scene: PhysicalScene, first: int, times: Sequence[float] | None, model: str
+) -> tuple[float, ...]:
+    """The profile times (default :func:`default_times`): numbers > 0, each once, within
+    the scene's duration."""
     if times is None:
-        times = default_times(scene, ms[0], model)
+        times = default_times(scene, first, model)
     try:
         t = np.asarray(times, dtype=float)
     except (TypeError, ValueError):
@@ -583,15 +609,7 @@ def _check_study(
             f"(duration {scene.duration:g} {scene.time_unit}); give times up to "
             f"{scene.duration:g}"
         )
-    coarse = scene.cells if coarse is None else int(coarse)
-    if coarse > ms[0]:
-        raise MarkovmixError(
-            f"coarse is {coarse}, more layers than the {ms[0]} cells of the first level; "
-            f"give at most {ms[0]} layers or a first level of at least {coarse} cells"
-        )
-    if model == "chain" and ms[0] % coarse:  # then every level is one (they double)
-        raise MarkovmixError(_not_a_multiple(ms[0], coarse))
-    return scene, ms, tuple(float(x) for x in t), coarse
+    return tuple(float(x) for x in t)
 
 
 def convergence_study(
