@@ -70,8 +70,8 @@ def per_transition(
 
 def rebalance_pass(S: np.ndarray, repeats: int) -> float:
     """Seconds of one compiled pass that reads every cell, applies a rebalance to it and
-    writes it back (``_compiled._finish``): the memory traffic of a sweep without its
-    arithmetic, to set the sweep's cost against."""
+    writes it back (``markovmix.engine.compiled._finish``): the memory traffic of a sweep
+    without its arithmetic, to set the sweep's cost against."""
     from markovmix.engine import compiled as cm
 
     X = S[0].copy()
@@ -367,7 +367,8 @@ def engine_text(res: dict[str, Any]) -> list[str]:
     L += [
         "",
         "*Rebalance pass*: one compiled pass that reads each cell, applies the "
-        "rebalance and writes it back (`_compiled._finish`): the memory traffic of a sweep "
+        "rebalance and writes it back (`markovmix.engine.compiled._finish`): the memory "
+        "traffic of a sweep "
         "without its arithmetic. Where the numba transition costs many times that pass, "
         "the sweep is bound by its arithmetic (about a dozen short vectorized loops over "
         "each block of cells), not by memory.",

@@ -1,15 +1,19 @@
-"""docs/performance.md and its figures from the numbers of benchmarks/run.py.
+"""docs/performance.md, its figures and the README's speed figures from the numbers of
+benchmarks/run.py.
 
 Every figure in the text is computed here from the measurements in ``res`` (the
 structure run.py saves to benchmarks/results.json), so re-running the benchmark
-re-derives the conclusions: ``python benchmarks/report.py`` re-writes the report from
-an existing benchmarks/results.json without measuring again.
+re-derives the conclusions: ``python benchmarks/report.py`` re-writes the report and the
+README's block between ``<!-- speed -->`` and ``<!-- /speed -->`` from an existing
+benchmarks/results.json without measuring again (tests/test_docs.py checks that the
+README's block is what this module writes from the committed results).
 """
 
 from __future__ import annotations
 
 import json
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -164,7 +168,9 @@ def figures(res: dict[str, Any], figdir: Path) -> list[str]:
 # -- text ------------------------------------------------------------------------------------
 
 
-def write_report(res: dict[str, Any], doc: Path, figdir: Path) -> None:
+def write_report(res: dict[str, Any], doc: Path, figdir: Path, readme: Path | None = None) -> None:
+    """docs/performance.md (``doc``) and its figures, and with ``readme`` the README's
+    block of speed figures."""
     made = figures(res, figdir)
     res = dict(res, figures=made)
     L: list[str] = []
@@ -181,11 +187,10 @@ def write_report(res: dict[str, Any], doc: Path, figdir: Path) -> None:
             f"- the {name} section: measured by `{v['command'].strip()}` (started "
             f"{v['started']}"
             + (f", load {v['load_start']:.2f})" if v.get("load_start") is not None else ")")
+            + f" on {_machine(v.get('machine', mach))}"
             for name, v in sorted(res.get("parts", {}).items())
         ],
-        f"- machine: {mach['cpu']}, {mach['cores']} cores; {mach['platform']}",
-        f"- Python {mach['python']}, numpy {mach['numpy']}, scipy {mach['scipy']}, "
-        f"numba {mach['numba']}, FiPy {mach['fipy']}",
+        f"- this command ran on {_machine(mach)}",
         f"- load average (1 min) at start {res['load_start'][0]:.2f}, at end "
         f"{res['load_end'][0]:.2f}; the machine was shared with other work, so each "
         "group of measurements lists its own load. Times are medians of repeated runs "
@@ -197,6 +202,8 @@ def write_report(res: dict[str, Any], doc: Path, figdir: Path) -> None:
         L += summary_text(res)
     if "precision" in res:
         L += precision_text(res, made)
+    if "engine" in res and "api" in res:
+        L += api_text(res)
     if "engine" in res:
         from engine_bench import engine_text
 
@@ -208,6 +215,134 @@ def write_report(res: dict[str, Any], doc: Path, figdir: Path) -> None:
             ]
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text("\n".join(L) + "\n")
+    if readme is not None and "engine" in res and "api" in res:
+        write_readme_block(readme, readme_speed(res))
+
+
+# -- the public paths, and the README's figures -------------------------------------------
+
+README_START = "<!-- speed: written by benchmarks/report.py from benchmarks/results.json -->"
+README_END = "<!-- /speed -->"
+
+
+def _machine(m: dict[str, Any]) -> str:
+    """The machine and the versions a part was measured with, in one line."""
+    return (
+        f"{m['cpu']}, {m['cores']} cores ({m['platform']}); Python {m['python']}, numpy "
+        f"{m['numpy']}, scipy {m['scipy']}, numba {m['numba']}"
+        + (f", FiPy {m['fipy']}" if m.get("fipy") else "")
+    )
+
+
+def _when(res: dict[str, Any], part: str) -> str:
+    """``date, load L``: when the part of ``res`` was measured and the load at its start."""
+    info = res.get("parts", {}).get(part, {})
+    date = info.get("started", res["started"]).split()[0]
+    load = info.get("load_start")
+    return date + ("" if load is None else f", load {load:.2f}")
+
+
+def api_text(res: dict[str, Any]) -> list[str]:
+    """The section of docs/performance.md on what a user calls: ``simulate``,
+    ``simulate_batch`` and the command, against the internal ``march`` on arrays."""
+    E, A = res["engine"], res["api"]
+    p, cli = E["paper"], E["cli"]
+    B, T = A["B"], A["transitions"]
+    rows = [
+        (
+            "`simulate`, numba backend",
+            "the paper's case in-process (300 transitions)",
+            fmt_t(p["numba"]["median"]),
+            "engine",
+        ),
+        ("`simulate`, numpy backend", "the same", fmt_t(p["numpy"]["median"]), "engine"),
+    ]
+    for backend in ("numba", "numpy", "auto"):
+        r = A[backend]
+        label = backend if backend != "auto" else f"auto (ran on {r['ran_on']})"
+        rows.append(
+            (
+                f"`simulate_batch`, {label}",
+                f"{B} paper-size scenes x {T} transitions",
+                f"{fmt_t(r['median'])}: {_rate(r['rate_median'])} scene-transitions/s",
+                "api",
+            )
+        )
+    rows += [
+        (
+            "`march` on the compiled arrays, numba (internal: what `simulate_batch` runs)",
+            f"the same {B} scenes, in the same run",
+            f"{fmt_t(A['march']['median'])}: {_rate(A['march']['rate_median'])} "
+            "scene-transitions/s",
+            "api",
+        ),
+        (
+            "`markovmix run paper-ternary`",
+            f"the whole process, cache warm (median of {cli['auto']['runs']})",
+            f"{cli['auto']['median']:.3f} s",
+            "engine",
+        ),
+    ]
+    facade = A["numba"]["median"] - A["march"]["median"]
+    return [
+        "## What a user calls: `simulate`, `simulate_batch`, the command",
+        "",
+        "The public paths, each measured as a user calls it; `march` on arrays is the internal "
+        "path beneath them, for comparison. The scenes of `simulate_batch` are the paper's "
+        "ternary case with its dispersion drawn in [0.1, 0.25], built before the call "
+        f"(validating {B} of them took {A['build_s']:.2f} s more).",
+        "",
+        "| path | what | median wall time | measured |",
+        "|---|---|---|---|",
+        *[f"| {a} | {w} | {t} | {_when(res, part)} |" for a, w, t, part in rows],
+        "",
+        f"Of the `simulate_batch` time on numba, {fmt_t(max(facade, 0.0))} is not the march "
+        f"(medians of the same run): compiling each of the {B} scenes, checking and stacking "
+        "the batch, and building one result per scene.",
+        "",
+    ]
+
+
+def _count(n: int) -> str:
+    """``10^4`` for a power of ten, else the number."""
+    k = len(str(n)) - 1
+    return f"10^{k}" if n == 10**k and k > 1 else str(n)
+
+
+def _rate(x: float) -> str:
+    """A rate in two digits, ``1.3e6``."""
+    return f"{x:.2g}".replace("e+0", "e").replace("e+", "e")
+
+
+def readme_speed(res: dict[str, Any]) -> str:
+    """The README's bullet of speed figures, each with the path it measured and when."""
+    E, A = res["engine"], res["api"]
+    p, cli = E["paper"], E["cli"]
+    text = (
+        "- **Speed**, measured by `python benchmarks/run.py` on a shared machine "
+        "(docs/performance.md gives every figure with its machine and load, and the raw "
+        "numbers are in `benchmarks/results.json`): the paper's case through `simulate` takes "
+        f"{fmt_t(p['numba']['median'])} in-process on the numba backend "
+        f"({fmt_t(p['numpy']['median'])} on numpy; {_when(res, 'engine')}); "
+        f"{_count(A['B'])} paper-size scenes through `simulate_batch` run at "
+        f"{_rate(A['numba']['rate_median'])} scene-transitions/s on numba, and at "
+        f"{_rate(A['march']['rate_median'])}/s through `march` on their compiled arrays, the "
+        f"internal path beneath it ({_when(res, 'api')}); `markovmix run paper-ternary` takes "
+        f"{cli['auto']['median']:.2f} s as a whole process ({_when(res, 'engine')})."
+    )
+    return textwrap.fill(
+        text, width=95, subsequent_indent="  ", break_on_hyphens=False, break_long_words=False
+    )
+
+
+def write_readme_block(readme: Path, block: str) -> None:
+    """Replace the README's text between :data:`README_START` and :data:`README_END`."""
+    text = readme.read_text(encoding="utf-8")
+    head, sep, rest = text.partition(README_START + "\n")
+    _, sep2, tail = rest.partition(README_END)
+    if not sep or not sep2:
+        raise SystemExit(f"{readme}: no block {README_START} ... {README_END} to write")
+    readme.write_text(head + sep + block + "\n" + sep2 + tail, encoding="utf-8")
 
 
 def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
@@ -401,7 +536,8 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
         L += [
             "",
             f"Many scenes at the paper's resolution: in a batch of {b['B']}, one scene of "
-            f"{b['transitions']} transitions costs {fmt_t(per_scene)} on the numba backend"
+            f"{b['transitions']} transitions costs {fmt_t(per_scene)} on the numba backend "
+            "(`march` on the compiled arrays)"
             + (
                 f", against {fmt_t(ch7[0]['seconds'])} for one m = 7 run of `simulate` on its "
                 "own above"
@@ -464,12 +600,19 @@ def summary_text(res: dict[str, Any]) -> list[str]:
     big = E["per_m"][-1]
     p = E["paper"]
     L += [
-        f"4. **Cost.** On the numba backend the paper's case takes "
+        f"4. **Cost.** Through `simulate` on the numba backend the paper's case takes "
         f"{fmt_t(p['numba']['median'])} in-process (numpy {fmt_t(p['numpy']['median'])}); a "
         f"transition at m = {big['m']:g} costs {big['numba']['per'] / big['copy']:.1f} copies "
         f"of the state (numpy {big['numpy']['per'] / big['copy']:.0f}); "
         f"{E['batch']['B']} paper-size scenes run at {E['batch']['rate']:.3g} "
-        "scene-transitions/s. The engine section below has the goals and the costs against "
+        "scene-transitions/s through `march` on their compiled arrays (the internal path)"
+        + (
+            f" ({_when(res, 'engine')}), and {_rate(res['api']['numba']['rate_median'])}/s "
+            f"through `simulate_batch` ({_when(res, 'api')})"
+            if "api" in res
+            else ""
+        )
+        + ". The engine section below has the goals and the costs against "
         "m, N and the batch size.",
         "",
     ]
@@ -514,5 +657,8 @@ if __name__ == "__main__":
     sys.path.insert(0, str(HERE))  # engine_bench, beside this file
     path = Path(sys.argv[1]) if len(sys.argv) > 1 else HERE / "results.json"
     write_report(
-        json.loads(path.read_text()), ROOT / "docs" / "performance.md", ROOT / "docs" / "figures"
+        json.loads(path.read_text()),
+        ROOT / "docs" / "performance.md",
+        ROOT / "docs" / "figures",
+        ROOT / "README.md",
     )

@@ -29,8 +29,13 @@ extrapolated to dx -> 0 by two Richardson levels (orders 1 and 2).
 
 The engine (benchmarks/engine_bench.py): for each backend, the paper's case in-process, the
 cost of one transition against m (with np.copyto of the state as the unit), against N and
-against the number of scenes in a batch, 10^4 paper-size scenes in one batch, where
-``auto`` switches, the first-call compile time, and ``markovmix run`` as a whole process.
+against the number of scenes in a batch, 10^4 paper-size scenes in one batch (``march`` on
+their compiled arrays, the internal path), where ``auto`` switches, the first-call compile
+time, and ``markovmix run`` as a whole process.
+
+The public path of many scenes (:func:`api_benchmarks`): ``simulate_batch`` on 10^4
+paper-size scenes on each backend, what a user calls for a batch: it compiles each scene,
+checks the batch, marches it and builds one result per scene.
 
 Timings: time.perf_counter, the median (and min) of repeated runs; os.getloadavg() is
 recorded next to each group because the machine may be shared.
@@ -57,7 +62,7 @@ sys.path.insert(0, str(HERE))
 
 from engine_bench import engine_benchmarks  # noqa: E402
 
-from markovmix import compile_scene, simulate  # noqa: E402
+from markovmix import compile_scene, load_scene, simulate, simulate_batch  # noqa: E402
 from markovmix.engine.march import Observe, layer_average, march  # noqa: E402
 from markovmix.measures.observables import sigma_mixture  # noqa: E402
 from markovmix.scene.physical import paper_experiment  # noqa: E402
@@ -69,6 +74,8 @@ T_GRID = np.round(np.arange(0, 101) * 0.1, 12)  # sigma-curve comparison times (
 T_FINE = np.round(np.arange(0, 1001) * 0.01, 12)  # ODE output times
 T_PROFILE = (1.0, 2.0, 5.0)
 LAYERS = 7  # profiles are compared as averages over the seven 1-cm layers
+#: The parts of a run, each measurable alone with ``--only``.
+PARTS = ("engine", "api", "precision")
 
 
 # -- timing -----------------------------------------------------------------------------
@@ -427,6 +434,48 @@ def work_precision(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+# -- the public path of many scenes -----------------------------------------------------------
+
+
+def api_benchmarks(quick: bool, repeats: int) -> dict[str, Any]:
+    """``simulate_batch`` on B paper-size scenes (the paper's ternary case with its
+    dispersion drawn in [0.1, 0.25], 300 transitions each) on each backend: the wall time
+    of the call, scenes built beforehand (their validation is timed apart, ``build_s``);
+    and ``march`` on their compiled arrays (numba), the internal path beneath it."""
+    B, T = (10**3 if quick else 10**4), 300
+    base = load_scene("paper-ternary")
+    rng = np.random.default_rng(1)
+    t0 = time.perf_counter()
+    scenes = [base.replace(dispersion=float(d)) for d in rng.uniform(0.1, 0.25, B)]
+    out: dict[str, Any] = {"B": B, "transitions": T, "build_s": time.perf_counter() - t0}
+    print(f"simulate_batch of {B} paper-size scenes x {T} transitions", flush=True)
+    for backend in ("numba", "numpy", "auto"):
+        tm, results = measure(
+            lambda b=backend: simulate_batch(scenes, steps=T, backend=b),
+            max(3, repeats // 2),
+            keep=True,
+        )
+        out[backend] = tm | {
+            "rate_median": B * T / tm["median"],
+            "rate": B * T / tm["min"],
+            "ran_on": results[0].backend,
+        }
+        print(
+            f"  {backend}: {tm['median']:.3f} s, {out[backend]['rate_median']:.3g} "
+            f"scene-transitions/s (ran on {results[0].backend})",
+            flush=True,
+        )
+    # the internal path beneath it, in the same run: march on the compiled arrays of the
+    # same scenes, so that the two figures compare like with like
+    cs = [compile_scene(sc) for sc in scenes]
+    S, nu = np.stack([c.state for c in cs]), np.stack([c.nu for c in cs])
+    d = np.array([c.d for c in cs])
+    tm = measure(lambda: march(S, nu, d, T, backend="numba"), max(3, repeats // 2))
+    out["march"] = tm | {"rate_median": B * T / tm["median"], "rate": B * T / tm["min"]}
+    print(f"  march on the arrays, numba: {tm['median']:.3f} s", flush=True)
+    return out
+
+
 # -- report ---------------------------------------------------------------------------------
 
 
@@ -437,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fipy-repeats", type=int, default=3)
     ap.add_argument("--sweeps", type=int, default=2, help="FiPy Picard sweeps per time step")
     ap.add_argument("--skip-fipy", action="store_true")
-    ap.add_argument("--only", choices=["engine", "precision"], default=None)
+    ap.add_argument("--only", choices=["engine", "precision", "api"], default=None)
     ap.add_argument(
         "--results",
         type=Path,
@@ -467,19 +516,25 @@ def main(argv: list[str] | None = None) -> int:
     res["parts"] = {}
     if args.results.exists() and args.only:
         old = json.loads(args.results.read_text())
-        res.update({k: old[k] for k in ("engine", "precision") if k in old})
+        res.update({k: old[k] for k in PARTS if k in old})
         res["parts"] = {k: v for k, v in old.get("parts", {}).items() if k in old}
+        for v in res["parts"].values():  # results written before each part kept its machine
+            v.setdefault("machine", old["machine"])
 
-    def part(name: str) -> None:  # what measured each half, for the report's header
+    def part(name: str) -> None:  # what measured each part, and where, for the report
         res["parts"][name] = {
             "command": res["command"],
             "started": time.strftime("%Y-%m-%d %H:%M:%S UTC", time.gmtime()),
             "load_start": os.getloadavg()[0],
+            "machine": res["machine"],
         }
 
     if args.only in (None, "engine"):
         part("engine")
         res["engine"] = engine_benchmarks(args.quick, args.repeats)
+    if args.only in (None, "api"):
+        part("api")
+        res["api"] = api_benchmarks(args.quick, args.repeats)
     if args.only in (None, "precision"):
         part("precision")
         res["precision"] = work_precision(args)
@@ -488,7 +543,9 @@ def main(argv: list[str] | None = None) -> int:
     args.results.write_text(json.dumps(res, indent=1, default=float))
     from report import write_report
 
-    write_report(res, args.doc, args.figures)
+    # the README's speed figures follow the committed results, never a smoke test's
+    committed = args.results.resolve() == (HERE / "results.json").resolve()
+    write_report(res, args.doc, args.figures, ROOT / "README.md" if committed else None)
     print(
         f"wrote {args.results}, {args.doc} and figures in {args.figures} ({res['elapsed_s']:.0f} s)"
     )
