@@ -1,12 +1,12 @@
-"""The README as a new user runs it: every ``markovmix`` command of its shell blocks exits 0
-(in a scratch directory holding the files they name), every line of its Python blocks
-runs, and where a comment states a value (``result.optimum  # {'mixture': 20, ...}``) the
-value is what the line gives."""
+"""The README as a new user runs it after its install (``pip install -e ".[test]"``, which
+brings pandas and xarray): every ``markovmix`` command of its shell blocks exits 0 (in a
+scratch directory holding the files they name), every line of its Python blocks runs as
+written, and where a comment states a value (``result.optimum  # {'mixture': 20, ...}``)
+the value is what the line gives."""
 
 from __future__ import annotations
 
 import ast
-import importlib.util
 import json
 import re
 import shlex
@@ -19,7 +19,6 @@ import markovmix as mm
 from markovmix.cli import main
 
 README = Path(__file__).resolve().parents[1] / "README.md"
-HAS_PANDAS = importlib.util.find_spec("pandas") is not None
 
 
 def _blocks(lang: str) -> list[str]:
@@ -94,8 +93,6 @@ def test_every_readme_python_line_runs_and_gives_its_stated_value(monkeypatch, t
             code = code.strip()
             if not code:
                 continue
-            if not HAS_PANDAS:  # the optional export; the sweep itself still runs
-                code = code.replace(".to_dataframe()", "")
             value = _literal(comment.strip()) if comment.strip()[:1] in "[{(0123456789" else None
             if value is not None and not code.startswith(("import", "from")) and "=" not in code:
                 assert eval(code, namespace) == value, line
