@@ -146,13 +146,12 @@ def test_the_name_check_finds_what_does_not_exist(tmp_path):
 # -- the long-function rule ----------------------------------------------------------------
 
 #: Functions over the limit in the packages other work is rewriting right now (the engine,
-#: the studies, the fitting, and their commands); each is either split or given its
-#: "Long ..." sentence there, and then leaves this list. It may only shrink.
+#: the studies and their command); each is either split or given its "Long ..." sentence
+#: there, and then leaves this list. It may only shrink (a test below says when an entry
+#: is stale).
 LONG_EXCLUDED = {
-    "cli/fit.py": {"register", "cmd_fit"},
     "cli/studies.py": {"_common", "register", "cmd_design"},
     "engine/compiled.py": {"_sweep", "_scene_optima"},
-    "fitting/physical.py": {"summary"},
     "studies/sweep.py": {"_evaluate", "_fast_sweep"},
 }
 
