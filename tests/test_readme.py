@@ -55,6 +55,7 @@ def test_the_readme_names_the_commands_it_shows():
         "validate",
         "schema",
         "steady",
+        "converge",
         "fit",
         "sweep",
         "design",
