@@ -151,7 +151,6 @@ def test_the_name_check_finds_what_does_not_exist(tmp_path):
 #: is stale).
 LONG_EXCLUDED = {
     "cli/studies.py": {"_common", "register", "cmd_design"},
-    "engine/compiled.py": {"_sweep", "_scene_optima"},
     "studies/sweep.py": {"_evaluate", "_fast_sweep"},
 }
 

@@ -259,7 +259,11 @@ def _sweep(
     ``j0 .. j0 + n + 1`` (columns 0 .. n + 1), ``G1`` and ``F`` the stage-1 flux and void at
     interfaces ``j0 .. j0 + n``, ``W`` the displaceable stage-1 content and then the final
     flux ``G``; ``wk[_CARRY]`` is ``G`` at the interface above the block. Totals go into
-    per-column partial sums ``RSc``, so that the loops over cells vectorize."""
+    per-column partial sums ``RSc``, so that the loops over cells vectorize.
+
+    Long by one loop per stage of the transition over each block of cells: each runs over
+    contiguous cells, so it vectorizes, where one fused loop would not.
+    """
     N, m = src.shape
     K = W.shape[1]
     aoff = col * N  # the grid column's offset in the flat (column, component, cell) index
@@ -553,31 +557,11 @@ def _finish(
 # compiles what it needs and nothing else.
 
 
+# fmt: off
+# (the argument lists stay on a few lines: they are the same list, seven times)
 def column_step(
-    marker,
-    X,
-    Z,
-    wk,
-    R,
-    G1,
-    V,
-    F,
-    W,
-    cs,
-    RSc,
-    SQc,
-    nu,
-    d,
-    pending,
-    observe,
-    q,
-    lo,
-    srow,
-    b,
-    col,
-    check,
-    stay_best,
-    fill_best,
+    marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow, b,
+    col, check, stay_best, fill_best,
 ):  # pragma: no cover
     """One column step of grid column ``col`` from ``X[col]`` into ``Z[col]``; the sweep is
     chosen by the dtype of ``marker`` at compile time (:data:`VARIANTS`)."""
@@ -590,243 +574,65 @@ def column_step(
     jit_options={"cache": True, "error_model": "numpy", "_nrt": False},
 )
 def _column_step(
-    marker,
-    X,
-    Z,
-    wk,
-    R,
-    G1,
-    V,
-    F,
-    W,
-    cs,
-    RSc,
-    SQc,
-    nu,
-    d,
-    pending,
-    observe,
-    q,
-    lo,
-    srow,
-    b,
-    col,
-    check,
-    stay_best,
-    fill_best,
+    marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow, b,
+    col, check, stay_best, fill_best,
 ):  # pragma: no cover
+    """The implementation of :func:`column_step` for the marker's dtype.
+
+    Long by its five implementations, each one call of a sweep with the column step's
+    argument list; which one is compiled is decided here, at compile time.
+    """
     kind = marker.dtype
     if kind == types.int8 or kind == types.int16:
         n = 2 if kind == types.int8 else 3
 
         def small_const(
-            marker,
-            X,
-            Z,
-            wk,
-            R,
-            G1,
-            V,
-            F,
-            W,
-            cs,
-            RSc,
-            SQc,
-            nu,
-            d,
-            pending,
-            observe,
-            q,
-            lo,
-            srow,
-            b,
-            col,
-            check,
-            stay_best,
-            fill_best,
+            marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
+            srow, b, col, check, stay_best, fill_best,
         ):
             _sweep_cells(
-                n,
-                X[col],
-                Z[col],
-                wk,
-                R,
-                G1,
-                W,
-                SQc,
-                nu,
-                d,
-                pending,
-                observe,
-                q,
-                lo,
-                srow,
-                b,
-                col,
-                check,
-                stay_best,
-                fill_best,
+                n, X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q, lo, srow, b,
+                col, check, stay_best, fill_best,
             )
 
         return small_const
     if kind == types.int32:
 
         def small(
-            marker,
-            X,
-            Z,
-            wk,
-            R,
-            G1,
-            V,
-            F,
-            W,
-            cs,
-            RSc,
-            SQc,
-            nu,
-            d,
-            pending,
-            observe,
-            q,
-            lo,
-            srow,
-            b,
-            col,
-            check,
-            stay_best,
-            fill_best,
+            marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
+            srow, b, col, check, stay_best, fill_best,
         ):
             _sweep_cells(
-                X.shape[1],
-                X[col],
-                Z[col],
-                wk,
-                R,
-                G1,
-                W,
-                SQc,
-                nu,
-                d,
-                pending,
-                observe,
-                q,
-                lo,
-                srow,
-                b,
-                col,
-                check,
-                stay_best,
-                fill_best,
+                X.shape[1], X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q, lo,
+                srow, b, col, check, stay_best, fill_best,
             )
 
         return small
     if kind == types.int64:
 
         def blocked(
-            marker,
-            X,
-            Z,
-            wk,
-            R,
-            G1,
-            V,
-            F,
-            W,
-            cs,
-            RSc,
-            SQc,
-            nu,
-            d,
-            pending,
-            observe,
-            q,
-            lo,
-            srow,
-            b,
-            col,
-            check,
-            stay_best,
-            fill_best,
+            marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
+            srow, b, col, check, stay_best, fill_best,
         ):
             _sweep(
-                X[col],
-                Z[col],
-                wk,
-                R,
-                G1,
-                V,
-                F,
-                W,
-                cs,
-                RSc,
-                SQc,
-                nu,
-                d,
-                pending,
-                observe,
-                q,
-                lo,
-                srow,
-                b,
-                col,
-                check,
-                stay_best,
-                fill_best,
+                X[col], Z[col], wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q,
+                lo, srow, b, col, check, stay_best, fill_best,
             )
 
         return blocked
 
     def pairwise(
-        marker,
-        X,
-        Z,
-        wk,
-        R,
-        G1,
-        V,
-        F,
-        W,
-        cs,
-        RSc,
-        SQc,
-        nu,
-        d,
-        pending,
-        observe,
-        q,
-        lo,
-        srow,
-        b,
-        col,
-        check,
-        stay_best,
-        fill_best,
+        marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow,
+        b, col, check, stay_best, fill_best,
     ):
-        # the pairwise sweep keeps v and u of the check in W and cs (whole-column arrays)
+        # the pairwise sweep keeps v and u of the check in W and RSc (whole-column arrays)
         _sweep_pairwise(
-            X[col],
-            Z[col],
-            wk,
-            R,
-            G1,
-            W,
-            RSc,
-            SQc,
-            nu,
-            d,
-            pending,
-            observe,
-            q,
-            lo,
-            srow,
-            b,
-            col,
-            check,
-            stay_best,
+            X[col], Z[col], wk, R, G1, W, RSc, SQc, nu, d, pending, observe, q, lo, srow, b,
+            col, check, stay_best,
         )
 
     return pairwise
+# fmt: on
 
 
 #: The column sweeps, by the dtype of their marker (see :func:`column_step`).
@@ -1253,7 +1059,11 @@ MEASURE_CODES = {"sigma": 0, "rsd": 1, "intensity": 2, "lacey": 3}
 def _scene_optima(
     sig, means, b, code, particles, higher_is_better, noise, vals, optimum_out, best_out
 ):  # pragma: no cover
-    """:func:`measure_optima` of scene ``b``, with the work array ``vals`` (N + 1, K)."""
+    """:func:`measure_optima` of scene ``b``, with the work array ``vals`` (N + 1, K).
+
+    Long by the four measures' formulas, written out in the order of operations of
+    :mod:`markovmix.measures.observables` so that the numbers are the same bits.
+    """
     K, N = sig.shape[1], sig.shape[2]
     scaled = particles > 0
     scale = 1.0 - 1.0 / particles if scaled else 1.0
