@@ -15,11 +15,13 @@ from typing import Any, Literal
 import numpy as np
 
 from markovmix.arguments import Backend
+from markovmix.engine.march import Run
 from markovmix.errors import MarkovmixError
-from markovmix.measures.observables import optimum_details
+from markovmix.measures.observables import optimum_details, sigma_mixture
 from markovmix.measures.quality import DEFAULT_TOLERANCE, Quality, quality
 from markovmix.results.base import ResultBase, timed
 from markovmix.results.export import to_dataframe, to_xarray
+from markovmix.scene.compile import Compiled
 
 
 @dataclass(frozen=True, repr=False)
@@ -337,7 +339,10 @@ class Result(ResultBase):
             f"  outflow RSD over transitions {k0 + 1}-{self.steps}: {spread}",
         ]
         if self.peclet is not None:
-            lines.append(f"  axial Peclet number u L / D_ax = {self.peclet:.4g}")
+            lines.append(
+                f"  axial Peclet number of the cell model, w f / (d_h + f (1 - f)/2): "
+                f"{self.peclet:.4g}"
+            )
         return lines
 
     def __repr__(self) -> str:
@@ -352,3 +357,77 @@ class Result(ResultBase):
 
         notes = "".join(f"<br>note: {html.escape(n)}" for n in self.notes)
         return f"<p><b>{html.escape(self._header())}</b>{notes}</p>" + self.measure()._repr_html_()
+
+
+def rule_notes(rules: Any) -> list[str]:
+    """The note of each exchange rule other than the paper's (whose results say nothing new)."""
+    return [
+        f"{r} exchange rule, not the paper's proportional fill (docs/model.md)"
+        for r in sorted(set(rules))
+        if r != "proportional"
+    ]
+
+
+def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
+    """The :class:`Result` of member ``i`` of a march of compiled scenes, ``c`` its scene.
+
+    Long by the fields of a result, each taken from the scene or the run, and the notes.
+    """
+    notes = []
+    # a decimal file such as 0.1 + 0.2 + 0.7 misses 1 by an ulp or two: rescaled, recorded in
+    # Result.cell_sum_deviation, but not worth a note
+    if c.cell_sum_deviation > 8 * np.finfo(float).eps:
+        notes.append(
+            f"initial state normalised: cells summed to 1 within {c.cell_sum_deviation:.3g} "
+            "and were rescaled"
+        )
+    n = run.substeps
+    if n != 1:
+        notes.append(f"{n} substeps per column step with d/{n} and rates/{n}")
+    notes.extend(rule_notes([c.rule]))
+    notes.extend(run.notes)
+    assert run.sigma is not None
+    sig = run.sigma[:, i]
+    m = c.cells
+    grid = c.state.ndim == 3
+    final = run.final[i]
+    states = None if run.states is None else run.states[:, i]
+    if grid:  # the engine's (w, N, m) to the user's (N, m, w)
+        final = final.transpose(1, 2, 0)
+        states = None if states is None else states.transpose(0, 2, 3, 1)
+    flow = c.flow
+    if run.means is not None:
+        means = run.means[:, i]
+    else:  # without flow each component keeps its volume: the initial means are the means
+        means = c.grid_state.sum(axis=(0, 2)) / (m * c.columns)
+    return Result(
+        scene_name=c.name,
+        components=c.names,
+        steps=steps,
+        sigma=sig,
+        sigma_mixture=sigma_mixture(sig),
+        final_state=final,
+        states=states,
+        substeps=n,
+        cell_sum_deviation=c.cell_sum_deviation,
+        transition_duration=c.transition_duration,
+        time_unit=c.time_unit,
+        notes=tuple(notes),
+        backend=run.backend,
+        means=means,
+        depth=None if c.height is None else (np.arange(m) + 0.5) * (c.height / m),
+        length_unit=c.length_unit,
+        columns=c.columns,
+        outflow=None if run.outflow is None else run.outflow[:, i],
+        position=None
+        if c.length is None
+        else (np.arange(c.columns) + 0.5) * (c.length / c.columns),
+        peclet=None if flow is None else _peclet(c.columns, flow.throughput, c.lateral),
+    )
+
+
+def _peclet(w: int, f: float, dh: float) -> float:
+    """The axial Peclet number of the cell model, ``w f / (d_h + f (1 - f) / 2)``: the lateral
+    exchange's dispersion plus the upwind transport's numerical one (docs/continuous.md)."""
+    D = dh + f * (1 - f) / 2
+    return math.inf if D == 0 else w * f / D

@@ -2,17 +2,77 @@
 
 from __future__ import annotations
 
+import csv
+import io
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from markovmix.arguments import check_seed
 from markovmix.engine.kernel import validity_bound
+from markovmix.errors import DataError, MarkovmixError
+from markovmix.io.files import read_regular_file
+from markovmix.scene.grid import FEED_SUM_TOL, Flow
 from markovmix.scene.spec import Scene
+
+#: Largest feed file read.
+MAX_FEED_BYTES = 50_000_000
+
+
+@dataclass(frozen=True)
+class CompiledFlow:
+    """A scene's flow as arrays: the throughput ``f`` and the feed.
+
+    ``feed`` (N,) is the composition; with ``sd`` (N,) each transition's feed fluctuates
+    (:meth:`rows`); ``series`` (K, N) with ``starts`` (K,) is a feed file's composition
+    from transition ``starts[i]`` on.
+    """
+
+    throughput: float
+    feed: np.ndarray | None
+    sd: np.ndarray | None
+    seed: int
+    series: np.ndarray | None = None
+    starts: np.ndarray | None = None
+
+    def rows(self, steps: int) -> np.ndarray:
+        """The feed of every transition, (K, N): row ``k`` is transition ``k + 1``'s; one
+        row where it never changes.
+
+        Fluctuations: for each transition and each component ``a`` with an sd, a draw
+        ``x_a ~ N(feed_a, sd_a^2)`` (independent; seeded by the flow's ``seed``); a draw
+        below 0 is 0; the last component takes the rest, ``1 - sum_a x_a``, and where the
+        draws add up to more than 1 they are scaled to sum to 1 and the last gets 0.
+        """
+        steps = max(int(steps), 1)
+        if self.series is not None:
+            assert self.starts is not None
+            k = np.arange(1, steps + 1)
+            return self.series[np.searchsorted(self.starts, k, side="right") - 1]
+        assert self.feed is not None
+        if self.sd is None or not np.any(self.sd > 0):
+            return self.feed[None].copy()
+        n = self.feed.size
+        rng = check_seed(self.seed)
+        x = np.broadcast_to(self.feed, (steps, n)).copy()
+        noisy = np.flatnonzero(self.sd > 0)
+        x[:, noisy] += self.sd[noisy] * rng.standard_normal((steps, noisy.size))
+        head = np.clip(x[:, :-1], 0.0, None)
+        total = head.sum(axis=1, keepdims=True)
+        over = total[:, 0] > 1.0
+        head[over] /= total[over]
+        out = np.empty((steps, n))
+        out[:, :-1] = head
+        out[:, -1] = np.clip(1.0 - head.sum(axis=1), 0.0, None)
+        return out
 
 
 @dataclass(frozen=True)
 class Compiled:
-    """A scene as arrays. ``state`` is normalised so that every cell sums to 1.
+    """A scene as arrays. ``state`` is normalised so that every cell sums to 1: (N, m) for a
+    chain, (w, N, m) for a grid of ``w`` columns (column 0 at the feed end).
 
     ``cell_sum_deviation`` is the largest ``|sum_a S[a, j] - 1|`` of the scene's
     initial state before normalising (0.0 when it was exact to rounding).
@@ -22,7 +82,7 @@ class Compiled:
     names: tuple[str, ...]
     nu: np.ndarray  # (N, N)
     d: float
-    state: np.ndarray  # (N, m)
+    state: np.ndarray  # (N, m) or (w, N, m)
     steps: int
     bound: float  # validity_bound(nu, d); <= 1 means no run-time check is needed
     cell_sum_deviation: float
@@ -31,16 +91,46 @@ class Compiled:
     height: float | None = None  # bed height, when the scene gives it (physical scenes)
     length_unit: str | None = None
     rule: str = "proportional"  # the exchange rule (markovmix.engine.kernel.RULES)
+    columns: int = 1
+    lateral: float = 0.0  # d_h
+    flow: CompiledFlow | None = None
+    length: float | None = None  # the columns' axial length, when the scene gives it
+
+    @property
+    def grid(self) -> bool:
+        """Whether the scene runs the grid's operators (columns or a flow)."""
+        return self.columns > 1 or self.flow is not None
+
+    @property
+    def cells(self) -> int:
+        """The levels ``m`` of every column."""
+        return int(self.state.shape[-1])
+
+    @property
+    def grid_state(self) -> np.ndarray:
+        """The initial state as (w, N, m), a chain's with one column."""
+        return self.state if self.state.ndim == 3 else self.state[None]
 
 
 def compile_scene(scene: Scene) -> Compiled:
-    """Arrays for ``scene``; the initial state's cells are rescaled to sum to exactly 1."""
+    """Arrays for ``scene``; the initial state's cells are rescaled to sum to exactly 1.
+
+    Raises
+    ------
+    DataError
+        The scene's feed file cannot be read or does not fit the scene.
+    """
     nu = np.array(scene.segregation_rates, dtype=float)
     S = np.array(scene.initial_state, dtype=float)
-    sums = S.sum(axis=0)
+    if S.ndim == 3:  # N x m x w: to the engine's (w, N, m)
+        S = np.ascontiguousarray(S.transpose(2, 0, 1))
+    elif scene.columns > 1:
+        S = np.repeat(S[None], scene.columns, axis=0)
+    sums = S.sum(axis=-2, keepdims=True)
     dev = float(np.max(np.abs(sums - 1.0)))
     if dev > 0:
         S = S / sums
+    has_length = scene.bed_height is not None or scene.length is not None
     return Compiled(
         name=scene.name or "scene",
         names=tuple(scene.component_names),
@@ -53,6 +143,202 @@ def compile_scene(scene: Scene) -> Compiled:
         transition_duration=scene.transition_duration,
         time_unit=scene.time_unit,
         height=scene.bed_height,
-        length_unit=(scene.length_unit or "m") if scene.bed_height is not None else None,
+        length_unit=(scene.length_unit or "m") if has_length else None,
         rule=scene.rule,
+        columns=scene.columns,
+        lateral=float(scene.lateral_dispersion),
+        flow=None if scene.flow is None else compile_flow(scene, scene.flow),
+        length=scene.length,
+    )
+
+
+def compile_flow(scene: Scene, flow: Flow) -> CompiledFlow:
+    """The flow of ``scene`` as arrays (a feed file read and checked here)."""
+    names = scene.component_names
+    if flow.feed_file is not None:
+        starts, series = read_feed_file(flow.feed_file, names, scene.transition_duration)
+        return CompiledFlow(flow.throughput, None, None, flow.seed, series, starts)
+    assert flow.feed is not None
+    feed = np.array([flow.feed.get(n, 0.0) for n in names])
+    feed /= feed.sum()
+    sd = None
+    if flow.feed_sd is not None:
+        sd = np.array([flow.feed_sd.get(n, 0.0) for n in names])
+    return CompiledFlow(flow.throughput, feed, sd, flow.seed)
+
+
+def read_feed_file(
+    path: str, names: tuple[str, ...] | list[str], dt: float | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """A feed file: its first column is ``transition`` (from which transition, 1 for the
+    first, each row's composition is fed) or ``time`` (from which time; transition ``k``
+    takes the row in effect at its start, ``(k - 1) dt``), then one column per component
+    (components not named are not fed). Rows sum to 1.
+
+    Returns
+    -------
+    starts : array (K,) of int, the first transition of each row, increasing, from 1
+    series : array (K, N), the compositions
+
+    Raises
+    ------
+    DataError
+        Unreadable, not such a table, or a row that does not fit.
+    """
+    try:
+        raw = read_regular_file(path, MAX_FEED_BYTES, kind="a feed CSV file", error=DataError)
+    except FileNotFoundError:
+        raise DataError(f"flow.feed_file {path}: no such file") from None
+    text = raw.decode("utf-8-sig", errors="replace")
+    rows = [r for r in csv.reader(io.StringIO(text)) if r and any(x.strip() for x in r)]
+    if len(rows) < 2:
+        raise DataError(f"flow.feed_file {path}: give a header and at least one row")
+    head = [h.strip() for h in rows[0]]
+    key = head[0]
+    if key not in ("transition", "time"):
+        raise DataError(
+            f"flow.feed_file {path}: the first column is {key!r}; name it 'transition' or "
+            "'time', then one column per component"
+        )
+    if key == "time" and dt is None:
+        raise DataError(
+            f"flow.feed_file {path}: times need the scene's transition_duration; give it, or "
+            "a 'transition' column"
+        )
+    comps = head[1:]
+    unknown = [c for c in comps if c not in names]
+    if unknown or len(set(comps)) != len(comps) or not comps:
+        raise DataError(
+            f"flow.feed_file {path}: the columns after {key!r} must be components of the "
+            f"scene, each once; got {comps} (the components are {list(names)})"
+        )
+    starts, series = [], []
+    for i, row in enumerate(rows[1:], start=2):
+        try:
+            vals = [float(x) for x in row]
+        except ValueError:
+            raise DataError(
+                f"flow.feed_file {path}: line {i} holds a value that is not a number"
+            ) from None
+        if len(vals) != len(head) or not all(math.isfinite(x) for x in vals):
+            raise DataError(f"flow.feed_file {path}: line {i} needs {len(head)} finite numbers")
+        when, fr = vals[0], vals[1:]
+        if any(not 0 <= x <= 1 for x in fr) or abs(math.fsum(fr) - 1.0) > FEED_SUM_TOL:
+            raise DataError(
+                f"flow.feed_file {path}: line {i}: the fractions must lie in [0, 1] and sum to 1"
+            )
+        k = int(round(when)) if key == "transition" else int(math.floor(when / dt + 1e-9)) + 1  # type: ignore[operator]
+        if key == "transition" and (k != when or k < 1):
+            raise DataError(f"flow.feed_file {path}: line {i}: give a whole transition >= 1")
+        starts.append(k)
+        row_full = np.zeros(len(names))
+        for c, x in zip(comps, fr):
+            row_full[list(names).index(c)] = x
+        series.append(row_full)
+    st = np.array(starts)
+    if st[0] != 1 or np.any(np.diff(st) <= 0):
+        raise DataError(
+            f"flow.feed_file {path}: the rows must start at transition 1 (time 0) and their "
+            "transitions (times) increase"
+        )
+    return st, np.array(series)
+
+
+@dataclass(frozen=True)
+class CompiledBatch:
+    """Many scenes of one shape as the arrays of one march, validated and compiled together:
+    no per-scene round trip through :func:`compile_scene`.
+
+    Attributes
+    ----------
+    scenes : the scenes, in order (their names, units and flows)
+    state : array (B, N, m) or (B, w, N, m), every cell normalised to 1
+    nu : array (B, N, N); d : array (B,); bound : array (B,), ``validity_bound(nu, d)``
+    deviation : array (B,), each scene's ``cell_sum_deviation``
+    """
+
+    scenes: tuple[Scene, ...]
+    state: np.ndarray
+    nu: np.ndarray
+    d: np.ndarray
+    bound: np.ndarray
+    deviation: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.scenes)
+
+    def member(self, i: int) -> Compiled:
+        """Scene ``i`` as :func:`compile_scene` compiles it, from the batch's arrays."""
+        s = self.scenes[i]
+        has_length = s.bed_height is not None or s.length is not None
+        return Compiled(
+            name=s.name or "scene",
+            names=tuple(s.component_names),
+            nu=self.nu[i],
+            d=float(self.d[i]),
+            state=self.state[i],
+            steps=s.steps,
+            bound=float(self.bound[i]),
+            cell_sum_deviation=float(self.deviation[i]),
+            transition_duration=s.transition_duration,
+            time_unit=s.time_unit,
+            height=s.bed_height,
+            length_unit=(s.length_unit or "m") if has_length else None,
+            rule=s.rule,
+            columns=s.columns,
+            lateral=float(s.lateral_dispersion),
+            flow=None if s.flow is None else compile_flow(s, s.flow),
+            length=s.length,
+        )
+
+
+def compile_batch(scenes: Sequence[Scene]) -> CompiledBatch:
+    """The scenes' arrays, stacked: what :func:`compile_scene` gives each, for the batch at
+    once (one conversion of the nested lists, one vectorized validity bound).
+
+    Raises
+    ------
+    MarkovmixError
+        The scenes are not of one shape (components, cells, columns) and one rule.
+    """
+    scenes = tuple(scenes)
+    shapes = {(s.n_components, s.cells, s.columns) for s in scenes}
+    if len(shapes) != 1:
+        raise MarkovmixError(
+            "a batch needs scenes of one shape (N components, m cells, w columns); "
+            f"got {sorted(shapes)}"
+        )
+    rules = sorted({s.rule for s in scenes})
+    if len(rules) != 1:
+        raise MarkovmixError(
+            f"a batch needs scenes of one rule; got rules {rules}: run each rule as its own batch"
+        )
+    ((n, m, w),) = shapes
+    forms = {len(np.shape(s.initial_state[0][0])) for s in scenes}
+    if len(forms) == 1:
+        S = np.array([s.initial_state for s in scenes], dtype=float)
+    else:  # some scenes give every column, others one for all: one form for the stack
+        S = np.stack(
+            [
+                np.broadcast_to(np.array(s.initial_state, dtype=float).reshape(n, m, -1), (n, m, w))
+                for s in scenes
+            ]
+        )
+    if S.ndim == 4:  # B x N x m x w: to the engine's (B, w, N, m)
+        S = np.ascontiguousarray(S.transpose(0, 3, 1, 2))
+    elif w > 1:
+        S = np.repeat(S[:, None], w, axis=1)
+    sums = S.sum(axis=-2, keepdims=True)
+    dev = np.abs(sums - 1.0).reshape(len(scenes), -1).max(axis=1)
+    if dev.any():
+        S = S / sums
+    nu = np.array([s.segregation_rates for s in scenes], dtype=float)
+    d = np.array([s.dispersion for s in scenes], dtype=float)
+    return CompiledBatch(
+        scenes=scenes,
+        state=S,
+        nu=nu,
+        d=d,
+        bound=np.asarray(validity_bound(nu, d), dtype=float).reshape(-1),
+        deviation=dev,
     )

@@ -46,6 +46,7 @@ from pydantic import (
 
 from markovmix.engine.kernel import validity_bound
 from markovmix.errors import PhysicalSceneError, cap_problems, shorten
+from markovmix.scene.grid import Flow, FlowBase, feed_problems, sd_problems
 from markovmix.scene.spec import (
     CELL_SUM_TOL,
     MAX_STEPS,
@@ -75,6 +76,18 @@ class Layer(BaseModel):
     component: str = Field(min_length=1, description="Name of the component.", examples=["fine"])
     thickness: float = Field(
         gt=0.0, allow_inf_nan=False, description="Layer thickness.", examples=[1.0]
+    )
+
+
+class PhysicalFlow(FlowBase):
+    """The flow of a physical scene's columns: the conveying velocity ``u`` and the feed
+    (``f = u dt / dx`` with ``dx = length / columns``)."""
+
+    velocity: float = Field(
+        ge=0.0,
+        allow_inf_nan=False,
+        description="Conveying velocity u (length/time) along the mixer; f = u dt / dx.",
+        examples=[0.5],
     )
 
 
@@ -114,32 +127,61 @@ class PhysicalScene(SceneBase):
         allow_inf_nan=False,
         description="With dt 'auto': the fraction of dt_max to use (default 0.9).",
     )
-    initial_layers: list[Layer] | None = Field(
+    initial_layers: list[Layer] | list[list[Layer]] | None = Field(
         default=None,
-        description="Initial bed from the top as (component, thickness); thicknesses sum to H.",
+        description="Initial bed from the top as (component, thickness); thicknesses sum to "
+        "H. For a grid, one such list per column (from the feed end) loads the columns "
+        "differently.",
         examples=[[["fine", 1.0], ["middle", 2.0], ["coarse", 4.0]]],
     )
-    initial_state: list[list[float]] | None = Field(
+    initial_state: list[list[float]] | list[list[list[float]]] | None = Field(
         default=None,
         description="Alternative to initial_layers: N x cells volume fractions "
-        "(cells from the top).",
+        "(cells from the top), or N x cells x columns.",
     )
     duration: float = Field(
         gt=0.0, allow_inf_nan=False, description="Horizon (time unit).", examples=[10.0]
     )
     time_unit: str = Field(default="s", min_length=1, max_length=20, examples=["min"])
     length_unit: str = Field(default="m", min_length=1, max_length=20, examples=["cm"])
+    length: float | None = Field(
+        default=None,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="The mixer's axial length L (or a 2D vessel's width), divided into "
+        "columns of width dx = L / columns (docs/continuous.md).",
+        examples=[50.0],
+    )
+    columns: int = Field(default=1, ge=1, le=1_000_000, description="Columns side by side.")
+    axial_dispersion_coefficient: float = Field(
+        default=0.0,
+        ge=0.0,
+        allow_inf_nan=False,
+        description="Axial dispersion coefficient D_ax (length^2/time) between the columns; "
+        "lateral_dispersion d_h = D_ax dt / dx^2.",
+    )
+    flow: PhysicalFlow | None = Field(
+        default=None,
+        description="Conveying velocity and feed: the columns are a continuous mixer.",
+    )
+    numerical_dispersion: Literal["report", "subtract"] = Field(
+        default="report",
+        description="The upwind transport adds the dispersion u dx (1 - f) / 2: 'report' it "
+        "(default), or 'subtract' it from D_ax (refused where D_ax is smaller).",
+    )
 
     @field_validator("initial_layers", mode="before")
     @classmethod
     def _pairs(cls, v: Any) -> Any:
+        def layer(x: Any) -> Any:
+            if isinstance(x, (list, tuple)) and len(x) == 2 and not isinstance(x[0], list):
+                return {"component": x[0], "thickness": x[1]}
+            return x
+
         if isinstance(v, list):
-            return [
-                {"component": x[0], "thickness": x[1]}
-                if isinstance(x, (list, tuple)) and len(x) == 2
-                else x
-                for x in v
-            ]
+            if v and isinstance(v[0], list) and v[0] and isinstance(v[0][0], (list, dict)):
+                return [[layer(x) for x in col] for col in v]  # one list of layers per column
+            return [layer(x) for x in v]
         return v
 
     @field_validator("segregation_velocities")
@@ -154,49 +196,61 @@ class PhysicalScene(SceneBase):
 
     @field_validator("initial_layers")
     @classmethod
-    def _layers(cls, layers: list[Layer] | None, info: ValidationInfo) -> list[Layer] | None:
+    def _layers(cls, layers: Any, info: ValidationInfo) -> Any:
         if layers is None:
             return layers
         problems = []
         comps = info.data.get("components")
-        if comps is not None:
-            names = {c.name for c in comps}
-            for i, layer in enumerate(layers):
-                if layer.component not in names:
-                    problems.append(
-                        f"[{i}].component is {layer.component!r}, not one of the "
-                        f"components {shorten(str([c.name for c in comps]), 300)}"
-                    )
-        height = info.data.get("height")
-        total = math.fsum(layer.thickness for layer in layers)
-        if height is not None and abs(total - height) > HEIGHT_TOL * height:
-            problems.append(
-                f"thicknesses sum to {total!r} but height is {height!r}; make them "
-                "add up to the bed height"
-            )
+        per_column = bool(layers) and isinstance(layers[0], list)
+        columns = layers if per_column else [layers]
+        for k, col in enumerate(columns):
+            at = f"[{k}]" if per_column else ""
+            if not col:
+                problems.append(f"{at} has no layers; give at least one")
+                continue
+            if comps is not None:
+                names = {c.name for c in comps}
+                for i, layer in enumerate(col):
+                    if layer.component not in names:
+                        problems.append(
+                            f"{at}[{i}].component is {layer.component!r}, not one of the "
+                            f"components {shorten(str([c.name for c in comps]), 300)}"
+                        )
+            height = info.data.get("height")
+            total = math.fsum(layer.thickness for layer in col)
+            if height is not None and abs(total - height) > HEIGHT_TOL * height:
+                problems.append(
+                    f"{at} thicknesses sum to {total!r} but height is {height!r}; make them "
+                    "add up to the bed height".lstrip()
+                )
         if problems:
             raise ValueError("; ".join(cap_problems(problems)))
         return layers
 
     @field_validator("initial_state")
     @classmethod
-    def _state(cls, S: list[list[float]] | None, info: ValidationInfo) -> list[list[float]] | None:
+    def _state(cls, S: Any, info: ValidationInfo) -> Any:
         if S is None:
             return S
         comps, m = info.data.get("components"), info.data.get("cells")
         n = len(S) if comps is None else len(comps)
+        grid = bool(S) and bool(S[0]) and isinstance(S[0][0], list)
         if (
             len(S) != n
             or (m is not None and any(len(row) != m for row in S))
             or len({len(row) for row in S}) > 1
+            or (grid and len({len(cell) for row in S for cell in row}) > 1)
         ):
             raise ValueError(
-                f"must be {n} x {m if m is not None else 'cells'} (components x cells)"
+                f"must be {n} x {m if m is not None else 'cells'} (components x cells), or "
+                "components x cells x columns"
             )
         arr = np.array(S, dtype=float)
         if arr.size == 0 or not np.all(np.isfinite(arr)) or arr.min() < 0 or arr.max() > 1:
             raise ValueError("every fraction must be finite and in [0, 1]")
-        bad = np.flatnonzero(np.abs(arr.sum(axis=0) - 1.0) > CELL_SUM_TOL)
+        bad = np.flatnonzero(
+            np.abs(arr.sum(axis=0) - 1.0).reshape(arr.shape[1], -1).max(axis=1) > CELL_SUM_TOL
+        )
         if bad.size:
             raise ValueError(
                 f"cells {(bad[:10] + 1).tolist()} (1 = top) do not sum to 1 within {CELL_SUM_TOL:g}"
@@ -208,6 +262,7 @@ class PhysicalScene(SceneBase):
         problems: list[str] = []
         if (self.initial_layers is None) == (self.initial_state is None):
             problems.append("give exactly one of initial_layers and initial_state")
+        problems += self._grid_problems()
         if self.dt != "auto" and self.safety is not None:
             problems.append("safety is only used with dt 'auto'; remove it or set dt to 'auto'")
         elif self.dt != "auto" and not (math.isfinite(self.dt) and self.dt > 0):
@@ -221,7 +276,76 @@ class PhysicalScene(SceneBase):
             raise ValueError("; ".join(problems))
         return self
 
+    def _grid_problems(self) -> list[str]:
+        """What a grid or a flow needs: a length to divide into columns, a feed that names
+        the components and sums to 1, and a state or layers for every column."""
+        problems = []
+        if (self.columns > 1 or self.flow is not None) and self.length is None:
+            what = "flow" if self.flow is not None else f"columns = {self.columns}"
+            problems.append(
+                f"{what} needs length, the mixer's axial length divided into the columns "
+                "(dx = length / columns); give length"
+            )
+        if self.length is not None and self.columns == 1 and self.flow is None:
+            problems.append("length is only used with columns > 1 or a flow; remove it")
+        if self.axial_dispersion_coefficient > 0 and self.columns == 1:
+            problems.append(
+                "axial_dispersion_coefficient acts between columns; give columns > 1 or remove it"
+            )
+        if self.flow is not None:
+            names = self.component_names
+            if self.flow.feed is not None:
+                problems += feed_problems(self.flow.feed, names)
+            if self.flow.feed_sd is not None:
+                problems += sd_problems(self.flow.feed_sd, names)
+        per = self._per_column()
+        if per is not None and per != self.columns:
+            problems.append(
+                f"the initial state gives {per} columns but columns is {self.columns}; give "
+                f"one for every column or one for all"
+            )
+        if self.numerical_dispersion == "subtract" and self.flow is None:
+            problems.append("numerical_dispersion 'subtract' needs a flow (it is the transport's)")
+        return problems
+
+    def _per_column(self) -> int | None:
+        """How many columns the initial layers or state give one by one (None: all alike)."""
+        if (
+            self.initial_layers is not None
+            and self.initial_layers
+            and isinstance(self.initial_layers[0], list)
+        ):
+            return len(self.initial_layers)
+        S = self.initial_state
+        if S is not None and S and S[0] and isinstance(S[0][0], list):
+            return len(S[0][0])
+        return None
+
     # -- discretisation ----------------------------------------------------
+
+    def dx_axial(self) -> float | None:
+        """The width of a column, ``length / columns`` (None without a length)."""
+        return None if self.length is None else self.length / self.columns
+
+    def grid_rates(self) -> tuple[float, float]:
+        """The grid's rates per unit time: ``(D_ax / dx^2, u / dx)`` with ``dx`` the width of
+        a column (0 where there is no length or no flow)."""
+        dxa = self.dx_axial()
+        if dxa is None:
+            return 0.0, 0.0
+        lateral = self.axial_dispersion_coefficient / dxa / dxa
+        transport = 0.0 if self.flow is None else self.flow.velocity / dxa
+        return float(lateral), float(transport)
+
+    @property
+    def peclet(self) -> float | None:
+        """The axial Peclet number ``u L / D_ax`` (None without flow; inf without axial
+        dispersion)."""
+        if self.flow is None or self.length is None:
+            return None
+        if self.axial_dispersion_coefficient == 0:
+            return math.inf
+        return self.flow.velocity * self.length / self.axial_dispersion_coefficient
 
     def dx(self, cells: int | None = None) -> float:
         """Cell height ``H / m`` at ``m = cells`` (default: the scene's ``cells``).
@@ -284,9 +408,13 @@ class PhysicalScene(SceneBase):
         return nu_rate, d_rate
 
     def _rate_bound(self, m: int) -> float:
+        """The bound per unit time of every operator: the column step's
+        ``validity_bound(V/dx, D/dx^2)``, the lateral exchange's ``2 D_ax / dx_a^2`` and the
+        transport's ``u / dx_a``; ``dt <= 1 / bound`` keeps all three within theirs."""
         nu_rate, d_rate = self.rates(m)
+        lateral, transport = self.grid_rates()
         with np.errstate(over="ignore"):
-            b = float(validity_bound(nu_rate, d_rate))
+            b = max(float(validity_bound(nu_rate, d_rate)), 2 * lateral, transport)
         if not math.isfinite(b):
             raise PhysicalSceneError(
                 f"segregation_velocities and dispersion_coefficient at {m} cells give a total "
@@ -372,6 +500,18 @@ class PhysicalScene(SceneBase):
                 f"segregation_velocities[{a}][{b}]: nu = V dt/dx underflows to 0 at dt = {dt!r} "
                 f"and {m} cells; give a larger velocity or dt, or 0 for no segregation"
             )
+        lateral, transport = self.grid_rates()
+        if 2 * lateral * dt > 1.0 or transport * dt > 1.0:
+            which = (
+                f"the lateral exchange 2 d_h = {2 * lateral * dt:.4g} > 1 (from "
+                "axial_dispersion_coefficient)"
+                if 2 * lateral * dt > 1.0
+                else f"the transport f = u dt/dx = {transport * dt:.4g} > 1 (from flow.velocity)"
+            )
+            raise PhysicalSceneError(
+                f"dt = {dt!r} gives {which}; use dt <= {self.dt_max(m):.6g} (keeps every "
+                "operator within its bound) or dt 'auto'"
+            )
         nu_max = float(nu.max())
         if d > 0.5 or nu_max > 1.0:
             a, b = (int(i) for i in np.unravel_index(np.argmax(nu), nu.shape))
@@ -389,7 +529,7 @@ class PhysicalScene(SceneBase):
 
     def profile(self, cells: int | None = None) -> np.ndarray:
         """Initial state ``(N, m)`` at ``m = cells``: cell averages of the initial
-        piecewise-constant profile.
+        piecewise-constant profile; ``(N, m, w)`` where the columns are loaded one by one.
 
         With layers, cell ``j`` covers depths ``[j dx, (j+1) dx]`` from the top and
         ``S[a, j]`` is the fraction of that interval covered by layers of ``a``. An
@@ -397,15 +537,28 @@ class PhysicalScene(SceneBase):
         same way (exactly the given state at ``m = cells``).
         """
         m = self.cells if cells is None else _check_cells(cells)
-        n = self.n_components
-        names = self.component_names
+        if self._per_column() is None:
+            return self._column_profile(self.initial_layers, self.initial_state, m)
         if self.initial_layers is not None:
-            tops = np.concatenate([[0.0], np.cumsum([x.thickness for x in self.initial_layers])])
-            tops *= self.height / tops[-1]  # exact height despite rounding of the sum
-            index_of = {name: a for a, name in enumerate(names)}
-            owner = [index_of[x.component] for x in self.initial_layers]
+            cols = [self._column_profile(layers, None, m) for layers in self.initial_layers]
         else:
             arr = np.array(self.initial_state, dtype=float)
+            cols = [
+                self._column_profile(None, arr[:, :, k].tolist(), m) for k in range(arr.shape[2])
+            ]
+        return np.stack(cols, axis=-1)
+
+    def _column_profile(self, layers: Any, state: Any, m: int) -> np.ndarray:
+        """One column's profile (N, m): from its layers, or from its state on ``cells``."""
+        n = self.n_components
+        names = self.component_names
+        if layers is not None:
+            tops = np.concatenate([[0.0], np.cumsum([x.thickness for x in layers])])
+            tops *= self.height / tops[-1]  # exact height despite rounding of the sum
+            index_of = {name: a for a, name in enumerate(names)}
+            owner = [index_of[x.component] for x in layers]
+        else:
+            arr = np.array(state, dtype=float)
             arr /= arr.sum(axis=0)
             if m == self.cells:
                 return arr
@@ -443,6 +596,7 @@ class PhysicalScene(SceneBase):
         nu_rate, d_rate = self.rates(m)
         nu = nu_rate * dt_
         d = min(0.5, d_rate * dt_)
+        grid = self._grid_fields(dt_)
         desc = (
             f"{self.name or 'physical scene'} at {m} cells: H = {self.height:g} "
             f"{self.length_unit}, dx = {self.dx(m):g} {self.length_unit}, "
@@ -465,7 +619,34 @@ class PhysicalScene(SceneBase):
             bed_height=self.height,
             length_unit=self.length_unit,
             rule=self.rule,
+            **grid,
         )
+
+    def _grid_fields(self, dt: float) -> dict[str, Any]:
+        """The chain scene's grid and flow at transition duration ``dt``:
+        ``lateral_dispersion = D_ax dt / dx^2`` (less the transport's numerical dispersion
+        ``f (1 - f) / 2`` with ``numerical_dispersion="subtract"``) and
+        ``throughput = u dt / dx``, ``dx = length / columns``."""
+        if self.columns == 1 and self.flow is None:
+            return {}
+        lateral, transport = self.grid_rates()
+        dh = min(0.5, lateral * dt)
+        out: dict[str, Any] = {"columns": self.columns, "length": self.length}
+        if self.flow is not None:
+            f = min(1.0, transport * dt)
+            if self.numerical_dispersion == "subtract":
+                dh -= f * (1 - f) / 2
+                if dh < 0:
+                    raise PhysicalSceneError(
+                        f"numerical_dispersion 'subtract': the transport's numerical "
+                        f"dispersion f (1 - f) / 2 = {f * (1 - f) / 2:.4g} exceeds d_h = "
+                        f"D_ax dt / dx^2 = {dh + f * (1 - f) / 2:.4g}, so it cannot be "
+                        "subtracted; use more columns, a larger D_ax, or 'report'"
+                    )
+            flow = self.flow.model_dump(exclude={"velocity"}, exclude_none=True)
+            out["flow"] = Flow.model_validate({**flow, "throughput": f})
+        out["lateral_dispersion"] = dh
+        return out
 
     def to_json(self, indent: int | None = 2) -> str:
         """The scene as JSON (unset optional fields omitted); loads back to an equal scene."""

@@ -10,19 +10,22 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
+    Discriminator,
     Field,
+    Tag,
     ValidationInfo,
     field_validator,
     model_validator,
 )
 
 from markovmix.errors import Problems, cap_problems
+from markovmix.scene.grid import MAX_LATERAL, Flow, feed_problems, lateral_problem, sd_problems
 
 if TYPE_CHECKING:  # typing.Self is Python 3.11+
     from typing_extensions import Self
@@ -117,6 +120,32 @@ class Component(BaseModel):
                 "unprintable character; use a plain name such as 'fine'"
             )
         return v
+
+
+def _state_kind(v: Any) -> str:
+    """Which form an initial state takes: N x m ("levels") or N x m x w ("grid")."""
+    try:
+        return "grid" if isinstance(v[0][0], (list, tuple)) else "levels"
+    except (TypeError, IndexError, KeyError):
+        return "levels"
+
+
+#: An initial state: N rows (components) of m cells from the top, every column alike, or
+#: N x m x w: the levels of every column, column 1 at the feed end.
+InitialState = Annotated[
+    Annotated[list[list[float]], Tag("levels")] | Annotated[list[list[list[float]]], Tag("grid")],
+    Discriminator(_state_kind),
+]
+
+
+def _columns_of(v: list[Any]) -> list[list[list[float]]]:
+    """The columns of a state in either form, each N x m (one column for N x m)."""
+    if _state_kind(v) == "levels":
+        return [v]
+    w = len(v[0][0])
+    return [
+        [[cell[k] if k < len(cell) else math.nan for cell in row] for row in v] for k in range(w)
+    ]
 
 
 #: Largest transition duration whose times stay finite up to :data:`MAX_STEPS` transitions.
@@ -215,9 +244,9 @@ class Scene(SceneBase):
         description="Probability d of a symmetric transition to each neighbouring cell.",
         examples=[0.2],
     )
-    initial_state: list[list[float]] = Field(
-        min_length=1,
-        description="N rows (components) by m columns (cells from the top); "
+    initial_state: InitialState = Field(
+        description="N rows (components) by m cells from the top, the same in every column; "
+        "or N x m x w for a grid of w columns (column 1 at the feed end); "
         f"each cell sums to 1 within {CELL_SUM_TOL:g}.",
     )
     steps: int = Field(ge=0, le=MAX_STEPS, description="Default number of transitions.")
@@ -242,6 +271,30 @@ class Scene(SceneBase):
         examples=["cm"],
         description="Unit of bed_height (default with a bed height: m).",
     )
+    columns: int = Field(
+        default=1,
+        ge=1,
+        le=1_000_000,
+        description="Columns side by side, each a chain of the scene's cells (1: the chain; "
+        "docs/continuous.md).",
+    )
+    length: float | None = Field(
+        default=None,
+        gt=0.0,
+        allow_inf_nan=False,
+        description="Axial length of the columns together (optional; a physical scene sets "
+        "it): results then carry the position of each column's centre.",
+    )
+    lateral_dispersion: float = Field(
+        default=0.0,
+        description="The fraction d_h of every cell exchanged with each horizontal neighbour "
+        f"per transition (0 <= d_h <= {MAX_LATERAL:g}).",
+        json_schema_extra={"minimum": 0.0, "maximum": MAX_LATERAL},
+    )
+    flow: Flow | None = Field(
+        default=None,
+        description="Feed and discharge: the columns are a continuous mixer (docs/continuous.md).",
+    )
     # -- field checks; each reports at its own location so that all problems
     #    of a file are reported at once -----------------------------------
 
@@ -264,52 +317,100 @@ class Scene(SceneBase):
             raise ValueError("; ".join(problems))
         return v
 
+    @field_validator("lateral_dispersion")
+    @classmethod
+    def _lateral(cls, v: float) -> float:
+        problem = lateral_problem(v)
+        if problem:
+            raise ValueError(problem)
+        return v
+
     @field_validator("initial_state")
     @classmethod
-    def _state(cls, v: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+    def _state(cls, v: list[Any], info: ValidationInfo) -> list[Any]:
+        """The shape (N rows; every row as long; every cell, in the grid form, as many
+        columns) and the values (fractions in [0, 1], every cell summing to 1).
+
+        Long by one problem message per way a state can be wrong, each with its place.
+        """
         problems = []
         comps = info.data.get("components")
+        if not v:
+            raise ValueError("is empty; give one row per component")
         if comps is not None and len(v) != len(comps):
             problems.append(
                 f"has {len(v)} rows but there are {len(comps)} components; "
                 "give one row per component"
             )
+        grid = _state_kind(v) == "grid"
         m = len(v[0])
         if m == 0:
             raise ValueError("rows are empty; give at least one cell")
+        w = len(v[0][0]) if grid else 1
+        if grid and w == 0:
+            raise ValueError("[0][0] has no columns; give a fraction per column of each cell")
         for a, row in enumerate(v):
             if len(row) != m:
                 problems.append(
                     f"row {a} has {len(row)} cells but row 0 has {m}; rows must be equally long"
                 )
+            elif grid:
+                for j, cell in enumerate(row):
+                    if len(cell) != w:
+                        problems.append(
+                            f"[{a}][{j}] has {len(cell)} columns but [0][0] has {w}; every "
+                            "cell of the grid form gives one fraction per column"
+                        )
         if problems:
             raise ValueError("; ".join(cap_problems(problems)))
         found = Problems()
-        for a, row in enumerate(v):
-            for j, x in enumerate(row):
-                if not math.isfinite(x):
-                    found.add(f"[{a}][{j}] is {x!r}; give a finite fraction in [0, 1]")
-                elif x < 0 or x > 1 + CELL_SUM_TOL:  # 1 + 5e-10 is a full cell, normalised
-                    found.add(f"[{a}][{j}] is {x!r}; a volume fraction lies in [0, 1]")
+        where = (lambda a, j, k: f"[{a}][{j}][{k}]") if grid else (lambda a, j, k: f"[{a}][{j}]")
+        for k, col in enumerate(_columns_of(v)):
+            for a, row in enumerate(col):
+                for j, x in enumerate(row):
+                    if not math.isfinite(x):
+                        found.add(f"{where(a, j, k)} is {x!r}; give a finite fraction in [0, 1]")
+                    elif x < 0 or x > 1 + CELL_SUM_TOL:  # 1 + 5e-10 is a full cell
+                        found.add(f"{where(a, j, k)} is {x!r}; a volume fraction lies in [0, 1]")
         if not found:
-            for j in range(m):
-                s = math.fsum(row[j] for row in v)
-                if abs(s - 1.0) > CELL_SUM_TOL:
-                    found.add(
-                        f"cell {j + 1} (column [{j}]) sums to {s!r}; the fractions of each "
-                        f"cell must sum to 1 within {CELL_SUM_TOL:g}"
-                    )
+            for k, col in enumerate(_columns_of(v)):
+                for j in range(m):
+                    s = math.fsum(row[j] for row in col)
+                    if abs(s - 1.0) > CELL_SUM_TOL:
+                        place = f"cell {j + 1} (column [{j}])"
+                        if grid:
+                            place = f"cell {j + 1} of column {k + 1} ([{j}][{k}])"
+                        found.add(
+                            f"{place} sums to {s!r}; the fractions of each "
+                            f"cell must sum to 1 within {CELL_SUM_TOL:g}"
+                        )
         if found:
             raise ValueError("; ".join(found.capped()))
         return v
 
     @model_validator(mode="after")
     def _geometry(self) -> Scene:
-        if self.bed_height is None and self.length_unit is not None:
+        if self.bed_height is None and self.length is None and self.length_unit is not None:
             raise ValueError(
-                "length_unit is only used with bed_height; give the bed height "
+                "length_unit is only used with bed_height or length; give the bed height "
                 "or remove length_unit"
             )
+        problems = []
+        given = len(_columns_of(self.initial_state))
+        if _state_kind(self.initial_state) == "grid" and given != self.columns:
+            problems.append(
+                f"initial_state gives {given} columns per cell but "
+                f"columns is {self.columns}; give N x m (every column alike) or "
+                f"N x m x {self.columns}"
+            )
+        if self.flow is not None:
+            names = self.component_names
+            if self.flow.feed is not None:
+                problems += feed_problems(self.flow.feed, names)
+            if self.flow.feed_sd is not None:
+                problems += sd_problems(self.flow.feed_sd, names)
+        if problems:
+            raise ValueError("; ".join(problems))
         return self
 
     # -- conveniences ------------------------------------------------------

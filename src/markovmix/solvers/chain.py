@@ -7,69 +7,53 @@ specs once and hand the arrays to the engine (:func:`markovmix.engine.march.marc
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from typing import Literal
 
 import numpy as np
 
 from markovmix.arguments import Backend
-from markovmix.engine.march import SETTLE_TOL, Observe, Run, march, resolve_substeps, settle
+from markovmix.engine.march import SETTLE_TOL, Grid, Observe, march, resolve_substeps, settle
 from markovmix.errors import MarkovmixError
 from markovmix.io.limits import check_run
-from markovmix.measures.observables import sigma_mixture
-from markovmix.results.chain import Result
-from markovmix.scene.compile import Compiled, compile_scene
+from markovmix.results.batch import BatchResult
+from markovmix.results.chain import Result, result_of, rule_notes  # noqa: F401 - studies use it
+from markovmix.scene.compile import Compiled, compile_batch, compile_scene
 from markovmix.scene.loaders import SceneLike, as_scene, as_scenes
 
 Substeps = int | Literal["auto"]
 
 
-def rule_notes(rules: Iterable[str]) -> list[str]:
-    """The note of each exchange rule other than the paper's (whose results say nothing new)."""
-    return [
-        f"{r} exchange rule, not the paper's proportional fill (docs/model.md)"
-        for r in sorted(set(rules))
-        if r != "proportional"
-    ]
+def grid_of(cs: Sequence[Compiled], steps: int) -> Grid | None:
+    """The :class:`~markovmix.engine.march.Grid` of compiled scenes of one shape (None for
+    closed chains): their lateral dispersions, and with flow their throughputs and the feed
+    of every transition.
 
-
-def _result(c: Compiled, steps: int, run: Run, i: int) -> Result:
-    notes = []
-    # a decimal file such as 0.1 + 0.2 + 0.7 misses 1 by an ulp or two: rescaled, recorded in
-    # Result.cell_sum_deviation, but not worth a note
-    if c.cell_sum_deviation > 8 * np.finfo(float).eps:
-        notes.append(
-            f"initial state normalised: cells summed to 1 within {c.cell_sum_deviation:.3g} "
-            "and were rescaled"
+    Raises
+    ------
+    MarkovmixError
+        Some scenes of the batch have a flow and others not.
+    """
+    if not any(c.grid for c in cs):
+        return None
+    flows = [c.flow for c in cs]
+    lateral = np.array([c.lateral for c in cs])
+    if all(f is None for f in flows):
+        return Grid(lateral)
+    if any(f is None for f in flows):
+        raise MarkovmixError(
+            "a batch needs scenes that all have a flow or none; run them as two batches"
         )
-    n = run.substeps
-    if n != 1:
-        notes.append(f"{n} substeps per transition with d/{n} and rates/{n}")
-    notes.extend(rule_notes([c.rule]))
-    notes.extend(run.notes)
-    assert run.sigma is not None
-    sig = run.sigma[:, i]
-    return Result(
-        scene_name=c.name,
-        components=c.names,
-        steps=steps,
-        sigma=sig,
-        sigma_mixture=sigma_mixture(sig),
-        final_state=run.final[i],
-        states=None if run.states is None else run.states[:, i],
-        substeps=n,
-        cell_sum_deviation=c.cell_sum_deviation,
-        transition_duration=c.transition_duration,
-        time_unit=c.time_unit,
-        notes=tuple(notes),
-        backend=run.backend,
-        # the chain keeps each component's volume, so the initial means are the means
-        means=c.state.sum(axis=1) / c.state.shape[1],
-        depth=None
-        if c.height is None
-        else (np.arange(c.state.shape[-1]) + 0.5) * (c.height / c.state.shape[-1]),
-        length_unit=c.length_unit,
+    rows = [f.rows(steps) for f in flows if f is not None]
+    K = max(r.shape[0] for r in rows)
+    feed = np.stack(
+        [
+            r if r.shape[0] == K else np.concatenate([r, np.repeat(r[-1:], K - r.shape[0], axis=0)])
+            for r in rows
+        ]
     )
+    f = np.array([fl.throughput for fl in flows if fl is not None])
+    return Grid(lateral, f, feed)
 
 
 def settling_steps(
@@ -153,8 +137,13 @@ def simulate(
         steps, ok, note = settling_steps(scene, substeps=substeps, backend=backend)
         settled = (ok, note)
     k = c.steps if steps is None else _check_steps(steps)
+    n_comp, m = c.state.shape[-2:]
     check_run(
-        k, *c.state.shape, store_states=store_states, transition_duration=c.transition_duration
+        k,
+        n_comp,
+        m * c.columns,
+        store_states=store_states,
+        transition_duration=c.transition_duration,
     )
     n = resolve_substeps(c.bound, substeps)
     run = march(
@@ -162,15 +151,16 @@ def simulate(
         c.nu[None],
         np.array([c.d]),
         k,
+        grid=grid_of([c], k),
         substeps=n,
-        observe=Observe(states="all" if store_states else None),
+        observe=Observe(states="all" if store_states else None, outflow=c.flow is not None),
         check=c.bound / n > 1.0,
         progress=progress,
         names=c.names,
         backend=backend,
         rule=c.rule,
     )
-    result = _result(c, k, run, 0)
+    result = result_of(c, k, run, 0)
     return result if settled is None else result.with_settling(*settled)
 
 
@@ -182,50 +172,54 @@ def simulate_batch(
     substeps: Substeps = 1,
     progress: Callable[[int], None] | None = None,
     backend: Backend = "auto",
-) -> list[Result]:
-    """Advance many scenes of one shape (same N and m) together.
+) -> BatchResult:
+    """Advance many scenes of one shape (same N, m and columns) together.
 
     Equal, scene by scene, to :func:`simulate` on each; ``steps`` defaults to
     the largest of the scenes' horizons and is shared by all. One substep count
-    serves the whole batch (``"auto"``: enough for the hardest scene).
+    serves the whole batch (``"auto"``: enough for the hardest scene). The scenes are
+    compiled as one batch (:func:`~markovmix.scene.compile.compile_batch`) and the
+    result keeps the batch's arrays; ``result[i]`` makes member ``i``'s
+    :class:`~markovmix.results.chain.Result` when it is asked for
+    (:class:`~markovmix.results.batch.BatchResult`).
     """
     if not scenes:
         raise MarkovmixError("simulate_batch got no scenes; give at least one")
-    cs = [compile_scene(s) for s in as_scenes(scenes)]
-    shapes = {c.state.shape for c in cs}
-    if len(shapes) != 1:
-        raise MarkovmixError(
-            "a batch needs scenes of one shape (N components, m cells); "
-            f"got shapes {sorted(shapes)}"
-        )
-    rules = sorted({c.rule for c in cs})
-    if len(rules) != 1:
-        raise MarkovmixError(
-            f"a batch needs scenes of one rule; got rules {rules}: run each rule as its own batch"
-        )
-    k = max(c.steps for c in cs) if steps is None else _check_steps(steps)
+    batch = compile_batch(as_scenes(scenes))
+    k = max(s.steps for s in batch.scenes) if steps is None else _check_steps(steps)
+    B, n_comp, m = batch.state.shape[0], batch.state.shape[-2], batch.state.shape[-1]
+    first = batch.scenes[0]
     check_run(
         k,
-        *cs[0].state.shape,
-        batch=len(cs),
+        n_comp,
+        m * first.columns,
+        batch=B,
         store_states=store_states,
-        transition_duration=max(c.transition_duration or 0.0 for c in cs) or None,
+        transition_duration=max(s.transition_duration or 0.0 for s in batch.scenes) or None,
     )
-    n = resolve_substeps(max(c.bound for c in cs), substeps)
+    n = resolve_substeps(float(batch.bound.max()), substeps)
+    grid = (
+        grid_of([batch.member(i) for i in range(B)], k)
+        if first.columns > 1 or any(s.flow is not None for s in batch.scenes)
+        else None
+    )
+    names = {tuple(s.component_names) for s in batch.scenes}
     run = march(
-        np.stack([c.state for c in cs]),
-        np.stack([c.nu for c in cs]),
-        np.array([c.d for c in cs]),
+        batch.state,
+        batch.nu,
+        batch.d,
         k,
+        grid=grid,
         substeps=n,
-        observe=Observe(states="all" if store_states else None),
+        observe=Observe(states="all" if store_states else None, outflow=first.flow is not None),
+        check=batch.bound / n > 1.0,
         progress=progress,
         # a validity error names the component where every scene calls it the same
-        names=cs[0].names if len({c.names for c in cs}) == 1 else None,
+        names=next(iter(names)) if len(names) == 1 else None,
         backend=backend,
-        rule=rules[0],
+        rule=first.rule,
     )
-    return [_result(c, k, run, i) for i, c in enumerate(cs)]
+    return BatchResult(batch=batch, steps=k, run=run)
 
 
 def _check_steps(steps: int) -> int:
