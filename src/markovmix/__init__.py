@@ -74,7 +74,11 @@ from markovmix.scene.compile import Compiled, compile_scene
 from markovmix.scene.loaders import load_physical, load_scene
 from markovmix.scene.physical import Layer, PhysicalScene, paper_experiment
 from markovmix.scene.spec import Component, Scene
+from markovmix.results.batch import BatchResult
+from markovmix.scene.grid import Flow
+from markovmix.scene.physical import PhysicalFlow
 from markovmix.solvers.chain import simulate, simulate_batch
+from markovmix.solvers.rtd import ResidenceTime, rtd
 from markovmix.studies.design import DesignResult, design
 from markovmix.studies.sweep import SweepResult, sweep
 from markovmix.studies.uncertainty import Prediction, predict
@@ -118,7 +122,9 @@ def __dir__() -> list[str]:
 __all__ = [
     # scenes
     "Component",
+    "Flow",
     "Layer",
+    "PhysicalFlow",
     "PhysicalScene",
     "Scene",
     "builtin_scenes",
@@ -126,6 +132,7 @@ __all__ = [
     "load_scene",
     "paper_experiment",
     # running
+    "BatchResult",
     "Compiled",
     "Observe",
     "ProgressBar",
@@ -133,6 +140,8 @@ __all__ = [
     "Run",
     "compile_scene",
     "march",
+    "ResidenceTime",
+    "rtd",
     "simulate",
     "simulate_batch",
     "validity_bound",

@@ -32,11 +32,19 @@ feed's composition over the variance of the outflow's, over a window after the s
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from typing import Any
+
 import numpy as np
 
-from markovmix.arguments import Backend
-from markovmix.engine.march import Grid, Observe, march
+from markovmix.arguments import Backend, check_count
+from markovmix.engine.march import Grid, Observe, march, resolve_substeps
 from markovmix.errors import MarkovmixError
+from markovmix.results.base import ResultBase, json_number
+from markovmix.scene.compile import Compiled, CompiledFlow, compile_scene
+from markovmix.scene.grid import sd_problems
 
 
 def split_components(nu: np.ndarray) -> np.ndarray:
@@ -159,3 +167,248 @@ def measured_vrr(feed: np.ndarray, outflow: np.ndarray, start: int) -> np.ndarra
     vo = o.var(axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(vo > 0, f.var(axis=0) / np.where(vo > 0, vo, 1.0), np.inf)
+
+
+# -- the public entry point ------------------------------------------------------------
+
+
+@dataclass(frozen=True, repr=False)
+class ResidenceTime(ResultBase):
+    """The residence time distribution of each component of a continuous mixer (the shape
+    of every result: :mod:`markovmix.results.base`; module docstring for the equations).
+
+    Attributes
+    ----------
+    E : array (K + 1, N): ``E[r, c]``, the fraction of component ``c``'s pulse discharged
+        ``r`` transitions after it was fed (NaN for a component not in the feed)
+    mean, variance, recovered, vrr_white : per component, in transitions
+    pulse : the transition whose feed was labelled
+    transition_duration, time_unit : a transition's duration, when the scene has one
+    peclet : the axial Peclet number ``u L / D_ax`` of a physical scene
+    vrr_measured : per component, the VRR measured from a run with the fluctuating feed
+        (with ``feed_sd``), over transitions ``vrr_window``
+    """
+
+    kind = "residence time"
+
+    scene_name: str
+    components: tuple[str, ...]
+    E: np.ndarray
+    pulse: int
+    mean: dict[str, float]
+    variance: dict[str, float]
+    recovered: dict[str, float]
+    vrr_white: dict[str, float]
+    transition_duration: float | None = None
+    time_unit: str = "s"
+    peclet: float | None = None
+    vrr_measured: dict[str, float] | None = None
+    vrr_window: tuple[int, int] | None = None
+    backend: str = "numpy"
+    notes: tuple[str, ...] = ()
+    status: str = "ok"
+    message: str = ""
+    states = None  # a residence time keeps no states
+    final_state = None
+
+    @property
+    def time(self) -> np.ndarray | None:
+        """The residence time of each row of :attr:`E`, ``r dt`` (None without a
+        transition duration: rows are transitions)."""
+        if self.transition_duration is None:
+            return None
+        return np.arange(self.E.shape[0]) * self.transition_duration
+
+    def _in_time(self, x: float, power: int = 1) -> float | None:
+        dt = self.transition_duration
+        return None if dt is None else x * dt**power
+
+    def _own_dict(self) -> dict[str, Any]:
+        comps: dict[str, Any] = {}
+        for a, n in enumerate(self.components):
+            e = self.E[:, a]
+            entry: dict[str, Any] = {
+                "E": [json_number(x) for x in e],
+                "mean": json_number(self.mean[n]),
+                "variance": json_number(self.variance[n]),
+                "recovered": json_number(self.recovered[n]),
+                "vrr_white": json_number(self.vrr_white[n]),
+            }
+            if self.transition_duration is not None:
+                entry["mean_time"] = json_number(self.mean[n] * self.transition_duration)
+                entry["variance_time"] = json_number(self.variance[n] * self.transition_duration**2)
+            if self.vrr_measured is not None:
+                entry["vrr_measured"] = json_number(self.vrr_measured[n])
+            comps[n] = entry
+        out: dict[str, Any] = {"pulse": self.pulse, "transitions": int(self.E.shape[0] - 1)}
+        if self.transition_duration is not None:
+            out["transition_duration"] = self.transition_duration
+            out["time_unit"] = self.time_unit
+        if self.peclet is not None:
+            out["peclet"] = json_number(self.peclet)
+        if self.vrr_window is not None:
+            out["vrr_window"] = list(self.vrr_window)
+        out["components"] = comps
+        out["backend"] = self.backend
+        return out
+
+    def _header(self) -> str:
+        return (
+            f"scene {self.scene_name}: residence time of a pulse fed in transition "
+            f"{self.pulse}, over {self.E.shape[0] - 1} transitions"
+        )
+
+    def _lines(self) -> list[str]:
+        unit = "transitions" if self.transition_duration is None else self.time_unit
+        lines = []
+        for n in self.components:
+            m = self.mean[n]
+            if not np.isfinite(m):
+                lines.append(f"  {n}: not in the feed of the pulse")
+                continue
+            t = m if self.transition_duration is None else m * self.transition_duration
+            v = self.variance[n]
+            v = v if self.transition_duration is None else v * self.transition_duration**2
+            s = (
+                f"  {n}: mean residence {t:.6g} {unit}, variance {v:.6g} {unit}^2, "
+                f"VRR (white feed noise) {self.vrr_white[n]:.4g}"
+            )
+            if self.vrr_measured is not None:
+                s += f", measured {self.vrr_measured[n]:.4g}"
+            lines.append(s)
+        if self.peclet is not None:
+            lines.append(f"  axial Peclet number u L / D_ax = {self.peclet:.4g}")
+        return lines
+
+
+def rtd(
+    scene: Any,
+    *,
+    steps: int | None = None,
+    pulse: int = 1,
+    feed_sd: Mapping[str, float] | None = None,
+    vrr_steps: int = 10_000,
+    substeps: int | str = 1,
+    backend: Backend = "auto",
+) -> ResidenceTime:
+    """The residence time distribution of every component of a continuous mixer, and its
+    variance reduction ratio (module docstring).
+
+    Parameters
+    ----------
+    scene : a scene with a flow (chain or physical), or what
+        :func:`~markovmix.scene.loaders.as_scene` takes
+    steps : transitions after the pulse to follow it (default: 20 mean residence times of
+        the columns, ``20 w / f``, enough to recover all but ``e^-20`` of a tank's pulse)
+    pulse : the transition whose feed is labelled (1: the first; from the initial state)
+    feed_sd : ``{component: sd}`` fluctuations of the feed (default: the scene's own
+        ``flow.feed_sd``); with them the VRR is also measured from a run of ``vrr_steps``
+        transitions after the start-up (5 mean residence times)
+    substeps, backend : as for :func:`~markovmix.simulate`
+
+    Raises
+    ------
+    MarkovmixError
+        The scene has no flow, or an argument is out of range.
+    """
+    from markovmix.scene.loaders import as_scene
+    from markovmix.scene.physical import PhysicalScene
+
+    peclet = scene.peclet if isinstance(scene, PhysicalScene) else None
+    chain = as_scene(scene)
+    c = compile_scene(chain)
+    if c.flow is None:
+        raise MarkovmixError(
+            f"scene {c.name}: a residence time needs a flow (docs/continuous.md); give the "
+            "scene a flow with its throughput and feed"
+        )
+    f, w = c.flow.throughput, c.columns
+    if f <= 0:
+        raise MarkovmixError("flow.throughput is 0: nothing passes through, so no residence time")
+    pulse = check_count(pulse, "pulse", low=1)
+    tail = math.ceil(20 * w / f) if steps is None else check_count(steps, "steps", low=1)
+    total = pulse - 1 + tail
+    n = resolve_substeps(c.bound, substeps)
+    rows = c.flow.rows(total)
+    E, fed, ran = pulse_response(
+        c.grid_state, c.nu, c.d, c.lateral, f, rows, total, pulse=pulse, substeps=n,
+        backend=backend, rule=c.rule,
+    )  # fmt: skip
+    names = c.names
+    stats = {nm: moments(E[:, a]) if fed[a] > 0 else (math.nan,) * 3 for a, nm in enumerate(names)}
+    recovered = {nm: stats[nm][2] for nm in names}
+    notes: list[str] = [
+        f"{nm} is not in the feed of transition {pulse}: it has no residence time"
+        for a, nm in enumerate(names)
+        if not fed[a] > 0
+    ]
+    low = [nm for nm in names if np.isfinite(recovered[nm]) and recovered[nm] < 1 - 1e-3]
+    status, message = "ok", ""
+    if low:
+        status = "not converged"
+        message = (
+            f"only {min(recovered[nm] for nm in low):.3g} of the pulse left within "
+            f"{tail} transitions ({', '.join(low)}): follow it for more steps"
+        )
+    sd = None if feed_sd is None else dict(feed_sd)
+    flow = c.flow if sd is None else _with_sd(c, sd)
+    measured = window = None
+    if flow.sd is not None and np.any(flow.sd > 0):
+        measured, window = _measured_vrr(c, flow, vrr_steps, n, backend)
+    return ResidenceTime(
+        scene_name=c.name,
+        components=names,
+        E=E,
+        pulse=pulse,
+        mean={nm: stats[nm][0] for nm in names},
+        variance={nm: stats[nm][1] for nm in names},
+        recovered=recovered,
+        vrr_white={
+            nm: vrr_white(E[:, a]) if fed[a] > 0 else math.nan for a, nm in enumerate(names)
+        },
+        transition_duration=c.transition_duration,
+        time_unit=c.time_unit,
+        peclet=peclet,
+        vrr_measured=measured,
+        vrr_window=window,
+        backend=ran,
+        notes=tuple(notes),
+        status=status,
+        message=message,
+    )
+
+
+def _with_sd(c: Compiled, sd: Mapping[str, float]) -> CompiledFlow:
+    """The scene's flow with the feed fluctuations ``sd`` instead of its own."""
+    assert c.flow is not None
+    if c.flow.feed is None:
+        raise MarkovmixError("feed_sd fluctuates a feed composition; this scene's feed is a file")
+    problems = sd_problems(sd, list(c.names), "feed_sd")
+    if problems:
+        raise MarkovmixError("; ".join(problems))
+    arr = np.array([float(sd.get(nm, 0.0)) for nm in c.names])
+    return replace(c.flow, sd=arr)
+
+
+def _measured_vrr(
+    c: Compiled, flow: CompiledFlow, vrr_steps: int, substeps: int, backend: Backend
+) -> tuple[dict[str, float], tuple[int, int]]:
+    """The VRR measured from a run of the scene with the fluctuating ``flow``: the run's
+    transitions after the start-up (five mean residence times ``5 w / f``)."""
+    start = math.ceil(5 * c.columns / flow.throughput)
+    total = start + check_count(vrr_steps, "vrr_steps", low=2)
+    rows = flow.rows(total)
+    run = march(
+        c.grid_state[None],
+        c.nu[None],
+        np.array([c.d]),
+        total,
+        grid=Grid(np.array([c.lateral]), np.array([flow.throughput]), rows[None]),
+        substeps=substeps,
+        observe=Observe(sigma=False, outflow=True),
+        backend=backend,
+        rule=c.rule,
+    )
+    assert run.outflow is not None
+    vrr = measured_vrr(rows, run.outflow[:, 0], start)
+    return {nm: float(vrr[a]) for a, nm in enumerate(c.names)}, (start + 1, total)
