@@ -13,6 +13,7 @@ from collections import Counter
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -62,14 +63,64 @@ def plain_values(data: Any) -> Any:
     return {k: plain(v) for k, v in data.items()}
 
 
+#: The largest dispersion probability: a move to each neighbour with probability ``d``
+#: leaves ``1 - 2 d >= 0`` to stay.
+MAX_DISPERSION = 0.5
+#: The largest segregation rate of a chain scene: a probability per transition.
+MAX_RATE = 1.0
+
+
+# -- the rules, on arrays ---------------------------------------------------------------
+#
+# Each rule of a field is one function of arrays with any batch shape in front, called by
+# the field's validator below (on one scene) and by markovmix.scene.batch.compile_variants
+# (on many variants at once), so that the two can never disagree.
+
+
+def dispersion_ok(d: ArrayLike) -> np.ndarray:
+    """Whether each ``d`` (any shape) is a dispersion probability: finite and
+    ``0 <= d <= MAX_DISPERSION``."""
+    x = np.asarray(d, dtype=float)
+    return np.isfinite(x) & (x >= 0.0) & (x <= MAX_DISPERSION)
+
+
+def segregation_entry_checks(
+    x: ArrayLike, a: ArrayLike, b: ArrayLike, upper: float | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """The two rules of an entry ``x = M[a][b]`` of a segregation matrix (``x``, ``a`` and
+    ``b`` broadcast together; a batch of matrices is ``x`` of shape ``(..., N, N)`` with
+    ``a`` a column and ``b`` a row of indices).
+
+    Returns
+    -------
+    (out_of_range, misplaced) : boolean arrays of the broadcast shape: entries that are
+        not finite, below 0 or above ``upper`` (when given); and entries in range that are
+        non-zero on or below the diagonal (``a >= b``), which means the components are
+        listed in the wrong order.
+    """
+    v = np.asarray(x, dtype=float)
+    out = ~np.isfinite(v) | (v < 0.0)
+    if upper is not None:
+        out |= v > upper
+    misplaced = ~out & (v != 0.0) & (np.asarray(a) >= np.asarray(b))
+    return out, misplaced
+
+
+def segregation_checks(M: ArrayLike, upper: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`segregation_entry_checks` of every entry of square matrices ``M`` (..., N, N)."""
+    v = np.asarray(M, dtype=float)
+    n = v.shape[-1]
+    return segregation_entry_checks(v, np.arange(n)[:, None], np.arange(n)[None, :], upper)
+
+
 def segregation_matrix_problems(
     M: list[list[float]], components: list[Any] | None, what: str, upper: float | None
 ) -> list[str]:
     """Problems of an N x N segregation matrix (rates or velocities), one string each.
 
     Entries must be finite, ``>= 0`` (and ``<= upper`` when given) and zero on and below
-    the diagonal: a non-zero entry ``[a][b]`` with ``a >= b`` means the components are
-    listed in the wrong order.
+    the diagonal (:func:`segregation_entry_checks`): a non-zero entry ``[a][b]`` with
+    ``a >= b`` means the components are listed in the wrong order.
     """
     problems = Problems()  # the first few texts, all counted: a 1000 x 1000 bad matrix
     n = len(M)
@@ -78,13 +129,22 @@ def segregation_matrix_problems(
         problems.add(f"has {n} rows but there are {k} components; the matrix must be {k} x {k}")
     names = [c.name for c in components] if components else None
     allowed = ">= 0" if upper is None else f"in [0, {upper:g}]"
+    square = all(len(row) == n for row in M)
+    # one call on the whole matrix when it is square (the common case), else row by row
+    masks = segregation_checks(M, upper) if square and n else None
     for a, row in enumerate(M):
         if len(row) != n:
             problems.add(f"row {a} has {len(row)} entries; the matrix must be {n} x {n}")
-        for b, x in enumerate(row):
-            if not math.isfinite(x) or x < 0 or (upper is not None and x > upper):
+        out, misplaced = (
+            (masks[0][a], masks[1][a])
+            if masks is not None
+            else segregation_entry_checks(row, a, np.arange(len(row)), upper)
+        )
+        for b in np.flatnonzero(out | misplaced).tolist():
+            x = row[b]
+            if out[b]:
                 problems.add(f"[{a}][{b}] is {x!r}; give a finite {what} {allowed}")
-            elif x != 0 and a >= b:
+            else:
                 who = f" ({names[a]} into {names[b]})" if names and max(a, b) < len(names) else ""
                 problems.add(
                     f"[{a}][{b}]{who} is {x!r} but only entries above the diagonal (a < b) "
@@ -93,6 +153,15 @@ def segregation_matrix_problems(
                     "or set this entry to 0"
                 )
     return problems.capped() if problems else []
+
+
+def dispersion_problem(d: float) -> str:
+    """The message of a dispersion that :func:`dispersion_ok` refuses."""
+    return (
+        f"dispersion is {d!r}; d is the probability of a move to each neighbouring cell: "
+        f"give a finite number with 0 <= d <= {MAX_DISPERSION:g} (in physical units, a "
+        "smaller dt lowers d = D dt/dx^2)"
+    )
 
 
 class Component(BaseModel):
@@ -209,11 +278,10 @@ class Scene(SceneBase):
         examples=[[[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]]],
     )
     dispersion: float = Field(
-        ge=0.0,
-        le=0.5,
-        allow_inf_nan=False,
         description="Probability d of a symmetric transition to each neighbouring cell.",
         examples=[0.2],
+        # the range is checked by dispersion_ok (the one rule for one scene and a batch)
+        json_schema_extra={"minimum": 0.0, "maximum": MAX_DISPERSION},
     )
     initial_state: list[list[float]] = Field(
         min_length=1,
@@ -256,10 +324,19 @@ class Scene(SceneBase):
             )
         return v
 
+    @field_validator("dispersion")
+    @classmethod
+    def _dispersion(cls, v: float) -> float:
+        if not dispersion_ok(v):
+            raise ValueError(dispersion_problem(v))
+        return v
+
     @field_validator("segregation_rates")
     @classmethod
     def _rates(cls, v: list[list[float]], info: ValidationInfo) -> list[list[float]]:
-        problems = segregation_matrix_problems(v, info.data.get("components"), "rate", upper=1.0)
+        problems = segregation_matrix_problems(
+            v, info.data.get("components"), "rate", upper=MAX_RATE
+        )
         if problems:
             raise ValueError("; ".join(problems))
         return v
