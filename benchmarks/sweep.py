@@ -35,7 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
-from markovmix.studies.sweep import DEFAULT_CHUNK, executor_for
+from markovmix.studies.executors import executor_for
+from markovmix.studies.runner import DEFAULT_CHUNK
 
 
 def points(members: int, seed: int) -> dict[str, np.ndarray]:
@@ -47,7 +48,8 @@ def points(members: int, seed: int) -> dict[str, np.ndarray]:
 
 
 def run(members: int, chunk: int, seed: int) -> dict[str, object]:
-    from markovmix.studies.sweep import load_base, sweep_points
+    from markovmix.studies.members import load_base
+    from markovmix.studies.sweep import sweep_points
 
     base = load_base("paper-experiment")
     p = points(members, seed)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import pytest
 from cli_run import run_cli as _cli
 
@@ -42,7 +43,7 @@ def test_a_pairwise_scene_runs_the_pairwise_rule_in_sweeps_designs_and_predictio
     # members built one by one (a field the array path does not take) run it too
     r = mm.sweep(s, vary={"steps": [s.steps]}, backend=backend)
     assert (r.rows[0]["optimum_mixture"], r.rows[0]["min_mixture"]) == (k, float(q.mixture[k]))
-    d = mm.design(s, orders="fine,middle,coarse", backend=backend)
+    d = mm.design(s, orders=[s.component_names], backend=backend)
     assert (d.best["optimum"], d.best["min_mixture"]) == (k, float(q.mixture[k]))
     assert note in d.notes
     p = mm.predict(
@@ -118,13 +119,99 @@ def test_a_component_name_that_would_share_a_column_is_refused(name, columns):
     [
         (None, "vary is None"),
         ("dispersion", "vary is 'dispersion'"),
+        ([("dispersion", [0.1])], r"vary is \[\('dispersion', \[0.1\]\)\]; give \{field: values\}"),
+        ({1: [0.1]}, "vary has the key 1; a field is named by text"),
+        ({"dispersion": "0.1:0.3:3"}, "is the text '0.1:0.3:3'; give the values"),
         ({"dispersion": [True, 0.2]}, "True and False are not values"),
+        ({"dispersion": (True, 0.2)}, "True and False are not values"),
         ({"dispersion": ["a"]}, "non-empty list of finite numbers"),
+        ({"dispersion": []}, "non-empty list of finite numbers"),
+        ({"dispersion": (0.1, float("inf"))}, "a range of finite numbers"),
+        ({}, "vary is empty"),
     ],
 )
 def test_bad_vary_from_python_is_a_clear_error(vary, message):
     with pytest.raises(mm.MarkovmixError, match=message):
         mm.sweep("paper-experiment", vary=vary)
+
+
+def test_vary_takes_lists_tuples_ranges_and_arrays_of_values():
+    # every form of values gives the same table as the list of those values
+    want = mm.sweep("paper-experiment", vary={"steps": [10, 20, 30]}, backend="numpy").rows
+    for given in (
+        (10, 20, 30),
+        range(10, 31, 10),
+        np.array([10, 20, 30]),
+        np.array([10.0, 20, 30]),
+    ):
+        r = mm.sweep("paper-experiment", vary={"steps": given}, backend="numpy")
+        assert r.rows == want, given
+
+
+_D = {"dispersion": [0.1]}
+
+
+@pytest.mark.parametrize(
+    "call, message",
+    [
+        (lambda: mm.sweep("paper-experiment", _D, samples=2, seed=-5), "seed is -5; give a whole"),
+        (
+            lambda: mm.sweep("paper-experiment", _D, samples=2, seed=1.5),
+            "seed is 1.5; give a whole",
+        ),
+        (lambda: mm.sweep("paper-experiment", _D, samples=2.5), "samples is 2.5; give a whole"),
+        (lambda: mm.sweep("paper-experiment", _D, samples=0), "samples is 0; give a whole"),
+        (
+            lambda: mm.sweep("paper-experiment", _D, executor="threads"),
+            "executor is 'threads'; give a concurrent.futures.Executor",
+        ),
+        (lambda: mm.sweep("paper-experiment", _D, chunk=0), "chunk is 0; give a whole number"),
+        (lambda: mm.sweep("paper-experiment", _D, chunk=2.0), "chunk is 2.0; give a whole"),
+        (lambda: mm.sweep("paper-experiment", _D, backend="gpu"), "backend is 'gpu'; use one of"),
+        (lambda: mm.sweep("paper-experiment", _D, progress=3), "progress is 3; give a function"),
+        (lambda: mm.sweep("paper-experiment", _D, substeps=0), "substeps is 0; give a positive"),
+        (lambda: mm.sweep("paper-experiment", _D, measure="mean"), "measure is 'mean'; use one"),
+        (lambda: mm.design("paper-experiment", repeats=2.5), "repeats: 2.5 is not a whole"),
+        (lambda: mm.design("paper-experiment", repeats=0), "repeats: 0 is not a whole"),
+        (lambda: mm.design("paper-experiment", repeats="3"), "repeats: '3' is not a whole"),
+        (lambda: mm.design("paper-experiment", repeats=[]), "repeats is empty"),
+        (
+            lambda: mm.design("paper-experiment", orders="fine,middle,coarse"),
+            "text such as 'a,b;b,a' is for the command line",
+        ),
+        (lambda: mm.design("paper-experiment", orders=["fine"]), "not an order of the components"),
+        (lambda: mm.design("paper-experiment", orders=[]), "orders is empty"),
+        (lambda: mm.design("paper-experiment", orders=3), "orders is 3; give 'all'"),
+        (lambda: mm.design("paper-experiment", executor=1), "executor is 1; give"),
+        (lambda: mm.design("paper-experiment", objective="time", time=True), "needs a time"),
+        (
+            lambda: mm.predict("paper-experiment", ranges={"dispersion": (0.1, 0.2)}, seed=-1),
+            "seed is -1",
+        ),
+        (
+            lambda: mm.predict("paper-experiment", ranges={"dispersion": (0.1, 0.2)}, samples=2.5),
+            "samples is 2.5",
+        ),
+        (
+            lambda: mm.predict("paper-experiment", ranges={"dispersion": 0.1}),
+            r"ranges\['dispersion'\] is 0.1",
+        ),
+        (lambda: mm.predict("paper-experiment", ranges=[("dispersion", 0.1)]), "ranges is"),
+        (lambda: mm.predict("paper-experiment", mean=[0.2], covariance=[[1.0]]), "mean is"),
+        (
+            lambda: mm.predict("paper-experiment", ranges={"dispersion": (0.1, 0.2)}, level=True),
+            "level is True",
+        ),
+        (
+            lambda: mm.predict("paper-experiment", ranges={"dispersion": (0.1, 0.2)}, chunk=-1),
+            "chunk is -1",
+        ),
+    ],
+)
+def test_bad_arguments_from_python_are_clear_errors(call, message):
+    # refused before any member is built, with the argument, the value and what to give
+    with pytest.raises(mm.MarkovmixError, match=message):
+        call()
 
 
 def test_a_seed_without_samples_is_refused():
@@ -138,7 +225,7 @@ def test_a_seed_without_samples_is_refused():
 def test_a_design_search_too_large_is_refused_before_it_runs():
     t0 = time.perf_counter()
     with pytest.raises(mm.MarkovmixError, match="120000000 designs .* more than 10000000"):
-        mm.design("paper-experiment", repeats=1000, vary={"dispersion": "0:0.5:20000"})
+        mm.design("paper-experiment", repeats=1000, vary={"dispersion": np.linspace(0, 0.5, 20000)})
     assert time.perf_counter() - t0 < 30  # refused, not run: a run would take hours
 
 
@@ -150,7 +237,7 @@ def test_a_time_after_the_end_of_every_run_is_refused():
     # where the horizon varies, each design ends on its own: rows say which ran too short
     r = mm.design(
         "paper-experiment",
-        orders="fine,middle,coarse",
+        orders=[["fine", "middle", "coarse"]],
         objective="time",
         time=5.0,
         vary={"steps": [20, 100]},
@@ -202,7 +289,7 @@ def test_designs_with_layers_thinner_than_a_cell_say_so():
 
 
 def test_count_says_one_range_of_counts():
-    from markovmix.studies.sweep import parse_vary
+    from markovmix.cli.parsing import parse_vary
 
     # a range of two different ends needs two values; one value is a range of equal ends
     for text in ("dispersion=0.1:0.3:0", "dispersion=0.1:0.3:1"):
@@ -229,5 +316,5 @@ def test_the_commands_print_the_notes_with_their_summary():
     rc, out, _ = _cli(
         ["design", "paper-experiment", "--orders", "fine,middle,coarse", "--repeats", "2..2"]
     )
-    assert rc == 0 and out.startswith("1 design (0 invalid)")
+    assert rc == 0 and out.startswith("scene paper-experiment: 1 design (0 invalid)")
     assert "  note: with 2 or more repeats the thinnest layer is 0.5 cells thick" in out

@@ -5,6 +5,7 @@ every executor."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import itertools
 import json
@@ -13,14 +14,17 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+import strategies
 from cli_run import run_cli as _cli
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import markovmix as mm
+from markovmix.cli.parsing import parse_vary
+from markovmix.scene.fields import vary_scene
 from markovmix.scene.physical import paper_experiment
 from markovmix.studies.design import MAX_ALL_ORDERS, heuristic_orders, layered_state
-from markovmix.studies.sweep import executor_for, parse_vary, vary_scene
+from markovmix.studies.executors import executor_for
 
 NAMES = ["fine", "middle", "coarse"]
 
@@ -150,8 +154,12 @@ def test_every_member_runs_its_own_steps():
 
 
 def test_samples_are_reproducible_and_inside_the_ranges():
+    # the command line's ranges (START:STOP:COUNT) draw what Python's (lo, hi) draw
     a = mm.sweep(
-        "paper-experiment", vary={"dispersion": "0.1:0.3:2", "steps": "20:40:2"}, samples=12, seed=3
+        "paper-experiment",
+        vary=[parse_vary("dispersion=0.1:0.3:2"), parse_vary("steps=20:40:2")],
+        samples=12,
+        seed=3,
     )
     b = mm.sweep(
         "paper-experiment", vary={"dispersion": (0.1, 0.3), "steps": (20, 40)}, samples=12, seed=3
@@ -198,7 +206,7 @@ def test_to_dataframe_is_the_same_table():
 
 # -- executors: the same table, bit for bit ----------------------------------------------
 
-VARY = {"dispersion": "0.05:0.3:6", "segregation_rates[0][2]": [0.2, 0.295, 0.9]}
+VARY = {"dispersion": np.linspace(0.05, 0.3, 6), "segregation_rates[0][2]": [0.2, 0.295, 0.9]}
 
 
 def _table(**kw):
@@ -222,7 +230,7 @@ def test_results_are_bit_identical_on_every_executor_and_chunking():
     [
         {},
         {"substeps": "auto"},
-        {"substeps": 0},
+        {"substeps": 2},
         {"measure": "rsd", "spec": {"fine": 0.6, "middle": 0.6, "coarse": 0.3}},
         {"measure": "lacey", "particles": 1000.0},
     ],
@@ -232,11 +240,10 @@ def test_members_built_as_arrays_give_the_table_of_members_built_one_by_one(
     monkeypatch, options, backend
 ):
     # dispersion and segregation rates of a chain scene are built as arrays for all
-    # members at once, and the runs are checked by the bounds found then; every member
-    # validated and compiled on its own, and checked by the engine, must give the same
-    # table, invalid members (refused values, runs that leave the validity region) and
-    # their messages included
-    from markovmix.studies import sweep as _sweeps
+    # members at once (compile_variants); every member validated and compiled on its own
+    # must give the same table, invalid members (refused values, runs that leave the
+    # validity region) and their messages included
+    from markovmix.studies import members as _members
 
     options = {**options, "backend": backend}
 
@@ -246,11 +253,33 @@ def test_members_built_as_arrays_give_the_table_of_members_built_one_by_one(
         "segregation_rates[coarse][fine]": [0.0, 0.1],
     }
     fast = mm.sweep("paper-experiment", vary=vary, chunk=7, **options).to_dict()
-    monkeypatch.setattr(_sweeps, "_fast_arrays", lambda base, points: None)
+    monkeypatch.setattr(_members, "batchable", lambda scene, names: False)
     slow = mm.sweep("paper-experiment", vary=vary, chunk=7, **options).to_dict()
     assert json.dumps(fast) == json.dumps(slow)
-    # several kinds of message (substeps 0: every member's row says so, none runs)
-    assert len({row["status"] for row in fast["rows"]}) > 2
+    # several kinds of message: refused dispersions, rates above 1, rates below the
+    # diagonal, runs that leave the validity region
+    assert len({row["status"] for row in fast["rows"]}) > 4
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_designs_built_as_arrays_give_the_designs_built_one_by_one(monkeypatch, backend):
+    # each loading of the bed is compiled once with its varied dispersions
+    # (compile_variants); building every design on its own must give the same result
+    from markovmix.studies import members as _members
+
+    kw = dict(
+        repeats=[1, 2],
+        vary={"dispersion": [0.1, 0.6, 0.3]},
+        objective="spec",
+        spec={"fine": 0.3},
+        backend=backend,
+        chunk=5,
+    )
+    fast = mm.design("paper-experiment", **kw).to_dict()
+    monkeypatch.setattr(_members, "batchable", lambda scene, names: False)
+    slow = mm.design("paper-experiment", **kw).to_dict()
+    assert json.dumps(fast) == json.dumps(slow)
+    assert sum(d["status"] != "ok" for d in fast["designs"]) == 12  # d = 0.6, all refused
 
 
 def test_threaded_and_serial_batches_give_the_same_bits(monkeypatch):
@@ -491,7 +520,7 @@ def test_design_objectives_time_and_spec(backend):
     # needs from numpy: each design must still be what its own run gives
     r = mm.design(
         "paper-experiment",
-        orders="fine,middle,coarse;coarse,middle,fine",
+        orders=[NAMES, NAMES[::-1]],
         repeats=[1, 3],
         objective="time",
         time=2.0,
@@ -512,11 +541,11 @@ def test_design_objectives_time_and_spec(backend):
     with pytest.raises(mm.MarkovmixError, match="needs a time"):
         mm.design("paper-experiment", objective="time")
     with pytest.raises(mm.MarkovmixError, match="not an order of the components"):
-        mm.design("paper-experiment", orders="fine,coarse")
+        mm.design("paper-experiment", orders=[["fine", "coarse"]])
 
 
 def test_design_of_a_physical_scene_keeps_it_physical():
-    r = mm.design(paper_experiment(dt="auto"), orders="fine,middle,coarse", repeats=2)
+    r = mm.design(paper_experiment(dt="auto"), orders=[NAMES], repeats=2)
     assert hasattr(r.best_scene, "height")
     assert [x.component for x in r.best_scene.initial_layers] == NAMES * r.best["repeats"]
     assert math.isclose(sum(x.thickness for x in r.best_scene.initial_layers), 7.0)
@@ -583,7 +612,7 @@ def test_predict_from_ranges_and_from_a_covariance():
 )
 def test_global_optima_is_the_global_optimum_of_optimum_details(curves, hib, plateau):
     from markovmix.measures.observables import optimum_details
-    from markovmix.studies.sweep import global_optima
+    from markovmix.studies.optima import global_optima
 
     c = np.array(curves)
     if plateau:  # ulp-level wiggles on a settled tail must not move the optimum
@@ -612,7 +641,7 @@ def test_compiled_optima_are_the_bits_of_the_numpy_measures(
     pytest.importorskip("numba")
     from markovmix.engine.compiled import MEASURE_CODES, measure_optima
     from markovmix.measures.observables import HIGHER_IS_BETTER, NOISE, optimum_details
-    from markovmix.studies.sweep import _first_best
+    from markovmix.studies.optima import first_best
 
     rng = np.random.default_rng(seed)
     sig = rng.uniform(0, 0.5, (members, k, n)) * 10.0 ** rng.integers(-12, 1, (members, 1, n))
@@ -634,7 +663,7 @@ def test_compiled_optima_are_the_bits_of_the_numpy_measures(
         values = mm.measure_components(measure, sig[b], p[b], particles)
         mixture = mm.measure_mixture(measure, sig[b], p[b], particles)
         curves = np.column_stack([mixture, values]).T  # (n + 1, k)
-        want = _first_best(curves, hib)
+        want = first_best(curves, hib)
         assert g[b].tolist() == want.tolist()
         assert g[b].tolist() == [optimum_details(c, higher_is_better=hib)["global"] for c in curves]
         got = best[b].tolist()
@@ -669,7 +698,8 @@ def test_predict_from_a_fit_uses_its_parameters_and_covariance(tmp_path):
 
 
 def test_a_sweep_leaves_the_garbage_collector_as_it_was():
-    # the sweep pauses the collector while it builds its rows (sweeps._collection_paused)
+    # a sweep of 10^5 members keeps its speed without switching the collector off (it once
+    # did): the collector's state is the caller's
     import gc
 
     was = gc.isenabled()
@@ -774,14 +804,14 @@ def test_vary_help_lists_every_field_that_may_usefully_vary(command):
     import argparse
 
     from markovmix.cli.app import build_parser
-    from markovmix.studies.sweep import _numeric_fields
+    from markovmix.scene.fields import numeric_fields
 
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
     vary = next(a for a in sub.choices[command]._actions if "--vary" in a.option_strings)
     listed = set()
     for base in (mm.load_scene("paper-experiment"), paper_experiment()):
-        for entry in _numeric_fields(base):
+        for entry in numeric_fields(base):
             listed.add(entry.split("[")[0])
     # one entry of initial_state alone breaks its cell's sum of 1: no member could be valid
     assert "initial_state" in listed and "initial_state" not in vary.help
@@ -804,8 +834,149 @@ def test_design_figure_legend_says_what_the_best_design_is_best_at(kw, label):
     matplotlib = pytest.importorskip("matplotlib")
     from markovmix.plot import design_figure
 
-    r = mm.design("paper-experiment", orders="fine,middle,coarse;coarse,middle,fine", **kw)
+    r = mm.design("paper-experiment", orders=[NAMES, NAMES[::-1]], **kw)
     with matplotlib.rc_context({"svg.fonttype": "none"}):  # legend text as text, not paths
         svg = design_figure(r, "svg", curves=1).decode()
     assert f">{label}<" in svg
     assert "best (" not in svg
+
+
+# -- many variants at once: compile_variants against each variant alone ---------------------
+
+_VALUES = st.one_of(
+    st.floats(-0.2, 1.3),  # in range and out of it, on both sides
+    st.sampled_from([0.0, -0.0, 0.5, 0.5000000000000001, 1.0, 1e308, np.nan, np.inf, -np.inf]),
+)
+
+
+def _same_bits(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return a.dtype == b.dtype and a.shape == b.shape and a.tobytes() == b.tobytes()
+    if isinstance(a, float) or isinstance(b, float):
+        return type(a) is type(b) and np.float64(a).tobytes() == np.float64(b).tobytes()
+    return type(a) is type(b) and a == b
+
+
+@settings(max_examples=120, deadline=None)
+@given(
+    scene=strategies.scenes(max_n=4, max_m=6),
+    rule=st.sampled_from(["proportional", "pairwise"]),
+    data=st.data(),
+)
+def test_compile_variants_is_each_variant_validated_and_compiled_alone(scene, rule, data):
+    # the batch must accept exactly the variants the scene's validation accepts, with the
+    # arrays compile_scene makes of each (bit for bit), and refuse the others with the
+    # message that validating that variant alone gives
+    from pydantic import ValidationError
+
+    from markovmix.scene.batch import compile_variants
+    from markovmix.scene.compile import Compiled
+
+    scene = scene.replace(rule=rule)
+    n = scene.n_components
+    entries = [(a, b) for a in range(n) for b in range(n)]  # the diagonal and below too
+    chosen = data.draw(st.lists(st.sampled_from(entries), unique=True, max_size=3))
+    fields = ["dispersion"] if data.draw(st.booleans()) else []
+    fields += [f"segregation_rates[{a}][{b}]" for a, b in chosen]
+    P = data.draw(st.integers(1, 6))
+    values = {f: np.array(data.draw(st.lists(_VALUES, min_size=P, max_size=P))) for f in fields}
+    v = compile_variants(scene, values)
+    assert v.size == (P if fields else 1)
+    for i in range(v.size):
+        point = {f: float(x[i]) for f, x in values.items()}
+        try:
+            alone = mm.compile_scene(vary_scene(scene, point))
+        except ValidationError as exc:
+            assert not v.ok[i] and np.isnan(v.bound[i])
+            assert v.message(i) == mm.format_validation_error(exc)
+            continue
+        assert v.ok[i]
+        got = v.member(i)
+        for f in dataclasses.fields(Compiled):
+            assert _same_bits(getattr(got, f.name), getattr(alone, f.name)), f.name
+        assert _same_bits(float(v.bound[i]), alone.bound)
+    assert set(v.errors) == set(np.flatnonzero(~v.ok).tolist())
+
+
+@pytest.mark.parametrize(
+    "scene, values, message",
+    [
+        (paper_experiment(), {"dispersion": [0.1]}, "takes a chain Scene"),
+        ("paper-experiment", {"steps": [10]}, "varies dispersion and segregation_rates"),
+        (
+            "paper-experiment",
+            {"segregation_rates[0][2]": [0.1], "segregation_rates[fine][coarse]": [0.2]},
+            "given twice",
+        ),
+        (
+            "paper-experiment",
+            {"dispersion": [0.1, 0.2], "segregation_rates[0][2]": [0.1]},
+            "lengths",
+        ),
+        ("paper-experiment", {"dispersion": [True]}, "1-D array of numbers"),
+        ("paper-experiment", {"dispersion": [[0.1]]}, "1-D array of numbers"),
+        ("paper-experiment", {"colour": [0.1]}, "may vary: dispersion"),
+    ],
+)
+def test_compile_variants_refuses_what_it_cannot_take(scene, values, message):
+    from markovmix.scene.batch import compile_variants
+
+    base = mm.load_scene(scene) if isinstance(scene, str) else scene
+    with pytest.raises(mm.MarkovmixError, match=message):
+        compile_variants(base, values)
+
+
+# -- results: the shared shape, and pickling -------------------------------------------------
+
+
+def _three_results():
+    sweep = mm.sweep("paper-experiment", vary={"dispersion": [0.1, 0.7]}, backend="numpy")
+    design = mm.design("paper-experiment", orders=[NAMES, NAMES[::-1]], backend="numpy")
+    prediction = mm.predict(
+        "paper-experiment", ranges={"dispersion": (0.15, 0.25)}, samples=8, backend="numpy"
+    )
+    return sweep, design, prediction
+
+
+def test_study_results_have_the_shape_of_every_result():
+    from markovmix.results.base import ResultBase
+
+    for r, kind in zip(_three_results(), ["sweep", "design", "prediction"]):
+        assert isinstance(r, ResultBase) and r.kind == kind
+        d = r.to_dict()
+        assert list(d)[:5] == ["kind", "scene", "components", "status", "message"]
+        assert (d["kind"], d["scene"], d["components"]) == (kind, "paper-experiment", NAMES)
+        assert (d["status"], d["message"]) == ("ok", "")
+        assert r.summary().startswith("scene paper-experiment: ")
+        assert repr(r).startswith(f"<{type(r).__name__} scene paper-experiment: ")
+        json.dumps(d, allow_nan=False)
+    sweep, design, prediction = _three_results()
+    assert {"columns", "rows", "measure", "backend"} <= set(sweep.to_dict())
+    assert {"designs", "best_scene", "pareto", "objective", "higher_is_better"} <= set(
+        design.to_dict()
+    )
+    assert {"parameters", "samples", "valid", "optimum_time", "minimum", "unit"} <= set(
+        prediction.to_dict()
+    )
+
+
+def test_a_study_where_nothing_runs_says_it_failed():
+    r = mm.sweep("paper-experiment", vary={"dispersion": [0.7, 0.9]})
+    assert r.status == "failed" and "no member ran; the first says:" in r.message
+    assert "status: failed" in r.summary()
+    d = mm.design("paper-experiment", orders=[NAMES], vary={"dispersion": [0.7]})
+    assert d.status == "failed" and d.best_scene is None
+
+
+def test_study_results_pickle_and_keep_what_they_can_do():
+    import pickle
+
+    for r in _three_results():
+        back = pickle.loads(pickle.dumps(r))
+        assert type(back) is type(r) and back.to_dict() == r.to_dict()
+    design = _three_results()[1]
+    back = pickle.loads(pickle.dumps(design))
+    for i in (0, len(design.designs) - 1):  # the scene each design ran, rebuilt
+        assert back.scene_of(i) == design.scene_of(i)
+        q = mm.simulate(back.scene_of(i), backend="numpy").measure()
+        assert q.optimum["mixture"] == design.designs[i]["optimum"]

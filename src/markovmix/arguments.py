@@ -2,13 +2,14 @@
 
 Each check takes what a user passed and returns it in the form the code uses, or raises
 :class:`~markovmix.errors.MarkovmixError` naming the argument, the value and what to give.
-Every entry point that takes a seed, a backend, a progress callback or a count calls
-these, so the same mistake gets the same message everywhere.
+Every entry point that takes a seed, a backend, a progress callback, an executor or a
+count calls these, so the same mistake gets the same message everywhere.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import Executor
 from typing import Any, Literal, get_args
 
 import numpy as np
@@ -78,3 +79,14 @@ def check_count(value: Any, name: str, low: int = 0, high: int | None = None) ->
         within = f">= {low}" if high is None else f"between {low} and {high}"
         raise MarkovmixError(f"{name} is {int(value)}; give a whole number {within}")
     return int(value)
+
+
+def check_executor(executor: Any) -> Executor | None:
+    """``executor``: None (run in this process) or a :class:`concurrent.futures.Executor`
+    (a process pool, or a dask ``Client.get_executor()``)."""
+    if executor is not None and not isinstance(executor, Executor):
+        raise MarkovmixError(
+            f"executor is {_shown(executor)}; give a concurrent.futures.Executor (such as "
+            "ProcessPoolExecutor(2), or a dask client's get_executor()) or None to run here"
+        )
+    return executor

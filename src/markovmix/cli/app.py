@@ -35,6 +35,7 @@ from markovmix.cli.options import (
     scene_label,
     substeps_arg,
 )
+from markovmix.cli.parsing import parse_assignments
 from markovmix.cli.studies import register as register_sweeps
 from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import resolve_substeps
@@ -55,7 +56,6 @@ from markovmix.measures.quality import (
     Quality,
     check_spec,
     check_weights,
-    parse_assignments,
 )
 from markovmix.results.chain import Result
 from markovmix.results.export import (

@@ -19,19 +19,16 @@ from markovmix.cli.options import (
     path_arg,
     substeps_arg,
 )
+from markovmix.cli.parsing import parse_assignments, parse_orders, parse_repeats, parse_vary
 from markovmix.errors import MarkovmixError
 from markovmix.io.atomic import atomic_write_many, same_file
 from markovmix.io.files import builtin_scenes
 from markovmix.io.progress import ProgressBar
 from markovmix.measures.observables import MEASURES
-from markovmix.measures.quality import check_spec, parse_assignments
-from markovmix.studies.sweep import (
-    DEFAULT_CHUNK,
-    Vary,
-    check_fields,
-    executor_for,
-    parse_vary,
-)
+from markovmix.measures.quality import check_spec
+from markovmix.studies.executors import executor_for
+from markovmix.studies.points import Vary, check_fields
+from markovmix.studies.runner import DEFAULT_CHUNK
 
 TABLE_FORMATS = (".csv", ".json")
 FIGURE_FORMATS = (".png", ".svg", ".pdf")
@@ -59,34 +56,6 @@ def _seed(text: str) -> int:
     return n
 
 
-def _repeats(text: str) -> list[int]:
-    """``3`` (1..3), ``1..4`` or ``1,2,4``."""
-    from markovmix.studies.design import MAX_REPEATS
-
-    try:
-        if ".." in text:
-            a, b = (int(x) for x in text.split(".."))
-            ends = [a, b]
-        elif "," in text:
-            ends = [int(x) for x in text.split(",")]
-        else:
-            a, b = 1, int(text)
-            ends = [b]
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not K, A..B or a,b,c (whole numbers); give e.g. 3 for 1, 2, 3"
-        ) from None
-    # bounds before the list is built: 10**18 repeats must be refused, not allocated
-    if not ends or min(ends) < 1 or max(ends) > MAX_REPEATS:
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: repeats must be whole numbers in 1..{MAX_REPEATS}; give e.g. 3 for 1, 2, 3"
-        )
-    ks = ends if "," in text else list(range(a, b + 1))
-    if not ks:
-        raise argparse.ArgumentTypeError(f"{text!r} is an empty range; give A..B with A <= B")
-    return ks
-
-
 def _time(text: str) -> float:
     try:
         x = float(text)
@@ -98,8 +67,8 @@ def _time(text: str) -> float:
 
 
 def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
-    """Declarative: one ``add_argument`` per option that sweep and design share, in the order
-    of their help.
+    """Long but declarative: one ``add_argument`` per option that sweep and design share,
+    in the order of their help.
     """
     p.add_argument("scene", metavar="SCENE")
     p.add_argument(
@@ -179,8 +148,8 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
 def register(sub: Any) -> None:
     """Add ``sweep`` and ``design`` to the subparsers ``sub`` of the markovmix parser.
 
-    Declarative: one ``add_argument`` per option of the two commands, in the order of their
-    help.
+    Long but declarative: one ``add_argument`` per option of the two commands, in the order
+    of their help.
     """
     scenes = ", ".join(builtin_scenes())
     s = sub.add_parser(
@@ -229,6 +198,7 @@ def register(sub: Any) -> None:
     _common(d, vary_required=False)
     d.add_argument(
         "--orders",
+        type=_type(parse_orders),
         default="all",
         metavar="all|heuristic|a,b,c;c,b,a",
         help="layer orders from the top: all (every permutation up to 6 "
@@ -237,7 +207,7 @@ def register(sub: Any) -> None:
     )
     d.add_argument(
         "--repeats",
-        type=_repeats,
+        type=_type(parse_repeats),
         default=[1],
         metavar="K|A..B|a,b",
         help="numbers of repeated layer sets: K means 1..K (default 1)",
@@ -307,7 +277,9 @@ def _bar(total: int, quiet: bool) -> ProgressBar:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Run ``markovmix sweep``; every check happens before any member runs."""
-    from markovmix.studies.sweep import points_for, sweep_points, write_table
+    from markovmix.studies.points import points_for
+    from markovmix.studies.sweep import sweep_points
+    from markovmix.studies.table import write_table
 
     out = (
         output_file(args.output, TABLE_FORMATS, inputs=[args.scene], stem="table")
@@ -382,8 +354,8 @@ def cmd_design(args: argparse.Namespace) -> int:
     """Run ``markovmix design``; every check happens before any design runs, and the outputs
     are written together or not at all.
 
-    Every output path is checked before the first design runs, and all outputs are written
-    together, which keeps the steps in one function.
+    Long because every output path is checked before the first design runs and all
+    outputs are written together, which keeps the steps in one function.
     """
     from pathlib import Path
 
@@ -423,9 +395,9 @@ def cmd_design(args: argparse.Namespace) -> int:
     base = load_cli_scene(args.scene, keep_physical=True)
     _check(args, base)
     vary = list(args.vary)  # as given: a field given twice is refused, not overridden
-    from markovmix.studies.design import _orders
+    from markovmix.studies.design import check_orders
 
-    n_orders = len(_orders(args.orders, base.component_names))
+    n_orders = len(check_orders(args.orders, base.component_names))
     import math
 
     total = n_orders * len(args.repeats) * math.prod(len(v.values) for v in vary)

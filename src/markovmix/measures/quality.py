@@ -48,35 +48,6 @@ def check_measure(name: str) -> str:
     return name
 
 
-def parse_assignments(text: str, option: str) -> dict[str, float]:
-    """``"fine=0.05,middle=0.08"`` -> ``{"fine": 0.05, "middle": 0.08}``.
-
-    Component names have no comma (the scene forbids one) but may hold ``=``: the value is
-    after the last ``=``. Raises :class:`MarkovmixError` naming ``option``, the bad item
-    and the expected form.
-    """
-    out: dict[str, float] = {}
-    for item in text.split(","):
-        name, eq, value = item.strip().rpartition("=")
-        name = name.strip()
-        if not eq or not name:
-            raise MarkovmixError(
-                f"{option} {text!r}: item {item.strip()!r} is not NAME=VALUE; "
-                f"give e.g. {option} fine=0.05,middle=0.08"
-            )
-        try:
-            x = float(value)
-        except ValueError:
-            raise MarkovmixError(
-                f"{option} {text!r}: {value.strip()!r} (for {name}) is not a "
-                f"number; give e.g. {option} {name}=0.05"
-            ) from None
-        if name in out:
-            raise MarkovmixError(f"{option} {text!r}: {name} is given twice; give it once")
-        out[name] = x
-    return out
-
-
 def _check_names(values: Mapping[str, float], components: Sequence[str], option: str) -> None:
     unknown = [n for n in values if n not in components]
     if unknown:

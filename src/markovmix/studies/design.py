@@ -34,34 +34,40 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from pydantic import ValidationError
 
 from markovmix.arguments import Backend
-from markovmix.errors import MarkovmixError
+from markovmix.errors import MarkovmixError, shorten
 from markovmix.measures.observables import HIGHER_IS_BETTER
-from markovmix.measures.quality import check_measure_options, check_spec
+from markovmix.measures.quality import check_spec
+from markovmix.results.base import ResultBase
 from markovmix.scene.compile import compile_scene
-from markovmix.scene.spec import Scene
-from markovmix.studies.sweep import (
-    DEFAULT_CHUNK,
-    MAX_MEMBERS,
+from markovmix.scene.fields import (
     WHOLE_FIELDS,
-    Base,
-    Member,
-    Vary,
-    _as_vary,
-    _is_physical,
-    _whole,
-    check_columns,
-    check_fields,
-    load_base,
-    make_members,
-    points_for,
+    AnyScene,
     resolve_field,
-    run_members,
+    varied,
     vary_scene,
+    whole,
 )
+from markovmix.scene.physical import PhysicalScene
+from markovmix.scene.spec import Scene
+from markovmix.studies.members import PointGroup, build_members, load_base, member_message
+from markovmix.studies.points import MAX_MEMBERS, Vary, check_fields, check_vary, points_for
+from markovmix.studies.runner import DEFAULT_CHUNK, Outcome, run_members
+from markovmix.studies.sweep import check_study_options
+from markovmix.studies.table import check_columns
 
-__all__ = ["DesignResult", "OBJECTIVES", "design", "heuristic_orders", "layered_state"]
+__all__ = [
+    "DesignResult",
+    "DesignScenes",
+    "OBJECTIVES",
+    "check_orders",
+    "check_repeats",
+    "design",
+    "heuristic_orders",
+    "layered_state",
+]
 
 #: Up to this many components every order of the layers is tried.
 MAX_ALL_ORDERS = 6
@@ -126,9 +132,9 @@ def layered_state(
     return S / S.sum(axis=0)
 
 
-def _volumes(base: Base) -> np.ndarray:
+def _volumes(base: AnyScene) -> np.ndarray:
     """Each component's volume: in cells for a chain scene, in length for a physical one."""
-    if _is_physical(base):
+    if isinstance(base, PhysicalScene):
         v = np.zeros(base.n_components)
         if base.initial_layers is not None:
             idx = {n: a for a, n in enumerate(base.component_names)}
@@ -139,7 +145,16 @@ def _volumes(base: Base) -> np.ndarray:
     return np.asarray(base.initial_state, dtype=float).sum(axis=1)
 
 
-def _orders(orders: str | Sequence[Sequence[str]], names: Sequence[str]) -> list[tuple[int, ...]]:
+def check_orders(orders: Any, names: Sequence[str]) -> list[tuple[int, ...]]:
+    """The layer orders to try, as component indices from the top: ``"all"`` (every
+    permutation up to :data:`MAX_ALL_ORDERS` components, :func:`heuristic_orders` beyond),
+    ``"heuristic"``, or a list of orders, each a list of every component name once.
+
+    Raises
+    ------
+    MarkovmixError
+        Other text, an order that is not one of the components, or no order.
+    """
     n = len(names)
     if isinstance(orders, str):
         if orders == "all":
@@ -148,48 +163,66 @@ def _orders(orders: str | Sequence[Sequence[str]], names: Sequence[str]) -> list
             return list(itertools.permutations(range(n)))
         if orders == "heuristic":
             return heuristic_orders(n)
-        orders = [o.split(",") for o in orders.split(";")]
-    out = []
+        raise MarkovmixError(
+            f"orders is {shorten(repr(orders), 60)}; give 'all', 'heuristic' or a list of "
+            f"orders such as [{list(names)}] (text such as 'a,b;b,a' is for the command "
+            "line's --orders)"
+        )
+    if not isinstance(orders, Sequence):
+        raise MarkovmixError(
+            f"orders is {shorten(repr(orders), 60)}; give 'all', 'heuristic' or a list of "
+            f"orders such as [{list(names)}]"
+        )
+    out: list[tuple[int, ...]] = []
     for o in orders:
-        o = [x.strip() for x in o]
-        if sorted(o) != sorted(names):
+        given = [o] if isinstance(o, str) else list(o) if isinstance(o, Sequence) else [o]
+        if not all(isinstance(x, str) for x in given) or sorted(given) != sorted(names):
             raise MarkovmixError(
-                f"orders: {','.join(o)} is not an order of the components; "
-                f"give each of {', '.join(names)} once, e.g. "
-                f"{','.join(names)}"
+                f"orders: {shorten(repr(o), 80)} is not an order of the components; "
+                f"give each of {', '.join(names)} once, e.g. {list(names)}"
             )
-        t = tuple(list(names).index(x) for x in o)
+        t = tuple(list(names).index(x) for x in given)
         if t not in out:
             out.append(t)
     if not out:
         raise MarkovmixError(
-            f"orders is empty; give 'all', 'heuristic' or orders such as {','.join(names)}"
+            f"orders is empty; give 'all', 'heuristic' or orders such as [{list(names)}]"
         )
     return out
 
 
-def _repeats(repeats: int | Sequence[int]) -> list[int]:
-    if isinstance(repeats, bool):  # not a count: rejected below, as a bool in a list is
-        ks: list[int] = [repeats]
-    elif isinstance(repeats, (int, np.integer)):
-        ks = list(range(1, int(repeats) + 1))
-    else:
+def check_repeats(repeats: Any) -> list[int]:
+    """The repeat counts to try: ``K`` (for ``1..K``) or a list of counts, each a whole
+    number in ``1..MAX_REPEATS``; sorted, each once.
+
+    Raises
+    ------
+    MarkovmixError
+        Anything else (a bool, a fraction, an empty list).
+    """
+    ks: list[Any]
+    if isinstance(repeats, (int, np.integer)) and not isinstance(repeats, bool):
+        # K means 1..K; a K out of range is refused below as it is (not built as a list)
+        ks = list(range(1, int(repeats) + 1)) if 1 <= repeats <= MAX_REPEATS else [repeats]
+    elif isinstance(repeats, Sequence) and not isinstance(repeats, str):
         ks = list(repeats)
+    else:  # not a count (True, 2.5, text): refused below, as such an entry of a list is
+        ks = [repeats]
     for k in ks:
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= MAX_REPEATS:
             raise MarkovmixError(
-                f"repeats: {k!r} is not a whole number of layer sets in 1.."
-                f"{MAX_REPEATS}; give e.g. 3 (for 1, 2, 3)"
+                f"repeats: {shorten(repr(k), 60)} is not a whole number of layer sets in "
+                f"1..{MAX_REPEATS}; give e.g. 3 (for 1, 2, 3) or [1, 2, 4]"
             )
     if not ks:
         raise MarkovmixError("repeats is empty; give e.g. 3 (for 1, 2, 3)")
-    return sorted(set(int(k) for k in ks))
+    return sorted({int(k) for k in ks})
 
 
-def _loaded(base: Base, order: Sequence[int], k: int, volumes: np.ndarray) -> Base:
+def _loaded(base: AnyScene, order: Sequence[int], k: int, volumes: np.ndarray) -> AnyScene:
     """``base`` with its bed loaded in ``order`` and ``k`` repeats, validated."""
     names = base.component_names
-    if _is_physical(base):
+    if isinstance(base, PhysicalScene):
         layers = [
             {"component": names[a], "thickness": float(volumes[a]) / k}
             for _ in range(k)
@@ -205,8 +238,67 @@ def _loaded(base: Base, order: Sequence[int], k: int, volumes: np.ndarray) -> Ba
 
 
 @dataclass(frozen=True)
-class DesignResult:
-    """The designs, best first.
+class DesignScenes:
+    """The scenes of a design search, rebuilt on demand from what defines them (plain
+    data, so a :class:`DesignResult` pickles).
+
+    Design ``i`` (in member order) is loading ``i // len(grid)`` (its order and repeats)
+    with the varied values ``grid[i % len(grid)]``.
+
+    Attributes
+    ----------
+    base : the scene whose volumes are loaded
+    volumes : each component's volume (:func:`_volumes`)
+    loadings : ``(order, repeats)`` of each loading, the order as component indices
+    grid : the varied points (``({},)`` without varied fields)
+    """
+
+    base: AnyScene
+    volumes: np.ndarray
+    loadings: tuple[tuple[tuple[int, ...], int], ...]
+    grid: tuple[dict[str, Any], ...]
+
+    def loaded(self, j: int) -> AnyScene:
+        """Loading ``j``: the base with its bed in that order and repeats."""
+        order, k = self.loadings[j]
+        return _loaded(self.base, order, k, self.volumes)
+
+    def parts(self, i: int) -> tuple[tuple[int, ...], int, dict[str, Any]]:
+        """Design ``i``'s order, repeats and varied values."""
+        j, g = divmod(i, len(self.grid))
+        return (*self.loadings[j], self.grid[g])
+
+    def scene(self, i: int) -> Scene:
+        """Design ``i`` as the chain scene that runs."""
+        b = self.loaded(i // len(self.grid))
+        values = self.grid[i % len(self.grid)]
+        if values:
+            return vary_scene(b, values)
+        return b.to_scene() if isinstance(b, PhysicalScene) else b
+
+    def kept(self, i: int) -> AnyScene:
+        """Design ``i`` as a scene of the base's kind (physical for a physical base)."""
+        b = self.loaded(i // len(self.grid))
+        values = self.grid[i % len(self.grid)]
+        return varied(b, values) if values else b
+
+    def groups(self) -> list[PointGroup]:
+        """The members of every loading, each loading's scene validated once (a loading
+        the scene refuses gives each of its members that message)."""
+        out = []
+        for j in range(len(self.loadings)):
+            start = j * len(self.grid)
+            try:
+                out.append(PointGroup(self.loaded(j), start, self.grid))
+            except (ValidationError, MarkovmixError, ValueError) as exc:
+                out.append(PointGroup(None, start, self.grid, error=member_message(exc)))
+        return out
+
+
+@dataclass(frozen=True, repr=False)
+class DesignResult(ResultBase):
+    """The designs, best first (the shape of every result: :mod:`markovmix.results.base`;
+    a design search has no time axis of its own and no states).
 
     Attributes
     ----------
@@ -222,7 +314,13 @@ class DesignResult:
         "time")
     varied : the varied fields
     backend, notes : as for a sweep
+    scene_name, components : the scene whose bed was loaded, and its component names
+    status, message : ``"ok"``, or ``"failed"`` when no design ran, and why
+    scenes, ranked : how each design's scene is rebuilt (:class:`DesignScenes`), and the
+        design number of each entry of ``designs`` (for :meth:`scene_of`)
     """
+
+    kind = "design"
 
     designs: list[dict[str, Any]]
     pareto: list[int]
@@ -233,16 +331,30 @@ class DesignResult:
     varied: list[str]
     backend: Backend
     notes: tuple[str, ...] = ()
-    scene_of: Callable[[int], Scene] | None = field(default=None, compare=False, repr=False)
+    scene_name: str = "scene"
+    components: tuple[str, ...] = ()
+    status: str = "ok"
+    message: str = ""
+    scenes: DesignScenes | None = field(default=None, compare=False)
+    ranked: tuple[int, ...] = field(default=(), compare=False)
+    time = None  # a study has no time axis of its own
+    states = None
+    final_state = None
 
     @property
     def best(self) -> dict[str, Any]:
         """The best design."""
         return self.designs[0]
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: ``designs``, ``best_scene`` (a scene ``load_scene`` accepts),
-        ``pareto``, ``objective``, ``measure``, ``backend``, ``notes``."""
+    def scene_of(self, i: int) -> Scene:
+        """The chain scene of ``designs[i]`` (what ran for it)."""
+        if self.scenes is None:
+            raise MarkovmixError("this result keeps no scenes; run the design search again")
+        return self.scenes.scene(self.ranked[i])
+
+    def _own_dict(self) -> dict[str, Any]:
+        """``designs``, ``best_scene`` (a scene ``load_scene`` accepts), ``pareto``,
+        ``objective``, ``measure``, ``higher_is_better``, ``backend``."""
         import json
 
         return {
@@ -255,25 +367,28 @@ class DesignResult:
             "measure": self.measure,
             "higher_is_better": self.higher_is_better,
             "backend": self.backend,
-            "notes": list(self.notes),
         }
 
     def summary(self, top: int = 5) -> str:
-        """A few lines: the best designs, the Pareto front and the notes."""
-        ok = [d for d in self.designs if d["status"] == "ok"]
+        """A few lines: the ``top`` best designs, the Pareto front and the notes."""
+        return self._summarize(self._lines(top))
+
+    def _header(self) -> str:
         n = len(self.designs)
-        lines = [
-            f"{n} design{'' if n == 1 else 's'} ({n - len(ok)} invalid), "
+        bad = sum(d["status"] != "ok" for d in self.designs)
+        return (
+            f"scene {self.scene_name}: {n} design{'' if n == 1 else 's'} ({bad} invalid), "
             f"objective {self.objective} on {self.measure}"
-        ]
-        for i, d in enumerate(ok[:top]):
-            lines.append(f"  {i + 1}. {self.describe(d)}")
+        )
+
+    def _lines(self, top: int = 5) -> list[str]:
+        ok = [d for d in self.designs if d["status"] == "ok"]
+        lines = [f"  {i + 1}. {self.describe(d)}" for i, d in enumerate(ok[:top])]
         lines.append(
             "  Pareto front (best measure against mixing time): "
             + "; ".join(self.describe(self.designs[i], short=True) for i in self.pareto)
         )
-        lines.extend(f"  note: {note}" for note in self.notes)
-        return "\n".join(lines)
+        return lines
 
     def describe(self, d: dict[str, Any], short: bool = False) -> str:
         """One design in words."""
@@ -311,20 +426,20 @@ def design(
 ) -> DesignResult:
     """Search loading orders, layer repeats and varied fields for the best mixture.
 
-    Long by its options (each checked by a helper) and the fields of the
-    :class:`DesignResult`; the search is the sweep's members, run by
-    :func:`~markovmix.studies.sweep.run_members`.
+    Long by the documentation and the checks of its options; the search is the members of
+    :meth:`DesignScenes.groups`, run by :func:`~markovmix.studies.runner.run_members`, and
+    ranked by :func:`_result`.
 
     Parameters
     ----------
     scene : the scene whose component volumes are loaded (Scene, PhysicalScene, name,
         path or dict); its own initial arrangement is replaced by each design's
     orders : ``"all"`` (every permutation up to 6 components, :func:`heuristic_orders`
-        beyond), ``"heuristic"``, ``"a,b,c;c,b,a"`` or a list of lists of component names
-        (from the top)
+        beyond), ``"heuristic"``, or a list of orders, each a list of component names
+        from the top (:func:`check_orders`)
     repeats : ``K`` (tries ``1..K``) or a list of repeat counts
     vary : more fields to vary, as in :func:`markovmix.studies.sweep.sweep` (a grid; a
-        ``{field: values}`` mapping or a list of :class:`~markovmix.studies.sweep.Vary`)
+        ``{field: values}`` mapping or a list of :class:`~markovmix.studies.points.Vary`)
     objective : ``"best"``, ``"time"`` (needs ``time``) or ``"spec"`` (needs ``spec``);
         see the module docstring
     time : with ``"time"``, when the measure is read (scene time units, or transitions)
@@ -338,13 +453,13 @@ def design(
         A bad option; never for one design (it is ranked last with its message).
     """
     base = load_base(scene)
-    check_measure_options(measure, particles)
+    check_study_options(measure, particles, executor, chunk, backend, progress, substeps)
     names = list(base.component_names)
     spec = _check_objective(objective, time, spec, names)
     check_columns([], names)  # each design's row is a dict under the sweep's keys
-    order_list = _orders(orders, names)
-    ks = _repeats(repeats)
-    vs, grid = _varied_grid(base, vary or {})
+    order_list = check_orders(orders, names)
+    ks = check_repeats(repeats)
+    vs, grid = _varied_grid(base, {} if vary is None else vary)
     if objective == "time":
         _check_time_in_run(base, time, [v.name for v in vs])
     n = len(order_list) * len(ks) * len(grid)
@@ -355,61 +470,63 @@ def design(
             "orders, repeats or values"
         )
     volumes = _volumes(base)
-    points = [{"order": o, "repeats": k, **p} for o in order_list for k in ks for p in grid]
-    loaded: dict[tuple[tuple[int, ...], int], Base] = {}
-
-    def build(p: Mapping[str, Any]) -> Scene:
-        key = (p["order"], p["repeats"])
-        if key not in loaded:
-            loaded[key] = _loaded(base, p["order"], p["repeats"], volumes)
-        values = {k: v for k, v in p.items() if k not in ("order", "repeats")}
-        b = loaded[key]
-        if values:
-            return vary_scene(b, values)
-        return b.to_scene() if _is_physical(b) else b
-
-    members: list[Member] = make_members(base, points, build=build, substeps=substeps)
-    rows, used, notes = run_members(
-        members,
+    scenes = DesignScenes(base, volumes, tuple((o, k) for o in order_list for k in ks), tuple(grid))
+    out = run_members(
+        build_members(scenes.groups(), substeps=substeps),
         measure=measure,
         spec=spec,
         particles=particles,
-        at_time=time if objective == "time" else None,
-        what="designs",
         executor=executor,
         chunk=chunk,
         backend=backend,
         progress=progress,
+        at_time=time if objective == "time" else None,
+        extras=True,
+        what="designs",
     )
+    return _result(scenes, out, [v.name for v in vs], objective, time, measure, ks)
+
+
+def _result(
+    scenes: DesignScenes,
+    out: Outcome,
+    varied_names: list[str],
+    objective: str,
+    time: float | None,
+    measure: str,
+    ks: Sequence[int],
+) -> DesignResult:
+    """The designs ranked, their Pareto front and the best scene, as a :class:`DesignResult`."""
+    base = scenes.base
+    names = list(base.component_names)
     hib = measure in HIGHER_IS_BETTER and objective != "spec"
     designs = [
-        _design_row(mb, r, names, [v.name for v in vs], objective, time)
-        for mb, r in zip(members, rows)
+        _design_row(
+            scenes.parts(i), i, r, out.extras.get(i, {}), names, varied_names, objective, time
+        )
+        for i, r in enumerate(out.rows)
     ]
     designs.sort(key=lambda d: _rank(d, hib))
     pareto = _pareto(designs, measure in HIGHER_IS_BETTER)
-    best_scene = None
-    order_of = [d.pop("_member") for d in designs]
-    if designs and designs[0]["status"] == "ok":
-        p = points[order_of[0]]
-        b = _loaded(base, p["order"], p["repeats"], volumes)
-        values = {k: v for k, v in p.items() if k not in ("order", "repeats")}
-        best_scene = _varied_base(b, values) if values else b
-
-    def scene_of(i: int) -> Scene:
-        return build(points[order_of[i]])
-
+    ranked = tuple(d.pop("_member") for d in designs)
+    ok = bool(designs) and designs[0]["status"] == "ok"
+    first = next((d["status"] for d in designs if d["status"] != "ok"), "")
     return DesignResult(
         designs=designs,
         pareto=pareto,
-        best_scene=best_scene,
+        best_scene=scenes.kept(ranked[0]) if ok else None,
         objective=objective,
         measure=measure,
         higher_is_better=hib,
-        varied=[v.name for v in vs],
-        backend=used,
-        notes=notes + _thin_layer_notes(base, volumes, ks),
-        scene_of=scene_of,
+        varied=varied_names,
+        backend=out.backend,
+        notes=out.notes + _thin_layer_notes(base, scenes.volumes, ks),
+        scene_name=base.name or "scene",
+        components=tuple(names),
+        status="ok" if ok else "failed",
+        message="" if ok else f"no design gave a valid run; the first says: {first}",
+        scenes=scenes,
+        ranked=ranked,
     )
 
 
@@ -420,7 +537,12 @@ def _check_objective(
     checked spec."""
     if objective not in OBJECTIVES:
         raise MarkovmixError(f"objective is {objective!r}; use one of {', '.join(OBJECTIVES)}")
-    if objective == "time" and (time is None or not (math.isfinite(time) and time >= 0)):
+    if objective == "time" and not (
+        isinstance(time, (int, float, np.integer, np.floating))
+        and not isinstance(time, bool)
+        and math.isfinite(time)
+        and time >= 0
+    ):
         raise MarkovmixError(f"objective 'time' needs a time >= 0 (CLI: --time T); got {time!r}")
     if objective != "time" and time is not None:
         raise MarkovmixError(
@@ -431,9 +553,9 @@ def _check_objective(
     return None if spec is None else check_spec(spec, names, "spec")
 
 
-def _thin_layer_notes(base: Base, volumes: np.ndarray, ks: Sequence[int]) -> tuple[str, ...]:
+def _thin_layer_notes(base: AnyScene, volumes: np.ndarray, ks: Sequence[int]) -> tuple[str, ...]:
     """The note that some repeats make layers thinner than a cell of the scene's grid."""
-    cell = base.height / base.cells if _is_physical(base) else 1.0
+    cell = base.height / base.cells if isinstance(base, PhysicalScene) else 1.0
     present = volumes[volumes > 0]
     if present.size == 0:
         return ()
@@ -453,12 +575,12 @@ def _thin_layer_notes(base: Base, volumes: np.ndarray, ks: Sequence[int]) -> tup
 _HORIZON = frozenset({"steps", "transition_duration", "duration", "dt", "cells"})
 
 
-def _check_time_in_run(base: Base, time: float | None, varied: Sequence[str]) -> None:
+def _check_time_in_run(base: AnyScene, time: float | None, varied: Sequence[str]) -> None:
     """Refuse a time after the end of the run where every design ends together (nothing
     that sets the horizon varies): every design would be ranked out, for one reason."""
     if time is None or any(resolve_field(base, n)[0] in _HORIZON for n in varied):
         return
-    c = compile_scene(base.to_scene() if _is_physical(base) else base)
+    c = compile_scene(base.to_scene() if isinstance(base, PhysicalScene) else base)
     dt = 1.0 if c.transition_duration is None else c.transition_duration
     if round(time / dt) > c.steps:
         unit = "transitions" if c.transition_duration is None else c.time_unit
@@ -469,12 +591,10 @@ def _check_time_in_run(base: Base, time: float | None, varied: Sequence[str]) ->
         )
 
 
-def _varied_grid(
-    base: Base, vary: Mapping[str, Any] | Sequence[Vary]
-) -> tuple[list[Any], list[dict[str, Any]]]:
-    """The ``--vary`` ranges and their grid points (one empty point without any); the
+def _varied_grid(base: AnyScene, vary: Any) -> tuple[list[Vary], list[dict[str, Any]]]:
+    """The varied fields and their grid points (one empty point without any); the
     initial bed may not vary, since each design sets it."""
-    vs = _as_vary(vary)
+    vs = check_vary(vary)
     check_fields(base, vs)
     for v in vs:
         head, _ = resolve_field(base, v.name)
@@ -485,24 +605,27 @@ def _varied_grid(
             )
     if not vs:
         return vs, [{}]
-    whole = {v.name for v in vs if resolve_field(base, v.name)[0] in WHOLE_FIELDS}
+    wholes = {v.name for v in vs if resolve_field(base, v.name)[0] in WHOLE_FIELDS}
     grid = [
-        {k: _whole(x) if k in whole else x for k, x in p.items()}
+        {k: whole(x) if k in wholes else x for k, x in p.items()}
         for p in points_for(vs, None, None)
     ]
     return vs, grid
 
 
 def _design_row(
-    mb: Member,
+    parts: tuple[tuple[int, ...], int, dict[str, Any]],
+    member: int,
     r: Mapping[str, Any],
+    ex: Mapping[str, Any],
     names: list[str],
-    varied: list[str],
+    varied_names: list[str],
     objective: str,
     time: float | None,
 ) -> dict[str, Any]:
-    """One design of the output (see the module docstring) from its member's sweep row."""
-    ex = r.get("_extra", {})
+    """One design of the output (see the module docstring) from its member's sweep row
+    and extras; ``parts`` are its order, repeats and varied values."""
+    order, k, values = parts
     ok = r["status"] == "ok"
     value = None
     if ok:
@@ -512,9 +635,9 @@ def _design_row(
             "spec": ex.get("compromise_ratio"),
         }[objective]
     d: dict[str, Any] = {
-        "order": [names[a] for a in mb.values["order"]],
-        "repeats": mb.values["repeats"],
-        **{name: mb.values[name] for name in varied},
+        "order": [names[a] for a in order],
+        "repeats": k,
+        **{name: values[name] for name in varied_names},
         "objective": value,
         "optimum": r.get("optimum_mixture"),
         "optimum_time": r.get("optimum_time_mixture"),
@@ -528,7 +651,7 @@ def _design_row(
         if (not ok or value is not None)
         else f"the run ends before time {time:g}; run longer (a larger steps or duration)"
     )
-    d["_member"] = mb.index
+    d["_member"] = member
     return d
 
 
@@ -538,28 +661,6 @@ def _rank(d: dict[str, Any], higher_is_better: bool) -> tuple[Any, ...]:
         return (1, 0.0, 0.0, d["_member"])
     t = d["optimum_time"] if d["optimum_time"] is not None else d["optimum"]
     return (0, -d["objective"] if higher_is_better else d["objective"], t, d["_member"])
-
-
-def _varied_base(b: Base, values: Mapping[str, Any]) -> Base:
-    """``b`` with ``values`` set, kept physical when it is (for the best scene's file)."""
-    if not _is_physical(b):
-        return vary_scene(b, values)
-    data = b.model_dump(exclude_unset=True)
-    for name, x in values.items():
-        head, idx = resolve_field(b, name)
-        if idx:
-            matrix = [list(map(float, row)) for row in data[head]]
-            matrix[idx[0]][idx[1]] = float(x)
-            data[head] = matrix
-        else:
-            data[head] = x
-    if "height" in values and data.get("initial_layers"):
-        total = math.fsum(float(x["thickness"]) for x in data["initial_layers"])
-        data["initial_layers"] = [
-            {**x, "thickness": float(x["thickness"]) * data["height"] / total}
-            for x in data["initial_layers"]
-        ]
-    return type(b).model_validate(data)
 
 
 def _pareto(designs: Sequence[dict[str, Any]], higher_is_better: bool) -> list[int]:

@@ -24,17 +24,14 @@ from typing import Any
 
 import numpy as np
 
-from markovmix.arguments import Backend
-from markovmix.errors import MarkovmixError
-from markovmix.measures.quality import check_measure
-from markovmix.studies.sweep import (
-    DEFAULT_CHUNK,
-    WHOLE_FIELDS,
-    SweepResult,
-    load_base,
-    resolve_field,
-    sweep_points,
-)
+from markovmix.arguments import Backend, Seed, check_count, check_seed
+from markovmix.errors import MarkovmixError, shorten
+from markovmix.results.base import ResultBase
+from markovmix.scene.fields import WHOLE_FIELDS, AnyScene, resolve_field
+from markovmix.studies.members import load_base
+from markovmix.studies.runner import DEFAULT_CHUNK
+from markovmix.studies.sweep import check_study_options, sweep_points
+from markovmix.studies.table import SweepResult
 
 __all__ = ["Interval", "Prediction", "predict"]
 
@@ -57,9 +54,10 @@ class Interval:
         )
 
 
-@dataclass(frozen=True)
-class Prediction:
-    """What :func:`predict` found.
+@dataclass(frozen=True, repr=False)
+class Prediction(ResultBase):
+    """What :func:`predict` found (the shape of every result: :mod:`markovmix.results.base`;
+    a prediction has no time axis of its own and no states).
 
     Attributes
     ----------
@@ -70,7 +68,12 @@ class Prediction:
     unit : time unit of ``optimum_time`` ("transitions" when the scene has no time)
     measure : the measure
     table : the sweep of every draw (its rows say why a draw was invalid)
+    scene_name, components : the scene whose parameters were drawn, and its components
+    notes : what a user should know about the runs (the table's notes)
+    status, message : ``"ok"`` (fewer than two valid draws is an error, not a result)
     """
+
+    kind = "prediction"
 
     parameters: list[str]
     samples: int
@@ -80,9 +83,19 @@ class Prediction:
     unit: str
     measure: str
     table: SweepResult
+    scene_name: str = "scene"
+    components: tuple[str, ...] = ()
+    notes: tuple[str, ...] = ()
+    status: str = "ok"
+    message: str = ""
+    time = None  # a study has no time axis of its own
+    states = None
+    final_state = None
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready summary (without the table)."""
+    def _own_dict(self) -> dict[str, Any]:
+        """The summary without the table: ``parameters``, ``samples``, ``valid``,
+        ``optimum_time`` and ``minimum`` (``median``, ``low``, ``high``, ``level``),
+        ``unit``, ``measure``."""
 
         def iv(x: Interval) -> dict[str, float]:
             return {"median": x.median, "low": x.low, "high": x.high, "level": x.level}
@@ -97,13 +110,15 @@ class Prediction:
             "measure": self.measure,
         }
 
-    def summary(self) -> str:
-        """Two lines for a human."""
-        return (
-            f"optimum mixing time: {self.optimum_time} {self.unit}\n"
-            f"best whole-mixture {self.measure}: {self.minimum}\n"
-            f"({self.valid} of {self.samples} draws of {', '.join(self.parameters)} valid)"
-        )
+    def _header(self) -> str:
+        return f"scene {self.scene_name}: prediction under uncertain {', '.join(self.parameters)}"
+
+    def _lines(self) -> list[str]:
+        return [
+            f"  optimum mixing time: {self.optimum_time} {self.unit}",
+            f"  best whole-mixture {self.measure}: {self.minimum}",
+            f"  ({self.valid} of {self.samples} draws of {', '.join(self.parameters)} valid)",
+        ]
 
 
 def _interval(x: np.ndarray, level: float) -> Interval:
@@ -111,7 +126,7 @@ def _interval(x: np.ndarray, level: float) -> Interval:
     return Interval(float(med), float(lo), float(hi), level)
 
 
-def normal_draws(x: np.ndarray, cov: np.ndarray, n: int, seed: int | None) -> np.ndarray:
+def normal_draws(x: np.ndarray, cov: np.ndarray, n: int, seed: Seed) -> np.ndarray:
     """``n`` parameter sets (n, p) spread as ``N(x, cov)``: ``x + L z`` with ``L L^T = cov``
     (``L = V sqrt(w)`` from the eigen-decomposition, valid for a singular ``cov`` too) and
     ``z`` a scrambled Sobol sequence mapped through the normal quantile function.
@@ -130,8 +145,9 @@ def normal_draws(x: np.ndarray, cov: np.ndarray, n: int, seed: int | None) -> np
     return x + z @ root.T
 
 
-def _sobol(p: int, n: int, seed: int | None) -> np.ndarray:
-    """The first ``n`` points (n, p) of a scrambled Sobol sequence in ``[0, 1)^p``."""
+def _sobol(p: int, n: int, seed: Seed) -> np.ndarray:
+    """The first ``n`` points (n, p) of a scrambled Sobol sequence in ``[0, 1)^p``; the
+    ``seed`` (:data:`markovmix.arguments.Seed`) picks the scrambling."""
     from scipy.stats import qmc
 
     m = max(1, math.ceil(math.log2(max(n, 2))))
@@ -139,14 +155,22 @@ def _sobol(p: int, n: int, seed: int | None) -> np.ndarray:
 
 
 def _uniform_draws(
-    ranges: Mapping[str, tuple[float, float]], samples: int, seed: int | None
+    ranges: Mapping[str, tuple[float, float]], samples: int, seed: Seed
 ) -> tuple[list[str], np.ndarray]:
     """``samples`` draws (samples, p), each field uniform on its ``(lo, hi)``
     (quasi-random, as :func:`normal_draws`)."""
+    if not isinstance(ranges, Mapping):
+        raise MarkovmixError(
+            f"ranges is {shorten(repr(ranges), 60)}; give {{field: (lo, hi)}}, e.g. "
+            "{'dispersion': (0.15, 0.25)}"
+        )
     names = list(ranges)
     bounds = []
     for name in names:
-        lo, hi = (float(x) for x in ranges[name])
+        pair = ranges[name]
+        ok = isinstance(pair, (tuple, list)) and len(pair) == 2
+        ok = ok and all(isinstance(x, (int, float, np.number)) for x in pair)
+        lo, hi = (float(pair[0]), float(pair[1])) if ok else (math.nan, math.nan)
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
             raise MarkovmixError(
                 f"ranges[{name!r}] is {ranges[name]!r}; give (lo, hi) with finite lo <= hi"
@@ -159,7 +183,7 @@ def _uniform_draws(
 
 
 def _normal_draws(
-    mean: Mapping[str, float], covariance: Any, samples: int, seed: int | None
+    mean: Mapping[str, float], covariance: Any, samples: int, seed: Seed
 ) -> tuple[list[str], np.ndarray]:
     """``samples`` draws (samples, p) of ``N(mean, covariance)`` (:func:`normal_draws`),
     after the checks that the covariance is one."""
@@ -190,6 +214,39 @@ def _normal_draws(
     return names, normal_draws(mu, cov, samples, seed)
 
 
+def _source(
+    scene: Any, ranges: Any, mean: Any, covariance: Any, fit: Any
+) -> tuple[Any, Any, Any, Any]:
+    """The scene, ranges, mean and covariance of the one source of uncertainty given
+    (a fit gives its parameters, covariance and, by default, its scene)."""
+    given = [x is not None for x in (ranges, mean if mean is not None else covariance, fit)]
+    if sum(given) != 1:
+        raise MarkovmixError("give exactly one of ranges, mean with covariance, or fit")
+    if fit is not None:
+        mean = dict(fit.parameters)
+        covariance = fit.covariance
+        scene = fit.scene if scene is None else scene
+    elif ranges is None and (mean is None or covariance is None):
+        raise MarkovmixError("mean and covariance go together; give both")
+    if mean is not None and not isinstance(mean, Mapping):
+        raise MarkovmixError(
+            f"mean is {shorten(repr(mean), 60)}; give {{field: value}}, e.g. {{'dispersion': 0.2}}"
+        )
+    if scene is None:
+        raise MarkovmixError("no scene given; give the scene whose parameters are uncertain")
+    return scene, ranges, mean, covariance
+
+
+def _points(base: AnyScene, names: list[str], draws: np.ndarray) -> list[dict[str, float]]:
+    """The draws as sweep points; a draw of a whole-number field (``steps``, ``cells``)
+    to the nearest whole number."""
+    draws = np.array(draws, dtype=float)
+    for j, name in enumerate(names):
+        if resolve_field(base, name)[0] in WHOLE_FIELDS:
+            draws[:, j] = np.rint(draws[:, j])
+    return [dict(zip(names, map(float, row))) for row in draws]
+
+
 def predict(
     scene: Any = None,
     *,
@@ -198,7 +255,7 @@ def predict(
     covariance: Any = None,
     fit: Any = None,
     samples: int = 1000,
-    seed: int | None = 0,
+    seed: Seed = 0,
     measure: str = "sigma",
     level: float = 0.95,
     substeps: int | str = 1,
@@ -217,16 +274,18 @@ def predict(
     - ``fit``: a :class:`markovmix.fitting.chain.FitResult`: its parameters and covariance, and by
       default its fitted scene.
 
-    Long by its argument checks and the fields of the :class:`Prediction`; the draws are
-    :func:`_uniform_draws` or :func:`_normal_draws`, the runs one sweep.
+    Long by the documentation and checks of its options; the draws are
+    :func:`_uniform_draws` or :func:`_normal_draws`, the runs one sweep
+    (:func:`~markovmix.studies.sweep.sweep_points`), the intervals :func:`_prediction`.
 
     Parameters
     ----------
     scene : the scene (default with ``fit``: ``fit.scene``); fields as in
-        :func:`markovmix.studies.sweep.resolve_field`. A draw of a whole-number field
+        :func:`markovmix.scene.fields.resolve_field`. A draw of a whole-number field
         (``steps``, ``cells``) is rounded to the nearest whole number.
-    samples, seed : number of draws and the seed of the generator (the same seed gives
-        the same draws)
+    samples, seed : number of draws and the seed of the scrambling (a whole number >= 0,
+        a ``numpy.random.Generator``, or None for fresh entropy; the same seed gives the
+        same draws)
     measure : the measure of the optimum and the minimum
     level : probability of the central interval (default 0.95)
     substeps, executor, chunk, backend, progress : as in :func:`markovmix.studies.sweep.sweep`
@@ -235,70 +294,66 @@ def predict(
     ------
     MarkovmixError
         Not exactly one source of uncertainty, a covariance that is not symmetric positive
-        semi-definite or not finite, a bad range, or fewer than two valid draws.
+        semi-definite or not finite, a bad range or option, or fewer than two valid draws.
     """
-    check_measure(measure)
-    if not (isinstance(level, (int, float)) and 0 < level < 1):
+    check_study_options(measure, None, executor, chunk, backend, progress, substeps)
+    if isinstance(level, bool) or not (isinstance(level, (int, float)) and 0 < level < 1):
         raise MarkovmixError(f"level is {level!r}; give a probability in (0, 1), e.g. 0.95")
-    if (
-        isinstance(samples, bool)
-        or not isinstance(samples, (int, np.integer))
-        or samples < MIN_VALID
-    ):
-        raise MarkovmixError(f"samples is {samples!r}; give a whole number >= {MIN_VALID}")
-    given = [x is not None for x in (ranges, mean if mean is not None else covariance, fit)]
-    if sum(given) != 1:
-        raise MarkovmixError("give exactly one of ranges, mean with covariance, or fit")
-    if fit is not None:
-        mean = dict(fit.parameters)
-        covariance = fit.covariance
-        scene = fit.scene if scene is None else scene
-    if scene is None:
-        raise MarkovmixError("no scene given; give the scene whose parameters are uncertain")
+    n = check_count(samples, "samples", low=MIN_VALID)
+    check_seed(seed)  # checked here, and passed on as given: Sobol scrambles by it
+    scene, ranges, mean, covariance = _source(scene, ranges, mean, covariance, fit)
     base = load_base(scene)
     if ranges is not None:
-        names, draws = _uniform_draws(ranges, samples, seed)
+        names, draws = _uniform_draws(ranges, n, seed)
     else:
-        if mean is None or covariance is None:
-            raise MarkovmixError("mean and covariance go together; give both")
-        names, draws = _normal_draws(mean, covariance, samples, seed)
+        names, draws = _normal_draws(mean, covariance, n, seed)
     if not names:
         raise MarkovmixError("no parameters to sample; give at least one")
-    heads = [resolve_field(base, name)[0] for name in names]
-    draws = np.array(draws, dtype=float)
-    for j, head in enumerate(heads):
-        if head in WHOLE_FIELDS:  # whole numbers: each draw to the nearest one
-            draws[:, j] = np.rint(draws[:, j])
-    points = [dict(zip(names, map(float, row))) for row in draws]
     table = sweep_points(
         base,
         names,
-        points,
+        _points(base, names, draws),
         measure=measure,
         substeps=substeps,
         executor=executor,
         chunk=chunk,
         backend=backend,
         progress=progress,
+        what="draws",
     )
+    return _prediction(base, names, table, level, measure)
+
+
+def _prediction(
+    base: AnyScene, names: list[str], table: SweepResult, level: float, measure: str
+) -> Prediction:
+    """The intervals of the valid draws of ``table``, as a :class:`Prediction`.
+
+    Raises
+    ------
+    MarkovmixError
+        Fewer than :data:`MIN_VALID` valid draws (the message gives the first failure).
+    """
     ok = np.array(table.ok)
+    n = len(table.rows)
     if ok.sum() < MIN_VALID:
         first = next((r["status"] for r in table.rows if r["status"] != "ok"), "")
         raise MarkovmixError(
-            f"only {int(ok.sum())} of {samples} draws gave a valid run (the "
+            f"only {int(ok.sum())} of {n} draws gave a valid run (the "
             f"first failure: {first}); narrow the ranges or the covariance"
         )
     timed = "optimum_time_mixture" in table.columns
     t = table.column("optimum_time_mixture" if timed else "optimum_mixture")[ok]
-    best = table.column("min_mixture")[ok]
-    unit = base.time_unit if timed else "transitions"
     return Prediction(
         parameters=names,
-        samples=int(samples),
+        samples=n,
         valid=int(ok.sum()),
         optimum_time=_interval(t, level),
-        minimum=_interval(best, level),
-        unit=unit,
+        minimum=_interval(table.column("min_mixture")[ok], level),
+        unit=base.time_unit if timed else "transitions",
         measure=measure,
         table=table,
+        scene_name=table.scene_name,
+        components=table.components,
+        notes=table.notes,
     )

@@ -1,0 +1,155 @@
+"""The text of command-line options, parsed into the values the Python API takes.
+
+``--vary FIELD=START:STOP:COUNT`` or ``FIELD=a,b,c`` (:func:`parse_vary`, a
+:class:`~markovmix.studies.points.Vary`), ``--spec``, ``--weights`` and the like as
+``NAME=VALUE,...`` (:func:`parse_assignments`), ``--orders a,b,c;c,b,a``
+(:func:`parse_orders`) and ``--repeats K|A..B|a,b,c`` (:func:`parse_repeats`). Each raises
+:class:`~markovmix.errors.MarkovmixError` naming the option, the bad text and the form to
+give; the Python API never parses text.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from markovmix.errors import MarkovmixError
+from markovmix.studies.design import MAX_REPEATS
+from markovmix.studies.points import MAX_MEMBERS, Vary
+
+__all__ = ["parse_assignments", "parse_orders", "parse_repeats", "parse_vary"]
+
+
+def _number(text: str, name: str) -> float:
+    """A finite number of ``--vary name``."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise MarkovmixError(
+            f"--vary {name}: {text.strip()!r} is not a number; give e.g. "
+            f"{name}=0.1:0.3:5 or {name}=0.1,0.2,0.3"
+        ) from None
+    if not math.isfinite(x):
+        raise MarkovmixError(f"--vary {name}: {text.strip()} is not a finite number")
+    return x
+
+
+def _range(text: str, name: str, parts: list[str]) -> Vary:
+    """``START:STOP:COUNT`` of ``--vary text``: ``COUNT`` evenly spaced values, both ends
+    included."""
+    if len(parts) != 3:
+        raise MarkovmixError(
+            f"--vary {text!r}: a range is START:STOP:COUNT (three parts); "
+            f"give e.g. {name}=0.1:0.3:5"
+        )
+    lo, hi = _number(parts[0], name), _number(parts[1], name)
+    try:
+        x = float(parts[2])  # 1e3 is a whole number too
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and x.is_integer()):
+        raise MarkovmixError(
+            f"--vary {text!r}: COUNT {parts[2].strip()!r} is not a whole "
+            f"number; give e.g. {name}=0.1:0.3:5"
+        )
+    count = int(x)
+    # one value spans no range: START = STOP is the only use of COUNT 1
+    least = 1 if lo == hi else 2
+    if not least <= count <= MAX_MEMBERS:
+        raise MarkovmixError(
+            f"--vary {text!r}: COUNT is {count}; give {least} to {MAX_MEMBERS}"
+            + ("" if least == 1 else f" values from {lo:g} to {hi:g}")
+        )
+    return Vary(name, tuple(np.linspace(lo, hi, count).tolist()), (lo, hi))
+
+
+def parse_vary(text: str) -> Vary:
+    """``"FIELD=START:STOP:COUNT"`` or ``"FIELD=a,b,c"`` as a
+    :class:`~markovmix.studies.points.Vary` (a range keeps its ends, for random points).
+
+    Raises
+    ------
+    MarkovmixError
+        Not of these forms, a value that is not a finite number, or a count out of range.
+    """
+    name, eq, rest = text.partition("=")
+    name = name.strip()
+    if not eq or not name or not rest.strip():
+        raise MarkovmixError(
+            f"--vary {text!r} is not FIELD=START:STOP:COUNT or FIELD=a,b,c; "
+            "give e.g. --vary dispersion=0.1:0.3:5"
+        )
+    if ":" in rest:
+        return _range(text, name, rest.split(":"))
+    return Vary(name, tuple(_number(x, name) for x in rest.split(",")))
+
+
+def parse_assignments(text: str, option: str) -> dict[str, float]:
+    """``"fine=0.05,middle=0.08"`` -> ``{"fine": 0.05, "middle": 0.08}``.
+
+    Component names have no comma (the scene forbids one) but may hold ``=``: the value is
+    after the last ``=``. Raises :class:`MarkovmixError` naming ``option``, the bad item
+    and the expected form.
+    """
+    out: dict[str, float] = {}
+    for item in text.split(","):
+        name, eq, value = item.strip().rpartition("=")
+        name = name.strip()
+        if not eq or not name:
+            raise MarkovmixError(
+                f"{option} {text!r}: item {item.strip()!r} is not NAME=VALUE; "
+                f"give e.g. {option} fine=0.05,middle=0.08"
+            )
+        try:
+            x = float(value)
+        except ValueError:
+            raise MarkovmixError(
+                f"{option} {text!r}: {value.strip()!r} (for {name}) is not a "
+                f"number; give e.g. {option} {name}=0.05"
+            ) from None
+        if name in out:
+            raise MarkovmixError(f"{option} {text!r}: {name} is given twice; give it once")
+        out[name] = x
+    return out
+
+
+def parse_orders(text: str) -> str | list[list[str]]:
+    """``--orders``: ``all``, ``heuristic``, or orders of component names from the top,
+    ``"fine,middle,coarse;coarse,middle,fine"``, as :func:`markovmix.design` takes them
+    (the names are checked there)."""
+    if text in ("all", "heuristic"):
+        return text
+    return [[x.strip() for x in o.split(",")] for o in text.split(";")]
+
+
+def parse_repeats(text: str) -> list[int]:
+    """``--repeats``: ``3`` (1..3), ``1..4`` or ``1,2,4``.
+
+    Raises
+    ------
+    MarkovmixError
+        Not of these forms, a count out of ``1..MAX_REPEATS``, or an empty range.
+    """
+    try:
+        if ".." in text:
+            a, b = (int(x) for x in text.split(".."))
+            ends = [a, b]
+        elif "," in text:
+            ends = [int(x) for x in text.split(",")]
+        else:
+            a, b = 1, int(text)
+            ends = [b]
+    except ValueError:
+        raise MarkovmixError(
+            f"{text!r} is not K, A..B or a,b,c (whole numbers); give e.g. 3 for 1, 2, 3"
+        ) from None
+    # bounds before the list is built: 10**18 repeats must be refused, not allocated
+    if not ends or min(ends) < 1 or max(ends) > MAX_REPEATS:
+        raise MarkovmixError(
+            f"{text!r}: repeats must be whole numbers in 1..{MAX_REPEATS}; give e.g. 3 for 1, 2, 3"
+        )
+    ks = ends if "," in text else list(range(a, b + 1))
+    if not ks:
+        raise MarkovmixError(f"{text!r} is an empty range; give A..B with A <= B")
+    return ks
