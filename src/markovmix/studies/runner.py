@@ -66,48 +66,43 @@ class Task:
 
 @dataclass(frozen=True)
 class Rows:
-    """Rows of a chunk as lists of values under one tuple of ``keys`` (a dict per member
-    costs more; the table makes one per member once, from these). ``timeless``: rows whose
-    member has no transition duration, and so no ``optimum_time_*`` cells, where ``keys``
-    has them."""
+    """Rows of a chunk as columns: ``columns[k]`` holds the values of ``keys[k]``, one per
+    member of ``indices``. A few lists per chunk instead of a list (or a dict) per member:
+    the table makes one dict per member once, from these, and the garbage collector has
+    almost nothing new to track while a sweep of millions of members runs. ``timeless``:
+    rows whose member has no transition duration, and so no ``optimum_time_*`` cells,
+    where ``keys`` has them."""
 
     keys: tuple[str, ...]
     indices: list[int]
-    values: list[list[Any]]
+    columns: list[list[Any]]
     extras: list[dict[str, Any]] | None = None
     timeless: frozenset[int] = frozenset()
     at_end: int = 0  # members whose mixture is best at their last transition
 
 
-def _row_values(
+def _row_columns(
     g: np.ndarray, best: np.ndarray, durations: Sequence[float | None], comp: list[int] | None
 ) -> tuple[list[list[Any]], bool]:
-    """Each member's row values after ``status`` (optima, best values, optimum times,
-    compromise) as plain Python numbers, and whether the times are there."""
+    """The columns of a group's rows (status, optima, best values, optimum times,
+    compromise) as lists of plain Python numbers, and whether the times are there."""
     G = g.shape[0]
-    parts = [np.full((G, 1), "ok", dtype=object), g.astype(object), best.astype(object)]
+    cols: list[list[Any]] = [["ok"] * G, *g.T.tolist(), *best.T.tolist()]
     kinds = set(map(type, durations))
     timed = kinds != {type(None)}
     if timed:
         if kinds == {float}:
             # numpy products where every duration is a float: the same rounding as
             # int * float, one operation for the group
-            parts.append((g * np.array(durations)[:, None]).astype(object))
+            cols += (g * np.array(durations)[:, None]).T.tolist()
         else:
-            gl = g.tolist()
-            parts.append(
-                np.array(
-                    [
-                        [None] * g.shape[1] if dt is None else [x * dt for x in gl[j]]
-                        for j, dt in enumerate(durations)
-                    ],
-                    dtype=object,
-                )
-            )
+            cols += [
+                [None if dt is None else k * dt for k, dt in zip(column, durations)]
+                for column in g.T.tolist()
+            ]
     if comp is not None:
-        parts.append(np.array(comp, dtype=object)[:, None])
-    # object arrays hold Python ints and floats, the very numbers tolist() gives
-    return np.concatenate(parts, axis=1).tolist(), timed
+        cols.append(comp)
+    return cols, timed
 
 
 def evaluate(
@@ -116,8 +111,8 @@ def evaluate(
     """The rows of a group of members with the same number of steps: ``sig`` (K, G, N),
     ``means`` (G, N). Every measure is elementwise in the members, so the group is
     evaluated at once; a row holds what :func:`markovmix.measures.quality.quality` gives that
-    member alone (``tests/test_sweeps.py``). Returns the keys, each member's values
-    under them, its extras (when the task asks for them), the positions of members
+    member alone (``tests/test_sweeps.py``). Returns the keys, the columns of values
+    under them, each member's extras (when the task asks for them), the positions of members
     without a transition duration and how many members are best at their last step."""
     K = sig.shape[0]
     hib = t.measure in HIGHER_IS_BETTER
@@ -128,7 +123,7 @@ def evaluate(
     if t.spec is not None:
         assert curves is not None
         comp, ratios = compromises(curves[0], t.names, t.spec, hib)
-    rows, timed = _row_values(g, best, durations, comp)
+    cols, timed = _row_columns(g, best, durations, comp)
     keys = tuple(columns([], t.names, timed=timed, spec=comp is not None))
     timeless = (
         frozenset(j for j, dt in enumerate(durations) if dt is None)
@@ -140,7 +135,7 @@ def evaluate(
         ex = extras(g, K, ratios, None if curves is None else curves[1], durations, t.at_time)
     # members whose mixture is best at the last of 2+ transitions: it may still improve
     at_end = int(np.count_nonzero(g[:, 0] == K - 1)) if K > 1 else 0
-    return keys, rows, ex, timeless, at_end
+    return keys, cols, ex, timeless, at_end
 
 
 def run_task(t: Task) -> list[Rows]:
@@ -318,7 +313,7 @@ def run_members(
     for group in run_tasks(tasks, executor, progress, len(members.errors)):
         at_end += group.at_end
         keys = group.keys
-        for i, vals in zip(group.indices, group.values):
+        for i, vals in zip(group.indices, zip(*group.columns)):
             row = dict(prefix[i]) if prefix is not None else {}
             row.update(zip(keys, vals))
             rows[i] = row
