@@ -3,6 +3,13 @@
     python benchmarks/sweep.py                  # 10^5 members (minutes; run on a quiet machine)
     python benchmarks/sweep.py --members 2000   # a smoke test
     python benchmarks/sweep.py --output results-sweep.json
+    python benchmarks/sweep.py --no-dask --repeats 3   # in process only, three times
+
+On a shared machine single runs scatter; ``--repeats R`` times the in-process sweep ``R``
+times in one process and reports each and the fastest. With ``--no-dask`` the script needs
+only ``markovmix.scene.loaders.load_any`` and ``markovmix.studies.sweep.sweep_points``, so it
+also times an older checkout: ``PYTHONPATH=<old checkout>/src python benchmarks/sweep.py
+--no-dask --repeats 3``, run alternately with the current one.
 
 Not part of the test suite. Each member is the paper's experiment (3 components, 7 cells,
 100 transitions) with its own ``dispersion`` and ``segregation_rates[0][2]``, drawn at random
@@ -35,8 +42,11 @@ from pathlib import Path
 
 import numpy as np
 
-from markovmix.studies.executors import executor_for
-from markovmix.studies.runner import DEFAULT_CHUNK
+from markovmix.scene.loaders import load_any
+from markovmix.studies.sweep import sweep_points
+
+#: Members per task of the benchmark (four times the default chunk of a sweep).
+CHUNK = 1024
 
 
 def points(members: int, seed: int) -> dict[str, np.ndarray]:
@@ -47,11 +57,12 @@ def points(members: int, seed: int) -> dict[str, np.ndarray]:
     return {"dispersion": d, "segregation_rates[0][2]": nu}
 
 
-def run(members: int, chunk: int, seed: int) -> dict[str, object]:
-    from markovmix.studies.members import load_base
-    from markovmix.studies.sweep import sweep_points
+def run(members: int, chunk: int, seed: int, repeats: int, dask: bool) -> dict[str, object]:
+    """Time the sweep in process (``repeats`` times) and, with ``dask``, on a local
+    cluster; the numbers as a dict."""
+    import markovmix
 
-    base = load_base("paper-experiment")
+    base = load_any("paper-experiment")
     p = points(members, seed)
     names = list(p)
     pts = [dict(zip(names, map(float, row))) for row in zip(*p.values())]
@@ -64,6 +75,7 @@ def run(members: int, chunk: int, seed: int) -> dict[str, object]:
         "components": base.n_components,
         "machine": platform.platform(),
         "cpus": os.cpu_count(),
+        "markovmix": markovmix.__file__,
     }
 
     def timed(label: str, executor: object) -> object:
@@ -88,8 +100,22 @@ def run(members: int, chunk: int, seed: int) -> dict[str, object]:
     # serial one of a few scenes
     sweep_points(base, names, pts[:chunk], backend="numba", chunk=chunk)
     here = timed("in_process", None)
+    for k in range(1, repeats):
+        timed(f"in_process_{k + 1}", None)
+    if repeats > 1:
+        fastest = min(
+            v["seconds"]  # type: ignore[index]
+            for key, v in out.items()
+            if key.startswith("in_process")
+        )
+        out["in_process_fastest"] = fastest
+        print(f"in_process fastest of {repeats}: {fastest:.2f} s")
+    if not dask:
+        return out
 
     from distributed import LocalCluster
+
+    from markovmix.studies.executors import executor_for
 
     cluster = LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
@@ -117,11 +143,13 @@ def run(members: int, chunk: int, seed: int) -> dict[str, object]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--members", type=int, default=100_000)
-    ap.add_argument("--chunk", type=int, default=4 * DEFAULT_CHUNK)
+    ap.add_argument("--chunk", type=int, default=CHUNK)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=1, help="in-process runs (default 1)")
+    ap.add_argument("--no-dask", action="store_true", help="time in process only")
     ap.add_argument("--output", type=Path, default=None, help="write the numbers as JSON here")
     args = ap.parse_args()
-    out = run(args.members, args.chunk, args.seed)
+    out = run(args.members, args.chunk, args.seed, args.repeats, not args.no_dask)
     if args.output is not None:
         from markovmix.io.atomic import write_json
 
