@@ -150,9 +150,7 @@ def test_the_name_check_finds_what_does_not_exist(tmp_path):
 #: there, and then leaves this list. It may only shrink (a test below says when an entry
 #: is stale).
 LONG_EXCLUDED = {
-    "cli/studies.py": {"_common", "register", "cmd_design"},
     "engine/compiled.py": {"_sweep", "_scene_optima"},
-    "studies/sweep.py": {"_evaluate", "_fast_sweep"},
 }
 
 #: Body lines (the docstring not counted) above which a function must say why it is long.
