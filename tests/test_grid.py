@@ -33,7 +33,9 @@ FEED = {"fine": 0.2, "middle": 0.3, "coarse": 0.5}
 
 def test_a_one_column_scene_is_todays_chain_bit_for_bit(backend):
     chain = mm.simulate("paper-ternary", backend=backend, store_states=True)
-    one = mm.simulate(ternary(columns=1, lateral_dispersion=0.0), backend=backend, store_states=True)
+    one = mm.simulate(
+        ternary(columns=1, lateral_dispersion=0.0), backend=backend, store_states=True
+    )
     assert np.array_equal(one.states, chain.states) and np.array_equal(one.sigma, chain.sigma)
     assert one.optimum == chain.optimum and one.final_state.shape == (3, 7)
 
@@ -49,7 +51,9 @@ def test_a_one_column_grid_and_a_uniform_grid_march_as_the_chain(n, m, w, dh, da
     rule = data.draw(st.sampled_from(["proportional", "pairwise"]))
     for backend in ("numpy", "numba"):
         chain = march(S0[None], nu[None], [d], 12, backend=backend, rule=rule)
-        one = march(S0[None, None], nu[None], [d], 12, grid=Grid(np.zeros(1)), backend=backend, rule=rule)
+        one = march(
+            S0[None, None], nu[None], [d], 12, grid=Grid(np.zeros(1)), backend=backend, rule=rule
+        )
         wide = march(
             np.repeat(S0[None, None], w, axis=1), nu[None], [d], 12, grid=Grid(np.array([dh])),
             backend=backend, rule=rule,
@@ -102,7 +106,9 @@ def test_tanks_in_series_have_the_negative_binomial_rtd(w, f, backend):
         rule="proportional",
     )  # fmt: skip
     r = np.arange(K)
-    exact = np.array([math.comb(k - 1, w - 1) * f**w * (1 - f) ** (k - w) if k >= w else 0.0 for k in r])
+    exact = np.array(
+        [math.comb(k - 1, w - 1) * f**w * (1 - f) ** (k - w) if k >= w else 0.0 for k in r]
+    )
     np.testing.assert_allclose(E[:, 0], exact, atol=1e-12, rtol=0)
     np.testing.assert_allclose(E[:, 1], exact, atol=1e-12, rtol=0)
     mean, variance, recovered = moments(E[:, 0])
@@ -187,7 +193,12 @@ def test_the_measured_vrr_of_a_linear_mixer_is_one_over_the_sum_of_e_squared():
         segregation_rates=[[0.0] * 3] * 3,
         columns=5,
         lateral_dispersion=0.2,
-        flow={"throughput": 0.4, "feed": FEED, "feed_sd": {"fine": 0.03, "middle": 0.02}, "seed": 3},
+        flow={
+            "throughput": 0.4,
+            "feed": FEED,
+            "feed_sd": {"fine": 0.03, "middle": 0.02},
+            "seed": 3,
+        },
     )
     r = mm.rtd(sc, vrr_steps=40_000)
     c = mm.compile_scene(sc)
@@ -202,7 +213,12 @@ def test_the_measured_vrr_of_a_linear_mixer_is_one_over_the_sum_of_e_squared():
         )
         parts = [measured_vrr(rows[q], run.outflow[q], 0)[a] for q in quarters]
         se = np.std(parts, ddof=1) / 2  # the standard error of the whole run's ratio
-        assert abs(r.vrr_measured[name] - predicted) < 4 * se, (name, r.vrr_measured[name], predicted, se)
+        assert abs(r.vrr_measured[name] - predicted) < 4 * se, (
+            name,
+            r.vrr_measured[name],
+            predicted,
+            se,
+        )
         assert predicted == pytest.approx(vrr_white(r.E[:, a]))
 
 
@@ -225,7 +241,10 @@ def test_feed_fluctuations_follow_their_documented_rule():
         ({"flow": {"throughput": 0.2, "feed": {"fine": 1.0, "sand": 0.0}}}, "'sand'"),
         ({"flow": {"throughput": 0.2, "feed": FEED, "feed_sd": {"coarse": 0.1}}}, "last component"),
         ({"lateral_dispersion": 0.6, "columns": 2}, "2 d_h <= 1"),
-        ({"columns": 2, "initial_state": [[[1, 0, 0]] * 7, [[0, 1, 0]] * 7, [[0, 0, 1]] * 7]}, "gives 3 columns"),
+        (
+            {"columns": 2, "initial_state": [[[1, 0, 0]] * 7, [[0, 1, 0]] * 7, [[0, 0, 1]] * 7]},
+            "gives 3 columns",
+        ),
         ({"flow": {"throughput": 0.2}}, "exactly one of feed and feed_file"),
     ],
 )

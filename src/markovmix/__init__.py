@@ -68,15 +68,14 @@ from markovmix.measures.observables import (
     sigma_mixture,
 )
 from markovmix.measures.quality import Quality
+from markovmix.results.batch import BatchResult
 from markovmix.results.chain import Result
 from markovmix.results.export import write_result
 from markovmix.scene.compile import Compiled, compile_scene
-from markovmix.scene.loaders import load_physical, load_scene
-from markovmix.scene.physical import Layer, PhysicalScene, paper_experiment
-from markovmix.scene.spec import Component, Scene
-from markovmix.results.batch import BatchResult
 from markovmix.scene.grid import Flow
-from markovmix.scene.physical import PhysicalFlow
+from markovmix.scene.loaders import load_physical, load_scene
+from markovmix.scene.physical import Layer, PhysicalFlow, PhysicalScene, paper_experiment
+from markovmix.scene.spec import Component, Scene
 from markovmix.solvers.chain import simulate, simulate_batch
 from markovmix.solvers.rtd import ResidenceTime, rtd
 from markovmix.studies.design import DesignResult, design
