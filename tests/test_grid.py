@@ -187,8 +187,10 @@ def test_subtracting_more_dispersion_than_there_is_is_refused():
 def test_the_measured_vrr_of_a_linear_mixer_is_one_over_the_sum_of_e_squared():
     """A non-segregating mixer fed with white noise: the outflow is the feed convolved
     with E, so var(out) = var(feed) sum E^2. Over 40000 transitions the measured ratio
-    scatters by its statistical error, which the test estimates from four independent
-    quarters of the run (measured: within 1.1 standard errors of the prediction)."""
+    scatters by its statistical error, estimated from 20 consecutive batches of the run.
+    Measured over 20 seeds and both fluctuating components, (measured - predicted) / error
+    has mean 0.13 and sd 1.00 (largest 2.7): the prediction holds to the run's statistics,
+    and 4 errors is a bound a correct mixer misses about once in 10^4."""
     sc = ternary(
         segregation_rates=[[0.0] * 3] * 3,
         columns=5,
@@ -205,14 +207,14 @@ def test_the_measured_vrr_of_a_linear_mixer_is_one_over_the_sum_of_e_squared():
     rows = c.flow.rows(r.vrr_window[1])
     run = mm.simulate(sc, steps=r.vrr_window[1])
     start = r.vrr_window[0] - 1
-    quarters = np.array_split(np.arange(start, r.vrr_window[1]), 4)
+    batches = np.array_split(np.arange(start, r.vrr_window[1]), 20)
     for a, name in enumerate(["fine", "middle"]):
         predicted = r.vrr_white[name]
         assert r.vrr_measured[name] == pytest.approx(
             measured_vrr(rows, run.outflow, start)[a], rel=1e-12
         )
-        parts = [measured_vrr(rows[q], run.outflow[q], 0)[a] for q in quarters]
-        se = np.std(parts, ddof=1) / 2  # the standard error of the whole run's ratio
+        parts = [measured_vrr(rows[q], run.outflow[q], 0)[a] for q in batches]
+        se = np.std(parts, ddof=1) / np.sqrt(len(parts))  # the whole run's standard error
         assert abs(r.vrr_measured[name] - predicted) < 4 * se, (
             name,
             r.vrr_measured[name],

@@ -69,7 +69,7 @@ def feed_problems(
         total = math.fsum(feed.values())
         if abs(total - 1.0) > FEED_SUM_TOL:
             problems.append(
-                f"{field} sums to {total!r}; give fractions that sum to 1 (components left "
+                f"{field} sums to {total:.12g}; give fractions that sum to 1 (components left "
                 "out are not fed)"
             )
     return problems

@@ -269,7 +269,9 @@ class PhysicalScene(SceneBase):
             problems.append(f"dt is {self.dt!r}; give a positive time step or 'auto'")
         else:  # the conversion itself, so that an overflow is reported here, by field
             try:
-                self._discretise(self.cells, None)
+                dt, _ = self._discretise(self.cells, None)
+                if not problems:
+                    self._grid_fields(dt)
             except PhysicalSceneError as exc:
                 problems.append(str(exc))
         if problems:
