@@ -15,7 +15,7 @@ from pydantic import ValidationError
 from markovmix import load_physical, load_scene, simulate
 from markovmix.cli import main
 from markovmix.engine.kernel import validity_bound
-from markovmix.errors import PhysicalSceneError
+from markovmix.errors import UNION_TAGS, PhysicalSceneError
 from markovmix.scene.physical import PhysicalScene, paper_experiment
 
 
@@ -181,7 +181,14 @@ def test_explicit_state_is_kept_and_averaged_on_refinement():
 def test_bad_physical_scenes_say_where_what_and_how_to_fix(over, loc, where):
     with pytest.raises(ValidationError) as info:
         PhysicalScene.model_validate(base(**over))
-    errs = [e for e in info.value.errors() if ".".join(map(str, e["loc"])) == loc]
+    # a field of two forms (every column alike, or one by one) is tagged in pydantic's
+    # location; the messages a user reads leave the tag out (markovmix.errors.UNION_TAGS)
+    errs = [
+        e
+        for e in info.value.errors()
+        if ".".join(str(p) for i, p in enumerate(e["loc"]) if not (i == 1 and p in UNION_TAGS))
+        == loc
+    ]
     assert errs, info.value.errors()
     assert any(re.search(where, e["msg"]) for e in errs), errs
 

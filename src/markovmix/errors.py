@@ -92,9 +92,16 @@ class ValidityError(MarkovmixError):
         self.batch = batch
 
 
+#: The tags of the discriminated unions of scene fields (a state for every column alike or
+#: one per column): pydantic puts them in an error's location, a user never wrote them.
+UNION_TAGS = frozenset({"levels", "grid", "all", "each"})
+
+
 def _loc(loc: tuple) -> str:
     out = ""
-    for part in loc:
+    for i, part in enumerate(loc):
+        if i == 1 and part in UNION_TAGS:
+            continue
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
     return out or "(scene)"
 

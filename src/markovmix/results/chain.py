@@ -383,7 +383,7 @@ def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
         )
     n = run.substeps
     if n != 1:
-        notes.append(f"{n} substeps per column step with d/{n} and rates/{n}")
+        notes.append(f"{n} substeps per transition with d/{n} and rates/{n}")
     notes.extend(rule_notes([c.rule]))
     notes.extend(run.notes)
     assert run.sigma is not None

@@ -32,13 +32,15 @@ component's volume is kept exactly.
 from __future__ import annotations
 
 import math
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
+    Discriminator,
     Field,
+    Tag,
     ValidationInfo,
     field_validator,
     model_validator,
@@ -77,6 +79,36 @@ class Layer(BaseModel):
     thickness: float = Field(
         gt=0.0, allow_inf_nan=False, description="Layer thickness.", examples=[1.0]
     )
+
+
+def _per_column_form(v: Any) -> str:
+    """Whether layers or a state are given for all columns ("all") or one by one ("each")."""
+    try:
+        first = v[0]
+        if isinstance(first, list) and first and isinstance(first[0], (list, dict, Layer)):
+            return "each"
+        return "all"
+    except (TypeError, IndexError, KeyError):
+        return "all"
+
+
+def _state_form(v: Any) -> str:
+    try:
+        return "each" if isinstance(v[0][0], list) else "all"
+    except (TypeError, IndexError, KeyError):
+        return "all"
+
+
+#: Layers for every column alike, or one list of layers per column (from the feed end).
+LayersForm = Annotated[
+    Annotated[list[Layer], Tag("all")] | Annotated[list[list[Layer]], Tag("each")],
+    Discriminator(_per_column_form),
+]
+#: A state N x cells (every column alike) or N x cells x columns.
+StateForm = Annotated[
+    Annotated[list[list[float]], Tag("all")] | Annotated[list[list[list[float]]], Tag("each")],
+    Discriminator(_state_form),
+]
 
 
 class PhysicalFlow(FlowBase):
@@ -127,14 +159,14 @@ class PhysicalScene(SceneBase):
         allow_inf_nan=False,
         description="With dt 'auto': the fraction of dt_max to use (default 0.9).",
     )
-    initial_layers: list[Layer] | list[list[Layer]] | None = Field(
+    initial_layers: LayersForm | None = Field(
         default=None,
         description="Initial bed from the top as (component, thickness); thicknesses sum to "
         "H. For a grid, one such list per column (from the feed end) loads the columns "
         "differently.",
         examples=[[["fine", 1.0], ["middle", 2.0], ["coarse", 4.0]]],
     )
-    initial_state: list[list[float]] | list[list[list[float]]] | None = Field(
+    initial_state: StateForm | None = Field(
         default=None,
         description="Alternative to initial_layers: N x cells volume fractions "
         "(cells from the top), or N x cells x columns.",

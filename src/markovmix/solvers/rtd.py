@@ -45,6 +45,8 @@ from markovmix.errors import MarkovmixError
 from markovmix.results.base import ResultBase, json_number
 from markovmix.scene.compile import Compiled, CompiledFlow, compile_scene
 from markovmix.scene.grid import sd_problems
+from markovmix.scene.loaders import as_scene
+from markovmix.scene.physical import PhysicalScene
 
 
 def split_components(nu: np.ndarray) -> np.ndarray:
@@ -310,10 +312,10 @@ def rtd(
     ------
     MarkovmixError
         The scene has no flow, or an argument is out of range.
-    """
-    from markovmix.scene.loaders import as_scene
-    from markovmix.scene.physical import PhysicalScene
 
+    Long by the result's fields, one dictionary per component, and the checks of the run's
+    length; the pulse is one march (:func:`pulse_response`).
+    """
     peclet = scene.peclet if isinstance(scene, PhysicalScene) else None
     chain = as_scene(scene)
     c = compile_scene(chain)
