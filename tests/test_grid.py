@@ -71,21 +71,31 @@ def test_a_one_column_grid_and_a_uniform_grid_march_as_the_chain(n, m, w, dh, da
     st.data(),
 )  # fmt: skip
 def test_volume_is_initial_plus_fed_minus_discharged_and_cells_stay_full(n, m, w, dh, f, data):
-    """Conservation with feed and discharge, on segregating scenes with a fluctuating feed:
-    each component's volume after k transitions is the initial volume plus f m sum(feed)
-    less f m sum(outflow), to 1e-12; every cell full and every fraction in [0, 1]."""
+    """Conservation with feed and discharge, on segregating scenes with a changing feed and
+    any level profile: each component's volume after k transitions is the initial volume
+    plus f P sum(feed) less f P sum(outflow) (P = sum of the profile, m without one), to
+    1e-12; every cell full and every fraction in [0, 1]."""
     d = data.draw(st.floats(0, 0.5))
     nu = data.draw(rates(n, d))
     S0 = np.stack([data.draw(states(n, m)) for _ in range(w)])
     K = 40
-    feed = np.random.default_rng(data.draw(st.integers(0, 99))).dirichlet(np.ones(n), size=K)
+    rng = np.random.default_rng(data.draw(st.integers(0, 99)))
+    feed = rng.dirichlet(np.ones(n), size=K)
+    # a level profile with its fastest level at the transport's bound, or none
+    profile = None
+    if data.draw(st.booleans()) and f > 0:
+        profile = rng.random(m) + (rng.random(m) < 0.3) * 0.0
+        profile[rng.integers(m)] = 1.0 / f
+        profile = np.minimum(profile, 1.0 / f)
     for backend in ("numpy", "numba"):
         run = march(
-            S0[None], nu[None], [d], K, grid=Grid(np.array([dh]), np.array([f]), feed[None]),
+            S0[None], nu[None], [d], K,
+            grid=Grid(np.array([dh]), np.array([f]), feed[None], None if profile is None else profile[None]),
             observe=Observe(outflow=True, states="all"), backend=backend,
         )  # fmt: skip
         vol = run.states[:, 0].sum(axis=(1, 3))  # (K+1, N)
-        expected = S0.sum(axis=(0, 2)) + f * m * np.cumsum(
+        P = m if profile is None else profile.sum()  # the volume fed and discharged is f P
+        expected = S0.sum(axis=(0, 2)) + f * P * np.cumsum(
             np.vstack([np.zeros(n), feed - run.outflow[:, 0]]), axis=0
         )
         np.testing.assert_allclose(vol, expected, atol=1e-12, rtol=0)
@@ -116,8 +126,8 @@ def test_tanks_in_series_have_the_negative_binomial_rtd(w, f, backend):
     assert abs(recovered - 1) < 1e-12 and E[0, 0] == 0.0  # the discharge precedes the feed
 
 
-def test_segregation_moves_no_component_out_of_its_turn():
-    """The transport passes the same fraction of every level, so the column step (which
+def test_with_a_uniform_transport_segregation_moves_no_component_out_of_its_turn():
+    """Where the transport passes the same fraction of every level, the column step (which
     only moves material up and down a column) cannot change a column's content: the
     outflow and the residence times are those of the mixture without segregation, for
     every component. Measured: identical to 1e-15."""
@@ -128,6 +138,21 @@ def test_segregation_moves_no_component_out_of_its_turn():
     ra, rb = mm.simulate(seg), mm.simulate(flat)
     np.testing.assert_allclose(ra.outflow, rb.outflow, atol=1e-15, rtol=0)
     assert not np.allclose(ra.final_state, rb.final_state)  # the levels do differ
+
+
+def test_with_a_level_profile_the_segregated_components_leave_in_turn():
+    """Faster upper levels: the coarse component, which rises, leaves sooner than the fine
+    one, which sinks (where the transport is uniform every component's mean is w / f). A
+    uniform profile is no profile, to the last bit."""
+    profile = [3, 2.5, 2, 1.5, 1, 0.5, 0.2]
+    flow = {"throughput": 0.3, "feed": FEED, "profile": profile}
+    r = mm.rtd(ternary(columns=6, lateral_dispersion=0.05, flow=flow))
+    assert r.mean["fine"] > 6 / 0.3 > r.mean["coarse"]  # measured 38.3 and 16.8
+    assert r.mean["fine"] > r.mean["middle"] > r.mean["coarse"]
+    flat = {**flow, "profile": [1.0] * 7}
+    a = mm.simulate(ternary(columns=3, flow=flat), steps=50)
+    b = mm.simulate(ternary(columns=3, flow={"throughput": 0.3, "feed": FEED}), steps=50)
+    assert np.array_equal(a.outflow, b.outflow) and np.array_equal(a.sigma, b.sigma)
 
 
 def channel(w: int, mode: str = "report") -> mm.PhysicalScene:

@@ -682,7 +682,7 @@ def _rebalanced_column(src, dst, wk, pending):  # pragma: no cover
 
 
 @_borrow
-def _grid_pass(X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):  # pragma: no cover
+def _grid_pass(X, Z, wk, A, L, pending, dh, f, prof, feed, outflow, b, k):  # pragma: no cover
     """Lateral exchange and transport of one transition, from the column steps' output
     ``X`` (pending rebalance applied as it is read) into ``Z``; the operators of
     :func:`markovmix.engine.kernel.lateral_exchange` and :func:`~markovmix.engine.kernel.transport`
@@ -692,7 +692,8 @@ def _grid_pass(X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):  # pragma: 
     two laterally exchanged ones, so every column is read once. ``wk[_RSUM]`` gets the
     component totals of ``Z``; with flow (``f >= 0``) ``wk[_T]`` (the totals every rebalance
     restores) loses what the last column discharged and gains the feed, and
-    ``outflow[b, k]`` gets the mean over levels of the last column's exchanged content."""
+    ``outflow[b, k]`` gets the last column's exchanged content weighted by the levels'
+    discharge; level ``j`` passes ``f prof[j]``."""
     w, N, m = X.shape
     flow = f >= 0.0
     for a in range(N):
@@ -719,34 +720,41 @@ def _grid_pass(X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):  # pragma: 
                 Lc[a, j] = y
                 if flow:
                     inflow = Lp[a, j] if col > 0 else feed[a]
-                    y = y + f * (inflow - y)
+                    y = y + (f * prof[j]) * (inflow - y)
                 out[a, j] = y
                 rs += y
             wk[_RSUM, a] += rs
     if flow:
         last = L[(w - 1) % 2]
+        P = 0.0
+        for j in range(m):
+            P += prof[j]
         for a in range(N):
             s = 0.0
             for j in range(m):
-                s += last[a, j]
-            outflow[b, k, a] = s / m
-            wk[_T, a] += f * (m * feed[a] - s)
+                s += prof[j] * last[a, j]
+            outflow[b, k, a] = s / P
+            wk[_T, a] += f * (P * feed[a] - s)
             wk[_MU, a] = wk[_T, a] / (m * w)
 
 
-def grid_step(gridmark, X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):  # pragma: no cover
+def grid_step(
+    gridmark, X, Z, wk, A, L, pending, dh, f, prof, feed, outflow, b, k
+):  # pragma: no cover
     """:func:`_grid_pass` where ``gridmark`` (a zero-length array) is float64; nothing
     where it is float32, so that a chain's run does not compile the grid's operators."""
     raise NotImplementedError("compiled only")
 
 
 @overload(grid_step, jit_options={"cache": True, "error_model": "numpy", "_nrt": False})
-def _grid_step(gridmark, X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):  # pragma: no cover
+def _grid_step(
+    gridmark, X, Z, wk, A, L, pending, dh, f, prof, feed, outflow, b, k
+):  # pragma: no cover
     if gridmark.dtype == types.float32:
-        return lambda gridmark, X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k: None
+        return lambda gridmark, X, Z, wk, A, L, pending, dh, f, prof, feed, outflow, b, k: None
 
-    def impl(gridmark, X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k):
-        _grid_pass(X, Z, wk, A, L, pending, dh, f, feed, outflow, b, k)
+    def impl(gridmark, X, Z, wk, A, L, pending, dh, f, prof, feed, outflow, b, k):
+        _grid_pass(X, Z, wk, A, L, pending, dh, f, prof, feed, outflow, b, k)
 
     return impl
 
@@ -815,6 +823,7 @@ def _transitions(
     b,
     dh,
     f,
+    prof,
     feed,
     outflow,
     means_out,
@@ -902,7 +911,7 @@ def _transitions(
             X, Z = Z, X
         if grid:
             fk = feed[min(k, nfeed - 1)]
-            grid_step(gridmark, X, Z, wk, A, L, pending, dh, f, fk, outflow, b, k)
+            grid_step(gridmark, X, Z, wk, A, L, pending, dh, f, prof, fk, outflow, b, k)
             _pending_factors(wk, N)
             X, Z = Z, X
     observe = want and (k1 == 0 or k1 > k0)
@@ -972,6 +981,7 @@ def run_serial(
     viol,
     dh,
     f,
+    prof,
     feed,
     outflow,
     means_out,
@@ -991,7 +1001,7 @@ def run_serial(
         _transitions(
             marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
             fill_best, A, L, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
-            layers_out, layers, viol, b, dh[b], f[b], feed[b], outflow, means_out,
+            layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
         )  # fmt: skip
         for a in range(N):
             totals[b, a] = wk[_T, a]
@@ -1017,6 +1027,7 @@ def run_parallel(
     viol,
     dh,
     f,
+    prof,
     feed,
     outflow,
     means_out,
@@ -1036,7 +1047,7 @@ def run_parallel(
         _transitions(
             marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
             fill_best, A, L, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
-            layers_out, layers, viol, b, dh[b], f[b], feed[b], outflow, means_out,
+            layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
         )  # fmt: skip
         for a in range(N):
             totals[b, a] = wk[_T, a]
@@ -1172,7 +1183,7 @@ def warm(name: str, parallel: bool = False) -> None:
     args = (
         marker(name), grid_marker(False), S, nu, d, E, totals, 0, 2, 1, np.zeros(B, np.bool_),
         np.empty((B, 3, n)), np.empty(0, np.int64), np.empty((B, 0, n, m)), m,
-        np.full((B, VIOLATION_FIELDS), -1.0), np.zeros(B), np.full(B, -1.0),
+        np.full((B, VIOLATION_FIELDS), -1.0), np.zeros(B), np.full(B, -1.0), np.ones((B, m)),
         np.zeros((B, 1, n)), np.empty((B, 0, n)), np.empty((B, 0, n)),
         BLOCK if name == "blocked" else 0,
     )  # fmt: skip

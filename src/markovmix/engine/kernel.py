@@ -431,33 +431,42 @@ def lateral_exchange(A: np.ndarray, dh: np.ndarray | float) -> np.ndarray:
 
 
 def transport(
-    L: np.ndarray, f: np.ndarray | float, feed: np.ndarray
+    L: np.ndarray, f: np.ndarray | float, feed: np.ndarray, profile: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Every cell of column ``k`` passes the fraction ``f`` of its content to the same level
-    of column ``k+1``; the last column discharges ``f`` of each cell and the first receives a
-    volume ``f`` of ``feed`` at each level:
+    """Every cell of column ``k`` passes the fraction ``f_j`` of its content to the same
+    level of column ``k+1``; the last column discharges ``f_j`` of each cell and the first
+    receives a volume ``f_j`` of ``feed`` at each level ``j``:
 
-        S[k] = L[k] + f (L[k-1] - L[k]),     S[0] = L[0] + f (feed - L[0])
+        S[k] = L[k] + f_j (L[k-1] - L[k]),     S[0] = L[0] + f_j (feed - L[0])
+
+    with ``f_j = f p_j``, ``p`` the level profile (1 at every level by default).
 
     Parameters
     ----------
     L : array (..., w, N, m), after the lateral exchange
     f : the throughput, a number or an array broadcasting against ``(..., 1, 1, 1)``
     feed : array (..., N), the feed's composition (fractions summing to 1)
+    profile : array (..., m) or None, the relative throughput ``p_j`` of each level
 
     Returns
     -------
-    S : array (..., w, N, m), cells full, in ``[0, 1]`` for ``0 <= f <= 1``
-    outflow : array (..., N), the composition of what the last column discharged: the mean
-        over levels of ``L[w-1]`` (the discharge ``f L[w-1]`` divided by ``f``)
+    S : array (..., w, N, m), cells full, in ``[0, 1]`` for ``0 <= f_j <= 1``
+    outflow : array (..., N), the composition of what the last column discharged: its
+        levels' content weighted by their discharge, ``sum_j p_j L[w-1, :, j] / sum_j p_j``
+        (the mean over levels for a uniform profile)
     """
     L = np.asarray(L, dtype=float)
     f = np.asarray(f, dtype=float)
     inflow = np.empty_like(L)
     inflow[..., 1:, :, :] = L[..., :-1, :, :]
     inflow[..., 0, :, :] = np.asarray(feed, dtype=float)[..., :, None]
-    S = L + f * (inflow - L)
-    return S, L[..., -1, :, :].mean(axis=-1)
+    last = L[..., -1, :, :]
+    if profile is None:
+        return L + f * (inflow - L), last.mean(axis=-1)
+    p = np.asarray(profile, dtype=float)[..., None, None, :]
+    S = L + (f * p) * (inflow - L)
+    pl = p[..., 0, :, :]  # (..., 1, m)
+    return S, (pl * last).sum(axis=-1) / pl.sum(axis=-1)
 
 
 def rebalance_grid(S: np.ndarray, totals: np.ndarray) -> np.ndarray:

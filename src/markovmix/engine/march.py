@@ -98,11 +98,15 @@ class Grid:
         column (``0 <= f <= 1``); None: a closed vessel, no flow
     feed : array (B, K, N) with flow: the feed's composition in transition ``k + 1`` is
         row ``min(k, K - 1)`` (``K = 1``: a constant feed); rows sum to 1
+    profile : array (B, m) or None, with flow: the relative throughput of each level, so
+        that level ``j`` passes ``f profile[j]`` (None: ``f`` at every level);
+        ``f max(profile) <= 1``
     """
 
     lateral: np.ndarray
     throughput: np.ndarray | None = None
     feed: np.ndarray | None = None
+    profile: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -191,10 +195,10 @@ def _state_steps(states: Sequence[int] | np.ndarray | str | None, steps: int) ->
 
 
 def _grid_arrays(
-    grid: Grid | None, B: int, n: int, w: int, steps: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """``(dh, f, feed)`` of a grid as the backends take them (``f = -1``: no flow), or None
-    for a closed chain (one column, no flow)."""
+    grid: Grid | None, B: int, n: int, w: int, m: int, steps: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None:
+    """``(dh, f, feed, profile)`` of a grid as the backends take them (``f = -1``: no flow;
+    ``profile`` None: uniform), or None for a closed chain (one column, no flow)."""
     if grid is None:
         if w > 1:
             raise MarkovmixError(f"a state of {w} columns needs a Grid (its lateral dispersion)")
@@ -211,11 +215,17 @@ def _grid_arrays(
         if feed.ndim != 3 or feed.shape[0] != B or feed.shape[2] != n or feed.shape[1] < 1:
             raise MarkovmixError(f"Grid.feed must be (B, K, N) = ({B}, K, {n}); got {feed.shape}")
         feed = np.ascontiguousarray(feed[:, :steps] if feed.shape[1] > steps >= 1 else feed)
+    profile = None
+    if grid.profile is not None and grid.throughput is not None:
+        profile = np.ascontiguousarray(np.broadcast_to(np.asarray(grid.profile, float), (B, m)))
+        if not np.all(profile >= 0):
+            raise MarkovmixError("Grid.profile must be >= 0 at every level")
     if not (np.all((dh >= 0) & (2 * dh <= 1))):
         raise MarkovmixError("lateral dispersion must satisfy 0 <= 2 d_h <= 1 (lateral exchange)")
-    if grid.throughput is not None and not np.all((f >= 0) & (f <= 1)):
-        raise MarkovmixError("throughput must satisfy 0 <= f <= 1 (transport)")
-    return dh, f, feed
+    peak = f if profile is None else f * profile.max(axis=1)
+    if grid.throughput is not None and not np.all((f >= 0) & (peak <= 1)):
+        raise MarkovmixError("throughput must satisfy 0 <= f p_j <= 1 at every level (transport)")
+    return dh, f, feed, profile
 
 
 def march(
@@ -291,7 +301,7 @@ def march(
             "multiple of it; give a divisor of m"
         )
     at = _state_steps(observe.states, steps)
-    ops = _grid_arrays(grid, B, n, w, steps)
+    ops = _grid_arrays(grid, B, n, w, m, steps)
     flow = ops is not None and bool(ops[1][0] >= 0)
     if observe.outflow and not flow:
         raise MarkovmixError("Observe.outflow needs a flow (a Grid with a throughput)")
@@ -505,7 +515,7 @@ def _march_numpy(
     progress: Callable[[int], None] | None,
     names: Sequence[str] | None,
     rule: str,
-    ops: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    ops: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None,
     outflow: np.ndarray,
 ) -> np.ndarray:
     """The numpy backend on grid states ``S`` (B, w, N, m). A closed chain (one column,
@@ -528,8 +538,9 @@ def _march_numpy(
             if progress is not None and k % every == 0:
                 progress(k)
         return S3[:, None]
-    dh, f, feed = ops
+    dh, f, feed, profile = ops
     nu4, d4, E4 = nu[:, None], d.reshape(-1, 1, 1, 1), E[:, None, :, None]
+    weights = np.ones((B, m)) if profile is None else profile
     dh4, f4 = dh.reshape(-1, 1, 1, 1), f.reshape(-1, 1, 1, 1)
     flow = bool(f[0] >= 0)
     totals = S.sum(axis=(1, 3))  # (B, N): each component over the whole grid
@@ -544,10 +555,12 @@ def _march_numpy(
         L = lateral_exchange(S, dh4)
         if flow:
             fk = feed[:, min(k - 1, feed.shape[1] - 1)]  # (B, N)
-            S, out = transport(L, f4, fk)
+            S, out = transport(L, f4, fk, profile)
             if outflow.shape[0]:
                 outflow[k - 1] = out
-            totals = totals + f[:, None] * (m * fk - L[:, -1].sum(axis=-1))
+            P = weights.sum(axis=-1)[:, None]  # (B, 1): m for a uniform profile
+            discharged = (weights[:, None, :] * L[:, -1]).sum(axis=-1)
+            totals = totals + f[:, None] * (P * fk - discharged)
         else:
             S = L
         S = rebalance_grid(S, totals)
@@ -572,7 +585,7 @@ def _march_numba(
     progress: Callable[[int], None] | None,
     names: Sequence[str] | None,
     rule: str,
-    ops: tuple[np.ndarray, np.ndarray, np.ndarray] | None,
+    ops: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None] | None,
     outflow: np.ndarray,
     means: np.ndarray,
     variant: str,
@@ -592,9 +605,10 @@ def _march_numba(
     viol.fill(-1.0)  # a sweep of -1: no violation (np.full costs microseconds more)
     checking = bool(checks.any())  # only a checked scene can record one
     if ops is None:
-        dh, f, feed = np.zeros(B), np.full(B, -1.0), np.zeros((B, 1, n))
+        dh, f, feed, profile = np.zeros(B), np.full(B, -1.0), np.zeros((B, 1, n)), None
     else:
-        dh, f, feed = ops
+        dh, f, feed, profile = ops
+    prof = np.ones((B, m)) if profile is None else profile
     per_step = _NUMBA_ENTRY_SECONDS * B * w * n * m * nsub
     chunk = steps if progress is None else max(1, int(_CHUNK_SECONDS / max(per_step, 1e-12)))
     run = cm.run_parallel if parallel else cm.run_serial
@@ -607,7 +621,7 @@ def _march_numba(
         k1 = min(steps, k0 + chunk)
         run(
             mark, gmark, S, nu, d, E, totals, k0, k1, nsub, checks, sig, at, states, layers,
-            viol, dh, f, feed, outflow, means, block,
+            viol, dh, f, prof, feed, outflow, means, block,
         )  # fmt: skip
         _backend.mark_ready(variant, parallel)
         if checking:

@@ -8,6 +8,7 @@ never touched), so a notebook's backend and open figures are left alone.
 
 from markovmix.plot.design import design_figure
 from markovmix.plot.fit import plot_fit, save_fit_plot
+from markovmix.plot.grid import plot_maps, plot_outflow, plot_rtd
 from markovmix.plot.run import (
     PlottingUnavailable,
     figures,
@@ -25,7 +26,10 @@ __all__ = [
     "figures",
     "plot_depth",
     "plot_fit",
+    "plot_maps",
+    "plot_outflow",
     "plot_profiles",
+    "plot_rtd",
     "plot_sigma",
     "plot_snapshots",
     "require_matplotlib",

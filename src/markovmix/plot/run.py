@@ -40,6 +40,14 @@ import numpy as np
 
 from markovmix.errors import MarkovmixError, PlottingUnavailable
 from markovmix.io.atomic import atomic_write_many
+from markovmix.plot.base import (
+    INSTALL_HINT,  # noqa: F401 - part of this module's interface
+    _colors,
+    _need_states,
+    _title,
+    new_figure,
+    require_matplotlib,
+)
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -71,57 +79,6 @@ FORMATS = ("png", "svg", "pdf")
 #: The last state counts as the asymptote when no fraction changed by more than
 #: this in the last transition; otherwise the panel says "last step".
 STEADY_TOL = 1e-6
-INSTALL_HINT = 'pip install "markovmix[plot]"'
-
-
-def require_matplotlib() -> Any:
-    """Import matplotlib or raise :class:`PlottingUnavailable` with the install command."""
-    try:
-        import matplotlib
-        from matplotlib.figure import Figure  # noqa: F401
-    except ImportError:
-        raise PlottingUnavailable(
-            f"plotting needs matplotlib, which is not installed; {INSTALL_HINT}"
-        ) from None
-    return matplotlib
-
-
-_FIGURE_CLASS: Any = None
-
-
-def _figure_class() -> Any:
-    """A Figure that renders itself for a notebook (``_repr_png_``). IPython registers its
-    own display of figures only once ``pyplot`` or ``%matplotlib`` set up the inline
-    backend; a figure built without them would otherwise show as ``<Figure size ...>``."""
-    global _FIGURE_CLASS
-    if _FIGURE_CLASS is None:
-        from matplotlib.figure import Figure
-
-        class MarkovmixFigure(Figure):
-            def _repr_png_(self) -> bytes:
-                buf = io.BytesIO()
-                self.savefig(buf, format="png", dpi=100, metadata={"Software": None})
-                return buf.getvalue()
-
-        _FIGURE_CLASS = MarkovmixFigure
-    return _FIGURE_CLASS
-
-
-def new_figure(width: float, height: float, layout: str | None = "constrained") -> Figure:
-    """A figure of ``width`` x ``height`` inches that displays itself in a notebook; made
-    without pyplot, so no backend or global state changes. ``layout``: matplotlib's layout
-    engine (None for a figure that calls ``tight_layout`` itself)."""
-    require_matplotlib()
-    return _figure_class()(figsize=(width, height), dpi=100, layout=layout)
-
-
-def _colors(n: int) -> list[Any]:
-    from matplotlib import colormaps
-
-    if n <= 10:
-        return [colormaps["tab10"](i) for i in range(n)]
-    cmap = colormaps["turbo"]
-    return [cmap(x) for x in np.linspace(0.05, 0.95, n)]
 
 
 def _xaxis(result: Result) -> tuple[np.ndarray, str]:
@@ -139,19 +96,6 @@ def _when(result: Result, k: int) -> str:
 
 def _x_of(result: Result, k: int) -> float:
     return float(k if result.transition_duration is None else k * result.transition_duration)
-
-
-def _title(result: Result, what: str) -> str:
-    return f"{result.scene_name or 'scene'}: {what}"
-
-
-def _need_states(result: Result, what: str) -> np.ndarray:
-    if result.states is None:
-        raise MarkovmixError(
-            f"{what} needs the state history; run simulate(..., store_states=True) "
-            "or use markovmix.plot.run.figures(scene)"
-        )
-    return result.states
 
 
 #: With more cells than this the profiles show a colour bar instead of a legend of cells.
@@ -560,7 +504,9 @@ def figures(
     times: list[float] | None = None,
     **simulate_kw: Any,
 ) -> dict[str, Figure]:
-    """All three figures, by name (:data:`FIGURES`), and ``"depth"`` with ``times``.
+    """All three figures, by name (:data:`FIGURES`), and ``"depth"`` with ``times``; for a
+    grid ``"maps"`` (at ``times``, :func:`markovmix.plot.grid.plot_maps`) and ``"sigma"``,
+    and with flow also ``"outflow"`` (:func:`markovmix.plot.grid.plot_outflow`).
 
     ``source`` is a :class:`~markovmix.results.chain.Result` with a state history or a
     :class:`~markovmix.scene.spec.Scene`, which is run here with ``store_states=True``
@@ -578,13 +524,22 @@ def figures(
     else:
         result = simulate(source, steps=steps, store_states=True, **simulate_kw)
     q = _quality_of(result, quality)
-    figs = {
-        "profiles": plot_profiles(result, xmax=xmax, quality=q),
-        "snapshots": plot_snapshots(result, quality=q),
-        "sigma": plot_sigma(result, xmax=xmax, quality=q),
-    }
-    if times is not None:
-        figs["depth"] = plot_depth(result, times)
+    if result.columns > 1:  # a grid: maps of levels by columns instead of cell profiles
+        from markovmix.plot.grid import plot_maps
+
+        figs = {"maps": plot_maps(result, times), "sigma": plot_sigma(result, xmax=xmax, quality=q)}
+    else:
+        figs = {
+            "profiles": plot_profiles(result, xmax=xmax, quality=q),
+            "snapshots": plot_snapshots(result, quality=q),
+            "sigma": plot_sigma(result, xmax=xmax, quality=q),
+        }
+        if times is not None:
+            figs["depth"] = plot_depth(result, times)
+    if result.outflow is not None:
+        from markovmix.plot.grid import plot_outflow
+
+        figs["outflow"] = plot_outflow(result)
     return figs
 
 

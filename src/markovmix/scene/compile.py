@@ -36,6 +36,7 @@ class CompiledFlow:
     seed: int
     series: np.ndarray | None = None
     starts: np.ndarray | None = None
+    profile: np.ndarray | None = None  # (m,) relative throughput by level, mean 1
 
     def rows(self, steps: int) -> np.ndarray:
         """The feed of every transition, (K, N): row ``k`` is transition ``k + 1``'s; one
@@ -155,16 +156,18 @@ def compile_scene(scene: Scene) -> Compiled:
 def compile_flow(scene: Scene, flow: Flow) -> CompiledFlow:
     """The flow of ``scene`` as arrays (a feed file read and checked here)."""
     names = scene.component_names
+    levels = flow.levels(scene.cells)
+    profile = None if levels is None else np.array(levels)
     if flow.feed_file is not None:
         starts, series = read_feed_file(flow.feed_file, names, scene.transition_duration)
-        return CompiledFlow(flow.throughput, None, None, flow.seed, series, starts)
+        return CompiledFlow(flow.throughput, None, None, flow.seed, series, starts, profile)
     assert flow.feed is not None
     feed = np.array([flow.feed.get(n, 0.0) for n in names])
     feed /= feed.sum()
     sd = None
     if flow.feed_sd is not None:
         sd = np.array([flow.feed_sd.get(n, 0.0) for n in names])
-    return CompiledFlow(flow.throughput, feed, sd, flow.seed)
+    return CompiledFlow(flow.throughput, feed, sd, flow.seed, profile=profile)
 
 
 def read_feed_file(

@@ -117,12 +117,39 @@ class FlowBase(BaseModel):
     seed: int = Field(
         default=0, ge=0, description="Seed of the feed's fluctuations (the same run every time)."
     )
+    profile: list[float] | None = Field(
+        default=None,
+        description="The relative throughput of each level, from the top (default: the same "
+        "at every level); scaled to mean 1, so that level j passes f p_j / mean(p) where f is "
+        "the mean throughput. A profile lets components that segregate to faster levels "
+        "leave sooner (docs/continuous.md).",
+        examples=[[2.0, 1.5, 1.0, 0.5]],
+    )
     feed_file: str | None = Field(
         default=None,
         description="Instead of feed: a CSV whose first column is the transition (or, in a "
         "physical scene, the time) from which each row's composition is fed, then one column "
         "per component.",
     )
+
+    @field_validator("profile")
+    @classmethod
+    def _profile_values(cls, v: list[float] | None) -> list[float] | None:
+        if v is None:
+            return v
+        if not v or not all(math.isfinite(x) and x >= 0 for x in v) or not any(x > 0 for x in v):
+            raise ValueError(
+                "profile gives each level's relative throughput: give one finite number >= 0 "
+                "per level, not all 0"
+            )
+        return v
+
+    def levels(self, cells: int) -> list[float] | None:
+        """The profile scaled to mean 1 (None: uniform)."""
+        if self.profile is None:
+            return None
+        mean = math.fsum(self.profile) / len(self.profile)
+        return [x / mean for x in self.profile]
 
     @field_validator("feed")
     @classmethod
@@ -168,3 +195,24 @@ def state_shape(state: Sequence[Any]) -> tuple[int, int, int] | None:
     if isinstance(first, (list, tuple)):
         return len(state), len(state[0]), len(first)
     return len(state), len(state[0]), 0
+
+
+def profile_problems(flow: FlowBase, cells: int, throughput: float | None) -> list[str]:
+    """Problems of a flow's level profile: one entry per level, and (with a throughput) the
+    transport's bound at the fastest level, ``f max(p) / mean(p) <= 1``."""
+    if flow.profile is None:
+        return []
+    if len(flow.profile) != cells:
+        return [
+            f"flow.profile has {len(flow.profile)} levels but the scene has {cells} cells; "
+            "give one relative throughput per level, from the top"
+        ]
+    scaled = flow.levels(cells)
+    assert scaled is not None
+    if throughput is not None and throughput * max(scaled) > 1:
+        return [
+            f"flow.profile: the fastest level passes f p_j / mean(p) = "
+            f"{throughput * max(scaled):.4g} > 1 of its content per transition, beyond the "
+            "transport's bound; give a smaller throughput or a flatter profile"
+        ]
+    return []

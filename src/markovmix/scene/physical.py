@@ -48,7 +48,7 @@ from pydantic import (
 
 from markovmix.engine.kernel import validity_bound
 from markovmix.errors import PhysicalSceneError, cap_problems, shorten
-from markovmix.scene.grid import Flow, FlowBase, feed_problems, sd_problems
+from markovmix.scene.grid import Flow, FlowBase, feed_problems, profile_problems, sd_problems
 from markovmix.scene.spec import (
     CELL_SUM_TOL,
     MAX_STEPS,
@@ -332,6 +332,7 @@ class PhysicalScene(SceneBase):
                 problems += feed_problems(self.flow.feed, names)
             if self.flow.feed_sd is not None:
                 problems += sd_problems(self.flow.feed_sd, names)
+            problems += profile_problems(self.flow, self.cells, None)
         per = self._per_column()
         if per is not None and per != self.columns:
             problems.append(
@@ -340,6 +341,11 @@ class PhysicalScene(SceneBase):
             )
         if self.numerical_dispersion == "subtract" and self.flow is None:
             problems.append("numerical_dispersion 'subtract' needs a flow (it is the transport's)")
+        if self.numerical_dispersion == "subtract" and self.flow and self.flow.profile:
+            problems.append(
+                "numerical_dispersion 'subtract' is exact only where every level moves alike; "
+                "with a flow profile use 'report'"
+            )
         return problems
 
     def _per_column(self) -> int | None:
@@ -368,7 +374,10 @@ class PhysicalScene(SceneBase):
         if dxa is None:
             return 0.0, 0.0
         lateral = self.axial_dispersion_coefficient / dxa / dxa
-        transport = 0.0 if self.flow is None else self.flow.velocity / dxa
+        transport = 0.0
+        if self.flow is not None:  # the fastest level's transport rate
+            p = self.flow.levels(self.cells)
+            transport = self.flow.velocity / dxa * (1.0 if p is None else max(p))
         return float(lateral), float(transport)
 
     @property
@@ -667,7 +676,8 @@ class PhysicalScene(SceneBase):
         dh = min(0.5, lateral * dt)
         out: dict[str, Any] = {"columns": self.columns, "length": self.length}
         if self.flow is not None:
-            f = min(1.0, transport * dt)
+            p = self.flow.levels(self.cells)
+            f = min(1.0, transport * dt / (1.0 if p is None else max(p)))
             if self.numerical_dispersion == "subtract":
                 dh -= f * (1 - f) / 2
                 if dh < 0:

@@ -26,7 +26,14 @@ from pydantic import (
 )
 
 from markovmix.errors import Problems, cap_problems
-from markovmix.scene.grid import MAX_LATERAL, Flow, feed_problems, lateral_problem, sd_problems
+from markovmix.scene.grid import (
+    MAX_LATERAL,
+    Flow,
+    feed_problems,
+    lateral_problem,
+    profile_problems,
+    sd_problems,
+)
 
 if TYPE_CHECKING:  # typing.Self is Python 3.11+
     from typing_extensions import Self
@@ -486,6 +493,7 @@ class Scene(SceneBase):
                 problems += feed_problems(self.flow.feed, names)
             if self.flow.feed_sd is not None:
                 problems += sd_problems(self.flow.feed_sd, names)
+            problems += profile_problems(self.flow, self.cells, self.flow.throughput)
         if problems:
             raise ValueError("; ".join(problems))
         return self

@@ -53,7 +53,12 @@ def grid_of(cs: Sequence[Compiled], steps: int) -> Grid | None:
         ]
     )
     f = np.array([fl.throughput for fl in flows if fl is not None])
-    return Grid(lateral, f, feed)
+    profiles = [fl.profile for fl in flows if fl is not None]
+    if all(p is None for p in profiles):
+        return Grid(lateral, f, feed)
+    m = cs[0].cells
+    prof = np.stack([np.ones(m) if p is None else p for p in profiles])
+    return Grid(lateral, f, feed, prof)
 
 
 def settling_steps(

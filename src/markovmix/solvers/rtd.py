@@ -76,6 +76,7 @@ def pulse_response(
     steps: int,
     *,
     pulse: int = 1,
+    profile: np.ndarray | None = None,
     substeps: int = 1,
     backend: Backend = "auto",
     rule: str,
@@ -88,6 +89,7 @@ def pulse_response(
     S0 : array (w, N, m), the initial state; nu : array (N, N); d, lateral, throughput :
         the scene's ``d``, ``d_h`` and ``f``
     feed : array (K, N), the feed of transition ``k + 1`` in row ``min(k, K - 1)``
+    profile : array (m,) or None, the levels' relative throughput
     steps : transitions to march (``E`` has ``steps - pulse + 1`` entries, ``r = 0 ..``)
     rule : the exchange rule
 
@@ -117,7 +119,12 @@ def pulse_response(
         split_components(nu)[None],
         np.array([d]),
         steps,
-        grid=Grid(np.array([lateral]), np.array([throughput]), feed2[None]),
+        grid=Grid(
+            np.array([lateral]),
+            np.array([throughput]),
+            feed2[None],
+            None if profile is None else np.asarray(profile)[None],
+        ),
         substeps=substeps,
         observe=Observe(sigma=False, outflow=True),
         backend=backend,
@@ -125,7 +132,7 @@ def pulse_response(
     )
     assert run.outflow is not None
     fed = rows[pulse - 1].copy()
-    # the labelled volume discharged in transition k is f m outflow[k - 1]; fed: f m fed
+    # the labelled volume discharged in transition k is f P outflow[k - 1]; fed: f P fed
     labelled = run.outflow[pulse - 1 :, 0, 1::2]
     with np.errstate(invalid="ignore", divide="ignore"):
         E = np.where(fed > 0, labelled / np.where(fed > 0, fed, 1.0), np.nan)
@@ -333,8 +340,8 @@ def rtd(
     n = resolve_substeps(c.bound, substeps)
     rows = c.flow.rows(total)
     E, fed, ran = pulse_response(
-        c.grid_state, c.nu, c.d, c.lateral, f, rows, total, pulse=pulse, substeps=n,
-        backend=backend, rule=c.rule,
+        c.grid_state, c.nu, c.d, c.lateral, f, rows, total, pulse=pulse,
+        profile=c.flow.profile, substeps=n, backend=backend, rule=c.rule,
     )  # fmt: skip
     names = c.names
     stats = {nm: moments(E[:, a]) if fed[a] > 0 else (math.nan,) * 3 for a, nm in enumerate(names)}
@@ -405,7 +412,12 @@ def _measured_vrr(
         c.nu[None],
         np.array([c.d]),
         total,
-        grid=Grid(np.array([c.lateral]), np.array([flow.throughput]), rows[None]),
+        grid=Grid(
+            np.array([c.lateral]),
+            np.array([flow.throughput]),
+            rows[None],
+            None if flow.profile is None else flow.profile[None],
+        ),
         substeps=substeps,
         observe=Observe(sigma=False, outflow=True),
         backend=backend,
