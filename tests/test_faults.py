@@ -81,6 +81,11 @@ def files(tmp_path):
     data.write_text("\n".join(rows) + "\n")
     out = tmp_path / "out"
     out.mkdir()
+    # a continuous mixer (for rtd) beside the scene, where "<in:flow>" finds it
+    mixer = mm.load_scene("binary").model_dump(exclude_none=True)
+    names = [c["name"] for c in mixer["components"]]
+    mixer.update(columns=3, flow={"throughput": 0.3, "feed": {names[0]: 0.5, names[1]: 0.5}})
+    (tmp_path / "flow.json").write_text(mm.Scene.model_validate(mixer).to_json())
     return scene, data, out
 
 
@@ -92,6 +97,15 @@ def _valid_args(cmd: str, scene: Path, data: Path, out: Path) -> list:
         "validate": ["validate", scene],
         "schema": ["schema"],
         "compile": ["compile", "--check"],
+        "rtd": [
+            "rtd",
+            scene.parent / "flow.json",
+            "--steps",
+            20,
+            "--output",
+            out / "rtd.json",
+            "-q",
+        ],
         "steady": ["steady", scene, "--output", out / "s.json"],
         # the paper's experiment (the default scene): the fixture's scene has no physics
         "converge": [
@@ -230,6 +244,21 @@ SLOTS = {
     "validate": ["validate", "<in:scene>"],
     "schema": ["schema", "--physical"],
     "compile": ["compile", "--check", "--serial-only"],
+    "rtd": [
+        "rtd",
+        "<in:flow>",
+        "--steps",
+        "<num:20>",
+        "--pulse",
+        "<num:2>",
+        "--feed-sd",
+        "fine=<num:0.01>",
+        "--vrr-steps",
+        "<num:50>",
+        "--output",
+        "<out:rtd.json>",
+        "-q",
+    ],
     "steady": [
         "steady",
         "<in:scene>",
@@ -329,7 +358,9 @@ def _fill(slot: str, pick: int, scene: Path, data: Path, out: Path) -> str:
     kind, _, valid = rest.rstrip(">").partition(":")
     if pick % 2 == 0:
         value = (
-            {"scene": str(scene), "data": str(data)}.get(valid, str(out / valid))
+            {"scene": str(scene), "data": str(data), "flow": str(scene.parent / "flow.json")}.get(
+                valid, str(out / valid)
+            )
             if kind != "num"
             else valid
         )
@@ -396,6 +427,7 @@ def _path_probes(scene, data, out):
             (["validate", bad], text),
             (["steady", bad], text),
             (["converge", bad], text),
+            (["rtd", bad], text),
             (["fit", bad, data], text),
             (["fit", scene, bad], text),
             (["sweep", bad, "--vary", "dispersion=0.1"], text),
@@ -410,6 +442,8 @@ def _path_probes(scene, data, out):
             (["run", scene, "--output", bad], text),
             (["steady", scene, "--output", bad], text),
             (["converge", "--output", bad], text),
+            (["rtd", scene.parent / "flow.json", "--output", bad], text),
+            (["rtd", scene.parent / "flow.json", "--figure", str(bad)[:-5] + ".png"], text),
             (["fit", scene, data, "--output", bad], text),
             (["fit", scene, data, "--scene-output", bad], text),
             (["fit", scene, data, "--plot", str(bad)[:-5] + ".png"], text),
@@ -429,6 +463,8 @@ def _path_probes(scene, data, out):
         (["plot", scene, "-o", ""], empty),
         (["steady", scene, "--output", ""], empty),
         (["converge", "--output", ""], empty),
+        (["rtd", scene.parent / "flow.json", "--output", ""], empty),
+        (["rtd", scene.parent / "flow.json", "--figure", ""], empty),
         (["fit", scene, data, "--output", ""], empty),
         (["fit", scene, data, "--scene-output", ""], empty),
         (["fit", scene, data, "--plot", ""], empty),

@@ -41,6 +41,7 @@ from markovmix.cli.options import (
     times_arg,
 )
 from markovmix.cli.parsing import parse_assignments
+from markovmix.cli.rtd import register as register_rtd
 from markovmix.cli.studies import register as register_sweeps
 from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import resolve_substeps
@@ -227,6 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
         register_converge,  # docs/continuum.md
         register_fit,  # docs/fitting.md
         register_sweeps,  # sweep and design, docs/design.md
+        register_rtd,  # residence time of a continuous mixer, docs/continuous.md
         register_compile,  # the compiled engine's cache, docs/usage.md
     ):
         register(sub)

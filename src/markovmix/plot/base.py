@@ -79,3 +79,21 @@ def _need_states(result: Result, what: str) -> np.ndarray:
             "or use markovmix.plot.run.figures(scene)"
         )
     return result.states
+
+
+def write_figure(fig: Figure, path: Any, dpi: float = 100) -> None:
+    """Write ``fig`` to ``path`` in the format of its extension, all or nothing
+    (:func:`markovmix.io.atomic.atomic_write`)."""
+    from pathlib import Path
+
+    from markovmix.io.atomic import atomic_write
+
+    p = Path(path)
+    fmt = p.suffix.lower().lstrip(".")
+    atomic_write(
+        p,
+        lambda f: fig.savefig(
+            f, format=fmt, dpi=dpi, metadata={"Software": None} if fmt == "png" else None
+        ),
+        binary=True,
+    )

@@ -125,6 +125,11 @@ def plot_rtd(rt: ResidenceTime) -> Figure:
         density = rt.E[:, a] / (1.0 if dt is None else dt)  # per unit of the x axis
         ax.plot(x, density, color=c, lw=1.5, label=f"{name}: mean {mean:.4g} {unit}")
         ax.axvline(mean, color=c, ls="--", lw=1.0)
+    # the dynamics, not the empty tail: up to where 99.9 % of every pulse has left
+    left = 1.0 - np.nancumsum(np.nan_to_num(rt.E, nan=0.0), axis=0)
+    busy = np.flatnonzero((left > 1e-3).any(axis=1))
+    end = min(x[-1], 1.25 * x[busy[-1] + 1]) if busy.size and busy[-1] + 1 < x.size else x[-1]
+    ax.set_xlim(0.0, end if end > 0 else 1.0)
     ax.set_xlabel(f"residence time ({unit})")
     ax.set_ylabel("E" if dt is None else f"E (1/{rt.time_unit})")
     ax.grid(True, alpha=0.3)

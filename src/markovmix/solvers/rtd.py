@@ -168,14 +168,21 @@ def measured_vrr(feed: np.ndarray, outflow: np.ndarray, start: int) -> np.ndarra
     ----------
     feed, outflow : arrays (steps, N)
     start : the first row of the window (after the start-up)
+
+    Returns
+    -------
+    array (N,): NaN for a component whose feed does not fluctuate
     """
     f = np.asarray(feed, dtype=float)[start:]
     o = np.asarray(outflow, dtype=float)[start:]
     if f.shape[0] < 2:
         raise MarkovmixError("the window for the measured VRR holds fewer than 2 transitions")
-    vo = o.var(axis=0)
+    vf, vo = f.var(axis=0), o.var(axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(vo > 0, f.var(axis=0) / np.where(vo > 0, vo, 1.0), np.inf)
+        ratio = np.where(vo > 0, vf / np.where(vo > 0, vo, 1.0), np.inf)
+    # a component whose feed does not fluctuate has no VRR (its outflow varies only
+    # through the others')
+    return np.where(np.ptp(f, axis=0) > 0, ratio, np.nan)
 
 
 # -- the public entry point ------------------------------------------------------------
@@ -282,7 +289,7 @@ class ResidenceTime(ResultBase):
                 f"  {n}: mean residence {t:.6g} {unit}, variance {v:.6g} {unit}^2, "
                 f"VRR (white feed noise) {self.vrr_white[n]:.4g}"
             )
-            if self.vrr_measured is not None:
+            if self.vrr_measured is not None and np.isfinite(self.vrr_measured[n]):
                 s += f", measured {self.vrr_measured[n]:.4g}"
             lines.append(s)
         if self.peclet is not None:
