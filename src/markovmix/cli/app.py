@@ -431,7 +431,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     steps, settled = _resolve_steps(args, scene)
     store = args.states
     if out is not None and needs_states(out):  # the CSV table is the state history
-        check_csv_size(steps, scene.n_components, scene.cells)
+        check_csv_size(steps, scene.n_components, scene.cells * scene.columns)
         check_csv_names(
             scene.component_names, None if scene.transition_duration is None else "time"
         )
@@ -439,7 +439,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     check_run(
         steps,
         scene.n_components,
-        scene.cells,
+        scene.cells * scene.columns,
         store_states=store,
         transition_duration=scene.transition_duration,
         output=None if out is None else out.suffix.lower(),
@@ -514,11 +514,11 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     _check_measure_args(args, scene)
     steps, settled = _resolve_steps(args, scene)
     _check_plot_times(args.times, scene, steps)
-    check_plot_size(steps, scene.n_components, scene.cells)
+    check_plot_size(steps, scene.n_components, scene.cells * scene.columns)
     check_run(
         steps,
         scene.n_components,
-        scene.cells,
+        scene.cells * scene.columns,
         store_states=True,
         transition_duration=scene.transition_duration,
     )
@@ -537,9 +537,13 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_validate(args: argparse.Namespace) -> int:
     scene = load_cli_scene(args.scene)
     n, m = scene.n_components, scene.cells
+    grid = f" in each of {scene.columns} columns" if scene.columns > 1 else ""
+    flow = ", with a flow" if scene.flow is not None else ""
     print(
         f"{scene_label(args.scene)}: valid scene {scene.name or ''!s} with {n} "
-        f"component{'' if n == 1 else 's'} and {m} cell{'' if m == 1 else 's'}".replace("  ", " ")
+        f"component{'' if n == 1 else 's'} and {m} cell{'' if m == 1 else 's'}{grid}{flow}".replace(
+            "  ", " "
+        )
     )
     bound = compile_scene(scene).bound
     if bound > 1:
