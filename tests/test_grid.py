@@ -84,13 +84,12 @@ def test_volume_is_initial_plus_fed_minus_discharged_and_cells_stay_full(n, m, w
     # a level profile with its fastest level at the transport's bound, or none
     profile = None
     if data.draw(st.booleans()) and f > 0:
-        profile = rng.random(m) + (rng.random(m) < 0.3) * 0.0
+        profile = np.minimum(rng.random(m), 1.0 / f)
         profile[rng.integers(m)] = 1.0 / f
-        profile = np.minimum(profile, 1.0 / f)
+    levels = None if profile is None else profile[None]
     for backend in ("numpy", "numba"):
         run = march(
-            S0[None], nu[None], [d], K,
-            grid=Grid(np.array([dh]), np.array([f]), feed[None], None if profile is None else profile[None]),
+            S0[None], nu[None], [d], K, grid=Grid(np.array([dh]), np.array([f]), feed[None], levels),
             observe=Observe(outflow=True, states="all"), backend=backend,
         )  # fmt: skip
         vol = run.states[:, 0].sum(axis=(1, 3))  # (K+1, N)

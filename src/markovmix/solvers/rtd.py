@@ -310,6 +310,9 @@ def rtd(
     """The residence time distribution of every component of a continuous mixer, and its
     variance reduction ratio (module docstring).
 
+    Long by the result's fields, one dictionary per component, and the checks of the run's
+    length; the pulse is one march (:func:`pulse_response`).
+
     Parameters
     ----------
     scene : a scene with a flow (chain or physical), or what
@@ -326,9 +329,6 @@ def rtd(
     ------
     MarkovmixError
         The scene has no flow, or an argument is out of range.
-
-    Long by the result's fields, one dictionary per component, and the checks of the run's
-    length; the pulse is one march (:func:`pulse_response`).
     """
     peclet = scene.peclet if isinstance(scene, PhysicalScene) else None
     chain = as_scene(scene)
