@@ -149,9 +149,7 @@ def test_the_name_check_finds_what_does_not_exist(tmp_path):
 #: the studies and their command); each is either split or given its "Long ..." sentence
 #: there, and then leaves this list. It may only shrink (a test below says when an entry
 #: is stale).
-LONG_EXCLUDED = {
-    "engine/compiled.py": {"_sweep", "_scene_optima"},
-}
+LONG_EXCLUDED = {}
 
 #: Body lines (the docstring not counted) above which a function must say why it is long.
 LONG_LINES = 60

@@ -68,7 +68,8 @@ class ValidityError(MarkovmixError):
 
     Attributes give where: ``transition`` (1-based: the transition being
     computed), ``cell`` (0-based from the top), ``component`` (index), ``value``
-    (the offending probability or volume) and ``batch`` (index in a batch run).
+    (the offending probability or volume), ``batch`` (index in a batch run) and
+    ``column`` (0-based from the feed end, in a grid).
     """
 
     def __init__(
@@ -80,18 +81,27 @@ class ValidityError(MarkovmixError):
         component: int | None,
         value: float,
         batch: int = 0,
+        column: int = 0,
     ) -> None:
         super().__init__(message)
         self.transition = transition
         self.cell = cell
+        self.column = column
         self.component = component
         self.value = value
         self.batch = batch
 
 
+#: The tags of the discriminated unions of scene fields (a state for every column alike or
+#: one per column): pydantic puts them in an error's location, a user never wrote them.
+UNION_TAGS = frozenset({"levels", "grid", "all", "each"})
+
+
 def _loc(loc: tuple) -> str:
     out = ""
-    for part in loc:
+    for i, part in enumerate(loc):
+        if i == 1 and part in UNION_TAGS:
+            continue
         out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
     return out or "(scene)"
 

@@ -50,7 +50,7 @@ from markovmix.scene.fields import (
     vary_scene,
     whole,
 )
-from markovmix.scene.physical import PhysicalScene
+from markovmix.scene.physical import Layer, PhysicalScene
 from markovmix.scene.spec import Scene
 from markovmix.studies.members import PointGroup, build_members, load_base, member_message
 from markovmix.studies.points import MAX_MEMBERS, Vary, check_fields, check_vary, points_for
@@ -134,15 +134,23 @@ def layered_state(
 
 def _volumes(base: AnyScene) -> np.ndarray:
     """Each component's volume: in cells for a chain scene, in length for a physical one."""
+    n = base.n_components
     if isinstance(base, PhysicalScene):
-        v = np.zeros(base.n_components)
-        if base.initial_layers is not None:
-            idx = {n: a for a, n in enumerate(base.component_names)}
-            for layer in base.initial_layers:
+        layers = base.initial_layers
+        if layers is not None and all(isinstance(x, Layer) for x in layers):
+            v = np.zeros(n)
+            idx = {nm: a for a, nm in enumerate(base.component_names)}
+            for layer in layers:
+                assert isinstance(layer, Layer)
                 v[idx[layer.component]] += layer.thickness
             return v
-        return np.asarray(base.profile(), dtype=float).mean(axis=1) * base.height
-    return np.asarray(base.initial_state, dtype=float).sum(axis=1)
+        # a column's volume on average (a grid loaded column by column)
+        return (
+            np.asarray(base.profile(), dtype=float).reshape(n, base.cells, -1).mean(axis=(1, 2))
+            * base.height
+        )
+    S = np.asarray(base.initial_state, dtype=float)
+    return S.reshape(n, base.cells, -1).mean(axis=2).sum(axis=1)
 
 
 def check_orders(orders: Any, names: Sequence[str]) -> list[tuple[int, ...]]:
