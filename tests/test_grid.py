@@ -88,9 +88,10 @@ def test_volume_is_initial_plus_fed_minus_discharged_and_cells_stay_full(n, m, w
         profile[rng.integers(m)] = 1.0 / f
     levels = None if profile is None else profile[None]
     for backend in ("numpy", "numba"):
+        grid = Grid(np.array([dh]), np.array([f]), feed[None], levels)
         run = march(
-            S0[None], nu[None], [d], K, grid=Grid(np.array([dh]), np.array([f]), feed[None], levels),
-            observe=Observe(outflow=True, states="all"), backend=backend,
+            S0[None], nu[None], [d], K, grid=grid, observe=Observe(outflow=True, states="all"),
+            backend=backend,
         )  # fmt: skip
         vol = run.states[:, 0].sum(axis=(1, 3))  # (K+1, N)
         P = m if profile is None else profile.sum()  # the volume fed and discharged is f P
