@@ -60,6 +60,9 @@ class Result(ResultBase):
     position : array (w,) or None: the axial position of each column's centre from the feed
         end, when the scene gives its length (a physical scene), in ``length_unit``
     peclet : the axial Peclet number ``u L / D_ax`` of a physical scene with flow, or None
+    stages : with a schedule, each stage as ``{kind: "run" | "invert", start, end}`` and the
+        fields it changes (transitions ``start + 1 .. end``; an inversion has
+        ``start == end``: it acts on the state after ``start`` transitions); else None
     """
 
     kind = "chain run"
@@ -87,6 +90,7 @@ class Result(ResultBase):
     outflow: np.ndarray | None = None
     position: np.ndarray | None = None
     peclet: float | None = None
+    stages: tuple[dict[str, Any], ...] | None = None
 
     def with_settling(self, settled: bool, note: str) -> Result:
         """This result as the run of ``steps="auto"``: ``settled`` and how it was decided."""
@@ -289,6 +293,8 @@ class Result(ResultBase):
             out["outflow_rsd"] = self.outflow_rsd()
             if self.peclet is not None:
                 out["peclet"] = self.peclet
+        if self.stages is not None:
+            out["stages"] = [dict(st) for st in self.stages]
         if self.notes or q.notes:
             out["notes"] = list(self.notes + q.notes)
         return out
@@ -320,10 +326,24 @@ class Result(ResultBase):
         of the whole mixture and of each component, the first local optimum where it
         differs, the window within the tolerance, a spec and its compromise, and notes."""
         q = self.measure() if quality is None else quality
-        return self._summarize(q.lines() + self._flow_lines())
+        return self._summarize(self._stage_lines() + q.lines() + self._flow_lines())
 
     def _lines(self) -> list[str]:
-        return self.measure().lines() + self._flow_lines()
+        return self._stage_lines() + self.measure().lines() + self._flow_lines()
+
+    def _stage_lines(self) -> list[str]:
+        """The schedule, one stage per phrase, when the scene has one."""
+        if self.stages is None:
+            return []
+        phrases = []
+        for st in self.stages:
+            if st["kind"] == "invert":
+                phrases.append(f"invert after {st['start']}")
+                continue
+            changes = {k: v for k, v in st.items() if k not in ("kind", "start", "end")}
+            what = ", ".join(f"{k} {v}" for k, v in changes.items())
+            phrases.append(f"{st['start'] + 1}-{st['end']}" + (f" with {what}" if what else ""))
+        return ["  schedule: " + "; ".join(phrases)]
 
     def _flow_lines(self) -> list[str]:
         """The outflow's composition and RSD after the start-up, with flow."""
@@ -423,6 +443,7 @@ def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
         if c.length is None
         else (np.arange(c.columns) + 0.5) * (c.length / c.columns),
         peclet=None if flow is None else _peclet(c.columns, flow.throughput, c.lateral),
+        stages=None if c.schedule is None else tuple(st.describe() for st in c.schedule),
     )
 
 

@@ -6,7 +6,8 @@ import csv
 import io
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -15,6 +16,7 @@ from markovmix.engine.kernel import validity_bound
 from markovmix.errors import DataError, MarkovmixError
 from markovmix.io.files import read_regular_file
 from markovmix.scene.grid import FEED_SUM_TOL, Flow
+from markovmix.scene.schedule import RunStage
 from markovmix.scene.spec import Scene
 
 #: Largest feed file read.
@@ -38,9 +40,9 @@ class CompiledFlow:
     starts: np.ndarray | None = None
     profile: np.ndarray | None = None  # (m,) relative throughput by level, mean 1
 
-    def rows(self, steps: int) -> np.ndarray:
-        """The feed of every transition, (K, N): row ``k`` is transition ``k + 1``'s; one
-        row where it never changes.
+    def rows(self, steps: int, start: int = 0) -> np.ndarray:
+        """The feed of transitions ``start + 1 .. start + steps``, (K, N): row ``k`` is
+        transition ``start + k + 1``'s; one row where it never changes.
 
         Fluctuations: for each transition and each component ``a`` with an sd, a draw
         ``x_a ~ N(feed_a, sd_a^2)`` (independent; seeded by the flow's ``seed``); a draw
@@ -50,7 +52,7 @@ class CompiledFlow:
         steps = max(int(steps), 1)
         if self.series is not None:
             assert self.starts is not None
-            k = np.arange(1, steps + 1)
+            k = np.arange(start + 1, start + steps + 1)
             return self.series[np.searchsorted(self.starts, k, side="right") - 1]
         assert self.feed is not None
         if self.sd is None or not np.any(self.sd > 0):
@@ -59,7 +61,10 @@ class CompiledFlow:
         rng = check_seed(self.seed)
         x = np.broadcast_to(self.feed, (steps, n)).copy()
         noisy = np.flatnonzero(self.sd > 0)
-        x[:, noisy] += self.sd[noisy] * rng.standard_normal((steps, noisy.size))
+        # the draws of the whole run from its seed, so that a stage that starts at
+        # transition `start` continues the same fluctuations instead of repeating them
+        z = rng.standard_normal((start + steps, noisy.size))[start:]
+        x[:, noisy] += self.sd[noisy] * z
         head = np.clip(x[:, :-1], 0.0, None)
         total = head.sum(axis=1, keepdims=True)
         over = total[:, 0] > 1.0
@@ -67,6 +72,33 @@ class CompiledFlow:
         out = np.empty((steps, n))
         out[:, :-1] = head
         out[:, -1] = np.clip(1.0 - head.sum(axis=1), 0.0, None)
+        return out
+
+
+@dataclass(frozen=True)
+class CompiledStage:
+    """A stage of a schedule as arrays: an inversion, or ``steps`` transitions with the
+    stage's ``nu``, ``d``, validity ``bound``, ``lateral`` and ``flow`` (the scene's where the
+    stage keeps them). ``start`` is the transition at which it begins."""
+
+    kind: str  # "run" or "invert"
+    start: int
+    steps: int = 0
+    nu: np.ndarray | None = None
+    d: float = 0.0
+    bound: float = 0.0
+    lateral: float = 0.0
+    flow: CompiledFlow | None = None
+    overrides: tuple[tuple[str, Any], ...] = ()
+
+    def describe(self) -> dict[str, Any]:
+        """``{kind, start, end}`` with the stage's changes, as ``Result.stages`` lists it."""
+        out: dict[str, Any] = {
+            "kind": self.kind,
+            "start": self.start,
+            "end": self.start + self.steps,
+        }
+        out.update(dict(self.overrides))
         return out
 
 
@@ -96,6 +128,7 @@ class Compiled:
     lateral: float = 0.0  # d_h
     flow: CompiledFlow | None = None
     length: float | None = None  # the columns' axial length, when the scene gives it
+    schedule: tuple[CompiledStage, ...] | None = None
 
     @property
     def grid(self) -> bool:
@@ -150,7 +183,52 @@ def compile_scene(scene: Scene) -> Compiled:
         lateral=float(scene.lateral_dispersion),
         flow=None if scene.flow is None else compile_flow(scene, scene.flow),
         length=scene.length,
+        schedule=None if scene.schedule is None else compile_schedule(scene, nu),
     )
+
+
+def compile_schedule(scene: Scene, nu: np.ndarray) -> tuple[CompiledStage, ...]:
+    """The stages of ``scene``'s schedule as arrays, each with the scene's values where it
+    changes none."""
+    assert scene.schedule is not None
+    base_flow = None if scene.flow is None else compile_flow(scene, scene.flow)
+    stages = []
+    k = 0
+    for st in scene.schedule:
+        if not isinstance(st, RunStage):
+            stages.append(CompiledStage("invert", k))
+            continue
+        snu = nu if st.segregation_rates is None else np.array(st.segregation_rates, dtype=float)
+        d = float(scene.dispersion if st.dispersion is None else st.dispersion)
+        flow = base_flow
+        if st.flow is not None and base_flow is not None:
+            feed = base_flow.feed
+            if st.flow.feed is not None:
+                feed = np.array([st.flow.feed.get(n, 0.0) for n in scene.component_names])
+                feed = feed / feed.sum()
+            f = base_flow.throughput if st.flow.throughput is None else st.flow.throughput
+            series = None if st.flow.feed is not None else base_flow.series
+            starts = None if st.flow.feed is not None else base_flow.starts
+            flow = replace(base_flow, throughput=f, feed=feed, series=series, starts=starts)
+        stages.append(
+            CompiledStage(
+                "run",
+                k,
+                st.steps,
+                snu,
+                d,
+                float(validity_bound(snu, d)),
+                float(
+                    scene.lateral_dispersion
+                    if st.lateral_dispersion is None
+                    else st.lateral_dispersion
+                ),
+                flow,
+                tuple(sorted(st.overrides().items())),
+            )
+        )
+        k += st.steps
+    return tuple(stages)
 
 
 def compile_flow(scene: Scene, flow: Flow) -> CompiledFlow:
@@ -292,6 +370,7 @@ class CompiledBatch:
             lateral=float(s.lateral_dispersion),
             flow=None if s.flow is None else compile_flow(s, s.flow),
             length=s.length,
+            schedule=None if s.schedule is None else compile_schedule(s, self.nu[i]),
         )
 
 

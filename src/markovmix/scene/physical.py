@@ -32,6 +32,7 @@ component's volume is kept exactly.
 from __future__ import annotations
 
 import math
+from fractions import Fraction
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -49,6 +50,7 @@ from pydantic import (
 from markovmix.engine.kernel import validity_bound
 from markovmix.errors import PhysicalSceneError, cap_problems, shorten
 from markovmix.scene.grid import Flow, FlowBase, feed_problems, profile_problems, sd_problems
+from markovmix.scene.schedule import PhysicalRunStage, PhysicalStage, total_duration
 from markovmix.scene.spec import (
     CELL_SUM_TOL,
     MAX_STEPS,
@@ -201,6 +203,25 @@ class PhysicalScene(SceneBase):
         description="The upwind transport adds the dispersion u dx (1 - f) / 2: 'report' it "
         "(default), or 'subtract' it from D_ax (refused where D_ax is smaller).",
     )
+    schedule: list[PhysicalStage] | None = Field(
+        default=None,
+        min_length=1,
+        description="Stages applied in order: {duration, and coefficients changed for the "
+        "stage} or {invert: true} (docs/design.md, Schedules); duration is their total.",
+        examples=[
+            [{"duration": 2.0}, {"invert": True}, {"duration": 3.0, "dispersion_coefficient": 1.0}]
+        ],
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _duration_of_schedule(cls, data: Any) -> Any:
+        """A scheduled scene may leave out ``duration``: it is the schedule's total."""
+        if isinstance(data, dict) and data.get("schedule") and "duration" not in data:
+            total = total_duration(data["schedule"])
+            if total is not None:
+                data = {**data, "duration": total}
+        return data
 
     @field_validator("initial_layers", mode="before")
     @classmethod
@@ -295,6 +316,9 @@ class PhysicalScene(SceneBase):
         if (self.initial_layers is None) == (self.initial_state is None):
             problems.append("give exactly one of initial_layers and initial_state")
         problems += self._grid_problems()
+        problems += self._schedule_problems()
+        if problems:  # the stages' coefficients are needed to discretise
+            raise ValueError("; ".join(problems))
         if self.dt != "auto" and self.safety is not None:
             problems.append("safety is only used with dt 'auto'; remove it or set dt to 'auto'")
         elif self.dt != "auto" and not (math.isfinite(self.dt) and self.dt > 0):
@@ -347,6 +371,56 @@ class PhysicalScene(SceneBase):
                 "with a flow profile use 'report'"
             )
         return problems
+
+    def _schedule_problems(self) -> list[str]:
+        """Each stage checked as the scene's fields are, and the total against ``duration``."""
+        if self.schedule is None:
+            return []
+        problems = []
+        total = sum(st.duration for st in self.schedule if isinstance(st, PhysicalRunStage))
+        if abs(total - self.duration) > STEP_TOL * max(self.duration, total):
+            problems.append(
+                f"the schedule lasts {total!r} but duration is {self.duration!r}; give duration "
+                "equal to the schedule's total, or leave duration out"
+            )
+        for i, st in enumerate(self.schedule):
+            if not isinstance(st, PhysicalRunStage):
+                continue
+            at = f"schedule[{i}]"
+            if st.segregation_velocities is not None:
+                problems += [
+                    f"{at}.segregation_velocities{p}"
+                    for p in segregation_matrix_problems(
+                        st.segregation_velocities, self.components, "velocity", upper=None
+                    )
+                ]
+            if st.axial_dispersion_coefficient and self.columns == 1:
+                problems.append(f"{at}.axial_dispersion_coefficient needs columns > 1")
+            if st.flow is not None and self.flow is None:
+                problems.append(f"{at}.flow changes a flow, but the scene has none")
+            elif st.flow is not None and st.flow.feed is not None:
+                problems += feed_problems(st.flow.feed, self.component_names, f"{at}.flow.feed")
+        return problems
+
+    def _stages(self) -> list[tuple[int, PhysicalScene]]:
+        """The run stages of the schedule with a positive duration, each as this scene with
+        the stage's coefficients and duration (and no schedule): ``(index, scene)``."""
+        out = []
+        for i, st in enumerate(self.schedule or ()):
+            if not isinstance(st, PhysicalRunStage) or st.duration == 0:
+                continue
+            update: dict[str, Any] = {"schedule": None, "duration": st.duration}
+            for name in (
+                "dispersion_coefficient",
+                "segregation_velocities",
+                "axial_dispersion_coefficient",
+            ):
+                if getattr(st, name) is not None:
+                    update[name] = getattr(st, name)
+            if st.flow is not None and self.flow is not None:
+                update["flow"] = self.flow.model_copy(update=st.flow.model_dump(exclude_none=True))
+            out.append((i, self.model_copy(update=update)))
+        return out
 
     def _per_column(self) -> int | None:
         """How many columns the initial layers or state give one by one (None: all alike)."""
@@ -453,7 +527,11 @@ class PhysicalScene(SceneBase):
     def _rate_bound(self, m: int) -> float:
         """The bound per unit time of every operator: the column step's
         ``validity_bound(V/dx, D/dx^2)``, the lateral exchange's ``2 D_ax / dx_a^2`` and the
-        transport's ``u / dx_a``; ``dt <= 1 / bound`` keeps all three within theirs."""
+        transport's ``u / dx_a``; ``dt <= 1 / bound`` keeps all three within theirs. With a
+        schedule, the largest over its stages."""
+        stages = self._stages()
+        if stages:
+            return max(stage._rate_bound(m) for _, stage in stages)
         nu_rate, d_rate = self.rates(m)
         lateral, transport = self.grid_rates()
         with np.errstate(over="ignore"):
@@ -492,6 +570,8 @@ class PhysicalScene(SceneBase):
         Long because it has one case per way of giving ``dt`` (auto, explicit, none), each
         with its own message; kept together so that the rule reads in one place.
         """
+        if self.schedule is not None:
+            return self._discretise_schedule(m, dt)
         if dt is None and self.dt == "auto":
             safety = 0.9 if self.safety is None else self.safety
             limit = safety * self.dt_max(m)
@@ -565,6 +645,82 @@ class PhysicalScene(SceneBase):
                 "probability valid) or dt 'auto'"
             )
         return dt, steps
+
+    def _discretise_schedule(self, m: int, dt: float | None) -> tuple[float, int]:
+        """(dt, steps) of a scheduled scene: one ``dt`` for every stage, dividing each
+        stage's duration into whole transitions and keeping each stage valid.
+
+        ``dt 'auto'``: the stage durations as fractions ``p_i / q_i`` of the total; ``n``
+        transitions of ``duration / n`` divide every stage when ``n`` is a multiple of
+        ``q = lcm(q_i)``, and the rule takes the smallest such ``n`` within
+        ``safety * dt_max`` (the largest over the stages' bounds).
+        """
+        stages = self._stages()
+        if dt is None and self.dt == "auto":
+            safety = 0.9 if self.safety is None else self.safety
+            limit = safety * self.dt_max(m)
+            if math.isinf(limit):
+                raise PhysicalSceneError(
+                    "dt is 'auto' but nothing moves in any stage (D = 0 and every V = 0), so "
+                    "no largest time step exists; give dt explicitly"
+                )
+            ratio = self.duration / limit
+            self._steps_for(ratio, f"duration = {self.duration!r} with dt 'auto'")
+            q = math.lcm(
+                *(Fraction(st.duration / self.duration).limit_denominator(10**6).denominator
+                  for _, st in stages)
+            )  # fmt: skip
+            n = q * max(1, math.ceil(ratio * (1 - 1e-12) / q))
+            if n > MAX_STEPS:
+                raise PhysicalSceneError(
+                    f"the schedule's stage durations {[st.duration for _, st in stages]} have "
+                    f"no common time step within {MAX_STEPS} transitions (one needs a multiple "
+                    f"of {q}); give durations that are whole multiples of one time step, or dt"
+                )
+            dt = self.duration / n
+        dt = float(self.dt if dt is None else dt)
+        if not (math.isfinite(dt) and dt > 0):
+            raise PhysicalSceneError(f"dt is {dt!r}; give a positive time step")
+        steps = 0
+        for i, stage in stages:
+            try:
+                steps += stage._discretise(m, dt)[1]
+            except PhysicalSceneError as exc:
+                raise PhysicalSceneError(
+                    f"schedule[{i}] (duration {stage.duration!r}): {exc}"
+                ) from None
+        return dt, steps
+
+    def _chain_schedule(self, m: int, dt: float) -> list[dict[str, Any]]:
+        """The chain scene's schedule at ``m`` cells and ``dt``: every stage's duration as
+        transitions and its coefficients as the chain's probabilities."""
+        assert self.schedule is not None
+        stages = dict(self._stages())
+        base = self._grid_fields(dt)
+        out: list[dict[str, Any]] = []
+        for i, st in enumerate(self.schedule):
+            if not isinstance(st, PhysicalRunStage):
+                out.append({"invert": True})
+                continue
+            stage = stages.get(i)
+            if stage is None:  # a stage of no duration
+                out.append({"steps": 0})
+                continue
+            entry: dict[str, Any] = {"steps": round(st.duration / dt)}
+            nu_rate, d_rate = stage.rates(m)
+            if st.dispersion_coefficient is not None:
+                entry["dispersion"] = min(0.5, d_rate * dt)
+            if st.segregation_velocities is not None:
+                entry["segregation_rates"] = (nu_rate * dt).tolist()
+            grid = stage._grid_fields(dt)
+            if grid.get("lateral_dispersion", 0.0) != base.get("lateral_dispersion", 0.0):
+                entry["lateral_dispersion"] = grid["lateral_dispersion"]
+            if st.flow is not None and "flow" in grid:
+                entry["flow"] = {"throughput": grid["flow"].throughput}
+                if st.flow.feed is not None:
+                    entry["flow"]["feed"] = dict(st.flow.feed)
+            out.append(entry)
+        return out
 
     def transition_duration(self, cells: int | None = None) -> float:
         """The ``dt`` that :meth:`to_scene` uses at ``cells`` cells."""
@@ -640,6 +796,8 @@ class PhysicalScene(SceneBase):
         nu = nu_rate * dt_
         d = min(0.5, d_rate * dt_)
         grid = self._grid_fields(dt_)
+        if self.schedule is not None:
+            grid["schedule"] = self._chain_schedule(m, dt_)
         desc = (
             f"{self.name or 'physical scene'} at {m} cells: H = {self.height:g} "
             f"{self.length_unit}, dx = {self.dx(m):g} {self.length_unit}, "

@@ -34,6 +34,7 @@ from markovmix.scene.grid import (
     profile_problems,
     sd_problems,
 )
+from markovmix.scene.schedule import RunStage, Stage, total_steps
 
 if TYPE_CHECKING:  # typing.Self is Python 3.11+
     from typing_extensions import Self
@@ -324,7 +325,12 @@ class Scene(SceneBase):
         "or N x m x w for a grid of w columns (column 1 at the feed end); "
         f"each cell sums to 1 within {CELL_SUM_TOL:g}.",
     )
-    steps: int = Field(ge=0, le=MAX_STEPS, description="Default number of transitions.")
+    steps: int = Field(
+        ge=0,
+        le=MAX_STEPS,
+        description="Default number of transitions (with a schedule: its total, which may "
+        "be left out).",
+    )
     transition_duration: float | None = Field(
         default=None,
         gt=0.0,
@@ -370,6 +376,24 @@ class Scene(SceneBase):
         default=None,
         description="Feed and discharge: the columns are a continuous mixer (docs/continuous.md).",
     )
+    schedule: list[Stage] | None = Field(
+        default=None,
+        min_length=1,
+        description="Stages applied in order: {steps, and fields changed for the stage} or "
+        "{invert: true}, which turns the bed upside down (docs/design.md, Schedules).",
+        examples=[[{"steps": 20}, {"invert": True}, {"steps": 30, "dispersion": 0.1}]],
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _steps_of_schedule(cls, data: Any) -> Any:
+        """A scheduled scene may leave out ``steps``: it is the schedule's total."""
+        if isinstance(data, dict) and data.get("schedule") and "steps" not in data:
+            total = total_steps(data["schedule"])
+            if total is not None:
+                data = {**data, "steps": total}
+        return data
+
     # -- field checks; each reports at its own location so that all problems
     #    of a file are reported at once -----------------------------------
 
@@ -494,9 +518,46 @@ class Scene(SceneBase):
             if self.flow.feed_sd is not None:
                 problems += sd_problems(self.flow.feed_sd, names)
             problems += profile_problems(self.flow, self.cells, self.flow.throughput)
+        if self.schedule is not None:
+            problems += self._schedule_problems()
         if problems:
             raise ValueError("; ".join(problems))
         return self
+
+    def _schedule_problems(self) -> list[str]:
+        """Each stage checked as a scene's fields are, and the total against ``steps``."""
+        assert self.schedule is not None
+        problems: list[str] = []
+        total = sum(st.steps for st in self.schedule if isinstance(st, RunStage))
+        if total != self.steps:
+            problems.append(
+                f"the schedule runs {total} transitions but steps is {self.steps}; give "
+                "steps equal to the schedule's total, or leave steps out"
+            )
+        names = self.component_names
+        for i, st in enumerate(self.schedule):
+            if not isinstance(st, RunStage):
+                continue
+            at = f"schedule[{i}]"
+            if st.dispersion is not None and not dispersion_ok(st.dispersion):
+                problems.append(f"{at}.{dispersion_problem(st.dispersion)}")
+            if st.segregation_rates is not None:
+                problems += [
+                    f"{at}.segregation_rates{p}"
+                    for p in segregation_matrix_problems(
+                        st.segregation_rates, self.components, "rate", upper=MAX_RATE
+                    )
+                ]
+            if st.lateral_dispersion and self.columns == 1:
+                problems.append(f"{at}.lateral_dispersion needs columns > 1")
+            if st.flow is not None:
+                if self.flow is None:
+                    problems.append(f"{at}.flow changes a flow, but the scene has none")
+                elif st.flow.feed is not None:
+                    problems += feed_problems(st.flow.feed, names, f"{at}.flow.feed")
+                if self.flow is not None and st.flow.throughput is not None:
+                    problems += profile_problems(self.flow, self.cells, st.flow.throughput)
+        return problems
 
     # -- conveniences ------------------------------------------------------
 

@@ -8,23 +8,33 @@ specs once and hand the arrays to the engine (:func:`markovmix.engine.march.marc
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Literal
 
 import numpy as np
 
 from markovmix.arguments import Backend
-from markovmix.engine.march import SETTLE_TOL, Grid, Observe, march, resolve_substeps, settle
+from markovmix.engine.march import (
+    SETTLE_TOL,
+    Grid,
+    Observe,
+    Run,
+    march,
+    resolve_backend,
+    resolve_substeps,
+    settle,
+)
 from markovmix.errors import MarkovmixError
 from markovmix.io.limits import check_run
 from markovmix.results.batch import BatchResult
 from markovmix.results.chain import Result, result_of, rule_notes  # noqa: F401 - studies use it
-from markovmix.scene.compile import Compiled, compile_batch, compile_scene
+from markovmix.scene.compile import Compiled, CompiledStage, compile_batch, compile_scene
 from markovmix.scene.loaders import SceneLike, as_scene, as_scenes
 
 Substeps = int | Literal["auto"]
 
 
-def grid_of(cs: Sequence[Compiled], steps: int) -> Grid | None:
+def grid_of(cs: Sequence[Compiled], steps: int, start: int = 0) -> Grid | None:
     """The :class:`~markovmix.engine.march.Grid` of compiled scenes of one shape (None for
     closed chains): their lateral dispersions, and with flow their throughputs and the feed
     of every transition.
@@ -44,7 +54,7 @@ def grid_of(cs: Sequence[Compiled], steps: int) -> Grid | None:
         raise MarkovmixError(
             "a batch needs scenes that all have a flow or none; run them as two batches"
         )
-    rows = [f.rows(steps) for f in flows if f is not None]
+    rows = [f.rows(steps, start) for f in flows if f is not None]
     K = max(r.shape[0] for r in rows)
     feed = np.stack(
         [
@@ -137,6 +147,8 @@ def simulate(
     """
     scene = as_scene(scene)
     c = compile_scene(scene)
+    if c.schedule is not None:
+        return _simulate_schedule(c, steps, store_states, substeps, progress, backend)
     settled = None
     if isinstance(steps, str) and steps == "auto":
         steps, ok, note = settling_steps(scene, substeps=substeps, backend=backend)
@@ -191,6 +203,20 @@ def simulate_batch(
     if not scenes:
         raise MarkovmixError("simulate_batch got no scenes; give at least one")
     batch = compile_batch(as_scenes(scenes))
+    scheduled = [s.schedule is not None for s in batch.scenes]
+    if any(scheduled):
+        if not all(scheduled):
+            raise MarkovmixError(
+                "a batch needs scenes that all have a schedule or none; run them as two batches"
+            )
+        members = [batch.member(i) for i in range(len(batch))]
+        k = _schedule_steps(members[0], steps)
+        _check_schedule_run(members[0], k, store_states, len(members))
+        run = march_schedule(
+            members, store_states=store_states, substeps=substeps, progress=progress,
+            backend=backend,
+        )  # fmt: skip
+        return BatchResult(batch=batch, steps=k, run=run)
     k = max(s.steps for s in batch.scenes) if steps is None else _check_steps(steps)
     B, n_comp, m = batch.state.shape[0], batch.state.shape[-2], batch.state.shape[-1]
     first = batch.scenes[0]
@@ -227,7 +253,188 @@ def simulate_batch(
     return BatchResult(batch=batch, steps=k, run=run)
 
 
+def _schedule_steps(c: Compiled, steps: int | str | None) -> int:
+    """The transitions of a scheduled scene's run: its schedule's total, which ``steps``
+    may repeat but not change."""
+    total = c.steps
+    if steps is None:
+        return total
+    if isinstance(steps, str):
+        raise MarkovmixError(
+            f"steps is {steps!r}, but the scene has a schedule, which fixes its length "
+            f"({total} transitions); leave steps out, or change the schedule's stages"
+        )
+    if _check_steps(steps) != total:
+        raise MarkovmixError(
+            f"steps is {steps}, but the scene's schedule runs {total} transitions; leave steps "
+            "out, or change the schedule's stages"
+        )
+    return total
+
+
+def _check_schedule_run(c: Compiled, k: int, store_states: bool, batch: int = 1) -> None:
+    """The resource check of a scheduled run, as :func:`simulate` makes for one stage."""
+    n_comp, m = c.state.shape[-2:]
+    check_run(
+        k,
+        n_comp,
+        m * c.columns,
+        batch=batch,
+        store_states=store_states,
+        transition_duration=c.transition_duration,
+    )
+
+
+def _simulate_schedule(
+    c: Compiled,
+    steps: int | str | None,
+    store_states: bool,
+    substeps: Substeps,
+    progress: Callable[[int], None] | None,
+    backend: Backend,
+) -> Result:
+    """:func:`simulate` of a scene with a schedule: its stages through :func:`march_schedule`."""
+    k = _schedule_steps(c, steps)
+    _check_schedule_run(c, k, store_states)
+    run = march_schedule(
+        [c], store_states=store_states, substeps=substeps, progress=progress, backend=backend
+    )
+    return result_of(c, k, run, 0)
+
+
 def _check_steps(steps: int) -> int:
     if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 0:
         raise MarkovmixError(f"steps is {steps!r}; give a non-negative integer")
     return int(steps)
+
+
+def invert_levels(S: np.ndarray) -> np.ndarray:
+    """The bed turned upside down: the level order of every column reversed (states of any
+    batch shape ``(..., N, m)``)."""
+    return np.ascontiguousarray(S[..., ::-1])
+
+
+def march_schedule(
+    cs: Sequence[Compiled],
+    *,
+    store_states: bool = False,
+    substeps: Substeps = 1,
+    progress: Callable[[int], None] | None = None,
+    backend: Backend = "auto",
+) -> Run:
+    """March compiled scenes with one schedule's structure (the same stages, each of the
+    same length) through their stages: a sequence of marches, with the bed turned over
+    between them where a stage says so; no loop over transitions of its own.
+
+    The observations are those of one run: sigma (and the states, the outflow and the
+    means) after every transition, row ``k`` after ``k`` transitions of the whole schedule;
+    at an inversion the stored state is the bed turned over. Each stage's substeps follow
+    its own validity bound (``"auto"``), and one backend, chosen for the whole schedule,
+    runs every stage.
+
+    Raises
+    ------
+    MarkovmixError
+        The scenes' schedules differ in their stages.
+    ValidityError
+        A stage leaves the validity region.
+    """
+    first = cs[0].schedule
+    assert first is not None
+    shape = [(st.kind, st.steps) for st in first]
+    if any([(st.kind, st.steps) for st in (c.schedule or ())] != shape for c in cs):
+        raise MarkovmixError(
+            "a batch of scheduled scenes needs one schedule: the same stages, of the same "
+            "lengths; run the others as their own batch"
+        )
+    total = sum(st.steps for st in first)
+    n_comp, m = cs[0].state.shape[-2:]
+    work = total * (1 if substeps == "auto" else int(substeps))
+    chosen, notes = resolve_backend(backend, len(cs) * cs[0].columns, n_comp, m, work, cs[0].rule)
+    S = np.stack([c.state for c in cs])
+    runs: list[Run] = []
+    for i, st in enumerate(first):
+        if st.kind == "invert":
+            S = invert_levels(S)
+            if runs and runs[-1].states is not None:  # the stored end is the bed turned over
+                runs[-1].states[-1] = invert_levels(runs[-1].states[-1])
+            continue
+        stages = [c.schedule[i] for c in cs]  # type: ignore[index]
+        runs.append(_march_stage(cs, stages, S, substeps, store_states, progress, chosen))
+        S = runs[-1].final
+    if not runs:  # a schedule of inversions alone: the initial state, observed
+        runs.append(_march_stage(cs, [CompiledStage("run", 0)] * len(cs), S, 1,
+                                 store_states, None, chosen))  # fmt: skip
+    return _joined(runs, S, notes, chosen, total, store_states)
+
+
+def _march_stage(
+    cs: Sequence[Compiled],
+    stages: Sequence[CompiledStage],
+    S: np.ndarray,
+    substeps: Substeps,
+    store_states: bool,
+    progress: Callable[[int], None] | None,
+    backend: Backend,
+) -> Run:
+    """One stage of a schedule through :func:`~markovmix.engine.march.march`, from ``S``:
+    each scene's values where its stage keeps them."""
+    st = stages[0]
+    n = resolve_substeps(max(s.bound for s in stages), substeps)
+    nus = [c.nu if s.nu is None else s.nu for c, s in zip(cs, stages)]
+    ds = [c.d if s.nu is None else s.d for c, s in zip(cs, stages)]
+    stage_cs = [
+        replace(c, nu=nu, d=s.d, lateral=s.lateral, flow=s.flow) if s.nu is not None else c
+        for c, s, nu in zip(cs, stages, nus)
+    ]
+    return march(
+        S,
+        np.stack(nus),
+        np.array(ds),
+        st.steps,
+        grid=grid_of(stage_cs, st.steps, start=st.start),
+        substeps=n,
+        observe=Observe(states="all" if store_states else None, outflow=cs[0].flow is not None),
+        check=np.array(
+            [(s.bound if s.nu is not None else c.bound) / n > 1.0 for c, s in zip(cs, stages)]
+        ),  # fmt: skip
+        progress=None if progress is None else _offset(progress, st.start),
+        names=cs[0].names,
+        backend=backend,
+        rule=cs[0].rule,
+    )
+
+
+def _joined(
+    runs: Sequence[Run],
+    final: np.ndarray,
+    notes: tuple[str, ...],
+    backend: Backend,
+    total: int,
+    store_states: bool,
+) -> Run:
+    """The stages' runs as one: their rows concatenated, each stage's row 0 (the previous
+    stage's end) dropped after the first."""
+
+    def cat(name: str, drop: int = 1) -> np.ndarray | None:
+        parts = [getattr(r, name) for r in runs]
+        if parts[0] is None:
+            return None
+        return np.concatenate([parts[0]] + [p[drop:] for p in parts[1:]])
+
+    return Run(
+        sigma=cat("sigma"),
+        final=final,
+        states=cat("states"),
+        state_steps=np.arange(total + 1) if store_states else np.empty(0, np.int64),
+        backend=backend,
+        substeps=max(r.substeps for r in runs),
+        notes=tuple(dict.fromkeys(notes + sum((r.notes for r in runs), ()))),
+        outflow=cat("outflow", drop=0),
+        means=cat("means"),
+    )
+
+
+def _offset(progress: Callable[[int], None], start: int) -> Callable[[int], None]:
+    """``progress`` of a stage that begins at transition ``start`` of the schedule."""
+    return lambda k: progress(start + k)

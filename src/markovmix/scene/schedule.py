@@ -1,0 +1,153 @@
+"""Operating schedules: stages applied in order, with the vessel turned over between them.
+
+A scene's ``schedule`` is a list of stages (docs/design.md, "Schedules"):
+
+- ``{"steps": K, ...}`` runs ``K`` transitions with any of ``dispersion``,
+  ``segregation_rates``, ``lateral_dispersion`` and the flow's ``throughput`` and ``feed``
+  changed for that stage (the scene's own values otherwise);
+- ``{"invert": true}`` turns the bed upside down: the level order of every column is
+  reversed. It takes no transition.
+
+A physical scene's stages give ``duration`` instead of ``steps`` and its own coefficients
+(``dispersion_coefficient``, ``segregation_velocities``, ``axial_dispersion_coefficient``,
+the flow's ``velocity`` and ``feed``), converted with the scene's ``dt``.
+
+The scene's ``steps`` (``duration``) is the schedule's total; a scene may leave it out,
+and a scene that gives both with another total is refused, naming both. Every stage is
+checked as a scene is: its values by the same rules, its validity bound when it runs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator
+
+from markovmix.scene.grid import lateral_problem, throughput_problem
+
+
+def _stage_kind(v: Any) -> str:
+    """Which stage a stage object is: an inversion when it says ``invert``."""
+    if isinstance(v, dict):
+        return "invert" if "invert" in v else "run"
+    return "invert" if isinstance(v, InvertStage | PhysicalInvertStage) else "run"
+
+
+class InvertStage(BaseModel):
+    """Turn the bed upside down: reverse the level order of every column (no transition)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    invert: Literal[True] = Field(description="Turn the vessel over.")
+
+
+class StageFlow(BaseModel):
+    """What a stage changes of a chain scene's flow."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    throughput: float | None = Field(default=None, description="This stage's throughput f.")
+    feed: dict[str, float] | None = Field(
+        default=None, description="This stage's feed composition, summing to 1."
+    )
+
+    @field_validator("throughput")
+    @classmethod
+    def _throughput(cls, v: float | None) -> float | None:
+        problem = None if v is None else throughput_problem(v, "throughput")
+        if problem:
+            raise ValueError(problem)
+        return v
+
+
+class RunStage(BaseModel):
+    """Run ``steps`` transitions, with the fields given here in place of the scene's."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    steps: int = Field(ge=0, le=100_000_000, description="Transitions of this stage.")
+    dispersion: float | None = Field(default=None, description="This stage's d.")
+    segregation_rates: list[list[float]] | None = Field(
+        default=None, description="This stage's N x N rates."
+    )
+    lateral_dispersion: float | None = Field(default=None, description="This stage's d_h.")
+    flow: StageFlow | None = Field(default=None, description="This stage's flow changes.")
+
+    @field_validator("lateral_dispersion")
+    @classmethod
+    def _lateral(cls, v: float | None) -> float | None:
+        problem = None if v is None else lateral_problem(v)
+        if problem:
+            raise ValueError(problem)
+        return v
+
+    def overrides(self) -> dict[str, Any]:
+        """What the stage changes, as the scene's fields (``flow`` as the flow's)."""
+        out = self.model_dump(exclude_none=True, exclude={"steps"})
+        return out
+
+
+class PhysicalInvertStage(InvertStage):
+    """:class:`InvertStage` of a physical scene."""
+
+
+class PhysicalStageFlow(BaseModel):
+    """What a stage changes of a physical scene's flow."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    velocity: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
+    feed: dict[str, float] | None = None
+
+
+class PhysicalRunStage(BaseModel):
+    """Run for ``duration``, with the coefficients given here in place of the scene's."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+    duration: float = Field(ge=0.0, allow_inf_nan=False, description="This stage's duration.")
+    dispersion_coefficient: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
+    segregation_velocities: list[list[float]] | None = None
+    axial_dispersion_coefficient: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
+    flow: PhysicalStageFlow | None = None
+
+    def overrides(self) -> dict[str, Any]:
+        """What the stage changes, as the physical scene's fields."""
+        return self.model_dump(exclude_none=True, exclude={"duration"})
+
+
+#: A stage of a chain scene's schedule.
+Stage = Annotated[
+    Annotated[RunStage, Tag("run")] | Annotated[InvertStage, Tag("invert")],
+    Discriminator(_stage_kind),
+]
+#: A stage of a physical scene's schedule.
+PhysicalStage = Annotated[
+    Annotated[PhysicalRunStage, Tag("run")] | Annotated[PhysicalInvertStage, Tag("invert")],
+    Discriminator(_stage_kind),
+]
+
+
+def total_steps(schedule: Any) -> int | None:
+    """The transitions of a schedule as given in a scene file (a list of dicts or stages):
+    the sum of its stages' ``steps``; None where a stage's ``steps`` is not a whole number
+    (the stage's own check then says so)."""
+    total = 0
+    for st in schedule or ():
+        steps = st.get("steps", 0) if isinstance(st, dict) else getattr(st, "steps", 0)
+        if isinstance(steps, bool) or not isinstance(steps, int):
+            return None
+        total += steps
+    return total
+
+
+def total_duration(schedule: Any) -> float | None:
+    """The duration of a physical schedule as given: the sum of its stages' durations."""
+    total = 0.0
+    for st in schedule or ():
+        t = st.get("duration", 0.0) if isinstance(st, dict) else getattr(st, "duration", 0.0)
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
+            return None
+        total += t
+    return total
