@@ -279,3 +279,33 @@ class TestPhysical:
             self.scene(schedule=[{"duration": 1.0}, {"duration": 2**0.5}])
         with pytest.raises(ValidationError, match=r"schedule\[1\]\.flow changes a flow"):
             self.scene(schedule=[{"duration": 1.0}, {"duration": 1.0, "flow": {"velocity": 1}}])
+
+
+def test_figures_mark_the_stages():
+    pytest.importorskip("matplotlib")
+    from markovmix.plot.run import plot_sigma
+
+    s = scheduled(as_scene("paper-ternary"), [{"steps": 20}, {"invert": True},
+                                              {"steps": 30, "dispersion": 0.1}])  # fmt: skip
+    fig = plot_sigma(mm.simulate(s))
+    ax = fig.axes[0]
+    labels = {h.get_label(): h for h in ax.get_legend().legend_handles}
+    assert "bed turned over" in labels and "stage: dispersion 0.1" in labels
+    turned = [ln for ln in ax.get_lines() if ln.get_label() == "bed turned over"]
+    assert [float(ln.get_xdata()[0]) for ln in turned] == [20.0]
+
+
+def test_the_command_line_runs_and_checks_a_schedule(tmp_path, capsys):
+    from markovmix.cli.app import main
+
+    s = scheduled(as_scene("paper-ternary"), [{"steps": 20}, {"invert": True}, {"steps": 30}])
+    path = tmp_path / "turned.json"
+    path.write_text(s.to_json())
+    assert main(["validate", str(path)]) == 0
+    said = capsys.readouterr().out
+    assert "schedule: 2 run stages and 1 inversion, 50 transitions in all" in said
+    out = tmp_path / "r.json"
+    assert main(["run", str(path), "-q", "--output", str(out)]) == 0
+    assert json.loads(out.read_text())["stages"][1] == {"kind": "invert", "start": 20, "end": 20}
+    assert main(["run", str(path), "-q", "--steps", "7"]) == 2
+    assert "schedule runs 50 transitions" in capsys.readouterr().err

@@ -545,7 +545,15 @@ def _cmd_validate(args: argparse.Namespace) -> int:
             "  ", " "
         )
     )
-    bound = compile_scene(scene).bound
+    c = compile_scene(scene)
+    if c.schedule is not None:
+        turns = sum(st.kind == "invert" for st in c.schedule)
+        runs = len(c.schedule) - turns
+        print(
+            f"  schedule: {runs} run stage{'' if runs == 1 else 's'} and {turns} inversion"
+            f"{'' if turns == 1 else 's'}, {scene.steps} transitions in all"
+        )
+    bound = max([c.bound] + [st.bound for st in c.schedule or () if st.kind == "run"])
     if bound > 1:
         # a valid file, but its runs are checked and may stop: say so before a run does
         print(

@@ -72,6 +72,40 @@ def _title(result: Result, what: str) -> str:
     return f"{result.scene_name or 'scene'}: {what}"
 
 
+def mark_stages(ax: Any, result: Result, label: bool = True) -> None:
+    """Mark a scheduled run's stages on ``ax`` (x in transitions, or in time where the
+    scene has a transition duration): a red line where the bed is turned over, and a
+    shaded band over each run stage that changes the scene's values, labelled with them."""
+    if not result.stages:
+        return
+    dt = 1.0 if result.transition_duration is None else result.transition_duration
+    turned = False
+    shades = ("0.88", "0.94")
+    for st in result.stages:
+        if st["kind"] == "invert":
+            ax.axvline(st["start"] * dt, color="tab:red", lw=1.4, alpha=0.85, zorder=1,
+                       label="bed turned over" if label and not turned else None)  # fmt: skip
+            turned = True
+            continue
+        changes = {k: v for k, v in st.items() if k not in ("kind", "start", "end")}
+        if changes and st["end"] > st["start"]:
+            what = ", ".join(f"{k} {_short(v)}" for k, v in changes.items())
+            ax.axvspan(st["start"] * dt, st["end"] * dt, color=shades[0], zorder=0,
+                       label=f"stage: {what}" if label else None)  # fmt: skip
+            shades = shades[::-1]
+
+
+def _short(v: Any) -> str:
+    """A stage's value for a legend: numbers to 3 digits, a matrix or a mapping as '...'."""
+    if isinstance(v, float):
+        return f"{v:.3g}"
+    if isinstance(v, (int, str)):
+        return str(v)
+    if isinstance(v, dict) and all(isinstance(x, (int, float)) for x in v.values()):
+        return "{" + ", ".join(f"{k} {_short(x)}" for k, x in v.items()) + "}"
+    return "changed"
+
+
 def _need_states(result: Result, what: str) -> np.ndarray:
     if result.states is None:
         raise MarkovmixError(

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from markovmix.errors import MarkovmixError
-from markovmix.plot.base import _colors, _need_states, _title, new_figure
+from markovmix.plot.base import _colors, _need_states, _title, mark_stages, new_figure
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -100,6 +100,7 @@ def plot_outflow(result: Result) -> Figure:
     k0 = result.steps // 2
     if result.steps:
         ax.axvspan(float(t[k0]), float(t[-1]), color="0.9", zorder=0, label="RSD window")
+    mark_stages(ax, result)
     ax.set_xlabel(unit)
     ax.set_ylabel("volume fraction in the outflow")
     ax.set_ylim(-0.02, 1.02)

@@ -45,6 +45,7 @@ from markovmix.plot.base import (
     _colors,
     _need_states,
     _title,
+    mark_stages,
     new_figure,
     require_matplotlib,
 )
@@ -196,6 +197,7 @@ def plot_profiles(
             lw=1.4,
             label=f"component's own optimum{_on(q)}" if a == 0 else None,
         )
+        mark_stages(ax, result, label=a == 0)
         ax.set_title(f"{result.components[a]} (own optimum {_when(result, own[a])})", fontsize=10)
         ax.set_ylim(-0.02, 1.02)
         ax.set_xlim(*_xlim(x, xmax))
@@ -420,6 +422,7 @@ def plot_sigma(
             lw=1.4,
             label=f"{what}, {_when(result, kc)}",
         )
+    mark_stages(ax, result)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(MEASURE_LABELS[name])
     ax.set_xlim(*_xlim(x, xmax))
