@@ -115,6 +115,45 @@ def test_simulate_batch_matches_simulate(backend):
         assert r.optimum == r1.optimum
 
 
+@settings(max_examples=10, deadline=None)
+@given(
+    # within the paper's own d and rates, so every member is inside the validity bound
+    st.lists(st.floats(0.0, 0.2, allow_subnormal=False), min_size=1, max_size=6),
+    st.floats(0.0, 0.1, allow_subnormal=False),
+)
+def test_variants_of_one_scene_are_each_simulated(backend, ds, rate):
+    """One scene with arrays of varied fields: each member equals simulate of the edited
+    scene, bit for bit where the batch and the scene run the same rounding (numpy's
+    sequential sums over a few terms), and the result keeps the values."""
+    base = mm.load_scene("paper-ternary")
+    vary = {"dispersion": ds, "segregation_rates[middle][coarse]": [rate] * len(ds)}
+    nu = [[0, 0.2, 0.3], [0, 0, rate], [0, 0, 0]]
+    rb = mm.simulate_batch(base, vary=vary, steps=40, backend=backend)
+    assert len(rb) == len(ds)
+    np.testing.assert_array_equal(rb.values["dispersion"], ds)
+    for i, d in enumerate(ds):
+        one = mm.simulate(base.replace(dispersion=d, segregation_rates=nu), steps=40,
+                          backend=backend)  # fmt: skip
+        np.testing.assert_allclose(rb[i].sigma, one.sigma, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(rb[i].final_state, one.final_state, rtol=0, atol=1e-15)
+
+
+def test_variants_refuse_what_their_scene_refuses():
+    base = mm.load_scene("paper-ternary")
+    with pytest.raises(
+        mm.MarkovmixError, match=r"(?s)variant 1 \(dispersion = 0.7\).*0 <= d <= 0.5"
+    ):
+        mm.simulate_batch(base, vary={"dispersion": [0.1, 0.7]})
+    with pytest.raises(mm.MarkovmixError, match="varies dispersion and segregation_rates"):
+        mm.simulate_batch(base, vary={"steps": [1, 2]})
+    with pytest.raises(mm.MarkovmixError, match="lengths"):
+        mm.simulate_batch(base, vary={"dispersion": [0.1], "segregation_rates[0][1]": [0.1, 0.2]})
+    with pytest.raises(mm.MarkovmixError, match="not a list of scenes"):
+        mm.simulate_batch(base)
+    with pytest.raises(mm.MarkovmixError, match="takes one scene"):
+        mm.simulate_batch([base, base], vary={"dispersion": [0.1]})
+
+
 def test_batch_rejects_mixed_shapes():
     with pytest.raises(mm.MarkovmixError, match="one shape"):
         mm.simulate_batch([mm.load_scene("paper-ternary"), mm.load_scene("binary")])

@@ -8,16 +8,28 @@ for, and the arrays serve whole-batch questions without any.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
-from typing import Any, overload
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, overload
 
 import numpy as np
 
 from markovmix.engine.march import Run
 from markovmix.results.base import ResultBase
 from markovmix.results.chain import Result, result_of
-from markovmix.scene.compile import CompiledBatch
+from markovmix.scene.compile import Compiled
+
+
+class Members(Protocol):
+    """What a batch result needs of its members: how many, each one compiled, and the
+    component names they share (``()`` where they differ)."""
+
+    def __len__(self) -> int: ...
+
+    def member(self, i: int) -> Compiled: ...
+
+    @property
+    def names(self) -> tuple[str, ...]: ...
 
 
 @dataclass(frozen=True, repr=False)
@@ -32,15 +44,18 @@ class BatchResult(ResultBase, Sequence[Result]):
     states : array (steps+1, B, N, m) (a grid: (steps+1, B, w, N, m)) or None
     outflow : array (steps, B, N) or None (with flow)
     steps : transitions run; backend : the engine's backend that ran
+    values : for a batch of one scene's variants, ``{field: array (B,)}``, each member's
+        values of the varied fields; else empty
     """
 
     kind = "batch"
 
-    batch: CompiledBatch
+    batch: Members
     steps: int
     run: Run
     status: str = "ok"
     message: str = ""
+    values: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.batch)
@@ -65,12 +80,13 @@ class BatchResult(ResultBase, Sequence[Result]):
 
     @property
     def scene_name(self) -> str:  # type: ignore[override]
+        if self.values:
+            return f"batch of {len(self)} variants of {self.batch.member(0).name}"
         return f"batch of {len(self)} scenes"
 
     @property
     def components(self) -> tuple[str, ...]:  # type: ignore[override]
-        names = {tuple(s.component_names) for s in self.batch.scenes}
-        return next(iter(names)) if len(names) == 1 else ()
+        return self.batch.names
 
     @property
     def notes(self) -> tuple[str, ...]:  # type: ignore[override]
@@ -120,15 +136,22 @@ class BatchResult(ResultBase, Sequence[Result]):
     def _lines(self) -> list[str]:
         shown = min(len(self), 5)
         lines = [
-            f"  {r.scene_name}: optimum after {r.optimum_mixture} transitions" for r in self[:shown]
+            f"  {self._label(i)}: optimum after {self[i].optimum_mixture} transitions"
+            for i in range(shown)
         ]
         if len(self) > shown:
             lines.append(f"  ... and {len(self) - shown} more (batch[i] is member i's result)")
         return lines
 
+    def _label(self, i: int) -> str:
+        """Member ``i`` in a summary: its scene's name, or its values of the varied fields."""
+        if self.values:
+            return ", ".join(f"{k} = {float(v[i]):g}" for k, v in self.values.items())
+        return self.batch.member(i).name
+
     def _own_dict(self) -> dict[str, Any]:
-        return {
-            "steps": self.steps,
-            "backend": self.backend,
-            "members": [r.to_dict() for r in self],
-        }
+        out: dict[str, Any] = {"steps": self.steps, "backend": self.backend}
+        if self.values:
+            out["values"] = {k: np.asarray(v).tolist() for k, v in self.values.items()}
+        out["members"] = [r.to_dict() for r in self]
+        return out

@@ -75,6 +75,14 @@ class Variants:
         """The number of variants ``P``."""
         return int(self.d.shape[0])
 
+    def __len__(self) -> int:
+        return self.size
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The component names every variant shares."""
+        return self.base.names
+
     @property
     def state(self) -> np.ndarray:
         """The initial state (N, m) every variant starts from (normalised, as compiled)."""

@@ -348,6 +348,12 @@ class CompiledBatch:
     def __len__(self) -> int:
         return len(self.scenes)
 
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The component names of the members where they all share them, else ``()``."""
+        names = {tuple(s.component_names) for s in self.scenes}
+        return next(iter(names)) if len(names) == 1 else ()
+
     def member(self, i: int) -> Compiled:
         """Scene ``i`` as :func:`compile_scene` compiles it, from the batch's arrays."""
         s = self.scenes[i]

@@ -7,11 +7,13 @@ specs once and hand the arrays to the engine (:func:`markovmix.engine.march.marc
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import os
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from markovmix.arguments import Backend
 from markovmix.engine.march import (
@@ -28,8 +30,10 @@ from markovmix.errors import MarkovmixError
 from markovmix.io.limits import check_run
 from markovmix.results.batch import BatchResult
 from markovmix.results.chain import Result, result_of, rule_notes  # noqa: F401 - studies use it
+from markovmix.scene.batch import compile_variants
 from markovmix.scene.compile import Compiled, CompiledStage, compile_batch, compile_scene
 from markovmix.scene.loaders import SceneLike, as_scene, as_scenes
+from markovmix.scene.spec import SceneBase
 
 Substeps = int | Literal["auto"]
 
@@ -182,8 +186,9 @@ def simulate(
 
 
 def simulate_batch(
-    scenes: Sequence[SceneLike],
+    scenes: Sequence[SceneLike] | SceneLike,
     *,
+    vary: Mapping[str, ArrayLike] | None = None,
     steps: int | None = None,
     store_states: bool = False,
     substeps: Substeps = 1,
@@ -199,7 +204,30 @@ def simulate_batch(
     result keeps the batch's arrays; ``result[i]`` makes member ``i``'s
     :class:`~markovmix.results.chain.Result` when it is asked for
     (:class:`~markovmix.results.batch.BatchResult`).
+
+    Parameters
+    ----------
+    scenes : the scenes; with ``vary``, one scene
+    vary : ``{field: array (B,)}``: the batch is ``B`` variants of the one scene, member
+        ``i`` with the ``i``-th value of every field (``dispersion`` and
+        ``segregation_rates[a][b]``, by index or by name, as sweeps name them). They are
+        validated and compiled as arrays (:func:`~markovmix.scene.batch.compile_variants`),
+        the path sweeps and designs take; ``result.values`` keeps the values.
+
+    Raises
+    ------
+    MarkovmixError
+        No scenes, scenes of different shapes or rules, a variant that its scene refuses
+        (the message names the variant and the scene's own error), or ``vary`` with a
+        list of scenes.
     """
+    if vary is not None:
+        return _simulate_variants(scenes, vary, steps, store_states, substeps, progress, backend)
+    if isinstance(scenes, (SceneBase, str, dict, os.PathLike)):
+        raise MarkovmixError(
+            f"simulate_batch got a {type(scenes).__name__}, not a list of scenes; give a list, "
+            "or one scene with vary={field: values}"
+        )
     if not scenes:
         raise MarkovmixError("simulate_batch got no scenes; give at least one")
     batch = compile_batch(as_scenes(scenes))
@@ -251,6 +279,57 @@ def simulate_batch(
         rule=first.rule,
     )
     return BatchResult(batch=batch, steps=k, run=run)
+
+
+def _simulate_variants(
+    scene: Any,
+    vary: Mapping[str, ArrayLike],
+    steps: int | None,
+    store_states: bool,
+    substeps: Substeps,
+    progress: Callable[[int], None] | None,
+    backend: Backend,
+) -> BatchResult:
+    """:func:`simulate_batch` of the variants of one scene (its ``vary``)."""
+    if not isinstance(scene, (SceneBase, str, dict, os.PathLike)):
+        raise MarkovmixError(
+            "simulate_batch with vary takes one scene, whose fields it varies; got "
+            f"{type(scene).__name__}"
+        )
+    base = as_scene(scene)
+    if base.schedule is not None or base.flow is not None or base.columns > 1:
+        raise MarkovmixError(
+            "simulate_batch with vary varies a closed chain scene; for a schedule, a grid or "
+            "a flow give the scenes as a list (Scene.replace makes each)"
+        )
+    v = compile_variants(base, vary)
+    if not v.ok.all():
+        i = int(np.flatnonzero(~v.ok)[0])
+        said = ", ".join(f"{k} = {float(np.asarray(x)[i])!r}" for k, x in vary.items())
+        raise MarkovmixError(
+            f"variant {i} ({said}) is not a valid scene: {v.message(i, 'the variant')}"
+        )
+    k = v.base.steps if steps is None else _check_steps(steps)
+    B = v.size
+    n_comp, m = v.state.shape
+    check_run(k, n_comp, m, batch=B, store_states=store_states,
+              transition_duration=v.base.transition_duration)  # fmt: skip
+    n = resolve_substeps(float(v.bound.max()), substeps)
+    run = march(
+        np.broadcast_to(v.state, (B, n_comp, m)),
+        v.nu,
+        v.d,
+        k,
+        substeps=n,
+        observe=Observe(states="all" if store_states else None),
+        check=v.bound / n > 1.0,
+        progress=progress,
+        names=v.names,
+        backend=backend,
+        rule=v.base.rule,
+    )
+    values = {name: np.asarray(x, dtype=float) for name, x in vary.items()}
+    return BatchResult(batch=v, steps=k, run=run, values=values)
 
 
 def _schedule_steps(c: Compiled, steps: int | str | None) -> int:
