@@ -23,6 +23,9 @@ CHECKED = {
     "binary_reduction.py",
     "design_paper_experiment.py",
     "fit_physical.py",
+    "continuous_operation.py",
+    "continuous_channel.py",
+    "grid_vessel.py",
 }
 
 
@@ -136,3 +139,69 @@ def test_design_paper_experiment(tmp_path):
     ) in text
     assert "(200 of 200 draws of dispersion_coefficient valid)" in text
     assert fig.read_bytes().startswith(PNG_MAGIC)
+
+
+def test_continuous_operation_reaches_each_feed(tmp_path):
+    pytest.importorskip("matplotlib")
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        import continuous_operation as ex
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    text = run_example("continuous_operation.py", tmp_path, "--output-dir", str(tmp_path))
+    r = simulate(ex.channel())
+    for stage, feed in zip(r.stages, ex.FEEDS):
+        fine = r.outflow[stage["start"] : stage["end"], 0]
+        k = ex.settling_transitions(fine, feed["fine"])
+        # every stage is long enough for the outflow to settle on its feed
+        assert k is not None and k < stage["end"] - stage["start"]
+        assert np.all(np.abs(fine[k:] - feed["fine"]) <= 0.01)
+        assert abs(fine[k - 1] - feed["fine"]) > 0.01
+        assert f"within 0.01 of it after {k} transitions" in text
+    assert (tmp_path / "continuous_operation.png").read_bytes().startswith(PNG_MAGIC)
+
+
+def _parse_rows(text: str, n: int) -> list[list[float]]:
+    rows = [ln.split() for ln in text.splitlines() if re.match(r"\s*[\d.]+\s+\d+ tr", ln)]
+    return [[float(x) for x in r if x != "tr"] for r in rows][:n]
+
+
+def test_continuous_channel_smooths_the_feed_more_at_lower_throughput(tmp_path):
+    pytest.importorskip("matplotlib")
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        import continuous_channel as ex
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    text = run_example("continuous_channel.py", tmp_path, "--output-dir", str(tmp_path))
+    rows = _parse_rows(text, len(ex.THROUGHPUTS))
+    assert [r[0] for r in rows] == list(ex.THROUGHPUTS)
+    for f, row in zip(ex.THROUGHPUTS, rows):  # the table is what simulate gives each scene
+        rsd = simulate(ex.channel(f)).outflow_rsd()
+        # printed to 4 decimals
+        assert row[2:] == [round(rsd[n], 4) for n in ex.FEED]
+    for a in range(2, 5):  # slower throughput, longer residence: a smoother outflow
+        col = [r[a] for r in rows]
+        assert col == sorted(col)
+    fed = re.search(r"feed RSD: fine (\S+),", text)
+    assert fed and rows[-1][2] < float(fed.group(1)) / 5  # the mixer damps the feeder's noise
+    _pngs(tmp_path, ["outflow_rsd", "rtd"])
+
+
+def test_grid_vessel_layers_beat_side_by_side(tmp_path):
+    pytest.importorskip("matplotlib")
+    text = run_example("grid_vessel.py", tmp_path, "--output-dir", str(tmp_path))
+    sys.path.insert(0, str(EXAMPLES))
+    try:
+        import grid_vessel as ex
+    finally:
+        sys.path.remove(str(EXAMPLES))
+    layers, side = simulate(ex.vessel("layers")), simulate(ex.vessel("side by side"))
+    for name, r in (("layers", layers), ("side by side", side)):
+        k = r.optimum_mixture
+        assert f"{name}: whole-mixture optimum after {k} transitions, sigma " in text
+        assert f"sigma {r.sigma_mixture[k]:.4g}" in text
+    assert layers.sigma_mixture.min() < side.sigma_mixture.min() / 5
+    m = re.search(r"one-column chain: max \|sigma difference\| (\S+)", text)
+    assert m and float(m.group(1)) < 1e-15
+    _pngs(tmp_path, ["vessel_sigma", "vessel_maps"])

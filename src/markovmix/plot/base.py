@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from markovmix.errors import MarkovmixError, PlottingUnavailable
+from markovmix.results.chain import stage_changes
 
 if TYPE_CHECKING:  # pragma: no cover
     from matplotlib.figure import Figure
@@ -87,23 +88,11 @@ def mark_stages(ax: Any, result: Result, label: bool = True) -> None:
                        label="bed turned over" if label and not turned else None)  # fmt: skip
             turned = True
             continue
-        changes = {k: v for k, v in st.items() if k not in ("kind", "start", "end")}
-        if changes and st["end"] > st["start"]:
-            what = ", ".join(f"{k} {_short(v)}" for k, v in changes.items())
+        what = stage_changes(st)
+        if what and st["end"] > st["start"]:
             ax.axvspan(st["start"] * dt, st["end"] * dt, color=shades[0], zorder=0,
                        label=f"stage: {what}" if label else None)  # fmt: skip
             shades = shades[::-1]
-
-
-def _short(v: Any) -> str:
-    """A stage's value for a legend: numbers to 3 digits, a matrix or a mapping as '...'."""
-    if isinstance(v, float):
-        return f"{v:.3g}"
-    if isinstance(v, (int, str)):
-        return str(v)
-    if isinstance(v, dict) and all(isinstance(x, (int, float)) for x in v.values()):
-        return "{" + ", ".join(f"{k} {_short(x)}" for k, x in v.items()) + "}"
-    return "changed"
 
 
 def _need_states(result: Result, what: str) -> np.ndarray:

@@ -80,7 +80,7 @@ def plot_maps(result: Result, times: list[float] | None = None) -> Figure:
 def plot_outflow(result: Result) -> Figure:
     """The composition of what the last column discharges, against time (one curve per
     component), with the window of :meth:`Result.outflow_rsd` shaded and its RSD in the
-    legend.
+    legend (a scheduled run: its stages marked instead).
 
     Raises
     ------
@@ -95,10 +95,14 @@ def plot_outflow(result: Result) -> Figure:
     rsd = result.outflow_rsd()
     fig = new_figure(8.5, 4.6)
     ax = fig.subplots()
+    # a schedule's stages are marked instead of the RSD window: its second half may span
+    # stages of different feeds, where one RSD says little
+    window = not result.stages
     for a, (name, c) in enumerate(zip(result.components, _colors(len(result.components)))):
-        ax.plot(t, result.outflow[:, a], color=c, lw=1.4, label=f"{name} (RSD {rsd[name]:.3g})")
+        label = f"{name} (RSD {rsd[name]:.3g})" if window else name
+        ax.plot(t, result.outflow[:, a], color=c, lw=1.4, label=label)
     k0 = result.steps // 2
-    if result.steps:
+    if result.steps and window:
         ax.axvspan(float(t[k0]), float(t[-1]), color="0.9", zorder=0, label="RSD window")
     mark_stages(ax, result)
     ax.set_xlabel(unit)

@@ -340,8 +340,7 @@ class Result(ResultBase):
             if st["kind"] == "invert":
                 phrases.append(f"invert after {st['start']}")
                 continue
-            changes = {k: v for k, v in st.items() if k not in ("kind", "start", "end")}
-            what = ", ".join(f"{k} {v}" for k, v in changes.items())
+            what = stage_changes(st)
             phrases.append(f"{st['start'] + 1}-{st['end']}" + (f" with {what}" if what else ""))
         return ["  schedule: " + "; ".join(phrases)]
 
@@ -386,6 +385,24 @@ def rule_notes(rules: Any) -> list[str]:
         for r in sorted(set(rules))
         if r != "proportional"
     ]
+
+
+def stage_changes(stage: dict[str, Any]) -> str:
+    """What a stage of ``Result.stages`` changes, for a human: ``"dispersion 0.1, flow feed
+    fine 0.5 coarse 0.5"`` (a rate matrix as ``segregation_rates changed``)."""
+
+    def text(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        if isinstance(v, (int, str)):
+            return str(v)
+        if isinstance(v, dict):
+            return " ".join(f"{k} {text(x)}" for k, x in v.items())
+        return "changed"
+
+    return ", ".join(
+        f"{k} {text(v)}" for k, v in stage.items() if k not in ("kind", "start", "end")
+    )
 
 
 def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
