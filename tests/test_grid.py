@@ -67,8 +67,8 @@ def test_a_one_column_grid_and_a_uniform_grid_march_as_the_chain(n, m, w, dh, da
 
 @settings(max_examples=25)
 @given(
-    st.integers(2, 4), st.integers(1, 8), st.integers(1, 5), st.floats(0, 0.5), st.floats(0, 1),
-    st.data(),
+    st.integers(2, 4), st.integers(1, 8), st.integers(1, 5), st.floats(0, 0.5),
+    st.floats(0, 1, allow_subnormal=False), st.data(),
 )  # fmt: skip
 def test_volume_is_initial_plus_fed_minus_discharged_and_cells_stay_full(n, m, w, dh, f, data):
     """Conservation with feed and discharge, on segregating scenes with a changing feed and
@@ -81,7 +81,8 @@ def test_volume_is_initial_plus_fed_minus_discharged_and_cells_stay_full(n, m, w
     K = 40
     rng = np.random.default_rng(data.draw(st.integers(0, 99)))
     feed = rng.dirichlet(np.ones(n), size=K)
-    # a level profile with its fastest level at the transport's bound, or none
+    # a level profile with its fastest level at the transport's bound, or none (a subnormal f
+    # would put that level at 1/f = inf)
     profile = None
     if data.draw(st.booleans()) and f > 0:
         profile = np.minimum(rng.random(m), 1.0 / f)
