@@ -708,8 +708,14 @@ def test_sigint_in_process_removes_the_temporaries_and_raises_keyboardinterrupt(
         os.kill(os.getpid(), signal.SIGINT)
         time.sleep(5)  # the handler interrupts this
 
-    with pytest.raises(KeyboardInterrupt):
-        atomic_write(target, write)
+    # Python's own SIGINT handler, whatever this process inherited: an ignored SIGINT stays
+    # ignored by design, and a test runner's worker may have been started with it ignored
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            atomic_write(target, write)
+    finally:
+        signal.signal(signal.SIGINT, old)
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"] and target.read_text() == "old"
 
 
