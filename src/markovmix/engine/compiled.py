@@ -86,10 +86,13 @@ _jit = numba.njit(cache=True, error_model="numpy")
 # counts are never needed. (numba compiles its own string helpers the same way.)
 _borrow = numba.njit(cache=True, error_model="numpy", _nrt=False)
 
-# Helpers of the loop over transitions are inlined into it (numba's IR inlining, before
-# typing), so that the loop is one function for LLVM to optimise: a call between two
-# compiled functions links the callee's module into the caller's and optimises the whole
-# again, which multiplied the time of a cold compile by the depth of the calls.
+# Small helpers of the loops are inlined into them (numba's IR inlining, before typing),
+# so that LLVM optimises each loop as one function. Not the column sweep: numba's type
+# inference grows faster than the function it types, so the loop over transitions with
+# the sweep inlined took about twice as long to compile as the two typed apart (a cold
+# compile for the paper's case fell from about 30 s to 13 s of CPU, measured on this
+# project's 2-core machine under load), at about 60 ns per call (a paper-size transition
+# takes about 220 ns instead of 160; docs/performance.md).
 _inline = numba.njit(cache=True, error_model="numpy", inline="always")
 
 
@@ -176,6 +179,12 @@ def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b, col, scalar):  # pr
                     layers_out[b, srow, aoff + a, j // q] = avg
         wk[_ACC, a] = acc
         wk[_SQ, a] = sq
+
+
+#: :func:`_observe` as a function of its own, for callers that run it once per block of
+#: cells (the blocked sweep, the last pass), where a call costs nothing against the block
+#: and inlining it would only lengthen their compile.
+_observe_block = _borrow(_observe.py_func)
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -274,7 +283,7 @@ def _sweep(
     ni = m - 1  # interfaces; m > SMALL, so at least one full block
     _load(src, 0, 0, 2, R, cs, wk, pending)
     if observe:
-        _observe(R, 0, 0, 2, wk, SQc, q, layers_out, srow, b, col, False)
+        _observe_block(R, 0, 0, 2, wk, SQc, q, layers_out, srow, b, col, False)
     for j0 in range(0, ni, K):
         n = min(K, ni - j0)  # interfaces finished in this block
         ncell = min(n + 2, m - j0)  # cells j0 .. j0 + ncell - 1 exist
@@ -284,7 +293,7 @@ def _sweep(
                 R[a, 1] = R[a, K + 1]
         _load(src, j0, 2, ncell, R, cs, wk, pending)
         if observe:
-            _observe(R, j0, 2, ncell, wk, SQc, q, layers_out, srow, b, col, False)
+            _observe_block(R, j0, 2, ncell, wk, SQc, q, layers_out, srow, b, col, False)
         ne = min(n + 1, ni - j0)  # stage-1 flux is needed one interface below the block
         for k in range(ne):
             F[k] = 0.0
@@ -539,7 +548,7 @@ def _finish(
         c1 = min(K, m - j0)
         _load(src, j0, 0, c1, R, cs, wk, pending)
         if observe:
-            _observe(R, j0, 0, c1, wk, SQc, q, layers_out, srow, b, col, SQc.shape[1] == 0)
+            _observe_block(R, j0, 0, c1, wk, SQc, q, layers_out, srow, b, col, SQc.shape[1] == 0)
         for a in range(N):
             for k in range(c1):
                 dst[a, j0 + k] = R[a, k]
@@ -570,7 +579,7 @@ def column_step(
 
 @overload(
     column_step,
-    inline="always",
+    inline="never",  # a function of its own: see _inline above
     jit_options={"cache": True, "error_model": "numpy", "_nrt": False},
 )
 def _column_step(

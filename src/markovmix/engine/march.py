@@ -34,6 +34,7 @@ Both backends give the same numbers to rounding (``tests/test_engine.py``: 1e-13
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -600,15 +601,15 @@ def _march_numba(
     cm = _backend.load_compiled()
     B, w, n, m = S.shape
     # the volumes every rebalance restores: the initial ones (with flow they change)
-    totals = np.ascontiguousarray(S.sum(axis=-1).sum(axis=1))
+    totals = S.sum(axis=(1, 3))
     viol = np.empty((B, cm.VIOLATION_FIELDS))
     viol.fill(-1.0)  # a sweep of -1: no violation (np.full costs microseconds more)
     checking = bool(checks.any())  # only a checked scene can record one
     if ops is None:
-        dh, f, feed, profile = np.zeros(B), np.full(B, -1.0), np.zeros((B, 1, n)), None
+        dh, f, feed, prof = _closed(B, n, m)
     else:
         dh, f, feed, profile = ops
-    prof = np.ones((B, m)) if profile is None else profile
+        prof = np.ones((B, m)) if profile is None else profile
     per_step = _NUMBA_ENTRY_SECONDS * B * w * n * m * nsub
     chunk = steps if progress is None else max(1, int(_CHUNK_SECONDS / max(per_step, 1e-12)))
     run = cm.run_parallel if parallel else cm.run_serial
@@ -633,6 +634,15 @@ def _march_numba(
         if progress is not None:
             progress(k1)
         k0 = k1
+
+
+@functools.lru_cache(maxsize=64)
+def _closed(B: int, n: int, m: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The grid arrays of closed chains as the compiled run takes them (no lateral exchange,
+    ``f = -1``: no flow), which it only reads: made once per shape, since a loop of small
+    runs would otherwise spend more on them than on its transitions. (Left writable: numba
+    compiles a read-only array as another type, a second compile of every sweep.)"""
+    return np.zeros(B), np.full(B, -1.0), np.zeros((B, 1, n)), np.ones((B, m))
 
 
 def _compiled_violation(
