@@ -50,7 +50,7 @@ LOAD_SECONDS = 0.5
 #: on a quiet 2-core machine (docs/performance.md, "The first call"); under load it takes
 #: longer. A sweep with a batch of many scenes also compiles the parallel loop
 #: (:data:`PARALLEL_SECONDS` more).
-COMPILE_SECONDS = {"cells2": 6.0, "cells3": 6.0, "cells": 6.0, "blocked": 8.0, "pairwise": 6.0}
+COMPILE_SECONDS = {"cells2": 10.0, "cells3": 10.0, "cells": 11.0, "blocked": 15.0, "pairwise": 10.0}
 PARALLEL_SECONDS = 6.0
 
 # the numpy backend's cost model, fitted to docs/performance.md: a fixed cost per kernel
