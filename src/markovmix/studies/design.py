@@ -20,8 +20,13 @@ ranks them by an objective:
 - ``"spec"``: the minimax compromise of a specification: the worst ratio of measure to
   threshold at the compromise time (``<= 1`` meets it).
 
+With ``inversions=K`` every design also gets the best schedule of at most ``K``
+inversions of the bed (turning it over), found by :mod:`markovmix.studies.inversions`:
+exactly for ``K = 1``, greedily beyond (its guarantee is stated there).
+
 It reports the designs best first, the Pareto front of best measure against optimum mixing
-time (the designs no other design beats on both), and the best design as a scene.
+time (the designs no other design beats on both), and the best design as a scene (with its
+schedule, where it inverts).
 """
 
 from __future__ import annotations
@@ -30,13 +35,13 @@ import itertools
 import math
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from pydantic import ValidationError
 
-from markovmix.arguments import Backend
+from markovmix.arguments import Backend, check_count
 from markovmix.errors import MarkovmixError, shorten
 from markovmix.measures.observables import HIGHER_IS_BETTER
 from markovmix.measures.quality import check_spec
@@ -47,14 +52,14 @@ from markovmix.scene.fields import (
     AnyScene,
     resolve_field,
     varied,
-    vary_scene,
     whole,
 )
 from markovmix.scene.physical import Layer, PhysicalScene
 from markovmix.scene.spec import Scene
+from markovmix.studies.inversions import MAX_INVERSIONS, Searched, search_inversions
 from markovmix.studies.members import PointGroup, build_members, load_base, member_message
 from markovmix.studies.points import MAX_MEMBERS, Vary, check_fields, check_vary, points_for
-from markovmix.studies.runner import DEFAULT_CHUNK, Outcome, run_members
+from markovmix.studies.runner import DEFAULT_CHUNK, Outcome, Reading, run_members
 from markovmix.studies.sweep import check_study_options
 from markovmix.studies.table import check_columns
 
@@ -63,6 +68,7 @@ __all__ = [
     "DesignScenes",
     "OBJECTIVES",
     "check_orders",
+    "check_inversions",
     "check_repeats",
     "design",
     "heuristic_orders",
@@ -245,6 +251,41 @@ def _loaded(base: AnyScene, order: Sequence[int], k: int, volumes: np.ndarray) -
     return base.replace(initial_state=S.tolist())
 
 
+def inversion_stages(times: Sequence[int], steps: int) -> list[dict[str, Any]]:
+    """The schedule of ``steps`` transitions that turns the bed over after each of
+    ``times`` (increasing): ``[{"steps": t1}, {"invert": true}, {"steps": t2 - t1}, ...]``;
+    a stage of no transitions is kept, so that the schedule marches as the search did."""
+    stages: list[dict[str, Any]] = []
+    k = 0
+    for t in times:
+        stages += [{"steps": int(t) - k}, {"invert": True}]
+        k = int(t)
+    return [*stages, {"steps": steps - k}]
+
+
+def inverted_at(scene: AnyScene, times: Sequence[int]) -> AnyScene:
+    """``scene`` (without a schedule) with the schedule that inverts after each of
+    ``times``: for a physical scene, stages of ``duration`` whole multiples of the time
+    step the scene runs at, which is given as its ``dt`` (so the same transitions run)."""
+    data = scene.model_dump(exclude_unset=True)
+    if isinstance(scene, PhysicalScene):
+        chain = scene.to_scene()
+        dt = chain.transition_duration
+        assert dt is not None
+        data.pop("duration", None)
+        data.pop("safety", None)
+        data["dt"] = dt
+        data["schedule"] = [
+            {"duration": st["steps"] * dt} if "steps" in st else st
+            for st in inversion_stages(times, chain.steps)
+        ]
+        return type(scene).model_validate(data)
+    assert isinstance(scene, Scene)
+    data.pop("steps", None)
+    data["schedule"] = inversion_stages(times, scene.steps)
+    return type(scene).model_validate(data)
+
+
 @dataclass(frozen=True)
 class DesignScenes:
     """The scenes of a design search, rebuilt on demand from what defines them (plain
@@ -259,12 +300,15 @@ class DesignScenes:
     volumes : each component's volume (:func:`_volumes`)
     loadings : ``(order, repeats)`` of each loading, the order as component indices
     grid : the varied points (``({},)`` without varied fields)
+    inversions : the inversions of each design's schedule, by design number (from an
+        inversion search; a design not in it runs without a schedule)
     """
 
     base: AnyScene
     volumes: np.ndarray
     loadings: tuple[tuple[tuple[int, ...], int], ...]
     grid: tuple[dict[str, Any], ...]
+    inversions: Mapping[int, tuple[int, ...]] = field(default_factory=dict)
 
     def loaded(self, j: int) -> AnyScene:
         """Loading ``j``: the base with its bed in that order and repeats."""
@@ -277,18 +321,18 @@ class DesignScenes:
         return (*self.loadings[j], self.grid[g])
 
     def scene(self, i: int) -> Scene:
-        """Design ``i`` as the chain scene that runs."""
-        b = self.loaded(i // len(self.grid))
-        values = self.grid[i % len(self.grid)]
-        if values:
-            return vary_scene(b, values)
+        """Design ``i`` as the chain scene that runs (with its schedule)."""
+        b = self.kept(i)
         return b.to_scene() if isinstance(b, PhysicalScene) else b
 
     def kept(self, i: int) -> AnyScene:
-        """Design ``i`` as a scene of the base's kind (physical for a physical base)."""
+        """Design ``i`` as a scene of the base's kind (physical for a physical base), with
+        the schedule of its inversions where it has any."""
         b = self.loaded(i // len(self.grid))
         values = self.grid[i % len(self.grid)]
-        return varied(b, values) if values else b
+        out = varied(b, values) if values else b
+        times = self.inversions.get(i, ())
+        return inverted_at(out, times) if times else out
 
     def groups(self) -> list[PointGroup]:
         """The members of every loading, each loading's scene validated once (a loading
@@ -313,7 +357,10 @@ class DesignResult(ResultBase):
     designs : dicts with ``order`` (component names from the top), ``repeats``,
         ``objective`` (its value; None for an invalid design), ``optimum`` (transitions of
         the whole mixture's optimum), ``optimum_time`` (with a time), ``min_mixture``,
-        ``status`` and the varied values; invalid designs last
+        ``status`` and the varied values; invalid designs last. With an inversion search
+        also ``inversions`` (the transitions after which the bed is turned over, empty for
+        none) and ``objective_without_inversion`` (the same design's objective without
+        them; None where that run has none)
     pareto : indices into ``designs`` of the Pareto front (best measure against optimum
         mixing time), by increasing time
     best_scene : the best design as a scene (a physical scene for a physical base)
@@ -406,6 +453,9 @@ class DesignResult(ResultBase):
             else f"{d['optimum']} transitions"
         )
         s = f"{' / '.join(d['order'])} x{d['repeats']}"
+        if "inversions" in d:
+            inv = d["inversions"]
+            s += f", inverted after {', '.join(map(str, inv))}" if inv else ", no inversion"
         extra = "".join(f", {k} = {d[k]:g}" for k in self.varied)
         if short:
             return f"{s}{extra}: {d['min_mixture']:.4g} at {when}"
@@ -431,8 +481,10 @@ def design(
     chunk: int = DEFAULT_CHUNK,
     backend: Backend = "auto",
     progress: Callable[[int], None] | None = None,
+    inversions: int | None = None,
 ) -> DesignResult:
-    """Search loading orders, layer repeats and varied fields for the best mixture.
+    """Search loading orders, layer repeats and varied fields for the best mixture, and with
+    ``inversions`` when to turn the bed over.
 
     Long by the documentation and the checks of its options; the search is the members of
     :meth:`DesignScenes.groups`, run by :func:`~markovmix.studies.runner.run_members`, and
@@ -454,6 +506,17 @@ def design(
     spec : thresholds by component
     measure, particles, substeps, executor, chunk, backend, progress : as in
         :func:`markovmix.studies.sweep.sweep`
+    inversions : ``K``: every design also gets its best schedule of at most ``K``
+        inversions of the bed, turned over after the transitions of its row's
+        ``inversions`` (:mod:`markovmix.studies.inversions`): the exact best for ``K = 1``
+        (every transition of the horizon tried, and none); for ``K > 1`` one inversion
+        added at a time, each at its exact best time after the earlier ones, kept only
+        where it improves the objective, so never worse than the best with fewer. The
+        objective is the one above, over the whole schedule. ``best_scene`` then carries the
+        schedule, and ``simulate(best_scene, backend=result.backend)`` gives the reported
+        numbers exactly. ``0``: the designs without inversion, with ``inversions`` empty.
+        The search runs here (``executor`` and ``chunk`` are not used) and needs a closed
+        chain scene without a schedule of its own.
 
     Raises
     ------
@@ -467,6 +530,7 @@ def design(
     check_columns([], names)  # each design's row is a dict under the sweep's keys
     order_list = check_orders(orders, names)
     ks = check_repeats(repeats)
+    K = None if inversions is None else check_inversions(inversions, base)
     vs, grid = _varied_grid(base, {} if vary is None else vary)
     if objective == "time":
         _check_time_in_run(base, time, [v.name for v in vs])
@@ -479,8 +543,34 @@ def design(
         )
     volumes = _volumes(base)
     scenes = DesignScenes(base, volumes, tuple((o, k) for o in order_list for k in ks), tuple(grid))
+    members = build_members(scenes.groups(), substeps=substeps)
+    if K:
+        hib = measure in HIGHER_IS_BETTER and objective != "spec"
+
+        def score(r: Mapping[str, Any], ex: Mapping[str, Any]) -> float | None:
+            v = _objective_value(objective, r, ex)
+            return None if v is None else (-v if hib else v)
+
+        found = search_inversions(
+            members,
+            inversions=K,
+            reading=Reading(
+                tuple(names),
+                "numpy",
+                measure,
+                spec,
+                particles,
+                time if objective == "time" else None,
+            ),  # fmt: skip
+            score=score,
+            backend=backend,
+            progress=progress,
+        )
+        scenes = replace(scenes, inversions=found.inversions)
+        return _result(scenes, found.outcome, [v.name for v in vs], objective, time, measure, ks,
+                       found)  # fmt: skip
     out = run_members(
-        build_members(scenes.groups(), substeps=substeps),
+        members,
         measure=measure,
         spec=spec,
         particles=particles,
@@ -492,7 +582,49 @@ def design(
         extras=True,
         what="designs",
     )
-    return _result(scenes, out, [v.name for v in vs], objective, time, measure, ks)
+    # inversions 0: every design is its own design without inversion
+    searched = None
+    if K is not None:
+        plain = {
+            i: (r, out.extras.get(i, {})) for i, r in enumerate(out.rows) if r["status"] == "ok"
+        }
+        searched = Searched(out, {}, plain)
+    return _result(scenes, out, [v.name for v in vs], objective, time, measure, ks, searched)
+
+
+def check_inversions(inversions: Any, base: AnyScene) -> int:
+    """The number of inversions a design search may add: a whole number in
+    ``0 .. MAX_INVERSIONS``, for a closed chain scene without a schedule.
+
+    Raises
+    ------
+    MarkovmixError
+        Another value, or a scene that has a schedule, columns or a flow.
+    """
+    K = check_count(inversions, "inversions", 0, MAX_INVERSIONS)
+    if base.schedule is not None:
+        raise MarkovmixError(
+            "inversions: the scene has a schedule of its own, and the search makes the "
+            "schedule (its horizon split at the inversions); drop the scene's schedule (give "
+            "steps) or drop inversions (CLI: --inversions)"
+        )
+    if base.columns > 1 or base.flow is not None:
+        what = "a flow" if base.flow is not None else f"{base.columns} columns"
+        raise MarkovmixError(
+            f"inversions: the scene has {what}; the inversion search is for a closed "
+            "vessel of one column (a continuous mixer is not turned over); drop inversions "
+            "(CLI: --inversions)"
+        )
+    return K
+
+
+def _objective_value(objective: str, r: Mapping[str, Any], ex: Mapping[str, Any]) -> Any:
+    """The objective of a design from its sweep row and extras (None: it has none)."""
+    return {
+        "best": r.get("min_mixture"),
+        "time": ex.get("at_time"),
+        "spec": ex.get("compromise_ratio"),
+    }[objective]
 
 
 def _result(
@@ -503,8 +635,10 @@ def _result(
     time: float | None,
     measure: str,
     ks: Sequence[int],
+    searched: Searched | None = None,
 ) -> DesignResult:
-    """The designs ranked, their Pareto front and the best scene, as a :class:`DesignResult`."""
+    """The designs ranked, their Pareto front and the best scene, as a :class:`DesignResult`;
+    ``searched``: the inversions of an inversion search (each row then says them)."""
     base = scenes.base
     names = list(base.component_names)
     hib = measure in HIGHER_IS_BETTER and objective != "spec"
@@ -514,6 +648,14 @@ def _result(
         )
         for i, r in enumerate(out.rows)
     ]
+    if searched is not None:
+        for d in designs:
+            i = d["_member"]
+            d["inversions"] = list(searched.inversions.get(i, ()))
+            none = searched.uninverted.get(i)
+            d["objective_without_inversion"] = (
+                None if none is None else _objective_value(objective, *none)
+            )
     designs.sort(key=lambda d: _rank(d, hib))
     pareto = _pareto(designs, measure in HIGHER_IS_BETTER)
     ranked = tuple(d.pop("_member") for d in designs)
@@ -635,13 +777,7 @@ def _design_row(
     and extras; ``parts`` are its order, repeats and varied values."""
     order, k, values = parts
     ok = r["status"] == "ok"
-    value = None
-    if ok:
-        value = {
-            "best": r["min_mixture"],
-            "time": ex.get("at_time"),
-            "spec": ex.get("compromise_ratio"),
-        }[objective]
+    value = _objective_value(objective, r, ex) if ok else None
     d: dict[str, Any] = {
         "order": [names[a] for a in order],
         "repeats": k,

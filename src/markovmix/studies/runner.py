@@ -33,7 +33,16 @@ from markovmix.studies.members import Members
 from markovmix.studies.optima import compromises, extras, group_optima, measure_curves
 from markovmix.studies.table import columns
 
-__all__ = ["DEFAULT_CHUNK", "Outcome", "Rows", "Task", "chunk_tasks", "run_members", "run_task"]
+__all__ = [
+    "DEFAULT_CHUNK",
+    "Outcome",
+    "Reading",
+    "Rows",
+    "Task",
+    "chunk_tasks",
+    "run_members",
+    "run_task",
+]
 
 #: Members per task: large enough that a task's overhead (pickling, scheduling) is small
 #: against its run, small enough that a few tasks keep every worker busy.
@@ -62,6 +71,21 @@ class Task:
     # per member, whether its run is checked (validity_bound of its step's rates > 1),
     # where the study has the bounds already; None: the engine finds out
     check: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Reading:
+    """How a study reads its members' curves, for curves that were not marched by a
+    :class:`Task` (the inversion search composes them from several marches): the fields
+    of a task that :func:`evaluate` uses, and nothing else."""
+
+    names: tuple[str, ...]
+    backend: Backend
+    measure: str
+    spec: dict[str, float] | None
+    particles: float | None
+    at_time: float | None
+    extras: bool = True
 
 
 @dataclass(frozen=True)
@@ -106,7 +130,7 @@ def _row_columns(
 
 
 def evaluate(
-    sig: np.ndarray, means: np.ndarray, durations: Sequence[float | None], t: Task
+    sig: np.ndarray, means: np.ndarray, durations: Sequence[float | None], t: Task | Reading
 ) -> tuple[tuple[str, ...], list[list[Any]], list[dict[str, Any]] | None, frozenset[int], int]:
     """The rows of a group of members with the same number of steps: ``sig`` (K, G, N),
     ``means`` (G, N). Every measure is elementwise in the members, so the group is
