@@ -84,7 +84,9 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
         "dispersion, segregation_rates[0][2] (or [fine][coarse]), steps, "
         "transition_duration, bed_height; for a physical scene height, cells, "
         "dispersion_coefficient, segregation_velocities[a][b], "
-        "initial_layers[i] (a layer's thickness), duration, dt, safety",
+        "initial_layers[i] (a layer's thickness), duration, dt, safety; a run stage of "
+        "the scene's schedule: schedule[i].dispersion, schedule[i].segregation_rates[a][b], "
+        "schedule[i].steps (physical: schedule[i].dispersion_coefficient, ...)",
     )
     p.add_argument(
         "--measure",

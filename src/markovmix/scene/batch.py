@@ -36,13 +36,17 @@ from markovmix.engine.kernel import validity_bound
 from markovmix.errors import MarkovmixError, format_validation_error, shorten
 from markovmix.scene.compile import Compiled, compile_scene
 from markovmix.scene.fields import FieldPath, resolve_field, vary_scene
+from markovmix.scene.schedule import RunStage
 from markovmix.scene.spec import MAX_RATE, Scene, dispersion_ok, segregation_checks
 
 __all__ = ["BATCH_FIELDS", "Variants", "batchable", "compile_variants"]
 
 #: The fields :func:`compile_variants` varies: ``dispersion`` and entries
-#: ``segregation_rates[a][b]`` of a chain scene.
-BATCH_FIELDS = frozenset({"dispersion", "segregation_rates"})
+#: ``segregation_rates[a][b]`` of a chain scene, and the same of a stage of its schedule
+#: (``schedule[i].dispersion``, ``schedule[i].segregation_rates[a][b]``).
+BATCH_FIELDS = frozenset(
+    {"dispersion", "segregation_rates", "schedule.dispersion", "schedule.segregation_rates"}
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -60,6 +64,9 @@ class Variants:
     bound : array (P,), each variant's validity bound (NaN for a refused variant)
     ok : array (P,) of bool, whether the variant is a valid scene
     errors : the ``pydantic.ValidationError`` of each refused variant, by its index
+    stages : with a schedule, ``(d, nu, bound)`` of each run stage by its index: arrays
+        (P,), (P, N, N) and (P,), each stage's values where it gives its own, else the
+        variant's (as :func:`~markovmix.scene.compile.compile_schedule` makes them)
     """
 
     base: Compiled
@@ -69,6 +76,9 @@ class Variants:
     bound: np.ndarray
     ok: np.ndarray
     errors: Mapping[int, ValidationError]
+    stages: Mapping[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = dataclasses.field(
+        default_factory=dict
+    )
 
     @property
     def size(self) -> int:
@@ -90,8 +100,25 @@ class Variants:
         """
         if not self.ok[i]:
             raise self.errors[i]
+        schedule = self.base.schedule
+        if schedule is not None:
+            schedule = tuple(
+                dataclasses.replace(
+                    st,
+                    nu=self.stages[k][1][i].copy(),
+                    d=float(self.stages[k][0][i]),
+                    bound=float(self.stages[k][2][i]),
+                )
+                if k in self.stages
+                else st
+                for k, st in enumerate(schedule)
+            )
         return dataclasses.replace(
-            self.base, nu=self.nu[i].copy(), d=float(self.d[i]), bound=float(self.bound[i])
+            self.base,
+            nu=self.nu[i].copy(),
+            d=float(self.d[i]),
+            bound=float(self.bound[i]),
+            schedule=schedule,
         )
 
     def message(self, i: int, label: str = "scene") -> str:
@@ -118,8 +145,8 @@ def _columns(base: Scene, values: Mapping[str, ArrayLike]) -> tuple[list[FieldPa
         if path[0] not in BATCH_FIELDS:
             raise MarkovmixError(
                 f"field {name}: compile_variants varies dispersion and "
-                "segregation_rates[a][b]; build variants of other fields one by one "
-                "(markovmix.scene.fields.vary_scene)"
+                "segregation_rates[a][b] (of the scene or of a stage, schedule[i].dispersion); "
+                "build variants of other fields one by one (markovmix.scene.fields.vary_scene)"
             )
         if path in paths:
             raise MarkovmixError(f"field {name} is given twice (under two names); give it once")
@@ -175,12 +202,17 @@ def compile_variants(base: Scene, values: Mapping[str, ArrayLike]) -> Variants:
     for (head, idx), x in zip(paths, columns):
         if head == "dispersion":
             d = x.copy()
-        else:
+        elif head == "segregation_rates":
             nu[:, idx[0], idx[1]] = x
-    out, misplaced = segregation_checks(nu, MAX_RATE)
-    ok = dispersion_ok(d) & ~(out | misplaced).any(axis=(-2, -1))
+    stages = _stage_arrays(base, paths, columns, d, nu)
+    ok = _valid(d, nu)
+    for sd, snu in stages.values():
+        ok &= _valid(sd, snu)
     with np.errstate(all="ignore"):  # a refused variant's values may overflow the bound
         bound = np.asarray(validity_bound(nu, d), dtype=float)
+        bounds = {
+            k: np.asarray(validity_bound(sn, sd), dtype=float) for k, (sd, sn) in stages.items()
+        }
     bound[~ok] = np.nan
     errors: dict[int, ValidationError] = {}
     names = list(values)
@@ -191,4 +223,48 @@ def compile_variants(base: Scene, values: Mapping[str, ArrayLike]) -> Variants:
             errors[i] = exc
         else:  # the rules above are the validators' own: they cannot disagree
             raise AssertionError(f"variant {i} was refused but validates on its own")
-    return Variants(base=c0, fields=tuple(names), d=d, nu=nu, bound=bound, ok=ok, errors=errors)
+    return Variants(
+        base=c0,
+        fields=tuple(names),
+        d=d,
+        nu=nu,
+        bound=bound,
+        ok=ok,
+        errors=errors,
+        stages={k: (sd, sn, bounds[k]) for k, (sd, sn) in stages.items()},
+    )
+
+
+def _valid(d: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """Whether each variant's ``d`` (P,) and ``nu`` (P, N, N) pass the scene's rules."""
+    out, misplaced = segregation_checks(nu, MAX_RATE)
+    return dispersion_ok(d) & ~(out | misplaced).any(axis=(-2, -1))
+
+
+def _stage_arrays(
+    base: Scene,
+    paths: list[FieldPath],
+    columns: list[np.ndarray],
+    d: np.ndarray,
+    nu: np.ndarray,
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """``(d, nu)`` (P,) and (P, N, N) of every run stage of the base's schedule: the
+    stage's own values where it gives them, else the variants' (varied) ones, with the
+    varied entries of stage fields set; empty without a schedule."""
+    out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for k, st in enumerate(base.schedule or ()):
+        if not isinstance(st, RunStage):
+            continue
+        sd = d.copy() if st.dispersion is None else np.full(d.shape, float(st.dispersion))
+        sn = (
+            nu.copy()
+            if st.segregation_rates is None
+            else np.repeat(np.array(st.segregation_rates, dtype=float)[None], d.shape[0], axis=0)
+        )
+        out[k] = (sd, sn)
+    for (head, idx), x in zip(paths, columns):
+        if head == "schedule.dispersion":
+            out[idx[0]][0][:] = x
+        elif head == "schedule.segregation_rates":
+            out[idx[0]][1][:, idx[1], idx[2]] = x
+    return out

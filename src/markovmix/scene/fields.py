@@ -4,7 +4,11 @@ A field is named as in a scene file, with indices in brackets for a matrix entry
 ``dispersion``, ``segregation_rates[0][2]`` (or by component names,
 ``segregation_rates[fine][coarse]``), ``initial_state[a][j]``; for a physical scene
 ``segregation_velocities[a][b]`` and ``initial_layers[i]`` (the thickness of layer ``i``,
-also ``initial_layers[i].thickness``). :func:`resolve_field` turns a name into its
+also ``initial_layers[i].thickness``). A stage of a schedule is named by its place:
+``schedule[1].dispersion``, ``schedule[1].segregation_rates[0][1]``, ``schedule[1].steps``
+(physical: ``schedule[1].dispersion_coefficient``,
+``schedule[1].segregation_velocities[a][b]``, ``schedule[1].duration``); its path's field
+is ``schedule.<field>`` with the stage's index first. :func:`resolve_field` turns a name into its
 :data:`FieldPath`, :func:`varied` sets values in a scene of the same kind (validated like a
 new scene) and :func:`vary_scene` gives the chain scene of that. Sweeps, designs and
 predictions name their varied fields this way, and so does
@@ -40,7 +44,7 @@ AnyScene: TypeAlias = Scene | PhysicalScene
 #: scalar), e.g. ``("segregation_rates", (0, 2))``.
 FieldPath: TypeAlias = tuple[str, tuple[int, ...]]
 #: Fields that take whole numbers: a drawn or computed value is made one.
-WHOLE_FIELDS = frozenset({"cells", "steps"})
+WHOLE_FIELDS = frozenset({"cells", "steps", "schedule.steps"})
 
 _PATH = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)((?:\[[^\[\]]+\])*)(?:\.([A-Za-z_]+))?$")
 _MATRICES = frozenset({"segregation_rates", "segregation_velocities"})
@@ -48,6 +52,10 @@ _CHAIN_SCALARS = frozenset({"dispersion", "steps", "transition_duration", "bed_h
 _PHYSICAL_SCALARS = frozenset(
     {"height", "cells", "dispersion_coefficient", "duration", "dt", "safety"}
 )
+_STAGE = re.compile(r"^schedule\[([^\[\]]+)\]\.(.+)$")
+#: The numeric fields of a run stage: a scalar, or a matrix entry ``[a][b]``.
+_CHAIN_STAGE = {"dispersion": 0, "segregation_rates": 2, "steps": 0}
+_PHYSICAL_STAGE = {"dispersion_coefficient": 0, "segregation_velocities": 2, "duration": 0}
 
 
 def is_physical(scene: Any) -> bool:
@@ -67,6 +75,9 @@ def numeric_fields(scene: AnyScene) -> list[str]:
             "duration",
             "dt",
             "safety",
+            "schedule[i].dispersion_coefficient",
+            "schedule[i].segregation_velocities[a][b]",
+            "schedule[i].duration",
         ]
     return [
         "dispersion",
@@ -75,7 +86,38 @@ def numeric_fields(scene: AnyScene) -> list[str]:
         "transition_duration",
         "bed_height",
         "initial_state[a][j]",
+        "schedule[i].dispersion",
+        "schedule[i].segregation_rates[a][b]",
+        "schedule[i].steps",
     ]
+
+
+def _stage_field(scene: AnyScene, name: str, i_token: str, rest: str) -> FieldPath:
+    """The path ``("schedule.<field>", (i, ...))`` of a field of run stage ``i``."""
+    physical = is_physical(scene)
+    fields = _PHYSICAL_STAGE if physical else _CHAIN_STAGE
+    stages = scene.schedule
+    if not stages:
+        raise MarkovmixError(
+            f"field {name}: the scene has no schedule; give it one (docs/design.md, "
+            "Schedules) or vary the scene's own field"
+        )
+    i = _index(i_token, len(stages), None, name)
+    runs = [k for k, st in enumerate(stages) if not hasattr(st, "invert")]
+    if i not in runs:
+        raise MarkovmixError(
+            f"field {name}: schedule[{i}] is an inversion, which has no fields; vary a run "
+            f"stage: {' or '.join(f'schedule[{k}]' for k in runs)}"
+        )
+    m = re.match(r"^([A-Za-z_]+)((?:\[[^\[\]]+\])*)$", rest)
+    head = None if m is None else m.group(1)
+    tokens = [] if m is None else re.findall(r"\[([^\[\]]+)\]", m.group(2))
+    if head not in fields or len(tokens) != fields[head]:
+        listed = ", ".join(f + ("[a][b]" if k else "") for f, k in fields.items())
+        raise MarkovmixError(f"field {name!r}: a stage may vary {listed}")
+    names = list(scene.component_names)
+    idx = tuple(_index(t, len(names), names, name) for t in tokens)
+    return f"schedule.{head}", (i, *idx)
 
 
 def _index(token: str, size: int, names: Sequence[str] | None, name: str) -> int:
@@ -110,6 +152,9 @@ def resolve_field(scene: AnyScene, name: str) -> FieldPath:
     physical = is_physical(scene)
     what = "physical scene" if physical else "scene"
     listed = ", ".join(numeric_fields(scene))
+    stage = _STAGE.match(name.strip())
+    if stage is not None:
+        return _stage_field(scene, name, stage.group(1), stage.group(2))
     m = _PATH.match(name.strip())
     if m is None:
         raise MarkovmixError(
@@ -171,12 +216,16 @@ def varied(scene: AnyScene, values: Mapping[str, float]) -> AnyScene:
     """
     data = dict(scene.model_dump(exclude_unset=True))
     height_given = False
-    for name, value in values.items():
+    # a stage's matrix starts from the scene's own, so the scene's fields are set first
+    items = sorted(values.items(), key=lambda kv: str(kv[0]).strip().startswith("schedule["))
+    for name, value in items:
         head, idx = resolve_field(scene, name)
         x = float(value)
         if head in WHOLE_FIELDS:
             x = whole(x)
-        if not idx:
+        if head.startswith("schedule."):
+            _set_stage(scene, data, head.removeprefix("schedule."), idx, x)
+        elif not idx:
             data[head] = x
             height_given = height_given or head == "height"
         elif head == "initial_layers":
@@ -198,6 +247,30 @@ def varied(scene: AnyScene, values: Mapping[str, float]) -> AnyScene:
             for layer in layers
         ]
     return type(scene).model_validate(data)
+
+
+def _set_stage(
+    scene: AnyScene, data: dict[str, Any], field: str, idx: tuple[int, ...], x: Any
+) -> None:
+    """Set ``field`` of stage ``idx[0]`` in a scene's ``data`` (an entry ``idx[1:]`` of a
+    matrix, which starts from the scene's own where the stage gives none). A stage's
+    length changes the schedule's total, which the scene's own total then follows."""
+    stages = [
+        st if isinstance(st, dict) else st.model_dump(exclude_none=True) for st in data["schedule"]
+    ]
+    stage = dict(stages[idx[0]])
+    if len(idx) > 1:
+        # the scene's matrix as varied so far: stage fields are set after the scene's own
+        own = stage.get(field, data.get(field, getattr(scene, field)))
+        matrix = [list(map(float, row)) for row in own]
+        matrix[idx[1]][idx[2]] = x
+        stage[field] = matrix
+    else:
+        stage[field] = x
+    stages[idx[0]] = stage
+    data["schedule"] = stages
+    if field in ("steps", "duration"):
+        data.pop(field, None)
 
 
 def vary_scene(scene: AnyScene, values: Mapping[str, float]) -> Scene:

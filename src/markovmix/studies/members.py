@@ -11,14 +11,21 @@ fields of each of its members (a sweep has one group; a design one per loading o
 - the message of every member that cannot (a value its scene refuses, a discretisation
   that fails), which becomes its row.
 
-A chain scene whose varied fields are only ``dispersion`` and ``segregation_rates[a][b]`` is
-built by :func:`markovmix.scene.batch.compile_variants`, all members at once, by the scene's
-own rules; any other is built member by member (:func:`markovmix.scene.fields.vary_scene`).
+A chain scene whose varied fields are only ``dispersion`` and ``segregation_rates[a][b]``
+(of the scene or of a stage of its schedule) is built by
+:func:`markovmix.scene.batch.compile_variants`, all members at once, by the scene's own
+rules; any other is built member by member (:func:`markovmix.scene.fields.vary_scene`).
 Both give the same arrays and messages, bit for bit (``tests/test_sweeps.py``).
+
+Members of a scene with a schedule keep their stages (a block holds members of one
+schedule structure: the same stages, of the same lengths), and run through
+:func:`markovmix.solvers.chain.march_schedule`. A study runs closed chains: a scene with
+columns or a flow is refused as a whole (:func:`check_closed`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -32,13 +39,21 @@ from markovmix.engine.march import resolve_backend, resolve_substeps
 from markovmix.errors import MarkovmixError, format_validation_error
 from markovmix.io.limits import check_run
 from markovmix.scene.batch import batchable, compile_variants
-from markovmix.scene.compile import Compiled, compile_scene
+from markovmix.scene.compile import Compiled, CompiledStage, compile_scene
 from markovmix.scene.fields import AnyScene, vary_scene
 from markovmix.scene.loaders import as_scene, load_any
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
 
-__all__ = ["Block", "Members", "PointGroup", "build_members", "load_base", "member_message"]
+__all__ = [
+    "Block",
+    "Members",
+    "PointGroup",
+    "build_members",
+    "check_closed",
+    "load_base",
+    "member_message",
+]
 
 #: The label of a member's validation message.
 LABEL = "the varied scene"
@@ -59,6 +74,25 @@ def load_base(source: Any) -> AnyScene:
     if isinstance(source, (str, os.PathLike, dict)):
         return load_any(source)
     return as_scene(source)
+
+
+def check_closed(base: Any) -> None:
+    """Refuse a scene of several columns or with a flow: a study's members are closed
+    chains (their curves are read with the initial mean contents, which a flow changes).
+
+    Raises
+    ------
+    MarkovmixError
+        The scene has columns or a flow.
+    """
+    columns = getattr(base, "columns", 1)
+    if columns > 1 or getattr(base, "flow", None) is not None:
+        what = "a flow" if getattr(base, "flow", None) is not None else f"{columns} columns"
+        raise MarkovmixError(
+            f"the scene has {what}; sweeps and designs run closed vessels of one column. "
+            "Run the variants of a grid or a continuous mixer with simulate_batch (or "
+            "markovmix run, one scene at a time)"
+        )
 
 
 def member_message(exc: BaseException) -> str:
@@ -96,6 +130,11 @@ class Block:
     steps, substeps : arrays (B,) of whole numbers: each member's horizon and substeps
     durations : each member's transition duration (None: no time)
     names, rule : the component names and the exchange rule
+    schedules : with a schedule, each member's compiled stages (all of one
+        :attr:`structure`); None without
+    stage_substeps : with a schedule, each member's substeps of every stage (what
+        ``substeps`` resolves to by the stage's bound), and ``substeps`` the largest of them
+    spec : the study's substeps as given (an integer or ``"auto"``)
     """
 
     index: np.ndarray
@@ -108,10 +147,18 @@ class Block:
     durations: tuple[float | None, ...]
     names: tuple[str, ...]
     rule: str
+    schedules: tuple[tuple[CompiledStage, ...], ...] | None = None
+    stage_substeps: tuple[tuple[int, ...], ...] | None = None
+    spec: int | str = 1
 
     @property
     def size(self) -> int:
         return int(self.index.shape[0])
+
+    @property
+    def structure(self) -> tuple[tuple[str, int], ...] | None:
+        """The kinds and lengths of the members' stages (None without a schedule)."""
+        return None if not self.schedules else structure(self.schedules[0])
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -164,6 +211,33 @@ class Members:
         return resolve_backend(backend, 1, *first.shape, work)
 
 
+def structure(stages: tuple[CompiledStage, ...] | None) -> tuple[tuple[str, int], ...] | None:
+    """A schedule's kinds and lengths of stages: what members marched together share."""
+    return None if stages is None else tuple((st.kind, st.steps) for st in stages)
+
+
+def _stage_substeps(stages: tuple[CompiledStage, ...], substeps: int | str) -> tuple[int, ...]:
+    """The substeps of every run stage, as :func:`markovmix.solvers.chain.march_schedule`
+    resolves them from the stage's bound."""
+    return tuple(resolve_substeps(st.bound, substeps) for st in stages if st.kind == "run")
+
+
+def _scheduled(block: Block, cs: list[Compiled], substeps: int | str) -> Block:
+    """``block`` with its members' schedules (``cs``: the members compiled), where they have
+    one."""
+    if not cs or cs[0].schedule is None:
+        return block
+    schedules = tuple(c.schedule for c in cs if c.schedule is not None)
+    per_stage = tuple(_stage_substeps(st, substeps) for st in schedules)
+    return dataclasses.replace(
+        block,
+        schedules=schedules,
+        stage_substeps=per_stage,
+        substeps=np.array([max(k, default=1) for k in per_stage], dtype=np.int64),
+        spec=substeps,
+    )
+
+
 def _substeps(bound: np.ndarray, substeps: int | str) -> np.ndarray:
     """Each member's substeps, by :func:`markovmix.engine.march.resolve_substeps`."""
     if substeps != "auto":
@@ -194,6 +268,8 @@ def _batched(scene: Scene, group: PointGroup, substeps: int | str) -> tuple[Bloc
         names=v.base.names,
         rule=v.base.rule,
     )
+    if v.base.schedule is not None:
+        block = _scheduled(block, [v.member(int(i)) for i in ok], substeps)
     return block, errors
 
 
@@ -217,29 +293,29 @@ def _one_by_one(
     return built, errors
 
 
-def _stacked(built: Iterable[tuple[int, Compiled, int]]) -> list[Block]:
-    """Blocks of members built one by one: one per shape and exchange rule."""
-    groups: dict[tuple[int, int, str], list[tuple[int, Compiled, int]]] = {}
+def _stacked(built: Iterable[tuple[int, Compiled, int]], substeps: int | str) -> list[Block]:
+    """Blocks of members built one by one: one per shape, exchange rule and schedule
+    structure."""
+    groups: dict[Any, list[tuple[int, Compiled, int]]] = {}
     for item in built:
         c = item[1]
-        groups.setdefault((*c.state.shape, c.rule), []).append(item)
+        groups.setdefault((*c.state.shape, c.rule, structure(c.schedule)), []).append(item)
     blocks = []
-    for (_n, _m, rule), items in sorted(groups.items()):
+    for (_n, _m, rule, _st), items in sorted(groups.items(), key=lambda kv: repr(kv[0])):
         cs = [c for _, c, _ in items]
-        blocks.append(
-            Block(
-                index=np.array([i for i, _, _ in items], dtype=np.int64),
-                state=np.stack([c.state for c in cs]),
-                nu=np.stack([c.nu for c in cs]),
-                d=np.array([c.d for c in cs]),
-                bound=np.array([c.bound for c in cs]),
-                steps=np.array([c.steps for c in cs], dtype=np.int64),
-                substeps=np.array([k for _, _, k in items], dtype=np.int64),
-                durations=tuple(c.transition_duration for c in cs),
-                names=cs[0].names,
-                rule=rule,
-            )
+        block = Block(
+            index=np.array([i for i, _, _ in items], dtype=np.int64),
+            state=np.stack([c.state for c in cs]),
+            nu=np.stack([c.nu for c in cs]),
+            d=np.array([c.d for c in cs]),
+            bound=np.array([c.bound for c in cs]),
+            steps=np.array([c.steps for c in cs], dtype=np.int64),
+            substeps=np.array([k for _, _, k in items], dtype=np.int64),
+            durations=tuple(c.transition_duration for c in cs),
+            names=cs[0].names,
+            rule=rule,
         )
+        blocks.append(_scheduled(block, cs, substeps))
     return blocks
 
 
@@ -256,6 +332,7 @@ def build_members(groups: Sequence[PointGroup], substeps: int | str = 1) -> Memb
     built: list[tuple[int, Compiled, int]] = []
     for g in groups:
         scene = g.scene
+        check_closed(scene)
         fields = list(g.points[0]) if g.points else []
         if isinstance(scene, PhysicalScene) and not fields and len(g.points) == 1:
             try:  # the loading alone: its chain scene is the one member
@@ -271,17 +348,17 @@ def build_members(groups: Sequence[PointGroup], substeps: int | str = 1) -> Memb
             got, refused = _one_by_one(g, substeps)
             built += got
             errors.update(refused)
-    blocks += _stacked(built)
+    blocks += _stacked(built, substeps)
     size = sum(len(g.points) for g in groups)
     return Members(size=size, blocks=_merged(b for b in blocks if b.size), errors=errors)
 
 
 def _merged(blocks: Iterable[Block]) -> list[Block]:
-    """One block per shape and exchange rule (a design's loadings, each a block of its
-    own, are then chunked together), in the order each first appears."""
-    by_key: dict[tuple[int, int, str], list[Block]] = {}
+    """One block per shape, exchange rule and schedule structure (a design's loadings, each
+    a block of its own, are then chunked together), in the order each first appears."""
+    by_key: dict[Any, list[Block]] = {}
     for b in blocks:
-        by_key.setdefault((*b.shape, b.rule), []).append(b)
+        by_key.setdefault((*b.shape, b.rule, b.structure), []).append(b)
     out = []
     for parts in by_key.values():
         if len(parts) == 1:
@@ -299,6 +376,13 @@ def _merged(blocks: Iterable[Block]) -> list[Block]:
                 durations=tuple(dt for b in parts for dt in b.durations),
                 names=parts[0].names,
                 rule=parts[0].rule,
+                schedules=None
+                if parts[0].schedules is None
+                else tuple(st for b in parts for st in b.schedules or ()),
+                stage_substeps=None
+                if parts[0].stage_substeps is None
+                else tuple(k for b in parts for k in b.stage_substeps or ()),
+                spec=parts[0].spec,
             )
         )
     return out

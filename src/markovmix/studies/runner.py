@@ -9,8 +9,10 @@ whole study, and passed to every chunk. On the numba backend each scene of a bat
 marched by its own loop, so a member's numbers do not depend on which members share its
 chunk: the table is the same, bit for bit, whichever executor ran it.
 
-A member that leaves the validity region during its run gets the engine's message, and its
-chunk runs again without it. :func:`run_members` runs every task (here, or on a
+Members with a schedule are chunked by their schedule's structure and each stage's
+substeps, and a chunk runs through :func:`markovmix.solvers.chain.march_schedule` (a march
+per stage). A member that leaves the validity region during its run gets the engine's
+message, and its chunk runs again without it. :func:`run_members` runs every task (here, or on a
 ``concurrent.futures.Executor``) and gives the rows in member order.
 """
 
@@ -20,7 +22,7 @@ import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -28,8 +30,9 @@ from markovmix.arguments import Backend
 from markovmix.engine.march import Observe, march
 from markovmix.errors import ValidityError
 from markovmix.measures.observables import HIGHER_IS_BETTER
-from markovmix.solvers.chain import rule_notes
-from markovmix.studies.members import Members
+from markovmix.scene.compile import Compiled, CompiledStage
+from markovmix.solvers.chain import march_schedule, rule_notes
+from markovmix.studies.members import Block, Members
 from markovmix.studies.optima import compromises, extras, group_optima, measure_curves
 from markovmix.studies.table import columns
 
@@ -71,6 +74,73 @@ class Task:
     # per member, whether its run is checked (validity_bound of its step's rates > 1),
     # where the study has the bounds already; None: the engine finds out
     check: np.ndarray | None = None
+    # with a schedule: each member's stages (one structure), and the substeps as the study
+    # gave them (every member of the chunk resolves them to the same per stage)
+    schedules: tuple[tuple[CompiledStage, ...], ...] | None = None
+    substeps_given: int | Literal["auto"] = 1
+    bound: np.ndarray | None = None
+
+
+def scheduled_compiled(
+    state: np.ndarray,
+    nu: np.ndarray,
+    d: float,
+    bound: float,
+    steps: int,
+    names: tuple[str, ...],
+    rule: str,
+    duration: float | None,
+    schedule: tuple[CompiledStage, ...],
+) -> Compiled:
+    """A member of a study as the compiled scheduled scene that
+    :func:`markovmix.solvers.chain.march_schedule` marches (a closed chain)."""
+    return Compiled(
+        name="member",
+        names=names,
+        nu=nu,
+        d=d,
+        state=state,
+        steps=steps,
+        bound=bound,
+        cell_sum_deviation=0.0,
+        transition_duration=duration,
+        time_unit="",
+        rule=rule,
+        schedule=schedule,
+    )
+
+
+def _march_task(t: Task, keep: list[int], k: int) -> Any:
+    """The run of the members ``keep`` of a task: one march, or a schedule's stages."""
+    if t.schedules is None:
+        return march(
+            t.state[keep],
+            t.nu[keep],
+            t.d[keep],
+            k,
+            substeps=t.substeps,
+            observe=Observe(sigma=True),
+            check=None if t.check is None else t.check[keep],
+            backend=t.backend,
+            names=t.names,
+            rule=t.rule,
+        )
+    assert t.bound is not None
+    cs = [
+        scheduled_compiled(
+            t.state[i],
+            t.nu[i],
+            float(t.d[i]),
+            float(t.bound[i]),
+            t.steps[i],
+            t.names,
+            t.rule,
+            t.durations[i],
+            t.schedules[i],
+        )  # fmt: skip
+        for i in keep
+    ]
+    return march_schedule(cs, substeps=t.substeps_given, backend=t.backend)
 
 
 @dataclass(frozen=True)
@@ -171,18 +241,7 @@ def run_task(t: Task) -> list[Rows]:
     while keep:
         k = max(t.steps) if len(keep) == len(t.indices) else max(t.steps[i] for i in keep)
         try:
-            run = march(
-                t.state[keep],
-                t.nu[keep],
-                t.d[keep],
-                k,
-                substeps=t.substeps,
-                observe=Observe(sigma=True),
-                check=None if t.check is None else t.check[keep],
-                backend=t.backend,
-                names=t.names,
-                rule=t.rule,
-            )
+            run = _march_task(t, keep, k)
         except ValidityError as exc:
             b = 0 if exc.batch is None else int(exc.batch)
             msg = re.sub(r"^scene \d+ of the batch, ", "", str(exc))
@@ -225,8 +284,7 @@ def chunk_tasks(members: Members, chunk: int, backend: Backend, **kw: Any) -> li
     tasks = []
     for b in members.blocks:
         durations = np.array(b.durations, dtype=object)  # sliced per chunk below
-        for nsub in np.unique(b.substeps).tolist():
-            sel = np.flatnonzero(b.substeps == nsub)
+        for nsub, sel in _substep_groups(b):
             # similar horizons together: a chunk runs to its longest member
             sel = sel[np.lexsort((b.index[sel], b.steps[sel]))]
             for s in range(0, sel.size, chunk):
@@ -246,10 +304,26 @@ def chunk_tasks(members: Members, chunk: int, backend: Backend, **kw: Any) -> li
                         # the engine's own test, on the same rates (with one substep they
                         # are the members' own, whose bounds are known)
                         check=b.bound[part] > 1.0 if nsub == 1 else None,
+                        schedules=None
+                        if b.schedules is None
+                        else tuple(b.schedules[i] for i in part.tolist()),
+                        substeps_given="auto" if b.spec == "auto" else int(b.spec),
+                        bound=b.bound[part],
                         **kw,
                     )
                 )
     return tasks
+
+
+def _substep_groups(b: Block) -> list[tuple[int, np.ndarray]]:
+    """The members of a block by their substeps (with a schedule, by those of every
+    stage), as ``(substeps, positions)``."""
+    if b.stage_substeps is None:
+        return [(n, np.flatnonzero(b.substeps == n)) for n in np.unique(b.substeps).tolist()]
+    keys: dict[tuple[int, ...], list[int]] = {}
+    for i, k in enumerate(b.stage_substeps):
+        keys.setdefault(k, []).append(i)
+    return [(max(k, default=1), np.array(v, dtype=np.int64)) for k, v in sorted(keys.items())]
 
 
 def run_tasks(
