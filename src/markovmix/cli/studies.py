@@ -27,6 +27,7 @@ from markovmix.io.progress import ProgressBar
 from markovmix.measures.observables import MEASURES
 from markovmix.measures.quality import check_spec
 from markovmix.studies.executors import executor_for
+from markovmix.studies.inversions import MAX_INVERSIONS
 from markovmix.studies.points import Vary, check_fields
 from markovmix.studies.runner import DEFAULT_CHUNK
 
@@ -229,6 +230,16 @@ def register(sub: Any) -> None:
         help="with --objective time: the time (scene time unit, else transitions)",
     )
     d.add_argument(
+        "--inversions",
+        type=count_arg(f"a number of inversions from 0 to {MAX_INVERSIONS}", 0, MAX_INVERSIONS),
+        default=None,
+        metavar="K",
+        help="also search when to turn the bed over: every design's best schedule of at "
+        "most K inversions (exact for K = 1, every transition tried; one more at a time "
+        "beyond, never worse than fewer); needs a closed scene without a schedule "
+        "(docs/design.md, Schedules)",
+    )
+    d.add_argument(
         "--output",
         "-o",
         type=path_arg,
@@ -419,6 +430,7 @@ def cmd_design(args: argparse.Namespace) -> int:
             chunk=args.chunk,
             backend=args.backend,
             progress=bar,
+            inversions=args.inversions,
         )
     items = []
     if out is not None:
