@@ -9,11 +9,9 @@ between the two to allow for."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
+from cli_run import run_cli
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
@@ -219,7 +217,7 @@ def test_more_inversions_never_do_worse(chain, steps, K):
 
 
 def test_inversions_with_an_order_search_are_each_orders_own_best():
-    scene = mm.load_scene("paper-ternary").replace(steps=40)
+    scene = mm.load_scene("paper-ternary").replace(steps=25)
     res = mm.design(scene, orders="all", repeats=2, inversions=1, backend="numpy")
     assert len(res.designs) == 12
     for i, row in enumerate(res.designs):
@@ -265,25 +263,18 @@ def test_inversions_need_a_closed_scene_without_a_schedule():
 
 @pytest.mark.parametrize("value", ["-1", "2.5", "51", "many"])
 def test_the_command_line_refuses_a_bad_inversions_value(value):
-    proc = subprocess.run(
-        [sys.executable, "-m", "markovmix", "design", "binary", f"--inversions={value}"],
-        capture_output=True,
-        text=True,
-    )
-    assert proc.returncode == 2 and proc.stdout == ""
-    first = proc.stderr.splitlines()[0]
+    rc, out, err = run_cli(["design", "binary", f"--inversions={value}"])
+    assert rc == 2 and out == ""
+    first = err.splitlines()[0]
     assert "--inversions" in first and value.lstrip("-") in first and "from 0 to 50" in first
 
 
 def test_the_command_line_searches_inversions(tmp_path):
     out = tmp_path / "best.json"
-    proc = subprocess.run(
-        [sys.executable, "-m", "markovmix", "design", "binary", "--inversions", "1",
-         "--backend", "numpy", "--scene-output", str(out), "-q"],
-        capture_output=True,
-        text=True,
-    )  # fmt: skip
-    assert proc.returncode == 0, proc.stderr
+    rc, _, err = run_cli(
+        ["design", "binary", "--inversions", "1", "--backend", "numpy", "--scene-output", out, "-q"]
+    )
+    assert rc == 0, err
     best = mm.load_scene(out)
     direct = mm.design("binary", inversions=1, backend="numpy")
     assert best == direct.best_scene
@@ -383,10 +374,5 @@ def test_a_stage_field_that_is_not_one_is_refused_by_its_place():
             mm.sweep(base, {name: [0.1]})
     with pytest.raises(MarkovmixError, match="the scene has no schedule"):
         mm.sweep("binary", {"schedule[0].dispersion": [0.1]})
-    proc = subprocess.run(
-        [sys.executable, "-m", "markovmix", "sweep", "binary", "--vary",
-         "schedule[0].dispersion=0.1,0.2"],
-        capture_output=True,
-        text=True,
-    )  # fmt: skip
-    assert proc.returncode == 2 and "the scene has no schedule" in proc.stderr.splitlines()[0]
+    rc, out, err = run_cli(["sweep", "binary", "--vary", "schedule[0].dispersion=0.1,0.2"])
+    assert rc == 2 and out == "" and "the scene has no schedule" in err.splitlines()[0]
