@@ -23,6 +23,8 @@ CHECKED = {
     "binary_reduction.py",
     "design_paper_experiment.py",
     "fit_physical.py",
+    "design_inversion.py",
+    "two_stage_schedule.py",
 }
 
 
@@ -136,3 +138,31 @@ def test_design_paper_experiment(tmp_path):
     ) in text
     assert "(200 of 200 draws of dispersion_coefficient valid)" in text
     assert fig.read_bytes().startswith(PNG_MAGIC)
+
+
+def test_design_inversion_finds_the_best_single_inversion(tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "figs"
+    text = run_example("design_inversion.py", tmp_path, "--output-dir", str(out))
+    # the times printed are those of an exact search, redone here by brute force
+    from markovmix.studies.design import inverted_at
+
+    for name in ("binary", "paper-ternary"):
+        scene = load_scene(name)
+        best = min(
+            (float(simulate(inverted_at(scene, [t]), backend="numpy").sigma_mixture.min()), t)
+            for t in range(scene.steps + 1)
+        )
+        assert f"{name}: without inversion" in text
+        assert f"turned over after {best[1]}: {best[0]:.4g}" in text
+    assert text.count("the best scene run again gives the same numbers: True") == 2
+    _pngs(out, ["design-inversion"])
+
+
+def test_two_stage_schedule_sweeps_its_stages(tmp_path):
+    pytest.importorskip("matplotlib")
+    out = tmp_path / "figs"
+    text = run_example("two_stage_schedule.py", tmp_path, "--output-dir", str(out))
+    assert "is its edited scene simulated: True" in text
+    assert len(re.findall(r"^ +\d+, 0\.\d\d: ", text, flags=re.M)) == 10
+    _pngs(out, ["two-stage-schedule"])
