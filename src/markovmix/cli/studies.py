@@ -27,6 +27,7 @@ from markovmix.io.progress import ProgressBar
 from markovmix.measures.observables import MEASURES
 from markovmix.measures.quality import check_spec
 from markovmix.studies.executors import executor_for
+from markovmix.studies.inversions import MAX_INVERSIONS
 from markovmix.studies.points import Vary, check_fields
 from markovmix.studies.runner import DEFAULT_CHUNK
 
@@ -84,7 +85,9 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
         "dispersion, segregation_rates[0][2] (or [fine][coarse]), steps, "
         "transition_duration, bed_height; for a physical scene height, cells, "
         "dispersion_coefficient, segregation_velocities[a][b], "
-        "initial_layers[i] (a layer's thickness), duration, dt, safety",
+        "initial_layers[i] (a layer's thickness), duration, dt, safety; a run stage of "
+        "the scene's schedule: schedule[i].dispersion, schedule[i].segregation_rates[a][b], "
+        "schedule[i].steps (physical: schedule[i].dispersion_coefficient, ...)",
     )
     p.add_argument(
         "--measure",
@@ -225,6 +228,16 @@ def register(sub: Any) -> None:
         default=None,
         metavar="T",
         help="with --objective time: the time (scene time unit, else transitions)",
+    )
+    d.add_argument(
+        "--inversions",
+        type=count_arg(f"a number of inversions from 0 to {MAX_INVERSIONS}", 0, MAX_INVERSIONS),
+        default=None,
+        metavar="K",
+        help="also search when to turn the bed over: every design's best schedule of at "
+        "most K inversions (exact for K = 1, every transition tried; one more at a time "
+        "beyond, never worse than fewer); needs a closed scene without a schedule "
+        "(docs/design.md, Schedules)",
     )
     d.add_argument(
         "--output",
@@ -417,6 +430,7 @@ def cmd_design(args: argparse.Namespace) -> int:
             chunk=args.chunk,
             backend=args.backend,
             progress=bar,
+            inversions=args.inversions,
         )
     items = []
     if out is not None:
