@@ -309,3 +309,21 @@ def test_the_command_line_runs_and_checks_a_schedule(tmp_path, capsys):
     assert json.loads(out.read_text())["stages"][1] == {"kind": "invert", "start": 20, "end": 20}
     assert main(["run", str(path), "-q", "--steps", "7"]) == 2
     assert "schedule runs 50 transitions" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("schedule", [True, 5, "ab", {"steps": 3}, [1, 2]])
+@pytest.mark.parametrize("physical", [False, True])
+def test_a_schedule_that_is_not_a_list_of_stages_is_a_problem_of_the_field(
+    tmp_path, capsys, schedule, physical
+):
+    """The schedule's total is read before the fields are checked (a scene may leave out its
+    steps); a schedule of the wrong type reaches the field's own check, not a TypeError."""
+    from markovmix.cli.app import main
+
+    data = json.loads((paper_experiment() if physical else as_scene("paper-ternary")).to_json())
+    data["schedule"] = schedule
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps(data))
+    assert main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "schedule" in err and "internal error" not in err

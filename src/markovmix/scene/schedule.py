@@ -132,9 +132,12 @@ PhysicalStage = Annotated[
 def total_steps(schedule: Any) -> int | None:
     """The transitions of a schedule as given in a scene file (a list of dicts or stages):
     the sum of its stages' ``steps``; None where a stage's ``steps`` is not a whole number
-    (the stage's own check then says so)."""
+    (the stage's own check then says so), or where ``schedule`` is not a list (the field's
+    own check says so)."""
+    if not isinstance(schedule, (list, tuple)):
+        return None
     total = 0
-    for st in schedule or ():
+    for st in schedule:
         steps = st.get("steps", 0) if isinstance(st, dict) else getattr(st, "steps", 0)
         if isinstance(steps, bool) or not isinstance(steps, int):
             return None
@@ -143,9 +146,13 @@ def total_steps(schedule: Any) -> int | None:
 
 
 def total_duration(schedule: Any) -> float | None:
-    """The duration of a physical schedule as given: the sum of its stages' durations."""
+    """The duration of a physical schedule as given: the sum of its stages' durations; None
+    where a duration is not a finite number or ``schedule`` is not a list (their own checks
+    say so)."""
+    if not isinstance(schedule, (list, tuple)):
+        return None
     total = 0.0
-    for st in schedule or ():
+    for st in schedule:
         t = st.get("duration", 0.0) if isinstance(st, dict) else getattr(st, "duration", 0.0)
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
             return None
