@@ -61,6 +61,12 @@ def grid_of(cs: Sequence[Compiled], steps: int) -> Grid | None:
     return Grid(lateral, f, feed, prof)
 
 
+#: ``steps="auto"`` at ``d = 0``: the run has reached the algebraic tail of its approach to
+#: the sorted layering when the local exponent of ``max|S_k - S*| ~ k^-p`` changes by less
+#: than this over a doubling of ``k`` (:func:`settling_steps`).
+TAIL_EXPONENT_TOL = 0.02
+
+
 def settling_steps(
     scene: SceneLike, *, substeps: Substeps = 1, tol: float = SETTLE_TOL, backend: Backend = "auto"
 ) -> tuple[int, bool, str]:
@@ -71,6 +77,18 @@ def settling_steps(
     (:func:`markovmix.engine.march.settle`). Without a steady state (``d = 0`` with a pair of
     components that never separates, or Newton failing) the run stops when one chunk of
     transitions changes no fraction by more than ``tol``.
+
+    At ``d = 0`` with a steady state (every pair segregates: the sorted layering) the
+    approach is algebraic, not exponential: at an interface between a nearly pure cell of
+    ``a`` above and one of ``b`` below, the impurity ``e`` falls as ``de/dk = -nu e^2``, so
+    ``e_k ~ 1 / (nu k)`` (two components; three or more can be slower, e.g. ``k^-1/2``), and
+    ``tol = 1e-6`` would take millions of transitions in which nothing but that trace
+    changes. The run then counts as settled once it is in that tail: with
+    ``e_k = max |S_k - S*|`` at ``k = 64, 128, 256, ...`` and the local exponent
+    ``p_k = log2(e_{k/2} / e_k)``, when ``p_k > 0`` and ``|p_k - p_{k/2}|`` is below
+    :data:`TAIL_EXPONENT_TOL`: from there on the state follows a power-law decay, which has
+    no extremum, so every optimum of the curves lies inside the run. The note gives ``p``,
+    ``e_k`` and how many transitions ``tol`` would take (``k (e_k / tol)^(1/p)``).
 
     Returns
     -------
@@ -88,6 +106,8 @@ def settling_steps(
     except SteadyStateError:
         target = None
         how = f"changing by less than {tol:g} over a chunk of transitions (no steady state)"
+    if target is not None and c.d == 0 and c.state.ndim == 2:
+        return _settle_sorted(c, target, n, tol, backend)
     k, ok = settle(
         c.state[None],
         c.nu[None],
@@ -101,6 +121,55 @@ def settling_steps(
     if not ok:
         return k, False, f"steps auto: not settled after {k} transitions; the run stops there"
     return k, True, f"steps auto: {k} transitions, every fraction {how}"
+
+
+def _settle_sorted(
+    c: Compiled, target: np.ndarray, n: int, tol: float, backend: Backend
+) -> tuple[int, bool, str]:
+    """:func:`settling_steps` at ``d = 0`` towards the sorted layering ``target`` (1, N, m):
+    chunks that double the transitions done, until within ``tol`` or in the algebraic tail."""
+    from markovmix.engine import march as engine
+
+    limit = engine.SETTLE_MAX  # read here, so that a caller (a test) can lower it
+    S = np.array(c.state[None], dtype=np.float64)
+    done = 0
+    errors: list[float] = []  # e_k at k = 64, 128, 256, ...
+    while done < limit:
+        chunk = min(max(64, done), limit - done)
+        S = march(
+            S,
+            c.nu[None],
+            np.array([0.0]),
+            chunk,
+            substeps=n,
+            observe=Observe(sigma=False),
+            backend=backend,
+            rule=c.rule,
+        ).final
+        done += chunk
+        e = float(np.abs(S - target).max())
+        if e <= tol:
+            how = f"every fraction within {tol:g} of the steady state"
+            return done, True, f"steps auto: {done} transitions, {how}"
+        if chunk != max(64, done - chunk):  # cut short by the limit: not a doubling
+            continue
+        errors.append(e)
+        if len(errors) >= 3:
+            p1 = float(np.log2(errors[-3] / errors[-2]))
+            p2 = float(np.log2(errors[-2] / e))
+            if p2 > 0 and abs(p2 - p1) <= TAIL_EXPONENT_TOL:
+                need = done * (e / tol) ** (1 / p2)
+                return (
+                    done,
+                    True,
+                    (
+                        f"steps auto: {done} transitions; with d = 0 the state approaches the "
+                        f"sorted layering algebraically, as k^-{p2:.2f} (largest difference "
+                        f"{e:.2g} here, within {tol:g} only after about {need:.2g} transitions), "
+                        "a tail without optima"
+                    ),
+                )
+    return done, False, f"steps auto: not settled after {done} transitions; the run stops there"
 
 
 def simulate(
