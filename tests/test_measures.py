@@ -14,6 +14,7 @@ from markovmix.errors import MarkovmixError
 from markovmix.measures.observables import (
     MEASURES,
     compromise,
+    format_value,
     measure_components,
     measure_mixture,
     optimum_details,
@@ -93,7 +94,8 @@ def test_measure_properties(S):
 def test_optimum_details_by_hand():
     c = np.array([3.0, 2.0, 1.0, 1.5, 0.5, 0.52, 0.6, 0.55])
     d = optimum_details(c, 0.1)
-    assert d == {"global": 4, "first_local": 2, "window": [4, 5], "at_end": False}
+    # the window keeps 90 % of the improvement 3 -> 0.5: |c - 0.5| <= 0.25, steps 4..7
+    assert d == {"global": 4, "first_local": 2, "window": [4, 7], "at_end": False}
     assert optimum_details(c, 0.0)["window"] == [4, 4]
     falling = np.array([3.0, 2.0, 1.0, 0.5])
     assert optimum_details(falling) == {
@@ -117,6 +119,34 @@ def test_optimum_details_by_hand():
     assert d == {"global": 5, "first_local": 2, "window": [4, 5], "at_end": True}
 
 
+@pytest.mark.parametrize("name", ["binary", "paper-ternary", "paper-experiment"])
+def test_a_window_means_the_same_on_every_measure(name):
+    # Lacey's index is 1 - intensity, rescaled by 1 / (1 - 1/n) with particles: the same
+    # curve in another scale, so the same windows; relative to |M*| ~ 1 its 5 % band was
+    # twenty times as wide as the intensity's
+    r = mm.simulate(mm.load_scene(name))
+    intensity = r.measure("intensity").details
+    assert r.measure("lacey").details == intensity
+    assert r.measure("lacey", particles=50).details == intensity
+    # and the curve inside the window has kept 95 % of its gain, on each measure
+    for measure in ("sigma", "rsd", "intensity", "lacey"):
+        q = r.measure(measure)
+        b = -q.mixture if q.higher_is_better else q.mixture
+        g = q.details["mixture"]["global"]
+        k0, k1 = q.details["mixture"]["window"]
+        assert np.all(b[k0 : k1 + 1] - b[g] <= 0.05 * (b[0] - b[g]) * (1 + 1e-12)), measure
+
+
+def test_round_off_prints_as_zero():
+    # a pure cell's Lacey index is 1 - 1.0000000000000002
+    r = mm.simulate(mm.load_scene("paper-ternary"), steps=30)
+    q = r.measure("lacey")
+    assert q.mixture[0] != 0 and abs(q.mixture[0]) < 1e-15
+    text = "\n".join(q.lines())
+    assert "initial 0," in text and "e-16" not in text
+    assert format_value(-2.220446049250313e-16) == "0" and format_value(0.0813961) == "0.0813961"
+
+
 def test_ulp_wiggles_in_a_settled_tail_make_no_minimum():
     tail = 0.1 + np.array([0, 1, -1, 2, 0, -2, 1]) * 1e-17
     c = np.concatenate([[1.0, 0.5], tail])
@@ -136,7 +166,7 @@ def test_optimum_details_properties(c, tol, hib):
     assert b[g] <= b.min() + eps and np.all(b[:g] > b.min() + eps)
     assert first <= g and b[first] <= b[: first + 1].min() + eps
     assert k0 <= g <= k1
-    within = np.abs(b - b.min()) <= tol * abs(b.min()) + eps
+    within = np.abs(b - b.min()) <= tol * abs(b[0] - b.min()) + eps
     assert np.all(within[k0 : k1 + 1])
     assert (k0 == 0 or not within[k0 - 1]) and (k1 == len(c) - 1 or not within[k1 + 1])
     assert d["at_end"] == (len(c) > 1 and g == len(c) - 1)
@@ -194,12 +224,20 @@ def test_default_measure_is_sigma_with_the_paper_optima(ternary):
         == ternary.optimum
         == {"mixture": 20, "components": {"fine": 12, "middle": 41, "coarse": 21}}
     )
+    # the window keeps 95 % of sigma's improvement from 0.436 to 0.081 (it was [18, 23]
+    # when it was 5 % of the minimum itself, a band that means another thing on each
+    # measure: docs/model.md)
     assert q.details["mixture"] == {
         "global": 20,
         "first_local": 20,
-        "window": [18, 23],
+        "window": [15, 29],
         "at_end": False,
     }
+    sig = ternary.sigma_mixture
+    k0, k1 = q.details["mixture"]["window"]
+    band = 0.05 * (sig[0] - sig[20])
+    assert np.all(sig[k0 : k1 + 1] - sig[20] <= band)
+    assert sig[k0 - 1] - sig[20] > band and sig[k1 + 1] - sig[20] > band
 
 
 def test_measures_on_a_run(ternary):

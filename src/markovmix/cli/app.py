@@ -149,8 +149,8 @@ def _add_measure_options(p: argparse.ArgumentParser) -> None:
         type=_tolerance,
         default=DEFAULT_TOLERANCE,
         metavar="T",
-        help="report the window in which each curve stays within T (relative) of "
-        "its optimum (default 0.05)",
+        help="report the window in which each curve holds all but T of its gain from "
+        "the initial value to the optimum (default 0.05: 95 %%)",
     )
     g.add_argument(
         "--spec",

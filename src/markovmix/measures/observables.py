@@ -207,6 +207,22 @@ def measure_mixture(
     raise ValueError(f"measure is {name!r}; use one of {', '.join(MEASURES)}")
 
 
+#: Values of a measure smaller in size than this print as 0: every measure is of order 1
+#: (fractions, their spread, ratios to the segregated variance), so this is far above the
+#: round-off of a pure cell (``1 - 1.0000000000000002``) and far below any mixing that
+#: can be measured.
+ROUNDOFF = 1e-12
+
+
+def format_value(x: float, digits: int = 6) -> str:
+    """``x`` with ``digits`` significant digits, and ``"0"`` where ``|x| <`` :data:`ROUNDOFF`
+    (a Lacey index of ``-2.2e-16`` is a pure cell's 0 up to round-off)."""
+    x = float(x)
+    if abs(x) < ROUNDOFF:
+        return "0"
+    return f"{x:.{digits}g}"
+
+
 # -- optimum, robustness window, specification, compromise --------------------
 
 #: A rise or fall of a curve counts only when larger than this fraction of the curve's
@@ -245,15 +261,21 @@ def optimum_details(
       the first step of ``0..k`` within ``e`` of ``min b[0..k]``; equal to ``global`` when
       the curve never rises;
     - ``window``: ``[k0, k1]``, the longest run of consecutive steps containing
-      ``global`` in which ``|b[k] - b*| <= tolerance |b*|``, i.e. the measure stays
-      within ``tolerance`` (relative) of its optimum;
+      ``global`` in which ``|b[k] - b*| <= tolerance |b[0] - b*|``, i.e. the measure has
+      kept all but ``tolerance`` of its improvement from the initial value to the optimum
+      (docs/model.md, "Optima and how robust they are"). One definition for every measure:
+      it is unchanged by a shift or a rescaling of the measure (Lacey's index, ``1 -
+      intensity`` rescaled by its particles, has the windows of the intensity; a band
+      relative to ``|b*|`` would be about ``tolerance`` wide on Lacey's ``M* ~ 1`` and
+      empty on a sigma whose optimum is 0), and it is in the measure's own scale;
     - ``at_end``: whether ``global`` is the last step of a run of at least one
       transition (the curve may still be improving: run longer).
 
     Parameters
     ----------
     curve : array (K,), finite
-    tolerance : relative tolerance of the window, in [0, 1)
+    tolerance : fraction of the initial-to-optimum change that the window may give up,
+        in [0, 1)
     higher_is_better : True for a measure such as Lacey's index
 
     Returns
@@ -273,7 +295,7 @@ def optimum_details(
     else:
         head = b[: rises[0] + 1]
         first = int(np.flatnonzero(head <= head.min() + eps)[0])
-    inside = np.abs(b - lo) <= tolerance * abs(lo) + eps
+    inside = np.abs(b - lo) <= tolerance * abs(float(b[0]) - lo) + eps
     k0 = g
     while k0 > 0 and inside[k0 - 1]:
         k0 -= 1

@@ -24,6 +24,7 @@ from markovmix.measures.observables import (
     check_particles,
     check_tolerance,
     compromise,
+    format_value,
     measure_components,
     measure_mixture,
     optimum_details,
@@ -117,7 +118,7 @@ class Quality:
     values : array (steps+1, N), the measure of each component
     mixture : array (steps+1,), the whole-mixture measure
     higher_is_better : True for ``lacey``
-    tolerance : relative tolerance of the windows
+    tolerance : the windows' tolerance, a fraction of each curve's initial-to-optimum change
     details : ``{"mixture": D, "components": {name: D}}``, ``D`` as returned by
         :func:`~markovmix.measures.observables.optimum_details`
     spec : thresholds by component (only the specified components), or None
@@ -187,18 +188,20 @@ class Quality:
     def lines(self) -> list[str]:
         """The summary lines of this measure (see :meth:`Result.summary`)."""
         name = self.measure
-        tol = f"{100 * self.tolerance:g} %"
+        # the window keeps all but the tolerance of the gain from the initial value to the
+        # optimum (optimum_details)
+        keep = f"{100 * (1 - self.tolerance):g} %"
         best = "max" if self.higher_is_better else "min"
 
         def describe(d: dict[str, Any], value: float) -> str:
             s = f"optimum after {self.when(d['global'])}"
             if d["first_local"] != d["global"]:
                 s += f" (first local optimum after {self.when(d['first_local'])})"
-            s += f", {name} {best} {value:.6g}"
+            s += f", {name} {best} {format_value(value)}"
             return s
 
         def tail(d: dict[str, Any]) -> str:
-            s = f"; within {tol} during {self._span(d['window'])}"
+            s = f"; holds {keep} of its gain during {self._span(d['window'])}"
             if d["at_end"]:
                 s += f"; {SETTLED_NOTE if self.settled else AT_END_NOTE}"
             return s
@@ -206,7 +209,8 @@ class Quality:
         dm = self.details["mixture"]
         out = [
             f"  whole mixture: {describe(dm, float(self.mixture[dm['global']]))} "
-            f"(initial {self.mixture[0]:.6g}, final {self.mixture[-1]:.6g}){tail(dm)}"
+            f"(initial {format_value(self.mixture[0])}, final {format_value(self.mixture[-1])})"
+            f"{tail(dm)}"
         ]
         for a, n in enumerate(self.components):
             d = self.details["components"][n]
@@ -388,14 +392,14 @@ def _html_table(q: Quality) -> str:
     best = "max" if q.higher_is_better else "min"
     rows = [
         f"<tr><th>curve</th><th>optimum</th><th>first local</th><th>{e(q.measure)} {best}"
-        f"</th><th>within {100 * q.tolerance:g} %</th><th></th></tr>"
+        f"</th><th>holds {100 * (1 - q.tolerance):g} % of its gain</th><th></th></tr>"
     ]
     curves = [("whole mixture", q.details["mixture"], q.mixture)]
     curves += [(n, q.details["components"][n], q.values[:, a]) for a, n in enumerate(q.components)]
     for name, d, c in curves:
         rows.append(
             f"<tr><td>{e(name)}</td><td>{e(q.when(d['global']))}</td>"
-            f"<td>{e(q.when(d['first_local']))}</td><td>{float(c[d['global']]):.6g}</td>"
+            f"<td>{e(q.when(d['first_local']))}</td><td>{format_value(c[d['global']])}</td>"
             f"<td>{e(q._span(d['window']))}</td>"
             f"<td>{e(SETTLED_NOTE if q.settled else AT_END_NOTE) if d['at_end'] else ''}"
             "</td></tr>"
