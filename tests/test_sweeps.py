@@ -97,6 +97,9 @@ def test_each_row_is_the_single_run_of_its_member(measure, particles, backend):
         "optimum_time_mixture",
         *[f"optimum_time_{n}" for n in NAMES],
         "compromise",
+        "compromise_time",
+        "spec_windows",
+        "spec_windows_time",
     ]
     base = mm.load_scene("paper-experiment")
     assert len(r.rows) == 4
@@ -116,6 +119,8 @@ def test_each_row_is_the_single_run_of_its_member(measure, particles, backend):
             assert row[f"min_{n}"] == float(q.values[k, a])
             assert row[f"optimum_time_{n}"] == pytest.approx(k * 0.1, rel=1e-15)
         assert row["compromise"] == q.compromise
+        assert row["compromise_time"] == pytest.approx(q.compromise * 0.1, rel=1e-15)
+        assert row["spec_windows"] == q.spec_windows
 
 
 def test_invalid_members_are_rows_with_their_message_and_never_stop_the_sweep():
@@ -193,6 +198,58 @@ def test_physical_fields_vary_in_physical_units():
     row = r.rows[2]
     assert (row["cells"], row["dispersion_coefficient"]) == (14, 1.0)
     assert row["optimum_time_mixture"] == one.optimum["mixture"] * one.transition_duration
+
+
+def test_a_physical_sweep_gives_every_transition_count_its_time():
+    # the transition duration changes with the cells: a compromise in transitions does not
+    # compare the rows, its time does
+    p = paper_experiment(dt="auto")
+    spec = {"fine": 0.1, "coarse": 0.2}
+    r = mm.sweep(p, vary={"cells": [7, 14, 28]}, spec=spec)
+    assert r.time_unit == p.time_unit and r.to_dict()["time_unit"] == p.time_unit
+    durations = set()
+    for row in r.rows:
+        one = mm.simulate(p.replace(cells=row["cells"]).to_scene())
+        q = one.measure(spec=spec)
+        dt = one.transition_duration
+        durations.add(dt)
+        assert row["compromise"] == q.compromise
+        assert row["compromise_time"] == q.compromise * dt
+        assert row["spec_windows"] == q.spec_windows
+        assert row["spec_windows_time"] == [[k0 * dt, k1 * dt] for k0, k1 in q.spec_windows]
+        assert q.to_dict()["spec_windows_time"] == row["spec_windows_time"]
+        assert q.to_dict()["compromise_time"] == row["compromise_time"]
+    assert len(durations) == 3
+    with pytest.raises(mm.MarkovmixError, match="lists of windows"):
+        r.column("spec_windows")
+    np.testing.assert_array_equal(
+        r.column("compromise_time"), [row["compromise_time"] for row in r.rows]
+    )
+    # the summary gives the best row's optimum time with its unit, in four digits
+    best = min(r.rows, key=lambda row: row["min_mixture"])
+    t = best["optimum_time_mixture"]
+    assert f"{t:.4g} {p.time_unit})" in r.summary()
+    # a chain scene without a transition duration: no time columns, no unit
+    chain = mm.load_scene("binary")
+    r = mm.sweep(chain, vary={"dispersion": [0.1, 0.2]}, spec={"fine": 0.3})
+    assert r.columns[-2:] == ["compromise", "spec_windows"] and r.time_unit is None
+
+
+def test_a_design_gives_the_compromise_and_spec_windows_with_their_times():
+    p = paper_experiment(dt="auto")
+    spec = {"fine": 0.1, "middle": 0.1, "coarse": 0.2}
+    r = mm.design(p, orders=[NAMES], repeats=2, objective="spec", spec=spec)
+    assert r.time_unit == p.time_unit and r.to_dict()["time_unit"] == p.time_unit
+    for i, d in enumerate(r.designs):
+        one = mm.simulate(r.scene_of(i))
+        q = one.measure(spec=spec)
+        dt = one.transition_duration
+        assert (d["compromise"], d["spec_windows"]) == (q.compromise, q.spec_windows)
+        assert d["compromise_time"] == q.compromise * dt
+        assert d["spec_windows_time"] == [[a * dt, b * dt] for a, b in q.spec_windows]
+    text = r.summary()
+    assert f"compromise at {r.best['compromise_time']:.4g} {p.time_unit}" in text
+    assert f"optimum at {r.best['optimum_time']:.4g} {p.time_unit}" in text
 
 
 def test_to_dataframe_is_the_same_table():
@@ -404,7 +461,16 @@ def test_cli_sweep_writes_csv_and_json_with_the_contract(tmp_path):
         "status",
         "optimum_mixture",
     ]
-    assert list(rows[0])[-1] == "compromise" and len(rows) == 4
+    # the compromise and the spec windows, each with its time (the scene has a transition
+    # duration); this was "compromise" last, in transitions only
+    assert list(rows[0])[-4:] == [
+        "compromise",
+        "compromise_time",
+        "spec_windows",
+        "spec_windows_time",
+    ]
+    assert len(rows) == 4
+    assert json.loads(rows[0]["spec_windows"])[0][0] <= int(rows[0]["compromise"])
     assert rows[0]["status"] == "ok" and rows[1]["status"] != "ok" and rows[1]["min_fine"] == ""
     js = tmp_path / "t.json"
     rc, _, err = _cli(

@@ -223,6 +223,14 @@ def format_value(x: float, digits: int = 6) -> str:
     return f"{x:.{digits}g}"
 
 
+def format_time(t: float, unit: str | None) -> str:
+    """A time for a summary: four significant digits and its unit (``"32.2 s"``; ``k dt``
+    in floating point is ``32.199999999999996``, and a transition duration is rarely known
+    to more than four digits)."""
+    text = f"{float(t):.4g}"
+    return text if unit is None else f"{text} {unit}"
+
+
 # -- optimum, robustness window, specification, compromise --------------------
 
 #: A rise or fall of a curve counts only when larger than this fraction of the curve's

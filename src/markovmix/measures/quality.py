@@ -24,6 +24,7 @@ from markovmix.measures.observables import (
     check_particles,
     check_tolerance,
     compromise,
+    format_time,
     format_value,
     measure_components,
     measure_mixture,
@@ -163,14 +164,14 @@ class Quality:
         """``"12 transitions"``, with the time when the run has a transition duration."""
         if self.transition_duration is None:
             return f"{k} transitions"
-        return f"{k} transitions ({k * self.transition_duration:g} {self.time_unit})"
+        return f"{k} transitions ({format_time(k * self.transition_duration, self.time_unit)})"
 
     def _span(self, w: Sequence[int]) -> str:
         k0, k1 = w
         if self.transition_duration is None:
             return f"{k0}-{k1}"
         dt = self.transition_duration
-        return f"{k0}-{k1} ({k0 * dt:g}-{k1 * dt:g} {self.time_unit})"
+        return f"{k0}-{k1} ({format_time(k0 * dt, None)}-{format_time(k1 * dt, self.time_unit)})"
 
     @property
     def spec_ratios(self) -> np.ndarray | None:
@@ -251,6 +252,9 @@ class Quality:
         if self.spec is not None:
             out["spec"] = dict(self.spec)
             out["spec_windows"] = [list(w) for w in self.spec_windows or []]
+            if self.transition_duration is not None:
+                dt = self.transition_duration
+                out["spec_windows_time"] = [[k0 * dt, k1 * dt] for k0, k1 in out["spec_windows"]]
         if self.weights is not None:
             out["weights"] = dict(self.weights)
         if self.compromise is not None:

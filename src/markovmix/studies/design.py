@@ -38,7 +38,7 @@ from pydantic import ValidationError
 
 from markovmix.arguments import Backend
 from markovmix.errors import MarkovmixError, shorten
-from markovmix.measures.observables import HIGHER_IS_BETTER
+from markovmix.measures.observables import HIGHER_IS_BETTER, format_time, format_value
 from markovmix.measures.quality import check_spec
 from markovmix.results.base import ResultBase
 from markovmix.scene.compile import compile_scene
@@ -313,7 +313,9 @@ class DesignResult(ResultBase):
     designs : dicts with ``order`` (component names from the top), ``repeats``,
         ``objective`` (its value; None for an invalid design), ``optimum`` (transitions of
         the whole mixture's optimum), ``optimum_time`` (with a time), ``min_mixture``,
-        ``status`` and the varied values; invalid designs last
+        ``status`` and the varied values; with a spec ``compromise`` and ``spec_windows``
+        (transitions) and ``compromise_time`` and ``spec_windows_time`` (with a time, else
+        None); invalid designs last
     pareto : indices into ``designs`` of the Pareto front (best measure against optimum
         mixing time), by increasing time
     best_scene : the best design as a scene (a physical scene for a physical base)
@@ -324,6 +326,7 @@ class DesignResult(ResultBase):
     backend, notes : as for a sweep
     scene_name, components : the scene whose bed was loaded, and its component names
     status, message : ``"ok"``, or ``"failed"`` when no design ran, and why
+    time_unit : the unit of every ``*_time`` value, or None where the designs have no time
     scenes, ranked : how each design's scene is rebuilt (:class:`DesignScenes`), and the
         design number of each entry of ``designs`` (for :meth:`scene_of`)
     """
@@ -343,6 +346,7 @@ class DesignResult(ResultBase):
     components: tuple[str, ...] = ()
     status: str = "ok"
     message: str = ""
+    time_unit: str | None = None
     scenes: DesignScenes | None = field(default=None, compare=False)
     ranked: tuple[int, ...] = field(default=(), compare=False)
     time = None  # a study has no time axis of its own
@@ -375,6 +379,7 @@ class DesignResult(ResultBase):
             "measure": self.measure,
             "higher_is_better": self.higher_is_better,
             "backend": self.backend,
+            **({} if self.time_unit is None else {"time_unit": self.time_unit}),
         }
 
     def summary(self, top: int = 5) -> str:
@@ -401,18 +406,26 @@ class DesignResult(ResultBase):
     def describe(self, d: dict[str, Any], short: bool = False) -> str:
         """One design in words."""
         when = (
-            f"{d['optimum_time']:g}"
+            format_time(d["optimum_time"], self.time_unit)
             if d.get("optimum_time") is not None
             else f"{d['optimum']} transitions"
         )
         s = f"{' / '.join(d['order'])} x{d['repeats']}"
         extra = "".join(f", {k} = {d[k]:g}" for k in self.varied)
         if short:
-            return f"{s}{extra}: {d['min_mixture']:.4g} at {when}"
-        return (
-            f"{s}{extra}: objective {d['objective']:.6g}, optimum at {when}, "
-            f"best {self.measure} {d['min_mixture']:.6g}"
+            return f"{s}{extra}: {format_value(d['min_mixture'], 4)} at {when}"
+        text = (
+            f"{s}{extra}: objective {format_value(d['objective'])}, optimum at {when}, "
+            f"best {self.measure} {format_value(d['min_mixture'])}"
         )
+        if d.get("compromise") is not None:
+            t = d.get("compromise_time")
+            text += ", compromise at " + (
+                format_time(t, self.time_unit)
+                if t is not None
+                else f"{d['compromise']} transitions"
+            )
+        return text
 
 
 def design(
@@ -533,6 +546,7 @@ def _result(
         components=tuple(names),
         status="ok" if ok else "failed",
         message="" if ok else f"no design gave a valid run; the first says: {first}",
+        time_unit=base.time_unit if any(d["optimum_time"] is not None for d in designs) else None,
         scenes=scenes,
         ranked=ranked,
     )
@@ -652,7 +666,12 @@ def _design_row(
         "min_mixture": r.get("min_mixture"),
     }
     if r.get("compromise") is not None:
+        # every count of transitions with its time beside it (durations differ between
+        # designs of a physical scene whose cells or D vary)
         d["compromise"] = r["compromise"]
+        d["compromise_time"] = r.get("compromise_time")
+        d["spec_windows"] = r.get("spec_windows")
+        d["spec_windows_time"] = r.get("spec_windows_time")
     d["still_improving"] = ex.get("at_end") if ok else None
     d["status"] = (
         r["status"]

@@ -33,6 +33,7 @@ from markovmix.measures.observables import (
     measure_mixture,
     sigma_mixture,
     spec_ratios,
+    windows,
 )
 
 __all__ = ["compromises", "extras", "global_optima", "group_optima", "measure_curves"]
@@ -113,17 +114,21 @@ def group_optima(
 
 def compromises(
     values: np.ndarray, names: Sequence[str], spec: Mapping[str, float], higher_is_better: bool
-) -> tuple[list[int], list[float]]:
+) -> tuple[list[int], list[float], list[list[list[int]]]]:
     """Per member, the minimax transition of the spec (the first on ties, as
-    :func:`markovmix.measures.observables.compromise`) and the worst ratio there;
-    ``values`` (K, G, N) are the components' curves."""
+    :func:`markovmix.measures.observables.compromise`), the worst ratio there and the
+    windows in which every specified component meets it (as
+    :func:`markovmix.measures.observables.spec_windows`); ``values`` (K, G, N) are the
+    components' curves."""
     idx = [list(names).index(x) for x in spec]
     r = spec_ratios(
         values[:, :, idx], np.array(list(spec.values())), higher_is_better=higher_is_better
     )
     worst = np.max(r, axis=-1)  # (K, G)
     c = np.argmin(worst, axis=0)
-    return c.tolist(), worst[c, np.arange(worst.shape[1])].tolist()
+    met = worst <= 1.0
+    spans = [windows(met[:, j]) for j in range(met.shape[1])]
+    return c.tolist(), worst[c, np.arange(worst.shape[1])].tolist(), spans
 
 
 def extras(

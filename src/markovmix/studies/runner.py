@@ -31,7 +31,7 @@ from markovmix.measures.observables import HIGHER_IS_BETTER
 from markovmix.solvers.chain import rule_notes
 from markovmix.studies.members import Members
 from markovmix.studies.optima import compromises, extras, group_optima, measure_curves
-from markovmix.studies.table import columns
+from markovmix.studies.table import columns, is_time_column
 
 __all__ = ["DEFAULT_CHUNK", "Outcome", "Rows", "Task", "chunk_tasks", "run_members", "run_task"]
 
@@ -70,7 +70,8 @@ class Rows:
     member of ``indices``. A few lists per chunk instead of a list (or a dict) per member:
     the table makes one dict per member once, from these, and the garbage collector has
     almost nothing new to track while a sweep of millions of members runs. ``timeless``:
-    rows whose member has no transition duration, and so no ``optimum_time_*`` cells,
+    rows whose member has no transition duration, and so no time cells (``optimum_time_*``,
+    ``compromise_time``, ``spec_windows_time``),
     where ``keys`` has them."""
 
     keys: tuple[str, ...]
@@ -82,10 +83,15 @@ class Rows:
 
 
 def _row_columns(
-    g: np.ndarray, best: np.ndarray, durations: Sequence[float | None], comp: list[int] | None
+    g: np.ndarray,
+    best: np.ndarray,
+    durations: Sequence[float | None],
+    comp: list[int] | None,
+    spans: list[list[list[int]]] | None = None,
 ) -> tuple[list[list[Any]], bool]:
-    """The columns of a group's rows (status, optima, best values, optimum times,
-    compromise) as lists of plain Python numbers, and whether the times are there."""
+    """The columns of a group's rows (status, optima, best values, optimum times and, with
+    a spec, the compromise and the spec windows, each with its time) as lists of plain
+    Python numbers, and whether the times are there."""
     G = g.shape[0]
     cols: list[list[Any]] = [["ok"] * G, *g.T.tolist(), *best.T.tolist()]
     kinds = set(map(type, durations))
@@ -101,7 +107,18 @@ def _row_columns(
                 for column in g.T.tolist()
             ]
     if comp is not None:
+        assert spans is not None
         cols.append(comp)
+        if timed:
+            cols.append([None if dt is None else k * dt for k, dt in zip(comp, durations)])
+        cols.append(spans)
+        if timed:
+            cols.append(
+                [
+                    None if dt is None else [[k0 * dt, k1 * dt] for k0, k1 in w]
+                    for w, dt in zip(spans, durations)
+                ]
+            )
     return cols, timed
 
 
@@ -119,11 +136,11 @@ def evaluate(
     g, best, curves = group_optima(sig, means, t.measure, t.particles, t.backend == "numba")
     if curves is None and (t.spec is not None or (t.extras and t.at_time is not None)):
         curves = measure_curves(sig, means, t.measure, t.particles)
-    comp = ratios = None
+    comp = ratios = spans = None
     if t.spec is not None:
         assert curves is not None
-        comp, ratios = compromises(curves[0], t.names, t.spec, hib)
-    cols, timed = _row_columns(g, best, durations, comp)
+        comp, ratios, spans = compromises(curves[0], t.names, t.spec, hib)
+    cols, timed = _row_columns(g, best, durations, comp, spans)
     keys = tuple(columns([], t.names, timed=timed, spec=comp is not None))
     timeless = (
         frozenset(j for j, dt in enumerate(durations) if dt is None)
@@ -317,7 +334,7 @@ def run_members(
             row = dict(prefix[i]) if prefix is not None else {}
             row.update(zip(keys, vals))
             rows[i] = row
-        drop = [k for k in keys if k.startswith("optimum_time_")]
+        drop = [k for k in keys if is_time_column(k)]
         for j in group.timeless if drop else ():
             for k in drop:
                 del rows[group.indices[j]][k]

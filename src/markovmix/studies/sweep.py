@@ -246,4 +246,5 @@ def _table(
         scene_name=base.name or "scene",
         status="ok" if ran or not out.rows else "failed",
         message="" if ran or not out.rows else f"no member ran; the first says: {first}",
+        time_unit=base.time_unit if timed else None,
     )

@@ -10,8 +10,17 @@ One row per member, in a fixed column order (:func:`columns`):
    the maximum for ``lacey``, where higher is better);
 5. for scenes with a transition duration, ``optimum_time_mixture`` and
    ``optimum_time_<component>``;
-6. ``compromise`` (the minimax transition of :func:`markovmix.measures.observables.compromise`),
-   when a spec is given.
+6. when a spec is given, ``compromise`` (the minimax transition of
+   :func:`markovmix.measures.observables.compromise`), with a transition duration
+   ``compromise_time``, then ``spec_windows`` (the inclusive ``[k0, k1]`` runs of transitions
+   in which every specified component meets it, as
+   :func:`markovmix.measures.observables.spec_windows`) and with a transition duration
+   ``spec_windows_time`` (the same in time units).
+
+Every count of transitions has its time beside it where the members have a transition
+duration: in a physical sweep the duration changes from row to row (with ``D``, ``V`` or
+``cells``), so a column of transitions alone does not compare rows. A CSV cell of windows is
+their JSON text (``[[14, 17]]``).
 """
 
 from __future__ import annotations
@@ -29,10 +38,14 @@ import numpy as np
 from markovmix.arguments import Backend
 from markovmix.errors import MarkovmixError
 from markovmix.io.atomic import atomic_write
-from markovmix.measures.observables import HIGHER_IS_BETTER
+from markovmix.measures.observables import HIGHER_IS_BETTER, format_time, format_value
 from markovmix.results.base import ResultBase
 
 __all__ = ["SweepResult", "check_columns", "columns", "write_table"]
+
+
+#: The columns of the spec whose cells are lists of windows, not numbers.
+WINDOW_COLUMNS = ("spec_windows", "spec_windows_time")
 
 
 def columns(
@@ -45,8 +58,15 @@ def columns(
     if timed:
         cols += ["optimum_time_mixture"] + [f"optimum_time_{n}" for n in components]
     if spec:
-        cols.append("compromise")
+        cols += ["compromise", "compromise_time"] if timed else ["compromise"]
+        cols += list(WINDOW_COLUMNS) if timed else ["spec_windows"]
     return cols
+
+
+def is_time_column(name: str) -> bool:
+    """Whether a column of the table (not a varied field) is in time units: its cells are
+    empty for a member without a transition duration."""
+    return name.startswith("optimum_time_") or name in ("compromise_time", "spec_windows_time")
 
 
 def check_columns(varied: Sequence[str], components: Sequence[str]) -> None:
@@ -81,6 +101,7 @@ class SweepResult(ResultBase):
     notes : what a user should know about how the sweep was made
     scene_name : the name of the varied scene
     status, message : ``"ok"``, or ``"failed"`` when no member ran, and why
+    time_unit : the unit of the time columns, or None where the table has none
     """
 
     kind = "sweep"
@@ -95,6 +116,7 @@ class SweepResult(ResultBase):
     scene_name: str = "scene"
     status: str = "ok"
     message: str = ""
+    time_unit: str | None = None
     time = None  # a study has no time axis of its own
     states = None
     final_state = None
@@ -112,18 +134,26 @@ class SweepResult(ResultBase):
             raise MarkovmixError(
                 "status is a column of text, not numbers; read it from rows, or use .ok"
             )
+        if name in WINDOW_COLUMNS:
+            raise MarkovmixError(
+                f"{name} is a column of lists of windows, not numbers; read it from rows"
+            )
         return np.array(
             [np.nan if r.get(name) is None else r[name] for r in self.rows], dtype=float
         )
 
     def _own_dict(self) -> dict[str, Any]:
-        """``columns``, ``rows`` (dicts in column order), ``measure``, ``backend``."""
-        return {
+        """``columns``, ``rows`` (dicts in column order), ``measure``, ``backend`` and, with
+        time columns, their ``time_unit``."""
+        out: dict[str, Any] = {
             "columns": list(self.columns),
             "rows": [{c: r.get(c) for c in self.columns} for r in self.rows],
             "measure": self.measure,
             "backend": self.backend,
         }
+        if self.time_unit is not None:
+            out["time_unit"] = self.time_unit
+        return out
 
     def to_csv(self) -> str:
         """The table as CSV text (an invalid member's numbers are empty cells)."""
@@ -131,12 +161,7 @@ class SweepResult(ResultBase):
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(self.columns)
         for r in self.rows:
-            w.writerow(
-                [
-                    "" if r.get(c) is None else (repr(r[c]) if isinstance(r[c], float) else r[c])
-                    for c in self.columns
-                ]
-            )
+            w.writerow([_cell(r.get(c)) for c in self.columns])
         return buf.getvalue()
 
     def to_dataframe(self) -> Any:
@@ -163,11 +188,26 @@ class SweepResult(ResultBase):
             sign = -1.0 if self.measure in HIGHER_IS_BETTER else 1.0
             best = min(good, key=lambda r: sign * r["min_mixture"])
             at = ", ".join(f"{k} = {best[k]:g}" for k in self.varied)
+            when = f"transition {best['optimum_mixture']}"
+            t = best.get("optimum_time_mixture")
+            if t is not None:
+                when += f", {format_time(t, self.time_unit)}"
             lines.append(
-                f"  best whole-mixture {self.measure}: {best['min_mixture']:.6g} at {at} "
-                f"(optimum at transition {best['optimum_mixture']})"
+                f"  best whole-mixture {self.measure}: {format_value(best['min_mixture'])} at "
+                f"{at} (optimum at {when})"
             )
         return lines
+
+
+def _cell(x: Any) -> Any:
+    """A CSV cell: empty for None, floats by ``repr`` (every digit), windows as JSON text."""
+    if x is None:
+        return ""
+    if isinstance(x, float):
+        return repr(x)
+    if isinstance(x, list):
+        return json.dumps(x)
+    return x
 
 
 def write_table(path: str | Path, result: SweepResult) -> None:
