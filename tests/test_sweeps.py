@@ -44,7 +44,9 @@ def test_parse_vary_range_and_list():
     "text, message",
     [
         ("dispersion", "not FIELD=START:STOP:COUNT"),
-        ("dispersion=0.1:0.2", "three parts"),
+        # START:STOP is now a range for --samples (it was refused: "three parts"); four
+        # parts are still no form
+        ("dispersion=0.1:0.2:3:4", "START:STOP:COUNT"),
         ("dispersion=0.1:0.2:x", "COUNT"),
         ("dispersion=0.1:0.2:0", "COUNT is 0"),
         ("dispersion=a,b", "'a' is not a number"),
@@ -54,6 +56,16 @@ def test_parse_vary_range_and_list():
 def test_parse_vary_refuses_bad_text(text, message):
     with pytest.raises(mm.MarkovmixError, match=message):
         parse_vary(text)
+
+
+def test_parse_vary_keeps_the_form_it_was_given_in():
+    grid, rng, vals = (
+        parse_vary("dispersion=0.1:0.3:3"),
+        parse_vary("dispersion=0.1:0.3"),
+        parse_vary("dispersion=0.1,0.3"),
+    )
+    assert (grid.form, rng.form, vals.form) == ("grid", "range", "values")
+    assert rng.span == (0.1, 0.3) and rng.values == (0.1, 0.3) and vals.span is None
 
 
 def test_unknown_field_and_index_are_refused_before_any_run():
@@ -501,12 +513,44 @@ def test_cli_sweep_writes_csv_and_json_with_the_contract(tmp_path):
         (["--vary", "dispersion=0.1", "--seed", "3"], "--seed is used only with --samples"),
         (["--vary", "dispersion=0.1", "--workers", "0"], "below 1"),
         (["--vary", "dispersion=0.1:0.2:99999999999"], "COUNT"),
+        # COUNT would be ignored by random points, and a range alone gives a grid no values
+        (["--vary", "dispersion=0.1:0.3:5", "--samples", "4"], "give --vary dispersion=0.1:0.3"),
+        (["--vary", "dispersion=0.1:0.3"], "a grid needs its number of values"),
+        (["--vary", "dispersion=0.1:0.1", "--samples", "4"], "is empty"),
+        (["--vary", "dispersion=0.1:0.2:3:4"], "START:STOP:COUNT (a grid of COUNT values)"),
     ],
 )
 def test_cli_sweep_bad_options_exit_2_and_write_nothing(tmp_path, argv, message):
     rc, _, err = _cli(["sweep", "paper-experiment", *argv, "-o", tmp_path / "t.csv"])
     assert rc == 2 and message in err and "Traceback" not in err
     assert not any(tmp_path.iterdir())
+
+
+def test_cli_samples_are_uniform_in_a_range_and_drawn_from_listed_values(tmp_path):
+    out = tmp_path / "s.json"
+    argv = ["sweep", "paper-experiment", "--samples", "40", "--seed", "7", "-o", out, "-q"]
+    rc, _, err = _cli(
+        [*argv, "--vary", "dispersion=0.1:0.3", "--vary", "segregation_rates[0][2]=0.2,0.25"]
+    )
+    assert rc == 0, err
+    rows = json.loads(out.read_text())["rows"]
+    d = [r["dispersion"] for r in rows]
+    nu = {r["segregation_rates[0][2]"] for r in rows}
+    assert len(rows) == 40 and all(0.1 <= x <= 0.3 for x in d) and len(set(d)) == 40
+    assert nu == {0.2, 0.25}
+    # the same points as the Python API's (lo, hi) range and list of values
+    py = mm.sweep(
+        "paper-experiment",
+        vary={"dispersion": (0.1, 0.3), "segregation_rates[0][2]": [0.2, 0.25]},
+        samples=40,
+        seed=7,
+    )
+    assert [r["dispersion"] for r in py.rows] == d
+
+
+def test_cli_design_takes_the_grid_forms_only(tmp_path):
+    rc, _, err = _cli(["design", "paper-experiment", "--vary", "dispersion=0.1:0.3"])
+    assert rc == 2 and "a grid needs its number of values" in err
 
 
 # -- design -----------------------------------------------------------------------------
@@ -834,7 +878,8 @@ def test_cli_sweep_with_output_keeps_the_summary_on_stdout(tmp_path):
 def test_cli_sweep_samples_without_seed_show_and_record_the_seed_that_repeats_them(tmp_path):
     import re
 
-    argv = ["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.3:5", "--samples", "4"]
+    # START:STOP: with --samples a range has no COUNT (one given was silently ignored)
+    argv = ["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.3", "--samples", "4"]
     first = tmp_path / "a.json"
     rc, out, err = _cli([*argv, "-o", first])
     assert rc == 0, err

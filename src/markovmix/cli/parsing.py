@@ -1,8 +1,9 @@
 """The text of command-line options, parsed into the values the Python API takes.
 
-``--vary FIELD=START:STOP:COUNT`` or ``FIELD=a,b,c`` (:func:`parse_vary`, a
-:class:`~markovmix.studies.points.Vary`), ``--spec``, ``--weights`` and the like as
-``NAME=VALUE,...`` (:func:`parse_assignments`), ``--orders a,b,c;c,b,a``
+``--vary FIELD=START:STOP:COUNT``, ``FIELD=START:STOP`` or ``FIELD=a,b,c``
+(:func:`parse_vary`, a :class:`VaryText`, the :class:`~markovmix.studies.points.Vary` with the
+form it was given in; :func:`check_vary_forms` checks the forms against ``--samples``),
+``--spec``, ``--weights`` and the like as ``NAME=VALUE,...`` (:func:`parse_assignments`), ``--orders a,b,c;c,b,a``
 (:func:`parse_orders`) and ``--repeats K|A..B|a,b,c`` (:func:`parse_repeats`). Each raises
 :class:`~markovmix.errors.MarkovmixError` naming the option, the bad text and the form to
 give; the Python API never parses text.
@@ -11,6 +12,8 @@ give; the Python API never parses text.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -18,7 +21,53 @@ from markovmix.errors import MarkovmixError
 from markovmix.studies.design import MAX_REPEATS
 from markovmix.studies.points import MAX_MEMBERS, Vary
 
-__all__ = ["parse_assignments", "parse_orders", "parse_repeats", "parse_vary"]
+__all__ = [
+    "VaryText",
+    "check_vary_forms",
+    "parse_assignments",
+    "parse_orders",
+    "parse_repeats",
+    "parse_vary",
+]
+
+
+@dataclass(frozen=True)
+class VaryText(Vary):
+    """A :class:`~markovmix.studies.points.Vary` parsed from ``--vary`` text, with its form:
+    ``"grid"`` (``START:STOP:COUNT``: ``COUNT`` values), ``"range"`` (``START:STOP``: for
+    random points only) or ``"values"`` (``a,b,c``), and the text itself."""
+
+    form: str = "values"
+    text: str = ""
+
+
+def check_vary_forms(vary: Sequence[Vary], samples: bool) -> None:
+    """The ``--vary`` forms against ``--samples``: a grid takes ``START:STOP:COUNT`` or
+    ``a,b,c``; random points take ``START:STOP`` (uniform in it) or ``a,b,c`` (one of them,
+    each as likely). ``COUNT`` with ``--samples`` would be ignored, and ``START:STOP`` without
+    it has no values: both are refused, with the form to give.
+
+    Raises
+    ------
+    MarkovmixError
+        The first ``--vary`` of the wrong form.
+    """
+    for v in vary:
+        if not isinstance(v, VaryText):
+            continue
+        if samples and v.form == "grid":
+            lo, hi = v.span or (0.0, 0.0)
+            raise MarkovmixError(
+                f"--vary {v.text!r}: COUNT is for the grid, and --samples draws uniformly in "
+                f"the range instead; give --vary {v.name}={lo:g}:{hi:g} (or drop --samples)"
+            )
+        if not samples and v.form == "range":
+            lo, hi = v.span or (0.0, 0.0)
+            raise MarkovmixError(
+                f"--vary {v.text!r}: START:STOP is a range for --samples random points; "
+                f"a grid needs its number of values, e.g. --vary {v.name}={lo:g}:{hi:g}:5 "
+                "(or add --samples N)"
+            )
 
 
 def _number(text: str, name: str) -> float:
@@ -35,15 +84,22 @@ def _number(text: str, name: str) -> float:
     return x
 
 
-def _range(text: str, name: str, parts: list[str]) -> Vary:
+def _range(text: str, name: str, parts: list[str]) -> VaryText:
     """``START:STOP:COUNT`` of ``--vary text``: ``COUNT`` evenly spaced values, both ends
-    included."""
-    if len(parts) != 3:
+    included; ``START:STOP``: the range itself, for random points."""
+    if len(parts) not in (2, 3):
         raise MarkovmixError(
-            f"--vary {text!r}: a range is START:STOP:COUNT (three parts); "
-            f"give e.g. {name}=0.1:0.3:5"
+            f"--vary {text!r}: a range is START:STOP:COUNT (a grid of COUNT values) or "
+            f"START:STOP (with --samples); give e.g. {name}=0.1:0.3:5"
         )
     lo, hi = _number(parts[0], name), _number(parts[1], name)
+    if len(parts) == 2:
+        if lo == hi:
+            raise MarkovmixError(
+                f"--vary {text!r}: the range {lo:g}:{hi:g} is empty; give START < STOP, "
+                f"or the one value as {name}={lo:g}"
+            )
+        return VaryText(name, (lo, hi), (lo, hi), form="range", text=text)
     try:
         x = float(parts[2])  # 1e3 is a whole number too
     except ValueError:
@@ -61,12 +117,14 @@ def _range(text: str, name: str, parts: list[str]) -> Vary:
             f"--vary {text!r}: COUNT is {count}; give {least} to {MAX_MEMBERS}"
             + ("" if least == 1 else f" values from {lo:g} to {hi:g}")
         )
-    return Vary(name, tuple(np.linspace(lo, hi, count).tolist()), (lo, hi))
+    return VaryText(
+        name, tuple(np.linspace(lo, hi, count).tolist()), (lo, hi), form="grid", text=text
+    )
 
 
-def parse_vary(text: str) -> Vary:
-    """``"FIELD=START:STOP:COUNT"`` or ``"FIELD=a,b,c"`` as a
-    :class:`~markovmix.studies.points.Vary` (a range keeps its ends, for random points).
+def parse_vary(text: str) -> VaryText:
+    """``"FIELD=START:STOP:COUNT"``, ``"FIELD=START:STOP"`` or ``"FIELD=a,b,c"`` as a
+    :class:`VaryText` (a range keeps its ends, for random points).
 
     Raises
     ------
@@ -77,12 +135,12 @@ def parse_vary(text: str) -> Vary:
     name = name.strip()
     if not eq or not name or not rest.strip():
         raise MarkovmixError(
-            f"--vary {text!r} is not FIELD=START:STOP:COUNT or FIELD=a,b,c; "
-            "give e.g. --vary dispersion=0.1:0.3:5"
+            f"--vary {text!r} is not FIELD=START:STOP:COUNT, FIELD=START:STOP or "
+            "FIELD=a,b,c; give e.g. --vary dispersion=0.1:0.3:5"
         )
     if ":" in rest:
         return _range(text, name, rest.split(":"))
-    return Vary(name, tuple(_number(x, name) for x in rest.split(",")))
+    return VaryText(name, tuple(_number(x, name) for x in rest.split(",")), text=text)
 
 
 def parse_assignments(text: str, option: str) -> dict[str, float]:

@@ -19,7 +19,13 @@ from markovmix.cli.options import (
     path_arg,
     substeps_arg,
 )
-from markovmix.cli.parsing import parse_assignments, parse_orders, parse_repeats, parse_vary
+from markovmix.cli.parsing import (
+    check_vary_forms,
+    parse_assignments,
+    parse_orders,
+    parse_repeats,
+    parse_vary,
+)
 from markovmix.errors import MarkovmixError
 from markovmix.io.atomic import atomic_write_many, same_file
 from markovmix.io.files import builtin_scenes
@@ -77,10 +83,13 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
         type=_type(parse_vary),
         default=[],
         required=vary_required,
-        metavar="FIELD=START:STOP:COUNT|FIELD=a,b,c",
+        metavar="FIELD=START:STOP:COUNT|FIELD=a,b,c|FIELD=START:STOP",
         # initial_state[a][j] may vary too, but is left out here: one entry alone breaks
         # its cell's sum of 1, so no member of such a sweep is valid
         help="a numeric field and its values (repeatable; several span a grid): "
+        "START:STOP:COUNT gives COUNT values from START to STOP, a,b,c the values; with "
+        "--samples, START:STOP is a range drawn uniformly and a,b,c values drawn alike. "
+        "Fields: "
         "dispersion, segregation_rates[0][2] (or [fine][coarse]), steps, "
         "transition_duration, bed_height; for a physical scene height, cells, "
         "dispersion_coefficient, segregation_velocities[a][b], "
@@ -167,7 +176,8 @@ def register(sub: Any) -> None:
         type=count_arg("a number of points >= 1"),
         default=None,
         metavar="N",
-        help="N random points in the --vary ranges instead of the grid",
+        help="N random points instead of the grid: uniform in each --vary FIELD=START:STOP, "
+        "one of the values of each FIELD=a,b,c (COUNT is for the grid and is refused here)",
     )
     s.add_argument(
         "--seed",
@@ -290,6 +300,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     _check(args, base)
     if args.seed is not None and args.samples is None:
         raise MarkovmixError("--seed is used only with --samples; drop it or add --samples N")
+    check_vary_forms(args.vary, args.samples is not None)
     vs: list[Vary] = args.vary
     seed = args.seed
     if args.samples is not None and seed is None:
@@ -394,6 +405,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         require_matplotlib()
     base = load_cli_scene(args.scene, keep_physical=True)
     _check(args, base)
+    check_vary_forms(args.vary, samples=False)  # a design searches a grid
     vary = list(args.vary)  # as given: a field given twice is refused, not overridden
     from markovmix.studies.design import check_orders
 
