@@ -11,7 +11,8 @@ The user API, by layer:
   :func:`compile_scene`, :func:`validity_bound`; :func:`write_result` and
   :class:`ProgressBar`;
 - mixing quality: :func:`sigma`, :func:`sigma_mixture`, :func:`measure_components`,
-  :func:`measure_mixture`, :func:`optimum_details`, :class:`Quality`;
+  :func:`measure_mixture`, :func:`optimum_details`, :class:`Quality`, :class:`Sample` (what a
+  sample holds, for Lacey's random-mixture variance);
 - the continuous-time model and the steady state: :func:`solve_continuous`,
   :func:`solve_steady`; the convergence study, :func:`convergence_study`;
 - fitting: :func:`fit` (chain scenes), :func:`fit_physical` (physical units), the
@@ -60,6 +61,7 @@ from markovmix.fitting.data import (
 from markovmix.fitting.thin_layer import half_arrival_time, segregation_rate, segregation_velocity
 from markovmix.io.files import builtin_scenes
 from markovmix.io.progress import ProgressBar
+from markovmix.measures.lacey import Sample
 from markovmix.measures.observables import (
     measure_components,
     measure_mixture,
@@ -150,6 +152,7 @@ __all__ = [
     "measure_mixture",
     "optimum_details",
     "Quality",
+    "Sample",
     "sigma",
     "sigma_mixture",
     # continuous model, steady state

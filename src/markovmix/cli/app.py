@@ -56,6 +56,7 @@ from markovmix.io.atomic import refuse_inputs
 from markovmix.io.files import builtin_scenes
 from markovmix.io.limits import check_run
 from markovmix.io.progress import progress_bar
+from markovmix.measures.lacey import Particles, Sample, particle_counts
 from markovmix.measures.observables import MEASURES
 from markovmix.measures.quality import (
     DEFAULT_TOLERANCE,
@@ -135,6 +136,10 @@ def _assignments(option: str) -> Any:
 
 
 def _add_measure_options(p: argparse.ArgumentParser) -> None:
+    """The measure options of ``run`` and ``plot``.
+
+    Long but declarative: one ``add_argument`` per option, Lacey's sample among them.
+    """
     g = p.add_argument_group("mixing quality (docs/model.md, Measures of mixing quality)")
     g.add_argument(
         "--measure",
@@ -171,12 +176,100 @@ def _add_measure_options(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--particles",
-        type=particles_arg,
+        type=_particles,
         default=None,
-        metavar="N",
+        metavar="N|NAME=N,...",
         help="with --measure lacey: particles per cell, for the random-mixture "
-        "variance p(1-p)/N (default: 0)",
+        "variance p(1-p)/N (default: 0); or per component, NAME=N,..., the particles of "
+        "that component alone that fill a cell (Stange's variance, docs/model.md)",
     )
+    g.add_argument(
+        "--sample-volume",
+        type=positive_float_arg,
+        default=None,
+        metavar="V",
+        help="with --measure lacey and --particle-diameter: the solid volume of a cell, "
+        "in the diameter's unit cubed",
+    )
+    g.add_argument(
+        "--sample-mass",
+        type=positive_float_arg,
+        default=None,
+        metavar="M",
+        help="instead of --sample-volume: the mass of a cell, with --particle-density",
+    )
+    g.add_argument(
+        "--particle-diameter",
+        type=_assignments("--particle-diameter"),
+        default=None,
+        metavar="NAME=D,...",
+        help="with --measure lacey: each component's particle diameter (spheres), for "
+        "the random-mixture variance of a cell of --sample-volume or --sample-mass",
+    )
+    g.add_argument(
+        "--particle-density",
+        type=_assignments("--particle-density"),
+        default=None,
+        metavar="NAME=RHO,...",
+        help="with --sample-mass: each component's particle density",
+    )
+
+
+def _particles(text: str) -> float | dict[str, float]:
+    """``--particles N`` or ``--particles NAME=N,...`` (each checked to be > 1 later, with
+    the scene's names)."""
+    if "=" in text:
+        try:
+            return parse_assignments(text, "--particles")
+        except MarkovmixError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    return particles_arg(text)
+
+
+def _lacey_particles(args: argparse.Namespace, scene: Scene) -> Particles:
+    """The particles of ``--particles`` or of the sample options, checked against the
+    scene's components (before the run)."""
+    sample = {
+        "--sample-volume": args.sample_volume,
+        "--sample-mass": args.sample_mass,
+        "--particle-diameter": args.particle_diameter,
+        "--particle-density": args.particle_density,
+    }
+    given = [k for k, v in sample.items() if v is not None]
+    if given and args.measure != "lacey":
+        raise MarkovmixError(
+            f"{given[0]} is used only with --measure lacey (the measure is {args.measure}); "
+            "drop it or add --measure lacey"
+        )
+    if not given:
+        p: Particles = args.particles
+    else:
+        if args.particles is not None:
+            raise MarkovmixError(
+                "--particles and the sample options were both given; give the particles per "
+                f"cell or describe the sample ({', '.join(given)}), not both"
+            )
+        if args.particle_diameter is None:
+            raise MarkovmixError(
+                f"{given[0]} describes the sample without the particles in it; add "
+                "--particle-diameter NAME=D,... (and --sample-volume V or --sample-mass M)"
+            )
+        if args.particle_density is not None and args.sample_mass is None:
+            raise MarkovmixError(
+                "--particle-density turns a --sample-mass into a volume; with "
+                "--sample-volume drop it, or give --sample-mass instead"
+            )
+        p = Sample(
+            diameter=args.particle_diameter,
+            volume=args.sample_volume,
+            mass=args.sample_mass,
+            density=args.particle_density,
+        )
+    if p is not None:
+        S = np.asarray(scene.initial_state, dtype=float)
+        means = S.reshape(S.shape[0], -1).mean(axis=1)
+        particle_counts(p, scene.component_names, means / means.sum())
+    return p
 
 
 def _check_measure_args(args: argparse.Namespace, scene: Scene) -> None:
@@ -188,8 +281,13 @@ def _check_measure_args(args: argparse.Namespace, scene: Scene) -> None:
             "spec when there is one, so give only one of them"
         )
     if args.particles is not None and args.measure != "lacey":
+        shown = (
+            f"{args.particles:g}"
+            if isinstance(args.particles, float)
+            else ",".join(f"{k}={v:g}" for k, v in args.particles.items())
+        )
         raise MarkovmixError(
-            f"--particles {args.particles:g} is used only with --measure "
+            f"--particles {shown} is used only with --measure "
             f"lacey (the measure is {args.measure}); drop it or add "
             "--measure lacey"
         )
@@ -197,6 +295,7 @@ def _check_measure_args(args: argparse.Namespace, scene: Scene) -> None:
         check_spec(args.spec, names, "--spec")
     if args.weights is not None:
         check_weights(args.weights, names, "--weights")
+    args.lacey_particles = _lacey_particles(args, scene)
 
 
 def _quality(args: argparse.Namespace, result: Result) -> Quality:
@@ -205,7 +304,7 @@ def _quality(args: argparse.Namespace, result: Result) -> Quality:
         tolerance=args.tolerance,
         spec=args.spec,
         weights=args.weights,
-        particles=args.particles,
+        particles=args.lacey_particles,
     )
 
 

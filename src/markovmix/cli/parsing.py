@@ -3,10 +3,10 @@
 ``--vary FIELD=START:STOP:COUNT``, ``FIELD=START:STOP`` or ``FIELD=a,b,c``
 (:func:`parse_vary`, a :class:`VaryText`, the :class:`~markovmix.studies.points.Vary` with the
 form it was given in; :func:`check_vary_forms` checks the forms against ``--samples``),
-``--spec``, ``--weights`` and the like as ``NAME=VALUE,...`` (:func:`parse_assignments`), ``--orders a,b,c;c,b,a``
-(:func:`parse_orders`) and ``--repeats K|A..B|a,b,c`` (:func:`parse_repeats`). Each raises
-:class:`~markovmix.errors.MarkovmixError` naming the option, the bad text and the form to
-give; the Python API never parses text.
+``--spec``, ``--weights`` and the like as ``NAME=VALUE,...`` (:func:`parse_assignments`),
+``--orders a,b,c;c,b,a`` (:func:`parse_orders`) and ``--repeats K|A..B|a,b,c``
+(:func:`parse_repeats`). Each raises :class:`~markovmix.errors.MarkovmixError` naming the
+option, the bad text and the form to give; the Python API never parses text.
 """
 
 from __future__ import annotations

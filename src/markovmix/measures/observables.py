@@ -6,6 +6,8 @@ from typing import TypedDict
 
 import numpy as np
 
+from markovmix.measures.lacey import random_variance
+
 
 def sigma(S: np.ndarray) -> np.ndarray:
     """Per-component standard deviation over cells around the component's mean.
@@ -105,7 +107,7 @@ def check_particles(particles: float | None) -> float | None:
 
 
 def measure_components(
-    name: str, sig: np.ndarray, means: np.ndarray, particles: float | None = None
+    name: str, sig: np.ndarray, means: np.ndarray, particles: float | np.ndarray | None = None
 ) -> np.ndarray:
     """A measure of mixing quality per component, from its sigma curve and mean content.
 
@@ -117,9 +119,12 @@ def measure_components(
     - ``intensity``: Danckwerts' intensity of segregation ``I_a = sigma_a^2 / (p_a (1 - p_a))``,
       1 when every cell is pure, 0 when perfectly mixed;
     - ``lacey``: Lacey's index ``M_a = (s0^2 - sigma_a^2) / (s0^2 - sr^2)`` with
-      ``s0^2 = p_a (1 - p_a)`` (fully segregated) and ``sr^2 = s0^2 / n`` (random mixture of
-      ``n = particles`` particles per cell; 0 when ``particles`` is None, so that
-      ``M_a = 1 - I_a``). 0 when fully segregated, 1 at a random mixture.
+      ``s0^2 = p_a (1 - p_a)`` (fully segregated) and ``sr^2`` the variance of a random
+      mixture: ``s0^2 / n`` for ``n = particles`` particles per cell of one size; with an
+      array ``particles`` (``n_b``, the particles of each component that fill a cell)
+      Stange's ``sr_a^2`` (:func:`markovmix.measures.lacey.random_variance`); 0 when
+      ``particles`` is None, so that ``M_a = 1 - I_a``. 0 when fully segregated, 1 at a
+      random mixture.
 
     A component with ``p_a`` = 0 or 1 (absent, or alone in the bed) has ``sigma_a = 0`` at
     every step; its ``rsd`` and ``intensity`` are then taken as 0 and its ``lacey`` as 1
@@ -130,7 +135,8 @@ def measure_components(
     name : one of :data:`MEASURES`
     sig : array (..., N), the per-component sigma
     means : array (N,), the mean fraction of each component
-    particles : Lacey's number of particles per cell (> 1), or None
+    particles : Lacey's number of particles per cell (> 1), an array (N,) (or broadcast
+        with ``means``) of each component's particles per cell (each > 1), or None
 
     Returns
     -------
@@ -147,6 +153,10 @@ def measure_components(
     if name == "intensity":
         return intensity
     if name == "lacey":
+        if particles is not None and np.ndim(particles) > 0:
+            # per component: 1 - sr^2 / s0^2 in place of 1 - 1/n (s0 = 0 gives r = 0, M = 1)
+            r = _safe_ratio(random_variance(p, np.asarray(particles)), s0)
+            return (1.0 - intensity) / (1.0 - r)
         n = check_particles(particles)
         scale = 1.0 if n is None else 1.0 - 1.0 / n
         # components with s0 = 0 have intensity 0 by the convention above: M = 1
@@ -155,7 +165,7 @@ def measure_components(
 
 
 def measure_mixture(
-    name: str, sig: np.ndarray, means: np.ndarray, particles: float | None = None
+    name: str, sig: np.ndarray, means: np.ndarray, particles: float | np.ndarray | None = None
 ) -> np.ndarray:
     """The whole-mixture version of a measure (docs/model.md gives the reasons).
 
@@ -168,7 +178,8 @@ def measure_mixture(
       total variance of the fully segregated bed: 1 when every cell is pure, 0 when
       perfectly mixed, and for N = 2 equal to each component's intensity;
     - ``lacey``: ``(sum_a s0_a^2 - sum_a sigma_a^2) / (sum_a s0_a^2 - sum_a sr_a^2)``, Lacey's
-      index of the total variance; ``1 - intensity`` without ``particles``.
+      index of the total variance (``sr_a^2`` as in :func:`measure_components`);
+      ``1 - intensity`` without ``particles``.
 
     With no component whose ``p_a (1 - p_a) > 0`` (a bed of one component) every relative
     measure is that of a perfect mixture (0, or 1 for ``lacey``).
@@ -202,6 +213,12 @@ def measure_mixture(
     if name == "intensity":
         return intensity
     if name == "lacey":
+        if particles is not None and np.ndim(particles) > 0:
+            sr = random_variance(p, np.asarray(particles)).sum(axis=-1)
+            r = _safe_ratio(
+                np.broadcast_to(sr, sig.shape[:-1]), np.broadcast_to(s0, sig.shape[:-1])
+            )
+            return (1.0 - intensity) / (1.0 - r)
         n = check_particles(particles)
         return 1.0 - intensity if n is None else (1.0 - intensity) / (1.0 - 1.0 / n)
     raise ValueError(f"measure is {name!r}; use one of {', '.join(MEASURES)}")

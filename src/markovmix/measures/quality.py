@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 
 from markovmix.errors import MarkovmixError
+from markovmix.measures.lacey import Particles, Sample, check_particle_form, particle_counts
 from markovmix.measures.observables import (
     HIGHER_IS_BETTER,
     MEASURES,
-    check_particles,
     check_tolerance,
     compromise,
     format_time,
@@ -128,7 +128,10 @@ class Quality:
         component meets its threshold
     compromise : with a spec, the minimax transition; with weights, the weighted one
     transition_duration, time_unit : as in the result
-    particles : Lacey's number of particles per cell, or None
+    particles : Lacey's particles per cell as given: a number, ``{name: n}`` or a
+        :class:`~markovmix.measures.lacey.Sample`; or None
+    counts : with ``particles``, what the measure used: the number, or the array of each
+        component's particles per cell
     """
 
     measure: str
@@ -144,7 +147,8 @@ class Quality:
     compromise: int | None = None
     transition_duration: float | None = None
     time_unit: str = "s"
-    particles: float | None = None
+    particles: Particles = None
+    counts: Any = None
     notes: tuple[str, ...] = field(default_factory=tuple)
     settled: bool = False
 
@@ -247,8 +251,14 @@ class Quality:
             "optimum_details": self.details,
             "tolerance": self.tolerance,
         }
-        if self.particles is not None:
+        if isinstance(self.particles, float):
             out["particles"] = self.particles
+        elif self.particles is not None:
+            c = np.asarray(self.counts, dtype=float)
+            if c.ndim == 1:  # each component's particles per cell
+                out["particles"] = dict(zip(self.components, c.tolist()))
+            if isinstance(self.particles, Sample):
+                out["sample"] = self.particles.to_dict()
         if self.spec is not None:
             out["spec"] = dict(self.spec)
             out["spec_windows"] = [list(w) for w in self.spec_windows or []]
@@ -275,14 +285,11 @@ class Quality:
         )
 
 
-def check_measure_options(measure: str, particles: float | None) -> float | None:
+def check_measure_options(measure: str, particles: Any) -> Particles:
     """The measure and Lacey's particles checked together (``particles`` only with
-    ``lacey``); the checked number of particles."""
+    ``lacey``, in a form of :mod:`markovmix.measures.lacey`); the checked particles."""
     check_measure(measure)
-    try:
-        n = check_particles(particles)
-    except ValueError as exc:
-        raise MarkovmixError(str(exc)) from None
+    n = check_particle_form(particles)
     if n is not None and measure != "lacey":
         raise MarkovmixError(
             f"particles is {particles!r} but the measure is {measure!r}; "
@@ -300,7 +307,7 @@ def quality(
     tolerance: float = DEFAULT_TOLERANCE,
     spec: Mapping[str, float] | None = None,
     weights: Mapping[str, float] | None = None,
-    particles: float | None = None,
+    particles: Particles = None,
     transition_duration: float | None = None,
     time_unit: str = "s",
     settled: bool = False,
@@ -328,8 +335,9 @@ def quality(
         )
     names = tuple(components)
     hib = measure in HIGHER_IS_BETTER
-    values = measure_components(measure, sigma, means, n)
-    mixture = measure_mixture(measure, sigma, means, n)
+    counts = particle_counts(n, names, np.asarray(means, dtype=float))
+    values = measure_components(measure, sigma, means, counts)
+    mixture = measure_mixture(measure, sigma, means, counts)
     details = {
         "mixture": optimum_details(mixture, tol, higher_is_better=hib),
         "components": {
@@ -364,6 +372,7 @@ def quality(
         transition_duration=transition_duration,
         time_unit=time_unit,
         particles=n,
+        counts=counts,
         notes=tuple(notes),
         settled=settled,
     )

@@ -17,6 +17,7 @@ import numpy as np
 from markovmix.arguments import Backend
 from markovmix.engine.march import Run
 from markovmix.errors import MarkovmixError
+from markovmix.measures.lacey import Particles
 from markovmix.measures.observables import optimum_details, sigma_mixture
 from markovmix.measures.quality import DEFAULT_TOLERANCE, Quality, quality
 from markovmix.results.base import ResultBase, timed
@@ -161,7 +162,7 @@ class Result(ResultBase):
         tolerance: float = DEFAULT_TOLERANCE,
         spec: Mapping[str, float] | None = None,
         weights: Mapping[str, float] | None = None,
-        particles: float | None = None,
+        particles: Particles = None,
     ) -> Quality:
         """The run seen through a measure of mixing quality, with its optima.
 
@@ -175,7 +176,12 @@ class Result(ResultBase):
             windows in which all specified components meet them and the minimax compromise
         weights : without ``spec``, weights by component name for a weighted compromise
             (components not named weigh 0)
-        particles : Lacey's number of particles per cell (> 1); None: random variance 0
+        particles : with ``"lacey"``, what a sample (a cell) holds, for the random-mixture
+            variance (:mod:`markovmix.measures.lacey`): a number of particles per cell of
+            one size (> 1); ``{name: n}``, per component the particles of it alone that
+            fill a cell; or a :class:`~markovmix.measures.lacey.Sample` (the cell's volume
+            or mass and each component's particle diameter and density). None: random
+            variance 0
 
         Raises
         ------

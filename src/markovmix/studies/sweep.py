@@ -60,7 +60,16 @@ def check_study_options(
         A bad measure (or particles without lacey), executor, chunk, backend, progress
         callback or substeps.
     """
-    check_measure_options(measure, particles)
+    if check_measure_options(measure, particles) is not None and not isinstance(
+        particles, float | int
+    ):
+        # the compiled optima of a study take one number per cell; the per-component forms
+        # are for one run (Result.measure, markovmix run --particles NAME=N,...)
+        raise MarkovmixError(
+            f"particles is {shorten(repr(particles), 80)}; a study takes the particles per "
+            "cell as one number (per-component counts and a Sample are for a single run: "
+            "Result.measure or markovmix run)"
+        )
     check_executor(executor)
     check_count(chunk, "chunk", low=1)
     check_backend(backend)
