@@ -128,6 +128,9 @@ class Quality:
         component meets its threshold
     compromise : with a spec, the minimax transition; with weights, the weighted one
     transition_duration, time_unit : as in the result
+    time : array (steps+1,) or None: the time of each row where the rows are output times
+        of a solver rather than transitions (the continuous model); ``when`` and the times
+        of ``to_dict`` then read it
     particles : Lacey's particles per cell as given: a number, ``{name: n}`` or a
         :class:`~markovmix.measures.lacey.Sample`; or None
     counts : with ``particles``, what the measure used: the number, or the array of each
@@ -151,6 +154,7 @@ class Quality:
     counts: Any = None
     notes: tuple[str, ...] = field(default_factory=tuple)
     settled: bool = False
+    time: np.ndarray | None = None
 
     @property
     def optimum(self) -> dict[str, Any]:
@@ -165,13 +169,19 @@ class Quality:
         return int(self.mixture.shape[0] - 1)
 
     def when(self, k: int) -> str:
-        """``"12 transitions"``, with the time when the run has a transition duration."""
+        """``"12 transitions"``, with the time when the run has a transition duration;
+        the time alone where the rows are output times (:attr:`time`)."""
+        if self.time is not None:
+            return format_time(self.time[k], self.time_unit)
         if self.transition_duration is None:
             return f"{k} transitions"
         return f"{k} transitions ({format_time(k * self.transition_duration, self.time_unit)})"
 
     def _span(self, w: Sequence[int]) -> str:
         k0, k1 = w
+        if self.time is not None:
+            t0, t1 = self.time[k0], self.time[k1]
+            return f"{format_time(t0, None)}-{format_time(t1, self.time_unit)}"
         if self.transition_duration is None:
             return f"{k0}-{k1}"
         dt = self.transition_duration
@@ -262,14 +272,21 @@ class Quality:
         if self.spec is not None:
             out["spec"] = dict(self.spec)
             out["spec_windows"] = [list(w) for w in self.spec_windows or []]
-            if self.transition_duration is not None:
+            if self.time is not None:
+                t = self.time
+                out["spec_windows_time"] = [
+                    [float(t[k0]), float(t[k1])] for k0, k1 in out["spec_windows"]
+                ]
+            elif self.transition_duration is not None:
                 dt = self.transition_duration
                 out["spec_windows_time"] = [[k0 * dt, k1 * dt] for k0, k1 in out["spec_windows"]]
         if self.weights is not None:
             out["weights"] = dict(self.weights)
         if self.compromise is not None:
             out["compromise"] = self.compromise
-            if self.transition_duration is not None:
+            if self.time is not None:
+                out["compromise_time"] = float(self.time[self.compromise])
+            elif self.transition_duration is not None:
                 out["compromise_time"] = self.compromise * self.transition_duration
         return out
 
@@ -311,6 +328,7 @@ def quality(
     transition_duration: float | None = None,
     time_unit: str = "s",
     settled: bool = False,
+    time: np.ndarray | None = None,
 ) -> Quality:
     """Build a :class:`Quality` from a sigma curve ``(steps+1, N)`` and the mean contents ``(N,)``.
 
@@ -375,6 +393,7 @@ def quality(
         counts=counts,
         notes=tuple(notes),
         settled=settled,
+        time=None if time is None else np.asarray(time, dtype=float),
     )
 
 

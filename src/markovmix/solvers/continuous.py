@@ -63,6 +63,7 @@ for LSODA), with the right-hand side vectorized so a Jacobian costs one call.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -73,7 +74,9 @@ from scipy.integrate import solve_ivp
 from markovmix.engine.kernel import apply_flux, check_rule, displaceable, interface_flux
 from markovmix.errors import ContinuousSolveError, MarkovmixError
 from markovmix.io.limits import check_memory
-from markovmix.measures.observables import parabola_minimum, sigma, sigma_mixture
+from markovmix.measures.lacey import Particles
+from markovmix.measures.observables import format_time, parabola_minimum, sigma, sigma_mixture
+from markovmix.measures.quality import Quality, quality
 from markovmix.results.base import ResultBase
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
@@ -333,6 +336,14 @@ class ContinuousResult(ResultBase):
     integrator, rtol, atol : the ODE solver and its tolerances
     nfev, njev, nlu : right-hand-side calls, Jacobians, LU decompositions
     scheme, rule : the finite-volume scheme and the exchange rule
+    depth : array (m,), the depth of each cell's centre below the top of the bed, when the
+        scene gives its height (every physical scene); else None
+    length_unit : the unit of ``depth``, or None
+
+    Every measure of :meth:`markovmix.results.chain.Result.measure` applies
+    (:meth:`measure`); the rows are output times, not transitions, so the optima,
+    windows and compromises are indices into :attr:`time`, and :meth:`optimum_time_of`
+    refines each optimum between the output times.
     """
 
     kind = "continuous run"
@@ -357,10 +368,74 @@ class ContinuousResult(ResultBase):
     notes: tuple[str, ...] = ()
     status: str = "ok"
     message: str = ""
+    depth: np.ndarray | None = None
+    length_unit: str | None = None
 
     @property
     def final_state(self) -> np.ndarray:
         return self.states[-1]
+
+    @property
+    def cells(self) -> int:
+        return int(self.states.shape[2])
+
+    @property
+    def steps(self) -> int:
+        """The output times after the initial one (the rows of the curves less one)."""
+        return int(self.time.size - 1)
+
+    @property
+    def mean_fractions(self) -> np.ndarray:
+        """Each component's mean fraction over the cells, array (N,) (constant: the model
+        conserves every component's volume)."""
+        return np.asarray(self.states[0], dtype=float).mean(axis=1)
+
+    def measure(
+        self,
+        name: str = "sigma",
+        *,
+        tolerance: float = 0.05,
+        spec: Mapping[str, float] | None = None,
+        weights: Mapping[str, float] | None = None,
+        particles: Particles = None,
+    ) -> Quality:
+        """The run seen through a measure of mixing quality, as
+        :meth:`markovmix.results.chain.Result.measure` (the same arguments and the same
+        :class:`~markovmix.measures.quality.Quality`), with its rows at the output times:
+        its optima, windows and compromise are indices into :attr:`time`, and it prints
+        them as times.
+
+        Raises
+        ------
+        MarkovmixError
+            An unknown measure or component, or a value out of range.
+        """
+        return quality(
+            self.sigma,
+            self.mean_fractions,
+            self.components,
+            name,
+            tolerance=tolerance,
+            spec=spec,
+            weights=weights,
+            particles=particles,
+            time_unit=self.time_unit,
+            time=self.time,
+        )
+
+    def optimum_time_of(self, q: Quality) -> dict[str, Any]:
+        """The optima of ``q`` in time units, ``{"mixture": t, "components": {name: t}}``:
+        each the vertex of the parabola through the best output time and its two neighbours
+        (:func:`markovmix.measures.observables.parabola_minimum`, on ``-M`` for Lacey's
+        index), so not tied to the output times."""
+        sign = -1.0 if q.higher_is_better else 1.0
+        return {
+            "mixture": parabola_minimum(self.time, sign * q.mixture)[0],
+            "components": {
+                n: parabola_minimum(self.time, sign * q.values[:, a])[0]
+                for a, n in enumerate(self.components)
+            },
+        }
 
     @property
     def optimum_time(self) -> dict[str, Any]:
@@ -369,34 +444,67 @@ class ContinuousResult(ResultBase):
         parabola through the smallest sample and its neighbours
         (:func:`markovmix.measures.observables.parabola_minimum`), so not tied to the
         output times."""
-        return {
-            "mixture": parabola_minimum(self.time, self.sigma_mixture)[0],
-            "components": {
-                n: parabola_minimum(self.time, self.sigma[:, a])[0]
-                for a, n in enumerate(self.components)
-            },
-        }
+        return self.optimum_time_of(self.measure())
 
-    def _own_dict(self) -> dict[str, Any]:
-        return {
+    def to_dict(self, quality: Quality | None = None) -> dict[str, Any]:
+        """JSON-ready dict (the shared keys of :class:`~markovmix.results.base.ResultBase`,
+        then the run's); ``quality`` (default: ``self.measure()``, sigma) adds ``measure``,
+        ``measure_values``, ``measure_mixture``, ``optimum_details`` (indices into
+        ``time``), ``tolerance`` and with a spec or weights the windows and the compromise,
+        each with its time; ``optimum_time`` is on that measure."""
+        return self._compose(self._own_dict(quality))
+
+    def _own_dict(self, quality: Quality | None = None) -> dict[str, Any]:
+        q = self.measure() if quality is None else quality
+        out: dict[str, Any] = {
             "time": self.time.tolist(),
             "time_unit": self.time_unit,
             "sigma": self.sigma.tolist(),
             "sigma_mixture": self.sigma_mixture.tolist(),
-            "optimum_time": self.optimum_time,
-            "optimum_method": self.optimum_method,
-            "final_state": self.final_state.tolist(),
-            "solver": {
-                "integrator": self.integrator,
-                "rtol": self.rtol,
-                "atol": self.atol,
-                "nfev": self.nfev,
-                "njev": self.njev,
-                "nlu": self.nlu,
-                "scheme": self.scheme,
-            },
-            "rule": self.rule,
         }
+        own = q.to_dict()
+        # the optima of the rows are indices into time here, not transitions: the times
+        # are what is comparable with the chain
+        own.pop("optimum")
+        out.update(own)
+        out["optimum_time"] = self.optimum_time_of(q)
+        out["optimum_method"] = self.optimum_method
+        out["final_state"] = self.final_state.tolist()
+        if self.depth is not None:
+            out["depth"] = self.depth.tolist()
+            out["length_unit"] = self.length_unit
+        out["solver"] = {
+            "integrator": self.integrator,
+            "rtol": self.rtol,
+            "atol": self.atol,
+            "nfev": self.nfev,
+            "njev": self.njev,
+            "nlu": self.nlu,
+            "scheme": self.scheme,
+        }
+        out["rule"] = self.rule
+        if self.notes or q.notes:
+            out["notes"] = list(self.notes + q.notes)
+        return out
+
+    def to_dataframe(self, what: str = "sigma", quality: Quality | None = None) -> Any:
+        """pandas DataFrame (pandas is imported only here): ``what="sigma"``, one row per
+        output time with ``time``, each component's sigma and ``mixture``; ``"measure"``,
+        the same for the measure of ``quality``; ``"states"``, the tidy table ``time,
+        component, cell[, depth], fraction``. ``attrs`` holds ``time_unit`` (and
+        ``length_unit``)."""
+        from markovmix.solvers.continuous_io import to_dataframe
+
+        return to_dataframe(self, what, quality)
+
+    def to_xarray(self, quality: Quality | None = None) -> Any:
+        """xarray Dataset (xarray is imported only here): ``sigma`` (time, component),
+        ``sigma_mixture`` (time), ``states`` (time, component, cell), ``final_state`` and,
+        with ``quality``, ``measure`` and ``measure_mixture``; coordinates ``time``,
+        ``component``, ``cell`` and ``depth``, with their units."""
+        from markovmix.solvers.continuous_io import to_xarray
+
+        return to_xarray(self, quality)
 
     def _header(self) -> str:
         return (
@@ -406,10 +514,25 @@ class ContinuousResult(ResultBase):
             f"t = 0..{self.time[-1]:g} {self.time_unit}"
         )
 
+    def summary(self, quality: Quality | None = None) -> str:
+        """A few lines for a human, on ``quality``'s measure (default: sigma), as
+        :meth:`markovmix.results.chain.Result.summary`: the optima at the output times,
+        their windows, a spec and its compromise, then the optima refined between the
+        output times and the solver's work."""
+        q = self.measure() if quality is None else quality
+        return self._summarize(self._measure_lines(q))
+
     def _lines(self) -> list[str]:
-        t_opt, s_min = parabola_minimum(self.time, self.sigma_mixture)
-        return [
-            f"  whole mixture: optimum at {t_opt:.6g} {self.time_unit}, sigma min {s_min:.6g}",
+        return self._measure_lines(self.measure())
+
+    def _measure_lines(self, q: Quality) -> list[str]:
+        t = self.optimum_time_of(q)
+        refined = ", ".join(
+            [f"whole mixture {format_time(t['mixture'], self.time_unit)}"]
+            + [f"{n} {format_time(x, self.time_unit)}" for n, x in t["components"].items()]
+        )
+        return q.lines() + [
+            f"  optima between the output times (parabola): {refined}",
             f"  solver: {self.nfev} rhs calls, {self.njev} Jacobians, {self.nlu} LU",
         ]
 
@@ -505,6 +628,11 @@ def solve_continuous(
         scheme=scheme,
     )
     sig = sigma(states)
+    m = states.shape[2]
+    if isinstance(scene, PhysicalScene):
+        height, length_unit = float(scene.height), scene.length_unit
+    else:
+        height, length_unit = scene.bed_height, scene.length_unit or "m"
     return ContinuousResult(
         scene_name=scene.name or "scene",
         components=tuple(scene.component_names),
@@ -521,6 +649,8 @@ def solve_continuous(
         time_unit=unit,
         scheme=scheme,
         rule=scene.rule,
+        depth=None if height is None else (np.arange(m) + 0.5) * (height / m),
+        length_unit=length_unit if height is not None else None,
     )
 
 
