@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import TypedDict
+from typing import TypedDict, cast
 
 import numpy as np
 
@@ -157,7 +157,7 @@ def measure_components(
             # per component: 1 - sr^2 / s0^2 in place of 1 - 1/n (s0 = 0 gives r = 0, M = 1)
             r = _safe_ratio(random_variance(p, np.asarray(particles)), s0)
             return (1.0 - intensity) / (1.0 - r)
-        n = check_particles(particles)
+        n = check_particles(cast(float | None, particles))
         scale = 1.0 if n is None else 1.0 - 1.0 / n
         # components with s0 = 0 have intensity 0 by the convention above: M = 1
         return (1.0 - intensity) / scale if n is not None else 1.0 - intensity
@@ -219,7 +219,7 @@ def measure_mixture(
                 np.broadcast_to(sr, sig.shape[:-1]), np.broadcast_to(s0, sig.shape[:-1])
             )
             return (1.0 - intensity) / (1.0 - r)
-        n = check_particles(particles)
+        n = check_particles(cast(float | None, particles))
         return 1.0 - intensity if n is None else (1.0 - intensity) / (1.0 - 1.0 / n)
     raise ValueError(f"measure is {name!r}; use one of {', '.join(MEASURES)}")
 

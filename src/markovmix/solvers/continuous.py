@@ -629,6 +629,7 @@ def solve_continuous(
     )
     sig = sigma(states)
     m = states.shape[2]
+    height: float | None
     if isinstance(scene, PhysicalScene):
         height, length_unit = float(scene.height), scene.length_unit
     else:
