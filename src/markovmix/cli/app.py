@@ -30,12 +30,15 @@ from markovmix.cli.engine import register as register_compile
 from markovmix.cli.fit import register as register_fit
 from markovmix.cli.options import (
     add_backend_option,
+    add_figure_options,
+    figure_dpi,
     load_cli_scene,
     nonneg_arg,
     output_file,
     particles_arg,
     path_arg,
     positive_float_arg,
+    rtol_arg,
     scene_label,
     substeps_arg,
     times_arg,
@@ -74,6 +77,12 @@ from markovmix.results.export import (
 from markovmix.scene.compile import compile_scene
 from markovmix.scene.spec import Scene
 from markovmix.solvers.chain import settling_steps, simulate
+
+#: The continuous model's integrators and schemes (those of
+#: :mod:`markovmix.solvers.continuous`, named here so that a chain run does not load scipy's
+#: integrators).
+INTEGRATORS = ("BDF", "Radau", "LSODA")
+SCHEMES = ("upwind", "muscl")
 
 EXIT_BAD_INPUT = 2
 #: Exit status of an unexpected internal error (a bug, not bad input).
@@ -226,7 +235,7 @@ def _particles(text: str) -> float | dict[str, float]:
     return particles_arg(text)
 
 
-def _lacey_particles(args: argparse.Namespace, scene: Scene) -> Particles:
+def _lacey_particles(args: argparse.Namespace, scene: Any) -> Particles:
     """The particles of ``--particles`` or of the sample options, checked against the
     scene's components (before the run)."""
     sample = {
@@ -266,13 +275,21 @@ def _lacey_particles(args: argparse.Namespace, scene: Scene) -> Particles:
             density=args.particle_density,
         )
     if p is not None:
-        S = np.asarray(scene.initial_state, dtype=float)
-        means = S.reshape(S.shape[0], -1).mean(axis=1)
-        particle_counts(p, scene.component_names, means / means.sum())
+        particle_counts(p, scene.component_names, _initial_means(scene))
     return p
 
 
-def _check_measure_args(args: argparse.Namespace, scene: Scene) -> None:
+def _initial_means(scene: Any) -> np.ndarray:
+    """Each component's mean fraction in the initial state of a chain or physical scene."""
+    if hasattr(scene, "profile"):  # a physical scene: its layers' cell averages
+        S = np.asarray(scene.profile(), dtype=float)
+    else:
+        S = np.asarray(scene.initial_state, dtype=float)
+    S = S.reshape(S.shape[0], -1)
+    return S.mean(axis=1) / S.mean(axis=1).sum()
+
+
+def _check_measure_args(args: argparse.Namespace, scene: Any) -> None:
     """The measure options against the scene, before the run."""
     names = scene.component_names
     if args.spec is not None and args.weights is not None:
@@ -298,7 +315,7 @@ def _check_measure_args(args: argparse.Namespace, scene: Scene) -> None:
     args.lacey_particles = _lacey_particles(args, scene)
 
 
-def _quality(args: argparse.Namespace, result: Result) -> Quality:
+def _quality(args: argparse.Namespace, result: Any) -> Quality:
     return result.measure(
         args.measure,
         tolerance=args.tolerance,
@@ -339,6 +356,80 @@ def build_parser() -> argparse.ArgumentParser:
             help="on an unexpected internal error, show the traceback",
         )
     return p
+
+
+#: The options of ``--model continuous`` alone, and their defaults.
+CONTINUOUS_DEFAULTS: dict[str, Any] = {
+    "integrator": "BDF",
+    "scheme": "upwind",
+    "rtol": 1e-6,
+    "atol": 1e-9,
+}
+
+
+def _add_model_options(p: argparse.ArgumentParser) -> None:
+    """``--model`` and the continuous model's solver options (``run`` and ``plot``), as
+    ``markovmix converge`` takes them."""
+    g = p.add_argument_group("the model (docs/continuum.md)")
+    g.add_argument(
+        "--model",
+        choices=("chain", "continuous"),
+        default="chain",
+        help="march the chain (default) or integrate its continuous-time limit (a scene "
+        "with a transition duration, or a physical scene)",
+    )
+    g.add_argument(
+        "--integrator",
+        choices=INTEGRATORS,
+        default=None,
+        help="the ODE solver of --model continuous (default BDF)",
+    )
+    g.add_argument(
+        "--scheme",
+        choices=SCHEMES,
+        default=None,
+        help="finite-volume scheme of --model continuous: upwind (default, the chain's "
+        "limit) or muscl (second order in the cell size)",
+    )
+    g.add_argument(
+        "--rtol",
+        type=rtol_arg,
+        default=None,
+        metavar="R",
+        help="relative tolerance of --model continuous (default 1e-6)",
+    )
+    g.add_argument(
+        "--atol",
+        type=positive_float_arg,
+        default=None,
+        metavar="A",
+        help="absolute tolerance of --model continuous (default 1e-9)",
+    )
+
+
+def _check_model_args(args: argparse.Namespace) -> None:
+    """Options that would do nothing with the chosen model are refused, not ignored."""
+    if args.model == "chain":
+        for name in CONTINUOUS_DEFAULTS:
+            if getattr(args, name) is not None:
+                raise MarkovmixError(
+                    f"--{name} is used only with --model continuous; drop it or add "
+                    "--model continuous"
+                )
+        return
+    chain_only = {
+        "--substeps": args.substeps != 1,
+        "--steps auto": args.steps == "auto",
+        "--backend": args.backend != "auto",
+        "--states": bool(getattr(args, "states", False)),
+    }
+    for option, given in chain_only.items():
+        if given:
+            raise MarkovmixError(
+                f"{option} is used only with --model chain (the continuous model has no "
+                "transitions to split or march, and its .csv and .npz outputs hold its "
+                "states); drop it"
+            )
 
 
 def _add_run_options(p: argparse.ArgumentParser, steps_help: str) -> None:
@@ -385,6 +476,7 @@ def _register_run(sub: Any) -> None:
     )
     r.add_argument("--states", action="store_true", help="also store the full state history")
     _add_measure_options(r)
+    _add_model_options(r)
     add_backend_option(r)
     r.set_defaults(func=_cmd_run)
 
@@ -426,8 +518,12 @@ def _register_plot(sub: Any) -> None:
         "whole run. The snapshots still show the last step",
     )
     pl.add_argument(
-        "--format", choices=("png", "svg", "pdf"), default="png", help="file format (default: png)"
+        "--format",
+        choices=("png", "svg", "pdf"),
+        default="png",
+        help="file format (default: png; svg and pdf are vector)",
     )
+    add_figure_options(pl)
     pl.add_argument(
         "--times",
         type=times_arg,
@@ -438,6 +534,7 @@ def _register_plot(sub: Any) -> None:
         "duration, else transitions), one panel per component",
     )
     _add_measure_options(pl)
+    _add_model_options(pl)
     add_backend_option(pl)
     pl.set_defaults(func=_cmd_plot)
 
@@ -523,7 +620,66 @@ def _run_and_measure(
     return result, _quality(args, result)
 
 
+def _continuous_run(args: argparse.Namespace, *, plot: bool) -> tuple[Any, Quality]:
+    """The run of ``run`` and ``plot`` with ``--model continuous``: the scene (a physical
+    one kept as it is), every check, then :func:`markovmix.solvers.continuous.solve_continuous`
+    and the chosen measure."""
+    from markovmix.scene.physical import PhysicalScene
+    from markovmix.solvers.continuous import continuous_problem, solve_continuous
+
+    _check_model_args(args)
+    scene = load_cli_scene(args.scene, keep_physical=True)
+    if isinstance(scene, PhysicalScene):
+        if args.steps is not None:
+            raise MarkovmixError(
+                "--steps: a physical scene runs for its duration with --model continuous; "
+                "change the scene's duration instead"
+            )
+        rows = 201  # solve_continuous's output times of a physical scene
+    else:
+        if args.steps is not None:
+            scene = scene.replace(steps=args.steps)
+        rows = scene.steps + 1  # the transition times
+    # a chain scene without a transition duration is refused here
+    t_end, unit = continuous_problem(scene)[3:]
+    _check_measure_args(args, scene)
+    late = [t for t in (args.times or []) if t > t_end] if plot else []
+    if late:
+        raise MarkovmixError(
+            f"--times: {late[0]:g} is after the end of the run ({t_end:g} {unit}); give "
+            f"times up to {t_end:g}"
+        )
+    n, m = scene.n_components, scene.cells
+    if plot:
+        from markovmix.plot.run import check_plot_size
+
+        check_plot_size(rows - 1, n, m)
+    elif args.output is not None and needs_states(args.output):
+        check_csv_size(rows - 1, n, m)
+    result = solve_continuous(
+        scene,
+        integrator=args.integrator or CONTINUOUS_DEFAULTS["integrator"],
+        scheme=args.scheme or CONTINUOUS_DEFAULTS["scheme"],
+        rtol=float(CONTINUOUS_DEFAULTS["rtol"] if args.rtol is None else args.rtol),
+        atol=float(CONTINUOUS_DEFAULTS["atol"] if args.atol is None else args.atol),
+    )
+    return result, _quality(args, result)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    if args.model == "continuous":
+        from markovmix.solvers.continuous_io import write_continuous
+
+        cout = output_file(args.output, inputs=[args.scene]) if args.output else None
+        result, q = _continuous_run(args, plot=False)
+        try:
+            written = write_continuous(cout, result, q) if cout is not None else []
+        except OSError as exc:
+            raise MarkovmixError(
+                f"--output {cout}: cannot write ({exc.strerror or exc}); nothing was written"
+            ) from None
+        return _report(args, result, q, written)
+    _check_model_args(args)
     out = output_file(args.output, inputs=[args.scene]) if args.output else None
     scene = load_cli_scene(args.scene)
     _check_measure_args(args, scene)
@@ -553,7 +709,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return _report(args, result, q, written)
 
 
-def _report(args: argparse.Namespace, result: Result, q: Quality, written: list[Any]) -> int:
+def _report(args: argparse.Namespace, result: Any, q: Quality, written: list[Any]) -> int:
     """The summary of ``run`` and ``plot`` and the files they wrote (none with --quiet)."""
     if not args.quiet:
         print(result.summary(q))
@@ -609,22 +765,29 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     out = Path(args.output_dir)
     _check_output_dir(out)
     refuse_inputs([out / f"{name}.{args.format}" for name in FIGURES], [args.scene], "--output-dir")
-    scene = load_cli_scene(args.scene)
-    _check_measure_args(args, scene)
-    steps, settled = _resolve_steps(args, scene)
-    _check_plot_times(args.times, scene, steps)
-    check_plot_size(steps, scene.n_components, scene.cells * scene.columns)
-    check_run(
-        steps,
-        scene.n_components,
-        scene.cells * scene.columns,
-        store_states=True,
-        transition_duration=scene.transition_duration,
-    )
-    result, q = _run_and_measure(args, scene, steps, settled, True)
+    if args.model == "continuous":
+        result, q = _continuous_run(args, plot=True)
+    else:
+        _check_model_args(args)
+        scene = load_cli_scene(args.scene)
+        _check_measure_args(args, scene)
+        steps, settled = _resolve_steps(args, scene)
+        _check_plot_times(args.times, scene, steps)
+        check_plot_size(steps, scene.n_components, scene.cells * scene.columns)
+        check_run(
+            steps,
+            scene.n_components,
+            scene.cells * scene.columns,
+            store_states=True,
+            transition_duration=scene.transition_duration,
+        )
+        result, q = _run_and_measure(args, scene, steps, settled, True)
     try:
         written = save_figures(
-            figures(result, xmax=args.xmax, quality=q, times=args.times), out, args.format
+            figures(result, xmax=args.xmax, quality=q, times=args.times, style=args.style),
+            out,
+            args.format,
+            dpi=figure_dpi(args),
         )
     except OSError as exc:
         raise MarkovmixError(

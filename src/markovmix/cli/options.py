@@ -193,3 +193,40 @@ def load_cli_scene(source: str, *, keep_physical: bool = False) -> Any:
         return load_any(source) if keep_physical else load_scene(source)
     except ValidationError as exc:
         raise MarkovmixError(format_validation_error(exc, scene_label(source))) from None
+
+
+def dpi_arg(text: str) -> float:
+    """``--dpi``: a raster resolution in [10, 2400]."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number; give e.g. 300") from None
+    if not 10 <= x <= 2400:
+        raise argparse.ArgumentTypeError(f"{text} is outside [10, 2400]; give e.g. 300")
+    return x
+
+
+def add_figure_options(p: Any) -> None:
+    """``--style`` and ``--dpi``, the options of every command that writes a figure."""
+    p.add_argument(
+        "--style",
+        choices=("default", "paper"),
+        default="default",
+        help="figure style: default (for the screen) or paper (a journal's 3.5 in column, "
+        "7-8 pt fonts, text kept as text in .pdf and .svg)",
+    )
+    p.add_argument(
+        "--dpi",
+        type=dpi_arg,
+        default=None,
+        metavar="D",
+        help="resolution of a .png figure in dots per inch (default 100; 300 in the paper "
+        "style); .pdf and .svg are vector",
+    )
+
+
+def figure_dpi(args: Any) -> float:
+    """The ``--dpi`` given, or the style's default (300 for paper, 100 otherwise)."""
+    if args.dpi is not None:
+        return float(args.dpi)
+    return 300.0 if args.style == "paper" else 100.0

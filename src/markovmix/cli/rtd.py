@@ -9,7 +9,9 @@ from typing import Any
 
 from markovmix.cli.options import (
     add_backend_option,
+    add_figure_options,
     count_arg,
+    figure_dpi,
     load_cli_scene,
     output_file,
     path_arg,
@@ -88,6 +90,7 @@ def register(sub: Any) -> None:
         metavar="OUT.png",
         help="draw E against the residence time, each mean marked (.png, .svg or .pdf)",
     )
+    add_figure_options(r)
     r.add_argument(
         "--substeps",
         type=substeps_arg,
@@ -123,10 +126,12 @@ def _cmd_rtd(args: argparse.Namespace) -> int:
         write_json(out, result.to_dict())
         written.append(out)
     if fig_path is not None:
-        from markovmix.plot.base import write_figure
+        from markovmix.plot.base import styled, write_figure
         from markovmix.plot.grid import plot_rtd
 
-        write_figure(plot_rtd(result), fig_path)
+        with styled(args.style):
+            figure = plot_rtd(result)
+        write_figure(figure, fig_path, dpi=figure_dpi(args))
         written.append(fig_path)
     if not args.quiet:
         print(result.summary())

@@ -12,7 +12,9 @@ from typing import Any
 
 from markovmix.cli.options import (
     add_backend_option,
+    add_figure_options,
     count_arg,
+    figure_dpi,
     load_cli_scene,
     output_file,
     particles_arg,
@@ -259,6 +261,7 @@ def register(sub: Any) -> None:
         help="draw the designs, the Pareto front and the best curves (.png, .svg, "
         ".pdf; needs the plot extra)",
     )
+    add_figure_options(d)
     d.add_argument(
         "--top",
         type=count_arg("a number of designs >= 1"),
@@ -443,7 +446,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         text = result.best_scene.to_json()
         items.append((Path(scene_out), lambda f, t=text: f.write(t), False))
     if fig is not None:
-        data = design_figure(result, fig.suffix.lower()[1:])
+        data = design_figure(result, fig.suffix.lower()[1:], style=args.style, dpi=figure_dpi(args))
         items.append((Path(fig), lambda f, b=data: f.write(b), True))
     try:
         atomic_write_many(items)
