@@ -285,6 +285,9 @@ def plot_profiles(
     settling (:func:`dynamics_end`). ``style``: ``"default"`` or ``"paper"``
     (:mod:`markovmix.plot.base`).
 
+    Long because it is one figure drawn panel by panel, each call a line of matplotlib;
+    splitting would only pass the axes around.
+
     Raises
     ------
     MarkovmixError
