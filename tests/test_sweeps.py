@@ -948,7 +948,7 @@ def test_design_figure_legend_says_what_the_best_design_is_best_at(kw, label):
     r = mm.design("paper-experiment", orders=[NAMES, NAMES[::-1]], **kw)
     with matplotlib.rc_context({"svg.fonttype": "none"}):  # legend text as text, not paths
         svg = design_figure(r, "svg", curves=1).decode()
-    assert f">{label}<" in svg
+    assert f">{label}: fine/middle/coarse x1<" in svg  # what it is best at, then the design
     assert "best (" not in svg
 
 

@@ -61,7 +61,23 @@ def _figure_class() -> Any:
                 import matplotlib
 
                 with matplotlib.rc_context(_RC[self.markovmix_style]):
+                    self._settle_layout()
                     super().savefig(*args, **kwargs)
+
+            def _settle_layout(self) -> None:
+                """Draw until the constrained layout stops moving the axes: it places a
+                legend outside the axes from the previous draw, so the first few draws
+                move them by a fraction of a pixel each, and two saves of one figure
+                would not be the same bytes."""
+                if self.get_layout_engine() is None:
+                    return
+                last = None
+                for _ in range(8):
+                    self.draw_without_rendering()
+                    now = np.array([ax.get_position().bounds for ax in self.axes])
+                    if last is not None and np.allclose(now, last, rtol=0, atol=1e-9):
+                        return
+                    last = now
 
             def _repr_png_(self) -> bytes:
                 buf = io.BytesIO()
