@@ -18,12 +18,14 @@ from typing import Any
 import numpy as np
 
 from markovmix.errors import MarkovmixError
+from markovmix.measures.lacey import Particles, Sample, check_particle_form, particle_counts
 from markovmix.measures.observables import (
     HIGHER_IS_BETTER,
     MEASURES,
-    check_particles,
     check_tolerance,
     compromise,
+    format_time,
+    format_value,
     measure_components,
     measure_mixture,
     optimum_details,
@@ -117,7 +119,7 @@ class Quality:
     values : array (steps+1, N), the measure of each component
     mixture : array (steps+1,), the whole-mixture measure
     higher_is_better : True for ``lacey``
-    tolerance : relative tolerance of the windows
+    tolerance : the windows' tolerance, a fraction of each curve's initial-to-optimum change
     details : ``{"mixture": D, "components": {name: D}}``, ``D`` as returned by
         :func:`~markovmix.measures.observables.optimum_details`
     spec : thresholds by component (only the specified components), or None
@@ -126,7 +128,13 @@ class Quality:
         component meets its threshold
     compromise : with a spec, the minimax transition; with weights, the weighted one
     transition_duration, time_unit : as in the result
-    particles : Lacey's number of particles per cell, or None
+    time : array (steps+1,) or None: the time of each row where the rows are output times
+        of a solver rather than transitions (the continuous model); ``when`` and the times
+        of ``to_dict`` then read it
+    particles : Lacey's particles per cell as given: a number, ``{name: n}`` or a
+        :class:`~markovmix.measures.lacey.Sample`; or None
+    counts : with ``particles``, what the measure used: the number, or the array of each
+        component's particles per cell
     """
 
     measure: str
@@ -142,9 +150,11 @@ class Quality:
     compromise: int | None = None
     transition_duration: float | None = None
     time_unit: str = "s"
-    particles: float | None = None
+    particles: Particles = None
+    counts: Any = None
     notes: tuple[str, ...] = field(default_factory=tuple)
     settled: bool = False
+    time: np.ndarray | None = None
 
     @property
     def optimum(self) -> dict[str, Any]:
@@ -159,17 +169,23 @@ class Quality:
         return int(self.mixture.shape[0] - 1)
 
     def when(self, k: int) -> str:
-        """``"12 transitions"``, with the time when the run has a transition duration."""
+        """``"12 transitions"``, with the time when the run has a transition duration;
+        the time alone where the rows are output times (:attr:`time`)."""
+        if self.time is not None:
+            return format_time(self.time[k], self.time_unit)
         if self.transition_duration is None:
             return f"{k} transitions"
-        return f"{k} transitions ({k * self.transition_duration:g} {self.time_unit})"
+        return f"{k} transitions ({format_time(k * self.transition_duration, self.time_unit)})"
 
     def _span(self, w: Sequence[int]) -> str:
         k0, k1 = w
+        if self.time is not None:
+            t0, t1 = self.time[k0], self.time[k1]
+            return f"{format_time(t0, None)}-{format_time(t1, self.time_unit)}"
         if self.transition_duration is None:
             return f"{k0}-{k1}"
         dt = self.transition_duration
-        return f"{k0}-{k1} ({k0 * dt:g}-{k1 * dt:g} {self.time_unit})"
+        return f"{k0}-{k1} ({format_time(k0 * dt, None)}-{format_time(k1 * dt, self.time_unit)})"
 
     @property
     def spec_ratios(self) -> np.ndarray | None:
@@ -187,18 +203,20 @@ class Quality:
     def lines(self) -> list[str]:
         """The summary lines of this measure (see :meth:`Result.summary`)."""
         name = self.measure
-        tol = f"{100 * self.tolerance:g} %"
+        # the window keeps all but the tolerance of the gain from the initial value to the
+        # optimum (optimum_details)
+        keep = f"{100 * (1 - self.tolerance):g} %"
         best = "max" if self.higher_is_better else "min"
 
         def describe(d: dict[str, Any], value: float) -> str:
             s = f"optimum after {self.when(d['global'])}"
             if d["first_local"] != d["global"]:
                 s += f" (first local optimum after {self.when(d['first_local'])})"
-            s += f", {name} {best} {value:.6g}"
+            s += f", {name} {best} {format_value(value)}"
             return s
 
         def tail(d: dict[str, Any]) -> str:
-            s = f"; within {tol} during {self._span(d['window'])}"
+            s = f"; holds {keep} of its gain during {self._span(d['window'])}"
             if d["at_end"]:
                 s += f"; {SETTLED_NOTE if self.settled else AT_END_NOTE}"
             return s
@@ -206,7 +224,8 @@ class Quality:
         dm = self.details["mixture"]
         out = [
             f"  whole mixture: {describe(dm, float(self.mixture[dm['global']]))} "
-            f"(initial {self.mixture[0]:.6g}, final {self.mixture[-1]:.6g}){tail(dm)}"
+            f"(initial {format_value(self.mixture[0])}, final {format_value(self.mixture[-1])})"
+            f"{tail(dm)}"
         ]
         for a, n in enumerate(self.components):
             d = self.details["components"][n]
@@ -242,16 +261,32 @@ class Quality:
             "optimum_details": self.details,
             "tolerance": self.tolerance,
         }
-        if self.particles is not None:
+        if isinstance(self.particles, float):
             out["particles"] = self.particles
+        elif self.particles is not None:
+            c = np.asarray(self.counts, dtype=float)
+            if c.ndim == 1:  # each component's particles per cell
+                out["particles"] = dict(zip(self.components, c.tolist()))
+            if isinstance(self.particles, Sample):
+                out["sample"] = self.particles.to_dict()
         if self.spec is not None:
             out["spec"] = dict(self.spec)
             out["spec_windows"] = [list(w) for w in self.spec_windows or []]
+            if self.time is not None:
+                t = self.time
+                out["spec_windows_time"] = [
+                    [float(t[k0]), float(t[k1])] for k0, k1 in out["spec_windows"]
+                ]
+            elif self.transition_duration is not None:
+                dt = self.transition_duration
+                out["spec_windows_time"] = [[k0 * dt, k1 * dt] for k0, k1 in out["spec_windows"]]
         if self.weights is not None:
             out["weights"] = dict(self.weights)
         if self.compromise is not None:
             out["compromise"] = self.compromise
-            if self.transition_duration is not None:
+            if self.time is not None:
+                out["compromise_time"] = float(self.time[self.compromise])
+            elif self.transition_duration is not None:
                 out["compromise_time"] = self.compromise * self.transition_duration
         return out
 
@@ -267,14 +302,11 @@ class Quality:
         )
 
 
-def check_measure_options(measure: str, particles: float | None) -> float | None:
+def check_measure_options(measure: str, particles: Any) -> Particles:
     """The measure and Lacey's particles checked together (``particles`` only with
-    ``lacey``); the checked number of particles."""
+    ``lacey``, in a form of :mod:`markovmix.measures.lacey`); the checked particles."""
     check_measure(measure)
-    try:
-        n = check_particles(particles)
-    except ValueError as exc:
-        raise MarkovmixError(str(exc)) from None
+    n = check_particle_form(particles)
     if n is not None and measure != "lacey":
         raise MarkovmixError(
             f"particles is {particles!r} but the measure is {measure!r}; "
@@ -292,10 +324,11 @@ def quality(
     tolerance: float = DEFAULT_TOLERANCE,
     spec: Mapping[str, float] | None = None,
     weights: Mapping[str, float] | None = None,
-    particles: float | None = None,
+    particles: Particles = None,
     transition_duration: float | None = None,
     time_unit: str = "s",
     settled: bool = False,
+    time: np.ndarray | None = None,
 ) -> Quality:
     """Build a :class:`Quality` from a sigma curve ``(steps+1, N)`` and the mean contents ``(N,)``.
 
@@ -320,8 +353,9 @@ def quality(
         )
     names = tuple(components)
     hib = measure in HIGHER_IS_BETTER
-    values = measure_components(measure, sigma, means, n)
-    mixture = measure_mixture(measure, sigma, means, n)
+    counts = particle_counts(n, names, np.asarray(means, dtype=float))
+    values = measure_components(measure, sigma, means, counts)
+    mixture = measure_mixture(measure, sigma, means, counts)
     details = {
         "mixture": optimum_details(mixture, tol, higher_is_better=hib),
         "components": {
@@ -356,8 +390,10 @@ def quality(
         transition_duration=transition_duration,
         time_unit=time_unit,
         particles=n,
+        counts=counts,
         notes=tuple(notes),
         settled=settled,
+        time=None if time is None else np.asarray(time, dtype=float),
     )
 
 
@@ -388,14 +424,14 @@ def _html_table(q: Quality) -> str:
     best = "max" if q.higher_is_better else "min"
     rows = [
         f"<tr><th>curve</th><th>optimum</th><th>first local</th><th>{e(q.measure)} {best}"
-        f"</th><th>within {100 * q.tolerance:g} %</th><th></th></tr>"
+        f"</th><th>holds {100 * (1 - q.tolerance):g} % of its gain</th><th></th></tr>"
     ]
     curves = [("whole mixture", q.details["mixture"], q.mixture)]
     curves += [(n, q.details["components"][n], q.values[:, a]) for a, n in enumerate(q.components)]
     for name, d, c in curves:
         rows.append(
             f"<tr><td>{e(name)}</td><td>{e(q.when(d['global']))}</td>"
-            f"<td>{e(q.when(d['first_local']))}</td><td>{float(c[d['global']]):.6g}</td>"
+            f"<td>{e(q.when(d['first_local']))}</td><td>{format_value(c[d['global']])}</td>"
             f"<td>{e(q._span(d['window']))}</td>"
             f"<td>{e(SETTLED_NOTE if q.settled else AT_END_NOTE) if d['at_end'] else ''}"
             "</td></tr>"
