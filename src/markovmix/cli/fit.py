@@ -38,6 +38,13 @@ def _bound(text: str) -> tuple[str, tuple[float, float]]:
         ) from None
 
 
+def _cells(text: str) -> int | str:
+    """``--cells``: ``auto`` or a number of cells 1..10000."""
+    if text == "auto":
+        return "auto"
+    return count_arg("a number of cells 1..10000 or 'auto'", 1, 10_000)(text)
+
+
 def register(sub: Any) -> None:
     """Add ``fit`` to the subparsers ``sub`` of the markovmix parser.
 
@@ -91,18 +98,29 @@ def register(sub: Any) -> None:
     )
     f.add_argument(
         "--cells",
-        type=count_arg("a number of cells 1..10000", 1, 10_000),
+        type=_cells,
         default=None,
-        metavar="M",
+        metavar="M|auto",
         help="physical fit: the model's number of cells (default: each scene's "
-        "cells); the measured layers are averaged over the model's cells",
+        "cells; the measured layers are averaged over the model's cells), or auto: "
+        "fits at each scene's cells x1, x2, x4 (x8 where needed), extrapolated, with "
+        "the discretization error in every interval",
     )
     f.add_argument(
         "--model",
         choices=("chain", "continuous"),
         default="chain",
         help="physical fit: the chain at the fit's resolution (default, the "
-        "paper's way) or its converged continuous-time limit",
+        "paper's way) or its continuous-time limit (converged in time, not in the "
+        "cells: see --cells auto)",
+    )
+    f.add_argument(
+        "--scheme",
+        choices=("upwind", "muscl"),
+        default=None,
+        help="physical fit: the finite-volume scheme of --model continuous, upwind "
+        "(default, the chain's limit) or muscl (second order in the cells); with the "
+        "chain, only upwind",
     )
     f.add_argument(
         "--output",
@@ -196,6 +214,11 @@ def cmd_fit(args: argparse.Namespace) -> int:
     physical = _is_physical_fit(args.free)
     if not physical:
         _check_chain_options(args, pairs)
+    elif args.scheme == "muscl" and args.model != "continuous":
+        raise MarkovmixError(
+            "--scheme muscl is a scheme of the continuous model; the chain is upwind by its "
+            "construction: add --model continuous, or drop --scheme"
+        )
     out, scene_out, fig = _outputs(args, inputs)
     result = _fit_physical(args, pairs) if physical else _fit_chain(args, pairs)
     _write(result, out, scene_out, fig)
@@ -213,7 +236,11 @@ def _check_chain_options(args: argparse.Namespace, pairs: list[tuple[str, str]])
             f"{len(pairs)} experiments: a global fit shares physical parameters; give "
             "physical scenes and --free dispersion_coefficient / segregation_velocities[a][b]"
         )
-    for opt, bad in (("--cells", args.cells is not None), ("--model", args.model != "chain")):
+    for opt, bad in (
+        ("--cells", args.cells is not None),
+        ("--model", args.model != "chain"),
+        ("--scheme", args.scheme is not None),
+    ):
         if bad:
             raise MarkovmixError(
                 f"{opt} applies to physical fits: give a physical scene and "
@@ -265,7 +292,13 @@ def _fit_physical(args: argparse.Namespace, pairs: list[tuple[str, str]]) -> Phy
             )
         exps.append((sc, load_depth_measurements(data_path, sc)))
     return fit_physical(
-        exps, args.free, bounds=args.bound, cells=args.cells, model=args.model, backend=args.backend
+        exps,
+        args.free,
+        bounds=args.bound,
+        cells=args.cells,
+        model=args.model,
+        scheme=args.scheme or "upwind",
+        backend=args.backend,
     )
 
 

@@ -34,13 +34,17 @@ The fit (see docs/fitting.md):
   ``cov = s^2 (J^T J)^-1`` with ``s^2 = sum r_i^2 / (n - p)`` when the data give
   no ``sd`` (the scatter is estimated from the residuals), and
   ``cov = (J^T J)^-1`` when they do (the ``sd`` are taken as absolute). Standard
-  errors are ``sqrt(diag cov)``, correlations ``cov_ij / sqrt(cov_ii cov_jj)``.
+  errors are ``sqrt(diag cov)``, correlations ``cov_ij / sqrt(cov_ii cov_jj)``;
+- a free rate that ends at 0, or starts there, under the proportional rule (where the
+  model jumps at 0) is also fitted held at exactly 0 and the better fit reported
+  (:mod:`markovmix.fitting.zero_rates`, :func:`_held_at_zero`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -59,6 +63,15 @@ from markovmix.fitting.parameters import (
     with_values,
 )
 from markovmix.fitting.result import FitResult
+from markovmix.fitting.zero_rates import (
+    START_SHARE,
+    candidates,
+    comparison_note,
+    embed,
+    flipping,
+    start_note,
+    zero_wins,
+)
 from markovmix.scene.loaders import as_scene
 from markovmix.scene.spec import Scene
 
@@ -334,11 +347,95 @@ def fit(
         return _nothing_free(scene, data, model)
     _check_points(data, len(params))
     lo, hi_req = bounds_of(scene, params, bounds)
+    return _fit_in_box(scene, data, params, model, (lo, hi_req), max_nfev, backend)
+
+
+def _fit_in_box(
+    scene: Scene,
+    data: Measurements,
+    params: list[Parameter],
+    model: FitModel,
+    box: tuple[np.ndarray, np.ndarray],
+    max_nfev: int | None,
+    backend: Backend,
+) -> FitResult:
+    """The search in the requested ``box`` (:func:`_search`), its end, the result, and the
+    comparison with the free rates that matter held at 0 (:func:`_held_at_zero`)."""
+    lo, hi_req = box
     c = _Coordinates(model, params, lo, hi_req)
-    x0 = _start(c)
-    sol, ys, hi_y, nfev, notes = _search(c, c.of(x0), max_nfev)
+    x0, at_zero, notes = _start(c, scene.rule)
+    sol, ys, hi_y, nfev, search_notes = _search(c, c.of(x0), max_nfev)
     x, hi, lowered, at, end_notes = _where_it_ended(c, sol, ys, hi_y)
-    return _fitted(scene, data, c, x, (hi, lowered, at), sol, nfev, notes + end_notes)
+    notes += search_notes + end_notes
+    result = _fitted(scene, data, c, x, (hi, lowered, at), sol, nfev, notes)
+    return _held_at_zero(scene, data, params, box, result, at_zero, max_nfev, backend)
+
+
+def _held_at_zero(
+    scene: Scene,
+    data: Measurements,
+    params: list[Parameter],
+    box: tuple[np.ndarray, np.ndarray],
+    result: FitResult,
+    at_zero: list[int],
+    max_nfev: int | None,
+    backend: Backend,
+) -> FitResult:
+    """``result``, or the fit with the free rates that ended at 0 (or started there) held
+    at exactly 0 where that is a jump of the model (:mod:`markovmix.fitting.zero_rates`),
+    whichever has the smaller sum of squares; the other is named in a note. The fit held
+    at 0 is itself a fit (this function again, for the rates still free)."""
+    lo, hi_req = box
+    x = np.array([result.parameters[pp.name] for pp in params])
+    rates = [i for i, pp in enumerate(params) if pp.is_rate]
+    cand = candidates(x, lo, hi_req, rates, 1e-9, at_zero)
+    nu = np.array(result.scene.segregation_rates, dtype=float)
+    held = [cand[k] for k in flipping(scene.rule, nu, [(params[i].a, params[i].b) for i in cand])]
+    if not held:
+        return result
+    names = [params[i].name for i in held]
+    rest = [i for i in range(len(params)) if i not in held]
+    start = with_values(result.scene, [params[i] for i in held], np.zeros(len(held)))
+    free = [params[i] for i in rest]
+    model = FitModel(start, data, free, backend=backend)
+    zero = (
+        _fit_in_box(start, data, free, model, (lo[rest], hi_req[rest]), max_nfev, backend)
+        if free
+        else _nothing_free(start, data, model)
+    )
+    ss, ss0 = result.residual_norm**2, zero.residual_norm**2
+    won = zero_wins(ss, ss0)
+    note = comparison_note(names, x[held], (ss, ss0), (result.dof, zero.dof), result.weighted, won)
+    nfev = result.nfev + zero.nfev
+    if not won:
+        return replace(result, notes=result.notes + (note,), nfev=nfev)
+    order = [pp.name for pp in params]
+    fixed = tuple(n for n in order if n in names or n in zero.fixed)
+    keep = [i for i, n in enumerate(order) if n not in fixed]
+    cov, corr = embed(
+        zero.covariance[np.ix_(_sub(zero, order, keep), _sub(zero, order, keep))],
+        zero.correlation[np.ix_(_sub(zero, order, keep), _sub(zero, order, keep))],
+        keep,
+        len(order),
+    )
+    return replace(
+        zero,
+        parameters={n: float(zero.parameters.get(n, 0.0)) for n in order},
+        standard_errors={n: 0.0 if n in fixed else zero.standard_errors[n] for n in order},
+        covariance=cov,
+        correlation=corr,
+        bounds={pp.name: zero.bounds.get(pp.name, result.bounds[pp.name]) for pp in params},
+        fixed=fixed,
+        initial=scene,
+        nfev=nfev,
+        notes=zero.notes + (note,),
+    )
+
+
+def _sub(r: FitResult, order: list[str], keep: list[int]) -> list[int]:
+    """The positions in ``r.parameters`` of the names ``order[keep]``."""
+    names = list(r.parameters)
+    return [names.index(order[i]) for i in keep]
 
 
 def _check_points(data: Measurements, p: int) -> None:
@@ -358,9 +455,32 @@ def _check_points(data: Measurements, p: int) -> None:
         )
 
 
-def _start(c: _Coordinates) -> np.ndarray:
-    """The scene's values clipped into the box, refused outside the validity region."""
+def _start(c: _Coordinates, rule: str) -> tuple[np.ndarray, list[int], list[str]]:
+    """The scene's values clipped into the box, refused outside the validity region; a
+    free rate at 0 where the model jumps (:mod:`markovmix.fitting.zero_rates`) moved to
+    :data:`~markovmix.fitting.zero_rates.START_SHARE` of its box (halved until valid).
+    Returns the start, the indices of the rates that were at 0 and the note on them."""
     x0 = np.clip(c.model.x0, c.lo, c.hi)
+    _check_start(c, x0)
+    zero = [i for i, pp in enumerate(c.params) if pp.is_rate and x0[i] == 0.0]
+    nu0 = c.model.arrays(x0[None])[0][0]
+    entries = [(c.params[i].a, c.params[i].b) for i in zero]
+    at_zero = [zero[k] for k in flipping(rule, nu0, entries)]
+    if not at_zero:
+        return x0, [], []
+    x = x0.copy()
+    share = START_SHARE
+    for _ in range(30):
+        x[at_zero] = c.lo[at_zero] + share * (c.hi[at_zero] - c.lo[at_zero])
+        if c.valid(x):
+            names = [c.params[i].name for i in at_zero]
+            return x, at_zero, [start_note(names, x[at_zero])]
+        share /= 2
+    return x0, at_zero, []
+
+
+def _check_start(c: _Coordinates, x0: np.ndarray) -> None:
+    """Refuse a start outside the validity region."""
     if not c.valid(x0):
         nu0, d0 = c.model.arrays(x0[None])
         raise FitError(
@@ -369,7 +489,6 @@ def _start(c: _Coordinates) -> np.ndarray:
             "could leave [0, 1]. Start from a scene with 2d + rates inside the validity "
             "region (markovmix validate, docs/numerics.md), or lower the bounds"
         )
-    return x0
 
 
 def _fitted(
@@ -401,11 +520,6 @@ def _fitted(
         notes.append(
             f"{', '.join(at)} ended on a bound; the standard error assumes an interior "
             "optimum and is not a confidence interval there"
-        )
-    if any(pp.is_rate and scene.segregation_rates[pp.a][pp.b] == 0 for pp in params):
-        notes.append(
-            "a rate that is 0 in the scene was freed: the model jumps where it leaves 0 "
-            "(the set of displaceable components changes)"
         )
     return FitResult(
         parameters={pp.name: float(x[i]) for i, pp in enumerate(params)},

@@ -555,6 +555,10 @@ class DepthMeasurements:
         time,component,depth_top,depth_bottom,fraction[,sd]
         0.5,fine,0.0,1.0,0.61,0.03
 
+    A ``step`` column beside ``time`` makes the data carry the time step of the run that
+    wrote them, ``dt = t / step``: a chain fit at the scene's cells then
+    runs at that ``dt`` (docs/fitting.md, "The data's dt").
+
     Attributes
     ----------
     time : float array (n,); component : int array (n,)
@@ -562,6 +566,8 @@ class DepthMeasurements:
     fraction : float array (n,); sd : float array (n,) or None
     line : int array (n,), line number in the file (0 when built in code)
     names : component names; height, duration : the scene's; source : path or label
+    dt : the time step of the run the data come from (a ``step`` column beside ``time``),
+        or None
     """
 
     time: np.ndarray
@@ -575,6 +581,7 @@ class DepthMeasurements:
     height: float
     duration: float
     source: str = "measurements"
+    dt: float | None = None
 
     @property
     def n(self) -> int:
@@ -587,15 +594,18 @@ class DepthMeasurements:
         return np.unique(self.time)
 
     def to_csv_text(self) -> str:
-        """The points as CSV text with ``time`` and ``depth_top,depth_bottom`` columns."""
+        """The points as CSV text with ``time`` and ``depth_top,depth_bottom`` columns (and
+        ``step`` first, ``t / dt``, when the data carry the ``dt`` of their run)."""
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(
-            ["time", "component", "depth_top", "depth_bottom", "fraction"]
+            (["step"] if self.dt is not None else [])
+            + ["time", "component", "depth_top", "depth_bottom", "fraction"]
             + (["sd"] if self.sd is not None else [])
         )
         for i in range(self.n):
-            row: list[object] = [
+            row: list[object] = [round(float(self.time[i]) / self.dt)] if self.dt else []
+            row += [
                 repr(float(self.time[i])),
                 self.names[self.component[i]],
                 repr(float(self.top[i])),
@@ -688,7 +698,7 @@ def _parse_depth(
             f"cell,fraction or time,component,depth_top,depth_bottom,fraction{hint}"
         )
     table.require_rows()
-    step_dt = _step_dt(scene, source) if "step" in header else None
+    steps = _RunSteps(header, scene, source)
     H, T = float(scene.height), float(scene.duration)
     out: dict[str, list] = {k: [] for k in ("t", "a", "top", "bot", "f", "s", "line")}
     for line, get in table:
@@ -702,7 +712,7 @@ def _parse_depth(
                 f"number 0..{T:g} ({scene.time_unit}), or lengthen the scene's duration",
             )
             t = None
-        elif step_dt is not None and not _step_agrees(table, line, get, t, step_dt, scene):
+        elif not steps.agree(table, line, get, t):
             t = None
         a = table.component(line, get)
         if has_cell:
@@ -718,6 +728,7 @@ def _parse_depth(
             top, bot = layer
             for key, v in zip(out, (min(t, T), a, top, min(bot, H), f, s, line)):
                 out[key].append(v)
+    run_dt = steps.run_dt(table)
     table.raise_problems()
     return DepthMeasurements(
         time=np.array(out["t"], dtype=float),
@@ -731,7 +742,67 @@ def _parse_depth(
         height=H,
         duration=T,
         source=source,
+        dt=run_dt,
     )
+
+
+class _RunSteps:
+    """A ``step`` column beside ``time``, as a run export writes: the data then carry the
+    time step of their run.
+
+    With an explicit ``dt`` the scene states the run's step: every row's step is checked
+    against it. With ``dt "auto"`` the run's step followed the values it ran with (the
+    truth's, not the fit's start), so the file's own ``dt`` is the median of ``t / step``
+    over its rows with ``step > 0``, and every row is checked against that: a row whose
+    step contradicts its time is a file mixed up with another one.
+    """
+
+    def __init__(self, header: list[str], scene: PhysicalScene, source: str) -> None:
+        self.on = "step" in header
+        self.scene = scene
+        self.dt = _step_dt(scene, source) if self.on and scene.dt != "auto" else None
+        self.seen: list[tuple[int, dict[str, str], float, int]] = []
+
+    def agree(self, table: _Table, line: int, get: dict[str, str], t: float) -> bool:
+        """Whether the row's step may stand beside its time (noted if not)."""
+        if not self.on:
+            return True
+        if self.dt is not None:
+            return _step_agrees(table, line, get, t, self.dt, self.scene)
+        k = _step_number(table, line, get)
+        if k is None:
+            return False
+        self.seen.append((line, get, t, k))
+        return True
+
+    def run_dt(self, table: _Table) -> float | None:
+        """The run's ``dt`` (None without a step column or a row past step 0), after the
+        check of every row against the file's own ``dt``."""
+        if not self.on or self.dt is not None:
+            return self.dt
+        ratios = [t / k for _, _, t, k in self.seen if k > 0]
+        if not ratios:
+            return None
+        dt = float(np.median(ratios))
+        for line, get, t, _ in self.seen:
+            if not _step_agrees(table, line, get, t, dt, self.scene, whose="the file's"):
+                break  # one contradiction names the mix-up; the rest would repeat it
+        return dt if dt > 0 else None
+
+
+def _step_number(table: _Table, line: int, get: dict[str, str]) -> int | None:
+    """The row's step, a whole number >= 0, or None (noted)."""
+    k = _int(get["step"])
+    if k is None or k < 0:
+        table.bad(
+            line,
+            "step",
+            get["step"],
+            "is not a transition number; give an integer >= 0 or drop the step column "
+            "(a physical fit reads the time)",
+        )
+        return None
+    return k
 
 
 def _step_dt(scene: PhysicalScene, source: str) -> float:
@@ -750,26 +821,27 @@ def _step_dt(scene: PhysicalScene, source: str) -> float:
 
 
 def _step_agrees(
-    table: _Table, line: int, get: dict[str, str], t: float, dt: float, scene: PhysicalScene
+    table: _Table,
+    line: int,
+    get: dict[str, str],
+    t: float,
+    dt: float,
+    scene: PhysicalScene,
+    *,
+    whose: str = "the scene's",
 ) -> bool:
-    """Whether the row's step is its time at the scene's ``dt``; the problem noted if not:
-    a step that contradicts the time is a file mixed up with another one."""
-    k = _int(get["step"])
-    if k is None or k < 0:
-        table.bad(
-            line,
-            "step",
-            get["step"],
-            "is not a transition number; give an integer >= 0 or drop the step column "
-            "(a physical fit reads the time)",
-        )
+    """Whether the row's step is its time at ``dt`` (``whose`` dt it is, for the message);
+    the problem noted if not: a step that contradicts the time is a file mixed up with
+    another one."""
+    k = _step_number(table, line, get)
+    if k is None:
         return False
     if abs(t - k * dt) > TIME_REL_TOL * max(t, dt):
         table.bad(
             line,
             "step",
             get["step"],
-            f"is t = {k * dt:.12g} {scene.time_unit} at the scene's dt {dt:g} "
+            f"is t = {k * dt:.12g} {scene.time_unit} at {whose} dt {dt:g} "
             f"{scene.time_unit}, but the time column says {get['time']}; make them agree or "
             "drop the step column (a physical fit reads the time)",
         )

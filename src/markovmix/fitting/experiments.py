@@ -10,18 +10,26 @@ Model of one experiment (a :class:`~markovmix.scene.physical.PhysicalScene` and 
   When every measured time is a whole multiple of a common spacing ``g``, ``dt = g /
   n`` (the times are hit exactly); otherwise the state at ``t`` in ``[k dt, (k+1) dt]``
   is interpolated linearly, ``S(t) = (1 - w) S_k + w S_{k+1}``, ``w = t / dt - k``.
-- ``model="continuous"``: the converged continuum of the chain at ``m`` cells (the ODE
-  of :mod:`markovmix.solvers.continuous`), evaluated at exactly the measured times.
+- ``model="continuous"``: the chain's continuous-time limit at ``m`` cells (the ODE of
+  :mod:`markovmix.solvers.continuous`, with its ``scheme``: ``"upwind"``, the chain's own
+  limit, or the second-order ``"muscl"``), evaluated at exactly the measured times. It
+  is converged in time, not in space: its estimates still depend on ``m``
+  (``cells="auto"`` of :func:`~markovmix.fitting.physical.fit_physical` refines them).
 
 A measured layer ``[top, bottom]`` is compared with the model's volume average over it,
 ``f_model = sum_j W_j S[a, j]``, ``W_j = |[top, bottom] & cell j| / (bottom - top)``
 (:func:`layer_weights`), so the model may have more (or fewer) cells than the measurement.
+With ``scheme="muscl"`` the average is that of the limited linear profile in each cell
+(:func:`~markovmix.solvers.continuous.interval_average`): where a layer cuts a cell, the
+block average would add an error of order ``dx``, more than the scheme's ``dx^2``.
 
 The chain is valid on the whole box when it is valid at the box's upper corner: the
 validity bound is linear in ``dt`` and non-decreasing in ``D`` and ``V``. So ``dt =
-SAFETY / validity_bound(V_hi / dx, D_hi / dx^2)`` or less (:func:`chain_dt`); a scene's
-explicit ``dt`` is kept instead, and the box's upper corner pulled towards the start until
-that ``dt`` is valid on it (:func:`box_for_dt`).
+SAFETY / validity_bound(V_hi / dx, D_hi / dx^2)`` or less (:func:`chain_dt`). Two ``dt``
+are kept instead, and the box's upper corner pulled towards the start until that ``dt``
+is valid on it (:func:`box_for_dt`): a scene's explicit ``dt`` (within ``SAFETY``), and
+the ``dt`` the data carry from their run (:func:`data_dts`, within validity itself: the
+data are what that chain made).
 """
 
 from __future__ import annotations
@@ -42,7 +50,7 @@ from markovmix.fitting.model import profiles
 from markovmix.fitting.physical_parameters import PhysParameter, rates_at
 from markovmix.measures.observables import sigma, sigma_mixture
 from markovmix.scene.physical import PhysicalScene
-from markovmix.solvers.continuous import integrate
+from markovmix.solvers.continuous import check_scheme, integrate, interval_average
 
 #: The models a physical fit can evaluate.
 MODELS = ("chain", "continuous")
@@ -97,7 +105,11 @@ def _shared_with(g: float, duration: float) -> float | None:
 
 
 def chain_dt(
-    scene: PhysicalScene, m: int, corner: tuple[float, np.ndarray], times: np.ndarray
+    scene: PhysicalScene,
+    m: int,
+    corner: tuple[float, np.ndarray],
+    times: np.ndarray,
+    data_dt: float | None = None,
 ) -> tuple[float, str]:
     """The chain's fixed ``dt`` for a fit and how the measured times are met.
 
@@ -108,6 +120,8 @@ def chain_dt(
     - An explicit ``dt`` of the scene, at the scene's own cells and below ``dt_lim``, is
       the model the user chose and is kept as it is: the times "hit" where each is a whole
       number of transitions, else they "interpolate".
+    - ``data_dt``, the ``dt`` of the run that wrote the data (:func:`data_dts`), is kept
+      likewise where it is valid at the corner (below ``dt_lim / SAFETY``).
     - Otherwise, when the times share a spacing ``g``: ``dt = g / ceil(g / dt_lim)``
       ("hit"; from the spacing ``g`` shares with the duration where that costs at most 4
       times the transitions, so that ``dt`` divides the duration); else
@@ -124,8 +138,13 @@ def chain_dt(
             "time step (nothing moves or the rates overflow); check the bounds"
         )
     dt_lim = SAFETY / b
+    kept = None
     if scene.dt != "auto" and m == scene.cells and scene.dt <= dt_lim:
-        dt = float(scene.dt)
+        kept = float(scene.dt)
+    elif data_dt is not None and data_dt * b <= 1.0 + 1e-12:
+        kept = float(data_dt)
+    if kept is not None:
+        dt = kept
         q = times[times > 0] / dt
         whole = np.all(np.abs(q - np.round(q)) <= GRID_TOL * np.maximum(q, 1.0))
         mode = "hit" if whole else "interpolate"
@@ -167,6 +186,8 @@ class Experiment:
         model: str,
         corner: tuple[float, np.ndarray] | None = None,
         backend: Backend = "auto",
+        scheme: str = "upwind",
+        data_dt: float | None = None,
     ) -> None:
         if tuple(scene.component_names) != tuple(data.names) or data.height != scene.height:
             raise FitError(
@@ -175,11 +196,15 @@ class Experiment:
             )
         self.scene, self.data, self.params, self.m, self.model = scene, data, list(params), m, model
         self.backend = backend
+        self.scheme = check_scheme(scheme)
         self.dx = scene.dx(m)
         self.S0 = scene.profile(m)
         self.V0 = np.array(scene.segregation_velocities, dtype=float)
         self.D0 = float(scene.dispersion_coefficient)
         self.W = layer_weights(data.top, data.bottom, scene.height, m)
+        layers = np.stack([data.top, data.bottom], axis=1)
+        self._layers, self._layer = np.unique(layers, axis=0, return_inverse=True)
+        self._layer = self._layer.reshape(-1)
         self.times = data.times
         self._pos = np.searchsorted(self.times, data.time)
         self.comp = data.component
@@ -189,7 +214,7 @@ class Experiment:
         self.time_mode = "exact"
         if model == "chain":
             assert corner is not None
-            self.dt, self.time_mode = chain_dt(scene, m, corner, self.times)
+            self.dt, self.time_mode = chain_dt(scene, m, corner, self.times, data_dt)
             q = self.times / self.dt
             k0 = np.floor(q * (1 + 1e-12)).astype(np.int64)
             self._w = np.clip(q - k0, 0.0, 1.0)
@@ -238,12 +263,17 @@ class Experiment:
                 rtol=ODE_RTOL,
                 atol=ODE_ATOL,
                 rule=self.scene.rule,
+                scheme=self.scheme,
             )
         return out
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """Model layer averages at the measured points, ``(B, n)``."""
+        """Model layer averages at the measured points, ``(B, n)`` (module docstring: the
+        block average of the cells, or with ``muscl`` that of its linear profiles)."""
         P = self.states(X)  # (B, T, N, m)
+        if self.scheme == "muscl":
+            A = interval_average(P, self.scene.height, self._layers[:, 0], self._layers[:, 1])
+            return A[:, self._pos, self.comp, self._layer]
         rows = P[:, self._pos, self.comp, :]  # (B, n, m)
         return np.einsum("bnm,nm->bn", rows, self.W)
 
@@ -277,6 +307,7 @@ class Experiment:
                 rtol=ODE_RTOL,
                 atol=ODE_ATOL,
                 rule=self.scene.rule,
+                scheme=self.scheme,
             )
             out[b] = sigma_mixture(sigma(S))
         return t, out
@@ -316,43 +347,117 @@ def check_experiments(
     return experiments, first
 
 
+def data_dts(
+    experiments: list[tuple[PhysicalScene, DepthMeasurements]],
+    params: Sequence[PhysParameter],
+    ms: Sequence[int],
+    model: str,
+    x0: np.ndarray,
+    refine: bool,
+    notes: list[str],
+) -> list[float | None]:
+    """Per experiment, the ``dt`` of the run that wrote its data (their step column), where
+    the chain fit runs at it; None elsewhere, with a note saying why where the data carry one.
+
+    The data's ``dt`` is their model's: a chain fitted at another ``dt`` has another
+    numerical diffusion, so its ``D`` differs from the one that made the data. It is used
+    for the chain at the scene's own cells (those of the run) with the scene's ``dt
+    "auto"`` (an explicit ``dt`` is the scene's, and the loader checked that the steps
+    agree with it), when it is valid at the start values.
+    """
+    out: list[float | None] = []
+    for (sc, data), m in zip(experiments, ms):
+        ddt = data.dt
+        if ddt is None or sc.dt != "auto":
+            out.append(None)
+            continue
+        why = None
+        if model != "chain":
+            why = (
+                "the continuous model has no time step, so its estimates are the "
+                "continuum's, not those of the chain that wrote the data"
+            )
+        elif refine:
+            why = "cells 'auto' refines the cells, and each level's dt follows its cells"
+        elif m != sc.cells:
+            why = f"the fit runs at {m} cells, their run at the scene's {sc.cells}"
+        else:
+            dx = sc.dx(m)
+            D, V = rates_at(sc, params, x0)
+            b = ddt * float(validity_bound(V / dx, D / dx / dx))
+            if b > 1.0:
+                why = (
+                    f"at the start values it gives validity bound {b:.3g} > 1 (start "
+                    "nearer the data's values)"
+                )
+        if why:
+            notes.append(
+                f"{sc.name or 'scene'}: the data carry the dt {ddt:.6g} {sc.time_unit} of "
+                f"their run (their step column), but the fit does not run at it: {why}"
+            )
+        out.append(None if why else ddt)
+    return out
+
+
 def box_for_dt(
     experiments: list[tuple[PhysicalScene, DepthMeasurements]],
     params: list[PhysParameter],
-    cells: int | None,
+    ms: Sequence[int],
     model: str,
     x0: np.ndarray,
     hi_req: np.ndarray,
     notes: list[str],
+    run_dts: Sequence[float | None] = (),
 ) -> tuple[np.ndarray, tuple[str, ...]]:
     """The box's upper corner and the names whose bound was lowered: an explicit ``dt`` is
-    kept only where the chain is valid at the upper corner, so the box is pulled towards
-    the start until it is (every set of the box must give a valid chain)."""
+    kept only where the chain is valid at the upper corner within :data:`SAFETY`, and the
+    data's ``dt`` (``run_dts``, :func:`data_dts`) where it is valid there at all, so the
+    box is pulled towards the start until it is (every set of the box must give a valid
+    chain)."""
     hi = hi_req.copy()
     if model != "chain":
         return hi, ()
-    for sc, _ in experiments:
-        m = cells or sc.cells
+    run_dts = list(run_dts) or [None] * len(experiments)
+    by = set()
+    for (sc, _), m, ddt in zip(experiments, ms, run_dts):
         if sc.dt != "auto" and m == sc.cells:
-            dx = sc.dx(m)
+            dt, limit = float(sc.dt), SAFETY
+        elif ddt is not None:
+            dt, limit = ddt, 1.0
+        else:
+            continue
+        dx = sc.dx(m)
 
-            def ok(x: np.ndarray, sc: PhysicalScene = sc, dx: float = dx) -> bool:
-                D, V = rates_at(sc, params, x)
-                return float(sc.dt) * float(validity_bound(V / dx, D / dx / dx)) <= SAFETY
+        def ok(
+            x: np.ndarray,
+            sc: PhysicalScene = sc,
+            dx: float = dx,
+            dt: float = dt,
+            lim: float = limit,
+        ) -> bool:
+            D, V = rates_at(sc, params, x)
+            return dt * float(validity_bound(V / dx, D / dx / dx)) <= lim
 
-            if not ok(x0):
-                raise FitError(_dt_too_large_at_start(sc, params, x0))
-            hi = np.minimum(hi, scale_down(x0, hi, ok))
+        if not ok(x0):
+            raise FitError(_dt_too_large_at_start(sc, params, x0))
+        low = scale_down(x0, hi, ok)
+        if np.any(low < hi):
+            by.add("the explicit dt" if limit == SAFETY else "the data's dt")
+        hi = np.minimum(hi, low)
     lowered = tuple(p.name for i, p in enumerate(params) if hi[i] < hi_req[i])
     if lowered:
         notes.append(
-            "upper bound(s) lowered to keep the explicit dt valid: "
+            f"upper bound(s) lowered to keep {' and '.join(sorted(by))} valid: "
             + ", ".join(
                 f"{params[i].name} {hi_req[i]:g} -> {hi[i]:.4g}"
                 for i in range(len(params))
                 if hi[i] < hi_req[i]
             )
-            + " (use dt 'auto' to keep the requested box)"
+            + (
+                " (use dt 'auto' to keep the requested box)"
+                if "the explicit dt" in by
+                else " (beyond them the chain at the data's dt is not valid)"
+            )
         )
     return hi, lowered
 
@@ -378,16 +483,18 @@ def _dt_too_large_at_start(
 def build_experiments(
     experiments: list[tuple[PhysicalScene, DepthMeasurements]],
     params: list[PhysParameter],
-    cells: int | None,
+    ms: Sequence[int],
     model: str,
     hi: np.ndarray,
     backend: Backend,
+    scheme: str = "upwind",
+    run_dts: Sequence[float | None] = (),
 ) -> list[Experiment]:
-    """Each experiment's model at its cells (the chain's ``dt`` chosen for the box's upper
-    corner)."""
+    """Each experiment's model at its cells ``ms`` (the chain's ``dt`` chosen for the box's
+    upper corner, or the data's, ``run_dts``)."""
     exps = []
-    for sc, data in experiments:
-        m = cells or sc.cells
+    run_dts = list(run_dts) or [None] * len(experiments)
+    for (sc, data), m, ddt in zip(experiments, ms, run_dts):
         try:
             exps.append(
                 Experiment(
@@ -398,6 +505,8 @@ def build_experiments(
                     model=model,
                     corner=rates_at(sc, params, hi) if model == "chain" else None,
                     backend=backend,
+                    scheme=scheme,
+                    data_dt=ddt,
                 )
             )
         except PhysicalSceneError as exc:

@@ -16,7 +16,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from scipy import stats
@@ -45,6 +45,14 @@ def linear_intervals(
     }
 
 
+def profile_level(ss: float, dof: int, weighted: bool) -> float:
+    """The level ``S_p`` stays below inside a 95 % profile interval: ``S_min +
+    chi2_1(0.95)`` with ``sd``, ``S_min (1 + F_{1,n-p}(0.95) / (n - p))`` without."""
+    if weighted:
+        return float(ss + stats.chi2.ppf(LEVEL, 1))
+    return float(ss * (1 + stats.f.ppf(LEVEL, 1, max(dof, 1)) / max(dof, 1)))
+
+
 def profile_intervals(
     gm: GlobalModel,
     x: np.ndarray,
@@ -55,22 +63,22 @@ def profile_intervals(
     weighted: bool,
     wanted: bool,
     notes: list[str],
+    held: Mapping[int, float] | None = None,
 ) -> tuple[dict[str, tuple[float, float]], list[str]]:
-    """The 95 % profile-likelihood interval of each parameter (NaN when not ``wanted``)
-    and the names whose profile stays below the level up to a bound of the box. The level
-    is ``S_min + chi2_1(0.95)`` with ``sd``, ``S_min (1 + F_{1,n-p}(0.95) / (n - p))``
-    without."""
+    """The 95 % profile-likelihood interval of each parameter not ``held`` fixed (NaN when
+    not ``wanted``) and the names whose profile stays below the level up to a bound of the
+    box. The level is :func:`profile_level`; the parameters ``held`` (index -> value)
+    stay at their values in every nested fit, and get no interval here."""
+    held = dict(held or {})
     if not wanted:
         return {pp.name: (math.nan, math.nan) for pp in params}, []
-    crit = (
-        ss + stats.chi2.ppf(LEVEL, 1)
-        if weighted
-        else ss * (1 + stats.f.ppf(LEVEL, 1, max(dof, 1)) / max(dof, 1))
-    )
+    crit = profile_level(ss, dof, weighted)
     prof: dict[str, tuple[float, float]] = {}
     opened: list[str] = []
     for i, pp in enumerate(params):
-        (a, b), was_open = profile_interval(gm, x, i, se[i], crit)
+        if i in held:
+            continue
+        (a, b), was_open = profile_interval(gm, x, i, se[i], crit, held)
         prof[pp.name] = (a, b)
         if was_open:
             opened.append(pp.name)
@@ -85,21 +93,28 @@ def profile_intervals(
 
 
 def profile_interval(
-    gm: GlobalModel, x: np.ndarray, i: int, se: float, crit: float
+    gm: GlobalModel,
+    x: np.ndarray,
+    i: int,
+    se: float,
+    crit: float,
+    held: Mapping[int, float] | None = None,
 ) -> tuple[tuple[float, float], bool]:
     """Where the profile ``S_p(v)`` of parameter ``i`` crosses ``crit`` on each side of
     the optimum: steps of 1, 2, 4, ... standard errors outwards until it is above,
-    then Brent's method on ``S_p(v) - crit``; the box's bound where it never is."""
+    then Brent's method on ``S_p(v) - crit``; the box's bound where it never is. The
+    parameters ``held`` stay at their values."""
     lo, hi = gm.lo[i], gm.hi[i]
     start = {"x": x.copy()}
-    p = x.size
+    held = dict(held or {})
+    alone = x.size - len(held) == 1
 
     def profile(v: float) -> float:
-        if p == 1:
+        if alone:
             xv = x.copy()
             xv[i] = v
             return gm.ss(xv)
-        xv, _ = gm.solve(start["x"], fixed={i: v})
+        xv, _ = gm.solve(start["x"], fixed={**held, i: v})
         start["x"] = xv
         return gm.ss(xv)
 

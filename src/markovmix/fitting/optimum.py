@@ -15,6 +15,7 @@ the linearised intervals are.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -60,11 +61,15 @@ def optimum_time(
     seed: int,
     widen: float,
     notes: list[str],
+    held: Sequence[int] = (),
 ) -> dict[str, Any]:
     """The optimum mixing time of ``e`` at ``x`` and its 95 % interval over
     ``N(x, widen^2 cov)`` in the ``box`` ``(lo, hi)`` (module docstring):
     ``{"mixture": t, "interval": [t0, t1], "method": how}`` (NaN ends when not computed:
-    fewer than 2 samples, or a covariance that is not finite).
+    fewer than 2 samples, or a covariance that is not finite). The parameters ``held``
+    (a rate held at exactly 0, with zero variance) keep the value of ``x`` in every draw:
+    a draw's rounding would otherwise make them tiny and positive, the other side of the
+    proportional rule's jump.
     """
     t, sig = e.sigma_curve(x[None], duration)
     value = smooth_minimum(t, sig[0])
@@ -83,7 +88,7 @@ def optimum_time(
     if n_samples < 2 or not np.all(np.isfinite(cov)):
         out["method"] = "not computed"
         return out
-    Y = _draws_in_box(x, cov * widen**2, box, n_samples, seed, notes)
+    Y = _draws_in_box(x, cov * widen**2, box, n_samples, seed, notes, held)
     if len(Y) < 2:
         out["method"] = "not computed (samples outside the box)"
         return out
@@ -100,13 +105,15 @@ def _draws_in_box(
     n: int,
     seed: int,
     notes: list[str],
+    held: Sequence[int] = (),
 ) -> np.ndarray:
     """``n`` quasi-random draws of ``N(x, cov)`` that fall inside the box: more are drawn
     where the box cuts the distribution, as far as ``32 n``; fewer, with a note, where
-    even those leave too few inside."""
+    even those leave too few inside. The parameters ``held`` keep their value in ``x``."""
     lo, hi = box
     for k in range(6):
         Y = normal_draws(x, cov, n * 2**k, seed)
+        Y[:, list(held)] = x[list(held)]
         Y = Y[np.all((Y >= lo) & (Y <= hi), axis=1)][:n]
         if len(Y) == n:
             break

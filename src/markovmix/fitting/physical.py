@@ -11,24 +11,32 @@ their own:
 
 - the parameters and their box: :mod:`markovmix.fitting.physical_parameters`;
 - each experiment's model (the chain at a fixed ``dt`` or the continuum, layer averages of
-  its cells) and the box an explicit ``dt`` allows: :mod:`markovmix.fitting.experiments`;
+  its cells), the box an explicit ``dt`` allows and the data's own ``dt``:
+  :mod:`markovmix.fitting.experiments`;
 - the stacked least-squares problem and its Jacobian: :mod:`markovmix.fitting.global_model`;
+- a free velocity that ends at 0 (or starts there) under the proportional rule, where the
+  model jumps: also fitted held at exactly 0, the better fit reported
+  (:mod:`markovmix.fitting.zero_rates`, :func:`_held_at_zero`);
 - uncertainties: linearised, ``cov = s^2 (J^T J)^-1`` (``s^2 = 1`` with ``sd``, ``S_min / (n
   - p)`` without; :func:`~markovmix.fitting.model.linear_covariance`), and the linearised
   and profile-likelihood 95 % intervals: :mod:`markovmix.fitting.intervals`;
+- ``cells="auto"``: fits at successive refinements, extrapolated, with the discretization
+  error in every interval (:mod:`markovmix.fitting.refine`, :func:`_refined`);
 - the optimum mixing time and its interval: :mod:`markovmix.fitting.optimum`;
 - the result: :class:`~markovmix.fitting.result.PhysicalFitResult`.
 
-Here: the set-up (:func:`_problem`), the search, the linearised errors
+Here: the set-up (:func:`_problem`), the search (:func:`_search`), the linearised errors
 (:func:`_linearised`), the notes on where the search ended (:func:`_ends_on_bounds`,
-:func:`_dt_note`), the fitted scenes (:func:`_fitted_scene`) and the result.
+:func:`_dt_note`), the fitted scenes (:func:`_fitted_scene`) and the result
+(:func:`_finish`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -42,32 +50,65 @@ from markovmix.fitting.experiments import (
     box_for_dt,
     build_experiments,
     check_experiments,
+    data_dts,
 )
 from markovmix.fitting.global_model import GlobalModel
-from markovmix.fitting.intervals import interval_z, linear_intervals, profile_intervals
+from markovmix.fitting.intervals import (
+    interval_z,
+    linear_intervals,
+    profile_interval,
+    profile_intervals,
+    profile_level,
+)
 from markovmix.fitting.model import linear_covariance
 from markovmix.fitting.optimum import N_SAMPLES, optimum_time
 from markovmix.fitting.parameters import Bounds
 from markovmix.fitting.physical_parameters import (
     PhysParameter,
     physical_bounds,
+    rates_at,
     resolve_physical_free,
 )
+from markovmix.fitting.refine import (
+    FACTORS,
+    MAX_LEVELS,
+    RULE,
+    Z95,
+    extrapolate,
+    formal_order,
+    settled,
+    widen,
+)
 from markovmix.fitting.result import PhysicalFitResult
+from markovmix.fitting.zero_rates import (
+    candidates,
+    comparison_note,
+    embed,
+    flipping,
+    positive_start,
+    start_note,
+    zero_wins,
+)
 from markovmix.scene.physical import PhysicalScene
+from markovmix.solvers.continuous import check_scheme
+
+#: A search ended on a bound when within this share of the box's span of it.
+BOUND_TOL = 1e-7
 
 
 @dataclass
 class _Problem:
     """A physical fit set up: the experiments and their models, the free parameters, the
-    start, the requested box ``(lo, hi_req)`` and the one searched ``(lo, hi)``, and the
-    notes gathered so far."""
+    start, the requested box ``(lo, hi_req)`` and the one searched ``(lo, hi)``, the rates
+    that started at 0 where the model jumps (``at_zero``), the data's ``dt`` each chain
+    runs at (``run_dts``), and the notes gathered so far."""
 
     pairs: list[tuple[PhysicalScene, DepthMeasurements]]
     first: PhysicalScene
     params: list[PhysParameter]
     weighted: bool
     model: str
+    scheme: str
     cells: int | None
     lo: np.ndarray
     hi_req: np.ndarray
@@ -77,12 +118,28 @@ class _Problem:
     exps: list[Experiment]
     gm: GlobalModel
     notes: list[str]
+    at_zero: list[int] = field(default_factory=list)
+    run_dts: list[float | None] = field(default_factory=list)
+
+
+@dataclass
+class _Searched:
+    """Where the search of a problem ended: ``x``, the optimiser's answer ``sol``, the
+    parameters held at 0 (index -> 0.0) and, for each, the free fit it was compared with
+    (``x`` there, its ``S`` and the parameters held before it)."""
+
+    pb: _Problem
+    x: np.ndarray
+    sol: Any
+    held: dict[int, float]
+    rivals: dict[int, tuple[np.ndarray, float, dict[int, float]]]
 
 
 @dataclass
 class _Linearised:
-    """The residuals ``r`` at the solution, ``S = r.r``, ``dof = n - p``, ``s^2`` and the
-    linearised covariance, standard errors and correlations, and the interval factor ``z``."""
+    """The residuals ``r`` at the solution, ``S = r.r``, ``dof = n - p`` (``p`` the free
+    parameters not held), ``s^2`` and the linearised covariance, standard errors and
+    correlations (zero and NaN for a parameter held), and the interval factor ``z``."""
 
     r: np.ndarray
     ss: float
@@ -99,8 +156,9 @@ def fit_physical(
     free: Sequence[str],
     *,
     bounds: Bounds | None = None,
-    cells: int | None = None,
+    cells: int | str | None = None,
     model: str = "chain",
+    scheme: str = "upwind",
     intervals: bool = True,
     n_samples: int | None = None,
     seed: int = 0,
@@ -110,9 +168,11 @@ def fit_physical(
     """Fit shared physical parameters to several experiments at once (module docstring).
 
     Minimises ``sum_i r_i^2`` over the points of every experiment, starting from the first
-    scene's values clipped into the box; then the linearised errors, the 95 % intervals
-    (:mod:`markovmix.fitting.intervals`) and the optimum mixing time of the first scene
-    with its interval (:mod:`markovmix.fitting.optimum`).
+    scene's values clipped into the box (a velocity at 0 where the model jumps from a tenth
+    of its box); compares a velocity that ends at 0 with the fit that holds it there; then
+    the linearised errors, the 95 % intervals (:mod:`markovmix.fitting.intervals`) and the
+    optimum mixing time of the first scene with its interval
+    (:mod:`markovmix.fitting.optimum`).
 
     Parameters
     ----------
@@ -122,31 +182,331 @@ def fit_physical(
         least one
     bounds : {name or 'segregation_velocities': (lo, hi)}, or (name, (lo, hi)) pairs; names
         as in ``free`` (component names too), each at most once; default ``[0, 4 x start]``
-    cells : the model's cells ``m`` for every experiment (default: each scene's ``cells``)
+    cells : the model's cells ``m`` for every experiment (default: each scene's ``cells``),
+        or ``"auto"``: fits at each scene's cells times 1, 2, 4 (and 8 where needed),
+        extrapolated, with the discretization error in the intervals
+        (:mod:`markovmix.fitting.refine`)
     model : "chain" or "continuous"
+    scheme : the continuous model's scheme, "upwind" (the chain's limit) or "muscl"
+        (second order); the chain is upwind
     intervals : compute the profile-likelihood intervals (else they are NaN)
     n_samples, seed : parameter sets drawn for the optimum time's interval (default
         :data:`~markovmix.fitting.optimum.N_SAMPLES`; below 2: no interval)
-    max_nfev : cap on the main fit's evaluations
+    max_nfev : cap on the main fit's evaluations (per search)
     backend : the engine's backend
 
     Raises
     ------
     FitError
-        Bad names, bounds, model or cells; scenes that do not go together; too few points.
+        Bad names, bounds, model, scheme or cells; scenes that do not go together; too few
+        points.
     """
-    pb = _problem(experiments, free, bounds=bounds, cells=cells, model=model, backend=backend)
-    x, sol = pb.gm.solve(pb.x0, max_nfev=max_nfev)
-    assert sol is not None
-    lin = _linearised(pb, x)
-    at = _ends_on_bounds(pb, x)
-    _dt_note(pb)
-    profile = profile_intervals(
-        pb.gm, x, pb.params, lin.se, lin.ss, lin.dof, pb.weighted, intervals, pb.notes
+    setup = dict(bounds=bounds, model=model, scheme=scheme, max_nfev=max_nfev, backend=backend)
+    if isinstance(cells, str):
+        if cells != "auto":
+            raise FitError(f"cells is {cells!r}; give a whole number of cells >= 1, or 'auto'")
+        return _refined(experiments, free, setup, intervals, n_samples, seed)
+    searched = _search(experiments, free, setup, cells=cells)
+    return _finish(searched, intervals, n_samples, seed)
+
+
+def _refined(
+    experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
+    free: Sequence[str],
+    setup: dict[str, Any],
+    intervals: bool,
+    n_samples: int | None,
+    seed: int,
+) -> PhysicalFitResult:
+    """``cells="auto"``: searches at each scene's cells times 1, 2, 4 (and 8, where
+    :func:`~markovmix.fitting.refine.settled` asks for it), each level started from the
+    one before and made to hold the same velocities at 0 as the finest; the finest level
+    finished (:func:`_finish`) and its values, errors and intervals replaced by the
+    extrapolated ones (:func:`_extrapolated`)."""
+    pairs, notes = _auto_dt(list(experiments), setup["model"])
+    p = formal_order(setup["model"], setup["scheme"])
+    levels: list[_Searched] = []
+    factors = list(FACTORS)
+    while True:
+        for f in factors[len(levels) :]:
+            start = levels[-1].x if levels else None
+            levels.append(
+                _search(pairs, free, setup, cells=None, factor=f, start=start, refine=True)
+            )
+        hold = frozenset(levels[-1].pb.params[i].name for i in levels[-1].held)
+        for k, lev in enumerate(levels[:-1]):
+            if frozenset(lev.pb.params[i].name for i in lev.held) != hold:
+                levels[k] = _search(
+                    pairs,
+                    free,
+                    setup,
+                    cells=None,
+                    factor=factors[k],
+                    start=lev.x,
+                    refine=True,
+                    hold=hold,
+                )
+        est, se = _level_estimates(levels)
+        cols = [j for j in range(est.shape[1]) if j not in levels[-1].held]
+        if settled(est[:, cols], se[:, cols], p) or len(levels) >= MAX_LEVELS:
+            break
+        factors.append(2 * factors[-1])
+    finest = _finish(levels[-1], intervals, n_samples, seed)
+    return _extrapolated(finest, levels, factors, est, se, p, notes)
+
+
+def _auto_dt(
+    pairs: list[tuple[PhysicalScene, DepthMeasurements]], model: str
+) -> tuple[list[tuple[PhysicalScene, DepthMeasurements]], list[str]]:
+    """The experiments for a refinement: a chain's ``dt`` follows each level's cells, so an
+    explicit ``dt`` (which belongs to the scene's own cells) becomes ``"auto"``, with a
+    note."""
+    if model != "chain" or all(sc.dt == "auto" for sc, _ in pairs):
+        return pairs, []
+    out = []
+    for sc, data in pairs:
+        try:
+            out.append((sc if sc.dt == "auto" else sc.replace(dt="auto", safety=None), data))
+        except ValidationError as exc:
+            raise FitError(
+                f"cells 'auto' runs the chain of {sc.name or 'scene'} at dt 'auto' (each "
+                f"level's dt follows its cells), which this scene cannot take: {exc}"
+            ) from None
+    return out, [
+        "cells 'auto': the scenes' explicit dt belongs to their own cells, so every level "
+        "runs the chain at dt 'auto', which follows its cells"
+    ]
+
+
+def _level_estimates(levels: list[_Searched]) -> tuple[np.ndarray, np.ndarray]:
+    """The estimates and standard errors of every level, ``(L, p)`` each."""
+    est = np.array([lev.x for lev in levels])
+    se = np.array([_linearised(lev.pb, lev.x, lev.held).se for lev in levels])
+    return est, se
+
+
+def _extrapolated(
+    finest: PhysicalFitResult,
+    levels: list[_Searched],
+    factors: list[int],
+    est: np.ndarray,
+    se: np.ndarray,
+    p: int,
+    notes: list[str],
+) -> PhysicalFitResult:
+    """The finest level's result with every free value extrapolated and its errors and
+    intervals widened by the discretization error (:mod:`markovmix.fitting.refine`); the
+    scenes carry the extrapolated values at the finest cells; the residuals, the profiles
+    and the optimum time stay the finest level's (its model at its own estimates)."""
+    pb = levels[-1].pb
+    names = [pp.name for pp in pb.params]
+    free = [j for j in range(len(names)) if j not in levels[-1].held]
+    x, err, observed = _extrapolate_levels(levels, est, se, p, free, notes)
+    cov = finest.covariance + np.diag((err / Z95) ** 2)
+    sd = np.sqrt(np.diag(cov))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    np.fill_diagonal(corr, 1.0)
+
+    def moved(j: int, iv: tuple[float, float]) -> tuple[float, float]:
+        box = (float(pb.lo[j]), float(pb.hi[j]))
+        return widen(float(est[-1, j]), iv, float(x[j]), float(err[j]), box) if j in free else iv
+
+    cells = [lev.pb.exps[0].m for lev in levels]
+    dz = {
+        "cells": cells,
+        "factors": factors[: len(levels)],
+        "estimates": {names[j]: [float(v) for v in est[:, j]] for j in free},
+        "standard_errors": {names[j]: [float(v) for v in se[:, j]] for j in free},
+        "chi2": [float(lev.pb.gm.ss(lev.x)) for lev in levels],
+        "extrapolated": {names[j]: float(x[j]) for j in free},
+        "error": {names[j]: float(err[j]) for j in free},
+        "order": {"formal": p, "observed": {names[j]: observed[j] for j in free}},
+        "held": [names[j] for j in sorted(levels[-1].held)],
+        "rule": RULE,
+    }
+    notes.append(
+        f"cells 'auto': fitted at {', '.join(map(str, cells))} cells and extrapolated; the "
+        "values, errors and intervals include the discretization error (discretization "
+        "above); the residuals, the profiles and the optimum time are those of the finest "
+        f"level, {cells[-1]} cells, at its own estimates, and the fitted scenes carry the "
+        "extrapolated values at its cells"
     )
-    optimum = _optimum(pb, x, lin, n_samples, seed)
+    scene_notes: list[str] = []
+    scenes = _fitted_scenes(pb, x, scene_notes)
+    return replace(
+        finest,
+        parameters={n: float(x[j]) for j, n in enumerate(names)},
+        standard_errors={n: float(sd[j]) for j, n in enumerate(names)},
+        covariance=cov,
+        correlation=corr,
+        intervals={n: moved(j, finest.intervals[n]) for j, n in enumerate(names)},
+        linear_intervals={n: moved(j, finest.linear_intervals[n]) for j, n in enumerate(names)},
+        scenes=scenes,
+        notes=tuple(notes) + finest.notes + tuple(scene_notes),
+        discretization=dz,
+    )
+
+
+def _extrapolate_levels(
+    levels: list[_Searched],
+    est: np.ndarray,
+    se: np.ndarray,
+    p: int,
+    free: list[int],
+    notes: list[str],
+) -> tuple[np.ndarray, np.ndarray, dict[int, float | None]]:
+    """The extrapolated values (clipped to the box), their discretization errors and
+    observed orders (:func:`~markovmix.fitting.refine.extrapolate`) of the ``free``
+    columns of ``est``; a note for each order not confirmed and each value clipped."""
+    pb = levels[-1].pb
+    names = [pp.name for pp in pb.params]
+    x = est[-1].copy()
+    err = np.zeros(len(names))
+    observed: dict[int, float | None] = {}
+    last = ", ".join(str(lev.pb.exps[0].m) for lev in levels[-3:])
+    for j in free:
+        ext = extrapolate(est[:, j], float(se[-1, j]), p)
+        x[j], err[j], observed[j] = ext["value"], ext["error"], ext["observed"]
+        if not ext["confirmed"]:
+            seen = "none" if ext["observed"] is None else f"{ext['observed']:.2f}"
+            notes.append(
+                f"{names[j]}: the estimates at {last} cells do not confirm the scheme's "
+                f"order {p} (observed: {seen}): the discretization error takes Roache's "
+                "safety factor 3; more cells in the scene make it smaller"
+            )
+    clipped = np.clip(x, pb.lo, pb.hi)
+    for j in map(int, np.nonzero(clipped != x)[0]):
+        notes.append(
+            f"{names[j]}: the extrapolated value {x[j]:.4g} lies outside its box; reported "
+            f"as {clipped[j]:.4g}"
+        )
+    return clipped, err, observed
+
+
+def _search(
+    experiments: Sequence[tuple[PhysicalScene, DepthMeasurements]],
+    free: Sequence[str],
+    setup: dict[str, Any],
+    *,
+    cells: int | None,
+    factor: int = 1,
+    start: np.ndarray | None = None,
+    refine: bool = False,
+    hold: frozenset[str] | None = None,
+) -> _Searched:
+    """The problem set up (:func:`_problem`) and searched; the velocities that matter held
+    at 0 where that fits better (:func:`_held_at_zero`), or exactly those named in
+    ``hold`` (None: decide; a level of ``cells="auto"`` made to agree with the finest)."""
+    pb = _problem(
+        experiments,
+        free,
+        bounds=setup["bounds"],
+        cells=cells,
+        model=setup["model"],
+        scheme=setup["scheme"],
+        backend=setup["backend"],
+        factor=factor,
+        start=start,
+        refine=refine,
+    )
+    max_nfev = setup["max_nfev"]
+    if hold is not None:
+        fixed = {i: 0.0 for i, pp in enumerate(pb.params) if pp.name in hold}
+        x0 = pb.x0.copy()
+        x0[list(fixed)] = 0.0
+        x, sol = pb.gm.solve(x0, fixed=fixed, max_nfev=max_nfev)
+        return _Searched(pb, x, _answer(sol), fixed, {})
+    x, sol = pb.gm.solve(pb.x0, max_nfev=max_nfev)
+    return _held_at_zero(pb, x, _answer(sol), max_nfev)
+
+
+def _answer(sol: Any) -> Any:
+    """The optimiser's answer, or one for a search with nothing left free."""
+    if sol is not None:
+        return sol
+    return SimpleNamespace(success=True, message="nothing free: every free rate is held at 0")
+
+
+def _held_at_zero(pb: _Problem, x: np.ndarray, sol: Any, max_nfev: int | None) -> _Searched:
+    """Compare the search's end with the fit that holds at exactly 0 the velocities that
+    ended at 0 (or started there) where the model jumps (:mod:`markovmix.fitting.zero_rates`),
+    and keep the better; again for the velocities still free, until none is left to try.
+    A note names the fit not kept, with both sums of squares."""
+    held: dict[int, float] = {}
+    rivals: dict[int, tuple[np.ndarray, float, dict[int, float]]] = {}
+    n = pb.gm.fraction.size
+    while True:
+        rates = [i for i, pp in enumerate(pb.params) if pp.is_velocity and i not in held]
+        cand = candidates(x, pb.lo, pb.hi, rates, BOUND_TOL, pb.at_zero)
+        entries = [(pb.params[i].a, pb.params[i].b) for i in cand]
+        flips = set()
+        for sc, _ in pb.pairs:
+            V = rates_at(sc, pb.params, x)[1]
+            flips.update(flipping(sc.rule, V, entries))
+        new = [cand[k] for k in sorted(flips)]
+        if not new:
+            return _Searched(pb, x, sol, held, rivals)
+        trial = {**held, **{i: 0.0 for i in new}}
+        xt = x.copy()
+        xt[new] = 0.0
+        x0, sol0 = pb.gm.solve(xt, fixed=trial, max_nfev=max_nfev)
+        ss, ss0 = pb.gm.ss(x), pb.gm.ss(x0)
+        p = len(pb.params) - len(held)
+        won = zero_wins(ss, ss0)
+        pb.notes.append(
+            comparison_note(
+                [pb.params[i].name for i in new],
+                x[new],
+                (ss, ss0),
+                (n - p, n - p + len(new)),
+                pb.weighted,
+                won,
+            )
+        )
+        if not won:
+            return _Searched(pb, x, sol, held, rivals)
+        for i in new:
+            rivals[i] = (x.copy(), ss, dict(held))
+        held, x, sol = trial, x0, _answer(sol0)
+
+
+def _finish(s: _Searched, intervals: bool, n_samples: int | None, seed: int) -> PhysicalFitResult:
+    """The result of a search: the linearised errors, the intervals, the optimum time, the
+    fitted scenes (the notes on the way)."""
+    pb, x = s.pb, s.x
+    lin = _linearised(pb, x, s.held)
+    at = _ends_on_bounds(pb, x, s.held)
+    _dt_note(pb)
+    prof, opened = profile_intervals(
+        pb.gm, x, pb.params, lin.se, lin.ss, lin.dof, pb.weighted, intervals, pb.notes, s.held
+    )
+    prof.update(_held_intervals(s, lin, intervals))
+    optimum = _optimum(pb, x, lin, n_samples, seed, s.held)
     scenes = _fitted_scenes(pb, x)
-    return _result(pb, x, sol, lin, at, profile, optimum, scenes)
+    return _result(pb, x, s.sol, lin, at, (prof, opened), optimum, scenes, s.held)
+
+
+def _held_intervals(s: _Searched, lin: _Linearised, wanted: bool) -> dict[str, tuple[float, float]]:
+    """The 95 % interval of each velocity held at 0: the values ``v`` whose profile stays
+    below the level of the reported fit. At 0 it is the held fit itself; on the positive
+    side it is the profile of the free fit it was compared with, ``[0, b]`` where that fit
+    is within the level (up to where its profile crosses it), else nothing: ``[0, 0]``."""
+    out: dict[str, tuple[float, float]] = {}
+    pb = s.pb
+    crit = profile_level(lin.ss, lin.dof, pb.weighted)
+    for i in s.held:
+        name = pb.params[i].name
+        if not wanted:
+            out[name] = (math.nan, math.nan)
+            continue
+        x_free, ss_free, before = s.rivals.get(i, (s.x, math.inf, {}))
+        if not ss_free <= crit:
+            out[name] = (0.0, 0.0)
+            continue
+        (_, b), _ = profile_interval(pb.gm, x_free, i, math.nan, crit, before)
+        out[name] = (0.0, b)
+    return out
 
 
 def _result(
@@ -158,17 +518,20 @@ def _result(
     profile: tuple[dict[str, tuple[float, float]], list[str]],
     optimum: dict[str, Any],
     scenes: tuple[PhysicalScene, ...],
+    held: dict[int, float],
 ) -> PhysicalFitResult:
     """The result's fields from the fit's parts (``profile``: the profile-likelihood
     intervals and the names whose interval is open); the model's states at the first
     experiment's times are evaluated after ``nfev`` is counted."""
     prof, opened = profile
     nfev = int(sum(e.n_evaluations for e in pb.exps) / len(pb.exps))
+    names = [pp.name for pp in pb.params]
+    linear = linear_intervals(pb.params, x, lin.se, lin.z)
     return PhysicalFitResult(
-        parameters={pp.name: float(x[i]) for i, pp in enumerate(pb.params)},
-        standard_errors={pp.name: float(lin.se[i]) for i, pp in enumerate(pb.params)},
-        intervals=prof,
-        linear_intervals=linear_intervals(pb.params, x, lin.se, lin.z),
+        parameters={n: float(x[i]) for i, n in enumerate(names)},
+        standard_errors={n: float(lin.se[i]) for i, n in enumerate(names)},
+        intervals={n: prof[n] for n in names},
+        linear_intervals=linear,
         open_intervals=tuple(opened),
         units={pp.name: pp.unit(pb.first) for pp in pb.params},
         covariance=lin.cov,
@@ -181,10 +544,10 @@ def _result(
         n_points=lin.r.size,
         dof=lin.dof,
         model=pb.model,
-        cells=pb.cells or pb.first.cells,
+        cells=pb.exps[0].m,
         scenes=scenes,
-        experiments=_per_experiment(pb.pairs, pb.exps, lin.r),
-        bounds={pp.name: (float(pb.lo[i]), float(pb.hi[i])) for i, pp in enumerate(pb.params)},
+        experiments=_per_experiment(pb.pairs, pb.exps, lin.r, pb.run_dts),
+        bounds={n: (float(pb.lo[i]), float(pb.hi[i])) for i, n in enumerate(names)},
         bounds_lowered=pb.lowered,
         at_bound=at,
         success=bool(sol.success),
@@ -194,6 +557,8 @@ def _result(
         data=pb.pairs[0][1],
         profile_times=pb.exps[0].times,
         profiles=pb.exps[0].states(x[None])[0],
+        fixed=tuple(names[i] for i in sorted(held)),
+        scheme=pb.scheme,
     )
 
 
@@ -204,11 +569,20 @@ def _problem(
     bounds: Bounds | None,
     cells: int | None,
     model: str,
+    scheme: str,
     backend: Backend,
+    factor: int = 1,
+    start: np.ndarray | None = None,
+    refine: bool = False,
 ) -> _Problem:
     """The fit set up, after every check: experiments that go together, free names, one
-    kind of weighting, the box (lowered where an explicit ``dt`` needs it), each
-    experiment's model, and enough points for the free parameters.
+    kind of weighting, the box (lowered where an explicit ``dt`` or the data's ``dt``
+    needs it), the start (``start``, else the first scene's values; a velocity at 0 where
+    the model jumps moved onto the smooth side), each experiment's model at its cells
+    times ``factor``, and enough points for the free parameters.
+
+    Long because it is the one place where every argument of a fit meets every other
+    (each check a few lines, in the order their messages read best).
 
     Raises
     ------
@@ -216,6 +590,12 @@ def _problem(
         As :func:`fit_physical` says.
     """
     pairs, first = check_experiments(experiments, model, cells)
+    check_scheme(scheme)
+    if model == "chain" and scheme != "upwind":
+        raise FitError(
+            f"scheme {scheme!r} is a scheme of the continuous model; the chain is upwind by "
+            "its construction: give model 'continuous' with it, or scheme 'upwind'"
+        )
     params = resolve_physical_free(first, free)
     if not params:
         raise FitError("nothing free; give --free dispersion_coefficient and/or velocities")
@@ -227,10 +607,13 @@ def _problem(
         )
     weighted = has_sd.pop()
     lo, hi_req = physical_bounds(params, first, bounds)
-    x0 = np.clip(np.array([p.value(first) for p in params]), lo, hi_req)
+    x0 = np.clip(np.array([p.value(first) for p in params]) if start is None else start, lo, hi_req)
     notes: list[str] = []
-    hi, lowered = box_for_dt(pairs, params, cells, model, x0, hi_req, notes)
-    exps = build_experiments(pairs, params, cells, model, hi, backend)
+    ms = [(cells or sc.cells) * factor for sc, _ in pairs]
+    run_dts = data_dts(pairs, params, ms, model, x0, refine, notes)
+    hi, lowered = box_for_dt(pairs, params, ms, model, x0, hi_req, notes, run_dts)
+    x0, at_zero = _positive_start(pairs, params, x0, lo, hi, notes)
+    exps = build_experiments(pairs, params, ms, model, hi, backend, scheme, run_dts)
     gm = GlobalModel(exps, lo, hi)
     n, p = gm.fraction.size, len(params)
     need = p if weighted else p + 1
@@ -244,18 +627,65 @@ def _problem(
             )
         )
     return _Problem(
-        pairs, first, params, weighted, model, cells, lo, hi_req, hi, lowered, x0, exps, gm, notes
+        pairs,
+        first,
+        params,
+        weighted,
+        model,
+        scheme,
+        cells,
+        lo,
+        hi_req,
+        hi,
+        lowered,
+        x0,
+        exps,
+        gm,
+        notes,
+        at_zero,
+        run_dts,
     )
 
 
-def _linearised(pb: _Problem, x: np.ndarray) -> _Linearised:
-    """The residuals at ``x`` and the linearised errors: ``cov = s^2 (J^T J)^-1`` with
-    ``s^2 = 1`` (``sd`` given) or ``S / (n - p)``; a note where ``J`` is rank deficient."""
+def _positive_start(
+    pairs: list[tuple[PhysicalScene, DepthMeasurements]],
+    params: list[PhysParameter],
+    x0: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    notes: list[str],
+) -> tuple[np.ndarray, list[int]]:
+    """``x0`` with each velocity that starts at 0 where the model jumps moved to a tenth
+    of its box (:func:`~markovmix.fitting.zero_rates.positive_start`), and their indices."""
+    zero = [i for i, pp in enumerate(params) if pp.is_velocity and x0[i] == 0.0]
+    entries = [(params[i].a, params[i].b) for i in zero]
+    flips: set[int] = set()
+    for sc, _ in pairs:
+        flips.update(flipping(sc.rule, rates_at(sc, params, x0)[1], entries))
+    at_zero = [zero[k] for k in sorted(flips)]
+    if not at_zero:
+        return x0, []
+    x = positive_start(x0, lo, hi, at_zero)
+    notes.append(start_note([params[i].name for i in at_zero], x[at_zero]))
+    return x, at_zero
+
+
+def _linearised(pb: _Problem, x: np.ndarray, held: dict[int, float]) -> _Linearised:
+    """The residuals at ``x`` and the linearised errors of the parameters not ``held``:
+    ``cov = s^2 (J^T J)^-1`` with ``s^2 = 1`` (``sd`` given) or ``S / (n - p)``, embedded
+    in the whole parameter vector (a held parameter has zero variance); a note where ``J``
+    is rank deficient."""
     r = pb.gm.residuals(x)
     ss = float(r @ r)
-    dof = r.size - len(pb.params)
+    keep = [i for i in range(len(pb.params)) if i not in held]
+    dof = r.size - len(keep)
     s2 = 1.0 if pb.weighted else (ss / dof if dof > 0 else math.inf)
-    cov, se, corr, determined = linear_covariance(pb.gm.jacobian(x), s2)
+    if keep:
+        cov_k, _, corr_k, determined = linear_covariance(pb.gm.jacobian(x, keep), s2)
+    else:
+        cov_k, corr_k, determined = np.empty((0, 0)), np.empty((0, 0)), True
+    cov, corr = embed(cov_k, corr_k, keep, len(pb.params))
+    se = np.sqrt(np.diag(cov))
     if not determined:
         pb.notes.append(
             "the Jacobian is rank deficient: these data do not determine every free "
@@ -264,15 +694,17 @@ def _linearised(pb: _Problem, x: np.ndarray) -> _Linearised:
     return _Linearised(r, ss, dof, s2, cov, se, corr, interval_z(pb.weighted, dof))
 
 
-def _ends_on_bounds(pb: _Problem, x: np.ndarray) -> tuple[str, ...]:
-    """The names that ended on a bound of the box (within 1e-7 of its span), with a note;
-    and a note for those on an upper bound lowered for an explicit ``dt``."""
+def _ends_on_bounds(pb: _Problem, x: np.ndarray, held: dict[int, float]) -> tuple[str, ...]:
+    """The names that ended on a bound of the box (within :data:`BOUND_TOL` of its span),
+    with a note; and a note for those on an upper bound lowered for an explicit ``dt`` or
+    the data's. A velocity held at 0 is not searched, so it ends on no bound."""
     params, lo, hi, p = pb.params, pb.lo, pb.hi, len(pb.params)
     span = hi - lo
     at = tuple(
         params[i].name
         for i in range(p)
-        if x[i] - lo[i] <= 1e-7 * span[i] or hi[i] - x[i] <= 1e-7 * span[i]
+        if i not in held
+        and (x[i] - lo[i] <= BOUND_TOL * span[i] or hi[i] - x[i] <= BOUND_TOL * span[i])
     )
     if at:
         pb.notes.append(
@@ -280,28 +712,36 @@ def _ends_on_bounds(pb: _Problem, x: np.ndarray) -> tuple[str, ...]:
             "an interior optimum"
         )
     pinned = [
-        i for i in range(p) if params[i].name in pb.lowered and hi[i] - x[i] <= 1e-7 * span[i]
+        i for i in range(p) if params[i].name in pb.lowered and hi[i] - x[i] <= BOUND_TOL * span[i]
     ]
     if pinned:
+        by_data = any(d is not None for d in pb.run_dts)
         # a wider --bound does not help here: the explicit dt is what lowered the bound
         pb.notes.append(
             "; ".join(f"{params[i].name} ended on {hi[i]:.4g}" for i in pinned)
             + ", an upper bound lowered (from "
             + ", ".join(f"{pb.hi_req[i]:g}" for i in pinned)
-            + ") to keep the scene's explicit dt valid: the best value may lie above it; "
-            "give a smaller dt, or dt 'auto', to search further"
+            + (
+                ") to keep the chain at the data's dt valid (their step column): the best "
+                "value may lie above it, where that chain is not valid; drop the step column "
+                "to fit at the fit's own dt"
+                if by_data
+                else ") to keep the scene's explicit dt valid: the best value may lie above "
+                "it; give a smaller dt, or dt 'auto', to search further"
+            )
         )
     return at
 
 
 def _dt_note(pb: _Problem) -> None:
-    """A note where the fit chose a chain ``dt`` (not the scene's own): the fitted values
-    belong to that ``dt``, which follows the box."""
+    """A note where the fit chose a chain ``dt`` (not the scene's own, nor the data's):
+    the fitted values belong to that ``dt``, which follows the box."""
     chosen = sorted(
         {
             f"{e.dt:.4g} {sc.time_unit}"
-            for (sc, _), e in zip(pb.pairs, pb.exps)
-            if e.dt is not None and e.dt != sc.dt  # an explicit dt kept is the user's
+            for (sc, _), e, ddt in zip(pb.pairs, pb.exps, pb.run_dts)
+            # an explicit dt kept is the user's, and the data's is their run's
+            if e.dt is not None and e.dt != sc.dt and e.dt != ddt
         }
     )
     if chosen:
@@ -315,13 +755,19 @@ def _dt_note(pb: _Problem) -> None:
 
 
 def _optimum(
-    pb: _Problem, x: np.ndarray, lin: _Linearised, n_samples: int | None, seed: int
+    pb: _Problem,
+    x: np.ndarray,
+    lin: _Linearised,
+    n_samples: int | None,
+    seed: int,
+    held: dict[int, float],
 ) -> dict[str, Any]:
     """The first scene's optimum mixing time and its interval, the draws spread as
     ``N(x, c^2 cov)`` with ``c = z / z(0.975)``: 1 with ``sd``, Student's t over the normal
-    quantile without, so that the sampled interval agrees with the linearised ones."""
+    quantile without, so that the sampled interval agrees with the linearised ones; the
+    velocities ``held`` at 0 stay there."""
     n_draw = N_SAMPLES[pb.model] if n_samples is None else int(n_samples)
-    widen = 1.0 if pb.weighted else lin.z / interval_z(True, lin.dof)
+    widen_by = 1.0 if pb.weighted else lin.z / interval_z(True, lin.dof)
     out = optimum_time(
         pb.gm.experiments[0],
         x,
@@ -330,11 +776,12 @@ def _optimum(
         pb.first.duration,
         n_samples=n_draw,
         seed=seed,
-        widen=widen,
+        widen=widen_by,
         notes=pb.notes,
+        held=sorted(held),
     )
-    if widen != 1.0 and out["method"].startswith("2.5"):
-        out["method"] += f" x (t_{lin.dof} / z)^2 = {widen**2:.4f}"
+    if widen_by != 1.0 and out["method"].startswith("2.5"):
+        out["method"] += f" x (t_{lin.dof} / z)^2 = {widen_by**2:.4f}"
     return out
 
 
@@ -342,11 +789,13 @@ def _per_experiment(
     experiments: list[tuple[PhysicalScene, DepthMeasurements]],
     exps: list[Experiment],
     r: np.ndarray,
+    run_dts: Sequence[float | None],
 ) -> tuple[dict[str, Any], ...]:
-    """Each experiment's share of the fit: its points, residual norm, cells, dt, times."""
+    """Each experiment's share of the fit: its points, residual norm, cells, dt (and where
+    it came from), times."""
     per = []
     start = 0
-    for (sc, data), e in zip(experiments, exps):
+    for (sc, data), e, ddt in zip(experiments, exps, run_dts):
         re_ = r[start : start + data.n]
         start += data.n
         per.append(
@@ -357,20 +806,35 @@ def _per_experiment(
                 "residual_norm": float(np.sqrt(re_ @ re_)),
                 "cells": e.m,
                 "dt": e.dt,
+                "dt_from": _dt_from(sc, e, ddt),
                 "times": e.time_mode,
             }
         )
     return tuple(per)
 
 
-def _fitted_scenes(pb: _Problem, x: np.ndarray) -> tuple[PhysicalScene, ...]:
+def _dt_from(sc: PhysicalScene, e: Experiment, run_dt: float | None) -> str | None:
+    """Where a chain's ``dt`` came from: ``"scene"`` (explicit), ``"data"`` (their run's) or
+    ``"fit"`` (the box's upper corner); None for the continuum."""
+    if e.dt is None:
+        return None
+    if e.dt == run_dt:
+        return "data"
+    return "scene" if e.dt == sc.dt else "fit"
+
+
+def _fitted_scenes(
+    pb: _Problem, x: np.ndarray, notes: list[str] | None = None
+) -> tuple[PhysicalScene, ...]:
     """Every experiment's scene with the fitted values (:func:`_fitted_scene`), and a note
-    where the chain's states were interpolated between transitions."""
+    (in ``notes``, default the problem's) where the chain's states were interpolated
+    between transitions."""
+    notes = pb.notes if notes is None else notes
     scenes = tuple(
-        _fitted_scene(sc, e, pb.params, x, pb.notes) for (sc, _), e in zip(pb.pairs, pb.exps)
+        _fitted_scene(sc, e, pb.params, x, notes) for (sc, _), e in zip(pb.pairs, pb.exps)
     )
     if any(e.time_mode == "interpolate" for e in pb.exps):
-        pb.notes.append(
+        notes.append(
             "some measured times are not whole transitions: the chain's states are "
             "interpolated linearly between the transitions around them "
             "(docs/fitting.md gives the error this adds)"

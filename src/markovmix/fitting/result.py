@@ -10,12 +10,19 @@ residual norm ``sqrt(S)``, the box and how the search ended. The chain fit
 fit (:class:`PhysicalFitResult`) adds units, interval estimates, the optimum mixing time
 and one fitted scene per experiment.
 
+Every fit reports ``S`` and ``S / dof`` (``chi2`` and ``chi2_per_dof``; with ``sd`` the
+chi2 of the data's noise, without it the plain sum of squares and the estimated scatter
+``s^2``) and, with ``sd``, the tail probability ``P(chi2_dof >= S)``.
+
 The status (:mod:`markovmix.results.base`):
 
 - ``"not converged"``: the optimiser stopped before its convergence test held (out of
   evaluations);
 - ``"poor fit"``: with ``sd``, the residuals are larger than the ``sd`` allow: ``P(chi2_{n-p}
-  >= S) < POOR_FIT_P`` (:func:`fit_status`). Without ``sd`` the scatter is estimated from
+  >= S) < POOR_FIT_P`` (:func:`fit_status`), which is the same as ``S / dof`` above
+  :func:`poor_fit_limit` (about 3 at 10 dof, 1.3 at 250: one rule, stated both ways). The
+  message names the likely causes, those of the fit's kind first
+  (:meth:`FitResultBase._poor_fit_causes`). Without ``sd`` the scatter is estimated from
   the residuals, so no such test exists;
 - ``"ok"`` otherwise, with the optimiser's own message.
 """
@@ -23,6 +30,7 @@ The status (:mod:`markovmix.results.base`):
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,14 +46,44 @@ from markovmix.scene.spec import Scene
 POOR_FIT_P = 1e-3
 
 
+def chi2_probability(ss: float, dof: int) -> float:
+    """``P(chi2_dof >= ss)``, the tail probability of a weighted fit's sum of squares."""
+    from scipy import stats  # the statistics only when a fit is judged
+
+    return float(stats.chi2.sf(ss, dof))
+
+
+def poor_fit_limit(dof: int) -> float:
+    """The largest ``S / dof`` of a fit that is not poor: ``chi2_dof^-1(1 - POOR_FIT_P) /
+    dof`` (13.8 at 1 dof, 3.0 at 10, 1.31 at 214, 1.09 at 2000)."""
+    from scipy import stats
+
+    return float(stats.chi2.isf(POOR_FIT_P, dof) / dof)
+
+
+#: The causes every poor fit may have, after those of its kind.
+GENERIC_CAUSES = (
+    "the sd understate the scatter (check the sd column; without one the scatter is "
+    "estimated from the residuals)",
+)
+
+
 def fit_status(
-    success: bool, solver_message: str, nfev: int, weighted: bool, ss: float, dof: int
+    success: bool,
+    solver_message: str,
+    nfev: int,
+    weighted: bool,
+    ss: float,
+    dof: int,
+    causes: Sequence[str] = (),
 ) -> tuple[str, str]:
     """The status of a fit and its message (module docstring).
 
     ``"not converged"`` when the optimiser did not succeed; ``"poor fit"`` when the data
     give ``sd`` and the sum of squares ``ss`` is in the upper tail of ``chi2_dof`` with
-    probability below :data:`POOR_FIT_P`; else ``"ok"`` with the optimiser's message.
+    probability below :data:`POOR_FIT_P`, i.e. ``ss / dof > poor_fit_limit(dof)``, with
+    the likely ``causes`` (then :data:`GENERIC_CAUSES`); else ``"ok"`` with the
+    optimiser's message.
     """
     if not success:
         return "not converged", (
@@ -53,15 +91,15 @@ def fit_status(
             "evaluations); allow more evaluations (max_nfev) or start nearer the optimum"
         )
     if weighted and dof > 0 and math.isfinite(ss):
-        from scipy import stats  # the statistics only when a fit is judged
-
-        p = float(stats.chi2.sf(ss, dof))
+        p = chi2_probability(ss, dof)
         if p < POOR_FIT_P:
+            listed = "; ".join(f"({k}) {c}" for k, c in enumerate((*causes, *GENERIC_CAUSES), 1))
             return "poor fit", (
-                f"chi2 {ss:.6g} on {dof} dof (probability {p:.2g} under the data's sd): "
-                "the residuals are larger than the sd allow; check the sd column (it may "
-                "understate the scatter), free more parameters, or give the data without sd "
-                "(the scatter is then estimated); the standard errors assume the sd"
+                f"chi2 {ss:.6g} on {dof} dof, {ss / dof:.4g} per dof, above the "
+                f"{poor_fit_limit(dof):.3g} per dof the data's sd allow (probability {p:.2g} "
+                f"< {POOR_FIT_P:g}): the model misses the data by more than their noise, and "
+                f"the standard errors, which assume the sd, are too small. Likely causes: "
+                f"{listed}"
             )
     return "ok", solver_message
 
@@ -85,6 +123,16 @@ class FitResultBase(ResultBase):
     bounds : {name: (lo, hi)} the (last) box the optimiser used
     bounds_lowered : names whose upper bound in that box was lowered to keep the model valid
     at_bound : names that ended on a bound (their standard errors assume an interior optimum)
+    fixed : free names the fit holds at exactly 0 (a rate whose best value is 0 under the
+        proportional rule, :mod:`markovmix.fitting.zero_rates`): in ``parameters`` with 0,
+        standard error 0 and zero rows in ``covariance`` (NaN correlations), not counted
+        in ``dof``
+    scheme : the model's finite-volume scheme ("upwind": the chain's, and its continuum's;
+        "muscl")
+    discretization : None, or the grid refinement of ``cells="auto"``
+        (:mod:`markovmix.fitting.refine`): ``cells``, per-level ``estimates`` and
+        ``standard_errors``, the ``extrapolated`` values, their ``error``, the ``order``
+        and the ``rule`` that combined them with the statistical intervals
     success, solver_message, nfev : from the optimiser (``nfev``: evaluations)
     data : the measurements (of the first experiment, for a physical fit)
     profiles : array (T, N, m), the fitted model's states at the measured times (also
@@ -113,6 +161,9 @@ class FitResultBase(ResultBase):
     data: Measurements | DepthMeasurements
     profiles: np.ndarray
     notes: tuple[str, ...] = field(default_factory=tuple)
+    fixed: tuple[str, ...] = ()
+    scheme: str = "upwind"
+    discretization: dict[str, Any] | None = None
 
     # -- the shape of every result -------------------------------------------------------
 
@@ -126,7 +177,45 @@ class FitResultBase(ResultBase):
 
     def _status(self) -> tuple[str, str]:
         ss = self.residual_norm**2
-        return fit_status(self.success, self.solver_message, self.nfev, self.weighted, ss, self.dof)
+        return fit_status(
+            self.success,
+            self.solver_message,
+            self.nfev,
+            self.weighted,
+            ss,
+            self.dof,
+            self._poor_fit_causes(),
+        )
+
+    def _poor_fit_causes(self) -> list[str]:
+        """What may make this fit poor, most likely first (each kind adds its own)."""
+        return []
+
+    def _rule_causes(self, rule: str, rates: Sequence[str]) -> list[str]:
+        """The causes a rule gives: a rate whose truth is 0 (proportional) and the rule."""
+        out = []
+        if rule == "proportional":
+            tried = (
+                f" ({', '.join(self.fixed)} held at 0 after the comparison in the notes)"
+                if self.fixed
+                else ""
+            )
+            out.append(
+                "a rate whose truth is zero: under the proportional rule the model jumps "
+                "where a rate into a component leaves 0 (docs/numerics.md, section 5); a "
+                "free rate that ends at 0 is refitted held at 0" + tried + ", but a rate "
+                f"fixed in the scene, or one of {', '.join(rates) or 'the rates'} ended "
+                "above 0 by the jump, may need to be 0"
+            )
+        other = "pairwise" if rule == "proportional" else "proportional"
+        out.append(f"the wrong exchange rule: the scene's is {rule!r}; try {other!r}")
+        return out
+
+    @property
+    def chi2_per_dof(self) -> float:
+        """``S / dof`` (with ``sd`` chi2 per degree of freedom, 1 for a model within the
+        noise; without, the estimated scatter ``s^2``); NaN without dof."""
+        return self.residual_norm**2 / self.dof if self.dof > 0 else math.nan
 
     @property
     def states(self) -> np.ndarray:
@@ -153,10 +242,19 @@ class FitResultBase(ResultBase):
     def _fit_dict(self) -> dict[str, Any]:
         """The keys of :meth:`to_dict` every fit has."""
         names = list(self.parameters)
+        ss = float(self.residual_norm**2)
+        judged = self.weighted and self.dof > 0 and math.isfinite(ss)
         return {
             "parameters": {k: float(v) for k, v in self.parameters.items()},
             "standard_errors": {k: json_number(v) for k, v in self.standard_errors.items()},
             "residual_norm": float(self.residual_norm),
+            "chi2": ss,
+            "chi2_per_dof": json_number(self.chi2_per_dof),
+            "chi2_probability": chi2_probability(ss, self.dof) if judged else None,
+            "poor_fit_limit": poor_fit_limit(self.dof) if judged else None,
+            "fixed": list(self.fixed),
+            "scheme": self.scheme,
+            "discretization": self.discretization,
             "correlation": {
                 "names": names,
                 "matrix": [[json_number(x) for x in row] for row in self.correlation],
@@ -174,31 +272,45 @@ class FitResultBase(ResultBase):
             "notes": list(self.notes),
         }
 
+    def _free_count(self) -> str:
+        held = f" ({len(self.fixed)} held at 0)" if self.fixed else ""
+        return f"{len(self.parameters)} free parameter(s){held}"
+
     def _weighting(self) -> str:
         return "weighted by the data's sd" if self.weighted else "unweighted (no sd column)"
 
     def _residual_lines(self) -> list[str]:
         """The residual norm, the estimated scatter (without ``sd``) and the correlations."""
         chi = "chi2" if self.weighted else "sum of squares"
+        ss = self.residual_norm**2
         lines = [
-            f"  residual norm {self.residual_norm:.6g} ({chi} {self.residual_norm**2:.6g}, "
-            f"{self.dof} dof, per dof {self.residual_norm**2 / max(self.dof, 1):.4g})"
+            f"  residual norm {self.residual_norm:.6g} ({chi} {ss:.6g}, "
+            f"{self.dof} dof, per dof {ss / max(self.dof, 1):.4g})"
         ]
+        if self.weighted and self.dof > 0 and math.isfinite(ss):
+            lines.append(
+                f"  against the sd: P(chi2_{self.dof} >= {ss:.6g}) = "
+                f"{chi2_probability(ss, self.dof):.2g} (a poor fit below {POOR_FIT_P:g}, "
+                f"i.e. above {poor_fit_limit(self.dof):.3g} per dof)"
+            )
         if not self.weighted and self.dof > 0:
             lines.append(
                 f"  estimated scatter of a point s = {math.sqrt(self.residual_variance):.4g} "
                 "(used for the standard errors)"
             )
-        p = len(self.parameters)
-        if p > 1:
-            pn = list(self.parameters)
+        pn = list(self.parameters)
+        free = [i for i, n in enumerate(pn) if n not in self.fixed]
+        if len(free) > 1:
             lines.append("  correlations:")
             lines.extend(
                 f"    {pn[i]} / {pn[j]}: {self.correlation[i, j]:+.2f}"
-                for i in range(p)
-                for j in range(i + 1, p)
+                for k, i in enumerate(free)
+                for j in free[k + 1 :]
             )
         return lines
+
+    def _fixed_line(self, name: str, label: str, unit: str = "") -> str:
+        return f"  {label} = 0{' ' + unit if unit else ''}  [held at 0: see the notes]"
 
     def _converged_line(self) -> str:
         return (
@@ -261,7 +373,7 @@ class FitResult(FitResultBase):
         )
         return (
             f"fit of {self.scene_name} to {self.data.source}: {self.n_points} points at "
-            f"{len(ks)} measured step(s){span}, {len(self.parameters)} free parameter(s), "
+            f"{len(ks)} measured step(s){span}, {self._free_count()}, "
             f"{self._weighting()}"
         )
 
@@ -273,6 +385,9 @@ class FitResult(FitResultBase):
             mt = RATE_NAME.match(name)
             if mt:
                 label += f" ({names[int(mt.group(1))]} into {names[int(mt.group(2))]})"
+            if name in self.fixed:
+                lines.append(self._fixed_line(name, label))
+                continue
             flag = "  [at bound]" if name in self.at_bound else ""
             lines.append(f"  {label} = {v:.6g} +- {self.standard_errors[name]:#.2g}{flag}")
         if not self.parameters:
@@ -281,6 +396,13 @@ class FitResult(FitResultBase):
         if self.parameters:
             lines.append(self._converged_line())
         return lines
+
+    def _poor_fit_causes(self) -> list[str]:
+        rates = [n for n in self.parameters if RATE_NAME.match(n) and n not in self.fixed]
+        return self._rule_causes(self.scene.rule, rates) + [
+            "the chain's own resolution: its cells and transition duration are part of "
+            "the model (a physical scene fitted with cells 'auto' takes them out)"
+        ]
 
 
 @dataclass(frozen=True, repr=False, kw_only=True)
@@ -372,11 +494,56 @@ class PhysicalFitResult(FitResultBase):
         return out
 
     def _header(self) -> str:
-        return (
-            f"physical fit ({self.model} model, {self.cells} cells) of "
-            f"{len(self.experiments)} experiment(s), {self.n_points} points, "
-            f"{len(self.parameters)} free parameter(s), {self._weighting()}"
+        scheme = f", {self.scheme} scheme" if self.model == "continuous" else ""
+        dz = self.discretization
+        cells = (
+            f"cells auto: {', '.join(str(m) for m in dz['cells'])}" if dz else f"{self.cells} cells"
         )
+        return (
+            f"physical fit ({self.model} model{scheme}, {cells}) of "
+            f"{len(self.experiments)} experiment(s), {self.n_points} points, "
+            f"{self._free_count()}, {self._weighting()}"
+        )
+
+    def _discretization_lines(self) -> list[str]:
+        """Per parameter, its estimates at the levels of ``cells="auto"`` and what they
+        extrapolate to."""
+        dz = self.discretization
+        if not dz:
+            return []
+        order = dz["order"]
+        lines = [
+            f"  discretization: cells {', '.join(str(m) for m in dz['cells'])}, the "
+            f"values above extrapolated (Richardson, formal order {order['formal']}):"
+        ]
+        for k, est in dz["estimates"].items():
+            seq = ", ".join(f"{v:.5g}" for v in est)
+            obs = order["observed"].get(k)
+            seen = "not observed" if obs is None else f"{obs:.2f}"
+            lines.append(
+                f"    {k}: {seq} -> {dz['extrapolated'][k]:.5g}, discretization error "
+                f"{dz['error'][k]:.2g} (observed order {seen})"
+            )
+        return lines
+
+    def _poor_fit_causes(self) -> list[str]:
+        rates = [n for n in self.parameters if "[" in n and n not in self.fixed]
+        out = self._rule_causes(self.scene.rule, rates)
+        if self.discretization:
+            out.insert(
+                1,
+                "the discretization: the residuals are those of the finest level, "
+                f"{self.cells} cells; if the estimates still change (discretization above) "
+                "refine further (more cells in the scene)",
+            )
+        else:
+            out.insert(
+                1,
+                f"the discretization: the model at {self.cells} cells is not converged in "
+                "space (its numerical diffusion is part of the fitted D); fit with cells "
+                "'auto'",
+            )
+        return out
 
     def _lines(self) -> list[str]:
         """The experiments, the values with both intervals, the residuals, the optimum time
@@ -385,6 +552,10 @@ class PhysicalFitResult(FitResultBase):
         for k, v in self.parameters.items():
             lo, hi = self.intervals[k]
             la, lb = self.linear_intervals[k]
+            if k in self.fixed:
+                lines.append(self._fixed_line(k, k, self.units[k]))
+                lines.append(f"    95 % profile-likelihood [{lo:.5g}, {hi:.5g}]")
+                continue
             flag = "  [at bound]" if k in self.at_bound else ""
             opn = " (open: reaches the box)" if k in self.open_intervals else ""
             lines.append(f"  {k} = {v:.6g} +- {self.standard_errors[k]:#.2g} {self.units[k]}{flag}")
@@ -392,6 +563,7 @@ class PhysicalFitResult(FitResultBase):
                 f"    95 % profile-likelihood [{lo:.5g}, {hi:.5g}]{opn}; linearised "
                 f"[{la:.5g}, {lb:.5g}]"
             )
+        lines += self._discretization_lines()
         lines += self._residual_lines()
         lines += self._optimum_lines()
         lines.append(self._converged_line())

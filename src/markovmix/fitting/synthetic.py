@@ -117,6 +117,7 @@ def synthesize_physical(
     seed: int | np.random.Generator | None,
     model: str = "chain",
     cells: int | None = None,
+    scheme: str = "upwind",
     repeats: int = 1,
     with_sd: bool = True,
     source: str | None = None,
@@ -138,6 +139,9 @@ def synthesize_physical(
     sd, seed, repeats, with_sd : the noise (sd >= 0; 0 gives exact data and needs
         ``with_sd=False``), the generator, rows per point, write an sd column
     model, cells : the model that generates the data and its cells (default the scene's)
+    scheme : the continuous model's scheme ("upwind" or "muscl"; the chain is upwind): a
+        fine continuum with ``"muscl"`` stands for a real powder, whose measured
+        profiles no coarse model reproduces exactly (docs/fitting.md)
     """
     if not isinstance(scene, PhysicalScene):
         raise FitError(
@@ -149,6 +153,11 @@ def synthesize_physical(
             )
         )
     noise_sd(sd, with_sd)
+    if model == "chain" and scheme != "upwind":
+        raise FitError(
+            f"scheme {scheme!r} is a scheme of the continuous model; the chain is upwind: "
+            "give model='continuous' with it"
+        )
     tt, aa, top, bottom = _points(scene, times, layers, repeats)
     label = source or f"synthetic ({scene.name or 'scene'}, sd {sd:g})"
     probe = make_depth_measurements(scene, tt, aa, top, bottom, np.zeros(tt.size), source=label)
@@ -161,6 +170,7 @@ def synthesize_physical(
         model=model,
         corner=(float(scene.dispersion_coefficient), V),
         backend="auto",
+        scheme=scheme,
     )
     f = e.predict(np.empty((1, 0)))[0] + check_seed(seed).normal(0.0, sd, size=tt.size)
     return make_depth_measurements(
