@@ -207,3 +207,80 @@ def test_plot_fit_names_what_it_was_given():
 
     with pytest.raises(MarkovmixError, match="result is dict, not a fit's result"):
         plot_fit({})  # type: ignore[arg-type]
+
+
+# -- chi2 per degree of freedom: one rule, stated two ways ---------------------------
+
+
+@pytest.mark.parametrize("dof", [1, 2, 10, 214, 2000])
+def test_the_poor_fit_limit_per_dof_is_the_tail_probability(dof):
+    from scipy import stats
+
+    from markovmix.fitting.result import poor_fit_limit
+
+    limit = poor_fit_limit(dof)
+    # the limit is where P(chi2_dof >= S) crosses POOR_FIT_P: the same rule either way
+    assert stats.chi2.sf(limit * dof, dof) == pytest.approx(POOR_FIT_P, rel=1e-9)
+    assert fit_status(True, "done", 5, True, limit * dof * (1 - 1e-9), dof)[0] == "ok"
+    assert fit_status(True, "done", 5, True, limit * dof * (1 + 1e-9), dof)[0] == "poor fit"
+    # "about 3 per dof" holds near 10 dof only; with many points the limit nears 1
+    assert {1: 10.83, 2: 6.91, 10: 2.96, 214: 1.33, 2000: 1.10}[dof] == pytest.approx(
+        limit, abs=0.01
+    )
+
+
+def test_every_fit_reports_chi2_per_dof(chain_fit, physical_fit):
+    from scipy import stats
+
+    for r in (chain_fit, physical_fit):
+        d = r.to_dict()
+        ss = r.residual_norm**2
+        assert d["chi2"] == pytest.approx(ss, rel=1e-15)
+        assert d["chi2_per_dof"] == pytest.approx(ss / r.dof, rel=1e-15) == r.chi2_per_dof
+        assert d["chi2_probability"] == pytest.approx(stats.chi2.sf(ss, r.dof), rel=1e-12)
+        assert d["poor_fit_limit"] > 1 and d["fixed"] == [] and d["scheme"] == "upwind"
+        assert "against the sd: P(chi2_" in r.summary()
+    # without sd there is no test: the sum of squares per dof is the estimated scatter
+    start = load_scene({**chain_fit.initial.model_dump()})
+    data = chain_fit.data
+    plain = make_measurements(start, data.step, data.component, data.cell + 1, data.fraction)
+    r = fit(start, plain, ["dispersion"])
+    d = r.to_dict()
+    assert d["chi2_probability"] is None and d["poor_fit_limit"] is None
+    assert d["chi2_per_dof"] == pytest.approx(r.residual_variance, rel=1e-12)
+
+
+def test_a_poor_fit_names_its_likely_causes(scene, data):
+    start = load_scene({**scene.model_dump(), "dispersion": 0.1})
+    r = fit(start, with_sd(scene, data, SD / 10), ["dispersion"])
+    msg = r.message
+    assert (
+        r.status == "poor fit" and f"above the {r.to_dict()['poor_fit_limit']:.3g} per dof" in msg
+    )
+    for cause in (
+        "(1) a rate whose truth is zero: under the proportional rule the model jumps",
+        "(2) the wrong exchange rule: the scene's is 'proportional'; try 'pairwise'",
+        "(3) the chain's own resolution",
+        "(4) the sd understate the scatter (check the sd column",
+    ):
+        assert cause in msg, cause
+    truth = bed()
+    pdata = synthesize_physical(truth, PHOTOS, sd=0.02, seed=np.random.default_rng(5))
+    small = make_depth_measurements_like(truth, pdata, 0.002)
+    p = fit_physical(
+        [(start_of(truth, velocity=False), small)],
+        ["dispersion_coefficient"],
+        intervals=False,
+        n_samples=0,
+    )
+    assert p.status == "poor fit"
+    assert "(2) the discretization: the model at 10 cells is not converged in space" in p.message
+    assert "fit with cells 'auto'" in p.message
+
+
+def make_depth_measurements_like(scene, data, sd):
+    from markovmix.fitting.data import make_depth_measurements
+
+    return make_depth_measurements(
+        scene, data.time, data.component, data.top, data.bottom, data.fraction, sd
+    )

@@ -55,7 +55,7 @@ def chi2_probability(ss: float, dof: int) -> float:
 
 def poor_fit_limit(dof: int) -> float:
     """The largest ``S / dof`` of a fit that is not poor: ``chi2_dof^-1(1 - POOR_FIT_P) /
-    dof`` (13.8 at 1 dof, 3.0 at 10, 1.31 at 214, 1.09 at 2000)."""
+    dof`` (10.8 at 1 dof, 2.96 at 10, 1.33 at 214, 1.10 at 2000)."""
     from scipy import stats
 
     return float(stats.chi2.isf(POOR_FIT_P, dof) / dof)

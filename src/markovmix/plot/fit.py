@@ -156,11 +156,7 @@ def _plot_chain(result: FitResult, *, max_panels: int, ncols: int | None) -> Fig
         ax.set_xticks(cells)
         ax.set_ylim(ylo, yhi)
     fitted = (
-        ", ".join(
-            f"{k} = {v:.4g} ± {result.standard_errors[k]:#.2g}"
-            for k, v in result.parameters.items()
-        )
-        or "nothing fitted"
+        ", ".join(_value(result, k, v) for k, v in result.parameters.items()) or "nothing fitted"
     )
     n = len(show)
     more = f" ({n} of {len(steps)} measured steps shown)" if n < len(steps) else ""
@@ -209,15 +205,20 @@ def _plot_physical(result: PhysicalFitResult, *, max_panels: int, ncols: int | N
         ax.set_title(f"t = {times[ti]:g} {scene.time_unit}", fontsize=10)
         ax.grid(alpha=0.3)
         ax.set_ylim(-0.05, 1.05)
-    fitted = ", ".join(
-        f"{k} = {v:.4g} ± {result.standard_errors[k]:#.2g} {result.units[k]}"
-        for k, v in result.parameters.items()
-    )
+    fitted = ", ".join(_value(result, k, v, result.units[k]) for k, v in result.parameters.items())
     title = (
         f"{scene.name or 'scene'} ({data.source}): model at {m} cells (lines) against "
         f"data (bars over each measured layer)\n{textwrap.fill(fitted, width=40 * axes.shape[1])}"
     )
     return _finish(fig, axes, f"depth from the top ({scene.length_unit})", title, len(names))
+
+
+def _value(result: FitResultBase, name: str, value: float, unit: str = "") -> str:
+    """``name = value +- se unit``, or ``name = 0 (held)`` for a rate held at 0."""
+    unit = f" {unit}" if unit else ""
+    if name in result.fixed:
+        return f"{name} = 0{unit} (held)"
+    return f"{name} = {value:.4g} ± {result.standard_errors[name]:#.2g}{unit}"
 
 
 def check_plot_path(path: str | Path, *, inputs: Sequence[str | Path] = ()) -> Path:
