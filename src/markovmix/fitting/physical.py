@@ -43,7 +43,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from markovmix.arguments import Backend
-from markovmix.errors import FitError
+from markovmix.errors import FitError, MarkovmixError
 from markovmix.fitting.data import DepthMeasurements
 from markovmix.fitting.experiments import (
     Experiment,
@@ -227,12 +227,21 @@ def _refined(
     p = formal_order(setup["model"], setup["scheme"])
     levels: list[_Searched] = []
     factors = list(FACTORS)
+    stopped = False  # a finer level beyond FACTORS could not be fitted: keep those before
     while True:
         for f in factors[len(levels) :]:
             start = levels[-1].x if levels else None
-            levels.append(
-                _search(pairs, free, setup, cells=None, factor=f, start=start, refine=True)
-            )
+            try:
+                levels.append(
+                    _search(pairs, free, setup, cells=None, factor=f, start=start, refine=True)
+                )
+            except FitError as exc:
+                if len(levels) < len(FACTORS):
+                    raise FitError(f"cells 'auto', the level at x{f} the cells: {exc}") from None
+                notes.append(f"cells 'auto' stopped before the level at x{f} the cells: {exc}")
+                factors = factors[: len(levels)]
+                stopped = True
+                break
         hold = frozenset(levels[-1].pb.params[i].name for i in levels[-1].held)
         for k, lev in enumerate(levels[:-1]):
             if frozenset(lev.pb.params[i].name for i in lev.held) != hold:
@@ -248,7 +257,7 @@ def _refined(
                 )
         est, se = _level_estimates(levels)
         cols = [j for j in range(est.shape[1]) if j not in levels[-1].held]
-        if settled(est[:, cols], se[:, cols], p) or len(levels) >= MAX_LEVELS:
+        if stopped or len(levels) >= MAX_LEVELS or settled(est[:, cols], se[:, cols], p):
             break
         factors.append(2 * factors[-1])
     finest = _finish(levels[-1], intervals, n_samples, seed)
@@ -590,7 +599,10 @@ def _problem(
         As :func:`fit_physical` says.
     """
     pairs, first = check_experiments(experiments, model, cells)
-    check_scheme(scheme)
+    try:
+        check_scheme(scheme)
+    except MarkovmixError as exc:
+        raise FitError(str(exc)) from None
     if model == "chain" and scheme != "upwind":
         raise FitError(
             f"scheme {scheme!r} is a scheme of the continuous model; the chain is upwind by "
