@@ -5,6 +5,7 @@ chain; and where the dt shapes the result, a note says how."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from test_physfit import D_TRUE, PHOTOS, bed, start_of
 
 from markovmix.fitting.experiments import Experiment
@@ -96,3 +97,84 @@ def test_an_estimate_on_a_bound_the_explicit_dt_lowered_says_to_give_a_smaller_d
     assert hi < 2.4 and hi - r.parameters["dispersion_coefficient"] <= 1e-7 * hi
     pinned = [n for n in r.notes if "an upper bound lowered" in n]
     assert pinned and "give a smaller dt" in pinned[0]
+
+
+# -- the data's dt: a run export carries the dt of its run ------------------------------
+
+
+def _run_export(tmp_path, truth):
+    from markovmix import simulate, write_result
+
+    run = simulate(truth.to_scene(), store_states=True)  # the whole duration
+    write_result(tmp_path / "run.csv", run)
+    return tmp_path / "run.csv"
+
+
+def test_a_run_export_is_fitted_at_the_dt_of_its_run(tmp_path):
+    from markovmix.fitting.data import load_depth_measurements
+
+    truth = bed(dt="auto", D=1.5)
+    path = _run_export(tmp_path, truth)
+    start = start_of(truth, velocity=False)  # dt 'auto' too, from other values
+    data = load_depth_measurements(path, start)
+    # the file's own dt (time / step), not the start scene's automatic one
+    assert data.dt == pytest.approx(truth.transition_duration(), rel=1e-12)
+    assert data.dt != pytest.approx(start.transition_duration(), rel=1e-3)
+    r = fit_physical([(start, data)], ["dispersion_coefficient"], n_samples=0)
+    e = r.experiments[0]
+    assert (e["dt"], e["dt_from"], e["times"]) == (data.dt, "data", "hit")
+    # noise-free data of that very chain: the truth, to the search's tolerance
+    assert r.parameters["dispersion_coefficient"] == pytest.approx(1.5, rel=1e-8)
+    assert not any("was chosen for the box's upper corner" in n for n in r.notes)
+    # without the step column the fit chooses its own dt for the box (before, always):
+    # another chain, another numerical diffusion, and an interval that misses the truth
+    text = path.read_text().splitlines()
+    no_step = "\n".join(line.split(",", 1)[1] for line in text)
+    from markovmix.fitting.data import parse_depth_measurements
+
+    plain = parse_depth_measurements(no_step, start, "no-step.csv")
+    assert plain.dt is None
+    r2 = fit_physical([(start, plain)], ["dispersion_coefficient"], n_samples=0)
+    lo, hi = r2.intervals["dispersion_coefficient"]
+    assert r2.experiments[0]["dt_from"] == "fit" and not lo <= 1.5 <= hi
+    assert any("was chosen for the box's upper corner" in n for n in r2.notes)
+
+
+def test_the_datas_dt_where_the_fit_cannot_run_at_it_says_why(tmp_path):
+    from markovmix.fitting.data import load_depth_measurements
+
+    truth = bed(dt="auto", D=1.5)
+    start = start_of(truth, velocity=False)
+    data = load_depth_measurements(_run_export(tmp_path, truth), start)
+    # the note is decided before the search, so the continuum's (an ODE solve per
+    # evaluation, seconds per search) is cut short at 2 evaluations: its status is then
+    # "not converged", which this test does not look at
+    for kw, why in (
+        ({"cells": 20}, "the fit runs at 20 cells, their run at the scene's 10"),
+        ({"model": "continuous", "max_nfev": 2}, "the continuous model has no time step"),
+    ):
+        r = fit_physical(
+            [(start, data)], ["dispersion_coefficient"], intervals=False, n_samples=0, **kw
+        )
+        note = next(n for n in r.notes if "the data carry the dt" in n)
+        assert why in note and r.experiments[0]["dt_from"] != "data"
+
+
+def test_a_step_that_contradicts_the_files_own_dt_is_refused():
+    from markovmix.fitting.data import DataError, parse_depth_measurements
+
+    sc = bed(dt="auto")
+    rows = [f"{4 * k},{0.2 * k!r},fine,1,0.5" for k in range(6)]
+    good = "step,time,component,cell,fraction\n" + "\n".join(rows) + "\n"
+    # the file's dt is the median of time / step over its rows past step 0
+    assert parse_depth_measurements(good, sc).dt == pytest.approx(0.05, rel=1e-12)
+    bad = good.replace("12,0.6000000000000001", "13,0.6000000000000001")
+    assert bad != good
+    with pytest.raises(
+        DataError, match=r"line 5, column step: '13' is t = 0.65 min at the file's dt 0.05 min"
+    ):
+        parse_depth_measurements(bad, sc)
+    # the dt survives a round trip through the CSV (written as a step column)
+    data = parse_depth_measurements(good, sc)
+    back = parse_depth_measurements(data.to_csv_text(), sc)
+    assert back.dt == data.dt and back.to_csv_text().startswith("step,time,")
