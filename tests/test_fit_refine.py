@@ -175,6 +175,9 @@ def test_cells_auto_refuses_other_words_and_the_chain_refuses_muscl(continuum_da
         FitError, match="cells is 'many'; give a whole number of cells >= 1, or 'auto'"
     ):
         _fit(continuum_data, "many")
+    for bad in (0, 2.5, True):
+        with pytest.raises(FitError, match=f"cells is {bad!r}; give .* >= 1, or 'auto'"):
+            _fit(continuum_data, bad)
     with pytest.raises(FitError, match="scheme 'muscl' is a scheme of the continuous model"):
         _fit(continuum_data, None, scheme="muscl")
     with pytest.raises(FitError, match="scheme is 'weno'"):

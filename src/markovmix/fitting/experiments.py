@@ -343,7 +343,7 @@ def check_experiments(
     if cells is not None and (
         isinstance(cells, bool) or not isinstance(cells, (int, np.integer)) or cells < 1
     ):
-        raise FitError(f"cells is {cells!r}; give a whole number of cells >= 1")
+        raise FitError(f"cells is {cells!r}; give a whole number of cells >= 1, or 'auto'")
     return experiments, first
 
 
