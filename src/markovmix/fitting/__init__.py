@@ -11,6 +11,10 @@
   :mod:`~markovmix.fitting.global_model` (all of them as one least-squares problem),
   :mod:`~markovmix.fitting.intervals` (linearised and profile-likelihood intervals) and
   :mod:`~markovmix.fitting.optimum` (the optimum mixing time and its interval);
+- :mod:`~markovmix.fitting.zero_rates`: free rates whose best value is zero under the
+  proportional rule, where the model jumps (both fits);
+- :mod:`~markovmix.fitting.refine`: fits converged in the grid (``cells="auto"``),
+  Richardson's extrapolation and the discretization error;
 - :mod:`~markovmix.fitting.result`: what a fit found, one shape for both fits;
 - :mod:`~markovmix.fitting.synthetic`, :mod:`~markovmix.fitting.thin_layer`: synthetic
   data and the thin-layer estimates of a segregation velocity.
