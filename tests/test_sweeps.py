@@ -44,7 +44,9 @@ def test_parse_vary_range_and_list():
     "text, message",
     [
         ("dispersion", "not FIELD=START:STOP:COUNT"),
-        ("dispersion=0.1:0.2", "three parts"),
+        # START:STOP is now a range for --samples (it was refused: "three parts"); four
+        # parts are still no form
+        ("dispersion=0.1:0.2:3:4", "START:STOP:COUNT"),
         ("dispersion=0.1:0.2:x", "COUNT"),
         ("dispersion=0.1:0.2:0", "COUNT is 0"),
         ("dispersion=a,b", "'a' is not a number"),
@@ -54,6 +56,16 @@ def test_parse_vary_range_and_list():
 def test_parse_vary_refuses_bad_text(text, message):
     with pytest.raises(mm.MarkovmixError, match=message):
         parse_vary(text)
+
+
+def test_parse_vary_keeps_the_form_it_was_given_in():
+    grid, rng, vals = (
+        parse_vary("dispersion=0.1:0.3:3"),
+        parse_vary("dispersion=0.1:0.3"),
+        parse_vary("dispersion=0.1,0.3"),
+    )
+    assert (grid.form, rng.form, vals.form) == ("grid", "range", "values")
+    assert rng.span == (0.1, 0.3) and rng.values == (0.1, 0.3) and vals.span is None
 
 
 def test_unknown_field_and_index_are_refused_before_any_run():
@@ -97,6 +109,9 @@ def test_each_row_is_the_single_run_of_its_member(measure, particles, backend):
         "optimum_time_mixture",
         *[f"optimum_time_{n}" for n in NAMES],
         "compromise",
+        "compromise_time",
+        "spec_windows",
+        "spec_windows_time",
     ]
     base = mm.load_scene("paper-experiment")
     assert len(r.rows) == 4
@@ -116,6 +131,8 @@ def test_each_row_is_the_single_run_of_its_member(measure, particles, backend):
             assert row[f"min_{n}"] == float(q.values[k, a])
             assert row[f"optimum_time_{n}"] == pytest.approx(k * 0.1, rel=1e-15)
         assert row["compromise"] == q.compromise
+        assert row["compromise_time"] == pytest.approx(q.compromise * 0.1, rel=1e-15)
+        assert row["spec_windows"] == q.spec_windows
 
 
 def test_invalid_members_are_rows_with_their_message_and_never_stop_the_sweep():
@@ -193,6 +210,58 @@ def test_physical_fields_vary_in_physical_units():
     row = r.rows[2]
     assert (row["cells"], row["dispersion_coefficient"]) == (14, 1.0)
     assert row["optimum_time_mixture"] == one.optimum["mixture"] * one.transition_duration
+
+
+def test_a_physical_sweep_gives_every_transition_count_its_time():
+    # the transition duration changes with the cells: a compromise in transitions does not
+    # compare the rows, its time does
+    p = paper_experiment(dt="auto")
+    spec = {"fine": 0.1, "coarse": 0.2}
+    r = mm.sweep(p, vary={"cells": [7, 14, 28]}, spec=spec)
+    assert r.time_unit == p.time_unit and r.to_dict()["time_unit"] == p.time_unit
+    durations = set()
+    for row in r.rows:
+        one = mm.simulate(p.replace(cells=row["cells"]).to_scene())
+        q = one.measure(spec=spec)
+        dt = one.transition_duration
+        durations.add(dt)
+        assert row["compromise"] == q.compromise
+        assert row["compromise_time"] == q.compromise * dt
+        assert row["spec_windows"] == q.spec_windows
+        assert row["spec_windows_time"] == [[k0 * dt, k1 * dt] for k0, k1 in q.spec_windows]
+        assert q.to_dict()["spec_windows_time"] == row["spec_windows_time"]
+        assert q.to_dict()["compromise_time"] == row["compromise_time"]
+    assert len(durations) == 3
+    with pytest.raises(mm.MarkovmixError, match="lists of windows"):
+        r.column("spec_windows")
+    np.testing.assert_array_equal(
+        r.column("compromise_time"), [row["compromise_time"] for row in r.rows]
+    )
+    # the summary gives the best row's optimum time with its unit, in four digits
+    best = min(r.rows, key=lambda row: row["min_mixture"])
+    t = best["optimum_time_mixture"]
+    assert f"{t:.4g} {p.time_unit})" in r.summary()
+    # a chain scene without a transition duration: no time columns, no unit
+    chain = mm.load_scene("binary")
+    r = mm.sweep(chain, vary={"dispersion": [0.1, 0.2]}, spec={"fine": 0.3})
+    assert r.columns[-2:] == ["compromise", "spec_windows"] and r.time_unit is None
+
+
+def test_a_design_gives_the_compromise_and_spec_windows_with_their_times():
+    p = paper_experiment(dt="auto")
+    spec = {"fine": 0.1, "middle": 0.1, "coarse": 0.2}
+    r = mm.design(p, orders=[NAMES], repeats=2, objective="spec", spec=spec)
+    assert r.time_unit == p.time_unit and r.to_dict()["time_unit"] == p.time_unit
+    for i, d in enumerate(r.designs):
+        one = mm.simulate(r.scene_of(i))
+        q = one.measure(spec=spec)
+        dt = one.transition_duration
+        assert (d["compromise"], d["spec_windows"]) == (q.compromise, q.spec_windows)
+        assert d["compromise_time"] == q.compromise * dt
+        assert d["spec_windows_time"] == [[a * dt, b * dt] for a, b in q.spec_windows]
+    text = r.summary()
+    assert f"compromise at {r.best['compromise_time']:.4g} {p.time_unit}" in text
+    assert f"optimum at {r.best['optimum_time']:.4g} {p.time_unit}" in text
 
 
 def test_to_dataframe_is_the_same_table():
@@ -404,7 +473,16 @@ def test_cli_sweep_writes_csv_and_json_with_the_contract(tmp_path):
         "status",
         "optimum_mixture",
     ]
-    assert list(rows[0])[-1] == "compromise" and len(rows) == 4
+    # the compromise and the spec windows, each with its time (the scene has a transition
+    # duration); this was "compromise" last, in transitions only
+    assert list(rows[0])[-4:] == [
+        "compromise",
+        "compromise_time",
+        "spec_windows",
+        "spec_windows_time",
+    ]
+    assert len(rows) == 4
+    assert json.loads(rows[0]["spec_windows"])[0][0] <= int(rows[0]["compromise"])
     assert rows[0]["status"] == "ok" and rows[1]["status"] != "ok" and rows[1]["min_fine"] == ""
     js = tmp_path / "t.json"
     rc, _, err = _cli(
@@ -435,12 +513,44 @@ def test_cli_sweep_writes_csv_and_json_with_the_contract(tmp_path):
         (["--vary", "dispersion=0.1", "--seed", "3"], "--seed is used only with --samples"),
         (["--vary", "dispersion=0.1", "--workers", "0"], "below 1"),
         (["--vary", "dispersion=0.1:0.2:99999999999"], "COUNT"),
+        # COUNT would be ignored by random points, and a range alone gives a grid no values
+        (["--vary", "dispersion=0.1:0.3:5", "--samples", "4"], "give --vary dispersion=0.1:0.3"),
+        (["--vary", "dispersion=0.1:0.3"], "a grid needs its number of values"),
+        (["--vary", "dispersion=0.1:0.1", "--samples", "4"], "is empty"),
+        (["--vary", "dispersion=0.1:0.2:3:4"], "START:STOP:COUNT (a grid of COUNT values)"),
     ],
 )
 def test_cli_sweep_bad_options_exit_2_and_write_nothing(tmp_path, argv, message):
     rc, _, err = _cli(["sweep", "paper-experiment", *argv, "-o", tmp_path / "t.csv"])
     assert rc == 2 and message in err and "Traceback" not in err
     assert not any(tmp_path.iterdir())
+
+
+def test_cli_samples_are_uniform_in_a_range_and_drawn_from_listed_values(tmp_path):
+    out = tmp_path / "s.json"
+    argv = ["sweep", "paper-experiment", "--samples", "40", "--seed", "7", "-o", out, "-q"]
+    rc, _, err = _cli(
+        [*argv, "--vary", "dispersion=0.1:0.3", "--vary", "segregation_rates[0][2]=0.2,0.25"]
+    )
+    assert rc == 0, err
+    rows = json.loads(out.read_text())["rows"]
+    d = [r["dispersion"] for r in rows]
+    nu = {r["segregation_rates[0][2]"] for r in rows}
+    assert len(rows) == 40 and all(0.1 <= x <= 0.3 for x in d) and len(set(d)) == 40
+    assert nu == {0.2, 0.25}
+    # the same points as the Python API's (lo, hi) range and list of values
+    py = mm.sweep(
+        "paper-experiment",
+        vary={"dispersion": (0.1, 0.3), "segregation_rates[0][2]": [0.2, 0.25]},
+        samples=40,
+        seed=7,
+    )
+    assert [r["dispersion"] for r in py.rows] == d
+
+
+def test_cli_design_takes_the_grid_forms_only(tmp_path):
+    rc, _, err = _cli(["design", "paper-experiment", "--vary", "dispersion=0.1:0.3"])
+    assert rc == 2 and "a grid needs its number of values" in err
 
 
 # -- design -----------------------------------------------------------------------------
@@ -768,7 +878,8 @@ def test_cli_sweep_with_output_keeps_the_summary_on_stdout(tmp_path):
 def test_cli_sweep_samples_without_seed_show_and_record_the_seed_that_repeats_them(tmp_path):
     import re
 
-    argv = ["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.3:5", "--samples", "4"]
+    # START:STOP: with --samples a range has no COUNT (one given was silently ignored)
+    argv = ["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.3", "--samples", "4"]
     first = tmp_path / "a.json"
     rc, out, err = _cli([*argv, "-o", first])
     assert rc == 0, err
@@ -837,7 +948,7 @@ def test_design_figure_legend_says_what_the_best_design_is_best_at(kw, label):
     r = mm.design("paper-experiment", orders=[NAMES, NAMES[::-1]], **kw)
     with matplotlib.rc_context({"svg.fonttype": "none"}):  # legend text as text, not paths
         svg = design_figure(r, "svg", curves=1).decode()
-    assert f">{label}<" in svg
+    assert f">{label}: fine/middle/coarse x1<" in svg  # what it is best at, then the design
     assert "best (" not in svg
 
 

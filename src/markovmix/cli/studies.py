@@ -12,14 +12,22 @@ from typing import Any
 
 from markovmix.cli.options import (
     add_backend_option,
+    add_figure_options,
     count_arg,
+    figure_dpi,
     load_cli_scene,
     output_file,
     particles_arg,
     path_arg,
     substeps_arg,
 )
-from markovmix.cli.parsing import parse_assignments, parse_orders, parse_repeats, parse_vary
+from markovmix.cli.parsing import (
+    check_vary_forms,
+    parse_assignments,
+    parse_orders,
+    parse_repeats,
+    parse_vary,
+)
 from markovmix.errors import MarkovmixError
 from markovmix.io.atomic import atomic_write_many, same_file
 from markovmix.io.files import builtin_scenes
@@ -27,6 +35,7 @@ from markovmix.io.progress import ProgressBar
 from markovmix.measures.observables import MEASURES
 from markovmix.measures.quality import check_spec
 from markovmix.studies.executors import executor_for
+from markovmix.studies.inversions import MAX_INVERSIONS
 from markovmix.studies.points import Vary, check_fields
 from markovmix.studies.runner import DEFAULT_CHUNK
 
@@ -77,14 +86,19 @@ def _common(p: argparse.ArgumentParser, vary_required: bool) -> None:
         type=_type(parse_vary),
         default=[],
         required=vary_required,
-        metavar="FIELD=START:STOP:COUNT|FIELD=a,b,c",
+        metavar="FIELD=START:STOP:COUNT|FIELD=a,b,c|FIELD=START:STOP",
         # initial_state[a][j] may vary too, but is left out here: one entry alone breaks
         # its cell's sum of 1, so no member of such a sweep is valid
         help="a numeric field and its values (repeatable; several span a grid): "
+        "START:STOP:COUNT gives COUNT values from START to STOP, a,b,c the values; with "
+        "--samples, START:STOP is a range drawn uniformly and a,b,c values drawn alike. "
+        "Fields: "
         "dispersion, segregation_rates[0][2] (or [fine][coarse]), steps, "
         "transition_duration, bed_height; for a physical scene height, cells, "
         "dispersion_coefficient, segregation_velocities[a][b], "
-        "initial_layers[i] (a layer's thickness), duration, dt, safety",
+        "initial_layers[i] (a layer's thickness), duration, dt, safety; a run stage of "
+        "the scene's schedule: schedule[i].dispersion, schedule[i].segregation_rates[a][b], "
+        "schedule[i].steps (physical: schedule[i].dispersion_coefficient, ...)",
     )
     p.add_argument(
         "--measure",
@@ -167,7 +181,8 @@ def register(sub: Any) -> None:
         type=count_arg("a number of points >= 1"),
         default=None,
         metavar="N",
-        help="N random points in the --vary ranges instead of the grid",
+        help="N random points instead of the grid: uniform in each --vary FIELD=START:STOP, "
+        "one of the values of each FIELD=a,b,c (COUNT is for the grid and is refused here)",
     )
     s.add_argument(
         "--seed",
@@ -227,6 +242,16 @@ def register(sub: Any) -> None:
         help="with --objective time: the time (scene time unit, else transitions)",
     )
     d.add_argument(
+        "--inversions",
+        type=count_arg(f"a number of inversions from 0 to {MAX_INVERSIONS}", 0, MAX_INVERSIONS),
+        default=None,
+        metavar="K",
+        help="also search when to turn the bed over: every design's best schedule of at "
+        "most K inversions (exact for K = 1, every transition tried; one more at a time "
+        "beyond, never worse than fewer); needs a closed scene without a schedule "
+        "(docs/design.md, Schedules)",
+    )
+    d.add_argument(
         "--output",
         "-o",
         type=path_arg,
@@ -249,6 +274,7 @@ def register(sub: Any) -> None:
         help="draw the designs, the Pareto front and the best curves (.png, .svg, "
         ".pdf; needs the plot extra)",
     )
+    add_figure_options(d)
     d.add_argument(
         "--top",
         type=count_arg("a number of designs >= 1"),
@@ -290,6 +316,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     _check(args, base)
     if args.seed is not None and args.samples is None:
         raise MarkovmixError("--seed is used only with --samples; drop it or add --samples N")
+    check_vary_forms(args.vary, args.samples is not None)
     vs: list[Vary] = args.vary
     seed = args.seed
     if args.samples is not None and seed is None:
@@ -394,6 +421,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         require_matplotlib()
     base = load_cli_scene(args.scene, keep_physical=True)
     _check(args, base)
+    check_vary_forms(args.vary, samples=False)  # a design searches a grid
     vary = list(args.vary)  # as given: a field given twice is refused, not overridden
     from markovmix.studies.design import check_orders
 
@@ -417,6 +445,7 @@ def cmd_design(args: argparse.Namespace) -> int:
             chunk=args.chunk,
             backend=args.backend,
             progress=bar,
+            inversions=args.inversions,
         )
     items = []
     if out is not None:
@@ -431,7 +460,7 @@ def cmd_design(args: argparse.Namespace) -> int:
         text = result.best_scene.to_json()
         items.append((Path(scene_out), lambda f, t=text: f.write(t), False))
     if fig is not None:
-        data = design_figure(result, fig.suffix.lower()[1:])
+        data = design_figure(result, fig.suffix.lower()[1:], style=args.style, dpi=figure_dpi(args))
         items.append((Path(fig), lambda f, b=data: f.write(b), True))
     try:
         atomic_write_many(items)

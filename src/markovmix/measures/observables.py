@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from typing import TypedDict
+from typing import TypedDict, cast
 
 import numpy as np
+
+from markovmix.measures.lacey import random_variance
 
 
 def sigma(S: np.ndarray) -> np.ndarray:
@@ -105,7 +107,7 @@ def check_particles(particles: float | None) -> float | None:
 
 
 def measure_components(
-    name: str, sig: np.ndarray, means: np.ndarray, particles: float | None = None
+    name: str, sig: np.ndarray, means: np.ndarray, particles: float | np.ndarray | None = None
 ) -> np.ndarray:
     """A measure of mixing quality per component, from its sigma curve and mean content.
 
@@ -117,9 +119,12 @@ def measure_components(
     - ``intensity``: Danckwerts' intensity of segregation ``I_a = sigma_a^2 / (p_a (1 - p_a))``,
       1 when every cell is pure, 0 when perfectly mixed;
     - ``lacey``: Lacey's index ``M_a = (s0^2 - sigma_a^2) / (s0^2 - sr^2)`` with
-      ``s0^2 = p_a (1 - p_a)`` (fully segregated) and ``sr^2 = s0^2 / n`` (random mixture of
-      ``n = particles`` particles per cell; 0 when ``particles`` is None, so that
-      ``M_a = 1 - I_a``). 0 when fully segregated, 1 at a random mixture.
+      ``s0^2 = p_a (1 - p_a)`` (fully segregated) and ``sr^2`` the variance of a random
+      mixture: ``s0^2 / n`` for ``n = particles`` particles per cell of one size; with an
+      array ``particles`` (``n_b``, the particles of each component that fill a cell)
+      Stange's ``sr_a^2`` (:func:`markovmix.measures.lacey.random_variance`); 0 when
+      ``particles`` is None, so that ``M_a = 1 - I_a``. 0 when fully segregated, 1 at a
+      random mixture.
 
     A component with ``p_a`` = 0 or 1 (absent, or alone in the bed) has ``sigma_a = 0`` at
     every step; its ``rsd`` and ``intensity`` are then taken as 0 and its ``lacey`` as 1
@@ -130,7 +135,8 @@ def measure_components(
     name : one of :data:`MEASURES`
     sig : array (..., N), the per-component sigma
     means : array (N,), the mean fraction of each component
-    particles : Lacey's number of particles per cell (> 1), or None
+    particles : Lacey's number of particles per cell (> 1), an array (N,) (or broadcast
+        with ``means``) of each component's particles per cell (each > 1), or None
 
     Returns
     -------
@@ -147,7 +153,11 @@ def measure_components(
     if name == "intensity":
         return intensity
     if name == "lacey":
-        n = check_particles(particles)
+        if particles is not None and np.ndim(particles) > 0:
+            # per component: 1 - sr^2 / s0^2 in place of 1 - 1/n (s0 = 0 gives r = 0, M = 1)
+            r = _safe_ratio(random_variance(p, np.asarray(particles)), s0)
+            return (1.0 - intensity) / (1.0 - r)
+        n = check_particles(cast(float | None, particles))
         scale = 1.0 if n is None else 1.0 - 1.0 / n
         # components with s0 = 0 have intensity 0 by the convention above: M = 1
         return (1.0 - intensity) / scale if n is not None else 1.0 - intensity
@@ -155,7 +165,7 @@ def measure_components(
 
 
 def measure_mixture(
-    name: str, sig: np.ndarray, means: np.ndarray, particles: float | None = None
+    name: str, sig: np.ndarray, means: np.ndarray, particles: float | np.ndarray | None = None
 ) -> np.ndarray:
     """The whole-mixture version of a measure (docs/model.md gives the reasons).
 
@@ -168,7 +178,8 @@ def measure_mixture(
       total variance of the fully segregated bed: 1 when every cell is pure, 0 when
       perfectly mixed, and for N = 2 equal to each component's intensity;
     - ``lacey``: ``(sum_a s0_a^2 - sum_a sigma_a^2) / (sum_a s0_a^2 - sum_a sr_a^2)``, Lacey's
-      index of the total variance; ``1 - intensity`` without ``particles``.
+      index of the total variance (``sr_a^2`` as in :func:`measure_components`);
+      ``1 - intensity`` without ``particles``.
 
     With no component whose ``p_a (1 - p_a) > 0`` (a bed of one component) every relative
     measure is that of a perfect mixture (0, or 1 for ``lacey``).
@@ -202,9 +213,39 @@ def measure_mixture(
     if name == "intensity":
         return intensity
     if name == "lacey":
-        n = check_particles(particles)
+        if particles is not None and np.ndim(particles) > 0:
+            sr = random_variance(p, np.asarray(particles)).sum(axis=-1)
+            r = _safe_ratio(
+                np.broadcast_to(sr, sig.shape[:-1]), np.broadcast_to(s0, sig.shape[:-1])
+            )
+            return (1.0 - intensity) / (1.0 - r)
+        n = check_particles(cast(float | None, particles))
         return 1.0 - intensity if n is None else (1.0 - intensity) / (1.0 - 1.0 / n)
     raise ValueError(f"measure is {name!r}; use one of {', '.join(MEASURES)}")
+
+
+#: Values of a measure smaller in size than this print as 0: every measure is of order 1
+#: (fractions, their spread, ratios to the segregated variance), so this is far above the
+#: round-off of a pure cell (``1 - 1.0000000000000002``) and far below any mixing that
+#: can be measured.
+ROUNDOFF = 1e-12
+
+
+def format_value(x: float, digits: int = 6) -> str:
+    """``x`` with ``digits`` significant digits, and ``"0"`` where ``|x| <`` :data:`ROUNDOFF`
+    (a Lacey index of ``-2.2e-16`` is a pure cell's 0 up to round-off)."""
+    x = float(x)
+    if abs(x) < ROUNDOFF:
+        return "0"
+    return f"{x:.{digits}g}"
+
+
+def format_time(t: float, unit: str | None) -> str:
+    """A time for a summary: four significant digits and its unit (``"32.2 s"``; ``k dt``
+    in floating point is ``32.199999999999996``, and a transition duration is rarely known
+    to more than four digits)."""
+    text = f"{float(t):.4g}"
+    return text if unit is None else f"{text} {unit}"
 
 
 # -- optimum, robustness window, specification, compromise --------------------
@@ -245,15 +286,21 @@ def optimum_details(
       the first step of ``0..k`` within ``e`` of ``min b[0..k]``; equal to ``global`` when
       the curve never rises;
     - ``window``: ``[k0, k1]``, the longest run of consecutive steps containing
-      ``global`` in which ``|b[k] - b*| <= tolerance |b*|``, i.e. the measure stays
-      within ``tolerance`` (relative) of its optimum;
+      ``global`` in which ``|b[k] - b*| <= tolerance |b[0] - b*|``, i.e. the measure has
+      kept all but ``tolerance`` of its improvement from the initial value to the optimum
+      (docs/model.md, "Optima and how robust they are"). One definition for every measure:
+      it is unchanged by a shift or a rescaling of the measure (Lacey's index, ``1 -
+      intensity`` rescaled by its particles, has the windows of the intensity; a band
+      relative to ``|b*|`` would be about ``tolerance`` wide on Lacey's ``M* ~ 1`` and
+      empty on a sigma whose optimum is 0), and it is in the measure's own scale;
     - ``at_end``: whether ``global`` is the last step of a run of at least one
       transition (the curve may still be improving: run longer).
 
     Parameters
     ----------
     curve : array (K,), finite
-    tolerance : relative tolerance of the window, in [0, 1)
+    tolerance : fraction of the initial-to-optimum change that the window may give up,
+        in [0, 1)
     higher_is_better : True for a measure such as Lacey's index
 
     Returns
@@ -273,7 +320,7 @@ def optimum_details(
     else:
         head = b[: rises[0] + 1]
         first = int(np.flatnonzero(head <= head.min() + eps)[0])
-    inside = np.abs(b - lo) <= tolerance * abs(lo) + eps
+    inside = np.abs(b - lo) <= tolerance * abs(float(b[0]) - lo) + eps
     k0 = g
     while k0 > 0 and inside[k0 - 1]:
         k0 -= 1
