@@ -394,3 +394,44 @@ def test_the_command_line_refuses_seconds_and_a_tight_dt_with_exit_2(tmp_path, p
     assert main(["fit", str(scene), str(data), "--free", "dispersion_coefficient"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "SAFETY = 0.9" in err and "Traceback" not in err
+
+
+# -- a schedule: the fits run one stage, so a scheduled scene is refused --------------
+
+
+def test_a_scene_with_a_schedule_is_refused_by_the_fits_and_the_synthetic_data(tmp_path, capsys):
+    # the fits march the scene's own fields from its initial state: a schedule's stages
+    # and inversions would be dropped and another run fitted (a fit of the paper's scene
+    # turned over at transition 10 reported d 0.199 and "ok" before)
+    sc = load_scene("paper-experiment")
+    turned = load_scene(
+        {
+            **sc.model_dump(exclude={"steps"}),
+            "schedule": [{"steps": 10}, {"invert": True}, {"steps": sc.steps - 10}],
+        }
+    )
+    data = synthesize(sc, [5, 20, 30], sd=0.02, seed=1)
+    why = r"scene paper-experiment has a schedule of 3 stage\(s\), but {} runs the scene's own"
+    with pytest.raises(FitError, match=why.format("a fit")):
+        fit(turned, data, ["dispersion"])
+    with pytest.raises(FitError, match=why.format("synthesize")):
+        synthesize(turned, [5], sd=0.02, seed=1)
+    ps = paper_experiment()
+    half = ps.duration / 2
+    pturned = ps.replace(schedule=[{"duration": half}, {"invert": True}, {"duration": half}])
+    pdata = synthesize_physical(ps, TIMES, sd=0.02, seed=1)
+    with pytest.raises(FitError, match="has a schedule of 3 stage.*but a fit runs"):
+        fit_physical([(pturned, pdata)], ["dispersion_coefficient"], n_samples=0)
+    with pytest.raises(FitError, match="but synthesize_physical runs the scene's own fields"):
+        synthesize_physical(pturned, TIMES, sd=0.02, seed=1)
+    # the command line: exit 2, one line, nothing written
+    (tmp_path / "turned.json").write_text(turned.to_json())
+    data.write_csv(tmp_path / "d.csv")
+    out = tmp_path / "fit.json"
+    rc = main(
+        ["fit", str(tmp_path / "turned.json"), str(tmp_path / "d.csv"), "--free", "dispersion"]
+        + ["--output", str(out)]
+    )
+    err = capsys.readouterr().err
+    assert rc == 2 and "has a schedule of 3 stage(s)" in err and len(err.splitlines()) == 1
+    assert not out.exists()

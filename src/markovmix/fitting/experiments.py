@@ -46,7 +46,7 @@ from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import Observe, march
 from markovmix.errors import FitError, PhysicalSceneError
 from markovmix.fitting.data import DepthMeasurements
-from markovmix.fitting.model import profiles
+from markovmix.fitting.model import check_unscheduled, profiles
 from markovmix.fitting.physical_parameters import PhysParameter, rates_at
 from markovmix.measures.observables import sigma, sigma_mixture
 from markovmix.scene.physical import PhysicalScene
@@ -330,6 +330,7 @@ def check_experiments(
                 "every experiment must be a physical scene and its depth "
                 "measurements (load_depth_measurements)"
             )
+        check_unscheduled(sc, "a fit")
         if sc.component_names != first.component_names or (sc.length_unit, sc.time_unit) != (
             first.length_unit,
             first.time_unit,

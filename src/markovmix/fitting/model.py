@@ -15,6 +15,7 @@ from markovmix.errors import FitError, ValidityError
 from markovmix.fitting.data import Measurements
 from markovmix.fitting.parameters import Parameter
 from markovmix.scene.compile import compile_scene
+from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
 
 #: Finite-difference step of the Jacobian (parameters are probabilities of order 0.1).
@@ -78,6 +79,19 @@ def profiles(
     return np.ascontiguousarray(run.states.transpose(1, 0, 2, 3))
 
 
+def check_unscheduled(scene: Scene | PhysicalScene, what: str) -> None:
+    """Refuse a scene with a schedule: the fits and the synthetic data run the scene's own
+    fields as one stage (one march from its initial state), so a schedule's stages and
+    inversions would be dropped in silence and another run modelled."""
+    if scene.schedule is not None:
+        raise FitError(
+            f"scene {scene.name or '?'} has a schedule of {len(scene.schedule)} stage(s), but "
+            f"{what} runs the scene's own fields as one stage and would model another run; "
+            "remove the schedule (a scene of one stage, with that stage's fields), and give "
+            "each stage's measurements their own scene"
+        )
+
+
 class FitModel:
     """A scene and a data set compiled once: predictions for batches of parameter vectors.
 
@@ -107,6 +121,7 @@ class FitModel:
                 "horizon from the scene; load the data with the scene you fit, or raise "
                 "its steps if the run was that long"
             )
+        check_unscheduled(scene, "a fit")
         c = compile_scene(scene)
         self.S0, self.nu0, self.d0 = c.state, c.nu, c.d
         self.params = list(params)

@@ -25,7 +25,7 @@ from markovmix.fitting.data import (
     make_measurements,
 )
 from markovmix.fitting.experiments import Experiment
-from markovmix.fitting.model import profiles
+from markovmix.fitting.model import check_unscheduled, profiles
 from markovmix.scene.compile import compile_scene
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
@@ -88,6 +88,7 @@ def synthesize(
             )
         )
     noise_sd(sd, with_sd)
+    check_unscheduled(scene, "synthesize")
     ks = np.unique(np.asarray(steps, dtype=np.int64))
     c = compile_scene(scene)
     P = profiles(c.state, c.nu[None], np.array([c.d]), ks, rule=c.rule)[0]  # (K, N, m)
@@ -153,6 +154,7 @@ def synthesize_physical(
             )
         )
     noise_sd(sd, with_sd)
+    check_unscheduled(scene, "synthesize_physical")
     if model == "chain" and scheme != "upwind":
         raise FitError(
             f"scheme {scheme!r} is a scheme of the continuous model; the chain is upwind: "
