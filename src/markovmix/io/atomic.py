@@ -134,7 +134,7 @@ _SIGNALS = tuple(getattr(signal, n) for n in ("SIGTERM", "SIGHUP", "SIGINT") if 
 
 
 class _Interrupted(BaseException):
-    """Raised by the temporary signal handlers of :func:`_signals_abort_write`."""
+    """Raised by the temporary signal handlers of :func:`interruptible`."""
 
     def __init__(self, signum: int) -> None:
         super().__init__(signum)
@@ -161,11 +161,19 @@ def _on_signal(signum: int, frame: Any) -> None:
 
 
 @contextmanager
-def _signals_abort_write() -> Iterator[None]:
-    """While the block runs, SIGTERM, SIGHUP and SIGINT raise :class:`_Interrupted`, so that
-    the writer's cleanup removes its temporary files; afterwards the previous handlers are
-    back and the signal is delivered again, to do what it would have done (end the process,
-    or raise KeyboardInterrupt). An ignored signal stays ignored."""
+def interruptible(abandoned: str = "the output was not written") -> Iterator[None]:
+    """While the block runs, SIGTERM, SIGHUP and SIGINT raise an exception (a
+    ``BaseException``, so no ``except Exception`` swallows it), so that every cleanup on
+    the way out runs: the writer removes its temporary files, a process pool ends its
+    workers (:func:`markovmix.studies.executors.executor_for`). Afterwards the previous
+    handlers are back and the signal is delivered again, to do what it would have done (end
+    the process, or raise KeyboardInterrupt). An ignored signal stays ignored.
+
+    Only the outermost block of nested ones installs handlers (and only in the main
+    thread, where Python runs them); an inner block's cleanup runs on the way out all the
+    same. ``abandoned`` says what was lost, for the ``InterruptedError`` raised where a
+    previous handler returned instead of ending the process.
+    """
     if not _in_main_thread() or _WriteSignals.active:  # handlers: main thread only, once
         yield
         return
@@ -189,9 +197,7 @@ def _signals_abort_write() -> Iterator[None]:
     if interrupted is not None:
         os.kill(os.getpid(), interrupted)  # the previous disposition acts now
         # a previous handler that returned: the write was still abandoned
-        raise InterruptedError(
-            errno.EINTR, f"interrupted by signal {interrupted}; the output was not written"
-        )
+        raise InterruptedError(errno.EINTR, f"interrupted by signal {interrupted}; {abandoned}")
 
 
 @contextmanager
@@ -269,7 +275,7 @@ def atomic_write_many(items: Sequence[tuple[Path, Callable[[IO[Any]], object], b
     tmps: list[tuple[str, Path]] = []
     target = Path(".")
     try:
-        with _signals_abort_write():
+        with interruptible():
             try:
                 for path, write, binary in items:
                     target = Path(path)
