@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 from hypothesis import given
 from pydantic import ValidationError
@@ -26,12 +27,9 @@ def test_canonical_form_loads():
 
 
 def test_builtin_paper_ternary_is_the_canonical_case():
-    s = mm.load_scene("paper-ternary")
+    got = mm.load_scene("paper-ternary").model_dump(exclude_none=True)
     for key, value in CANONICAL.items():
-        got = getattr(s, key)
-        if key == "components":
-            got = [c.model_dump(exclude_none=True) for c in got]
-        assert got == value, key
+        assert got[key] == value, key
 
 
 @pytest.mark.parametrize("name", ["paper-ternary", "paper-experiment", "binary"])
@@ -185,3 +183,142 @@ def test_chain_and_physical_scenes_share_one_base():
             scene.replace(components=twice)
         with pytest.raises(ValidationError, match="rule"):
             scene.replace(rule="gravity")
+
+
+# -- immutable all the way down ------------------------------------------------------------
+
+
+def _mixer() -> mm.Scene:
+    data = json.loads(mm.load_scene("paper-ternary").to_json())
+    data.update(
+        columns=3,
+        flow={
+            "throughput": 0.3,
+            "feed": {"fine": 0.2, "middle": 0.3, "coarse": 0.5},
+            "feed_sd": {"fine": 0.01},
+            "profile": [1, 1, 1, 1, 1, 1, 2],
+        },
+    )
+    return mm.Scene.model_validate(data)
+
+
+def _physical_grid() -> mm.PhysicalScene:
+    data = json.loads(mm.paper_experiment().to_json())
+    layers = data["initial_layers"]
+    data.update(
+        columns=2,
+        length=10.0,
+        flow={"velocity": 0.5, "feed": {"fine": 1.0}},
+        initial_layers=[layers, layers[::-1]],
+    )
+    return mm.PhysicalScene.model_validate(data)
+
+
+# each: how a caller could once change a validated scene in place, and so run data that
+# no check had seen
+MUTATIONS = [
+    ("initial_state", lambda s: s.initial_state[0].__setitem__(0, float("nan"))),
+    ("segregation_rates", lambda s: s.segregation_rates[2].__setitem__(0, 0.1)),
+    ("segregation_rates", lambda s: s.segregation_rates.append([0, 0, 0])),
+    ("components", lambda s: s.components.append(mm.Component(name="extra"))),
+    ("references", lambda s: s.references.append("x")),
+    ("flow.feed", lambda s: s.flow.feed.__setitem__("fine", 2.0)),
+    ("flow.feed", lambda s: s.flow.feed.update(fine=2.0)),
+    ("flow.feed", lambda s: s.flow.feed.pop("fine")),
+    ("flow.feed_sd", lambda s: s.flow.feed_sd.__setitem__("fine", -1.0)),
+    ("flow.profile", lambda s: s.flow.profile.__setitem__(0, -5.0)),
+]
+
+
+@pytest.mark.parametrize(
+    "field, mutate", MUTATIONS, ids=[f"{m[0]}-{i}" for i, m in enumerate(MUTATIONS)]
+)
+def test_nested_fields_of_a_scene_cannot_be_changed_in_place(field, mutate):
+    scene = _mixer().replace(references=["a paper"])
+    before = scene.to_json()
+    with pytest.raises((TypeError, AttributeError)):
+        mutate(scene)
+    assert scene.to_json() == before
+
+
+def test_nested_fields_of_a_physical_scene_cannot_be_changed_in_place():
+    p = _physical_grid()
+    before = p.to_json()
+    for mutate in (
+        lambda: p.segregation_velocities[0].__setitem__(1, -1.0),
+        lambda: p.initial_layers[0].__setitem__(0, mm.Layer(component="fine", thickness=99)),
+        lambda: p.initial_layers.append(()),
+        lambda: p.flow.feed.__setitem__("coarse", 1.0),
+        lambda: p.components.append(mm.Component(name="x")),
+    ):
+        with pytest.raises((TypeError, AttributeError)):
+            mutate()
+    assert p.to_json() == before
+    s = mm.paper_experiment().replace(
+        initial_layers=None, initial_state=[[1.0] * 7, [0.0] * 7, [0.0] * 7]
+    )
+    with pytest.raises(TypeError):
+        s.initial_state[0][0] = 0.5
+
+
+def test_a_changed_copy_is_made_by_replace_and_validated():
+    scene = _mixer()
+    rates = scene.model_dump()["segregation_rates"]  # a dump is plain lists, to edit
+    assert isinstance(rates, list) and isinstance(rates[0], list)
+    rates[2][0] = 0.1
+    with pytest.raises(ValidationError, match="only entries above the diagonal"):
+        scene.replace(segregation_rates=rates)
+    feed = dict(scene.flow.feed, fine=2.0)
+    with pytest.raises(ValidationError, match="feed"):
+        scene.replace(flow={**scene.flow.model_dump(exclude_none=True), "feed": feed})
+    ok = scene.replace(dispersion=0.1)
+    assert ok.dispersion == 0.1 and ok.initial_state == scene.initial_state
+
+
+def test_lists_tuples_and_arrays_validate_to_the_same_scene():
+    data = json.loads(mm.load_scene("paper-ternary").to_json())
+    as_tuples = {
+        k: tuple(map(tuple, v)) if k in ("initial_state", "segregation_rates") else v
+        for k, v in data.items()
+    }
+    as_arrays = dict(data, initial_state=np.array(data["initial_state"]))
+    ref = mm.Scene.model_validate(data)
+    assert mm.Scene.model_validate(as_tuples) == ref == mm.Scene.model_validate(as_arrays)
+    assert mm.Scene.model_validate_json(json.dumps(data)) == ref
+
+
+def test_json_dump_and_schema_are_those_of_lists():
+    # the file format does not change: JSON arrays and objects, as before
+    for scene in (_mixer(), _physical_grid()):
+        text = scene.to_json()
+        again = type(scene).model_validate(json.loads(text))
+        assert again == scene and again.to_json() == text
+        assert json.loads(json.dumps(scene.model_dump(mode="json"))) == scene.model_dump(
+            mode="json"
+        )
+    schema = mm.Scene.model_json_schema()
+    rates = schema["properties"]["segregation_rates"]
+    assert rates["type"] == "array" and rates["items"]["type"] == "array"
+    assert rates["items"]["items"]["type"] == "number"
+    flow = schema["$defs"]["Flow"]["properties"]
+    assert flow["feed"]["anyOf"][0] == {
+        "additionalProperties": {"type": "number"},
+        "type": "object",
+    }
+    assert "prefixItems" not in json.dumps(schema)  # a tuple of fixed length would add them
+
+
+def test_a_scene_hashes_by_content_and_can_be_weakly_referenced():
+    import pickle
+    import weakref
+
+    a, b = _mixer(), _mixer()
+    assert a is not b and a == b and hash(a) == hash(b)
+    assert {a: 1}[b] == 1
+    assert a.replace(dispersion=0.1) != a
+    ref = weakref.ref(a)
+    assert ref() is a
+    for scene in (a, _physical_grid(), mm.paper_experiment()):
+        again = pickle.loads(pickle.dumps(scene))
+        assert again == scene and hash(again) == hash(scene)
+    assert pickle.loads(pickle.dumps(a.flow.feed)) == dict(a.flow.feed)

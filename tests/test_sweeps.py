@@ -464,7 +464,7 @@ def test_layered_state_keeps_every_volume_and_fills_every_cell(vols, k, cells, s
 
 def test_layered_state_is_the_paper_layering():
     S = layered_state([0, 1, 2], [1, 2, 4], 1, 7)
-    assert S.tolist() == mm.load_scene("paper-experiment").initial_state
+    assert S.tolist() == mm.load_scene("paper-experiment").model_dump()["initial_state"]
     S2 = layered_state([0, 1, 2], [1, 2, 4], 2, 14)
     assert S2[:, :7].tolist() == [
         [1, 0, 0, 0, 0, 0, 0],

@@ -15,7 +15,9 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
+
+from markovmix.scene.frozen import FrozenDict, FrozenModel
 
 #: A feed's fractions must sum to 1 within this tolerance.
 FEED_SUM_TOL = 1e-9
@@ -96,18 +98,17 @@ def sd_problems(
     return problems
 
 
-class FlowBase(BaseModel):
-    """The feed of a continuous mixer: a composition, its fluctuations, or a file."""
+class FlowBase(FrozenModel):
+    """The feed of a continuous mixer: a composition, its fluctuations, or a file
+    (frozen, as every part of a scene: :mod:`markovmix.scene.frozen`)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
-    feed: dict[str, float] | None = Field(
+    feed: FrozenDict[str, float] | None = Field(
         default=None,
         description="The feed's composition {component: fraction}, summing to 1 (components "
         "left out are not fed).",
         examples=[{"fine": 0.2, "middle": 0.3, "coarse": 0.5}],
     )
-    feed_sd: dict[str, float] | None = Field(
+    feed_sd: FrozenDict[str, float] | None = Field(
         default=None,
         description="Independent normal fluctuations of each transition's feed, {component: "
         "sd}, for every component but the last, which takes the rest; a draw below 0 is 0, "
@@ -117,7 +118,7 @@ class FlowBase(BaseModel):
     seed: int = Field(
         default=0, ge=0, description="Seed of the feed's fluctuations (the same run every time)."
     )
-    profile: list[float] | None = Field(
+    profile: tuple[float, ...] | None = Field(
         default=None,
         description="The relative throughput of each level, from the top (default: the same "
         "at every level); scaled to mean 1, so that level j passes f p_j / mean(p) where f is "
@@ -134,7 +135,7 @@ class FlowBase(BaseModel):
 
     @field_validator("profile")
     @classmethod
-    def _profile_values(cls, v: list[float] | None) -> list[float] | None:
+    def _profile_values(cls, v: tuple[float, ...] | None) -> tuple[float, ...] | None:
         if v is None:
             return v
         if not v or not all(math.isfinite(x) and x >= 0 for x in v) or not any(x > 0 for x in v):
@@ -153,7 +154,7 @@ class FlowBase(BaseModel):
 
     @field_validator("feed")
     @classmethod
-    def _feed_values(cls, v: dict[str, float] | None) -> dict[str, float] | None:
+    def _feed_values(cls, v: FrozenDict[str, float] | None) -> FrozenDict[str, float] | None:
         if v is not None and not v:
             raise ValueError("feed is empty; give at least one component's fraction")
         return v

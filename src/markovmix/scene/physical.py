@@ -36,8 +36,6 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
-    BaseModel,
-    ConfigDict,
     Discriminator,
     Field,
     Tag,
@@ -48,11 +46,13 @@ from pydantic import (
 
 from markovmix.engine.kernel import validity_bound
 from markovmix.errors import PhysicalSceneError, cap_problems, shorten
+from markovmix.scene.frozen import FrozenModel
 from markovmix.scene.grid import Flow, FlowBase, feed_problems, profile_problems, sd_problems
 from markovmix.scene.spec import (
     CELL_SUM_TOL,
     MAX_STEPS,
     Component,
+    Matrix,
     Scene,
     SceneBase,
     html_table,
@@ -66,14 +66,12 @@ HEIGHT_TOL = 1e-9
 STEP_TOL = 1e-9
 
 
-class Layer(BaseModel):
+class Layer(FrozenModel):
     """A layer of the initial bed: one component, a thickness (length unit of the scene).
 
     In JSON a layer is ``{"component": "fine", "thickness": 1.0}`` or the pair
     ``["fine", 1.0]``.
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     component: str = Field(min_length=1, description="Name of the component.", examples=["fine"])
     thickness: float = Field(
@@ -85,7 +83,11 @@ def _per_column_form(v: Any) -> str:
     """Whether layers or a state are given for all columns ("all") or one by one ("each")."""
     try:
         first = v[0]
-        if isinstance(first, list) and first and isinstance(first[0], (list, dict, Layer)):
+        if (
+            isinstance(first, (list, tuple))
+            and first
+            and isinstance(first[0], (list, tuple, dict, Layer))
+        ):
             return "each"
         return "all"
     except (TypeError, IndexError, KeyError):
@@ -94,19 +96,20 @@ def _per_column_form(v: Any) -> str:
 
 def _state_form(v: Any) -> str:
     try:
-        return "each" if isinstance(v[0][0], list) else "all"
+        return "each" if isinstance(v[0][0], (list, tuple)) else "all"
     except (TypeError, IndexError, KeyError):
         return "all"
 
 
 #: Layers for every column alike, or one list of layers per column (from the feed end).
 LayersForm = Annotated[
-    Annotated[list[Layer], Tag("all")] | Annotated[list[list[Layer]], Tag("each")],
+    Annotated[tuple[Layer, ...], Tag("all")]
+    | Annotated[tuple[tuple[Layer, ...], ...], Tag("each")],
     Discriminator(_per_column_form),
 ]
 #: A state N x cells (every column alike) or N x cells x columns.
 StateForm = Annotated[
-    Annotated[list[list[float]], Tag("all")] | Annotated[list[list[list[float]]], Tag("each")],
+    Annotated[Matrix, Tag("all")] | Annotated[tuple[Matrix, ...], Tag("each")],
     Discriminator(_state_form),
 ]
 
@@ -141,7 +144,7 @@ class PhysicalScene(SceneBase):
         description="Dispersion coefficient D (length^2/time); d = D dt / dx^2.",
         examples=[2.0],
     )
-    segregation_velocities: list[list[float]] = Field(
+    segregation_velocities: Matrix = Field(
         description="N x N; [a][b] is the velocity V at which a sinks into pure b "
         "(length/time); nu = V dt / dx. Only a < b may be non-zero.",
         examples=[[[0, 2.1, 2.95], [0, 0, 1.1], [0, 0, 0]]],
@@ -205,20 +208,22 @@ class PhysicalScene(SceneBase):
     @field_validator("initial_layers", mode="before")
     @classmethod
     def _pairs(cls, v: Any) -> Any:
+        seq = (list, tuple)  # the lists of the file arrive as tuples (FrozenModel)
+
         def layer(x: Any) -> Any:
-            if isinstance(x, (list, tuple)) and len(x) == 2 and not isinstance(x[0], list):
+            if isinstance(x, seq) and len(x) == 2 and not isinstance(x[0], (*seq, dict)):
                 return {"component": x[0], "thickness": x[1]}
             return x
 
-        if isinstance(v, list):
-            if v and isinstance(v[0], list) and v[0] and isinstance(v[0][0], (list, dict)):
-                return [[layer(x) for x in col] for col in v]  # one list of layers per column
-            return [layer(x) for x in v]
+        if isinstance(v, seq):
+            if v and isinstance(v[0], seq) and v[0] and isinstance(v[0][0], (*seq, dict)):
+                return tuple(tuple(layer(x) for x in col) for col in v)  # a list per column
+            return tuple(layer(x) for x in v)
         return v
 
     @field_validator("segregation_velocities")
     @classmethod
-    def _velocities(cls, V: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+    def _velocities(cls, V: Matrix, info: ValidationInfo) -> Matrix:
         problems = segregation_matrix_problems(
             V, info.data.get("components"), "velocity", upper=None
         )
@@ -233,7 +238,7 @@ class PhysicalScene(SceneBase):
             return layers
         problems = []
         comps = info.data.get("components")
-        per_column = bool(layers) and isinstance(layers[0], list)
+        per_column = bool(layers) and isinstance(layers[0], tuple)
         columns = layers if per_column else [layers]
         for k, col in enumerate(columns):
             at = f"[{k}]" if per_column else ""
@@ -266,7 +271,7 @@ class PhysicalScene(SceneBase):
             return S
         comps, m = info.data.get("components"), info.data.get("cells")
         n = len(S) if comps is None else len(comps)
-        grid = bool(S) and bool(S[0]) and isinstance(S[0][0], list)
+        grid = bool(S) and bool(S[0]) and isinstance(S[0][0], tuple)
         if (
             len(S) != n
             or (m is not None and any(len(row) != m for row in S))
@@ -353,11 +358,11 @@ class PhysicalScene(SceneBase):
         if (
             self.initial_layers is not None
             and self.initial_layers
-            and isinstance(self.initial_layers[0], list)
+            and isinstance(self.initial_layers[0], tuple)
         ):
             return len(self.initial_layers)
         S = self.initial_state
-        if S is not None and S and S[0] and isinstance(S[0][0], list):
+        if S is not None and S and S[0] and isinstance(S[0][0], tuple):
             return len(S[0][0])
         return None
 

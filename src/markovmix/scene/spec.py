@@ -10,22 +10,15 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Discriminator,
-    Field,
-    Tag,
-    ValidationInfo,
-    field_validator,
-    model_validator,
-)
+from pydantic import Discriminator, Field, Tag, ValidationInfo, field_validator, model_validator
 
 from markovmix.errors import Problems, cap_problems
+from markovmix.scene.frozen import FrozenModel
 from markovmix.scene.grid import (
     MAX_LATERAL,
     Flow,
@@ -44,7 +37,7 @@ CELL_SUM_TOL = 1e-9
 MAX_STEPS = 100_000_000
 
 
-def check_unique_names(components: list[Any]) -> None:
+def check_unique_names(components: Sequence[Any]) -> None:
     """Raise ValueError naming the duplicates if two components share a name.
 
     Counting by hashing keeps this linear in the number of components (a scene may
@@ -55,22 +48,6 @@ def check_unique_names(components: list[Any]) -> None:
     if dup:
         shown = ", ".join(cap_problems([repr(n) for n in dup]))
         raise ValueError(f"duplicate component names [{shown}]; give each component its own name")
-
-
-def plain_values(data: Any) -> Any:
-    """``data`` with numpy arrays and scalars (top-level values and list entries of a
-    dict) turned into Python lists and numbers, which the strict fields accept."""
-    if not isinstance(data, dict):
-        return data
-
-    def plain(v: Any) -> Any:
-        if isinstance(v, (np.ndarray, np.generic)):
-            return v.tolist()
-        if isinstance(v, (list, tuple)) and any(isinstance(x, (np.ndarray, np.generic)) for x in v):
-            return [x.tolist() if isinstance(x, (np.ndarray, np.generic)) else x for x in v]
-        return v
-
-    return {k: plain(v) for k, v in data.items()}
 
 
 #: The largest dispersion probability: a move to each neighbour with probability ``d``
@@ -124,7 +101,7 @@ def segregation_checks(M: ArrayLike, upper: float | None) -> tuple[np.ndarray, n
 
 
 def segregation_matrix_problems(
-    M: list[list[float]], components: list[Any] | None, what: str, upper: float | None
+    M: Sequence[Sequence[float]], components: Sequence[Any] | None, what: str, upper: float | None
 ) -> list[str]:
     """Problems of an N x N segregation matrix (rates or velocities), one string each.
 
@@ -174,10 +151,8 @@ def dispersion_problem(d: float) -> str:
     )
 
 
-class Component(BaseModel):
+class Component(FrozenModel):
     """One component of the mixture."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     name: str = Field(
         min_length=1,
@@ -209,12 +184,15 @@ def _state_kind(v: Any) -> str:
 #: An initial state: N rows (components) of m cells from the top, every column alike, or
 #: N x m x w: the levels of every column, column 1 at the feed end.
 InitialState = Annotated[
-    Annotated[list[list[float]], Tag("levels")] | Annotated[list[list[list[float]]], Tag("grid")],
+    Annotated[tuple[tuple[float, ...], ...], Tag("levels")]
+    | Annotated[tuple[tuple[tuple[float, ...], ...], ...], Tag("grid")],
     Discriminator(_state_kind),
 ]
+#: A matrix of numbers, N rows of N.
+Matrix = tuple[tuple[float, ...], ...]
 
 
-def _columns_of(v: list[Any]) -> list[list[list[float]]]:
+def _columns_of(v: Sequence[Any]) -> list[list[list[float]]]:
     """The columns of a state in either form, each N x m (one column for N x m)."""
     if _state_kind(v) == "levels":
         return [v]
@@ -228,18 +206,17 @@ def _columns_of(v: list[Any]) -> list[list[list[float]]]:
 _MAX_DURATION = float(np.finfo(float).max) / MAX_STEPS
 
 
-class SceneBase(BaseModel):
+class SceneBase(FrozenModel):
     """What every scene has, chain (:class:`Scene`) or physical
     (:class:`~markovmix.scene.physical.PhysicalScene`): a name and notes, the components in
     segregation order (index 0 sinks most) and the exchange rule; validated strictly
-    (no unknown fields, no coercion), frozen, and changed only through :meth:`replace`."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    (no unknown fields, no coercion), frozen all the way down (lists are tuples:
+    :mod:`markovmix.scene.frozen`), and changed only through :meth:`replace`."""
 
     name: str | None = Field(default=None, max_length=200, examples=["paper-ternary"])
     description: str | None = None
-    references: list[str] | None = None
-    components: list[Component] = Field(
+    references: tuple[str, ...] | None = None
+    components: tuple[Component, ...] = Field(
         min_length=1,
         description="Components from the one that sinks most to the one that rises most.",
     )
@@ -251,14 +228,9 @@ class SceneBase(BaseModel):
         examples=["proportional"],
     )
 
-    @model_validator(mode="before")
-    @classmethod
-    def _numpy_to_plain(cls, data: Any) -> Any:
-        return plain_values(data)
-
     @field_validator("components")
     @classmethod
-    def _unique_names(cls, v: list[Component]) -> list[Component]:
+    def _unique_names(cls, v: tuple[Component, ...]) -> tuple[Component, ...]:
         check_unique_names(v)
         return v
 
@@ -308,7 +280,7 @@ class Scene(SceneBase):
     fraction of component ``a`` in cell ``j`` (cells counted from the top).
     """
 
-    segregation_rates: list[list[float]] = Field(
+    segregation_rates: Matrix = Field(
         description="N x N matrix; entry [a][b] is the rate of a sinking into pure b "
         "per transition. Only a < b may be non-zero.",
         examples=[[[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]]],
@@ -393,7 +365,7 @@ class Scene(SceneBase):
 
     @field_validator("segregation_rates")
     @classmethod
-    def _rates(cls, v: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+    def _rates(cls, v: Matrix, info: ValidationInfo) -> Matrix:
         problems = segregation_matrix_problems(
             v, info.data.get("components"), "rate", upper=MAX_RATE
         )
@@ -411,7 +383,7 @@ class Scene(SceneBase):
 
     @field_validator("initial_state")
     @classmethod
-    def _state(cls, v: list[Any], info: ValidationInfo) -> list[Any]:
+    def _state(cls, v: tuple[Any, ...], info: ValidationInfo) -> tuple[Any, ...]:
         """The shape (N rows; every row as long; every cell, in the grid form, as many
         columns) and the values (fractions in [0, 1], every cell summing to 1).
 
