@@ -30,7 +30,7 @@ from pydantic import ValidationError
 from markovmix.arguments import Backend
 from markovmix.engine.march import resolve_backend, resolve_substeps
 from markovmix.errors import MarkovmixError, format_validation_error
-from markovmix.io.limits import check_run
+from markovmix.io.limits import check_memory, check_run, run_bytes
 from markovmix.scene.batch import batchable, compile_variants
 from markovmix.scene.compile import Compiled, compile_scene
 from markovmix.scene.fields import AnyScene, vary_scene
@@ -137,9 +137,10 @@ class Members:
     def rules(self) -> list[str]:
         return [b.rule for b in self.blocks]
 
-    def check_memory(self, chunk: int) -> None:
-        """The largest chunk's sigma history must fit (checked before any run): the
-        longest member's horizon and shape, in a chunk as full as the members allow."""
+    def check_memory(self, chunk: int, at_once: int = 1) -> None:
+        """The sigma histories of the chunks that run at once must fit (checked before any
+        run): ``at_once`` chunks (a pool's workers, each holding its own) of the longest
+        member's horizon and shape, as full as the members allow."""
         if not self.blocks:
             return
         count = sum(b.size for b in self.blocks)
@@ -151,7 +152,17 @@ class Members:
             if best is None or (k, -first) > (best[0], -best[1]):
                 best = (k, first, b)
         assert best is not None
-        check_run(best[0], *best[2].shape, batch=min(chunk, count))
+        if at_once <= 1 or count <= chunk:
+            check_run(best[0], *best[2].shape, batch=min(chunk, count))
+            return
+        steps, (n, m) = best[0], best[2].shape
+        batch = min(count, chunk * at_once)
+        check_memory(
+            run_bytes(steps, n, m, batch=batch),
+            f"{-(-batch // chunk)} chunks at once (one per worker) of up to {chunk} members "
+            f"of {steps} transitions of {n} components x {m} cells",
+            "use a smaller --chunk or fewer --workers (or fewer steps)",
+        )
 
     def backend(self, backend: Backend) -> tuple[Backend, tuple[str, ...]]:
         """The one backend every chunk uses, chosen once for the whole study's work (at the

@@ -31,6 +31,7 @@ __all__ = [
     "grid_points",
     "points_for",
     "sample_points",
+    "whole_range",
 ]
 
 #: Largest number of members one sweep may have.
@@ -145,7 +146,8 @@ def sample_points(vary: Sequence[Vary], samples: int, seed: Seed) -> list[Point]
         if v.span is not None:
             lo, hi = min(v.span), max(v.span)
             if v.name.strip() in WHOLE_FIELDS:
-                cols[v.name] = rng.integers(math.ceil(lo), math.floor(hi) + 1, size=samples)
+                first, last = whole_range(v.name, lo, hi)
+                cols[v.name] = rng.integers(first, last + 1, size=samples)
             else:
                 cols[v.name] = rng.uniform(lo, hi, size=samples)
         else:
@@ -153,12 +155,31 @@ def sample_points(vary: Sequence[Vary], samples: int, seed: Seed) -> list[Point]
     return [{k: float(c[i]) for k, c in cols.items()} for i in range(samples)]
 
 
-def check_size(n: int, what: str = "the sweep has") -> None:
+def whole_range(name: str, lo: float, hi: float) -> tuple[int, int]:
+    """The first and last whole number in ``[lo, hi]``: a range of a whole-number field
+    (``cells``, ``steps``) is drawn among them, each with equal probability (rounding a
+    uniform draw instead would give the two ends half the weight of the others).
+
+    Raises
+    ------
+    MarkovmixError
+        The range holds no whole number.
+    """
+    first, last = math.ceil(lo), math.floor(hi)
+    if last < first:
+        raise MarkovmixError(
+            f"the range ({lo:g}, {hi:g}) of {name} holds no whole number; give a range "
+            f"that does, e.g. ({first}, {first + 1})"
+        )
+    return first, last
+
+
+def check_size(
+    n: int, what: str = "the sweep has", fix: str = "give fewer values or --samples"
+) -> None:
     """Refuse more than :data:`MAX_MEMBERS` members, before any is built."""
     if n > MAX_MEMBERS:
-        raise MarkovmixError(
-            f"{what} {n} members, more than {MAX_MEMBERS}; give fewer values or --samples"
-        )
+        raise MarkovmixError(f"{what} {n} members, more than {MAX_MEMBERS}; {fix}")
 
 
 def points_for(vary: Sequence[Vary], samples: int | None, seed: Seed) -> list[Point]:

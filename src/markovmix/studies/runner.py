@@ -29,6 +29,7 @@ from markovmix.engine.march import Observe, march
 from markovmix.errors import ValidityError
 from markovmix.measures.observables import HIGHER_IS_BETTER
 from markovmix.solvers.chain import rule_notes
+from markovmix.studies.executors import concurrency
 from markovmix.studies.members import Members
 from markovmix.studies.optima import compromises, extras, group_optima, measure_curves
 from markovmix.studies.table import columns
@@ -290,9 +291,9 @@ def run_members(
     """Run every member (chunked, on ``executor`` or here): each row is ``prefix[i]`` (the
     member's varied values; nothing without it) followed by the keys of the table, or its
     ``status`` message alone for a member that could not run. The notes name the members
-    ``what``. Arguments are checked by the caller; the memory of the largest chunk is
-    checked here, before any run."""
-    members.check_memory(chunk)
+    ``what``. Arguments are checked by the caller; the memory of the largest chunks that
+    run at once (one per worker of a pool) is checked here, before any run."""
+    members.check_memory(chunk, concurrency(executor))
     name, notes = members.backend(backend)
     notes += tuple(rule_notes(members.rules))
     tasks = chunk_tasks(
