@@ -27,8 +27,9 @@ import numpy as np
 from markovmix.arguments import Backend, Seed, check_count, check_seed
 from markovmix.errors import MarkovmixError, shorten
 from markovmix.results.base import ResultBase
-from markovmix.scene.fields import WHOLE_FIELDS, AnyScene, resolve_field
+from markovmix.scene.fields import WHOLE_FIELDS, AnyScene, resolve_field, varied
 from markovmix.studies.members import load_base
+from markovmix.studies.points import check_size, whole_range
 from markovmix.studies.runner import DEFAULT_CHUNK
 from markovmix.studies.sweep import check_study_options, sweep_points
 from markovmix.studies.table import SweepResult
@@ -155,10 +156,13 @@ def _sobol(p: int, n: int, seed: Seed) -> np.ndarray:
 
 
 def _uniform_draws(
-    ranges: Mapping[str, tuple[float, float]], samples: int, seed: Seed
+    base: AnyScene, ranges: Mapping[str, tuple[float, float]], samples: int, seed: Seed
 ) -> tuple[list[str], np.ndarray]:
     """``samples`` draws (samples, p), each field uniform on its ``(lo, hi)``
-    (quasi-random, as :func:`normal_draws`)."""
+    (quasi-random, as :func:`normal_draws`); a whole-number field (``cells``, ``steps``)
+    uniform among the whole numbers of its range, as a sweep draws it
+    (:func:`~markovmix.studies.points.whole_range`): ``first + floor(u (last - first + 1))``
+    for the point ``u`` in ``[0, 1)``."""
     if not isinstance(ranges, Mapping):
         raise MarkovmixError(
             f"ranges is {shorten(repr(ranges), 60)}; give {{field: (lo, hi)}}, e.g. "
@@ -178,8 +182,16 @@ def _uniform_draws(
         bounds.append((lo, hi))
     if not names:
         return names, np.empty((samples, 0))
-    lo_, hi_ = np.array(bounds).T
-    return names, lo_ + (hi_ - lo_) * _sobol(len(names), samples, seed)
+    u = _sobol(len(names), samples, seed)
+    draws = np.empty_like(u)
+    for j, (name, (lo, hi)) in enumerate(zip(names, bounds)):
+        if resolve_field(base, name)[0] in WHOLE_FIELDS:
+            first, last = whole_range(name, lo, hi)
+            count = last - first + 1
+            draws[:, j] = first + np.minimum(np.floor(u[:, j] * count), count - 1)
+        else:
+            draws[:, j] = lo + (hi - lo) * u[:, j]
+    return names, draws
 
 
 def _normal_draws(
@@ -225,7 +237,10 @@ def _source(
     if fit is not None:
         mean = dict(fit.parameters)
         covariance = fit.covariance
-        scene = fit.scene if scene is None else scene
+        if scene is None:
+            scene = fit.scene
+        else:
+            _check_fit_of(scene, fit)
     elif ranges is None and (mean is None or covariance is None):
         raise MarkovmixError("mean and covariance go together; give both")
     if mean is not None and not isinstance(mean, Mapping):
@@ -237,9 +252,49 @@ def _source(
     return scene, ranges, mean, covariance
 
 
+#: Fields that name or describe a scene: a fit of it with another name is still its fit.
+_LABELS = frozenset({"name", "description", "references"})
+
+
+def _check_fit_of(scene: Any, fit: Any) -> None:
+    """Refuse to apply ``fit`` to ``scene`` unless it is a fit of that scene: ``scene``
+    with the fitted values set must be ``fit.scene`` (but for its name and notes).
+
+    Raises
+    ------
+    MarkovmixError
+        The fit is of another scene; the message names the fields that differ.
+    """
+    own = getattr(fit, "scene", None)
+    if own is None:
+        return
+    base, theirs = load_base(scene), load_base(own)
+    if type(base) is not type(theirs) or base.component_names != theirs.component_names:
+        raise MarkovmixError(
+            f"fit is a fit of a scene of components {list(theirs.component_names)}, not of "
+            f"this one ({list(base.component_names)}); give the scene that was fitted, or "
+            "leave scene out to use fit.scene"
+        )
+    try:
+        expect = varied(base, fit.parameters)
+    except (MarkovmixError, ValueError) as exc:
+        raise MarkovmixError(
+            f"fit's parameters do not apply to this scene ({shorten(str(exc), 120)}); give "
+            "the scene that was fitted, or leave scene out to use fit.scene"
+        ) from None
+    a, b = expect.model_dump(), theirs.model_dump()
+    differ = sorted(k for k in a.keys() | b.keys() if k not in _LABELS and a.get(k) != b.get(k))
+    if differ:
+        raise MarkovmixError(
+            f"fit is a fit of another scene: with the fitted values set, this scene still "
+            f"differs from fit.scene in {', '.join(differ)}; give the scene that was "
+            "fitted, or leave scene out to use fit.scene"
+        )
+
+
 def _points(base: AnyScene, names: list[str], draws: np.ndarray) -> list[dict[str, float]]:
-    """The draws as sweep points; a draw of a whole-number field (``steps``, ``cells``)
-    to the nearest whole number."""
+    """The draws as sweep points; a normal draw of a whole-number field (``steps``,
+    ``cells``) to the nearest whole number (a uniform one already is one)."""
     draws = np.array(draws, dtype=float)
     for j, name in enumerate(names):
         if resolve_field(base, name)[0] in WHOLE_FIELDS:
@@ -281,11 +336,14 @@ def predict(
     Parameters
     ----------
     scene : the scene (default with ``fit``: ``fit.scene``); fields as in
-        :func:`markovmix.scene.fields.resolve_field`. A draw of a whole-number field
-        (``steps``, ``cells``) is rounded to the nearest whole number.
-    samples, seed : number of draws and the seed of the scrambling (a whole number >= 0,
-        a ``numpy.random.Generator``, or None for fresh entropy; the same seed gives the
-        same draws)
+        :func:`markovmix.scene.fields.resolve_field`. A whole-number field (``steps``,
+        ``cells``) takes whole numbers: uniform among those of its range, as in a sweep,
+        or a normal draw rounded to the nearest.
+    samples, seed : number of draws (at most
+        :data:`~markovmix.studies.points.MAX_MEMBERS`, as the members of a sweep; the
+        memory of their runs is checked before any) and the seed of the scrambling (a
+        whole number >= 0, a ``numpy.random.Generator``, or None for fresh entropy; the
+        same seed gives the same draws)
     measure : the measure of the optimum and the minimum
     level : probability of the central interval (default 0.95)
     substeps, executor, chunk, backend, progress : as in :func:`markovmix.studies.sweep.sweep`
@@ -301,10 +359,12 @@ def predict(
         raise MarkovmixError(f"level is {level!r}; give a probability in (0, 1), e.g. 0.95")
     n = check_count(samples, "samples", low=MIN_VALID)
     check_seed(seed)  # checked here, and passed on as given: Sobol scrambles by it
+    # bounded as a sweep is, before a draw is made: 10^9 draws once ran to 17 GB and on
+    check_size(n, "samples would make", "give fewer samples")
     scene, ranges, mean, covariance = _source(scene, ranges, mean, covariance, fit)
     base = load_base(scene)
     if ranges is not None:
-        names, draws = _uniform_draws(ranges, n, seed)
+        names, draws = _uniform_draws(base, ranges, n, seed)
     else:
         names, draws = _normal_draws(mean, covariance, n, seed)
     if not names:
