@@ -20,7 +20,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal, NoReturn
 
-import numpy as np
 from pydantic import ValidationError
 
 from markovmix import __version__
@@ -43,7 +42,6 @@ from markovmix.cli.options import (
 from markovmix.cli.parsing import parse_assignments
 from markovmix.cli.rtd import register as register_rtd
 from markovmix.cli.studies import register as register_sweeps
-from markovmix.engine.kernel import validity_bound
 from markovmix.engine.march import resolve_substeps
 from markovmix.errors import (
     MAX_LINE_CHARS,
@@ -573,14 +571,7 @@ def _steady_report(
         solve_steady,  # scipy's sparse solvers only for this command
     )
 
-    if model == "continuous" and substeps == "auto":
-        n = 1  # as many as the continuous model needs: it has no transitions to split
-    else:
-        n = resolve_substeps(
-            float(validity_bound(np.array(scene.segregation_rates, dtype=float), scene.dispersion)),
-            substeps,
-        )
-    r = solve_steady(scene, model=model, substeps=n, backend=backend, scheme=scheme)
+    r = solve_steady(scene, model=model, substeps=substeps, backend=backend, scheme=scheme)
     return r.to_dict(), r.summary()
 
 

@@ -63,7 +63,7 @@ from markovmix.engine.kernel import (
     step,
     validity_bound,
 )
-from markovmix.engine.march import Observe, march
+from markovmix.engine.march import Observe, march, resolve_substeps
 from markovmix.errors import MarkovmixError, SteadyStateError
 from markovmix.measures.observables import sigma, sigma_mixture
 from markovmix.results.base import ResultBase
@@ -202,7 +202,7 @@ def solve_steady(
     scene: SceneLike,
     *,
     model: Model = "chain",
-    substeps: int = 1,
+    substeps: int | str = 1,
     tol: float = 1e-13,
     max_iter: int = 60,
     warmup: int = 200,
@@ -218,7 +218,8 @@ def solve_steady(
         what :func:`~markovmix.scene.loaders.as_scene` takes (a built-in name, a path, a dict)
     model : "chain" (fixed point of the transition, default) or "continuous"
         (zero of the continuous-time right-hand side)
-    substeps : the chain with ``nu/n``, ``d/n`` per step (as ``simulate(substeps=n)``)
+    substeps : the chain with ``nu/n``, ``d/n`` per step (as ``simulate(substeps=n)``;
+        ``"auto"``: as many as the validity bound needs); only 1 with ``model="continuous"``
     tol : Newton stops when the largest equation residual is below ``tol``, relative
         to the size ``max(d, max nu)`` of a transition's moves (per unit time for the
         continuous model), so that it means the same for slow and fast scenes
@@ -238,17 +239,25 @@ def solve_steady(
     """
     if model not in ("chain", "continuous"):
         raise MarkovmixError(f"model is {model!r}; use 'chain' or 'continuous'")
-    if isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1:
-        raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer")
-    if substeps != 1 and model == "continuous":
-        # the continuous model has no transition to split: the option would be ignored
+    auto = isinstance(substeps, str) and substeps == "auto"
+    if not auto and (
+        isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer)) or substeps < 1
+    ):
+        raise MarkovmixError(f"substeps is {substeps!r}; give a positive integer or 'auto'")
+    if (auto or substeps != 1) and model == "continuous":
+        # the continuous model has no transition to split: the option would be ignored,
+        # "auto" as much as a number
         raise MarkovmixError(
-            f"substeps is {substeps} with model 'continuous', which has no transitions to "
+            f"substeps is {substeps!r} with model 'continuous', which has no transitions to "
             "split; drop --substeps, or use --model chain"
         )
     _check_scheme(scheme, model)
     if not isinstance(scene, PhysicalScene):  # a physical scene keeps its rates per unit time
         scene = as_scene(scene)
+    if auto:  # as many as the chain's validity bound needs, as in simulate
+        chain = scene.to_scene() if isinstance(scene, PhysicalScene) else scene
+        rates = np.array(chain.segregation_rates, dtype=float)
+        substeps = resolve_substeps(float(validity_bound(rates, chain.dispersion)), "auto")
     S0, nu, d = _problem(scene, model, substeps)
     found = solve_steady_arrays(
         S0,
