@@ -12,7 +12,7 @@ from typing import Literal
 
 import numpy as np
 
-from markovmix.arguments import Backend
+from markovmix.arguments import Backend, check_flag, check_progress
 from markovmix.engine.march import SETTLE_TOL, Grid, Observe, march, resolve_substeps, settle
 from markovmix.errors import MarkovmixError
 from markovmix.io.limits import check_run
@@ -136,6 +136,8 @@ def simulate(
         The run would not fit in memory, or its times would overflow (checked first).
     """
     scene = as_scene(scene)
+    check_progress(progress)  # here, not as a TypeError from inside the run
+    store_states = check_flag(store_states, "store_states")
     c = compile_scene(scene)
     settled = None
     if isinstance(steps, str) and steps == "auto":
@@ -190,6 +192,8 @@ def simulate_batch(
     """
     if not scenes:
         raise MarkovmixError("simulate_batch got no scenes; give at least one")
+    check_progress(progress)
+    store_states = check_flag(store_states, "store_states")
     batch = compile_batch(as_scenes(scenes))
     k = max(s.steps for s in batch.scenes) if steps is None else _check_steps(steps)
     B, n_comp, m = batch.state.shape[0], batch.state.shape[-2], batch.state.shape[-1]
