@@ -207,9 +207,13 @@ def test_make_measurements_uses_the_same_checks(scene):
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
+from markovmix.scene.spec import NAME_SEPARATORS, name_problem  # noqa: E402
+
 _names = st.text(
-    st.characters(blacklist_categories=("Cs",), blacklist_characters=","), min_size=1, max_size=12
-).filter(lambda s: s == s.strip() and s.isprintable())
+    st.characters(blacklist_categories=("Cs",), blacklist_characters=NAME_SEPARATORS),
+    min_size=1,
+    max_size=12,
+).filter(lambda s: name_problem(s) is None)
 
 
 @settings(max_examples=40)

@@ -88,9 +88,9 @@ def parse_vary(text: str) -> Vary:
 def parse_assignments(text: str, option: str) -> dict[str, float]:
     """``"fine=0.05,middle=0.08"`` -> ``{"fine": 0.05, "middle": 0.08}``.
 
-    Component names have no comma (the scene forbids one) but may hold ``=``: the value is
-    after the last ``=``. Raises :class:`MarkovmixError` naming ``option``, the bad item
-    and the expected form.
+    Component names hold none of ``, ; = [ ]`` (the scene refuses them:
+    :data:`markovmix.scene.spec.NAME_SEPARATORS`), so every name can be given here. Raises
+    :class:`MarkovmixError` naming ``option``, the bad item and the expected form.
     """
     out: dict[str, float] = {}
     for item in text.split(","):

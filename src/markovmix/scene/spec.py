@@ -151,25 +151,62 @@ def dispersion_problem(d: float) -> str:
     )
 
 
+#: Characters a component name may not hold: the command line's options separate names
+#: and values by them (``--orders a,b;b,a``, ``--vary segregation_rates[a][b]=0.1,0.2``,
+#: ``--spec a=0.1,b=0.2``, ``--free``, ``--bound``, ``--feed-sd``), so a name holding one
+#: could not be given there.
+NAME_SEPARATORS = ",;=[]"
+
+
+def name_problem(v: str) -> str | None:
+    """Why ``v`` cannot name a component, or None.
+
+    A name is printable, has no leading or trailing space, holds none of
+    :data:`NAME_SEPARATORS` and is not a whole number (``segregation_rates[1][2]`` reads a
+    whole number as an index, so a component named ``"2"`` would be ambiguous there).
+    """
+    bad = sorted({c for c in v if c in NAME_SEPARATORS})
+    if bad:
+        return (
+            f"component name {v!r} holds {' '.join(repr(c) for c in bad)}: the command "
+            "line's options separate names by , ; = [ ] (--orders a,b;b,a, --vary "
+            "segregation_rates[a][b]=..., --spec a=0.1), so it could not be given there; "
+            "use a name without them, such as 'fine' or 'fine-sand'"
+        )
+    if v != v.strip() or not v.isprintable():
+        return (
+            f"component name {v!r} has leading/trailing space or an unprintable character; "
+            "use a plain name such as 'fine'"
+        )
+    try:
+        int(v)
+    except ValueError:
+        return None
+    return (
+        f"component name {v!r} is a whole number, which segregation_rates[a][b] and the "
+        f"other indexed fields read as an index; give a name such as '{v}mm' or 'c{v}'"
+    )
+
+
 class Component(FrozenModel):
     """One component of the mixture."""
 
     name: str = Field(
         min_length=1,
         max_length=200,
-        description="Unique name used in outputs and data files.",
+        description="Unique name used in outputs, data files and command-line options: "
+        "printable, no leading or trailing space, none of , ; = [ ] and not a whole number.",
         examples=["fine"],
+        json_schema_extra={"pattern": r"^[^,;=\[\]\s]([^,;=\[\]]*[^,;=\[\]\s])?$"},
     )
     description: str | None = Field(default=None, description="Free text.")
 
     @field_validator("name")
     @classmethod
-    def _name_is_printable(cls, v: str) -> str:
-        if v != v.strip() or not v.isprintable() or "," in v:
-            raise ValueError(
-                f"component name {v!r} has leading/trailing space, a comma or an "
-                "unprintable character; use a plain name such as 'fine'"
-            )
+    def _name_is_usable(cls, v: str) -> str:
+        problem = name_problem(v)
+        if problem:
+            raise ValueError(problem)
         return v
 
 
