@@ -13,7 +13,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from markovmix.errors import MarkovmixError, SceneLoadError
+from markovmix.errors import MarkovmixError, SceneLoadError, shorten
 
 #: Largest scene file read (50 MB: a scene of ~10^6 cells as JSON text).
 MAX_SCENE_BYTES = 50_000_000
@@ -98,7 +98,8 @@ def read_source(source: str | os.PathLike[str]) -> tuple[str, str]:
             f"JSON file or one of: {known}"
         ) from None
     try:
-        return raw.decode("utf-8"), s
+        # a byte order mark is allowed (editors on Windows write one), as in the data files
+        return raw.decode("utf-8-sig"), s
     except UnicodeDecodeError as exc:
         raise SceneLoadError(
             f"{s}: not UTF-8 text ({exc.reason} at byte {exc.start}); give a JSON file"
@@ -106,7 +107,17 @@ def read_source(source: str | os.PathLike[str]) -> tuple[str, str]:
 
 
 def parse_json(text: str, label: str) -> Any:
-    """Parse JSON text strictly (no NaN/Infinity literals), with a clear error."""
+    """Parse JSON text strictly, with a clear error: no NaN/Infinity literals, no integer
+    of more than 100 digits, and no key given twice in one object (JSON readers differ in
+    which of the two they keep, and a silent choice is a wrong answer for someone; the
+    measurement CSV refuses a repeated column the same way). A leading byte order mark
+    is skipped.
+
+    Raises
+    ------
+    SceneLoadError
+        The text is not such JSON; the message names the place or the key.
+    """
 
     def _no_constants(c: str) -> Any:
         raise ValueError(f"{c} is not valid JSON; give finite numbers")
@@ -116,8 +127,24 @@ def parse_json(text: str, label: str) -> Any:
             raise ValueError(f"an integer of {len(digits)} digits is too long; give a plain number")
         return int(digits)
 
+    def _once(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in pairs:
+            if key in out:
+                first, then = (shorten(json.dumps(v), 40) for v in (out[key], value))
+                raise SceneLoadError(
+                    f"{label}: the key {shorten(json.dumps(key), 60)} appears more than once "
+                    f"in one object ({first}, then {then}); keep one of each"
+                )
+            out[key] = value
+        return out
+
+    if text.startswith("\ufeff"):
+        text = text[1:]
     try:
-        return json.loads(text, parse_constant=_no_constants, parse_int=_int)
+        return json.loads(
+            text, parse_constant=_no_constants, parse_int=_int, object_pairs_hook=_once
+        )
     except json.JSONDecodeError as exc:
         raise SceneLoadError(
             f"{label}: not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}"
