@@ -354,3 +354,17 @@ def test_xmax_ends_the_axis_but_keeps_the_data(ternary, timed, tmp_path, capsys)
         rc = exc.code
     assert rc == 2 and "positive" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
+
+
+@needs_mpl
+def test_xmax_beyond_the_run_is_clamped_to_its_end(ternary, tmp_path):
+    # --xmax 1e308 once spilled matplotlib's overflow warnings from its tick locator
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        figs = figures(ternary, xmax=1e308)
+        for fig in figs.values():
+            fig.canvas.draw()  # the ticks are computed here
+    assert figs["sigma"].axes[0].get_xlim() == (0.0, 300.0)
+    assert plot_profiles(ternary, xmax=1e308).axes[0].get_xlim() == (0.0, 300.0)

@@ -116,11 +116,14 @@ def check_plot_size(steps: int, n_components: int, cells: int) -> None:
 
 
 def _xlim(x: np.ndarray, xmax: float | None) -> tuple[float, float]:
+    """The x range of a figure: from the start to ``xmax``, but never past the run's
+    end (nothing is drawn there, and an axis to 1e308 overflows matplotlib's ticks)."""
+    end = float(x[-1] if x[-1] > x[0] else x[0] + 1)
     if xmax is not None:
         if not xmax > x[0]:
             raise MarkovmixError(f"xmax is {xmax!r}; give a value above {x[0]:g}")
-        return float(x[0]), float(xmax)
-    return float(x[0]), float(x[-1] if x[-1] > x[0] else x[0] + 1)
+        return float(x[0]), min(float(xmax), end)
+    return float(x[0]), end
 
 
 def _quality_of(result: Result, quality: Quality | str | None) -> Quality:
