@@ -42,11 +42,13 @@ import numpy as np
 from markovmix.arguments import Backend, check_count
 from markovmix.engine.march import Grid, Observe, march, resolve_substeps
 from markovmix.errors import MarkovmixError
+from markovmix.io.limits import check_memory
 from markovmix.results.base import ResultBase, json_number
 from markovmix.scene.compile import Compiled, CompiledFlow, compile_scene
 from markovmix.scene.grid import sd_problems
 from markovmix.scene.loaders import as_scene
 from markovmix.scene.physical import PhysicalScene
+from markovmix.scene.spec import MAX_STEPS
 
 
 def split_components(nu: np.ndarray) -> np.ndarray:
@@ -297,6 +299,22 @@ class ResidenceTime(ResultBase):
         return lines
 
 
+#: Bytes per transition and component of a pulse's run (the feed's rows, the split
+#: scene's feed and outflow at twice the components, E): eight float arrays, rounded up.
+_BYTES_PER_VALUE = 8 * 8
+
+
+def _transitions(x: float, what: str, option: str) -> int:
+    """``ceil(x)`` transitions of a default length ``what`` (``20 w / f``), refused
+    where a throughput near 0 makes it beyond any run."""
+    if not x <= MAX_STEPS:  # also inf
+        raise MarkovmixError(
+            f"flow.throughput: {what} = {x:.3g} transitions to pass the mixer, more than "
+            f"the {MAX_STEPS} a run may have; give a larger throughput (or {option})"
+        )
+    return math.ceil(x)
+
+
 def rtd(
     scene: Any,
     *,
@@ -342,8 +360,15 @@ def rtd(
     if f <= 0:
         raise MarkovmixError("flow.throughput is 0: nothing passes through, so no residence time")
     pulse = check_count(pulse, "pulse", low=1)
-    tail = math.ceil(20 * w / f) if steps is None else check_count(steps, "steps", low=1)
+    tail = _transitions(20 * w / f, "20 w / f", "steps") if steps is None else None
+    tail = check_count(steps, "steps", low=1) if tail is None else tail
     total = pulse - 1 + tail
+    # the feed's rows, the split scene's feed and outflow, and E: a few (total, N) arrays
+    check_memory(
+        _BYTES_PER_VALUE * total * len(c.names),
+        f"following the pulse of transition {pulse} for {tail} transitions",
+        "give fewer steps (or an earlier pulse)",
+    )
     n = resolve_substeps(c.bound, substeps)
     rows = c.flow.rows(total)
     E, fed, ran = pulse_response(
@@ -411,8 +436,13 @@ def _measured_vrr(
 ) -> tuple[dict[str, float], tuple[int, int]]:
     """The VRR measured from a run of the scene with the fluctuating ``flow``: the run's
     transitions after the start-up (five mean residence times ``5 w / f``)."""
-    start = math.ceil(5 * c.columns / flow.throughput)
+    start = _transitions(5 * c.columns / flow.throughput, "5 w / f", "vrr_steps")
     total = start + check_count(vrr_steps, "vrr_steps", low=2)
+    check_memory(
+        _BYTES_PER_VALUE * total * len(c.names),
+        f"measuring the VRR over {total} transitions",
+        "give fewer vrr_steps",
+    )
     rows = flow.rows(total)
     run = march(
         c.grid_state[None],
