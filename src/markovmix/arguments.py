@@ -3,7 +3,7 @@
 Each check takes what a user passed and returns it in the form the code uses, or raises
 :class:`~markovmix.errors.MarkovmixError` naming the argument, the value and what to give.
 Every entry point that takes a seed, a backend, a progress callback, an executor, a
-count, a flag or a number calls these, so the same mistake gets the same message
+count or a flag calls these, so the same mistake gets the same message
 everywhere.
 """
 
@@ -99,34 +99,3 @@ def check_flag(value: Any, name: str) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise MarkovmixError(f"{name} is {_shown(value)}; give True or False")
     return bool(value)
-
-
-def check_number(
-    value: Any,
-    name: str,
-    *,
-    low: float | None = None,
-    high: float | None = None,
-    above: bool = False,
-    below: bool = False,
-) -> float:
-    """``value`` as a finite float in ``[low, high]`` (``above``: ``> low``; ``below``:
-    ``< high``); a bool or text is not a number."""
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
-        value, (bool, np.bool_)
-    )
-    try:
-        x = float(value) if ok else float("nan")
-    except OverflowError:  # an integer beyond any float
-        x = float("inf")
-    lo_ok = low is None or (x > low if above else x >= low)
-    hi_ok = high is None or (x < high if below else x <= high)
-    if not (np.isfinite(x) and lo_ok and hi_ok):
-        parts = []
-        if low is not None:
-            parts.append(f"{'>' if above else '>='} {low:g}")
-        if high is not None:
-            parts.append(f"{'<' if below else '<='} {high:g}")
-        within = f" {' and '.join(parts)}" if parts else ""
-        raise MarkovmixError(f"{name} is {_shown(value)}; give a finite number{within}")
-    return x

@@ -67,7 +67,7 @@ class FrozenDict(dict[K, V]):
     def __repr__(self) -> str:
         return f"FrozenDict({dict.__repr__(self)})"
 
-    def copy(self) -> dict[K, V]:  # type: ignore[override]
+    def copy(self) -> dict[K, V]:
         return dict(self)
 
     @classmethod

@@ -657,7 +657,7 @@ class PhysicalScene(SceneBase):
             name=self.name,
             description=desc,
             references=self.references,
-            components=list(self.components),
+            components=self.components,
             segregation_rates=nu.tolist(),
             dispersion=float(d),
             initial_state=self.profile(m).tolist(),
@@ -749,20 +749,20 @@ def paper_experiment(
         name="paper-experiment-physical",
         description="Glass beads of 2, 4 and 6 mm in a vibrated bed (Mizonov et al. 2017); "
         "D = 2 cm^2/min gives d = 0.2 at dx = 1 cm, dt = 0.1 min",
-        references=[
-            "V. Mizonov, I. Balagurov, H. Berthiaux, C. Gatumel, Particuology 31 (2017) 80-86"
-        ],
-        components=[Component(name="fine"), Component(name="middle"), Component(name="coarse")],
+        references=(
+            "V. Mizonov, I. Balagurov, H. Berthiaux, C. Gatumel, Particuology 31 (2017) 80-86",
+        ),
+        components=(Component(name="fine"), Component(name="middle"), Component(name="coarse")),
         height=7.0,
         cells=m,
         dispersion_coefficient=2.0,
-        segregation_velocities=[[0.0, 2.1, 2.95], [0.0, 0.0, 1.1], [0.0, 0.0, 0.0]],
+        segregation_velocities=((0.0, 2.1, 2.95), (0.0, 0.0, 1.1), (0.0, 0.0, 0.0)),
         dt=dt,
-        initial_layers=[
+        initial_layers=(
             Layer(component="fine", thickness=1.0),
             Layer(component="middle", thickness=2.0),
             Layer(component="coarse", thickness=4.0),
-        ],
+        ),
         duration=duration,
         time_unit="min",
         length_unit="cm",

@@ -229,7 +229,7 @@ InitialState = Annotated[
 Matrix = tuple[tuple[float, ...], ...]
 
 
-def _columns_of(v: Sequence[Any]) -> list[list[list[float]]]:
+def _columns_of(v: Sequence[Any]) -> list[Any]:
     """The columns of a state in either form, each N x m (one column for N x m)."""
     if _state_kind(v) == "levels":
         return [v]

@@ -254,11 +254,12 @@ def solve_steady(
     _check_scheme(scheme, model)
     if not isinstance(scene, PhysicalScene):  # a physical scene keeps its rates per unit time
         scene = as_scene(scene)
+    n = 1 if auto else int(substeps)
     if auto:  # as many as the chain's validity bound needs, as in simulate
         chain = scene.to_scene() if isinstance(scene, PhysicalScene) else scene
         rates = np.array(chain.segregation_rates, dtype=float)
-        substeps = resolve_substeps(float(validity_bound(rates, chain.dispersion)), "auto")
-    S0, nu, d = _problem(scene, model, substeps)
+        n = resolve_substeps(float(validity_bound(rates, chain.dispersion)), "auto")
+    S0, nu, d = _problem(scene, model, n)
     found = solve_steady_arrays(
         S0,
         nu,
@@ -277,7 +278,7 @@ def solve_steady(
         components=tuple(scene.component_names),
         rule=scene.rule,
         scheme=scheme,
-        substeps=int(substeps),
+        substeps=n,
     )
 
 
