@@ -19,7 +19,7 @@ from markovmix.engine.march import Run
 from markovmix.errors import MarkovmixError
 from markovmix.measures.observables import optimum_details, sigma_mixture
 from markovmix.measures.quality import DEFAULT_TOLERANCE, Quality, quality
-from markovmix.results.base import ResultBase, timed
+from markovmix.results.base import ResultBase, json_number, timed
 from markovmix.results.export import to_dataframe, to_xarray
 from markovmix.scene.compile import Compiled
 
@@ -288,7 +288,7 @@ class Result(ResultBase):
             out["outflow"] = self.outflow.tolist()
             out["outflow_rsd"] = self.outflow_rsd()
             if self.peclet is not None:
-                out["peclet"] = self.peclet
+                out["peclet"] = json_number(self.peclet)  # infinite without dispersion
         if self.notes or q.notes:
             out["notes"] = list(self.notes + q.notes)
         return out

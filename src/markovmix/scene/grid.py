@@ -149,7 +149,13 @@ class FlowBase(FrozenModel):
         """The profile scaled to mean 1 (None: uniform)."""
         if self.profile is None:
             return None
-        mean = math.fsum(self.profile) / len(self.profile)
+        try:
+            mean = math.fsum(self.profile) / len(self.profile)
+        except OverflowError:  # levels near the largest float: the same ratios, scaled
+            top = max(self.profile)
+            rel = [x / top for x in self.profile]
+            mean_rel = math.fsum(rel) / len(rel)
+            return [r / mean_rel for r in rel]
         return [x / mean for x in self.profile]
 
     @field_validator("feed")

@@ -340,9 +340,10 @@ class PhysicalScene(SceneBase):
             problems += profile_problems(self.flow, self.cells, None)
         per = self._per_column()
         if per is not None and per != self.columns:
+            given = "initial_layers" if self.initial_layers is not None else "initial_state"
             problems.append(
-                f"the initial state gives {per} columns but columns is {self.columns}; give "
-                f"one for every column or one for all"
+                f"{given} gives {per} columns but columns is {self.columns}; give one for "
+                "every column or one for all"
             )
         if self.numerical_dispersion == "subtract" and self.flow is None:
             problems.append("numerical_dispersion 'subtract' needs a flow (it is the transport's)")
