@@ -26,9 +26,9 @@ def test_steady_continuous_refuses_substeps_it_would_ignore():
         mm.solve_steady("paper-ternary", model="continuous", substeps=4)
     rc, _, err = _cli(["steady", "paper-ternary", "--model", "continuous", "--substeps", "4"])
     assert rc == 2 and "no transitions to split" in err
-    # 'auto' asks for as many as needed, which for the continuous model is none
-    rc, out, _ = _cli(["steady", "paper-ternary", "--model", "continuous", "--substeps", "auto"])
-    assert rc == 0 and "substeps" not in out
+    # 'auto' is ignored by the continuous model as much as 4 is: refused alike
+    rc, out, err = _cli(["steady", "paper-ternary", "--model", "continuous", "--substeps", "auto"])
+    assert rc == 2 and out == "" and "no transitions to split" in err
 
 
 def test_substeps_beyond_any_need_are_refused_before_running():
