@@ -277,8 +277,50 @@ def _physical_grid() -> dict:
     return data
 
 
+def _scheduled() -> dict:
+    """The mixer run in three stages: one that changes its fields, an inversion, a plain one."""
+    data = _mixer()
+    del data["steps"]  # the schedule's total
+    data["schedule"] = [
+        {
+            "steps": 10,
+            "dispersion": 0.1,
+            "segregation_rates": [[0.0, 0.1], [0.0, 0.0]],
+            "lateral_dispersion": 0.2,
+            "flow": {"throughput": 0.2, "feed": {"fine": 0.5, "coarse": 0.5}},
+        },
+        {"invert": True},
+        {"steps": 5},
+    ]
+    return data
+
+
+def _physical_scheduled() -> dict:
+    """The physical grid in three stages, as :func:`_scheduled`."""
+    data = _physical_grid()
+    del data["duration"]
+    data["schedule"] = [
+        {
+            "duration": 1.0,
+            "dispersion_coefficient": 1.0,
+            "segregation_velocities": [[0.0, 1.0, 1.5], [0.0, 0.0, 0.5], [0.0, 0.0, 0.0]],
+            "axial_dispersion_coefficient": 0.1,
+            "flow": {"velocity": 0.3, "feed": {"fine": 1.0}},
+        },
+        {"invert": True},
+        {"duration": 0.5},
+    ]
+    return data
+
+
 # where each model sits in a base scene: (base, path to one instance of it)
 MODEL_PLACES = {
+    "RunStage": (_scheduled, ("schedule", 0)),
+    "StageFlow": (_scheduled, ("schedule", 0, "flow")),
+    "InvertStage": (_scheduled, ("schedule", 1)),
+    "PhysicalRunStage": (_physical_scheduled, ("schedule", 0)),
+    "PhysicalStageFlow": (_physical_scheduled, ("schedule", 0, "flow")),
+    "PhysicalInvertStage": (_physical_scheduled, ("schedule", 1)),
     "Scene": (_mixer, ()),
     "Flow": (_mixer, ("flow",)),
     "Component": (_mixer, ("components", 0)),
@@ -358,6 +400,24 @@ FIELD_VALUES: dict[str, list] = {
     "PhysicalFlow.profile": [[0.0] * 7, [1.0] * 3],
     "PhysicalFlow.feed_file": ["/dev/zero", "missing.csv"],
     "PhysicalFlow.velocity": [5e-324, 1e308, -0.5],
+    "Scene.schedule": [[], [{"steps": 5}, {"invert": False}], [{"steps": 10**8}, {"steps": 1}]],
+    "PhysicalScene.schedule": [[], [{"duration": 1e308}], [{"steps": 5}]],
+    "RunStage.steps": [10**8 + 1, -1, 1.5, 0],
+    "RunStage.dispersion": [0.6, -0.1, 5e-324],
+    "RunStage.segregation_rates": [[[0, 2.0], [0, 0]], [[0, 0.1], [0.1, 0]], [[0, 0.1, 0]]],
+    "RunStage.lateral_dispersion": [0.6, -0.1],
+    "RunStage.flow": [{"throughput": 2.0}, {"velocity": 0.1}, {"feed": {"nope": 1.0}}],
+    "StageFlow.throughput": [5e-324, 1e308, -0.1, 10.0],
+    "StageFlow.feed": [{"fine": 2.0}, {"nope": 1.0}, {"fine": 0.3}],
+    "InvertStage.invert": [False, "yes", 1],
+    "PhysicalRunStage.duration": [-1.0, 1e308, 5e-324],
+    "PhysicalRunStage.dispersion_coefficient": [-1.0, 1e308],
+    "PhysicalRunStage.segregation_velocities": [[[0, 1e308, 0], [0, 0, 0], [0, 0, 0]], [[0, 1]]],
+    "PhysicalRunStage.axial_dispersion_coefficient": [-1.0, 1e308],
+    "PhysicalRunStage.flow": [{"velocity": -1.0}, {"throughput": 0.1}],
+    "PhysicalStageFlow.velocity": [5e-324, 1e308, -0.5],
+    "PhysicalStageFlow.feed": [{"fine": 2.0}, {"nope": 1.0}],
+    "PhysicalInvertStage.invert": [False, "yes"],
     "Layer.component": ["nope", "", 3],
     "Layer.thickness": [-1.0, 0.0, 1e308, 5e-324],
 }
@@ -418,7 +478,8 @@ def test_hostile_values_in_every_field_give_exit_2_naming_it_or_a_run(tmp_path, 
             said = err.lower().replace(" ", "_")
             assert name.lower() in said or "component_name" in said, (field, value, err)
             continue
-        rc, _, err = _cli(["run", scene, "--steps", "3", "--output", out, "-q"])
+        steps = [] if "schedule" in _with(field, value) else ["--steps", "3"]
+        rc, _, err = _cli(["run", scene, *steps, "--output", out, "-q"])
         assert rc in (0, 2) and "Traceback" not in err, (value, err)
         if rc == 2:
             assert out.read_text() == SENTINEL
@@ -493,6 +554,9 @@ OPTION_VALUES: dict[tuple[str, str], list[str]] = {
     ("design", "--objective"): ["time", "spec"],
     ("design", "--time"): ["-1", "1e308", "nan"],
     ("design", "-o"): ["/", "x.txt", "d.json"],
+    ("design", "--inversions"): ["0", "1", "2", "-1", "10**9"],
+    ("design", "--style"): ["paper", "journal"],
+    ("design", "--dpi"): ["9", "2401", "300"],
     ("design", "--scene-output"): ["/", "x.txt"],
     ("design", "--figure"): ["/", "x.txt"],
     ("design", "--top"): ["0", "-1", "10**9"],
@@ -519,6 +583,17 @@ OPTION_VALUES: dict[tuple[str, str], list[str]] = {
     ("plot", "--weights"): ["fine=1,coarse=1", "fine=-1", "nope=1"],
     ("plot", "--particles"): ["0", "10"],
     ("plot", "--backend"): ["numba"],
+    ("plot", "--model"): ["continuous"],
+    ("plot", "--integrator"): ["LSODA", "euler"],
+    ("plot", "--scheme"): ["muscl"],
+    ("plot", "--rtol"): ["1e-300", "2"],
+    ("plot", "--atol"): ["-1", "1e-320"],
+    ("plot", "--sample-volume"): ["-1", "1e308", "0"],
+    ("plot", "--sample-mass"): ["-1", "1e308"],
+    ("plot", "--particle-diameter"): ["fine=1,coarse=2", "fine=-1", "nope=1"],
+    ("plot", "--particle-density"): ["fine=1,coarse=2", "fine=0"],
+    ("plot", "--style"): ["paper", "journal"],
+    ("plot", "--dpi"): ["9", "2401", "300"],
     ("rtd", "scene"): ["binary", "nope"],
     ("rtd", "--steps"): ["0", "10**9", "auto"],
     ("rtd", "--pulse"): ["0", "10**9"],
@@ -529,6 +604,8 @@ OPTION_VALUES: dict[tuple[str, str], list[str]] = {
     ("rtd", "--substeps"): ["auto", "0"],
     ("rtd", "-q"): [],
     ("rtd", "--backend"): ["numba"],
+    ("rtd", "--style"): ["paper", "journal"],
+    ("rtd", "--dpi"): ["9", "2401"],
     ("run", "scene"): ["nope", "/", "paper-ternary"],
     ("run", "--steps"): ["auto", "10**18", "2**63"],
     ("run", "--substeps"): ["auto", "0", "10**9"],
@@ -541,6 +618,15 @@ OPTION_VALUES: dict[tuple[str, str], list[str]] = {
     ("run", "--weights"): ["fine=1", "fine=0,coarse=0"],
     ("run", "--particles"): ["0", "10"],
     ("run", "--backend"): ["numba"],
+    ("run", "--model"): ["continuous"],
+    ("run", "--integrator"): ["LSODA", "euler"],
+    ("run", "--scheme"): ["muscl"],
+    ("run", "--rtol"): ["1e-300", "2", "0"],
+    ("run", "--atol"): ["-1", "1e-320"],
+    ("run", "--sample-volume"): ["-1", "1e308", "0", "1"],
+    ("run", "--sample-mass"): ["-1", "1e308", "1"],
+    ("run", "--particle-diameter"): ["fine=1,coarse=2", "fine=-1", "nope=1", "fine=1e308"],
+    ("run", "--particle-density"): ["fine=1,coarse=2", "fine=0", "fine=1e-320"],
     ("schema", "--physical"): [],
     ("steady", "scene"): ["nope", "paper-ternary"],
     ("steady", "--output"): ["/", "x.txt"],

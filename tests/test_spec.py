@@ -322,3 +322,37 @@ def test_a_scene_hashes_by_content_and_can_be_weakly_referenced():
         again = pickle.loads(pickle.dumps(scene))
         assert again == scene and hash(again) == hash(scene)
     assert pickle.loads(pickle.dumps(a.flow.feed)) == dict(a.flow.feed)
+
+
+def test_the_stages_of_a_schedule_cannot_be_changed_in_place():
+    data = json.loads(_mixer().to_json())
+    del data["steps"]
+    data["schedule"] = [
+        {
+            "steps": 10,
+            "segregation_rates": [[0, 0.1, 0.1], [0, 0, 0.1], [0, 0, 0]],
+            "flow": {"throughput": 0.2, "feed": {"fine": 0.5, "middle": 0.2, "coarse": 0.3}},
+        },
+        {"invert": True},
+        {"steps": 5},
+    ]
+    scene = mm.Scene.model_validate(data)
+    before = scene.to_json()
+    run, inv = scene.schedule[0], scene.schedule[1]
+    for mutate in (
+        lambda: scene.schedule.append(inv),
+        lambda: run.segregation_rates[1].__setitem__(0, 0.5),
+        lambda: run.flow.feed.__setitem__("fine", 2.0),
+        lambda: setattr(run, "steps", 10**9),
+        lambda: setattr(inv, "invert", False),
+    ):
+        with pytest.raises((TypeError, AttributeError, ValidationError)):
+            mutate()
+    assert scene.to_json() == before
+    p = json.loads(mm.paper_experiment().to_json())
+    del p["duration"]
+    p["schedule"] = [{"duration": 1.0, "segregation_velocities": [[0, 1, 1], [0, 0, 1], [0, 0, 0]]}]
+    phys = mm.PhysicalScene.model_validate(p)
+    with pytest.raises(TypeError):
+        phys.schedule[0].segregation_velocities[0][1] = -1.0
+    assert isinstance(phys.schedule, tuple)

@@ -17,6 +17,7 @@ import numpy as np
 from markovmix.arguments import Backend
 from markovmix.engine.march import Run
 from markovmix.errors import MarkovmixError
+from markovmix.measures.lacey import Particles
 from markovmix.measures.observables import optimum_details, sigma_mixture
 from markovmix.measures.quality import DEFAULT_TOLERANCE, Quality, quality
 from markovmix.results.base import ResultBase, json_number, timed
@@ -60,6 +61,9 @@ class Result(ResultBase):
     position : array (w,) or None: the axial position of each column's centre from the feed
         end, when the scene gives its length (a physical scene), in ``length_unit``
     peclet : the axial Peclet number ``u L / D_ax`` of a physical scene with flow, or None
+    stages : with a schedule, each stage as ``{kind: "run" | "invert", start, end}`` and the
+        fields it changes (transitions ``start + 1 .. end``; an inversion has
+        ``start == end``: it acts on the state after ``start`` transitions); else None
     """
 
     kind = "chain run"
@@ -87,6 +91,7 @@ class Result(ResultBase):
     outflow: np.ndarray | None = None
     position: np.ndarray | None = None
     peclet: float | None = None
+    stages: tuple[dict[str, Any], ...] | None = None
 
     def with_settling(self, settled: bool, note: str) -> Result:
         """This result as the run of ``steps="auto"``: ``settled`` and how it was decided."""
@@ -161,7 +166,7 @@ class Result(ResultBase):
         tolerance: float = DEFAULT_TOLERANCE,
         spec: Mapping[str, float] | None = None,
         weights: Mapping[str, float] | None = None,
-        particles: float | None = None,
+        particles: Particles = None,
     ) -> Quality:
         """The run seen through a measure of mixing quality, with its optima.
 
@@ -175,7 +180,12 @@ class Result(ResultBase):
             windows in which all specified components meet them and the minimax compromise
         weights : without ``spec``, weights by component name for a weighted compromise
             (components not named weigh 0)
-        particles : Lacey's number of particles per cell (> 1); None: random variance 0
+        particles : with ``"lacey"``, what a sample (a cell) holds, for the random-mixture
+            variance (:mod:`markovmix.measures.lacey`): a number of particles per cell of
+            one size (> 1); ``{name: n}``, per component the particles of it alone that
+            fill a cell; or a :class:`~markovmix.measures.lacey.Sample` (the cell's volume
+            or mass and each component's particle diameter and density). None: random
+            variance 0
 
         Raises
         ------
@@ -289,6 +299,8 @@ class Result(ResultBase):
             out["outflow_rsd"] = self.outflow_rsd()
             if self.peclet is not None:
                 out["peclet"] = json_number(self.peclet)  # infinite without dispersion
+        if self.stages is not None:
+            out["stages"] = [dict(st) for st in self.stages]
         if self.notes or q.notes:
             out["notes"] = list(self.notes + q.notes)
         return out
@@ -320,10 +332,23 @@ class Result(ResultBase):
         of the whole mixture and of each component, the first local optimum where it
         differs, the window within the tolerance, a spec and its compromise, and notes."""
         q = self.measure() if quality is None else quality
-        return self._summarize(q.lines() + self._flow_lines())
+        return self._summarize(self._stage_lines() + q.lines() + self._flow_lines())
 
     def _lines(self) -> list[str]:
-        return self.measure().lines() + self._flow_lines()
+        return self._stage_lines() + self.measure().lines() + self._flow_lines()
+
+    def _stage_lines(self) -> list[str]:
+        """The schedule, one stage per phrase, when the scene has one."""
+        if self.stages is None:
+            return []
+        phrases = []
+        for st in self.stages:
+            if st["kind"] == "invert":
+                phrases.append(f"invert after {st['start']}")
+                continue
+            what = stage_changes(st)
+            phrases.append(f"{st['start'] + 1}-{st['end']}" + (f" with {what}" if what else ""))
+        return ["  schedule: " + "; ".join(phrases)]
 
     def _flow_lines(self) -> list[str]:
         """The outflow's composition and RSD after the start-up, with flow."""
@@ -366,6 +391,24 @@ def rule_notes(rules: Any) -> list[str]:
         for r in sorted(set(rules))
         if r != "proportional"
     ]
+
+
+def stage_changes(stage: dict[str, Any]) -> str:
+    """What a stage of ``Result.stages`` changes, for a human: ``"dispersion 0.1, flow feed
+    fine 0.5 coarse 0.5"`` (a rate matrix as ``segregation_rates changed``)."""
+
+    def text(v: Any) -> str:
+        if isinstance(v, float):
+            return f"{v:.4g}"
+        if isinstance(v, (int, str)):
+            return str(v)
+        if isinstance(v, dict):
+            return " ".join(f"{k} {text(x)}" for k, x in v.items())
+        return "changed"
+
+    return ", ".join(
+        f"{k} {text(v)}" for k, v in stage.items() if k not in ("kind", "start", "end")
+    )
 
 
 def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
@@ -423,6 +466,7 @@ def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
         if c.length is None
         else (np.arange(c.columns) + 0.5) * (c.length / c.columns),
         peclet=None if flow is None else _peclet(c.columns, flow.throughput, c.lateral),
+        stages=None if c.schedule is None else tuple(st.describe() for st in c.schedule),
     )
 
 

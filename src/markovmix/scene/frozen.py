@@ -32,7 +32,10 @@ from pydantic import (
 )
 from pydantic_core import core_schema
 
-__all__ = ["FrozenDict", "FrozenModel", "frozen", "thawed"]
+__all__ = ["FrozenDict", "FrozenModel", "Matrix", "frozen", "thawed"]
+
+#: A matrix of numbers (rates, velocities): a tuple of rows.
+Matrix = tuple[tuple[float, ...], ...]
 
 K = TypeVar("K")
 V = TypeVar("V")
