@@ -2,8 +2,9 @@
 
 Each check takes what a user passed and returns it in the form the code uses, or raises
 :class:`~markovmix.errors.MarkovmixError` naming the argument, the value and what to give.
-Every entry point that takes a seed, a backend, a progress callback, an executor or a
-count calls these, so the same mistake gets the same message everywhere.
+Every entry point that takes a seed, a backend, a progress callback, an executor, a
+count or a flag calls these, so the same mistake gets the same message
+everywhere.
 """
 
 from __future__ import annotations
@@ -90,3 +91,11 @@ def check_executor(executor: Any) -> Executor | None:
             "ProcessPoolExecutor(2), or a dask client's get_executor()) or None to run here"
         )
     return executor
+
+
+def check_flag(value: Any, name: str) -> bool:
+    """``value`` if it is ``True`` or ``False``: a flag given as text (``"no"``) or a
+    number would be taken as true by its truth value."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise MarkovmixError(f"{name} is {_shown(value)}; give True or False")
+    return bool(value)

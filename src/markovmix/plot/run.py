@@ -236,11 +236,13 @@ def check_plot_size(steps: int, n_components: int, cells: int) -> None:
 
 def _xlim(x: np.ndarray, xmax: float | None, q: Quality | None = None) -> tuple[float, float]:
     """The x range: ``(x[0], xmax)``; by default up to :func:`dynamics_end` of ``q`` (the
-    whole run without ``q``)."""
+    whole run without ``q``). Never past the run's end: nothing is drawn there, and an
+    axis to 1e308 overflows matplotlib's ticks."""
+    run_end = float(x[-1]) if x[-1] > x[0] else float(x[0] + 1)
     if xmax is not None:
         if not xmax > x[0]:
             raise MarkovmixError(f"xmax is {xmax!r}; give a value above {x[0]:g}")
-        return float(x[0]), float(xmax)
+        return float(x[0]), min(float(xmax), run_end)
     end = float(x[-1]) if q is None else float(x[dynamics_end(q)])
     return float(x[0]), end if end > x[0] else float(x[0] + 1)
 

@@ -22,8 +22,9 @@ from __future__ import annotations
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, field_validator
+from pydantic import Discriminator, Field, Tag, field_validator
 
+from markovmix.scene.frozen import FrozenDict, FrozenModel, Matrix
 from markovmix.scene.grid import lateral_problem, throughput_problem
 
 
@@ -34,21 +35,18 @@ def _stage_kind(v: Any) -> str:
     return "invert" if isinstance(v, InvertStage | PhysicalInvertStage) else "run"
 
 
-class InvertStage(BaseModel):
-    """Turn the bed upside down: reverse the level order of every column (no transition)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+class InvertStage(FrozenModel):
+    """Turn the bed upside down: reverse the level order of every column (no transition).
+    Every stage is frozen, as every part of a scene (:mod:`markovmix.scene.frozen`)."""
 
     invert: Literal[True] = Field(description="Turn the vessel over.")
 
 
-class StageFlow(BaseModel):
+class StageFlow(FrozenModel):
     """What a stage changes of a chain scene's flow."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
     throughput: float | None = Field(default=None, description="This stage's throughput f.")
-    feed: dict[str, float] | None = Field(
+    feed: FrozenDict[str, float] | None = Field(
         default=None, description="This stage's feed composition, summing to 1."
     )
 
@@ -61,16 +59,12 @@ class StageFlow(BaseModel):
         return v
 
 
-class RunStage(BaseModel):
+class RunStage(FrozenModel):
     """Run ``steps`` transitions, with the fields given here in place of the scene's."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     steps: int = Field(ge=0, le=100_000_000, description="Transitions of this stage.")
     dispersion: float | None = Field(default=None, description="This stage's d.")
-    segregation_rates: list[list[float]] | None = Field(
-        default=None, description="This stage's N x N rates."
-    )
+    segregation_rates: Matrix | None = Field(default=None, description="This stage's N x N rates.")
     lateral_dispersion: float | None = Field(default=None, description="This stage's d_h.")
     flow: StageFlow | None = Field(default=None, description="This stage's flow changes.")
 
@@ -92,23 +86,19 @@ class PhysicalInvertStage(InvertStage):
     """:class:`InvertStage` of a physical scene."""
 
 
-class PhysicalStageFlow(BaseModel):
+class PhysicalStageFlow(FrozenModel):
     """What a stage changes of a physical scene's flow."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
-
     velocity: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
-    feed: dict[str, float] | None = None
+    feed: FrozenDict[str, float] | None = None
 
 
-class PhysicalRunStage(BaseModel):
+class PhysicalRunStage(FrozenModel):
     """Run for ``duration``, with the coefficients given here in place of the scene's."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     duration: float = Field(ge=0.0, allow_inf_nan=False, description="This stage's duration.")
     dispersion_coefficient: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
-    segregation_velocities: list[list[float]] | None = None
+    segregation_velocities: Matrix | None = None
     axial_dispersion_coefficient: float | None = Field(default=None, ge=0.0, allow_inf_nan=False)
     flow: PhysicalStageFlow | None = None
 

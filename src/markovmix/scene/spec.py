@@ -10,22 +10,15 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Sequence
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pydantic import (
-    BaseModel,
-    ConfigDict,
-    Discriminator,
-    Field,
-    Tag,
-    ValidationInfo,
-    field_validator,
-    model_validator,
-)
+from pydantic import Discriminator, Field, Tag, ValidationInfo, field_validator, model_validator
 
 from markovmix.errors import Problems, cap_problems
+from markovmix.scene.frozen import FrozenModel, Matrix
 from markovmix.scene.grid import (
     MAX_LATERAL,
     Flow,
@@ -45,7 +38,7 @@ CELL_SUM_TOL = 1e-9
 MAX_STEPS = 100_000_000
 
 
-def check_unique_names(components: list[Any]) -> None:
+def check_unique_names(components: Sequence[Any]) -> None:
     """Raise ValueError naming the duplicates if two components share a name.
 
     Counting by hashing keeps this linear in the number of components (a scene may
@@ -56,22 +49,6 @@ def check_unique_names(components: list[Any]) -> None:
     if dup:
         shown = ", ".join(cap_problems([repr(n) for n in dup]))
         raise ValueError(f"duplicate component names [{shown}]; give each component its own name")
-
-
-def plain_values(data: Any) -> Any:
-    """``data`` with numpy arrays and scalars (top-level values and list entries of a
-    dict) turned into Python lists and numbers, which the strict fields accept."""
-    if not isinstance(data, dict):
-        return data
-
-    def plain(v: Any) -> Any:
-        if isinstance(v, (np.ndarray, np.generic)):
-            return v.tolist()
-        if isinstance(v, (list, tuple)) and any(isinstance(x, (np.ndarray, np.generic)) for x in v):
-            return [x.tolist() if isinstance(x, (np.ndarray, np.generic)) else x for x in v]
-        return v
-
-    return {k: plain(v) for k, v in data.items()}
 
 
 #: The largest dispersion probability: a move to each neighbour with probability ``d``
@@ -125,7 +102,7 @@ def segregation_checks(M: ArrayLike, upper: float | None) -> tuple[np.ndarray, n
 
 
 def segregation_matrix_problems(
-    M: list[list[float]], components: list[Any] | None, what: str, upper: float | None
+    M: Sequence[Sequence[float]], components: Sequence[Any] | None, what: str, upper: float | None
 ) -> list[str]:
     """Problems of an N x N segregation matrix (rates or velocities), one string each.
 
@@ -175,27 +152,62 @@ def dispersion_problem(d: float) -> str:
     )
 
 
-class Component(BaseModel):
-    """One component of the mixture."""
+#: Characters a component name may not hold: the command line's options separate names
+#: and values by them (``--orders a,b;b,a``, ``--vary segregation_rates[a][b]=0.1,0.2``,
+#: ``--spec a=0.1,b=0.2``, ``--free``, ``--bound``, ``--feed-sd``), so a name holding one
+#: could not be given there.
+NAME_SEPARATORS = ",;=[]"
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+
+def name_problem(v: str) -> str | None:
+    """Why ``v`` cannot name a component, or None.
+
+    A name is printable, has no leading or trailing space, holds none of
+    :data:`NAME_SEPARATORS` and is not a whole number (``segregation_rates[1][2]`` reads a
+    whole number as an index, so a component named ``"2"`` would be ambiguous there).
+    """
+    bad = sorted({c for c in v if c in NAME_SEPARATORS})
+    if bad:
+        return (
+            f"component name {v!r} holds {' '.join(repr(c) for c in bad)}: the command "
+            "line's options separate names by , ; = [ ] (--orders a,b;b,a, --vary "
+            "segregation_rates[a][b]=..., --spec a=0.1), so it could not be given there; "
+            "use a name without them, such as 'fine' or 'fine-sand'"
+        )
+    if v != v.strip() or not v.isprintable():
+        return (
+            f"component name {v!r} has leading/trailing space or an unprintable character; "
+            "use a plain name such as 'fine'"
+        )
+    try:
+        int(v)
+    except ValueError:
+        return None
+    return (
+        f"component name {v!r} is a whole number, which segregation_rates[a][b] and the "
+        f"other indexed fields read as an index; give a name such as '{v}mm' or 'c{v}'"
+    )
+
+
+class Component(FrozenModel):
+    """One component of the mixture."""
 
     name: str = Field(
         min_length=1,
         max_length=200,
-        description="Unique name used in outputs and data files.",
+        description="Unique name used in outputs, data files and command-line options: "
+        "printable, no leading or trailing space, none of , ; = [ ] and not a whole number.",
         examples=["fine"],
+        json_schema_extra={"pattern": r"^[^,;=\[\]\s]([^,;=\[\]]*[^,;=\[\]\s])?$"},
     )
     description: str | None = Field(default=None, description="Free text.")
 
     @field_validator("name")
     @classmethod
-    def _name_is_printable(cls, v: str) -> str:
-        if v != v.strip() or not v.isprintable() or "," in v:
-            raise ValueError(
-                f"component name {v!r} has leading/trailing space, a comma or an "
-                "unprintable character; use a plain name such as 'fine'"
-            )
+    def _name_is_usable(cls, v: str) -> str:
+        problem = name_problem(v)
+        if problem:
+            raise ValueError(problem)
         return v
 
 
@@ -210,12 +222,13 @@ def _state_kind(v: Any) -> str:
 #: An initial state: N rows (components) of m cells from the top, every column alike, or
 #: N x m x w: the levels of every column, column 1 at the feed end.
 InitialState = Annotated[
-    Annotated[list[list[float]], Tag("levels")] | Annotated[list[list[list[float]]], Tag("grid")],
+    Annotated[tuple[tuple[float, ...], ...], Tag("levels")]
+    | Annotated[tuple[tuple[tuple[float, ...], ...], ...], Tag("grid")],
     Discriminator(_state_kind),
 ]
 
 
-def _columns_of(v: list[Any]) -> list[list[list[float]]]:
+def _columns_of(v: Sequence[Any]) -> list[Any]:
     """The columns of a state in either form, each N x m (one column for N x m)."""
     if _state_kind(v) == "levels":
         return [v]
@@ -229,18 +242,17 @@ def _columns_of(v: list[Any]) -> list[list[list[float]]]:
 _MAX_DURATION = float(np.finfo(float).max) / MAX_STEPS
 
 
-class SceneBase(BaseModel):
+class SceneBase(FrozenModel):
     """What every scene has, chain (:class:`Scene`) or physical
     (:class:`~markovmix.scene.physical.PhysicalScene`): a name and notes, the components in
     segregation order (index 0 sinks most) and the exchange rule; validated strictly
-    (no unknown fields, no coercion), frozen, and changed only through :meth:`replace`."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    (no unknown fields, no coercion), frozen all the way down (lists are tuples:
+    :mod:`markovmix.scene.frozen`), and changed only through :meth:`replace`."""
 
     name: str | None = Field(default=None, max_length=200, examples=["paper-ternary"])
     description: str | None = None
-    references: list[str] | None = None
-    components: list[Component] = Field(
+    references: tuple[str, ...] | None = None
+    components: tuple[Component, ...] = Field(
         min_length=1,
         description="Components from the one that sinks most to the one that rises most.",
     )
@@ -252,14 +264,9 @@ class SceneBase(BaseModel):
         examples=["proportional"],
     )
 
-    @model_validator(mode="before")
-    @classmethod
-    def _numpy_to_plain(cls, data: Any) -> Any:
-        return plain_values(data)
-
     @field_validator("components")
     @classmethod
-    def _unique_names(cls, v: list[Component]) -> list[Component]:
+    def _unique_names(cls, v: tuple[Component, ...]) -> tuple[Component, ...]:
         check_unique_names(v)
         return v
 
@@ -309,7 +316,7 @@ class Scene(SceneBase):
     fraction of component ``a`` in cell ``j`` (cells counted from the top).
     """
 
-    segregation_rates: list[list[float]] = Field(
+    segregation_rates: Matrix = Field(
         description="N x N matrix; entry [a][b] is the rate of a sinking into pure b "
         "per transition. Only a < b may be non-zero.",
         examples=[[[0, 0.2, 0.3], [0, 0, 0.1], [0, 0, 0]]],
@@ -376,7 +383,7 @@ class Scene(SceneBase):
         default=None,
         description="Feed and discharge: the columns are a continuous mixer (docs/continuous.md).",
     )
-    schedule: list[Stage] | None = Field(
+    schedule: tuple[Stage, ...] | None = Field(
         default=None,
         min_length=1,
         description="Stages applied in order: {steps, and fields changed for the stage} or "
@@ -417,7 +424,7 @@ class Scene(SceneBase):
 
     @field_validator("segregation_rates")
     @classmethod
-    def _rates(cls, v: list[list[float]], info: ValidationInfo) -> list[list[float]]:
+    def _rates(cls, v: Matrix, info: ValidationInfo) -> Matrix:
         problems = segregation_matrix_problems(
             v, info.data.get("components"), "rate", upper=MAX_RATE
         )
@@ -435,7 +442,7 @@ class Scene(SceneBase):
 
     @field_validator("initial_state")
     @classmethod
-    def _state(cls, v: list[Any], info: ValidationInfo) -> list[Any]:
+    def _state(cls, v: tuple[Any, ...], info: ValidationInfo) -> tuple[Any, ...]:
         """The shape (N rows; every row as long; every cell, in the grid form, as many
         columns) and the values (fractions in [0, 1], every cell summing to 1).
 

@@ -15,7 +15,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
-from markovmix.arguments import Backend
+from markovmix.arguments import Backend, check_flag, check_progress
 from markovmix.engine.march import (
     SETTLE_TOL,
     Grid,
@@ -219,6 +219,8 @@ def simulate(
         The run would not fit in memory, or its times would overflow (checked first).
     """
     scene = as_scene(scene)
+    check_progress(progress)  # here, not as a TypeError from inside the run
+    store_states = check_flag(store_states, "store_states")
     c = compile_scene(scene)
     if c.schedule is not None:
         return _simulate_schedule(c, steps, store_states, substeps, progress, backend)
@@ -299,6 +301,8 @@ def simulate_batch(
         )
     if not scenes:
         raise MarkovmixError("simulate_batch got no scenes; give at least one")
+    check_progress(progress)
+    store_states = check_flag(store_states, "store_states")
     batch = compile_batch(as_scenes(scenes))
     scheduled = [s.schedule is not None for s in batch.scenes]
     if any(scheduled):
