@@ -634,10 +634,14 @@ def test_special_file_as_output_is_refused(files):
 
 # the child starts with SIGINT as a foreground process has it: a shell that runs the suite
 # as a background job hands its children SIGINT ignored, and an ignored signal stays ignored
+# The child starts from Python's own dispositions: an ignored signal is inherited across
+# exec and stays ignored by design, and the test runner's worker may have been left with one.
 CHILD = textwrap.dedent("""
     import os, signal, sys, time
     from pathlib import Path
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
     from markovmix.io.atomic import atomic_write_many
     d = Path(sys.argv[1])
     def slow(f):
