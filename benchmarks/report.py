@@ -210,12 +210,13 @@ def write_report(res: dict[str, Any], doc: Path, figdir: Path, readme: Path | No
         L += engine_text(res)
         if "engine.png" in made:
             L += [
-                "![the engine: cost against m and against the batch size](figures/engine.png)",
+                "![the engine: march against m (internal), and each goal measured over its "
+                "limit](figures/engine.png)",
                 "",
             ]
     doc.parent.mkdir(parents=True, exist_ok=True)
     doc.write_text("\n".join(L) + "\n")
-    if readme is not None and "engine" in res and "api" in res:
+    if readme is not None and "engine" in res:
         write_readme_block(readme, readme_speed(res))
 
 
@@ -246,16 +247,16 @@ def api_text(res: dict[str, Any]) -> list[str]:
     """The section of docs/performance.md on what a user calls: ``simulate``,
     ``simulate_batch`` and the command, against the internal ``march`` on arrays."""
     E, A = res["engine"], res["api"]
-    p, cli = E["paper"], E["cli"]
+    lp, st = E["loop"], E["startup"]
     B, T = A["B"], A["transitions"]
     rows = [
         (
-            "`simulate`, numba backend",
-            "the paper's case in-process (300 transitions)",
-            fmt_t(p["numba"]["median"]),
+            "`simulate`, auto (after it switched to numba)",
+            f"the paper's case in-process ({lp['steps']} transitions), in a loop",
+            fmt_t(lp["simulate"]["median"]),
             "engine",
         ),
-        ("`simulate`, numpy backend", "the same", fmt_t(p["numpy"]["median"]), "engine"),
+        ("`simulate`, numpy backend", "the same", fmt_t(lp["numpy"]["median"]), "engine"),
     ]
     for backend in ("numba", "numpy", "auto"):
         r = A[backend]
@@ -270,7 +271,7 @@ def api_text(res: dict[str, Any]) -> list[str]:
         )
     rows += [
         (
-            "`march` on the compiled arrays, numba (internal: what `simulate_batch` runs)",
+            "`march` on the compiled arrays, numba (internal path: what `simulate_batch` runs)",
             f"the same {B} scenes, in the same run",
             f"{fmt_t(A['march']['median'])}: {_rate(A['march']['rate_median'])} "
             "scene-transitions/s",
@@ -278,8 +279,8 @@ def api_text(res: dict[str, Any]) -> list[str]:
         ),
         (
             "`markovmix run paper-ternary`",
-            f"the whole process, cache warm (median of {cli['auto']['runs']})",
-            f"{cli['auto']['median']:.3f} s",
+            f"the whole process, cache warm (median of {st['run']['runs']})",
+            f"{st['run']['median']:.3f} s",
             "engine",
         ),
     ]
@@ -290,7 +291,8 @@ def api_text(res: dict[str, Any]) -> list[str]:
         "The public paths, each measured as a user calls it; `march` on arrays is the internal "
         "path beneath them, for comparison. The scenes of `simulate_batch` are the paper's "
         "ternary case with its dispersion drawn in [0.1, 0.25], built before the call "
-        f"(validating {B} of them took {A['build_s']:.2f} s more).",
+        f"(validating {B} of them took {A['build_s']:.2f} s more). The goals, as ratios to "
+        "yardsticks measured beside them, are in the engine section below.",
         "",
         "| path | what | median wall time | measured |",
         "|---|---|---|---|",
@@ -298,7 +300,7 @@ def api_text(res: dict[str, Any]) -> list[str]:
         "",
         f"Of the `simulate_batch` time on numba, {fmt_t(max(facade, 0.0))} is not the march "
         f"(medians of the same run): compiling each of the {B} scenes, checking and stacking "
-        "the batch, and building one result per scene.",
+        "the batch, and building the batch's result.",
         "",
     ]
 
@@ -314,21 +316,165 @@ def _rate(x: float) -> str:
     return f"{x:.2g}".replace("e+0", "e").replace("e+", "e")
 
 
+# -- the goals, as ratios ---------------------------------------------------------------
+
+
+def goals(E: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each goal: what it asks, the limit, the measured ratio and whether it is met."""
+    lp, b, cc, g = E["loop"], E["batch"], E["cli_cold"], E["big"]
+    st, gr = E["startup"], E["grid"]
+    yard = b["yardstick"]["rate"]
+    rows = [
+        (
+            "loop",
+            "`simulate(scene)` in a loop, default arguments, after `auto` switched to numba, "
+            "against the plain compiled loop",
+            "≤",
+            2.0,
+            lp["simulate"]["median"] / lp["yardstick"]["median"],
+            f"{fmt_t(lp['simulate']['median'])} against {fmt_t(lp['yardstick']['median'])}",
+        ),
+        (
+            "batch",
+            f"{_count(b['B'])} paper scenes through `simulate_batch(scenes)`: "
+            "scene-transitions/s against one compiled scene's",
+            "≥",
+            1.5,
+            b["scenes"]["rate"] / yard,
+            f"{_rate(b['scenes']['rate'])}/s against {_rate(yard)}/s",
+        ),
+        (
+            "vary",
+            'the same through `simulate_batch(scene, vary={"dispersion": array})`',
+            "≥",
+            1.5,
+            b["vary"]["rate"] / yard,
+            f"{_rate(b['vary']['rate'])}/s against {_rate(yard)}/s",
+        ),
+        (
+            "cold",
+            f"`markovmix run paper-ternary --steps {cc['steps']}` on a cold cache, default "
+            "backend, against `--backend numpy`",
+            "≤",
+            1.2,
+            cc["default"]["median"] / cc["numpy"]["median"],
+            f"{cc['default']['median']:.2f} s (ran on {', '.join(cc['ran_on'])}) against "
+            f"{cc['numpy']['median']:.2f} s",
+        ),
+        (
+            "big",
+            f"one transition at m = {_count(g['m'])}, N = 3, sigma included, through "
+            "`simulate`, in copies of the state",
+            "≤",
+            3.0,
+            g["simulate"]["per"] / g["copy"],
+            f"{fmt_t(g['simulate']['per'])} a transition, a copy {fmt_t(g['copy'])}",
+        ),
+        (
+            "compile",
+            "the cold compile for `markovmix run paper-ternary --backend numba` (empty cache "
+            f"minus warm, whole processes), seconds on {E['cores']} cores",
+            "≤",
+            10.0,
+            E["compile"]["compile_s"],
+            "median of "
+            + ", ".join(
+                f"{r['cold_s']:.1f} − {r['warm_median_s']:.2f} s" for r in E["compile"]["runs"]
+            ),
+        ),
+        (
+            "startup",
+            '`markovmix run paper-ternary` (warm) against `python -c "import numpy, scipy, '
+            'pydantic"`, whole processes',
+            "≤",
+            2.0,
+            st["run"]["median"] / st["bare"]["median"],
+            f"{st['run']['median']:.3f} s against {st['bare']['median']:.3f} s",
+        ),
+        (
+            "grid",
+            f"a {gr['columns']} x {gr['cells_per_column']} grid (lateral dispersion 0.1) "
+            f"against a chain of {gr['cells']} cells, per cell-transition on numba",
+            "≤",
+            1.5,
+            gr["grid"]["per_cell"] / gr["chain"]["per_cell"],
+            f"{fmt_t(gr['grid']['per_cell'])} against {fmt_t(gr['chain']['per_cell'])}",
+        ),
+        (
+            "grid_flow",
+            "the same grid with a flow (throughput 0.05)",
+            "≤",
+            1.5,
+            gr["grid_flow"]["per_cell"] / gr["chain"]["per_cell"],
+            f"{fmt_t(gr['grid_flow']['per_cell'])} against {fmt_t(gr['chain']['per_cell'])}",
+        ),
+    ]
+    labels = {
+        "loop": "`simulate` in a loop",
+        "batch": "`simulate_batch`",
+        "vary": "`simulate_batch` with vary",
+        "cold": "the long run on a cold cache",
+        "big": f"a transition at m = {_count(g['m'])}",
+        "compile": "the cold compile",
+        "startup": "the command's start-up",
+        "grid": "the grid",
+        "grid_flow": "the grid with a flow",
+    }
+    out = []
+    for key, what, sense, limit, ratio, detail in rows:
+        met = ratio <= limit if sense == "≤" else ratio >= limit
+        # how far from the goal: > 1 is missed, by that factor
+        off = ratio / limit if sense == "≤" else limit / max(ratio, 1e-300)
+        out.append(
+            {
+                "key": key,
+                "label": labels[key],
+                "what": what,
+                "sense": sense,
+                "limit": limit,
+                "ratio": ratio,
+                "detail": detail,
+                "met": met,
+                "off": off,
+            }
+        )
+    return out
+
+
+def goal_value(g: dict[str, Any]) -> str:
+    """A goal's measured value in its own unit (a ratio, seconds or copies)."""
+    if g["key"] == "compile":
+        return f"{g['ratio']:.1f} s"
+    if g["key"] == "big":
+        return f"{g['ratio']:.1f} copies"
+    return f"{g['ratio']:.2f}×"
+
+
+def goal_limit(g: dict[str, Any]) -> str:
+    """A goal's limit with its sense, ``≤ 2×``."""
+    unit = {"compile": " s", "big": " copies"}.get(g["key"], "×")
+    return f"{g['sense']} {g['limit']:g}{unit}"
+
+
 def readme_speed(res: dict[str, Any]) -> str:
-    """The README's bullet of speed figures, each with the path it measured and when."""
-    E, A = res["engine"], res["api"]
-    p, cli = E["paper"], E["cli"]
+    """The README's bullet of speed figures: the public API only, each figure with the path
+    it measured, its ratio to the yardstick measured beside it, and when."""
+    E = res["engine"]
+    G = {g["key"]: g for g in goals(E)}
+    lp, b, big, st = E["loop"], E["batch"], E["big"], E["startup"]
     text = (
-        "- **Speed**, measured by `python benchmarks/run.py` on a shared machine "
-        "(docs/performance.md gives every figure with its machine and load, and the raw "
-        "numbers are in `benchmarks/results.json`): the paper's case through `simulate` takes "
-        f"{fmt_t(p['numba']['median'])} in-process on the numba backend "
-        f"({fmt_t(p['numpy']['median'])} on numpy; {_when(res, 'engine')}); "
-        f"{_count(A['B'])} paper-size scenes through `simulate_batch` run at "
-        f"{_rate(A['numba']['rate_median'])} scene-transitions/s on numba, and at "
-        f"{_rate(A['march']['rate_median'])}/s through `march` on their compiled arrays, the "
-        f"internal path beneath it ({_when(res, 'api')}); `markovmix run paper-ternary` takes "
-        f"{cli['auto']['median']:.2f} s as a whole process ({_when(res, 'engine')})."
+        "- **Speed**, measured by `python benchmarks/run.py` on a shared machine as ratios to "
+        "yardsticks timed beside them (docs/performance.md gives every figure with its goal, "
+        "machine and load, and the raw numbers are in `benchmarks/results.json`; "
+        f"{_when(res, 'engine')}): the paper's case through `simulate` in a loop takes "
+        f"{fmt_t(lp['simulate']['median'])}, {G['loop']['ratio']:.2f}× a plain compiled loop; "
+        f"{_count(b['B'])} paper scenes through `simulate_batch` run at "
+        f"{_rate(b['scenes']['rate'])} scene-transitions/s, {G['batch']['ratio']:.2f}× one "
+        f"compiled scene; a transition at m = {_count(big['m'])} through `simulate` costs "
+        f"{G['big']['ratio']:.1f} copies of the state; a 64 × 64 grid costs "
+        f"{G['grid']['ratio']:.2f}× a chain of as many cells per cell-transition; "
+        f"`markovmix run paper-ternary` takes {st['run']['median']:.2f} s as a whole process, "
+        f"{G['startup']['ratio']:.2f}× a bare Python that imports numpy, scipy and pydantic."
     )
     return textwrap.fill(
         text, width=95, subsequent_indent="  ", break_on_hyphens=False, break_long_words=False
@@ -532,15 +678,15 @@ def precision_text(res: dict[str, Any], made: list[str]) -> list[str]:
     if "engine" in res:
         b = res["engine"]["batch"]
         ch7 = [r for r in _rows(res, "chain (numba)") if r["m"] == 7]
-        per_scene = b["transitions"] / b["rate"]
+        per_scene = b["transitions"] / b["scenes"]["rate"]
         L += [
             "",
-            f"Many scenes at the paper's resolution: in a batch of {b['B']}, one scene of "
-            f"{b['transitions']} transitions costs {fmt_t(per_scene)} on the numba backend "
-            "(`march` on the compiled arrays)"
+            f"Many scenes at the paper's resolution: in a batch of {b['B']} through "
+            f"`simulate_batch`, one scene of {b['transitions']} transitions costs "
+            f"{fmt_t(per_scene)} ({_when(res, 'engine')})"
             + (
                 f", against {fmt_t(ch7[0]['seconds'])} for one m = 7 run of `simulate` on its "
-                "own above"
+                f"own above ({_when(res, 'precision')})"
                 if ch7
                 else ""
             )
@@ -596,24 +742,14 @@ def summary_text(res: dict[str, Any]) -> list[str]:
         + "; ".join(picks)
         + "."
     )
-    E = res["engine"]
-    big = E["per_m"][-1]
-    p = E["paper"]
+    G = goals(res["engine"])
+    met = sum(g["met"] for g in G)
     L += [
-        f"4. **Cost.** Through `simulate` on the numba backend the paper's case takes "
-        f"{fmt_t(p['numba']['median'])} in-process (numpy {fmt_t(p['numpy']['median'])}); a "
-        f"transition at m = {big['m']:g} costs {big['numba']['per'] / big['copy']:.1f} copies "
-        f"of the state (numpy {big['numpy']['per'] / big['copy']:.0f}); "
-        f"{E['batch']['B']} paper-size scenes run at {E['batch']['rate']:.3g} "
-        "scene-transitions/s through `march` on their compiled arrays (the internal path)"
-        + (
-            f" ({_when(res, 'engine')}), and {_rate(res['api']['numba']['rate_median'])}/s "
-            f"through `simulate_batch` ({_when(res, 'api')})"
-            if "api" in res
-            else ""
-        )
-        + ". The engine section below has the goals and the costs against "
-        "m, N and the batch size.",
+        "4. **Cost**, through the public API against yardsticks timed beside it "
+        f"({_when(res, 'engine')}): "
+        + "; ".join(f"{g['label']} {goal_value(g)} (goal {goal_limit(g)})" for g in G)
+        + f". {met} of {len(G)} goals met; the engine section below says what bounds "
+        "the others.",
         "",
     ]
     ch = _rows(res, "chain")

@@ -1,7 +1,8 @@
 """Speed against error, and the engine's cost, of markovmix. One command:
 
     python benchmarks/run.py            # full run (about 15 min on 2 cores)
-    python benchmarks/run.py --quick    # smaller sizes, a smoke test (a few minutes);
+    python benchmarks/run.py --quick    # smaller sizes, a smoke test (a few minutes;
+                                        # --only engine: about a minute);
                                         # writes to /tmp/markovmix-quick/, not docs/
 
 Writes docs/performance.md, docs/figures/work_precision.png, docs/figures/engine.png
@@ -27,11 +28,13 @@ solving the continuum PDE (benchmarks/fipy_solver.py).
 The reference is the ODE at m = 7*2^k for three fine grids with tight tolerances,
 extrapolated to dx -> 0 by two Richardson levels (orders 1 and 2).
 
-The engine (benchmarks/engine_bench.py): for each backend, the paper's case in-process, the
-cost of one transition against m (with np.copyto of the state as the unit), against N and
-against the number of scenes in a batch, 10^4 paper-size scenes in one batch (``march`` on
-their compiled arrays, the internal path), where ``auto`` switches, the first-call compile
-time, and ``markovmix run`` as a whole process.
+The engine (benchmarks/engine_bench.py): the speed goals, each a ratio measured in the
+same run through the public API against a yardstick timed beside it (the plain compiled
+loop of benchmarks/yardstick.py, a copy of the state, the numpy backend, a bare Python):
+``simulate`` in a loop, ``simulate_batch`` of 10^4 paper scenes, ``markovmix run`` on a
+cold cache, one transition at m = 10^6, the cold compile and the command's start-up, a
+64 x 64 grid against a chain; with the parts and profiles that show what bounds each, and
+the cost per transition of ``march`` on arrays against m (the internal path).
 
 The public path of many scenes (:func:`api_benchmarks`): ``simulate_batch`` on 10^4
 paper-size scenes on each backend, what a user calls for a batch: it compiles each scene,

@@ -225,8 +225,9 @@ def test_the_readme_speed_figures_are_those_of_the_benchmark_results():
     block = text[start + len(report.README_START) : end].strip()
     assert block == report.readme_speed(results)
     words = " ".join(block.split())
-    for path in ("`simulate`", "`simulate_batch`", "`march`", "`markovmix run paper-ternary`"):
-        assert path in words  # every figure says which path it measured
+    for path in ("`simulate`", "`simulate_batch`", "`markovmix run paper-ternary`"):
+        assert path in words  # every figure says which public path it measured
+    assert "`march`" not in words  # the README quotes the public API only
 
 
 # -- links between the documents -------------------------------------------------------------
