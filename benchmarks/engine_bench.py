@@ -32,8 +32,10 @@ from __future__ import annotations
 
 import contextlib
 import cProfile
+import json
 import os
 import pstats
+import resource
 import subprocess
 import sys
 import tempfile
@@ -174,9 +176,22 @@ def markovmix_command() -> list[str]:
 
 def run_process(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, str, str]:
     """Wall time, stdout and stderr of ``cmd`` as a whole process."""
+    wall, _, out, err = run_process_cpu(cmd, env)
+    return wall, out, err
+
+
+def run_process_cpu(
+    cmd: list[str], env: dict[str, str] | None = None
+) -> tuple[float, float, str, str]:
+    """Wall time, CPU time (user and system, of the process and its children), stdout and
+    stderr of ``cmd`` as a whole process."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
-    return time.perf_counter() - t0, p.stdout, p.stderr
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
+    return wall, cpu, p.stdout, p.stderr
 
 
 @contextlib.contextmanager
@@ -220,30 +235,81 @@ def cli_cold(steps: int, runs: int) -> dict[str, Any]:
 
 def compile_time(runs: int, warm_runs: int) -> dict[str, Any]:
     """Goal 5a: ``markovmix run paper-ternary --backend numba`` on an empty cache, minus the
-    same process on the cache that run left (the median of ``warm_runs``)."""
+    same process on the cache that run left (the median of ``warm_runs``); wall and CPU
+    time, and which compiled functions the time goes to (:func:`compile_profile`)."""
     cmd = markovmix_command() + ["run", PAPER, "--backend", "numba"]
     rows = []
     load0 = _load()
     for _ in range(runs):
         with cold_cache() as env:
-            cold, _, err = run_process(cmd, env)
-            warm = [run_process(cmd, env)[0] for _ in range(warm_runs)]
+            cold, cold_cpu, _, err = run_process_cpu(cmd, env)
+            warm = [run_process_cpu(cmd, env)[:2] for _ in range(warm_runs)]
+        wall = float(np.median([w for w, _ in warm]))
+        cpu = float(np.median([c for _, c in warm]))
         rows.append(
             {
                 "cold_s": cold,
-                "warm_median_s": float(np.median(warm)),
-                "warm_min_s": min(warm),
+                "cold_cpu_s": cold_cpu,
+                "warm_median_s": wall,
+                "warm_cpu_s": cpu,
+                "warm_min_s": min(w for w, _ in warm),
                 "warm_runs": len(warm),
-                "compile_s": cold - float(np.median(warm)),
+                "compile_s": cold - wall,
+                "compile_cpu_s": cold_cpu - cpu,
                 "note": next((x.strip() for x in err.splitlines() if "compil" in x), ""),
             }
         )
     return {
         "runs": rows,
         "compile_s": float(np.median([r["compile_s"] for r in rows])),
+        "compile_cpu_s": float(np.median([r["compile_cpu_s"] for r in rows])),
         "command": "markovmix run paper-ternary --backend numba",
         "cores": os.cpu_count(),
         "load": [load0, _load()],
+        "profile": compile_profile(),
+    }
+
+
+#: Run in a new process on an empty cache: numba's compile events around the paper's case
+#: on numba, reduced to each compiled function's own seconds (its compile minus the
+#: compiles nested in it), as JSON.
+_COMPILE_PROFILE = """
+import json, time
+from numba.core import event
+import markovmix as mm
+scene = mm.load_scene("paper-ternary")
+with event.install_recorder("numba:compile") as rec:
+    t0 = time.perf_counter()
+    mm.simulate(scene, backend="numba")
+    total = time.perf_counter() - t0
+stack, own = [], {}
+for ts, ev in rec.buffer:
+    f = getattr(ev.data.get("dispatcher"), "py_func", None)
+    name = getattr(f, "__qualname__", None) or str(ev.data.get("dispatcher"))
+    if ev.is_start:
+        stack.append([name, ts, 0.0])
+        continue
+    name, start, nested = stack.pop()
+    own[name] = own.get(name, 0.0) + (ts - start) - nested
+    if stack:
+        stack[-1][2] += ts - start
+print(json.dumps({"total_s": total, "own": own}))
+"""
+
+
+def compile_profile(n: int = 8) -> dict[str, Any]:
+    """Where a cold compile's time goes: the ``n`` compiled functions with the most
+    compile time of their own, in one new process on an empty cache."""
+    with cold_cache() as env:
+        wall, cpu, out, _ = run_process_cpu([sys.executable, "-c", _COMPILE_PROFILE], env)
+    data = json.loads(out.strip().splitlines()[-1])
+    own = sorted(data["own"].items(), key=lambda kv: -kv[1])
+    return {
+        "process_s": wall,
+        "process_cpu_s": cpu,
+        "compile_s": data["total_s"],
+        "events_s": sum(data["own"].values()),
+        "top": [{"function": k, "s": v} for k, v in own[:n]],
     }
 
 
@@ -489,7 +555,11 @@ def big_transition(quick: bool, repeats: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     big = scene_of("big", m, state=S)
     build = time.perf_counter() - t0
-    short, long_ = (4, 24) if quick else (4, 44)
+    # the long run is about twice the fixed cost of a call (the scene's 3 m fractions made
+    # an array), so that the noise of that cost is small against the difference; the
+    # plain loop, several times slower a transition and with no fixed cost, runs fewer
+    short, long_ = (4, 24) if quick else (4, 84)
+    ys, yl = (1, 6) if quick else (1, 11)
     S0, nu0, d0, lift = yardstick.arrays(big)
     reps = 3
     diff = difference(
@@ -512,7 +582,7 @@ def big_transition(quick: bool, repeats: int) -> dict[str, Any]:
                 short,
                 long_,
             ),
-            "yardstick": (lambda k: yardstick.march(S0, nu0, d0, lift, k), short, long_),
+            "yardstick": (lambda k: yardstick.march(S0, nu0, d0, lift, k), ys, yl),
         },
         reps,
     )
@@ -787,12 +857,20 @@ def bounds_text(E: dict[str, Any], G: list[dict[str, Any]]) -> list[str]:
             f"{g4['march']['per'] / c:.1f} copies, so the facade adds nothing per transition; "
             f"without sigma {g4['march_no_sigma']['per'] / c:.1f} copies; one rebalance pass "
             f"(read, rebalance and write every cell, no flux) {g4['rebalance_pass'] / c:.1f} "
-            f"copies; the plain loop {g4['yardstick']['per'] / c:.1f} copies. The blocked sweep "
-            "reads and writes the state once per transition, so memory traffic is not what "
-            "bounds it: its arithmetic is (the stage-1 flux, the fill, the final flux, the "
-            "rebalance and the sigma sums, a dozen short vectorized loops over each block of "
-            f"{g4['block']} cells). cProfile of the call: {_top(g4['profile'], 3)}. The goal needs "
-            "the block's loops fused (code specialised to N), an engine change."
+            f"copies; the plain loop {g4['yardstick']['per'] / c:.1f} copies. cProfile of the "
+            f"call: {_top(g4['profile'], 3)} (the rest of the call's fixed cost is making the "
+            "scene's arrays). "
+            + (
+                "The blocked sweep reads and writes the state once per transition, and a pass "
+                "that does only that costs a fraction of the transition, so memory traffic is "
+                "not what bounds it: its arithmetic is (the stage-1 flux, the fill, the final "
+                "flux, the rebalance and the sigma sums, a dozen short vectorized loops over "
+                f"each block of {g4['block']} cells). The goal needs the block's loops fused "
+                "(code specialised to N), an engine change."
+                if g4["march_no_sigma"]["per"] > 2 * g4["rebalance_pass"]
+                else "A pass that only reads, rebalances and writes the state costs most of "
+                "the transition: memory traffic bounds it, and the goal needs fewer passes."
+            )
         )
     gr = E["grid"]
     w, mc = gr["columns"], gr["cells_per_column"]
@@ -841,13 +919,22 @@ def bounds_text(E: dict[str, Any], G: list[dict[str, Any]]) -> list[str]:
             out.append(head + tail)
     if "compile" in missed:
         g = missed["compile"]
-        runs = ", ".join(f"{r['compile_s']:.1f} s" for r in E["compile"]["runs"])
+        cp = E["compile"]
+        runs = ", ".join(f"{r['compile_s']:.1f} s" for r in cp["runs"])
+        top = "; ".join(f"`{r['function']}` {r['s']:.1f} s" for r in cp["profile"]["top"][:5])
         out.append(
             f"- **The cold compile** takes {g['ratio']:.1f} s, {g['off']:.1f}× the goal "
-            f"(runs: {runs}): "
-            "numba types and compiles the loop over transitions and the paper-size sweep "
-            "(`cells3`) for this machine; it is a one-time cost per install, which "
-            "`markovmix compile` can pay ahead of time."
+            f"(runs: {runs}; {cp['compile_cpu_s']:.1f} s of CPU, "
+            + (
+                "so it is one core's work, not spread over the cores"
+                if cp["compile_cpu_s"] >= 0.8 * cp["compile_s"]
+                else "less than its wall time: the rest waited (the machine's load, the disk)"
+            )
+            + "). numba's compile events in a new process on an empty "
+            f"cache ({cp['profile']['compile_s']:.1f} s of compiling there), each compiled "
+            f"function's own time: {top}. The goal needs less code for numba to type and "
+            "optimise on the first run (fewer, smaller specialisations of the loop and the "
+            "sweep), an engine change; `markovmix compile` pays it ahead of time."
         )
     if "startup" in missed:
         g = missed["startup"]
@@ -988,7 +1075,8 @@ def tables_text(E: dict[str, Any]) -> list[str]:
     for r in cp["runs"]:
         L.append(
             f"| `{cp['command']}`, cold cache, then warm | {r['cold_s']:.1f} s, then "
-            f"{r['warm_median_s']:.2f} s: compile {r['compile_s']:.1f} s | 1 + "
+            f"{r['warm_median_s']:.2f} s: compile {r['compile_s']:.1f} s "
+            f"({r['compile_cpu_s']:.1f} s of CPU) | 1 + "
             f"{r['warm_runs']} |"
         )
     L += []
@@ -997,11 +1085,19 @@ def tables_text(E: dict[str, Any]) -> list[str]:
         L.append(
             f"| `{st[key]['command']}`{warm} | {st[key]['median']:.3f} s | {st[key]['runs']} |"
         )
+    warm_numba = float(np.median([r["warm_median_s"] for r in cp["runs"]]))
     L += [
         "",
+        f"Loading the compiled engine from a warm cache costs about "
+        f"{warm_numba - st['run']['median']:.2f} s in a new process: the warm `--backend "
+        f"numba` run ({warm_numba:.2f} s) minus the default run, which stays on numpy for "
+        "the paper's 300 transitions. That load, and on a cold cache the compile, is what "
+        "`auto` weighs against the run's estimated numpy time (`markovmix.engine.backend`).",
+        "",
     ]
-    if cc["notes"]:
-        L += ["What the cold runs said: " + "; ".join(f"`{n}`" for n in cc["notes"]) + ".", ""]
+    said = sorted(set(cc["notes"]) | {r["note"] for r in cp["runs"] if r["note"]})
+    if said:
+        L += ["What the cold runs said: " + "; ".join(f"`{n}`" for n in said) + ".", ""]
     L += [
         "### Cost per transition against m (N = 3), internal",
         "",
