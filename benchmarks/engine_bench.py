@@ -1097,7 +1097,8 @@ def tables_text(E: dict[str, Any]) -> list[str]:
     ]
     said = sorted(set(cc["notes"]) | {r["note"] for r in cp["runs"] if r["note"]})
     if said:
-        L += ["What the cold runs said: " + "; ".join(f"`{n}`" for n in said) + ".", ""]
+        # double backticks: the notes quote a command in single ones
+        L += ["What the cold runs said: " + "; ".join(f"`` {n} ``" for n in said) + ".", ""]
     L += [
         "### Cost per transition against m (N = 3), internal",
         "",
