@@ -32,8 +32,9 @@ def test_a_warm_cache_costs_the_load_only(fresh, monkeypatch):
     _warm(monkeypatch, True)
     assert be.compile_cost("cells3") == be.LOAD_SECONDS
     assert be.resolve_backend("auto", 0.1, "cells3") == ("numpy", ())
-    name, notes = be.resolve_backend("auto", 0.6, "cells3")
-    assert name == "numba" and "this run would take about 0.6 s on numpy" in notes[0]
+    run = 1.2 * be.LOAD_SECONDS  # a run that repays the load
+    name, notes = be.resolve_backend("auto", run, "cells3")
+    assert name == "numba" and f"this run would take about {run:.2g} s on numpy" in notes[0]
     assert "compiling" not in notes[0]
 
 
@@ -53,7 +54,7 @@ def test_a_cold_cache_counts_the_compile(fresh, monkeypatch):
 def test_the_process_time_spent_on_numpy_makes_the_switch(fresh, monkeypatch):
     _warm(monkeypatch, True)
     runs = []
-    for _ in range(40):  # a loop of short runs, 20 ms each on numpy
+    for _ in range(round(2 * be.LOAD_SECONDS / 0.02)):  # short runs, 20 ms each on numpy
         name, notes = be.resolve_backend("auto", 0.02, "cells3")
         runs.append(name)
         if name == "numpy":

@@ -260,9 +260,9 @@ def test_auto_takes_numpy_for_a_short_run_in_a_fresh_process():
 def test_auto_takes_numba_for_a_long_run():
     from markovmix.engine import backend as _backend
 
-    r = mm.simulate(mm.load_scene("paper-ternary"), steps=20_000)
+    r = mm.simulate(mm.load_scene("paper-ternary"), steps=40_000)
     assert r.backend == "numba"
-    assert _backend.estimated_numpy_seconds(1, 3, 7, 20_000) >= _backend.LOAD_SECONDS
+    assert _backend.estimated_numpy_seconds(1, 3, 7, 40_000) >= _backend.LOAD_SECONDS
 
 
 def test_without_numba_everything_runs_on_numpy_with_one_note():

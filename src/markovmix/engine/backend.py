@@ -14,7 +14,7 @@ soon as that cost is repaid:
    so far plus this run's, is at least that cost; numpy otherwise.
 
 So a long run compiles at once when compiling is cheaper than running on numpy, and a
-loop of short runs switches to numba after about half a second of numpy time (warm cache),
+loop of short runs switches to numba after about a second of numpy time (warm cache),
 or after as much numpy time as compiling costs (cold cache): a run is never much slower
 than numpy would have been. The choice is recorded in ``Run.backend``, and the run on
 which ``auto`` switched says why in its notes.
@@ -43,14 +43,16 @@ from markovmix.arguments import Backend, check_backend
 from markovmix.errors import MarkovmixError
 
 #: Seconds to import numba and load the compiled engine from a warm cache in a new
-#: process (0.4 to 0.5 s on a quiet 2-core machine, docs/performance.md).
-LOAD_SECONDS = 0.5
+#: process (1.04 s on a quiet 2-core machine, docs/performance.md, "The first call").
+LOAD_SECONDS = 1.0
 
 #: Seconds to compile each column sweep and the loop around it on a cold cache, measured
 #: on a quiet 2-core machine (docs/performance.md, "The first call"); under load it takes
 #: longer. A sweep with a batch of many scenes also compiles the parallel loop
 #: (:data:`PARALLEL_SECONDS` more).
-COMPILE_SECONDS = {"cells2": 10.0, "cells3": 10.0, "cells": 11.0, "blocked": 15.0, "pairwise": 10.0}
+# (in process 9.8 to 10.8 s per small sweep and 15.3 s for the blocked one at load 0.9; as a
+# whole cold process 11.2 to 14.5 s for cells3, docs/performance.md)
+COMPILE_SECONDS = {"cells2": 12.0, "cells3": 12.0, "cells": 12.0, "blocked": 16.0, "pairwise": 12.0}
 PARALLEL_SECONDS = 6.0
 
 # the numpy backend's cost model, fitted to docs/performance.md: a fixed cost per kernel
