@@ -164,27 +164,35 @@ def compile_scene(scene: Scene) -> Compiled:
     dev = float(np.max(np.abs(sums - 1.0)))
     if dev > 0:
         S = S / sums
-    has_length = scene.bed_height is not None or scene.length is not None
     return Compiled(
-        name=scene.name or "scene",
-        names=tuple(scene.component_names),
         nu=nu,
         d=float(scene.dispersion),
         state=S,
-        steps=scene.steps,
         bound=float(validity_bound(nu, scene.dispersion)),
         cell_sum_deviation=dev,
-        transition_duration=scene.transition_duration,
-        time_unit=scene.time_unit,
-        height=scene.bed_height,
-        length_unit=(scene.length_unit or "m") if has_length else None,
-        rule=scene.rule,
-        columns=scene.columns,
-        lateral=float(scene.lateral_dispersion),
-        flow=None if scene.flow is None else compile_flow(scene, scene.flow),
-        length=scene.length,
-        schedule=None if scene.schedule is None else compile_schedule(scene, nu),
+        **_scene_fields(scene, nu),
     )
+
+
+def _scene_fields(scene: Scene, nu: np.ndarray) -> dict[str, Any]:
+    """The fields of a :class:`Compiled` that come from the scene as they are, shared by
+    :func:`compile_scene` and a batch's members (which take their arrays from the batch)."""
+    has_length = scene.bed_height is not None or scene.length is not None
+    return {
+        "name": scene.name or "scene",
+        "names": tuple(scene.component_names),
+        "steps": scene.steps,
+        "transition_duration": scene.transition_duration,
+        "time_unit": scene.time_unit,
+        "height": scene.bed_height,
+        "length_unit": (scene.length_unit or "m") if has_length else None,
+        "rule": scene.rule,
+        "columns": scene.columns,
+        "lateral": float(scene.lateral_dispersion),
+        "flow": None if scene.flow is None else compile_flow(scene, scene.flow),
+        "length": scene.length,
+        "schedule": None if scene.schedule is None else compile_schedule(scene, nu),
+    }
 
 
 def compile_schedule(scene: Scene, nu: np.ndarray) -> tuple[CompiledStage, ...]:
@@ -356,27 +364,13 @@ class CompiledBatch:
 
     def member(self, i: int) -> Compiled:
         """Scene ``i`` as :func:`compile_scene` compiles it, from the batch's arrays."""
-        s = self.scenes[i]
-        has_length = s.bed_height is not None or s.length is not None
         return Compiled(
-            name=s.name or "scene",
-            names=tuple(s.component_names),
             nu=self.nu[i],
             d=float(self.d[i]),
             state=self.state[i],
-            steps=s.steps,
             bound=float(self.bound[i]),
             cell_sum_deviation=float(self.deviation[i]),
-            transition_duration=s.transition_duration,
-            time_unit=s.time_unit,
-            height=s.bed_height,
-            length_unit=(s.length_unit or "m") if has_length else None,
-            rule=s.rule,
-            columns=s.columns,
-            lateral=float(s.lateral_dispersion),
-            flow=None if s.flow is None else compile_flow(s, s.flow),
-            length=s.length,
-            schedule=None if s.schedule is None else compile_schedule(s, self.nu[i]),
+            **_scene_fields(self.scenes[i], self.nu[i]),
         )
 
 

@@ -579,14 +579,7 @@ class PhysicalScene(SceneBase):
         if self.schedule is not None:
             return self._discretise_schedule(m, dt)
         if dt is None and self.dt == "auto":
-            safety = 0.9 if self.safety is None else self.safety
-            limit = safety * self.dt_max(m)
-            if math.isinf(limit):
-                raise PhysicalSceneError(
-                    "dt is 'auto' but nothing moves (D = 0 and every V = 0), so no largest "
-                    "time step exists; give dt explicitly"
-                )
-            ratio = self.duration / limit
+            ratio = self.duration / self._auto_limit(m, "")
             if not ratio <= MAX_STEPS:
                 nu_rate, d_rate = self.rates(m)
                 a, b = (int(i) for i in np.unravel_index(np.argmax(nu_rate), nu_rate.shape))
@@ -598,7 +591,7 @@ class PhysicalScene(SceneBase):
                 self._steps_for(
                     ratio,
                     f"duration = {self.duration!r} with dt 'auto' (dt_max = "
-                    f"{limit / safety:.3g} at {m} cells, set by {by})",
+                    f"{self.dt_max(m):.3g} at {m} cells, set by {by})",
                 )
             steps = max(1, math.ceil(ratio * (1 - 1e-12)))
             return self.duration / steps, steps
@@ -652,6 +645,18 @@ class PhysicalScene(SceneBase):
             )
         return dt, steps
 
+    def _auto_limit(self, m: int, where: str) -> float:
+        """The largest automatic time step at ``m`` cells, ``safety * dt_max(m)`` (safety 0.9
+        unless given); refused where nothing moves ``where``, as no largest step exists."""
+        safety = 0.9 if self.safety is None else self.safety
+        limit = safety * self.dt_max(m)
+        if math.isinf(limit):
+            raise PhysicalSceneError(
+                f"dt is 'auto' but nothing moves{where} (D = 0 and every V = 0), so no largest "
+                "time step exists; give dt explicitly"
+            )
+        return limit
+
     def _discretise_schedule(self, m: int, dt: float | None) -> tuple[float, int]:
         """(dt, steps) of a scheduled scene: one ``dt`` for every stage, dividing each
         stage's duration into whole transitions and keeping each stage valid.
@@ -663,14 +668,7 @@ class PhysicalScene(SceneBase):
         """
         stages = self._stages()
         if dt is None and self.dt == "auto":
-            safety = 0.9 if self.safety is None else self.safety
-            limit = safety * self.dt_max(m)
-            if math.isinf(limit):
-                raise PhysicalSceneError(
-                    "dt is 'auto' but nothing moves in any stage (D = 0 and every V = 0), so "
-                    "no largest time step exists; give dt explicitly"
-                )
-            ratio = self.duration / limit
+            ratio = self.duration / self._auto_limit(m, " in any stage")
             self._steps_for(ratio, f"duration = {self.duration!r} with dt 'auto'")
             q = math.lcm(
                 *(Fraction(st.duration / self.duration).limit_denominator(10**6).denominator
