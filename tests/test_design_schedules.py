@@ -54,7 +54,10 @@ def brute_force(scene, steps: int, backend: str, read, times=()) -> dict:
 
 
 def best_sigma(r: mm.Result) -> float:
-    return float(r.sigma_mixture.min())
+    """The design's default objective of a run: sigma at the run's optimum, the first
+    transition within the noise level of the least sigma (a curve still falling by less than
+    that at the horizon has its optimum before the horizon, not at the least value)."""
+    return float(r.sigma_mixture[r.optimum_mixture])
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
