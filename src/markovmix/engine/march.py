@@ -218,7 +218,7 @@ def _grid_arrays(
         feed = np.ascontiguousarray(feed[:, :steps] if feed.shape[1] > steps >= 1 else feed)
     profile = None
     if grid.profile is not None and grid.throughput is not None:
-        profile = np.ascontiguousarray(np.broadcast_to(np.asarray(grid.profile, float), (B, m)))
+        profile = np.array(np.broadcast_to(np.asarray(grid.profile, float), (B, m)), order="C")
         if not np.all(profile >= 0):
             raise MarkovmixError("Grid.profile must be >= 0 at every level")
     if not (np.all((dh >= 0) & (2 * dh <= 1))):
@@ -290,8 +290,10 @@ def march(
     chain = S.ndim == 3
     S4 = S[:, None] if chain else S
     B, w, n, m = S4.shape
-    nu = np.ascontiguousarray(nu, dtype=np.float64)
-    d = np.ascontiguousarray(np.asarray(d, dtype=np.float64).reshape(-1))
+    # copies, small beside the state: a caller's array may be read-only (a compiled scene's
+    # are), and numba compiles a read-only array as another type, every sweep again
+    nu = np.array(nu, dtype=np.float64, order="C")
+    d = np.array(d, dtype=np.float64).reshape(-1)
     check_rule(rule)
     steps = int(steps)
     nsub = int(substeps)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
@@ -149,11 +150,53 @@ class Compiled:
 def compile_scene(scene: Scene) -> Compiled:
     """Arrays for ``scene``; the initial state's cells are rescaled to sum to exactly 1.
 
+    A scene is immutable, so its arrays are made once and kept while the scene lives
+    (read-only, since every caller shares them): a loop of small runs of one scene would
+    otherwise spend more on remaking them than on its transitions. A scene that reads a
+    feed file is compiled afresh every time, so that a file changed between runs is read.
+
     Raises
     ------
     DataError
         The scene's feed file cannot be read or does not fit the scene.
     """
+    key = id(scene)
+    hit = _COMPILED.get(key)
+    if hit is not None and hit[0]() is scene:
+        return hit[1]
+    c = _compile(scene)
+    if scene.flow is None or scene.flow.feed_file is None:
+        _read_only(c)
+        _COMPILED[key] = (weakref.ref(scene, lambda ref, key=key: _forget(key, ref)), c)
+    return c
+
+
+#: id(scene) -> (a weak reference to the scene, its Compiled); an entry leaves with its scene.
+_COMPILED: dict[int, tuple[weakref.ref[Scene], Compiled]] = {}
+
+
+def _forget(key: int, ref: weakref.ref[Scene]) -> None:
+    """Drop the entry of a scene that has gone (and only its own: the id may be reused)."""
+    hit = _COMPILED.get(key)
+    if hit is not None and hit[0] is ref:
+        del _COMPILED[key]
+
+
+def _read_only(c: Compiled) -> None:
+    """Make the arrays of a shared :class:`Compiled` read-only, so that no caller can change
+    another's scene by writing into them."""
+    flows = [c.flow] + [st.flow for st in c.schedule or ()]
+    arrays = [c.nu, c.state] + [st.nu for st in c.schedule or ()]
+    for fl in flows:
+        if fl is not None:
+            arrays += [fl.feed, fl.sd, fl.series, fl.starts, fl.profile]
+    for a in arrays:
+        if a is not None:
+            a.flags.writeable = False
+
+
+def _compile(scene: Scene) -> Compiled:
+    """:func:`compile_scene` without the cache."""
     nu = np.array(scene.segregation_rates, dtype=float)
     S = np.array(scene.initial_state, dtype=float)
     if S.ndim == 3:  # N x m x w: to the engine's (w, N, m)

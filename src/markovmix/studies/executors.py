@@ -104,7 +104,10 @@ def end_workers(pool: ProcessPoolExecutor) -> None:
     # the pool's own record of its processes (Python 3.14 adds terminate_workers() for this)
     procs = list((getattr(pool, "_processes", None) or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
-    _await_dropped(pool, 2.0)
+    # returns as soon as they are dropped; the cap is for a machine so loaded that the
+    # manager thread waits seconds for a core (the semaphores leaked once at a load of 6,
+    # with a cap of 2 s)
+    _await_dropped(pool, 10.0)
     for p in procs:
         try:
             p.terminate()
