@@ -419,7 +419,7 @@ def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
     notes = []
     # a decimal file such as 0.1 + 0.2 + 0.7 misses 1 by an ulp or two: rescaled, recorded in
     # Result.cell_sum_deviation, but not worth a note
-    if c.cell_sum_deviation > 8 * np.finfo(float).eps:
+    if c.cell_sum_deviation > _ULPS:
         notes.append(
             f"initial state normalised: cells summed to 1 within {c.cell_sum_deviation:.3g} "
             "and were rescaled"
@@ -427,7 +427,8 @@ def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
     n = run.substeps
     if n != 1:
         notes.append(f"{n} substeps per transition with d/{n} and rates/{n}")
-    notes.extend(rule_notes([c.rule]))
+    if c.rule != "proportional":
+        notes.extend(rule_notes([c.rule]))
     notes.extend(run.notes)
     assert run.sigma is not None
     sig = run.sigma[:, i]
@@ -442,7 +443,7 @@ def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
     if run.means is not None:
         means = run.means[:, i]
     else:  # without flow each component keeps its volume: the initial means are the means
-        means = c.grid_state.sum(axis=(0, 2)) / (m * c.columns)
+        means = c.means.copy()
     return Result(
         scene_name=c.name,
         components=c.names,
@@ -468,6 +469,10 @@ def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
         peclet=None if flow is None else _peclet(c.columns, flow.throughput, c.lateral),
         stages=None if c.schedule is None else tuple(st.describe() for st in c.schedule),
     )
+
+
+#: A few ulps of 1: a cell sum that far from 1 is rounding, not worth a note.
+_ULPS = 8 * float(np.finfo(float).eps)
 
 
 def _peclet(w: int, f: float, dh: float) -> float:

@@ -5,9 +5,9 @@ from __future__ import annotations
 import csv
 import io
 import math
-import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -16,6 +16,7 @@ from markovmix.arguments import check_seed
 from markovmix.engine.kernel import validity_bound
 from markovmix.errors import DataError, MarkovmixError
 from markovmix.io.files import read_regular_file
+from markovmix.scene.frozen import PerObject
 from markovmix.scene.grid import FEED_SUM_TOL, Flow
 from markovmix.scene.schedule import RunStage
 from markovmix.scene.spec import Scene
@@ -146,6 +147,15 @@ class Compiled:
         """The initial state as (w, N, m), a chain's with one column."""
         return self.state if self.state.ndim == 3 else self.state[None]
 
+    @cached_property
+    def means(self) -> np.ndarray:
+        """Each component's mean fraction over every cell of the initial state, (N,)
+        (read-only: shared by every run of the scene)."""
+        S = self.grid_state
+        p = S.sum(axis=(0, 2)) / (S.shape[0] * S.shape[2])
+        p.flags.writeable = False
+        return p
+
 
 def compile_scene(scene: Scene) -> Compiled:
     """Arrays for ``scene``; the initial state's cells are rescaled to sum to exactly 1.
@@ -160,26 +170,8 @@ def compile_scene(scene: Scene) -> Compiled:
     DataError
         The scene's feed file cannot be read or does not fit the scene.
     """
-    key = id(scene)
-    hit = _COMPILED.get(key)
-    if hit is not None and hit[0]() is scene:
-        return hit[1]
-    c = _compile(scene)
-    if scene.flow is None or scene.flow.feed_file is None:
-        _read_only(c)
-        _COMPILED[key] = (weakref.ref(scene, lambda ref, key=key: _forget(key, ref)), c)
-    return c
-
-
-#: id(scene) -> (a weak reference to the scene, its Compiled); an entry leaves with its scene.
-_COMPILED: dict[int, tuple[weakref.ref[Scene], Compiled]] = {}
-
-
-def _forget(key: int, ref: weakref.ref[Scene]) -> None:
-    """Drop the entry of a scene that has gone (and only its own: the id may be reused)."""
-    hit = _COMPILED.get(key)
-    if hit is not None and hit[0] is ref:
-        del _COMPILED[key]
+    keep = scene.flow is None or scene.flow.feed_file is None
+    return _COMPILED(scene, keep)
 
 
 def _read_only(c: Compiled) -> None:
@@ -207,7 +199,7 @@ def _compile(scene: Scene) -> Compiled:
     dev = float(np.max(np.abs(sums - 1.0)))
     if dev > 0:
         S = S / sums
-    return Compiled(
+    c = Compiled(
         nu=nu,
         d=float(scene.dispersion),
         state=S,
@@ -215,6 +207,12 @@ def _compile(scene: Scene) -> Compiled:
         cell_sum_deviation=dev,
         **_scene_fields(scene, nu),
     )
+    _read_only(c)
+    return c
+
+
+#: Every live scene's arrays (:func:`compile_scene`).
+_COMPILED: PerObject[Scene, Compiled] = PerObject(_compile)
 
 
 def _scene_fields(scene: Scene, nu: np.ndarray) -> dict[str, Any]:

@@ -17,8 +17,9 @@ works too).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
-from typing import Any, NoReturn, TypeVar, get_args
+import weakref
+from collections.abc import Callable, Iterable, Mapping
+from typing import Any, Generic, NoReturn, TypeVar, get_args
 
 import numpy as np
 from pydantic import (
@@ -32,13 +33,14 @@ from pydantic import (
 )
 from pydantic_core import core_schema
 
-__all__ = ["FrozenDict", "FrozenModel", "Matrix", "frozen", "thawed"]
+__all__ = ["FrozenDict", "FrozenModel", "Matrix", "PerObject", "frozen", "thawed"]
 
 #: A matrix of numbers (rates, velocities): a tuple of rows.
 Matrix = tuple[tuple[float, ...], ...]
 
 K = TypeVar("K")
 V = TypeVar("V")
+T = TypeVar("T")
 
 
 class FrozenDict(dict[K, V]):
@@ -135,3 +137,40 @@ class FrozenModel(BaseModel):
     def _thawed(self, handler: SerializerFunctionWrapHandler, info: SerializationInfo) -> Any:
         out = handler(self)
         return thawed(out) if info.mode == "python" else out
+
+
+class PerObject(Generic[T, V]):
+    """What ``make(obj)`` gives, made once per live object: for immutable objects such as
+    scenes, whose derived values (a scene's arrays, a physical scene's chain) a loop of
+    small runs would otherwise remake on every call.
+
+    Keyed by identity, not by content (hashing a large scene costs more than using it),
+    with a weak reference that drops the entry when the object goes; so an object made
+    equal but new is made afresh, and nothing outlives its object.
+    """
+
+    def __init__(self, make: Callable[[T], V]) -> None:
+        self._make = make
+        self._values: dict[int, tuple[weakref.ref[T], V]] = {}
+
+    def __call__(self, obj: T, keep: bool = True) -> V:
+        """``make(obj)``, from the record when ``obj`` was seen; ``keep=False`` makes it
+        afresh without recording it (for an object whose value depends on more than its
+        fields, such as a file it names)."""
+        key = id(obj)
+        hit = self._values.get(key)
+        if hit is not None and hit[0]() is obj:
+            return hit[1]
+        value = self._make(obj)
+        if keep:
+            self._values[key] = (weakref.ref(obj, lambda ref: self._forget(key, ref)), value)
+        return value
+
+    def _forget(self, key: int, ref: weakref.ref[T]) -> None:
+        # only the gone object's own entry: its id may already key a newer object's
+        hit = self._values.get(key)
+        if hit is not None and hit[0] is ref:
+            del self._values[key]
+
+    def __len__(self) -> int:
+        return len(self._values)

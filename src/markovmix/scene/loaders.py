@@ -12,6 +12,7 @@ from typing import Any, TypeAlias
 
 from markovmix.errors import MarkovmixError, SceneLoadError, shorten
 from markovmix.io.files import builtin_scenes, parse_json, read_source
+from markovmix.scene.frozen import PerObject
 from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
 
@@ -91,11 +92,20 @@ def as_scene(obj: Any) -> Scene:
     if isinstance(obj, (str, os.PathLike, dict)):
         return load_scene(obj)
     if isinstance(obj, PhysicalScene):
-        return obj.to_scene()
+        return _CHAINS(obj)
     raise MarkovmixError(
         f"scene is {type(obj).__name__} {shorten(repr(obj), 60)}; give a Scene, a built-in "
         f"scene name ({', '.join(builtin_scenes())}), a path to a scene JSON file or a dict"
     )
+
+
+def _chain(scene: PhysicalScene) -> Scene:
+    return scene.to_scene()
+
+
+#: Every live physical scene's chain at its own cells and dt (physical scenes are
+#: immutable too, and discretising one costs more than a small run).
+_CHAINS: PerObject[PhysicalScene, Scene] = PerObject(_chain)
 
 
 def as_scenes(objs: Any) -> list[Scene]:
