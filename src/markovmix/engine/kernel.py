@@ -80,7 +80,8 @@ def displaceable(nu: np.ndarray) -> np.ndarray:
     -------
     array (..., N) of bool
     """
-    return np.asarray(nu).sum(axis=-2) > 0
+    # the ufunc's own reduce: the array method's wrapper costs as much again on a 3 x 3
+    return np.add.reduce(np.asarray(nu), axis=-2) > 0
 
 
 def validity_bound(nu: np.ndarray, d: float | np.ndarray, rule: str = "proportional") -> np.ndarray:

@@ -141,6 +141,8 @@ def check_run(
             "overflows to infinity; use fewer steps or a larger time unit"
         )
     need = run_bytes(steps, n_components, cells, batch=batch, store_states=store_states)
+    if output is None and need < SMALL_BYTES:  # the common case, without its message
+        return
     what = f"{steps} transitions of {n_components} components x {cells} cells"
     fix = "use fewer steps or cells" + (", and no state history" if store_states else "")
     if output is not None:

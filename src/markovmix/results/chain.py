@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
@@ -72,7 +73,6 @@ class Result(ResultBase):
     components: tuple[str, ...]
     steps: int
     sigma: np.ndarray
-    sigma_mixture: np.ndarray
     final_state: np.ndarray
     states: np.ndarray | None = None
     substeps: int = 1
@@ -92,6 +92,13 @@ class Result(ResultBase):
     position: np.ndarray | None = None
     peclet: float | None = None
     stages: tuple[dict[str, Any], ...] | None = None
+
+    @cached_property
+    def sigma_mixture(self) -> np.ndarray:
+        """The whole mixture's sigma at every step, ``sqrt(mean_a sigma_a^2)``
+        (:func:`~markovmix.measures.observables.sigma_mixture`), made when first read: a
+        loop of small runs that reads only the final state need not pay for it."""
+        return sigma_mixture(self.sigma)
 
     def with_settling(self, settled: bool, note: str) -> Result:
         """This result as the run of ``steps="auto"``: ``settled`` and how it was decided."""
@@ -449,7 +456,6 @@ def result_of(c: Compiled, steps: int, run: Run, i: int) -> Result:
         components=c.names,
         steps=steps,
         sigma=sig,
-        sigma_mixture=sigma_mixture(sig),
         final_state=final,
         states=states,
         substeps=n,

@@ -7,6 +7,7 @@ any other is a chain :class:`~markovmix.scene.spec.Scene`.
 
 from __future__ import annotations
 
+import functools
 import os
 from typing import Any, TypeAlias
 
@@ -48,7 +49,18 @@ def load_scene(source: str | os.PathLike[str] | dict[str, Any]) -> Scene:
     pydantic.ValidationError
         The content is not a valid scene; every problem is listed.
     """
+    if isinstance(source, str) and source in builtin_scenes():
+        return _builtin(source)
     scene = load_any(source)
+    return scene.to_scene() if isinstance(scene, PhysicalScene) else scene
+
+
+@functools.cache
+def _builtin(name: str) -> Scene:
+    """A built-in scene, read and validated once: the package's files do not change while
+    it runs, and the scene is immutable, so ``simulate("paper-ternary")`` in a loop need not
+    read and validate it at every call."""
+    scene = load_any(name)
     return scene.to_scene() if isinstance(scene, PhysicalScene) else scene
 
 
