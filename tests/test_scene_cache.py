@@ -92,10 +92,14 @@ def test_the_compiled_run_takes_a_scenes_read_only_arrays_without_compiling_agai
     from markovmix.engine.backend import load_compiled
 
     scene = mm.load_scene("paper-ternary")
-    mm.simulate(scene, backend="numba")
+    c = compile_scene(scene)
+    # the run's types from arrays of its own, which are writable
+    writable = (np.array(c.state[None]), np.array(c.nu[None]), np.array([c.d]))
+    mm.march(*writable, 3, backend="numba")
     cm = load_compiled()
     before = len(cm.run_serial.signatures)
     for s in (scene, scene.replace(dispersion=0.1), mm.paper_experiment(7)):
+        assert not compile_scene(loaders.as_scene(s)).nu.flags.writeable
         mm.simulate(s, backend="numba")
     assert len(cm.run_serial.signatures) == before
 
