@@ -235,15 +235,18 @@ def test_converge_writes_the_printed_tables_as_markdown(tmp_path, capsys):
     assert "| Richardson |" in out.read_text()
 
 
+@pytest.mark.slow
 def test_converge_defaults_are_the_papers_experiment_at_7_to_112_cells(tmp_path, capsys):
     """The default scene is the paper's experiment in physical units (a physical scene file
     of it gives the same study), its levels 7..112 and its profile times 1, 2, 5, 10 min."""
     scene = tmp_path / "bed.json"
     scene.write_text(mm.paper_experiment(7).to_json())
     outs = []
+    # on numba: the backend is not what is compared (the three runs share it), and the 112-cell
+    # level's 25600 transitions took 3 times as long on numpy (5.0 against 1.9 s of CPU a run)
     for source in ([], ["paper-experiment"], [str(scene)]):
         out = tmp_path / f"c{len(outs)}.json"
-        assert main(["converge", *source, "--backend", "numpy", "--output", str(out)]) == 0
+        assert main(["converge", *source, "--backend", "numba", "--output", str(out)]) == 0
         outs.append(_without_seconds(json.loads(out.read_text())))
     capsys.readouterr()
     assert outs[0] == outs[1] == outs[2]

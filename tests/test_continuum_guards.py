@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import markovmix as mm
+from markovmix.solvers import convergence as conv
 from markovmix.solvers.convergence import convergence_study
 
 
@@ -44,7 +45,22 @@ def test_a_continuous_model_too_large_for_memory_is_refused_before_it_allocates(
         mm.solve_continuous(mm.paper_experiment(7), cells=10**7)
 
 
-def test_the_study_orders_default_to_the_schemes_own():
+@pytest.mark.slow
+def test_the_study_orders_default_to_the_schemes_own(monkeypatch):
+    # The three studies differ only in the order their Richardson reference assumes, so
+    # they integrate the same three levels: each level is integrated once and handed to the
+    # other two studies (a third of the time; the integration is not what is guarded here,
+    # the convergence tests integrate their own levels).
+    seen: dict = {}
+    real = conv.run_continuous_level
+
+    def once(scene, m, **kw):
+        key = (scene.model_dump_json(), m, repr(sorted(kw.items())))
+        if key not in seen:
+            seen[key] = real(scene, m, **kw)
+        return seen[key]
+
+    monkeypatch.setattr(conv, "run_continuous_level", once)
     kw = dict(levels=(14, 28, 56), times=(1.0, 2.0), model="continuous", rtol=1e-8, atol=1e-10)
     # muscl is second order: its Richardson reference assumes 2 unless told otherwise
     ref = convergence_study(scheme="muscl", **kw).richardson
@@ -54,6 +70,7 @@ def test_the_study_orders_default_to_the_schemes_own():
     for q in ref:
         np.testing.assert_array_equal(ref[q], two[q])
     assert any(not np.array_equal(ref[q], one[q]) for q in ref)
+    assert len(seen) == 3  # the three studies shared their three levels
 
 
 @pytest.mark.parametrize("order", [0, -1.0, np.nan, True])

@@ -51,6 +51,7 @@ def _pngs(d: Path, names: list[str]) -> None:
         assert data.startswith(PNG_MAGIC) and len(data) > 10_000, n
 
 
+@pytest.mark.slow
 def test_paper_ternary(tmp_path):
     pytest.importorskip("matplotlib")
     out = tmp_path / "figs"
@@ -66,6 +67,7 @@ def test_paper_ternary(tmp_path):
     assert int(sig[np.argmin(sig[:, -1]), 0]) == 20
 
 
+@pytest.mark.slow
 def test_five_components_code_and_json_agree(tmp_path):
     pytest.importorskip("matplotlib")
     out = tmp_path / "figs"
@@ -94,6 +96,7 @@ def test_binary_reduction_agrees_to_rounding(tmp_path):
     assert len(rows) == 7 and all(r[1] == r[2] for r in rows)
 
 
+@pytest.mark.slow
 def test_fit_physical_recovers_its_truth_and_writes_a_runnable_fit(tmp_path):
     from markovmix import load_physical
 
@@ -119,6 +122,7 @@ def test_examples_run_without_figures(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name", sorted(p.name for p in EXAMPLES.glob("*.py") if p.name not in CHECKED)
 )
@@ -127,6 +131,7 @@ def test_other_examples_run(tmp_path, name):
     run_example(name, tmp_path, "--output-dir", str(tmp_path / "out"))
 
 
+@pytest.mark.slow
 def test_design_paper_experiment(tmp_path):
     pytest.importorskip("matplotlib")
     import markovmix as mm
@@ -168,6 +173,7 @@ def _parse_rows(text: str, n: int) -> list[list[float]]:
     return [[float(x) for x in r if x != "tr"] for r in rows][:n]
 
 
+@pytest.mark.slow
 def test_continuous_channel_smooths_the_feed_more_at_lower_throughput(tmp_path):
     pytest.importorskip("matplotlib")
     sys.path.insert(0, str(EXAMPLES))
@@ -190,6 +196,7 @@ def test_continuous_channel_smooths_the_feed_more_at_lower_throughput(tmp_path):
     _pngs(tmp_path, ["outflow_rsd", "rtd"])
 
 
+@pytest.mark.slow
 def test_grid_vessel_layers_beat_side_by_side(tmp_path):
     pytest.importorskip("matplotlib")
     text = run_example("grid_vessel.py", tmp_path, "--output-dir", str(tmp_path))
@@ -209,17 +216,22 @@ def test_grid_vessel_layers_beat_side_by_side(tmp_path):
     _pngs(tmp_path, ["vessel_sigma", "vessel_maps"])
 
 
+@pytest.mark.slow
 def test_design_inversion_finds_the_best_single_inversion(tmp_path):
     pytest.importorskip("matplotlib")
     out = tmp_path / "figs"
     text = run_example("design_inversion.py", tmp_path, "--output-dir", str(out))
-    # the times printed are those of an exact search, redone here by brute force
+    # the times printed are those of an exact search, redone here by brute force: every
+    # inversion time simulated alone. The brute force runs on numba (on numpy it was most of
+    # this test's time): the backends agree to 6e-17 on these 602 runs, and the best time
+    # beats the runner-up by 9e-3 (binary) and 6.7e-6 (paper-ternary), so the time and the
+    # four printed digits are those numpy gives (the backends' agreement: test_engine.py)
     from markovmix.studies.design import inverted_at
 
     for name in ("binary", "paper-ternary"):
         scene = load_scene(name)
         best = min(
-            (float(simulate(inverted_at(scene, [t]), backend="numpy").sigma_mixture.min()), t)
+            (float(simulate(inverted_at(scene, [t]), backend="numba").sigma_mixture.min()), t)
             for t in range(scene.steps + 1)
         )
         assert f"{name}: without inversion" in text
