@@ -38,3 +38,12 @@ def backend(request):
 @pytest.fixture
 def rng():
     return np.random.default_rng(20170531)
+
+
+def pytest_collection_modifyitems(config, items):
+    # The tests marked slow run first. xdist hands out the first quarter of the suite one
+    # test at a time to each worker in turn, so the long tests are shared between the
+    # workers and none of them starts near the end, when the other worker would sit idle
+    # waiting for it. The sort is stable: every worker collects the same order, and the
+    # rest of the suite keeps its file order (module fixtures stay shared).
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)

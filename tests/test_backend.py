@@ -89,6 +89,7 @@ def _python(code: str, **env: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_with_numba_blocked_auto_runs_numpy_with_one_note():
     code = (
         "import sys; sys.modules['numba'] = None\n"
@@ -124,6 +125,7 @@ def test_a_loop_of_simulate_switches_to_numba_and_stays(tmp_path):
     assert float(spent) >= be.LOAD_SECONDS - 0.05
 
 
+@pytest.mark.slow
 def test_a_cold_compile_says_so_on_stderr_once(tmp_path):
     """A new process with an empty cache compiles the engine and says so in one line; the
     next process loads it from the cache and prints nothing."""

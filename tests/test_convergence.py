@@ -200,6 +200,7 @@ def test_scheme_errors_name_the_value_and_the_fix():
         solve_continuous(paper_experiment(7), scheme="MUSCL")
 
 
+@pytest.mark.slow
 def test_continuous_level_on_cells_that_cut_the_layers_meets_1e_3_at_40_cells():
     # 40 cells of 0.175 cm: only the bed's ends are faces of both grids. The initial
     # cells are the exact averages of the loading and the 1 cm layers are observed by

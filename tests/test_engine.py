@@ -285,6 +285,7 @@ except mm.MarkovmixError as exc:
     assert out[1].startswith("refused: backend 'numba'") and "install numba" in out[1]
 
 
+@pytest.mark.slow
 def test_compiled_code_is_cached_for_the_next_process():
     code = (
         "import markovmix as mm; from markovmix.engine import compiled as c; "

@@ -371,6 +371,7 @@ def _fill(slot: str, pick: int, scene: Path, data: Path, out: Path) -> str:
     return head + value
 
 
+@pytest.mark.slow
 @settings(
     max_examples=100,
     deadline=None,
@@ -550,6 +551,7 @@ def _disk_full(*args, **kwargs):
     raise OSError(errno.ENOSPC, "No space left on device")
 
 
+@pytest.mark.slow
 def test_write_failures_exit_2_and_keep_old_outputs(files, monkeypatch):
     scene, data, out = files
     argvs = {

@@ -96,6 +96,7 @@ def test_the_rule_changes_the_fit(pairwise, pairwise_chain_data):
     assert fits["proportional"].residual_norm > 1e3 * fits["pairwise"].residual_norm
 
 
+@pytest.mark.slow
 def test_a_pairwise_continuous_fit_recovers_its_truth(pairwise):
     # data from solve_continuous (which takes the scene's rule) at the fit's own ODE
     # tolerances (rtol 1e-9, atol 1e-11): the same solve, so the truth is the optimum up

@@ -310,6 +310,7 @@ def test_global_fit_of_repeats_and_a_thin_layer_run():
     assert [e["n_points"] for e in r.experiments] == [200, 200, 200]
 
 
+@pytest.mark.slow
 def test_continuous_model_recovers_its_own_truth():
     truth = bed(duration=3.0)
     times = [0.5, 1.0, 2.0, 3.0]
@@ -549,6 +550,7 @@ def test_cli_chain_fit_can_write_the_fitted_scene(tmp_path, capsys):
 NUMBERS = ["0", "3", "-1", "nan", "inf", "", "auto", "9" * 400, str(10**18), "1e-320", "20"]
 
 
+@pytest.mark.slow
 @settings(
     max_examples=25,
     deadline=None,

@@ -173,6 +173,7 @@ def test_figures_of_a_scene_and_many_components():
     assert all(isinstance(f, Figure) for f in figs.values())
 
 
+@pytest.mark.slow
 @needs_mpl
 def test_save_figures_atomic_and_reproducible(tmp_path, monkeypatch):
     r = simulate(load_scene("binary"), steps=40, store_states=True)

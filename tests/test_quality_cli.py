@@ -140,6 +140,7 @@ def test_bad_measure_options_exit_2_and_write_nothing(tmp_path, capsys, args, wo
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_plot_depth_at_times_and_measure(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     out = tmp_path / "figs"
