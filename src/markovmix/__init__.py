@@ -28,96 +28,174 @@ promise; the names above are.
 """
 
 from importlib import import_module as _import_module
-from importlib import metadata as _metadata
+from typing import TYPE_CHECKING
 from typing import Any as _Any
 
-from markovmix.engine.kernel import (  # noqa: F401 - kernel functions kept importable from here
-    dense,
-    displaceable,
-    segregation_probabilities,
-    transition_matrices,
-    validity_bound,
-)
-from markovmix.engine.march import Observe, Run, march
-from markovmix.errors import (
-    ContinuousSolveError,
-    DataError,
-    FitError,
-    MarkovmixError,
-    PhysicalSceneError,
-    PlottingUnavailable,
-    ResourceError,
-    SceneLoadError,
-    SteadyStateError,
-    ValidityError,
-    format_validation_error,
-)
-from markovmix.fitting.data import (
-    DepthMeasurements,
-    Measurements,
-    load_depth_measurements,
-    load_measurements,
-)
-from markovmix.fitting.thin_layer import half_arrival_time, segregation_rate, segregation_velocity
-from markovmix.io.files import builtin_scenes
-from markovmix.io.progress import ProgressBar
-from markovmix.measures.lacey import Sample
-from markovmix.measures.observables import (
-    measure_components,
-    measure_mixture,
-    optimum_details,
-    sigma,
-    sigma_mixture,
-)
-from markovmix.measures.quality import Quality
-from markovmix.results.batch import BatchResult
-from markovmix.results.chain import Result
-from markovmix.results.export import write_result
-from markovmix.scene.compile import Compiled, compile_scene
-from markovmix.scene.grid import Flow
-from markovmix.scene.loaders import load_physical, load_scene
-from markovmix.scene.physical import Layer, PhysicalFlow, PhysicalScene, paper_experiment
-from markovmix.scene.spec import Component, Scene
-from markovmix.solvers.chain import simulate, simulate_batch
-from markovmix.solvers.rtd import ResidenceTime, rtd
-from markovmix.studies.design import DesignResult, design
-from markovmix.studies.sweep import SweepResult, sweep
-from markovmix.studies.uncertainty import Prediction, predict
+if TYPE_CHECKING:  # the names as the type checker and readers see them; at run time, _LAZY
+    from markovmix.engine.kernel import dense as dense
+    from markovmix.engine.kernel import displaceable as displaceable
+    from markovmix.engine.kernel import segregation_probabilities as segregation_probabilities
+    from markovmix.engine.kernel import transition_matrices as transition_matrices
+    from markovmix.engine.kernel import validity_bound
+    from markovmix.engine.march import Observe, Run, march
+    from markovmix.errors import (
+        ContinuousSolveError,
+        DataError,
+        FitError,
+        MarkovmixError,
+        PhysicalSceneError,
+        PlottingUnavailable,
+        ResourceError,
+        SceneLoadError,
+        SteadyStateError,
+        ValidityError,
+        format_validation_error,
+    )
+    from markovmix.fitting.chain import fit
+    from markovmix.fitting.data import (
+        DepthMeasurements,
+        Measurements,
+        load_depth_measurements,
+        load_measurements,
+    )
+    from markovmix.fitting.physical import fit_physical
+    from markovmix.fitting.result import FitResult, PhysicalFitResult
+    from markovmix.fitting.synthetic import synthesize, synthesize_physical
+    from markovmix.fitting.thin_layer import (
+        half_arrival_time,
+        segregation_rate,
+        segregation_velocity,
+    )
+    from markovmix.io.files import builtin_scenes
+    from markovmix.io.progress import ProgressBar
+    from markovmix.measures.lacey import Sample
+    from markovmix.measures.observables import (
+        measure_components,
+        measure_mixture,
+        optimum_details,
+        sigma,
+        sigma_mixture,
+    )
+    from markovmix.measures.quality import Quality
+    from markovmix.results.batch import BatchResult
+    from markovmix.results.chain import Result
+    from markovmix.results.export import write_result
+    from markovmix.scene.compile import Compiled, compile_scene
+    from markovmix.scene.grid import Flow
+    from markovmix.scene.loaders import load_physical, load_scene
+    from markovmix.scene.physical import Layer, PhysicalFlow, PhysicalScene, paper_experiment
+    from markovmix.scene.spec import Component, Scene
+    from markovmix.solvers.chain import simulate, simulate_batch
+    from markovmix.solvers.continuous import ContinuousResult, solve_continuous
+    from markovmix.solvers.convergence import ConvergenceStudy, convergence_study
+    from markovmix.solvers.rtd import ResidenceTime, rtd
+    from markovmix.solvers.steady import SteadyResult, solve_steady
+    from markovmix.studies.design import DesignResult, design
+    from markovmix.studies.sweep import SweepResult, sweep
+    from markovmix.studies.uncertainty import Prediction, predict
 
-try:  # one place for the version: the package metadata, written from pyproject.toml
-    __version__ = _metadata.version("markovmix")
-except _metadata.PackageNotFoundError:  # pragma: no cover - a source tree that was not installed
-    __version__ = "0+unknown"
+#: The version (from the package metadata, read on first use: see :func:`_version`).
+__version__: str
 
-# the ODE, steady-state and fitting layers import scipy's integrators and optimisers, which
-# a plain run never needs: they load on first use, so that `markovmix run` stays quick
-_LAZY = {
-    "solve_continuous": "solvers.continuous",
-    "ContinuousResult": "solvers.continuous",
-    "solve_steady": "solvers.steady",
-    "SteadyResult": "solvers.steady",
+# Every name loads on first use (PEP 562): `import markovmix` and the command line then load
+# only the layers a task needs, so that `markovmix run` does not build the pydantic models of
+# fitting, studies and physical scenes, nor import scipy's integrators and optimisers. The
+# module of each name, below markovmix; the block above must list the same names (a test
+# checks that the two agree).
+_LAZY: dict[str, str] = {
+    **dict.fromkeys(
+        [
+            "dense",
+            "displaceable",
+            "segregation_probabilities",
+            "transition_matrices",
+            "validity_bound",
+        ],
+        "engine.kernel",
+    ),
+    **dict.fromkeys(["Observe", "Run", "march"], "engine.march"),
+    **dict.fromkeys(
+        [
+            "ContinuousSolveError",
+            "DataError",
+            "FitError",
+            "MarkovmixError",
+            "PhysicalSceneError",
+            "PlottingUnavailable",
+            "ResourceError",
+            "SceneLoadError",
+            "SteadyStateError",
+            "ValidityError",
+            "format_validation_error",
+        ],
+        "errors",
+    ),
     "fit": "fitting.chain",
-    "FitResult": "fitting.result",
-    "synthesize": "fitting.synthetic",
+    **dict.fromkeys(
+        ["DepthMeasurements", "Measurements", "load_depth_measurements", "load_measurements"],
+        "fitting.data",
+    ),
     "fit_physical": "fitting.physical",
-    "PhysicalFitResult": "fitting.result",
-    "synthesize_physical": "fitting.synthetic",
-    "convergence_study": "solvers.convergence",
-    "ConvergenceStudy": "solvers.convergence",
+    **dict.fromkeys(["FitResult", "PhysicalFitResult"], "fitting.result"),
+    **dict.fromkeys(["synthesize", "synthesize_physical"], "fitting.synthetic"),
+    **dict.fromkeys(
+        ["half_arrival_time", "segregation_rate", "segregation_velocity"], "fitting.thin_layer"
+    ),
+    "builtin_scenes": "io.files",
+    "ProgressBar": "io.progress",
+    "Sample": "measures.lacey",
+    **dict.fromkeys(
+        ["measure_components", "measure_mixture", "optimum_details", "sigma", "sigma_mixture"],
+        "measures.observables",
+    ),
+    "Quality": "measures.quality",
+    "BatchResult": "results.batch",
+    "Result": "results.chain",
+    "write_result": "results.export",
+    **dict.fromkeys(["Compiled", "compile_scene"], "scene.compile"),
+    "Flow": "scene.grid",
+    **dict.fromkeys(["load_physical", "load_scene"], "scene.loaders"),
+    **dict.fromkeys(
+        ["Layer", "PhysicalFlow", "PhysicalScene", "paper_experiment"], "scene.physical"
+    ),
+    **dict.fromkeys(["Component", "Scene"], "scene.spec"),
+    **dict.fromkeys(["simulate", "simulate_batch"], "solvers.chain"),
+    **dict.fromkeys(["ContinuousResult", "solve_continuous"], "solvers.continuous"),
+    **dict.fromkeys(["ConvergenceStudy", "convergence_study"], "solvers.convergence"),
+    **dict.fromkeys(["ResidenceTime", "rtd"], "solvers.rtd"),
+    **dict.fromkeys(["SteadyResult", "solve_steady"], "solvers.steady"),
+    **dict.fromkeys(["DesignResult", "design"], "studies.design"),
+    **dict.fromkeys(["SweepResult", "sweep"], "studies.sweep"),
+    **dict.fromkeys(["Prediction", "predict"], "studies.uncertainty"),
 }
 
 
 def __getattr__(name: str) -> _Any:
     if name in _LAZY:
-        value = getattr(_import_module(f".{_LAZY[name]}", __name__), name)
+        value = getattr(_import_module(f"markovmix.{_LAZY[name]}"), name)
+        globals()[name] = value  # once loaded, an ordinary attribute
+        return value
+    if name == "__version__":
+        value = _version()
         globals()[name] = value
         return value
     raise AttributeError(f"module 'markovmix' has no attribute {name!r}")
 
 
+def _version() -> str:
+    """One place for the version: the package metadata, written from pyproject.toml (read
+    only when asked for: scanning the installed distributions is not free)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("markovmix")
+    except metadata.PackageNotFoundError:  # pragma: no cover - a source tree not installed
+        return "0+unknown"
+
+
 def __dir__() -> list[str]:
-    # the lazy names too, so that help() and completion show the whole API
-    return sorted(set(globals()) | set(__all__))
+    # the names not loaded yet too, so that help() and completion show the whole API
+    return sorted(set(globals()) | set(_LAZY) | {"__version__"})
 
 
 __all__ = [
