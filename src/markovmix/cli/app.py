@@ -23,11 +23,7 @@ from typing import Any, Literal, NoReturn
 import numpy as np
 from pydantic import ValidationError
 
-from markovmix import __version__
 from markovmix.arguments import Backend
-from markovmix.cli.converge import register as register_converge
-from markovmix.cli.engine import register as register_compile
-from markovmix.cli.fit import register as register_fit
 from markovmix.cli.options import (
     add_backend_option,
     add_figure_options,
@@ -35,6 +31,7 @@ from markovmix.cli.options import (
     load_cli_scene,
     nonneg_arg,
     output_file,
+    parse_assignments,
     particles_arg,
     path_arg,
     positive_float_arg,
@@ -43,9 +40,6 @@ from markovmix.cli.options import (
     substeps_arg,
     times_arg,
 )
-from markovmix.cli.parsing import parse_assignments
-from markovmix.cli.rtd import register as register_rtd
-from markovmix.cli.studies import register as register_sweeps
 from markovmix.engine.march import resolve_substeps
 from markovmix.errors import (
     MAX_LINE_CHARS,
@@ -324,29 +318,87 @@ def _quality(args: argparse.Namespace, result: Any) -> Quality:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _Version(argparse.Action):
+    """``--version``: the version is read from the package metadata only when asked for
+    (finding the installed distribution takes a few milliseconds of every start)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        kwargs.setdefault("help", "show program's version number and exit")
+        super().__init__(
+            option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, nargs=0, **kwargs
+        )
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> NoReturn:
+        from markovmix import __version__
+
+        print(f"markovmix {__version__}")  # on stdout, as argparse's own version action
+        parser.exit()
+
+
+# The commands kept in other modules of this package: each registration imports its module
+# only when called, so that a command loads only its own layers (``markovmix run`` neither
+# fitting nor the studies; docs/performance.md, start-up).
+def _register_converge(sub: Any) -> None:
+    from markovmix.cli.converge import register
+
+    register(sub)
+
+
+def _register_fit(sub: Any) -> None:
+    from markovmix.cli.fit import register
+
+    register(sub)
+
+
+def _register_sweeps(sub: Any) -> None:
+    from markovmix.cli.studies import register
+
+    register(sub)
+
+
+def _register_rtd(sub: Any) -> None:
+    from markovmix.cli.rtd import register
+
+    register(sub)
+
+
+def _register_compile(sub: Any) -> None:
+    from markovmix.cli.engine import register
+
+    register(sub)
+
+
+def command_of(argv: Sequence[str]) -> str | None:
+    """The command that ``argv`` runs, where the parser needs no other one to say so: the
+    first word, after any ``--debug``; None otherwise (no command, an unknown one, or
+    ``--help`` or ``--version`` before it, which show every command)."""
+    for word in argv:
+        if word == "--debug":
+            continue
+        return word if word in COMMANDS else None
+    return None
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser of ``markovmix``: one subcommand per registration function (run, plot,
     validate, schema and steady here; converge in :mod:`markovmix.cli.converge`; fit in
-    :mod:`markovmix.cli.fit`; sweep and design in :mod:`markovmix.cli.studies`)."""
+    :mod:`markovmix.cli.fit`; sweep and design in :mod:`markovmix.cli.studies`; rtd and
+    compile in :mod:`markovmix.cli.rtd` and :mod:`markovmix.cli.engine`).
+
+    With ``command`` (:func:`command_of`), only that command: its arguments parse as in the
+    whole parser, and the other commands' modules are not imported.
+    """
     p = _Parser(prog="markovmix", description="Markov chain cell model of mixing and segregation.")
-    p.add_argument("--version", action="version", version=f"markovmix {__version__}")
+    p.add_argument("--version", action=_Version)
     p.add_argument(
         "--debug", action="store_true", help="on an unexpected internal error, show the traceback"
     )
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for register in (
-        _register_run,
-        _register_plot,
-        _register_validate,
-        _register_schema,
-        _register_steady,
-        register_converge,  # docs/continuum.md
-        register_fit,  # docs/fitting.md
-        register_sweeps,  # sweep and design, docs/design.md
-        register_rtd,  # residence time of a continuous mixer, docs/continuous.md
-        register_compile,  # the compiled engine's cache, docs/usage.md
-    ):
-        register(sub)
+    done = set()
+    for name, register in COMMANDS.items():
+        if (command is None or name == command) and register not in done:
+            register(sub)
+            done.add(register)
     for cmd in sub.choices.values():  # also after the command: markovmix run x --debug
         cmd.add_argument(
             "--debug",
@@ -595,6 +647,22 @@ def _register_steady(sub: Any) -> None:
     )
     add_backend_option(st)
     st.set_defaults(func=_cmd_steady)
+
+
+#: Each command and the function that registers it, in the order of ``markovmix --help``.
+COMMANDS: dict[str, Any] = {
+    "run": _register_run,
+    "plot": _register_plot,
+    "validate": _register_validate,
+    "schema": _register_schema,
+    "steady": _register_steady,
+    "converge": _register_converge,  # docs/continuum.md
+    "fit": _register_fit,  # docs/fitting.md
+    "sweep": _register_sweeps,  # sweep and design, docs/design.md
+    "design": _register_sweeps,
+    "rtd": _register_rtd,  # residence time of a continuous mixer, docs/continuous.md
+    "compile": _register_compile,  # the compiled engine's cache, docs/usage.md
+}
 
 
 def _run_and_measure(
@@ -928,7 +996,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Every command runs inside this one boundary (see the module docstring).
     """
-    args = build_parser().parse_args(argv)
+    words = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(command_of(words)).parse_args(words)
     debug = bool(getattr(args, "debug", False))
     try:
         return args.func(args)

@@ -1,6 +1,7 @@
 """Option types and options shared by the subcommands of ``markovmix`` (markovmix.cli,
 markovmix.cli.fit, markovmix.cli.studies): each parses one kind of value and says what is wrong
-with a bad one, so that argparse exits with status 2 and that message."""
+with a bad one, so that argparse exits with status 2 and that message. ``NAME=VALUE,...``
+(``--spec``, ``--weights`` and the like) is :func:`parse_assignments`."""
 
 from __future__ import annotations
 
@@ -38,6 +39,35 @@ def count_arg(what: str, low: int = 1, high: int | None = None) -> Callable[[str
         return n
 
     return parse
+
+
+def parse_assignments(text: str, option: str) -> dict[str, float]:
+    """``"fine=0.05,middle=0.08"`` -> ``{"fine": 0.05, "middle": 0.08}``.
+
+    Component names hold none of ``, ; = [ ]`` (the scene refuses them:
+    :data:`markovmix.scene.spec.NAME_SEPARATORS`), so every name can be given here. Raises
+    :class:`MarkovmixError` naming ``option``, the bad item and the expected form.
+    """
+    out: dict[str, float] = {}
+    for item in text.split(","):
+        name, eq, value = item.strip().rpartition("=")
+        name = name.strip()
+        if not eq or not name:
+            raise MarkovmixError(
+                f"{option} {text!r}: item {item.strip()!r} is not NAME=VALUE; "
+                f"give e.g. {option} fine=0.05,middle=0.08"
+            )
+        try:
+            x = float(value)
+        except ValueError:
+            raise MarkovmixError(
+                f"{option} {text!r}: {value.strip()!r} (for {name}) is not a "
+                f"number; give e.g. {option} {name}=0.05"
+            ) from None
+        if name in out:
+            raise MarkovmixError(f"{option} {text!r}: {name} is given twice; give it once")
+        out[name] = x
+    return out
 
 
 #: ``--steps``-like options: a number of transitions.

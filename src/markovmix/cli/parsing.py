@@ -3,10 +3,11 @@
 ``--vary FIELD=START:STOP:COUNT``, ``FIELD=START:STOP`` or ``FIELD=a,b,c``
 (:func:`parse_vary`, a :class:`VaryText`, the :class:`~markovmix.studies.points.Vary` with the
 form it was given in; :func:`check_vary_forms` checks the forms against ``--samples``),
-``--spec``, ``--weights`` and the like as ``NAME=VALUE,...`` (:func:`parse_assignments`),
 ``--orders a,b,c;c,b,a`` (:func:`parse_orders`) and ``--repeats K|A..B|a,b,c``
-(:func:`parse_repeats`). Each raises :class:`~markovmix.errors.MarkovmixError` naming the
-option, the bad text and the form to give; the Python API never parses text.
+(:func:`parse_repeats`): the options of the studies (``NAME=VALUE,...`` options, which
+every command may take, are :func:`markovmix.cli.options.parse_assignments`). Each
+raises :class:`~markovmix.errors.MarkovmixError` naming the option, the bad text and the form
+to give; the Python API never parses text.
 """
 
 from __future__ import annotations
@@ -24,7 +25,6 @@ from markovmix.studies.points import MAX_MEMBERS, Vary
 __all__ = [
     "VaryText",
     "check_vary_forms",
-    "parse_assignments",
     "parse_orders",
     "parse_repeats",
     "parse_vary",
@@ -141,35 +141,6 @@ def parse_vary(text: str) -> VaryText:
     if ":" in rest:
         return _range(text, name, rest.split(":"))
     return VaryText(name, tuple(_number(x, name) for x in rest.split(",")), text=text)
-
-
-def parse_assignments(text: str, option: str) -> dict[str, float]:
-    """``"fine=0.05,middle=0.08"`` -> ``{"fine": 0.05, "middle": 0.08}``.
-
-    Component names hold none of ``, ; = [ ]`` (the scene refuses them:
-    :data:`markovmix.scene.spec.NAME_SEPARATORS`), so every name can be given here. Raises
-    :class:`MarkovmixError` naming ``option``, the bad item and the expected form.
-    """
-    out: dict[str, float] = {}
-    for item in text.split(","):
-        name, eq, value = item.strip().rpartition("=")
-        name = name.strip()
-        if not eq or not name:
-            raise MarkovmixError(
-                f"{option} {text!r}: item {item.strip()!r} is not NAME=VALUE; "
-                f"give e.g. {option} fine=0.05,middle=0.08"
-            )
-        try:
-            x = float(value)
-        except ValueError:
-            raise MarkovmixError(
-                f"{option} {text!r}: {value.strip()!r} (for {name}) is not a "
-                f"number; give e.g. {option} {name}=0.05"
-            ) from None
-        if name in out:
-            raise MarkovmixError(f"{option} {text!r}: {name} is given twice; give it once")
-        out[name] = x
-    return out
 
 
 def parse_orders(text: str) -> str | list[list[str]]:

@@ -14,10 +14,10 @@ from markovmix.cli.options import (
     figure_dpi,
     load_cli_scene,
     output_file,
+    parse_assignments,
     path_arg,
     substeps_arg,
 )
-from markovmix.cli.parsing import parse_assignments
 from markovmix.errors import MarkovmixError
 from markovmix.io.atomic import write_json
 from markovmix.solvers.rtd import rtd

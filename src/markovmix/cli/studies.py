@@ -17,13 +17,13 @@ from markovmix.cli.options import (
     figure_dpi,
     load_cli_scene,
     output_file,
+    parse_assignments,
     particles_arg,
     path_arg,
     substeps_arg,
 )
 from markovmix.cli.parsing import (
     check_vary_forms,
-    parse_assignments,
     parse_orders,
     parse_repeats,
     parse_vary,
