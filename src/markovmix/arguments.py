@@ -10,19 +10,30 @@ everywhere.
 from __future__ import annotations
 
 from collections.abc import Callable
-from concurrent.futures import Executor
-from typing import Any, Literal, get_args
+from typing import TYPE_CHECKING, Any, Literal, TypeAlias, get_args
 
 import numpy as np
 
 from markovmix.errors import MarkovmixError, shorten
 
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
+
 #: The engine's backends: ``auto`` picks one per run (``markovmix.engine.march``).
 Backend = Literal["auto", "numpy", "numba"]
 BACKENDS: tuple[str, ...] = get_args(Backend)
 
-#: A seed: a whole number >= 0, a ``numpy.random.Generator``, or None (fresh entropy).
-Seed = int | np.random.Generator | None
+if TYPE_CHECKING:
+    #: A seed: a whole number >= 0, a ``numpy.random.Generator``, or None (fresh entropy).
+    Seed: TypeAlias = int | np.random.Generator | None
+
+
+def __getattr__(name: str) -> Any:
+    # Seed is made on first use: naming np.random imports numpy's random machinery (some
+    # 20 ms), which a run without a seed never needs; the studies that take seeds import it
+    if name == "Seed":
+        return int | np.random.Generator | None
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def _shown(value: Any) -> str:
@@ -85,6 +96,8 @@ def check_count(value: Any, name: str, low: int = 0, high: int | None = None) ->
 def check_executor(executor: Any) -> Executor | None:
     """``executor``: None (run in this process) or a :class:`concurrent.futures.Executor`
     (a process pool, or a dask ``Client.get_executor()``)."""
+    from concurrent.futures import Executor  # with its logging, only where executors are used
+
     if executor is not None and not isinstance(executor, Executor):
         raise MarkovmixError(
             f"executor is {_shown(executor)}; give a concurrent.futures.Executor (such as "

@@ -15,7 +15,6 @@ import json
 import os
 import stat
 import sys
-import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal, NoReturn
@@ -1013,6 +1012,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 - the boundary: every failure becomes a message
         status, message = _failure(exc)
         if debug:
+            import traceback  # only for --debug: a run that succeeds never loads it
+
             traceback.print_exc(file=sys.stderr)
         _emit(f"markovmix: error: {message}")
         return status
