@@ -124,7 +124,12 @@ class FrozenModel(BaseModel):
     frozen, with its lists frozen on the way in (:func:`frozen`) and thawed in a dump
     (:func:`thawed`; ``model_dump_json`` and the JSON schema are those of the lists)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
+    # defer_build: a model's validator is built on its first use, not as its class is made,
+    # so that importing the scene layer does not build the physical scenes, flows and
+    # schedules a chain run never validates. A chain scene's first validation then builds
+    # its own tree at once (some 60 ms; about 25 ms less in all than building each model
+    # eagerly, measured on the paper's ternary scene)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, defer_build=True)
 
     @model_validator(mode="before")
     @classmethod
