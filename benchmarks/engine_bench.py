@@ -30,6 +30,7 @@ section of docs/performance.md from the numbers.
 
 from __future__ import annotations
 
+import compileall
 import contextlib
 import cProfile
 import json
@@ -326,6 +327,10 @@ def startup(runs: int) -> dict[str, Any]:
         "import": [py, "-c", "import markovmix"],
         "import_cli": [py, "-c", "import markovmix.cli.app"],
     }
+    # markovmix's bytecode is written first, as pip install writes it (and Python on a first
+    # import where it may): numpy, scipy and pydantic start from their bytecode, and with
+    # PYTHONDONTWRITEBYTECODE over a source tree every start would also compile markovmix
+    compileall.compile_dir(str(Path(mm.__file__).parent), quiet=1)
     for cmd in cmds.values():
         run_process(cmd)  # warm the file cache
     ts: dict[str, list[float]] = {k: [] for k in cmds}
@@ -339,6 +344,7 @@ def startup(runs: int) -> dict[str, Any]:
     out["import"]["command"] = 'python -c "import markovmix"'
     out["import_cli"]["command"] = 'python -c "import markovmix.cli.app"'
     out["imports"] = import_times(["run", PAPER])
+    out["bytecode"] = "markovmix compiled before the timing (compileall), as pip install does"
     return out
 
 
