@@ -20,11 +20,13 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping, Sequence
-from typing import Any, TypeAlias
+from typing import TYPE_CHECKING, Any, ForwardRef, TypeAlias, Union
 
 from markovmix.errors import MarkovmixError
-from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
+
+if TYPE_CHECKING:
+    from markovmix.scene.physical import PhysicalScene
 
 __all__ = [
     "WHOLE_FIELDS",
@@ -38,8 +40,15 @@ __all__ = [
     "whole",
 ]
 
-#: A chain scene or a physical one: what a sweep or a design varies.
-AnyScene: TypeAlias = Scene | PhysicalScene
+if TYPE_CHECKING:
+    #: A chain scene or a physical one: what a sweep or a design varies.
+    AnyScene: TypeAlias = Scene | PhysicalScene
+else:
+    # the same at run time, the physical scene named by its module (which a chain run need
+    # not load: typing resolves the name once that module is loaded, as the API reference does)
+    AnyScene = Union[  # noqa: UP007 - a ForwardRef takes no |
+        Scene, ForwardRef("PhysicalScene", module="markovmix.scene.physical")
+    ]
 #: A resolved field: its name in the scene and the indices of an entry (``()`` for a
 #: scalar), e.g. ``("segregation_rates", (0, 2))``.
 FieldPath: TypeAlias = tuple[str, tuple[int, ...]]
@@ -60,6 +69,8 @@ _PHYSICAL_STAGE = {"dispersion_coefficient": 0, "segregation_velocities": 2, "du
 
 def is_physical(scene: Any) -> bool:
     """Whether ``scene`` is a :class:`~markovmix.scene.physical.PhysicalScene`."""
+    from markovmix.scene.physical import PhysicalScene  # loaded by then where one exists
+
     return isinstance(scene, PhysicalScene)
 
 
@@ -283,4 +294,4 @@ def vary_scene(scene: AnyScene, values: Mapping[str, float]) -> Scene:
         As :func:`varied`, or the discretisation fails.
     """
     out = varied(scene, values)
-    return out.to_scene() if isinstance(out, PhysicalScene) else out
+    return out if isinstance(out, Scene) else out.to_scene()

@@ -8,16 +8,30 @@ any other is a chain :class:`~markovmix.scene.spec.Scene`.
 from __future__ import annotations
 
 import os
-from typing import Any, TypeAlias
+from typing import TYPE_CHECKING, Any, ForwardRef, TypeAlias, Union
 
 from markovmix.errors import MarkovmixError, SceneLoadError, shorten
 from markovmix.io.files import builtin_scenes, parse_json, read_source
-from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
 
-#: What the entry points take as a scene: a :class:`Scene` or :class:`PhysicalScene`, the
-#: name of a built-in scene, the path of a scene JSON file, or its object as a dict.
-SceneLike: TypeAlias = Scene | PhysicalScene | str | os.PathLike[str] | dict[str, Any]
+# The physical scene's module loads only where a physical scene is met: a chain run never
+# builds its models (the functions below import it where they need it)
+if TYPE_CHECKING:
+    from markovmix.scene.physical import PhysicalScene
+
+    #: What the entry points take as a scene: a :class:`Scene` or :class:`PhysicalScene`,
+    #: the name of a built-in scene, the path of a scene JSON file, or its object as a dict.
+    SceneLike: TypeAlias = Scene | PhysicalScene | str | os.PathLike[str] | dict[str, Any]
+else:
+    # the same at run time, the physical scene named by its module (typing resolves the
+    # name once that module is loaded, as the API reference does)
+    SceneLike = Union[  # noqa: UP007 - a ForwardRef takes no |
+        Scene,
+        ForwardRef("PhysicalScene", module="markovmix.scene.physical"),
+        str,
+        os.PathLike[str],
+        dict[str, Any],
+    ]
 
 
 def _object(source: str | os.PathLike[str] | dict[str, Any]) -> dict[str, Any]:
@@ -48,7 +62,7 @@ def load_scene(source: str | os.PathLike[str] | dict[str, Any]) -> Scene:
         The content is not a valid scene; every problem is listed.
     """
     scene = load_any(source)
-    return scene.to_scene() if isinstance(scene, PhysicalScene) else scene
+    return scene if isinstance(scene, Scene) else scene.to_scene()
 
 
 def load_physical(source: str | os.PathLike[str] | dict[str, Any]) -> PhysicalScene:
@@ -62,6 +76,8 @@ def load_physical(source: str | os.PathLike[str] | dict[str, Any]) -> PhysicalSc
     pydantic.ValidationError
         The content is not a valid physical scene; every problem is listed.
     """
+    from markovmix.scene.physical import PhysicalScene
+
     return PhysicalScene.model_validate(_object(source))
 
 
@@ -71,6 +87,8 @@ def load_any(source: str | os.PathLike[str] | dict[str, Any]) -> Scene | Physica
     :class:`Scene`. Raises as :func:`load_scene`."""
     data = _object(source)
     if "height" in data:
+        from markovmix.scene.physical import PhysicalScene
+
         return PhysicalScene.model_validate(data)
     return Scene.model_validate(data)
 
@@ -90,6 +108,8 @@ def as_scene(obj: Any) -> Scene:
         return obj
     if isinstance(obj, (str, os.PathLike, dict)):
         return load_scene(obj)
+    from markovmix.scene.physical import PhysicalScene  # a chain scene returned above
+
     if isinstance(obj, PhysicalScene):
         return obj.to_scene()
     raise MarkovmixError(
@@ -101,6 +121,8 @@ def as_scene(obj: Any) -> Scene:
 def as_scenes(objs: Any) -> list[Scene]:
     """A list of scenes from a sequence of what :func:`as_scene` takes (one scene alone is
     refused: iterating a name would give its letters)."""
+    from markovmix.scene.physical import PhysicalScene
+
     if isinstance(objs, (str, os.PathLike, dict, Scene, PhysicalScene)) or not hasattr(
         objs, "__iter__"
     ):
