@@ -22,10 +22,12 @@ from markovmix.cli.app import COMMANDS, build_parser, command_of, main
 PACKAGE = Path(markovmix.__file__).parent
 
 #: Layers and packages a plain chain run on numpy never needs: fitting, the studies, the
-#: figures, the continuous model, the steady state, the convergence study, the residence
-#: time, the other commands' modules, the compiled engine and the optional packages.
+#: figures, physical scenes, the continuous model, the steady state, the convergence study,
+#: the residence time, the other commands' modules, the compiled engine and the optional
+#: packages.
 NOT_FOR_A_RUN = (
     "markovmix.fitting",
+    "markovmix.scene.physical",
     "markovmix.studies",
     "markovmix.plot",
     "markovmix.solvers.continuous",
@@ -77,7 +79,7 @@ def test_a_run_loads_only_the_layers_it_uses():
     # modules numpy or pydantic may load themselves (numpy.random, in numpy 1.x) are
     # checked only where they do not
     base = _loaded("import numpy, pydantic")
-    for name in ("numpy.random", "concurrent.futures"):
+    for name in ("numpy.random", "concurrent.futures", "html"):
         if name not in base:
             assert name not in loaded, name
 

@@ -9,7 +9,6 @@ contents, which the chain keeps constant.
 
 from __future__ import annotations
 
-import html
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -420,6 +419,8 @@ def _trivial_notes(
 
 def _html_table(q: Quality) -> str:
     """An HTML table of the optima of ``q`` (one row per curve)."""
+    import html  # for notebooks only (its entity tables cost a start-up some ms)
+
     e = html.escape
     best = "max" if q.higher_is_better else "min"
     rows = [

@@ -34,7 +34,6 @@ Optima, in one vocabulary across results:
 
 from __future__ import annotations
 
-import html
 from typing import Any, ClassVar
 
 import numpy as np
@@ -120,6 +119,8 @@ class ResultBase:
         return f"<{type(self).__name__} {self._header()}{state}>"
 
     def _repr_html_(self) -> str:
+        import html  # for notebooks only (its entity tables cost a start-up some ms)
+
         lines = self.summary().splitlines()
         head, rest = lines[0], lines[1:]
         body = "<br>".join(html.escape(x.strip()) for x in rest)
