@@ -183,8 +183,8 @@ def test_boundary_maps_every_failure_of_every_command(monkeypatch, files, cmd, e
     def raising(args):
         raise exc
 
-    def build():
-        p = real()
+    def build(command=None):
+        p = real(command)
         sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
         for sp in sub.choices.values():
             sp.set_defaults(func=raising)
@@ -212,8 +212,8 @@ def test_error_output_is_capped_in_lines_and_length(monkeypatch, files):
     )
     real = cli.build_parser
 
-    def build():
-        p = real()
+    def build(command=None):
+        p = real(command)
         sub = next(a for a in p._actions if isinstance(a, argparse._SubParsersAction))
         sub.choices["validate"].set_defaults(func=cli._cmd_validate)
         return p
