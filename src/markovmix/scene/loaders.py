@@ -9,17 +9,31 @@ from __future__ import annotations
 
 import functools
 import os
-from typing import Any, TypeAlias
+from typing import TYPE_CHECKING, Any, ForwardRef, TypeAlias, Union
 
 from markovmix.errors import MarkovmixError, SceneLoadError, shorten
 from markovmix.io.files import builtin_scenes, parse_json, read_source
 from markovmix.scene.frozen import PerObject
-from markovmix.scene.physical import PhysicalScene
 from markovmix.scene.spec import Scene
 
-#: What the entry points take as a scene: a :class:`Scene` or :class:`PhysicalScene`, the
-#: name of a built-in scene, the path of a scene JSON file, or its object as a dict.
-SceneLike: TypeAlias = Scene | PhysicalScene | str | os.PathLike[str] | dict[str, Any]
+# The physical scene's module loads only where a physical scene is met: a chain run never
+# builds its models (the functions below import it where they need it)
+if TYPE_CHECKING:
+    from markovmix.scene.physical import PhysicalScene
+
+    #: What the entry points take as a scene: a :class:`Scene` or :class:`PhysicalScene`,
+    #: the name of a built-in scene, the path of a scene JSON file, or its object as a dict.
+    SceneLike: TypeAlias = Scene | PhysicalScene | str | os.PathLike[str] | dict[str, Any]
+else:
+    # the same at run time, the physical scene named by its module (typing resolves the
+    # name once that module is loaded, as the API reference does)
+    SceneLike = Union[  # noqa: UP007 - a ForwardRef takes no |
+        Scene,
+        ForwardRef("PhysicalScene", module="markovmix.scene.physical"),
+        str,
+        os.PathLike[str],
+        dict[str, Any],
+    ]
 
 
 def _object(source: str | os.PathLike[str] | dict[str, Any]) -> dict[str, Any]:
@@ -52,7 +66,7 @@ def load_scene(source: str | os.PathLike[str] | dict[str, Any]) -> Scene:
     if isinstance(source, str) and source in builtin_scenes():
         return _builtin(source)
     scene = load_any(source)
-    return scene.to_scene() if isinstance(scene, PhysicalScene) else scene
+    return scene if isinstance(scene, Scene) else scene.to_scene()
 
 
 @functools.cache
@@ -61,7 +75,7 @@ def _builtin(name: str) -> Scene:
     it runs, and the scene is immutable, so ``simulate("paper-ternary")`` in a loop need not
     read and validate it at every call."""
     scene = load_any(name)
-    return scene.to_scene() if isinstance(scene, PhysicalScene) else scene
+    return scene if isinstance(scene, Scene) else scene.to_scene()
 
 
 def load_physical(source: str | os.PathLike[str] | dict[str, Any]) -> PhysicalScene:
@@ -75,6 +89,8 @@ def load_physical(source: str | os.PathLike[str] | dict[str, Any]) -> PhysicalSc
     pydantic.ValidationError
         The content is not a valid physical scene; every problem is listed.
     """
+    from markovmix.scene.physical import PhysicalScene
+
     return PhysicalScene.model_validate(_object(source))
 
 
@@ -84,6 +100,8 @@ def load_any(source: str | os.PathLike[str] | dict[str, Any]) -> Scene | Physica
     :class:`Scene`. Raises as :func:`load_scene`."""
     data = _object(source)
     if "height" in data:
+        from markovmix.scene.physical import PhysicalScene
+
         return PhysicalScene.model_validate(data)
     return Scene.model_validate(data)
 
@@ -103,6 +121,8 @@ def as_scene(obj: Any) -> Scene:
         return obj
     if isinstance(obj, (str, os.PathLike, dict)):
         return load_scene(obj)
+    from markovmix.scene.physical import PhysicalScene  # a chain scene returned above
+
     if isinstance(obj, PhysicalScene):
         return _CHAINS(obj)
     raise MarkovmixError(
@@ -123,6 +143,8 @@ _CHAINS: PerObject[PhysicalScene, Scene] = PerObject(_chain)
 def as_scenes(objs: Any) -> list[Scene]:
     """A list of scenes from a sequence of what :func:`as_scene` takes (one scene alone is
     refused: iterating a name would give its letters)."""
+    from markovmix.scene.physical import PhysicalScene
+
     if isinstance(objs, (str, os.PathLike, dict, Scene, PhysicalScene)) or not hasattr(
         objs, "__iter__"
     ):
