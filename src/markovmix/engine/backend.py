@@ -52,7 +52,10 @@ LOAD_SECONDS = 1.0
 #: (:data:`PARALLEL_SECONDS` more).
 # (in process 9.8 to 10.8 s per small sweep and 15.3 s for the blocked one at load 0.9; as a
 # whole cold process 11.2 to 14.5 s for cells3, docs/performance.md)
-COMPILE_SECONDS = {"cells2": 12.0, "cells3": 12.0, "cells": 12.0, "blocked": 16.0, "pairwise": 12.0}
+COMPILE_SECONDS = {
+    "cells2": 12.0, "cells3": 12.0, "cells": 12.0, "blocked": 16.0, "pairwise": 12.0,
+    "columns": 16.0,
+}  # fmt: skip
 PARALLEL_SECONDS = 6.0
 
 # the numpy backend's cost model, fitted to docs/performance.md: a fixed cost per kernel

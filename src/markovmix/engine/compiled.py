@@ -554,6 +554,248 @@ def _finish(
                 dst[a, j0 + k] = R[a, k]
 
 
+# -- the grid's columns swept together --------------------------------------------------
+#
+# A grid of many short columns pays the blocked sweep's fixed cost once per column and
+# step (a 64-cell column costs about 2.5 times a long chain per cell). Here the columns
+# are swept together, level by level, with the innermost loops over the columns: the
+# flux at interface j needs only cells j, j+1 of the same column and the fill of
+# interface j the stage-1 flux at j+1, so three levels of rebalanced cells and two of
+# stage-1 flux are all a step holds. The arithmetic of every cell is that of
+# _sweep_cells, in the same order; only the sums over cells (the totals of the
+# rebalance, sigma) are added in another order.
+
+#: Grids of at least this many columns take the sweep of all columns together: its
+#: innermost loops run over the columns, and below this they are too short to vectorize.
+COLUMNS = 8
+
+# rows of the work array of the sweep of all columns together (each N x w; the 1-d ones
+# use component row 0)
+_C_R = 0  # three levels of rebalanced cells: level j in row j % 3
+_C_G1 = 3  # two levels of stage-1 flux: interface j in row _C_G1 + j % 2
+_C_G = 5  # the final flux at the interface above the level being finished
+_C_W = 6  # the displaceable stage-1 content of the cell below the interface
+_C_RS = 7  # running totals of the new cells, per component and column
+_C_SQ = 8  # sigma's sums of squared deviations, per component and column
+_C_ACC = 9  # the running sums of the layer being averaged
+_C_V = 10  # v[a] at one interface (1-d)
+_C_F = 11  # the void F at interface j in row _C_F + j % 2 (1-d)
+_C_CS = 13  # the per-cell sums (1-d)
+_C_ROWS = 14
+
+
+@_inline
+def _level_in(X, L, Cw, wk, pending, observe, q, lo, srow, b):  # pragma: no cover
+    """Level ``L`` of every column of ``X`` into row ``L % 3`` of ``Cw``, with the pending
+    rebalance applied as in :func:`_load` (``x_a = X[a] f_a``, then ``x / sum_a x``), and
+    observed as in :func:`_observe`."""
+    w, N, m = X.shape
+    Rl = Cw[_C_R + L % 3]
+    if pending:
+        cs = Cw[_C_CS, 0]
+        for col in range(w):
+            cs[col] = 0.0
+        for a in range(N):
+            f = wk[_F, a]
+            Ra = Rl[a]
+            for col in range(w):
+                x = X[col, a, L] * f
+                Ra[col] = x
+                cs[col] += x
+        for col in range(w):
+            cs[col] = 1.0 / cs[col]
+        for a in range(N):
+            Ra = Rl[a]
+            for col in range(w):
+                Ra[col] *= cs[col]
+    else:
+        for a in range(N):
+            Ra = Rl[a]
+            for col in range(w):
+                Ra[col] = X[col, a, L]
+    if not observe:
+        return
+    if q == 1:
+        for a in range(N):
+            mu = wk[_MU, a]
+            Ra = Rl[a]
+            SQa = Cw[_C_SQ, a]
+            for col in range(w):
+                dev = Ra[col] - mu
+                SQa[col] += dev * dev
+        if srow >= 0:
+            for a in range(N):
+                for col in range(w):
+                    lo[b, srow, col * N + a, L] = Rl[a, col]
+        return
+    for a in range(N):
+        Ra = Rl[a]
+        ACCa = Cw[_C_ACC, a]
+        for col in range(w):
+            ACCa[col] += Ra[col]
+    if (L + 1) % q == 0:
+        for a in range(N):
+            mu = wk[_MU, a]
+            ACCa = Cw[_C_ACC, a]
+            SQa = Cw[_C_SQ, a]
+            for col in range(w):
+                avg = ACCa[col] / q
+                dev = avg - mu
+                SQa[col] += dev * dev
+                ACCa[col] = 0.0
+                if srow >= 0:
+                    lo[b, srow, col * N + a, L // q] = avg
+
+
+@_inline
+def _stage1_level(Cw, L, nu, d, m, check, stay_best):  # pragma: no cover
+    """The stage-1 flux ``G1[a] = d (R[a, L] - R[a, L+1]) + v[a] R[a, L]`` at interface
+    ``L`` of every column, ``v[a] = sum_{c>a} nu[a, c] R[c, L+1]``, and the void
+    ``F = sum_a v[a] R[a, L]``, as in :func:`_sweep_cells`."""
+    N, w = Cw.shape[1], Cw.shape[2]
+    Ru = Cw[_C_R + L % 3]
+    Rd = Cw[_C_R + (L + 1) % 3]
+    G1 = Cw[_C_G1 + L % 2]
+    Fl = Cw[_C_F + L % 2, 0]
+    V = Cw[_C_V, 0]
+    for col in range(w):
+        Fl[col] = 0.0
+    for a in range(N):
+        for col in range(w):
+            V[col] = 0.0
+        for c in range(a + 1, N):
+            nac = nu[a, c]
+            Rc = Rd[c]
+            for col in range(w):
+                V[col] += nac * Rc[col]
+        Rua = Ru[a]
+        Rda = Rd[a]
+        G1a = G1[a]
+        for col in range(w):
+            dn = V[col] * Rua[col]
+            G1a[col] = d * (Rua[col] - Rda[col]) + dn
+            Fl[col] += dn
+        if check:
+            for col in range(w):
+                stay = 1.0 - d - V[col]
+                if L > 0:
+                    stay -= d
+                _note_stay(stay_best, stay, L, col * N + a, m)
+
+
+@_borrow
+def _note_fill_at(best, short, sup, W, N, col, cell):  # pragma: no cover
+    # _note_fill for the sweep of all columns together, which meets the cells level by
+    # level: on a tie the smaller cell index wins, the one _note_fill meets first
+    if short < best[0] or (short == best[0] and cell < best[1]):
+        best[0] = short
+        best[1] = cell
+        if sup > 0.0:
+            c = 0
+            for a in range(1, N):
+                if W[a, col] > W[c, col]:
+                    c = a
+            best[2] = c
+            best[3] = W[c, col] * short / sup
+        else:
+            best[2] = -1.0
+            best[3] = short
+
+
+@_borrow
+def _sweep_columns(
+    X, Z, wk, Cw, nu, d, pending, observe, q, lo, srow, b, check, stay_best, fill_best
+):  # pragma: no cover
+    """One column step of every column of the grid ``X`` (w, N, m) into ``Z``, the columns
+    swept together (see above); ``wk[_RSUM]`` gets the component totals of ``Z``.
+
+    For each interface ``j``: level ``j + 2`` is read and the stage-1 flux at ``j + 1``
+    made; then the fill of interface ``j``, ``G[a] = G1[a, j] - (F[j] / sum_b S1[b]) S1[a]``
+    over the displaceable stage-1 content ``S1 = E ((R[:, j+1] - G1(j+1)) + G1(j))``, and
+    the new cell ``Z[:, :, j] = (R[:, j] - G(j)) + G(j-1)``.
+
+    Long by the fill and the write-back written out over the columns; the reading and the
+    stage-1 flux are the inlined helpers above.
+    """
+    w, N, m = X.shape
+    Gp = Cw[_C_G]
+    Wc = Cw[_C_W]
+    RS = Cw[_C_RS]
+    cs = Cw[_C_CS, 0]
+    for a in range(N):
+        for col in range(w):
+            Gp[a, col] = 0.0
+            RS[a, col] = 0.0
+            if observe:
+                Cw[_C_SQ, a, col] = 0.0
+                Cw[_C_ACC, a, col] = 0.0
+    _level_in(X, 0, Cw, wk, pending, observe, q, lo, srow, b)
+    if m > 1:
+        _level_in(X, 1, Cw, wk, pending, observe, q, lo, srow, b)
+        _stage1_level(Cw, 0, nu, d, m, check, stay_best)
+    for j in range(m - 1):
+        G1n = Cw[_C_G1 + (j + 1) % 2]
+        if j + 2 < m:
+            _level_in(X, j + 2, Cw, wk, pending, observe, q, lo, srow, b)
+            _stage1_level(Cw, j + 1, nu, d, m, check, stay_best)
+        else:
+            for a in range(N):
+                for col in range(w):
+                    G1n[a, col] = 0.0  # no interface below the bottom cell
+        R0 = Cw[_C_R + j % 3]
+        R1 = Cw[_C_R + (j + 1) % 3]
+        G1j = Cw[_C_G1 + j % 2]
+        Fj = Cw[_C_F + j % 2, 0]
+        for col in range(w):
+            cs[col] = 0.0
+        for a in range(N):
+            la = wk[_E, a]
+            R1a = R1[a]
+            G1na = G1n[a]
+            G1ja = G1j[a]
+            Wa = Wc[a]
+            for col in range(w):
+                x = la * ((R1a[col] - G1na[col]) + G1ja[col])
+                Wa[col] = x
+                cs[col] += x
+        if check:
+            for col in range(w):
+                _note_fill_at(fill_best, cs[col] - Fj[col], cs[col], Wc, N, col, col * m + j + 1)
+        for col in range(w):
+            s = cs[col]
+            Fj[col] = Fj[col] / s if s > 0.0 else 0.0
+        for a in range(N):
+            R0a = R0[a]
+            G1ja = G1j[a]
+            Wa = Wc[a]
+            Gpa = Gp[a]
+            RSa = RS[a]
+            for col in range(w):
+                g = G1ja[col] - Fj[col] * Wa[col]
+                y = (R0a[col] - g) + Gpa[col]
+                Z[col, a, j] = y
+                RSa[col] += y
+                Gpa[col] = g
+    Rb = Cw[_C_R + (m - 1) % 3]
+    for a in range(N):
+        s = wk[_RSUM, a]
+        for col in range(w):
+            y = Rb[a, col] + Gp[a, col]
+            Z[col, a, m - 1] = y
+            s += RS[a, col] + y
+        wk[_RSUM, a] = s
+        if observe:
+            sq = wk[_SQ, a]
+            for col in range(w):
+                sq += Cw[_C_SQ, a, col]
+            wk[_SQ, a] = sq
+    if check:
+        # the bottom cells' stay probability, 1 - d (nothing sinks out of them)
+        for a in range(N):
+            for col in range(w):
+                _note_stay(stay_best, 1.0 - d, m - 1, col * N + a, m)
+
+
 # -- the column step, chosen when the engine is compiled -----------------------------
 #
 # Each run needs one column sweep: the small-scene sweep with two or three components
@@ -570,10 +812,11 @@ def _finish(
 # (the argument lists stay on a few lines: they are the same list, seven times)
 def column_step(
     marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow, b,
-    col, check, stay_best, fill_best,
+    Cw, check, stay_best, fill_best,
 ):  # pragma: no cover
-    """One column step of grid column ``col`` from ``X[col]`` into ``Z[col]``; the sweep is
-    chosen by the dtype of ``marker`` at compile time (:data:`VARIANTS`)."""
+    """One column step of every grid column ``col``, from ``X[col]`` into ``Z[col]``; the
+    sweep is chosen by the dtype of ``marker`` at compile time (:data:`VARIANTS`). ``Cw``
+    is the work array of the sweep of all columns together (empty for the others)."""
     raise NotImplementedError("compiled only")
 
 
@@ -584,11 +827,11 @@ def column_step(
 )
 def _column_step(
     marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow, b,
-    col, check, stay_best, fill_best,
+    Cw, check, stay_best, fill_best,
 ):  # pragma: no cover
     """The implementation of :func:`column_step` for the marker's dtype.
 
-    Long by its five implementations, each one call of a sweep with the column step's
+    Long by its six implementations, each one call of a sweep with the column step's
     argument list; which one is compiled is decided here, at compile time.
     """
     kind = marker.dtype
@@ -597,48 +840,64 @@ def _column_step(
 
         def small_const(
             marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
-            srow, b, col, check, stay_best, fill_best,
+            srow, b, Cw, check, stay_best, fill_best,
         ):
-            _sweep_cells(
-                n, X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q, lo, srow, b,
-                col, check, stay_best, fill_best,
-            )
+            for col in range(X.shape[0]):
+                _sweep_cells(
+                    n, X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q, lo, srow,
+                    b, col, check, stay_best, fill_best,
+                )
 
         return small_const
     if kind == types.int32:
 
         def small(
             marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
-            srow, b, col, check, stay_best, fill_best,
+            srow, b, Cw, check, stay_best, fill_best,
         ):
-            _sweep_cells(
-                X.shape[1], X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q, lo,
-                srow, b, col, check, stay_best, fill_best,
-            )
+            for col in range(X.shape[0]):
+                _sweep_cells(
+                    X.shape[1], X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q,
+                    lo, srow, b, col, check, stay_best, fill_best,
+                )
 
         return small
     if kind == types.int64:
 
         def blocked(
             marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
-            srow, b, col, check, stay_best, fill_best,
+            srow, b, Cw, check, stay_best, fill_best,
         ):
-            _sweep(
-                X[col], Z[col], wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q,
-                lo, srow, b, col, check, stay_best, fill_best,
-            )
+            for col in range(X.shape[0]):
+                _sweep(
+                    X[col], Z[col], wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe,
+                    q, lo, srow, b, col, check, stay_best, fill_best,
+                )
 
         return blocked
+    if kind == types.uint16:
+
+        def columns(
+            marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
+            srow, b, Cw, check, stay_best, fill_best,
+        ):
+            _sweep_columns(
+                X, Z, wk, Cw, nu, d, pending, observe, q, lo, srow, b, check, stay_best,
+                fill_best,
+            )
+
+        return columns
 
     def pairwise(
         marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow,
-        b, col, check, stay_best, fill_best,
+        b, Cw, check, stay_best, fill_best,
     ):
         # the pairwise sweep keeps v and u of the check in W and RSc (whole-column arrays)
-        _sweep_pairwise(
-            X[col], Z[col], wk, R, G1, W, RSc, SQc, nu, d, pending, observe, q, lo, srow, b,
-            col, check, stay_best,
-        )
+        for col in range(X.shape[0]):
+            _sweep_pairwise(
+                X[col], Z[col], wk, R, G1, W, RSc, SQc, nu, d, pending, observe, q, lo, srow,
+                b, col, check, stay_best,
+            )
 
     return pairwise
 # fmt: on
@@ -651,16 +910,25 @@ VARIANTS = {
     "cells": np.int32,  # small columns, any number of components
     "blocked": np.int64,  # large columns, blocks of BLOCK interfaces
     "pairwise": np.uint8,  # the pairwise rule, whole columns
+    "columns": np.uint16,  # grids of at least COLUMNS columns, swept together
 }
 
 
-def variant(rule: str, n: int, m: int) -> str:
-    """The column sweep of a run of the ``rule`` with ``n`` components and ``m`` cells."""
+def variant(rule: str, n: int, m: int, w: int = 1) -> str:
+    """The column sweep of a run of the ``rule`` with ``n`` components and ``w`` columns
+    of ``m`` cells."""
     if rule == "pairwise":
         return "pairwise"
+    if w >= COLUMNS:
+        return "columns"
     if m > SMALL:
         return "blocked"
     return {2: "cells2", 3: "cells3"}.get(n, "cells")
+
+
+def block_of(name: str) -> int:
+    """The ``block`` argument of :func:`run_serial` for the column sweep ``name``."""
+    return {"blocked": BLOCK, "columns": -1}.get(name, 0)
 
 
 def marker(name: str) -> np.ndarray:
@@ -672,22 +940,33 @@ def marker(name: str) -> np.ndarray:
 
 
 @_borrow
-def _rebalanced_column(src, dst, wk, pending):  # pragma: no cover
-    """``dst`` = grid column ``src`` with the pending rebalance applied (cell by cell)."""
+def _rebalanced_column(src, dst, wk, pending, cs):  # pragma: no cover
+    """``dst`` = grid column ``src`` with the pending rebalance applied (the arithmetic of
+    :func:`_load`, per cell), ``cs`` a work row of ``m``."""
     N, m = src.shape
+    if not pending:
+        for a in range(N):
+            sa = src[a]
+            da = dst[a]
+            for j in range(m):
+                da[j] = sa[j]
+        return
     for j in range(m):
-        if pending:
-            s = 0.0
-            for a in range(N):
-                x = src[a, j] * wk[_F, a]
-                dst[a, j] = x
-                s += x
-            r = 1.0 / s
-            for a in range(N):
-                dst[a, j] *= r
-        else:
-            for a in range(N):
-                dst[a, j] = src[a, j]
+        cs[j] = 0.0
+    for a in range(N):
+        f = wk[_F, a]
+        sa = src[a]
+        da = dst[a]
+        for j in range(m):
+            x = sa[j] * f
+            da[j] = x
+            cs[j] += x
+    for j in range(m):
+        cs[j] = 1.0 / cs[j]
+    for a in range(N):
+        da = dst[a]
+        for j in range(m):
+            da[j] *= cs[j]
 
 
 @_borrow
@@ -697,42 +976,80 @@ def _grid_pass(X, Z, wk, A, L, pending, dh, f, prof, feed, outflow, b, k):  # pr
     :func:`markovmix.engine.kernel.lateral_exchange` and :func:`~markovmix.engine.kernel.transport`
     in their order of operations.
 
-    ``A`` is a ring of three rebalanced columns (previous, current, next) and ``L`` a ring of
-    two laterally exchanged ones, so every column is read once. ``wk[_RSUM]`` gets the
-    component totals of ``Z``; with flow (``f >= 0``) ``wk[_T]`` (the totals every rebalance
-    restores) loses what the last column discharged and gains the feed, and
-    ``outflow[b, k]`` gets the last column's exchanged content weighted by the levels'
-    discharge; level ``j`` passes ``f prof[j]``."""
+    ``A`` is a ring of three rebalanced columns (previous, current, next) and two work rows,
+    ``L`` a ring of two laterally exchanged ones, so every column is read once.
+    ``wk[_RSUM]`` gets the component totals of ``Z``; with flow (``f >= 0``) ``wk[_T]``
+    (the totals every rebalance restores) loses what the last column discharged and gains
+    the feed, and ``outflow[b, k]`` gets the last column's exchanged content weighted by
+    the levels' discharge; level ``j`` passes ``f prof[j]``.
+
+    Long by the edge columns' cases written apart: with the branches out of the loops over
+    levels, every loop vectorizes (totals go into per-level partial sums for that reason).
+    """
     w, N, m = X.shape
     flow = f >= 0.0
+    RSg = A[3]
+    cs = A[4, 0]
     for a in range(N):
-        wk[_RSUM, a] = 0.0
-    _rebalanced_column(X[0], A[0], wk, pending)
+        for j in range(m):
+            RSg[a, j] = 0.0
+    _rebalanced_column(X[0], A[0], wk, pending, cs)
     for col in range(w):
         cur = A[col % 3]
         prv = A[(col + 2) % 3]
         nxt = A[(col + 1) % 3]
         if col + 1 < w:
-            _rebalanced_column(X[col + 1], nxt, wk, pending)
+            _rebalanced_column(X[col + 1], nxt, wk, pending, cs)
         Lc = L[col % 2]
         Lp = L[(col + 1) % 2]
         out = Z[col]
         for a in range(N):
-            rs = 0.0
-            for j in range(m):
-                x = cur[a, j]
-                y = x
-                if col > 0:
-                    y += dh * (prv[a, j] - x)
-                if col + 1 < w:
-                    y += dh * (nxt[a, j] - x)
-                Lc[a, j] = y
-                if flow:
-                    inflow = Lp[a, j] if col > 0 else feed[a]
-                    y = y + (f * prof[j]) * (inflow - y)
-                out[a, j] = y
-                rs += y
-            wk[_RSUM, a] += rs
+            ca = cur[a]
+            pa = prv[a]
+            na = nxt[a]
+            La = Lc[a]
+            if col > 0 and col + 1 < w:
+                for j in range(m):
+                    x = ca[j]
+                    y = x + dh * (pa[j] - x)
+                    La[j] = y + dh * (na[j] - x)
+            elif col > 0:
+                for j in range(m):
+                    x = ca[j]
+                    La[j] = x + dh * (pa[j] - x)
+            elif col + 1 < w:
+                for j in range(m):
+                    x = ca[j]
+                    La[j] = x + dh * (na[j] - x)
+            else:
+                for j in range(m):
+                    La[j] = ca[j]
+            oa = out[a]
+            RSa = RSg[a]
+            if flow and col > 0:
+                Lpa = Lp[a]
+                for j in range(m):
+                    y = La[j]
+                    y = y + (f * prof[j]) * (Lpa[j] - y)
+                    oa[j] = y
+                    RSa[j] += y
+            elif flow:
+                fa = feed[a]
+                for j in range(m):
+                    y = La[j]
+                    y = y + (f * prof[j]) * (fa - y)
+                    oa[j] = y
+                    RSa[j] += y
+            else:
+                for j in range(m):
+                    y = La[j]
+                    oa[j] = y
+                    RSa[j] += y
+    for a in range(N):
+        s = 0.0
+        for j in range(m):
+            s += RSg[a, j]
+        wk[_RSUM, a] = s
     if flow:
         last = L[(w - 1) % 2]
         P = 0.0
@@ -779,8 +1096,10 @@ def grid_marker(grid: bool) -> np.ndarray:
 @_jit
 def _work(w, N, m, block, grid):  # pragma: no cover
     """A scene's work arrays, sized for one column of ``m`` cells: blocks of ``block``
-    interfaces for the blocked sweep, the whole column (``block = 0``) for the others."""
-    K = block if block > 0 else m
+    interfaces for the blocked sweep, the whole column (``block = 0``) for the small ones,
+    and three levels of every column (``block < 0``) for the sweep of all columns together."""
+    # (the sweep of all columns together, block < 0, uses only Cw, and R in the last pass)
+    K = block if block > 0 else (min(m, BLOCK) if block < 0 else m)
     other = np.empty((w, N, m))
     wk = np.zeros((_ROWS, N))
     R = np.empty((N, K + 2))
@@ -794,9 +1113,10 @@ def _work(w, N, m, block, grid):  # pragma: no cover
     SQc = np.empty((N, K + 2 if block > 0 else 0))
     stay_best = np.empty(2)
     fill_best = np.empty(4)
-    A = np.empty((3 if grid else 0, N, m))
+    A = np.empty((5 if grid else 0, N, m))
     L = np.empty((2 if grid else 0, N, m))
-    return other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L
+    Cw = np.empty((_C_ROWS if block < 0 else 0, N, w))
+    return other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw
 
 
 @_borrow
@@ -818,6 +1138,7 @@ def _transitions(
     fill_best,
     A,
     L,
+    Cw,
     nub,
     db,
     k0,
@@ -875,33 +1196,32 @@ def _transitions(
                 fill_best[0] = np.inf
             for a in range(N):
                 wk[_RSUM, a] = 0.0
-            for col in range(w):
-                column_step(
-                    marker,
-                    X,
-                    Z,
-                    wk,
-                    R,
-                    G1,
-                    V,
-                    F,
-                    W,
-                    cs,
-                    RSc,
-                    SQc,
-                    nub,
-                    db,
-                    pending,
-                    observe,
-                    q,
-                    layers_out,
-                    srow,
-                    b,
-                    col,
-                    check,
-                    stay_best,
-                    fill_best,
-                )
+            column_step(
+                marker,
+                X,
+                Z,
+                wk,
+                R,
+                G1,
+                V,
+                F,
+                W,
+                cs,
+                RSc,
+                SQc,
+                nub,
+                db,
+                pending,
+                observe,
+                q,
+                layers_out,
+                srow,
+                b,
+                Cw,
+                check,
+                stay_best,
+                fill_best,
+            )
             if observe:
                 if want_sigma:
                     _sigma_sums(wk, SQc, N)
@@ -1000,7 +1320,7 @@ def run_serial(
     blocked sweep's :data:`BLOCK` (0 for the other sweeps)."""
     for b in range(S.shape[0]):
         w, N, m = S.shape[1], S.shape[2], S.shape[3]
-        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L = _work(
+        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw = _work(
             w, N, m, block, w > 1 or f[b] >= 0.0
         )
         for a in range(N):
@@ -1009,7 +1329,7 @@ def run_serial(
             wk[_E, a] = E[b, a]
         _transitions(
             marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
-            fill_best, A, L, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
+            fill_best, A, L, Cw, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
             layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
         )  # fmt: skip
         for a in range(N):
@@ -1046,7 +1366,7 @@ def run_parallel(
     :func:`run_serial`."""
     for b in numba.prange(S.shape[0]):
         w, N, m = S.shape[1], S.shape[2], S.shape[3]
-        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L = _work(
+        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw = _work(
             w, N, m, block, w > 1 or f[b] >= 0.0
         )
         for a in range(N):
@@ -1055,7 +1375,7 @@ def run_parallel(
             wk[_E, a] = E[b, a]
         _transitions(
             marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
-            fill_best, A, L, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
+            fill_best, A, L, Cw, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
             layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
         )  # fmt: skip
         for a in range(N):
@@ -1179,21 +1499,22 @@ def measure_optima(
 def warm(name: str, parallel: bool = False) -> None:
     """Run a tiny scene through the column sweep ``name`` (and with ``parallel`` the
     parallel loop over scenes), so that numba compiles it, or loads it from the cache,
-    with the argument types :func:`markovmix.engine.march.march` passes."""
+    with the argument types :func:`markovmix.engine.march.march` passes (a grid's, for
+    the sweep of all columns together, which only grids take)."""
     n = {"cells2": 2, "cells3": 3}.get(name, 4)
     m = BLOCK + 9 if name == "blocked" else 5
+    w = COLUMNS if name == "columns" else 1
     B = 2
-    S = np.full((B, 1, n, m), 1.0 / n)
+    S = np.full((B, w, n, m), 1.0 / n)
     nu = np.zeros((B, n, n))
     nu[:, 0, n - 1] = 0.1
     d = np.full(B, 0.1)
     E = (nu.sum(axis=1) > 0).astype(np.float64)
     totals = np.ascontiguousarray(S.sum(axis=-1).sum(axis=1))
     args = (
-        marker(name), grid_marker(False), S, nu, d, E, totals, 0, 2, 1, np.zeros(B, np.bool_),
-        np.empty((B, 3, n)), np.empty(0, np.int64), np.empty((B, 0, n, m)), m,
+        marker(name), grid_marker(w > 1), S, nu, d, E, totals, 0, 2, 1, np.zeros(B, np.bool_),
+        np.empty((B, 3, n)), np.empty(0, np.int64), np.empty((B, 0, w * n, m)), m,
         np.full((B, VIOLATION_FIELDS), -1.0), np.zeros(B), np.full(B, -1.0), np.ones((B, m)),
-        np.zeros((B, 1, n)), np.empty((B, 0, n)), np.empty((B, 0, n)),
-        BLOCK if name == "blocked" else 0,
+        np.zeros((B, 1, n)), np.empty((B, 0, n)), np.empty((B, 0, n)), block_of(name),
     )  # fmt: skip
     (run_parallel if parallel else run_serial)(*args)

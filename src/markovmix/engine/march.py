@@ -319,7 +319,7 @@ def march(
             raise MarkovmixError(f"check has {checks.size} flags for a batch of {B} scenes")
     else:
         checks = np.ones(B, dtype=np.bool_) if check else np.zeros(B, dtype=np.bool_)
-    cm_variant = _variant(rule, n, m)
+    cm_variant = _variant(rule, n, m, w)
     parallel = _parallel(B, w * n * m)
     estimate = _backend.estimated_numpy_seconds(
         B * w, n, m, steps * nsub, steps if ops is not None else 0
@@ -369,11 +369,13 @@ def march(
     )
 
 
-def _variant(rule: str, n: int, m: int) -> str:
+def _variant(rule: str, n: int, m: int, w: int = 1) -> str:
     """The compiled column sweep a run needs (``markovmix.engine.compiled.variant``, written
     here too so that choosing a backend never imports numba)."""
     if rule == "pairwise":
         return "pairwise"
+    if w >= 8:  # markovmix.engine.compiled.COLUMNS
+        return "columns"
     if m > 48:  # markovmix.engine.compiled.SMALL
         return "blocked"
     return {2: "cells2", 3: "cells3"}.get(n, "cells")
@@ -614,7 +616,7 @@ def _march_numba(
     chunk = steps if progress is None else max(1, int(_CHUNK_SECONDS / max(per_step, 1e-12)))
     run = cm.run_parallel if parallel else cm.run_serial
     mark = cm.marker(variant)
-    block = cm.BLOCK if variant == "blocked" else 0
+    block = cm.block_of(variant)
     gmark = cm.grid_marker(ops is not None)
     _backend.prepare(variant, parallel)
     k0 = 0
