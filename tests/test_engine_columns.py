@@ -1,4 +1,5 @@
-"""The compiled sweep of a grid's columns together against the numpy oracle.
+"""The compiled sweep of a grid's columns together, and the fused three-component sweeps,
+against the numpy oracle.
 
 A grid of at least ``COLUMNS`` columns takes its own compiled sweep
 (:func:`markovmix.engine.compiled._sweep_columns`): the columns swept level by level, the
@@ -20,7 +21,7 @@ from strategies import rates, states
 
 import markovmix as mm
 from markovmix.engine import march as engine
-from markovmix.engine.compiled import COLUMNS
+from markovmix.engine.compiled import BLOCK, COLUMNS, SMALL
 from markovmix.engine.march import Grid, Observe, march
 
 # the tolerance of the other sweeps against numpy (tests/test_engine.py): the two
@@ -154,3 +155,55 @@ def test_violations_in_the_columns_sweep_are_the_numpy_checks(kind):
         ), seed
         assert b.value == pytest.approx(a.value, abs=1e-12)
     assert raised >= 4  # the comparison was made, not skipped
+
+
+# -- the three-component sweeps ---------------------------------------------------------
+#
+# With three components and no check, the blocked sweep and the sweep of all columns
+# together take a fused copy of themselves (markovmix.engine.compiled._sweep3 and
+# _sweep_columns3): the same arithmetic in the same order, so the same bits. A checked
+# run takes the general sweep (checking changes no arithmetic), so the two paths are
+# held equal exactly, and each to the numpy oracle.
+
+
+def _checked_and_not(S, nu, d, steps, **kw):
+    fused = march(S, nu, d, steps, backend="numba", check=False, **kw)
+    general = march(S, nu, d, steps, backend="numba", check=True, **kw)
+    np.testing.assert_array_equal(fused.final, general.final)
+    for field in ("sigma", "states", "outflow"):
+        if getattr(general, field) is not None:
+            np.testing.assert_array_equal(getattr(fused, field), getattr(general, field))
+    assert_agree(march(S, nu, d, steps, backend="numpy", **kw), fused)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.sampled_from([SMALL + 1, BLOCK, BLOCK + 1, BLOCK + 2, 2 * BLOCK + 5]),
+    st.sampled_from([Observe(), Observe(sigma=False), Observe(states=(0, 1, 7))]),
+    st.data(),
+)
+def test_three_components_blocked_fused_is_the_general_sweep_bit_for_bit(m, observe, data):
+    d = data.draw(st.floats(0.0, 0.5, allow_subnormal=False))
+    nu = data.draw(rates(3, d))
+    S = data.draw(states(3, m))
+    _checked_and_not(S[None], nu[None], np.array([d]), 7, observe=observe)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.sampled_from([1, 2, 9, 17]),
+    st.integers(COLUMNS, COLUMNS + 3),
+    st.booleans(),
+    st.sampled_from([Observe(), Observe(sigma=False)]),
+    st.data(),
+)
+def test_three_components_columns_fused_is_the_general_sweep_bit_for_bit(m, w, flow, observe, data):
+    d = data.draw(st.floats(0.0, 0.25, allow_subnormal=False))
+    nu = data.draw(rates(3, d))
+    S = np.stack([data.draw(states(3, m)) for _ in range(w)])
+    grid = Grid(
+        lateral=np.array([data.draw(st.floats(0.0, 0.5))]),
+        throughput=np.array([0.3]) if flow else None,
+        feed=np.array([[[0.2, 0.3, 0.5]]]) if flow else None,
+    )
+    _checked_and_not(S[None], nu[None], np.array([d]), 9, grid=grid, observe=observe)

@@ -365,6 +365,138 @@ def _sweep(
             _note_stay(stay_best, 1.0 - d, m - 1, aoff + a, m)
 
 
+@_borrow
+def _sweep3(
+    src, dst, wk, R, G1, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow, b, col
+):  # pragma: no cover
+    """:func:`_sweep` for three components, unchecked: the same blocks, work arrays and
+    arithmetic in the same order (so the same bits), with each block's loops fused into
+    four (read and observe, stage-1 flux, fill, write) over its cells, the components
+    written out. The loops over cells of :func:`_sweep` are short and many (about twenty a
+    block), and at m = 10^6 their arithmetic, not the memory traffic, bounds the sweep.
+
+    Long by the three components written out in each of the four loops.
+    """
+    m = src.shape[1]
+    K = W.shape[1]
+    s0, s1, s2 = src[0], src[1], src[2]
+    d0, d1, d2 = dst[0], dst[1], dst[2]
+    R0, R1, R2 = R[0], R[1], R[2]
+    H0, H1, H2 = G1[0], G1[1], G1[2]
+    W0, W1, W2 = W[0], W[1], W[2]
+    Q0, Q1, Q2 = SQc[0], SQc[1], SQc[2]
+    f0, f1, f2 = wk[_F, 0], wk[_F, 1], wk[_F, 2]
+    mu0, mu1, mu2 = wk[_MU, 0], wk[_MU, 1], wk[_MU, 2]
+    e0, e1, e2 = wk[_E, 0], wk[_E, 1], wk[_E, 2]
+    n01, n02, n12 = nu[0, 1], nu[0, 2], nu[1, 2]
+    # the fused observation is sigma of the cells; layer averages and stored states are
+    # observed by _observe_block after the read, as _sweep does
+    fused_obs = observe and q == 1 and srow < 0
+    for k in range(K):
+        RSc[0, k] = 0.0
+        RSc[1, k] = 0.0
+        RSc[2, k] = 0.0
+    c0, c1, c2 = 0.0, 0.0, 0.0  # the final flux at the interface above the block
+    ni = m - 1  # interfaces; m > SMALL, so at least one full block
+    for j0 in range(0, ni, K):
+        n = min(K, ni - j0)
+        ncell = min(n + 2, m - j0)
+        lo_k = 0 if j0 == 0 else 2
+        if j0 > 0:
+            R0[0], R1[0], R2[0] = R0[K], R1[K], R2[K]
+            R0[1], R1[1], R2[1] = R0[K + 1], R1[K + 1], R2[K + 1]
+        if pending and fused_obs:
+            for k in range(lo_k, ncell):
+                x0 = s0[j0 + k] * f0
+                x1 = s1[j0 + k] * f1
+                x2 = s2[j0 + k] * f2
+                r = 1.0 / (((0.0 + x0) + x1) + x2)
+                x0 *= r
+                x1 *= r
+                x2 *= r
+                R0[k] = x0
+                R1[k] = x1
+                R2[k] = x2
+                Q0[k] += (x0 - mu0) * (x0 - mu0)
+                Q1[k] += (x1 - mu1) * (x1 - mu1)
+                Q2[k] += (x2 - mu2) * (x2 - mu2)
+        elif pending:
+            for k in range(lo_k, ncell):
+                x0 = s0[j0 + k] * f0
+                x1 = s1[j0 + k] * f1
+                x2 = s2[j0 + k] * f2
+                r = 1.0 / (((0.0 + x0) + x1) + x2)
+                R0[k] = x0 * r
+                R1[k] = x1 * r
+                R2[k] = x2 * r
+        else:
+            for k in range(lo_k, ncell):
+                R0[k] = s0[j0 + k]
+                R1[k] = s1[j0 + k]
+                R2[k] = s2[j0 + k]
+        if fused_obs and not pending:
+            for k in range(lo_k, ncell):
+                dev = R0[k] - mu0
+                Q0[k] += dev * dev
+                dev = R1[k] - mu1
+                Q1[k] += dev * dev
+                dev = R2[k] - mu2
+                Q2[k] += dev * dev
+        elif observe and not fused_obs:
+            _observe_block(R, j0, lo_k, ncell, wk, SQc, q, lo, srow, b, col, False)
+        ne = min(n + 1, ni - j0)
+        for k in range(ne):
+            r0, r1, r2 = R0[k], R1[k], R2[k]
+            u0, u1, u2 = R0[k + 1], R1[k + 1], R2[k + 1]
+            v0 = (0.0 + n01 * u1) + n02 * u2
+            v1 = 0.0 + n12 * u2
+            dn0 = v0 * r0
+            dn1 = v1 * r1
+            dn2 = 0.0 * r2
+            H0[k] = d * (r0 - u0) + dn0
+            H1[k] = d * (r1 - u1) + dn1
+            H2[k] = d * (r2 - u2) + dn2
+            F[k] = ((0.0 + dn0) + dn1) + dn2
+        for k in range(ne, n + 1):
+            H0[k] = 0.0
+            H1[k] = 0.0
+            H2[k] = 0.0
+        for k in range(n):
+            x0 = e0 * ((R0[k + 1] - H0[k + 1]) + H0[k])
+            x1 = e1 * ((R1[k + 1] - H1[k + 1]) + H1[k])
+            x2 = e2 * ((R2[k + 1] - H2[k + 1]) + H2[k])
+            s = ((0.0 + x0) + x1) + x2
+            ratio = F[k] / s if s > 0.0 else 0.0
+            W0[k] = H0[k] - ratio * x0
+            W1[k] = H1[k] - ratio * x1
+            W2[k] = H2[k] - ratio * x2
+        y0 = (R0[0] - W0[0]) + c0
+        y1 = (R1[0] - W1[0]) + c1
+        y2 = (R2[0] - W2[0]) + c2
+        d0[j0], d1[j0], d2[j0] = y0, y1, y2
+        RSc[0, 0] += y0
+        RSc[1, 0] += y1
+        RSc[2, 0] += y2
+        for k in range(1, n):
+            y0 = (R0[k] - W0[k]) + W0[k - 1]
+            y1 = (R1[k] - W1[k]) + W1[k - 1]
+            y2 = (R2[k] - W2[k]) + W2[k - 1]
+            d0[j0 + k] = y0
+            d1[j0 + k] = y1
+            d2[j0 + k] = y2
+            RSc[0, k] += y0
+            RSc[1, k] += y1
+            RSc[2, k] += y2
+        c0, c1, c2 = W0[n - 1], W1[n - 1], W2[n - 1]
+    last = m - 1 - (ni - 1) // K * K
+    for a, c in ((0, c0), (1, c1), (2, c2)):
+        s = R[a, last] + c
+        dst[a, m - 1] = s
+        for k in range(K):
+            s += RSc[a, k]
+        wk[_RSUM, a] += s
+
+
 @numba.njit(cache=True, error_model="numpy", inline="always")
 def _read_column(src, R, wk, pending, N):  # pragma: no cover
     """The whole column of a small scene into ``R``, with the pending rebalance applied
@@ -581,7 +713,14 @@ _C_ACC = 9  # the running sums of the layer being averaged
 _C_V = 10  # v[a] at one interface (1-d)
 _C_F = 11  # the void F at interface j in row _C_F + j % 2 (1-d)
 _C_CS = 13  # the per-cell sums (1-d)
-_C_ROWS = 14
+# eight levels of the input and of the output, staged: a column's eight levels are one
+# cache line, and for a column of 64 cells the columns' rows lie 1536 bytes apart, so
+# that reading one level of every column straight from the state would keep 192 lines
+# in a few of the cache's sets
+_C_IN = 14
+_C_OUT = 22
+_STAGE = 8
+_C_ROWS = 30
 
 
 @_inline
@@ -796,6 +935,130 @@ def _sweep_columns(
                 _note_stay(stay_best, 1.0 - d, m - 1, col * N + a, m)
 
 
+@_borrow
+def _sweep_columns3(X, Z, wk, Cw, nu, d, pending, observe):  # pragma: no cover
+    """:func:`_sweep_columns` for three components, unchecked, observing sigma of the
+    cells (or nothing): the same arithmetic in the same order (so the same bits), with
+    the loops of each level fused into three over the columns (read and observe, stage-1
+    flux, fill and write), the components written out.
+
+    Long by the three components written out in each of the three loops.
+    """
+    w, N, m = X.shape
+    Gp, RS, SQ = Cw[_C_G], Cw[_C_RS], Cw[_C_SQ]
+    f0, f1, f2 = wk[_F, 0], wk[_F, 1], wk[_F, 2]
+    mu0, mu1, mu2 = wk[_MU, 0], wk[_MU, 1], wk[_MU, 2]
+    e0, e1, e2 = wk[_E, 0], wk[_E, 1], wk[_E, 2]
+    n01, n02, n12 = nu[0, 1], nu[0, 2], nu[1, 2]
+    for a in range(3):
+        for col in range(w):
+            Gp[a, col] = 0.0
+            RS[a, col] = 0.0
+            SQ[a, col] = 0.0
+    for j in range(-2, m - 1):
+        L = j + 2  # the level read, and the interface below it whose stage-1 flux is made
+        if L < m:
+            if L % _STAGE == 0:  # the next eight levels of every column, a line at a time
+                top = min(_STAGE, m - L)
+                for col in range(w):
+                    for a in range(3):
+                        for i in range(top):
+                            Cw[_C_IN + i, a, col] = X[col, a, L + i]
+            T = Cw[_C_IN + L % _STAGE]
+            Rl = Cw[_C_R + L % 3]
+            for col in range(w):
+                x0 = T[0, col]
+                x1 = T[1, col]
+                x2 = T[2, col]
+                if pending:
+                    x0 *= f0
+                    x1 *= f1
+                    x2 *= f2
+                    r = 1.0 / (((0.0 + x0) + x1) + x2)
+                    x0 *= r
+                    x1 *= r
+                    x2 *= r
+                Rl[0, col] = x0
+                Rl[1, col] = x1
+                Rl[2, col] = x2
+                if observe:
+                    SQ[0, col] += (x0 - mu0) * (x0 - mu0)
+                    SQ[1, col] += (x1 - mu1) * (x1 - mu1)
+                    SQ[2, col] += (x2 - mu2) * (x2 - mu2)
+        face = L - 1  # the interface whose stage-1 flux is made
+        if face >= 0:
+            Ru = Cw[_C_R + face % 3]
+            H = Cw[_C_G1 + face % 2]
+            Fl = Cw[_C_F + face % 2, 0]
+            if L < m:
+                Rd = Cw[_C_R + L % 3]
+                for col in range(w):
+                    r0, r1, r2 = Ru[0, col], Ru[1, col], Ru[2, col]
+                    u0, u1, u2 = Rd[0, col], Rd[1, col], Rd[2, col]
+                    v0 = (0.0 + n01 * u1) + n02 * u2
+                    v1 = 0.0 + n12 * u2
+                    dn0 = v0 * r0
+                    dn1 = v1 * r1
+                    dn2 = 0.0 * r2
+                    H[0, col] = d * (r0 - u0) + dn0
+                    H[1, col] = d * (r1 - u1) + dn1
+                    H[2, col] = d * (r2 - u2) + dn2
+                    Fl[col] = ((0.0 + dn0) + dn1) + dn2
+            else:
+                for col in range(w):
+                    H[0, col] = 0.0  # no interface below the bottom cell
+                    H[1, col] = 0.0
+                    H[2, col] = 0.0
+        if j < 0:
+            continue
+        R0 = Cw[_C_R + j % 3]
+        R1 = Cw[_C_R + (j + 1) % 3]
+        Hj = Cw[_C_G1 + j % 2]
+        Hn = Cw[_C_G1 + (j + 1) % 2]
+        Fj = Cw[_C_F + j % 2, 0]
+        Out = Cw[_C_OUT + j % _STAGE]
+        for col in range(w):
+            x0 = e0 * ((R1[0, col] - Hn[0, col]) + Hj[0, col])
+            x1 = e1 * ((R1[1, col] - Hn[1, col]) + Hj[1, col])
+            x2 = e2 * ((R1[2, col] - Hn[2, col]) + Hj[2, col])
+            s = ((0.0 + x0) + x1) + x2
+            ratio = Fj[col] / s if s > 0.0 else 0.0
+            g0 = Hj[0, col] - ratio * x0
+            g1 = Hj[1, col] - ratio * x1
+            g2 = Hj[2, col] - ratio * x2
+            y0 = (R0[0, col] - g0) + Gp[0, col]
+            y1 = (R0[1, col] - g1) + Gp[1, col]
+            y2 = (R0[2, col] - g2) + Gp[2, col]
+            Out[0, col] = y0
+            Out[1, col] = y1
+            Out[2, col] = y2
+            RS[0, col] += y0
+            RS[1, col] += y1
+            RS[2, col] += y2
+            Gp[0, col] = g0
+            Gp[1, col] = g1
+            Gp[2, col] = g2
+        if j % _STAGE == _STAGE - 1 or j == m - 2:  # eight levels out, a line at a time
+            first = j - j % _STAGE
+            for col in range(w):
+                for a in range(3):
+                    for i in range(j - first + 1):
+                        Z[col, a, first + i] = Cw[_C_OUT + i, a, col]
+    Rb = Cw[_C_R + (m - 1) % 3]
+    for a in range(3):
+        s = wk[_RSUM, a]
+        for col in range(w):
+            y = Rb[a, col] + Gp[a, col]
+            Z[col, a, m - 1] = y
+            s += RS[a, col] + y
+        wk[_RSUM, a] = s
+        if observe:
+            sq = wk[_SQ, a]
+            for col in range(w):
+                sq += SQ[a, col]
+            wk[_SQ, a] = sq
+
+
 # -- the column step, chosen when the engine is compiled -----------------------------
 #
 # Each run needs one column sweep: the small-scene sweep with two or three components
@@ -869,10 +1132,16 @@ def _column_step(
             srow, b, Cw, check, stay_best, fill_best,
         ):
             for col in range(X.shape[0]):
-                _sweep(
-                    X[col], Z[col], wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe,
-                    q, lo, srow, b, col, check, stay_best, fill_best,
-                )
+                if X.shape[1] == 3 and not check:
+                    _sweep3(
+                        X[col], Z[col], wk, R, G1, F, W, cs, RSc, SQc, nu, d, pending, observe,
+                        q, lo, srow, b, col,
+                    )
+                else:
+                    _sweep(
+                        X[col], Z[col], wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending,
+                        observe, q, lo, srow, b, col, check, stay_best, fill_best,
+                    )
 
         return blocked
     if kind == types.uint16:
@@ -881,10 +1150,13 @@ def _column_step(
             marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
             srow, b, Cw, check, stay_best, fill_best,
         ):
-            _sweep_columns(
-                X, Z, wk, Cw, nu, d, pending, observe, q, lo, srow, b, check, stay_best,
-                fill_best,
-            )
+            if X.shape[1] == 3 and not check and (not observe or (q == 1 and srow < 0)):
+                _sweep_columns3(X, Z, wk, Cw, nu, d, pending, observe)
+            else:
+                _sweep_columns(
+                    X, Z, wk, Cw, nu, d, pending, observe, q, lo, srow, b, check, stay_best,
+                    fill_best,
+                )
 
         return columns
 
@@ -1099,7 +1371,9 @@ def _work(w, N, m, block, grid):  # pragma: no cover
     interfaces for the blocked sweep, the whole column (``block = 0``) for the small ones,
     and three levels of every column (``block < 0``) for the sweep of all columns together."""
     # (the sweep of all columns together, block < 0, uses only Cw, and R in the last pass)
-    K = block if block > 0 else (min(m, BLOCK) if block < 0 else m)
+    # a column shorter than a block takes one block of its own length: the loops over a
+    # block's partial sums are the blocked sweep's fixed cost per column
+    K = min(block, m - 1) if block > 0 else (min(m, BLOCK) if block < 0 else m)
     other = np.empty((w, N, m))
     wk = np.zeros((_ROWS, N))
     R = np.empty((N, K + 2))
