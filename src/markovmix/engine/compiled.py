@@ -673,17 +673,25 @@ def _finish(
     src, dst, wk, R, cs, SQc, pending, observe, q, layers_out, srow, b, col
 ):  # pragma: no cover
     """Apply the pending rebalance to one grid column: ``dst`` gets the rebalanced ``src``
-    (may be ``src``), observed on the way."""
+    (may be ``src``), observed on the way.
+
+    Once a run, so cell by cell, with the arithmetic of :func:`_load` and the observation
+    inlined: a small scene's run then compiles neither :func:`_load` nor
+    :func:`_observe_block`, which only the blocked sweeps call (the cold compile)."""
     N, m = src.shape
-    K = R.shape[1]
-    for j0 in range(0, m, K):
-        c1 = min(K, m - j0)
-        _load(src, j0, 0, c1, R, cs, wk, pending)
-        if observe:
-            _observe_block(R, j0, 0, c1, wk, SQc, q, layers_out, srow, b, col, SQc.shape[1] == 0)
-        for a in range(N):
-            for k in range(c1):
-                dst[a, j0 + k] = R[a, k]
+    for j in range(m):
+        if pending:
+            s = 0.0
+            for a in range(N):
+                s += src[a, j] * wk[_F, a]
+            r = 1.0 / s
+            for a in range(N):
+                dst[a, j] = (src[a, j] * wk[_F, a]) * r
+        else:
+            for a in range(N):
+                dst[a, j] = src[a, j]
+    if observe:
+        _observe(dst, 0, 0, m, wk, SQc, q, layers_out, srow, b, col, True)
 
 
 # -- the grid's columns swept together --------------------------------------------------
@@ -1075,11 +1083,11 @@ def _sweep_columns3(X, Z, wk, Cw, nu, d, pending, observe):  # pragma: no cover
 # (the argument lists stay on a few lines: they are the same list, seven times)
 def column_step(
     marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow, b,
-    Cw, check, stay_best, fill_best,
+    col, Cw, check, stay_best, fill_best,
 ):  # pragma: no cover
-    """One column step of every grid column ``col``, from ``X[col]`` into ``Z[col]``; the
-    sweep is chosen by the dtype of ``marker`` at compile time (:data:`VARIANTS`). ``Cw``
-    is the work array of the sweep of all columns together (empty for the others)."""
+    """One column step of grid column ``col`` from ``X[col]`` into ``Z[col]`` or, for the
+    sweep of all columns together (whose work array ``Cw`` is not empty), of every column;
+    the sweep is chosen by the dtype of ``marker`` at compile time (:data:`VARIANTS`)."""
     raise NotImplementedError("compiled only")
 
 
@@ -1090,7 +1098,7 @@ def column_step(
 )
 def _column_step(
     marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow, b,
-    Cw, check, stay_best, fill_best,
+    col, Cw, check, stay_best, fill_best,
 ):  # pragma: no cover
     """The implementation of :func:`column_step` for the marker's dtype.
 
@@ -1103,52 +1111,49 @@ def _column_step(
 
         def small_const(
             marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
-            srow, b, Cw, check, stay_best, fill_best,
+            srow, b, col, Cw, check, stay_best, fill_best,
         ):
-            for col in range(X.shape[0]):
-                _sweep_cells(
-                    n, X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q, lo, srow,
-                    b, col, check, stay_best, fill_best,
-                )
+            _sweep_cells(
+                n, X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q, lo, srow,
+                b, col, check, stay_best, fill_best,
+            )
 
         return small_const
     if kind == types.int32:
 
         def small(
             marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
-            srow, b, Cw, check, stay_best, fill_best,
+            srow, b, col, Cw, check, stay_best, fill_best,
         ):
-            for col in range(X.shape[0]):
-                _sweep_cells(
-                    X.shape[1], X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q,
-                    lo, srow, b, col, check, stay_best, fill_best,
-                )
+            _sweep_cells(
+                X.shape[1], X[col], Z[col], wk, R, G1, W, SQc, nu, d, pending, observe, q,
+                lo, srow, b, col, check, stay_best, fill_best,
+            )
 
         return small
     if kind == types.int64:
 
         def blocked(
             marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
-            srow, b, Cw, check, stay_best, fill_best,
+            srow, b, col, Cw, check, stay_best, fill_best,
         ):
-            for col in range(X.shape[0]):
-                if X.shape[1] == 3 and not check:
-                    _sweep3(
-                        X[col], Z[col], wk, R, G1, F, W, cs, RSc, SQc, nu, d, pending, observe,
-                        q, lo, srow, b, col,
-                    )
-                else:
-                    _sweep(
-                        X[col], Z[col], wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending,
-                        observe, q, lo, srow, b, col, check, stay_best, fill_best,
-                    )
+            if X.shape[1] == 3 and not check:
+                _sweep3(
+                    X[col], Z[col], wk, R, G1, F, W, cs, RSc, SQc, nu, d, pending, observe,
+                    q, lo, srow, b, col,
+                )
+            else:
+                _sweep(
+                    X[col], Z[col], wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending,
+                    observe, q, lo, srow, b, col, check, stay_best, fill_best,
+                )
 
         return blocked
     if kind == types.uint16:
 
         def columns(
             marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo,
-            srow, b, Cw, check, stay_best, fill_best,
+            srow, b, col, Cw, check, stay_best, fill_best,
         ):
             if X.shape[1] == 3 and not check and (not observe or (q == 1 and srow < 0)):
                 _sweep_columns3(X, Z, wk, Cw, nu, d, pending, observe)
@@ -1162,14 +1167,13 @@ def _column_step(
 
     def pairwise(
         marker, X, Z, wk, R, G1, V, F, W, cs, RSc, SQc, nu, d, pending, observe, q, lo, srow,
-        b, Cw, check, stay_best, fill_best,
+        b, col, Cw, check, stay_best, fill_best,
     ):
         # the pairwise sweep keeps v and u of the check in W and RSc (whole-column arrays)
-        for col in range(X.shape[0]):
-            _sweep_pairwise(
-                X[col], Z[col], wk, R, G1, W, RSc, SQc, nu, d, pending, observe, q, lo, srow,
-                b, col, check, stay_best,
-            )
+        _sweep_pairwise(
+            X[col], Z[col], wk, R, G1, W, RSc, SQc, nu, d, pending, observe, q, lo, srow,
+            b, col, check, stay_best,
+        )
 
     return pairwise
 # fmt: on
@@ -1470,32 +1474,35 @@ def _transitions(
                 fill_best[0] = np.inf
             for a in range(N):
                 wk[_RSUM, a] = 0.0
-            column_step(
-                marker,
-                X,
-                Z,
-                wk,
-                R,
-                G1,
-                V,
-                F,
-                W,
-                cs,
-                RSc,
-                SQc,
-                nub,
-                db,
-                pending,
-                observe,
-                q,
-                layers_out,
-                srow,
-                b,
-                Cw,
-                check,
-                stay_best,
-                fill_best,
-            )
+            # one call per column, or one for all of them (the columns' sweep)
+            for col in range(1 if Cw.shape[0] > 0 else w):
+                column_step(
+                    marker,
+                    X,
+                    Z,
+                    wk,
+                    R,
+                    G1,
+                    V,
+                    F,
+                    W,
+                    cs,
+                    RSc,
+                    SQc,
+                    nub,
+                    db,
+                    pending,
+                    observe,
+                    q,
+                    layers_out,
+                    srow,
+                    b,
+                    col,
+                    Cw,
+                    check,
+                    stay_best,
+                    fill_best,
+                )
             if observe:
                 if want_sigma:
                     _sigma_sums(wk, SQc, N)
