@@ -52,9 +52,12 @@ LOAD_SECONDS = 1.0
 #: (:data:`PARALLEL_SECONDS` more).
 # (in process 9.8 to 10.8 s per small sweep and 15.3 s for the blocked one at load 0.9; as a
 # whole cold process 11.2 to 14.5 s for cells3, docs/performance.md)
+# The sweep of a grid's columns together ("columns") is an estimate: compiled beside cells3
+# on a loaded machine (load 7 to 8 on 2 cores) it took 50 s of CPU against cells3's 16 s,
+# about three times, grid operators included.
 COMPILE_SECONDS = {
     "cells2": 12.0, "cells3": 12.0, "cells": 12.0, "blocked": 16.0, "pairwise": 12.0,
-    "columns": 16.0,
+    "columns": 36.0,
 }  # fmt: skip
 PARALLEL_SECONDS = 6.0
 
