@@ -35,6 +35,13 @@ Observations are written scene-major (``sigma_out[b, k, a]``, ``layers_out[b, i,
 each scene's rows are contiguous, which keeps the threads of a large batch out of each
 other's cache lines; the engine hands them out as transposed views.
 
+With three components and no check, the blocked sweep runs as :func:`_sweep3`: the same
+blocks and arithmetic in the same order (the same bits), each block's loops fused into
+four with the components written out. A grid of at least :data:`COLUMNS` columns takes
+:func:`_sweep_columns` instead (three components: :func:`_sweep_columns3`): every column
+swept together, level by level, the innermost loops over the columns, so that a short
+column no longer pays a sweep's fixed cost of its own.
+
 The pairwise rule (``rule`` code :data:`RULE_PAIRWISE`, eq. (4) of the kernel) has one
 stage and no fill; :func:`_sweep_pairwise` runs it over the whole column, with the same
 lazy rebalance and observation. The proportional sweeps above are not touched by it.
