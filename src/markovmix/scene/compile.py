@@ -437,7 +437,8 @@ def compile_batch(scenes: Sequence[Scene]) -> CompiledBatch:
             f"a batch needs scenes of one rule; got rules {rules}: run each rule as its own batch"
         )
     ((n, m, w),) = shapes
-    forms = {len(np.shape(s.initial_state[0][0])) for s in scenes}
+    # a cell of N x m x w is a tuple of w columns (np.shape would make an array of each)
+    forms = {isinstance(s.initial_state[0][0], (tuple, list)) for s in scenes}
     if len(forms) == 1:
         S = np.array([s.initial_state for s in scenes], dtype=float)
     else:  # some scenes give every column, others one for all: one form for the stack
