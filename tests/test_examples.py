@@ -1,11 +1,20 @@
-"""Every script in examples/ runs, each in a subprocess (MPLBACKEND=Agg, a temporary
-output directory), and shows what it claims."""
+"""Every script in examples/ runs (the Agg backend, a temporary output directory) and shows
+what it claims.
+
+Each runs in this process as ``python examples/NAME.py`` would run it (``__main__``, its
+arguments in ``sys.argv``, its folder first on ``sys.path``, the working directory a temporary
+one), since a new interpreter spent most of each test importing numpy, numba and matplotlib
+again; ``test_examples_run_without_figures`` runs two of them in a subprocess exactly as a user
+does, so the script boundary (exit status, a fresh interpreter) stays tested."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import os
 import re
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -31,7 +40,8 @@ CHECKED = {
 }
 
 
-def run_example(name: str, cwd: Path, *args: str) -> str:
+def run_example_as_script(name: str, cwd: Path, *args: str) -> str:
+    """``python examples/NAME ARGS`` in a new process, as a user runs it; its stdout."""
     env = dict(os.environ, MPLBACKEND="Agg")
     proc = subprocess.run(
         [sys.executable, str(EXAMPLES / name), *args],
@@ -43,6 +53,37 @@ def run_example(name: str, cwd: Path, *args: str) -> str:
     )
     assert proc.returncode == 0, f"{name} failed:\n{proc.stdout}\n{proc.stderr}"
     return proc.stdout
+
+
+def run_example(name: str, cwd: Path, *args: str) -> str:
+    """``python examples/NAME ARGS`` run in this process; its stdout.
+
+    What a script run sets up is set up here and undone after: ``__name__ == "__main__"``,
+    ``sys.argv``, the script's folder first on ``sys.path``, the working directory, the Agg
+    backend; an exit status other than 0 fails as the script's would."""
+    try:
+        import matplotlib
+    except ImportError:
+        pass
+    else:
+        matplotlib.use("Agg")
+    argv, path, here = sys.argv[:], sys.path[:], os.getcwd()
+    out = io.StringIO()
+    sys.argv = [str(EXAMPLES / name), *args]
+    sys.path.insert(0, str(EXAMPLES))
+    os.chdir(cwd)
+    try:
+        with contextlib.redirect_stdout(out):
+            try:
+                runpy.run_path(str(EXAMPLES / name), run_name="__main__")
+            except SystemExit as exc:  # sys.exit(main(...)): 0 or None is success
+                assert exc.code in (0, None), f"{name} exited {exc.code}:\n{out.getvalue()}"
+    finally:
+        sys.argv[:], sys.path[:] = argv, path
+        os.chdir(here)
+        if "matplotlib.pyplot" in sys.modules:
+            sys.modules["matplotlib.pyplot"].close("all")
+    return out.getvalue()
 
 
 def _pngs(d: Path, names: list[str]) -> None:
@@ -116,8 +157,9 @@ def test_fit_physical_recovers_its_truth_and_writes_a_runnable_fit(tmp_path):
 
 
 def test_examples_run_without_figures(tmp_path):
+    # the one test that runs examples as a user does, each in a new interpreter
     for name in ("five_components.py", "binary_reduction.py"):
-        text = run_example(name, tmp_path, "--no-figures")
+        text = run_example_as_script(name, tmp_path, "--no-figures")
         assert "wrote" not in text
     assert list(tmp_path.iterdir()) == []
 
@@ -127,7 +169,7 @@ def test_examples_run_without_figures(tmp_path):
     "name", sorted(p.name for p in EXAMPLES.glob("*.py") if p.name not in CHECKED)
 )
 def test_other_examples_run(tmp_path, name):
-    # every example takes --output-dir (the convention of examples/); run as a script
+    # every example takes --output-dir (the convention of examples/); run as __main__
     run_example(name, tmp_path, "--output-dir", str(tmp_path / "out"))
 
 
