@@ -164,7 +164,22 @@ def test_batch_rejects_mixed_shapes():
 
 @settings(max_examples=5)
 @given(st.integers(2, 4), st.data())
-def test_d0_inverts_layered_order(backend, n, data):
+def test_d0_inverts_layered_order(n, data):
+    _d0_inverts_layered_order("numba", n, data)
+
+
+# numpy takes 20 000 transitions at a time as long as the five numba examples together, so
+# it draws 2: that numpy and numba march the same chains to rounding is its own property,
+# on random scenes in test_engine.py (test_backends_agree_on_random_scenes)
+@settings(max_examples=2)
+@given(st.integers(2, 4), st.data())
+def test_d0_inverts_layered_order_numpy(n, data):
+    _d0_inverts_layered_order("numpy", n, data)
+
+
+def _d0_inverts_layered_order(backend: str, n: int, data: st.DataObject) -> None:
+    """d = 0 over 20 000 transitions: segregation alone inverts a layered start of n
+    components of random thickness and rates."""
     thick = data.draw(st.lists(st.integers(1, 3), min_size=n, max_size=n))
     m = sum(thick)
     nu = np.zeros((n, n))
