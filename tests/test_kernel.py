@@ -6,6 +6,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import chains, rates
 
+# imported here, not in the test that needs it: a module that defines @given tests, imported
+# while a @given test runs, fails hypothesis's nested-@given health check
+from test_hard_cases import exact_step
+
 import markovmix as mm
 from markovmix.engine.kernel import dense, step, transition_matrices
 from markovmix.engine.march import Observe, march
@@ -49,8 +53,6 @@ def test_production_equals_reference(backend, chain, steps):
     R = reference_run(S0, nu, d, steps)
     if np.abs(X - R).max() <= 1e-12:
         return
-    from test_hard_cases import exact_step
-
     exact = [S0]
     for _ in range(steps):
         exact.append(exact_step(exact[-1], nu, d))
