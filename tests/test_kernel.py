@@ -6,6 +6,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import chains, rates
 
+# imported here, not in the test that needs it: a module that defines @given tests, imported
+# while a @given test runs, fails hypothesis's nested-@given health check
+from test_hard_cases import exact_step
+
 import markovmix as mm
 from markovmix.engine.kernel import dense, step, transition_matrices
 from markovmix.engine.march import Observe, march
@@ -49,8 +53,6 @@ def test_production_equals_reference(backend, chain, steps):
     R = reference_run(S0, nu, d, steps)
     if np.abs(X - R).max() <= 1e-12:
         return
-    from test_hard_cases import exact_step
-
     exact = [S0]
     for _ in range(steps):
         exact.append(exact_step(exact[-1], nu, d))
@@ -164,7 +166,22 @@ def test_batch_rejects_mixed_shapes():
 
 @settings(max_examples=5)
 @given(st.integers(2, 4), st.data())
-def test_d0_inverts_layered_order(backend, n, data):
+def test_d0_inverts_layered_order(n, data):
+    _d0_inverts_layered_order("numba", n, data)
+
+
+# numpy takes 20 000 transitions at a time as long as the five numba examples together, so
+# it draws 2: that numpy and numba march the same chains to rounding is its own property,
+# on random scenes in test_engine.py (test_backends_agree_on_random_scenes)
+@settings(max_examples=2)
+@given(st.integers(2, 4), st.data())
+def test_d0_inverts_layered_order_numpy(n, data):
+    _d0_inverts_layered_order("numpy", n, data)
+
+
+def _d0_inverts_layered_order(backend: str, n: int, data: st.DataObject) -> None:
+    """d = 0 over 20 000 transitions: segregation alone inverts a layered start of n
+    components of random thickness and rates."""
     thick = data.draw(st.lists(st.integers(1, 3), min_size=n, max_size=n))
     m = sum(thick)
     nu = np.zeros((n, n))
