@@ -37,7 +37,6 @@ class Result(ResultBase):
     steps : number of transitions run
     sigma : array (steps+1, N); row ``k`` is after ``k`` transitions (row 0: initial), over
         every cell (of every column of a grid)
-    sigma_mixture : array (steps+1,)
     final_state : array (N, m), or (N, m, w) for a grid of ``w`` columns (level from the
         top, column from the feed end)
     states : array (steps+1, N, m) (a grid: (steps+1, N, m, w)) or None (only when asked
@@ -95,7 +94,7 @@ class Result(ResultBase):
 
     @cached_property
     def sigma_mixture(self) -> np.ndarray:
-        """The whole mixture's sigma at every step, ``sqrt(mean_a sigma_a^2)``
+        """The whole mixture's sigma at every step, array (steps+1,): ``sqrt(mean_a sigma_a^2)``
         (:func:`~markovmix.measures.observables.sigma_mixture`), made when first read: a
         loop of small runs that reads only the final state need not pay for it."""
         return sigma_mixture(self.sigma)
