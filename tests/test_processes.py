@@ -179,10 +179,12 @@ STUDY = textwrap.dedent("""
     sys.exit(main(sys.argv[1:]))
 """)
 
-# enough members, one per chunk, that the pool is still busy when the signal comes
+# enough members, one per chunk, that the pool is still busy when the signal comes (some
+# seconds of work: the workers' busy time must come from the members, not from importing
+# markovmix, which now costs a worker little)
 LONG_STUDIES = {
     "sweep": ["sweep", "paper-experiment", "--vary", "dispersion=0.1:0.3:4000", "--chunk", "1"],
-    "design": ["design", "paper-experiment", "--repeats", "1,2,3,4,5,6", "--chunk", "1"],
+    "design": ["design", "paper-experiment", "--repeats", "1..300", "--chunk", "1"],
 }
 
 
