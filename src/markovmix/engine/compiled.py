@@ -226,8 +226,10 @@ def _note_stay(best, stay, j, a, m):  # pragma: no cover
 @_borrow
 def _note_fill(best, short, sup, W, N, k, cell):  # pragma: no cover
     # the fill leaves component c of the cell with w_c short / supply: keep the one going
-    # most negative (the largest w_c), as the numpy check does; best = [short, cell, c, value]
-    if short < best[0]:
+    # most negative (the largest w_c), as the numpy check does; best = [short, cell, c, value].
+    # On a tie the smaller cell wins, the one numpy names: the column sweeps meet cells in
+    # order, so only the sweep of all columns together, level by level, needs the test
+    if short < best[0] or (short == best[0] and cell < best[1]):
         best[0] = short
         best[1] = cell
         if sup > 0.0:
@@ -838,25 +840,6 @@ def _stage1_level(Cw, L, nu, d, m, check, stay_best):  # pragma: no cover
 
 
 @_borrow
-def _note_fill_at(best, short, sup, W, N, col, cell):  # pragma: no cover
-    # _note_fill for the sweep of all columns together, which meets the cells level by
-    # level: on a tie the smaller cell index wins, the one _note_fill meets first
-    if short < best[0] or (short == best[0] and cell < best[1]):
-        best[0] = short
-        best[1] = cell
-        if sup > 0.0:
-            c = 0
-            for a in range(1, N):
-                if W[a, col] > W[c, col]:
-                    c = a
-            best[2] = c
-            best[3] = W[c, col] * short / sup
-        else:
-            best[2] = -1.0
-            best[3] = short
-
-
-@_borrow
 def _sweep_columns(
     X, Z, wk, Cw, nu, d, pending, observe, q, lo, srow, b, check, stay_best, fill_best
 ):  # pragma: no cover
@@ -914,7 +897,7 @@ def _sweep_columns(
                 cs[col] += x
         if check:
             for col in range(w):
-                _note_fill_at(fill_best, cs[col] - Fj[col], cs[col], Wc, N, col, col * m + j + 1)
+                _note_fill(fill_best, cs[col] - Fj[col], cs[col], Wc, N, col, col * m + j + 1)
         for col in range(w):
             s = cs[col]
             Fj[col] = Fj[col] / s if s > 0.0 else 0.0
