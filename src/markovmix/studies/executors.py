@@ -99,15 +99,16 @@ def end_workers(pool: ProcessPoolExecutor) -> None:
     the caller cancelled among them): once its workers are ended it marks every chunk
     still listed as failed, and on Python < 3.12 a cancelled one there kills its manager
     thread, which then never releases the pool's semaphores (the resource tracker's
-    "leaked semaphore objects").
+    "leaked semaphore objects"). Then, once the workers are ended, the manager thread is
+    awaited: it closes the pool's queues, and their semaphores leak too if this process
+    exits first.
     """
     # the pool's own record of its processes (Python 3.14 adds terminate_workers() for this)
     procs = list((getattr(pool, "_processes", None) or {}).values())
+    # the first shutdown forgets the manager thread, so the second cannot join it
+    manager = getattr(pool, "_executor_manager_thread", None)
     pool.shutdown(wait=False, cancel_futures=True)
-    # returns as soon as they are dropped; the cap is for a machine so loaded that the
-    # manager thread waits seconds for a core (the semaphores leaked once at a load of 6,
-    # with a cap of 2 s)
-    _await_dropped(pool, 10.0)
+    _await_dropped(pool, manager, 10.0)
     for p in procs:
         try:
             p.terminate()
@@ -122,23 +123,33 @@ def end_workers(pool: ProcessPoolExecutor) -> None:
                 p.join(5)
         except (OSError, ValueError, AttributeError, AssertionError):
             pass
+    if manager is not None:
+        manager.join(10)
     # the pool's queues release their semaphores when collected, not at a signal's exit
     gc.collect()
 
 
-def _await_dropped(pool: ProcessPoolExecutor, seconds: float) -> None:
-    """Wait (at most ``seconds``) until the manager thread of a shut-down ``pool`` has
-    dropped the cancelled chunks from its list: only running ones are left."""
-    items = getattr(pool, "_pending_work_items", None)
-    if not isinstance(items, dict):
+def _await_dropped(pool: ProcessPoolExecutor, manager: Any, seconds: float) -> None:
+    """Wait (at most ``seconds``) until ``manager``, the manager thread of a shut-down
+    ``pool``, has dropped the cancelled chunks from its list: only running ones are left.
+
+    The pool asks for the drop by setting its ``_cancel_pending_futures``, and the thread
+    clears it once done. The thread then holds a new list; the pool keeps the old one, so
+    the list to watch is the thread's.
+    """
+    if manager is None:
         return
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        try:
-            if not any(w.future.cancelled() for w in list(items.values())):
-                return
-        except RuntimeError:  # changed while read: look again
-            pass
+    while manager.is_alive() and time.monotonic() < deadline:
+        items = getattr(manager, "pending_work_items", None)
+        if not isinstance(items, dict):
+            return
+        if not getattr(pool, "_cancel_pending_futures", False):
+            try:
+                if not any(w.future.cancelled() for w in list(items.values())):
+                    return
+            except RuntimeError:  # changed while read: look again
+                pass
         time.sleep(0.01)
 
 
