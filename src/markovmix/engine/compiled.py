@@ -1447,7 +1447,9 @@ def _transitions(
     while p < steps_at.shape[0] and steps_at[p] < k0 + (1 if k0 > 0 else 0):
         p += 1
     X, Z = Sb, other
-    pending = False
+    # False, as a value known only at run time: a literal False would have numba type the
+    # calls that take it twice (as Literal[bool] and as bool), compiling _finish twice
+    pending = k0 < 0
     for k in range(k0, k1):
         for s in range(nsub):
             # the state after k transitions is read by the first sweep of transition k+1;
