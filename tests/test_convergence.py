@@ -219,9 +219,12 @@ def test_continuous_level_on_cells_that_cut_the_layers_meets_1e_3_at_40_cells():
         P.mean(axis=2), np.broadcast_to([1 / 7, 2 / 7, 4 / 7], (4, 3)), atol=1e-11
     )
     assert P.min() >= 0 and P.max() <= 1
+    # the reference needs no tighter solver: at rtol 1e-7 its time error (about 1e-9)
+    # is far below its grid error, and it costs a quarter of the time
+    ref_kw = {**kw, "rtol": 1e-7, "atol": 1e-9}
     ref = richardson(
-        run_continuous_level(sc, 56, **kw).profiles,
-        run_continuous_level(sc, 112, **kw).profiles,
+        run_continuous_level(sc, 56, **ref_kw).profiles,
+        run_continuous_level(sc, 112, **ref_kw).profiles,
         order=2,
     )
     assert np.abs(P - ref).max() < 1e-3
