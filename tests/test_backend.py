@@ -48,7 +48,7 @@ def test_a_cold_cache_counts_the_compile(fresh, monkeypatch):
     name, notes = be.resolve_backend("auto", cost + 0.1, "cells3")
     assert name == "numba" and "compiling and loading" in notes[0]
     parallel = be.compile_cost("cells3", parallel=True)
-    assert parallel == cost + be.PARALLEL_SECONDS
+    assert parallel == cost + be.PARALLEL_SECONDS["cells3"]
 
 
 def test_the_process_time_spent_on_numpy_makes_the_switch(fresh, monkeypatch):

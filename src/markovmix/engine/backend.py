@@ -49,7 +49,7 @@ LOAD_SECONDS = 1.0
 #: Seconds to compile each column sweep and the loop around it on a cold cache, measured
 #: on a quiet 2-core machine (docs/performance.md, "The first call"); under load it takes
 #: longer. A sweep with a batch of many scenes also compiles the parallel loop
-#: (:data:`PARALLEL_SECONDS` more).
+#: (:data:`PARALLEL_SECONDS` more, per sweep).
 # (in process 9.8 to 10.8 s per small sweep and 15.3 s for the blocked one at load 0.9; as a
 # whole cold process 11.2 to 14.5 s for cells3, docs/performance.md)
 # The sweep of a grid's columns together ("columns") is an estimate: compiled beside cells3
@@ -59,7 +59,14 @@ COMPILE_SECONDS = {
     "cells2": 12.0, "cells3": 12.0, "cells": 12.0, "blocked": 16.0, "pairwise": 12.0,
     "columns": 36.0,
 }  # fmt: skip
-PARALLEL_SECONDS = 6.0
+#: Seconds more for the parallel loop over scenes around each column sweep: numba
+#: optimises the loop's body again with the sweep linked in, so a large sweep costs more.
+# (`markovmix compile` on an empty NUMBA_CACHE_DIR prints each; 2026-12-20, load about 1:
+# 5.8 to 7.9 s for the small sweeps and the pairwise one, 17 s blocked, 22 to 26 s columns)
+PARALLEL_SECONDS = {
+    "cells2": 6.0, "cells3": 6.0, "cells": 6.0, "blocked": 16.0, "pairwise": 6.0,
+    "columns": 22.0,
+}  # fmt: skip
 
 # the numpy backend's cost model, fitted to docs/performance.md: a fixed cost per kernel
 # step (numpy call overhead) plus a cost per entry of the state
@@ -217,7 +224,7 @@ def compile_cost(variant: str, parallel: bool = False) -> float:
         return 0.0
     cost = 0.0 if _STATE["compiled"] is not None else LOAD_SECONDS
     if not cache_is_warm(variant, parallel):
-        cost += COMPILE_SECONDS[variant] + (PARALLEL_SECONDS if parallel else 0.0)
+        cost += COMPILE_SECONDS[variant] + (PARALLEL_SECONDS[variant] if parallel else 0.0)
     return cost
 
 
@@ -277,7 +284,7 @@ def prepare(variant: str, parallel: bool, *, quiet: bool = False) -> None:
     if (variant, parallel) in _STATE["ready"]:
         return
     if not quiet and not cache_is_warm(variant, parallel):
-        seconds = COMPILE_SECONDS[variant] + (PARALLEL_SECONDS if parallel else 0.0)
+        seconds = COMPILE_SECONDS[variant] + (PARALLEL_SECONDS[variant] if parallel else 0.0)
         print(
             f"markovmix: compiling the engine for this machine ({variant}"
             f"{', parallel' if parallel else ''}), about {seconds:.0f} s on 2 quiet cores, "

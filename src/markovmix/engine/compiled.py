@@ -1564,6 +1564,55 @@ def _record(viol, b, sweep, N, m, stay_best, fill_best):  # pragma: no cover
 
 
 @_jit
+def _scene(
+    b,
+    marker,
+    gridmark,
+    S,
+    nu,
+    d,
+    E,
+    totals,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    dh,
+    f,
+    prof,
+    feed,
+    outflow,
+    means_out,
+    block,
+):  # pragma: no cover
+    """Scene ``b`` of a batch: its work arrays, its transitions, its totals back.
+
+    The body of :func:`run_serial` and of :func:`run_parallel`, a function of its own so
+    that the parallel loop's body is one call: numba then analyses and compiles little
+    for it (the parallel loop cost about 8 s of compile with this body inlined)."""
+    w, N, m = S.shape[1], S.shape[2], S.shape[3]
+    other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw = _work(
+        w, N, m, block, w > 1 or f[b] >= 0.0
+    )
+    for a in range(N):
+        wk[_T, a] = totals[b, a]
+        wk[_MU, a] = totals[b, a] / (m * w)
+        wk[_E, a] = E[b, a]
+    _transitions(
+        marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
+        fill_best, A, L, Cw, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
+        layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
+    )  # fmt: skip
+    for a in range(N):
+        totals[b, a] = wk[_T, a]
+
+
+@_jit
 def run_serial(
     marker,
     gridmark,
@@ -1592,21 +1641,10 @@ def run_serial(
     """Scenes one after the other (small batches, and one large scene); ``block`` is the
     blocked sweep's :data:`BLOCK` (0 for the other sweeps)."""
     for b in range(S.shape[0]):
-        w, N, m = S.shape[1], S.shape[2], S.shape[3]
-        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw = _work(
-            w, N, m, block, w > 1 or f[b] >= 0.0
-        )
-        for a in range(N):
-            wk[_T, a] = totals[b, a]
-            wk[_MU, a] = totals[b, a] / (m * w)
-            wk[_E, a] = E[b, a]
-        _transitions(
-            marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
-            fill_best, A, L, Cw, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
-            layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
+        _scene(
+            b, marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check, sigma_out,
+            steps_at, layers_out, layers, viol, dh, f, prof, feed, outflow, means_out, block,
         )  # fmt: skip
-        for a in range(N):
-            totals[b, a] = wk[_T, a]
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
@@ -1637,22 +1675,14 @@ def run_parallel(
 ):  # pragma: no cover
     """Scenes in parallel over the machine's threads (large batches); ``block`` as in
     :func:`run_serial`."""
-    for b in numba.prange(S.shape[0]):
-        w, N, m = S.shape[1], S.shape[2], S.shape[3]
-        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw = _work(
-            w, N, m, block, w > 1 or f[b] >= 0.0
-        )
-        for a in range(N):
-            wk[_T, a] = totals[b, a]
-            wk[_MU, a] = totals[b, a] / (m * w)
-            wk[_E, a] = E[b, a]
-        _transitions(
-            marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
-            fill_best, A, L, Cw, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
-            layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
+    for i in numba.prange(S.shape[0]):
+        # prange's index is unsigned: as the int64 run_serial passes, every function
+        # below is typed (and compiled) once for both loops
+        _scene(
+            np.int64(i), marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check,
+            sigma_out, steps_at, layers_out, layers, viol, dh, f, prof, feed, outflow,
+            means_out, block,
         )  # fmt: skip
-        for a in range(N):
-            totals[b, a] = wk[_T, a]
 
 
 # -- the optima of many sigma curves -------------------------------------------------
