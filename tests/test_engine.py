@@ -328,14 +328,13 @@ def test_simulate_agrees_across_backends_on_the_paper_case():
 
 def test_the_loop_over_transitions_counts_no_references():
     # Reference counting in the loop over transitions cost half the time of a paper-size
-    # run; only the functions that allocate (the scene's work arrays, a scene of a batch,
-    # the batch loops) may count references. Structural, not timed: a speed regression
-    # would otherwise be silent.
+    # run; only the functions that allocate (the scene's work arrays, the batch loops) may
+    # count references. Structural, not timed: a speed regression would otherwise be silent.
     from numba.core.registry import CPUDispatcher
 
     from markovmix.engine import compiled as c
 
-    counting = {"_work", "_scene", "run_serial", "run_parallel", "measure_optima"}
+    counting = {"_work", "run_serial", "run_parallel", "measure_optima"}
     compiled = {n: f for n, f in vars(c).items() if isinstance(f, CPUDispatcher)}
     assert {"_transitions", "_sweep", "_sweep_pairwise", "_finish"} <= set(compiled)
     for name, f in compiled.items():

@@ -1563,7 +1563,7 @@ def _record(viol, b, sweep, N, m, stay_best, fill_best):  # pragma: no cover
         viol[b, _V_RAW] = fill_best[0]
 
 
-@_jit
+@_inline
 def _scene(
     b,
     marker,
@@ -1592,9 +1592,10 @@ def _scene(
 ):  # pragma: no cover
     """Scene ``b`` of a batch: its work arrays, its transitions, its totals back.
 
-    The body of :func:`run_serial` and of :func:`run_parallel`, a function of its own so
-    that the parallel loop's body is one call: numba then analyses and compiles little
-    for it (the parallel loop cost about 8 s of compile with this body inlined)."""
+    The body of :func:`run_serial` and of :func:`run_parallel`, written once and inlined
+    into both: as a function of its own it made the serial loop's compile about 1.5 s
+    longer (numba optimises each compiled function again with its callees linked in),
+    for 2 s less in the parallel loop's."""
     w, N, m = S.shape[1], S.shape[2], S.shape[3]
     other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw = _work(
         w, N, m, block, w > 1 or f[b] >= 0.0
