@@ -384,7 +384,10 @@ def _sweep3(
     written out. The loops over cells of :func:`_sweep` are short and many (about twenty a
     block), and at m = 10^6 their arithmetic, not the memory traffic, bounds the sweep.
 
-    Long by the three components written out in each of the four loops.
+    Long by the three components written out in each of the four loops. Every loop
+    indexes from 0 or 1, with the block's offset in a view: LLVM then knows an index is
+    never negative, drops numba's wraparound of negative indices, and vectorizes the
+    loop (the read and observe loop took a third less at m = 10^6).
     """
     m = src.shape[1]
     K = W.shape[1]
@@ -414,43 +417,48 @@ def _sweep3(
         if j0 > 0:
             R0[0], R1[0], R2[0] = R0[K], R1[K], R2[K]
             R0[1], R1[1], R2[1] = R0[K + 1], R1[K + 1], R2[K + 1]
+        # the cells read, as views from their first: indices from 0 (see above)
+        nr = ncell - lo_k
+        a0, a1, a2 = s0[j0 + lo_k :], s1[j0 + lo_k :], s2[j0 + lo_k :]
+        T0, T1, T2 = R0[lo_k:], R1[lo_k:], R2[lo_k:]
+        P0, P1, P2 = Q0[lo_k:], Q1[lo_k:], Q2[lo_k:]
         if pending and fused_obs:
-            for k in range(lo_k, ncell):
-                x0 = s0[j0 + k] * f0
-                x1 = s1[j0 + k] * f1
-                x2 = s2[j0 + k] * f2
+            for k in range(nr):
+                x0 = a0[k] * f0
+                x1 = a1[k] * f1
+                x2 = a2[k] * f2
                 r = 1.0 / (((0.0 + x0) + x1) + x2)
                 x0 *= r
                 x1 *= r
                 x2 *= r
-                R0[k] = x0
-                R1[k] = x1
-                R2[k] = x2
-                Q0[k] += (x0 - mu0) * (x0 - mu0)
-                Q1[k] += (x1 - mu1) * (x1 - mu1)
-                Q2[k] += (x2 - mu2) * (x2 - mu2)
+                T0[k] = x0
+                T1[k] = x1
+                T2[k] = x2
+                P0[k] += (x0 - mu0) * (x0 - mu0)
+                P1[k] += (x1 - mu1) * (x1 - mu1)
+                P2[k] += (x2 - mu2) * (x2 - mu2)
         elif pending:
-            for k in range(lo_k, ncell):
-                x0 = s0[j0 + k] * f0
-                x1 = s1[j0 + k] * f1
-                x2 = s2[j0 + k] * f2
+            for k in range(nr):
+                x0 = a0[k] * f0
+                x1 = a1[k] * f1
+                x2 = a2[k] * f2
                 r = 1.0 / (((0.0 + x0) + x1) + x2)
-                R0[k] = x0 * r
-                R1[k] = x1 * r
-                R2[k] = x2 * r
+                T0[k] = x0 * r
+                T1[k] = x1 * r
+                T2[k] = x2 * r
         else:
-            for k in range(lo_k, ncell):
-                R0[k] = s0[j0 + k]
-                R1[k] = s1[j0 + k]
-                R2[k] = s2[j0 + k]
+            for k in range(nr):
+                T0[k] = a0[k]
+                T1[k] = a1[k]
+                T2[k] = a2[k]
         if fused_obs and not pending:
-            for k in range(lo_k, ncell):
-                dev = R0[k] - mu0
-                Q0[k] += dev * dev
-                dev = R1[k] - mu1
-                Q1[k] += dev * dev
-                dev = R2[k] - mu2
-                Q2[k] += dev * dev
+            for k in range(nr):
+                dev = T0[k] - mu0
+                P0[k] += dev * dev
+                dev = T1[k] - mu1
+                P1[k] += dev * dev
+                dev = T2[k] - mu2
+                P2[k] += dev * dev
         elif observe and not fused_obs:
             _observe_block(R, j0, lo_k, ncell, wk, SQc, q, lo, srow, b, col, False)
         ne = min(n + 1, ni - j0)
@@ -486,13 +494,14 @@ def _sweep3(
         RSc[0, 0] += y0
         RSc[1, 0] += y1
         RSc[2, 0] += y2
+        o0, o1, o2 = d0[j0:], d1[j0:], d2[j0:]
         for k in range(1, n):
             y0 = (R0[k] - W0[k]) + W0[k - 1]
             y1 = (R1[k] - W1[k]) + W1[k - 1]
             y2 = (R2[k] - W2[k]) + W2[k - 1]
-            d0[j0 + k] = y0
-            d1[j0 + k] = y1
-            d2[j0 + k] = y2
+            o0[k] = y0
+            o1[k] = y1
+            o2[k] = y2
             RSc[0, k] += y0
             RSc[1, k] += y1
             RSc[2, k] += y2
