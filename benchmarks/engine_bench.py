@@ -863,21 +863,16 @@ def bounds_text(E: dict[str, Any], G: list[dict[str, Any]]) -> list[str]:
             f"{g4['march']['per'] / c:.1f} copies (the facade's cost is per call, not per "
             "transition: the two differ by the noise of that fixed cost); "
             f"without sigma {g4['march_no_sigma']['per'] / c:.1f} copies; one rebalance pass "
-            f"(read, rebalance and write every cell, no flux) {g4['rebalance_pass'] / c:.1f} "
-            f"copies; the plain loop {g4['yardstick']['per'] / c:.1f} copies. cProfile of the "
-            f"call: {_top(g4['profile'], 3)} (the rest of the call's fixed cost is making the "
-            "scene's arrays). "
-            + (
-                "The blocked sweep reads and writes the state once per transition, and a pass "
-                "that does only that costs a fraction of the transition, so memory traffic is "
-                "not what bounds it: its arithmetic is (the stage-1 flux, the fill, the final "
-                "flux, the rebalance and the sigma sums, a dozen short vectorized loops over "
-                f"each block of {g4['block']} cells). The goal needs the block's loops fused "
-                "(code specialised to N), an engine change."
-                if g4["march_no_sigma"]["per"] > 2 * g4["rebalance_pass"]
-                else "A pass that only reads, rebalances and writes the state costs most of "
-                "the transition: memory traffic bounds it, and the goal needs fewer passes."
-            )
+            "(read, rebalance and write every cell, no flux, cell by cell and not vectorized) "
+            f"{g4['rebalance_pass'] / c:.1f} copies; the plain loop "
+            f"{g4['yardstick']['per'] / c:.1f} copies. cProfile of the call: "
+            f"{_top(g4['profile'], 3)} (the rest of the call's fixed cost is making the "
+            "scene's arrays). The copy is what one read and one write of the state cost, so "
+            "the rest is the sweep's arithmetic. The fused three-component sweep vectorizes "
+            "its read and observation; its flux, fill and write loops touch about a dozen "
+            "rows each, and LLVM declines the runtime overlap checks that many rows need "
+            "(its remark 'too many memory checks needed', seen on the grid sweep's fill "
+            "loop), so they stay scalar."
         )
     gr = E["grid"]
     w, mc = gr["columns"], gr["cells_per_column"]
