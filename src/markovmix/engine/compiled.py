@@ -107,31 +107,35 @@ _inline = numba.njit(cache=True, error_model="numpy", inline="always")
 def _load(src, j0, c0, c1, R, cs, wk, pending):  # pragma: no cover
     """Cells ``j0 + c0 .. j0 + c1 - 1`` of ``src`` into columns ``c0 .. c1 - 1`` of ``R``,
     with the pending rebalance applied: ``x_a = src[a] f_a``, then ``x / sum_a x``."""
-    # rows are taken as 1-d views once per block: unit stride, so the loops vectorize
+    # rows are taken as 1-d views once per block, from the first cell read: unit stride
+    # and indices from 0, which LLVM knows are never negative (numba's wraparound of a
+    # negative index would otherwise keep the loops scalar), so the loops vectorize
     N = src.shape[0]
+    n = c1 - c0
+    c = cs[c0:]
     if not pending:
         for a in range(N):
-            sa = src[a]
-            Ra = R[a]
-            for k in range(c0, c1):
-                Ra[k] = sa[j0 + k]
+            sa = src[a, j0 + c0 :]
+            Ra = R[a, c0:]
+            for k in range(n):
+                Ra[k] = sa[k]
         return
-    for k in range(c0, c1):
-        cs[k] = 0.0
+    for k in range(n):
+        c[k] = 0.0
     for a in range(N):
         f = wk[_F, a]
-        sa = src[a]
-        Ra = R[a]
-        for k in range(c0, c1):
-            x = sa[j0 + k] * f
+        sa = src[a, j0 + c0 :]
+        Ra = R[a, c0:]
+        for k in range(n):
+            x = sa[k] * f
             Ra[k] = x
-            cs[k] += x
-    for k in range(c0, c1):
-        cs[k] = 1.0 / cs[k]
+            c[k] += x
+    for k in range(n):
+        c[k] = 1.0 / c[k]
     for a in range(N):
-        Ra = R[a]
-        for k in range(c0, c1):
-            Ra[k] *= cs[k]
+        Ra = R[a, c0:]
+        for k in range(n):
+            Ra[k] *= c[k]
 
 
 @numba.njit(cache=True, error_model="numpy", inline="always")
@@ -158,13 +162,16 @@ def _observe(R, j0, c0, c1, wk, SQc, q, layers_out, srow, b, col, scalar):  # pr
                     layers_out[b, srow, aoff + a, j0 + k] = R[a, k]
         return
     if q == 1:
-        # 2-d indexing, no row views: the reference counting of a view costs about as much
-        # as the arithmetic of a short block
+        # rows as views from the first cell observed: indices from 0, so the loop
+        # vectorizes (as in _load); the callers count no references, so a view is free
+        n = c1 - c0
         for a in range(N):
             mu = wk[_MU, a]
-            for k in range(c0, c1):
-                dev = R[a, k] - mu
-                SQc[a, k] += dev * dev
+            Ra = R[a, c0:]
+            Qa = SQc[a, c0:]
+            for k in range(n):
+                dev = Ra[k] - mu
+                Qa[k] += dev * dev
         if srow >= 0:
             for a in range(N):
                 for k in range(c0, c1):
@@ -349,16 +356,16 @@ def _sweep(
             Ra = R[a]
             G1a = G1[a]
             Wa = W[a]
-            da = dst[a]
+            da = dst[a, j0:]  # from the block's first cell: indices from 0, as in _load
             RSa = RSc[a]
             for k in range(n):
                 Wa[k] = G1a[k] - F[k] * Wa[k]
             y = (Ra[0] - Wa[0]) + wk[_CARRY, a]
-            da[j0] = y
+            da[0] = y
             RSa[0] += y
             for k in range(1, n):
                 y = (Ra[k] - Wa[k]) + Wa[k - 1]
-                da[j0 + k] = y
+                da[k] = y
                 RSa[k] += y
             wk[_CARRY, a] = Wa[n - 1]
     last = m - 1 - (ni - 1) // K * K  # column of the bottom cell in the last block
