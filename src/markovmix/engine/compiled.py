@@ -976,8 +976,9 @@ def _sweep_columns3(X, Z, wk, Cw, nu, d, pending, observe):  # pragma: no cover
                 top = min(_STAGE, m - L)
                 for col in range(w):
                     for a in range(3):
+                        xa = X[col, a, L:]  # a view: indices from 0 (see _load)
                         for i in range(top):
-                            Cw[_C_IN + i, a, col] = X[col, a, L + i]
+                            Cw[_C_IN + i, a, col] = xa[i]
             T = Cw[_C_IN + L % _STAGE]
             Rl = Cw[_C_R + L % 3]
             for col in range(w):
@@ -1056,8 +1057,9 @@ def _sweep_columns3(X, Z, wk, Cw, nu, d, pending, observe):  # pragma: no cover
             first = j - j % _STAGE
             for col in range(w):
                 for a in range(3):
+                    za = Z[col, a, first:]
                     for i in range(j - first + 1):
-                        Z[col, a, first + i] = Cw[_C_OUT + i, a, col]
+                        za[i] = Cw[_C_OUT + i, a, col]
     Rb = Cw[_C_R + (m - 1) % 3]
     for a in range(3):
         s = wk[_RSUM, a]
