@@ -1581,32 +1581,13 @@ def _record(viol, b, sweep, N, m, stay_best, fill_best):  # pragma: no cover
         viol[b, _V_RAW] = fill_best[0]
 
 
+# fmt: off
+# (the three share one argument list, kept on a few lines)
 @_inline
 def _scene(
     b,
-    marker,
-    gridmark,
-    S,
-    nu,
-    d,
-    E,
-    totals,
-    k0,
-    k1,
-    nsub,
-    check,
-    sigma_out,
-    steps_at,
-    layers_out,
-    layers,
-    viol,
-    dh,
-    f,
-    prof,
-    feed,
-    outflow,
-    means_out,
-    block,
+    marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check, sigma_out, steps_at,
+    layers_out, layers, viol, dh, f, prof, feed, outflow, means_out, block,
 ):  # pragma: no cover
     """Scene ``b`` of a batch: its work arrays, its transitions, its totals back.
 
@@ -1633,29 +1614,8 @@ def _scene(
 
 @_jit
 def run_serial(
-    marker,
-    gridmark,
-    S,
-    nu,
-    d,
-    E,
-    totals,
-    k0,
-    k1,
-    nsub,
-    check,
-    sigma_out,
-    steps_at,
-    layers_out,
-    layers,
-    viol,
-    dh,
-    f,
-    prof,
-    feed,
-    outflow,
-    means_out,
-    block,
+    marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check, sigma_out, steps_at,
+    layers_out, layers, viol, dh, f, prof, feed, outflow, means_out, block,
 ):  # pragma: no cover
     """Scenes one after the other (small batches, and one large scene); ``block`` is the
     blocked sweep's :data:`BLOCK` (0 for the other sweeps)."""
@@ -1668,29 +1628,8 @@ def run_serial(
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def run_parallel(
-    marker,
-    gridmark,
-    S,
-    nu,
-    d,
-    E,
-    totals,
-    k0,
-    k1,
-    nsub,
-    check,
-    sigma_out,
-    steps_at,
-    layers_out,
-    layers,
-    viol,
-    dh,
-    f,
-    prof,
-    feed,
-    outflow,
-    means_out,
-    block,
+    marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check, sigma_out, steps_at,
+    layers_out, layers, viol, dh, f, prof, feed, outflow, means_out, block,
 ):  # pragma: no cover
     """Scenes in parallel over the machine's threads (large batches); ``block`` as in
     :func:`run_serial`."""
@@ -1702,6 +1641,7 @@ def run_parallel(
             sigma_out, steps_at, layers_out, layers, viol, dh, f, prof, feed, outflow,
             means_out, block,
         )  # fmt: skip
+# fmt: on
 
 
 # -- the optima of many sigma curves -------------------------------------------------
