@@ -371,6 +371,9 @@ def _fill(slot: str, pick: int, scene: Path, data: Path, out: Path) -> str:
     return head + value
 
 
+_FUZZ_PASSED: set[tuple[str, ...]] = set()
+
+
 @pytest.mark.slow
 @settings(
     max_examples=100,
@@ -386,6 +389,12 @@ def test_fuzz_hostile_paths_and_numbers_in_every_slot(files, cmd, picks):
     if hasattr(os, "mkfifo") and not (out / "fifo").exists():
         os.mkfifo(out / "fifo")
     argv = [_fill(slot, pick, *files) for slot, pick in zip(SLOTS[cmd], picks)]
+    # picks that fill every slot validly give one command line whatever their values, and
+    # hypothesis draws such picks often: a command line that already passed here is not
+    # run again (a valid plot costs seconds, and one draw ran the same one eleven times;
+    # a failing one is never skipped, so hypothesis can replay it)
+    if tuple(argv) in _FUZZ_PASSED:
+        return
     precious = scene.read_bytes(), data.read_bytes()
     here = os.getcwd()
     os.chdir(out)  # relative hostile paths ("paper-ternary") then land in the scratch directory
@@ -399,6 +408,7 @@ def test_fuzz_hostile_paths_and_numbers_in_every_slot(files, cmd, picks):
     assert rc == 0 or err.strip()
     assert (scene.read_bytes(), data.read_bytes()) == precious, "an input was overwritten"
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")], "a temporary was left"
+    _FUZZ_PASSED.add(tuple(argv))
 
 
 def test_every_command_has_fuzz_slots():
