@@ -62,8 +62,27 @@ def _figure_class() -> Any:
                 import matplotlib
 
                 with matplotlib.rc_context(_RC[self.markovmix_style]):
-                    self._settle_layout()
-                    super().savefig(*args, **kwargs)
+                    engine = self.get_layout_engine()
+                    if engine is None:
+                        super().savefig(*args, **kwargs)
+                        return
+                    dpi = kwargs.get("dpi") or matplotlib.rcParams["savefig.dpi"]
+                    shown = self.dpi
+                    self.dpi = shown if dpi == "figure" else dpi
+                    try:  # laid out at the dpi of the file, where text has its size
+                        self._settle_layout()
+                    finally:
+                        self.dpi = shown
+                    # settled, the layout would not move: saved without its engine, the
+                    # figure skips the draw in which matplotlib lays it out once more
+                    with matplotlib.rc_context(
+                        {"figure.autolayout": False, "figure.constrained_layout.use": False}
+                    ):
+                        self.set_layout_engine(None)
+                    try:
+                        super().savefig(*args, **kwargs)
+                    finally:
+                        self.set_layout_engine(engine)
 
             def _settle_layout(self) -> None:
                 """Draw until the constrained layout stops moving the axes: it places a
