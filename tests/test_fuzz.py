@@ -564,6 +564,7 @@ OPTION_VALUES: dict[tuple[str, str], list[str]] = {
     ("fit", "--free"): ["nope", "segregation_rates[fine][coarse]", "dispersion,dispersion"],
     ("fit", "--bound"): ["dispersion=0,0.3", "dispersion=0.3,0", "dispersion=nan,1", "x=0,1"],
     ("fit", "--cells"): ["0", "7", "10**9"],
+    ("fit", "--optimum-samples"): ["-1", "0", "2", "10**9"],
     ("fit", "--model"): ["physical", "continuous"],
     ("fit", "--scheme"): ["muscl", "weno", ""],
     ("fit", "--output"): ["/", "x.txt"],

@@ -433,6 +433,35 @@ def test_cli_physical_fit_writes_json_and_physical_scene(tmp_path, capsys):
     assert fitted.dispersion_coefficient == out["parameters"]["dispersion_coefficient"]
 
 
+def test_cli_optimum_samples_set_the_optimum_times_interval(tmp_path, capsys):
+    truth = bed()
+    (tmp_path / "bed.json").write_text(start_of(truth, velocity=False).to_json())
+    synthesize_physical(truth, PHOTOS, sd=0.02, seed=np.random.default_rng(5)).write_csv(
+        tmp_path / "d.csv"
+    )
+    got = {}
+    for n in ("0", "16"):
+        out = tmp_path / f"f{n}.json"
+        rc, cap = _cli(
+            ["fit", tmp_path / "bed.json", tmp_path / "d.csv", "--free",
+             "dispersion_coefficient", "--optimum-samples", n, "--output", out],
+            capsys,
+        )  # fmt: skip
+        assert rc == 0, cap.err
+        got[n] = json.loads(out.read_text())
+    # no sets: the optimum time without its interval; the fit itself is the same
+    assert got["0"]["optimum_time"]["method"] == "not computed"
+    assert got["0"]["optimum_time"]["interval"] == [None, None]
+    assert got["0"]["parameters"] == got["16"]["parameters"]
+    lo, hi = got["16"]["optimum_time"]["interval"]
+    assert lo <= got["16"]["optimum_time"]["mixture"] <= hi
+    assert "16 quasi-random parameter sets" in got["16"]["optimum_time"]["method"]
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["fit", str(tmp_path / "bed.json"), str(tmp_path / "d.csv"),
+                  "--optimum-samples", "-1"])  # fmt: skip
+    assert exc.value.code == 2
+
+
 def test_cli_physical_fit_draws_its_first_experiment(tmp_path, capsys):
     pytest.importorskip("matplotlib")
     truth = bed()
@@ -505,6 +534,7 @@ def test_cli_bad_physical_inputs_exit_2_and_write_nothing(tmp_path, capsys):
         ([b, tmp_path / "late.csv"] + free, "within the scene's duration"),
         ([b, d, "--cells", "20", "--free", "dispersion"], "--cells applies to physical fits"),
         ([b, d, "--model", "continuous", "--free", "dispersion"], "--model applies"),
+        ([b, d, "--optimum-samples", "8", "--free", "dispersion"], "--optimum-samples applies"),
         ([b, d, b, d, "--free", "dispersion"], "a global fit shares physical parameters"),
         ([b, d, "--output", out, "--scene-output", out] + free, "two different files"),
         ([b, d, "--scene-output", tmp_path / "x.csv"] + free, "unknown extension"),
@@ -588,6 +618,11 @@ def test_fuzz_physical_options_exit_0_or_2(tmp_path, cells, model, hi, free):
         model,
         "--bound",
         f"{free}=0,{hi}",
+        # two parameter sets for the optimum time's interval, not 64 to 512: the options
+        # fuzzed here decide how the fit is set up, and the sampled runs were most of a
+        # continuous fit's 3 to 20 s
+        "--optimum-samples",
+        "2",
         "--output",
         str(tmp_path / "f.json"),
     ]

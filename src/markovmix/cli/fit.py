@@ -123,6 +123,15 @@ def register(sub: Any) -> None:
         "chain, only upwind",
     )
     f.add_argument(
+        "--optimum-samples",
+        type=count_arg("a number of parameter sets 0..100000", 0, 100_000),
+        default=None,
+        metavar="N",
+        help="physical fit: parameter sets drawn for the optimum time's interval "
+        "(default 512 for the chain, 64 for the continuous model; 0 or 1: no interval, "
+        "and a much shorter fit)",
+    )
+    f.add_argument(
         "--output",
         type=path_arg,
         metavar="OUT.json",
@@ -240,6 +249,7 @@ def _check_chain_options(args: argparse.Namespace, pairs: list[tuple[str, str]])
         ("--cells", args.cells is not None),
         ("--model", args.model != "chain"),
         ("--scheme", args.scheme is not None),
+        ("--optimum-samples", args.optimum_samples is not None),
     ):
         if bad:
             raise MarkovmixError(
@@ -298,6 +308,7 @@ def _fit_physical(args: argparse.Namespace, pairs: list[tuple[str, str]]) -> Phy
         cells=args.cells,
         model=args.model,
         scheme=args.scheme or "upwind",
+        n_samples=args.optimum_samples,
         backend=args.backend,
     )
 
