@@ -59,13 +59,15 @@ COMPILE_SECONDS = {
     "cells2": 12.0, "cells3": 12.0, "cells": 12.0, "blocked": 16.0, "pairwise": 12.0,
     "columns": 36.0,
 }  # fmt: skip
-#: Seconds more for the parallel loop over scenes around each column sweep: numba
-#: optimises the loop's body again with the sweep linked in, so a large sweep costs more.
+#: Seconds more for the parallel loop over scenes around each column sweep: numba types
+#: the loop over transitions again for it (its scene number is unsigned there; typed
+#: once, as int64, the batch ran 10 to 20 % slower) and optimises its body with the sweep
+#: linked in.
 # (`markovmix compile` on an empty NUMBA_CACHE_DIR prints each; 2026-12-20, load about 1:
-# 5.8 to 7.9 s for the small sweeps and the pairwise one, 17 s blocked, 22 to 26 s columns)
+# 11.4 to 12.9 s for the small sweeps and the pairwise one, 34.7 s blocked, 43.5 s columns)
 PARALLEL_SECONDS = {
-    "cells2": 6.0, "cells3": 6.0, "cells": 6.0, "blocked": 16.0, "pairwise": 6.0,
-    "columns": 22.0,
+    "cells2": 12.0, "cells3": 12.0, "cells": 12.0, "blocked": 34.0, "pairwise": 12.0,
+    "columns": 43.0,
 }  # fmt: skip
 
 # the numpy backend's cost model, fitted to docs/performance.md: a fixed cost per kernel

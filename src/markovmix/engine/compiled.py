@@ -1581,67 +1581,99 @@ def _record(viol, b, sweep, N, m, stay_best, fill_best):  # pragma: no cover
         viol[b, _V_RAW] = fill_best[0]
 
 
-# fmt: off
-# (the three share one argument list, kept on a few lines)
-@_inline
-def _scene(
-    b,
-    marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check, sigma_out, steps_at,
-    layers_out, layers, viol, dh, f, prof, feed, outflow, means_out, block,
-):  # pragma: no cover
-    """Scene ``b`` of a batch: its work arrays, its transitions, its totals back.
-
-    The body of :func:`run_serial` and of :func:`run_parallel`, written once and inlined
-    into both: as a function of its own it made the serial loop's compile about 1.5 s
-    longer (numba optimises each compiled function again with its callees linked in),
-    for 2 s less in the parallel loop's."""
-    w, N, m = S.shape[1], S.shape[2], S.shape[3]
-    other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw = _work(
-        w, N, m, block, w > 1 or f[b] >= 0.0
-    )
-    for a in range(N):
-        wk[_T, a] = totals[b, a]
-        wk[_MU, a] = totals[b, a] / (m * w)
-        wk[_E, a] = E[b, a]
-    _transitions(
-        marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
-        fill_best, A, L, Cw, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
-        layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
-    )  # fmt: skip
-    for a in range(N):
-        totals[b, a] = wk[_T, a]
-
-
 @_jit
 def run_serial(
-    marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check, sigma_out, steps_at,
-    layers_out, layers, viol, dh, f, prof, feed, outflow, means_out, block,
+    marker,
+    gridmark,
+    S,
+    nu,
+    d,
+    E,
+    totals,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    dh,
+    f,
+    prof,
+    feed,
+    outflow,
+    means_out,
+    block,
 ):  # pragma: no cover
     """Scenes one after the other (small batches, and one large scene); ``block`` is the
     blocked sweep's :data:`BLOCK` (0 for the other sweeps)."""
     for b in range(S.shape[0]):
-        _scene(
-            b, marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check, sigma_out,
-            steps_at, layers_out, layers, viol, dh, f, prof, feed, outflow, means_out, block,
+        w, N, m = S.shape[1], S.shape[2], S.shape[3]
+        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw = _work(
+            w, N, m, block, w > 1 or f[b] >= 0.0
+        )
+        for a in range(N):
+            wk[_T, a] = totals[b, a]
+            wk[_MU, a] = totals[b, a] / (m * w)
+            wk[_E, a] = E[b, a]
+        _transitions(
+            marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
+            fill_best, A, L, Cw, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
+            layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
         )  # fmt: skip
+        for a in range(N):
+            totals[b, a] = wk[_T, a]
 
 
 @numba.njit(cache=True, parallel=True, error_model="numpy")
 def run_parallel(
-    marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check, sigma_out, steps_at,
-    layers_out, layers, viol, dh, f, prof, feed, outflow, means_out, block,
+    marker,
+    gridmark,
+    S,
+    nu,
+    d,
+    E,
+    totals,
+    k0,
+    k1,
+    nsub,
+    check,
+    sigma_out,
+    steps_at,
+    layers_out,
+    layers,
+    viol,
+    dh,
+    f,
+    prof,
+    feed,
+    outflow,
+    means_out,
+    block,
 ):  # pragma: no cover
     """Scenes in parallel over the machine's threads (large batches); ``block`` as in
     :func:`run_serial`."""
-    for i in numba.prange(S.shape[0]):
-        # prange's index is unsigned: as the int64 run_serial passes, every function
-        # below is typed (and compiled) once for both loops
-        _scene(
-            np.int64(i), marker, gridmark, S, nu, d, E, totals, k0, k1, nsub, check,
-            sigma_out, steps_at, layers_out, layers, viol, dh, f, prof, feed, outflow,
-            means_out, block,
+    # b is unsigned here, so numba types the loop over transitions a second time for it
+    # (PARALLEL_SECONDS): as int64, typed once with run_serial, the batch of 10^4 paper
+    # scenes ran 10 to 20 % slower (A/B medians 0.67-0.70 s against 0.53-0.63 s)
+    for b in numba.prange(S.shape[0]):
+        w, N, m = S.shape[1], S.shape[2], S.shape[3]
+        other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best, fill_best, A, L, Cw = _work(
+            w, N, m, block, w > 1 or f[b] >= 0.0
+        )
+        for a in range(N):
+            wk[_T, a] = totals[b, a]
+            wk[_MU, a] = totals[b, a] / (m * w)
+            wk[_E, a] = E[b, a]
+        _transitions(
+            marker, gridmark, S[b], other, wk, R, G1, V, F, W, cs, RSc, SQc, stay_best,
+            fill_best, A, L, Cw, nu[b], d[b], k0, k1, nsub, check[b], sigma_out, steps_at,
+            layers_out, layers, viol, b, dh[b], f[b], prof[b], feed[b], outflow, means_out,
         )  # fmt: skip
-# fmt: on
+        for a in range(N):
+            totals[b, a] = wk[_T, a]
 
 
 # -- the optima of many sigma curves -------------------------------------------------
