@@ -255,15 +255,29 @@ def test_every_name_a_scene_takes_can_be_given_in_every_option(tmp_path_factory,
     tmp = tmp_path_factory.mktemp("names")
     (tmp / "s.json").write_text(json.dumps(_named(names), ensure_ascii=False))
     a, b = names
+    # joined to their options, as a value that begins with "-" must be (a name may)
     rc, out, err = _cli(
-        ["sweep", tmp / "s.json", "--vary", f"segregation_rates[{a}][{b}]=0.1,0.2"]
-        + ["--spec", f"{a}=0.5,{b}=0.5", "--backend", "numpy"]
+        ["sweep", tmp / "s.json", f"--vary=segregation_rates[{a}][{b}]=0.1,0.2"]
+        + [f"--spec={a}=0.5,{b}=0.5", "--backend", "numpy"]
     )
     assert rc == 0, err
     rc, out, err = _cli(
-        ["design", tmp / "s.json", "--orders", f"{a},{b};{b},{a}", "-q", "--backend", "numpy"]
+        ["design", tmp / "s.json", f"--orders={a},{b};{b},{a}", "-q", "--backend", "numpy"]
         + ["--output", tmp / "d.json"]
     )
+    assert rc == 0, err
+    # given apart, such a value is refused with the form that works
+    if a.startswith("-"):
+        rc, out, err = _cli(["sweep", tmp / "s.json", "--spec", f"{a}=0.5"])
+        assert rc == 2 and "--option=VALUE" in err, err
+
+
+def test_a_name_that_begins_with_a_dash_is_given_joined_to_its_option(tmp_path):
+    (tmp_path / "s.json").write_text(json.dumps(_named(["-", ":"]), ensure_ascii=False))
+    argv = ["sweep", tmp_path / "s.json", "--vary", "dispersion=0.1,0.2", "--backend", "numpy"]
+    rc, out, err = _cli([*argv, "--spec", "-=0.5,:=0.5"])
+    assert rc == 2 and "a value that begins with '-' is given joined: --option=VALUE" in err
+    rc, out, err = _cli([*argv, "--spec=-=0.5,:=0.5"])
     assert rc == 0, err
 
 

@@ -88,6 +88,10 @@ class _Parser(argparse.ArgumentParser):
         argparse's own would print the whole usage block first: nine lines that bury the one
         line saying what is wrong.
         """
+        if message.endswith("expected one argument"):
+            # argparse reads a value that begins with "-" (a component named "-a", say) as
+            # the next option, unless it is joined to its option
+            message += "; a value that begins with '-' is given joined: --option=VALUE"
         self.exit(
             EXIT_BAD_INPUT,
             f"{self.prog}: error: {message}\n({self.prog} --help shows the options)\n",
