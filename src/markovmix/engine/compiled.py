@@ -393,8 +393,9 @@ def _sweep3(
 
     Long by the three components written out in each of the four loops. Every loop
     indexes from 0 or 1, with the block's offset in a view: LLVM then knows an index is
-    never negative, drops numba's wraparound of negative indices, and vectorizes the
-    loop (the read and observe loop took a third less at m = 10^6).
+    never negative and drops numba's wraparound of negative indices, which let it
+    vectorize the read and observe loop (a third less at m = 10^6). The flux and fill
+    loops touch more rows than LLVM will check for overlap at run time, and stay scalar.
     """
     m = src.shape[1]
     K = W.shape[1]
